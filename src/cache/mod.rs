@@ -1,0 +1,267 @@
+//! The on-disk cache: a store of artifacts by stage key, per-key locks, and
+//! a sled index over the store.
+//!
+//! ```text
+//! CACHE/
+//!   artifacts/KEY/        a published artifact: the stage's files, read-only,
+//!     .don/provenance.json  key, digest, kind, version, params, seed, inputs, times, log name
+//!     .don/log.txt          what the worker printed
+//!   tmp/KEY.PID.N/        an artifact being built; never read as a result
+//!   locks/KEY.lock        held (flock) by the process computing KEY
+//!   failed/KEY.log        the log of the last failed attempt at KEY
+//!   index/                sled: key → provenance, (pipeline, stage) → head
+//! ```
+//!
+//! Invariants:
+//! - `artifacts/KEY` exists only complete: it is built under `tmp/` and
+//!   published by one `rename`, after its provenance (with the digest) is
+//!   written. A crash or SIGKILL at any moment leaves at most a `tmp/` folder,
+//!   which the next holder of KEY's lock deletes.
+//! - One computation per key at a time across processes: a process holds
+//!   `locks/KEY.lock` from its check of the store to the publish.
+//! - The store is the truth: the index can be deleted and is rebuilt from
+//!   provenance files; `don cache verify` recomputes digests.
+
+mod digest;
+mod index;
+mod key;
+
+pub use digest::{META_DIR, digest_dir};
+pub use index::{Head, Index};
+pub use key::{KeyInput, canonical_json, short, stage_key};
+
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// What an artifact records about how it was made.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Provenance {
+    pub key: String,
+    /// Merkle digest of the artifact's files (`.don/` excluded).
+    pub digest: String,
+    pub kind: String,
+    pub version: u32,
+    pub params: serde_json::Value,
+    pub seed: u64,
+    pub inputs: Vec<InputRecord>,
+    /// The pipeline and stage that first made it (others may share it).
+    pub pipeline: String,
+    pub stage: String,
+    pub started_unix: f64,
+    pub finished_unix: f64,
+    pub duration_s: f64,
+    pub threads: usize,
+    pub don_version: String,
+    /// Path of the log inside the artifact.
+    pub log: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct InputRecord {
+    pub stage: String,
+    pub kind: String,
+    pub key: String,
+    pub digest: String,
+}
+
+#[derive(Debug, Clone)]
+pub struct Cache {
+    pub root: PathBuf,
+}
+
+/// A folder an artifact is being built in.
+pub struct BuildDir {
+    pub path: PathBuf,
+    pub key: String,
+}
+
+/// Held while computing a key; released on drop (and by the OS if the process dies).
+pub struct KeyLock {
+    _file: File,
+}
+
+static BUILD_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+impl Cache {
+    /// Open (creating) a cache folder.
+    pub fn open(root: impl Into<PathBuf>) -> Result<Cache> {
+        let root: PathBuf = root.into();
+        for sub in ["artifacts", "tmp", "locks", "failed"] {
+            let p = root.join(sub);
+            std::fs::create_dir_all(&p).map_err(|e| Error::cache(&p, format!("cannot create: {e}")))?;
+        }
+        let root = std::fs::canonicalize(&root).unwrap_or(root);
+        Ok(Cache { root })
+    }
+
+    pub fn artifact_path(&self, key: &str) -> PathBuf {
+        self.root.join("artifacts").join(key)
+    }
+
+    /// The provenance of a published artifact, if there is one.
+    pub fn lookup(&self, key: &str) -> Option<Provenance> {
+        self.read_provenance(key).ok()
+    }
+
+    pub fn read_provenance(&self, key: &str) -> Result<Provenance> {
+        let p = self.artifact_path(key).join(META_DIR).join("provenance.json");
+        let bytes = std::fs::read(&p).map_err(|source| Error::Read { path: p.clone(), source })?;
+        serde_json::from_slice(&bytes).map_err(|e| Error::cache(&p, format!("unreadable provenance: {e}")))
+    }
+
+    /// Keys of every published artifact.
+    pub fn artifact_keys(&self) -> Result<Vec<String>> {
+        let dir = self.root.join("artifacts");
+        let mut keys = Vec::new();
+        for e in std::fs::read_dir(&dir)? {
+            let name = e?.file_name().to_string_lossy().into_owned();
+            if !name.starts_with('.') {
+                keys.push(name);
+            }
+        }
+        keys.sort();
+        Ok(keys)
+    }
+
+    /// Take the lock for `key`, calling `waiting` once if another process holds it.
+    pub fn lock(&self, key: &str, waiting: impl FnOnce()) -> Result<KeyLock> {
+        let path = self.root.join("locks").join(format!("{key}.lock"));
+        let file = File::options().create(true).truncate(false).write(true).open(&path).map_err(|e| Error::cache(&path, e.to_string()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                waiting();
+                file.lock().map_err(|e| Error::cache(&path, e.to_string()))?;
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(Error::cache(&path, e.to_string())),
+        }
+        Ok(KeyLock { _file: file })
+    }
+
+    /// A fresh build folder for `key`. The caller must hold the key's lock, so
+    /// leftovers of earlier attempts at this key (crashed or killed) are
+    /// deleted here.
+    pub fn begin(&self, key: &str, _lock: &KeyLock) -> Result<BuildDir> {
+        let tmp = self.root.join("tmp");
+        for e in std::fs::read_dir(&tmp)? {
+            let e = e?;
+            if e.file_name().to_string_lossy().starts_with(&format!("{key}.")) {
+                remove_tree(&e.path())?;
+            }
+        }
+        let n = BUILD_COUNTER.fetch_add(1, Ordering::Relaxed);
+        let path = tmp.join(format!("{key}.{}.{n}", std::process::id()));
+        std::fs::create_dir_all(path.join(META_DIR))?;
+        Ok(BuildDir { path, key: key.to_string() })
+    }
+
+    /// Seal and publish a finished build: digest, provenance, read-only, rename.
+    /// `fill` completes the provenance given the digest. Replaces an existing
+    /// artifact of the same key (a forced rerun).
+    pub fn publish(&self, build: BuildDir, _lock: &KeyLock, fill: impl FnOnce(String) -> Provenance) -> Result<Provenance> {
+        let digest = digest_dir(&build.path).map_err(|e| Error::cache(&build.path, format!("cannot digest the built artifact: {e}")))?;
+        let prov = fill(digest);
+        let meta = build.path.join(META_DIR);
+        let tmp_prov = meta.join("provenance.json.tmp");
+        std::fs::write(&tmp_prov, serde_json::to_vec_pretty(&prov).expect("json"))?;
+        File::open(&tmp_prov)?.sync_all()?;
+        std::fs::rename(&tmp_prov, meta.join("provenance.json"))?;
+        make_read_only(&build.path)?;
+        let dest = self.artifact_path(&build.key);
+        if dest.exists() {
+            let old = self.root.join("artifacts").join(format!(".replaced.{}.{}", build.key, std::process::id()));
+            std::fs::rename(&dest, &old)?;
+            std::fs::rename(&build.path, &dest)?;
+            remove_tree(&old)?;
+        } else {
+            std::fs::rename(&build.path, &dest)?;
+        }
+        if let Ok(d) = File::open(self.root.join("artifacts")) {
+            let _ = d.sync_all();
+        }
+        Ok(prov)
+    }
+
+    /// Drop a build that failed, keeping its log under `failed/`.
+    pub fn abandon(&self, build: BuildDir) -> Option<PathBuf> {
+        let log = build.path.join(META_DIR).join("log.txt");
+        let kept = self.root.join("failed").join(format!("{}.log", build.key));
+        let kept = std::fs::copy(&log, &kept).ok().map(|_| kept);
+        let _ = remove_tree(&build.path);
+        kept
+    }
+
+    /// Delete a published artifact (gc). Its index record is the caller's.
+    pub fn remove_artifact(&self, key: &str) -> Result<()> {
+        let dest = self.artifact_path(key);
+        let doomed = self.root.join("artifacts").join(format!(".removing.{key}.{}", std::process::id()));
+        std::fs::rename(&dest, &doomed)?;
+        remove_tree(&doomed)
+    }
+
+    /// Build folders left by processes that died (no live process holds their lock).
+    pub fn stale_builds(&self) -> Result<Vec<PathBuf>> {
+        let mut out = Vec::new();
+        for e in std::fs::read_dir(self.root.join("tmp"))? {
+            let e = e?;
+            let name = e.file_name().to_string_lossy().into_owned();
+            let key = name.split('.').next().unwrap_or("");
+            let lock = self.root.join("locks").join(format!("{key}.lock"));
+            let free = File::options().write(true).open(&lock).map(|f| f.try_lock().is_ok()).unwrap_or(true);
+            if free {
+                out.push(e.path());
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn make_read_only(dir: &Path) -> std::io::Result<()> {
+    for e in std::fs::read_dir(dir)? {
+        let e = e?;
+        let ft = e.file_type()?;
+        if ft.is_dir() {
+            make_read_only(&e.path())?;
+        } else {
+            let mut perm = e.metadata()?.permissions();
+            perm.set_readonly(true);
+            std::fs::set_permissions(e.path(), perm)?;
+        }
+    }
+    Ok(())
+}
+
+/// Remove a tree whose files may be read-only.
+pub fn remove_tree(path: &Path) -> Result<()> {
+    match std::fs::remove_dir_all(path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(Error::cache(path, format!("cannot remove: {e}"))),
+    }
+}
+
+/// Recompute every artifact's digest and check the index against the store.
+pub fn verify(cache: &Cache, index: &Index) -> Result<Vec<String>> {
+    let mut problems = Vec::new();
+    let keys = cache.artifact_keys()?;
+    for key in &keys {
+        match cache.read_provenance(key) {
+            Err(e) => problems.push(format!("{}: no readable provenance ({e})", short(key))),
+            Ok(p) if p.key != *key => problems.push(format!("{}: provenance names key {}", short(key), short(&p.key))),
+            Ok(p) => match digest_dir(&cache.artifact_path(key)) {
+                Ok(d) if d == p.digest => {}
+                Ok(d) => problems.push(format!("{}: corrupt: digest {} but provenance says {} (stage `{}` of `{}`)", short(key), short(&d), short(&p.digest), p.stage, p.pipeline)),
+                Err(e) => problems.push(format!("{}: unreadable: {e}", short(key))),
+            },
+        }
+    }
+    for key in index.record_keys()? {
+        if keys.binary_search(&key).is_err() {
+            problems.push(format!("{}: in the index but missing from the store", short(&key)));
+        }
+    }
+    Ok(problems)
+}

@@ -1,0 +1,45 @@
+//! `don cache verify` and `don cache rebuild-index`.
+
+use super::App;
+use crate::cache::{Index, verify as verify_store};
+use crate::error::{Error, Result};
+
+pub fn verify(app: &App, remove_damaged: bool) -> Result<()> {
+    let cache = app.cache()?;
+    let index = Index::open(&cache)?;
+    let problems = verify_store(&cache, &index)?;
+    let n = cache.artifact_keys()?.len();
+    if problems.is_empty() {
+        println!("{n} artifacts, all intact");
+        return Ok(());
+    }
+    for p in &problems {
+        println!("{p}");
+    }
+    if remove_damaged {
+        for key in cache.artifact_keys()? {
+            let ok = cache.read_provenance(&key).ok().is_some_and(|p| crate::cache::digest_dir(&cache.artifact_path(&key)).ok().as_deref() == Some(p.digest.as_str()));
+            if !ok {
+                cache.remove_artifact(&key)?;
+                index.remove_record(&key)?;
+            }
+        }
+        for key in index.record_keys()? {
+            if !cache.artifact_path(&key).exists() {
+                index.remove_record(&key)?;
+            }
+        }
+        index.flush()?;
+        println!("removed the damaged artifacts; they are recomputed when next needed");
+        return Ok(());
+    }
+    Err(Error::cache(&cache.root, format!("{} problem(s) in {n} artifacts; `don cache verify --remove-damaged` removes them", problems.len())))
+}
+
+pub fn rebuild(app: &App) -> Result<()> {
+    let cache = app.cache()?;
+    let index = Index::open(&cache)?;
+    let n = index.rebuild(&cache)?;
+    println!("index rebuilt from {n} artifacts");
+    Ok(())
+}

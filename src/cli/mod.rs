@@ -1,0 +1,197 @@
+//! The command layer: clap definitions (which also produce `--help`) and one
+//! file per command. Each command is a thin call into the library.
+
+mod cache_cmd;
+mod gc;
+mod run;
+mod show;
+mod stages;
+mod status;
+mod suite;
+
+use crate::cache::Cache;
+use crate::error::{Error, Result};
+use crate::kind::Registry;
+use crate::spec::{Pipeline, load_pipeline, load_suite};
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+
+#[derive(Parser, Debug)]
+#[command(name = "don", version, about = "Dense Object Nets as declared, cached pipelines", long_about = None)]
+pub struct Cli {
+    /// Cache folder (artifacts, index, locks).
+    #[arg(long, global = true, env = "DON_CACHE", default_value = "cache", value_name = "DIR")]
+    pub cache: PathBuf,
+    /// Print only errors.
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// How a run is scheduled; shared by `run` and `suite`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ScheduleArgs {
+    /// Stages run at once (independent ones only).
+    #[arg(long, short, default_value_t = 1, value_name = "N")]
+    pub jobs: usize,
+    /// Threads each stage may use [default: cores / jobs].
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+    /// Recompute this stage even if it is fresh (repeatable).
+    #[arg(long, value_name = "STAGE")]
+    pub force: Vec<String>,
+    /// Run only this stage and what it needs.
+    #[arg(long, value_name = "STAGE")]
+    pub until: Option<String>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run the stale stages of a pipeline (or of every variant of a suite).
+    Run {
+        /// A pipeline file (pipelines/*.toml) or a suite file (experiments/*.toml).
+        file: PathBuf,
+        #[command(flatten)]
+        schedule: ScheduleArgs,
+    },
+    /// Show which stages are fresh or stale, and why.
+    Status { file: PathBuf },
+    /// Print a stage's artifact path and provenance.
+    Show { file: PathBuf, stage: String },
+    /// Run every variant of a suite, sharing unchanged stages, and summarise.
+    Suite {
+        file: PathBuf,
+        #[command(flatten)]
+        schedule: ScheduleArgs,
+    },
+    /// Remove artifacts that no declaration references.
+    Gc {
+        /// List what would be removed, remove nothing.
+        #[arg(long)]
+        dry_run: bool,
+        /// Folders whose *.toml files count as references.
+        #[arg(default_values = ["pipelines", "experiments"])]
+        dirs: Vec<PathBuf>,
+    },
+    /// List the stage kinds with their inputs and params.
+    Stages {
+        /// Describe only this kind.
+        kind: Option<String>,
+    },
+    /// Check or repair the cache.
+    #[command(subcommand)]
+    Cache(CacheCommand),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum CacheCommand {
+    /// Recompute every artifact's digest; list corrupt or missing ones.
+    Verify {
+        /// Remove damaged artifacts (they will be recomputed when needed).
+        #[arg(long)]
+        remove_damaged: bool,
+    },
+    /// Rebuild the index from the artifact store.
+    RebuildIndex,
+}
+
+/// The worker command stages run in.
+#[derive(Debug, Clone)]
+pub struct WorkerCommand {
+    pub program: PathBuf,
+    pub args: Vec<String>,
+}
+
+impl WorkerCommand {
+    /// `don-worker` beside the current executable, or `$DON_WORKER`.
+    pub fn beside_current_exe() -> WorkerCommand {
+        let program = std::env::var_os("DON_WORKER").map(PathBuf::from).unwrap_or_else(|| {
+            let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("don"));
+            exe.with_file_name("don-worker")
+        });
+        WorkerCommand { program, args: Vec::new() }
+    }
+}
+
+pub struct App {
+    pub registry: Registry,
+    pub worker: WorkerCommand,
+    pub quiet: bool,
+    cache_dir: PathBuf,
+}
+
+impl App {
+    pub fn cache(&self) -> Result<Cache> {
+        Cache::open(&self.cache_dir)
+    }
+
+    pub fn executor(&self) -> Result<crate::engine::LocalProcess> {
+        if !self.worker.program.exists() {
+            return Err(Error::usage_with_help(
+                format!("the worker binary {} does not exist", self.worker.program.display()),
+                "build it with `cargo build --release -p don-worker` (scripts/quickstart does), or point DON_WORKER at it",
+            ));
+        }
+        Ok(crate::engine::LocalProcess { program: self.worker.program.clone(), args: self.worker.args.clone() })
+    }
+
+    /// A pipeline file, or every variant of a suite file.
+    pub fn load(&self, file: &Path) -> Result<Vec<Pipeline>> {
+        if !file.exists() {
+            return Err(Error::usage(format!("{} does not exist", file.display())));
+        }
+        let text = std::fs::read_to_string(file).map_err(|source| Error::Read { path: file.to_path_buf(), source })?;
+        if is_suite(&text) {
+            Ok(load_suite(file, &self.registry)?.variants.into_iter().map(|v| v.pipeline).collect())
+        } else {
+            Ok(vec![load_pipeline(file, &self.registry)?])
+        }
+    }
+}
+
+/// A suite file has a top-level `[suite]` table.
+pub fn is_suite(text: &str) -> bool {
+    text.lines().any(|l| l.trim_start().starts_with("[suite]"))
+}
+
+/// Parse the command line, run, print any error; returns the exit code.
+pub fn main(registry: Registry, worker: WorkerCommand) -> i32 {
+    let cli = Cli::parse();
+    let app = App { registry, worker, quiet: cli.quiet, cache_dir: cli.cache.clone() };
+    match dispatch(&app, cli.command) {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("{}", if matches!(e, Error::Spec(_)) { e.to_string() } else { format!("error: {e}") });
+            if let Some(h) = e.help() {
+                eprintln!("  = help: {h}");
+            }
+            e.exit_code()
+        }
+    }
+}
+
+fn dispatch(app: &App, command: Command) -> Result<()> {
+    match command {
+        Command::Run { file, schedule } => run::run(app, &file, &schedule).map(|_| ()),
+        Command::Status { file } => status::status(app, &file),
+        Command::Show { file, stage } => show::show(app, &file, &stage),
+        Command::Suite { file, schedule } => suite::suite(app, &file, &schedule),
+        Command::Gc { dry_run, dirs } => gc::gc(app, &dirs, dry_run),
+        Command::Stages { kind } => stages::stages(app, kind.as_deref()),
+        Command::Cache(CacheCommand::Verify { remove_damaged }) => cache_cmd::verify(app, remove_damaged),
+        Command::Cache(CacheCommand::RebuildIndex) => cache_cmd::rebuild(app),
+    }
+}
+
+/// Interrupts (Ctrl-C, SIGTERM) set this; running workers are then killed.
+pub(crate) fn cancel_flag() -> &'static std::sync::atomic::AtomicBool {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::OnceLock;
+    static FLAG: AtomicBool = AtomicBool::new(false);
+    static INSTALLED: OnceLock<()> = OnceLock::new();
+    INSTALLED.get_or_init(|| {
+        let _ = ctrlc::set_handler(|| FLAG.store(true, std::sync::atomic::Ordering::SeqCst));
+    });
+    &FLAG
+}

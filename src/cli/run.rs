@@ -1,0 +1,44 @@
+//! `don run FILE`: plan, then run what is stale.
+
+use super::{App, ScheduleArgs};
+use crate::engine::{Graph, NodeId, Reporter, RunOptions, RunSummary};
+use crate::error::Result;
+use std::collections::BTreeSet;
+use std::path::Path;
+
+pub fn run(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<(Graph, RunSummary)> {
+    let pipelines = app.load(file)?;
+    let graph = Graph::build(pipelines, &app.registry);
+    let opts = options(&graph, schedule)?;
+    let cache = app.cache()?;
+    let exec = app.executor()?;
+    let reporter = Reporter::new(app.quiet);
+    let summary = crate::engine::run(&graph, &cache, &exec, &opts, &reporter, super::cancel_flag())?;
+    if !app.quiet {
+        eprintln!("{:>12} {} computed, {} fresh", "finished", summary.computed.len(), summary.cached.len());
+    }
+    Ok((graph, summary))
+}
+
+/// Resolve stage names in --force/--until against every pipeline loaded.
+pub fn options(graph: &Graph, s: &ScheduleArgs) -> Result<RunOptions> {
+    let nodes_named = |name: &str| -> Result<Vec<NodeId>> {
+        let mut ids = Vec::new();
+        for (pi, p) in graph.pipelines.iter().enumerate() {
+            p.require_stage(name)?;
+            ids.push(graph.by_stage[&(pi, name.to_string())]);
+        }
+        Ok(ids)
+    };
+    let mut force = BTreeSet::new();
+    for f in &s.force {
+        force.extend(nodes_named(f)?);
+    }
+    let until = match &s.until {
+        Some(u) => nodes_named(u)?,
+        None => Vec::new(),
+    };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = s.jobs.max(1);
+    Ok(RunOptions { jobs, threads: s.threads.unwrap_or((cores / jobs).max(1)), force, until })
+}

@@ -1,0 +1,43 @@
+//! `don suite FILE`: run every variant (shared stages once) and write the
+//! suite's output folder: which artifact stands behind each variant's
+//! stages (provenance.json) and a summary table (summary.md).
+
+use super::{App, ScheduleArgs};
+use crate::cache::short;
+use crate::error::Result;
+use crate::spec::load_suite;
+use std::fmt::Write as _;
+use std::path::Path;
+
+pub fn suite(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<()> {
+    let suite = load_suite(file, &app.registry)?;
+    let (graph, summary) = super::run::run(app, file, schedule)?;
+    let out = Path::new("results").join(&suite.name);
+    std::fs::create_dir_all(&out)?;
+    let cache = app.cache()?;
+    let mut variants = serde_json::Map::new();
+    let mut md = format!("# {}\n\n| variant | stage | key | digest | shared by |\n|---|---|---|---|---|\n", suite.name);
+    for (pi, v) in suite.variants.iter().enumerate() {
+        let mut stages = serde_json::Map::new();
+        for s in &v.pipeline.stages {
+            let id = graph.by_stage[&(pi, s.name.clone())];
+            if let Some(p) = summary.provenance.get(&id) {
+                stages.insert(s.name.clone(), serde_json::json!({ "kind": s.kind, "key": p.key, "digest": p.digest, "artifact": cache.artifact_path(&p.key) }));
+                if suite.compare.as_deref().is_none_or(|c| c == s.name) {
+                    let _ = writeln!(md, "| {} | {} | {} | {} | {} |", v.name, s.name, short(&p.key), short(&p.digest), graph.nodes[id].uses.len());
+                }
+            }
+        }
+        variants.insert(v.name.clone(), serde_json::Value::Object(stages));
+    }
+    let unique = graph.nodes.len();
+    let declared: usize = suite.variants.iter().map(|v| v.pipeline.stages.len()).sum();
+    let _ = writeln!(md, "\n{declared} declared stages over {} variants ran as {unique} distinct computations.", suite.variants.len());
+    std::fs::write(out.join("provenance.json"), serde_json::to_vec_pretty(&serde_json::json!({ "suite": suite.name, "file": file, "variants": variants })).expect("json"))?;
+    std::fs::write(out.join("summary.md"), &md)?;
+    if !app.quiet {
+        print!("{md}");
+        eprintln!("{:>12} {}", "wrote", out.display());
+    }
+    Ok(())
+}

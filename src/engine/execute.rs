@@ -1,0 +1,319 @@
+//! Execution: run stale nodes in dependency order, independent ones in
+//! parallel (up to `jobs` at once), each in a worker process with a thread
+//! budget, publishing each artifact as soon as it is done.
+//!
+//! Per node: compute its key from the inputs' digests → if the store has it,
+//! it is fresh → else take the key's lock (another process may be computing
+//! it: wait, then look again) → build in tmp/ → publish by rename. A failure
+//! or interrupt never publishes; finished nodes stay published.
+
+use super::plan::{Graph, NodeId};
+use super::report::Reporter;
+use crate::cache::{Cache, Index, InputRecord, Provenance, short};
+use crate::error::{Error, Result};
+use crate::kind::PROGRESS_MARK;
+use crate::worker::{Job, JobInput};
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant, SystemTime};
+
+/// Runs one job file to completion. Implementations: a local process now; a
+/// cluster executor (Slurm) submits the same worker command later.
+pub trait Executor: Send + Sync {
+    /// `log` receives the worker's output; `progress(done, total, message)`.
+    fn execute(&self, job: &Path, log: &Path, progress: &mut dyn FnMut(u64, u64, &str), cancel: &AtomicBool) -> std::result::Result<(), String>;
+}
+
+/// Starts `program args.. run-job JOB` as a child process.
+pub struct LocalProcess {
+    pub program: PathBuf,
+    pub args: Vec<String>,
+}
+
+impl Executor for LocalProcess {
+    fn execute(&self, job: &Path, log: &Path, progress: &mut dyn FnMut(u64, u64, &str), cancel: &AtomicBool) -> std::result::Result<(), String> {
+        let log_out = std::fs::OpenOptions::new().create(true).append(true).open(log).map_err(|e| e.to_string())?;
+        let mut cmd = Command::new(&self.program);
+        cmd.args(&self.args).arg("run-job").arg(job).stdin(Stdio::null()).stdout(log_out).stderr(Stdio::piped());
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::unix::process::CommandExt;
+            // The worker dies with `don` (even on SIGKILL), so nothing keeps
+            // writing into a build folder nobody will publish.
+            unsafe {
+                cmd.pre_exec(|| {
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                    Ok(())
+                });
+            }
+        }
+        let mut child = cmd.spawn().map_err(|e| format!("cannot start worker {}: {e}", self.program.display()))?;
+        let stderr = child.stderr.take().expect("piped");
+        let (tx, rx) = mpsc::channel::<(u64, u64, String)>();
+        let log_path = log.to_path_buf();
+        let reader = std::thread::spawn(move || {
+            let mut log = std::fs::OpenOptions::new().append(true).open(&log_path).ok();
+            for line in BufReader::new(stderr).lines().map_while(|l| l.ok()) {
+                if let Some(rest) = line.strip_prefix(PROGRESS_MARK) {
+                    if let Ok(v) = serde_json::from_str::<serde_json::Value>(rest) {
+                        let _ = tx.send((v["done"].as_u64().unwrap_or(0), v["total"].as_u64().unwrap_or(0), v["message"].as_str().unwrap_or("").to_string()));
+                    }
+                } else if let Some(f) = log.as_mut() {
+                    let _ = writeln!(f, "{line}");
+                }
+            }
+        });
+        let status = loop {
+            while let Ok((d, t, m)) = rx.try_recv() {
+                progress(d, t, &m);
+            }
+            if cancel.load(Ordering::SeqCst) {
+                let _ = child.kill();
+            }
+            match child.try_wait() {
+                Ok(Some(s)) => break s,
+                Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+                Err(e) => return Err(e.to_string()),
+            }
+        };
+        let _ = reader.join();
+        while let Ok((d, t, m)) = rx.try_recv() {
+            progress(d, t, &m);
+        }
+        if cancel.load(Ordering::SeqCst) {
+            return Err("interrupted".into());
+        }
+        if status.success() {
+            return Ok(());
+        }
+        use std::os::unix::process::ExitStatusExt;
+        Err(match (status.code(), status.signal()) {
+            (Some(c), _) => format!("worker exited with status {c}"),
+            (None, Some(s)) => format!("worker killed by signal {s}{}", if s == 9 { " (SIGKILL)" } else { "" }),
+            _ => "worker failed".into(),
+        })
+    }
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    pub jobs: usize,
+    pub threads: usize,
+    /// Recompute these even if fresh.
+    pub force: BTreeSet<NodeId>,
+    /// Only these and their ancestors (all when empty).
+    pub until: Vec<NodeId>,
+}
+
+#[derive(Debug, Default)]
+pub struct RunSummary {
+    pub computed: Vec<NodeId>,
+    pub cached: Vec<NodeId>,
+    pub failed: Vec<(NodeId, String)>,
+    pub provenance: BTreeMap<NodeId, Provenance>,
+}
+
+enum Outcome {
+    Done { prov: Provenance, computed: bool },
+    Failed(String),
+}
+
+/// Run what is stale. Returns an error if any stage failed or on interrupt,
+/// after recording every finished stage.
+pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions, reporter: &Reporter, cancel: &AtomicBool) -> Result<RunSummary> {
+    let selected: Vec<bool> = if opts.until.is_empty() { vec![true; graph.nodes.len()] } else { graph.ancestors_of(&opts.until) };
+    let jobs = opts.jobs.max(1);
+    let mut summary = RunSummary::default();
+    let mut done: BTreeMap<NodeId, Provenance> = BTreeMap::new();
+    let mut started: BTreeSet<NodeId> = BTreeSet::new();
+    let mut failed_any = false;
+    let total = selected.iter().filter(|s| **s).count();
+    let overall = reporter.overall(total as u64);
+
+    std::thread::scope(|scope| {
+        let (tx, rx) = mpsc::channel::<(NodeId, Outcome)>();
+        let mut running = 0usize;
+        loop {
+            // Dispatch until nothing more is ready: a cache hit can make its dependents ready at once.
+            let mut progressed = true;
+            while progressed && !failed_any && !cancel.load(Ordering::SeqCst) {
+                progressed = false;
+                let ready: Vec<NodeId> = graph.nodes.iter().filter(|n| selected[n.id] && !started.contains(&n.id) && n.inputs.iter().all(|i| done.contains_key(i))).map(|n| n.id).collect();
+                for id in ready {
+                    let node = &graph.nodes[id];
+                    let key = graph.key_of(node, &done).expect("inputs done");
+                    let forced = opts.force.contains(&id);
+                    if !forced && let Some(p) = cache.lookup(&key) {
+                        started.insert(id);
+                        reporter.cached(&node.label(graph), &key);
+                        overall.inc(1);
+                        summary.cached.push(id);
+                        done.insert(id, p);
+                        progressed = true;
+                        continue;
+                    }
+                    if running >= jobs {
+                        break;
+                    }
+                    started.insert(id);
+                    running += 1;
+                    let inputs: Vec<(String, String, Provenance)> = graph.input_names(node).into_iter().zip(&node.inputs).map(|(n, i)| (n, graph.nodes[*i].def.name.to_string(), done[i].clone())).collect();
+                    let tx = tx.clone();
+                    let threads = opts.threads.max(1);
+                    scope.spawn(move || {
+                        let outcome = compute(graph, id, &key, inputs, forced, cache, exec, reporter, threads, cancel);
+                        let _ = tx.send((id, outcome));
+                    });
+                }
+            }
+            if running == 0 {
+                break;
+            }
+            let (id, outcome) = rx.recv().expect("a running stage reports");
+            running -= 1;
+            overall.inc(1);
+            match outcome {
+                Outcome::Done { prov, computed } => {
+                    if computed { summary.computed.push(id) } else { summary.cached.push(id) }
+                    done.insert(id, prov);
+                }
+                Outcome::Failed(why) => {
+                    failed_any = true;
+                    summary.failed.push((id, why));
+                }
+            }
+        }
+    });
+    overall.finish_and_clear();
+    summary.provenance = done.clone();
+    record(graph, cache, &summary, &done)?;
+    if cancel.load(Ordering::SeqCst) {
+        return Err(Error::Interrupted);
+    }
+    match summary.failed.as_slice() {
+        [] => Ok(summary),
+        [(id, why)] => {
+            let node = &graph.nodes[*id];
+            let log = cache.root.join("failed").join(format!("{}.log", graph.key_of(node, &done).unwrap_or_default()));
+            Err(Error::StageFailed { stage: node.label(graph), reason: why.clone(), log: log.exists().then_some(log) })
+        }
+        many => Err(Error::StagesFailed(many.iter().map(|(id, why)| format!("{} ({why})", graph.nodes[*id].label(graph))).collect())),
+    }
+}
+
+/// Write records of computed artifacts and the heads of every finished stage.
+fn record(graph: &Graph, cache: &Cache, summary: &RunSummary, done: &BTreeMap<NodeId, Provenance>) -> Result<()> {
+    let index = Index::open(cache)?;
+    let mut changed = false;
+    for id in &summary.computed {
+        index.put_record(&done[id])?;
+        changed = true;
+    }
+    for (id, prov) in done {
+        let node = &graph.nodes[*id];
+        let head = graph.head_for(node, &prov.key, done);
+        for (p, s) in &node.uses {
+            let name = &graph.pipelines[*p].name;
+            if index.head(name, s)?.as_ref() != Some(&head) {
+                index.put_head(name, s, &head)?;
+                changed = true;
+            }
+        }
+    }
+    if changed {
+        index.flush()?;
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn compute(
+    graph: &Graph,
+    id: NodeId,
+    key: &str,
+    inputs: Vec<(String, String, Provenance)>,
+    forced: bool,
+    cache: &Cache,
+    exec: &dyn Executor,
+    reporter: &Reporter,
+    threads: usize,
+    cancel: &AtomicBool,
+) -> Outcome {
+    let node = &graph.nodes[id];
+    let label = node.label(graph);
+    let bar = reporter.stage(&label);
+    let lock = match cache.lock(key, || bar.set_message("waiting: another process is computing this")) {
+        Ok(l) => l,
+        Err(e) => return Outcome::Failed(e.to_string()),
+    };
+    if !forced && let Some(p) = cache.lookup(key) {
+        reporter.finish_cached(bar, &label, key);
+        return Outcome::Done { prov: p, computed: false };
+    }
+    let build = match cache.begin(key, &lock) {
+        Ok(b) => b,
+        Err(e) => return Outcome::Failed(e.to_string()),
+    };
+    let job = Job {
+        kind: node.def.name.to_string(),
+        version: node.def.version,
+        stage: node.uses[0].1.clone(),
+        params: node.params.clone(),
+        seed: node.seed,
+        threads,
+        inputs: inputs.iter().map(|(stage, kind, p)| JobInput { stage: stage.clone(), kind: kind.clone(), path: cache.artifact_path(&p.key) }).collect(),
+        out: build.path.clone(),
+    };
+    let meta = build.path.join(crate::cache::META_DIR);
+    let job_path = meta.join("job.json");
+    let log = meta.join("log.txt");
+    if let Err(e) = std::fs::write(&job_path, serde_json::to_vec_pretty(&job).expect("json")) {
+        cache.abandon(build);
+        return Outcome::Failed(e.to_string());
+    }
+    let started_unix = unix_now();
+    let t0 = Instant::now();
+    let result = exec.execute(&job_path, &log, &mut |d, t, m| bar.update(d, t, m), cancel);
+    if let Err(why) = result {
+        let kept = cache.abandon(build);
+        reporter.failed(bar, &label, &why, kept.as_deref());
+        return Outcome::Failed(why);
+    }
+    let duration = t0.elapsed().as_secs_f64();
+    let (pipeline, stage) = (&graph.pipelines[node.uses[0].0].name, &node.uses[0].1);
+    let published = cache.publish(build, &lock, |digest| Provenance {
+        key: key.to_string(),
+        digest,
+        kind: node.def.name.to_string(),
+        version: node.def.version,
+        params: node.params.clone(),
+        seed: node.seed,
+        inputs: inputs.iter().map(|(stage, kind, p)| InputRecord { stage: stage.clone(), kind: kind.clone(), key: p.key.clone(), digest: p.digest.clone() }).collect(),
+        pipeline: pipeline.clone(),
+        stage: stage.clone(),
+        started_unix,
+        finished_unix: unix_now(),
+        duration_s: duration,
+        threads,
+        don_version: env!("CARGO_PKG_VERSION").to_string(),
+        log: format!("{}/log.txt", crate::cache::META_DIR),
+    });
+    match published {
+        Ok(p) => {
+            reporter.finish_computed(bar, &label, &p.key, duration);
+            Outcome::Done { prov: p, computed: true }
+        }
+        Err(e) => {
+            reporter.failed(bar, &label, &e.to_string(), None);
+            Outcome::Failed(format!("cannot publish {}: {e}", short(key)))
+        }
+    }
+}
+
+fn unix_now() -> f64 {
+    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}

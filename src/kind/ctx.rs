@@ -1,0 +1,148 @@
+//! What a running stage sees: read-only inputs (with the ground-truth
+//! firewall), one output directory, a seeded RNG, a progress handle and a
+//! thread budget. A stage should touch nothing else.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::io::Write;
+use std::path::{Component, Path, PathBuf};
+
+/// One input artifact, opened through the firewall.
+#[derive(Debug, Clone)]
+pub struct InputArtifact {
+    /// The producing stage's name in the pipeline.
+    pub stage: String,
+    /// The producing stage's kind.
+    pub kind: String,
+    root: PathBuf,
+    ground_truth_allowed: bool,
+}
+
+impl InputArtifact {
+    pub fn new(stage: String, kind: String, root: PathBuf, ground_truth_allowed: bool) -> Self {
+        InputArtifact { stage, kind, root, ground_truth_allowed }
+    }
+
+    /// The path of `rel` inside this artifact. Refuses paths that leave the
+    /// artifact and, unless this stage's kind declares that it reads ground
+    /// truth, any path through a `gt` folder.
+    pub fn path(&self, rel: impl AsRef<Path>) -> anyhow::Result<PathBuf> {
+        let rel = rel.as_ref();
+        for c in rel.components() {
+            match c {
+                Component::Normal(n) if n == "gt" && !self.ground_truth_allowed => anyhow::bail!(
+                    "ground truth is off limits to this stage: `{}` is inside a gt/ folder of input `{}`; only kinds that declare they read ground truth (evaluate, grasp) may open it",
+                    rel.display(),
+                    self.stage
+                ),
+                Component::Normal(_) | Component::CurDir => {}
+                _ => anyhow::bail!("`{}` is not a path inside input `{}`", rel.display(), self.stage),
+            }
+        }
+        Ok(self.root.join(rel))
+    }
+
+    /// Names of the entries of a folder inside the artifact, sorted; `gt`
+    /// folders are left out for stages that may not read ground truth.
+    pub fn list(&self, rel: impl AsRef<Path>) -> anyhow::Result<Vec<String>> {
+        let dir = self.path(rel)?;
+        let mut names = Vec::new();
+        for e in std::fs::read_dir(&dir).map_err(|e| anyhow::anyhow!("cannot list {}: {e}", dir.display()))? {
+            let name = e?.file_name().to_string_lossy().into_owned();
+            if name == "gt" && !self.ground_truth_allowed {
+                continue;
+            }
+            if name != ".don" {
+                names.push(name);
+            }
+        }
+        names.sort();
+        Ok(names)
+    }
+}
+
+/// Progress reports go to the engine on stderr, one marked line each.
+#[derive(Debug, Clone, Default)]
+pub struct Progress {
+    _private: (),
+}
+
+/// The marker that starts a progress line on a worker's stderr.
+pub const PROGRESS_MARK: &str = "\u{1e}don-progress ";
+
+impl Progress {
+    /// Report `done` of `total` units (frames, steps) with a short message.
+    pub fn set(&self, done: u64, total: u64, message: &str) {
+        let line = serde_json::json!({ "done": done, "total": total, "message": message });
+        let mut err = std::io::stderr().lock();
+        let _ = writeln!(err, "{PROGRESS_MARK}{line}");
+    }
+}
+
+pub struct StageCtx {
+    pub(crate) stage: String,
+    pub(crate) inputs: Vec<InputArtifact>,
+    pub(crate) out: PathBuf,
+    pub(crate) seed: u64,
+    pub(crate) threads: usize,
+    pub(crate) progress: Progress,
+}
+
+impl StageCtx {
+    pub fn new(stage: String, inputs: Vec<InputArtifact>, out: PathBuf, seed: u64, threads: usize) -> Self {
+        StageCtx { stage, inputs, out, seed, threads: threads.max(1), progress: Progress::default() }
+    }
+    /// This stage's name in the pipeline (for messages only: it is not in the key).
+    pub fn stage(&self) -> &str {
+        &self.stage
+    }
+    /// The single input produced by a stage of `kind`.
+    pub fn input(&self, kind: &str) -> anyhow::Result<&InputArtifact> {
+        let mut it = self.inputs.iter().filter(|i| i.kind == kind);
+        match (it.next(), it.next()) {
+            (Some(i), None) => Ok(i),
+            (None, _) => anyhow::bail!("stage `{}` has no input of kind `{kind}`", self.stage),
+            (Some(_), Some(_)) => anyhow::bail!("stage `{}` has several inputs of kind `{kind}`; use inputs_of", self.stage),
+        }
+    }
+    /// Every input produced by a stage of `kind`, in declaration order.
+    pub fn inputs_of(&self, kind: &str) -> Vec<&InputArtifact> {
+        self.inputs.iter().filter(|i| i.kind == kind).collect()
+    }
+    pub fn inputs(&self) -> &[InputArtifact] {
+        &self.inputs
+    }
+    /// The only directory the stage writes into.
+    pub fn out_dir(&self) -> &Path {
+        &self.out
+    }
+    /// The stage's seed, derived from the pipeline seed and the stage name.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    /// A seed for an independent stream (a scene, a worker) within this stage.
+    pub fn seed_for(&self, stream: &str, index: u64) -> u64 {
+        derive_seed(self.seed, &format!("{stream}/{index}"))
+    }
+    /// A deterministic generator for a named stream.
+    pub fn rng(&self, stream: &str) -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(derive_seed(self.seed, stream))
+    }
+    /// How many threads the stage may use.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+    pub fn progress(&self) -> &Progress {
+        &self.progress
+    }
+}
+
+/// A 64-bit seed from a parent seed and a name (BLAKE3, so streams are independent).
+pub fn derive_seed(parent: u64, name: &str) -> u64 {
+    let mut h = blake3::Hasher::new();
+    h.update(b"don-seed-v1\0");
+    h.update(&parent.to_le_bytes());
+    h.update(name.as_bytes());
+    let bytes = h.finalize();
+    u64::from_le_bytes(bytes.as_bytes()[..8].try_into().expect("8 bytes"))
+}

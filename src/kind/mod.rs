@@ -1,0 +1,127 @@
+//! What a stage kind is: typed params (with defaults and docs), a version,
+//! the inputs it expects, whether it may read ground truth, and its `run`.
+//!
+//! A kind's definition is compiled into both binaries: `don` uses it to
+//! validate declarations, compute keys and list kinds (`don stages`); the
+//! worker also compiles its `run` (under `cfg(don_worker)`) and is the only
+//! process that executes it. The parser, the key and the help text all come
+//! from this one definition, so they cannot disagree.
+
+mod ctx;
+mod params;
+
+pub use ctx::{InputArtifact, PROGRESS_MARK, Progress, StageCtx, derive_seed};
+pub use params::{ParamError, ParamField, ParamFields, ParamType, Params, check_as};
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// The function a worker calls: canonical params (defaults filled in) and the context.
+pub type RunFn = Arc<dyn Fn(&serde_json::Value, &mut StageCtx) -> anyhow::Result<()> + Send + Sync>;
+
+/// An input a kind expects, matched by the kind of the stage named in `inputs`.
+#[derive(Debug, Clone, Copy)]
+pub struct InputSlot {
+    /// Kind of the producing stage; `"*"` accepts any kind.
+    pub kind: &'static str,
+    /// Whether a pipeline must supply it.
+    pub required: bool,
+    /// Whether several inputs may fill this slot.
+    pub many: bool,
+    pub doc: &'static str,
+}
+
+impl InputSlot {
+    pub const fn one(kind: &'static str, doc: &'static str) -> Self {
+        InputSlot { kind, required: true, many: false, doc }
+    }
+    pub const fn any(doc: &'static str) -> Self {
+        InputSlot { kind: "*", required: false, many: true, doc }
+    }
+}
+
+/// A stage kind, as the engine and the worker see it.
+#[derive(Clone)]
+pub struct KindDef {
+    pub name: &'static str,
+    /// Bump when the implementation changes what it writes: it enters every key.
+    pub version: u32,
+    pub doc: &'static str,
+    pub inputs: &'static [InputSlot],
+    /// Only kinds that evaluate (evaluate, grasp) may open an input's `gt/`.
+    pub reads_ground_truth: bool,
+    pub params: fn() -> Vec<ParamField>,
+    /// Checks on the whole, typed params (after each field's type check).
+    pub validate: fn(&serde_json::Value) -> Result<(), ParamError>,
+    /// Present only in the worker build.
+    pub run: Option<RunFn>,
+}
+
+impl KindDef {
+    /// A definition from a params type; add `run` with [`KindDef::with_run`].
+    pub fn new<P: Params>(name: &'static str, version: u32, doc: &'static str, inputs: &'static [InputSlot]) -> Self {
+        KindDef {
+            name,
+            version,
+            doc,
+            inputs,
+            reads_ground_truth: false,
+            params: P::fields,
+            validate: params::validate_as::<P>,
+            run: None,
+        }
+    }
+
+    pub fn reading_ground_truth(mut self) -> Self {
+        self.reads_ground_truth = true;
+        self
+    }
+
+    /// Attach the typed run function (worker build only, by convention).
+    pub fn with_run<P: Params + 'static>(mut self, run: fn(P, &mut StageCtx) -> anyhow::Result<()>) -> Self {
+        self.run = Some(Arc::new(move |json, ctx| {
+            let p: P = serde_json::from_value(json.clone()).map_err(|e| anyhow::anyhow!("params do not match kind: {e}"))?;
+            run(p, ctx)
+        }));
+        self
+    }
+
+    /// Canonical params: every field present, defaults filled in, keys sorted.
+    /// `given` has been type-checked field by field.
+    pub fn canonical_params(&self, given: &serde_json::Map<String, serde_json::Value>) -> serde_json::Value {
+        let mut out = serde_json::Map::new();
+        for f in (self.params)() {
+            out.insert(f.name.to_string(), given.get(f.name).cloned().unwrap_or(f.default.clone()));
+        }
+        serde_json::Value::Object(out)
+    }
+}
+
+/// Every kind a binary knows, by name.
+#[derive(Clone, Default)]
+pub struct Registry {
+    kinds: BTreeMap<&'static str, KindDef>,
+}
+
+impl Registry {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    pub fn add(&mut self, def: KindDef) -> &mut Self {
+        assert!(self.kinds.insert(def.name, def).is_none(), "stage kind registered twice");
+        self
+    }
+    pub fn with(mut self, def: KindDef) -> Self {
+        self.add(def);
+        self
+    }
+    pub fn get(&self, name: &str) -> Option<&KindDef> {
+        self.kinds.get(name)
+    }
+    pub fn names(&self) -> impl Iterator<Item = &'static str> + '_ {
+        self.kinds.keys().copied()
+    }
+    pub fn iter(&self) -> impl Iterator<Item = &KindDef> {
+        self.kinds.values()
+    }
+}

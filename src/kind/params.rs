@@ -1,0 +1,139 @@
+//! Typed stage params declared once with [`params!`](crate::params): the
+//! struct, its defaults, its docs, its type names for `don stages` and the
+//! per-field type checks of the parser all come from that declaration.
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use std::collections::BTreeMap;
+
+/// One declared param, as the parser and `don stages` see it.
+#[derive(Debug, Clone)]
+pub struct ParamField {
+    pub name: &'static str,
+    pub ty: String,
+    pub doc: &'static str,
+    pub default: serde_json::Value,
+    /// Deserializes a JSON value as the field's type; the error says why not.
+    pub check: fn(&serde_json::Value) -> Result<(), String>,
+}
+
+/// A whole-params problem, pinned on a field when there is one.
+#[derive(Debug, Clone)]
+pub struct ParamError {
+    pub field: Option<&'static str>,
+    pub message: String,
+}
+
+impl ParamError {
+    pub fn on(field: &'static str, message: impl Into<String>) -> Self {
+        ParamError { field: Some(field), message: message.into() }
+    }
+}
+
+/// Implemented by [`params!`](crate::params).
+pub trait ParamFields {
+    fn fields() -> Vec<ParamField>;
+}
+
+/// A kind's params: the generated fields plus checks across them.
+pub trait Params: ParamFields + Serialize + DeserializeOwned + Default {
+    fn validate(&self) -> Result<(), ParamError> {
+        Ok(())
+    }
+}
+
+pub fn check_as<T: DeserializeOwned>(v: &serde_json::Value) -> Result<(), String> {
+    serde_json::from_value::<T>(v.clone()).map(|_| ()).map_err(|e| e.to_string())
+}
+
+pub(crate) fn validate_as<P: Params>(v: &serde_json::Value) -> Result<(), ParamError> {
+    let p: P = serde_json::from_value(v.clone()).map_err(|e| ParamError { field: None, message: e.to_string() })?;
+    p.validate()
+}
+
+/// The type as people read it in `don stages` and in errors.
+pub trait ParamType {
+    fn type_name() -> String;
+}
+
+macro_rules! named {
+    ($($t:ty => $n:expr),* $(,)?) => { $(impl ParamType for $t { fn type_name() -> String { $n.into() } })* };
+}
+named!(u8 => "integer ≥ 0", u16 => "integer ≥ 0", u32 => "integer ≥ 0", u64 => "integer ≥ 0", usize => "integer ≥ 0",
+       i32 => "integer", i64 => "integer", f32 => "number", f64 => "number", bool => "boolean", String => "string");
+
+impl<T: ParamType> ParamType for Vec<T> {
+    fn type_name() -> String {
+        format!("array of {}", T::type_name())
+    }
+}
+impl<T: ParamType> ParamType for Option<T> {
+    fn type_name() -> String {
+        format!("{} (optional)", T::type_name())
+    }
+}
+impl<T: ParamType> ParamType for BTreeMap<String, T> {
+    fn type_name() -> String {
+        format!("table of {}", T::type_name())
+    }
+}
+impl<A: ParamType, B: ParamType> ParamType for (A, B) {
+    fn type_name() -> String {
+        format!("[{}, {}]", A::type_name(), B::type_name())
+    }
+}
+
+/// Declare a kind's params once: struct, defaults, docs, and field checks.
+///
+/// ```
+/// don::params! {
+///     /// Params of an example kind.
+///     pub struct ExampleParams {
+///         /// Adam's learning rate.
+///         pub learning_rate: f64 = 1e-4,
+///         /// Steps of training.
+///         pub steps: u32 = 1500,
+///     }
+/// }
+/// impl don::kind::Params for ExampleParams {}
+/// let p = ExampleParams::default();
+/// assert_eq!(p.steps, 1500);
+/// ```
+#[macro_export]
+macro_rules! params {
+    (
+        $(#[$smeta:meta])*
+        pub struct $name:ident {
+            $(
+                $(#[doc = $doc:literal])*
+                pub $field:ident : $ty:ty = $default:expr
+            ),* $(,)?
+        }
+    ) => {
+        $(#[$smeta])*
+        #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct $name {
+            $( $(#[doc = $doc])* pub $field: $ty, )*
+        }
+        impl Default for $name {
+            fn default() -> Self {
+                Self { $( $field: $default, )* }
+            }
+        }
+        impl $crate::kind::ParamFields for $name {
+            fn fields() -> Vec<$crate::kind::ParamField> {
+                let defaults = Self::default();
+                vec![$(
+                    $crate::kind::ParamField {
+                        name: stringify!($field),
+                        ty: <$ty as $crate::kind::ParamType>::type_name(),
+                        doc: concat!($($doc, " "),*).trim_ascii(),
+                        default: serde_json::to_value(&defaults.$field).expect("param default serializes"),
+                        check: $crate::kind::check_as::<$ty>,
+                    }
+                ),*]
+            }
+        }
+    };
+}

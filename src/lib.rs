@@ -1,0 +1,17 @@
+//! `don`: Dense Object Nets as declared, cached pipelines.
+//!
+//! This crate is the orchestrator and the stage kinds' definitions; it links
+//! neither libtorch nor MuJoCo. See ARCHITECTURE.md for the map.
+
+extern crate self as don;
+
+pub mod cache;
+pub mod cli;
+pub mod engine;
+pub mod error;
+pub mod kind;
+pub mod spec;
+pub mod stages;
+pub mod worker;
+
+pub use error::{Error, Result};

@@ -1,0 +1,10 @@
+//! The stage kinds, one file each, and the registry of them.
+//!
+//! This file and the kind files are compiled twice: into `don` (definitions
+//! only: params, version, inputs, docs) and into `don-worker` with
+//! `cfg(don_worker)`, which adds each kind's `run`. See ARCHITECTURE.md.
+
+/// Every stage kind of the project.
+pub fn registry() -> don::kind::Registry {
+    don::kind::Registry::new()
+}

@@ -1,0 +1,80 @@
+//! The worker side of a stage: a process that runs exactly one job.
+//!
+//! `don` writes `BUILD/.don/job.json` and starts the worker command with its
+//! path; the worker's stdout and stderr become the stage log, except marked
+//! progress lines (see [`crate::kind::Progress`]). A cluster executor
+//! submits the same command. Exit status 0 means the output folder is
+//! complete; anything else (including a crash in native code) fails the
+//! stage only.
+
+use crate::kind::{InputArtifact, Registry, StageCtx};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Job {
+    pub kind: String,
+    pub version: u32,
+    /// The stage's name, for messages.
+    pub stage: String,
+    pub params: serde_json::Value,
+    pub seed: u64,
+    pub threads: usize,
+    pub inputs: Vec<JobInput>,
+    /// Where the stage writes (a build folder in the cache's tmp/).
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct JobInput {
+    pub stage: String,
+    pub kind: String,
+    pub path: PathBuf,
+}
+
+/// Run the job in `job_path` with the kinds of `registry`; returns the exit code.
+pub fn run_job_file(registry: &Registry, job_path: &Path) -> i32 {
+    match run_job(registry, job_path) {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            1
+        }
+    }
+}
+
+fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
+    let bytes = std::fs::read(job_path).map_err(|e| anyhow::anyhow!("cannot read job {}: {e}", job_path.display()))?;
+    let job: Job = serde_json::from_slice(&bytes)?;
+    let def = registry.get(&job.kind).ok_or_else(|| anyhow::anyhow!("this worker does not know stage kind `{}`", job.kind))?;
+    anyhow::ensure!(def.version == job.version, "worker has kind `{}` version {}, job wants {}", job.kind, def.version, job.version);
+    let run = def.run.clone().ok_or_else(|| anyhow::anyhow!("stage kind `{}` has no run function in this binary", job.kind))?;
+    // The thread budget: rayon's global pool and anything reading the env.
+    let _ = rayon_budget(job.threads);
+    let inputs = job.inputs.iter().map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), def.reads_ground_truth)).collect();
+    let mut ctx = StageCtx::new(job.stage.clone(), inputs, job.out.clone(), job.seed, job.threads);
+    eprintln!("don worker: stage `{}` kind `{}` v{} seed {} threads {}", job.stage, job.kind, job.version, job.seed, job.threads);
+    run(&job.params, &mut ctx)
+}
+
+fn rayon_budget(threads: usize) -> Result<(), String> {
+    // SAFETY: single-threaded at this point in the worker.
+    unsafe {
+        std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
+        std::env::set_var("OMP_NUM_THREADS", threads.to_string());
+    }
+    Ok(())
+}
+
+/// `main` of a worker binary: `WORKER run-job JOB.json`.
+pub fn main(registry: &Registry) -> ! {
+    let args: Vec<String> = std::env::args().collect();
+    let code = match args.get(1).map(String::as_str) {
+        Some("run-job") if args.len() == 3 => run_job_file(registry, Path::new(&args[2])),
+        _ => {
+            eprintln!("usage: {} run-job JOB.json\n(started by `don` for each stage; see ARCHITECTURE.md)", args.first().map_or("don-worker", |s| s.as_str()));
+            2
+        }
+    };
+    std::process::exit(code)
+}
