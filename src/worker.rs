@@ -19,6 +19,9 @@ pub struct Job {
     pub stage: String,
     pub params: serde_json::Value,
     pub seed: u64,
+    /// The pipeline's seed, for randomness that belongs to the experiment
+    /// rather than the stage (a scene index's scene; a rig's miscalibration).
+    pub pipeline_seed: u64,
     pub threads: usize,
     pub inputs: Vec<JobInput>,
     /// Where the stage writes (a build folder in the cache's tmp/).
@@ -49,21 +52,16 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
     let def = registry.get(&job.kind).ok_or_else(|| anyhow::anyhow!("this worker does not know stage kind `{}`", job.kind))?;
     anyhow::ensure!(def.version == job.version, "worker has kind `{}` version {}, job wants {}", job.kind, def.version, job.version);
     let run = def.run.clone().ok_or_else(|| anyhow::anyhow!("stage kind `{}` has no run function in this binary", job.kind))?;
-    // The thread budget: rayon's global pool and anything reading the env.
-    let _ = rayon_budget(job.threads);
+    // The thread budget, for rayon's global pool, OpenMP and anything else reading the env.
+    // SAFETY: no other thread exists yet in the worker.
+    unsafe {
+        std::env::set_var("RAYON_NUM_THREADS", job.threads.to_string());
+        std::env::set_var("OMP_NUM_THREADS", job.threads.to_string());
+    }
     let inputs = job.inputs.iter().map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), def.reads_ground_truth)).collect();
-    let mut ctx = StageCtx::new(job.stage.clone(), inputs, job.out.clone(), job.seed, job.threads);
+    let mut ctx = StageCtx::new(job.stage.clone(), inputs, job.out.clone(), job.seed, job.pipeline_seed, job.threads);
     eprintln!("don worker: stage `{}` kind `{}` v{} seed {} threads {}", job.stage, job.kind, job.version, job.seed, job.threads);
     run(&job.params, &mut ctx)
-}
-
-fn rayon_budget(threads: usize) -> Result<(), String> {
-    // SAFETY: single-threaded at this point in the worker.
-    unsafe {
-        std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
-        std::env::set_var("OMP_NUM_THREADS", threads.to_string());
-    }
-    Ok(())
 }
 
 /// `main` of a worker binary: `WORKER run-job JOB.json`.

@@ -6,6 +6,7 @@
 //!     "version": the kind's implementation version,
 //!     "params": every param with defaults filled in (keys sorted),
 //!     "seed": the stage seed (derived from the pipeline seed and stage name),
+//!     "pipeline_seed": the pipeline seed (stages may draw from it directly),
 //!     "inputs": [[input kind, input artifact digest], ...] in declared order }
 //!
 //! Nothing else enters: no path, stage name, pipeline name, time, host,
@@ -19,6 +20,7 @@ pub struct KeyInput<'a> {
     pub version: u32,
     pub params: &'a serde_json::Value,
     pub seed: u64,
+    pub pipeline_seed: u64,
     /// (input kind, input digest), in declared order.
     pub inputs: Vec<(&'a str, &'a str)>,
 }
@@ -30,6 +32,7 @@ pub fn stage_key(k: &KeyInput<'_>) -> String {
         "version": k.version,
         "params": k.params,
         "seed": k.seed,
+        "pipeline_seed": k.pipeline_seed,
         "inputs": k.inputs,
     });
     blake3::hash(canonical_json(&doc).as_bytes()).to_hex().to_string()

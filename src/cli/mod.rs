@@ -157,6 +157,11 @@ pub fn is_suite(text: &str) -> bool {
 
 /// Parse the command line, run, print any error; returns the exit code.
 pub fn main(registry: Registry, worker: WorkerCommand) -> i32 {
+    // `don stages | head` should end quietly, as other Unix tools do.
+    // SAFETY: setting a signal disposition before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let app = App { registry, worker, quiet: cli.quiet, cache_dir: cli.cache.clone() };
     match dispatch(&app, cli.command) {

@@ -264,6 +264,7 @@ fn compute(
         stage: node.uses[0].1.clone(),
         params: node.params.clone(),
         seed: node.seed,
+        pipeline_seed: node.pipeline_seed,
         threads,
         inputs: inputs.iter().map(|(stage, kind, p)| JobInput { stage: stage.clone(), kind: kind.clone(), path: cache.artifact_path(&p.key) }).collect(),
         out: build.path.clone(),

@@ -20,6 +20,7 @@ pub struct Node {
     pub def: KindDef,
     pub params: serde_json::Value,
     pub seed: u64,
+    pub pipeline_seed: u64,
     /// Input nodes, in declared order, with the input stage names of the first user.
     pub inputs: Vec<NodeId>,
     /// (pipeline index, stage name) of every declaration this node stands for.
@@ -59,12 +60,12 @@ impl Graph {
                 let def = registry.get(s.kind).expect("validated kind").clone();
                 let inputs: Vec<NodeId> = s.inputs.iter().map(|i| by_stage[&(pi, i.clone())]).collect();
                 let ident_doc = serde_json::json!({
-                    "kind": def.name, "version": def.version, "params": s.params, "seed": s.seed,
+                    "kind": def.name, "version": def.version, "params": s.params, "seed": s.seed, "pipeline_seed": p.seed,
                     "inputs": inputs.iter().map(|i| nodes[*i].identity.clone()).collect::<Vec<_>>(),
                 });
                 let identity = blake3::hash(canonical_json(&ident_doc).as_bytes()).to_hex().to_string();
                 let id = *by_identity.entry(identity.clone()).or_insert_with(|| {
-                    nodes.push(Node { id: nodes.len(), def, params: s.params.clone(), seed: s.seed, inputs, uses: Vec::new(), identity });
+                    nodes.push(Node { id: nodes.len(), def, params: s.params.clone(), seed: s.seed, pipeline_seed: p.seed, inputs, uses: Vec::new(), identity });
                     nodes.len() - 1
                 });
                 nodes[id].uses.push((pi, s.name.clone()));
@@ -87,7 +88,7 @@ impl Graph {
             let p = done.get(i)?;
             inputs.push((self.nodes[*i].def.name, p.digest.as_str()));
         }
-        Some(stage_key(&KeyInput { kind: node.def.name, version: node.def.version, params: &node.params, seed: node.seed, inputs }))
+        Some(stage_key(&KeyInput { kind: node.def.name, version: node.def.version, params: &node.params, seed: node.seed, pipeline_seed: node.pipeline_seed, inputs }))
     }
 
     /// Only `targets` and their ancestors.

@@ -84,13 +84,14 @@ pub struct StageCtx {
     pub(crate) inputs: Vec<InputArtifact>,
     pub(crate) out: PathBuf,
     pub(crate) seed: u64,
+    pub(crate) pipeline_seed: u64,
     pub(crate) threads: usize,
     pub(crate) progress: Progress,
 }
 
 impl StageCtx {
-    pub fn new(stage: String, inputs: Vec<InputArtifact>, out: PathBuf, seed: u64, threads: usize) -> Self {
-        StageCtx { stage, inputs, out, seed, threads: threads.max(1), progress: Progress::default() }
+    pub fn new(stage: String, inputs: Vec<InputArtifact>, out: PathBuf, seed: u64, pipeline_seed: u64, threads: usize) -> Self {
+        StageCtx { stage, inputs, out, seed, pipeline_seed, threads: threads.max(1), progress: Progress::default() }
     }
     /// This stage's name in the pipeline (for messages only: it is not in the key).
     pub fn stage(&self) -> &str {
@@ -119,6 +120,11 @@ impl StageCtx {
     /// The stage's seed, derived from the pipeline seed and the stage name.
     pub fn seed(&self) -> u64 {
         self.seed
+    }
+    /// The pipeline's seed. Use it (through [`derive_seed`]) for randomness that
+    /// must be the same whichever stage draws it, e.g. scene `i` of a dataset.
+    pub fn pipeline_seed(&self) -> u64 {
+        self.pipeline_seed
     }
     /// A seed for an independent stream (a scene, a worker) within this stage.
     pub fn seed_for(&self, stream: &str, index: u64) -> u64 {

@@ -2,9 +2,13 @@
 //!
 //! This file and the kind files are compiled twice: into `don` (definitions
 //! only: params, version, inputs, docs) and into `don-worker` with
-//! `cfg(don_worker)`, which adds each kind's `run`. See ARCHITECTURE.md.
+//! `cfg(don_worker)`, which adds each kind's `run`. So kind files name the
+//! library as `don::` (never `crate::`), and heavy crates only under
+//! `cfg(don_worker)`. See ARCHITECTURE.md.
+
+pub mod collect;
 
 /// Every stage kind of the project.
 pub fn registry() -> don::kind::Registry {
-    don::kind::Registry::new()
+    don::kind::Registry::new().with(collect::kind())
 }

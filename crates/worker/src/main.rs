@@ -1,6 +1,13 @@
+//! `don-worker run-job JOB.json`: runs one stage (see `don::worker`).
+//!
+//! The stage kinds are the same source files `don` compiles
+//! (`src/stages/`), here with `cfg(don_worker)` set by this crate's build
+//! script, which adds their `run` functions and links the heavy parts
+//! (libtorch through tch, MuJoCo through don-sim).
+
+#[path = "../../../src/stages/mod.rs"]
+mod stages;
+
 fn main() {
-    let t = tch::Tensor::from_slice(&[1.0f32, 2.0]);
-    println!("{:?}", t.sum(tch::Kind::Float));
-    let m = don_sim::mujoco_rs::wrappers::MjModel::from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>").unwrap();
-    println!("{}", m.ffi().ngeom);
+    don::worker::main(&stages::registry())
 }

@@ -1,0 +1,166 @@
+//! `collect`: simulated robot scans of tabletop scenes (paper §4, App. A–B).
+//!
+//! Each scene `i` (indices `scene_offset .. scene_offset + scenes`) drops the
+//! declared objects, lets them settle, and scans them with the wrist RGBD
+//! camera along an IK trajectory; see `don-sim` for the rig and the sensor.
+//! Scene randomness comes from the pipeline seed and the scene index only, so
+//! scene 1003 is the same scene in every collect stage of a pipeline seed.
+//! Output: `scenes/NNNNNN/` per docs/scene-format.md, and `summary.json`.
+
+use don::kind::{InputSlot, KindDef, ParamError, Params};
+
+/// Objects of the simulated library (`don-sim` checks it has exactly these).
+pub const OBJECTS: &[&str] = &[
+    "caterpillar", "hat_0", "hat_1", "hat_2", "hat_3", "hat_4", "hat_5", "low_texture", "mug_0", "mug_1", "mug_2", "mug_3", "mug_4", "mug_5", "shoe_0", "shoe_1", "shoe_2", "shoe_3",
+    "shoe_4", "shoe_5", "textured_box",
+];
+
+don::params! {
+    pub struct CollectParams {
+        /// Objects placed in every scene, by name: caterpillar, low_texture, textured_box, mug_0..mug_5, shoe_0..shoe_5, hat_0..hat_5 (a name may repeat).
+        pub objects: Vec<String> = vec!["caterpillar".into()],
+        /// Number of scenes (configurations) scanned.
+        pub scenes: u64 = 4,
+        /// Index of the first scene; held-out sets use a distinct range (e.g. 1000).
+        pub scene_offset: u64 = 0,
+        /// Frames per scan (the paper records ~2100; downsample thins them).
+        pub frames_per_scene: u64 = 120,
+        /// Image width in pixels; the Carmine intrinsics scale with it.
+        pub width: u32 = 320,
+        /// Image height in pixels.
+        pub height: u32 = 240,
+        /// Translation error of the recorded camera extrinsic, metres (a miscalibrated rig).
+        pub extrinsic_error_m: f64 = 0.0,
+        /// Rotation error of the recorded camera extrinsic, degrees.
+        pub extrinsic_error_deg: f64 = 0.0,
+        /// Sensor noise, holes and quantization on (off: depth is truth rounded to mm).
+        pub depth_noise: bool = true,
+        /// Sensor range, metres: [closest, farthest]; outside reads 0.
+        pub depth_range_m: (f64, f64) = (0.35, 1.4),
+        /// Camera distance to the gaze point, metres: [min, max].
+        pub camera_distance_m: (f64, f64) = (0.45, 0.75),
+        /// Camera elevation above the table seen from the objects, degrees: [min, max].
+        pub elevation_deg: (f64, f64) = (30.0, 80.0),
+        /// Azimuth span of the viewpoints around the objects, degrees.
+        pub azimuth_span_deg: f64 = 240.0,
+        /// Largest roll about the optical axis, degrees.
+        pub roll_max_deg: f64 = 90.0,
+        /// IK waypoints of the trajectory (0: automatic).
+        pub waypoints: u64 = 0,
+        /// Radius of the disc on the table where objects are dropped, metres.
+        pub placement_radius_m: f64 = 0.1,
+        /// Extra distractor objects per scene (clutter).
+        pub clutter: u64 = 0,
+        /// Lighting variation between scenes: 0 none, 1 the default range.
+        pub lighting_variation: f64 = 1.0,
+    }
+}
+
+impl Params for CollectParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        if self.objects.is_empty() {
+            return Err(ParamError::on("objects", "a scene needs at least one object"));
+        }
+        for o in &self.objects {
+            if !OBJECTS.contains(&o.as_str()) {
+                let hint = don::error::closest(o, OBJECTS.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
+                return Err(ParamError::on("objects", format!("unknown object `{o}`{hint}; the objects are: {}", OBJECTS.join(", "))));
+            }
+        }
+        if self.scenes == 0 {
+            return Err(ParamError::on("scenes", "must be at least 1"));
+        }
+        if self.frames_per_scene == 0 {
+            return Err(ParamError::on("frames_per_scene", "must be at least 1"));
+        }
+        for (name, v) in [("width", self.width), ("height", self.height)] {
+            if !(16..=4096).contains(&v) {
+                return Err(ParamError::on(name, "must be within 16..=4096 pixels"));
+            }
+        }
+        let ranges = [("depth_range_m", self.depth_range_m), ("camera_distance_m", self.camera_distance_m), ("elevation_deg", self.elevation_deg)];
+        for (name, (lo, hi)) in ranges {
+            if !(lo < hi) {
+                return Err(ParamError::on(name, format!("the first value must be below the second (got [{lo}, {hi}])")));
+            }
+        }
+        Ok(())
+    }
+}
+
+static INPUTS: [InputSlot; 0] = [];
+
+pub fn kind() -> KindDef {
+    let def = KindDef::new::<CollectParams>("collect", 1, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS);
+    #[cfg(don_worker)]
+    let def = def.with_run(run::run);
+    def
+}
+
+#[cfg(don_worker)]
+mod run {
+    use super::CollectParams;
+    use don::kind::{StageCtx, derive_seed};
+    use rayon::prelude::*;
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    pub fn run(p: CollectParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+        let specs: Vec<don_sim::ScanSpec> = (p.scene_offset..p.scene_offset + p.scenes).map(|i| spec(&p, ctx.pipeline_seed(), i)).collect();
+        for s in &specs {
+            don_sim::validate(s).map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        let total = p.scenes * p.frames_per_scene;
+        let done = AtomicU64::new(0);
+        let progress = ctx.progress().clone();
+        let out = ctx.out_dir().join("scenes");
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
+        let summaries: Vec<don_sim::SceneSummary> = pool.install(|| {
+            specs
+                .par_iter()
+                .map(|s| {
+                    let dir = out.join(format!("{:06}", s.scene_index));
+                    std::fs::create_dir_all(&dir)?;
+                    let mut last = 0usize;
+                    let summary = don_sim::scan_scene(s, &dir, &mut |d, _| {
+                        let n = done.fetch_add((d - last) as u64, Ordering::Relaxed) + (d - last) as u64;
+                        last = d;
+                        progress.set(n, total, "frames");
+                    })?;
+                    println!("scene {:06}: {} frames, {} of {} waypoints reached", s.scene_index, summary.frames, summary.waypoints_reached, summary.waypoints_planned);
+                    Ok(summary)
+                })
+                .collect::<anyhow::Result<Vec<_>>>()
+        })?;
+        std::fs::write(ctx.out_dir().join("summary.json"), serde_json::to_vec_pretty(&summaries)?)?;
+        Ok(())
+    }
+
+    /// The sim's spec of scene `index`: its seed from the pipeline seed and index alone.
+    pub fn spec(p: &CollectParams, pipeline_seed: u64, index: u64) -> don_sim::ScanSpec {
+        don_sim::ScanSpec {
+            objects: p.objects.clone(),
+            frames: p.frames_per_scene as usize,
+            width: p.width,
+            height: p.height,
+            seed: derive_seed(pipeline_seed, &format!("scene/{index}")),
+            scene_index: index,
+            extrinsic_error_m: p.extrinsic_error_m,
+            extrinsic_error_deg: p.extrinsic_error_deg,
+            calibration_seed: derive_seed(pipeline_seed, "rig-calibration"),
+            depth_noise: p.depth_noise,
+            depth_min_m: p.depth_range_m.0,
+            depth_max_m: p.depth_range_m.1,
+            camera_distance_min_m: p.camera_distance_m.0,
+            camera_distance_max_m: p.camera_distance_m.1,
+            elevation_min_deg: p.elevation_deg.0,
+            elevation_max_deg: p.elevation_deg.1,
+            azimuth_span_deg: p.azimuth_span_deg,
+            roll_max_deg: p.roll_max_deg,
+            waypoints: p.waypoints as usize,
+            placement_radius_m: p.placement_radius_m,
+            clutter: p.clutter as usize,
+            lighting_variation: p.lighting_variation,
+            ..don_sim::ScanSpec::default()
+        }
+    }
+}
