@@ -85,20 +85,6 @@ fn main() {
     println!("plan a 50-variant suite in process ({nodes} distinct nodes): min {min:.1} ms, median {med:.1} ms, max {max:.1} ms (target < 200 ms)");
 }
 
-/// The same `test.write` definition as the testkit's (its run is not needed to plan).
-mod kinds {
-    use don::kind::{InputSlot, KindDef, Params, Registry};
-    don::params! {
-        pub struct WriteParams {
-            pub text: String = String::new(),
-            pub sleep_ms: u64 = 0,
-            pub fail: bool = false,
-            pub steps: u64 = 0,
-        }
-    }
-    impl Params for WriteParams {}
-    static ANY: [InputSlot; 1] = [InputSlot::any("anything")];
-    pub fn registry() -> Registry {
-        Registry::new().with(KindDef::new::<WriteParams>("test.write", 1, "", &ANY))
-    }
-}
+/// The testkit's kinds (their run functions are not needed to plan).
+#[path = "../tests/support/kinds.rs"]
+mod kinds;

@@ -364,3 +364,37 @@ fn stages_lists_kinds_from_their_definitions() {
     let out = p.don(&["stages", "test.trian"]);
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn independent_stages_run_in_parallel_with_jobs() {
+    let p = Project::new();
+    p.write("pipelines/two.toml", "[pipeline]\nname = \"two\"\n[stages.a]\nkind = \"test.write\"\nsleep_ms = 1500\n[stages.b]\nkind = \"test.write\"\nsleep_ms = 1500\n");
+    let child = p.command(&["run", "pipelines/two.toml", "--jobs", "2"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let t0 = Instant::now();
+    // Both stages are mid-sleep at once before either is published.
+    while !(p.path().join("pids/a").exists() && p.path().join("pids/b").exists()) {
+        assert!(t0.elapsed() < Duration::from_secs(20), "stages did not overlap");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert_eq!(p.artifacts().len(), 0, "one stage finished before the other started");
+    assert!(child.wait_with_output().unwrap().status.success());
+    assert_eq!(p.artifacts().len(), 2);
+}
+
+#[test]
+fn interrupt_stops_cleanly_and_keeps_finished_stages() {
+    let p = Project::new();
+    p.write("pipelines/slow.toml", "[pipeline]\nname = \"slow\"\n[stages.a]\nkind = \"test.write\"\n[stages.slow]\nkind = \"test.write\"\ninputs = [\"a\"]\nsleep_ms = 5000\n");
+    let child = p.command(&["run", "pipelines/slow.toml"]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    while !p.path().join("pids/slow").exists() {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let t0 = Instant::now();
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
+    assert!(t0.elapsed() < Duration::from_secs(3), "did not stop promptly");
+    assert!(stderr(&out).contains("interrupted"));
+    assert_eq!(p.artifacts().len(), 1, "the finished stage is kept");
+    assert!(std::fs::read_dir(p.path().join("cache/tmp")).unwrap().next().is_none());
+}

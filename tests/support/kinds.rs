@@ -1,0 +1,109 @@
+//! The test-only stage kinds (see testkit.rs), shared by the testkit binary
+//! and the engine benchmark.
+
+use don::kind::{InputSlot, KindDef, ParamError, Params, Registry, StageCtx};
+use std::io::Write;
+
+don::params! {
+    pub struct WriteParams {
+        /// Text written into out.txt.
+        pub text: String = String::new(),
+        /// Milliseconds to sleep halfway through writing.
+        pub sleep_ms: u64 = 0,
+        /// Fail after writing.
+        pub fail: bool = false,
+        /// Progress steps to report.
+        pub steps: u64 = 0,
+    }
+}
+impl Params for WriteParams {}
+
+fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    let mut content = p.text.clone();
+    for input in ctx.inputs() {
+        content.push('|');
+        content.push_str(&std::fs::read_to_string(input.path("out.txt")?)?);
+    }
+    if let Some(runs) = std::env::var_os("DON_TESTKIT_RUNS") {
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(runs)?;
+        writeln!(f, "{} {}", ctx.stage(), p.text)?;
+    }
+    let mut out = std::fs::File::create(ctx.out_dir().join("out.txt"))?;
+    let half = content.len() / 2;
+    out.write_all(&content.as_bytes()[..half])?;
+    out.flush()?;
+    if p.sleep_ms > 0 {
+        if let Some(dir) = std::env::var_os("DON_TESTKIT_PIDS") {
+            std::fs::write(std::path::Path::new(&dir).join(ctx.stage()), std::process::id().to_string())?;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(p.sleep_ms));
+    }
+    for i in 0..p.steps {
+        ctx.progress().set(i + 1, p.steps, "step");
+    }
+    out.write_all(&content.as_bytes()[half..])?;
+    println!("wrote {} bytes", content.len());
+    anyhow::ensure!(!p.fail, "failing as asked");
+    Ok(())
+}
+
+don::params! {
+    pub struct TrainParams {
+        /// Adam's learning rate.
+        pub learning_rate: f64 = 1e-4,
+        /// Optimisation steps.
+        pub steps: u32 = 1500,
+        /// Descriptor dimension D.
+        pub descriptor_dim: u32 = 3,
+        /// Divide the non-match loss by the hard negatives.
+        pub hard_negative_scaling: bool = true,
+        /// Comparison-type mixture.
+        pub mixture: std::collections::BTreeMap<String, f64> = Default::default(),
+    }
+}
+impl Params for TrainParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        if self.steps == 0 {
+            return Err(ParamError::on("steps", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+fn train(p: TrainParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    std::fs::write(ctx.out_dir().join("out.txt"), format!("lr={} steps={} seed={}", p.learning_rate, p.steps, ctx.seed()))?;
+    Ok(())
+}
+
+don::params! {
+    pub struct NoParams {}
+}
+impl Params for NoParams {}
+
+fn truth(_: NoParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    std::fs::create_dir_all(ctx.out_dir().join("gt"))?;
+    std::fs::write(ctx.out_dir().join("gt/truth.txt"), "the answer")?;
+    std::fs::write(ctx.out_dir().join("public.txt"), "what a robot sees")?;
+    Ok(())
+}
+
+fn peek(_: NoParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    let input = ctx.input("test.truth")?;
+    let listed = input.list(".")?;
+    let truth = std::fs::read_to_string(input.path("gt/truth.txt")?)?;
+    std::fs::write(ctx.out_dir().join("out.txt"), format!("{truth} (saw {})", listed.join(",")))?;
+    Ok(())
+}
+
+static ANY: [InputSlot; 1] = [InputSlot::any("any artifact with an out.txt")];
+static TRUTH: [InputSlot; 1] = [InputSlot::one("test.truth", "an artifact with gt/")];
+
+pub fn registry() -> Registry {
+    Registry::new()
+        .with(KindDef::new::<WriteParams>("test.write", 1, "Writes its text and its inputs' texts.", &ANY).with_run(write))
+        .with(KindDef::new::<TrainParams>("test.train", 1, "Typed params like a trainer's.", &ANY).with_run(train))
+        .with(KindDef::new::<NoParams>("test.truth", 1, "Writes a gt/ folder.", &[]).with_run(truth))
+        .with(KindDef::new::<NoParams>("test.peek", 1, "Tries to read ground truth without declaring it.", &TRUTH).with_run(peek))
+        .with(KindDef::new::<NoParams>("test.judge", 1, "Reads ground truth, as declared.", &TRUTH).reading_ground_truth().with_run(peek))
+}
+
