@@ -1,0 +1,110 @@
+//! The simulator's ground truth (`gt/`, docs/scene-format.md): noiseless
+//! depth, per-pixel object and link ids, link poses, true camera poses, and
+//! from them the exact correspondence of a pixel in any other frame of the
+//! same or another scene. For evaluate and tests only: these readers take the
+//! `gt/` folder, which the stage context hands only to kinds that declare
+//! they read ground truth.
+
+use crate::scene::read_json;
+use anyhow::Result;
+use don_geometry::camera::{Intrinsics, Pose, pose_from_rows};
+use don_geometry::image::{DepthImage, MaskImage, read_depth_png, read_mask_png};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// gt depth PNGs are in 0.1 mm.
+pub const GT_DEPTH_SCALE: f64 = 0.0001;
+
+#[derive(Debug, Clone, Deserialize)]
+struct LinkEntry {
+    link: u16,
+    object: u16,
+    name: String,
+    world_from_link: [[f64; 4]; 4],
+}
+
+#[derive(Debug, Clone)]
+pub struct Link {
+    pub object: u16,
+    /// Stable across scenes of the same object ("caterpillar/seg_3").
+    pub name: String,
+    pub world_from_link: Pose,
+}
+
+/// A scene's ground truth.
+#[derive(Debug, Clone)]
+pub struct SceneTruth {
+    pub dir: PathBuf,
+    pub camera: Intrinsics,
+    pub poses: Vec<Pose>,
+    pub links: BTreeMap<u16, Link>,
+    depth_scale: f64,
+}
+
+/// One frame's ground truth.
+#[derive(Debug, Clone)]
+pub struct FrameTruth {
+    pub depth: DepthImage,
+    pub object: MaskImage,
+    pub link: MaskImage,
+    pub camera_to_world: Pose,
+}
+
+impl SceneTruth {
+    /// `gt_dir` is the scene's `gt/` folder; `camera` its intrinsics (camera.json).
+    pub fn open(gt_dir: &Path, camera: Intrinsics) -> Result<SceneTruth> {
+        let entries: Vec<LinkEntry> = read_json(&gt_dir.join("links.json"))?;
+        let mut links = BTreeMap::new();
+        for e in entries {
+            let pose = pose_from_rows(&e.world_from_link).map_err(|x| anyhow::anyhow!("links.json: link {}: {x}", e.link))?;
+            links.insert(e.link, Link { object: e.object, name: e.name, world_from_link: pose });
+        }
+        let meta: serde_json::Value = read_json(&gt_dir.join("meta.json")).unwrap_or(serde_json::Value::Null);
+        let depth_scale = meta.get("depth_scale").and_then(|v| v.as_f64()).unwrap_or(GT_DEPTH_SCALE);
+        let poses = crate::scene::read_poses(&gt_dir.join("poses.json"))?;
+        Ok(SceneTruth { dir: gt_dir.to_path_buf(), camera, poses, links, depth_scale })
+    }
+
+    pub fn frame(&self, i: usize) -> Result<FrameTruth> {
+        let p = |name: &str| self.dir.join(format!("{i:06}_{name}.png"));
+        let e = |path: PathBuf| move |x: don_geometry::GeometryError| anyhow::anyhow!("{}: {x}", path.display());
+        Ok(FrameTruth {
+            depth: read_depth_png(p("depth"), self.depth_scale).map_err(e(p("depth")))?,
+            object: read_mask_png(p("object")).map_err(e(p("object")))?,
+            link: read_mask_png(p("link")).map_err(e(p("link")))?,
+            camera_to_world: *self.poses.get(i).ok_or_else(|| anyhow::anyhow!("gt/poses.json has no frame {i}"))?,
+        })
+    }
+
+    /// The link of another scene with the same name.
+    pub fn link_named(&self, name: &str) -> Option<(u16, &Link)> {
+        self.links.iter().find(|(_, l)| l.name == name).map(|(id, l)| (*id, l))
+    }
+}
+
+/// Where pixel `a` of frame `fa` (scene `sa`) is seen in frame `fb` (scene
+/// `sb`, possibly the same scene): `None` if it is background, leaves B's
+/// view, or is hidden there (B sees another link at that pixel, or a depth
+/// differing by more than `tolerance_m`).
+pub fn exact_match(sa: &SceneTruth, fa: &FrameTruth, a: u32, sb: &SceneTruth, fb: &FrameTruth, tolerance_m: f64) -> Option<u32> {
+    let w = sa.camera.width;
+    let z = fa.depth.data[a as usize] as f64;
+    let link_a = fa.link.data[a as usize];
+    if z <= 0.0 || link_a == 0 {
+        return None;
+    }
+    let la = sa.links.get(&link_a)?;
+    let (link_b, lb) = if std::ptr::eq(sa, sb) { (link_a, la) } else { sb.link_named(&la.name)? };
+    let world_a = fa.camera_to_world * sa.camera.backproject((a % w) as f64, (a / w) as f64, z);
+    let local = la.world_from_link.inverse() * world_a;
+    let world_b = lb.world_from_link * local;
+    let in_b = fb.camera_to_world.inverse() * world_b;
+    let (ub, vb) = sb.camera.pixel_of(&in_b)?;
+    let bi = vb * sb.camera.width + ub;
+    if fb.link.data[bi as usize] != link_b {
+        return None;
+    }
+    let seen = fb.depth.data[bi as usize] as f64;
+    ((seen - in_b.z).abs() <= tolerance_m).then_some(bi)
+}
