@@ -1,0 +1,127 @@
+//! Metrics on synthetic descriptor fields whose best match is known by
+//! construction, and summaries checked against hand-computed values.
+
+use don_eval::metrics::{CSV_COLUMNS, Descriptors, FrameB, area_above_cdf, evaluate_match, fraction_below, median, summarize, to_csv};
+use don_eval::plot::{Chart, PALETTE};
+
+const W: u32 = 40;
+const H: u32 = 30;
+
+/// A field where every pixel has a distinct descriptor: (x, y) of the pixel it depicts.
+fn field(shift: (i32, i32)) -> Descriptors {
+    let mut data = Vec::new();
+    for y in 0..H as i32 {
+        for x in 0..W as i32 {
+            data.push((x - shift.0) as f32);
+            data.push((y - shift.1) as f32);
+        }
+    }
+    Descriptors::new(W, H, 2, data)
+}
+
+fn plane_points(p: u32) -> Option<[f64; 3]> {
+    // B sees a fronto-parallel plane at 1 m, 1 mm per pixel.
+    Some([(p % W) as f64 * 0.001, (p / W) as f64 * 0.001, 1.0])
+}
+
+#[test]
+fn a_perfect_field_has_zero_error() {
+    let a = field((0, 0));
+    let b = field((0, 0));
+    let mask = vec![true; (W * H) as usize];
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    for p in [0, 17, 615, W * H - 1] {
+        let r = evaluate_match(&a, p, &fb, p);
+        assert_eq!(r.pixel_match_error_l2, 0.0);
+        assert_eq!(r.norm_diff_descriptor, 0.0);
+        assert_eq!(r.norm_diff_pred_3d, 0.0);
+        assert_eq!(r.fraction_pixels_closer_than_ground_truth, 0.0);
+        assert_eq!(r.pixel_match_error_l2_masked, 0.0);
+    }
+}
+
+#[test]
+fn a_shifted_field_errs_by_the_shift() {
+    // B's field is A's moved by (3, 4) pixels, but the true correspondence is
+    // the same pixel: the best match is 3 right, 4 down, 5 px off.
+    let a = field((0, 0));
+    let b = field((3, 4));
+    let mask = vec![true; (W * H) as usize];
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    let p = 10 * W + 10;
+    let r = evaluate_match(&a, p, &fb, p);
+    assert_eq!(r.pixel_match_error_l2, 5.0);
+    assert_eq!(r.pixel_match_error_l1, 7.0);
+    assert!((r.norm_diff_pred_3d - 0.005).abs() < 1e-12);
+    // d_a(p) = (10, 10); at the truth d_b = (7, 6), distance 5: pixels closer than 5
+    // to (10,10) in B are those (x, y) with (x-3-10)²+(y-4-10)² < 25: a disc of
+    // radius 5 without its rim, fully inside the image: 69 lattice points.
+    let n = (W * H) as f64;
+    assert!((r.fraction_pixels_closer_than_ground_truth - 69.0 / n).abs() < 1e-12, "{}", r.fraction_pixels_closer_than_ground_truth * n);
+    // Restricted to a mask that excludes the true best match, the masked best is elsewhere.
+    let mut mask = vec![false; (W * H) as usize];
+    mask[p as usize] = true;
+    mask[(p + 1) as usize] = true;
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    let r = evaluate_match(&a, p, &fb, p);
+    // Of p and p+1, p+1 (d = (8,6), dist² 20) is closer to (10,10) than p (dist² 25).
+    assert_eq!(r.pixel_match_error_l2_masked, 1.0);
+    assert_eq!(r.fraction_pixels_closer_than_ground_truth_masked, 0.5);
+}
+
+#[test]
+fn summaries_match_hand_computation() {
+    assert_eq!(median([3.0, 1.0, 2.0]), 2.0);
+    assert_eq!(median([4.0, 1.0, 2.0, 3.0]), 2.5);
+    assert_eq!(median([f64::NAN, 1.0]), 1.0);
+    assert_eq!(fraction_below(&[0.1, 0.2, 0.3, 0.4], 0.25), 0.5);
+    // errors 0, 0.05, 0.2 (capped at 0.1), NaN (counts as 0.1): (0 + 0.5 + 1 + 1) / 4
+    assert!((area_above_cdf(&[0.0, 0.05, 0.2, f64::NAN], 0.1) - 0.625).abs() < 1e-12);
+
+    let a = field((0, 0));
+    let b = field((3, 4));
+    let mask = vec![true; (W * H) as usize];
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    let rows: Vec<_> = [5 * W + 5, 10 * W + 10, 20 * W + 20].iter().map(|&p| evaluate_match(&a, p, &fb, p)).collect();
+    let s = summarize(&rows, W, H, 0.01);
+    assert_eq!(s.image_diagonal_px, 50.0);
+    assert_eq!(s.median_pixel_match_error_l2, 5.0);
+    // 5 px of a 50 px diagonal is 10%: below 13%, not below 10%.
+    let at = |t: f64| s.fraction_below_normalised_error.iter().find(|(x, _)| *x == t).unwrap().1;
+    assert_eq!(at(0.13), 1.0);
+    assert_eq!(at(0.10), 0.0);
+    assert!((s.area_above_3d_error_cdf - 0.5).abs() < 1e-9, "{}", s.area_above_3d_error_cdf);
+}
+
+#[test]
+fn csv_has_the_authors_columns_in_every_row() {
+    let a = field((0, 0));
+    let b = field((1, 0));
+    let mask = vec![true; (W * H) as usize];
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    let rows: Vec<_> = (0..5).map(|i| (vec![format!("{i}")], evaluate_match(&a, 100 + i, &fb, 100 + i))).collect();
+    let csv = to_csv(&rows, &["pair"]);
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 6);
+    let header: Vec<&str> = lines[0].split(',').collect();
+    assert_eq!(header[0], "pair");
+    assert_eq!(&header[1..], CSV_COLUMNS);
+    for (i, l) in lines[1..].iter().enumerate() {
+        let cells: Vec<&str> = l.split(',').collect();
+        assert_eq!(cells.len(), header.len());
+        let col = header.iter().position(|h| *h == "pixel_match_error_l2").unwrap();
+        assert_eq!(cells[col].parse::<f64>().unwrap(), rows[i].1.pixel_match_error_l2);
+    }
+}
+
+#[test]
+fn a_chart_draws_its_series_where_the_data_says() {
+    let chart = Chart::new("CDF", "error", "fraction", (0.0, 1.0), (0.0, 1.0)).line("diagonal", vec![(0.0, 0.0), (1.0, 1.0)]);
+    let canvas = chart.render();
+    let (x, y) = chart.to_canvas(0.5, 0.5);
+    let px = canvas.pixels[(y.round() as u32 * canvas.width + x.round() as u32) as usize];
+    assert_eq!(px, PALETTE[0]);
+    let (x, y) = chart.to_canvas(0.5, 0.9);
+    let px = canvas.pixels[(y.round() as u32 * canvas.width + x.round() as u32) as usize];
+    assert_ne!(px, PALETTE[0], "the line is only on the diagonal");
+}
