@@ -7,7 +7,7 @@
 //! complete; anything else (including a crash in native code) fails the
 //! stage only.
 
-use crate::kind::{InputArtifact, Registry, StageCtx};
+use crate::kind::{InputArtifact, Registry, ReportCtx, StageCtx};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -58,10 +58,18 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
         std::env::set_var("RAYON_NUM_THREADS", job.threads.to_string());
         std::env::set_var("OMP_NUM_THREADS", job.threads.to_string());
     }
-    let inputs = job.inputs.iter().map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), def.reads_ground_truth)).collect();
-    let mut ctx = StageCtx::new(job.stage.clone(), inputs, job.out.clone(), job.seed, job.pipeline_seed, job.threads);
+    let open = |gt: bool| -> Vec<InputArtifact> { job.inputs.iter().map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), gt)).collect() };
+    let mut ctx = StageCtx::new(job.stage.clone(), open(def.reads_ground_truth), job.out.clone(), job.seed, job.pipeline_seed, job.threads);
     eprintln!("don worker: stage `{}` kind `{}` v{} seed {} threads {}", job.stage, job.kind, job.version, job.seed, job.threads);
-    run(&job.params, &mut ctx)
+    run(&job.params, &mut ctx)?;
+    if let Some(report) = &def.report {
+        // After the output is complete: the report may read ground truth, the run could not.
+        let rctx = ReportCtx { inputs: open(true), output: job.out.clone(), threads: job.threads };
+        let value = report(&job.params, &rctx).map_err(|e| anyhow::anyhow!("quality report: {e:#}"))?;
+        std::fs::write(job.out.join("report.json"), serde_json::to_vec_pretty(&value)?)?;
+        eprintln!("don worker: wrote report.json");
+    }
+    Ok(())
 }
 
 /// `main` of a worker binary: `WORKER run-job JOB.json`.

@@ -315,6 +315,18 @@ fn ground_truth_is_refused_to_stages_that_do_not_declare_it() {
     assert!(stderr(&out).contains("ground truth is off limits"), "{}", stderr(&out));
 }
 
+#[test]
+fn quality_reports_see_ground_truth_but_the_stage_does_not() {
+    let p = Project::new();
+    p.write("pipelines/r.toml", "[pipeline]\nname = \"r\"\n[stages.sim]\nkind = \"test.truth\"\n[stages.copy]\nkind = \"test.reported\"\ninputs = [\"sim\"]\n");
+    p.ok(&["run", "pipelines/r.toml"]);
+    let dir = PathBuf::from(p.ok(&["show", "pipelines/r.toml", "copy"]).lines().next().unwrap().to_string());
+    assert_eq!(std::fs::read_to_string(dir.join("out.txt")).unwrap(), "what a robot sees");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["truth"], "the answer");
+    assert_eq!(report["output_matches_truth"], false);
+}
+
 fn expect_spec_error(p: &Project, text: &str, wants: &[&str]) {
     p.write("pipelines/bad.toml", text);
     let out = p.don(&["run", "pipelines/bad.toml"]);

@@ -19,6 +19,25 @@ use std::sync::Arc;
 /// The function a worker calls: canonical params (defaults filled in) and the context.
 pub type RunFn = Arc<dyn Fn(&serde_json::Value, &mut StageCtx) -> anyhow::Result<()> + Send + Sync>;
 
+/// A quality report of a finished output against ground truth: called by the
+/// worker after `run` succeeded, with inputs opened *with* ground truth, the
+/// stage's output folder, and the canonical params; its JSON becomes the
+/// artifact's `report.json`. `run` itself never sees ground truth.
+pub type ReportFn = Arc<dyn Fn(&serde_json::Value, &ReportCtx) -> anyhow::Result<serde_json::Value> + Send + Sync>;
+
+/// What a quality report sees.
+pub struct ReportCtx {
+    pub inputs: Vec<InputArtifact>,
+    pub output: std::path::PathBuf,
+    pub threads: usize,
+}
+
+impl ReportCtx {
+    pub fn input(&self, kind: &str) -> anyhow::Result<&InputArtifact> {
+        self.inputs.iter().find(|i| i.kind == kind).ok_or_else(|| anyhow::anyhow!("no input of kind `{kind}`"))
+    }
+}
+
 /// An input a kind expects, matched by the kind of the stage named in `inputs`.
 #[derive(Debug, Clone, Copy)]
 pub struct InputSlot {
@@ -55,6 +74,8 @@ pub struct KindDef {
     pub validate: fn(&serde_json::Value) -> Result<(), ParamError>,
     /// Present only in the worker build.
     pub run: Option<RunFn>,
+    /// Quality against ground truth, written as `report.json` (worker build only).
+    pub report: Option<ReportFn>,
 }
 
 impl KindDef {
@@ -69,6 +90,7 @@ impl KindDef {
             params: P::fields,
             validate: params::validate_as::<P>,
             run: None,
+            report: None,
         }
     }
 
@@ -82,6 +104,15 @@ impl KindDef {
         self.run = Some(Arc::new(move |json, ctx| {
             let p: P = serde_json::from_value(json.clone()).map_err(|e| anyhow::anyhow!("params do not match kind: {e}"))?;
             run(p, ctx)
+        }));
+        self
+    }
+
+    /// Attach a quality report (see [`ReportFn`]).
+    pub fn with_report<P: Params + 'static>(mut self, report: fn(P, &ReportCtx) -> anyhow::Result<serde_json::Value>) -> Self {
+        self.report = Some(Arc::new(move |json, ctx| {
+            let p: P = serde_json::from_value(json.clone()).map_err(|e| anyhow::anyhow!("params do not match kind: {e}"))?;
+            report(p, ctx)
         }));
         self
     }

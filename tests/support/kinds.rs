@@ -95,6 +95,18 @@ fn peek(_: NoParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn public_copy(_: NoParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    let input = ctx.input("test.truth")?;
+    std::fs::copy(input.path("public.txt")?, ctx.out_dir().join("out.txt"))?;
+    Ok(())
+}
+
+fn truth_report(_: NoParams, ctx: &don::kind::ReportCtx) -> anyhow::Result<serde_json::Value> {
+    let truth = std::fs::read_to_string(ctx.input("test.truth")?.path("gt/truth.txt")?)?;
+    let out = std::fs::read_to_string(ctx.output.join("out.txt"))?;
+    Ok(serde_json::json!({ "truth": truth, "output_matches_truth": out == truth }))
+}
+
 static ANY: [InputSlot; 1] = [InputSlot::any("any artifact with an out.txt")];
 static TRUTH: [InputSlot; 1] = [InputSlot::one("test.truth", "an artifact with gt/")];
 
@@ -104,6 +116,7 @@ pub fn registry() -> Registry {
         .with(KindDef::new::<TrainParams>("test.train", 1, "Typed params like a trainer's.", &ANY).with_run(train))
         .with(KindDef::new::<NoParams>("test.truth", 1, "Writes a gt/ folder.", &[]).with_run(truth))
         .with(KindDef::new::<NoParams>("test.peek", 1, "Tries to read ground truth without declaring it.", &TRUTH).with_run(peek))
+        .with(KindDef::new::<NoParams>("test.reported", 1, "Copies public data; its report reads ground truth.", &TRUTH).with_run(public_copy).with_report(truth_report))
         .with(KindDef::new::<NoParams>("test.judge", 1, "Reads ground truth, as declared.", &TRUTH).reading_ground_truth().with_run(peek))
 }
 
