@@ -7,8 +7,9 @@
 //! `cfg(don_worker)`. See ARCHITECTURE.md.
 
 pub mod collect;
+pub mod sample;
 
 /// Every stage kind of the project.
 pub fn registry() -> don::kind::Registry {
-    don::kind::Registry::new().with(collect::kind())
+    don::kind::Registry::new().with(collect::kind()).with(sample::kind())
 }

@@ -19,6 +19,7 @@
 
 pub mod correspond;
 pub mod pairs;
+pub mod pools;
 pub mod rng;
 pub mod scene;
 pub mod truth;

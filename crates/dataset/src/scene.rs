@@ -28,6 +28,8 @@ pub mod names {
     pub fn mask(frame: usize) -> String {
         format!("image_masks/{frame:06}_mask.png")
     }
+    /// Frames downsample kept (a JSON array of frame indices).
+    pub const KEPT_FRAMES: &str = "kept_frames.json";
     /// The folder of scene `index` inside an artifact.
     pub fn scene_dir(index: u64) -> String {
         format!("scenes/{index:06}")

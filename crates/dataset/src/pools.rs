@@ -1,0 +1,67 @@
+//! The `sample` stage's output, which `train` draws from: image pairs per
+//! comparison type, and the matches of each pair.
+//!
+//! ```text
+//! pools.json                    Pools (below)
+//! matches/TYPE/NNNNNN.bin       the matches of pair NNNNNN of TYPE: little-endian
+//!                               u32 pairs (pixel of A, pixel of B), row-major indices
+//! ```
+
+use crate::correspond::Match;
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The comparison types of the paper (§3.2–3.3) and the authors' loader.
+pub const COMPARISON_TYPES: &[&str] = &["single_object_within_scene", "single_object_across_scene", "different_object", "multi_object_within_scene", "synthetic_multi_object"];
+
+/// Whether a comparison type's pairs carry true matches.
+pub fn has_matches(kind: &str) -> bool {
+    matches!(kind, "single_object_within_scene" | "multi_object_within_scene" | "synthetic_multi_object")
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Pair {
+    pub scene_a: u64,
+    pub frame_a: usize,
+    pub scene_b: u64,
+    pub frame_b: usize,
+    /// Number of matches in the pair's match file (0 for types without matches).
+    pub matches: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Pools {
+    pub format: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Matches were drawn on mask A (false: over the whole image, the no-masking ablation).
+    pub mask_matches: bool,
+    /// Weights of the comparison types as declared.
+    pub mixture: BTreeMap<String, f64>,
+    pub pools: BTreeMap<String, Vec<Pair>>,
+}
+
+pub fn match_file(kind: &str, pair: usize) -> String {
+    format!("matches/{kind}/{pair:06}.bin")
+}
+
+pub fn write_matches(path: &Path, matches: &[Match]) -> Result<()> {
+    let mut bytes = Vec::with_capacity(matches.len() * 8);
+    for m in matches {
+        bytes.extend_from_slice(&m.a.to_le_bytes());
+        bytes.extend_from_slice(&m.b.to_le_bytes());
+    }
+    std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
+}
+
+pub fn read_matches(path: &Path) -> Result<Vec<Match>> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    anyhow::ensure!(bytes.len() % 8 == 0, "{}: truncated match file", path.display());
+    Ok(bytes.chunks_exact(8).map(|c| Match { a: u32::from_le_bytes(c[..4].try_into().expect("4")), b: u32::from_le_bytes(c[4..].try_into().expect("4")) }).collect())
+}
+
+pub fn read_pools(dir: &Path) -> Result<Pools> {
+    crate::scene::read_json(&dir.join("pools.json"))
+}
