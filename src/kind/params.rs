@@ -77,6 +77,11 @@ impl<T: ParamType> ParamType for BTreeMap<String, T> {
         format!("table of {}", T::type_name())
     }
 }
+impl<T: ParamType, const N: usize> ParamType for [T; N] {
+    fn type_name() -> String {
+        format!("[{}]", vec![T::type_name(); N].join(", "))
+    }
+}
 impl<A: ParamType, B: ParamType> ParamType for (A, B) {
     fn type_name() -> String {
         format!("[{}, {}]", A::type_name(), B::type_name())

@@ -7,9 +7,17 @@
 //! `cfg(don_worker)`. See ARCHITECTURE.md.
 
 pub mod collect;
+pub mod downsample;
+pub mod fuse;
+pub mod mask;
 pub mod sample;
 
 /// Every stage kind of the project.
 pub fn registry() -> don::kind::Registry {
-    don::kind::Registry::new().with(collect::kind()).with(sample::kind())
+    don::kind::Registry::new()
+        .with(collect::kind())
+        .with(fuse::kind())
+        .with(mask::kind())
+        .with(downsample::kind())
+        .with(sample::kind())
 }

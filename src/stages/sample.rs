@@ -25,6 +25,8 @@ don::params! {
         pub mask_matches: bool = true,
         /// Largest depth disagreement of a match in B, metres (the authors: 3 mm).
         pub depth_tolerance_m: f64 = 0.003,
+        /// Matches keep this many pixels away from depth edges of the reconstruction (0: none).
+        pub edge_margin_px: u64 = 2,
         /// Pairs within a scene: least camera translation, metres (or rotation below).
         pub min_translation_m: f64 = 0.2,
         /// Pairs within a scene: least camera rotation, degrees (or translation above).
@@ -166,7 +168,7 @@ mod run {
                             let s = by_index[&pair.scene_a];
                             let (da, db) = (read_rendered_depth(&s.fused, pair.frame_a)?, read_rendered_depth(&s.fused, pair.frame_b)?);
                             let from = if p.mask_matches { PixelSet::from_mask(&read_mask(&s.masks, pair.frame_a)?, |m| m > 0) } else { PixelSet::whole(cam.width, cam.height) };
-                            let params = MatchParams { attempts: p.match_attempts as usize, depth_tolerance_m: p.depth_tolerance_m as f32, ..MatchParams::default() };
+                            let params = MatchParams { attempts: p.match_attempts as usize, depth_tolerance_m: p.depth_tolerance_m as f32, edge_margin_px: p.edge_margin_px as u32, ..MatchParams::default() };
                             let va = View { k: &s.scene.camera, camera_to_world: &s.scene.poses[pair.frame_a], depth: &da };
                             let vb = View { k: &s.scene.camera, camera_to_world: &s.scene.poses[pair.frame_b], depth: &db };
                             let matches = find_matches(va, vb, &from, &params, &mut rng);

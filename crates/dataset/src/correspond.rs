@@ -33,11 +33,17 @@ pub struct MatchParams {
     /// A pixel around the reprojection this much in front of the point marks
     /// it as possibly occluded, metres.
     pub occluder_margin_m: f32,
+    /// Stay this many pixels away from depth edges: no pixel within it (in A
+    /// around u_a; in B around the reprojection) may lack depth or jump by
+    /// more than `occluder_margin_m`. Reconstructed depth is least reliable at
+    /// silhouettes, where a sub-pixel error moves a match onto another surface.
+    /// 0: only the four pixels interpolated in B are checked.
+    pub edge_margin_px: u32,
 }
 
 impl Default for MatchParams {
     fn default() -> Self {
-        MatchParams { attempts: 10_000, depth_tolerance_m: 0.003, occluder_margin_m: 0.01 }
+        MatchParams { attempts: 10_000, depth_tolerance_m: 0.003, occluder_margin_m: 0.01, edge_margin_px: 1 }
     }
 }
 
@@ -144,6 +150,7 @@ pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchPar
     let (bw, bh) = (kb.width as i64, kb.height as i64);
     let tol = params.depth_tolerance_m;
     let occluder = params.occluder_margin_m;
+    let margin = params.edge_margin_px as i64;
     // Draw all attempts first and visit them in pixel order (a counting sort
     // by 1024-pixel bucket): reads of both depth images then walk memory
     // nearly in order instead of jumping across megabytes.
@@ -153,6 +160,9 @@ pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchPar
         let idx = px.index;
         let z = a.depth.data[idx as usize];
         if z <= 0.0 {
+            continue;
+        }
+        if margin > 0 && near_edge(a.depth, px.x as i64 - margin, px.y as i64 - margin, px.x as i64 + margin, px.y as i64 + margin, z, occluder) {
             continue;
         }
         let (u, v) = (px.x as f32, px.y as f32);
@@ -178,6 +188,9 @@ pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchPar
         if d.iter().any(|&x| x <= 0.0 || x < zb - occluder) {
             continue;
         }
+        if margin > 1 && near_edge(b.depth, u0 - margin + 1, v0 - margin + 1, u0 + margin, v0 + margin, zb, occluder) {
+            continue;
+        }
         let (du, dv) = (fu - u0 as f32, fv - v0 as f32);
         let seen = (d[0] * (1.0 - du) + d[1] * du) * (1.0 - dv) + (d[2] * (1.0 - du) + d[3] * du) * dv;
         if (seen - zb).abs() > tol {
@@ -188,6 +201,21 @@ pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchPar
         out.push(Match { a: idx, b: bi as u32 });
     }
     out
+}
+
+/// Whether any pixel of the window (clipped to the image) lacks depth or differs from `z` by more than `jump`.
+#[inline]
+fn near_edge(depth: &DepthImage, x0: i64, y0: i64, x1: i64, y1: i64, z: f32, jump: f32) -> bool {
+    let (w, h) = (depth.width as i64, depth.height as i64);
+    for y in y0.max(0)..=y1.min(h - 1) {
+        let row = &depth.data[(y * w) as usize..((y + 1) * w) as usize];
+        for &d in &row[x0.max(0) as usize..=x1.min(w - 1) as usize] {
+            if d <= 0.0 || (d - z).abs() > jump {
+                return true;
+            }
+        }
+    }
+    false
 }
 
 /// `n` uniform draws from 0..len, ordered by bucket of 1024.

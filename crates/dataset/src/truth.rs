@@ -84,21 +84,30 @@ impl SceneTruth {
 }
 
 /// Where pixel `a` of frame `fa` (scene `sa`) is seen in frame `fb` (scene
-/// `sb`, possibly the same scene): `None` if it is background, leaves B's
-/// view, or is hidden there (B sees another link at that pixel, or a depth
-/// differing by more than `tolerance_m`).
+/// `sb`, possibly the same scene): `None` if A has no depth there, the point
+/// leaves B's view, or it is hidden there (B sees another link at that pixel,
+/// or a depth differing by more than `tolerance_m`).
 pub fn exact_match(sa: &SceneTruth, fa: &FrameTruth, a: u32, sb: &SceneTruth, fb: &FrameTruth, tolerance_m: f64) -> Option<u32> {
     let w = sa.camera.width;
     let z = fa.depth.data[a as usize] as f64;
-    let link_a = fa.link.data[a as usize];
-    if z <= 0.0 || link_a == 0 {
+    if z <= 0.0 {
         return None;
     }
-    let la = sa.links.get(&link_a)?;
-    let (link_b, lb) = if std::ptr::eq(sa, sb) { (link_a, la) } else { sb.link_named(&la.name)? };
     let world_a = fa.camera_to_world * sa.camera.backproject((a % w) as f64, (a / w) as f64, z);
-    let local = la.world_from_link.inverse() * world_a;
-    let world_b = lb.world_from_link * local;
+    let same_scene = std::ptr::eq(sa, sb) || sa.dir == sb.dir;
+    let link_a = fa.link.data[a as usize];
+    // Link 0 is the static world (table, floor): it corresponds to itself
+    // within a scene and to nothing across scenes.
+    let (link_b, world_b) = if link_a == 0 {
+        if !same_scene {
+            return None;
+        }
+        (0, world_a)
+    } else {
+        let la = sa.links.get(&link_a)?;
+        let (link_b, lb) = if same_scene { (link_a, la) } else { sb.link_named(&la.name)? };
+        (link_b, lb.world_from_link * (la.world_from_link.inverse() * world_a))
+    };
     let in_b = fb.camera_to_world.inverse() * world_b;
     let (ub, vb) = sb.camera.pixel_of(&in_b)?;
     let bi = vb * sb.camera.width + ub;

@@ -1,0 +1,176 @@
+//! `fuse`: dense reconstruction of each scan (paper App. B): TSDF fusion
+//! (Curless & Levoy) of every frame's sensor depth with its recorded pose,
+//! a marching-cubes mesh, and, for every frame, the depth rendered back out
+//! of the reconstruction (globally consistent, hole-free) by ray casting.
+//!
+//! Output per scene `scenes/NNNNNN/`: `tsdf.bin` (the volume) with
+//! `tsdf.json` (its metadata), `mesh.ply`, `rendered_images/NNNNNN_depth.png`
+//! (millimetres, 0 = no surface). `report.json` compares rendered and raw
+//! depth with the simulator's noiseless depth, and the mesh with its surface.
+
+use don::kind::{InputSlot, KindDef, ParamError, Params};
+
+don::params! {
+    pub struct FuseParams {
+        /// Voxel edge, metres.
+        pub voxel_size: f64 = 0.004,
+        /// Truncation distance of the signed distance, metres (≥ 2 voxels is sensible).
+        pub truncation: f64 = 0.02,
+        /// Fused box, world metres: [x, y, z] of its low corner (table top at z = 0).
+        pub workspace_min: [f64; 3] = [0.30, -0.32, -0.04],
+        /// Fused box: [x, y, z] of its high corner.
+        pub workspace_max: [f64; 3] = [0.94, 0.32, 0.40],
+        /// Depth readings beyond this are ignored, metres.
+        pub max_depth: f64 = 1.4,
+        /// Frames integrated: every n-th (1 = all).
+        pub frame_stride: u64 = 1,
+    }
+}
+
+impl Params for FuseParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        if !(self.voxel_size > 0.0005 && self.voxel_size < 0.1) {
+            return Err(ParamError::on("voxel_size", "must be between 0.5 mm and 10 cm"));
+        }
+        if self.truncation < self.voxel_size {
+            return Err(ParamError::on("truncation", "must be at least one voxel"));
+        }
+        if (0..3).any(|a| self.workspace_max[a] <= self.workspace_min[a]) {
+            return Err(ParamError::on("workspace_max", "must exceed workspace_min on every axis"));
+        }
+        let voxels: f64 = (0..3).map(|a| (self.workspace_max[a] - self.workspace_min[a]) / self.voxel_size).product();
+        if voxels > 4e9 {
+            return Err(ParamError::on("voxel_size", format!("the workspace would hold {voxels:.1e} voxels; use larger voxels or a smaller box")));
+        }
+        if self.frame_stride == 0 {
+            return Err(ParamError::on("frame_stride", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+static INPUTS: [InputSlot; 1] = [InputSlot::one("collect", "the scans")];
+
+pub fn kind() -> KindDef {
+    let def = KindDef::new::<FuseParams>("fuse", 1, "TSDF fusion of each scan, its mesh, and depth rendered from it for every frame.", &INPUTS);
+    #[cfg(don_worker)]
+    let def = def.with_run(run::run).with_report(run::report);
+    def
+}
+
+#[cfg(don_worker)]
+pub(crate) mod run {
+    use super::FuseParams;
+    use don::kind::{ReportCtx, StageCtx};
+    use don_dataset::scene::{Scene, names, read_rendered_depth};
+    use don_dataset::truth::SceneTruth;
+    use don_geometry::image::write_depth_png;
+    use don_geometry::quality::{PointIndex, backproject_depth, error_stats, mesh_to_points};
+    use don_geometry::raycast::{RaycastParams, render_depth};
+    use don_geometry::tsdf::{Aabb, TsdfParams, TsdfVolume};
+
+    pub fn tsdf_params(p: &FuseParams) -> TsdfParams {
+        TsdfParams { voxel_size: p.voxel_size, truncation: p.truncation, max_depth: p.max_depth, ..TsdfParams::default() }
+    }
+
+    pub fn raycast_params(p: &FuseParams) -> RaycastParams {
+        RaycastParams { max_depth: p.max_depth + 0.2, ..RaycastParams::default() }
+    }
+
+    pub fn run(p: FuseParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+        let collect = ctx.input("collect")?;
+        let scenes = collect.list("scenes")?;
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
+        let total: usize = scenes.iter().map(|s| collect.path(format!("scenes/{s}")).and_then(Scene::open).map_or(0, |x| x.frames())).sum::<usize>() * 2;
+        let mut done = 0u64;
+        for name in &scenes {
+            let scene = Scene::open(collect.path(format!("scenes/{name}"))?)?;
+            let out = ctx.out_dir().join(format!("scenes/{name}"));
+            std::fs::create_dir_all(out.join("rendered_images"))?;
+            let mut vol = TsdfVolume::new(Aabb::new(p.workspace_min, p.workspace_max), tsdf_params(&p))?;
+            let mut updates = 0u64;
+            pool.install(|| -> anyhow::Result<()> {
+                for (i, pose) in scene.poses.iter().enumerate() {
+                    if i as u64 % p.frame_stride == 0 {
+                        updates += vol.integrate(&scene.depth(i)?, &scene.camera, pose)?.voxels_updated;
+                    }
+                    done += 1;
+                    ctx.progress().set(done, total as u64, "integrating");
+                }
+                for (i, pose) in scene.poses.iter().enumerate() {
+                    let depth = render_depth(&vol, &scene.camera, pose, &raycast_params(&p));
+                    write_depth_png(out.join(names::rendered_depth(i)), &depth, don_dataset::scene::DEPTH_SCALE)?;
+                    done += 1;
+                    ctx.progress().set(done, total as u64, "rendering depth");
+                }
+                Ok(())
+            })?;
+            vol.save(out.join("tsdf.bin"))?;
+            std::fs::write(out.join("tsdf.json"), serde_json::to_vec_pretty(&vol.meta())?)?;
+            // A true surface changes the distance by about a voxel per voxel; silhouettes jump by ~2·truncation.
+            let mesh = pool.install(|| vol.extract_mesh(3.0 * p.voxel_size as f32));
+            mesh.save_ply(out.join("mesh.ply"))?;
+            println!("scene {name}: {} frames fused, {updates} voxel updates, {} bricks, mesh of {} triangles", scene.frames(), vol.blocks_allocated(), mesh.triangles.len());
+        }
+        Ok(())
+    }
+
+    /// Rendered depth and raw depth against noiseless truth on object pixels,
+    /// holes where the object is visible, and mesh-to-surface distance.
+    pub fn report(_: FuseParams, ctx: &ReportCtx) -> anyhow::Result<serde_json::Value> {
+        let collect = ctx.input("collect")?;
+        let mut scenes = serde_json::Map::new();
+        let (mut all_rendered, mut all_raw) = (Vec::new(), Vec::new());
+        let (mut all_holes, mut all_visible) = (0usize, 0usize);
+        for name in collect.list("scenes")? {
+            let scene = Scene::open(collect.path(format!("scenes/{name}"))?)?;
+            let truth = SceneTruth::open(&collect.path(format!("scenes/{name}/gt"))?, scene.camera)?;
+            let out = ctx.output.join(format!("scenes/{name}"));
+            let (mut rendered_err, mut raw_err) = (Vec::new(), Vec::new());
+            let (mut holes, mut visible) = (0usize, 0usize);
+            let mut reference = Vec::new();
+            for i in 0..scene.frames() {
+                let t = truth.frame(i)?;
+                let (rendered, raw) = (read_rendered_depth(&out, i)?, scene.depth(i)?);
+                for px in 0..t.depth.data.len() {
+                    let z = t.depth.data[px];
+                    if t.object.data[px] == 0 || z <= 0.0 {
+                        continue;
+                    }
+                    visible += 1;
+                    match rendered.data[px] {
+                        r if r > 0.0 => rendered_err.push((r - z).abs() as f64),
+                        _ => holes += 1,
+                    }
+                    if raw.data[px] > 0.0 {
+                        raw_err.push((raw.data[px] - z).abs() as f64);
+                    }
+                }
+                if i % 5 == 0 {
+                    reference.extend(backproject_depth(&t.depth, &scene.camera, &t.camera_to_world, 2));
+                }
+            }
+            let mesh = don_geometry::mesh::TriangleMesh::load_ply(out.join("mesh.ply"))?;
+            let mesh_dist = error_stats(mesh_to_points(&mesh, &PointIndex::new(reference, 0.02)));
+            scenes.insert(
+                name.clone(),
+                serde_json::json!({
+                    "rendered_depth_error_on_object_m": error_stats(rendered_err.iter().copied()),
+                    "raw_depth_error_on_object_m": error_stats(raw_err.iter().copied()),
+                    "hole_fraction_on_visible_object": holes as f64 / visible.max(1) as f64,
+                    "mesh_to_truth_m": mesh_dist,
+                }),
+            );
+            all_rendered.extend(rendered_err);
+            all_raw.extend(raw_err);
+            all_holes += holes;
+            all_visible += visible;
+        }
+        Ok(serde_json::json!({
+            "rendered_depth_error_on_object_m": error_stats(all_rendered),
+            "raw_depth_error_on_object_m": error_stats(all_raw),
+            "hole_fraction_on_visible_object": all_holes as f64 / all_visible.max(1) as f64,
+            "scenes": scenes,
+        }))
+    }
+}

@@ -1,0 +1,110 @@
+//! `mask`: object masks from the reconstruction alone (paper §3.2, "object
+//! masking via 3D change detection"), never from gt/: the table plane is fit
+//! robustly to the reconstruction, what stands above it within the table's
+//! bounds is split into connected components (one id per object), and the
+//! labelled reconstruction is ray cast into every frame, so occlusion is
+//! respected. Output per scene: `image_masks/NNNNNN_mask.png` (0 background,
+//! ids from 1) and `segmentation.json`; `report.json` gives the IoU of each
+//! frame's mask with the simulator's segmentation.
+
+use don::kind::{InputSlot, KindDef, ParamError, Params};
+
+don::params! {
+    pub struct MaskParams {
+        /// Reconstruction this far above the table plane starts an object, metres.
+        pub min_height: f64 = 0.01,
+        /// Nothing higher than this above the table counts, metres.
+        pub max_height: f64 = 0.5,
+        /// Rendered surface lower than this above the plane is table, metres.
+        pub render_min_height: f64 = 0.003,
+        /// Components smaller than this many voxels are dropped (specks).
+        pub min_component_voxels: u64 = 50,
+    }
+}
+
+impl Params for MaskParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        if !(self.max_height > self.min_height && self.min_height >= 0.0) {
+            return Err(ParamError::on("max_height", "must exceed min_height (≥ 0)"));
+        }
+        Ok(())
+    }
+}
+
+static INPUTS: [InputSlot; 2] = [InputSlot::one("collect", "the scans (intrinsics, poses)"), InputSlot::one("fuse", "the reconstructions")];
+
+pub fn kind() -> KindDef {
+    let def = KindDef::new::<MaskParams>("mask", 1, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS);
+    #[cfg(don_worker)]
+    let def = def.with_run(run::run).with_report(run::report);
+    def
+}
+
+#[cfg(don_worker)]
+mod run {
+    use super::MaskParams;
+    use don::kind::{ReportCtx, StageCtx};
+    use don_dataset::scene::{Scene, names, read_mask};
+    use don_dataset::truth::SceneTruth;
+    use don_geometry::image::write_mask_png;
+    use don_geometry::mask::{render_mask, segment_objects};
+    use don_geometry::quality::{error_stats, mask_iou};
+    use don_geometry::raycast::RaycastParams;
+    use don_geometry::tsdf::TsdfVolume;
+
+    pub fn run(p: MaskParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+        let (collect, fuse) = (ctx.input("collect")?, ctx.input("fuse")?);
+        let scenes = collect.list("scenes")?;
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
+        let params = don_geometry::mask::MaskParams {
+            min_height: p.min_height,
+            max_height: p.max_height,
+            render_min_height: p.render_min_height,
+            min_component_voxels: p.min_component_voxels as usize,
+            ..Default::default()
+        };
+        let total: usize = scenes.iter().map(|s| collect.path(format!("scenes/{s}")).and_then(Scene::open).map_or(0, |x| x.frames())).sum();
+        let mut done = 0u64;
+        for name in &scenes {
+            let scene = Scene::open(collect.path(format!("scenes/{name}"))?)?;
+            let vol = TsdfVolume::load(fuse.path(format!("scenes/{name}/tsdf.bin"))?)?;
+            let out = ctx.out_dir().join(format!("scenes/{name}"));
+            std::fs::create_dir_all(out.join("image_masks"))?;
+            let seg = pool.install(|| segment_objects(&vol, &params))?;
+            let ray = RaycastParams::default();
+            pool.install(|| -> anyhow::Result<()> {
+                for (i, pose) in scene.poses.iter().enumerate() {
+                    write_mask_png(out.join(names::mask(i)), &render_mask(&vol, &seg, &scene.camera, pose, &ray))?;
+                    done += 1;
+                    ctx.progress().set(done, total as u64, "rendering masks");
+                }
+                Ok(())
+            })?;
+            let info = serde_json::json!({ "table": { "inliers": seg.table.inliers, "rms_m": seg.table.rms }, "table_bounds": seg.table_bounds, "components": seg.components });
+            std::fs::write(out.join("segmentation.json"), serde_json::to_vec_pretty(&info)?)?;
+            println!("scene {name}: {} object(s) above the table", seg.components.len());
+        }
+        Ok(())
+    }
+
+    /// Foreground IoU of every frame's mask with the simulator's segmentation.
+    pub fn report(_: MaskParams, ctx: &ReportCtx) -> anyhow::Result<serde_json::Value> {
+        let collect = ctx.input("collect")?;
+        let mut scenes = serde_json::Map::new();
+        let mut all = Vec::new();
+        for name in collect.list("scenes")? {
+            let scene = Scene::open(collect.path(format!("scenes/{name}"))?)?;
+            let truth = SceneTruth::open(&collect.path(format!("scenes/{name}/gt"))?, scene.camera)?;
+            let out = ctx.output.join(format!("scenes/{name}"));
+            let mut ious = Vec::new();
+            for i in 0..scene.frames() {
+                if let Some(iou) = mask_iou(&read_mask(&out, i)?, &truth.frame(i)?.object) {
+                    ious.push(iou);
+                }
+            }
+            scenes.insert(name.clone(), serde_json::json!({ "mask_iou": error_stats(ious.iter().copied()), "per_frame": ious }));
+            all.extend(ious);
+        }
+        Ok(serde_json::json!({ "mask_iou": error_stats(all), "scenes": scenes }))
+    }
+}
