@@ -11,13 +11,13 @@ use don::kind::{InputSlot, KindDef, ParamError, Params};
 
 /// Objects of the simulated library (`don-sim` checks it has exactly these).
 pub const OBJECTS: &[&str] = &[
-    "caterpillar", "hat_0", "hat_1", "hat_2", "hat_3", "hat_4", "hat_5", "low_texture", "mug_0", "mug_1", "mug_2", "mug_3", "mug_4", "mug_5", "shoe_0", "shoe_1", "shoe_2", "shoe_3",
-    "shoe_4", "shoe_5", "textured_box",
+    "caterpillar", "cereal_box", "hat_0", "hat_1", "hat_2", "hat_3", "hat_4", "hat_5", "mug_0", "mug_1", "mug_2", "mug_3", "mug_4", "mug_5", "plain_block", "shoe_0", "shoe_1", "shoe_2",
+    "shoe_3", "shoe_4", "shoe_5",
 ];
 
 don::params! {
     pub struct CollectParams {
-        /// Objects placed in every scene, by name: caterpillar, low_texture, textured_box, mug_0..mug_5, shoe_0..shoe_5, hat_0..hat_5 (a name may repeat).
+        /// Objects placed in every scene, by name: caterpillar (a non-rigid plush), plain_block (low texture), cereal_box (richly textured), mug_0..mug_5, shoe_0..shoe_5, hat_0..hat_5 (a name may repeat).
         pub objects: Vec<String> = vec!["caterpillar".into()],
         /// Number of scenes (configurations) scanned.
         pub scenes: u64 = 4,
@@ -114,6 +114,8 @@ mod run {
         let progress = ctx.progress().clone();
         let out = ctx.out_dir().join("scenes");
         let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
+        // Scenes run in parallel within the budget; each scan renders on its
+        // own thread and uses helper threads of its own for encoding.
         let summaries: Vec<don_sim::SceneSummary> = pool.install(|| {
             specs
                 .par_iter()

@@ -1,0 +1,798 @@
+//! The procedural object library: mugs, shoes and hats (6 instances each), a caterpillar plush
+//! (a chain of links on ball joints), a single-colour block and a printed cereal box, plus
+//! random distractors ("clutter").
+//!
+//! An instance's shape, colours and textures are a pure function of its *name* (never of the
+//! scene seed), so `mug_3` looks the same in every scene; scenes differ only in pose (and the
+//! caterpillar's configuration), lighting and viewpoints.
+//!
+//! Every object is one or more rigid bodies ("links"). Geometry is triangle meshes with uvs
+//! (collision uses MuJoCo's convex hull of each mesh; rendering and ray casts use the triangles)
+//! plus a few primitive spheres/capsules (eyes, feet, antennae).
+
+use crate::mesh::{Mesh, box_mesh, ellipsoid, tube};
+use crate::texture::{Image, Noise, Rgb, glyph, hash01, hash_str, hsv, mix, scale, text_line};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::{PI, TAU};
+use std::fmt::Write;
+
+/// Public description of a library object.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObjectInfo {
+    pub name: String,
+    pub class: String,
+    /// Link names (rigid bodies), the root first.
+    pub links: Vec<String>,
+    /// Half extents of the root link's geometry bounding box, in the root link frame (for the
+    /// box class this *is* the box).
+    pub half_extents: [f64; 3],
+    /// Centre of that bounding box in the root link frame.
+    pub center: [f64; 3],
+    pub description: String,
+}
+
+/// Every named object of the library, in listing order.
+pub fn library_names() -> Vec<String> {
+    let mut v = Vec::new();
+    for class in ["mug", "shoe", "hat"] {
+        for i in 0..6 {
+            v.push(format!("{class}_{i}"));
+        }
+    }
+    v.push("caterpillar".into());
+    v.push("plain_block".into());
+    v.push("cereal_box".into());
+    v
+}
+
+/// Class of a library name (None when unknown).
+pub fn class_of(name: &str) -> Option<&'static str> {
+    let inst = |p: &str| name.strip_prefix(p).and_then(|n| n.parse::<u32>().ok()).filter(|&i| i < 6);
+    if inst("mug_").is_some() {
+        Some("mug")
+    } else if inst("shoe_").is_some() {
+        Some("shoe")
+    } else if inst("hat_").is_some() {
+        Some("hat")
+    } else {
+        match name {
+            "caterpillar" => Some("caterpillar"),
+            "plain_block" => Some("lowtex"),
+            "cereal_box" => Some("box"),
+            _ => None,
+        }
+    }
+}
+
+/// A body of an object model.
+#[derive(Clone, Debug)]
+pub(crate) struct BodyNode {
+    pub link: String,
+    pub pos: [f64; 3],
+    /// Joint to the parent (MJCF text without name), None for the root (which gets a free joint).
+    pub joint: Option<String>,
+    /// Geom elements (MJCF text).
+    pub geoms: Vec<String>,
+    pub mass: f64,
+    pub com: [f64; 3],
+    pub inertia: [f64; 3],
+    pub children: Vec<BodyNode>,
+}
+
+/// Everything the world builder needs from one object.
+#[derive(Clone, Debug)]
+pub(crate) struct ObjectModel {
+    pub info: ObjectInfo,
+    /// `<asset>` children (meshes, textures, materials), named uniquely per object name.
+    pub assets: String,
+    /// PNG files for the VFS.
+    pub files: Vec<(String, Vec<u8>)>,
+    pub root: BodyNode,
+    /// Radius of a sphere about the root origin that holds the object in any configuration.
+    pub radius: f64,
+    /// Height above the table at which the root origin is safe to drop from (any orientation).
+    pub drop_radius: f64,
+}
+
+struct Builder {
+    key: String,
+    assets: String,
+    files: Vec<(String, Vec<u8>)>,
+    nmesh: usize,
+    nmat: usize,
+}
+
+impl Builder {
+    fn new(key: &str) -> Self {
+        Builder { key: key.to_string(), assets: String::new(), files: Vec::new(), nmesh: 0, nmat: 0 }
+    }
+
+    fn mesh(&mut self, m: &Mesh) -> String {
+        let name = format!("{}_mesh{}", self.key, self.nmesh);
+        self.nmesh += 1;
+        self.assets.push_str(&m.to_mjcf(&name));
+        name
+    }
+
+    /// A textured material; `rgba` multiplies the texture.
+    fn material(&mut self, img: Option<&Image>, rgba: [f64; 4], specular: f64, shininess: f64) -> String {
+        let name = format!("{}_mat{}", self.key, self.nmat);
+        self.nmat += 1;
+        let tex = if let Some(img) = img {
+            let tname = format!("{name}_tex");
+            let file = format!("{tname}.png");
+            let _ = writeln!(self.assets, "<texture name=\"{tname}\" type=\"2d\" file=\"{file}\"/>");
+            self.files.push((file, img.to_png()));
+            format!(" texture=\"{tname}\"")
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            self.assets,
+            "<material name=\"{name}\"{tex} rgba=\"{:.3} {:.3} {:.3} {:.3}\" specular=\"{specular:.3}\" \
+             shininess=\"{shininess:.3}\"/>",
+            rgba[0], rgba[1], rgba[2], rgba[3]
+        );
+        name
+    }
+}
+
+fn mesh_geom(mesh: &str, mat: &str) -> String {
+    format!("<geom class=\"obj\" type=\"mesh\" mesh=\"{mesh}\" material=\"{mat}\"/>")
+}
+
+fn rgb_attr(c: Rgb) -> String {
+    format!("{:.3} {:.3} {:.3} 1", c[0], c[1], c[2])
+}
+
+/// Box inertia of a solid of mass m filling the bounds.
+fn box_inertia(m: f64, lo: [f64; 3], hi: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+    let s = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+    let c = [(hi[0] + lo[0]) / 2.0, (hi[1] + lo[1]) / 2.0, (hi[2] + lo[2]) / 2.0];
+    let i = [
+        m / 12.0 * (s[1] * s[1] + s[2] * s[2]),
+        m / 12.0 * (s[0] * s[0] + s[2] * s[2]),
+        m / 12.0 * (s[0] * s[0] + s[1] * s[1]),
+    ];
+    (c, i)
+}
+
+fn max_radius(m: &Mesh) -> f64 {
+    m.pos.iter().map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt()).fold(0.0, f64::max)
+}
+
+fn rigid(
+    b: Builder,
+    name: &str,
+    class: &str,
+    description: String,
+    parts: Vec<(Mesh, String)>,
+    mass: f64,
+) -> ObjectModel {
+    let mut all = Mesh::default();
+    for (m, _) in &parts {
+        all.append(m);
+    }
+    let (lo, hi) = all.bounds();
+    let (com, inertia) = box_inertia(mass, lo, hi);
+    let mut bld = b;
+    let geoms = parts.iter().map(|(m, mat)| mesh_geom(&bld.mesh(m), mat)).collect();
+    ObjectModel {
+        info: ObjectInfo {
+            name: name.into(),
+            class: class.into(),
+            links: vec!["body".into()],
+            half_extents: [(hi[0] - lo[0]) / 2.0, (hi[1] - lo[1]) / 2.0, (hi[2] - lo[2]) / 2.0],
+            center: com,
+            description,
+        },
+        assets: bld.assets,
+        files: bld.files,
+        root: BodyNode {
+            link: "body".into(),
+            pos: [0.0; 3],
+            joint: None,
+            geoms,
+            mass,
+            com,
+            inertia,
+            children: vec![],
+        },
+        radius: max_radius(&all),
+        drop_radius: max_radius(&all),
+    }
+}
+
+fn rng_for(name: &str) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(hash_str(name) ^ 0x5EED_0B1E_C7D0_u64)
+}
+
+fn rand_color(rng: &mut ChaCha8Rng, sat: (f64, f64), val: (f64, f64)) -> Rgb {
+    hsv(rng.random::<f64>(), rng.random_range(sat.0..sat.1), rng.random_range(val.0..val.1))
+}
+
+/// Cumulative normalized arc length of a polyline.
+fn arc_params(pts: &[(f64, f64)]) -> Vec<f64> {
+    let mut acc = vec![0.0];
+    for w in pts.windows(2) {
+        let d = ((w[1].0 - w[0].0).powi(2) + (w[1].1 - w[0].1).powi(2)).sqrt();
+        acc.push(acc.last().unwrap() + d.max(1e-9));
+    }
+    let total = *acc.last().unwrap();
+    acc.iter().map(|a| a / total).collect()
+}
+
+/// Revolves profile points (r, z), which may depend on the angle, at parameters `vs`.
+fn revolve_points(nu: usize, vs: &[f64], prof: impl Fn(f64, usize) -> (f64, f64)) -> Mesh {
+    let us: Vec<f64> = (0..=nu).map(|i| i as f64 / nu as f64).collect();
+    Mesh::grid_at(&us, vs, |u, v| {
+        let j = vs.iter().position(|&x| x == v).unwrap_or(0);
+        let th = u * TAU;
+        let (r, z) = prof(th, j);
+        [r * th.cos(), r * th.sin(), z]
+    })
+    .orient_outward()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Mugs
+
+fn mug(i: u32) -> ObjectModel {
+    let name = format!("mug_{i}");
+    let mut rng = rng_for(&name);
+    let rb = rng.random_range(0.032..0.042);
+    let h = rng.random_range(0.085..0.115);
+    let rt = rb * rng.random_range(0.95..1.15);
+    let (t, tb) = (0.0045, 0.008);
+    // closed profile: bottom centre → foot → outer wall → rounded rim → inner wall → inner floor
+    let mut pts = vec![(0.0, 0.0), (rb * 0.5, 0.0), (rb - 0.004, 0.0), (rb - 0.001, 0.0012), (rb, 0.004)];
+    let nw = 10;
+    for k in 1..nw {
+        let z = 0.004 + (h - 0.006 - 0.004) * k as f64 / nw as f64;
+        pts.push((rb + (rt - rb) * z / h, z));
+    }
+    let wall_top = pts.len();
+    for k in 0..=6 {
+        // semicircular rim of diameter t
+        let a = PI * k as f64 / 6.0;
+        let rc = rt - t / 2.0;
+        pts.push((rc + t / 2.0 * a.cos(), h - t / 2.0 + t / 2.0 * a.sin()));
+    }
+    let rim_end = pts.len();
+    for k in 1..nw {
+        let z = h - t / 2.0 - (h - t / 2.0 - tb - 0.004) * k as f64 / nw as f64;
+        pts.push((rb + (rt - rb) * z / h - t, z));
+    }
+    pts.push((rb - t - 0.003, tb));
+    pts.push(((rb - t) * 0.5, tb));
+    pts.push((0.0, tb));
+    let vs = arc_params(&pts);
+    let (v_wall0, v_wall1) = (vs[4], vs[wall_top]);
+    let _ = rim_end;
+    let body = revolve_points(64, &vs, |_, j| pts[j]);
+
+    // handle: a tube in the xz plane, ends buried in the wall
+    let zc = h * rng.random_range(0.5..0.58);
+    let hh = h * rng.random_range(0.26..0.34);
+    let p = rng.random_range(0.022..0.032);
+    let tr = rng.random_range(0.0055..0.008);
+    let squash = rng.random_range(0.7..1.0);
+    let handle = tube(
+        16,
+        32,
+        [0.0, 1.0, 0.0],
+        |s| {
+            let z = zc + hh * (PI * s).cos();
+            let r_wall = rb + (rt - rb) * z / h;
+            [r_wall - 0.003 + p * (PI * s).sin().powf(squash), 0.0, z]
+        },
+        |s| tr * (s.min(1.0 - s) / 0.06).min(1.0).sqrt(),
+    );
+
+    let style = i % 6;
+    let base = rand_color(&mut rng, (0.35, 0.9), (0.45, 0.95));
+    let accent = rand_color(&mut rng, (0.2, 0.9), (0.2, 0.95));
+    let inner = if rng.random::<f64>() < 0.5 { [0.93, 0.92, 0.88] } else { base };
+    let noise = Noise { seed: hash_str(&name) };
+    let nstripes = rng.random_range(3..9) as f64;
+    let dots = rng.random_range(5..10) as f64;
+    let tseed = hash_str(&name) ^ 77;
+    let img = Image::from_fn(512, 512, |u, v| {
+        if v < v_wall0 || v > v_wall1 {
+            return mix(inner, scale(inner, 0.92), noise.value(u, v, 64));
+        }
+        let w = (v - v_wall0) / (v_wall1 - v_wall0); // 0 at foot, 1 at rim
+        let grain = 0.93 + 0.07 * noise.fbm(u, v, 32, 3);
+        let c = match style {
+            0 => {
+                if ((w * nstripes).fract() < 0.45) ^ (w > 0.8) { accent } else { base }
+            }
+            1 => {
+                let (x, y) = ((u * dots * 3.0).fract() - 0.5, (w * dots).fract() - 0.5);
+                if x * x + y * y < 0.09 { accent } else { base }
+            }
+            2 => {
+                let band = (0.35..0.65).contains(&w);
+                if band {
+                    let ink = text_line(tseed, (u * 2.0).fract(), (w - 0.35) / 0.3, 9);
+                    mix([0.97, 0.97, 0.95], accent, ink)
+                } else if (0.3..0.33).contains(&w) || (0.67..0.7).contains(&w) {
+                    accent
+                } else {
+                    base
+                }
+            }
+            3 => {
+                let m = noise.fbm(u + 0.3 * noise.fbm(u, w, 4, 2), w, 6, 4);
+                mix(base, accent, ((m * 14.0).sin() * 0.5 + 0.5).powf(4.0))
+            }
+            4 => {
+                if (0.15..0.45).contains(&w) {
+                    let cu = (u * 24.0).floor() as i64;
+                    let cv = (w * 10.0).floor() as i64;
+                    if (cu + cv) % 2 == 0 { accent } else { [0.95, 0.95, 0.95] }
+                } else {
+                    base
+                }
+            }
+            _ => {
+                let hue = mix(base, accent, w);
+                let (x, y) = ((u * 12.0).fract() - 0.5, (w * 4.0).fract() - 0.5);
+                if x.abs() + y.abs() < 0.22 { [0.98, 0.98, 0.98] } else { hue }
+            }
+        };
+        scale(c, grain)
+    });
+    let mut b = Builder::new(&name);
+    let mat = b.material(Some(&img), [1.0, 1.0, 1.0, 1.0], 0.5, 0.6);
+    let hmat = b.material(None, [base[0], base[1], base[2], 1.0], 0.5, 0.6);
+    let style_name = ["striped", "dotted", "printed", "marbled", "checkered", "diamond"][style as usize];
+    rigid(
+        b,
+        &name,
+        "mug",
+        format!("{style_name} mug, {:.0} mm tall, {:.0} mm across", h * 1000.0, 2000.0 * rt),
+        vec![(body, mat), (handle, hmat)],
+        0.3,
+    )
+}
+
+// ---------------------------------------------------------------------------------------------
+// Hats
+
+fn hat(i: u32) -> ObjectModel {
+    let name = format!("hat_{i}");
+    let mut rng = rng_for(&name);
+    let cap = i < 3;
+    let rc = rng.random_range(0.082..0.094);
+    let hgt = if cap { rng.random_range(0.075..0.095) } else { rng.random_range(0.085..0.11) };
+    let k = if cap { rng.random_range(1.8..2.4) } else { rng.random_range(2.5..4.0) };
+    let brim = if cap { rng.random_range(0.06..0.08) } else { rng.random_range(0.03..0.06) };
+    let droop = if cap { rng.random_range(0.0..0.01) } else { rng.random_range(0.005..0.02) };
+    let (t, tb) = (0.004, 0.005);
+    let brim_r = move |th: f64| {
+        if cap { rc + 0.002 + brim * th.cos().max(0.0).powf(1.3) } else { rc + brim }
+    };
+    let dome = move |r: f64, rmax: f64, hh: f64| hh * (1.0 - (r / rmax).clamp(0.0, 1.0).powf(k)).max(0.0).powf(1.0 / k);
+    // point layout: inner crown (n1), underside (n2), edge (2), top (n2), outer crown (n1)
+    let (n1, n2) = (14usize, 8usize);
+    let total = 2 * n1 + 2 * n2 + 2;
+    let prof = move |th: f64, j: usize| -> (f64, f64) {
+        let rb = brim_r(th);
+        let edge_z = |r: f64| -droop * ((r - rc) / (rb - rc).max(1e-6)).clamp(0.0, 1.0).powi(2);
+        if j < n1 {
+            // inner apex → inner crown rim at z = 0
+            let s = j as f64 / (n1 - 1) as f64;
+            let r = (rc - t) * (s * PI / 2.0).sin();
+            (r, dome(r, rc - t, hgt - t).max(0.0))
+        } else if j < n1 + n2 {
+            let s = (j - n1 + 1) as f64 / n2 as f64;
+            let r = rc - t + (rb - rc + t) * s;
+            (r, edge_z(r))
+        } else if j < n1 + n2 + 2 {
+            let r = rb + 0.0015 * (j - n1 - n2) as f64;
+            (r, edge_z(rb) + tb * (j - n1 - n2) as f64)
+        } else if j < n1 + 2 * n2 + 2 {
+            let s = (j - n1 - n2 - 2 + 1) as f64 / n2 as f64;
+            let r = rb - (rb - rc) * s;
+            (r, edge_z(r) + tb)
+        } else {
+            let s = (j - n1 - 2 * n2 - 2) as f64 / (n1 - 1) as f64;
+            let r = rc * ((1.0 - s) * PI / 2.0).sin();
+            (r, dome(r, rc, hgt).max(tb))
+        }
+    };
+    let vs: Vec<f64> = (0..total).map(|j| j as f64 / (total - 1) as f64).collect();
+    let v_top = vs[n1 + n2 + 2];
+    let v_crown = vs[n1 + 2 * n2 + 2];
+    let mesh = revolve_points(72, &vs, prof);
+
+    let style = i % 6;
+    let base = rand_color(&mut rng, (0.3, 0.85), (0.3, 0.85));
+    let accent = rand_color(&mut rng, (0.3, 0.9), (0.5, 1.0));
+    let lining = scale(base, 0.55);
+    let noise = Noise { seed: hash_str(&name) };
+    let tseed = hash_str(&name) ^ 99;
+    let img = Image::from_fn(512, 512, |u, v| {
+        if v < v_top {
+            return mix(lining, scale(lining, 0.8), noise.fbm(u, v, 32, 3));
+        }
+        let crown = v >= v_crown;
+        let w = if crown { (v - v_crown) / (1.0 - v_crown) } else { (v - v_top) / (v_crown - v_top) };
+        let fabric = 0.9 + 0.1 * noise.fbm(u * 1.0, v, 64, 2);
+        let c = match style {
+            0 | 1 => {
+                // six panels with seams, a front logo, a top button
+                let seam = ((u * 6.0 + 0.5).fract() - 0.5).abs() < 0.012 && crown;
+                let front = !(0.12..=0.88).contains(&u);
+                let mut c = if style == 1 && crown && !(1.0 / 6.0..=5.0 / 6.0).contains(&u) { accent } else { base };
+                if crown && front && (0.15..0.55).contains(&w) {
+                    let x = ((u + 0.5).fract() - 0.5) / 0.24 + 0.5;
+                    let ink = text_line(tseed, x, (w - 0.15) / 0.4, 4);
+                    c = mix(c, if style == 1 { base } else { accent }, ink);
+                }
+                if w > 0.96 && crown {
+                    c = accent;
+                }
+                if seam { scale(c, 0.6) } else { c }
+            }
+            2 => {
+                let m = noise.fbm(u, v, 5, 3);
+                let m2 = Noise { seed: noise.seed ^ 5 }.fbm(u, v, 7, 3);
+                if m > 0.55 { scale(base, 0.5) } else if m2 > 0.55 { accent } else { base }
+            }
+            3 => {
+                if crown && (0.05..0.22).contains(&w) {
+                    if (w * 40.0).fract() < 0.1 { scale(accent, 0.7) } else { accent }
+                } else {
+                    mix(base, scale(base, 0.8), noise.fbm(u, v, 48, 4))
+                }
+            }
+            4 => {
+                let a = ((u * 16.0).fract() < 0.25) as u8 as f64;
+                let b = ((v * 16.0).fract() < 0.25) as u8 as f64;
+                let c = mix(base, accent, 0.5 * a + 0.5 * b);
+                if ((u * 16.0).fract() - 0.6).abs() < 0.03 { [0.95, 0.95, 0.9] } else { c }
+            }
+            _ => {
+                let rib = ((u * 90.0).fract() - 0.5).abs() * 2.0;
+                let stripe = (w * 7.0).floor() as i64 % 2 == 0;
+                scale(if stripe { base } else { accent }, 0.8 + 0.2 * rib)
+            }
+        };
+        scale(c, fabric)
+    });
+    let mut b = Builder::new(&name);
+    let mat = b.material(Some(&img), [1.0; 4], 0.1, 0.2);
+    let kind = if cap { "baseball cap" } else { ["fedora", "bucket hat", "beanie-brim hat"][(i - 3) as usize] };
+    rigid(b, &name, "hat", format!("{kind}, brim {:.0} mm", brim * 1000.0), vec![(mesh, mat)], 0.12)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Shoes
+
+fn smoothstep(a: f64, b: f64, x: f64) -> f64 {
+    let t = ((x - a) / (b - a)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+fn shoe(i: u32) -> ObjectModel {
+    let name = format!("shoe_{i}");
+    let mut rng = rng_for(&name);
+    let boot = i == 5;
+    let len = rng.random_range(0.24..0.29);
+    let wid = rng.random_range(0.085..0.10);
+    let toe_h = rng.random_range(0.035..0.048);
+    let heel_h = if boot { rng.random_range(0.15..0.17) } else { rng.random_range(0.07..0.095) };
+    let hs = rng.random_range(0.016..0.026);
+    let ball = rng.random_range(0.62..0.74);
+    let surface = move |t: f64, v: f64| -> [f64; 3] {
+        let phi = v * TAU;
+        let e = (PI * t).sin().max(0.0).powf(0.35);
+        let w = wid / 2.0 * (0.78 + 0.22 * (-((t - ball) / 0.18).powi(2)).exp()) * e;
+        let top = toe_h + (heel_h - toe_h) * (1.0 - smoothstep(0.22, 0.62, t));
+        let (c, s) = (phi.cos(), phi.sin());
+        let y = w * c.signum() * c.abs().powf(0.7);
+        let zr = if s >= 0.0 { hs + (top - hs) * s.powf(0.7) } else { hs * (1.0 - s.abs().powf(0.3)) };
+        let zc = top * 0.45;
+        let ez = (PI * t).sin().max(0.0).powf(0.18);
+        let z = zc + (zr - zc) * ez + 0.012 * smoothstep(0.82, 1.0, t);
+        [(t - 0.45) * len, y, z]
+    };
+    let mesh = Mesh::grid(56, 40, surface).orient_outward();
+
+    let upper = rand_color(&mut rng, (0.2, 0.9), (0.25, 0.9));
+    let accent = rand_color(&mut rng, (0.5, 1.0), (0.6, 1.0));
+    let sole = if rng.random::<f64>() < 0.6 { [0.93, 0.92, 0.9] } else { [0.25, 0.22, 0.2] };
+    let noise = Noise { seed: hash_str(&name) };
+    let style = i % 3;
+    let img = Image::from_fn(512, 512, |t, v| {
+        // v: 0.25 top (laces), 0.75 bottom (sole), 0/0.5 sides
+        let dv_bottom = (v - 0.75).abs();
+        if dv_bottom < 0.10 {
+            let tread = ((t * 60.0).fract() < 0.5) ^ ((v * 80.0).fract() < 0.5);
+            return scale(sole, if tread && dv_bottom < 0.07 { 0.8 } else { 1.0 });
+        }
+        if dv_bottom < 0.12 {
+            return scale(accent, 0.8);
+        }
+        let fabric = 0.88 + 0.12 * noise.fbm(t, v, 96, 2);
+        let mut c = upper;
+        if boot {
+            c = mix(upper, scale(upper, 0.6), noise.fbm(t, v, 12, 4));
+        }
+        // laces and eyelets on top
+        let dv_top = (v - 0.25).abs();
+        if (0.3..0.68).contains(&t) && dv_top < 0.05 {
+            let x = (t * 40.0).fract();
+            let lace = ((x - 0.5).abs() - (dv_top / 0.05) * 0.5).abs() < 0.12;
+            c = if lace { [0.96, 0.96, 0.94] } else { scale(c, 0.7) };
+        } else if (0.3..0.68).contains(&t) && dv_top < 0.06 {
+            c = [0.2, 0.2, 0.2];
+        }
+        // side decoration
+        let side = |vc: f64| -> f64 {
+            let x = (v - vc) / 0.08;
+            let curve = 0.35 * ((t - 0.3) * 5.0).sin();
+            if (0.25..0.8).contains(&t) && (x - curve).abs() < 0.18 { 1.0 } else { 0.0 }
+        };
+        if !boot {
+            let deco = side(0.05).max(side(0.45)).max(side(1.05));
+            c = match style {
+                0 => mix(c, accent, deco),
+                1 => {
+                    if ((t * 30.0).fract() < 0.5) && deco > 0.0 { accent } else { c }
+                }
+                _ => mix(c, [0.95, 0.95, 0.95], deco),
+            };
+        }
+        // heel counter
+        if t < 0.12 && dv_bottom > 0.2 {
+            c = mix(c, accent, 0.6);
+        }
+        // stitching
+        if ((t * 120.0).fract() < 0.3) && (dv_bottom - 0.19).abs() < 0.004 {
+            c = [0.9, 0.9, 0.9];
+        }
+        scale(c, fabric)
+    });
+    let mut b = Builder::new(&name);
+    let mat = b.material(Some(&img), [1.0; 4], 0.15, 0.3);
+    let kind = if boot { "boot" } else { ["running shoe", "striped sneaker", "canvas sneaker"][style as usize] };
+    rigid(b, &name, "shoe", format!("{kind}, {:.0} mm long", len * 1000.0), vec![(mesh, mat)], 0.35)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Caterpillar
+
+/// Segments of the caterpillar, head first.
+pub const CATERPILLAR_SEGMENTS: usize = 9;
+
+fn caterpillar() -> ObjectModel {
+    let name = "caterpillar";
+    let mut b = Builder::new(name);
+    let noise = Noise { seed: 4242 };
+    let fur = Image::from_fn(256, 256, |u, v| {
+        let f = noise.fbm(u, v, 32, 3);
+        let spots = Noise { seed: 17 }.value(u, v, 6);
+        let s = 0.78 + 0.22 * f - if spots > 0.72 { 0.25 } else { 0.0 };
+        [s, s, s]
+    });
+    let palette: [Rgb; 5] =
+        [[0.35, 0.75, 0.25], [0.95, 0.75, 0.15], [0.9, 0.35, 0.3], [0.3, 0.55, 0.9], [0.7, 0.4, 0.85]];
+    let n = CATERPILLAR_SEGMENTS;
+    let radii: Vec<f64> = (0..n).map(|k| if k == 0 { 0.031 } else { 0.026 - 0.008 * (k - 1) as f64 / (n - 2) as f64 }).collect();
+    let mut nodes: Vec<BodyNode> = Vec::new();
+    let mut total_len = 0.0;
+    for k in 0..n {
+        let r = radii[k];
+        let col = if k == 0 { [0.35, 0.75, 0.25] } else { palette[k % palette.len()] };
+        let mat = b.material(Some(&fur), [col[0], col[1], col[2], 1.0], 0.05, 0.1);
+        let m = ellipsoid([r * 0.95, r, r * 0.92], 24, 12);
+        let mesh = b.mesh(&m);
+        let mut geoms = vec![mesh_geom(&mesh, &mat)];
+        if k == 0 {
+            for s in [-1.0f64, 1.0] {
+                geoms.push(format!(
+                    "<geom class=\"obj_deco\" type=\"sphere\" size=\"0.0065\" pos=\"{:.4} {:.4} {:.4}\" rgba=\"0.05 0.05 0.05 1\"/>",
+                    r * 0.72, s * r * 0.45, r * 0.35
+                ));
+                geoms.push(format!(
+                    "<geom class=\"obj_deco\" type=\"capsule\" size=\"0.0025\" fromto=\"{:.4} {:.4} {:.4} {:.4} {:.4} {:.4}\" rgba=\"0.2 0.2 0.2 1\"/>",
+                    r * 0.3, s * r * 0.4, r * 0.8, r * 0.6, s * r * 0.9, r * 1.7
+                ));
+                geoms.push(format!(
+                    "<geom class=\"obj_deco\" type=\"sphere\" size=\"0.006\" pos=\"{:.4} {:.4} {:.4}\" rgba=\"0.95 0.3 0.5 1\"/>",
+                    r * 0.6, s * r * 0.9, r * 1.7
+                ));
+            }
+            geoms.push(format!(
+                "<geom class=\"obj_deco\" type=\"sphere\" size=\"0.007\" pos=\"{:.4} 0 {:.4}\" rgba=\"0.9 0.2 0.2 1\"/>",
+                r * 0.97, -r * 0.05
+            ));
+        } else {
+            for s in [-1.0f64, 1.0] {
+                geoms.push(format!(
+                    "<geom class=\"obj\" type=\"sphere\" size=\"{:.4}\" pos=\"0 {:.4} {:.4}\" rgba=\"{}\"/>",
+                    r * 0.3,
+                    s * r * 0.55,
+                    -r * 0.82,
+                    rgb_attr(scale(col, 0.6))
+                ));
+            }
+        }
+        let spacing = if k == 0 { 0.0 } else { 0.82 * (radii[k - 1] + r) };
+        total_len += spacing;
+        let mass = 0.02;
+        let i = 0.4 * mass * r * r;
+        nodes.push(BodyNode {
+            link: format!("seg_{k}"),
+            pos: [-spacing, 0.0, 0.0],
+            joint: if k == 0 {
+                None
+            } else {
+                Some(format!(
+                    "<joint type=\"ball\" pos=\"{:.4} 0 0\" range=\"0 0.55\" damping=\"0.004\" \
+                     frictionloss=\"0.0025\" armature=\"0.0002\"/>",
+                    spacing * 0.5
+                ))
+            },
+            geoms,
+            mass,
+            com: [0.0; 3],
+            inertia: [i, i, i],
+            children: vec![],
+        });
+    }
+    // nest the chain: seg_k is the child of seg_{k-1}
+    let mut chain = nodes.pop().unwrap();
+    while let Some(mut parent) = nodes.pop() {
+        parent.children.push(chain);
+        chain = parent;
+    }
+    let r0 = radii[0];
+    ObjectModel {
+        info: ObjectInfo {
+            name: name.into(),
+            class: "caterpillar".into(),
+            links: (0..n).map(|k| format!("seg_{k}")).collect(),
+            half_extents: [r0 * 0.95, r0, r0 * 0.92],
+            center: [0.0; 3],
+            description: format!("plush caterpillar, {n} links on ball joints, {:.0} mm long", (total_len + 0.06) * 1000.0),
+        },
+        assets: b.assets,
+        files: b.files,
+        root: chain,
+        radius: total_len + 0.06,
+        drop_radius: 0.09,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Low-texture block and the cereal box
+
+fn plain_block() -> ObjectModel {
+    let name = "plain_block";
+    let h = [0.07, 0.045, 0.034];
+    let e = 0.25; // superquadric exponent: rounded box
+    let sq = |c: f64, p: f64| c.signum() * c.abs().powf(p);
+    let mesh = Mesh::grid(48, 24, |u, v| {
+        let (th, ph) = (u * TAU, v * PI - PI / 2.0);
+        [h[0] * sq(ph.cos(), e) * sq(th.cos(), e), h[1] * sq(ph.cos(), e) * sq(th.sin(), e), h[2] * sq(ph.sin(), e)]
+    })
+    .orient_outward();
+    let mut b = Builder::new(name);
+    let mat = b.material(None, [0.2, 0.55, 0.6, 1.0], 0.3, 0.4);
+    rigid(b, name, "lowtex", "single-colour rounded block, no texture".into(), vec![(mesh, mat)], 0.2)
+}
+
+fn cereal_box() -> ObjectModel {
+    let name = "cereal_box";
+    let h = [0.085, 0.032, 0.12];
+    let mesh = box_mesh(h);
+    let noise = Noise { seed: 777 };
+    let bg1 = [0.95, 0.75, 0.1];
+    let bg2 = [0.85, 0.15, 0.15];
+    let img = Image::from_fn(768, 512, |u, v| {
+        let cell = (u * 3.0).floor() as u64 + 3 * (v * 2.0).floor() as u64;
+        let (x, y) = ((u * 3.0).fract(), (v * 2.0).fract());
+        let seed = 1000 + cell;
+        let mut c = mix(bg1, bg2, y * 0.8 + 0.2 * noise.fbm(u, v, 8, 3));
+        // concentric rings ("bowl")
+        let (dx, dy) = (x - 0.5 - 0.15 * hash01(seed) + 0.07, y - 0.62);
+        let d = (dx * dx + dy * dy).sqrt();
+        if d < 0.28 {
+            c = if ((d * 60.0) as i64) % 3 == 0 { [0.98, 0.98, 0.95] } else { mix([0.6, 0.35, 0.1], [0.9, 0.6, 0.2], noise.value(u, v, 128)) };
+        }
+        // title block
+        if (0.06..0.26).contains(&y) && (0.08..0.92).contains(&x) {
+            let ink = text_line(seed, (x - 0.08) / 0.84, (y - 0.06) / 0.2, 6);
+            c = mix([0.1, 0.2, 0.7], [1.0, 1.0, 1.0], ink);
+        }
+        // small print
+        if (0.3..0.34).contains(&y) || (0.92..0.96).contains(&y) {
+            let ink = text_line(seed ^ 5, x, ((y * 25.0) - (y * 25.0).floor()).clamp(0.0, 1.0), 20);
+            c = mix(c, [0.05, 0.05, 0.05], ink);
+        }
+        // stars
+        for k in 0..5u64 {
+            let (sx, sy) = (hash01(seed * 31 + k), 0.35 + 0.5 * hash01(seed * 17 + k));
+            let (ddx, ddy) = (x - sx, y - sy);
+            let a = ddy.atan2(ddx);
+            let rr = 0.035 * (0.6 + 0.4 * (5.0 * a).cos());
+            if (ddx * ddx + ddy * ddy).sqrt() < rr {
+                c = [1.0, 1.0, 1.0];
+            }
+        }
+        // barcode on the bottom face (cell 5 = -z)
+        if cell == 5 && (0.6..0.9).contains(&y) && (0.2..0.8).contains(&x) {
+            c = if glyph(((x * 60.0) as u64) * 7, 0.5, 0.5) > 0.0 || hash01((x * 90.0) as u64) < 0.5 { [0.0; 3] } else { [1.0; 3] };
+        }
+        c
+    });
+    let mut b = Builder::new(name);
+    let mat = b.material(Some(&img), [1.0; 4], 0.3, 0.5);
+    rigid(b, name, "box", "printed cereal box, 170×64×240 mm".into(), vec![(mesh, mat)], 0.4)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Clutter
+
+/// A random distractor (box, cylinder or squat ellipsoid with a random texture).
+pub(crate) fn clutter(seed: u64, k: usize) -> ObjectModel {
+    let name = format!("clutter_{k}");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xC1u64.wrapping_mul(k as u64 + 1));
+    let key = format!("clutter_{k}_{:x}", seed & 0xffff_ffff);
+    let a = rng.random_range(0.02..0.05);
+    let bb = rng.random_range(0.02..0.05);
+    let c = rng.random_range(0.015..0.04);
+    let kind = rng.random_range(0..3);
+    let mesh = match kind {
+        0 => box_mesh([a, bb, c]),
+        1 => {
+            let r = a.min(bb);
+            let pts = [(0.0, -c), (r, -c), (r, c), (0.0, c)];
+            let vs = arc_params(&pts);
+            revolve_points(40, &vs, |_, j| pts[j])
+        }
+        _ => ellipsoid([a, bb, c * 0.7], 24, 12),
+    };
+    let c1 = rand_color(&mut rng, (0.3, 1.0), (0.3, 1.0));
+    let c2 = rand_color(&mut rng, (0.0, 1.0), (0.2, 1.0));
+    let pattern = rng.random_range(0..3);
+    let cells = rng.random_range(3..9) as f64;
+    let noise = Noise { seed: rng.random() };
+    let img = Image::from_fn(128, 128, |u, v| match pattern {
+        0 => {
+            if (((u * cells).floor() + (v * cells).floor()) as i64) % 2 == 0 { c1 } else { c2 }
+        }
+        1 => mix(c1, c2, ((u * cells * 2.0 * PI).sin() * 0.5 + 0.5).round()),
+        _ => mix(c1, c2, noise.fbm(u, v, 4, 4)),
+    });
+    let mut bld = Builder::new(&key);
+    let mat = bld.material(Some(&img), [1.0; 4], 0.3, 0.4);
+    let kinds = ["box", "cylinder", "pebble"];
+    rigid(bld, &name, "clutter", format!("random {}", kinds[kind]), vec![(mesh, mat)], 0.1)
+}
+
+/// Builds a library object by name.
+pub(crate) fn build(name: &str) -> Option<ObjectModel> {
+    let class = class_of(name)?;
+    let idx = || name.rsplit('_').next().and_then(|s| s.parse::<u32>().ok()).unwrap_or(0);
+    Some(match class {
+        "mug" => mug(idx()),
+        "shoe" => shoe(idx()),
+        "hat" => hat(idx()),
+        "caterpillar" => caterpillar(),
+        "lowtex" => plain_block(),
+        "box" => cereal_box(),
+        _ => return None,
+    })
+}
+
+/// Public description of a library object (None for unknown names).
+pub fn object_info(name: &str) -> Option<ObjectInfo> {
+    build(name).map(|m| m.info)
+}

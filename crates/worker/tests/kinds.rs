@@ -1,0 +1,23 @@
+//! The kind definitions `don` validates with agree with the libraries the
+//! worker runs.
+
+#[path = "../../../src/stages/mod.rs"]
+#[allow(dead_code)]
+mod stages;
+
+#[test]
+fn collect_knows_exactly_the_simulated_objects() {
+    let mut sim: Vec<String> = don_sim::object_names();
+    sim.sort();
+    let mut declared: Vec<String> = stages::collect::OBJECTS.iter().map(|s| s.to_string()).collect();
+    declared.sort();
+    assert_eq!(declared, sim);
+}
+
+#[test]
+fn every_kind_has_a_run_in_the_worker() {
+    let r = stages::registry();
+    for def in r.iter() {
+        assert!(def.run.is_some(), "kind {} has no run in the worker build", def.name);
+    }
+}
