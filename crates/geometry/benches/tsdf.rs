@@ -1,0 +1,170 @@
+//! TSDF benchmark: integration and ray casting of synthetic 640×480 frames.
+//!
+//! `cargo bench -p don-geometry --bench tsdf` (release). Environment:
+//! * `DON_BENCH_FRAMES` (default 300), `DON_BENCH_VOXEL` (0.004), `DON_BENCH_TRUNC` (0.02);
+//! * `DON_BENCH_DUMP=DIR` also writes the frames for `open3d_reference.py`:
+//!   `DIR/depth/NNNNNN.png` (noisy, uint16 mm), `DIR/gt_depth/NNNNNN.png`
+//!   (noiseless, uint16 0.1 mm), `DIR/gt_object/NNNNNN.png` (ids),
+//!   `DIR/poses.json`, `DIR/camera.json`, `DIR/bench.json`.
+
+use don_geometry::camera::{Intrinsics, pose_to_rows};
+use don_geometry::image::{depth_from_u16, depth_to_u16, write_depth_png, write_png_u16, Image};
+use don_geometry::raycast::{render_depth, RaycastParams};
+use don_geometry::synthetic::{orbit_poses, DepthNoise, SyntheticScene};
+use don_geometry::tsdf::{Aabb, TsdfParams, TsdfVolume};
+use nalgebra::Point3;
+use rayon::prelude::*;
+use std::time::Instant;
+
+fn vm_hwm_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    s.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// CPU seconds (user + system, all threads) of this process so far.
+fn cpu_s() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = s.rsplit_once(')').map(|x| x.1).unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // fields 14 and 15 of stat(5) are at 11 and 12 after the command name
+    let ticks: f64 = f.get(11).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0) + f.get(12).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    ticks / 100.0
+}
+
+fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
+    std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
+}
+
+fn pct(v: &mut [f32], q: f64) -> f64 {
+    v.sort_unstable_by(|a, b| a.total_cmp(b));
+    if v.is_empty() { return f64::NAN; }
+    v[((v.len() - 1) as f64 * q).round() as usize] as f64
+}
+
+fn main() {
+    if std::env::args().any(|a| a == "--list") {
+        return; // cargo bench probes harness=false benches with --list in some setups
+    }
+    let n: usize = env_or("DON_BENCH_FRAMES", 300);
+    let voxel: f64 = env_or("DON_BENCH_VOXEL", 0.004);
+    let trunc: f64 = env_or("DON_BENCH_TRUNC", 0.02);
+    let dump = std::env::var("DON_BENCH_DUMP").ok();
+    let k = Intrinsics::carmine_640x480();
+    let scene = SyntheticScene::tabletop();
+    let poses = orbit_poses(n, Point3::new(0.0, 0.0, 0.05), (0.45, 0.8), (25.0, 75.0), 2024);
+    let noise = DepthNoise::default();
+    let workspace = Aabb::new([-0.5, -0.5, -0.1], [0.5, 0.5, 0.4]);
+    println!("threads: {}", rayon::current_num_threads());
+
+    let t = Instant::now();
+    let frames: Vec<Image<u16>> = poses
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let (gt, ids) = scene.render(&k, p);
+            let noisy = depth_to_u16(&noise.apply(&gt, i as u64), 0.001);
+            if let Some(dir) = &dump {
+                write_png_u16(format!("{dir}/depth/{i:06}.png"), &noisy).unwrap();
+                write_depth_png(format!("{dir}/gt_depth/{i:06}.png"), &gt, 0.0001).unwrap();
+                write_png_u16(format!("{dir}/gt_object/{i:06}.png"), &ids).unwrap();
+            }
+            noisy
+        })
+        .collect();
+    println!("generated {n} frames {}x{} in {:.2} s", k.width, k.height, t.elapsed().as_secs_f64());
+    if let Some(dir) = &dump {
+        let frames_json: Vec<String> = poses
+            .iter()
+            .enumerate()
+            .map(|(i, p)| format!("{{\"index\": {i}, \"camera_to_world\": {:?}}}", pose_to_rows(p)))
+            .collect();
+        std::fs::write(format!("{dir}/poses.json"), format!("{{\"frames\": [{}]}}", frames_json.join(", "))).unwrap();
+        std::fs::write(
+            format!("{dir}/camera.json"),
+            format!(
+                "{{\"width\": {}, \"height\": {}, \"fx\": {}, \"fy\": {}, \"cx\": {}, \"cy\": {}, \"depth_scale\": 0.001}}",
+                k.width, k.height, k.fx, k.fy, k.cx, k.cy
+            ),
+        )
+        .unwrap();
+        std::fs::write(
+            format!("{dir}/bench.json"),
+            format!("{{\"voxel_size\": {voxel}, \"truncation\": {trunc}, \"workspace_min\": {:?}, \"workspace_max\": {:?}, \"max_depth\": 3.0}}", workspace.min, workspace.max),
+        )
+        .unwrap();
+    }
+    let hwm_frames = vm_hwm_kib().unwrap_or(0);
+
+    let params = TsdfParams { voxel_size: voxel, truncation: trunc, ..TsdfParams::default() };
+    let mut vol = TsdfVolume::new(workspace, params).unwrap();
+    let t = Instant::now();
+    let c = cpu_s();
+    let mut updates = 0u64;
+    for (f, p) in frames.iter().zip(&poses) {
+        let d = depth_from_u16(f, 0.001);
+        updates += vol.integrate(&d, &k, p).unwrap().voxels_updated;
+    }
+    let t_int = t.elapsed().as_secs_f64();
+    let c_int = cpu_s() - c;
+    let hwm_int = vm_hwm_kib().unwrap_or(0);
+    println!(
+        "integrate: {:.3} s wall, {:.2} s CPU for {n} frames ({:.2} ms/frame), {:.1} M voxel updates, {:.0} M updates/s",
+        t_int,
+        c_int,
+        1e3 * t_int / n as f64,
+        updates as f64 / 1e6,
+        updates as f64 / t_int / 1e6
+    );
+    println!(
+        "volume: {} bricks, {:.1} MB; VmHWM {:.0} MB after generating frames (frames alone {:.0} MB), {:.0} MB after integration",
+        vol.blocks_allocated(),
+        vol.memory_bytes() as f64 / 1e6,
+        hwm_frames as f64 / 1024.0,
+        (n * k.pixel_count() * 2) as f64 / 1e6,
+        hwm_int as f64 / 1024.0
+    );
+
+    if std::env::var("DON_BENCH_NO_RAYCAST").is_ok() {
+        return;
+    }
+    let rp = RaycastParams::default();
+    let mut t_ray = 0.0;
+    let mut c_ray = 0.0;
+    let mut err_obj = Vec::new();
+    let mut err_noisy = Vec::new();
+    let (mut holes, mut obj_px) = (0usize, 0usize);
+    for (i, p) in poses.iter().enumerate() {
+        let t = Instant::now();
+        let c = cpu_s();
+        let r = render_depth(&vol, &k, p, &rp);
+        t_ray += t.elapsed().as_secs_f64();
+        c_ray += cpu_s() - c;
+        let (gt, ids) = scene.render(&k, p);
+        for j in 0..gt.data.len() {
+            if ids.data[j] > 0 && gt.data[j] > 0.0 {
+                obj_px += 1;
+                if r.data[j] > 0.0 {
+                    err_obj.push((r.data[j] - gt.data[j]).abs());
+                } else {
+                    holes += 1;
+                }
+                let nz = frames[i].data[j];
+                if nz > 0 {
+                    err_noisy.push((nz as f32 * 0.001 - gt.data[j]).abs());
+                }
+            }
+        }
+    }
+    println!("raycast: {:.3} s wall, {:.2} s CPU for {n} depth images ({:.2} ms/image)", t_ray, c_ray, 1e3 * t_ray / n as f64);
+    let (m, p95) = (pct(&mut err_obj, 0.5), pct(&mut err_obj, 0.95));
+    let (nm, np95) = (pct(&mut err_noisy, 0.5), pct(&mut err_noisy, 0.95));
+    println!(
+        "object-pixel depth error: rendered median {:.3} mm p95 {:.3} mm, holes {:.3}% ; raw noisy median {:.3} mm p95 {:.3} mm",
+        m * 1e3,
+        p95 * 1e3,
+        100.0 * holes as f64 / obj_px.max(1) as f64,
+        nm * 1e3,
+        np95 * 1e3
+    );
+    println!("VmHWM at end: {:.0} MB", vm_hwm_kib().unwrap_or(0) as f64 / 1024.0);
+}

@@ -1,0 +1,215 @@
+//! Quality metrics for reports and tests: depth error statistics, hole
+//! fraction, mask IoU, and point-to-surface distances.
+
+use crate::camera::{Intrinsics, Pose};
+use crate::image::{DepthImage, MaskImage};
+use crate::mesh::TriangleMesh;
+use nalgebra::Point3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+
+/// Summary of a set of non-negative errors (same unit as the input).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ErrorStats {
+    pub count: usize,
+    pub mean: f64,
+    pub rmse: f64,
+    pub median: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+/// The `q`-quantile (0..=1) of sorted data, nearest rank.
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize]
+}
+
+/// Stats of the values (NaNs ignored); `None` if there are none.
+pub fn error_stats(values: impl IntoIterator<Item = f64>) -> Option<ErrorStats> {
+    let mut v: Vec<f64> = values.into_iter().filter(|x| !x.is_nan()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len() as f64;
+    Some(ErrorStats {
+        count: v.len(),
+        mean: v.iter().sum::<f64>() / n,
+        rmse: (v.iter().map(|x| x * x).sum::<f64>() / n).sqrt(),
+        median: quantile_sorted(&v, 0.5),
+        p95: quantile_sorted(&v, 0.95),
+        max: v[v.len() - 1],
+    })
+}
+
+/// Depth of a prediction against truth on a set of pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DepthReport {
+    /// Selected pixels where the truth has a value.
+    pub pixels: usize,
+    /// ... of which the prediction has none.
+    pub holes: usize,
+    pub hole_fraction: f64,
+    /// |pred − truth| (metres) where both have values.
+    pub error: Option<ErrorStats>,
+}
+
+/// Compares depth images on the pixels where `select` is true (all if
+/// `None`) and the truth is valid (> 0).
+pub fn depth_report(pred: &DepthImage, truth: &DepthImage, select: Option<&[bool]>) -> DepthReport {
+    assert_eq!(pred.data.len(), truth.data.len(), "depth images differ in size");
+    let (mut pixels, mut holes) = (0, 0);
+    let mut errs = Vec::new();
+    for i in 0..truth.data.len() {
+        if select.is_some_and(|s| !s[i]) || !(truth.data[i] > 0.0) {
+            continue;
+        }
+        pixels += 1;
+        if pred.data[i] > 0.0 {
+            errs.push((pred.data[i] - truth.data[i]).abs() as f64);
+        } else {
+            holes += 1;
+        }
+    }
+    DepthReport { pixels, holes, hole_fraction: holes as f64 / pixels.max(1) as f64, error: error_stats(errs) }
+}
+
+/// IoU of the foregrounds (id > 0) of two masks; `None` if both are empty.
+pub fn mask_iou(pred: &MaskImage, truth: &MaskImage) -> Option<f64> {
+    assert_eq!(pred.data.len(), truth.data.len(), "masks differ in size");
+    let (mut inter, mut uni) = (0usize, 0usize);
+    for (&a, &b) in pred.data.iter().zip(&truth.data) {
+        let (a, b) = (a > 0, b > 0);
+        inter += (a && b) as usize;
+        uni += (a || b) as usize;
+    }
+    (uni > 0).then(|| inter as f64 / uni as f64)
+}
+
+/// Per ground-truth id: the predicted id overlapping it most and their IoU.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LabelMatch {
+    pub truth_id: u16,
+    pub pred_id: Option<u16>,
+    pub iou: f64,
+    pub truth_pixels: usize,
+}
+
+/// Matches the ids of two instance masks (ids are arbitrary on either side).
+pub fn match_labels(pred: &MaskImage, truth: &MaskImage) -> Vec<LabelMatch> {
+    assert_eq!(pred.data.len(), truth.data.len(), "masks differ in size");
+    let mut inter: HashMap<(u16, u16), usize> = HashMap::new();
+    let mut np: HashMap<u16, usize> = HashMap::new();
+    let mut nt: HashMap<u16, usize> = HashMap::new();
+    for (&a, &b) in pred.data.iter().zip(&truth.data) {
+        if a > 0 {
+            *np.entry(a).or_default() += 1;
+        }
+        if b > 0 {
+            *nt.entry(b).or_default() += 1;
+            if a > 0 {
+                *inter.entry((a, b)).or_default() += 1;
+            }
+        }
+    }
+    let mut out: Vec<LabelMatch> = nt
+        .iter()
+        .map(|(&t, &tn)| {
+            let best = inter
+                .iter()
+                .filter(|((_, b), _)| *b == t)
+                .map(|(&(a, _), &i)| (a, i as f64 / (np[&a] + tn - i) as f64))
+                .max_by(|x, y| x.1.total_cmp(&y.1).then(y.0.cmp(&x.0)));
+            LabelMatch { truth_id: t, pred_id: best.map(|b| b.0), iou: best.map_or(0.0, |b| b.1), truth_pixels: tn }
+        })
+        .collect();
+    out.sort_by_key(|m| m.truth_id);
+    out
+}
+
+/// World points of a depth image (every `stride`-th pixel in both directions).
+pub fn backproject_depth(depth: &DepthImage, k: &Intrinsics, camera_to_world: &Pose, stride: u32) -> Vec<Point3<f64>> {
+    let s = stride.max(1) as usize;
+    let mut out = Vec::new();
+    for v in (0..depth.height as usize).step_by(s) {
+        for u in (0..depth.width as usize).step_by(s) {
+            let d = depth.data[v * depth.width as usize + u];
+            if d > 0.0 {
+                out.push(camera_to_world * k.backproject(u as f64, v as f64, d as f64));
+            }
+        }
+    }
+    out
+}
+
+/// A uniform hash grid over points for nearest-neighbour distance queries.
+pub struct PointIndex {
+    cell: f64,
+    cells: HashMap<(i32, i32, i32), Vec<u32>>,
+    points: Vec<Point3<f64>>,
+}
+
+impl PointIndex {
+    /// Indexes `points` with cubic cells of edge `cell` (metres); pick about
+    /// the largest distance you care to resolve.
+    pub fn new(points: Vec<Point3<f64>>, cell: f64) -> Self {
+        let mut cells: HashMap<(i32, i32, i32), Vec<u32>> = HashMap::new();
+        for (i, p) in points.iter().enumerate() {
+            cells.entry(Self::key(p, cell)).or_default().push(i as u32);
+        }
+        PointIndex { cell, cells, points }
+    }
+
+    fn key(p: &Point3<f64>, cell: f64) -> (i32, i32, i32) {
+        ((p.x / cell).floor() as i32, (p.y / cell).floor() as i32, (p.z / cell).floor() as i32)
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Distance to the nearest indexed point if it is within `cell` (exact
+    /// within that radius: the 27 cells around the query are searched).
+    pub fn nearest_within_cell(&self, p: &Point3<f64>) -> Option<f64> {
+        let (x, y, z) = Self::key(p, self.cell);
+        let mut best = f64::INFINITY;
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if let Some(ids) = self.cells.get(&(x + dx, y + dy, z + dz)) {
+                        for &i in ids {
+                            best = best.min((self.points[i as usize] - p).norm_squared());
+                        }
+                    }
+                }
+            }
+        }
+        let d = best.sqrt();
+        (d <= self.cell).then_some(d)
+    }
+}
+
+/// Distances from each vertex of `mesh` to a reference surface given as a
+/// distance function (e.g. analytic truth).
+pub fn mesh_to_surface<F: Fn(&Point3<f64>) -> f64 + Sync>(mesh: &TriangleMesh, distance: F) -> Vec<f64> {
+    mesh.vertices.par_iter().map(|p| distance(&p.map(|x| x as f64))).collect()
+}
+
+/// Distances from each vertex of `mesh` to the nearest point of a reference
+/// point cloud (e.g. ground-truth depth back-projected); vertices farther
+/// than the index's cell get `max_distance` = the cell size (counted, so
+/// outliers are not hidden).
+pub fn mesh_to_points(mesh: &TriangleMesh, reference: &PointIndex) -> Vec<f64> {
+    mesh.vertices
+        .par_iter()
+        .map(|p| reference.nearest_within_cell(&p.map(|x| x as f64)).unwrap_or(reference.cell))
+        .collect()
+}

@@ -1,0 +1,865 @@
+//! Truncated signed distance fusion (Curless & Levoy 1996, as in KinectFusion).
+//!
+//! # Layout
+//! The volume covers a declared axis-aligned workspace box. Voxel `(i, j, k)`
+//! (all ≥ 0) sits at the *grid point* `origin + voxel_size·(i, j, k)`, with
+//! `origin` the box's min corner, so trilinear interpolation and marching
+//! cubes work directly on voxel values. Voxels are stored in bricks of
+//! 8×8×8 ([`BLOCK`]) allocated on demand: a dense `u32` index over the
+//! brick grid (4 bytes per 3.2 cm brick at 4 mm voxels, 128 KiB for 1 m³)
+//! points into a list of bricks, so lookup is O(1) without hashing and only
+//! bricks near observed surfaces cost memory (8 B per voxel: `f32` distance +
+//! `f32` weight, 4 KiB per brick).
+//!
+//! # Values
+//! Each voxel holds the weighted mean of projective signed distances
+//! `d(u) − z` (metres, positive in front of the surface, clamped to
+//! `[−trunc, +trunc]`) over the frames that saw it, and the sum of weights.
+//! An unobserved voxel has weight 0 and distance NaN (invariant relied on by
+//! the ray caster, which reads only the distance array). Samples more than
+//! `trunc` behind the measured surface are not integrated (occluded space).
+//!
+//! # Integration of one frame
+//! 1. Allocation: for every `alloc_stride`-th pixel in both directions with
+//!    a valid depth `d`, the bricks along its ray from `d − trunc` to
+//!    `d + trunc` are marked (sampled at ≤ ½ brick steps) and allocated.
+//!    Marking is parallel over rows, deduplicated with per-brick atomic
+//!    stamps; new bricks are appended in sorted order so the volume is
+//!    deterministic.
+//! 2. Update: every voxel of every marked brick is projected into the image
+//!    (nearest pixel) and updated; parallel over bricks (each brick is owned
+//!    by one task, so updates are deterministic and lock-free).
+
+use crate::camera::{Intrinsics, Pose};
+use crate::error::{GeometryError, Result};
+use crate::image::DepthImage;
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::io::{Read, Write};
+use std::path::Path;
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+/// Edge length of a brick, in voxels.
+pub const BLOCK: usize = 8;
+/// Voxels per brick.
+pub const BLOCK_VOXELS: usize = BLOCK * BLOCK * BLOCK;
+pub(crate) const EMPTY: u32 = u32::MAX;
+
+/// An axis-aligned box in world coordinates (metres).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Aabb {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+impl Aabb {
+    pub fn new(min: [f64; 3], max: [f64; 3]) -> Self {
+        Aabb { min, max }
+    }
+
+    pub fn contains(&self, p: &Point3<f64>) -> bool {
+        (0..3).all(|a| p[a] >= self.min[a] && p[a] <= self.max[a])
+    }
+
+    pub fn extent(&self) -> [f64; 3] {
+        [self.max[0] - self.min[0], self.max[1] - self.min[1], self.max[2] - self.min[2]]
+    }
+}
+
+/// Fusion parameters.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TsdfParams {
+    /// Voxel edge (metres). Default 4 mm.
+    pub voxel_size: f64,
+    /// Truncation distance (metres). Default 2 cm. Must be ≥ voxel size.
+    pub truncation: f64,
+    /// Depth readings outside `[min_depth, max_depth]` are ignored.
+    pub min_depth: f64,
+    pub max_depth: f64,
+    /// Weights saturate here (a running average that can follow slow change);
+    /// `f32::INFINITY` for a plain mean.
+    pub max_weight: f32,
+    /// Pixel stride of the brick-allocation pass (1 = every pixel). A brick
+    /// spans ~28 px at 0.6 m with 4 mm voxels, so 2–4 loses nothing visible.
+    pub alloc_stride: u32,
+    /// Down-weight samples behind the measured surface (Bylow et al. 2013):
+    /// weight 1 down to `behind_full_weight` voxels behind, then falling
+    /// linearly to 0 at −truncation. Curbs the bulging of the projective
+    /// distance at edges seen from behind. `false`: weight 1 everywhere (plain
+    /// Curless & Levoy).
+    pub behind_falloff: bool,
+    pub behind_full_weight: f64,
+    /// A pixel whose 4-neighbour is nearer by more than this (metres) is on
+    /// the far side of an occluding edge and is not integrated: with
+    /// nearest-pixel projection it would stamp `+trunc` onto voxels just
+    /// inside the occluder's silhouette and erode objects. `f64::INFINITY`
+    /// disables the filter.
+    pub edge_jump: f64,
+}
+
+impl Default for TsdfParams {
+    fn default() -> Self {
+        TsdfParams {
+            voxel_size: 0.004,
+            truncation: 0.02,
+            min_depth: 0.1,
+            max_depth: 3.0,
+            max_weight: f32::INFINITY,
+            alloc_stride: 2,
+            behind_falloff: true,
+            behind_full_weight: 1.0,
+            edge_jump: 0.02,
+        }
+    }
+}
+
+/// What one call to [`TsdfVolume::integrate`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct IntegrateStats {
+    /// Bricks visited (touched by this frame's truncation band).
+    pub blocks_touched: usize,
+    /// Bricks newly allocated by this frame.
+    pub blocks_allocated: usize,
+    /// Voxels whose value changed (projected onto a valid depth, not occluded).
+    pub voxels_updated: u64,
+}
+
+/// Everything about a volume but its voxels (for reports and sidecar files).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TsdfMeta {
+    pub params: TsdfParams,
+    /// World position of voxel (0,0,0).
+    pub origin: [f64; 3],
+    /// Brick grid size.
+    pub dims_blocks: [u32; 3],
+    pub blocks_allocated: usize,
+    pub frames_integrated: u64,
+    /// Bytes held by bricks and the brick index.
+    pub memory_bytes: usize,
+}
+
+/// Distances of one 8×8×8 brick; voxel `(x, y, z)` local is at index `x + 8y + 64z`.
+pub(crate) type BrickF32 = [f32; BLOCK_VOXELS];
+
+/// A brick-sparse TSDF volume over a workspace box. See the module docs.
+pub struct TsdfVolume {
+    pub(crate) params: TsdfParams,
+    pub(crate) origin: Point3<f64>,
+    pub(crate) dims_blocks: [u32; 3],
+    /// Dense over the brick grid: slot in `blocks`, or `EMPTY`.
+    pub(crate) block_index: Vec<u32>,
+    /// Per allocated brick (slot): distances (NaN = unobserved) and weights,
+    /// in two contiguous arrays so the ray caster streams only distances.
+    pub(crate) tsdf: Vec<BrickF32>,
+    pub(crate) weight: Vec<BrickF32>,
+    /// Brick-grid coordinates of each allocated brick.
+    pub(crate) block_coords: Vec<[u32; 3]>,
+    frames_integrated: u64,
+    stamps: Vec<AtomicU32>,
+    stamp: u32,
+    /// Chessboard distance (in bricks, saturating at 255) from each brick cell
+    /// to the nearest allocated brick; built on first ray cast after a change.
+    skip: OnceLock<Vec<u8>>,
+}
+
+impl TsdfVolume {
+    /// An empty volume covering `workspace` (rounded up to whole bricks).
+    pub fn new(workspace: Aabb, params: TsdfParams) -> Result<Self> {
+        let vs = params.voxel_size;
+        if !(vs > 0.0) || !(params.truncation >= vs) {
+            return Err(GeometryError::InvalidParam(format!(
+                "need voxel_size > 0 and truncation ≥ voxel_size (got {vs}, {})",
+                params.truncation
+            )));
+        }
+        if params.alloc_stride == 0 || !(params.max_depth > params.min_depth) || !(params.max_weight >= 1.0) {
+            return Err(GeometryError::InvalidParam("alloc_stride ≥ 1, max_depth > min_depth, max_weight ≥ 1".into()));
+        }
+        let ext = workspace.extent();
+        if ext.iter().any(|e| !(*e > 0.0)) {
+            return Err(GeometryError::InvalidParam(format!("empty workspace {workspace:?}")));
+        }
+        let bs = vs * BLOCK as f64;
+        let dims = [0, 1, 2].map(|a| ((ext[a] / vs + 1.0) / BLOCK as f64).ceil().max(1.0) as u32);
+        let total = dims.iter().map(|&d| d as u64).product::<u64>();
+        if total > 1 << 28 || dims.iter().any(|&d| d as u64 * BLOCK as u64 >= 1 << 20) {
+            return Err(GeometryError::InvalidParam(format!("workspace of {dims:?} bricks of {bs} m is too large")));
+        }
+        Ok(Self::with_grid(Point3::from(workspace.min), dims, params))
+    }
+
+    fn with_grid(origin: Point3<f64>, dims: [u32; 3], params: TsdfParams) -> Self {
+        let n = dims.iter().map(|&d| d as usize).product::<usize>();
+        TsdfVolume {
+            params,
+            origin,
+            dims_blocks: dims,
+            block_index: vec![EMPTY; n],
+            tsdf: Vec::new(),
+            weight: Vec::new(),
+            block_coords: Vec::new(),
+            frames_integrated: 0,
+            stamps: (0..n).map(|_| AtomicU32::new(0)).collect(),
+            stamp: 0,
+            skip: OnceLock::new(),
+        }
+    }
+
+    pub fn params(&self) -> &TsdfParams {
+        &self.params
+    }
+
+    pub fn voxel_size(&self) -> f64 {
+        self.params.voxel_size
+    }
+
+    pub fn truncation(&self) -> f64 {
+        self.params.truncation
+    }
+
+    /// World position of voxel (0,0,0).
+    pub fn origin(&self) -> Point3<f64> {
+        self.origin
+    }
+
+    pub fn dims_blocks(&self) -> [u32; 3] {
+        self.dims_blocks
+    }
+
+    /// Voxel grid size (`8 ×` brick grid).
+    pub fn dims_voxels(&self) -> [u32; 3] {
+        self.dims_blocks.map(|d| d * BLOCK as u32)
+    }
+
+    /// The box covered by voxel positions.
+    pub fn bounds(&self) -> Aabb {
+        let d = self.dims_voxels();
+        let vs = self.params.voxel_size;
+        let o = self.origin;
+        Aabb::new([o.x, o.y, o.z], [0, 1, 2].map(|a| o[a] + (d[a] - 1) as f64 * vs))
+    }
+
+    pub fn blocks_allocated(&self) -> usize {
+        self.tsdf.len()
+    }
+
+    pub fn frames_integrated(&self) -> u64 {
+        self.frames_integrated
+    }
+
+    /// Bytes held by bricks, their coordinates and the brick index.
+    pub fn memory_bytes(&self) -> usize {
+        self.tsdf.len() * (2 * std::mem::size_of::<BrickF32>() + 12 + 8)
+            + self.block_index.len() * (4 + 4)
+    }
+
+    pub fn meta(&self) -> TsdfMeta {
+        TsdfMeta {
+            params: self.params,
+            origin: [self.origin.x, self.origin.y, self.origin.z],
+            dims_blocks: self.dims_blocks,
+            blocks_allocated: self.tsdf.len(),
+            frames_integrated: self.frames_integrated,
+            memory_bytes: self.memory_bytes(),
+        }
+    }
+
+    /// World position of a voxel.
+    pub fn voxel_position(&self, v: [i32; 3]) -> Point3<f64> {
+        let vs = self.params.voxel_size;
+        Point3::new(
+            self.origin.x + v[0] as f64 * vs,
+            self.origin.y + v[1] as f64 * vs,
+            self.origin.z + v[2] as f64 * vs,
+        )
+    }
+
+    #[inline]
+    pub(crate) fn block_cell(&self, b: [u32; 3]) -> usize {
+        b[0] as usize + self.dims_blocks[0] as usize * (b[1] as usize + self.dims_blocks[1] as usize * b[2] as usize)
+    }
+
+    /// Slot of the brick holding voxel `v`, if allocated.
+    #[inline]
+    pub(crate) fn slot_of_voxel(&self, v: [i32; 3]) -> Option<u32> {
+        if v[0] < 0 || v[1] < 0 || v[2] < 0 {
+            return None;
+        }
+        let b = [(v[0] >> 3) as u32, (v[1] >> 3) as u32, (v[2] >> 3) as u32];
+        if b[0] >= self.dims_blocks[0] || b[1] >= self.dims_blocks[1] || b[2] >= self.dims_blocks[2] {
+            return None;
+        }
+        let s = self.block_index[self.block_cell(b)];
+        (s != EMPTY).then_some(s)
+    }
+
+    #[inline]
+    pub(crate) fn local_index(v: [i32; 3]) -> usize {
+        (v[0] & 7) as usize | ((v[1] & 7) as usize) << 3 | ((v[2] & 7) as usize) << 6
+    }
+
+    /// Signed distance (metres) of voxel `v`; `None` if unallocated or unobserved.
+    #[inline]
+    pub fn voxel_tsdf(&self, v: [i32; 3]) -> Option<f32> {
+        let s = self.slot_of_voxel(v)?;
+        let t = self.tsdf[s as usize][Self::local_index(v)];
+        (!t.is_nan()).then_some(t)
+    }
+
+    /// Accumulated weight of voxel `v` (0 if unallocated or unobserved).
+    pub fn voxel_weight(&self, v: [i32; 3]) -> f32 {
+        self.slot_of_voxel(v).map_or(0.0, |s| self.weight[s as usize][Self::local_index(v)])
+    }
+
+    /// Trilinear interpolation of the distance at a point given in voxel
+    /// units relative to `origin` (`(p − origin)/voxel_size`). `None` unless
+    /// all 8 surrounding voxels are observed.
+    #[inline]
+    pub(crate) fn sample_grid(&self, g: [f32; 3]) -> Option<f32> {
+        let (x, y, z) = (crate::raycast::ffloor(g[0]), crate::raycast::ffloor(g[1]), crate::raycast::ffloor(g[2]));
+        let (fx, fy, fz) = (x as f32, y as f32, z as f32);
+        let (ax, ay, az) = (g[0] - fx, g[1] - fy, g[2] - fz);
+        let c = if (x & 7) < 7 && (y & 7) < 7 && (z & 7) < 7 {
+            let s = self.slot_of_voxel([x, y, z])?;
+            let t = &self.tsdf[s as usize];
+            let i = Self::local_index([x, y, z]);
+            [t[i], t[i + 1], t[i + 8], t[i + 9], t[i + 64], t[i + 65], t[i + 72], t[i + 73]]
+        } else {
+            let mut c = [0f32; 8];
+            for (n, cn) in c.iter_mut().enumerate() {
+                let v = [x + (n & 1) as i32, y + ((n >> 1) & 1) as i32, z + ((n >> 2) & 1) as i32];
+                let s = self.slot_of_voxel(v)?;
+                *cn = self.tsdf[s as usize][Self::local_index(v)];
+            }
+            c
+        };
+        // NaN (unobserved) propagates through the arithmetic.
+        let c00 = c[0] + (c[1] - c[0]) * ax;
+        let c10 = c[2] + (c[3] - c[2]) * ax;
+        let c01 = c[4] + (c[5] - c[4]) * ax;
+        let c11 = c[6] + (c[7] - c[6]) * ax;
+        let c0 = c00 + (c10 - c00) * ay;
+        let c1 = c01 + (c11 - c01) * ay;
+        let r = c0 + (c1 - c0) * az;
+        (!r.is_nan()).then_some(r)
+    }
+
+    /// [`Self::sample_grid`] when the caller already knows the base voxel
+    /// `v = floor(g)`, its brick `slot` and the fractional part `a`.
+    #[inline]
+    pub(crate) fn sample_in(&self, slot: u32, v: [i32; 3], a: [f32; 3]) -> Option<f32> {
+        let c = if (v[0] & 7) < 7 && (v[1] & 7) < 7 && (v[2] & 7) < 7 {
+            let t = &self.tsdf[slot as usize];
+            let i = Self::local_index(v);
+            [t[i], t[i + 1], t[i + 8], t[i + 9], t[i + 64], t[i + 65], t[i + 72], t[i + 73]]
+        } else {
+            let mut c = [0f32; 8];
+            for (n, cn) in c.iter_mut().enumerate() {
+                let q = [v[0] + (n & 1) as i32, v[1] + ((n >> 1) & 1) as i32, v[2] + ((n >> 2) & 1) as i32];
+                let s = self.slot_of_voxel(q)?;
+                *cn = self.tsdf[s as usize][Self::local_index(q)];
+            }
+            c
+        };
+        let c00 = c[0] + (c[1] - c[0]) * a[0];
+        let c10 = c[2] + (c[3] - c[2]) * a[0];
+        let c01 = c[4] + (c[5] - c[4]) * a[0];
+        let c11 = c[6] + (c[7] - c[6]) * a[0];
+        let c0 = c00 + (c10 - c00) * a[1];
+        let c1 = c01 + (c11 - c01) * a[1];
+        let r = c0 + (c1 - c0) * a[2];
+        (!r.is_nan()).then_some(r)
+    }
+
+    /// Trilinear distance at a world point (`None` where not fully observed).
+    pub fn sample(&self, p: &Point3<f64>) -> Option<f32> {
+        let vs = self.params.voxel_size;
+        let g = (p - self.origin) / vs;
+        if g.iter().any(|x| *x < 0.0) {
+            return None;
+        }
+        self.sample_grid([g.x as f32, g.y as f32, g.z as f32])
+    }
+
+    /// Gradient of the trilinear distance by central differences (half a
+    /// voxel either side); `None` where not observed.
+    pub fn gradient(&self, p: &Point3<f64>) -> Option<Vector3<f64>> {
+        let h = 0.5 * self.params.voxel_size;
+        let mut g = Vector3::zeros();
+        for a in 0..3 {
+            let mut p1 = *p;
+            let mut p0 = *p;
+            p1[a] += h;
+            p0[a] -= h;
+            g[a] = (self.sample(&p1)? as f64 - self.sample(&p0)? as f64) / (2.0 * h);
+        }
+        Some(g)
+    }
+
+    /// Fuses one depth image taken from `camera_to_world` with intrinsics `k`.
+    pub fn integrate(&mut self, depth: &DepthImage, k: &Intrinsics, camera_to_world: &Pose) -> Result<IntegrateStats> {
+        k.check_size(depth.width, depth.height)?;
+        let p = self.params;
+        let (minz, maxz) = (p.min_depth as f32, p.max_depth as f32);
+
+        // ---- 0. depth range and occluding-edge filter --------------------------
+        let (w, h) = (depth.width as usize, depth.height as usize);
+        let filtered = filter_depth(depth, minz, maxz, p.edge_jump as f32);
+        let depth = &filtered;
+
+        // ---- 1. allocation -------------------------------------------------
+        self.stamp = self.stamp.wrapping_add(1);
+        if self.stamp == 0 {
+            for s in &self.stamps {
+                s.store(0, Ordering::Relaxed);
+            }
+            self.stamp = 1;
+        }
+        let stamp = self.stamp;
+        let stride = p.alloc_stride as usize;
+        let rot = camera_to_world.rotation.to_rotation_matrix();
+        let r = rot.matrix();
+        let t = camera_to_world.translation.vector;
+        let vs = p.voxel_size;
+        let inv_bs = 1.0 / (vs * BLOCK as f64);
+        // world → brick-grid coordinates: g = (x − origin)/bs + ½/8 (voxel centre rounding)
+        let half = 0.5 / BLOCK as f64;
+        let trunc = p.truncation;
+        let dims = self.dims_blocks;
+        let origin = self.origin;
+        let stamps = &self.stamps;
+        let marked: Vec<u32> = (0..h)
+            .into_par_iter()
+            .step_by(stride)
+            .fold(Vec::new, |mut out, v| {
+                let mut last = usize::MAX;
+                for u in (0..w).step_by(stride) {
+                    let d = depth[v * w + u];
+                    if d == 0.0 {
+                        continue;
+                    }
+                    let ray = k.ray(u as f64, v as f64);
+                    let rw = r * ray; // world direction, z-scaled
+                    let len = 2.0 * trunc * ray.norm();
+                    let n = (len / (0.5 / inv_bs)).ceil() as usize + 1;
+                    let z0 = d as f64 - trunc;
+                    let dz = 2.0 * trunc / (n - 1) as f64;
+                    for s in 0..n {
+                        let z = z0 + dz * s as f64;
+                        if z <= 0.0 {
+                            continue;
+                        }
+                        let pw = t + rw * z;
+                        let g = (pw - origin.coords) * inv_bs;
+                        let (gx, gy, gz) = (g.x + half, g.y + half, g.z + half);
+                        if gx < 0.0 || gy < 0.0 || gz < 0.0 {
+                            continue;
+                        }
+                        let b = [gx as u32, gy as u32, gz as u32];
+                        if b[0] >= dims[0] || b[1] >= dims[1] || b[2] >= dims[2] {
+                            continue;
+                        }
+                        let cell = b[0] as usize + dims[0] as usize * (b[1] as usize + dims[1] as usize * b[2] as usize);
+                        if cell == last {
+                            continue;
+                        }
+                        last = cell;
+                        let st = &stamps[cell];
+                        if st.load(Ordering::Relaxed) != stamp && st.swap(stamp, Ordering::Relaxed) != stamp {
+                            out.push(cell as u32);
+                        }
+                    }
+                }
+                out
+            })
+            .reduce(Vec::new, |mut a, mut b| {
+                a.append(&mut b);
+                a
+            });
+        let mut marked = marked;
+        marked.sort_unstable();
+        let mut touched_slots = Vec::with_capacity(marked.len());
+        let mut newly = 0;
+        for &cell in &marked {
+            let cell = cell as usize;
+            let mut s = self.block_index[cell];
+            if s == EMPTY {
+                s = self.tsdf.len() as u32;
+                self.tsdf.push([f32::NAN; BLOCK_VOXELS]);
+                self.weight.push([0.0; BLOCK_VOXELS]);
+                let nx = dims[0] as usize;
+                let ny = dims[1] as usize;
+                self.block_coords.push([(cell % nx) as u32, ((cell / nx) % ny) as u32, (cell / (nx * ny)) as u32]);
+                self.block_index[cell] = s;
+                newly += 1;
+            }
+            touched_slots.push(s);
+        }
+
+        // ---- 2. update -----------------------------------------------------
+        // Camera-from-world in f32: c = Rᵀ(x − t).
+        let rt = r.transpose();
+        let fx = k.fx as f32;
+        let fy = k.fy as f32;
+        let cx = k.cx as f32 + 0.5; // +½: floor() then gives the nearest pixel centre
+        let cy = k.cy as f32 + 0.5;
+        let (wf, hf) = (w as f32, h as f32);
+        let trunc_f = trunc as f32;
+        let max_w = p.max_weight;
+        let eps_f = (p.behind_full_weight * p.voxel_size) as f32;
+        let inv_fall = if p.behind_falloff { 1.0 / (trunc_f - eps_f).max(1e-6) } else { 0.0 };
+        let eps_f = if p.behind_falloff { eps_f } else { trunc_f };
+        let ex = (rt * Vector3::new(vs, 0.0, 0.0)).map(|x| x as f32);
+        let ey = (rt * Vector3::new(0.0, vs, 0.0)).map(|x| x as f32);
+        let ez = (rt * Vector3::new(0.0, 0.0, vs)).map(|x| x as f32);
+        let ddata = &depth[..];
+        let coords = &self.block_coords;
+        let mut is_touched = vec![false; self.tsdf.len()];
+        for &s in &touched_slots {
+            is_touched[s as usize] = true;
+        }
+        let work: Vec<(&mut BrickF32, &mut BrickF32, [u32; 3])> = self
+            .tsdf
+            .iter_mut()
+            .zip(self.weight.iter_mut())
+            .enumerate()
+            .filter(|(i, _)| is_touched[*i])
+            .map(|(i, (t, w))| (t, w, coords[i]))
+            .collect();
+        let updated: u64 = work
+            .into_par_iter()
+            .with_min_len(4)
+            .map(|(bt, bw, bc)| {
+                let base = origin.coords + Vector3::new(bc[0] as f64, bc[1] as f64, bc[2] as f64) * (vs * BLOCK as f64);
+                let c0 = (rt * (base - t)).map(|x| x as f32);
+                let mut count = 0u64;
+                for z in 0..BLOCK {
+                    for y in 0..BLOCK {
+                        let mut c = c0 + ey * y as f32 + ez * z as f32;
+                        let row = (z * BLOCK + y) * BLOCK;
+                        for x in 0..BLOCK {
+                            let cz = c.z;
+                            if cz > minz {
+                                let inv = 1.0 / cz;
+                                let uf = fx * c.x * inv + cx;
+                                let vf = fy * c.y * inv + cy;
+                                if uf >= 0.0 && vf >= 0.0 && uf < wf && vf < hf {
+                                    let d = ddata[vf as usize * w + uf as usize];
+                                    if d > 0.0 {
+                                        let sdf = d - cz;
+                                        if sdf > -trunc_f {
+                                            let val = sdf.min(trunc_f);
+                                            // Observation weight: 1 in front of and at the
+                                            // surface, falling linearly to 0 at −trunc behind.
+                                            let ow = if sdf >= -eps_f { 1.0 } else { (sdf + trunc_f) * inv_fall };
+                                            let i = row + x;
+                                            let wt = bw[i];
+                                            if wt == 0.0 {
+                                                bt[i] = val;
+                                                bw[i] = ow;
+                                            } else {
+                                                let nw = wt + ow;
+                                                bt[i] += (val - bt[i]) * (ow / nw);
+                                                bw[i] = nw.min(max_w);
+                                            }
+                                            count += 1;
+                                        }
+                                    }
+                                }
+                            }
+                            c += ex;
+                        }
+                    }
+                }
+                count
+            })
+            .sum();
+        self.frames_integrated += 1;
+        if newly > 0 {
+            self.skip = OnceLock::new();
+        }
+        Ok(IntegrateStats { blocks_touched: touched_slots.len(), blocks_allocated: newly, voxels_updated: updated })
+    }
+
+    /// The brick-level chessboard distance field used for empty-space skipping.
+    pub(crate) fn skip_field(&self) -> &[u8] {
+        self.skip.get_or_init(|| {
+            let [nx, ny, nz] = self.dims_blocks.map(|d| d as i64);
+            let mut d: Vec<u8> = self.block_index.iter().map(|&s| if s == EMPTY { 255 } else { 0 }).collect();
+            let idx = |x: i64, y: i64, z: i64| (x + nx * (y + ny * z)) as usize;
+            // Two raster passes (forward, then backward) over the neighbours
+            // already visited in that pass: exact for the chessboard metric.
+            for pass in 0..2 {
+                for i in 0..(nx * ny * nz) {
+                    let i = if pass == 0 { i } else { nx * ny * nz - 1 - i };
+                    let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+                    let mut best = d[i as usize];
+                    if best == 0 {
+                        continue;
+                    }
+                    for dz in -1..=1i64 {
+                        for dy in -1..=1i64 {
+                            for dx in -1..=1i64 {
+                                let key = dz * 9 + dy * 3 + dx;
+                                if (pass == 0 && key >= 0) || (pass == 1 && key <= 0) {
+                                    continue;
+                                }
+                                let (qx, qy, qz) = (x + dx, y + dy, z + dz);
+                                if qx < 0 || qy < 0 || qz < 0 || qx >= nx || qy >= ny || qz >= nz {
+                                    continue;
+                                }
+                                best = best.min(d[idx(qx, qy, qz)].saturating_add(1));
+                            }
+                        }
+                    }
+                    d[i as usize] = best;
+                }
+            }
+            d
+        })
+    }
+
+    /// Slots and brick coordinates of all allocated bricks.
+    pub(crate) fn allocated(&self) -> impl Iterator<Item = (usize, [u32; 3])> + '_ {
+        self.block_coords.iter().copied().enumerate()
+    }
+
+    /// Zero crossings of the distance along the grid's x, y and z edges
+    /// between observed voxels (the vertices marching cubes would produce),
+    /// in world coordinates. Crossings whose two values differ by more than
+    /// `max_jump` metres are skipped (silhouette artefacts of the projective
+    /// distance); pass `f32::INFINITY` to keep all.
+    pub fn surface_points(&self, max_jump: f32) -> Vec<Point3<f32>> {
+        let vs = self.params.voxel_size as f32;
+        let o = self.origin.map(|x| x as f32);
+        let chunks: Vec<Vec<Point3<f32>>> = (0..self.tsdf.len())
+            .into_par_iter()
+            .map(|slot| {
+                let bc = self.block_coords[slot];
+                let blk = &self.tsdf[slot];
+                let mut out = Vec::new();
+                for i in 0..BLOCK_VOXELS {
+                    let a = blk[i];
+                    if a.is_nan() {
+                        continue;
+                    }
+                    let v = [
+                        (bc[0] as usize * BLOCK + (i & 7)) as i32,
+                        (bc[1] as usize * BLOCK + ((i >> 3) & 7)) as i32,
+                        (bc[2] as usize * BLOCK + (i >> 6)) as i32,
+                    ];
+                    for axis in 0..3 {
+                        let mut n = v;
+                        n[axis] += 1;
+                        let Some(b) = self.voxel_tsdf(n) else { continue };
+                        if (a < 0.0) != (b < 0.0) && (a - b).abs() <= max_jump {
+                            let f = a / (a - b);
+                            let mut pos = [v[0] as f32, v[1] as f32, v[2] as f32];
+                            pos[axis] += f;
+                            out.push(Point3::new(o.x + pos[0] * vs, o.y + pos[1] * vs, o.z + pos[2] * vs));
+                        }
+                    }
+                }
+                out
+            })
+            .collect();
+        chunks.concat()
+    }
+
+    // ---- persistence -------------------------------------------------------
+
+    const MAGIC: &'static [u8; 8] = b"DONTSDF\0";
+    const VERSION: u32 = 1;
+
+    /// Writes the volume in this crate's binary format (little-endian):
+    /// magic `DONTSDF\0`, version u32, voxel_size, truncation, min_depth,
+    /// max_depth (f64), max_weight f32, alloc_stride u32, behind_falloff u32,
+    /// behind_full_weight f64, edge_jump f64, origin 3×f64,
+    /// brick grid 3×u32, frames u64, brick count u64, then per brick its
+    /// grid coordinates 3×u32, 512 distances f32, 512 weights f32.
+    pub fn write_to<W: Write>(&self, mut w: W) -> Result<()> {
+        let p = &self.params;
+        w.write_all(Self::MAGIC)?;
+        w.write_all(&Self::VERSION.to_le_bytes())?;
+        for x in [p.voxel_size, p.truncation, p.min_depth, p.max_depth] {
+            w.write_all(&x.to_le_bytes())?;
+        }
+        w.write_all(&p.max_weight.to_le_bytes())?;
+        w.write_all(&p.alloc_stride.to_le_bytes())?;
+        w.write_all(&(p.behind_falloff as u32).to_le_bytes())?;
+        w.write_all(&p.behind_full_weight.to_le_bytes())?;
+        w.write_all(&p.edge_jump.to_le_bytes())?;
+        for a in 0..3 {
+            w.write_all(&self.origin[a].to_le_bytes())?;
+        }
+        for d in self.dims_blocks {
+            w.write_all(&d.to_le_bytes())?;
+        }
+        w.write_all(&self.frames_integrated.to_le_bytes())?;
+        w.write_all(&(self.tsdf.len() as u64).to_le_bytes())?;
+        let mut buf = Vec::with_capacity(12 + 8 * BLOCK_VOXELS);
+        for (slot, bc) in self.allocated() {
+            buf.clear();
+            for c in bc {
+                buf.extend_from_slice(&c.to_le_bytes());
+            }
+            for x in self.tsdf[slot].iter().chain(self.weight[slot].iter()) {
+                buf.extend_from_slice(&x.to_le_bytes());
+            }
+            w.write_all(&buf)?;
+        }
+        w.flush()?;
+        Ok(())
+    }
+
+    /// Reads a volume written by [`TsdfVolume::write_to`].
+    pub fn read_from<R: Read>(mut r: R) -> Result<Self> {
+        fn take<const N: usize, R: Read>(r: &mut R) -> Result<[u8; N]> {
+            let mut b = [0u8; N];
+            r.read_exact(&mut b)?;
+            Ok(b)
+        }
+        let magic: [u8; 8] = take(&mut r)?;
+        if &magic != Self::MAGIC {
+            return Err(GeometryError::Format("not a TSDF volume (bad magic)".into()));
+        }
+        let ver = u32::from_le_bytes(take(&mut r)?);
+        if ver != Self::VERSION {
+            return Err(GeometryError::Format(format!("TSDF format version {ver}, expected {}", Self::VERSION)));
+        }
+        let f64s = |r: &mut R| -> Result<f64> { Ok(f64::from_le_bytes(take(r)?)) };
+        let voxel_size = f64s(&mut r)?;
+        let truncation = f64s(&mut r)?;
+        let min_depth = f64s(&mut r)?;
+        let max_depth = f64s(&mut r)?;
+        let max_weight = f32::from_le_bytes(take(&mut r)?);
+        let alloc_stride = u32::from_le_bytes(take(&mut r)?);
+        let behind_falloff = u32::from_le_bytes(take(&mut r)?) != 0;
+        let behind_full_weight = f64s(&mut r)?;
+        let edge_jump = f64s(&mut r)?;
+        let origin = [f64s(&mut r)?, f64s(&mut r)?, f64s(&mut r)?];
+        let mut dims = [0u32; 3];
+        for d in &mut dims {
+            *d = u32::from_le_bytes(take(&mut r)?);
+        }
+        let frames = u64::from_le_bytes(take(&mut r)?);
+        let nblocks = u64::from_le_bytes(take(&mut r)?) as usize;
+        let params = TsdfParams { voxel_size, truncation, min_depth, max_depth, max_weight, alloc_stride, behind_falloff, behind_full_weight, edge_jump };
+        if dims.iter().any(|&d| d == 0 || d as u64 * BLOCK as u64 >= 1 << 20)
+            || dims.iter().map(|&d| d as u64).product::<u64>() > 1 << 28
+            || !(voxel_size > 0.0)
+        {
+            return Err(GeometryError::Format(format!("bad brick grid {dims:?} / voxel size {voxel_size}")));
+        }
+        let mut vol = TsdfVolume::with_grid(Point3::from(origin), dims, params);
+        vol.frames_integrated = frames;
+        let mut buf = vec![0u8; 12 + 8 * BLOCK_VOXELS];
+        for _ in 0..nblocks {
+            r.read_exact(&mut buf)?;
+            let c = [0, 1, 2].map(|i| u32::from_le_bytes(buf[4 * i..4 * i + 4].try_into().unwrap()));
+            if (0..3).any(|a| c[a] >= dims[a]) {
+                return Err(GeometryError::Format(format!("brick {c:?} outside grid {dims:?}")));
+            }
+            let cell = vol.block_cell(c);
+            if vol.block_index[cell] != EMPTY {
+                return Err(GeometryError::Format(format!("brick {c:?} stored twice")));
+            }
+            let mut bt = [0f32; BLOCK_VOXELS];
+            let mut bw = [0f32; BLOCK_VOXELS];
+            for i in 0..BLOCK_VOXELS {
+                let o = 12 + 4 * i;
+                bt[i] = f32::from_le_bytes(buf[o..o + 4].try_into().unwrap());
+                let o = 12 + 4 * (BLOCK_VOXELS + i);
+                bw[i] = f32::from_le_bytes(buf[o..o + 4].try_into().unwrap());
+                if (bw[i] > 0.0) == bt[i].is_nan() || !(bw[i] >= 0.0) {
+                    return Err(GeometryError::Format(format!("brick {c:?}: weight/distance invariant broken")));
+                }
+            }
+            vol.block_index[cell] = vol.tsdf.len() as u32;
+            vol.tsdf.push(bt);
+            vol.weight.push(bw);
+            vol.block_coords.push(c);
+        }
+        Ok(vol)
+    }
+
+    /// Writes the volume to a file (see [`TsdfVolume::write_to`]).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        self.write_to(std::io::BufWriter::new(std::fs::File::create(path.as_ref())?))
+    }
+
+    /// Reads a volume from a file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        Self::read_from(std::io::BufReader::new(std::fs::File::open(path.as_ref())?))
+    }
+}
+
+/// Depth with readings outside `[minz, maxz]` and far-side pixels of
+/// occluding edges (a 4-neighbour nearer by more than `jump`) set to 0.
+fn filter_depth(depth: &DepthImage, minz: f32, maxz: f32, jump: f32) -> Vec<f32> {
+    let (w, h) = (depth.width as usize, depth.height as usize);
+    let src = &depth.data;
+    let ok = |d: f32| d >= minz && d <= maxz;
+    let mut out = vec![0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
+        for u in 0..w {
+            let d = src[v * w + u];
+            if !ok(d) {
+                continue;
+            }
+            let near = |x: usize, y: usize| {
+                let n = src[y * w + x];
+                ok(n) && d - n > jump
+            };
+            let far_side = (u > 0 && near(u - 1, v))
+                || (u + 1 < w && near(u + 1, v))
+                || (v > 0 && near(u, v - 1))
+                || (v + 1 < h && near(u, v + 1));
+            if !far_side {
+                row[u] = d;
+            }
+        }
+    });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn skip_field_is_exact_chessboard_distance() {
+        let params = TsdfParams { voxel_size: 0.01, truncation: 0.02, ..TsdfParams::default() };
+        let mut vol = TsdfVolume::new(Aabb::new([0.0; 3], [0.9, 0.7, 0.5]), params).unwrap();
+        let dims = vol.dims_blocks;
+        let mut rng = crate::rng::SplitMix64::new(3);
+        let mut alloc = Vec::new();
+        for _ in 0..6 {
+            let c = [0, 1, 2].map(|a| rng.below(dims[a] as usize) as u32);
+            let cell = vol.block_cell(c);
+            if vol.block_index[cell] == EMPTY {
+                vol.block_index[cell] = vol.tsdf.len() as u32;
+                vol.tsdf.push([f32::NAN; BLOCK_VOXELS]);
+                vol.weight.push([0.0; BLOCK_VOXELS]);
+                vol.block_coords.push(c);
+                alloc.push(c);
+            }
+        }
+        let f = vol.skip_field().to_vec();
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    let want = alloc
+                        .iter()
+                        .map(|c| (c[0] as i64 - x as i64).abs().max((c[1] as i64 - y as i64).abs()).max((c[2] as i64 - z as i64).abs()))
+                        .min()
+                        .unwrap()
+                        .min(255);
+                    assert_eq!(f[vol.block_cell([x, y, z])] as i64, want, "at {x},{y},{z}");
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,299 @@
+//! Background domain randomisation and random 180° rotation (§3.2).
+//!
+//! Domain randomisation follows the authors' `domain_randomize_background`:
+//! every off-mask pixel is replaced by a random background image, which is
+//! with probability ½ a solid colour (each channel `⌊U[0,1)·255⌋`) and
+//! otherwise a linear gradient between two such colours, vertical or
+//! horizontal with probability ½ each; with probability ½ per-pixel,
+//! per-channel noise `⌊U·50⌋ − ⌊U·50⌋` (so within ±49) is added, clamped to
+//! `[0, 255]`. On-mask pixels are untouched.
+//!
+//! A 180° rotation maps pixel `(u, v)` of a W×H image to
+//! `(W − 1 − u, H − 1 − v)`, i.e. flat index `i` to `W·H − 1 − i`; images,
+//! masks and every pixel index of that image rotate together, so
+//! correspondences stay valid. A and B are decided independently.
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::image::{Mask, RgbImage};
+use crate::loss::PixelPairs;
+use crate::train::PairSample;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AugmentConfig {
+    /// Background domain randomisation switch (standard-SO: on).
+    pub domain_randomize: bool,
+    /// Probability that one image's background is randomised (authors: 0.5).
+    pub domain_randomize_probability: f64,
+    /// Random 180° rotation switch.
+    pub rotate_180: bool,
+    /// Probability that one image is rotated (authors: 0.5).
+    pub rotate_probability: f64,
+}
+
+impl Default for AugmentConfig {
+    fn default() -> Self {
+        AugmentConfig { domain_randomize: true, domain_randomize_probability: 0.5, rotate_180: true, rotate_probability: 0.5 }
+    }
+}
+
+/// What was applied to one pair.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Applied {
+    pub domain_randomized_a: bool,
+    pub domain_randomized_b: bool,
+    pub rotated_a: bool,
+    pub rotated_b: bool,
+}
+
+fn random_rgb<R: Rng>(rng: &mut R) -> [f64; 3] {
+    [0; 3].map(|_| (rng.random::<f64>() * 255.0).floor())
+}
+
+/// Replaces the pixels where `mask` is false by a random background.
+pub fn domain_randomize_background<R: Rng>(image: &mut RgbImage, mask: &Mask, rng: &mut R) {
+    assert_eq!((image.width, image.height), (mask.width, mask.height), "image and mask sizes differ");
+    let (w, h) = (image.width, image.height);
+    let c1 = random_rgb(rng);
+    let gradient = if rng.random::<f64>() < 0.5 {
+        None
+    } else {
+        let c2 = random_rgb(rng);
+        let vertical = rng.random::<f64>() > 0.5;
+        Some((c2, vertical))
+    };
+    let noise = rng.random::<f64>() >= 0.5;
+    // linspace(0, 1, n)[k] = k / (n − 1)
+    let ramp = |k: usize, n: usize| if n > 1 { k as f64 / (n - 1) as f64 } else { 0.0 };
+    for v in 0..h {
+        for u in 0..w {
+            if mask.data[v * w + u] {
+                continue;
+            }
+            let base = match gradient {
+                None => c1,
+                Some((c2, vertical)) => {
+                    let p = if vertical { ramp(v, h) } else { ramp(u, w) };
+                    [0, 1, 2].map(|c| (c2[c] * p + c1[c] * (1.0 - p)).floor())
+                }
+            };
+            let i = 3 * (v * w + u);
+            for (c, &b) in base.iter().enumerate() {
+                let mut x = b;
+                if noise {
+                    x += (rng.random::<f64>() * 50.0).floor() - (rng.random::<f64>() * 50.0).floor();
+                }
+                image.data[i + c] = x.clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+}
+
+pub fn rotate_image_180(image: &mut RgbImage) {
+    let n = image.width * image.height;
+    for i in 0..n / 2 {
+        let j = n - 1 - i;
+        for c in 0..3 {
+            image.data.swap(3 * i + c, 3 * j + c);
+        }
+    }
+}
+
+pub fn rotate_mask_180(mask: &mut Mask) {
+    mask.data.reverse();
+}
+
+/// Pixel coordinates `(u, v)` after a 180° rotation of a `width`×`height` image.
+pub fn rotate_uv_180(u: usize, v: usize, width: usize, height: usize) -> (usize, usize) {
+    (width - 1 - u, height - 1 - v)
+}
+
+/// Flat pixel index after a 180° rotation of an image of `num_pixels` pixels.
+pub fn rotate_index_180(index: i64, num_pixels: i64) -> i64 {
+    num_pixels - 1 - index
+}
+
+fn rotate_side(pairs: &mut PixelPairs, side_a: bool, n: i64) {
+    let idx = if side_a { &mut pairs.a } else { &mut pairs.b };
+    for i in idx.iter_mut() {
+        *i = rotate_index_180(*i, n);
+    }
+}
+
+/// Rotates image A (`side_a`) or B of a pair with its mask and indices.
+pub fn rotate_pair_side_180(sample: &mut PairSample, side_a: bool) {
+    let (image, mask) =
+        if side_a { (&mut sample.image_a, &mut sample.mask_a) } else { (&mut sample.image_b, &mut sample.mask_b) };
+    let n = (image.width * image.height) as i64;
+    rotate_image_180(image);
+    if let Some(m) = mask {
+        rotate_mask_180(m);
+    }
+    let c = &mut sample.correspondences;
+    for pairs in [&mut c.matches, &mut c.masked_non_matches, &mut c.background_non_matches, &mut c.blind_non_matches] {
+        rotate_side(pairs, side_a, n);
+    }
+}
+
+/// Applies the configured augmentations to a pair, drawing from `rng`.
+/// Domain randomisation needs the image's mask; an image without one keeps
+/// its background (reported in [`Applied`]).
+pub fn augment_pair<R: Rng>(sample: &mut PairSample, cfg: &AugmentConfig, rng: &mut R) -> Applied {
+    let mut applied = Applied::default();
+    if cfg.domain_randomize {
+        if rng.random::<f64>() < cfg.domain_randomize_probability
+            && let Some(m) = &sample.mask_a
+        {
+            domain_randomize_background(&mut sample.image_a, m, rng);
+            applied.domain_randomized_a = true;
+        }
+        if rng.random::<f64>() < cfg.domain_randomize_probability
+            && let Some(m) = &sample.mask_b
+        {
+            domain_randomize_background(&mut sample.image_b, m, rng);
+            applied.domain_randomized_b = true;
+        }
+    }
+    if cfg.rotate_180 {
+        if rng.random::<f64>() < cfg.rotate_probability {
+            rotate_pair_side_180(sample, true);
+            applied.rotated_a = true;
+        }
+        if rng.random::<f64>() < cfg.rotate_probability {
+            rotate_pair_side_180(sample, false);
+            applied.rotated_b = true;
+        }
+    }
+    applied
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::loss::Correspondences;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn test_image(w: usize, h: usize, seed: u64) -> RgbImage {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        RgbImage::new(w, h, (0..w * h * 3).map(|_| rng.random::<u8>()).collect()).unwrap()
+    }
+
+    fn disc_mask(w: usize, h: usize) -> Mask {
+        let (cx, cy, r) = (w as f64 / 2.0, h as f64 / 2.0, h as f64 / 4.0);
+        Mask::new(
+            w,
+            h,
+            (0..w * h).map(|i| ((i % w) as f64 - cx).hypot((i / w) as f64 - cy) < r).collect(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn rotated_pixel_coordinate_holds_the_same_value() {
+        let (w, h) = (7, 5);
+        let orig = test_image(w, h, 1);
+        let mut rot = orig.clone();
+        rotate_image_180(&mut rot);
+        for v in 0..h {
+            for u in 0..w {
+                let (ru, rv) = rotate_uv_180(u, v, w, h);
+                assert_eq!(orig.pixel(u, v), rot.pixel(ru, rv));
+                let i = (v * w + u) as i64;
+                assert_eq!(rotate_index_180(i, (w * h) as i64), (rv * w + ru) as i64);
+            }
+        }
+        // Twice is the identity.
+        rotate_image_180(&mut rot);
+        assert_eq!(rot, orig);
+    }
+
+    #[test]
+    fn rotating_a_pair_keeps_images_masks_and_indices_together() {
+        let (w, h) = (8, 6);
+        let (ia, ib) = (test_image(w, h, 2), test_image(w, h, 3));
+        let mask = disc_mask(w, h);
+        let pairs = PixelPairs::new(vec![0, 9, 20, 47], vec![5, 13, 30, 46]);
+        let mut s = PairSample {
+            image_a: ia.clone(),
+            image_b: ib.clone(),
+            mask_a: Some(mask.clone()),
+            mask_b: Some(mask.clone()),
+            correspondences: Correspondences {
+                matches: pairs.clone(),
+                masked_non_matches: pairs.clone(),
+                background_non_matches: pairs.clone(),
+                blind_non_matches: pairs.clone(),
+            },
+        };
+        rotate_pair_side_180(&mut s, false);
+        assert_eq!(s.image_a, ia);
+        let px = |im: &RgbImage, i: i64| im.pixel(i as usize % w, i as usize / w);
+        for set in [&s.correspondences.matches, &s.correspondences.blind_non_matches] {
+            for k in 0..pairs.len() {
+                assert_eq!(set.a[k], pairs.a[k]);
+                assert_eq!(px(&s.image_b, set.b[k]), px(&ib, pairs.b[k]));
+                let mb = s.mask_b.as_ref().unwrap();
+                assert_eq!(mb.data[set.b[k] as usize], mask.data[pairs.b[k] as usize]);
+            }
+        }
+    }
+
+    #[test]
+    fn domain_randomization_changes_only_the_background_and_is_seeded() {
+        let (w, h) = (32, 24);
+        let orig = test_image(w, h, 4);
+        let mask = disc_mask(w, h);
+        let mut changed = 0;
+        for seed in 0..20 {
+            let mut a = orig.clone();
+            let mut b = orig.clone();
+            domain_randomize_background(&mut a, &mask, &mut ChaCha8Rng::seed_from_u64(seed));
+            domain_randomize_background(&mut b, &mask, &mut ChaCha8Rng::seed_from_u64(seed));
+            assert_eq!(a, b, "same seed, same result");
+            for i in 0..w * h {
+                if mask.data[i] {
+                    assert_eq!(a.data[3 * i..3 * i + 3], orig.data[3 * i..3 * i + 3]);
+                } else if a.data[3 * i..3 * i + 3] != orig.data[3 * i..3 * i + 3] {
+                    changed += 1;
+                }
+            }
+        }
+        let off = (w * h - mask.count()) * 20;
+        assert!(changed as f64 > 0.95 * off as f64, "{changed} of {off} background pixels changed");
+    }
+
+    #[test]
+    fn domain_randomized_background_is_solid_gradient_or_noisy() {
+        // Over many seeds, see all three kinds: a single colour, a smooth
+        // gradient (neighbours differ by little), and noise (neighbours of a
+        // solid colour differing by up to ±49 per channel).
+        let (w, h) = (16, 16);
+        let mask = Mask::new(w, h, vec![false; w * h]).unwrap();
+        let (mut solid, mut gradient, mut noisy) = (0, 0, 0);
+        for seed in 0..64 {
+            let mut im = RgbImage::filled(w, h, [0, 0, 0]);
+            domain_randomize_background(&mut im, &mask, &mut ChaCha8Rng::seed_from_u64(seed));
+            let distinct: std::collections::BTreeSet<[u8; 3]> =
+                (0..w * h).map(|i| im.pixel(i % w, i / w)).collect();
+            let max_step = (0..h)
+                .flat_map(|v| (1..w).map(move |u| (u, v)))
+                .map(|(u, v)| {
+                    let (p, q) = (im.pixel(u, v), im.pixel(u - 1, v));
+                    (0..3).map(|c| (p[c] as i32 - q[c] as i32).abs()).max().unwrap()
+                })
+                .max()
+                .unwrap();
+            assert!(max_step <= 98);
+            if distinct.len() == 1 {
+                solid += 1;
+            } else if max_step <= 17 {
+                gradient += 1;
+            } else {
+                noisy += 1;
+            }
+        }
+        assert!(solid > 0 && gradient > 0 && noisy > 0, "{solid} {gradient} {noisy}");
+    }
+}

@@ -1,0 +1,62 @@
+//! Dense Object Nets learning: the descriptor network, the pixelwise
+//! contrastive loss, augmentation and the training loop, in tch.
+//!
+//! # Design
+//! Typed structs and tensors in, typed results out: this crate knows nothing
+//! about TOML, the cache, scene folders or MuJoCo. A caller (the `train`
+//! stage) supplies a [`train::PairSampler`] that turns a
+//! [`loss::Comparison`] into a [`train::PairSample`] (two RGB images, optional
+//! masks, flat pixel indices of matches and non-matches) and a
+//! [`train::TrainConfig`]; it gets back per-step [`train::StepRecord`]s and
+//! the trained [`network::DenseObjectNet`].
+//!
+//! * [`network`]: ResNet-34 (or ResNet-18) dilated to output stride 8,
+//!   1×1 head to D channels, bilinear upsampling to the input size; or a
+//!   small FCN for tests. Parameter names are torchvision's, so a
+//!   torchvision checkpoint exported to safetensors loads by name
+//!   ([`network::DenseObjectNet::load_pretrained`] reports what loaded).
+//! * [`loss`]: equations 1–5 with the authors' masked/background split and
+//!   the cross-object loss.
+//! * [`augment`]: background domain randomisation, 180° rotation.
+//! * [`train`]: the loop, Adam (own implementation so its state can be
+//!   checkpointed), step decay, checkpoints and exact resume.
+//! * [`descriptor_image`]: descriptor images and loss curves as PNG.
+//! * [`synthetic`]: shifted-texture pairs with known matches (tests, bench).
+//!
+//! # Invariants
+//! * Images are row-major, top row first; pixel `(u, v)` (u right, v down)
+//!   has flat index `v · width + u` in every index list. Network inputs are
+//!   `[N, 3, H, W]` floats in `[0, 1]`; the network normalises them with the
+//!   configured mean/std (default the authors'). Outputs are `[N, D, H, W]`,
+//!   not normalised.
+//! * Augmentation keeps correspondences valid: whatever moves pixels of an
+//!   image moves its mask and its indices in every list the same way.
+//! * One seeded `ChaCha8Rng` drives every random choice of a run (mixture,
+//!   sampler, augmentation); libtorch's generator is seeded from the same
+//!   seed before the network is built. A checkpoint holds weights, batch-norm
+//!   statistics, Adam's moments, the step count, the generator's position and
+//!   the records, written to a temporary folder and renamed, so the latest
+//!   checkpoint is always complete and a resumed run replays the same pairs.
+//! * Nothing is downloaded. Without a pretrained file the network starts from
+//!   seeded random initialisation ([`train::Start::Random`]); logging that is
+//!   the caller's job.
+
+pub mod augment;
+pub mod descriptor_image;
+pub mod image;
+pub mod loss;
+pub mod network;
+pub mod synthetic;
+pub mod train;
+
+pub use image::{Mask, RgbImage};
+pub use loss::{Comparison, Correspondences, LossConfig, LossParts, PixelPairs, contrastive_loss};
+pub use network::{Backbone, DenseObjectNet, NetworkConfig, PretrainedReport};
+pub use train::{DeviceChoice, PairSample, PairSampler, StepRecord, TrainConfig, Trainer};
+
+/// libtorch's OpenMP threads spin-wait; on a small shared CPU that makes tiny
+/// networks many times slower. Tests run their networks single-threaded.
+#[cfg(test)]
+pub(crate) fn test_threads() {
+    tch::set_num_threads(1);
+}

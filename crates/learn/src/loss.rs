@@ -1,0 +1,515 @@
+//! Pixelwise contrastive loss, equations 1–5 of the paper, with the
+//! masked/background split and the cross-object loss of the authors' code.
+//!
+//! Descriptor images are `[D, H, W]` tensors (one image each); pixels are
+//! flat indices `v · W + u` into that image (the authors' convention).
+//! `D(a, b) = ‖f(I_a)(u_a) − f(I_b)(u_b)‖₂`.
+//!
+//! * eq. 1: `L_matches = (1/N_matches) Σ D²` (0 when there are no matches).
+//! * eq. 2: `L_non-matches = (1/N_non-matches) Σ max(0, M − D)²`.
+//! * eq. 4/5 (hard-negative scaling): divide instead by
+//!   `N_hard = #{M − D > 0}`, guarded to at least 1.
+//! * eq. 3: `L = L_matches + L_non-matches`.
+//!
+//! Within-scene comparisons carry two non-match sets, *masked* (on the
+//! object in B, margin `M_masked`) and *background* (margin `M_background`).
+//! As in the authors' `get_within_scene_loss`, the default
+//! ([`NonMatchCombine::Pooled`]) applies eq. 2/5 to their union, each term
+//! with its own margin: `(S_masked + S_background) / (H_masked + H_background)`
+//! (or `/ (N_masked + N_background)` without scaling). [`NonMatchCombine::Separate`]
+//! normalises each set by its own count and adds the two terms. The
+//! per-set values in [`LossParts`] are always each set's own normalised
+//! value (what the authors log).
+//!
+//! Different-object comparisons (cross-object loss): every given pixel pair
+//! is a non-match, margin `margin_cross_object` (authors: `M_background`),
+//! hard-negative scaled when `hard_negative_scaling_cross_object` (authors'
+//! `scale_by_hard_negatives_DIFFERENT_OBJECT`, on); no match term.
+//!
+//! Single-object across-scene comparisons (authors' code, not in the paper):
+//! no true matches; the blind pairs (one pixel on each object mask) get the
+//! *inverted* hinge `max(0, D − M_masked)²`, normalised like eq. 5 (count of
+//! non-zero terms) or eq. 2.
+
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+/// The image comparison types of the paper and the authors' loader.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Comparison {
+    SingleObjectWithinScene,
+    SingleObjectAcrossScene,
+    DifferentObject,
+    MultiObjectWithinScene,
+    SyntheticMultiObject,
+}
+
+impl Comparison {
+    pub const ALL: [Comparison; 5] = [
+        Comparison::SingleObjectWithinScene,
+        Comparison::SingleObjectAcrossScene,
+        Comparison::DifferentObject,
+        Comparison::MultiObjectWithinScene,
+        Comparison::SyntheticMultiObject,
+    ];
+
+    /// snake_case name, as serialised.
+    pub fn name(self) -> &'static str {
+        match self {
+            Comparison::SingleObjectWithinScene => "single_object_within_scene",
+            Comparison::SingleObjectAcrossScene => "single_object_across_scene",
+            Comparison::DifferentObject => "different_object",
+            Comparison::MultiObjectWithinScene => "multi_object_within_scene",
+            Comparison::SyntheticMultiObject => "synthetic_multi_object",
+        }
+    }
+
+    /// Comparisons whose pairs come from one scene's geometry (matches plus
+    /// masked and background non-matches).
+    pub fn is_within_scene(self) -> bool {
+        matches!(
+            self,
+            Comparison::SingleObjectWithinScene | Comparison::MultiObjectWithinScene | Comparison::SyntheticMultiObject
+        )
+    }
+}
+
+/// Pixel pairs: `a[i]` in image A goes with `b[i]` in image B (flat indices).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PixelPairs {
+    pub a: Vec<i64>,
+    pub b: Vec<i64>,
+}
+
+impl PixelPairs {
+    pub fn new(a: Vec<i64>, b: Vec<i64>) -> Self {
+        PixelPairs { a, b }
+    }
+    pub fn len(&self) -> usize {
+        self.a.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.a.is_empty()
+    }
+    fn check(&self, what: &str, hw_a: i64, hw_b: i64) -> Result<()> {
+        if self.a.len() != self.b.len() {
+            bail!("{what}: {} pixels in A but {} in B", self.a.len(), self.b.len());
+        }
+        if let Some(i) = self.a.iter().find(|&&i| i < 0 || i >= hw_a) {
+            bail!("{what}: pixel index {i} outside image A ({hw_a} pixels)");
+        }
+        if let Some(i) = self.b.iter().find(|&&i| i < 0 || i >= hw_b) {
+            bail!("{what}: pixel index {i} outside image B ({hw_b} pixels)");
+        }
+        Ok(())
+    }
+}
+
+/// Everything the loss needs about one image pair besides the descriptors.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Correspondences {
+    /// True matches (within-scene comparisons).
+    pub matches: PixelPairs,
+    /// Non-matches whose B pixel is on the object mask (margin `M_masked`).
+    pub masked_non_matches: PixelPairs,
+    /// Non-matches whose B pixel is off the mask (margin `M_background`).
+    pub background_non_matches: PixelPairs,
+    /// Pairs for different-object (every pair a non-match) and single-object
+    /// across-scene comparisons. Ignored by within-scene comparisons.
+    pub blind_non_matches: PixelPairs,
+}
+
+/// How the masked and background non-match terms form `L_non-matches`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NonMatchCombine {
+    /// One eq. 2/5 over the union (the authors' `get_within_scene_loss`).
+    Pooled,
+    /// Each set normalised by its own count, the two terms added.
+    Separate,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LossConfig {
+    /// `M_masked` (authors: 0.5).
+    pub margin_masked: f64,
+    /// `M_background` (authors: 0.5).
+    pub margin_background: f64,
+    /// Margin of the cross-object loss (authors: `M_background`, 0.5).
+    pub margin_cross_object: f64,
+    /// Eq. 5 instead of eq. 2 for within-scene and across-scene pairs.
+    pub hard_negative_scaling: bool,
+    /// Eq. 5 for the cross-object loss (the paper: on).
+    pub hard_negative_scaling_cross_object: bool,
+    pub non_match_combine: NonMatchCombine,
+}
+
+impl Default for LossConfig {
+    /// The authors' defaults (standard-SO).
+    fn default() -> Self {
+        LossConfig {
+            margin_masked: 0.5,
+            margin_background: 0.5,
+            margin_cross_object: 0.5,
+            hard_negative_scaling: true,
+            hard_negative_scaling_cross_object: true,
+            non_match_combine: NonMatchCombine::Pooled,
+        }
+    }
+}
+
+/// The loss of one pair: `total` carries the graph, the rest are values.
+#[derive(Debug)]
+pub struct LossParts {
+    /// Scalar tensor `L = L_matches + L_non-matches`, differentiable.
+    pub total: Tensor,
+    pub match_loss: f64,
+    pub non_match_loss: f64,
+    /// Masked set alone, normalised by its own count (hard or all).
+    pub masked_non_match_loss: f64,
+    /// Background set alone, normalised by its own count.
+    pub background_non_match_loss: f64,
+    /// Blind set (different-object / across-scene), normalised.
+    pub blind_non_match_loss: f64,
+    pub num_matches: usize,
+    /// Non-matches that entered `L_non-matches`.
+    pub num_non_matches: usize,
+    /// Of those, how many are inside the margin (non-zero hinge).
+    pub num_hard_negatives: usize,
+    /// `num_hard_negatives / num_non_matches` (0 when there are none).
+    pub hard_negative_rate: f64,
+}
+
+/// `[D, H, W]` → `[D, H·W]` (contiguous, so gathers along dim 1 are fast).
+fn flat(desc: &Tensor) -> Result<Tensor> {
+    let s = desc.size();
+    if s.len() != 3 {
+        bail!("descriptor image must be [D, H, W], got {s:?}");
+    }
+    Ok(desc.reshape([s[0], s[1] * s[2]]))
+}
+
+/// `[D, N]` descriptors of the pixels `idx`.
+fn gather(flat: &Tensor, idx: &[i64]) -> Tensor {
+    let i = Tensor::from_slice(idx).to_device(flat.device());
+    flat.index_select(1, &i)
+}
+
+/// Sum of squared descriptor distances over pairs (eq. 1 numerator).
+fn match_sum(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs) -> Tensor {
+    (gather(fa, &pairs.a) - gather(fb, &pairs.b)).square().sum(Kind::Float)
+}
+
+/// Sum of hinge terms and the count of non-zero ones.
+struct Hinge {
+    sum: Tensor,
+    hard: usize,
+    n: usize,
+}
+
+impl Hinge {
+    fn compute(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs, margin: f64, invert: bool) -> Hinge {
+        if pairs.is_empty() {
+            return Hinge { sum: Tensor::zeros([], (Kind::Float, fa.device())), hard: 0, n: 0 };
+        }
+        // ‖·‖₂ over D as √(Σ x²), floored at 1e-30 before the root: exact for
+        // any distance ≥ 1e-15 and a zero (not NaN) gradient at D = 0, like
+        // torch's norm; 10× faster than `norm` over the outer dimension.
+        let d = (gather(fa, &pairs.a) - gather(fb, &pairs.b))
+            .square()
+            .sum_dim_intlist([0i64].as_slice(), false, Kind::Float)
+            .clamp_min(1e-30)
+            .sqrt();
+        let h = if invert { (d - margin).clamp_min(0.0) } else { (-d + margin).clamp_min(0.0) };
+        let hard = h.gt(0.0).sum(Kind::Int64).int64_value(&[]) as usize;
+        Hinge { sum: h.square().sum(Kind::Float), hard, n: pairs.len() }
+    }
+
+    /// Divisor of eq. 5 (hard-negative count) or eq. 2 (all), at least 1.
+    fn divisor(&self, hard_negative_scaling: bool) -> f64 {
+        (if hard_negative_scaling { self.hard } else { self.n }).max(1) as f64
+    }
+}
+
+fn value(t: &Tensor) -> f64 {
+    t.double_value(&[])
+}
+
+/// The loss of one image pair. `desc_a`, `desc_b`: `[D, H, W]` descriptor
+/// images of A and B (they may differ in size).
+pub fn contrastive_loss(
+    desc_a: &Tensor,
+    desc_b: &Tensor,
+    corr: &Correspondences,
+    comparison: Comparison,
+    cfg: &LossConfig,
+) -> Result<LossParts> {
+    let (fa, fb) = (flat(desc_a)?, flat(desc_b)?);
+    if fa.size()[0] != fb.size()[0] {
+        bail!("descriptor dimensions differ: {:?} vs {:?}", desc_a.size(), desc_b.size());
+    }
+    let (hw_a, hw_b) = (fa.size()[1], fb.size()[1]);
+    corr.matches.check("matches", hw_a, hw_b)?;
+    corr.masked_non_matches.check("masked non-matches", hw_a, hw_b)?;
+    corr.background_non_matches.check("background non-matches", hw_a, hw_b)?;
+    corr.blind_non_matches.check("blind non-matches", hw_a, hw_b)?;
+    let zero = || Tensor::zeros([], (Kind::Float, fa.device()));
+
+    if comparison.is_within_scene() {
+        let n_m = corr.matches.len();
+        let l_match = if n_m == 0 { zero() } else { match_sum(&fa, &fb, &corr.matches) / n_m as f64 };
+        let masked = Hinge::compute(&fa, &fb, &corr.masked_non_matches, cfg.margin_masked, false);
+        let bg = Hinge::compute(&fa, &fb, &corr.background_non_matches, cfg.margin_background, false);
+        let hn = cfg.hard_negative_scaling;
+        let l_non = match cfg.non_match_combine {
+            NonMatchCombine::Pooled => {
+                let div = if hn { masked.hard + bg.hard } else { masked.n + bg.n }.max(1) as f64;
+                (&masked.sum + &bg.sum) / div
+            }
+            NonMatchCombine::Separate => &masked.sum / masked.divisor(hn) + &bg.sum / bg.divisor(hn),
+        };
+        let total = &l_match + &l_non;
+        let (n, hard) = (masked.n + bg.n, masked.hard + bg.hard);
+        Ok(LossParts {
+            match_loss: value(&l_match),
+            non_match_loss: value(&l_non),
+            masked_non_match_loss: value(&masked.sum) / masked.divisor(hn),
+            background_non_match_loss: value(&bg.sum) / bg.divisor(hn),
+            blind_non_match_loss: 0.0,
+            num_matches: n_m,
+            num_non_matches: n,
+            num_hard_negatives: hard,
+            hard_negative_rate: if n == 0 { 0.0 } else { hard as f64 / n as f64 },
+            total,
+        })
+    } else {
+        let (margin, invert, hn) = match comparison {
+            Comparison::DifferentObject => (cfg.margin_cross_object, false, cfg.hard_negative_scaling_cross_object),
+            _ => (cfg.margin_masked, true, cfg.hard_negative_scaling),
+        };
+        let blind = Hinge::compute(&fa, &fb, &corr.blind_non_matches, margin, invert);
+        let l_non = &blind.sum / blind.divisor(hn);
+        let v = value(&l_non);
+        Ok(LossParts {
+            match_loss: 0.0,
+            non_match_loss: v,
+            masked_non_match_loss: 0.0,
+            background_non_match_loss: 0.0,
+            blind_non_match_loss: v,
+            num_matches: 0,
+            num_non_matches: blind.n,
+            num_hard_negatives: blind.hard,
+            hard_negative_rate: if blind.n == 0 { 0.0 } else { blind.hard as f64 / blind.n as f64 },
+            total: l_non,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Builds a `[D, H, W]` tensor from per-pixel descriptors (row-major
+    /// pixels) and returns it with the plain f64 copy.
+    fn image(px: &[[f64; 2]], h: i64, w: i64) -> Tensor {
+        assert_eq!(px.len() as i64, h * w);
+        let flat: Vec<f32> = (0..2).flat_map(|c| px.iter().map(move |p| p[c] as f32)).collect();
+        Tensor::from_slice(&flat).view([2, h, w])
+    }
+
+    fn dist(p: [f64; 2], q: [f64; 2]) -> f64 {
+        ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt()
+    }
+
+    // 2×2 images, D = 2. Pixels (flat index: descriptor):
+    const A: [[f64; 2]; 4] = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.3, 0.4]];
+    const B: [[f64; 2]; 4] = [[0.1, 0.0], [1.0, 0.2], [0.2, 0.1], [3.0, 4.0]];
+
+    fn corr() -> Correspondences {
+        Correspondences {
+            matches: PixelPairs::new(vec![0, 1], vec![0, 1]),
+            // D = |A0-B2| = sqrt(.05) ≈ .224 (hard), |A3-B0| = sqrt(.2) ≈ .447 (hard),
+            // |A1-B3| = sqrt(4+16) ≈ 4.47 (not hard)
+            masked_non_matches: PixelPairs::new(vec![0, 3, 1], vec![2, 0, 3]),
+            // margin 0.8: |A2-B1| = sqrt(1+.64) ≈ 1.28 (not hard), |A3-B2| = sqrt(.01+.09) ≈ .316 (hard)
+            background_non_matches: PixelPairs::new(vec![2, 3], vec![1, 2]),
+            blind_non_matches: PixelPairs::default(),
+        }
+    }
+
+    fn cfg(hn: bool, combine: NonMatchCombine) -> LossConfig {
+        LossConfig {
+            margin_masked: 0.5,
+            margin_background: 0.8,
+            margin_cross_object: 0.6,
+            hard_negative_scaling: hn,
+            hard_negative_scaling_cross_object: true,
+            non_match_combine: combine,
+        }
+    }
+
+    fn hinge(m: f64, d: f64) -> f64 {
+        (m - d).max(0.0).powi(2)
+    }
+
+    struct Hand {
+        l_match: f64,
+        s_masked: f64,
+        s_bg: f64,
+    }
+
+    fn by_hand() -> Hand {
+        let l_match = (dist(A[0], B[0]).powi(2) + dist(A[1], B[1]).powi(2)) / 2.0;
+        let s_masked = hinge(0.5, dist(A[0], B[2])) + hinge(0.5, dist(A[3], B[0])) + hinge(0.5, dist(A[1], B[3]));
+        let s_bg = hinge(0.8, dist(A[2], B[1])) + hinge(0.8, dist(A[3], B[2]));
+        Hand { l_match, s_masked, s_bg }
+    }
+
+    fn close(a: f64, b: f64) {
+        assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+    }
+
+    #[test]
+    fn within_scene_with_hard_negative_scaling_pooled() {
+        let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
+        let h = by_hand();
+        // match: (0.01 + 0.04) / 2 = 0.025
+        close(h.l_match, 0.025);
+        let p = contrastive_loss(&a, &b, &corr(), Comparison::SingleObjectWithinScene, &cfg(true, NonMatchCombine::Pooled)).unwrap();
+        close(p.match_loss, h.l_match);
+        // 3 hard negatives of 5 non-matches.
+        assert_eq!((p.num_non_matches, p.num_hard_negatives), (5, 3));
+        close(p.hard_negative_rate, 0.6);
+        close(p.non_match_loss, (h.s_masked + h.s_bg) / 3.0);
+        close(p.masked_non_match_loss, h.s_masked / 2.0);
+        close(p.background_non_match_loss, h.s_bg / 1.0);
+        close(p.total.double_value(&[]), h.l_match + (h.s_masked + h.s_bg) / 3.0);
+    }
+
+    #[test]
+    fn within_scene_without_hard_negative_scaling() {
+        let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
+        let h = by_hand();
+        let p = contrastive_loss(&a, &b, &corr(), Comparison::SingleObjectWithinScene, &cfg(false, NonMatchCombine::Pooled)).unwrap();
+        close(p.non_match_loss, (h.s_masked + h.s_bg) / 5.0);
+        close(p.masked_non_match_loss, h.s_masked / 3.0);
+        close(p.background_non_match_loss, h.s_bg / 2.0);
+        close(p.total.double_value(&[]), h.l_match + (h.s_masked + h.s_bg) / 5.0);
+        close(p.hard_negative_rate, 0.6);
+    }
+
+    #[test]
+    fn separate_combination_normalises_each_set() {
+        let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
+        let h = by_hand();
+        let p = contrastive_loss(&a, &b, &corr(), Comparison::MultiObjectWithinScene, &cfg(true, NonMatchCombine::Separate)).unwrap();
+        close(p.non_match_loss, h.s_masked / 2.0 + h.s_bg / 1.0);
+        let p = contrastive_loss(&a, &b, &corr(), Comparison::SyntheticMultiObject, &cfg(false, NonMatchCombine::Separate)).unwrap();
+        close(p.non_match_loss, h.s_masked / 3.0 + h.s_bg / 2.0);
+    }
+
+    #[test]
+    fn zero_hard_negatives_gives_zero_non_match_loss_not_nan() {
+        let (mut a, b) = (image(&A, 2, 2).set_requires_grad(true), image(&B, 2, 2));
+        // Only the far pair A1–B3 (D ≈ 4.47) and A2–B1 (D ≈ 1.28 > 0.8).
+        let c = Correspondences {
+            matches: PixelPairs::new(vec![2], vec![2]),
+            masked_non_matches: PixelPairs::new(vec![1], vec![3]),
+            background_non_matches: PixelPairs::new(vec![2], vec![1]),
+            blind_non_matches: PixelPairs::default(),
+        };
+        for combine in [NonMatchCombine::Pooled, NonMatchCombine::Separate] {
+            let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &cfg(true, combine)).unwrap();
+            assert_eq!(p.num_hard_negatives, 0);
+            assert_eq!(p.non_match_loss, 0.0);
+            close(p.hard_negative_rate, 0.0);
+            let m = dist(A[2], B[2]).powi(2); // 0.04 + 0.81
+            close(p.match_loss, m);
+            close(p.total.double_value(&[]), m);
+            a.zero_grad();
+            p.total.backward();
+            // Only the match term has a gradient: 2·(A2 − B2) / 1 at pixel 2.
+            let g = a.grad();
+            close(g.double_value(&[0, 1, 0]), 2.0 * (A[2][0] - B[2][0]));
+            close(g.double_value(&[1, 1, 0]), 2.0 * (A[2][1] - B[2][1]));
+            close(g.abs().sum(Kind::Double).double_value(&[]), 2.0 * (0.2 + 0.9));
+        }
+        // No matches and no non-matches at all: zero, not NaN.
+        let p = contrastive_loss(&a, &b, &Correspondences::default(), Comparison::SingleObjectWithinScene, &cfg(true, NonMatchCombine::Pooled))
+            .unwrap();
+        assert_eq!(p.total.double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn cross_object_every_pair_is_a_hard_negative_scaled_non_match() {
+        let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
+        let blind = PixelPairs::new(vec![0, 0, 3, 2, 1], vec![0, 2, 0, 1, 3]);
+        let c = Correspondences { blind_non_matches: blind.clone(), matches: PixelPairs::new(vec![3], vec![3]), ..Default::default() };
+        let ds: Vec<f64> = blind.a.iter().zip(&blind.b).map(|(&i, &j)| dist(A[i as usize], B[j as usize])).collect();
+        let s: f64 = ds.iter().map(|&d| hinge(0.6, d)).sum();
+        let hard = ds.iter().filter(|&&d| 0.6 - d > 0.0).count();
+        assert_eq!(hard, 3); // 0.1, 0.224, 0.447 inside 0.6; 1.28, 4.47 outside
+        let mut config = cfg(false, NonMatchCombine::Pooled);
+        let p = contrastive_loss(&a, &b, &c, Comparison::DifferentObject, &config).unwrap();
+        assert_eq!(p.match_loss, 0.0); // matches are ignored for different objects
+        assert_eq!((p.num_non_matches, p.num_hard_negatives), (5, 3));
+        close(p.non_match_loss, s / 3.0);
+        close(p.total.double_value(&[]), s / 3.0);
+        config.hard_negative_scaling_cross_object = false;
+        let p = contrastive_loss(&a, &b, &c, Comparison::DifferentObject, &config).unwrap();
+        close(p.total.double_value(&[]), s / 5.0);
+    }
+
+    #[test]
+    fn across_scene_uses_the_inverted_hinge() {
+        let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
+        let blind = PixelPairs::new(vec![0, 1, 2], vec![0, 3, 1]);
+        let c = Correspondences { blind_non_matches: blind.clone(), ..Default::default() };
+        let ds: Vec<f64> = blind.a.iter().zip(&blind.b).map(|(&i, &j)| dist(A[i as usize], B[j as usize])).collect();
+        let s: f64 = ds.iter().map(|&d| (d - 0.5).max(0.0).powi(2)).sum();
+        let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectAcrossScene, &cfg(true, NonMatchCombine::Pooled)).unwrap();
+        assert_eq!(p.num_hard_negatives, 2);
+        close(p.total.double_value(&[]), s / 2.0);
+    }
+
+    #[test]
+    fn gradient_of_match_term_is_analytic() {
+        // d/dA0 of (1/N)·|A0 − B0|² with N = 2 is (A0 − B0).
+        let a = image(&A, 2, 2).set_requires_grad(true);
+        let b = image(&B, 2, 2);
+        let c = Correspondences { matches: PixelPairs::new(vec![0, 1], vec![0, 1]), ..Default::default() };
+        let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &LossConfig::default()).unwrap();
+        p.total.backward();
+        let g = a.grad();
+        close(g.double_value(&[0, 0, 0]), A[0][0] - B[0][0]);
+        close(g.double_value(&[1, 0, 1]), A[1][1] - B[1][1]);
+        assert_eq!(g.double_value(&[0, 1, 1]), 0.0);
+    }
+
+    #[test]
+    fn identical_non_match_descriptors_give_finite_gradients() {
+        // A non-match pair with D = 0 (same pixel of the same image): hinge
+        // M², gradient of D undefined at 0 and taken as 0 (as torch's norm).
+        let mut a = image(&A, 2, 2).set_requires_grad(true);
+        let c = Correspondences { masked_non_matches: PixelPairs::new(vec![1, 2], vec![1, 3]), ..Default::default() };
+        let p = contrastive_loss(&a, &a, &c, Comparison::SingleObjectWithinScene, &cfg(true, NonMatchCombine::Pooled)).unwrap();
+        // D(A1, A1) = 0 → 0.25; D(A2, A3) = sqrt(.09 + .36) ≈ .671 → 0; one hard negative.
+        close(p.total.double_value(&[]), 0.25);
+        a.zero_grad();
+        p.total.backward();
+        let g = a.grad();
+        assert_eq!(g.isfinite().all().int64_value(&[]), 1);
+        assert_eq!(g.abs().sum(Kind::Double).double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn bad_indices_are_errors() {
+        let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
+        let c = Correspondences { matches: PixelPairs::new(vec![4], vec![0]), ..Default::default() };
+        assert!(contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &LossConfig::default()).is_err());
+        let c = Correspondences { matches: PixelPairs::new(vec![1, 2], vec![0]), ..Default::default() };
+        assert!(contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &LossConfig::default()).is_err());
+    }
+}

@@ -1,0 +1,489 @@
+//! The Dense Object Net: a fully-convolutional network mapping an RGB image
+//! `[N, 3, H, W]` (values in `[0, 1]`) to a descriptor image `[N, D, H, W]`.
+//!
+//! ResNet backbones follow torchvision's layout and parameter names exactly
+//! (`conv1.weight`, `bn1.running_mean`, `layer1.0.conv1.weight`,
+//! `layer2.0.downsample.0.weight`, …) so an ImageNet checkpoint exported from
+//! torchvision to safetensors loads by name. Output stride 8 is reached as
+//! torchvision's `replace_stride_with_dilation = [False, True, True]` does it:
+//! layer3 and layer4 keep stride 1 and their 3×3 convolutions are dilated
+//! (the first block of a dilated layer uses the dilation before that layer,
+//! the remaining blocks the new one; the 1×1 downsample convolutions are not
+//! dilated). The head is a 1×1 convolution to D channels named `head`
+//! (torchvision's `fc` is the ImageNet classifier and is not used), followed
+//! by bilinear upsampling to the input size with `align_corners = true` (as
+//! the authors' `upsample_bilinear`). The output is not normalised.
+
+use std::collections::{BTreeSet, HashMap};
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, ModuleT};
+use tch::{Device, Kind, Tensor};
+
+/// Mean of the authors' dataset, per RGB channel, for inputs in `[0, 1]`.
+pub const AUTHORS_MEAN: [f64; 3] = [0.557, 0.374, 0.370];
+/// Standard deviation of the authors' dataset, per RGB channel.
+pub const AUTHORS_STD: [f64; 3] = [0.243, 0.299, 0.319];
+
+/// Which backbone computes the features before the 1×1 head.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum Backbone {
+    /// ResNet-34 (BasicBlock ×[3, 4, 6, 3]), the paper's network.
+    Resnet34,
+    /// ResNet-18 (BasicBlock ×[2, 2, 2, 2]): the lighter backbone, same names.
+    Resnet18,
+    /// A small FCN for tests and quick CPU runs: a 3×3 stem of `width`
+    /// channels, three stride-2 3×3 conv+BN+ReLU stages (width, 2·width,
+    /// 4·width), then two dilated (2, 4) 3×3 conv+BN+ReLU layers at 4·width.
+    /// Output stride 8. Has no torchvision counterpart.
+    SmallFcn { width: i64 },
+}
+
+/// Everything that fixes the network's shape and its input normalisation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NetworkConfig {
+    pub backbone: Backbone,
+    /// Descriptor dimension D (the paper: 3).
+    pub descriptor_dim: i64,
+    /// 8, 16 or 32 for ResNets (8 = the paper's); SmallFcn is always 8.
+    pub output_stride: i64,
+    /// Per-channel mean and std subtracted/divided from inputs in `[0, 1]`.
+    pub mean: [f64; 3],
+    pub std: [f64; 3],
+}
+
+impl NetworkConfig {
+    /// The paper's network: ResNet-34, stride 8, the authors' normalisation.
+    pub fn paper(descriptor_dim: i64) -> Self {
+        NetworkConfig {
+            backbone: Backbone::Resnet34,
+            descriptor_dim,
+            output_stride: 8,
+            mean: AUTHORS_MEAN,
+            std: AUTHORS_STD,
+        }
+    }
+
+    pub fn with_backbone(mut self, backbone: Backbone) -> Self {
+        self.backbone = backbone;
+        self
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.descriptor_dim < 1 {
+            bail!("descriptor_dim must be at least 1, got {}", self.descriptor_dim);
+        }
+        match self.backbone {
+            Backbone::SmallFcn { width } => {
+                if width < 1 {
+                    bail!("SmallFcn width must be at least 1, got {width}");
+                }
+                if self.output_stride != 8 {
+                    bail!("SmallFcn has output stride 8, got {}", self.output_stride);
+                }
+            }
+            Backbone::Resnet18 | Backbone::Resnet34 => {
+                if ![8, 16, 32].contains(&self.output_stride) {
+                    bail!("ResNet output_stride must be 8, 16 or 32, got {}", self.output_stride);
+                }
+            }
+        }
+        if self.std.iter().any(|s| *s <= 0.0) {
+            bail!("std must be positive, got {:?}", self.std);
+        }
+        Ok(())
+    }
+}
+
+/// torchvision's convolution initialisation: Kaiming normal, fan-out, ReLU.
+const CONV_INIT: nn::Init = nn::Init::Kaiming {
+    dist: nn::init::NormalOrUniform::Normal,
+    fan: nn::init::FanInOut::FanOut,
+    non_linearity: nn::init::NonLinearity::ReLU,
+};
+
+fn conv(p: nn::Path, i: i64, o: i64, k: i64, stride: i64, dilation: i64, bias: bool) -> nn::Conv2D {
+    let padding = dilation * (k - 1) / 2;
+    nn::conv2d(
+        p,
+        i,
+        o,
+        k,
+        nn::ConvConfig { stride, padding, dilation, bias, ws_init: CONV_INIT, ..Default::default() },
+    )
+}
+
+fn bn(p: nn::Path, c: i64) -> nn::BatchNorm {
+    nn::batch_norm2d(p, c, Default::default())
+}
+
+#[derive(Debug)]
+struct BasicBlock {
+    conv1: nn::Conv2D,
+    bn1: nn::BatchNorm,
+    conv2: nn::Conv2D,
+    bn2: nn::BatchNorm,
+    downsample: Option<(nn::Conv2D, nn::BatchNorm)>,
+}
+
+impl BasicBlock {
+    fn new(p: nn::Path, inplanes: i64, planes: i64, stride: i64, dilation: i64) -> Self {
+        let downsample = (stride != 1 || inplanes != planes).then(|| {
+            let d = p.sub("downsample");
+            (conv(d.sub("0"), inplanes, planes, 1, stride, 1, false), bn(d.sub("1"), planes))
+        });
+        BasicBlock {
+            conv1: conv(p.sub("conv1"), inplanes, planes, 3, stride, dilation, false),
+            bn1: bn(p.sub("bn1"), planes),
+            conv2: conv(p.sub("conv2"), planes, planes, 3, 1, dilation, false),
+            bn2: bn(p.sub("bn2"), planes),
+            downsample,
+        }
+    }
+}
+
+impl ModuleT for BasicBlock {
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        let ys = xs.apply(&self.conv1).apply_t(&self.bn1, train).relu();
+        let ys = ys.apply(&self.conv2).apply_t(&self.bn2, train);
+        let identity = match &self.downsample {
+            Some((c, b)) => xs.apply(c).apply_t(b, train),
+            None => xs.shallow_clone(),
+        };
+        (ys + identity).relu()
+    }
+}
+
+#[derive(Debug)]
+struct ResNet {
+    conv1: nn::Conv2D,
+    bn1: nn::BatchNorm,
+    layers: Vec<Vec<BasicBlock>>,
+}
+
+impl ResNet {
+    fn new(p: &nn::Path, blocks: [usize; 4], output_stride: i64) -> Self {
+        // Which of layer2..layer4 replace their stride by a dilation.
+        let dilate = match output_stride {
+            8 => [false, true, true],
+            16 => [false, false, true],
+            _ => [false, false, false],
+        };
+        let mut inplanes = 64;
+        let mut dilation = 1;
+        let mut layers = Vec::new();
+        for (li, (&n, planes)) in blocks.iter().zip([64i64, 128, 256, 512]).enumerate() {
+            let lp = p.sub(format!("layer{}", li + 1));
+            let mut stride = if li == 0 { 1 } else { 2 };
+            let previous_dilation = dilation;
+            if li > 0 && dilate[li - 1] {
+                dilation *= stride;
+                stride = 1;
+            }
+            let mut layer = vec![BasicBlock::new(lp.sub("0"), inplanes, planes, stride, previous_dilation)];
+            inplanes = planes;
+            for bi in 1..n {
+                layer.push(BasicBlock::new(lp.sub(bi), inplanes, planes, 1, dilation));
+            }
+            layers.push(layer);
+        }
+        ResNet { conv1: conv(p.sub("conv1"), 3, 64, 7, 2, 1, false), bn1: bn(p.sub("bn1"), 64), layers }
+    }
+}
+
+impl ModuleT for ResNet {
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        let mut ys = xs.apply(&self.conv1).apply_t(&self.bn1, train).relu();
+        ys = ys.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
+        for layer in &self.layers {
+            for block in layer {
+                ys = block.forward_t(&ys, train);
+            }
+        }
+        ys
+    }
+}
+
+#[derive(Debug)]
+struct SmallFcn {
+    layers: Vec<(nn::Conv2D, nn::BatchNorm)>,
+}
+
+impl SmallFcn {
+    fn new(p: &nn::Path, width: i64) -> Self {
+        // (in, out, stride, dilation)
+        let spec = [
+            (3, width, 1, 1),
+            (width, width, 2, 1),
+            (width, 2 * width, 2, 1),
+            (2 * width, 4 * width, 2, 1),
+            (4 * width, 4 * width, 1, 2),
+            (4 * width, 4 * width, 1, 4),
+        ];
+        let layers = spec
+            .iter()
+            .enumerate()
+            .map(|(i, &(c_in, c_out, s, d))| {
+                let lp = p.sub("layers").sub(i);
+                (conv(lp.sub("conv"), c_in, c_out, 3, s, d, false), bn(lp.sub("bn"), c_out))
+            })
+            .collect();
+        SmallFcn { layers }
+    }
+}
+
+impl ModuleT for SmallFcn {
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        let mut ys = xs.shallow_clone();
+        for (c, b) in &self.layers {
+            ys = ys.apply(c).apply_t(b, train).relu();
+        }
+        ys
+    }
+}
+
+#[derive(Debug)]
+enum Features {
+    ResNet(Box<ResNet>),
+    Small(SmallFcn),
+}
+
+/// What [`DenseObjectNet::load_pretrained`] did, by torchvision name.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PretrainedReport {
+    /// Network tensors whose values came from the file.
+    pub loaded: Vec<String>,
+    /// Network tensors the file lacks (kept at their random initialisation).
+    pub missing: Vec<String>,
+    /// File tensors with the right name but another shape (not loaded).
+    pub shape_mismatch: Vec<String>,
+    /// File tensors the network has no use for (e.g. `fc.weight`,
+    /// `*.num_batches_tracked`).
+    pub unused: Vec<String>,
+}
+
+/// The network and the variable store that owns its parameters.
+pub struct DenseObjectNet {
+    vs: nn::VarStore,
+    config: NetworkConfig,
+    features: Features,
+    head: nn::Conv2D,
+    mean: Tensor,
+    std: Tensor,
+}
+
+impl std::fmt::Debug for DenseObjectNet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DenseObjectNet").field("config", &self.config).finish_non_exhaustive()
+    }
+}
+
+impl DenseObjectNet {
+    /// Builds a randomly initialised network on `device` (initialisation
+    /// draws from libtorch's global generator: call `tch::manual_seed` first
+    /// for a reproducible start).
+    pub fn new(config: &NetworkConfig, device: Device) -> Result<Self> {
+        config.validate()?;
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let (features, channels) = match config.backbone {
+            Backbone::Resnet34 => (Features::ResNet(Box::new(ResNet::new(&root, [3, 4, 6, 3], config.output_stride))), 512),
+            Backbone::Resnet18 => (Features::ResNet(Box::new(ResNet::new(&root, [2, 2, 2, 2], config.output_stride))), 512),
+            Backbone::SmallFcn { width } => (Features::Small(SmallFcn::new(&root, width)), 4 * width),
+        };
+        let head = nn::conv2d(root.sub("head"), channels, config.descriptor_dim, 1, Default::default());
+        let mean = Tensor::from_slice(&config.mean).to_kind(Kind::Float).view([1, 3, 1, 1]).to_device(device);
+        let std = Tensor::from_slice(&config.std).to_kind(Kind::Float).view([1, 3, 1, 1]).to_device(device);
+        Ok(DenseObjectNet { vs, config: config.clone(), features, head, mean, std })
+    }
+
+    pub fn config(&self) -> &NetworkConfig {
+        &self.config
+    }
+
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+
+    pub fn var_store_mut(&mut self) -> &mut nn::VarStore {
+        &mut self.vs
+    }
+
+    /// `images`: `[N, 3, H, W]` float RGB in `[0, 1]`, any H and W.
+    /// Returns `[N, D, H, W]` descriptors (batch-norm in training mode when
+    /// `train`, running statistics otherwise).
+    pub fn forward_t(&self, images: &Tensor, train: bool) -> Tensor {
+        let (h, w) = (images.size()[2], images.size()[3]);
+        let xs = (images - &self.mean) / &self.std;
+        let feats = match &self.features {
+            Features::ResNet(r) => r.forward_t(&xs, train),
+            Features::Small(s) => s.forward_t(&xs, train),
+        };
+        feats.apply(&self.head).upsample_bilinear2d([h, w], true, None, None)
+    }
+
+    /// Saves every variable (parameters and batch-norm statistics) to a
+    /// `.safetensors` file (other extensions: libtorch's format).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        self.vs.save(path).with_context(|| format!("saving weights to {}", path.display()))
+    }
+
+    /// Loads every variable from a file written by [`Self::save`] for the
+    /// same configuration; fails if one is missing.
+    pub fn load(&mut self, path: &Path) -> Result<()> {
+        self.vs.load(path).with_context(|| format!("loading weights from {}", path.display()))
+    }
+
+    /// Loads ImageNet-pretrained backbone weights from a local safetensors
+    /// file with torchvision's names. Tensors are matched by name and shape;
+    /// everything else keeps its initialisation and is listed in the report.
+    pub fn load_pretrained(&mut self, path: &Path) -> Result<PretrainedReport> {
+        let file: HashMap<String, Tensor> = Tensor::read_safetensors(path)
+            .with_context(|| format!("reading pretrained weights {}", path.display()))?
+            .into_iter()
+            .collect();
+        let vars = self.vs.variables();
+        let mut report = PretrainedReport::default();
+        tch::no_grad(|| -> Result<()> {
+            for (name, mut var) in vars.iter().map(|(n, v)| (n.clone(), v.shallow_clone())) {
+                match file.get(&name) {
+                    None => report.missing.push(name),
+                    Some(src) if src.size() != var.size() => report.shape_mismatch.push(name),
+                    Some(src) => {
+                        var.f_copy_(&src.to_kind(var.kind()).to_device(var.device()))
+                            .with_context(|| format!("copying {name}"))?;
+                        report.loaded.push(name);
+                    }
+                }
+            }
+            Ok(())
+        })?;
+        let known: BTreeSet<&String> = vars.keys().collect();
+        report.unused = file.keys().filter(|k| !known.contains(k)).cloned().collect();
+        report.loaded.sort();
+        report.missing.sort();
+        report.shape_mismatch.sort();
+        report.unused.sort();
+        Ok(report)
+    }
+
+    /// Number of scalar parameters (trainable variables only).
+    pub fn num_parameters(&self) -> i64 {
+        self.vs.trainable_variables().iter().map(|t| t.numel() as i64).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small(d: i64) -> NetworkConfig {
+        NetworkConfig::paper(d).with_backbone(Backbone::SmallFcn { width: 4 })
+    }
+
+    #[test]
+    fn output_shape_matches_input_for_any_resolution() {
+        crate::test_threads();
+        tch::manual_seed(0);
+        let net = DenseObjectNet::new(&small(3), Device::Cpu).unwrap();
+        for (h, w) in [(32, 32), (48, 64), (37, 51)] {
+            let x = Tensor::rand([2, 3, h, w], (Kind::Float, Device::Cpu));
+            let y = net.forward_t(&x, false);
+            assert_eq!(y.size(), vec![2, 3, h, w]);
+        }
+    }
+
+    #[test]
+    fn resnet_names_follow_torchvision_and_stride_is_8() {
+        crate::test_threads();
+        tch::manual_seed(0);
+        let net = DenseObjectNet::new(&NetworkConfig::paper(3).with_backbone(Backbone::Resnet18), Device::Cpu).unwrap();
+        let vars = net.var_store().variables();
+        for name in [
+            "conv1.weight",
+            "bn1.weight",
+            "bn1.bias",
+            "bn1.running_mean",
+            "bn1.running_var",
+            "layer1.0.conv1.weight",
+            "layer1.1.bn2.running_var",
+            "layer2.0.downsample.0.weight",
+            "layer2.0.downsample.1.running_mean",
+            "layer4.1.conv2.weight",
+            "head.weight",
+            "head.bias",
+        ] {
+            assert!(vars.contains_key(name), "missing {name}");
+        }
+        assert_eq!(vars["layer3.0.conv1.weight"].size(), vec![256, 128, 3, 3]);
+        // ResNet-18: 11.18M backbone parameters (torchvision, without fc) + head.
+        assert_eq!(net.num_parameters(), 11_176_512 + 512 * 3 + 3);
+        // Stride-8 feature map: 64×48 input gives 8×6 features.
+        let feats = match &net.features {
+            Features::ResNet(r) => r.forward_t(&Tensor::zeros([1, 3, 48, 64], (Kind::Float, Device::Cpu)), false),
+            _ => unreachable!(),
+        };
+        assert_eq!(feats.size(), vec![1, 512, 6, 8]);
+    }
+
+    #[test]
+    fn save_then_load_into_fresh_network_gives_equal_outputs() {
+        crate::test_threads();
+        let dir = std::env::temp_dir().join(format!("don-learn-net-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("w.safetensors");
+        tch::manual_seed(1);
+        let a = DenseObjectNet::new(&small(3), Device::Cpu).unwrap();
+        // Give the batch-norm statistics non-default values.
+        let x = Tensor::rand([2, 3, 32, 40], (Kind::Float, Device::Cpu));
+        let _ = tch::no_grad(|| a.forward_t(&x, true));
+        a.save(&path).unwrap();
+        tch::manual_seed(2);
+        let mut b = DenseObjectNet::new(&small(3), Device::Cpu).unwrap();
+        let ya = a.forward_t(&x, false);
+        assert!(ya.not_equal_tensor(&b.forward_t(&x, false)).any().int64_value(&[]) == 1);
+        b.load(&path).unwrap();
+        assert!(ya.equal(&b.forward_t(&x, false)));
+        // The same file read as "pretrained" loads every tensor.
+        let mut c = DenseObjectNet::new(&small(3), Device::Cpu).unwrap();
+        let report = c.load_pretrained(&path).unwrap();
+        assert!(report.missing.is_empty() && report.unused.is_empty() && report.shape_mismatch.is_empty());
+        assert_eq!(report.loaded.len(), c.var_store().variables().len());
+        assert!(ya.equal(&c.forward_t(&x, false)));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn pretrained_file_with_torchvision_extras_reports_them() {
+        crate::test_threads();
+        let dir = std::env::temp_dir().join(format!("don-learn-pre-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("imagenet.safetensors");
+        tch::manual_seed(3);
+        let src = DenseObjectNet::new(&NetworkConfig::paper(3).with_backbone(Backbone::Resnet18), Device::Cpu).unwrap();
+        // A torchvision-like file: backbone tensors, fc classifier, a counter,
+        // no head.
+        let mut named: Vec<(String, Tensor)> =
+            src.var_store().variables().into_iter().filter(|(n, _)| !n.starts_with("head.")).collect();
+        named.push(("fc.weight".into(), Tensor::zeros([1000, 512], (Kind::Float, Device::Cpu))));
+        named.push(("fc.bias".into(), Tensor::zeros([1000], (Kind::Float, Device::Cpu))));
+        named.push(("bn1.num_batches_tracked".into(), Tensor::from(0i64)));
+        Tensor::write_safetensors(&named, &path).unwrap();
+        let mut dst = DenseObjectNet::new(&NetworkConfig::paper(3).with_backbone(Backbone::Resnet18), Device::Cpu).unwrap();
+        let report = dst.load_pretrained(&path).unwrap();
+        assert_eq!(report.missing, vec!["head.bias".to_string(), "head.weight".to_string()]);
+        assert_eq!(report.unused, vec!["bn1.num_batches_tracked".to_string(), "fc.bias".into(), "fc.weight".into()]);
+        assert!(report.shape_mismatch.is_empty());
+        assert_eq!(report.loaded.len(), named.len() - 3);
+        let v = dst.var_store().variables();
+        assert!(v["layer3.1.conv2.weight"].equal(&src.var_store().variables()["layer3.1.conv2.weight"]));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
