@@ -26,6 +26,8 @@ pub struct Job {
     pub inputs: Vec<JobInput>,
     /// Where the stage writes (a build folder in the cache's tmp/).
     pub out: PathBuf,
+    /// A folder that survives failed attempts at this key (checkpoints), removed once published.
+    pub scratch: PathBuf,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -59,7 +61,7 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
         std::env::set_var("OMP_NUM_THREADS", job.threads.to_string());
     }
     let open = |gt: bool| -> Vec<InputArtifact> { job.inputs.iter().map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), gt)).collect() };
-    let mut ctx = StageCtx::new(job.stage.clone(), open(def.reads_ground_truth), job.out.clone(), job.seed, job.pipeline_seed, job.threads);
+    let mut ctx = StageCtx::new(job.stage.clone(), open(def.reads_ground_truth), job.out.clone(), job.seed, job.pipeline_seed, job.threads).with_scratch(job.scratch.clone());
     eprintln!("don worker: stage `{}` kind `{}` v{} seed {} threads {}", job.stage, job.kind, job.version, job.seed, job.threads);
     run(&job.params, &mut ctx)?;
     if let Some(report) = &def.report {

@@ -9,6 +9,8 @@
 //!   tmp/KEY.PID.N/        an artifact being built; never read as a result
 //!   locks/KEY.lock        held (flock) by the process computing KEY
 //!   failed/KEY.log        the log of the last failed attempt at KEY
+//!   scratch/KEY/          a stage's private files across attempts (checkpoints);
+//!                         removed when KEY is published
 //!   index/                sled: key → provenance, (pipeline, stage) → head
 //! ```
 //!
@@ -95,6 +97,10 @@ impl Cache {
         }
         let root = std::fs::canonicalize(&root).unwrap_or(root);
         Ok(Cache { root })
+    }
+
+    pub fn scratch_path(&self, key: &str) -> PathBuf {
+        self.root.join("scratch").join(key)
     }
 
     pub fn artifact_path(&self, key: &str) -> PathBuf {

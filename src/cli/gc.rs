@@ -31,13 +31,21 @@ pub fn gc(app: &App, dirs: &[PathBuf], dry_run: bool) -> Result<()> {
         ));
     }
     let mut keep: BTreeSet<String> = BTreeSet::new();
+    let mut live: BTreeSet<String> = BTreeSet::new();
     for f in &files {
         // A declaration that does not load could reference anything: refuse.
         let pipelines = app.load(f).map_err(|e| Error::usage_with_help(format!("{} does not load, so gc cannot tell what it references:\n{e}", f.display()), "fix or move the file, then run gc again"))?;
         let graph = Graph::build(pipelines, &app.registry);
         for fr in freshness(&graph, &cache) {
-            if let Freshness::Fresh(p) = fr {
-                keep.insert(p.key);
+            match fr {
+                Freshness::Fresh(p) => {
+                    keep.insert(p.key);
+                }
+                // A stale stage whose key is known may have checkpoints to resume from.
+                Freshness::Stale(key) if !key.is_empty() => {
+                    live.insert(key);
+                }
+                Freshness::Stale(_) => {}
             }
         }
     }
@@ -56,6 +64,18 @@ pub fn gc(app: &App, dirs: &[PathBuf], dry_run: bool) -> Result<()> {
             let _ = std::fs::remove_file(cache.root.join("locks").join(format!("{key}.lock")));
         }
         removed += 1;
+    }
+    // Checkpoints of keys no declaration references any more.
+    if let Ok(entries) = std::fs::read_dir(cache.root.join("scratch")) {
+        for e in entries.flatten() {
+            let key = e.file_name().to_string_lossy().into_owned();
+            if !keep.contains(&key) && !live.contains(&key) {
+                println!("{} checkpoints of {}", if dry_run { "would remove" } else { "removing" }, short(&key));
+                if !dry_run {
+                    remove_tree(&e.path())?;
+                }
+            }
+        }
     }
     for tmp in cache.stale_builds()? {
         println!("{} unfinished build {}", if dry_run { "would remove" } else { "removing" }, file_name(&tmp));

@@ -268,6 +268,7 @@ fn compute(
         threads,
         inputs: inputs.iter().map(|(stage, kind, p)| JobInput { stage: stage.clone(), kind: kind.clone(), path: cache.artifact_path(&p.key) }).collect(),
         out: build.path.clone(),
+        scratch: cache.scratch_path(key),
     };
     let meta = build.path.join(crate::cache::META_DIR);
     let job_path = meta.join("job.json");
@@ -305,6 +306,7 @@ fn compute(
     });
     match published {
         Ok(p) => {
+            let _ = crate::cache::remove_tree(&cache.scratch_path(key));
             reporter.finish_computed(bar, &label, &p.key, duration);
             Outcome::Done { prov: p, computed: true }
         }

@@ -87,11 +87,24 @@ pub struct StageCtx {
     pub(crate) pipeline_seed: u64,
     pub(crate) threads: usize,
     pub(crate) progress: Progress,
+    pub(crate) scratch: Option<PathBuf>,
 }
 
 impl StageCtx {
     pub fn new(stage: String, inputs: Vec<InputArtifact>, out: PathBuf, seed: u64, pipeline_seed: u64, threads: usize) -> Self {
-        StageCtx { stage, inputs, out, seed, pipeline_seed, threads: threads.max(1), progress: Progress::default() }
+        StageCtx { stage, inputs, out, seed, pipeline_seed, threads: threads.max(1), progress: Progress::default(), scratch: None }
+    }
+    pub fn with_scratch(mut self, dir: PathBuf) -> Self {
+        self.scratch = Some(dir);
+        self
+    }
+    /// A folder private to this stage's key that survives a failed or killed
+    /// attempt (for checkpoints, so the next run resumes) and is deleted once
+    /// the artifact is published. Nothing in it is part of the artifact.
+    pub fn scratch_dir(&self) -> anyhow::Result<&Path> {
+        let dir = self.scratch.as_deref().ok_or_else(|| anyhow::anyhow!("this executor gives the stage no scratch folder"))?;
+        std::fs::create_dir_all(dir)?;
+        Ok(dir)
     }
     /// This stage's name in the pipeline (for messages only: it is not in the key).
     pub fn stage(&self) -> &str {

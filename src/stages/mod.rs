@@ -11,6 +11,7 @@ pub mod downsample;
 pub mod fuse;
 pub mod mask;
 pub mod sample;
+pub mod train;
 
 /// Every stage kind of the project.
 pub fn registry() -> don::kind::Registry {
@@ -20,4 +21,5 @@ pub fn registry() -> don::kind::Registry {
         .with(mask::kind())
         .with(downsample::kind())
         .with(sample::kind())
+        .with(train::kind())
 }

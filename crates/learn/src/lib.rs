@@ -37,6 +37,19 @@
 //!   statistics, Adam's moments, the step count, the generator's position and
 //!   the records, written to a temporary folder and renamed, so the latest
 //!   checkpoint is always complete and a resumed run replays the same pairs.
+//! * A and B of a pair go through the network as one batch of two when they
+//!   have the same size (batch-norm statistics in training mode are then
+//!   taken over both images; the authors forward them one at a time), and
+//!   one at a time otherwise.
+//! * Step timing: `seconds_network` is forward + backward (including the
+//!   loss's backward, inseparable in autograd) + Adam; `seconds_other` is
+//!   sampling, augmentation, upload and the loss's forward. On CUDA the
+//!   device is synchronised at each boundary so the split is real.
+//! * libtorch's OpenMP threads spin-wait: on a small CPU shared with other
+//!   work, `tch::set_num_threads(1)` can be much faster than the default
+//!   (measured here while other builds loaded the 2 cores: a tiny network
+//!   30× faster, ResNet-34 stride 8 at 240×320 3.6× faster). This crate
+//!   leaves the thread count to the caller; its tests use one thread.
 //! * Nothing is downloaded. Without a pretrained file the network starts from
 //!   seeded random initialisation ([`train::Start::Random`]); logging that is
 //!   the caller's job.

@@ -431,6 +431,10 @@ mod tests {
             _ => unreachable!(),
         };
         assert_eq!(feats.size(), vec![1, 512, 6, 8]);
+        // ResNet-34: torchvision's 21 797 672 parameters less fc (513 000).
+        let r34 = DenseObjectNet::new(&NetworkConfig::paper(3), Device::Cpu).unwrap();
+        assert_eq!(r34.num_parameters(), 21_284_672 + 512 * 3 + 3);
+        assert!(r34.var_store().variables().contains_key("layer3.5.conv2.weight"));
     }
 
     #[test]
