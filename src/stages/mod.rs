@@ -8,6 +8,7 @@
 
 pub mod collect;
 pub mod downsample;
+pub mod evaluate;
 pub mod fuse;
 pub mod mask;
 pub mod sample;
@@ -22,4 +23,5 @@ pub fn registry() -> don::kind::Registry {
         .with(downsample::kind())
         .with(sample::kind())
         .with(train::kind())
+        .with(evaluate::kind())
 }
