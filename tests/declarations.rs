@@ -34,3 +34,19 @@ fn unknown_objects_are_rejected_with_the_list() {
     let err = don::spec::load_pipeline(&f, &don::stages::registry()).unwrap_err().to_string();
     assert!(err.contains("frames_per_scene") && err.contains("at least 1"), "{err}");
 }
+
+#[test]
+fn figure3_computes_its_data_stages_once() {
+    let registry = don::stages::registry();
+    let suite = don::spec::load_suite(&Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/figure3.toml"), &registry).unwrap();
+    let n = suite.variants.len();
+    assert_eq!(n, 4);
+    let graph = don::engine::Graph::build(suite.variants.into_iter().map(|v| v.pipeline).collect(), &registry);
+    let distinct = |stage: &str| (0..n).map(|i| graph.by_stage[&(i, stage.to_string())]).collect::<std::collections::BTreeSet<_>>().len();
+    for stage in ["scans", "heldout", "fuse", "mask", "frames"] {
+        assert_eq!(distinct(stage), 1, "{stage} should be one computation for all variants");
+    }
+    assert_eq!(distinct("pairs"), 2, "pairs: masked and unmasked");
+    assert_eq!(distinct("train"), 4);
+    assert_eq!(distinct("evaluate"), 4);
+}

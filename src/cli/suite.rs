@@ -30,6 +30,21 @@ pub fn suite(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<()> {
         }
         variants.insert(v.name.clone(), serde_json::Value::Object(stages));
     }
+    // The compared stage's evaluations, side by side (figures and a table).
+    if let Some(compare) = &suite.compare {
+        let results: Vec<don_eval::suite::VariantResult> = suite
+            .variants
+            .iter()
+            .enumerate()
+            .filter_map(|(pi, v)| summary.provenance.get(&graph.by_stage[&(pi, compare.clone())]).map(|p| (v, p)))
+            .filter(|(_, p)| cache.artifact_path(&p.key).join("cdf.json").exists())
+            .map(|(v, p)| don_eval::suite::VariantResult { name: v.name.clone(), dir: cache.artifact_path(&p.key), digest: p.digest.clone() })
+            .collect();
+        if !results.is_empty() {
+            let table = don_eval::suite::compare(&results, &suite.name, &out)?;
+            let _ = writeln!(md, "\n## {compare}\n\n{table}");
+        }
+    }
     let unique = graph.nodes.len();
     let declared: usize = suite.variants.iter().map(|v| v.pipeline.stages.len()).sum();
     let _ = writeln!(md, "\n{declared} declared stages over {} variants ran as {unique} distinct computations.", suite.variants.len());

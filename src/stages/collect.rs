@@ -19,6 +19,8 @@ don::params! {
     pub struct CollectParams {
         /// Objects placed in every scene, by name: caterpillar (a non-rigid plush), plain_block (low texture), cereal_box (richly textured), mug_0..mug_5, shoe_0..shoe_5, hat_0..hat_5 (a name may repeat).
         pub objects: Vec<String> = vec!["caterpillar".into()],
+        /// Objects per scene, cycling (scene i uses entry i mod length); when set, `objects` is ignored. For datasets of several single-object scenes: [["mug_0"], ["shoe_0"], ["hat_0"]].
+        pub scene_objects: Vec<Vec<String>> = Vec::new(),
         /// Number of scenes (configurations) scanned.
         pub scenes: u64 = 4,
         /// Index of the first scene; held-out sets use a distinct range (e.g. 1000).
@@ -58,13 +60,17 @@ don::params! {
 
 impl Params for CollectParams {
     fn validate(&self) -> Result<(), ParamError> {
-        if self.objects.is_empty() {
-            return Err(ParamError::on("objects", "a scene needs at least one object"));
-        }
-        for o in &self.objects {
-            if !OBJECTS.contains(&o.as_str()) {
-                let hint = don::error::closest(o, OBJECTS.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
-                return Err(ParamError::on("objects", format!("unknown object `{o}`{hint}; the objects are: {}", OBJECTS.join(", "))));
+        let field = if self.scene_objects.is_empty() { "objects" } else { "scene_objects" };
+        let lists: Vec<&Vec<String>> = if self.scene_objects.is_empty() { vec![&self.objects] } else { self.scene_objects.iter().collect() };
+        for list in lists {
+            if list.is_empty() {
+                return Err(ParamError::on(field, "a scene needs at least one object"));
+            }
+            for o in list {
+                if !OBJECTS.contains(&o.as_str()) {
+                    let hint = don::error::closest(o, OBJECTS.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
+                    return Err(ParamError::on(field, format!("unknown object `{o}`{hint}; the objects are: {}", OBJECTS.join(", "))));
+                }
             }
         }
         if self.scenes == 0 {
@@ -139,8 +145,9 @@ mod run {
 
     /// The sim's spec of scene `index`: its seed from the pipeline seed and index alone.
     pub fn spec(p: &CollectParams, pipeline_seed: u64, index: u64) -> don_sim::ScanSpec {
+        let objects = if p.scene_objects.is_empty() { p.objects.clone() } else { p.scene_objects[((index - p.scene_offset) % p.scene_objects.len() as u64) as usize].clone() };
         don_sim::ScanSpec {
-            objects: p.objects.clone(),
+            objects,
             frames: p.frames_per_scene as usize,
             width: p.width,
             height: p.height,

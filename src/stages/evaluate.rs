@@ -108,8 +108,8 @@ mod run {
         let total = p.modes.len() as u64 * p.pairs;
         let mut done = 0;
         for mode in &p.modes {
-            if mode == "across_scene" && held.len() < 2 {
-                println!("across_scene: skipped, the held-out set has one scene");
+            if mode == "across_scene" && !held.iter().any(|a| held.iter().any(|b| a.index != b.index && a.scene.objects == b.scene.objects)) {
+                println!("across_scene: skipped, no two held-out scenes hold the same objects");
                 continue;
             }
             let mut rows = Vec::new();
@@ -121,7 +121,12 @@ mod run {
                 let sb = if mode == "within_scene" {
                     sa
                 } else {
-                    let others: Vec<&HeldOut> = held.iter().filter(|h| h.index != sa.index).collect();
+                    // Another configuration of the same object(s).
+                    let same = |h: &HeldOut| h.scene.objects.iter().map(|o| &o.name).eq(sa.scene.objects.iter().map(|o| &o.name));
+                    let others: Vec<&HeldOut> = held.iter().filter(|h| h.index != sa.index && same(h)).collect();
+                    if others.is_empty() {
+                        continue;
+                    }
                     others[rng.below(others.len())]
                 };
                 let (fa, fb) = (rng.below(sa.scene.frames()), rng.below(sb.scene.frames()));

@@ -16,3 +16,4 @@
 pub mod font;
 pub mod metrics;
 pub mod plot;
+pub mod suite;

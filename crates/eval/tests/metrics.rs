@@ -125,3 +125,31 @@ fn a_chart_draws_its_series_where_the_data_says() {
     let px = canvas.pixels[(y.round() as u32 * canvas.width + x.round() as u32) as usize];
     assert_ne!(px, PALETTE[0], "the line is only on the diagonal");
 }
+
+#[test]
+fn a_suite_comparison_draws_every_variant_and_tabulates_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut variants = Vec::new();
+    for (i, name) in ["standard-SO", "Schmidt"].iter().enumerate() {
+        let d = dir.path().join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        let errors: Vec<f64> = (0..50).map(|k| k as f64 * 0.004 * (i + 1) as f64).collect();
+        let rows: Vec<_> = errors.iter().map(|_| don_eval::metrics::MatchRow {
+            pixel_match_error_l2: 0.0, pixel_match_error_l1: 0.0, norm_diff_descriptor: 0.0, norm_diff_descriptor_ground_truth: 0.0,
+            norm_diff_pred_3d: 0.0, fraction_pixels_closer_than_ground_truth: 0.0, pixel_match_error_l2_masked: 0.0, pixel_match_error_l1_masked: 0.0,
+            norm_diff_descriptor_masked: 0.0, norm_diff_pred_3d_masked: 0.0, fraction_pixels_closer_than_ground_truth_masked: 0.0,
+        }).collect();
+        let summary = summarize(&rows, 40, 30, 0.1);
+        std::fs::write(d.join("summary.json"), serde_json::to_vec(&serde_json::json!({ "across_scene": summary })).unwrap()).unwrap();
+        std::fs::write(d.join("cdf.json"), serde_json::to_vec(&serde_json::json!({ "across_scene": { "normalised_pixel_error": errors, "fraction_closer_masked": errors } })).unwrap()).unwrap();
+        variants.push(don_eval::suite::VariantResult { name: name.to_string(), dir: d, digest: format!("{i:064}") });
+    }
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let table = don_eval::suite::compare(&variants, "test", &out).unwrap();
+    for f in ["figure3b_across_scene.png", "figure3c_across_scene.png", "headline.png"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    assert_eq!(table.lines().filter(|l| l.starts_with("| standard-SO") || l.starts_with("| Schmidt")).count(), 2, "{table}");
+    assert!(table.contains("100.0%"), "all-zero errors are all under 13%: {table}");
+}
