@@ -1,0 +1,158 @@
+//! The whole chain on a tiny scene, through the real engine and the real
+//! worker binary: every stage runs, the quality reports stay within loose
+//! bounds checked against the simulator's truth, and an interrupted
+//! training resumes from its checkpoint instead of starting over.
+
+use don::engine::{Graph, LocalProcess, Reporter, RunOptions};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+const PIPELINE: &str = r#"
+[pipeline]
+name = "tiny"
+seed = 5
+
+[stages.scans]
+kind = "collect"
+objects = ["cereal_box"]
+scenes = 2
+frames_per_scene = 24
+width = 160
+height = 120
+
+[stages.heldout]
+kind = "collect"
+objects = ["cereal_box"]
+scenes = 2
+scene_offset = 1000
+frames_per_scene = 8
+width = 160
+height = 120
+
+[stages.fuse]
+kind = "fuse"
+inputs = ["scans"]
+
+[stages.mask]
+kind = "mask"
+inputs = ["scans", "fuse"]
+
+[stages.frames]
+kind = "downsample"
+inputs = ["scans"]
+
+[stages.pairs]
+kind = "sample"
+inputs = ["scans", "fuse", "mask", "frames"]
+pairs_per_type = 12
+match_attempts = 2000
+min_translation_m = 0.1
+
+[stages.train]
+kind = "train"
+inputs = ["pairs", "scans", "mask"]
+backbone = "small"
+small_width = 8
+steps = 12
+checkpoint_every = 3
+max_matches = 500
+non_matches_per_match = 20
+device = "cpu"
+
+[stages.evaluate]
+kind = "evaluate"
+inputs = ["train", "heldout"]
+pairs = 4
+matches_per_pair = 20
+"#;
+
+fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+}
+
+#[test]
+fn the_chain_runs_and_training_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("tiny.toml");
+    std::fs::write(&file, PIPELINE).unwrap();
+    let registry = stages_registry();
+    let pipeline = don::spec::load_pipeline(&file, &registry).unwrap();
+    let graph = Graph::build(vec![pipeline], &registry);
+    let cache = don::cache::Cache::open(dir.path().join("cache")).unwrap();
+    let exec = LocalProcess { program: env!("CARGO_BIN_EXE_don-worker").into(), args: vec![] };
+    let reporter = Reporter::new(true);
+    let node = |s: &str| graph.by_stage[&(0, s.to_string())];
+    let opts = |until: &str| RunOptions { jobs: 2, threads: 1, until: vec![node(until)], ..Default::default() };
+    let cancel = AtomicBool::new(false);
+
+    // Everything up to the training data.
+    don::engine::run(&graph, &cache, &exec, &opts("pairs"), &reporter, &cancel).unwrap();
+
+    // Train in the background and kill it after its second checkpoint.
+    let train_key = {
+        let fresh = don::engine::freshness(&graph, &cache);
+        match &fresh[node("train")] {
+            don::engine::Freshness::Stale(k) => k.clone(),
+            _ => panic!("train should be stale"),
+        }
+    };
+    let scratch = cache.scratch_path(&train_key);
+    std::thread::scope(|s| {
+        let runner = s.spawn(|| don::engine::run(&graph, &cache, &exec, &opts("train"), &reporter, &cancel));
+        let t0 = std::time::Instant::now();
+        loop {
+            let steps = checkpoint_step(&scratch);
+            if steps >= 6 {
+                break;
+            }
+            assert!(t0.elapsed().as_secs() < 300, "training made no checkpoint");
+            assert!(!runner.is_finished(), "training finished before it could be interrupted");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        cancel.store(true, std::sync::atomic::Ordering::SeqCst);
+        assert!(runner.join().unwrap().is_err(), "an interrupted run reports it");
+    });
+    assert!(cache.lookup(&train_key).is_none(), "an interrupted training published an artifact");
+    cancel.store(false, std::sync::atomic::Ordering::SeqCst);
+
+    let summary = don::engine::run(&graph, &cache, &exec, &RunOptions { jobs: 2, threads: 1, ..Default::default() }, &reporter, &cancel).unwrap();
+    let train = cache.artifact_path(&summary.provenance[&node("train")].key);
+    let log = std::fs::read_to_string(train.join(".don/log.txt")).unwrap();
+    assert!(log.contains("resuming from the checkpoint at step"), "{log}");
+    let csv = std::fs::read_to_string(train.join("steps.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 12, "every step recorded once:\n{csv}");
+    assert!(!scratch.exists(), "checkpoints are removed once the model is published");
+    for f in ["model.safetensors", "curves.png", "config.json"] {
+        assert!(train.join(f).exists(), "{f}");
+    }
+
+    // Quality against the simulator's truth, loosely (tiny images, few frames).
+    let at = |s: &str| cache.artifact_path(&summary.provenance[&node(s)].key);
+    let fuse = json(&at("fuse").join("report.json"));
+    assert!(fuse["rendered_depth_error_on_object_m"]["median"].as_f64().unwrap() < 0.004, "{fuse}");
+    let mask = json(&at("mask").join("report.json"));
+    assert!(mask["mask_iou"]["median"].as_f64().unwrap() > 0.8, "{mask}");
+    let pairs = json(&at("pairs").join("report.json"));
+    assert!(pairs["single_object_within_scene"]["fraction_within_2px_of_truth"].as_f64().unwrap() > 0.9, "{pairs}");
+    let eval = json(&at("evaluate").join("summary.json"));
+    assert!(eval["within_scene"]["matches"].as_u64().unwrap() > 0, "{eval}");
+    assert!(at("evaluate").join("matches.csv").exists());
+}
+
+/// The step of the checkpoint in `scratch`, 0 if none yet.
+fn checkpoint_step(scratch: &Path) -> u64 {
+    let Ok(entries) = std::fs::read_dir(scratch.join("checkpoints")) else { return 0 };
+    entries
+        .flatten()
+        .filter_map(|e| e.file_name().to_string_lossy().strip_prefix("step-").and_then(|d| d.parse().ok()))
+        .max()
+        .unwrap_or(0)
+}
+
+#[path = "../../../src/stages/mod.rs"]
+#[allow(dead_code)]
+mod stages;
+
+fn stages_registry() -> don::kind::Registry {
+    stages::registry()
+}
