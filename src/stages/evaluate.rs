@@ -26,6 +26,8 @@ don::params! {
         pub min_translation_m: f64 = 0.05,
         /// Range of the 3D-error CDF whose area above the curve is reported, metres.
         pub area_limit_m: f64 = 0.1,
+        /// libtorch threads (declared, as in train, so results are byte-identical).
+        pub torch_threads: u64 = 2,
         /// Pixels per object in the D = 2 descriptor scatter (Figure 4).
         pub scatter_pixels: u64 = 10_000,
     }
@@ -85,7 +87,7 @@ mod run {
     }
 
     pub fn run(p: EvaluateParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
-        tch::set_num_threads(ctx.threads() as i32);
+        tch::set_num_threads(p.torch_threads.max(1) as i32);
         let model = ctx.input("train")?;
         let cfg: TrainConfig = serde_json::from_slice(&std::fs::read(model.path("config.json")?)?)?;
         let device = cfg.device.resolve()?;

@@ -8,7 +8,8 @@
 //! half on the background, none near the match), augments, and takes an Adam
 //! step. The named procedures of the paper are presets; explicit params win.
 //! Checkpoints live in the stage's scratch folder, so an interrupted run
-//! resumes; the artifact holds only the finished model: `model.safetensors`,
+//! resumes (to float round-off: a resumed run is not bit-identical to an
+//! uninterrupted one); the artifact holds only the finished model: `model.safetensors`,
 //! `config.json`, `steps.csv`, `curves.png`, `descriptors/*.png`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
@@ -82,6 +83,8 @@ don::params! {
         pub device: String = "auto".into(),
         /// Steps between checkpoints (in the stage's scratch folder).
         pub checkpoint_every: u64 = 250,
+        /// libtorch threads. Its results differ in the last bits with the thread count, so it is declared here (not taken from --threads) to keep the artifact byte-identical on every run.
+        pub torch_threads: u64 = 2,
         /// Frames not used by any training pair rendered as descriptor images.
         pub preview_frames: u64 = 3,
     }
@@ -135,7 +138,7 @@ static INPUTS: [InputSlot; 3] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<TrainParams>("train", 1, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
+    let def = KindDef::new::<TrainParams>("train", 2, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -284,7 +287,7 @@ pub(crate) mod run {
     }
 
     pub fn run(p: TrainParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
-        tch::set_num_threads(ctx.threads() as i32);
+        tch::set_num_threads(p.torch_threads.max(1) as i32);
         let mut sampler = PoolSampler::new(ctx, &p)?;
         let cfg = train_config(&p, sampler.pools(), ctx.seed())?;
         std::fs::write(ctx.out_dir().join("config.json"), serde_json::to_vec_pretty(&cfg)?)?;
@@ -295,7 +298,7 @@ pub(crate) mod run {
             Start::Pretrained(r) => println!("training starts from {}: {} tensors loaded, {} missing", p.pretrained, r.loaded.len(), r.missing.len()),
             Start::Resumed { step, checkpoint } => println!("resuming from the checkpoint at step {step} ({})", checkpoint.display()),
         }
-        println!("device: {:?}, threads: {}, mixture: {:?}", cfg.device.resolve()?, ctx.threads(), cfg.mixture.iter().map(|m| (m.comparison.name(), m.weight)).collect::<Vec<_>>());
+        println!("device: {:?}, libtorch threads: {}, mixture: {:?}", cfg.device.resolve()?, p.torch_threads, cfg.mixture.iter().map(|m| (m.comparison.name(), m.weight)).collect::<Vec<_>>());
         let progress = ctx.progress().clone();
         let total = p.steps;
         trainer.run(&mut sampler, &mut |r| {
@@ -312,6 +315,8 @@ pub(crate) mod run {
         don_learn::descriptor_image::write_png(&out.join("curves.png"), &curves)?;
         previews(&p, ctx, &sampler, trainer.net())?;
         trainer.net().save(&out.join("model.safetensors"))?;
+        let (net, other, share) = don_learn::StepRecord::timing_summary(trainer.records());
+        println!("seconds per step: network {net:.3}, everything else {other:.3} ({:.1}% of the step)", 100.0 * share);
         let last = trainer.records().last().map(|r| r.loss).unwrap_or(f64::NAN);
         println!("trained {} steps, final loss {last:.4}", trainer.records().len());
         Ok(())

@@ -219,13 +219,23 @@ pub struct StepRecord {
 }
 
 impl StepRecord {
+    /// Columns of [`StepRecord::csv_row`]. Timings are left out: a run's
+    /// results must be the same bytes every time; see [`StepRecord::timing_summary`].
     pub const CSV_HEADER: &'static str = "step,comparison,learning_rate,loss,match_loss,non_match_loss,\
 masked_non_match_loss,background_non_match_loss,blind_non_match_loss,hard_negative_rate,num_matches,\
-num_non_matches,seconds_network,seconds_other";
+num_non_matches";
+
+    /// Mean seconds per step in the network and in everything else, and the latter's share.
+    pub fn timing_summary(records: &[StepRecord]) -> (f64, f64, f64) {
+        let n = records.len().max(1) as f64;
+        let net = records.iter().map(|r| r.seconds_network).sum::<f64>() / n;
+        let other = records.iter().map(|r| r.seconds_other).sum::<f64>() / n;
+        (net, other, other / (net + other).max(1e-12))
+    }
 
     pub fn csv_row(&self) -> String {
         format!(
-            "{},{},{:e},{},{},{},{},{},{},{},{},{},{:.6},{:.6}",
+            "{},{},{:e},{},{},{},{},{},{},{},{},{}",
             self.step,
             self.comparison.name(),
             self.learning_rate,
@@ -237,9 +247,7 @@ num_non_matches,seconds_network,seconds_other";
             self.blind_non_match_loss,
             self.hard_negative_rate,
             self.num_matches,
-            self.num_non_matches,
-            self.seconds_network,
-            self.seconds_other
+            self.num_non_matches
         )
     }
 }

@@ -137,6 +137,23 @@ fn the_chain_runs_and_training_resumes() {
     let eval = json(&at("evaluate").join("summary.json"));
     assert!(eval["within_scene"]["matches"].as_u64().unwrap() > 0, "{eval}");
     assert!(at("evaluate").join("matches.csv").exists());
+
+    // The same declaration gives the same bytes: two more caches, other
+    // schedules and thread budgets, no interruption. (A resumed training
+    // matches an uninterrupted one to float round-off, not bit for bit, so
+    // the first run's train and evaluate are left out of the comparison.)
+    let run_in = |name: &str, jobs: usize, threads: usize| {
+        let c = don::cache::Cache::open(dir.path().join(name)).unwrap();
+        don::engine::run(&graph, &c, &exec, &RunOptions { jobs, threads, ..Default::default() }, &reporter, &cancel).unwrap()
+    };
+    let (second, third) = (run_in("cache2", 1, 1), run_in("cache3", 2, 2));
+    for (id, p) in &summary.provenance {
+        let label = graph.nodes[*id].label(&graph);
+        assert_eq!(second.provenance[id].digest, third.provenance[id].digest, "stage {label} differs between two runs");
+        if label != "train" && label != "evaluate" {
+            assert_eq!(second.provenance[id].digest, p.digest, "stage {label} differs between two runs");
+        }
+    }
 }
 
 /// The step of the checkpoint in `scratch`, 0 if none yet.
