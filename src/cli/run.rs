@@ -16,6 +16,18 @@ pub fn run(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<(Graph, Ru
     let summary = crate::engine::run(&graph, &cache, &exec, &opts, &reporter, super::cancel_flag())?;
     if !app.quiet {
         eprintln!("{:>12} {} computed, {} fresh", "finished", summary.computed.len(), summary.cached.len());
+        // A stage may leave a few lines for people in `headline.txt` (evaluate does).
+        for (pi, p) in graph.pipelines.iter().enumerate() {
+            for s in &p.stages {
+                let Some(prov) = summary.provenance.get(&graph.by_stage[&(pi, s.name.clone())]) else { continue };
+                if let Ok(text) = std::fs::read_to_string(cache.artifact_path(&prov.key).join("headline.txt")) {
+                    let name = if graph.pipelines.len() > 1 { format!("{}:{}", p.name, s.name) } else { s.name.clone() };
+                    for line in text.lines() {
+                        println!("{name}: {line}");
+                    }
+                }
+            }
+        }
     }
     Ok((graph, summary))
 }

@@ -9,8 +9,8 @@
 //! object. Output: `matches.csv` (the authors' columns), `summary.json`,
 //! `figure3b_<mode>.png` (CDF of normalised pixel error),
 //! `figure3c_<mode>.png` (CDF of the fraction of object pixels closer than
-//! the truth), `cdf.json` (the curves, for suites), and for D = 2
-//! `figure4_scatter.png`.
+//! the truth), `cdf.json` (the curves, for suites), `headline.txt` (printed
+//! by `don run`), and for D = 2 `figure4_scatter.png`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
 
@@ -53,7 +53,7 @@ impl Params for EvaluateParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "held-out scans (their gt/ gives the truth)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<EvaluateParams>("evaluate", 1, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth();
+    let def = KindDef::new::<EvaluateParams>("evaluate", 2, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth();
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -107,6 +107,7 @@ mod run {
         let mut summaries = serde_json::Map::new();
         let mut curves = serde_json::Map::new();
         let mut csv_rows: Vec<(Vec<String>, MatchRow)> = Vec::new();
+        let mut headlines = Vec::new();
         let total = p.modes.len() as u64 * p.pairs;
         let mut done = 0;
         for mode in &p.modes {
@@ -169,7 +170,9 @@ mod run {
             let s = summarize(&rows, cam.width, cam.height, p.area_limit_m);
             let diag = s.image_diagonal_px;
             let headline = s.fraction_below_normalised_error.iter().find(|(t, _)| *t == 0.13).map_or(f64::NAN, |x| x.1);
-            println!("{mode}: {pairs_done} pairs, {} matches; median pixel error {:.1} px; {:.1}% under 13% of the diagonal; median fraction of object pixels closer than the truth {:.4}", s.matches, s.median_pixel_match_error_l2, 100.0 * headline, s.median_fraction_pixels_closer_than_ground_truth_masked);
+            let line = format!("{mode}: {pairs_done} pairs, {} matches; median pixel error {:.1} px; {:.1}% under 13% of the diagonal (paper, standard-SO across scenes: 93%); median fraction of object pixels closer than the truth {:.4}", s.matches, s.median_pixel_match_error_l2, 100.0 * headline, s.median_fraction_pixels_closer_than_ground_truth_masked);
+            println!("{line}");
+            headlines.push(line);
             let norm: Vec<f64> = rows.iter().map(|r| r.pixel_match_error_l2 / diag).collect();
             let closer: Vec<f64> = rows.iter().map(|r| r.fraction_pixels_closer_than_ground_truth_masked).collect();
             let c1 = cdf(&norm);
@@ -183,6 +186,7 @@ mod run {
         std::fs::write(ctx.out_dir().join("matches.csv"), to_csv(&csv_rows, &["mode", "pair", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b", "v_b"]))?;
         std::fs::write(ctx.out_dir().join("summary.json"), serde_json::to_vec_pretty(&summaries)?)?;
         std::fs::write(ctx.out_dir().join("cdf.json"), serde_json::to_vec(&curves)?)?;
+        std::fs::write(ctx.out_dir().join("headline.txt"), headlines.join("\n") + "\n")?;
         if cfg.network.descriptor_dim == 2 {
             scatter(&p, &net, &held, ctx)?;
         }
