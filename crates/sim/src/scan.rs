@@ -237,10 +237,14 @@ const WORKERS: usize = 2;
 /// Runs a whole scan into `dir` (see the crate docs for the layout).
 pub fn scan(spec: &ScanSpec, dir: &Path, progress: &mut dyn FnMut(usize, usize)) -> anyhow::Result<SceneSummary> {
     crate::validate(spec)?;
+    let t0 = std::time::Instant::now();
     let mut world = World::with_objects(spec)?;
     let mut rng = ChaCha8Rng::seed_from_u64(World::seed_mix(spec.seed, "scene"));
     let drop_retries = world.drop_and_settle(spec, &mut rng)?;
+    let t_settle = t0.elapsed();
     let traj = plan(&mut world, spec, &mut rng)?;
+    // Phase times go to the stage log (stderr), never into the files.
+    eprintln!("scene {}: world and settling {:.2} s, trajectory planning {:.2} s", spec.scene_index, t_settle.as_secs_f64(), (t0.elapsed() - t_settle).as_secs_f64());
     let k = spec.intrinsics();
     let (w, h) = (spec.width, spec.height);
     let sensor = SensorModel::carmine(spec.depth_min_m, spec.depth_max_m, spec.depth_noise);
