@@ -50,21 +50,21 @@ def main():
     # --- legacy ScalableTSDFVolume -----------------------------------------
     intr = o3d.camera.PinholeCameraIntrinsic(w, h, cam["fx"], cam["fy"], cam["cx"], cam["cy"])
     color = o3d.geometry.Image(np.zeros((h, w, 3), np.uint8))
-    rgbd = [
-        o3d.geometry.RGBDImage.create_from_color_and_depth(
-            color, o3d.geometry.Image(d), depth_scale=1000.0, depth_trunc=dmax, convert_rgb_to_intensity=False
-        )
-        for d in depth_np
-    ]
     vol = o3d.pipelines.integration.ScalableTSDFVolume(
         voxel_length=vs, sdf_trunc=trunc, color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor
     )
-    t = time.perf_counter()
-    for r, e in zip(rgbd, extr):
+    t_legacy = c_legacy = 0.0
+    for d, e in zip(depth_np, extr):
+        # The RGBD wrapper (uint16 → float metres) is built outside the timing.
+        r = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            color, o3d.geometry.Image(d), depth_scale=1000.0, depth_trunc=dmax, convert_rgb_to_intensity=False
+        )
+        t, c = time.perf_counter(), time.process_time()
         vol.integrate(r, intr, e)
-    t_legacy = time.perf_counter() - t
-    print(f"ScalableTSDFVolume integrate: {t_legacy:.3f} s ({1e3 * t_legacy / n:.2f} ms/frame)")
-    del vol, rgbd
+        t_legacy += time.perf_counter() - t
+        c_legacy += time.process_time() - c
+    print(f"ScalableTSDFVolume integrate: {t_legacy:.3f} s wall, {c_legacy:.2f} s CPU ({1e3 * t_legacy / n:.2f} ms/frame)")
+    del vol
 
     # --- tensor VoxelBlockGrid ---------------------------------------------
     dev = o3c.Device("CPU:0")
@@ -83,23 +83,25 @@ def main():
             block_count=60000 if res == 8 else 20000,
             device=dev,
         )
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for d, e in zip(depth_t, ext_t):
             blocks = vbg.compute_unique_block_coordinates(d, K, e, 1000.0, dmax, trunc_voxel_multiplier=mult)
             vbg.integrate(blocks, d, K, e, 1000.0, dmax, trunc_voxel_multiplier=mult)
         t_int = time.perf_counter() - t
-        print(f"VoxelBlockGrid (block {res}) integrate: {t_int:.3f} s ({1e3 * t_int / n:.2f} ms/frame), "
+        c_int = time.process_time() - c
+        print(f"VoxelBlockGrid (block {res}) integrate: {t_int:.3f} s wall, {c_int:.2f} s CPU ({1e3 * t_int / n:.2f} ms/frame), "
               f"{vbg.hashmap().size()} blocks")
         results[res] = (vbg, t_int)
 
     # --- ray casting (VoxelBlockGrid, block 16: Open3D's default) ------------
     vbg = results[16][0]
-    all_blocks = vbg.hashmap().key_tensor()
+    hm = vbg.hashmap()
+    all_blocks = hm.key_tensor()[hm.active_buf_indices().to(o3c.int64)]
     errs, noisy_errs = [], []
     holes = obj = 0
-    t_ray = 0.0
+    t_ray = c_ray = 0.0
     for i, e in enumerate(ext_t):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = vbg.ray_cast(
             block_coords=all_blocks, intrinsic=K, extrinsic=e, width=w, height=h,
             render_attributes=["depth"], depth_scale=1000.0, depth_min=0.1, depth_max=dmax,
@@ -107,6 +109,7 @@ def main():
         )
         rendered = out["depth"].numpy()[:, :, 0] / 1000.0
         t_ray += time.perf_counter() - t
+        c_ray += time.process_time() - c
         gt = np.asarray(o3d.io.read_image(os.path.join(dirname, "gt_depth", f"{i:06d}.png"))).astype(np.float64) * 1e-4
         ids = np.asarray(o3d.io.read_image(os.path.join(dirname, "gt_object", f"{i:06d}.png")))
         sel = (ids > 0) & (gt > 0)
@@ -119,7 +122,7 @@ def main():
         noisy_errs.append(np.abs(raw[okr] - gt[okr]))
     m, p95 = stats(np.concatenate(errs))
     nm, np95 = stats(np.concatenate(noisy_errs))
-    print(f"VoxelBlockGrid ray_cast: {t_ray:.3f} s for {n} depth images ({1e3 * t_ray / n:.2f} ms/image)")
+    print(f"VoxelBlockGrid ray_cast: {t_ray:.3f} s wall, {c_ray:.2f} s CPU for {n} depth images ({1e3 * t_ray / n:.2f} ms/image)")
     print(f"object-pixel depth error: rendered median {1e3 * m:.3f} mm p95 {1e3 * p95:.3f} mm, "
           f"holes {100.0 * holes / max(obj, 1):.3f}% ; raw noisy median {1e3 * nm:.3f} mm p95 {1e3 * np95:.3f} mm")
 

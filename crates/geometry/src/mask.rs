@@ -154,8 +154,8 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
     };
     for (slot, l) in lab.iter_mut().enumerate() {
         for (i, li) in l.iter_mut().enumerate() {
-            let t = vol.tsdf[slot][i];
-            if !(t.abs() <= band) {
+            let Some(t) = vol.tsdf_at(slot, i) else { continue };
+            if t.abs() > band {
                 continue;
             }
             let p = vol.voxel_position(voxel_of(slot, i));

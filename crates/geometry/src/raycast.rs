@@ -1,18 +1,30 @@
 //! Rendering depth (and anything derived from the hit point) out of a TSDF
 //! volume by ray marching.
 //!
-//! Each pixel's ray (through the pixel centre) is clipped to the voxel grid
-//! and marched: unallocated bricks are skipped whole (exit of the brick's
-//! cell along the ray); inside allocated bricks the step is
-//! `max(0.8·f, 1 voxel)` where `f` is the trilinearly interpolated distance
-//! (a conservative sphere-tracing step, `f` never exceeds the truncation).
-//! The first front-facing crossing (`f > 0` then `f ≤ 0`) is bracketed; when
-//! the bracketing step was longer than a voxel the march backs up and
-//! re-marches that interval one voxel at a time; the crossing is then located
-//! by two steps of regula falsi on the trilinear field (sub-voxel
-//! interpolation). Back-face crossings (`−` to `+`) are ignored, as are
-//! stretches whose 8 trilinear neighbours are not all observed.
-//! Rows are rendered in parallel.
+//! Per image, the bricks that can hold the surface (those with a
+//! non-positive observed distance, grown by one voxel) are intersected with
+//! every pixel's ray (projected box rectangle, then an exact slab test), which
+//! gives each ray a depth interval; rays meeting none are misses. Within its
+//! interval a ray (through the pixel centre, parameterised by depth along the
+//! optical axis) is marched:
+//! * unallocated bricks are jumped over using a chessboard distance field on
+//!   the brick grid (the whole empty cube around the brick is skipped);
+//! * in allocated bricks the distance `f` is interpolated trilinearly and the
+//!   step is `max(0.9·f, 1 voxel)` (`f` is at most the truncation); where a
+//!   trilinear neighbour is unobserved the base voxel's value is used to step
+//!   (flagged approximate), and fully unobserved voxels are stepped over two
+//!   voxels at a time;
+//! * the first front-facing crossing (`f > 0` then `f ≤ 0`) is bracketed; if
+//!   the bracket is wider than a voxel or approximate, the march backs up and
+//!   re-marches it a voxel at a time; the crossing is then located by linear
+//!   interpolation plus one regula-falsi step on the trilinear field
+//!   (sub-voxel accuracy). An approximate bracket that cannot be refined is
+//!   interpolated as is (no hole at the edge of the observed region).
+//!   Back-face crossings (`−` to `+`) are ignored.
+//!
+//! Rows are rendered in parallel (rayon); within a row four rays are marched
+//! interleaved, one sample each in turn, so that their chains of dependent
+//! loads overlap (a single ray's march is latency-bound).
 
 use crate::camera::{Intrinsics, Pose};
 use crate::image::{DepthImage, Image};
@@ -62,6 +74,11 @@ pub(crate) fn ffloor(x: f32) -> i32 {
 /// missed.
 const STEP: f32 = 0.9;
 
+/// Regula-falsi iterations after the linear interpolation of a ≤ 1-voxel
+/// bracket (the trilinear field is nearly linear there; one halves the
+/// remaining error of curved surfaces, more buy nothing measurable).
+const REFINE: usize = 1;
+
 /// Ray in voxel-grid units: `g(t) = o + d·t`, `t` = depth along the optical axis.
 #[derive(Clone, Copy)]
 struct GridRay {
@@ -99,6 +116,7 @@ enum Step {
 impl TsdfVolume {
     /// Clips a ray to the region where trilinear sampling is possible
     /// (g ∈ [0, N−1)) and to `[t_min, t_max]`; `None` if nothing is left.
+    #[inline(always)]
     fn start(&self, r: GridRay, t_min: f32, t_max: f32) -> Option<March> {
         let n = self.dims_voxels();
         let (mut t0, mut t1) = (t_min, t_max);
@@ -177,18 +195,20 @@ impl TsdfVolume {
         let (f, approx) = match self.sample_in(slot, [ix, iy, iz], [g[0] - ix as f32, g[1] - iy as f32, g[2] - iz as f32]) {
             Some(f) => (f, false),
             None => {
-                let f = self.tsdf[slot as usize][Self::local_index([ix, iy, iz])];
-                if f.is_nan() {
+                let Some(f) = self.tsdf_at(slot as usize, Self::local_index([ix, iy, iz])) else {
+                    // Unobserved: no surface can be found here, and an observed
+                    // surface is preceded by at least `trunc` of observed free
+                    // space, so two voxels at a time are safe.
                     m.prev_f = f32::NAN;
-                    m.t += r.vox_t;
+                    m.t += 2.0 * r.vox_t;
                     return Step::Continue;
-                }
+                };
                 (f, true)
             }
         };
         if m.prev_f > 0.0 && f <= 0.0 {
             let (pt, pf) = (m.prev_t, m.prev_f);
-            if !m.fine && (t - pt > 1.01 * r.vox_t || approx || m.prev_approx) {
+            if !m.fine && (t - pt > 2.01 * r.vox_t || approx || m.prev_approx) {
                 // Bracket too wide or too rough: re-march it a voxel at a time.
                 m.fine = true;
                 m.t = pt + r.vox_t;
@@ -199,7 +219,8 @@ impl TsdfVolume {
                 // rather than leave a hole.
                 return Step::Hit(pt + (t - pt) * pf / (pf - f));
             }
-            return Step::Hit(self.refine(r, pt, pf, t, f));
+            let wide = t - pt > 1.01 * r.vox_t;
+            return Step::Hit(self.refine(r, pt, pf, t, f, if wide { 2 } else { REFINE }));
         }
         m.prev_t = t;
         m.prev_f = f;
@@ -208,24 +229,11 @@ impl TsdfVolume {
         Step::Continue
     }
 
-    /// Marches one ray; returns the depth `t` of the first front-facing surface.
-    #[allow(dead_code)]
-    fn march(&self, r: GridRay, t_min: f32, t_max: f32) -> Option<f32> {
-        let skip = self.skip_field();
-        let mut m = self.start(r, t_min, t_max)?;
-        loop {
-            match self.step(&mut m, skip) {
-                Step::Continue => {}
-                Step::Hit(t) => return Some(t),
-                Step::Miss => return None,
-            }
-        }
-    }
-
     /// Regula falsi on the trilinear field inside a bracket (fa > 0 ≥ fb).
-    fn refine(&self, r: &GridRay, mut ta: f32, mut fa: f32, mut tb: f32, mut fb: f32) -> f32 {
+    #[inline(always)]
+    fn refine(&self, r: &GridRay, mut ta: f32, mut fa: f32, mut tb: f32, mut fb: f32, iterations: usize) -> f32 {
         let mut tc = ta + (tb - ta) * fa / (fa - fb);
-        for _ in 0..2 {
+        for _ in 0..iterations {
             let g = [r.o[0] + r.d[0] * tc, r.o[1] + r.d[1] * tc, r.o[2] + r.d[2] * tc];
             let Some(fc) = self.sample_grid(g) else { break };
             if fc > 0.0 {
@@ -244,13 +252,15 @@ impl TsdfVolume {
     }
 }
 
-/// Per pixel, the depth interval in which its ray can meet an allocated
-/// brick: every brick's box (grown by a voxel for the trilinear footprint)
-/// is projected, and its nearest and farthest corner depths are splatted
-/// (min / max) over the pixels of its image rectangle. Rays march only that
-/// interval, skipping the free space in front at once and stopping after
-/// the last brick; pixels no brick projects onto are misses. A brick reaching
-/// behind the near plane may cover any pixel and makes the bounds `[0, ∞)`.
+/// Per pixel, the depth interval in which its ray can meet the surface: a
+/// crossing involves a non-positive voxel, so it lies within a voxel of a
+/// brick holding one ("surface brick"). Every surface brick's box, grown by
+/// a voxel, is projected to its image rectangle, and for the pixels there
+/// the exact interval of the pixel's ray through the box (slab test) is
+/// merged in (min of entries, max of exits). Rays march only that interval,
+/// skipping the free space in front at once and stopping after the last
+/// surface brick; pixels whose ray meets no surface brick are misses. A box
+/// reaching behind the camera is tested against every pixel.
 struct DepthBounds {
     width: usize,
     near: Vec<f32>,
@@ -264,14 +274,17 @@ impl DepthBounds {
         let vs = vol.voxel_size();
         let o = vol.origin();
         let bs = vs * BLOCK as f64;
-        // (z_near, z_far, u0, u1, v0, v1) per brick in view.
-        let rects: Vec<(f32, f32, usize, usize, usize, usize)> = vol
-            .block_coords
+        // (box lo, box hi, u0, u1, v0, v1) per surface brick in view; `None`
+        // bounds (a box reaching behind the camera) cover the whole image.
+        let rects: Vec<BoxRect> = vol
+            .surface_slots()
             .par_iter()
-            .filter_map(|bc| {
+            .filter_map(|&slot| {
+                let bc = &vol.block_coords[slot as usize];
                 let lo = [0, 1, 2].map(|a| o[a] + bc[a] as f64 * bs - vs);
                 let hi = [0, 1, 2].map(|a| o[a] + (bc[a] + 1) as f64 * bs + vs);
-                let (mut zmin, mut zmax) = (f64::INFINITY, f64::NEG_INFINITY);
+                let (lo32, hi32) = (lo.map(|x| x as f32), hi.map(|x| x as f32));
+                let mut zmax = f64::NEG_INFINITY;
                 let (mut umin, mut umax, mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
                 let mut behind = false;
                 for c in 0..8 {
@@ -281,7 +294,6 @@ impl DepthBounds {
                         if c & 4 == 0 { lo[2] } else { hi[2] },
                     );
                     let q = world_to_cam * p;
-                    zmin = zmin.min(q.z);
                     zmax = zmax.max(q.z);
                     if q.z <= min_depth.max(1e-6) {
                         behind = true;
@@ -297,33 +309,35 @@ impl DepthBounds {
                     return None;
                 }
                 if behind {
-                    return Some((0.0, f32::INFINITY, 0, w - 1, 0, h - 1));
+                    return Some((lo32, hi32, 0, w - 1, 0, h - 1));
                 }
                 if umax < 0.0 || vmax < 0.0 || umin > (w - 1) as f64 || vmin > (h - 1) as f64 {
                     return None;
                 }
                 let lo_px = |x: f64, n: usize| (x.floor().max(0.0) as usize).min(n - 1);
                 let hi_px = |x: f64, n: usize| (x.ceil().max(0.0) as usize).min(n - 1);
-                Some((zmin as f32, zmax as f32, lo_px(umin, w), hi_px(umax, w), lo_px(vmin, h), hi_px(vmax, h)))
+                Some((lo32, hi32, lo_px(umin, w), hi_px(umax, w), lo_px(vmin, h), hi_px(vmax, h)))
             })
             .collect();
+        // Per pixel: the union of its ray's exact intervals through the boxes (slab test).
+        let rot = camera_to_world.rotation.to_rotation_matrix();
+        let rf = rot.matrix().map(|x| x as f32);
+        let c = camera_to_world.translation.vector.map(|x| x as f32);
+        let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
         let mut near = vec![f32::INFINITY; w * h];
         let mut far = vec![0f32; w * h];
         const BAND: usize = 16;
+        let band_ctx = BandCtx { rects: &rects, w, h, rf, c: [c.x, c.y, c.z], k: [fx, fy, cx, cy] };
+        #[cfg(target_arch = "x86_64")]
+        let fast = std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
         near.par_chunks_mut(w * BAND).zip(far.par_chunks_mut(w * BAND)).enumerate().for_each(|(bi, (nb, fb))| {
-            let (r0, r1) = (bi * BAND, (bi * BAND + nb.len() / w).min(h));
-            for &(zn, zf, u0, u1, v0, v1) in &rects {
-                let (a, b) = (v0.max(r0), (v1 + 1).min(r1));
-                for v in a..b {
-                    let row = (v - r0) * w;
-                    for x in &mut nb[row + u0..=row + u1] {
-                        *x = x.min(zn);
-                    }
-                    for x in &mut fb[row + u0..=row + u1] {
-                        *x = x.max(zf);
-                    }
-                }
+            #[cfg(target_arch = "x86_64")]
+            if fast {
+                // SAFETY: the CPU supports AVX2 and FMA (checked above).
+                unsafe { bounds_band_avx2(&band_ctx, bi * BAND, nb, fb) };
+                return;
             }
+            bounds_band(&band_ctx, bi * BAND, nb, fb);
         });
         DepthBounds { width: w, near, far }
     }
@@ -350,81 +364,204 @@ where
     }
     let vs = vol.voxel_size();
     let r = camera_to_world.rotation.to_rotation_matrix();
-    let r = r.matrix();
     let c = camera_to_world.translation.vector;
     let og = ((c - vol.origin().coords) / vs).map(|x| x as f32);
-    let cw = c.map(|x| x as f32);
-    let rf = r.map(|x| x as f32);
-    let inv_vs = (1.0 / vs) as f32;
-    let (tmin, tmax) = (params.min_depth as f32, params.max_depth as f32);
-    let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
-    let bounds = DepthBounds::new(vol, k, camera_to_world, params.min_depth);
-    let skip = vol.skip_field();
+    let ctx = RowCtx {
+        vol,
+        bounds: DepthBounds::new(vol, k, camera_to_world, params.min_depth),
+        skip: vol.skip_field(),
+        rf: r.matrix().map(|x| x as f32),
+        og: [og.x, og.y, og.z],
+        cw: c.map(|x| x as f32).into(),
+        inv_vs: (1.0 / vs) as f32,
+        vs: vs as f32,
+        tmin: params.min_depth as f32,
+        tmax: params.max_depth as f32,
+        k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
+    };
+    #[cfg(target_arch = "x86_64")]
+    let fast = std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
     out.data.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
-        let ry = (v as f32 - cy) / fy;
-        // Ray of pixel u: world direction (z-scaled camera ray) and its march.
-        let make = |u: usize| -> Option<([f32; 3], March)> {
-            let (near, far) = bounds.get(u, v);
-            let (t_start, t_end) = (near.max(tmin), far.min(tmax));
-            if !(t_start < t_end) {
-                return None;
-            }
-            let rx = (u as f32 - cx) / fx;
-            let dw = [
-                rf[(0, 0)] * rx + rf[(0, 1)] * ry + rf[(0, 2)],
-                rf[(1, 0)] * rx + rf[(1, 1)] * ry + rf[(1, 2)],
-                rf[(2, 0)] * rx + rf[(2, 1)] * ry + rf[(2, 2)],
-            ];
-            let len = (rx * rx + ry * ry + 1.0).sqrt();
-            let gr = GridRay { o: [og.x, og.y, og.z], d: dw.map(|x| x * inv_vs), vox_t: vs as f32 / len, m_to_t: 1.0 / len };
-            vol.start(gr, t_start, t_end).map(|m| (dw, m))
-        };
-        // LANES rays in flight; a lane that finishes takes the next pixel.
-        const LANES: usize = 4;
-        let mut next = 0usize;
-        let refill = |next: &mut usize| -> Option<(usize, [f32; 3], March)> {
-            while *next < w {
-                let u = *next;
-                *next += 1;
-                if let Some((dw, m)) = make(u) {
-                    return Some((u, dw, m));
-                }
-            }
-            None
-        };
-        let mut lanes: [Option<(usize, [f32; 3], March)>; LANES] = [None; LANES];
-        for l in lanes.iter_mut() {
-            *l = refill(&mut next);
+        #[cfg(target_arch = "x86_64")]
+        if fast {
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            unsafe { render_row_avx2(&ctx, v, row, &shade) };
+            return;
         }
-        loop {
-            let mut any = false;
-            for l in lanes.iter_mut() {
-                let Some((u, dw, m)) = l else { continue };
-                any = true;
-                match vol.step(m, skip) {
-                    Step::Continue => continue,
-                    Step::Hit(t) => {
-                        let hit = Hit {
-                            depth: t,
-                            point: Point3::new(cw.x + dw[0] * t, cw.y + dw[1] * t, cw.z + dw[2] * t),
-                            u: *u as u32,
-                            v: v as u32,
-                        };
-                        row[*u] = shade(&hit);
-                    }
-                    Step::Miss => {}
-                }
-                *l = refill(&mut next);
-            }
-            if !any {
-                break;
-            }
-        }
+        render_row(&ctx, v, row, &shade);
     });
     out
+}
+
+/// What every row of one rendering shares.
+struct RowCtx<'a> {
+    vol: &'a TsdfVolume,
+    bounds: DepthBounds,
+    skip: &'a [u8],
+    rf: nalgebra::Matrix3<f32>,
+    og: [f32; 3],
+    cw: [f32; 3],
+    inv_vs: f32,
+    vs: f32,
+    tmin: f32,
+    tmax: f32,
+    /// fx, fy, cx, cy
+    k: [f32; 4],
+}
+
+/// [`render_row`] compiled for AVX2 + FMA (chosen at run time; the crate is
+/// otherwise built for baseline x86-64, where `floor` is a libm call and
+/// there is no fused multiply-add).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn render_row_avx2<T: Copy, F: Fn(&Hit) -> T>(ctx: &RowCtx, v: usize, row: &mut [T], shade: &F) {
+    render_row(ctx, v, row, shade)
+}
+
+#[inline(always)]
+fn render_row<T: Copy, F: Fn(&Hit) -> T>(ctx: &RowCtx, v: usize, row: &mut [T], shade: &F) {
+    let vol = ctx.vol;
+    let w = row.len();
+    let [fx, fy, cx, cy] = ctx.k;
+    let rf = &ctx.rf;
+    let ry = (v as f32 - cy) / fy;
+    // Ray of pixel u: world direction (z-scaled camera ray) and its march.
+    let make = |u: usize| -> Option<([f32; 3], March)> {
+        let (near, far) = ctx.bounds.get(u, v);
+        let (t_start, t_end) = (near.max(ctx.tmin), far.min(ctx.tmax));
+        if !(t_start < t_end) {
+            return None;
+        }
+        let rx = (u as f32 - cx) / fx;
+        let dw = [
+            rf[(0, 0)] * rx + rf[(0, 1)] * ry + rf[(0, 2)],
+            rf[(1, 0)] * rx + rf[(1, 1)] * ry + rf[(1, 2)],
+            rf[(2, 0)] * rx + rf[(2, 1)] * ry + rf[(2, 2)],
+        ];
+        let len = (rx * rx + ry * ry + 1.0).sqrt();
+        let gr = GridRay { o: ctx.og, d: dw.map(|x| x * ctx.inv_vs), vox_t: ctx.vs / len, m_to_t: 1.0 / len };
+        vol.start(gr, t_start, t_end).map(|m| (dw, m))
+    };
+    // LANES rays in flight; a lane that finishes takes the next pixel.
+    const LANES: usize = 4;
+    let mut next = 0usize;
+    let refill = |next: &mut usize| -> Option<(usize, [f32; 3], March)> {
+        while *next < w {
+            let u = *next;
+            *next += 1;
+            if let Some((dw, m)) = make(u) {
+                return Some((u, dw, m));
+            }
+        }
+        None
+    };
+    let mut lanes: [Option<(usize, [f32; 3], March)>; LANES] = [None; LANES];
+    for l in lanes.iter_mut() {
+        *l = refill(&mut next);
+    }
+    let cw = ctx.cw;
+    loop {
+        let mut any = false;
+        for l in lanes.iter_mut() {
+            let Some((u, dw, m)) = l else { continue };
+            any = true;
+            match vol.step(m, ctx.skip) {
+                Step::Continue => continue,
+                Step::Hit(t) => {
+                    let hit = Hit {
+                        depth: t,
+                        point: Point3::new(cw[0] + dw[0] * t, cw[1] + dw[1] * t, cw[2] + dw[2] * t),
+                        u: *u as u32,
+                        v: v as u32,
+                    };
+                    row[*u] = shade(&hit);
+                }
+                Step::Miss => {}
+            }
+            *l = refill(&mut next);
+        }
+        if !any {
+            break;
+        }
+    }
 }
 
 /// Renders depth (metres along the optical axis, 0 where nothing is hit).
 pub fn render_depth(vol: &TsdfVolume, k: &Intrinsics, camera_to_world: &Pose, params: &RaycastParams) -> DepthImage {
     render_with(vol, k, camera_to_world, params, 0.0f32, |h| h.depth)
+}
+
+/// A grown surface-brick box (world min, max) and its image rectangle
+/// (u0, u1, v0, v1, inclusive).
+type BoxRect = ([f32; 3], [f32; 3], usize, usize, usize, usize);
+
+/// Inputs of one band of [`DepthBounds`] rows.
+struct BandCtx<'a> {
+    rects: &'a [BoxRect],
+    w: usize,
+    h: usize,
+    rf: nalgebra::Matrix3<f32>,
+    c: [f32; 3],
+    /// fx, fy, cx, cy
+    k: [f32; 4],
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn bounds_band_avx2(ctx: &BandCtx, r0: usize, nb: &mut [f32], fb: &mut [f32]) {
+    bounds_band(ctx, r0, nb, fb)
+}
+
+/// Merges every box's ray intervals into the rows `r0..` held by `nb`/`fb`.
+#[inline(always)]
+fn bounds_band(ctx: &BandCtx, r0: usize, nb: &mut [f32], fb: &mut [f32]) {
+    let (w, h, rf) = (ctx.w, ctx.h, &ctx.rf);
+    let [fx, fy, cx, cy] = ctx.k;
+    let c = nalgebra::Vector3::from(ctx.c);
+    let rects = ctx.rects;
+    let r1 = (r0 + nb.len() / w).min(h);
+    // Inverse world direction of each pixel's (z-scaled) ray in this band,
+    // structure-of-arrays so the slab loop below vectorises. A zero
+    // component gets ±1e30 instead of ∞ (no 0·∞ NaNs).
+    let n = (r1 - r0) * w;
+    let mut inv = [vec![0f32; n], vec![0f32; n], vec![0f32; n]];
+    for v in r0..r1 {
+        let ry = (v as f32 - cy) / fy;
+        for u in 0..w {
+            let rx = (u as f32 - cx) / fx;
+            for (a, ia) in inv.iter_mut().enumerate() {
+                let d = rf[(a, 0)] * rx + rf[(a, 1)] * ry + rf[(a, 2)];
+                ia[(v - r0) * w + u] = if d.abs() < 1e-30 { 1e30f32.copysign(d) } else { 1.0 / d };
+            }
+        }
+    }
+    #[inline(always)]
+    fn mn(a: f32, b: f32) -> f32 {
+        if a < b { a } else { b }
+    }
+    #[inline(always)]
+    fn mx(a: f32, b: f32) -> f32 {
+        if a > b { a } else { b }
+    }
+    for &(lo, hi, u0, u1, v0, v1) in rects {
+        let (a, b) = (v0.max(r0), (v1 + 1).min(r1));
+        let dl = [lo[0] - c.x, lo[1] - c.y, lo[2] - c.z];
+        let dh = [hi[0] - c.x, hi[1] - c.y, hi[2] - c.z];
+        for v in a..b {
+            let row = (v - r0) * w;
+            let (ix, iy, iz) = (&inv[0][row + u0..=row + u1], &inv[1][row + u0..=row + u1], &inv[2][row + u0..=row + u1]);
+            let nr = &mut nb[row + u0..=row + u1];
+            let fr = &mut fb[row + u0..=row + u1];
+            for j in 0..nr.len() {
+                let (xa, xb) = (dl[0] * ix[j], dh[0] * ix[j]);
+                let (ya, yb) = (dl[1] * iy[j], dh[1] * iy[j]);
+                let (za, zb) = (dl[2] * iz[j], dh[2] * iz[j]);
+                let t0 = mx(mx(mn(xa, xb), mn(ya, yb)), mx(mn(za, zb), 0.0));
+                let t1 = mn(mn(mx(xa, xb), mx(ya, yb)), mx(za, zb));
+                let hit = t0 <= t1;
+                nr[j] = if hit { mn(nr[j], t0) } else { nr[j] };
+                fr[j] = if hit { mx(fr[j], t1) } else { fr[j] };
+            }
+        }
+    }
 }

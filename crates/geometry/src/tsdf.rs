@@ -8,16 +8,17 @@
 //! 8×8×8 ([`BLOCK`]) allocated on demand: a dense `u32` index over the
 //! brick grid (4 bytes per 3.2 cm brick at 4 mm voxels, 128 KiB for 1 m³)
 //! points into a list of bricks, so lookup is O(1) without hashing and only
-//! bricks near observed surfaces cost memory (8 B per voxel: `f32` distance +
-//! `f32` weight, 4 KiB per brick).
+//! bricks near observed surfaces cost memory: 3 KiB per brick (an `i16`
+//! distance code in units of truncation/32767 and an `f32` weight per voxel).
 //!
 //! # Values
 //! Each voxel holds the weighted mean of projective signed distances
 //! `d(u) − z` (metres, positive in front of the surface, clamped to
 //! `[−trunc, +trunc]`) over the frames that saw it, and the sum of weights.
-//! An unobserved voxel has weight 0 and distance NaN (invariant relied on by
-//! the ray caster, which reads only the distance array). Samples more than
-//! `trunc` behind the measured surface are not integrated (occluded space).
+//! An unobserved voxel has weight 0 and the distance code `UNOBSERVED`
+//! (every accessor returns `None` for it). Samples more than `trunc` behind
+//! the measured surface are not integrated (occluded space); samples behind
+//! the surface are down-weighted (see [`TsdfParams::behind_falloff`]).
 //!
 //! # Integration of one frame
 //! 1. Allocation: for every `alloc_stride`-th pixel in both directions with
@@ -29,6 +30,9 @@
 //! 2. Update: every voxel of every marked brick is projected into the image
 //!    (nearest pixel) and updated; parallel over bricks (each brick is owned
 //!    by one task, so updates are deterministic and lock-free).
+//!
+//! Before both, depth outside `[min_depth, max_depth]` and the far side of
+//! occluding edges ([`TsdfParams::edge_jump`]) are masked out.
 
 use crate::camera::{Intrinsics, Pose};
 use crate::error::{GeometryError, Result};
@@ -140,20 +144,29 @@ pub struct TsdfMeta {
     pub memory_bytes: usize,
 }
 
-/// Distances of one 8×8×8 brick; voxel `(x, y, z)` local is at index `x + 8y + 64z`.
+/// Weights of one 8×8×8 brick; voxel `(x, y, z)` local is at index `x + 8y + 64z`.
 pub(crate) type BrickF32 = [f32; BLOCK_VOXELS];
+/// Distances of one brick, quantised to `i16` in units of `truncation / 32767`
+/// (0.6 µm at 2 cm): half the bytes the ray caster streams, so a frame's
+/// working set stays in L2; [`UNOBSERVED`] marks weight 0.
+pub(crate) type BrickI16 = [i16; BLOCK_VOXELS];
+/// The distance code of an unobserved voxel.
+pub(crate) const UNOBSERVED: i16 = i16::MIN;
 
 /// A brick-sparse TSDF volume over a workspace box. See the module docs.
 pub struct TsdfVolume {
     pub(crate) params: TsdfParams,
     pub(crate) origin: Point3<f64>,
     pub(crate) dims_blocks: [u32; 3],
-    /// Dense over the brick grid: slot in `blocks`, or `EMPTY`.
+    /// Dense over the brick grid: slot of the brick in `tsdf`/`weight`, or `EMPTY`.
     pub(crate) block_index: Vec<u32>,
-    /// Per allocated brick (slot): distances (NaN = unobserved) and weights,
+    /// Per allocated brick (slot): distance codes (`UNOBSERVED` = weight 0) and weights,
     /// in two contiguous arrays so the ray caster streams only distances.
-    pub(crate) tsdf: Vec<BrickF32>,
+    pub(crate) tsdf: Vec<BrickI16>,
     pub(crate) weight: Vec<BrickF32>,
+    /// Metres per distance code, and codes per metre.
+    pub(crate) q_scale: f32,
+    q_inv: f32,
     /// Brick-grid coordinates of each allocated brick.
     pub(crate) block_coords: Vec<[u32; 3]>,
     frames_integrated: u64,
@@ -162,6 +175,10 @@ pub struct TsdfVolume {
     /// Chessboard distance (in bricks, saturating at 255) from each brick cell
     /// to the nearest allocated brick; built on first ray cast after a change.
     skip: OnceLock<Vec<u8>>,
+    /// Slots of bricks holding a non-positive observed distance (the only
+    /// bricks, grown by a voxel, where a ray can meet the surface); built on
+    /// first ray cast after a change.
+    surface: OnceLock<Vec<u32>>,
 }
 
 impl TsdfVolume {
@@ -199,11 +216,14 @@ impl TsdfVolume {
             block_index: vec![EMPTY; n],
             tsdf: Vec::new(),
             weight: Vec::new(),
+            q_scale: (params.truncation / 32767.0) as f32,
+            q_inv: (32767.0 / params.truncation) as f32,
             block_coords: Vec::new(),
             frames_integrated: 0,
             stamps: (0..n).map(|_| AtomicU32::new(0)).collect(),
             stamp: 0,
             skip: OnceLock::new(),
+            surface: OnceLock::new(),
         }
     }
 
@@ -251,7 +271,7 @@ impl TsdfVolume {
 
     /// Bytes held by bricks, their coordinates and the brick index.
     pub fn memory_bytes(&self) -> usize {
-        self.tsdf.len() * (2 * std::mem::size_of::<BrickF32>() + 12 + 8)
+        self.tsdf.len() * (std::mem::size_of::<BrickF32>() + std::mem::size_of::<BrickI16>() + 12 + 8)
             + self.block_index.len() * (4 + 4)
     }
 
@@ -304,8 +324,19 @@ impl TsdfVolume {
     #[inline]
     pub fn voxel_tsdf(&self, v: [i32; 3]) -> Option<f32> {
         let s = self.slot_of_voxel(v)?;
-        let t = self.tsdf[s as usize][Self::local_index(v)];
-        (!t.is_nan()).then_some(t)
+        self.decode(self.tsdf[s as usize][Self::local_index(v)])
+    }
+
+    /// Metres of a distance code (`None`: unobserved).
+    #[inline(always)]
+    pub(crate) fn decode(&self, q: i16) -> Option<f32> {
+        (q != UNOBSERVED).then_some(q as f32 * self.q_scale)
+    }
+
+    /// Distance of local voxel `i` of brick `slot` (`None`: unobserved).
+    #[inline]
+    pub(crate) fn tsdf_at(&self, slot: usize, i: usize) -> Option<f32> {
+        self.decode(self.tsdf[slot][i])
     }
 
     /// Accumulated weight of voxel `v` (0 if unallocated or unobserved).
@@ -316,61 +347,41 @@ impl TsdfVolume {
     /// Trilinear interpolation of the distance at a point given in voxel
     /// units relative to `origin` (`(p − origin)/voxel_size`). `None` unless
     /// all 8 surrounding voxels are observed.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn sample_grid(&self, g: [f32; 3]) -> Option<f32> {
         let (x, y, z) = (crate::raycast::ffloor(g[0]), crate::raycast::ffloor(g[1]), crate::raycast::ffloor(g[2]));
-        let (fx, fy, fz) = (x as f32, y as f32, z as f32);
-        let (ax, ay, az) = (g[0] - fx, g[1] - fy, g[2] - fz);
-        let c = if (x & 7) < 7 && (y & 7) < 7 && (z & 7) < 7 {
-            let s = self.slot_of_voxel([x, y, z])?;
-            let t = &self.tsdf[s as usize];
-            let i = Self::local_index([x, y, z]);
-            [t[i], t[i + 1], t[i + 8], t[i + 9], t[i + 64], t[i + 65], t[i + 72], t[i + 73]]
-        } else {
-            let mut c = [0f32; 8];
-            for (n, cn) in c.iter_mut().enumerate() {
-                let v = [x + (n & 1) as i32, y + ((n >> 1) & 1) as i32, z + ((n >> 2) & 1) as i32];
-                let s = self.slot_of_voxel(v)?;
-                *cn = self.tsdf[s as usize][Self::local_index(v)];
-            }
-            c
-        };
-        // NaN (unobserved) propagates through the arithmetic.
-        let c00 = c[0] + (c[1] - c[0]) * ax;
-        let c10 = c[2] + (c[3] - c[2]) * ax;
-        let c01 = c[4] + (c[5] - c[4]) * ax;
-        let c11 = c[6] + (c[7] - c[6]) * ax;
-        let c0 = c00 + (c10 - c00) * ay;
-        let c1 = c01 + (c11 - c01) * ay;
-        let r = c0 + (c1 - c0) * az;
-        (!r.is_nan()).then_some(r)
+        let s = self.slot_of_voxel([x, y, z])?;
+        self.sample_in(s, [x, y, z], [g[0] - x as f32, g[1] - y as f32, g[2] - z as f32])
     }
 
     /// [`Self::sample_grid`] when the caller already knows the base voxel
     /// `v = floor(g)`, its brick `slot` and the fractional part `a`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn sample_in(&self, slot: u32, v: [i32; 3], a: [f32; 3]) -> Option<f32> {
-        let c = if (v[0] & 7) < 7 && (v[1] & 7) < 7 && (v[2] & 7) < 7 {
+        let q: [i16; 8] = if (v[0] & 7) < 7 && (v[1] & 7) < 7 && (v[2] & 7) < 7 {
             let t = &self.tsdf[slot as usize];
             let i = Self::local_index(v);
             [t[i], t[i + 1], t[i + 8], t[i + 9], t[i + 64], t[i + 65], t[i + 72], t[i + 73]]
         } else {
-            let mut c = [0f32; 8];
+            let mut c = [0i16; 8];
             for (n, cn) in c.iter_mut().enumerate() {
-                let q = [v[0] + (n & 1) as i32, v[1] + ((n >> 1) & 1) as i32, v[2] + ((n >> 2) & 1) as i32];
-                let s = self.slot_of_voxel(q)?;
-                *cn = self.tsdf[s as usize][Self::local_index(q)];
+                let w = [v[0] + (n & 1) as i32, v[1] + ((n >> 1) & 1) as i32, v[2] + ((n >> 2) & 1) as i32];
+                let s = self.slot_of_voxel(w)?;
+                *cn = self.tsdf[s as usize][Self::local_index(w)];
             }
             c
         };
+        if q.contains(&UNOBSERVED) {
+            return None;
+        }
+        let c = q.map(|x| x as f32);
         let c00 = c[0] + (c[1] - c[0]) * a[0];
         let c10 = c[2] + (c[3] - c[2]) * a[0];
         let c01 = c[4] + (c[5] - c[4]) * a[0];
         let c11 = c[6] + (c[7] - c[6]) * a[0];
         let c0 = c00 + (c10 - c00) * a[1];
         let c1 = c01 + (c11 - c01) * a[1];
-        let r = c0 + (c1 - c0) * a[2];
-        (!r.is_nan()).then_some(r)
+        Some((c0 + (c1 - c0) * a[2]) * self.q_scale)
     }
 
     /// Trilinear distance at a world point (`None` where not fully observed).
@@ -430,30 +441,36 @@ impl TsdfVolume {
         let dims = self.dims_blocks;
         let origin = self.origin;
         let stamps = &self.stamps;
+        let (kfx, kfy, kcx, kcy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+        let rm: [[f32; 3]; 3] = [0, 1, 2].map(|i| [0, 1, 2].map(|j| r[(i, j)] as f32));
+        let inv_bs_f = inv_bs as f32;
+        let trunc_f32 = trunc as f32;
+        let g0: [f32; 3] = [0, 1, 2].map(|a| ((t[a] - origin[a]) * inv_bs + half) as f32);
         let marked: Vec<u32> = (0..h)
             .into_par_iter()
             .step_by(stride)
             .fold(Vec::new, |mut out, v| {
                 let mut last = usize::MAX;
+                let yn = (v as f32 - kcy) / kfy;
                 for u in (0..w).step_by(stride) {
                     let d = depth[v * w + u];
                     if d == 0.0 {
                         continue;
                     }
-                    let ray = k.ray(u as f64, v as f64);
-                    let rw = r * ray; // world direction, z-scaled
-                    let len = 2.0 * trunc * ray.norm();
-                    let n = (len / (0.5 / inv_bs)).ceil() as usize + 1;
-                    let z0 = d as f64 - trunc;
-                    let dz = 2.0 * trunc / (n - 1) as f64;
+                    // Along the pixel's ray from d − trunc to d + trunc, in
+                    // brick-grid units: g(z) = g0 + rg·z.
+                    let xn = (u as f32 - kcx) / kfx;
+                    let rg = [0, 1, 2].map(|a| (rm[a][0] * xn + rm[a][1] * yn + rm[a][2]) * inv_bs_f);
+                    let len = 2.0 * trunc_f32 * (xn * xn + yn * yn + 1.0).sqrt();
+                    let n = (len * 2.0 * inv_bs_f).ceil() as usize + 1;
+                    let z0 = d - trunc_f32;
+                    let dz = 2.0 * trunc_f32 / (n - 1) as f32;
                     for s in 0..n {
-                        let z = z0 + dz * s as f64;
+                        let z = z0 + dz * s as f32;
                         if z <= 0.0 {
                             continue;
                         }
-                        let pw = t + rw * z;
-                        let g = (pw - origin.coords) * inv_bs;
-                        let (gx, gy, gz) = (g.x + half, g.y + half, g.z + half);
+                        let (gx, gy, gz) = (g0[0] + rg[0] * z, g0[1] + rg[1] * z, g0[2] + rg[2] * z);
                         if gx < 0.0 || gy < 0.0 || gz < 0.0 {
                             continue;
                         }
@@ -487,7 +504,7 @@ impl TsdfVolume {
             let mut s = self.block_index[cell];
             if s == EMPTY {
                 s = self.tsdf.len() as u32;
-                self.tsdf.push([f32::NAN; BLOCK_VOXELS]);
+                self.tsdf.push([UNOBSERVED; BLOCK_VOXELS]);
                 self.weight.push([0.0; BLOCK_VOXELS]);
                 let nx = dims[0] as usize;
                 let ny = dims[1] as usize;
@@ -505,9 +522,9 @@ impl TsdfVolume {
         let fy = k.fy as f32;
         let cx = k.cx as f32 + 0.5; // +½: floor() then gives the nearest pixel centre
         let cy = k.cy as f32 + 0.5;
-        let (wf, hf) = (w as f32, h as f32);
         let trunc_f = trunc as f32;
         let max_w = p.max_weight;
+        let (q_scale, q_inv) = (self.q_scale, self.q_inv);
         let eps_f = (p.behind_full_weight * p.voxel_size) as f32;
         let inv_fall = if p.behind_falloff { 1.0 / (trunc_f - eps_f).max(1e-6) } else { 0.0 };
         let eps_f = if p.behind_falloff { eps_f } else { trunc_f };
@@ -520,7 +537,7 @@ impl TsdfVolume {
         for &s in &touched_slots {
             is_touched[s as usize] = true;
         }
-        let work: Vec<(&mut BrickF32, &mut BrickF32, [u32; 3])> = self
+        let work: Vec<(&mut BrickI16, &mut BrickF32, [u32; 3])> = self
             .tsdf
             .iter_mut()
             .zip(self.weight.iter_mut())
@@ -528,59 +545,51 @@ impl TsdfVolume {
             .filter(|(i, _)| is_touched[*i])
             .map(|(i, (t, w))| (t, w, coords[i]))
             .collect();
+        let ctx = UpdateCtx {
+            origin: origin.coords,
+            t,
+            rt64: rt,
+            vs,
+            ex,
+            ey,
+            ez,
+            k: [fx, fy, cx, cy],
+            size: [w, h],
+            minz,
+            trunc: trunc_f,
+            eps: eps_f,
+            inv_fall,
+            max_w,
+            q: [q_scale, q_inv],
+            depth: ddata,
+        };
+        #[cfg(target_arch = "x86_64")]
+        let fast = std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
         let updated: u64 = work
             .into_par_iter()
             .with_min_len(4)
             .map(|(bt, bw, bc)| {
-                let base = origin.coords + Vector3::new(bc[0] as f64, bc[1] as f64, bc[2] as f64) * (vs * BLOCK as f64);
-                let c0 = (rt * (base - t)).map(|x| x as f32);
-                let mut count = 0u64;
-                for z in 0..BLOCK {
-                    for y in 0..BLOCK {
-                        let mut c = c0 + ey * y as f32 + ez * z as f32;
-                        let row = (z * BLOCK + y) * BLOCK;
-                        for x in 0..BLOCK {
-                            let cz = c.z;
-                            if cz > minz {
-                                let inv = 1.0 / cz;
-                                let uf = fx * c.x * inv + cx;
-                                let vf = fy * c.y * inv + cy;
-                                if uf >= 0.0 && vf >= 0.0 && uf < wf && vf < hf {
-                                    let d = ddata[vf as usize * w + uf as usize];
-                                    if d > 0.0 {
-                                        let sdf = d - cz;
-                                        if sdf > -trunc_f {
-                                            let val = sdf.min(trunc_f);
-                                            // Observation weight: 1 in front of and at the
-                                            // surface, falling linearly to 0 at −trunc behind.
-                                            let ow = if sdf >= -eps_f { 1.0 } else { (sdf + trunc_f) * inv_fall };
-                                            let i = row + x;
-                                            let wt = bw[i];
-                                            if wt == 0.0 {
-                                                bt[i] = val;
-                                                bw[i] = ow;
-                                            } else {
-                                                let nw = wt + ow;
-                                                bt[i] += (val - bt[i]) * (ow / nw);
-                                                bw[i] = nw.min(max_w);
-                                            }
-                                            count += 1;
-                                        }
-                                    }
-                                }
-                            }
-                            c += ex;
-                        }
-                    }
+                #[cfg(target_arch = "x86_64")]
+                if fast {
+                    // SAFETY: the CPU supports AVX2 and FMA (checked above).
+                    return unsafe { update_brick_avx2(&ctx, bt, bw, bc) };
                 }
-                count
+                update_brick(&ctx, bt, bw, bc)
             })
             .sum();
         self.frames_integrated += 1;
         if newly > 0 {
             self.skip = OnceLock::new();
         }
+        self.surface = OnceLock::new();
         Ok(IntegrateStats { blocks_touched: touched_slots.len(), blocks_allocated: newly, voxels_updated: updated })
+    }
+
+    /// Slots of bricks with a non-positive observed distance.
+    pub(crate) fn surface_slots(&self) -> &[u32] {
+        self.surface.get_or_init(|| {
+            (0..self.tsdf.len() as u32).into_par_iter().filter(|&s| self.tsdf[s as usize].iter().any(|&t| t <= 0 && t != UNOBSERVED)).collect()
+        })
     }
 
     /// The brick-level chessboard distance field used for empty-space skipping.
@@ -638,13 +647,9 @@ impl TsdfVolume {
             .into_par_iter()
             .map(|slot| {
                 let bc = self.block_coords[slot];
-                let blk = &self.tsdf[slot];
                 let mut out = Vec::new();
                 for i in 0..BLOCK_VOXELS {
-                    let a = blk[i];
-                    if a.is_nan() {
-                        continue;
-                    }
+                    let Some(a) = self.tsdf_at(slot, i) else { continue };
                     let v = [
                         (bc[0] as usize * BLOCK + (i & 7)) as i32,
                         (bc[1] as usize * BLOCK + ((i >> 3) & 7)) as i32,
@@ -705,7 +710,10 @@ impl TsdfVolume {
             for c in bc {
                 buf.extend_from_slice(&c.to_le_bytes());
             }
-            for x in self.tsdf[slot].iter().chain(self.weight[slot].iter()) {
+            for &q in self.tsdf[slot].iter() {
+                buf.extend_from_slice(&self.decode(q).unwrap_or(f32::NAN).to_le_bytes());
+            }
+            for x in self.weight[slot].iter() {
                 buf.extend_from_slice(&x.to_le_bytes());
             }
             w.write_all(&buf)?;
@@ -766,15 +774,18 @@ impl TsdfVolume {
             if vol.block_index[cell] != EMPTY {
                 return Err(GeometryError::Format(format!("brick {c:?} stored twice")));
             }
-            let mut bt = [0f32; BLOCK_VOXELS];
+            let mut bt = [UNOBSERVED; BLOCK_VOXELS];
             let mut bw = [0f32; BLOCK_VOXELS];
             for i in 0..BLOCK_VOXELS {
                 let o = 12 + 4 * i;
-                bt[i] = f32::from_le_bytes(buf[o..o + 4].try_into().unwrap());
+                let t = f32::from_le_bytes(buf[o..o + 4].try_into().unwrap());
                 let o = 12 + 4 * (BLOCK_VOXELS + i);
                 bw[i] = f32::from_le_bytes(buf[o..o + 4].try_into().unwrap());
-                if (bw[i] > 0.0) == bt[i].is_nan() || !(bw[i] >= 0.0) {
+                if (bw[i] > 0.0) == t.is_nan() || !(bw[i] >= 0.0) || t.abs() > truncation as f32 * 1.0001 {
                     return Err(GeometryError::Format(format!("brick {c:?}: weight/distance invariant broken")));
+                }
+                if !t.is_nan() {
+                    bt[i] = (t / vol.q_scale).round().clamp(-32767.0, 32767.0) as i16;
                 }
             }
             vol.block_index[cell] = vol.tsdf.len() as u32;
@@ -794,6 +805,92 @@ impl TsdfVolume {
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         Self::read_from(std::io::BufReader::new(std::fs::File::open(path.as_ref())?))
     }
+}
+
+/// Everything the per-brick update of one frame needs.
+struct UpdateCtx<'a> {
+    rt64: nalgebra::Matrix3<f64>,
+    origin: Vector3<f64>,
+    t: Vector3<f64>,
+    vs: f64,
+    ex: Vector3<f32>,
+    ey: Vector3<f32>,
+    ez: Vector3<f32>,
+    /// fx, fy, cx + ½, cy + ½
+    k: [f32; 4],
+    size: [usize; 2],
+    minz: f32,
+    trunc: f32,
+    eps: f32,
+    inv_fall: f32,
+    max_w: f32,
+    /// metres per code, codes per metre
+    q: [f32; 2],
+    depth: &'a [f32],
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn update_brick_avx2(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32; 3]) -> u64 {
+    update_brick(ctx, bt, bw, bc)
+}
+
+/// Projects every voxel of one brick into the frame and fuses its sample;
+/// returns the number of voxels updated.
+#[inline(always)]
+fn update_brick(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32; 3]) -> u64 {
+    let [fx, fy, cx, cy] = ctx.k;
+    let [w, h] = ctx.size;
+    let (wf, hf) = (w as f32, h as f32);
+    let (minz, trunc_f, eps_f, inv_fall, max_w) = (ctx.minz, ctx.trunc, ctx.eps, ctx.inv_fall, ctx.max_w);
+    let [q_scale, q_inv] = ctx.q;
+    let (ex, ey, ez) = (ctx.ex, ctx.ey, ctx.ez);
+    let ddata = ctx.depth;
+    let base = ctx.origin + Vector3::new(bc[0] as f64, bc[1] as f64, bc[2] as f64) * (ctx.vs * BLOCK as f64);
+    let c0 = (ctx.rt64 * (base - ctx.t)).map(|x| x as f32);
+    let mut count = 0u64;
+    for z in 0..BLOCK {
+        for y in 0..BLOCK {
+            let mut c = c0 + ey * y as f32 + ez * z as f32;
+            let row = (z * BLOCK + y) * BLOCK;
+            for x in 0..BLOCK {
+                let cz = c.z;
+                if cz > minz {
+                    let inv = 1.0 / cz;
+                    let uf = fx * c.x * inv + cx;
+                    let vf = fy * c.y * inv + cy;
+                    if uf >= 0.0 && vf >= 0.0 && uf < wf && vf < hf {
+                        let d = ddata[vf as usize * w + uf as usize];
+                        if d > 0.0 {
+                            let sdf = d - cz;
+                            if sdf > -trunc_f {
+                                let val = sdf.min(trunc_f);
+                                // Observation weight: 1 in front of and at the
+                                // surface, falling linearly to 0 at −trunc behind.
+                                let ow = if sdf >= -eps_f { 1.0 } else { (sdf + trunc_f) * inv_fall };
+                                let i = row + x;
+                                let wt = bw[i];
+                                let old = bt[i] as f32 * q_scale;
+                                let (new, nw) = if wt == 0.0 {
+                                    (val, ow)
+                                } else {
+                                    let nw = wt + ow;
+                                    (old + (val - old) * (ow / nw), nw)
+                                };
+                                // Round half away from zero without a libm call.
+                                let q = new * q_inv;
+                                bt[i] = ((q + 0.5f32.copysign(q)) as i32).clamp(-32767, 32767) as i16;
+                                bw[i] = nw.min(max_w);
+                                count += 1;
+                            }
+                        }
+                    }
+                }
+                c += ex;
+            }
+        }
+    }
+    count
 }
 
 /// Depth with readings outside `[minz, maxz]` and far-side pixels of
@@ -841,7 +938,7 @@ mod tests {
             let cell = vol.block_cell(c);
             if vol.block_index[cell] == EMPTY {
                 vol.block_index[cell] = vol.tsdf.len() as u32;
-                vol.tsdf.push([f32::NAN; BLOCK_VOXELS]);
+                vol.tsdf.push([UNOBSERVED; BLOCK_VOXELS]);
                 vol.weight.push([0.0; BLOCK_VOXELS]);
                 vol.block_coords.push(c);
                 alloc.push(c);

@@ -3,6 +3,8 @@
 //! intersection): a 0.8 × 0.6 m table with a sphere, a turned box and a
 //! cylinder, 30 noisy 320×240 frames from a robot-like orbit.
 
+#![allow(clippy::needless_range_loop)]
+
 use don_geometry::camera::{Intrinsics, Pose};
 use don_geometry::image::{DepthImage, MaskImage, depth_from_u16, depth_to_u16};
 use don_geometry::mask::{MaskParams, Segmentation, render_depth_and_mask, segment_objects};
