@@ -67,9 +67,15 @@ pub use loss::{Comparison, Correspondences, LossConfig, LossParts, PixelPairs, c
 pub use network::{Backbone, DenseObjectNet, NetworkConfig, PretrainedReport};
 pub use train::{DeviceChoice, PairSample, PairSampler, StepRecord, TrainConfig, Trainer};
 
-/// libtorch's OpenMP threads spin-wait; on a small shared CPU that makes tiny
-/// networks many times slower. Tests run their networks single-threaded.
+/// Tests that touch libtorch take this guard: libtorch's random generator
+/// is global to the process, so two tests seeding it and building networks
+/// at once would perturb each other (the harness runs tests in parallel
+/// threads). It also sets one libtorch thread: its OpenMP threads spin-wait,
+/// which makes tiny networks many times slower on a small shared CPU.
 #[cfg(test)]
-pub(crate) fn test_threads() {
+pub(crate) fn test_threads() -> std::sync::MutexGuard<'static, ()> {
+    static TORCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let guard = TORCH.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(1);
+    guard
 }

@@ -390,7 +390,7 @@ mod tests {
 
     #[test]
     fn output_shape_matches_input_for_any_resolution() {
-        crate::test_threads();
+        let _torch = crate::test_threads();
         tch::manual_seed(0);
         let net = DenseObjectNet::new(&small(3), Device::Cpu).unwrap();
         for (h, w) in [(32, 32), (48, 64), (37, 51)] {
@@ -402,7 +402,7 @@ mod tests {
 
     #[test]
     fn resnet_names_follow_torchvision_and_stride_is_8() {
-        crate::test_threads();
+        let _torch = crate::test_threads();
         tch::manual_seed(0);
         let net = DenseObjectNet::new(&NetworkConfig::paper(3).with_backbone(Backbone::Resnet18), Device::Cpu).unwrap();
         let vars = net.var_store().variables();
@@ -439,7 +439,7 @@ mod tests {
 
     #[test]
     fn save_then_load_into_fresh_network_gives_equal_outputs() {
-        crate::test_threads();
+        let _torch = crate::test_threads();
         let dir = std::env::temp_dir().join(format!("don-learn-net-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("w.safetensors");
@@ -466,7 +466,7 @@ mod tests {
 
     #[test]
     fn pretrained_file_with_torchvision_extras_reports_them() {
-        crate::test_threads();
+        let _torch = crate::test_threads();
         let dir = std::env::temp_dir().join(format!("don-learn-pre-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("imagenet.safetensors");

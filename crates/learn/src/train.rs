@@ -671,7 +671,7 @@ mod tests {
 
     #[test]
     fn short_training_lowers_held_out_match_distance_relative_to_non_matches() {
-        crate::test_threads();
+        let _torch = crate::test_threads();
         const STEPS: u64 = 800;
         let mut cfg = tiny_config(STEPS);
         cfg.augment.rotate_180 = false;
@@ -703,7 +703,7 @@ mod tests {
 
     #[test]
     fn interrupted_run_resumes_from_its_checkpoint() {
-        crate::test_threads();
+        let _torch = crate::test_threads();
         let dir = std::env::temp_dir().join(format!("don-learn-resume-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let mut cfg = tiny_config(10);
@@ -788,7 +788,7 @@ mod tests {
 
     #[test]
     fn adam_matches_the_closed_form_first_steps() {
-        crate::test_threads();
+        let _torch = crate::test_threads();
         // On f(θ) = ½θ², grad = θ; PyTorch's first Adam step moves θ by
         // lr·sign(g) (bias correction makes m̂/√v̂ = g/|g|), plus weight decay in g.
         let network = NetworkConfig::paper(1).with_backbone(Backbone::SmallFcn { width: 1 });
