@@ -162,9 +162,6 @@ pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchPar
         if z <= 0.0 {
             continue;
         }
-        if margin > 0 && near_edge(a.depth, px.x as i64 - margin, px.y as i64 - margin, px.x as i64 + margin, px.y as i64 + margin, z, occluder) {
-            continue;
-        }
         let (u, v) = (px.x as f32, px.y as f32);
         let (x, y) = ((u - acx) * ifx * z, (v - acy) * ify * z);
         let xb = r[(0, 0)] * x + r[(0, 1)] * y + r[(0, 2)] * z + t.x;
@@ -194,6 +191,10 @@ pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchPar
         let (du, dv) = (fu - u0 as f32, fv - v0 as f32);
         let seen = (d[0] * (1.0 - du) + d[1] * du) * (1.0 - dv) + (d[2] * (1.0 - du) + d[3] * du) * dv;
         if (seen - zb).abs() > tol {
+            continue;
+        }
+        // Last, as it is the dearest test and most candidates fail earlier ones.
+        if margin > 0 && near_edge(a.depth, px.x as i64 - margin, px.y as i64 - margin, px.x as i64 + margin, px.y as i64 + margin, z, occluder) {
             continue;
         }
         let (ub, vb) = ((fu + 0.5).floor() as i64, (fv + 0.5).floor() as i64);
