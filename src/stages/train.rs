@@ -182,15 +182,13 @@ pub(crate) mod run {
         masks: InputArtifact,
         pool_dir: PathBuf,
         p: TrainParams,
-        /// The one non-match draw per step uses its own stream, seeded from the trainer's generator.
-        _private: (),
     }
 
     impl PoolSampler {
         pub fn new(ctx: &StageCtx, p: &TrainParams) -> anyhow::Result<PoolSampler> {
             let sample = ctx.input("sample")?;
             let pool_dir = sample.path(".")?;
-            Ok(PoolSampler { pools: read_pools(&pool_dir)?, collect: ctx.input("collect")?.clone(), masks: ctx.input("mask")?.clone(), pool_dir, p: p.clone(), _private: () })
+            Ok(PoolSampler { pools: read_pools(&pool_dir)?, collect: ctx.input("collect")?.clone(), masks: ctx.input("mask")?.clone(), pool_dir, p: p.clone() })
         }
         pub fn pools(&self) -> &Pools {
             &self.pools

@@ -75,7 +75,7 @@ pub mod mesh;
 pub mod plane;
 pub mod quality;
 pub mod raycast;
-mod rng;
+pub mod rng;
 pub mod synthetic;
 pub mod tsdf;
 
