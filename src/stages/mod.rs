@@ -14,6 +14,11 @@ pub mod mask;
 pub mod sample;
 pub mod train;
 
+/// The comparison types of the paper (§3.2–3.3), as `sample`'s mixture and
+/// `train`'s mixture name them (the worker's tests check this list against
+/// `don_dataset::pools::COMPARISON_TYPES`, which `don` does not link).
+pub const COMPARISON_TYPES: &[&str] = &["single_object_within_scene", "single_object_across_scene", "different_object", "multi_object_within_scene", "synthetic_multi_object"];
+
 /// Every stage kind of the project.
 pub fn registry() -> don::kind::Registry {
     don::kind::Registry::new()

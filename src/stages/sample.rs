@@ -15,7 +15,7 @@ use std::collections::BTreeMap;
 
 don::params! {
     pub struct SampleParams {
-        /// Weight of each comparison type: single_object_within_scene, single_object_across_scene, different_object, multi_object_within_scene (synthetic_multi_object is not built yet). Types with weight 0 get no pool.
+        /// Weight of each comparison type: single_object_within_scene, single_object_across_scene, different_object, multi_object_within_scene, synthetic_multi_object. Types with weight 0 get no pool.
         pub mixture: BTreeMap<String, f64> = BTreeMap::from([("single_object_within_scene".to_string(), 1.0)]),
         /// Image pairs drawn per comparison type.
         pub pairs_per_type: u64 = 400,
@@ -34,19 +34,14 @@ don::params! {
     }
 }
 
-const BUILT: &[&str] = &["single_object_within_scene", "single_object_across_scene", "different_object", "multi_object_within_scene"];
+use super::COMPARISON_TYPES;
 
 impl Params for SampleParams {
     fn validate(&self) -> Result<(), ParamError> {
         for (k, w) in &self.mixture {
-            if !BUILT.contains(&k.as_str()) {
-                let msg = if k == "synthetic_multi_object" {
-                    "synthetic_multi_object pairs are not built yet; use the other comparison types".to_string()
-                } else {
-                    let hint = don::error::closest(k, BUILT.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
-                    format!("unknown comparison type `{k}`{hint}; the types are: {}", BUILT.join(", "))
-                };
-                return Err(ParamError::on("mixture", msg));
+            if !COMPARISON_TYPES.contains(&k.as_str()) {
+                let hint = don::error::closest(k, COMPARISON_TYPES.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
+                return Err(ParamError::on("mixture", format!("unknown comparison type `{k}`{hint}; the types are: {}", COMPARISON_TYPES.join(", "))));
             }
             if !(*w >= 0.0 && w.is_finite()) {
                 return Err(ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0")));
@@ -70,7 +65,7 @@ static INPUTS: [InputSlot; 4] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<SampleParams>("sample", 2, "Image pairs per comparison type with pixel matches through the reconstruction.", &INPUTS);
+    let def = KindDef::new::<SampleParams>("sample", 3, "Image pairs per comparison type with pixel matches through the reconstruction.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def
@@ -80,9 +75,10 @@ pub fn kind() -> KindDef {
 mod run {
     use super::SampleParams;
     use don::kind::{InputArtifact, ReportCtx, StageCtx, derive_seed};
-    use don_dataset::correspond::{MatchParams, PixelSet, View, find_matches};
+    use don_dataset::correspond::{Match, MatchParams, PixelSet, View, find_matches};
+    use don_dataset::layering::layer_matches;
     use don_dataset::pairs::{PairParams, pick_pair};
-    use don_dataset::pools::{Pair, Pools, has_matches, match_file, read_matches, read_pools, write_matches};
+    use don_dataset::pools::{Overlay, Pair, Pools, has_matches, match_file, read_matches, read_pools, write_matches};
     use don_dataset::rng::SplitMix64;
     use don_dataset::scene::{Scene, names, read_json, read_mask, read_rendered_depth};
     use don_dataset::truth::{SceneTruth, exact_match};
@@ -126,19 +122,33 @@ mod run {
                 let pool: Vec<&SceneData> = if kind.starts_with("single") { single.clone() } else { data.iter().filter(|s| s.objects.len() > 1).collect() };
                 let s = pool[pick(&pool, rng)?];
                 let (a, b) = pick_pair(&s.kept, &s.scene.poses, &thresholds, rng)?;
-                Some(Pair { scene_a: s.index, frame_a: a, scene_b: s.index, frame_b: b, matches: 0 })
+                Some(Pair { scene_a: s.index, frame_a: a, scene_b: s.index, frame_b: b, matches: 0, overlay: None })
             }
             "single_object_across_scene" => {
                 let a = single[pick(&single, rng)?];
                 let others: Vec<&SceneData> = single.iter().copied().filter(|s| s.index != a.index && s.objects == a.objects).collect();
                 let b = others[pick(&others, rng)?];
-                Some(Pair { scene_a: a.index, frame_a: frame(a, rng), scene_b: b.index, frame_b: frame(b, rng), matches: 0 })
+                Some(Pair { scene_a: a.index, frame_a: frame(a, rng), scene_b: b.index, frame_b: frame(b, rng), matches: 0, overlay: None })
             }
             "different_object" => {
                 let a = single[pick(&single, rng)?];
                 let others: Vec<&SceneData> = single.iter().copied().filter(|s| s.objects != a.objects).collect();
                 let b = others[pick(&others, rng)?];
-                Some(Pair { scene_a: a.index, frame_a: frame(a, rng), scene_b: b.index, frame_b: frame(b, rng), matches: 0 })
+                Some(Pair { scene_a: a.index, frame_a: frame(a, rng), scene_b: b.index, frame_b: frame(b, rng), matches: 0, overlay: None })
+            }
+            "synthetic_multi_object" => {
+                // The overlay comes from another object's scene where there is
+                // one, else from another scene of the same object.
+                let base = single[pick(&single, rng)?];
+                let mut tops: Vec<&SceneData> = single.iter().copied().filter(|s| s.objects != base.objects).collect();
+                if tops.is_empty() {
+                    tops = single.iter().copied().filter(|s| s.index != base.index).collect();
+                }
+                let top = tops[pick(&tops, rng)?];
+                let (a, b) = pick_pair(&base.kept, &base.scene.poses, &thresholds, rng)?;
+                let (oa, ob) = pick_pair(&top.kept, &top.scene.poses, &thresholds, rng)?;
+                let overlay = Overlay { scene: top.index, frame_a: oa, frame_b: ob, base_matches: 0 };
+                Some(Pair { scene_a: base.index, frame_a: a, scene_b: base.index, frame_b: b, matches: 0, overlay: Some(overlay) })
             }
             _ => None,
         }
@@ -165,13 +175,15 @@ mod run {
                         let mut rng = SplitMix64::new(derive_seed(seed, &i.to_string()));
                         let mut pair = draw_pair(kind, &data, &p, &mut rng).ok_or_else(|| anyhow::anyhow!("no scenes fit comparison type `{kind}` (it needs {})", needs(kind)))?;
                         if has_matches(kind) {
-                            let s = by_index[&pair.scene_a];
-                            let (da, db) = (read_rendered_depth(&s.fused, pair.frame_a)?, read_rendered_depth(&s.fused, pair.frame_b)?);
-                            let from = if p.mask_matches { PixelSet::from_mask(&read_mask(&s.masks, pair.frame_a)?, |m| m > 0) } else { PixelSet::whole(cam.width, cam.height) };
-                            let params = MatchParams { attempts: p.match_attempts as usize, depth_tolerance_m: p.depth_tolerance_m as f32, edge_margin_px: p.edge_margin_px as u32, ..MatchParams::default() };
-                            let va = View { k: &s.scene.camera, camera_to_world: &s.scene.poses[pair.frame_a], depth: &da };
-                            let vb = View { k: &s.scene.camera, camera_to_world: &s.scene.poses[pair.frame_b], depth: &db };
-                            let matches = find_matches(va, vb, &from, &params, &mut rng);
+                            let mut matches = matches_of(by_index[&pair.scene_a], pair.frame_a, pair.frame_b, p.mask_matches, &p, &mut rng)?;
+                            if let Some(o) = &mut pair.overlay {
+                                // Only the overlay's object is pasted, so its matches are drawn on its mask.
+                                let top = by_index[&o.scene];
+                                let on_top = matches_of(top, o.frame_a, o.frame_b, true, &p, &mut rng)?;
+                                let (layered, from_base) = layer_matches(&matches, &on_top, &read_mask(&top.masks, o.frame_a)?, &read_mask(&top.masks, o.frame_b)?);
+                                o.base_matches = from_base;
+                                matches = layered;
+                            }
                             write_matches(&ctx.out_dir().join(match_file(kind, i)), &matches)?;
                             pair.matches = matches.len();
                         }
@@ -191,53 +203,83 @@ mod run {
         Ok(())
     }
 
+    /// The matches of frames `fa`, `fb` of one scene, drawn on mask A or over the whole image.
+    fn matches_of(s: &SceneData, fa: usize, fb: usize, on_mask: bool, p: &SampleParams, rng: &mut SplitMix64) -> anyhow::Result<Vec<Match>> {
+        let cam = &s.scene.camera;
+        let (da, db) = (read_rendered_depth(&s.fused, fa)?, read_rendered_depth(&s.fused, fb)?);
+        let from = if on_mask { PixelSet::from_mask(&read_mask(&s.masks, fa)?, |m| m > 0) } else { PixelSet::whole(cam.width, cam.height) };
+        let params = MatchParams { attempts: p.match_attempts as usize, depth_tolerance_m: p.depth_tolerance_m as f32, edge_margin_px: p.edge_margin_px as u32, ..MatchParams::default() };
+        let va = View { k: cam, camera_to_world: &s.scene.poses[fa], depth: &da };
+        let vb = View { k: cam, camera_to_world: &s.scene.poses[fb], depth: &db };
+        Ok(find_matches(va, vb, &from, &params, rng))
+    }
+
     fn needs(kind: &str) -> &'static str {
         match kind {
             "single_object_within_scene" => "a single-object scene with frames whose poses differ enough",
             "multi_object_within_scene" => "a scene with several objects",
             "single_object_across_scene" => "two single-object scenes of the same object",
             "different_object" => "single-object scenes of different objects",
+            "synthetic_multi_object" => "two single-object scenes with frames whose poses differ enough",
             _ => "scenes",
         }
     }
 
     /// Matches against the simulator's exact correspondences (tests and the
-    /// paper's claim rest on this): the share within 2 px, per pool.
+    /// paper's claim rest on this): the share within 2 px, per pool. For
+    /// synthetic pairs each layer is checked against its own scene's truth,
+    /// and the base's surviving matches against the overlay's true silhouette
+    /// (a survivor under it was occluded and should have been dropped).
     pub fn report(_: SampleParams, ctx: &ReportCtx) -> anyhow::Result<serde_json::Value> {
         let pools = read_pools(&ctx.output)?;
         let collect: &InputArtifact = ctx.input("collect")?;
+        let open = |scene: u64| -> anyhow::Result<SceneTruth> {
+            let rel = names::scene_dir(scene);
+            let camera = Scene::open(collect.path(&rel)?)?.camera;
+            SceneTruth::open(&collect.path(format!("{rel}/gt"))?, camera)
+        };
         let mut out = serde_json::Map::new();
         for (kind, pairs) in &pools.pools {
             if !don_dataset::pools::has_matches(kind) {
                 continue;
             }
-            let (mut checked, mut within_2px, mut hidden) = (0usize, 0usize, 0usize);
+            let (mut checked, mut within_2px, mut hidden, mut under_overlay) = (0usize, 0usize, 0usize, 0usize);
             for (i, pair) in pairs.iter().enumerate().take(50) {
-                let rel = names::scene_dir(pair.scene_a);
-                let scene = Scene::open(collect.path(&rel)?)?;
-                let truth = SceneTruth::open(&collect.path(format!("{rel}/gt"))?, scene.camera)?;
-                let (fa, fb) = (truth.frame(pair.frame_a)?, truth.frame(pair.frame_b)?);
-                let w = scene.camera.width;
-                for m in read_matches(&ctx.output.join(match_file(kind, i)))? {
-                    checked += 1;
-                    match exact_match(&truth, &fa, m.a, &truth, &fb, 0.005) {
-                        Some(t) => {
-                            let d = ((t % w) as f64 - (m.b % w) as f64).hypot((t / w) as f64 - (m.b / w) as f64);
-                            within_2px += usize::from(d <= 2.0);
+                let matches = read_matches(&ctx.output.join(match_file(kind, i)))?;
+                // (scene, frame A, frame B, matches) per layer.
+                let mut layers = vec![(pair.scene_a, pair.frame_a, pair.frame_b, &matches[..])];
+                if let Some(o) = &pair.overlay {
+                    layers = vec![(pair.scene_a, pair.frame_a, pair.frame_b, &matches[..o.base_matches]), (o.scene, o.frame_a, o.frame_b, &matches[o.base_matches..])];
+                    let top = open(o.scene)?;
+                    let (ta, tb) = (top.frame(o.frame_a)?, top.frame(o.frame_b)?);
+                    under_overlay += matches[..o.base_matches].iter().filter(|m| ta.object.data[m.a as usize] > 0 || tb.object.data[m.b as usize] > 0).count();
+                }
+                for (scene, frame_a, frame_b, ms) in layers {
+                    let truth = open(scene)?;
+                    let (fa, fb) = (truth.frame(frame_a)?, truth.frame(frame_b)?);
+                    let w = truth.camera.width;
+                    for m in ms {
+                        checked += 1;
+                        match exact_match(&truth, &fa, m.a, &truth, &fb, 0.005) {
+                            Some(t) => {
+                                let d = ((t % w) as f64 - (m.b % w) as f64).hypot((t / w) as f64 - (m.b / w) as f64);
+                                within_2px += usize::from(d <= 2.0);
+                            }
+                            None => hidden += 1,
                         }
-                        None => hidden += 1,
                     }
                 }
             }
-            out.insert(
-                kind.clone(),
-                serde_json::json!({
-                    "pairs_checked": pairs.len().min(50),
-                    "matches_checked": checked,
-                    "fraction_within_2px_of_truth": within_2px as f64 / checked.max(1) as f64,
-                    "fraction_hidden_or_off_surface_in_truth": hidden as f64 / checked.max(1) as f64,
-                }),
-            );
+            let mut entry = serde_json::json!({
+                "pairs_checked": pairs.len().min(50),
+                "matches_checked": checked,
+                "fraction_within_2px_of_truth": within_2px as f64 / checked.max(1) as f64,
+                "fraction_hidden_or_off_surface_in_truth": hidden as f64 / checked.max(1) as f64,
+            });
+            if pairs.iter().any(|p| p.overlay.is_some()) {
+                entry["fraction_under_overlay_in_truth"] = serde_json::json!(under_overlay as f64 / checked.max(1) as f64);
+            }
+            out.insert(kind.clone(), entry);
         }
         Ok(serde_json::Value::Object(out))
     }

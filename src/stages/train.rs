@@ -12,6 +12,7 @@
 //! uninterrupted one); the artifact holds only the finished model: `model.safetensors`,
 //! `config.json`, `steps.csv`, `curves.png`, `descriptors/*.png`.
 
+use super::COMPARISON_TYPES;
 use don::kind::{InputSlot, KindDef, ParamError, Params};
 use std::collections::BTreeMap;
 
@@ -109,8 +110,9 @@ impl Params for TrainParams {
             return Err(ParamError::on("steps", "steps and descriptor_dim must be at least 1"));
         }
         for (k, w) in &self.mixture {
-            if !don_dataset_types::is_type(k) {
-                return Err(ParamError::on("mixture", format!("unknown comparison type `{k}`; the types are: {}", don_dataset_types::TYPES.join(", "))));
+            if !COMPARISON_TYPES.contains(&k.as_str()) {
+                let hint = don::error::closest(k, COMPARISON_TYPES.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
+                return Err(ParamError::on("mixture", format!("unknown comparison type `{k}`{hint}; the types are: {}", COMPARISON_TYPES.join(", "))));
             }
             if !(*w >= 0.0) {
                 return Err(ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0")));
@@ -120,14 +122,6 @@ impl Params for TrainParams {
             return Err(ParamError::on("learning_rate", "learning_rate and margin must be above 0"));
         }
         Ok(())
-    }
-}
-
-/// The comparison type names (kept here so `don` validates without linking the dataset crate's users).
-mod don_dataset_types {
-    pub const TYPES: &[&str] = &["single_object_within_scene", "single_object_across_scene", "different_object", "multi_object_within_scene", "synthetic_multi_object"];
-    pub fn is_type(k: &str) -> bool {
-        TYPES.contains(&k)
     }
 }
 
@@ -149,6 +143,7 @@ pub(crate) mod run {
     use super::{TrainParams, preset};
     use don::kind::{InputArtifact, StageCtx};
     use don_dataset::correspond::{Match, NonMatchParams, PixelSet, Regions, sample_non_matches};
+    use don_dataset::layering::{layer_masks, paste};
     use don_dataset::pools::{Pools, match_file, read_matches, read_pools};
     use don_dataset::rng::SplitMix64;
     use don_dataset::scene::{names, read_mask, read_rgb_png};
@@ -193,13 +188,16 @@ pub(crate) mod run {
         pub fn pools(&self) -> &Pools {
             &self.pools
         }
-        fn rgb(&self, scene: u64, frame: usize) -> anyhow::Result<RgbImage> {
-            let img = read_rgb_png(&self.collect.path(format!("{}/{}", names::scene_dir(scene), names::rgb(frame)))?)?;
-            RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())
+        fn rgb(&self, scene: u64, frame: usize) -> anyhow::Result<don_geometry::image::Image<[u8; 3]>> {
+            read_rgb_png(&self.collect.path(format!("{}/{}", names::scene_dir(scene), names::rgb(frame)))?)
         }
         fn mask(&self, scene: u64, frame: usize) -> anyhow::Result<don_geometry::image::MaskImage> {
             read_mask(&self.masks.path(names::scene_dir(scene))?, frame)
         }
+    }
+
+    fn learn_rgb(img: don_geometry::image::Image<[u8; 3]>) -> anyhow::Result<RgbImage> {
+        RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())
     }
 
     fn to_learn_mask(m: &don_geometry::image::MaskImage) -> anyhow::Result<Mask> {
@@ -226,7 +224,15 @@ pub(crate) mod run {
                 }
             }
             let pair = &pool[idx];
-            let (ma, mb) = (self.mask(pair.scene_a, pair.frame_a)?, self.mask(pair.scene_b, pair.frame_b)?);
+            let (mut ma, mut mb) = (self.mask(pair.scene_a, pair.frame_a)?, self.mask(pair.scene_b, pair.frame_b)?);
+            let (mut ia, mut ib) = (self.rgb(pair.scene_a, pair.frame_a)?, self.rgb(pair.scene_b, pair.frame_b)?);
+            if let Some(o) = &pair.overlay {
+                // Synthetic multi-object: the overlay's object pasted on top; the match file is of the layered images.
+                let (oa, ob) = (self.mask(o.scene, o.frame_a)?, self.mask(o.scene, o.frame_b)?);
+                paste(&mut ia.data, &self.rgb(o.scene, o.frame_a)?.data, &oa);
+                paste(&mut ib.data, &self.rgb(o.scene, o.frame_b)?.data, &ob);
+                (ma, mb) = (layer_masks(&ma, &oa), layer_masks(&mb, &ob));
+            }
             let mut corr = Correspondences::default();
             if comparison.is_within_scene() {
                 let mut matches: Vec<Match> = read_matches(&self.pool_dir.join(match_file(comparison.name(), idx)))?;
@@ -251,7 +257,7 @@ pub(crate) mod run {
                 let b = (0..n).map(|_| sb.pixels[r.below(sb.len())].index).collect();
                 corr.blind_non_matches = pairs(a, b);
             }
-            Ok(PairSample { image_a: self.rgb(pair.scene_a, pair.frame_a)?, image_b: self.rgb(pair.scene_b, pair.frame_b)?, mask_a: Some(to_learn_mask(&ma)?), mask_b: Some(to_learn_mask(&mb)?), correspondences: corr })
+            Ok(PairSample { image_a: learn_rgb(ia)?, image_b: learn_rgb(ib)?, mask_a: Some(to_learn_mask(&ma)?), mask_b: Some(to_learn_mask(&mb)?), correspondences: corr })
         }
     }
 
@@ -338,7 +344,7 @@ pub(crate) mod run {
         let n = p.preview_frames as usize;
         for k in 0..n.min(candidates.len()) {
             let (scene, frame) = candidates[k * candidates.len() / n];
-            let rgb = sampler.rgb(scene, frame)?;
+            let rgb = learn_rgb(sampler.rgb(scene, frame)?)?;
             let mask = to_learn_mask(&sampler.mask(scene, frame)?)?;
             let d = don_learn::train::descriptors(net, &rgb);
             let stem = format!("{scene:06}_{frame:06}");

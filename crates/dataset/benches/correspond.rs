@@ -65,6 +65,10 @@ fn median_ms(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+fn min_ms(v: &[f64]) -> f64 {
+    v.iter().copied().fold(f64::INFINITY, f64::min)
+}
+
 fn main() {
     let scene = SyntheticScene::tabletop();
     let k = Intrinsics::carmine_640x480();
@@ -81,7 +85,7 @@ fn main() {
         let mut non = Vec::new();
         let mut matches = Vec::new();
         let mut nm_count = 0;
-        for rep in 0..50 {
+        for rep in 0..200 {
             let mut rng = SplitMix64::new(rep);
             let t = Instant::now();
             matches = find_matches(va, vb, &from, &MatchParams::default(), &mut rng);
@@ -96,11 +100,13 @@ fn main() {
         let theirs = authors_rule(va, vb, &from, 10_000, &mut rng);
         let t_theirs = t.elapsed().as_secs_f64() * 1e3;
         println!(
-            "{label}: search (10000 attempts) median {:.3} ms -> {} matches, precision {:.4} (within 2 px of ray-cast truth); non-matches ({nm_count}, 150/match) median {:.3} ms",
-            median_ms(search),
+            "{label}: search (10000 attempts) median {:.3} ms (min {:.3}) -> {} matches, precision {:.4} (within 2 px of ray-cast truth); non-matches ({nm_count}, 150/match) median {:.3} ms (min {:.3})",
+            median_ms(search.clone()),
+            min_ms(&search),
             matches.len(),
             precision(&scene, &k, &pa, &pb, &matches),
-            median_ms(non)
+            median_ms(non.clone()),
+            min_ms(&non)
         );
         println!("{label}: the authors' rule on the same input: {} matches, precision {:.4} ({t_theirs:.3} ms in Rust)", theirs.len(), precision(&scene, &k, &pa, &pb, &theirs));
     }

@@ -12,6 +12,7 @@
 //! surface behind; that lets matches land on another surface.
 
 use crate::rng::SplitMix64;
+use rayon::prelude::*;
 use don_geometry::camera::{Intrinsics, Pose};
 use don_geometry::image::{DepthImage, MaskImage};
 
@@ -134,13 +135,37 @@ impl Regions {
     }
 }
 
+/// Attempts per parallel chunk of [`find_matches`]: each chunk draws from
+/// its own stream (derived from one draw of the caller's generator and the
+/// chunk's number), so the matches do not depend on the thread count.
+const ATTEMPTS_PER_CHUNK: usize = 2048;
+
+/// The generator of chunk `i` of a call whose base draw was `base`.
+fn chunk_rng(base: u64, i: usize) -> SplitMix64 {
+    SplitMix64::new(SplitMix64::new(base ^ (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64())
+}
+
 /// Draw `params.attempts` pixels of A from `from` (with replacement) and keep
-/// those that have a match in B.
+/// those that have a match in B. Chunks of attempts run in parallel (rayon);
+/// the result is the chunks' matches in chunk order.
 pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchParams, rng: &mut SplitMix64) -> Vec<Match> {
-    let mut out = Vec::with_capacity(params.attempts / 2);
+    let base = rng.next_u64();
     if from.is_empty() {
-        return out;
+        return Vec::new();
     }
+    let chunks = params.attempts.div_ceil(ATTEMPTS_PER_CHUNK);
+    let parts: Vec<Vec<Match>> = (0..chunks)
+        .into_par_iter()
+        .map(|i| {
+            let n = ATTEMPTS_PER_CHUNK.min(params.attempts - i * ATTEMPTS_PER_CHUNK);
+            find_matches_chunk(a, b, from, params, n, &mut chunk_rng(base, i))
+        })
+        .collect();
+    parts.concat()
+}
+
+fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchParams, attempts: usize, rng: &mut SplitMix64) -> Vec<Match> {
+    let mut out = Vec::with_capacity(attempts / 2 + 1);
     let a_to_b = b.camera_to_world.inverse() * a.camera_to_world;
     let r = a_to_b.rotation.to_rotation_matrix().into_inner().cast::<f32>();
     let t = a_to_b.translation.vector.cast::<f32>();
@@ -154,7 +179,7 @@ pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchPar
     // Draw all attempts first and visit them in pixel order (a counting sort
     // by 1024-pixel bucket): reads of both depth images then walk memory
     // nearly in order instead of jumping across megabytes.
-    let draws = bucketed_draws(from.len(), params.attempts, rng);
+    let draws = bucketed_draws(from.len(), attempts, rng);
     for j in draws {
         let px = from.pixels[j as usize];
         let idx = px.index;
@@ -170,9 +195,15 @@ pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchPar
         if zb <= 0.0 {
             continue;
         }
-        let (fu, fv) = (bfx * xb / zb + bcx, bfy * yb / zb + bcy);
-        let (u0, v0) = (fu.floor() as i64, fv.floor() as i64);
-        if u0 < 0 || v0 < 0 || u0 + 1 >= bw || v0 + 1 >= bh {
+        let iz = 1.0 / zb;
+        let (fu, fv) = (bfx * xb * iz + bcx, bfy * yb * iz + bcy);
+        // Non-negative, so truncation is floor (`floor` is a libm call on
+        // baseline x86-64, dearer than the rest of the projection).
+        if !(fu >= 0.0 && fv >= 0.0) {
+            continue;
+        }
+        let (u0, v0) = (fu as i64, fv as i64);
+        if u0 + 1 >= bw || v0 + 1 >= bh {
             continue;
         }
         // The depth B sees at the exact sub-pixel spot, interpolated from the
@@ -197,7 +228,7 @@ pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchPar
         if margin > 0 && near_edge(a.depth, px.x as i64 - margin, px.y as i64 - margin, px.x as i64 + margin, px.y as i64 + margin, z, occluder) {
             continue;
         }
-        let (ub, vb) = ((fu + 0.5).floor() as i64, (fv + 0.5).floor() as i64);
+        let (ub, vb) = ((fu + 0.5) as i64, (fv + 0.5) as i64);
         let bi = (vb * bw + ub) as usize;
         out.push(Match { a: idx, b: bi as u32 });
     }
@@ -273,44 +304,66 @@ impl NonMatches {
     }
 }
 
+/// Matches per parallel chunk of [`sample_non_matches`] (own stream each, as
+/// in [`find_matches`]).
+const MATCHES_PER_CHUNK: usize = 256;
+
 /// For each match, `per_match` pixels of B that are not its match: drawn
 /// uniformly from the object and the background of `regions` (an empty one
 /// falls back to the other), at least `min_distance_px` from the true match
-/// (redrawn otherwise).
+/// (redrawn otherwise). Chunks of matches run in parallel (rayon), each
+/// writing its own stretch of the output.
 pub fn sample_non_matches(matches: &[Match], regions: &Regions, params: &NonMatchParams, rng: &mut SplitMix64) -> NonMatches {
+    let base = rng.next_u64();
     let n_obj = ((params.per_match as f64) * params.on_object).round() as usize;
     let n_bg = params.per_match - n_obj;
-    let mut out = NonMatches::default();
     let (no_object, no_background) = (regions.object.is_empty(), regions.background_is_empty());
     if no_object && no_background {
-        return out;
+        return NonMatches::default();
     }
-    out.object_a.reserve(matches.len() * n_obj);
-    out.object_b.reserve(matches.len() * n_obj);
-    out.background_a.reserve(matches.len() * n_bg);
-    out.background_b.reserve(matches.len() * n_bg);
     let d2 = params.min_distance_px * params.min_distance_px;
     let w = regions.width;
     let draw = |on_object: bool, rng: &mut SplitMix64| -> Px {
         if (on_object && !no_object) || no_background { regions.object.pixels[rng.below(regions.object.len())] } else { regions.draw_background(rng) }
     };
-    for m in matches {
-        let (mx, my) = ((m.b % w) as f32, (m.b / w) as f32);
-        for (on_object, count) in [(true, n_obj), (false, n_bg)] {
-            let (a_out, b_out) = if on_object { (&mut out.object_a, &mut out.object_b) } else { (&mut out.background_a, &mut out.background_b) };
-            for _ in 0..count {
-                // A few redraws; a region entirely near the match yields fewer non-matches.
-                for _ in 0..8 {
-                    let p = draw(on_object, rng);
-                    let (dx, dy) = (p.x as f32 - mx, p.y as f32 - my);
-                    if dx * dx + dy * dy >= d2 {
-                        a_out.push(m.a);
-                        b_out.push(p.index);
-                        break;
+    // Every match gets a slot of `count` pixels per region; a slot's unused
+    // tail (a region entirely near the match, after a few redraws) holds
+    // NONE and is squeezed out below.
+    const NONE: u32 = u32::MAX;
+    let fill = |on_object: bool, count: usize, out: &mut [u32]| {
+        out.par_chunks_mut(MATCHES_PER_CHUNK * count.max(1)).enumerate().for_each(|(ci, chunk)| {
+            let mut rng = chunk_rng(base ^ u64::from(on_object), ci);
+            let ms = &matches[ci * MATCHES_PER_CHUNK..];
+            for (m, slot) in ms.iter().zip(chunk.chunks_mut(count)) {
+                let (mx, my) = ((m.b % w) as f32, (m.b / w) as f32);
+                let mut k = 0;
+                for _ in 0..count {
+                    for _ in 0..8 {
+                        let p = draw(on_object, &mut rng);
+                        let (dx, dy) = (p.x as f32 - mx, p.y as f32 - my);
+                        if dx * dx + dy * dy >= d2 {
+                            slot[k] = p.index;
+                            k += 1;
+                            break;
+                        }
                     }
                 }
+                slot[k..].fill(NONE);
             }
+        });
+    };
+    let mut object_b = vec![0u32; matches.len() * n_obj];
+    let mut background_b = vec![0u32; matches.len() * n_bg];
+    fill(true, n_obj, &mut object_b);
+    fill(false, n_bg, &mut background_b);
+    let with_a = |b: Vec<u32>, count: usize| -> (Vec<u32>, Vec<u32>) {
+        let a: Vec<u32> = matches.iter().flat_map(|m| std::iter::repeat_n(m.a, count)).collect();
+        if !b.contains(&NONE) {
+            return (a, b);
         }
-    }
-    out
+        a.into_iter().zip(b).filter(|(_, b)| *b != NONE).unzip()
+    };
+    let (object_a, object_b) = with_a(object_b, n_obj);
+    let (background_a, background_b) = with_a(background_b, n_bg);
+    NonMatches { object_a, object_b, background_a, background_b }
 }

@@ -8,6 +8,8 @@
 //!   through A's depth and both camera poses into B, with field-of-view and
 //!   occlusion checks (paper §3.1; authors' 3 mm tolerance), and non-matches
 //!   per match on the object and on the background, never near the true match.
+//! - [`layering`]: synthetic multi-object pairs: one pair's masked object
+//!   pasted over another's images, occluded matches dropped.
 //! - [`pairs`]: which frame pairs of a scene differ enough in pose.
 //! - [`truth`]: the simulator's exact correspondences from `gt/`, for
 //!   evaluation and tests only. Its readers take the `gt/` folder itself, so a
@@ -18,6 +20,7 @@
 //! (pixel centres at integers, OpenCV camera frame, camera_to_world poses).
 
 pub mod correspond;
+pub mod layering;
 pub mod pairs;
 pub mod pools;
 pub mod rng;

@@ -5,6 +5,7 @@
 //! pools.json                    Pools (below)
 //! matches/TYPE/NNNNNN.bin       the matches of pair NNNNNN of TYPE: little-endian
 //!                               u32 pairs (pixel of A, pixel of B), row-major indices
+//!                               (synthetic pairs: of the layered images)
 //! ```
 
 use crate::correspond::Match;
@@ -29,6 +30,22 @@ pub struct Pair {
     pub frame_b: usize,
     /// Number of matches in the pair's match file (0 for types without matches).
     pub matches: usize,
+    /// synthetic_multi_object only: the pair whose masked object is pasted
+    /// over this one's images (`crate::layering`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub overlay: Option<Overlay>,
+}
+
+/// The overlay of a synthetic multi-object pair: two frames of one
+/// single-object scene, pasted over frames A and B at the same pixels.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Overlay {
+    pub scene: u64,
+    pub frame_a: usize,
+    pub frame_b: usize,
+    /// The match file holds the base's surviving matches first, this many,
+    /// then the overlay's.
+    pub base_matches: usize,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

@@ -21,3 +21,10 @@ fn every_kind_has_a_run_in_the_worker() {
         assert!(def.run.is_some(), "kind {} has no run in the worker build", def.name);
     }
 }
+
+#[test]
+fn sample_and_train_know_exactly_the_dataset_comparison_types() {
+    assert_eq!(stages::COMPARISON_TYPES, don_dataset::pools::COMPARISON_TYPES);
+    let learn: Vec<&str> = don_learn::Comparison::ALL.iter().map(|c| c.name()).collect();
+    assert_eq!(stages::COMPARISON_TYPES, &learn[..]);
+}

@@ -43,6 +43,7 @@ inputs = ["scans"]
 [stages.pairs]
 kind = "sample"
 inputs = ["scans", "fuse", "mask", "frames"]
+mixture = { single_object_within_scene = 1.0, synthetic_multi_object = 0.5 }
 pairs_per_type = 12
 match_attempts = 2000
 min_translation_m = 0.1
@@ -140,6 +141,13 @@ fn the_chain_runs_and_training_resumes() {
     assert!(mask["mask_iou"]["median"].as_f64().unwrap() >= 0.9, "{mask}");
     let pairs = json(&at("pairs").join("report.json"));
     assert!(pairs["single_object_within_scene"]["fraction_within_2px_of_truth"].as_f64().unwrap() >= 0.97, "{pairs}");
+    // Synthetic multi-object pairs: both layers' matches hold against their
+    // own scene's truth, and (almost) no base match survives under the
+    // overlay's true silhouette (the masks come from the reconstruction, so
+    // a silhouette pixel or two may differ).
+    let synthetic = &pairs["synthetic_multi_object"];
+    assert!(synthetic["fraction_within_2px_of_truth"].as_f64().unwrap() >= 0.97, "{pairs}");
+    assert!(synthetic["fraction_under_overlay_in_truth"].as_f64().unwrap() < 0.01, "{pairs}");
     let eval = json(&at("evaluate").join("summary.json"));
     assert!(eval["within_scene"]["matches"].as_u64().unwrap() > 0, "{eval}");
     assert!(at("evaluate").join("matches.csv").exists());
