@@ -1,6 +1,8 @@
 //! Seconds per training step on CPU, split into network (forward, backward,
 //! Adam) and everything else (sampling, augmentation, upload, loss), for the
-//! light backbone (ResNet-18, stride 8) and the paper's ResNet-34 stride 8.
+//! light backbone (ResNet-18, stride 8) and the paper's ResNet-34 stride 8;
+//! each with the pair drawn inside the step and with `Trainer::run`'s
+//! loader drawing it one step ahead.
 //!
 //! `cargo bench -p don-learn --bench step` (release). Environment:
 //! `DON_BENCH_SIZE=HxW` (default 240x320), `DON_BENCH_STEPS` (measured steps
@@ -88,22 +90,38 @@ fn main() -> anyhow::Result<()> {
         let mut cfg = TrainConfig::paper(network);
         cfg.device = DeviceChoice::Cpu;
         cfg.steps = 2 + steps;
-        let mut trainer = Trainer::new(cfg, None)?;
-        let mut sampler = ShiftedTextureSampler::new(w, h, 4, 1).with_counts(attempts, 150);
-        let (mut net, mut other) = (Vec::new(), Vec::new());
-        trainer.run(&mut sampler, &mut |r| {
-            if r.step >= 2 {
-                net.push(r.seconds_network);
-                other.push(r.seconds_other);
+        // Drawing each pair in the step (`train_step`), and with the loader
+        // drawing one step ahead (`run`, what `train` uses).
+        for loader in [false, true] {
+            let mut trainer = Trainer::new(cfg.clone(), None)?;
+            let mut sampler = ShiftedTextureSampler::new(w, h, 4, 1).with_counts(attempts, 150);
+            let (mut net, mut other, mut whole) = (Vec::new(), Vec::new(), Vec::new());
+            let mut last = Instant::now();
+            let mut record = |r: &don_learn::StepRecord| {
+                if r.step >= 2 {
+                    net.push(r.seconds_network);
+                    other.push(r.seconds_other);
+                    whole.push(last.elapsed().as_secs_f64());
+                }
+                last = Instant::now();
+                ControlFlow::Continue(())
+            };
+            if loader {
+                trainer.run(&mut sampler, &mut record)?;
+            } else {
+                for _ in 0..2 + steps {
+                    let r = trainer.train_step(&mut sampler)?;
+                    let _ = record(&r);
+                }
             }
-            ControlFlow::Continue(())
-        })?;
-        let (n, o) = (median(net), median(other));
-        println!(
-            "{label}: {:.3} s/step (median of {steps}) = network {n:.3} s + other {o:.3} s ({:.1}% other)",
-            n + o,
-            100.0 * o / (n + o)
-        );
+            let (n, o) = (median(net), median(other));
+            println!(
+                "{label}, {}: {:.3} s/step wall (median of {steps}) = network {n:.3} s + other {o:.3} s ({:.1}% other)",
+                if loader { "loader one step ahead" } else { "pair drawn in the step" },
+                median(whole),
+                100.0 * o / (n + o)
+            );
+        }
     }
     Ok(())
 }

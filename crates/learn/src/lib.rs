@@ -43,7 +43,9 @@
 //!   one at a time otherwise.
 //! * Step timing: `seconds_network` is forward + backward (including the
 //!   loss's backward, inseparable in autograd) + Adam; `seconds_other` is
-//!   sampling, augmentation, upload and the loss's forward. On CUDA the
+//!   the rest of the step: waiting for the pair (drawn and augmented one step
+//!   ahead by a loader thread in `Trainer::run`), upload and the loss's
+//!   forward. On CUDA the
 //!   device is synchronised at each boundary so the split is real.
 //! * libtorch's OpenMP threads spin-wait: on a small CPU shared with other
 //!   work, `tch::set_num_threads(1)` can be much faster than the default

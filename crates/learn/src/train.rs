@@ -214,7 +214,9 @@ pub struct StepRecord {
     pub num_non_matches: usize,
     /// Forward, backward and optimizer update.
     pub seconds_network: f64,
-    /// Sampling, augmentation, upload to the device, loss.
+    /// The rest of the step: waiting for the pair (drawn and augmented
+    /// ahead by [`Trainer::run`]'s loader, or now by [`Trainer::train_step`]),
+    /// upload to the device, loss.
     pub seconds_other: f64,
 }
 
@@ -450,14 +452,18 @@ impl Trainer {
         }
     }
 
-    /// One optimizer step on one pair; returns its record.
+    /// One optimizer step on one pair drawn now; returns its record.
     pub fn train_step(&mut self, sampler: &mut dyn PairSampler) -> Result<StepRecord> {
         let t0 = Instant::now();
+        let (comparison, sample) = prepare(&self.cfg, sampler, &mut self.rng)?;
+        self.step_on(comparison, sample, t0)
+    }
+
+    /// One optimizer step on a pair already drawn (`t0`: when the step
+    /// began waiting for it).
+    fn step_on(&mut self, comparison: Comparison, sample: PairSample, t0: Instant) -> Result<StepRecord> {
         let step = self.step;
         let lr = self.cfg.optimizer.learning_rate_at(step);
-        let comparison = draw_comparison(&self.cfg.mixture, &mut self.rng);
-        let mut sample = sampler.sample(comparison, &mut self.rng).context("sampling a pair")?;
-        augment_pair(&mut sample, &self.cfg.augment, &mut self.rng);
         let a = sample.image_a.to_tensor(self.device);
         let b = sample.image_b.to_tensor(self.device);
         self.sync();
@@ -572,23 +578,64 @@ impl Trainer {
 
     /// Trains until `steps` steps are done or `on_step` breaks. Checkpoints
     /// after every `checkpoint_every` steps and after the last one.
+    ///
+    /// A loader thread draws and augments the pairs of the coming steps in
+    /// order, one step ahead of the network, from its own copy of the
+    /// generator; each step adopts the generator state its pair left. The
+    /// pairs, and the state a checkpoint saves, are therefore those of
+    /// drawing each step's pair in turn: only the waiting overlaps.
     pub fn run(
         &mut self,
-        sampler: &mut dyn PairSampler,
+        sampler: &mut (dyn PairSampler + Send),
         on_step: &mut dyn FnMut(&StepRecord) -> ControlFlow<()>,
     ) -> Result<RunEnd> {
-        while self.step < self.cfg.steps {
-            let record = self.train_step(sampler)?;
-            let every = self.cfg.checkpoint_every;
-            if self.step == self.cfg.steps || (every > 0 && self.step.is_multiple_of(every)) {
-                self.checkpoint()?;
-            }
-            if on_step(&record).is_break() {
-                return Ok(RunEnd::Stopped);
-            }
+        let remaining = self.cfg.steps.saturating_sub(self.step);
+        if remaining == 0 {
+            return Ok(RunEnd::Finished);
         }
-        Ok(RunEnd::Finished)
+        let (cfg, mut rng) = (self.cfg.clone(), self.rng.clone());
+        std::thread::scope(|scope| {
+            // Rendezvous: the loader hands over a pair when the network asks,
+            // then draws the next one while the network works.
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(Comparison, PairSample, ChaCha8Rng)>>(0);
+            scope.spawn(move || {
+                for _ in 0..remaining {
+                    let drawn = prepare(&cfg, sampler, &mut rng).map(|(c, s)| (c, s, rng.clone()));
+                    let failed = drawn.is_err();
+                    if tx.send(drawn).is_err() || failed {
+                        break;
+                    }
+                }
+            });
+            let end = (|| {
+                while self.step < self.cfg.steps {
+                    let t0 = Instant::now();
+                    let (comparison, sample, rng) = rx.recv().context("the pair loader stopped")??;
+                    self.rng = rng;
+                    let record = self.step_on(comparison, sample, t0)?;
+                    let every = self.cfg.checkpoint_every;
+                    if self.step == self.cfg.steps || (every > 0 && self.step.is_multiple_of(every)) {
+                        self.checkpoint()?;
+                    }
+                    if on_step(&record).is_break() {
+                        return Ok(RunEnd::Stopped);
+                    }
+                }
+                Ok(RunEnd::Finished)
+            })();
+            // Dropping the receiver ends a loader that is still ahead.
+            drop(rx);
+            end
+        })
     }
+}
+
+/// Draws a step's comparison type and pair and augments it, all from `rng`.
+fn prepare(cfg: &TrainConfig, sampler: &mut dyn PairSampler, rng: &mut ChaCha8Rng) -> Result<(Comparison, PairSample)> {
+    let comparison = draw_comparison(&cfg.mixture, rng);
+    let mut sample = sampler.sample(comparison, rng).context("sampling a pair")?;
+    augment_pair(&mut sample, &cfg.augment, rng);
+    Ok((comparison, sample))
 }
 
 /// Mean descriptor distances of one pair, network in evaluation mode.
