@@ -41,9 +41,9 @@ pub struct ScheduleArgs {
     /// Recompute this stage even if it is fresh (repeatable).
     #[arg(long, value_name = "STAGE")]
     pub force: Vec<String>,
-    /// Run only this stage and what it needs.
+    /// Run only this stage and what it needs (repeatable).
     #[arg(long, value_name = "STAGE")]
-    pub until: Option<String>,
+    pub until: Vec<String>,
 }
 
 #[derive(Subcommand, Debug)]

@@ -46,10 +46,10 @@ pub fn options(graph: &Graph, s: &ScheduleArgs) -> Result<RunOptions> {
     for f in &s.force {
         force.extend(nodes_named(f)?);
     }
-    let until = match &s.until {
-        Some(u) => nodes_named(u)?,
-        None => Vec::new(),
-    };
+    let mut until = Vec::new();
+    for u in &s.until {
+        until.extend(nodes_named(u)?);
+    }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = s.jobs.max(1);
     Ok(RunOptions { jobs, threads: s.threads.unwrap_or((cores / jobs).max(1)), force, until })

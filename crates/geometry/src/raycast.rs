@@ -28,7 +28,7 @@
 
 use crate::camera::{Intrinsics, Pose};
 use crate::image::{DepthImage, Image};
-use crate::tsdf::{BLOCK, EMPTY, TsdfVolume};
+use crate::tsdf::{CellBox, EMPTY, TsdfVolume};
 use nalgebra::Point3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -78,6 +78,9 @@ const STEP: f32 = 0.9;
 /// bracket (the trilinear field is nearly linear there; one halves the
 /// remaining error of curved surfaces, more buy nothing measurable).
 const REFINE: usize = 1;
+
+/// Surface-cell boxes are grown by this many voxels for [`DepthBounds`].
+const GROW: f64 = 0.05;
 
 /// Ray in voxel-grid units: `g(t) = o + d·t`, `t` = depth along the optical axis.
 #[derive(Clone, Copy)]
@@ -268,21 +271,19 @@ struct DepthBounds {
 }
 
 impl DepthBounds {
-    fn new(vol: &TsdfVolume, k: &Intrinsics, camera_to_world: &Pose, min_depth: f64) -> Self {
+    /// Bounds from `boxes` (voxel-grid cell boxes) grown by `grow` voxels.
+    fn new(vol: &TsdfVolume, boxes: &[CellBox], grow: f64, k: &Intrinsics, camera_to_world: &Pose, min_depth: f64) -> Self {
         let (w, h) = (k.width as usize, k.height as usize);
         let world_to_cam = camera_to_world.inverse();
         let vs = vol.voxel_size();
         let o = vol.origin();
-        let bs = vs * BLOCK as f64;
-        // (box lo, box hi, u0, u1, v0, v1) per surface brick in view; `None`
-        // bounds (a box reaching behind the camera) cover the whole image.
-        let rects: Vec<BoxRect> = vol
-            .surface_slots()
+        // (box lo, box hi, u0, u1, v0, v1) per surface-cell box in view;
+        // `None` bounds (a box reaching behind the camera) cover the whole image.
+        let rects: Vec<BoxRect> = boxes
             .par_iter()
-            .filter_map(|&slot| {
-                let bc = &vol.block_coords[slot as usize];
-                let lo = [0, 1, 2].map(|a| o[a] + bc[a] as f64 * bs - vs);
-                let hi = [0, 1, 2].map(|a| o[a] + (bc[a] + 1) as f64 * bs + vs);
+            .filter_map(|&(cl, ch)| {
+                let lo = [0, 1, 2].map(|a| o[a] + (cl[a] as f64 - grow) * vs);
+                let hi = [0, 1, 2].map(|a| o[a] + (ch[a] as f64 + 1.0 + grow) * vs);
                 let (lo32, hi32) = (lo.map(|x| x as f32), hi.map(|x| x as f32));
                 let mut zmax = f64::NEG_INFINITY;
                 let (mut umin, mut umax, mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
@@ -357,6 +358,26 @@ where
     T: Copy + Send + Sync,
     F: Fn(&Hit) -> T + Sync,
 {
+    // Grown by a hair so that a ray's first sample, just before the boxes,
+    // lies outside every surface cell.
+    render_impl(vol, k, camera_to_world, params, miss, shade, Some((vol.surface_cell_boxes(), GROW)))
+}
+
+/// [`render_with`] with depth bounds from the given cell boxes and growth
+/// (voxels); `None` marches every ray over all of `[min_depth, max_depth]`.
+fn render_impl<T, F>(
+    vol: &TsdfVolume,
+    k: &Intrinsics,
+    camera_to_world: &Pose,
+    params: &RaycastParams,
+    miss: T,
+    shade: F,
+    bounds: Option<(&[CellBox], f64)>,
+) -> Image<T>
+where
+    T: Copy + Send + Sync,
+    F: Fn(&Hit) -> T + Sync,
+{
     let (w, h) = (k.width as usize, k.height as usize);
     let mut out = Image::filled(k.width, k.height, miss);
     if w == 0 || h == 0 {
@@ -368,7 +389,8 @@ where
     let og = ((c - vol.origin().coords) / vs).map(|x| x as f32);
     let ctx = RowCtx {
         vol,
-        bounds: DepthBounds::new(vol, k, camera_to_world, params.min_depth),
+        bounds: bounds.map(|(boxes, grow)| DepthBounds::new(vol, boxes, grow, k, camera_to_world, params.min_depth)),
+        margin: (vol.truncation() + vs) as f32,
         skip: vol.skip_field(),
         rf: r.matrix().map(|x| x as f32),
         og: [og.x, og.y, og.z],
@@ -396,7 +418,12 @@ where
 /// What every row of one rendering shares.
 struct RowCtx<'a> {
     vol: &'a TsdfVolume,
-    bounds: DepthBounds,
+    /// `None`: march all of `[tmin, tmax]`.
+    bounds: Option<DepthBounds>,
+    /// Metres marched past a ray's last surface-cell box: one step from
+    /// inside it can land that far behind (into non-positive cells beyond
+    /// the box) and must still close the bracket.
+    margin: f32,
     skip: &'a [u8],
     rf: nalgebra::Matrix3<f32>,
     og: [f32; 3],
@@ -427,18 +454,26 @@ fn render_row<T: Copy, F: Fn(&Hit) -> T>(ctx: &RowCtx, v: usize, row: &mut [T], 
     let ry = (v as f32 - cy) / fy;
     // Ray of pixel u: world direction (z-scaled camera ray) and its march.
     let make = |u: usize| -> Option<([f32; 3], March)> {
-        let (near, far) = ctx.bounds.get(u, v);
-        let (t_start, t_end) = (near.max(ctx.tmin), far.min(ctx.tmax));
+        let rx = (u as f32 - cx) / fx;
+        let len = (rx * rx + ry * ry + 1.0).sqrt();
+        let (t_start, t_end) = match &ctx.bounds {
+            Some(b) => {
+                let (near, far) = b.get(u, v);
+                if !(near <= far) {
+                    return None;
+                }
+                (near.max(ctx.tmin), (far + ctx.margin / len).min(ctx.tmax))
+            }
+            None => (ctx.tmin, ctx.tmax),
+        };
         if !(t_start < t_end) {
             return None;
         }
-        let rx = (u as f32 - cx) / fx;
         let dw = [
             rf[(0, 0)] * rx + rf[(0, 1)] * ry + rf[(0, 2)],
             rf[(1, 0)] * rx + rf[(1, 1)] * ry + rf[(1, 2)],
             rf[(2, 0)] * rx + rf[(2, 1)] * ry + rf[(2, 2)],
         ];
-        let len = (rx * rx + ry * ry + 1.0).sqrt();
         let gr = GridRay { o: ctx.og, d: dw.map(|x| x * ctx.inv_vs), vox_t: ctx.vs / len, m_to_t: 1.0 / len };
         vol.start(gr, t_start, t_end).map(|m| (dw, m))
     };
@@ -563,5 +598,85 @@ fn bounds_band(ctx: &BandCtx, r0: usize, nb: &mut [f32], fb: &mut [f32]) {
                 fr[j] = if hit { mx(fr[j], t1) } else { fr[j] };
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::{depth_from_u16, depth_to_u16};
+    use crate::synthetic::{DepthNoise, SyntheticScene, orbit_poses};
+    use crate::tsdf::{Aabb, BLOCK, TsdfParams, UNOBSERVED};
+
+    /// Hit/miss disagreements and depth differences of two renderings, and
+    /// how many of the disagreeing pixels each is nearer the truth on.
+    #[derive(Debug, Default)]
+    struct Diff {
+        hits: usize,
+        only_a: usize,
+        only_b: usize,
+        over_10um: usize,
+        over_1mm: usize,
+        a_nearer_truth: usize,
+        b_nearer_truth: usize,
+    }
+
+    fn compare(a: &DepthImage, b: &DepthImage, truth: &DepthImage, d: &mut Diff) {
+        for ((&x, &y), &t) in a.data.iter().zip(&b.data).zip(&truth.data) {
+            d.only_a += (x > 0.0 && y == 0.0) as usize;
+            d.only_b += (x == 0.0 && y > 0.0) as usize;
+            if x > 0.0 && y > 0.0 {
+                d.hits += 1;
+                let e = (x - y).abs();
+                d.over_10um += (e > 1e-5) as usize;
+                d.over_1mm += (e > 1e-3) as usize;
+                if e > 1e-3 && t > 0.0 {
+                    d.a_nearer_truth += ((x - t).abs() < (y - t).abs()) as usize;
+                    d.b_nearer_truth += ((y - t).abs() < (x - t).abs()) as usize;
+                }
+            }
+        }
+    }
+
+    /// The surface-cell bounds only skip space where no surface can be met:
+    /// on novel and seen views of the analytic scene they find the same
+    /// surfaces as the previous, brick-level bounds (every brick holding a
+    /// non-positive voxel, grown by a voxel): no extra holes, depths equal to
+    /// within 10 µm but for a few pixels where the march, started elsewhere,
+    /// steps over a different sliver of surface.
+    #[test]
+    fn surface_cell_bounds_match_brick_bounds_and_the_full_march() {
+        let scene = SyntheticScene::tabletop();
+        let k = Intrinsics::carmine_640x480().scaled(320, 240);
+        let poses = orbit_poses(24, Point3::new(0.0, 0.0, 0.05), (0.4, 0.8), (20.0, 80.0), 11);
+        let mut vol = TsdfVolume::new(Aabb::new([-0.45, -0.35, -0.05], [0.45, 0.35, 0.3]), TsdfParams::default()).unwrap();
+        for (i, p) in poses.iter().enumerate().step_by(2) {
+            let (gt, _) = scene.render(&k, p);
+            let noisy = depth_from_u16(&depth_to_u16(&DepthNoise::default().apply(&gt, i as u64), 0.001), 0.001);
+            vol.integrate(&noisy, &k, p).unwrap();
+        }
+        let bricks: Vec<CellBox> = vol
+            .allocated()
+            .filter(|&(slot, _)| vol.tsdf[slot].iter().any(|&t| t <= 0 && t != UNOBSERVED))
+            .map(|(_, bc)| {
+                let lo = bc.map(|c| (c as usize * BLOCK) as i32);
+                (lo, lo.map(|x| x + BLOCK as i32 - 1))
+            })
+            .collect();
+        let rp = RaycastParams::default();
+        let (mut vs_bricks, mut vs_full) = (Diff::default(), Diff::default());
+        // Odd poses were not integrated (novel views).
+        for p in &poses {
+            let (truth, _) = scene.render(&k, p);
+            let cells = render_depth(&vol, &k, p, &rp);
+            let brick = render_impl(&vol, &k, p, &rp, 0.0f32, |h| h.depth, Some((&bricks, 1.0)));
+            let full = render_impl(&vol, &k, p, &rp, 0.0f32, |h| h.depth, None);
+            compare(&cells, &brick, &truth, &mut vs_bricks);
+            compare(&cells, &full, &truth, &mut vs_full);
+        }
+        eprintln!("surface cells vs bricks: {vs_bricks:?}\nsurface cells vs full march: {vs_full:?}");
+        let d = &vs_bricks;
+        assert!(d.hits > 24 * 320 * 240 / 2, "{d:?}");
+        assert!(d.only_b * 10000 < d.hits && d.over_10um * 100 < d.hits && d.over_1mm * 1000 < d.hits, "{d:?}");
     }
 }

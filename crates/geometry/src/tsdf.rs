@@ -152,6 +152,11 @@ pub(crate) type BrickF32 = [f32; BLOCK_VOXELS];
 pub(crate) type BrickI16 = [i16; BLOCK_VOXELS];
 /// The distance code of an unobserved voxel.
 pub(crate) const UNOBSERVED: i16 = i16::MIN;
+/// Min and max base voxel (inclusive) of a set of cells: the box from voxel
+/// position `lo` to `hi + 1`.
+pub(crate) type CellBox = ([i32; 3], [i32; 3]);
+/// Edge (in cells) of the sub-blocks a brick's surface cells are boxed in.
+pub(crate) const SURFACE_SUB: usize = 4;
 
 /// A brick-sparse TSDF volume over a workspace box. See the module docs.
 pub struct TsdfVolume {
@@ -175,10 +180,9 @@ pub struct TsdfVolume {
     /// Chessboard distance (in bricks, saturating at 255) from each brick cell
     /// to the nearest allocated brick; built on first ray cast after a change.
     skip: OnceLock<Vec<u8>>,
-    /// Slots of bricks holding a non-positive observed distance (the only
-    /// bricks, grown by a voxel, where a ray can meet the surface); built on
-    /// first ray cast after a change.
-    surface: OnceLock<Vec<u32>>,
+    /// Tight boxes around the cells where a ray can meet the surface (see
+    /// [`Self::surface_cell_boxes`]); built on first ray cast after a change.
+    surface: OnceLock<Vec<CellBox>>,
 }
 
 impl TsdfVolume {
@@ -585,10 +589,51 @@ impl TsdfVolume {
         Ok(IntegrateStats { blocks_touched: touched_slots.len(), blocks_allocated: newly, voxels_updated: updated })
     }
 
-    /// Slots of bricks with a non-positive observed distance.
-    pub(crate) fn surface_slots(&self) -> &[u32] {
+    /// Per sub-block of [`SURFACE_SUB`]³ cells (a cell is the cube between 8
+    /// neighbouring voxels, named by its min corner) with at least one
+    /// *surface cell*, the bounding box of those cells. A surface cell has an
+    /// observed non-positive corner and a positive or unobserved one. Every
+    /// point where the ray caster can first see `f ≤ 0` lies in a surface
+    /// cell: the trilinear value is a convex combination of the corners, the
+    /// rough value at the edge of the observed region is the base corner's,
+    /// and a cell with all corners observed and non-positive can only be
+    /// entered through a surface cell (they share the entry face's corners).
+    pub(crate) fn surface_cell_boxes(&self) -> &[CellBox] {
         self.surface.get_or_init(|| {
-            (0..self.tsdf.len() as u32).into_par_iter().filter(|&s| self.tsdf[s as usize].iter().any(|&t| t <= 0 && t != UNOBSERVED)).collect()
+            const SUB: usize = SURFACE_SUB;
+            const PER: usize = BLOCK / SUB;
+            let per_brick: Vec<Vec<CellBox>> = (0..self.tsdf.len())
+                .into_par_iter()
+                .map(|slot| {
+                    let bc = self.block_coords[slot];
+                    let base = bc.map(|c| (c as usize * BLOCK) as i32);
+                    let t = &self.tsdf[slot];
+                    let mut boxes = [([i32::MAX; 3], [i32::MIN; 3]); PER * PER * PER];
+                    for i in 0..BLOCK_VOXELS {
+                        let l = [i & 7, (i >> 3) & 7, i >> 6];
+                        let q: [i16; 8] = if l[0] < 7 && l[1] < 7 && l[2] < 7 {
+                            [t[i], t[i + 1], t[i + 8], t[i + 9], t[i + 64], t[i + 65], t[i + 72], t[i + 73]]
+                        } else {
+                            std::array::from_fn(|n| {
+                                let w = [0, 1, 2].map(|a| base[a] + l[a] as i32 + ((n >> a) & 1) as i32);
+                                self.slot_of_voxel(w).map_or(UNOBSERVED, |s| self.tsdf[s as usize][Self::local_index(w)])
+                            })
+                        };
+                        let inside = q.iter().any(|&c| c <= 0 && c != UNOBSERVED);
+                        let outside = q.iter().any(|&c| c > 0 || c == UNOBSERVED);
+                        if inside && outside {
+                            let b = &mut boxes[l[0] / SUB + PER * (l[1] / SUB + PER * (l[2] / SUB))];
+                            for a in 0..3 {
+                                let v = base[a] + l[a] as i32;
+                                b.0[a] = b.0[a].min(v);
+                                b.1[a] = b.1[a].max(v);
+                            }
+                        }
+                    }
+                    boxes.into_iter().filter(|b| b.0[0] <= b.1[0]).collect()
+                })
+                .collect();
+            per_brick.concat()
         })
     }
 
