@@ -85,8 +85,11 @@ impl SceneTruth {
 
 /// Where pixel `a` of frame `fa` (scene `sa`) is seen in frame `fb` (scene
 /// `sb`, possibly the same scene): `None` if A has no depth there, the point
-/// leaves B's view, or it is hidden there (B sees another link at that pixel,
-/// or a depth differing by more than `tolerance_m`).
+/// leaves B's view, or it is hidden there (B's depth at that pixel differs
+/// from the point's by more than `tolerance_m`). Which link B sees there does
+/// not matter: the point moved with its own link, and where B sees a
+/// neighbouring link at the point's depth (the links of a jointed object
+/// meet), the point is on the visible surface.
 pub fn exact_match(sa: &SceneTruth, fa: &FrameTruth, a: u32, sb: &SceneTruth, fb: &FrameTruth, tolerance_m: f64) -> Option<u32> {
     let w = sa.camera.width;
     let z = fa.depth.data[a as usize] as f64;
@@ -98,22 +101,19 @@ pub fn exact_match(sa: &SceneTruth, fa: &FrameTruth, a: u32, sb: &SceneTruth, fb
     let link_a = fa.link.data[a as usize];
     // Link 0 is the static world (table, floor): it corresponds to itself
     // within a scene and to nothing across scenes.
-    let (link_b, world_b) = if link_a == 0 {
+    let world_b = if link_a == 0 {
         if !same_scene {
             return None;
         }
-        (0, world_a)
+        world_a
     } else {
         let la = sa.links.get(&link_a)?;
-        let (link_b, lb) = if same_scene { (link_a, la) } else { sb.link_named(&la.name)? };
-        (link_b, lb.world_from_link * (la.world_from_link.inverse() * world_a))
+        let lb = if same_scene { la } else { sb.link_named(&la.name)?.1 };
+        lb.world_from_link * (la.world_from_link.inverse() * world_a)
     };
     let in_b = fb.camera_to_world.inverse() * world_b;
     let (ub, vb) = sb.camera.pixel_of(&in_b)?;
     let bi = vb * sb.camera.width + ub;
-    if fb.link.data[bi as usize] != link_b {
-        return None;
-    }
     let seen = fb.depth.data[bi as usize] as f64;
     ((seen - in_b.z).abs() <= tolerance_m).then_some(bi)
 }
