@@ -29,7 +29,9 @@
 //!    deterministic.
 //! 2. Update: every voxel of every marked brick is projected into the image
 //!    (nearest pixel) and updated; parallel over bricks (each brick is owned
-//!    by one task, so updates are deterministic and lock-free).
+//!    by one task, so updates are deterministic and lock-free). With AVX2 the
+//!    eight voxels of a brick row go through together (projection, masked
+//!    depth gather, fusion, masked stores), bit-identical to the scalar path.
 //!
 //! Before both, depth outside `[min_depth, max_depth]` and the far side of
 //! occluding edges ([`TsdfParams::edge_jump`]) are masked out.
@@ -415,6 +417,12 @@ impl TsdfVolume {
 
     /// Fuses one depth image taken from `camera_to_world` with intrinsics `k`.
     pub fn integrate(&mut self, depth: &DepthImage, k: &Intrinsics, camera_to_world: &Pose) -> Result<IntegrateStats> {
+        self.integrate_impl(depth, k, camera_to_world, true)
+    }
+
+    /// [`Self::integrate`]; `simd: false` forces the scalar voxel update
+    /// (tests check that both give the same bits).
+    fn integrate_impl(&mut self, depth: &DepthImage, k: &Intrinsics, camera_to_world: &Pose, simd: bool) -> Result<IntegrateStats> {
         k.check_size(depth.width, depth.height)?;
         let p = self.params;
         let (minz, maxz) = (p.min_depth as f32, p.max_depth as f32);
@@ -568,7 +576,9 @@ impl TsdfVolume {
             depth: ddata,
         };
         #[cfg(target_arch = "x86_64")]
-        let fast = std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+        let fast = simd && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = simd;
         let updated: u64 = work
             .into_par_iter()
             .with_min_len(4)
@@ -874,10 +884,90 @@ struct UpdateCtx<'a> {
     depth: &'a [f32],
 }
 
+/// [`update_brick`] with the eight voxels of a brick row in the lanes of
+/// AVX2 registers (projection, depth gather, fusion, masked stores); the
+/// same operations in the same order per voxel, so bit-identical results.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn update_brick_avx2(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32; 3]) -> u64 {
-    update_brick(ctx, bt, bw, bc)
+    use std::arch::x86_64::*;
+    let [fx, fy, cx, cy] = ctx.k;
+    let [w, h] = ctx.size;
+    let [q_scale, q_inv] = ctx.q;
+    let (ex, ey, ez) = (ctx.ex, ctx.ey, ctx.ez);
+    let base = ctx.origin + Vector3::new(bc[0] as f64, bc[1] as f64, bc[2] as f64) * (ctx.vs * BLOCK as f64);
+    let c0 = (ctx.rt64 * (base - ctx.t)).map(|x| x as f32);
+    let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let (ex_x, ex_y, ex_z) = (_mm256_mul_ps(_mm256_set1_ps(ex.x), lane), _mm256_mul_ps(_mm256_set1_ps(ex.y), lane), _mm256_mul_ps(_mm256_set1_ps(ex.z), lane));
+    let (vfx, vfy, vcx, vcy) = (_mm256_set1_ps(fx), _mm256_set1_ps(fy), _mm256_set1_ps(cx), _mm256_set1_ps(cy));
+    let (vw, vh, vwi) = (_mm256_set1_ps(w as f32), _mm256_set1_ps(h as f32), _mm256_set1_epi32(w as i32));
+    let (vminz, zero, one) = (_mm256_set1_ps(ctx.minz), _mm256_setzero_ps(), _mm256_set1_ps(1.0));
+    let (vtrunc, vntrunc, vneps) = (_mm256_set1_ps(ctx.trunc), _mm256_set1_ps(-ctx.trunc), _mm256_set1_ps(-ctx.eps));
+    let (vfall, vmaxw) = (_mm256_set1_ps(ctx.inv_fall), _mm256_set1_ps(ctx.max_w));
+    let (vqs, vqi, half, sign) = (_mm256_set1_ps(q_scale), _mm256_set1_ps(q_inv), _mm256_set1_ps(0.5), _mm256_set1_ps(-0.0));
+    let (qmax, qmin) = (_mm256_set1_epi32(32767), _mm256_set1_epi32(-32767));
+    let depth = ctx.depth.as_ptr();
+    let mut count = 0u64;
+    for z in 0..BLOCK {
+        for y in 0..BLOCK {
+            let c_row = c0 + ey * y as f32 + ez * z as f32;
+            let row = (z * BLOCK + y) * BLOCK;
+            // SAFETY (all intrinsics below): AVX2 is enabled for this function;
+            // loads and stores stay within this row's 8 voxels of `bt`/`bw`,
+            // and the gather reads only lanes whose pixel is inside the image.
+            unsafe {
+                let px = _mm256_add_ps(_mm256_set1_ps(c_row.x), ex_x);
+                let py = _mm256_add_ps(_mm256_set1_ps(c_row.y), ex_y);
+                let pz = _mm256_add_ps(_mm256_set1_ps(c_row.z), ex_z);
+                let in_front = _mm256_cmp_ps(pz, vminz, _CMP_GT_OQ);
+                if _mm256_movemask_ps(in_front) == 0 {
+                    continue;
+                }
+                let inv = _mm256_div_ps(one, pz);
+                let uf = _mm256_add_ps(_mm256_mul_ps(_mm256_mul_ps(vfx, px), inv), vcx);
+                let vf = _mm256_add_ps(_mm256_mul_ps(_mm256_mul_ps(vfy, py), inv), vcy);
+                let inside = _mm256_and_ps(
+                    _mm256_and_ps(_mm256_cmp_ps(uf, zero, _CMP_GE_OQ), _mm256_cmp_ps(vf, zero, _CMP_GE_OQ)),
+                    _mm256_and_ps(_mm256_cmp_ps(uf, vw, _CMP_LT_OQ), _mm256_cmp_ps(vf, vh, _CMP_LT_OQ)),
+                );
+                let m = _mm256_and_ps(in_front, inside);
+                if _mm256_movemask_ps(m) == 0 {
+                    continue;
+                }
+                let mi = _mm256_castps_si256(m);
+                let idx = _mm256_and_si256(_mm256_add_epi32(_mm256_mullo_epi32(_mm256_cvttps_epi32(vf), vwi), _mm256_cvttps_epi32(uf)), mi);
+                let d = _mm256_mask_i32gather_ps::<4>(zero, depth, idx, m);
+                let sdf = _mm256_sub_ps(d, pz);
+                let m = _mm256_and_ps(_mm256_and_ps(m, _mm256_cmp_ps(d, zero, _CMP_GT_OQ)), _mm256_cmp_ps(sdf, vntrunc, _CMP_GT_OQ));
+                let bits = _mm256_movemask_ps(m);
+                if bits == 0 {
+                    continue;
+                }
+                let val = _mm256_min_ps(sdf, vtrunc);
+                let ow = _mm256_blendv_ps(_mm256_mul_ps(_mm256_add_ps(sdf, vtrunc), vfall), one, _mm256_cmp_ps(sdf, vneps, _CMP_GE_OQ));
+                let wp = bw.as_mut_ptr().add(row);
+                let tp = bt.as_mut_ptr().add(row) as *mut __m128i;
+                let wt = _mm256_loadu_ps(wp);
+                let old_q = _mm_loadu_si128(tp);
+                let old = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm256_cvtepi16_epi32(old_q)), vqs);
+                let nw_sum = _mm256_add_ps(wt, ow);
+                let blended = _mm256_add_ps(old, _mm256_mul_ps(_mm256_sub_ps(val, old), _mm256_div_ps(ow, nw_sum)));
+                let first = _mm256_cmp_ps(wt, zero, _CMP_EQ_OQ);
+                let new = _mm256_blendv_ps(blended, val, first);
+                let nw = _mm256_blendv_ps(nw_sum, ow, first);
+                // Round half away from zero, as update_brick.
+                let q = _mm256_mul_ps(new, vqi);
+                let qr = _mm256_add_ps(q, _mm256_or_ps(half, _mm256_and_ps(q, sign)));
+                let qi = _mm256_max_epi32(_mm256_min_epi32(_mm256_cvttps_epi32(qr), qmax), qmin);
+                let packed = _mm_packs_epi32(_mm256_castsi256_si128(qi), _mm256_extracti128_si256::<1>(qi));
+                let m16 = _mm_packs_epi32(_mm256_castsi256_si128(_mm256_castps_si256(m)), _mm256_extracti128_si256::<1>(_mm256_castps_si256(m)));
+                _mm_storeu_si128(tp, _mm_blendv_epi8(old_q, packed, m16));
+                _mm256_storeu_ps(wp, _mm256_blendv_ps(wt, _mm256_min_ps(nw, vmaxw), m));
+                count += bits.count_ones() as u64;
+            }
+        }
+    }
+    count
 }
 
 /// Projects every voxel of one brick into the frame and fuses its sample;
@@ -896,9 +986,12 @@ fn update_brick(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32;
     let mut count = 0u64;
     for z in 0..BLOCK {
         for y in 0..BLOCK {
-            let mut c = c0 + ey * y as f32 + ez * z as f32;
+            let c_row = c0 + ey * y as f32 + ez * z as f32;
             let row = (z * BLOCK + y) * BLOCK;
             for x in 0..BLOCK {
+                // c_row + x·ex, not a running sum: the same rounding as the
+                // eight lanes of update_brick_avx2.
+                let c = c_row + ex * x as f32;
                 let cz = c.z;
                 if cz > minz {
                     let inv = 1.0 / cz;
@@ -931,7 +1024,6 @@ fn update_brick(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32;
                         }
                     }
                 }
-                c += ex;
             }
         }
     }
@@ -970,6 +1062,58 @@ fn filter_depth(depth: &DepthImage, minz: f32, maxz: f32, jump: f32) -> Vec<f32>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::synthetic::{DepthNoise, SyntheticScene, orbit_poses};
+
+    fn frames(n: usize) -> (Intrinsics, Vec<(DepthImage, Pose)>) {
+        let scene = SyntheticScene::tabletop();
+        let k = Intrinsics::carmine_640x480().scaled(320, 240);
+        let poses = orbit_poses(n, Point3::new(0.0, 0.0, 0.05), (0.4, 0.8), (20.0, 80.0), 5);
+        let f = poses.iter().enumerate().map(|(i, p)| (DepthNoise::default().apply(&scene.render(&k, p).0, i as u64), *p)).collect();
+        (k, f)
+    }
+
+    fn same_bits(a: &TsdfVolume, b: &TsdfVolume) -> bool {
+        a.block_coords == b.block_coords
+            && a.tsdf == b.tsdf
+            && a.weight.iter().zip(&b.weight).all(|(x, y)| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits()))
+    }
+
+    #[test]
+    fn simd_and_scalar_updates_agree_bit_for_bit() {
+        let (k, frames) = frames(6);
+        let ws = Aabb::new([-0.45, -0.35, -0.05], [0.45, 0.35, 0.3]);
+        let mut a = TsdfVolume::new(ws, TsdfParams::default()).unwrap();
+        let mut b = TsdfVolume::new(ws, TsdfParams::default()).unwrap();
+        for (d, p) in &frames {
+            let sa = a.integrate_impl(d, &k, p, true).unwrap();
+            let sb = b.integrate_impl(d, &k, p, false).unwrap();
+            assert_eq!(sa, sb);
+        }
+        assert!(a.weight.iter().flatten().filter(|&&w| w > 0.0).count() > 10_000);
+        assert!(same_bits(&a, &b));
+    }
+
+    /// Same inputs, same volume and same rendered depth, whatever the thread count.
+    #[test]
+    fn fusion_and_ray_casting_do_not_depend_on_the_thread_count() {
+        let (k, frames) = frames(6);
+        let ws = Aabb::new([-0.45, -0.35, -0.05], [0.45, 0.35, 0.3]);
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| {
+                let mut v = TsdfVolume::new(ws, TsdfParams::default()).unwrap();
+                for (d, p) in &frames {
+                    v.integrate(d, &k, p).unwrap();
+                }
+                let rp = crate::raycast::RaycastParams::default();
+                let depth: Vec<u32> = frames.iter().flat_map(|(_, p)| crate::raycast::render_depth(&v, &k, p, &rp).data).map(f32::to_bits).collect();
+                (v, depth)
+            })
+        };
+        let (v1, d1) = run(1);
+        let (v3, d3) = run(3);
+        assert!(same_bits(&v1, &v3));
+        assert_eq!(d1, d3);
+    }
 
     #[test]
     fn skip_field_is_exact_chessboard_distance() {
