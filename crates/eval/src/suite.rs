@@ -22,8 +22,9 @@ fn read<T: for<'de> serde::Deserialize<'de>>(p: &Path) -> Result<T> {
     serde_json::from_slice(&std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?).with_context(|| format!("{} is not an evaluate output", p.display()))
 }
 
-/// Write `figure3b_<mode>.png`, `figure3c_<mode>.png`, `headline.png` and
-/// return the markdown table. Modes present in any variant are plotted.
+/// Write `figure3b_<mode>.png`, `figure3c_<mode>.png`, `headline.png`,
+/// `<variant>_figure4_scatter.png` (where the variant has one) and return
+/// the markdown table. Modes present in any variant are plotted.
 pub fn compare(variants: &[VariantResult], title: &str, out: &Path) -> Result<String> {
     let mut curves: Vec<(String, Curves)> = Vec::new();
     let mut summaries: Vec<(String, BTreeMap<String, serde_json::Value>, String)> = Vec::new();
@@ -52,6 +53,16 @@ pub fn compare(variants: &[VariantResult], title: &str, out: &Path) -> Result<St
         h = h.line(mode, pts);
     }
     h.save(&out.join("headline.png"))?;
+    // Per-variant figures of the compared stage (the D = 2 descriptor
+    // scatter of Figure 4a/b) are copied beside the comparison.
+    for v in variants {
+        let scatter = v.dir.join("figure4_scatter.png");
+        if scatter.exists() {
+            let to = out.join(format!("{}_figure4_scatter.png", v.name));
+            let _ = std::fs::remove_file(&to);
+            std::fs::copy(&scatter, &to).with_context(|| format!("cannot copy {} to {}", scatter.display(), to.display()))?;
+        }
+    }
 
     let mut md = String::from("| variant | mode | matches | median pixel error | under 13% of diagonal | median fraction closer (object) | area above 3D-error CDF | evaluate digest |\n|---|---|---|---|---|---|---|---|\n");
     for (name, s, digest) in &summaries {
