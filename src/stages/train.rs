@@ -132,7 +132,7 @@ static INPUTS: [InputSlot; 3] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<TrainParams>("train", 2, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
+    let def = KindDef::new::<TrainParams>("train", 3, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -142,7 +142,7 @@ pub fn kind() -> KindDef {
 pub(crate) mod run {
     use super::{TrainParams, preset};
     use don::kind::{InputArtifact, StageCtx};
-    use don_dataset::correspond::{Match, NonMatchParams, PixelSet, Regions, sample_non_matches};
+    use don_dataset::correspond::{Match, NonMatchParams, NonMatchSet, PixelSet, Regions, sample_non_matches};
     use don_dataset::layering::{layer_masks, paste};
     use don_dataset::pools::{Pools, match_file, read_matches, read_pools};
     use don_dataset::rng::SplitMix64;
@@ -245,9 +245,17 @@ pub(crate) mod run {
                 matches.truncate(keep);
                 let regions = Regions::from_mask(&mb);
                 let nm = sample_non_matches(&matches, &regions, &NonMatchParams { per_match: self.p.non_matches_per_match as usize, ..NonMatchParams::default() }, &mut r);
+                // Non-matches drawn per match keep A implied (the loss broadcasts it).
+                let non_matches = |set: NonMatchSet| -> PixelPairs {
+                    let b: Vec<i64> = set.b.iter().map(|&x| i64::from(x)).collect();
+                    match set.a {
+                        None => PixelPairs::shared(matches.iter().map(|m| i64::from(m.a)).collect(), b, set.per_match),
+                        Some(a) => PixelPairs::new(a.into_iter().map(i64::from).collect(), b),
+                    }
+                };
+                corr.masked_non_matches = non_matches(nm.object);
+                corr.background_non_matches = non_matches(nm.background);
                 corr.matches = pairs(matches.iter().map(|m| m.a).collect(), matches.iter().map(|m| m.b).collect());
-                corr.masked_non_matches = pairs(nm.object_a, nm.object_b);
-                corr.background_non_matches = pairs(nm.background_a, nm.background_b);
             } else {
                 // Across scenes or objects: pixel pairs between the two masks, every one a non-match.
                 let (sa, sb) = (PixelSet::from_mask(&ma, |m| m > 0), PixelSet::from_mask(&mb, |m| m > 0));

@@ -289,15 +289,43 @@ impl Default for NonMatchParams {
 /// Non-matches as pixel pairs (a pixel of A, a pixel of B), grouped by where in B they were drawn.
 #[derive(Debug, Clone, Default)]
 pub struct NonMatches {
-    pub object_a: Vec<u32>,
-    pub object_b: Vec<u32>,
-    pub background_a: Vec<u32>,
-    pub background_b: Vec<u32>,
+    /// Drawn on the object of B (mask B > 0).
+    pub object: NonMatchSet,
+    /// Drawn elsewhere in B.
+    pub background: NonMatchSet,
+}
+
+/// One region's non-matches: `b[i]` goes with the A pixel of its match.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NonMatchSet {
+    /// Pixels of B.
+    pub b: Vec<u32>,
+    /// `None` when every match got exactly `per_match` non-matches, in match
+    /// order: `b[i]` goes with `matches[i / per_match].a` (the loss then
+    /// reads each match's descriptor once). Otherwise the A pixel of each.
+    pub a: Option<Vec<u32>>,
+    pub per_match: usize,
+}
+
+impl NonMatchSet {
+    pub fn len(&self) -> usize {
+        self.b.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.b.is_empty()
+    }
+    /// The A pixel of every non-match.
+    pub fn a_pixels(&self, matches: &[Match]) -> Vec<u32> {
+        match &self.a {
+            Some(a) => a.clone(),
+            None => matches.iter().flat_map(|m| std::iter::repeat_n(m.a, self.per_match)).collect(),
+        }
+    }
 }
 
 impl NonMatches {
     pub fn len(&self) -> usize {
-        self.object_a.len() + self.background_a.len()
+        self.object.len() + self.background.len()
     }
     pub fn is_empty(&self) -> bool {
         self.len() == 0
@@ -352,18 +380,15 @@ pub fn sample_non_matches(matches: &[Match], regions: &Regions, params: &NonMatc
             }
         });
     };
-    let mut object_b = vec![0u32; matches.len() * n_obj];
-    let mut background_b = vec![0u32; matches.len() * n_bg];
-    fill(true, n_obj, &mut object_b);
-    fill(false, n_bg, &mut background_b);
-    let with_a = |b: Vec<u32>, count: usize| -> (Vec<u32>, Vec<u32>) {
-        let a: Vec<u32> = matches.iter().flat_map(|m| std::iter::repeat_n(m.a, count)).collect();
+    let set = |on_object: bool, count: usize| -> NonMatchSet {
+        let mut b = vec![0u32; matches.len() * count];
+        fill(on_object, count, &mut b);
         if !b.contains(&NONE) {
-            return (a, b);
+            return NonMatchSet { b, a: None, per_match: count };
         }
-        a.into_iter().zip(b).filter(|(_, b)| *b != NONE).unzip()
+        let a = matches.iter().flat_map(|m| std::iter::repeat_n(m.a, count));
+        let (a, b) = a.zip(b).filter(|(_, b)| *b != NONE).unzip();
+        NonMatchSet { b, a: Some(a), per_match: count }
     };
-    let (object_a, object_b) = with_a(object_b, n_obj);
-    let (background_a, background_b) = with_a(background_b, n_bg);
-    NonMatches { object_a, object_b, background_a, background_b }
+    NonMatches { object: set(true, n_obj), background: set(false, n_bg) }
 }

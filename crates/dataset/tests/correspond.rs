@@ -2,7 +2,7 @@
 //! (don_geometry::synthetic) whose depth is exact; the truth of a match is
 //! found by ray casting the primitives, not by reading depth images.
 
-use don_dataset::correspond::{MatchParams, NonMatchParams, PixelSet, Regions, View, find_matches, sample_non_matches};
+use don_dataset::correspond::{Match, MatchParams, NonMatchParams, PixelSet, Regions, View, find_matches, sample_non_matches};
 use don_dataset::pairs::{PairParams, differ_enough, pick_pair};
 use don_dataset::rng::SplitMix64;
 use don_geometry::camera::{Intrinsics, Pose, look_at};
@@ -100,13 +100,15 @@ fn non_matches_keep_their_distance_and_regions() {
     let regions = Regions::from_mask(&mb);
     let p = NonMatchParams { per_match: 20, on_object: 0.5, min_distance_px: 4.0 };
     let nm = sample_non_matches(&matches, &regions, &p, &mut rng);
-    assert_eq!(nm.object_a.len(), matches.len() * 10);
-    assert_eq!(nm.background_a.len(), matches.len() * 10);
+    assert_eq!(nm.object.len(), matches.len() * 10);
+    assert_eq!(nm.background.len(), matches.len() * 10);
+    assert_eq!((nm.object.a.as_ref(), nm.background.a.as_ref()), (None, None), "every match got all its non-matches: A is implied");
+    let (object_a, background_a) = (nm.object.a_pixels(&matches), nm.background.a_pixels(&matches));
     let true_b: std::collections::BTreeMap<u32, Vec<u32>> = matches.iter().fold(Default::default(), |mut m, x| {
         m.entry(x.a).or_insert_with(Vec::new).push(x.b);
         m
     });
-    for (a, b, on) in nm.object_a.iter().zip(&nm.object_b).map(|(a, b)| (a, b, true)).chain(nm.background_a.iter().zip(&nm.background_b).map(|(a, b)| (a, b, false))) {
+    for (a, b, on) in object_a.iter().zip(&nm.object.b).map(|(a, b)| (a, b, true)).chain(background_a.iter().zip(&nm.background.b).map(|(a, b)| (a, b, false))) {
         assert_eq!(mb.data[*b as usize] > 0, on, "non-match drawn from the wrong region");
         for tb in &true_b[a] {
             let (dx, dy) = ((b % k.width) as f64 - (tb % k.width) as f64, (b / k.width) as f64 - (tb / k.width) as f64);
@@ -133,4 +135,23 @@ fn pairs_differ_by_the_thresholds() {
     assert!(!differ_enough(&base, &near, &p));
     assert!(differ_enough(&base, &far, &p) && differ_enough(&base, &turned, &p));
     assert_eq!(pick_pair(&[0, 1], &[base, near], &p, &mut rng), None);
+}
+
+#[test]
+fn a_match_whose_region_lies_all_near_it_gets_fewer_non_matches_and_names_its_a_pixels() {
+    // 20×20 image; the object is three pixels next to match 0's pixel in B (10, 10).
+    let mut mask = don_geometry::image::Image::filled(20, 20, 0u16);
+    for (x, y) in [(10, 11), (11, 10), (11, 11)] {
+        mask.data[y * 20 + x] = 1;
+    }
+    let regions = Regions::from_mask(&mask);
+    let matches = [Match { a: 5, b: 10 * 20 + 10 }, Match { a: 7, b: 2 * 20 + 2 }];
+    let p = NonMatchParams { per_match: 8, on_object: 0.5, min_distance_px: 5.0 };
+    let nm = sample_non_matches(&matches, &regions, &p, &mut SplitMix64::new(1));
+    // Object: none for match 0 (every object pixel is within 5 px), four for match 1.
+    assert_eq!(nm.object.a.as_deref(), Some(&[7, 7, 7, 7][..]));
+    assert!(nm.object.b.iter().all(|&b| mask.data[b as usize] > 0));
+    // Background: four each, A implied.
+    assert_eq!((nm.background.a.as_ref(), nm.background.len(), nm.background.per_match), (None, 8, 4));
+    assert_eq!(nm.background.a_pixels(&matches), vec![5, 5, 5, 5, 7, 7, 7, 7]);
 }

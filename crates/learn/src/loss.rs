@@ -76,26 +76,44 @@ impl Comparison {
     }
 }
 
-/// Pixel pairs: `a[i]` in image A goes with `b[i]` in image B (flat indices).
+/// Pixel pairs: `a[i]` in image A goes with `b[i]` in image B (flat
+/// indices); or, with `shared_a = k > 0`, `a[i]` goes with each of
+/// `b[i·k .. (i+1)·k]` (the non-matches drawn per match: the loss then reads
+/// each A descriptor once and broadcasts it).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct PixelPairs {
     pub a: Vec<i64>,
     pub b: Vec<i64>,
+    #[serde(default)]
+    pub shared_a: usize,
 }
 
 impl PixelPairs {
     pub fn new(a: Vec<i64>, b: Vec<i64>) -> Self {
-        PixelPairs { a, b }
+        PixelPairs { a, b, shared_a: 0 }
+    }
+    /// `a[i]` with each of `b[i·k .. (i+1)·k]`.
+    pub fn shared(a: Vec<i64>, b: Vec<i64>, k: usize) -> Self {
+        PixelPairs { a, b, shared_a: k }
     }
     pub fn len(&self) -> usize {
-        self.a.len()
+        self.b.len()
     }
     pub fn is_empty(&self) -> bool {
-        self.a.is_empty()
+        self.b.is_empty()
+    }
+    /// The A pixel of every pair.
+    pub fn a_per_pair(&self) -> std::borrow::Cow<'_, [i64]> {
+        if self.shared_a == 0 {
+            std::borrow::Cow::Borrowed(&self.a)
+        } else {
+            std::borrow::Cow::Owned(self.a.iter().flat_map(|&x| std::iter::repeat_n(x, self.shared_a)).collect())
+        }
     }
     fn check(&self, what: &str, hw_a: i64, hw_b: i64) -> Result<()> {
-        if self.a.len() != self.b.len() {
-            bail!("{what}: {} pixels in A but {} in B", self.a.len(), self.b.len());
+        let expected_a = if self.shared_a == 0 { self.b.len() } else { self.b.len() / self.shared_a };
+        if self.a.len() != expected_a || (self.shared_a > 0 && self.b.len() % self.shared_a != 0) {
+            bail!("{what}: {} pixels in A for {} in B ({} B pixels per A pixel)", self.a.len(), self.b.len(), self.shared_a.max(1));
         }
         if let Some(i) = self.a.iter().find(|&&i| i < 0 || i >= hw_a) {
             bail!("{what}: pixel index {i} outside image A ({hw_a} pixels)");
@@ -191,15 +209,27 @@ fn flat(desc: &Tensor) -> Result<Tensor> {
     Ok(desc.reshape([s[0], s[1] * s[2]]))
 }
 
-/// `[D, N]` descriptors of the pixels `idx`.
+/// `[D, N]` descriptors of the pixels `idx` (sent as 32-bit indices: a
+/// fifth of the time of 64-bit ones for the ~10⁶ non-matches of a step).
 fn gather(flat: &Tensor, idx: &[i64]) -> Tensor {
-    let i = Tensor::from_slice(idx).to_device(flat.device());
+    let idx32: Vec<i32> = idx.iter().map(|&x| x as i32).collect();
+    let i = Tensor::from_slice(&idx32).to_device(flat.device());
     flat.index_select(1, &i)
+}
+
+/// `[D, N]` differences of descriptors over pairs, as `[D, N/k, k]` when
+/// `k = pairs.shared_a > 0` (A's descriptors broadcast, not repeated).
+fn differences(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs) -> Tensor {
+    if pairs.shared_a == 0 {
+        return gather(fa, &pairs.a) - gather(fb, &pairs.b);
+    }
+    let (d, m, k) = (fa.size()[0], pairs.a.len() as i64, pairs.shared_a as i64);
+    gather(fa, &pairs.a).unsqueeze(2) - gather(fb, &pairs.b).view([d, m, k])
 }
 
 /// Sum of squared descriptor distances over pairs (eq. 1 numerator).
 fn match_sum(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs) -> Tensor {
-    (gather(fa, &pairs.a) - gather(fb, &pairs.b)).square().sum(Kind::Float)
+    differences(fa, fb, pairs).square().sum(Kind::Float)
 }
 
 /// Sum of hinge terms and the count of non-zero ones.
@@ -217,7 +247,7 @@ impl Hinge {
         // ‖·‖₂ over D as √(Σ x²), floored at 1e-30 before the root: exact for
         // any distance ≥ 1e-15 and a zero (not NaN) gradient at D = 0, like
         // torch's norm; 10× faster than `norm` over the outer dimension.
-        let d = (gather(fa, &pairs.a) - gather(fb, &pairs.b))
+        let d = differences(fa, fb, pairs)
             .square()
             .sum_dim_intlist([0i64].as_slice(), false, Kind::Float)
             .clamp_min(1e-30)
@@ -398,6 +428,31 @@ mod tests {
         close(p.background_non_match_loss, h.s_bg / 2.0);
         close(p.total.double_value(&[]), h.l_match + (h.s_masked + h.s_bg) / 5.0);
         close(p.hard_negative_rate, 0.6);
+    }
+
+    #[test]
+    fn shared_a_side_gives_the_same_loss_and_gradient_as_repeating_it() {
+        // Two matches' A pixels 0 and 3, each with the B pixels 2, 1 and 3, 0:
+        // hand-computed hinge terms (margin 0.5) of the four pairs.
+        let expected = hinge(0.5, dist(A[0], B[2])) + hinge(0.5, dist(A[0], B[1])) + hinge(0.5, dist(A[3], B[3])) + hinge(0.5, dist(A[3], B[0]));
+        let run = |masked: PixelPairs| {
+            let a = image(&A, 2, 2).set_requires_grad(true);
+            let b = image(&B, 2, 2).set_requires_grad(true);
+            let c = Correspondences { matches: PixelPairs::new(vec![0, 3], vec![0, 2]), masked_non_matches: masked, ..Default::default() };
+            let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &cfg(false, NonMatchCombine::Separate)).unwrap();
+            p.total.backward();
+            (p, a.grad(), b.grad())
+        };
+        let (shared, ga, gb) = run(PixelPairs::shared(vec![0, 3], vec![2, 1, 3, 0], 2));
+        let (repeated, ha, hb) = run(PixelPairs::new(vec![0, 0, 3, 3], vec![2, 1, 3, 0]));
+        close(shared.masked_non_match_loss, expected / 4.0);
+        close(repeated.masked_non_match_loss, expected / 4.0);
+        assert_eq!((shared.num_non_matches, shared.num_hard_negatives), (repeated.num_non_matches, repeated.num_hard_negatives));
+        assert!((ga - ha).abs().max().double_value(&[]) < 1e-6 && (gb - hb).abs().max().double_value(&[]) < 1e-6, "gradients differ");
+        // A shared side that does not divide B is refused.
+        let a = image(&A, 2, 2);
+        let c = Correspondences { masked_non_matches: PixelPairs::shared(vec![0, 3], vec![2, 1, 3], 2), ..Default::default() };
+        assert!(contrastive_loss(&a, &a, &c, Comparison::SingleObjectWithinScene, &cfg(false, NonMatchCombine::Separate)).is_err());
     }
 
     #[test]

@@ -157,14 +157,19 @@ impl PairSampler for ShiftedTextureSampler {
                         }
                         j = Self::pick(&on_b, rng);
                     }
-                    c.masked_non_matches.a.push(ia);
                     c.masked_non_matches.b.push(j);
                 }
                 if !off_b.is_empty() {
                     for _ in 0..self.non_matches_per_match - half {
-                        c.background_non_matches.a.push(ia);
                         c.background_non_matches.b.push(Self::pick(&off_b, rng));
                     }
+                }
+            }
+            // Every match has the same number of each: A is implied, as `train`'s sampler does.
+            for set in [&mut c.masked_non_matches, &mut c.background_non_matches] {
+                if !set.b.is_empty() {
+                    let k = set.b.len() / c.matches.a.len();
+                    *set = PixelPairs::shared(c.matches.a.clone(), std::mem::take(&mut set.b), k);
                 }
             }
         } else {

@@ -670,11 +670,11 @@ pub fn pair_distances(net: &DenseObjectNet, sample: &PairSample) -> PairDistance
     let fa = flat(descriptors(net, &sample.image_a));
     let fb = flat(descriptors(net, &sample.image_b));
     let c = &sample.correspondences;
-    let (sm, nm) = mean_distance(&fa, &fb, &c.matches.a, &c.matches.b);
+    let (sm, nm) = mean_distance(&fa, &fb, &c.matches.a_per_pair(), &c.matches.b);
     let mut sn = 0.0;
     let mut nn = 0;
     for p in [&c.masked_non_matches, &c.background_non_matches, &c.blind_non_matches] {
-        let (s, n) = mean_distance(&fa, &fb, &p.a, &p.b);
+        let (s, n) = mean_distance(&fa, &fb, &p.a_per_pair(), &p.b);
         sn += s;
         nn += n;
     }
