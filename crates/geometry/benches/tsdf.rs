@@ -2,6 +2,8 @@
 //!
 //! `cargo bench -p don-geometry --bench tsdf` (release). Environment:
 //! * `DON_BENCH_FRAMES` (default 300), `DON_BENCH_VOXEL` (0.004), `DON_BENCH_TRUNC` (0.02);
+//! * `DON_BENCH_REPEAT` (1): integrate and ray cast all frames that many
+//!   times (a fresh volume each time) and report the best and median wall time;
 //! * `DON_BENCH_DUMP=DIR` also writes the frames for `open3d_reference.py`:
 //!   `DIR/depth/NNNNNN.png` (noisy, uint16 mm), `DIR/gt_depth/NNNNNN.png`
 //!   (noiseless, uint16 0.1 mm), `DIR/gt_object/NNNNNN.png` (ids),
@@ -39,6 +41,12 @@ fn pct(v: &mut [f32], q: f64) -> f64 {
     v.sort_unstable_by(|a, b| a.total_cmp(b));
     if v.is_empty() { return f64::NAN; }
     v[((v.len() - 1) as f64 * q).round() as usize] as f64
+}
+
+/// Best and median of some timings.
+fn best_median(v: &mut [f64]) -> (f64, f64) {
+    v.sort_unstable_by(|a, b| a.total_cmp(b));
+    (v[0], v[v.len() / 2])
 }
 
 fn main() {
@@ -96,17 +104,27 @@ fn main() {
     let hwm_frames = vm_hwm_kib().unwrap_or(0);
 
     let params = TsdfParams { voxel_size: voxel, truncation: trunc, ..TsdfParams::default() };
-    let mut vol = TsdfVolume::new(workspace, params).unwrap();
-    let t = Instant::now();
-    let c = cpu_s();
-    let mut updates = 0u64;
-    for (f, p) in frames.iter().zip(&poses) {
-        let d = depth_from_u16(f, 0.001);
-        updates += vol.integrate(&d, &k, p).unwrap().voxels_updated;
+    let repeat: usize = env_or("DON_BENCH_REPEAT", 1usize).max(1);
+    let mut int_walls = Vec::new();
+    let (mut vol, mut t_int, mut c_int, mut updates) = (TsdfVolume::new(workspace, params).unwrap(), 0.0, 0.0, 0u64);
+    for _ in 0..repeat {
+        vol = TsdfVolume::new(workspace, params).unwrap();
+        let t = Instant::now();
+        let c = cpu_s();
+        updates = 0;
+        for (f, p) in frames.iter().zip(&poses) {
+            let d = depth_from_u16(f, 0.001);
+            updates += vol.integrate(&d, &k, p).unwrap().voxels_updated;
+        }
+        t_int = t.elapsed().as_secs_f64();
+        c_int = cpu_s() - c;
+        int_walls.push(t_int);
     }
-    let t_int = t.elapsed().as_secs_f64();
-    let c_int = cpu_s() - c;
     let hwm_int = vm_hwm_kib().unwrap_or(0);
+    if repeat > 1 {
+        let (best, med) = best_median(&mut int_walls);
+        println!("integrate over {repeat} runs: best {best:.3} s, median {med:.3} s wall ({:.0} M updates/s at best)", updates as f64 / best / 1e6);
+    }
     println!(
         "integrate: {:.3} s wall, {:.2} s CPU for {n} frames ({:.2} ms/frame), {:.1} M voxel updates, {:.0} M updates/s",
         t_int,
@@ -128,32 +146,44 @@ fn main() {
         return;
     }
     let rp = RaycastParams::default();
-    let mut t_ray = 0.0;
-    let mut c_ray = 0.0;
+    let mut ray_walls = Vec::new();
+    let (mut t_ray, mut c_ray) = (0.0, 0.0);
     let mut err_obj = Vec::new();
     let mut err_noisy = Vec::new();
     let (mut holes, mut obj_px) = (0usize, 0usize);
-    for (i, p) in poses.iter().enumerate() {
-        let t = Instant::now();
-        let c = cpu_s();
-        let r = render_depth(&vol, &k, p, &rp);
-        t_ray += t.elapsed().as_secs_f64();
-        c_ray += cpu_s() - c;
-        let (gt, ids) = scene.render(&k, p);
-        for j in 0..gt.data.len() {
-            if ids.data[j] > 0 && gt.data[j] > 0.0 {
-                obj_px += 1;
-                if r.data[j] > 0.0 {
-                    err_obj.push((r.data[j] - gt.data[j]).abs());
-                } else {
-                    holes += 1;
-                }
-                let nz = frames[i].data[j];
-                if nz > 0 {
-                    err_noisy.push((nz as f32 * 0.001 - gt.data[j]).abs());
+    for rep in 0..repeat {
+        t_ray = 0.0;
+        c_ray = 0.0;
+        for (i, p) in poses.iter().enumerate() {
+            let t = Instant::now();
+            let c = cpu_s();
+            let r = render_depth(&vol, &k, p, &rp);
+            t_ray += t.elapsed().as_secs_f64();
+            c_ray += cpu_s() - c;
+            if rep + 1 < repeat {
+                continue;
+            }
+            let (gt, ids) = scene.render(&k, p);
+            for j in 0..gt.data.len() {
+                if ids.data[j] > 0 && gt.data[j] > 0.0 {
+                    obj_px += 1;
+                    if r.data[j] > 0.0 {
+                        err_obj.push((r.data[j] - gt.data[j]).abs());
+                    } else {
+                        holes += 1;
+                    }
+                    let nz = frames[i].data[j];
+                    if nz > 0 {
+                        err_noisy.push((nz as f32 * 0.001 - gt.data[j]).abs());
+                    }
                 }
             }
         }
+        ray_walls.push(t_ray);
+    }
+    if repeat > 1 {
+        let (best, med) = best_median(&mut ray_walls);
+        println!("raycast over {repeat} runs: best {best:.3} s, median {med:.3} s wall");
     }
     println!("raycast: {:.3} s wall, {:.2} s CPU for {n} depth images ({:.2} ms/image)", t_ray, c_ray, 1e3 * t_ray / n as f64);
     let (m, p95) = (pct(&mut err_obj, 0.5), pct(&mut err_obj, 0.95));

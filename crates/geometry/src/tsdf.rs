@@ -369,13 +369,7 @@ impl TsdfVolume {
             let i = Self::local_index(v);
             [t[i], t[i + 1], t[i + 8], t[i + 9], t[i + 64], t[i + 65], t[i + 72], t[i + 73]]
         } else {
-            let mut c = [0i16; 8];
-            for (n, cn) in c.iter_mut().enumerate() {
-                let w = [v[0] + (n & 1) as i32, v[1] + ((n >> 1) & 1) as i32, v[2] + ((n >> 2) & 1) as i32];
-                let s = self.slot_of_voxel(w)?;
-                *cn = self.tsdf[s as usize][Self::local_index(w)];
-            }
-            c
+            self.corners_across_bricks(slot, v)?
         };
         if q.contains(&UNOBSERVED) {
             return None;
@@ -388,6 +382,38 @@ impl TsdfVolume {
         let c0 = c00 + (c10 - c00) * a[1];
         let c1 = c01 + (c11 - c01) * a[1];
         Some((c0 + (c1 - c0) * a[2]) * self.q_scale)
+    }
+
+    /// Distance codes of the 8 corners of the cell at voxel `v` (in brick
+    /// `slot`) that reaches into neighbouring bricks; `None` if one of those
+    /// is unallocated. Looks up only the bricks the cell reaches (usually one
+    /// more, a third of all samples of a march land here).
+    #[inline(always)]
+    fn corners_across_bricks(&self, slot: u32, v: [i32; 3]) -> Option<[i16; 8]> {
+        let l = v.map(|x| (x & 7) as usize);
+        let b = v.map(|x| (x >> 3) as u32);
+        // slots[k]: the brick at offset (k & 1, k >> 1 & 1, k >> 2 & 1).
+        let mut slots = [slot; 8];
+        for (k, sk) in slots.iter_mut().enumerate().skip(1) {
+            let d = [k & 1, (k >> 1) & 1, (k >> 2) & 1];
+            if (0..3).any(|a| d[a] == 1 && l[a] != 7) {
+                continue;
+            }
+            let nb = [b[0] + d[0] as u32, b[1] + d[1] as u32, b[2] + d[2] as u32];
+            if (0..3).any(|a| nb[a] >= self.dims_blocks[a]) {
+                return None;
+            }
+            let s = self.block_index[self.block_cell(nb)];
+            if s == EMPTY {
+                return None;
+            }
+            *sk = s;
+        }
+        Some(std::array::from_fn(|n| {
+            let w = [l[0] + (n & 1), l[1] + ((n >> 1) & 1), l[2] + ((n >> 2) & 1)];
+            let k = (w[0] >> 3) | (w[1] >> 3) << 1 | (w[2] >> 3) << 2;
+            self.tsdf[slots[k] as usize][(w[0] & 7) | (w[1] & 7) << 3 | (w[2] & 7) << 6]
+        }))
     }
 
     /// Trilinear distance at a world point (`None` where not fully observed).
