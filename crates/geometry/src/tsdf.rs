@@ -185,6 +185,9 @@ pub struct TsdfVolume {
     /// Tight boxes around the cells where a ray can meet the surface (see
     /// [`Self::surface_cell_boxes`]); built on first ray cast after a change.
     surface: OnceLock<Vec<CellBox>>,
+    /// The last frame's range- and edge-filtered depth (a buffer reused by
+    /// [`Self::integrate`]).
+    filtered_depth: Vec<f32>,
 }
 
 impl TsdfVolume {
@@ -230,6 +233,7 @@ impl TsdfVolume {
             stamp: 0,
             skip: OnceLock::new(),
             surface: OnceLock::new(),
+            filtered_depth: Vec::new(),
         }
     }
 
@@ -455,7 +459,8 @@ impl TsdfVolume {
 
         // ---- 0. depth range and occluding-edge filter --------------------------
         let (w, h) = (depth.width as usize, depth.height as usize);
-        let filtered = filter_depth(depth, minz, maxz, p.edge_jump as f32);
+        let mut filtered = std::mem::take(&mut self.filtered_depth);
+        filter_depth(depth, minz, maxz, p.edge_jump as f32, &mut filtered);
         let depth = &filtered;
 
         // ---- 1. allocation -------------------------------------------------
@@ -617,6 +622,7 @@ impl TsdfVolume {
                 update_brick(&ctx, bt, bw, bc)
             })
             .sum();
+        self.filtered_depth = filtered;
         self.frames_integrated += 1;
         if newly > 0 {
             self.skip = OnceLock::new();
@@ -1057,32 +1063,72 @@ fn update_brick(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32;
 }
 
 /// Depth with readings outside `[minz, maxz]` and far-side pixels of
-/// occluding edges (a 4-neighbour nearer by more than `jump`) set to 0.
-fn filter_depth(depth: &DepthImage, minz: f32, maxz: f32, jump: f32) -> Vec<f32> {
+/// occluding edges (a 4-neighbour nearer by more than `jump`) set to 0,
+/// written into `out` (reused across frames: a fresh 1 MB buffer per frame
+/// costs page faults).
+fn filter_depth(depth: &DepthImage, minz: f32, maxz: f32, jump: f32, out: &mut Vec<f32>) {
     let (w, h) = (depth.width as usize, depth.height as usize);
+    out.resize(w * h, 0.0);
     let src = &depth.data;
-    let ok = |d: f32| d >= minz && d <= maxz;
-    let mut out = vec![0f32; w * h];
+    #[cfg(target_arch = "x86_64")]
+    let fast = std::arch::is_x86_feature_detected!("avx2");
     out.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
-        for u in 0..w {
-            let d = src[v * w + u];
-            if !ok(d) {
-                continue;
-            }
-            let near = |x: usize, y: usize| {
-                let n = src[y * w + x];
-                ok(n) && d - n > jump
-            };
-            let far_side = (u > 0 && near(u - 1, v))
-                || (u + 1 < w && near(u + 1, v))
-                || (v > 0 && near(u, v - 1))
-                || (v + 1 < h && near(u, v + 1));
-            if !far_side {
-                row[u] = d;
-            }
+        // Outside the image there is no neighbour: NaN is never "nearer".
+        let none = [f32::NAN; 1];
+        let nan_row = vec![f32::NAN; if v == 0 || v + 1 == h { w } else { 0 }];
+        let up = if v > 0 { &src[(v - 1) * w..v * w] } else { &nan_row[..] };
+        let down = if v + 1 < h { &src[(v + 1) * w..(v + 2) * w] } else { &nan_row[..] };
+        let rows = FilterRows { cur: &src[v * w..(v + 1) * w], up, down, none: &none, minz, maxz, jump };
+        #[cfg(target_arch = "x86_64")]
+        if fast {
+            // SAFETY: the CPU supports AVX2 (checked above).
+            unsafe { filter_row_avx2(&rows, row) };
+            return;
         }
+        filter_row(&rows, row);
     });
-    out
+}
+
+/// One row of [`filter_depth`] and its neighbour rows.
+struct FilterRows<'a> {
+    cur: &'a [f32],
+    up: &'a [f32],
+    down: &'a [f32],
+    none: &'a [f32; 1],
+    minz: f32,
+    maxz: f32,
+    jump: f32,
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn filter_row_avx2(r: &FilterRows, out: &mut [f32]) {
+    filter_row(r, out)
+}
+
+/// Branch-free over the row so that it vectorises.
+#[inline(always)]
+fn filter_row(r: &FilterRows, out: &mut [f32]) {
+    let (minz, maxz, jump) = (r.minz, r.maxz, r.jump);
+    let ok = |d: f32| (d >= minz) & (d <= maxz);
+    let keep = |d: f32, l: f32, rt: f32, u: f32, dn: f32| {
+        let near = |n: f32| ok(n) & (d - n > jump);
+        if ok(d) & !(near(l) | near(rt) | near(u) | near(dn)) { d } else { 0.0 }
+    };
+    let (c, w) = (r.cur, r.cur.len());
+    if w == 0 {
+        return;
+    }
+    if w == 1 {
+        out[0] = keep(c[0], r.none[0], r.none[0], r.up[0], r.down[0]);
+        return;
+    }
+    out[0] = keep(c[0], r.none[0], c[1], r.up[0], r.down[0]);
+    out[w - 1] = keep(c[w - 1], c[w - 2], r.none[0], r.up[w - 1], r.down[w - 1]);
+    let inner = out[1..w - 1].iter_mut().zip(&c[1..w - 1]).zip(&c[..w - 2]).zip(&c[2..]).zip(&r.up[1..w - 1]).zip(&r.down[1..w - 1]);
+    for (((((o, &d), &l), &rt), &u), &dn) in inner {
+        *o = keep(d, l, rt, u, dn);
+    }
 }
 
 #[cfg(test)]
@@ -1102,6 +1148,36 @@ mod tests {
         a.block_coords == b.block_coords
             && a.tsdf == b.tsdf
             && a.weight.iter().zip(&b.weight).all(|(x, y)| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits()))
+    }
+
+    #[test]
+    fn depth_filter_matches_its_definition() {
+        let (w, h) = (37usize, 11usize);
+        let mut rng = crate::rng::SplitMix64::new(9);
+        let mut depth = DepthImage::new(w as u32, h as u32);
+        for d in depth.data.iter_mut() {
+            // steps, holes, out-of-range readings and NaNs
+            *d = match rng.below(10) {
+                0 => 0.0,
+                1 => f32::NAN,
+                2 => 5.0,
+                3 => 0.05,
+                _ => 0.5 + 0.02 * rng.below(4) as f32,
+            };
+        }
+        let (minz, maxz, jump) = (0.1, 3.0, 0.02);
+        let mut out = Vec::new();
+        filter_depth(&depth, minz, maxz, jump, &mut out);
+        let ok = |d: f32| d >= minz && d <= maxz;
+        let at = |u: i64, v: i64| if u < 0 || v < 0 || u >= w as i64 || v >= h as i64 { f32::NAN } else { depth.data[v as usize * w + u as usize] };
+        for v in 0..h as i64 {
+            for u in 0..w as i64 {
+                let d = at(u, v);
+                let far_side = [(-1, 0), (1, 0), (0, -1), (0, 1)].iter().any(|&(du, dv)| ok(at(u + du, v + dv)) && d - at(u + du, v + dv) > jump);
+                let want = if ok(d) && !far_side { d } else { 0.0 };
+                assert_eq!(out[v as usize * w + u as usize].to_bits(), want.to_bits(), "at {u},{v}");
+            }
+        }
     }
 
     #[test]
