@@ -34,7 +34,14 @@
 //!    depth gather, fusion, masked stores), bit-identical to the scalar path.
 //!
 //! Before both, depth outside `[min_depth, max_depth]` and the far side of
-//! occluding edges ([`TsdfParams::edge_jump`]) are masked out.
+//! occluding edges ([`TsdfParams::edge_jump`]) are masked out (into a buffer
+//! the volume keeps between frames).
+//!
+//! # For the ray caster
+//! After a change, the first ray cast builds (and the volume caches) the
+//! brick-level skip distance field and, per 4³-cell sub-block, the bounding
+//! box of its *surface cells* (see `TsdfVolume::surface_cell_boxes`),
+//! from which `raycast` starts each ray just in front of the surface.
 
 use crate::camera::{Intrinsics, Pose};
 use crate::error::{GeometryError, Result};
