@@ -52,7 +52,7 @@ impl Params for FuseParams {
 static INPUTS: [InputSlot; 1] = [InputSlot::one("collect", "the scans")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<FuseParams>("fuse", 2, "TSDF fusion of each scan, its mesh, and depth rendered from it for every frame.", &INPUTS);
+    let def = KindDef::new::<FuseParams>("fuse", 3, "TSDF fusion of each scan, its mesh, and depth rendered from it for every frame.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def
