@@ -132,7 +132,7 @@ static INPUTS: [InputSlot; 3] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<TrainParams>("train", 3, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
+    let def = KindDef::new::<TrainParams>("train", 4, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

@@ -209,11 +209,10 @@ fn flat(desc: &Tensor) -> Result<Tensor> {
     Ok(desc.reshape([s[0], s[1] * s[2]]))
 }
 
-/// `[D, N]` descriptors of the pixels `idx` (sent as 32-bit indices: a
-/// fifth of the time of 64-bit ones for the ~10⁶ non-matches of a step).
+/// `[D, N]` descriptors of the pixels `idx`. (64-bit indices: libtorch's CPU
+/// `index_select` and its backward are several times slower with 32-bit ones.)
 fn gather(flat: &Tensor, idx: &[i64]) -> Tensor {
-    let idx32: Vec<i32> = idx.iter().map(|&x| x as i32).collect();
-    let i = Tensor::from_slice(&idx32).to_device(flat.device());
+    let i = Tensor::from_slice(idx).to_device(flat.device());
     flat.index_select(1, &i)
 }
 
