@@ -222,6 +222,16 @@ pub(crate) mod run {
                     }
                     idx = r.below(pool.len());
                 }
+            } else {
+                // Across scenes or objects the non-matches lie on both masks: a
+                // frame that shows no object (empty mask) is redrawn (a few tries).
+                for _ in 0..32 {
+                    let pair = &pool[idx];
+                    if self.mask(pair.scene_a, pair.frame_a)?.data.iter().any(|&m| m > 0) && self.mask(pair.scene_b, pair.frame_b)?.data.iter().any(|&m| m > 0) {
+                        break;
+                    }
+                    idx = r.below(pool.len());
+                }
             }
             let pair = &pool[idx];
             let (mut ma, mut mb) = (self.mask(pair.scene_a, pair.frame_a)?, self.mask(pair.scene_b, pair.frame_b)?);
@@ -259,7 +269,7 @@ pub(crate) mod run {
             } else {
                 // Across scenes or objects: pixel pairs between the two masks, every one a non-match.
                 let (sa, sb) = (PixelSet::from_mask(&ma, |m| m > 0), PixelSet::from_mask(&mb, |m| m > 0));
-                anyhow::ensure!(!sa.is_empty() && !sb.is_empty(), "an empty mask in a {} pair", comparison.name());
+                anyhow::ensure!(!sa.is_empty() && !sb.is_empty(), "32 draws of {} pairs all had a frame with an empty mask (no object in view)", comparison.name());
                 let n = self.p.blind_non_matches as usize;
                 let a = (0..n).map(|_| sa.pixels[r.below(sa.len())].index).collect();
                 let b = (0..n).map(|_| sb.pixels[r.below(sb.len())].index).collect();
