@@ -19,6 +19,20 @@ pub mod train;
 /// `don_dataset::pools::COMPARISON_TYPES`, which `don` does not link).
 pub const COMPARISON_TYPES: &[&str] = &["single_object_within_scene", "single_object_across_scene", "different_object", "multi_object_within_scene", "synthetic_multi_object"];
 
+/// A mixture names comparison types, each with a finite weight ≥ 0.
+pub fn check_mixture(mixture: &std::collections::BTreeMap<String, f64>) -> Result<(), don::kind::ParamError> {
+    for (k, w) in mixture {
+        if !COMPARISON_TYPES.contains(&k.as_str()) {
+            let hint = don::error::closest(k, COMPARISON_TYPES.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
+            return Err(don::kind::ParamError::on("mixture", format!("unknown comparison type `{k}`{hint}; the types are: {}", COMPARISON_TYPES.join(", "))));
+        }
+        if !(*w >= 0.0 && w.is_finite()) {
+            return Err(don::kind::ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0")));
+        }
+    }
+    Ok(())
+}
+
 /// Every stage kind of the project.
 pub fn registry() -> don::kind::Registry {
     don::kind::Registry::new()

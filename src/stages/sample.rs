@@ -34,19 +34,10 @@ don::params! {
     }
 }
 
-use super::COMPARISON_TYPES;
 
 impl Params for SampleParams {
     fn validate(&self) -> Result<(), ParamError> {
-        for (k, w) in &self.mixture {
-            if !COMPARISON_TYPES.contains(&k.as_str()) {
-                let hint = don::error::closest(k, COMPARISON_TYPES.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
-                return Err(ParamError::on("mixture", format!("unknown comparison type `{k}`{hint}; the types are: {}", COMPARISON_TYPES.join(", "))));
-            }
-            if !(*w >= 0.0 && w.is_finite()) {
-                return Err(ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0")));
-            }
-        }
+        super::check_mixture(&self.mixture)?;
         if !self.mixture.values().any(|w| *w > 0.0) {
             return Err(ParamError::on("mixture", "at least one comparison type needs a weight above 0"));
         }
@@ -233,10 +224,16 @@ mod run {
     pub fn report(_: SampleParams, ctx: &ReportCtx) -> anyhow::Result<serde_json::Value> {
         let pools = read_pools(&ctx.output)?;
         let collect: &InputArtifact = ctx.input("collect")?;
-        let open = |scene: u64| -> anyhow::Result<SceneTruth> {
+        let mut truths: BTreeMap<u64, SceneTruth> = BTreeMap::new();
+        let mut open = |scene: u64| -> anyhow::Result<SceneTruth> {
+            if let Some(t) = truths.get(&scene) {
+                return Ok(t.clone());
+            }
             let rel = names::scene_dir(scene);
             let camera = Scene::open(collect.path(&rel)?)?.camera;
-            SceneTruth::open(&collect.path(format!("{rel}/gt"))?, camera)
+            let t = SceneTruth::open(&collect.path(format!("{rel}/gt"))?, camera)?;
+            truths.insert(scene, t.clone());
+            Ok(t)
         };
         let mut out = serde_json::Map::new();
         for (kind, pairs) in &pools.pools {
@@ -246,17 +243,18 @@ mod run {
             let (mut checked, mut within_2px, mut hidden, mut under_overlay) = (0usize, 0usize, 0usize, 0usize);
             for (i, pair) in pairs.iter().enumerate().take(50) {
                 let matches = read_matches(&ctx.output.join(match_file(kind, i)))?;
-                // (scene, frame A, frame B, matches) per layer.
+                // (scene, frame A, frame B, matches) per layer: the base, then any overlay.
                 let mut layers = vec![(pair.scene_a, pair.frame_a, pair.frame_b, &matches[..])];
                 if let Some(o) = &pair.overlay {
                     layers = vec![(pair.scene_a, pair.frame_a, pair.frame_b, &matches[..o.base_matches]), (o.scene, o.frame_a, o.frame_b, &matches[o.base_matches..])];
-                    let top = open(o.scene)?;
-                    let (ta, tb) = (top.frame(o.frame_a)?, top.frame(o.frame_b)?);
-                    under_overlay += matches[..o.base_matches].iter().filter(|m| ta.object.data[m.a as usize] > 0 || tb.object.data[m.b as usize] > 0).count();
                 }
-                for (scene, frame_a, frame_b, ms) in layers {
+                for (layer, (scene, frame_a, frame_b, ms)) in layers.iter().copied().enumerate() {
                     let truth = open(scene)?;
                     let (fa, fb) = (truth.frame(frame_a)?, truth.frame(frame_b)?);
+                    if layer == 1 {
+                        // The base's survivors under the overlay's true silhouette.
+                        under_overlay += layers[0].3.iter().filter(|m| fa.object.data[m.a as usize] > 0 || fb.object.data[m.b as usize] > 0).count();
+                    }
                     let w = truth.camera.width;
                     for m in ms {
                         checked += 1;

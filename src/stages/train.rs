@@ -12,7 +12,6 @@
 //! uninterrupted one); the artifact holds only the finished model: `model.safetensors`,
 //! `config.json`, `steps.csv`, `curves.png`, `descriptors/*.png`.
 
-use super::COMPARISON_TYPES;
 use don::kind::{InputSlot, KindDef, ParamError, Params};
 use std::collections::BTreeMap;
 
@@ -109,15 +108,7 @@ impl Params for TrainParams {
         if self.steps == 0 || self.descriptor_dim == 0 {
             return Err(ParamError::on("steps", "steps and descriptor_dim must be at least 1"));
         }
-        for (k, w) in &self.mixture {
-            if !COMPARISON_TYPES.contains(&k.as_str()) {
-                let hint = don::error::closest(k, COMPARISON_TYPES.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
-                return Err(ParamError::on("mixture", format!("unknown comparison type `{k}`{hint}; the types are: {}", COMPARISON_TYPES.join(", "))));
-            }
-            if !(*w >= 0.0) {
-                return Err(ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0")));
-            }
-        }
+        super::check_mixture(&self.mixture)?;
         if !(self.learning_rate > 0.0) || !(self.margin > 0.0) {
             return Err(ParamError::on("learning_rate", "learning_rate and margin must be above 0"));
         }
@@ -215,26 +206,29 @@ pub(crate) mod run {
             let mut r = SplitMix64::new(rng.next_u64());
             // Pairs without matches are skipped for within-scene types (a few tries).
             let mut idx = r.below(pool.len());
-            if comparison.is_within_scene() {
+            let masks = |i: usize| -> anyhow::Result<_> { Ok((self.mask(pool[i].scene_a, pool[i].frame_a)?, self.mask(pool[i].scene_b, pool[i].frame_b)?)) };
+            let (mut ma, mut mb) = if comparison.is_within_scene() {
                 for _ in 0..32 {
                     if pool[idx].matches > 0 {
                         break;
                     }
                     idx = r.below(pool.len());
                 }
+                masks(idx)?
             } else {
                 // Across scenes or objects the non-matches lie on both masks: a
                 // frame that shows no object (empty mask) is redrawn (a few tries).
-                for _ in 0..32 {
-                    let pair = &pool[idx];
-                    if self.mask(pair.scene_a, pair.frame_a)?.data.iter().any(|&m| m > 0) && self.mask(pair.scene_b, pair.frame_b)?.data.iter().any(|&m| m > 0) {
-                        break;
+                let mut tries = 0;
+                loop {
+                    let (ma, mb) = masks(idx)?;
+                    if tries == 32 || (ma.data.iter().any(|&m| m > 0) && mb.data.iter().any(|&m| m > 0)) {
+                        break (ma, mb);
                     }
+                    tries += 1;
                     idx = r.below(pool.len());
                 }
-            }
+            };
             let pair = &pool[idx];
-            let (mut ma, mut mb) = (self.mask(pair.scene_a, pair.frame_a)?, self.mask(pair.scene_b, pair.frame_b)?);
             let (mut ia, mut ib) = (self.rgb(pair.scene_a, pair.frame_a)?, self.rgb(pair.scene_b, pair.frame_b)?);
             if let Some(o) = &pair.overlay {
                 // Synthetic multi-object: the overlay's object pasted on top; the match file is of the layered images.
