@@ -56,7 +56,7 @@ static INPUTS: [InputSlot; 4] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<SampleParams>("sample", 4, "Image pairs per comparison type with pixel matches through the reconstruction.", &INPUTS);
+    let def = KindDef::new::<SampleParams>("sample", 5, "Image pairs per comparison type with pixel matches through the reconstruction.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def

@@ -12,9 +12,11 @@
 //! surface behind; that lets matches land on another surface.
 
 use crate::rng::SplitMix64;
-use rayon::prelude::*;
 use don_geometry::camera::{Intrinsics, Pose};
 use don_geometry::image::{DepthImage, MaskImage};
+use rayon::prelude::*;
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// One frame as the search sees it.
 #[derive(Clone, Copy)]
@@ -125,8 +127,8 @@ impl Regions {
         }
         loop {
             let r = rng.next_u64();
-            let x = ((r >> 32) * self.width as u64 >> 32) as u32;
-            let y = ((r & 0xffff_ffff) * self.height as u64 >> 32) as u32;
+            let x = (((r >> 32) * self.width as u64) >> 32) as u32;
+            let y = (((r & 0xffff_ffff) * self.height as u64) >> 32) as u32;
             let index = y * self.width + x;
             if !self.is_object(index) {
                 return Px { index, x: x as u16, y: y as u16 };
@@ -138,7 +140,7 @@ impl Regions {
 /// Attempts per parallel chunk of [`find_matches`]: each chunk draws from
 /// its own stream (derived from one draw of the caller's generator and the
 /// chunk's number), so the matches do not depend on the thread count.
-const ATTEMPTS_PER_CHUNK: usize = 2048;
+const ATTEMPTS_PER_CHUNK: usize = 1024;
 
 /// The generator of chunk `i` of a call whose base draw was `base`.
 fn chunk_rng(base: u64, i: usize) -> SplitMix64 {
@@ -146,77 +148,123 @@ fn chunk_rng(base: u64, i: usize) -> SplitMix64 {
 }
 
 /// Draw `params.attempts` pixels of A from `from` (with replacement) and keep
-/// those that have a match in B. Chunks of attempts run in parallel (rayon);
-/// the result is the chunks' matches in chunk order.
+/// those that have a match in B. Chunks of attempts run in parallel (claimed
+/// by the caller and pool threads); the result is the chunks' matches in
+/// chunk order.
 pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchParams, rng: &mut SplitMix64) -> Vec<Match> {
     let base = rng.next_u64();
     if from.is_empty() {
         return Vec::new();
     }
     let chunks = params.attempts.div_ceil(ATTEMPTS_PER_CHUNK);
-    let parts: Vec<Vec<Match>> = (0..chunks)
-        .into_par_iter()
-        .map(|i| {
-            let n = ATTEMPTS_PER_CHUNK.min(params.attempts - i * ATTEMPTS_PER_CHUNK);
-            find_matches_chunk(a, b, from, params, n, &mut chunk_rng(base, i))
-        })
-        .collect();
+    let parts = claim_in_parallel(chunks, |i| {
+        let n = ATTEMPTS_PER_CHUNK.min(params.attempts - i * ATTEMPTS_PER_CHUNK);
+        find_matches_chunk(a, b, from, params, n, &mut chunk_rng(base, i))
+    });
     parts.concat()
 }
 
+/// `[f(0), …, f(n − 1)]`, computed by the calling thread and whichever pool
+/// threads join in. Chunks are claimed one at a time from a shared counter,
+/// so a helper that wakes late takes only what is left, and the caller waits
+/// at most for the chunks in flight. (With rayon's split-in-halves join, a
+/// late helper can steal half the work and leave the caller asleep; the
+/// wake-up alone cost about 0.1 ms on the 2-core VM, a third of a search.)
+fn claim_in_parallel<T: Send + Sync>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    let next = AtomicUsize::new(0);
+    let slots: Vec<OnceLock<T>> = (0..n).map(|_| OnceLock::new()).collect();
+    let work = || {
+        loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= n {
+                break;
+            }
+            let _ = slots[i].set(f(i));
+        }
+    };
+    rayon::in_place_scope(|s| {
+        for _ in 1..rayon::current_num_threads().min(n) {
+            s.spawn(|_| work());
+        }
+        work();
+    });
+    slots.into_iter().map(|s| s.into_inner().expect("every chunk is claimed once")).collect()
+}
+
+/// One chunk: `attempts` draws, sorted by pixel, then two passes over them.
+/// The search waits on memory more than on arithmetic, so it is laid out for
+/// the caches: reads walk the images nearly in order and are prefetched a
+/// few elements ahead.
 fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchParams, attempts: usize, rng: &mut SplitMix64) -> Vec<Match> {
-    let mut out = Vec::with_capacity(attempts / 2 + 1);
     let a_to_b = b.camera_to_world.inverse() * a.camera_to_world;
     let r = a_to_b.rotation.to_rotation_matrix().into_inner().cast::<f32>();
     let t = a_to_b.translation.vector.cast::<f32>();
     let (ka, kb) = (a.k, b.k);
     let (ifx, ify, acx, acy) = ((1.0 / ka.fx) as f32, (1.0 / ka.fy) as f32, ka.cx as f32, ka.cy as f32);
     let (bfx, bfy, bcx, bcy) = (kb.fx as f32, kb.fy as f32, kb.cx as f32, kb.cy as f32);
-    let (bw, bh) = (kb.width as i64, kb.height as i64);
+    let (bw, bh) = (b.depth.width as usize, b.depth.height as usize);
+    let (ulim, vlim) = ((bw - 1) as f32, (bh - 1) as f32);
     let tol = params.depth_tolerance_m;
     let occluder = params.occluder_margin_m;
     let margin = params.edge_margin_px as i64;
-    // Draw all attempts first and visit them in pixel order (a counting sort
-    // by 1024-pixel bucket): reads of both depth images then walk memory
-    // nearly in order instead of jumping across megabytes.
+    // Draw all attempts first and visit them in pixel order: reads of both
+    // depth images then walk memory nearly in order instead of jumping
+    // across megabytes.
     let draws = bucketed_draws(from.len(), attempts, rng);
-    for j in draws {
-        let px = from.pixels[j as usize];
-        let idx = px.index;
-        let z = a.depth.data[idx as usize];
-        if z <= 0.0 {
-            continue;
+    // Pass 1: lift each drawn pixel and project it into B; keep those landing
+    // inside B with a pixel to the right and below (the four pass 2 reads).
+    // Branch-free (every slot written, the count advanced past kept ones):
+    // over the whole image, whether a pixel lands in B is a coin flip to the
+    // branch predictor.
+    let placeholder = Candidate { px: Px { index: 0, x: 0, y: 0 }, z: 0.0, fu: 0.0, fv: 0.0, zb: 0.0, u0: 0, v0: 0 };
+    let mut candidates = vec![placeholder; draws.len()];
+    let mut kept = 0;
+    for (i, &j) in draws.iter().enumerate() {
+        if let Some(&ahead) = draws.get(i + 2 * PREFETCH_AHEAD) {
+            prefetch(&from.pixels, ahead as usize);
         }
+        if let Some(&ahead) = draws.get(i + PREFETCH_AHEAD) {
+            prefetch(&a.depth.data, from.pixels[ahead as usize].index as usize);
+        }
+        let px = from.pixels[j as usize];
+        let z = a.depth.data[px.index as usize];
         let (u, v) = (px.x as f32, px.y as f32);
         let (x, y) = ((u - acx) * ifx * z, (v - acy) * ify * z);
         let xb = r[(0, 0)] * x + r[(0, 1)] * y + r[(0, 2)] * z + t.x;
         let yb = r[(1, 0)] * x + r[(1, 1)] * y + r[(1, 2)] * z + t.y;
         let zb = r[(2, 0)] * x + r[(2, 1)] * y + r[(2, 2)] * z + t.z;
-        if zb <= 0.0 {
-            continue;
-        }
         let iz = 1.0 / zb;
         let (fu, fv) = (bfx * xb * iz + bcx, bfy * yb * iz + bcy);
-        // Non-negative, so truncation is floor (`floor` is a libm call on
-        // baseline x86-64, dearer than the rest of the projection).
-        if !(fu >= 0.0 && fv >= 0.0) {
-            continue;
+        // 0 ≤ fu < width − 1 and 0 ≤ fv < height − 1 (NaN fails), so the
+        // truncations below are floors and in range.
+        let inside = (z > 0.0) & (zb > 0.0) & (fu >= 0.0) & (fv >= 0.0) & (fu < ulim) & (fv < vlim);
+        let (u0, v0) = if inside { (fu as u16, fv as u16) } else { (0, 0) };
+        candidates[kept] = Candidate { px, z, fu, fv, zb, u0, v0 };
+        kept += inside as usize;
+    }
+    candidates.truncate(kept);
+    // Pass 2: test each candidate against B (prefetching B's pixels a few
+    // candidates ahead) and against edges in A. The tests read one to five
+    // rows of each image; cheapest and most rejecting first, each skipped
+    // once one fails.
+    let mut out = Vec::with_capacity(candidates.len());
+    for (i, c) in candidates.iter().enumerate() {
+        if let Some(ahead) = candidates.get(i + PREFETCH_AHEAD) {
+            let i00 = ahead.v0 as usize * bw + ahead.u0 as usize;
+            prefetch(&b.depth.data, i00);
+            prefetch(&b.depth.data, i00 + bw);
         }
-        let (u0, v0) = (fu as i64, fv as i64);
-        if u0 + 1 >= bw || v0 + 1 >= bh {
-            continue;
-        }
+        let (fu, fv, zb) = (c.fu, c.fv, c.zb);
+        let (u0, v0) = (c.u0 as i64, c.v0 as i64);
+        let i00 = c.v0 as usize * bw + c.u0 as usize;
         // The depth B sees at the exact sub-pixel spot, interpolated from the
         // four surrounding pixels, all of which must have depth and none of
         // which may be an occluder: near a silhouette the nearest pixel can
         // show the background at the right depth while the point itself is
         // hidden by a hair.
-        let i00 = (v0 * bw + u0) as usize;
-        let d = [b.depth.data[i00], b.depth.data[i00 + 1], b.depth.data[i00 + bw as usize], b.depth.data[i00 + bw as usize + 1]];
-        if d.iter().any(|&x| x <= 0.0 || x < zb - occluder) {
-            continue;
-        }
-        if margin > 1 && near_edge(b.depth, u0 - margin + 1, v0 - margin + 1, u0 + margin, v0 + margin, zb, occluder) {
+        let d = [b.depth.data[i00], b.depth.data[i00 + 1], b.depth.data[i00 + bw], b.depth.data[i00 + bw + 1]];
+        let nearest = d[0].min(d[1]).min(d[2].min(d[3]));
+        if !(nearest > 0.0 && nearest >= zb - occluder) {
             continue;
         }
         let (du, dv) = (fu - u0 as f32, fv - v0 as f32);
@@ -224,47 +272,165 @@ fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchP
         if (seen - zb).abs() > tol {
             continue;
         }
-        // Last, as it is the dearest test and most candidates fail earlier ones.
-        if margin > 0 && near_edge(a.depth, px.x as i64 - margin, px.y as i64 - margin, px.x as i64 + margin, px.y as i64 + margin, z, occluder) {
+        if margin > 1 && near_edge(b.depth, u0 - margin + 1, v0 - margin + 1, u0 + margin, v0 + margin, zb, occluder) {
             continue;
         }
-        let (ub, vb) = ((fu + 0.5) as i64, (fv + 0.5) as i64);
-        let bi = (vb * bw + ub) as usize;
-        out.push(Match { a: idx, b: bi as u32 });
+        let px = c.px;
+        if margin > 0 && near_edge(a.depth, px.x as i64 - margin, px.y as i64 - margin, px.x as i64 + margin, px.y as i64 + margin, c.z, occluder) {
+            continue;
+        }
+        let (ub, vb) = ((fu + 0.5) as usize, (fv + 0.5) as usize);
+        out.push(Match { a: px.index, b: (vb * bw + ub) as u32 });
     }
     out
 }
 
-/// Whether any pixel of the window (clipped to the image) lacks depth or differs from `z` by more than `jump`.
+/// A drawn pixel of A whose projection lands inside B, awaiting B's tests.
+#[derive(Clone, Copy)]
+struct Candidate {
+    px: Px,
+    /// Depth in A.
+    z: f32,
+    /// Sub-pixel position in B and depth in B's frame.
+    fu: f32,
+    fv: f32,
+    zb: f32,
+    /// The pixel of B at the floor of (fu, fv).
+    u0: u16,
+    v0: u16,
+}
+
+/// How many draws (pass 1) or candidates (pass 2) ahead reads are prefetched.
+const PREFETCH_AHEAD: usize = 16;
+
+/// Ask for the cache line holding `data[i]` (a hint; out of range does nothing).
+#[inline(always)]
+fn prefetch<T>(data: &[T], i: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if i < data.len() {
+        // SAFETY: a prefetch is a hint that never faults; the pointer is in bounds anyway.
+        unsafe { std::arch::x86_64::_mm_prefetch(data.as_ptr().add(i) as *const i8, std::arch::x86_64::_MM_HINT_T0) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (data, i);
+}
+
+/// Whether any pixel of the window (clipped to the image) lacks depth or
+/// differs from `z` by more than `jump`. The window's least and greatest
+/// depth decide it: the least is ≤ 0, or either is farther than `jump` from
+/// `z` (exactly the per-pixel test, as subtraction is monotonic).
 #[inline]
 fn near_edge(depth: &DepthImage, x0: i64, y0: i64, x1: i64, y1: i64, z: f32, jump: f32) -> bool {
     let (w, h) = (depth.width as i64, depth.height as i64);
-    for y in y0.max(0)..=y1.min(h - 1) {
-        let row = &depth.data[(y * w) as usize..((y + 1) * w) as usize];
-        for &d in &row[x0.max(0) as usize..=x1.min(w - 1) as usize] {
-            if d <= 0.0 || (d - z).abs() > jump {
-                return true;
-            }
-        }
+    let (xa, xb, ya, yb) = (x0.max(0), x1.min(w - 1), y0.max(0), y1.min(h - 1));
+    if xa > xb || ya > yb {
+        return false;
     }
-    false
+    let (lo, hi) = window_min_max(&depth.data, w as usize, xa as usize..=xb as usize, ya as usize..=yb as usize);
+    lo <= 0.0 || hi - z > jump || z - lo > jump
 }
 
-/// `n` uniform draws from 0..len, ordered by bucket of 1024.
+/// Least and greatest value in `rows` × `cols` of a row-major image `w` wide.
+#[inline]
+fn window_min_max(data: &[f32], w: usize, cols: std::ops::RangeInclusive<usize>, rows: std::ops::RangeInclusive<usize>) -> (f32, f32) {
+    let width = cols.end() + 1 - cols.start();
+    #[cfg(target_arch = "x86_64")]
+    {
+        let (first, last) = (rows.start() * w + cols.start(), rows.end() * w + cols.end());
+        // 3 wide: one 4-wide load a row, its fourth value (past the window,
+        // so it must be readable) replaced by the first.
+        let padded = width == 3 && last + 1 < data.len();
+        if (4..=8).contains(&width) || padded {
+            assert!(last + usize::from(padded) < data.len());
+            let p = data[first..].as_ptr();
+            // SAFETY: row r's loads read [r·w + start, r·w + start + max(width, 4)),
+            // all ≤ `last` (+ 1 when padded), checked above. The windows of edge
+            // margins 1 and 2 get fully unrolled loops.
+            return unsafe {
+                match rows.end() + 1 - rows.start() {
+                    3 => sse::min_max_rows::<3>(p, w, width),
+                    4 => sse::min_max_rows::<4>(p, w, width),
+                    5 => sse::min_max_rows::<5>(p, w, width),
+                    n => sse::min_max_rows_n(p, w, width, n),
+                }
+            };
+        }
+    }
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for y in rows {
+        for &d in &data[y * w + cols.start()..=y * w + cols.end()] {
+            lo = lo.min(d);
+            hi = hi.max(d);
+        }
+    }
+    (lo, hi)
+}
+
+/// Window min and max with SSE2, which every x86-64 has: two 4-wide loads
+/// a row, the second ending at the last column (they overlap below 8 wide,
+/// which changes no min or max); one, padded, for 3 wide.
+#[cfg(target_arch = "x86_64")]
+mod sse {
+    use std::arch::x86_64::*;
+
+    /// `ROWS` rows of `width` (3 to 8) values from `p`, rows `w` apart.
+    /// Safety: every row's `max(width, 4)` values must be readable.
+    #[inline(always)]
+    pub unsafe fn min_max_rows<const ROWS: usize>(p: *const f32, w: usize, width: usize) -> (f32, f32) {
+        unsafe { min_max_rows_n(p, w, width, ROWS) }
+    }
+
+    /// As [`min_max_rows`] with the row count at run time.
+    #[inline(always)]
+    pub unsafe fn min_max_rows_n(p: *const f32, w: usize, width: usize, rows: usize) -> (f32, f32) {
+        unsafe {
+            let (mut lo0, mut hi0) = (_mm_set1_ps(f32::INFINITY), _mm_set1_ps(f32::NEG_INFINITY));
+            let (mut lo1, mut hi1) = (lo0, hi0);
+            for r in 0..rows {
+                let row = p.add(r * w);
+                let (x, y) = if width == 3 {
+                    let x = _mm_loadu_ps(row);
+                    // Lanes 0, 1, 2, 0.
+                    (_mm_shuffle_ps(x, x, 0b00_10_01_00), x)
+                } else {
+                    (_mm_loadu_ps(row), _mm_loadu_ps(row.add(width - 4)))
+                };
+                let y = if width == 3 { x } else { y };
+                lo0 = _mm_min_ps(lo0, x);
+                hi0 = _mm_max_ps(hi0, x);
+                lo1 = _mm_min_ps(lo1, y);
+                hi1 = _mm_max_ps(hi1, y);
+            }
+            let (lo, hi) = (_mm_min_ps(lo0, lo1), _mm_max_ps(hi0, hi1));
+            let (lo, hi) = (_mm_min_ps(lo, _mm_movehl_ps(lo, lo)), _mm_max_ps(hi, _mm_movehl_ps(hi, hi)));
+            let (lo, hi) = (_mm_min_ss(lo, _mm_shuffle_ps(lo, lo, 1)), _mm_max_ss(hi, _mm_shuffle_ps(hi, hi, 1)));
+            (_mm_cvtss_f32(lo), _mm_cvtss_f32(hi))
+        }
+    }
+}
+
+/// Buckets of [`bucketed_draws`], at most: few enough that counting and
+/// prefix sums cost little, while a bucket's draws (about 4 of a chunk's
+/// 1024) still lie within a few kilobytes of each other.
+const BUCKETS: usize = 256;
+
+/// `n` uniform draws from 0..len in nearly ascending order: a counting
+/// sort by bucket, each bucket spanning a power of two of `len / BUCKETS` or more.
 fn bucketed_draws(len: usize, n: usize, rng: &mut SplitMix64) -> Vec<u32> {
-    let buckets = len.div_ceil(1024);
+    let shift = len.div_ceil(BUCKETS).max(1).next_power_of_two().ilog2();
+    let buckets = (len >> shift) + 1;
     let raw: Vec<u32> = (0..n).map(|_| rng.below(len) as u32).collect();
-    let mut start = vec![0usize; buckets + 1];
+    let mut start = vec![0u32; buckets + 1];
     for &j in &raw {
-        start[(j >> 10) as usize + 1] += 1;
+        start[(j >> shift) as usize + 1] += 1;
     }
     for b in 0..buckets {
         start[b + 1] += start[b];
     }
     let mut out = vec![0u32; n];
     for &j in &raw {
-        let b = (j >> 10) as usize;
-        out[start[b]] = j;
+        let b = (j >> shift) as usize;
+        out[start[b] as usize] = j;
         start[b] += 1;
     }
     out
@@ -351,9 +517,7 @@ pub fn sample_non_matches(matches: &[Match], regions: &Regions, params: &NonMatc
     }
     let d2 = params.min_distance_px * params.min_distance_px;
     let w = regions.width;
-    let draw = |on_object: bool, rng: &mut SplitMix64| -> Px {
-        if (on_object && !no_object) || no_background { regions.object.pixels[rng.below(regions.object.len())] } else { regions.draw_background(rng) }
-    };
+    let draw = |on_object: bool, rng: &mut SplitMix64| -> Px { if (on_object && !no_object) || no_background { regions.object.pixels[rng.below(regions.object.len())] } else { regions.draw_background(rng) } };
     // Every match gets a slot of `count` pixels per region; a slot's unused
     // tail (a region entirely near the match, after a few redraws) holds
     // NONE and is squeezed out below.
@@ -391,4 +555,55 @@ pub fn sample_non_matches(matches: &[Match], regions: &Regions, params: &NonMatc
         NonMatchSet { b, a: Some(a), per_match: count }
     };
     NonMatches { object: set(true, n_obj), background: set(false, n_bg) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The edge test by its definition, pixel by pixel.
+    fn near_edge_by_pixel(depth: &DepthImage, x0: i64, y0: i64, x1: i64, y1: i64, z: f32, jump: f32) -> bool {
+        (y0..=y1).any(|y| {
+            (x0..=x1).any(|x| {
+                let inside = x >= 0 && y >= 0 && x < depth.width as i64 && y < depth.height as i64;
+                inside && {
+                    let d = depth.data[(y * depth.width as i64 + x) as usize];
+                    d <= 0.0 || (d - z).abs() > jump
+                }
+            })
+        })
+    }
+
+    #[test]
+    fn edge_test_agrees_with_its_definition_for_every_window_shape() {
+        // Depth around 1 m with holes and jumps scattered over a small image,
+        // so windows of 1 to 9 pixels a side meet all three cases, at the
+        // borders (clipped) and at the last pixel (the padded 3-wide load).
+        let (w, h) = (23u32, 17u32);
+        let mut depth = DepthImage::new(w, h);
+        let mut rng = SplitMix64::new(7);
+        for d in depth.data.iter_mut() {
+            *d = match rng.below(40) {
+                0 => 0.0,
+                1 => 1.05,
+                2 => 0.95,
+                _ => 1.0 + 0.004 * (rng.uniform() as f32 - 0.5),
+            };
+        }
+        let mut checked = [0usize; 2];
+        for side_x in 1..=9i64 {
+            for side_y in 1..=9i64 {
+                for y0 in -3..h as i64 {
+                    for x0 in -3..w as i64 {
+                        let (x1, y1) = (x0 + side_x - 1, y0 + side_y - 1);
+                        let z = 1.0 + 0.001 * ((x0 + y0) % 5) as f32;
+                        let want = near_edge_by_pixel(&depth, x0, y0, x1, y1, z, 0.01);
+                        assert_eq!(near_edge(&depth, x0, y0, x1, y1, z, 0.01), want, "window ({x0}, {y0})–({x1}, {y1})");
+                        checked[want as usize] += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked[0] > 1000 && checked[1] > 1000, "both outcomes occur: {checked:?}");
+    }
 }
