@@ -140,7 +140,7 @@ impl Regions {
 /// Attempts per parallel chunk of [`find_matches`]: each chunk draws from
 /// its own stream (derived from one draw of the caller's generator and the
 /// chunk's number), so the matches do not depend on the thread count.
-const ATTEMPTS_PER_CHUNK: usize = 1024;
+const ATTEMPTS_PER_CHUNK: usize = 512;
 
 /// The generator of chunk `i` of a call whose base draw was `base`.
 fn chunk_rng(base: u64, i: usize) -> SplitMix64 {
