@@ -191,7 +191,7 @@ fn claim_in_parallel<T: Send + Sync>(n: usize, f: impl Fn(usize) -> T + Sync) ->
     slots.into_iter().map(|s| s.into_inner().expect("every chunk is claimed once")).collect()
 }
 
-/// One chunk: `attempts` draws, sorted by pixel, then two passes over them.
+/// One chunk: `attempts` draws, sorted by pixel, then three passes over them.
 /// The search waits on memory more than on arithmetic, so it is laid out for
 /// the caches: reads walk the images nearly in order and are prefetched a
 /// few elements ahead.
@@ -243,19 +243,18 @@ fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchP
         kept += inside as usize;
     }
     candidates.truncate(kept);
-    // Pass 2: test each candidate against B (prefetching B's pixels a few
-    // candidates ahead) and against edges in A. The tests read one to five
-    // rows of each image; cheapest and most rejecting first, each skipped
-    // once one fails.
-    let mut out = Vec::with_capacity(candidates.len());
-    for (i, c) in candidates.iter().enumerate() {
+    // Pass 2: test each candidate against the four pixels of B around its
+    // projection (prefetched a few candidates ahead), branch-free as pass 1:
+    // half fail, at random.
+    let mut kept = 0;
+    for i in 0..candidates.len() {
+        let c = candidates[i];
         if let Some(ahead) = candidates.get(i + PREFETCH_AHEAD) {
             let i00 = ahead.v0 as usize * bw + ahead.u0 as usize;
             prefetch(&b.depth.data, i00);
             prefetch(&b.depth.data, i00 + bw);
         }
         let (fu, fv, zb) = (c.fu, c.fv, c.zb);
-        let (u0, v0) = (c.u0 as i64, c.v0 as i64);
         let i00 = c.v0 as usize * bw + c.u0 as usize;
         // The depth B sees at the exact sub-pixel spot, interpolated from the
         // four surrounding pixels, all of which must have depth and none of
@@ -264,22 +263,27 @@ fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchP
         // hidden by a hair.
         let d = [b.depth.data[i00], b.depth.data[i00 + 1], b.depth.data[i00 + bw], b.depth.data[i00 + bw + 1]];
         let nearest = d[0].min(d[1]).min(d[2].min(d[3]));
-        if !(nearest > 0.0 && nearest >= zb - occluder) {
-            continue;
-        }
-        let (du, dv) = (fu - u0 as f32, fv - v0 as f32);
+        let (du, dv) = (fu - c.u0 as f32, fv - c.v0 as f32);
         let seen = (d[0] * (1.0 - du) + d[1] * du) * (1.0 - dv) + (d[2] * (1.0 - du) + d[3] * du) * dv;
-        if (seen - zb).abs() > tol {
-            continue;
-        }
-        if margin > 1 && near_edge(b.depth, u0 - margin + 1, v0 - margin + 1, u0 + margin, v0 + margin, zb, occluder) {
+        let agrees = (nearest > 0.0) & (nearest >= zb - occluder) & ((seen - zb).abs() <= tol);
+        // Compacted in place (kept ≤ i, and the prefetch reads ahead of i).
+        candidates[kept] = c;
+        kept += agrees as usize;
+    }
+    candidates.truncate(kept);
+    // Pass 3: stay away from depth edges in B and in A (one to five rows of
+    // each image), for the candidates B agrees with.
+    let mut out = Vec::with_capacity(candidates.len());
+    for c in &candidates {
+        let (u0, v0) = (c.u0 as i64, c.v0 as i64);
+        if margin > 1 && near_edge(b.depth, u0 - margin + 1, v0 - margin + 1, u0 + margin, v0 + margin, c.zb, occluder) {
             continue;
         }
         let px = c.px;
         if margin > 0 && near_edge(a.depth, px.x as i64 - margin, px.y as i64 - margin, px.x as i64 + margin, px.y as i64 + margin, c.z, occluder) {
             continue;
         }
-        let (ub, vb) = ((fu + 0.5) as usize, (fv + 0.5) as usize);
+        let (ub, vb) = ((c.fu + 0.5) as usize, (c.fv + 0.5) as usize);
         out.push(Match { a: px.index, b: (vb * bw + ub) as u32 });
     }
     out
