@@ -265,8 +265,8 @@ pub(crate) mod run {
                 let (sa, sb) = (PixelSet::from_mask(&ma, |m| m > 0), PixelSet::from_mask(&mb, |m| m > 0));
                 anyhow::ensure!(!sa.is_empty() && !sb.is_empty(), "32 draws of {} pairs all had a frame with an empty mask (no object in view)", comparison.name());
                 let n = self.p.blind_non_matches as usize;
-                let a = (0..n).map(|_| sa.pixels[r.below(sa.len())].index).collect();
-                let b = (0..n).map(|_| sb.pixels[r.below(sb.len())].index).collect();
+                let a = (0..n).map(|_| sa.get(r.below(sa.len())).index).collect();
+                let b = (0..n).map(|_| sb.get(r.below(sb.len())).index).collect();
                 corr.blind_non_matches = pairs(a, b);
             }
             Ok(PairSample { image_a: learn_rgb(ia)?, image_b: learn_rgb(ib)?, mask_a: Some(to_learn_mask(&ma)?), mask_b: Some(to_learn_mask(&mb)?), correspondences: corr })

@@ -37,7 +37,7 @@ fn authors_rule(a: View, b: View, from: &PixelSet, attempts: usize, rng: &mut Sp
     let mut out = Vec::new();
     for _ in 0..attempts {
         let j = rng.below(from.len());
-        let px = from.pixels[j];
+        let px = from.get(j);
         let idx = px.index;
         let z = a.depth.data[idx as usize] as f64;
         if z <= 0.0 {

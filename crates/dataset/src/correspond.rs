@@ -65,10 +65,14 @@ pub struct Px {
     pub y: u16,
 }
 
-/// A set of pixels, for fast uniform draws.
+/// A set of pixels, for fast uniform draws: a list, or a whole image,
+/// which needs none (its pixel j is pixel j, and a 2.4 MB list at 640×480
+/// was the search's slowest read).
 #[derive(Debug, Clone, Default)]
 pub struct PixelSet {
-    pub pixels: Vec<Px>,
+    pixels: Vec<Px>,
+    /// Width and height, when the set is a whole image.
+    whole: Option<(u32, u32)>,
 }
 
 impl PixelSet {
@@ -76,18 +80,32 @@ impl PixelSet {
     pub fn from_mask(mask: &MaskImage, keep: impl Fn(u16) -> bool) -> PixelSet {
         let w = mask.width as usize;
         let pixels = mask.data.iter().enumerate().filter(|(_, m)| keep(**m)).map(|(i, _)| Px { index: i as u32, x: (i % w) as u16, y: (i / w) as u16 }).collect();
-        PixelSet { pixels }
+        PixelSet { pixels, whole: None }
     }
     /// Every pixel of a width × height image.
     pub fn whole(width: u32, height: u32) -> PixelSet {
-        let pixels = (0..height).flat_map(|y| (0..width).map(move |x| Px { index: y * width + x, x: x as u16, y: y as u16 })).collect();
-        PixelSet { pixels }
+        PixelSet { pixels: Vec::new(), whole: Some((width, height)) }
     }
     pub fn len(&self) -> usize {
-        self.pixels.len()
+        match self.whole {
+            Some((w, h)) => (w * h) as usize,
+            None => self.pixels.len(),
+        }
     }
     pub fn is_empty(&self) -> bool {
-        self.pixels.is_empty()
+        self.len() == 0
+    }
+    /// The set's pixel `j`, for j in 0..len().
+    #[inline]
+    pub fn get(&self, j: usize) -> Px {
+        match self.whole {
+            Some((w, h)) => {
+                assert!(j < (w * h) as usize, "pixel {j} of a {w}×{h} image");
+                let j = j as u32;
+                Px { index: j, x: (j % w) as u16, y: (j / w) as u16 }
+            }
+            None => self.pixels[j],
+        }
     }
 }
 
@@ -123,7 +141,7 @@ impl Regions {
     #[inline]
     fn draw_background(&self, rng: &mut SplitMix64) -> Px {
         if let Some(list) = &self.background_list {
-            return list.pixels[rng.below(list.len())];
+            return list.get(rng.below(list.len()));
         }
         loop {
             let r = rng.next_u64();
@@ -224,9 +242,9 @@ fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchP
             prefetch(&from.pixels, ahead as usize);
         }
         if let Some(&ahead) = draws.get(i + PREFETCH_AHEAD) {
-            prefetch(&a.depth.data, from.pixels[ahead as usize].index as usize);
+            prefetch(&a.depth.data, from.get(ahead as usize).index as usize);
         }
-        let px = from.pixels[j as usize];
+        let px = from.get(j as usize);
         let z = a.depth.data[px.index as usize];
         let (u, v) = (px.x as f32, px.y as f32);
         let (x, y) = ((u - acx) * ifx * z, (v - acy) * ify * z);
@@ -521,7 +539,7 @@ pub fn sample_non_matches(matches: &[Match], regions: &Regions, params: &NonMatc
     }
     let d2 = params.min_distance_px * params.min_distance_px;
     let w = regions.width;
-    let draw = |on_object: bool, rng: &mut SplitMix64| -> Px { if (on_object && !no_object) || no_background { regions.object.pixels[rng.below(regions.object.len())] } else { regions.draw_background(rng) } };
+    let draw = |on_object: bool, rng: &mut SplitMix64| -> Px { if (on_object && !no_object) || no_background { regions.object.get(rng.below(regions.object.len())) } else { regions.draw_background(rng) } };
     // Every match gets a slot of `count` pixels per region; a slot's unused
     // tail (a region entirely near the match, after a few redraws) holds
     // NONE and is squeezed out below.
