@@ -66,8 +66,8 @@ pub struct Px {
 }
 
 /// A set of pixels, for fast uniform draws: a list, or a whole image,
-/// which needs none (its pixel j is pixel j, and a 2.4 MB list at 640×480
-/// was the search's slowest read).
+/// which needs none (its pixel j is pixel j; the list would be 2.4 MB at
+/// 640×480, built for every pair and read by every draw).
 #[derive(Debug, Clone, Default)]
 pub struct PixelSet {
     pixels: Vec<Px>,
