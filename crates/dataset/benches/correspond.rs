@@ -72,10 +72,6 @@ fn min_ms(v: &[f64]) -> f64 {
     v.iter().copied().fold(f64::INFINITY, f64::min)
 }
 
-/// Search and non-matches for one pair `reps` times in a row on `pool`,
-/// each timed: called from this (non-pool) thread, or from inside the pool
-/// as the sample stage calls it. The non-matches between searches also push
-/// the search's images out of cache, as other work does in a real run.
 /// One pair's search input, and where its non-matches are drawn.
 #[derive(Clone, Copy)]
 struct Input<'a> {
@@ -86,6 +82,10 @@ struct Input<'a> {
     regions: &'a Regions,
 }
 
+/// Search and non-matches for one pair `reps` times in a row on `pool`,
+/// each timed: called from this (non-pool) thread, or from inside the pool
+/// as the sample stage calls it. The non-matches between searches also push
+/// the search's images out of cache, as other work does in a real run.
 fn time_one_pair(pool: &rayon::ThreadPool, inside: bool, input: Input, reps: u64) -> (Vec<f64>, Vec<f64>, usize) {
     let Input { a, b, from, params, regions } = input;
     let mut search = Vec::new();
@@ -139,6 +139,7 @@ fn main() {
         let regions = Regions::from_mask(&mb);
         let matches = find_matches(va, vb, &from, &params, &mut SplitMix64::new(0));
         println!("{label}, edge margin {margin} px: 10000 attempts -> {} matches, precision {:.4} (within 2 px of ray-cast truth)", matches.len(), precision(&scene, &k, &pa, &pb, &matches));
+        let froms: Vec<PixelSet> = ring.iter().map(|(_, _, m)| if on_mask { PixelSet::from_mask(m, |v| v > 0) } else { PixelSet::whole(k.width, k.height) }).collect();
         for (threads, pool) in &pools {
             for inside in [false, true] {
                 let (search, non, nm_count) = time_one_pair(pool, inside, Input { a: va, b: vb, from: &from, params: &params, regions: &regions }, 1000);
@@ -152,7 +153,6 @@ fn main() {
                 );
             }
             // Many pairs in parallel, as the sample stage runs them.
-            let froms: Vec<PixelSet> = ring.iter().map(|(_, _, m)| if !on_mask { PixelSet::whole(k.width, k.height) } else { PixelSet::from_mask(m, |v| v > 0) }).collect();
             let mut per_pair = Vec::new();
             for round in 0..5u64 {
                 let t = Instant::now();
