@@ -52,12 +52,14 @@ don::params! {
         pub rotate_180: bool = true,
         /// Comparison-type weights; empty: the preset's, else the sample stage's.
         pub mixture: BTreeMap<String, f64> = BTreeMap::new(),
-        /// Backbone: resnet34 (the paper's), resnet18, or small (a light FCN for this CPU).
+        /// Backbone: resnet34 (the paper's), resnet18, small (a light plain FCN) or unet (a small U-Net of residual blocks with skips, for training from scratch on a CPU).
         pub backbone: String = "resnet34".into(),
-        /// Channels of the small backbone's first stage.
+        /// Channels of the first stage of the small and unet backbones.
         pub small_width: u64 = 32,
         /// Output stride of a ResNet backbone before upsampling: 8 (the paper's), 16 or 32.
         pub output_stride: u64 = 8,
+        /// The network sees images resized by this factor (0.5: a quarter of the pixels, about 4x faster); descriptors are upsampled back to full size.
+        pub input_scale: f64 = 1.0,
         /// Descriptor dimension D.
         pub descriptor_dim: u64 = 3,
         /// Optimizer steps, one image pair each (the paper: 3500).
@@ -96,8 +98,8 @@ impl Params for TrainParams {
             let hint = don::error::closest(&self.preset, PRESETS.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
             return Err(ParamError::on("preset", format!("unknown preset `{}`{hint}; the presets are: {}", self.preset, PRESETS.join(", "))));
         }
-        if !["resnet34", "resnet18", "small"].contains(&self.backbone.as_str()) {
-            return Err(ParamError::on("backbone", "must be resnet34, resnet18 or small"));
+        if !["resnet34", "resnet18", "small", "unet"].contains(&self.backbone.as_str()) {
+            return Err(ParamError::on("backbone", "must be resnet34, resnet18, small or unet"));
         }
         if ![8, 16, 32].contains(&self.output_stride) {
             return Err(ParamError::on("output_stride", "must be 8, 16 or 32"));
@@ -109,6 +111,9 @@ impl Params for TrainParams {
             return Err(ParamError::on("steps", "steps and descriptor_dim must be at least 1"));
         }
         super::check_mixture(&self.mixture)?;
+        if !(self.input_scale > 0.0 && self.input_scale <= 1.0) {
+            return Err(ParamError::on("input_scale", "must be above 0 and at most 1"));
+        }
         if !(self.learning_rate > 0.0) || !(self.margin > 0.0) {
             return Err(ParamError::on("learning_rate", "learning_rate and margin must be above 0"));
         }
@@ -155,10 +160,15 @@ pub(crate) mod run {
         let backbone = match p.backbone.as_str() {
             "resnet18" => Backbone::Resnet18,
             "small" => Backbone::SmallFcn { width: p.small_width as i64 },
+            "unet" => Backbone::UNet { width: p.small_width as i64 },
             _ => Backbone::Resnet34,
         };
-        let stride = if p.backbone == "small" { 8 } else { p.output_stride as i64 };
-        NetworkConfig { backbone, output_stride: stride, ..NetworkConfig::paper(p.descriptor_dim as i64) }
+        let stride = match p.backbone.as_str() {
+            "small" => 8,
+            "unet" => 2,
+            _ => p.output_stride as i64,
+        };
+        NetworkConfig { backbone, output_stride: stride, input_scale: p.input_scale, ..NetworkConfig::paper(p.descriptor_dim as i64) }
     }
 
     /// Draws training pairs from the pools: images from collect, masks from mask.

@@ -10,7 +10,8 @@
 //! (libtorch intra-op threads; default libtorch's), `DON_BENCH_ATTEMPTS`
 //! (match attempts per pair, default 5000; 150 non-matches per match),
 //! `DON_BENCH_NETWORKS`: comma list of light (ResNet-18 s8), paper (ResNet-34
-//! s8), resnet18-s16, small (SmallFcn width 32); default `light,paper`;
+//! s8), resnet18-s16, small (SmallFcn width 32), unet16, unet24, unet32
+//! (UNet of that width); default `light,paper`;
 //! anything else (e.g. `none`) times only the non-network parts.
 
 use std::ops::ControlFlow;
@@ -77,11 +78,14 @@ fn main() -> anyhow::Result<()> {
     );
 
     let which = std::env::var("DON_BENCH_NETWORKS").unwrap_or_else(|_| "light,paper".into());
-    let all: [(&str, &str, Backbone, i64); 4] = [
+    let all: [(&str, &str, Backbone, i64); 7] = [
         ("light", "ResNet-18 stride 8 (light)", Backbone::Resnet18, 8),
         ("paper", "ResNet-34 stride 8 (paper)", Backbone::Resnet34, 8),
         ("resnet18-s16", "ResNet-18 stride 16", Backbone::Resnet18, 16),
         ("small", "SmallFcn width 32", Backbone::SmallFcn { width: 32 }, 8),
+        ("unet16", "UNet width 16", Backbone::UNet { width: 16 }, 2),
+        ("unet24", "UNet width 24", Backbone::UNet { width: 24 }, 2),
+        ("unet32", "UNet width 32", Backbone::UNet { width: 32 }, 2),
     ];
     let wanted: Vec<&str> = which.split(',').map(str::trim).collect();
     for (_, label, backbone, stride) in all.into_iter().filter(|(k, ..)| wanted.contains(k)) {

@@ -40,6 +40,15 @@ pub enum Backbone {
     /// 4·width), then two dilated (2, 4) 3×3 conv+BN+ReLU layers at 4·width.
     /// Output stride 8. Has no torchvision counterpart.
     SmallFcn { width: i64 },
+    /// A small U-Net of ResNet basic blocks, for training from scratch on a
+    /// CPU: a stride-2 3×3 stem of `width` channels, an encoder of one basic
+    /// block per level at strides 2, 4, 8, 16 (width, 2·, 4·, 8·width), and
+    /// a decoder that upsamples each level bilinearly, adds the encoder's
+    /// features of the same stride (through a 1×1 projection) and refines
+    /// with a 3×3 conv+BN+ReLU, back to stride 2. The deep levels give a
+    /// receptive field larger than the object; the skips keep the detail
+    /// that stride 8 plus bilinear upsampling blurs. Output stride 2.
+    UNet { width: i64 },
 }
 
 /// Everything that fixes the network's shape and its input normalisation.
@@ -48,11 +57,27 @@ pub struct NetworkConfig {
     pub backbone: Backbone,
     /// Descriptor dimension D (the paper: 3).
     pub descriptor_dim: i64,
-    /// 8, 16 or 32 for ResNets (8 = the paper's); SmallFcn is always 8.
+    /// 8, 16 or 32 for ResNets (8 = the paper's); SmallFcn is always 8,
+    /// UNet always 2.
     pub output_stride: i64,
     /// Per-channel mean and std subtracted/divided from inputs in `[0, 1]`.
     pub mean: [f64; 3],
     pub std: [f64; 3],
+    /// The backbone sees the image resized by this factor (bilinear; 0.5
+    /// averages 2×2 blocks); the descriptors are upsampled back to the
+    /// input's size, so callers never see the difference. 1: full size.
+    /// (Left out of config.json at 1, so configurations from before it
+    /// existed read and write the same.)
+    #[serde(default = "full_scale", skip_serializing_if = "is_full_scale")]
+    pub input_scale: f64,
+}
+
+fn full_scale() -> f64 {
+    1.0
+}
+
+fn is_full_scale(s: &f64) -> bool {
+    *s == 1.0
 }
 
 impl NetworkConfig {
@@ -64,6 +89,7 @@ impl NetworkConfig {
             output_stride: 8,
             mean: AUTHORS_MEAN,
             std: AUTHORS_STD,
+            input_scale: 1.0,
         }
     }
 
@@ -85,11 +111,22 @@ impl NetworkConfig {
                     bail!("SmallFcn has output stride 8, got {}", self.output_stride);
                 }
             }
+            Backbone::UNet { width } => {
+                if width < 1 {
+                    bail!("UNet width must be at least 1, got {width}");
+                }
+                if self.output_stride != 2 {
+                    bail!("UNet has output stride 2, got {}", self.output_stride);
+                }
+            }
             Backbone::Resnet18 | Backbone::Resnet34 => {
                 if ![8, 16, 32].contains(&self.output_stride) {
                     bail!("ResNet output_stride must be 8, 16 or 32, got {}", self.output_stride);
                 }
             }
+        }
+        if !(self.input_scale > 0.0 && self.input_scale <= 1.0) {
+            bail!("input_scale must be in (0, 1], got {}", self.input_scale);
         }
         if self.std.iter().any(|s| *s <= 0.0) {
             bail!("std must be positive, got {:?}", self.std);
@@ -246,9 +283,68 @@ impl ModuleT for SmallFcn {
 }
 
 #[derive(Debug)]
+struct UNet {
+    stem: (nn::Conv2D, nn::BatchNorm),
+    /// Strides 2, 4, 8, 16.
+    encoder: Vec<BasicBlock>,
+    /// For strides 8, 4, 2: the 1×1 projection of the coarser level to this
+    /// level's channels, and the 3×3 refinement after adding the skip.
+    decoder: Vec<(nn::Conv2D, nn::Conv2D, nn::BatchNorm)>,
+}
+
+impl UNet {
+    fn new(p: &nn::Path, width: i64) -> Self {
+        let channels = [width, 2 * width, 4 * width, 8 * width];
+        let stem = (conv(p.sub("stem").sub("conv"), 3, width, 3, 2, 1, false), bn(p.sub("stem").sub("bn"), width));
+        let mut inplanes = width;
+        let encoder = channels
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| {
+                let block = BasicBlock::new(p.sub("encoder").sub(i), inplanes, c, if i == 0 { 1 } else { 2 }, 1);
+                inplanes = c;
+                block
+            })
+            .collect();
+        let decoder = (0..3)
+            .rev()
+            .map(|i| {
+                let dp = p.sub("decoder").sub(i);
+                (
+                    conv(dp.sub("project"), channels[i + 1], channels[i], 1, 1, 1, false),
+                    conv(dp.sub("refine"), channels[i], channels[i], 3, 1, 1, false),
+                    bn(dp.sub("bn"), channels[i]),
+                )
+            })
+            .collect();
+        UNet { stem, encoder, decoder }
+    }
+}
+
+impl ModuleT for UNet {
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        let mut ys = xs.apply(&self.stem.0).apply_t(&self.stem.1, train).relu();
+        let mut skips = Vec::with_capacity(self.encoder.len());
+        for block in &self.encoder {
+            ys = block.forward_t(&ys, train);
+            skips.push(ys.shallow_clone());
+        }
+        let mut ys = skips.pop().expect("four levels");
+        for (project, refine, norm) in &self.decoder {
+            let skip = skips.pop().expect("one skip per decoder level");
+            let size = skip.size();
+            let up = ys.apply(project).upsample_bilinear2d([size[2], size[3]], false, None, None);
+            ys = (up + skip).apply(refine).apply_t(norm, train).relu();
+        }
+        ys
+    }
+}
+
+#[derive(Debug)]
 enum Features {
     ResNet(Box<ResNet>),
     Small(SmallFcn),
+    UNet(Box<UNet>),
 }
 
 /// What [`DenseObjectNet::load_pretrained`] did, by torchvision name.
@@ -293,6 +389,7 @@ impl DenseObjectNet {
             Backbone::Resnet34 => (Features::ResNet(Box::new(ResNet::new(&root, [3, 4, 6, 3], config.output_stride))), 512),
             Backbone::Resnet18 => (Features::ResNet(Box::new(ResNet::new(&root, [2, 2, 2, 2], config.output_stride))), 512),
             Backbone::SmallFcn { width } => (Features::Small(SmallFcn::new(&root, width)), 4 * width),
+            Backbone::UNet { width } => (Features::UNet(Box::new(UNet::new(&root, width))), width),
         };
         let head = nn::conv2d(root.sub("head"), channels, config.descriptor_dim, 1, Default::default());
         let mean = Tensor::from_slice(&config.mean).to_kind(Kind::Float).view([1, 3, 1, 1]).to_device(device);
@@ -321,10 +418,15 @@ impl DenseObjectNet {
     /// `train`, running statistics otherwise).
     pub fn forward_t(&self, images: &Tensor, train: bool) -> Tensor {
         let (h, w) = (images.size()[2], images.size()[3]);
-        let xs = (images - &self.mean) / &self.std;
+        let mut xs = (images - &self.mean) / &self.std;
+        if self.config.input_scale != 1.0 {
+            let scaled = |n: i64| ((n as f64 * self.config.input_scale).round() as i64).max(1);
+            xs = xs.upsample_bilinear2d([scaled(h), scaled(w)], false, None, None);
+        }
         let feats = match &self.features {
             Features::ResNet(r) => r.forward_t(&xs, train),
             Features::Small(s) => s.forward_t(&xs, train),
+            Features::UNet(u) => u.forward_t(&xs, train),
         };
         feats.apply(&self.head).upsample_bilinear2d([h, w], true, None, None)
     }
