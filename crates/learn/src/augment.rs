@@ -240,6 +240,70 @@ mod tests {
         }
     }
 
+    /// An image whose pixel i holds i in its 24 bits: the pixel's identity
+    /// (which surface point it shows) can be read back after any warp.
+    fn identity_image(w: usize, h: usize, offset: u32) -> RgbImage {
+        RgbImage::new(w, h, (0..(w * h) as u32).flat_map(|i| (i + offset).to_le_bytes()[..3].to_vec()).collect()).unwrap()
+    }
+
+    fn identity_at(im: &RgbImage, i: i64) -> u32 {
+        let p = im.pixel(i as usize % im.width, i as usize / im.width);
+        u32::from_le_bytes([p[0], p[1], p[2], 0])
+    }
+
+    #[test]
+    fn augmentation_keeps_every_match_on_its_surface_point_and_every_non_match_on_its_side() {
+        // Matches and masked non-matches on the disc, background non-matches
+        // off it, shared A pixels as the sampler builds them. After rotation
+        // and domain randomisation in every combination, the pixels the loss
+        // will read must still show the same points (matches), and the masks
+        // must still say on/off the object where the draws said so.
+        let (w, h) = (20, 14);
+        let mask = disc_mask(w, h);
+        let on: Vec<i64> = (0..(w * h) as i64).filter(|&i| mask.data[i as usize]).collect();
+        let off: Vec<i64> = (0..(w * h) as i64).filter(|&i| !mask.data[i as usize]).collect();
+        let a: Vec<i64> = on.iter().step_by(3).copied().collect();
+        let b: Vec<i64> = a.iter().map(|&x| on[(x as usize * 7) % on.len()]).collect();
+        let k = 2;
+        let masked_b: Vec<i64> = (0..a.len() * k).map(|j| on[(j * 5 + 1) % on.len()]).collect();
+        let background_b: Vec<i64> = (0..a.len() * k).map(|j| off[(j * 11) % off.len()]).collect();
+        let base = PairSample {
+            image_a: identity_image(w, h, 0),
+            image_b: identity_image(w, h, 1 << 20),
+            mask_a: Some(mask.clone()),
+            mask_b: Some(mask.clone()),
+            correspondences: Correspondences {
+                matches: PixelPairs::new(a.clone(), b.clone()),
+                masked_non_matches: PixelPairs::shared(a.clone(), masked_b.clone(), k),
+                background_non_matches: PixelPairs::shared(a.clone(), background_b.clone(), k),
+                blind_non_matches: PixelPairs::default(),
+            },
+        };
+        let cfg = AugmentConfig { domain_randomize_probability: 0.5, rotate_probability: 0.5, ..AugmentConfig::default() };
+        let mut seen = std::collections::BTreeSet::new();
+        for seed in 0..64 {
+            let mut s = base.clone();
+            let applied = augment_pair(&mut s, &cfg, &mut ChaCha8Rng::seed_from_u64(seed));
+            seen.insert((applied.rotated_a, applied.rotated_b, applied.domain_randomized_a, applied.domain_randomized_b));
+            let c = &s.correspondences;
+            for j in 0..a.len() {
+                assert_eq!(identity_at(&s.image_a, c.matches.a[j]), a[j] as u32, "seed {seed}: match {j} moved in A");
+                assert_eq!(identity_at(&s.image_b, c.matches.b[j]), (b[j] as u32) + (1 << 20), "seed {seed}: match {j} moved in B");
+            }
+            let (ma, mb) = (s.mask_a.as_ref().unwrap(), s.mask_b.as_ref().unwrap());
+            for (set, on_object) in [(&c.masked_non_matches, true), (&c.background_non_matches, false)] {
+                for (&ia, &ib) in set.a_per_pair().iter().zip(&set.b) {
+                    assert!(ma.data[ia as usize], "seed {seed}: a non-match's A pixel left the object");
+                    assert_eq!(mb.data[ib as usize], on_object, "seed {seed}: a non-match's B pixel changed side");
+                }
+            }
+            for (j, &ib) in c.masked_non_matches.b.iter().enumerate() {
+                assert_eq!(identity_at(&s.image_b, ib), masked_b[j] as u32 + (1 << 20), "on-object pixels survive randomisation");
+            }
+        }
+        assert_eq!(seen.len(), 16, "every combination of rotations and randomisations was tried");
+    }
+
     #[test]
     fn domain_randomization_changes_only_the_background_and_is_seeded() {
         let (w, h) = (32, 24);
