@@ -4,6 +4,10 @@
 //! simulator's exact correspondences, with the fraction of object pixels
 //! closer than the truth computed here from the descriptors (not by
 //! `evaluate`), beside what an untrained network of the same shape scores.
+//! The quickstart's learner and resolution: 320×240 images, which the
+//! network sees at 160×120 (`input_scale = 0.5`). At 160×120 images the
+//! same learner fits to about 0.02 (13 of 650 object pixels closer: a
+//! radius of two pixels), so the resolution, not the fit, sets the floor.
 
 use don::engine::{Graph, LocalProcess, Reporter, RunOptions};
 use don_dataset::scene::{Scene, names, read_rgb_png};
@@ -22,8 +26,8 @@ kind = "collect"
 objects = ["caterpillar"]
 scenes = 1
 frames_per_scene = 12
-width = 160
-height = 120
+width = 320
+height = 240
 
 [stages.fuse]
 kind = "fuse"
@@ -47,8 +51,9 @@ pairs_per_type = 1
 kind = "train"
 inputs = ["pairs", "scans", "mask"]
 backbone = "unet"
-small_width = 16
-steps = 300
+small_width = 32
+input_scale = 0.5
+steps = 400
 learning_rate = 1e-3
 lr_decay_every = 0
 rotate_180 = false
@@ -119,6 +124,7 @@ fn one_pair_of_one_object_is_fitted() {
 
     let model = at("train");
     let cfg: TrainConfig = serde_json::from_slice(&std::fs::read(model.join("config.json")).unwrap()).unwrap();
+    tch::manual_seed(0);
     let mut net = DenseObjectNet::new(&cfg.network, tch::Device::Cpu).unwrap();
     let untrained = median_fraction_closer(
         &don_learn::train::descriptors(&net, &rgb(&scene, pair.frame_a)),
@@ -133,6 +139,7 @@ fn one_pair_of_one_object_is_fitted() {
         &mask_b,
         &matches,
     );
+    println!("B's object: {} pixels", mask_b.iter().filter(|&&m| m).count());
     println!("one pair, {} exact matches: median fraction of object pixels closer than the truth {trained:.4} trained, {untrained:.4} untrained", matches.len());
     assert!(trained < 0.01, "the network did not fit its one training pair: median fraction closer {trained:.4} (untrained {untrained:.4})");
     assert!(untrained > 0.05, "an untrained network should not already match: {untrained:.4}");
