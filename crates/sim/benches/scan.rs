@@ -1,18 +1,21 @@
 //! View coverage and wall time of whole scans at collect's default ranges.
 //!
-//! `nice -n 15 cargo bench -j 1 -p don-sim --bench scan -- coverage [SCENES]`: for every object
-//! class, SCENES scenes (default 20) of 120 frames at 320×240; per scene the fraction of frames
-//! whose ground-truth segmentation holds object pixels; prints each class's distribution.
+//! `nice -n 15 cargo bench -j 1 -p don-sim --bench scan -- coverage [SCENES] [--v1]`: for every
+//! object class, SCENES scenes (default 20) of 120 frames at 320×240; per scene the fraction of
+//! frames whose ground-truth segmentation holds object pixels; prints each class's
+//! distribution. `--v1`: collect v1's scenes (no variation, joint-space path).
 //! `... -- time [SCENES]`: wall time of `scan_scene` (the whole scene folder) for SCENES
-//! caterpillar scenes (default 4), one after the other.
+//! caterpillar scenes (default 4), each scanned as v1 and as now, alternately, one scan at a time.
 use don_sim::render::{RenderedFrame, Renderer};
 use don_sim::world::World;
-use don_sim::{ScanSpec, scan, scan_scene};
+use don_sim::{ScanSpec, Variation, scan, scan_scene};
 use rand::SeedableRng;
 use std::time::Instant;
 
-/// The scene `collect` declares by default (its params, not the sim's defaults).
-fn collect_default(objects: &[&str], seed: u64) -> ScanSpec {
+/// The scene `collect` declares by default (its params, not the sim's defaults); `v1`: as
+/// collect v1 declared it.
+fn collect_default(objects: &[&str], seed: u64, v1: bool) -> ScanSpec {
+    let v1 = if v1 { ScanSpec { variation: Variation::None, keep_in_view: false, ..Default::default() } } else { ScanSpec::default() };
     ScanSpec {
         objects: objects.iter().map(|s| s.to_string()).collect(),
         frames: 120,
@@ -21,7 +24,7 @@ fn collect_default(objects: &[&str], seed: u64) -> ScanSpec {
         seed,
         scene_index: seed % 1000,
         azimuth_span_deg: 240.0,
-        ..Default::default()
+        ..v1
     }
 }
 
@@ -62,13 +65,14 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 }
 
 fn main() -> anyhow::Result<()> {
+    let v1 = std::env::args().any(|a| a == "--v1");
     let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
     let what = args.first().map(String::as_str).unwrap_or("coverage");
     let n: Option<usize> = args.get(1).and_then(|s| s.parse().ok());
     match what {
         "coverage" => {
             let n = n.unwrap_or(20);
-            println!("view coverage: frames with object pixels / 120, {n} scenes per class, 320x240, collect's default ranges");
+            println!("view coverage{}: frames with object pixels / 120, {n} scenes per class, 320x240, collect's default ranges", if v1 { " of v1 scenes" } else { "" });
             println!("{:<12} {:>6} {:>6} {:>6} {:>6} {:>6} {:>9} {:>10}", "class", "min", "p10", "median", "mean", "max", "≥95 %", "waypoints");
             let mut all = Vec::new();
             for (class, names) in CLASSES {
@@ -76,7 +80,7 @@ fn main() -> anyhow::Result<()> {
                 let mut wp = 0;
                 for i in 0..n {
                     let seed = don_sim::texture::hash_str(&format!("coverage/{class}/{i}"));
-                    let (c, w) = coverage(&collect_default(&[names[i % names.len()]], seed))?;
+                    let (c, w) = coverage(&collect_default(&[names[i % names.len()]], seed, v1))?;
                     cov.push(c);
                     wp += w;
                 }
@@ -100,19 +104,24 @@ fn main() -> anyhow::Result<()> {
         "time" => {
             let n = n.unwrap_or(4);
             let dir = std::env::temp_dir().join(format!("don-sim-bench-scan-{}", std::process::id()));
-            let mut times = Vec::new();
+            let mut times = [Vec::new(), Vec::new()];
             for i in 0..n {
-                let _ = std::fs::remove_dir_all(&dir);
-                let spec = collect_default(&["caterpillar"], 7 + i as u64);
-                let t = Instant::now();
-                let s = scan_scene(&spec, &dir, &mut |_, _| {})?;
-                let dt = t.elapsed().as_secs_f64();
-                println!("scene {i}: {dt:.2} s ({} frames, {}/{} waypoints)", s.frames, s.waypoints_reached, s.waypoints_planned);
-                times.push(dt);
+                // alternate which goes first, so a drifting load hits both alike
+                for k in [i % 2, 1 - i % 2] {
+                    let _ = std::fs::remove_dir_all(&dir);
+                    let spec = collect_default(&["caterpillar"], 7 + i as u64, k == 0);
+                    let t = Instant::now();
+                    let s = scan_scene(&spec, &dir, &mut |_, _| {})?;
+                    let dt = t.elapsed().as_secs_f64();
+                    println!("scene {i} {}: {dt:.2} s ({} frames, {}/{} waypoints)", ["v1 ", "now"][k], s.frames, s.waypoints_reached, s.waypoints_planned);
+                    times[k].push(dt);
+                }
             }
             let _ = std::fs::remove_dir_all(&dir);
-            times.sort_by(f64::total_cmp);
-            println!("120-frame 320x240 caterpillar scan: median {:.2} s, min {:.2} s over {n} scenes", quantile(&times, 0.5), times[0]);
+            for (k, t) in times.iter_mut().enumerate() {
+                t.sort_by(f64::total_cmp);
+                println!("120-frame 320x240 caterpillar scan, {}: median {:.2} s, min {:.2} s over {n} scenes", ["v1 ", "now"][k], quantile(t, 0.5), t[0]);
+            }
         }
         other => anyhow::bail!("unknown mode {other:?}: coverage or time"),
     }

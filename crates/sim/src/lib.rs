@@ -8,11 +8,19 @@
 //!   [`texture`], [`mesh`]). Objects drop at random poses and settle under physics
 //!   ([`world::World::drop_and_settle`]); the arm is kinematic and physically a ghost (its
 //!   contacts are detected with a 2 cm margin but never produce forces).
+//! * [`variation`]: what changes between scenes as between days in a lab (table cover, things
+//!   at the table's edges, light rig, camera exposure and white balance), drawn from finite
+//!   catalogues whose held-out part no training scene draws from; `Variation::None` keeps
+//!   collect v1's constant world.
 //! * [`scan::plan`]: viewpoints spread over azimuth (sweeping up and down in elevation) at
 //!   random distances, gazing at jittered points near the objects, with a random-walk roll
-//!   about the optical axis; each is solved by damped-least-squares IK on MuJoCo Jacobians
-//!   ([`ik`]) within the joint limits; unreachable or colliding ones are skipped; frames follow
-//!   a Catmull–Rom joint-space spline through the waypoints.
+//!   about the optical axis. [`scan::plan_in_view`] (the default) moves the camera between
+//!   successive viewpoints along paths that keep gazing at a look point, solving
+//!   damped-least-squares IK on MuJoCo Jacobians ([`ik`]) per centimetre of motion, and checks
+//!   clearance and that the objects stay in view at every step and every frame; viewpoints it
+//!   cannot reach that way are approached without recording or skipped.
+//!   [`scan::plan_joint_spline`] is collect v1's: IK per viewpoint and a Catmull–Rom
+//!   joint-space spline through them, which can look away between distant waypoints.
 //! * [`render`]: EGL offscreen rendering with an intrinsics-exact frustum; RGB, depth and a
 //!   segmentation pass per frame. No anti-aliasing and no shadows (the speed choice, see that
 //!   module).
@@ -25,7 +33,9 @@
 //! * **Determinism**: files are a pure function of the [`ScanSpec`]: all randomness comes from
 //!   `spec.seed` (scene) and `spec.calibration_seed` (rig), drawn in a fixed order; sensor noise
 //!   is a counter-based hash of (seed, frame, pixel); no clock, no thread count enters. Object
-//!   shapes and textures depend only on their names.
+//!   shapes and textures depend only on their names; catalogue entries only on their numbers.
+//! * **v1**: a spec with `variation: None` and `keep_in_view: false` writes the bytes collect
+//!   v1 wrote (`tests/legacy.rs` holds their digests).
 //! * **Threads**: every [`scan_scene`] call builds its own model, data, GL context and renderer
 //!   on the calling thread, so calls may run in parallel on different threads (e.g. a rayon
 //!   pool sized by the caller). Only MJCF compilation is serialized (a global lock, ~0.1 s).
@@ -35,7 +45,8 @@
 //!   table top at z = 0.
 //! * **Ground truth**: gt depth, object ids and link ids come from the same render as the RGB
 //!   (exact pixel-centre depth, 0.1 mm units); objects do not move during a scan, so one
-//!   `gt/links.json` per scene holds for all frames.
+//!   `gt/links.json` per scene holds for all frames. Edge things are scenery: id 0, never an
+//!   object.
 
 pub mod ik;
 pub mod mesh;
@@ -46,11 +57,13 @@ pub mod scan;
 pub mod sensor;
 pub mod spec;
 pub mod texture;
+pub mod variation;
 pub mod world;
 
 pub use mujoco_rs;
 pub use objects::{ObjectInfo, object_info};
 pub use spec::{Intrinsics, ObjectEntry, ScanSpec, SceneSummary, SimError};
+pub use variation::{Split, Variation};
 
 use std::path::Path;
 

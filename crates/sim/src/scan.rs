@@ -83,12 +83,34 @@ fn segment_clear(world: &mut World, a: &[f64; 7], b: &[f64; 7]) -> bool {
     true
 }
 
-/// Viewpoints around the objects, IK for each (skipping unreachable or colliding ones), and a
-/// Catmull–Rom joint-space trajectory through the reached waypoints with `spec.frames` samples
-/// spaced evenly in joint-space arc length.
-pub fn plan(world: &mut World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Result<Trajectory, SimError> {
-    let c = world.objects_center().unwrap_or([spec.workspace_center[0], spec.workspace_center[1], 0.05]);
-    let gaze = Vector3::new(c[0], c[1], c[2].clamp(0.02, 0.15));
+/// A viewpoint of the scan: the camera `dist` from the point `look` at azimuth `az` and
+/// elevation `el` (world frame, about `look`), rolled by `roll` about its optical axis. Paths
+/// between viewpoints interpolate these numbers, so every pose on them gazes at a look point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Viewpoint {
+    pub look: Vector3<f64>,
+    pub az: f64,
+    pub el: f64,
+    pub dist: f64,
+    pub roll: f64,
+}
+
+impl Viewpoint {
+    pub fn eye(&self) -> Vector3<f64> {
+        self.look + self.dist * Vector3::new(self.el.cos() * self.az.cos(), self.el.cos() * self.az.sin(), self.el.sin())
+    }
+
+    /// Camera-to-world pose (OpenCV axes).
+    pub fn pose(&self) -> Isometry3<f64> {
+        look_at(self.eye(), self.look, self.roll)
+    }
+}
+
+/// Viewpoints around the objects in scan order: spread over the azimuth span, sweeping up and
+/// down in elevation, at random distances, gazing at jittered points near the objects, with a
+/// random-walk roll. Draws from `rng` in a fixed order.
+pub fn viewpoints(world: &World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Vec<Viewpoint> {
+    let gaze = gaze_point(world, spec);
     let n = spec.waypoint_count();
     let az0 = (-gaze.y).atan2(-gaze.x);
     let span = spec.azimuth_span_deg.to_radians();
@@ -97,7 +119,7 @@ pub fn plan(world: &mut World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Result<
     let phase = rng.random_range(0.0..std::f64::consts::TAU);
     let roll_max = spec.roll_max_deg.to_radians();
     let mut roll: f64 = rng.random_range(-0.5..0.5) * roll_max;
-    let mut targets = Vec::new();
+    let mut out = Vec::with_capacity(n);
     for k in 0..n {
         let frac = (k as f64 + 0.5) / n as f64;
         let az = az0 - span / 2.0 + span * frac + rng.random_range(-0.3..0.3) * span / n as f64;
@@ -107,13 +129,34 @@ pub fn plan(world: &mut World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Result<
         let look = gaze
             + Vector3::new(rng.random_range(-0.03..0.03), rng.random_range(-0.03..0.03), rng.random_range(-0.015..0.015));
         roll = (roll + rng.random_range(-0.6..0.6)).clamp(-roll_max, roll_max);
-        let eye = look + dist * Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
-        targets.push(look_at(eye, look, roll));
+        out.push(Viewpoint { look, az, el, dist, roll });
     }
+    out
+}
+
+/// The point the scan looks at: the objects' centre, its height kept within 2–15 cm.
+fn gaze_point(world: &World, spec: &ScanSpec) -> Vector3<f64> {
+    let c = world.objects_center().unwrap_or([spec.workspace_center[0], spec.workspace_center[1], 0.05]);
+    Vector3::new(c[0], c[1], c[2].clamp(0.02, 0.15))
+}
+
+/// Plans the scan: [`plan_in_view`] when `spec.keep_in_view`, else [`plan_joint_spline`].
+pub fn plan(world: &mut World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Result<Trajectory, SimError> {
+    let vps = viewpoints(world, spec, rng);
+    if spec.keep_in_view { plan_in_view(world, spec, &vps) } else { plan_joint_spline(world, spec, &vps) }
+}
+
+/// IK for each viewpoint (skipping unreachable or colliding ones, and those whose straight
+/// joint-space segment from the last reached one collides), then a Catmull–Rom joint-space
+/// trajectory through the reached waypoints with `spec.frames` samples spaced evenly in
+/// joint-space arc length. Collect v1's planner: between waypoints far apart in joint space the
+/// spline may turn the camera away from the objects.
+pub fn plan_joint_spline(world: &mut World, spec: &ScanSpec, vps: &[Viewpoint]) -> Result<Trajectory, SimError> {
+    let n = vps.len();
     let mut waypoints: Vec<[f64; 7]> = Vec::new();
     let mut prev = Q_REST;
-    for (k, t) in targets.iter().enumerate() {
-        let Some(sol) = ik::solve(world, t, prev, 3, World::seed_mix(spec.seed, "ik") ^ k as u64) else {
+    for (k, vp) in vps.iter().enumerate() {
+        let Some(sol) = ik::solve(world, &vp.pose(), prev, 3, World::seed_mix(spec.seed, "ik") ^ k as u64) else {
             continue;
         };
         world.set_arm(&sol.q);
@@ -167,6 +210,181 @@ pub fn plan(world: &mut World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Result<
     Ok(Trajectory { frames, waypoints, planned: n, skipped, frames_near_contact: near })
 }
 
+/// Camera motion per tracking step of [`plan_in_view`]: translation (m) and rotation (rad).
+const STEP_M: f64 = 0.01;
+const STEP_RAD: f64 = 0.035;
+/// Largest change of any joint in one tracking step; more means IK left for another branch.
+const MAX_JOINT_STEP: f64 = 0.25;
+/// IK accuracy a tracking step needs. Poses are recorded by forward kinematics, so the target
+/// only steers the view: 1 mm and 0.5° keep the look point within a few pixels.
+const TRACK_POS_TOL: f64 = 1e-3;
+const TRACK_ROT_TOL: f64 = 0.5 * std::f64::consts::PI / 180.0;
+/// Share of the image width and height kept free on every side around the objects' centre.
+pub const VIEW_MARGIN: f64 = 0.1;
+
+/// True when the world point `p` is in front of the camera at `pose` and projects inside the
+/// image less [`VIEW_MARGIN`] on every side.
+pub fn in_view(pose: &Isometry3<f64>, k: &crate::spec::Intrinsics, p: &Vector3<f64>) -> bool {
+    let c = pose.inverse_transform_point(&nalgebra::Point3::from(*p));
+    let (w, h) = (k.width as f64, k.height as f64);
+    match k.project([c.x, c.y, c.z]) {
+        Some([u, v]) => {
+            c.z > 0.05 && u >= VIEW_MARGIN * w && u <= (1.0 - VIEW_MARGIN) * w && v >= VIEW_MARGIN * h && v <= (1.0 - VIEW_MARGIN) * h
+        }
+        None => false,
+    }
+}
+
+fn catmull1(p0: f64, p1: f64, p2: f64, p3: f64, t: f64) -> f64 {
+    let (t2, t3) = (t * t, t * t * t);
+    0.5 * (2.0 * p1 + (-p0 + p2) * t + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * t2 + (-p0 + 3.0 * p1 - 3.0 * p2 + p3) * t3)
+}
+
+/// The viewpoint at `t` ∈ [0, 1] between `v[1]` and `v[2]` (Catmull–Rom with neighbours `v[0]`,
+/// `v[3]`), kept within the declared ranges.
+fn between(v: [&Viewpoint; 4], t: f64, spec: &ScanSpec) -> Viewpoint {
+    let f = |g: fn(&Viewpoint) -> f64| catmull1(g(v[0]), g(v[1]), g(v[2]), g(v[3]), t);
+    let roll_max = spec.roll_max_deg.to_radians();
+    Viewpoint {
+        look: Vector3::new(f(|p| p.look.x), f(|p| p.look.y), f(|p| p.look.z)),
+        az: f(|p| p.az),
+        el: f(|p| p.el).clamp(spec.elevation_min_deg.to_radians(), spec.elevation_max_deg.to_radians()),
+        dist: f(|p| p.dist).clamp(spec.camera_distance_min_m, spec.camera_distance_max_m),
+        roll: f(|p| p.roll).clamp(-roll_max, roll_max),
+    }
+}
+
+/// One configuration on a tracked path and its camera pose.
+#[derive(Clone, Copy)]
+struct Sample {
+    q: [f64; 7],
+    pose: Isometry3<f64>,
+}
+
+/// The camera at the arm's current configuration is clear of the table and objects and sees
+/// `centre`.
+fn view_ok(world: &mut World, k: &crate::spec::Intrinsics, centre: &Vector3<f64>) -> bool {
+    world.arm_clear() && in_view(&world.camera_pose(), k, centre)
+}
+
+/// Follows the gaze path from `v[1]` to `v[2]` from configuration `q0`, solving IK every
+/// [`STEP_M`]/[`STEP_RAD`] of camera motion. None as soon as a step fails: IK does not
+/// converge, a joint jumps, the arm comes near the table or an object, or the objects' centre
+/// leaves the view.
+fn track(world: &mut World, spec: &ScanSpec, v: [&Viewpoint; 4], q0: [f64; 7], centre: &Vector3<f64>) -> Option<Vec<Sample>> {
+    let k = spec.intrinsics();
+    let (mut len, mut rot) = (0.0, 0.0);
+    let mut last = v[1].pose();
+    for i in 1..=16 {
+        let p = between(v, i as f64 / 16.0, spec).pose();
+        len += (p.translation.vector - last.translation.vector).norm();
+        rot += (last.rotation.inverse() * p.rotation).angle();
+        last = p;
+    }
+    let steps = (len / STEP_M).max(rot / STEP_RAD).ceil().max(1.0) as usize;
+    let mut q = q0;
+    let mut out = Vec::with_capacity(steps);
+    for s in 1..=steps {
+        let target = between(v, s as f64 / steps as f64, spec).pose();
+        let sol = ik::descend(world, &target, q, 40);
+        if sol.pos_err > TRACK_POS_TOL || sol.rot_err > TRACK_ROT_TOL {
+            return None;
+        }
+        if (0..7).any(|j| (sol.q[j] - q[j]).abs() > MAX_JOINT_STEP) || !view_ok(world, &k, centre) {
+            return None;
+        }
+        q = sol.q;
+        out.push(Sample { q, pose: world.camera_pose() });
+    }
+    Some(out)
+}
+
+/// Gaze-constrained planning: the arm follows paths between successive viewpoints on which the
+/// camera keeps gazing at a look point ([`Viewpoint`] interpolated by Catmull–Rom), solving IK
+/// per step and checking clearance and that the objects stay in view. A viewpoint the path
+/// cannot reach is approached directly by IK instead (a move that records nothing) or skipped
+/// when unreachable. Frames are spread evenly along the recorded paths in camera motion
+/// (metres + 0.3 m/rad), each interpolated between two neighbouring checked configurations and
+/// checked again (else the nearer one is used), so no frame looks away or collides.
+pub fn plan_in_view(world: &mut World, spec: &ScanSpec, vps: &[Viewpoint]) -> Result<Trajectory, SimError> {
+    let n = vps.len();
+    let k = spec.intrinsics();
+    let c = world.objects_center().unwrap_or([spec.workspace_center[0], spec.workspace_center[1], 0.05]);
+    let centre = Vector3::new(c[0], c[1], c[2]);
+    // samples of the recorded paths; `starts[i]`: sample i begins a path (reached by a jump)
+    let mut samples: Vec<Sample> = Vec::new();
+    let mut starts: Vec<bool> = Vec::new();
+    let mut waypoints: Vec<[f64; 7]> = Vec::new();
+    // (viewpoint the arm stands at, the one before it on this path)
+    let mut at: Option<(usize, usize)> = None;
+    for b in 0..n {
+        if let Some((a, before)) = at {
+            let next = &vps[(b + 1).min(n - 1)];
+            let q0 = samples.last().map(|s| s.q).unwrap_or(Q_REST);
+            if let Some(path) = track(world, spec, [&vps[before], &vps[a], &vps[b], next], q0, &centre) {
+                starts.extend(std::iter::repeat_n(false, path.len()));
+                samples.extend(path);
+                waypoints.push(samples.last().unwrap().q);
+                at = Some((b, a));
+                continue;
+            }
+        }
+        // start a new path at b when IK reaches it (from the last configuration, as a real arm
+        // would move there between recordings)
+        let prev = samples.last().map(|s| s.q).unwrap_or(Q_REST);
+        let Some(sol) = ik::solve(world, &vps[b].pose(), prev, 3, World::seed_mix(spec.seed, "ik") ^ b as u64) else {
+            continue;
+        };
+        world.set_arm(&sol.q);
+        if !view_ok(world, &k, &centre) {
+            continue;
+        }
+        samples.push(Sample { q: sol.q, pose: world.camera_pose() });
+        starts.push(true);
+        waypoints.push(sol.q);
+        at = Some((b, b));
+    }
+    let needed = if spec.frames <= 1 { 1 } else { 2 };
+    if samples.len() < needed || waypoints.len() < needed {
+        return Err(SimError::NoReachableViewpoints { planned: n, reached: waypoints.len() });
+    }
+    // arc length along the recorded paths; a jump adds nothing
+    let mut cum = vec![0.0];
+    for i in 1..samples.len() {
+        let (a, b) = (&samples[i - 1].pose, &samples[i].pose);
+        let d = if starts[i] { 0.0 } else { (b.translation.vector - a.translation.vector).norm() + 0.3 * (a.rotation.inverse() * b.rotation).angle() };
+        cum.push(cum[i - 1] + d);
+    }
+    let total = *cum.last().unwrap();
+    let f = spec.frames;
+    let m = samples.len();
+    let mut frames = Vec::with_capacity(f);
+    let mut near = 0;
+    for j in 0..f {
+        let x = if f == 1 { 0.0 } else { j as f64 / (f - 1) as f64 };
+        if total <= 1e-9 {
+            // only isolated viewpoints: spread the frames over them
+            frames.push(samples[(x * (m - 1) as f64).round() as usize].q);
+            continue;
+        }
+        let s = total * x;
+        let i = cum.windows(2).position(|w| s <= w[1]).unwrap_or(m - 2);
+        let t = if cum[i + 1] > cum[i] { ((s - cum[i]) / (cum[i + 1] - cum[i])).clamp(0.0, 1.0) } else { 1.0 };
+        let mut q = lerp7(&samples[i].q, &samples[i + 1].q, t);
+        world.set_arm(&q);
+        if !view_ok(world, &k, &centre) {
+            q = if t < 0.5 && !starts[i + 1] { samples[i].q } else { samples[i + 1].q };
+            world.set_arm(&q);
+            if !world.arm_clear() {
+                near += 1;
+            }
+        }
+        frames.push(q);
+    }
+    let skipped = n - waypoints.len();
+    Ok(Trajectory { frames, waypoints, planned: n, skipped, frames_near_contact: near })
+}
+
 /// Per-frame results that come back from the workers (summed in frame order at the end).
 struct FrameStats {
     index: usize,
@@ -186,14 +404,20 @@ struct FrameCtx<'a> {
     body_link: Vec<u16>,
     sheet_frames: Vec<usize>,
     range: (f64, f64),
+    /// The day's camera response per channel (None: RGB as rendered).
+    response: Option<[[u8; 256]; 3]>,
 }
 
 /// Sensor model, ground-truth images and PNG files of one frame (runs on a worker thread).
-fn process_frame(c: &FrameCtx, index: usize, frame: &RenderedFrame) -> anyhow::Result<FrameStats> {
+fn process_frame(c: &FrameCtx, index: usize, mut frame: RenderedFrame) -> anyhow::Result<FrameStats> {
     let (w, h) = (c.k.width, c.k.height);
     let npx = (w * h) as usize;
     let mut depth_mm = Vec::new();
+    // the depth sensor sees the scene, not the colour camera's exposure
     c.sensor.apply(&frame.depth, &frame.rgb, &c.k, c.sensor_seed ^ (index as u64) << 20, &mut depth_mm);
+    if let Some(t) = &c.response {
+        crate::variation::apply_tables(t, &mut frame.rgb);
+    }
     let mut gt_depth = vec![0u16; npx];
     let mut object = vec![0u16; npx];
     let mut link = vec![0u16; npx];
@@ -269,6 +493,7 @@ pub fn scan(spec: &ScanSpec, dir: &Path, progress: &mut dyn FnMut(usize, usize))
         body_link: world.body_link.clone(),
         sheet_frames,
         range: (spec.depth_min_m, spec.depth_max_m),
+        response: world.day.as_ref().map(|d| d.camera.tables()),
     };
     let mut true_poses = Vec::with_capacity(f);
     let mut recorded_poses = Vec::with_capacity(f);
@@ -292,7 +517,7 @@ pub fn scan(spec: &ScanSpec, dir: &Path, progress: &mut dyn FnMut(usize, usize))
                     if failed.load(Ordering::Relaxed) {
                         continue;
                     }
-                    let r = process_frame(ctx, i, &frame);
+                    let r = process_frame(ctx, i, frame);
                     if r.is_err() {
                         failed.store(true, Ordering::Relaxed);
                     }
@@ -383,15 +608,13 @@ pub fn scan(spec: &ScanSpec, dir: &Path, progress: &mut dyn FnMut(usize, usize))
         valid_depth_fraction: valid_sum / f.max(1) as f64,
         object_pixel_fraction: obj_sum / f.max(1) as f64,
     };
-    output::write_json(
-        &dir.join("gt/meta.json"),
-        &json!({
+    let mut meta = json!({
             "depth_scale": 0.0001,
             "depth_note": "noiseless depth along the optical axis from the renderer (no sensor range limits); 0 = nothing hit or beyond 6.5535 m",
             "object_note": "gt/NNNNNN_object.png: object id (objects.json), 0 = table, robot, room; gt/NNNNNN_link.png: link id (gt/links.json)",
             "scene_index": spec.scene_index,
             "seed": spec.seed,
-            "spec": spec,
+            "spec": spec_json(spec),
             "summary": &summary,
             "lighting": &world.lighting,
             "flange_from_camera_true": mat4(&crate::world::flange_from_camera()),
@@ -406,8 +629,27 @@ pub fn scan(spec: &ScanSpec, dir: &Path, progress: &mut dyn FnMut(usize, usize))
                 "baseline_m": sensor.baseline_m,
                 "disparity_step_px_at_640": sensor.subpixel,
             },
-        }),
-    )?;
+    });
+    if let Some(day) = &world.day {
+        meta["variation"] = serde_json::to_value(day)?;
+    }
+    output::write_json(&dir.join("gt/meta.json"), &meta)?;
     sheet.write(&dir.join("contact_sheet.png"))?;
     Ok(summary)
+}
+
+/// The spec as `gt/meta.json` records it; a v1 scene's without the fields v1 did not have, so
+/// its file stays byte for byte what collect v1 wrote.
+fn spec_json(spec: &ScanSpec) -> serde_json::Value {
+    let mut v = serde_json::to_value(spec).expect("a spec serializes");
+    if let Some(m) = v.as_object_mut() {
+        if spec.variation == crate::variation::Variation::None {
+            m.remove("variation");
+            m.remove("variation_split");
+        }
+        if !spec.keep_in_view {
+            m.remove("keep_in_view");
+        }
+    }
+    v
 }

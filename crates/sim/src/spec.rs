@@ -1,6 +1,7 @@
 //! Typed inputs and outputs of a scan: [`ScanSpec`], [`SceneSummary`], [`SimError`],
 //! [`Intrinsics`].
 
+use crate::variation::{Split, Variation};
 use serde::{Deserialize, Serialize};
 
 /// Everything that defines one scanned scene. The same spec gives byte-identical files.
@@ -62,8 +63,19 @@ pub struct ScanSpec {
     pub placement_radius_m: f64,
     /// Extra procedurally generated distractor objects (class "clutter") added to the scene.
     pub clutter: usize,
-    /// Lighting variation between scenes: 0 = the same lights every scene, 1 = default range.
+    /// Lighting variation: 0 = the same lights every scene, 1 = the default range (spread of
+    /// the light rigs under [`Variation::Lab`], of each scene's lights under `None`).
     pub lighting_variation: f64,
+    /// Variation between scenes as between days in a lab: table cover, things at the table's
+    /// edges, light rig, camera exposure and white balance ([`crate::variation`]). `None` is
+    /// collect v1's constant world.
+    pub variation: Variation,
+    /// The catalogue entries this scene draws from: held-out days never show what a training
+    /// day can ([`Split::of_scene`] gives the default by scene index).
+    pub variation_split: Split,
+    /// Gaze-constrained planning: every frame sees the objects ([`crate::scan::plan_in_view`]);
+    /// false: collect v1's joint-space spline ([`crate::scan::plan_joint_spline`]).
+    pub keep_in_view: bool,
     /// Longest simulated settling time after the drop (seconds); settling stops earlier once
     /// everything is at rest.
     pub settle_seconds: f64,
@@ -95,6 +107,9 @@ impl Default for ScanSpec {
             placement_radius_m: 0.1,
             clutter: 0,
             lighting_variation: 1.0,
+            variation: Variation::Lab,
+            variation_split: Split::Train,
+            keep_in_view: true,
             settle_seconds: 3.0,
         }
     }
@@ -109,6 +124,11 @@ impl ScanSpec {
     /// Waypoint count the planner will try.
     pub fn waypoint_count(&self) -> usize {
         if self.waypoints > 0 { self.waypoints } else { (self.frames / 10).clamp(12, 40) }
+    }
+
+    /// Collect v1's scene: constant world, joint-space path.
+    pub fn is_v1(&self) -> bool {
+        self.variation == Variation::None && !self.keep_in_view
     }
 
     /// Intrinsics of this spec's resolution.

@@ -156,12 +156,17 @@ pub fn text_line(seed: u64, u: f64, v: f64, n: u32) -> f64 {
     glyph(seed ^ (i as u64).wrapping_mul(0x9E37), x - i, v)
 }
 
-/// Wood-grain table top.
+/// Wood-grain table top (collect v1's: 18 rings on 512×512).
 pub fn wood(seed: u64, base: Rgb) -> Image {
+    wood_grain(seed, base, 18.0, 512)
+}
+
+/// Wood grain of `rings` rings across a `size`×`size` tile.
+pub fn wood_grain(seed: u64, base: Rgb, rings: f64, size: u32) -> Image {
     let n = Noise { seed };
-    Image::from_fn(512, 512, |u, v| {
+    Image::from_fn(size, size, |u, v| {
         let warp = n.fbm(u, v, 4, 3) * 6.0;
-        let rings = ((v * 18.0 + warp).sin() * 0.5 + 0.5).powf(3.0);
+        let rings = ((v * rings + warp).sin() * 0.5 + 0.5).powf(3.0);
         let fine = n.fbm(u, v * 0.25, 64, 2);
         let c = mix(base, scale(base, 0.6), rings * 0.6 + fine * 0.25);
         mix(c, scale(base, 1.15), (n.value(u, v, 128) - 0.5).max(0.0) * 0.4)

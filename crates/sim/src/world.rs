@@ -13,6 +13,7 @@
 use crate::objects::{self, BodyNode, ObjectModel};
 use crate::spec::{ObjectEntry, ScanSpec, SimError};
 use crate::texture::{self, Image, hash_str};
+use crate::variation::{Day, Variation};
 use mujoco_rs::mujoco_c::mjtNum;
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_auxiliary::MjVfs;
@@ -159,6 +160,8 @@ pub struct World {
     /// Ball joint qpos addresses (caterpillar).
     ball_qpos: Vec<usize>,
     pub lighting: Lighting,
+    /// The scene's drawn cover, edge things, lights and camera gains (None: collect v1's world).
+    pub day: Option<Day>,
     pub width: u32,
     pub height: u32,
 }
@@ -276,22 +279,38 @@ fn collect_links(node: &BodyNode, out: &mut Vec<String>) {
 }
 
 /// The complete MJCF text and its VFS files.
-fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting) -> (String, Vec<(String, Vec<u8>)>) {
+fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day: Option<&Day>) -> (String, Vec<(String, Vec<u8>)>) {
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let mut assets = String::new();
-    let wood = texture::wood(11, [0.62, 0.45, 0.28]);
+    let (cover_name, cover, cover_mat) = match day {
+        None => (
+            "wood",
+            texture::wood(11, [0.62, 0.45, 0.28]),
+            "<material name=\"table_mat\" texture=\"wood\" texrepeat=\"5 5\" texuniform=\"true\" specular=\"0.2\" shininess=\"0.3\"/>\n".to_string(),
+        ),
+        Some(d) => (
+            "cover",
+            d.cover.image(),
+            format!(
+                "<material name=\"table_mat\" texture=\"cover\" texrepeat=\"{r} {r}\" texuniform=\"true\" specular=\"{:.3}\" shininess=\"{:.3}\"/>\n",
+                d.cover.specular,
+                d.cover.shininess,
+                r = d.cover.repeat
+            ),
+        ),
+    };
     let tiles = texture::tiles(12);
     let wall = Image::from_fn(64, 64, |u, v| {
         let n = texture::Noise { seed: 13 }.fbm(u, v, 8, 3);
         [0.75 + 0.1 * n, 0.74 + 0.1 * n, 0.7 + 0.1 * n]
     });
-    for (name, img) in [("wood", &wood), ("tiles", &tiles), ("wall", &wall)] {
+    for (name, img) in [(cover_name, &cover), ("tiles", &tiles), ("wall", &wall)] {
         let _ = writeln!(assets, "<texture name=\"{name}\" type=\"2d\" file=\"{name}.png\"/>");
         files.push((format!("{name}.png"), img.to_png()));
     }
+    assets.push_str(&cover_mat);
     assets.push_str(
-        "<material name=\"table_mat\" texture=\"wood\" texrepeat=\"5 5\" texuniform=\"true\" specular=\"0.2\" shininess=\"0.3\"/>\n\
-         <material name=\"table_edge\" rgba=\"0.45 0.32 0.2 1\"/>\n\
+        "<material name=\"table_edge\" rgba=\"0.45 0.32 0.2 1\"/>\n\
          <material name=\"floor_mat\" texture=\"tiles\" texrepeat=\"2 2\" texuniform=\"true\"/>\n\
          <material name=\"wall_mat\" texture=\"wall\" texrepeat=\"4 4\" texuniform=\"true\"/>\n\
          <material name=\"robot_grey\" rgba=\"0.82 0.82 0.8 1\" specular=\"0.4\"/>\n\
@@ -299,6 +318,8 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting) -> (
          <material name=\"gripper\" rgba=\"0.3 0.3 0.32 1\"/>\n\
          <material name=\"camera_black\" rgba=\"0.08 0.08 0.08 1\"/>\n",
     );
+    let (thing_assets, thing_geoms) = day.map(Day::things_mjcf).unwrap_or_default();
+    assets.push_str(&thing_assets);
     let mut seen = std::collections::BTreeSet::new();
     for m in models {
         // one copy of the assets per distinct object (repeated names share them)
@@ -328,6 +349,7 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting) -> (
          <geom class=\"scenery\" type=\"box\" pos=\"0.5 3.5 0.5\" size=\"4 0.05 1.5\" material=\"wall_mat\"/>\n\
          <geom class=\"scenery\" type=\"box\" pos=\"0.5 -3.5 0.5\" size=\"4 0.05 1.5\" material=\"wall_mat\"/>\n",
     );
+    world.push_str(&thing_geoms);
     world.push_str(&arm_xml());
     // objects start parked in a row far away; `place_objects` puts them on the table via qpos
     for (k, m) in models.iter().enumerate() {
@@ -383,19 +405,26 @@ impl World {
     /// The rig alone (no objects), for IK and kinematics.
     pub fn rig(width: u32, height: u32) -> anyhow::Result<World> {
         let spec = ScanSpec { objects: vec![], width, height, ..Default::default() };
-        World::compile(&spec, &[], Lighting::sample(0, 0.0, [0.62, 0.0, 0.0]))
+        World::compile(&spec, &[], Lighting::sample(0, 0.0, [0.62, 0.0, 0.0]), None)
     }
 
     /// The rig with the spec's objects (parked off the table; see [`World::drop_and_settle`]).
     pub fn with_objects(spec: &ScanSpec) -> anyhow::Result<World> {
         let models = object_models(spec)?;
         let target = [spec.workspace_center[0], spec.workspace_center[1], 0.05];
-        let lighting = Lighting::sample(spec.seed, spec.lighting_variation, target);
-        World::compile(spec, &models, lighting)
+        let day = match spec.variation {
+            Variation::None => None,
+            Variation::Lab => Some(Day::draw(spec.seed, spec.variation_split, spec.workspace_center)),
+        };
+        let lighting = match &day {
+            Some(d) => d.lighting(spec.lighting_variation, target),
+            None => Lighting::sample(spec.seed, spec.lighting_variation, target),
+        };
+        World::compile(spec, &models, lighting, day)
     }
 
-    fn compile(spec: &ScanSpec, models: &[ObjectModel], lighting: Lighting) -> anyhow::Result<World> {
-        let (xml, files) = world_mjcf(spec, models, &lighting);
+    fn compile(spec: &ScanSpec, models: &[ObjectModel], lighting: Lighting, day: Option<Day>) -> anyhow::Result<World> {
+        let (xml, files) = world_mjcf(spec, models, &lighting, day.as_ref());
         let mut vfs = MjVfs::new();
         for (name, bytes) in &files {
             vfs.add_from_buffer(name, bytes).map_err(|e| anyhow::anyhow!("vfs {name}: {e:?}"))?;
@@ -480,6 +509,7 @@ impl World {
             object_roots,
             ball_qpos,
             lighting,
+            day,
             width: spec.width,
             height: spec.height,
         })

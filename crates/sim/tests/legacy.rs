@@ -2,17 +2,18 @@
 //! same bytes as the code before scene variation and gaze planning existed. The digests in
 //! `tests/data/v1_scenes.blake3` were recorded by that code (commit 6b06ade) on x86_64 with
 //! Mesa llvmpipe; a renderer or MuJoCo of another build may differ in the last bits of RGB.
-use don_sim::{ScanSpec, scan_scene};
+use don_sim::{ScanSpec, Variation, scan_scene};
 
 mod common;
 use common::*;
 
 /// The recorded specs: a caterpillar alone, and two objects with clutter and a miscalibrated rig.
 fn v1_specs() -> Vec<(&'static str, ScanSpec)> {
+    let v1 = ScanSpec { variation: Variation::None, keep_in_view: false, ..Default::default() };
     vec![
         (
             "a",
-            ScanSpec { objects: vec!["caterpillar".into()], frames: 6, width: 96, height: 72, seed: 5, scene_index: 5, azimuth_span_deg: 240.0, ..Default::default() },
+            ScanSpec { objects: vec!["caterpillar".into()], frames: 6, width: 96, height: 72, seed: 5, scene_index: 5, azimuth_span_deg: 240.0, ..v1.clone() },
         ),
         (
             "b",
@@ -27,7 +28,7 @@ fn v1_specs() -> Vec<(&'static str, ScanSpec)> {
                 extrinsic_error_m: 0.002,
                 extrinsic_error_deg: 0.3,
                 calibration_seed: 9,
-                ..Default::default()
+                ..v1
             },
         ),
     ]
