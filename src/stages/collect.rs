@@ -53,8 +53,14 @@ don::params! {
         pub placement_radius_m: f64 = 0.1,
         /// Extra distractor objects per scene (clutter).
         pub clutter: u64 = 0,
-        /// Lighting variation between scenes: 0 none, 1 the default range.
+        /// Lighting variation between scenes: 0 none, 1 the default range (the spread of the light rigs).
         pub lighting_variation: f64 = 1.0,
+        /// Variation between scenes as between days in a lab: "lab" draws each scene's table cover (wood, laminate, cloth, paper, plain), 2–6 things at the table's edges (boxes, books, cables, a monitor on its stand, bottles; never objects, never masked), a light rig, and camera exposure (−0.5…+0.4 EV) and white balance; "none": collect v1's constant world (don_sim::variation has the ranges).
+        pub variation: String = "lab".into(),
+        /// Which days a scene's cover, things and lights come from: "auto" (scene index ≥ 1000 held out), "train" or "heldout"; held-out days never show what a training day can.
+        pub variation_split: String = "auto".into(),
+        /// Plan the scan so that every frame sees the objects (gaze-constrained); false: collect v1's joint-space path, which may look away.
+        pub keep_in_view: bool = true,
     }
 }
 
@@ -84,6 +90,12 @@ impl Params for CollectParams {
                 return Err(ParamError::on(name, "must be within 16..=4096 pixels"));
             }
         }
+        if !["lab", "none"].contains(&self.variation.as_str()) {
+            return Err(ParamError::on("variation", format!("must be \"lab\" or \"none\" (got \"{}\")", self.variation)));
+        }
+        if !["auto", "train", "heldout"].contains(&self.variation_split.as_str()) {
+            return Err(ParamError::on("variation_split", format!("must be \"auto\", \"train\" or \"heldout\" (got \"{}\")", self.variation_split)));
+        }
         let ranges = [("depth_range_m", self.depth_range_m), ("camera_distance_m", self.camera_distance_m), ("elevation_deg", self.elevation_deg)];
         for (name, (lo, hi)) in ranges {
             if !(lo < hi) {
@@ -97,7 +109,7 @@ impl Params for CollectParams {
 static INPUTS: [InputSlot; 0] = [];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<CollectParams>("collect", 1, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS);
+    let def = KindDef::new::<CollectParams>("collect", 2, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -169,6 +181,13 @@ mod run {
             placement_radius_m: p.placement_radius_m,
             clutter: p.clutter as usize,
             lighting_variation: p.lighting_variation,
+            variation: if p.variation == "none" { don_sim::Variation::None } else { don_sim::Variation::Lab },
+            variation_split: match p.variation_split.as_str() {
+                "train" => don_sim::Split::Train,
+                "heldout" => don_sim::Split::Heldout,
+                _ => don_sim::Split::of_scene(index),
+            },
+            keep_in_view: p.keep_in_view,
             ..don_sim::ScanSpec::default()
         }
     }
