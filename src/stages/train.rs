@@ -123,7 +123,7 @@ static INPUTS: [InputSlot; 3] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<TrainParams>("train", 4, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
+    let def = KindDef::new::<TrainParams>("train", 5, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -327,8 +327,7 @@ pub(crate) mod run {
         for r in trainer.records() {
             writeln!(csv, "{}", r.csv_row())?;
         }
-        let curves = don_learn::descriptor_image::plot_training_curves(trainer.records(), 25, 900, 500);
-        don_learn::descriptor_image::write_png(&out.join("curves.png"), &curves)?;
+        don_learn::descriptor_image::training_curves(trainer.records(), 25).save(&out.join("curves.png"))?;
         previews(&p, ctx, &sampler, trainer.net())?;
         trainer.net().save(&out.join("model.safetensors"))?;
         let (net, other, share) = don_learn::StepRecord::timing_summary(trainer.records());

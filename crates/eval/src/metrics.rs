@@ -87,6 +87,20 @@ impl MatchRow {
     }
 }
 
+/// (l2, l1) pixel distance between pixels `p` and `b` of an image `width` wide.
+fn offset(width: u32, p: u32, b: u32) -> (f64, f64) {
+    let (dx, dy) = ((p % width) as f64 - (b % width) as f64, (p / width) as f64 - (b / width) as f64);
+    (dx.hypot(dy), dx.abs() + dy.abs())
+}
+
+/// Metres between the 3D points of pixels `p` and `b` of B (NaN where either has no depth).
+fn distance_3d(fb: &FrameB<'_>, p: u32, b: u32) -> f64 {
+    match ((fb.points)(p), (fb.points)(b)) {
+        (Some(x), Some(y)) => ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt(),
+        _ => f64::NAN,
+    }
+}
+
 /// Evaluate the true match (pixel `a` of A, pixel `b` of B).
 pub fn evaluate_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> MatchRow {
     let d = fb.descriptors;
@@ -117,21 +131,9 @@ pub fn evaluate_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> Matc
             }
         }
     }
-    let w = d.width;
-    let px = |p: u32| ((p % w) as f64, (p / w) as f64);
-    let (bx, by) = px(b);
-    let l2 = |p: u32| {
-        let (x, y) = px(p);
-        (x - bx).hypot(y - by)
-    };
-    let l1 = |p: u32| {
-        let (x, y) = px(p);
-        (x - bx).abs() + (y - by).abs()
-    };
-    let d3 = |p: u32| match ((fb.points)(p), (fb.points)(b)) {
-        (Some(x), Some(y)) => ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt(),
-        _ => f64::NAN,
-    };
+    let l2 = |p: u32| offset(d.width, p, b).0;
+    let l1 = |p: u32| offset(d.width, p, b).1;
+    let d3 = |p: u32| distance_3d(fb, p, b);
     let has_mask = best_m != u32::MAX;
     MatchRow {
         pixel_match_error_l2: l2(best),
@@ -146,6 +148,49 @@ pub fn evaluate_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> Matc
         norm_diff_pred_3d_masked: if has_mask { d3(best_m) } else { f64::NAN },
         fraction_pixels_closer_than_ground_truth_masked: if on_mask > 0 { closer_m as f64 / on_mask as f64 } else { f64::NAN },
     }
+}
+
+/// What chance scores on the true match (pixel `a` of A, pixel `b` of B):
+/// the row of a "best match" drawn uniformly at random, over the whole image
+/// for the unmasked columns and over B's mask (`on_mask`, its pixels) for the
+/// `_masked` ones; the same pixel, error, descriptor-distance and 3D-error
+/// formulas as [`evaluate_match`].
+///
+/// The fraction of pixels closer than the truth does not depend on the pick:
+/// its chance value is that of uninformative descriptors, under which the
+/// truth's rank among the n candidate pixels is uniform, so the fraction is
+/// k / n with k drawn uniformly from 0..n (n = this row's image or mask
+/// size), uniform on [0, 1) up to 1/n. `below(n)` draws uniformly from 0..n.
+pub fn chance_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32, on_mask: &[u32], below: &mut dyn FnMut(usize) -> usize) -> MatchRow {
+    let d = fb.descriptors;
+    let n = (d.width * d.height) as usize;
+    let query = da.at(a);
+    let desc = |p: u32| (dist2(query, d.at(p)) as f64).sqrt();
+    let r = below(n) as u32;
+    let rank = below(n);
+    let (l2, l1) = offset(d.width, r, b);
+    let mut row = MatchRow {
+        pixel_match_error_l2: l2,
+        pixel_match_error_l1: l1,
+        norm_diff_descriptor: desc(r),
+        norm_diff_descriptor_ground_truth: desc(b),
+        norm_diff_pred_3d: distance_3d(fb, r, b),
+        fraction_pixels_closer_than_ground_truth: rank as f64 / n as f64,
+        pixel_match_error_l2_masked: f64::NAN,
+        pixel_match_error_l1_masked: f64::NAN,
+        norm_diff_descriptor_masked: f64::NAN,
+        norm_diff_pred_3d_masked: f64::NAN,
+        fraction_pixels_closer_than_ground_truth_masked: f64::NAN,
+    };
+    if !on_mask.is_empty() {
+        let rm = on_mask[below(on_mask.len())];
+        let rank_m = below(on_mask.len());
+        (row.pixel_match_error_l2_masked, row.pixel_match_error_l1_masked) = offset(d.width, rm, b);
+        row.norm_diff_descriptor_masked = desc(rm);
+        row.norm_diff_pred_3d_masked = distance_3d(fb, rm, b);
+        row.fraction_pixels_closer_than_ground_truth_masked = rank_m as f64 / on_mask.len() as f64;
+    }
+    row
 }
 
 /// Evaluate many matches of one pair in parallel.
@@ -184,6 +229,8 @@ pub struct Summary {
     pub fraction_below_normalised_error_masked: Vec<(f64, f64)>,
     /// ∫₀ᵀ (1 − CDF(e)) de / T of the 3D error (lower is better), T = `area_limit_m`.
     pub area_above_3d_error_cdf: f64,
+    /// The same for the best match on the mask.
+    pub area_above_3d_error_cdf_masked: f64,
     pub area_limit_m: f64,
 }
 
@@ -232,6 +279,7 @@ pub fn summarize(rows: &[MatchRow], width: u32, height: u32, area_limit_m: f64) 
         fraction_below_normalised_error: THRESHOLDS.iter().map(|&t| (t, fraction_below(&norm, t))).collect(),
         fraction_below_normalised_error_masked: THRESHOLDS.iter().map(|&t| (t, fraction_below(&norm_m, t))).collect(),
         area_above_3d_error_cdf: area_above_cdf(&col(|r| r.norm_diff_pred_3d), area_limit_m),
+        area_above_3d_error_cdf_masked: area_above_cdf(&col(|r| r.norm_diff_pred_3d_masked), area_limit_m),
         area_limit_m,
     }
 }

@@ -1,8 +1,10 @@
 //! Metrics on synthetic descriptor fields whose best match is known by
 //! construction, and summaries checked against hand-computed values.
 
-use don_eval::metrics::{CSV_COLUMNS, Descriptors, FrameB, area_above_cdf, evaluate_match, fraction_below, median, summarize, to_csv};
-use don_eval::plot::{Chart, PALETTE};
+use don_eval::metrics::{CSV_COLUMNS, Descriptors, FrameB, MatchRow, area_above_cdf, chance_match, evaluate_match, fraction_below, median, summarize, to_csv};
+use don_eval::figures::ModeCurves;
+use don_eval::heldout::ModeSummary;
+use don_geometry::rng::SplitMix64;
 
 const W: u32 = 40;
 const H: u32 = 30;
@@ -114,16 +116,46 @@ fn csv_has_the_authors_columns_in_every_row() {
     }
 }
 
+/// Chance on a hand-made 5 × 1 image: the truth is pixel 1, the mask is
+/// pixels 1, 2, 3. A random pick on the mask errs by 0, 1 or 2 px (mean 1);
+/// one anywhere in the image by 1, 0, 1, 2 or 3 px (mean 7/5). Under
+/// uninformative descriptors the fraction of mask pixels closer than the
+/// truth is 0, 1/3 or 2/3 (mean 1/3), of all pixels 0, …, 4/5 (mean 2/5).
+/// B sees a plane 1 mm per pixel, so 3D errors are the pixel errors in mm;
+/// B's descriptor of pixel x is x and the query is 1, so the picked
+/// pixel's descriptor distance is its pixel error.
 #[test]
-fn a_chart_draws_its_series_where_the_data_says() {
-    let chart = Chart::new("CDF", "error", "fraction", (0.0, 1.0), (0.0, 1.0)).line("diagonal", vec![(0.0, 0.0), (1.0, 1.0)]);
-    let canvas = chart.render();
-    let (x, y) = chart.to_canvas(0.5, 0.5);
-    let px = canvas.pixels[(y.round() as u32 * canvas.width + x.round() as u32) as usize];
-    assert_eq!(px, PALETTE[0]);
-    let (x, y) = chart.to_canvas(0.5, 0.9);
-    let px = canvas.pixels[(y.round() as u32 * canvas.width + x.round() as u32) as usize];
-    assert_ne!(px, PALETTE[0], "the line is only on the diagonal");
+fn chance_on_a_hand_made_case_has_the_hand_computed_expectations() {
+    let a = Descriptors::new(1, 1, 1, vec![1.0]);
+    let b = Descriptors::new(5, 1, 1, (0..5).map(|x| x as f32).collect());
+    let mask = [false, true, true, true, false];
+    let on_mask = [1, 2, 3];
+    let points = |p: u32| Some([p as f64 * 0.001, 0.0, 1.0]);
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &points };
+    let mut rng = SplitMix64::new(7);
+    let rows: Vec<MatchRow> = (0..40_000).map(|_| chance_match(&a, 0, &fb, 1, &on_mask, &mut |n| rng.below(n))).collect();
+    let mean = |f: fn(&MatchRow) -> f64| rows.iter().map(f).sum::<f64>() / rows.len() as f64;
+    let near = |got: f64, want: f64| assert!((got - want).abs() < 0.02, "{got} vs {want}");
+    near(mean(|r| r.pixel_match_error_l2_masked), 1.0);
+    near(mean(|r| r.pixel_match_error_l2), 1.4);
+    near(mean(|r| r.fraction_pixels_closer_than_ground_truth_masked), 1.0 / 3.0);
+    near(mean(|r| r.fraction_pixels_closer_than_ground_truth), 0.4);
+    near(1000.0 * mean(|r| r.norm_diff_pred_3d_masked), 1.0);
+    for r in &rows {
+        assert!([0.0, 1.0, 2.0].contains(&r.pixel_match_error_l2_masked), "a masked pick lies on the mask");
+        assert_eq!(r.norm_diff_descriptor_masked, r.pixel_match_error_l2_masked);
+        assert_eq!(r.norm_diff_descriptor_ground_truth, 0.0);
+        assert!([0.0, 1.0 / 3.0, 2.0 / 3.0].contains(&r.fraction_pixels_closer_than_ground_truth_masked));
+    }
+    // Each value is drawn about equally often: the pick is uniform.
+    for e in [0.0, 1.0, 2.0] {
+        let share = rows.iter().filter(|r| r.pixel_match_error_l2_masked == e).count() as f64 / rows.len() as f64;
+        near(share, 1.0 / 3.0);
+    }
+    // The same seed draws the same rows; no mask leaves the masked columns empty.
+    let mut again = SplitMix64::new(7);
+    assert_eq!(chance_match(&a, 0, &fb, 1, &on_mask, &mut |n| again.below(n)), rows[0]);
+    assert!(chance_match(&a, 0, &fb, 1, &[], &mut |n| again.below(n)).pixel_match_error_l2_masked.is_nan());
 }
 
 #[test]
@@ -139,9 +171,11 @@ fn a_suite_comparison_draws_every_variant_and_tabulates_it() {
             norm_diff_pred_3d: 0.0, fraction_pixels_closer_than_ground_truth: 0.0, pixel_match_error_l2_masked: 0.0, pixel_match_error_l1_masked: 0.0,
             norm_diff_descriptor_masked: 0.0, norm_diff_pred_3d_masked: 0.0, fraction_pixels_closer_than_ground_truth_masked: 0.0,
         }).collect();
-        let summary = summarize(&rows, 40, 30, 0.1);
+        // Chance errs by 20 px, half the 40 × 30 image's 50 px diagonal, on every row.
+        let chance: Vec<_> = rows.iter().map(|r| MatchRow { pixel_match_error_l2: 20.0, pixel_match_error_l2_masked: 20.0, fraction_pixels_closer_than_ground_truth_masked: 0.5, ..r.clone() }).collect();
+        let summary = ModeSummary { model: summarize(&rows, 40, 30, 0.1), chance: summarize(&chance, 40, 30, 0.1) };
         std::fs::write(d.join("summary.json"), serde_json::to_vec(&serde_json::json!({ "across_scene": summary })).unwrap()).unwrap();
-        std::fs::write(d.join("cdf.json"), serde_json::to_vec(&serde_json::json!({ "across_scene": { "normalised_pixel_error": errors, "fraction_closer_masked": errors } })).unwrap()).unwrap();
+        std::fs::write(d.join("cdf.json"), serde_json::to_vec(&serde_json::json!({ "across_scene": ModeCurves::of(&rows, &chance, 50.0) })).unwrap()).unwrap();
         variants.push(don_eval::suite::VariantResult { name: name.to_string(), dir: d, digest: format!("{i:064}") });
     }
     let out = dir.path().join("out");
@@ -152,4 +186,26 @@ fn a_suite_comparison_draws_every_variant_and_tabulates_it() {
     }
     assert_eq!(table.lines().filter(|l| l.starts_with("| standard-SO") || l.starts_with("| Schmidt")).count(), 2, "{table}");
     assert!(table.contains("100.0%"), "all-zero errors are all under 13%: {table}");
+    assert!(table.contains("| 20.0 px | 100.0% | 0.0% |"), "chance beside the model: {table}");
+}
+
+#[test]
+fn the_headline_puts_chance_and_the_truth_beside_each_number() {
+    let row = |l2: f64, l2_masked: f64, closer: f64| MatchRow {
+        pixel_match_error_l2: l2, pixel_match_error_l1: l2, norm_diff_descriptor: 0.0, norm_diff_descriptor_ground_truth: 0.0,
+        norm_diff_pred_3d: 0.0, fraction_pixels_closer_than_ground_truth: closer, pixel_match_error_l2_masked: l2_masked, pixel_match_error_l1_masked: l2_masked,
+        norm_diff_descriptor_masked: 0.0, norm_diff_pred_3d_masked: 0.0, fraction_pixels_closer_than_ground_truth_masked: closer,
+    };
+    // 40 × 30 image, 50 px diagonal: 5 px is 10% (under 13%), 20 px is 40%.
+    let model = [row(5.0, 5.0, 0.01), row(5.0, 5.0, 0.02), row(30.0, 30.0, 0.03)];
+    let chance = [row(40.0, 20.0, 0.5), row(40.0, 20.0, 0.4), row(40.0, 5.0, 0.6)];
+    let s = ModeSummary { model: summarize(&model, 40, 30, 0.1), chance: summarize(&chance, 40, 30, 0.1) };
+    let h = don_eval::heldout::headline("across_scene", 1, &s);
+    for part in [
+        "median pixel error 5.0 px (chance: random pixel on the object 20.0 px, in the image 40.0 px; truth 0 px)",
+        "66.7% under 13% of the diagonal (chance on the object 33.3%; truth 100%",
+        "closer than the truth 0.0200 (chance 0.5000; truth 0)",
+    ] {
+        assert!(h.contains(part), "{part}\nnot in\n{h}");
+    }
 }

@@ -9,7 +9,7 @@ use std::io::Write;
 use std::ops::ControlFlow;
 use std::path::PathBuf;
 
-use don_learn::descriptor_image::{descriptor_rgb, plot_training_curves, write_png};
+use don_learn::descriptor_image::{descriptor_rgb, training_curves, write_png};
 use don_learn::synthetic::ShiftedTextureSampler;
 use don_learn::train::{DeviceChoice, Start, descriptors, pair_distances};
 use don_learn::{Backbone, Comparison, NetworkConfig, PairSampler, StepRecord, TrainConfig, Trainer};
@@ -52,7 +52,7 @@ fn main() -> anyhow::Result<()> {
     for r in trainer.records() {
         writeln!(csv, "{}", r.csv_row())?;
     }
-    write_png(&out.join("curves.png"), &plot_training_curves(trainer.records(), 15, 640, 360))?;
+    training_curves(trainer.records(), 15).save(&out.join("curves.png"))?;
     for (name, image, mask) in [("a", &held_out.image_a, &held_out.mask_a), ("b", &held_out.image_b, &held_out.mask_b)] {
         let d = descriptors(trainer.net(), image);
         write_png(&out.join(format!("{name}_rgb.png")), image)?;

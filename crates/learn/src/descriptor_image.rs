@@ -1,13 +1,13 @@
-//! Descriptor images and loss curves as PNG.
+//! Descriptor images as PNG, and the training curves as a `don-chart` figure.
 //!
 //! A D = 3 descriptor image is shown as RGB with each channel stretched
 //! linearly from its minimum to its maximum over the image (over the mask's
 //! pixels only for the masked variant, whose off-mask pixels are black).
 
-use std::io::BufWriter;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use don_chart::{Axis, Figure, Legend, PALETTE, Panel, Series};
 use tch::{Kind, Tensor};
 
 use crate::image::{Mask, RgbImage};
@@ -51,197 +51,7 @@ pub fn descriptor_rgb(desc: &Tensor, mask: Option<&Mask>) -> Result<RgbImage> {
 
 /// Writes an 8-bit RGB PNG.
 pub fn write_png(path: &Path, image: &RgbImage) -> Result<()> {
-    let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), image.width as u32, image.height as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut writer = enc.write_header()?;
-    writer.write_image_data(&image.data)?;
-    writer.finish()?;
-    Ok(())
-}
-
-/// One curve of [`plot_curves`]: `values[i]` is plotted at x = i.
-#[derive(Debug, Clone, Copy)]
-pub struct Series<'a> {
-    pub name: &'a str,
-    pub values: &'a [f64],
-    pub color: [u8; 3],
-}
-
-/// 3×5 glyphs, rows top to bottom, 3 bits per row (MSB left).
-fn glyph(c: char) -> [u8; 5] {
-    match c.to_ascii_uppercase() {
-        '0' => [7, 5, 5, 5, 7],
-        '1' => [2, 6, 2, 2, 7],
-        '2' => [7, 1, 7, 4, 7],
-        '3' => [7, 1, 7, 1, 7],
-        '4' => [5, 5, 7, 1, 1],
-        '5' => [7, 4, 7, 1, 7],
-        '6' => [7, 4, 7, 5, 7],
-        '7' => [7, 1, 1, 1, 1],
-        '8' => [7, 5, 7, 5, 7],
-        '9' => [7, 5, 7, 1, 7],
-        'A' => [2, 5, 7, 5, 5],
-        'B' => [6, 5, 6, 5, 6],
-        'C' => [3, 4, 4, 4, 3],
-        'D' => [6, 5, 5, 5, 6],
-        'E' => [7, 4, 6, 4, 7],
-        'F' => [7, 4, 6, 4, 4],
-        'G' => [3, 4, 5, 5, 3],
-        'H' => [5, 5, 7, 5, 5],
-        'I' => [7, 2, 2, 2, 7],
-        'J' => [1, 1, 1, 5, 2],
-        'K' => [5, 5, 6, 5, 5],
-        'L' => [4, 4, 4, 4, 7],
-        'M' => [5, 7, 7, 5, 5],
-        'N' => [6, 5, 5, 5, 5],
-        'O' => [2, 5, 5, 5, 2],
-        'P' => [6, 5, 6, 4, 4],
-        'Q' => [2, 5, 5, 6, 3],
-        'R' => [6, 5, 6, 5, 5],
-        'S' => [3, 4, 2, 1, 6],
-        'T' => [7, 2, 2, 2, 2],
-        'U' => [5, 5, 5, 5, 7],
-        'V' => [5, 5, 5, 5, 2],
-        'W' => [5, 5, 7, 7, 5],
-        'X' => [5, 5, 2, 5, 5],
-        'Y' => [5, 5, 2, 2, 2],
-        'Z' => [7, 1, 2, 4, 7],
-        '-' => [0, 0, 7, 0, 0],
-        '+' => [0, 2, 7, 2, 0],
-        '.' => [0, 0, 0, 0, 2],
-        '_' => [0, 0, 0, 0, 7],
-        _ => [0; 5],
-    }
-}
-
-struct Canvas {
-    img: RgbImage,
-}
-
-impl Canvas {
-    fn put(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as usize) < self.img.width && (y as usize) < self.img.height {
-            let i = 3 * (y as usize * self.img.width + x as usize);
-            self.img.data[i..i + 3].copy_from_slice(&c);
-        }
-    }
-    fn line(&mut self, (mut x0, mut y0): (i64, i64), (x1, y1): (i64, i64), c: [u8; 3]) {
-        let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
-        let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
-        let mut err = dx + dy;
-        loop {
-            self.put(x0, y0, c);
-            if x0 == x1 && y0 == y1 {
-                break;
-            }
-            let e2 = 2 * err;
-            if e2 >= dy {
-                err += dy;
-                x0 += sx;
-            }
-            if e2 <= dx {
-                err += dx;
-                y0 += sy;
-            }
-        }
-    }
-    /// Text at scale 2 (each glyph 6×10 pixels, 8 pixels apart).
-    fn text(&mut self, x: i64, y: i64, s: &str, c: [u8; 3]) {
-        for (k, ch) in s.chars().enumerate() {
-            let g = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                for col in 0..3 {
-                    if bits & (4 >> col) != 0 {
-                        for (ox, oy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                            self.put(x + 8 * k as i64 + 2 * col + ox, y + 2 * row as i64 + oy, c);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-fn tick_label(v: f64, log: bool) -> String {
-    if log || v.abs() >= 1e4 || (v != 0.0 && v.abs() < 1e-2) {
-        format!("{v:.0e}").to_uppercase()
-    } else {
-        let s = format!("{v:.3}");
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
-    }
-}
-
-/// A line plot of `series` against their index (e.g. the step), white
-/// background, grid, tick labels and a legend. With `log_y`, values ≤ 0 or
-/// non-finite leave gaps; otherwise only non-finite ones do.
-pub fn plot_curves(series: &[Series], width: usize, height: usize, log_y: bool) -> RgbImage {
-    let mut cv = Canvas { img: RgbImage::filled(width, height, [255, 255, 255]) };
-    let (left, right, top, bottom) = (64i64, 12i64, 14 + 14 * series.len() as i64, 26i64);
-    let (pw, ph) = (width as i64 - left - right, height as i64 - top - bottom);
-    let tf = |v: f64| if log_y { v.log10() } else { v };
-    let ok = |v: f64| v.is_finite() && (!log_y || v > 0.0);
-    let vals = series.iter().flat_map(|s| s.values.iter().copied().filter(|&v| ok(v)).map(tf));
-    let (mut lo, mut hi) = vals.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
-    let n = series.iter().map(|s| s.values.len()).max().unwrap_or(0);
-    if pw < 10 || ph < 10 {
-        return cv.img;
-    }
-    if !lo.is_finite() {
-        (lo, hi) = (0.0, 1.0);
-    }
-    if log_y {
-        (lo, hi) = (lo.floor(), hi.ceil().max(lo.floor() + 1.0));
-    } else if hi - lo < 1e-12 {
-        (lo, hi) = (lo - 0.5, hi + 0.5);
-    } else if lo > 0.0 && lo < 0.3 * hi {
-        lo = 0.0;
-    }
-    let xmax = (n.max(2) - 1) as f64;
-    let px = |i: f64| left + (i / xmax * (pw - 1) as f64).round() as i64;
-    let py = |v: f64| top + ph - 1 - ((v - lo) / (hi - lo) * (ph - 1) as f64).round() as i64;
-    let (grid, axis, ink) = ([225, 225, 225], [80, 80, 80], [40, 40, 40]);
-    // Horizontal grid lines with labels.
-    let ticks: Vec<f64> =
-        if log_y { (lo as i64..=hi as i64).map(|e| e as f64).collect() } else { (0..=4).map(|k| lo + (hi - lo) * k as f64 / 4.0).collect() };
-    for &t in &ticks {
-        let y = py(t);
-        cv.line((left, y), (left + pw - 1, y), grid);
-        let label = tick_label(if log_y { 10f64.powf(t) } else { t }, log_y);
-        cv.text(left - 6 - 8 * label.len() as i64, y - 5, &label, ink);
-    }
-    // Vertical grid lines at 0, ¼, ½, ¾, end.
-    for k in 0..=4 {
-        let i = (xmax * k as f64 / 4.0).round();
-        let x = px(i);
-        cv.line((x, top), (x, top + ph - 1), grid);
-        let label = format!("{}", i as u64);
-        cv.text(x - 4 * label.len() as i64, top + ph + 6, &label, ink);
-    }
-    cv.line((left, top), (left, top + ph - 1), axis);
-    cv.line((left, top + ph - 1), (left + pw - 1, top + ph - 1), axis);
-    for (k, s) in series.iter().enumerate() {
-        let mut prev: Option<(i64, i64)> = None;
-        for (i, &v) in s.values.iter().enumerate() {
-            if !ok(v) {
-                prev = None;
-                continue;
-            }
-            let p = (px(i as f64), py(tf(v).clamp(lo, hi)));
-            match prev {
-                Some(q) => cv.line(q, p, s.color),
-                None => cv.put(p.0, p.1, s.color),
-            }
-            prev = Some(p);
-        }
-        let y = 6 + 14 * k as i64;
-        for dy in 3..7 {
-            cv.line((left, y + dy), (left + 18, y + dy), s.color);
-        }
-        cv.text(left + 26, y, s.name, ink);
-    }
-    cv.img
+    don_chart::write_png(path, image.width as u32, image.height as u32, &image.data)
 }
 
 /// Centered moving average over `window` values (non-finite values skipped).
@@ -256,25 +66,30 @@ pub fn smooth(values: &[f64], window: usize) -> Vec<f64> {
         .collect()
 }
 
-/// The training curves of a run: loss, match loss, non-match loss and
-/// hard-negative rate per step, each smoothed over `window` steps, log scale.
-pub fn plot_training_curves(records: &[crate::train::StepRecord], window: usize, width: usize, height: usize) -> RgbImage {
-    let col = |f: fn(&crate::train::StepRecord) -> f64| smooth(&records.iter().map(f).collect::<Vec<_>>(), window.max(1));
-    let loss = col(|r| r.loss);
-    let m = col(|r| r.match_loss);
-    let nm = col(|r| r.non_match_loss);
-    let hn = col(|r| r.hard_negative_rate);
-    plot_curves(
-        &[
-            Series { name: "loss", values: &loss, color: [0, 0, 0] },
-            Series { name: "match loss", values: &m, color: [31, 119, 180] },
-            Series { name: "non-match loss", values: &nm, color: [214, 39, 40] },
-            Series { name: "hard-negative rate", values: &hn, color: [44, 160, 44] },
-        ],
-        width,
-        height,
-        true,
-    )
+/// The training curves of a run, each smoothed over `window` steps, in
+/// three panels with their own axes: the losses (log scale), the
+/// hard-negative rate (a fraction) and the learning rate.
+pub fn training_curves(records: &[crate::train::StepRecord], window: usize) -> Figure {
+    let col = |f: fn(&crate::train::StepRecord) -> f64| -> Vec<(f64, f64)> {
+        let v = smooth(&records.iter().map(f).collect::<Vec<_>>(), window.max(1));
+        records.iter().zip(v).map(|(r, y)| (r.step as f64, y)).collect()
+    };
+    let last = records.last().map_or(1.0, |r| (r.step as f64).max(1.0));
+    let step = || Axis::linear("step", (0.0, last));
+    let (loss, m, nm) = (col(|r| r.loss), col(|r| r.match_loss), col(|r| r.non_match_loss));
+    let losses = don_chart::log_range(loss.iter().chain(&m).chain(&nm).map(|p| p.1));
+    let lr = col(|r| r.learning_rate);
+    let lr_range = don_chart::padded_range(lr.iter().map(|p| p.1).chain([0.0]), 0.05);
+    Figure::new(&format!("training curves (each smoothed over {} steps)", window.max(1)), 900, 900)
+        .panel(
+            Panel::new("losses", step(), Axis::log("loss (log scale)", losses))
+                .with(Series::line("loss", PALETTE[6], loss))
+                .with(Series::line("match loss", PALETTE[0], m))
+                .with(Series::line("non-match loss", PALETTE[1], nm))
+                .legend(Legend::UpperRight),
+        )
+        .panel(Panel::new("hard negatives", step(), Axis::linear("rate (fraction of non-matches)", (0.0, 1.0))).with(Series::line("hard-negative rate", PALETTE[2], col(|r| r.hard_negative_rate))).legend(Legend::UpperRight))
+        .panel(Panel::new("learning rate", step(), Axis::linear("learning rate (per step)", lr_range)).with(Series::line("learning rate", PALETTE[3], lr)).legend(Legend::UpperRight))
 }
 
 #[cfg(test)]
@@ -296,25 +111,7 @@ mod tests {
     }
 
     #[test]
-    fn curves_plot_draws_lines_and_writes_png() {
-        let a: Vec<f64> = (0..100).map(|i| 1.0 / (1.0 + i as f64)).collect();
-        let b: Vec<f64> = (0..100).map(|i| if i == 50 { f64::NAN } else { 0.5 }).collect();
-        let im = plot_curves(
-            &[Series { name: "loss", values: &a, color: [255, 0, 0] }, Series { name: "rate", values: &b, color: [0, 0, 255] }],
-            320,
-            200,
-            true,
-        );
-        assert_eq!((im.width, im.height), (320, 200));
-        let count = |c: [u8; 3]| (0..im.width * im.height).filter(|&i| im.data[3 * i..3 * i + 3] == c).count();
-        assert!(count([255, 0, 0]) > 200 && count([0, 0, 255]) > 200);
-        let dir = std::env::temp_dir().join(format!("don-learn-png-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join("curves.png");
-        write_png(&p, &im).unwrap();
-        let bytes = std::fs::read(&p).unwrap();
-        assert_eq!(&bytes[1..4], b"PNG");
-        std::fs::remove_dir_all(&dir).ok();
+    fn smoothing_skips_gaps_and_shrinks_at_the_ends() {
         assert_eq!(smooth(&[1.0, 2.0, 3.0, f64::NAN, 5.0], 3), vec![1.5, 2.0, 2.5, 4.0, 5.0]);
     }
 }

@@ -1,0 +1,223 @@
+//! The `evaluate` stage's work: draw pairs of held-out frames (within a
+//! scene, and across scenes: other configurations of the same objects), take
+//! exact ground-truth matches from the simulator's `gt/`, score the model's
+//! best matches (eq. 6) and, on the same rows, chance's; write
+//! `matches.csv`, `summary.json`, `cdf.json`, the figures and `headline.txt`.
+//!
+//! Chance is a "best match" drawn uniformly at random: on B's object mask
+//! for the masked metrics, over the whole image for the others; for the
+//! fraction of pixels closer than the truth, uninformative descriptors (a
+//! uniform rank; see [`crate::metrics::chance_match`]). Its draws come from
+//! their own seeded stream, so the model's pairs and rows do not depend on it.
+//! The truth itself (the oracle) scores 0 px, 100% under every threshold and
+//! a fraction closer of 0, which the headline states beside them.
+
+use crate::figures;
+use crate::metrics::{Descriptors, FrameB, MatchRow, Summary, chance_match, summarize, to_csv};
+use anyhow::{Result, ensure};
+use don_dataset::rng::SplitMix64;
+use don_dataset::scene::{Scene, names};
+use don_dataset::truth::{FrameTruth, SceneTruth, exact_match};
+use don_geometry::camera::translation_distance;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// What to evaluate (the stage's params, typed).
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    pub pairs: u64,
+    pub matches_per_pair: u64,
+    /// `within_scene` and/or `across_scene`.
+    pub modes: Vec<String>,
+    pub min_translation_m: f64,
+    pub area_limit_m: f64,
+    /// Pixels per object in the D = 2 scatter; 0: no scatter.
+    pub scatter_pixels: u64,
+    /// Seeds the pair and match draws.
+    pub seed: u64,
+    /// Seeds chance's draws (a stream of its own).
+    pub chance_seed: u64,
+}
+
+/// One held-out scene with its ground truth.
+pub struct HeldOut {
+    pub index: u64,
+    pub scene: Scene,
+    pub truth: SceneTruth,
+}
+
+/// A mode's summary: the model's, and chance's on the same rows.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ModeSummary {
+    #[serde(flatten)]
+    pub model: Summary,
+    pub chance: Summary,
+}
+
+/// Dense descriptors of the RGB image at a path (the network, from the caller).
+pub type Describe<'a> = dyn FnMut(&Path) -> Result<Descriptors> + 'a;
+
+/// Runs the evaluation and writes its files into `out`; returns the headline lines.
+pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, progress: &mut dyn FnMut(u64, u64, &str), out: &Path) -> Result<Vec<String>> {
+    ensure!(!held.is_empty(), "the held-out collect has no scenes");
+    let cam = held[0].scene.camera;
+    let mut rng = SplitMix64::new(cfg.seed);
+    let mut chance_rng = SplitMix64::new(cfg.chance_seed);
+    let mut summaries = BTreeMap::new();
+    let mut curves = serde_json::Map::new();
+    let mut csv_rows: Vec<(Vec<String>, MatchRow)> = Vec::new();
+    let mut headlines = Vec::new();
+    let total = cfg.modes.len() as u64 * cfg.pairs;
+    let mut done = 0;
+    for mode in &cfg.modes {
+        let within = mode == "within_scene";
+        if !within && !held.iter().any(|a| held.iter().any(|b| a.index != b.index && a.scene.objects == b.scene.objects)) {
+            println!("across_scene: skipped, no two held-out scenes hold the same objects");
+            continue;
+        }
+        let (mut rows, mut chance) = (Vec::new(), Vec::new());
+        let (mut tries, mut pairs_done) = (0, 0);
+        while pairs_done < cfg.pairs && tries < cfg.pairs * 20 {
+            tries += 1;
+            let Some((sa, fa, sb, fb)) = draw_pair(held, within, cfg.min_translation_m, &mut rng) else { continue };
+            let (ta, tb) = (sa.truth.frame(fa)?, sb.truth.frame(fb)?);
+            let truth = truth_matches(sa, &ta, sb, &tb, cfg.matches_per_pair as usize, &mut rng);
+            if truth.is_empty() {
+                continue;
+            }
+            let da = describe(&sa.scene.path(&names::rgb(fa)))?;
+            let db = describe(&sb.scene.path(&names::rgb(fb)))?;
+            let mask: Vec<bool> = tb.object.data.iter().map(|&o| o > 0).collect();
+            let on_mask: Vec<u32> = (0..mask.len() as u32).filter(|&p| mask[p as usize]).collect();
+            let k = sb.scene.camera;
+            let points = |px: u32| -> Option<[f64; 3]> {
+                let z = tb.depth.data[px as usize] as f64;
+                (z > 0.0).then(|| {
+                    let q = k.backproject((px % k.width) as f64, (px / k.width) as f64, z);
+                    [q.x, q.y, q.z]
+                })
+            };
+            let fbv = FrameB { descriptors: &db, mask: &mask, points: &points };
+            let pair_rows = crate::metrics::evaluate_pair(&da, &fbv, &truth);
+            for ((a, b), r) in truth.iter().zip(&pair_rows) {
+                let ex = [mode.clone(), pairs_done.to_string(), sa.index.to_string(), fa.to_string(), sb.index.to_string(), fb.to_string()];
+                let px = [a % cam.width, a / cam.width, b % cam.width, b / cam.width].map(|v| v.to_string());
+                csv_rows.push((ex.into_iter().chain(px).collect(), r.clone()));
+                chance.push(chance_match(&da, *a, &fbv, *b, &on_mask, &mut |n| chance_rng.below(n)));
+            }
+            rows.extend(pair_rows);
+            pairs_done += 1;
+            done += 1;
+            progress(done, total, mode);
+        }
+        let s = ModeSummary { model: summarize(&rows, cam.width, cam.height, cfg.area_limit_m), chance: summarize(&chance, cam.width, cam.height, cfg.area_limit_m) };
+        let line = headline(mode, pairs_done, &s);
+        println!("{line}");
+        headlines.push(line);
+        let c = figures::ModeCurves::of(&rows, &chance, s.model.image_diagonal_px);
+        figures::figure3b(&format!("Figure 3b, {mode}"), &[("model", &c)], &c, s.model.image_diagonal_px).save(&out.join(format!("figure3b_{mode}.png")))?;
+        figures::figure3c(&format!("Figure 3c, {mode}"), &[("model", &c)], &c).save(&out.join(format!("figure3c_{mode}.png")))?;
+        curves.insert(mode.clone(), serde_json::to_value(&c)?);
+        summaries.insert(mode.clone(), s);
+    }
+    ensure!(!summaries.is_empty(), "no mode could be evaluated");
+    std::fs::write(out.join("matches.csv"), to_csv(&csv_rows, &["mode", "pair", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b", "v_b"]))?;
+    std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&summaries)?)?;
+    std::fs::write(out.join("cdf.json"), serde_json::to_vec(&curves)?)?;
+    std::fs::write(out.join("headline.txt"), headlines.join("\n") + "\n")?;
+    if cfg.scatter_pixels > 0 {
+        scatter(cfg, held, describe, out)?;
+    }
+    Ok(headlines)
+}
+
+/// The fraction of matches under 13% of the diagonal (the paper's headline threshold).
+pub fn under_13(s: &Summary, masked: bool) -> f64 {
+    let v = if masked { &s.fraction_below_normalised_error_masked } else { &s.fraction_below_normalised_error };
+    v.iter().find(|(t, _)| *t == 0.13).map_or(f64::NAN, |x| x.1)
+}
+
+/// One mode's headline: the model's median pixel error, fraction under 13%
+/// and median fraction closer, each with chance's on the same rows and the truth's.
+pub fn headline(mode: &str, pairs: u64, s: &ModeSummary) -> String {
+    let (m, c) = (&s.model, &s.chance);
+    format!(
+        "{mode}: {pairs} pairs, {} matches; median pixel error {:.1} px (chance: random pixel on the object {:.1} px, in the image {:.1} px; truth 0 px); \
+         {:.1}% under 13% of the diagonal (chance on the object {:.1}%; truth 100%; paper, standard-SO across scenes: 93%); \
+         median fraction of object pixels closer than the truth {:.4} (chance {:.4}; truth 0)",
+        m.matches,
+        m.median_pixel_match_error_l2,
+        c.median_pixel_match_error_l2_masked,
+        c.median_pixel_match_error_l2,
+        100.0 * under_13(m, false),
+        100.0 * under_13(c, true),
+        m.median_fraction_pixels_closer_than_ground_truth_masked,
+        c.median_fraction_pixels_closer_than_ground_truth_masked,
+    )
+}
+
+/// A pair of frames for `within` (same scene, the camera moved at least
+/// `min_translation_m`) or across scenes (another scene of the same objects).
+fn draw_pair<'h>(held: &'h [HeldOut], within: bool, min_translation_m: f64, rng: &mut SplitMix64) -> Option<(&'h HeldOut, usize, &'h HeldOut, usize)> {
+    let sa = &held[rng.below(held.len())];
+    let sb = if within {
+        sa
+    } else {
+        let same = |h: &HeldOut| h.scene.objects.iter().map(|o| &o.name).eq(sa.scene.objects.iter().map(|o| &o.name));
+        let others: Vec<&HeldOut> = held.iter().filter(|h| h.index != sa.index && same(h)).collect();
+        if others.is_empty() {
+            return None;
+        }
+        others[rng.below(others.len())]
+    };
+    let (fa, fb) = (rng.below(sa.scene.frames()), rng.below(sb.scene.frames()));
+    if within && (fa == fb || translation_distance(&sa.truth.poses[fa], &sa.truth.poses[fb]) < min_translation_m) {
+        return None;
+    }
+    Some((sa, fa, sb, fb))
+}
+
+/// Up to `n` pixels on the object in A with their exact match in B.
+fn truth_matches(sa: &HeldOut, ta: &FrameTruth, sb: &HeldOut, tb: &FrameTruth, n: usize, rng: &mut SplitMix64) -> Vec<(u32, u32)> {
+    let on: Vec<u32> = (0..ta.link.data.len() as u32).filter(|&i| ta.link.data[i as usize] > 0).collect();
+    let mut out = Vec::new();
+    if on.is_empty() {
+        return out;
+    }
+    for _ in 0..n * 20 {
+        if out.len() == n {
+            break;
+        }
+        let a = on[rng.below(on.len())];
+        if let Some(b) = exact_match(&sa.truth, ta, a, &sb.truth, tb, 0.003) {
+            out.push((a, b));
+        }
+    }
+    out
+}
+
+/// Figure 4a/b: D = 2 descriptors of random object pixels, coloured by object.
+fn scatter(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, out: &Path) -> Result<()> {
+    let mut rng = SplitMix64::new(cfg.seed ^ 0x5ca7);
+    let mut by_object: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+    for h in held {
+        for f in [0, h.scene.frames() / 2] {
+            let t = h.truth.frame(f)?;
+            let d = describe(&h.scene.path(&names::rgb(f)))?;
+            ensure!(d.dim == 2, "the descriptor scatter needs D = 2, the model has D = {}", d.dim);
+            for o in &h.scene.objects {
+                let px: Vec<u32> = (0..t.object.data.len() as u32).filter(|&i| t.object.data[i as usize] as u32 == o.id).collect();
+                if px.is_empty() {
+                    continue;
+                }
+                let v = by_object.entry(o.name.clone()).or_default();
+                for _ in 0..(cfg.scatter_pixels as usize / (2 * held.len())).max(1) {
+                    let x = d.at(px[rng.below(px.len())]);
+                    v.push((x[0] as f64, x[1] as f64));
+                }
+            }
+        }
+    }
+    figures::scatter(by_object).save(&out.join("figure4_scatter.png"))
+}
