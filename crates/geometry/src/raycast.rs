@@ -36,7 +36,7 @@
 
 use crate::camera::{Intrinsics, Pose};
 use crate::image::{DepthImage, Image};
-use crate::tsdf::{CellBox, EMPTY, TsdfVolume};
+use crate::tsdf::{BLOCK, BLOCK_VOXELS, EMPTY, TsdfVolume, UNOBSERVED, ffloor};
 use nalgebra::Point3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -67,11 +67,102 @@ pub struct Hit {
     pub v: u32,
 }
 
-/// `floor` for values well inside the i32 range (no libm call on baseline x86-64).
-#[inline(always)]
-pub(crate) fn ffloor(x: f32) -> i32 {
-    let i = x as i32;
-    if (i as f32) > x { i - 1 } else { i }
+
+/// Min and max base voxel (inclusive) of a set of cells: the box from voxel
+/// position `lo` to `hi + 1`.
+pub(crate) type CellBox = ([i32; 3], [i32; 3]);
+/// Edge (in cells) of the sub-blocks a brick's surface cells are boxed in.
+pub(crate) const SURFACE_SUB: usize = 4;
+
+/// The acceleration structures of the ray caster, built from a volume on the
+/// first ray cast after it changed and cached in it (`TsdfVolume::skip`,
+/// `TsdfVolume::surface`).
+impl TsdfVolume {
+    /// Per sub-block of [`SURFACE_SUB`]³ cells (a cell is the cube between 8
+    /// neighbouring voxels, named by its min corner) with at least one
+    /// *surface cell*, the bounding box of those cells. A surface cell has an
+    /// observed non-positive corner and a positive or unobserved one. Every
+    /// point where the ray caster can first see `f ≤ 0` lies in a surface
+    /// cell: the trilinear value is a convex combination of the corners, the
+    /// rough value at the edge of the observed region is the base corner's,
+    /// and a cell with all corners observed and non-positive can only be
+    /// entered through a surface cell (they share the entry face's corners).
+    pub(crate) fn surface_cell_boxes(&self) -> &[CellBox] {
+        self.surface.get_or_init(|| {
+            const SUB: usize = SURFACE_SUB;
+            const PER: usize = BLOCK / SUB;
+            let per_brick: Vec<Vec<CellBox>> = (0..self.tsdf.len())
+                .into_par_iter()
+                .map(|slot| {
+                    let bc = self.block_coords[slot];
+                    let base = bc.map(|c| (c as usize * BLOCK) as i32);
+                    let t = &self.tsdf[slot];
+                    let mut boxes = [([i32::MAX; 3], [i32::MIN; 3]); PER * PER * PER];
+                    for i in 0..BLOCK_VOXELS {
+                        let l = [i & 7, (i >> 3) & 7, i >> 6];
+                        let q: [i16; 8] = if l[0] < 7 && l[1] < 7 && l[2] < 7 {
+                            [t[i], t[i + 1], t[i + 8], t[i + 9], t[i + 64], t[i + 65], t[i + 72], t[i + 73]]
+                        } else {
+                            std::array::from_fn(|n| {
+                                let w = [0, 1, 2].map(|a| base[a] + l[a] as i32 + ((n >> a) & 1) as i32);
+                                self.slot_of_voxel(w).map_or(UNOBSERVED, |s| self.tsdf[s as usize][Self::local_index(w)])
+                            })
+                        };
+                        let inside = q.iter().any(|&c| c <= 0 && c != UNOBSERVED);
+                        let outside = q.iter().any(|&c| c > 0 || c == UNOBSERVED);
+                        if inside && outside {
+                            let b = &mut boxes[l[0] / SUB + PER * (l[1] / SUB + PER * (l[2] / SUB))];
+                            for a in 0..3 {
+                                let v = base[a] + l[a] as i32;
+                                b.0[a] = b.0[a].min(v);
+                                b.1[a] = b.1[a].max(v);
+                            }
+                        }
+                    }
+                    boxes.into_iter().filter(|b| b.0[0] <= b.1[0]).collect()
+                })
+                .collect();
+            per_brick.concat()
+        })
+    }
+
+    /// The brick-level chessboard distance field used for empty-space skipping.
+    pub(crate) fn skip_field(&self) -> &[u8] {
+        self.skip.get_or_init(|| {
+            let [nx, ny, nz] = self.dims_blocks.map(|d| d as i64);
+            let mut d: Vec<u8> = self.block_index.iter().map(|&s| if s == EMPTY { 255 } else { 0 }).collect();
+            let idx = |x: i64, y: i64, z: i64| (x + nx * (y + ny * z)) as usize;
+            // Two raster passes (forward, then backward) over the neighbours
+            // already visited in that pass: exact for the chessboard metric.
+            for pass in 0..2 {
+                for i in 0..(nx * ny * nz) {
+                    let i = if pass == 0 { i } else { nx * ny * nz - 1 - i };
+                    let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+                    let mut best = d[i as usize];
+                    if best == 0 {
+                        continue;
+                    }
+                    for dz in -1..=1i64 {
+                        for dy in -1..=1i64 {
+                            for dx in -1..=1i64 {
+                                let key = dz * 9 + dy * 3 + dx;
+                                if (pass == 0 && key >= 0) || (pass == 1 && key <= 0) {
+                                    continue;
+                                }
+                                let (qx, qy, qz) = (x + dx, y + dy, z + dz);
+                                if qx < 0 || qy < 0 || qz < 0 || qx >= nx || qy >= ny || qz >= nz {
+                                    continue;
+                                }
+                                best = best.min(d[idx(qx, qy, qz)].saturating_add(1));
+                            }
+                        }
+                    }
+                    d[i as usize] = best;
+                }
+            }
+            d
+        })
+    }
 }
 
 /// Free-space step as a fraction of the sampled distance. The projective

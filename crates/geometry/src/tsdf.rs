@@ -40,8 +40,10 @@
 //! # For the ray caster
 //! After a change, the first ray cast builds (and the volume caches) the
 //! brick-level skip distance field and, per 4³-cell sub-block, the bounding
-//! box of its *surface cells* (see `TsdfVolume::surface_cell_boxes`),
-//! from which `raycast` starts each ray just in front of the surface.
+//! box of its *surface cells*, from which it starts each ray just in front
+//! of the surface; `raycast` builds them (`TsdfVolume::surface_cell_boxes`,
+//! `TsdfVolume::skip_field`), the volume only holds them and drops them when
+//! it changes, so this module does not depend on `raycast`.
 
 use crate::camera::{Intrinsics, Pose};
 use crate::error::{GeometryError, Result};
@@ -161,11 +163,13 @@ pub(crate) type BrickF32 = [f32; BLOCK_VOXELS];
 pub(crate) type BrickI16 = [i16; BLOCK_VOXELS];
 /// The distance code of an unobserved voxel.
 pub(crate) const UNOBSERVED: i16 = i16::MIN;
-/// Min and max base voxel (inclusive) of a set of cells: the box from voxel
-/// position `lo` to `hi + 1`.
-pub(crate) type CellBox = ([i32; 3], [i32; 3]);
-/// Edge (in cells) of the sub-blocks a brick's surface cells are boxed in.
-pub(crate) const SURFACE_SUB: usize = 4;
+
+/// `floor` for values well inside the i32 range (no libm call on baseline x86-64).
+#[inline(always)]
+pub(crate) fn ffloor(x: f32) -> i32 {
+    let i = x as i32;
+    if (i as f32) > x { i - 1 } else { i }
+}
 
 /// A brick-sparse TSDF volume over a workspace box. See the module docs.
 pub struct TsdfVolume {
@@ -186,12 +190,12 @@ pub struct TsdfVolume {
     frames_integrated: u64,
     stamps: Vec<AtomicU32>,
     stamp: u32,
-    /// Chessboard distance (in bricks, saturating at 255) from each brick cell
-    /// to the nearest allocated brick; built on first ray cast after a change.
-    skip: OnceLock<Vec<u8>>,
-    /// Tight boxes around the cells where a ray can meet the surface (see
-    /// [`Self::surface_cell_boxes`]); built on first ray cast after a change.
-    surface: OnceLock<Vec<CellBox>>,
+    /// The ray caster's acceleration structures (`crate::raycast`), kept
+    /// with the volume so every ray cast between two integrations shares
+    /// them: the brick skip field, reset when bricks are allocated, and the
+    /// surface-cell boxes, reset by every integration.
+    pub(crate) skip: OnceLock<Vec<u8>>,
+    pub(crate) surface: OnceLock<Vec<([i32; 3], [i32; 3])>>,
     /// The last frame's range- and edge-filtered depth (a buffer reused by
     /// [`Self::integrate`]).
     filtered_depth: Vec<f32>,
@@ -366,7 +370,7 @@ impl TsdfVolume {
     /// all 8 surrounding voxels are observed.
     #[inline(always)]
     pub(crate) fn sample_grid(&self, g: [f32; 3]) -> Option<f32> {
-        let (x, y, z) = (crate::raycast::ffloor(g[0]), crate::raycast::ffloor(g[1]), crate::raycast::ffloor(g[2]));
+        let (x, y, z) = (ffloor(g[0]), ffloor(g[1]), ffloor(g[2]));
         let s = self.slot_of_voxel([x, y, z])?;
         self.sample_in(s, [x, y, z], [g[0] - x as f32, g[1] - y as f32, g[2] - z as f32])
     }
@@ -458,19 +462,31 @@ impl TsdfVolume {
     }
 
     /// [`Self::integrate`]; `simd: false` forces the scalar voxel update
-    /// (tests check that both give the same bits).
+    /// (tests check that both give the same bits). Three steps: filter the
+    /// depth, allocate the bricks the truncation band touches, update them.
     fn integrate_impl(&mut self, depth: &DepthImage, k: &Intrinsics, camera_to_world: &Pose, simd: bool) -> Result<IntegrateStats> {
         k.check_size(depth.width, depth.height)?;
         let p = self.params;
-        let (minz, maxz) = (p.min_depth as f32, p.max_depth as f32);
-
-        // ---- 0. depth range and occluding-edge filter --------------------------
-        let (w, h) = (depth.width as usize, depth.height as usize);
+        // Depth range and occluding-edge filter, into a buffer kept between frames.
         let mut filtered = std::mem::take(&mut self.filtered_depth);
-        filter_depth(depth, minz, maxz, p.edge_jump as f32, &mut filtered);
-        let depth = &filtered;
+        filter_depth(depth, p.min_depth as f32, p.max_depth as f32, p.edge_jump as f32, &mut filtered);
+        let size = [depth.width as usize, depth.height as usize];
+        let (touched_slots, newly) = self.allocate(&filtered, size, k, camera_to_world);
+        let updated = self.update(&filtered, size, k, camera_to_world, &touched_slots, simd);
+        self.filtered_depth = filtered;
+        self.frames_integrated += 1;
+        if newly > 0 {
+            self.skip = OnceLock::new();
+        }
+        self.surface = OnceLock::new();
+        Ok(IntegrateStats { blocks_touched: touched_slots.len(), blocks_allocated: newly, voxels_updated: updated })
+    }
 
-        // ---- 1. allocation -------------------------------------------------
+    /// Allocates every brick that a pixel's truncation band (`d ± trunc`
+    /// along its ray) passes through; returns the slots of all bricks it
+    /// touches, in brick-grid order, and how many were new.
+    fn allocate(&mut self, depth: &[f32], [w, h]: [usize; 2], k: &Intrinsics, camera_to_world: &Pose) -> (Vec<u32>, usize) {
+        let p = self.params;
         self.stamp = self.stamp.wrapping_add(1);
         if self.stamp == 0 {
             for s in &self.stamps {
@@ -564,8 +580,16 @@ impl TsdfVolume {
             }
             touched_slots.push(s);
         }
+        (touched_slots, newly)
+    }
 
-        // ---- 2. update -----------------------------------------------------
+    /// Updates the voxels of the bricks in `touched_slots` with the frame
+    /// (the projective distance, weighted); returns the voxels updated.
+    fn update(&mut self, depth: &[f32], [w, h]: [usize; 2], k: &Intrinsics, camera_to_world: &Pose, touched_slots: &[u32], simd: bool) -> u64 {
+        let p = self.params;
+        let (minz, vs, trunc, origin) = (p.min_depth as f32, p.voxel_size, p.truncation, self.origin);
+        let r = camera_to_world.rotation.to_rotation_matrix().into_inner();
+        let t = camera_to_world.translation.vector;
         // Camera-from-world in f32: c = Rᵀ(x − t).
         let rt = r.transpose();
         let fx = k.fx as f32;
@@ -584,7 +608,7 @@ impl TsdfVolume {
         let ddata = &depth[..];
         let coords = &self.block_coords;
         let mut is_touched = vec![false; self.tsdf.len()];
-        for &s in &touched_slots {
+        for &s in touched_slots {
             is_touched[s as usize] = true;
         }
         let work: Vec<(&mut BrickI16, &mut BrickF32, [u32; 3])> = self
@@ -617,8 +641,7 @@ impl TsdfVolume {
         let fast = simd && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
         #[cfg(not(target_arch = "x86_64"))]
         let _ = simd;
-        let updated: u64 = work
-            .into_par_iter()
+        work.into_par_iter()
             .with_min_len(4)
             .map(|(bt, bw, bc)| {
                 #[cfg(target_arch = "x86_64")]
@@ -628,100 +651,7 @@ impl TsdfVolume {
                 }
                 update_brick(&ctx, bt, bw, bc)
             })
-            .sum();
-        self.filtered_depth = filtered;
-        self.frames_integrated += 1;
-        if newly > 0 {
-            self.skip = OnceLock::new();
-        }
-        self.surface = OnceLock::new();
-        Ok(IntegrateStats { blocks_touched: touched_slots.len(), blocks_allocated: newly, voxels_updated: updated })
-    }
-
-    /// Per sub-block of [`SURFACE_SUB`]³ cells (a cell is the cube between 8
-    /// neighbouring voxels, named by its min corner) with at least one
-    /// *surface cell*, the bounding box of those cells. A surface cell has an
-    /// observed non-positive corner and a positive or unobserved one. Every
-    /// point where the ray caster can first see `f ≤ 0` lies in a surface
-    /// cell: the trilinear value is a convex combination of the corners, the
-    /// rough value at the edge of the observed region is the base corner's,
-    /// and a cell with all corners observed and non-positive can only be
-    /// entered through a surface cell (they share the entry face's corners).
-    pub(crate) fn surface_cell_boxes(&self) -> &[CellBox] {
-        self.surface.get_or_init(|| {
-            const SUB: usize = SURFACE_SUB;
-            const PER: usize = BLOCK / SUB;
-            let per_brick: Vec<Vec<CellBox>> = (0..self.tsdf.len())
-                .into_par_iter()
-                .map(|slot| {
-                    let bc = self.block_coords[slot];
-                    let base = bc.map(|c| (c as usize * BLOCK) as i32);
-                    let t = &self.tsdf[slot];
-                    let mut boxes = [([i32::MAX; 3], [i32::MIN; 3]); PER * PER * PER];
-                    for i in 0..BLOCK_VOXELS {
-                        let l = [i & 7, (i >> 3) & 7, i >> 6];
-                        let q: [i16; 8] = if l[0] < 7 && l[1] < 7 && l[2] < 7 {
-                            [t[i], t[i + 1], t[i + 8], t[i + 9], t[i + 64], t[i + 65], t[i + 72], t[i + 73]]
-                        } else {
-                            std::array::from_fn(|n| {
-                                let w = [0, 1, 2].map(|a| base[a] + l[a] as i32 + ((n >> a) & 1) as i32);
-                                self.slot_of_voxel(w).map_or(UNOBSERVED, |s| self.tsdf[s as usize][Self::local_index(w)])
-                            })
-                        };
-                        let inside = q.iter().any(|&c| c <= 0 && c != UNOBSERVED);
-                        let outside = q.iter().any(|&c| c > 0 || c == UNOBSERVED);
-                        if inside && outside {
-                            let b = &mut boxes[l[0] / SUB + PER * (l[1] / SUB + PER * (l[2] / SUB))];
-                            for a in 0..3 {
-                                let v = base[a] + l[a] as i32;
-                                b.0[a] = b.0[a].min(v);
-                                b.1[a] = b.1[a].max(v);
-                            }
-                        }
-                    }
-                    boxes.into_iter().filter(|b| b.0[0] <= b.1[0]).collect()
-                })
-                .collect();
-            per_brick.concat()
-        })
-    }
-
-    /// The brick-level chessboard distance field used for empty-space skipping.
-    pub(crate) fn skip_field(&self) -> &[u8] {
-        self.skip.get_or_init(|| {
-            let [nx, ny, nz] = self.dims_blocks.map(|d| d as i64);
-            let mut d: Vec<u8> = self.block_index.iter().map(|&s| if s == EMPTY { 255 } else { 0 }).collect();
-            let idx = |x: i64, y: i64, z: i64| (x + nx * (y + ny * z)) as usize;
-            // Two raster passes (forward, then backward) over the neighbours
-            // already visited in that pass: exact for the chessboard metric.
-            for pass in 0..2 {
-                for i in 0..(nx * ny * nz) {
-                    let i = if pass == 0 { i } else { nx * ny * nz - 1 - i };
-                    let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
-                    let mut best = d[i as usize];
-                    if best == 0 {
-                        continue;
-                    }
-                    for dz in -1..=1i64 {
-                        for dy in -1..=1i64 {
-                            for dx in -1..=1i64 {
-                                let key = dz * 9 + dy * 3 + dx;
-                                if (pass == 0 && key >= 0) || (pass == 1 && key <= 0) {
-                                    continue;
-                                }
-                                let (qx, qy, qz) = (x + dx, y + dy, z + dz);
-                                if qx < 0 || qy < 0 || qz < 0 || qx >= nx || qy >= ny || qz >= nz {
-                                    continue;
-                                }
-                                best = best.min(d[idx(qx, qy, qz)].saturating_add(1));
-                            }
-                        }
-                    }
-                    d[i as usize] = best;
-                }
-            }
-            d
-        })
+            .sum()
     }
 
     /// Slots and brick coordinates of all allocated bricks.

@@ -217,7 +217,7 @@ mod tests {
 
     #[test]
     fn flat_wall_noise_matches_model() {
-        let k = Intrinsics::carmine(160, 120);
+        let k = Intrinsics::carmine_640x480().scaled(160, 120);
         let z = vec![1.0f32; 160 * 120];
         let rgb = vec![128u8; 160 * 120 * 3];
         let mut out = Vec::new();

@@ -113,51 +113,14 @@ impl ScanSpec {
 
     /// Intrinsics of this spec's resolution.
     pub fn intrinsics(&self) -> Intrinsics {
-        Intrinsics::carmine(self.width, self.height)
+        Intrinsics::carmine_640x480().scaled(self.width, self.height)
     }
 }
 
-/// Pinhole intrinsics; pixel centres at integer coordinates, top-left pixel is (0, 0).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Intrinsics {
-    pub width: u32,
-    pub height: u32,
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-}
-
-impl Intrinsics {
-    /// Primesense Carmine 1.09 at 640×480: fx 533.64, fy 534.78, cx 319.41, cy 236.44.
-    /// Other resolutions scale the image plane: f' = f·s, c' = (c + ½)·s − ½ (pixel centres at
-    /// integers), with s = width/640 for x and height/480 for y.
-    pub fn carmine(width: u32, height: u32) -> Self {
-        let sx = width as f64 / 640.0;
-        let sy = height as f64 / 480.0;
-        Intrinsics {
-            width,
-            height,
-            fx: 533.64 * sx,
-            fy: 534.78 * sy,
-            cx: (319.41 + 0.5) * sx - 0.5,
-            cy: (236.44 + 0.5) * sy - 0.5,
-        }
-    }
-
-    /// Pixel (u right, v down) of a point in the OpenCV camera frame; None behind the camera.
-    pub fn project(&self, p: [f64; 3]) -> Option<[f64; 2]> {
-        if p[2] <= 1e-9 {
-            return None;
-        }
-        Some([self.fx * p[0] / p[2] + self.cx, self.fy * p[1] / p[2] + self.cy])
-    }
-
-    /// Camera-frame point at pixel (u, v) with depth z along the optical axis.
-    pub fn back_project(&self, u: f64, v: f64, z: f64) -> [f64; 3] {
-        [(u - self.cx) / self.fx * z, (v - self.cy) / self.fy * z, z]
-    }
-}
+/// The camera model is geometry's (pixel centres at integer coordinates,
+/// top-left pixel (0, 0)); the sensor is the Carmine 1.09, scaled to the
+/// spec's resolution.
+pub use don_geometry::camera::Intrinsics;
 
 /// One placed object, as in `objects.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
