@@ -1,5 +1,7 @@
 //! Source files and locations, and diagnostics rendered with file:line:col
-//! and the offending line, in the manner of rustc.
+//! and the offending line, in the manner of rustc. Below both `spec` (which
+//! makes diagnostics) and `error` (which carries them), so neither needs the other's
+//! internals.
 
 use std::ops::Range;
 use std::path::{Path, PathBuf};

@@ -4,7 +4,7 @@
 //! (a declaration, a command line, a missing file): nothing was written;
 //! 3 the cache is damaged or unusable; 130 interrupted.
 
-use crate::spec::Diagnostic;
+use crate::diagnostic::Diagnostic;
 use std::path::PathBuf;
 
 #[derive(Debug, thiserror::Error)]
@@ -77,60 +77,5 @@ impl Error {
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
-/// The closest candidate by edit distance, if it is close enough to be a
-/// plausible typo ("did you mean `learning_rate`?").
-pub fn closest<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
-    let mut best: Option<(usize, &str)> = None;
-    for c in candidates {
-        let d = edit_distance(word, c);
-        if best.is_none_or(|(bd, _)| d < bd) {
-            best = Some((d, c));
-        }
-    }
-    let (d, c) = best?;
-    let limit = (word.chars().count().max(c.chars().count()) / 3).max(1);
-    (d <= limit || c.starts_with(word) || word.starts_with(c)).then_some(c)
-}
-
-/// Edit distance over chars, counting an adjacent swap as one edit
-/// (optimal string alignment), since swaps are the commonest typo.
-pub fn edit_distance(a: &str, b: &str) -> usize {
-    let a: Vec<char> = a.chars().collect();
-    let b: Vec<char> = b.chars().collect();
-    let mut d = vec![vec![0usize; b.len() + 1]; a.len() + 1];
-    for (i, row) in d.iter_mut().enumerate() {
-        row[0] = i;
-    }
-    for j in 0..=b.len() {
-        d[0][j] = j;
-    }
-    for i in 1..=a.len() {
-        for j in 1..=b.len() {
-            let cost = usize::from(a[i - 1] != b[j - 1]);
-            d[i][j] = (d[i - 1][j] + 1).min(d[i][j - 1] + 1).min(d[i - 1][j - 1] + cost);
-            if i > 1 && j > 1 && a[i - 1] == b[j - 2] && a[i - 2] == b[j - 1] {
-                d[i][j] = d[i][j].min(d[i - 2][j - 2] + 1);
-            }
-        }
-    }
-    d[a.len()][b.len()]
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    #[test]
-    fn edit_distance_by_hand() {
-        assert_eq!(edit_distance("kitten", "sitting"), 3);
-        assert_eq!(edit_distance("", "abc"), 3);
-        assert_eq!(edit_distance("lr", "lr"), 0);
-        assert_eq!(edit_distance("setps", "steps"), 1);
-    }
-    #[test]
-    fn closest_finds_typos_only() {
-        let c = ["learning_rate", "steps", "descriptor_dim"];
-        assert_eq!(closest("learning_rat", c), Some("learning_rate"));
-        assert_eq!(closest("setps", c), Some("steps"));
-        assert_eq!(closest("banana", c), None);
-    }
-}
+/// "Did you mean": shared with the vocabulary's own parse errors.
+pub use don_vocab::{closest, edit_distance};

@@ -7,6 +7,7 @@ extern crate self as don;
 
 pub mod cache;
 pub mod cli;
+pub mod diagnostic;
 pub mod engine;
 pub mod error;
 pub mod kind;
@@ -15,3 +16,5 @@ pub mod stages;
 pub mod worker;
 
 pub use error::{Error, Result};
+/// The declared vocabulary, for the stage files (which name the library as `don::`).
+pub use don_vocab as vocab;

@@ -62,6 +62,24 @@ macro_rules! named {
 named!(u8 => "integer ≥ 0", u16 => "integer ≥ 0", u32 => "integer ≥ 0", u64 => "integer ≥ 0", usize => "integer ≥ 0",
        i32 => "integer", i64 => "integer", f32 => "number", f64 => "number", bool => "boolean", String => "string");
 
+/// The declared vocabulary (`don_vocab`): a param of one of these types is
+/// checked by its parse, so its names live in one place.
+macro_rules! words {
+    ($($t:ty),* $(,)?) => {$(
+        impl ParamType for $t {
+            fn type_name() -> String {
+                <$t as don_vocab::Word>::WHAT.into()
+            }
+        }
+        impl<T: ParamType> ParamType for BTreeMap<$t, T> {
+            fn type_name() -> String {
+                format!("table of {} by {}", T::type_name(), <$t as don_vocab::Word>::WHAT)
+            }
+        }
+    )*};
+}
+words!(don_vocab::Comparison, don_vocab::Object, don_vocab::ObjectClass, don_vocab::Backbone, don_vocab::Device, don_vocab::EvalMode, don_vocab::NonMatchRegion, don_vocab::Preset);
+
 impl<T: ParamType> ParamType for Vec<T> {
     fn type_name() -> String {
         format!("array of {}", T::type_name())

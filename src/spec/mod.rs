@@ -3,12 +3,11 @@
 //! names its file:line:col, the key, and a fix where one is known.
 
 mod pipeline;
-mod source;
 mod suite;
 mod value;
 
 pub use pipeline::{Pipeline, StageDecl, load_pipeline, pipeline_from_table};
-pub use source::{Diagnostic, Loc, SourceFile};
+pub use crate::diagnostic::{Diagnostic, Loc, SourceFile};
 pub use suite::{Suite, Variant, load_suite};
 pub use value::{Entry, Node, Table, Value, parse_file};
 

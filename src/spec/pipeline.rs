@@ -1,6 +1,6 @@
 //! `[pipeline]` + `[stages.NAME]` → a validated [`Pipeline`].
 
-use super::source::{Diagnostic, Loc};
+use crate::diagnostic::{Diagnostic, Loc};
 use super::value::{Entry, Table, Value};
 use crate::error::{Error, Result, closest};
 use crate::kind::{KindDef, Registry, derive_seed};

@@ -7,7 +7,7 @@
 //! the suite file, so errors point there.
 
 use super::pipeline::{Pipeline, pipeline_from_table};
-use super::source::{Diagnostic, Loc};
+use crate::diagnostic::{Diagnostic, Loc};
 use super::value::{Entry, Table, Value};
 use crate::error::{Error, Result, closest};
 use crate::kind::Registry;

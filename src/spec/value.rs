@@ -2,7 +2,7 @@
 //! written, so that validation (which happens after suites have merged
 //! overrides from other files) can still point at the right file:line:col.
 
-use super::source::{Diagnostic, Loc, SourceFile};
+use crate::diagnostic::{Diagnostic, Loc, SourceFile};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;

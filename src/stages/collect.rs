@@ -8,19 +8,14 @@
 //! Output: `scenes/NNNNNN/` per docs/scene-format.md, and `summary.json`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
-
-/// Objects of the simulated library (`don-sim` checks it has exactly these).
-pub const OBJECTS: &[&str] = &[
-    "caterpillar", "cereal_box", "hat_0", "hat_1", "hat_2", "hat_3", "hat_4", "hat_5", "mug_0", "mug_1", "mug_2", "mug_3", "mug_4", "mug_5", "plain_block", "shoe_0", "shoe_1", "shoe_2",
-    "shoe_3", "shoe_4", "shoe_5",
-];
+use don::vocab::Object;
 
 don::params! {
     pub struct CollectParams {
         /// Objects placed in every scene, by name: caterpillar (a non-rigid plush), plain_block (low texture), cereal_box (richly textured), mug_0..mug_5, shoe_0..shoe_5, hat_0..hat_5 (a name may repeat).
-        pub objects: Vec<String> = vec!["caterpillar".into()],
+        pub objects: Vec<Object> = vec![Object::Caterpillar],
         /// Objects per scene, cycling (scene i uses entry i mod length); when set, `objects` is ignored. For datasets of several single-object scenes: [["mug_0"], ["shoe_0"], ["hat_0"]].
-        pub scene_objects: Vec<Vec<String>> = Vec::new(),
+        pub scene_objects: Vec<Vec<Object>> = Vec::new(),
         /// Number of scenes (configurations) scanned.
         pub scenes: u64 = 4,
         /// Index of the first scene; held-out sets use a distinct range (e.g. 1000).
@@ -61,17 +56,9 @@ don::params! {
 impl Params for CollectParams {
     fn validate(&self) -> Result<(), ParamError> {
         let field = if self.scene_objects.is_empty() { "objects" } else { "scene_objects" };
-        let lists: Vec<&Vec<String>> = if self.scene_objects.is_empty() { vec![&self.objects] } else { self.scene_objects.iter().collect() };
-        for list in lists {
-            if list.is_empty() {
-                return Err(ParamError::on(field, "a scene needs at least one object"));
-            }
-            for o in list {
-                if !OBJECTS.contains(&o.as_str()) {
-                    let hint = don::error::closest(o, OBJECTS.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
-                    return Err(ParamError::on(field, format!("unknown object `{o}`{hint}; the objects are: {}", OBJECTS.join(", "))));
-                }
-            }
+        let lists: Vec<&Vec<Object>> = if self.scene_objects.is_empty() { vec![&self.objects] } else { self.scene_objects.iter().collect() };
+        if lists.iter().any(|l| l.is_empty()) {
+            return Err(ParamError::on(field, "a scene needs at least one object"));
         }
         if self.scenes == 0 {
             return Err(ParamError::on("scenes", "must be at least 1"));
@@ -118,7 +105,7 @@ mod run {
         let total = p.scenes * p.frames_per_scene;
         let done = AtomicU64::new(0);
         let progress = ctx.progress().clone();
-        let out = ctx.out_dir().join("scenes");
+        let out = ctx.out_dir().to_path_buf();
         let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
         // Scenes run in parallel within the budget; each scan renders on its
         // own thread and uses helper threads of its own for encoding.
@@ -126,7 +113,7 @@ mod run {
             specs
                 .par_iter()
                 .map(|s| {
-                    let dir = out.join(format!("{:06}", s.scene_index));
+                    let dir = out.join(don_dataset::scene::names::scene_dir(s.scene_index));
                     std::fs::create_dir_all(&dir)?;
                     let mut last = 0usize;
                     let summary = don_sim::scan_scene(s, &dir, &mut |d, _| {
@@ -145,9 +132,9 @@ mod run {
 
     /// The sim's spec of scene `index`: its seed from the pipeline seed and index alone.
     pub fn spec(p: &CollectParams, pipeline_seed: u64, index: u64) -> don_sim::ScanSpec {
-        let objects = if p.scene_objects.is_empty() { p.objects.clone() } else { p.scene_objects[((index - p.scene_offset) % p.scene_objects.len() as u64) as usize].clone() };
+        let objects = if p.scene_objects.is_empty() { &p.objects } else { &p.scene_objects[((index - p.scene_offset) % p.scene_objects.len() as u64) as usize] };
         don_sim::ScanSpec {
-            objects,
+            objects: objects.iter().map(|o| o.name().to_string()).collect(),
             frames: p.frames_per_scene as usize,
             width: p.width,
             height: p.height,

@@ -28,24 +28,32 @@ static INPUTS: [InputSlot; 1] = [InputSlot::one("collect", "the scans (their rec
 pub fn kind() -> KindDef {
     let def = KindDef::new::<DownsampleParams>("downsample", 1, "Keeps the frames whose camera poses differ enough from those kept.", &INPUTS);
     #[cfg(don_worker)]
-    let def = def.with_run(run);
+    let def = def.with_run(run::run);
     def
 }
 
 #[cfg(don_worker)]
-fn run(p: DownsampleParams, ctx: &mut don::kind::StageCtx) -> anyhow::Result<()> {
-    let collect = ctx.input("collect")?;
-    let mut summary = serde_json::Map::new();
-    let thresholds = don_geometry::downsample::DownsampleParams { min_translation: p.min_translation_m, min_rotation_deg: p.min_rotation_deg };
-    for name in collect.list("scenes")? {
-        let poses = don_dataset::scene::read_poses(&collect.path(format!("scenes/{name}/poses.json"))?)?;
-        let kept = don_geometry::downsample::downsample_poses(&poses, &thresholds);
-        let dir = ctx.out_dir().join(format!("scenes/{name}"));
-        std::fs::create_dir_all(&dir)?;
-        std::fs::write(dir.join(don_dataset::scene::names::KEPT_FRAMES), serde_json::to_vec(&kept)?)?;
-        println!("scene {name}: kept {} of {} frames", kept.len(), poses.len());
-        summary.insert(name, serde_json::json!({ "frames": poses.len(), "kept": kept.len() }));
+mod run {
+    use super::DownsampleParams;
+    use don::kind::StageCtx;
+    use don_dataset::scene::{names, read_poses};
+    use don_geometry::downsample::downsample_poses;
+
+    pub fn run(p: DownsampleParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+        let collect = ctx.input("collect")?;
+        let mut summary = serde_json::Map::new();
+        let thresholds = don_geometry::downsample::DownsampleParams { min_translation: p.min_translation_m, min_rotation_deg: p.min_rotation_deg };
+        for index in super::super::scene_indices(collect)? {
+            let rel = names::scene_dir(index);
+            let poses = read_poses(&collect.path(format!("{rel}/poses.json"))?)?;
+            let kept = downsample_poses(&poses, &thresholds);
+            let dir = ctx.out_dir().join(&rel);
+            std::fs::create_dir_all(&dir)?;
+            std::fs::write(dir.join(names::KEPT_FRAMES), serde_json::to_vec(&kept)?)?;
+            println!("scene {index:06}: kept {} of {} frames", kept.len(), poses.len());
+            summary.insert(format!("{index:06}"), serde_json::json!({ "frames": poses.len(), "kept": kept.len() }));
+        }
+        std::fs::write(ctx.out_dir().join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
+        Ok(())
     }
-    std::fs::write(ctx.out_dir().join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
-    Ok(())
 }

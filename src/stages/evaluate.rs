@@ -13,6 +13,7 @@
 //! by `don run`), and for D = 2 `figure4_scatter.png`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::vocab::EvalMode;
 
 don::params! {
     pub struct EvaluateParams {
@@ -21,7 +22,7 @@ don::params! {
         /// Ground-truth matches per pair (the authors: 100).
         pub matches_per_pair: u64 = 100,
         /// Which pairs: within_scene, across_scene (the paper's headline), or both.
-        pub modes: Vec<String> = vec!["within_scene".into(), "across_scene".into()],
+        pub modes: Vec<EvalMode> = vec![EvalMode::WithinScene, EvalMode::AcrossScene],
         /// Within-scene pairs need this much camera translation, metres (the authors: 5 cm).
         pub min_translation_m: f64 = 0.05,
         /// Range of the 3D-error CDF whose area above the curve is reported, metres.
@@ -37,11 +38,6 @@ impl Params for EvaluateParams {
     fn validate(&self) -> Result<(), ParamError> {
         if self.modes.is_empty() {
             return Err(ParamError::on("modes", "name at least one of within_scene, across_scene"));
-        }
-        for m in &self.modes {
-            if m != "within_scene" && m != "across_scene" {
-                return Err(ParamError::on("modes", format!("unknown mode `{m}`; the modes are within_scene and across_scene")));
-            }
         }
         if self.pairs == 0 || self.matches_per_pair == 0 {
             return Err(ParamError::on("pairs", "pairs and matches_per_pair must be at least 1"));
@@ -63,6 +59,7 @@ pub fn kind() -> KindDef {
 mod run {
     use super::EvaluateParams;
     use don::kind::StageCtx;
+    use don::vocab::EvalMode;
     use don_dataset::rng::SplitMix64;
     use don_dataset::scene::{Scene, names, read_rgb_png};
     use don_dataset::truth::{FrameTruth, SceneTruth, exact_match};
@@ -90,7 +87,7 @@ mod run {
         tch::set_num_threads(p.torch_threads.max(1) as i32);
         let model = ctx.input("train")?;
         let cfg: TrainConfig = serde_json::from_slice(&std::fs::read(model.path("config.json")?)?)?;
-        let device = cfg.device.resolve()?;
+        let device = don_learn::resolve_device(cfg.device)?;
         let mut net = DenseObjectNet::new(&cfg.network, device)?;
         net.load(&model.path("model.safetensors")?)?;
         let collect = ctx.input("collect")?;
@@ -111,7 +108,7 @@ mod run {
         let total = p.modes.len() as u64 * p.pairs;
         let mut done = 0;
         for mode in &p.modes {
-            if mode == "across_scene" && !held.iter().any(|a| held.iter().any(|b| a.index != b.index && a.scene.objects == b.scene.objects)) {
+            if *mode == EvalMode::AcrossScene && !held.iter().any(|a| held.iter().any(|b| a.index != b.index && a.scene.objects == b.scene.objects)) {
                 println!("across_scene: skipped, no two held-out scenes hold the same objects");
                 continue;
             }
@@ -121,7 +118,7 @@ mod run {
             while pairs_done < p.pairs && tries < p.pairs * 20 {
                 tries += 1;
                 let sa = &held[rng.below(held.len())];
-                let sb = if mode == "within_scene" {
+                let sb = if *mode == EvalMode::WithinScene {
                     sa
                 } else {
                     // Another configuration of the same object(s).
@@ -133,7 +130,7 @@ mod run {
                     others[rng.below(others.len())]
                 };
                 let (fa, fb) = (rng.below(sa.scene.frames()), rng.below(sb.scene.frames()));
-                if mode == "within_scene" && (fa == fb || translation_distance(&sa.truth.poses[fa], &sa.truth.poses[fb]) < p.min_translation_m) {
+                if *mode == EvalMode::WithinScene && (fa == fb || translation_distance(&sa.truth.poses[fa], &sa.truth.poses[fb]) < p.min_translation_m) {
                     continue;
                 }
                 let (ta, tb) = (sa.truth.frame(fa)?, sb.truth.frame(fb)?);
@@ -159,13 +156,13 @@ mod run {
                 let fbv = FrameB { descriptors: &db, mask: &mask, points: &points };
                 let pair_rows = don_eval::metrics::evaluate_pair(&da, &fbv, &truth);
                 for ((a, b), r) in truth.iter().zip(&pair_rows) {
-                    let ex = vec![mode.clone(), pairs_done.to_string(), sa.index.to_string(), fa.to_string(), sb.index.to_string(), fb.to_string(), (a % cam.width).to_string(), (a / cam.width).to_string(), (b % cam.width).to_string(), (b / cam.width).to_string()];
+                    let ex = vec![mode.to_string(), pairs_done.to_string(), sa.index.to_string(), fa.to_string(), sb.index.to_string(), fb.to_string(), (a % cam.width).to_string(), (a / cam.width).to_string(), (b % cam.width).to_string(), (b / cam.width).to_string()];
                     csv_rows.push((ex, r.clone()));
                 }
                 rows.extend(pair_rows);
                 pairs_done += 1;
                 done += 1;
-                ctx.progress().set(done, total, mode);
+                ctx.progress().set(done, total, mode.name());
             }
             let s = summarize(&rows, cam.width, cam.height, p.area_limit_m);
             let diag = s.image_diagonal_px;
@@ -179,8 +176,8 @@ mod run {
             let c2 = cdf(&closer);
             Chart::new(&format!("normalised pixel error, {mode}"), "pixel error / image diagonal", "fraction of matches", (0.0, 0.5), (0.0, 1.0)).line("model", c1.clone()).save(&ctx.out_dir().join(format!("figure3b_{mode}.png")))?;
             Chart::new(&format!("object pixels closer than the truth, {mode}"), "fraction of object pixels", "fraction of matches", (0.0, 0.2), (0.0, 1.0)).line("model", c2.clone()).save(&ctx.out_dir().join(format!("figure3c_{mode}.png")))?;
-            curves.insert(mode.clone(), serde_json::json!({ "normalised_pixel_error": norm, "fraction_closer_masked": closer }));
-            summaries.insert(mode.clone(), serde_json::to_value(&s)?);
+            curves.insert(mode.to_string(), serde_json::json!({ "normalised_pixel_error": norm, "fraction_closer_masked": closer }));
+            summaries.insert(mode.to_string(), serde_json::to_value(&s)?);
         }
         anyhow::ensure!(!summaries.is_empty(), "no mode could be evaluated");
         std::fs::write(ctx.out_dir().join("matches.csv"), to_csv(&csv_rows, &["mode", "pair", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b", "v_b"]))?;

@@ -65,7 +65,7 @@ pub(crate) mod run {
     use don_dataset::scene::{Scene, names, read_rendered_depth};
     use don_dataset::truth::SceneTruth;
     use don_geometry::image::write_depth_png;
-    use don_geometry::quality::{PointIndex, backproject_depth, error_stats, mesh_to_points};
+    use don_geometry::quality::{ObjectDepth, PointIndex, backproject_depth, error_stats, mesh_to_points};
     use don_geometry::raycast::{RaycastParams, render_depth};
     use don_geometry::tsdf::{Aabb, TsdfParams, TsdfVolume};
 
@@ -79,13 +79,13 @@ pub(crate) mod run {
 
     pub fn run(p: FuseParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         let collect = ctx.input("collect")?;
-        let scenes = collect.list("scenes")?;
+        let scenes = super::super::scene_indices(collect)?;
         let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
-        let total: usize = scenes.iter().map(|s| collect.path(format!("scenes/{s}")).and_then(Scene::open).map_or(0, |x| x.frames())).sum::<usize>() * 2;
+        let total: usize = scenes.iter().map(|&s| collect.path(names::scene_dir(s)).and_then(Scene::open).map_or(0, |x| x.frames())).sum::<usize>() * 2;
         let mut done = 0u64;
-        for name in &scenes {
-            let scene = Scene::open(collect.path(format!("scenes/{name}"))?)?;
-            let out = ctx.out_dir().join(format!("scenes/{name}"));
+        for &index in &scenes {
+            let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
+            let out = ctx.out_dir().join(names::scene_dir(index));
             std::fs::create_dir_all(out.join("rendered_images"))?;
             let mut vol = TsdfVolume::new(Aabb::new(p.workspace_min, p.workspace_max), tsdf_params(&p))?;
             let mut updates = 0u64;
@@ -110,7 +110,7 @@ pub(crate) mod run {
             // A true surface changes the distance by about a voxel per voxel; silhouettes jump by ~2·truncation.
             let mesh = pool.install(|| vol.extract_mesh(3.0 * p.voxel_size as f32));
             mesh.save_ply(out.join("mesh.ply"))?;
-            println!("scene {name}: {} frames fused, {updates} voxel updates, {} bricks, mesh of {} triangles", scene.frames(), vol.blocks_allocated(), mesh.triangles.len());
+            println!("scene {index:06}: {} frames fused, {updates} voxel updates, {} bricks, mesh of {} triangles", scene.frames(), vol.blocks_allocated(), mesh.triangles.len());
         }
         Ok(())
     }
@@ -119,58 +119,28 @@ pub(crate) mod run {
     /// holes where the object is visible, and mesh-to-surface distance.
     pub fn report(_: FuseParams, ctx: &ReportCtx) -> anyhow::Result<serde_json::Value> {
         let collect = ctx.input("collect")?;
-        let mut scenes = serde_json::Map::new();
-        let (mut all_rendered, mut all_raw) = (Vec::new(), Vec::new());
-        let (mut all_holes, mut all_visible) = (0usize, 0usize);
-        for name in collect.list("scenes")? {
-            let scene = Scene::open(collect.path(format!("scenes/{name}"))?)?;
-            let truth = SceneTruth::open(&collect.path(format!("scenes/{name}/gt"))?, scene.camera)?;
-            let out = ctx.output.join(format!("scenes/{name}"));
-            let (mut rendered_err, mut raw_err) = (Vec::new(), Vec::new());
-            let (mut holes, mut visible) = (0usize, 0usize);
-            let mut reference = Vec::new();
+        let (mut scenes, mut all) = (serde_json::Map::new(), ObjectDepth::default());
+        for index in super::super::scene_indices(collect)? {
+            let rel = names::scene_dir(index);
+            let scene = Scene::open(collect.path(&rel)?)?;
+            let truth = SceneTruth::open(&collect.path(format!("{rel}/gt"))?, scene.camera)?;
+            let out = ctx.output.join(&rel);
+            let (mut depth, mut reference) = (ObjectDepth::default(), Vec::new());
             for i in 0..scene.frames() {
                 let t = truth.frame(i)?;
-                let (rendered, raw) = (read_rendered_depth(&out, i)?, scene.depth(i)?);
-                for px in 0..t.depth.data.len() {
-                    let z = t.depth.data[px];
-                    if t.object.data[px] == 0 || z <= 0.0 {
-                        continue;
-                    }
-                    visible += 1;
-                    match rendered.data[px] {
-                        r if r > 0.0 => rendered_err.push((r - z).abs() as f64),
-                        _ => holes += 1,
-                    }
-                    if raw.data[px] > 0.0 {
-                        raw_err.push((raw.data[px] - z).abs() as f64);
-                    }
-                }
+                depth.add_frame(&t.depth, &t.object, &read_rendered_depth(&out, i)?, &scene.depth(i)?);
                 if i % 5 == 0 {
                     reference.extend(backproject_depth(&t.depth, &scene.camera, &t.camera_to_world, 2));
                 }
             }
             let mesh = don_geometry::mesh::TriangleMesh::load_ply(out.join("mesh.ply"))?;
-            let mesh_dist = error_stats(mesh_to_points(&mesh, &PointIndex::new(reference, 0.02)));
-            scenes.insert(
-                name.clone(),
-                serde_json::json!({
-                    "rendered_depth_error_on_object_m": error_stats(rendered_err.iter().copied()),
-                    "raw_depth_error_on_object_m": error_stats(raw_err.iter().copied()),
-                    "hole_fraction_on_visible_object": holes as f64 / visible.max(1) as f64,
-                    "mesh_to_truth_m": mesh_dist,
-                }),
-            );
-            all_rendered.extend(rendered_err);
-            all_raw.extend(raw_err);
-            all_holes += holes;
-            all_visible += visible;
+            let mut entry = serde_json::to_value(depth.summary())?;
+            entry["mesh_to_truth_m"] = serde_json::json!(error_stats(mesh_to_points(&mesh, &PointIndex::new(reference, 0.02))));
+            scenes.insert(format!("{index:06}"), entry);
+            all.extend(&depth);
         }
-        Ok(serde_json::json!({
-            "rendered_depth_error_on_object_m": error_stats(all_rendered),
-            "raw_depth_error_on_object_m": error_stats(all_raw),
-            "hole_fraction_on_visible_object": all_holes as f64 / all_visible.max(1) as f64,
-            "scenes": scenes,
-        }))
+        let mut out = serde_json::to_value(all.summary())?;
+        out["scenes"] = serde_json::Value::Object(scenes);
+        Ok(out)
     }
 }

@@ -54,7 +54,7 @@ mod run {
 
     pub fn run(p: MaskParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         let (collect, fuse) = (ctx.input("collect")?, ctx.input("fuse")?);
-        let scenes = collect.list("scenes")?;
+        let scenes = super::super::scene_indices(collect)?;
         let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
         let params = don_geometry::mask::MaskParams {
             min_height: p.min_height,
@@ -63,12 +63,13 @@ mod run {
             min_component_voxels: p.min_component_voxels as usize,
             ..Default::default()
         };
-        let total: usize = scenes.iter().map(|s| collect.path(format!("scenes/{s}")).and_then(Scene::open).map_or(0, |x| x.frames())).sum();
+        let total: usize = scenes.iter().map(|&s| collect.path(names::scene_dir(s)).and_then(Scene::open).map_or(0, |x| x.frames())).sum();
         let mut done = 0u64;
-        for name in &scenes {
-            let scene = Scene::open(collect.path(format!("scenes/{name}"))?)?;
-            let vol = TsdfVolume::load(fuse.path(format!("scenes/{name}/tsdf.bin"))?)?;
-            let out = ctx.out_dir().join(format!("scenes/{name}"));
+        for &index in &scenes {
+            let rel = names::scene_dir(index);
+            let scene = Scene::open(collect.path(&rel)?)?;
+            let vol = TsdfVolume::load(fuse.path(format!("{rel}/tsdf.bin"))?)?;
+            let out = ctx.out_dir().join(&rel);
             std::fs::create_dir_all(out.join("image_masks"))?;
             let seg = pool.install(|| segment_objects(&vol, &params))?;
             let ray = RaycastParams::default();
@@ -82,7 +83,7 @@ mod run {
             })?;
             let info = serde_json::json!({ "table": { "inliers": seg.table.inliers, "rms_m": seg.table.rms }, "table_bounds": seg.table_bounds, "components": seg.components });
             std::fs::write(out.join("segmentation.json"), serde_json::to_vec_pretty(&info)?)?;
-            println!("scene {name}: {} object(s) above the table", seg.components.len());
+            println!("scene {index:06}: {} object(s) above the table", seg.components.len());
         }
         Ok(())
     }
@@ -92,17 +93,18 @@ mod run {
         let collect = ctx.input("collect")?;
         let mut scenes = serde_json::Map::new();
         let mut all = Vec::new();
-        for name in collect.list("scenes")? {
-            let scene = Scene::open(collect.path(format!("scenes/{name}"))?)?;
-            let truth = SceneTruth::open(&collect.path(format!("scenes/{name}/gt"))?, scene.camera)?;
-            let out = ctx.output.join(format!("scenes/{name}"));
+        for index in super::super::scene_indices(collect)? {
+            let rel = names::scene_dir(index);
+            let scene = Scene::open(collect.path(&rel)?)?;
+            let truth = SceneTruth::open(&collect.path(format!("{rel}/gt"))?, scene.camera)?;
+            let out = ctx.output.join(&rel);
             let mut ious = Vec::new();
             for i in 0..scene.frames() {
                 if let Some(iou) = mask_iou(&read_mask(&out, i)?, &truth.frame(i)?.object) {
                     ious.push(iou);
                 }
             }
-            scenes.insert(name.clone(), serde_json::json!({ "mask_iou": error_stats(ious.iter().copied()), "per_frame": ious }));
+            scenes.insert(format!("{index:06}"), serde_json::json!({ "mask_iou": error_stats(ious.iter().copied()), "per_frame": ious }));
             all.extend(ious);
         }
         Ok(serde_json::json!({ "mask_iou": error_stats(all), "scenes": scenes }))

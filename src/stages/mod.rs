@@ -5,6 +5,16 @@
 //! `cfg(don_worker)`, which adds each kind's `run`. So kind files name the
 //! library as `don::` (never `crate::`), and heavy crates only under
 //! `cfg(don_worker)`. See ARCHITECTURE.md.
+//!
+//! Why a `#[path]` include and a cfg rather than a Cargo feature of `don`
+//! (say `worker`): Cargo unifies features across a build, so building the
+//! workspace (or any package that depends on `don` with the feature) would
+//! compile `don` once, with the feature, and link libtorch and MuJoCo into
+//! the `don` binary too. A cfg set by the worker's build script applies to
+//! the worker's own compilation of these files only.
+//!
+//! Code that runs only in the worker sits in one `#[cfg(don_worker)] mod run`
+//! per kind file; its `kind()` adds `run::run` (and `run::report`) there.
 
 pub mod collect;
 pub mod downsample;
@@ -14,23 +24,20 @@ pub mod mask;
 pub mod sample;
 pub mod train;
 
-/// The comparison types of the paper (§3.2–3.3), as `sample`'s mixture and
-/// `train`'s mixture name them (the worker's tests check this list against
-/// `don_dataset::pools::COMPARISON_TYPES`, which `don` does not link).
-pub const COMPARISON_TYPES: &[&str] = &["single_object_within_scene", "single_object_across_scene", "different_object", "multi_object_within_scene", "synthetic_multi_object"];
-
-/// A mixture names comparison types, each with a finite weight ≥ 0.
-pub fn check_mixture(mixture: &std::collections::BTreeMap<String, f64>) -> Result<(), don::kind::ParamError> {
-    for (k, w) in mixture {
-        if !COMPARISON_TYPES.contains(&k.as_str()) {
-            let hint = don::error::closest(k, COMPARISON_TYPES.iter().copied()).map_or(String::new(), |c| format!(" (did you mean `{c}`?)"));
-            return Err(don::kind::ParamError::on("mixture", format!("unknown comparison type `{k}`{hint}; the types are: {}", COMPARISON_TYPES.join(", "))));
-        }
-        if !(*w >= 0.0 && w.is_finite()) {
-            return Err(don::kind::ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0")));
-        }
+/// A mixture's weights are finite and ≥ 0 (its keys, typed, are checked as they parse).
+pub fn check_mixture(mixture: &std::collections::BTreeMap<don::vocab::Comparison, f64>) -> Result<(), don::kind::ParamError> {
+    match mixture.iter().find(|(_, w)| !(**w >= 0.0 && w.is_finite())) {
+        Some((k, _)) => Err(don::kind::ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0"))),
+        None => Ok(()),
     }
-    Ok(())
+}
+
+/// The scenes of an input holding scene folders, by index, in order; each
+/// one's folder is `don_dataset::scene::names::scene_dir(index)`.
+#[cfg(don_worker)]
+pub fn scene_indices(input: &don::kind::InputArtifact) -> anyhow::Result<Vec<u64>> {
+    let parse = |n: &String| n.parse().map_err(|_| anyhow::anyhow!("unexpected scene folder `{n}` in input `{}`", input.stage));
+    input.list("scenes")?.iter().map(parse).collect()
 }
 
 /// Every stage kind of the project.

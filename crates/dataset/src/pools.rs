@@ -11,16 +11,9 @@
 use crate::correspond::Match;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
+use don_vocab::Comparison;
 use std::collections::BTreeMap;
 use std::path::Path;
-
-/// The comparison types of the paper (§3.2–3.3) and the authors' loader.
-pub const COMPARISON_TYPES: &[&str] = &["single_object_within_scene", "single_object_across_scene", "different_object", "multi_object_within_scene", "synthetic_multi_object"];
-
-/// Whether a comparison type's pairs carry true matches.
-pub fn has_matches(kind: &str) -> bool {
-    matches!(kind, "single_object_within_scene" | "multi_object_within_scene" | "synthetic_multi_object")
-}
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Pair {
@@ -56,12 +49,12 @@ pub struct Pools {
     /// Matches were drawn on mask A (false: over the whole image, the no-masking ablation).
     pub mask_matches: bool,
     /// Weights of the comparison types as declared.
-    pub mixture: BTreeMap<String, f64>,
-    pub pools: BTreeMap<String, Vec<Pair>>,
+    pub mixture: BTreeMap<Comparison, f64>,
+    pub pools: BTreeMap<Comparison, Vec<Pair>>,
 }
 
-pub fn match_file(kind: &str, pair: usize) -> String {
-    format!("matches/{kind}/{pair:06}.bin")
+pub fn match_file(comparison: Comparison, pair: usize) -> String {
+    format!("matches/{comparison}/{pair:06}.bin")
 }
 
 pub fn write_matches(path: &Path, matches: &[Match]) -> Result<()> {

@@ -5,6 +5,9 @@
 //! `gt/` folder, which the stage context hands only to kinds that declare
 //! they read ground truth.
 
+use crate::correspond::Match;
+use crate::pools::{Pair, match_file, read_matches};
+use don_vocab::Comparison;
 use crate::scene::read_json;
 use anyhow::Result;
 use don_geometry::camera::{Intrinsics, Pose, pose_from_rows};
@@ -116,4 +119,83 @@ pub fn exact_match(sa: &SceneTruth, fa: &FrameTruth, a: u32, sb: &SceneTruth, fb
     let bi = vb * sb.camera.width + ub;
     let seen = fb.depth.data[bi as usize] as f64;
     ((seen - in_b.z).abs() <= tolerance_m).then_some(bi)
+}
+
+/// The visibility tolerance of [`MatchTruth`]: a match's true point counts
+/// as seen in B when the noiseless depth at its pixel is within 5 mm. Looser
+/// than sampling's 3 mm on purpose: sampling tests reprojected depth against
+/// the reconstruction's depth at the sub-pixel reprojection, this tests the
+/// true point against the depth at the nearest pixel centre, which on a
+/// surface seen at a slant differs by a few millimetres from the point's own.
+pub const MATCH_TRUTH_TOLERANCE_M: f64 = 0.005;
+
+/// A pool's matches against the exact correspondences (the sample stage's
+/// quality report), counted over pairs.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MatchTruth {
+    pub checked: usize,
+    /// Within 2 px of the exact correspondence in B.
+    pub within_2px: usize,
+    /// Hidden in B or off the surface in A, as the truth says.
+    pub hidden: usize,
+    /// Synthetic pairs: the base's surviving matches that lie under the
+    /// overlay's true silhouette (occluded: they should have been dropped).
+    pub under_overlay: usize,
+}
+
+impl MatchTruth {
+    /// Adds pair `pair` with its `matches`; each layer (the base, then any
+    /// overlay) is checked against its own scene's truth, `truth(scene)`.
+    pub fn add_pair(&mut self, pair: &Pair, matches: &[Match], truth: &mut impl FnMut(u64) -> Result<SceneTruth>) -> Result<()> {
+        // (scene, frame A, frame B, matches) per layer: the base, then any overlay.
+        let mut layers = vec![(pair.scene_a, pair.frame_a, pair.frame_b, matches)];
+        if let Some(o) = &pair.overlay {
+            layers = vec![(pair.scene_a, pair.frame_a, pair.frame_b, &matches[..o.base_matches]), (o.scene, o.frame_a, o.frame_b, &matches[o.base_matches..])];
+        }
+        for (layer, (scene, frame_a, frame_b, ms)) in layers.iter().copied().enumerate() {
+            let truth = truth(scene)?;
+            let (fa, fb) = (truth.frame(frame_a)?, truth.frame(frame_b)?);
+            if layer == 1 {
+                self.under_overlay += layers[0].3.iter().filter(|m| fa.object.data[m.a as usize] > 0 || fb.object.data[m.b as usize] > 0).count();
+            }
+            let w = truth.camera.width;
+            for m in ms {
+                self.checked += 1;
+                match exact_match(&truth, &fa, m.a, &truth, &fb, MATCH_TRUTH_TOLERANCE_M) {
+                    Some(t) => {
+                        let d = ((t % w) as f64 - (m.b % w) as f64).hypot((t / w) as f64 - (m.b / w) as f64);
+                        self.within_2px += usize::from(d <= 2.0);
+                    }
+                    None => self.hidden += 1,
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The first `max_pairs` pairs of `comparison`'s pool (the `sample`
+    /// artifact at `pools`), each layer against the truth of its scene in
+    /// the scans at `scans` (their `scenes/NNNNNN/gt/`).
+    pub fn of_pool(scans: &Path, pools: &Path, comparison: Comparison, pairs: &[Pair], max_pairs: usize) -> Result<MatchTruth> {
+        let mut truths: BTreeMap<u64, SceneTruth> = BTreeMap::new();
+        let mut open = |scene: u64| -> Result<SceneTruth> {
+            if let Some(t) = truths.get(&scene) {
+                return Ok(t.clone());
+            }
+            let dir = scans.join(crate::scene::names::scene_dir(scene));
+            let t = SceneTruth::open(&dir.join("gt"), crate::scene::Scene::open(dir.clone())?.camera)?;
+            truths.insert(scene, t.clone());
+            Ok(t)
+        };
+        let mut t = MatchTruth::default();
+        for (i, pair) in pairs.iter().enumerate().take(max_pairs) {
+            t.add_pair(pair, &read_matches(&pools.join(match_file(comparison, i)))?, &mut open)?;
+        }
+        Ok(t)
+    }
+
+    /// A count as a share of the matches checked (0 when none were).
+    pub fn share(&self, count: usize) -> f64 {
+        count as f64 / self.checked.max(1) as f64
+    }
 }

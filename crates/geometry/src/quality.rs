@@ -78,6 +78,69 @@ pub fn depth_report(pred: &DepthImage, truth: &DepthImage, select: Option<&[bool
     DepthReport { pixels, holes, hole_fraction: holes as f64 / pixels.max(1) as f64, error: error_stats(errs) }
 }
 
+/// Depth where the object is visible, against noiseless truth, gathered
+/// over frames (the fuse stage's report): the errors of the rendered and of
+/// the raw depth (metres, where each has a value), and the pixels where the
+/// rendered depth has a hole.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ObjectDepth {
+    pub rendered_errors: Vec<f64>,
+    pub raw_errors: Vec<f64>,
+    pub holes: usize,
+    /// Pixels on the object with true depth.
+    pub visible: usize,
+}
+
+impl ObjectDepth {
+    /// One frame: `truth` and `object` (id > 0 on an object) are the
+    /// simulator's, `rendered` and `raw` the depth to judge.
+    pub fn add_frame(&mut self, truth: &DepthImage, object: &MaskImage, rendered: &DepthImage, raw: &DepthImage) {
+        for px in 0..truth.data.len() {
+            let z = truth.data[px];
+            if object.data[px] == 0 || z <= 0.0 {
+                continue;
+            }
+            self.visible += 1;
+            match rendered.data[px] {
+                r if r > 0.0 => self.rendered_errors.push((r - z).abs() as f64),
+                _ => self.holes += 1,
+            }
+            if raw.data[px] > 0.0 {
+                self.raw_errors.push((raw.data[px] - z).abs() as f64);
+            }
+        }
+    }
+
+    /// Another gathering's pixels after these.
+    pub fn extend(&mut self, other: &ObjectDepth) {
+        self.rendered_errors.extend_from_slice(&other.rendered_errors);
+        self.raw_errors.extend_from_slice(&other.raw_errors);
+        self.holes += other.holes;
+        self.visible += other.visible;
+    }
+
+    /// Share of the visible object pixels where the rendered depth has a hole.
+    pub fn hole_fraction(&self) -> f64 {
+        self.holes as f64 / self.visible.max(1) as f64
+    }
+
+    pub fn summary(&self) -> ObjectDepthSummary {
+        ObjectDepthSummary {
+            rendered_depth_error_on_object_m: error_stats(self.rendered_errors.iter().copied()),
+            raw_depth_error_on_object_m: error_stats(self.raw_errors.iter().copied()),
+            hole_fraction_on_visible_object: self.hole_fraction(),
+        }
+    }
+}
+
+/// [`ObjectDepth`] as the fuse report states it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObjectDepthSummary {
+    pub rendered_depth_error_on_object_m: Option<ErrorStats>,
+    pub raw_depth_error_on_object_m: Option<ErrorStats>,
+    pub hole_fraction_on_visible_object: f64,
+}
+
 /// IoU of the foregrounds (id > 0) of two masks; `None` if both are empty.
 pub fn mask_iou(pred: &MaskImage, truth: &MaskImage) -> Option<f64> {
     assert_eq!(pred.data.len(), truth.data.len(), "masks differ in size");
@@ -212,4 +275,27 @@ pub fn mesh_to_points(mesh: &TriangleMesh, reference: &PointIndex) -> Vec<f64> {
         .par_iter()
         .map(|p| reference.nearest_within_cell(&p.map(|x| x as f64)).unwrap_or(reference.cell))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn object_depth_counts_holes_and_errors_on_the_object_only() {
+        let img = |d: Vec<f32>| DepthImage { width: 2, height: 2, data: d };
+        let truth = img(vec![1.0, 1.0, 2.0, 0.0]);
+        let object = MaskImage { width: 2, height: 2, data: vec![1, 1, 0, 1] };
+        let mut q = ObjectDepth::default();
+        q.add_frame(&truth, &object, &img(vec![1.002, 0.0, 9.0, 1.0]), &img(vec![0.0, 0.99, 9.0, 1.0]));
+        // Pixel 2 is background, pixel 3 has no true depth: two visible, one of them a hole.
+        assert_eq!((q.visible, q.holes), (2, 1));
+        assert_eq!((q.rendered_errors.len(), q.raw_errors.len()), (1, 1));
+        assert!((q.rendered_errors[0] - 0.002).abs() < 1e-6 && (q.raw_errors[0] - 0.01).abs() < 1e-6);
+        assert_eq!(q.hole_fraction(), 0.5);
+        let mut all = ObjectDepth::default();
+        all.extend(&q);
+        all.extend(&q);
+        assert_eq!((all.visible, all.holes, all.rendered_errors.len()), (4, 2, 2));
+    }
 }

@@ -19,7 +19,8 @@ use std::time::Instant;
 use don_learn::augment::{AugmentConfig, augment_pair};
 use don_learn::loss::contrastive_loss;
 use don_learn::synthetic::ShiftedTextureSampler;
-use don_learn::train::{DeviceChoice, PairSampler, TrainConfig, Trainer};
+use don_learn::train::{TrainConfig, Trainer};
+use don_learn::PairSampler;
 use don_learn::{Backbone, Comparison, NetworkConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -88,7 +89,7 @@ fn main() -> anyhow::Result<()> {
         let mut network = NetworkConfig::paper(3).with_backbone(backbone);
         network.output_stride = stride;
         let mut cfg = TrainConfig::paper(network);
-        cfg.device = DeviceChoice::Cpu;
+        cfg.device = don_vocab::Device::Cpu;
         cfg.steps = 2 + steps;
         // Drawing each pair in the step (`train_step`), and with the loader
         // drawing one step ahead (`run`, what `train` uses).

@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use don_learn::descriptor_image::{descriptor_rgb, plot_training_curves, write_png};
 use don_learn::synthetic::ShiftedTextureSampler;
-use don_learn::train::{DeviceChoice, Start, descriptors, pair_distances};
+use don_learn::train::{Start, descriptors, pair_distances};
 use don_learn::{Backbone, Comparison, NetworkConfig, PairSampler, StepRecord, TrainConfig, Trainer};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -23,7 +23,7 @@ fn main() -> anyhow::Result<()> {
     let plain = args.next().as_deref() == Some("plain");
     std::fs::create_dir_all(&out)?;
     let mut cfg = TrainConfig::paper(NetworkConfig::paper(3).with_backbone(Backbone::SmallFcn { width: 8 }));
-    cfg.device = DeviceChoice::Cpu;
+    cfg.device = don_vocab::Device::Cpu;
     cfg.steps = steps;
     cfg.optimizer.learning_rate = 1e-3;
     cfg.optimizer.lr_decay_every = 100;

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::image::{Mask, RgbImage};
 use crate::loss::PixelPairs;
-use crate::train::PairSample;
+use crate::pairs::PairSample;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AugmentConfig {

@@ -3,9 +3,11 @@
 //!
 //! # Design
 //! Typed structs and tensors in, typed results out: this crate knows nothing
-//! about TOML, the cache, scene folders or MuJoCo. A caller (the `train`
-//! stage) supplies a [`train::PairSampler`] that turns a
-//! [`loss::Comparison`] into a [`train::PairSample`] (two RGB images, optional
+//! about TOML, the cache or MuJoCo, and reads scene folders only through
+//! `don-dataset` (in the pool sampler). A caller (the `train`
+//! stage, through [`pool_sampler::PoolSampler`]) supplies a
+//! [`pairs::PairSampler`] that turns a [`loss::Comparison`] into a
+//! [`pairs::PairSample`] (two RGB images, optional
 //! masks, flat pixel indices of matches and non-matches) and a
 //! [`train::TrainConfig`]; it gets back per-step [`train::StepRecord`]s and
 //! the trained [`network::DenseObjectNet`].
@@ -18,8 +20,12 @@
 //! * [`loss`]: equations 1–5 with the authors' masked/background split and
 //!   the cross-object loss.
 //! * [`augment`]: background domain randomisation, 180° rotation.
+//! * [`pairs`]: what a step trains on and who hands it over.
+//! * [`pool_sampler`]: pairs from the `sample` stage's pools, images and
+//!   masks (scene folders through `don-dataset`), non-matches per step.
 //! * [`train`]: the loop, Adam (own implementation so its state can be
 //!   checkpointed), step decay, checkpoints and exact resume.
+//! * [`outputs`]: what the train stage writes of a finished run.
 //! * [`descriptor_image`]: descriptor images and loss curves as PNG.
 //! * [`synthetic`]: shifted-texture pairs with known matches (tests, bench).
 //!
@@ -61,13 +67,18 @@ pub mod descriptor_image;
 pub mod image;
 pub mod loss;
 pub mod network;
+pub mod outputs;
+pub mod pairs;
+pub mod pool_sampler;
 pub mod synthetic;
 pub mod train;
 
 pub use image::{Mask, RgbImage};
 pub use loss::{Comparison, Correspondences, LossConfig, LossParts, PixelPairs, contrastive_loss};
 pub use network::{Backbone, DenseObjectNet, NetworkConfig, PretrainedReport};
-pub use train::{DeviceChoice, PairSample, PairSampler, StepRecord, TrainConfig, Trainer};
+pub use pairs::{PairSample, PairSampler};
+pub use pool_sampler::{PoolSampler, PoolSamplerConfig};
+pub use train::{StepRecord, TrainConfig, Trainer, resolve_device};
 
 /// Tests that touch libtorch take this guard: libtorch's random generator
 /// is global to the process, so two tests seeding it and building networks

@@ -17,7 +17,16 @@
 //! ([`NonMatchCombine::Pooled`]) applies eq. 2/5 to their union, each term
 //! with its own margin: `(S_masked + S_background) / (H_masked + H_background)`
 //! (or `/ (N_masked + N_background)` without scaling). [`NonMatchCombine::Separate`]
-//! normalises each set by its own count and adds the two terms. The
+//! normalises each set by its own count and adds the two terms. One
+//! corner differs from the authors: without hard-negative scaling they
+//! divide the pooled sum by `max(N_masked, 1) + max(N_background, 1)`, this
+//! by `max(N_masked + N_background, 1)`, so the two differ (by one) only
+//! when one of the sets is empty. The authors' options `match_loss_weight`
+//! and `non_match_loss_weight` ([`LossConfig::match_weight`],
+//! [`LossConfig::non_match_weight`]) scale the two terms of a within-scene
+//! `L`, and their l2-pixel weighting ([`PixelWeighting`]) scales each
+//! non-match's hinge term by its pixel distance from the true match; all
+//! off (1, 1, none) by default, as in their `training.yaml`. The
 //! per-set values in [`LossParts`] are always each set's own normalised
 //! value (what the authors log).
 //!
@@ -35,46 +44,7 @@ use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-/// The image comparison types of the paper and the authors' loader.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Comparison {
-    SingleObjectWithinScene,
-    SingleObjectAcrossScene,
-    DifferentObject,
-    MultiObjectWithinScene,
-    SyntheticMultiObject,
-}
-
-impl Comparison {
-    pub const ALL: [Comparison; 5] = [
-        Comparison::SingleObjectWithinScene,
-        Comparison::SingleObjectAcrossScene,
-        Comparison::DifferentObject,
-        Comparison::MultiObjectWithinScene,
-        Comparison::SyntheticMultiObject,
-    ];
-
-    /// snake_case name, as serialised.
-    pub fn name(self) -> &'static str {
-        match self {
-            Comparison::SingleObjectWithinScene => "single_object_within_scene",
-            Comparison::SingleObjectAcrossScene => "single_object_across_scene",
-            Comparison::DifferentObject => "different_object",
-            Comparison::MultiObjectWithinScene => "multi_object_within_scene",
-            Comparison::SyntheticMultiObject => "synthetic_multi_object",
-        }
-    }
-
-    /// Comparisons whose pairs come from one scene's geometry (matches plus
-    /// masked and background non-matches).
-    pub fn is_within_scene(self) -> bool {
-        matches!(
-            self,
-            Comparison::SingleObjectWithinScene | Comparison::MultiObjectWithinScene | Comparison::SyntheticMultiObject
-        )
-    }
-}
+pub use don_vocab::Comparison;
 
 /// Pixel pairs: `a[i]` in image A goes with `b[i]` in image B (flat
 /// indices); or, with `shared_a = k > 0`, `a[i]` goes with each of
@@ -162,6 +132,40 @@ pub struct LossConfig {
     /// Eq. 5 for the cross-object loss (the paper: on).
     pub hard_negative_scaling_cross_object: bool,
     pub non_match_combine: NonMatchCombine,
+    /// Within a scene, `L = w_m · L_matches + w_n · L_non-matches`: `w_m`
+    /// (authors' `match_loss_weight`, 1). Left out of a saved config at 1,
+    /// so configs of runs that never set it read as before.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub match_weight: f64,
+    /// `w_n` (authors' `non_match_loss_weight`, 1).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub non_match_weight: f64,
+    /// Non-match hinge terms weighted by their pixel distance from the true
+    /// match in B (authors' `use_l2_pixel_loss_on_*_non_matches`); `None`: off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pixel_weighting: Option<PixelWeighting>,
+}
+
+/// The authors' l2-pixel weighting of non-matches: the hinge term of a
+/// non-match at B pixel `u` drawn for the match `(u_a, u_b)` is multiplied
+/// by `min(‖u − u_b‖₂, M_pixel) / M_pixel` (pixels), so non-matches near
+/// the true match push less. Hard negatives are counted before weighting.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PixelWeighting {
+    /// Weight the masked (on-object) non-matches (their star_bot config: on).
+    pub masked: bool,
+    /// Weight the background non-matches.
+    pub background: bool,
+    /// `M_pixel`, pixels (authors: 50).
+    pub max_distance_px: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 impl Default for LossConfig {
@@ -174,6 +178,9 @@ impl Default for LossConfig {
             hard_negative_scaling: true,
             hard_negative_scaling_cross_object: true,
             non_match_combine: NonMatchCombine::Pooled,
+            match_weight: 1.0,
+            non_match_weight: 1.0,
+            pixel_weighting: None,
         }
     }
 }
@@ -228,7 +235,23 @@ fn differences(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs) -> Tensor {
 
 /// Sum of squared descriptor distances over pairs (eq. 1 numerator).
 fn match_sum(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs) -> Tensor {
-    differences(fa, fb, pairs).square().sum(Kind::Float)
+    differences(fa, fb, pairs).square().sum(fa.kind())
+}
+
+/// Per non-match of `pairs` (in B order), `min(‖u − u_b‖₂, max_px) / max_px`
+/// where `u` is its B pixel and `u_b` the B pixel of the match its A pixel
+/// belongs to ([`PixelWeighting`]); images of width `width_b`.
+fn pixel_weights(pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, max_px: f64) -> Result<Vec<f64>> {
+    let match_b: std::collections::HashMap<i64, i64> = matches.a_per_pair().iter().copied().zip(matches.b.iter().copied()).collect();
+    let uv = |i: i64| ((i % width_b) as f64, (i / width_b) as f64);
+    let a = pairs.a_per_pair();
+    let mut w = Vec::with_capacity(pairs.len());
+    for (ia, &ib) in a.iter().zip(&pairs.b) {
+        let Some(&truth) = match_b.get(ia) else { bail!("pixel weighting: non-match from A pixel {ia}, which no match starts from") };
+        let ((u, v), (ut, vt)) = (uv(ib), uv(truth));
+        w.push((u - ut).hypot(v - vt).min(max_px) / max_px);
+    }
+    Ok(w)
 }
 
 /// Sum of hinge terms and the count of non-zero ones.
@@ -239,21 +262,27 @@ struct Hinge {
 }
 
 impl Hinge {
-    fn compute(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs, margin: f64, invert: bool) -> Hinge {
+    /// `weights`: one factor per pair (in B order) on its squared hinge.
+    fn compute(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs, margin: f64, invert: bool, weights: Option<Vec<f64>>) -> Hinge {
         if pairs.is_empty() {
-            return Hinge { sum: Tensor::zeros([], (Kind::Float, fa.device())), hard: 0, n: 0 };
+            return Hinge { sum: Tensor::zeros([], (fa.kind(), fa.device())), hard: 0, n: 0 };
         }
         // ‖·‖₂ over D as √(Σ x²), floored at 1e-30 before the root: exact for
         // any distance ≥ 1e-15 and a zero (not NaN) gradient at D = 0, like
         // torch's norm; 10× faster than `norm` over the outer dimension.
         let d = differences(fa, fb, pairs)
             .square()
-            .sum_dim_intlist([0i64].as_slice(), false, Kind::Float)
+            .sum_dim_intlist([0i64].as_slice(), false, fa.kind())
             .clamp_min(1e-30)
             .sqrt();
         let h = if invert { (d - margin).clamp_min(0.0) } else { (-d + margin).clamp_min(0.0) };
         let hard = h.gt(0.0).sum(Kind::Int64).int64_value(&[]) as usize;
-        Hinge { sum: h.square().sum(Kind::Float), hard, n: pairs.len() }
+        let sq = h.square();
+        let sq = match weights {
+            Some(w) => sq * Tensor::from_slice(&w).to_kind(fa.kind()).to_device(fa.device()).view(h.size().as_slice()),
+            None => sq,
+        };
+        Hinge { sum: sq.sum(fa.kind()), hard, n: pairs.len() }
     }
 
     /// Divisor of eq. 5 (hard-negative count) or eq. 2 (all), at least 1.
@@ -276,6 +305,7 @@ pub fn contrastive_loss(
     cfg: &LossConfig,
 ) -> Result<LossParts> {
     let (fa, fb) = (flat(desc_a)?, flat(desc_b)?);
+    let width_b = desc_b.size()[2];
     if fa.size()[0] != fb.size()[0] {
         bail!("descriptor dimensions differ: {:?} vs {:?}", desc_a.size(), desc_b.size());
     }
@@ -284,13 +314,19 @@ pub fn contrastive_loss(
     corr.masked_non_matches.check("masked non-matches", hw_a, hw_b)?;
     corr.background_non_matches.check("background non-matches", hw_a, hw_b)?;
     corr.blind_non_matches.check("blind non-matches", hw_a, hw_b)?;
-    let zero = || Tensor::zeros([], (Kind::Float, fa.device()));
+    let zero = || Tensor::zeros([], (fa.kind(), fa.device()));
 
-    if comparison.is_within_scene() {
+    if comparison.has_matches() {
         let n_m = corr.matches.len();
         let l_match = if n_m == 0 { zero() } else { match_sum(&fa, &fb, &corr.matches) / n_m as f64 };
-        let masked = Hinge::compute(&fa, &fb, &corr.masked_non_matches, cfg.margin_masked, false);
-        let bg = Hinge::compute(&fa, &fb, &corr.background_non_matches, cfg.margin_background, false);
+        let weights = |pairs: &PixelPairs, on: fn(&PixelWeighting) -> bool| -> Result<Option<Vec<f64>>> {
+            match &cfg.pixel_weighting {
+                Some(pw) if on(pw) => Ok(Some(pixel_weights(pairs, &corr.matches, width_b, pw.max_distance_px)?)),
+                _ => Ok(None),
+            }
+        };
+        let masked = Hinge::compute(&fa, &fb, &corr.masked_non_matches, cfg.margin_masked, false, weights(&corr.masked_non_matches, |w| w.masked)?);
+        let bg = Hinge::compute(&fa, &fb, &corr.background_non_matches, cfg.margin_background, false, weights(&corr.background_non_matches, |w| w.background)?);
         let hn = cfg.hard_negative_scaling;
         let l_non = match cfg.non_match_combine {
             NonMatchCombine::Pooled => {
@@ -299,7 +335,7 @@ pub fn contrastive_loss(
             }
             NonMatchCombine::Separate => &masked.sum / masked.divisor(hn) + &bg.sum / bg.divisor(hn),
         };
-        let total = &l_match + &l_non;
+        let total = &l_match * cfg.match_weight + &l_non * cfg.non_match_weight;
         let (n, hard) = (masked.n + bg.n, masked.hard + bg.hard);
         Ok(LossParts {
             match_loss: value(&l_match),
@@ -316,9 +352,10 @@ pub fn contrastive_loss(
     } else {
         let (margin, invert, hn) = match comparison {
             Comparison::DifferentObject => (cfg.margin_cross_object, false, cfg.hard_negative_scaling_cross_object),
-            _ => (cfg.margin_masked, true, cfg.hard_negative_scaling),
+            Comparison::SingleObjectAcrossScene => (cfg.margin_masked, true, cfg.hard_negative_scaling),
+            Comparison::SingleObjectWithinScene | Comparison::MultiObjectWithinScene | Comparison::SyntheticMultiObject => unreachable!("types with matches take the branch above"),
         };
-        let blind = Hinge::compute(&fa, &fb, &corr.blind_non_matches, margin, invert);
+        let blind = Hinge::compute(&fa, &fb, &corr.blind_non_matches, margin, invert, None);
         let l_non = &blind.sum / blind.divisor(hn);
         let v = value(&l_non);
         Ok(LossParts {
@@ -376,6 +413,7 @@ mod tests {
             hard_negative_scaling: hn,
             hard_negative_scaling_cross_object: true,
             non_match_combine: combine,
+            ..LossConfig::default()
         }
     }
 
@@ -415,6 +453,55 @@ mod tests {
         close(p.masked_non_match_loss, h.s_masked / 2.0);
         close(p.background_non_match_loss, h.s_bg / 1.0);
         close(p.total.double_value(&[]), h.l_match + (h.s_masked + h.s_bg) / 3.0);
+    }
+
+    #[test]
+    fn loss_weights_and_pixel_weighting_by_hand() {
+        let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
+        let c = Correspondences {
+            matches: PixelPairs::new(vec![0, 1], vec![0, 1]),
+            // A0→B2: B2 = (u 0, v 1), A0's match B0 = (0, 0): 1 px, weight 1/1.2.
+            // A1→B2: A1's match B1 = (1, 0): √2 px, clamped to 1.2, weight 1.
+            masked_non_matches: PixelPairs::new(vec![0, 1], vec![2, 2]),
+            // Not weighted (only the masked set is); A3 starts no match.
+            background_non_matches: PixelPairs::new(vec![3], vec![2]),
+            blind_non_matches: PixelPairs::default(),
+        };
+        let mut cfg = LossConfig { margin_masked: 1.0, margin_background: 0.8, match_weight: 2.0, non_match_weight: 0.5, ..LossConfig::default() };
+        cfg.pixel_weighting = Some(PixelWeighting { masked: true, background: false, max_distance_px: 1.2 });
+        let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &cfg).unwrap();
+        let s_masked = hinge(1.0, dist(A[0], B[2])) / 1.2 + hinge(1.0, dist(A[1], B[2]));
+        let s_bg = hinge(0.8, dist(A[3], B[2]));
+        // Three hard negatives (0.224, 0.806 < 1; 0.316 < 0.8), counted before weighting.
+        assert_eq!(p.num_hard_negatives, 3);
+        close(p.match_loss, 0.025);
+        close(p.non_match_loss, (s_masked + s_bg) / 3.0);
+        close(p.masked_non_match_loss, s_masked / 2.0);
+        close(p.total.double_value(&[]), 2.0 * 0.025 + 0.5 * (s_masked + s_bg) / 3.0);
+        // Weighting a set whose non-matches start at no match is an error, not a guess.
+        cfg.pixel_weighting = Some(PixelWeighting { masked: true, background: true, max_distance_px: 50.0 });
+        let e = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &cfg).unwrap_err();
+        assert!(e.to_string().contains("A pixel 3"), "{e}");
+    }
+
+    #[test]
+    fn a_default_config_saves_as_before_and_old_configs_read_as_defaults() {
+        let json = serde_json::to_value(LossConfig::default()).unwrap();
+        for key in ["match_weight", "non_match_weight", "pixel_weighting"] {
+            assert!(json.get(key).is_none(), "{key} written at its default");
+        }
+        let old = r#"{"margin_masked":0.5,"margin_background":0.5,"margin_cross_object":0.5,"hard_negative_scaling":true,"hard_negative_scaling_cross_object":true,"non_match_combine":"pooled"}"#;
+        assert_eq!(serde_json::from_str::<LossConfig>(old).unwrap(), LossConfig::default());
+    }
+
+    #[test]
+    fn double_descriptors_are_summed_in_double() {
+        let to_f64 = |px: &[[f64; 2]]| Tensor::from_slice(&(0..2).flat_map(|c| px.iter().map(move |p| p[c])).collect::<Vec<f64>>()).view([2, 2, 2]);
+        let p = contrastive_loss(&to_f64(&A), &to_f64(&B), &corr(), Comparison::SingleObjectWithinScene, &cfg(true, NonMatchCombine::Pooled)).unwrap();
+        assert_eq!(p.total.kind(), Kind::Double);
+        let h = by_hand();
+        // In double the sum is exact to double round-off, far below f32's 1e-7.
+        assert!((p.total.double_value(&[]) - (h.l_match + (h.s_masked + h.s_bg) / 3.0)).abs() < 1e-12);
     }
 
     #[test]

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::image::{Mask, RgbImage};
 use crate::loss::{Comparison, Correspondences, PixelPairs};
-use crate::train::{PairSample, PairSampler};
+use crate::pairs::{PairSample, PairSampler};
 
 struct Texture {
     w: usize,
@@ -136,7 +136,7 @@ impl PairSampler for ShiftedTextureSampler {
             bail!("empty mask");
         }
         let mut c = Correspondences::default();
-        if comparison.is_within_scene() {
+        if comparison.has_matches() {
             let (dx, dy) = (oa.0 as i64 - ob.0 as i64, oa.1 as i64 - ob.1 as i64);
             let half = self.non_matches_per_match / 2;
             for _ in 0..self.match_attempts {

@@ -27,48 +27,20 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::augment::{AugmentConfig, augment_pair};
-use crate::image::{Mask, RgbImage};
-use crate::loss::{Comparison, Correspondences, LossConfig, contrastive_loss};
+use crate::image::RgbImage;
+use crate::pairs::{PairSample, PairSampler};
+use crate::loss::{Comparison, LossConfig, contrastive_loss};
 use crate::network::{DenseObjectNet, NetworkConfig, PretrainedReport};
 
-/// One training pair as a sampler hands it over.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PairSample {
-    pub image_a: RgbImage,
-    pub image_b: RgbImage,
-    /// Object masks, needed for background domain randomisation; `None`
-    /// leaves that image's background as it is.
-    pub mask_a: Option<Mask>,
-    pub mask_b: Option<Mask>,
-    /// Flat pixel indices into `image_a` / `image_b`.
-    pub correspondences: Correspondences,
-}
-
-/// Source of training pairs. The trainer draws the comparison type and
-/// passes its generator, so a sampler that draws only from `rng` makes the
-/// run reproducible and exactly resumable.
-pub trait PairSampler {
-    fn sample(&mut self, comparison: Comparison, rng: &mut ChaCha8Rng) -> Result<PairSample>;
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum DeviceChoice {
-    /// CUDA device 0 when `tch::Cuda::is_available()`, else CPU.
-    Auto,
-    Cpu,
-    /// CUDA device 0; an error when none is available.
-    Cuda,
-}
-
-impl DeviceChoice {
-    pub fn resolve(self) -> Result<Device> {
-        match self {
-            DeviceChoice::Auto => Ok(Device::cuda_if_available()),
-            DeviceChoice::Cpu => Ok(Device::Cpu),
-            DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-            DeviceChoice::Cuda => bail!("device = cuda, but libtorch finds no CUDA device"),
-        }
+/// The libtorch device a declared [`Device`](don_vocab::Device) names:
+/// `auto` is CUDA device 0 when `tch::Cuda::is_available()`, else the CPU;
+/// `cuda` without a CUDA device is an error.
+pub fn resolve_device(choice: don_vocab::Device) -> Result<Device> {
+    match choice {
+        don_vocab::Device::Auto => Ok(Device::cuda_if_available()),
+        don_vocab::Device::Cpu => Ok(Device::Cpu),
+        don_vocab::Device::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
+        don_vocab::Device::Cuda => bail!("device = cuda, but libtorch finds no CUDA device"),
     }
 }
 
@@ -128,7 +100,7 @@ pub struct TrainConfig {
     /// Total optimizer steps (the paper: 3500).
     pub steps: u64,
     pub seed: u64,
-    pub device: DeviceChoice,
+    pub device: don_vocab::Device,
     /// Write a checkpoint after every this many steps and after the last
     /// one (0: only after the last one; nothing without a directory).
     pub checkpoint_every: u64,
@@ -148,7 +120,7 @@ impl TrainConfig {
             optimizer: OptimizerConfig::default(),
             steps: 3500,
             seed: 0,
-            device: DeviceChoice::Auto,
+            device: don_vocab::Device::Auto,
             checkpoint_every: 250,
             pretrained: None,
         }
@@ -178,7 +150,7 @@ impl TrainConfig {
         let mut c = self.clone();
         c.steps = 0;
         c.checkpoint_every = 0;
-        c.device = DeviceChoice::Auto;
+        c.device = don_vocab::Device::Auto;
         serde_json::to_value(c).expect("config serialises")
     }
 }
@@ -356,7 +328,7 @@ impl Trainer {
     /// if one is configured.
     pub fn new(cfg: TrainConfig, checkpoint_dir: Option<&Path>) -> Result<Self> {
         cfg.validate()?;
-        let device = cfg.device.resolve()?;
+        let device = resolve_device(cfg.device)?;
         tch::manual_seed(cfg.seed as i64);
         let net = DenseObjectNet::new(&cfg.network, device)?;
         let mut params = BTreeMap::new();
@@ -694,7 +666,7 @@ mod tests {
         let network = NetworkConfig::paper(3).with_backbone(Backbone::SmallFcn { width: 8 });
         let mut cfg = TrainConfig::paper(network);
         cfg.steps = steps;
-        cfg.device = DeviceChoice::Cpu;
+        cfg.device = don_vocab::Device::Cpu;
         cfg.seed = 7;
         cfg.optimizer.learning_rate = 1e-3;
         cfg.optimizer.lr_decay_every = 50;
@@ -840,7 +812,7 @@ mod tests {
         // lr·sign(g) (bias correction makes m̂/√v̂ = g/|g|), plus weight decay in g.
         let network = NetworkConfig::paper(1).with_backbone(Backbone::SmallFcn { width: 1 });
         let mut cfg = TrainConfig::paper(network);
-        cfg.device = DeviceChoice::Cpu;
+        cfg.device = don_vocab::Device::Cpu;
         cfg.optimizer.weight_decay = 0.0;
         let mut t = Trainer::new(cfg, None).unwrap();
         let name = "layers.0.conv.weight".to_string();

@@ -6,12 +6,17 @@
 mod stages;
 
 #[test]
-fn collect_knows_exactly_the_simulated_objects() {
+fn the_vocabulary_names_exactly_the_simulated_objects_and_their_classes() {
+    // The simulator builds its library from its own procedures; the declared
+    // vocabulary must name every object it builds, and no other.
     let mut sim: Vec<String> = don_sim::object_names();
     sim.sort();
-    let mut declared: Vec<String> = stages::collect::OBJECTS.iter().map(|s| s.to_string()).collect();
+    let mut declared: Vec<String> = don::vocab::Object::ALL.iter().map(|o| o.name().to_string()).collect();
     declared.sort();
     assert_eq!(declared, sim);
+    for o in don::vocab::Object::ALL {
+        assert_eq!(don_sim::objects::class_of(o.name()), Some(o.class().name()), "{o}");
+    }
 }
 
 #[test]
@@ -20,11 +25,4 @@ fn every_kind_has_a_run_in_the_worker() {
     for def in r.iter() {
         assert!(def.run.is_some(), "kind {} has no run in the worker build", def.name);
     }
-}
-
-#[test]
-fn sample_and_train_know_exactly_the_dataset_comparison_types() {
-    assert_eq!(stages::COMPARISON_TYPES, don_dataset::pools::COMPARISON_TYPES);
-    let learn: Vec<&str> = don_learn::Comparison::ALL.iter().map(|c| c.name()).collect();
-    assert_eq!(stages::COMPARISON_TYPES, &learn[..]);
 }

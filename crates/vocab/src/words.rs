@@ -1,0 +1,301 @@
+//! The word types. Each is declared once with `words!`: its variants, each
+//! variant's name and doc; everything else (serde, parse, order) follows.
+
+use crate::Word;
+use std::collections::BTreeMap;
+
+macro_rules! words {
+    ($(
+        $(#[doc = $tdoc:literal])*
+        pub enum $t:ident: $what:literal, $plural:literal {
+            $( $(#[doc = $doc:literal])* $v:ident = $name:literal ),* $(,)?
+        }
+    )*) => {$(
+        $(#[doc = $tdoc])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum $t {
+            $( $(#[doc = $doc])* $v, )*
+        }
+        impl $t {
+            /// Every value, in the order the docs list them.
+            pub const ALL: &'static [Self] = &[$($t::$v),*];
+            /// The declared name.
+            pub const fn name(self) -> &'static str {
+                match self { $($t::$v => $name,)* }
+            }
+        }
+        impl Word for $t {
+            const WHAT: &'static str = $what;
+            const PLURAL: &'static str = $plural;
+            const ALL: &'static [Self] = $t::ALL;
+            fn name(self) -> &'static str {
+                $t::name(self)
+            }
+        }
+        impl std::fmt::Display for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+        impl std::str::FromStr for $t {
+            type Err = crate::UnknownWord;
+            fn from_str(s: &str) -> Result<Self, Self::Err> {
+                <$t as Word>::parse(s)
+            }
+        }
+        // Ordered by name, so maps keyed by words serialise like maps keyed by strings.
+        impl Ord for $t {
+            fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+                self.name().cmp(other.name())
+            }
+        }
+        impl PartialOrd for $t {
+            fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+                Some(self.cmp(other))
+            }
+        }
+        impl serde::Serialize for $t {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_str(self.name())
+            }
+        }
+        impl<'de> serde::Deserialize<'de> for $t {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                let s = std::borrow::Cow::<'de, str>::deserialize(d)?;
+                <$t as Word>::parse(&s).map_err(serde::de::Error::custom)
+            }
+        }
+    )*};
+}
+
+words! {
+    /// The image comparison types of the paper (§3.2–3.3) and the authors' loader.
+    pub enum Comparison: "comparison type", "comparison types" {
+        /// Two views of one single-object scene: matches through the reconstruction.
+        SingleObjectWithinScene = "single_object_within_scene",
+        /// The same object in two scenes: no true matches (the authors' blind pairs).
+        SingleObjectAcrossScene = "single_object_across_scene",
+        /// Two single-object scenes of different objects: every pixel pair a non-match.
+        DifferentObject = "different_object",
+        /// Two views of one scene holding several objects.
+        MultiObjectWithinScene = "multi_object_within_scene",
+        /// A single-object pair with another object's masked views pasted on top.
+        SyntheticMultiObject = "synthetic_multi_object",
+    }
+
+    /// The objects of the simulated library (`don-sim` builds exactly these).
+    pub enum Object: "object", "objects" {
+        Caterpillar = "caterpillar",
+        CerealBox = "cereal_box",
+        Hat0 = "hat_0",
+        Hat1 = "hat_1",
+        Hat2 = "hat_2",
+        Hat3 = "hat_3",
+        Hat4 = "hat_4",
+        Hat5 = "hat_5",
+        Mug0 = "mug_0",
+        Mug1 = "mug_1",
+        Mug2 = "mug_2",
+        Mug3 = "mug_3",
+        Mug4 = "mug_4",
+        Mug5 = "mug_5",
+        PlainBlock = "plain_block",
+        Shoe0 = "shoe_0",
+        Shoe1 = "shoe_1",
+        Shoe2 = "shoe_2",
+        Shoe3 = "shoe_3",
+        Shoe4 = "shoe_4",
+        Shoe5 = "shoe_5",
+    }
+
+    /// The classes of the library's objects (the paper's class-general training).
+    pub enum ObjectClass: "object class", "object classes" {
+        /// A non-rigid plush.
+        Caterpillar = "caterpillar",
+        /// A richly textured box.
+        Box = "box",
+        Hat = "hat",
+        /// A low-texture block.
+        Lowtex = "lowtex",
+        Mug = "mug",
+        Shoe = "shoe",
+    }
+
+    /// The descriptor network's backbone as declared.
+    pub enum Backbone: "backbone", "backbones" {
+        /// ResNet-34, the paper's.
+        Resnet34 = "resnet34",
+        Resnet18 = "resnet18",
+        /// A light FCN (tests, CPUs).
+        Small = "small",
+    }
+
+    /// Where libtorch runs.
+    pub enum Device: "device", "devices" {
+        /// CUDA when available, else the CPU.
+        Auto = "auto",
+        Cpu = "cpu",
+        /// CUDA; an error when there is none.
+        Cuda = "cuda",
+    }
+
+    /// Which held-out pairs `evaluate` compares.
+    pub enum EvalMode: "mode", "modes" {
+        /// Two views of one scene.
+        WithinScene = "within_scene",
+        /// Two scenes of the object (other configurations, deformations): the paper's headline.
+        AcrossScene = "across_scene",
+    }
+
+    /// The two sets of within-scene non-matches (pixel B on the object, or off it).
+    pub enum NonMatchRegion: "non-match region", "non-match regions" {
+        /// On the object in B (margin `M_masked`).
+        Masked = "masked",
+        /// Off the object in B (margin `M_background`).
+        Background = "background",
+    }
+
+    /// The named training procedures (REFERENCE.md); [`Preset::settings`] says what each sets.
+    pub enum Preset: "preset", "presets" {
+        StandardSo = "standard-SO",
+        NoHardNeg = "no-hard-neg",
+        NoMasking = "no-masking",
+        Schmidt = "Schmidt",
+        WithoutDr = "without-DR",
+        Specific = "specific",
+        Consistent = "consistent",
+    }
+}
+
+impl Comparison {
+    /// Whether the type's pairs carry true matches (two views of one
+    /// scene's geometry: matches plus masked and background non-matches);
+    /// the others carry only non-matches between the two masks.
+    pub fn has_matches(self) -> bool {
+        match self {
+            Comparison::SingleObjectWithinScene | Comparison::MultiObjectWithinScene | Comparison::SyntheticMultiObject => true,
+            Comparison::SingleObjectAcrossScene | Comparison::DifferentObject => false,
+        }
+    }
+
+    /// What a dataset needs for the type to have pairs (for errors).
+    pub fn needs(self) -> &'static str {
+        match self {
+            Comparison::SingleObjectWithinScene => "a single-object scene with frames whose poses differ enough",
+            Comparison::MultiObjectWithinScene => "a scene with several objects",
+            Comparison::SingleObjectAcrossScene => "two single-object scenes of the same object",
+            Comparison::DifferentObject => "single-object scenes of different objects",
+            Comparison::SyntheticMultiObject => "two single-object scenes with frames whose poses differ enough",
+        }
+    }
+}
+
+impl Object {
+    pub fn class(self) -> ObjectClass {
+        use Object::*;
+        match self {
+            Caterpillar => ObjectClass::Caterpillar,
+            CerealBox => ObjectClass::Box,
+            PlainBlock => ObjectClass::Lowtex,
+            Hat0 | Hat1 | Hat2 | Hat3 | Hat4 | Hat5 => ObjectClass::Hat,
+            Mug0 | Mug1 | Mug2 | Mug3 | Mug4 | Mug5 => ObjectClass::Mug,
+            Shoe0 | Shoe1 | Shoe2 | Shoe3 | Shoe4 | Shoe5 => ObjectClass::Shoe,
+        }
+    }
+}
+
+impl Backbone {
+    /// The output strides it can be built with (the ResNets are dilated to
+    /// one of them; the small FCN has stride 8).
+    pub fn output_strides(self) -> &'static [u64] {
+        match self {
+            Backbone::Resnet34 | Backbone::Resnet18 => &[8, 16, 32],
+            Backbone::Small => &[8],
+        }
+    }
+}
+
+/// What a [`Preset`] sets; explicit train params win over it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PresetSettings {
+    /// Divide the non-match loss by the hard negatives (eq. 5).
+    pub hard_negative_scaling: bool,
+    /// Background domain randomisation.
+    pub domain_randomization: bool,
+    /// The pools' matches must be drawn over the whole image (the no-masking ablation).
+    pub needs_unmasked_matches: bool,
+    /// The comparison mixture; `None`: the sample stage's.
+    pub mixture: Option<BTreeMap<Comparison, f64>>,
+}
+
+impl Preset {
+    pub fn settings(self) -> PresetSettings {
+        let set = |hard_negative_scaling, domain_randomization, needs_unmasked_matches| PresetSettings { hard_negative_scaling, domain_randomization, needs_unmasked_matches, mixture: None };
+        match self {
+            Preset::StandardSo => set(true, true, false),
+            Preset::NoHardNeg => set(false, true, false),
+            Preset::NoMasking => set(true, true, true),
+            Preset::Schmidt => set(false, false, true),
+            Preset::WithoutDr => set(true, false, false),
+            // The authors' code: 0.25 different-object, 0.75 within-scene.
+            Preset::Specific => PresetSettings {
+                mixture: Some(BTreeMap::from([(Comparison::SingleObjectWithinScene, 0.75), (Comparison::DifferentObject, 0.25)])),
+                ..set(true, true, false)
+            },
+            Preset::Consistent => PresetSettings { mixture: Some(BTreeMap::from([(Comparison::SingleObjectWithinScene, 1.0)])), ..set(true, true, false) },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_word_reads_and_writes_as_its_name() {
+        assert_eq!(serde_json::to_string(&Comparison::DifferentObject).unwrap(), "\"different_object\"");
+        assert_eq!(serde_json::from_str::<Preset>("\"standard-SO\"").unwrap(), Preset::StandardSo);
+        assert_eq!("mug_3".parse::<Object>().unwrap(), Object::Mug3);
+    }
+
+    #[test]
+    fn an_unknown_name_is_named_with_the_closest_and_all_names() {
+        let e = serde_json::from_str::<Backbone>("\"resnet43\"").unwrap_err().to_string();
+        assert!(e.starts_with("unknown backbone `resnet43` (did you mean `resnet34`?); the backbones are: resnet34, resnet18, small"), "{e}");
+        let e = "standard".parse::<Preset>().unwrap_err();
+        assert_eq!(e.closest, Some("standard-SO"));
+    }
+
+    #[test]
+    fn a_map_keyed_by_words_serialises_as_one_keyed_by_their_names() {
+        // BTreeMap<String, _> sorts by name; words must sort the same way.
+        let words: BTreeMap<Comparison, u32> = Comparison::ALL.iter().enumerate().map(|(i, &c)| (c, i as u32)).collect();
+        let strings: BTreeMap<String, u32> = Comparison::ALL.iter().enumerate().map(|(i, c)| (c.name().to_string(), i as u32)).collect();
+        assert_eq!(serde_json::to_string(&words).unwrap(), serde_json::to_string(&strings).unwrap());
+        let back: BTreeMap<Comparison, u32> = serde_json::from_str(&serde_json::to_string(&strings).unwrap()).unwrap();
+        assert_eq!(back, words);
+    }
+
+    #[test]
+    fn the_library_has_six_instances_of_each_household_class() {
+        for class in [ObjectClass::Mug, ObjectClass::Shoe, ObjectClass::Hat] {
+            let names: Vec<&str> = Object::ALL.iter().filter(|o| o.class() == class).map(|o| o.name()).collect();
+            assert_eq!(names, (0..6).map(|i| format!("{class}_{i}")).collect::<Vec<_>>());
+        }
+        assert_eq!(Object::PlainBlock.class(), ObjectClass::Lowtex);
+    }
+
+    #[test]
+    fn within_scene_types_have_matches_and_the_others_do_not() {
+        let with: Vec<&str> = Comparison::ALL.iter().filter(|c| c.has_matches()).map(|c| c.name()).collect();
+        assert_eq!(with, ["single_object_within_scene", "multi_object_within_scene", "synthetic_multi_object"]);
+    }
+
+    #[test]
+    fn presets_set_what_reference_md_says() {
+        let s = Preset::Schmidt.settings();
+        assert!(!s.hard_negative_scaling && !s.domain_randomization && s.needs_unmasked_matches);
+        assert_eq!(Preset::Specific.settings().mixture.unwrap()[&Comparison::DifferentObject], 0.25);
+        assert!(Preset::StandardSo.settings().mixture.is_none());
+    }
+}
