@@ -31,7 +31,7 @@ impl InputArtifact {
         for c in rel.components() {
             match c {
                 Component::Normal(n) if n == "gt" && !self.ground_truth_allowed => anyhow::bail!(
-                    "ground truth is off limits to this stage: `{}` is inside a gt/ folder of input `{}`; only kinds that declare they read ground truth (evaluate, grasp) may open it",
+                    "ground truth is off limits to this stage: `{}` is inside a gt/ folder of input `{}`; only kinds that declare they read ground truth (evaluate) may open it",
                     rel.display(),
                     self.stage
                 ),
