@@ -16,6 +16,7 @@
 //! `don_eval::heldout::run`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::vocab::EvalMode;
 
 don::params! {
     pub struct EvaluateParams {
@@ -24,7 +25,7 @@ don::params! {
         /// Ground-truth matches per pair (the authors: 100).
         pub matches_per_pair: u64 = 100,
         /// Which pairs: within_scene, across_scene (the paper's headline), or both.
-        pub modes: Vec<String> = vec!["within_scene".into(), "across_scene".into()],
+        pub modes: Vec<EvalMode> = vec![EvalMode::WithinScene, EvalMode::AcrossScene],
         /// Within-scene pairs need this much camera translation, metres (the authors: 5 cm).
         pub min_translation_m: f64 = 0.05,
         /// Range of the 3D-error CDF whose area above the curve is reported, metres.
@@ -40,11 +41,6 @@ impl Params for EvaluateParams {
     fn validate(&self) -> Result<(), ParamError> {
         if self.modes.is_empty() {
             return Err(ParamError::on("modes", "name at least one of within_scene, across_scene"));
-        }
-        for m in &self.modes {
-            if m != "within_scene" && m != "across_scene" {
-                return Err(ParamError::on("modes", format!("unknown mode `{m}`; the modes are within_scene and across_scene")));
-            }
         }
         if self.pairs == 0 || self.matches_per_pair == 0 {
             return Err(ParamError::on("pairs", "pairs and matches_per_pair must be at least 1"));
@@ -84,7 +80,7 @@ mod run {
         tch::set_num_threads(p.torch_threads.max(1) as i32);
         let model = ctx.input("train")?;
         let cfg: TrainConfig = serde_json::from_slice(&std::fs::read(model.path("config.json")?)?)?;
-        let device = cfg.device.resolve()?;
+        let device = don_learn::resolve_device(cfg.device)?;
         let mut net = DenseObjectNet::new(&cfg.network, device)?;
         net.load(&model.path("model.safetensors")?)?;
         let collect = ctx.input("collect")?;
@@ -98,7 +94,7 @@ mod run {
         let eval = EvalConfig {
             pairs: p.pairs,
             matches_per_pair: p.matches_per_pair,
-            modes: p.modes.clone(),
+            modes: p.modes.iter().map(|m| m.to_string()).collect(),
             min_translation_m: p.min_translation_m,
             area_limit_m: p.area_limit_m,
             scatter_pixels: if cfg.network.descriptor_dim == 2 { p.scatter_pixels } else { 0 },

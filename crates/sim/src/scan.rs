@@ -227,8 +227,9 @@ pub const VIEW_MARGIN: f64 = 0.1;
 pub fn in_view(pose: &Isometry3<f64>, k: &crate::spec::Intrinsics, p: &Vector3<f64>) -> bool {
     let c = pose.inverse_transform_point(&nalgebra::Point3::from(*p));
     let (w, h) = (k.width as f64, k.height as f64);
-    match k.project([c.x, c.y, c.z]) {
-        Some([u, v]) => {
+    match k.project(&c) {
+        Some(q) => {
+            let (u, v) = (q.x, q.y);
             c.z > 0.05 && u >= VIEW_MARGIN * w && u <= (1.0 - VIEW_MARGIN) * w && v >= VIEW_MARGIN * h && v <= (1.0 - VIEW_MARGIN) * h
         }
         None => false,

@@ -174,7 +174,7 @@ fn edge_things_are_seen_but_never_labelled_objects() {
                 continue;
             }
             let (u, v) = ((p % k.width as usize) as f64, (p / k.width as usize) as f64);
-            let x = pose * Point3::from(k.back_project(u, v, depth[p] as f64 * 1e-4));
+            let x = pose * Point3::from(k.backproject(u, v, depth[p] as f64 * 1e-4).coords);
             let outside = (x.x - c[0]).abs().max((x.y - c[1]).abs()) > CLEAR_HALF_M && x.x - c[0] > -0.25;
             let on_table = x.x < don_sim::world::TABLE_X.1 && x.y.abs() < don_sim::world::TABLE_HALF_Y;
             if object[p] > 0 {

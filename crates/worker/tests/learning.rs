@@ -104,7 +104,7 @@ fn one_pair_of_one_object_is_fitted() {
     let at = |s: &str| cache.artifact_path(&summary.provenance[&graph.by_stage[&(0, s.to_string())]].key);
 
     let pools = don_dataset::pools::read_pools(&at("pairs")).unwrap();
-    let pool = &pools.pools["single_object_within_scene"];
+    let pool = &pools.pools[&don::vocab::Comparison::SingleObjectWithinScene];
     assert_eq!(pool.len(), 1, "one training pair");
     let pair = &pool[0];
     assert!(pair.matches > 100, "the pair has matches: {pair:?}");
