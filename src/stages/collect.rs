@@ -8,7 +8,7 @@
 //! Output: `scenes/NNNNNN/` per docs/scene-format.md, and `summary.json`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
-use don::vocab::Object;
+use don::vocab::{Object, Variation, VariationSplit};
 
 don::params! {
     pub struct CollectParams {
@@ -51,9 +51,9 @@ don::params! {
         /// Lighting variation between scenes: 0 none, 1 the default range (the spread of the light rigs).
         pub lighting_variation: f64 = 1.0,
         /// Variation between scenes as between days in a lab: "lab" draws each scene's table cover (wood, laminate, cloth, paper, plain), 2–6 things at the table's edges (boxes, books, cables, a monitor on its stand, bottles; never objects, never masked), a light rig, and camera exposure (−0.5…+0.4 EV) and white balance; "none": collect v1's constant world (don_sim::variation has the ranges).
-        pub variation: String = "lab".into(),
+        pub variation: Variation = Variation::Lab,
         /// Which days a scene's cover, things and lights come from: "auto" (scene index ≥ 1000 held out), "train" or "heldout"; held-out days never show what a training day can.
-        pub variation_split: String = "auto".into(),
+        pub variation_split: VariationSplit = VariationSplit::Auto,
         /// Plan the scan so that every frame sees the objects (gaze-constrained); false: collect v1's joint-space path, which may look away.
         pub keep_in_view: bool = true,
     }
@@ -66,28 +66,15 @@ impl Params for CollectParams {
         if lists.iter().any(|l| l.is_empty()) {
             return Err(ParamError::on(field, "a scene needs at least one object"));
         }
-        if self.scenes == 0 {
-            return Err(ParamError::on("scenes", "must be at least 1"));
+        if let Some((name, _)) = [("scenes", self.scenes), ("frames_per_scene", self.frames_per_scene)].into_iter().find(|(_, n)| *n == 0) {
+            return Err(ParamError::on(name, "must be at least 1"));
         }
-        if self.frames_per_scene == 0 {
-            return Err(ParamError::on("frames_per_scene", "must be at least 1"));
-        }
-        for (name, v) in [("width", self.width), ("height", self.height)] {
-            if !(16..=4096).contains(&v) {
-                return Err(ParamError::on(name, "must be within 16..=4096 pixels"));
-            }
-        }
-        if !["lab", "none"].contains(&self.variation.as_str()) {
-            return Err(ParamError::on("variation", format!("must be \"lab\" or \"none\" (got \"{}\")", self.variation)));
-        }
-        if !["auto", "train", "heldout"].contains(&self.variation_split.as_str()) {
-            return Err(ParamError::on("variation_split", format!("must be \"auto\", \"train\" or \"heldout\" (got \"{}\")", self.variation_split)));
+        if let Some((name, _)) = [("width", self.width), ("height", self.height)].into_iter().find(|(_, v)| !(16..=4096).contains(v)) {
+            return Err(ParamError::on(name, "must be within 16..=4096 pixels"));
         }
         let ranges = [("depth_range_m", self.depth_range_m), ("camera_distance_m", self.camera_distance_m), ("elevation_deg", self.elevation_deg)];
-        for (name, (lo, hi)) in ranges {
-            if !(lo < hi) {
-                return Err(ParamError::on(name, format!("the first value must be below the second (got [{lo}, {hi}])")));
-            }
+        if let Some((name, (lo, hi))) = ranges.into_iter().find(|(_, (lo, hi))| !(lo < hi)) {
+            return Err(ParamError::on(name, format!("the first value must be below the second (got [{lo}, {hi}])")));
         }
         Ok(())
     }
@@ -104,40 +91,17 @@ pub fn kind() -> KindDef {
 
 #[cfg(don_worker)]
 mod run {
-    use super::CollectParams;
+    use super::{CollectParams, Variation, VariationSplit};
     use don::kind::{StageCtx, derive_seed};
-    use rayon::prelude::*;
-    use std::sync::atomic::{AtomicU64, Ordering};
 
     pub fn run(p: CollectParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         let specs: Vec<don_sim::ScanSpec> = (p.scene_offset..p.scene_offset + p.scenes).map(|i| spec(&p, ctx.pipeline_seed(), i)).collect();
         for s in &specs {
             don_sim::validate(s).map_err(|e| anyhow::anyhow!("{e}"))?;
         }
-        let total = p.scenes * p.frames_per_scene;
-        let done = AtomicU64::new(0);
         let progress = ctx.progress().clone();
-        let out = ctx.out_dir().to_path_buf();
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
-        // Scenes run in parallel within the budget; each scan renders on its
-        // own thread and uses helper threads of its own for encoding.
-        let summaries: Vec<don_sim::SceneSummary> = pool.install(|| {
-            specs
-                .par_iter()
-                .map(|s| {
-                    let dir = out.join(don_dataset::scene::names::scene_dir(s.scene_index));
-                    std::fs::create_dir_all(&dir)?;
-                    let mut last = 0usize;
-                    let summary = don_sim::scan_scene(s, &dir, &mut |d, _| {
-                        let n = done.fetch_add((d - last) as u64, Ordering::Relaxed) + (d - last) as u64;
-                        last = d;
-                        progress.set(n, total, "frames");
-                    })?;
-                    println!("scene {:06}: {} frames, {} of {} waypoints reached", s.scene_index, summary.frames, summary.waypoints_reached, summary.waypoints_planned);
-                    Ok(summary)
-                })
-                .collect::<anyhow::Result<Vec<_>>>()
-        })?;
+        let dir = |s: &don_sim::ScanSpec| ctx.out_dir().join(don_dataset::scene::names::scene_dir(s.scene_index));
+        let summaries = don_sim::scan_scenes(&specs, &dir, ctx.threads(), &|done, total| progress.set(done, total, "frames"))?;
         std::fs::write(ctx.out_dir().join("summary.json"), serde_json::to_vec_pretty(&summaries)?)?;
         Ok(())
     }
@@ -168,11 +132,14 @@ mod run {
             placement_radius_m: p.placement_radius_m,
             clutter: p.clutter as usize,
             lighting_variation: p.lighting_variation,
-            variation: if p.variation == "none" { don_sim::Variation::None } else { don_sim::Variation::Lab },
-            variation_split: match p.variation_split.as_str() {
-                "train" => don_sim::Split::Train,
-                "heldout" => don_sim::Split::Heldout,
-                _ => don_sim::Split::of_scene(index),
+            variation: match p.variation {
+                Variation::Lab => don_sim::Variation::Lab,
+                Variation::None => don_sim::Variation::None,
+            },
+            variation_split: match p.variation_split {
+                VariationSplit::Train => don_sim::Split::Train,
+                VariationSplit::Heldout => don_sim::Split::Heldout,
+                VariationSplit::Auto => don_sim::Split::of_scene(index),
             },
             keep_in_view: p.keep_in_view,
             ..don_sim::ScanSpec::default()

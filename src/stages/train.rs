@@ -68,9 +68,7 @@ don::params! {
 
 impl Params for TrainParams {
     fn validate(&self) -> Result<(), ParamError> {
-        if let Some(stride) = self.output_stride
-            && !self.backbone.output_strides().contains(&stride)
-        {
+        if self.output_stride.is_some_and(|s| !self.backbone.output_strides().contains(&s)) {
             return Err(ParamError::on("output_stride", format!("the {} backbone takes output_stride {:?}", self.backbone, self.backbone.output_strides())));
         }
         if !(self.input_scale > 0.0 && self.input_scale <= 1.0) {
@@ -101,19 +99,13 @@ pub fn kind() -> KindDef {
 pub(crate) mod run {
     use super::TrainParams;
     use don::kind::StageCtx;
-    use don::vocab::{Backbone, NonMatchRegion};
+    use don::vocab::NonMatchRegion;
     use don_dataset::pools::Pools;
     use don_learn::{LossConfig, NetworkConfig, PoolSampler, PoolSamplerConfig, TrainConfig, Trainer, augment::AugmentConfig, loss::PixelWeighting, outputs, train::{MixtureEntry, OptimizerConfig}};
 
     pub fn network_config(p: &TrainParams) -> NetworkConfig {
         // validate keeps output_stride to what the backbone can be built with.
-        let backbone = match p.backbone {
-            Backbone::Resnet34 => don_learn::Backbone::Resnet34,
-            Backbone::Resnet18 => don_learn::Backbone::Resnet18,
-            Backbone::Small => don_learn::Backbone::SmallFcn { width: p.small_width as i64 },
-            Backbone::Unet => don_learn::Backbone::UNet { width: p.small_width as i64 },
-        };
-        let output_stride = p.output_stride.unwrap_or(p.backbone.output_strides()[0]) as i64;
+        let (backbone, output_stride) = (don_learn::Backbone::declared(p.backbone, p.small_width as i64), p.output_stride.unwrap_or(p.backbone.output_strides()[0]) as i64);
         NetworkConfig { backbone, output_stride, input_scale: p.input_scale, ..NetworkConfig::paper(p.descriptor_dim as i64) }
     }
 

@@ -51,6 +51,19 @@ pub enum Backbone {
     UNet { width: i64 },
 }
 
+impl Backbone {
+    /// The network of a declared backbone; `width` is the first stage's
+    /// channels of the small FCN and the U-Net (the ResNets' are fixed).
+    pub fn declared(backbone: don_vocab::Backbone, width: i64) -> Backbone {
+        match backbone {
+            don_vocab::Backbone::Resnet34 => Backbone::Resnet34,
+            don_vocab::Backbone::Resnet18 => Backbone::Resnet18,
+            don_vocab::Backbone::Small => Backbone::SmallFcn { width },
+            don_vocab::Backbone::Unet => Backbone::UNet { width },
+        }
+    }
+}
+
 /// Everything that fixes the network's shape and its input normalisation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NetworkConfig {

@@ -194,3 +194,37 @@ pub fn scan_scene(
 ) -> anyhow::Result<SceneSummary> {
     scan::scan(spec, scene_dir, progress)
 }
+
+/// Scans every spec into `dir(spec)` (created if missing), several scenes at once within
+/// `threads`; `progress(done, total)` counts frames over all of them. Each scan renders on its
+/// own thread and uses helper threads of its own for encoding, so the files do not depend on
+/// `threads`.
+pub fn scan_scenes(
+    specs: &[ScanSpec],
+    dir: &(dyn Fn(&ScanSpec) -> std::path::PathBuf + Sync),
+    threads: usize,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> anyhow::Result<Vec<SceneSummary>> {
+    use rayon::prelude::*;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    let total: u64 = specs.iter().map(|s| s.frames as u64).sum();
+    let done = AtomicU64::new(0);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
+    pool.install(|| {
+        specs
+            .par_iter()
+            .map(|s| {
+                let d = dir(s);
+                std::fs::create_dir_all(&d)?;
+                let mut last = 0usize;
+                let summary = scan_scene(s, &d, &mut |n, _| {
+                    let all = done.fetch_add((n - last) as u64, Ordering::Relaxed) + (n - last) as u64;
+                    last = n;
+                    progress(all, total);
+                })?;
+                println!("scene {:06}: {} frames, {} of {} waypoints reached", s.scene_index, summary.frames, summary.waypoints_reached, summary.waypoints_planned);
+                Ok(summary)
+            })
+            .collect()
+    })
+}

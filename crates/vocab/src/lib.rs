@@ -15,7 +15,7 @@
 
 mod words;
 
-pub use words::{Backbone, Comparison, Device, EvalMode, NonMatchRegion, Object, ObjectClass, Preset, PresetSettings};
+pub use words::{Backbone, Comparison, Device, EvalMode, NonMatchRegion, Object, ObjectClass, Preset, PresetSettings, Variation, VariationSplit};
 
 use std::fmt;
 

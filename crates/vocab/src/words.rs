@@ -141,6 +141,22 @@ words! {
         Cuda = "cuda",
     }
 
+    /// How much the world changes between scenes (`collect`).
+    pub enum Variation: "variation", "variations" {
+        /// As between days in a lab: table cover, things at the table's edges, lights, exposure and white balance drawn per scene.
+        Lab = "lab",
+        /// Collect v1's constant world.
+        None = "none",
+    }
+
+    /// Which catalogue entries a scene's variation draws from.
+    pub enum VariationSplit: "variation split", "variation splits" {
+        /// Training entries below scene index 1000, held-out ones from it on.
+        Auto = "auto",
+        Train = "train",
+        Heldout = "heldout",
+    }
+
     /// Which held-out pairs `evaluate` compares.
     pub enum EvalMode: "mode", "modes" {
         /// Two views of one scene.
