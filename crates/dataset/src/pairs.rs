@@ -177,7 +177,10 @@ mod tests {
         for p in draws(Comparison::MultiObjectWithinScene, &data).into_iter().map(Option::unwrap) {
             assert_eq!((p.scene_a, p.scene_b), (3, 3));
         }
-        for p in draws(Comparison::SingleObjectAcrossScene, &data).into_iter().map(Option::unwrap) {
+        // The shoe has no second scene: a draw that starts there finds none.
+        let across: Vec<Pair> = draws(Comparison::SingleObjectAcrossScene, &data).into_iter().flatten().collect();
+        assert!(across.len() > 10, "{} of 40 across-scene draws", across.len());
+        for p in across {
             assert!(p.scene_a != p.scene_b && objects(p.scene_a) == objects(p.scene_b) && p.scene_a < 2, "{p:?}");
         }
         for p in draws(Comparison::DifferentObject, &data).into_iter().map(Option::unwrap) {
