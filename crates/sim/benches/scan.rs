@@ -3,7 +3,8 @@
 //! `nice -n 15 cargo bench -j 1 -p don-sim --bench scan -- coverage [SCENES] [--v1]`: for every
 //! object class, SCENES scenes (default 20) of 120 frames at 320×240; per scene the fraction of
 //! frames whose ground-truth segmentation holds object pixels; prints each class's
-//! distribution. `--v1`: collect v1's scenes (no variation, joint-space path).
+//! distribution. `--v1`: collect v1's scenes (no variation, joint-space path);
+//! `--class=NAME`: that class only.
 //! `... -- time [SCENES]`: wall time of `scan_scene` (the whole scene folder) for SCENES
 //! caterpillar scenes (default 4), each scanned as v1 and as now, alternately, one scan at a time.
 use don_sim::render::{RenderedFrame, Renderer};
@@ -66,6 +67,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 
 fn main() -> anyhow::Result<()> {
     let v1 = std::env::args().any(|a| a == "--v1");
+    let only = std::env::args().find_map(|a| a.strip_prefix("--class=").map(String::from));
     let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
     let what = args.first().map(String::as_str).unwrap_or("coverage");
     let n: Option<usize> = args.get(1).and_then(|s| s.parse().ok());
@@ -75,7 +77,7 @@ fn main() -> anyhow::Result<()> {
             println!("view coverage{}: frames with object pixels / 120, {n} scenes per class, 320x240, collect's default ranges", if v1 { " of v1 scenes" } else { "" });
             println!("{:<12} {:>6} {:>6} {:>6} {:>6} {:>6} {:>9} {:>10}", "class", "min", "p10", "median", "mean", "max", "≥95 %", "waypoints");
             let mut all = Vec::new();
-            for (class, names) in CLASSES {
+            for (class, names) in CLASSES.into_iter().filter(|(c, _)| only.as_deref().is_none_or(|o| o == *c)) {
                 let mut cov = Vec::new();
                 let mut wp = 0;
                 for i in 0..n {
