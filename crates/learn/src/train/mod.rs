@@ -15,158 +15,35 @@
 //! weight decay added to the gradient, no AMSGrad) rather than through
 //! libtorch's optimizer, whose moments tch cannot save.
 
+//!
+//! By job: `config` (what a run is), `checkpoint` (saving and resuming),
+//! `adam` (the optimiser); the loop is here.
+
+mod adam;
+mod checkpoint;
+mod config;
+
+pub use checkpoint::latest_checkpoint;
+pub use config::{MixtureEntry, OptimizerConfig, TrainConfig, draw_comparison, resolve_device};
+use adam::Moments;
+
 use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
-use crate::augment::{AugmentConfig, augment_pair};
+use crate::augment::augment_pair;
 use crate::image::RgbImage;
 use crate::pairs::{PairSample, PairSampler};
-use crate::loss::{Comparison, LossConfig, contrastive_loss};
-use crate::network::{DenseObjectNet, NetworkConfig, PretrainedReport};
+use crate::loss::{Comparison, contrastive_loss};
+use crate::network::{DenseObjectNet, PretrainedReport};
 
-/// The libtorch device a declared [`Device`](don_vocab::Device) names:
-/// `auto` is CUDA device 0 when `tch::Cuda::is_available()`, else the CPU;
-/// `cuda` without a CUDA device is an error.
-pub fn resolve_device(choice: don_vocab::Device) -> Result<Device> {
-    match choice {
-        don_vocab::Device::Auto => Ok(Device::cuda_if_available()),
-        don_vocab::Device::Cpu => Ok(Device::Cpu),
-        don_vocab::Device::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-        don_vocab::Device::Cuda => bail!("device = cuda, but libtorch finds no CUDA device"),
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct MixtureEntry {
-    pub comparison: Comparison,
-    /// Relative probability (need not sum to 1 over the mixture).
-    pub weight: f64,
-}
-
-/// Adam with L2 weight decay and step decay of the learning rate.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct OptimizerConfig {
-    pub learning_rate: f64,
-    pub weight_decay: f64,
-    /// Multiply the learning rate by `lr_decay_gamma` every this many steps
-    /// (0: never).
-    pub lr_decay_every: u64,
-    pub lr_decay_gamma: f64,
-    pub beta1: f64,
-    pub beta2: f64,
-    pub eps: f64,
-}
-
-impl Default for OptimizerConfig {
-    /// The paper's: lr 1e-4, weight decay 1e-4, ×0.9 every 250 steps.
-    fn default() -> Self {
-        OptimizerConfig {
-            learning_rate: 1e-4,
-            weight_decay: 1e-4,
-            lr_decay_every: 250,
-            lr_decay_gamma: 0.9,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-        }
-    }
-}
-
-impl OptimizerConfig {
-    /// Learning rate used for the step with 0-based index `step`.
-    pub fn learning_rate_at(&self, step: u64) -> f64 {
-        if self.lr_decay_every == 0 {
-            return self.learning_rate;
-        }
-        self.learning_rate * self.lr_decay_gamma.powi((step / self.lr_decay_every) as i32)
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TrainConfig {
-    pub network: NetworkConfig,
-    pub loss: LossConfig,
-    pub augment: AugmentConfig,
-    pub mixture: Vec<MixtureEntry>,
-    pub optimizer: OptimizerConfig,
-    /// Total optimizer steps (the paper: 3500).
-    pub steps: u64,
-    pub seed: u64,
-    pub device: don_vocab::Device,
-    /// Write a checkpoint after every this many steps and after the last
-    /// one (0: only after the last one; nothing without a directory).
-    pub checkpoint_every: u64,
-    /// Local safetensors file with torchvision names; `None`: random
-    /// initialisation.
-    pub pretrained: Option<PathBuf>,
-}
-
-impl TrainConfig {
-    /// The paper's settings (standard-SO, single object within scene).
-    pub fn paper(network: NetworkConfig) -> Self {
-        TrainConfig {
-            network,
-            loss: LossConfig::default(),
-            augment: AugmentConfig::default(),
-            mixture: vec![MixtureEntry { comparison: Comparison::SingleObjectWithinScene, weight: 1.0 }],
-            optimizer: OptimizerConfig::default(),
-            steps: 3500,
-            seed: 0,
-            device: don_vocab::Device::Auto,
-            checkpoint_every: 250,
-            pretrained: None,
-        }
-    }
-
-    pub fn validate(&self) -> Result<()> {
-        self.network.validate()?;
-        if self.mixture.is_empty() {
-            bail!("the comparison mixture is empty");
-        }
-        if self.mixture.iter().any(|m| !(m.weight.is_finite() && m.weight >= 0.0)) {
-            bail!("mixture weights must be finite and non-negative");
-        }
-        if self.mixture.iter().map(|m| m.weight).sum::<f64>() <= 0.0 {
-            bail!("mixture weights sum to zero");
-        }
-        let o = &self.optimizer;
-        if !(o.learning_rate > 0.0 && o.weight_decay >= 0.0 && o.lr_decay_gamma > 0.0) {
-            bail!("optimizer: need learning_rate > 0, weight_decay ≥ 0, lr_decay_gamma > 0");
-        }
-        Ok(())
-    }
-
-    /// The parts that must agree for a checkpoint to be resumed (all but
-    /// `steps`, `checkpoint_every` and `device`).
-    fn resume_key(&self) -> serde_json::Value {
-        let mut c = self.clone();
-        c.steps = 0;
-        c.checkpoint_every = 0;
-        c.device = don_vocab::Device::Auto;
-        serde_json::to_value(c).expect("config serialises")
-    }
-}
-
-/// Draws a comparison type with probability proportional to its weight.
-pub fn draw_comparison<R: Rng>(mixture: &[MixtureEntry], rng: &mut R) -> Comparison {
-    let total: f64 = mixture.iter().map(|m| m.weight).sum();
-    let mut x = rng.random::<f64>() * total;
-    for m in mixture {
-        if x < m.weight {
-            return m.comparison;
-        }
-        x -= m.weight;
-    }
-    mixture.iter().rev().find(|m| m.weight > 0.0).map(|m| m.comparison).expect("validated mixture")
-}
 
 /// What happened in one step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -245,12 +122,6 @@ pub enum RunEnd {
     Stopped,
 }
 
-/// Adam's state for one variable.
-struct Moments {
-    m: Tensor,
-    v: Tensor,
-}
-
 /// A training run in progress.
 pub struct Trainer {
     cfg: TrainConfig,
@@ -264,60 +135,6 @@ pub struct Trainer {
     records: Vec<StepRecord>,
     checkpoint_dir: Option<PathBuf>,
     start: Start,
-}
-
-const STATE_FILE: &str = "state.json";
-const WEIGHTS_FILE: &str = "weights.safetensors";
-const ADAM_FILE: &str = "adam.safetensors";
-
-#[derive(Serialize, Deserialize)]
-struct RngState {
-    seed: Vec<u8>,
-    stream: u64,
-    /// u128 as decimal text.
-    word_pos: String,
-}
-
-impl RngState {
-    fn of(rng: &ChaCha8Rng) -> Self {
-        RngState { seed: rng.get_seed().to_vec(), stream: rng.get_stream(), word_pos: rng.get_word_pos().to_string() }
-    }
-    fn restore(&self) -> Result<ChaCha8Rng> {
-        let seed: [u8; 32] = self.seed.as_slice().try_into().context("rng seed must be 32 bytes")?;
-        let mut rng = ChaCha8Rng::from_seed(seed);
-        rng.set_stream(self.stream);
-        rng.set_word_pos(self.word_pos.parse().context("rng word_pos")?);
-        Ok(rng)
-    }
-}
-
-#[derive(Serialize, Deserialize)]
-struct CheckpointState {
-    step: u64,
-    config: serde_json::Value,
-    rng: RngState,
-    records: Vec<StepRecord>,
-}
-
-fn checkpoint_name(step: u64) -> String {
-    format!("step-{step:08}")
-}
-
-/// The complete checkpoint with the most steps in `dir`, if any.
-pub fn latest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
-    if !dir.exists() {
-        return Ok(None);
-    }
-    let mut best = None;
-    for e in std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))? {
-        let e = e?;
-        let name = e.file_name().to_string_lossy().into_owned();
-        let Some(n) = name.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok()) else { continue };
-        if e.path().join(STATE_FILE).is_file() && best.as_ref().is_none_or(|(b, _)| n > *b) {
-            best = Some((n, e.path()));
-        }
-    }
-    Ok(best)
 }
 
 impl Trainer {
@@ -359,38 +176,6 @@ impl Trainer {
             trainer.start = Start::Pretrained(trainer.net.load_pretrained(p)?);
         }
         Ok(trainer)
-    }
-
-    fn restore(&mut self, path: &Path) -> Result<()> {
-        let text = std::fs::read_to_string(path.join(STATE_FILE))?;
-        let state: CheckpointState =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.join(STATE_FILE).display()))?;
-        if state.config != self.cfg.resume_key() {
-            bail!(
-                "checkpoint {} was written with another configuration; remove it or restore that configuration",
-                path.display()
-            );
-        }
-        self.net.load(&path.join(WEIGHTS_FILE))?;
-        let moments: BTreeMap<String, Tensor> = Tensor::read_safetensors(path.join(ADAM_FILE))
-            .with_context(|| format!("reading {}", path.join(ADAM_FILE).display()))?
-            .into_iter()
-            .collect();
-        tch::no_grad(|| -> Result<()> {
-            for (name, (_, mo)) in self.params.iter_mut() {
-                for (key, dst) in [(format!("m.{name}"), &mut mo.m), (format!("v.{name}"), &mut mo.v)] {
-                    let src = moments.get(&key).with_context(|| format!("checkpoint lacks {key}"))?;
-                    dst.f_copy_(&src.to_device(self.device))?;
-                }
-            }
-            Ok(())
-        })?;
-        self.rng = state.rng.restore()?;
-        self.step = state.step;
-        self.records = state.records;
-        self.records.truncate(state.step as usize);
-        self.start = Start::Resumed { step: state.step, checkpoint: path.to_path_buf() };
-        Ok(())
     }
 
     pub fn start(&self) -> &Start {
@@ -483,70 +268,6 @@ impl Trainer {
         Ok(record)
     }
 
-    /// PyTorch's Adam: g ← ∇ + λθ; m ← β₁m + (1−β₁)g; v ← β₂v + (1−β₂)g²;
-    /// θ ← θ − lr/(1−β₁ᵗ) · m / (√v/√(1−β₂ᵗ) + ε). Variables without a
-    /// gradient are left alone.
-    fn adam_update(&mut self, lr: f64) {
-        let o = &self.cfg.optimizer;
-        let t = (self.step + 1) as i32;
-        let bc1 = 1.0 - o.beta1.powi(t);
-        let bc2 = 1.0 - o.beta2.powi(t);
-        tch::no_grad(|| {
-            for (p, mo) in self.params.values_mut() {
-                let g = p.grad();
-                if !g.defined() {
-                    continue;
-                }
-                let g = if o.weight_decay != 0.0 { &g + &*p * o.weight_decay } else { g };
-                mo.m *= o.beta1;
-                mo.m += &g * (1.0 - o.beta1);
-                mo.v *= o.beta2;
-                mo.v += g.square() * (1.0 - o.beta2);
-                let denom = mo.v.sqrt() / bc2.sqrt() + o.eps;
-                *p -= (&mo.m / denom) * (lr / bc1);
-            }
-        });
-    }
-
-    /// Writes a checkpoint of the current state (no-op without a directory)
-    /// and removes older ones. Written to a temporary folder and renamed,
-    /// so a kill leaves either the old or the new checkpoint complete.
-    pub fn checkpoint(&self) -> Result<Option<PathBuf>> {
-        let Some(dir) = &self.checkpoint_dir else { return Ok(None) };
-        std::fs::create_dir_all(dir)?;
-        let final_path = dir.join(checkpoint_name(self.step));
-        let tmp = dir.join(format!(".tmp-{}", checkpoint_name(self.step)));
-        if tmp.exists() {
-            std::fs::remove_dir_all(&tmp)?;
-        }
-        std::fs::create_dir_all(&tmp)?;
-        self.net.save(&tmp.join(WEIGHTS_FILE))?;
-        let mut named = Vec::new();
-        for (name, (_, mo)) in &self.params {
-            named.push((format!("m.{name}"), mo.m.shallow_clone()));
-            named.push((format!("v.{name}"), mo.v.shallow_clone()));
-        }
-        Tensor::write_safetensors(&named, tmp.join(ADAM_FILE))?;
-        let state = CheckpointState {
-            step: self.step,
-            config: self.cfg.resume_key(),
-            rng: RngState::of(&self.rng),
-            records: self.records.clone(),
-        };
-        std::fs::write(tmp.join(STATE_FILE), serde_json::to_vec(&state)?)?;
-        if final_path.exists() {
-            std::fs::remove_dir_all(&final_path)?;
-        }
-        std::fs::rename(&tmp, &final_path)?;
-        for e in std::fs::read_dir(dir)? {
-            let e = e?;
-            let name = e.file_name().to_string_lossy().into_owned();
-            if name.starts_with("step-") && e.path() != final_path {
-                std::fs::remove_dir_all(e.path())?;
-            }
-        }
-        Ok(Some(final_path))
-    }
 
     /// Trains until `steps` steps are done or `on_step` breaks. Checkpoints
     /// after every `checkpoint_every` steps and after the last one.
@@ -659,7 +380,7 @@ pub fn pair_distances(net: &DenseObjectNet, sample: &PairSample) -> PairDistance
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::network::Backbone;
+    use crate::network::{Backbone, NetworkConfig};
     use crate::synthetic::ShiftedTextureSampler;
 
     fn tiny_config(steps: u64) -> TrainConfig {
