@@ -205,15 +205,20 @@ fn color(c: Rgb) -> RGBColor {
 
 /// Tick labels: short decimals, scientific only for very small or large values.
 pub fn tick_label(v: f64) -> String {
+    tick_label_in(v, 0.0)
+}
+
+/// [`tick_label`] on an axis of extent `span`: a tick within round-off of
+/// zero (plotters' steps leave e.g. 2.7e-20) is labelled 0.
+pub fn tick_label_in(v: f64, span: f64) -> String {
     let a = v.abs();
-    if v == 0.0 {
+    if v == 0.0 || a < 1e-9 * span {
         "0".into()
     } else if !(1e-3..1e5).contains(&a) {
-        let s = format!("{v:e}");
-        // 1e-4 rather than 1.0000e-4; plotters' log ticks are exact powers of ten.
+        // Three significant digits, trailing zeros dropped: 6e-4, not 6.00e-4 or 5.9999e-4.
+        let s = format!("{v:.2e}");
         let (m, e) = s.split_once('e').unwrap_or((&s, "0"));
-        let m = m.trim_end_matches('0').trim_end_matches('.');
-        format!("{}e{e}", if m.len() > 4 { &m[..4] } else { m })
+        format!("{}e{e}", m.trim_end_matches('0').trim_end_matches('.'))
     } else {
         let s = format!("{v:.4}");
         s.trim_end_matches('0').trim_end_matches('.').to_string()
@@ -297,15 +302,17 @@ where
             let i = v.round();
             if (v - i).abs() < 1e-6 && i >= 0.0 { names.get(i as usize).cloned().unwrap_or_default() } else { String::new() }
         }
-        None => tick_label(*v),
+        None => tick_label_in(*v, (p.x.range.1 - p.x.range.0).abs()),
     };
+    let y_span = (p.y.range.1 - p.y.range.0).abs();
+    let y_fmt = move |v: &f64| tick_label_in(*v, y_span);
     let mut mesh = chart.configure_mesh();
     mesh.x_desc(&p.x.title)
         .y_desc(&p.y.title)
         .label_style(label)
         .axis_desc_style(desc)
         .x_label_formatter(&x_fmt)
-        .y_label_formatter(&|v: &f64| tick_label(*v))
+        .y_label_formatter(&y_fmt)
         .light_line_style(RGBColor(240, 240, 240))
         .bold_line_style(RGBColor(215, 215, 215));
     match &p.x.categories {

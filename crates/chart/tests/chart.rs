@@ -1,4 +1,4 @@
-use don_chart::{Axis, Figure, PALETTE, Panel, Series, clip_polyline, log_range, tick_label};
+use don_chart::{Axis, Figure, PALETTE, Panel, Series, clip_polyline, log_range, tick_label, tick_label_in};
 
 fn count(img: &don_chart::Image, c: [u8; 3], keep: impl Fn(i32, i32) -> bool) -> usize {
     let mut n = 0;
@@ -52,6 +52,11 @@ fn ticks_read_as_short_numbers_and_log_ranges_cover_whole_decades() {
     assert_eq!(tick_label(0.25), "0.25");
     assert_eq!(tick_label(1500.0), "1500");
     assert_eq!(tick_label(0.0001), "1e-4");
+    // Steps of a learning-rate axis: round-off neither shows nor leaves a tiny non-zero.
+    assert_eq!(tick_label(5.9999999999e-4), "6e-4");
+    assert_eq!(tick_label(2.5e-4), "2.5e-4");
+    assert_eq!(tick_label_in(2.71e-20, 1e-3), "0");
+    assert_eq!(tick_label_in(2e-4, 1e-3), "2e-4");
     assert_eq!(log_range([0.02, 1.3, -1.0, f64::NAN]), (0.01, 10.0));
 }
 
