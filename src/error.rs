@@ -21,6 +21,9 @@ pub enum Error {
     StageFailed { stage: String, reason: String, log: Option<PathBuf> },
     #[error("{} stage(s) failed: {}", .0.len(), .0.join(", "))]
     StagesFailed(Vec<String>),
+    /// A recomputation of a published key gave other content; the published artifact is kept.
+    #[error("recomputed to other content than its published artifact {} (digest {} now, {} published); the published artifact is kept and {kept}", crate::cache::short(.key), crate::cache::short(.rebuilt), crate::cache::short(.published))]
+    NotReproducible { key: String, published: String, rebuilt: String, kept: String },
     #[error("interrupted; finished stages are kept")]
     Interrupted,
     #[error("cache at {}: {message}", path.display())]
@@ -58,7 +61,7 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Spec(_) | Error::Usage { .. } | Error::Read { .. } => 2,
-            Error::StageFailed { .. } | Error::StagesFailed(_) | Error::Other(_) | Error::Io(_) => 1,
+            Error::StageFailed { .. } | Error::StagesFailed(_) | Error::NotReproducible { .. } | Error::Other(_) | Error::Io(_) => 1,
             Error::Cache { .. } => 3,
             Error::Interrupted => 130,
         }
@@ -69,6 +72,7 @@ impl Error {
         match self {
             Error::Usage { help, .. } => help.clone(),
             Error::StageFailed { log: Some(log), .. } => Some(format!("the whole log is at {}", log.display())),
+            Error::NotReproducible { .. } => Some("the stage is not a function of its params and inputs, or its code changed without a new kind version (which gives new keys)".into()),
             Error::Cache { .. } => Some("`don cache verify` lists damaged artifacts; deleting `index/` in the cache rebuilds the index from the store".into()),
             _ => None,
         }

@@ -3,63 +3,12 @@
 //! are counted independently of the engine: each `test.write` computation
 //! appends a line to a file outside the cache.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+#[path = "support/project.rs"]
+mod project;
+use project::{Project, stderr};
+use std::path::PathBuf;
+use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-struct Project {
-    dir: tempfile::TempDir,
-}
-
-impl Project {
-    fn new() -> Project {
-        let p = Project { dir: tempfile::tempdir().expect("tempdir") };
-        std::fs::create_dir_all(p.path().join("pipelines")).unwrap();
-        std::fs::create_dir_all(p.path().join("pids")).unwrap();
-        p
-    }
-    fn path(&self) -> &Path {
-        self.dir.path()
-    }
-    fn write(&self, rel: &str, text: &str) -> PathBuf {
-        let p = self.path().join(rel);
-        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        std::fs::write(&p, text).unwrap();
-        p
-    }
-    fn command(&self, args: &[&str]) -> Command {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_don-testkit"));
-        c.args(args)
-            .current_dir(self.path())
-            .env("DON_CACHE", self.path().join("cache"))
-            .env("DON_TESTKIT_RUNS", self.path().join("runs.txt"))
-            .env("DON_TESTKIT_PIDS", self.path().join("pids"))
-            .stdin(Stdio::null());
-        c
-    }
-    fn don(&self, args: &[&str]) -> Output {
-        self.command(args).output().expect("run don-testkit")
-    }
-    fn ok(&self, args: &[&str]) -> String {
-        let out = self.don(args);
-        assert!(out.status.success(), "don {args:?} failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-        String::from_utf8_lossy(&out.stdout).into_owned()
-    }
-    /// Computations so far, as "stage text" lines.
-    fn runs(&self) -> Vec<String> {
-        std::fs::read_to_string(self.path().join("runs.txt")).unwrap_or_default().lines().map(String::from).collect()
-    }
-    fn artifacts(&self) -> Vec<String> {
-        let dir = self.path().join("cache/artifacts");
-        let mut v: Vec<String> = std::fs::read_dir(dir).map(|d| d.map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).filter(|n| !n.starts_with('.')).collect()).unwrap_or_default();
-        v.sort();
-        v
-    }
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 const CHAIN: &str = r#"
 [pipeline]

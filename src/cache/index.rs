@@ -24,6 +24,7 @@ pub struct Head {
 }
 
 pub struct Index {
+    path: std::path::PathBuf,
     db: sled::Db,
     records: sled::Tree,
     heads: sled::Tree,
@@ -37,23 +38,28 @@ impl Index {
     /// Open (waiting up to a minute for other processes), rebuilding from the
     /// store when the index folder is missing.
     pub fn open(cache: &Cache) -> Result<Index> {
+        Index::try_open(cache).map_err(|(path, e)| Error::cache(&path, format!("cannot open the index: {}", describe(&e, &path))))?
+    }
+
+    /// The index, or the sled error that kept it closed (the outer result);
+    /// the inner one is the rebuild's.
+    fn try_open(cache: &Cache) -> std::result::Result<Result<Index>, (std::path::PathBuf, sled::Error)> {
         let path = cache.root.join("index");
         let existed = path.exists();
         let start = Instant::now();
-        let db = loop {
+        let opened = loop {
             match sled::Config::new().path(&path).mode(sled::Mode::LowSpace).open() {
-                Ok(db) => break db,
+                Ok(db) => break (|| Ok((db.open_tree("records")?, db.open_tree("heads")?, db)))(),
                 Err(e) if start.elapsed() < Duration::from_secs(60) && is_lock_error(&e) => std::thread::sleep(Duration::from_millis(5)),
-                Err(e) => return Err(Error::cache(&path, format!("cannot open the index: {e}"))),
+                Err(e) => break Err(e),
             }
         };
-        let records = db.open_tree("records").map_err(|e| Error::cache(&path, e.to_string()))?;
-        let heads = db.open_tree("heads").map_err(|e| Error::cache(&path, e.to_string()))?;
-        let index = Index { db, records, heads };
-        if !existed {
-            index.rebuild(cache)?;
+        let (records, heads, db) = opened.map_err(|e| (path.clone(), e))?;
+        let index = Index { path, db, records, heads };
+        if !existed && let Err(e) = index.rebuild(cache) {
+            return Ok(Err(e));
         }
-        Ok(index)
+        Ok(Ok(index))
     }
 
     /// Replace every record with what the store holds; heads come from the
@@ -115,7 +121,31 @@ impl Index {
     }
 
     fn err(&self, e: sled::Error) -> Error {
-        Error::cache("index", e.to_string())
+        Error::cache(&self.path, describe(&e, &self.path))
+    }
+
+    /// Open the index, and if it cannot be opened (damaged, not merely busy),
+    /// move it aside to `index.broken-UNIXTIME` and start a new one from the
+    /// store. Returns where the broken one went.
+    pub fn open_or_replace(cache: &Cache) -> Result<(Index, Option<std::path::PathBuf>)> {
+        match Index::try_open(cache) {
+            Ok(index) => Ok((index?, None)),
+            Err((path, e)) if is_lock_error(&e) => Err(Error::cache(&path, format!("cannot open the index: {}", describe(&e, &path)))),
+            Err((path, _)) => {
+                let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+                let aside = cache.root.join(format!("index.broken-{now}"));
+                std::fs::rename(&path, &aside).map_err(|e| Error::cache(&path, format!("cannot move the broken index aside: {e}")))?;
+                Ok((Index::open(cache)?, Some(aside)))
+            }
+        }
+    }
+}
+
+/// A sled error in words; a full disk is named as such.
+fn describe(e: &sled::Error, path: &std::path::Path) -> String {
+    match e {
+        sled::Error::Io(io) if super::space::is_no_space(io) => super::space::no_space_message(path, None),
+        other => other.to_string(),
     }
 }
 

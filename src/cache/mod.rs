@@ -27,6 +27,7 @@
 mod digest;
 mod index;
 mod key;
+pub mod space;
 
 pub use digest::{META_DIR, digest_dir};
 pub use index::{Head, Index};
@@ -36,7 +37,10 @@ use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+/// How often a process waiting for another's key lock looks again (and at its cancel flag).
+const LOCK_POLL: std::time::Duration = std::time::Duration::from_millis(25);
 
 /// What an artifact records about how it was made.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -85,12 +89,29 @@ pub struct KeyLock {
     _file: File,
 }
 
+/// The folders of a cache (see the module's documentation).
+const LAYOUT: [&str; 6] = ["artifacts", "tmp", "locks", "failed", "scratch", "index"];
+
 static BUILD_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 impl Cache {
     /// Open (creating) a cache folder.
+    ///
+    /// Every folder of the layout must be a real folder inside the cache: gc
+    /// deletes what `artifacts/` lists, so a symlinked `artifacts/` would
+    /// have it delete a user's files elsewhere. (The cache folder itself may
+    /// be a symlink.)
     pub fn open(root: impl Into<PathBuf>) -> Result<Cache> {
         let root: PathBuf = root.into();
+        for sub in LAYOUT {
+            let p = root.join(sub);
+            if let Ok(m) = std::fs::symlink_metadata(&p)
+                && m.file_type().is_symlink()
+            {
+                let target = std::fs::read_link(&p).map(|t| t.display().to_string()).unwrap_or_else(|_| "?".into());
+                return Err(Error::cache(&p, format!("`{sub}` is a symlink (to {target}); don works only on a cache whose folders are its own: replace the link by a folder, or point DON_CACHE (--cache) at a whole cache folder elsewhere")));
+            }
+        }
         for sub in ["artifacts", "tmp", "locks", "failed"] {
             let p = root.join(sub);
             std::fs::create_dir_all(&p).map_err(|e| Error::cache(&p, format!("cannot create: {e}")))?;
@@ -132,19 +153,29 @@ impl Cache {
         Ok(keys)
     }
 
-    /// Take the lock for `key`, calling `waiting` once if another process holds it.
-    pub fn lock(&self, key: &str, waiting: impl FnOnce()) -> Result<KeyLock> {
+    /// Take the lock for `key`, calling `waiting` once if another process
+    /// holds it. The wait polls, so that `cancel` (Ctrl-C) ends it promptly
+    /// with [`Error::Interrupted`]; a blocking flock would not return until
+    /// the other process finished.
+    pub fn lock(&self, key: &str, waiting: impl FnOnce(), cancel: &AtomicBool) -> Result<KeyLock> {
         let path = self.root.join("locks").join(format!("{key}.lock"));
         let file = File::options().create(true).truncate(false).write(true).open(&path).map_err(|e| Error::cache(&path, e.to_string()))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                waiting();
-                file.lock().map_err(|e| Error::cache(&path, e.to_string()))?;
+        let mut waiting = Some(waiting);
+        loop {
+            match file.try_lock() {
+                Ok(()) => return Ok(KeyLock { _file: file }),
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    if let Some(w) = waiting.take() {
+                        w();
+                    }
+                    if cancel.load(Ordering::SeqCst) {
+                        return Err(Error::Interrupted);
+                    }
+                    std::thread::sleep(LOCK_POLL);
+                }
+                Err(std::fs::TryLockError::Error(e)) => return Err(Error::cache(&path, e.to_string())),
             }
-            Err(std::fs::TryLockError::Error(e)) => return Err(Error::cache(&path, e.to_string())),
         }
-        Ok(KeyLock { _file: file })
     }
 
     /// A fresh build folder for `key`. The caller must hold the key's lock, so
@@ -165,10 +196,18 @@ impl Cache {
     }
 
     /// Seal and publish a finished build: digest, provenance, read-only, rename.
-    /// `fill` completes the provenance given the digest. Replaces an existing
-    /// artifact of the same key (a forced rerun).
+    /// `fill` completes the provenance given the digest.
+    ///
+    /// A key's content never changes once published: onto an existing
+    /// artifact of the same key (a forced rerun) the build is dropped when
+    /// its digest is the published one, and refused when it differs (the
+    /// build is kept under `failed/KEY.rerun/` to compare).
     pub fn publish(&self, build: BuildDir, _lock: &KeyLock, fill: impl FnOnce(String) -> Provenance) -> Result<Provenance> {
         let digest = digest_dir(&build.path).map_err(|e| Error::cache(&build.path, format!("cannot digest the built artifact: {e}")))?;
+        let dest = self.artifact_path(&build.key);
+        if dest.exists() {
+            return self.publish_onto_existing(build, &digest);
+        }
         let prov = fill(digest);
         let meta = build.path.join(META_DIR);
         let tmp_prov = meta.join("provenance.json.tmp");
@@ -176,19 +215,29 @@ impl Cache {
         File::open(&tmp_prov)?.sync_all()?;
         std::fs::rename(&tmp_prov, meta.join("provenance.json"))?;
         make_read_only(&build.path)?;
-        let dest = self.artifact_path(&build.key);
-        if dest.exists() {
-            let old = self.root.join("artifacts").join(format!(".replaced.{}.{}", build.key, std::process::id()));
-            std::fs::rename(&dest, &old)?;
-            std::fs::rename(&build.path, &dest)?;
-            remove_tree(&old)?;
-        } else {
-            std::fs::rename(&build.path, &dest)?;
-        }
+        std::fs::rename(&build.path, &dest)?;
         if let Ok(d) = File::open(self.root.join("artifacts")) {
             let _ = d.sync_all();
         }
         Ok(prov)
+    }
+
+    fn publish_onto_existing(&self, build: BuildDir, digest: &str) -> Result<Provenance> {
+        let published = self.read_provenance(&build.key)?;
+        if published.digest == digest {
+            remove_tree(&build.path)?;
+            return Ok(published);
+        }
+        let kept = self.root.join("failed").join(format!("{}.rerun", build.key));
+        remove_tree(&kept)?;
+        let kept_note = match std::fs::rename(&build.path, &kept) {
+            Ok(()) => format!("the new build is at {}", kept.display()),
+            Err(_) => {
+                remove_tree(&build.path)?;
+                "the new build was deleted".into()
+            }
+        };
+        Err(Error::NotReproducible { key: build.key, published: published.digest, rebuilt: digest.to_string(), kept: kept_note })
     }
 
     /// Drop a build that failed, keeping its log under `failed/`.
@@ -249,8 +298,9 @@ pub fn remove_tree(path: &Path) -> Result<()> {
     }
 }
 
-/// Recompute every artifact's digest and check the index against the store.
-pub fn verify(cache: &Cache, index: &Index) -> Result<Vec<String>> {
+/// Recompute every artifact's digest and check the index (when there is
+/// one to check) against the store. Writes nothing.
+pub fn verify(cache: &Cache, index: Option<&Index>) -> Result<Vec<String>> {
     let mut problems = Vec::new();
     let keys = cache.artifact_keys()?;
     for key in &keys {
@@ -264,7 +314,7 @@ pub fn verify(cache: &Cache, index: &Index) -> Result<Vec<String>> {
             },
         }
     }
-    for key in index.record_keys()? {
+    for key in index.map(Index::record_keys).transpose()?.unwrap_or_default() {
         if keys.binary_search(&key).is_err() {
             problems.push(format!("{}: in the index but missing from the store", short(&key)));
         }

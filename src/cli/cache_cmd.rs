@@ -6,8 +6,17 @@ use crate::error::{Error, Result};
 
 pub fn verify(app: &App, remove_damaged: bool) -> Result<()> {
     let cache = app.cache()?;
-    let index = Index::open(&cache)?;
-    let problems = verify_store(&cache, &index)?;
+    // The store is checked even when the index cannot be opened (a full
+    // disk, a damaged index): that is when verify is needed most.
+    let index = match Index::open(&cache) {
+        Ok(i) => Some(i),
+        Err(e) if !remove_damaged => {
+            eprintln!("warning: the index is not checked: {e}\n  (`don cache rebuild-index` makes a new one from the store)");
+            None
+        }
+        Err(e) => return Err(e),
+    };
+    let problems = verify_store(&cache, index.as_ref())?;
     let n = cache.artifact_keys()?.len();
     if problems.is_empty() {
         println!("{n} artifacts, all intact");
@@ -16,7 +25,7 @@ pub fn verify(app: &App, remove_damaged: bool) -> Result<()> {
     for p in &problems {
         println!("{p}");
     }
-    if remove_damaged {
+    if let Some(index) = index.as_ref().filter(|_| remove_damaged) {
         for key in cache.artifact_keys()? {
             let ok = cache.read_provenance(&key).ok().is_some_and(|p| crate::cache::digest_dir(&cache.artifact_path(&key)).ok().as_deref() == Some(p.digest.as_str()));
             if !ok {
@@ -38,7 +47,10 @@ pub fn verify(app: &App, remove_damaged: bool) -> Result<()> {
 
 pub fn rebuild(app: &App) -> Result<()> {
     let cache = app.cache()?;
-    let index = Index::open(&cache)?;
+    let (index, broken) = Index::open_or_replace(&cache)?;
+    if let Some(b) = broken {
+        println!("the index could not be opened; moved it to {} (delete it when you like)", b.display());
+    }
     let n = index.rebuild(&cache)?;
     println!("index rebuilt from {n} artifacts");
     Ok(())

@@ -55,12 +55,20 @@ pub fn gc(app: &App, dirs: &[PathBuf], dry_run: bool) -> Result<()> {
         if keep.contains(&key) {
             continue;
         }
-        let what = cache.read_provenance(&key).map(|p| format!("{} of {}", p.stage, p.pipeline)).unwrap_or_else(|_| "unreadable".into());
+        // What has no provenance naming its key may not be ours: leave it.
+        let what = match cache.read_provenance(&key) {
+            Ok(p) if p.key == key => format!("{} of {}", p.stage, p.pipeline),
+            _ => {
+                println!("leaving {} alone: it has no provenance of its own (`don cache verify` lists it)", cache.artifact_path(&key).display());
+                continue;
+            }
+        };
         println!("{} {} ({what})", if dry_run { "would remove" } else { "removing" }, short(&key));
         if !dry_run {
             cache.remove_artifact(&key)?;
             index.remove_record(&key)?;
             let _ = std::fs::remove_file(cache.root.join("failed").join(format!("{key}.log")));
+            remove_tree(&cache.root.join("failed").join(format!("{key}.rerun")))?;
             let _ = std::fs::remove_file(cache.root.join("locks").join(format!("{key}.lock")));
         }
         removed += 1;

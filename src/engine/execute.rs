@@ -21,6 +21,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant, SystemTime};
 
+/// Lines of a worker's output kept in memory for the failure message.
+const KEPT_LINES: usize = 20;
+
 /// Runs one job file to completion. Implementations: a local process now; a
 /// cluster executor (Slurm) submits the same worker command later.
 pub trait Executor: Send + Sync {
@@ -55,17 +58,29 @@ impl Executor for LocalProcess {
         let stderr = child.stderr.take().expect("piped");
         let (tx, rx) = mpsc::channel::<(u64, u64, String)>();
         let log_path = log.to_path_buf();
+        // The last lines are also kept here: on a full disk the log is empty,
+        // and they say why the worker failed.
         let reader = std::thread::spawn(move || {
             let mut log = std::fs::OpenOptions::new().append(true).open(&log_path).ok();
+            let mut last: std::collections::VecDeque<String> = Default::default();
             for line in BufReader::new(stderr).lines().map_while(|l| l.ok()) {
                 if let Some(rest) = line.strip_prefix(PROGRESS_MARK) {
                     if let Ok(v) = serde_json::from_str::<serde_json::Value>(rest) {
                         let _ = tx.send((v["done"].as_u64().unwrap_or(0), v["total"].as_u64().unwrap_or(0), v["message"].as_str().unwrap_or("").to_string()));
                     }
-                } else if let Some(f) = log.as_mut() {
+                    continue;
+                }
+                if let Some(f) = log.as_mut() {
                     let _ = writeln!(f, "{line}");
                 }
+                if !line.trim().is_empty() {
+                    if last.len() == KEPT_LINES {
+                        last.pop_front();
+                    }
+                    last.push_back(line);
+                }
             }
+            last.into_iter().collect::<Vec<_>>()
         });
         let status = loop {
             while let Ok((d, t, m)) = rx.try_recv() {
@@ -80,7 +95,7 @@ impl Executor for LocalProcess {
                 Err(e) => return Err(e.to_string()),
             }
         };
-        let _ = reader.join();
+        let last_lines = reader.join().unwrap_or_default();
         while let Ok((d, t, m)) = rx.try_recv() {
             progress(d, t, &m);
         }
@@ -91,10 +106,14 @@ impl Executor for LocalProcess {
             return Ok(());
         }
         use std::os::unix::process::ExitStatusExt;
-        Err(match (status.code(), status.signal()) {
+        let how = match (status.code(), status.signal()) {
             (Some(c), _) => format!("worker exited with status {c}"),
             (None, Some(s)) => format!("worker killed by signal {s}{}", if s == 9 { " (SIGKILL)" } else { "" }),
             _ => "worker failed".into(),
+        };
+        Err(match last_lines.last() {
+            Some(l) if crate::cache::space::mentions_no_space(l) => format!("{how}: {l}"),
+            _ => how,
         })
     }
 }
@@ -190,12 +209,20 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
     });
     overall.finish_and_clear();
     summary.provenance = done.clone();
-    record(graph, cache, &summary, &done)?;
+    // The index is a view of the store: failing to update it (a full disk)
+    // must not hide why the run failed, and every finished stage is
+    // published whatever happens here.
+    let recorded = record(graph, cache, &summary, &done);
+    if let Err(e) = &recorded
+        && (cancel.load(Ordering::SeqCst) || !summary.failed.is_empty())
+    {
+        eprintln!("warning: the index was not updated: {e}");
+    }
     if cancel.load(Ordering::SeqCst) {
         return Err(Error::Interrupted);
     }
     match summary.failed.as_slice() {
-        [] => Ok(summary),
+        [] => recorded.map(|()| summary),
         [(id, why)] => {
             let node = &graph.nodes[*id];
             let log = cache.root.join("failed").join(format!("{}.log", graph.key_of(node, &done).unwrap_or_default()));
@@ -246,13 +273,20 @@ fn compute(
     let node = &graph.nodes[id];
     let label = node.label(graph);
     let bar = reporter.stage(&label);
-    let lock = match cache.lock(key, || bar.set_message("waiting: another process is computing this")) {
+    let lock = match cache.lock(key, || bar.set_message("waiting: another process is computing this"), cancel) {
         Ok(l) => l,
         Err(e) => return Outcome::Failed(e.to_string()),
     };
     if !forced && let Some(p) = cache.lookup(key) {
         reporter.finish_cached(bar, &label, key);
         return Outcome::Done { prov: p, computed: false };
+    }
+    if forced {
+        // A forced run computes from nothing: a checkpoint left by an
+        // earlier attempt could carry another run's state.
+        if let Err(e) = crate::cache::remove_tree(&cache.scratch_path(key)) {
+            return Outcome::Failed(e.to_string());
+        }
     }
     let build = match cache.begin(key, &lock) {
         Ok(b) => b,
@@ -280,7 +314,10 @@ fn compute(
     let started_unix = unix_now();
     let t0 = Instant::now();
     let result = exec.execute(&job_path, &log, &mut |d, t, m| bar.update(d, t, m), cancel);
-    if let Err(why) = result {
+    if let Err(mut why) = result {
+        if crate::cache::space::mentions_no_space(&why) || crate::cache::space::free_bytes(&build.path) == Some(0) {
+            why = format!("{} ({why})", crate::cache::space::no_space_message(&build.path, Some(crate::cache::space::size_of_tree(&build.path))));
+        }
         let kept = cache.abandon(build);
         reporter.failed(bar, &label, &why, kept.as_deref());
         return Outcome::Failed(why);

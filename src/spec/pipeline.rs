@@ -2,6 +2,7 @@
 
 use crate::diagnostic::{Diagnostic, Loc};
 use super::value::{Entry, Table, Value};
+use super::{NAME_RULE, valid_name};
 use crate::error::{Error, Result, closest};
 use crate::kind::{KindDef, Registry, derive_seed};
 use std::collections::{BTreeMap, BTreeSet};
@@ -100,7 +101,7 @@ pub fn pipeline_from_table(table: &Table, whole: &Loc, name_override: Option<Str
                 for (k, e) in t.by_position() {
                     match (k.as_str(), &e.node.value) {
                         ("name", Value::Str(s)) if valid_name(s) => name = Some(s.clone()),
-                        ("name", Value::Str(_)) => errors.push(Diagnostic::at(&e.node.loc, "pipeline name may use letters, digits, `-`, `_` and `.` only")),
+                        ("name", Value::Str(_)) => errors.push(Diagnostic::at(&e.node.loc, format!("pipeline name {NAME_RULE}"))),
                         ("seed", Value::Int(i)) if *i >= 0 => seed = *i as u64,
                         ("seed", _) => errors.push(Diagnostic::at(&e.node.loc, "`seed` must be an integer ≥ 0")),
                         ("description", Value::Str(_)) => {}
@@ -126,7 +127,7 @@ pub fn pipeline_from_table(table: &Table, whole: &Loc, name_override: Option<Str
             let stage_names: Vec<&str> = stages.entries.keys().map(String::as_str).collect();
             for (sname, e) in stages.by_position() {
                 if !valid_name(sname) {
-                    errors.push(Diagnostic::at(&e.key_loc, format!("stage name `{sname}` may use letters, digits, `-`, `_` and `.` only")));
+                    errors.push(Diagnostic::at(&e.key_loc, format!("stage name `{sname}` {NAME_RULE}")));
                     continue;
                 }
                 let Some(t) = expect_table(e, &format!("stage `{sname}`"), &mut errors) else { continue };
@@ -155,10 +156,6 @@ pub fn pipeline_from_table(table: &Table, whole: &Loc, name_override: Option<Str
     }
     let stages = ordered.into_iter().map(|n| decls.remove(&n).expect("in decls").0).collect();
     Ok(Pipeline { name, seed, file: whole.path().to_path_buf(), stages })
-}
-
-fn valid_name(s: &str) -> bool {
-    !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -48,7 +48,12 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
         Some((e, Value::Table(t))) => {
             for (k, e) in t.by_position() {
                 match (k.as_str(), &e.node.value) {
-                    ("name", Value::Str(s)) => name = Some(s.clone()),
+                    ("name", Value::Str(s)) => {
+                        if !super::valid_name(s) {
+                            errors.push(Diagnostic::at_with_help(&e.node.loc, format!("suite name {}", super::NAME_RULE), "the suite writes results/NAME/, so the name cannot be a path"));
+                        }
+                        name = Some(s.clone());
+                    }
                     ("base", Value::Str(s)) => base = Some((s.clone(), e.node.loc.clone())),
                     ("compare", Value::Str(s)) => compare = Some((s.clone(), e.node.loc.clone())),
                     ("description", Value::Str(_)) => {}
@@ -97,6 +102,10 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
 
     let mut variants = Vec::new();
     for (vname, ventry) in variants_table.expect("checked").by_position() {
+        if !super::valid_name(vname) {
+            errors.push(Diagnostic::at(&ventry.key_loc, format!("variant name `{vname}` {}", super::NAME_RULE)));
+            continue;
+        }
         let Value::Table(overrides) = &ventry.node.value else {
             errors.push(Diagnostic::at(&ventry.node.loc, format!("variant `{vname}` must be a table of overrides")));
             continue;

@@ -14,6 +14,11 @@ don::params! {
         pub fail: bool = false,
         /// Progress steps to report.
         pub steps: u64 = 0,
+        /// Continue from the scratch folder's `state.txt` if there is one (as a
+        /// trainer resumes from its checkpoint), noting it in out.txt.
+        pub resume: bool = false,
+        /// Append the clock's nanoseconds: a stage that is not a function of its inputs.
+        pub unstable: bool = false,
     }
 }
 impl Params for WriteParams {}
@@ -23,6 +28,16 @@ fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     for input in ctx.inputs() {
         content.push('|');
         content.push_str(&std::fs::read_to_string(input.path("out.txt")?)?);
+    }
+    if p.resume {
+        let state = ctx.scratch_dir()?.join("state.txt");
+        if let Ok(old) = std::fs::read_to_string(&state) {
+            content.push_str(&format!("|resumed:{old}"));
+        }
+        std::fs::write(&state, &p.text)?;
+    }
+    if p.unstable {
+        content.push_str(&format!("|{}", std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_nanos()));
     }
     if let Some(runs) = std::env::var_os("DON_TESTKIT_RUNS") {
         let mut f = std::fs::OpenOptions::new().create(true).append(true).open(runs)?;

@@ -1,6 +1,9 @@
 //! Checkpoints: weights, Adam's moments, the generator's exact position
 //! and the records so far, written atomically; resuming refuses another
-//! configuration.
+//! configuration. A resumed run must give the uninterrupted run's bytes, so
+//! `state.json` stores every float as its bits: serde_json's parser (without
+//! its crate-wide `float_roundtrip` feature) may read a 17-digit number back
+//! one ulp off, which changed `steps.csv` after a resume.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -16,6 +19,11 @@ use super::{Start, StepRecord, Trainer};
 const STATE_FILE: &str = "state.json";
 const WEIGHTS_FILE: &str = "weights.safetensors";
 const ADAM_FILE: &str = "adam.safetensors";
+/// Format of `state.json`; 2: floats as bits. A checkpoint of another format is
+/// not resumed from (the run starts afresh, which gives the same artifact).
+const STATE_FORMAT: u64 = 2;
+/// The one key of the object a float is stored as.
+const BITS_KEY: &str = "f64_bits";
 
 #[derive(Serialize, Deserialize)]
 struct RngState {
@@ -40,6 +48,7 @@ impl RngState {
 
 #[derive(Serialize, Deserialize)]
 struct CheckpointState {
+    format: u64,
     step: u64,
     config: serde_json::Value,
     rng: RngState,
@@ -67,11 +76,59 @@ pub fn latest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
     Ok(best)
 }
 
+/// `value` with every float replaced by `{"f64_bits": "0x…"}`.
+fn floats_to_bits(value: serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    match value {
+        Value::Number(n) if n.is_f64() => {
+            let bits = n.as_f64().expect("an f64 number").to_bits();
+            serde_json::json!({ BITS_KEY: format!("{bits:#018x}") })
+        }
+        Value::Array(items) => Value::Array(items.into_iter().map(floats_to_bits).collect()),
+        Value::Object(map) => Value::Object(map.into_iter().map(|(k, v)| (k, floats_to_bits(v))).collect()),
+        other => other,
+    }
+}
+
+/// The inverse of [`floats_to_bits`].
+fn floats_from_bits(value: serde_json::Value) -> Result<serde_json::Value> {
+    use serde_json::Value;
+    Ok(match value {
+        Value::Object(map) if map.len() == 1 && map.contains_key(BITS_KEY) => {
+            let text = map[BITS_KEY].as_str().context("f64_bits must be a string")?;
+            let bits = u64::from_str_radix(text.trim_start_matches("0x"), 16).with_context(|| format!("f64_bits {text:?}"))?;
+            let x = f64::from_bits(bits);
+            Value::Number(serde_json::Number::from_f64(x).with_context(|| format!("non-finite float {x} in a checkpoint"))?)
+        }
+        Value::Array(items) => Value::Array(items.into_iter().map(floats_from_bits).collect::<Result<_>>()?),
+        Value::Object(map) => Value::Object(map.into_iter().map(|(k, v)| Ok((k, floats_from_bits(v)?))).collect::<Result<_>>()?),
+        other => other,
+    })
+}
+
+fn encode_state(state: &CheckpointState) -> Result<Vec<u8>> {
+    Ok(serde_json::to_vec(&floats_to_bits(serde_json::to_value(state)?))?)
+}
+
+/// The state in `bytes`, or `None` when it was written in another format.
+fn decode_state(bytes: &[u8]) -> Result<Option<CheckpointState>> {
+    let raw: serde_json::Value = serde_json::from_slice(bytes)?;
+    if raw.get("format").and_then(serde_json::Value::as_u64) != Some(STATE_FORMAT) {
+        return Ok(None);
+    }
+    Ok(Some(serde_json::from_value(floats_from_bits(raw)?)?))
+}
+
 impl Trainer {
-    pub(super) fn restore(&mut self, path: &Path) -> Result<()> {
-        let text = std::fs::read_to_string(path.join(STATE_FILE))?;
-        let state: CheckpointState =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.join(STATE_FILE).display()))?;
+    /// Restores the checkpoint at `path`; false (and nothing changed) if it
+    /// was written in an older format.
+    pub(super) fn restore(&mut self, path: &Path) -> Result<bool> {
+        let state_path = path.join(STATE_FILE);
+        let bytes = std::fs::read(&state_path).with_context(|| format!("reading {}", state_path.display()))?;
+        let Some(state) = decode_state(&bytes).with_context(|| format!("parsing {}", state_path.display()))? else {
+            eprintln!("checkpoint {} is of an older format; starting afresh", path.display());
+            return Ok(false);
+        };
         if state.config != self.cfg.resume_key() {
             bail!(
                 "checkpoint {} was written with another configuration; remove it or restore that configuration",
@@ -97,7 +154,7 @@ impl Trainer {
         self.records = state.records;
         self.records.truncate(state.step as usize);
         self.start = Start::Resumed { step: state.step, checkpoint: path.to_path_buf() };
-        Ok(())
+        Ok(true)
     }
 
     /// Writes a checkpoint of the current state (no-op without a directory)
@@ -120,12 +177,13 @@ impl Trainer {
         }
         Tensor::write_safetensors(&named, tmp.join(ADAM_FILE))?;
         let state = CheckpointState {
+            format: STATE_FORMAT,
             step: self.step,
             config: self.cfg.resume_key(),
             rng: RngState::of(&self.rng),
             records: self.records.clone(),
         };
-        std::fs::write(tmp.join(STATE_FILE), serde_json::to_vec(&state)?)?;
+        std::fs::write(tmp.join(STATE_FILE), encode_state(&state)?)?;
         if final_path.exists() {
             std::fs::remove_dir_all(&final_path)?;
         }
@@ -138,5 +196,76 @@ impl Trainer {
             }
         }
         Ok(Some(final_path))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::loss::Comparison;
+    use rand::RngCore;
+
+    fn record(step: u64, x: [f64; 9]) -> StepRecord {
+        StepRecord {
+            step,
+            comparison: Comparison::SingleObjectWithinScene,
+            learning_rate: x[0],
+            loss: x[1],
+            match_loss: x[2],
+            non_match_loss: x[3],
+            masked_non_match_loss: x[4],
+            background_non_match_loss: x[5],
+            blind_non_match_loss: x[6],
+            hard_negative_rate: x[7],
+            num_matches: 12,
+            num_non_matches: 34,
+            seconds_network: x[8],
+            seconds_other: 0.0,
+        }
+    }
+
+    /// Random finite floats of every magnitude, and values written with 17
+    /// significant digits (where a best-effort parser errs), come back with
+    /// the same bits, in the records and in the configuration.
+    #[test]
+    fn state_round_trips_every_float_exactly() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut floats = vec![0.0, -0.0, 1e-4, 0.1 + 0.2, f64::MIN_POSITIVE, f64::MAX, 5e-324, 0.3010299956639812];
+        while floats.len() < 4000 {
+            let x = f64::from_bits(rng.next_u64());
+            if x.is_finite() {
+                floats.push(x);
+            }
+            floats.push(rng.next_u64() as f64 / u64::MAX as f64 * 3.0);
+        }
+        let records: Vec<StepRecord> =
+            floats.chunks_exact(9).enumerate().map(|(i, c)| record(i as u64, c.try_into().unwrap())).collect();
+        let config = serde_json::json!({ "learning_rate": floats[3], "nested": [{ "margin": floats[9] }], "name": "f64_bits" });
+        let state = CheckpointState {
+            format: STATE_FORMAT,
+            step: 7,
+            config: config.clone(),
+            rng: RngState::of(&rng),
+            records: records.clone(),
+        };
+        let back = decode_state(&encode_state(&state).unwrap()).unwrap().expect("current format");
+        assert_eq!(back.config, config);
+        assert_eq!(back.records.len(), records.len());
+        for (a, b) in records.iter().zip(&back.records) {
+            let bits = |r: &StepRecord| {
+                [r.learning_rate, r.loss, r.match_loss, r.non_match_loss, r.masked_non_match_loss,
+                 r.background_non_match_loss, r.blind_non_match_loss, r.hard_negative_rate, r.seconds_network]
+                    .map(f64::to_bits)
+            };
+            assert_eq!(bits(a), bits(b), "step {}", a.step);
+            assert_eq!(a.csv_row(), b.csv_row());
+        }
+        assert_eq!(back.rng.restore().unwrap().next_u64(), rng.clone().next_u64());
+    }
+
+    #[test]
+    fn a_state_of_the_old_format_is_not_resumed() {
+        let old = br#"{"step":4,"config":{},"rng":{"seed":[],"stream":0,"word_pos":"0"},"records":[]}"#;
+        assert!(decode_state(old).unwrap().is_none());
     }
 }

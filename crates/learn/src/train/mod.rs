@@ -170,9 +170,11 @@ impl Trainer {
             Some(d) => latest_checkpoint(d)?,
             None => None,
         };
-        if let Some((_, path)) = latest {
-            trainer.restore(&path)?;
-        } else if let Some(p) = &trainer.cfg.pretrained {
+        let resumed = match latest {
+            Some((_, path)) => trainer.restore(&path)?,
+            None => false,
+        };
+        if !resumed && let Some(p) = &trainer.cfg.pretrained {
             trainer.start = Start::Pretrained(trainer.net.load_pretrained(p)?);
         }
         Ok(trainer)
@@ -474,20 +476,19 @@ mod tests {
         assert_eq!(seen, (4..10).collect::<Vec<_>>());
         assert_eq!(second.step(), 10);
         assert_eq!(latest_checkpoint(&dir).unwrap().unwrap().0, 10);
-        // Same pairs, same losses, (nearly) the same weights as the
-        // uninterrupted run.
+        // The same bytes as the uninterrupted run: every record (the
+        // artifact's steps.csv) and every weight.
         let (ra, rb) = (reference.records(), second.records());
         assert_eq!(ra.len(), rb.len());
         for (x, y) in ra.iter().zip(rb) {
-            assert_eq!((x.step, x.comparison, x.num_matches), (y.step, y.comparison, y.num_matches));
-            assert!((x.loss - y.loss).abs() <= 1e-4 * x.loss.abs().max(1e-3), "{} vs {}", x.loss, y.loss);
+            assert_eq!(x.csv_row(), y.csv_row());
+            assert_eq!(x.loss.to_bits(), y.loss.to_bits(), "step {}", x.step);
         }
         assert!(ra.iter().any(|r| r.comparison == Comparison::DifferentObject));
         let va = reference.net().var_store().variables();
         let vb = second.net().var_store().variables();
         for (name, t) in &va {
-            let diff = (t - &vb[name]).abs().max().double_value(&[]);
-            assert!(diff < 1e-4, "{name} differs by {diff}");
+            assert!(t.equal(&vb[name]), "{name} differs");
         }
         // A run finished long ago resumes to "finished" without training.
         let mut third = Trainer::new(cfg.clone(), Some(&dir)).unwrap();

@@ -1,0 +1,115 @@
+//! What a hostile or unlucky week does to the cache (issue 15), each case as
+//! a user would meet it: `don-testkit` run as real processes against a fresh
+//! cache, checked against files read directly, not through `don`.
+
+#[path = "support/project.rs"]
+mod project;
+use project::{Project, stderr};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+fn read(path: &std::path::Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[test]
+fn force_never_resumes_from_a_checkpoint_and_keeps_the_published_content() {
+    let p = Project::new();
+    p.write("pipelines/r.toml", "[pipeline]\nname = \"r\"\n[stages.r]\nkind = \"test.write\"\ntext = \"R\"\nresume = true\n");
+    p.ok(&["run", "pipelines/r.toml"]);
+    let dir = p.artifact_dir("pipelines/r.toml", "r");
+    let key = dir.file_name().unwrap().to_string_lossy().into_owned();
+    let provenance = read(&dir.join(".don/provenance.json"));
+    assert_eq!(read(&dir.join("out.txt")), "R");
+    // A checkpoint of an earlier killed attempt at this key.
+    p.write(&format!("cache/scratch/{key}/state.txt"), "stale");
+    p.ok(&["run", "pipelines/r.toml", "--force", "r"]);
+    assert_eq!(read(&dir.join("out.txt")), "R", "the forced run resumed from the stale checkpoint");
+    assert_eq!(read(&dir.join(".don/provenance.json")), provenance, "identical content keeps the published artifact");
+    assert_eq!(p.runs().len(), 2);
+}
+
+#[test]
+fn a_recomputation_to_other_content_never_replaces_the_published_artifact() {
+    let p = Project::new();
+    p.write("pipelines/u.toml", "[pipeline]\nname = \"u\"\n[stages.u]\nkind = \"test.write\"\ntext = \"U\"\nunstable = true\n");
+    p.ok(&["run", "pipelines/u.toml"]);
+    let dir = p.artifact_dir("pipelines/u.toml", "u");
+    let before = read(&dir.join("out.txt"));
+    let out = p.don(&["run", "pipelines/u.toml", "--force", "u"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("other content than its published artifact"), "{}", stderr(&out));
+    assert_eq!(read(&dir.join("out.txt")), before);
+    let key = dir.file_name().unwrap().to_string_lossy().into_owned();
+    let kept = p.path().join(format!("cache/failed/{key}.rerun/out.txt"));
+    assert_ne!(read(&kept), before, "the differing build is kept to compare");
+    assert!(p.ok(&["cache", "verify"]).contains("1 artifacts, all intact"));
+}
+
+#[test]
+fn ctrl_c_while_waiting_for_another_process_s_lock_exits_promptly() {
+    let p = Project::new();
+    p.write("pipelines/slow.toml", "[pipeline]\nname = \"slow\"\n[stages.slow]\nkind = \"test.write\"\nsleep_ms = 8000\n");
+    let holder = p.command(&["run", "pipelines/slow.toml"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    p.wait_for("pids/slow");
+    let waiter = p.command(&["run", "pipelines/slow.toml"]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(400)); // it is now blocked on the key's lock
+    let t0 = Instant::now();
+    assert_eq!(unsafe { libc::kill(waiter.id() as i32, libc::SIGINT) }, 0);
+    let out = waiter.wait_with_output().unwrap();
+    let waited = t0.elapsed();
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
+    assert!(waited < Duration::from_secs(2), "took {waited:?} to stop");
+    assert_eq!(unsafe { libc::kill(holder.id() as i32, libc::SIGINT) }, 0);
+    assert_eq!(holder.wait_with_output().unwrap().status.code(), Some(130));
+    assert_eq!(p.runs().len(), 1, "the waiter computed nothing");
+}
+
+/// `don ARGS` exits 2 with every one of `wants` in its message and writes no cache.
+fn refused(p: &Project, args: &[&str], wants: &[&str]) {
+    let out = p.don(args);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    for w in wants {
+        assert!(err.contains(w), "expected {w:?} in:\n{err}");
+    }
+    assert!(!p.path().join("cache").exists(), "a rejected declaration wrote to the cache");
+}
+
+#[test]
+fn suite_stage_and_variant_names_are_plain_names_not_paths() {
+    let p = Project::new();
+    p.write("pipelines/chain.toml", "[pipeline]\nname = \"chain\"\n[stages.a]\nkind = \"test.write\"\n");
+    for (name, line) in [("../x", 2), ("/somewhere/else", 2)] {
+        p.write("experiments/s.toml", &format!("[suite]\nname = \"{name}\"\nbase = \"../pipelines/chain.toml\"\n[variants.v]\n"));
+        refused(&p, &["suite", "experiments/s.toml"], &["suite name must start with a letter or digit", &format!("experiments/s.toml:{line}:8")]);
+    }
+    p.write("experiments/s.toml", "[suite]\nname = \"s\"\nbase = \"../pipelines/chain.toml\"\n[variants.\"..\"]\n");
+    refused(&p, &["suite", "experiments/s.toml"], &["variant name `..` must start", "experiments/s.toml:4:11"]);
+    p.write("pipelines/dots.toml", "[pipeline]\nname = \"dots\"\n[stages.\"..\"]\nkind = \"test.write\"\n");
+    refused(&p, &["run", "pipelines/dots.toml"], &["stage name `..` must start", "pipelines/dots.toml:3:9"]);
+    p.write("pipelines/dots.toml", "[pipeline]\nname = \".hidden\"\n[stages.a]\nkind = \"test.write\"\n");
+    refused(&p, &["run", "pipelines/dots.toml"], &["pipeline name must start", "pipelines/dots.toml:2:8"]);
+    assert!(!p.path().join("x").exists() && !p.path().join("results").exists());
+}
+
+#[test]
+fn gc_refuses_a_symlinked_cache_folder_and_leaves_what_is_not_an_artifact() {
+    let p = Project::new();
+    let f = p.write("pipelines/a.toml", "[pipeline]\nname = \"a\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n");
+    p.ok(&["run", "pipelines/a.toml"]);
+    // Something of the user's put in artifacts/ by hand has no provenance.
+    p.write("cache/artifacts/notes/thesis.txt", "months of work");
+    std::fs::write(&f, "[pipeline]\nname = \"a\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A2\"\n").unwrap();
+    p.ok(&["gc"]);
+    assert_eq!(p.artifacts(), ["notes"], "the unreferenced artifact goes, the user's folder stays");
+    assert_eq!(read(&p.path().join("cache/artifacts/notes/thesis.txt")), "months of work");
+    // artifacts/ made a link to the user's folder: gc refuses to touch it.
+    p.write("elsewhere/keep.txt", "precious");
+    std::fs::rename(p.path().join("cache/artifacts"), p.path().join("old-artifacts")).unwrap();
+    std::os::unix::fs::symlink(p.path().join("elsewhere"), p.path().join("cache/artifacts")).unwrap();
+    let out = p.don(&["gc"]);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert!(stderr(&out).contains("`artifacts` is a symlink"), "{}", stderr(&out));
+    assert_eq!(read(&p.path().join("elsewhere/keep.txt")), "precious");
+}

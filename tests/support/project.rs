@@ -1,0 +1,77 @@
+//! A temporary project folder with its own cache, and `don-testkit` run in
+//! it as a real process; shared by the CLI-level test files.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+pub struct Project {
+    pub dir: tempfile::TempDir,
+}
+
+impl Project {
+    pub fn new() -> Project {
+        let p = Project { dir: tempfile::tempdir().expect("tempdir") };
+        std::fs::create_dir_all(p.path().join("pipelines")).unwrap();
+        std::fs::create_dir_all(p.path().join("pids")).unwrap();
+        p
+    }
+    pub fn path(&self) -> &Path {
+        self.dir.path()
+    }
+    pub fn write(&self, rel: &str, text: &str) -> PathBuf {
+        let p = self.path().join(rel);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+    pub fn command(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_don-testkit"));
+        c.args(args)
+            .current_dir(self.path())
+            .env("DON_CACHE", self.path().join("cache"))
+            .env("DON_TESTKIT_RUNS", self.path().join("runs.txt"))
+            .env("DON_TESTKIT_PIDS", self.path().join("pids"))
+            .stdin(Stdio::null());
+        c
+    }
+    pub fn don(&self, args: &[&str]) -> Output {
+        self.command(args).output().expect("run don-testkit")
+    }
+    pub fn ok(&self, args: &[&str]) -> String {
+        let out = self.don(args);
+        assert!(out.status.success(), "don {args:?} failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+    /// Computations so far, as "stage text" lines.
+    pub fn runs(&self) -> Vec<String> {
+        std::fs::read_to_string(self.path().join("runs.txt")).unwrap_or_default().lines().map(String::from).collect()
+    }
+    pub fn artifacts(&self) -> Vec<String> {
+        let dir = self.path().join("cache/artifacts");
+        let mut v: Vec<String> = std::fs::read_dir(dir).map(|d| d.map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).filter(|n| !n.starts_with('.')).collect()).unwrap_or_default();
+        v.sort();
+        v
+    }
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+impl Project {
+    /// The published artifact of `stage`, from `don show`.
+    pub fn artifact_dir(&self, pipeline: &str, stage: &str) -> PathBuf {
+        PathBuf::from(self.ok(&["show", pipeline, stage]).lines().next().unwrap())
+    }
+    /// Waits (at most 20 s) until `rel` exists in the project.
+    pub fn wait_for(&self, rel: &str) {
+        let t0 = Instant::now();
+        while !self.path().join(rel).exists() {
+            assert!(t0.elapsed() < Duration::from_secs(20), "{rel} never appeared");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
