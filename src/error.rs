@@ -73,7 +73,7 @@ impl Error {
             Error::Usage { help, .. } => help.clone(),
             Error::StageFailed { log: Some(log), .. } => Some(format!("the whole log is at {}", log.display())),
             Error::NotReproducible { .. } => Some("the stage is not a function of its params and inputs, or its code changed without a new kind version (which gives new keys)".into()),
-            Error::Cache { .. } => Some("`don cache verify` lists damaged artifacts; deleting `index/` in the cache rebuilds the index from the store".into()),
+            Error::Cache { .. } => Some("`don cache verify` lists damaged artifacts; `don cache rebuild-index` makes a new index from the store".into()),
             _ => None,
         }
     }

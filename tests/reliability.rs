@@ -113,3 +113,33 @@ fn gc_refuses_a_symlinked_cache_folder_and_leaves_what_is_not_an_artifact() {
     assert!(stderr(&out).contains("`artifacts` is a symlink"), "{}", stderr(&out));
     assert_eq!(read(&p.path().join("elsewhere/keep.txt")), "precious");
 }
+
+#[test]
+fn a_full_disk_is_named_with_its_device_and_free_space_and_finished_stages_stay() {
+    let p = Project::new();
+    p.write("pipelines/f.toml", "[pipeline]\nname = \"f\"\n[stages.a]\nkind = \"test.write\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\nfail_no_space = true\n");
+    let out = p.don(&["run", "pipelines/f.toml"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(err.contains("stage `b` failed: no space left on ") && err.contains(" MB free, needed more than the "), "{err}");
+    assert!(err.contains("No space left on device"), "the worker's own words are kept: {err}");
+    assert_eq!(p.artifacts().len(), 1, "the finished stage is kept");
+}
+
+#[test]
+fn a_damaged_index_is_moved_aside_by_rebuild_and_verify_still_checks_the_store() {
+    let p = Project::new();
+    p.write("pipelines/a.toml", "[pipeline]\nname = \"a\"\n[stages.a]\nkind = \"test.write\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\n");
+    p.ok(&["run", "pipelines/a.toml"]);
+    let junk: Vec<u8> = (0..5000u32).map(|i| (i.wrapping_mul(2654435761) >> 13) as u8).collect();
+    std::fs::write(p.path().join("cache/index/conf"), &junk).unwrap();
+    let out = p.don(&["cache", "verify"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("2 artifacts, all intact"));
+    assert!(stderr(&out).contains("the index is not checked") && stderr(&out).contains("rebuild-index"), "{}", stderr(&out));
+    let rebuilt = p.ok(&["cache", "rebuild-index"]);
+    assert!(rebuilt.contains("moved it to") && rebuilt.contains("index rebuilt from 2 artifacts"), "{rebuilt}");
+    let verify = p.don(&["cache", "verify"]);
+    assert!(verify.status.success() && stderr(&verify).is_empty(), "{}", stderr(&verify));
+    assert!(p.ok(&["status", "pipelines/a.toml"]).matches(" fresh ").count() == 2);
+}

@@ -130,7 +130,10 @@ impl Index {
     pub fn open_or_replace(cache: &Cache) -> Result<(Index, Option<std::path::PathBuf>)> {
         match Index::try_open(cache) {
             Ok(index) => Ok((index?, None)),
-            Err((path, e)) if is_lock_error(&e) => Err(Error::cache(&path, format!("cannot open the index: {}", describe(&e, &path)))),
+            // Busy, or the disk full or unreadable: the index may be fine.
+            Err((path, e)) if is_lock_error(&e) || matches!(e, sled::Error::Io(_)) => {
+                Err(Error::cache(&path, format!("cannot open the index: {}", describe(&e, &path))))
+            }
             Err((path, _)) => {
                 let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
                 let aside = cache.root.join(format!("index.broken-{now}"));

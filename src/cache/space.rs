@@ -6,6 +6,9 @@ use std::path::{Path, PathBuf};
 
 const MB: u64 = 1_000_000;
 
+/// How [`no_space_message`] begins.
+pub const NO_SPACE: &str = "no space left on ";
+
 /// Whether `e` says the filesystem (or the user's quota) is full.
 pub fn is_no_space(e: &std::io::Error) -> bool {
     matches!(e.raw_os_error(), Some(libc::ENOSPC) | Some(libc::EDQUOT)) || e.kind() == std::io::ErrorKind::StorageFull
@@ -26,7 +29,7 @@ pub fn free_bytes(path: &Path) -> Option<u64> {
 }
 
 /// The device holding `path` as `mount` names it, with its mount point
-/// ("/dev/sda1 (mounted at /work)"); the mount point alone if unknown.
+/// ("/dev/sda1 at /work"); the path alone if unknown.
 pub fn device_of(path: &Path) -> String {
     let path = std::fs::canonicalize(existing_ancestor(path)).unwrap_or_else(|_| path.to_path_buf());
     let Ok(info) = std::fs::read_to_string("/proc/self/mountinfo") else { return path.display().to_string() };
@@ -41,7 +44,7 @@ pub fn device_of(path: &Path) -> String {
         })
         .max_by_key(|(mount, _)| mount.as_os_str().len());
     match best {
-        Some((mount, source)) => format!("{source} (mounted at {})", mount.display()),
+        Some((mount, source)) => format!("{source} at {}", mount.display()),
         None => path.display().to_string(),
     }
 }
@@ -49,9 +52,15 @@ pub fn device_of(path: &Path) -> String {
 /// "no space left on DEVICE (N MB free, needed more than M MB)". `written`
 /// is what the failed work had written when the disk filled, when known.
 pub fn no_space_message(path: &Path, written: Option<u64>) -> String {
-    let free = free_bytes(path).map_or("free space unknown".into(), |b| format!("{} MB free", b / MB));
-    let needed = written.map_or(String::new(), |b| format!(", needed more than the {} MB it had written", b.div_ceil(MB).max(1)));
-    format!("no space left on {} ({free}{needed}); free some space (`don gc` removes unreferenced artifacts) and run again: finished stages are kept", device_of(path))
+    let free = free_bytes(path).map_or("free space unknown".into(), |b| format!("{} free", megabytes(b)));
+    let needed = written.map_or(String::new(), |b| format!(", needed more than the {} it had written", megabytes(b)));
+    format!("{NO_SPACE}{} ({free}{needed}); free some space (`don gc` removes unreferenced artifacts) and run again: finished stages are kept", device_of(path))
+}
+
+/// "0.7 MB", "56 MB": one decimal below 10 MB.
+fn megabytes(bytes: u64) -> String {
+    let mb = bytes as f64 / MB as f64;
+    if mb < 10.0 { format!("{mb:.1} MB") } else { format!("{mb:.0} MB") }
 }
 
 /// Total size of the files under `dir` (what a failed build had written).
@@ -106,8 +115,9 @@ mod tests {
         assert!(!mentions_no_space("Error: brick outside grid"));
         let msg = no_space_message(Path::new("/proc/self/does-not-exist"), Some(120 * MB + 1));
         // /proc is its own mount: the ancestor that exists is /proc/self.
-        assert!(msg.starts_with("no space left on proc (mounted at /proc) ("), "{msg}");
-        assert!(msg.contains("0 MB free, needed more than the 121 MB it had written)"), "{msg}");
+        assert!(msg.starts_with("no space left on proc at /proc ("), "{msg}");
+        assert!(msg.contains("0.0 MB free, needed more than the 120 MB it had written)"), "{msg}");
+        assert_eq!((megabytes(730_000), megabytes(56_400_000_000)), ("0.7 MB".to_string(), "56400 MB".to_string()));
     }
 
     #[test]

@@ -200,7 +200,10 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
                     if computed { summary.computed.push(id) } else { summary.cached.push(id) }
                     done.insert(id, prov);
                 }
-                Outcome::Failed(why) => {
+                Outcome::Failed(mut why) => {
+                    if crate::cache::space::mentions_no_space(&why) && !why.starts_with(crate::cache::space::NO_SPACE) {
+                        why = format!("{} ({why})", crate::cache::space::no_space_message(&cache.root.join("tmp"), None));
+                    }
                     failed_any = true;
                     summary.failed.push((id, why));
                 }
@@ -226,7 +229,9 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
         [(id, why)] => {
             let node = &graph.nodes[*id];
             let log = cache.root.join("failed").join(format!("{}.log", graph.key_of(node, &done).unwrap_or_default()));
-            Err(Error::StageFailed { stage: node.label(graph), reason: why.clone(), log: log.exists().then_some(log) })
+            // An empty log (the disk was full) is not worth pointing at.
+            let log = std::fs::metadata(&log).is_ok_and(|m| m.len() > 0).then_some(log);
+            Err(Error::StageFailed { stage: node.label(graph), reason: why.clone(), log })
         }
         many => Err(Error::StagesFailed(many.iter().map(|(id, why)| format!("{} ({why})", graph.nodes[*id].label(graph))).collect())),
     }

@@ -19,6 +19,8 @@ don::params! {
         pub resume: bool = false,
         /// Append the clock's nanoseconds: a stage that is not a function of its inputs.
         pub unstable: bool = false,
+        /// Fail after writing as a full disk makes a write fail (ENOSPC).
+        pub fail_no_space: bool = false,
     }
 }
 impl Params for WriteParams {}
@@ -59,6 +61,9 @@ fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     out.write_all(&content.as_bytes()[half..])?;
     println!("wrote {} bytes", content.len());
     anyhow::ensure!(!p.fail, "failing as asked");
+    if p.fail_no_space {
+        return Err(anyhow::Error::new(std::io::Error::from_raw_os_error(libc::ENOSPC)).context("writing out.txt"));
+    }
     Ok(())
 }
 
