@@ -32,7 +32,63 @@ fn unknown_objects_are_rejected_with_the_list() {
     assert!(err.contains("unknown object `mugg_1` (did you mean `mug_1`?)") && err.contains("caterpillar") && err.contains("p.toml:5:11"), "{err}");
     std::fs::write(&f, "[pipeline]\nname = \"p\"\n[stages.s]\nkind = \"collect\"\nframes_per_scene = 0\n").unwrap();
     let err = don::spec::load_pipeline(&f, &don::stages::registry()).unwrap_err().to_string();
-    assert!(err.contains("frames_per_scene") && err.contains("at least 1"), "{err}");
+    assert!(err.contains("param `frames_per_scene` of kind `collect` must be within 1..=20000 (got 0)"), "{err}");
+}
+
+/// Every number a declaration can set has a documented range, and every
+/// default lies inside it.
+#[test]
+fn every_numeric_param_has_a_range_that_holds_its_default() {
+    fn numeric(v: &serde_json::Value) -> bool {
+        match v {
+            serde_json::Value::Number(_) => true,
+            serde_json::Value::Array(a) => a.first().is_some_and(numeric),
+            _ => false,
+        }
+    }
+    for def in don::stages::registry().iter() {
+        for f in (def.params)() {
+            let is_number = numeric(&f.default) || ["number", "integer"].iter().any(|t| f.ty.starts_with(t)) || f.ty.starts_with("table of number");
+            if !is_number {
+                continue;
+            }
+            let range = f.range.unwrap_or_else(|| panic!("{}.{} ({}) has no range", def.name, f.name, f.ty));
+            assert_eq!(range.violation(&f.default), None, "{}.{}: default {} outside {range}", def.name, f.name, f.default);
+        }
+    }
+}
+
+/// The values that reached the worker in issue 15 (a 56 GB allocation, a
+/// hang, panics, a 61 GB network, a 1.2 GB artifact) are refused at parse
+/// time, each at its line.
+#[test]
+fn values_that_reached_the_worker_are_refused_where_they_are_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("p.toml");
+    let cases = [
+        ("collect", "frames_per_scene = 1000000000"),
+        ("collect", "frames_per_scene = 100000000"),
+        ("collect", "scenes = 1000000000000"),
+        ("collect", "width = 16"),
+        ("collect", "height = 16"),
+        ("collect", "depth_range_m = [0, 1e-9]"),
+        ("collect", "placement_radius_m = 1e6"),
+        ("train", "max_matches = 0"),
+        ("train", "descriptor_dim = 100000"),
+        ("train", "small_width = 0"),
+        ("fuse", "voxel_size = 0.00051"),
+    ];
+    for (kind, line) in cases {
+        let inputs = if kind == "collect" { "" } else { "inputs = [\"s\"]\n" };
+        let upstream = if kind == "collect" { String::new() } else { "[stages.s]\nkind = \"collect\"\n".to_string() };
+        std::fs::write(&f, format!("[pipeline]\nname = \"p\"\n{upstream}[stages.x]\nkind = \"{kind}\"\n{inputs}{line}\n")).unwrap();
+        let err = don::spec::load_pipeline(&f, &don::stages::registry()).unwrap_err();
+        let at = if kind == "collect" { 5 } else { 8 };
+        let key = line.split(' ').next().unwrap();
+        let text = err.to_string();
+        assert_eq!(err.exit_code(), 2, "{line}: {text}");
+        assert!(text.contains(&format!("param `{key}` of kind `{kind}` must be within")) && text.contains(&format!("p.toml:{at}:")), "{line}: {text}");
+    }
 }
 
 #[test]

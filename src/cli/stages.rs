@@ -35,7 +35,8 @@ pub fn stages(app: &App, only: Option<&str>) -> Result<()> {
         if !fields.is_empty() {
             println!("  params:");
             for f in fields {
-                println!("    {:<22} {} = {}", f.name, f.ty, f.default);
+                let range = f.range.map_or(String::new(), |r| format!(", within {r}"));
+                println!("    {:<22} {}{range} = {}", f.name, f.ty, f.default);
                 if !f.doc.is_empty() {
                     println!("    {:<22} {}", "", f.doc);
                 }

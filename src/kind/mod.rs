@@ -11,7 +11,7 @@ mod ctx;
 mod params;
 
 pub use ctx::{InputArtifact, PROGRESS_MARK, Progress, StageCtx, derive_seed};
-pub use params::{ParamError, ParamField, ParamFields, ParamType, Params, check_as};
+pub use params::{ParamError, ParamField, ParamFields, ParamRange, ParamType, Params, check_as};
 
 use std::collections::BTreeMap;
 use std::sync::Arc;

@@ -15,6 +15,35 @@ pub struct ParamField {
     pub default: serde_json::Value,
     /// Deserializes a JSON value as the field's type; the error says why not.
     pub check: fn(&serde_json::Value) -> Result<(), String>,
+    /// The documented range of every number in the value (`#[range(MIN, MAX)]`).
+    pub range: Option<ParamRange>,
+}
+
+/// Inclusive bounds on a param's numbers: the param itself, each element
+/// of an array or tuple, each value of a table.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParamRange {
+    pub min: f64,
+    pub max: f64,
+}
+
+impl ParamRange {
+    /// The first number of `v` outside the range, if any.
+    pub fn violation(&self, v: &serde_json::Value) -> Option<f64> {
+        use serde_json::Value;
+        match v {
+            Value::Number(n) => n.as_f64().filter(|x| !(self.min..=self.max).contains(x)),
+            Value::Array(items) => items.iter().find_map(|x| self.violation(x)),
+            Value::Object(map) => map.values().find_map(|x| self.violation(x)),
+            _ => None,
+        }
+    }
+}
+
+impl std::fmt::Display for ParamRange {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "{}..={}", self.min, self.max)
+    }
 }
 
 /// A whole-params problem, pinned on a field when there is one.
@@ -107,20 +136,27 @@ impl<A: ParamType, B: ParamType> ParamType for (A, B) {
 }
 
 /// Declare a kind's params once: struct, defaults, docs, and field checks.
+/// `#[range(MIN, MAX)]` (after the docs) bounds every number of a field,
+/// inclusive; the parser refuses a value outside it with its location, and
+/// `don stages` shows it.
 ///
 /// ```
 /// don::params! {
 ///     /// Params of an example kind.
 ///     pub struct ExampleParams {
 ///         /// Adam's learning rate.
+///         #[range(1e-8, 1.0)]
 ///         pub learning_rate: f64 = 1e-4,
 ///         /// Steps of training.
 ///         pub steps: u32 = 1500,
 ///     }
 /// }
 /// impl don::kind::Params for ExampleParams {}
+/// use don::kind::ParamFields;
 /// let p = ExampleParams::default();
 /// assert_eq!(p.steps, 1500);
+/// let lr = &ExampleParams::fields()[0];
+/// assert_eq!(lr.range.unwrap().violation(&serde_json::json!(2.0)), Some(2.0));
 /// ```
 #[macro_export]
 macro_rules! params {
@@ -129,6 +165,7 @@ macro_rules! params {
         pub struct $name:ident {
             $(
                 $(#[doc = $doc:literal])*
+                $(#[range($min:expr, $max:expr)])?
                 pub $field:ident : $ty:ty = $default:expr
             ),* $(,)?
         }
@@ -154,9 +191,22 @@ macro_rules! params {
                         doc: concat!($($doc, " "),*).trim_ascii(),
                         default: serde_json::to_value(&defaults.$field).expect("param default serializes"),
                         check: $crate::kind::check_as::<$ty>,
+                        range: $crate::__param_range!($($min, $max)?),
                     }
                 ),*]
             }
         }
+    };
+}
+
+/// `params!`'s optional range.
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_range {
+    () => {
+        None
+    };
+    ($min:expr, $max:expr) => {
+        Some($crate::kind::ParamRange { min: $min as f64, max: $max as f64 })
     };
 }

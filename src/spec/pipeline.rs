@@ -244,8 +244,14 @@ fn stage_from_table(
             continue;
         };
         let json = e.node.value.to_json();
-        match (field.check)(&json) {
-            Ok(()) => {
+        let checked = (field.check)(&json).map(|()| field.range.and_then(|r| r.violation(&json).map(|bad| (r, bad))));
+        match checked {
+            Ok(Some((range, bad))) => errors.push(Diagnostic::at_with_help(
+                &e.node.loc,
+                format!("param `{k}` of kind `{}` must be within {range} (got {bad})", def.name),
+                format!("the default is {}", field.default),
+            )),
+            Ok(None) => {
                 given.insert(k.clone(), json);
                 value_locs.insert(field.name, e.node.loc.clone());
             }

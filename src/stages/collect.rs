@@ -17,38 +17,54 @@ don::params! {
         /// Objects per scene, cycling (scene i uses entry i mod length); when set, `objects` is ignored. For datasets of several single-object scenes: [["mug_0"], ["shoe_0"], ["hat_0"]].
         pub scene_objects: Vec<Vec<Object>> = Vec::new(),
         /// Number of scenes (configurations) scanned.
+        #[range(1, 10_000)]
         pub scenes: u64 = 4,
         /// Index of the first scene; held-out sets use a distinct range (e.g. 1000).
+        #[range(0, 1_000_000)]
         pub scene_offset: u64 = 0,
         /// Frames per scan (the paper records ~2100; downsample thins them).
+        #[range(1, 20_000)]
         pub frames_per_scene: u64 = 120,
         /// Image width in pixels; the Carmine intrinsics scale with it.
+        #[range(64, 1280)]
         pub width: u32 = 320,
         /// Image height in pixels.
+        #[range(48, 960)]
         pub height: u32 = 240,
         /// Translation error of the recorded camera extrinsic, metres (a miscalibrated rig).
+        #[range(0, 0.1)]
         pub extrinsic_error_m: f64 = 0.0,
         /// Rotation error of the recorded camera extrinsic, degrees.
+        #[range(0, 10)]
         pub extrinsic_error_deg: f64 = 0.0,
         /// Sensor noise, holes and quantization on (off: depth is truth rounded to mm).
         pub depth_noise: bool = true,
         /// Sensor range, metres: [closest, farthest]; outside reads 0.
+        #[range(0.1, 6.5)]
         pub depth_range_m: (f64, f64) = (0.35, 1.4),
         /// Camera distance to the gaze point, metres: [min, max].
+        #[range(0.15, 1.5)]
         pub camera_distance_m: (f64, f64) = (0.45, 0.75),
         /// Camera elevation above the table seen from the objects, degrees: [min, max].
+        #[range(0, 89)]
         pub elevation_deg: (f64, f64) = (30.0, 80.0),
         /// Azimuth span of the viewpoints around the objects, degrees.
+        #[range(0, 360)]
         pub azimuth_span_deg: f64 = 240.0,
         /// Largest roll about the optical axis, degrees.
+        #[range(0, 180)]
         pub roll_max_deg: f64 = 90.0,
         /// IK waypoints of the trajectory (0: automatic).
+        #[range(0, 1000)]
         pub waypoints: u64 = 0,
         /// Radius of the disc on the table where objects are dropped, metres.
+        #[range(0, 0.3)]
         pub placement_radius_m: f64 = 0.1,
         /// Extra distractor objects per scene (clutter).
+        #[range(0, 30)]
         pub clutter: u64 = 0,
         /// Lighting variation between scenes: 0 none, 1 the default range (the spread of the light rigs).
+        #[range(0, 2)]
         pub lighting_variation: f64 = 1.0,
         /// Variation between scenes as between days in a lab: "lab" draws each scene's table cover (wood, laminate, cloth, paper, plain), 2–6 things at the table's edges (boxes, books, cables, a monitor on its stand, bottles; never objects, never masked), a light rig, and camera exposure (−0.5…+0.4 EV) and white balance; "none": collect v1's constant world (don_sim::variation has the ranges).
         pub variation: Variation = Variation::Lab,

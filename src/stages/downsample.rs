@@ -8,8 +8,10 @@ use don::kind::{InputSlot, KindDef, ParamError, Params};
 don::params! {
     pub struct DownsampleParams {
         /// Least camera translation to every kept frame, metres (paper: 5 cm) ...
+        #[range(0, 2)]
         pub min_translation_m: f64 = 0.05,
         /// ... or least rotation, degrees (paper: 10°).
+        #[range(0, 180)]
         pub min_rotation_deg: f64 = 10.0,
     }
 }

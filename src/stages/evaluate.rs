@@ -21,18 +21,24 @@ use don::vocab::EvalMode;
 don::params! {
     pub struct EvaluateParams {
         /// Image pairs per mode (the authors: 100).
+        #[range(1, 10_000)]
         pub pairs: u64 = 100,
         /// Ground-truth matches per pair (the authors: 100).
+        #[range(1, 10_000)]
         pub matches_per_pair: u64 = 100,
         /// Which pairs: within_scene, across_scene (the paper's headline), or both.
         pub modes: Vec<EvalMode> = vec![EvalMode::WithinScene, EvalMode::AcrossScene],
         /// Within-scene pairs need this much camera translation, metres (the authors: 5 cm).
+        #[range(0, 2)]
         pub min_translation_m: f64 = 0.05,
         /// Range of the 3D-error CDF whose area above the curve is reported, metres.
+        #[range(0.001, 1)]
         pub area_limit_m: f64 = 0.1,
         /// libtorch threads (declared, as in train, so results are byte-identical).
+        #[range(1, 256)]
         pub torch_threads: u64 = 2,
         /// Pixels per object in the D = 2 descriptor scatter (Figure 4).
+        #[range(0, 1_000_000)]
         pub scatter_pixels: u64 = 10_000,
     }
 }

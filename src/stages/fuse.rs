@@ -13,16 +13,22 @@ use don::kind::{InputSlot, KindDef, ParamError, Params};
 don::params! {
     pub struct FuseParams {
         /// Voxel edge, metres.
+        #[range(0.001, 0.05)]
         pub voxel_size: f64 = 0.004,
         /// Truncation distance of the signed distance, metres (≥ 2 voxels is sensible).
+        #[range(0.002, 0.2)]
         pub truncation: f64 = 0.02,
         /// Fused box, world metres: [x, y, z] of its low corner (table top at z = 0).
+        #[range(-2, 2)]
         pub workspace_min: [f64; 3] = [0.30, -0.32, -0.04],
         /// Fused box: [x, y, z] of its high corner.
+        #[range(-2, 2)]
         pub workspace_max: [f64; 3] = [0.94, 0.32, 0.40],
         /// Depth readings beyond this are ignored, metres.
+        #[range(0.1, 6.5)]
         pub max_depth: f64 = 1.4,
         /// Frames integrated: every n-th (1 = all).
+        #[range(1, 1000)]
         pub frame_stride: u64 = 1,
     }
 }

@@ -12,12 +12,16 @@ use don::kind::{InputSlot, KindDef, ParamError, Params};
 don::params! {
     pub struct MaskParams {
         /// Reconstruction this far above the table plane starts an object, metres.
+        #[range(0, 0.5)]
         pub min_height: f64 = 0.01,
         /// Nothing higher than this above the table counts, metres.
+        #[range(0.01, 2)]
         pub max_height: f64 = 0.5,
         /// Rendered surface lower than this above the plane is table, metres.
+        #[range(0, 0.1)]
         pub render_min_height: f64 = 0.003,
         /// Components smaller than this many voxels are dropped (specks).
+        #[range(0, 1_000_000)]
         pub min_component_voxels: u64 = 50,
     }
 }

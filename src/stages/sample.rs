@@ -17,20 +17,27 @@ use std::collections::BTreeMap;
 don::params! {
     pub struct SampleParams {
         /// Weight of each comparison type: single_object_within_scene, single_object_across_scene, different_object, multi_object_within_scene, synthetic_multi_object. Types with weight 0 get no pool.
+        #[range(0, 1000)]
         pub mixture: BTreeMap<Comparison, f64> = BTreeMap::from([(Comparison::SingleObjectWithinScene, 1.0)]),
         /// Image pairs drawn per comparison type.
+        #[range(1, 100_000)]
         pub pairs_per_type: u64 = 400,
         /// Pixels of A tried per pair (the authors: 10 000).
+        #[range(1, 1_000_000)]
         pub match_attempts: u64 = 10_000,
         /// Draw matches on the object mask (false: the whole image, the no-masking ablation).
         pub mask_matches: bool = true,
         /// Largest depth disagreement of a match in B, metres (the authors: 3 mm).
+        #[range(0, 0.1)]
         pub depth_tolerance_m: f64 = 0.003,
         /// Matches keep this many pixels away from depth edges of the reconstruction (0: none).
+        #[range(0, 50)]
         pub edge_margin_px: u64 = 2,
         /// Pairs within a scene: least camera translation, metres (or rotation below).
+        #[range(0, 2)]
         pub min_translation_m: f64 = 0.2,
         /// Pairs within a scene: least camera rotation, degrees (or translation above).
+        #[range(0, 180)]
         pub min_rotation_deg: f64 = 20.0,
     }
 }

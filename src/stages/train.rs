@@ -17,51 +17,71 @@ don::params! {
         /// Random 180° rotation of images (and their pixels).
         pub rotate_180: bool = true,
         /// Comparison-type weights; empty: the preset's, else the sample stage's.
+        #[range(0, 1000)]
         pub mixture: std::collections::BTreeMap<Comparison, f64> = Default::default(),
         /// Backbone: resnet34 (the paper's), resnet18, small (a light plain FCN) or unet (a small U-Net of residual blocks with skips, for training from scratch on a CPU).
         pub backbone: Backbone = Backbone::Resnet34,
         /// Channels of the first stage of the small and unet backbones.
+        #[range(4, 256)]
         pub small_width: u64 = 32,
         /// Output stride before upsampling: 8 (the paper's), 16 or 32 for a ResNet; the small FCN has 8, the U-Net 2. Unset: the backbone's first.
+        #[range(1, 32)]
         pub output_stride: Option<u64> = None,
         /// The network sees images resized by this factor (0.5: a quarter of the pixels, about 4x faster); descriptors are upsampled back to full size.
+        #[range(0.05, 1)]
         pub input_scale: f64 = 1.0,
         /// Descriptor dimension D.
+        #[range(1, 64)]
         pub descriptor_dim: u64 = 3,
         /// Optimizer steps, one image pair each (the paper: 3500).
+        #[range(1, 1_000_000)]
         pub steps: u64 = 3500,
         /// Adam's learning rate.
+        #[range(1e-08, 1)]
         pub learning_rate: f64 = 1e-4,
         /// L2 weight decay.
+        #[range(0, 1)]
         pub weight_decay: f64 = 1e-4,
         /// Learning-rate factor applied every lr_decay_every steps.
+        #[range(0.01, 1)]
         pub lr_decay: f64 = 0.9,
+        #[range(1, 10_000_000)]
         pub lr_decay_every: u64 = 250,
         /// Margin M of non-matches on the object and on the background.
+        #[range(0, 10)]
         pub margin: f64 = 0.5,
         /// Within a scene, L = match_loss_weight · L_matches + non_match_loss_weight · L_non-matches (the authors' options).
+        #[range(0, 100)]
         pub match_loss_weight: f64 = 1.0,
         /// See match_loss_weight.
+        #[range(0, 100)]
         pub non_match_loss_weight: f64 = 1.0,
         /// Non-match regions whose hinge terms are weighted by min(‖u − u_match‖, pixel_margin) / pixel_margin in B (the authors' use_l2_pixel_loss_on_*; their star_bot config: masked).
         pub l2_pixel_loss_on: Vec<NonMatchRegion> = Vec::new(),
         /// M_pixel of that weighting, pixels (the authors: 50).
+        #[range(1, 1000)]
         pub pixel_margin: f64 = 50.0,
         /// Non-matches per match (half on the object, half on the background).
+        #[range(0, 10_000)]
         pub non_matches_per_match: u64 = 150,
         /// Matches used per step at most (drawn from the pair's pool).
+        #[range(1, 100_000)]
         pub max_matches: u64 = 5000,
         /// Pixel pairs of an across-scene or different-object comparison.
+        #[range(0, 1_000_000)]
         pub blind_non_matches: u64 = 5000,
         /// A local safetensors file of ImageNet weights with torchvision names; empty: random initialisation. Nothing is downloaded.
         pub pretrained: String = String::new(),
         /// Where libtorch runs: auto (CUDA when available), cpu or cuda.
         pub device: Device = Device::Auto,
         /// Steps between checkpoints (in the stage's scratch folder).
+        #[range(0, 10_000_000)]
         pub checkpoint_every: u64 = 250,
         /// libtorch threads. Its results differ in the last bits with the thread count, so it is declared here (not taken from --threads) to keep the artifact byte-identical on every run.
+        #[range(1, 256)]
         pub torch_threads: u64 = 2,
         /// Frames not used by any training pair rendered as descriptor images.
+        #[range(0, 100)]
         pub preview_frames: u64 = 3,
     }
 }
