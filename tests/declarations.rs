@@ -106,3 +106,22 @@ fn figure3_computes_its_data_stages_once() {
     assert_eq!(distinct("train"), 4);
     assert_eq!(distinct("evaluate"), 4);
 }
+
+/// fuse's memory estimate against what its volumes really held: quickstart
+/// scans' `tsdf.json` report 3.5–4.1 MB (1108–1316 bricks) at the defaults.
+#[test]
+fn fuse_estimates_its_volume_above_what_real_scans_held() {
+    let registry = don::stages::registry();
+    let fuse = registry.get("fuse").unwrap();
+    let estimate = |given: serde_json::Value| {
+        let params = fuse.canonical_params(given.as_object().unwrap());
+        fuse.memory.as_ref().unwrap()(&params).unwrap().bytes as f64
+    };
+    let default = estimate(serde_json::json!({}));
+    assert!((4.1e6..20e6).contains(&default), "{default}");
+    // Eight times finer voxels: about 8² more surface bricks per layer.
+    let fine = estimate(serde_json::json!({ "voxel_size": 0.0005 }));
+    assert!(fine > 40.0 * default, "{fine}");
+    let huge = estimate(serde_json::json!({ "voxel_size": 0.001, "workspace_min": [-2, -2, -2], "workspace_max": [2, 2, 2] }));
+    assert!(huge > 5e9, "{huge}");
+}

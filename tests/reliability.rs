@@ -143,3 +143,15 @@ fn a_damaged_index_is_moved_aside_by_rebuild_and_verify_still_checks_the_store()
     assert!(verify.status.success() && stderr(&verify).is_empty(), "{}", stderr(&verify));
     assert!(p.ok(&["status", "pipelines/a.toml"]).matches(" fresh ").count() == 2);
 }
+
+#[test]
+fn a_stage_that_would_not_fit_in_memory_is_refused_before_anything_runs() {
+    let p = Project::new();
+    p.write("pipelines/m.toml", "[pipeline]\nname = \"m\"\n[stages.a]\nkind = \"test.write\"\n[stages.big]\nkind = \"test.write\"\ninputs = [\"a\"]\nmemory_gb = 1e9\n");
+    let out = p.don(&["run", "pipelines/m.toml"]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("stage `big` (test.write) needs about 1000000000.0 GB of memory (as declared), this machine has ") && err.contains("pipelines/m.toml:5:"), "{err}");
+    assert!(err.contains("`memory_gb` drives it"), "{err}");
+    assert!(p.runs().is_empty() && p.artifacts().is_empty(), "nothing ran");
+}

@@ -52,5 +52,5 @@ pub fn options(graph: &Graph, s: &ScheduleArgs) -> Result<RunOptions> {
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = s.jobs.max(1);
-    Ok(RunOptions { jobs, threads: s.threads.unwrap_or((cores / jobs).max(1)), force, until })
+    Ok(RunOptions { jobs, threads: s.threads.unwrap_or((cores / jobs).max(1)), force, until, memory_limit: None })
 }

@@ -126,6 +126,8 @@ pub struct RunOptions {
     pub force: BTreeSet<NodeId>,
     /// Only these and their ancestors (all when empty).
     pub until: Vec<NodeId>,
+    /// Refuse stages estimated to need more bytes than this; none: this machine's memory.
+    pub memory_limit: Option<u64>,
 }
 
 #[derive(Debug, Default)]
@@ -145,6 +147,9 @@ enum Outcome {
 /// after recording every finished stage.
 pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions, reporter: &Reporter, cancel: &AtomicBool) -> Result<RunSummary> {
     let selected: Vec<bool> = if opts.until.is_empty() { vec![true; graph.nodes.len()] } else { graph.ancestors_of(&opts.until) };
+    if let Some(limit) = opts.memory_limit.or_else(super::memory::machine_memory) {
+        super::memory::check(graph, cache, &selected, &opts.force, limit)?;
+    }
     let jobs = opts.jobs.max(1);
     let mut summary = RunSummary::default();
     let mut done: BTreeMap<NodeId, Provenance> = BTreeMap::new();

@@ -25,6 +25,20 @@ pub type RunFn = Arc<dyn Fn(&serde_json::Value, &mut StageCtx) -> anyhow::Result
 /// artifact's `report.json`. `run` itself never sees ground truth.
 pub type ReportFn = Arc<dyn Fn(&serde_json::Value, &ReportCtx) -> anyhow::Result<serde_json::Value> + Send + Sync>;
 
+/// Peak memory a stage needs, estimated from its canonical params before it
+/// starts, so that what cannot fit is refused instead of aborting a worker.
+pub type MemoryFn = Arc<dyn Fn(&serde_json::Value) -> Option<MemoryNeed> + Send + Sync>;
+
+/// A memory estimate and what drives it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MemoryNeed {
+    pub bytes: u64,
+    /// The param that drives it most (the refusal points at it).
+    pub param: &'static str,
+    /// How it is made up, for the message ("the TSDF bricks of a 0.64 × 0.64 m box at 0.5 mm").
+    pub what: String,
+}
+
 /// What a quality report sees.
 pub struct ReportCtx {
     pub inputs: Vec<InputArtifact>,
@@ -76,6 +90,8 @@ pub struct KindDef {
     pub run: Option<RunFn>,
     /// Quality against ground truth, written as `report.json` (worker build only).
     pub report: Option<ReportFn>,
+    /// Peak memory from the params (see [`MemoryFn`]); none: small.
+    pub memory: Option<MemoryFn>,
 }
 
 impl KindDef {
@@ -91,6 +107,7 @@ impl KindDef {
             validate: params::validate_as::<P>,
             run: None,
             report: None,
+            memory: None,
         }
     }
 
@@ -114,6 +131,12 @@ impl KindDef {
             let p: P = serde_json::from_value(json.clone()).map_err(|e| anyhow::anyhow!("params do not match kind: {e}"))?;
             report(p, ctx)
         }));
+        self
+    }
+
+    /// Attach a memory estimate (see [`MemoryFn`]); both builds use it.
+    pub fn with_memory<P: Params + 'static>(mut self, estimate: fn(&P) -> MemoryNeed) -> Self {
+        self.memory = Some(Arc::new(move |json| serde_json::from_value::<P>(json.clone()).ok().map(|p| estimate(&p))));
         self
     }
 

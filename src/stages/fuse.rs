@@ -57,8 +57,24 @@ impl Params for FuseParams {
 
 static INPUTS: [InputSlot; 1] = [InputSlot::one("collect", "the scans")];
 
+/// The volume's peak: the dense brick index over the box, and bricks of 8³ voxels (i16 distance, f32
+/// weight, coordinates, stamp: 3.1 kB each, as `tsdf.json`'s memory_bytes shows) along the surface,
+/// taken as twice the box's footprint (table and objects), as thick as the truncation band. Scans of
+/// the quickstart hold 1100–1300 bricks; this says 2400.
+fn memory(p: &FuseParams) -> don::kind::MemoryNeed {
+    const BRICK_BYTES: f64 = 3.1e3;
+    let brick = 8.0 * p.voxel_size;
+    let extent: Vec<f64> = (0..3).map(|a| (p.workspace_max[a] - p.workspace_min[a]).max(0.0)).collect();
+    let index = extent.iter().map(|e| (e / brick).ceil()).product::<f64>() * 5.0;
+    let layers = (2.0 * p.truncation / brick).ceil() + 1.0;
+    let bricks = 2.0 * extent[0] * extent[1] / (brick * brick) * layers;
+    let what = format!("TSDF bricks of a {:.2} × {:.2} m box at {} mm voxels", extent[0], extent[1], p.voxel_size * 1e3);
+    don::kind::MemoryNeed { bytes: (index + bricks * BRICK_BYTES) as u64, param: "voxel_size", what }
+}
+
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<FuseParams>("fuse", 3, "TSDF fusion of each scan, its mesh, and depth rendered from it for every frame.", &INPUTS);
+    let def = KindDef::new::<FuseParams>("fuse", 3, "TSDF fusion of each scan, its mesh, and depth rendered from it for every frame.", &INPUTS)
+        .with_memory(memory);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def

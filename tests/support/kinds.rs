@@ -21,6 +21,8 @@ don::params! {
         pub unstable: bool = false,
         /// Fail after writing as a full disk makes a write fail (ENOSPC).
         pub fail_no_space: bool = false,
+        /// The memory the kind says it needs, GB.
+        pub memory_gb: f64 = 0.0,
     }
 }
 impl Params for WriteParams {}
@@ -65,6 +67,10 @@ fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         return Err(anyhow::Error::new(std::io::Error::from_raw_os_error(libc::ENOSPC)).context("writing out.txt"));
     }
     Ok(())
+}
+
+fn memory(p: &WriteParams) -> don::kind::MemoryNeed {
+    don::kind::MemoryNeed { bytes: (p.memory_gb * 1e9) as u64, param: "memory_gb", what: "as declared".into() }
 }
 
 don::params! {
@@ -132,7 +138,7 @@ static TRUTH: [InputSlot; 1] = [InputSlot::one("test.truth", "an artifact with g
 
 pub fn registry() -> Registry {
     Registry::new()
-        .with(KindDef::new::<WriteParams>("test.write", 1, "Writes its text and its inputs' texts.", &ANY).with_run(write))
+        .with(KindDef::new::<WriteParams>("test.write", 1, "Writes its text and its inputs' texts.", &ANY).with_run(write).with_memory(memory))
         .with(KindDef::new::<TrainParams>("test.train", 1, "Typed params like a trainer's.", &ANY).with_run(train))
         .with(KindDef::new::<NoParams>("test.truth", 1, "Writes a gt/ folder.", &[]).with_run(truth))
         .with(KindDef::new::<NoParams>("test.peek", 1, "Tries to read ground truth without declaring it.", &TRUTH).with_run(peek))
