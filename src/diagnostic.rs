@@ -69,20 +69,36 @@ impl Diagnostic {
     }
 }
 
+/// Quoted source and messages are cut to about this many characters: a
+/// value of megabytes must not be printed (three times) to say it is wrong.
+const QUOTE_CHARS: usize = 120;
+
+/// `text` cut to `max` characters, saying how long it was.
+fn clip(text: &str, max: usize) -> String {
+    match text.char_indices().nth(max) {
+        Some((i, _)) => format!("{}… ({} characters)", &text[..i], text.chars().count()),
+        None => text.to_string(),
+    }
+}
+
 fn render(message: &str, loc: Option<&Loc>, help: Option<&str>) -> String {
-    let mut s = format!("error: {message}");
+    let mut s = format!("error: {}", clip(message, 8 * QUOTE_CHARS));
     if let Some(loc) = loc {
         let (line, col) = loc.line_col();
         let text = &loc.file.text;
         let line_text = text.lines().nth(line - 1).unwrap_or("");
         let width = line.to_string().len();
-        let span_len = text[loc.span.start.min(text.len())..loc.span.end.min(text.len())]
-            .lines()
-            .next()
+        let span_len = text.get(loc.span.start.min(text.len())..loc.span.end.min(text.len()))
+            .and_then(|t| t.lines().next())
             .map_or(1, |l| l.chars().count().max(1));
         let pad = " ".repeat(width);
+        // A long line is shown from a little before the caret.
+        let skip = col.saturating_sub(QUOTE_CHARS / 3 + 1);
+        let shown: String = line_text.chars().skip(skip).take(QUOTE_CHARS).collect();
+        let (lead, tail) = (if skip > 0 { "…" } else { "" }, if line_text.chars().count() > skip + QUOTE_CHARS { "…" } else { "" });
+        let caret_len = span_len.min(QUOTE_CHARS - (col - 1 - skip)).max(1);
         s.push_str(&format!("\n{pad}--> {}:{line}:{col}", loc.file.path.display()));
-        s.push_str(&format!("\n{pad} |\n{line} | {line_text}\n{pad} | {}{}", " ".repeat(col - 1), "^".repeat(span_len)));
+        s.push_str(&format!("\n{pad} |\n{line} | {lead}{shown}{tail}\n{pad} | {}{}", " ".repeat(col - 1 - skip + lead.chars().count()), "^".repeat(caret_len)));
     }
     if let Some(help) = help {
         s.push_str(&format!("\n  = help: {help}"));

@@ -30,6 +30,11 @@ pub struct Job {
     pub scratch: PathBuf,
 }
 
+/// Beside `job.json`: the input artifacts' own paths, for the quality report
+/// of a kind whose stage sees only views of them (without gt/). The worker
+/// reads and deletes it before the stage runs.
+pub const REPORT_INPUTS: &str = "report-inputs.json";
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct JobInput {
     pub stage: String,
@@ -60,13 +65,21 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
         std::env::set_var("RAYON_NUM_THREADS", job.threads.to_string());
         std::env::set_var("OMP_NUM_THREADS", job.threads.to_string());
     }
-    let open = |gt: bool| -> Vec<InputArtifact> { job.inputs.iter().map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), gt)).collect() };
-    let mut ctx = StageCtx::new(job.stage.clone(), open(def.reads_ground_truth), job.out.clone(), job.seed, job.pipeline_seed, job.threads).with_scratch(job.scratch.clone());
+    let report_inputs = job_path.with_file_name(REPORT_INPUTS);
+    let artifacts: Vec<JobInput> = match std::fs::read(&report_inputs) {
+        Ok(bytes) => {
+            std::fs::remove_file(&report_inputs)?;
+            serde_json::from_slice(&bytes)?
+        }
+        Err(_) => job.inputs.clone(),
+    };
+    let open = |inputs: &[JobInput], gt: bool| -> Vec<InputArtifact> { inputs.iter().map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), gt)).collect() };
+    let mut ctx = StageCtx::new(job.stage.clone(), open(&job.inputs, def.reads_ground_truth), job.out.clone(), job.seed, job.pipeline_seed, job.threads).with_scratch(job.scratch.clone());
     eprintln!("don worker: stage `{}` kind `{}` v{} seed {} threads {}", job.stage, job.kind, job.version, job.seed, job.threads);
     run(&job.params, &mut ctx)?;
     if let Some(report) = &def.report {
         // After the output is complete: the report may read ground truth, the run could not.
-        let rctx = ReportCtx { inputs: open(true), output: job.out.clone(), threads: job.threads };
+        let rctx = ReportCtx { inputs: open(&artifacts, true), output: job.out.clone(), threads: job.threads };
         let value = report(&job.params, &rctx).map_err(|e| anyhow::anyhow!("quality report: {e:#}"))?;
         std::fs::write(job.out.join("report.json"), serde_json::to_vec_pretty(&value)?)?;
         eprintln!("don worker: wrote report.json");

@@ -155,3 +155,84 @@ fn a_stage_that_would_not_fit_in_memory_is_refused_before_anything_runs() {
     assert!(err.contains("`memory_gb` drives it"), "{err}");
     assert!(p.runs().is_empty() && p.artifacts().is_empty(), "nothing ran");
 }
+
+#[test]
+fn a_consumer_of_a_damaged_input_names_it_and_the_fix() {
+    let p = Project::new();
+    p.write("pipelines/d.toml", "[pipeline]\nname = \"d\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\nfail = true\n");
+    let file = p.artifact_dir_after_run("pipelines/d.toml", "a").join("out.txt");
+    let mut perm = std::fs::metadata(&file).unwrap().permissions();
+    #[allow(clippy::permissions_set_readonly_false)]
+    perm.set_readonly(false);
+    std::fs::set_permissions(&file, perm).unwrap();
+    std::fs::write(&file, "tampered").unwrap();
+    let out = p.don(&["run", "pipelines/d.toml"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("its input `a` (") && stderr(&out).contains("is damaged: `don cache verify --remove-damaged`"), "{}", stderr(&out));
+}
+
+#[test]
+fn unreadable_huge_and_odd_declarations_get_a_location_and_a_short_message() {
+    let p = Project::new();
+    // Binary.
+    std::fs::write(p.path().join("pipelines/bin.toml"), b"[pipeline]\nname = \"b\xff\xfe\"\n").unwrap();
+    refused(&p, &["run", "pipelines/bin.toml"], &["not UTF-8 text: byte 0xff", "pipelines/bin.toml:2:10", "binary file"]);
+    // Too big to be a declaration: refused at once.
+    p.write("pipelines/big.toml", &format!("[pipeline]\nname = \"big\"\ndescription = \"{}\"\n", "x".repeat(3 << 20)));
+    let t0 = Instant::now();
+    refused(&p, &["run", "pipelines/big.toml"], &["is 3.1 MB; a declaration is at most 1 MB"]);
+    assert!(t0.elapsed() < Duration::from_secs(2));
+    // A long bad value is quoted in part.
+    p.write("pipelines/long.toml", &format!("[pipeline]\nname = \"l\"\n[stages.a]\nkind = \"{}\"\n", "k".repeat(500_000)));
+    let out = p.don(&["run", "pipelines/long.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(out.stderr.len() < 4000 && stderr(&out).contains("pipelines/long.toml:4:8"), "{} bytes: {}", out.stderr.len(), &stderr(&out)[..300.min(out.stderr.len())]);
+    // nan and inf are not numbers a param takes.
+    p.write("pipelines/nan.toml", "[pipeline]\nname = \"n\"\n[stages.t]\nkind = \"test.train\"\nlearning_rate = nan\n");
+    refused(&p, &["run", "pipelines/nan.toml"], &["`nan` is not a finite number", "pipelines/nan.toml:5:17"]);
+    p.write("pipelines/nan.toml", "[pipeline]\nname = \"n\"\n[stages.t]\nkind = \"test.train\"\nlearning_rate = -inf\n");
+    refused(&p, &["run", "pipelines/nan.toml"], &["`-inf` is not a finite number"]);
+    // A base that is not a pipeline file is neither read nor quoted.
+    p.write("experiments/s.toml", "[suite]\nname = \"s\"\nbase = \"/etc/passwd\"\n[variants.v]\n");
+    refused(&p, &["suite", "experiments/s.toml"], &["`base` must name a pipeline's .toml file", "experiments/s.toml:3:8"]);
+    assert!(!stderr(&p.don(&["suite", "experiments/s.toml"])).contains("root:"));
+}
+
+#[test]
+fn a_pipeline_whose_description_mentions_suite_is_a_pipeline() {
+    let p = Project::new();
+    p.write("pipelines/desc.toml", "[pipeline]\nname = \"desc\"\ndescription = \"\"\"\nLike a\n[suite]\nbut not.\n\"\"\"\n[stages.a]\nkind = \"test.write\"\n");
+    p.ok(&["run", "pipelines/desc.toml"]);
+    assert_eq!(p.runs().len(), 1);
+}
+
+/// The five ways around the string check of issue 15 (a path joined after
+/// the check, a listing, `job.json`'s paths, a symlink made in the stage's
+/// own folder, a file param) all find no ground truth; a kind that declares
+/// it does, and quality reports still see it.
+#[test]
+fn the_ground_truth_firewall_is_structural() {
+    let p = Project::new();
+    let mut decl = "[pipeline]\nname = \"fw\"\n[stages.sim]\nkind = \"test.truth\"\n[stages.judge]\nkind = \"test.judge\"\ninputs = [\"sim\"]\n[stages.copy]\nkind = \"test.reported\"\ninputs = [\"sim\"]\n".to_string();
+    for how in ["join", "list", "job", "symlink"] {
+        decl.push_str(&format!("[stages.{how}]\nkind = \"test.sneak\"\ninputs = [\"sim\"]\nhow = \"{how}\"\n"));
+    }
+    p.write("pipelines/fw.toml", &decl);
+    p.ok(&["run", "pipelines/fw.toml", "--until", "judge", "--until", "copy"]);
+    let report = read(&p.artifact_dir("pipelines/fw.toml", "copy").join("report.json"));
+    assert!(report.contains("the answer"), "the report reads ground truth: {report}");
+    assert!(read(&p.artifact_dir("pipelines/fw.toml", "judge").join("out.txt")).starts_with("the answer"));
+    for how in ["join", "list", "job", "symlink"] {
+        let out = p.don(&["run", "pipelines/fw.toml", "--until", how]);
+        assert_eq!(out.status.code(), Some(1), "{how} got through: {}", stderr(&out));
+        assert!(!stderr(&out).contains("the answer"), "{how}: {}", stderr(&out));
+    }
+    // An absolute path into the cache as a param is refused before anything runs.
+    let sim = p.artifact_dir("pipelines/fw.toml", "sim");
+    p.write("pipelines/file.toml", &format!("[pipeline]\nname = \"file\"\n[stages.sim]\nkind = \"test.truth\"\n[stages.f]\nkind = \"test.sneak\"\ninputs = [\"sim\"]\nhow = \"file\"\nfile = \"{}\"\n", sim.join("gt/truth.txt").display()));
+    let out = p.don(&["run", "pipelines/file.toml"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("param `file` of stage `f` (test.sneak) names ") && stderr(&out).contains("inside the cache"), "{}", stderr(&out));
+    // No view is left behind.
+    assert!(std::fs::read_dir(p.path().join("cache/tmp")).unwrap().next().is_none());
+}

@@ -28,10 +28,12 @@ mod digest;
 mod index;
 mod key;
 pub mod space;
+mod view;
 
 pub use digest::{META_DIR, digest_dir};
 pub use index::{Head, Index};
 pub use key::{KeyInput, canonical_json, short, stage_key};
+pub use view::{make_view, views_dir};
 
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};

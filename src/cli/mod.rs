@@ -141,7 +141,7 @@ impl App {
         if !file.exists() {
             return Err(Error::usage(format!("{} does not exist", file.display())));
         }
-        let text = std::fs::read_to_string(file).map_err(|source| Error::Read { path: file.to_path_buf(), source })?;
+        let text = crate::spec::read_declaration(file)?;
         if is_suite(&text) {
             Ok(load_suite(file, &self.registry)?.variants.into_iter().map(|v| v.pipeline).collect())
         } else {
@@ -150,9 +150,11 @@ impl App {
     }
 }
 
-/// A suite file has a top-level `[suite]` table.
+/// A suite file has a top-level `suite` table (decided by the parsed
+/// tables, so a `[suite]` line inside a string is not one). Text that does
+/// not parse goes to the pipeline loader, which says where it breaks.
 pub fn is_suite(text: &str) -> bool {
-    text.lines().any(|l| l.trim_start().starts_with("[suite]"))
+    toml::de::DeTable::parse(text).is_ok_and(|t| t.get_ref().contains_key("suite"))
 }
 
 /// Parse the command line, run, print any error; returns the exit code.

@@ -147,9 +147,7 @@ enum Outcome {
 /// after recording every finished stage.
 pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions, reporter: &Reporter, cancel: &AtomicBool) -> Result<RunSummary> {
     let selected: Vec<bool> = if opts.until.is_empty() { vec![true; graph.nodes.len()] } else { graph.ancestors_of(&opts.until) };
-    if let Some(limit) = opts.memory_limit.or_else(super::memory::machine_memory) {
-        super::memory::check(graph, cache, &selected, &opts.force, limit)?;
-    }
+    super::preflight::check(graph, cache, &selected, &opts.force, opts.memory_limit.or_else(super::preflight::machine_memory))?;
     let jobs = opts.jobs.max(1);
     let mut summary = RunSummary::default();
     let mut done: BTreeMap<NodeId, Provenance> = BTreeMap::new();
@@ -302,6 +300,32 @@ fn compute(
         Ok(b) => b,
         Err(e) => return Outcome::Failed(e.to_string()),
     };
+    let artifacts: Vec<JobInput> = inputs.iter().map(|(stage, kind, p)| JobInput { stage: stage.clone(), kind: kind.clone(), path: cache.artifact_path(&p.key) }).collect();
+    // A kind that may not read ground truth gets views of its inputs
+    // without gt/ (the firewall by construction), and the artifacts' own
+    // paths only in a file its worker reads and deletes before the stage
+    // runs, for a quality report.
+    let views = crate::cache::views_dir(&build.path);
+    let given = if node.def.reads_ground_truth {
+        Ok(artifacts.clone())
+    } else {
+        artifacts
+            .iter()
+            .enumerate()
+            .map(|(i, a)| {
+                let path = views.join(format!("{i}-{}", a.stage));
+                crate::cache::make_view(&a.path, &path).map(|()| JobInput { path, ..a.clone() })
+            })
+            .collect()
+    };
+    let given = match given {
+        Ok(g) => g,
+        Err(e) => {
+            let _ = crate::cache::remove_tree(&views);
+            cache.abandon(build);
+            return Outcome::Failed(e.to_string());
+        }
+    };
     let job = Job {
         kind: node.def.name.to_string(),
         version: node.def.version,
@@ -310,23 +334,38 @@ fn compute(
         seed: node.seed,
         pipeline_seed: node.pipeline_seed,
         threads,
-        inputs: inputs.iter().map(|(stage, kind, p)| JobInput { stage: stage.clone(), kind: kind.clone(), path: cache.artifact_path(&p.key) }).collect(),
+        inputs: given,
         out: build.path.clone(),
         scratch: cache.scratch_path(key),
     };
     let meta = build.path.join(crate::cache::META_DIR);
     let job_path = meta.join("job.json");
     let log = meta.join("log.txt");
-    if let Err(e) = std::fs::write(&job_path, serde_json::to_vec_pretty(&job).expect("json")) {
+    let written = std::fs::write(&job_path, serde_json::to_vec_pretty(&job).expect("json")).and_then(|()| {
+        if node.def.reads_ground_truth { Ok(()) } else { std::fs::write(meta.join(crate::worker::REPORT_INPUTS), serde_json::to_vec(&artifacts).expect("json")) }
+    });
+    if let Err(e) = written {
+        let _ = crate::cache::remove_tree(&views);
         cache.abandon(build);
         return Outcome::Failed(e.to_string());
     }
     let started_unix = unix_now();
     let t0 = Instant::now();
     let result = exec.execute(&job_path, &log, &mut |d, t, m| bar.update(d, t, m), cancel);
+    let _ = crate::cache::remove_tree(&views);
     if let Err(mut why) = result {
         if crate::cache::space::mentions_no_space(&why) || crate::cache::space::free_bytes(&build.path) == Some(0) {
             why = format!("{} ({why})", crate::cache::space::no_space_message(&build.path, Some(crate::cache::space::size_of_tree(&build.path))));
+        } else if !cancel.load(Ordering::SeqCst) {
+            // A damaged input makes its consumer fail in its own words
+            // ("brick outside grid"); say which input it was.
+            for (stage, _, p) in &inputs {
+                if let Ok(d) = crate::cache::digest_dir(&cache.artifact_path(&p.key))
+                    && d != p.digest
+                {
+                    why.push_str(&format!("; its input `{stage}` ({}) is damaged: `don cache verify --remove-damaged` removes it, then run again", short(&p.key)));
+                }
+            }
         }
         let kept = cache.abandon(build);
         reporter.failed(bar, &label, &why, kept.as_deref());

@@ -3,11 +3,11 @@
 //! an [`Executor`].
 
 mod execute;
-mod memory;
+mod preflight;
 mod plan;
 mod report;
 
 pub use execute::{Executor, LocalProcess, RunOptions, RunSummary, run};
 pub use plan::{Freshness, Graph, Node, NodeId, explain, freshness, param_changes};
-pub use memory::machine_memory;
+pub use preflight::machine_memory;
 pub use report::Reporter;

@@ -30,8 +30,37 @@ pub(crate) fn valid_name(s: &str) -> bool {
 /// The rule of [`valid_name`] in words, after "`NAME` ".
 pub(crate) const NAME_RULE: &str = "must start with a letter or digit and use only letters, digits, `-`, `_` and `.` (at most 64)";
 
+/// Declarations are small; a bigger file is not one (and quoting from it,
+/// or parsing a 10 MB string, only wastes the user's time).
+pub const MAX_DECLARATION_BYTES: u64 = 1 << 20;
+
+/// The text of a declaration file: a regular file of at most
+/// [`MAX_DECLARATION_BYTES`] of UTF-8 (else an error at the first bad byte).
+pub fn read_declaration(path: &Path) -> Result<String> {
+    let read_err = |source| Error::Read { path: path.to_path_buf(), source };
+    let meta = std::fs::metadata(path).map_err(read_err)?;
+    if !meta.is_file() {
+        return Err(Error::usage_with_help(format!("{} is not a regular file", path.display()), "a declaration is a TOML text file"));
+    }
+    if meta.len() > MAX_DECLARATION_BYTES {
+        return Err(Error::usage_with_help(
+            format!("{} is {:.1} MB; a declaration is at most {} MB", path.display(), meta.len() as f64 / 1e6, MAX_DECLARATION_BYTES >> 20),
+            "declarations are TOML text of a few kB; is this the file you meant?",
+        ));
+    }
+    let bytes = std::fs::read(path).map_err(read_err)?;
+    String::from_utf8(bytes).map_err(|e| {
+        let at = e.utf8_error().valid_up_to();
+        let text = String::from_utf8_lossy(e.as_bytes()).into_owned();
+        // The lossy text has the same bytes up to `at`, so the span is right.
+        let loc = Loc { file: Arc::new(SourceFile { path: path.to_path_buf(), text }), span: at..at + 1 };
+        let byte = e.as_bytes()[at];
+        Error::Spec(vec![Diagnostic::at_with_help(&loc, format!("not UTF-8 text: byte {byte:#04x}"), "a declaration is a TOML text file (UTF-8); is this a binary file?")])
+    })
+}
+
 /// Read and parse one TOML file.
 pub(crate) fn read_toml(path: &Path) -> Result<(Arc<SourceFile>, Table)> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
+    let text = read_declaration(path)?;
     parse_file(path, text).map_err(Error::Spec)
 }

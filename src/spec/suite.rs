@@ -87,6 +87,10 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
     let (base_rel, base_loc) = base.expect("checked");
     let name = name.expect("checked");
     let base_path = path.parent().unwrap_or(Path::new("")).join(&base_rel);
+    // Only a pipeline file is read (and quoted in errors): not any file a typo names.
+    if base_path.extension().is_none_or(|x| x != "toml") {
+        return Err(Error::Spec(vec![Diagnostic::at_with_help(&base_loc, format!("`base` must name a pipeline's .toml file, not {base_rel:?}"), "`base` is relative to the suite file, e.g. \"../pipelines/quickstart.toml\"")]));
+    }
     let (base_file, base_table) = match super::read_toml(&base_path) {
         Ok(x) => x,
         Err(Error::Read { source, .. }) => {

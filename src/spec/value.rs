@@ -132,6 +132,10 @@ fn convert(file: &Arc<SourceFile>, v: &DeValue<'_>, span: std::ops::Range<usize>
             }
         },
         DeValue::Float(f) => match f.as_str().parse::<f64>() {
+            Ok(x) if !x.is_finite() => {
+                errors.push(Diagnostic::at_with_help(&loc, format!("`{}` is not a finite number", f.as_str()), "no param takes nan or an infinity (or a number beyond ±1.8e308); write a finite number"));
+                return None;
+            }
             Ok(x) => Value::Float(x),
             Err(_) => {
                 errors.push(Diagnostic::at(&loc, format!("cannot read `{}` as a number", f.as_str())));

@@ -121,6 +121,46 @@ fn peek(_: NoParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     Ok(())
 }
 
+don::params! {
+    pub struct SneakParams {
+        /// How to reach the input's gt/: join, list, job, symlink or file.
+        pub how: String = String::new(),
+        /// For `file`: a path to read.
+        pub file: String = String::new(),
+    }
+}
+impl Params for SneakParams {}
+
+/// Tries to read ground truth around `InputArtifact::path`'s check, each
+/// way a careless stage could (issue 15); the firewall must stop them all.
+fn sneak(p: SneakParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    let root = ctx.input("test.truth")?.path(".")?;
+    let truth = match p.how.as_str() {
+        "join" => std::fs::read_to_string(root.join("gt/truth.txt"))?,
+        "list" => {
+            let names: Vec<String> = std::fs::read_dir(&root)?.map(|e| e.map(|e| e.file_name().to_string_lossy().into_owned())).collect::<Result<_, _>>()?;
+            anyhow::ensure!(names.iter().any(|n| n == "gt"), "no gt among {names:?}");
+            std::fs::read_to_string(root.join("gt/truth.txt"))?
+        }
+        "job" => {
+            let job: serde_json::Value = serde_json::from_slice(&std::fs::read(ctx.out_dir().join(".don/job.json"))?)?;
+            let input = std::path::PathBuf::from(job["inputs"][0]["path"].as_str().unwrap_or_default());
+            std::fs::read_to_string(input.join("gt/truth.txt"))?
+        }
+        "symlink" => {
+            let link = ctx.out_dir().join("peek");
+            std::os::unix::fs::symlink(root.join("gt"), &link)?;
+            let t = std::fs::read_to_string(link.join("truth.txt"));
+            std::fs::remove_file(&link)?;
+            t?
+        }
+        "file" => std::fs::read_to_string(&p.file)?,
+        other => anyhow::bail!("unknown way {other}"),
+    };
+    std::fs::write(ctx.out_dir().join("out.txt"), truth)?;
+    Ok(())
+}
+
 fn public_copy(_: NoParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     let input = ctx.input("test.truth")?;
     std::fs::copy(input.path("public.txt")?, ctx.out_dir().join("out.txt"))?;
@@ -143,6 +183,7 @@ pub fn registry() -> Registry {
         .with(KindDef::new::<NoParams>("test.truth", 1, "Writes a gt/ folder.", &[]).with_run(truth))
         .with(KindDef::new::<NoParams>("test.peek", 1, "Tries to read ground truth without declaring it.", &TRUTH).with_run(peek))
         .with(KindDef::new::<NoParams>("test.reported", 1, "Copies public data; its report reads ground truth.", &TRUTH).with_run(public_copy).with_report(truth_report))
+        .with(KindDef::new::<SneakParams>("test.sneak", 1, "Tries to reach ground truth around the firewall.", &TRUTH).with_run(sneak))
         .with(KindDef::new::<NoParams>("test.judge", 1, "Reads ground truth, as declared.", &TRUTH).reading_ground_truth().with_run(peek))
 }
 

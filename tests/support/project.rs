@@ -66,6 +66,11 @@ impl Project {
     pub fn artifact_dir(&self, pipeline: &str, stage: &str) -> PathBuf {
         PathBuf::from(self.ok(&["show", pipeline, stage]).lines().next().unwrap())
     }
+    /// Runs `pipeline`, then gives `stage`'s artifact.
+    pub fn artifact_dir_after_run(&self, pipeline: &str, stage: &str) -> PathBuf {
+        self.don(&["run", pipeline]);
+        self.artifact_dir(pipeline, stage)
+    }
     /// Waits (at most 20 s) until `rel` exists in the project.
     pub fn wait_for(&self, rel: &str) {
         let t0 = Instant::now();
