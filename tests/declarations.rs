@@ -77,6 +77,8 @@ fn values_that_reached_the_worker_are_refused_where_they_are_written() {
         ("train", "descriptor_dim = 100000"),
         ("train", "small_width = 0"),
         ("fuse", "voxel_size = 0.00051"),
+        // Its caret pointed at `pairs`.
+        ("evaluate", "matches_per_pair = 0"),
     ];
     for (kind, line) in cases {
         let inputs = if kind == "collect" { "" } else { "inputs = [\"s\"]\n" };

@@ -225,11 +225,7 @@ fn verify_finds_a_corrupted_artifact() {
     p.ok(&["run", "pipelines/chain.toml"]);
     let show = p.ok(&["show", "pipelines/chain.toml", "b"]);
     let file = PathBuf::from(show.lines().next().unwrap()).join("out.txt");
-    let mut perm = std::fs::metadata(&file).unwrap().permissions();
-    #[allow(clippy::permissions_set_readonly_false)]
-    perm.set_readonly(false);
-    std::fs::set_permissions(&file, perm).unwrap();
-    std::fs::write(&file, "tampered").unwrap();
+    project::tamper(&file);
     let out = p.don(&["cache", "verify"]);
     assert_eq!(out.status.code(), Some(3));
     assert!(String::from_utf8_lossy(&out.stdout).contains("corrupt"));

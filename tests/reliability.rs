@@ -161,11 +161,7 @@ fn a_consumer_of_a_damaged_input_names_it_and_the_fix() {
     let p = Project::new();
     p.write("pipelines/d.toml", "[pipeline]\nname = \"d\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\nfail = true\n");
     let file = p.artifact_dir_after_run("pipelines/d.toml", "a").join("out.txt");
-    let mut perm = std::fs::metadata(&file).unwrap().permissions();
-    #[allow(clippy::permissions_set_readonly_false)]
-    perm.set_readonly(false);
-    std::fs::set_permissions(&file, perm).unwrap();
-    std::fs::write(&file, "tampered").unwrap();
+    project::tamper(&file);
     let out = p.don(&["run", "pipelines/d.toml"]);
     assert_eq!(out.status.code(), Some(1));
     assert!(stderr(&out).contains("its input `a` (") && stderr(&out).contains("is damaged: `don cache verify --remove-damaged`"), "{}", stderr(&out));

@@ -57,6 +57,15 @@ impl Project {
     }
 }
 
+/// Overwrites a (read-only) file of a published artifact, as damage would.
+pub fn tamper(file: &Path) {
+    let mut perm = std::fs::metadata(file).unwrap().permissions();
+    #[allow(clippy::permissions_set_readonly_false)]
+    perm.set_readonly(false);
+    std::fs::set_permissions(file, perm).unwrap();
+    std::fs::write(file, "tampered").unwrap();
+}
+
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
