@@ -6,7 +6,9 @@
 //! Output per scene `scenes/NNNNNN/`: `tsdf.bin` (the volume) with
 //! `tsdf.json` (its metadata), `mesh.ply`, `rendered_images/NNNNNN_depth.png`
 //! (millimetres, 0 = no surface). `report.json` compares rendered and raw
-//! depth with the simulator's noiseless depth, and the mesh with its surface.
+//! depth with the simulator's noiseless depth on object pixels (all, within
+//! 2 px of a true depth edge, and away from edges), and the mesh with its
+//! surface.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
 
@@ -17,9 +19,10 @@ don::params! {
         /// Truncation distance of the signed distance, metres (≥ 2 voxels is sensible).
         pub truncation: f64 = 0.02,
         /// Fused box, world metres: [x, y, z] of its low corner (table top at z = 0).
-        pub workspace_min: [f64; 3] = [0.30, -0.32, -0.04],
+        /// The default is collect's square kept clear of edge things (±0.36 m around (0.62, 0)), where its objects lie.
+        pub workspace_min: [f64; 3] = [0.26, -0.36, -0.04],
         /// Fused box: [x, y, z] of its high corner.
-        pub workspace_max: [f64; 3] = [0.94, 0.32, 0.40],
+        pub workspace_max: [f64; 3] = [0.98, 0.36, 0.40],
         /// Depth readings beyond this are ignored, metres.
         pub max_depth: f64 = 1.4,
         /// Frames integrated: every n-th (1 = all).
@@ -52,7 +55,7 @@ impl Params for FuseParams {
 static INPUTS: [InputSlot; 1] = [InputSlot::one("collect", "the scans")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<FuseParams>("fuse", 3, "TSDF fusion of each scan, its mesh, and depth rendered from it for every frame.", &INPUTS);
+    let def = KindDef::new::<FuseParams>("fuse", 4, "TSDF fusion of each scan, its mesh, and depth rendered from it for every frame.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def

@@ -34,7 +34,7 @@ impl Params for MaskParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("collect", "the scans (intrinsics, poses)"), InputSlot::one("fuse", "the reconstructions")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<MaskParams>("mask", 3, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS);
+    let def = KindDef::new::<MaskParams>("mask", 4, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def

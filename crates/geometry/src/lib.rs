@@ -23,11 +23,14 @@
 //! 3 KiB per brick (`i16` distance, `f32` weight), 128 KiB of index per m³ at
 //! 4 mm. A 1 m³ workspace stored densely would take 125 MB; the benchmark
 //! scene's volume takes about 5 MB. Two deviations from plain Curless & Levoy,
-//! both measured to matter on the synthetic scenes (p95 error on object
-//! pixels 3.6 mm → 2.1 mm): samples behind the surface are down-weighted
-//! linearly to 0 at −truncation (Bylow et al. 2013), and far-side pixels of
-//! occluding edges are not integrated (with nearest-pixel projection they
-//! would erode objects at their silhouettes). Both are parameters.
+//! both parameters: samples behind the surface are down-weighted linearly
+//! to 0 at −truncation (Bylow et al. 2013; on the synthetic scenes p95 error
+//! on object pixels 3.6 mm → 2.1 mm), and pixels within 2 px of the far
+//! side of an occluding edge are not integrated (the sensor's edges wobble
+//! by about a pixel; their free-space samples would erode objects at their
+//! silhouettes: on the quickstart's scans, p95 within 2 px of a depth edge
+//! 36 mm with no filter, 13.6 mm with a 1-px one, 7.0 mm with 2 px, see
+//! `examples/scan_quality.rs`).
 //! Integration is parallel over bricks with rayon and deterministic.
 //!
 //! # Invariants

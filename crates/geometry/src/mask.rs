@@ -7,7 +7,9 @@
 //!    range of its inliers in plane coordinates unless bounds are given.
 //! 2. Seeds: surface voxels (observed, |distance| ≤ `surface_band` voxels)
 //!    whose centre is at least `min_height` and at most `max_height` above
-//!    the plane and inside the table's extent.
+//!    the plane and inside the table's extent and the volume's declared
+//!    workspace (the grid reaches up to a brick beyond it, where scenery
+//!    may stand).
 //! 3. Objects: 26-connected components of the seeds; components smaller than
 //!    `min_component_voxels` are dropped; ids 1.. by decreasing size.
 //! 4. The labels are grown by `dilation` (chessboard BFS through allocated
@@ -138,9 +140,10 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
         }
     };
     let (bu, bv) = plane.basis();
+    let workspace = vol.workspace();
     let in_bounds = |p: &Point3<f64>| {
         let (u, v) = (bu.dot(&p.coords), bv.dot(&p.coords));
-        u >= bounds[0] && u <= bounds[1] && v >= bounds[2] && v <= bounds[3]
+        u >= bounds[0] && u <= bounds[1] && v >= bounds[2] && v <= bounds[3] && workspace.contains(p)
     };
 
     // 2. seeds

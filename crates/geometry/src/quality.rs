@@ -78,57 +78,159 @@ pub fn depth_report(pred: &DepthImage, truth: &DepthImage, select: Option<&[bool
     DepthReport { pixels, holes, hole_fraction: holes as f64 / pixels.max(1) as f64, error: error_stats(errs) }
 }
 
+/// Pixels within `radius` pixels (chessboard) of a depth edge of `truth`:
+/// both pixels of every pair of 4-neighbours whose true depths differ by
+/// more than `jump` metres or of which one has no depth, grown by `radius`.
+/// Silhouettes are where fusion and ray casting differ most from the
+/// surface, so the fuse report states errors there and away from them apart.
+pub fn depth_edge_band(truth: &DepthImage, jump: f32, radius: u32) -> Vec<bool> {
+    let (w, h) = (truth.width as usize, truth.height as usize);
+    let d = &truth.data;
+    let mut edge = vec![false; w * h];
+    let differs = |a: f32, b: f32| (a > 0.0) != (b > 0.0) || (a > 0.0 && (a - b).abs() > jump);
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            if u + 1 < w && differs(d[i], d[i + 1]) {
+                edge[i] = true;
+                edge[i + 1] = true;
+            }
+            if v + 1 < h && differs(d[i], d[i + w]) {
+                edge[i] = true;
+                edge[i + w] = true;
+            }
+        }
+    }
+    // Chessboard dilation, separably: rows, then columns.
+    let r = radius as usize;
+    let mut rows = vec![false; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            rows[v * w + u] = (u.saturating_sub(r)..(u + r + 1).min(w)).any(|x| edge[v * w + x]);
+        }
+    }
+    let mut band = vec![false; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            band[v * w + u] = (v.saturating_sub(r)..(v + r + 1).min(h)).any(|y| rows[y * w + u]);
+        }
+    }
+    band
+}
+
+/// True-depth step (metres) between 4-neighbours that makes a depth edge in
+/// the fuse report's edge band: 2 cm, the fusion's own occluding-edge jump
+/// ([`crate::tsdf::TsdfParams::edge_jump`]); a surface seen at a slant
+/// changes by less per pixel at the scans' distances.
+pub const EDGE_JUMP_M: f32 = 0.02;
+/// Width (pixels) of the fuse report's edge band either side of an edge.
+pub const EDGE_BAND_PX: u32 = 2;
+
+/// Depth errors on one set of pixels (see [`ObjectDepth`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PixelErrors {
+    /// |rendered − truth| (metres) where the rendering has a value.
+    pub rendered: Vec<f64>,
+    /// |raw − truth| (metres) where the sensor has a value.
+    pub raw: Vec<f64>,
+    /// Pixels where the rendered depth has a hole.
+    pub holes: usize,
+    /// Pixels with true depth.
+    pub visible: usize,
+}
+
+impl PixelErrors {
+    fn add(&mut self, z: f32, rendered: f32, raw: f32) {
+        self.visible += 1;
+        if rendered > 0.0 {
+            self.rendered.push((rendered - z).abs() as f64);
+        } else {
+            self.holes += 1;
+        }
+        if raw > 0.0 {
+            self.raw.push((raw - z).abs() as f64);
+        }
+    }
+
+    fn extend(&mut self, other: &PixelErrors) {
+        self.rendered.extend_from_slice(&other.rendered);
+        self.raw.extend_from_slice(&other.raw);
+        self.holes += other.holes;
+        self.visible += other.visible;
+    }
+
+    pub fn summary(&self) -> BandSummary {
+        BandSummary {
+            pixels: self.visible,
+            rendered_m: error_stats(self.rendered.iter().copied()),
+            raw_m: error_stats(self.raw.iter().copied()),
+            hole_fraction: self.holes as f64 / self.visible.max(1) as f64,
+        }
+    }
+}
+
+/// [`PixelErrors`] as the fuse report states them.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BandSummary {
+    pub pixels: usize,
+    pub rendered_m: Option<ErrorStats>,
+    pub raw_m: Option<ErrorStats>,
+    pub hole_fraction: f64,
+}
+
 /// Depth where the object is visible, against noiseless truth, gathered
 /// over frames (the fuse stage's report): the errors of the rendered and of
-/// the raw depth (metres, where each has a value), and the pixels where the
-/// rendered depth has a hole.
+/// the raw depth (metres, where each has a value) and the rendered depth's
+/// holes, over all object pixels and, apart, within [`EDGE_BAND_PX`] of a
+/// depth edge of the truth ([`depth_edge_band`]) and away from edges.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ObjectDepth {
-    pub rendered_errors: Vec<f64>,
-    pub raw_errors: Vec<f64>,
-    pub holes: usize,
-    /// Pixels on the object with true depth.
-    pub visible: usize,
+    pub near_edges: PixelErrors,
+    pub away_from_edges: PixelErrors,
 }
 
 impl ObjectDepth {
     /// One frame: `truth` and `object` (id > 0 on an object) are the
     /// simulator's, `rendered` and `raw` the depth to judge.
     pub fn add_frame(&mut self, truth: &DepthImage, object: &MaskImage, rendered: &DepthImage, raw: &DepthImage) {
+        let band = depth_edge_band(truth, EDGE_JUMP_M, EDGE_BAND_PX);
         for px in 0..truth.data.len() {
             let z = truth.data[px];
             if object.data[px] == 0 || z <= 0.0 {
                 continue;
             }
-            self.visible += 1;
-            match rendered.data[px] {
-                r if r > 0.0 => self.rendered_errors.push((r - z).abs() as f64),
-                _ => self.holes += 1,
-            }
-            if raw.data[px] > 0.0 {
-                self.raw_errors.push((raw.data[px] - z).abs() as f64);
-            }
+            let side = if band[px] { &mut self.near_edges } else { &mut self.away_from_edges };
+            side.add(z, rendered.data[px], raw.data[px]);
         }
     }
 
     /// Another gathering's pixels after these.
     pub fn extend(&mut self, other: &ObjectDepth) {
-        self.rendered_errors.extend_from_slice(&other.rendered_errors);
-        self.raw_errors.extend_from_slice(&other.raw_errors);
-        self.holes += other.holes;
-        self.visible += other.visible;
+        self.near_edges.extend(&other.near_edges);
+        self.away_from_edges.extend(&other.away_from_edges);
+    }
+
+    /// All object pixels, near edges and away from them.
+    pub fn all(&self) -> PixelErrors {
+        let mut all = self.near_edges.clone();
+        all.extend(&self.away_from_edges);
+        all
     }
 
     /// Share of the visible object pixels where the rendered depth has a hole.
     pub fn hole_fraction(&self) -> f64 {
-        self.holes as f64 / self.visible.max(1) as f64
+        let (n, e) = (&self.near_edges, &self.away_from_edges);
+        (n.holes + e.holes) as f64 / (n.visible + e.visible).max(1) as f64
     }
 
     pub fn summary(&self) -> ObjectDepthSummary {
+        let all = self.all();
         ObjectDepthSummary {
-            rendered_depth_error_on_object_m: error_stats(self.rendered_errors.iter().copied()),
-            raw_depth_error_on_object_m: error_stats(self.raw_errors.iter().copied()),
+            rendered_depth_error_on_object_m: error_stats(all.rendered.iter().copied()),
+            raw_depth_error_on_object_m: error_stats(all.raw.iter().copied()),
             hole_fraction_on_visible_object: self.hole_fraction(),
+            near_depth_edges: self.near_edges.summary(),
+            away_from_depth_edges: self.away_from_edges.summary(),
         }
     }
 }
@@ -139,6 +241,10 @@ pub struct ObjectDepthSummary {
     pub rendered_depth_error_on_object_m: Option<ErrorStats>,
     pub raw_depth_error_on_object_m: Option<ErrorStats>,
     pub hole_fraction_on_visible_object: f64,
+    /// Object pixels within [`EDGE_BAND_PX`] of a true depth edge.
+    pub near_depth_edges: BandSummary,
+    /// The other object pixels.
+    pub away_from_depth_edges: BandSummary,
 }
 
 /// IoU of the foregrounds (id > 0) of two masks; `None` if both are empty.
@@ -289,13 +395,70 @@ mod tests {
         let mut q = ObjectDepth::default();
         q.add_frame(&truth, &object, &img(vec![1.002, 0.0, 9.0, 1.0]), &img(vec![0.0, 0.99, 9.0, 1.0]));
         // Pixel 2 is background, pixel 3 has no true depth: two visible, one of them a hole.
-        assert_eq!((q.visible, q.holes), (2, 1));
-        assert_eq!((q.rendered_errors.len(), q.raw_errors.len()), (1, 1));
-        assert!((q.rendered_errors[0] - 0.002).abs() < 1e-6 && (q.raw_errors[0] - 0.01).abs() < 1e-6);
+        let all = q.all();
+        assert_eq!((all.visible, all.holes), (2, 1));
+        assert_eq!((all.rendered.len(), all.raw.len()), (1, 1));
+        assert!((all.rendered[0] - 0.002).abs() < 1e-6 && (all.raw[0] - 0.01).abs() < 1e-6);
         assert_eq!(q.hole_fraction(), 0.5);
-        let mut all = ObjectDepth::default();
-        all.extend(&q);
-        all.extend(&q);
-        assert_eq!((all.visible, all.holes, all.rendered_errors.len()), (4, 2, 2));
+        let mut twice = ObjectDepth::default();
+        twice.extend(&q);
+        twice.extend(&q);
+        let t = twice.all();
+        assert_eq!((t.visible, t.holes, t.rendered.len()), (4, 2, 2));
+    }
+
+    /// A 12×7 image: a plane at 1 m with a 3×3 box at 0.9 m (a 10 cm step),
+    /// a 1 cm ramp (no edge) and one pixel without depth; the band is
+    /// checked against pixels listed by hand.
+    #[test]
+    fn edge_band_holds_the_pixels_near_steps_and_missing_depth() {
+        let (w, h) = (12usize, 7usize);
+        let mut d = vec![1.0f32; w * h];
+        for v in 2..5 {
+            for u in 2..5 {
+                d[v * w + u] = 0.9;
+            }
+        }
+        for u in 7..12 {
+            d[u] = 1.0 + 0.0045 * (u - 7) as f32; // top row: a gentle ramp, < 2 cm from the row below
+        }
+        d[5 * w + 10] = 0.0;
+        let band = depth_edge_band(&DepthImage { width: w as u32, height: h as u32, data: d }, 0.02, 1);
+        // Edge pixels: the box's rim and its 4-neighbours outside (the box
+        // grown by one without its corners and centre), the hole and its 4-neighbours;
+        // the band grows that by one pixel.
+        let mut edge = vec![false; w * h];
+        for v in 1..6 {
+            for u in 1..6 {
+                let corner = (v == 1 || v == 5) && (u == 1 || u == 5);
+                edge[v * w + u] = !corner && (u, v) != (3, 3);
+            }
+        }
+        for (u, v) in [(10, 5), (9, 5), (11, 5), (10, 4), (10, 6)] {
+            edge[v * w + u] = true;
+        }
+        for v in 0..h {
+            for u in 0..w {
+                let want = (v.saturating_sub(1)..(v + 2).min(h)).any(|y| (u.saturating_sub(1)..(u + 2).min(w)).any(|x| edge[y * w + x]));
+                assert_eq!(band[v * w + u], want, "at {u},{v}");
+            }
+        }
+        // The ramp's pixels away from the hole and the box are outside.
+        assert!(!band[8] && !band[w - 1] && !band[0] && band[w + 1]);
+    }
+
+    #[test]
+    fn object_depth_splits_pixels_at_edges_from_the_rest() {
+        // 8×1: object on pixels 0..6 at 1 m, background at 2 m from pixel 6.
+        let img = |d: Vec<f32>| DepthImage { width: 8, height: 1, data: d };
+        let truth = img(vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 2.0, 2.0]);
+        let object = MaskImage { width: 8, height: 1, data: vec![1, 1, 1, 1, 1, 1, 0, 0] };
+        let rendered = img(vec![1.001, 1.001, 1.001, 1.003, 1.003, 1.003, 2.0, 2.0]);
+        let mut q = ObjectDepth::default();
+        q.add_frame(&truth, &object, &rendered, &truth);
+        // Edge between pixels 5 and 6; the 2-pixel band reaches back to pixel 3.
+        assert_eq!((q.near_edges.visible, q.away_from_edges.visible), (3, 3));
+        assert!(q.near_edges.rendered.iter().all(|e| (e - 0.003).abs() < 1e-6));
+        assert!(q.away_from_edges.rendered.iter().all(|e| (e - 0.001).abs() < 1e-6));
     }
 }

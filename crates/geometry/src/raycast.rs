@@ -47,11 +47,18 @@ pub struct RaycastParams {
     /// Depth range searched along the optical axis (metres).
     pub min_depth: f64,
     pub max_depth: f64,
+    /// Longest free-space step inside allocated bricks (voxels). The
+    /// projective distance near silhouettes is close to +truncation right
+    /// next to the surface (views that saw past the rim), so a step of
+    /// `0.9·f` can jump over an object's rim on a grazing ray. 2 voxels
+    /// (the default) took the p95 near depth edges on the quickstart's
+    /// scans from 13.6 to 8.5 mm (1 voxel: 8.4 mm).
+    pub max_step_voxels: f32,
 }
 
 impl Default for RaycastParams {
     fn default() -> Self {
-        RaycastParams { min_depth: 0.1, max_depth: 3.0 }
+        RaycastParams { min_depth: 0.1, max_depth: 3.0, max_step_voxels: 2.0 }
     }
 }
 
@@ -190,6 +197,8 @@ struct GridRay {
     vox_t: f32,
     /// metres of distance → units of `t`.
     m_to_t: f32,
+    /// Longest free-space step, in units of `t`.
+    max_step_t: f32,
 }
 
 /// The state of one ray's march, advanced one sample at a time by
@@ -327,7 +336,7 @@ impl TsdfVolume {
         m.prev_t = t;
         m.prev_f = f;
         m.prev_approx = approx;
-        m.t += if f > 0.0 && !m.fine { (STEP * f * r.m_to_t).max(r.vox_t) } else { r.vox_t };
+        m.t += if f > 0.0 && !m.fine { (STEP * f * r.m_to_t).min(r.max_step_t).max(r.vox_t) } else { r.vox_t };
         Step::Continue
     }
 
@@ -495,6 +504,7 @@ where
         vs: vs as f32,
         tmin: params.min_depth as f32,
         tmax: params.max_depth as f32,
+        max_step: params.max_step_voxels,
         k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
     };
     #[cfg(target_arch = "x86_64")]
@@ -528,6 +538,8 @@ struct RowCtx<'a> {
     vs: f32,
     tmin: f32,
     tmax: f32,
+    /// Longest free-space step (voxels).
+    max_step: f32,
     /// fx, fy, cx, cy
     k: [f32; 4],
 }
@@ -570,7 +582,7 @@ fn render_row<T: Copy, F: Fn(&Hit) -> T>(ctx: &RowCtx, v: usize, row: &mut [T], 
             rf[(1, 0)] * rx + rf[(1, 1)] * ry + rf[(1, 2)],
             rf[(2, 0)] * rx + rf[(2, 1)] * ry + rf[(2, 2)],
         ];
-        let gr = GridRay { o: ctx.og, d: dw.map(|x| x * ctx.inv_vs), vox_t: ctx.vs / len, m_to_t: 1.0 / len };
+        let gr = GridRay { o: ctx.og, d: dw.map(|x| x * ctx.inv_vs), vox_t: ctx.vs / len, m_to_t: 1.0 / len, max_step_t: ctx.max_step * ctx.vs / len };
         vol.start(gr, t_start, t_end).map(|m| (dw, m))
     };
     // LANES rays in flight; a lane that finishes takes the next pixel.

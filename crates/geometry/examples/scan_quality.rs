@@ -1,0 +1,239 @@
+//! Fuse and mask quality on a collect artifact's scans, as the fuse and
+//! mask stages compute them, with the fuse report's edge band and a
+//! breakdown of the errors at silhouettes (where they come from).
+//!
+//! ```text
+//! cargo run --release -p don-geometry --example scan_quality -- COLLECT_ARTIFACT/scenes [SCENE ...]
+//! ```
+//! Reads `docs/scene-format.md` folders, ground truth (gt/) included: this
+//! is a measurement, never part of a pipeline. Parameters of the fuse
+//! stage's defaults (4 mm, 2 cm, its workspace box); environment overrides
+//! for experiments: `DON_EDGE_JUMP` (m, `inf` disables the depth filter), `DON_EDGE_MARGIN` (px),
+//! `DON_FALLOFF` (0/1), `DON_BOX`, `DON_FULL_WEIGHT` (voxels), `DON_STRIDE` (frames), `DON_MAX_STEP` (voxels, the ray caster's longest step),
+//! `DON_DUMP=DIR` writes each frame's rendered depth (`DIR/SCENE/NNNNNN.png`,
+//! 0.1 mm) for `open3d_scans.py`.
+
+use don_geometry::camera::{Intrinsics, Pose, pose_from_rows};
+use don_geometry::image::{DepthImage, MaskImage, read_depth_png, read_mask_png, write_depth_png};
+use don_geometry::mask::{MaskParams, render_mask, segment_objects};
+use don_geometry::quality::{EDGE_BAND_PX, EDGE_JUMP_M, ErrorStats, ObjectDepth, depth_edge_band, error_stats, mask_iou};
+use don_geometry::raycast::{RaycastParams, render_depth};
+use don_geometry::tsdf::{Aabb, TsdfParams, TsdfVolume};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
+    std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
+}
+
+fn camera(dir: &Path) -> Intrinsics {
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("camera.json")).unwrap()).unwrap();
+    let f = |k: &str| v[k].as_f64().unwrap();
+    Intrinsics::new(f("width") as u32, f("height") as u32, f("fx"), f("fy"), f("cx"), f("cy"))
+}
+
+fn poses(path: &Path) -> Vec<Pose> {
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+    v["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            let m: [[f64; 4]; 4] = serde_json::from_value(f["camera_to_world"].clone()).unwrap();
+            pose_from_rows(&m).unwrap()
+        })
+        .collect()
+}
+
+fn mm(s: &Option<ErrorStats>) -> String {
+    s.map_or("-".into(), |s| format!("median {:.2} p95 {:.2} mm", 1e3 * s.median, 1e3 * s.p95))
+}
+
+/// Signed errors of the rendering on object pixels of the edge band that are
+/// off by more than 5 mm: too far (the ray passed the object's rim and met
+/// what lies behind) or too near (a skirt or bulge in front of the surface).
+#[derive(Default)]
+struct Signs {
+    far: usize,
+    near: usize,
+    band: usize,
+    /// Of the too-far pixels: the volume has a non-positive trilinear sample
+    /// within [−4, +8] mm of the true surface along the ray (the ray caster
+    /// passed a crossing), only positive ones (fusion lost the surface), or
+    /// none observed there.
+    far_crossing_missed: usize,
+    far_volume_positive: usize,
+    far_unobserved: usize,
+}
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let root = PathBuf::from(args.next().expect("usage: scan_quality COLLECT/scenes [SCENE ...]"));
+    let mut scenes: Vec<String> = args.collect();
+    if scenes.is_empty() {
+        scenes = std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+        scenes.sort();
+    }
+    let tp = TsdfParams {
+        voxel_size: 0.004,
+        truncation: 0.02,
+        max_depth: 1.4,
+        edge_jump: env_or("DON_EDGE_JUMP", TsdfParams::default().edge_jump),
+        edge_margin_px: env_or("DON_EDGE_MARGIN", TsdfParams::default().edge_margin_px),
+        behind_falloff: env_or::<u8>("DON_FALLOFF", 1) == 1,
+        behind_full_weight: env_or("DON_FULL_WEIGHT", TsdfParams::default().behind_full_weight),
+        ..TsdfParams::default()
+    };
+    let stride: usize = env_or("DON_STRIDE", 1);
+    // The fuse stage's default box; DON_BOX=x0,y0,z0,x1,y1,z1 for another.
+    let b: Vec<f64> = std::env::var("DON_BOX").unwrap_or("0.26,-0.36,-0.04,0.98,0.36,0.40".into()).split(',').map(|x| x.parse().unwrap()).collect();
+    let workspace = Aabb::new([b[0], b[1], b[2]], [b[3], b[4], b[5]]);
+    let dump = std::env::var("DON_DUMP").ok();
+    let ray = RaycastParams { max_depth: 1.6, max_step_voxels: env_or("DON_MAX_STEP", RaycastParams::default().max_step_voxels), ..RaycastParams::default() };
+    println!("{tp:?}");
+    let (mut all, mut all_iou) = (ObjectDepth::default(), Vec::new());
+    let (mut t_int, mut t_ray) = (0.0, 0.0);
+    for name in &scenes {
+        let dir = root.join(name);
+        let k = camera(&dir);
+        let recorded = poses(&dir.join("poses.json"));
+        let n = recorded.len();
+        let raw: Vec<DepthImage> = (0..n).into_par_iter().map(|i| read_depth_png(dir.join(format!("images/{i:06}_depth.png")), 0.001).unwrap()).collect();
+        let truth: Vec<(DepthImage, MaskImage)> = (0..n)
+            .into_par_iter()
+            .map(|i| (read_depth_png(dir.join(format!("gt/{i:06}_depth.png")), 0.0001).unwrap(), read_mask_png(dir.join(format!("gt/{i:06}_object.png"))).unwrap()))
+            .collect();
+        let mut vol = TsdfVolume::new(workspace, tp).unwrap();
+        let t = Instant::now();
+        for i in (0..n).step_by(stride) {
+            vol.integrate(&raw[i], &k, &recorded[i]).unwrap();
+        }
+        t_int += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let rendered: Vec<DepthImage> = recorded.iter().map(|p| render_depth(&vol, &k, p, &ray)).collect();
+        t_ray += t.elapsed().as_secs_f64();
+        if let Some(d) = &dump {
+            std::fs::create_dir_all(format!("{d}/{name}")).unwrap();
+        }
+        let mut q = ObjectDepth::default();
+        let mut signs = Signs::default();
+        for i in 0..n {
+            let (z, obj) = &truth[i];
+            q.add_frame(z, obj, &rendered[i], &raw[i]);
+            let band = depth_edge_band(z, EDGE_JUMP_M, EDGE_BAND_PX);
+            for px in 0..z.data.len() {
+                if obj.data[px] > 0 && z.data[px] > 0.0 && band[px] {
+                    signs.band += 1;
+                    let r = rendered[i].data[px];
+                    if r > 0.0 && r - z.data[px] > 0.005 {
+                        signs.far += 1;
+                        let (x, y) = ((px % k.width as usize) as f64, (px / k.width as usize) as f64);
+                        let (mut neg, mut seen) = (false, false);
+                        for s in -4..=8 {
+                            let zz = z.data[px] as f64 + 0.001 * s as f64;
+                            if let Some(f) = vol.sample(&(recorded[i] * k.backproject(x, y, zz))) {
+                                seen = true;
+                                neg |= f <= 0.0;
+                            }
+                        }
+                        match (neg, seen) {
+                            (true, _) => signs.far_crossing_missed += 1,
+                            (false, true) => signs.far_volume_positive += 1,
+                            _ => signs.far_unobserved += 1,
+                        }
+                    } else if r > 0.0 && z.data[px] - r > 0.005 {
+                        signs.near += 1;
+                    }
+                }
+            }
+            if let Some(d) = &dump {
+                write_depth_png(format!("{d}/{name}/{i:06}.png"), &rendered[i], 0.0001).unwrap();
+            }
+        }
+        let s = q.summary();
+        println!(
+            "scene {name}: object {} (raw {}), holes {:.3}%\n  near edges ({:.0}% of pixels): {} (raw {}), holes {:.3}%; >5 mm too far {:.1}% (volume: crossing passed {:.0}%, positive {:.0}%, unobserved {:.0}%), too near {:.1}%\n  away: {} (raw {})",
+            mm(&s.rendered_depth_error_on_object_m),
+            mm(&s.raw_depth_error_on_object_m),
+            100.0 * s.hole_fraction_on_visible_object,
+            100.0 * s.near_depth_edges.pixels as f64 / (s.near_depth_edges.pixels + s.away_from_depth_edges.pixels) as f64,
+            mm(&s.near_depth_edges.rendered_m),
+            mm(&s.near_depth_edges.raw_m),
+            100.0 * s.near_depth_edges.hole_fraction,
+            100.0 * signs.far as f64 / signs.band as f64,
+            100.0 * signs.far_crossing_missed as f64 / signs.far.max(1) as f64,
+            100.0 * signs.far_volume_positive as f64 / signs.far.max(1) as f64,
+            100.0 * signs.far_unobserved as f64 / signs.far.max(1) as f64,
+            100.0 * signs.near as f64 / signs.band as f64,
+            mm(&s.away_from_depth_edges.rendered_m),
+            mm(&s.away_from_depth_edges.raw_m),
+        );
+        all.extend(&q);
+        // Masks, as the mask stage makes them.
+        let seg = segment_objects(&vol, &MaskParams::default()).unwrap();
+        let mut ious = Vec::new();
+        let (mut missed, mut extra, mut wrong_on_rim, mut extra_low) = (0usize, 0usize, 0usize, 0usize);
+        for i in 0..n {
+            let m = render_mask(&vol, &seg, &k, &recorded[i], &ray);
+            let obj = &truth[i].1;
+            ious.extend(mask_iou(&m, obj));
+            let (w, h) = (k.width as usize, k.height as usize);
+            let fg = |x: usize, y: usize| obj.data[y * w + x] > 0;
+            for y in 0..h {
+                for x in 0..w {
+                    let (a, b) = (m.data[y * w + x] > 0, fg(x, y));
+                    if a == b {
+                        continue;
+                    }
+                    if a {
+                        extra += 1;
+                        // Height of the rendered hit above the table (z ≈ 0).
+                        let d = rendered[i].data[y * w + x];
+                        if d > 0.0 {
+                            let p = recorded[i] * k.backproject(x as f64, y as f64, d as f64);
+                            extra_low += (p.z < 0.01) as usize;
+                        }
+                    } else {
+                        missed += 1;
+                    }
+                    // On the true silhouette: a 4-neighbour of the other label.
+                    let rim = [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)].iter().any(|&(dx, dy)| {
+                        let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                        nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h && fg(nx as usize, ny as usize) != b
+                    });
+                    wrong_on_rim += rim as usize;
+                }
+            }
+        }
+        let st = error_stats(ious.iter().copied()).unwrap();
+        println!("  {} component(s) above the table: {:?}", seg.components.len(), seg.components.iter().map(|c| (c.voxels, c.min, c.max)).collect::<Vec<_>>());
+        let good = ious.iter().filter(|&&x| x >= 0.95).count() as f64 / ious.len() as f64;
+        let wrong = (missed + extra).max(1) as f64;
+        println!(
+            "  mask IoU median {:.4}, {:.0}% of frames ≥ 0.95; wrong pixels: {:.0}% missed, {:.0}% extra ({:.0}% of extras below 1 cm), {:.0}% on the true silhouette",
+            st.median,
+            100.0 * good,
+            100.0 * missed as f64 / wrong,
+            100.0 * extra as f64 / wrong,
+            100.0 * extra_low as f64 / extra.max(1) as f64,
+            100.0 * wrong_on_rim as f64 / wrong
+        );
+        all_iou.extend(ious);
+    }
+    let s = all.summary();
+    let st = error_stats(all_iou.iter().copied()).unwrap();
+    println!(
+        "all: object {} (raw {}), holes {:.3}%; near edges {} (raw {}); away {}; mask IoU median {:.4}, {:.0}% ≥ 0.95; integrate {:.2} s, ray cast {:.2} s",
+        mm(&s.rendered_depth_error_on_object_m),
+        mm(&s.raw_depth_error_on_object_m),
+        100.0 * s.hole_fraction_on_visible_object,
+        mm(&s.near_depth_edges.rendered_m),
+        mm(&s.near_depth_edges.raw_m),
+        mm(&s.away_from_depth_edges.rendered_m),
+        st.median,
+        100.0 * all_iou.iter().filter(|&&x| x >= 0.95).count() as f64 / all_iou.len() as f64,
+        t_int,
+        t_ray
+    );
+}
