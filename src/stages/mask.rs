@@ -15,8 +15,8 @@ don::params! {
         pub min_height: f64 = 0.01,
         /// Nothing higher than this above the table counts, metres.
         pub max_height: f64 = 0.5,
-        /// Rendered surface lower than this above the plane is table, metres.
-        pub render_min_height: f64 = 0.003,
+        /// Rendered surface lower than this above the plane is table, metres (below 4 mm the reconstruction's skirt at objects' feet is counted as object).
+        pub render_min_height: f64 = 0.004,
         /// Components smaller than this many voxels are dropped (specks).
         pub min_component_voxels: u64 = 50,
     }

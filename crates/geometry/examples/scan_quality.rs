@@ -9,9 +9,9 @@
 //! is a measurement, never part of a pipeline. Parameters of the fuse
 //! stage's defaults (4 mm, 2 cm, its workspace box); environment overrides
 //! for experiments: `DON_EDGE_JUMP` (m, `inf` disables the depth filter), `DON_EDGE_MARGIN` (px),
-//! `DON_FALLOFF` (0/1), `DON_BOX`, `DON_FULL_WEIGHT` (voxels), `DON_STRIDE` (frames), `DON_MAX_STEP` (voxels, the ray caster's longest step),
+//! `DON_FALLOFF` (0/1), `DON_BOX`, `DON_RENDER_MIN_HEIGHT` (m), `DON_DILATION` (m), `DON_SHIFT=dx,dy` (px, added to the principal point), `DON_FULL_WEIGHT` (voxels), `DON_STRIDE` (frames), `DON_MAX_STEP` (voxels, the ray caster's longest step),
 //! `DON_DUMP=DIR` writes each frame's rendered depth (`DIR/SCENE/NNNNNN.png`,
-//! 0.1 mm) for `open3d_scans.py`.
+//! 0.1 mm) and mask (`NNNNNN_mask.png`) for `open3d_scans.py`.
 
 use don_geometry::camera::{Intrinsics, Pose, pose_from_rows};
 use don_geometry::image::{DepthImage, MaskImage, read_depth_png, read_mask_png, write_depth_png};
@@ -96,7 +96,12 @@ fn main() {
     let (mut t_int, mut t_ray) = (0.0, 0.0);
     for name in &scenes {
         let dir = root.join(name);
-        let k = camera(&dir);
+        let mut k = camera(&dir);
+        // Experiment: a principal point moved by DON_SHIFT=dx,dy pixels (a pixel-centre convention check).
+        if let Ok(sh) = std::env::var("DON_SHIFT") {
+            let d: Vec<f64> = sh.split(',').map(|x| x.parse().unwrap()).collect();
+            k = Intrinsics::new(k.width, k.height, k.fx, k.fy, k.cx + d[0], k.cy + d[1]);
+        }
         let recorded = poses(&dir.join("poses.json"));
         let n = recorded.len();
         let raw: Vec<DepthImage> = (0..n).into_par_iter().map(|i| read_depth_png(dir.join(format!("images/{i:06}_depth.png")), 0.001).unwrap()).collect();
@@ -171,11 +176,21 @@ fn main() {
         );
         all.extend(&q);
         // Masks, as the mask stage makes them.
-        let seg = segment_objects(&vol, &MaskParams::default()).unwrap();
+        let mp = MaskParams {
+            render_min_height: env_or("DON_RENDER_MIN_HEIGHT", MaskParams::default().render_min_height),
+            dilation: std::env::var("DON_DILATION").ok().map(|x| x.parse().unwrap()),
+            ..MaskParams::default()
+        };
+        let seg = segment_objects(&vol, &mp).unwrap();
         let mut ious = Vec::new();
         let (mut missed, mut extra, mut wrong_on_rim, mut extra_low) = (0usize, 0usize, 0usize, 0usize);
+        // Wrong pixels by height above the table (mm, 15 = 15 and more): extras at their rendered point, misses at the true one.
+        let (mut extra_h, mut missed_h) = ([0usize; 16], [0usize; 16]);
         for i in 0..n {
             let m = render_mask(&vol, &seg, &k, &recorded[i], &ray);
+            if let Some(d) = &dump {
+                don_geometry::image::write_mask_png(format!("{d}/{name}/{i:06}_mask.png"), &m).unwrap();
+            }
             let obj = &truth[i].1;
             ious.extend(mask_iou(&m, obj));
             let (w, h) = (k.width as usize, k.height as usize);
@@ -193,9 +208,15 @@ fn main() {
                         if d > 0.0 {
                             let p = recorded[i] * k.backproject(x as f64, y as f64, d as f64);
                             extra_low += (p.z < 0.01) as usize;
+                            extra_h[((p.z * 1000.0).max(0.0) as usize).min(15)] += 1;
                         }
                     } else {
                         missed += 1;
+                        let z = truth[i].0.data[y * w + x];
+                        if z > 0.0 {
+                            let p = recorded[i] * k.backproject(x as f64, y as f64, z as f64);
+                            missed_h[((p.z * 1000.0).max(0.0) as usize).min(15)] += 1;
+                        }
                     }
                     // On the true silhouette: a 4-neighbour of the other label.
                     let rim = [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)].iter().any(|&(dx, dy)| {
@@ -219,6 +240,7 @@ fn main() {
             100.0 * extra_low as f64 / extra.max(1) as f64,
             100.0 * wrong_on_rim as f64 / wrong
         );
+        println!("  extras by rendered height (mm): {extra_h:?}\n  misses by true height (mm):     {missed_h:?}");
         all_iou.extend(ious);
     }
     let s = all.summary();

@@ -39,6 +39,10 @@ pub struct MaskParams {
     /// ... and at most this far (crops whatever hangs above the workspace).
     pub max_height: f64,
     /// Rendered hits lower than this above the plane are table (metres).
+    /// 4 mm: the reconstruction rounds the corner where an object meets the
+    /// table into a skirt; on the quickstart's scans 3 mm left a fifth of
+    /// the wrong mask pixels at 3–4 mm (IoU median 0.947 → 0.949 at 4 mm,
+    /// 5–6 mm lose more of objects' lower rims than they gain).
     pub render_min_height: f64,
     /// Table extent in plane coordinates `[u_min, u_max, v_min, v_max]`
     /// (for a level table at z = 0: world x and y); `None`: from the inliers.
@@ -56,7 +60,7 @@ impl Default for MaskParams {
         MaskParams {
             min_height: 0.01,
             max_height: 0.5,
-            render_min_height: 0.003,
+            render_min_height: 0.004,
             table_bounds: None,
             surface_band: 1.0,
             min_component_voxels: 50,
