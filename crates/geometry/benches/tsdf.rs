@@ -2,6 +2,9 @@
 //!
 //! `cargo bench -p don-geometry --bench tsdf` (release). Environment:
 //! * `DON_BENCH_FRAMES` (default 300), `DON_BENCH_VOXEL` (0.004), `DON_BENCH_TRUNC` (0.02);
+//! * `DON_BENCH_EDGE_MARGIN` (px, `TsdfParams::edge_margin_px`) and
+//!   `DON_BENCH_MAX_STEP` (voxels, `RaycastParams::max_step_voxels`; `inf`
+//!   for unbounded steps) to time earlier settings;
 //! * `DON_BENCH_REPEAT` (1): integrate and ray cast all frames that many
 //!   times (a fresh volume each time) and report the best and median wall time;
 //! * `DON_BENCH_DUMP=DIR` also writes the frames for `open3d_reference.py`:
@@ -103,7 +106,12 @@ fn main() {
     }
     let hwm_frames = vm_hwm_kib().unwrap_or(0);
 
-    let params = TsdfParams { voxel_size: voxel, truncation: trunc, ..TsdfParams::default() };
+    let params = TsdfParams {
+        voxel_size: voxel,
+        truncation: trunc,
+        edge_margin_px: env_or("DON_BENCH_EDGE_MARGIN", TsdfParams::default().edge_margin_px),
+        ..TsdfParams::default()
+    };
     let repeat: usize = env_or("DON_BENCH_REPEAT", 1usize).max(1);
     let mut int_walls = Vec::new();
     let (mut vol, mut t_int, mut c_int, mut updates) = (TsdfVolume::new(workspace, params).unwrap(), 0.0, 0.0, 0u64);
@@ -145,7 +153,7 @@ fn main() {
     if std::env::var("DON_BENCH_NO_RAYCAST").is_ok() {
         return;
     }
-    let rp = RaycastParams::default();
+    let rp = RaycastParams { max_step_voxels: env_or("DON_BENCH_MAX_STEP", RaycastParams::default().max_step_voxels), ..RaycastParams::default() };
     let mut ray_walls = Vec::new();
     let (mut t_ray, mut c_ray) = (0.0, 0.0);
     let mut err_obj = Vec::new();

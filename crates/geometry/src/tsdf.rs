@@ -1068,24 +1068,68 @@ fn filter_depth(depth: &DepthImage, minz: f32, maxz: f32, jump: f32, margin: u32
 }
 
 /// [`filter_depth`] with nearer pixels looked for up to `margin` pixels
-/// away along rows and columns (plain loops: a few ms per frame).
+/// away along rows and columns. A pixel is on the far side iff
+/// `d − n > jump` for the *nearest* valid `n` of its cross (rounding is
+/// monotone, so this is exactly the per-neighbour test); each output row
+/// first holds that minimum, in loops that vectorise.
 fn filter_depth_wide(depth: &DepthImage, minz: f32, maxz: f32, jump: f32, margin: usize, out: &mut [f32]) {
-    let (w, h) = (depth.width as usize, depth.height as usize);
-    let src = &depth.data;
-    let ok = |d: f32| (d >= minz) & (d <= maxz);
+    let w = depth.width as usize;
+    #[cfg(target_arch = "x86_64")]
+    let fast = std::arch::is_x86_feature_detected!("avx2");
+    let rows = WideRows { src: &depth.data, w, h: depth.height as usize, minz, maxz, jump, margin };
     out.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
-        for (u, o) in row.iter_mut().enumerate() {
-            let d = src[v * w + u];
-            let near = |n: f32| ok(n) & (d - n > jump);
-            let far_side = (1..=margin).any(|k| {
-                (u >= k && near(src[v * w + u - k]))
-                    || (u + k < w && near(src[v * w + u + k]))
-                    || (v >= k && near(src[(v - k) * w + u]))
-                    || (v + k < h && near(src[(v + k) * w + u]))
-            });
-            *o = if ok(d) && !far_side { d } else { 0.0 };
+        #[cfg(target_arch = "x86_64")]
+        if fast {
+            // SAFETY: the CPU supports AVX2 (checked above).
+            unsafe { wide_row_avx2(&rows, v, row) };
+            return;
         }
+        wide_row(&rows, v, row);
     });
+}
+
+/// What every row of [`filter_depth_wide`] reads.
+struct WideRows<'a> {
+    src: &'a [f32],
+    w: usize,
+    h: usize,
+    minz: f32,
+    maxz: f32,
+    jump: f32,
+    margin: usize,
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn wide_row_avx2(r: &WideRows, v: usize, row: &mut [f32]) {
+    wide_row(r, v, row)
+}
+
+#[inline(always)]
+fn wide_row(r: &WideRows, v: usize, row: &mut [f32]) {
+    let (w, h, minz, maxz, jump) = (r.w, r.h, r.minz, r.maxz, r.jump);
+    let valid = |d: f32| if (d >= minz) & (d <= maxz) { d } else { f32::INFINITY };
+    let cur = &r.src[v * w..(v + 1) * w];
+    row.fill(f32::INFINITY);
+    for k in 1..=r.margin.min(w) {
+        for u in k..w {
+            row[u] = row[u].min(valid(cur[u - k]));
+        }
+        for u in 0..w - k {
+            row[u] = row[u].min(valid(cur[u + k]));
+        }
+    }
+    for k in 1..=r.margin {
+        for n in [v.checked_sub(k), Some(v + k).filter(|&y| y < h)].into_iter().flatten() {
+            for (o, &x) in row.iter_mut().zip(&r.src[n * w..(n + 1) * w]) {
+                *o = o.min(valid(x));
+            }
+        }
+    }
+    for (o, &d) in row.iter_mut().zip(cur) {
+        let keep = (d >= minz) & (d <= maxz) & !(d - *o > jump);
+        *o = if keep { d } else { 0.0 };
+    }
 }
 
 /// One row of [`filter_depth`] and its neighbour rows.
