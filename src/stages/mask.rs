@@ -17,9 +17,9 @@ don::params! {
         /// Nothing higher than this above the table counts, metres.
         #[range(0.01, 2)]
         pub max_height: f64 = 0.5,
-        /// Rendered surface lower than this above the plane is table, metres.
+        /// Rendered surface lower than this above the plane is table, metres (below 4 mm the reconstruction's skirt at objects' feet is counted as object).
         #[range(0, 0.1)]
-        pub render_min_height: f64 = 0.003,
+        pub render_min_height: f64 = 0.004,
         /// Components smaller than this many voxels are dropped (specks).
         #[range(0, 1_000_000)]
         pub min_component_voxels: u64 = 50,
@@ -38,7 +38,7 @@ impl Params for MaskParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("collect", "the scans (intrinsics, poses)"), InputSlot::one("fuse", "the reconstructions")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<MaskParams>("mask", 3, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS);
+    let def = KindDef::new::<MaskParams>("mask", 4, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def

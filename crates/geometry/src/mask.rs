@@ -7,7 +7,9 @@
 //!    range of its inliers in plane coordinates unless bounds are given.
 //! 2. Seeds: surface voxels (observed, |distance| ≤ `surface_band` voxels)
 //!    whose centre is at least `min_height` and at most `max_height` above
-//!    the plane and inside the table's extent.
+//!    the plane and inside the table's extent and the volume's declared
+//!    workspace (the grid reaches up to a brick beyond it, where scenery
+//!    may stand).
 //! 3. Objects: 26-connected components of the seeds; components smaller than
 //!    `min_component_voxels` are dropped; ids 1.. by decreasing size.
 //! 4. The labels are grown by `dilation` (chessboard BFS through allocated
@@ -37,6 +39,10 @@ pub struct MaskParams {
     /// ... and at most this far (crops whatever hangs above the workspace).
     pub max_height: f64,
     /// Rendered hits lower than this above the plane are table (metres).
+    /// 4 mm: the reconstruction rounds the corner where an object meets the
+    /// table into a skirt; on the quickstart's scans 3 mm left a fifth of
+    /// the wrong mask pixels at 3–4 mm (IoU median 0.947 → 0.949 at 4 mm,
+    /// 5–6 mm lose more of objects' lower rims than they gain).
     pub render_min_height: f64,
     /// Table extent in plane coordinates `[u_min, u_max, v_min, v_max]`
     /// (for a level table at z = 0: world x and y); `None`: from the inliers.
@@ -54,7 +60,7 @@ impl Default for MaskParams {
         MaskParams {
             min_height: 0.01,
             max_height: 0.5,
-            render_min_height: 0.003,
+            render_min_height: 0.004,
             table_bounds: None,
             surface_band: 1.0,
             min_component_voxels: 50,
@@ -138,9 +144,10 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
         }
     };
     let (bu, bv) = plane.basis();
+    let workspace = vol.workspace();
     let in_bounds = |p: &Point3<f64>| {
         let (u, v) = (bu.dot(&p.coords), bv.dot(&p.coords));
-        u >= bounds[0] && u <= bounds[1] && v >= bounds[2] && v <= bounds[3]
+        u >= bounds[0] && u <= bounds[1] && v >= bounds[2] && v <= bounds[3] && workspace.contains(p)
     };
 
     // 2. seeds
