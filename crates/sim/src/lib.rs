@@ -24,6 +24,10 @@
 //! * [`render`]: EGL offscreen rendering with an intrinsics-exact frustum; RGB, depth and a
 //!   segmentation pass per frame. No anti-aliasing and no shadows (the speed choice, see that
 //!   module).
+//! * [`hand`]: the grasping hand of grasp worlds, a WSG 50–like parallel gripper on a
+//!   free-floating wrist; [`trial`]: a grasp trial's world and its views, the robot's
+//!   ([`trial::Observation`]) apart from the truth's. Objects carry exact named keypoints
+//!   ([`keypoints`]).
 //! * [`sensor`]: structured-light noise, holes, quantization and range limits.
 //! * [`scan::scan`] (= [`scan_scene`]): the frame loop. The calling thread renders (it owns the
 //!   GL context); two worker threads apply the sensor model, build the ground-truth images and
@@ -48,6 +52,7 @@
 //!   `gt/links.json` per scene holds for all frames. Edge things are scenery: id 0, never an
 //!   object.
 
+pub mod hand;
 pub mod ik;
 pub mod mesh;
 pub mod objects;
@@ -57,11 +62,12 @@ pub mod scan;
 pub mod sensor;
 pub mod spec;
 pub mod texture;
+pub mod trial;
 pub mod variation;
 pub mod world;
 
 pub use mujoco_rs;
-pub use objects::{ObjectInfo, object_info};
+pub use objects::{Keypoint, ObjectInfo, keypoints, object_info};
 pub use spec::{Intrinsics, ObjectEntry, ScanSpec, SceneSummary, SimError};
 pub use variation::{Split, Variation};
 

@@ -94,6 +94,30 @@ pub(crate) struct ObjectModel {
     pub radius: f64,
     /// Height above the table at which the root origin is safe to drop from (any orientation).
     pub drop_radius: f64,
+    /// Named points on the surface ([`keypoints`]).
+    pub keypoints: Vec<Keypoint>,
+}
+
+/// A named point on an object's surface, exact in its link's frame (computed from the same
+/// numbers that shape the mesh), with the outward surface normal there.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Keypoint {
+    /// "tail", "head", "right_ear", "heel", "toe", "handle", "rim", "brim", "crown".
+    pub name: String,
+    /// Link (rigid body) the point is fixed to, e.g. "seg_8".
+    pub link: String,
+    pub position: [f64; 3],
+    pub normal: [f64; 3],
+}
+
+fn keypoint(name: &str, link: &str, position: [f64; 3], normal: [f64; 3]) -> Keypoint {
+    Keypoint { name: name.into(), link: link.into(), position, normal }
+}
+
+/// The named keypoints of a library object (None for unknown names; empty for objects without
+/// any: the block, the box, clutter).
+pub fn keypoints(name: &str) -> Option<Vec<Keypoint>> {
+    build(name).map(|m| m.keypoints)
 }
 
 struct Builder {
@@ -202,6 +226,7 @@ fn rigid(
         },
         radius: max_radius(&all),
         drop_radius: max_radius(&all),
+        keypoints: Vec::new(),
     }
 }
 
@@ -349,14 +374,23 @@ fn mug(i: u32) -> ObjectModel {
     let mat = b.material(Some(&img), [1.0, 1.0, 1.0, 1.0], 0.5, 0.6);
     let hmat = b.material(None, [base[0], base[1], base[2], 1.0], 0.5, 0.6);
     let style_name = ["striped", "dotted", "printed", "marbled", "checkered", "diamond"][style as usize];
-    rigid(
+    // handle: the outermost point of the tube's middle (s = ½: centre r_wall − 3 mm + p, radius
+    // tr, cross-section in the xy plane there); rim: the top of the rim opposite the handle
+    let handle_x = rb + (rt - rb) * zc / h - 0.003 + p + tr;
+    let keypoints = vec![
+        keypoint("handle", "body", [handle_x, 0.0, zc], [1.0, 0.0, 0.0]),
+        keypoint("rim", "body", [-(rt - t / 2.0), 0.0, h], [0.0, 0.0, 1.0]),
+    ];
+    let mut model = rigid(
         b,
         &name,
         "mug",
         format!("{style_name} mug, {:.0} mm tall, {:.0} mm across", h * 1000.0, 2000.0 * rt),
         vec![(body, mat), (handle, hmat)],
         0.3,
-    )
+    );
+    model.keypoints = keypoints;
+    model
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -467,7 +501,14 @@ fn hat(i: u32) -> ObjectModel {
     let mut b = Builder::new(&name);
     let mat = b.material(Some(&img), [1.0; 4], 0.1, 0.2);
     let kind = if cap { "baseball cap" } else { ["fedora", "bucket hat", "beanie-brim hat"][(i - 3) as usize] };
-    rigid(b, &name, "hat", format!("{kind}, brim {:.0} mm", brim * 1000.0), vec![(mesh, mat)], 0.12)
+    let mut model = rigid(b, &name, "hat", format!("{kind}, brim {:.0} mm", brim * 1000.0), vec![(mesh, mat)], 0.12);
+    // brim: the middle of the brim's outer edge at θ = 0 (a cap's peak); crown: the apex
+    let rb = brim_r(0.0);
+    model.keypoints = vec![
+        keypoint("brim", "body", [rb + 0.00075, 0.0, -droop + tb / 2.0], [1.0, 0.0, 0.0]),
+        keypoint("crown", "body", [0.0, 0.0, hgt], [0.0, 0.0, 1.0]),
+    ];
+    model
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -561,7 +602,11 @@ fn shoe(i: u32) -> ObjectModel {
     let mut b = Builder::new(&name);
     let mat = b.material(Some(&img), [1.0; 4], 0.15, 0.3);
     let kind = if boot { "boot" } else { ["running shoe", "striped sneaker", "canvas sneaker"][style as usize] };
-    rigid(b, &name, "shoe", format!("{kind}, {:.0} mm long", len * 1000.0), vec![(mesh, mat)], 0.35)
+    let mut model = rigid(b, &name, "shoe", format!("{kind}, {:.0} mm long", len * 1000.0), vec![(mesh, mat)], 0.35);
+    // the surface's poles: t = 0 (heel, at 45 % of the heel height) and t = 1 (toe)
+    let (heel, toe) = (surface(0.0, 0.0), surface(1.0, 0.0));
+    model.keypoints = vec![keypoint("heel", "body", heel, [-1.0, 0.0, 0.0]), keypoint("toe", "body", toe, [1.0, 0.0, 0.0])];
+    model
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -667,6 +712,14 @@ fn caterpillar() -> ObjectModel {
         root: chain,
         radius: total_len + 0.06,
         drop_radius: 0.09,
+        // head: the tip of the nose (sphere of 7 mm at (0.97 r, 0, −0.05 r)); tail: the back
+        // pole of the last segment's ellipsoid; right ear: the top of the right (−y: the
+        // caterpillar faces +x) antenna's ball (6 mm at (0.6 r, −0.9 r, 1.7 r))
+        keypoints: vec![
+            keypoint("head", "seg_0", [r0 * 0.97 + 0.007, 0.0, -r0 * 0.05], [1.0, 0.0, 0.0]),
+            keypoint("tail", &format!("seg_{}", n - 1), [-radii[n - 1] * 0.95, 0.0, 0.0], [-1.0, 0.0, 0.0]),
+            keypoint("right_ear", "seg_0", [r0 * 0.6, -r0 * 0.9, r0 * 1.7 + 0.006], [0.0, 0.0, 1.0]),
+        ],
     }
 }
 

@@ -164,6 +164,10 @@ pub struct World {
     pub day: Option<Day>,
     pub width: u32,
     pub height: u32,
+    /// The grasping hand's ids (grasp worlds only).
+    pub hand: Option<crate::hand::HandIds>,
+    /// Keypoints per object (object order).
+    pub(crate) keypoints: Vec<Vec<objects::Keypoint>>,
 }
 
 fn fmt3(v: [f64; 3]) -> String {
@@ -279,7 +283,7 @@ fn collect_links(node: &BodyNode, out: &mut Vec<String>) {
 }
 
 /// The complete MJCF text and its VFS files.
-fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day: Option<&Day>) -> (String, Vec<(String, Vec<u8>)>) {
+fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day: Option<&Day>, hand: bool) -> (String, Vec<(String, Vec<u8>)>) {
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let mut assets = String::new();
     let (cover_name, cover, cover_mat) = match day {
@@ -356,6 +360,9 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day:
         let park = [10.0 + k as f64, 10.0, 1.0];
         body_xml(&mut world, &m.root, &format!("o{}_", k + 1), Some((&park, &UnitQuaternion::identity())));
     }
+    // the grasping hand only in grasp worlds, so scan worlds keep their bytes
+    let (hand_body, hand_extra) = if hand { (crate::hand::body_mjcf(), crate::hand::extra_mjcf()) } else { (String::new(), String::new()) };
+    world.push_str(&hand_body);
     let xml = format!(
         "<mujoco model=\"don_rig\">\n\
 <compiler angle=\"radian\" autolimits=\"true\"/>\n\
@@ -370,7 +377,7 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day:
 <default class=\"static\"><geom contype=\"1\" conaffinity=\"3\" group=\"2\" condim=\"6\" friction=\"0.8 0.02 0.002\"/></default>\n\
 <default class=\"obj\"><geom contype=\"1\" conaffinity=\"3\" condim=\"6\" friction=\"0.9 0.02 0.002\" group=\"0\"/></default>\n\
 <default class=\"obj_deco\"><geom contype=\"0\" conaffinity=\"0\" group=\"0\"/></default>\n\
-</default>\n<asset>\n{assets}</asset>\n<worldbody>\n{world}</worldbody>\n</mujoco>\n",
+</default>\n<asset>\n{assets}</asset>\n<worldbody>\n{world}</worldbody>\n{hand_extra}</mujoco>\n",
         w = spec.width,
         h = spec.height,
         ha = lighting.headlight_ambient,
@@ -405,11 +412,20 @@ impl World {
     /// The rig alone (no objects), for IK and kinematics.
     pub fn rig(width: u32, height: u32) -> anyhow::Result<World> {
         let spec = ScanSpec { objects: vec![], width, height, ..Default::default() };
-        World::compile(&spec, &[], Lighting::sample(0, 0.0, [0.62, 0.0, 0.0]), None)
+        World::compile(&spec, &[], Lighting::sample(0, 0.0, [0.62, 0.0, 0.0]), None, false)
     }
 
     /// The rig with the spec's objects (parked off the table; see [`World::drop_and_settle`]).
     pub fn with_objects(spec: &ScanSpec) -> anyhow::Result<World> {
+        World::build(spec, false)
+    }
+
+    /// As [`World::with_objects`], plus the free-floating grasping hand ([`crate::hand`]).
+    pub fn with_objects_and_hand(spec: &ScanSpec) -> anyhow::Result<World> {
+        World::build(spec, true)
+    }
+
+    fn build(spec: &ScanSpec, hand: bool) -> anyhow::Result<World> {
         let models = object_models(spec)?;
         let target = [spec.workspace_center[0], spec.workspace_center[1], 0.05];
         let day = match spec.variation {
@@ -420,11 +436,11 @@ impl World {
             Some(d) => d.lighting(spec.lighting_variation, target),
             None => Lighting::sample(spec.seed, spec.lighting_variation, target),
         };
-        World::compile(spec, &models, lighting, day)
+        World::compile(spec, &models, lighting, day, hand)
     }
 
-    fn compile(spec: &ScanSpec, models: &[ObjectModel], lighting: Lighting, day: Option<Day>) -> anyhow::Result<World> {
-        let (xml, files) = world_mjcf(spec, models, &lighting, day.as_ref());
+    fn compile(spec: &ScanSpec, models: &[ObjectModel], lighting: Lighting, day: Option<Day>, hand: bool) -> anyhow::Result<World> {
+        let (xml, files) = world_mjcf(spec, models, &lighting, day.as_ref(), hand);
         let mut vfs = MjVfs::new();
         for (name, bytes) in &files {
             vfs.add_from_buffer(name, bytes).map_err(|e| anyhow::anyhow!("vfs {name}: {e:?}"))?;
@@ -486,6 +502,8 @@ impl World {
                 }
             }
         }
+        let hand = if hand { Some(crate::hand::HandIds::find(&model)?) } else { None };
+        let keypoints = models.iter().map(|m| m.keypoints.clone()).collect();
         let mut data = MjData::new(model.clone());
         for k in 0..7 {
             data.qpos_mut()[arm_qpos[k]] = Q_REST[k];
@@ -512,6 +530,8 @@ impl World {
             day,
             width: spec.width,
             height: spec.height,
+            hand,
+            keypoints,
         })
     }
 
@@ -655,7 +675,7 @@ impl World {
         self.data.forward();
     }
 
-    fn hold_robot(&mut self) {
+    pub(crate) fn hold_robot(&mut self) {
         let q = Q_REST;
         for k in 0..7 {
             self.data.qpos_mut()[self.arm_qpos[k]] = q[k];
@@ -666,7 +686,8 @@ impl World {
         }
     }
 
-    fn settle(&mut self, max_seconds: f64) {
+    /// Simulates (robot held at rest) until the objects are at rest, at most `max_seconds`.
+    pub fn settle(&mut self, max_seconds: f64) {
         let dt = self.model().opt().timestep;
         let max_steps = (max_seconds / dt).ceil() as usize;
         let min_steps = (0.6 / dt) as usize;
@@ -709,6 +730,31 @@ impl World {
             let on_table = p[0] > TABLE_X.0 + 0.05 && p[0] < TABLE_X.1 - 0.05 && p[1].abs() < TABLE_HALF_Y - 0.05;
             on_table && p[2] > -0.02 && p[2] < 0.6 && ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt() < lim
         })
+    }
+
+    /// Puts object `k` (0-based, object order) at `pose` (its root link), at rest, and
+    /// recomputes kinematics: for tests and for placing without a drop.
+    pub fn set_object_pose(&mut self, k: usize, pose: &Isometry3<f64>) {
+        let (q, _, _) = self.object_roots[k];
+        let (t, r) = (pose.translation.vector, pose.rotation);
+        let nv = self.model().ffi().nv as usize;
+        self.data.qvel_mut()[..nv].fill(0.0);
+        let qp = self.data.qpos_mut();
+        qp[q..q + 3].copy_from_slice(&[t.x, t.y, t.z]);
+        qp[q + 3..q + 7].copy_from_slice(&[r.w, r.i, r.j, r.k]);
+        self.data.forward();
+    }
+
+    /// The named keypoint of object `k` (0-based) in the world now, with its outward normal
+    /// and link id; None when the object has no keypoint of that name.
+    pub fn keypoint_in_world(&self, k: usize, name: &str) -> Option<(Vector3<f64>, Vector3<f64>, u16)> {
+        let kp = self.keypoints.get(k)?.iter().find(|p| p.name == name)?;
+        let oid = (k + 1) as u16;
+        let full = format!("{}/{}", self.objects[k].name, kp.link);
+        let l = self.links.iter().find(|l| l.object == oid && l.name == full)?;
+        let pose = iso_from(&self.data.xpos()[l.body], &self.data.xmat()[l.body]);
+        let p = pose * nalgebra::Point3::from(Vector3::from(kp.position));
+        Some((p.coords, pose.rotation * Vector3::from(kp.normal), l.link))
     }
 
     /// World pose of every object link.

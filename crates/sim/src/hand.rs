@@ -1,0 +1,278 @@
+//! The grasping hand: a WSG 50–like parallel gripper (two position-controlled fingers with a
+//! force limit) on a free-floating wrist (a MuJoCo mocap body), present only in grasp worlds
+//! ([`World::with_objects_and_hand`]).
+//!
+//! The wrist is a free body welded (a soft equality constraint) to a mocap target that the
+//! motion moves: a mocap body itself has no velocity, so pads attached to it would not drag
+//! what they pinch through friction. Hand and fingers are gravity-compensated, as an arm's
+//! controller would hold them.
+//!
+//! Why free-floating and not on the arm: the arm is a kinematic ghost (its geoms report contacts
+//! but never push, see [`crate::world`]), which scans rely on and whose bytes collect v1 pins;
+//! making it physical would change every scene. The wrist follows the straight-line approach,
+//! close, lift and hold an arm would execute; grasps the arm could not reach are not filtered
+//! (the planner's approach cone stays above the table, where the arm reaches: see `validate`).
+//! Its geoms are in group 3, which neither the renderer nor ray casts draw, so it never
+//! appears in a view.
+//!
+//! Hand frame (the tool centre point, TCP): origin midway between the finger pads' centres,
+//! z the approach direction (palm → fingertips), x the closing axis. Each pad's inner face sits
+//! at x = ∓q (q = that finger's joint, 0..[`STROKE`]).
+
+use crate::world::{FINGER_STROKE, World, iso_from};
+use mujoco_rs::prelude::*;
+use nalgebra::{Isometry3, Translation3, Vector3};
+use std::fmt::Write;
+
+/// Half sizes of a finger pad: thickness along the closing axis, width, length along the approach.
+pub const PAD_HALF: [f64; 3] = [0.009, 0.012, 0.03];
+/// Half sizes of the palm (the WSG 50 body), behind the pads along −z.
+pub const PALM_HALF: [f64; 3] = [0.073, 0.025, 0.036];
+/// Stroke per finger (metres): the pads open to 2 × this (110 mm).
+pub const STROKE: f64 = FINGER_STROKE;
+/// Grip force limit per finger (newtons; the WSG 50 grips with up to 80 N).
+pub const FORCE_LIMIT_N: f64 = 40.0;
+/// Where the hand waits while the arm's camera looks (out of reach of everything).
+pub const PARK: [f64; 3] = [-1.0, 0.0, 2.0];
+/// Approach distance: the hand starts this far back along its approach axis (metres).
+pub const APPROACH_M: f64 = 0.10;
+/// Lift after closing (metres) and how long the lifted object is held (seconds).
+pub const LIFT_M: f64 = 0.10;
+pub const HOLD_S: f64 = 1.0;
+
+/// Position gain of the finger servos (N/m) and the command that closes them: below the joint
+/// limit, so a finger on an object pushes with min(gain × (q + 3 cm), the force limit).
+const KP: f64 = 800.0;
+const CLOSE_CMD: f64 = -0.03;
+
+/// The hand's body, joints, actuators and pad geoms in a compiled model.
+#[derive(Clone, Copy, Debug)]
+pub struct HandIds {
+    pub mocap: usize,
+    /// The wrist's free joint (qpos: position then quaternion; 6 dofs).
+    pub free_qpos: usize,
+    pub free_dof: usize,
+    pub finger_qpos: [usize; 2],
+    pub finger_dof: [usize; 2],
+    pub actuators: [usize; 2],
+    pub pads: [usize; 2],
+}
+
+impl HandIds {
+    pub(crate) fn find(model: &MjModel) -> anyhow::Result<HandIds> {
+        let id = |t: MjtObjBase, n: &str| model.name_to_id(t, n).ok_or_else(|| anyhow::anyhow!("model has no {n}"));
+        let target = id(MjtObjBase::mjOBJ_BODY, "hand_target")?;
+        let mocap = model.body_mocapid()[target];
+        anyhow::ensure!(mocap >= 0, "the hand's target is not a mocap body");
+        let free = id(MjtObjBase::mjOBJ_JOINT, "hand_free")?;
+        let mut ids = HandIds {
+            mocap: mocap as usize,
+            free_qpos: model.jnt_qposadr()[free] as usize,
+            free_dof: model.jnt_dofadr()[free] as usize,
+            finger_qpos: [0; 2], finger_dof: [0; 2], actuators: [0; 2], pads: [0; 2] };
+        for (k, side) in ["left", "right"].iter().enumerate() {
+            let j = id(MjtObjBase::mjOBJ_JOINT, &format!("hand_{side}"))?;
+            ids.finger_qpos[k] = model.jnt_qposadr()[j] as usize;
+            ids.finger_dof[k] = model.jnt_dofadr()[j] as usize;
+            ids.actuators[k] = id(MjtObjBase::mjOBJ_ACTUATOR, &format!("hand_{side}"))?;
+            ids.pads[k] = id(MjtObjBase::mjOBJ_GEOM, &format!("hand_pad_{side}"))?;
+        }
+        Ok(ids)
+    }
+}
+
+fn hand_geom(name: &str, size: [f64; 3], pos: [f64; 3], rgba: &str) -> String {
+    format!(
+        "<geom name=\"{name}\" type=\"box\" size=\"{:.4} {:.4} {:.4}\" pos=\"{:.4} {:.4} {:.4}\" rgba=\"{rgba}\" \
+         contype=\"1\" conaffinity=\"1\" group=\"3\" condim=\"4\" friction=\"1 0.02 0.002\"/>",
+        size[0], size[1], size[2], pos[0], pos[1], pos[2]
+    )
+}
+
+/// The hand's `<body>` (a child of the world body).
+pub(crate) fn body_mjcf() -> String {
+    let mut s = String::new();
+    let park = format!("{} {} {}", PARK[0], PARK[1], PARK[2]);
+    let _ = writeln!(s, "<body name=\"hand_target\" mocap=\"true\" pos=\"{park}\"/>");
+    let _ = writeln!(
+        s,
+        "<body name=\"hand\" pos=\"{park}\" gravcomp=\"1\">\n<freejoint name=\"hand_free\"/>\n\
+         <inertial pos=\"0 0 {:.4}\" mass=\"1.0\" diaginertia=\"0.002 0.002 0.002\"/>",
+        -PAD_HALF[2] - PALM_HALF[2]
+    );
+    s.push_str(&hand_geom("hand_palm", PALM_HALF, [0.0, 0.0, -PAD_HALF[2] - PALM_HALF[2]], "0.3 0.3 0.32 1"));
+    s.push('\n');
+    for (side, sign) in [("left", -1.0), ("right", 1.0)] {
+        let _ = writeln!(
+            s,
+            "<body name=\"hand_finger_{side}\" gravcomp=\"1\">\n\
+             <joint name=\"hand_{side}\" type=\"slide\" axis=\"{sign} 0 0\" range=\"0 {STROKE}\" damping=\"12\" armature=\"0.001\"/>\n\
+             <inertial pos=\"{x:.4} 0 0\" mass=\"0.05\" diaginertia=\"1e-5 1e-5 1e-5\"/>\n{}\n</body>",
+            hand_geom(&format!("hand_pad_{side}"), PAD_HALF, [sign * PAD_HALF[0], 0.0, 0.0], "0.2 0.2 0.22 1"),
+            x = sign * PAD_HALF[0],
+        );
+    }
+    s.push_str("</body>\n");
+    s
+}
+
+/// The hand's contact exclusion and finger servos (children of `<mujoco>`).
+pub(crate) fn extra_mjcf() -> String {
+    let mut s = String::from(
+        "<contact><exclude body1=\"hand_finger_left\" body2=\"hand_finger_right\"/></contact>\n\
+         <equality><weld body1=\"hand_target\" body2=\"hand\" solref=\"0.01 1\"/></equality>\n<actuator>\n",
+    );
+    for side in ["left", "right"] {
+        let _ = writeln!(
+            s,
+            "<position name=\"hand_{side}\" joint=\"hand_{side}\" kp=\"{KP}\" ctrlrange=\"{CLOSE_CMD} {STROKE}\" \
+             forcerange=\"-{FORCE_LIMIT_N} {FORCE_LIMIT_N}\"/>"
+        );
+    }
+    s.push_str("</actuator>\n");
+    s
+}
+
+/// What became of an executed grasp, seen by the simulator (ground truth).
+#[derive(Clone, Debug, Default)]
+pub struct GraspOutcome {
+    /// World points where the pads touched the object once closed (before the lift).
+    pub contacts: Vec<[f64; 3]>,
+    /// Both pads touch the object after closing.
+    pub pinched: bool,
+    /// How far the touched link rose by the end of the hold (metres).
+    pub rise_m: f64,
+    /// Pinched, both pads still touching after the hold, and risen ≥ 80 % of the lift.
+    pub held: bool,
+    /// Finger opening (pad to pad) once closed, metres.
+    pub closed_width_m: f64,
+}
+
+impl World {
+    fn hand(&self) -> HandIds {
+        self.hand.expect("a grasp world (World::with_objects_and_hand)")
+    }
+
+    /// Sets the target the wrist is welded to (the wrist follows under physics).
+    fn set_hand_pose(&mut self, tcp: &Isometry3<f64>) {
+        let h = self.hand();
+        let (t, r) = (tcp.translation.vector, tcp.rotation);
+        self.data.mocap_pos_mut()[h.mocap] = [t.x, t.y, t.z];
+        self.data.mocap_quat_mut()[h.mocap] = [r.w, r.i, r.j, r.k];
+    }
+
+    /// Puts target and wrist at `tcp`, at rest, without simulating.
+    fn teleport_hand(&mut self, tcp: &Isometry3<f64>) {
+        let h = self.hand();
+        self.set_hand_pose(tcp);
+        let (t, r) = (tcp.translation.vector, tcp.rotation);
+        self.data.qpos_mut()[h.free_qpos..h.free_qpos + 7].copy_from_slice(&[t.x, t.y, t.z, r.w, r.i, r.j, r.k]);
+        self.data.qvel_mut()[h.free_dof..h.free_dof + 6].fill(0.0);
+    }
+
+    fn set_fingers(&mut self, cmd: f64) {
+        let h = self.hand();
+        for a in h.actuators {
+            self.data.ctrl_mut()[a] = cmd;
+        }
+    }
+
+    /// Steps `seconds` of physics while the TCP moves in a straight line from `from` to `to`.
+    fn move_hand(&mut self, from: &Isometry3<f64>, to: &Isometry3<f64>, seconds: f64) {
+        let dt = self.model().opt().timestep;
+        let n = (seconds / dt).ceil().max(1.0) as usize;
+        for i in 1..=n {
+            let s = i as f64 / n as f64;
+            let p = from.translation.vector.lerp(&to.translation.vector, s);
+            let r = from.rotation.slerp(&to.rotation, s);
+            self.set_hand_pose(&Isometry3::from_parts(Translation3::from(p), r));
+            self.hold_robot();
+            self.data.step();
+        }
+    }
+
+    /// Pad contacts with object `object` (id from 1): per pad, the contact points and the
+    /// links touched.
+    fn pad_contacts(&mut self, object: u16) -> [Vec<([f64; 3], u16)>; 2] {
+        let h = self.hand();
+        self.data.fwd_position();
+        let model = self.data.model();
+        let gb = model.geom_bodyid();
+        let mut out: [Vec<([f64; 3], u16)>; 2] = [Vec::new(), Vec::new()];
+        for c in self.data.contact() {
+            let (g0, g1) = (c.geom[0] as usize, c.geom[1] as usize);
+            for (pad, other) in [(g0, g1), (g1, g0)] {
+                if let Some(k) = h.pads.iter().position(|&p| p == pad) {
+                    let b = gb[other] as usize;
+                    if self.body_object[b] == object && c.dist < 0.002 {
+                        out[k].push((c.pos, self.body_link[b]));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn link_height(&self, link: u16) -> f64 {
+        let l = &self.links[link as usize - 1];
+        iso_from(&self.data.xpos()[l.body], &self.data.xmat()[l.body]).translation.z
+    }
+
+    /// Executes a grasp on object `object` (id from 1): the TCP starts [`APPROACH_M`] back
+    /// along its approach axis with the pads `opening_m` apart, moves in to `tcp`, closes with
+    /// the force limit, lifts [`LIFT_M`] straight up and holds [`HOLD_S`].
+    pub fn execute_grasp(&mut self, tcp: &Isometry3<f64>, opening_m: f64, object: u16) -> GraspOutcome {
+        let h = self.hand();
+        let open = (opening_m / 2.0).clamp(0.0, STROKE);
+        let pre = tcp * Translation3::new(0.0, 0.0, -APPROACH_M);
+        self.teleport_hand(&pre);
+        for k in 0..2 {
+            self.data.qpos_mut()[h.finger_qpos[k]] = open;
+            self.data.qvel_mut()[h.finger_dof[k]] = 0.0;
+        }
+        self.set_fingers(open);
+        self.data.forward();
+        self.move_hand(&pre, &pre, 0.05);
+        self.move_hand(&pre, tcp, 0.4);
+        self.set_fingers(CLOSE_CMD);
+        self.move_hand(tcp, tcp, 0.6);
+        let closed = self.pad_contacts(object);
+        let mut out = GraspOutcome {
+            contacts: closed.iter().flatten().map(|(p, _)| *p).collect(),
+            pinched: closed.iter().all(|c| !c.is_empty()),
+            closed_width_m: self.data.qpos()[h.finger_qpos[0]] + self.data.qpos()[h.finger_qpos[1]],
+            ..Default::default()
+        };
+        let Some(&(_, link)) = closed.iter().flatten().next() else { return out };
+        let z0 = self.link_height(link);
+        let up = Translation3::new(0.0, 0.0, LIFT_M) * tcp;
+        self.move_hand(tcp, &up, 0.5);
+        self.move_hand(&up, &up, HOLD_S);
+        out.rise_m = self.link_height(link) - z0;
+        let after = self.pad_contacts(object);
+        out.held = out.pinched && after.iter().all(|c| !c.is_empty()) && out.rise_m >= 0.8 * LIFT_M;
+        out
+    }
+
+    /// Opens the fingers where the hand is and simulates `seconds` (the object falls free).
+    pub fn release_hand(&mut self, seconds: f64) {
+        let h = self.hand();
+        let m = h.mocap;
+        let p = self.data.mocap_pos()[m];
+        let q = self.data.mocap_quat()[m];
+        let pose = Isometry3::from_parts(
+            Translation3::new(p[0], p[1], p[2]),
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])),
+        );
+        self.set_fingers(STROKE);
+        self.move_hand(&pose, &pose, seconds);
+    }
+
+    /// Sends the hand back to [`PARK`] with open fingers, objects at rest where they are.
+    pub fn park_hand(&mut self) {
+        let park = Isometry3::from_parts(Translation3::from(Vector3::from(PARK)), nalgebra::UnitQuaternion::identity());
+        self.teleport_hand(&park);
+        self.set_fingers(STROKE);
+        self.data.forward();
+    }
+}

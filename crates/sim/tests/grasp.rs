@@ -1,0 +1,80 @@
+//! Keypoints against the renderer's ground truth, and the grasping hand against physics.
+use don_sim::ScanSpec;
+use don_sim::render::{RenderedFrame, Renderer};
+use don_sim::scan::look_at;
+use don_sim::world::{Q_REST, World};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+/// Each named keypoint, seen by a camera 0.4 m out along its normal, projects onto a pixel
+/// whose ground-truth link is the keypoint's and whose true depth is the keypoint's (so the
+/// point lies on the visible surface of the right part, not inside it or on another link).
+#[test]
+fn keypoints_project_onto_their_surface_in_ground_truth() {
+    let expect = [
+        ("caterpillar", vec!["head", "tail", "right_ear"]),
+        ("shoe_0", vec!["heel", "toe"]),
+        ("shoe_5", vec!["heel", "toe"]),
+        ("mug_0", vec!["handle", "rim"]),
+        ("mug_3", vec!["handle", "rim"]),
+        ("hat_0", vec!["brim", "crown"]),
+        ("hat_4", vec!["brim", "crown"]),
+    ];
+    for (name, kps) in expect {
+        let names: Vec<String> = don_sim::keypoints(name).unwrap().into_iter().map(|k| k.name).collect();
+        assert_eq!(names, kps, "{name}");
+        let spec = ScanSpec { objects: vec![name.into()], width: 320, height: 240, ..Default::default() };
+        let mut world = World::with_objects(&spec).unwrap();
+        // floating, turned, the arm swung away so nothing but the object is near the rays
+        let pose = Isometry3::from_parts(Translation3::new(0.7, 0.1, 0.2), UnitQuaternion::from_euler_angles(0.2, -0.15, 0.7));
+        world.set_object_pose(0, &pose);
+        let mut q = Q_REST;
+        q[0] = -2.8;
+        world.set_arm(&q);
+        let model = world.data.model().clone();
+        let mut ren = Renderer::new(&model, spec.width, spec.height).unwrap();
+        let k = spec.intrinsics();
+        let geom_body: Vec<usize> = model.geom_bodyid().iter().map(|&b| b as usize).collect();
+        let mut frame = RenderedFrame::default();
+        for kp in kps {
+            let (p, n, link) = world.keypoint_in_world(0, kp).unwrap();
+            let cam = look_at(p + 0.4 * n, p, 0.3);
+            ren.render(&mut world.data, &cam, &k, true, &mut frame).unwrap();
+            let pc = cam.inverse() * Point3::from(p);
+            let (u, v) = k.pixel_of(&pc).unwrap();
+            let i = (v * spec.width + u) as usize;
+            let g = frame.geom[i];
+            assert!(g >= 0, "{name}/{kp}: nothing rendered at its pixel");
+            assert_eq!(world.body_link[geom_body[g as usize]], link, "{name}/{kp}: another link at its pixel");
+            let dz = frame.depth[i] as f64 - pc.z;
+            assert!(dz.abs() < 0.002, "{name}/{kp}: true depth {:.4} m, keypoint at {:.4} m", frame.depth[i], pc.z);
+        }
+    }
+}
+
+/// Top-down grasp across the 90 mm width of the 200 g block: the pads stop 90 mm apart, the
+/// block rises with the 10 cm lift and stays through the 1 s hold, and falls back to the
+/// table once the fingers open.
+#[test]
+fn hand_holds_a_200_g_block_through_the_lift_and_releases_it() {
+    let info = don_sim::object_info("plain_block").unwrap();
+    assert_eq!(info.half_extents.map(|h| (h * 1000.0).round()), [70.0, 45.0, 34.0]);
+    let spec = ScanSpec { objects: vec!["plain_block".into()], width: 64, height: 48, ..Default::default() };
+    let mut world = World::with_objects_and_hand(&spec).unwrap();
+    assert_eq!(world.model().body_mass()[world.links[0].body], 0.2);
+    world.set_object_pose(0, &Isometry3::translation(0.62, 0.0, 0.036));
+    world.settle(1.0);
+    let z_rest = world.link_poses()[0].translation.z;
+    assert!((z_rest - 0.034).abs() < 0.003, "block rests at z = {z_rest}");
+    // hand frame: z (approach) down, x (closing) along world y
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[Vector3::y(), Vector3::x(), -Vector3::z()]));
+    let tcp = Isometry3::from_parts(Translation3::new(0.62, 0.0, z_rest), UnitQuaternion::from_rotation_matrix(&rot));
+    let out = world.execute_grasp(&tcp, 0.105, 1);
+    assert!(out.pinched, "{out:?}");
+    assert!((out.closed_width_m - 0.09).abs() < 0.004, "pads closed to {:.4} m on a 90 mm block", out.closed_width_m);
+    assert!(out.held && (out.rise_m - 0.10).abs() < 0.01, "{out:?}");
+    let z_lifted = world.link_poses()[0].translation.z;
+    assert!(z_lifted > z_rest + 0.09, "block at {z_lifted} after the lift");
+    world.release_hand(1.0);
+    let z_after = world.link_poses()[0].translation.z;
+    assert!(z_after < z_rest + 0.01, "block at {z_after} after release (rested at {z_rest})");
+}
