@@ -1,0 +1,25 @@
+//! `don-grasp`: grasping a specified point with dense descriptors (paper §5.4, Appendix C), as
+//! the robot does it: from a few RGBD views with their forward-kinematics poses, never from the
+//! simulator's truth.
+//!
+//! * [`locate`]: the target descriptor's best match in each view (eq. 6, L2), kept under a
+//!   threshold (the authors' `threshold_norm_diff`); the best kept match, back-projected with
+//!   the minimum valid depth in an 11×11 window around it and its view's pose, is the point to
+//!   grasp. No match under the threshold in any view: not found.
+//! * [`cloud`]: the views' depth fused into one point cloud (voxel centroids) with normals
+//!   (local principal axes, turned toward the cameras that saw them).
+//! * [`plan`]: grasps sampled centred on the point (approach within a cone about straight
+//!   down, any closing direction), pruned when the parallel gripper's palm or pads, at the
+//!   opening the object needs, would sweep through the cloud or the table on the approach;
+//!   the rest scored by antipodality (pad normals against surface normals at both contacts)
+//!   less the contacts' distance from the point. The best is returned.
+//!
+//! Knows nothing of TOML, the cache or the simulator: views in, a grasp pose out.
+
+pub mod cloud;
+pub mod locate;
+pub mod plan;
+
+pub use cloud::{PointCloud, fuse};
+pub use locate::{DepthView, Located, ViewMatch, best_match, locate};
+pub use plan::{Gripper, Grasp, PlanParams, plan_grasp};

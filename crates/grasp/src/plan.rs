@@ -1,0 +1,216 @@
+//! Geometric grasp planning on the fused cloud (Appendix C): sample grasps centred on the
+//! target point, prune those in collision, score antipodality, keep the best.
+
+use crate::cloud::PointCloud;
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rand::Rng;
+use serde::Serialize;
+
+/// A parallel gripper's shape, in its hand frame (origin midway between the pads' centres, z
+/// the approach, x the closing axis; pad inner faces at x = ±opening/2).
+#[derive(Clone, Copy, Debug)]
+pub struct Gripper {
+    /// Pad half sizes: thickness (x), width (y), length (z).
+    pub pad_half: [f64; 3],
+    /// Palm half sizes; the palm sits behind the pads (z < −pad_half.z).
+    pub palm_half: [f64; 3],
+    /// Largest opening per finger (metres).
+    pub stroke: f64,
+    /// How far back along the approach the straight-line approach starts (metres).
+    pub approach_m: f64,
+}
+
+/// How grasps are sampled and scored.
+#[derive(Clone, Copy, Debug)]
+pub struct PlanParams {
+    /// Candidate grasps sampled about the target.
+    pub samples: usize,
+    /// Largest angle between the approach and straight down (degrees).
+    pub cone_deg: f64,
+    /// The table plane's height (world z, metres; the robot knows its table): points within
+    /// 4 mm of it are table, never grasped, and no part of the gripper may go below it.
+    pub table_z: f64,
+    /// Clearance kept between the gripper and any point (metres).
+    pub clearance_m: f64,
+    /// Score lost per 2 cm between the target and the nearer predicted contact.
+    pub target_weight: f64,
+    /// Fewest cloud points between the pads.
+    pub min_points: usize,
+    /// Least antipodality of a grasp worth executing (a diagonal pinch of a box slips).
+    pub min_antipodal: f64,
+}
+
+impl Default for PlanParams {
+    fn default() -> Self {
+        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, target_weight: 0.5, min_points: 6, min_antipodal: 0.75 }
+    }
+}
+
+/// The chosen grasp.
+#[derive(Clone, Debug, Serialize)]
+pub struct Grasp {
+    /// Hand frame in the world at the closing pose.
+    #[serde(skip)]
+    pub tcp: Isometry3<f64>,
+    /// Pad-to-pad opening for the approach (metres).
+    pub opening_m: f64,
+    /// Antipodality − target_weight × (contact distance / 2 cm).
+    pub score: f64,
+    /// 1: both contact patches face the pads squarely (mean over the two patches of the
+    /// normals' component along the closing axis).
+    pub antipodal: f64,
+    /// Distance from the target to the nearer predicted contact (metres).
+    pub contact_distance_m: f64,
+    /// Candidates that passed the collision and content checks.
+    pub feasible: usize,
+}
+
+/// The corners of both pads at `open` and of the palm, in the hand frame.
+fn box_corners(pad: [f64; 3], open: f64, palm: [f64; 3]) -> impl Iterator<Item = Point3<f64>> {
+    [(pad, open + pad[0], 0.0), (palm, 0.0, -pad[2] - palm[2])].into_iter().flat_map(move |(half, cx, cz)| {
+        (0..8).flat_map(move |c| {
+            let sx = if c & 1 == 0 { -1.0 } else { 1.0 };
+            let sy = if c & 2 == 0 { -1.0 } else { 1.0 };
+            let sz = if c & 4 == 0 { -1.0 } else { 1.0 };
+            [-1.0, 1.0].map(|side| Point3::new(side * cx + sx * half[0], sy * half[1], cz + sz * half[2]))
+        })
+    })
+}
+
+/// The hand frame with approach `a` and closing axis `x` (both unit, orthogonal) at `p`.
+fn hand_frame(p: &Point3<f64>, a: &Vector3<f64>, x: &Vector3<f64>) -> Isometry3<f64> {
+    let y = a.cross(x);
+    let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[*x, y, *a]));
+    Isometry3::from_parts(Translation3::from(p.coords), UnitQuaternion::from_rotation_matrix(&r))
+}
+
+/// The best collision-free grasp of `cloud` centred on `target`, or None when every sampled
+/// candidate collides, is too wide for the stroke, holds too few points or is not antipodal
+/// enough.
+pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, params: &PlanParams, rng: &mut impl Rng) -> Option<Grasp> {
+    let reach = gripper.approach_m + 2.0 * gripper.palm_half[2] + 2.0 * gripper.pad_half[2] + gripper.palm_half[0] + 0.02;
+    // the table is a known plane, checked exactly below; its points are left out
+    let near: Vec<usize> = (0..cloud.points.len())
+        .filter(|&i| cloud.points[i].z >= params.table_z + 0.004 && (cloud.points[i] - target).norm() < reach)
+        .collect();
+    let (pad, palm, m) = (gripper.pad_half, gripper.palm_half, params.clearance_m);
+    let cone = params.cone_deg.to_radians();
+    let mut best: Option<Grasp> = None;
+    let mut feasible = 0;
+    let mut local = Vec::with_capacity(near.len());
+    for _ in 0..params.samples {
+        // approach: tilt from straight down uniform in angle (denser near vertical than area-
+        // uniform: steep approaches clear the palm most often), azimuth and closing axis uniform
+        let tilt = rng.random_range(0.0..=cone);
+        let (sz, cz) = tilt.sin_cos();
+        let phi = rng.random_range(0.0..std::f64::consts::TAU);
+        let a = Vector3::new(sz * phi.cos(), sz * phi.sin(), -cz);
+        let helper = if a.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let e1 = a.cross(&helper).normalize();
+        let e2 = a.cross(&e1);
+        let psi = rng.random_range(0.0..std::f64::consts::PI);
+        let x = e1 * psi.cos() + e2 * psi.sin();
+        // the target between the pads, within their middle half along the approach; then the
+        // pads re-centred (twice) on what lies between them along the closing axis, so a
+        // target on an edge is pinched with the part it belongs to
+        let depth = rng.random_range(-0.5..0.5) * pad[2];
+        let mut tcp = hand_frame(&(target + a * depth), &a, &x);
+        // between the pads at the grasp; the column they sweep through on the approach, whose
+        // widest point decides the opening (the cloud is a surface seen from one side: a face's
+        // sliver between the pads says nothing of the object behind it, the column does)
+        let between = |q: &Point3<f64>| q.y.abs() <= pad[1] && q.z.abs() <= pad[2] && q.x.abs() <= gripper.stroke;
+        let z_back = -pad[2] - gripper.approach_m;
+        let column = |q: &Point3<f64>| q.y.abs() <= pad[1] + m && q.z <= pad[2] + m && q.z >= z_back - m && q.x.abs() <= gripper.stroke;
+        let (mut lo, mut hi, mut count, mut open) = (f64::INFINITY, f64::NEG_INFINITY, 0, 0.0);
+        let mut ok = false;
+        for _round in 0..2 {
+            for pass in 0..3 {
+                let inv = tcp.inverse();
+                local.clear();
+                local.extend(near.iter().map(|&i| inv * cloud.points[i]));
+                (lo, hi, count) = (f64::INFINITY, f64::NEG_INFINITY, 0);
+                for q in &local {
+                    if column(q) {
+                        lo = lo.min(q.x);
+                        hi = hi.max(q.x);
+                    }
+                    count += between(q) as usize;
+                }
+                let shift = (lo + hi) / 2.0;
+                if count == 0 || pass == 2 || shift.abs() < 0.001 {
+                    break;
+                }
+                tcp = hand_frame(&(tcp * Point3::new(shift, 0.0, 0.0)), &a, &x);
+            }
+            open = (-lo).max(hi) + m;
+            if count < params.min_points || open > gripper.stroke || (tcp.inverse() * target).z.abs() > 0.8 * pad[2] {
+                break;
+            }
+            // the table: pads and palm at the grasp (the approach's lowest pose) keep clear of
+            // it; fingertips that would reach below it are held back along the approach once
+            let low = box_corners(pad, open, palm).map(|c| (tcp * c).z).fold(f64::INFINITY, f64::min);
+            if low >= params.table_z + m {
+                ok = true;
+                break;
+            }
+            tcp = tcp * Translation3::new(0.0, 0.0, -(params.table_z + m - low) / cz.max(0.1) - 0.001);
+        }
+        if !ok {
+            continue;
+        }
+        let inv = tcp.inverse();
+        // swept volumes of the approach: pads and palm from approach_m back to the grasp; the
+        // column's extreme points sit m inside the pads' faces
+        let hits = local.iter().any(|q| {
+            let in_pads = q.x.abs() > open - m / 2.0
+                && q.x.abs() <= open + 2.0 * pad[0] + m
+                && q.y.abs() <= pad[1] + m
+                && q.z >= z_back - m
+                && q.z <= pad[2] + m;
+            let in_palm = q.x.abs() <= palm[0] + m
+                && q.y.abs() <= palm[1] + m
+                && q.z >= z_back - 2.0 * palm[2] - m
+                && q.z <= -pad[2] + m;
+                    in_pads || in_palm
+        });
+        if hits {
+            continue;
+        }
+        feasible += 1;
+        // contact patches: the points each pad meets first at the grasp, and how squarely they
+        // face it
+        let (lo, hi) = local.iter().filter(|q| between(q)).fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), q| (l.min(q.x), h.max(q.x)));
+        let band = 0.005;
+        let (mut ql, mut nl, mut cl) = (0.0, 0usize, Vector3::zeros());
+        let (mut qr, mut nr, mut cr) = (0.0, 0usize, Vector3::zeros());
+        for (q, &i) in local.iter().zip(&near) {
+            if !between(q) {
+                continue;
+            }
+            let n = inv.rotation * cloud.normals[i];
+            if q.x <= lo + band {
+                ql += (-n.x).max(0.0);
+                nl += 1;
+                cl += cloud.points[i].coords;
+            }
+            if q.x >= hi - band {
+                qr += n.x.max(0.0);
+                nr += 1;
+                cr += cloud.points[i].coords;
+            }
+        }
+        // the mean of both sides: the far side is often seen at a graze or not at all, so its
+        // normals are the noisier
+        let antipodal = (ql / nl as f64 + qr / nr as f64) / 2.0;
+        if antipodal < params.min_antipodal {
+            continue;
+        }
+        let (cl, cr) = (Point3::from(cl / nl as f64), Point3::from(cr / nr as f64));
+        let contact_distance_m = (cl - target).norm().min((cr - target).norm());
+        let score = antipodal - params.target_weight * contact_distance_m / 0.02;
+        if best.as_ref().is_none_or(|b| score > b.score) {
+            best = Some(Grasp { tcp, opening_m: 2.0 * open, score, antipodal, contact_distance_m, feasible: 0 });
+        }
+    }
+    best.map(|g| Grasp { feasible, ..g })
+}

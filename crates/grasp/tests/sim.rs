@@ -1,0 +1,121 @@
+//! The planner on simulated views of the 200 g block (don-sim), judged by the simulator: the
+//! truth picks targets and scores; the planner only gets the robot's views.
+use don_eval::metrics::Descriptors;
+use don_grasp::{DepthView, Gripper, Located, PlanParams, fuse, locate, plan_grasp};
+use don_sim::ScanSpec;
+use don_sim::trial::{Observation, TrialWorld, ViewTruth, preset_viewpoints};
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+
+fn gripper() -> Gripper {
+    use don_sim::hand::*;
+    Gripper { pad_half: PAD_HALF, palm_half: PALM_HALF, stroke: STROKE, approach_m: APPROACH_M }
+}
+
+fn depth_view(o: &Observation) -> DepthView {
+    DepthView { k: o.k, camera_to_world: o.camera_to_world, depth_m: o.depth_mm.iter().map(|&d| d as f32 * 1e-3).collect() }
+}
+
+fn block_trial(seed: u64) -> (TrialWorld, Vec<Observation>, Vec<ViewTruth>) {
+    let spec = ScanSpec { objects: vec!["plain_block".into()], width: 320, height: 240, seed, ..Default::default() };
+    let mut trial = TrialWorld::new(&spec).unwrap();
+    let (seen, truth) = trial.observe(&preset_viewpoints(spec.workspace_center)).unwrap();
+    assert!(seen.len() >= 3, "only {} preset views reachable", seen.len());
+    (trial, seen, truth)
+}
+
+/// The block's face centres (block frame) and their world points, lowest first.
+fn face_centres(trial: &TrialWorld) -> Vec<(Vector3<f64>, Point3<f64>)> {
+    let h = don_sim::object_info("plain_block").unwrap().half_extents;
+    let pose = trial.world.link_poses()[0];
+    let mut faces: Vec<(Vector3<f64>, Point3<f64>)> = (0..6)
+        .map(|i| {
+            let mut v = Vector3::zeros();
+            v[i / 2] = if i % 2 == 0 { h[i / 2] } else { -h[i / 2] };
+            (v, pose * Point3::from(v))
+        })
+        .collect();
+    faces.sort_by(|a, b| a.1.z.total_cmp(&b.1.z));
+    faces
+}
+
+/// The centre of a side face of the block across its narrowest horizontal extent (a point a
+/// pinch can touch), the one facing the robot (where the views come from), in the world.
+fn side_face_target(trial: &TrialWorld) -> Point3<f64> {
+    let h = don_sim::object_info("plain_block").unwrap().half_extents;
+    let pose = trial.world.link_poses()[0];
+    let axis = (0..3).filter(|&i| (pose.rotation * Vector3::ith(i, 1.0)).z.abs() < 0.3).min_by(|&a, &b| h[a].total_cmp(&h[b])).unwrap();
+    let out = pose.rotation * Vector3::ith(axis, 1.0);
+    let toward_robot = -pose.translation.vector.xy();
+    let sign = if out.xy().dot(&toward_robot) > 0.0 { 1.0 } else { -1.0 };
+    pose * Point3::from(Vector3::ith(axis, sign * h[axis]))
+}
+
+/// Oracle grasps (the true centre of a side face handed to the planner) hold the block
+/// through the lift with a contact within 2 cm of the point. Of three drops, one leaves only
+/// the 90 mm pinch, which the 110 mm stroke cannot clear with sensor noise and clearance: the
+/// planner must decline it rather than plan a grasp that fails.
+#[test]
+fn oracle_grasps_of_the_block_hold_it_on_target() {
+    let mut planned = 0;
+    for seed in [1, 2, 3] {
+        let (mut trial, seen, _) = block_trial(seed);
+        let target = side_face_target(&trial);
+        let views: Vec<DepthView> = seen.iter().map(depth_view).collect();
+        let cloud = fuse(&views, &Point3::new(0.62, 0.0, 0.0), 0.3, 0.4, 0.004);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let Some(g) = plan_grasp(&cloud, &target, &gripper(), &PlanParams::default(), &mut rng) else {
+            let h = don_sim::object_info("plain_block").unwrap().half_extents;
+            let pose = trial.world.link_poses()[0];
+            let pinch = (0..3).filter(|&i| (pose.rotation * Vector3::ith(i, 1.0)).z.abs() < 0.3).map(|i| 2.0 * h[i]).fold(f64::INFINITY, f64::min);
+            assert!(pinch > 0.085, "seed {seed}: no grasp of a block {pinch:.3} m across");
+            continue;
+        };
+        planned += 1;
+        assert!(g.antipodal > 0.5, "seed {seed}: {g:?}");
+        let out = trial.world.execute_grasp(&g.tcp, g.opening_m, 1);
+        let near = out.contacts.iter().map(|c| (Point3::from(*c) - target).norm()).fold(f64::INFINITY, f64::min);
+        assert!(out.held, "seed {seed}: {out:?} for {g:?}");
+        assert!(near < 0.02, "seed {seed}: nearest contact {near:.3} m from the target");
+    }
+    assert!(planned >= 2, "only {planned} of 3 drops got a grasp");
+}
+
+/// With perfect descriptors (each pixel's point in the block's frame, from the truth), the
+/// centre of the face the block rests on, which no view sees, is not found; the top face's
+/// centre is found within 1.5 cm (the 11×11 window's minimum depth pulls the point toward the
+/// camera on a surface seen obliquely: 1.0 cm here).
+#[test]
+fn a_target_hidden_in_every_view_is_not_found() {
+    let (trial, seen, truth) = block_trial(4);
+    let world_from_block = trial.world.link_poses()[0];
+    let views: Vec<DepthView> = seen.iter().map(depth_view).collect();
+    let descriptors: Vec<Descriptors> = views
+        .iter()
+        .zip(&truth)
+        .map(|(v, t)| {
+            let (w, h) = (v.k.width, v.k.height);
+            let mut data = Vec::with_capacity((w * h * 3) as usize);
+            for i in 0..(w * h) {
+                let z = v.depth_m[i as usize];
+                let d = if t.object[i as usize] == 1 && z > 0.0 {
+                    let p = world_from_block.inverse() * t.camera_to_world * v.k.backproject((i % w) as f64, (i / w) as f64, z as f64);
+                    [p.x as f32, p.y as f32, p.z as f32]
+                } else {
+                    [1.0; 3]
+                };
+                data.extend(d);
+            }
+            Descriptors::new(w, h, 3, data)
+        })
+        .collect();
+    let faces = face_centres(&trial);
+    let as_desc = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+    let hidden = locate(&views, &descriptors, &as_desc(&faces[0].0), 0.01, 11);
+    assert!(matches!(hidden, Located::NotFound { .. }), "{hidden:?}");
+    assert!(hidden.best_distance() > 0.01);
+    match locate(&views, &descriptors, &as_desc(&faces[5].0), 0.01, 11) {
+        Located::Found { point, .. } => assert!((point - faces[5].1).norm() < 0.015, "found {point} for {}", faces[5].1),
+        other => panic!("top face centre not found: {other:?}"),
+    }
+}
