@@ -1,4 +1,4 @@
-// Tests link don-sim (MuJoCo): rpath to libmujoco on this package's binaries (../rpath.rs).
+// Links don-sim (MuJoCo): rpath to libmujoco on this package's binaries (../rpath.rs).
 include!("../rpath.rs");
 
 fn main() {

@@ -23,6 +23,12 @@ impl InputArtifact {
         InputArtifact { stage, kind, root, ground_truth_allowed }
     }
 
+    /// The same artifact as a stage that may not read ground truth sees it: for the parts of
+    /// a truth-reading kind that must work as a robot would (grasp's descriptor path).
+    pub fn without_ground_truth(&self) -> InputArtifact {
+        InputArtifact { ground_truth_allowed: false, ..self.clone() }
+    }
+
     /// The path of `rel` inside this artifact. Refuses paths that leave the
     /// artifact and, unless this stage's kind declares that it reads ground
     /// truth, any path through a `gt` folder.
@@ -31,7 +37,7 @@ impl InputArtifact {
         for c in rel.components() {
             match c {
                 Component::Normal(n) if n == "gt" && !self.ground_truth_allowed => anyhow::bail!(
-                    "ground truth is off limits to this stage: `{}` is inside a gt/ folder of input `{}`; only kinds that declare they read ground truth (evaluate) may open it",
+                    "ground truth is off limits to this stage: `{}` is inside a gt/ folder of input `{}`; only kinds that declare they read ground truth (evaluate, grasp) may open it, and grasp not on its descriptor path",
                     rel.display(),
                     self.stage
                 ),
@@ -164,4 +170,27 @@ pub fn derive_seed(parent: u64, name: &str) -> u64 {
     h.update(name.as_bytes());
     let bytes = h.finalize();
     u64::from_le_bytes(bytes.as_bytes()[..8].try_into().expect("8 bytes"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::InputArtifact;
+
+    /// A truth-reading kind's input opens gt/; its robot view (grasp's descriptor path) does
+    /// not, by path or by listing.
+    #[test]
+    fn the_view_without_ground_truth_refuses_gt() {
+        let dir = std::env::temp_dir().join(format!("don-ctx-gt-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("scenes/000000/gt")).unwrap();
+        std::fs::create_dir_all(dir.join("scenes/000000/images")).unwrap();
+        let input = InputArtifact::new("scans".into(), "collect".into(), dir.clone(), true);
+        assert!(input.path("scenes/000000/gt/links.json").is_ok());
+        let robot = input.without_ground_truth();
+        let err = robot.path("scenes/000000/gt/links.json").unwrap_err().to_string();
+        assert!(err.contains("ground truth is off limits"), "{err}");
+        assert!(robot.path("scenes/000000/images/000000_rgb.png").is_ok());
+        assert_eq!(robot.list("scenes/000000").unwrap(), vec!["images".to_string()]);
+        assert_eq!(input.list("scenes/000000").unwrap(), vec!["gt".to_string(), "images".to_string()]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -67,7 +67,7 @@ pub struct KindDef {
     pub version: u32,
     pub doc: &'static str,
     pub inputs: &'static [InputSlot],
-    /// Only kinds that evaluate (evaluate; the planned grasp kind too) may open an input's `gt/`.
+    /// Only kinds that evaluate (evaluate, grasp) may open an input's `gt/`.
     pub reads_ground_truth: bool,
     pub params: fn() -> Vec<ParamField>,
     /// Checks on the whole, typed params (after each field's type check).

@@ -20,6 +20,7 @@ pub mod collect;
 pub mod downsample;
 pub mod evaluate;
 pub mod fuse;
+pub mod grasp;
 pub mod mask;
 pub mod sample;
 pub mod train;
@@ -50,4 +51,5 @@ pub fn registry() -> don::kind::Registry {
         .with(sample::kind())
         .with(train::kind())
         .with(evaluate::kind())
+        .with(grasp::kind())
 }

@@ -14,11 +14,16 @@
 //!   the rest scored by antipodality (pad normals against surface normals at both contacts)
 //!   less the contacts' distance from the point. The best is returned.
 //!
-//! Knows nothing of TOML, the cache or the simulator: views in, a grasp pose out.
+//! * [`trials`]: the `grasp` stage's work: trials in new simulated scenes with the
+//!   descriptor, oracle and random targets handed to the same planner, scored by the truth.
+//!
+//! Knows nothing of TOML or the cache. `locate`, `cloud` and `plan` know nothing of the
+//! simulator either: views in, a grasp pose out.
 
 pub mod cloud;
 pub mod locate;
 pub mod plan;
+pub mod trials;
 
 pub use cloud::{PointCloud, fuse};
 pub use locate::{DepthView, Located, ViewMatch, best_match, locate};

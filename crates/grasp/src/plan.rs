@@ -42,7 +42,7 @@ pub struct PlanParams {
 
 impl Default for PlanParams {
     fn default() -> Self {
-        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, target_weight: 0.5, min_points: 6, min_antipodal: 0.75 }
+        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, target_weight: 0.25, min_points: 6, min_antipodal: 0.5 }
     }
 }
 

@@ -157,6 +157,28 @@ words! {
         Heldout = "heldout",
     }
 
+    /// A named point of an object model (`grasp` targets; don_sim::keypoints has them exactly).
+    pub enum Keypoint: "keypoint", "keypoints" {
+        /// Caterpillar: the back end of the last segment.
+        Tail = "tail",
+        /// Caterpillar: the tip of the nose.
+        Head = "head",
+        /// Caterpillar: the ball on its right antenna (breaks the symmetry).
+        RightEar = "right_ear",
+        /// Shoe: the back of the heel.
+        Heel = "heel",
+        /// Shoe: the front of the toe.
+        Toe = "toe",
+        /// Mug: the outermost point of the handle.
+        Handle = "handle",
+        /// Mug: the rim opposite the handle.
+        Rim = "rim",
+        /// Hat: the brim's edge in front.
+        Brim = "brim",
+        /// Hat: the top of the crown.
+        Crown = "crown",
+    }
+
     /// Which held-out pairs `evaluate` compares.
     pub enum EvalMode: "mode", "modes" {
         /// Two views of one scene.

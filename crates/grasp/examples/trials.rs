@@ -1,0 +1,46 @@
+//! Grasp trials without a model, for timing and the machinery alone: the descriptor images
+//! are the views' own RGB (so the "descriptor" method matches a colour, a weak baseline),
+//! beside the oracle and random points.
+//! `cargo run --release -p don-grasp --example trials -- OBJECT KEYPOINT N [FIRST_SCENE]`
+use don_eval::metrics::Descriptors;
+use don_grasp::trials::{TrialSetup, run_trials, summarize};
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let object = args.get(1).map(String::as_str).unwrap_or("caterpillar");
+    let keypoint = args.get(2).map(String::as_str).unwrap_or("tail");
+    let n: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3);
+    let first: u64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(3000);
+    let specs: Vec<don_sim::ScanSpec> = (first..first + n)
+        .map(|i| don_sim::ScanSpec {
+            objects: vec![object.to_string()],
+            width: 320,
+            height: 240,
+            seed: i * 7919,
+            scene_index: i,
+            variation_split: don_sim::Split::of_scene(i),
+            ..Default::default()
+        })
+        .collect();
+    use don_sim::hand::*;
+    let reference = [0.5f32, 0.2, 0.1];
+    let setup = TrialSetup {
+        object_index: 0,
+        keypoint,
+        reference: &reference,
+        threshold: 0.05,
+        plan: Default::default(),
+        gripper: don_grasp::Gripper { pad_half: PAD_HALF, palm_half: PALM_HALF, stroke: STROKE, approach_m: APPROACH_M },
+        on_target_m: 0.02,
+        seed: 1,
+    };
+    let mut describe = |rgb: &[u8], w: u32, h: u32| Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()));
+    let t0 = std::time::Instant::now();
+    let rows = run_trials(&specs, &setup, &mut describe, &mut |d, t| eprintln!("trial {d}/{t}: {:.1} s", t0.elapsed().as_secs_f64()))?;
+    for r in &rows {
+        println!("{} {} success {} found {} planned {} held {} on_target {} error {:.3} contact {:.3}", r.trial, r.method, r.success, r.match_found, r.planned, r.held, r.on_target, r.error_m, r.contact_distance_m);
+    }
+    println!("{}", serde_json::to_string_pretty(&summarize(&rows))?);
+    println!("{:.2} s per trial (3 methods)", t0.elapsed().as_secs_f64() / n as f64);
+    Ok(())
+}

@@ -1,0 +1,240 @@
+//! Grasp trials in simulated scenes (the `grasp` stage's work): per trial a new scene, the
+//! pre-set views, and three methods handed to the same planner and executed by the hand:
+//! the descriptor match, the oracle (the true target point) and a random point on the object.
+//! The planner gets [`crate::DepthView`]s and descriptor images only; the truth (the target's
+//! true point, the object's pixels for the random baseline, the outcome) stays here.
+
+use crate::{DepthView, Gripper, Located, PlanParams, fuse, locate, plan_grasp};
+use don_dataset::truth::SceneTruth;
+use don_eval::metrics::Descriptors;
+use don_sim::ScanSpec;
+use don_sim::trial::{TrialWorld, preset_viewpoints};
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+/// The methods compared in one run, in row order.
+pub const METHODS: [&str; 3] = ["descriptor", "oracle", "random"];
+
+/// One trial of one method.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrialRow {
+    pub trial: u64,
+    pub scene: u64,
+    pub method: &'static str,
+    pub success: u8,
+    pub match_found: u8,
+    /// Best descriptor distance over the views (descriptor method; NaN otherwise).
+    pub descriptor_distance: f32,
+    pub predicted: [f64; 3],
+    pub truth: [f64; 3],
+    pub error_m: f64,
+    pub planned: u8,
+    pub held: u8,
+    pub on_target: u8,
+    /// Nearest pad contact to the true point (NaN without contact).
+    pub contact_distance_m: f64,
+    pub views: usize,
+}
+
+/// What the trials need besides the scenes.
+pub struct TrialSetup<'a> {
+    pub object_index: usize,
+    pub keypoint: &'a str,
+    pub reference: &'a [f32],
+    pub threshold: f32,
+    pub plan: PlanParams,
+    pub gripper: Gripper,
+    /// On-target: a pad contact within this distance of the true point (metres).
+    pub on_target_m: f64,
+    pub seed: u64,
+}
+
+fn depth_view(o: &don_sim::trial::Observation) -> DepthView {
+    DepthView { k: o.k, camera_to_world: o.camera_to_world, depth_m: o.depth_mm.iter().map(|&d| d as f32 * 1e-3).collect() }
+}
+
+/// The frame of a scene that sees `keypoint` of the object best (its point on the visible
+/// surface, the normal most toward the camera) and its pixel: the user's click.
+pub fn reference_pixel(truth: &SceneTruth, object: &str, keypoint: &don_sim::Keypoint) -> anyhow::Result<Option<(usize, u32, u32)>> {
+    let Some((_, link)) = truth.link_named(&format!("{object}/{}", keypoint.link)) else { anyhow::bail!("the reference scene has no link {object}/{}", keypoint.link) };
+    let p = link.world_from_link * Point3::from(keypoint.position);
+    let n = link.world_from_link.rotation * Vector3::from(keypoint.normal);
+    let mut best: Option<(f64, usize, u32, u32)> = None;
+    for (i, pose) in truth.poses.iter().enumerate() {
+        let pc = pose.inverse() * p;
+        let Some((u, v)) = truth.camera.pixel_of(&pc) else { continue };
+        let facing = n.dot(&(pose.translation.vector - p.coords).normalize());
+        if facing < 0.3 || best.is_some_and(|b| b.0 >= facing) {
+            continue;
+        }
+        let frame = truth.frame(i)?;
+        let z = frame.depth.get(u, v) as f64;
+        if (z - pc.z).abs() < 0.004 {
+            best = Some((facing, i, u, v));
+        }
+    }
+    Ok(best.map(|(_, i, u, v)| (i, u, v)))
+}
+
+/// Runs every scene's trials; `describe(rgb, width, height)` gives a view's descriptors.
+pub fn run_trials(
+    specs: &[ScanSpec],
+    setup: &TrialSetup,
+    describe: &mut dyn FnMut(&[u8], u32, u32) -> anyhow::Result<Descriptors>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> anyhow::Result<Vec<TrialRow>> {
+    let mut rows = Vec::new();
+    for (t, spec) in specs.iter().enumerate() {
+        let mut trial = TrialWorld::new(spec)?;
+        let (seen, truth) = trial.observe(&preset_viewpoints(spec.workspace_center))?;
+        let views: Vec<DepthView> = seen.iter().map(depth_view).collect();
+        let descriptors = seen.iter().map(|o| describe(&o.rgb, o.k.width, o.k.height)).collect::<anyhow::Result<Vec<_>>>()?;
+        let (true_point, _, _) = trial
+            .world
+            .keypoint_in_world(setup.object_index, setup.keypoint)
+            .ok_or_else(|| anyhow::anyhow!("object has no keypoint {}", setup.keypoint))?;
+        let true_point = Point3::from(true_point);
+        let cloud = fuse(&views, &Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0), 0.5, 0.4, 0.004);
+        let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let object_id = (setup.object_index + 1) as u16;
+        for method in METHODS {
+            let (point, found, distance) = match method {
+                "descriptor" => match locate(&views, &descriptors, setup.reference, setup.threshold, 11) {
+                    Located::Found { point, best, .. } => (Some(point), true, best.distance),
+                    l @ Located::NotFound { .. } => (None, false, l.best_distance()),
+                },
+                "oracle" => (Some(true_point), true, f32::NAN),
+                _ => {
+                    // a uniformly random object pixel with a depth reading, in a random view
+                    let on: Vec<(usize, usize)> = (0..views.len())
+                        .flat_map(|v| (0..truth[v].object.len()).map(move |i| (v, i)))
+                        .filter(|&(v, i)| truth[v].object[i] == object_id && views[v].depth_m[i] > 0.0)
+                        .collect();
+                    if on.is_empty() {
+                        (None, false, f32::NAN)
+                    } else {
+                        let (v, i) = on[rng.random_range(0..on.len())];
+                        let w = views[v].k.width as usize;
+                        (Some(views[v].world_point((i % w) as f64, (i / w) as f64, views[v].depth_m[i] as f64)), true, f32::NAN)
+                    }
+                }
+            };
+            let mut row = TrialRow {
+                trial: t as u64,
+                scene: spec.scene_index,
+                method,
+                success: 0,
+                match_found: found as u8,
+                descriptor_distance: distance,
+                predicted: point.map(|p| [p.x, p.y, p.z]).unwrap_or([f64::NAN; 3]),
+                truth: [true_point.x, true_point.y, true_point.z],
+                error_m: point.map(|p| (p - true_point).norm()).unwrap_or(f64::NAN),
+                planned: 0,
+                held: 0,
+                on_target: 0,
+                contact_distance_m: f64::NAN,
+                views: views.len(),
+            };
+            if let Some(p) = point
+                && let Some(g) = plan_grasp(&cloud, &p, &setup.gripper, &setup.plan, &mut rng)
+            {
+                // each method grasps the scene as it was: a fresh world (same seed, same rest)
+                let mut world = TrialWorld::new(spec)?;
+                let out = world.world.execute_grasp(&g.tcp, g.opening_m, object_id);
+                let near = out.contacts.iter().map(|c| (Point3::from(*c) - true_point).norm()).fold(f64::INFINITY, f64::min);
+                row.planned = 1;
+                row.held = out.held as u8;
+                row.contact_distance_m = if near.is_finite() { near } else { f64::NAN };
+                row.on_target = (near <= setup.on_target_m) as u8;
+                row.success = (out.held && near <= setup.on_target_m) as u8;
+            }
+            rows.push(row);
+        }
+        progress(t as u64 + 1, specs.len() as u64);
+    }
+    Ok(rows)
+}
+
+/// Per method: trials, and the fractions found, planned, held, on target and successful.
+#[derive(Clone, Debug, Serialize)]
+pub struct MethodSummary {
+    pub method: &'static str,
+    pub trials: usize,
+    pub success_rate: f64,
+    pub found_rate: f64,
+    pub planned_rate: f64,
+    pub held_rate: f64,
+    pub on_target_rate: f64,
+    /// Median 3D error of the predicted point over trials with one (metres).
+    pub median_error_m: f64,
+}
+
+pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
+    METHODS
+        .iter()
+        .map(|&m| {
+            let r: Vec<&TrialRow> = rows.iter().filter(|r| r.method == m).collect();
+            let n = r.len().max(1) as f64;
+            let rate = |f: &dyn Fn(&TrialRow) -> u8| r.iter().map(|x| f(x) as f64).sum::<f64>() / n;
+            MethodSummary {
+                method: m,
+                trials: r.len(),
+                success_rate: rate(&|x| x.success),
+                found_rate: rate(&|x| x.match_found),
+                planned_rate: rate(&|x| x.planned),
+                held_rate: rate(&|x| x.held),
+                on_target_rate: rate(&|x| x.on_target),
+                median_error_m: don_eval::metrics::median(r.iter().map(|x| x.error_m).filter(|e| e.is_finite())),
+            }
+        })
+        .collect()
+}
+
+/// `trials.csv`, `summary.json`, `headline.txt` and `success.png` (success rate per method,
+/// with 95 % Wilson intervals) in `out`.
+pub fn write_outputs(rows: &[TrialRow], out: &std::path::Path, title: &str) -> anyhow::Result<()> {
+    let mut csv = String::from(
+        "trial,scene,method,success,match_found,descriptor_distance,pred_x,pred_y,pred_z,true_x,true_y,true_z,error_m,planned,held,on_target,contact_distance_m,views\n",
+    );
+    for r in rows {
+        csv += &format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.trial, r.scene, r.method, r.success, r.match_found, r.descriptor_distance, r.predicted[0], r.predicted[1], r.predicted[2],
+            r.truth[0], r.truth[1], r.truth[2], r.error_m, r.planned, r.held, r.on_target, r.contact_distance_m, r.views
+        );
+    }
+    std::fs::write(out.join("trials.csv"), csv)?;
+    let summary = summarize(rows);
+    std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
+    let line = |s: &MethodSummary| format!("{} {:.0}% ({} trials)", s.method, 100.0 * s.success_rate, s.trials);
+    let headline = format!("grasp {title}: success {}\n", summary.iter().map(line).collect::<Vec<_>>().join(", "));
+    std::fs::write(out.join("headline.txt"), &headline)?;
+    chart(&summary, &out.join("success.png"), title)
+}
+
+/// Wilson 95 % interval of k successes in n.
+fn wilson(p: f64, n: f64) -> (f64, f64) {
+    let z = 1.96f64;
+    let d = 1.0 + z * z / n;
+    let c = (p + z * z / (2.0 * n)) / d;
+    let h = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / d;
+    ((c - h).max(0.0), (c + h).min(1.0))
+}
+
+fn chart(summary: &[MethodSummary], path: &std::path::Path, title: &str) -> anyhow::Result<()> {
+    use don_chart::{Axis, Figure, Panel, Series};
+    let names: Vec<String> = summary.iter().map(|s| s.method.to_string()).collect();
+    let mut panel = Panel::new(&format!("grasp success, {title}"), Axis::categories("method", names), Axis::linear("success rate", (0.0, 1.0)));
+    for (i, s) in summary.iter().enumerate() {
+        let color = panel.next_color();
+        let (lo, hi) = wilson(s.success_rate, s.trials.max(1) as f64);
+        let x = i as f64;
+        panel = panel
+            .with(Series::line(&format!("{} (95% interval)", s.method), color, vec![(x, lo), (x, hi)]))
+            .with(Series::dots(&format!("{} {:.0}%", s.method, 100.0 * s.success_rate), color, 6, vec![(x, s.success_rate)]));
+    }
+    Figure::single(panel, 640, 400).render()?.save(path)?;
+    Ok(())
+}

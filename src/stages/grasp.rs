@@ -1,0 +1,133 @@
+//! `grasp`: grasping a specified point with the descriptors (paper §5.4, Appendix C), in
+//! simulation, measured.
+//!
+//! The target is a named keypoint of an object model, clicked (projected) in the frame of a
+//! reference scene of the `collect` input that sees it best; the stored target is the model's
+//! descriptor there plus a match threshold, as the authors' robot code keeps it. Each trial is
+//! a new scene (indices from `first_scene`, held-out days): the arm records the pre-set views,
+//! and three methods go to the same planner and hand: the best descriptor match (not found
+//! when no view has one under the threshold), the oracle (the true point: what the grasping
+//! machinery alone achieves) and a random point on the object (what descriptors must beat).
+//! The kind reads ground truth for the target's click and for scoring only: the descriptor
+//! path opens the reference scene through a view of the input without gt/. Output:
+//! `trials.csv`, `summary.json`, `headline.txt`, `success.png`. The work is
+//! `don_grasp::trials`.
+
+use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::vocab::{Keypoint, Object};
+
+don::params! {
+    pub struct GraspParams {
+        /// The object of every trial scene (and of the target).
+        pub object: Object = Object::Caterpillar,
+        /// The target: a named keypoint of the object (caterpillar: tail, head, right_ear; shoe: heel, toe; mug: handle, rim; hat: brim, crown).
+        pub keypoint: Keypoint = Keypoint::Tail,
+        /// Which scene of the collect input is the reference (0: its first).
+        pub reference_scene: u64 = 0,
+        /// Trials (new scenes), each grasped by every method.
+        pub trials: u64 = 10,
+        /// Scene index of the first trial (trial scenes draw held-out days from 1000 on).
+        pub first_scene: u64 = 3000,
+        /// Largest descriptor distance of a match (the authors' threshold_norm_diff, 0.2–0.3).
+        pub threshold: f64 = 0.25,
+        /// A contact this close to the true point counts as on target, metres.
+        pub on_target_m: f64 = 0.02,
+        /// Grasp candidates sampled per target.
+        pub grasp_samples: u64 = 2000,
+        /// libtorch threads (declared, as in train, so results are byte-identical).
+        pub torch_threads: u64 = 2,
+    }
+}
+
+impl Params for GraspParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        if self.trials == 0 || self.grasp_samples == 0 {
+            return Err(ParamError::on("trials", "trials and grasp_samples must be at least 1"));
+        }
+        if !(self.threshold > 0.0) || !(self.on_target_m > 0.0) {
+            return Err(ParamError::on("threshold", "threshold and on_target_m must be > 0"));
+        }
+        Ok(())
+    }
+}
+
+static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the reference scene (its gt/ places the keypoint)")];
+
+pub fn kind() -> KindDef {
+    let def = KindDef::new::<GraspParams>("grasp", 1, "Grasp a named keypoint in new scenes: descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth();
+    #[cfg(don_worker)]
+    let def = def.with_run(run::run);
+    def
+}
+
+#[cfg(don_worker)]
+mod run {
+    use super::GraspParams;
+    use don::kind::{StageCtx, derive_seed};
+    use don_dataset::scene::{Scene, names};
+    use don_dataset::truth::SceneTruth;
+    use don_eval::metrics::Descriptors;
+    use don_grasp::trials::{TrialSetup, reference_pixel, run_trials, write_outputs};
+    use don_learn::{DenseObjectNet, RgbImage, TrainConfig};
+
+    fn descriptors(net: &DenseObjectNet, rgb: &RgbImage) -> anyhow::Result<Descriptors> {
+        let d = don_learn::train::descriptors(net, rgb); // [D, H, W]
+        let (dim, h, w) = (d.size()[0] as usize, d.size()[1] as u32, d.size()[2] as u32);
+        let hwd = d.permute([1, 2, 0]).contiguous().to_device(tch::Device::Cpu);
+        Ok(Descriptors::new(w, h, dim, Vec::<f32>::try_from(hwd.flatten(0, -1))?))
+    }
+
+    pub fn run(p: GraspParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+        tch::set_num_threads(p.torch_threads.max(1) as i32);
+        let model = ctx.input("train")?;
+        let cfg: TrainConfig = serde_json::from_slice(&std::fs::read(model.path("config.json")?)?)?;
+        let mut net = DenseObjectNet::new(&cfg.network, don_learn::resolve_device(cfg.device)?)?;
+        net.load(&model.path("model.safetensors")?)?;
+        let collect = ctx.input("collect")?;
+        let indices = crate::stages::scene_indices(collect)?;
+        let index = *indices.get(p.reference_scene as usize).ok_or_else(|| anyhow::anyhow!("the collect input has {} scenes; reference_scene {} is not one", indices.len(), p.reference_scene))?;
+        let object = p.object.name();
+        let keypoint = don_sim::keypoints(object)
+            .and_then(|k| k.into_iter().find(|k| k.name == p.keypoint.name()))
+            .ok_or_else(|| anyhow::anyhow!("{object} has no keypoint `{}`", p.keypoint.name()))?;
+        // the click: from the truth of the reference scene (the user sees where the tail is)
+        let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
+        let truth = SceneTruth::open(&collect.path(format!("{}/gt", names::scene_dir(index)))?, scene.camera)?;
+        let (frame, u, v) = reference_pixel(&truth, object, &keypoint)?.ok_or_else(|| anyhow::anyhow!("no frame of scene {index} sees {object}/{}", keypoint.name))?;
+        // the descriptor path: the reference image through a view of the input without gt/
+        let robot = collect.without_ground_truth();
+        let img = don_dataset::scene::read_rgb_png(&robot.path(format!("{}/{}", names::scene_dir(index), names::rgb(frame)))?)?;
+        let rgb = |w: usize, h: usize, data: Vec<u8>| RgbImage::new(w, h, data);
+        let ref_desc = descriptors(&net, &rgb(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())?)?;
+        let (sx, sy) = (ref_desc.width as f64 / scene.camera.width as f64, ref_desc.height as f64 / scene.camera.height as f64);
+        let pixel = ((v as f64 + 0.5) * sy - 0.5).round() as u32 * ref_desc.width + ((u as f64 + 0.5) * sx - 0.5).round() as u32;
+        let reference = ref_desc.at(pixel).to_vec();
+        eprintln!("reference: scene {index} frame {frame} pixel ({u}, {v}), descriptor {reference:?}");
+        let specs: Vec<don_sim::ScanSpec> = (p.first_scene..p.first_scene + p.trials)
+            .map(|i| don_sim::ScanSpec {
+                objects: vec![object.to_string()],
+                width: scene.camera.width,
+                height: scene.camera.height,
+                seed: derive_seed(ctx.pipeline_seed(), &format!("scene/{i}")),
+                scene_index: i,
+                variation_split: don_sim::Split::of_scene(i),
+                ..don_sim::ScanSpec::default()
+            })
+            .collect();
+        use don_sim::hand::*;
+        let setup = TrialSetup {
+            object_index: 0,
+            keypoint: keypoint.name.as_str(),
+            reference: &reference,
+            threshold: p.threshold as f32,
+            plan: don_grasp::PlanParams { samples: p.grasp_samples as usize, ..Default::default() },
+            gripper: don_grasp::Gripper { pad_half: PAD_HALF, palm_half: PALM_HALF, stroke: STROKE, approach_m: APPROACH_M },
+            on_target_m: p.on_target_m,
+            seed: ctx.seed(),
+        };
+        let mut describe = |data: &[u8], w: u32, h: u32| descriptors(&net, &rgb(w as usize, h as usize, data.to_vec())?);
+        let progress = ctx.progress().clone();
+        let rows = run_trials(&specs, &setup, &mut describe, &mut |done, total| progress.set(done, total, "trials"))?;
+        write_outputs(&rows, ctx.out_dir(), &format!("{object} {}", keypoint.name))
+    }
+}
