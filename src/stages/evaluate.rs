@@ -65,24 +65,12 @@ mod run {
     use don_dataset::scene::{Scene, names, read_rgb_png};
     use don_dataset::truth::SceneTruth;
     use don_eval::heldout::{EvalConfig, HeldOut};
-    use don_eval::metrics::Descriptors;
-    use don_learn::{DenseObjectNet, RgbImage, TrainConfig};
-
-    fn descriptors(net: &DenseObjectNet, rgb: &RgbImage) -> anyhow::Result<Descriptors> {
-        let d = don_learn::train::descriptors(net, rgb); // [D, H, W]
-        let (dim, h, w) = (d.size()[0] as usize, d.size()[1] as u32, d.size()[2] as u32);
-        let hwd = d.permute([1, 2, 0]).contiguous().to_device(tch::Device::Cpu);
-        let data = Vec::<f32>::try_from(hwd.flatten(0, -1))?;
-        Ok(Descriptors::new(w, h, dim, data))
-    }
+    use don_learn::{RgbImage, TrainConfig};
 
     pub fn run(p: EvaluateParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
-        tch::set_num_threads(p.torch_threads.max(1) as i32);
         let model = ctx.input("train")?;
         let cfg: TrainConfig = serde_json::from_slice(&std::fs::read(model.path("config.json")?)?)?;
-        let device = don_learn::resolve_device(cfg.device)?;
-        let mut net = DenseObjectNet::new(&cfg.network, device)?;
-        net.load(&model.path("model.safetensors")?)?;
+        let net = crate::stages::open_model(model, p.torch_threads)?;
         let collect = ctx.input("collect")?;
         let mut held = Vec::new();
         for name in collect.list("scenes")? {
@@ -103,7 +91,7 @@ mod run {
         };
         let mut describe = |path: &std::path::Path| {
             let img = read_rgb_png(path)?;
-            descriptors(&net, &RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())?)
+            crate::stages::descriptor_image(&net, &RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())?)
         };
         let progress = ctx.progress();
         let out = ctx.out_dir().to_path_buf();

@@ -66,23 +66,12 @@ mod run {
     use don::kind::{StageCtx, derive_seed};
     use don_dataset::scene::{Scene, names};
     use don_dataset::truth::SceneTruth;
-    use don_eval::metrics::Descriptors;
+    use crate::stages::descriptor_image;
     use don_grasp::trials::{TrialSetup, reference_pixel, run_trials, write_outputs};
-    use don_learn::{DenseObjectNet, RgbImage, TrainConfig};
-
-    fn descriptors(net: &DenseObjectNet, rgb: &RgbImage) -> anyhow::Result<Descriptors> {
-        let d = don_learn::train::descriptors(net, rgb); // [D, H, W]
-        let (dim, h, w) = (d.size()[0] as usize, d.size()[1] as u32, d.size()[2] as u32);
-        let hwd = d.permute([1, 2, 0]).contiguous().to_device(tch::Device::Cpu);
-        Ok(Descriptors::new(w, h, dim, Vec::<f32>::try_from(hwd.flatten(0, -1))?))
-    }
+    use don_learn::RgbImage;
 
     pub fn run(p: GraspParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
-        tch::set_num_threads(p.torch_threads.max(1) as i32);
-        let model = ctx.input("train")?;
-        let cfg: TrainConfig = serde_json::from_slice(&std::fs::read(model.path("config.json")?)?)?;
-        let mut net = DenseObjectNet::new(&cfg.network, don_learn::resolve_device(cfg.device)?)?;
-        net.load(&model.path("model.safetensors")?)?;
+        let net = crate::stages::open_model(ctx.input("train")?, p.torch_threads)?;
         let collect = ctx.input("collect")?;
         let indices = crate::stages::scene_indices(collect)?;
         let index = *indices.get(p.reference_scene as usize).ok_or_else(|| anyhow::anyhow!("the collect input has {} scenes; reference_scene {} is not one", indices.len(), p.reference_scene))?;
@@ -98,7 +87,7 @@ mod run {
         let robot = collect.without_ground_truth();
         let img = don_dataset::scene::read_rgb_png(&robot.path(format!("{}/{}", names::scene_dir(index), names::rgb(frame)))?)?;
         let rgb = |w: usize, h: usize, data: Vec<u8>| RgbImage::new(w, h, data);
-        let ref_desc = descriptors(&net, &rgb(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())?)?;
+        let ref_desc = descriptor_image(&net, &rgb(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())?)?;
         let (sx, sy) = (ref_desc.width as f64 / scene.camera.width as f64, ref_desc.height as f64 / scene.camera.height as f64);
         let pixel = ((v as f64 + 0.5) * sy - 0.5).round() as u32 * ref_desc.width + ((u as f64 + 0.5) * sx - 0.5).round() as u32;
         let reference = ref_desc.at(pixel).to_vec();
@@ -125,7 +114,7 @@ mod run {
             on_target_m: p.on_target_m,
             seed: ctx.seed(),
         };
-        let mut describe = |data: &[u8], w: u32, h: u32| descriptors(&net, &rgb(w as usize, h as usize, data.to_vec())?);
+        let mut describe = |data: &[u8], w: u32, h: u32| descriptor_image(&net, &rgb(w as usize, h as usize, data.to_vec())?);
         let progress = ctx.progress().clone();
         let rows = run_trials(&specs, &setup, &mut describe, &mut |done, total| progress.set(done, total, "trials"))?;
         write_outputs(&rows, ctx.out_dir(), &format!("{object} {}", keypoint.name))

@@ -41,6 +41,26 @@ pub fn scene_indices(input: &don::kind::InputArtifact) -> anyhow::Result<Vec<u64
     input.list("scenes")?.iter().map(parse).collect()
 }
 
+/// A train artifact's network, loaded on the device its config names, with libtorch's thread
+/// count set (evaluate, grasp).
+#[cfg(don_worker)]
+pub fn open_model(input: &don::kind::InputArtifact, torch_threads: u64) -> anyhow::Result<don_learn::DenseObjectNet> {
+    tch::set_num_threads(torch_threads.max(1) as i32);
+    let cfg: don_learn::TrainConfig = serde_json::from_slice(&std::fs::read(input.path("config.json")?)?)?;
+    let mut net = don_learn::DenseObjectNet::new(&cfg.network, don_learn::resolve_device(cfg.device)?)?;
+    net.load(&input.path("model.safetensors")?)?;
+    Ok(net)
+}
+
+/// The network's descriptor image of an RGB image, pixel-major on the CPU.
+#[cfg(don_worker)]
+pub fn descriptor_image(net: &don_learn::DenseObjectNet, rgb: &don_learn::RgbImage) -> anyhow::Result<don_eval::metrics::Descriptors> {
+    let d = don_learn::train::descriptors(net, rgb); // [D, H, W]
+    let (dim, h, w) = (d.size()[0] as usize, d.size()[1] as u32, d.size()[2] as u32);
+    let hwd = d.permute([1, 2, 0]).contiguous().to_device(tch::Device::Cpu);
+    Ok(don_eval::metrics::Descriptors::new(w, h, dim, Vec::<f32>::try_from(hwd.flatten(0, -1))?))
+}
+
 /// Every stage kind of the project.
 pub fn registry() -> don::kind::Registry {
     don::kind::Registry::new()

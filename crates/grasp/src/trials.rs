@@ -87,10 +87,17 @@ pub fn run_trials(
 ) -> anyhow::Result<Vec<TrialRow>> {
     let mut rows = Vec::new();
     for (t, spec) in specs.iter().enumerate() {
+        // phase times go to the stage log (stderr), never into the files
+        let clock = std::time::Instant::now();
         let mut trial = TrialWorld::new(spec)?;
+        let settled = trial.world.state();
+        let world_s = clock.elapsed().as_secs_f64();
         let (seen, truth) = trial.observe(&preset_viewpoints(spec.workspace_center))?;
         let views: Vec<DepthView> = seen.iter().map(depth_view).collect();
+        let views_s = clock.elapsed().as_secs_f64() - world_s;
         let descriptors = seen.iter().map(|o| describe(&o.rgb, o.k.width, o.k.height)).collect::<anyhow::Result<Vec<_>>>()?;
+        let describe_s = clock.elapsed().as_secs_f64() - world_s - views_s;
+        let (mut plan_s, mut execute_s) = (0.0, 0.0);
         let (true_point, _, _) = trial
             .world
             .keypoint_in_world(setup.object_index, setup.keypoint)
@@ -137,12 +144,15 @@ pub fn run_trials(
                 contact_distance_m: f64::NAN,
                 views: views.len(),
             };
-            if let Some(p) = point
-                && let Some(g) = plan_grasp(&cloud, &p, &setup.gripper, &setup.plan, &mut rng)
-            {
-                // each method grasps the scene as it was: a fresh world (same seed, same rest)
-                let mut world = TrialWorld::new(spec)?;
-                let out = world.world.execute_grasp(&g.tcp, g.opening_m, object_id);
+            let t_plan = std::time::Instant::now();
+            let grasp = point.and_then(|p| plan_grasp(&cloud, &p, &setup.gripper, &setup.plan, &mut rng));
+            plan_s += t_plan.elapsed().as_secs_f64();
+            if let Some(g) = grasp {
+                // each method grasps the scene as it settled
+                let t_exec = std::time::Instant::now();
+                trial.world.restore(&settled);
+                let out = trial.world.execute_grasp(&g.tcp, g.opening_m, object_id);
+                execute_s += t_exec.elapsed().as_secs_f64();
                 let near = out.contacts.iter().map(|c| (Point3::from(*c) - true_point).norm()).fold(f64::INFINITY, f64::min);
                 row.planned = 1;
                 row.held = out.held as u8;
@@ -152,6 +162,13 @@ pub fn run_trials(
             }
             rows.push(row);
         }
+        eprintln!(
+            "trial {t} (scene {}): world and settling {world_s:.2} s, {} views {views_s:.2} s, descriptors {describe_s:.2} s, planning {plan_s:.2} s, \
+             execution {execute_s:.2} s, total {:.2} s",
+            spec.scene_index,
+            views.len(),
+            clock.elapsed().as_secs_f64()
+        );
         progress(t as u64 + 1, specs.len() as u64);
     }
     Ok(rows)

@@ -148,7 +148,38 @@ pub struct GraspOutcome {
     pub closed_width_m: f64,
 }
 
+/// Positions, velocities, controls and mocap poses: enough to put a world back as it was
+/// (e.g. the settled scene before each method's grasp).
+#[derive(Clone, Debug)]
+pub struct WorldState {
+    qpos: Vec<f64>,
+    qvel: Vec<f64>,
+    ctrl: Vec<f64>,
+    mocap: Vec<([f64; 3], [f64; 4])>,
+}
+
 impl World {
+    pub fn state(&self) -> WorldState {
+        let d = &self.data;
+        WorldState {
+            qpos: d.qpos().to_vec(),
+            qvel: d.qvel().to_vec(),
+            ctrl: d.ctrl().to_vec(),
+            mocap: d.mocap_pos().iter().zip(d.mocap_quat()).map(|(p, q)| (*p, *q)).collect(),
+        }
+    }
+
+    pub fn restore(&mut self, s: &WorldState) {
+        self.data.qpos_mut().copy_from_slice(&s.qpos);
+        self.data.qvel_mut().copy_from_slice(&s.qvel);
+        self.data.ctrl_mut().copy_from_slice(&s.ctrl);
+        for (k, (p, q)) in s.mocap.iter().enumerate() {
+            self.data.mocap_pos_mut()[k] = *p;
+            self.data.mocap_quat_mut()[k] = *q;
+        }
+        self.data.forward();
+    }
+
     fn hand(&self) -> HandIds {
         self.hand.expect("a grasp world (World::with_objects_and_hand)")
     }
