@@ -258,9 +258,11 @@ fn wilson(p: f64, n: f64) -> (f64, f64) {
 }
 
 fn chart(summary: &[MethodSummary], path: &std::path::Path, title: &str) -> anyhow::Result<()> {
-    use don_chart::{Axis, Figure, Panel, Series};
+    use don_chart::{Axis, Figure, Legend, Panel, Series};
     let names: Vec<String> = summary.iter().map(|s| s.method.to_string()).collect();
-    let mut panel = Panel::new(&format!("grasp success, {title}"), Axis::categories("method", names), Axis::linear("success rate", (0.0, 1.0)));
+    let n = summary.first().map_or(0, |s| s.trials);
+    let mut panel = Panel::new(&format!("grasp success, {title} ({n} trials each)"), Axis::categories("method", names), Axis::linear("success rate", (0.0, 1.0)))
+        .legend(Legend::UpperRight);
     for (i, s) in summary.iter().enumerate() {
         let color = panel.next_color();
         let (lo, hi) = wilson(s.success_rate, s.trials.max(1) as f64);
