@@ -23,18 +23,25 @@ don::params! {
         /// The target: a named keypoint of the object (caterpillar: tail, head, right_ear; shoe: heel, toe; mug: handle, rim; hat: brim, crown).
         pub keypoint: Keypoint = Keypoint::Tail,
         /// Which scene of the collect input is the reference (0: its first).
+        #[range(0, 100000)]
         pub reference_scene: u64 = 0,
         /// Trials (new scenes), each grasped by every method.
+        #[range(1, 10000)]
         pub trials: u64 = 10,
         /// Scene index of the first trial (trial scenes draw held-out days from 1000 on).
+        #[range(0, 1000000000)]
         pub first_scene: u64 = 3000,
         /// Largest descriptor distance of a match (the authors' threshold_norm_diff, 0.2–0.3).
+        #[range(0.001, 10)]
         pub threshold: f64 = 0.25,
         /// A contact this close to the true point counts as on target, metres.
+        #[range(0.001, 0.5)]
         pub on_target_m: f64 = 0.02,
         /// Grasp candidates sampled per target.
+        #[range(1, 1000000)]
         pub grasp_samples: u64 = 2000,
         /// libtorch threads (declared, as in train, so results are byte-identical).
+        #[range(1, 256)]
         pub torch_threads: u64 = 2,
     }
 }
