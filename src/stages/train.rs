@@ -45,7 +45,8 @@ don::params! {
         /// Learning-rate factor applied every lr_decay_every steps.
         #[range(0.01, 1)]
         pub lr_decay: f64 = 0.9,
-        #[range(1, 10_000_000)]
+        /// Steps between learning-rate decays (0: a constant rate).
+        #[range(0, 10_000_000)]
         pub lr_decay_every: u64 = 250,
         /// Margin M of non-matches on the object and on the background.
         #[range(0, 10)]

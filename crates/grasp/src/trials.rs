@@ -31,6 +31,15 @@ pub struct TrialRow {
     pub truth: [f64; 3],
     pub error_m: f64,
     pub planned: u8,
+    /// The planned grasp: antipodality score (1 = both patches face the pads squarely) and
+    /// the approach's tilt from straight down (degrees); NaN without a plan.
+    pub antipodal: f64,
+    pub tilt_deg: f64,
+    /// Both pads touched the object once closed; pad-to-pad width then (metres); how far the
+    /// touched link rose by the end of the hold (metres).
+    pub pinched: u8,
+    pub closed_width_m: f64,
+    pub rise_m: f64,
     pub held: u8,
     pub on_target: u8,
     /// Nearest pad contact to the true point (NaN without contact).
@@ -156,6 +165,11 @@ pub fn run_trials(
                 truth: [true_point.x, true_point.y, true_point.z],
                 error_m: point.map(|p| (p - true_point).norm()).unwrap_or(f64::NAN),
                 planned: 0,
+                antipodal: f64::NAN,
+                tilt_deg: f64::NAN,
+                pinched: 0,
+                closed_width_m: f64::NAN,
+                rise_m: f64::NAN,
                 held: 0,
                 on_target: 0,
                 contact_distance_m: f64::NAN,
@@ -172,6 +186,11 @@ pub fn run_trials(
                 execute_s += t_exec.elapsed().as_secs_f64();
                 let near = out.contacts.iter().map(|c| (Point3::from(*c) - true_point).norm()).fold(f64::INFINITY, f64::min);
                 row.planned = 1;
+                row.antipodal = g.antipodal;
+                row.tilt_deg = (g.tcp.rotation * nalgebra::Vector3::z()).dot(&-nalgebra::Vector3::z()).clamp(-1.0, 1.0).acos().to_degrees();
+                row.pinched = out.pinched as u8;
+                row.closed_width_m = out.closed_width_m;
+                row.rise_m = out.rise_m;
                 row.held = out.held as u8;
                 row.contact_distance_m = if near.is_finite() { near } else { f64::NAN };
                 row.on_target = (near <= setup.on_target_m) as u8;
@@ -230,13 +249,13 @@ pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
 /// with 95 % Wilson intervals) in `out`.
 pub fn write_outputs(rows: &[TrialRow], out: &std::path::Path, title: &str) -> anyhow::Result<()> {
     let mut csv = String::from(
-        "trial,scene,method,success,match_found,descriptor_distance,pred_x,pred_y,pred_z,true_x,true_y,true_z,error_m,planned,held,on_target,contact_distance_m,views\n",
+        "trial,scene,method,success,match_found,descriptor_distance,pred_x,pred_y,pred_z,true_x,true_y,true_z,error_m,planned,antipodal,tilt_deg,pinched,closed_width_m,rise_m,held,on_target,contact_distance_m,views\n",
     );
     for r in rows {
         csv += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.trial, r.scene, r.method, r.success, r.match_found, r.descriptor_distance, r.predicted[0], r.predicted[1], r.predicted[2],
-            r.truth[0], r.truth[1], r.truth[2], r.error_m, r.planned, r.held, r.on_target, r.contact_distance_m, r.views
+            r.truth[0], r.truth[1], r.truth[2], r.error_m, r.planned, r.antipodal, r.tilt_deg, r.pinched, r.closed_width_m, r.rise_m, r.held, r.on_target, r.contact_distance_m, r.views
         );
     }
     std::fs::write(out.join("trials.csv"), csv)?;
