@@ -153,9 +153,8 @@ fn the_chain_runs_and_training_resumes() {
     assert!(at("evaluate").join("matches.csv").exists());
 
     // The same declaration gives the same bytes: two more caches, other
-    // schedules and thread budgets, no interruption. (A resumed training
-    // matches an uninterrupted one to float round-off, not bit for bit, so
-    // the first run's train and evaluate are left out of the comparison.)
+    // schedules and thread budgets, no interruption; the first run's
+    // resumed training among them (checkpoints keep floats as bits).
     let run_in = |name: &str, jobs: usize, threads: usize| {
         let c = don::cache::Cache::open(dir.path().join(name)).unwrap();
         don::engine::run(&graph, &c, &exec, &RunOptions { jobs, threads, ..Default::default() }, &reporter, &cancel).unwrap()
@@ -164,9 +163,7 @@ fn the_chain_runs_and_training_resumes() {
     for (id, p) in &summary.provenance {
         let label = graph.nodes[*id].label(&graph);
         assert_eq!(second.provenance[id].digest, third.provenance[id].digest, "stage {label} differs between two runs");
-        if label != "train" && label != "evaluate" {
-            assert_eq!(second.provenance[id].digest, p.digest, "stage {label} differs between two runs");
-        }
+        assert_eq!(second.provenance[id].digest, p.digest, "stage {label} differs between a resumed and an uninterrupted run");
     }
 }
 
