@@ -71,12 +71,11 @@ mod run {
     use don_dataset::scene::{Scene, names, read_rgb_png};
     use don_dataset::truth::SceneTruth;
     use don_eval::heldout::{EvalConfig, HeldOut};
-    use don_learn::{RgbImage, TrainConfig};
+    use don_learn::RgbImage;
 
     pub fn run(p: EvaluateParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         let model = ctx.input("train")?;
-        let cfg: TrainConfig = serde_json::from_slice(&std::fs::read(model.path("config.json")?)?)?;
-        let net = crate::stages::open_model(model, p.torch_threads)?;
+        let (net, cfg) = crate::stages::open_model(model, p.torch_threads)?;
         let collect = ctx.input("collect")?;
         let mut held = Vec::new();
         for name in collect.list("scenes")? {

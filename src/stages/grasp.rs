@@ -13,7 +13,7 @@
 //! `trials.csv`, `summary.json`, `headline.txt`, `success.png`. The work is
 //! `don_grasp::trials`.
 
-use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::kind::{InputSlot, KindDef, Params};
 use don::vocab::{Keypoint, Object};
 
 don::params! {
@@ -46,17 +46,8 @@ don::params! {
     }
 }
 
-impl Params for GraspParams {
-    fn validate(&self) -> Result<(), ParamError> {
-        if self.trials == 0 || self.grasp_samples == 0 {
-            return Err(ParamError::on("trials", "trials and grasp_samples must be at least 1"));
-        }
-        if !(self.threshold > 0.0) || !(self.on_target_m > 0.0) {
-            return Err(ParamError::on("threshold", "threshold and on_target_m must be > 0"));
-        }
-        Ok(())
-    }
-}
+// Every number's bounds are its #[range]; nothing spans fields.
+impl Params for GraspParams {}
 
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the reference scene (its gt/ places the keypoint)")];
 
@@ -78,7 +69,7 @@ mod run {
     use don_learn::RgbImage;
 
     pub fn run(p: GraspParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
-        let net = crate::stages::open_model(ctx.input("train")?, p.torch_threads)?;
+        let (net, _) = crate::stages::open_model(ctx.input("train")?, p.torch_threads)?;
         let collect = ctx.input("collect")?;
         let indices = crate::stages::scene_indices(collect)?;
         let index = *indices.get(p.reference_scene as usize).ok_or_else(|| anyhow::anyhow!("the collect input has {} scenes; reference_scene {} is not one", indices.len(), p.reference_scene))?;
@@ -110,14 +101,13 @@ mod run {
                 ..don_sim::ScanSpec::default()
             })
             .collect();
-        use don_sim::hand::*;
         let setup = TrialSetup {
             object_index: 0,
             keypoint: keypoint.name.as_str(),
             reference: &reference,
             threshold: p.threshold as f32,
             plan: don_grasp::PlanParams { samples: p.grasp_samples as usize, ..Default::default() },
-            gripper: don_grasp::Gripper { pad_half: PAD_HALF, palm_half: PALM_HALF, stroke: STROKE, approach_m: APPROACH_M },
+            gripper: don_grasp::trials::simulated_gripper(),
             on_target_m: p.on_target_m,
             seed: ctx.seed(),
         };

@@ -41,15 +41,15 @@ pub fn scene_indices(input: &don::kind::InputArtifact) -> anyhow::Result<Vec<u64
     input.list("scenes")?.iter().map(parse).collect()
 }
 
-/// A train artifact's network, loaded on the device its config names, with libtorch's thread
+/// A train artifact's network and its config, loaded on the device its config names, with libtorch's thread
 /// count set (evaluate, grasp).
 #[cfg(don_worker)]
-pub fn open_model(input: &don::kind::InputArtifact, torch_threads: u64) -> anyhow::Result<don_learn::DenseObjectNet> {
+pub fn open_model(input: &don::kind::InputArtifact, torch_threads: u64) -> anyhow::Result<(don_learn::DenseObjectNet, don_learn::TrainConfig)> {
     tch::set_num_threads(torch_threads.max(1) as i32);
     let cfg: don_learn::TrainConfig = serde_json::from_slice(&std::fs::read(input.path("config.json")?)?)?;
     let mut net = don_learn::DenseObjectNet::new(&cfg.network, don_learn::resolve_device(cfg.device)?)?;
     net.load(&input.path("model.safetensors")?)?;
-    Ok(net)
+    Ok((net, cfg))
 }
 
 /// The network's descriptor image of an RGB image, pixel-major on the CPU.

@@ -22,7 +22,6 @@ fn main() -> anyhow::Result<()> {
             ..Default::default()
         })
         .collect();
-    use don_sim::hand::*;
     let reference = [0.5f32, 0.2, 0.1];
     let setup = TrialSetup {
         object_index: 0,
@@ -30,7 +29,7 @@ fn main() -> anyhow::Result<()> {
         reference: &reference,
         threshold: 0.05,
         plan: Default::default(),
-        gripper: don_grasp::Gripper { pad_half: PAD_HALF, palm_half: PALM_HALF, stroke: STROKE, approach_m: APPROACH_M },
+        gripper: don_grasp::trials::simulated_gripper(),
         on_target_m: 0.02,
         seed: 1,
     };

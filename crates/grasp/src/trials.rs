@@ -47,6 +47,12 @@ pub struct TrialRow {
     pub views: usize,
 }
 
+/// The shape of don-sim's hand, the one that executes the trials' grasps.
+pub fn simulated_gripper() -> Gripper {
+    use don_sim::hand::{APPROACH_M, PAD_HALF, PALM_HALF, STROKE};
+    Gripper { pad_half: PAD_HALF, palm_half: PALM_HALF, stroke: STROKE, approach_m: APPROACH_M }
+}
+
 /// What the trials need besides the scenes.
 pub struct TrialSetup<'a> {
     pub object_index: usize,

@@ -8,8 +8,7 @@ use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 
 fn gripper() -> Gripper {
-    use don_sim::hand::*;
-    Gripper { pad_half: PAD_HALF, palm_half: PALM_HALF, stroke: STROKE, approach_m: APPROACH_M }
+    don_grasp::trials::simulated_gripper()
 }
 
 fn depth_view(o: &Observation) -> DepthView {
