@@ -16,6 +16,9 @@ don::params! {
         pub domain_randomization: Option<bool> = None,
         /// Random 180° rotation of images (and their pixels).
         pub rotate_180: bool = true,
+        /// Photometric jitter (not in the paper), each image independently: exposure uniform within ±this many EV, white balance per channel within a third of it; 0: off. The simulated days differ in exposure and white balance, which a within-scene pair never shows.
+        #[range(0, 3)]
+        pub photometric_jitter_ev: f64 = 0.0,
         /// Comparison-type weights; empty: the preset's, else the sample stage's.
         #[range(0, 1000)]
         pub mixture: std::collections::BTreeMap<Comparison, f64> = Default::default(),
@@ -144,7 +147,7 @@ pub(crate) mod run {
         let (match_weight, non_match_weight, on) = (p.match_loss_weight, p.non_match_loss_weight, |r| p.l2_pixel_loss_on.contains(&r));
         let pixel_weighting = (!p.l2_pixel_loss_on.is_empty()).then(|| PixelWeighting { masked: on(NonMatchRegion::Masked), background: on(NonMatchRegion::Background), max_distance_px: p.pixel_margin });
         let loss = LossConfig { margin_masked: p.margin, margin_background: p.margin, margin_cross_object: p.margin, hard_negative_scaling, match_weight, non_match_weight, pixel_weighting, ..LossConfig::default() };
-        let augment = AugmentConfig { domain_randomize: p.domain_randomization.unwrap_or(preset.domain_randomization), rotate_180: p.rotate_180, ..AugmentConfig::default() };
+        let augment = AugmentConfig { domain_randomize: p.domain_randomization.unwrap_or(preset.domain_randomization), rotate_180: p.rotate_180, photometric_jitter_ev: p.photometric_jitter_ev, ..AugmentConfig::default() };
         let optimizer = OptimizerConfig { learning_rate: p.learning_rate, weight_decay: p.weight_decay, lr_decay_every: p.lr_decay_every, lr_decay_gamma: p.lr_decay, ..OptimizerConfig::default() };
         let pretrained = (!p.pretrained.is_empty()).then(|| std::path::PathBuf::from(&p.pretrained));
         let (steps, device, checkpoint_every) = (p.steps, p.device, p.checkpoint_every);

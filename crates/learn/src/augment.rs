@@ -1,4 +1,5 @@
-//! Background domain randomisation and random 180° rotation (§3.2).
+//! Background domain randomisation and random 180° rotation (§3.2), and a
+//! camera-like photometric jitter (not in the paper).
 //!
 //! Domain randomisation follows the authors' `domain_randomize_background`:
 //! every off-mask pixel is replaced by a random background image, which is
@@ -12,6 +13,13 @@
 //! `(W − 1 − u, H − 1 − v)`, i.e. flat index `i` to `W·H − 1 − i`; images,
 //! masks and every pixel index of that image rotate together, so
 //! correspondences stay valid. A and B are decided independently.
+//!
+//! Photometric jitter changes a whole image as another day's camera would:
+//! exposure `e ~ U(−j, j)` EV and white balance `w_c ~ U(−j/3, j/3)` EV per
+//! channel, i.e. every value times `2^(e + w_c)`, rounded and clamped. The
+//! simulated days differ in exposure and white balance (`don-sim`'s
+//! `variation`), while a within-scene pair shares both, so without it
+//! nothing in the loss asks a descriptor to ignore them.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -30,21 +38,28 @@ pub struct AugmentConfig {
     pub rotate_180: bool,
     /// Probability that one image is rotated (authors: 0.5).
     pub rotate_probability: f64,
+    /// Photometric jitter's largest exposure change, EV, each image
+    /// independently (0: off, nothing drawn).
+    #[serde(default)]
+    pub photometric_jitter_ev: f64,
 }
 
 impl Default for AugmentConfig {
     fn default() -> Self {
-        AugmentConfig { domain_randomize: true, domain_randomize_probability: 0.5, rotate_180: true, rotate_probability: 0.5 }
+        AugmentConfig { domain_randomize: true, domain_randomize_probability: 0.5, rotate_180: true, rotate_probability: 0.5, photometric_jitter_ev: 0.0 }
     }
 }
 
 /// What was applied to one pair.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Applied {
     pub domain_randomized_a: bool,
     pub domain_randomized_b: bool,
     pub rotated_a: bool,
     pub rotated_b: bool,
+    /// The gains `2^(e + w_c)` of A's and B's photometric jitter (1 when off).
+    pub gains_a: [f64; 3],
+    pub gains_b: [f64; 3],
 }
 
 fn random_rgb<R: Rng>(rng: &mut R) -> [f64; 3] {
@@ -87,6 +102,19 @@ pub fn domain_randomize_background<R: Rng>(image: &mut RgbImage, mask: &Mask, rn
                 image.data[i + c] = x.clamp(0.0, 255.0) as u8;
             }
         }
+    }
+}
+
+/// Draws one image's photometric gains for a largest exposure change of `max_ev` (module docs).
+pub fn photometric_gains<R: Rng>(max_ev: f64, rng: &mut R) -> [f64; 3] {
+    let exposure = (rng.random::<f64>() * 2.0 - 1.0) * max_ev;
+    [0; 3].map(|_| (exposure + (rng.random::<f64>() * 2.0 - 1.0) * max_ev / 3.0).exp2())
+}
+
+/// Multiplies every value of channel `c` by `gains[c]`, rounded and clamped to `[0, 255]`.
+pub fn apply_gains(image: &mut RgbImage, gains: [f64; 3]) {
+    for (i, x) in image.data.iter_mut().enumerate() {
+        *x = (*x as f64 * gains[i % 3]).round().clamp(0.0, 255.0) as u8;
     }
 }
 
@@ -140,7 +168,14 @@ pub fn rotate_pair_side_180(sample: &mut PairSample, side_a: bool) {
 /// Domain randomisation needs the image's mask; an image without one keeps
 /// its background (reported in [`Applied`]).
 pub fn augment_pair<R: Rng>(sample: &mut PairSample, cfg: &AugmentConfig, rng: &mut R) -> Applied {
-    let mut applied = Applied::default();
+    let mut applied = Applied { gains_a: [1.0; 3], gains_b: [1.0; 3], ..Applied::default() };
+    // The camera first, then the background pasted behind the object.
+    if cfg.photometric_jitter_ev > 0.0 {
+        applied.gains_a = photometric_gains(cfg.photometric_jitter_ev, rng);
+        applied.gains_b = photometric_gains(cfg.photometric_jitter_ev, rng);
+        apply_gains(&mut sample.image_a, applied.gains_a);
+        apply_gains(&mut sample.image_b, applied.gains_b);
+    }
     if cfg.domain_randomize {
         if rng.random::<f64>() < cfg.domain_randomize_probability
             && let Some(m) = &sample.mask_a
@@ -359,5 +394,46 @@ mod tests {
             }
         }
         assert!(solid > 0 && gradient > 0 && noisy > 0, "{solid} {gradient} {noisy}");
+    }
+
+    #[test]
+    fn photometric_jitter_scales_each_channel_within_its_bounds_and_off_draws_nothing() {
+        // Hand-computed: 100 · 2^1 = 200, 100 · 2^−1 = 50, 200 · 2 clamps to 255.
+        let mut im = RgbImage::new(2, 1, vec![100, 100, 200, 100, 100, 100]).unwrap();
+        apply_gains(&mut im, [2.0, 0.5, 2.0]);
+        assert_eq!(im.data, vec![200, 50, 255, 200, 50, 200]);
+
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let j = 0.6;
+        let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+        for _ in 0..2000 {
+            let g = photometric_gains(j, &mut rng);
+            for c in 0..3 {
+                let ev = g[c].log2();
+                assert!(ev.abs() <= j * 4.0 / 3.0 + 1e-12, "{ev} EV is beyond ±{} EV", j * 4.0 / 3.0);
+                lo = lo.min(ev);
+                hi = hi.max(ev);
+            }
+            // One exposure for all channels: channels differ by the white balance only.
+            assert!((g[0].log2() - g[1].log2()).abs() <= 2.0 * j / 3.0 + 1e-12);
+        }
+        assert!(lo < -0.9 * j && hi > 0.9 * j, "draws span [{lo}, {hi}] EV");
+
+        // Off: no draw, so the rest of the step's randomness is that of a run without it.
+        let (w, h) = (8, 6);
+        let mut sample = PairSample {
+            image_a: test_image(w, h, 1),
+            image_b: test_image(w, h, 2),
+            mask_a: None,
+            mask_b: None,
+            correspondences: Correspondences::default(),
+        };
+        let before = sample.image_a.clone();
+        let cfg = AugmentConfig { domain_randomize: false, rotate_180: false, ..AugmentConfig::default() };
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let applied = augment_pair(&mut sample, &cfg, &mut rng);
+        assert_eq!(sample.image_a.data, before.data);
+        assert_eq!(applied.gains_a, [1.0; 3]);
+        assert_eq!(rng.random::<u64>(), ChaCha8Rng::seed_from_u64(9).random::<u64>());
     }
 }
