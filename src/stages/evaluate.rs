@@ -12,7 +12,10 @@
 //! `figure3b_<mode>.png` (CDF of normalised pixel error),
 //! `figure3c_<mode>.png` (CDF of the fraction of object pixels closer than
 //! the truth), `cdf.json` (the curves, for suites), `headline.txt` (printed
-//! by `don run`), and for D = 2 `figure4_scatter.png`. The work is
+//! by `don run`), and for D = 2 `figure4_scatter.png`. The `keypoints` mode
+//! (`don_eval::keypoints`) looks named keypoints up across scenes and
+//! instances of a class, seen and unseen objects apart: `keypoints.csv` and
+//! summaries `keypoints`, `keypoints_seen`, `keypoints_unseen`. The work is
 //! `don_eval::heldout::run`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
@@ -26,7 +29,7 @@ don::params! {
         /// Ground-truth matches per pair (the authors: 100).
         #[range(1, 10_000)]
         pub matches_per_pair: u64 = 100,
-        /// Which pairs: within_scene, across_scene (the paper's headline), or both.
+        /// Which pairs: within_scene, across_scene (the paper's headline), keypoints (named keypoints across scenes and instances of a class; `keypoints.csv`).
         pub modes: Vec<EvalMode> = vec![EvalMode::WithinScene, EvalMode::AcrossScene],
         /// Within-scene pairs need this much camera translation, metres (the authors: 5 cm).
         #[range(0, 2)]
@@ -71,7 +74,24 @@ mod run {
     use don_dataset::scene::{Scene, names, read_rgb_png};
     use don_dataset::truth::SceneTruth;
     use don_eval::heldout::{EvalConfig, HeldOut};
+    use don_eval::keypoints::KeypointSources;
     use don_learn::RgbImage;
+
+    /// The keypoints of the held-out scenes' objects (exact, from the object models) and the
+    /// objects the model trained on (older train artifacts do not say: then neither seen nor unseen).
+    fn keypoint_sources(model: &don::kind::InputArtifact, held: &[HeldOut]) -> anyhow::Result<KeypointSources> {
+        let mut keypoints = std::collections::BTreeMap::new();
+        for o in held.iter().flat_map(|h| &h.scene.objects) {
+            if let Some(k) = don_sim::keypoints(&o.name).filter(|k| !k.is_empty()) {
+                keypoints.insert(o.name.clone(), k);
+            }
+        }
+        let trained_objects = match model.path(don_learn::outputs::TRAINED_OBJECTS) {
+            Ok(path) if path.exists() => Some(don_dataset::scene::read_json(&path)?),
+            _ => None,
+        };
+        Ok(KeypointSources { keypoints, trained_objects })
+    }
 
     pub fn run(p: EvaluateParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         let model = ctx.input("train")?;
@@ -93,6 +113,7 @@ mod run {
             scatter_pixels: if cfg.network.descriptor_dim == 2 { p.scatter_pixels } else { 0 },
             seed: ctx.seed(),
             chance_seed: ctx.seed_for("chance", 0),
+            keypoints: keypoint_sources(model, &held)?,
         };
         let mut describe = |path: &std::path::Path| {
             let img = read_rgb_png(path)?;

@@ -1,7 +1,7 @@
 //! `train`: the descriptor network trained with the pixelwise contrastive loss (paper §3.1–3.3,
 //! eqs. 1–5) on the pools of `sample`, images of `collect`, masks of `mask`. Presets name the paper's
 //! procedures; explicit params win. Checkpoints go in the scratch folder (a resumed run matches to float
-//! round-off); the artifact: `model.safetensors`, `config.json`, `steps.csv`, `curves.png`, `descriptors/`.
+//! round-off); the artifact: `model.safetensors`, `config.json`, `trained_objects.json`, `steps.csv`, `curves.png`, `descriptors/`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
 use don::vocab::{Backbone, Comparison, Device, NonMatchRegion, Preset};
@@ -113,7 +113,7 @@ impl Params for TrainParams {
 static INPUTS: [InputSlot; 3] = [InputSlot::one("sample", "the pools of pairs and matches"), InputSlot::one("collect", "the scans the pools were drawn from (images)"), InputSlot::one("mask", "object masks (non-matches, domain randomisation)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<TrainParams>("train", 5, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
+    let def = KindDef::new::<TrainParams>("train", 6, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -154,12 +154,24 @@ pub(crate) mod run {
         Ok(TrainConfig { loss, augment, mixture, optimizer, steps, seed, device, checkpoint_every, pretrained, ..TrainConfig::paper(network_config(p)) })
     }
 
+    /// The objects of the scenes the pools draw from (evaluate's keypoint mode tells seen objects from unseen by them).
+    fn trained_objects(pools: &Pools, collect: &don::kind::InputArtifact) -> anyhow::Result<std::collections::BTreeSet<String>> {
+        let scenes: std::collections::BTreeSet<u64> = pools.pools.values().flatten().flat_map(|p| [p.scene_a, p.scene_b]).collect();
+        let mut objects = std::collections::BTreeSet::new();
+        for s in scenes {
+            let scene = don_dataset::scene::Scene::open(collect.path(don_dataset::scene::names::scene_dir(s))?)?;
+            objects.extend(scene.objects.into_iter().map(|o| o.name));
+        }
+        Ok(objects)
+    }
+
     pub fn run(p: TrainParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         tch::set_num_threads(p.torch_threads.max(1) as i32);
         let counts = PoolSamplerConfig { max_matches: p.max_matches as usize, non_matches_per_match: p.non_matches_per_match as usize, blind_non_matches: p.blind_non_matches as usize };
         let mut sampler = PoolSampler::new(ctx.input("sample")?.path(".")?, ctx.input("collect")?.path(".")?, ctx.input("mask")?.path(".")?, counts)?;
         let cfg = train_config(&p, sampler.pools(), ctx.seed())?;
         std::fs::write(ctx.out_dir().join("config.json"), serde_json::to_vec_pretty(&cfg)?)?;
+        std::fs::write(ctx.out_dir().join(outputs::TRAINED_OBJECTS), serde_json::to_vec_pretty(&trained_objects(sampler.pools(), ctx.input("collect")?)?)?)?;
         let mut trainer = Trainer::new(cfg.clone(), Some(&ctx.scratch_dir()?.join("checkpoints")))?;
         println!("{}", outputs::start_message(&trainer));
         trainer.run(&mut sampler, &mut |r| {

@@ -10,6 +10,7 @@ use crate::pools::{Pair, match_file, read_matches};
 use don_vocab::Comparison;
 use crate::scene::read_json;
 use anyhow::Result;
+use don_geometry::Keypoint;
 use don_geometry::camera::{Intrinsics, Pose, pose_from_rows};
 use don_geometry::image::{DepthImage, MaskImage, read_depth_png, read_mask_png};
 use serde::Deserialize;
@@ -83,6 +84,74 @@ impl SceneTruth {
     /// The link of another scene with the same name.
     pub fn link_named(&self, name: &str) -> Option<(u16, &Link)> {
         self.links.iter().find(|(_, l)| l.name == name).map(|(id, l)| (*id, l))
+    }
+}
+
+/// A keypoint of `object` in one scene: its link's id, and its world point and outward normal
+/// through the link's pose there.
+pub struct KeypointInScene {
+    pub link_id: u16,
+    pub point: nalgebra::Point3<f64>,
+    pub normal: nalgebra::Vector3<f64>,
+}
+
+impl SceneTruth {
+    /// Where `keypoint` of `object` is in this scene (None: the scene has no such link).
+    pub fn keypoint(&self, object: &str, keypoint: &Keypoint) -> Option<KeypointInScene> {
+        let (link_id, link) = self.link_named(&format!("{object}/{}", keypoint.link))?;
+        Some(KeypointInScene {
+            link_id,
+            point: link.world_from_link * nalgebra::Point3::from(keypoint.position),
+            normal: link.world_from_link.rotation * nalgebra::Vector3::from(keypoint.normal),
+        })
+    }
+
+    /// The pixel of frame `i` that shows the keypoint, with how squarely its surface faces the
+    /// camera (cosine), or None where it faces away, leaves the image or is hidden. The pixel
+    /// is the nearest, within 2 px of the projection, that shows the keypoint's link at its
+    /// depth (±6 mm): a keypoint on a silhouette projects half a pixel off it.
+    pub fn keypoint_pixel(&self, frame: &FrameTruth, i: usize, k: &KeypointInScene) -> Option<(f64, u32, u32)> {
+        let pose = self.poses.get(i)?;
+        let pc = pose.inverse() * k.point;
+        let uv = self.camera.project(&pc)?;
+        let facing = k.normal.dot(&(pose.translation.vector - k.point.coords).normalize());
+        if facing <= 0.0 {
+            return None;
+        }
+        let (w, h) = (self.camera.width as i64, self.camera.height as i64);
+        let mut pick: Option<(f64, u32, u32)> = None;
+        for dv in -2i64..=2 {
+            for du in -2i64..=2 {
+                let (u, v) = (uv.x.round() as i64 + du, uv.y.round() as i64 + dv);
+                if u < 0 || v < 0 || u >= w || v >= h {
+                    continue;
+                }
+                let (u, v) = (u as u32, v as u32);
+                let on = frame.link.get(u, v) == k.link_id && (frame.depth.get(u, v) as f64 - pc.z).abs() < 0.006;
+                let d = (u as f64 - uv.x).powi(2) + (v as f64 - uv.y).powi(2);
+                if on && pick.is_none_or(|q| d < q.0) {
+                    pick = Some((d, u, v));
+                }
+            }
+        }
+        pick.map(|(_, u, v)| (facing, u, v))
+    }
+
+    /// The frame that sees the keypoint best (its surface most squarely toward the camera) and
+    /// the pixel there ([`SceneTruth::keypoint_pixel`]): where a user would click it.
+    pub fn best_keypoint_view(&self, k: &KeypointInScene) -> Result<Option<(usize, u32, u32)>> {
+        let mut best: Option<(f64, usize, u32, u32)> = None;
+        for (i, pose) in self.poses.iter().enumerate() {
+            // Only frames that would beat the best so far are read.
+            let facing = k.normal.dot(&(pose.translation.vector - k.point.coords).normalize());
+            if facing <= 0.0 || best.is_some_and(|b| b.0 >= facing) {
+                continue;
+            }
+            if let Some((facing, u, v)) = self.keypoint_pixel(&self.frame(i)?, i, k) {
+                best = Some((facing, i, u, v));
+            }
+        }
+        Ok(best.map(|(_, i, u, v)| (i, u, v)))
     }
 }
 

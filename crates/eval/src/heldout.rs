@@ -38,6 +38,8 @@ pub struct EvalConfig {
     pub seed: u64,
     /// Seeds chance's draws (a stream of its own).
     pub chance_seed: u64,
+    /// The `keypoints` mode's keypoints and trained objects.
+    pub keypoints: crate::keypoints::KeypointSources,
 }
 
 /// One held-out scene with its ground truth.
@@ -71,6 +73,30 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
     let total = cfg.modes.len() as u64 * cfg.pairs;
     let mut done = 0;
     for mode in &cfg.modes {
+        if mode == "keypoints" {
+            let mut describe_frame = |h: &HeldOut, f: usize| describe(&h.scene.path(&names::rgb(f)));
+            let base = done;
+            let rows = crate::keypoints::lookups(cfg.pairs, held, &cfg.keypoints, &mut describe_frame, &mut rng, &mut chance_rng, &mut |n| progress(base + n, total, mode))?;
+            done = base + cfg.pairs;
+            if rows.is_empty() {
+                println!("keypoints: skipped, no two held-out scenes show a keypoint of objects of one class");
+                continue;
+            }
+            for (group, g) in crate::keypoints::groups(&rows) {
+                let (model, chance): (Vec<MatchRow>, Vec<MatchRow>) = g.iter().map(|r| (r.model.clone(), r.chance.clone())).unzip();
+                let s = ModeSummary { model: summarize(&model, cam.width, cam.height, cfg.area_limit_m), chance: summarize(&chance, cam.width, cam.height, cfg.area_limit_m) };
+                let line = crate::keypoints::headline(group, &g, &s.model);
+                println!("{line}");
+                headlines.push(line);
+                let c = figures::ModeCurves::of(&model, &chance, s.model.image_diagonal_px);
+                figures::figure3b(&format!("Figure 3b, {group}"), &[("model", &c)], &c, s.model.image_diagonal_px).save(&out.join(format!("figure3b_{group}.png")))?;
+                figures::figure3c(&format!("Figure 3c, {group}"), &[("model", &c)], &c).save(&out.join(format!("figure3c_{group}.png")))?;
+                curves.insert(group.to_string(), serde_json::to_value(&c)?);
+                summaries.insert(group.to_string(), s);
+            }
+            std::fs::write(out.join("keypoints.csv"), crate::keypoints::to_csv(&rows))?;
+            continue;
+        }
         let within = mode == "within_scene";
         if !within && !held.iter().any(|a| held.iter().any(|b| a.index != b.index && a.scene.objects == b.scene.objects)) {
             println!("across_scene: skipped, no two held-out scenes hold the same objects");

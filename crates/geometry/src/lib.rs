@@ -73,6 +73,7 @@ pub mod camera;
 pub mod downsample;
 pub mod error;
 pub mod image;
+pub mod keypoint;
 pub mod mask;
 pub mod mesh;
 pub mod plane;
@@ -83,3 +84,4 @@ pub mod synthetic;
 pub mod tsdf;
 
 pub use error::{GeometryError, Result};
+pub use keypoint::Keypoint;

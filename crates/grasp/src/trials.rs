@@ -9,7 +9,7 @@ use don_dataset::truth::SceneTruth;
 use don_eval::metrics::Descriptors;
 use don_sim::ScanSpec;
 use don_sim::trial::{TrialWorld, preset_viewpoints};
-use nalgebra::{Point3, Vector3};
+use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -70,44 +70,11 @@ fn depth_view(o: &don_sim::trial::Observation) -> DepthView {
     DepthView { k: o.k, camera_to_world: o.camera_to_world, depth_m: o.depth_mm.iter().map(|&d| d as f32 * 1e-3).collect() }
 }
 
-/// The frame of a scene that sees `keypoint` of the object best (the normal most toward the
-/// camera) and the pixel there, within 2 px of its projection, that shows the keypoint's link
-/// at its depth (±6 mm; a keypoint on a silhouette projects half a pixel off it): the user's
-/// click.
+/// The frame of a scene that sees `keypoint` of the object best and the pixel there: the
+/// user's click ([`SceneTruth::best_keypoint_view`]).
 pub fn reference_pixel(truth: &SceneTruth, object: &str, keypoint: &don_sim::Keypoint) -> anyhow::Result<Option<(usize, u32, u32)>> {
-    let Some((link_id, link)) = truth.link_named(&format!("{object}/{}", keypoint.link)) else { anyhow::bail!("the reference scene has no link {object}/{}", keypoint.link) };
-    let p = link.world_from_link * Point3::from(keypoint.position);
-    let n = link.world_from_link.rotation * Vector3::from(keypoint.normal);
-    let (w, h) = (truth.camera.width as i64, truth.camera.height as i64);
-    let mut best: Option<(f64, usize, u32, u32)> = None;
-    for (i, pose) in truth.poses.iter().enumerate() {
-        let pc = pose.inverse() * p;
-        let Some(uv) = truth.camera.project(&pc) else { continue };
-        let facing = n.dot(&(pose.translation.vector - p.coords).normalize());
-        if facing <= 0.0 || best.is_some_and(|b| b.0 >= facing) {
-            continue;
-        }
-        let frame = truth.frame(i)?;
-        let mut pick: Option<(f64, u32, u32)> = None;
-        for dv in -2i64..=2 {
-            for du in -2i64..=2 {
-                let (u, v) = (uv.x.round() as i64 + du, uv.y.round() as i64 + dv);
-                if u < 0 || v < 0 || u >= w || v >= h {
-                    continue;
-                }
-                let (u, v) = (u as u32, v as u32);
-                let on = frame.link.get(u, v) == link_id && (frame.depth.get(u, v) as f64 - pc.z).abs() < 0.006;
-                let d = (u as f64 - uv.x).powi(2) + (v as f64 - uv.y).powi(2);
-                if on && pick.is_none_or(|q| d < q.0) {
-                    pick = Some((d, u, v));
-                }
-            }
-        }
-        if let Some((_, u, v)) = pick {
-            best = Some((facing, i, u, v));
-        }
-    }
-    Ok(best.map(|(_, i, u, v)| (i, u, v)))
+    let Some(k) = truth.keypoint(object, keypoint) else { anyhow::bail!("the reference scene has no link {object}/{}", keypoint.link) };
+    truth.best_keypoint_view(&k)
 }
 
 /// Runs every scene's trials; `describe(rgb, width, height)` gives a view's descriptors.

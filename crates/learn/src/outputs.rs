@@ -1,7 +1,7 @@
 //! What the train stage writes besides its config: the per-step records
 //! (`steps.csv`), their curves (`curves.png`), the model
-//! (`model.safetensors`), and descriptor images of frames no training pair
-//! used (`descriptors/`).
+//! (`model.safetensors`), descriptor images of frames no training pair
+//! used (`descriptors/`), and the objects it trained on ([`TRAINED_OBJECTS`]).
 
 use std::collections::BTreeSet;
 use std::io::Write;
@@ -12,6 +12,10 @@ use anyhow::{Context, Result};
 use crate::descriptor_image::{descriptor_rgb, training_curves, write_png};
 use crate::pool_sampler::PoolSampler;
 use crate::train::{Start, StepRecord, Trainer, descriptors};
+
+/// The train artifact's list of the objects of the scenes its pairs came from (a JSON array of
+/// names): `evaluate`'s keypoint mode tells seen objects from unseen by it.
+pub const TRAINED_OBJECTS: &str = "trained_objects.json";
 
 /// How the run starts, and on what, in words (for the log).
 pub fn start_message(trainer: &Trainer) -> String {

@@ -98,17 +98,7 @@ pub(crate) struct ObjectModel {
     pub keypoints: Vec<Keypoint>,
 }
 
-/// A named point on an object's surface, exact in its link's frame (computed from the same
-/// numbers that shape the mesh), with the outward surface normal there.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Keypoint {
-    /// "tail", "head", "right_ear", "heel", "toe", "handle", "rim", "brim", "crown".
-    pub name: String,
-    /// Link (rigid body) the point is fixed to, e.g. "seg_8".
-    pub link: String,
-    pub position: [f64; 3],
-    pub normal: [f64; 3],
-}
+pub use don_geometry::Keypoint;
 
 fn keypoint(name: &str, link: &str, position: [f64; 3], normal: [f64; 3]) -> Keypoint {
     Keypoint { name: name.into(), link: link.into(), position, normal }

@@ -185,6 +185,8 @@ words! {
         WithinScene = "within_scene",
         /// Two scenes of the object (other configurations, deformations): the paper's headline.
         AcrossScene = "across_scene",
+        /// Named keypoints (tail, heel, …) clicked in one scene and looked up in another scene of the object or another instance of its class, seen and unseen objects apart.
+        Keypoints = "keypoints",
     }
 
     /// The two sets of within-scene non-matches (pixel B on the object, or off it).
