@@ -64,6 +64,7 @@ kind = "evaluate"
 inputs = ["train", "heldout"]
 pairs = 4
 matches_per_pair = 20
+modes = ["within_scene", "across_scene", "keypoints"]
 "#;
 
 fn json(p: &Path) -> serde_json::Value {
@@ -151,6 +152,7 @@ fn the_chain_runs_and_training_resumes() {
     let eval = json(&at("evaluate").join("summary.json"));
     assert!(eval["within_scene"]["matches"].as_u64().unwrap() > 0, "{eval}");
     assert!(at("evaluate").join("matches.csv").exists());
+    keypoint_rows_are_where_the_object_model_puts_them(&at("evaluate"), &at("heldout"), &eval);
 
     // The same declaration gives the same bytes: two more caches, other
     // schedules and thread budgets, no interruption; the first run's
@@ -165,6 +167,39 @@ fn the_chain_runs_and_training_resumes() {
         assert_eq!(second.provenance[id].digest, third.provenance[id].digest, "stage {label} differs between two runs");
         assert_eq!(second.provenance[id].digest, p.digest, "stage {label} differs between a resumed and an uninterrupted run");
     }
+}
+
+/// Every keypoint lookup's pixels are the projection of the object model's keypoint through
+/// the link's pose in that scene and the frame's camera pose (within 2 px, the search radius,
+/// and half a pixel of rounding); B's object, trained on, is seen.
+fn keypoint_rows_are_where_the_object_model_puts_them(evaluate: &Path, heldout: &Path, summary: &serde_json::Value) {
+    use don_dataset::scene::{Scene, names};
+    let text = std::fs::read_to_string(evaluate.join("keypoints.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |row: &[&str], name: &str| row[header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"))].to_string();
+    let models = don_sim::keypoints("mug_1").unwrap();
+    let mut n = 0;
+    for line in lines {
+        let row: Vec<&str> = line.split(',').collect();
+        assert_eq!(col(&row, "seen"), "1", "mug_1 was trained on: {line}");
+        let k = models.iter().find(|k| k.name == col(&row, "keypoint")).unwrap();
+        for side in ["a", "b"] {
+            let scene: u64 = col(&row, &format!("scene_{side}")).parse().unwrap();
+            let frame: usize = col(&row, &format!("frame_{side}")).parse().unwrap();
+            let (u, v): (f64, f64) = (col(&row, &format!("u_{side}")).parse().unwrap(), col(&row, &format!("v_{side}")).parse().unwrap());
+            let s = Scene::open(heldout.join(names::scene_dir(scene))).unwrap();
+            let truth = don_dataset::truth::SceneTruth::open(&heldout.join(names::scene_dir(scene)).join("gt"), s.camera).unwrap();
+            let (_, link) = truth.link_named(&format!("mug_1/{}", k.link)).unwrap();
+            let p = truth.poses[frame].inverse() * (link.world_from_link * nalgebra::Point3::from(k.position));
+            let uv = s.camera.project(&p).unwrap();
+            assert!((uv.x - u).hypot(uv.y - v) <= 2.0 * 2f64.sqrt() + 0.5, "{} of side {side} at ({u}, {v}), projects to {uv}: {line}", k.name);
+        }
+        n += 1;
+    }
+    assert!(n > 0, "no keypoint lookups");
+    assert_eq!(summary["keypoints_seen"]["matches"].as_u64(), Some(n), "{summary}");
+    assert!(summary.get("keypoints_unseen").is_none(), "{summary}");
 }
 
 /// The step of the checkpoint in `scratch`, 0 if none yet.
