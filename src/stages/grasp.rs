@@ -2,7 +2,9 @@
 //! simulation, measured.
 //!
 //! The target is a named keypoint of an object model, clicked (projected) in the frame of a
-//! reference scene of the `collect` input that sees it best; the stored target is the model's
+//! reference scene of the `collect` input that sees it best; in the trial scenes it is the
+//! keypoint of that name on `trial_target` (the same object in a new configuration, another
+//! instance of its class, or one object of a pile of `trial_objects`); the stored target is the model's
 //! descriptor there plus a match threshold, as the authors' robot code keeps it. Each trial is
 //! a new scene (indices from `first_scene`, held-out days): the arm records the pre-set views,
 //! and three methods go to the same planner and hand: the best descriptor match (not found
@@ -10,16 +12,22 @@
 //! machinery alone achieves) and a random point on the object (what descriptors must beat).
 //! The kind reads ground truth for the target's click and for scoring only: the descriptor
 //! path opens the reference scene through a view of the input without gt/. Output:
-//! `trials.csv`, `summary.json`, `headline.txt`, `success.png`. The work is
+//! `trials.csv`, `summary.json`, `headline.txt`, `success.png`, and `sheets/trial_NNNN.png`
+//! (the reference click, each view's best-match heatmap, the true target and every method's
+//! grasp). The work is
 //! `don_grasp::trials`.
 
-use don::kind::{InputSlot, KindDef, Params};
+use don::kind::{InputSlot, KindDef, ParamError, Params};
 use don::vocab::{Keypoint, Object};
 
 don::params! {
     pub struct GraspParams {
-        /// The object of every trial scene (and of the target).
+        /// The object whose keypoint is clicked in the reference scene (and, unless trial_objects says otherwise, the one object of every trial scene).
         pub object: Object = Object::Caterpillar,
+        /// The objects of every trial scene, dropped together (a pile for clutter trials); empty: [object].
+        pub trial_objects: Vec<Object> = Vec::new(),
+        /// The object of the trial scenes whose keypoint is the target: another instance of object's class for class trials; unset: object.
+        pub trial_target: Option<Object> = None,
         /// The target: a named keypoint of the object (caterpillar: tail, head, right_ear; shoe: heel, toe; mug: handle, rim; hat: brim, crown).
         pub keypoint: Keypoint = Keypoint::Tail,
         /// Which scene of the collect input is the reference (0: its first).
@@ -46,13 +54,37 @@ don::params! {
     }
 }
 
-// Every number's bounds are its #[range]; nothing spans fields.
-impl Params for GraspParams {}
+impl GraspParams {
+    pub fn trial_objects(&self) -> Vec<Object> {
+        if self.trial_objects.is_empty() { vec![self.object] } else { self.trial_objects.clone() }
+    }
+
+    pub fn trial_target(&self) -> Object {
+        self.trial_target.unwrap_or(self.object)
+    }
+}
+
+// Every number's bounds are its #[range].
+impl Params for GraspParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        let (target, objects) = (self.trial_target(), self.trial_objects());
+        if !objects.contains(&target) {
+            return Err(ParamError::on("trial_target", format!("{target} is not among the trial objects {objects:?}: add it to trial_objects")));
+        }
+        if objects.iter().filter(|o| **o == target).count() > 1 {
+            return Err(ParamError::on("trial_objects", format!("{target} appears twice, so the target is ambiguous")));
+        }
+        if target.class() != self.object.class() {
+            return Err(ParamError::on("trial_target", format!("{target} is a {}, the clicked {} a {}: a keypoint carries over within a class only", target.class(), self.object, self.object.class())));
+        }
+        Ok(())
+    }
+}
 
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the reference scene (its gt/ places the keypoint)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<GraspParams>("grasp", 2, "Grasp a named keypoint in new scenes: descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth();
+    let def = KindDef::new::<GraspParams>("grasp", 3, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth();
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -85,14 +117,17 @@ mod run {
         let robot = collect.without_ground_truth();
         let img = don_dataset::scene::read_rgb_png(&robot.path(format!("{}/{}", names::scene_dir(index), names::rgb(frame)))?)?;
         let rgb = |w: usize, h: usize, data: Vec<u8>| RgbImage::new(w, h, data);
-        let ref_desc = descriptor_image(&net, &rgb(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())?)?;
+        let ref_bytes: Vec<u8> = img.data.into_iter().flatten().collect();
+        let ref_desc = descriptor_image(&net, &rgb(img.width as usize, img.height as usize, ref_bytes.clone())?)?;
         let (sx, sy) = (ref_desc.width as f64 / scene.camera.width as f64, ref_desc.height as f64 / scene.camera.height as f64);
         let pixel = ((v as f64 + 0.5) * sy - 0.5).round() as u32 * ref_desc.width + ((u as f64 + 0.5) * sx - 0.5).round() as u32;
         let reference = ref_desc.at(pixel).to_vec();
         eprintln!("reference: scene {index} frame {frame} pixel ({u}, {v}), descriptor {reference:?}");
+        let objects: Vec<String> = p.trial_objects().iter().map(|o| o.name().to_string()).collect();
+        let target = p.trial_target();
         let specs: Vec<don_sim::ScanSpec> = (p.first_scene..p.first_scene + p.trials)
             .map(|i| don_sim::ScanSpec {
-                objects: vec![object.to_string()],
+                objects: objects.clone(),
                 width: scene.camera.width,
                 height: scene.camera.height,
                 seed: derive_seed(ctx.pipeline_seed(), &format!("scene/{i}")),
@@ -101,8 +136,13 @@ mod run {
                 ..don_sim::ScanSpec::default()
             })
             .collect();
+        let mut click = don_grasp::sheet::Canvas { width: img.width, height: img.height, rgb: ref_bytes };
+        click.cross((u as f64, v as f64), 7, don_grasp::sheet::MATCH);
+        let reference_tile = don_chart::Tile { caption: format!("reference: scene {index}, frame {frame}, {} clicked at ({u}, {v})", keypoint.name), width: click.width, height: click.height, rgb: click.rgb };
+        let sheets = ctx.out_dir().join("sheets");
+        std::fs::create_dir_all(&sheets)?;
         let setup = TrialSetup {
-            object_index: 0,
+            object_index: objects.iter().position(|o| o == target.name()).expect("validate: the target is a trial object"),
             keypoint: keypoint.name.as_str(),
             reference: &reference,
             threshold: p.threshold as f32,
@@ -110,10 +150,13 @@ mod run {
             gripper: don_grasp::trials::simulated_gripper(),
             on_target_m: p.on_target_m,
             seed: ctx.seed(),
+            sheets: Some((sheets, reference_tile)),
         };
         let mut describe = |data: &[u8], w: u32, h: u32| descriptor_image(&net, &rgb(w as usize, h as usize, data.to_vec())?);
         let progress = ctx.progress().clone();
         let rows = run_trials(&specs, &setup, &mut describe, &mut |done, total| progress.set(done, total, "trials"))?;
-        write_outputs(&rows, ctx.out_dir(), &format!("{object} {}", keypoint.name))
+        let title = if target == p.object { format!("{object} {}", keypoint.name) } else { format!("{} {} (clicked on {object})", target.name(), keypoint.name) };
+        let title = if objects.len() > 1 { format!("{title} among {} objects", objects.len()) } else { title };
+        write_outputs(&rows, ctx.out_dir(), &title)
     }
 }

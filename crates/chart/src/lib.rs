@@ -447,3 +447,56 @@ pub fn log_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
     let (a, b) = (lo.log10().floor(), hi.log10().ceil());
     (10f64.powf(a), 10f64.powf(if b > a { b } else { a + 1.0 }))
 }
+
+/// One picture of a [`sheet`] with its caption.
+pub struct Tile {
+    pub caption: String,
+    pub width: u32,
+    pub height: u32,
+    /// 8-bit RGB, rows top first.
+    pub rgb: Vec<u8>,
+}
+
+/// A contact sheet: a title, tiles in rows of `columns` each under its caption, and a legend
+/// of coloured keys under them (what the marks drawn into the tiles mean).
+pub fn sheet(title: &str, tiles: &[Tile], columns: usize, legend: &[(Rgb, &str)]) -> Result<Image> {
+    register_font();
+    if tiles.is_empty() || columns == 0 {
+        bail!("sheet `{title}` has no tiles");
+    }
+    let (cell_w, cell_h) = (tiles.iter().map(|t| t.width).max().unwrap_or(0) + 12, tiles.iter().map(|t| t.height).max().unwrap_or(0) + 28);
+    let rows = tiles.len().div_ceil(columns) as u32;
+    let (top, legend_h) = (40u32, 26 * legend.len().div_ceil(3).max(1) as u32 + 10);
+    let (w, h) = (cell_w * columns.min(tiles.len()) as u32 + 12, top + rows * cell_h + legend_h);
+    let mut rgb = vec![255u8; (w * h * 3) as usize];
+    let origin = |i: usize| (12 + (i % columns) as u32 * cell_w, top + (i / columns) as u32 * cell_h + 22);
+    for (i, t) in tiles.iter().enumerate() {
+        if t.rgb.len() != (t.width * t.height * 3) as usize {
+            bail!("sheet `{title}`: tile `{}` has {} bytes for {}×{} RGB", t.caption, t.rgb.len(), t.width, t.height);
+        }
+        let (x0, y0) = origin(i);
+        for y in 0..t.height {
+            let (src, dst) = ((y * t.width * 3) as usize, (((y0 + y) * w + x0) * 3) as usize);
+            rgb[dst..dst + (t.width * 3) as usize].copy_from_slice(&t.rgb[src..src + (t.width * 3) as usize]);
+        }
+    }
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.draw_text(title, &(FAMILY, 22).into_font().color(&BLACK), (12, 10)).map_err(plot_err)?;
+        let caption = (FAMILY, 14).into_font().color(&BLACK);
+        for (i, t) in tiles.iter().enumerate() {
+            let (x0, y0) = origin(i);
+            root.draw_text(&t.caption, &caption, (x0 as i32, y0 as i32 - 18)).map_err(plot_err)?;
+        }
+        let y_legend = (top + rows * cell_h + 4) as i32;
+        let key_w = (w as i32 - 24) / 3;
+        for (i, (c, text)) in legend.iter().enumerate() {
+            let (x, y) = (12 + (i % 3) as i32 * key_w, y_legend + (i / 3) as i32 * 26);
+            root.draw(&Rectangle::new([(x, y + 3), (x + 14, y + 17)], color(*c).filled())).map_err(plot_err)?;
+            root.draw(&Rectangle::new([(x, y + 3), (x + 14, y + 17)], BLACK.stroke_width(1))).map_err(plot_err)?;
+            root.draw_text(text, &(FAMILY, 14).into_font().color(&BLACK), (x + 20, y + 3)).map_err(plot_err)?;
+        }
+        root.present().map_err(plot_err)?;
+    }
+    Ok(Image { width: w, height: h, rgb, boxes: Vec::new() })
+}

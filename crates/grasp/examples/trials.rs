@@ -32,6 +32,7 @@ fn main() -> anyhow::Result<()> {
         gripper: don_grasp::trials::simulated_gripper(),
         on_target_m: 0.02,
         seed: 1,
+        sheets: None,
     };
     let mut describe = |rgb: &[u8], w: u32, h: u32| Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()));
     let t0 = std::time::Instant::now();

@@ -15,7 +15,8 @@
 //!   less the contacts' distance from the point. The best is returned.
 //!
 //! * [`trials`]: the `grasp` stage's work: trials in new simulated scenes with the
-//!   descriptor, oracle and random targets handed to the same planner, scored by the truth.
+//!   descriptor, oracle and random targets handed to the same planner, scored by the truth;
+//!   [`sheet`] draws each trial's contact sheet.
 //!
 //! Knows nothing of TOML or the cache. `locate`, `cloud` and `plan` know nothing of the
 //! simulator either: views in, a grasp pose out.
@@ -23,6 +24,7 @@
 pub mod cloud;
 pub mod locate;
 pub mod plan;
+pub mod sheet;
 pub mod trials;
 
 pub use cloud::{PointCloud, fuse};

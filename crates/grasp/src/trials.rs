@@ -5,6 +5,7 @@
 //! true point, the object's pixels for the random baseline, the outcome) stays here.
 
 use crate::{DepthView, Gripper, Located, PlanParams, fuse, locate, plan_grasp};
+use don_chart::Tile;
 use don_dataset::truth::SceneTruth;
 use don_eval::metrics::Descriptors;
 use don_sim::ScanSpec;
@@ -64,6 +65,9 @@ pub struct TrialSetup<'a> {
     /// On-target: a pad contact within this distance of the true point (metres).
     pub on_target_m: f64,
     pub seed: u64,
+    /// Where to write each trial's contact sheet (`trial_NNNN.png`), with the reference tile
+    /// that heads every sheet (the reference image with the click marked); None: no sheets.
+    pub sheets: Option<(std::path::PathBuf, don_chart::Tile)>,
 }
 
 fn depth_view(o: &don_sim::trial::Observation) -> DepthView {
@@ -105,10 +109,12 @@ pub fn run_trials(
         let cloud = fuse(&views, &Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0), 0.5, 0.4, 0.004);
         let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let object_id = (setup.object_index + 1) as u16;
+        let located = locate(&views, &descriptors, setup.reference, setup.threshold, 11);
+        let mut grasps = Vec::new();
         for method in METHODS {
             let (point, found, distance) = match method {
-                "descriptor" => match locate(&views, &descriptors, setup.reference, setup.threshold, 11) {
-                    Located::Found { point, best, .. } => (Some(point), true, best.distance),
+                "descriptor" => match &located {
+                    Located::Found { point, best, .. } => (Some(*point), true, best.distance),
                     l @ Located::NotFound { .. } => (None, false, l.best_distance()),
                 },
                 "oracle" => (Some(true_point), true, f32::NAN),
@@ -151,6 +157,7 @@ pub fn run_trials(
             let t_plan = std::time::Instant::now();
             let grasp = point.and_then(|p| plan_grasp(&cloud, &p, &setup.gripper, &setup.plan, &mut rng));
             plan_s += t_plan.elapsed().as_secs_f64();
+            grasps.push(grasp.clone());
             if let Some(g) = grasp {
                 // each method grasps the scene as it settled
                 let t_exec = std::time::Instant::now();
@@ -171,6 +178,19 @@ pub fn run_trials(
             }
             rows.push(row);
         }
+        if let Some((dir, reference)) = &setup.sheets {
+            let outcome: Vec<String> = rows[rows.len() - METHODS.len()..]
+                .iter()
+                .map(|r| format!("{} {}", r.method, if r.success == 1 { "success" } else if r.held == 1 { "held off target" } else if r.planned == 1 { "dropped" } else if r.match_found == 1 { "no grasp" } else { "not found" }))
+                .collect();
+            let mut tiles = vec![Tile { caption: reference.caption.clone(), width: reference.width, height: reference.height, rgb: reference.rgb.clone() }];
+            for (i, (o, view)) in seen.iter().zip(&views).enumerate() {
+                let best = located.per_view().iter().find(|m| m.view == i);
+                tiles.push(crate::sheet::view_tile(i, &o.rgb, view, &descriptors[i], setup.reference, setup.threshold, best, &true_point, &grasps));
+            }
+            let title = format!("trial {t} (scene {}): {}", spec.scene_index, outcome.join(", "));
+            don_chart::sheet(&title, &tiles, 3, &sheet_legend())?.save(&dir.join(format!("trial_{t:04}.png")))?;
+        }
         eprintln!(
             "trial {t} (scene {}): world and settling {world_s:.2} s, {} views {views_s:.2} s, descriptors {describe_s:.2} s, planning {plan_s:.2} s, \
              execution {execute_s:.2} s, total {:.2} s",
@@ -181,6 +201,20 @@ pub fn run_trials(
         progress(t as u64 + 1, specs.len() as u64);
     }
     Ok(rows)
+}
+
+/// What a sheet's marks mean.
+fn sheet_legend() -> Vec<(don_chart::Rgb, &'static str)> {
+    use crate::sheet::{HEAT, MATCH, MATCH_OVER, METHOD_COLOURS, TRUTH};
+    vec![
+        (HEAT, "tint: descriptor near the target's"),
+        (MATCH, "best match under the threshold"),
+        (MATCH_OVER, "best match over the threshold"),
+        (TRUTH, "ring: the true target point"),
+        (METHOD_COLOURS[0], "descriptor's grasp (pads' closing line)"),
+        (METHOD_COLOURS[1], "oracle's grasp"),
+        (METHOD_COLOURS[2], "random point's grasp"),
+    ]
 }
 
 /// Per method: trials, and the fractions found, planned, held, on target and successful.
