@@ -32,16 +32,19 @@ pub fn suite(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<()> {
     }
     // The compared stage's evaluations, side by side (figures and a table).
     if let Some(compare) = &suite.compare {
+        // grasp artifacts are compared as grasps, evaluate's (and any other kind's) as matches
+        let is_grasp = suite.variants.iter().flat_map(|v| &v.pipeline.stages).any(|s| &s.name == compare && s.kind == "grasp");
+        let output = if is_grasp { "summary.json" } else { "cdf.json" };
         let results: Vec<don_eval::suite::VariantResult> = suite
             .variants
             .iter()
             .enumerate()
             .filter_map(|(pi, v)| summary.provenance.get(&graph.by_stage[&(pi, compare.clone())]).map(|p| (v, p)))
-            .filter(|(_, p)| cache.artifact_path(&p.key).join("cdf.json").exists())
+            .filter(|(_, p)| cache.artifact_path(&p.key).join(output).exists())
             .map(|(v, p)| don_eval::suite::VariantResult { name: v.name.clone(), dir: cache.artifact_path(&p.key), digest: p.digest.clone() })
             .collect();
         if !results.is_empty() {
-            let table = don_eval::suite::compare(&results, &suite.name, &out)?;
+            let table = if is_grasp { don_eval::grasp::compare(&results, &suite.name, &out)? } else { don_eval::suite::compare(&results, &suite.name, &out)? };
             let _ = writeln!(md, "\n## {compare}\n\n{table}");
         }
     }

@@ -14,11 +14,14 @@
 //!   scenes and instances of a class, seen and unseen objects apart.
 //! - [`figures`]: Figures 3b, 3c and 4 on `don-chart`, chance dashed in grey.
 //! - [`suite`]: a suite's comparison of variants (figures and table).
+//! - [`grasp`]: the grasp stage's per-method summary, its success chart with
+//!   95% intervals, and a suite's comparison of grasp variants.
 //!
 //! Knows nothing about TOML, the cache, MuJoCo or tch: descriptors come in
 //! as plain `f32` arrays, from a closure the caller gives.
 
 pub mod figures;
+pub mod grasp;
 pub mod heldout;
 pub mod keypoints;
 pub mod metrics;

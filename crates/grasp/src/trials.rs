@@ -6,6 +6,7 @@
 
 use crate::{DepthView, Gripper, Located, PlanParams, fuse, locate, plan_grasp};
 use don_chart::Tile;
+use don_eval::grasp::{MethodSummary, success_chart};
 use don_dataset::truth::SceneTruth;
 use don_eval::metrics::Descriptors;
 use don_sim::ScanSpec;
@@ -218,19 +219,6 @@ fn sheet_legend() -> Vec<(don_chart::Rgb, &'static str)> {
 }
 
 /// Per method: trials, and the fractions found, planned, held, on target and successful.
-#[derive(Clone, Debug, Serialize)]
-pub struct MethodSummary {
-    pub method: &'static str,
-    pub trials: usize,
-    pub success_rate: f64,
-    pub found_rate: f64,
-    pub planned_rate: f64,
-    pub held_rate: f64,
-    pub on_target_rate: f64,
-    /// Median 3D error of the predicted point over trials with one (metres).
-    pub median_error_m: f64,
-}
-
 pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
     METHODS
         .iter()
@@ -239,7 +227,7 @@ pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
             let n = r.len().max(1) as f64;
             let rate = |f: &dyn Fn(&TrialRow) -> u8| r.iter().map(|x| f(x) as f64).sum::<f64>() / n;
             MethodSummary {
-                method: m,
+                method: m.to_string(),
                 trials: r.len(),
                 success_rate: rate(&|x| x.success),
                 found_rate: rate(&|x| x.match_found),
@@ -271,32 +259,5 @@ pub fn write_outputs(rows: &[TrialRow], out: &std::path::Path, title: &str) -> a
     let line = |s: &MethodSummary| format!("{} {:.0}% ({} trials)", s.method, 100.0 * s.success_rate, s.trials);
     let headline = format!("grasp {title}: success {}\n", summary.iter().map(line).collect::<Vec<_>>().join(", "));
     std::fs::write(out.join("headline.txt"), &headline)?;
-    chart(&summary, &out.join("success.png"), title)
-}
-
-/// Wilson 95 % interval of k successes in n.
-fn wilson(p: f64, n: f64) -> (f64, f64) {
-    let z = 1.96f64;
-    let d = 1.0 + z * z / n;
-    let c = (p + z * z / (2.0 * n)) / d;
-    let h = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / d;
-    ((c - h).max(0.0), (c + h).min(1.0))
-}
-
-fn chart(summary: &[MethodSummary], path: &std::path::Path, title: &str) -> anyhow::Result<()> {
-    use don_chart::{Axis, Figure, Legend, Panel, Series};
-    let names: Vec<String> = summary.iter().map(|s| s.method.to_string()).collect();
-    let n = summary.first().map_or(0, |s| s.trials);
-    let mut panel = Panel::new(&format!("grasp success, {title} ({n} trials each)"), Axis::categories("method", names), Axis::linear("success rate", (0.0, 1.0)))
-        .legend(Legend::UpperRight);
-    for (i, s) in summary.iter().enumerate() {
-        let color = panel.next_color();
-        let (lo, hi) = wilson(s.success_rate, s.trials.max(1) as f64);
-        let x = i as f64;
-        panel = panel
-            .with(Series::line(&format!("{} (95% interval)", s.method), color, vec![(x, lo), (x, hi)]))
-            .with(Series::dots(&format!("{} {:.0}%", s.method, 100.0 * s.success_rate), color, 6, vec![(x, s.success_rate)]));
-    }
-    Figure::single(panel, 640, 400).render()?.save(path)?;
-    Ok(())
+    success_chart(&[(title.to_string(), summary)], &format!("grasp success, {title}"))?.save(&out.join("success.png"))
 }

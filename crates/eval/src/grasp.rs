@@ -1,0 +1,111 @@
+//! Grasp results as people read them: the per-method summary the `grasp` stage writes
+//! (`summary.json`), its success chart with 95% intervals, and a suite's comparison of grasp
+//! variants (the chart over variants and a table). The random point is the grasp's chance and
+//! the oracle (the true point handed to the same planner and hand) its ceiling, so both stand
+//! beside the descriptor in every chart and table.
+
+use anyhow::{Context, Result};
+use don_chart::{Axis, Figure, Legend, PALETTE, Panel, Series};
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One method's trials: the fractions found, planned, held, on target and successful.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct MethodSummary {
+    pub method: String,
+    pub trials: usize,
+    pub success_rate: f64,
+    pub found_rate: f64,
+    pub planned_rate: f64,
+    pub held_rate: f64,
+    pub on_target_rate: f64,
+    /// Median 3D error of the predicted point over trials with one (metres).
+    pub median_error_m: f64,
+}
+
+/// Wilson 95% interval of a success rate `p` over `n` trials.
+pub fn wilson(p: f64, n: f64) -> (f64, f64) {
+    let z = 1.96f64;
+    let d = 1.0 + z * z / n;
+    let c = (p + z * z / (2.0 * n)) / d;
+    let h = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / d;
+    ((c - h).max(0.0), (c + h).min(1.0))
+}
+
+/// Success rate per method (a dot with its 95% interval), methods side by side within each
+/// group (a grasp artifact, or a suite's variant).
+pub fn success_chart(groups: &[(String, Vec<MethodSummary>)], title: &str) -> Result<Figure> {
+    let names: Vec<String> = groups.iter().map(|(g, _)| g.clone()).collect();
+    let methods: Vec<String> = groups.first().map(|(_, s)| s.iter().map(|m| m.method.clone()).collect()).unwrap_or_default();
+    let n = groups.iter().flat_map(|(_, s)| s.iter().map(|m| m.trials)).max().unwrap_or(0);
+    let x_title = if groups.len() == 1 { "the methods, left to right: ".to_string() + &methods.join(", ") } else { "variant (methods side by side: ".to_string() + &methods.join(", ") + ")" };
+    let mut panel = Panel::new(&format!("{title} (up to {n} trials per method; bars: 95% interval)"), Axis::categories(&x_title, names), Axis::linear("success rate (held and on target)", (0.0, 1.0)))
+        .legend(Legend::UpperRight);
+    let width = 0.6 / methods.len().max(1) as f64;
+    for (k, method) in methods.iter().enumerate() {
+        let color = PALETTE[k % PALETTE.len()];
+        let dx = (k as f64 - (methods.len() as f64 - 1.0) / 2.0) * width;
+        let mut dots = Vec::new();
+        for (g, (_, summaries)) in groups.iter().enumerate() {
+            let Some(s) = summaries.iter().find(|s| &s.method == method) else { continue };
+            let (lo, hi) = wilson(s.success_rate, s.trials.max(1) as f64);
+            let x = g as f64 + dx;
+            panel = panel.with(Series::line("", color, vec![(x, lo), (x, hi)]));
+            dots.push((x, s.success_rate));
+        }
+        panel = panel.with(Series::dots(method, color, 6, dots));
+    }
+    Ok(Figure::single(panel, (360 + 220 * groups.len() as u32).min(1600), 460))
+}
+
+/// A suite's grasp variants: `success.png` over the variants and the markdown table.
+pub fn compare(variants: &[crate::suite::VariantResult], title: &str, out: &Path) -> Result<String> {
+    let mut groups = Vec::new();
+    let mut md = String::from(
+        "| variant | method | trials | success (95% interval) | found | planned | held | on target | median 3D error of the point | grasp digest |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for v in variants {
+        let path = v.dir.join("summary.json");
+        let s: Vec<MethodSummary> = serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?)
+            .with_context(|| format!("{} is not a grasp output", path.display()))?;
+        for m in &s {
+            let (lo, hi) = wilson(m.success_rate, m.trials.max(1) as f64);
+            let pct = |x: f64| format!("{:.0}%", 100.0 * x);
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} ({}–{}) | {} | {} | {} | {} | {:.1} cm | {} |",
+                v.name,
+                m.method,
+                m.trials,
+                pct(m.success_rate),
+                pct(lo),
+                pct(hi),
+                pct(m.found_rate),
+                pct(m.planned_rate),
+                pct(m.held_rate),
+                pct(m.on_target_rate),
+                100.0 * m.median_error_m,
+                &v.digest[..12.min(v.digest.len())]
+            );
+        }
+        groups.push((v.name.clone(), s));
+    }
+    success_chart(&groups, &format!("{title}: grasp success"))?.save(&out.join("success.png"))?;
+    Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_interval_matches_hand_computed_values() {
+        // 5 of 10: centre (0.5 + 1.9208/10) / 1.38416 = 0.5, half-width 1.96·√(0.025 + 0.009604)/1.38416 = 0.2634.
+        let (lo, hi) = wilson(0.5, 10.0);
+        assert!((lo - 0.2366).abs() < 1e-3 && (hi - 0.7634).abs() < 1e-3, "{lo} {hi}");
+        // 0 of 50: [0, 3.8416/53.8416 = 0.0713].
+        let (lo, hi) = wilson(0.0, 50.0);
+        assert!(lo == 0.0 && (hi - 0.0713).abs() < 1e-3, "{lo} {hi}");
+    }
+}
