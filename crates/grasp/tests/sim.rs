@@ -118,3 +118,55 @@ fn a_target_hidden_in_every_view_is_not_found() {
         other => panic!("top face centre not found: {other:?}"),
     }
 }
+
+/// A pile trial: the target is the second object's keypoint, every method is scored against
+/// that object's true keypoint (recomputed here from a second, identical world), the random
+/// point lies on the target object, and the trial's contact sheet is written.
+#[test]
+fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
+    use don_grasp::trials::{TrialSetup, run_trials};
+    let spec = ScanSpec { objects: vec!["mug_1".into(), "shoe_0".into()], width: 320, height: 240, seed: 11, scene_index: 3001, ..Default::default() };
+    let expected = {
+        let t = TrialWorld::new(&spec).unwrap();
+        let (p, _, _) = t.world.keypoint_in_world(1, "heel").unwrap();
+        (Point3::from(p), t.world.link_poses())
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let reference_tile = don_chart::Tile { caption: "reference".into(), width: 4, height: 3, rgb: vec![200; 36] };
+    let setup = TrialSetup {
+        object_index: 1,
+        keypoint: "heel",
+        reference: &[0.5, 0.2, 0.1],
+        threshold: 0.05,
+        plan: PlanParams::default(),
+        gripper: gripper(),
+        on_target_m: 0.02,
+        seed: 3,
+        sheets: Some((dir.path().to_path_buf(), reference_tile)),
+    };
+    let mut describe = |rgb: &[u8], w: u32, h: u32| Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()));
+    let rows = run_trials(std::slice::from_ref(&spec), &setup, &mut describe, &mut |_, _| {}).unwrap();
+    assert_eq!(rows.len(), 3);
+    for r in &rows {
+        assert!((Point3::from(r.truth) - expected.0).norm() < 1e-9, "{}: truth {:?}, the shoe's heel is at {}", r.method, r.truth, expected.0);
+    }
+    let oracle = rows.iter().find(|r| r.method == "oracle").unwrap();
+    assert_eq!(oracle.error_m, 0.0);
+    // The random point is on the shoe: inside its bounding box (shoe_0 is one link), 5 mm slack.
+    let random = rows.iter().find(|r| r.method == "random").unwrap();
+    let info = don_sim::object_info("shoe_0").unwrap();
+    assert_eq!(info.links.len(), 1);
+    let shoe = expected.1[link_index(&spec, "shoe_0")];
+    let q = shoe.inverse() * Point3::from(random.predicted) - Vector3::from(info.center);
+    assert!((0..3).all(|i| q[i].abs() <= info.half_extents[i] + 0.005), "the random point is {q} from the shoe's box centre, half extents {:?}", info.half_extents);
+    let sheet = dir.path().join("trial_0000.png");
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&sheet).unwrap()));
+    let info = decoder.read_info().unwrap().info().clone();
+    assert!(info.width >= 3 * 320 && info.height >= 2 * 240, "sheet {}×{}: the reference and the views in rows of three", info.width, info.height);
+}
+
+/// Index into `link_poses()` of the root link of `object` in the spec's world.
+fn link_index(spec: &ScanSpec, object: &str) -> usize {
+    let t = TrialWorld::new(spec).unwrap();
+    t.world.links.iter().position(|l| l.name.starts_with(&format!("{object}/"))).unwrap()
+}
