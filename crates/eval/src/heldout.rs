@@ -84,14 +84,10 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
             }
             for (group, g) in crate::keypoints::groups(&rows) {
                 let (model, chance): (Vec<MatchRow>, Vec<MatchRow>) = g.iter().map(|r| (r.model.clone(), r.chance.clone())).unzip();
-                let s = ModeSummary { model: summarize(&model, cam.width, cam.height, cfg.area_limit_m), chance: summarize(&chance, cam.width, cam.height, cfg.area_limit_m) };
+                let s = summarize_mode(group, &model, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
                 let line = crate::keypoints::headline(group, &g, &s.model);
                 println!("{line}");
                 headlines.push(line);
-                let c = figures::ModeCurves::of(&model, &chance, s.model.image_diagonal_px);
-                figures::figure3b(&format!("Figure 3b, {group}"), &[("model", &c)], &c, s.model.image_diagonal_px).save(&out.join(format!("figure3b_{group}.png")))?;
-                figures::figure3c(&format!("Figure 3c, {group}"), &[("model", &c)], &c).save(&out.join(format!("figure3c_{group}.png")))?;
-                curves.insert(group.to_string(), serde_json::to_value(&c)?);
                 summaries.insert(group.to_string(), s);
             }
             std::fs::write(out.join("keypoints.csv"), crate::keypoints::to_csv(&rows))?;
@@ -114,16 +110,9 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
             }
             let da = describe(&sa.scene.path(&names::rgb(fa)))?;
             let db = describe(&sb.scene.path(&names::rgb(fb)))?;
-            let mask: Vec<bool> = tb.object.data.iter().map(|&o| o > 0).collect();
-            let on_mask: Vec<u32> = (0..mask.len() as u32).filter(|&p| mask[p as usize]).collect();
+            let (mask, on_mask) = object_pixels(&tb);
             let k = sb.scene.camera;
-            let points = |px: u32| -> Option<[f64; 3]> {
-                let z = tb.depth.data[px as usize] as f64;
-                (z > 0.0).then(|| {
-                    let q = k.backproject((px % k.width) as f64, (px / k.width) as f64, z);
-                    [q.x, q.y, q.z]
-                })
-            };
+            let points = |px: u32| camera_point(&tb, &k, px);
             let fbv = FrameB { descriptors: &db, mask: &mask, points: &points };
             let pair_rows = crate::metrics::evaluate_pair(&da, &fbv, &truth);
             for ((a, b), r) in truth.iter().zip(&pair_rows) {
@@ -137,14 +126,10 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
             done += 1;
             progress(done, total, mode);
         }
-        let s = ModeSummary { model: summarize(&rows, cam.width, cam.height, cfg.area_limit_m), chance: summarize(&chance, cam.width, cam.height, cfg.area_limit_m) };
+        let s = summarize_mode(mode, &rows, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
         let line = headline(mode, pairs_done, &s);
         println!("{line}");
         headlines.push(line);
-        let c = figures::ModeCurves::of(&rows, &chance, s.model.image_diagonal_px);
-        figures::figure3b(&format!("Figure 3b, {mode}"), &[("model", &c)], &c, s.model.image_diagonal_px).save(&out.join(format!("figure3b_{mode}.png")))?;
-        figures::figure3c(&format!("Figure 3c, {mode}"), &[("model", &c)], &c).save(&out.join(format!("figure3c_{mode}.png")))?;
-        curves.insert(mode.clone(), serde_json::to_value(&c)?);
         summaries.insert(mode.clone(), s);
     }
     ensure!(!summaries.is_empty(), "no mode could be evaluated");
@@ -156,6 +141,40 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
         scatter(cfg, held, describe, out)?;
     }
     Ok(headlines)
+}
+
+/// A mode's (or keypoint group's) summary beside chance's, its Figure 3b and 3c, and its curves.
+fn summarize_mode(
+    name: &str,
+    rows: &[MatchRow],
+    chance: &[MatchRow],
+    cam: don_geometry::camera::Intrinsics,
+    area_limit_m: f64,
+    out: &Path,
+    curves: &mut serde_json::Map<String, serde_json::Value>,
+) -> Result<ModeSummary> {
+    let s = ModeSummary { model: summarize(rows, cam.width, cam.height, area_limit_m), chance: summarize(chance, cam.width, cam.height, area_limit_m) };
+    let c = figures::ModeCurves::of(rows, chance, s.model.image_diagonal_px);
+    figures::figure3b(&format!("Figure 3b, {name}"), &[("model", &c)], &c, s.model.image_diagonal_px).save(&out.join(format!("figure3b_{name}.png")))?;
+    figures::figure3c(&format!("Figure 3c, {name}"), &[("model", &c)], &c).save(&out.join(format!("figure3c_{name}.png")))?;
+    curves.insert(name.to_string(), serde_json::to_value(&c)?);
+    Ok(s)
+}
+
+/// B's object mask and its pixels.
+pub(crate) fn object_pixels(tb: &FrameTruth) -> (Vec<bool>, Vec<u32>) {
+    let mask: Vec<bool> = tb.object.data.iter().map(|&o| o > 0).collect();
+    let on_mask = (0..mask.len() as u32).filter(|&p| mask[p as usize]).collect();
+    (mask, on_mask)
+}
+
+/// The camera-frame point of pixel `px` at B's true depth (None without depth).
+pub(crate) fn camera_point(tb: &FrameTruth, k: &don_geometry::camera::Intrinsics, px: u32) -> Option<[f64; 3]> {
+    let z = tb.depth.data[px as usize] as f64;
+    (z > 0.0).then(|| {
+        let q = k.backproject((px % k.width) as f64, (px / k.width) as f64, z);
+        [q.x, q.y, q.z]
+    })
 }
 
 /// The fraction of matches under 13% of the diagonal (the paper's headline threshold).

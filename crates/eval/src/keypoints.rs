@@ -97,15 +97,8 @@ pub fn lookups(
         let Some((fb, ub, vb, tb)) = found else { continue };
         let (da, db) = (describe(a.held, fa)?, describe(b.held, fb)?);
         let cam = b.held.scene.camera;
-        let mask: Vec<bool> = tb.object.data.iter().map(|&o| o > 0).collect();
-        let on_mask: Vec<u32> = (0..mask.len() as u32).filter(|&p| mask[p as usize]).collect();
-        let points = |px: u32| -> Option<[f64; 3]> {
-            let z = tb.depth.data[px as usize] as f64;
-            (z > 0.0).then(|| {
-                let q = cam.backproject((px % cam.width) as f64, (px / cam.width) as f64, z);
-                [q.x, q.y, q.z]
-            })
-        };
+        let (mask, on_mask) = crate::heldout::object_pixels(&tb);
+        let points = |px: u32| crate::heldout::camera_point(&tb, &cam, px);
         let fbv = FrameB { descriptors: &db, mask: &mask, points: &points };
         let (pa, pb) = (va * a.held.scene.camera.width + ua, vb * cam.width + ub);
         rows.push(KeypointRow {
