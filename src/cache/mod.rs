@@ -6,8 +6,8 @@
 //!   artifacts/KEY/        a published artifact: the stage's files, read-only,
 //!     .don/provenance.json  key, digest, kind, version, params, seed, inputs, times, log name
 //!     .don/log.txt          what the worker printed
-//!   tmp/KEY.PID.N/        an artifact being built; never read as a result
-//!   locks/KEY.lock        held (flock) by the process computing KEY
+//!   tmp/KEY.HOST.PID.N/   an artifact being built; never read as a result
+//!   locks/KEY.lock        the lease of the process computing KEY (lease.rs)
 //!   failed/KEY.log        the log of the last failed attempt at KEY
 //!   scratch/KEY/          a stage's private files across attempts (checkpoints);
 //!                         removed when KEY is published
@@ -27,6 +27,7 @@
 mod digest;
 mod index;
 mod key;
+pub mod lease;
 pub mod space;
 mod view;
 
@@ -40,9 +41,6 @@ use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-
-/// How often a process waiting for another's key lock looks again (and at its cancel flag).
-const LOCK_POLL: std::time::Duration = std::time::Duration::from_millis(25);
 
 /// What an artifact records about how it was made.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -86,9 +84,17 @@ pub struct BuildDir {
     pub key: String,
 }
 
-/// Held while computing a key; released on drop (and by the OS if the process dies).
+/// Held while computing a key; released on drop. A holder that dies leaves
+/// its lease, which others judge stale (see [`lease`]).
 pub struct KeyLock {
-    _file: File,
+    lease: lease::Lease,
+}
+
+impl KeyLock {
+    /// False when the lease was stolen (this process stalled past the stale period).
+    pub fn still_held(&self) -> bool {
+        self.lease.still_held()
+    }
 }
 
 /// The folders of a cache (see the module's documentation).
@@ -156,28 +162,12 @@ impl Cache {
     }
 
     /// Take the lock for `key`, calling `waiting` once if another process
-    /// holds it. The wait polls, so that `cancel` (Ctrl-C) ends it promptly
-    /// with [`Error::Interrupted`]; a blocking flock would not return until
-    /// the other process finished.
+    /// (on this machine or another sharing the cache) holds it. The wait
+    /// polls, so that `cancel` (Ctrl-C) ends it promptly with
+    /// [`Error::Interrupted`].
     pub fn lock(&self, key: &str, waiting: impl FnOnce(), cancel: &AtomicBool) -> Result<KeyLock> {
         let path = self.root.join("locks").join(format!("{key}.lock"));
-        let file = File::options().create(true).truncate(false).write(true).open(&path).map_err(|e| Error::cache(&path, e.to_string()))?;
-        let mut waiting = Some(waiting);
-        loop {
-            match file.try_lock() {
-                Ok(()) => return Ok(KeyLock { _file: file }),
-                Err(std::fs::TryLockError::WouldBlock) => {
-                    if let Some(w) = waiting.take() {
-                        w();
-                    }
-                    if cancel.load(Ordering::SeqCst) {
-                        return Err(Error::Interrupted);
-                    }
-                    std::thread::sleep(LOCK_POLL);
-                }
-                Err(std::fs::TryLockError::Error(e)) => return Err(Error::cache(&path, e.to_string())),
-            }
-        }
+        lease::acquire(&path, waiting, cancel).map(|lease| KeyLock { lease })
     }
 
     /// A fresh build folder for `key`. The caller must hold the key's lock, so
@@ -192,7 +182,8 @@ impl Cache {
             }
         }
         let n = BUILD_COUNTER.fetch_add(1, Ordering::Relaxed);
-        let path = tmp.join(format!("{key}.{}.{n}", std::process::id()));
+        // The host too: pids of two machines sharing the cache may be equal.
+        let path = tmp.join(format!("{key}.{}.{}.{n}", lease::hostname(), std::process::id()));
         std::fs::create_dir_all(path.join(META_DIR))?;
         Ok(BuildDir { path, key: key.to_string() })
     }
@@ -204,7 +195,12 @@ impl Cache {
     /// artifact of the same key (a forced rerun) the build is dropped when
     /// its digest is the published one, and refused when it differs (the
     /// build is kept under `failed/KEY.rerun/` to compare).
-    pub fn publish(&self, build: BuildDir, _lock: &KeyLock, fill: impl FnOnce(String) -> Provenance) -> Result<Provenance> {
+    pub fn publish(&self, build: BuildDir, lock: &KeyLock, fill: impl FnOnce(String) -> Provenance) -> Result<Provenance> {
+        if !lock.still_held() {
+            // Another process took the key over; its build is the one to publish.
+            let _ = remove_tree(&build.path);
+            return Err(Error::cache(self.root.join("locks"), format!("the lease on {} was taken over by another process while this one built it (this process stalled longer than DON_LEASE_STALE_S); the build was dropped", short(&build.key))));
+        }
         let digest = digest_dir(&build.path).map_err(|e| Error::cache(&build.path, format!("cannot digest the built artifact: {e}")))?;
         let dest = self.artifact_path(&build.key);
         if dest.exists() {
@@ -259,7 +255,8 @@ impl Cache {
         remove_tree(&doomed)
     }
 
-    /// Build folders left by processes that died (no live process holds their lock).
+    /// Build folders left by processes that died (no live process holds their
+    /// lease; a holder on another machine counts as live).
     pub fn stale_builds(&self) -> Result<Vec<PathBuf>> {
         let mut out = Vec::new();
         for e in std::fs::read_dir(self.root.join("tmp"))? {
@@ -267,8 +264,7 @@ impl Cache {
             let name = e.file_name().to_string_lossy().into_owned();
             let key = name.split('.').next().unwrap_or("");
             let lock = self.root.join("locks").join(format!("{key}.lock"));
-            let free = File::options().write(true).open(&lock).map(|f| f.try_lock().is_ok()).unwrap_or(true);
-            if free {
+            if lease::live_holder(&lock).is_none() {
                 out.push(e.path());
             }
         }
