@@ -2,6 +2,7 @@
 //! file per command. Each command is a thin call into the library.
 
 mod cache_cmd;
+pub mod config;
 mod gc;
 mod run;
 mod show;
@@ -25,6 +26,9 @@ pub struct Cli {
     /// Print only errors.
     #[arg(long, short, global = true)]
     pub quiet: bool,
+    /// The config file ([executor] for `--executor slurm`) [default: ./don.toml if there is one].
+    #[arg(long, global = true, env = "DON_CONFIG", value_name = "FILE")]
+    pub config: Option<PathBuf>,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -32,9 +36,14 @@ pub struct Cli {
 /// How a run is scheduled; shared by `run` and `suite`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ScheduleArgs {
-    /// Stages run at once (independent ones only).
-    #[arg(long, short, default_value_t = 1, value_name = "N")]
-    pub jobs: usize,
+    /// Stages run at once (independent ones only) [default: 1; under Slurm, `max_jobs` of don.toml, 32].
+    #[arg(long, short, value_name = "N")]
+    pub jobs: Option<usize>,
+    /// Where stages run: `local` processes, or one Slurm job each (`slurm`: sbatch from this
+    /// machine, settings from don.toml's [executor]; the cache, worker and .deps must be on
+    /// storage the compute nodes share).
+    #[arg(long, value_enum, default_value_t = ExecutorKind::Local, value_name = "WHERE")]
+    pub executor: ExecutorKind,
     /// Threads each stage may use [default: cores / jobs].
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
@@ -44,6 +53,12 @@ pub struct ScheduleArgs {
     /// Run only this stage and what it needs (repeatable).
     #[arg(long, value_name = "STAGE")]
     pub until: Vec<String>,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExecutorKind {
+    Local,
+    Slurm,
 }
 
 #[derive(Subcommand, Debug)]
@@ -119,6 +134,7 @@ pub struct App {
     pub worker: WorkerCommand,
     pub quiet: bool,
     cache_dir: PathBuf,
+    config: Option<PathBuf>,
 }
 
 impl App {
@@ -126,14 +142,25 @@ impl App {
         Cache::open(&self.cache_dir)
     }
 
-    pub fn executor(&self) -> Result<crate::engine::LocalProcess> {
+    /// The executor `kind` names, with its `-j` default.
+    pub fn executor(&self, kind: ExecutorKind) -> Result<(Box<dyn crate::engine::Executor>, usize)> {
         if !self.worker.program.exists() {
             return Err(Error::usage_with_help(
                 format!("the worker binary {} does not exist", self.worker.program.display()),
                 "build it with `cargo build --release -p don-worker` (scripts/quickstart does), or point DON_WORKER at it",
             ));
         }
-        Ok(crate::engine::LocalProcess { program: self.worker.program.clone(), args: self.worker.args.clone() })
+        let (program, args) = (self.worker.program.clone(), self.worker.args.clone());
+        Ok(match kind {
+            ExecutorKind::Local => (Box::new(crate::engine::LocalProcess { program, args }), 1),
+            ExecutorKind::Slurm => {
+                let config = config::load(self.config.as_deref(), &self.registry)?;
+                // A job on another machine starts the worker by this path.
+                let program = std::fs::canonicalize(&program).unwrap_or(program);
+                let jobs = config.max_jobs;
+                (Box::new(crate::engine::Slurm::new(config, program, args)), jobs)
+            }
+        })
     }
 
     /// A pipeline file, or every variant of a suite file.
@@ -165,7 +192,7 @@ pub fn main(registry: Registry, worker: WorkerCommand) -> i32 {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let cli = Cli::parse();
-    let app = App { registry, worker, quiet: cli.quiet, cache_dir: cli.cache.clone() };
+    let app = App { registry, worker, quiet: cli.quiet, cache_dir: cli.cache.clone(), config: cli.config.clone() };
     match dispatch(&app, cli.command) {
         Ok(()) => 0,
         Err(e) => {

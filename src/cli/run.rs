@@ -9,11 +9,11 @@ use std::path::Path;
 pub fn run(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<(Graph, RunSummary)> {
     let pipelines = app.load(file)?;
     let graph = Graph::build(pipelines, &app.registry);
-    let opts = options(&graph, schedule)?;
+    let (exec, default_jobs) = app.executor(schedule.executor)?;
+    let opts = options(&graph, schedule, default_jobs)?;
     let cache = app.cache()?;
-    let exec = app.executor()?;
     let reporter = Reporter::new(app.quiet);
-    let summary = crate::engine::run(&graph, &cache, &exec, &opts, &reporter, super::cancel_flag())?;
+    let summary = crate::engine::run(&graph, &cache, exec.as_ref(), &opts, &reporter, super::cancel_flag())?;
     if !app.quiet {
         eprintln!("{:>12} {} computed, {} fresh", "finished", summary.computed.len(), summary.cached.len());
         // A stage may leave a few lines for people in `headline.txt` (evaluate does).
@@ -33,7 +33,7 @@ pub fn run(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<(Graph, Ru
 }
 
 /// Resolve stage names in --force/--until against every pipeline loaded.
-pub fn options(graph: &Graph, s: &ScheduleArgs) -> Result<RunOptions> {
+pub fn options(graph: &Graph, s: &ScheduleArgs, default_jobs: usize) -> Result<RunOptions> {
     let nodes_named = |name: &str| -> Result<Vec<NodeId>> {
         let mut ids = Vec::new();
         for (pi, p) in graph.pipelines.iter().enumerate() {
@@ -51,6 +51,6 @@ pub fn options(graph: &Graph, s: &ScheduleArgs) -> Result<RunOptions> {
         until.extend(nodes_named(u)?);
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let jobs = s.jobs.max(1);
+    let jobs = s.jobs.unwrap_or(default_jobs).max(1);
     Ok(RunOptions { jobs, threads: s.threads.unwrap_or((cores / jobs).max(1)), force, until, memory_limit: None })
 }

@@ -24,11 +24,17 @@ use std::time::{Duration, Instant, SystemTime};
 /// Lines of a worker's output kept in memory for the failure message.
 const KEPT_LINES: usize = 20;
 
-/// Runs one job file to completion. Implementations: a local process now; a
-/// cluster executor (Slurm) submits the same worker command later.
+/// Runs one job file to completion. Implementations: [`LocalProcess`] (a
+/// child process) and [`super::slurm::Slurm`] (an sbatch job running the
+/// same worker command).
 pub trait Executor: Send + Sync {
     /// `log` receives the worker's output; `progress(done, total, message)`.
     fn execute(&self, job: &Path, log: &Path, progress: &mut dyn FnMut(u64, u64, &str), cancel: &AtomicBool) -> std::result::Result<(), String>;
+    /// The thread budget of a stage of `kind` when the executor decides it
+    /// (a cluster job's CPUs); None: the run's `--threads`.
+    fn threads_for(&self, _kind: &str) -> Option<usize> {
+        None
+    }
 }
 
 /// Starts `program args.. run-job JOB` as a child process.
@@ -185,7 +191,7 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
                     running += 1;
                     let inputs: Vec<(String, String, Provenance)> = graph.input_names(node).into_iter().zip(&node.inputs).map(|(n, i)| (n, graph.nodes[*i].def.name.to_string(), done[i].clone())).collect();
                     let tx = tx.clone();
-                    let threads = opts.threads.max(1);
+                    let threads = exec.threads_for(node.def.name).unwrap_or(opts.threads).max(1);
                     scope.spawn(move || {
                         let outcome = compute(graph, id, &key, inputs, forced, cache, exec, reporter, threads, cancel);
                         let _ = tx.send((id, outcome));

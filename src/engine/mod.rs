@@ -6,8 +6,10 @@ mod execute;
 mod preflight;
 mod plan;
 mod report;
+mod slurm;
 
 pub use execute::{Executor, LocalProcess, RunOptions, RunSummary, run};
 pub use plan::{Freshness, Graph, Node, NodeId, explain, freshness, param_changes};
 pub use preflight::machine_memory;
 pub use report::Reporter;
+pub use slurm::{Resources, Slurm, SlurmConfig};
