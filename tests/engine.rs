@@ -5,34 +5,10 @@
 
 #[path = "support/project.rs"]
 mod project;
-use project::{Project, stderr};
+use project::{CHAIN, Project, stderr};
 use std::path::PathBuf;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-const CHAIN: &str = r#"
-[pipeline]
-name = "chain"
-seed = 3
-
-[stages.a]
-kind = "test.write"
-text = "A"
-
-[stages.b]
-kind = "test.write"
-inputs = ["a"]
-text = "B"
-
-[stages.c]
-kind = "test.write"
-inputs = ["b"]
-text = "C"
-
-[stages.d]
-kind = "test.write"
-text = "D"
-"#;
 
 #[test]
 fn rerun_is_a_cache_hit_and_outputs_compose() {

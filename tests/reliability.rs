@@ -232,3 +232,38 @@ fn the_ground_truth_firewall_is_structural() {
     // No view is left behind.
     assert!(std::fs::read_dir(p.path().join("cache/tmp")).unwrap().next().is_none());
 }
+
+/// A cache on shared storage: the lease of a process on another machine
+/// (which this one cannot ask) holds while its heartbeat moves, and is
+/// stolen once it has stood still for the stale period.
+#[test]
+fn another_machine_s_lease_holds_while_it_beats_and_is_stolen_once_stale() {
+    let p = Project::new();
+    p.write("pipelines/a.toml", "[pipeline]\nname = \"a\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n");
+    p.ok(&["run", "pipelines/a.toml"]);
+    let key = p.artifact_dir("pipelines/a.toml", "a").file_name().unwrap().to_string_lossy().into_owned();
+    let lease = p.path().join(format!("cache/locks/{key}.lock"));
+    std::fs::write(&lease, r#"{"host":"elsewhere","pid":1,"started":1,"nonce":7}"#).unwrap();
+    let beating = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let beat = {
+        let (lease, beating) = (lease.clone(), beating.clone());
+        std::thread::spawn(move || {
+            while beating.load(std::sync::atomic::Ordering::SeqCst) {
+                let _ = std::fs::File::options().write(true).open(&lease).and_then(|f| f.set_modified(std::time::SystemTime::now()));
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        })
+    };
+    let mut waiter = p.command(&["run", "pipelines/a.toml", "--force", "a"]);
+    let waiter = waiter.env("DON_LEASE_STALE_S", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    assert_eq!(p.runs().len(), 1, "a beating lease was stolen");
+    beating.store(false, std::sync::atomic::Ordering::SeqCst);
+    beat.join().unwrap();
+    let t0 = Instant::now();
+    let out = waiter.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(t0.elapsed() < Duration::from_secs(4), "took {:?} after the heartbeat stopped", t0.elapsed());
+    assert_eq!(p.runs().len(), 2, "computed once the lease was stale");
+    assert!(!lease.exists(), "the thief's own lease is released");
+}

@@ -51,7 +51,8 @@ fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     let half = content.len() / 2;
     out.write_all(&content.as_bytes()[..half])?;
     out.flush()?;
-    if p.sleep_ms > 0 {
+    // DON_TESTKIT_NO_SLEEP: a retry of a killed slow stage (same key) need not wait again.
+    if p.sleep_ms > 0 && std::env::var_os("DON_TESTKIT_NO_SLEEP").is_none() {
         if let Some(dir) = std::env::var_os("DON_TESTKIT_PIDS") {
             std::fs::write(std::path::Path::new(&dir).join(ctx.stage()), std::process::id().to_string())?;
         }

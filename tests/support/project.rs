@@ -7,6 +7,31 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+/// Four `test.write` stages: a → b → c, and d alone.
+pub const CHAIN: &str = r#"
+[pipeline]
+name = "chain"
+seed = 3
+
+[stages.a]
+kind = "test.write"
+text = "A"
+
+[stages.b]
+kind = "test.write"
+inputs = ["a"]
+text = "B"
+
+[stages.c]
+kind = "test.write"
+inputs = ["b"]
+text = "C"
+
+[stages.d]
+kind = "test.write"
+text = "D"
+"#;
+
 pub struct Project {
     pub dir: tempfile::TempDir,
 }
