@@ -1,5 +1,5 @@
 //! The test-only stage kinds (see testkit.rs), shared by the testkit binary
-//! and the engine benchmark.
+//! and the benchmarks.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params, Registry, StageCtx};
 use std::io::Write;
@@ -28,6 +28,7 @@ don::params! {
 impl Params for WriteParams {}
 
 fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    let began = unix_now();
     let mut content = p.text.clone();
     for input in ctx.inputs() {
         content.push('|');
@@ -67,7 +68,16 @@ fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     if p.fail_no_space {
         return Err(anyhow::Error::new(std::io::Error::from_raw_os_error(libc::ENOSPC)).context("writing out.txt"));
     }
+    // For benches/slurm.rs: when the stage itself began and ended, beside the engine's times.
+    if let Some(clock) = std::env::var_os("DON_TESTKIT_CLOCK") {
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(clock)?;
+        writeln!(f, "{} {began:.6} {:.6}", p.text, unix_now())?;
+    }
     Ok(())
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
 fn memory(p: &WriteParams) -> don::kind::MemoryNeed {

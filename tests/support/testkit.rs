@@ -4,7 +4,8 @@
 //!
 //! Test kinds:
 //! - `test.write`: writes `out.txt` = `text` + every input's `out.txt`;
-//!   appends one line per computation to `$DON_TESTKIT_RUNS`; can sleep
+//!   appends one line per computation to `$DON_TESTKIT_RUNS` (and its start
+//!   and end times to `$DON_TESTKIT_CLOCK`); can sleep
 //!   (after writing half its output, with its pid in `$DON_TESTKIT_PIDS/STAGE`)
 //!   and fail on request.
 //! - `test.train`: typed params like a real kind's, for validation tests.
