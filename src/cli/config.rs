@@ -165,6 +165,20 @@ fn valid_memory(s: &str) -> bool {
 mod tests {
     use super::*;
 
+    /// README's "On a cluster" example, read with the real stage kinds.
+    #[test]
+    fn the_readme_example_is_a_valid_config() {
+        let readme = include_str!("../../README.md");
+        let block = readme.split("```toml\n# don.toml\n").nth(1).and_then(|r| r.split("```").next()).expect("README has a don.toml block");
+        let (_, table) = crate::spec::parse_file(Path::new("README.md"), block.to_string()).expect("TOML");
+        let c = parse(&table, &crate::stages::registry()).unwrap_or_else(|d| panic!("{}", d.iter().map(|d| d.rendered.clone()).collect::<Vec<_>>().join("\n")));
+        assert_eq!((c.partition.as_deref(), c.account.as_deref(), c.max_jobs), (Some("gpu"), Some("lab"), 32));
+        let train = c.resources_for("train");
+        assert_eq!(train, Resources { time: Some("12:00:00".into()), cpus: Some(8), memory: Some("32G".into()), gpus: Some(1) });
+        assert_eq!(c.resources_for("fuse"), Resources { time: Some("2:00:00".into()), cpus: Some(4), memory: Some("16G".into()), gpus: None });
+        assert_eq!(c.resources_for("collect").cpus, Some(2));
+    }
+
     #[test]
     fn slurm_time_and_memory_forms() {
         for t in ["30", "30:00", "2:00:00", "1-12", "1-12:30", "1-12:30:00"] {
