@@ -267,3 +267,22 @@ fn another_machine_s_lease_holds_while_it_beats_and_is_stolen_once_stale() {
     assert_eq!(p.runs().len(), 2, "computed once the lease was stale");
     assert!(!lease.exists(), "the thief's own lease is released");
 }
+
+/// Machines sharing a cache each keep their own index (`DON_INDEX`), a view
+/// that the other's computations reach through the store.
+#[test]
+fn each_machine_s_index_is_its_own_view_of_the_shared_store() {
+    let p = Project::new();
+    p.write("pipelines/a.toml", "[pipeline]\nname = \"a\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\n");
+    let on = |machine: &str, args: &[&str]| {
+        let out = p.command(args).env("DON_INDEX", p.path().join(machine)).output().unwrap();
+        assert!(out.status.success(), "{}", stderr(&out));
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    on("index-one", &["run", "pipelines/a.toml"]);
+    assert!(p.path().join("index-one/conf").exists() && !p.path().join("cache/index").exists());
+    assert!(on("index-two", &["status", "pipelines/a.toml"]).matches(" fresh ").count() == 2);
+    on("index-two", &["run", "pipelines/a.toml"]);
+    assert_eq!(p.runs().len(), 2, "the second machine computed nothing");
+    assert!(on("index-two", &["cache", "verify"]).contains("2 artifacts, all intact"));
+}

@@ -44,7 +44,7 @@ impl Index {
     /// The index, or the sled error that kept it closed (the outer result);
     /// the inner one is the rebuild's.
     fn try_open(cache: &Cache) -> std::result::Result<Result<Index>, (std::path::PathBuf, sled::Error)> {
-        let path = cache.root.join("index");
+        let path = cache.index_path();
         let existed = path.exists();
         let start = Instant::now();
         let opened = loop {
@@ -136,7 +136,7 @@ impl Index {
             }
             Err((path, _)) => {
                 let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-                let aside = cache.root.join(format!("index.broken-{now}"));
+                let aside = path.with_file_name(format!("{}.broken-{now}", path.file_name().map_or("index".into(), |n| n.to_string_lossy())));
                 std::fs::rename(&path, &aside).map_err(|e| Error::cache(&path, format!("cannot move the broken index aside: {e}")))?;
                 Ok((Index::open(cache)?, Some(aside)))
             }

@@ -12,6 +12,8 @@
 //!   scratch/KEY/          a stage's private files across attempts (checkpoints);
 //!                         removed when KEY is published
 //!   index/                sled: key → provenance, (pipeline, stage) → head
+//!                         (or `$DON_INDEX`: one per machine when several run
+//!                         `don` on a shared cache)
 //! ```
 //!
 //! Invariants:
@@ -126,6 +128,14 @@ impl Cache {
         }
         let root = std::fs::canonicalize(&root).unwrap_or(root);
         Ok(Cache { root })
+    }
+
+    /// The sled index's folder: `$DON_INDEX`, else `index/` in the cache.
+    /// sled keeps out a second opener by flock, which a network file system
+    /// may not honour across machines, so machines that share a cache each
+    /// name a local folder; each is a view rebuilt from the store.
+    pub fn index_path(&self) -> PathBuf {
+        std::env::var_os("DON_INDEX").filter(|v| !v.is_empty()).map_or_else(|| self.root.join("index"), PathBuf::from)
     }
 
     pub fn scratch_path(&self, key: &str) -> PathBuf {
