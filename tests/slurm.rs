@@ -213,6 +213,11 @@ fn the_executor_table_of_don_toml_reaches_sbatch() {
     }
     // The kind's CPUs are its thread budget.
     assert!(std::fs::read_to_string(dir.join(".don/log.txt")).unwrap().contains("threads 2"));
+    // A partition the cluster does not have: sbatch's own words.
+    p.write("don.toml", "[executor]\npartition = \"nosuch\"\n");
+    let out = run(on_slurm(&p, &["run", "pipelines/one.toml", "--force", "a"]));
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("`sbatch` failed") && stderr(&out).contains("invalid partition"), "{}", stderr(&out));
 }
 
 #[test]

@@ -2,14 +2,17 @@
 //! Lustre, …), where flock may be missing or silently local.
 //!
 //! A lock is a *lease*: `locks/KEY.lock`, created with O_EXCL (which network
-//! file systems do honour), holding who took it (host, pid, the pid's start
-//! time, a random nonce). Its holder touches the file's mtime every
-//! [`HEARTBEAT`]; another process judges it stale
-//! - at once when the holder is on its own host and that process is gone
-//!   (or the pid now names a process started at another time), and
-//! - otherwise when it has watched the mtime stay the same for the stale
-//!   period (`DON_LEASE_STALE_S`, default 60 s). Only *changes* of the mtime
-//!   are compared, by the watcher's own clock, so clocks of different
+//! file systems do honour), holding who took it (host, the machine's boot id
+//! and pid namespace, pid, the pid's start time, a random nonce). Its holder
+//! touches the file's mtime every [`HEARTBEAT`]. Another process judges it
+//! - when the holder is on its own machine (same host, boot and pid
+//!   namespace, so the pid means the same process): stale exactly when that
+//!   process is gone or the pid now names a process started at another
+//!   time; a live local holder is waited for however long it takes, as
+//!   flock would;
+//! - otherwise: stale once it has watched the mtime stay the same for the
+//!   stale period (`DON_LEASE_STALE_S`, default 60 s). Only *changes* of the
+//!   mtime are compared, by the watcher's own clock, so clocks of different
 //!   machines never need to agree.
 //!
 //! A stale lease is stolen under a second O_EXCL file, `locks/KEY.steal`, so
@@ -35,6 +38,9 @@ const DEFAULT_STALE: Duration = Duration::from_secs(60);
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Holder {
     pub host: String,
+    /// Boot id and pid namespace: two containers may share a host name.
+    #[serde(default)]
+    pub machine: String,
     pub pid: u32,
     /// The process's start time in clock ticks since boot (`/proc/PID/stat`), against pid reuse.
     pub started: u64,
@@ -44,12 +50,17 @@ pub struct Holder {
 impl Holder {
     fn me() -> Holder {
         let pid = std::process::id();
-        Holder { host: hostname(), pid, started: process_start(pid).unwrap_or(0), nonce: rand::random() }
+        Holder { host: hostname(), machine: machine(), pid, started: process_start(pid).unwrap_or(0), nonce: rand::random() }
     }
 
-    /// Known dead: on this host, and its process is gone or is another one.
+    /// On this machine, where its pid can be asked about.
+    fn here(&self) -> bool {
+        self.host == hostname() && self.machine == machine()
+    }
+
+    /// Known dead: on this machine, and its process is gone or is another one.
     fn dead_here(&self) -> bool {
-        self.host == hostname() && process_start(self.pid) != Some(self.started)
+        self.here() && process_start(self.pid) != Some(self.started)
     }
 }
 
@@ -162,11 +173,11 @@ impl Watch {
         if holder.is_some() && holder != self.holder || mtime != self.mtime {
             *self = Watch { holder: holder.clone(), mtime, since: Some(Instant::now()) };
         }
-        // A lease being written has no holder yet; it turns stale only by its age.
-        if holder.as_ref().is_some_and(Holder::dead_here) {
-            return true;
+        match &holder {
+            Some(h) if h.here() => h.dead_here(),
+            // Another machine's, or one being written (no holder yet): by its heartbeat.
+            _ => self.since.is_some_and(|t| t.elapsed() >= stale_after()),
         }
-        self.since.is_some_and(|t| t.elapsed() >= stale_after())
     }
 }
 
@@ -210,6 +221,14 @@ pub fn hostname() -> String {
     if ok && end > 0 { String::from_utf8_lossy(&buf[..end]).into_owned() } else { "unknown-host".into() }
 }
 
+/// This kernel's boot and this process's pid namespace: what makes a pid
+/// mean one process.
+fn machine() -> String {
+    let boot = std::fs::read_to_string("/proc/sys/kernel/random/boot_id").unwrap_or_default();
+    let ns = std::fs::read_link("/proc/self/ns/pid").map(|l| l.to_string_lossy().into_owned()).unwrap_or_default();
+    format!("{} {ns}", boot.trim())
+}
+
 /// Start time of process `pid` (clock ticks since boot), if it exists.
 fn process_start(pid: u32) -> Option<u64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
@@ -236,7 +255,7 @@ mod tests {
         drop(lease);
         assert!(!path.exists(), "released on drop");
         // A lease of a process of this host that no longer exists.
-        let dead = Holder { host: hostname(), pid: std::process::id(), started: 1, nonce: 5 };
+        let dead = Holder { host: hostname(), machine: machine(), pid: std::process::id(), started: 1, nonce: 5 };
         std::fs::write(&path, serde_json::to_vec(&dead).unwrap()).unwrap();
         let t0 = Instant::now();
         let lease = acquire(&path, || {}, &cancel).unwrap();

@@ -175,6 +175,7 @@ impl Slurm {
     fn follow(&self, id: &str, output: &Path, log: &Path, progress: &mut dyn FnMut(u64, u64, &str), cancel: &AtomicBool) -> Result<(), String> {
         let mut tail = Tail::new(output, log);
         let mut shown = String::new();
+        let mut asked: Option<Instant> = None;
         loop {
             if tail.read(progress) {
                 self.poller.hurry();
@@ -202,12 +203,15 @@ impl Slurm {
                         shown = now;
                     }
                 }
-                // Not yet listed (just submitted) or already forgotten: scontrol tells which.
-                None => {
+                // Not listed (squeue failed, or the job is already forgotten):
+                // scontrol or sacct tells, asked at most once a second.
+                None if asked.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) => {
                     if ended_state(id).is_some() {
                         break;
                     }
+                    asked = Some(Instant::now());
                 }
+                None => {}
             }
             std::thread::sleep(TAIL);
         }
