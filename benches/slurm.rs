@@ -9,6 +9,7 @@
 //! (`DON_TESTKIT_CLOCK`):
 //! - submit → start: `started_unix` to the stage's first line;
 //! - end → publish: the stage's return to `finished_unix`.
+//!
 //! Target: their sum ≤ 2 s under Slurm.
 
 use std::path::Path;

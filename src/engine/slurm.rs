@@ -155,7 +155,8 @@ impl Executor for Slurm {
             text.push(' ');
             text.push_str(&quote(a));
         }
-        text.push_str(&format!("\ncode=$?\nprintf '\\036 don-exit %d\\n' \"$code\" >&2\nexit $code\n"));
+        // The end mark (EXIT_MARK: \036 is \x1e) after the worker, whatever its status.
+        text.push_str("\ncode=$?\nprintf '\\036 don-exit %d\\n' \"$code\" >&2\nexit $code\n");
         std::fs::write(&script, text).map_err(|e| format!("cannot write {}: {e}", script.display()))?;
         std::fs::File::create(&output).map_err(|e| format!("cannot create {}: {e}", output.display()))?;
         let submitted = run_text(self.sbatch(&job, meta, &output).arg(&script))?;
