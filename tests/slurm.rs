@@ -213,6 +213,10 @@ fn the_executor_table_of_don_toml_reaches_sbatch() {
     }
     // The kind's CPUs are its thread budget.
     assert!(std::fs::read_to_string(dir.join(".don/log.txt")).unwrap().contains("threads 2"));
+    // Unless --threads says otherwise.
+    p.write("pipelines/two.toml", "[pipeline]\nname = \"two\"\n[stages.t]\nkind = \"test.write\"\ntext = \"T\"\n");
+    ok(on_slurm(&p, &["run", "pipelines/two.toml", "--threads", "3"]));
+    assert!(std::fs::read_to_string(p.artifact_dir("pipelines/two.toml", "t").join(".don/log.txt")).unwrap().contains("threads 3"));
     // A partition the cluster does not have: sbatch's own words.
     p.write("don.toml", "[executor]\npartition = \"nosuch\"\n");
     let out = run(on_slurm(&p, &["run", "pipelines/one.toml", "--force", "a"]));

@@ -44,7 +44,8 @@ pub struct ScheduleArgs {
     /// storage the compute nodes share).
     #[arg(long, value_enum, default_value_t = ExecutorKind::Local, value_name = "WHERE")]
     pub executor: ExecutorKind,
-    /// Threads each stage may use [default: cores / jobs].
+    /// Threads each stage may use [default: cores / jobs; under Slurm, a kind's `cpus` in don.toml
+    /// when set: what its job is given].
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
     /// Recompute this stage even if it is fresh (repeatable).

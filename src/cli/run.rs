@@ -52,5 +52,5 @@ pub fn options(graph: &Graph, s: &ScheduleArgs, default_jobs: usize) -> Result<R
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = s.jobs.unwrap_or(default_jobs).max(1);
-    Ok(RunOptions { jobs, threads: s.threads.unwrap_or((cores / jobs).max(1)), force, until, memory_limit: None })
+    Ok(RunOptions { jobs, threads: s.threads.unwrap_or((cores / jobs).max(1)), threads_from_executor: s.threads.is_none(), force, until, memory_limit: None })
 }

@@ -128,6 +128,9 @@ impl Executor for LocalProcess {
 pub struct RunOptions {
     pub jobs: usize,
     pub threads: usize,
+    /// Let the executor set a kind's threads ([`Executor::threads_for`]);
+    /// false when `threads` was asked for.
+    pub threads_from_executor: bool,
     /// Recompute these even if fresh.
     pub force: BTreeSet<NodeId>,
     /// Only these and their ancestors (all when empty).
@@ -191,7 +194,7 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
                     running += 1;
                     let inputs: Vec<(String, String, Provenance)> = graph.input_names(node).into_iter().zip(&node.inputs).map(|(n, i)| (n, graph.nodes[*i].def.name.to_string(), done[i].clone())).collect();
                     let tx = tx.clone();
-                    let threads = exec.threads_for(node.def.name).unwrap_or(opts.threads).max(1);
+                    let threads = opts.threads_from_executor.then(|| exec.threads_for(node.def.name)).flatten().unwrap_or(opts.threads).max(1);
                     scope.spawn(move || {
                         let outcome = compute(graph, id, &key, inputs, forced, cache, exec, reporter, threads, cancel);
                         let _ = tx.send((id, outcome));
