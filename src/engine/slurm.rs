@@ -195,6 +195,7 @@ impl Slurm {
                 Some(s) if s.ended() => break,
                 Some(s) => {
                     let now = match s.state.as_str() {
+                        "PENDING" if s.reason.is_empty() || s.reason == "None" => format!("pending in Slurm (job {id})"),
                         "PENDING" => format!("pending in Slurm (job {id}: {})", s.reason),
                         "RUNNING" => format!("running in Slurm (job {id} on {})", s.nodes),
                         other => format!("{} in Slurm (job {id})", other.to_lowercase()),
