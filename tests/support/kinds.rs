@@ -1,5 +1,5 @@
 //! The test-only stage kinds (see testkit.rs), shared by the testkit binary
-//! and the engine benchmark.
+//! and the benchmarks.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params, Registry, StageCtx};
 use std::io::Write;
@@ -28,6 +28,7 @@ don::params! {
 impl Params for WriteParams {}
 
 fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    let began = unix_now();
     let mut content = p.text.clone();
     for input in ctx.inputs() {
         content.push('|');
@@ -51,7 +52,8 @@ fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     let half = content.len() / 2;
     out.write_all(&content.as_bytes()[..half])?;
     out.flush()?;
-    if p.sleep_ms > 0 {
+    // DON_TESTKIT_NO_SLEEP: a retry of a killed slow stage (same key) need not wait again.
+    if p.sleep_ms > 0 && std::env::var_os("DON_TESTKIT_NO_SLEEP").is_none() {
         if let Some(dir) = std::env::var_os("DON_TESTKIT_PIDS") {
             std::fs::write(std::path::Path::new(&dir).join(ctx.stage()), std::process::id().to_string())?;
         }
@@ -66,7 +68,16 @@ fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     if p.fail_no_space {
         return Err(anyhow::Error::new(std::io::Error::from_raw_os_error(libc::ENOSPC)).context("writing out.txt"));
     }
+    // For benches/slurm.rs: when the stage itself began and ended, beside the engine's times.
+    if let Some(clock) = std::env::var_os("DON_TESTKIT_CLOCK") {
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(clock)?;
+        writeln!(f, "{} {began:.6} {:.6}", p.text, unix_now())?;
+    }
     Ok(())
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
 fn memory(p: &WriteParams) -> don::kind::MemoryNeed {
