@@ -103,6 +103,9 @@ pub fn stale_after() -> Duration {
 
 /// Take the lease at `path`, calling `waiting` once if someone else holds it.
 /// Polls, so `cancel` ends the wait at once with [`Error::Interrupted`].
+/// How long a lease file without a holder in it is waited for (see [`Watch::is_stale`]).
+const HOLDERLESS_STALE: Duration = Duration::from_secs(3);
+
 pub fn acquire(path: &Path, waiting: impl FnOnce(), cancel: &AtomicBool) -> Result<Lease> {
     let me = Holder::me();
     let steal = path.with_extension("steal");
@@ -175,8 +178,12 @@ impl Watch {
         }
         match &holder {
             Some(h) if h.here() => h.dead_here(),
-            // Another machine's, or one being written (no holder yet): by its heartbeat.
-            _ => self.since.is_some_and(|t| t.elapsed() >= stale_after()),
+            // Another machine's: by its heartbeat.
+            Some(_) => self.since.is_some_and(|t| t.elapsed() >= stale_after()),
+            // No holder in it: one being written (create and write take milliseconds), or one
+            // that never will be (a creator that died at once, or an empty lock file of the
+            // flock-based caches before leases), stale once it stays so for a few seconds.
+            None => self.since.is_some_and(|t| t.elapsed() >= stale_after().min(HOLDERLESS_STALE)),
         }
     }
 }
@@ -260,5 +267,18 @@ mod tests {
         let t0 = Instant::now();
         let lease = acquire(&path, || {}, &cancel).unwrap();
         assert!(t0.elapsed() < Duration::from_secs(1) && lease.still_held());
+    }
+
+    #[test]
+    fn an_empty_lock_file_is_taken_after_a_few_seconds_not_a_heartbeat_timeout() {
+        // What the flock-based caches left behind, or a creator that died before writing.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("k.lock");
+        std::fs::write(&path, b"").unwrap();
+        let t0 = Instant::now();
+        let lease = acquire(&path, || {}, &AtomicBool::new(false)).unwrap();
+        let waited = t0.elapsed();
+        assert!(waited >= HOLDERLESS_STALE && waited < HOLDERLESS_STALE + Duration::from_secs(2), "waited {waited:?}");
+        assert!(lease.still_held());
     }
 }

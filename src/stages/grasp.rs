@@ -24,7 +24,7 @@ don::params! {
     pub struct GraspParams {
         /// The object whose keypoint is clicked in the reference scene (and, unless trial_objects says otherwise, the one object of every trial scene).
         pub object: Object = Object::Caterpillar,
-        /// The objects of every trial scene, dropped together (a pile for clutter trials); empty: [object].
+        /// The objects of every trial scene, dropped together within 0.1·√n m of the workspace centre (a pile for clutter trials); empty: [object].
         pub trial_objects: Vec<Object> = Vec::new(),
         /// The object of the trial scenes whose keypoint is the target: another instance of object's class for class trials; unset: object.
         pub trial_target: Option<Object> = None,
@@ -133,6 +133,7 @@ mod run {
                 seed: derive_seed(ctx.pipeline_seed(), &format!("scene/{i}")),
                 scene_index: i,
                 variation_split: don_sim::Split::of_scene(i),
+                placement_radius_m: don_grasp::trials::pile_radius_m(objects.len()),
                 ..don_sim::ScanSpec::default()
             })
             .collect();

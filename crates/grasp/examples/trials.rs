@@ -1,7 +1,8 @@
 //! Grasp trials without a model, for timing and the machinery alone: the descriptor images
 //! are the views' own RGB (so the "descriptor" method matches a colour, a weak baseline),
 //! beside the oracle and random points.
-//! `cargo run --release -p don-grasp --example trials -- OBJECT KEYPOINT N [FIRST_SCENE]`
+//! `cargo run --release -p don-grasp --example trials -- OBJECT[,OTHER…] KEYPOINT N [FIRST_SCENE]` (the target is the first object;
+//! several objects drop within 0.1·√n m, as the grasp stage's piles)
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials, summarize};
 
@@ -13,7 +14,8 @@ fn main() -> anyhow::Result<()> {
     let first: u64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(3000);
     let specs: Vec<don_sim::ScanSpec> = (first..first + n)
         .map(|i| don_sim::ScanSpec {
-            objects: vec![object.to_string()],
+            objects: object.split(',').map(str::to_string).collect(),
+            placement_radius_m: don_grasp::trials::pile_radius_m(object.split(',').count()),
             width: 320,
             height: 240,
             seed: i * 7919,

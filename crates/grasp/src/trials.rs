@@ -55,6 +55,13 @@ pub fn simulated_gripper() -> Gripper {
     Gripper { pad_half: PAD_HALF, palm_half: PALM_HALF, stroke: STROKE, approach_m: APPROACH_M }
 }
 
+/// How far from the workspace centre a trial scene drops its objects: collect's default 0.1 m
+/// for one object, 0.1·√n m for a pile of n (four shoes do not settle on the table within
+/// 0.1 m), at most the simulator's 0.3 m.
+pub fn pile_radius_m(objects: usize) -> f64 {
+    (0.1 * (objects.max(1) as f64).sqrt()).min(0.3)
+}
+
 /// What the trials need besides the scenes.
 pub struct TrialSetup<'a> {
     pub object_index: usize,
