@@ -65,15 +65,22 @@ impl Canvas {
         }
     }
 
-    /// Tints each pixel toward [`HEAT`] by how near its descriptor is to `target`: fully at
-    /// distance 0, not at all from twice the match threshold on (descriptors may be smaller
-    /// than the image: pixels scale).
-    pub fn heat(&mut self, desc: &Descriptors, target: &[f32], threshold: f32) {
+    /// Tints each pixel toward [`HEAT`] by how near its descriptor is to `target`, relative to
+    /// this view: fully at the view's nearest distance, fading to nothing at the distance of
+    /// its nearest tenth of pixels (an absolute scale would tint everything or nothing, as
+    /// descriptor spreads differ between models). Descriptors may be smaller than the image:
+    /// pixels scale.
+    pub fn heat(&mut self, desc: &Descriptors, target: &[f32]) {
+        let dist: Vec<f32> = desc.data.chunks_exact(desc.dim).map(|d| d.iter().zip(target).map(|(a, b)| (a - b) * (a - b)).sum::<f32>().sqrt()).collect();
+        let mut sorted = dist.clone();
+        sorted.sort_by(f32::total_cmp);
+        let (near, tenth) = (sorted[0], sorted[sorted.len() / 10]);
+        let span = (tenth - near).max(f32::EPSILON);
         for y in 0..self.height {
             for x in 0..self.width {
                 let (dx, dy) = ((x * desc.width / self.width).min(desc.width - 1), (y * desc.height / self.height).min(desc.height - 1));
-                let d: f32 = desc.at(dy * desc.width + dx).iter().zip(target).map(|(a, b)| (a - b) * (a - b)).sum::<f32>().sqrt();
-                let s = (1.0 - d / (2.0 * threshold)).clamp(0.0, 1.0) as f64 * 0.7;
+                let d = dist[(dy * desc.width + dx) as usize];
+                let s = (1.0 - (d - near) / span).clamp(0.0, 1.0) as f64 * 0.7;
                 let i = 3 * (y * self.width + x) as usize;
                 for c in 0..3 {
                     self.rgb[i + c] = (self.rgb[i + c] as f64 * (1.0 - s) + HEAT[c] as f64 * s).round() as u8;
@@ -102,7 +109,7 @@ pub fn view_tile(
     grasps: &[Option<Grasp>],
 ) -> Tile {
     let mut c = Canvas { width: view.k.width, height: view.k.height, rgb: rgb.to_vec() };
-    c.heat(desc, target, threshold);
+    c.heat(desc, target);
     for (g, colour) in grasps.iter().zip(METHOD_COLOURS) {
         let Some(g) = g else { continue };
         let half = g.tcp.rotation * Vector3::x() * (g.opening_m / 2.0);

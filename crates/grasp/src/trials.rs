@@ -215,7 +215,7 @@ pub fn run_trials(
 fn sheet_legend() -> Vec<(don_chart::Rgb, &'static str)> {
     use crate::sheet::{HEAT, MATCH, MATCH_OVER, METHOD_COLOURS, TRUTH};
     vec![
-        (HEAT, "tint: descriptor near the target's"),
+        (HEAT, "tint: the view's nearest tenth to the target"),
         (MATCH, "best match under the threshold"),
         (MATCH_OVER, "best match over the threshold"),
         (TRUTH, "ring: the true target point"),
