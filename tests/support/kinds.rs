@@ -46,7 +46,8 @@ fn write(p: WriteParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     }
     if let Some(runs) = std::env::var_os("DON_TESTKIT_RUNS") {
         let mut f = std::fs::OpenOptions::new().create(true).append(true).open(runs)?;
-        writeln!(f, "{} {}", ctx.stage(), p.text)?;
+        // One write of the whole line: concurrent workers' appends then never interleave.
+        f.write_all(format!("{} {}\n", ctx.stage(), p.text).as_bytes())?;
     }
     let mut out = std::fs::File::create(ctx.out_dir().join("out.txt"))?;
     let half = content.len() / 2;
