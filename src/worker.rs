@@ -28,6 +28,9 @@ pub struct Job {
     pub out: PathBuf,
     /// A folder that survives failed attempts at this key (checkpoints), removed once published.
     pub scratch: PathBuf,
+    /// Why the kind's quality report is not written (an input without gt/); none: it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub no_report: Option<String>,
 }
 
 /// Beside `job.json`: the input artifacts' own paths, for the quality report
@@ -77,7 +80,9 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
     let mut ctx = StageCtx::new(job.stage.clone(), open(&job.inputs, def.reads_ground_truth), job.out.clone(), job.seed, job.pipeline_seed, job.threads).with_scratch(job.scratch.clone());
     eprintln!("don worker: stage `{}` kind `{}` v{} seed {} threads {}", job.stage, job.kind, job.version, job.seed, job.threads);
     run(&job.params, &mut ctx)?;
-    if let Some(report) = &def.report {
+    if let (Some(_), Some(why)) = (&def.report, &job.no_report) {
+        eprintln!("don worker: no quality report: {why}");
+    } else if let Some(report) = &def.report {
         // After the output is complete: the report may read ground truth, the run could not.
         let rctx = ReportCtx { inputs: open(&artifacts, true), output: job.out.clone(), threads: job.threads };
         let value = report(&job.params, &rctx).map_err(|e| anyhow::anyhow!("quality report: {e:#}"))?;

@@ -127,3 +127,21 @@ fn fuse_estimates_its_volume_above_what_real_scans_held() {
     let huge = estimate(serde_json::json!({ "voxel_size": 0.001, "workspace_min": [-2, -2, -2], "workspace_max": [2, 2, 2] }));
     assert!(huge > 5e9, "{huge}");
 }
+
+#[test]
+fn import_stands_for_collect_except_where_ground_truth_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("p.toml");
+    let base = "[pipeline]\nname = \"p\"\n[stages.logs]\nkind = \"import\"\nlogs = [\"my-log\"]\n[stages.fuse]\nkind = \"fuse\"\ninputs = [\"logs\"]\n[stages.mask]\nkind = \"mask\"\ninputs = [\"logs\", \"fuse\"]\n";
+    std::fs::write(&f, base).unwrap();
+    let registry = don::stages::registry();
+    don::spec::load_pipeline(&f, &registry).unwrap();
+    let eval = "[stages.train]\nkind = \"train\"\ninputs = [\"logs\"]\n[stages.evaluate]\nkind = \"evaluate\"\ninputs = [\"train\", \"logs\"]\n";
+    std::fs::write(&f, format!("{base}{eval}")).unwrap();
+    let e = don::spec::load_pipeline(&f, &registry).unwrap_err().to_string();
+    assert!(e.contains("stage `evaluate` (evaluate) reads ground truth from its `collect` input, and `logs` (import) has none"), "{e}");
+    // The folder layout needs its depth units declared.
+    std::fs::write(&f, base.replace("logs = [\"my-log\"]", "logs = [\"my-log\"]\nlayout = \"folder\"")).unwrap();
+    let e = don::spec::load_pipeline(&f, &registry).unwrap_err().to_string();
+    assert!(e.contains("depth_scale") && e.contains("unknown depth units"), "{e}");
+}

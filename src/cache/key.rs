@@ -7,7 +7,9 @@
 //!     "params": every param with defaults filled in (keys sorted),
 //!     "seed": the stage seed (derived from the pipeline seed and stage name),
 //!     "pipeline_seed": the pipeline seed (stages may draw from it directly),
-//!     "inputs": [[input kind, input artifact digest], ...] in declared order }
+//!     "inputs": [[input kind, input artifact digest], ...] in declared order,
+//!     "sources": digest of the files outside the cache the kind reads
+//!                (only kinds that declare them: `import`'s logs) }
 //!
 //! Nothing else enters: no path, stage name, pipeline name, time, host,
 //! user or environment. Input *digests* (not keys) enter, so a stage whose
@@ -23,10 +25,12 @@ pub struct KeyInput<'a> {
     pub pipeline_seed: u64,
     /// (input kind, input digest), in declared order.
     pub inputs: Vec<(&'a str, &'a str)>,
+    /// Digest of the files outside the cache it reads; absent for other kinds, so their keys are as before.
+    pub sources: Option<&'a str>,
 }
 
 pub fn stage_key(k: &KeyInput<'_>) -> String {
-    let doc = json!({
+    let mut doc = json!({
         "format": 1,
         "kind": k.kind,
         "version": k.version,
@@ -35,6 +39,9 @@ pub fn stage_key(k: &KeyInput<'_>) -> String {
         "pipeline_seed": k.pipeline_seed,
         "inputs": k.inputs,
     });
+    if let Some(s) = k.sources {
+        doc["sources"] = json!(s);
+    }
     blake3::hash(canonical_json(&doc).as_bytes()).to_hex().to_string()
 }
 

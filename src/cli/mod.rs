@@ -2,6 +2,7 @@
 //! file per command. Each command is a thin call into the library.
 
 mod cache_cmd;
+mod export;
 mod gc;
 mod run;
 mod show;
@@ -82,6 +83,23 @@ pub enum Command {
     /// Check or repair the cache.
     #[command(subcommand)]
     Cache(CacheCommand),
+    /// Write a stage's scenes in another tool's layout.
+    #[command(subcommand)]
+    Export(ExportCommand),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ExportCommand {
+    /// The authors' layout (pytorch-dense-correspondence's processed/): images, poses,
+    /// camera info, and rendered depth and masks from the stage's fuse and mask ancestors.
+    Authors {
+        /// The pipeline file.
+        file: PathBuf,
+        /// A collect, import, fuse or mask stage (what is above it is exported too).
+        stage: String,
+        /// A new or empty folder; one log folder per scene is written in it.
+        dir: PathBuf,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -188,6 +206,7 @@ fn dispatch(app: &App, command: Command) -> Result<()> {
         Command::Stages { kind } => stages::stages(app, kind.as_deref()),
         Command::Cache(CacheCommand::Verify { remove_damaged }) => cache_cmd::verify(app, remove_damaged),
         Command::Cache(CacheCommand::RebuildIndex) => cache_cmd::rebuild(app),
+        Command::Export(ExportCommand::Authors { file, stage, dir }) => export::authors(app, &file, &stage, &dir),
     }
 }
 

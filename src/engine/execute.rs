@@ -300,7 +300,11 @@ fn compute(
         Ok(b) => b,
         Err(e) => return Outcome::Failed(e.to_string()),
     };
-    let artifacts: Vec<JobInput> = inputs.iter().map(|(stage, kind, p)| JobInput { stage: stage.clone(), kind: kind.clone(), path: cache.artifact_path(&p.key) }).collect();
+    // The worker sees an input by the slot it fills (an import's scenes as `collect`'s).
+    let fills = |kind: &str| graph.nodes[id].inputs.iter().map(|i| &graph.nodes[*i].def).find(|d| d.name == kind).map_or(kind.to_string(), |d| d.fills().to_string());
+    let artifacts: Vec<JobInput> = inputs.iter().map(|(stage, kind, p)| JobInput { stage: stage.clone(), kind: fills(kind), path: cache.artifact_path(&p.key) }).collect();
+    // Recorded inputs hold no gt/ for a quality report to compare with.
+    let no_truth: Vec<String> = node.inputs.iter().map(|i| &graph.nodes[*i]).filter(|n| n.def.stands_for.is_some()).map(|n| format!("`{}` ({})", n.uses[0].1, n.def.name)).collect();
     // A kind that may not read ground truth gets views of its inputs
     // without gt/ (the firewall by construction), and the artifacts' own
     // paths only in a file its worker reads and deletes before the stage
@@ -337,6 +341,7 @@ fn compute(
         inputs: given,
         out: build.path.clone(),
         scratch: cache.scratch_path(key),
+        no_report: (!no_truth.is_empty()).then(|| format!("input {} is recorded, without ground truth", no_truth.join(", "))),
     };
     let meta = build.path.join(crate::cache::META_DIR);
     let job_path = meta.join("job.json");

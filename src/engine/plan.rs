@@ -25,6 +25,8 @@ pub struct Node {
     pub inputs: Vec<NodeId>,
     /// (pipeline index, stage name) of every declaration this node stands for.
     pub uses: Vec<(usize, String)>,
+    /// Digest of the files outside the cache the kind reads (`KindDef::sources`), taken when the graph is built.
+    pub sources: Option<String>,
     identity: String,
 }
 
@@ -59,13 +61,14 @@ impl Graph {
             for s in &p.stages {
                 let def = registry.get(s.kind).expect("validated kind").clone();
                 let inputs: Vec<NodeId> = s.inputs.iter().map(|i| by_stage[&(pi, i.clone())]).collect();
+                let sources = def.sources.map(|f| sources_digest(&f(&s.params)));
                 let ident_doc = serde_json::json!({
                     "kind": def.name, "version": def.version, "params": s.params, "seed": s.seed, "pipeline_seed": p.seed,
-                    "inputs": inputs.iter().map(|i| nodes[*i].identity.clone()).collect::<Vec<_>>(),
+                    "inputs": inputs.iter().map(|i| nodes[*i].identity.clone()).collect::<Vec<_>>(), "sources": sources,
                 });
                 let identity = blake3::hash(canonical_json(&ident_doc).as_bytes()).to_hex().to_string();
                 let id = *by_identity.entry(identity.clone()).or_insert_with(|| {
-                    nodes.push(Node { id: nodes.len(), def, params: s.params.clone(), seed: s.seed, pipeline_seed: p.seed, inputs, uses: Vec::new(), identity });
+                    nodes.push(Node { id: nodes.len(), def, params: s.params.clone(), seed: s.seed, pipeline_seed: p.seed, inputs, uses: Vec::new(), sources, identity });
                     nodes.len() - 1
                 });
                 nodes[id].uses.push((pi, s.name.clone()));
@@ -88,7 +91,7 @@ impl Graph {
             let p = done.get(i)?;
             inputs.push((self.nodes[*i].def.name, p.digest.as_str()));
         }
-        Some(stage_key(&KeyInput { kind: node.def.name, version: node.def.version, params: &node.params, seed: node.seed, pipeline_seed: node.pipeline_seed, inputs }))
+        Some(stage_key(&KeyInput { kind: node.def.name, version: node.def.version, params: &node.params, seed: node.seed, pipeline_seed: node.pipeline_seed, inputs, sources: node.sources.as_deref() }))
     }
 
     /// Only `targets` and their ancestors.
@@ -114,6 +117,18 @@ impl Graph {
             inputs: self.input_names(node).into_iter().zip(&node.inputs).map(|(n, i)| (n, prov_of_inputs.get(i).map(|p| p.digest.clone()).unwrap_or_default())).collect(),
         }
     }
+}
+
+/// A digest of files and folders outside the cache (Merkle, as artifacts'); a
+/// path that cannot be read enters as such, and its stage fails saying why.
+fn sources_digest(paths: &[std::path::PathBuf]) -> String {
+    let mut h = blake3::Hasher::new();
+    for p in paths {
+        let d = if p.is_dir() { crate::cache::digest_dir(p).ok() } else { std::fs::read(p).ok().map(|b| blake3::hash(&b).to_hex().to_string()) };
+        h.update(p.to_string_lossy().as_bytes());
+        h.update(d.as_deref().unwrap_or("unreadable").as_bytes());
+    }
+    h.finalize().to_hex().to_string()
 }
 
 /// Fresh or stale, and why.
@@ -181,7 +196,13 @@ pub fn explain(graph: &Graph, fresh: &[Freshness], node: &Node, pipeline: usize,
         }
         if reasons.is_empty() {
             let key = graph.key_of(node, &done).unwrap_or_default();
-            reasons.push(if h.key == key { "artifact missing from the cache".to_string() } else { format!("not in the cache (key {})", short(&key)) });
+            reasons.push(if h.key == key {
+                "artifact missing from the cache".to_string()
+            } else if node.sources.is_some() {
+                "its recorded files changed".to_string()
+            } else {
+                format!("not in the cache (key {})", short(&key))
+            });
         }
     }
     if reasons.is_empty() {

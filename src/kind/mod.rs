@@ -52,6 +52,11 @@ impl ReportCtx {
     }
 }
 
+/// The files outside the cache a stage reads, from its canonical params
+/// (an `import`'s recorded logs): their content enters the stage key, so a
+/// log re-recorded in place makes the stage stale.
+pub type SourcesFn = fn(&serde_json::Value) -> Vec<std::path::PathBuf>;
+
 /// An input a kind expects, matched by the kind of the stage named in `inputs`.
 #[derive(Debug, Clone, Copy)]
 pub struct InputSlot {
@@ -92,6 +97,13 @@ pub struct KindDef {
     pub report: Option<ReportFn>,
     /// Peak memory from the params (see [`MemoryFn`]); none: small.
     pub memory: Option<MemoryFn>,
+    /// A kind whose artifacts are laid out as this kind's but recorded, not
+    /// simulated (`import` stands for `collect`): they fill that kind's input
+    /// slots, hold no gt/, so stages reading them write no quality report,
+    /// and kinds that read ground truth refuse them.
+    pub stands_for: Option<&'static str>,
+    /// Files outside the cache it reads (see [`SourcesFn`]).
+    pub sources: Option<SourcesFn>,
 }
 
 impl KindDef {
@@ -108,6 +120,8 @@ impl KindDef {
             run: None,
             report: None,
             memory: None,
+            stands_for: None,
+            sources: None,
         }
     }
 
@@ -132,6 +146,23 @@ impl KindDef {
             report(p, ctx)
         }));
         self
+    }
+
+    /// Artifacts laid out as `kind`'s, without ground truth (see [`KindDef::stands_for`]).
+    pub fn standing_for(mut self, kind: &'static str) -> Self {
+        self.stands_for = Some(kind);
+        self
+    }
+
+    /// Files outside the cache whose content enters the key (see [`SourcesFn`]).
+    pub fn with_sources(mut self, sources: SourcesFn) -> Self {
+        self.sources = Some(sources);
+        self
+    }
+
+    /// The input slot kind an artifact of this kind fills.
+    pub fn fills(&self) -> &'static str {
+        self.stands_for.unwrap_or(self.name)
     }
 
     /// Attach a memory estimate (see [`MemoryFn`]); both builds use it.

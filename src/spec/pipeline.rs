@@ -141,7 +141,7 @@ pub fn pipeline_from_table(table: &Table, whole: &Loc, name_override: Option<Str
     // Input kinds must fill the kind's slots.
     for (decl, input_locs) in decls.values() {
         let def = registry.get(decl.kind).expect("kind checked");
-        check_slots(decl, input_locs, def, &decls, &mut errors);
+        check_slots(decl, input_locs, def, &decls, registry, &mut errors);
     }
 
     let ordered = match topological(&decls) {
@@ -283,11 +283,24 @@ fn stage_from_table(
     Some((decl, inputs))
 }
 
-fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>, errors: &mut Vec<Diagnostic>) {
+fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>, registry: &Registry, errors: &mut Vec<Diagnostic>) {
     let mut filled: BTreeMap<usize, usize> = BTreeMap::new();
     for (iname, loc) in input_locs {
         let Some((idecl, _)) = decls.get(iname) else { continue };
-        let slot = def.inputs.iter().position(|s| s.kind == idecl.kind).or_else(|| def.inputs.iter().position(|s| s.kind == "*"));
+        // A kind standing for another (import for collect) fills that one's slots.
+        let stands_for = registry.get(idecl.kind).and_then(|d| d.stands_for);
+        let fills = stands_for.unwrap_or(idecl.kind);
+        if let Some(other) = stands_for
+            && def.reads_ground_truth
+        {
+            errors.push(Diagnostic::at_with_help(
+                loc,
+                format!("stage `{}` ({}) reads ground truth from its `{other}` input, and `{iname}` ({}) has none: recorded logs have no gt/", decl.name, def.name, idecl.kind),
+                format!("give it a `{other}` stage (simulated scenes with gt/)"),
+            ));
+            continue;
+        }
+        let slot = def.inputs.iter().position(|s| s.kind == fills || s.kind == idecl.kind).or_else(|| def.inputs.iter().position(|s| s.kind == "*"));
         match slot {
             Some(i) => *filled.entry(i).or_default() += 1,
             None => {

@@ -21,6 +21,7 @@ pub mod downsample;
 pub mod evaluate;
 pub mod fuse;
 pub mod grasp;
+pub mod import;
 pub mod mask;
 pub mod sample;
 pub mod train;
@@ -65,6 +66,7 @@ pub fn descriptor_image(net: &don_learn::DenseObjectNet, rgb: &don_learn::RgbIma
 pub fn registry() -> don::kind::Registry {
     don::kind::Registry::new()
         .with(collect::kind())
+        .with(import::kind())
         .with(fuse::kind())
         .with(mask::kind())
         .with(downsample::kind())

@@ -157,6 +157,22 @@ words! {
         Heldout = "heldout",
     }
 
+    /// How a recorded RGBD log lies on disk (`import`).
+    pub enum LogLayout: "log layout", "log layouts" {
+        /// The authors' (pytorch-dense-correspondence): `processed/images/NNNNNN_rgb.png`, `NNNNNN_depth.png` (mm), `pose_data.yaml`, `camera_info.yaml`.
+        Authors = "authors",
+        /// A plain folder: RGB and depth PNGs in two folders (same file names), a poses file, an intrinsics file, a declared depth scale.
+        Folder = "folder",
+    }
+
+    /// The lines of a plain folder's poses file (`import`), one per frame in file-name order.
+    pub enum PoseFormat: "pose format", "pose formats" {
+        /// Camera-to-world, row-major: 16 numbers (4×4) or 12 (the top 3×4 rows).
+        Matrix = "matrix",
+        /// TUM RGB-D: `timestamp tx ty tz qx qy qz qw`, camera-to-world.
+        Tum = "tum",
+    }
+
     /// A named point of an object model (`grasp` targets; don_sim::keypoints has them exactly).
     pub enum Keypoint: "keypoint", "keypoints" {
         /// Caterpillar: the back end of the last segment.
