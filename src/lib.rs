@@ -13,6 +13,7 @@ pub mod error;
 pub mod kind;
 pub mod spec;
 pub mod stages;
+pub mod view;
 pub mod worker;
 
 pub use error::{Error, Result};

@@ -9,6 +9,7 @@ mod show;
 mod stages;
 mod status;
 mod suite;
+mod view;
 
 use crate::cache::Cache;
 use crate::error::{Error, Result};
@@ -83,6 +84,13 @@ pub enum Command {
     /// Check or repair the cache.
     #[command(subcommand)]
     Cache(CacheCommand),
+    /// Serve a local web page of a pipeline or suite: the DAG, artifacts, descriptor explorer.
+    View {
+        file: PathBuf,
+        /// Port on 127.0.0.1 (0: any free one).
+        #[arg(long, default_value_t = 0, value_name = "N")]
+        port: u16,
+    },
     /// Write a stage's scenes in another tool's layout.
     #[command(subcommand)]
     Export(ExportCommand),
@@ -156,15 +164,20 @@ impl App {
 
     /// A pipeline file, or every variant of a suite file.
     pub fn load(&self, file: &Path) -> Result<Vec<Pipeline>> {
-        if !file.exists() {
-            return Err(Error::usage(format!("{} does not exist", file.display())));
-        }
-        let text = crate::spec::read_declaration(file)?;
-        if is_suite(&text) {
-            Ok(load_suite(file, &self.registry)?.variants.into_iter().map(|v| v.pipeline).collect())
-        } else {
-            Ok(vec![load_pipeline(file, &self.registry)?])
-        }
+        load_file(&self.registry, file)
+    }
+}
+
+/// A pipeline file, or every variant of a suite file.
+pub fn load_file(registry: &Registry, file: &Path) -> Result<Vec<Pipeline>> {
+    if !file.exists() {
+        return Err(Error::usage(format!("{} does not exist", file.display())));
+    }
+    let text = crate::spec::read_declaration(file)?;
+    if is_suite(&text) {
+        Ok(load_suite(file, registry)?.variants.into_iter().map(|v| v.pipeline).collect())
+    } else {
+        Ok(vec![load_pipeline(file, registry)?])
     }
 }
 
@@ -206,6 +219,7 @@ fn dispatch(app: &App, command: Command) -> Result<()> {
         Command::Stages { kind } => stages::stages(app, kind.as_deref()),
         Command::Cache(CacheCommand::Verify { remove_damaged }) => cache_cmd::verify(app, remove_damaged),
         Command::Cache(CacheCommand::RebuildIndex) => cache_cmd::rebuild(app),
+        Command::View { file, port } => view::view(app, &file, port),
         Command::Export(ExportCommand::Authors { file, stage, dir }) => export::authors(app, &file, &stage, &dir),
     }
 }

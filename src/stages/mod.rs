@@ -17,6 +17,7 @@
 //! per kind file; its `kind()` adds `run::run` (and `run::report`) there.
 
 pub mod collect;
+pub mod describe;
 pub mod downsample;
 pub mod evaluate;
 pub mod fuse;
@@ -73,5 +74,6 @@ pub fn registry() -> don::kind::Registry {
         .with(sample::kind())
         .with(train::kind())
         .with(evaluate::kind())
+        .with(describe::kind())
         .with(grasp::kind())
 }

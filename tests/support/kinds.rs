@@ -176,6 +176,50 @@ fn truth_report(_: NoParams, ctx: &don::kind::ReportCtx) -> anyhow::Result<serde
 static ANY: [InputSlot; 1] = [InputSlot::any("any artifact with an out.txt")];
 static TRUTH: [InputSlot; 1] = [InputSlot::one("test.truth", "an artifact with gt/")];
 
+don::params! {
+    pub struct DescribeParams {
+        /// Descriptor dimension.
+        #[range(1, 16)]
+        pub dim: u64 = 3,
+        #[range(8, 640)]
+        pub width: u32 = 320,
+        #[range(8, 480)]
+        pub height: u32 = 240,
+        /// Frames described.
+        #[range(2, 20)]
+        pub frames: u64 = 4,
+    }
+}
+impl Params for DescribeParams {}
+
+/// `describe`'s files (descriptors/index.json, float16 D×H×W, RGB beside)
+/// with descriptors of a pattern in which every pixel differs, for `don view`'s tests.
+fn describe(p: DescribeParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    let out = ctx.out_dir().join("descriptors");
+    std::fs::create_dir_all(&out)?;
+    let (w, h, dim) = (p.width, p.height, p.dim as usize);
+    let mut frames = Vec::new();
+    for f in 0..p.frames as usize {
+        let mut data = Vec::with_capacity((w * h) as usize * dim);
+        for y in 0..h {
+            for x in 0..w {
+                for c in 0..dim {
+                    let (xf, yf, cf, ff) = (x as f32, y as f32, c as f32, f as f32);
+                    data.push((0.021 * xf * (cf + 1.0) + 0.017 * yf * (2.0 - cf) + 0.4 * ff + cf).sin() + 0.05 * ((x * 7 + y * 13 + c as u32 * 5 + f as u32) % 11) as f32);
+                }
+            }
+        }
+        let d = don_eval::metrics::Descriptors::new(w, h, dim, data);
+        std::fs::write(out.join(format!("000000_{f:06}.f16")), don_eval::descriptor_file::encode_f16_dhw(&d))?;
+        let rgb = don_geometry::image::Image { width: w, height: h, data: (0..w * h).map(|i| [(i % w * 255 / w) as u8, (i / w * 255 / h) as u8, (40 * f) as u8]).collect() };
+        don_dataset::scene::write_rgb_png(&out.join(format!("000000_{f:06}_rgb.png")), &rgb)?;
+        frames.push(serde_json::json!({ "scene": 0, "frame": f, "file": format!("descriptors/000000_{f:06}.f16"), "rgb": format!("descriptors/000000_{f:06}_rgb.png") }));
+    }
+    let index = serde_json::json!({ "format": "float16 D×H×W little-endian", "dim": dim, "width": w, "height": h, "frames": frames });
+    std::fs::write(out.join("index.json"), serde_json::to_vec_pretty(&index)?)?;
+    Ok(())
+}
+
 pub fn registry() -> Registry {
     Registry::new()
         .with(KindDef::new::<WriteParams>("test.write", 1, "Writes its text and its inputs' texts.", &ANY).with_run(write).with_memory(memory))
@@ -184,6 +228,7 @@ pub fn registry() -> Registry {
         .with(KindDef::new::<NoParams>("test.peek", 1, "Tries to read ground truth without declaring it.", &TRUTH).with_run(peek))
         .with(KindDef::new::<NoParams>("test.reported", 1, "Copies public data; its report reads ground truth.", &TRUTH).with_run(public_copy).with_report(truth_report))
         .with(KindDef::new::<SneakParams>("test.sneak", 1, "Tries to reach ground truth around the firewall.", &TRUTH).with_run(sneak))
+        .with(KindDef::new::<DescribeParams>("test.describe", 1, "Writes describe's descriptor files from a pattern.", &ANY).with_run(describe))
         .with(KindDef::new::<NoParams>("test.judge", 1, "Reads ground truth, as declared.", &TRUTH).reading_ground_truth().with_run(peek))
 }
 

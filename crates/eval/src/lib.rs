@@ -16,6 +16,7 @@
 //! Knows nothing about TOML, the cache, MuJoCo or tch: descriptors come in
 //! as plain `f32` arrays, from a closure the caller gives.
 
+pub mod descriptor_file;
 pub mod figures;
 pub mod heldout;
 pub mod metrics;

@@ -4,7 +4,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// A dense descriptor image: `dim` floats per pixel, row-major, pixel-major.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Descriptors {
     pub width: u32,
     pub height: u32,

@@ -64,6 +64,11 @@ kind = "evaluate"
 inputs = ["train", "heldout"]
 pairs = 4
 matches_per_pair = 20
+
+[stages.describe]
+kind = "describe"
+inputs = ["train", "heldout"]
+frames_per_scene = 3
 "#;
 
 fn json(p: &Path) -> serde_json::Value {
@@ -151,6 +156,25 @@ fn the_chain_runs_and_training_resumes() {
     let eval = json(&at("evaluate").join("summary.json"));
     assert!(eval["within_scene"]["matches"].as_u64().unwrap() > 0, "{eval}");
     assert!(at("evaluate").join("matches.csv").exists());
+
+    // describe: 3 frames of each held-out scene (8 frames: 0, 2, 5), the
+    // network's D×H×W descriptors as float16, the frame's RGB beside.
+    let described = at("describe");
+    let index = json(&described.join("descriptors/index.json"));
+    let dim = json(&train.join("config.json"))["network"]["descriptor_dim"].as_u64().unwrap();
+    assert_eq!((index["dim"].as_u64(), index["width"].as_u64(), index["height"].as_u64()), (Some(dim), Some(160), Some(120)), "{index}");
+    let frames = index["frames"].as_array().unwrap();
+    let which: Vec<(u64, u64)> = frames.iter().map(|f| (f["scene"].as_u64().unwrap(), f["frame"].as_u64().unwrap())).collect();
+    assert_eq!(which, [(1000, 0), (1000, 2), (1000, 5), (1001, 0), (1001, 2), (1001, 5)]);
+    let heldout = at("heldout");
+    for f in frames {
+        let bytes = std::fs::read(described.join(f["file"].as_str().unwrap())).unwrap();
+        let d = don_eval::descriptor_file::decode_f16_dhw(&bytes, dim as usize, 160, 120).unwrap();
+        assert!(d.data.iter().all(|x| x.is_finite()) && d.data.iter().any(|x| *x != d.data[0]), "descriptors are constant or not finite");
+        let rgb = heldout.join(format!("scenes/{:06}/images/{:06}_rgb.png", f["scene"], f["frame"]));
+        assert_eq!(std::fs::read(described.join(f["rgb"].as_str().unwrap())).unwrap(), std::fs::read(rgb).unwrap());
+    }
+    assert!(!described.join("gt").exists());
 
     // The same declaration gives the same bytes: two more caches, other
     // schedules and thread budgets, no interruption; the first run's

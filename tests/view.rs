@@ -1,0 +1,297 @@
+//! `don view` in a real browser (Debian's chromium, headless; scripts/test
+//! installs it): a 3-stage pipeline of test kinds whose last stage writes
+//! describe's descriptor files. The DAG page loads in ≤ 200 ms; in the
+//! explorer a click at a pixel gives, for every other frame, the best match
+//! that don-eval computes from the same float16 files, and each 320×240
+//! heatmap is drawn in ≤ 50 ms; screenshots of both go to the test's output
+//! folder. The token is required, and bad URLs and paths outside the cache
+//! are 404.
+
+#[path = "support/project.rs"]
+mod project;
+
+use std::io::{BufRead, Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use project::Project;
+
+const PIPELINE: &str = r#"
+[pipeline]
+name = "looks"
+seed = 1
+
+[stages.a]
+kind = "test.write"
+text = "a"
+
+[stages.b]
+kind = "test.write"
+inputs = ["a"]
+text = "b"
+
+[stages.desc]
+kind = "test.describe"
+inputs = ["b"]
+frames = 4
+"#;
+
+struct Server(Child);
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn get(port: u16, path: &str) -> (u16, Vec<u8>) {
+    request(port, "GET", path)
+}
+
+fn chromium() -> PathBuf {
+    for c in ["chromium", "chromium-browser"] {
+        if let Ok(out) = Command::new("which").arg(c).output()
+            && out.status.success()
+        {
+            return PathBuf::from(String::from_utf8_lossy(&out.stdout).trim());
+        }
+    }
+    panic!("chromium is not installed: scripts/test installs it (apt-get install chromium)");
+}
+
+/// Headless chromium driven over the DevTools protocol: real navigation,
+/// real mouse clicks, the page's own clock.
+struct Browser {
+    child: Child,
+    ws: tungstenite::WebSocket<std::net::TcpStream>,
+    next: u64,
+    _profile: tempfile::TempDir,
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Browser {
+    fn open() -> Browser {
+        let profile = tempfile::tempdir().unwrap();
+        let mut child = Command::new(chromium())
+            .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars"])
+            .arg(format!("--user-data-dir={}", profile.path().display()))
+            .args(["--window-size=1400,1100", "--remote-debugging-port=0", "about:blank"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start chromium");
+        let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+        let mut port = None;
+        for _ in 0..200 {
+            let mut line = String::new();
+            if err.read_line(&mut line).unwrap() == 0 {
+                break;
+            }
+            if let Some(rest) = line.trim().strip_prefix("DevTools listening on ws://127.0.0.1:") {
+                port = rest.split('/').next().and_then(|p| p.parse::<u16>().ok());
+                break;
+            }
+        }
+        let port = port.expect("chromium printed no DevTools address");
+        // Keep draining its stderr so it never blocks on a full pipe.
+        std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
+        let (status, body) = request(port, "PUT", "/json/new?about:blank");
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+        let target: serde_json::Value = serde_json::from_slice(&body).unwrap();
+        let ws_url = target["webSocketDebuggerUrl"].as_str().unwrap().to_string();
+        let stream = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+        let (ws, _) = tungstenite::client::client(ws_url.as_str(), stream).expect("DevTools websocket");
+        let mut b = Browser { child, ws, next: 0, _profile: profile };
+        b.call("Page.enable", serde_json::json!({}));
+        b
+    }
+
+    fn call(&mut self, method: &str, params: serde_json::Value) -> serde_json::Value {
+        self.next += 1;
+        let id = self.next;
+        self.ws.send(tungstenite::Message::text(serde_json::json!({ "id": id, "method": method, "params": params }).to_string())).unwrap();
+        loop {
+            let msg = self.ws.read().unwrap();
+            let Ok(text) = msg.to_text() else { continue };
+            let v: serde_json::Value = serde_json::from_str(text).unwrap();
+            if v["id"].as_u64() == Some(id) {
+                assert!(v.get("error").is_none(), "{method}: {v}");
+                return v["result"].clone();
+            }
+        }
+    }
+
+    fn eval(&mut self, expr: &str) -> serde_json::Value {
+        let r = self.call("Runtime.evaluate", serde_json::json!({ "expression": expr, "awaitPromise": true, "returnByValue": true }));
+        assert!(r.get("exceptionDetails").is_none(), "{expr}: {r}");
+        r["result"]["value"].clone()
+    }
+
+    /// Poll `expr` until it is true (10 s at most).
+    fn wait(&mut self, expr: &str) {
+        let t0 = std::time::Instant::now();
+        while self.eval(expr) != serde_json::json!(true) {
+            assert!(t0.elapsed().as_secs() < 10, "waited 10 s for {expr}");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
+
+    /// A real left click at CSS pixel (x, y) of the viewport.
+    fn click(&mut self, x: f64, y: f64) {
+        for kind in ["mousePressed", "mouseReleased"] {
+            self.call("Input.dispatchMouseEvent", serde_json::json!({ "type": kind, "x": x, "y": y, "button": "left", "clickCount": 1 }));
+        }
+    }
+
+    /// Click the element `selector` at offset (dx, dy) from its top-left corner (scrolled into view first).
+    fn click_in(&mut self, selector: &str, dx: f64, dy: f64) {
+        let r = self.eval(&format!("(() => {{ const e = document.querySelector({selector:?}); e.scrollIntoView(); const r = e.getBoundingClientRect(); return [r.left, r.top]; }})()"));
+        self.click(r[0].as_f64().unwrap() + dx, r[1].as_f64().unwrap() + dy);
+    }
+
+    fn screenshot(&mut self, path: &Path) {
+        use base64::Engine;
+        let r = self.call("Page.captureScreenshot", serde_json::json!({ "format": "png", "captureBeyondViewport": true }));
+        std::fs::write(path, base64::engine::general_purpose::STANDARD.decode(r["data"].as_str().unwrap()).unwrap()).unwrap();
+    }
+}
+
+/// (status, body) of an HTTP request sent as written (no normalisation) to 127.0.0.1:port.
+fn request(port: u16, method: &str, path: &str) -> (u16, Vec<u8>) {
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(s, "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n").unwrap();
+    // Read the head, then Content-Length bytes: chromium's DevTools server keeps the connection open.
+    let mut buf = Vec::new();
+    let mut chunk = [0u8; 8192];
+    let head_end = loop {
+        if let Some(i) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
+            break i;
+        }
+        let n = s.read(&mut chunk).unwrap();
+        assert!(n > 0, "connection closed before the response's head");
+        buf.extend_from_slice(&chunk[..n]);
+    };
+    let head = String::from_utf8_lossy(&buf[..head_end]).into_owned();
+    let len = head.lines().find_map(|l| l.to_ascii_lowercase().strip_prefix("content-length:").map(|v| v.trim().parse::<usize>().unwrap()));
+    match len {
+        Some(len) => {
+            while buf.len() < head_end + 4 + len {
+                let n = s.read(&mut chunk).unwrap();
+                assert!(n > 0, "connection closed inside the body");
+                buf.extend_from_slice(&chunk[..n]);
+            }
+        }
+        None => {
+            s.read_to_end(&mut buf).unwrap();
+        }
+    }
+    (head.split(' ').nth(1).unwrap().parse().unwrap(), buf[head_end + 4..].to_vec())
+}
+
+#[test]
+fn the_explorer_shows_the_best_match_don_eval_computes() {
+    let p = Project::new();
+    let file = p.write("pipelines/looks.toml", PIPELINE);
+    p.ok(&["run", file.to_str().unwrap()]);
+    let mut child = p.command(&["view", file.to_str().unwrap(), "--port", "0"]).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let _server = Server(child);
+    let url = line.trim().to_string();
+    assert!(url.starts_with("http://127.0.0.1:") && url.ends_with('/'), "{url}");
+    let port: u16 = url["http://127.0.0.1:".len()..].split('/').next().unwrap().parse().unwrap();
+    let token = url.trim_end_matches('/').rsplit('/').next().unwrap().to_string();
+    assert_eq!(token.len(), 32);
+
+    // The token is required; bad URLs and paths outside the cache are 404.
+    let (status, body) = get(port, &format!("/{token}/api/pipeline"));
+    assert_eq!(status, 200);
+    let model: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    let desc = model["pipelines"][0]["stages"].as_array().unwrap().iter().find(|s| s["name"] == "desc").unwrap().clone();
+    assert_eq!((desc["status"].as_str(), desc["descriptors"].as_bool()), (Some("fresh"), Some(true)));
+    let key = desc["provenance"]["key"].as_str().unwrap().to_string();
+    let wrong = format!("{}0", &token[..31]);
+    assert_eq!(get(port, "/api/pipeline").0, 404);
+    assert_eq!(get(port, &format!("/{wrong}/api/pipeline")).0, 403);
+    assert_eq!(get(port, &format!("/{wrong}/file/{key}/descriptors/index.json")).0, 403);
+    let index_bytes = std::fs::read(p.path().join("cache/artifacts").join(&key).join("descriptors/index.json")).unwrap();
+    assert_eq!(get(port, &format!("/{token}/file/{key}/descriptors/index.json")), (200, index_bytes.clone()));
+    std::fs::write(p.path().join("secret.txt"), "outside the cache").unwrap();
+    for bad in [
+        format!("/{token}/file/{key}/../../../secret.txt"),
+        format!("/{token}/file/{key}/%2e%2e/%2e%2e/%2e%2e/secret.txt"),
+        format!("/{token}/file/{key}/descriptors/../../../../secret.txt"),
+        format!("/{token}/file/{key}//etc/passwd"),
+        format!("/{token}/file/../cache/index/conf"),
+        format!("/{token}/file/{}/out.txt", "0".repeat(64)),
+        format!("/{token}/file/{key}/no-such-file.png"),
+        format!("/{token}/file/{key}/.."),
+        format!("/{token}/nonsense"),
+        format!("/{token}/png8/{key}/../../../secret.txt"),
+    ] {
+        let (status, body) = get(port, &bad);
+        assert_eq!(status, 404, "{bad}");
+        assert!(!String::from_utf8_lossy(&body).contains("outside the cache"), "{bad}");
+    }
+    // A symlink inside an artifact pointing out of it is not followed out.
+    let art = p.path().join("cache/artifacts").join(&key);
+    let mut perms = std::fs::metadata(&art).unwrap().permissions();
+    #[allow(clippy::permissions_set_readonly_false)]
+    perms.set_readonly(false);
+    std::fs::set_permissions(&art, perms).unwrap();
+    std::os::unix::fs::symlink(p.path().join("secret.txt"), art.join("link.txt")).unwrap();
+    assert_eq!(get(port, &format!("/{token}/file/{key}/link.txt")).0, 404);
+    std::fs::remove_file(art.join("link.txt")).unwrap();
+
+    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("view");
+    std::fs::create_dir_all(&out).unwrap();
+    let mut b = Browser::open();
+
+    // The DAG: loaded (page, then the pipeline's JSON, drawn) in ≤ 200 ms; a click on a stage opens it.
+    b.call("Page.navigate", serde_json::json!({ "url": url }));
+    b.wait("document.body.dataset.ready === '1'");
+    let load_ms: f64 = b.eval("document.body.dataset.loadMs").as_str().unwrap().parse().unwrap();
+    println!("page load (3 stages): {load_ms} ms");
+    assert!(load_ms <= 200.0, "page load took {load_ms} ms");
+    let drawn = b.eval("[...document.querySelectorAll('svg .node')].map(n => n.dataset.stage + ' ' + n.textContent)");
+    assert_eq!(drawn, serde_json::json!(["a freshatest.write · fresh", "b freshbtest.write · fresh", "desc freshdesctest.describe · fresh"]));
+    b.click_in("svg .node[data-stage=desc] rect", 20.0, 20.0);
+    b.wait("document.querySelector('#detail h3')?.textContent === 'desc (test.describe)'");
+    assert_eq!(b.eval("document.querySelector('#detail code').textContent"), serde_json::json!(key));
+    b.screenshot(&out.join("dag.png"));
+
+    // The explorer: open it, click pixel (37, 21) of frame 0 with the mouse.
+    b.click_in("#open-explorer", 5.0, 5.0);
+    b.wait("document.body.dataset.explorer === '1'");
+    let (cx, cy) = (37u32, 21u32);
+    b.click_in("#query", cx as f64 + 0.5, cy as f64 + 0.5);
+    b.wait("document.body.dataset.clicked === '1'");
+    let timing = b.eval("[document.getElementById('timing').textContent, document.getElementById('timing').dataset.slowestMs]");
+    println!("explorer: {}", timing[0].as_str().unwrap());
+    let slowest: f64 = timing[1].as_str().unwrap().parse().unwrap();
+    assert!(slowest <= 50.0, "a heatmap took {slowest} ms");
+    assert_eq!(b.eval("document.getElementById('clicked').textContent"), serde_json::json!(format!("clicked ({cx}, {cy}) in scene 0 frame 0")));
+    let shown = b.eval("[...document.querySelectorAll('li.match')].map(l => [+l.dataset.frame, +l.dataset.x, +l.dataset.y, +l.dataset.d])");
+    let index: serde_json::Value = serde_json::from_slice(&index_bytes).unwrap();
+    let (dim, w, h) = (index["dim"].as_u64().unwrap() as usize, index["width"].as_u64().unwrap() as u32, index["height"].as_u64().unwrap() as u32);
+    let frames: Vec<_> = index["frames"].as_array().unwrap().iter().map(|f| don_eval::descriptor_file::decode_f16_dhw(&std::fs::read(art.join(f["file"].as_str().unwrap())).unwrap(), dim, w, h).unwrap()).collect();
+    let shown = shown.as_array().unwrap();
+    assert_eq!(shown.len(), frames.len() - 1);
+    for (k, m) in shown.iter().enumerate() {
+        let n = |i: usize| m[i].as_f64().unwrap();
+        let frame = n(0) as usize;
+        assert_eq!(frame, k + 1);
+        let ((x, y), d) = don_eval::descriptor_file::best_match(&frames[0], cx, cy, &frames[frame]);
+        println!("frame {frame}: page ({}, {}) {:.5}, don-eval ({x}, {y}) {d:.5}", n(1), n(2), n(3));
+        assert_eq!((n(1) as u32, n(2) as u32), (x, y), "frame {frame}: the page's best match is not don-eval's");
+        assert!((n(3) - d as f64).abs() < 1e-5);
+    }
+    b.screenshot(&out.join("explorer.png"));
+    println!("screenshots: {}", out.display());
+}
