@@ -12,6 +12,8 @@
 
 mod model;
 
+pub use model::true_match;
+
 use crate::cache::Cache;
 use crate::error::{Error, Result};
 use crate::kind::Registry;

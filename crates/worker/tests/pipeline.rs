@@ -171,10 +171,28 @@ fn the_chain_runs_and_training_resumes() {
         let bytes = std::fs::read(described.join(f["file"].as_str().unwrap())).unwrap();
         let d = don_eval::descriptor_file::decode_f16_dhw(&bytes, dim as usize, 160, 120).unwrap();
         assert!(d.data.iter().all(|x| x.is_finite()) && d.data.iter().any(|x| *x != d.data[0]), "descriptors are constant or not finite");
-        let rgb = heldout.join(format!("scenes/{:06}/images/{:06}_rgb.png", f["scene"], f["frame"]));
+        let rgb = heldout.join(format!("scenes/{:06}/images/{:06}_rgb.png", f["scene"].as_u64().unwrap(), f["frame"].as_u64().unwrap()));
         assert_eq!(std::fs::read(described.join(f["rgb"].as_str().unwrap())).unwrap(), std::fs::read(rgb).unwrap());
     }
     assert!(!described.join("gt").exists());
+    // `don view`'s true match of a click (described frame 0 → 1: scene 1000's frames 0 and 2) is the
+    // exact correspondence of the held-out scene's gt/.
+    let root = heldout.join("scenes/001000");
+    let truth = don_dataset::truth::SceneTruth::open(&root.join("gt"), don_dataset::scene::Scene::open(&root).unwrap().camera).unwrap();
+    let (f0, f2) = (truth.frame(0).unwrap(), truth.frame(2).unwrap());
+    let key = &summary.provenance[&node("describe")].key;
+    let mut seen = 0;
+    for p in (0..f0.object.data.len() as u32).filter(|&p| f0.object.data[p as usize] > 0).step_by(97) {
+        let shown = don::view::true_match(&cache, key, 0, 1, p % 160, p / 160).unwrap();
+        match don_dataset::truth::exact_match(&truth, &f0, p, &truth, &f2, 0.003) {
+            Some(q) => {
+                assert_eq!((shown["x"].as_u64(), shown["y"].as_u64()), (Some(q as u64 % 160), Some(q as u64 / 160)));
+                seen += 1;
+            }
+            None => assert!(shown["x"].is_null()),
+        }
+    }
+    assert!(seen > 3, "too few object pixels with a true match ({seen})");
 
     // The same declaration gives the same bytes: two more caches, other
     // schedules and thread budgets, no interruption; the first run's
