@@ -78,7 +78,7 @@ impl Browser {
     fn open() -> Browser {
         let profile = tempfile::tempdir().unwrap();
         let mut child = Command::new(chromium())
-            .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars"])
+            .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars", "--enable-unsafe-swiftshader"])
             .arg(format!("--user-data-dir={}", profile.path().display()))
             .args(["--window-size=1400,1100", "--remote-debugging-port=0", "about:blank"])
             .stdin(Stdio::null())
@@ -260,6 +260,8 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     println!("page load (3 stages): {load_ms} ms");
     assert!(load_ms <= 200.0, "page load took {load_ms} ms");
     let drawn = b.eval("[...document.querySelectorAll('svg .node')].map(n => n.dataset.stage + ' ' + n.textContent)");
+    assert_eq!(get(port, &format!("/{token}/vendor/three.module.min.js")).0, 200);
+    assert_eq!(get(port, &format!("/{token}/vendor/../page.html")).0, 404);
     assert_eq!(drawn, serde_json::json!(["a freshatest.write · fresh", "b freshbtest.write · fresh", "desc freshdesctest.describe · fresh"]));
     b.click_in("svg .node[data-stage=desc] rect", 20.0, 20.0);
     b.wait("document.querySelector('#detail h3')?.textContent === 'desc (test.describe)'");
@@ -293,5 +295,14 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
         assert!((n(3) - d as f64).abs() < 1e-5);
     }
     b.screenshot(&out.join("explorer.png"));
+
+    // The mesh in WebGL (vendored three.js): the cube's 8 vertices and 12 triangles, drawn.
+    b.click_in("button.open-mesh", 5.0, 5.0);
+    b.wait("document.body.dataset.mesh !== undefined");
+    assert_eq!(b.eval("document.body.dataset.mesh"), serde_json::json!("8,12"));
+    let colours = b.eval("(() => { const c = document.querySelector('#mesh canvas'), g = document.createElement('canvas'); g.width = c.width; g.height = c.height; const x = g.getContext('2d'); x.drawImage(c, 0, 0); const d = x.getImageData(0, 0, g.width, g.height).data; const s = new Set(); for (let i = 0; i < d.length; i += 4 * 97) s.add(d[i] + ',' + d[i + 1] + ',' + d[i + 2]); return s.size; })()");
+    assert!(colours.as_u64().unwrap() >= 3, "the mesh canvas shows {colours} colours: nothing drawn");
+    b.click_in("#mesh canvas", 1.0, 1.0);
+    b.screenshot(&out.join("mesh.png"));
     println!("screenshots: {}", out.display());
 }

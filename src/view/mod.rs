@@ -28,6 +28,15 @@ use std::sync::Arc;
 /// The page: one file, its script and style inline (no framework, nothing fetched from elsewhere).
 const PAGE: &str = include_str!("page.html");
 
+/// three.js 0.170.0 (MIT, `vendor/LICENSE-three.txt`), from npm (`npm pack three@0.170.0`:
+/// `build/three.module.min.js`, `examples/jsm/loaders/PLYLoader.js`, `examples/jsm/controls/OrbitControls.js`),
+/// committed and compiled into `don`, so the mesh viewer needs no network at run time.
+const VENDOR: [(&str, &str); 3] = [
+    ("three.module.min.js", include_str!("vendor/three.module.min.js")),
+    ("PLYLoader.js", include_str!("vendor/PLYLoader.js")),
+    ("OrbitControls.js", include_str!("vendor/OrbitControls.js")),
+];
+
 pub struct Viewer {
     pub file: PathBuf,
     pub registry: Registry,
@@ -60,6 +69,7 @@ pub fn serve(viewer: Viewer, port: u16, ready: impl FnOnce(&str)) -> Result<()> 
             .route("/{token}/api/truth", get(truth))
             .route("/{token}/file/{key}/{*rel}", get(file))
             .route("/{token}/png8/{key}/{*rel}", get(png8))
+            .route("/{token}/vendor/{name}", get(vendor))
             .fallback(|| async { not_found() })
             .with_state(state);
         axum::serve(listener, app).await?;
@@ -109,6 +119,16 @@ pub fn artifact_file(cache: &Cache, key: &str, rel: &str) -> Option<PathBuf> {
     let root = std::fs::canonicalize(cache.artifact_path(key)).ok()?;
     let path = std::fs::canonicalize(root.join(rel)).ok()?;
     (path.starts_with(&root) && path.is_file()).then_some(path)
+}
+
+async fn vendor(State(s): State<Shared>, UrlPath((token, name)): UrlPath<(String, String)>) -> Response {
+    if let Some(r) = refused(&s, &token) {
+        return r;
+    }
+    match VENDOR.iter().find(|(n, _)| *n == name) {
+        Some((_, js)) => ([(header::CONTENT_TYPE, "text/javascript; charset=utf-8"), (header::CACHE_CONTROL, "private, max-age=86400")], *js).into_response(),
+        None => not_found(),
+    }
 }
 
 fn content_type(p: &Path) -> &'static str {

@@ -28,6 +28,7 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
                     e["status"] = json!("fresh");
                     e["provenance"] = serde_json::to_value(prov).unwrap_or(Value::Null);
                     e["pictures"] = json!(pictures(&dir));
+                    e["meshes"] = json!(meshes(&dir));
                     e["descriptors"] = json!(dir.join("descriptors/index.json").is_file());
                     e["headline"] = json!(std::fs::read_to_string(dir.join("headline.txt")).ok());
                 }
@@ -69,6 +70,17 @@ fn pictures(dir: &Path) -> Vec<Value> {
     }
     let mut out = Vec::new();
     walk(dir, "", &mut out);
+    out
+}
+
+/// `mesh.ply` files (fuse's, one per scene), relative to the artifact, the first 16.
+fn meshes(dir: &Path) -> Vec<String> {
+    let mut out: Vec<String> = ["mesh.ply".to_string()].into_iter().filter(|r| dir.join(r).is_file()).collect();
+    if let Ok(rd) = std::fs::read_dir(dir.join("scenes")) {
+        let mut names: Vec<String> = rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+        names.sort();
+        out.extend(names.into_iter().map(|n| format!("scenes/{n}/mesh.ply")).filter(|r| dir.join(r).is_file()).take(16));
+    }
     out
 }
 

@@ -193,7 +193,8 @@ don::params! {
 impl Params for DescribeParams {}
 
 /// `describe`'s files (descriptors/index.json, float16 D×H×W, RGB beside)
-/// with descriptors of a pattern in which every pixel differs, for `don view`'s tests.
+/// with descriptors of a pattern in which every pixel differs, and fuse's
+/// `scenes/000000/mesh.ply` (a unit cube), for `don view`'s tests.
 fn describe(p: DescribeParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     let out = ctx.out_dir().join("descriptors");
     std::fs::create_dir_all(&out)?;
@@ -217,6 +218,17 @@ fn describe(p: DescribeParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     }
     let index = serde_json::json!({ "format": "float16 D×H×W little-endian", "dim": dim, "width": w, "height": h, "frames": frames });
     std::fs::write(out.join("index.json"), serde_json::to_vec_pretty(&index)?)?;
+    let scene = ctx.out_dir().join("scenes/000000");
+    std::fs::create_dir_all(&scene)?;
+    // A unit cube, written as fuse writes its meshes (binary PLY).
+    let mut ply = String::from("ply\nformat ascii 1.0\nelement vertex 8\nproperty float x\nproperty float y\nproperty float z\nelement face 12\nproperty list uchar int vertex_indices\nend_header\n");
+    for c in 0..8 {
+        ply += &format!("{} {} {}\n", c & 1, (c >> 1) & 1, (c >> 2) & 1);
+    }
+    for [a, b, c] in [[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]] {
+        ply += &format!("3 {a} {b} {c}\n");
+    }
+    don_geometry::mesh::TriangleMesh::read_ply(ply.as_bytes())?.save_ply(scene.join("mesh.ply"))?;
     Ok(())
 }
 
