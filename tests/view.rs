@@ -136,7 +136,7 @@ impl Browser {
     /// Poll `expr` until it is true (10 s at most); while the page is still loading it may throw (no body yet).
     fn wait(&mut self, expr: &str) {
         let t0 = std::time::Instant::now();
-        let mut poll = |b: &mut Browser| b.call("Runtime.evaluate", serde_json::json!({ "expression": expr, "returnByValue": true }))["result"]["value"].clone();
+        let poll = |b: &mut Browser| b.call("Runtime.evaluate", serde_json::json!({ "expression": expr, "returnByValue": true }))["result"]["value"].clone();
         while poll(self) != serde_json::json!(true) {
             assert!(t0.elapsed().as_secs() < 10, "waited 10 s for {expr}");
             std::thread::sleep(std::time::Duration::from_millis(20));

@@ -20,7 +20,7 @@ fn main() -> anyhow::Result<()> {
     let (mut yaml, mut tum) = (String::new(), String::new());
     for i in 0..n {
         // Texture and depth that change per pixel and frame, so PNG sizes are like a sensor's.
-        let rgb = Image { width: w, height: h, data: (0..w * h).map(|p| { let (x, y) = (p % w, p / w); [(x * 7 + i as u32) as u8, (y * 5 ^ x) as u8, ((x * y) >> 4) as u8] }).collect() };
+        let rgb = Image { width: w, height: h, data: (0..w * h).map(|p| { let (x, y) = (p % w, p / w); [(x * 7 + i as u32) as u8, ((y * 5) ^ x) as u8, ((x * y) >> 4) as u8] }).collect() };
         let depth = Image { width: w, height: h, data: (0..w * h).map(|p| 500 + ((p * 2654435761u32) >> 26) as u16 + (p / w) as u16).collect::<Vec<u16>>() };
         don_dataset::scene::write_rgb_png(&authors.join(format!("{i:06}_rgb.png")), &rgb)?;
         write_png_u16(authors.join(format!("{i:06}_depth.png")), &depth)?;
