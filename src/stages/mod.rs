@@ -17,10 +17,12 @@
 //! per kind file; its `kind()` adds `run::run` (and `run::report`) there.
 
 pub mod collect;
+pub mod describe;
 pub mod downsample;
 pub mod evaluate;
 pub mod fuse;
 pub mod grasp;
+pub mod import;
 pub mod mask;
 pub mod sample;
 pub mod train;
@@ -65,11 +67,13 @@ pub fn descriptor_image(net: &don_learn::DenseObjectNet, rgb: &don_learn::RgbIma
 pub fn registry() -> don::kind::Registry {
     don::kind::Registry::new()
         .with(collect::kind())
+        .with(import::kind())
         .with(fuse::kind())
         .with(mask::kind())
         .with(downsample::kind())
         .with(sample::kind())
         .with(train::kind())
         .with(evaluate::kind())
+        .with(describe::kind())
         .with(grasp::kind())
 }

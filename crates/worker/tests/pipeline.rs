@@ -65,6 +65,11 @@ inputs = ["train", "heldout"]
 pairs = 4
 matches_per_pair = 20
 modes = ["within_scene", "across_scene", "keypoints"]
+
+[stages.describe]
+kind = "describe"
+inputs = ["train", "heldout"]
+frames_per_scene = 3
 "#;
 
 fn json(p: &Path) -> serde_json::Value {
@@ -153,6 +158,43 @@ fn the_chain_runs_and_training_resumes() {
     assert!(eval["within_scene"]["matches"].as_u64().unwrap() > 0, "{eval}");
     assert!(at("evaluate").join("matches.csv").exists());
     keypoint_rows_are_where_the_object_model_puts_them(&at("evaluate"), &at("heldout"), &eval);
+
+    // describe: 3 frames of each held-out scene (8 frames: 0, 2, 5), the
+    // network's D×H×W descriptors as float16, the frame's RGB beside.
+    let described = at("describe");
+    let index = json(&described.join("descriptors/index.json"));
+    let dim = json(&train.join("config.json"))["network"]["descriptor_dim"].as_u64().unwrap();
+    assert_eq!((index["dim"].as_u64(), index["width"].as_u64(), index["height"].as_u64()), (Some(dim), Some(160), Some(120)), "{index}");
+    let frames = index["frames"].as_array().unwrap();
+    let which: Vec<(u64, u64)> = frames.iter().map(|f| (f["scene"].as_u64().unwrap(), f["frame"].as_u64().unwrap())).collect();
+    assert_eq!(which, [(1000, 0), (1000, 2), (1000, 5), (1001, 0), (1001, 2), (1001, 5)]);
+    let heldout = at("heldout");
+    for f in frames {
+        let bytes = std::fs::read(described.join(f["file"].as_str().unwrap())).unwrap();
+        let d = don_eval::descriptor_file::decode_f16_dhw(&bytes, dim as usize, 160, 120).unwrap();
+        assert!(d.data.iter().all(|x| x.is_finite()) && d.data.iter().any(|x| *x != d.data[0]), "descriptors are constant or not finite");
+        let rgb = heldout.join(format!("scenes/{:06}/images/{:06}_rgb.png", f["scene"].as_u64().unwrap(), f["frame"].as_u64().unwrap()));
+        assert_eq!(std::fs::read(described.join(f["rgb"].as_str().unwrap())).unwrap(), std::fs::read(rgb).unwrap());
+    }
+    assert!(!described.join("gt").exists());
+    // `don view`'s true match of a click (described frame 0 → 1: scene 1000's frames 0 and 2) is the
+    // exact correspondence of the held-out scene's gt/.
+    let root = heldout.join("scenes/001000");
+    let truth = don_dataset::truth::SceneTruth::open(&root.join("gt"), don_dataset::scene::Scene::open(&root).unwrap().camera).unwrap();
+    let (f0, f2) = (truth.frame(0).unwrap(), truth.frame(2).unwrap());
+    let key = &summary.provenance[&node("describe")].key;
+    let mut seen = 0;
+    for p in (0..f0.object.data.len() as u32).filter(|&p| f0.object.data[p as usize] > 0).step_by(97) {
+        let shown = don::view::true_match(&cache, key, 0, 1, p % 160, p / 160).unwrap();
+        match don_dataset::truth::exact_match(&truth, &f0, p, &truth, &f2, 0.003) {
+            Some(q) => {
+                assert_eq!((shown["x"].as_u64(), shown["y"].as_u64()), (Some(q as u64 % 160), Some(q as u64 / 160)));
+                seen += 1;
+            }
+            None => assert!(shown["x"].is_null()),
+        }
+    }
+    assert!(seen > 3, "too few object pixels with a true match ({seen})");
 
     // The same declaration gives the same bytes: two more caches, other
     // schedules and thread budgets, no interruption; the first run's
