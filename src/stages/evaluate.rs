@@ -81,9 +81,11 @@ mod run {
     /// objects the model trained on (older train artifacts do not say: then neither seen nor unseen).
     fn keypoint_sources(model: &don::kind::InputArtifact, held: &[HeldOut]) -> anyhow::Result<KeypointSources> {
         let mut keypoints = std::collections::BTreeMap::new();
-        for o in held.iter().flat_map(|h| &h.scene.objects) {
-            if let Some(k) = don_sim::keypoints(&o.name).filter(|k| !k.is_empty()) {
-                keypoints.insert(o.name.clone(), k);
+        // Once per object, not per scene: the keypoints come from building the object's model.
+        let names: std::collections::BTreeSet<&str> = held.iter().flat_map(|h| &h.scene.objects).map(|o| o.name.as_str()).collect();
+        for name in names {
+            if let Some(k) = don_sim::keypoints(name).filter(|k| !k.is_empty()) {
+                keypoints.insert(name.to_string(), k);
             }
         }
         let trained_objects = match model.path(don_learn::outputs::TRAINED_OBJECTS) {
@@ -113,7 +115,7 @@ mod run {
             scatter_pixels: if cfg.network.descriptor_dim == 2 { p.scatter_pixels } else { 0 },
             seed: ctx.seed(),
             chance_seed: ctx.seed_for("chance", 0),
-            keypoints: keypoint_sources(model, &held)?,
+            keypoints: if p.modes.contains(&don::vocab::EvalMode::Keypoints) { keypoint_sources(model, &held)? } else { Default::default() },
         };
         let mut describe = |path: &std::path::Path| {
             let img = read_rgb_png(path)?;
