@@ -217,7 +217,8 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     let desc = model["pipelines"][0]["stages"].as_array().unwrap().iter().find(|s| s["name"] == "desc").unwrap().clone();
     assert_eq!((desc["status"].as_str(), desc["descriptors"].as_bool()), (Some("fresh"), Some(true)));
     let key = desc["provenance"]["key"].as_str().unwrap().to_string();
-    let wrong = format!("{}0", &token[..31]);
+    // Another token: the last digit changed (a fixed "0" was the token itself one time in 16).
+    let wrong = format!("{}{}", &token[..31], if token.ends_with('0') { '1' } else { '0' });
     assert_eq!(get(port, "/api/pipeline").0, 404);
     assert_eq!(get(port, &format!("/{wrong}/api/pipeline")).0, 403);
     assert_eq!(get(port, &format!("/{wrong}/file/{key}/descriptors/index.json")).0, 403);
