@@ -40,7 +40,7 @@ fn main() -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let rows = run_trials(&specs, &setup, &mut describe, &mut |d, t| eprintln!("trial {d}/{t}: {:.1} s", t0.elapsed().as_secs_f64()))?;
     for r in &rows {
-        println!("{} {} success {} found {} planned {} held {} on_target {} error {:.3} contact {:.3}", r.trial, r.method, r.success, r.match_found, r.planned, r.held, r.on_target, r.error_m, r.contact_distance_m);
+        println!("{} {} success {} found {} planned {} pinched {} width {:.3} rise {:.3} held {} on_target {} error {:.3} contact {:.3} tilt {:.0} antipodal {:.2}", r.trial, r.method, r.success, r.match_found, r.planned, r.pinched, r.closed_width_m, r.rise_m, r.held, r.on_target, r.error_m, r.contact_distance_m, r.tilt_deg, r.antipodal);
     }
     println!("{}", serde_json::to_string_pretty(&summarize(&rows))?);
     println!("{:.2} s per trial (3 methods)", t0.elapsed().as_secs_f64() / n as f64);
