@@ -7,7 +7,6 @@
 use anyhow::{Context, Result};
 use don_chart::{Axis, Figure, Legend, PALETTE, Panel, Series};
 use serde::{Deserialize, Serialize};
-use std::fmt::Write as _;
 use std::path::Path;
 
 /// One method's trials: the fractions found, planned, held, on target and successful.
@@ -61,38 +60,49 @@ pub fn success_chart(groups: &[(String, Vec<MethodSummary>)], title: &str) -> Re
 
 /// A suite's grasp variants: `success.png` over the variants and the markdown table.
 pub fn compare(variants: &[crate::suite::VariantResult], title: &str, out: &Path) -> Result<String> {
-    let mut groups = Vec::new();
-    let mut md = String::from(
-        "| variant | method | trials | success (95% interval) | found | planned | held | on target | median 3D error of the point | grasp digest |\n|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    for v in variants {
-        let path = v.dir.join("summary.json");
-        let s: Vec<MethodSummary> = serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?)
-            .with_context(|| format!("{} is not a grasp output", path.display()))?;
-        for m in &s {
+    let groups = read_groups(variants)?;
+    success_chart(&groups, &format!("{title}: grasp success"))?.save(&out.join("success.png"))?;
+    Ok(groups_table(variants, &groups).markdown())
+}
+
+/// The grasp variants' table (what `compare` writes, without the chart), one row per variant and method.
+pub fn table(variants: &[crate::suite::VariantResult]) -> Result<crate::suite::Table> {
+    Ok(groups_table(variants, &read_groups(variants)?))
+}
+
+fn read_groups(variants: &[crate::suite::VariantResult]) -> Result<Vec<(String, Vec<MethodSummary>)>> {
+    variants
+        .iter()
+        .map(|v| {
+            let path = v.dir.join("summary.json");
+            let s: Vec<MethodSummary> = serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?)
+                .with_context(|| format!("{} is not a grasp output", path.display()))?;
+            Ok((v.name.clone(), s))
+        })
+        .collect()
+}
+
+fn groups_table(variants: &[crate::suite::VariantResult], groups: &[(String, Vec<MethodSummary>)]) -> crate::suite::Table {
+    let mut t = crate::suite::Table::new(&["variant", "method", "trials", "success (95% interval)", "found", "planned", "held", "on target", "median 3D error of the point", "grasp digest"]);
+    let pct = |x: f64| format!("{:.0}%", 100.0 * x);
+    for (v, (_, s)) in variants.iter().zip(groups) {
+        for m in s {
             let (lo, hi) = wilson(m.success_rate, m.trials.max(1) as f64);
-            let pct = |x: f64| format!("{:.0}%", 100.0 * x);
-            let _ = writeln!(
-                md,
-                "| {} | {} | {} | {} ({}–{}) | {} | {} | {} | {} | {:.1} cm | {} |",
-                v.name,
-                m.method,
-                m.trials,
-                pct(m.success_rate),
-                pct(lo),
-                pct(hi),
+            t.rows.push(vec![
+                v.name.clone(),
+                m.method.clone(),
+                m.trials.to_string(),
+                format!("{} ({}–{})", pct(m.success_rate), pct(lo), pct(hi)),
                 pct(m.found_rate),
                 pct(m.planned_rate),
                 pct(m.held_rate),
                 pct(m.on_target_rate),
-                100.0 * m.median_error_m,
-                &v.digest[..12.min(v.digest.len())]
-            );
+                format!("{:.1} cm", 100.0 * m.median_error_m),
+                v.digest[..12.min(v.digest.len())].to_string(),
+            ]);
         }
-        groups.push((v.name.clone(), s));
     }
-    success_chart(&groups, &format!("{title}: grasp success"))?.save(&out.join("success.png"))?;
-    Ok(md)
+    t
 }
 
 #[cfg(test)]

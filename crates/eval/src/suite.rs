@@ -7,7 +7,6 @@ use crate::heldout::{ModeSummary, under_13};
 use anyhow::{Context, Result};
 use don_chart::{Axis, Figure, Legend, PALETTE, Panel, Series};
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// A variant's evaluation: its name and the evaluate artifact folder.
@@ -17,6 +16,29 @@ pub struct VariantResult {
     pub digest: String,
 }
 
+/// A comparison table: its header and its rows of cells, as `don suite`
+/// writes it in `summary.md` and `don view` shows it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Table {
+    pub header: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    pub fn new(header: &[&str]) -> Table {
+        Table { header: header.iter().map(|h| h.to_string()).collect(), rows: Vec::new() }
+    }
+    /// The table in markdown, one line per row.
+    pub fn markdown(&self) -> String {
+        let line = |cells: &[String]| format!("| {} |\n", cells.join(" | "));
+        let mut md = line(&self.header);
+        md += &format!("|{}\n", "---|".repeat(self.header.len()));
+        for r in &self.rows {
+            md += &line(r);
+        }
+        md
+    }
+}
 
 fn read<T: for<'de> serde::Deserialize<'de>>(p: &Path) -> Result<T> {
     serde_json::from_slice(&std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?).with_context(|| format!("{} is not an evaluate output", p.display()))
@@ -27,11 +49,10 @@ fn read<T: for<'de> serde::Deserialize<'de>>(p: &Path) -> Result<T> {
 /// the markdown table. Modes present in any variant are plotted.
 pub fn compare(variants: &[VariantResult], title: &str, out: &Path) -> Result<String> {
     let mut curves: Vec<(String, BTreeMap<String, ModeCurves>)> = Vec::new();
-    let mut summaries: Vec<(String, BTreeMap<String, ModeSummary>, String)> = Vec::new();
     for v in variants {
         curves.push((v.name.clone(), read(&v.dir.join("cdf.json"))?));
-        summaries.push((v.name.clone(), read(&v.dir.join("summary.json"))?, v.digest.clone()));
     }
+    let summaries = read_summaries(variants)?;
     let modes: std::collections::BTreeSet<String> = curves.iter().flat_map(|(_, c)| c.keys().cloned()).collect();
     for mode in &modes {
         let models: Vec<(&str, &ModeCurves)> = curves.iter().filter_map(|(name, cv)| cv.get(mode).map(|c| (name.as_str(), c))).collect();
@@ -61,27 +82,55 @@ pub fn compare(variants: &[VariantResult], title: &str, out: &Path) -> Result<St
         }
     }
 
-    let mut md = String::from(
-        "| variant | mode | matches | median pixel error | chance (object) | under 13% of diagonal | chance (object) | median fraction closer (object) | chance | area above 3D-error CDF | chance (object) | evaluate digest |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    for (name, s, digest) in &summaries {
+    Ok(summary_table(&summaries).markdown())
+}
+
+type Summaries = Vec<(String, BTreeMap<String, ModeSummary>, String)>;
+
+fn read_summaries(variants: &[VariantResult]) -> Result<Summaries> {
+    variants.iter().map(|v| Ok((v.name.clone(), read(&v.dir.join("summary.json"))?, v.digest.clone()))).collect()
+}
+
+/// The comparison table of the variants' evaluations, one row per variant
+/// and mode, chance beside each metric (from their `summary.json` only:
+/// what `compare` writes, without its figures).
+pub fn table(variants: &[VariantResult]) -> Result<Table> {
+    Ok(summary_table(&read_summaries(variants)?))
+}
+
+fn summary_table(summaries: &Summaries) -> Table {
+    let mut t = Table::new(&[
+        "variant",
+        "mode",
+        "matches",
+        "median pixel error",
+        "chance (object)",
+        "under 13% of diagonal",
+        "chance (object)",
+        "median fraction closer (object)",
+        "chance",
+        "area above 3D-error CDF",
+        "chance (object)",
+        "evaluate digest",
+    ]);
+    for (name, s, digest) in summaries {
         for (mode, x) in s {
             let (m, c) = (&x.model, &x.chance);
-            let _ = writeln!(
-                md,
-                "| {name} | {mode} | {} | {:.1} px | {:.1} px | {:.1}% | {:.1}% | {:.4} | {:.4} | {:.4} | {:.4} | {} |",
-                m.matches,
-                m.median_pixel_match_error_l2,
-                c.median_pixel_match_error_l2_masked,
-                100.0 * under_13(m, false),
-                100.0 * under_13(c, true),
-                m.median_fraction_pixels_closer_than_ground_truth_masked,
-                c.median_fraction_pixels_closer_than_ground_truth_masked,
-                m.area_above_3d_error_cdf,
-                c.area_above_3d_error_cdf_masked,
-                &digest[..12.min(digest.len())]
-            );
+            t.rows.push(vec![
+                name.clone(),
+                mode.clone(),
+                m.matches.to_string(),
+                format!("{:.1} px", m.median_pixel_match_error_l2),
+                format!("{:.1} px", c.median_pixel_match_error_l2_masked),
+                format!("{:.1}%", 100.0 * under_13(m, false)),
+                format!("{:.1}%", 100.0 * under_13(c, true)),
+                format!("{:.4}", m.median_fraction_pixels_closer_than_ground_truth_masked),
+                format!("{:.4}", c.median_fraction_pixels_closer_than_ground_truth_masked),
+                format!("{:.4}", m.area_above_3d_error_cdf),
+                format!("{:.4}", c.area_above_3d_error_cdf_masked),
+                digest[..12.min(digest.len())].to_string(),
+            ]);
         }
     }
-    Ok(md)
+    t
 }

@@ -187,6 +187,11 @@ fn a_suite_comparison_draws_every_variant_and_tabulates_it() {
     assert_eq!(table.lines().filter(|l| l.starts_with("| standard-SO") || l.starts_with("| Schmidt")).count(), 2, "{table}");
     assert!(table.contains("100.0%"), "all-zero errors are all under 13%: {table}");
     assert!(table.contains("| 20.0 px | 100.0% | 0.0% |"), "chance beside the model: {table}");
+    // `table` (what `don view` shows) is the same table, cell by cell.
+    let cells = don_eval::suite::table(&variants).unwrap();
+    assert_eq!(cells.markdown(), table);
+    assert_eq!(cells.rows.len(), 2);
+    assert_eq!((cells.rows[0][0].as_str(), cells.rows[0][2].as_str(), cells.header.len()), ("standard-SO", "50", 12));
 }
 
 #[test]
