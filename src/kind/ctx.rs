@@ -112,6 +112,25 @@ impl StageCtx {
         std::fs::create_dir_all(dir)?;
         Ok(dir)
     }
+    /// The step rows of a run in progress, in the scratch folder's
+    /// [`LIVE_STEPS`] (`don view` draws them while the stage runs): written
+    /// with `header` and the `rows` done so far (a resumed run's), then one
+    /// flushed line per [`LiveRows::append`]. Not part of the artifact; it
+    /// goes with the scratch folder when the artifact is published.
+    pub fn live_rows(&self, header: &str, rows: impl IntoIterator<Item = String>) -> anyhow::Result<LiveRows> {
+        let path = self.scratch_dir()?.join(LIVE_STEPS);
+        std::fs::create_dir_all(path.parent().expect("a folder"))?;
+        let mut text = format!("{header}\n");
+        for r in rows {
+            text += &r;
+            text.push('\n');
+        }
+        // Whole from the start: written aside, then renamed over an earlier attempt's.
+        let tmp = path.with_extension("csv.tmp");
+        std::fs::write(&tmp, text)?;
+        std::fs::rename(&tmp, &path)?;
+        Ok(LiveRows { file: std::fs::OpenOptions::new().append(true).open(&path)?, failed: false })
+    }
     /// This stage's name in the pipeline (for messages only: it is not in the key).
     pub fn stage(&self) -> &str {
         &self.stage
@@ -192,5 +211,28 @@ mod tests {
         assert_eq!(robot.list("scenes/000000").unwrap(), vec!["images".to_string()]);
         assert_eq!(input.list("scenes/000000").unwrap(), vec!["gt".to_string(), "images".to_string()]);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+/// Where in a stage's scratch folder [`StageCtx::live_rows`] writes.
+pub const LIVE_STEPS: &str = "live/steps.csv";
+
+/// A CSV file growing by one line per step (see [`StageCtx::live_rows`]).
+pub struct LiveRows {
+    file: std::fs::File,
+    failed: bool,
+}
+
+impl LiveRows {
+    /// Appends `row` and a newline in one write. A failure is said once in
+    /// the log and does not fail the stage: the file only shows progress.
+    pub fn append(&mut self, row: &str) {
+        if self.failed {
+            return;
+        }
+        if let Err(e) = self.file.write_all(format!("{row}\n").as_bytes()) {
+            self.failed = true;
+            eprintln!("the live step rows stop here (the artifact is not affected): {e}");
+        }
     }
 }

@@ -10,7 +10,7 @@
 mod ctx;
 mod params;
 
-pub use ctx::{InputArtifact, PROGRESS_MARK, Progress, StageCtx, derive_seed};
+pub use ctx::{InputArtifact, LIVE_STEPS, LiveRows, PROGRESS_MARK, Progress, StageCtx, derive_seed};
 pub use params::{ParamError, ParamField, ParamFields, ParamRange, ParamType, Params, check_as};
 
 use std::collections::BTreeMap;

@@ -125,7 +125,7 @@ pub(crate) mod run {
     use don::kind::StageCtx;
     use don::vocab::NonMatchRegion;
     use don_dataset::pools::Pools;
-    use don_learn::{LossConfig, NetworkConfig, PoolSampler, PoolSamplerConfig, TrainConfig, Trainer, augment::AugmentConfig, loss::PixelWeighting, outputs, train::{MixtureEntry, OptimizerConfig}};
+    use don_learn::{LossConfig, NetworkConfig, PoolSampler, PoolSamplerConfig, StepRecord, TrainConfig, Trainer, augment::AugmentConfig, loss::PixelWeighting, outputs, train::{MixtureEntry, OptimizerConfig}};
 
     pub fn network_config(p: &TrainParams) -> NetworkConfig {
         // validate keeps output_stride to what the backbone can be built with.
@@ -174,7 +174,10 @@ pub(crate) mod run {
         std::fs::write(ctx.out_dir().join(outputs::TRAINED_OBJECTS), serde_json::to_vec_pretty(&trained_objects(sampler.pools(), ctx.input("collect")?)?)?)?;
         let mut trainer = Trainer::new(cfg.clone(), Some(&ctx.scratch_dir()?.join("checkpoints")))?;
         println!("{}", outputs::start_message(&trainer));
+        // steps.csv's rows as they come, for `don view` (a resumed run's start with the checkpoint's).
+        let mut live = ctx.live_rows(StepRecord::CSV_HEADER, trainer.records().iter().map(StepRecord::csv_row))?;
         trainer.run(&mut sampler, &mut |r| {
+            live.append(&r.csv_row());
             ctx.progress().set(r.step + 1, p.steps, &format!("loss {:.4}", r.loss));
             std::ops::ControlFlow::Continue(())
         })?;
