@@ -9,7 +9,7 @@ mod run;
 mod show;
 mod stages;
 mod status;
-mod suite;
+pub mod suite;
 mod view;
 
 use crate::cache::Cache;
