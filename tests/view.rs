@@ -195,20 +195,32 @@ fn request(port: u16, method: &str, path: &str) -> (u16, Vec<u8>) {
     (head.split(' ').nth(1).unwrap().parse().unwrap(), buf[head_end + 4..].to_vec())
 }
 
-#[test]
-fn the_explorer_shows_the_best_match_don_eval_computes() {
-    let p = Project::new();
-    let file = p.write("pipelines/looks.toml", PIPELINE);
-    p.ok(&["run", file.to_str().unwrap()]);
+/// `don view FILE --port 0` in the project: the server, its URL, port and token.
+fn view(p: &Project, file: &Path) -> (Server, String, u16, String) {
     let mut child = p.command(&["view", file.to_str().unwrap(), "--port", "0"]).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
     let mut line = String::new();
     std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let _server = Server(child);
+    let server = Server(child);
     let url = line.trim().to_string();
     assert!(url.starts_with("http://127.0.0.1:") && url.ends_with('/'), "{url}");
     let port: u16 = url["http://127.0.0.1:".len()..].split('/').next().unwrap().parse().unwrap();
     let token = url.trim_end_matches('/').rsplit('/').next().unwrap().to_string();
     assert_eq!(token.len(), 32);
+    (server, url, port, token)
+}
+
+fn screenshots() -> PathBuf {
+    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("view");
+    std::fs::create_dir_all(&out).unwrap();
+    out
+}
+
+#[test]
+fn the_explorer_shows_the_best_match_don_eval_computes() {
+    let p = Project::new();
+    let file = p.write("pipelines/looks.toml", PIPELINE);
+    p.ok(&["run", file.to_str().unwrap()]);
+    let (_server, url, port, token) = view(&p, &file);
 
     // The token is required; bad URLs and paths outside the cache are 404.
     let (status, body) = get(port, &format!("/{token}/api/pipeline"));
@@ -251,8 +263,7 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     assert_eq!(get(port, &format!("/{token}/file/{key}/link.txt")).0, 404);
     std::fs::remove_file(art.join("link.txt")).unwrap();
 
-    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("view");
-    std::fs::create_dir_all(&out).unwrap();
+    let out = screenshots();
     let mut b = Browser::open();
 
     // The DAG: loaded (page, then the pipeline's JSON, drawn) in ≤ 200 ms; a click on a stage opens it.
@@ -307,4 +318,154 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     b.click_in("#mesh canvas", 1.0, 1.0);
     b.screenshot(&out.join("mesh.png"));
     println!("screenshots: {}", out.display());
+}
+
+const BASE: &str = r#"
+[pipeline]
+name = "learn"
+seed = 2
+
+[stages.train]
+kind = "test.curve"
+steps = 60
+
+[stages.evaluate]
+kind = "test.evaluate"
+inputs = ["train"]
+"#;
+
+const SUITE: &str = r#"
+[suite]
+name = "ablate"
+base = "../pipelines/learn.toml"
+compare = "evaluate"
+
+[variants.standard]
+
+[variants.fast]
+train.rate = 0.1
+
+[variants.short]
+train.steps = 30
+"#;
+
+/// (step, loss) of each complete row of a steps.csv.
+fn step_rows(csv: &str) -> Vec<(f64, f64)> {
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let (s, l) = (head.iter().position(|h| *h == "step").unwrap(), head.iter().position(|h| *h == "loss").unwrap());
+    lines.map(|r| r.split(',').collect::<Vec<_>>()).map(|c| (c[s].parse().unwrap(), c[l].parse().unwrap())).collect()
+}
+
+#[test]
+fn a_suite_page_shows_don_suites_table_and_every_variants_curve() {
+    let p = Project::new();
+    p.write("pipelines/learn.toml", BASE);
+    let file = p.write("experiments/ablate.toml", SUITE);
+    p.ok(&["suite", file.to_str().unwrap()]);
+    // What `don suite` wrote for the same cache: its table's rows, and each variant's artifacts.
+    let md = std::fs::read_to_string(p.path().join("results/ablate/summary.md")).unwrap();
+    let md_rows: Vec<Vec<String>> = md.split("## evaluate").nth(1).unwrap().lines().filter(|l| l.starts_with("| ") && !l.starts_with("| variant")).map(|l| l.trim_matches(|c| c == '|' || c == ' ').split(" | ").map(String::from).collect()).collect();
+    let prov: serde_json::Value = serde_json::from_slice(&std::fs::read(p.path().join("results/ablate/provenance.json")).unwrap()).unwrap();
+    let names = ["standard", "fast", "short"];
+    let artifact = |v: &str, stage: &str| PathBuf::from(prov["variants"][v][stage]["artifact"].as_str().unwrap());
+    let results: Vec<_> = names.iter().map(|v| don_eval::suite::VariantResult { name: v.to_string(), dir: artifact(v, "evaluate"), digest: prov["variants"][v]["evaluate"]["digest"].as_str().unwrap().to_string() }).collect();
+    let library = don_eval::suite::table(&results).unwrap();
+    assert_eq!(library.rows, md_rows, "don-eval's table is summary.md's");
+
+    let (_server, url, port, _token) = view(&p, &file);
+    let mut b = Browser::open();
+    b.call("Page.navigate", serde_json::json!({ "url": url }));
+    b.wait("document.body.dataset.ready === '1' && document.querySelector('#suite-curves')?.dataset.drawn === '1'");
+    let load_ms: f64 = b.eval("document.body.dataset.loadMs").as_str().unwrap().parse().unwrap();
+    println!("page load (suite of 3 variants, 2 stages each): {load_ms} ms");
+    // Twice the 3-stage pipeline's target: 6 stages, and the table read from 3 artifacts.
+    assert!(load_ms <= 400.0, "page load took {load_ms} ms");
+
+    // The table: every variant's row, cell for cell what don suite wrote (chance columns included).
+    let shown: Vec<Vec<String>> = serde_json::from_value(b.eval("[...document.querySelectorAll('#suite-table tr')].slice(1).map(tr => [...tr.cells].map(td => td.textContent))")).unwrap();
+    assert_eq!(shown, md_rows);
+    assert_eq!(b.eval("[...document.querySelectorAll('#suite-table th')].map(th => th.textContent)"), serde_json::json!(library.header));
+    for (row, v) in shown.iter().zip(names) {
+        let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(artifact(v, "evaluate").join("summary.json")).unwrap()).unwrap();
+        let s = &summary["across_scene"];
+        assert_eq!(row[0], v);
+        assert_eq!(row[2], s["matches"].to_string());
+        assert_eq!(row[3], format!("{:.1} px", s["median_pixel_match_error_l2"].as_f64().unwrap()));
+        assert_eq!(row[4], format!("{:.1} px", s["chance"]["median_pixel_match_error_l2_masked"].as_f64().unwrap()));
+    }
+
+    // The curves: one series per variant, each with its train artifact's rows.
+    let series = b.eval("[...document.querySelectorAll('#suite-curves path.series')].map(p => [p.dataset.name, +p.dataset.rows, +p.dataset.lastStep, +p.dataset.lastLoss, p.getAttribute('d').split('L').length])");
+    let series = series.as_array().unwrap();
+    assert_eq!(series.len(), names.len());
+    for (s, v) in series.iter().zip(names) {
+        let rows = step_rows(&std::fs::read_to_string(artifact(v, "train").join("steps.csv")).unwrap());
+        let last = rows.last().unwrap();
+        assert_eq!(s[0], v);
+        assert_eq!((s[1].as_u64().unwrap() as usize, s[2].as_f64().unwrap()), (rows.len(), last.0), "{v}");
+        assert!((s[3].as_f64().unwrap() - last.1).abs() < 1e-12, "{v}: {s}");
+        assert_eq!(s[4].as_u64().unwrap() as usize, rows.len(), "{v}: one point per step");
+    }
+    assert_eq!(series[2][1], serde_json::json!(30));
+    b.screenshot(&screenshots().join("suite.png"));
+
+    // Links: each variant's stages, and its compared stage's summary.json.
+    assert_eq!(b.eval("[...document.querySelectorAll('#suite-variants li')].map(li => li.querySelectorAll('a.stage-link').length)"), serde_json::json!([2, 2, 2]));
+    let href = b.eval("document.querySelector('#suite-variants li[data-variant=fast] a.artifact-link').getAttribute('href')");
+    let summary = std::fs::read(artifact("fast", "evaluate").join("summary.json")).unwrap();
+    assert_eq!(get(port, href.as_str().unwrap()), (200, summary));
+    b.click_in("#suite-variants li[data-variant=fast] a.stage-link", 3.0, 3.0);
+    b.wait("document.querySelector('#detail h3')?.textContent === 'train (test.curve)'");
+    assert_eq!(b.eval("document.querySelector('#detail code').textContent"), prov["variants"]["fast"]["train"]["key"]);
+    b.wait("document.querySelector('#stage-curve path.series')?.dataset.rows === '60'");
+    assert_eq!(b.eval("document.querySelector('svg[data-pipeline=\"ablate/fast\"] .node.selected')?.dataset.stage"), serde_json::json!("train"));
+    assert_eq!(b.eval("document.querySelectorAll('svg .node.selected').length"), serde_json::json!(1));
+}
+
+#[test]
+fn a_running_trainers_curve_grows_on_the_page() {
+    let p = Project::new();
+    let file = p.write("pipelines/live.toml", "[pipeline]\nname = \"live\"\nseed = 4\n\n[stages.train]\nkind = \"test.curve\"\nsteps = 10\ngated = true\n");
+    // The test paces the stage: it writes row i once pids/train.rows says more than i.
+    let gate = |n: u32| std::fs::write(p.path().join("pids/train.rows"), n.to_string()).unwrap();
+    gate(3);
+    let mut run = p.command(&["run", file.to_str().unwrap()]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let scratch = p.path().join("cache/scratch");
+    let t0 = std::time::Instant::now();
+    let live = loop {
+        let found = std::fs::read_dir(&scratch).into_iter().flatten().flatten().map(|e| e.path().join("live/steps.csv")).find(|f| std::fs::read_to_string(f).is_ok_and(|t| t.lines().count() == 4));
+        if let Some(f) = found {
+            break f;
+        }
+        assert!(t0.elapsed().as_secs() < 20, "the stage wrote no 3 live rows");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let key = live.parent().unwrap().parent().unwrap().file_name().unwrap().to_string_lossy().into_owned();
+
+    let (_server, url, port, token) = view(&p, &file);
+    assert_eq!(get(port, &format!("/{token}/live/{key}")), (200, std::fs::read(&live).unwrap()));
+    assert_eq!(get(port, &format!("/{token}/live/{}", "0".repeat(64))).0, 404);
+    assert_eq!(get(port, &format!("/{token}/live/{key}/../../artifacts")).0, 404);
+    let mut b = Browser::open();
+    b.call("Page.navigate", serde_json::json!({ "url": format!("{url}#stage=train") }));
+    b.wait("document.body.dataset.ready === '1'");
+    let series = "document.querySelector('#stage-curve path.series')";
+    b.wait(&format!("{series}?.dataset.rows === '3'"));
+    assert_eq!(b.eval(&format!("{series}.dataset.live")), serde_json::json!("1"));
+    assert!(b.eval("document.getElementById('computing').textContent").as_str().unwrap().starts_with("being computed now (pid "));
+    // Rows written after the page loaded appear on it.
+    gate(7);
+    b.wait(&format!("{series}?.dataset.rows === '7' && {series}.dataset.live === '1'"));
+    assert_eq!(b.eval(&format!("{series}.dataset.lastStep")), serde_json::json!("6"));
+    b.screenshot(&screenshots().join("live.png"));
+    // Finished: the page loads the published artifact's curve, the live rows are gone.
+    gate(10);
+    assert!(run.wait().unwrap().success());
+    b.wait(&format!("{series}?.dataset.rows === '10' && {series}.dataset.live === '0'"));
+    assert_eq!(b.eval("document.querySelector('#detail p').textContent"), serde_json::json!("fresh"));
+    assert!(!scratch.join(&key).exists());
+    assert_eq!(get(port, &format!("/{token}/live/{key}")).0, 404);
+    let artifact = p.path().join("cache/artifacts").join(&key);
+    assert_eq!(step_rows(&std::fs::read_to_string(artifact.join("steps.csv")).unwrap()).len(), 10);
 }

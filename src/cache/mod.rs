@@ -142,6 +142,11 @@ impl Cache {
         self.root.join("scratch").join(key)
     }
 
+    /// Whoever computes `key` now: the live holder of its lease, if any (see [`lease::live_holder`]).
+    pub fn computing(&self, key: &str) -> Option<lease::Holder> {
+        lease::live_holder(&self.root.join("locks").join(format!("{key}.lock")))
+    }
+
     pub fn artifact_path(&self, key: &str) -> PathBuf {
         self.root.join("artifacts").join(key)
     }

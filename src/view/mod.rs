@@ -2,7 +2,9 @@
 //! cache: the DAG with each stage fresh or stale and why (the words of
 //! `don status`), params, timings, digests and pictures, and the
 //! descriptor explorer over `describe` artifacts (the page computes
-//! distances itself from their float16 files, so `don` links no libtorch).
+//! distances itself from their float16 files, so `don` links no libtorch);
+//! training curves, live from a running stage's scratch rows
+//! (`kind::LIVE_STEPS`); for a suite, its comparison (`cli::suite::comparison`).
 //!
 //! Bound to 127.0.0.1 only. Every URL starts with a random token printed
 //! with the URL, so other local users cannot read the cache: a request
@@ -69,6 +71,7 @@ pub fn serve(viewer: Viewer, port: u16, ready: impl FnOnce(&str)) -> Result<()> 
             .route("/{token}/api/truth", get(truth))
             .route("/{token}/file/{key}/{*rel}", get(file))
             .route("/{token}/png8/{key}/{*rel}", get(png8))
+            .route("/{token}/live/{key}", get(live))
             .route("/{token}/vendor/{name}", get(vendor))
             .fallback(|| async { not_found() })
             .with_state(state);
@@ -109,14 +112,25 @@ async fn pipeline(State(s): State<Shared>, UrlPath(token): UrlPath<String>) -> R
 
 /// The file `rel` inside published artifact `key`, or none (404) if that is not exactly what it names.
 pub fn artifact_file(cache: &Cache, key: &str, rel: &str) -> Option<PathBuf> {
-    if key.len() != 64 || !key.bytes().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()) {
-        return None;
-    }
+    file_under(&cache.artifact_path(plain_key(key)?), rel)
+}
+
+/// The step rows a stage computing `key` has written so far (`kind::LIVE_STEPS` in its scratch folder).
+pub fn live_file(cache: &Cache, key: &str) -> Option<PathBuf> {
+    file_under(&cache.scratch_path(plain_key(key)?), crate::kind::LIVE_STEPS)
+}
+
+fn plain_key(key: &str) -> Option<&str> {
+    (key.len() == 64 && key.bytes().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase())).then_some(key)
+}
+
+/// `root/rel` if `rel` is plain (no `..`, not absolute) and, symlinks resolved, a file inside `root`.
+fn file_under(root: &Path, rel: &str) -> Option<PathBuf> {
     let rel = Path::new(rel);
     if rel.as_os_str().is_empty() || !rel.components().all(|c| matches!(c, Component::Normal(_))) {
         return None;
     }
-    let root = std::fs::canonicalize(cache.artifact_path(key)).ok()?;
+    let root = std::fs::canonicalize(root).ok()?;
     let path = std::fs::canonicalize(root.join(rel)).ok()?;
     (path.starts_with(&root) && path.is_file()).then_some(path)
 }
@@ -148,6 +162,19 @@ async fn file(State(s): State<Shared>, UrlPath((token, key, rel)): UrlPath<(Stri
     match tokio::fs::read(&path).await {
         // Published artifacts never change under a key: the browser may keep them.
         Ok(bytes) => ([(header::CONTENT_TYPE, content_type(&path)), (header::CACHE_CONTROL, "private, max-age=86400, immutable")], bytes).into_response(),
+        Err(_) => not_found(),
+    }
+}
+
+/// The step rows of a stage being computed, as far as they are written (never cached:
+/// it grows, and is gone once the artifact is published).
+async fn live(State(s): State<Shared>, UrlPath((token, key)): UrlPath<(String, String)>) -> Response {
+    if let Some(r) = refused(&s, &token) {
+        return r;
+    }
+    let Some(path) = live_file(&s.cache, &key) else { return not_found() };
+    match tokio::fs::read(&path).await {
+        Ok(bytes) => ([(header::CONTENT_TYPE, "text/plain; charset=utf-8"), (header::CACHE_CONTROL, "no-store")], bytes).into_response(),
         Err(_) => not_found(),
     }
 }

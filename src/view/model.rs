@@ -12,7 +12,12 @@ use std::path::Path;
 const PER_FRAME: [&str; 5] = ["images", "rendered_images", "image_masks", "descriptors", "matches"];
 
 pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
-    let graph = Graph::build(crate::cli::load_file(&v.registry, &v.file)?, &v.registry);
+    let suite = if crate::cli::is_suite(&crate::spec::read_declaration(&v.file)?) { Some(crate::spec::load_suite(&v.file, &v.registry)?) } else { None };
+    let pipelines = match &suite {
+        Some(s) => s.variants.iter().map(|v| v.pipeline.clone()).collect(),
+        None => crate::cli::load_file(&v.registry, &v.file)?,
+    };
+    let graph = Graph::build(pipelines, &v.registry);
     let fresh = freshness(&graph, &v.cache);
     let index = Index::open(&v.cache).ok();
     let mut pipelines = Vec::new();
@@ -31,17 +36,38 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
                     e["meshes"] = json!(meshes(&dir));
                     e["descriptors"] = json!(dir.join("descriptors/index.json").is_file());
                     e["headline"] = json!(std::fs::read_to_string(dir.join("headline.txt")).ok());
+                    e["steps"] = json!(dir.join("steps.csv").is_file());
                 }
-                Freshness::Stale(_) => {
+                Freshness::Stale(key) => {
                     e["status"] = json!("stale");
                     e["why"] = json!(explain(&graph, &fresh, node, pi, &s.name, index.as_ref()));
+                    // Its key once its inputs are published: someone may be computing it, its rows coming in.
+                    if !key.is_empty() {
+                        e["key"] = json!(key);
+                        e["computing"] = json!(v.cache.computing(key).map(|h| format!("pid {} on {}", h.pid, h.host)));
+                        e["live"] = json!(v.cache.scratch_path(key).join(crate::kind::LIVE_STEPS).is_file());
+                    }
                 }
             }
             stages.push(e);
         }
         pipelines.push(json!({ "name": p.name, "stages": stages }));
     }
-    Ok(json!({ "file": v.file.display().to_string(), "pipelines": pipelines }))
+    let suite = suite.map(|suite| {
+        let published = |pi: usize, stage: &str| match &fresh[graph.by_stage[&(pi, stage.to_string())]] {
+            Freshness::Fresh(p) => Some(p.clone()),
+            Freshness::Stale(_) => None,
+        };
+        // The table `don suite` writes, from the same artifacts, by the same code.
+        let (table, error) = match crate::cli::suite::comparison(&suite, &v.cache, published).map(|c| c.table()) {
+            Some(Ok(t)) => (serde_json::to_value(t).unwrap_or(Value::Null), Value::Null),
+            Some(Err(e)) => (Value::Null, json!(format!("{e:#}"))),
+            None => (Value::Null, Value::Null),
+        };
+        let variants: Vec<Value> = suite.variants.iter().map(|v| json!({ "name": v.name, "pipeline": v.pipeline.name })).collect();
+        json!({ "name": suite.name, "compare": suite.compare, "variants": variants, "table": table, "error": error })
+    });
+    Ok(json!({ "file": v.file.display().to_string(), "pipelines": pipelines, "suite": suite }))
 }
 
 /// PNGs worth a look, relative to the artifact: every one outside per-frame

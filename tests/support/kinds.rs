@@ -244,6 +244,76 @@ fn describe(p: DescribeParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     Ok(())
 }
 
+don::params! {
+    pub struct CurveParams {
+        /// Steps (rows of steps.csv).
+        #[range(1, 100000)]
+        pub steps: u64 = 40,
+        /// How fast the loss falls per step.
+        pub rate: f64 = 0.05,
+        /// Write row i only once `$DON_TESTKIT_PIDS/STAGE.rows` holds a number above i (a test paces it).
+        pub gated: bool = false,
+    }
+}
+impl Params for CurveParams {}
+
+/// A trainer's step rows without a network: `steps.csv` (train's first
+/// columns) in the artifact, and the same rows live in the scratch folder
+/// as they are made (`StageCtx::live_rows`, as `train` writes them).
+fn curve(p: CurveParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    let header = "step,comparison,learning_rate,loss,match_loss,non_match_loss";
+    let mut live = ctx.live_rows(header, [])?;
+    let gate = std::path::PathBuf::from(std::env::var_os("DON_TESTKIT_PIDS").unwrap_or_default()).join(format!("{}.rows", ctx.stage()));
+    let phase = (ctx.seed() % 7) as f64;
+    let mut csv = format!("{header}\n");
+    for i in 0..p.steps {
+        let t0 = std::time::Instant::now();
+        while p.gated && std::fs::read_to_string(&gate).ok().and_then(|s| s.trim().parse::<u64>().ok()).is_none_or(|n| n <= i) {
+            anyhow::ensure!(t0.elapsed().as_secs() < 60, "{} never allowed row {i}", gate.display());
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        let loss = (-p.rate * i as f64).exp() * (1.0 + 0.1 * (i as f64 + phase).sin());
+        let row = format!("{i},single_object_within_scene,1e-4,{loss},{},{}", 0.4 * loss, 0.6 * loss);
+        live.append(&row);
+        csv += &row;
+        csv.push('\n');
+    }
+    std::fs::write(ctx.out_dir().join("steps.csv"), csv)?;
+    Ok(())
+}
+
+don::params! {
+    pub struct EvaluateParams {
+        /// Matches scored.
+        #[range(1, 10000)]
+        pub matches: u64 = 50,
+    }
+}
+impl Params for EvaluateParams {}
+
+/// evaluate's `summary.json` and `cdf.json` (one mode, across_scene) from
+/// made-up match rows whose errors grow with the input's final loss, for
+/// `don suite`'s and `don view`'s comparison of variants.
+fn evaluate(p: EvaluateParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    use don_eval::metrics::MatchRow;
+    let steps = std::fs::read_to_string(ctx.inputs()[0].path("steps.csv")?)?;
+    let last: f64 = steps.lines().last().and_then(|l| l.split(',').nth(3)).and_then(|v| v.parse().ok()).unwrap_or(1.0);
+    let row = |k: u64, scale: f64| {
+        let e = scale * (k % 17) as f64;
+        MatchRow {
+            pixel_match_error_l2: e, pixel_match_error_l1: 1.3 * e, norm_diff_descriptor: 0.1, norm_diff_descriptor_ground_truth: 0.05,
+            norm_diff_pred_3d: 0.001 * e, fraction_pixels_closer_than_ground_truth: e / 100.0, pixel_match_error_l2_masked: 0.8 * e, pixel_match_error_l1_masked: e,
+            norm_diff_descriptor_masked: 0.1, norm_diff_pred_3d_masked: 0.0008 * e, fraction_pixels_closer_than_ground_truth_masked: e / 120.0,
+        }
+    };
+    let model: Vec<MatchRow> = (0..p.matches).map(|k| row(k, 0.5 + 40.0 * last)).collect();
+    let chance: Vec<MatchRow> = (0..p.matches).map(|k| row(k * 7 + 3, 9.0)).collect();
+    let summary = don_eval::heldout::ModeSummary { model: don_eval::metrics::summarize(&model, 40, 30, 0.1), chance: don_eval::metrics::summarize(&chance, 40, 30, 0.1) };
+    std::fs::write(ctx.out_dir().join("summary.json"), serde_json::to_vec_pretty(&serde_json::json!({ "across_scene": summary }))?)?;
+    std::fs::write(ctx.out_dir().join("cdf.json"), serde_json::to_vec(&serde_json::json!({ "across_scene": don_eval::figures::ModeCurves::of(&model, &chance, 50.0) }))?)?;
+    Ok(())
+}
+
 pub fn registry() -> Registry {
     Registry::new()
         .with(KindDef::new::<WriteParams>("test.write", 1, "Writes its text and its inputs' texts.", &ANY).with_run(write).with_memory(memory))
@@ -253,6 +323,8 @@ pub fn registry() -> Registry {
         .with(KindDef::new::<NoParams>("test.reported", 1, "Copies public data; its report reads ground truth.", &TRUTH).with_run(public_copy).with_report(truth_report))
         .with(KindDef::new::<SneakParams>("test.sneak", 1, "Tries to reach ground truth around the firewall.", &TRUTH).with_run(sneak))
         .with(KindDef::new::<DescribeParams>("test.describe", 1, "Writes describe's descriptor files from a pattern.", &ANY).with_run(describe))
+        .with(KindDef::new::<CurveParams>("test.curve", 1, "Writes a trainer's step rows, live while it runs.", &[]).with_run(curve))
+        .with(KindDef::new::<EvaluateParams>("test.evaluate", 1, "Writes evaluate's summary.json and cdf.json from made-up rows.", &ANY).with_run(evaluate))
         .with(KindDef::new::<NoParams>("test.judge", 1, "Reads ground truth, as declared.", &TRUTH).reading_ground_truth().with_run(peek))
 }
 

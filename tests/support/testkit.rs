@@ -12,6 +12,9 @@
 //! - `test.truth`: writes `gt/truth.txt` beside `public.txt`.
 //! - `test.peek`: reads an input's `gt/`; `test.judge`, which declares that it
 //!   reads ground truth, does the same. The firewall must stop the first.
+//! - `test.describe`, `test.curve`, `test.evaluate`: describe's descriptor
+//!   files, a trainer's step rows (live in the scratch folder, paced by the
+//!   test if `gated`) and evaluate's summaries, for `don view`'s tests.
 
 #[path = "kinds.rs"]
 mod kinds;
