@@ -1,6 +1,8 @@
 //! What the page shows, as JSON: every stage's state in `don status`'s
-//! words, its provenance and pictures; 16-bit PNGs made visible; the true
-//! match of an explorer click from the described scenes' gt/.
+//! words, its provenance and pictures, whether it has training rows (its
+//! artifact's `steps.csv`, or, while stale, live rows in its scratch folder
+//! and who computes it); for a suite, its comparison table; 16-bit PNGs made
+//! visible; the true match of an explorer click from the described scenes' gt/.
 
 use super::Viewer;
 use crate::cache::{Cache, Index};
@@ -14,8 +16,8 @@ const PER_FRAME: [&str; 5] = ["images", "rendered_images", "image_masks", "descr
 pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
     let suite = if crate::cli::is_suite(&crate::spec::read_declaration(&v.file)?) { Some(crate::spec::load_suite(&v.file, &v.registry)?) } else { None };
     let pipelines = match &suite {
-        Some(s) => s.variants.iter().map(|v| v.pipeline.clone()).collect(),
-        None => crate::cli::load_file(&v.registry, &v.file)?,
+        Some(s) => s.variants.iter().map(|variant| variant.pipeline.clone()).collect(),
+        None => vec![crate::spec::load_pipeline(&v.file, &v.registry)?],
     };
     let graph = Graph::build(pipelines, &v.registry);
     let fresh = freshness(&graph, &v.cache);
@@ -64,7 +66,7 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
             Some(Err(e)) => (Value::Null, json!(format!("{e:#}"))),
             None => (Value::Null, Value::Null),
         };
-        let variants: Vec<Value> = suite.variants.iter().map(|v| json!({ "name": v.name, "pipeline": v.pipeline.name })).collect();
+        let variants: Vec<Value> = suite.variants.iter().map(|variant| json!({ "name": variant.name, "pipeline": variant.pipeline.name })).collect();
         json!({ "name": suite.name, "compare": suite.compare, "variants": variants, "table": table, "error": error })
     });
     Ok(json!({ "file": v.file.display().to_string(), "pipelines": pipelines, "suite": suite }))
