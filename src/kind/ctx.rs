@@ -191,6 +191,29 @@ pub fn derive_seed(parent: u64, name: &str) -> u64 {
     u64::from_le_bytes(bytes.as_bytes()[..8].try_into().expect("8 bytes"))
 }
 
+/// Where in a stage's scratch folder [`StageCtx::live_rows`] writes.
+pub const LIVE_STEPS: &str = "live/steps.csv";
+
+/// A CSV file growing by one line per step (see [`StageCtx::live_rows`]).
+pub struct LiveRows {
+    file: std::fs::File,
+    failed: bool,
+}
+
+impl LiveRows {
+    /// Appends `row` and a newline in one write. A failure is said once in
+    /// the log and does not fail the stage: the file only shows progress.
+    pub fn append(&mut self, row: &str) {
+        if self.failed {
+            return;
+        }
+        if let Err(e) = self.file.write_all(format!("{row}\n").as_bytes()) {
+            self.failed = true;
+            eprintln!("the live step rows stop here (the artifact is not affected): {e}");
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::InputArtifact;
@@ -212,27 +235,21 @@ mod tests {
         assert_eq!(input.list("scenes/000000").unwrap(), vec!["gt".to_string(), "images".to_string()]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
-}
 
-/// Where in a stage's scratch folder [`StageCtx::live_rows`] writes.
-pub const LIVE_STEPS: &str = "live/steps.csv";
-
-/// A CSV file growing by one line per step (see [`StageCtx::live_rows`]).
-pub struct LiveRows {
-    file: std::fs::File,
-    failed: bool,
-}
-
-impl LiveRows {
-    /// Appends `row` and a newline in one write. A failure is said once in
-    /// the log and does not fail the stage: the file only shows progress.
-    pub fn append(&mut self, row: &str) {
-        if self.failed {
-            return;
-        }
-        if let Err(e) = self.file.write_all(format!("{row}\n").as_bytes()) {
-            self.failed = true;
-            eprintln!("the live step rows stop here (the artifact is not affected): {e}");
-        }
+    /// Live rows start from the rows given (a resumed run's), replacing an
+    /// earlier attempt's file, and grow by one line per append.
+    #[test]
+    fn live_rows_restart_from_the_rows_given_and_grow_by_lines() {
+        let dir = std::env::temp_dir().join(format!("don-ctx-live-{}", std::process::id()));
+        let ctx = super::StageCtx::new("train".into(), Vec::new(), dir.join("out"), 1, 1, 1).with_scratch(dir.join("scratch"));
+        let file = dir.join("scratch").join(super::LIVE_STEPS);
+        let mut live = ctx.live_rows("step,loss", ["0,1".to_string(), "1,0.5".to_string(), "2,0.4".to_string()]).unwrap();
+        live.append("3,0.3");
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "step,loss\n0,1\n1,0.5\n2,0.4\n3,0.3\n");
+        // Resumed from a checkpoint at step 2: the rows after it go.
+        let mut live = ctx.live_rows("step,loss", ["0,1".to_string(), "1,0.5".to_string()]).unwrap();
+        live.append("2,0.4");
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "step,loss\n0,1\n1,0.5\n2,0.4\n");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
