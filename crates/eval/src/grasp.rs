@@ -118,4 +118,17 @@ mod tests {
         let (lo, hi) = wilson(0.0, 50.0);
         assert!(lo == 0.0 && (hi - 0.0713).abs() < 1e-3, "{lo} {hi}");
     }
+
+    #[test]
+    fn the_suite_table_is_the_one_compare_writes() {
+        let dir = std::env::temp_dir().join(format!("don-grasp-table-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let m = MethodSummary { method: "descriptor".into(), trials: 10, success_rate: 0.5, found_rate: 0.9, planned_rate: 0.8, held_rate: 0.7, on_target_rate: 0.6, median_error_m: 0.0123 };
+        std::fs::write(dir.join("summary.json"), serde_json::to_vec(&[m]).unwrap()).unwrap();
+        let v = [crate::suite::VariantResult { name: "v".into(), dir: dir.clone(), digest: "0123456789abcdef".into() }];
+        let md = compare(&v, "t", &dir).unwrap();
+        assert_eq!(table(&v).unwrap().markdown(), md);
+        assert_eq!(md.lines().nth(2), Some("| v | descriptor | 10 | 50% (24%–76%) | 90% | 80% | 70% | 60% | 1.2 cm | 0123456789ab |"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
