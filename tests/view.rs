@@ -456,6 +456,7 @@ fn a_running_trainers_curve_grows_on_the_page() {
     let (_server, url, port, token) = view(&p, &file);
     assert_eq!(get(port, &format!("/{token}/live/{key}")), (200, std::fs::read(&live).unwrap()));
     assert_eq!(get(port, &format!("/{token}/live/{}", "0".repeat(64))).0, 404);
+    assert_eq!(get(port, &format!("/{}/live/{key}", "f".repeat(32))).0, 403);
     assert_eq!(get(port, &format!("/{token}/live/{key}/../../artifacts")).0, 404);
     let mut b = Browser::open();
     b.call("Page.navigate", serde_json::json!({ "url": format!("{url}#stage=train") }));
@@ -466,7 +467,9 @@ fn a_running_trainers_curve_grows_on_the_page() {
     assert!(b.eval("document.getElementById('computing').textContent").as_str().unwrap().starts_with("being computed now (pid "));
     // Rows written after the page loaded appear on it.
     gate(7);
+    let t = std::time::Instant::now();
     b.wait(&format!("{series}?.dataset.rows === '7' && {series}.dataset.live === '1'"));
+    println!("rows 4 to 7 written and on the page {} ms after they were allowed (the page polls every 500 ms)", t.elapsed().as_millis());
     assert_eq!(b.eval(&format!("{series}.dataset.lastStep")), serde_json::json!("6"));
     b.screenshot(&screenshots().join("live.png"));
     // Finished: the page loads the published artifact's curve, the live rows are gone.
