@@ -7,7 +7,6 @@
 use anyhow::{Context, Result};
 use don_chart::{Axis, Figure, Legend, PALETTE, Panel, Series};
 use serde::{Deserialize, Serialize};
-use std::fmt::Write as _;
 use std::path::Path;
 
 /// One method's trials: the fractions found, planned, held, on target and successful.
@@ -61,38 +60,49 @@ pub fn success_chart(groups: &[(String, Vec<MethodSummary>)], title: &str) -> Re
 
 /// A suite's grasp variants: `success.png` over the variants and the markdown table.
 pub fn compare(variants: &[crate::suite::VariantResult], title: &str, out: &Path) -> Result<String> {
-    let mut groups = Vec::new();
-    let mut md = String::from(
-        "| variant | method | trials | success (95% interval) | found | planned | held | on target | median 3D error of the point | grasp digest |\n|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    for v in variants {
-        let path = v.dir.join("summary.json");
-        let s: Vec<MethodSummary> = serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?)
-            .with_context(|| format!("{} is not a grasp output", path.display()))?;
-        for m in &s {
+    let groups = read_groups(variants)?;
+    success_chart(&groups, &format!("{title}: grasp success"))?.save(&out.join("success.png"))?;
+    Ok(groups_table(variants, &groups).markdown())
+}
+
+/// The grasp variants' table (what `compare` writes, without the chart), one row per variant and method.
+pub fn table(variants: &[crate::suite::VariantResult]) -> Result<crate::suite::Table> {
+    Ok(groups_table(variants, &read_groups(variants)?))
+}
+
+fn read_groups(variants: &[crate::suite::VariantResult]) -> Result<Vec<(String, Vec<MethodSummary>)>> {
+    variants
+        .iter()
+        .map(|v| {
+            let path = v.dir.join("summary.json");
+            let s: Vec<MethodSummary> = serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?)
+                .with_context(|| format!("{} is not a grasp output", path.display()))?;
+            Ok((v.name.clone(), s))
+        })
+        .collect()
+}
+
+fn groups_table(variants: &[crate::suite::VariantResult], groups: &[(String, Vec<MethodSummary>)]) -> crate::suite::Table {
+    let mut t = crate::suite::Table::new(&["variant", "method", "trials", "success (95% interval)", "found", "planned", "held", "on target", "median 3D error of the point", "grasp digest"]);
+    let pct = |x: f64| format!("{:.0}%", 100.0 * x);
+    for (v, (_, s)) in variants.iter().zip(groups) {
+        for m in s {
             let (lo, hi) = wilson(m.success_rate, m.trials.max(1) as f64);
-            let pct = |x: f64| format!("{:.0}%", 100.0 * x);
-            let _ = writeln!(
-                md,
-                "| {} | {} | {} | {} ({}–{}) | {} | {} | {} | {} | {:.1} cm | {} |",
-                v.name,
-                m.method,
-                m.trials,
-                pct(m.success_rate),
-                pct(lo),
-                pct(hi),
+            t.rows.push(vec![
+                v.name.clone(),
+                m.method.clone(),
+                m.trials.to_string(),
+                format!("{} ({}–{})", pct(m.success_rate), pct(lo), pct(hi)),
                 pct(m.found_rate),
                 pct(m.planned_rate),
                 pct(m.held_rate),
                 pct(m.on_target_rate),
-                100.0 * m.median_error_m,
-                &v.digest[..12.min(v.digest.len())]
-            );
+                format!("{:.1} cm", 100.0 * m.median_error_m),
+                v.digest[..12.min(v.digest.len())].to_string(),
+            ]);
         }
-        groups.push((v.name.clone(), s));
     }
-    success_chart(&groups, &format!("{title}: grasp success"))?.save(&out.join("success.png"))?;
-    Ok(md)
+    t
 }
 
 #[cfg(test)]
@@ -107,5 +117,18 @@ mod tests {
         // 0 of 50: [0, 3.8416/53.8416 = 0.0713].
         let (lo, hi) = wilson(0.0, 50.0);
         assert!(lo == 0.0 && (hi - 0.0713).abs() < 1e-3, "{lo} {hi}");
+    }
+
+    #[test]
+    fn the_suite_table_is_the_one_compare_writes() {
+        let dir = std::env::temp_dir().join(format!("don-grasp-table-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let m = MethodSummary { method: "descriptor".into(), trials: 10, success_rate: 0.5, found_rate: 0.9, planned_rate: 0.8, held_rate: 0.7, on_target_rate: 0.6, median_error_m: 0.0123 };
+        std::fs::write(dir.join("summary.json"), serde_json::to_vec(&[m]).unwrap()).unwrap();
+        let v = [crate::suite::VariantResult { name: "v".into(), dir: dir.clone(), digest: "0123456789abcdef".into() }];
+        let md = compare(&v, "t", &dir).unwrap();
+        assert_eq!(table(&v).unwrap().markdown(), md);
+        assert_eq!(md.lines().nth(2), Some("| v | descriptor | 10 | 50% (24%–76%) | 90% | 80% | 70% | 60% | 1.2 cm | 0123456789ab |"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
