@@ -14,6 +14,9 @@ don::params! {
         /// Reconstruction this far above the table plane starts an object, metres.
         #[range(0, 0.5)]
         pub min_height: f64 = 0.01,
+        /// Reconstruction inside the surface at least this far above the table joins an object it touches, metres (an object's flat parts, lower than min_height; the voxels just above the table are in front of it). ≥ min_height: seeds only.
+        #[range(0, 0.5)]
+        pub grow_min_height: f64 = 0.003,
         /// Nothing higher than this above the table counts, metres.
         #[range(0.01, 2)]
         pub max_height: f64 = 0.5,
@@ -38,7 +41,7 @@ impl Params for MaskParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("collect", "the scans (intrinsics, poses)"), InputSlot::one("fuse", "the reconstructions")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<MaskParams>("mask", 4, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS);
+    let def = KindDef::new::<MaskParams>("mask", 5, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def
@@ -62,6 +65,7 @@ mod run {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
         let params = don_geometry::mask::MaskParams {
             min_height: p.min_height,
+            grow_min_height: p.grow_min_height,
             max_height: p.max_height,
             render_min_height: p.render_min_height,
             min_component_voxels: p.min_component_voxels as usize,

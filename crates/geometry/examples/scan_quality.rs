@@ -9,7 +9,7 @@
 //! is a measurement, never part of a pipeline. Parameters of the fuse
 //! stage's defaults (4 mm, 2 cm, its workspace box); environment overrides
 //! for experiments: `DON_EDGE_JUMP` (m, `inf` disables the depth filter), `DON_EDGE_MARGIN` (px),
-//! `DON_FALLOFF` (0/1), `DON_BOX`, `DON_RENDER_MIN_HEIGHT` (m), `DON_DILATION` (m), `DON_SHIFT=dx,dy` (px, added to the principal point), `DON_FULL_WEIGHT` (voxels), `DON_STRIDE` (frames), `DON_MAX_STEP` (voxels, the ray caster's longest step),
+//! `DON_FALLOFF` (0/1), `DON_BOX`, `DON_RENDER_MIN_HEIGHT` (m), `DON_MIN_HEIGHT`, `DON_GROW_MIN_HEIGHT` (m), `DON_DILATION` (m), `DON_SHIFT=dx,dy` (px, added to the principal point), `DON_FULL_WEIGHT` (voxels), `DON_STRIDE` (frames), `DON_MAX_STEP` (voxels, the ray caster's longest step),
 //! `DON_DUMP=DIR` writes each frame's rendered depth (`DIR/SCENE/NNNNNN.png`,
 //! 0.1 mm) and mask (`NNNNNN_mask.png`) for `open3d_scans.py`.
 
@@ -76,8 +76,8 @@ fn main() {
         scenes.sort();
     }
     let tp = TsdfParams {
-        voxel_size: 0.004,
-        truncation: 0.02,
+        voxel_size: env_or("DON_VOXEL", 0.004),
+        truncation: env_or("DON_TRUNC", 0.02),
         max_depth: 1.4,
         edge_jump: env_or("DON_EDGE_JUMP", TsdfParams::default().edge_jump),
         edge_margin_px: env_or("DON_EDGE_MARGIN", TsdfParams::default().edge_margin_px),
@@ -111,8 +111,10 @@ fn main() {
             .collect();
         let mut vol = TsdfVolume::new(workspace, tp).unwrap();
         let t = Instant::now();
+        // Experiment: DON_FUSE_TRUTH=1 fuses the noiseless depth (what the representation and the ray caster lose without the sensor's errors).
+        let fuse_truth = env_or::<u8>("DON_FUSE_TRUTH", 0) == 1;
         for i in (0..n).step_by(stride) {
-            vol.integrate(&raw[i], &k, &recorded[i]).unwrap();
+            vol.integrate(if fuse_truth { &truth[i].0 } else { &raw[i] }, &k, &recorded[i]).unwrap();
         }
         t_int += t.elapsed().as_secs_f64();
         let t = Instant::now();
@@ -179,6 +181,8 @@ fn main() {
         let mp = MaskParams {
             render_min_height: env_or("DON_RENDER_MIN_HEIGHT", MaskParams::default().render_min_height),
             dilation: std::env::var("DON_DILATION").ok().map(|x| x.parse().unwrap()),
+            min_height: env_or("DON_MIN_HEIGHT", MaskParams::default().min_height),
+            grow_min_height: env_or("DON_GROW_MIN_HEIGHT", MaskParams::default().grow_min_height),
             ..MaskParams::default()
         };
         let seg = segment_objects(&vol, &mp).unwrap();

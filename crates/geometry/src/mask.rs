@@ -10,8 +10,13 @@
 //!    the plane and inside the table's extent and the volume's declared
 //!    workspace (the grid reaches up to a brick beyond it, where scenery
 //!    may stand).
-//! 3. Objects: 26-connected components of the seeds; components smaller than
-//!    `min_component_voxels` are dropped; ids 1.. by decreasing size.
+//! 3. Objects: 26-connected components of the seeds, each taking in the
+//!    voxels inside the surface (distance ≤ 0) at least `grow_min_height`
+//!    above the plane (and within the bounds above) it reaches through such
+//!    voxels (hysteresis: an object's flat parts, lower than `min_height`
+//!    and far from its body, stay its own; the voxels just above the table
+//!    are in front of it, positive); components smaller than `min_component_voxels` are
+//!    dropped; ids 1.. by decreasing size.
 //! 4. The labels are grown by `dilation` (chessboard BFS through allocated
 //!    voxels) so that an object's lowest rim, below `min_height` and thus not
 //!    a seed, still finds its label.
@@ -36,6 +41,9 @@ use std::collections::VecDeque;
 pub struct MaskParams {
     /// Seeds must be this far above the table (metres).
     pub min_height: f64,
+    /// Voxels inside the surface this far above the table join a component
+    /// they touch (metres; ≥ `min_height`: seeds only).
+    pub grow_min_height: f64,
     /// ... and at most this far (crops whatever hangs above the workspace).
     pub max_height: f64,
     /// Rendered hits lower than this above the plane are table (metres).
@@ -59,6 +67,7 @@ impl Default for MaskParams {
     fn default() -> Self {
         MaskParams {
             min_height: 0.01,
+            grow_min_height: 0.003,
             max_height: 0.5,
             render_min_height: 0.004,
             table_bounds: None,
@@ -74,7 +83,7 @@ impl Default for MaskParams {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Component {
     pub id: u16,
-    /// Seed voxels in the component.
+    /// Voxels in the component (seeds and the inside voxels grown from them).
     pub voxels: usize,
     pub centroid: [f64; 3],
     pub min: [f64; 3],
@@ -152,6 +161,7 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
 
     // 2. seeds
     const SEED: u32 = u32::MAX;
+    const WEAK: u32 = u32::MAX - 1;
     let nslots = vol.block_coords.len();
     let band = (params.surface_band * vs) as f32;
     let mut lab: Vec<[u32; BLOCK_VOXELS]> = vec![[0; BLOCK_VOXELS]; nslots];
@@ -162,13 +172,17 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
     for (slot, l) in lab.iter_mut().enumerate() {
         for (i, li) in l.iter_mut().enumerate() {
             let Some(t) = vol.tsdf_at(slot, i) else { continue };
-            if t.abs() > band {
+            if t > band {
                 continue;
             }
             let p = vol.voxel_position(voxel_of(slot, i));
             let h = plane.signed_distance(&p);
-            if h >= params.min_height && h <= params.max_height && in_bounds(&p) {
-                *li = SEED;
+            if h <= params.max_height && in_bounds(&p) {
+                if h >= params.min_height && t >= -band {
+                    *li = SEED;
+                } else if h >= params.grow_min_height && t <= 0.0 {
+                    *li = WEAK;
+                }
             }
         }
     }
@@ -194,7 +208,7 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
                             let q = [v[0] + dx, v[1] + dy, v[2] + dz];
                             if let Some(qs) = vol.slot_of_voxel(q) {
                                 let qi = TsdfVolume::local_index(q);
-                                if lab[qs as usize][qi] == SEED {
+                                if lab[qs as usize][qi] >= WEAK {
                                     lab[qs as usize][qi] = id;
                                     queue.push_back((qs, qi as u16));
                                 }

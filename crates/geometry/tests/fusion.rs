@@ -218,3 +218,52 @@ fn volume_and_mesh_round_trip_through_files() {
     assert_eq!(read, mesh);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// An object's flat part, lower than `min_height` and reaching farther from
+/// its body than the label growth, is the object's all the same (the
+/// quickstart caterpillar's low parts in scene 1): the components take in
+/// the reconstruction's inside (distance ≤ 0) above `grow_min_height`,
+/// which the table's top layer of voxels, in front of it, is not.
+#[test]
+fn a_flat_part_below_min_height_keeps_its_objects_label() {
+    use don_geometry::synthetic::{SceneObject, Shape};
+    use nalgebra::Vector3;
+    let table = SceneObject { id: 0, shape: Shape::TableTop { center: [0.0, 0.0], half: [0.4, 0.3] } };
+    let body = SceneObject { id: 1, shape: Shape::Cuboid { center: Point3::new(-0.03, 0.0, 0.03), half: Vector3::new(0.04, 0.04, 0.03), yaw: 0.0 } };
+    // 6 mm tall (under min_height: no seeds), 9 cm long: the growth reaches 2 cm of it.
+    let flat = SceneObject { id: 2, shape: Shape::Cuboid { center: Point3::new(0.055, 0.0, 0.003), half: Vector3::new(0.045, 0.02, 0.003), yaw: 0.0 } };
+    let scene = SyntheticScene { objects: vec![table, body, flat] };
+    let k = Intrinsics::carmine_640x480().scaled(320, 240);
+    let poses = orbit_poses(16, Point3::new(0.0, 0.0, 0.02), (0.45, 0.6), (35.0, 70.0), 3);
+    let mut vol = TsdfVolume::new(Aabb::new([-0.3, -0.25, -0.04], [0.3, 0.25, 0.2]), TsdfParams::default()).unwrap();
+    let frames: Vec<(Pose, MaskImage)> = poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let (truth, ids) = scene.render(&k, p);
+            vol.integrate(&DepthNoise::default().apply(&truth, i as u64), &k, p).unwrap();
+            (*p, ids)
+        })
+        .collect();
+    // Of the flat part's visible pixels, the share labelled as the body.
+    let share = |params: &MaskParams| {
+        let seg = segment_objects(&vol, params).unwrap();
+        let (mut same, mut all) = (0usize, 0usize);
+        for (p, ids) in &frames {
+            let (_, m) = render_depth_and_mask(&vol, &seg, &k, p, &RaycastParams::default());
+            let body_label = match_labels(&m, ids).into_iter().find(|l| l.truth_id == 1).and_then(|l| l.pred_id);
+            for (&t, &l) in ids.data.iter().zip(&m.data) {
+                if t == 2 {
+                    all += 1;
+                    same += (Some(l) == body_label && l != 0) as usize;
+                }
+            }
+        }
+        same as f64 / all as f64
+    };
+    let grown = share(&MaskParams::default());
+    let seeds_only = share(&MaskParams { grow_min_height: MaskParams::default().min_height, ..MaskParams::default() });
+    println!("flat part labelled as its body: {grown:.3} (seeds and growth only: {seeds_only:.3})");
+    assert!(grown > 0.8, "{grown}");
+    assert!(seeds_only < 0.5, "{seeds_only}");
+}
