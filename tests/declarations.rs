@@ -110,7 +110,7 @@ fn figure3_computes_its_data_stages_once() {
 }
 
 /// fuse's memory estimate against what its volumes really held: quickstart
-/// scans' `tsdf.json` report 3.5–4.1 MB (1108–1316 bricks) at the defaults.
+/// scans' `tsdf.json` report 7.0–9.0 MB (2205–2877 bricks) at the defaults.
 #[test]
 fn fuse_estimates_its_volume_above_what_real_scans_held() {
     let registry = don::stages::registry();
@@ -120,7 +120,7 @@ fn fuse_estimates_its_volume_above_what_real_scans_held() {
         fuse.memory.as_ref().unwrap()(&params).unwrap().bytes as f64
     };
     let default = estimate(serde_json::json!({}));
-    assert!((4.1e6..20e6).contains(&default), "{default}");
+    assert!((9.1e6..30e6).contains(&default), "{default}");
     // Eight times finer voxels: about 8² more surface bricks per layer.
     let fine = estimate(serde_json::json!({ "voxel_size": 0.0005 }));
     assert!(fine > 40.0 * default, "{fine}");

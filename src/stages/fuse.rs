@@ -14,12 +14,12 @@ use don::kind::{InputSlot, KindDef, ParamError, Params};
 
 don::params! {
     pub struct FuseParams {
-        /// Voxel edge, metres.
+        /// Voxel edge, metres. 3 mm is about 1.4 px at the scans' 0.6 m and 320×240; on the quickstart's scans 4 mm (about 2 px) with a 2 cm truncation left mask IoU median 0.954 (65% of frames ≥ 0.95), 3 mm with 1.5 cm 0.962 (92%) and the p95 of rendered depth within 2 px of depth edges 8.5 → 5.1 mm.
         #[range(0.001, 0.05)]
-        pub voxel_size: f64 = 0.004,
-        /// Truncation distance of the signed distance, metres (≥ 2 voxels is sensible).
+        pub voxel_size: f64 = 0.003,
+        /// Truncation distance of the signed distance, metres (≥ 2 voxels is sensible). 5 voxels by default: at 3 mm, 2 cm left mask IoU median 0.957 (76% of frames ≥ 0.95), 1.2 cm 0.962 (96%) but an edge-band p95 of 7.1 mm (1.5 cm: 5.0).
         #[range(0.002, 0.2)]
-        pub truncation: f64 = 0.02,
+        pub truncation: f64 = 0.015,
         /// Fused box, world metres: [x, y, z] of its low corner (table top at z = 0).
         /// The default is collect's square kept clear of edge things (±0.36 m around (0.62, 0)), where its objects lie.
         #[range(-2, 2)]
@@ -63,7 +63,7 @@ static INPUTS: [InputSlot; 1] = [InputSlot::one("collect", "the scans")];
 /// The volume's peak: the dense brick index over the box, and bricks of 8³ voxels (i16 distance, f32
 /// weight, coordinates, stamp: 3.1 kB each, as `tsdf.json`'s memory_bytes shows) along the surface,
 /// taken as twice the box's footprint (table and objects), as thick as the truncation band. Scans of
-/// the quickstart hold 1100–1300 bricks; this says 2400.
+/// the quickstart hold 2200–2900 bricks (7.0–9.0 MB) at the defaults; this says 5400 (16.8 MB).
 fn memory(p: &FuseParams) -> don::kind::MemoryNeed {
     const BRICK_BYTES: f64 = 3.1e3;
     let brick = 8.0 * p.voxel_size;

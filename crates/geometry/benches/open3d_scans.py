@@ -6,8 +6,9 @@ Usage:
     python3 crates/geometry/benches/open3d_scans.py COLLECT/scenes /tmp/don-render [SCENE ...]
 
 Needs `pip install open3d-cpu==0.19.0 numpy` (see open3d_reference.py).
-Per scene: Open3D's tensor VoxelBlockGrid (the fuse stage's 4 mm voxels,
-2 cm truncation, 1.4 m range) integrates every frame of sensor depth with
+Per scene: Open3D's tensor VoxelBlockGrid (the fuse stage's 3 mm voxels,
+1.5 cm truncation, 1.4 m range; DON_VOXEL and DON_TRUNC, metres, as for
+scan_quality) integrates every frame of sensor depth with
 its recorded pose (timed); its marching-cubes mesh is rendered into every
 frame by ray casting (RaycastingScene), and so is its volume (VoxelBlockGrid
 ray_cast). Errors against the noiseless truth on the object's pixels, all
@@ -24,7 +25,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-VOXEL, TRUNC, DMAX = 0.004, 0.02, 1.4
+VOXEL, TRUNC, DMAX = float(os.environ.get("DON_VOXEL", 0.003)), float(os.environ.get("DON_TRUNC", 0.015)), 1.4
 
 
 def edge_band(z, jump=0.02, radius=2):

@@ -7,7 +7,7 @@
 //! ```
 //! Reads `docs/scene-format.md` folders, ground truth (gt/) included: this
 //! is a measurement, never part of a pipeline. Parameters of the fuse
-//! stage's defaults (4 mm, 2 cm, its workspace box); environment overrides
+//! stage's defaults (3 mm, 1.5 cm, its workspace box); environment overrides
 //! for experiments: `DON_EDGE_JUMP` (m, `inf` disables the depth filter), `DON_EDGE_MARGIN` (px),
 //! `DON_FALLOFF` (0/1), `DON_BOX`, `DON_RENDER_MIN_HEIGHT` (m), `DON_MIN_HEIGHT`, `DON_GROW_MIN_HEIGHT` (m), `DON_DILATION` (m), `DON_SHIFT=dx,dy` (px, added to the principal point), `DON_FULL_WEIGHT` (voxels), `DON_STRIDE` (frames), `DON_MAX_STEP` (voxels, the ray caster's longest step),
 //! `DON_DUMP=DIR` writes each frame's rendered depth (`DIR/SCENE/NNNNNN.png`,
@@ -76,8 +76,8 @@ fn main() {
         scenes.sort();
     }
     let tp = TsdfParams {
-        voxel_size: env_or("DON_VOXEL", 0.004),
-        truncation: env_or("DON_TRUNC", 0.02),
+        voxel_size: env_or("DON_VOXEL", 0.003),
+        truncation: env_or("DON_TRUNC", 0.015),
         max_depth: 1.4,
         edge_jump: env_or("DON_EDGE_JUMP", TsdfParams::default().edge_jump),
         edge_margin_px: env_or("DON_EDGE_MARGIN", TsdfParams::default().edge_margin_px),
