@@ -66,6 +66,11 @@ fn main() {
     let noise = DepthNoise::default();
     let workspace = Aabb::new([-0.5, -0.5, -0.1], [0.5, 0.5, 0.4]);
     println!("threads: {}", rayon::current_num_threads());
+    if let Some(dir) = &dump {
+        for sub in ["depth", "gt_depth", "gt_object"] {
+            std::fs::create_dir_all(format!("{dir}/{sub}")).unwrap();
+        }
+    }
 
     let t = Instant::now();
     let frames: Vec<Image<u16>> = poses
