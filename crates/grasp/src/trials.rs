@@ -172,7 +172,7 @@ pub fn run_trials(
                 trial.world.restore(&settled);
                 let out = trial.world.execute_grasp(&g.tcp, g.opening_m, object_id);
                 execute_s += t_exec.elapsed().as_secs_f64();
-                let near = out.contacts.iter().map(|c| (Point3::from(*c) - true_point).norm()).fold(f64::INFINITY, f64::min);
+                let near = out.distance_to_patch(&[true_point.x, true_point.y, true_point.z]);
                 row.planned = 1;
                 row.antipodal = g.antipodal;
                 row.tilt_deg = (g.tcp.rotation * nalgebra::Vector3::z()).dot(&-nalgebra::Vector3::z()).clamp(-1.0, 1.0).acos().to_degrees();

@@ -73,7 +73,7 @@ fn oracle_grasps_of_the_block_hold_it_on_target() {
         planned += 1;
         assert!(g.antipodal > 0.5, "seed {seed}: {g:?}");
         let out = trial.world.execute_grasp(&g.tcp, g.opening_m, 1);
-        let near = out.contacts.iter().map(|c| (Point3::from(*c) - target).norm()).fold(f64::INFINITY, f64::min);
+        let near = out.distance_to_patch(&[target.x, target.y, target.z]);
         assert!(out.held, "seed {seed}: {out:?} for {g:?}");
         assert!(near < 0.02, "seed {seed}: nearest contact {near:.3} m from the target");
     }

@@ -32,6 +32,11 @@ pub const PALM_HALF: [f64; 3] = [0.073, 0.025, 0.036];
 pub const STROKE: f64 = FINGER_STROKE;
 /// Grip force limit per finger (newtons; the WSG 50 grips with up to 80 N).
 pub const FORCE_LIMIT_N: f64 = 40.0;
+/// MuJoCo's noslip iterations during a grasp's lift and hold. Its soft contacts let a pinched
+/// light link creep out of the pads (on validation scenes the oracle held 6 of 15 planned grasps
+/// of the caterpillar's tail: docs/grasping.md); drops, settling and closing keep the plain
+/// solver, so the trial scenes and the pinches are the same with or without it.
+pub const NOSLIP_ITERATIONS: i32 = 5;
 /// Where the hand waits while the arm's camera looks (out of reach of everything).
 pub const PARK: [f64; 3] = [-1.0, 0.0, 2.0];
 /// Approach distance: the hand starts this far back along its approach axis (metres).
@@ -138,6 +143,10 @@ pub(crate) fn extra_mjcf() -> String {
 pub struct GraspOutcome {
     /// World points where the pads touched the object once closed (before the lift).
     pub contacts: Vec<[f64; 3]>,
+    /// The same points per pad (left, right), with the closing axis in the world: each pad's
+    /// patch, of which MuJoCo reports the corners when a face presses a face.
+    pub pad_contacts: [Vec<[f64; 3]>; 2],
+    pub closing_axis: [f64; 3],
     /// Both pads touch the object after closing.
     pub pinched: bool,
     /// How far the touched link rose by the end of the hold (metres).
@@ -146,6 +155,95 @@ pub struct GraspOutcome {
     pub held: bool,
     /// Finger opening (pad to pad) once closed, metres.
     pub closed_width_m: f64,
+}
+
+impl GraspOutcome {
+    /// How far `target` lies from where the pads pressed: the least, over the pads that touched,
+    /// of its distance to the convex patch their contact points span (a face pressed flat counts
+    /// its middle, not only the corners MuJoCo reports). Infinite when nothing was touched.
+    pub fn distance_to_patch(&self, target: &[f64; 3]) -> f64 {
+        let n = Vector3::from(self.closing_axis).normalize();
+        let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let (e1, e2) = { let a = n.cross(&helper).normalize(); (a, n.cross(&a)) };
+        let t = Vector3::from(*target);
+        let mut best = f64::INFINITY;
+        for pad in &self.pad_contacts {
+            if pad.is_empty() {
+                continue;
+            }
+            let pts: Vec<Vector3<f64>> = pad.iter().map(|p| Vector3::from(*p)).collect();
+            let mean = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+            let flat: Vec<[f64; 2]> = pts.iter().map(|p| [(p - mean).dot(&e1), (p - mean).dot(&e2)]).collect();
+            let q = [(t - mean).dot(&e1), (t - mean).dot(&e2)];
+            let along = (t - mean).dot(&n);
+            best = best.min(polygon_distance(&convex_hull(flat), q).hypot(along));
+        }
+        best
+    }
+}
+
+/// The convex hull of points in a plane, counter-clockwise (Andrew's monotone chain).
+fn convex_hull(mut p: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    p.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    p.dedup_by(|a, b| (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9);
+    if p.len() < 3 {
+        return p;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let points: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 { Box::new(p.iter()) } else { Box::new(p.iter().rev()) };
+        for &x in points {
+            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], x) <= 0.0 {
+                hull.pop();
+            }
+            hull.push(x);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// Distance from `q` to a convex polygon (counter-clockwise; 0 inside), a segment or a point.
+fn polygon_distance(poly: &[[f64; 2]], q: [f64; 2]) -> f64 {
+    let seg = |a: [f64; 2], b: [f64; 2]| {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len2 = dx * dx + dy * dy;
+        let s = if len2 > 0.0 { (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        (q[0] - a[0] - s * dx).hypot(q[1] - a[1] - s * dy)
+    };
+    let n = poly.len();
+    if n == 1 {
+        return seg(poly[0], poly[0]);
+    }
+    let inside = n >= 3 && (0..n).all(|i| {
+        let (a, b) = (poly[i], poly[(i + 1) % n]);
+        (b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0]) >= 0.0
+    });
+    if inside { 0.0 } else { (0..n).map(|i| seg(poly[i], poly[(i + 1) % n])).fold(f64::INFINITY, f64::min) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::GraspOutcome;
+
+    #[test]
+    fn a_pressed_face_counts_its_middle_and_a_point_contact_its_point() {
+        // a pad pressing the face x = 0 with contacts at the corners of a 4 × 6 cm patch
+        let face = GraspOutcome {
+            pad_contacts: [vec![[0.0, -0.02, -0.03], [0.0, 0.02, -0.03], [0.0, 0.02, 0.03], [0.0, -0.02, 0.03]], vec![]],
+            closing_axis: [1.0, 0.0, 0.0],
+            ..Default::default()
+        };
+        assert_eq!(face.distance_to_patch(&[0.0, 0.0, 0.0]), 0.0, "the face's centre is under the pad");
+        assert!((face.distance_to_patch(&[0.0, 0.05, 0.0]) - 0.03).abs() < 1e-12, "3 cm beyond the patch's edge");
+        assert!((face.distance_to_patch(&[0.01, 0.0, 0.0]) - 0.01).abs() < 1e-12, "1 cm in front of the face");
+        // one contact point: the plain distance (3-4-5)
+        let point = GraspOutcome { pad_contacts: [vec![], vec![[0.0, 0.0, 0.0]]], closing_axis: [0.0, 0.0, 1.0], ..Default::default() };
+        assert!((point.distance_to_patch(&[0.03, 0.04, 0.0]) - 0.05).abs() < 1e-12);
+        assert_eq!(GraspOutcome::default().distance_to_patch(&[0.0; 3]), f64::INFINITY);
+    }
 }
 
 /// Positions, velocities, controls and mocap poses: enough to put a world back as it was
@@ -270,6 +368,8 @@ impl World {
         let closed = self.pad_contacts(object);
         let mut out = GraspOutcome {
             contacts: closed.iter().flatten().map(|(p, _)| *p).collect(),
+            pad_contacts: closed.clone().map(|c| c.into_iter().map(|(p, _)| p).collect()),
+            closing_axis: (tcp.rotation * Vector3::x()).into(),
             pinched: closed.iter().all(|c| !c.is_empty()),
             closed_width_m: self.data.qpos()[h.finger_qpos[0]] + self.data.qpos()[h.finger_qpos[1]],
             ..Default::default()
@@ -277,8 +377,13 @@ impl World {
         let Some(&(_, link)) = closed.iter().flatten().next() else { return out };
         let z0 = self.link_height(link);
         let up = Translation3::new(0.0, 0.0, LIFT_M) * tcp;
+        // the noslip pass only once closed: while closing, an object turns into the pads' line
+        let mut lifting = MjModel::clone(self.data.model());
+        lifting.opt_mut().noslip_iterations = NOSLIP_ITERATIONS;
+        let plain = self.data.swap_model(std::sync::Arc::new(lifting));
         self.move_hand(tcp, &up, 0.5);
         self.move_hand(&up, &up, HOLD_S);
+        self.data.swap_model(plain);
         out.rise_m = self.link_height(link) - z0;
         let after = self.pad_contacts(object);
         out.held = out.pinched && after.iter().all(|c| !c.is_empty()) && out.rise_m >= 0.8 * LIFT_M;
