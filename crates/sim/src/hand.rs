@@ -141,11 +141,10 @@ pub(crate) fn extra_mjcf() -> String {
 /// What became of an executed grasp, seen by the simulator (ground truth).
 #[derive(Clone, Debug, Default)]
 pub struct GraspOutcome {
-    /// World points where the pads touched the object once closed (before the lift).
-    pub contacts: Vec<[f64; 3]>,
-    /// The same points per pad (left, right), with the closing axis in the world: each pad's
-    /// patch, of which MuJoCo reports the corners when a face presses a face.
+    /// World points where each pad (left, right) touched the object once closed (before the
+    /// lift): its patch, of which MuJoCo reports the corners when a face presses a face.
     pub pad_contacts: [Vec<[f64; 3]>; 2],
+    /// The closing axis in the world at the grasp.
     pub closing_axis: [f64; 3],
     /// Both pads touch the object after closing.
     pub pinched: bool,
@@ -367,8 +366,7 @@ impl World {
         self.move_hand(tcp, tcp, 0.6);
         let closed = self.pad_contacts(object);
         let mut out = GraspOutcome {
-            contacts: closed.iter().flatten().map(|(p, _)| *p).collect(),
-            pad_contacts: closed.clone().map(|c| c.into_iter().map(|(p, _)| p).collect()),
+            pad_contacts: std::array::from_fn(|k| closed[k].iter().map(|(p, _)| *p).collect()),
             closing_axis: (tcp.rotation * Vector3::x()).into(),
             pinched: closed.iter().all(|c| !c.is_empty()),
             closed_width_m: self.data.qpos()[h.finger_qpos[0]] + self.data.qpos()[h.finger_qpos[1]],
