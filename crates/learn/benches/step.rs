@@ -79,14 +79,15 @@ fn main() -> anyhow::Result<()> {
     );
 
     let which = std::env::var("DON_BENCH_NETWORKS").unwrap_or_else(|_| "light,paper".into());
-    let all: [(&str, &str, Backbone, i64); 7] = [
+    let all: [(&str, &str, Backbone, i64); 8] = [
         ("light", "ResNet-18 stride 8 (light)", Backbone::Resnet18, 8),
         ("paper", "ResNet-34 stride 8 (paper)", Backbone::Resnet34, 8),
         ("resnet18-s16", "ResNet-18 stride 16", Backbone::Resnet18, 16),
         ("small", "SmallFcn width 32", Backbone::SmallFcn { width: 32 }, 8),
-        ("unet16", "UNet width 16", Backbone::UNet { width: 16 }, 2),
-        ("unet24", "UNet width 24", Backbone::UNet { width: 24 }, 2),
-        ("unet32", "UNet width 32", Backbone::UNet { width: 32 }, 2),
+        ("unet16", "UNet width 16", Backbone::UNet { width: 16, context: false }, 2),
+        ("unet24", "UNet width 24", Backbone::UNet { width: 24, context: false }, 2),
+        ("unet32", "UNet width 32", Backbone::UNet { width: 32, context: false }, 2),
+        ("unet32-context", "UNet width 32 + context module", Backbone::UNet { width: 32, context: true }, 2),
     ];
     let wanted: Vec<&str> = which.split(',').map(str::trim).collect();
     for (_, label, backbone, stride) in all.into_iter().filter(|(k, ..)| wanted.contains(k)) {

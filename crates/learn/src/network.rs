@@ -48,7 +48,13 @@ pub enum Backbone {
     /// with a 3×3 conv+BN+ReLU, back to stride 2. The deep levels give a
     /// receptive field larger than the object; the skips keep the detail
     /// that stride 8 plus bilinear upsampling blurs. Output stride 2.
-    UNet { width: i64 },
+    /// `context`: a context module at stride 16 (see [`ContextModule`]).
+    UNet {
+        width: i64,
+        /// Left out of config.json when off, so models from before it read as they were written.
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        context: bool,
+    },
 }
 
 impl Backbone {
@@ -59,7 +65,8 @@ impl Backbone {
             don_vocab::Backbone::Resnet34 => Backbone::Resnet34,
             don_vocab::Backbone::Resnet18 => Backbone::Resnet18,
             don_vocab::Backbone::Small => Backbone::SmallFcn { width },
-            don_vocab::Backbone::Unet => Backbone::UNet { width },
+            don_vocab::Backbone::Unet => Backbone::UNet { width, context: false },
+            don_vocab::Backbone::UnetContext => Backbone::UNet { width, context: true },
         }
     }
 }
@@ -124,7 +131,7 @@ impl NetworkConfig {
                     bail!("SmallFcn has output stride 8, got {}", self.output_stride);
                 }
             }
-            Backbone::UNet { width } => {
+            Backbone::UNet { width, .. } => {
                 if width < 1 {
                     bail!("UNet width must be at least 1, got {width}");
                 }
@@ -300,13 +307,14 @@ struct UNet {
     stem: (nn::Conv2D, nn::BatchNorm),
     /// Strides 2, 4, 8, 16.
     encoder: Vec<BasicBlock>,
+    context: Option<ContextModule>,
     /// For strides 8, 4, 2: the 1×1 projection of the coarser level to this
     /// level's channels, and the 3×3 refinement after adding the skip.
     decoder: Vec<(nn::Conv2D, nn::Conv2D, nn::BatchNorm)>,
 }
 
 impl UNet {
-    fn new(p: &nn::Path, width: i64) -> Self {
+    fn new(p: &nn::Path, width: i64, context: bool) -> Self {
         let channels = [width, 2 * width, 4 * width, 8 * width];
         let stem = (conv(p.sub("stem").sub("conv"), 3, width, 3, 2, 1, false), bn(p.sub("stem").sub("bn"), width));
         let mut inplanes = width;
@@ -330,7 +338,8 @@ impl UNet {
                 )
             })
             .collect();
-        UNet { stem, encoder, decoder }
+        let context = context.then(|| ContextModule::new(&p.sub("context"), channels[3], 2 * width));
+        UNet { stem, encoder, context, decoder }
     }
 }
 
@@ -342,6 +351,10 @@ impl ModuleT for UNet {
             ys = block.forward_t(&ys, train);
             skips.push(ys.shallow_clone());
         }
+        if let Some(context) = &self.context {
+            let deepest = skips.pop().expect("four levels");
+            skips.push(context.forward_t(&deepest, train));
+        }
         let mut ys = skips.pop().expect("four levels");
         for (project, refine, norm) in &self.decoder {
             let skip = skips.pop().expect("one skip per decoder level");
@@ -350,6 +363,40 @@ impl ModuleT for UNet {
             ys = (up + skip).apply(refine).apply_t(norm, train).relu();
         }
         ys
+    }
+}
+
+/// Why: a point in the middle of the caterpillar looks like every other
+/// segment; only where it sits between the head and the tail tells it apart,
+/// and the U-Net's deepest level (theoretical receptive field about 95 px of
+/// its input, effectively much less) does not see both ends. Three 3×3
+/// conv+BN+ReLU at dilations 1, 2 and 4 on the stride-16 map (about 320 px
+/// more receptive field), between 1×1 projections down to `inner` channels
+/// and back, added to the level's features: a few percent more compute.
+#[derive(Debug)]
+struct ContextModule {
+    reduce: nn::Conv2D,
+    layers: Vec<(nn::Conv2D, nn::BatchNorm)>,
+    expand: nn::Conv2D,
+    expand_bn: nn::BatchNorm,
+}
+
+impl ContextModule {
+    const DILATIONS: [i64; 3] = [1, 2, 4];
+
+    fn new(p: &nn::Path, channels: i64, inner: i64) -> Self {
+        let layers = Self::DILATIONS.iter().enumerate().map(|(i, &d)| (conv(p.sub("layers").sub(i).sub("conv"), inner, inner, 3, 1, d, false), bn(p.sub("layers").sub(i).sub("bn"), inner))).collect();
+        ContextModule { reduce: conv(p.sub("reduce"), channels, inner, 1, 1, 1, false), layers, expand: conv(p.sub("expand"), inner, channels, 1, 1, 1, false), expand_bn: bn(p.sub("expand_bn"), channels) }
+    }
+}
+
+impl ModuleT for ContextModule {
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        let mut ys = xs.apply(&self.reduce);
+        for (c, b) in &self.layers {
+            ys = ys.apply(c).apply_t(b, train).relu();
+        }
+        (xs + ys.apply(&self.expand).apply_t(&self.expand_bn, train)).relu()
     }
 }
 
@@ -402,7 +449,7 @@ impl DenseObjectNet {
             Backbone::Resnet34 => (Features::ResNet(Box::new(ResNet::new(&root, [3, 4, 6, 3], config.output_stride))), 512),
             Backbone::Resnet18 => (Features::ResNet(Box::new(ResNet::new(&root, [2, 2, 2, 2], config.output_stride))), 512),
             Backbone::SmallFcn { width } => (Features::Small(SmallFcn::new(&root, width)), 4 * width),
-            Backbone::UNet { width } => (Features::UNet(Box::new(UNet::new(&root, width))), width),
+            Backbone::UNet { width, context } => (Features::UNet(Box::new(UNet::new(&root, width, context))), width),
         };
         let head = nn::conv2d(root.sub("head"), channels, config.descriptor_dim, 1, Default::default());
         let mean = Tensor::from_slice(&config.mean).to_kind(Kind::Float).view([1, 3, 1, 1]).to_device(device);
@@ -513,6 +560,31 @@ mod tests {
             let y = net.forward_t(&x, false);
             assert_eq!(y.size(), vec![2, 3, h, w]);
         }
+    }
+
+    /// Hand-computed receptive fields: the plain U-Net's deepest cell sees about 95 px of its
+    /// input, so the far corner of a 128×128 image cannot feel a change at (0, 0); the context
+    /// module adds 2·16·(1 + 2 + 4) = 224 px, so with it the far corner does.
+    #[test]
+    fn context_module_lets_the_far_corner_see_the_near_one() {
+        let _torch = crate::test_threads();
+        for (context, reaches) in [(false, false), (true, true)] {
+            tch::manual_seed(0);
+            let net = DenseObjectNet::new(&NetworkConfig { output_stride: 2, ..NetworkConfig::paper(3).with_backbone(Backbone::UNet { width: 4, context }) }, Device::Cpu).unwrap();
+            let x = Tensor::rand([1, 3, 128, 128], (Kind::Float, Device::Cpu));
+            let poked = x.copy();
+            let _ = poked.narrow(2, 0, 2).narrow(3, 0, 2).fill_(5.0);
+            let far = |t: &Tensor| net.forward_t(t, false).narrow(2, 120, 8).narrow(3, 120, 8);
+            let change = (far(&x) - far(&poked)).abs().max().double_value(&[]);
+            assert_eq!(change > 1e-6, reaches, "context {context}: the far corner changed by {change}");
+        }
+    }
+
+    #[test]
+    fn old_unet_configs_read_without_a_context_module() {
+        let old: Backbone = serde_json::from_str(r#"{"kind":"u_net","width":32}"#).unwrap();
+        assert_eq!(old, Backbone::UNet { width: 32, context: false });
+        assert_eq!(serde_json::to_string(&old).unwrap(), r#"{"kind":"u_net","width":32}"#);
     }
 
     #[test]

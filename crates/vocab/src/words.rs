@@ -130,6 +130,8 @@ words! {
         Small = "small",
         /// A small U-Net of residual blocks with skips (training from scratch on a CPU).
         Unet = "unet",
+        /// The U-Net with a context module at its deepest level (dilated convolutions: a receptive field of the whole image).
+        UnetContext = "unet-context",
     }
 
     /// Where libtorch runs.
@@ -269,7 +271,7 @@ impl Backbone {
         match self {
             Backbone::Resnet34 | Backbone::Resnet18 => &[8, 16, 32],
             Backbone::Small => &[8],
-            Backbone::Unet => &[2],
+            Backbone::Unet | Backbone::UnetContext => &[2],
         }
     }
 }
