@@ -45,6 +45,12 @@ don::params! {
         /// A contact this close to the true point counts as on target, metres.
         #[range(0.001, 0.5)]
         pub on_target_m: f64 = 0.02,
+        /// The pre-set views' azimuths, degrees from the direction from the workspace to the robot (views the arm cannot reach are left out: `cargo run --release -p don-sim --example views` says which).
+        #[range(-180, 180)]
+        pub view_azimuths_deg: Vec<f64> = vec![-50.0, -17.0, 17.0, 50.0],
+        /// The pre-set views' elevation above the table, degrees (0.55 m from the workspace centre).
+        #[range(10, 90)]
+        pub view_elevation_deg: f64 = 55.0,
         /// Grasp candidates sampled per target.
         #[range(1, 1000000)]
         pub grasp_samples: u64 = 2000,
@@ -67,6 +73,9 @@ impl GraspParams {
 // Every number's bounds are its #[range].
 impl Params for GraspParams {
     fn validate(&self) -> Result<(), ParamError> {
+        if self.view_azimuths_deg.is_empty() {
+            return Err(ParamError::on("view_azimuths_deg", "needs at least one view, e.g. [-50, -17, 17, 50]"));
+        }
         let (target, objects) = (self.trial_target(), self.trial_objects());
         if !objects.contains(&target) {
             return Err(ParamError::on("trial_target", format!("{target} is not among the trial objects {objects:?}: add it to trial_objects")));
@@ -147,6 +156,7 @@ mod run {
             keypoint: keypoint.name.as_str(),
             reference: &reference,
             threshold: p.threshold as f32,
+            views: don_sim::trial::ViewPreset { azimuths_deg: p.view_azimuths_deg.clone(), elevation_deg: p.view_elevation_deg },
             plan: don_grasp::PlanParams { samples: p.grasp_samples as usize, ..Default::default() },
             gripper: don_grasp::trials::simulated_gripper(),
             on_target_m: p.on_target_m,

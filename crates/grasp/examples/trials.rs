@@ -1,8 +1,9 @@
 //! Grasp trials without a model, for timing and the machinery alone: the descriptor images
 //! are the views' own RGB (so the "descriptor" method matches a colour, a weak baseline),
 //! beside the oracle and random points.
-//! `cargo run --release -p don-grasp --example trials -- OBJECT[,OTHER…] KEYPOINT N [FIRST_SCENE]` (the target is the first object;
+//! `cargo run --release -p don-grasp --example trials -- OBJECT[,OTHER…] KEYPOINT N [FIRST_SCENE [AZIMUTHS_DEG,… ELEVATION_DEG]]` (the target is the first object;
 //! several objects drop within 0.1·√n m, as the grasp stage's piles)
+//! `DON_TARGET_WEIGHT` overrides the planner's target_weight, to compare.
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials, summarize};
 
@@ -12,6 +13,9 @@ fn main() -> anyhow::Result<()> {
     let keypoint = args.get(2).map(String::as_str).unwrap_or("tail");
     let n: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3);
     let first: u64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(3000);
+    let d = don_sim::trial::ViewPreset::default();
+    let azimuths_deg = args.get(5).map(|s| s.split(',').map(|a| a.parse()).collect::<Result<Vec<f64>, _>>()).transpose()?.unwrap_or(d.azimuths_deg);
+    let views = don_sim::trial::ViewPreset { azimuths_deg, elevation_deg: args.get(6).and_then(|s| s.parse().ok()).unwrap_or(d.elevation_deg) };
     let specs: Vec<don_sim::ScanSpec> = (first..first + n)
         .map(|i| don_sim::ScanSpec {
             objects: object.split(',').map(str::to_string).collect(),
@@ -30,7 +34,9 @@ fn main() -> anyhow::Result<()> {
         keypoint,
         reference: &reference,
         threshold: 0.05,
-        plan: Default::default(),
+        views,
+        // DON_TARGET_WEIGHT: the planner's target_weight, to compare
+        plan: don_grasp::PlanParams { target_weight: std::env::var("DON_TARGET_WEIGHT").ok().and_then(|s| s.parse().ok()).unwrap_or(don_grasp::PlanParams::default().target_weight), ..Default::default() },
         gripper: don_grasp::trials::simulated_gripper(),
         on_target_m: 0.02,
         seed: 1,

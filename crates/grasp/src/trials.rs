@@ -10,7 +10,7 @@ use don_eval::grasp::{MethodSummary, success_chart};
 use don_dataset::truth::SceneTruth;
 use don_eval::metrics::Descriptors;
 use don_sim::ScanSpec;
-use don_sim::trial::{TrialWorld, preset_viewpoints};
+use don_sim::trial::{TrialWorld, ViewPreset};
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -68,6 +68,8 @@ pub struct TrialSetup<'a> {
     pub keypoint: &'a str,
     pub reference: &'a [f32],
     pub threshold: f32,
+    /// The pre-set views the arm records in every trial.
+    pub views: ViewPreset,
     pub plan: PlanParams,
     pub gripper: Gripper,
     /// On-target: a pad contact within this distance of the true point (metres).
@@ -103,7 +105,7 @@ pub fn run_trials(
         let mut trial = TrialWorld::new(spec)?;
         let settled = trial.world.state();
         let world_s = clock.elapsed().as_secs_f64();
-        let (seen, truth) = trial.observe(&preset_viewpoints(spec.workspace_center))?;
+        let (seen, truth) = trial.observe(&setup.views.viewpoints(spec.workspace_center))?;
         let views: Vec<DepthView> = seen.iter().map(depth_view).collect();
         let views_s = clock.elapsed().as_secs_f64() - world_s;
         let descriptors = seen.iter().map(|o| describe(&o.rgb, o.k.width, o.k.height)).collect::<anyhow::Result<Vec<_>>>()?;

@@ -3,7 +3,7 @@
 use don_eval::metrics::Descriptors;
 use don_grasp::{DepthView, Gripper, Located, PlanParams, fuse, locate, plan_grasp};
 use don_sim::ScanSpec;
-use don_sim::trial::{Observation, TrialWorld, ViewTruth, preset_viewpoints};
+use don_sim::trial::{Observation, TrialWorld, ViewPreset, ViewTruth};
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 
@@ -18,7 +18,7 @@ fn depth_view(o: &Observation) -> DepthView {
 fn block_trial(seed: u64) -> (TrialWorld, Vec<Observation>, Vec<ViewTruth>) {
     let spec = ScanSpec { objects: vec!["plain_block".into()], width: 320, height: 240, seed, ..Default::default() };
     let mut trial = TrialWorld::new(&spec).unwrap();
-    let (seen, truth) = trial.observe(&preset_viewpoints(spec.workspace_center)).unwrap();
+    let (seen, truth) = trial.observe(&ViewPreset::default().viewpoints(spec.workspace_center)).unwrap();
     assert!(seen.len() >= 3, "only {} preset views reachable", seen.len());
     (trial, seen, truth)
 }
@@ -138,6 +138,7 @@ fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
         keypoint: "heel",
         reference: &[0.5, 0.2, 0.1],
         threshold: 0.05,
+        views: ViewPreset::default(),
         plan: PlanParams::default(),
         gripper: gripper(),
         on_target_m: 0.02,

@@ -36,15 +36,30 @@ pub struct ViewTruth {
     pub object: Vec<u16>,
 }
 
-/// The pre-set viewpoints of a trial: four views from the robot's side at 55° elevation,
-/// 0.55 m from a point 3 cm above the workspace centre, 100° of azimuth apart end to end.
-pub fn preset_viewpoints(workspace_center: [f64; 2]) -> Vec<Viewpoint> {
-    let look = Vector3::new(workspace_center[0], workspace_center[1], 0.03);
-    let az0 = (-look.y).atan2(-look.x);
-    [-50.0f64, -17.0, 17.0, 50.0]
-        .iter()
-        .map(|d| Viewpoint { look, az: az0 + d.to_radians(), el: 55f64.to_radians(), dist: 0.55, roll: 0.0 })
-        .collect()
+/// The pre-set viewpoints of a trial: views from the robot's side at `elevation_deg`, 0.55 m
+/// from a point 3 cm above the workspace centre, at `azimuths_deg` from the direction from the
+/// workspace to the robot. Views the arm cannot reach are left out when observing (`cargo run
+/// --release -p don-sim --example views` prints which and why).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ViewPreset {
+    pub azimuths_deg: Vec<f64>,
+    pub elevation_deg: f64,
+}
+
+impl Default for ViewPreset {
+    /// Four views at 55° elevation, ±17° and ±50° (grasp v1 on). The arm reaches the ±17° views
+    /// rarely: a camera that close to its base looking away from it is out of its IK's reach.
+    fn default() -> Self {
+        ViewPreset { azimuths_deg: vec![-50.0, -17.0, 17.0, 50.0], elevation_deg: 55.0 }
+    }
+}
+
+impl ViewPreset {
+    pub fn viewpoints(&self, workspace_center: [f64; 2]) -> Vec<Viewpoint> {
+        let look = Vector3::new(workspace_center[0], workspace_center[1], 0.03);
+        let az0 = (-look.y).atan2(-look.x);
+        self.azimuths_deg.iter().map(|d| Viewpoint { look, az: az0 + d.to_radians(), el: self.elevation_deg.to_radians(), dist: 0.55, roll: 0.0 }).collect()
+    }
 }
 
 /// A trial's world: the spec's objects at rest where they fell, the hand parked.

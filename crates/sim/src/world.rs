@@ -582,16 +582,24 @@ impl World {
     /// True when the robot keeps ≥ 2 cm from the table and every object (at the current arm
     /// configuration; runs collision detection).
     pub fn arm_clear(&mut self) -> bool {
+        self.arm_contacts().is_empty()
+    }
+
+    /// The bodies in contact with the robot at its present posture, by name (robot body first).
+    pub fn arm_contacts(&mut self) -> Vec<(String, String)> {
         self.data.fwd_position();
         let model = self.data.model();
         let gb = model.geom_bodyid();
+        let name = |b: usize| model.id_to_name(MjtObjBase::mjOBJ_BODY, b).unwrap_or("world").to_string();
+        let mut out = Vec::new();
         for c in self.data.contact() {
             let (b1, b2) = (gb[c.geom[0] as usize] as usize, gb[c.geom[1] as usize] as usize);
             if self.robot_body[b1] || self.robot_body[b2] {
-                return false;
+                let (r, o) = if self.robot_body[b1] { (b1, b2) } else { (b2, b1) };
+                out.push((name(r), name(o)));
             }
         }
-        true
+        out
     }
 
     /// Drops the objects at random poses in the placement disc and simulates until they rest.
