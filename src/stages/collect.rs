@@ -4,8 +4,12 @@
 //! declared objects, lets them settle, and scans them with the wrist RGBD
 //! camera along an IK trajectory; see `don-sim` for the rig and the sensor.
 //! Scene randomness comes from the pipeline seed and the scene index only, so
-//! scene 1003 is the same scene in every collect stage of a pipeline seed.
-//! Output: `scenes/NNNNNN/` per docs/scene-format.md, and `summary.json`.
+//! scene 1003 is the same scene in every collect stage of a pipeline seed
+//! (with `rearrange`, a scene after the first also depends on the scenes
+//! before it: the robot moved the object there, `don_grasp::rearrange`).
+//! Output: `scenes/NNNNNN/` per docs/scene-format.md, `summary.json`, and with
+//! `rearrange` `rearrangement.json` (per moved scene: grasps tried, moved or
+//! dropped instead, how far the object went).
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
 use don::vocab::{Object, Variation, VariationSplit};
@@ -72,6 +76,8 @@ don::params! {
         pub variation_split: VariationSplit = VariationSplit::Auto,
         /// Plan the scan so that every frame sees the objects (gaze-constrained); false: collect v1's joint-space path, which may look away.
         pub keep_in_view: bool = true,
+        /// Scenes after the first start where the robot put the object (the paper's autonomous collection): from the grasp stage's pre-set views it grasps a random point of what it sees with the grasp planner, lifts, carries it to a random spot of the placement disc turned by a random yaw, and lets go; after 5 failed grasps the scene starts from a random drop (rearrangement.json says which). One object per scene. false: every scene a fresh random drop.
+        pub rearrange: bool = false,
     }
 }
 
@@ -87,6 +93,9 @@ impl Params for CollectParams {
         }
         if let Some((name, _)) = [("width", self.width), ("height", self.height)].into_iter().find(|(_, v)| !(16..=4096).contains(v)) {
             return Err(ParamError::on(name, "must be within 16..=4096 pixels"));
+        }
+        if self.rearrange && (!self.scene_objects.is_empty() || self.objects.len() != 1) {
+            return Err(ParamError::on("rearrange", "the robot rearranges one object: declare exactly one in `objects` (and no scene_objects)"));
         }
         let ranges = [("depth_range_m", self.depth_range_m), ("camera_distance_m", self.camera_distance_m), ("elevation_deg", self.elevation_deg)];
         if let Some((name, (lo, hi))) = ranges.into_iter().find(|(_, (lo, hi))| !(lo < hi)) {
@@ -116,6 +125,14 @@ mod run {
             don_sim::validate(s).map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         let progress = ctx.progress().clone();
+        // each scene's start depends on the one before, so the moves come first, one by one
+        let specs = if p.rearrange {
+            let (specs, moves) = don_grasp::rearrange::chain(&specs, &mut |done, total| progress.set(done as u64, total as u64, "rearranging"))?;
+            std::fs::write(ctx.out_dir().join("rearrangement.json"), serde_json::to_vec_pretty(&moves)?)?;
+            specs
+        } else {
+            specs
+        };
         let dir = |s: &don_sim::ScanSpec| ctx.out_dir().join(don_dataset::scene::names::scene_dir(s.scene_index));
         let summaries = don_sim::scan_scenes(&specs, &dir, ctx.threads(), &|done, total| progress.set(done, total, "frames"))?;
         std::fs::write(ctx.out_dir().join("summary.json"), serde_json::to_vec_pretty(&summaries)?)?;

@@ -14,6 +14,9 @@
 //!   the rest scored by antipodality (pad normals against surface normals at both contacts)
 //!   less the contacts' distance from the point. The best is returned.
 //!
+//! * [`rearrange`]: between `collect`'s scenes, the robot moves the object with the same
+//!   planner (pick at a random point of what it sees, lift, carry, let go) instead of a fresh
+//!   random drop.
 //! * [`trials`]: the `grasp` stage's work: trials in new simulated scenes with the
 //!   descriptor, oracle and random targets handed to the same planner, scored by the truth;
 //!   [`sheet`] draws each trial's contact sheet.
@@ -24,6 +27,7 @@
 pub mod cloud;
 pub mod locate;
 pub mod plan;
+pub mod rearrange;
 pub mod sheet;
 pub mod trials;
 

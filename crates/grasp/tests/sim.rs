@@ -171,3 +171,29 @@ fn link_index(spec: &ScanSpec, object: &str) -> usize {
     let t = TrialWorld::new(spec).unwrap();
     t.world.links.iter().position(|l| l.name.starts_with(&format!("{object}/"))).unwrap()
 }
+
+/// Rearranging between scenes (collect's `rearrange`): the robot picks the block up where the
+/// first scene's drop left it and puts it down elsewhere in the placement disc, judged by the
+/// simulator: the next scene's block lies on the table at least 3 cm from where it was, and
+/// inside the disc (its centre within the disc's radius plus the block's half diagonal).
+#[test]
+fn the_robot_moves_the_block_between_scenes() {
+    let specs: Vec<ScanSpec> = (0..3).map(|i| ScanSpec { objects: vec!["plain_block".into()], width: 320, height: 240, seed: 11 + i, scene_index: i, ..Default::default() }).collect();
+    let (chained, moves) = don_grasp::rearrange::chain(&specs, &mut |_, _| {}).unwrap();
+    assert_eq!(moves.len(), 2);
+    assert!(chained[0].start_configuration.is_none(), "the first scene is a drop");
+    let h = don_sim::object_info("plain_block").unwrap().half_extents;
+    let mut before = don_sim::scan::settled_configuration(&chained[0]).unwrap();
+    for (spec, m) in chained[1..].iter().zip(&moves) {
+        assert!(m.moved && !m.dropped_instead, "scene {}: {m:?}", spec.scene_index);
+        let mut world = don_sim::world::World::with_objects(spec).unwrap();
+        world.set_object_configuration(spec.start_configuration.as_ref().unwrap()).unwrap();
+        assert!(world.objects_on_table(spec));
+        let at = world.link_poses()[0].translation.vector;
+        let moved = (at - Vector3::new(before[0], before[1], before[2])).norm();
+        assert!(moved > 0.03, "scene {}: the block moved only {moved:.3} m", spec.scene_index);
+        let off_centre = (at.x - spec.workspace_center[0]).hypot(at.y - spec.workspace_center[1]);
+        assert!(off_centre <= spec.placement_radius_m + h[0].hypot(h[1]), "scene {}: put down {off_centre:.3} m from the centre", spec.scene_index);
+        before = spec.start_configuration.clone().unwrap();
+    }
+}

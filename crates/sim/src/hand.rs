@@ -388,16 +388,27 @@ impl World {
         out
     }
 
+    /// Carries whatever the hand holds from where it is to `tcp` in a straight line over
+    /// `seconds` (with the noslip pass, as in a grasp's lift).
+    pub fn carry_hand(&mut self, tcp: &Isometry3<f64>, seconds: f64) {
+        let from = self.hand_target();
+        let mut carrying = MjModel::clone(self.data.model());
+        carrying.opt_mut().noslip_iterations = NOSLIP_ITERATIONS;
+        let plain = self.data.swap_model(std::sync::Arc::new(carrying));
+        self.move_hand(&from, tcp, seconds);
+        self.data.swap_model(plain);
+    }
+
+    /// The pose the wrist is driven to (where the hand is, once it has followed).
+    pub fn hand_target(&self) -> Isometry3<f64> {
+        let m = self.hand().mocap;
+        let (p, q) = (self.data.mocap_pos()[m], self.data.mocap_quat()[m]);
+        Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])))
+    }
+
     /// Opens the fingers where the hand is and simulates `seconds` (the object falls free).
     pub fn release_hand(&mut self, seconds: f64) {
-        let h = self.hand();
-        let m = h.mocap;
-        let p = self.data.mocap_pos()[m];
-        let q = self.data.mocap_quat()[m];
-        let pose = Isometry3::from_parts(
-            Translation3::new(p[0], p[1], p[2]),
-            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])),
-        );
+        let pose = self.hand_target();
         self.set_fingers(STROKE);
         self.move_hand(&pose, &pose, seconds);
     }

@@ -459,13 +459,32 @@ fn process_frame(c: &FrameCtx, index: usize, mut frame: RenderedFrame) -> anyhow
 /// does not depend on this number.
 const WORKERS: usize = 2;
 
+/// Where a scan of `spec` finds its objects once they have settled (its random drop, or its
+/// `start_configuration`), without scanning: [`World::object_configuration`].
+pub fn settled_configuration(spec: &ScanSpec) -> anyhow::Result<Vec<f64>> {
+    if let Some(c) = &spec.start_configuration {
+        return Ok(c.clone());
+    }
+    crate::validate(spec)?;
+    let mut world = World::with_objects(spec)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(World::seed_mix(spec.seed, "scene"));
+    world.drop_and_settle(spec, &mut rng)?;
+    Ok(world.object_configuration())
+}
+
 /// Runs a whole scan into `dir` (see the crate docs for the layout).
 pub fn scan(spec: &ScanSpec, dir: &Path, progress: &mut dyn FnMut(usize, usize)) -> anyhow::Result<SceneSummary> {
     crate::validate(spec)?;
     let t0 = std::time::Instant::now();
     let mut world = World::with_objects(spec)?;
     let mut rng = ChaCha8Rng::seed_from_u64(World::seed_mix(spec.seed, "scene"));
-    let drop_retries = world.drop_and_settle(spec, &mut rng)?;
+    let drop_retries = match &spec.start_configuration {
+        Some(c) => {
+            world.set_object_configuration(c)?;
+            0
+        }
+        None => world.drop_and_settle(spec, &mut rng)?,
+    };
     let t_settle = t0.elapsed();
     let traj = plan(&mut world, spec, &mut rng)?;
     // Phase times go to the stage log (stderr), never into the files.

@@ -79,6 +79,11 @@ pub struct ScanSpec {
     /// Longest simulated settling time after the drop (seconds); settling stops earlier once
     /// everything is at rest.
     pub settle_seconds: f64,
+    /// Where the objects lie at the start instead of a random drop
+    /// ([`crate::world::World::object_configuration`]: e.g. where the robot put them after the
+    /// previous scene). Left out of `gt/meta.json` when unset, so other scenes' files keep their bytes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_configuration: Option<Vec<f64>>,
 }
 
 impl Default for ScanSpec {
@@ -111,6 +116,7 @@ impl Default for ScanSpec {
             variation_split: Split::Train,
             keep_in_view: true,
             settle_seconds: 3.0,
+            start_configuration: None,
         }
     }
 }

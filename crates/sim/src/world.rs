@@ -602,6 +602,32 @@ impl World {
         out
     }
 
+    /// The objects' joint positions: each object's root pose (position, quaternion), then each
+    /// ball joint's quaternion. The same layout in a scan world and a grasp world of one spec.
+    pub fn object_configuration(&self) -> Vec<f64> {
+        let q = self.data.qpos();
+        let roots = self.object_roots.iter().flat_map(|&(a, _, _)| q[a..a + 7].to_vec());
+        roots.chain(self.ball_qpos.iter().flat_map(|&a| q[a..a + 4].to_vec())).collect()
+    }
+
+    /// Puts the objects at `configuration` ([`World::object_configuration`]), at rest.
+    pub fn set_object_configuration(&mut self, configuration: &[f64]) -> Result<(), SimError> {
+        let n = 7 * self.object_roots.len() + 4 * self.ball_qpos.len();
+        if configuration.len() != n {
+            return Err(SimError::InvalidParam { name: "start_configuration", message: format!("a configuration of these objects has {n} numbers, got {}", configuration.len()) });
+        }
+        let addresses: Vec<(usize, usize)> = self.object_roots.iter().map(|&(a, _, _)| (a, 7)).chain(self.ball_qpos.iter().map(|&a| (a, 4))).collect();
+        let mut at = 0;
+        for (a, len) in addresses {
+            self.data.qpos_mut()[a..a + len].copy_from_slice(&configuration[at..at + len]);
+            at += len;
+        }
+        let nv = self.model().ffi().nv as usize;
+        self.data.qvel_mut()[..nv].fill(0.0);
+        self.data.forward();
+        Ok(())
+    }
+
     /// Drops the objects at random poses in the placement disc and simulates until they rest.
     /// Returns the number of repeated drops (an object that leaves the table forces a redo).
     pub fn drop_and_settle(&mut self, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Result<usize, SimError> {
@@ -730,7 +756,7 @@ impl World {
         v
     }
 
-    fn objects_on_table(&self, spec: &ScanSpec) -> bool {
+    pub fn objects_on_table(&self, spec: &ScanSpec) -> bool {
         let c = spec.workspace_center;
         let lim = (spec.placement_radius_m + 0.35).max(0.45);
         self.object_roots.iter().all(|&(q, _, _)| {
