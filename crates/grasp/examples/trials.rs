@@ -3,7 +3,7 @@
 //! beside the oracle and random points.
 //! `cargo run --release -p don-grasp --example trials -- OBJECT[,OTHER…] KEYPOINT N [FIRST_SCENE [AZIMUTHS_DEG,… ELEVATION_DEG]]` (the target is the first object;
 //! several objects drop within 0.1·√n m, as the grasp stage's piles)
-//! `DON_TARGET_WEIGHT` overrides the planner's target_weight, to compare.
+//! `DON_TARGET_WEIGHT` and `DON_CONE_DEG` override the planner's target_weight and cone_deg, to compare.
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials, summarize};
 
@@ -35,8 +35,12 @@ fn main() -> anyhow::Result<()> {
         reference: &reference,
         threshold: 0.05,
         views,
-        // DON_TARGET_WEIGHT: the planner's target_weight, to compare
-        plan: don_grasp::PlanParams { target_weight: std::env::var("DON_TARGET_WEIGHT").ok().and_then(|s| s.parse().ok()).unwrap_or(don_grasp::PlanParams::default().target_weight), ..Default::default() },
+        // DON_TARGET_WEIGHT, DON_CONE_DEG: the planner's target_weight and cone_deg, to compare
+        plan: {
+            let d = don_grasp::PlanParams::default();
+            let env = |name: &str, default: f64| std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default);
+            don_grasp::PlanParams { target_weight: env("DON_TARGET_WEIGHT", d.target_weight), cone_deg: env("DON_CONE_DEG", d.cone_deg), ..d }
+        },
         gripper: don_grasp::trials::simulated_gripper(),
         on_target_m: 0.02,
         seed: 1,
