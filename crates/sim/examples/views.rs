@@ -1,5 +1,6 @@
 //! Which pre-set trial views the arm reaches, and why not: `cargo run --release -p don-sim --example views -- OBJECT FIRST_SCENE N [AZIMUTHS_DEG,… ELEVATION_DEG]`.
-//! Per scene and view: the IK's errors, or what the arm touches there.
+//! Per scene: where the object's first link lies and where its z axis points (a mug standing
+//! has it up); per view: the IK's errors, or what the arm touches there.
 use don_sim::trial::{TrialWorld, ViewPreset};
 
 fn main() -> anyhow::Result<()> {
@@ -13,6 +14,8 @@ fn main() -> anyhow::Result<()> {
     for i in first..first + n {
         let spec = don_sim::ScanSpec { objects: vec![object.clone()], width: 320, height: 240, seed: i * 7919, scene_index: i, variation_split: don_sim::Split::of_scene(i), ..Default::default() };
         let mut trial = TrialWorld::new(&spec)?;
+        let pose = trial.world.link_poses()[0];
+        println!("scene {i}: {object} at {:.3?}, its z axis {:.2?}", pose.translation.vector.as_slice(), (pose.rotation * nalgebra::Vector3::z()).as_slice());
         for (v, vp) in preset.viewpoints(spec.workspace_center).iter().enumerate() {
             let seed = don_sim::world::World::seed_mix(spec.seed, &format!("view-ik/{v}"));
             let line = match don_sim::ik::solve(&mut trial.world, &vp.pose(), don_sim::world::Q_REST, 4, seed) {
