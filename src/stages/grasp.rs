@@ -45,7 +45,7 @@ don::params! {
         /// A contact this close to the true point counts as on target, metres.
         #[range(0.001, 0.5)]
         pub on_target_m: f64 = 0.02,
-        /// The pre-set views' azimuths, degrees from the direction from the workspace to the robot (views the arm cannot reach are left out: `cargo run --release -p don-sim --example views` says which).
+        /// The pre-set views' azimuths, degrees from the direction from the workspace to the robot (defaults: don_sim::trial::ViewPreset's; views the arm cannot reach are left out: `cargo run --release -p don-sim --example views` says which).
         #[range(-180, 180)]
         pub view_azimuths_deg: Vec<f64> = vec![-50.0, -17.0, 17.0, 50.0],
         /// The pre-set views' elevation above the table, degrees (0.55 m from the workspace centre).

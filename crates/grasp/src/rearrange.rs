@@ -32,7 +32,8 @@ pub struct Rearranged {
     pub configuration: Vec<f64>,
 }
 
-/// Where the objects of `spec` lie after the robot has rearranged them from `from`
+/// Where the objects of `spec` (a spec without `start_configuration`) lie after the robot has
+/// rearranged them from `from`
 /// ([`don_sim::world::World::object_configuration`]); randomness from `spec.seed`.
 pub fn rearrange(spec: &ScanSpec, from: &[f64]) -> anyhow::Result<Rearranged> {
     let mut rng = ChaCha8Rng::seed_from_u64(don_sim::world::World::seed_mix(spec.seed, "rearrange"));
@@ -42,7 +43,7 @@ pub fn rearrange(spec: &ScanSpec, from: &[f64]) -> anyhow::Result<Rearranged> {
     let start = trial.world.state();
     let center = Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0);
     let (seen, _) = trial.observe(&ViewPreset::default().viewpoints(spec.workspace_center))?;
-    let views: Vec<DepthView> = seen.iter().map(|o| DepthView { k: o.k, camera_to_world: o.camera_to_world, depth_m: o.depth_mm.iter().map(|&d| d as f32 * 1e-3).collect() }).collect();
+    let views: Vec<DepthView> = seen.iter().map(crate::trials::depth_view).collect();
     let cloud = fuse(&views, &center, 0.5, 0.4, 0.004);
     // what the robot knows: the table plane (points a centimetre above it are things on it)
     // and where it put things (the placement disc, not the table's edges)
@@ -83,7 +84,7 @@ pub fn rearrange(spec: &ScanSpec, from: &[f64]) -> anyhow::Result<Rearranged> {
     }
     // the robot could not move it: a fresh random drop, as without rearranging
     out.dropped_instead = true;
-    out.configuration = don_sim::scan::settled_configuration(&ScanSpec { start_configuration: None, ..spec.clone() })?;
+    out.configuration = don_sim::scan::settled_configuration(spec)?;
     Ok(out)
 }
 

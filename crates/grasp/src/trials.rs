@@ -80,7 +80,7 @@ pub struct TrialSetup<'a> {
     pub sheets: Option<(std::path::PathBuf, don_chart::Tile)>,
 }
 
-fn depth_view(o: &don_sim::trial::Observation) -> DepthView {
+pub(crate) fn depth_view(o: &don_sim::trial::Observation) -> DepthView {
     DepthView { k: o.k, camera_to_world: o.camera_to_world, depth_m: o.depth_mm.iter().map(|&d| d as f32 * 1e-3).collect() }
 }
 

@@ -351,11 +351,10 @@ impl ModuleT for UNet {
             ys = block.forward_t(&ys, train);
             skips.push(ys.shallow_clone());
         }
-        if let Some(context) = &self.context {
-            let deepest = skips.pop().expect("four levels");
-            skips.push(context.forward_t(&deepest, train));
-        }
         let mut ys = skips.pop().expect("four levels");
+        if let Some(context) = &self.context {
+            ys = context.forward_t(&ys, train);
+        }
         for (project, refine, norm) in &self.decoder {
             let skip = skips.pop().expect("one skip per decoder level");
             let size = skip.size();

@@ -582,24 +582,30 @@ impl World {
     /// True when the robot keeps ≥ 2 cm from the table and every object (at the current arm
     /// configuration; runs collision detection).
     pub fn arm_clear(&mut self) -> bool {
-        self.arm_contacts().is_empty()
+        self.data.fwd_position();
+        self.robot_contact_bodies().next().is_none()
     }
 
     /// The bodies in contact with the robot at its present posture, by name (robot body first).
     pub fn arm_contacts(&mut self) -> Vec<(String, String)> {
         self.data.fwd_position();
-        let model = self.data.model();
-        let gb = model.geom_bodyid();
-        let name = |b: usize| model.id_to_name(MjtObjBase::mjOBJ_BODY, b).unwrap_or("world").to_string();
-        let mut out = Vec::new();
-        for c in self.data.contact() {
+        let name = |b: usize| self.data.model().id_to_name(MjtObjBase::mjOBJ_BODY, b).unwrap_or("world").to_string();
+        self.robot_contact_bodies().map(|(r, o)| (name(r), name(o))).collect()
+    }
+
+    /// (robot body, other body) of each contact of the last collision pass that touches the robot.
+    fn robot_contact_bodies(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let gb = self.data.model().geom_bodyid();
+        self.data.contact().iter().filter_map(move |c| {
             let (b1, b2) = (gb[c.geom[0] as usize] as usize, gb[c.geom[1] as usize] as usize);
-            if self.robot_body[b1] || self.robot_body[b2] {
-                let (r, o) = if self.robot_body[b1] { (b1, b2) } else { (b2, b1) };
-                out.push((name(r), name(o)));
+            if self.robot_body[b1] {
+                Some((b1, b2))
+            } else if self.robot_body[b2] {
+                Some((b2, b1))
+            } else {
+                None
             }
-        }
-        out
+        })
     }
 
     /// The objects' joint positions: each object's root pose (position, quaternion), then each
