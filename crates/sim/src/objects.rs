@@ -94,6 +94,9 @@ pub(crate) struct ObjectModel {
     pub radius: f64,
     /// Height above the table at which the root origin is safe to drop from (any orientation).
     pub drop_radius: f64,
+    /// A rigid object's mesh vertices in its frame (None for jointed ones): how far it reaches
+    /// below and above its origin in the orientation it is dropped in.
+    pub vertices: Option<std::sync::Arc<Vec<[f64; 3]>>>,
     /// Named points on the surface ([`keypoints`]).
     pub keypoints: Vec<Keypoint>,
 }
@@ -173,6 +176,23 @@ fn box_inertia(m: f64, lo: [f64; 3], hi: [f64; 3]) -> ([f64; 3], [f64; 3]) {
     (c, i)
 }
 
+/// Centre of mass of a thin shell of uniform thickness over the mesh's surface (area-weighted
+/// triangle centroids).
+fn shell_centroid(m: &Mesh) -> [f64; 3] {
+    let (mut c, mut total) = ([0.0; 3], 0.0);
+    for f in &m.faces {
+        let [a, b, d] = f.map(|i| m.pos[i as usize]);
+        let (u, v) = ([b[0] - a[0], b[1] - a[1], b[2] - a[2]], [d[0] - a[0], d[1] - a[1], d[2] - a[2]]);
+        let n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+        let area = 0.5 * (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        for k in 0..3 {
+            c[k] += area * (a[k] + b[k] + d[k]) / 3.0;
+        }
+        total += area;
+    }
+    c.map(|x| x / total.max(1e-12))
+}
+
 fn max_radius(m: &Mesh) -> f64 {
     m.pos.iter().map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt()).fold(0.0, f64::max)
 }
@@ -216,6 +236,7 @@ fn rigid(
         },
         radius: max_radius(&all),
         drop_radius: max_radius(&all),
+        vertices: Some(std::sync::Arc::new(all.pos.clone())),
         keypoints: Vec::new(),
     }
 }
@@ -376,9 +397,14 @@ fn mug(i: u32) -> ObjectModel {
         &name,
         "mug",
         format!("{style_name} mug, {:.0} mm tall, {:.0} mm across", h * 1000.0, 2000.0 * rt),
-        vec![(body, mat), (handle, hmat)],
+        vec![(body.clone(), mat), (handle.clone(), hmat)],
         0.3,
     );
+    // a mug is a ceramic shell: its mass sits low and near the axis, not at the centre of its
+    // bounds (which the handle pulls 15–20 mm off the axis, enough to tip a tilted drop over)
+    let mut shell = body;
+    shell.append(&handle);
+    model.root.com = shell_centroid(&shell);
     model.keypoints = keypoints;
     model
 }
@@ -702,6 +728,7 @@ fn caterpillar() -> ObjectModel {
         root: chain,
         radius: total_len + 0.06,
         drop_radius: 0.09,
+        vertices: None,
         // head: the tip of the nose (sphere of 7 mm at (0.97 r, 0, −0.05 r)); tail: the back
         // pole of the last segment's ellipsoid; right ear: the top of the right (−y: the
         // caterpillar faces +x) antenna's ball (6 mm at (0.6 r, −0.9 r, 1.7 r))

@@ -140,6 +140,35 @@ pub struct LinkRef {
 static COMPILE: Mutex<()> = Mutex::new(());
 
 /// Model + data of the rig with a scene's objects.
+/// An object's root free joint and what placing it needs.
+#[derive(Clone, Debug)]
+struct Root {
+    /// qpos address of the free joint.
+    qpos: usize,
+    /// Footprint radius about the root origin.
+    radius: f64,
+    /// Drop height that is safe in any orientation (jointed objects; collect v1's world).
+    drop_radius: f64,
+    /// A rigid object's vertices: the drop height for the orientation drawn.
+    vertices: Option<std::sync::Arc<Vec<[f64; 3]>>>,
+}
+
+impl Root {
+    /// How far the object reaches below and above its origin when rotated by `rot`. From the
+    /// vertices where there are any and the world is varied: a mug dropped from its radius
+    /// (11 cm) with a 14° tilt bounced onto its side in 11 of 12 scenes; collect v1's world
+    /// keeps its bytes.
+    fn reach(&self, rot: &UnitQuaternion<f64>, exact: bool) -> (f64, f64) {
+        match (&self.vertices, exact) {
+            (Some(vs), true) => vs.iter().fold((0.0f64, 0.0f64), |(lo, hi), v| {
+                let z = (rot * Vector3::new(v[0], v[1], v[2])).z;
+                (lo.max(-z), hi.max(z))
+            }),
+            _ => (self.drop_radius, self.drop_radius),
+        }
+    }
+}
+
 pub struct World {
     pub data: MjData<Arc<MjModel>>,
     pub objects: Vec<ObjectEntry>,
@@ -155,8 +184,8 @@ pub struct World {
     pub finger_qpos: [usize; 2],
     pub camera_site: usize,
     pub flange_body: usize,
-    /// Root free-joint qpos address, footprint radius and drop height per object.
-    object_roots: Vec<(usize, f64, f64)>,
+    /// Each object's root free joint and what placing it needs.
+    object_roots: Vec<Root>,
     /// Ball joint qpos addresses (caterpillar).
     ball_qpos: Vec<usize>,
     pub lighting: Lighting,
@@ -390,10 +419,12 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day:
 pub(crate) fn object_models(spec: &ScanSpec) -> Result<Vec<ObjectModel>, SimError> {
     let mut out = Vec::new();
     for name in &spec.objects {
-        out.push(objects::build(name).ok_or_else(|| SimError::UnknownObject {
-            name: name.clone(),
-            known: objects::library_names(),
-        })?);
+        let mut m = objects::build(name).ok_or_else(|| SimError::UnknownObject { name: name.clone(), known: objects::library_names() })?;
+        if spec.variation == Variation::None && m.vertices.is_some() {
+            // collect v1's world put every rigid object's mass at the centre of its bounds
+            m.root.com = m.info.center;
+        }
+        out.push(m);
     }
     for k in 0..spec.clutter {
         out.push(objects::clutter(spec.seed, k));
@@ -495,7 +526,7 @@ impl World {
                 if jadr >= 0 {
                     let q = model.jnt_qposadr()[jadr as usize] as usize;
                     if li == 0 {
-                        object_roots.push((q, m.radius, m.drop_radius));
+                        object_roots.push(Root { qpos: q, radius: m.radius, drop_radius: m.drop_radius, vertices: m.vertices.clone() });
                     } else {
                         ball_qpos.push(q);
                     }
@@ -612,7 +643,7 @@ impl World {
     /// ball joint's quaternion. The same layout in a scan world and a grasp world of one spec.
     pub fn object_configuration(&self) -> Vec<f64> {
         let q = self.data.qpos();
-        let roots = self.object_roots.iter().flat_map(|&(a, _, _)| q[a..a + 7].to_vec());
+        let roots = self.object_roots.iter().flat_map(|r| q[r.qpos..r.qpos + 7].to_vec());
         roots.chain(self.ball_qpos.iter().flat_map(|&a| q[a..a + 4].to_vec())).collect()
     }
 
@@ -622,7 +653,7 @@ impl World {
         if configuration.len() != n {
             return Err(SimError::InvalidParam { name: "start_configuration", message: format!("a configuration of these objects has {n} numbers, got {}", configuration.len()) });
         }
-        let addresses: Vec<(usize, usize)> = self.object_roots.iter().map(|&(a, _, _)| (a, 7)).chain(self.ball_qpos.iter().map(|&a| (a, 4))).collect();
+        let addresses: Vec<(usize, usize)> = self.object_roots.iter().map(|r| (r.qpos, 7)).chain(self.ball_qpos.iter().map(|&a| (a, 4))).collect();
         let mut at = 0;
         for (a, len) in addresses {
             self.data.qpos_mut()[a..a + len].copy_from_slice(&configuration[at..at + len]);
@@ -654,10 +685,12 @@ impl World {
         let c = spec.workspace_center;
         let mut placed: Vec<([f64; 3], f64, f64)> = Vec::new();
         let roots = self.object_roots.clone();
-        for (k, &(q, radius, drop)) in roots.iter().enumerate() {
+        let exact = spec.variation != Variation::None;
+        for (k, root) in roots.iter().enumerate() {
+            let q = root.qpos;
             // footprints keep objects apart where the disc allows; otherwise they are dropped
             // on top of what lies there (a cluttered pile)
-            let foot = radius.min(0.12);
+            let foot = root.radius.min(0.12);
             let mut best = None;
             for attempt in 0..80 {
                 let a = rng.random_range(0.0..std::f64::consts::TAU);
@@ -672,8 +705,8 @@ impl World {
                     break;
                 }
             }
-            let (xy, z) = match best {
-                Some(xy) => (xy, drop + 0.005),
+            let (xy, floor) = match best {
+                Some(xy) => (xy, 0.0),
                 None => {
                     let a = rng.random_range(0.0..std::f64::consts::TAU);
                     let r = spec.placement_radius_m * rng.random::<f64>().sqrt();
@@ -681,9 +714,9 @@ impl World {
                     let top = placed
                         .iter()
                         .filter(|(p, pr, _)| ((p[0] - xy[0]).powi(2) + (p[1] - xy[1]).powi(2)).sqrt() < pr + foot)
-                        .map(|(p, _, pd)| p[2] + pd)
+                        .map(|(p, _, above)| p[2] + above)
                         .fold(0.0, f64::max);
-                    (xy, top + drop + 0.005)
+                    (xy, top)
                 }
             };
             let upright = self.objects[k].class != "clutter" && rng.random::<f64>() < 0.75;
@@ -700,10 +733,12 @@ impl World {
                 );
                 UnitQuaternion::from_quaternion(if qv.norm() < 1e-3 { Quaternion::identity() } else { qv })
             };
+            let (below, above) = root.reach(&rot, exact);
+            let z = floor + below + 0.005;
             let qp = self.data.qpos_mut();
             qp[q..q + 3].copy_from_slice(&[xy[0], xy[1], z]);
             qp[q + 3..q + 7].copy_from_slice(&[rot.w, rot.i, rot.j, rot.k]);
-            placed.push(([xy[0], xy[1], z], foot, drop));
+            placed.push(([xy[0], xy[1], z], foot, above));
         }
         for &q in &self.ball_qpos.clone() {
             // mostly lateral bends (about the link's z), some lift and twist
@@ -765,8 +800,8 @@ impl World {
     pub fn objects_on_table(&self, spec: &ScanSpec) -> bool {
         let c = spec.workspace_center;
         let lim = (spec.placement_radius_m + 0.35).max(0.45);
-        self.object_roots.iter().all(|&(q, _, _)| {
-            let p = &self.data.qpos()[q..q + 3];
+        self.object_roots.iter().all(|r| {
+            let p = &self.data.qpos()[r.qpos..r.qpos + 3];
             let on_table = p[0] > TABLE_X.0 + 0.05 && p[0] < TABLE_X.1 - 0.05 && p[1].abs() < TABLE_HALF_Y - 0.05;
             on_table && p[2] > -0.02 && p[2] < 0.6 && ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt() < lim
         })
@@ -775,7 +810,7 @@ impl World {
     /// Puts object `k` (0-based, object order) at `pose` (its root link), at rest, and
     /// recomputes kinematics: for tests and for placing without a drop.
     pub fn set_object_pose(&mut self, k: usize, pose: &Isometry3<f64>) {
-        let (q, _, _) = self.object_roots[k];
+        let q = self.object_roots[k].qpos;
         let (t, r) = (pose.translation.vector, pose.rotation);
         let nv = self.model().ffi().nv as usize;
         self.data.qvel_mut()[..nv].fill(0.0);

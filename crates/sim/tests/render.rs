@@ -46,7 +46,10 @@ fn rendered_depth_agrees_with_ray_casting() {
                         if nb.iter().any(|&j| (frame.depth[j] as f64 - rendered).abs() > 0.01) {
                             continue;
                         }
-                        assert!((rendered - z).abs() < 2e-4, "pixel ({u},{v}): render {rendered} vs ray {z}");
+                        // on a steep surface (a standing mug's wall seen edge-on) a few
+                        // hundredths of a pixel between raster and ray sampling show as depth
+                        let slope = nb.iter().map(|&j| (frame.depth[j] as f64 - rendered).abs()).fold(0.0, f64::max);
+                        assert!((rendered - z).abs() < 2e-4 + 0.05 * slope, "pixel ({u},{v}): render {rendered} vs ray {z}, {slope} m to a neighbour");
                         compared += 1;
                         let g = frame.geom[i];
                         assert!(g >= 0, "a hit pixel must have a geom id");

@@ -136,3 +136,24 @@ fn caterpillar_settles_differently_in_two_scenes() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+/// Three drops in four are drawn upright (tilted at most 0.25 rad about each axis): a mug drawn
+/// so stands when it comes to rest. Before drops started just above the object's lowest point
+/// and a mug's mass sat in its shell, 1 of 12 stood; a draw-by-draw count would need the rng's
+/// internals, so this asks for well over half of 24 scenes.
+#[test]
+fn mugs_dropped_upright_stand() {
+    use rand::SeedableRng;
+    for mug in ["mug_0", "mug_3"] {
+        let standing = (0..24u64)
+            .filter(|&i| {
+                let spec = small(&[mug], 300 + i);
+                let mut world = don_sim::world::World::with_objects(&spec).unwrap();
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i);
+                world.drop_and_settle(&spec, &mut rng).unwrap();
+                (world.link_poses()[0].rotation * nalgebra::Vector3::z()).z > 0.95
+            })
+            .count();
+        assert!(standing >= 14, "{mug}: {standing} of 24 stand");
+    }
+}
