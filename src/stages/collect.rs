@@ -108,7 +108,7 @@ impl Params for CollectParams {
 static INPUTS: [InputSlot; 0] = [];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<CollectParams>("collect", 3, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS);
+    let def = KindDef::new::<CollectParams>("collect", 4, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

@@ -3,7 +3,7 @@
 //! beside the oracle and random points.
 //! `cargo run --release -p don-grasp --example trials -- OBJECT[,OTHER…] KEYPOINT N [FIRST_SCENE [AZIMUTHS_DEG,… ELEVATION_DEG]]` (the target is the first object;
 //! several objects drop within 0.1·√n m, as the grasp stage's piles)
-//! `DON_TARGET_WEIGHT` and `DON_CONE_DEG` override the planner's target_weight and cone_deg, to compare.
+//! `DON_SHEETS=DIR` writes each trial's contact sheet; `DON_TARGET_WEIGHT`, `DON_CONE_DEG` and `DON_MIN_ANTIPODAL` override the planner's, to compare.
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials, summarize};
 
@@ -39,12 +39,21 @@ fn main() -> anyhow::Result<()> {
         plan: {
             let d = don_grasp::PlanParams::default();
             let env = |name: &str, default: f64| std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default);
-            don_grasp::PlanParams { target_weight: env("DON_TARGET_WEIGHT", d.target_weight), cone_deg: env("DON_CONE_DEG", d.cone_deg), ..d }
+            don_grasp::PlanParams {
+                target_weight: env("DON_TARGET_WEIGHT", d.target_weight),
+                cone_deg: env("DON_CONE_DEG", d.cone_deg),
+                min_antipodal: env("DON_MIN_ANTIPODAL", d.min_antipodal),
+                ..d
+            }
         },
         gripper: don_grasp::trials::simulated_gripper(),
         on_target_m: 0.02,
         seed: 1,
-        sheets: None,
+        // DON_SHEETS=DIR: each trial's contact sheet there, headed by a blank tile
+        sheets: std::env::var_os("DON_SHEETS").map(|d| {
+            std::fs::create_dir_all(&d).ok();
+            (std::path::PathBuf::from(d), don_chart::Tile { caption: "no reference (colour matching)".into(), width: 160, height: 120, rgb: vec![255; 160 * 120 * 3] })
+        }),
     };
     let mut describe = |rgb: &[u8], w: u32, h: u32| Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()));
     let t0 = std::time::Instant::now();

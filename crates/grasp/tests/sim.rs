@@ -197,3 +197,52 @@ fn the_robot_moves_the_block_between_scenes() {
         before = spec.start_configuration.clone().unwrap();
     }
 }
+
+/// Oracle grasps of a mug's handle: in the first six scenes (from 5000) where mug_0 stands with
+/// its handle turned toward the robot (whose side every view is on), the true handle point
+/// handed to the planner gets a grasp that lifts the mug with a pad on the handle (within 4 cm
+/// of its outermost point: the loop is 5–6 cm tall) in at least five. Within the 2 cm
+/// it is two of six: the first pad to arrive pushes the handle along, and the mug turns, before
+/// the second one closes (docs/grasping.md). Scenes are picked by the truth; the planner only
+/// sees the views.
+#[test]
+fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
+    use don_grasp::trials::{TrialSetup, run_trials};
+    let spec = |i: u64| ScanSpec {
+        objects: vec!["mug_0".into()],
+        width: 320,
+        height: 240,
+        seed: i * 7919,
+        scene_index: i,
+        variation_split: don_sim::Split::of_scene(i),
+        ..Default::default()
+    };
+    let facing = |s: &ScanSpec| {
+        let t = TrialWorld::new(s).unwrap();
+        let pose = t.world.link_poses()[0];
+        let (handle, _, _) = t.world.keypoint_in_world(0, "handle").unwrap();
+        let out = (handle - pose.translation.vector).xy().normalize();
+        let standing = (pose.rotation * Vector3::z()).z > 0.95;
+        standing && out.dot(&-pose.translation.vector.xy().normalize()) > 0.3
+    };
+    let specs: Vec<ScanSpec> = (5000..).map(spec).filter(facing).take(6).collect();
+    let setup = TrialSetup {
+        object_index: 0,
+        keypoint: "handle",
+        reference: &[0.5, 0.2, 0.1],
+        threshold: 0.05,
+        views: ViewPreset::default(),
+        plan: PlanParams::default(),
+        gripper: gripper(),
+        on_target_m: 0.02,
+        seed: 1,
+        sheets: None,
+    };
+    let mut describe = |rgb: &[u8], w: u32, h: u32| Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()));
+    let rows = run_trials(&specs, &setup, &mut describe, &mut |_, _| {}).unwrap();
+    let oracle: Vec<_> = rows.iter().filter(|r| r.method == "oracle").collect();
+    let by_handle = oracle.iter().filter(|r| r.held == 1 && r.contact_distance_m < 0.04).count();
+    let scenes: Vec<u64> = specs.iter().map(|s| s.scene_index).collect();
+    let outcomes: Vec<_> = oracle.iter().map(|r| (r.held, r.contact_distance_m)).collect();
+    assert!(by_handle >= 5, "lifted by the handle in {by_handle} of 6 scenes {scenes:?}: (held, contact m) {outcomes:?}");
+}

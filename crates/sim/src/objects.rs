@@ -193,6 +193,56 @@ fn shell_centroid(m: &Mesh) -> [f64; 3] {
     c.map(|x| x / total.max(1e-12))
 }
 
+/// A mug's collision pieces (MJCF geoms of class `obj_collision`): the floor, the tapered wall
+/// as 24 staves, the handle as capsules along its centreline.
+fn mug_collision(rb: f64, rt: f64, h: f64, t: f64, tb: f64, tr: f64, centreline: impl Fn(f64) -> [f64; 3]) -> Vec<String> {
+    let mut out = vec![format!("<geom class=\"obj_collision\" type=\"cylinder\" size=\"{:.4} {:.4}\" pos=\"0 0 {:.4}\"/>", rb - 0.001, tb / 2.0, tb / 2.0)];
+    let staves = 24;
+    let lean = ((rt - rb) / h).atan();
+    let (sl, cl) = lean.sin_cos();
+    let r_mid = (rb + rt) / 2.0 - t / 2.0;
+    let half_width = PI * (rb.max(rt)) / staves as f64 * 1.05;
+    for k in 0..staves {
+        let th = TAU * k as f64 / staves as f64;
+        let (st, ct) = th.sin_cos();
+        // x: outward across the wall (normal to the leaning stave), y: around, z: up the wall
+        out.push(format!(
+            "<geom class=\"obj_collision\" type=\"box\" size=\"{:.4} {half_width:.4} {:.4}\" pos=\"{:.4} {:.4} {:.4}\" xyaxes=\"{:.5} {:.5} {:.5} {:.5} {:.5} 0\"/>",
+            t / 2.0,
+            h / 2.0 / cl,
+            r_mid * ct,
+            r_mid * st,
+            h / 2.0,
+            cl * ct,
+            cl * st,
+            -sl,
+            -st,
+            ct
+        ));
+    }
+    let n = 8;
+    for k in 0..n {
+        let (a, b) = (centreline(k as f64 / n as f64), centreline((k + 1) as f64 / n as f64));
+        out.push(format!(
+            "<geom class=\"obj_collision\" type=\"capsule\" size=\"{tr:.4}\" fromto=\"{:.4} {:.4} {:.4} {:.4} {:.4} {:.4}\"/>",
+            a[0], a[1], a[2], b[0], b[1], b[2]
+        ));
+    }
+    out
+}
+
+/// Collect v1's physics for a model built today: every rigid object's mass at the centre of its
+/// bounds, and meshes that collide as their convex hulls (no separate collision pieces).
+pub(crate) fn v1_physics(m: &mut ObjectModel) {
+    if m.vertices.is_some() {
+        m.root.com = m.info.center;
+        m.root.geoms.retain(|g| !g.contains("class=\"obj_collision\""));
+        for g in &mut m.root.geoms {
+            *g = g.replacen("class=\"obj_visual\"", "class=\"obj\"", 1);
+        }
+    }
+}
+
 fn max_radius(m: &Mesh) -> f64 {
     m.pos.iter().map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt()).fold(0.0, f64::max)
 }
@@ -315,17 +365,12 @@ fn mug(i: u32) -> ObjectModel {
     let p = rng.random_range(0.022..0.032);
     let tr = rng.random_range(0.0055..0.008);
     let squash = rng.random_range(0.7..1.0);
-    let handle = tube(
-        16,
-        32,
-        [0.0, 1.0, 0.0],
-        |s| {
-            let z = zc + hh * (PI * s).cos();
-            let r_wall = rb + (rt - rb) * z / h;
-            [r_wall - 0.003 + p * (PI * s).sin().powf(squash), 0.0, z]
-        },
-        |s| tr * (s.min(1.0 - s) / 0.06).min(1.0).sqrt(),
-    );
+    let centreline = |s: f64| {
+        let z = zc + hh * (PI * s).cos();
+        let r_wall = rb + (rt - rb) * z / h;
+        [r_wall - 0.003 + p * (PI * s).sin().powf(squash), 0.0, z]
+    };
+    let handle = tube(16, 32, [0.0, 1.0, 0.0], centreline, |s| tr * (s.min(1.0 - s) / 0.06).min(1.0).sqrt());
 
     let style = i % 6;
     let base = rand_color(&mut rng, (0.35, 0.9), (0.45, 0.95));
@@ -405,6 +450,13 @@ fn mug(i: u32) -> ObjectModel {
     let mut shell = body;
     shell.append(&handle);
     model.root.com = shell_centroid(&shell);
+    // and it is hollow: MuJoCo collides a mesh's convex hull, a solid frustum with the handle's
+    // loop filled in, which stopped the hand's pad over the opening and tipped the mug in 5 of
+    // 24 oracle grasps of the handle; so the meshes only show, and convex pieces collide
+    for g in &mut model.root.geoms {
+        *g = g.replacen("class=\"obj\"", "class=\"obj_visual\"", 1);
+    }
+    model.root.geoms.extend(mug_collision(rb, rt, h, t, tb, tr, centreline));
     model.keypoints = keypoints;
     model
 }

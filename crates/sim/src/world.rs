@@ -406,6 +406,8 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day:
 <default class=\"static\"><geom contype=\"1\" conaffinity=\"3\" group=\"2\" condim=\"6\" friction=\"0.8 0.02 0.002\"/></default>\n\
 <default class=\"obj\"><geom contype=\"1\" conaffinity=\"3\" condim=\"6\" friction=\"0.9 0.02 0.002\" group=\"0\"/></default>\n\
 <default class=\"obj_deco\"><geom contype=\"0\" conaffinity=\"0\" group=\"0\"/></default>\n\
+<default class=\"obj_visual\"><geom contype=\"0\" conaffinity=\"0\" group=\"0\"/></default>\n\
+<default class=\"obj_collision\"><geom contype=\"1\" conaffinity=\"3\" condim=\"6\" friction=\"0.9 0.02 0.002\" group=\"3\" rgba=\"0 0 0 0\"/></default>\n\
 </default>\n<asset>\n{assets}</asset>\n<worldbody>\n{world}</worldbody>\n{hand_extra}</mujoco>\n",
         w = spec.width,
         h = spec.height,
@@ -420,9 +422,8 @@ pub(crate) fn object_models(spec: &ScanSpec) -> Result<Vec<ObjectModel>, SimErro
     let mut out = Vec::new();
     for name in &spec.objects {
         let mut m = objects::build(name).ok_or_else(|| SimError::UnknownObject { name: name.clone(), known: objects::library_names() })?;
-        if spec.variation == Variation::None && m.vertices.is_some() {
-            // collect v1's world put every rigid object's mass at the centre of its bounds
-            m.root.com = m.info.center;
+        if spec.variation == Variation::None {
+            objects::v1_physics(&mut m);
         }
         out.push(m);
     }

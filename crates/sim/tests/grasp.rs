@@ -78,3 +78,30 @@ fn hand_holds_a_200_g_block_through_the_lift_and_releases_it() {
     let z_after = world.link_poses()[0].translation.z;
     assert!(z_after < z_rest + 0.01, "block at {z_after} after release (rested at {z_rest})");
 }
+
+/// A mug is hollow to the hand as it is to the eye: pads lowered 5 cm into a standing mug's
+/// opening, clear of its wall by what the mesh shows, touch nothing and leave it where it
+/// stood. (MuJoCo collides a mesh as its convex hull, a solid cup: the pad used to stop on
+/// the opening and tip the mug.)
+#[test]
+fn pads_in_a_mug_s_opening_touch_nothing() {
+    let info = don_sim::object_info("mug_0").unwrap();
+    let spec = ScanSpec { objects: vec!["mug_0".into()], width: 64, height: 48, ..Default::default() };
+    let mut world = World::with_objects_and_hand(&spec).unwrap();
+    world.set_object_pose(0, &Isometry3::translation(0.62, 0.0, 0.001));
+    world.settle(1.0);
+    let before = world.link_poses()[0];
+    assert!((before.rotation * Vector3::z()).z > 0.999, "the mug stands");
+    let top = before.translation.z + info.center[2] + info.half_extents[2];
+    // hand frame: approach straight down, closing along world y; pads nearly closed span
+    // ±20 mm by ±12 mm, inside the opening of a mug at least 60 mm across
+    assert!(info.half_extents[1] > 0.03, "mug_0 is {:.3} m across", 2.0 * info.half_extents[1]);
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[Vector3::y(), Vector3::x(), -Vector3::z()]));
+    let tcp = Isometry3::from_parts(Translation3::new(before.translation.x, before.translation.y, top - 0.02), UnitQuaternion::from_rotation_matrix(&rot));
+    let out = world.execute_grasp(&tcp, 0.004, 1);
+    assert!(out.pad_contacts.iter().all(|c| c.is_empty()), "the pads touched the mug: {out:?}");
+    let after = world.link_poses()[0];
+    let moved = (after.translation.vector - before.translation.vector).norm();
+    let turned = after.rotation.angle_to(&before.rotation).to_degrees();
+    assert!(moved < 0.002 && turned < 1.0, "the mug moved {moved:.4} m and turned {turned:.2}°");
+}
