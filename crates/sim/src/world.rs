@@ -139,7 +139,6 @@ pub struct LinkRef {
 
 static COMPILE: Mutex<()> = Mutex::new(());
 
-/// Model + data of the rig with a scene's objects.
 /// An object's root free joint and what placing it needs.
 #[derive(Clone, Debug)]
 struct Root {
@@ -169,6 +168,7 @@ impl Root {
     }
 }
 
+/// Model + data of the rig with a scene's objects.
 pub struct World {
     pub data: MjData<Arc<MjModel>>,
     pub objects: Vec<ObjectEntry>,
