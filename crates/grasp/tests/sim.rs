@@ -1,6 +1,7 @@
 //! The planner on simulated views of the 200 g block (don-sim), judged by the simulator: the
 //! truth picks targets and scores; the planner only gets the robot's views.
 use don_eval::metrics::Descriptors;
+use don_grasp::trials::{TrialSetup, run_trials};
 use don_grasp::{DepthView, Gripper, Located, PlanParams, fuse, locate, plan_grasp};
 use don_sim::ScanSpec;
 use don_sim::trial::{Observation, TrialWorld, ViewPreset, ViewTruth};
@@ -119,12 +120,33 @@ fn a_target_hidden_in_every_view_is_not_found() {
     }
 }
 
+/// Trials of `keypoint` on object `object_index` in which the "descriptor" is the views' own
+/// colour (its method matches a colour; the oracle and random points are what these tests
+/// judge), with the stage's defaults otherwise and no sheets.
+fn colour_trials(object_index: usize, keypoint: &str) -> TrialSetup<'_> {
+    TrialSetup {
+        object_index,
+        keypoint,
+        reference: &[0.5, 0.2, 0.1],
+        threshold: 0.05,
+        views: ViewPreset::default(),
+        plan: PlanParams::default(),
+        gripper: gripper(),
+        on_target_m: 0.02,
+        seed: 1,
+        sheets: None,
+    }
+}
+
+fn colour_descriptors(rgb: &[u8], w: u32, h: u32) -> anyhow::Result<Descriptors> {
+    Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()))
+}
+
 /// A pile trial: the target is the second object's keypoint, every method is scored against
 /// that object's true keypoint (recomputed here from a second, identical world), the random
 /// point lies on the target object, and the trial's contact sheet is written.
 #[test]
 fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
-    use don_grasp::trials::{TrialSetup, run_trials};
     let spec = ScanSpec { objects: vec!["mug_1".into(), "shoe_0".into()], width: 320, height: 240, seed: 11, scene_index: 3001, ..Default::default() };
     let expected = {
         let t = TrialWorld::new(&spec).unwrap();
@@ -133,20 +155,8 @@ fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
     };
     let dir = tempfile::tempdir().unwrap();
     let reference_tile = don_chart::Tile { caption: "reference".into(), width: 4, height: 3, rgb: vec![200; 36] };
-    let setup = TrialSetup {
-        object_index: 1,
-        keypoint: "heel",
-        reference: &[0.5, 0.2, 0.1],
-        threshold: 0.05,
-        views: ViewPreset::default(),
-        plan: PlanParams::default(),
-        gripper: gripper(),
-        on_target_m: 0.02,
-        seed: 3,
-        sheets: Some((dir.path().to_path_buf(), reference_tile)),
-    };
-    let mut describe = |rgb: &[u8], w: u32, h: u32| Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()));
-    let rows = run_trials(std::slice::from_ref(&spec), &setup, &mut describe, &mut |_, _| {}).unwrap();
+    let setup = TrialSetup { seed: 3, sheets: Some((dir.path().to_path_buf(), reference_tile)), ..colour_trials(1, "heel") };
+    let rows = run_trials(std::slice::from_ref(&spec), &setup, &mut colour_descriptors, &mut |_, _| {}).unwrap();
     assert_eq!(rows.len(), 3);
     for r in &rows {
         assert!((Point3::from(r.truth) - expected.0).norm() < 1e-9, "{}: truth {:?}, the shoe's heel is at {}", r.method, r.truth, expected.0);
@@ -207,7 +217,6 @@ fn the_robot_moves_the_block_between_scenes() {
 /// sees the views.
 #[test]
 fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
-    use don_grasp::trials::{TrialSetup, run_trials};
     let spec = |i: u64| ScanSpec {
         objects: vec!["mug_0".into()],
         width: 320,
@@ -226,20 +235,7 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
         standing && out.dot(&-pose.translation.vector.xy().normalize()) > 0.3
     };
     let specs: Vec<ScanSpec> = (5000..).map(spec).filter(facing).take(6).collect();
-    let setup = TrialSetup {
-        object_index: 0,
-        keypoint: "handle",
-        reference: &[0.5, 0.2, 0.1],
-        threshold: 0.05,
-        views: ViewPreset::default(),
-        plan: PlanParams::default(),
-        gripper: gripper(),
-        on_target_m: 0.02,
-        seed: 1,
-        sheets: None,
-    };
-    let mut describe = |rgb: &[u8], w: u32, h: u32| Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()));
-    let rows = run_trials(&specs, &setup, &mut describe, &mut |_, _| {}).unwrap();
+    let rows = run_trials(&specs, &colour_trials(0, "handle"), &mut colour_descriptors, &mut |_, _| {}).unwrap();
     let oracle: Vec<_> = rows.iter().filter(|r| r.method == "oracle").collect();
     let by_handle = oracle.iter().filter(|r| r.held == 1 && r.contact_distance_m < 0.04).count();
     let scenes: Vec<u64> = specs.iter().map(|s| s.scene_index).collect();
