@@ -18,7 +18,7 @@
 //! `don_grasp::trials`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
-use don::vocab::{Keypoint, Object};
+use don::vocab::{Keypoint, MatchFusion, Object};
 
 don::params! {
     pub struct GraspParams {
@@ -42,6 +42,8 @@ don::params! {
         /// Largest descriptor distance of a match (the authors' threshold_norm_diff, 0.2–0.3).
         #[range(0.001, 10)]
         pub threshold: f64 = 0.25,
+        /// How the views' matches make the descriptor's point: best_view (the authors': the best match of any view) or views_agree (the fused cloud's point whose descriptors in the views that see it are nearest the target on average).
+        pub match_fusion: MatchFusion = MatchFusion::BestView,
         /// A contact this close to the true point counts as on target, metres.
         #[range(0.001, 0.5)]
         pub on_target_m: f64 = 0.02,
@@ -156,6 +158,7 @@ mod run {
             keypoint: keypoint.name.as_str(),
             reference: &reference,
             threshold: p.threshold as f32,
+            fusion: p.match_fusion,
             views: don_sim::trial::ViewPreset { azimuths_deg: p.view_azimuths_deg.clone(), elevation_deg: p.view_elevation_deg },
             plan: don_grasp::PlanParams { samples: p.grasp_samples as usize, ..Default::default() },
             gripper: don_grasp::trials::simulated_gripper(),

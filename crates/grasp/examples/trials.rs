@@ -3,7 +3,7 @@
 //! beside the oracle and random points.
 //! `cargo run --release -p don-grasp --example trials -- OBJECT[,OTHER…] KEYPOINT N [FIRST_SCENE [AZIMUTHS_DEG,… ELEVATION_DEG]]` (the target is the first object;
 //! several objects drop within 0.1·√n m, as the grasp stage's piles)
-//! `DON_SHEETS=DIR` writes each trial's contact sheet; `DON_TARGET_WEIGHT`, `DON_CONE_DEG` and `DON_MIN_ANTIPODAL` override the planner's, to compare.
+//! `DON_SHEETS=DIR` writes each trial's contact sheet; `DON_FUSION` is the match fusion (best_view, views_agree); `DON_TARGET_WEIGHT`, `DON_CONE_DEG` and `DON_MIN_ANTIPODAL` override the planner's, to compare.
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials, summarize};
 
@@ -34,6 +34,8 @@ fn main() -> anyhow::Result<()> {
         keypoint,
         reference: &reference,
         threshold: 0.05,
+        // DON_FUSION=views_agree: the views' agreement instead of the best view's match
+        fusion: std::env::var("DON_FUSION").ok().map(|s| s.parse()).transpose()?.unwrap_or(don_vocab::MatchFusion::BestView),
         views,
         // DON_TARGET_WEIGHT, DON_CONE_DEG: the planner's target_weight and cone_deg, to compare
         plan: {

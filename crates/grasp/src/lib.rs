@@ -5,7 +5,9 @@
 //! * [`locate`]: the target descriptor's best match in each view (eq. 6, L2), kept under a
 //!   threshold (the authors' `threshold_norm_diff`); the best kept match, back-projected with
 //!   the minimum valid depth in an 11×11 window around it and its view's pose, is the point to
-//!   grasp. No match under the threshold in any view: not found.
+//!   grasp. No match under the threshold in any view: not found. Or, declared
+//!   (`MatchFusion::ViewsAgree`), the point of the fused cloud whose descriptors in the views
+//!   that see it are nearest the target on average.
 //! * [`cloud`]: the views' depth fused into one point cloud (voxel centroids) with normals
 //!   (local principal axes, turned toward the cameras that saw them).
 //! * [`plan`]: grasps sampled centred on the point (approach within a cone about straight
@@ -32,5 +34,5 @@ pub mod sheet;
 pub mod trials;
 
 pub use cloud::{PointCloud, fuse};
-pub use locate::{DepthView, Located, ViewMatch, best_match, locate};
+pub use locate::{DepthView, Located, ViewMatch, best_match, locate, locate_across_views, locate_by};
 pub use plan::{Gripper, Grasp, PlanParams, plan_grasp};

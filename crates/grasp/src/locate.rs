@@ -1,7 +1,9 @@
 //! Finding the target in new views: best descriptor match per view, back-projection.
 
 use don_eval::metrics::Descriptors;
+use crate::cloud::PointCloud;
 use don_geometry::camera::{Intrinsics, Pose};
+use don_vocab::MatchFusion;
 use nalgebra::Point3;
 use serde::Serialize;
 
@@ -51,7 +53,9 @@ pub struct ViewMatch {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Located {
     Found {
-        /// The best match under the threshold with a depth reading near it.
+        /// The match that gives the point: the best under the threshold with a depth reading
+        /// near it; with [`MatchFusion::ViewsAgree`], the view that describes the chosen point
+        /// best, its `distance` the views' mean there.
         best: ViewMatch,
         point: Point3<f64>,
         /// Every view's best match (under the threshold or not).
@@ -90,22 +94,28 @@ pub fn best_match(desc: &Descriptors, target: &[f32]) -> (u32, f32) {
     (best.0, best.1.sqrt())
 }
 
-/// The target's best match in each view (descriptors may be at another resolution than the
-/// depth: pixels scale); the best under `threshold` whose `window`-pixel neighbourhood has a
-/// depth reading gives the point, with the minimum depth of that window (the authors').
-pub fn locate(views: &[DepthView], descriptors: &[Descriptors], target: &[f32], threshold: f32, window: u32) -> Located {
+/// Each view's best match of `target`, at the view's depth pixel (descriptors may be at
+/// another resolution than the depth: pixels scale, centres at integer coordinates).
+fn best_per_view(views: &[DepthView], descriptors: &[Descriptors], target: &[f32]) -> Vec<ViewMatch> {
     assert_eq!(views.len(), descriptors.len(), "one descriptor image per view");
     let mut per_view = Vec::with_capacity(views.len());
     for (i, (view, desc)) in views.iter().zip(descriptors).enumerate() {
         let (p, distance) = best_match(desc, target);
         let (du, dv) = (p % desc.width, p / desc.width);
-        // descriptor pixel centre → depth pixel (pixel centres at integer coordinates)
         let sx = view.k.width as f64 / desc.width as f64;
         let sy = view.k.height as f64 / desc.height as f64;
         let u = (((du as f64 + 0.5) * sx - 0.5).round() as u32).min(view.k.width - 1);
         let v = (((dv as f64 + 0.5) * sy - 0.5).round() as u32).min(view.k.height - 1);
         per_view.push(ViewMatch { view: i, pixel: (u, v), distance });
     }
+    per_view
+}
+
+/// The target's best match in each view; the best under `threshold` whose `window`-pixel
+/// neighbourhood has a depth reading gives the point, with the minimum depth of that window
+/// (the authors', [`MatchFusion::BestView`]).
+pub fn locate(views: &[DepthView], descriptors: &[Descriptors], target: &[f32], threshold: f32, window: u32) -> Located {
+    let per_view = best_per_view(views, descriptors, target);
     let mut order: Vec<&ViewMatch> = per_view.iter().filter(|m| m.distance < threshold).collect();
     order.sort_by(|a, b| a.distance.total_cmp(&b.distance));
     for m in order {
@@ -116,4 +126,107 @@ pub fn locate(views: &[DepthView], descriptors: &[Descriptors], target: &[f32], 
         }
     }
     Located::NotFound { per_view }
+}
+
+/// How near a view's depth reading must be to a cloud point for the view to see it (metres):
+/// the cloud's 4 mm voxels and the sensor's noise at 0.6 m, with room to spare.
+const SEEN_WITHIN_M: f64 = 0.01;
+
+/// The point of `cloud` whose descriptors, in the views that see it, are nearest `target`
+/// on average ([`MatchFusion::ViewsAgree`]): one view's best match can be the far end of a
+/// nearly symmetric object, a point every view describes as the target cannot. A point is
+/// seen by a view when it projects into the image with a depth reading within
+/// [`SEEN_WITHIN_M`] of its own depth; points no view sees are skipped. Found when that mean
+/// distance is under `threshold`; `best` is then the view that describes the point best.
+pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32) -> Located {
+    let per_view = best_per_view(views, descriptors, target);
+    let world_to_camera: Vec<Pose> = views.iter().map(|v| v.camera_to_world.inverse()).collect();
+    // (mean distance, views that see it, index), and the best view's match
+    let mut best: Option<(f32, usize, usize, ViewMatch)> = None;
+    for (j, p) in cloud.points.iter().enumerate() {
+        let (mut sum, mut n, mut nearest) = (0.0f32, 0usize, None::<ViewMatch>);
+        for (i, (view, desc)) in views.iter().zip(descriptors).enumerate() {
+            let pc = world_to_camera[i] * p;
+            let Some((u, v)) = view.k.pixel_of(&pc) else { continue };
+            let z = view.depth_m[(v * view.k.width + u) as usize] as f64;
+            if z <= 0.0 || (z - pc.z).abs() > SEEN_WITHIN_M {
+                continue;
+            }
+            let du = ((u as f64 + 0.5) * desc.width as f64 / view.k.width as f64) as u32;
+            let dv = ((v as f64 + 0.5) * desc.height as f64 / view.k.height as f64) as u32;
+            let d: f32 = desc.at(dv.min(desc.height - 1) * desc.width + du.min(desc.width - 1)).iter().zip(target).map(|(a, b)| (a - b) * (a - b)).sum::<f32>().sqrt();
+            sum += d;
+            n += 1;
+            if nearest.is_none_or(|m| d < m.distance) {
+                nearest = Some(ViewMatch { view: i, pixel: (u, v), distance: d });
+            }
+        }
+        let Some(nearest) = nearest else { continue };
+        let mean = sum / n as f32;
+        // ties go to the point more views agree on
+        if best.is_none_or(|(m, k, _, _)| mean < m || (mean == m && n > k)) {
+            best = Some((mean, n, j, nearest));
+        }
+    }
+    match best {
+        Some((mean, _, j, nearest)) if mean < threshold => Located::Found { best: ViewMatch { distance: mean, ..nearest }, point: cloud.points[j], per_view },
+        _ => Located::NotFound { per_view },
+    }
+}
+
+/// The target point by `fusion`; `window` is [`locate`]'s depth window.
+pub fn locate_by(fusion: MatchFusion, views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32, window: u32) -> Located {
+    match fusion {
+        MatchFusion::BestView => locate(views, descriptors, target, threshold, window),
+        MatchFusion::ViewsAgree => locate_across_views(views, descriptors, cloud, target, threshold),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+    /// A camera `h` metres above the point (x, 0, 0) of the plane z = 0, looking straight down.
+    fn view_from_above(x: f64, h: f64) -> DepthView {
+        let k = Intrinsics::new(160, 120, 160.0, 160.0, 79.5, 59.5);
+        // OpenCV axes: camera z (forward) is world −z, camera y (down the image) world −y
+        let camera_to_world = Isometry3::from_parts(Translation3::new(x, 0.0, h), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+        DepthView { k, camera_to_world, depth_m: vec![h as f32; 160 * 120] }
+    }
+
+    /// Each pixel's descriptor is the plane point it sees, (x, y, 0.02): the target (tx, ty, 0)
+    /// is 0.02 from its own point in every view; `decoy` pixels of a view (within 1 cm of a
+    /// world point) carry the target's descriptor exactly.
+    fn describe(view: &DepthView, decoy: Option<(f64, f64)>, target: [f32; 3]) -> Descriptors {
+        let (w, h) = (view.k.width, view.k.height);
+        let mut data = Vec::new();
+        for i in 0..w * h {
+            let p = view.world_point((i % w) as f64, (i / w) as f64, view.depth_m[i as usize] as f64);
+            let near_decoy = decoy.is_some_and(|(x, y)| (p.x - x).hypot(p.y - y) < 0.01);
+            data.extend(if near_decoy { target } else { [p.x as f32, p.y as f32, 0.02] });
+        }
+        Descriptors::new(w, h, 3, data)
+    }
+
+    #[test]
+    fn views_agreeing_find_the_point_one_view_s_decoy_would_hide() {
+        let views = [view_from_above(-0.05, 0.5), view_from_above(0.05, 0.5)];
+        let (t, q) = ((0.025, 0.035), (-0.08, -0.04)); // the true point (a 1 cm cell's centre); a decoy both views see
+        let target = [t.0 as f32, t.1 as f32, 0.0];
+        let descriptors = [describe(&views[0], Some(q), target), describe(&views[1], None, target)];
+        let cloud = crate::fuse(&views, &Point3::new(0.0, 0.0, 0.0), 0.3, 0.1, 0.01);
+        let point_of = |l: Located| match l {
+            Located::Found { point, .. } => point,
+            other => panic!("not found: {other:?}"),
+        };
+        // the best view's match is the decoy, where view 0 says "exactly the target"
+        let best = point_of(locate(&views, &descriptors, &target, 0.25, 11));
+        assert!((best.x - q.0).hypot(best.y - q.1) < 0.012, "best view: {best}");
+        // where both views see it, the decoy's mean distance is half its 0.11 m to the target
+        let agreed = point_of(locate_across_views(&views, &descriptors, &cloud, &target, 0.25));
+        assert!((agreed.x - t.0).hypot(agreed.y - t.1) < 0.003 && agreed.z.abs() < 1e-6, "views agree: {agreed}");
+        // a threshold under the true point's 0.02: nowhere do the views agree closely enough
+        assert!(matches!(locate_across_views(&views, &descriptors, &cloud, &target, 0.015), Located::NotFound { .. }));
+    }
 }

@@ -4,7 +4,8 @@
 //! The planner gets [`crate::DepthView`]s and descriptor images only; the truth (the target's
 //! true point, the object's pixels for the random baseline, the outcome) stays here.
 
-use crate::{DepthView, Gripper, Located, PlanParams, fuse, locate, plan_grasp};
+use crate::{DepthView, Gripper, Located, PlanParams, fuse, locate_by, plan_grasp};
+use don_vocab::MatchFusion;
 use don_chart::Tile;
 use don_eval::grasp::{MethodSummary, success_chart};
 use don_dataset::truth::SceneTruth;
@@ -68,6 +69,8 @@ pub struct TrialSetup<'a> {
     pub keypoint: &'a str,
     pub reference: &'a [f32],
     pub threshold: f32,
+    /// How the views' matches make the descriptor method's point.
+    pub fusion: MatchFusion,
     /// The pre-set views the arm records in every trial.
     pub views: ViewPreset,
     pub plan: PlanParams,
@@ -119,7 +122,7 @@ pub fn run_trials(
         let cloud = fuse(&views, &Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0), 0.5, 0.4, 0.004);
         let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let object_id = (setup.object_index + 1) as u16;
-        let located = locate(&views, &descriptors, setup.reference, setup.threshold, 11);
+        let located = locate_by(setup.fusion, &views, &descriptors, &cloud, setup.reference, setup.threshold, 11);
         let mut grasps = Vec::new();
         for method in METHODS {
             let (point, found, distance) = match method {

@@ -2,7 +2,7 @@
 //! truth picks targets and scores; the planner only gets the robot's views.
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials};
-use don_grasp::{DepthView, Gripper, Located, PlanParams, fuse, locate, plan_grasp};
+use don_grasp::{DepthView, Gripper, Located, PlanParams, fuse, locate, locate_across_views, plan_grasp};
 use don_sim::ScanSpec;
 use don_sim::trial::{Observation, TrialWorld, ViewPreset, ViewTruth};
 use nalgebra::{Point3, Vector3};
@@ -84,7 +84,8 @@ fn oracle_grasps_of_the_block_hold_it_on_target() {
 /// With perfect descriptors (each pixel's point in the block's frame, from the truth), the
 /// centre of the face the block rests on, which no view sees, is not found; the top face's
 /// centre is found within 1.5 cm (the 11×11 window's minimum depth pulls the point toward the
-/// camera on a surface seen obliquely: 1.0 cm here).
+/// camera on a surface seen obliquely: 1.0 cm here); so does the views' agreement on the
+/// fused cloud, within a voxel.
 #[test]
 fn a_target_hidden_in_every_view_is_not_found() {
     let (trial, seen, truth) = block_trial(4);
@@ -118,6 +119,14 @@ fn a_target_hidden_in_every_view_is_not_found() {
         Located::Found { point, .. } => assert!((point - faces[5].1).norm() < 0.015, "found {point} for {}", faces[5].1),
         other => panic!("top face centre not found: {other:?}"),
     }
+    // the views' agreement on the fused cloud: the same answers, the top face's centre within
+    // one 4 mm voxel
+    let cloud = fuse(&views, &Point3::new(0.62, 0.0, 0.0), 0.3, 0.4, 0.004);
+    assert!(matches!(locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[0].0), 0.01), Located::NotFound { .. }));
+    match locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[5].0), 0.01) {
+        Located::Found { point, .. } => assert!((point - faces[5].1).norm() < 0.006, "views agree on {point} for {}", faces[5].1),
+        other => panic!("top face centre not found by the views' agreement: {other:?}"),
+    }
 }
 
 /// Trials of `keypoint` on object `object_index` in which the "descriptor" is the views' own
@@ -129,6 +138,7 @@ fn colour_trials(object_index: usize, keypoint: &str) -> TrialSetup<'_> {
         keypoint,
         reference: &[0.5, 0.2, 0.1],
         threshold: 0.05,
+        fusion: don_vocab::MatchFusion::BestView,
         views: ViewPreset::default(),
         plan: PlanParams::default(),
         gripper: gripper(),

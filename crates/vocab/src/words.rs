@@ -207,6 +207,14 @@ words! {
         Keypoints = "keypoints",
     }
 
+    /// How `grasp` makes one target point of the views' descriptor matches.
+    pub enum MatchFusion: "match fusion", "match fusions" {
+        /// The best match of any view, back-projected (the authors': Appendix C).
+        BestView = "best_view",
+        /// The point of the views' fused cloud whose descriptors, in every view that sees it, are nearest the target on average.
+        ViewsAgree = "views_agree",
+    }
+
     /// The two sets of within-scene non-matches (pixel B on the object, or off it).
     pub enum NonMatchRegion: "non-match region", "non-match regions" {
         /// On the object in B (margin `M_masked`).
