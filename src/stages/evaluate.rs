@@ -61,7 +61,7 @@ impl Params for EvaluateParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "held-out scans (their gt/ gives the truth)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<EvaluateParams>("evaluate", 4, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth();
+    let def = KindDef::new::<EvaluateParams>("evaluate", 5, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth();
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

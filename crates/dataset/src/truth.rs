@@ -137,18 +137,22 @@ impl SceneTruth {
         pick.map(|(_, u, v)| (facing, u, v))
     }
 
-    /// The frame that sees the keypoint best (its surface most squarely toward the camera) and
-    /// the pixel there ([`SceneTruth::keypoint_pixel`]): where a user would click it.
+    /// The frame that shows the keypoint's surface largest and the pixel there
+    /// ([`SceneTruth::keypoint_pixel`]): where a user would click it. A small patch facing the
+    /// camera at cosine c from distance d covers c/d² of the image (up to the focal length):
+    /// the most squarely facing frame alone can be one where the object is small and far.
     pub fn best_keypoint_view(&self, k: &KeypointInScene) -> Result<Option<(usize, u32, u32)>> {
         let mut best: Option<(f64, usize, u32, u32)> = None;
         for (i, pose) in self.poses.iter().enumerate() {
             // Only frames that would beat the best so far are read.
-            let facing = k.normal.dot(&(pose.translation.vector - k.point.coords).normalize());
-            if facing <= 0.0 || best.is_some_and(|b| b.0 >= facing) {
+            let to_camera = pose.translation.vector - k.point.coords;
+            let facing = k.normal.dot(&to_camera.normalize());
+            let size = facing / to_camera.norm_squared();
+            if facing <= 0.0 || best.is_some_and(|b| b.0 >= size) {
                 continue;
             }
-            if let Some((facing, u, v)) = self.keypoint_pixel(&self.frame(i)?, i, k) {
-                best = Some((facing, i, u, v));
+            if let Some((_, u, v)) = self.keypoint_pixel(&self.frame(i)?, i, k) {
+                best = Some((size, i, u, v));
             }
         }
         Ok(best.map(|(_, i, u, v)| (i, u, v)))

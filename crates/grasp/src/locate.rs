@@ -138,12 +138,17 @@ const SEEN_WITHIN_M: f64 = 0.01;
 /// seen by a view when it projects into the image with a depth reading within
 /// [`SEEN_WITHIN_M`] of its own depth; points no view sees are skipped. Found when that mean
 /// distance is under `threshold`; `best` is then the view that describes the point best.
-pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32) -> Located {
+/// The table's points (the robot knows its plane, `table_z`: [`crate::plan::on_table`]) are
+/// never the target: the table beside an object's end is described much like the end.
+pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32, table_z: f64) -> Located {
     let per_view = best_per_view(views, descriptors, target);
     let world_to_camera: Vec<Pose> = views.iter().map(|v| v.camera_to_world.inverse()).collect();
     // (mean distance, views that see it, index), and the best view's match
     let mut best: Option<(f32, usize, usize, ViewMatch)> = None;
     for (j, p) in cloud.points.iter().enumerate() {
+        if crate::plan::on_table(p, table_z) {
+            continue;
+        }
         let (mut sum, mut n, mut nearest) = (0.0f32, 0usize, None::<ViewMatch>);
         for (i, (view, desc)) in views.iter().zip(descriptors).enumerate() {
             let pc = world_to_camera[i] * p;
@@ -174,11 +179,13 @@ pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], clo
     }
 }
 
-/// The target point by `fusion`; `window` is [`locate`]'s depth window.
-pub fn locate_by(fusion: MatchFusion, views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32, window: u32) -> Located {
+/// The target point by `fusion`; `window` is [`locate`]'s depth window, `table_z`
+/// [`locate_across_views`]' table.
+#[allow(clippy::too_many_arguments)]
+pub fn locate_by(fusion: MatchFusion, views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32, window: u32, table_z: f64) -> Located {
     match fusion {
         MatchFusion::BestView => locate(views, descriptors, target, threshold, window),
-        MatchFusion::ViewsAgree => locate_across_views(views, descriptors, cloud, target, threshold),
+        MatchFusion::ViewsAgree => locate_across_views(views, descriptors, cloud, target, threshold, table_z),
     }
 }
 
@@ -209,6 +216,9 @@ mod tests {
         Descriptors::new(w, h, 3, data)
     }
 
+    /// The plane the views see is an object's top, the table 10 cm below it.
+    const TABLE_Z: f64 = -0.1;
+
     #[test]
     fn views_agreeing_find_the_point_one_view_s_decoy_would_hide() {
         let views = [view_from_above(-0.05, 0.5), view_from_above(0.05, 0.5)];
@@ -224,9 +234,9 @@ mod tests {
         let best = point_of(locate(&views, &descriptors, &target, 0.25, 11));
         assert!((best.x - q.0).hypot(best.y - q.1) < 0.012, "best view: {best}");
         // where both views see it, the decoy's mean distance is half its 0.11 m to the target
-        let agreed = point_of(locate_across_views(&views, &descriptors, &cloud, &target, 0.25));
+        let agreed = point_of(locate_across_views(&views, &descriptors, &cloud, &target, 0.25, TABLE_Z));
         assert!((agreed.x - t.0).hypot(agreed.y - t.1) < 0.003 && agreed.z.abs() < 1e-6, "views agree: {agreed}");
         // a threshold under the true point's 0.02: nowhere do the views agree closely enough
-        assert!(matches!(locate_across_views(&views, &descriptors, &cloud, &target, 0.015), Located::NotFound { .. }));
+        assert!(matches!(locate_across_views(&views, &descriptors, &cloud, &target, 0.015, TABLE_Z), Located::NotFound { .. }));
     }
 }

@@ -28,7 +28,7 @@ pub struct PlanParams {
     /// Largest angle between the approach and straight down (degrees).
     pub cone_deg: f64,
     /// The table plane's height (world z, metres; the robot knows its table): points within
-    /// 4 mm of it are table, never grasped, and no part of the gripper may go below it.
+    /// [`TABLE_BAND_M`] of it are table, never grasped, and no part of the gripper may go below it.
     pub table_z: f64,
     /// Clearance kept between the gripper and any point (metres).
     pub clearance_m: f64,
@@ -44,6 +44,15 @@ impl Default for PlanParams {
     fn default() -> Self {
         PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, target_weight: 0.25, min_points: 6, min_antipodal: 0.5 }
     }
+}
+
+/// Cloud points this close above the table plane are the table's (metres): a voxel and the
+/// sensor's noise.
+pub const TABLE_BAND_M: f64 = 0.004;
+
+/// Whether a cloud point is the table's (within [`TABLE_BAND_M`] of the plane `table_z`).
+pub fn on_table(p: &Point3<f64>, table_z: f64) -> bool {
+    p.z < table_z + TABLE_BAND_M
 }
 
 /// The chosen grasp.
@@ -91,7 +100,7 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
     let reach = gripper.approach_m + 2.0 * gripper.palm_half[2] + 2.0 * gripper.pad_half[2] + gripper.palm_half[0] + 0.02;
     // the table is a known plane, checked exactly below; its points are left out
     let near: Vec<usize> = (0..cloud.points.len())
-        .filter(|&i| cloud.points[i].z >= params.table_z + 0.004 && (cloud.points[i] - target).norm() < reach)
+        .filter(|&i| !on_table(&cloud.points[i], params.table_z) && (cloud.points[i] - target).norm() < reach)
         .collect();
     let (pad, palm, m) = (gripper.pad_half, gripper.palm_half, params.clearance_m);
     let cone = params.cone_deg.to_radians();

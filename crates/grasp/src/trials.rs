@@ -120,11 +120,14 @@ pub fn run_trials(
             .ok_or_else(|| anyhow::anyhow!("object has no keypoint {}", setup.keypoint))?;
         let true_point = Point3::from(true_point);
         let cloud = fuse(&views, &Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0), 0.5, 0.4, 0.004);
-        let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let object_id = (setup.object_index + 1) as u16;
-        let located = locate_by(setup.fusion, &views, &descriptors, &cloud, setup.reference, setup.threshold, 11);
+        let located = locate_by(setup.fusion, &views, &descriptors, &cloud, setup.reference, setup.threshold, 11, setup.plan.table_z);
         let mut grasps = Vec::new();
-        for method in METHODS {
+        for (m, method) in METHODS.into_iter().enumerate() {
+            // each method its own stream: the oracle's and random's grasps do not depend on
+            // where the descriptor's led, so variants that change only the descriptor share them
+            let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            rng.set_stream(m as u64);
             let (point, found, distance) = match method {
                 "descriptor" => match &located {
                     Located::Found { point, best, .. } => (Some(*point), true, best.distance),

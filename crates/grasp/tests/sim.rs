@@ -122,8 +122,8 @@ fn a_target_hidden_in_every_view_is_not_found() {
     // the views' agreement on the fused cloud: the same answers, the top face's centre within
     // one 4 mm voxel
     let cloud = fuse(&views, &Point3::new(0.62, 0.0, 0.0), 0.3, 0.4, 0.004);
-    assert!(matches!(locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[0].0), 0.01), Located::NotFound { .. }));
-    match locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[5].0), 0.01) {
+    assert!(matches!(locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[0].0), 0.01, 0.0), Located::NotFound { .. }));
+    match locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[5].0), 0.01, 0.0) {
         Located::Found { point, .. } => assert!((point - faces[5].1).norm() < 0.006, "views agree on {point} for {}", faces[5].1),
         other => panic!("top face centre not found by the views' agreement: {other:?}"),
     }

@@ -238,6 +238,20 @@ fn keypoint_rows_are_where_the_object_model_puts_them(evaluate: &Path, heldout: 
             let p = truth.poses[frame].inverse() * (link.world_from_link * nalgebra::Point3::from(k.position));
             let uv = s.camera.project(&p).unwrap();
             assert!((uv.x - u).hypot(uv.y - v) <= 2.0 * 2f64.sqrt() + 0.5, "{} of side {side} at ({u}, {v}), projects to {uv}: {line}", k.name);
+            if side == "a" {
+                // the click: of the frames that see the keypoint, the one showing its surface
+                // largest (cosine toward the camera over squared distance)
+                let kp = truth.keypoint("mug_1", k).unwrap();
+                let size = |i: usize| {
+                    let to_camera = truth.poses[i].translation.vector - kp.point.coords;
+                    kp.normal.dot(&to_camera.normalize()) / to_camera.norm_squared()
+                };
+                for i in 0..truth.poses.len() {
+                    if truth.keypoint_pixel(&truth.frame(i).unwrap(), i, &kp).is_some() {
+                        assert!(size(i) <= size(frame) + 1e-12, "frame {i} shows {} larger than the clicked frame {frame}: {line}", k.name);
+                    }
+                }
+            }
         }
         n += 1;
     }
