@@ -218,13 +218,15 @@ fn the_robot_moves_the_block_between_scenes() {
     }
 }
 
-/// Oracle grasps of a mug's handle: in the first six scenes (from 5000) where mug_0 stands with
-/// its handle turned toward the robot (whose side every view is on), the true handle point
+/// Oracle grasps of a mug's handle: in the first twelve scenes (from 5000) where mug_0 stands
+/// with its handle turned toward the robot (whose side every view is on), the true handle point
 /// handed to the planner gets a grasp that lifts the mug with a pad on the handle (within 4 cm
-/// of its outermost point: the loop is 5–6 cm tall) in at least five. Within the 2 cm
-/// it is two of six: the first pad to arrive pushes the handle along, and the mug turns, before
-/// the second one closes (docs/grasping.md). Scenes are picked by the truth; the planner only
-/// sees the views.
+/// of its outermost point: the loop is 5–6 cm tall) in at least seven, and succeeds (a pad
+/// within the 2 cm) in at least four. Measured over five of the planner's random
+/// streams (trial seeds 1–5): lifted by the handle in 8, 9, 11, 12 and 11 of 12, within 2 cm in
+/// 6, 6, 6, 8 and 5; where it misses 2 cm the first pad to arrive pushed the handle along and
+/// the mug turned before the second closed (docs/grasping.md). Scenes are picked by the truth;
+/// the planner only sees the views.
 #[test]
 fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
     let spec = |i: u64| ScanSpec {
@@ -244,11 +246,13 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
         let standing = (pose.rotation * Vector3::z()).z > 0.95;
         standing && out.dot(&-pose.translation.vector.xy().normalize()) > 0.3
     };
-    let specs: Vec<ScanSpec> = (5000..).map(spec).filter(facing).take(6).collect();
+    let specs: Vec<ScanSpec> = (5000..).map(spec).filter(facing).take(12).collect();
     let rows = run_trials(&specs, &colour_trials(0, "handle"), &mut colour_descriptors, &mut |_, _| {}).unwrap();
     let oracle: Vec<_> = rows.iter().filter(|r| r.method == "oracle").collect();
     let by_handle = oracle.iter().filter(|r| r.held == 1 && r.contact_distance_m < 0.04).count();
+    let succeeded = oracle.iter().filter(|r| r.success == 1).count();
     let scenes: Vec<u64> = specs.iter().map(|s| s.scene_index).collect();
     let outcomes: Vec<_> = oracle.iter().map(|r| (r.held, r.contact_distance_m)).collect();
-    assert!(by_handle >= 5, "lifted by the handle in {by_handle} of 6 scenes {scenes:?}: (held, contact m) {outcomes:?}");
+    assert!(by_handle >= 7, "lifted by the handle in {by_handle} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
+    assert!(succeeded >= 4, "a pad within 2 cm of the handle point in {succeeded} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
 }
