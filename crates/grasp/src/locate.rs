@@ -81,12 +81,17 @@ impl Located {
     }
 }
 
+/// The squared L2 distance between two descriptors.
+pub fn squared_distance(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
 /// The pixel of `desc` nearest to `target` in descriptor space (eq. 6) and its distance.
 pub fn best_match(desc: &Descriptors, target: &[f32]) -> (u32, f32) {
     assert_eq!(desc.dim, target.len(), "target descriptor has {} values, images {}", target.len(), desc.dim);
     let mut best = (0u32, f32::INFINITY);
     for (i, d) in desc.data.chunks_exact(desc.dim).enumerate() {
-        let d2: f32 = d.iter().zip(target).map(|(a, b)| (a - b) * (a - b)).sum();
+        let d2 = squared_distance(d, target);
         if d2 < best.1 {
             best = (i as u32, d2);
         }
@@ -159,7 +164,7 @@ pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], clo
             }
             let du = ((u as f64 + 0.5) * desc.width as f64 / view.k.width as f64) as u32;
             let dv = ((v as f64 + 0.5) * desc.height as f64 / view.k.height as f64) as u32;
-            let d: f32 = desc.at(dv.min(desc.height - 1) * desc.width + du.min(desc.width - 1)).iter().zip(target).map(|(a, b)| (a - b) * (a - b)).sum::<f32>().sqrt();
+            let d = squared_distance(desc.at(dv.min(desc.height - 1) * desc.width + du.min(desc.width - 1)), target).sqrt();
             sum += d;
             n += 1;
             if nearest.is_none_or(|m| d < m.distance) {

@@ -71,7 +71,7 @@ impl Canvas {
     /// descriptor spreads differ between models). Descriptors may be smaller than the image:
     /// pixels scale.
     pub fn heat(&mut self, desc: &Descriptors, target: &[f32]) {
-        let dist: Vec<f32> = desc.data.chunks_exact(desc.dim).map(|d| d.iter().zip(target).map(|(a, b)| (a - b) * (a - b)).sum::<f32>().sqrt()).collect();
+        let dist: Vec<f32> = desc.data.chunks_exact(desc.dim).map(|d| crate::locate::squared_distance(d, target).sqrt()).collect();
         let mut sorted = dist.clone();
         sorted.sort_by(f32::total_cmp);
         let (near, tenth) = (sorted[0], sorted[sorted.len() / 10]);
