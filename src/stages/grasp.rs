@@ -7,7 +7,8 @@
 //! instance of its class, or one object of a pile of `trial_objects`); the stored target is the model's
 //! descriptor there plus a match threshold, as the authors' robot code keeps it. Each trial is
 //! a new scene (indices from `first_scene`, held-out days): the arm records the pre-set views,
-//! and three methods go to the same planner and hand: the best descriptor match (not found
+//! and, once each method has its point there, the same views aimed at that point (`second_look`);
+//! three methods go to the same planner and hand: the best descriptor match (not found
 //! when no view has one under the threshold), the oracle (the true point: what the grasping
 //! machinery alone achieves) and a random point on the object (what descriptors must beat).
 //! The kind reads ground truth for the target's click and for scoring only: the descriptor
@@ -18,7 +19,7 @@
 //! `don_grasp::trials`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
-use don::vocab::{Keypoint, MatchFusion, Object};
+use don::vocab::{Keypoint, MatchFusion, Object, SecondLook};
 
 don::params! {
     pub struct GraspParams {
@@ -53,6 +54,8 @@ don::params! {
         /// The pre-set views' elevation above the table, degrees (0.55 m from the workspace centre).
         #[range(10, 90)]
         pub view_elevation_deg: f64 = 55.0,
+        /// What follows each method's point in the pre-set views: none; cloud (the arm records the same views aimed at that point, not the workspace centre, and the planner's cloud fuses all views, as a robot looks closer at what it found: a target at a view's edge is then seen whole); or rematch (as cloud, and the descriptor is matched again over all views).
+        pub second_look: SecondLook = SecondLook::Cloud,
         /// Grasp candidates sampled per target.
         #[range(1, 1000000)]
         pub grasp_samples: u64 = 2000,
@@ -95,7 +98,7 @@ impl Params for GraspParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the reference scene (its gt/ places the keypoint)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<GraspParams>("grasp", 10, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth();
+    let def = KindDef::new::<GraspParams>("grasp", 12, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth();
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -160,6 +163,7 @@ mod run {
             threshold: p.threshold as f32,
             fusion: p.match_fusion,
             views: don_sim::trial::ViewPreset { azimuths_deg: p.view_azimuths_deg.clone(), elevation_deg: p.view_elevation_deg },
+            second_look: p.second_look,
             plan: don_grasp::PlanParams { samples: p.grasp_samples as usize, ..Default::default() },
             gripper: don_grasp::trials::simulated_gripper(),
             on_target_m: p.on_target_m,

@@ -3,7 +3,7 @@
 //! beside the oracle and random points.
 //! `cargo run --release -p don-grasp --example trials -- OBJECT[,OTHER…] KEYPOINT N [FIRST_SCENE [AZIMUTHS_DEG,… ELEVATION_DEG]]` (the target is the first object;
 //! several objects drop within 0.1·√n m, as the grasp stage's piles)
-//! `DON_SHEETS=DIR` writes each trial's contact sheet; `DON_FUSION` is the match fusion (best_view, views_agree); `DON_TARGET_WEIGHT`, `DON_CONE_DEG` and `DON_MIN_ANTIPODAL` override the planner's, to compare.
+//! `DON_SHEETS=DIR` writes each trial's contact sheet; `DON_FUSION` is the match fusion (best_view, views_agree); `DON_SECOND_LOOK` the second look (none, cloud, rematch); `DON_TARGET_WEIGHT`, `DON_CONE_DEG` and `DON_MIN_ANTIPODAL` override the planner's, to compare.
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials, summarize};
 
@@ -37,6 +37,8 @@ fn main() -> anyhow::Result<()> {
         // DON_FUSION=views_agree: the views' agreement instead of the best view's match
         fusion: std::env::var("DON_FUSION").ok().map(|s| s.parse()).transpose()?.unwrap_or(don_vocab::MatchFusion::BestView),
         views,
+        // DON_SECOND_LOOK=cloud (or rematch): the views again, aimed at each method's point
+        second_look: std::env::var("DON_SECOND_LOOK").ok().map(|s| s.parse()).transpose()?.unwrap_or(don_vocab::SecondLook::None),
         // DON_TARGET_WEIGHT, DON_CONE_DEG: the planner's target_weight and cone_deg, to compare
         plan: {
             let d = don_grasp::PlanParams::default();
@@ -61,7 +63,7 @@ fn main() -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let rows = run_trials(&specs, &setup, &mut describe, &mut |d, t| eprintln!("trial {d}/{t}: {:.1} s", t0.elapsed().as_secs_f64()))?;
     for r in &rows {
-        println!("{} {} success {} found {} planned {} pinched {} width {:.3} rise {:.3} held {} on_target {} error {:.3} contact {:.3} tilt {:.0} antipodal {:.2}", r.trial, r.method, r.success, r.match_found, r.planned, r.pinched, r.closed_width_m, r.rise_m, r.held, r.on_target, r.error_m, r.contact_distance_m, r.tilt_deg, r.antipodal);
+        println!("{} {} success {} found {} planned {} pinched {} width {:.3} rise {:.3} held {} on_target {} error {:.3} contact {:.3} tilt {:.0} antipodal {:.2} views {} truth {:.3},{:.3},{:.3}", r.trial, r.method, r.success, r.match_found, r.planned, r.pinched, r.closed_width_m, r.rise_m, r.held, r.on_target, r.error_m, r.contact_distance_m, r.tilt_deg, r.antipodal, r.views, r.truth[0], r.truth[1], r.truth[2]);
     }
     println!("{}", serde_json::to_string_pretty(&summarize(&rows))?);
     println!("{:.2} s per trial (3 methods)", t0.elapsed().as_secs_f64() / n as f64);

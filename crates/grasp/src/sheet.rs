@@ -96,12 +96,13 @@ fn project(view: &DepthView, p: &Point3<f64>) -> Option<(f64, f64)> {
     Some((q.x, q.y))
 }
 
-/// One view's tile: heatmap, best match, the true target, and each method's grasp.
+/// One view's tile, captioned `label`: the descriptors' heatmap (when the view was described),
+/// best match, the true target, and each method's grasp.
 pub fn view_tile(
-    i: usize,
+    label: &str,
     rgb: &[u8],
     view: &DepthView,
-    desc: &Descriptors,
+    desc: Option<&Descriptors>,
     target: &[f32],
     threshold: f32,
     best: Option<&ViewMatch>,
@@ -109,7 +110,9 @@ pub fn view_tile(
     grasps: &[Option<Grasp>],
 ) -> Tile {
     let mut c = Canvas { width: view.k.width, height: view.k.height, rgb: rgb.to_vec() };
-    c.heat(desc, target);
+    if let Some(desc) = desc {
+        c.heat(desc, target);
+    }
     for (g, colour) in grasps.iter().zip(METHOD_COLOURS) {
         let Some(g) = g else { continue };
         let half = g.tcp.rotation * Vector3::x() * (g.opening_m / 2.0);
@@ -124,9 +127,9 @@ pub fn view_tile(
     let caption = match best {
         Some(m) => {
             c.cross((m.pixel.0 as f64, m.pixel.1 as f64), 5, if m.distance < threshold { MATCH } else { MATCH_OVER });
-            format!("view {i}: best match at descriptor distance {:.3}", m.distance)
+            format!("{label}: best match at descriptor distance {:.3}", m.distance)
         }
-        None => format!("view {i}"),
+        None => label.to_string(),
     };
     Tile { caption, width: c.width, height: c.height, rgb: c.rgb }
 }

@@ -5,7 +5,7 @@
 //! true point, the object's pixels for the random baseline, the outcome) stays here.
 
 use crate::{DepthView, Gripper, Located, PlanParams, fuse, locate_by, plan_grasp};
-use don_vocab::MatchFusion;
+use don_vocab::{MatchFusion, SecondLook};
 use don_chart::Tile;
 use don_eval::grasp::{MethodSummary, success_chart};
 use don_dataset::truth::SceneTruth;
@@ -47,6 +47,8 @@ pub struct TrialRow {
     pub on_target: u8,
     /// Nearest pad contact to the true point (NaN without contact).
     pub contact_distance_m: f64,
+    /// Views the method located and planned in: the pre-set views the arm reached, and its
+    /// second look's.
     pub views: usize,
 }
 
@@ -73,6 +75,11 @@ pub struct TrialSetup<'a> {
     pub fusion: MatchFusion,
     /// The pre-set views the arm records in every trial.
     pub views: ViewPreset,
+    /// What follows each method's point in the pre-set views: with a second look the arm
+    /// records the same views aimed at that point and the planner's cloud fuses all of them (a
+    /// target at a view's edge, or beside the workspace, is then seen whole); `Rematch` also
+    /// matches the descriptor again over all the views.
+    pub second_look: SecondLook,
     pub plan: PlanParams,
     pub gripper: Gripper,
     /// On-target: a pad contact within this distance of the true point (metres).
@@ -113,26 +120,26 @@ pub fn run_trials(
         let views_s = clock.elapsed().as_secs_f64() - world_s;
         let descriptors = seen.iter().map(|o| describe(&o.rgb, o.k.width, o.k.height)).collect::<anyhow::Result<Vec<_>>>()?;
         let describe_s = clock.elapsed().as_secs_f64() - world_s - views_s;
-        let (mut plan_s, mut execute_s) = (0.0, 0.0);
+        let (mut plan_s, mut execute_s, mut look_s) = (0.0, 0.0, 0.0);
         let (true_point, _, _) = trial
             .world
             .keypoint_in_world(setup.object_index, setup.keypoint)
             .ok_or_else(|| anyhow::anyhow!("object has no keypoint {}", setup.keypoint))?;
         let true_point = Point3::from(true_point);
-        let cloud = fuse(&views, &Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0), 0.5, 0.4, 0.004);
+        let workspace = Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0);
+        let cloud = fuse(&views, &workspace, 0.5, 0.4, 0.004);
         let object_id = (setup.object_index + 1) as u16;
         let located = locate_by(setup.fusion, &views, &descriptors, &cloud, setup.reference, setup.threshold, 11, setup.plan.table_z);
         let mut grasps = Vec::new();
+        // each method's second look, for the sheet
+        let mut second_looks = Vec::new();
         for (m, method) in METHODS.into_iter().enumerate() {
             // each method its own stream: the oracle's and random's grasps do not depend on
             // where the descriptor's led, so variants that change only the descriptor share them
             let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
             rng.set_stream(m as u64);
             let (point, found, distance) = match method {
-                "descriptor" => match &located {
-                    Located::Found { point, best, .. } => (Some(*point), true, best.distance),
-                    l @ Located::NotFound { .. } => (None, false, l.best_distance()),
-                },
+                "descriptor" => descriptor_point(&located),
                 "oracle" => (Some(true_point), true, f32::NAN),
                 _ => {
                     // a uniformly random object pixel with a depth reading, in a random view
@@ -149,6 +156,36 @@ pub fn run_trials(
                     }
                 }
             };
+            // the second look: the views again, aimed at this method's point, for the planner's
+            // cloud (and, to rematch, the descriptor's match again over all views)
+            let (mut point, mut found, mut distance) = (point, found, distance);
+            let mut method_views = views.clone();
+            let mut look_rgb = Vec::new();
+            let method_cloud = match point {
+                Some(p) if setup.second_look != SecondLook::None => {
+                    let t_look = std::time::Instant::now();
+                    trial.world.restore(&settled);
+                    let (again, _) = trial.observe(&setup.views.viewpoints_at(&p.coords))?;
+                    let mut all_descriptors = Vec::new();
+                    let rematch = method == "descriptor" && setup.second_look == SecondLook::Rematch;
+                    for o in again {
+                        if rematch {
+                            all_descriptors.push(describe(&o.rgb, o.k.width, o.k.height)?);
+                        }
+                        method_views.push(depth_view(&o));
+                        look_rgb.push(o.rgb);
+                    }
+                    let cloud = fuse(&method_views, &workspace, 0.5, 0.4, 0.004);
+                    if rematch {
+                        all_descriptors.splice(0..0, descriptors.iter().cloned());
+                        (point, found, distance) = descriptor_point(&locate_by(setup.fusion, &method_views, &all_descriptors, &cloud, setup.reference, setup.threshold, 11, setup.plan.table_z));
+                    }
+                    look_s += t_look.elapsed().as_secs_f64();
+                    Some(cloud)
+                }
+                _ => None,
+            };
+            let method_cloud = method_cloud.as_ref().unwrap_or(&cloud);
             let mut row = TrialRow {
                 trial: t as u64,
                 scene: spec.scene_index,
@@ -168,10 +205,10 @@ pub fn run_trials(
                 held: 0,
                 on_target: 0,
                 contact_distance_m: f64::NAN,
-                views: views.len(),
+                views: method_views.len(),
             };
             let t_plan = std::time::Instant::now();
-            let grasp = point.and_then(|p| plan_grasp(&cloud, &p, &setup.gripper, &setup.plan, &mut rng));
+            let grasp = point.and_then(|p| plan_grasp(method_cloud, &p, &setup.gripper, &setup.plan, &mut rng));
             plan_s += t_plan.elapsed().as_secs_f64();
             grasps.push(grasp.clone());
             if let Some(g) = grasp {
@@ -193,6 +230,7 @@ pub fn run_trials(
                 row.success = (out.held && near <= setup.on_target_m) as u8;
             }
             rows.push(row);
+            second_looks.push((method, look_rgb, method_views.split_off(views.len())));
         }
         if let Some((dir, reference)) = &setup.sheets {
             let outcome: Vec<String> = rows[rows.len() - METHODS.len()..]
@@ -202,14 +240,19 @@ pub fn run_trials(
             let mut tiles = vec![Tile { caption: reference.caption.clone(), width: reference.width, height: reference.height, rgb: reference.rgb.clone() }];
             for (i, (o, view)) in seen.iter().zip(&views).enumerate() {
                 let best = located.per_view().iter().find(|m| m.view == i);
-                tiles.push(crate::sheet::view_tile(i, &o.rgb, view, &descriptors[i], setup.reference, setup.threshold, best, &true_point, &grasps));
+                tiles.push(crate::sheet::view_tile(&format!("view {i}"), &o.rgb, view, Some(&descriptors[i]), setup.reference, setup.threshold, best, &true_point, &grasps));
+            }
+            for (method, rgb, look) in &second_looks {
+                for (j, (rgb, view)) in rgb.iter().zip(look).enumerate() {
+                    tiles.push(crate::sheet::view_tile(&format!("{method}'s second look {j}"), rgb, view, None, setup.reference, setup.threshold, None, &true_point, &grasps));
+                }
             }
             let title = format!("trial {t} (scene {}): {}", spec.scene_index, outcome.join(", "));
             don_chart::sheet(&title, &tiles, 3, &sheet_legend())?.save(&dir.join(format!("trial_{t:04}.png")))?;
         }
         eprintln!(
-            "trial {t} (scene {}): world and settling {world_s:.2} s, {} views {views_s:.2} s, descriptors {describe_s:.2} s, planning {plan_s:.2} s, \
-             execution {execute_s:.2} s, total {:.2} s",
+            "trial {t} (scene {}): world and settling {world_s:.2} s, {} views {views_s:.2} s, descriptors {describe_s:.2} s, second looks {look_s:.2} s, \
+             planning {plan_s:.2} s, execution {execute_s:.2} s, total {:.2} s",
             spec.scene_index,
             views.len(),
             clock.elapsed().as_secs_f64()
@@ -217,6 +260,14 @@ pub fn run_trials(
         progress(t as u64 + 1, specs.len() as u64);
     }
     Ok(rows)
+}
+
+/// The descriptor method's point, whether it was found, and its best descriptor distance.
+fn descriptor_point(located: &Located) -> (Option<Point3<f64>>, bool, f32) {
+    match located {
+        Located::Found { point, best, .. } => (Some(*point), true, best.distance),
+        l @ Located::NotFound { .. } => (None, false, l.best_distance()),
+    }
 }
 
 /// What a sheet's marks mean.

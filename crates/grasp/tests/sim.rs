@@ -140,6 +140,7 @@ fn colour_trials(object_index: usize, keypoint: &str) -> TrialSetup<'_> {
         threshold: 0.05,
         fusion: don_vocab::MatchFusion::BestView,
         views: ViewPreset::default(),
+        second_look: don_vocab::SecondLook::None,
         plan: PlanParams::default(),
         gripper: gripper(),
         on_target_m: 0.02,
@@ -255,4 +256,40 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
     let outcomes: Vec<_> = oracle.iter().map(|r| (r.held, r.contact_distance_m)).collect();
     assert!(by_handle >= 7, "lifted by the handle in {by_handle} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
     assert!(succeeded >= 4, "a pad within 2 cm of the handle point in {succeeded} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
+}
+
+/// The second look: in scene 5014 the caterpillar's tail lies beyond every pre-set view (aimed
+/// at the workspace centre; the caterpillar stretches 30 cm from it), and the same views aimed
+/// at the tail see it near their centre, unoccluded: a sensor reading within 1 cm of its depth
+/// beside its pixel. Judged by the simulator's true camera poses.
+#[test]
+fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
+    let i = 5014;
+    let spec = ScanSpec { objects: vec!["caterpillar".into()], width: 320, height: 240, seed: i * 7919, scene_index: i, variation_split: don_sim::Split::of_scene(i), ..Default::default() };
+    let mut trial = TrialWorld::new(&spec).unwrap();
+    let tail = Point3::from(trial.world.keypoint_in_world(0, "tail").unwrap().0);
+    // the tail's pixel where a reading within 1 cm of its depth lies within 2 px of it
+    let sees = |o: &Observation, t: &ViewTruth| {
+        let c = t.camera_to_world.inverse() * tail;
+        let q = o.k.project(&c)?;
+        let (u, v) = (q.x.round() as i64, q.y.round() as i64);
+        let (w, h) = (o.k.width as i64, o.k.height as i64);
+        let near = (-2..=2).flat_map(|dv| (-2..=2).map(move |du| (u + du, v + dv))).filter(|&(x, y)| x >= 0 && y >= 0 && x < w && y < h);
+        let visible = near.clone().any(|(x, y)| {
+            let d = o.depth_mm[(y * w + x) as usize];
+            d > 0 && (d as f64 * 1e-3 - c.z).abs() < 0.01
+        });
+        visible.then_some((q.x, q.y))
+    };
+    let (first, first_truth) = trial.observe(&ViewPreset::default().viewpoints(spec.workspace_center)).unwrap();
+    assert!(!first.is_empty());
+    for (v, (o, t)) in first.iter().zip(&first_truth).enumerate() {
+        assert!(sees(o, t).is_none(), "pre-set view {v} sees the tail at {:?}: pick a scene where none does", sees(o, t));
+    }
+    let (again, again_truth) = trial.observe(&ViewPreset::default().viewpoints_at(&tail.coords)).unwrap();
+    assert!(!again.is_empty(), "the arm reaches no view aimed at the tail");
+    for (v, (o, t)) in again.iter().zip(&again_truth).enumerate() {
+        let (u, y) = sees(o, t).unwrap_or_else(|| panic!("view {v} aimed at the tail does not see it"));
+        assert!((u - 160.0).abs() < 30.0 && (y - 120.0).abs() < 30.0, "view {v} sees the tail at ({u:.0}, {y:.0}), not near its centre");
+    }
 }

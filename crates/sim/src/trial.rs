@@ -56,7 +56,13 @@ impl Default for ViewPreset {
 
 impl ViewPreset {
     pub fn viewpoints(&self, workspace_center: [f64; 2]) -> Vec<Viewpoint> {
-        let look = Vector3::new(workspace_center[0], workspace_center[1], 0.03);
+        self.viewpoints_at(&Vector3::new(workspace_center[0], workspace_center[1], 0.03))
+    }
+
+    /// The same views aimed at `look` (world, metres): azimuths from the direction from `look`
+    /// to the robot, 0.55 m from it (a second look at a point found in the first views).
+    pub fn viewpoints_at(&self, look: &Vector3<f64>) -> Vec<Viewpoint> {
+        let look = *look;
         let az0 = (-look.y).atan2(-look.x);
         self.azimuths_deg.iter().map(|d| Viewpoint { look, az: az0 + d.to_radians(), el: self.elevation_deg.to_radians(), dist: 0.55, roll: 0.0 }).collect()
     }

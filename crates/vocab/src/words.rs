@@ -215,6 +215,16 @@ words! {
         ViewsAgree = "views_agree",
     }
 
+    /// What `grasp` does once each method has its point in the pre-set views.
+    pub enum SecondLook: "second look", "second looks" {
+        /// Nothing: plan in the pre-set views' cloud (grasp v10 and before).
+        None = "none",
+        /// Record the same views aimed at the point and plan in the cloud of all views; the point stays.
+        Cloud = "cloud",
+        /// As cloud, and the descriptor's point is matched again over all views.
+        Rematch = "rematch",
+    }
+
     /// The two sets of within-scene non-matches (pixel B on the object, or off it).
     pub enum NonMatchRegion: "non-match region", "non-match regions" {
         /// On the object in B (margin `M_masked`).
