@@ -32,6 +32,10 @@ pub struct PlanParams {
     pub table_z: f64,
     /// Clearance kept between the gripper and any point (metres).
     pub clearance_m: f64,
+    /// Opening beyond the clearance on each side, as far as the stroke allows, so the pads come
+    /// down clear of a rounded part whose widest point the views see at a graze (metres; swept
+    /// like the rest).
+    pub opening_margin_m: f64,
     /// Score lost per 2 cm between the target and the nearer predicted contact.
     pub target_weight: f64,
     /// Fewest cloud points between the pads.
@@ -42,7 +46,7 @@ pub struct PlanParams {
 
 impl Default for PlanParams {
     fn default() -> Self {
-        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, target_weight: 0.25, min_points: 6, min_antipodal: 0.5 }
+        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, opening_margin_m: 0.0, target_weight: 0.25, min_points: 6, min_antipodal: 0.5 }
     }
 }
 
@@ -155,6 +159,8 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
             if count < params.min_points || open > gripper.stroke || (tcp.inverse() * target).z.abs() > 0.8 * pad[2] {
                 break;
             }
+            // the margin as far as the stroke allows: a part that barely fits is still pinched
+            open = (open + params.opening_margin_m).min(gripper.stroke);
             // the table: pads and palm at the grasp (the approach's lowest pose) keep clear of
             // it; fingertips that would reach below it are held back along the approach once
             let low = box_corners(pad, open, palm).map(|c| (tcp * c).z).fold(f64::INFINITY, f64::min);

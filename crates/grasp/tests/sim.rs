@@ -52,11 +52,18 @@ fn side_face_target(trial: &TrialWorld) -> Point3<f64> {
 }
 
 /// Oracle grasps (the true centre of a side face handed to the planner) hold the block
-/// through the lift with a contact within 2 cm of the point. Of three drops, one leaves only
-/// the 90 mm pinch, which the 110 mm stroke cannot clear with sensor noise and clearance: the
-/// planner must decline it rather than plan a grasp that fails.
+/// through the lift with a contact within 2 cm of the point, with the pads opened just clear
+/// of it and 1 cm wider on each side (the caterpillar's opening margin). Of three drops, one
+/// leaves only the 90 mm pinch, which the 110 mm stroke cannot clear with sensor noise and
+/// clearance: the planner must decline it rather than plan a grasp that fails.
 #[test]
 fn oracle_grasps_of_the_block_hold_it_on_target() {
+    for margin in [0.0, 0.01] {
+        oracle_grasps_of_the_block(&PlanParams { opening_margin_m: margin, ..Default::default() });
+    }
+}
+
+fn oracle_grasps_of_the_block(params: &PlanParams) {
     let mut planned = 0;
     for seed in [1, 2, 3] {
         let (mut trial, seen, _) = block_trial(seed);
@@ -64,21 +71,22 @@ fn oracle_grasps_of_the_block_hold_it_on_target() {
         let views: Vec<DepthView> = seen.iter().map(depth_view).collect();
         let cloud = fuse(&views, &Point3::new(0.62, 0.0, 0.0), 0.3, 0.4, 0.004);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let Some(g) = plan_grasp(&cloud, &target, &gripper(), &PlanParams::default(), &mut rng) else {
+        let Some(g) = plan_grasp(&cloud, &target, &gripper(), params, &mut rng) else {
             let h = don_sim::object_info("plain_block").unwrap().half_extents;
             let pose = trial.world.link_poses()[0];
             let pinch = (0..3).filter(|&i| (pose.rotation * Vector3::ith(i, 1.0)).z.abs() < 0.3).map(|i| 2.0 * h[i]).fold(f64::INFINITY, f64::min);
-            assert!(pinch > 0.085, "seed {seed}: no grasp of a block {pinch:.3} m across");
+            assert!(pinch > 0.085, "seed {seed}: no grasp of a block {pinch:.3} m across ({params:?})");
             continue;
         };
         planned += 1;
         assert!(g.antipodal > 0.5, "seed {seed}: {g:?}");
+        assert!(g.opening_m <= 2.0 * gripper().stroke, "seed {seed}: opening {:.3} m beyond the stroke", g.opening_m);
         let out = trial.world.execute_grasp(&g.tcp, g.opening_m, 1);
         let near = out.distance_to_patch(&[target.x, target.y, target.z]);
-        assert!(out.held, "seed {seed}: {out:?} for {g:?}");
-        assert!(near < 0.02, "seed {seed}: nearest contact {near:.3} m from the target");
+        assert!(out.held, "seed {seed}, margin {}: {out:?} for {g:?}", params.opening_margin_m);
+        assert!(near < 0.02, "seed {seed}, margin {}: nearest contact {near:.3} m from the target", params.opening_margin_m);
     }
-    assert!(planned >= 2, "only {planned} of 3 drops got a grasp");
+    assert!(planned >= 2, "only {planned} of 3 drops got a grasp ({params:?})");
 }
 
 /// With perfect descriptors (each pixel's point in the block's frame, from the truth), the
