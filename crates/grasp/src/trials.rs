@@ -138,7 +138,7 @@ pub fn run_trials(
             // where the descriptor's led, so variants that change only the descriptor share them
             let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
             rng.set_stream(m as u64);
-            let (point, found, distance) = match method {
+            let (mut point, mut found, mut distance) = match method {
                 "descriptor" => descriptor_point(&located),
                 "oracle" => (Some(true_point), true, f32::NAN),
                 _ => {
@@ -158,7 +158,6 @@ pub fn run_trials(
             };
             // the second look: the views again, aimed at this method's point, for the planner's
             // cloud (and, to rematch, the descriptor's match again over all views)
-            let (mut point, mut found, mut distance) = (point, found, distance);
             let mut method_views = views.clone();
             let mut look_rgb = Vec::new();
             let method_cloud = match point {
