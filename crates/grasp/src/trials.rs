@@ -127,7 +127,8 @@ pub fn run_trials(
             .ok_or_else(|| anyhow::anyhow!("object has no keypoint {}", setup.keypoint))?;
         let true_point = Point3::from(true_point);
         let workspace = Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0);
-        let cloud = fuse(&views, &workspace, 0.5, 0.4, 0.004);
+        let fuse_views = |v: &[DepthView]| fuse(v, &workspace, 0.5, 0.4, 0.004);
+        let cloud = fuse_views(&views);
         let object_id = (setup.object_index + 1) as u16;
         let located = locate_by(setup.fusion, &views, &descriptors, &cloud, setup.reference, setup.threshold, 11, setup.plan.table_z);
         let mut grasps = Vec::new();
@@ -158,26 +159,25 @@ pub fn run_trials(
             };
             // the second look: the views again, aimed at this method's point, for the planner's
             // cloud (and, to rematch, the descriptor's match again over all views)
-            let mut method_views = views.clone();
-            let mut look_rgb = Vec::new();
+            let (mut look_views, mut look_rgb) = (Vec::new(), Vec::new());
             let method_cloud = match point {
                 Some(p) if setup.second_look != SecondLook::None => {
                     let t_look = std::time::Instant::now();
                     trial.world.restore(&settled);
                     let (again, _) = trial.observe(&setup.views.viewpoints_at(&p.coords))?;
-                    let mut all_descriptors = Vec::new();
                     let rematch = method == "descriptor" && setup.second_look == SecondLook::Rematch;
+                    let mut all_descriptors = if rematch { descriptors.clone() } else { Vec::new() };
                     for o in again {
                         if rematch {
                             all_descriptors.push(describe(&o.rgb, o.k.width, o.k.height)?);
                         }
-                        method_views.push(depth_view(&o));
+                        look_views.push(depth_view(&o));
                         look_rgb.push(o.rgb);
                     }
-                    let cloud = fuse(&method_views, &workspace, 0.5, 0.4, 0.004);
+                    let all_views: Vec<DepthView> = views.iter().chain(&look_views).cloned().collect();
+                    let cloud = fuse_views(&all_views);
                     if rematch {
-                        all_descriptors.splice(0..0, descriptors.iter().cloned());
-                        (point, found, distance) = descriptor_point(&locate_by(setup.fusion, &method_views, &all_descriptors, &cloud, setup.reference, setup.threshold, 11, setup.plan.table_z));
+                        (point, found, distance) = descriptor_point(&locate_by(setup.fusion, &all_views, &all_descriptors, &cloud, setup.reference, setup.threshold, 11, setup.plan.table_z));
                     }
                     look_s += t_look.elapsed().as_secs_f64();
                     Some(cloud)
@@ -204,7 +204,7 @@ pub fn run_trials(
                 held: 0,
                 on_target: 0,
                 contact_distance_m: f64::NAN,
-                views: method_views.len(),
+                views: views.len() + look_views.len(),
             };
             let t_plan = std::time::Instant::now();
             let grasp = point.and_then(|p| plan_grasp(method_cloud, &p, &setup.gripper, &setup.plan, &mut rng));
@@ -229,7 +229,7 @@ pub fn run_trials(
                 row.success = (out.held && near <= setup.on_target_m) as u8;
             }
             rows.push(row);
-            second_looks.push((method, look_rgb, method_views.split_off(views.len())));
+            second_looks.push((method, look_rgb, look_views));
         }
         if let Some((dir, reference)) = &setup.sheets {
             let outcome: Vec<String> = rows[rows.len() - METHODS.len()..]

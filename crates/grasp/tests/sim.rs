@@ -53,7 +53,7 @@ fn side_face_target(trial: &TrialWorld) -> Point3<f64> {
 
 /// Oracle grasps (the true centre of a side face handed to the planner) hold the block
 /// through the lift with a contact within 2 cm of the point, with the pads opened just clear
-/// of it and 1 cm wider on each side (the caterpillar's opening margin). Of three drops, one
+/// of it and 1 cm wider on each side (`opening_margin_m`, within the stroke). Of three drops, one
 /// leaves only the 90 mm pinch, which the 110 mm stroke cannot clear with sensor noise and
 /// clearance: the planner must decline it rather than plan a grasp that fails.
 #[test]
@@ -282,8 +282,8 @@ fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
         let q = o.k.project(&c)?;
         let (u, v) = (q.x.round() as i64, q.y.round() as i64);
         let (w, h) = (o.k.width as i64, o.k.height as i64);
-        let near = (-2..=2).flat_map(|dv| (-2..=2).map(move |du| (u + du, v + dv))).filter(|&(x, y)| x >= 0 && y >= 0 && x < w && y < h);
-        let visible = near.clone().any(|(x, y)| {
+        let mut near = (-2..=2).flat_map(|dv| (-2..=2).map(move |du| (u + du, v + dv))).filter(|&(x, y)| x >= 0 && y >= 0 && x < w && y < h);
+        let visible = near.any(|(x, y)| {
             let d = o.depth_mm[(y * w + x) as usize];
             d > 0 && (d as f64 * 1e-3 - c.z).abs() < 0.01
         });
