@@ -56,9 +56,12 @@ don::params! {
         pub view_elevation_deg: f64 = 55.0,
         /// What follows each method's point in the pre-set views: none; cloud (the arm records the same views aimed at that point, not the workspace centre, and the planner's cloud fuses all views, as a robot looks closer at what it found: a target at a view's edge is then seen whole); or rematch (as cloud, and the descriptor is matched again over all views).
         pub second_look: SecondLook = SecondLook::Cloud,
-        /// How much wider than the part between them the pads open on each side, metres: a light rounded part the pads would land on and push aside (the caterpillar's end segment) wants about 0.01; a mug's handle, whose inner pad must fit inside the loop, 0 (docs/grasping.md).
+        /// How much wider than the part between them the pads open on each side, as far as the stroke allows, metres (measured within noise on the caterpillar's tail and worse on a mug's handle, whose inner pad must fit inside the loop: docs/grasping.md).
         #[range(0, 0.05)]
         pub opening_margin_m: f64 = 0.0,
+        /// The planner's score lost at the widest opening, in proportion below it: of the pinches that reach the target it prefers the narrower, which holds one part (a pinch along the caterpillar's chain buckles: docs/grasping.md); 0 scores antipodality and the distance to the target only.
+        #[range(0, 5)]
+        pub opening_weight: f64 = 0.2,
         /// Grasp candidates sampled per target.
         #[range(1, 1000000)]
         pub grasp_samples: u64 = 2000,
@@ -101,7 +104,7 @@ impl Params for GraspParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the reference scene (its gt/ places the keypoint)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<GraspParams>("grasp", 12, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth();
+    let def = KindDef::new::<GraspParams>("grasp", 13, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth();
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -167,7 +170,7 @@ mod run {
             fusion: p.match_fusion,
             views: don_sim::trial::ViewPreset { azimuths_deg: p.view_azimuths_deg.clone(), elevation_deg: p.view_elevation_deg },
             second_look: p.second_look,
-            plan: don_grasp::PlanParams { samples: p.grasp_samples as usize, opening_margin_m: p.opening_margin_m, ..Default::default() },
+            plan: don_grasp::PlanParams { samples: p.grasp_samples as usize, opening_margin_m: p.opening_margin_m, opening_weight: p.opening_weight, ..Default::default() },
             gripper: don_grasp::trials::simulated_gripper(),
             on_target_m: p.on_target_m,
             seed: ctx.seed(),

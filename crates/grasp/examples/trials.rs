@@ -3,7 +3,7 @@
 //! beside the oracle and random points.
 //! `cargo run --release -p don-grasp --example trials -- OBJECT[,OTHER…] KEYPOINT N [FIRST_SCENE [AZIMUTHS_DEG,… ELEVATION_DEG]]` (the target is the first object;
 //! several objects drop within 0.1·√n m, as the grasp stage's piles)
-//! `DON_SHEETS=DIR` writes each trial's contact sheet; `DON_FUSION` is the match fusion (best_view, views_agree); `DON_SECOND_LOOK` the second look (none, cloud, rematch); `DON_TARGET_WEIGHT`, `DON_CONE_DEG`, `DON_MIN_ANTIPODAL` and `DON_OPENING_MARGIN` override the planner's, to compare.
+//! `DON_SHEETS=DIR` writes each trial's contact sheet; `DON_FUSION` is the match fusion (best_view, views_agree); `DON_SECOND_LOOK` the second look (none, cloud, rematch); `DON_TARGET_WEIGHT`, `DON_OPENING_WEIGHT`, `DON_CONE_DEG`, `DON_MIN_ANTIPODAL` and `DON_OPENING_MARGIN` override the planner's, to compare.
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials, summarize};
 
@@ -45,6 +45,7 @@ fn main() -> anyhow::Result<()> {
             let env = |name: &str, default: f64| std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default);
             don_grasp::PlanParams {
                 target_weight: env("DON_TARGET_WEIGHT", d.target_weight),
+                opening_weight: env("DON_OPENING_WEIGHT", d.opening_weight),
                 cone_deg: env("DON_CONE_DEG", d.cone_deg),
                 min_antipodal: env("DON_MIN_ANTIPODAL", d.min_antipodal),
                 opening_margin_m: env("DON_OPENING_MARGIN", d.opening_margin_m),

@@ -38,6 +38,11 @@ pub struct PlanParams {
     pub opening_margin_m: f64,
     /// Score lost per 2 cm between the target and the nearer predicted contact.
     pub target_weight: f64,
+    /// Score lost at the widest opening (in proportion below it): of the pinches that reach the
+    /// target, the narrowest holds one part; a pad on the caterpillar's tip and the other three
+    /// segments on squeezes a chain that buckles out of the pads or folds into a pinch of the
+    /// end segment's sides (docs/grasping.md).
+    pub opening_weight: f64,
     /// Fewest cloud points between the pads.
     pub min_points: usize,
     /// Least antipodality of a grasp worth executing (a diagonal pinch of a box slips).
@@ -46,7 +51,7 @@ pub struct PlanParams {
 
 impl Default for PlanParams {
     fn default() -> Self {
-        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, opening_margin_m: 0.0, target_weight: 0.25, min_points: 6, min_antipodal: 0.5 }
+        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, opening_margin_m: 0.0, target_weight: 0.25, opening_weight: 0.2, min_points: 6, min_antipodal: 0.5 }
     }
 }
 
@@ -67,7 +72,8 @@ pub struct Grasp {
     pub tcp: Isometry3<f64>,
     /// Pad-to-pad opening for the approach (metres).
     pub opening_m: f64,
-    /// Antipodality − target_weight × (contact distance / 2 cm).
+    /// Antipodality − target_weight × (contact distance / 2 cm) − opening_weight × (opening /
+    /// the widest).
     pub score: f64,
     /// 1: both contact patches face the pads squarely (mean over the two patches of the
     /// normals' component along the closing axis).
@@ -222,7 +228,7 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
         }
         let (cl, cr) = (Point3::from(cl / nl as f64), Point3::from(cr / nr as f64));
         let contact_distance_m = (cl - target).norm().min((cr - target).norm());
-        let score = antipodal - params.target_weight * contact_distance_m / 0.02;
+        let score = antipodal - params.target_weight * contact_distance_m / 0.02 - params.opening_weight * open / gripper.stroke;
         if best.as_ref().is_none_or(|b| score > b.score) {
             best = Some(Grasp { tcp, opening_m: 2.0 * open, score, antipodal, contact_distance_m, feasible: 0 });
         }
