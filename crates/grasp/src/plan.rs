@@ -235,3 +235,54 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
     }
     best.map(|g| Grasp { feasible, ..g })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Three 1.8 cm balls in a row along x, 3 cm apart, resting on the table, as views from
+    /// above see them (the surface above a fifth of their height, not inside a neighbour),
+    /// sampled every 5°, with outward normals.
+    fn chain_of_balls() -> (PointCloud, f64) {
+        let r = 0.018;
+        let centres: Vec<Point3<f64>> = (0..3).map(|k| Point3::new(0.03 * k as f64, 0.0, r)).collect();
+        let mut cloud = PointCloud::default();
+        for c in &centres {
+            for i in 0..36 {
+                for j in 0..72 {
+                    let (theta, phi) = ((i as f64 + 0.5) * 5f64.to_radians(), j as f64 * 5f64.to_radians());
+                    let n = Vector3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+                    let p = c + n * r;
+                    if p.z < 0.2 * r || centres.iter().any(|o| o != c && (p - o).norm() < r) {
+                        continue;
+                    }
+                    cloud.points.push(p);
+                    cloud.normals.push(n);
+                }
+            }
+        }
+        (cloud, r)
+    }
+
+    /// The target at the first ball's outer pole: the pinch that reaches it narrowest is across
+    /// that ball (its 3.6 cm and the clearance); one pad on the pole and the other beyond the
+    /// second ball also reaches it, its predicted contact nearer the pole (here 0.2 cm against
+    /// 0.7), so without the opening's weight it wins (score 0.81 against 0.78), and squeezes a
+    /// chain. With the weight the planner pinches the one ball.
+    #[test]
+    fn the_narrower_of_two_pinches_that_reach_the_target_wins() {
+        let (cloud, r) = chain_of_balls();
+        let target = Point3::new(-r, 0.0, r);
+        let gripper = Gripper { pad_half: [0.009, 0.012, 0.03], palm_half: [0.073, 0.025, 0.036], stroke: 0.055, approach_m: 0.1 };
+        let plan = |opening_weight: f64| {
+            let params = PlanParams { opening_weight, ..Default::default() };
+            plan_grasp(&cloud, &target, &gripper, &params, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7)).expect("a grasp of the first ball")
+        };
+        let one_ball = 2.0 * r + 0.01;
+        let g = plan(PlanParams::default().opening_weight);
+        assert!(g.opening_m < one_ball, "default weight: opening {:.3} m, wider than one ball ({one_ball:.3} m): {g:?}", g.opening_m);
+        let g = plan(0.0);
+        assert!(g.opening_m > one_ball, "no weight: opening {:.3} m: the chain's pinch should have won here, or this test shows nothing: {g:?}", g.opening_m);
+    }
+}

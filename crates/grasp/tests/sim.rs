@@ -230,12 +230,13 @@ fn the_robot_moves_the_block_between_scenes() {
 /// Oracle grasps of a mug's handle: in the first twelve scenes (from 5000) where mug_0 stands
 /// with its handle turned toward the robot (whose side every view is on), the true handle point
 /// handed to the planner gets a grasp that lifts the mug with a pad on the handle (within 4 cm
-/// of its outermost point: the loop is 5–6 cm tall) in at least seven, and succeeds (a pad
-/// within the 2 cm) in at least four. Measured over five of the planner's random
-/// streams (trial seeds 1–5): lifted by the handle in 8, 9, 11, 12 and 11 of 12, within 2 cm in
-/// 6, 6, 6, 8 and 5; where it misses 2 cm the first pad to arrive pushed the handle along and
-/// the mug turned before the second closed (docs/grasping.md). Scenes are picked by the truth;
-/// the planner only sees the views.
+/// of its outermost point: the loop is 5–6 cm tall) in at least nine, and succeeds (a pad
+/// within the 2 cm) in at least six. Measured over five of the planner's random
+/// streams (trial seeds 1–5) at grasp v13: lifted by the handle in 11, 10, 12, 12 and 12 of 12,
+/// within 2 cm in 8, 7, 8, 9 and 6 (v10's planner: 8, 9, 11, 12, 11 and 6, 6, 6, 8, 5); where it
+/// misses 2 cm the first pad to arrive pushed the handle along and the mug turned before the
+/// second closed (docs/grasping.md). Scenes are picked by the truth; the planner only sees the
+/// views.
 #[test]
 fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
     let spec = |i: u64| ScanSpec {
@@ -262,8 +263,8 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
     let succeeded = oracle.iter().filter(|r| r.success == 1).count();
     let scenes: Vec<u64> = specs.iter().map(|s| s.scene_index).collect();
     let outcomes: Vec<_> = oracle.iter().map(|r| (r.held, r.contact_distance_m)).collect();
-    assert!(by_handle >= 7, "lifted by the handle in {by_handle} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
-    assert!(succeeded >= 4, "a pad within 2 cm of the handle point in {succeeded} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
+    assert!(by_handle >= 9, "lifted by the handle in {by_handle} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
+    assert!(succeeded >= 6, "a pad within 2 cm of the handle point in {succeeded} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
 }
 
 /// The second look: in scene 5014 the caterpillar's tail lies beyond every pre-set view (aimed
