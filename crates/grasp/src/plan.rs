@@ -274,7 +274,7 @@ mod tests {
     fn the_narrower_of_two_pinches_that_reach_the_target_wins() {
         let (cloud, r) = chain_of_balls();
         let target = Point3::new(-r, 0.0, r);
-        let gripper = Gripper { pad_half: [0.009, 0.012, 0.03], palm_half: [0.073, 0.025, 0.036], stroke: 0.055, approach_m: 0.1 };
+        let gripper = crate::trials::simulated_gripper();
         let plan = |opening_weight: f64| {
             let params = PlanParams { opening_weight, ..Default::default() };
             plan_grasp(&cloud, &target, &gripper, &params, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7)).expect("a grasp of the first ball")
