@@ -234,7 +234,7 @@ pub fn run_trials(
         if let Some((dir, reference)) = &setup.sheets {
             let outcome: Vec<String> = rows[rows.len() - METHODS.len()..]
                 .iter()
-                .map(|r| format!("{} {}", r.method, if r.success == 1 { "success" } else if r.held == 1 { "held off target" } else if r.planned == 1 { "dropped" } else if r.match_found == 1 { "no grasp" } else { "not found" }))
+                .map(|r| format!("{} {}", r.method, if r.success == 1 { "success" } else if r.held == 1 { "held off target" } else if r.pinched == 1 { "dropped" } else if r.planned == 1 { "closed on nothing" } else if r.match_found == 1 { "no grasp" } else { "not found" }))
                 .collect();
             let mut tiles = vec![Tile { caption: reference.caption.clone(), width: reference.width, height: reference.height, rgb: reference.rgb.clone() }];
             for (i, (o, view)) in seen.iter().zip(&views).enumerate() {
