@@ -39,9 +39,9 @@ pub struct PlanParams {
     /// Score lost per 2 cm between the target and the nearer predicted contact.
     pub target_weight: f64,
     /// Score lost at the widest opening (in proportion below it): of the pinches that reach the
-    /// target, the narrowest holds one part; a pad on the caterpillar's tip and the other three
-    /// segments on squeezes a chain that buckles out of the pads or folds into a pinch of the
-    /// end segment's sides (docs/grasping.md).
+    /// target, the narrowest holds one part; a pad on the caterpillar's tip and the other two or
+    /// three segments along squeezes a chain that buckles out of the pads or folds into a pinch
+    /// of the end segment's sides (docs/grasping.md).
     pub opening_weight: f64,
     /// Fewest cloud points between the pads.
     pub min_points: usize,
