@@ -163,8 +163,137 @@ fn a_consumer_of_a_damaged_input_names_it_and_the_fix() {
     let file = p.artifact_dir_after_run("pipelines/d.toml", "a").join("out.txt");
     project::tamper(&file);
     let out = p.don(&["run", "pipelines/d.toml"]);
-    assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("its input `a` (") && stderr(&out).contains("is damaged: `don cache verify --remove-damaged`"), "{}", stderr(&out));
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert!(stderr(&out).contains("input `a` (artifact ") && stderr(&out).contains("is damaged: its files digest to") && stderr(&out).contains("`don cache verify --remove-damaged`"), "{}", stderr(&out));
+}
+
+/// Issue 32's first failure: a bit flipped in an input, a consumer with a
+/// new key. The consumer must not start, and after the repair every
+/// artifact must be what an empty cache gives.
+#[test]
+fn a_damaged_input_is_never_used_and_the_repair_leaves_only_right_artifacts() {
+    const DECL: &str = "[pipeline]\nname = \"d\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\ntext = \"B\"\n";
+    let p = Project::new();
+    p.write("pipelines/d.toml", DECL);
+    let a = p.artifact_dir_after_run("pipelines/d.toml", "a");
+    project::flip_bit(&a.join("out.txt"), 0, false);
+    p.write("pipelines/d.toml", &DECL.replace("\"B\"", "\"B2\""));
+    let out = p.don(&["run", "pipelines/d.toml"]);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert!(stderr(&out).contains("input `a` (artifact ") && stderr(&out).contains("`don cache verify --remove-damaged`"), "{}", stderr(&out));
+    assert_eq!(p.runs(), ["a A", "b B"], "b started from a damaged input");
+    let verify = p.don(&["cache", "verify"]);
+    assert_eq!(verify.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&verify.stdout).contains("corrupt"));
+    p.ok(&["cache", "verify", "--remove-damaged"]);
+    p.ok(&["run", "pipelines/d.toml"]);
+    assert_eq!(read(&p.artifact_dir("pipelines/d.toml", "b").join("out.txt")), "B2|A");
+    // The same declaration in an empty cache gives the same artifacts.
+    let fresh = Project::new();
+    fresh.write("pipelines/d.toml", &DECL.replace("\"B\"", "\"B2\""));
+    fresh.ok(&["run", "pipelines/d.toml"]);
+    for stage in ["a", "b"] {
+        assert_eq!(p.artifact_dir("pipelines/d.toml", stage).file_name(), fresh.artifact_dir("pipelines/d.toml", stage).file_name());
+    }
+    let (ours, theirs) = (digests(&p), digests(&fresh));
+    assert!(theirs.iter().all(|d| ours.contains(d)), "{ours:?}\n{theirs:?}");
+    // The third: `b` as first declared, built before the damage.
+    assert!(p.ok(&["cache", "verify"]).contains("3 artifacts, all intact"));
+}
+
+/// Every artifact's key and digest, read from the provenance files.
+fn digests(p: &Project) -> Vec<(String, String)> {
+    let mut out: Vec<(String, String)> = p
+        .artifacts()
+        .iter()
+        .filter_map(|k| {
+            let prov: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p.path().join(format!("cache/artifacts/{k}/.don/provenance.json"))).ok()?).ok()?;
+            Some((k.clone(), prov["digest"].as_str()?.to_string()))
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+/// A flip that leaves size, mtime and inode as they were passes the cheap
+/// check (as it would cargo's); the consumer's provenance records the
+/// fingerprint its check saw, so verify knows it may have read the damage
+/// and removes it with the input.
+#[test]
+fn damage_invisible_to_stat_is_removed_with_what_read_it() {
+    const DECL: &str = "[pipeline]\nname = \"d\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\ntext = \"B\"\n[stages.c]\nkind = \"test.write\"\ninputs = [\"b\"]\ntext = \"C\"\n";
+    let p = Project::new();
+    p.write("pipelines/d.toml", "[pipeline]\nname = \"d\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n");
+    let a = p.artifact_dir_after_run("pipelines/d.toml", "a");
+    project::flip_bit(&a.join("out.txt"), 0, true);
+    p.write("pipelines/d.toml", DECL);
+    p.ok(&["run", "pipelines/d.toml"]);
+    assert_eq!(read(&p.artifact_dir("pipelines/d.toml", "b").join("out.txt")), "B|@", "the flip went unseen, as planned");
+    let verify = String::from_utf8_lossy(&p.don(&["cache", "verify"]).stdout).into_owned();
+    assert!(verify.contains("corrupt") && verify.contains("built from input `a`") && verify.contains("built from an artifact built from damaged content"), "{verify}");
+    let repaired = p.ok(&["cache", "verify", "--remove-damaged"]);
+    assert_eq!(repaired.lines().filter(|l| l.starts_with("removed ") && l.len() == 20).count(), 3, "{repaired}");
+    p.ok(&["run", "pipelines/d.toml"]);
+    assert_eq!(read(&p.artifact_dir("pipelines/d.toml", "c").join("out.txt")), "C|B|A");
+    assert!(p.ok(&["cache", "verify"]).contains("3 artifacts, all intact"));
+}
+
+/// An artifact whose provenance says it was built from other content than
+/// its input holds goes with everything built from it; its input stays.
+#[test]
+fn an_artifact_built_from_other_input_content_goes_with_its_descendants() {
+    let p = Project::new();
+    p.write("pipelines/chain.toml", project::CHAIN);
+    p.ok(&["run", "pipelines/chain.toml"]);
+    let b = p.artifact_dir("pipelines/chain.toml", "b");
+    let prov_path = b.join(".don/provenance.json");
+    let mut prov: serde_json::Value = serde_json::from_str(&read(&prov_path)).unwrap();
+    prov["inputs"][0]["digest"] = "0".repeat(64).into();
+    project::tamper(&prov_path);
+    std::fs::write(&prov_path, serde_json::to_vec_pretty(&prov).unwrap()).unwrap();
+    let out = p.don(&["cache", "verify"]);
+    assert_eq!(out.status.code(), Some(3));
+    let said = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(said.contains("built from input `a`") && said.contains("which digests to") && said.matches("built from an artifact built from damaged content").count() == 1, "{said}");
+    p.ok(&["cache", "verify", "--remove-damaged"]);
+    assert_eq!(p.artifacts().len(), 2, "a and d stay");
+    p.ok(&["run", "pipelines/chain.toml"]);
+    assert_eq!(p.runs().len(), 6, "b and c recomputed, nothing else");
+}
+
+/// Damage while a stage reads its input: the build is not published.
+#[test]
+fn an_input_damaged_while_the_stage_runs_drops_its_build() {
+    let p = Project::new();
+    p.write("pipelines/d.toml", "[pipeline]\nname = \"d\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\nsleep_ms = 1500\n");
+    p.don(&["run", "pipelines/d.toml", "--until", "a"]);
+    let a = p.artifact_dir("pipelines/d.toml", "a");
+    let run = p.command(&["run", "pipelines/d.toml"]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    p.wait_for("pids/b");
+    project::tamper(&a.join("out.txt"));
+    let out = run.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert!(stderr(&out).contains("found after the stage ran; its build was dropped"), "{}", stderr(&out));
+    assert_eq!(p.artifacts().len(), 1, "b was not published");
+}
+
+/// A truncated provenance.json: the artifact is named as damaged with the
+/// fix, before anything is built on top of it.
+#[test]
+fn a_truncated_provenance_is_named_with_remove_damaged() {
+    let p = Project::new();
+    p.write("pipelines/d.toml", "[pipeline]\nname = \"d\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\n");
+    let prov = p.artifact_dir_after_run("pipelines/d.toml", "a").join(".don/provenance.json");
+    let text = read(&prov);
+    project::tamper(&prov);
+    std::fs::write(&prov, &text[..text.len() / 2]).unwrap();
+    let out = p.don(&["run", "pipelines/d.toml"]);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert!(stderr(&out).contains("is published but damaged") && stderr(&out).contains("`don cache verify --remove-damaged`"), "{}", stderr(&out));
+    assert_eq!(p.runs().len(), 2, "nothing was recomputed");
+    p.ok(&["cache", "verify", "--remove-damaged"]);
+    p.ok(&["run", "pipelines/d.toml"]);
+    assert!(p.ok(&["cache", "verify"]).contains("2 artifacts, all intact"));
 }
 
 #[test]

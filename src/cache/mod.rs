@@ -6,6 +6,7 @@
 //!   artifacts/KEY/        a published artifact: the stage's files, read-only,
 //!     .don/provenance.json  key, digest, kind, version, params, seed, inputs, times, log name
 //!     .don/log.txt          what the worker printed
+//!     .don/fingerprint      stat fingerprint of its files when last hashed (integrity.rs)
 //!   tmp/KEY.HOST.PID.N/   an artifact being built; never read as a result
 //!   locks/KEY.lock        the lease of the process computing KEY (lease.rs)
 //!   failed/KEY.log        the log of the last failed attempt at KEY
@@ -28,6 +29,7 @@
 
 mod digest;
 mod index;
+pub mod integrity;
 mod key;
 pub mod lease;
 pub mod space;
@@ -72,7 +74,12 @@ pub struct InputRecord {
     pub stage: String,
     pub kind: String,
     pub key: String,
+    /// The input's digest, checked against its files before the stage started.
     pub digest: String,
+    /// The input's stat fingerprint when it was checked (`integrity`); none
+    /// in artifacts made before inputs were checked.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fingerprint: Option<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -228,6 +235,9 @@ impl Cache {
         File::open(&tmp_prov)?.sync_all()?;
         std::fs::rename(&tmp_prov, meta.join("provenance.json"))?;
         make_read_only(&build.path)?;
+        // After the chmods (which leave mtimes alone) and before the rename (which keeps inodes).
+        let fingerprint = integrity::fingerprint(&build.path)?;
+        integrity::record_fingerprint(&build.path, &fingerprint)?;
         std::fs::rename(&build.path, &dest)?;
         if let Ok(d) = File::open(self.root.join("artifacts")) {
             let _ = d.sync_all();
@@ -311,26 +321,16 @@ pub fn remove_tree(path: &Path) -> Result<()> {
     }
 }
 
-/// Recompute every artifact's digest and check the index (when there is
-/// one to check) against the store. Writes nothing.
-pub fn verify(cache: &Cache, index: Option<&Index>) -> Result<Vec<String>> {
-    let mut problems = Vec::new();
+/// Recompute every artifact's digest, judge each against its recorded
+/// inputs (`integrity::judge`), and check the index (when there is one to
+/// check) against the store. Writes nothing.
+pub fn verify(cache: &Cache, index: Option<&Index>) -> Result<integrity::Verdict> {
     let keys = cache.artifact_keys()?;
-    for key in &keys {
-        match cache.read_provenance(key) {
-            Err(e) => problems.push(format!("{}: no readable provenance ({e})", short(key))),
-            Ok(p) if p.key != *key => problems.push(format!("{}: provenance names key {}", short(key), short(&p.key))),
-            Ok(p) => match digest_dir(&cache.artifact_path(key)) {
-                Ok(d) if d == p.digest => {}
-                Ok(d) => problems.push(format!("{}: corrupt: digest {} but provenance says {} (stage `{}` of `{}`)", short(key), short(&d), short(&p.digest), p.stage, p.pipeline)),
-                Err(e) => problems.push(format!("{}: unreadable: {e}", short(key))),
-            },
-        }
-    }
+    let mut verdict = integrity::judge(cache, &keys);
     for key in index.map(Index::record_keys).transpose()?.unwrap_or_default() {
         if keys.binary_search(&key).is_err() {
-            problems.push(format!("{}: in the index but missing from the store", short(&key)));
+            verdict.problems.push(format!("{}: in the index but missing from the store", short(&key)));
         }
     }
-    Ok(problems)
+    Ok(verdict)
 }

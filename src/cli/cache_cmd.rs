@@ -16,22 +16,22 @@ pub fn verify(app: &App, remove_damaged: bool) -> Result<()> {
         }
         Err(e) => return Err(e),
     };
-    let problems = verify_store(&cache, index.as_ref())?;
+    let verdict = verify_store(&cache, index.as_ref())?;
+    let problems = &verdict.problems;
     let n = cache.artifact_keys()?.len();
     if problems.is_empty() {
         println!("{n} artifacts, all intact");
         return Ok(());
     }
-    for p in &problems {
+    for p in problems {
         println!("{p}");
     }
     if let Some(index) = index.as_ref().filter(|_| remove_damaged) {
-        for key in cache.artifact_keys()? {
-            let ok = cache.read_provenance(&key).ok().is_some_and(|p| crate::cache::digest_dir(&cache.artifact_path(&key)).ok().as_deref() == Some(p.digest.as_str()));
-            if !ok {
-                cache.remove_artifact(&key)?;
-                index.remove_record(&key)?;
-            }
+        // The damaged, those built from other content than their inputs', and their descendants.
+        for key in &verdict.remove {
+            cache.remove_artifact(key)?;
+            index.remove_record(key)?;
+            println!("removed {}", crate::cache::short(key));
         }
         for key in index.record_keys()? {
             if !cache.artifact_path(&key).exists() {

@@ -144,12 +144,16 @@ pub struct RunSummary {
     pub computed: Vec<NodeId>,
     pub cached: Vec<NodeId>,
     pub failed: Vec<(NodeId, String)>,
+    /// Stages that did not start (or publish) because an input is damaged.
+    pub damaged: Vec<(NodeId, String)>,
     pub provenance: BTreeMap<NodeId, Provenance>,
 }
 
 enum Outcome {
     Done { prov: Provenance, computed: bool },
     Failed(String),
+    /// An input (or the key's own published artifact) is damaged: exit 3, nothing built from it.
+    Damaged(String),
 }
 
 /// Run what is stale. Returns an error if any stage failed or on interrupt,
@@ -219,6 +223,10 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
                     failed_any = true;
                     summary.failed.push((id, why));
                 }
+                Outcome::Damaged(why) => {
+                    failed_any = true;
+                    summary.damaged.push((id, why));
+                }
             }
         }
     });
@@ -235,6 +243,9 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
     }
     if cancel.load(Ordering::SeqCst) {
         return Err(Error::Interrupted);
+    }
+    if let Some((_, why)) = summary.damaged.first() {
+        return Err(Error::cache(&cache.root, why.clone()));
     }
     match summary.failed.as_slice() {
         [] => recorded.map(|()| summary),
@@ -297,6 +308,11 @@ fn compute(
     if !forced && let Some(p) = cache.lookup(key) {
         reporter.finish_cached(bar, &label, key);
         return Outcome::Done { prov: p, computed: false };
+    }
+    // Nothing is built from an input whose files are not the ones it published (cache::integrity).
+    if let Err(why) = crate::cache::integrity::unreadable_published(cache, key).map_or_else(|| crate::cache::integrity::check_inputs(cache, &inputs), Err) {
+        reporter.failed(bar, &label, &why, None);
+        return Outcome::Damaged(why);
     }
     if forced {
         // A forced run computes from nothing: a checkpoint left by an
@@ -386,6 +402,16 @@ fn compute(
         return Outcome::Failed(why);
     }
     let duration = t0.elapsed().as_secs_f64();
+    // Damaged while the stage read them: its build is dropped (cheap when nothing changed).
+    let checked = match crate::cache::integrity::check_inputs(cache, &inputs) {
+        Ok(again) => again,
+        Err(why) => {
+            cache.abandon(build);
+            let why = format!("{why} (found after the stage ran; its build was dropped)");
+            reporter.failed(bar, &label, &why, None);
+            return Outcome::Damaged(why);
+        }
+    };
     let (pipeline, stage) = (&graph.pipelines[node.uses[0].0].name, &node.uses[0].1);
     let published = cache.publish(build, &lock, |digest| Provenance {
         key: key.to_string(),
@@ -394,7 +420,7 @@ fn compute(
         version: node.def.version,
         params: node.params.clone(),
         seed: node.seed,
-        inputs: inputs.iter().map(|(stage, kind, p)| InputRecord { stage: stage.clone(), kind: kind.clone(), key: p.key.clone(), digest: p.digest.clone() }).collect(),
+        inputs: inputs.iter().zip(&checked).map(|((stage, kind, p), c)| InputRecord { stage: stage.clone(), kind: kind.clone(), key: p.key.clone(), digest: p.digest.clone(), fingerprint: Some(c.fingerprint().to_string()) }).collect(),
         pipeline: pipeline.clone(),
         stage: stage.clone(),
         started_unix,

@@ -91,6 +91,28 @@ pub fn tamper(file: &Path) {
     std::fs::write(file, "tampered").unwrap();
 }
 
+/// Flips one bit of a (read-only) file of a published artifact in place: same
+/// size, same inode; with `keep_mtime` its modification time is put back, as
+/// the disk's own bit rot would leave it.
+pub fn flip_bit(file: &Path, offset: u64, keep_mtime: bool) {
+    use std::io::{Read, Seek, SeekFrom, Write};
+    let meta = std::fs::metadata(file).unwrap();
+    let mut perm = meta.permissions();
+    #[allow(clippy::permissions_set_readonly_false)]
+    perm.set_readonly(false);
+    std::fs::set_permissions(file, perm).unwrap();
+    let mut f = std::fs::OpenOptions::new().read(true).write(true).open(file).unwrap();
+    let mut b = [0u8];
+    f.seek(SeekFrom::Start(offset)).unwrap();
+    f.read_exact(&mut b).unwrap();
+    b[0] ^= 1;
+    f.seek(SeekFrom::Start(offset)).unwrap();
+    f.write_all(&b).unwrap();
+    if keep_mtime {
+        f.set_modified(meta.modified().unwrap()).unwrap();
+    }
+}
+
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
