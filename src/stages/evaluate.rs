@@ -13,9 +13,12 @@
 //! `figure3c_<mode>.png` (CDF of the fraction of object pixels closer than
 //! the truth), `cdf.json` (the curves, for suites), `headline.txt` (printed
 //! by `don run`), and for D = 2 `figure4_scatter.png`. The `keypoints` mode
-//! (`don_eval::keypoints`) looks named keypoints up across scenes and
-//! instances of a class, seen and unseen objects apart: `keypoints.csv` and
-//! summaries `keypoints`, `keypoints_seen`, `keypoints_unseen`. The work is
+//! (`don_eval::keypoints`) looks every named keypoint up `lookups_per_keypoint`
+//! times across scenes and instances of a class, seen and unseen objects apart:
+//! `keypoints.csv`, summaries `keypoints`, `keypoints_seen`, `keypoints_unseen`,
+//! and per keypoint (`keypoints_summary.json`, a table in the headline) the
+//! median 3D error, within 2 cm, swapped and off the object, over the image and
+//! on the object, beside chance and the oracle. The work is
 //! `don_eval::heldout::run`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
@@ -29,8 +32,11 @@ don::params! {
         /// Ground-truth matches per pair (the authors: 100).
         #[range(1, 10_000)]
         pub matches_per_pair: u64 = 100,
-        /// Which pairs: within_scene, across_scene (the paper's headline), keypoints (named keypoints across scenes and instances of a class; `keypoints.csv`).
+        /// Which pairs: within_scene, across_scene (the paper's headline), keypoints (named keypoints across scenes and instances of a class; `keypoints.csv`, `keypoints_summary.json`).
         pub modes: Vec<EvalMode> = vec![EvalMode::WithinScene, EvalMode::AcrossScene],
+        /// The keypoints mode's lookups of every keypoint (each keypoint the same number, so none rests on a few).
+        #[range(1, 10_000)]
+        pub lookups_per_keypoint: u64 = 30,
         /// Within-scene pairs need this much camera translation, metres (the authors: 5 cm).
         #[range(0, 2)]
         pub min_translation_m: f64 = 0.05,
@@ -61,7 +67,7 @@ impl Params for EvaluateParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "held-out scans (their gt/ gives the truth)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<EvaluateParams>("evaluate", 5, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth();
+    let def = KindDef::new::<EvaluateParams>("evaluate", 6, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth().with_threads(|p: &EvaluateParams| p.torch_threads);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -109,6 +115,7 @@ mod run {
         let eval = EvalConfig {
             pairs: p.pairs,
             matches_per_pair: p.matches_per_pair,
+            lookups_per_keypoint: p.lookups_per_keypoint,
             modes: p.modes.iter().map(|m| m.to_string()).collect(),
             min_translation_m: p.min_translation_m,
             area_limit_m: p.area_limit_m,

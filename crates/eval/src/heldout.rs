@@ -2,7 +2,8 @@
 //! scene, and across scenes: other configurations of the same objects), take
 //! exact ground-truth matches from the simulator's `gt/`, score the model's
 //! best matches (eq. 6) and, on the same rows, chance's; write
-//! `matches.csv`, `summary.json`, `cdf.json`, the figures and `headline.txt`.
+//! `matches.csv`, `summary.json`, `cdf.json`, the figures and `headline.txt` (in the
+//! `keypoints` mode also `keypoints.csv` and `keypoints_summary.json`, per keypoint).
 //!
 //! Chance is a "best match" drawn uniformly at random: on B's object mask
 //! for the masked metrics, over the whole image for the others; for the
@@ -28,6 +29,8 @@ use std::path::Path;
 pub struct EvalConfig {
     pub pairs: u64,
     pub matches_per_pair: u64,
+    /// The `keypoints` mode's lookups of each keypoint.
+    pub lookups_per_keypoint: u64,
     /// `within_scene` and/or `across_scene`.
     pub modes: Vec<String>,
     pub min_translation_m: f64,
@@ -70,14 +73,17 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
     let mut curves = serde_json::Map::new();
     let mut csv_rows: Vec<(Vec<String>, MatchRow)> = Vec::new();
     let mut headlines = Vec::new();
-    let total = cfg.modes.len() as u64 * cfg.pairs;
+    let keypoint_count = cfg.keypoints.keypoints.values().flatten().map(|k| &k.name).collect::<std::collections::BTreeSet<_>>().len() as u64;
+    let lookups = cfg.lookups_per_keypoint * keypoint_count;
+    let total = cfg.modes.iter().map(|m| if m == "keypoints" { lookups } else { cfg.pairs }).sum();
     let mut done = 0;
+    let mut per_keypoint = BTreeMap::new();
     for mode in &cfg.modes {
         if mode == "keypoints" {
             let mut describe_frame = |h: &HeldOut, f: usize| describe(&h.scene.path(&names::rgb(f)));
             let base = done;
-            let rows = crate::keypoints::lookups(cfg.pairs, held, &cfg.keypoints, &mut describe_frame, &mut rng, &mut chance_rng, &mut |n| progress(base + n, total, mode))?;
-            done = base + cfg.pairs;
+            let rows = crate::keypoints::lookups(cfg.lookups_per_keypoint, held, &cfg.keypoints, &mut describe_frame, &mut rng, &mut chance_rng, &mut |n| progress(base + n, total, mode))?;
+            done = base + lookups;
             if rows.is_empty() {
                 println!("keypoints: skipped, no two held-out scenes show a keypoint of objects of one class");
                 continue;
@@ -86,11 +92,16 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
                 let (model, chance): (Vec<MatchRow>, Vec<MatchRow>) = g.iter().map(|r| (r.model.clone(), r.chance.clone())).unzip();
                 let s = summarize_mode(group, &model, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
                 let line = crate::keypoints::headline(group, &g, &s.model);
-                println!("{line}");
+                let keypoints = crate::keypoints::summarize(&g);
+                let table = crate::keypoints::table(group, &keypoints);
+                println!("{line}\n{table}");
                 headlines.push(line);
+                headlines.push(table);
                 summaries.insert(group.to_string(), s);
+                per_keypoint.insert(group.to_string(), keypoints);
             }
             std::fs::write(out.join("keypoints.csv"), crate::keypoints::to_csv(&rows))?;
+            std::fs::write(out.join("keypoints_summary.json"), serde_json::to_vec_pretty(&per_keypoint)?)?;
             continue;
         }
         let within = mode == "within_scene";
@@ -113,7 +124,8 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
             let (mask, on_mask) = object_pixels(&tb);
             let k = sb.scene.camera;
             let points = |px: u32| camera_point(&tb, &k, px);
-            let fbv = FrameB { descriptors: &db, mask: &mask, points: &points };
+            let salt = [sb.index, fb as u64, sa.index, fa as u64].into_iter().fold(0, don_geometry::rng::mix_seed);
+            let fbv = FrameB { descriptors: &db, mask: &mask, points: &points, tie_salt: salt };
             let pair_rows = crate::metrics::evaluate_pair(&da, &fbv, &truth);
             for ((a, b), r) in truth.iter().zip(&pair_rows) {
                 let ex = [mode.clone(), pairs_done.to_string(), sa.index.to_string(), fa.to_string(), sb.index.to_string(), fb.to_string()];

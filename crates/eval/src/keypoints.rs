@@ -1,15 +1,21 @@
 //! The `keypoints` mode of `evaluate` (the authors' `evaluate_network_cross_scene_keypoints`):
 //! a named keypoint (the caterpillar's tail, a shoe's heel) is clicked in the frame of one
 //! scene that sees it best, and looked up by its descriptor in a frame of another scene that
-//! shows it: the same object in another configuration, or another instance of its class. The
-//! rows have the authors' columns (pixel error, 3D error, fraction of object pixels closer),
-//! chance's on the same rows beside them, and say whether B's object was among those the
-//! model trained on (`seen`), so class generalisation and instance specificity are numbers.
+//! shows it: the same object in another configuration, or another instance of its class. Every
+//! keypoint gets the same number of lookups. The rows have the authors' columns (pixel error,
+//! 3D error, fraction of object pixels closer; the `_masked` ones restricted to the target's
+//! own object), chance's on the same rows beside them, where each match landed (on the object,
+//! swapped: nearer another named keypoint of it than the target), and say whether B's object
+//! was among those the model trained on (`seen`), so class generalisation and instance
+//! specificity are numbers. Per keypoint, [`summarize`] gives the median 3D error, the
+//! fraction within 2 cm, swapped and off the object, over the whole image and on the object,
+//! the model's beside chance's and the oracle's; [`table`] prints them.
 
-use crate::metrics::{Descriptors, FrameB, MatchRow, chance_match, evaluate_match};
+use crate::metrics::{Descriptors, FrameB, MatchRow, chance_match_at, evaluate_match_at, median};
 use anyhow::Result;
 use don_dataset::rng::SplitMix64;
 use don_geometry::Keypoint;
+use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 
 use crate::heldout::HeldOut;
@@ -23,9 +29,30 @@ pub struct KeypointSources {
     pub trained_objects: Option<BTreeSet<String>>,
 }
 
-/// One scored keypoint lookup.
+/// Where a best match (or chance's pick, or the true pixel) landed in B, as the truth sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Landing {
+    /// On the target's own object (B's object mask).
+    pub on_object: bool,
+    /// On the object and nearer another named keypoint of it than the target: the object's
+    /// ends (or two parts) swapped. A match off the object is never a swap, whatever it lies
+    /// nearest: that failure is `on_object` false.
+    pub swapped: bool,
+}
+
+/// Where B's pixel with camera-frame point `point` (None: no true depth) lands, for a target
+/// keypoint at `target` and the object's other named keypoints at `others` (camera frame too).
+pub fn landing(on_object: bool, point: Option<[f64; 3]>, target: [f64; 3], others: &[[f64; 3]]) -> Landing {
+    let d = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    let swapped = on_object && point.is_some_and(|x| others.iter().any(|&o| d(x, o) < d(x, target)));
+    Landing { on_object, swapped }
+}
+
+/// One scored keypoint lookup. The `_masked` columns of `model` and `chance` restrict the best
+/// match (and chance's pick) to B's object: the target's own object, not every object in B.
 #[derive(Debug, Clone)]
 pub struct KeypointRow {
+    pub class: String,
     pub keypoint: String,
     pub object_a: String,
     pub object_b: String,
@@ -39,21 +66,35 @@ pub struct KeypointRow {
     pub pixel_b: (u32, u32),
     pub model: MatchRow,
     pub chance: MatchRow,
+    /// Where the model's best match landed: over the whole image, restricted to the object.
+    pub model_landing: [Landing; 2],
+    /// Where chance's picks landed: a random pixel of the image, of the object.
+    pub chance_landing: [Landing; 2],
+    /// Where the true pixel lies (the oracle's pick, scored by the same rule), and its 3D
+    /// error (0 where it has a true depth, as it always has: the keypoint's pixel shows it).
+    pub oracle_landing: Landing,
+    pub oracle_error_m: f64,
 }
 
 /// A (scene, object) with the keypoint of that name.
 struct Holder<'h> {
     held: &'h HeldOut,
     object: &'h str,
+    object_id: u32,
     class: &'h str,
     keypoint: &'h Keypoint,
 }
 
-/// Draws up to `pairs` lookups: scene A, an object there and one of its keypoints; scene B
+/// Draws `per_keypoint` lookups of every keypoint (a class's keypoint name: the caterpillar's
+/// tail, a mug's handle), so that no keypoint's numbers rest on a few lookups: scene A, an
+/// object there with that keypoint, the frame that shows it best (the user's click); scene B
 /// (another scene) holding an object of the same class with a keypoint of that name, and a
-/// frame of B that shows it. `describe(scene, frame)` gives a frame's descriptors.
+/// random frame of B that shows it. A keypoint that no two scenes show gets fewer (after 20
+/// tries per lookup asked for). `describe(scene, frame)` gives a frame's descriptors. The
+/// draws come from `rng`, chance's picks from `chance_rng` only, so the model's rows do not
+/// depend on chance's seed.
 pub fn lookups(
-    pairs: u64,
+    per_keypoint: u64,
     held: &[HeldOut],
     sources: &KeypointSources,
     describe: &mut dyn FnMut(&HeldOut, usize) -> Result<Descriptors>,
@@ -65,59 +106,101 @@ pub fn lookups(
     for h in held {
         for o in &h.scene.objects {
             for k in sources.keypoints.get(&o.name).into_iter().flatten() {
-                holders.push(Holder { held: h, object: &o.name, class: &o.class, keypoint: k });
+                holders.push(Holder { held: h, object: &o.name, object_id: o.id, class: &o.class, keypoint: k });
             }
         }
     }
+    let keys: BTreeSet<(&str, &str)> = holders.iter().map(|h| (h.class, h.keypoint.name.as_str())).collect();
     let mut rows = Vec::new();
-    let mut tries = 0;
-    while (rows.len() as u64) < pairs && tries < pairs * 20 && !holders.is_empty() {
-        tries += 1;
-        let a = &holders[rng.below(holders.len())];
-        let partners: Vec<&Holder<'_>> =
-            holders.iter().filter(|b| b.held.index != a.held.index && b.class == a.class && b.keypoint.name == a.keypoint.name).collect();
-        if partners.is_empty() {
-            continue;
-        }
-        let b = partners[rng.below(partners.len())];
-        let (Some(ka), Some(kb)) = (a.held.truth.keypoint(a.object, a.keypoint), b.held.truth.keypoint(b.object, b.keypoint)) else { continue };
-        let Some((fa, ua, va)) = a.held.truth.best_keypoint_view(&ka)? else { continue };
-        // A random frame of B that shows the keypoint: frames in a random order, the first that does.
-        let n = b.held.scene.frames();
-        let start = rng.below(n);
-        let mut found = None;
-        for step in 0..n {
-            let f = (start + step) % n;
-            let t = b.held.truth.frame(f)?;
-            if let Some((_, u, v)) = b.held.truth.keypoint_pixel(&t, f, &kb) {
-                found = Some((f, u, v, t));
+    for (class, name) in keys {
+        let these: Vec<&Holder<'_>> = holders.iter().filter(|h| h.class == class && h.keypoint.name == name).collect();
+        let (mut got, mut tries) = (0, 0);
+        while got < per_keypoint && tries < per_keypoint * 20 {
+            tries += 1;
+            let a = these[rng.below(these.len())];
+            let partners: Vec<&Holder<'_>> = these.iter().copied().filter(|b| b.held.index != a.held.index).collect();
+            if partners.is_empty() {
                 break;
             }
+            let b = partners[rng.below(partners.len())];
+            let Some(row) = lookup(a, b, held_keypoints(sources, b), sources, describe, rng, chance_rng)? else { continue };
+            rows.push(row);
+            got += 1;
+            progress(rows.len() as u64);
         }
-        let Some((fb, ub, vb, tb)) = found else { continue };
-        let (da, db) = (describe(a.held, fa)?, describe(b.held, fb)?);
-        let cam = b.held.scene.camera;
-        let (mask, on_mask) = crate::heldout::object_pixels(&tb);
-        let points = |px: u32| crate::heldout::camera_point(&tb, &cam, px);
-        let fbv = FrameB { descriptors: &db, mask: &mask, points: &points };
-        let (pa, pb) = (va * a.held.scene.camera.width + ua, vb * cam.width + ub);
-        rows.push(KeypointRow {
-            keypoint: a.keypoint.name.clone(),
-            object_a: a.object.to_string(),
-            object_b: b.object.to_string(),
-            seen: sources.trained_objects.as_ref().map(|t| t.contains(b.object)),
-            scene_a: a.held.index,
-            frame_a: fa,
-            scene_b: b.held.index,
-            frame_b: fb,
-            pixel_a: (ua, va),
-            pixel_b: (ub, vb),
-            model: evaluate_match(&da, pa, &fbv, pb),
-            chance: chance_match(&da, pa, &fbv, pb, &on_mask, &mut |n| chance_rng.below(n)),
-        });
-        progress(rows.len() as u64);
     }
     Ok(rows)
+}
+
+/// The other named keypoints of B's object (what a match may be swapped with).
+fn held_keypoints<'s>(sources: &'s KeypointSources, b: &Holder<'_>) -> Vec<&'s Keypoint> {
+    sources.keypoints.get(b.object).into_iter().flatten().filter(|k| k.name != b.keypoint.name).collect()
+}
+
+/// One lookup of A's keypoint in B (None: A or B does not show it).
+fn lookup(
+    a: &Holder<'_>,
+    b: &Holder<'_>,
+    others: Vec<&Keypoint>,
+    sources: &KeypointSources,
+    describe: &mut dyn FnMut(&HeldOut, usize) -> Result<Descriptors>,
+    rng: &mut SplitMix64,
+    chance_rng: &mut SplitMix64,
+) -> Result<Option<KeypointRow>> {
+    let (Some(ka), Some(kb)) = (a.held.truth.keypoint(a.object, a.keypoint), b.held.truth.keypoint(b.object, b.keypoint)) else { return Ok(None) };
+    let Some((fa, ua, va)) = a.held.truth.best_keypoint_view(&ka)? else { return Ok(None) };
+    // A random frame of B that shows the keypoint: frames in a random order, the first that does.
+    let n = b.held.scene.frames();
+    let start = rng.below(n);
+    let mut found = None;
+    for step in 0..n {
+        let f = (start + step) % n;
+        let t = b.held.truth.frame(f)?;
+        if let Some((_, u, v)) = b.held.truth.keypoint_pixel(&t, f, &kb) {
+            found = Some((f, u, v, t));
+            break;
+        }
+    }
+    let Some((fb, ub, vb, tb)) = found else { return Ok(None) };
+    let (da, db) = (describe(a.held, fa)?, describe(b.held, fb)?);
+    let cam = b.held.scene.camera;
+    // Restricted to the target's own object: B's pixels of that object.
+    let mask: Vec<bool> = tb.object.data.iter().map(|&o| o as u32 == b.object_id).collect();
+    let on_mask: Vec<u32> = (0..mask.len() as u32).filter(|&p| mask[p as usize]).collect();
+    let points = |px: u32| crate::heldout::camera_point(&tb, &cam, px);
+    let salt = [b.held.index, fb as u64, a.held.index, fa as u64].into_iter().fold(0, don_geometry::rng::mix_seed);
+    let fbv = FrameB { descriptors: &db, mask: &mask, points: &points, tie_salt: salt };
+    let (pa, pb) = (va * a.held.scene.camera.width + ua, vb * cam.width + ub);
+    let (model, model_at) = evaluate_match_at(&da, pa, &fbv, pb);
+    let (chance, chance_at) = chance_match_at(&da, pa, &fbv, pb, &on_mask, &mut |n| chance_rng.below(n));
+    // The keypoints' true points in B's camera frame.
+    let to_camera = tb.camera_to_world.inverse();
+    let in_b = |k: &Keypoint| b.held.truth.keypoint(b.object, k).map(|x| to_camera * x.point).map(|p| [p.x, p.y, p.z]);
+    let target = in_b(b.keypoint).expect("B holds the keypoint's link");
+    let others: Vec<[f64; 3]> = others.into_iter().filter_map(in_b).collect();
+    let land = |p: Option<u32>| match p {
+        Some(p) => landing(mask[p as usize], points(p), target, &others),
+        None => Landing { on_object: false, swapped: false },
+    };
+    Ok(Some(KeypointRow {
+        class: a.class.to_string(),
+        keypoint: a.keypoint.name.clone(),
+        object_a: a.object.to_string(),
+        object_b: b.object.to_string(),
+        seen: sources.trained_objects.as_ref().map(|t| t.contains(b.object)),
+        scene_a: a.held.index,
+        frame_a: fa,
+        scene_b: b.held.index,
+        frame_b: fb,
+        pixel_a: (ua, va),
+        pixel_b: (ub, vb),
+        model,
+        chance,
+        model_landing: [land(Some(model_at.image)), land(model_at.object)],
+        chance_landing: [land(Some(chance_at.image)), land(chance_at.object)],
+        oracle_landing: land(Some(pb)),
+        oracle_error_m: if points(pb).is_some() { 0.0 } else { f64::NAN },
+    }))
 }
 
 /// The groups a summary is given for: all lookups, then seen and unseen objects where known.
@@ -132,9 +215,13 @@ pub fn groups(rows: &[KeypointRow]) -> Vec<(&'static str, Vec<&KeypointRow>)> {
     out
 }
 
-/// `keypoints.csv`: one row per lookup, the authors' columns after the lookup's.
+/// `keypoints.csv`: one row per lookup, the authors' columns after the lookup's and where the
+/// model's best match landed (`on_object`, `swapped`: over the whole image; `swapped_masked`:
+/// restricted to the object). Chance's rows are not written: they are drawn, not measured.
 pub fn to_csv(rows: &[KeypointRow]) -> String {
-    let extra = ["keypoint", "object_a", "object_b", "seen", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b", "v_b"];
+    let extra = [
+        "class", "keypoint", "object_a", "object_b", "seen", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b", "v_b", "on_object", "swapped", "swapped_masked",
+    ];
     let mut csv_rows = Vec::new();
     for r in rows {
         let seen = match r.seen {
@@ -143,6 +230,7 @@ pub fn to_csv(rows: &[KeypointRow]) -> String {
             None => "",
         };
         let ex = [
+            r.class.clone(),
             r.keypoint.clone(),
             r.object_a.clone(),
             r.object_b.clone(),
@@ -153,9 +241,103 @@ pub fn to_csv(rows: &[KeypointRow]) -> String {
             r.frame_b.to_string(),
         ];
         let px = [r.pixel_a.0, r.pixel_a.1, r.pixel_b.0, r.pixel_b.1].map(|v| v.to_string());
-        csv_rows.push((ex.into_iter().chain(px).collect(), r.model.clone()));
+        let [image, object] = r.model_landing;
+        let landed = [image.on_object, image.swapped, object.swapped].map(|b| (b as u8).to_string());
+        csv_rows.push((ex.into_iter().chain(px).chain(landed).collect(), r.model.clone()));
     }
     crate::metrics::to_csv(&csv_rows, &extra)
+}
+
+/// A keypoint's numbers for one way of picking the match: the median 3D error (over lookups
+/// whose match has a true depth), the fraction within 2 cm (no depth counts as not within),
+/// swapped and off the object.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Scores {
+    pub median_error_3d_m: f64,
+    pub within_2cm: f64,
+    pub swapped: f64,
+    pub off_object: f64,
+}
+
+/// The match over the whole image and restricted to the object.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Picks {
+    pub image: Scores,
+    pub object: Scores,
+}
+
+/// One keypoint's summary: the model, chance (a uniformly random pixel of the image, resp. of
+/// the object, on the same lookups) and the oracle (the true pixel), scored by one rule.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct KeypointSummary {
+    pub class: String,
+    pub keypoint: String,
+    pub lookups: usize,
+    pub model: Picks,
+    pub chance: Picks,
+    pub oracle: Picks,
+}
+
+/// Within 2 cm: the threshold for "found".
+pub const FOUND_M: f64 = 0.02;
+
+fn scores(errors: &[f64], landings: &[Landing]) -> Scores {
+    let n = errors.len().max(1) as f64;
+    Scores {
+        median_error_3d_m: median(errors.iter().copied()),
+        within_2cm: errors.iter().filter(|e| **e < FOUND_M).count() as f64 / n,
+        swapped: landings.iter().filter(|l| l.swapped).count() as f64 / n,
+        off_object: landings.iter().filter(|l| !l.on_object).count() as f64 / n,
+    }
+}
+
+/// Per keypoint (class and name, in that order), its summary over `rows`.
+pub fn summarize(rows: &[&KeypointRow]) -> Vec<KeypointSummary> {
+    let keys: BTreeSet<(&str, &str)> = rows.iter().map(|r| (r.class.as_str(), r.keypoint.as_str())).collect();
+    keys.into_iter()
+        .map(|(class, keypoint)| {
+            let g: Vec<&KeypointRow> = rows.iter().copied().filter(|r| r.class == class && r.keypoint == keypoint).collect();
+            let col = |f: &dyn Fn(&KeypointRow) -> f64| g.iter().map(|r| f(r)).collect::<Vec<f64>>();
+            let land = |f: &dyn Fn(&KeypointRow) -> Landing| g.iter().map(|r| f(r)).collect::<Vec<Landing>>();
+            let oracle = scores(&col(&|r| r.oracle_error_m), &land(&|r| r.oracle_landing));
+            KeypointSummary {
+                class: class.to_string(),
+                keypoint: keypoint.to_string(),
+                lookups: g.len(),
+                model: Picks {
+                    image: scores(&col(&|r| r.model.norm_diff_pred_3d), &land(&|r| r.model_landing[0])),
+                    object: scores(&col(&|r| r.model.norm_diff_pred_3d_masked), &land(&|r| r.model_landing[1])),
+                },
+                chance: Picks {
+                    image: scores(&col(&|r| r.chance.norm_diff_pred_3d), &land(&|r| r.chance_landing[0])),
+                    object: scores(&col(&|r| r.chance.norm_diff_pred_3d_masked), &land(&|r| r.chance_landing[1])),
+                },
+                oracle: Picks { image: oracle.clone(), object: oracle },
+            }
+        })
+        .collect()
+}
+
+/// A group's per-keypoint table for the headline: each cell the model's number, then chance's
+/// and the oracle's on the same lookups.
+pub fn table(group: &str, summaries: &[KeypointSummary]) -> String {
+    let mut t = crate::suite::Table::new(&["keypoint", "lookups", "best match over", "median 3D error", "within 2 cm", "swapped", "off the object"]);
+    let cm = |s: &Scores| if s.median_error_3d_m.is_finite() { format!("{:.1}", 100.0 * s.median_error_3d_m) } else { "–".to_string() };
+    let pct = |x: f64| format!("{:.0}%", 100.0 * x);
+    for k in summaries {
+        for (over, m, c, o) in [("image", &k.model.image, &k.chance.image, &k.oracle.image), ("object", &k.model.object, &k.chance.object, &k.oracle.object)] {
+            t.rows.push(vec![
+                format!("{}/{}", k.class, k.keypoint),
+                k.lookups.to_string(),
+                over.to_string(),
+                format!("{} cm ({}; {})", cm(m), cm(c), cm(o)),
+                format!("{} ({}; {})", pct(m.within_2cm), pct(c.within_2cm), pct(o.within_2cm)),
+                format!("{} ({}; {})", pct(m.swapped), pct(c.swapped), pct(o.swapped)),
+                format!("{} ({}; {})", pct(m.off_object), pct(c.off_object), pct(o.off_object)),
+            ]);
+        }
+    }
+    format!("{group} per keypoint: model (chance: a random pixel of the image or of the object, on the same lookups; oracle: the true pixel)\n{}", t.markdown().trim_end())
 }
 
 /// One group's headline: the model's median pixel and 3D error and fraction closer, each with

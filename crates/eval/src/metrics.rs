@@ -36,6 +36,16 @@ pub struct FrameB<'a> {
     pub mask: &'a [bool],
     /// Camera-frame 3D point of each pixel of B (None without depth), for 3D errors.
     pub points: &'a (dyn Fn(u32) -> Option<[f64; 3]> + Sync),
+    /// Salts the tie-break of the best match (see [`evaluate_match`]): the caller's per-pair
+    /// number, so descriptors without information pick a different pixel in each pair.
+    pub tie_salt: u64,
+}
+
+/// The best match of a query: over the whole image, and on B's mask (None: empty mask).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BestMatch {
+    pub image: u32,
+    pub object: Option<u32>,
 }
 
 /// One row of the per-match CSV (the authors' column names).
@@ -102,52 +112,63 @@ fn distance_3d(fb: &FrameB<'_>, p: u32, b: u32) -> f64 {
 }
 
 /// Evaluate the true match (pixel `a` of A, pixel `b` of B).
+///
+/// Ties (pixels at exactly the same descriptor distance, which only degenerate descriptors
+/// give) are not decided by pixel order: the best match is the tied pixel with the smallest
+/// hash of (salt, a, pixel), a pseudo-random pick among them, and a tie with the truth counts
+/// half towards the fraction of pixels closer (the truth's mid-rank). Otherwise constant
+/// descriptors would score the top-left pixel every time and a fraction closer of 0, the
+/// oracle's; this way they score as chance does.
 pub fn evaluate_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> MatchRow {
+    evaluate_match_at(da, a, fb, b).0
+}
+
+/// [`evaluate_match`] and the pixels it picked.
+pub fn evaluate_match_at(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> (MatchRow, BestMatch) {
     let d = fb.descriptors;
     let query = da.at(a);
     let truth = dist2(query, d.at(b));
     let n = d.width * d.height;
-    // One pass: best overall, best on mask, and the counts of closer pixels.
-    let (mut best, mut best_d) = (0u32, f32::INFINITY);
-    let (mut best_m, mut best_md) = (u32::MAX, f32::INFINITY);
+    let salt = don_geometry::rng::mix_seed(fb.tie_salt, a as u64);
+    let tie = |p: u32| don_geometry::rng::mix_seed(salt, p as u64);
+    // One pass: best overall, best on mask, and the counts (in halves) of closer pixels.
+    let (mut best, mut best_d, mut best_t) = (0u32, f32::INFINITY, u64::MAX);
+    let (mut best_m, mut best_md, mut best_mt) = (u32::MAX, f32::INFINITY, u64::MAX);
     let (mut closer, mut closer_m, mut on_mask) = (0u64, 0u64, 0u64);
     for p in 0..n {
         let x = dist2(query, d.at(p));
-        if x < best_d {
-            best_d = x;
-            best = p;
+        let t = if x == best_d || x == best_md { tie(p) } else { u64::MAX };
+        if x < best_d || (x == best_d && t < best_t) {
+            (best_d, best, best_t) = (x, p, if x < best_d { tie(p) } else { t });
         }
-        if x < truth {
-            closer += 1;
-        }
+        let half = if x < truth { 2 } else if x == truth && p != b { 1 } else { 0 };
+        closer += half;
         if fb.mask[p as usize] {
             on_mask += 1;
-            if x < best_md {
-                best_md = x;
-                best_m = p;
+            if x < best_md || (x == best_md && t < best_mt) {
+                (best_md, best_m, best_mt) = (x, p, if x < best_md { tie(p) } else { t });
             }
-            if x < truth {
-                closer_m += 1;
-            }
+            closer_m += half;
         }
     }
     let l2 = |p: u32| offset(d.width, p, b).0;
     let l1 = |p: u32| offset(d.width, p, b).1;
     let d3 = |p: u32| distance_3d(fb, p, b);
     let has_mask = best_m != u32::MAX;
-    MatchRow {
+    let row = MatchRow {
         pixel_match_error_l2: l2(best),
         pixel_match_error_l1: l1(best),
         norm_diff_descriptor: (best_d as f64).sqrt(),
         norm_diff_descriptor_ground_truth: (truth as f64).sqrt(),
         norm_diff_pred_3d: d3(best),
-        fraction_pixels_closer_than_ground_truth: closer as f64 / n as f64,
+        fraction_pixels_closer_than_ground_truth: closer as f64 / (2 * n as u64) as f64,
         pixel_match_error_l2_masked: if has_mask { l2(best_m) } else { f64::NAN },
         pixel_match_error_l1_masked: if has_mask { l1(best_m) } else { f64::NAN },
         norm_diff_descriptor_masked: if has_mask { (best_md as f64).sqrt() } else { f64::NAN },
         norm_diff_pred_3d_masked: if has_mask { d3(best_m) } else { f64::NAN },
-        fraction_pixels_closer_than_ground_truth_masked: if on_mask > 0 { closer_m as f64 / on_mask as f64 } else { f64::NAN },
-    }
+        fraction_pixels_closer_than_ground_truth_masked: if on_mask > 0 { closer_m as f64 / (2 * on_mask) as f64 } else { f64::NAN },
+    };
+    (row, BestMatch { image: best, object: has_mask.then_some(best_m) })
 }
 
 /// What chance scores on the true match (pixel `a` of A, pixel `b` of B):
@@ -162,6 +183,11 @@ pub fn evaluate_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> Matc
 /// k / n with k drawn uniformly from 0..n (n = this row's image or mask
 /// size), uniform on [0, 1) up to 1/n. `below(n)` draws uniformly from 0..n.
 pub fn chance_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32, on_mask: &[u32], below: &mut dyn FnMut(usize) -> usize) -> MatchRow {
+    chance_match_at(da, a, fb, b, on_mask, below).0
+}
+
+/// [`chance_match`] and the pixels it picked.
+pub fn chance_match_at(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32, on_mask: &[u32], below: &mut dyn FnMut(usize) -> usize) -> (MatchRow, BestMatch) {
     let d = fb.descriptors;
     let n = (d.width * d.height) as usize;
     let query = da.at(a);
@@ -182,6 +208,7 @@ pub fn chance_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32, on_mask: 
         norm_diff_pred_3d_masked: f64::NAN,
         fraction_pixels_closer_than_ground_truth_masked: f64::NAN,
     };
+    let mut picked = BestMatch { image: r, object: None };
     if !on_mask.is_empty() {
         let rm = on_mask[below(on_mask.len())];
         let rank_m = below(on_mask.len());
@@ -189,8 +216,9 @@ pub fn chance_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32, on_mask: 
         row.norm_diff_descriptor_masked = desc(rm);
         row.norm_diff_pred_3d_masked = distance_3d(fb, rm, b);
         row.fraction_pixels_closer_than_ground_truth_masked = rank_m as f64 / on_mask.len() as f64;
+        picked.object = Some(rm);
     }
-    row
+    (row, picked)
 }
 
 /// Evaluate many matches of one pair in parallel.

@@ -31,7 +31,7 @@ fn a_perfect_field_has_zero_error() {
     let a = field((0, 0));
     let b = field((0, 0));
     let mask = vec![true; (W * H) as usize];
-    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points, tie_salt: 0 };
     for p in [0, 17, 615, W * H - 1] {
         let r = evaluate_match(&a, p, &fb, p);
         assert_eq!(r.pixel_match_error_l2, 0.0);
@@ -49,7 +49,7 @@ fn a_shifted_field_errs_by_the_shift() {
     let a = field((0, 0));
     let b = field((3, 4));
     let mask = vec![true; (W * H) as usize];
-    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points, tie_salt: 0 };
     let p = 10 * W + 10;
     let r = evaluate_match(&a, p, &fb, p);
     assert_eq!(r.pixel_match_error_l2, 5.0);
@@ -57,14 +57,16 @@ fn a_shifted_field_errs_by_the_shift() {
     assert!((r.norm_diff_pred_3d - 0.005).abs() < 1e-12);
     // d_a(p) = (10, 10); at the truth d_b = (7, 6), distance 5: pixels closer than 5
     // to (10,10) in B are those (x, y) with (x-3-10)²+(y-4-10)² < 25: a disc of
-    // radius 5 without its rim, fully inside the image: 69 lattice points.
+    // radius 5 without its rim, fully inside the image: 69 lattice points. Its rim holds
+    // 12 lattice points ((±5, 0), (0, ±5), (±3, ±4), (±4, ±3)), the truth among them:
+    // the other 11 tie with it and count half (the truth's mid-rank).
     let n = (W * H) as f64;
-    assert!((r.fraction_pixels_closer_than_ground_truth - 69.0 / n).abs() < 1e-12, "{}", r.fraction_pixels_closer_than_ground_truth * n);
+    assert!((r.fraction_pixels_closer_than_ground_truth - 74.5 / n).abs() < 1e-12, "{}", r.fraction_pixels_closer_than_ground_truth * n);
     // Restricted to a mask that excludes the true best match, the masked best is elsewhere.
     let mut mask = vec![false; (W * H) as usize];
     mask[p as usize] = true;
     mask[(p + 1) as usize] = true;
-    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points, tie_salt: 0 };
     let r = evaluate_match(&a, p, &fb, p);
     // Of p and p+1, p+1 (d = (8,6), dist² 20) is closer to (10,10) than p (dist² 25).
     assert_eq!(r.pixel_match_error_l2_masked, 1.0);
@@ -83,7 +85,7 @@ fn summaries_match_hand_computation() {
     let a = field((0, 0));
     let b = field((3, 4));
     let mask = vec![true; (W * H) as usize];
-    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points, tie_salt: 0 };
     let rows: Vec<_> = [5 * W + 5, 10 * W + 10, 20 * W + 20].iter().map(|&p| evaluate_match(&a, p, &fb, p)).collect();
     let s = summarize(&rows, W, H, 0.01);
     assert_eq!(s.image_diagonal_px, 50.0);
@@ -100,7 +102,7 @@ fn csv_has_the_authors_columns_in_every_row() {
     let a = field((0, 0));
     let b = field((1, 0));
     let mask = vec![true; (W * H) as usize];
-    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points };
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points, tie_salt: 0 };
     let rows: Vec<_> = (0..5).map(|i| (vec![format!("{i}")], evaluate_match(&a, 100 + i, &fb, 100 + i))).collect();
     let csv = to_csv(&rows, &["pair"]);
     let lines: Vec<&str> = csv.lines().collect();
@@ -131,7 +133,7 @@ fn chance_on_a_hand_made_case_has_the_hand_computed_expectations() {
     let mask = [false, true, true, true, false];
     let on_mask = [1, 2, 3];
     let points = |p: u32| Some([p as f64 * 0.001, 0.0, 1.0]);
-    let fb = FrameB { descriptors: &b, mask: &mask, points: &points };
+    let fb = FrameB { descriptors: &b, mask: &mask, points: &points, tie_salt: 0 };
     let mut rng = SplitMix64::new(7);
     let rows: Vec<MatchRow> = (0..40_000).map(|_| chance_match(&a, 0, &fb, 1, &on_mask, &mut |n| rng.below(n))).collect();
     let mean = |f: fn(&MatchRow) -> f64| rows.iter().map(f).sum::<f64>() / rows.len() as f64;
