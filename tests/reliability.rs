@@ -415,3 +415,19 @@ fn each_machine_s_index_is_its_own_view_of_the_shared_store() {
     assert_eq!(p.runs().len(), 2, "the second machine computed nothing");
     assert!(on("index-two", &["cache", "verify"]).contains("2 artifacts, all intact"));
 }
+
+/// Train's mixture with every weight 0 is refused where it is written, as
+/// sample's is, not by the worker an hour later.
+#[test]
+fn a_mixture_of_zero_weights_is_refused_at_parse_time() {
+    let quickstart = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/pipelines/quickstart.toml")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("zero.toml");
+    for stage in ["[stages.train]\n", "[stages.pairs]\n"] {
+        let decl = quickstart.replace("mixture = { single_object_within_scene = 1.0 }\n", "").replace(stage, &format!("{stage}mixture = {{ single_object_within_scene = 0.0, synthetic_multi_object = 0 }}\n"));
+        let at = 1 + decl.lines().position(|l| l.contains("= 0.0, synthetic")).unwrap();
+        std::fs::write(&f, decl).unwrap();
+        let err = don::spec::load_pipeline(&f, &don::stages::registry()).unwrap_err().to_string();
+        assert!(err.contains("every weight is 0") && err.contains(&format!("zero.toml:{at}:")), "{err}");
+    }
+}

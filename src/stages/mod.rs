@@ -27,10 +27,13 @@ pub mod mask;
 pub mod sample;
 pub mod train;
 
-/// A mixture's weights are finite and ≥ 0 (its keys, typed, are checked as they parse).
+/// A mixture's weights are finite and ≥ 0 (its keys, typed, are checked as
+/// they parse), and a declared one gives some type a weight above 0 (all 0
+/// would leave nothing to draw; an empty one means the kind's default).
 pub fn check_mixture(mixture: &std::collections::BTreeMap<don::vocab::Comparison, f64>) -> Result<(), don::kind::ParamError> {
     match mixture.iter().find(|(_, w)| !(**w >= 0.0 && w.is_finite())) {
         Some((k, _)) => Err(don::kind::ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0"))),
+        None if !mixture.is_empty() && !mixture.values().any(|w| *w > 0.0) => Err(don::kind::ParamError::on("mixture", "every weight is 0: at least one comparison type needs a weight above 0 (or leave `mixture` out for the default)")),
         None => Ok(()),
     }
 }
