@@ -431,3 +431,18 @@ fn a_mixture_of_zero_weights_is_refused_at_parse_time() {
         assert!(err.contains("every weight is 0") && err.contains(&format!("zero.toml:{at}:")), "{err}");
     }
 }
+
+/// The index cannot be written after every stage published (a full disk
+/// under `$DON_INDEX`, here a file where its folder should be): a warning
+/// with the fix, exit 0, and the store holds everything.
+#[test]
+fn an_index_that_cannot_be_written_after_publishing_is_a_warning() {
+    let p = Project::new();
+    p.write("pipelines/a.toml", "[pipeline]\nname = \"a\"\n[stages.a]\nkind = \"test.write\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\n");
+    let blocker = p.write("not-a-folder", "");
+    let out = p.command(&["run", "pipelines/a.toml"]).env("DON_INDEX", blocker.join("index")).output().unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(stderr(&out).contains("warning: every stage is published, but the index was not updated") && stderr(&out).contains("`don cache rebuild-index`"), "{}", stderr(&out));
+    assert_eq!(p.artifacts().len(), 2);
+    assert!(p.ok(&["status", "pipelines/a.toml"]).matches(" fresh ").count() == 2);
+}

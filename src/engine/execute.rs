@@ -248,7 +248,13 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
         return Err(Error::cache(&cache.root, why.clone()));
     }
     match summary.failed.as_slice() {
-        [] => recorded.map(|()| summary),
+        [] => {
+            // Everything is published: the index (a view of the store) can be made again.
+            if let Err(e) = recorded {
+                eprintln!("warning: every stage is published, but the index was not updated: {e}\n  (`don status` explains less until `don cache rebuild-index` makes a new one from the store)");
+            }
+            Ok(summary)
+        }
         [(id, why)] => {
             let node = &graph.nodes[*id];
             let log = cache.root.join("failed").join(format!("{}.log", graph.key_of(node, &done).unwrap_or_default()));
