@@ -446,3 +446,27 @@ fn an_index_that_cannot_be_written_after_publishing_is_a_warning() {
     assert_eq!(p.artifacts().len(), 2);
     assert!(p.ok(&["status", "pipelines/a.toml"]).matches(" fresh ").count() == 2);
 }
+
+/// `results/SUITE` (or a file in it) as a symlink is refused before the
+/// run, and nothing is written where it points.
+#[test]
+fn a_suite_s_results_are_never_written_through_a_symlink() {
+    let p = Project::new();
+    p.write("pipelines/chain.toml", "[pipeline]\nname = \"chain\"\n[stages.a]\nkind = \"test.write\"\n");
+    p.write("experiments/s.toml", "[suite]\nname = \"s\"\nbase = \"../pipelines/chain.toml\"\n[variants.v]\n");
+    std::fs::create_dir_all(p.path().join("elsewhere")).unwrap();
+    std::fs::create_dir_all(p.path().join("results")).unwrap();
+    std::os::unix::fs::symlink(p.path().join("elsewhere"), p.path().join("results/s")).unwrap();
+    let out = p.don(&["suite", "experiments/s.toml"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("results/s is a symlink (to ") && stderr(&out).contains("remove the link"), "{}", stderr(&out));
+    assert!(p.runs().is_empty(), "refused before the run");
+    std::fs::remove_file(p.path().join("results/s")).unwrap();
+    std::fs::create_dir_all(p.path().join("results/s")).unwrap();
+    std::os::unix::fs::symlink(p.path().join("elsewhere/summary.md"), p.path().join("results/s/summary.md")).unwrap();
+    assert_eq!(p.don(&["suite", "experiments/s.toml"]).status.code(), Some(2));
+    assert!(std::fs::read_dir(p.path().join("elsewhere")).unwrap().next().is_none(), "written through the link");
+    std::fs::remove_file(p.path().join("results/s/summary.md")).unwrap();
+    p.ok(&["suite", "experiments/s.toml"]);
+    assert!(p.path().join("results/s/summary.md").is_file());
+}

@@ -11,8 +11,11 @@ use std::path::Path;
 
 pub fn suite(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<()> {
     let suite = load_suite(file, &app.registry)?;
-    let (graph, summary) = super::run::run(app, file, schedule)?;
     let out = Path::new("results").join(&suite.name);
+    // Before the run: a link found only after hours of work helps no one.
+    refuse_links(&out)?;
+    let (graph, summary) = super::run::run(app, file, schedule)?;
+    refuse_links(&out)?;
     std::fs::create_dir_all(&out)?;
     let cache = app.cache()?;
     let mut variants = serde_json::Map::new();
@@ -43,6 +46,19 @@ pub fn suite(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<()> {
     if !app.quiet {
         print!("{md}");
         eprintln!("{:>12} {}", "wrote", out.display());
+    }
+    Ok(())
+}
+
+/// `results/`, `results/SUITE` and what is in it are written through, never
+/// followed: a symlink among them would put the suite's files elsewhere.
+fn refuse_links(out: &Path) -> Result<()> {
+    let inside = std::fs::read_dir(out).into_iter().flatten().flatten().map(|e| e.path());
+    for p in [out.parent().unwrap_or(out).to_path_buf(), out.to_path_buf()].into_iter().chain(inside) {
+        if std::fs::symlink_metadata(&p).is_ok_and(|m| m.file_type().is_symlink()) {
+            let to = std::fs::read_link(&p).map_or_else(|_| "?".into(), |t| t.display().to_string());
+            return Err(crate::error::Error::usage_with_help(format!("{} is a symlink (to {to}); a suite writes its results only into folders of its own", p.display()), format!("remove the link {}, or move what it points at there", p.display())));
+        }
     }
     Ok(())
 }
