@@ -1,5 +1,5 @@
-//! Grasp results as people read them: the per-method summary the `grasp` stage writes
-//! (`summary.json`), its success chart with 95% intervals, and a suite's comparison of grasp
+//! Grasp results as people read them: the success rule ([`verdict`]), the per-method summary
+//! the `grasp` stage writes (`summary.json`, [`summarize`]), its success chart with 95% intervals, and a suite's comparison of grasp
 //! variants (the chart over variants and a table). The random point is the grasp's chance and
 //! the oracle (the true point handed to the same planner and hand) its ceiling, so both stand
 //! beside the descriptor in every chart and table.
@@ -21,6 +21,59 @@ pub struct MethodSummary {
     pub on_target_rate: f64,
     /// Median 3D error of the predicted point over trials with one (metres).
     pub median_error_m: f64,
+}
+
+/// The truth's verdict on one executed grasp.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Verdict {
+    pub on_target: bool,
+    pub success: bool,
+}
+
+/// The grasp success rule (§5.4: the specified point, grasped): on target when a pad's contact
+/// lies within `on_target_m` of the true point (`contact_distance_m`: the nearest pad contact's
+/// distance; NaN, no contact, is never on target), a success when on target and the object is
+/// still held at the end of the hold. Held off target, or on target but dropped, is no success.
+pub fn verdict(held: bool, contact_distance_m: f64, on_target_m: f64) -> Verdict {
+    let on_target = contact_distance_m <= on_target_m;
+    Verdict { on_target, success: held && on_target }
+}
+
+/// One trial of one method, as its summary counts it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrialScore<'a> {
+    pub method: &'a str,
+    pub found: bool,
+    pub planned: bool,
+    pub held: bool,
+    pub on_target: bool,
+    pub success: bool,
+    /// Metres from the method's point to the true point (NaN: no point).
+    pub error_m: f64,
+}
+
+/// Per method (in `methods`' order): its trials and the fractions found, planned, held, on
+/// target and successful (0 for a method without trials); the median error over the trials
+/// with a point.
+pub fn summarize(methods: &[&str], trials: &[TrialScore<'_>]) -> Vec<MethodSummary> {
+    methods
+        .iter()
+        .map(|&m| {
+            let r: Vec<&TrialScore<'_>> = trials.iter().filter(|t| t.method == m).collect();
+            let n = r.len().max(1) as f64;
+            let rate = |f: &dyn Fn(&TrialScore<'_>) -> bool| r.iter().map(|x| f(x) as u8 as f64).sum::<f64>() / n;
+            MethodSummary {
+                method: m.to_string(),
+                trials: r.len(),
+                success_rate: rate(&|x| x.success),
+                found_rate: rate(&|x| x.found),
+                planned_rate: rate(&|x| x.planned),
+                held_rate: rate(&|x| x.held),
+                on_target_rate: rate(&|x| x.on_target),
+                median_error_m: crate::metrics::median(r.iter().map(|x| x.error_m).filter(|e| e.is_finite())),
+            }
+        })
+        .collect()
 }
 
 /// Wilson 95% interval of a success rate `p` over `n` trials.

@@ -7,7 +7,7 @@
 use crate::{DepthView, Gripper, Located, PlanParams, fuse, locate_by, plan_grasp};
 use don_vocab::{MatchFusion, SecondLook};
 use don_chart::Tile;
-use don_eval::grasp::{MethodSummary, success_chart};
+use don_eval::grasp::{MethodSummary, TrialScore, success_chart};
 use don_dataset::truth::SceneTruth;
 use don_eval::metrics::Descriptors;
 use don_sim::ScanSpec;
@@ -225,8 +225,9 @@ pub fn run_trials(
                 row.rise_m = out.rise_m;
                 row.held = out.held as u8;
                 row.contact_distance_m = if near.is_finite() { near } else { f64::NAN };
-                row.on_target = (near <= setup.on_target_m) as u8;
-                row.success = (out.held && near <= setup.on_target_m) as u8;
+                let verdict = don_eval::grasp::verdict(out.held, near, setup.on_target_m);
+                row.on_target = verdict.on_target as u8;
+                row.success = verdict.success as u8;
             }
             rows.push(row);
             second_looks.push((method, look_rgb, look_views));
@@ -283,26 +284,14 @@ fn sheet_legend() -> Vec<(don_chart::Rgb, &'static str)> {
     ]
 }
 
-/// Per method: trials, and the fractions found, planned, held, on target and successful.
+/// Per method: trials, and the fractions found, planned, held, on target and successful
+/// (`don_eval::grasp::summarize`, beside the success rule it counts).
 pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
-    METHODS
+    let scores: Vec<TrialScore<'_>> = rows
         .iter()
-        .map(|&m| {
-            let r: Vec<&TrialRow> = rows.iter().filter(|r| r.method == m).collect();
-            let n = r.len().max(1) as f64;
-            let rate = |f: &dyn Fn(&TrialRow) -> u8| r.iter().map(|x| f(x) as f64).sum::<f64>() / n;
-            MethodSummary {
-                method: m.to_string(),
-                trials: r.len(),
-                success_rate: rate(&|x| x.success),
-                found_rate: rate(&|x| x.match_found),
-                planned_rate: rate(&|x| x.planned),
-                held_rate: rate(&|x| x.held),
-                on_target_rate: rate(&|x| x.on_target),
-                median_error_m: don_eval::metrics::median(r.iter().map(|x| x.error_m).filter(|e| e.is_finite())),
-            }
-        })
-        .collect()
+        .map(|r| TrialScore { method: r.method, found: r.match_found == 1, planned: r.planned == 1, held: r.held == 1, on_target: r.on_target == 1, success: r.success == 1, error_m: r.error_m })
+        .collect();
+    don_eval::grasp::summarize(&METHODS, &scores)
 }
 
 /// `trials.csv`, `summary.json`, `headline.txt` and `success.png` (success rate per method,
