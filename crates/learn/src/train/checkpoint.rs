@@ -3,7 +3,10 @@
 //! configuration. A resumed run must give the uninterrupted run's bytes, so
 //! `state.json` stores every float as its bits: serde_json's parser (without
 //! its crate-wide `float_roundtrip` feature) may read a 17-digit number back
-//! one ulp off, which changed `steps.csv` after a resume.
+//! one ulp off, which changed `steps.csv` after a resume. Each file's BLAKE3
+//! is written last (`checksums.json`); a checkpoint whose files do not match
+//! (a disk's damage, a truncation) is discarded with a message, not resumed
+//! from, and training starts afresh, which gives the same artifact.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -19,6 +22,8 @@ use super::{Start, StepRecord, Trainer};
 const STATE_FILE: &str = "state.json";
 const WEIGHTS_FILE: &str = "weights.safetensors";
 const ADAM_FILE: &str = "adam.safetensors";
+/// BLAKE3 of each of the other files, written after them.
+const CHECKSUMS_FILE: &str = "checksums.json";
 /// Format of `state.json`; 2: floats as bits. A checkpoint of another format is
 /// not resumed from (the run starts afresh, which gives the same artifact).
 const STATE_FORMAT: u64 = 2;
@@ -59,21 +64,57 @@ fn checkpoint_name(step: u64) -> String {
     format!("step-{step:08}")
 }
 
-/// The complete checkpoint with the most steps in `dir`, if any.
+/// The complete, intact checkpoint with the most steps in `dir`, if any.
+/// A damaged one (its files not those its checksums name) is deleted, with
+/// a message on stderr.
 pub fn latest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
     if !dir.exists() {
         return Ok(None);
     }
-    let mut best = None;
+    let mut found = Vec::new();
     for e in std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))? {
         let e = e?;
         let name = e.file_name().to_string_lossy().into_owned();
         let Some(n) = name.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok()) else { continue };
-        if e.path().join(STATE_FILE).is_file() && best.as_ref().is_none_or(|(b, _)| n > *b) {
-            best = Some((n, e.path()));
+        if e.path().join(STATE_FILE).is_file() {
+            found.push((n, e.path()));
         }
     }
-    Ok(best)
+    found.sort();
+    while let Some((n, path)) = found.pop() {
+        match damage(&path) {
+            None => return Ok(Some((n, path))),
+            Some(why) => {
+                eprintln!("checkpoint {} is damaged ({why}); discarding it", path.display());
+                std::fs::remove_dir_all(&path).with_context(|| format!("removing the damaged checkpoint {}", path.display()))?;
+            }
+        }
+    }
+    Ok(None)
+}
+
+fn file_digest(path: &Path) -> std::io::Result<String> {
+    let mut h = blake3::Hasher::new();
+    h.update_reader(std::fs::File::open(path)?)?;
+    Ok(h.finalize().to_hex().to_string())
+}
+
+fn checksums(dir: &Path) -> Result<BTreeMap<String, String>> {
+    [STATE_FILE, WEIGHTS_FILE, ADAM_FILE].iter().map(|f| Ok((f.to_string(), file_digest(&dir.join(f)).with_context(|| format!("reading {f}"))?))).collect()
+}
+
+/// Why the checkpoint at `path` is not to be trusted, if it is not.
+fn damage(path: &Path) -> Option<String> {
+    let Ok(text) = std::fs::read(path.join(CHECKSUMS_FILE)) else { return Some(format!("no {CHECKSUMS_FILE}")) };
+    let Ok(recorded) = serde_json::from_slice::<BTreeMap<String, String>>(&text) else { return Some(format!("{CHECKSUMS_FILE} unreadable")) };
+    for f in [STATE_FILE, WEIGHTS_FILE, ADAM_FILE] {
+        match file_digest(&path.join(f)) {
+            Err(e) => return Some(format!("{f}: {e}")),
+            Ok(d) if recorded.get(f) != Some(&d) => return Some(format!("{f} is not the file its checksum names")),
+            Ok(_) => {}
+        }
+    }
+    None
 }
 
 /// `value` with every float replaced by `{"f64_bits": "0x…"}`.
@@ -184,6 +225,7 @@ impl Trainer {
             records: self.records.clone(),
         };
         std::fs::write(tmp.join(STATE_FILE), encode_state(&state)?)?;
+        std::fs::write(tmp.join(CHECKSUMS_FILE), serde_json::to_vec(&checksums(&tmp)?)?)?;
         if final_path.exists() {
             std::fs::remove_dir_all(&final_path)?;
         }
@@ -261,6 +303,41 @@ mod tests {
             assert_eq!(a.csv_row(), b.csv_row());
         }
         assert_eq!(back.rng.restore().unwrap().next_u64(), rng.clone().next_u64());
+    }
+
+    /// A checkpoint whose files are those its checksums name is found; one
+    /// bit flipped, a file cut short or the checksums missing, the newest is
+    /// discarded and the intact one before it found.
+    #[test]
+    fn a_damaged_checkpoint_is_discarded() {
+        let dir = std::env::temp_dir().join(format!("don-learn-damage-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let make = |step: u64| {
+            let p = dir.join(checkpoint_name(step));
+            std::fs::create_dir_all(&p).unwrap();
+            for (i, f) in [STATE_FILE, WEIGHTS_FILE, ADAM_FILE].iter().enumerate() {
+                std::fs::write(p.join(f), vec![i as u8 + 1; 4096]).unwrap();
+            }
+            std::fs::write(p.join(CHECKSUMS_FILE), serde_json::to_vec(&checksums(&p).unwrap()).unwrap()).unwrap();
+            p
+        };
+        make(4);
+        for spoil in [0, 1, 2] {
+            let p = make(8);
+            assert_eq!(latest_checkpoint(&dir).unwrap().unwrap().0, 8);
+            match spoil {
+                0 => {
+                    let mut b = std::fs::read(p.join(WEIGHTS_FILE)).unwrap();
+                    b[1000] ^= 0x10;
+                    std::fs::write(p.join(WEIGHTS_FILE), b).unwrap();
+                }
+                1 => std::fs::write(p.join(ADAM_FILE), vec![3u8; 100]).unwrap(),
+                _ => std::fs::remove_file(p.join(CHECKSUMS_FILE)).unwrap(),
+            }
+            assert_eq!(latest_checkpoint(&dir).unwrap().unwrap().0, 4, "damage {spoil} went unseen");
+            assert!(!p.exists(), "the damaged checkpoint is deleted");
+        }
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
