@@ -113,6 +113,9 @@ pub fn lookups(
     let keys: BTreeSet<(&str, &str)> = holders.iter().map(|h| (h.class, h.keypoint.name.as_str())).collect();
     let mut rows = Vec::new();
     for (class, name) in keys {
+        // A's click and its descriptors are the same for every lookup from that scene: kept
+        // for this keypoint's lookups (a frame per scene), not read and described again.
+        let mut clicks = Clicks::default();
         let these: Vec<&Holder<'_>> = holders.iter().filter(|h| h.class == class && h.keypoint.name == name).collect();
         let (mut got, mut tries) = (0, 0);
         while got < per_keypoint && tries < per_keypoint * 20 {
@@ -123,7 +126,7 @@ pub fn lookups(
                 break;
             }
             let b = partners[rng.below(partners.len())];
-            let Some(row) = lookup(a, b, held_keypoints(sources, b), sources, describe, rng, chance_rng)? else { continue };
+            let Some(row) = lookup(a, b, held_keypoints(sources, b), sources, &mut clicks, describe, rng, chance_rng)? else { continue };
             rows.push(row);
             got += 1;
             progress(rows.len() as u64);
@@ -137,18 +140,36 @@ fn held_keypoints<'s>(sources: &'s KeypointSources, b: &Holder<'_>) -> Vec<&'s K
     sources.keypoints.get(b.object).into_iter().flatten().filter(|k| k.name != b.keypoint.name).collect()
 }
 
+/// Per (scene, object) of one keypoint: the click (frame and pixel; None: no frame shows it)
+/// and that frame's descriptors.
+#[derive(Default)]
+struct Clicks(BTreeMap<(u64, String), Option<(usize, u32, u32, Descriptors)>>);
+
 /// One lookup of A's keypoint in B (None: A or B does not show it).
+#[allow(clippy::too_many_arguments)]
 fn lookup(
     a: &Holder<'_>,
     b: &Holder<'_>,
     others: Vec<&Keypoint>,
     sources: &KeypointSources,
+    clicks: &mut Clicks,
     describe: &mut dyn FnMut(&HeldOut, usize) -> Result<Descriptors>,
     rng: &mut SplitMix64,
     chance_rng: &mut SplitMix64,
 ) -> Result<Option<KeypointRow>> {
     let (Some(ka), Some(kb)) = (a.held.truth.keypoint(a.object, a.keypoint), b.held.truth.keypoint(b.object, b.keypoint)) else { return Ok(None) };
-    let Some((fa, ua, va)) = a.held.truth.best_keypoint_view(&ka)? else { return Ok(None) };
+    let click = match clicks.0.entry((a.held.index, a.object.to_string())) {
+        std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+        std::collections::btree_map::Entry::Vacant(e) => {
+            let best = a.held.truth.best_keypoint_view(&ka)?;
+            e.insert(match best {
+                Some((f, u, v)) => Some((f, u, v, describe(a.held, f)?)),
+                None => None,
+            })
+        }
+    };
+    let Some((fa, ua, va, da)) = click.as_ref() else { return Ok(None) };
+    let (fa, ua, va) = (*fa, *ua, *va);
     // A random frame of B that shows the keypoint: frames in a random order, the first that does.
     let n = b.held.scene.frames();
     let start = rng.below(n);
@@ -162,7 +183,7 @@ fn lookup(
         }
     }
     let Some((fb, ub, vb, tb)) = found else { return Ok(None) };
-    let (da, db) = (describe(a.held, fa)?, describe(b.held, fb)?);
+    let db = describe(b.held, fb)?;
     let cam = b.held.scene.camera;
     // Restricted to the target's own object: B's pixels of that object.
     let mask: Vec<bool> = tb.object.data.iter().map(|&o| o as u32 == b.object_id).collect();
@@ -171,8 +192,8 @@ fn lookup(
     let salt = [b.held.index, fb as u64, a.held.index, fa as u64].into_iter().fold(0, don_geometry::rng::mix_seed);
     let fbv = FrameB { descriptors: &db, mask: &mask, points: &points, tie_salt: salt };
     let (pa, pb) = (va * a.held.scene.camera.width + ua, vb * cam.width + ub);
-    let (model, model_at) = evaluate_match_at(&da, pa, &fbv, pb);
-    let (chance, chance_at) = chance_match_at(&da, pa, &fbv, pb, &on_mask, &mut |n| chance_rng.below(n));
+    let (model, model_at) = evaluate_match_at(da, pa, &fbv, pb);
+    let (chance, chance_at) = chance_match_at(da, pa, &fbv, pb, &on_mask, &mut |n| chance_rng.below(n));
     // The keypoints' true points in B's camera frame.
     let to_camera = tb.camera_to_world.inverse();
     let in_b = |k: &Keypoint| b.held.truth.keypoint(b.object, k).map(|x| to_camera * x.point).map(|p| [p.x, p.y, p.z]);
