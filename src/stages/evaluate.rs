@@ -55,7 +55,7 @@ don::params! {
 impl Params for EvaluateParams {
     fn validate(&self) -> Result<(), ParamError> {
         if self.modes.is_empty() {
-            return Err(ParamError::on("modes", "name at least one of within_scene, across_scene"));
+            return Err(ParamError::on("modes", "name at least one of within_scene, across_scene, keypoints"));
         }
         if self.pairs == 0 || self.matches_per_pair == 0 {
             return Err(ParamError::on("pairs", "pairs and matches_per_pair must be at least 1"));
