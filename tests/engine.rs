@@ -331,3 +331,40 @@ fn interrupt_stops_cleanly_and_keeps_finished_stages() {
     assert_eq!(p.artifacts().len(), 1, "the finished stage is kept");
     assert!(std::fs::read_dir(p.path().join("cache/tmp")).unwrap().next().is_none());
 }
+
+#[test]
+fn declared_threads_count_against_the_budget() {
+    // Six independent stages declaring 2, 1, 1, 2, 1 and 4 threads, run with
+    // `-j 2 --threads 1`: a budget of two threads on what could be two cores.
+    let p = Project::new();
+    let threads = [2, 1, 1, 2, 1, 4];
+    let mut toml = String::from("[pipeline]\nname = \"slots\"\n");
+    for (i, t) in threads.iter().enumerate() {
+        toml.push_str(&format!("\n[stages.s{i}]\nkind = \"test.threads\"\nthreads = {t}\nsleep_ms = 300\ntext = \"{i}\"\n"));
+    }
+    p.write("pipelines/slots.toml", &toml);
+    let log = p.path().join("threads.txt");
+    let out = p.command(&["run", "pipelines/slots.toml", "-j", "2", "--threads", "1"]).env("DON_TESTKIT_THREADS", &log).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows: Vec<(f64, f64, usize, usize)> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            (f[0].parse().unwrap(), f[1].parse().unwrap(), f[2].parse().unwrap(), f[3].parse().unwrap())
+        })
+        .collect();
+    assert_eq!(rows.len(), threads.len());
+    // Each stage is given the threads it declares.
+    assert!(rows.iter().all(|r| r.2 == r.3), "{rows:?}");
+    // At every stage's start, the threads running then (a stage declaring
+    // more than the budget takes the whole budget) fit the budget of 2.
+    let mut overlapped_singles = false;
+    for &(t, ..) in &rows {
+        let running: Vec<usize> = rows.iter().filter(|r| r.0 <= t && t < r.1).map(|r| r.2.min(2)).collect();
+        assert!(running.iter().sum::<usize>() <= 2, "at {t}: {running:?} in {rows:?}");
+        overlapped_singles |= running == [1, 1];
+    }
+    // ... and two one-thread stages did share it.
+    assert!(overlapped_singles, "no two one-thread stages ran at once: {rows:?}");
+}

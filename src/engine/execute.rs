@@ -35,6 +35,11 @@ pub trait Executor: Send + Sync {
     fn threads_for(&self, _kind: &str) -> Option<usize> {
         None
     }
+    /// Whether stages run on this machine's cores, so that their threads
+    /// together must fit the run's budget (a cluster's jobs each get theirs).
+    fn shares_cores(&self) -> bool {
+        true
+    }
 }
 
 /// Starts `program args.. run-job JOB` as a child process.
@@ -127,6 +132,9 @@ impl Executor for LocalProcess {
 #[derive(Debug, Clone, Default)]
 pub struct RunOptions {
     pub jobs: usize,
+    /// Threads of a stage whose kind declares none; `jobs × threads` is the
+    /// budget that the threads of the stages running at once must fit
+    /// (a stage declaring more than the budget runs alone).
     pub threads: usize,
     /// Let the executor set a kind's threads ([`Executor::threads_for`]);
     /// false when `threads` was asked for.
@@ -162,6 +170,15 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
     let selected: Vec<bool> = if opts.until.is_empty() { vec![true; graph.nodes.len()] } else { graph.ancestors_of(&opts.until) };
     super::preflight::check(graph, cache, &selected, &opts.force, opts.memory_limit.or_else(super::preflight::machine_memory))?;
     let jobs = opts.jobs.max(1);
+    // Threads as slots: `-j 2` on two cores runs one two-thread training or
+    // two one-thread stages, never two two-thread ones.
+    let budget = if exec.shares_cores() { jobs * opts.threads.max(1) } else { usize::MAX };
+    let threads_of = |node: &super::plan::Node| -> usize {
+        let declared = node.def.threads.as_ref().and_then(|t| t(&node.params));
+        let given = opts.threads_from_executor.then(|| exec.threads_for(node.def.name)).flatten();
+        declared.or(given).unwrap_or(opts.threads).max(1)
+    };
+    let mut threads_running = 0usize;
     let mut summary = RunSummary::default();
     let mut done: BTreeMap<NodeId, Provenance> = BTreeMap::new();
     let mut started: BTreeSet<NodeId> = BTreeSet::new();
@@ -172,6 +189,7 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
     std::thread::scope(|scope| {
         let (tx, rx) = mpsc::channel::<(NodeId, Outcome)>();
         let mut running = 0usize;
+        let mut slots_of: BTreeMap<NodeId, usize> = BTreeMap::new();
         loop {
             // Dispatch until nothing more is ready: a cache hit can make its dependents ready at once.
             let mut progressed = true;
@@ -194,11 +212,17 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
                     if running >= jobs {
                         break;
                     }
+                    let threads = threads_of(node);
+                    let slots = threads.min(budget);
+                    if running > 0 && threads_running + slots > budget {
+                        continue;
+                    }
                     started.insert(id);
                     running += 1;
+                    threads_running += slots;
+                    slots_of.insert(id, slots);
                     let inputs: Vec<(String, String, Provenance)> = graph.input_names(node).into_iter().zip(&node.inputs).map(|(n, i)| (n, graph.nodes[*i].def.name.to_string(), done[i].clone())).collect();
                     let tx = tx.clone();
-                    let threads = opts.threads_from_executor.then(|| exec.threads_for(node.def.name)).flatten().unwrap_or(opts.threads).max(1);
                     scope.spawn(move || {
                         let outcome = compute(graph, id, &key, inputs, forced, cache, exec, reporter, threads, cancel);
                         let _ = tx.send((id, outcome));
@@ -210,6 +234,7 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
             }
             let (id, outcome) = rx.recv().expect("a running stage reports");
             running -= 1;
+            threads_running -= slots_of.remove(&id).unwrap_or(0);
             overall.inc(1);
             match outcome {
                 Outcome::Done { prov, computed } => {

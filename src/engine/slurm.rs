@@ -144,6 +144,10 @@ impl Executor for Slurm {
         self.config.resources_for(kind).cpus.map(|c| c as usize)
     }
 
+    fn shares_cores(&self) -> bool {
+        false
+    }
+
     fn execute(&self, job_path: &Path, log: &Path, progress: &mut dyn FnMut(u64, u64, &str), cancel: &AtomicBool) -> Result<(), String> {
         let job: Job = serde_json::from_slice(&std::fs::read(job_path).map_err(|e| format!("cannot read {}: {e}", job_path.display()))?).map_err(|e| e.to_string())?;
         let meta = job_path.parent().expect("job.json is in .don/");

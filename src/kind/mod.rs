@@ -29,7 +29,18 @@ pub type ReportFn = Arc<dyn Fn(&serde_json::Value, &ReportCtx) -> anyhow::Result
 /// starts, so that what cannot fit is refused instead of aborting a worker.
 pub type MemoryFn = Arc<dyn Fn(&serde_json::Value) -> Option<MemoryNeed> + Send + Sync>;
 
-/// A memory estimate and what drives it.
+/// The threads a stage keeps busy, from its canonical params (a declared
+/// `torch_threads`): what it takes of the run's thread budget.
+pub type ThreadsFn = Arc<dyn Fn(&serde_json::Value) -> Option<usize> + Send + Sync>;
+
+/// Bytes a stage writes, estimated before it starts from its canonical
+/// params and its inputs' (kind, params) in slot order (a fuse's scene count
+/// is its collect's), so a cache's file system that cannot hold them is
+/// refused in a second rather than filled an hour in. The estimate is a
+/// [`MemoryNeed`] of disk bytes.
+pub type DiskFn = Arc<dyn Fn(&serde_json::Value, &[(&str, &serde_json::Value)]) -> Option<MemoryNeed> + Send + Sync>;
+
+/// A memory (or disk, [`DiskFn`]) estimate and what drives it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MemoryNeed {
     pub bytes: u64,
@@ -97,6 +108,11 @@ pub struct KindDef {
     pub report: Option<ReportFn>,
     /// Peak memory from the params (see [`MemoryFn`]); none: small.
     pub memory: Option<MemoryFn>,
+    /// Bytes written, from the params and the inputs' (see [`DiskFn`]); none: small.
+    pub disk: Option<DiskFn>,
+    /// Threads declared by the params (see [`ThreadsFn`]); none: the
+    /// run's per-stage `--threads`.
+    pub threads: Option<ThreadsFn>,
     /// A kind whose artifacts are laid out as this kind's but recorded, not
     /// simulated (`import` stands for `collect`): they fill that kind's input
     /// slots, hold no gt/, so stages reading them write no quality report,
@@ -120,6 +136,8 @@ impl KindDef {
             run: None,
             report: None,
             memory: None,
+            disk: None,
+            threads: None,
             stands_for: None,
             sources: None,
         }
@@ -168,6 +186,12 @@ impl KindDef {
     /// Attach a memory estimate (see [`MemoryFn`]); both builds use it.
     pub fn with_memory<P: Params + 'static>(mut self, estimate: fn(&P) -> MemoryNeed) -> Self {
         self.memory = Some(Arc::new(move |json| serde_json::from_value::<P>(json.clone()).ok().map(|p| estimate(&p))));
+        self
+    }
+
+    /// Declare the threads a stage of this kind uses (see [`ThreadsFn`]).
+    pub fn with_threads<P: Params + 'static>(mut self, threads: fn(&P) -> u64) -> Self {
+        self.threads = Some(Arc::new(move |json| serde_json::from_value::<P>(json.clone()).ok().map(|p| threads(&p).max(1) as usize)));
         self
     }
 

@@ -107,7 +107,7 @@ macro_rules! words {
         }
     )*};
 }
-words!(don_vocab::Comparison, don_vocab::Object, don_vocab::ObjectClass, don_vocab::Backbone, don_vocab::Device, don_vocab::EvalMode, don_vocab::Keypoint, don_vocab::LogLayout, don_vocab::MatchFusion, don_vocab::NonMatchRegion, don_vocab::PoseFormat, don_vocab::Preset, don_vocab::SecondLook, don_vocab::Variation, don_vocab::VariationSplit);
+words!(don_vocab::Comparison, don_vocab::Object, don_vocab::ObjectClass, don_vocab::Backbone, don_vocab::Device, don_vocab::EvalMode, don_vocab::Keypoint, don_vocab::LogLayout, don_vocab::MatchFusion, don_vocab::NonMatchRegion, don_vocab::PoseFormat, don_vocab::Precision, don_vocab::Preset, don_vocab::SecondLook, don_vocab::Variation, don_vocab::VariationSplit);
 
 impl<T: ParamType> ParamType for Vec<T> {
     fn type_name() -> String {

@@ -25,7 +25,7 @@ impl Params for DescribeParams {}
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the scenes whose frames are described")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<DescribeParams>("describe", 1, "Descriptor images of a few frames per scene (float16), for `don view`'s explorer.", &INPUTS);
+    let def = KindDef::new::<DescribeParams>("describe", 1, "Descriptor images of a few frames per scene (float16), for `don view`'s explorer.", &INPUTS).with_threads(|p: &DescribeParams| p.torch_threads);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

@@ -4,7 +4,7 @@
 //! round-off); the artifact: `model.safetensors`, `config.json`, `trained_objects.json`, `steps.csv`, `curves.png`, `descriptors/`.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
-use don::vocab::{Backbone, Comparison, Device, NonMatchRegion, Preset};
+use don::vocab::{Backbone, Comparison, Device, NonMatchRegion, Precision, Preset};
 
 don::params! {
     pub struct TrainParams {
@@ -36,9 +36,16 @@ don::params! {
         /// Descriptor dimension D.
         #[range(1, 64)]
         pub descriptor_dim: u64 = 3,
-        /// Optimizer steps, one image pair each (the paper: 3500).
+        /// Optimizer steps, pairs_per_step image pairs each (the paper: 3500 of one pair).
         #[range(1, 1_000_000)]
         pub steps: u64 = 3500,
+        /// Image pairs per step, all of the step's comparison type, each drawn and augmented on its own; the loss is their mean (1: the paper's).
+        #[range(1, 64)]
+        pub pairs_per_step: u64 = 1,
+        /// What the network computes in: float32, or bf16 (activations and convolutions in bfloat16, float32 master weights and loss) where the CPU has bf16 units.
+        pub precision: Precision = Precision::Float32,
+        /// Activations laid out channels-last (NHWC), which oneDNN's CPU convolutions run faster; the same numbers up to rounding.
+        pub channels_last: bool = false,
         /// Adam's learning rate.
         #[range(1e-08, 1)]
         pub learning_rate: f64 = 1e-4,
@@ -113,7 +120,7 @@ impl Params for TrainParams {
 static INPUTS: [InputSlot; 3] = [InputSlot::one("sample", "the pools of pairs and matches"), InputSlot::one("collect", "the scans the pools were drawn from (images)"), InputSlot::one("mask", "object masks (non-matches, domain randomisation)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<TrainParams>("train", 6, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS);
+    let def = KindDef::new::<TrainParams>("train", 6, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS).with_threads(|p: &TrainParams| p.torch_threads);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -151,7 +158,8 @@ pub(crate) mod run {
         let optimizer = OptimizerConfig { learning_rate: p.learning_rate, weight_decay: p.weight_decay, lr_decay_every: p.lr_decay_every, lr_decay_gamma: p.lr_decay, ..OptimizerConfig::default() };
         let pretrained = (!p.pretrained.is_empty()).then(|| std::path::PathBuf::from(&p.pretrained));
         let (steps, device, checkpoint_every) = (p.steps, p.device, p.checkpoint_every);
-        Ok(TrainConfig { loss, augment, mixture, optimizer, steps, seed, device, checkpoint_every, pretrained, ..TrainConfig::paper(network_config(p)) })
+        let (pairs_per_step, precision, channels_last) = (p.pairs_per_step, p.precision, p.channels_last);
+        Ok(TrainConfig { loss, augment, mixture, optimizer, steps, seed, device, checkpoint_every, pretrained, pairs_per_step, precision, channels_last, ..TrainConfig::paper(network_config(p)) })
     }
 
     /// The objects of the scenes the pools draw from (evaluate's keypoint mode tells seen objects from unseen by them).

@@ -314,6 +314,33 @@ fn evaluate(p: EvaluateParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
     Ok(())
 }
 
+don::params! {
+    pub struct ThreadsParams {
+        /// Threads the stage declares (as train's torch_threads).
+        #[range(1, 64)]
+        pub threads: u64 = 1,
+        /// Milliseconds it holds them.
+        #[range(0, 60_000)]
+        pub sleep_ms: u64 = 0,
+        /// Makes the key its own.
+        pub text: String = String::new(),
+    }
+}
+impl Params for ThreadsParams {}
+
+/// Appends `begin end declared given` (seconds since the epoch, the
+/// declared threads, the threads its context gives) to `$DON_TESTKIT_THREADS`.
+fn threads(p: ThreadsParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+    let began = unix_now();
+    std::thread::sleep(std::time::Duration::from_millis(p.sleep_ms));
+    std::fs::write(ctx.out_dir().join("out.txt"), &p.text)?;
+    if let Some(log) = std::env::var_os("DON_TESTKIT_THREADS") {
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(log)?;
+        f.write_all(format!("{began:.6} {:.6} {} {}\n", unix_now(), p.threads, ctx.threads()).as_bytes())?;
+    }
+    Ok(())
+}
+
 pub fn registry() -> Registry {
     Registry::new()
         .with(KindDef::new::<WriteParams>("test.write", 1, "Writes its text and its inputs' texts.", &ANY).with_run(write).with_memory(memory))
@@ -325,6 +352,7 @@ pub fn registry() -> Registry {
         .with(KindDef::new::<DescribeParams>("test.describe", 1, "Writes describe's descriptor files from a pattern.", &ANY).with_run(describe))
         .with(KindDef::new::<CurveParams>("test.curve", 1, "Writes a trainer's step rows, live while it runs.", &[]).with_run(curve))
         .with(KindDef::new::<EvaluateParams>("test.evaluate", 1, "Writes evaluate's summary.json and cdf.json from made-up rows.", &ANY).with_run(evaluate))
+        .with(KindDef::new::<ThreadsParams>("test.threads", 1, "Holds its declared threads for a while and logs when.", &ANY).with_threads(|p: &ThreadsParams| p.threads).with_run(threads))
         .with(KindDef::new::<NoParams>("test.judge", 1, "Reads ground truth, as declared.", &TRUTH).reading_ground_truth().with_run(peek))
 }
 

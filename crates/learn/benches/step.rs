@@ -1,18 +1,40 @@
-//! Seconds per training step on CPU, split into network (forward, backward,
-//! Adam) and everything else (sampling, augmentation, upload, loss), for the
-//! light backbone (ResNet-18, stride 8) and the paper's ResNet-34 stride 8;
-//! each with the pair drawn inside the step and with `Trainer::run`'s
-//! loader drawing it one step ahead.
+//! A roofline of the training step on this CPU: for each network and
+//! setting (libtorch threads, pairs per step, precision), what a step
+//! costs, how many FLOPs it does, and how that compares with the machine's
+//! own peak measured in the same run.
 //!
-//! `cargo bench -p don-learn --bench step` (release). Environment:
-//! `DON_BENCH_SIZE=HxW` (default 240x320), `DON_BENCH_STEPS` (measured steps
-//! per network, default 5, after 2 warm-up steps), `DON_BENCH_THREADS`
-//! (libtorch intra-op threads; default libtorch's), `DON_BENCH_ATTEMPTS`
-//! (match attempts per pair, default 5000; 150 non-matches per match),
-//! `DON_BENCH_NETWORKS`: comma list of light (ResNet-18 s8), paper (ResNet-34
-//! s8), resnet18-s16, small (SmallFcn width 32), unet16, unet24, unet32
-//! (UNet of that width); default `light,paper`;
-//! anything else (e.g. `none`) times only the non-network parts.
+//! `cargo bench -p don-learn --bench step` (release). Per network and
+//! setting it prints:
+//! - **FLOPs per step**: counted, not guessed. One forward and backward
+//!   pass over the step's batch (2 images a pair) runs under
+//!   [`don_learn::count_flops`], which adds up every convolution as it
+//!   runs from its weight's and output's shapes: 2·N·C_out·H_out·W_out·
+//!   C_in·k² forward, the same again for the weight's gradient and again
+//!   for the input's where something upstream needs it (not the first
+//!   layer). Batch norm, ReLU, additions and resizing (a few operations
+//!   per element) are not counted, so the achieved rate is a lower bound.
+//! - **seconds per step**, the median over the measured steps of
+//!   `Trainer::run` (the loader drawing the next step's pairs while the
+//!   network works, as `train` runs), split as [`don_learn::StepRecord`]
+//!   splits it: network (forward, backward, Adam) and other (waiting for
+//!   the pairs, upload, loss).
+//! - **achieved GFLOP/s**: FLOPs per step / network seconds per step.
+//! - **peak GFLOP/s**: the best of several n×n by n×n matrix multiplies
+//!   through libtorch (`Tensor::matmul`, n = 2048) at the same thread count
+//!   and dtype (float32, or bfloat16 for bf16 settings), measured just
+//!   before the setting's steps; and achieved / peak.
+//! - **pairs per second** of the whole step, and its ratio to the first
+//!   setting's (the reference: one pair, one thread, float32).
+//!
+//! Environment: `DON_BENCH_SIZE=HxW` (default 120x160: the quickstart's
+//! 320×240 at input_scale 0.5), `DON_BENCH_STEPS` (measured steps per
+//! setting, default 10, after 3 warm-up steps), `DON_BENCH_NETWORKS`
+//! (comma list: light (ResNet-18 s8), paper (ResNet-34 s8), small,
+//! unet16, unet24, unet32, unet32-context; default unet32-context),
+//! `DON_BENCH_SETTINGS` (comma list of `tT-pP-f32|bf16`, `-cl` appended
+//! for channels-last activations; default
+//! `t1-p1-f32,t2-p1-f32,t2-p4-f32-cl,t2-p8-bf16-cl`), `DON_BENCH_ATTEMPTS`
+//! (match attempts per pair, default 5000; 150 non-matches per match).
 
 use std::ops::ControlFlow;
 use std::time::Instant;
@@ -20,11 +42,11 @@ use std::time::Instant;
 use don_learn::augment::{AugmentConfig, augment_pair};
 use don_learn::loss::contrastive_loss;
 use don_learn::synthetic::ShiftedTextureSampler;
-use don_learn::train::{TrainConfig, Trainer};
-use don_learn::PairSampler;
-use don_learn::{Backbone, Comparison, NetworkConfig};
+use don_learn::{Comparison, PairSampler};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use don_learn::train::{TrainConfig, Trainer};
+use don_learn::{Backbone, DenseObjectNet, NetworkConfig, Precision, count_flops};
 use tch::{Device, Kind, Tensor};
 
 fn env<T: std::str::FromStr>(name: &str, default: T) -> T {
@@ -36,96 +58,187 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+struct Setting {
+    threads: i32,
+    pairs: u64,
+    precision: Precision,
+    channels_last: bool,
+}
+
+impl Setting {
+    fn parse(s: &str) -> anyhow::Result<Setting> {
+        let parts: Vec<&str> = s.trim().split('-').collect();
+        let (t, p, d, channels_last) = match parts.as_slice() {
+            [t, p, d] => (t, p, d, false),
+            [t, p, d, "cl"] => (t, p, d, true),
+            _ => anyhow::bail!("setting `{s}`: expected tT-pP-f32|bf16[-cl]"),
+        };
+        let precision = match *d {
+            "f32" => Precision::Float32,
+            "bf16" => Precision::Bf16,
+            other => anyhow::bail!("setting `{s}`: precision `{other}` is not f32 or bf16"),
+        };
+        Ok(Setting { threads: t.trim_start_matches('t').parse()?, pairs: p.trim_start_matches('p').parse()?, precision, channels_last })
+    }
+    fn label(&self) -> String {
+        let dtype = if self.precision == Precision::Bf16 { "bf16" } else { "f32" };
+        format!("{} thread(s), {} pair(s)/step, {dtype}{}", self.threads, self.pairs, if self.channels_last { ", NHWC" } else { "" })
+    }
+}
+
+/// The best rate of an n×n·n×n matmul in `kind` at the current thread count.
+fn peak_gflops(kind: Kind) -> f64 {
+    let n = 2048i64;
+    let a = Tensor::randn([n, n], (Kind::Float, Device::Cpu)).to_kind(kind);
+    let b = Tensor::randn([n, n], (Kind::Float, Device::Cpu)).to_kind(kind);
+    let _ = a.matmul(&b);
+    let mut best = f64::INFINITY;
+    for _ in 0..6 {
+        let t = Instant::now();
+        let c = a.matmul(&b);
+        let _ = c.double_value(&[0, 0]);
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    let matmul = 2.0 * (n * n * n) as f64 / best / 1e9;
+    // The same multiply as a 1×1 convolution (oneDNN's kernels, which the
+    // network's convolutions use; libtorch's float32 matmul goes to MKL).
+    let x = Tensor::randn([1, n, 32, n / 32], (Kind::Float, Device::Cpu)).to_kind(kind);
+    let wt = Tensor::randn([n, n, 1, 1], (Kind::Float, Device::Cpu)).to_kind(kind);
+    let mut best_conv = f64::INFINITY;
+    for _ in 0..6 {
+        let t = Instant::now();
+        let c = x.conv2d(&wt, None::<Tensor>, [1, 1], [0, 0], [1, 1], 1);
+        let _ = c.double_value(&[0, 0, 0, 0]);
+        best_conv = best_conv.min(t.elapsed().as_secs_f64());
+    }
+    let conv = 2.0 * (n * n * n) as f64 / best_conv / 1e9;
+    eprintln!("  peak {kind:?}: matmul {matmul:.1} GFLOP/s, 1x1 conv {conv:.1} GFLOP/s");
+    matmul.max(conv)
+}
+
 fn main() -> anyhow::Result<()> {
     let (h, w) = std::env::var("DON_BENCH_SIZE")
         .ok()
         .and_then(|s| s.split_once('x').map(|(a, b)| (a.parse().unwrap(), b.parse().unwrap())))
-        .unwrap_or((240usize, 320usize));
-    let steps: u64 = env("DON_BENCH_STEPS", 5);
+        .unwrap_or((120usize, 160usize));
+    let steps: u64 = env("DON_BENCH_STEPS", 10);
     let attempts: usize = env("DON_BENCH_ATTEMPTS", 5000);
-    if let Ok(t) = std::env::var("DON_BENCH_THREADS") {
-        tch::set_num_threads(t.parse()?);
+    let settings: Vec<Setting> = std::env::var("DON_BENCH_SETTINGS")
+        .unwrap_or_else(|_| "t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16".into())
+        .split(',')
+        .map(Setting::parse)
+        .collect::<anyhow::Result<_>>()?;
+    // The parts of "other", one pair at a time: drawing (the loader's
+    // work, on its own thread), augmenting (the authors' defaults) and the
+    // loss, forward and backward, at each thread count the settings use.
+    let mut thread_counts: Vec<i32> = settings.iter().map(|s| s.threads).collect();
+    thread_counts.sort();
+    thread_counts.dedup();
+    for &t in &thread_counts {
+        tch::set_num_threads(t);
+        let mut sampler = ShiftedTextureSampler::new(w, h, 4, 1).with_counts(attempts, 150);
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let (mut draw, mut aug, mut fwd, mut bwd) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut counts = (0, 0);
+        for _ in 0..5 {
+            let t0 = Instant::now();
+            let mut pair = sampler.sample(Comparison::SingleObjectWithinScene, &mut rng)?;
+            let t1 = Instant::now();
+            augment_pair(&mut pair, &AugmentConfig::default(), &mut rng);
+            let t2 = Instant::now();
+            let da = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+            let db = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+            let t3 = Instant::now();
+            let parts = contrastive_loss(&da, &db, &pair.correspondences, Comparison::SingleObjectWithinScene, &Default::default())?;
+            let _ = parts.total.double_value(&[]);
+            let t4 = Instant::now();
+            parts.total.backward();
+            let t5 = Instant::now();
+            draw.push((t1 - t0).as_secs_f64());
+            aug.push((t2 - t1).as_secs_f64());
+            fwd.push((t4 - t3).as_secs_f64());
+            bwd.push((t5 - t4).as_secs_f64());
+            counts = (parts.num_matches, parts.num_non_matches);
+        }
+        println!(
+            "{t} thread(s), one pair ({} matches, {} non-matches): drawn {:.1} ms, augmented {:.1} ms, loss forward {:.1} ms, backward {:.1} ms",
+            counts.0,
+            counts.1,
+            median(draw) * 1e3,
+            median(aug) * 1e3,
+            median(fwd) * 1e3,
+            median(bwd) * 1e3
+        );
     }
-    println!("step benchmark: {w}x{h}, CPU, {} libtorch threads, {attempts} match attempts, 150 non-matches/match", tch::get_num_threads());
 
-    // The parts of "other", timed alone on one pair.
-    let mut sampler = ShiftedTextureSampler::new(w, h, 4, 1).with_counts(attempts, 150);
-    let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let t = Instant::now();
-    let mut pair = sampler.sample(Comparison::SingleObjectWithinScene, &mut rng)?;
-    let t_sample = t.elapsed().as_secs_f64();
-    // Worst case of augmentation: both backgrounds randomised, both rotated.
-    let t = Instant::now();
-    let always = AugmentConfig { domain_randomize_probability: 1.0, rotate_probability: 1.0, ..Default::default() };
-    let applied = augment_pair(&mut pair, &always, &mut rng);
-    let t_aug = t.elapsed().as_secs_f64();
-    assert!(applied.domain_randomized_a && applied.domain_randomized_b && applied.rotated_a && applied.rotated_b);
-    let da = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu)).set_requires_grad(true);
-    let db = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu)).set_requires_grad(true);
-    let mut loss_times = Vec::new();
-    for _ in 0..5 {
-        let t = Instant::now();
-        let _ = contrastive_loss(&da, &db, &pair.correspondences, Comparison::SingleObjectWithinScene, &Default::default())?;
-        loss_times.push(t.elapsed().as_secs_f64());
-    }
-    let c = &pair.correspondences;
-    println!(
-        "one pair: {} matches, {} non-matches; synthetic sampling {:.1} ms, augmentation (DR + rotation of both) {:.1} ms, loss forward {:.1} ms",
-        c.matches.len(),
-        c.masked_non_matches.len() + c.background_non_matches.len(),
-        t_sample * 1e3,
-        t_aug * 1e3,
-        median(loss_times) * 1e3
-    );
-
-    let which = std::env::var("DON_BENCH_NETWORKS").unwrap_or_else(|_| "light,paper".into());
-    let all: [(&str, &str, Backbone, i64); 8] = [
-        ("light", "ResNet-18 stride 8 (light)", Backbone::Resnet18, 8),
-        ("paper", "ResNet-34 stride 8 (paper)", Backbone::Resnet34, 8),
-        ("resnet18-s16", "ResNet-18 stride 16", Backbone::Resnet18, 16),
-        ("small", "SmallFcn width 32", Backbone::SmallFcn { width: 32 }, 8),
-        ("unet16", "UNet width 16", Backbone::UNet { width: 16, context: false }, 2),
-        ("unet24", "UNet width 24", Backbone::UNet { width: 24, context: false }, 2),
-        ("unet32", "UNet width 32", Backbone::UNet { width: 32, context: false }, 2),
-        ("unet32-context", "UNet width 32 + context module", Backbone::UNet { width: 32, context: true }, 2),
+    let which = std::env::var("DON_BENCH_NETWORKS").unwrap_or_else(|_| "unet32-context".into());
+    println!("step roofline: {w}x{h} images, CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up");
+    let all: [(&str, Backbone, i64); 7] = [
+        ("light", Backbone::Resnet18, 8),
+        ("paper", Backbone::Resnet34, 8),
+        ("small", Backbone::SmallFcn { width: 32 }, 8),
+        ("unet16", Backbone::UNet { width: 16, context: false }, 2),
+        ("unet24", Backbone::UNet { width: 24, context: false }, 2),
+        ("unet32", Backbone::UNet { width: 32, context: false }, 2),
+        ("unet32-context", Backbone::UNet { width: 32, context: true }, 2),
     ];
     let wanted: Vec<&str> = which.split(',').map(str::trim).collect();
-    for (_, label, backbone, stride) in all.into_iter().filter(|(k, ..)| wanted.contains(k)) {
+    for (name, backbone, stride) in all.into_iter().filter(|(k, ..)| wanted.contains(k)) {
         let mut network = NetworkConfig::paper(3).with_backbone(backbone);
         network.output_stride = stride;
-        let mut cfg = TrainConfig::paper(network);
-        cfg.device = don_vocab::Device::Cpu;
-        cfg.steps = 2 + steps;
-        // Drawing each pair in the step (`train_step`), and with the loader
-        // drawing one step ahead (`run`, what `train` uses).
-        for loader in [false, true] {
-            let mut trainer = Trainer::new(cfg.clone(), None)?;
+        println!("\n{name}:");
+        println!(
+            "{:<38} {:>9} {:>9} {:>9} {:>7} {:>10} {:>9} {:>7} {:>8} {:>6}",
+            "setting", "GFLOP/st", "s/step", "net s", "other%", "GFLOP/s", "peak", "of peak", "pairs/s", "×ref"
+        );
+        let mut reference = None;
+        for s in &settings {
+            tch::set_num_threads(s.threads);
+            let mut cfg = TrainConfig::paper(network.clone());
+            cfg.device = don_vocab::Device::Cpu;
+            cfg.steps = 3 + steps;
+            cfg.pairs_per_step = s.pairs;
+            cfg.precision = s.precision;
+            cfg.channels_last = s.channels_last;
+            // FLOPs of one step's forward and backward, counted as they run.
+            let flops = {
+                let mut net = DenseObjectNet::new(&network, Device::Cpu)?;
+                net.set_precision(s.precision);
+                net.set_channels_last(s.channels_last);
+                let batch = Tensor::rand([2 * s.pairs as i64, 3, h as i64, w as i64], (Kind::Float, Device::Cpu));
+                let (_, f) = count_flops(|| net.forward_t(&batch, true));
+                f.forward + f.backward
+            };
+            let peak = peak_gflops(don_learn::network::compute_kind(s.precision));
+            let mut trainer = Trainer::new(cfg, None)?;
             let mut sampler = ShiftedTextureSampler::new(w, h, 4, 1).with_counts(attempts, 150);
             let (mut net, mut other, mut whole) = (Vec::new(), Vec::new(), Vec::new());
             let mut last = Instant::now();
-            let mut record = |r: &don_learn::StepRecord| {
-                if r.step >= 2 {
+            trainer.run(&mut sampler, &mut |r| {
+                if r.step >= 3 {
                     net.push(r.seconds_network);
                     other.push(r.seconds_other);
                     whole.push(last.elapsed().as_secs_f64());
                 }
                 last = Instant::now();
                 ControlFlow::Continue(())
-            };
-            if loader {
-                trainer.run(&mut sampler, &mut record)?;
-            } else {
-                for _ in 0..2 + steps {
-                    let r = trainer.train_step(&mut sampler)?;
-                    let _ = record(&r);
-                }
-            }
-            let (n, o) = (median(net), median(other));
+            })?;
+            let (n, o, wall) = (median(net), median(other), median(whole));
+            let achieved = flops / n / 1e9;
+            let pairs_per_s = s.pairs as f64 / wall;
+            let reference = *reference.get_or_insert(pairs_per_s);
             println!(
-                "{label}, {}: {:.3} s/step wall (median of {steps}) = network {n:.3} s + other {o:.3} s ({:.1}% other)",
-                if loader { "loader one step ahead" } else { "pair drawn in the step" },
-                median(whole),
-                100.0 * o / (n + o)
+                "{:<38} {:>9.2} {:>9.4} {:>9.4} {:>6.1}% {:>10.1} {:>9.1} {:>6.1}% {:>8.2} {:>6.2}",
+                s.label(),
+                flops / 1e9,
+                wall,
+                n,
+                100.0 * o / (n + o),
+                achieved,
+                peak,
+                100.0 * achieved / peak,
+                pairs_per_s,
+                pairs_per_s / reference
             );
         }
     }

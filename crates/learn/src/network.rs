@@ -162,15 +162,81 @@ const CONV_INIT: nn::Init = nn::Init::Kaiming {
     non_linearity: nn::init::NonLinearity::ReLU,
 };
 
-fn conv(p: nn::Path, i: i64, o: i64, k: i64, stride: i64, dilation: i64, bias: bool) -> nn::Conv2D {
+fn conv(p: nn::Path, i: i64, o: i64, k: i64, stride: i64, dilation: i64, bias: bool) -> Conv {
     let padding = dilation * (k - 1) / 2;
-    nn::conv2d(
-        p,
-        i,
-        o,
-        k,
-        nn::ConvConfig { stride, padding, dilation, bias, ws_init: CONV_INIT, ..Default::default() },
-    )
+    let layer = nn::conv2d(p, i, o, k, nn::ConvConfig { stride, padding, dilation, bias, ws_init: CONV_INIT, ..Default::default() });
+    Conv { layer, stride, padding, dilation }
+}
+
+/// A 2-D convolution that computes in its input's dtype (its float32
+/// weights cast on the way, so their gradients stay float32: mixed
+/// precision is decided once, by the dtype [`DenseObjectNet::forward_t`]
+/// hands the backbone) and counts its FLOPs while a [`count_flops`] is open.
+#[derive(Debug)]
+struct Conv {
+    layer: nn::Conv2D,
+    stride: i64,
+    padding: i64,
+    dilation: i64,
+}
+
+impl Conv {
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        let kind = xs.kind();
+        let cast = |t: &Tensor| if t.kind() == kind { t.shallow_clone() } else { t.to_kind(kind) };
+        let ws = cast(&self.layer.ws);
+        let bs = self.layer.bs.as_ref().map(cast);
+        let ys = xs.conv2d(&ws, bs.as_ref(), [self.stride; 2], [self.padding; 2], [self.dilation; 2], 1);
+        FLOPS.with(|f| {
+            if let Some(mut c) = f.get() {
+                // 2 FLOPs per multiply-add: N·C_out·H_out·W_out outputs, each C_in·k·k of them.
+                let (w, y) = (self.layer.ws.size(), ys.size());
+                let forward = 2.0 * (y[0] * y[1] * y[2] * y[3]) as f64 * (w[1] * w[2] * w[3]) as f64;
+                c.forward += forward;
+                // Backward: the weight's gradient costs what the forward did, and
+                // the input's gradient as much again, unless nothing upstream
+                // needs it (the first layer's input is the image).
+                c.backward += if xs.requires_grad() { 2.0 * forward } else { forward };
+                f.set(Some(c));
+            }
+        });
+        ys
+    }
+}
+
+/// Floating-point operations of the convolutions (every layer of these
+/// networks that multiplies; batch norm, ReLU, additions and bilinear
+/// resizing are a few operations per element and are left out).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Flops {
+    pub forward: f64,
+    /// The backward pass of the same forward, when it is trained.
+    pub backward: f64,
+}
+
+thread_local! {
+    static FLOPS: std::cell::Cell<Option<Flops>> = const { std::cell::Cell::new(None) };
+}
+
+/// Runs `f` and returns the FLOPs its convolutions did on this thread,
+/// counted from each layer's weight and output shapes as they ran.
+pub fn count_flops<T>(f: impl FnOnce() -> T) -> (T, Flops) {
+    let outer = FLOPS.with(|c| c.replace(Some(Flops::default())));
+    let out = f();
+    let counted = FLOPS.with(|c| c.replace(outer)).unwrap_or_default();
+    (out, counted)
+}
+
+pub use don_vocab::Precision;
+
+/// The libtorch dtype of a [`Precision`]: what the backbone computes in.
+/// Weights, their gradients, Adam's moments, the descriptors handed back
+/// and the loss stay float32.
+pub fn compute_kind(precision: Precision) -> Kind {
+    match precision {
+        Precision::Float32 => Kind::Float,
+        Precision::Bf16 => Kind::BFloat16,
+    }
 }
 
 fn bn(p: nn::Path, c: i64) -> nn::BatchNorm {
@@ -179,11 +245,11 @@ fn bn(p: nn::Path, c: i64) -> nn::BatchNorm {
 
 #[derive(Debug)]
 struct BasicBlock {
-    conv1: nn::Conv2D,
+    conv1: Conv,
     bn1: nn::BatchNorm,
-    conv2: nn::Conv2D,
+    conv2: Conv,
     bn2: nn::BatchNorm,
-    downsample: Option<(nn::Conv2D, nn::BatchNorm)>,
+    downsample: Option<(Conv, nn::BatchNorm)>,
 }
 
 impl BasicBlock {
@@ -204,10 +270,10 @@ impl BasicBlock {
 
 impl ModuleT for BasicBlock {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        let ys = xs.apply(&self.conv1).apply_t(&self.bn1, train).relu();
-        let ys = ys.apply(&self.conv2).apply_t(&self.bn2, train);
+        let ys = self.conv1.forward(xs).apply_t(&self.bn1, train).relu();
+        let ys = self.conv2.forward(&ys).apply_t(&self.bn2, train);
         let identity = match &self.downsample {
-            Some((c, b)) => xs.apply(c).apply_t(b, train),
+            Some((c, b)) => c.forward(xs).apply_t(b, train),
             None => xs.shallow_clone(),
         };
         (ys + identity).relu()
@@ -216,7 +282,7 @@ impl ModuleT for BasicBlock {
 
 #[derive(Debug)]
 struct ResNet {
-    conv1: nn::Conv2D,
+    conv1: Conv,
     bn1: nn::BatchNorm,
     layers: Vec<Vec<BasicBlock>>,
 }
@@ -253,7 +319,7 @@ impl ResNet {
 
 impl ModuleT for ResNet {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        let mut ys = xs.apply(&self.conv1).apply_t(&self.bn1, train).relu();
+        let mut ys = self.conv1.forward(xs).apply_t(&self.bn1, train).relu();
         ys = ys.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
         for layer in &self.layers {
             for block in layer {
@@ -266,7 +332,7 @@ impl ModuleT for ResNet {
 
 #[derive(Debug)]
 struct SmallFcn {
-    layers: Vec<(nn::Conv2D, nn::BatchNorm)>,
+    layers: Vec<(Conv, nn::BatchNorm)>,
 }
 
 impl SmallFcn {
@@ -296,7 +362,7 @@ impl ModuleT for SmallFcn {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
         let mut ys = xs.shallow_clone();
         for (c, b) in &self.layers {
-            ys = ys.apply(c).apply_t(b, train).relu();
+            ys = c.forward(&ys).apply_t(b, train).relu();
         }
         ys
     }
@@ -304,13 +370,13 @@ impl ModuleT for SmallFcn {
 
 #[derive(Debug)]
 struct UNet {
-    stem: (nn::Conv2D, nn::BatchNorm),
+    stem: (Conv, nn::BatchNorm),
     /// Strides 2, 4, 8, 16.
     encoder: Vec<BasicBlock>,
     context: Option<ContextModule>,
     /// For strides 8, 4, 2: the 1×1 projection of the coarser level to this
     /// level's channels, and the 3×3 refinement after adding the skip.
-    decoder: Vec<(nn::Conv2D, nn::Conv2D, nn::BatchNorm)>,
+    decoder: Vec<(Conv, Conv, nn::BatchNorm)>,
 }
 
 impl UNet {
@@ -345,7 +411,7 @@ impl UNet {
 
 impl ModuleT for UNet {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        let mut ys = xs.apply(&self.stem.0).apply_t(&self.stem.1, train).relu();
+        let mut ys = self.stem.0.forward(xs).apply_t(&self.stem.1, train).relu();
         let mut skips = Vec::with_capacity(self.encoder.len());
         for block in &self.encoder {
             ys = block.forward_t(&ys, train);
@@ -358,8 +424,8 @@ impl ModuleT for UNet {
         for (project, refine, norm) in &self.decoder {
             let skip = skips.pop().expect("one skip per decoder level");
             let size = skip.size();
-            let up = ys.apply(project).upsample_bilinear2d([size[2], size[3]], false, None, None);
-            ys = (up + skip).apply(refine).apply_t(norm, train).relu();
+            let up = project.forward(&ys).upsample_bilinear2d([size[2], size[3]], false, None, None);
+            ys = refine.forward(&(up + skip)).apply_t(norm, train).relu();
         }
         ys
     }
@@ -374,9 +440,9 @@ impl ModuleT for UNet {
 /// and back, added to the level's features: a few percent more compute.
 #[derive(Debug)]
 struct ContextModule {
-    reduce: nn::Conv2D,
-    layers: Vec<(nn::Conv2D, nn::BatchNorm)>,
-    expand: nn::Conv2D,
+    reduce: Conv,
+    layers: Vec<(Conv, nn::BatchNorm)>,
+    expand: Conv,
     expand_bn: nn::BatchNorm,
 }
 
@@ -391,11 +457,11 @@ impl ContextModule {
 
 impl ModuleT for ContextModule {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        let mut ys = xs.apply(&self.reduce);
+        let mut ys = self.reduce.forward(xs);
         for (c, b) in &self.layers {
-            ys = ys.apply(c).apply_t(b, train).relu();
+            ys = c.forward(&ys).apply_t(b, train).relu();
         }
-        (xs + ys.apply(&self.expand).apply_t(&self.expand_bn, train)).relu()
+        (xs + self.expand.forward(&ys).apply_t(&self.expand_bn, train)).relu()
     }
 }
 
@@ -425,7 +491,9 @@ pub struct DenseObjectNet {
     vs: nn::VarStore,
     config: NetworkConfig,
     features: Features,
-    head: nn::Conv2D,
+    head: Conv,
+    precision: Precision,
+    channels_last: bool,
     mean: Tensor,
     std: Tensor,
 }
@@ -450,10 +518,10 @@ impl DenseObjectNet {
             Backbone::SmallFcn { width } => (Features::Small(SmallFcn::new(&root, width)), 4 * width),
             Backbone::UNet { width, context } => (Features::UNet(Box::new(UNet::new(&root, width, context))), width),
         };
-        let head = nn::conv2d(root.sub("head"), channels, config.descriptor_dim, 1, Default::default());
+        let head = Conv { layer: nn::conv2d(root.sub("head"), channels, config.descriptor_dim, 1, Default::default()), stride: 1, padding: 0, dilation: 1 };
         let mean = Tensor::from_slice(&config.mean).to_kind(Kind::Float).view([1, 3, 1, 1]).to_device(device);
         let std = Tensor::from_slice(&config.std).to_kind(Kind::Float).view([1, 3, 1, 1]).to_device(device);
-        Ok(DenseObjectNet { vs, config: config.clone(), features, head, mean, std })
+        Ok(DenseObjectNet { vs, config: config.clone(), features, head, precision: Precision::Float32, channels_last: false, mean, std })
     }
 
     pub fn config(&self) -> &NetworkConfig {
@@ -462,6 +530,21 @@ impl DenseObjectNet {
 
     pub fn device(&self) -> Device {
         self.vs.device()
+    }
+
+    /// The dtype the backbone and head compute in from now on.
+    pub fn set_precision(&mut self, precision: Precision) {
+        self.precision = precision;
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Whether activations are laid out channels-last (NHWC) from now on;
+    /// the same numbers up to rounding, often faster on a CPU.
+    pub fn set_channels_last(&mut self, channels_last: bool) {
+        self.channels_last = channels_last;
     }
 
     pub fn var_store(&self) -> &nn::VarStore {
@@ -482,12 +565,24 @@ impl DenseObjectNet {
             let scaled = |n: i64| ((n as f64 * self.config.input_scale).round() as i64).max(1);
             xs = xs.upsample_bilinear2d([scaled(h), scaled(w)], false, None, None);
         }
+        if self.precision != Precision::Float32 {
+            xs = xs.to_kind(compute_kind(self.precision));
+        }
+        if self.channels_last {
+            // NHWC strides, which every later layer keeps: oneDNN's
+            // convolutions then skip reordering each input and output.
+            xs = xs.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2]);
+        }
         let feats = match &self.features {
             Features::ResNet(r) => r.forward_t(&xs, train),
             Features::Small(s) => s.forward_t(&xs, train),
             Features::UNet(u) => u.forward_t(&xs, train),
         };
-        feats.apply(&self.head).upsample_bilinear2d([h, w], true, None, None)
+        let mut descriptors = self.head.forward(&feats);
+        if descriptors.kind() != Kind::Float {
+            descriptors = descriptors.to_kind(Kind::Float);
+        }
+        descriptors.upsample_bilinear2d([h, w], true, None, None)
     }
 
     /// Saves every variable (parameters and batch-norm statistics) to a
@@ -544,6 +639,66 @@ impl DenseObjectNet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn flops_are_counted_from_each_layers_shapes() {
+        let _torch = crate::test_threads();
+        let cfg = NetworkConfig::paper(3).with_backbone(Backbone::SmallFcn { width: 2 });
+        let net = DenseObjectNet::new(&cfg, Device::Cpu).unwrap();
+        let image = Tensor::rand([1, 3, 16, 16], (Kind::Float, Device::Cpu));
+        let (_, f) = count_flops(|| net.forward_t(&image, true));
+        // By hand, 2·C_out·H_out·W_out·C_in·9 per 3×3 layer (padding keeps
+        // the size, stride 2 halves it), then the 1×1 head to 3 channels.
+        let layers = [
+            2.0 * (2.0 * 256.0) * (3.0 * 9.0), // 3 → 2, 16×16
+            2.0 * (2.0 * 64.0) * (2.0 * 9.0),  // 2 → 2, stride 2: 8×8
+            2.0 * (4.0 * 16.0) * (2.0 * 9.0),  // 2 → 4: 4×4
+            2.0 * (8.0 * 4.0) * (4.0 * 9.0),   // 4 → 8: 2×2
+            2.0 * (8.0 * 4.0) * (8.0 * 9.0),   // dilation 2
+            2.0 * (8.0 * 4.0) * (8.0 * 9.0),   // dilation 4
+            2.0 * (3.0 * 4.0) * 8.0,           // head
+        ];
+        let forward: f64 = layers.iter().sum();
+        assert_eq!(f.forward, forward);
+        // The image needs no gradient: the first layer's backward is its weight's only.
+        assert_eq!(f.backward, 2.0 * (forward - layers[0]) + layers[0]);
+        // Nothing is counted outside a count.
+        let (_, again) = count_flops(|| ());
+        assert_eq!(again, Flops::default());
+    }
+
+    #[test]
+    fn bf16_and_channels_last_compute_the_same_descriptors_within_rounding() {
+        let _torch = crate::test_threads();
+        tch::manual_seed(5);
+        let cfg = NetworkConfig::paper(3).with_backbone(Backbone::UNet { width: 8, context: true });
+        let mut cfg = cfg;
+        cfg.output_stride = 2;
+        let mut net = DenseObjectNet::new(&cfg, Device::Cpu).unwrap();
+        let image = Tensor::rand([2, 3, 48, 64], (Kind::Float, Device::Cpu));
+        let reference = net.forward_t(&image, false);
+        let scale = reference.abs().mean(Kind::Float).double_value(&[]);
+        net.set_channels_last(true);
+        let nhwc = net.forward_t(&image, false);
+        assert!((&nhwc - &reference).abs().max().double_value(&[]) < 1e-4 * scale.max(1.0));
+        net.set_channels_last(false);
+        net.set_precision(Precision::Bf16);
+        let bf16_eval = net.forward_t(&image, false);
+        assert_eq!(bf16_eval.kind(), Kind::Float, "descriptors come back float32");
+        // bfloat16 keeps 8 bits of mantissa (a relative step of 2^-8): through
+        // some twenty layers, errors of a few parts in a thousand (measured 0.4%).
+        let rel = (&bf16_eval - &reference).abs().mean(Kind::Float).double_value(&[]) / scale;
+        assert!(rel < 0.02, "bf16 descriptors differ by {rel} of their size");
+        let bf16 = net.forward_t(&image, true);
+        // Gradients reach the float32 master weights.
+        bf16.square().sum(Kind::Float).backward();
+        for (name, t) in net.var_store().variables() {
+            if t.requires_grad() {
+                assert_eq!(t.kind(), Kind::Float, "{name}");
+                assert!(t.grad().defined() && t.grad().kind() == Kind::Float, "{name}: no float32 gradient");
+            }
+        }
+    }
 
     fn small(d: i64) -> NetworkConfig {
         NetworkConfig::paper(d).with_backbone(Backbone::SmallFcn { width: 4 })

@@ -15,7 +15,7 @@
 
 mod words;
 
-pub use words::{Backbone, Comparison, Device, EvalMode, Keypoint, LogLayout, MatchFusion, NonMatchRegion, PoseFormat, Object, ObjectClass, Preset, PresetSettings, SecondLook, Variation, VariationSplit};
+pub use words::{Backbone, Comparison, Device, EvalMode, Keypoint, LogLayout, MatchFusion, NonMatchRegion, PoseFormat, Object, ObjectClass, Precision, Preset, PresetSettings, SecondLook, Variation, VariationSplit};
 
 use std::fmt;
 

@@ -143,6 +143,14 @@ words! {
         Cuda = "cuda",
     }
 
+    /// The dtype the descriptor network computes in while it trains.
+    pub enum Precision: "precision", "precisions" {
+        /// Float32 throughout.
+        Float32 = "float32",
+        /// Activations and convolutions in bfloat16 (the CPU's AVX512_BF16 or AMX units), float32 master weights, gradients, optimiser and loss.
+        Bf16 = "bf16",
+    }
+
     /// How much the world changes between scenes (`collect`).
     pub enum Variation: "variation", "variations" {
         /// As between days in a lab: table cover, things at the table's edges, lights, exposure and white balance drawn per scene.

@@ -10,7 +10,7 @@ use tch::Device;
 
 use crate::augment::AugmentConfig;
 use crate::loss::{Comparison, LossConfig};
-use crate::network::NetworkConfig;
+use crate::network::{NetworkConfig, Precision};
 
 
 /// The libtorch device a declared [`Device`](don_vocab::Device) names:
@@ -88,6 +88,33 @@ pub struct TrainConfig {
     /// Local safetensors file with torchvision names; `None`: random
     /// initialisation.
     pub pretrained: Option<PathBuf>,
+    /// Image pairs per optimizer step, all of the step's comparison type,
+    /// each drawn and augmented in turn; the loss is their mean. (Left out
+    /// of config.json at 1, and `precision` at float32, so configurations
+    /// from before them read and write the same.)
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub pairs_per_step: u64,
+    #[serde(default = "float32", skip_serializing_if = "is_float32")]
+    pub precision: Precision,
+    /// Activations laid out channels-last (NHWC) in the network.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub channels_last: bool,
+}
+
+fn one() -> u64 {
+    1
+}
+
+fn is_one(n: &u64) -> bool {
+    *n == 1
+}
+
+fn float32() -> Precision {
+    Precision::Float32
+}
+
+fn is_float32(p: &Precision) -> bool {
+    *p == Precision::Float32
 }
 
 impl TrainConfig {
@@ -104,11 +131,17 @@ impl TrainConfig {
             device: don_vocab::Device::Auto,
             checkpoint_every: 250,
             pretrained: None,
+            pairs_per_step: 1,
+            precision: Precision::Float32,
+            channels_last: false,
         }
     }
 
     pub fn validate(&self) -> Result<()> {
         self.network.validate()?;
+        if self.pairs_per_step == 0 {
+            bail!("pairs_per_step must be at least 1");
+        }
         if self.mixture.is_empty() {
             bail!("the comparison mixture is empty");
         }

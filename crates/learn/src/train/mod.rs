@@ -1,10 +1,12 @@
-//! The training loop: one image pair per step, comparison type drawn from a
-//! declared mixture, augmentation, loss, Adam with step decay, checkpoints
-//! that make an interrupted run resume where it left off.
+//! The training loop: `pairs_per_step` image pairs per step (one forward
+//! pass over all their images), comparison type drawn from a declared
+//! mixture, augmentation, loss (the mean of the pairs' losses), Adam with
+//! step decay, checkpoints that make an interrupted run resume where it
+//! left off.
 //!
 //! Determinism: one `ChaCha8Rng` seeded from `TrainConfig::seed` drives the
-//! mixture draw, the sampler (it is handed the same generator) and the
-//! augmentation, in that order each step; libtorch's generator is seeded
+//! mixture draw, then for each pair of the step the sampler (it is handed
+//! the same generator) and the augmentation, in that order; libtorch's generator is seeded
 //! with the same seed before the network is built (no dropout, so training
 //! draws nothing from it). A checkpoint stores the weights (and batch-norm
 //! statistics), Adam's moments and step count, the generator's exact
@@ -147,7 +149,9 @@ impl Trainer {
         cfg.validate()?;
         let device = resolve_device(cfg.device)?;
         tch::manual_seed(cfg.seed as i64);
-        let net = DenseObjectNet::new(&cfg.network, device)?;
+        let mut net = DenseObjectNet::new(&cfg.network, device)?;
+        net.set_precision(cfg.precision);
+        net.set_channels_last(cfg.channels_last);
         let mut params = BTreeMap::new();
         for (name, t) in net.var_store().variables() {
             if t.requires_grad() {
@@ -211,32 +215,50 @@ impl Trainer {
         }
     }
 
-    /// One optimizer step on one pair drawn now; returns its record.
+    /// One optimizer step on the pairs drawn now; returns its record.
     pub fn train_step(&mut self, sampler: &mut dyn PairSampler) -> Result<StepRecord> {
         let t0 = Instant::now();
-        let (comparison, sample) = prepare(&self.cfg, sampler, &mut self.rng)?;
-        self.step_on(comparison, sample, t0)
+        let (comparison, samples) = prepare(&self.cfg, sampler, &mut self.rng)?;
+        self.step_on(comparison, samples, t0)
     }
 
-    /// One optimizer step on a pair already drawn (`t0`: when the step
-    /// began waiting for it).
-    fn step_on(&mut self, comparison: Comparison, sample: PairSample, t0: Instant) -> Result<StepRecord> {
+    /// Descriptors of every image of `samples`, `(d_a, d_b)` per pair: one
+    /// forward pass when the images share a size, else one per image.
+    fn forward_pairs(&self, samples: &[PairSample]) -> Vec<(Tensor, Tensor)> {
+        let images: Vec<Tensor> = samples.iter().flat_map(|s| [s.image_a.to_tensor(self.device), s.image_b.to_tensor(self.device)]).collect();
+        let size = images[0].size();
+        let out: Vec<Tensor> = if images.iter().all(|t| t.size() == size) {
+            let out = self.net.forward_t(&Tensor::stack(&images, 0), true);
+            (0..images.len() as i64).map(|i| out.get(i)).collect()
+        } else {
+            images.iter().map(|t| self.net.forward_t(&t.unsqueeze(0), true).get(0)).collect()
+        };
+        let mut out = out.into_iter();
+        std::iter::from_fn(|| Some((out.next()?, out.next()?))).collect()
+    }
+
+    /// One optimizer step on pairs already drawn (`t0`: when the step
+    /// began waiting for them).
+    fn step_on(&mut self, comparison: Comparison, samples: Vec<PairSample>, t0: Instant) -> Result<StepRecord> {
         let step = self.step;
         let lr = self.cfg.optimizer.learning_rate_at(step);
-        let a = sample.image_a.to_tensor(self.device);
-        let b = sample.image_b.to_tensor(self.device);
         self.sync();
         let t1 = Instant::now();
-        let (da, db) = if a.size() == b.size() {
-            let out = self.net.forward_t(&Tensor::stack(&[a, b], 0), true);
-            (out.get(0), out.get(1))
-        } else {
-            (self.net.forward_t(&a.unsqueeze(0), true).get(0), self.net.forward_t(&b.unsqueeze(0), true).get(0))
-        };
+        let descriptors = self.forward_pairs(&samples);
         self.sync();
         let t2 = Instant::now();
-        let parts = contrastive_loss(&da, &db, &sample.correspondences, comparison, &self.cfg.loss)?;
-        let loss = parts.total.double_value(&[]);
+        let mut parts = Vec::with_capacity(samples.len());
+        for ((da, db), sample) in descriptors.iter().zip(&samples) {
+            parts.push(contrastive_loss(da, db, &sample.correspondences, comparison, &self.cfg.loss)?);
+        }
+        // The mean of the pairs' losses; one pair's is used as it is, so a
+        // step of one pair computes exactly what it did before batches.
+        let n = parts.len() as f64;
+        let total = match parts.as_slice() {
+            [one] => one.total.shallow_clone(),
+            many => Tensor::stack(&many.iter().map(|p| p.total.shallow_clone()).collect::<Vec<_>>(), 0).sum(Kind::Float) / n,
+        };
+        let loss = total.double_value(&[]);
         if !loss.is_finite() {
             bail!("step {step}: loss is {loss}");
         }
@@ -244,24 +266,25 @@ impl Trainer {
         for (p, _) in self.params.values_mut() {
             p.zero_grad();
         }
-        parts.total.backward();
+        total.backward();
         self.adam_update(lr);
         self.sync();
         let t4 = Instant::now();
         let secs = |x: Instant, y: Instant| (y - x).as_secs_f64();
+        let mean = |f: fn(&crate::loss::LossParts) -> f64| parts.iter().map(f).sum::<f64>() / n;
         let record = StepRecord {
             step,
             comparison,
             learning_rate: lr,
             loss,
-            match_loss: parts.match_loss,
-            non_match_loss: parts.non_match_loss,
-            masked_non_match_loss: parts.masked_non_match_loss,
-            background_non_match_loss: parts.background_non_match_loss,
-            blind_non_match_loss: parts.blind_non_match_loss,
-            hard_negative_rate: parts.hard_negative_rate,
-            num_matches: parts.num_matches,
-            num_non_matches: parts.num_non_matches,
+            match_loss: mean(|p| p.match_loss),
+            non_match_loss: mean(|p| p.non_match_loss),
+            masked_non_match_loss: mean(|p| p.masked_non_match_loss),
+            background_non_match_loss: mean(|p| p.background_non_match_loss),
+            blind_non_match_loss: mean(|p| p.blind_non_match_loss),
+            hard_negative_rate: mean(|p| p.hard_negative_rate),
+            num_matches: parts.iter().map(|p| p.num_matches).sum(),
+            num_non_matches: parts.iter().map(|p| p.num_non_matches).sum(),
             seconds_network: secs(t1, t2) + secs(t3, t4),
             seconds_other: secs(t0, t1) + secs(t2, t3),
         };
@@ -292,7 +315,7 @@ impl Trainer {
         std::thread::scope(|scope| {
             // Rendezvous: the loader hands over a pair when the network asks,
             // then draws the next one while the network works.
-            let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(Comparison, PairSample, ChaCha8Rng)>>(0);
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(Comparison, Vec<PairSample>, ChaCha8Rng)>>(0);
             scope.spawn(move || {
                 for _ in 0..remaining {
                     let drawn = prepare(&cfg, sampler, &mut rng).map(|(c, s)| (c, s, rng.clone()));
@@ -305,9 +328,9 @@ impl Trainer {
             let end = (|| {
                 while self.step < self.cfg.steps {
                     let t0 = Instant::now();
-                    let (comparison, sample, rng) = rx.recv().context("the pair loader stopped")??;
+                    let (comparison, samples, rng) = rx.recv().context("the pair loader stopped")??;
                     self.rng = rng;
-                    let record = self.step_on(comparison, sample, t0)?;
+                    let record = self.step_on(comparison, samples, t0)?;
                     let every = self.cfg.checkpoint_every;
                     if self.step == self.cfg.steps || (every > 0 && self.step.is_multiple_of(every)) {
                         self.checkpoint()?;
@@ -325,12 +348,17 @@ impl Trainer {
     }
 }
 
-/// Draws a step's comparison type and pair and augments it, all from `rng`.
-fn prepare(cfg: &TrainConfig, sampler: &mut dyn PairSampler, rng: &mut ChaCha8Rng) -> Result<(Comparison, PairSample)> {
+/// Draws a step's comparison type, then each of its pairs and their
+/// augmentation in turn, all from `rng`.
+fn prepare(cfg: &TrainConfig, sampler: &mut dyn PairSampler, rng: &mut ChaCha8Rng) -> Result<(Comparison, Vec<PairSample>)> {
     let comparison = draw_comparison(&cfg.mixture, rng);
-    let mut sample = sampler.sample(comparison, rng).context("sampling a pair")?;
-    augment_pair(&mut sample, &cfg.augment, rng);
-    Ok((comparison, sample))
+    let mut samples = Vec::with_capacity(cfg.pairs_per_step as usize);
+    for _ in 0..cfg.pairs_per_step {
+        let mut sample = sampler.sample(comparison, rng).context("sampling a pair")?;
+        augment_pair(&mut sample, &cfg.augment, rng);
+        samples.push(sample);
+    }
+    Ok((comparison, samples))
 }
 
 /// Mean descriptor distances of one pair, network in evaluation mode.
@@ -498,6 +526,94 @@ mod tests {
         other.loss.hard_negative_scaling = false;
         assert!(Trainer::new(other, Some(&dir)).is_err());
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// The same pair every time (augmentation off: it stays the same).
+    struct FixedPair(PairSample);
+    impl PairSampler for FixedPair {
+        fn sample(&mut self, _: Comparison, _: &mut ChaCha8Rng) -> Result<PairSample> {
+            Ok(self.0.clone())
+        }
+    }
+
+    fn fixed_pair_config(pairs_per_step: u64) -> (TrainConfig, FixedPair) {
+        let mut cfg = tiny_config(1);
+        cfg.network.backbone = Backbone::UNet { width: 4, context: true };
+        cfg.network.output_stride = 2;
+        cfg.augment.domain_randomize = false;
+        cfg.augment.rotate_180 = false;
+        cfg.pairs_per_step = pairs_per_step;
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        (cfg, FixedPair(sampler().sample(Comparison::SingleObjectWithinScene, &mut rng).unwrap()))
+    }
+
+    fn gradients(net: &DenseObjectNet) -> BTreeMap<String, Tensor> {
+        net.var_store().variables().into_iter().filter(|(_, t)| t.requires_grad()).map(|(n, t)| (n, t.grad())).collect()
+    }
+
+    #[test]
+    fn one_pair_per_step_is_the_single_pair_loss_to_the_last_bit() {
+        let _torch = crate::test_threads();
+        let (cfg, mut fixed) = fixed_pair_config(1);
+        let pair = fixed.0.clone();
+        // What a step computed before batches: the pair's two images through
+        // the network at once, its loss, its gradients.
+        tch::manual_seed(cfg.seed as i64);
+        let reference = DenseObjectNet::new(&cfg.network, Device::Cpu).unwrap();
+        let images = Tensor::stack(&[pair.image_a.to_tensor(Device::Cpu), pair.image_b.to_tensor(Device::Cpu)], 0);
+        let out = reference.forward_t(&images, true);
+        let parts = contrastive_loss(&out.get(0), &out.get(1), &pair.correspondences, Comparison::SingleObjectWithinScene, &cfg.loss).unwrap();
+        parts.total.backward();
+        let loss = parts.total.double_value(&[]);
+
+        let mut trainer = Trainer::new(cfg, None).unwrap();
+        let record = trainer.train_step(&mut fixed).unwrap();
+        assert_eq!(record.loss.to_bits(), loss.to_bits(), "{} against {loss}", record.loss);
+        assert_eq!(record.match_loss.to_bits(), parts.match_loss.to_bits());
+        let (want, got) = (gradients(&reference), gradients(trainer.net()));
+        assert_eq!(want.len(), got.len());
+        for (name, g) in &want {
+            assert!(g.defined() && g.abs().sum(Kind::Double).double_value(&[]) > 0.0, "{name}: no gradient");
+            assert!(g.equal(&got[name]), "{name}: gradient differs");
+        }
+    }
+
+    #[test]
+    fn two_identical_pairs_give_the_single_pairs_loss() {
+        let _torch = crate::test_threads();
+        let (one_cfg, mut one) = fixed_pair_config(1);
+        let (two_cfg, mut two) = fixed_pair_config(2);
+        let single = Trainer::new(one_cfg, None).unwrap().train_step(&mut one).unwrap();
+        let double = Trainer::new(two_cfg, None).unwrap().train_step(&mut two).unwrap();
+        // The same numbers, summed over a batch of four images instead of
+        // two (batch norm's statistics too): equal up to float32 rounding.
+        assert!((single.loss - double.loss).abs() <= 1e-5 * single.loss.abs(), "{} against {}", single.loss, double.loss);
+        assert!((single.match_loss - double.match_loss).abs() <= 1e-5 * single.match_loss.abs().max(1e-9));
+        assert_eq!(double.num_matches, 2 * single.num_matches);
+        assert_eq!(double.num_non_matches, 2 * single.num_non_matches);
+    }
+
+    #[test]
+    fn each_pair_of_a_step_is_drawn_on_its_own_and_reproducibly() {
+        let _torch = crate::test_threads();
+        let mut cfg = tiny_config(3);
+        cfg.pairs_per_step = 3;
+        let draw = |cfg: &TrainConfig| {
+            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+            (0..2).map(|_| prepare(cfg, &mut sampler(), &mut rng).unwrap()).collect::<Vec<_>>()
+        };
+        let (a, b) = (draw(&cfg), draw(&cfg));
+        for ((ca, sa), (cb, sb)) in a.iter().zip(&b) {
+            assert_eq!(ca, cb);
+            assert_eq!(sa.len(), 3);
+            for (x, y) in sa.iter().zip(sb) {
+                assert_eq!(x.correspondences, y.correspondences);
+            }
+        }
+        // Within a step, the pairs differ.
+        let s = &a[0].1;
+        assert_ne!(s[0].correspondences, s[1].correspondences);
+        assert_ne!(s[1].correspondences, s[2].correspondences);
     }
 
     #[test]
