@@ -470,3 +470,19 @@ fn a_suite_s_results_are_never_written_through_a_symlink() {
     p.ok(&["suite", "experiments/s.toml"]);
     assert!(p.path().join("results/s/summary.md").is_file());
 }
+
+/// A collect of 10 000 scenes at 1280×960 and its fuse would write terabytes:
+/// refused before anything runs, each named with its estimate and the
+/// cache's free space.
+#[test]
+fn collect_and_fuse_that_the_cache_s_disk_cannot_hold_are_refused() {
+    let p = Project::new();
+    p.write("pipelines/big.toml", "[pipeline]\nname = \"big\"\n[stages.scans]\nkind = \"collect\"\nscenes = 10000\nwidth = 1280\nheight = 960\n[stages.fuse]\nkind = \"fuse\"\ninputs = [\"scans\"]\n");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_don")).args(["run", "pipelines/big.toml"]).current_dir(p.path()).env("DON_CACHE", p.path().join("cache")).output().unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    // 10 000 × 120 frames × 1280 × 960 pixels × 4.5 bytes: 6.6 TB.
+    assert!(err.contains("stage `scans` (collect) writes about 6645.") && err.contains("(10000 scenes of 120 frames at 1280×960)") && err.contains("pipelines/big.toml:3:"), "{err}");
+    assert!(err.contains("stage `fuse` (fuse) writes about ") && err.contains("GB free") && err.contains("`scenes` drives it"), "{err}");
+    assert!(std::fs::read_dir(p.path().join("cache/artifacts")).map_or(true, |mut d| d.next().is_none()), "nothing ran");
+}

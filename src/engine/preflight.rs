@@ -6,7 +6,10 @@
 //! - file params: refuse a param naming a path inside the cache. A stage
 //!   reads artifacts only as its declared inputs (through the firewall); a
 //!   path such as `pretrained = "cache/artifacts/KEY/scenes/000000/gt/…"`
-//!   would reach any artifact, ground truth included.
+//!   would reach any artifact, ground truth included;
+//! - disk: refuse when the stages that estimate what they write (collect,
+//!   fuse: `KindDef::disk`) need more together than the cache's file system
+//!   has free.
 
 use super::plan::{Freshness, Graph, NodeId, freshness};
 use crate::cache::Cache;
@@ -29,6 +32,7 @@ pub fn check(graph: &Graph, cache: &Cache, selected: &[bool], force: &BTreeSet<N
     let fresh = freshness(graph, cache);
     let root = std::fs::canonicalize(&cache.root).unwrap_or_else(|_| cache.root.clone());
     let mut errors = Vec::new();
+    let mut disk: Vec<(String, Option<crate::diagnostic::Loc>, crate::kind::MemoryNeed)> = Vec::new();
     for node in &graph.nodes {
         if !(selected[node.id] && (force.contains(&node.id) || matches!(fresh[node.id], Freshness::Stale(_)))) {
             continue;
@@ -42,6 +46,10 @@ pub fn check(graph: &Graph, cache: &Cache, selected: &[bool], force: &BTreeSet<N
                 Some("a stage reads other artifacts only as declared `inputs`; copy the file out of the cache if it is yours".into()),
             ));
         }
+        let inputs: Vec<(&str, &serde_json::Value)> = node.inputs.iter().map(|i| (graph.nodes[*i].def.name, &graph.nodes[*i].params)).collect();
+        if let Some(need) = node.def.disk.as_ref().and_then(|estimate| estimate(&node.params, &inputs)) {
+            disk.push((format!("stage `{stage}` ({})", node.def.name), loc.clone(), need));
+        }
         let Some(need) = node.def.memory.as_ref().and_then(|estimate| estimate(&node.params)) else { continue };
         let Some(limit) = limit.filter(|l| need.bytes > *l) else { continue };
         errors.push(Diagnostic::new(
@@ -49,6 +57,16 @@ pub fn check(graph: &Graph, cache: &Cache, selected: &[bool], force: &BTreeSet<N
             loc.as_ref(),
             Some(format!("`{}` drives it: change it (`don stages {}` gives its range), or run on a larger machine", need.param, node.def.name)),
         ));
+    }
+    let total: u64 = disk.iter().map(|(_, _, n)| n.bytes).sum();
+    if let Some(free) = crate::cache::space::free_bytes(&cache.root.join("tmp")).filter(|free| total > *free) {
+        for (what, loc, need) in &disk {
+            errors.push(Diagnostic::new(
+                format!("{what} writes about {:.1} GB ({}); the stages to run write about {:.1} GB together, and the cache's file system ({}) has {:.1} GB free", need.bytes as f64 / GB, need.what, total as f64 / GB, cache.root.display(), free as f64 / GB),
+                loc.as_ref(),
+                Some(format!("`{}` drives it: write less, free space, or point DON_CACHE (--cache) at a larger disk", need.param)),
+            ));
+        }
     }
     if errors.is_empty() { Ok(()) } else { Err(Error::Spec(errors)) }
 }

@@ -183,6 +183,12 @@ impl KindDef {
         self.stands_for.unwrap_or(self.name)
     }
 
+    /// Attach a disk estimate (see [`DiskFn`]); `don` uses it before anything runs.
+    pub fn with_disk<P: Params + 'static>(mut self, estimate: fn(&P, &[(&str, &serde_json::Value)]) -> Option<MemoryNeed>) -> Self {
+        self.disk = Some(Arc::new(move |json, inputs| serde_json::from_value::<P>(json.clone()).ok().and_then(|p| estimate(&p, inputs))));
+        self
+    }
+
     /// Attach a memory estimate (see [`MemoryFn`]); both builds use it.
     pub fn with_memory<P: Params + 'static>(mut self, estimate: fn(&P) -> MemoryNeed) -> Self {
         self.memory = Some(Arc::new(move |json| serde_json::from_value::<P>(json.clone()).ok().map(|p| estimate(&p))));

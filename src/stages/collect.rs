@@ -107,8 +107,17 @@ impl Params for CollectParams {
 
 static INPUTS: [InputSlot; 0] = [];
 
+/// Per frame RGB, depth and gt/'s depth, object and link images as PNG: the
+/// quickstart's scans hold 4.2 bytes per pixel (39 MB for 120 frames at
+/// 320×240), taken as 4.5; a scene's contact sheet and JSON as 1 MB.
+pub fn disk(p: &CollectParams, _inputs: &[(&str, &serde_json::Value)]) -> Option<don::kind::MemoryNeed> {
+    let frame = 4.5 * p.width as f64 * p.height as f64;
+    let bytes = p.scenes as f64 * (p.frames_per_scene as f64 * frame + 1e6);
+    Some(don::kind::MemoryNeed { bytes: bytes as u64, param: "scenes", what: format!("{} scenes of {} frames at {}×{}", p.scenes, p.frames_per_scene, p.width, p.height) })
+}
+
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<CollectParams>("collect", 4, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS);
+    let def = KindDef::new::<CollectParams>("collect", 4, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS).with_disk(disk);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

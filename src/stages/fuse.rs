@@ -75,9 +75,23 @@ fn memory(p: &FuseParams) -> don::kind::MemoryNeed {
     don::kind::MemoryNeed { bytes: (index + bricks * BRICK_BYTES) as u64, param: "voxel_size", what }
 }
 
+/// Per scene the volume (`tsdf.bin`, as large as [`memory`]'s bricks: 10.6 MB
+/// of its 16.8 on the quickstart's scans) and its mesh (0.3 of it: 3.1 MB),
+/// per frame a rendered depth PNG (0.32 bytes per pixel there, taken as
+/// 0.4). The scenes and frames are the collect input's; an import's are not
+/// known before it runs.
+fn disk(p: &FuseParams, inputs: &[(&str, &serde_json::Value)]) -> Option<don::kind::MemoryNeed> {
+    let (_, scans) = inputs.iter().find(|(kind, _)| *kind == "collect")?;
+    let n = |k: &str| scans.get(k).and_then(serde_json::Value::as_f64);
+    let (scenes, frames, pixels) = (n("scenes")?, n("frames_per_scene")?, n("width")? * n("height")?);
+    let bytes = scenes * (1.3 * memory(p).bytes as f64 + frames * 0.4 * pixels);
+    Some(don::kind::MemoryNeed { bytes: bytes as u64, param: "voxel_size", what: format!("volumes, meshes and rendered depth of {scenes} scenes of {frames} frames") })
+}
+
 pub fn kind() -> KindDef {
     let def = KindDef::new::<FuseParams>("fuse", 4, "TSDF fusion of each scan, its mesh, and depth rendered from it for every frame.", &INPUTS)
-        .with_memory(memory);
+        .with_memory(memory)
+        .with_disk(disk);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def
