@@ -17,10 +17,13 @@ pub enum Error {
     Usage { message: String, help: Option<String> },
     #[error("cannot read {}: {source}", path.display())]
     Read { path: PathBuf, source: std::io::Error },
+    /// `bad_input`: the stage refused its input (its worker exited with
+    /// `kind::BAD_INPUT_EXIT`): exit 2, since what must change is the data or the declaration.
     #[error("stage `{stage}` failed: {reason}")]
-    StageFailed { stage: String, reason: String, log: Option<PathBuf> },
+    StageFailed { stage: String, reason: String, log: Option<PathBuf>, bad_input: bool },
+    /// The second field: every one of them refused its input.
     #[error("{} stage(s) failed: {}", .0.len(), .0.join(", "))]
-    StagesFailed(Vec<String>),
+    StagesFailed(Vec<String>, bool),
     /// A recomputation of a published key gave other content; the published artifact is kept.
     #[error("recomputed to other content than its published artifact {} (digest {} now, {} published); the published artifact is kept and {kept}", crate::cache::short(.key), crate::cache::short(.rebuilt), crate::cache::short(.published))]
     NotReproducible { key: String, published: String, rebuilt: String, kept: String },
@@ -60,8 +63,8 @@ impl Error {
 
     pub fn exit_code(&self) -> i32 {
         match self {
-            Error::Spec(_) | Error::Usage { .. } | Error::Read { .. } => 2,
-            Error::StageFailed { .. } | Error::StagesFailed(_) | Error::NotReproducible { .. } | Error::Other(_) | Error::Io(_) => 1,
+            Error::Spec(_) | Error::Usage { .. } | Error::Read { .. } | Error::StageFailed { bad_input: true, .. } | Error::StagesFailed(_, true) => 2,
+            Error::StageFailed { .. } | Error::StagesFailed(..) | Error::NotReproducible { .. } | Error::Other(_) | Error::Io(_) => 1,
             Error::Cache { .. } => 3,
             Error::Interrupted => 130,
         }

@@ -51,7 +51,8 @@ pub fn run_job_file(registry: &Registry, job_path: &Path) -> i32 {
         Ok(()) => 0,
         Err(e) => {
             eprintln!("error: {e:#}");
-            1
+            // A refusal of the input anywhere in the chain is the input's fault, not the computation's.
+            if e.chain().any(|c| c.is::<crate::kind::BadInput>()) { crate::kind::BAD_INPUT_EXIT } else { 1 }
         }
     }
 }
@@ -90,6 +91,16 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
         eprintln!("don worker: wrote report.json");
     }
     Ok(())
+}
+
+/// Whether an executor's failure message (`worker exited with status N`,
+/// locally or through Slurm) says the worker refused its input.
+pub fn refused_input(why: &str) -> bool {
+    const SAID: &str = "worker exited with status ";
+    why.match_indices(SAID).any(|(i, _)| {
+        let code: String = why[i + SAID.len()..].chars().take_while(|c| c.is_ascii_digit()).collect();
+        code.parse() == Ok(crate::kind::BAD_INPUT_EXIT)
+    })
 }
 
 /// `main` of a worker binary: `WORKER run-job JOB.json`.

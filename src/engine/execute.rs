@@ -285,9 +285,9 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
             let log = cache.root.join("failed").join(format!("{}.log", graph.key_of(node, &done).unwrap_or_default()));
             // An empty log (the disk was full) is not worth pointing at.
             let log = std::fs::metadata(&log).is_ok_and(|m| m.len() > 0).then_some(log);
-            Err(Error::StageFailed { stage: node.label(graph), reason: why.clone(), log })
+            Err(Error::StageFailed { stage: node.label(graph), reason: why.clone(), log, bad_input: crate::worker::refused_input(why) })
         }
-        many => Err(Error::StagesFailed(many.iter().map(|(id, why)| format!("{} ({why})", graph.nodes[*id].label(graph))).collect())),
+        many => Err(Error::StagesFailed(many.iter().map(|(id, why)| format!("{} ({why})", graph.nodes[*id].label(graph))).collect(), many.iter().all(|(_, why)| crate::worker::refused_input(why)))),
     }
 }
 

@@ -50,6 +50,29 @@ pub struct MemoryNeed {
     pub what: String,
 }
 
+/// A stage's refusal of what it was given (the data, or a declared param):
+/// the worker exits with [`BAD_INPUT_EXIT`] and `don` with 2, as for a bad
+/// declaration; any other error of `run` is a failed computation (1).
+/// The message says what to check (depth units, the up axis, the box).
+#[derive(Debug)]
+pub struct BadInput(pub String);
+
+impl std::fmt::Display for BadInput {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadInput {}
+
+/// The worker's exit status for a [`BadInput`] (and for its own usage errors).
+pub const BAD_INPUT_EXIT: i32 = 2;
+
+/// A [`BadInput`] as the error a stage's `run` returns.
+pub fn bad_input(message: impl Into<String>) -> anyhow::Error {
+    anyhow::Error::new(BadInput(message.into()))
+}
+
 /// What a quality report sees.
 pub struct ReportCtx {
     pub inputs: Vec<InputArtifact>,

@@ -138,10 +138,13 @@ pub fn pipeline_from_table(table: &Table, whole: &Loc, name_override: Option<Str
         }
     }
 
-    // Input kinds must fill the kind's slots.
+    // Input kinds must fill the kind's slots. An input that is itself
+    // invalid has said so; what it would fill is unknown, so the slots it
+    // might fill are not reported missing (one bad param, one error).
     for (decl, input_locs) in decls.values() {
         let def = registry.get(decl.kind).expect("kind checked");
-        check_slots(decl, input_locs, def, &decls, registry, &mut errors);
+        let unknown_input = input_locs.iter().any(|(n, _)| !decls.contains_key(n));
+        check_slots(decl, input_locs, def, &decls, registry, unknown_input, &mut errors);
     }
 
     let ordered = match topological(&decls) {
@@ -283,7 +286,7 @@ fn stage_from_table(
     Some((decl, inputs))
 }
 
-fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>, registry: &Registry, errors: &mut Vec<Diagnostic>) {
+fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>, registry: &Registry, unknown_input: bool, errors: &mut Vec<Diagnostic>) {
     let mut filled: BTreeMap<usize, usize> = BTreeMap::new();
     for (iname, loc) in input_locs {
         let Some((idecl, _)) = decls.get(iname) else { continue };
@@ -315,7 +318,7 @@ fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, de
     }
     for (i, slot) in def.inputs.iter().enumerate() {
         let n = filled.get(&i).copied().unwrap_or(0);
-        if slot.required && n == 0 {
+        if slot.required && n == 0 && !unknown_input {
             errors.push(Diagnostic::at_with_help(
                 &decl.loc,
                 format!("stage `{}` ({}) needs an input of kind `{}` ({})", decl.name, def.name, slot.kind, slot.doc),

@@ -8,7 +8,10 @@
 //! (millimetres, 0 = no surface). `report.json` compares rendered and raw
 //! depth with the simulator's noiseless depth on object pixels (all, within
 //! 2 px of a true depth edge, and away from edges), and the mesh with its
-//! surface.
+//! surface. A scan whose reconstruction has no surface is refused (exit 2)
+//! with what its depth says (`don_geometry::survey`): where the readings lie
+//! beside the box, their median beside `max_depth`, the table plane's tilt,
+//! so the message points at the depth units, the up axis or the box.
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
 
@@ -107,6 +110,30 @@ pub(crate) mod run {
     use don_geometry::quality::{ObjectDepth, PointIndex, backproject_depth, error_stats, mesh_to_points};
     use don_geometry::raycast::{RaycastParams, render_depth};
     use don_geometry::tsdf::{Aabb, TsdfParams, TsdfVolume};
+    use don::kind::bad_input;
+
+    /// Fewer triangles than this is no reconstruction of a tabletop (a single 5 cm face at 3 mm holds ~550).
+    const MIN_TRIANGLES: usize = 100;
+
+    /// What a scene's depth says of its units, its up axis and the box, for a refusal.
+    pub fn depth_says(scene: &Scene, lo: [f64; 3], hi: [f64; 3], max_depth: f64) -> anyhow::Result<String> {
+        let frames = don_geometry::survey::spread(scene.frames(), 8).into_iter().map(|i| Ok((i, scene.depth(i)?, scene.poses[i]))).collect::<anyhow::Result<Vec<_>>>()?;
+        let stride = (scene.camera.width as usize / 80).max(1);
+        let s = don_geometry::survey::survey(&frames, &scene.camera, &don_geometry::survey::SurveyParams { stride_px: stride, ..Default::default() });
+        let Some(median) = s.median_m else {
+            return Ok(format!("none of {} frames spread over the scan has a depth reading: check that the depth images are the sensor's depth", s.frames.len()));
+        };
+        let r = |v: [f64; 3]| format!("({:.2}, {:.2}, {:.2})", v[0], v[1], v[2]);
+        let mut said = format!(
+            "of the depth readings of {} frames, {:.1}% lie inside the fused box {}–{} (workspace_min, workspace_max); they lie within {}–{} (5th–95th percentiles); their median depth is {median:.3} m (max_depth {max_depth} m)",
+            s.frames.len(), 100.0 * s.share_inside(lo, hi), r(lo), r(hi), r(s.low), r(s.high)
+        );
+        if let Some(t) = &s.table {
+            said += &format!("; their largest plane lies {:.0}° from level at z = {:.3} m, the cameras {:.3} m above it", t.tilt_deg, t.z_m, t.camera_height_m);
+        }
+        said += ". Check the depth units (a median of metres from a tabletop camera is a finer unit read as millimetres), the world's up axis (z must be the table's normal) and the workspace box (the table top a little inside it, the objects above)";
+        Ok(said)
+    }
 
     pub fn tsdf_params(p: &FuseParams) -> TsdfParams {
         TsdfParams { voxel_size: p.voxel_size, truncation: p.truncation, max_depth: p.max_depth, ..TsdfParams::default() }
@@ -148,6 +175,10 @@ pub(crate) mod run {
             std::fs::write(out.join("tsdf.json"), serde_json::to_vec_pretty(&vol.meta())?)?;
             // A true surface changes the distance by about a voxel per voxel; silhouettes jump by ~2·truncation.
             let mesh = pool.install(|| vol.extract_mesh(3.0 * p.voxel_size as f32));
+            if mesh.triangles.len() < MIN_TRIANGLES {
+                let what = format!("scene {index:06}: the reconstruction has no surface to speak of (a mesh of {} triangles from {updates} voxel updates)", mesh.triangles.len());
+                return Err(bad_input(format!("{what}: {}", depth_says(&scene, p.workspace_min, p.workspace_max, p.max_depth)?)));
+            }
             mesh.save_ply(out.join("mesh.ply"))?;
             println!("scene {index:06}: {} frames fused, {updates} voxel updates, {} bricks, mesh of {} triangles", scene.frames(), vol.blocks_allocated(), mesh.triangles.len());
         }

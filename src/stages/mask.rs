@@ -5,7 +5,9 @@
 //! labelled reconstruction is ray cast into every frame, so occlusion is
 //! respected. Output per scene: `image_masks/NNNNNN_mask.png` (0 background,
 //! ids from 1) and `segmentation.json`; `report.json` gives the IoU of each
-//! frame's mask with the simulator's segmentation.
+//! frame's mask with the simulator's segmentation. A reconstruction with no
+//! table plane, nothing above it, or masks that cover almost nothing is
+//! refused (exit 2) with what the scan's depth says (see `fuse`).
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
 
@@ -58,6 +60,12 @@ mod run {
     use don_geometry::quality::{error_stats, mask_iou};
     use don_geometry::raycast::RaycastParams;
     use don_geometry::tsdf::TsdfVolume;
+    use don_geometry::GeometryError;
+    use don::kind::bad_input;
+    use super::super::fuse::run::depth_says;
+
+    /// Masks covering less than this share of all pixels are refused (0.1%: a 320×240 frame's 77 pixels).
+    const MIN_MASK_SHARE: f64 = 0.001;
 
     pub fn run(p: MaskParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         let (collect, fuse) = (ctx.input("collect")?, ctx.input("fuse")?);
@@ -79,16 +87,36 @@ mod run {
             let vol = TsdfVolume::load(fuse.path(format!("{rel}/tsdf.bin"))?)?;
             let out = ctx.out_dir().join(&rel);
             std::fs::create_dir_all(out.join("image_masks"))?;
-            let seg = pool.install(|| segment_objects(&vol, &params))?;
+            let box_ = vol.workspace();
+            let says = || depth_says(&scene, box_.min, box_.max, RaycastParams::default().max_depth);
+            let seg = match pool.install(|| segment_objects(&vol, &params)) {
+                Ok(s) => s,
+                Err(e @ GeometryError::NoPlane(_)) => return Err(bad_input(format!("scene {index:06}: {e}: {}", says()?))),
+                Err(e) => return Err(e.into()),
+            };
+            if seg.components.is_empty() {
+                let t = &seg.table;
+                let what = format!("scene {index:06}: nothing stands {} m above the table plane (fit to {} points, {:.0}° from level) inside the box", p.min_height, t.inliers, t.plane.normal.z.clamp(-1.0, 1.0).acos().to_degrees());
+                return Err(bad_input(format!("{what}: {}; or lower min_height", says()?)));
+            }
             let ray = RaycastParams::default();
-            pool.install(|| -> anyhow::Result<()> {
+            let object_px = pool.install(|| -> anyhow::Result<usize> {
+                let mut n = 0;
                 for (i, pose) in scene.poses.iter().enumerate() {
-                    write_mask_png(out.join(names::mask(i)), &render_mask(&vol, &seg, &scene.camera, pose, &ray))?;
+                    let m = render_mask(&vol, &seg, &scene.camera, pose, &ray);
+                    n += m.data.iter().filter(|&&v| v > 0).count();
+                    write_mask_png(out.join(names::mask(i)), &m)?;
                     done += 1;
                     ctx.progress().set(done, total as u64, "rendering masks");
                 }
-                Ok(())
+                Ok(n)
             })?;
+            // An object a tabletop camera is aimed at covers percents of its frames; a speck is a wrong world.
+            let share = object_px as f64 / (scene.frames().max(1) * scene.camera.pixel_count()) as f64;
+            if share < MIN_MASK_SHARE {
+                let what = format!("scene {index:06}: the masks of {} object(s) cover {:.3}% of the pixels of {} frames", seg.components.len(), 100.0 * share, scene.frames());
+                return Err(bad_input(format!("{what}: {}", says()?)));
+            }
             let info = serde_json::json!({ "table": { "inliers": seg.table.inliers, "rms_m": seg.table.rms }, "table_bounds": seg.table_bounds, "components": seg.components });
             std::fs::write(out.join("segmentation.json"), serde_json::to_vec_pretty(&info)?)?;
             println!("scene {index:06}: {} object(s) above the table", seg.components.len());

@@ -9,6 +9,9 @@
 //! (`don_dataset::correspond`). Pairs within a scene differ in pose by more
 //! than `min_translation_m` or `min_rotation_deg`; only frames downsample kept
 //! are used. Output: `pools.json` and `matches/` (`don_dataset::pools`).
+//! A pool of a type with matches whose pairs hold none is refused (exit 2):
+//! training on it would learn nothing (the masks, the depth units or the
+//! poses are wrong, or the tolerances too tight).
 
 use don::kind::{InputSlot, KindDef, ParamError, Params};
 use don::vocab::Comparison;
@@ -72,7 +75,7 @@ pub fn kind() -> KindDef {
 #[cfg(don_worker)]
 mod run {
     use super::SampleParams;
-    use don::kind::{ReportCtx, StageCtx, derive_seed};
+    use don::kind::{ReportCtx, StageCtx, bad_input, derive_seed};
     use don::vocab::Comparison;
     use don_dataset::correspond::MatchParams;
     use don_dataset::pairs::{PairParams, SceneData, draw_pair, pair_matches};
@@ -112,7 +115,7 @@ mod run {
                     .map(|i| -> anyhow::Result<Pair> {
                         // Each pair has its own stream: the same pools whatever the thread count.
                         let mut rng = SplitMix64::new(derive_seed(seed, &i.to_string()));
-                        let mut pair = draw_pair(kind, &data, &thresholds, &mut rng).ok_or_else(|| anyhow::anyhow!("no scenes fit comparison type `{kind}` (it needs {})", kind.needs()))?;
+                        let mut pair = draw_pair(kind, &data, &thresholds, &mut rng).ok_or_else(|| bad_input(format!("no scenes fit comparison type `{kind}` (it needs {}; within a scene, frames {} m or {}° apart)", kind.needs(), p.min_translation_m, p.min_rotation_deg)))?;
                         if kind.has_matches() {
                             let matches = pair_matches(&mut pair, &by_index, p.mask_matches, &params, &mut rng)?;
                             write_matches(&ctx.out_dir().join(match_file(kind, i)), &matches)?;
@@ -127,6 +130,15 @@ mod run {
             let with = pairs.iter().filter(|x| x.matches > 0).count();
             let mean = pairs.iter().map(|x| x.matches).sum::<usize>() as f64 / pairs.len().max(1) as f64;
             println!("{kind}: {} pairs, {with} with matches, {mean:.0} matches per pair", pairs.len());
+            if kind.has_matches() && with == 0 {
+                return Err(bad_input(format!(
+                    "{kind}: none of {} pairs has a match (pixels of A's object mask that reproject onto B's rendered depth within depth_tolerance_m {} m, {} px from depth edges): check mask's masks (its log says how much of the frames they cover), the depth units and the poses (fuse's rendered depth against the raw), or loosen depth_tolerance_m and edge_margin_px",
+                    pairs.len(), p.depth_tolerance_m, p.edge_margin_px
+                )));
+            }
+            if kind.has_matches() && with * 2 < pairs.len() {
+                println!("warning: {kind}: only {with} of {} pairs have matches", pairs.len());
+            }
             pools.insert(kind, pairs);
         }
         let out = Pools { format: 1, width: cam.width, height: cam.height, mask_matches: p.mask_matches, mixture: p.mixture.clone(), pools };

@@ -178,6 +178,12 @@ pub(crate) mod run {
         let counts = PoolSamplerConfig { max_matches: p.max_matches as usize, non_matches_per_match: p.non_matches_per_match as usize, blind_non_matches: p.blind_non_matches as usize };
         let mut sampler = PoolSampler::new(ctx.input("sample")?.path(".")?, ctx.input("collect")?.path(".")?, ctx.input("mask")?.path(".")?, counts)?;
         let cfg = train_config(&p, sampler.pools(), ctx.seed())?;
+        // A pool without a match gives a loss with nothing to learn from (libtorch would fail on its gradient).
+        for m in cfg.mixture.iter().filter(|m| m.comparison.has_matches()) {
+            if sampler.pools().pools[&m.comparison].iter().all(|pair| pair.matches == 0) {
+                return Err(don::kind::bad_input(format!("the sample stage's {} pool has no match in any pair: nothing to learn from; check its log and mask's (the depth units, the up axis, the workspace box)", m.comparison)));
+            }
+        }
         std::fs::write(ctx.out_dir().join("config.json"), serde_json::to_vec_pretty(&cfg)?)?;
         std::fs::write(ctx.out_dir().join(outputs::TRAINED_OBJECTS), serde_json::to_vec_pretty(&trained_objects(sampler.pools(), ctx.input("collect")?)?)?)?;
         let mut trainer = Trainer::new(cfg.clone(), Some(&ctx.scratch_dir()?.join("checkpoints")))?;

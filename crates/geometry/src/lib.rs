@@ -80,6 +80,7 @@ pub mod plane;
 pub mod quality;
 pub mod raycast;
 pub mod rng;
+pub mod survey;
 pub mod synthetic;
 pub mod tsdf;
 

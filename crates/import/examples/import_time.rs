@@ -38,7 +38,8 @@ fn main() -> anyhow::Result<()> {
     for (name, root, layout) in [("authors (copied)", t.path().join("a"), LogLayout::Authors), ("folder, 0.1 mm (converted)", folder.clone(), LogLayout::Folder)] {
         let t0 = Instant::now();
         let log = read_log(&root, layout, &folder_layout).map_err(|e| anyhow::anyhow!("{e}"))?;
-        don_import::check_depth_units(&log, "declared").map_err(|e| anyhow::anyhow!("{e}"))?;
+        let survey = don_import::survey_log(&log).map_err(|e| anyhow::anyhow!("{e}"))?;
+        don_import::check_depth_units(&log, &survey, "declared").map_err(|e| anyhow::anyhow!("{e}"))?;
         let s = write_scene(&log, &t.path().join(format!("out-{}", layout.name())).join("scenes/000000"), &["thing".into()])?;
         println!("{name}: {} frames {}×{} in {:.2} s ({} copied, {} converted) on {} threads", s.frames, s.width, s.height, t0.elapsed().as_secs_f64(), s.copied, s.converted, rayon::current_num_threads());
     }

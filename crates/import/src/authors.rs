@@ -57,7 +57,7 @@ pub fn read(root: &Path) -> Result<Log> {
         let rgb = file_of("rgb_image_filename", format!("{n:06}_rgb.png"))?;
         let depth = file_of("depth_image_filename", format!("{n:06}_depth.png"))?;
         let pose = read_pose(v.need("camera_to_world", &pose_file)?, &pose_file, n)?;
-        frames.push(Frame { rgb, depth, pose });
+        frames.push(Frame { id: n.to_string(), rgb, depth, pose });
     }
     Ok(Log { root: root.to_path_buf(), camera, camera_file, depth_scale: don_dataset::scene::DEPTH_SCALE, frames })
 }

@@ -36,7 +36,7 @@ pub fn read(root: &Path, layout: &FolderLayout) -> Result<Log> {
         return Err(ImportError::at(&poses_file, last.max(1), format!("missing frames: {} poses, {} has {} frames", poses.len(), rgb_dir.display(), rgb.len()))
             .fix("one pose per frame, in the images' file-name order"));
     }
-    let frames = rgb.iter().zip(poses).map(|(n, (_, pose))| Frame { rgb: rgb_dir.join(n), depth: depth_dir.join(n), pose }).collect();
+    let frames = rgb.iter().zip(poses).map(|(n, (_, pose))| Frame { id: n.strip_suffix(".png").or_else(|| n.strip_suffix(".PNG")).unwrap_or(n).to_string(), rgb: rgb_dir.join(n), depth: depth_dir.join(n), pose }).collect();
     Ok(Log { root: root.to_path_buf(), camera, camera_file, depth_scale: layout.depth_scale, frames })
 }
 

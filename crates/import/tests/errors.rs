@@ -144,7 +144,7 @@ fn a_good_folder_log_reads() {
     let log = read_log(t.path(), LogLayout::Folder, &layout).unwrap();
     assert_eq!(log.frames.len(), 4);
     assert!((log.frames[3].pose.translation.vector.x - 0.3).abs() < 1e-12);
-    don_import::check_depth_units(&log, "declared").unwrap();
+    don_import::check_depth_units(&log, &don_import::survey_log(&log).unwrap(), "declared").unwrap();
     // 6000 × 0.1 mm = 0.6 m: written as 600 mm.
     let out = t.path().join("scene");
     let s = don_import::write_scene(&log, &out, &["thing".into()]).unwrap();
@@ -166,7 +166,7 @@ fn folder_errors_name_file_and_line() {
     let e = read(&FolderLayout { depth_scale: 0.0, ..layout.clone() });
     assert!(e.what.contains("unknown depth units"), "{e}");
     let log = read_log(root, LogLayout::Folder, &FolderLayout { depth_scale: 1.0, ..layout.clone() }).unwrap();
-    let e = don_import::check_depth_units(&log, "declared").unwrap_err();
+    let e = don_import::check_depth_units(&log, &don_import::survey_log(&log).unwrap(), "declared").unwrap_err();
     assert!(e.what.contains("unknown depth units") && e.fix.as_deref().unwrap().contains("0.001"), "{e}");
 
     // A depth image without its RGB twin.
