@@ -65,6 +65,7 @@ inputs = ["train", "heldout"]
 pairs = 4
 matches_per_pair = 20
 modes = ["within_scene", "across_scene", "keypoints"]
+lookups_per_keypoint = 3
 
 [stages.describe]
 kind = "describe"
@@ -258,6 +259,18 @@ fn keypoint_rows_are_where_the_object_model_puts_them(evaluate: &Path, heldout: 
     assert!(n > 0, "no keypoint lookups");
     assert_eq!(summary["keypoints_seen"]["matches"].as_u64(), Some(n), "{summary}");
     assert!(summary.get("keypoints_unseen").is_none(), "{summary}");
+    // The declared lookups of each keypoint (fewer only where no frame of the other scene shows
+    // it), tabulated per keypoint beside chance and the oracle.
+    let per = json(&evaluate.join("keypoints_summary.json"));
+    let per = per["keypoints"].as_array().unwrap();
+    let csv_count = |name: &str| text.lines().skip(1).filter(|l| col(&l.split(',').collect::<Vec<_>>(), "keypoint") == name).count() as u64;
+    for k in per {
+        let name = k["keypoint"].as_str().unwrap();
+        assert_eq!(k["lookups"].as_u64(), Some(csv_count(name)), "{k}");
+        assert!(k["lookups"].as_u64().unwrap() <= 3, "{k}");
+        assert_eq!(k["oracle"]["object"]["within_2cm"], 1.0, "{k}");
+    }
+    assert!(per.iter().any(|k| k["lookups"] == 3), "no keypoint got the declared 3 lookups: {per:?}");
 }
 
 /// The step of the checkpoint in `scratch`, 0 if none yet.
