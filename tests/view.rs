@@ -4,8 +4,9 @@
 //! explorer a click at a pixel gives, for every other frame, the best match
 //! that don-eval computes from the same float16 files, and each 320×240
 //! heatmap is drawn in ≤ 50 ms; screenshots of both go to the test's output
-//! folder. The token is required, and bad URLs and paths outside the cache
-//! are 404.
+//! folder. The token is required on every route the server has (a wrong
+//! one, a prefix of it or none is 403), and bad URLs and paths outside the
+//! cache are 404.
 
 #[path = "support/project.rs"]
 mod project;
@@ -31,8 +32,8 @@ text = "b"
 
 [stages.desc]
 kind = "test.describe"
-inputs = ["b"]
-frames = 4
+inputs = ["b", "a"]
+frames = 20
 "#;
 
 struct Server(Child);
@@ -151,6 +152,17 @@ impl Browser {
     }
 
     /// Click the element `selector` at offset (dx, dy) from its top-left corner (scrolled into view first).
+    /// The mouse moved to CSS pixel (x, y) of the viewport (no button).
+    fn hover(&mut self, x: f64, y: f64) {
+        self.call("Input.dispatchMouseEvent", serde_json::json!({ "type": "mouseMoved", "x": x, "y": y }));
+    }
+
+    /// The viewport position of `selector`'s top-left corner, scrolled into view first.
+    fn corner(&mut self, selector: &str) -> (f64, f64) {
+        let r = self.eval(&format!("(() => {{ const e = document.querySelector({selector:?}); e.scrollIntoView(); const r = e.getBoundingClientRect(); return [r.left, r.top]; }})()"));
+        (r[0].as_f64().unwrap(), r[1].as_f64().unwrap())
+    }
+
     fn click_in(&mut self, selector: &str, dx: f64, dy: f64) {
         let r = self.eval(&format!("(() => {{ const e = document.querySelector({selector:?}); e.scrollIntoView(); const r = e.getBoundingClientRect(); return [r.left, r.top]; }})()"));
         self.click(r[0].as_f64().unwrap() + dx, r[1].as_f64().unwrap() + dy);
@@ -239,9 +251,20 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     let key = desc["provenance"]["key"].as_str().unwrap().to_string();
     // Another token: the last digit changed (a fixed "0" was the token itself one time in 16).
     let wrong = format!("{}{}", &token[..31], if token.ends_with('0') { '1' } else { '0' });
-    assert_eq!(get(port, "/api/pipeline").0, 404);
-    assert_eq!(get(port, &format!("/{wrong}/api/pipeline")).0, 403);
-    assert_eq!(get(port, &format!("/{wrong}/file/{key}/descriptors/index.json")).0, 403);
+    // Every route the server has (read from its source, so a new one is covered), and
+    // paths no route matches: a wrong token or none is refused before anything else.
+    let source = include_str!("../src/view/mod.rs");
+    let routes: Vec<&str> = source.split(".route(\"").skip(1).map(|r| r[..r.find('"').unwrap()].strip_prefix("/{token}").unwrap()).collect();
+    assert!(routes.len() >= 7 && routes.contains(&"/api/truth") && routes.contains(&"/"), "{routes:?}");
+    for route in routes.iter().copied().chain(["/nonsense", "/file/x/../../etc/passwd"]) {
+        let tail = route.replace("{key}", &key).replace("{*rel}", "descriptors/index.json").replace("{name}", "three.module.min.js").replace("/api/truth", "/api/truth?key=K&a=0&b=1&x=1&y=1");
+        for refused in [format!("/{wrong}{tail}"), format!("/{}{tail}", "f".repeat(32)), tail.clone(), format!("/{}{tail}", &token[..31])] {
+            let (status, body) = get(port, &refused);
+            assert_eq!(status, 403, "{refused}: {}", String::from_utf8_lossy(&body));
+        }
+        assert_ne!(get(port, &format!("/{token}{tail}")).0, 403, "{route} with the token");
+    }
+    assert_eq!(get(port, &format!("/{token}")).0, 403);
     let index_bytes = std::fs::read(p.path().join("cache/artifacts").join(&key).join("descriptors/index.json")).unwrap();
     assert_eq!(get(port, &format!("/{token}/file/{key}/descriptors/index.json")), (200, index_bytes.clone()));
     std::fs::write(p.path().join("secret.txt"), "outside the cache").unwrap();
@@ -295,6 +318,10 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     assert_eq!(get(port, &format!("/{token}/vendor/three.module.min.js")).0, 200);
     assert_eq!(get(port, &format!("/{token}/vendor/../page.html")).0, 404);
     assert_eq!(drawn, serde_json::json!(["a freshatest.write · fresh", "b freshbtest.write · fresh", "desc freshdesctest.describe · fresh"]));
+    // Every edge ends in an arrowhead, and none passes through a box but its own two
+    // (desc's input a skips a layer: it runs along the lane between rows, not behind b).
+    let edges = b.eval("(() => { const svg = document.querySelector('svg[data-pipeline]'); const boxes = [...svg.querySelectorAll('.node')].map(n => [n.dataset.stage, n.getBoundingClientRect()]); return [...svg.querySelectorAll('path.edge')].map(e => { let inside = 0; const L = e.getTotalLength(), m = e.getScreenCTM(); for (let k = 1; k < 100; k++) { const p = e.getPointAtLength(L * k / 100), x = m.a * p.x + m.e, y = m.d * p.y + m.f; for (const [s, r] of boxes) if (s !== e.dataset.from && s !== e.dataset.to && x > r.left && x < r.right && y > r.top && y < r.bottom) inside++; } return [e.dataset.from + '>' + e.dataset.to, e.getAttribute('marker-end') !== null, inside]; }).sort(); })()");
+    assert_eq!(edges, serde_json::json!([["a>b", true, 0], ["a>desc", true, 0], ["b>desc", true, 0]]));
     b.click_in("svg .node[data-stage=desc] rect", 20.0, 20.0);
     b.wait("document.querySelector('#detail h3')?.textContent === 'desc (test.describe)'");
     assert_eq!(b.eval("document.querySelector('#detail code').textContent"), serde_json::json!(key));
@@ -306,11 +333,17 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     // page load starts cold.
     b.click_in("#open-explorer", 5.0, 5.0);
     b.wait("document.body.dataset.explorer === '1'");
+    // Opened, the explorer is scrolled into view: its top within the window.
+    let top = b.eval("document.getElementById('explorer').getBoundingClientRect().top").as_f64().unwrap();
+    assert!((-2.0..200.0).contains(&top), "the explorer's top is at {top} px of the window");
+    // The source is drawn large: CSS pixels per image pixel.
+    let zoom = b.eval("document.getElementById('query').clientWidth / document.getElementById('query').width").as_f64().unwrap();
+    assert!(zoom >= 2.0, "the source is drawn at {zoom}×");
     let mut slowest = Vec::new();
     let (cx, cy) = (37u32, 21u32);
     for (x, y) in [(cx + 5, cy + 5), (cx, cy)] {
         b.eval("delete document.body.dataset.clicked");
-        b.click_in("#query", x as f64 + 0.5, y as f64 + 0.5);
+        b.click_in("#query", (x as f64 + 0.5) * zoom, (y as f64 + 0.5) * zoom);
         b.wait("document.body.dataset.clicked === '1'");
         let timing = b.eval("[document.getElementById('timing').textContent, document.getElementById('timing').dataset.slowestMs]");
         println!("explorer, click ({x}, {y}): {}", timing[0].as_str().unwrap());
@@ -334,6 +367,61 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
         assert!((n(3) - d as f64).abs() < 1e-5);
     }
     b.screenshot(&out.join("explorer.png"));
+
+    // Hover (no click) updates every heatmap: the best match of each frame is don-eval's for the
+    // pixel under the mouse, answered within 50 ms of the mouse event (the median of 12 moves
+    // over 20 frames of 320×240: 19 heatmaps each).
+    let (qx, qy) = b.corner("#query");
+    let mut latencies = Vec::new();
+    for k in 0..12u32 {
+        let (x, y) = (60 + 17 * k, 40 + 11 * k);
+        let before = b.eval("+(document.getElementById('timing').dataset.hovers || 0)").as_f64().unwrap();
+        b.hover(qx + (x as f64 + 0.5) * zoom, qy + (y as f64 + 0.5) * zoom);
+        b.wait(&format!("+(document.getElementById('timing').dataset.hovers || 0) > {before}"));
+        latencies.push(b.eval("+document.getElementById('timing').dataset.hoverMs").as_f64().unwrap());
+        if k == 11 {
+            let m = b.eval("[...document.querySelectorAll('li.match')].map(l => [+l.dataset.frame, +l.dataset.x, +l.dataset.y])");
+            for row in m.as_array().unwrap().iter().take(3) {
+                let frame = row[0].as_u64().unwrap() as usize;
+                let ((bx, by), _) = don_eval::descriptor_file::best_match(&frames[0], x, y, &frames[frame]);
+                assert_eq!((row[1].as_u64().unwrap() as u32, row[2].as_u64().unwrap() as u32), (bx, by), "hover ({x}, {y}), frame {frame}");
+            }
+        }
+    }
+    latencies.sort_by(f64::total_cmp);
+    let median = latencies[latencies.len() / 2];
+    println!("hover latencies (ms, mouse event to 19 heatmaps drawn): {latencies:?}; median {median:.1}");
+    assert!(median <= 50.0, "hover answered in {latencies:?} ms");
+
+    // The threshold: a frame whose best match is over it shows no match (its pixel grey, not coloured);
+    // one under it keeps its ring. Set between the smallest and the largest best distance.
+    let ds: Vec<f64> = serde_json::from_value(b.eval("[...document.querySelectorAll('li.match')].map(l => +l.dataset.d)")).unwrap();
+    let (lo, hi) = (ds.iter().copied().fold(f64::INFINITY, f64::min), ds.iter().copied().fold(0.0, f64::max));
+    assert!(hi > lo, "best distances {ds:?}");
+    let thr = (lo + hi) / 2.0;
+    b.eval(&format!("setThreshold({thr})"));
+    let thr = b.eval("+document.getElementById('ex-thr').dataset.threshold").as_f64().unwrap();
+    assert!((thr - (lo + hi) / 2.0).abs() < 1e-12, "threshold {thr}");
+    let shown = b.eval("[...document.querySelectorAll('li.match')].map(l => { const f = document.getElementById('f' + l.dataset.index); const p = f.getContext('2d').getImageData(+l.dataset.x, +l.dataset.y, 1, 1).data; return [+l.dataset.d, +l.dataset.hidden, p[0], p[1], p[2]]; })");
+    let (mut hidden, mut kept) = (0, 0);
+    for r in shown.as_array().unwrap() {
+        let v = |i: usize| r[i].as_f64().unwrap();
+        let grey = v(2) == v(3) && v(3) == v(4);
+        assert_eq!(v(1) == 1.0, v(0) > thr, "distance {} against threshold {thr}: {r}", v(0));
+        assert_eq!(grey, v(0) > thr, "the best match's pixel at distance {} (threshold {thr}): {r}", v(0));
+        if v(0) > thr { hidden += 1 } else { kept += 1 }
+    }
+    assert!(hidden > 0 && kept > 0, "{hidden} hidden, {kept} kept");
+    b.screenshot(&out.join("explorer-threshold.png"));
+
+    // Sorting: the frames in order of their best distance, every frame once.
+    b.eval("(() => { const s = document.getElementById('ex-sort'); s.value = 'distance'; s.dispatchEvent(new Event('change')); })()");
+    let order: Vec<(usize, f64)> = serde_json::from_value(b.eval("[...document.querySelectorAll('#frames figure')].filter(f => f.style.display !== 'none').map(f => [+f.dataset.index, +document.querySelector('li.match[data-index=\"' + f.dataset.index + '\"]').dataset.d])")).unwrap();
+    assert_eq!(order.len(), frames.len() - 1);
+    assert!(order.windows(2).all(|w| w[0].1 <= w[1].1), "not by distance: {order:?}");
+    let mut seen: Vec<usize> = order.iter().map(|o| o.0).collect();
+    seen.sort();
+    assert_eq!(seen, (1..frames.len()).collect::<Vec<_>>());
 
     // The mesh in WebGL (vendored three.js): the cube's 8 vertices and 12 triangles, drawn.
     b.click_in("button.open-mesh", 5.0, 5.0);
@@ -446,6 +534,10 @@ fn a_suite_page_shows_don_suites_table_and_every_variants_curve() {
     b.wait("document.querySelector('#detail h3')?.textContent === 'train (test.curve)'");
     assert_eq!(b.eval("document.querySelector('#detail code').textContent"), prov["variants"]["fast"]["train"]["key"]);
     b.wait("document.querySelector('#stage-curve path.series')?.dataset.rows === '60'");
+    // Every loss column of steps.csv is a curve (the total first); steps.csv is a table.
+    assert_eq!(b.eval("[...document.querySelectorAll('#stage-curve path.series')].map(p => p.dataset.column)"), serde_json::json!(["loss", "match_loss", "non_match_loss"]));
+    b.wait("document.querySelectorAll('#table-steps-csv tr').length === 61");
+    b.screenshot(&screenshots().join("suite-train.png"));
     assert_eq!(b.eval("document.querySelector('svg[data-pipeline=\"ablate/fast\"] .node.selected')?.dataset.stage"), serde_json::json!("train"));
     assert_eq!(b.eval("document.querySelectorAll('svg .node.selected').length"), serde_json::json!(1));
 }

@@ -8,7 +8,8 @@
 //!
 //! Bound to 127.0.0.1 only. Every URL starts with a random token printed
 //! with the URL, so other local users cannot read the cache: a request
-//! without it is refused (403). Files are served only from published
+//! without it is refused (403). The token is checked in one place
+//! ([`guard`], in front of the router), so a route cannot forget it. Files are served only from published
 //! artifacts, by key and relative path (no `..`, symlinks resolved and
 //! checked to stay inside the artifact); anything else is 404.
 
@@ -65,6 +66,8 @@ pub fn serve(viewer: Viewer, port: u16, ready: impl FnOnce(&str)) -> Result<()> 
         let url = format!("http://{addr}/{}/", viewer.token);
         ready(&url);
         let state: Shared = Arc::new(viewer);
+        // The guard is the last layer: it wraps every route above and the fallback, so each
+        // request, routed or not, passes the token check before any handler runs.
         let app = Router::new()
             .route("/{token}/", get(page))
             .route("/{token}/api/pipeline", get(pipeline))
@@ -74,6 +77,7 @@ pub fn serve(viewer: Viewer, port: u16, ready: impl FnOnce(&str)) -> Result<()> 
             .route("/{token}/live/{key}", get(live))
             .route("/{token}/vendor/{name}", get(vendor))
             .fallback(|| async { not_found() })
+            .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
             .with_state(state);
         axum::serve(listener, app).await?;
         Ok(())
@@ -85,23 +89,26 @@ fn not_found() -> Response {
 }
 
 /// The token, compared without an early exit (timing would tell its prefix).
-fn refused(s: &Viewer, token: &str) -> Option<Response> {
+fn same_token(s: &Viewer, token: &str) -> bool {
     let (a, b) = (s.token.as_bytes(), token.as_bytes());
-    let same = a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0;
-    (!same).then(|| (StatusCode::FORBIDDEN, "refused: this URL needs the token `don view` printed\n").into_response())
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-async fn page(State(s): State<Shared>, UrlPath(token): UrlPath<String>) -> Response {
-    if let Some(r) = refused(&s, &token) {
-        return r;
+/// A request whose path does not start with `/TOKEN/` is refused (403) before its handler.
+async fn guard(State(s): State<Shared>, req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    let path = req.uri().path();
+    let token = path.strip_prefix('/').and_then(|p| p.split_once('/')).map_or("", |(t, _)| t);
+    if !same_token(&s, token) {
+        return (StatusCode::FORBIDDEN, "refused: this URL needs the token `don view` printed\n").into_response();
     }
+    next.run(req).await
+}
+
+async fn page() -> Response {
     ([(header::CONTENT_TYPE, "text/html; charset=utf-8"), (header::CACHE_CONTROL, "no-store")], PAGE).into_response()
 }
 
-async fn pipeline(State(s): State<Shared>, UrlPath(token): UrlPath<String>) -> Response {
-    if let Some(r) = refused(&s, &token) {
-        return r;
-    }
+async fn pipeline(State(s): State<Shared>) -> Response {
     let s2 = s.clone();
     match tokio::task::spawn_blocking(move || model::pipeline_json(&s2)).await {
         Ok(Ok(v)) => ([(header::CONTENT_TYPE, "application/json"), (header::CACHE_CONTROL, "no-store")], v.to_string()).into_response(),
@@ -135,10 +142,7 @@ fn file_under(root: &Path, rel: &str) -> Option<PathBuf> {
     (path.starts_with(&root) && path.is_file()).then_some(path)
 }
 
-async fn vendor(State(s): State<Shared>, UrlPath((token, name)): UrlPath<(String, String)>) -> Response {
-    if let Some(r) = refused(&s, &token) {
-        return r;
-    }
+async fn vendor(UrlPath((_token, name)): UrlPath<(String, String)>) -> Response {
     match VENDOR.iter().find(|(n, _)| *n == name) {
         Some((_, js)) => ([(header::CONTENT_TYPE, "text/javascript; charset=utf-8"), (header::CACHE_CONTROL, "private, max-age=86400")], *js).into_response(),
         None => not_found(),
@@ -154,10 +158,7 @@ fn content_type(p: &Path) -> &'static str {
     }
 }
 
-async fn file(State(s): State<Shared>, UrlPath((token, key, rel)): UrlPath<(String, String, String)>) -> Response {
-    if let Some(r) = refused(&s, &token) {
-        return r;
-    }
+async fn file(State(s): State<Shared>, UrlPath((_token, key, rel)): UrlPath<(String, String, String)>) -> Response {
     let Some(path) = artifact_file(&s.cache, &key, &rel) else { return not_found() };
     match tokio::fs::read(&path).await {
         // Published artifacts never change under a key: the browser may keep them.
@@ -168,10 +169,7 @@ async fn file(State(s): State<Shared>, UrlPath((token, key, rel)): UrlPath<(Stri
 
 /// The step rows of a stage being computed, as far as they are written (never cached:
 /// it grows, and is gone once the artifact is published).
-async fn live(State(s): State<Shared>, UrlPath((token, key)): UrlPath<(String, String)>) -> Response {
-    if let Some(r) = refused(&s, &token) {
-        return r;
-    }
+async fn live(State(s): State<Shared>, UrlPath((_token, key)): UrlPath<(String, String)>) -> Response {
     let Some(path) = live_file(&s.cache, &key) else { return not_found() };
     match tokio::fs::read(&path).await {
         Ok(bytes) => ([(header::CONTENT_TYPE, "text/plain; charset=utf-8"), (header::CACHE_CONTROL, "no-store")], bytes).into_response(),
@@ -181,10 +179,7 @@ async fn live(State(s): State<Shared>, UrlPath((token, key)): UrlPath<(String, S
 
 /// A 16-bit PNG (depth, masks) made visible: 8-bit grey, stretched from its
 /// smallest to its largest non-zero value (0, "nothing", stays black).
-async fn png8(State(s): State<Shared>, UrlPath((token, key, rel)): UrlPath<(String, String, String)>) -> Response {
-    if let Some(r) = refused(&s, &token) {
-        return r;
-    }
+async fn png8(State(s): State<Shared>, UrlPath((_token, key, rel)): UrlPath<(String, String, String)>) -> Response {
     let Some(path) = artifact_file(&s.cache, &key, &rel) else { return not_found() };
     let made = tokio::task::spawn_blocking(move || model::visible_png(&path)).await;
     match made {
@@ -203,10 +198,7 @@ struct TruthQuery {
     y: u32,
 }
 
-async fn truth(State(s): State<Shared>, UrlPath(token): UrlPath<String>, Query(q): Query<TruthQuery>) -> Response {
-    if let Some(r) = refused(&s, &token) {
-        return r;
-    }
+async fn truth(State(s): State<Shared>, Query(q): Query<TruthQuery>) -> Response {
     let s2 = s.clone();
     match tokio::task::spawn_blocking(move || model::true_match(&s2.cache, &q.key, q.a, q.b, q.x, q.y)).await {
         Ok(Some(v)) => ([(header::CONTENT_TYPE, "application/json")], v.to_string()).into_response(),

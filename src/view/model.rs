@@ -10,8 +10,12 @@ use crate::engine::{Freshness, Graph, explain, freshness};
 use serde_json::{Value, json};
 use std::path::Path;
 
-/// Folders holding one file per frame: the page shows the first of each.
-const PER_FRAME: [&str; 5] = ["images", "rendered_images", "image_masks", "descriptors", "matches"];
+/// Folders holding one file per frame: the page shows the first of each kind
+/// (RGB before depth) and links every one.
+const PER_FRAME: [&str; 6] = ["images", "rendered_images", "image_masks", "descriptors", "matches", "sheets"];
+
+/// At most this many pictures are shown on a stage's page (every one is linked).
+const SHOWN: usize = 80;
 
 pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
     let suite = if crate::cli::is_suite(&crate::spec::read_declaration(&v.file)?) { Some(crate::spec::load_suite(&v.file, &v.registry)?) } else { None };
@@ -34,7 +38,11 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
                     let dir = v.cache.artifact_path(&prov.key);
                     e["status"] = json!("fresh");
                     e["provenance"] = serde_json::to_value(prov).unwrap_or(Value::Null);
-                    e["pictures"] = json!(pictures(&dir));
+                    let (shown, sets) = pictures(&dir);
+                    e["pictures"] = json!(shown);
+                    e["frame_sets"] = json!(sets);
+                    e["tables"] = json!(tables(&dir));
+                    e["frame_ids"] = frame_ids(&v.cache, prov);
                     e["meshes"] = json!(meshes(&dir));
                     e["descriptors"] = json!(dir.join("descriptors/index.json").is_file());
                     e["headline"] = json!(std::fs::read_to_string(dir.join("headline.txt")).ok());
@@ -72,33 +80,76 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
     Ok(json!({ "file": v.file.display().to_string(), "pipelines": pipelines, "suite": suite }))
 }
 
-/// PNGs worth a look, relative to the artifact: every one outside per-frame
-/// folders and gt/, and the first of each per-frame folder; `grey16` ones
-/// are served through `png8`.
-fn pictures(dir: &Path) -> Vec<Value> {
-    fn walk(dir: &Path, rel: &str, out: &mut Vec<Value>) {
+/// The kind of a per-frame file: its name without digits (`000003_rgb.png`: `_rgb.png`, `trial_0004.png`: `trial_.png`).
+fn frame_kind(name: &str) -> String {
+    name.chars().filter(|c| !c.is_ascii_digit()).collect()
+}
+
+/// PNGs worth a look, relative to the artifact (gt/ and .don/ left out):
+/// every one outside per-frame folders, and of each per-frame folder the
+/// first of each kind, RGB first (at most [`SHOWN`] in all); and every
+/// per-frame folder's PNGs, so each is one link away. `grey16` ones are
+/// served through `png8` (masks in colours).
+fn pictures(dir: &Path) -> (Vec<Value>, Vec<Value>) {
+    fn walk(dir: &Path, rel: &str, out: &mut Vec<Value>, sets: &mut Vec<Value>) {
         let Ok(rd) = std::fs::read_dir(dir) else { return };
-        let mut entries: Vec<_> = rd.filter_map(|e| e.ok()).collect();
-        entries.sort_by_key(|e| e.file_name());
-        let per_frame = PER_FRAME.iter().any(|f| rel.ends_with(f));
-        let mut took_one = false;
-        for e in entries {
-            let name = e.file_name().to_string_lossy().into_owned();
-            let r = if rel.is_empty() { name.clone() } else { format!("{rel}/{name}") };
-            let path = e.path();
-            if path.is_dir() {
-                if name != "gt" && name != ".don" && out.len() < 60 {
-                    walk(&path, &r, out);
+        let mut entries: Vec<_> = rd.filter_map(|e| e.ok()).map(|e| (e.file_name().to_string_lossy().into_owned(), e.path())).collect();
+        entries.sort_by(|a, b| a.0.cmp(&b.0));
+        let per_frame = PER_FRAME.iter().any(|f| rel == *f || rel.ends_with(&format!("/{f}")));
+        if per_frame {
+            let pngs: Vec<&(String, std::path::PathBuf)> = entries.iter().filter(|(n, p)| n.ends_with(".png") && p.is_file()).collect();
+            let mut kinds: Vec<String> = pngs.iter().map(|(n, _)| frame_kind(n)).collect();
+            kinds.sort_by_key(|k| (!k.contains("rgb"), k.clone()));
+            kinds.dedup();
+            for k in kinds {
+                if let Some((n, p)) = pngs.iter().find(|(n, _)| frame_kind(n) == k).copied()
+                    && out.len() < SHOWN
+                {
+                    out.push(json!({ "rel": format!("{rel}/{n}"), "grey16": is_grey16(p) }));
                 }
-            } else if name.ends_with(".png") && !(per_frame && took_one) {
-                took_one = true;
-                out.push(json!({ "rel": r, "grey16": is_grey16(&path) }));
+            }
+            if !pngs.is_empty() {
+                sets.push(json!({ "dir": rel, "files": pngs.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>() }));
+            }
+        }
+        for (name, path) in &entries {
+            let r = if rel.is_empty() { name.clone() } else { format!("{rel}/{name}") };
+            if path.is_dir() {
+                if name != "gt" && name != ".don" {
+                    walk(path, &r, out, sets);
+                }
+            } else if !per_frame && name.ends_with(".png") && out.len() < SHOWN {
+                out.push(json!({ "rel": r, "grey16": is_grey16(path) }));
             }
         }
     }
-    let mut out = Vec::new();
-    walk(dir, "", &mut out);
+    let (mut out, mut sets) = (Vec::new(), Vec::new());
+    walk(dir, "", &mut out, &mut sets);
+    (out, sets)
+}
+
+/// Tables at the artifact's top: CSV files and the JSON summaries (summary.json, report.json).
+fn tables(dir: &Path) -> Vec<String> {
+    let Ok(rd) = std::fs::read_dir(dir) else { return Vec::new() };
+    let mut out: Vec<String> = rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".csv") || n == "summary.json" || n == "report.json").collect();
+    out.sort();
     out
+}
+
+/// The logs' own frame ids of the scenes a stage read (`source_frames.json`
+/// of an import among its inputs, or it itself): `{scene: [id of frame 0, …]}`.
+fn frame_ids(cache: &Cache, prov: &crate::cache::Provenance) -> Value {
+    let mut out = serde_json::Map::new();
+    let dirs = std::iter::once(cache.artifact_path(&prov.key)).chain(prov.inputs.iter().map(|i| cache.artifact_path(&i.key)));
+    for dir in dirs {
+        let Ok(rd) = std::fs::read_dir(dir.join("scenes")) else { continue };
+        for e in rd.filter_map(|e| e.ok()) {
+            let Ok(bytes) = std::fs::read(e.path().join(don_import::SOURCE_FRAMES)) else { continue };
+            let (Ok(v), Ok(scene)) = (serde_json::from_slice::<Value>(&bytes), e.file_name().to_string_lossy().parse::<u64>()) else { continue };
+            out.insert(scene.to_string(), v["ids"].clone());
+        }
+    }
+    Value::Object(out)
 }
 
 /// `mesh.ply` files (fuse's, one per scene), relative to the artifact, the first 16.
@@ -117,18 +168,28 @@ fn is_grey16(p: &Path) -> bool {
     png::Decoder::new(std::io::BufReader::new(f)).read_info().is_ok_and(|r| r.info().color_type == png::ColorType::Grayscale && r.info().bit_depth == png::BitDepth::Sixteen)
 }
 
-/// An 8-bit grey PNG of a 16-bit one, stretched over its non-zero range.
+/// Object ids of masks: bright, apart from each other and from black (0, background).
+const MASK_COLOURS: [[u8; 3]; 8] = [[255, 221, 0], [0, 200, 255], [255, 64, 160], [64, 255, 96], [255, 128, 0], [160, 96, 255], [255, 255, 255], [0, 255, 200]];
+
+/// An 8-bit PNG of a 16-bit one: a mask (`*_mask.png`) with each object id
+/// in its own colour on black; anything else grey, stretched over its
+/// non-zero range (0, "nothing", black).
 pub fn visible_png(path: &Path) -> anyhow::Result<Vec<u8>> {
     let img = don_geometry::image::read_png_u16(path)?;
-    let (lo, hi) = img.data.iter().filter(|&&v| v > 0).fold((u16::MAX, 0u16), |(l, h), &v| (l.min(v), h.max(v)));
-    let span = (hi.saturating_sub(lo)).max(1) as f32;
-    let grey: Vec<u8> = img.data.iter().map(|&v| if v == 0 { 0 } else { (40.0 + 215.0 * (v - lo) as f32 / span) as u8 }).collect();
+    let mask = path.file_name().is_some_and(|n| n.to_string_lossy().ends_with("_mask.png"));
+    let (color, bytes): (png::ColorType, Vec<u8>) = if mask {
+        (png::ColorType::Rgb, img.data.iter().flat_map(|&v| if v == 0 { [0, 0, 0] } else { MASK_COLOURS[(v as usize - 1) % MASK_COLOURS.len()] }).collect())
+    } else {
+        let (lo, hi) = img.data.iter().filter(|&&v| v > 0).fold((u16::MAX, 0u16), |(l, h), &v| (l.min(v), h.max(v)));
+        let span = (hi.saturating_sub(lo)).max(1) as f32;
+        (png::ColorType::Grayscale, img.data.iter().map(|&v| if v == 0 { 0 } else { (40.0 + 215.0 * (v - lo) as f32 / span) as u8 }).collect())
+    };
     let mut out = Vec::new();
     {
         let mut enc = png::Encoder::new(&mut out, img.width, img.height);
-        enc.set_color(png::ColorType::Grayscale);
+        enc.set_color(color);
         enc.set_depth(png::BitDepth::Eight);
-        enc.write_header()?.write_image_data(&grey)?;
+        enc.write_header()?.write_image_data(&bytes)?;
     }
     Ok(out)
 }
