@@ -46,6 +46,8 @@ don::params! {
         pub precision: Precision = Precision::Float32,
         /// Activations laid out channels-last (NHWC), which oneDNN's CPU convolutions run faster; the same numbers up to rounding.
         pub channels_last: bool = false,
+        /// The loss in one pass in Rust over the pixel pairs, pairs of a step in parallel, its gradient handed to libtorch (`don_learn::fused_loss`): the same loss up to rounding, several times faster on a CPU.
+        pub fused_loss: bool = false,
         /// Adam's learning rate.
         #[range(1e-08, 1)]
         pub learning_rate: f64 = 1e-4,
@@ -158,8 +160,8 @@ pub(crate) mod run {
         let optimizer = OptimizerConfig { learning_rate: p.learning_rate, weight_decay: p.weight_decay, lr_decay_every: p.lr_decay_every, lr_decay_gamma: p.lr_decay, ..OptimizerConfig::default() };
         let pretrained = (!p.pretrained.is_empty()).then(|| std::path::PathBuf::from(&p.pretrained));
         let (steps, device, checkpoint_every) = (p.steps, p.device, p.checkpoint_every);
-        let (pairs_per_step, precision, channels_last) = (p.pairs_per_step, p.precision, p.channels_last);
-        Ok(TrainConfig { loss, augment, mixture, optimizer, steps, seed, device, checkpoint_every, pretrained, pairs_per_step, precision, channels_last, ..TrainConfig::paper(network_config(p)) })
+        let (pairs_per_step, precision, channels_last, fused_loss) = (p.pairs_per_step, p.precision, p.channels_last, p.fused_loss);
+        Ok(TrainConfig { loss, augment, mixture, optimizer, steps, seed, device, checkpoint_every, pretrained, pairs_per_step, precision, channels_last, fused_loss, ..TrainConfig::paper(network_config(p)) })
     }
 
     /// The objects of the scenes the pools draw from (evaluate's keypoint mode tells seen objects from unseen by them).

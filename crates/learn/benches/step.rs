@@ -26,13 +26,14 @@
 //! - **pairs per second** of the whole step, and its ratio to the first
 //!   setting's (the reference: one pair, one thread, float32).
 //!
-//! Environment: `DON_BENCH_SIZE=HxW` (default 120x160: the quickstart's
-//! 320×240 at input_scale 0.5), `DON_BENCH_STEPS` (measured steps per
+//! Environment: `DON_BENCH_SIZE=HxW` (default 240x320, the quickstart's
+//! images), `DON_BENCH_INPUT_SCALE` (the network's `input_scale`, default
+//! 0.5, the quickstart's: it sees 160×120), `DON_BENCH_STEPS` (measured steps per
 //! setting, default 10, after 3 warm-up steps), `DON_BENCH_NETWORKS`
 //! (comma list: light (ResNet-18 s8), paper (ResNet-34 s8), small,
 //! unet16, unet24, unet32, unet32-context; default unet32-context),
 //! `DON_BENCH_SETTINGS` (comma list of `tT-pP-f32|bf16`, `-cl` appended
-//! for channels-last activations; default
+//! for channels-last activations, `-fused` for the fused loss; default
 //! `t1-p1-f32,t2-p1-f32,t2-p4-f32-cl,t2-p8-bf16-cl`), `DON_BENCH_ATTEMPTS`
 //! (match attempts per pair, default 5000; 150 non-matches per match).
 
@@ -40,6 +41,7 @@ use std::ops::ControlFlow;
 use std::time::Instant;
 
 use don_learn::augment::{AugmentConfig, augment_pair};
+use don_learn::fused_loss::contrastive_loss_fused;
 use don_learn::loss::contrastive_loss;
 use don_learn::synthetic::ShiftedTextureSampler;
 use don_learn::{Comparison, PairSampler};
@@ -63,26 +65,27 @@ struct Setting {
     pairs: u64,
     precision: Precision,
     channels_last: bool,
+    fused_loss: bool,
 }
 
 impl Setting {
     fn parse(s: &str) -> anyhow::Result<Setting> {
         let parts: Vec<&str> = s.trim().split('-').collect();
-        let (t, p, d, channels_last) = match parts.as_slice() {
-            [t, p, d] => (t, p, d, false),
-            [t, p, d, "cl"] => (t, p, d, true),
-            _ => anyhow::bail!("setting `{s}`: expected tT-pP-f32|bf16[-cl]"),
-        };
+        let [t, p, d, rest @ ..] = parts.as_slice() else { anyhow::bail!("setting `{s}`: expected tT-pP-f32|bf16[-cl][-fused]") };
+        let (channels_last, fused_loss) = (rest.contains(&"cl"), rest.contains(&"fused"));
+        if let Some(x) = rest.iter().find(|x| !["cl", "fused"].contains(x)) {
+            anyhow::bail!("setting `{s}`: `{x}` is neither cl nor fused");
+        }
         let precision = match *d {
             "f32" => Precision::Float32,
             "bf16" => Precision::Bf16,
             other => anyhow::bail!("setting `{s}`: precision `{other}` is not f32 or bf16"),
         };
-        Ok(Setting { threads: t.trim_start_matches('t').parse()?, pairs: p.trim_start_matches('p').parse()?, precision, channels_last })
+        Ok(Setting { threads: t.trim_start_matches('t').parse()?, pairs: p.trim_start_matches('p').parse()?, precision, channels_last, fused_loss })
     }
     fn label(&self) -> String {
         let dtype = if self.precision == Precision::Bf16 { "bf16" } else { "f32" };
-        format!("{} thread(s), {} pair(s)/step, {dtype}{}", self.threads, self.pairs, if self.channels_last { ", NHWC" } else { "" })
+        format!("{} thread(s), {} pair(s)/step, {dtype}{}{}", self.threads, self.pairs, if self.channels_last { ", NHWC" } else { "" }, if self.fused_loss { ", fused loss" } else { "" })
     }
 }
 
@@ -120,7 +123,8 @@ fn main() -> anyhow::Result<()> {
     let (h, w) = std::env::var("DON_BENCH_SIZE")
         .ok()
         .and_then(|s| s.split_once('x').map(|(a, b)| (a.parse().unwrap(), b.parse().unwrap())))
-        .unwrap_or((120usize, 160usize));
+        .unwrap_or((240usize, 320usize));
+    let input_scale: f64 = env("DON_BENCH_INPUT_SCALE", 0.5);
     let steps: u64 = env("DON_BENCH_STEPS", 10);
     let attempts: usize = env("DON_BENCH_ATTEMPTS", 5000);
     let settings: Vec<Setting> = std::env::var("DON_BENCH_SETTINGS")
@@ -138,7 +142,7 @@ fn main() -> anyhow::Result<()> {
         tch::set_num_threads(t);
         let mut sampler = ShiftedTextureSampler::new(w, h, 4, 1).with_counts(attempts, 150);
         let mut rng = ChaCha8Rng::seed_from_u64(2);
-        let (mut draw, mut aug, mut fwd, mut bwd) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut draw, mut aug, mut fwd, mut bwd, mut fused_s) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut counts = (0, 0);
         for _ in 0..5 {
             let t0 = Instant::now();
@@ -154,6 +158,9 @@ fn main() -> anyhow::Result<()> {
             let t4 = Instant::now();
             parts.total.backward();
             let t5 = Instant::now();
+            let fused = contrastive_loss_fused(&da, &db, &pair.correspondences, Comparison::SingleObjectWithinScene, &Default::default())?;
+            fused.total.backward();
+            fused_s.push(t5.elapsed().as_secs_f64());
             draw.push((t1 - t0).as_secs_f64());
             aug.push((t2 - t1).as_secs_f64());
             fwd.push((t4 - t3).as_secs_f64());
@@ -161,18 +168,19 @@ fn main() -> anyhow::Result<()> {
             counts = (parts.num_matches, parts.num_non_matches);
         }
         println!(
-            "{t} thread(s), one pair ({} matches, {} non-matches): drawn {:.1} ms, augmented {:.1} ms, loss forward {:.1} ms, backward {:.1} ms",
+            "{t} thread(s), one pair ({} matches, {} non-matches): drawn {:.1} ms, augmented {:.1} ms, loss forward {:.1} ms, backward {:.1} ms; fused loss forward and backward {:.1} ms",
             counts.0,
             counts.1,
             median(draw) * 1e3,
             median(aug) * 1e3,
             median(fwd) * 1e3,
-            median(bwd) * 1e3
+            median(bwd) * 1e3,
+            median(fused_s) * 1e3
         );
     }
 
     let which = std::env::var("DON_BENCH_NETWORKS").unwrap_or_else(|_| "unet32-context".into());
-    println!("step roofline: {w}x{h} images, CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up");
+    println!("step roofline: {w}x{h} images (the network sees them at {input_scale}), CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up");
     let all: [(&str, Backbone, i64); 7] = [
         ("light", Backbone::Resnet18, 8),
         ("paper", Backbone::Resnet34, 8),
@@ -186,6 +194,7 @@ fn main() -> anyhow::Result<()> {
     for (name, backbone, stride) in all.into_iter().filter(|(k, ..)| wanted.contains(k)) {
         let mut network = NetworkConfig::paper(3).with_backbone(backbone);
         network.output_stride = stride;
+        network.input_scale = input_scale;
         println!("\n{name}:");
         println!(
             "{:<38} {:>9} {:>9} {:>9} {:>7} {:>10} {:>9} {:>7} {:>8} {:>6}",
@@ -200,6 +209,7 @@ fn main() -> anyhow::Result<()> {
             cfg.pairs_per_step = s.pairs;
             cfg.precision = s.precision;
             cfg.channels_last = s.channels_last;
+            cfg.fused_loss = s.fused_loss;
             // FLOPs of one step's forward and backward, counted as they run.
             let flops = {
                 let mut net = DenseObjectNet::new(&network, Device::Cpu)?;

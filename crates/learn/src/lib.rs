@@ -64,6 +64,7 @@
 
 pub mod augment;
 pub mod descriptor_image;
+pub mod fused_loss;
 pub mod image;
 pub mod loss;
 pub mod network;

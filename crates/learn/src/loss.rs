@@ -80,7 +80,7 @@ impl PixelPairs {
             std::borrow::Cow::Owned(self.a.iter().flat_map(|&x| std::iter::repeat_n(x, self.shared_a)).collect())
         }
     }
-    fn check(&self, what: &str, hw_a: i64, hw_b: i64) -> Result<()> {
+    pub(crate) fn check(&self, what: &str, hw_a: i64, hw_b: i64) -> Result<()> {
         let expected_a = if self.shared_a == 0 { self.b.len() } else { self.b.len() / self.shared_a };
         if self.a.len() != expected_a || (self.shared_a > 0 && self.b.len() % self.shared_a != 0) {
             bail!("{what}: {} pixels in A for {} in B ({} B pixels per A pixel)", self.a.len(), self.b.len(), self.shared_a.max(1));
@@ -241,7 +241,7 @@ fn match_sum(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs) -> Tensor {
 /// Per non-match of `pairs` (in B order), `min(‖u − u_b‖₂, max_px) / max_px`
 /// where `u` is its B pixel and `u_b` the B pixel of the match its A pixel
 /// belongs to ([`PixelWeighting`]); images of width `width_b`.
-fn pixel_weights(pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, max_px: f64) -> Result<Vec<f64>> {
+pub(crate) fn pixel_weights(pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, max_px: f64) -> Result<Vec<f64>> {
     let match_b: std::collections::HashMap<i64, i64> = matches.a_per_pair().iter().copied().zip(matches.b.iter().copied()).collect();
     let uv = |i: i64| ((i % width_b) as f64, (i / width_b) as f64);
     let a = pairs.a_per_pair();

@@ -99,6 +99,10 @@ pub struct TrainConfig {
     /// Activations laid out channels-last (NHWC) in the network.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub channels_last: bool,
+    /// The loss computed by [`crate::fused_loss`] (one pass in Rust, the
+    /// same value and gradient up to rounding) instead of libtorch's ops.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub fused_loss: bool,
 }
 
 fn one() -> u64 {
@@ -134,6 +138,7 @@ impl TrainConfig {
             pairs_per_step: 1,
             precision: Precision::Float32,
             channels_last: false,
+            fused_loss: false,
         }
     }
 

@@ -248,8 +248,13 @@ impl Trainer {
         self.sync();
         let t2 = Instant::now();
         let mut parts = Vec::with_capacity(samples.len());
-        for ((da, db), sample) in descriptors.iter().zip(&samples) {
-            parts.push(contrastive_loss(da, db, &sample.correspondences, comparison, &self.cfg.loss)?);
+        if self.cfg.fused_loss {
+            let pairs: Vec<_> = descriptors.iter().zip(&samples).map(|((da, db), s)| (da, db, &s.correspondences)).collect();
+            parts = crate::fused_loss::contrastive_losses_fused(&pairs, comparison, &self.cfg.loss)?;
+        } else {
+            for ((da, db), sample) in descriptors.iter().zip(&samples) {
+                parts.push(contrastive_loss(da, db, &sample.correspondences, comparison, &self.cfg.loss)?);
+            }
         }
         // The mean of the pairs' losses; one pair's is used as it is, so a
         // step of one pair computes exactly what it did before batches.
