@@ -5,7 +5,7 @@
 //! several objects drop within 0.1·√n m, as the grasp stage's piles)
 //! `DON_SHEETS=DIR` writes each trial's contact sheet; `DON_FUSION` is the match fusion (best_view, views_agree); `DON_SECOND_LOOK` the second look (none, cloud, rematch); `DON_TARGET_WEIGHT`, `DON_OPENING_WEIGHT`, `DON_CONE_DEG`, `DON_MIN_ANTIPODAL` and `DON_OPENING_MARGIN` override the planner's, to compare.
 use don_eval::metrics::Descriptors;
-use don_grasp::trials::{TrialSetup, run_trials, summarize};
+use don_grasp::trials::{TrialSetup, run_trials};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -49,6 +49,9 @@ fn main() -> anyhow::Result<()> {
                 cone_deg: env("DON_CONE_DEG", d.cone_deg),
                 min_antipodal: env("DON_MIN_ANTIPODAL", d.min_antipodal),
                 opening_margin_m: env("DON_OPENING_MARGIN", d.opening_margin_m),
+                contact_band_m: env("DON_CONTACT_BAND", d.contact_band_m),
+                min_side_alignment: env("DON_MIN_SIDE", d.min_side_alignment),
+                width_offset: env("DON_WIDTH_OFFSET", d.width_offset),
                 ..d
             }
         },
@@ -65,9 +68,13 @@ fn main() -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let rows = run_trials(&specs, &setup, &mut describe, &mut |d, t| eprintln!("trial {d}/{t}: {:.1} s", t0.elapsed().as_secs_f64()))?;
     for r in &rows {
-        println!("{} {} success {} found {} planned {} pinched {} width {:.3} rise {:.3} held {} on_target {} error {:.3} contact {:.3} tilt {:.0} antipodal {:.2} views {} truth {:.3},{:.3},{:.3}", r.trial, r.method, r.success, r.match_found, r.planned, r.pinched, r.closed_width_m, r.rise_m, r.held, r.on_target, r.error_m, r.contact_distance_m, r.tilt_deg, r.antipodal, r.views, r.truth[0], r.truth[1], r.truth[2]);
+        println!(
+            "{} {} reachable {} success {} found {} planned {} pinched {} opening {:.3} width {:.3} rise {:.3} held {} on_target {} error {:.3} contact {:.3} pads {:.3},{:.3} moved approach {:.3} close {:.3} lift {:.3} tilt {:.0} antipodal {:.2} views {} truth {:.3},{:.3},{:.3}",
+            r.trial, r.method, r.reachable, r.success, r.match_found, r.planned, r.pinched, r.opening_m, r.closed_width_m, r.rise_m, r.held, r.on_target, r.error_m, r.contact_distance_m,
+            r.pad_distance_m[0], r.pad_distance_m[1], r.approach_shift_m, r.close_shift_m, r.lift_slip_m, r.tilt_deg, r.antipodal, r.views, r.truth[0], r.truth[1], r.truth[2]
+        );
     }
-    println!("{}", serde_json::to_string_pretty(&summarize(&rows))?);
+    println!("{}", serde_json::to_string_pretty(&don_grasp::trials::summarize_reach(&rows))?);
     println!("{:.2} s per trial (3 methods)", t0.elapsed().as_secs_f64() / n as f64);
     Ok(())
 }

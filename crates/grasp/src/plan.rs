@@ -47,11 +47,23 @@ pub struct PlanParams {
     pub min_points: usize,
     /// Least antipodality of a grasp worth executing (a diagonal pinch of a box slips).
     pub min_antipodal: f64,
+    /// How deep the pads' first contact reaches into what lies between them (metres): the
+    /// points within this of each side's extreme are what a pad touches, whose normals make the
+    /// antipodality and whose nearest point the predicted contact.
+    pub contact_band_m: f64,
+    /// Least alignment, on each side apart, of the touched points' normals with the closing
+    /// axis (the cosine of the angle between them): a pad that meets a rounded end with its edge
+    /// pushes along a slanted normal and squeezes it out of the pinch when the slant passes
+    /// the friction angle (45° for the pads' μ = 1). 0: not checked.
+    pub min_side_alignment: f64,
+    /// Largest offset of the target from the pads' centre line across their width, as a
+    /// fraction of the half width: 0 centres the pads' width on the target.
+    pub width_offset: f64,
 }
 
 impl Default for PlanParams {
     fn default() -> Self {
-        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, opening_margin_m: 0.0, target_weight: 0.25, opening_weight: 0.2, min_points: 6, min_antipodal: 0.5 }
+        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, opening_margin_m: 0.0, target_weight: 0.25, opening_weight: 0.2, min_points: 6, min_antipodal: 0.5, contact_band_m: 0.005, min_side_alignment: 0.0, width_offset: 0.0 }
     }
 }
 
@@ -133,7 +145,8 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
         // pads re-centred (twice) on what lies between them along the closing axis, so a
         // target on an edge is pinched with the part it belongs to
         let depth = rng.random_range(-0.5..0.5) * pad[2];
-        let mut tcp = hand_frame(&(target + a * depth), &a, &x);
+        let across = if params.width_offset > 0.0 { rng.random_range(-params.width_offset..params.width_offset) * pad[1] } else { 0.0 };
+        let mut tcp = hand_frame(&(target + a * depth + a.cross(&x) * across), &a, &x);
         // between the pads at the grasp; the column they sweep through on the approach, whose
         // widest point decides the opening (the cloud is a surface seen from one side: a face's
         // sliver between the pads says nothing of the object behind it, the column does)
@@ -201,9 +214,10 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
         // contact patches: the points each pad meets first at the grasp, and how squarely they
         // face it
         let (lo, hi) = local.iter().filter(|q| between(q)).fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), q| (l.min(q.x), h.max(q.x)));
-        let band = 0.005;
+        let band = params.contact_band_m;
         let (mut ql, mut nl, mut cl) = (0.0, 0usize, Vector3::zeros());
         let (mut qr, mut nr, mut cr) = (0.0, 0usize, Vector3::zeros());
+        let (mut dl, mut dr) = (f64::INFINITY, f64::INFINITY);
         for (q, &i) in local.iter().zip(&near) {
             if !between(q) {
                 continue;
@@ -213,17 +227,19 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
                 ql += (-n.x).max(0.0);
                 nl += 1;
                 cl += cloud.points[i].coords;
+                dl = dl.min((cloud.points[i] - target).norm());
             }
             if q.x >= hi - band {
                 qr += n.x.max(0.0);
                 nr += 1;
                 cr += cloud.points[i].coords;
+                dr = dr.min((cloud.points[i] - target).norm());
             }
         }
         // the mean of both sides: the far side is often seen at a graze or not at all, so its
         // normals are the noisier
         let antipodal = (ql / nl as f64 + qr / nr as f64) / 2.0;
-        if antipodal < params.min_antipodal {
+        if antipodal < params.min_antipodal || (ql / nl as f64).min(qr / nr as f64) < params.min_side_alignment {
             continue;
         }
         let (cl, cr) = (Point3::from(cl / nl as f64), Point3::from(cr / nr as f64));

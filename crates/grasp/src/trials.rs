@@ -26,6 +26,10 @@ pub struct TrialRow {
     pub trial: u64,
     pub scene: u64,
     pub method: &'static str,
+    /// Whether any pinch can reach the target, from the scene's geometry at the trial's start
+    /// (`TrialWorld::target_reachable`: not under its own object at the table), never from
+    /// the outcome.
+    pub reachable: u8,
     pub success: u8,
     pub match_found: u8,
     /// Best descriptor distance over the views (descriptor method; NaN otherwise).
@@ -47,6 +51,16 @@ pub struct TrialRow {
     pub on_target: u8,
     /// Nearest pad contact to the true point (NaN without contact).
     pub contact_distance_m: f64,
+    /// The planned opening (pad to pad, metres; NaN without a plan).
+    pub opening_m: f64,
+    /// Per pad (left, right): the true point's distance to that pad's contact patch once
+    /// closed (NaN where the pad touched nothing).
+    pub pad_distance_m: [f64; 2],
+    /// What moved (metres; NaN without a plan): the object while the open hand came down,
+    /// while the pads closed, and the touched link in the hand from closing to the hold's end.
+    pub approach_shift_m: f64,
+    pub close_shift_m: f64,
+    pub lift_slip_m: f64,
     /// Views the method located and planned in: the pre-set views the arm reached, and its
     /// second look's.
     pub views: usize,
@@ -126,6 +140,7 @@ pub fn run_trials(
             .keypoint_in_world(setup.object_index, setup.keypoint)
             .ok_or_else(|| anyhow::anyhow!("object has no keypoint {}", setup.keypoint))?;
         let true_point = Point3::from(true_point);
+        let reachable = trial.target_reachable(setup.object_index, setup.keypoint).unwrap_or(true);
         let workspace = Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0);
         let fuse_views = |v: &[DepthView]| fuse(v, &workspace, 0.5, 0.4, 0.004);
         let cloud = fuse_views(&views);
@@ -189,6 +204,7 @@ pub fn run_trials(
                 trial: t as u64,
                 scene: spec.scene_index,
                 method,
+                reachable: reachable as u8,
                 success: 0,
                 match_found: found as u8,
                 descriptor_distance: distance,
@@ -204,6 +220,11 @@ pub fn run_trials(
                 held: 0,
                 on_target: 0,
                 contact_distance_m: f64::NAN,
+                opening_m: f64::NAN,
+                pad_distance_m: [f64::NAN; 2],
+                approach_shift_m: f64::NAN,
+                close_shift_m: f64::NAN,
+                lift_slip_m: f64::NAN,
                 views: views.len() + look_views.len(),
             };
             let t_plan = std::time::Instant::now();
@@ -225,6 +246,11 @@ pub fn run_trials(
                 row.rise_m = out.rise_m;
                 row.held = out.held as u8;
                 row.contact_distance_m = if near.is_finite() { near } else { f64::NAN };
+                row.opening_m = g.opening_m;
+                row.pad_distance_m = out.pad_distance_to(&[true_point.x, true_point.y, true_point.z]).map(|d| if d.is_finite() { d } else { f64::NAN });
+                row.approach_shift_m = out.approach_shift_m;
+                row.close_shift_m = out.close_shift_m;
+                row.lift_slip_m = out.lift_slip_m;
                 let verdict = don_eval::grasp::verdict(out.held, near, setup.on_target_m);
                 row.on_target = verdict.on_target as u8;
                 row.success = verdict.success as u8;
@@ -284,6 +310,28 @@ fn sheet_legend() -> Vec<(don_chart::Rgb, &'static str)> {
     ]
 }
 
+/// One method's summary with reachability said apart: how many of its trials' targets a pinch
+/// could reach (decided before any grasp) and its success over those alone.
+#[derive(Clone, Debug, Serialize)]
+pub struct ReachSummary {
+    #[serde(flatten)]
+    pub summary: MethodSummary,
+    pub reachable_trials: usize,
+    pub success_rate_reachable: f64,
+}
+
+/// Per method: [`summarize`] and its success over the reachable trials.
+pub fn summarize_reach(rows: &[TrialRow]) -> Vec<ReachSummary> {
+    summarize(rows)
+        .into_iter()
+        .map(|summary| {
+            let r: Vec<&TrialRow> = rows.iter().filter(|r| r.method == summary.method && r.reachable == 1).collect();
+            let success = r.iter().map(|x| x.success as f64).sum::<f64>() / r.len().max(1) as f64;
+            ReachSummary { reachable_trials: r.len(), success_rate_reachable: success, summary }
+        })
+        .collect()
+}
+
 /// Per method: trials, and the fractions found, planned, held, on target and successful
 /// (`don_eval::grasp::summarize`, beside the success rule it counts).
 pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
@@ -298,20 +346,24 @@ pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
 /// with 95 % Wilson intervals) in `out`.
 pub fn write_outputs(rows: &[TrialRow], out: &std::path::Path, title: &str) -> anyhow::Result<()> {
     let mut csv = String::from(
-        "trial,scene,method,success,match_found,descriptor_distance,pred_x,pred_y,pred_z,true_x,true_y,true_z,error_m,planned,antipodal,tilt_deg,pinched,closed_width_m,rise_m,held,on_target,contact_distance_m,views\n",
+        "trial,scene,method,reachable,success,match_found,descriptor_distance,pred_x,pred_y,pred_z,true_x,true_y,true_z,error_m,planned,antipodal,tilt_deg,pinched,closed_width_m,rise_m,held,on_target,contact_distance_m,opening_m,pad_left_m,pad_right_m,approach_shift_m,close_shift_m,lift_slip_m,views\n",
     );
     for r in rows {
         csv += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            r.trial, r.scene, r.method, r.success, r.match_found, r.descriptor_distance, r.predicted[0], r.predicted[1], r.predicted[2],
-            r.truth[0], r.truth[1], r.truth[2], r.error_m, r.planned, r.antipodal, r.tilt_deg, r.pinched, r.closed_width_m, r.rise_m, r.held, r.on_target, r.contact_distance_m, r.views
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.trial, r.scene, r.method, r.reachable, r.success, r.match_found, r.descriptor_distance, r.predicted[0], r.predicted[1], r.predicted[2],
+            r.truth[0], r.truth[1], r.truth[2], r.error_m, r.planned, r.antipodal, r.tilt_deg, r.pinched, r.closed_width_m, r.rise_m, r.held, r.on_target, r.contact_distance_m,
+            r.opening_m, r.pad_distance_m[0], r.pad_distance_m[1], r.approach_shift_m, r.close_shift_m, r.lift_slip_m, r.views
         );
     }
     std::fs::write(out.join("trials.csv"), csv)?;
+    let reach = summarize_reach(rows);
+    std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&reach)?)?;
     let summary = summarize(rows);
-    std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
-    let line = |s: &MethodSummary| format!("{} {:.0}% ({} trials)", s.method, 100.0 * s.success_rate, s.trials);
-    let headline = format!("grasp {title}: success {}\n", summary.iter().map(line).collect::<Vec<_>>().join(", "));
+    let line = |s: &ReachSummary| {
+        format!("{} {:.0}% ({} trials; {:.0}% of the {} reachable)", s.summary.method, 100.0 * s.summary.success_rate, s.summary.trials, 100.0 * s.success_rate_reachable, s.reachable_trials)
+    };
+    let headline = format!("grasp {title}: success {}\n", reach.iter().map(line).collect::<Vec<_>>().join(", "));
     std::fs::write(out.join("headline.txt"), &headline)?;
     success_chart(&[(title.to_string(), summary)], &format!("grasp success, {title}"))?.save(&out.join("success.png"))
 }

@@ -49,9 +49,50 @@ pub const HOLD_S: f64 = 1.0;
 /// limit, so a finger on an object pushes with min(gain × (q + 3 cm), the force limit).
 const KP: f64 = 800.0;
 const CLOSE_CMD: f64 = -0.03;
+/// How fast each finger's command closes (m/s; the pads approach each other at twice this): a
+/// WSG 50 grips at up to 0.42 m/s, parts at about a quarter of that.
+pub const CLOSE_SPEED: f64 = 0.1;
+/// How long the closed grip settles before the lift (seconds).
+const SQUEEZE_S: f64 = 0.2;
+
+/// The pads' rubber: a layer [`PAD_RUBBER_M`] thick over each finger's rigid backing, modelled as
+/// a bed of independent springs (a Winkler foundation) of [`PAD_CELLS`] cells, each a box on a
+/// slide joint along the closing axis with stiffness E·A/t, so a pad pressed on a curved part
+/// conforms by the depth its stiffness predicts and touches it over a patch (a rigid pad touches
+/// a rounded heel at one point, about which the shoe turns out of the pinch: docs/grasping.md).
+pub const PAD_RUBBER_M: f64 = 0.004;
+/// Young's modulus of the pads' rubber (pascals): soft silicone finger pads (Shore ~20A) are
+/// 0.3–1 MPa; under the 40 N grip a 2 cm-radius heel sinks about 2 mm into 4 mm of it.
+pub const PAD_MODULUS_PA: f64 = 0.5e6;
+/// Cells per pad across its width (y) and along its length (z).
+pub const PAD_CELLS: [usize; 2] = [4, 10];
+/// Gap between neighbouring cells (metres), so cells slide without touching.
+const CELL_GAP_M: f64 = 0.0003;
+/// How far a cell may sink into its pad before it meets the backing (metres).
+pub const CELL_TRAVEL_M: f64 = PAD_RUBBER_M - 0.0005;
+/// A cell's inertia along its slide: its rubber's mass is a fraction of a gram; the armature
+/// keeps the spring's period (2π·√(m/k), 13 ms) well above the 2 ms step, as explicit springs
+/// need.
+const CELL_ARMATURE: f64 = 0.02;
+
+/// One cell's half sizes (thickness, width, length) and its spring stiffness (N/m): E·A/t.
+pub fn pad_cell() -> ([f64; 3], f64) {
+    let w = 2.0 * PAD_HALF[1] / PAD_CELLS[0] as f64;
+    let l = 2.0 * PAD_HALF[2] / PAD_CELLS[1] as f64;
+    ([PAD_RUBBER_M / 2.0, (w - CELL_GAP_M) / 2.0, (l - CELL_GAP_M) / 2.0], PAD_MODULUS_PA * w * l / PAD_RUBBER_M)
+}
+
+/// The centres (y, z) of a pad's cells in its finger's frame, row by row along the length.
+pub fn pad_cell_centres() -> Vec<[f64; 2]> {
+    let w = 2.0 * PAD_HALF[1] / PAD_CELLS[0] as f64;
+    let l = 2.0 * PAD_HALF[2] / PAD_CELLS[1] as f64;
+    (0..PAD_CELLS[1])
+        .flat_map(|j| (0..PAD_CELLS[0]).map(move |i| [-PAD_HALF[1] + (i as f64 + 0.5) * w, -PAD_HALF[2] + (j as f64 + 0.5) * l]))
+        .collect()
+}
 
 /// The hand's body, joints, actuators and pad geoms in a compiled model.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct HandIds {
     pub mocap: usize,
     /// The wrist's free joint (qpos: position then quaternion; 6 dofs).
@@ -60,7 +101,10 @@ pub struct HandIds {
     pub finger_qpos: [usize; 2],
     pub finger_dof: [usize; 2],
     pub actuators: [usize; 2],
-    pub pads: [usize; 2],
+    /// Each pad's geoms: its backing, then its rubber cells in [`pad_cell_centres`]' order.
+    pub pads: [Vec<usize>; 2],
+    /// Each pad's cells' slide joints (qpos addresses; a cell pressed in by d has qpos d).
+    pub cell_qpos: [Vec<usize>; 2],
 }
 
 impl HandIds {
@@ -74,13 +118,22 @@ impl HandIds {
             mocap: mocap as usize,
             free_qpos: model.jnt_qposadr()[free] as usize,
             free_dof: model.jnt_dofadr()[free] as usize,
-            finger_qpos: [0; 2], finger_dof: [0; 2], actuators: [0; 2], pads: [0; 2] };
+            finger_qpos: [0; 2],
+            finger_dof: [0; 2],
+            actuators: [0; 2],
+            pads: [Vec::new(), Vec::new()],
+            cell_qpos: [Vec::new(), Vec::new()],
+        };
         for (k, side) in ["left", "right"].iter().enumerate() {
             let j = id(MjtObjBase::mjOBJ_JOINT, &format!("hand_{side}"))?;
             ids.finger_qpos[k] = model.jnt_qposadr()[j] as usize;
             ids.finger_dof[k] = model.jnt_dofadr()[j] as usize;
             ids.actuators[k] = id(MjtObjBase::mjOBJ_ACTUATOR, &format!("hand_{side}"))?;
-            ids.pads[k] = id(MjtObjBase::mjOBJ_GEOM, &format!("hand_pad_{side}"))?;
+            ids.pads[k].push(id(MjtObjBase::mjOBJ_GEOM, &format!("hand_pad_{side}"))?);
+            for c in 0..pad_cell_centres().len() {
+                ids.pads[k].push(id(MjtObjBase::mjOBJ_GEOM, &format!("hand_cell_{side}_{c}"))?);
+                ids.cell_qpos[k].push(model.jnt_qposadr()[id(MjtObjBase::mjOBJ_JOINT, &format!("hand_cell_{side}_{c}"))?] as usize);
+            }
         }
         Ok(ids)
     }
@@ -107,15 +160,35 @@ pub(crate) fn body_mjcf() -> String {
     );
     s.push_str(&hand_geom("hand_palm", PALM_HALF, [0.0, 0.0, -PAD_HALF[2] - PALM_HALF[2]], "0.3 0.3 0.32 1"));
     s.push('\n');
+    let (cell, stiffness) = pad_cell();
+    let backing = [PAD_HALF[0] - PAD_RUBBER_M / 2.0, PAD_HALF[1], PAD_HALF[2]];
     for (side, sign) in [("left", -1.0), ("right", 1.0)] {
         let _ = writeln!(
             s,
             "<body name=\"hand_finger_{side}\" gravcomp=\"1\">\n\
              <joint name=\"hand_{side}\" type=\"slide\" axis=\"{sign} 0 0\" range=\"0 {STROKE}\" damping=\"12\" armature=\"0.001\"/>\n\
-             <inertial pos=\"{x:.4} 0 0\" mass=\"0.05\" diaginertia=\"1e-5 1e-5 1e-5\"/>\n{}\n</body>",
-            hand_geom(&format!("hand_pad_{side}"), PAD_HALF, [sign * PAD_HALF[0], 0.0, 0.0], "0.2 0.2 0.22 1"),
+             <inertial pos=\"{x:.4} 0 0\" mass=\"0.05\" diaginertia=\"1e-5 1e-5 1e-5\"/>\n{}",
+            hand_geom(&format!("hand_pad_{side}"), backing, [sign * (PAD_RUBBER_M + backing[0]), 0.0, 0.0], "0.2 0.2 0.22 1"),
             x = sign * PAD_HALF[0],
         );
+        // the rubber: cells whose inner faces rest at x = 0 (the pad's face), each pressed back
+        // along the closing axis against its spring; contype 2 with conaffinity 0 touches
+        // objects and the table (conaffinity 3), never another cell, the fingers or the arm
+        for (c, [y, z]) in pad_cell_centres().into_iter().enumerate() {
+            let _ = writeln!(
+                s,
+                "<body name=\"hand_cell_{side}_{c}\" pos=\"{:.5} {y:.5} {z:.5}\" gravcomp=\"1\">\n\
+                 <joint name=\"hand_cell_{side}_{c}\" type=\"slide\" axis=\"{sign} 0 0\" range=\"0 {CELL_TRAVEL_M:.5}\" \
+                 stiffness=\"{stiffness:.2}\" springref=\"0\" damping=\"8\" armature=\"{CELL_ARMATURE}\"/>\n\
+                 <geom name=\"hand_cell_{side}_{c}\" type=\"box\" size=\"{:.5} {:.5} {:.5}\" mass=\"0.0002\" rgba=\"0.15 0.15 0.15 1\" \
+                 contype=\"2\" conaffinity=\"0\" group=\"3\" condim=\"4\" friction=\"1 0.02 0.002\"/>\n</body>",
+                sign * cell[0],
+                cell[0],
+                cell[1],
+                cell[2],
+            );
+        }
+        s.push_str("</body>\n");
     }
     s.push_str("</body>\n");
     s
@@ -123,8 +196,9 @@ pub(crate) fn body_mjcf() -> String {
 
 /// The hand's contact exclusion and finger servos (children of `<mujoco>`).
 pub(crate) fn extra_mjcf() -> String {
+    // the pads' cells make hundreds of contacts at a pinch: a larger arena than MuJoCo's default
     let mut s = String::from(
-        "<contact><exclude body1=\"hand_finger_left\" body2=\"hand_finger_right\"/></contact>\n\
+        "<size memory=\"64M\"/>\n<contact><exclude body1=\"hand_finger_left\" body2=\"hand_finger_right\"/></contact>\n\
          <equality><weld body1=\"hand_target\" body2=\"hand\" solref=\"0.01 1\"/></equality>\n<actuator>\n",
     );
     for side in ["left", "right"] {
@@ -154,6 +228,15 @@ pub struct GraspOutcome {
     pub held: bool,
     /// Finger opening (pad to pad) once closed, metres.
     pub closed_width_m: f64,
+    /// How far the object moved while the open hand came down (the largest displacement of any
+    /// of its links' origins, metres): a pad or the palm that struck it.
+    pub approach_shift_m: f64,
+    /// How far it moved while the pads closed (metres): pushed along by the first pad, or
+    /// squeezed out of the pads.
+    pub close_shift_m: f64,
+    /// How far the touched link moved relative to the hand from closing to the end of the hold
+    /// (metres): a hold that slips or swings in the pads.
+    pub lift_slip_m: f64,
 }
 
 impl GraspOutcome {
@@ -161,12 +244,18 @@ impl GraspOutcome {
     /// of its distance to the convex patch their contact points span (a face pressed flat counts
     /// its middle, not only the corners MuJoCo reports). Infinite when nothing was touched.
     pub fn distance_to_patch(&self, target: &[f64; 3]) -> f64 {
+        self.pad_distance_to(target).into_iter().fold(f64::INFINITY, f64::min)
+    }
+
+    /// Per pad, `target`'s distance to its convex contact patch (infinite where it touched
+    /// nothing); [`GraspOutcome::distance_to_patch`] is the lesser.
+    pub fn pad_distance_to(&self, target: &[f64; 3]) -> [f64; 2] {
         let n = Vector3::from(self.closing_axis).normalize();
         let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
         let (e1, e2) = { let a = n.cross(&helper).normalize(); (a, n.cross(&a)) };
         let t = Vector3::from(*target);
-        let mut best = f64::INFINITY;
-        for pad in &self.pad_contacts {
+        let mut best = [f64::INFINITY; 2];
+        for (k, pad) in self.pad_contacts.iter().enumerate() {
             if pad.is_empty() {
                 continue;
             }
@@ -175,7 +264,7 @@ impl GraspOutcome {
             let flat: Vec<[f64; 2]> = pts.iter().map(|p| [(p - mean).dot(&e1), (p - mean).dot(&e2)]).collect();
             let q = [(t - mean).dot(&e1), (t - mean).dot(&e2)];
             let along = (t - mean).dot(&n);
-            best = best.min(polygon_distance(&convex_hull(flat), q).hypot(along));
+            best[k] = polygon_distance(&convex_hull(flat), q).hypot(along);
         }
         best
     }
@@ -277,13 +366,13 @@ impl World {
         self.data.forward();
     }
 
-    fn hand(&self) -> HandIds {
-        self.hand.expect("a grasp world (World::with_objects_and_hand)")
+    fn hand(&self) -> &HandIds {
+        self.hand.as_ref().expect("a grasp world (World::with_objects_and_hand)")
     }
 
     /// Sets the target the wrist is welded to (the wrist follows under physics).
     fn set_hand_pose(&mut self, tcp: &Isometry3<f64>) {
-        let h = self.hand();
+        let h = self.hand().clone();
         let (t, r) = (tcp.translation.vector, tcp.rotation);
         self.data.mocap_pos_mut()[h.mocap] = [t.x, t.y, t.z];
         self.data.mocap_quat_mut()[h.mocap] = [r.w, r.i, r.j, r.k];
@@ -291,7 +380,7 @@ impl World {
 
     /// Puts target and wrist at `tcp`, at rest, without simulating.
     fn teleport_hand(&mut self, tcp: &Isometry3<f64>) {
-        let h = self.hand();
+        let h = self.hand().clone();
         self.set_hand_pose(tcp);
         let (t, r) = (tcp.translation.vector, tcp.rotation);
         self.data.qpos_mut()[h.free_qpos..h.free_qpos + 7].copy_from_slice(&[t.x, t.y, t.z, r.w, r.i, r.j, r.k]);
@@ -299,10 +388,28 @@ impl World {
     }
 
     fn set_fingers(&mut self, cmd: f64) {
-        let h = self.hand();
+        let h = self.hand().clone();
         for a in h.actuators {
             self.data.ctrl_mut()[a] = cmd;
         }
+    }
+
+    /// Closes the fingers from `open` (each) where the hand is: the servos' command ramps down
+    /// at [`CLOSE_SPEED`], so the pads meet the object at that speed rather than slam into it
+    /// (a step command drove them at 3 m/s, which shoved a 350 g shoe 2–20 cm across the table
+    /// before the second pad arrived: docs/grasping.md), then holds [`SQUEEZE_S`] at the
+    /// closing command.
+    fn close_fingers(&mut self, open: f64) {
+        let dt = self.model().opt().timestep;
+        let pose = self.hand_target();
+        let ramp = ((open - CLOSE_CMD) / CLOSE_SPEED / dt).ceil().max(1.0) as usize;
+        for i in 1..=ramp {
+            self.set_fingers(open - (open - CLOSE_CMD) * i as f64 / ramp as f64);
+            self.set_hand_pose(&pose);
+            self.hold_robot();
+            self.data.step();
+        }
+        self.move_hand(&pose, &pose, SQUEEZE_S);
     }
 
     /// Steps `seconds` of physics while the TCP moves in a straight line from `from` to `to`.
@@ -322,7 +429,7 @@ impl World {
     /// Pad contacts with object `object` (id from 1): per pad, the contact points and the
     /// links touched.
     fn pad_contacts(&mut self, object: u16) -> [Vec<([f64; 3], u16)>; 2] {
-        let h = self.hand();
+        let h = self.hand().clone();
         self.data.fwd_position();
         let model = self.data.model();
         let gb = model.geom_bodyid();
@@ -330,7 +437,7 @@ impl World {
         for c in self.data.contact() {
             let (g0, g1) = (c.geom[0] as usize, c.geom[1] as usize);
             for (pad, other) in [(g0, g1), (g1, g0)] {
-                if let Some(k) = h.pads.iter().position(|&p| p == pad) {
+                if let Some(k) = h.pads.iter().position(|p| p.contains(&pad)) {
                     let b = gb[other] as usize;
                     if self.body_object[b] == object && c.dist < 0.002 {
                         out[k].push((c.pos, self.body_link[b]));
@@ -342,15 +449,33 @@ impl World {
     }
 
     fn link_height(&self, link: u16) -> f64 {
+        self.link_position(link).z
+    }
+
+    fn link_position(&self, link: u16) -> Vector3<f64> {
         let l = &self.links[link as usize - 1];
-        iso_from(&self.data.xpos()[l.body], &self.data.xmat()[l.body]).translation.z
+        iso_from(&self.data.xpos()[l.body], &self.data.xmat()[l.body]).translation.vector
+    }
+
+    /// The origins of object `object`'s links, in link order.
+    fn object_link_positions(&self, object: u16) -> Vec<Vector3<f64>> {
+        self.links.iter().filter(|l| l.object == object).map(|l| l.link).collect::<Vec<_>>().into_iter().map(|k| self.link_position(k)).collect()
+    }
+
+    /// The hand's pose now (its free body, which follows the target).
+    fn hand_pose(&self) -> Isometry3<f64> {
+        let q = &self.data.qpos()[self.hand().free_qpos..self.hand().free_qpos + 7];
+        Isometry3::from_parts(
+            Translation3::new(q[0], q[1], q[2]),
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[4], q[5], q[6])),
+        )
     }
 
     /// Executes a grasp on object `object` (id from 1): the TCP starts [`APPROACH_M`] back
     /// along its approach axis with the pads `opening_m` apart, moves in to `tcp`, closes with
     /// the force limit, lifts [`LIFT_M`] straight up and holds [`HOLD_S`].
     pub fn execute_grasp(&mut self, tcp: &Isometry3<f64>, opening_m: f64, object: u16) -> GraspOutcome {
-        let h = self.hand();
+        let h = self.hand().clone();
         let open = (opening_m / 2.0).clamp(0.0, STROKE);
         let pre = tcp * Translation3::new(0.0, 0.0, -APPROACH_M);
         self.teleport_hand(&pre);
@@ -360,20 +485,26 @@ impl World {
         }
         self.set_fingers(open);
         self.data.forward();
+        let shift = |a: &[Vector3<f64>], b: &[Vector3<f64>]| a.iter().zip(b).map(|(p, q)| (p - q).norm()).fold(0.0, f64::max);
+        let start = self.object_link_positions(object);
         self.move_hand(&pre, &pre, 0.05);
         self.move_hand(&pre, tcp, 0.4);
-        self.set_fingers(CLOSE_CMD);
-        self.move_hand(tcp, tcp, 0.6);
+        let arrived = self.object_link_positions(object);
+        self.close_fingers(open);
         let closed = self.pad_contacts(object);
+        let closed_at = self.object_link_positions(object);
         let mut out = GraspOutcome {
             pad_contacts: std::array::from_fn(|k| closed[k].iter().map(|(p, _)| *p).collect()),
             closing_axis: (tcp.rotation * Vector3::x()).into(),
             pinched: closed.iter().all(|c| !c.is_empty()),
             closed_width_m: self.data.qpos()[h.finger_qpos[0]] + self.data.qpos()[h.finger_qpos[1]],
+            approach_shift_m: shift(&start, &arrived),
+            close_shift_m: shift(&arrived, &closed_at),
             ..Default::default()
         };
         let Some(&(_, link)) = closed.iter().flatten().next() else { return out };
         let z0 = self.link_height(link);
+        let in_hand = self.hand_pose().inverse() * nalgebra::Point3::from(self.link_position(link));
         let up = Translation3::new(0.0, 0.0, LIFT_M) * tcp;
         // the noslip pass only once closed: while closing, an object turns into the pads' line
         let mut lifting = MjModel::clone(self.data.model());
@@ -383,6 +514,7 @@ impl World {
         self.move_hand(&up, &up, HOLD_S);
         self.data.swap_model(plain);
         out.rise_m = self.link_height(link) - z0;
+        out.lift_slip_m = (self.hand_pose().inverse() * nalgebra::Point3::from(self.link_position(link)) - in_hand).norm();
         let after = self.pad_contacts(object);
         out.held = out.pinched && after.iter().all(|c| !c.is_empty()) && out.rise_m >= 0.8 * LIFT_M;
         out

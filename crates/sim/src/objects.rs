@@ -75,6 +75,9 @@ pub(crate) struct BodyNode {
     pub joint: Option<String>,
     /// Geom elements (MJCF text).
     pub geoms: Vec<String>,
+    /// Collision geoms only grasp worlds have (a hand touches them; scan worlds keep collect's
+    /// bytes without them).
+    pub grasp_geoms: Vec<String>,
     pub mass: f64,
     pub com: [f64; 3],
     pub inertia: [f64; 3],
@@ -279,6 +282,7 @@ fn rigid(
             pos: [0.0; 3],
             joint: None,
             geoms,
+            grasp_geoms: vec![],
             mass,
             com,
             inertia,
@@ -706,8 +710,20 @@ fn caterpillar() -> ObjectModel {
         let m = ellipsoid([r * 0.95, r, r * 0.92], 24, 12);
         let mesh = b.mesh(&m);
         let mut geoms = vec![mesh_geom(&mesh, &mat)];
+        let mut grasp_geoms = Vec::new();
         if k == 0 {
             for s in [-1.0f64, 1.0] {
+                // the antennae and their balls (the ears) are what a hand pinches there: in
+                // grasp worlds they collide, as soft as the plush (a contact 3 mm wide), in
+                // group 3 beside the shown ones
+                grasp_geoms.push(format!(
+                    "<geom class=\"obj_collision\" type=\"capsule\" size=\"0.0025\" fromto=\"{:.4} {:.4} {:.4} {:.4} {:.4} {:.4}\" solref=\"0.01 1\" solimp=\"0.9 0.95 0.003\"/>",
+                    r * 0.3, s * r * 0.4, r * 0.8, r * 0.6, s * r * 0.9, r * 1.7
+                ));
+                grasp_geoms.push(format!(
+                    "<geom class=\"obj_collision\" type=\"sphere\" size=\"0.006\" pos=\"{:.4} {:.4} {:.4}\" solref=\"0.01 1\" solimp=\"0.9 0.95 0.003\"/>",
+                    r * 0.6, s * r * 0.9, r * 1.7
+                ));
                 geoms.push(format!(
                     "<geom class=\"obj_deco\" type=\"sphere\" size=\"0.0065\" pos=\"{:.4} {:.4} {:.4}\" rgba=\"0.05 0.05 0.05 1\"/>",
                     r * 0.72, s * r * 0.45, r * 0.35
@@ -753,6 +769,7 @@ fn caterpillar() -> ObjectModel {
                 ))
             },
             geoms,
+            grasp_geoms,
             mass,
             com: [0.0; 3],
             inertia: [i, i, i],

@@ -269,7 +269,7 @@ fn arm_xml() -> String {
     s
 }
 
-fn body_xml(out: &mut String, node: &BodyNode, prefix: &str, root_pose: Option<(&[f64; 3], &UnitQuaternion<f64>)>) {
+fn body_xml(out: &mut String, node: &BodyNode, prefix: &str, root_pose: Option<(&[f64; 3], &UnitQuaternion<f64>)>, hand: bool) {
     let name = format!("{prefix}{}", node.link);
     match root_pose {
         Some((p, q)) => {
@@ -298,8 +298,13 @@ fn body_xml(out: &mut String, node: &BodyNode, prefix: &str, root_pose: Option<(
         out.push_str(g);
         out.push('\n');
     }
+    // a grasp world's extra collision geometry (scan worlds keep their bytes without it)
+    for g in node.grasp_geoms.iter().filter(|_| hand) {
+        out.push_str(g);
+        out.push('\n');
+    }
     for c in &node.children {
-        body_xml(out, c, prefix, None);
+        body_xml(out, c, prefix, None, hand);
     }
     out.push_str("</body>\n");
 }
@@ -387,7 +392,7 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day:
     // objects start parked in a row far away; `place_objects` puts them on the table via qpos
     for (k, m) in models.iter().enumerate() {
         let park = [10.0 + k as f64, 10.0, 1.0];
-        body_xml(&mut world, &m.root, &format!("o{}_", k + 1), Some((&park, &UnitQuaternion::identity())));
+        body_xml(&mut world, &m.root, &format!("o{}_", k + 1), Some((&park, &UnitQuaternion::identity())), hand);
     }
     // the grasping hand only in grasp worlds, so scan worlds keep their bytes
     let (hand_body, hand_extra) = if hand { (crate::hand::body_mjcf(), crate::hand::extra_mjcf()) } else { (String::new(), String::new()) };
