@@ -302,3 +302,50 @@ fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
         assert!((u - 160.0).abs() < 30.0 && (y - 120.0).abs() < 30.0, "view {v} sees the tail at ({u:.0}, {y:.0}), not near its centre");
     }
 }
+
+fn scene(object: &str, i: u64) -> ScanSpec {
+    ScanSpec {
+        objects: vec![object.into()],
+        width: 320,
+        height: 240,
+        seed: i * 7919,
+        scene_index: i,
+        variation_split: don_sim::Split::of_scene(i),
+        ..Default::default()
+    }
+}
+
+/// The caterpillar's right ear (its antenna's ball), handed to the planner as the oracle's
+/// point with the stage's second look, is held within 2 cm in at least 5 of 6 fixed scenes
+/// (5000–5005). On validation scenes 5000–5015 the oracle held it in 15 of 16 (the 16th found
+/// no grasp): at that rate (0.94) a hand as good fails this bound (4 or fewer of 6) with
+/// probability about 4 %, when a change reshuffles which candidates win. Before the antennae
+/// collided in grasp worlds the pads closed through them: 0 of 16.
+#[test]
+fn oracle_grasps_of_the_caterpillar_s_right_ear_hold_it_on_target() {
+    let specs: Vec<ScanSpec> = (5000..5006).map(|i| scene("caterpillar", i)).collect();
+    let setup = TrialSetup { second_look: don_vocab::SecondLook::Cloud, ..colour_trials(0, "right_ear") };
+    let rows = run_trials(&specs, &setup, &mut colour_descriptors, &mut |_, _| {}).unwrap();
+    let oracle: Vec<_> = rows.iter().filter(|r| r.method == "oracle").collect();
+    let held = oracle.iter().filter(|r| r.success == 1).count();
+    let outcomes: Vec<_> = oracle.iter().map(|r| (r.scene, r.planned, r.held, r.contact_distance_m)).collect();
+    assert!(held >= 5, "the ear held on target in {held} of 6: (scene, planned, held, contact m) {outcomes:?}");
+}
+
+/// Scene 5002 drops mug_0 on its side onto its handle (the simulator's pose: the mug's axis
+/// within 60° of horizontal, the handle's outermost point under 1 cm above the table): its
+/// target is marked unreachable from the settled scene, before any view or grasp; a standing
+/// mug's handle (the first such scene from 5000) is reachable.
+#[test]
+fn a_handle_under_a_lying_mug_is_unreachable_before_any_grasp() {
+    let mut lying = TrialWorld::new(&scene("mug_0", 5002)).unwrap();
+    let axis = lying.world.link_poses()[0].rotation * Vector3::z();
+    let (handle, _, _) = lying.world.keypoint_in_world(0, "handle").unwrap();
+    assert!(axis.z.abs() < 0.5 && handle.z < 0.01, "scene 5002's mug: axis {axis:?}, handle at {handle:?}: pick a scene with the handle under a lying mug");
+    assert_eq!(lying.target_reachable(0, "handle"), Some(false));
+    let mut standing = (5000..)
+        .map(|i| TrialWorld::new(&scene("mug_0", i)).unwrap())
+        .find(|t| (t.world.link_poses()[0].rotation * Vector3::z()).z > 0.95)
+        .unwrap();
+    assert_eq!(standing.target_reachable(0, "handle"), Some(true));
+}

@@ -316,6 +316,64 @@ fn polygon_distance(poly: &[[f64; 2]], q: [f64; 2]) -> f64 {
 mod tests {
     use super::GraspOutcome;
 
+    /// A pad closed on a fixed 6 cm cylinder (axis along the pads' width) sinks by what its
+    /// springs predict: a bed of cells of stiffness k, each pressed by the cylinder's depth
+    /// at its nearest edge to the axis (d0 less the circle's sag R − √(R² − s²) there), carries
+    /// the finger's force, F = Σ k·max(0, d0 − sag). Solved for d0 by hand's bisection from the
+    /// actuator's force, against the cells' joint positions MuJoCo settled to.
+    #[test]
+    fn a_compliant_pad_conforms_to_a_cylinder_by_the_depth_its_stiffness_predicts() {
+        use super::*;
+        let r = 0.03;
+        let p = PARK;
+        let xml = format!(
+            "<mujoco><option timestep=\"0.002\" integrator=\"implicitfast\" cone=\"elliptic\" impratio=\"2\"/>\
+             <default><geom solref=\"0.004 1\" solimp=\"0.95 0.99 0.001\"/></default><worldbody>{}\
+             <geom type=\"cylinder\" size=\"{r} 0.02\" pos=\"{} {} {}\" zaxis=\"0 1 0\" contype=\"1\" conaffinity=\"3\"/>\
+             </worldbody>{}</mujoco>",
+            body_mjcf(), p[0], p[1], p[2], extra_mjcf()
+        );
+        let model = std::sync::Arc::new(MjModel::from_xml_string(&xml).expect("the pad test's model"));
+        let h = HandIds::find(&model).unwrap();
+        let mut data = MjData::new(model.clone());
+        for k in 0..2 {
+            data.qpos_mut()[h.finger_qpos[k]] = STROKE;
+            data.ctrl_mut()[h.actuators[k]] = CLOSE_CMD;
+        }
+        for _ in 0..1000 {
+            data.step();
+        }
+        let (cell, k) = pad_cell();
+        let centres = pad_cell_centres();
+        let sag = |z: f64| {
+            let s = (z.abs() - cell[2]).max(0.0);
+            r - (r * r - s * s).sqrt()
+        };
+        for pad in 0..2 {
+            let force = data.actuator_force()[h.actuators[pad]].abs();
+            let carried = |d0: f64| centres.iter().map(|c| k * (d0 - sag(c[1])).max(0.0)).sum::<f64>();
+            let (mut lo, mut hi) = (0.0, CELL_TRAVEL_M);
+            for _ in 0..60 {
+                let mid = (lo + hi) / 2.0;
+                if carried(mid) < force { lo = mid } else { hi = mid }
+            }
+            let d0 = lo;
+            for (c, [_, z]) in centres.iter().enumerate() {
+                let expected = (d0 - sag(*z)).max(0.0);
+                let measured = data.qpos()[h.cell_qpos[pad][c]];
+                assert!(
+                    (measured - expected).abs() < 0.15 * d0,
+                    "pad {pad} cell {c} (z {:.1} mm): sank {:.3} mm, its stiffness predicts {:.3} mm (force {force:.1} N, d0 {:.3} mm)",
+                    z * 1e3, measured * 1e3, expected * 1e3, d0 * 1e3
+                );
+            }
+            // the curvature must show: some cells pressed less than d0, some not at all
+            let partly = centres.iter().filter(|c| sag(c[1]) > 0.0 && sag(c[1]) < d0).count();
+            let untouched = centres.iter().filter(|c| sag(c[1]) >= d0).count();
+            assert!(d0 > 0.0005 && partly > 0 && untouched > 0, "d0 {d0:.4} m, {partly} cells partly pressed, {untouched} untouched: the test shows no conforming");
+        }
+    }
+
     #[test]
     fn a_pressed_face_counts_its_middle_and_a_point_contact_its_point() {
         // a pad pressing the face x = 0 with contacts at the corners of a 4 × 6 cm patch
