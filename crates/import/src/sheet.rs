@@ -1,7 +1,7 @@
 //! A contact sheet of a log's surveyed frames: each frame's RGB beside its
 //! depth (grey, near bright, no reading black, on one scale for the sheet),
 //! captioned with the log's frame id, its median depth and the camera's
-//! height above the table plane, so a wrong unit or a blank frame shows at
+//! height above the table plane (`cam … up`), so a wrong unit or a blank frame shows at
 //! a glance.
 
 use crate::Log;
@@ -30,10 +30,11 @@ pub fn survey_sheet(log: &Log, survey: &Survey, title: &str) -> anyhow::Result<d
             let g = (235.0 - 200.0 * t) as u8;
             [g, g, g]
         };
+        // Short: a caption is as wide as its tile (160 px at the least).
         let caption = match (f.median_m, f.camera_height_m) {
-            (Some(m), Some(h)) => format!("log frame {}: depth {m:.2} m, camera {h:.2} m up", frame.id),
-            (Some(m), None) => format!("log frame {}: depth {m:.2} m", frame.id),
-            _ => format!("log frame {}: no depth", frame.id),
+            (Some(m), Some(h)) => format!("{m:.2} m, cam {h:.2} m up"),
+            (Some(m), None) => format!("depth {m:.2} m"),
+            _ => "no depth reading".to_string(),
         };
         tiles.push(don_chart::Tile { caption: format!("log frame {}", frame.id), width: rgb.width, height: rgb.height, rgb: rgb.data.iter().flatten().copied().collect() });
         tiles.push(don_chart::Tile { caption, width: raw.width, height: raw.height, rgb: raw.data.iter().flat_map(|&v| grey(v)).collect() });
