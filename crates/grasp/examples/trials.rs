@@ -52,6 +52,7 @@ fn main() -> anyhow::Result<()> {
                 contact_band_m: env("DON_CONTACT_BAND", d.contact_band_m),
                 min_side_alignment: env("DON_MIN_SIDE", d.min_side_alignment),
                 width_offset: env("DON_WIDTH_OFFSET", d.width_offset),
+                tilt_weight: env("DON_TILT_WEIGHT", d.tilt_weight),
                 ..d
             }
         },

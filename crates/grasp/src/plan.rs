@@ -59,11 +59,15 @@ pub struct PlanParams {
     /// Largest offset of the target from the pads' centre line across their width, as a
     /// fraction of the half width: 0 centres the pads' width on the target.
     pub width_offset: f64,
+    /// Score lost per radian of the approach's tilt from straight down: a steep approach
+    /// lays the pads' length along a part's height, so the contact is tall and holds the
+    /// torque of what hangs from it.
+    pub tilt_weight: f64,
 }
 
 impl Default for PlanParams {
     fn default() -> Self {
-        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, opening_margin_m: 0.0, target_weight: 0.25, opening_weight: 0.2, min_points: 6, min_antipodal: 0.5, contact_band_m: 0.005, min_side_alignment: 0.0, width_offset: 0.0 }
+        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, opening_margin_m: 0.0, target_weight: 0.25, opening_weight: 0.2, min_points: 6, min_antipodal: 0.5, contact_band_m: 0.005, min_side_alignment: 0.0, width_offset: 0.0, tilt_weight: 0.0 }
     }
 }
 
@@ -244,7 +248,7 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
         }
         let (cl, cr) = (Point3::from(cl / nl as f64), Point3::from(cr / nr as f64));
         let contact_distance_m = (cl - target).norm().min((cr - target).norm());
-        let score = antipodal - params.target_weight * contact_distance_m / 0.02 - params.opening_weight * open / gripper.stroke;
+        let score = antipodal - params.target_weight * contact_distance_m / 0.02 - params.opening_weight * open / gripper.stroke - params.tilt_weight * tilt;
         if best.as_ref().is_none_or(|b| score > b.score) {
             best = Some(Grasp { tcp, opening_m: 2.0 * open, score, antipodal, contact_distance_m, feasible: 0 });
         }

@@ -91,9 +91,22 @@ pub fn pad_cell_centres() -> Vec<[f64; 2]> {
         .collect()
 }
 
+/// Which hand a grasp world has.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Hand {
+    /// Collect's rearranging hand (collect v4 on): rigid pads and a step command that closes
+    /// them, in a world without objects' `grasp_geoms`, so rearranged scans keep their bytes.
+    Rigid,
+    /// The grasp trials' hand (grasp v15 on): pads of rubber cells ([`PAD_CELLS`]), fingers that
+    /// close at [`CLOSE_SPEED`], and objects' grasp-only collision geometry (the caterpillar's
+    /// antennae).
+    Compliant,
+}
+
 /// The hand's body, joints, actuators and pad geoms in a compiled model.
 #[derive(Clone, Debug)]
 pub struct HandIds {
+    pub kind: Hand,
     pub mocap: usize,
     /// The wrist's free joint (qpos: position then quaternion; 6 dofs).
     pub free_qpos: usize,
@@ -108,13 +121,14 @@ pub struct HandIds {
 }
 
 impl HandIds {
-    pub(crate) fn find(model: &MjModel) -> anyhow::Result<HandIds> {
+    pub(crate) fn find(model: &MjModel, kind: Hand) -> anyhow::Result<HandIds> {
         let id = |t: MjtObjBase, n: &str| model.name_to_id(t, n).ok_or_else(|| anyhow::anyhow!("model has no {n}"));
         let target = id(MjtObjBase::mjOBJ_BODY, "hand_target")?;
         let mocap = model.body_mocapid()[target];
         anyhow::ensure!(mocap >= 0, "the hand's target is not a mocap body");
         let free = id(MjtObjBase::mjOBJ_JOINT, "hand_free")?;
         let mut ids = HandIds {
+            kind,
             mocap: mocap as usize,
             free_qpos: model.jnt_qposadr()[free] as usize,
             free_dof: model.jnt_dofadr()[free] as usize,
@@ -130,7 +144,7 @@ impl HandIds {
             ids.finger_dof[k] = model.jnt_dofadr()[j] as usize;
             ids.actuators[k] = id(MjtObjBase::mjOBJ_ACTUATOR, &format!("hand_{side}"))?;
             ids.pads[k].push(id(MjtObjBase::mjOBJ_GEOM, &format!("hand_pad_{side}"))?);
-            for c in 0..pad_cell_centres().len() {
+            for c in 0..if kind == Hand::Compliant { pad_cell_centres().len() } else { 0 } {
                 ids.pads[k].push(id(MjtObjBase::mjOBJ_GEOM, &format!("hand_cell_{side}_{c}"))?);
                 ids.cell_qpos[k].push(model.jnt_qposadr()[id(MjtObjBase::mjOBJ_JOINT, &format!("hand_cell_{side}_{c}"))?] as usize);
             }
@@ -148,7 +162,7 @@ fn hand_geom(name: &str, size: [f64; 3], pos: [f64; 3], rgba: &str) -> String {
 }
 
 /// The hand's `<body>` (a child of the world body).
-pub(crate) fn body_mjcf() -> String {
+pub(crate) fn body_mjcf(kind: Hand) -> String {
     let mut s = String::new();
     let park = format!("{} {} {}", PARK[0], PARK[1], PARK[2]);
     let _ = writeln!(s, "<body name=\"hand_target\" mocap=\"true\" pos=\"{park}\"/>");
@@ -161,20 +175,21 @@ pub(crate) fn body_mjcf() -> String {
     s.push_str(&hand_geom("hand_palm", PALM_HALF, [0.0, 0.0, -PAD_HALF[2] - PALM_HALF[2]], "0.3 0.3 0.32 1"));
     s.push('\n');
     let (cell, stiffness) = pad_cell();
-    let backing = [PAD_HALF[0] - PAD_RUBBER_M / 2.0, PAD_HALF[1], PAD_HALF[2]];
+    let rubber = if kind == Hand::Compliant { PAD_RUBBER_M } else { 0.0 };
+    let backing = [PAD_HALF[0] - rubber / 2.0, PAD_HALF[1], PAD_HALF[2]];
     for (side, sign) in [("left", -1.0), ("right", 1.0)] {
         let _ = writeln!(
             s,
             "<body name=\"hand_finger_{side}\" gravcomp=\"1\">\n\
              <joint name=\"hand_{side}\" type=\"slide\" axis=\"{sign} 0 0\" range=\"0 {STROKE}\" damping=\"12\" armature=\"0.001\"/>\n\
              <inertial pos=\"{x:.4} 0 0\" mass=\"0.05\" diaginertia=\"1e-5 1e-5 1e-5\"/>\n{}",
-            hand_geom(&format!("hand_pad_{side}"), backing, [sign * (PAD_RUBBER_M + backing[0]), 0.0, 0.0], "0.2 0.2 0.22 1"),
+            hand_geom(&format!("hand_pad_{side}"), backing, [sign * (rubber + backing[0]), 0.0, 0.0], "0.2 0.2 0.22 1"),
             x = sign * PAD_HALF[0],
         );
         // the rubber: cells whose inner faces rest at x = 0 (the pad's face), each pressed back
         // along the closing axis against its spring; contype 2 with conaffinity 0 touches
         // objects and the table (conaffinity 3), never another cell, the fingers or the arm
-        for (c, [y, z]) in pad_cell_centres().into_iter().enumerate() {
+        for (c, [y, z]) in pad_cell_centres().into_iter().enumerate().filter(|_| kind == Hand::Compliant) {
             let _ = writeln!(
                 s,
                 "<body name=\"hand_cell_{side}_{c}\" pos=\"{:.5} {y:.5} {z:.5}\" gravcomp=\"1\">\n\
@@ -195,10 +210,12 @@ pub(crate) fn body_mjcf() -> String {
 }
 
 /// The hand's contact exclusion and finger servos (children of `<mujoco>`).
-pub(crate) fn extra_mjcf() -> String {
+pub(crate) fn extra_mjcf(kind: Hand) -> String {
     // the pads' cells make hundreds of contacts at a pinch: a larger arena than MuJoCo's default
-    let mut s = String::from(
-        "<size memory=\"64M\"/>\n<contact><exclude body1=\"hand_finger_left\" body2=\"hand_finger_right\"/></contact>\n\
+    let arena = if kind == Hand::Compliant { "<size memory=\"64M\"/>\n" } else { "" };
+    let mut s = String::from(arena);
+    s.push_str(
+        "<contact><exclude body1=\"hand_finger_left\" body2=\"hand_finger_right\"/></contact>\n\
          <equality><weld body1=\"hand_target\" body2=\"hand\" solref=\"0.01 1\"/></equality>\n<actuator>\n",
     );
     for side in ["left", "right"] {
@@ -331,10 +348,10 @@ mod tests {
              <default><geom solref=\"0.004 1\" solimp=\"0.95 0.99 0.001\"/></default><worldbody>{}\
              <geom type=\"cylinder\" size=\"{r} 0.02\" pos=\"{} {} {}\" zaxis=\"0 1 0\" contype=\"1\" conaffinity=\"3\"/>\
              </worldbody>{}</mujoco>",
-            body_mjcf(), p[0], p[1], p[2], extra_mjcf()
+            body_mjcf(Hand::Compliant), p[0], p[1], p[2], extra_mjcf(Hand::Compliant)
         );
         let model = std::sync::Arc::new(MjModel::from_xml_string(&xml).expect("the pad test's model"));
-        let h = HandIds::find(&model).unwrap();
+        let h = HandIds::find(&model, Hand::Compliant).unwrap();
         let mut data = MjData::new(model.clone());
         for k in 0..2 {
             data.qpos_mut()[h.finger_qpos[k]] = STROKE;
@@ -548,7 +565,12 @@ impl World {
         self.move_hand(&pre, &pre, 0.05);
         self.move_hand(&pre, tcp, 0.4);
         let arrived = self.object_link_positions(object);
-        self.close_fingers(open);
+        if h.kind == Hand::Compliant {
+            self.close_fingers(open);
+        } else {
+            self.set_fingers(CLOSE_CMD);
+            self.move_hand(tcp, tcp, 0.6);
+        }
         let closed = self.pad_contacts(object);
         let closed_at = self.object_link_positions(object);
         let mut out = GraspOutcome {

@@ -78,7 +78,7 @@ impl TrialWorld {
     /// Drops and settles the spec's objects (randomness from `spec.seed`, as a scan's).
     pub fn new(spec: &ScanSpec) -> anyhow::Result<TrialWorld> {
         crate::validate(spec)?;
-        let mut world = World::with_objects_and_hand(spec)?;
+        let mut world = World::with_objects_and_hand_of(spec, crate::hand::Hand::Compliant)?;
         let mut rng = ChaCha8Rng::seed_from_u64(World::seed_mix(spec.seed, "scene"));
         world.drop_and_settle(spec, &mut rng)?;
         Ok(TrialWorld { world, spec: spec.clone() })

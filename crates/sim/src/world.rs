@@ -317,7 +317,7 @@ fn collect_links(node: &BodyNode, out: &mut Vec<String>) {
 }
 
 /// The complete MJCF text and its VFS files.
-fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day: Option<&Day>, hand: bool) -> (String, Vec<(String, Vec<u8>)>) {
+fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day: Option<&Day>, hand: Option<crate::hand::Hand>) -> (String, Vec<(String, Vec<u8>)>) {
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let mut assets = String::new();
     let (cover_name, cover, cover_mat) = match day {
@@ -392,10 +392,10 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day:
     // objects start parked in a row far away; `place_objects` puts them on the table via qpos
     for (k, m) in models.iter().enumerate() {
         let park = [10.0 + k as f64, 10.0, 1.0];
-        body_xml(&mut world, &m.root, &format!("o{}_", k + 1), Some((&park, &UnitQuaternion::identity())), hand);
+        body_xml(&mut world, &m.root, &format!("o{}_", k + 1), Some((&park, &UnitQuaternion::identity())), hand == Some(crate::hand::Hand::Compliant));
     }
     // the grasping hand only in grasp worlds, so scan worlds keep their bytes
-    let (hand_body, hand_extra) = if hand { (crate::hand::body_mjcf(), crate::hand::extra_mjcf()) } else { (String::new(), String::new()) };
+    let (hand_body, hand_extra) = match hand { Some(h) => (crate::hand::body_mjcf(h), crate::hand::extra_mjcf(h)), None => (String::new(), String::new()) };
     world.push_str(&hand_body);
     let xml = format!(
         "<mujoco model=\"don_rig\">\n\
@@ -449,20 +449,25 @@ impl World {
     /// The rig alone (no objects), for IK and kinematics.
     pub fn rig(width: u32, height: u32) -> anyhow::Result<World> {
         let spec = ScanSpec { objects: vec![], width, height, ..Default::default() };
-        World::compile(&spec, &[], Lighting::sample(0, 0.0, [0.62, 0.0, 0.0]), None, false)
+        World::compile(&spec, &[], Lighting::sample(0, 0.0, [0.62, 0.0, 0.0]), None, None)
     }
 
     /// The rig with the spec's objects (parked off the table; see [`World::drop_and_settle`]).
     pub fn with_objects(spec: &ScanSpec) -> anyhow::Result<World> {
-        World::build(spec, false)
+        World::build(spec, None)
     }
 
-    /// As [`World::with_objects`], plus the free-floating grasping hand ([`crate::hand`]).
+    /// As [`World::with_objects`], plus collect's rearranging hand ([`crate::hand::Hand::Rigid`]).
     pub fn with_objects_and_hand(spec: &ScanSpec) -> anyhow::Result<World> {
-        World::build(spec, true)
+        World::build(spec, Some(crate::hand::Hand::Rigid))
     }
 
-    fn build(spec: &ScanSpec, hand: bool) -> anyhow::Result<World> {
+    /// As [`World::with_objects`], plus the free-floating grasping hand of that kind ([`crate::hand`]).
+    pub fn with_objects_and_hand_of(spec: &ScanSpec, hand: crate::hand::Hand) -> anyhow::Result<World> {
+        World::build(spec, Some(hand))
+    }
+
+    fn build(spec: &ScanSpec, hand: Option<crate::hand::Hand>) -> anyhow::Result<World> {
         let models = object_models(spec)?;
         let target = [spec.workspace_center[0], spec.workspace_center[1], 0.05];
         let day = match spec.variation {
@@ -476,7 +481,7 @@ impl World {
         World::compile(spec, &models, lighting, day, hand)
     }
 
-    fn compile(spec: &ScanSpec, models: &[ObjectModel], lighting: Lighting, day: Option<Day>, hand: bool) -> anyhow::Result<World> {
+    fn compile(spec: &ScanSpec, models: &[ObjectModel], lighting: Lighting, day: Option<Day>, hand: Option<crate::hand::Hand>) -> anyhow::Result<World> {
         let (xml, files) = world_mjcf(spec, models, &lighting, day.as_ref(), hand);
         let mut vfs = MjVfs::new();
         for (name, bytes) in &files {
@@ -539,7 +544,7 @@ impl World {
                 }
             }
         }
-        let hand = if hand { Some(crate::hand::HandIds::find(&model)?) } else { None };
+        let hand = match hand { Some(h) => Some(crate::hand::HandIds::find(&model, h)?), None => None };
         let keypoints = models.iter().map(|m| m.keypoints.clone()).collect();
         let mut data = MjData::new(model.clone());
         for k in 0..7 {
