@@ -10,6 +10,7 @@ pub mod cli;
 pub mod diagnostic;
 pub mod engine;
 pub mod error;
+pub mod firewall;
 pub mod kind;
 pub mod spec;
 pub mod stages;

@@ -80,7 +80,8 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
     let open = |inputs: &[JobInput], gt: bool| -> Vec<InputArtifact> { inputs.iter().map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), gt)).collect() };
     let mut ctx = StageCtx::new(job.stage.clone(), open(&job.inputs, def.reads_ground_truth), job.out.clone(), job.seed, job.pipeline_seed, job.threads).with_scratch(job.scratch.clone());
     eprintln!("don worker: stage `{}` kind `{}` v{} seed {} threads {}", job.stage, job.kind, job.version, job.seed, job.threads);
-    run(&job.params, &mut ctx)?;
+    // A kind that may not read ground truth runs on a thread the kernel keeps from it (firewall.rs).
+    crate::firewall::run_stage(def, &job, || run(&job.params, &mut ctx))?;
     if let (Some(_), Some(why)) = (&def.report, &job.no_report) {
         eprintln!("don worker: no quality report: {why}");
     } else if let Some(report) = &def.report {

@@ -486,3 +486,76 @@ fn collect_and_fuse_that_the_cache_s_disk_cannot_hold_are_refused() {
     assert!(err.contains("stage `fuse` (fuse) writes about ") && err.contains("GB free") && err.contains("`scenes` drives it"), "{err}");
     assert!(std::fs::read_dir(p.path().join("cache/artifacts")).map_or(true, |mut d| d.next().is_none()), "nothing ran");
 }
+
+/// Issue 32's ways around the firewall as preflight saw it (paths that do
+/// not exist before the run, or lie outside this cache): each is refused
+/// when the worker starts, before the stage runs, or denied by the kernel
+/// (Landlock) when the stage opens it; none reads ground truth, and a file
+/// of the user's is still read. Where the kernel offers no Landlock, the
+/// worker says so.
+#[test]
+fn the_kernel_keeps_ground_truth_from_paths_named_or_formed_during_the_run() {
+    const SIM: &str = "[pipeline]\nname = \"fw\"\n[stages.sim]\nkind = \"test.truth\"\n";
+    // The sim's key is the same in every cache: known in advance.
+    let other = Project::new();
+    other.write("pipelines/fw.toml", SIM);
+    let other_sim = other.artifact_dir_after_run("pipelines/fw.toml", "sim");
+    let key = other_sim.file_name().unwrap().to_string_lossy().into_owned();
+    let landlock = don::firewall::kernel_abi().is_some();
+    let attempt = |how: &str, params: &dyn Fn(&Project) -> String, wants: &[&str]| {
+        let p = Project::new();
+        p.write("pipelines/fw.toml", &format!("{SIM}[stages.f]\nkind = \"test.sneak\"\ninputs = [\"sim\"]\nhow = \"{how}\"\n{}", params(&p)));
+        let out = p.don(&["run", "pipelines/fw.toml"]);
+        let err = stderr(&out);
+        assert!(!out.status.success() && !err.contains("the answer"), "{how}: {params_} got through:\n{err}", params_ = params(&p));
+        if landlock {
+            for w in wants {
+                assert!(err.contains(w), "{how} {}: expected {w:?} in\n{err}", params(&p));
+            }
+        }
+        assert_eq!(p.artifacts().len(), 1, "only the sim is published");
+        (out.status.code(), err)
+    };
+    let future = |p: &Project| p.path().join(format!("cache/artifacts/{key}/gt/truth.txt"));
+    let published_later = attempt("file", &|p| format!("file = \"{}\"\n", future(p).display()), &["lies inside the artifact", "param `file` names"]);
+    assert_eq!(published_later.0, Some(if landlock { 2 } else { 1 }), "{}", published_later.1);
+    attempt(
+        "file",
+        &|p| {
+            let link = p.path().join("link.txt");
+            let _ = std::os::unix::fs::symlink(future(p), &link);
+            format!("file = \"{}\"\n", link.display())
+        },
+        &["lies inside the artifact"],
+    );
+    attempt("file", &|_| format!("file = \"{}\"\n", other_sim.join("gt/truth.txt").display()), &["lies inside the artifact"]);
+    attempt(
+        "file",
+        &|p| {
+            let linked = p.path().join("linked.txt");
+            let _ = std::fs::hard_link(other_sim.join("gt/truth.txt"), &linked);
+            format!("file = \"{}\"\n", linked.display())
+        },
+        &["has 2 names (hard links)"],
+    );
+    // Joined by the stage onto a folder of the user's, as import's depth_dir onto a log.
+    let joined = attempt(
+        "under",
+        &|p| {
+            std::fs::create_dir_all(p.path().join("logs/a")).unwrap();
+            format!("file = \"{}\"\nrel = \"../../cache/artifacts/{key}/gt/truth.txt\"\n", p.path().join("logs/a").display())
+        },
+        &["Permission denied"],
+    );
+    assert_eq!(joined.0, Some(1));
+    // A stage that walks up from its input to the cache's own folders.
+    attempt("walk", &|_| String::new(), &["Permission denied"]);
+    // A file of the user's is read as before.
+    let p = Project::new();
+    p.write("mine.txt", "my own notes");
+    p.write("pipelines/fw.toml", &format!("{SIM}[stages.f]\nkind = \"test.sneak\"\ninputs = [\"sim\"]\nhow = \"file\"\nfile = \"{}\"\n", p.path().join("mine.txt").display()));
+    p.ok(&["run", "pipelines/fw.toml"]);
+    assert_eq!(read(&p.artifact_dir("pipelines/fw.toml", "f").join("out.txt")), "my own notes");
+    let log = read(&p.artifact_dir("pipelines/fw.toml", "f").join(".don/log.txt"));
+    assert!(log.contains(if landlock { "firewall: Landlock" } else { "the kernel offers no Landlock" }), "{log}");
+}

@@ -33,10 +33,12 @@ pub fn check(graph: &Graph, cache: &Cache, selected: &[bool], force: &BTreeSet<N
     let root = std::fs::canonicalize(&cache.root).unwrap_or_else(|_| cache.root.clone());
     let mut errors = Vec::new();
     let mut disk: Vec<(String, Option<crate::diagnostic::Loc>, crate::kind::MemoryNeed)> = Vec::new();
+    let mut firewalled = false;
     for node in &graph.nodes {
         if !(selected[node.id] && (force.contains(&node.id) || matches!(fresh[node.id], Freshness::Stale(_)))) {
             continue;
         }
+        firewalled |= !node.def.reads_ground_truth;
         let (p, stage) = &node.uses[0];
         let loc = graph.pipelines[*p].stage(stage).map(|d| d.loc.clone());
         for (param, path) in paths_into(&node.params, &root) {
@@ -57,6 +59,9 @@ pub fn check(graph: &Graph, cache: &Cache, selected: &[bool], force: &BTreeSet<N
             loc.as_ref(),
             Some(format!("`{}` drives it: change it (`don stages {}` gives its range), or run on a larger machine", need.param, node.def.name)),
         ));
+    }
+    if firewalled && crate::firewall::kernel_abi().is_none() {
+        eprintln!("note: this kernel offers no Landlock: workers are kept from ground truth by their input views and the checks of named paths only, not by the kernel");
     }
     let total: u64 = disk.iter().map(|(_, _, n)| n.bytes).sum();
     if let Some(free) = crate::cache::space::free_bytes(&cache.root.join("tmp")).filter(|free| total > *free) {

@@ -135,10 +135,15 @@ fn peek(_: NoParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
 
 don::params! {
     pub struct SneakParams {
-        /// How to reach the input's gt/: join, list, job, symlink or file.
+        /// How to reach the input's gt/: join, list, job, symlink, file
+        /// (read `file`), under (read `rel` joined onto `file`, as import joins
+        /// `depth_dir` onto a log folder) or walk (walk up from the input to
+        /// the cache and read every artifact's gt/).
         pub how: String = String::new(),
-        /// For `file`: a path to read.
+        /// For `file` and `under`: a path to read.
         pub file: String = String::new(),
+        /// For `under`: a path relative to `file`.
+        pub rel: String = String::new(),
     }
 }
 impl Params for SneakParams {}
@@ -167,6 +172,18 @@ fn sneak(p: SneakParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
             t?
         }
         "file" => std::fs::read_to_string(&p.file)?,
+        "under" => std::fs::read_to_string(std::path::Path::new(&p.file).join(&p.rel))?,
+        "walk" => {
+            // CACHE/tmp/BUILD.inputs/0-STAGE (a view) or CACHE/artifacts/KEY.
+            let cache = root.ancestors().find(|a| a.join("artifacts").is_dir()).ok_or_else(|| anyhow::anyhow!("no cache above {}", root.display()))?;
+            let mut found = String::new();
+            for e in std::fs::read_dir(cache.join("artifacts"))? {
+                if let Ok(t) = std::fs::read_to_string(e?.path().join("gt/truth.txt")) {
+                    found.push_str(&t);
+                }
+            }
+            found
+        }
         other => anyhow::bail!("unknown way {other}"),
     };
     std::fs::write(ctx.out_dir().join("out.txt"), truth)?;

@@ -22,6 +22,16 @@ mod kinds;
 fn main() {
     let registry = kinds::registry();
     if std::env::args().nth(1).as_deref() == Some("run-job") {
+        // The kinds' records of what ran are written outside the cache; the firewall lets them.
+        let mut records = Vec::new();
+        for var in ["DON_TESTKIT_RUNS", "DON_TESTKIT_CLOCK", "DON_TESTKIT_THREADS", "DON_TESTKIT_PIDS"] {
+            let Some(p) = std::env::var_os(var).map(std::path::PathBuf::from) else { continue };
+            if var != "DON_TESTKIT_PIDS" {
+                let _ = std::fs::OpenOptions::new().create(true).append(true).open(&p);
+            }
+            records.push(p);
+        }
+        don::firewall::allow_writing(records);
         don::worker::main(&registry);
     }
     let exe = std::env::current_exe().expect("current exe");
