@@ -198,8 +198,13 @@ pub fn explain(graph: &Graph, fresh: &[Freshness], node: &Node, pipeline: usize,
             let key = graph.key_of(node, &done).unwrap_or_default();
             reasons.push(if h.key == key {
                 "artifact missing from the cache".to_string()
-            } else if node.sources.is_some() {
-                "its recorded files changed".to_string()
+            } else if let Some(sources) = node.def.sources {
+                // A relative log path read from another folder is not there at all: say so, and from where.
+                let missing: Vec<String> = sources(&node.params).iter().filter(|p| !p.exists()).map(|p| p.display().to_string()).collect();
+                match missing.as_slice() {
+                    [] => "its recorded files changed".to_string(),
+                    m => format!("its recorded files are not at {} (relative paths resolve from where `don` runs, here {})", m.join(", "), std::env::current_dir().map_or_else(|_| "?".into(), |d| d.display().to_string())),
+                }
             } else {
                 format!("not in the cache (key {})", short(&key))
             });

@@ -226,6 +226,14 @@ fn each_silent_mistake_stops_at_the_first_stage_that_can_know() {
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(imported.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["000000"]["blank_frames"], serde_json::json!(["21"]), "{summary}");
     assert!(imported.join("sheets/000000.png").is_file());
+    // The log moved away: its import is stale, and `status` says the files are not where the declaration says.
+    std::fs::rename(&blank, root.join("log-blank-moved")).unwrap();
+    let g = p.graph("blank", &text);
+    let fresh = don::engine::freshness(&g, &p.cache);
+    let node = &g.nodes[g.by_stage[&(0, "logs".to_string())]];
+    let index = don::cache::Index::open(&p.cache).ok();
+    let why = don::engine::explain(&g, &fresh, node, 0, "logs", index.as_ref());
+    assert!(why.starts_with(&format!("its recorded files are not at {}", blank.display())) && why.contains("relative paths resolve from where `don` runs"), "{why}");
 
     // A fuse box beside the scene: fuse says where the readings are.
     let good = root.join("log-good");
