@@ -88,10 +88,10 @@ fn frame_kind(name: &str) -> String {
 /// PNGs worth a look, relative to the artifact (gt/ and .don/ left out):
 /// every one outside per-frame folders, and of each per-frame folder the
 /// first of each kind, RGB first (at most [`SHOWN`] in all); and every
-/// per-frame folder's PNGs, so each is one link away. `grey16` ones are
+/// per-frame folder's PNGs and those past the shown ones, so each is one link away. `grey16` ones are
 /// served through `png8` (masks in colours).
 fn pictures(dir: &Path) -> (Vec<Value>, Vec<Value>) {
-    fn walk(dir: &Path, rel: &str, out: &mut Vec<Value>, sets: &mut Vec<Value>) {
+    fn walk(dir: &Path, rel: &str, out: &mut Vec<Value>, sets: &mut Vec<Value>, more: &mut Vec<String>) {
         let Ok(rd) = std::fs::read_dir(dir) else { return };
         let mut entries: Vec<_> = rd.filter_map(|e| e.ok()).map(|e| (e.file_name().to_string_lossy().into_owned(), e.path())).collect();
         entries.sort_by(|a, b| a.0.cmp(&b.0));
@@ -116,15 +116,23 @@ fn pictures(dir: &Path) -> (Vec<Value>, Vec<Value>) {
             let r = if rel.is_empty() { name.clone() } else { format!("{rel}/{name}") };
             if path.is_dir() {
                 if name != "gt" && name != ".don" {
-                    walk(path, &r, out, sets);
+                    walk(path, &r, out, sets, more);
                 }
-            } else if !per_frame && name.ends_with(".png") && out.len() < SHOWN {
-                out.push(json!({ "rel": r, "grey16": is_grey16(path) }));
+            } else if !per_frame && name.ends_with(".png") {
+                if out.len() < SHOWN {
+                    out.push(json!({ "rel": r, "grey16": is_grey16(path) }));
+                } else {
+                    more.push(r);
+                }
             }
         }
     }
-    let (mut out, mut sets) = (Vec::new(), Vec::new());
-    walk(dir, "", &mut out, &mut sets);
+    let (mut out, mut sets, mut more) = (Vec::new(), Vec::new(), Vec::new());
+    walk(dir, "", &mut out, &mut sets, &mut more);
+    // Pictures past the shown ones: one more set, named by their paths from the artifact.
+    if !more.is_empty() {
+        sets.push(json!({ "dir": "", "files": more }));
+    }
     (out, sets)
 }
 
