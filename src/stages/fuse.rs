@@ -120,19 +120,8 @@ pub(crate) mod run {
         let frames = don_geometry::survey::spread(scene.frames(), 8).into_iter().map(|i| Ok((i, scene.depth(i)?, scene.poses[i]))).collect::<anyhow::Result<Vec<_>>>()?;
         let stride = (scene.camera.width as usize / 80).max(1);
         let s = don_geometry::survey::survey(&frames, &scene.camera, &don_geometry::survey::SurveyParams { stride_px: stride, ..Default::default() });
-        let Some(median) = s.median_m else {
-            return Ok(format!("none of {} frames spread over the scan has a depth reading: check that the depth images are the sensor's depth", s.frames.len()));
-        };
-        let r = |v: [f64; 3]| format!("({:.2}, {:.2}, {:.2})", v[0], v[1], v[2]);
-        let mut said = format!(
-            "of the depth readings of {} frames, {:.1}% lie inside the fused box {}–{} (workspace_min, workspace_max); they lie within {}–{} (5th–95th percentiles); their median depth is {median:.3} m (max_depth {max_depth} m)",
-            s.frames.len(), 100.0 * s.share_inside(lo, hi), r(lo), r(hi), r(s.low), r(s.high)
-        );
-        if let Some(t) = &s.table {
-            said += &format!("; their largest plane lies {:.0}° from level at z = {:.3} m, the cameras {:.3} m above it", t.tilt_deg, t.z_m, t.camera_height_m);
-        }
-        said += ". Check the depth units (a median of metres from a tabletop camera is a finer unit read as millimetres), the world's up axis (z must be the table's normal) and the workspace box (the table top a little inside it, the objects above)";
-        Ok(said)
+        let said = s.beside_box(lo, hi, max_depth);
+        Ok(format!("{said}. Check the depth units (a median of metres from a tabletop camera is a finer unit read as millimetres), the world's up axis (z must be the table's normal) and the workspace box (workspace_min, workspace_max: the table top a little inside it, the objects above)"))
     }
 
     pub fn tsdf_params(p: &FuseParams) -> TsdfParams {

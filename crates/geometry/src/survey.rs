@@ -102,6 +102,28 @@ impl Survey {
         let inside = self.points.iter().filter(|p| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a])).count();
         inside as f64 / self.points.len().max(1) as f64
     }
+
+    /// In words, for a refusal: how much of the readings lie in the box `[lo, hi]`, where they lie,
+    /// their median beside `max_depth`, and the dominant plane's tilt, height and the cameras' height above it.
+    pub fn beside_box(&self, lo: [f64; 3], hi: [f64; 3], max_depth: f64) -> String {
+        let Some(median) = self.median_m else {
+            return format!("none of {} frames spread over the scan has a depth reading: check that the depth images are the sensor's depth", self.frames.len());
+        };
+        let r = |v: [f64; 3]| format!("({:.2}, {:.2}, {:.2})", v[0], v[1], v[2]);
+        let mut said = format!(
+            "of the depth readings of {} frames, {:.1}% lie inside the fused box {}–{}; they lie within {}–{} (5th–95th percentiles); their median depth is {median:.3} m (max_depth {max_depth} m)",
+            self.frames.len(),
+            100.0 * self.share_inside(lo, hi),
+            r(lo),
+            r(hi),
+            r(self.low),
+            r(self.high)
+        );
+        if let Some(t) = &self.table {
+            said += &format!("; their largest plane lies {:.0}° from level at z = {:.3} m, the cameras {:.3} m above it", t.tilt_deg, t.z_m, t.camera_height_m);
+        }
+        said
+    }
 }
 
 fn median(v: &mut [f64]) -> Option<f64> {
@@ -231,6 +253,16 @@ mod tests {
         let t = survey(&rel, &k, &SurveyParams::default()).table.unwrap();
         assert!(t.tilt_deg > 60.0, "{t:?}");
         assert!(t.camera_height_m > 0.3, "heights above the table do not change with the frame: {t:?}");
+    }
+
+    #[test]
+    fn a_box_beside_the_scene_holds_none_of_its_readings() {
+        let (k, frames, _) = scan(4, (35.0, 60.0));
+        let s = survey(&frames, &k, &SurveyParams::default());
+        assert!(s.share_inside([-0.5, -0.5, -0.05], [0.5, 0.5, 0.3]) > 0.95);
+        let said = s.beside_box([1.5, 1.5, 0.0], [2.0, 2.0, 0.4], 1.4);
+        assert!(said.starts_with("of the depth readings of 4 frames, 0.0% lie inside the fused box (1.50, 1.50, 0.00)–(2.00, 2.00, 0.40)"), "{said}");
+        assert!(said.contains("0° from level at z = 0.000 m"), "{said}");
     }
 
     #[test]
