@@ -47,7 +47,9 @@ pub struct ScheduleArgs {
     #[arg(long, value_enum, default_value_t = ExecutorKind::Local, value_name = "WHERE")]
     pub executor: ExecutorKind,
     /// Threads each stage may use [default: cores / jobs; under Slurm, a kind's `cpus` in don.toml
-    /// when set: what its job is given].
+    /// when set: what its job is given]. A stage that declares its own (`torch_threads`) takes
+    /// that many; locally, the stages running at once fit in jobs × threads (`-j 2` on two
+    /// cores: one two-thread training, or two one-thread stages).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
     /// Recompute this stage even if it is fresh (repeatable).
