@@ -130,10 +130,20 @@ pub fn param_paths(params: &serde_json::Value, sources: Vec<PathBuf>) -> Result<
     Ok(out)
 }
 
-/// Folders of the shared libraries this process has mapped (libtorch, MuJoCo, EGL).
+/// Folders of the shared libraries this process has mapped (libtorch, MuJoCo,
+/// EGL). Outside the system's folders, a library in a `lib` folder opens up
+/// its package (`torch-2.15.0/` of `torch-2.15.0/torch/lib/`), whose siblings
+/// hold what it loads later (a CUDA wheel's `nvidia/*/lib`).
 fn mapped_library_dirs() -> Vec<PathBuf> {
     let maps = std::fs::read_to_string("/proc/self/maps").unwrap_or_default();
-    let mut dirs: Vec<PathBuf> = maps.lines().filter_map(|l| l.split_whitespace().nth(5)).filter(|p| p.starts_with('/')).filter_map(|p| Path::new(p).parent().map(Path::to_path_buf)).collect();
+    let package = |dir: &Path| -> PathBuf {
+        let system = SYSTEM_READ.iter().any(|r| dir.starts_with(r));
+        match dir.parent().and_then(Path::parent) {
+            Some(up) if !system && dir.file_name().is_some_and(|n| n == "lib") && up.components().count() > 2 => up.to_path_buf(),
+            _ => dir.to_path_buf(),
+        }
+    };
+    let mut dirs: Vec<PathBuf> = maps.lines().filter_map(|l| l.split_whitespace().nth(5)).filter(|p| p.starts_with('/')).filter_map(|p| Path::new(p).parent().map(package)).collect();
     dirs.sort();
     dirs.dedup();
     dirs
