@@ -316,10 +316,11 @@ fn scene(object: &str, i: u64) -> ScanSpec {
 }
 
 /// The caterpillar's right ear (its antenna's ball), handed to the planner as the oracle's
-/// point with the stage's second look, is held within 2 cm in at least 5 of 6 fixed scenes
-/// (5000–5005). On validation scenes 5000–5015 the oracle held it in 15 of 16 (the 16th found
-/// no grasp): at that rate (0.94) a hand as good fails this bound (4 or fewer of 6) with
-/// probability about 4 %, when a change reshuffles which candidates win. Before the antennae
+/// point with the stage's second look, is held within 2 cm in at least 4 of 6 fixed scenes
+/// (5000–5005, all reachable; today all 6). The oracle held it in 15 of 16 validation scenes
+/// (5000–5015) and in 34 of the 45 reachable test scenes (3000–3049, 0.76): at that rate a
+/// hand as good fails this bound (3 or fewer of 6) with probability about 15 % when a change
+/// reshuffles which candidates win (0.3 % at the validation rate). Before the antennae
 /// collided in grasp worlds the pads closed through them: 0 of 16.
 #[test]
 fn oracle_grasps_of_the_caterpillar_s_right_ear_hold_it_on_target() {
@@ -329,7 +330,8 @@ fn oracle_grasps_of_the_caterpillar_s_right_ear_hold_it_on_target() {
     let oracle: Vec<_> = rows.iter().filter(|r| r.method == "oracle").collect();
     let held = oracle.iter().filter(|r| r.success == 1).count();
     let outcomes: Vec<_> = oracle.iter().map(|r| (r.scene, r.planned, r.held, r.contact_distance_m)).collect();
-    assert!(held >= 5, "the ear held on target in {held} of 6: (scene, planned, held, contact m) {outcomes:?}");
+    assert!(oracle.iter().all(|r| r.reachable == 1), "a fixed scene's ear is marked unreachable: {outcomes:?}");
+    assert!(held >= 4, "the ear held on target in {held} of 6: (scene, planned, held, contact m) {outcomes:?}");
 }
 
 /// Scene 5002 drops mug_0 on its side onto its handle (the simulator's pose: the mug's axis
