@@ -559,3 +559,28 @@ fn the_kernel_keeps_ground_truth_from_paths_named_or_formed_during_the_run() {
     let log = read(&p.artifact_dir("pipelines/fw.toml", "f").join(".don/log.txt"));
     assert!(log.contains(if landlock { "firewall: Landlock" } else { "the kernel offers no Landlock" }), "{log}");
 }
+
+/// The files intact but the digest in the provenance changed (a flipped
+/// bit): the cheap check does not vouch for it, so its reader does not
+/// start, and the repair restores the true digest.
+#[test]
+fn a_changed_digest_in_a_provenance_stops_its_readers() {
+    const DECL: &str = "[pipeline]\nname = \"d\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\ntext = \"B\"\n";
+    let p = Project::new();
+    p.write("pipelines/d.toml", DECL);
+    let prov_path = p.artifact_dir_after_run("pipelines/d.toml", "a").join(".don/provenance.json");
+    let mut prov: serde_json::Value = serde_json::from_str(&read(&prov_path)).unwrap();
+    let digest = prov["digest"].as_str().unwrap().to_string();
+    prov["digest"] = format!("{}{}", if digest.starts_with('0') { '1' } else { '0' }, &digest[1..]).into();
+    project::tamper(&prov_path);
+    std::fs::write(&prov_path, serde_json::to_vec_pretty(&prov).unwrap()).unwrap();
+    p.write("pipelines/d.toml", &DECL.replace("\"B\"", "\"B2\""));
+    let out = p.don(&["run", "pipelines/d.toml"]);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    assert!(stderr(&out).contains("input `a` (artifact ") && stderr(&out).contains("its provenance says"), "{}", stderr(&out));
+    assert_eq!(p.runs().len(), 2, "b started");
+    p.ok(&["cache", "verify", "--remove-damaged"]);
+    p.ok(&["run", "pipelines/d.toml"]);
+    let prov: serde_json::Value = serde_json::from_str(&read(&p.artifact_dir("pipelines/d.toml", "a").join(".don/provenance.json"))).unwrap();
+    assert_eq!(prov["digest"].as_str(), Some(digest.as_str()));
+}

@@ -4,7 +4,8 @@
 //! Hashing every input before every stage would cost as much as reading it,
 //! so, as cargo and DVC do, publish records a *stat fingerprint* of the
 //! artifact (`.don/fingerprint`: BLAKE3 over every entry's relative path,
-//! type, size, mtime in ns and inode, `.don/` left out). Before a stage
+//! type, size, mtime in ns and inode, `.don/` left out, with the digest it
+//! was taken for, so an edited provenance is not trusted). Before a stage
 //! starts, and again before its build is published, each input's fingerprint
 //! is taken again; when it matches, the files are the ones digested at
 //! publish, as far as the file system can tell. When it does not (a write,
@@ -64,15 +65,20 @@ fn walk(dir: &Path, rel: &Path, h: &mut blake3::Hasher) -> io::Result<()> {
     Ok(())
 }
 
-fn recorded(dir: &Path) -> Option<String> {
-    std::fs::read_to_string(dir.join(META_DIR).join(FINGERPRINT)).ok().map(|s| s.trim().to_string())
+/// The recorded fingerprint and the digest it was taken for.
+fn recorded(dir: &Path) -> Option<(String, String)> {
+    let text = std::fs::read_to_string(dir.join(META_DIR).join(FINGERPRINT)).ok()?;
+    let (fingerprint, digest) = text.trim().split_once(' ')?;
+    Some((fingerprint.to_string(), digest.to_string()))
 }
 
-/// Record `fingerprint` as the artifact's (replacing a read-only one: `.don/` stays writable).
-pub fn record_fingerprint(dir: &Path, fingerprint: &str) -> io::Result<()> {
+/// Record `fingerprint` as the artifact's, taken when its files digested to
+/// `digest` (a provenance whose digest was changed since then is not
+/// trusted on the cheap path), replacing a read-only one: `.don/` stays writable.
+pub fn record_fingerprint(dir: &Path, fingerprint: &str, digest: &str) -> io::Result<()> {
     let meta = dir.join(META_DIR);
     let tmp = meta.join(format!("{FINGERPRINT}.tmp.{}", std::process::id()));
-    std::fs::write(&tmp, format!("{fingerprint}\n"))?;
+    std::fs::write(&tmp, format!("{fingerprint} {digest}\n"))?;
     std::fs::rename(&tmp, meta.join(FINGERPRINT))
 }
 
@@ -100,7 +106,7 @@ pub fn check_input(cache: &Cache, stage: &str, prov: &Provenance) -> Result<Chec
     let dir = cache.artifact_path(&prov.key);
     let damaged = |what: String| format!("input `{stage}` (artifact {} of stage `{}`, {}) is damaged: {what}; `don cache verify --remove-damaged` removes it and what was built from it, then `don run` recomputes it", short(&prov.key), prov.stage, dir.display());
     let now = fingerprint(&dir).map_err(|e| damaged(format!("cannot list its files: {e}")))?;
-    if recorded(&dir).as_deref() == Some(now.as_str()) {
+    if recorded(&dir).is_some_and(|(f, d)| f == now && d == prov.digest) {
         return Ok(Checked::Fingerprint(now));
     }
     let digest = digest_dir(&dir).map_err(|e| damaged(format!("cannot read its files: {e}")))?;
@@ -108,7 +114,7 @@ pub fn check_input(cache: &Cache, stage: &str, prov: &Provenance) -> Result<Chec
         return Err(damaged(format!("its files digest to {}, its provenance says {}", short(&digest), short(&prov.digest))));
     }
     // Hashed intact: the next check is cheap again. (Not recording it only costs a hash next time.)
-    let _ = record_fingerprint(&dir, &now);
+    let _ = record_fingerprint(&dir, &now, &digest);
     Ok(Checked::Hashed(now))
 }
 

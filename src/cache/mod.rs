@@ -237,7 +237,7 @@ impl Cache {
         make_read_only(&build.path)?;
         // After the chmods (which leave mtimes alone) and before the rename (which keeps inodes).
         let fingerprint = integrity::fingerprint(&build.path)?;
-        integrity::record_fingerprint(&build.path, &fingerprint)?;
+        integrity::record_fingerprint(&build.path, &fingerprint, &prov.digest)?;
         std::fs::rename(&build.path, &dest)?;
         if let Ok(d) = File::open(self.root.join("artifacts")) {
             let _ = d.sync_all();
