@@ -264,30 +264,14 @@ pub fn fused_loss(desc_a: &DescriptorValues, desc_b: &DescriptorValues, corr: &C
         };
         (parts, cfg.match_weight * l_match + cfg.non_match_weight * l_non)
     } else {
-        let (margin, inverted, scaled) = match comparison {
-            Comparison::DifferentObject => (cfg.margin_cross_object, false, cfg.hard_negative_scaling_cross_object),
-            Comparison::SingleObjectAcrossScene => (cfg.margin_masked, true, cfg.hard_negative_scaling),
-            Comparison::SingleObjectWithinScene | Comparison::MultiObjectWithinScene | Comparison::SyntheticMultiObject => unreachable!("types with matches take the branch above"),
-        };
+        let (margin, inverted, scaled) = crate::loss::blind_hinge(comparison, cfg);
         let term = Term::Hinge { margin, inverted };
         let mut g_blind = Grads::zeros(&a, &b);
         let blind = visit_into(&a, &b, d, &corr.blind_non_matches, term, None, &mut g_blind);
         let div = divisor(&blind, scaled);
         grads.add_scaled(&g_blind, 1.0 / div);
         let v = blind.sum / div;
-        let parts = LossParts {
-            total: Tensor::new(),
-            match_loss: 0.0,
-            non_match_loss: v,
-            masked_non_match_loss: 0.0,
-            background_non_match_loss: 0.0,
-            blind_non_match_loss: v,
-            num_matches: 0,
-            num_non_matches: blind.n,
-            num_hard_negatives: blind.hard,
-            hard_negative_rate: if blind.n == 0 { 0.0 } else { blind.hard as f64 / blind.n as f64 },
-        };
-        (parts, v)
+        (LossParts::blind(Tensor::new(), v, blind.n, blind.hard), v)
     };
     Ok(FusedLoss { parts, value, grad_a: grads.a, grad_b: grads.b })
 }

@@ -350,26 +350,40 @@ pub fn contrastive_loss(
             total,
         })
     } else {
-        let (margin, invert, hn) = match comparison {
-            Comparison::DifferentObject => (cfg.margin_cross_object, false, cfg.hard_negative_scaling_cross_object),
-            Comparison::SingleObjectAcrossScene => (cfg.margin_masked, true, cfg.hard_negative_scaling),
-            Comparison::SingleObjectWithinScene | Comparison::MultiObjectWithinScene | Comparison::SyntheticMultiObject => unreachable!("types with matches take the branch above"),
-        };
+        let (margin, invert, hn) = blind_hinge(comparison, cfg);
         let blind = Hinge::compute(&fa, &fb, &corr.blind_non_matches, margin, invert, None);
         let l_non = &blind.sum / blind.divisor(hn);
         let v = value(&l_non);
-        Ok(LossParts {
+        Ok(LossParts::blind(l_non, v, blind.n, blind.hard))
+    }
+}
+
+/// A comparison without matches: its margin, whether the hinge is inverted
+/// (across scenes: pushed together up to the margin) and whether it is
+/// hard-negative scaled.
+pub(crate) fn blind_hinge(comparison: Comparison, cfg: &LossConfig) -> (f64, bool, bool) {
+    match comparison {
+        Comparison::DifferentObject => (cfg.margin_cross_object, false, cfg.hard_negative_scaling_cross_object),
+        Comparison::SingleObjectAcrossScene => (cfg.margin_masked, true, cfg.hard_negative_scaling),
+        Comparison::SingleObjectWithinScene | Comparison::MultiObjectWithinScene | Comparison::SyntheticMultiObject => unreachable!("types with matches have matches"),
+    }
+}
+
+impl LossParts {
+    /// The parts of a comparison without matches: its blind set's loss `value`.
+    pub(crate) fn blind(total: Tensor, value: f64, n: usize, hard: usize) -> LossParts {
+        LossParts {
             match_loss: 0.0,
-            non_match_loss: v,
+            non_match_loss: value,
             masked_non_match_loss: 0.0,
             background_non_match_loss: 0.0,
-            blind_non_match_loss: v,
+            blind_non_match_loss: value,
             num_matches: 0,
-            num_non_matches: blind.n,
-            num_hard_negatives: blind.hard,
-            hard_negative_rate: if blind.n == 0 { 0.0 } else { blind.hard as f64 / blind.n as f64 },
-            total: l_non,
-        })
+            num_non_matches: n,
+            num_hard_negatives: hard,
+            hard_negative_rate: if n == 0 { 0.0 } else { hard as f64 / n as f64 },
+            total,
+        }
     }
 }
 
