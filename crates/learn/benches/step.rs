@@ -119,22 +119,11 @@ fn peak_gflops(kind: Kind) -> f64 {
     matmul.max(conv)
 }
 
-fn main() -> anyhow::Result<()> {
-    let (h, w) = std::env::var("DON_BENCH_SIZE")
-        .ok()
-        .and_then(|s| s.split_once('x').map(|(a, b)| (a.parse().unwrap(), b.parse().unwrap())))
-        .unwrap_or((240usize, 320usize));
-    let input_scale: f64 = env("DON_BENCH_INPUT_SCALE", 0.5);
-    let steps: u64 = env("DON_BENCH_STEPS", 10);
-    let attempts: usize = env("DON_BENCH_ATTEMPTS", 5000);
-    let settings: Vec<Setting> = std::env::var("DON_BENCH_SETTINGS")
-        .unwrap_or_else(|_| "t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16".into())
-        .split(',')
-        .map(Setting::parse)
-        .collect::<anyhow::Result<_>>()?;
-    // The parts of "other", one pair at a time: drawing (the loader's
-    // work, on its own thread), augmenting (the authors' defaults) and the
-    // loss, forward and backward, at each thread count the settings use.
+/// The parts of "other", one pair at a time: drawing (the loader's work,
+/// on its own thread), augmenting (the authors' defaults) and the loss,
+/// forward and backward, libtorch's and the fused one, at each thread
+/// count the settings use.
+fn time_parts(w: usize, h: usize, attempts: usize, settings: &[Setting]) -> anyhow::Result<()> {
     let mut thread_counts: Vec<i32> = settings.iter().map(|s| s.threads).collect();
     thread_counts.sort();
     thread_counts.dedup();
@@ -178,6 +167,24 @@ fn main() -> anyhow::Result<()> {
             median(fused_s) * 1e3
         );
     }
+
+    Ok(())
+}
+
+fn main() -> anyhow::Result<()> {
+    let (h, w) = std::env::var("DON_BENCH_SIZE")
+        .ok()
+        .and_then(|s| s.split_once('x').map(|(a, b)| (a.parse().unwrap(), b.parse().unwrap())))
+        .unwrap_or((240usize, 320usize));
+    let input_scale: f64 = env("DON_BENCH_INPUT_SCALE", 0.5);
+    let steps: u64 = env("DON_BENCH_STEPS", 10);
+    let attempts: usize = env("DON_BENCH_ATTEMPTS", 5000);
+    let settings: Vec<Setting> = std::env::var("DON_BENCH_SETTINGS")
+        .unwrap_or_else(|_| "t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16".into())
+        .split(',')
+        .map(Setting::parse)
+        .collect::<anyhow::Result<_>>()?;
+    time_parts(w, h, attempts, &settings)?;
 
     let which = std::env::var("DON_BENCH_NETWORKS").unwrap_or_else(|_| "unet32-context".into());
     println!("step roofline: {w}x{h} images (the network sees them at {input_scale}), CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up");

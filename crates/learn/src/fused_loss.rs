@@ -1,7 +1,8 @@
 //! The pixelwise contrastive loss of [`crate::loss`] in one pass over the
 //! pixel pairs, in plain Rust, with its gradient written out: the same
-//! value and the same gradient up to float rounding (sums in f64), handed
-//! to libtorch as a surrogate whose gradient is that one.
+//! value and the same gradient up to float rounding (the value summed in
+//! f64, the gradient in f32 as libtorch's), handed to libtorch as a
+//! surrogate whose gradient is that one.
 //!
 //! Why: a within-scene pair has about 5 000 matches and 750 000
 //! non-matches. libtorch computes them as a chain of whole-array
@@ -16,15 +17,11 @@
 use anyhow::{Result, bail};
 use tch::{Kind, Tensor};
 
-use crate::loss::{Comparison, Correspondences, LossConfig, LossParts, NonMatchCombine, PixelPairs, PixelWeighting};
+use crate::loss::{Comparison, Correspondences, LossConfig, LossParts, NonMatchCombine, PixelPairs};
 
-/// Descriptors of one image, pixel-major (`[H·W, D]`: a pixel's D values
-/// side by side, one cache line for the paper's D = 3).
-struct Side<'a> {
-    f: &'a [f32],
-}
-
-/// A descriptor image's values, pixel-major (`[H, W, D]`), and its `[D, H, W]` size.
+/// A descriptor image's values, pixel-major (`[H, W, D]`: a pixel's D
+/// values side by side, one cache line for the paper's D = 3), and its
+/// `[D, H, W]` size.
 pub struct DescriptorValues {
     pub values: Vec<f32>,
     pub size: [usize; 3],
@@ -36,12 +33,6 @@ impl DescriptorValues {
         let [d, h, w] = s.as_slice() else { bail!("descriptor image must be [D, H, W], got {s:?}") };
         let flat = desc.detach().to_kind(Kind::Float).to_device(tch::Device::Cpu).permute([1, 2, 0]).contiguous().view([-1]);
         Ok(DescriptorValues { values: Vec::<f32>::try_from(&flat)?, size: [*d as usize, *h as usize, *w as usize] })
-    }
-}
-
-impl Side<'_> {
-    fn of(desc: &DescriptorValues) -> Side<'_> {
-        Side { f: &desc.values }
     }
 }
 
@@ -67,15 +58,24 @@ fn a_of(pairs: &PixelPairs, i: usize) -> usize {
     (if pairs.shared_a == 0 { pairs.a[i] } else { pairs.a[i / pairs.shared_a] }) as usize
 }
 
-/// Gradient buffers of both sides, pixel-major as [`Side`].
+/// Gradient buffers of both images, pixel-major as [`DescriptorValues`].
 struct Grads {
     a: Vec<f32>,
     b: Vec<f32>,
 }
 
 impl Grads {
-    fn zeros(a: &Side, b: &Side) -> Grads {
-        Grads { a: vec![0.0; a.f.len()], b: vec![0.0; b.f.len()] }
+    fn zeros(a: &[f32], b: &[f32]) -> Grads {
+        Grads { a: vec![0.0; a.len()], b: vec![0.0; b.len()] }
+    }
+    fn clear(&mut self) {
+        self.a.fill(0.0);
+        self.b.fill(0.0);
+    }
+    /// `self *= s`.
+    fn scale(&mut self, s: f64) {
+        let s = s as f32;
+        self.a.iter_mut().chain(self.b.iter_mut()).for_each(|x| *x *= s);
     }
     /// `self += s · other`.
     fn add_scaled(&mut self, other: &Grads, s: f64) {
@@ -88,7 +88,7 @@ impl Grads {
 
 /// Visits every pair of `pairs`: its term (times `weight`), and, when
 /// `grads` are given, adds `scale` × the term's gradient to them.
-fn visit(a: &Side, b: &Side, d: usize, pairs: &PixelPairs, term: Term, weights: Option<&[f64]>, grads: Option<(&mut Grads, f64)>) -> SetSum {
+fn visit(a: &[f32], b: &[f32], d: usize, pairs: &PixelPairs, term: Term, weights: Option<&[f64]>, grads: Option<(&mut Grads, f64)>) -> SetSum {
     // The descriptor dimension as a constant where it is a common one: the
     // inner loops unroll (D = 3 is the paper's).
     match d {
@@ -100,17 +100,17 @@ fn visit(a: &Side, b: &Side, d: usize, pairs: &PixelPairs, term: Term, weights: 
 }
 
 /// Visits one set and adds its gradient at scale 1 into `grads`.
-fn visit_into(a: &Side, b: &Side, d: usize, pairs: &PixelPairs, term: Term, weights: Option<&[f64]>, grads: &mut Grads) -> SetSum {
+fn visit_into(a: &[f32], b: &[f32], d: usize, pairs: &PixelPairs, term: Term, weights: Option<&[f64]>, grads: &mut Grads) -> SetSum {
     visit(a, b, d, pairs, term, weights, Some((grads, 1.0)))
 }
 
 #[inline(always)]
-fn visit_with(a: &Side, b: &Side, diff: &mut [f64], pairs: &PixelPairs, term: Term, weights: Option<&[f64]>, mut grads: Option<(&mut Grads, f64)>) -> SetSum {
+fn visit_with(a: &[f32], b: &[f32], diff: &mut [f64], pairs: &PixelPairs, term: Term, weights: Option<&[f64]>, mut grads: Option<(&mut Grads, f64)>) -> SetSum {
     let mut out = SetSum { n: pairs.len(), ..SetSum::default() };
     let d = diff.len();
     for (i, &pb) in pairs.b.iter().enumerate() {
         let (pa, pb) = (a_of(pairs, i) * d, pb as usize * d);
-        let (fa, fb) = (&a.f[pa..pa + d], &b.f[pb..pb + d]);
+        let (fa, fb) = (&a[pa..pa + d], &b[pb..pb + d]);
         let mut sq = 0.0;
         for ((x, &ya), &yb) in diff.iter_mut().zip(fa).zip(fb) {
             *x = ya as f64 - yb as f64;
@@ -146,14 +146,6 @@ fn visit_with(a: &Side, b: &Side, diff: &mut [f64], pairs: &PixelPairs, term: Te
         }
     }
     out
-}
-
-/// Per non-match, its l2-pixel weight ([`PixelWeighting`]), as the libtorch loss computes it.
-fn weights_for(pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, weighting: Option<&PixelWeighting>, on: fn(&PixelWeighting) -> bool) -> Result<Option<Vec<f64>>> {
-    match weighting {
-        Some(pw) if on(pw) => Ok(Some(crate::loss::pixel_weights(pairs, matches, width_b, pw.max_distance_px)?)),
-        _ => Ok(None),
-    }
 }
 
 /// The loss's parts, its value and its gradient with respect to both
@@ -199,8 +191,8 @@ pub fn contrastive_losses_fused(pairs: &[(&Tensor, &Tensor, &Correspondences)], 
 
 /// The loss of one pair from its descriptor images' values.
 pub fn fused_loss(desc_a: &DescriptorValues, desc_b: &DescriptorValues, corr: &Correspondences, comparison: Comparison, cfg: &LossConfig) -> Result<FusedLoss> {
-    let (a, b) = (Side::of(desc_a), Side::of(desc_b));
-    let mut grads = Grads::zeros(&a, &b);
+    let (a, b) = (desc_a.values.as_slice(), desc_b.values.as_slice());
+    let mut grads = Grads::zeros(a, b);
     let d = desc_a.size[0];
     if desc_b.size[0] != d {
         bail!("descriptor dimensions differ: {:?} vs {:?}", desc_a.size, desc_b.size);
@@ -214,40 +206,36 @@ pub fn fused_loss(desc_a: &DescriptorValues, desc_b: &DescriptorValues, corr: &C
     let hn = cfg.hard_negative_scaling;
     let divisor = |s: &SetSum, scaled: bool| (if scaled { s.hard } else { s.n }).max(1) as f64;
 
-    // Divisors depend on the hard-negative counts: each set's gradient is
+    // Divisors depend on the hard-negative counts: a set's gradient is
     // gathered at scale 1 and scaled once they are known.
     let (parts, value) = if comparison.has_matches() {
-        let pw = cfg.pixel_weighting.as_ref();
-        let w_masked = weights_for(&corr.masked_non_matches, &corr.matches, width_b, pw, |w| w.masked)?;
-        let w_bg = weights_for(&corr.background_non_matches, &corr.matches, width_b, pw, |w| w.background)?;
+        let weights = |pairs, on| crate::loss::pixel_weights_if(cfg, pairs, &corr.matches, width_b, on);
+        let w_masked = weights(&corr.masked_non_matches, |w| w.masked)?;
+        let w_bg = weights(&corr.background_non_matches, |w| w.background)?;
         let n_m = corr.matches.len();
         let masked_term = Term::Hinge { margin: cfg.margin_masked, inverted: false };
         let bg_term = Term::Hinge { margin: cfg.margin_background, inverted: false };
-        let m = visit(&a, &b, d, &corr.matches, Term::Match, None, (n_m > 0).then(|| (&mut grads, cfg.match_weight / n_m as f64)));
-        // Pooled, both sets share one divisor: one buffer for both.
-        let mut g_masked = Grads::zeros(&a, &b);
-        let masked = visit_into(&a, &b, d, &corr.masked_non_matches, masked_term, w_masked.as_deref(), &mut g_masked);
-        let (bg, g_bg) = match cfg.non_match_combine {
-            NonMatchCombine::Pooled => (visit_into(&a, &b, d, &corr.background_non_matches, bg_term, w_bg.as_deref(), &mut g_masked), None),
-            NonMatchCombine::Separate => {
-                let mut g = Grads::zeros(&a, &b);
-                (visit_into(&a, &b, d, &corr.background_non_matches, bg_term, w_bg.as_deref(), &mut g), Some(g))
-            }
-        };
-        let (masked_scale, bg_scale, l_non) = match cfg.non_match_combine {
+        let m = visit(a, b, d, &corr.matches, Term::Match, None, (n_m > 0).then(|| (&mut grads, cfg.match_weight / n_m as f64)));
+        let mut g_non = Grads::zeros(a, b);
+        let masked = visit_into(a, b, d, &corr.masked_non_matches, masked_term, w_masked.as_deref(), &mut g_non);
+        let (bg, l_non) = match cfg.non_match_combine {
+            // One divisor for both sets: one buffer.
             NonMatchCombine::Pooled => {
+                let bg = visit_into(a, b, d, &corr.background_non_matches, bg_term, w_bg.as_deref(), &mut g_non);
                 let div = if hn { masked.hard + bg.hard } else { masked.n + bg.n }.max(1) as f64;
-                (1.0 / div, 1.0 / div, (masked.sum + bg.sum) / div)
+                grads.add_scaled(&g_non, cfg.non_match_weight / div);
+                (bg, (masked.sum + bg.sum) / div)
             }
             NonMatchCombine::Separate => {
-                let (dm, db) = (divisor(&masked, hn), divisor(&bg, hn));
-                (1.0 / dm, 1.0 / db, masked.sum / dm + bg.sum / db)
+                let dm = divisor(&masked, hn);
+                grads.add_scaled(&g_non, cfg.non_match_weight / dm);
+                g_non.clear();
+                let bg = visit_into(a, b, d, &corr.background_non_matches, bg_term, w_bg.as_deref(), &mut g_non);
+                let db = divisor(&bg, hn);
+                grads.add_scaled(&g_non, cfg.non_match_weight / db);
+                (bg, masked.sum / dm + bg.sum / db)
             }
         };
-        grads.add_scaled(&g_masked, masked_scale * cfg.non_match_weight);
-        if let Some(g) = &g_bg {
-            grads.add_scaled(g, bg_scale * cfg.non_match_weight);
-        }
         let l_match = if n_m == 0 { 0.0 } else { m.sum / n_m as f64 };
         let (n, hard) = (masked.n + bg.n, masked.hard + bg.hard);
         let parts = LossParts {
@@ -265,11 +253,9 @@ pub fn fused_loss(desc_a: &DescriptorValues, desc_b: &DescriptorValues, corr: &C
         (parts, cfg.match_weight * l_match + cfg.non_match_weight * l_non)
     } else {
         let (margin, inverted, scaled) = crate::loss::blind_hinge(comparison, cfg);
-        let term = Term::Hinge { margin, inverted };
-        let mut g_blind = Grads::zeros(&a, &b);
-        let blind = visit_into(&a, &b, d, &corr.blind_non_matches, term, None, &mut g_blind);
+        let blind = visit_into(a, b, d, &corr.blind_non_matches, Term::Hinge { margin, inverted }, None, &mut grads);
         let div = divisor(&blind, scaled);
-        grads.add_scaled(&g_blind, 1.0 / div);
+        grads.scale(1.0 / div);
         let v = blind.sum / div;
         (LossParts::blind(Tensor::new(), v, blind.n, blind.hard), v)
     };
@@ -279,7 +265,7 @@ pub fn fused_loss(desc_a: &DescriptorValues, desc_b: &DescriptorValues, corr: &C
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::loss::contrastive_loss;
+    use crate::loss::{PixelWeighting, contrastive_loss};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -241,7 +241,7 @@ fn match_sum(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs) -> Tensor {
 /// Per non-match of `pairs` (in B order), `min(‖u − u_b‖₂, max_px) / max_px`
 /// where `u` is its B pixel and `u_b` the B pixel of the match its A pixel
 /// belongs to ([`PixelWeighting`]); images of width `width_b`.
-pub(crate) fn pixel_weights(pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, max_px: f64) -> Result<Vec<f64>> {
+fn pixel_weights(pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, max_px: f64) -> Result<Vec<f64>> {
     let match_b: std::collections::HashMap<i64, i64> = matches.a_per_pair().iter().copied().zip(matches.b.iter().copied()).collect();
     let uv = |i: i64| ((i % width_b) as f64, (i / width_b) as f64);
     let a = pairs.a_per_pair();
@@ -252,6 +252,15 @@ pub(crate) fn pixel_weights(pairs: &PixelPairs, matches: &PixelPairs, width_b: i
         w.push((u - ut).hypot(v - vt).min(max_px) / max_px);
     }
     Ok(w)
+}
+
+/// The l2-pixel weights of `pairs` where the config weights the region
+/// `on` picks ([`PixelWeighting`]); none otherwise.
+pub(crate) fn pixel_weights_if(cfg: &LossConfig, pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, on: fn(&PixelWeighting) -> bool) -> Result<Option<Vec<f64>>> {
+    match &cfg.pixel_weighting {
+        Some(pw) if on(pw) => Ok(Some(pixel_weights(pairs, matches, width_b, pw.max_distance_px)?)),
+        _ => Ok(None),
+    }
 }
 
 /// Sum of hinge terms and the count of non-zero ones.
@@ -319,12 +328,7 @@ pub fn contrastive_loss(
     if comparison.has_matches() {
         let n_m = corr.matches.len();
         let l_match = if n_m == 0 { zero() } else { match_sum(&fa, &fb, &corr.matches) / n_m as f64 };
-        let weights = |pairs: &PixelPairs, on: fn(&PixelWeighting) -> bool| -> Result<Option<Vec<f64>>> {
-            match &cfg.pixel_weighting {
-                Some(pw) if on(pw) => Ok(Some(pixel_weights(pairs, &corr.matches, width_b, pw.max_distance_px)?)),
-                _ => Ok(None),
-            }
-        };
+        let weights = |pairs, on| pixel_weights_if(cfg, pairs, &corr.matches, width_b, on);
         let masked = Hinge::compute(&fa, &fb, &corr.masked_non_matches, cfg.margin_masked, false, weights(&corr.masked_non_matches, |w| w.masked)?);
         let bg = Hinge::compute(&fa, &fb, &corr.background_non_matches, cfg.margin_background, false, weights(&corr.background_non_matches, |w| w.background)?);
         let hn = cfg.hard_negative_scaling;

@@ -22,6 +22,8 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, ModuleT};
 use tch::{Device, Kind, Tensor};
 
+pub use don_vocab::Precision;
+
 /// Mean of the authors' dataset, per RGB channel, for inputs in `[0, 1]`.
 pub const AUTHORS_MEAN: [f64; 3] = [0.557, 0.374, 0.370];
 /// Standard deviation of the authors' dataset, per RGB channel.
@@ -226,8 +228,6 @@ pub fn count_flops<T>(f: impl FnOnce() -> T) -> (T, Flops) {
     let counted = FLOPS.with(|c| c.replace(outer)).unwrap_or_default();
     (out, counted)
 }
-
-pub use don_vocab::Precision;
 
 /// The libtorch dtype of a [`Precision`]: what the backbone computes in.
 /// Weights, their gradients, Adam's moments, the descriptors handed back

@@ -222,13 +222,12 @@ impl Trainer {
         self.step_on(comparison, samples, t0)
     }
 
-    /// Descriptors of every image of `samples`, `(d_a, d_b)` per pair: one
-    /// forward pass when the images share a size, else one per image.
-    fn forward_pairs(&self, samples: &[PairSample]) -> Vec<(Tensor, Tensor)> {
-        let images: Vec<Tensor> = samples.iter().flat_map(|s| [s.image_a.to_tensor(self.device), s.image_b.to_tensor(self.device)]).collect();
+    /// Descriptors of `images` (A and B of each pair, in turn), `(d_a, d_b)`
+    /// per pair: one forward pass when the images share a size, else one per image.
+    fn forward_pairs(&self, images: &[Tensor]) -> Vec<(Tensor, Tensor)> {
         let size = images[0].size();
         let out: Vec<Tensor> = if images.iter().all(|t| t.size() == size) {
-            let out = self.net.forward_t(&Tensor::stack(&images, 0), true);
+            let out = self.net.forward_t(&Tensor::stack(images, 0), true);
             (0..images.len() as i64).map(|i| out.get(i)).collect()
         } else {
             images.iter().map(|t| self.net.forward_t(&t.unsqueeze(0), true).get(0)).collect()
@@ -242,20 +241,18 @@ impl Trainer {
     fn step_on(&mut self, comparison: Comparison, samples: Vec<PairSample>, t0: Instant) -> Result<StepRecord> {
         let step = self.step;
         let lr = self.cfg.optimizer.learning_rate_at(step);
+        let images: Vec<Tensor> = samples.iter().flat_map(|s| [s.image_a.to_tensor(self.device), s.image_b.to_tensor(self.device)]).collect();
         self.sync();
         let t1 = Instant::now();
-        let descriptors = self.forward_pairs(&samples);
+        let descriptors = self.forward_pairs(&images);
         self.sync();
         let t2 = Instant::now();
-        let mut parts = Vec::with_capacity(samples.len());
-        if self.cfg.fused_loss {
+        let parts = if self.cfg.fused_loss {
             let pairs: Vec<_> = descriptors.iter().zip(&samples).map(|((da, db), s)| (da, db, &s.correspondences)).collect();
-            parts = crate::fused_loss::contrastive_losses_fused(&pairs, comparison, &self.cfg.loss)?;
+            crate::fused_loss::contrastive_losses_fused(&pairs, comparison, &self.cfg.loss)?
         } else {
-            for ((da, db), sample) in descriptors.iter().zip(&samples) {
-                parts.push(contrastive_loss(da, db, &sample.correspondences, comparison, &self.cfg.loss)?);
-            }
-        }
+            descriptors.iter().zip(&samples).map(|((da, db), s)| contrastive_loss(da, db, &s.correspondences, comparison, &self.cfg.loss)).collect::<Result<Vec<_>>>()?
+        };
         // The mean of the pairs' losses; one pair's is used as it is, so a
         // step of one pair computes exactly what it did before batches.
         let n = parts.len() as f64;
