@@ -55,7 +55,7 @@ don::params! {
 impl Params for EvaluateParams {
     fn validate(&self) -> Result<(), ParamError> {
         if self.modes.is_empty() {
-            return Err(ParamError::on("modes", "name at least one of within_scene, across_scene, keypoints"));
+            return Err(ParamError::on("modes", format!("name at least one of {}", <EvalMode as don::vocab::Word>::names())));
         }
         if self.pairs == 0 || self.matches_per_pair == 0 {
             return Err(ParamError::on("pairs", "pairs and matches_per_pair must be at least 1"));
@@ -116,7 +116,7 @@ mod run {
             pairs: p.pairs,
             matches_per_pair: p.matches_per_pair,
             lookups_per_keypoint: p.lookups_per_keypoint,
-            modes: p.modes.iter().map(|m| m.to_string()).collect(),
+            modes: p.modes.clone(),
             min_translation_m: p.min_translation_m,
             area_limit_m: p.area_limit_m,
             scatter_pixels: if cfg.network.descriptor_dim == 2 { p.scatter_pixels } else { 0 },

@@ -19,6 +19,7 @@ use anyhow::{Result, ensure};
 use don_dataset::rng::SplitMix64;
 use don_dataset::scene::{Scene, names};
 use don_dataset::truth::{FrameTruth, SceneTruth, exact_match};
+use don_vocab::EvalMode;
 use don_geometry::camera::translation_distance;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -31,8 +32,7 @@ pub struct EvalConfig {
     pub matches_per_pair: u64,
     /// The `keypoints` mode's lookups of each keypoint.
     pub lookups_per_keypoint: u64,
-    /// `within_scene` and/or `across_scene`.
-    pub modes: Vec<String>,
+    pub modes: Vec<EvalMode>,
     pub min_translation_m: f64,
     pub area_limit_m: f64,
     /// Pixels per object in the D = 2 scatter; 0: no scatter.
@@ -75,36 +75,42 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
     let mut headlines = Vec::new();
     let keypoint_count = cfg.keypoints.keypoints.values().flatten().map(|k| &k.name).collect::<std::collections::BTreeSet<_>>().len() as u64;
     let lookups = cfg.lookups_per_keypoint * keypoint_count;
-    let total = cfg.modes.iter().map(|m| if m == "keypoints" { lookups } else { cfg.pairs }).sum();
+    let total = cfg.modes.iter().map(|m| match m {
+        EvalMode::Keypoints => lookups,
+        EvalMode::WithinScene | EvalMode::AcrossScene => cfg.pairs,
+    }).sum();
     let mut done = 0;
     let mut per_keypoint = BTreeMap::new();
-    for mode in &cfg.modes {
-        if mode == "keypoints" {
-            let mut describe_frame = |h: &HeldOut, f: usize| describe(&h.scene.path(&names::rgb(f)));
-            let base = done;
-            let rows = crate::keypoints::lookups(cfg.lookups_per_keypoint, held, &cfg.keypoints, &mut describe_frame, &mut rng, &mut chance_rng, &mut |n| progress(base + n, total, mode))?;
-            done = base + lookups;
-            if rows.is_empty() {
-                println!("keypoints: skipped, no two held-out scenes show a keypoint of objects of one class");
+    for &mode in &cfg.modes {
+        let within = match mode {
+            EvalMode::WithinScene => true,
+            EvalMode::AcrossScene => false,
+            EvalMode::Keypoints => {
+                let mut describe_frame = |h: &HeldOut, f: usize| describe(&h.scene.path(&names::rgb(f)));
+                let base = done;
+                let rows = crate::keypoints::lookups(cfg.lookups_per_keypoint, held, &cfg.keypoints, &mut describe_frame, &mut rng, &mut chance_rng, &mut |n| progress(base + n, total, mode.name()))?;
+                done = base + lookups;
+                if rows.is_empty() {
+                    println!("keypoints: skipped, no two held-out scenes show a keypoint of objects of one class");
+                    continue;
+                }
+                for (group, g) in crate::keypoints::groups(&rows) {
+                    let (model, chance): (Vec<MatchRow>, Vec<MatchRow>) = g.iter().map(|r| (r.model.clone(), r.chance.clone())).unzip();
+                    let s = summarize_mode(group, &model, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
+                    let line = crate::keypoints::headline(group, &g, &s.model);
+                    let keypoints = crate::keypoints::summarize(&g);
+                    let table = crate::keypoints::table(group, &keypoints);
+                    println!("{line}\n{table}");
+                    headlines.push(line);
+                    headlines.push(table);
+                    summaries.insert(group.to_string(), s);
+                    per_keypoint.insert(group.to_string(), keypoints);
+                }
+                std::fs::write(out.join("keypoints.csv"), crate::keypoints::to_csv(&rows))?;
+                std::fs::write(out.join("keypoints_summary.json"), serde_json::to_vec_pretty(&per_keypoint)?)?;
                 continue;
             }
-            for (group, g) in crate::keypoints::groups(&rows) {
-                let (model, chance): (Vec<MatchRow>, Vec<MatchRow>) = g.iter().map(|r| (r.model.clone(), r.chance.clone())).unzip();
-                let s = summarize_mode(group, &model, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
-                let line = crate::keypoints::headline(group, &g, &s.model);
-                let keypoints = crate::keypoints::summarize(&g);
-                let table = crate::keypoints::table(group, &keypoints);
-                println!("{line}\n{table}");
-                headlines.push(line);
-                headlines.push(table);
-                summaries.insert(group.to_string(), s);
-                per_keypoint.insert(group.to_string(), keypoints);
-            }
-            std::fs::write(out.join("keypoints.csv"), crate::keypoints::to_csv(&rows))?;
-            std::fs::write(out.join("keypoints_summary.json"), serde_json::to_vec_pretty(&per_keypoint)?)?;
-            continue;
-        }
-        let within = mode == "within_scene";
+        };
         if !within && !held.iter().any(|a| held.iter().any(|b| a.index != b.index && a.scene.objects == b.scene.objects)) {
             println!("across_scene: skipped, no two held-out scenes hold the same objects");
             continue;
@@ -128,7 +134,7 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
             let fbv = FrameB { descriptors: &db, mask: &mask, points: &points, tie_salt: salt };
             let pair_rows = crate::metrics::evaluate_pair(&da, &fbv, &truth);
             for ((a, b), r) in truth.iter().zip(&pair_rows) {
-                let ex = [mode.clone(), pairs_done.to_string(), sa.index.to_string(), fa.to_string(), sb.index.to_string(), fb.to_string()];
+                let ex = [mode.to_string(), pairs_done.to_string(), sa.index.to_string(), fa.to_string(), sb.index.to_string(), fb.to_string()];
                 let px = [a % cam.width, a / cam.width, b % cam.width, b / cam.width].map(|v| v.to_string());
                 csv_rows.push((ex.into_iter().chain(px).collect(), r.clone()));
                 chance.push(chance_match(&da, *a, &fbv, *b, &on_mask, &mut |n| chance_rng.below(n)));
@@ -136,13 +142,13 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
             rows.extend(pair_rows);
             pairs_done += 1;
             done += 1;
-            progress(done, total, mode);
+            progress(done, total, mode.name());
         }
-        let s = summarize_mode(mode, &rows, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
-        let line = headline(mode, pairs_done, &s);
+        let s = summarize_mode(mode.name(), &rows, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
+        let line = headline(mode.name(), pairs_done, &s);
         println!("{line}");
         headlines.push(line);
-        summaries.insert(mode.clone(), s);
+        summaries.insert(mode.to_string(), s);
     }
     ensure!(!summaries.is_empty(), "no mode could be evaluated");
     std::fs::write(out.join("matches.csv"), to_csv(&csv_rows, &["mode", "pair", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b", "v_b"]))?;

@@ -10,6 +10,7 @@ use don_dataset::truth::SceneTruth;
 use don_eval::heldout::{EvalConfig, HeldOut, run};
 use don_eval::keypoints::KeypointSources;
 use don_eval::metrics::Descriptors;
+use don_vocab::EvalMode;
 use don_geometry::Keypoint;
 use don_geometry::camera::{Intrinsics, Pose, pose_to_rows};
 use don_geometry::image::{write_depth_png, write_mask_png};
@@ -108,12 +109,12 @@ fn oracle(_: u64, q: [f64; 3]) -> [f32; 3] {
     q.map(|x| x as f32)
 }
 
-fn config(modes: &[&str], chance_seed: u64) -> EvalConfig {
+fn config(modes: &[EvalMode], chance_seed: u64) -> EvalConfig {
     EvalConfig {
         pairs: 6,
         matches_per_pair: 30,
         lookups_per_keypoint: 12,
-        modes: modes.iter().map(|m| m.to_string()).collect(),
+        modes: modes.to_vec(),
         min_translation_m: 0.05,
         area_limit_m: 0.1,
         scatter_pixels: 0,
@@ -151,7 +152,7 @@ fn oracle_descriptors_score_as_the_truth() {
     let held = write_scenes(dir.path());
     let out = dir.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
-    let lines = run(&config(&["within_scene", "across_scene", "keypoints"], 5), &held, &mut truth_descriptors(&held, oracle), &mut |_, _, _| {}, &out).unwrap();
+    let lines = run(&config(&[EvalMode::WithinScene, EvalMode::AcrossScene, EvalMode::Keypoints], 5), &held, &mut truth_descriptors(&held, oracle), &mut |_, _, _| {}, &out).unwrap();
     let summary = read(&out.join("summary.json"));
     for mode in ["within_scene", "across_scene", "keypoints"] {
         let m = &summary[mode];
@@ -200,7 +201,7 @@ fn constant_descriptors_score_as_the_summarys_own_chance() {
     let held = write_scenes(dir.path());
     let out = dir.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
-    let mut cfg = config(&["within_scene", "keypoints"], 5);
+    let mut cfg = config(&[EvalMode::WithinScene, EvalMode::Keypoints], 5);
     (cfg.pairs, cfg.matches_per_pair, cfg.lookups_per_keypoint) = (12, 40, 40);
     let mut constant = |_: &Path| Ok(Descriptors::new(k().width, k().height, 3, vec![0.5; (3 * k().width * k().height) as usize]));
     run(&cfg, &held, &mut constant, &mut |_, _, _| {}, &out).unwrap();
@@ -239,7 +240,7 @@ fn a_lookup_across_instances_lands_in_keypoints_unseen() {
     let held = write_scenes(dir.path());
     let out = dir.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
-    run(&config(&["keypoints"], 5), &held, &mut truth_descriptors(&held, oracle), &mut |_, _, _| {}, &out).unwrap();
+    run(&config(&[EvalMode::Keypoints], 5), &held, &mut truth_descriptors(&held, oracle), &mut |_, _, _| {}, &out).unwrap();
     let rows = csv_rows(&out.join("keypoints.csv"));
     assert_eq!(rows.len(), 24, "12 lookups of each of two keypoints");
     let unseen: Vec<_> = rows.iter().filter(|r| r["object_b"] == "stick_b").collect();
@@ -269,7 +270,7 @@ fn another_chance_seed_leaves_the_models_rows_byte_identical() {
         let out = dir.path().join(format!("out{chance_seed}"));
         std::fs::create_dir_all(&out).unwrap();
         // descriptors that make mistakes (the ends swapped in odd scenes), so rows differ in what they hold
-        run(&config(&["across_scene", "keypoints"], chance_seed), &held, &mut truth_descriptors(&held, mirrored_in_odd_scenes), &mut |_, _, _| {}, &out).unwrap();
+        run(&config(&[EvalMode::AcrossScene, EvalMode::Keypoints], chance_seed), &held, &mut truth_descriptors(&held, mirrored_in_odd_scenes), &mut |_, _, _| {}, &out).unwrap();
         outputs.push(out);
     }
     let bytes = |i: usize, f: &str| std::fs::read(outputs[i].join(f)).unwrap();
@@ -306,7 +307,7 @@ fn the_swap_is_counted_where_the_ends_are_confused() {
     let held = write_scenes(dir.path());
     let out = dir.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
-    run(&config(&["keypoints"], 5), &held, &mut truth_descriptors(&held, mirrored_in_odd_scenes), &mut |_, _, _| {}, &out).unwrap();
+    run(&config(&[EvalMode::Keypoints], 5), &held, &mut truth_descriptors(&held, mirrored_in_odd_scenes), &mut |_, _, _| {}, &out).unwrap();
     let rows = csv_rows(&out.join("keypoints.csv"));
     let num = |r: &BTreeMap<String, String>, c: &str| r[c].parse::<f64>().unwrap();
     let mut swaps = BTreeMap::<String, usize>::new();
