@@ -125,7 +125,7 @@ pub fn kind() -> KindDef {
 
 #[cfg(don_worker)]
 mod run {
-    use super::{CollectParams, Variation, VariationSplit};
+    use super::CollectParams;
     use don::kind::{StageCtx, derive_seed};
 
     pub fn run(p: CollectParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
@@ -174,15 +174,8 @@ mod run {
             placement_radius_m: p.placement_radius_m,
             clutter: p.clutter as usize,
             lighting_variation: p.lighting_variation,
-            variation: match p.variation {
-                Variation::Lab => don_sim::Variation::Lab,
-                Variation::None => don_sim::Variation::None,
-            },
-            variation_split: match p.variation_split {
-                VariationSplit::Train => don_sim::Split::Train,
-                VariationSplit::Heldout => don_sim::Split::Heldout,
-                VariationSplit::Auto => don_sim::Split::of_scene(index),
-            },
+            variation: p.variation.into(),
+            variation_split: don_sim::Split::declared(p.variation_split, index),
             keep_in_view: p.keep_in_view,
             ..don_sim::ScanSpec::default()
         }

@@ -50,6 +50,15 @@ pub enum Variation {
     Lab,
 }
 
+impl From<don_vocab::Variation> for Variation {
+    fn from(v: don_vocab::Variation) -> Self {
+        match v {
+            don_vocab::Variation::Lab => Variation::Lab,
+            don_vocab::Variation::None => Variation::None,
+        }
+    }
+}
+
 /// Which part of the catalogues a scene draws from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -72,6 +81,15 @@ impl Split {
     /// The split a catalogue entry belongs to: every fourth is held out.
     pub fn of_entry(number: usize) -> Split {
         if number % 4 == 3 { Split::Heldout } else { Split::Train }
+    }
+
+    /// The split a pipeline declares for scene `index` (`auto`: [`Split::of_scene`]).
+    pub fn declared(split: don_vocab::VariationSplit, index: u64) -> Split {
+        match split {
+            don_vocab::VariationSplit::Train => Split::Train,
+            don_vocab::VariationSplit::Heldout => Split::Heldout,
+            don_vocab::VariationSplit::Auto => Split::of_scene(index),
+        }
     }
 
     /// Catalogue numbers below `n` of this split.
