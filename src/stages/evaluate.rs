@@ -67,7 +67,7 @@ impl Params for EvaluateParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "held-out scans (their gt/ gives the truth)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<EvaluateParams>("evaluate", 6, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth().with_threads(|p: &EvaluateParams| p.torch_threads);
+    let def = KindDef::new::<EvaluateParams>("evaluate", 7, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth().with_threads(|p: &EvaluateParams| p.torch_threads);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

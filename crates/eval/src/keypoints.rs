@@ -7,14 +7,18 @@
 //! own object), chance's on the same rows beside them, where each match landed (on the object,
 //! swapped: nearer another named keypoint of it than the target), and say whether B's object
 //! was among those the model trained on (`seen`), so class generalisation and instance
-//! specificity are numbers. Per keypoint, [`summarize`] gives the median 3D error, the
-//! fraction within 2 cm, swapped and off the object, over the whole image and on the object,
+//! specificity are numbers. A third way to pick the match uses no truth: among the pixels
+//! the robot's own view of B shows standing on the table ([`AboveTable`]: its sensor depth
+//! and recorded pose against the table its scan's depth shows), which is what a robot that
+//! grasps can do. Per keypoint, [`summarize`] gives the median 3D error, the fraction within
+//! 2 cm, swapped and off the object, over the whole image, above the table and on the object,
 //! the model's beside chance's and the oracle's; [`table`] prints them.
 
-use crate::metrics::{Descriptors, FrameB, MatchRow, chance_match_at, evaluate_match_at, median};
+use crate::metrics::{Descriptors, FrameB, MatchRow, best_among, chance_match_at, evaluate_match_at, median};
 use anyhow::Result;
 use don_dataset::rng::SplitMix64;
 use don_geometry::Keypoint;
+use don_geometry::survey::{SurveyParams, Table, above_table, spread, survey};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -74,6 +78,35 @@ pub struct KeypointRow {
     /// error (0 where it has a true depth, as it always has: the keypoint's pixel shows it).
     pub oracle_landing: Landing,
     pub oracle_error_m: f64,
+    /// The match among the pixels the robot sees standing on B's table.
+    pub above_table: AboveTable,
+}
+
+/// The best match among the pixels of B whose sensor depth stands more than [`ABOVE_TABLE_M`]
+/// above the table of B's scan (its dominant plane, surveyed from the scan's own depth and
+/// recorded poses: no truth), and chance's pick among the same pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AboveTable {
+    /// The model's pick and chance's (None: no pixel above the table).
+    pub model: Option<u32>,
+    pub chance: Option<u32>,
+    /// Their 3D errors, metres (NaN without a pick or a true depth there).
+    pub model_error_m: f64,
+    pub chance_error_m: f64,
+    pub model_landing: Landing,
+    pub chance_landing: Landing,
+    /// Whether the true pixel is among those above the table.
+    pub truth_above: bool,
+}
+
+/// A pixel this high above the table is on something standing on it, metres: above the
+/// sensor's noise on the table and below the thinnest part that is clicked.
+pub const ABOVE_TABLE_M: f64 = 0.01;
+
+/// The table of a scan, surveyed from 8 of its frames' sensor depth and recorded poses.
+fn table_of(h: &HeldOut) -> Result<Option<Table>> {
+    let frames = spread(h.scene.frames(), 8).into_iter().map(|f| Ok((f, h.scene.depth(f)?, h.scene.poses[f]))).collect::<Result<Vec<_>>>()?;
+    Ok(survey(&frames, &h.scene.camera, &SurveyParams::default()).table)
 }
 
 /// A (scene, object) with the keypoint of that name.
@@ -112,6 +145,7 @@ pub fn lookups(
     }
     let keys: BTreeSet<(&str, &str)> = holders.iter().map(|h| (h.class, h.keypoint.name.as_str())).collect();
     let mut rows = Vec::new();
+    let mut tables = Tables::default();
     for (class, name) in keys {
         // A's click and its descriptors are the same for every lookup from that scene: kept
         // for this keypoint's lookups (a frame per scene), not read and described again.
@@ -126,7 +160,7 @@ pub fn lookups(
                 break;
             }
             let b = partners[rng.below(partners.len())];
-            let Some(row) = lookup(a, b, held_keypoints(sources, b), sources, &mut clicks, describe, rng, chance_rng)? else { continue };
+            let Some(row) = lookup(a, b, held_keypoints(sources, b), sources, &mut clicks, &mut tables, describe, rng, chance_rng)? else { continue };
             rows.push(row);
             got += 1;
             progress(rows.len() as u64);
@@ -145,6 +179,10 @@ fn held_keypoints<'s>(sources: &'s KeypointSources, b: &Holder<'_>) -> Vec<&'s K
 #[derive(Default)]
 struct Clicks(BTreeMap<(u64, String), Option<(usize, u32, u32, Descriptors)>>);
 
+/// Per scene, its table (None: its depth shows no plane).
+#[derive(Default)]
+struct Tables(BTreeMap<u64, Option<Table>>);
+
 /// One lookup of A's keypoint in B (None: A or B does not show it).
 #[allow(clippy::too_many_arguments)]
 fn lookup(
@@ -153,6 +191,7 @@ fn lookup(
     others: Vec<&Keypoint>,
     sources: &KeypointSources,
     clicks: &mut Clicks,
+    tables: &mut Tables,
     describe: &mut dyn FnMut(&HeldOut, usize) -> Result<Descriptors>,
     rng: &mut SplitMix64,
     chance_rng: &mut SplitMix64,
@@ -203,6 +242,32 @@ fn lookup(
         Some(p) => landing(mask[p as usize], points(p), target, &others),
         None => Landing { on_object: false, swapped: false },
     };
+    // What the robot sees standing on B's table; without a table, every pixel with a reading.
+    let table = match tables.0.entry(b.held.index) {
+        std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+        std::collections::btree_map::Entry::Vacant(e) => e.insert(table_of(b.held)?),
+    };
+    let depth_b = b.held.scene.depth(fb)?;
+    let above = match table {
+        Some(t) => above_table(&depth_b, &b.held.scene.poses[fb], &cam, t, ABOVE_TABLE_M),
+        None => depth_b.data.iter().map(|&z| z > 0.0).collect(),
+    };
+    let above_px: Vec<u32> = (0..above.len() as u32).filter(|&p| above[p as usize]).collect();
+    let model_above = best_among(da.at(pa), &db, &above_px, salt, pa);
+    let chance_above = (!above_px.is_empty()).then(|| above_px[chance_rng.below(above_px.len())]);
+    let error = |p: Option<u32>| match (p.and_then(points), points(pb)) {
+        (Some(x), Some(y)) => ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt(),
+        _ => f64::NAN,
+    };
+    let above_table = AboveTable {
+        model: model_above,
+        chance: chance_above,
+        model_error_m: error(model_above),
+        chance_error_m: error(chance_above),
+        model_landing: land(model_above),
+        chance_landing: land(chance_above),
+        truth_above: above[pb as usize],
+    };
     Ok(Some(KeypointRow {
         class: a.class.to_string(),
         keypoint: a.keypoint.name.clone(),
@@ -221,6 +286,7 @@ fn lookup(
         chance_landing: [land(Some(chance_at.image)), land(chance_at.object)],
         oracle_landing: land(Some(pb)),
         oracle_error_m: if points(pb).is_some() { 0.0 } else { f64::NAN },
+        above_table,
     }))
 }
 
@@ -242,6 +308,7 @@ pub fn groups(rows: &[KeypointRow]) -> Vec<(&'static str, Vec<&KeypointRow>)> {
 pub fn to_csv(rows: &[KeypointRow]) -> String {
     let extra = [
         "class", "keypoint", "object_a", "object_b", "seen", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b", "v_b", "on_object", "swapped", "swapped_masked",
+        "norm_diff_pred_3d_above_table", "on_object_above_table", "swapped_above_table", "truth_above_table",
     ];
     let mut csv_rows = Vec::new();
     for r in rows {
@@ -264,7 +331,9 @@ pub fn to_csv(rows: &[KeypointRow]) -> String {
         let px = [r.pixel_a.0, r.pixel_a.1, r.pixel_b.0, r.pixel_b.1].map(|v| v.to_string());
         let [image, object] = r.model_landing;
         let landed = [image.on_object, image.swapped, object.swapped].map(|b| (b as u8).to_string());
-        csv_rows.push((ex.into_iter().chain(px).chain(landed).collect(), r.model.clone()));
+        let t = &r.above_table;
+        let above = [format!("{}", t.model_error_m)].into_iter().chain([t.model_landing.on_object, t.model_landing.swapped, t.truth_above].map(|b| (b as u8).to_string()));
+        csv_rows.push((ex.into_iter().chain(px).chain(landed).chain(above).collect(), r.model.clone()));
     }
     crate::metrics::to_csv(&csv_rows, &extra)
 }
@@ -280,10 +349,12 @@ pub struct Scores {
     pub off_object: f64,
 }
 
-/// The match over the whole image and restricted to the object.
+/// The match over the whole image, among what the robot sees above the table, and
+/// restricted to the object (the truth's mask).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Picks {
     pub image: Scores,
+    pub above_table: Scores,
     pub object: Scores,
 }
 
@@ -327,13 +398,15 @@ pub fn summarize(rows: &[&KeypointRow]) -> Vec<KeypointSummary> {
                 lookups: g.len(),
                 model: Picks {
                     image: scores(&col(&|r| r.model.norm_diff_pred_3d), &land(&|r| r.model_landing[0])),
+                    above_table: scores(&col(&|r| r.above_table.model_error_m), &land(&|r| r.above_table.model_landing)),
                     object: scores(&col(&|r| r.model.norm_diff_pred_3d_masked), &land(&|r| r.model_landing[1])),
                 },
                 chance: Picks {
                     image: scores(&col(&|r| r.chance.norm_diff_pred_3d), &land(&|r| r.chance_landing[0])),
+                    above_table: scores(&col(&|r| r.above_table.chance_error_m), &land(&|r| r.above_table.chance_landing)),
                     object: scores(&col(&|r| r.chance.norm_diff_pred_3d_masked), &land(&|r| r.chance_landing[1])),
                 },
-                oracle: Picks { image: oracle.clone(), object: oracle },
+                oracle: Picks { image: oracle.clone(), above_table: oracle.clone(), object: oracle },
             }
         })
         .collect()
@@ -346,7 +419,12 @@ pub fn table(group: &str, summaries: &[KeypointSummary]) -> String {
     let cm = |s: &Scores| if s.median_error_3d_m.is_finite() { format!("{:.1}", 100.0 * s.median_error_3d_m) } else { "–".to_string() };
     let pct = |x: f64| format!("{:.0}%", 100.0 * x);
     for k in summaries {
-        for (over, m, c, o) in [("image", &k.model.image, &k.chance.image, &k.oracle.image), ("object", &k.model.object, &k.chance.object, &k.oracle.object)] {
+        let over = [
+            ("image", &k.model.image, &k.chance.image, &k.oracle.image),
+            ("above the table", &k.model.above_table, &k.chance.above_table, &k.oracle.above_table),
+            ("object (truth's mask)", &k.model.object, &k.chance.object, &k.oracle.object),
+        ];
+        for (over, m, c, o) in over {
             t.rows.push(vec![
                 format!("{}/{}", k.class, k.keypoint),
                 k.lookups.to_string(),
@@ -358,7 +436,7 @@ pub fn table(group: &str, summaries: &[KeypointSummary]) -> String {
             ]);
         }
     }
-    format!("{group} per keypoint: model (chance: a random pixel of the image or of the object, on the same lookups; oracle: the true pixel)\n{}", t.markdown().trim_end())
+    format!("{group} per keypoint: model (chance: a random pixel of the image, above the table or of the object, on the same lookups; oracle: the true pixel)\n{}", t.markdown().trim_end())
 }
 
 /// One group's headline: the model's median pixel and 3D error and fraction closer, each with

@@ -171,6 +171,14 @@ pub fn evaluate_match_at(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> (
     (row, BestMatch { image: best, object: has_mask.then_some(best_m) })
 }
 
+/// The best match of `query` among `candidates` (pixels of B), ties broken as in
+/// [`evaluate_match`] by the hash of (`salt`, `a`, pixel); None when there are no candidates.
+pub fn best_among(query: &[f32], d: &Descriptors, candidates: &[u32], salt: u64, a: u32) -> Option<u32> {
+    let salt = don_geometry::rng::mix_seed(salt, a as u64);
+    let key = |p: u32| (dist2(query, d.at(p)), don_geometry::rng::mix_seed(salt, p as u64));
+    candidates.iter().copied().map(|p| (key(p), p)).min_by(|(x, _), (y, _)| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1))).map(|(_, p)| p)
+}
+
 /// What chance scores on the true match (pixel `a` of A, pixel `b` of B):
 /// the row of a "best match" drawn uniformly at random, over the whole image
 /// for the unmasked columns and over B's mask (`on_mask`, its pixels) for the

@@ -65,6 +65,8 @@ fn write_scenes(root: &Path) -> Vec<HeldOut> {
         for (i, pose) in poses.iter().enumerate() {
             let (depth, ids) = scene.render(&k, pose);
             write_depth_png(dir.join(format!("gt/{i:06}_depth.png")), &depth, 0.0001).unwrap();
+            // the sensor's depth: the same, in millimetres
+            write_depth_png(dir.join(names::depth(i)), &depth, 0.001).unwrap();
             write_mask_png(dir.join(format!("gt/{i:06}_object.png")), &ids).unwrap();
             // one link per object: the link ids are the object ids
             write_mask_png(dir.join(format!("gt/{i:06}_link.png")), &ids).unwrap();
@@ -177,7 +179,7 @@ fn oracle_descriptors_score_as_the_truth() {
     for name in ["head", "tail"] {
         let k = at(&per, "keypoints", name);
         assert_eq!(k["lookups"], 12, "{k}");
-        for over in ["image", "object"] {
+        for over in ["image", "above_table", "object"] {
             let (m, o) = (&k["model"][over], &k["oracle"][over]);
             assert_eq!((m["within_2cm"].as_f64(), m["swapped"].as_f64(), m["off_object"].as_f64()), (Some(1.0), Some(0.0), Some(0.0)), "{name} {over}: {k}");
             // about a pixel's footprint (3 mm at 30 cm) from the truth
@@ -187,9 +189,11 @@ fn oracle_descriptors_score_as_the_truth() {
         // chance on the object lands on the wrong half about half the time, and mostly off it over the image
         assert!(k["chance"]["object"]["swapped"].as_f64().unwrap() > 0.1, "{k}");
         assert!(k["chance"]["image"]["off_object"].as_f64().unwrap() > 0.5, "{k}");
+        // the stick is all that stands on the table: above it, chance is on the stick
+        assert!(k["chance"]["above_table"]["off_object"].as_f64().unwrap() < 0.1, "{k}");
     }
     let text = lines.join("\n");
-    assert!(text.contains("| stick/tail | 12 | object | "), "the headline's table: {text}");
+    assert!(text.contains("| stick/tail | 12 | above the table | ") && text.contains("| stick/tail | 12 | object (truth's mask) | "), "the headline's table: {text}");
 }
 
 /// Descriptors without information (every pixel the same): the model's numbers are chance's

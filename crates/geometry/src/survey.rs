@@ -205,6 +205,30 @@ pub fn survey(frames: &[(usize, DepthImage, Pose)], camera: &Intrinsics, p: &Sur
     Survey { frames: out, table, low, high, median_m, points }
 }
 
+impl Table {
+    /// Height of a world point above the table, metres (positive on the cameras' side).
+    pub fn height(&self, p: &Point3<f64>) -> f64 {
+        Vector3::from(self.normal).dot(&p.coords) + self.offset
+    }
+}
+
+/// The pixels of one frame whose depth reading stands more than `min_height_m` above `table`:
+/// what the robot's own view shows on the table (the object, others beside it), from its
+/// sensor and recorded pose alone. A pixel without a reading is not above it.
+pub fn above_table(depth: &DepthImage, camera_to_world: &Pose, camera: &Intrinsics, table: &Table, min_height_m: f64) -> Vec<bool> {
+    let mut out = vec![false; (depth.width * depth.height) as usize];
+    for v in 0..depth.height {
+        for u in 0..depth.width {
+            let z = depth.get(u, v) as f64;
+            if z > 0.0 && z.is_finite() {
+                let p = camera_to_world * camera.backproject(u as f64, v as f64, z);
+                out[(v * depth.width + u) as usize] = table.height(&p) > min_height_m;
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -216,6 +240,35 @@ mod tests {
         let poses = orbit_poses(n, Point3::new(0.0, 0.0, 0.05), (0.55, 0.7), elevation, 7);
         let frames = poses.iter().enumerate().map(|(i, p)| (i, scene.render(&k, p).0, *p)).collect();
         (k, frames, poses)
+    }
+
+    #[test]
+    fn above_the_table_is_what_stands_on_it() {
+        // The synthetic tabletop: a table at z = 0 with a ball, a box and a can on it; the
+        // renderer's object ids say which pixels show an object (the ball's underside within
+        // 1 cm of the table may go either way).
+        let (k, frames, poses) = scan(6, (35.0, 60.0));
+        let s = survey(&frames, &k, &SurveyParams::default());
+        let t = s.table.expect("a table");
+        let (_, depth, pose) = &frames[2];
+        let ids = SyntheticScene::tabletop().render(&k, &poses[2]).1;
+        let above = above_table(depth, pose, &k, &t, 0.01);
+        let (mut agree, mut n, mut on) = (0, 0, 0);
+        for v in 0..depth.height {
+            for u in 0..depth.width {
+                let z = depth.get(u, v) as f64;
+                if z <= 0.0 {
+                    assert!(!above[(v * depth.width + u) as usize]);
+                    continue;
+                }
+                let truth = ids.get(u, v) != 0;
+                n += 1;
+                on += truth as usize;
+                agree += (truth == above[(v * depth.width + u) as usize]) as usize;
+            }
+        }
+        assert!(on > 50 && on < n - 50, "the frame sees objects and table: {on} of {n}");
+        assert!(agree as f64 / n as f64 > 0.99, "{agree} of {n}");
     }
 
     #[test]
