@@ -7,7 +7,7 @@
 use crate::error::{ImportError, Result};
 use crate::yaml::{self, Marked};
 use crate::{Frame, Log};
-use don_geometry::camera::{Intrinsics, Pose};
+use don_geometry::camera::Pose;
 use std::path::{Path, PathBuf};
 
 pub const POSE_FILE: &str = "pose_data.yaml";
@@ -26,9 +26,9 @@ pub fn images_dir(root: &Path) -> Result<PathBuf> {
 pub fn read(root: &Path) -> Result<Log> {
     let dir = images_dir(root)?;
     let camera_file = dir.join(CAMERA_FILE);
-    let camera = read_camera_info(&camera_file)?;
+    let camera = crate::camera::read_camera_info(&camera_file)?;
     let pose_file = dir.join(POSE_FILE);
-    let text = read_text(&pose_file)?;
+    let text = crate::read_text(&pose_file)?;
     let doc = yaml::parse(&text, &pose_file)?;
     let mut entries: Vec<(u64, &Marked, &Marked)> = Vec::new();
     for (k, v) in doc.entries(&pose_file)? {
@@ -62,10 +62,6 @@ pub fn read(root: &Path) -> Result<Log> {
     Ok(Log { root: root.to_path_buf(), camera, camera_file, depth_scale: don_dataset::scene::DEPTH_SCALE, frames })
 }
 
-pub(crate) fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| ImportError::file(path, format!("cannot read: {e}")))
-}
-
 fn read_pose(m: &Marked, file: &Path, n: u64) -> Result<Pose> {
     let q = m.need("quaternion", file)?;
     let t = m.need("translation", file)?;
@@ -74,22 +70,3 @@ fn read_pose(m: &Marked, file: &Path, n: u64) -> Result<Pose> {
     Ok(Pose::from_parts(nalgebra::Translation3::new(c(t, "x")?, c(t, "y")?, c(t, "z")?), rot))
 }
 
-/// ROS `camera_info.yaml`: `image_width`, `image_height`, `camera_matrix: {rows: 3, cols: 3, data: [fx, 0, cx, 0, fy, cy, 0, 0, 1]}`
-/// (also read as a plain folder's intrinsics).
-pub fn read_camera_info(path: &Path) -> Result<Intrinsics> {
-    let text = read_text(path)?;
-    let doc = yaml::parse(&text, path)?;
-    camera_from_yaml(&doc, path)
-}
-
-pub(crate) fn camera_from_yaml(doc: &Marked, path: &Path) -> Result<Intrinsics> {
-    let w = doc.need("image_width", path)?.u32(path)?;
-    let h = doc.need("image_height", path)?.u32(path)?;
-    let k = doc.need("camera_matrix", path)?;
-    let data = k.need("data", path)?;
-    let v: Vec<f64> = data.seq(path)?.iter().map(|x| x.f64(path)).collect::<Result<_>>()?;
-    if v.len() != 9 {
-        return Err(ImportError::at(path, data.line, format!("camera_matrix.data has {} numbers, a 3×3 matrix has 9", v.len())));
-    }
-    crate::folder::intrinsics(w, h, [v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]], path, data.line)
-}

@@ -6,8 +6,8 @@
 //! YAML; the depth scale declared.
 
 use crate::error::{ImportError, Result};
-use crate::{FolderLayout, Frame, Log, yaml};
-use don_geometry::camera::{Intrinsics, Pose, pose_from_rows};
+use crate::{FolderLayout, Frame, Log};
+use don_geometry::camera::{Pose, pose_from_rows};
 use don_vocab::PoseFormat;
 use std::path::{Path, PathBuf};
 
@@ -17,7 +17,7 @@ pub fn read(root: &Path, layout: &FolderLayout) -> Result<Log> {
             .fix("set depth_scale to metres per depth unit: 0.001 for millimetres (most sensors' 16-bit PNGs), 0.0001 for 0.1 mm"));
     }
     let camera_file = root.join(&layout.intrinsics);
-    let camera = read_intrinsics(&camera_file)?;
+    let camera = crate::camera::read_intrinsics(&camera_file)?;
     let (rgb_dir, depth_dir) = (root.join(&layout.rgb_dir), root.join(&layout.depth_dir));
     let rgb = pngs(&rgb_dir)?;
     let depth = pngs(&depth_dir)?;
@@ -53,7 +53,7 @@ fn pngs(dir: &Path) -> Result<Vec<String>> {
 
 /// (line, pose) per frame.
 pub fn read_poses(path: &Path, format: PoseFormat) -> Result<Vec<(usize, Pose)>> {
-    let text = crate::authors::read_text(path)?;
+    let text = crate::read_text(path)?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let n = i + 1;
@@ -89,69 +89,6 @@ pub fn read_poses(path: &Path, format: PoseFormat) -> Result<Vec<(usize, Pose)>>
         return Err(ImportError::file(path, "holds no pose"));
     }
     Ok(out)
-}
-
-/// Intrinsics from JSON or YAML (by extension): `{width, height, fx, fy, cx, cy}`,
-/// `{width, height, K: [[fx,0,cx],[0,fy,cy],[0,0,1]]}`, or ROS camera_info.
-pub fn read_intrinsics(path: &Path) -> Result<Intrinsics> {
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-    let text = crate::authors::read_text(path)?;
-    match ext.as_str() {
-        "json" => {
-            let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| ImportError::at(path, e.line(), format!("not JSON: {e}")))?;
-            let line_of = |key: &str| text.lines().position(|l| l.contains(&format!("\"{key}\""))).map_or(1, |i| i + 1);
-            let num = |key: &str| -> Result<f64> {
-                v.get(key).and_then(|x| x.as_f64()).ok_or_else(|| ImportError::at(path, line_of(key), format!("`{key}` must be a number")))
-            };
-            let size = |key: &str| -> Result<u32> {
-                let x = v.get(key).or_else(|| v.get(format!("image_{key}").as_str()));
-                x.and_then(|x| x.as_u64()).and_then(|x| u32::try_from(x).ok()).ok_or_else(|| ImportError::at(path, line_of(key), format!("`{key}` must be a whole number of pixels")))
-            };
-            let (w, h) = (size("width")?, size("height")?);
-            let k = if let Some(k) = v.get("K") {
-                let flat: Vec<f64> = match k.as_array() {
-                    Some(rows) => rows.iter().flat_map(|r| r.as_array().cloned().unwrap_or_else(|| vec![r.clone()])).filter_map(|x| x.as_f64()).collect(),
-                    None => Vec::new(),
-                };
-                if flat.len() != 9 {
-                    return Err(ImportError::at(path, line_of("K"), "`K` must be a 3×3 matrix of numbers"));
-                }
-                std::array::from_fn(|i| flat[i])
-            } else {
-                [num("fx")?, 0.0, num("cx")?, 0.0, num("fy")?, num("cy")?, 0.0, 0.0, 1.0]
-            };
-            intrinsics(w, h, k, path, line_of(if v.get("K").is_some() { "K" } else { "fx" }))
-        }
-        "yaml" | "yml" => {
-            let doc = yaml::parse(&text, path)?;
-            if doc.get("camera_matrix").is_some() {
-                return crate::authors::camera_from_yaml(&doc, path);
-            }
-            let c = |k: &str| doc.need(k, path)?.f64(path);
-            let k = [c("fx")?, 0.0, c("cx")?, 0.0, c("fy")?, c("cy")?, 0.0, 0.0, 1.0];
-            intrinsics(doc.need("width", path)?.u32(path)?, doc.need("height", path)?.u32(path)?, k, path, doc.need("fx", path)?.line)
-        }
-        _ => Err(ImportError::file(path, "intrinsics must be a .json or .yaml file")),
-    }
-}
-
-/// A pinhole camera from a row-major K: no skew, last row [0 0 1], positive
-/// focal lengths, the principal point inside the image.
-pub fn intrinsics(w: u32, h: u32, k: [f64; 9], path: &Path, line: usize) -> Result<Intrinsics> {
-    let bad = |what: String| Err(ImportError::at(path, line, what));
-    if w == 0 || h == 0 {
-        return bad(format!("image size {w}×{h}"));
-    }
-    if k[1] != 0.0 || k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
-        return bad(format!("K = {k:?} is not [fx 0 cx; 0 fy cy; 0 0 1] (skew and projective terms are not modelled)"));
-    }
-    if !(k[0] > 0.0 && k[4] > 0.0) {
-        return bad(format!("focal lengths fx {} and fy {} must be > 0 pixels", k[0], k[4]));
-    }
-    if !((0.0..=w as f64).contains(&k[2]) && (0.0..=h as f64).contains(&k[5])) {
-        return bad(format!("principal point ({}, {}) is outside the {w}×{h} image", k[2], k[5]));
-    }
-    Ok(Intrinsics::new(w, h, k[0], k[4], k[2], k[5]))
 }
 
 /// The default places of a folder log's parts.

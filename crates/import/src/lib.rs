@@ -14,6 +14,7 @@
 //! are already in the scene format byte for byte and converts the others.
 
 pub mod authors;
+pub mod camera;
 pub mod error;
 pub mod export;
 pub mod folder;
@@ -182,6 +183,11 @@ fn write_depth(src: &Path, dst: &Path, scale: f64) -> anyhow::Result<bool> {
     });
     don_geometry::image::write_png_u16(dst, &mm)?;
     Ok(false)
+}
+
+/// A text file of the log; failing to read it is an error naming the file.
+pub(crate) fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|e| ImportError::file(path, format!("cannot read: {e}")))
 }
 
 /// A rotation from a quaternion that must be unit to 1e-3 (then normalised):
