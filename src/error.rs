@@ -25,7 +25,7 @@ pub enum Error {
     #[error("{} stage(s) failed: {}", .0.len(), .0.join(", "))]
     StagesFailed(Vec<String>, bool),
     /// A recomputation of a published key gave other content; the published artifact is kept.
-    #[error("recomputed to other content than its published artifact {} (digest {} now, {} published); the published artifact is kept and {kept}", crate::cache::short(.key), crate::cache::short(.rebuilt), crate::cache::short(.published))]
+    #[error("recomputed to other content than its published artifact {} (digest {} now, {} published); the published artifact is kept and {kept}", short(.key), short(.rebuilt), short(.published))]
     NotReproducible { key: String, published: String, rebuilt: String, kept: String },
     #[error("interrupted; finished stages are kept")]
     Interrupted,
@@ -35,6 +35,11 @@ pub enum Error {
     Io(#[from] std::io::Error),
     #[error("{0:#}")]
     Other(#[from] anyhow::Error),
+}
+
+/// A key or digest as messages show it: its first 12 hex digits.
+pub fn short(hex: &str) -> &str {
+    &hex[..hex.len().min(12)]
 }
 
 fn render_diagnostics(d: &[Diagnostic]) -> String {

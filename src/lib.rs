@@ -7,6 +7,7 @@ extern crate self as don;
 
 pub mod cache;
 pub mod cli;
+pub mod comparison;
 pub mod diagnostic;
 pub mod engine;
 pub mod error;

@@ -88,8 +88,8 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
         // After the output is complete: the report may read ground truth, the run could not.
         let rctx = ReportCtx { inputs: open(&artifacts, true), output: job.out.clone(), threads: job.threads };
         let value = report(&job.params, &rctx).map_err(|e| anyhow::anyhow!("quality report: {e:#}"))?;
-        std::fs::write(job.out.join("report.json"), serde_json::to_vec_pretty(&value)?)?;
-        eprintln!("don worker: wrote report.json");
+        std::fs::write(job.out.join(crate::kind::REPORT), serde_json::to_vec_pretty(&value)?)?;
+        eprintln!("don worker: wrote {}", crate::kind::REPORT);
     }
     Ok(())
 }

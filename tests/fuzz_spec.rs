@@ -67,7 +67,7 @@ fn load(dir: &Path, bytes: &[u8], registry: &don::kind::Registry) {
         let _ = don::spec::load_pipeline(&file, registry);
         return;
     };
-    if don::cli::is_suite(text) {
+    if don::spec::is_suite(text) {
         std::fs::write(&file, bytes).unwrap();
         let _ = don::spec::load_suite(&file, registry);
     } else if let Ok((source, table)) = don::spec::parse_file(&file, text.to_string()) {

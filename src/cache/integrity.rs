@@ -21,7 +21,8 @@
 //! input still has that fingerprint may have read the damage, and
 //! `--remove-damaged` removes it with the input.
 
-use super::{Cache, META_DIR, Provenance, digest_dir, short};
+use super::{Cache, META_DIR, Provenance, digest_dir};
+use crate::error::short;
 use std::collections::{BTreeMap, BTreeSet};
 use std::io;
 use std::os::unix::fs::MetadataExt;

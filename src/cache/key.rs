@@ -61,7 +61,3 @@ pub fn canonical_json(v: &serde_json::Value) -> String {
     }
 }
 
-/// A short form for people (12 hex digits).
-pub fn short(key: &str) -> &str {
-    &key[..key.len().min(12)]
-}

@@ -37,10 +37,10 @@ mod view;
 
 pub use digest::{META_DIR, digest_dir};
 pub use index::{Head, Index};
-pub use key::{KeyInput, canonical_json, short, stage_key};
-pub use view::{make_view, views_dir};
+pub use key::{KeyInput, canonical_json, stage_key};
+pub use view::{GROUND_TRUTH_DIR, make_view, views_dir};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, short};
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::path::{Path, PathBuf};

@@ -10,6 +10,9 @@
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
+/// The folder of ground truth in an artifact (a scene's `gt/`), which views leave out.
+pub const GROUND_TRUTH_DIR: &str = "gt";
+
 /// A view of `artifact` at `view` (which must not exist).
 pub fn make_view(artifact: &Path, view: &Path) -> Result<()> {
     std::fs::create_dir_all(view).map_err(|e| Error::cache(view, format!("cannot create an input view: {e}")))?;
@@ -21,7 +24,7 @@ fn mirror(from: &Path, to: &Path, top: bool) -> Result<()> {
     for e in std::fs::read_dir(from).map_err(|e| err(from, e))? {
         let e = e.map_err(|e| err(from, e))?;
         let name = e.file_name();
-        if name == "gt" || (top && name == super::META_DIR) {
+        if name == GROUND_TRUTH_DIR || (top && name == super::META_DIR) {
             continue;
         }
         let (src, dst) = (e.path(), to.join(&name));

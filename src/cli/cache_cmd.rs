@@ -31,7 +31,7 @@ pub fn verify(app: &App, remove_damaged: bool) -> Result<()> {
         for key in &verdict.remove {
             cache.remove_artifact(key)?;
             index.remove_record(key)?;
-            println!("removed {}", crate::cache::short(key));
+            println!("removed {}", crate::error::short(key));
         }
         for key in index.record_keys()? {
             if !cache.artifact_path(&key).exists() {

@@ -9,6 +9,7 @@ use super::App;
 use crate::cache::Index;
 use crate::engine::{Freshness, Graph, NodeId, explain, freshness};
 use crate::error::{Error, Result};
+use crate::kind::Output;
 use std::path::Path;
 
 pub fn authors(app: &App, file: &Path, stage: &str, dir: &Path) -> Result<()> {
@@ -29,12 +30,13 @@ pub fn authors(app: &App, file: &Path, stage: &str, dir: &Path) -> Result<()> {
             stack.extend(graph.nodes[n].inputs.iter().rev());
         }
     }
-    let find = |kind: &str| order.iter().copied().find(|n| graph.nodes[*n].def.fills() == kind);
-    let Some(scenes) = find("collect") else {
+    // The nearest ancestor whose kind writes it.
+    let find = |output: Output| order.iter().copied().find(|n| graph.nodes[*n].def.writes(output));
+    let Some(scenes) = find(Output::Scenes) else {
         return Err(Error::usage_with_help(format!("stage `{stage}` has no scenes above it (no collect or import stage among its inputs)"), "name a collect, import, fuse or mask stage"));
     };
     let mut paths = Vec::new();
-    for n in [Some(scenes), find("fuse"), find("mask")] {
+    for n in [Some(scenes), find(Output::RenderedDepth), find(Output::Masks)] {
         let Some(n) = n else { paths.push(None); continue };
         let name = &graph.nodes[n].uses[0].1;
         match &fresh[n] {
@@ -48,12 +50,13 @@ pub fn authors(app: &App, file: &Path, stage: &str, dir: &Path) -> Result<()> {
     if dir.exists() && std::fs::read_dir(dir)?.next().is_some() {
         return Err(Error::usage_with_help(format!("{} exists and is not empty", dir.display()), "export into a new or empty folder"));
     }
-    let root = paths[0].clone().expect("scenes");
-    let mut names: Vec<String> = std::fs::read_dir(root.join("scenes"))?.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let root = paths[0].clone().expect("the scenes' stage is found above");
+    let scenes_dir = Output::Scenes.path();
+    let mut names: Vec<String> = std::fs::read_dir(root.join(scenes_dir))?.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
     names.sort();
     for name in &names {
-        let per = |i: usize| paths[i].as_ref().map(|p| p.join("scenes").join(name));
-        let done = don_import::export::export_scene(&root.join("scenes").join(name), per(1).as_deref(), per(2).as_deref(), &dir.join(name))?;
+        let per = |i: usize| paths[i].as_ref().map(|p| p.join(scenes_dir).join(name));
+        let done = don_import::export::export_scene(&root.join(scenes_dir).join(name), per(1).as_deref(), per(2).as_deref(), &dir.join(name))?;
         if !app.quiet {
             let extra = [(done.rendered, "rendered depth"), (done.masks, "masks")].iter().filter(|x| x.0).map(|x| x.1).collect::<Vec<_>>();
             let extra = if extra.is_empty() { String::new() } else { format!(", with {}", extra.join(" and ")) };

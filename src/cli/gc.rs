@@ -3,7 +3,8 @@
 //! stage would be fresh with), plus build folders of dead processes.
 
 use super::App;
-use crate::cache::{Index, remove_tree, short};
+use crate::cache::{Index, remove_tree};
+use crate::error::short;
 use crate::engine::{Freshness, Graph, freshness};
 use crate::error::{Error, Result};
 use std::collections::BTreeSet;

@@ -15,7 +15,7 @@ mod view;
 use crate::cache::Cache;
 use crate::error::{Error, Result};
 use crate::kind::Registry;
-use crate::spec::{Pipeline, load_pipeline, load_suite};
+use crate::spec::Pipeline;
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
 
@@ -200,22 +200,7 @@ impl App {
 
 /// A pipeline file, or every variant of a suite file.
 pub fn load_file(registry: &Registry, file: &Path) -> Result<Vec<Pipeline>> {
-    if !file.exists() {
-        return Err(Error::usage(format!("{} does not exist", file.display())));
-    }
-    let text = crate::spec::read_declaration(file)?;
-    if is_suite(&text) {
-        Ok(load_suite(file, registry)?.variants.into_iter().map(|v| v.pipeline).collect())
-    } else {
-        Ok(vec![load_pipeline(file, registry)?])
-    }
-}
-
-/// A suite file has a top-level `suite` table (decided by the parsed
-/// tables, so a `[suite]` line inside a string is not one). Text that does
-/// not parse goes to the pipeline loader, which says where it breaks.
-pub fn is_suite(text: &str) -> bool {
-    toml::de::DeTable::parse(text).is_ok_and(|t| t.get_ref().contains_key("suite"))
+    Ok(crate::spec::load(file, registry)?.pipelines())
 }
 
 /// Parse the command line, run, print any error; returns the exit code.

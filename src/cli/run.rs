@@ -20,7 +20,7 @@ pub fn run(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<(Graph, Ru
         for (pi, p) in graph.pipelines.iter().enumerate() {
             for s in &p.stages {
                 let Some(prov) = summary.provenance.get(&graph.by_stage[&(pi, s.name.clone())]) else { continue };
-                if let Ok(text) = std::fs::read_to_string(cache.artifact_path(&prov.key).join("headline.txt")) {
+                if let Ok(text) = std::fs::read_to_string(cache.artifact_path(&prov.key).join(crate::kind::HEADLINE)) {
                     let name = if graph.pipelines.len() > 1 { format!("{}:{}", p.name, s.name) } else { s.name.clone() };
                     for line in text.lines() {
                         println!("{name}: {line}");

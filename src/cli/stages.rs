@@ -28,7 +28,7 @@ pub fn stages(app: &App, only: Option<&str>) -> Result<()> {
                     (false, false) => "optional",
                     (false, true) => "any number",
                 };
-                println!("    {:<22} {n}: {}", if s.kind == "*" { "any kind" } else { s.kind }, s.doc);
+                println!("    {:<22} {n}: {}", if s.takes_any_kind() { "any kind" } else { s.kind }, s.doc);
             }
         }
         let fields = (def.params)();

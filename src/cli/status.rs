@@ -1,7 +1,8 @@
 //! `don status FILE`: fresh or stale per stage, and why in words.
 
 use super::App;
-use crate::cache::{Index, short};
+use crate::cache::Index;
+use crate::error::short;
 use crate::engine::{Freshness, Graph, explain, freshness};
 use crate::error::Result;
 use std::path::Path;

@@ -3,9 +3,10 @@
 //! stages (provenance.json) and a summary table (summary.md).
 
 use super::{App, ScheduleArgs};
-use crate::cache::{Cache, Provenance, short};
+use crate::error::short;
+use crate::comparison::comparison;
 use crate::error::Result;
-use crate::spec::{Suite, load_suite};
+use crate::spec::load_suite;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -34,8 +35,8 @@ pub fn suite(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<()> {
         variants.insert(v.name.clone(), serde_json::Value::Object(stages));
     }
     // The compared stage's evaluations, side by side (figures and a table).
-    if let Some(c) = comparison(&suite, &cache, |pi, stage| summary.provenance.get(&graph.by_stage[&(pi, stage.to_string())]).cloned()) {
-        let table = if c.is_grasp { don_eval::grasp::compare(&c.results, &suite.name, &out)? } else { don_eval::suite::compare(&c.results, &suite.name, &out)? };
+    if let Some(c) = comparison(&suite, &app.registry, &cache, |pi, stage| summary.provenance.get(&graph.by_stage[&(pi, stage.to_string())]).cloned()) {
+        let table = c.write(&suite.name, &out)?;
         let _ = writeln!(md, "\n## {}\n\n{table}", c.stage);
     }
     let unique = graph.nodes.len();
@@ -61,38 +62,4 @@ fn refuse_links(out: &Path) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// A suite's compared stage across its variants: the variants whose artifact
-/// of it is published with its output (in suite order), for `don suite`'s
-/// figures and table and `don view`'s comparison.
-pub struct Comparison {
-    pub stage: String,
-    /// grasp artifacts are compared as grasps, evaluate's (and any other kind's) as matches.
-    pub is_grasp: bool,
-    pub results: Vec<don_eval::suite::VariantResult>,
-}
-
-/// The comparison of `suite.compare`, none without one or without any variant's result;
-/// `provenance(variant, stage)` is the published artifact of that variant's stage.
-pub fn comparison(suite: &Suite, cache: &Cache, provenance: impl Fn(usize, &str) -> Option<Provenance>) -> Option<Comparison> {
-    let compare = suite.compare.as_ref()?;
-    let is_grasp = suite.variants.iter().flat_map(|v| &v.pipeline.stages).any(|s| &s.name == compare && s.kind == "grasp");
-    let output = if is_grasp { "summary.json" } else { "cdf.json" };
-    let results: Vec<_> = suite
-        .variants
-        .iter()
-        .enumerate()
-        .filter_map(|(pi, v)| provenance(pi, compare).map(|p| (v, p)))
-        .filter(|(_, p)| cache.artifact_path(&p.key).join(output).exists())
-        .map(|(v, p)| don_eval::suite::VariantResult { name: v.name.clone(), dir: cache.artifact_path(&p.key), digest: p.digest.clone() })
-        .collect();
-    (!results.is_empty()).then(|| Comparison { stage: compare.clone(), is_grasp, results })
-}
-
-impl Comparison {
-    /// The table `don suite` writes into summary.md, as cells.
-    pub fn table(&self) -> anyhow::Result<don_eval::suite::Table> {
-        if self.is_grasp { don_eval::grasp::table(&self.results) } else { don_eval::suite::table(&self.results) }
-    }
 }

@@ -9,7 +9,8 @@
 
 use super::plan::{Graph, NodeId};
 use super::report::Reporter;
-use crate::cache::{Cache, Index, InputRecord, Provenance, short};
+use crate::cache::{Cache, Index, InputRecord, Provenance};
+use crate::error::short;
 use crate::error::{Error, Result};
 use crate::kind::PROGRESS_MARK;
 use crate::worker::{Job, JobInput};

@@ -7,7 +7,8 @@
 //! *key* (see `cache::key`) needs the input artifacts' digests, so it is
 //! known only once the inputs are fresh.
 
-use crate::cache::{Cache, Head, Index, KeyInput, Provenance, canonical_json, short, stage_key};
+use crate::cache::{Cache, Head, Index, KeyInput, Provenance, canonical_json, stage_key};
+use crate::error::short;
 use crate::kind::{KindDef, Registry};
 use crate::spec::Pipeline;
 use std::collections::BTreeMap;

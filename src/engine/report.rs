@@ -2,7 +2,7 @@
 //! once the worker reports a total) and one line per finished stage. When
 //! stderr is not a terminal, only the lines are printed.
 
-use crate::cache::short;
+use crate::error::short;
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::Path;

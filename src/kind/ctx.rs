@@ -2,6 +2,7 @@
 //! firewall), one output directory, a seeded RNG, a progress handle and a
 //! thread budget. A stage should touch nothing else.
 
+use crate::cache::{GROUND_TRUTH_DIR, META_DIR};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::io::Write;
@@ -36,7 +37,7 @@ impl InputArtifact {
         let rel = rel.as_ref();
         for c in rel.components() {
             match c {
-                Component::Normal(n) if n == "gt" && !self.ground_truth_allowed => anyhow::bail!(
+                Component::Normal(n) if n == GROUND_TRUTH_DIR && !self.ground_truth_allowed => anyhow::bail!(
                     "ground truth is off limits to this stage: `{}` is inside a gt/ folder of input `{}`; only kinds that declare they read ground truth (evaluate, grasp) may open it, and grasp not on its descriptor path",
                     rel.display(),
                     self.stage
@@ -55,10 +56,10 @@ impl InputArtifact {
         let mut names = Vec::new();
         for e in std::fs::read_dir(&dir).map_err(|e| anyhow::anyhow!("cannot list {}: {e}", dir.display()))? {
             let name = e?.file_name().to_string_lossy().into_owned();
-            if name == "gt" && !self.ground_truth_allowed {
+            if name == GROUND_TRUTH_DIR && !self.ground_truth_allowed {
                 continue;
             }
-            if name != ".don" {
+            if name != META_DIR {
                 names.push(name);
             }
         }

@@ -8,9 +8,11 @@
 //! from this one definition, so they cannot disagree.
 
 mod ctx;
+mod outputs;
 mod params;
 
 pub use ctx::{InputArtifact, LIVE_STEPS, LiveRows, PROGRESS_MARK, Progress, StageCtx, derive_seed};
+pub use outputs::{HEADLINE, Output, REPORT, SuiteComparison};
 pub use params::{ParamError, ParamField, ParamFields, ParamRange, ParamType, Params, check_as};
 
 use std::collections::BTreeMap;
@@ -91,10 +93,13 @@ impl ReportCtx {
 /// log re-recorded in place makes the stage stale.
 pub type SourcesFn = fn(&serde_json::Value) -> Vec<std::path::PathBuf>;
 
+/// The slot kind of [`InputSlot::any`].
+const ANY_KIND: &str = "*";
+
 /// An input a kind expects, matched by the kind of the stage named in `inputs`.
 #[derive(Debug, Clone, Copy)]
 pub struct InputSlot {
-    /// Kind of the producing stage; `"*"` accepts any kind.
+    /// Kind of the producing stage; [`InputSlot::any`]'s accepts any kind.
     pub kind: &'static str,
     /// Whether a pipeline must supply it.
     pub required: bool,
@@ -108,7 +113,11 @@ impl InputSlot {
         InputSlot { kind, required: true, many: false, doc }
     }
     pub const fn any(doc: &'static str) -> Self {
-        InputSlot { kind: "*", required: false, many: true, doc }
+        InputSlot { kind: ANY_KIND, required: false, many: true, doc }
+    }
+    /// Whether any kind fills it ([`InputSlot::any`]).
+    pub fn takes_any_kind(&self) -> bool {
+        self.kind == ANY_KIND
     }
 }
 
@@ -143,6 +152,10 @@ pub struct KindDef {
     pub stands_for: Option<&'static str>,
     /// Files outside the cache it reads (see [`SourcesFn`]).
     pub sources: Option<SourcesFn>,
+    /// What it writes that others read (see [`Output`]).
+    pub outputs: &'static [Output],
+    /// How a suite compares its artifacts; none: they are not compared.
+    pub comparison: Option<SuiteComparison>,
 }
 
 impl KindDef {
@@ -163,6 +176,8 @@ impl KindDef {
             threads: None,
             stands_for: None,
             sources: None,
+            outputs: &[],
+            comparison: None,
         }
     }
 
@@ -199,6 +214,24 @@ impl KindDef {
     pub fn with_sources(mut self, sources: SourcesFn) -> Self {
         self.sources = Some(sources);
         self
+    }
+
+    /// Declare what it writes that others read (see [`Output`]).
+    pub fn with_outputs(mut self, outputs: &'static [Output]) -> Self {
+        self.outputs = outputs;
+        self
+    }
+
+    /// Declare how a suite compares its artifacts; they must hold what it reads.
+    pub fn compared_as(mut self, comparison: SuiteComparison) -> Self {
+        assert!(self.writes(comparison.reads()), "kind `{}` is compared by {}, which it does not write", self.name, comparison.reads().path());
+        self.comparison = Some(comparison);
+        self
+    }
+
+    /// Whether its artifacts hold `output`.
+    pub fn writes(&self, output: Output) -> bool {
+        self.outputs.contains(&output)
     }
 
     /// The input slot kind an artifact of this kind fills.

@@ -12,6 +12,7 @@ pub use suite::{Suite, Variant, load_suite};
 pub use value::{Entry, Node, Table, Value, parse_file};
 
 use crate::error::{Error, Result};
+use crate::kind::Registry;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -29,6 +30,37 @@ pub(crate) fn valid_name(s: &str) -> bool {
 
 /// The rule of [`valid_name`] in words, after "`NAME` ".
 pub(crate) const NAME_RULE: &str = "must start with a letter or digit and use only letters, digits, `-`, `_` and `.` (at most 64)";
+
+/// A declaration file as loaded: one pipeline, or a suite of variants.
+pub enum Declaration {
+    Pipeline(Pipeline),
+    Suite(Suite),
+}
+
+impl Declaration {
+    /// Its pipeline, or every variant's.
+    pub fn pipelines(self) -> Vec<Pipeline> {
+        match self {
+            Declaration::Pipeline(p) => vec![p],
+            Declaration::Suite(s) => s.variants.into_iter().map(|v| v.pipeline).collect(),
+        }
+    }
+}
+
+/// A pipeline file, or a suite file ([`is_suite`]), validated.
+pub fn load(file: &Path, registry: &Registry) -> Result<Declaration> {
+    if !file.exists() {
+        return Err(Error::usage(format!("{} does not exist", file.display())));
+    }
+    if is_suite(&read_declaration(file)?) { Ok(Declaration::Suite(load_suite(file, registry)?)) } else { Ok(Declaration::Pipeline(load_pipeline(file, registry)?)) }
+}
+
+/// A suite file has a top-level `suite` table (decided by the parsed
+/// tables, so a `[suite]` line inside a string is not one). Text that does
+/// not parse goes to the pipeline loader, which says where it breaks.
+pub fn is_suite(text: &str) -> bool {
+    toml::de::DeTable::parse(text).is_ok_and(|t| t.get_ref().contains_key("suite"))
+}
 
 /// Declarations are small; a bigger file is not one (and quoting from it,
 /// or parsing a 10 MB string, only wastes the user's time).

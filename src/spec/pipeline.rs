@@ -4,7 +4,7 @@ use crate::diagnostic::{Diagnostic, Loc};
 use super::value::{Entry, Table, Value};
 use super::{NAME_RULE, valid_name};
 use crate::error::{Error, Result, closest};
-use crate::kind::{KindDef, Registry, derive_seed};
+use crate::kind::{InputSlot, KindDef, Registry, derive_seed};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
@@ -303,7 +303,7 @@ fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, de
             ));
             continue;
         }
-        let slot = def.inputs.iter().position(|s| s.kind == fills || s.kind == idecl.kind).or_else(|| def.inputs.iter().position(|s| s.kind == "*"));
+        let slot = def.inputs.iter().position(|s| s.kind == fills || s.kind == idecl.kind).or_else(|| def.inputs.iter().position(InputSlot::takes_any_kind));
         match slot {
             Some(i) => *filled.entry(i).or_default() += 1,
             None => {

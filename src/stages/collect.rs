@@ -11,7 +11,7 @@
 //! `rearrange` `rearrangement.json` (per moved scene: grasps tried, moved or
 //! dropped instead, how far the object went).
 
-use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
 use don::vocab::{Object, Variation, VariationSplit};
 
 don::params! {
@@ -117,7 +117,7 @@ pub fn disk(p: &CollectParams, _inputs: &[(&str, &serde_json::Value)]) -> Option
 }
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<CollectParams>("collect", 4, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS).with_disk(disk);
+    let def = KindDef::new::<CollectParams>("collect", 4, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS).with_disk(disk).with_outputs(&[Output::Scenes, Output::Summary]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

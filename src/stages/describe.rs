@@ -7,7 +7,7 @@
 //! planes, row-major) beside `SSSSSS_FFFFFF_rgb.png` (the frame it describes).
 //! Held-out scenes from a collect stage keep their gt/ out of this artifact.
 
-use don::kind::{InputSlot, KindDef, Params};
+use don::kind::{InputSlot, KindDef, Output, Params};
 
 don::params! {
     pub struct DescribeParams {
@@ -25,7 +25,7 @@ impl Params for DescribeParams {}
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the scenes whose frames are described")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<DescribeParams>("describe", 1, "Descriptor images of a few frames per scene (float16), for `don view`'s explorer.", &INPUTS).with_threads(|p: &DescribeParams| p.torch_threads);
+    let def = KindDef::new::<DescribeParams>("describe", 1, "Descriptor images of a few frames per scene (float16), for `don view`'s explorer.", &INPUTS).with_threads(|p: &DescribeParams| p.torch_threads).with_outputs(&[Output::Descriptors]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

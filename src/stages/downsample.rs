@@ -3,7 +3,7 @@
 //! ~2100 → ~315 frames). Output: `scenes/NNNNNN/kept_frames.json` (frame
 //! indices) and `summary.json`.
 
-use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
 
 don::params! {
     pub struct DownsampleParams {
@@ -28,7 +28,7 @@ impl Params for DownsampleParams {
 static INPUTS: [InputSlot; 1] = [InputSlot::one("collect", "the scans (their recorded poses)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<DownsampleParams>("downsample", 1, "Keeps the frames whose camera poses differ enough from those kept.", &INPUTS);
+    let def = KindDef::new::<DownsampleParams>("downsample", 1, "Keeps the frames whose camera poses differ enough from those kept.", &INPUTS).with_outputs(&[Output::Summary]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

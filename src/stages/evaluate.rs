@@ -21,7 +21,7 @@
 //! on the object, beside chance and the oracle. The work is
 //! `don_eval::heldout::run`.
 
-use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::kind::{InputSlot, KindDef, Output, ParamError, Params, SuiteComparison};
 use don::vocab::EvalMode;
 
 don::params! {
@@ -67,7 +67,7 @@ impl Params for EvaluateParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "held-out scans (their gt/ gives the truth)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<EvaluateParams>("evaluate", 7, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth().with_threads(|p: &EvaluateParams| p.torch_threads);
+    let def = KindDef::new::<EvaluateParams>("evaluate", 8, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth().with_threads(|p: &EvaluateParams| p.torch_threads).with_outputs(&[Output::Summary, Output::Curves]).compared_as(SuiteComparison::Matches);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

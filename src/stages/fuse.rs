@@ -13,7 +13,7 @@
 //! beside the box, their median beside `max_depth`, the table plane's tilt,
 //! so the message points at the depth units, the up axis or the box.
 
-use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
 
 don::params! {
     pub struct FuseParams {
@@ -94,7 +94,7 @@ fn disk(p: &FuseParams, inputs: &[(&str, &serde_json::Value)]) -> Option<don::ki
 pub fn kind() -> KindDef {
     let def = KindDef::new::<FuseParams>("fuse", 4, "TSDF fusion of each scan, its mesh, and depth rendered from it for every frame.", &INPUTS)
         .with_memory(memory)
-        .with_disk(disk);
+        .with_disk(disk).with_outputs(&[Output::RenderedDepth, Output::Mesh]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def

@@ -15,7 +15,7 @@
 //! `summary.json` (per scene: its log, frames, images copied or converted,
 //! the survey: table plane, camera heights, blank frames).
 
-use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
 use don::vocab::{LogLayout, PoseFormat};
 
 don::params! {
@@ -80,7 +80,7 @@ fn sources(params: &serde_json::Value) -> Vec<std::path::PathBuf> {
 pub fn kind() -> KindDef {
     let def = KindDef::new::<ImportParams>("import", 2, "Recorded RGBD logs (the authors' layout or a plain folder) as scene folders, without gt/; stands for collect.", &INPUTS)
         .standing_for("collect")
-        .with_sources(sources);
+        .with_sources(sources).with_outputs(&[Output::Scenes, Output::Sheets, Output::Summary]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

@@ -9,7 +9,7 @@
 //! table plane, nothing above it, or masks that cover almost nothing is
 //! refused (exit 2) with what the scan's depth says (see `fuse`).
 
-use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
 
 don::params! {
     pub struct MaskParams {
@@ -43,7 +43,7 @@ impl Params for MaskParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("collect", "the scans (intrinsics, poses)"), InputSlot::one("fuse", "the reconstructions")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<MaskParams>("mask", 5, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS);
+    let def = KindDef::new::<MaskParams>("mask", 5, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS).with_outputs(&[Output::Masks]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def

@@ -13,7 +13,7 @@
 //! training on it would learn nothing (the masks, the depth units or the
 //! poses are wrong, or the tolerances too tight).
 
-use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
 use don::vocab::Comparison;
 use std::collections::BTreeMap;
 
@@ -66,7 +66,7 @@ static INPUTS: [InputSlot; 4] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<SampleParams>("sample", 5, "Image pairs per comparison type with pixel matches through the reconstruction.", &INPUTS);
+    let def = KindDef::new::<SampleParams>("sample", 5, "Image pairs per comparison type with pixel matches through the reconstruction.", &INPUTS).with_outputs(&[Output::Matches]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def

@@ -3,7 +3,7 @@
 //! procedures; explicit params win. Checkpoints go in the scratch folder (a resumed run matches to float
 //! round-off); the artifact: `model.safetensors`, `config.json`, `trained_objects.json`, `steps.csv`, `curves.png`, `descriptors/`.
 
-use don::kind::{InputSlot, KindDef, ParamError, Params};
+use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
 use don::vocab::{Backbone, Comparison, Device, NonMatchRegion, Precision, Preset};
 
 don::params! {
@@ -122,7 +122,7 @@ impl Params for TrainParams {
 static INPUTS: [InputSlot; 3] = [InputSlot::one("sample", "the pools of pairs and matches"), InputSlot::one("collect", "the scans the pools were drawn from (images)"), InputSlot::one("mask", "object masks (non-matches, domain randomisation)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<TrainParams>("train", 6, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS).with_threads(|p: &TrainParams| p.torch_threads);
+    let def = KindDef::new::<TrainParams>("train", 6, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS).with_threads(|p: &TrainParams| p.torch_threads).with_outputs(&[Output::Steps, Output::DescriptorPictures]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

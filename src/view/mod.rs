@@ -4,7 +4,7 @@
 //! descriptor explorer over `describe` artifacts (the page computes
 //! distances itself from their float16 files, so `don` links no libtorch);
 //! training curves, live from a running stage's scratch rows
-//! (`kind::LIVE_STEPS`); for a suite, its comparison (`cli::suite::comparison`).
+//! (`kind::LIVE_STEPS`); for a suite, its comparison (`comparison::comparison`).
 //!
 //! Bound to 127.0.0.1 only. Every URL starts with a random token printed
 //! with the URL, so other local users cannot read the cache: a request
@@ -200,7 +200,7 @@ struct TruthQuery {
 
 async fn truth(State(s): State<Shared>, Query(q): Query<TruthQuery>) -> Response {
     let s2 = s.clone();
-    match tokio::task::spawn_blocking(move || model::true_match(&s2.cache, &q.key, q.a, q.b, q.x, q.y)).await {
+    match tokio::task::spawn_blocking(move || model::true_match(&s2.registry, &s2.cache, &q.key, q.a, q.b, q.x, q.y)).await {
         Ok(Some(v)) => ([(header::CONTENT_TYPE, "application/json")], v.to_string()).into_response(),
         _ => not_found(),
     }

@@ -5,23 +5,20 @@
 //! visible; the true match of an explorer click from the described scenes' gt/.
 
 use super::Viewer;
-use crate::cache::{Cache, Index};
+use crate::cache::{Cache, GROUND_TRUTH_DIR, Index, META_DIR};
 use crate::engine::{Freshness, Graph, explain, freshness};
+use crate::kind::{HEADLINE, KindDef, Output, REPORT, Registry};
+use crate::spec::Declaration;
 use serde_json::{Value, json};
 use std::path::Path;
-
-/// Folders holding one file per frame: the page shows the first of each kind
-/// (RGB before depth) and links every one.
-const PER_FRAME: [&str; 6] = ["images", "rendered_images", "image_masks", "descriptors", "matches", "sheets"];
 
 /// At most this many pictures are shown on a stage's page (every one is linked).
 const SHOWN: usize = 80;
 
 pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
-    let suite = if crate::cli::is_suite(&crate::spec::read_declaration(&v.file)?) { Some(crate::spec::load_suite(&v.file, &v.registry)?) } else { None };
-    let pipelines = match &suite {
-        Some(s) => s.variants.iter().map(|variant| variant.pipeline.clone()).collect(),
-        None => vec![crate::spec::load_pipeline(&v.file, &v.registry)?],
+    let (pipelines, suite) = match crate::spec::load(&v.file, &v.registry)? {
+        Declaration::Suite(s) => (s.variants.iter().map(|variant| variant.pipeline.clone()).collect(), Some(s)),
+        Declaration::Pipeline(p) => (vec![p], None),
     };
     let graph = Graph::build(pipelines, &v.registry);
     let fresh = freshness(&graph, &v.cache);
@@ -38,15 +35,17 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
                     let dir = v.cache.artifact_path(&prov.key);
                     e["status"] = json!("fresh");
                     e["provenance"] = serde_json::to_value(prov).unwrap_or(Value::Null);
-                    let (shown, sets) = pictures(&dir);
+                    let def = &node.def;
+                    let holds = |output: Output| def.writes(output) && dir.join(output.path()).is_file();
+                    let (shown, sets) = pictures(&dir, def);
                     e["pictures"] = json!(shown);
                     e["frame_sets"] = json!(sets);
-                    e["tables"] = json!(tables(&dir));
-                    e["frame_ids"] = frame_ids(&v.cache, prov);
-                    e["meshes"] = json!(meshes(&dir));
-                    e["descriptors"] = json!(dir.join("descriptors/index.json").is_file());
-                    e["headline"] = json!(std::fs::read_to_string(dir.join("headline.txt")).ok());
-                    e["steps"] = json!(dir.join("steps.csv").is_file());
+                    e["tables"] = json!(tables(&dir, def));
+                    e["frame_ids"] = frame_ids(&v.registry, &v.cache, prov);
+                    e["meshes"] = json!(if def.writes(Output::Mesh) { meshes(&dir) } else { Vec::new() });
+                    e["descriptors"] = json!(holds(Output::Descriptors));
+                    e["headline"] = json!(std::fs::read_to_string(dir.join(HEADLINE)).ok());
+                    e["steps"] = json!(holds(Output::Steps));
                 }
                 Freshness::Stale(key) => {
                     e["status"] = json!("stale");
@@ -69,7 +68,7 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
             Freshness::Stale(_) => None,
         };
         // The table `don suite` writes, from the same artifacts, by the same code.
-        let (table, error) = match crate::cli::suite::comparison(&suite, &v.cache, published).map(|c| c.table()) {
+        let (table, error) = match crate::comparison::comparison(&suite, &v.registry, &v.cache, published).map(|c| c.table()) {
             Some(Ok(t)) => (serde_json::to_value(t).unwrap_or(Value::Null), Value::Null),
             Some(Err(e)) => (Value::Null, json!(format!("{e:#}"))),
             None => (Value::Null, Value::Null),
@@ -86,16 +85,17 @@ fn frame_kind(name: &str) -> String {
 }
 
 /// PNGs worth a look, relative to the artifact (gt/ and .don/ left out):
-/// every one outside per-frame folders, and of each per-frame folder the
-/// first of each kind, RGB first (at most [`SHOWN`] in all); and every
-/// per-frame folder's PNGs and those past the shown ones, so each is one link away. `grey16` ones are
-/// served through `png8` (masks in colours).
-fn pictures(dir: &Path) -> (Vec<Value>, Vec<Value>) {
-    fn walk(dir: &Path, rel: &str, out: &mut Vec<Value>, sets: &mut Vec<Value>, more: &mut Vec<String>) {
+/// every one outside per-frame folders (those the kind's outputs declare,
+/// [`Output::frame_folder`]), and of each per-frame folder the first of each
+/// kind, RGB first (at most [`SHOWN`] in all); and every per-frame folder's
+/// PNGs and those past the shown ones, so each is one link away. `grey16`
+/// ones are served through `png8` (masks in colours).
+fn pictures(dir: &Path, def: &KindDef) -> (Vec<Value>, Vec<Value>) {
+    fn walk(dir: &Path, rel: &str, frame_folders: &[&str], out: &mut Vec<Value>, sets: &mut Vec<Value>, more: &mut Vec<String>) {
         let Ok(rd) = std::fs::read_dir(dir) else { return };
         let mut entries: Vec<_> = rd.filter_map(|e| e.ok()).map(|e| (e.file_name().to_string_lossy().into_owned(), e.path())).collect();
         entries.sort_by(|a, b| a.0.cmp(&b.0));
-        let per_frame = PER_FRAME.iter().any(|f| rel == *f || rel.ends_with(&format!("/{f}")));
+        let per_frame = frame_folders.iter().any(|f| rel == *f || rel.ends_with(&format!("/{f}")));
         if per_frame {
             let pngs: Vec<&(String, std::path::PathBuf)> = entries.iter().filter(|(n, p)| n.ends_with(".png") && p.is_file()).collect();
             let mut kinds: Vec<String> = pngs.iter().map(|(n, _)| frame_kind(n)).collect();
@@ -115,8 +115,8 @@ fn pictures(dir: &Path) -> (Vec<Value>, Vec<Value>) {
         for (name, path) in &entries {
             let r = if rel.is_empty() { name.clone() } else { format!("{rel}/{name}") };
             if path.is_dir() {
-                if name != "gt" && name != ".don" {
-                    walk(path, &r, out, sets, more);
+                if name != GROUND_TRUTH_DIR && name != META_DIR {
+                    walk(path, &r, frame_folders, out, sets, more);
                 }
             } else if !per_frame && name.ends_with(".png") {
                 if out.len() < SHOWN {
@@ -127,8 +127,9 @@ fn pictures(dir: &Path) -> (Vec<Value>, Vec<Value>) {
             }
         }
     }
+    let frame_folders: Vec<&str> = def.outputs.iter().filter_map(|o| o.frame_folder()).collect();
     let (mut out, mut sets, mut more) = (Vec::new(), Vec::new(), Vec::new());
-    walk(dir, "", &mut out, &mut sets, &mut more);
+    walk(dir, "", &frame_folders, &mut out, &mut sets, &mut more);
     // Pictures past the shown ones: one more set, named by their paths from the artifact.
     if !more.is_empty() {
         sets.push(json!({ "dir": "", "files": more }));
@@ -136,21 +137,23 @@ fn pictures(dir: &Path) -> (Vec<Value>, Vec<Value>) {
     (out, sets)
 }
 
-/// Tables at the artifact's top: CSV files and the JSON summaries (summary.json, report.json).
-fn tables(dir: &Path) -> Vec<String> {
+/// Tables at the artifact's top: CSV files, the kind's summary and the quality report.
+fn tables(dir: &Path, def: &KindDef) -> Vec<String> {
     let Ok(rd) = std::fs::read_dir(dir) else { return Vec::new() };
-    let mut out: Vec<String> = rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".csv") || n == "summary.json" || n == "report.json").collect();
+    let summary = def.writes(Output::Summary).then_some(Output::Summary.path());
+    let is_table = |n: &str| n.ends_with(".csv") || Some(n) == summary || n == REPORT;
+    let mut out: Vec<String> = rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| is_table(n)).collect();
     out.sort();
     out
 }
 
 /// The logs' own frame ids of the scenes a stage read (`source_frames.json`
 /// of an import among its inputs, or it itself): `{scene: [id of frame 0, …]}`.
-fn frame_ids(cache: &Cache, prov: &crate::cache::Provenance) -> Value {
+fn frame_ids(registry: &Registry, cache: &Cache, prov: &crate::cache::Provenance) -> Value {
     let mut out = serde_json::Map::new();
-    let dirs = std::iter::once(cache.artifact_path(&prov.key)).chain(prov.inputs.iter().map(|i| cache.artifact_path(&i.key)));
-    for dir in dirs {
-        let Ok(rd) = std::fs::read_dir(dir.join("scenes")) else { continue };
+    let scenes = std::iter::once((prov.kind.as_str(), &prov.key)).chain(prov.inputs.iter().map(|i| (i.kind.as_str(), &i.key))).filter(|(kind, _)| writes_scenes(registry, kind));
+    for (_, key) in scenes {
+        let Ok(rd) = std::fs::read_dir(cache.artifact_path(key).join(Output::Scenes.path())) else { continue };
         for e in rd.filter_map(|e| e.ok()) {
             let Ok(bytes) = std::fs::read(e.path().join(don_import::SOURCE_FRAMES)) else { continue };
             let (Ok(v), Ok(scene)) = (serde_json::from_slice::<Value>(&bytes), e.file_name().to_string_lossy().parse::<u64>()) else { continue };
@@ -160,15 +163,18 @@ fn frame_ids(cache: &Cache, prov: &crate::cache::Provenance) -> Value {
     Value::Object(out)
 }
 
-/// `mesh.ply` files (fuse's, one per scene), relative to the artifact, the first 16.
+/// Whether artifacts of `kind` hold scene folders (collect's, import's).
+fn writes_scenes(registry: &Registry, kind: &str) -> bool {
+    registry.get(kind).is_some_and(|d| d.writes(Output::Scenes))
+}
+
+/// The per-scene meshes (fuse's), relative to the artifact, the first 16.
 fn meshes(dir: &Path) -> Vec<String> {
-    let mut out: Vec<String> = ["mesh.ply".to_string()].into_iter().filter(|r| dir.join(r).is_file()).collect();
-    if let Ok(rd) = std::fs::read_dir(dir.join("scenes")) {
-        let mut names: Vec<String> = rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
-        names.sort();
-        out.extend(names.into_iter().map(|n| format!("scenes/{n}/mesh.ply")).filter(|r| dir.join(r).is_file()).take(16));
-    }
-    out
+    let (scenes, mesh) = (Output::Scenes.path(), Output::Mesh.path());
+    let Ok(rd) = std::fs::read_dir(dir.join(scenes)) else { return Vec::new() };
+    let mut names: Vec<String> = rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    names.into_iter().map(|n| format!("{scenes}/{n}/{mesh}")).filter(|r| dir.join(r).is_file()).take(16).collect()
 }
 
 fn is_grey16(p: &Path) -> bool {
@@ -184,7 +190,7 @@ const MASK_COLOURS: [[u8; 3]; 8] = [[255, 221, 0], [0, 200, 255], [255, 64, 160]
 /// non-zero range (0, "nothing", black).
 pub fn visible_png(path: &Path) -> anyhow::Result<Vec<u8>> {
     let img = don_geometry::image::read_png_u16(path)?;
-    let mask = path.file_name().is_some_and(|n| n.to_string_lossy().ends_with("_mask.png"));
+    let mask = path.file_name().is_some_and(|n| n.to_string_lossy().ends_with(don_dataset::scene::names::MASK_SUFFIX));
     let (color, bytes): (png::ColorType, Vec<u8>) = if mask {
         (png::ColorType::Rgb, img.data.iter().flat_map(|&v| if v == 0 { [0, 0, 0] } else { MASK_COLOURS[(v as usize - 1) % MASK_COLOURS.len()] }).collect())
     } else {
@@ -205,12 +211,11 @@ pub fn visible_png(path: &Path) -> anyhow::Result<Vec<u8>> {
 /// Where pixel (x, y) of described frame `a` truly is in described frame `b`
 /// (`don_dataset::truth::exact_match`, evaluate's 3 mm), from the gt/ of the
 /// collect artifact the describe stage read; none without gt/ (imported scenes).
-pub fn true_match(cache: &Cache, key: &str, a: usize, b: usize, x: u32, y: u32) -> Option<Value> {
-    let dir = cache.artifact_path(key);
-    super::artifact_file(cache, key, "descriptors/index.json")?;
-    let index: Value = serde_json::from_slice(&std::fs::read(dir.join("descriptors/index.json")).ok()?).ok()?;
-    let prov: crate::cache::Provenance = serde_json::from_slice(&std::fs::read(dir.join(".don/provenance.json")).ok()?).ok()?;
-    let scenes = cache.artifact_path(&prov.inputs.iter().find(|i| i.kind == "collect")?.key);
+pub fn true_match(registry: &Registry, cache: &Cache, key: &str, a: usize, b: usize, x: u32, y: u32) -> Option<Value> {
+    let index_file = super::artifact_file(cache, key, Output::Descriptors.path())?;
+    let index: Value = serde_json::from_slice(&std::fs::read(index_file).ok()?).ok()?;
+    let prov = cache.read_provenance(key).ok()?;
+    let scenes = cache.artifact_path(&prov.inputs.iter().find(|i| writes_scenes(registry, &i.kind))?.key);
     let frame = |i: usize| -> Option<(u64, usize)> {
         let f = index["frames"].get(i)?;
         Some((f["scene"].as_u64()?, f["frame"].as_u64()? as usize))
@@ -219,7 +224,7 @@ pub fn true_match(cache: &Cache, key: &str, a: usize, b: usize, x: u32, y: u32) 
     let open = |s: u64| -> Option<don_dataset::truth::SceneTruth> {
         let root = scenes.join(don_dataset::scene::names::scene_dir(s));
         let scene = don_dataset::scene::Scene::open(&root).ok()?;
-        don_dataset::truth::SceneTruth::open(&root.join("gt"), scene.camera).ok()
+        don_dataset::truth::SceneTruth::open(&root.join(GROUND_TRUTH_DIR), scene.camera).ok()
     };
     let (ta, tb) = (open(sa)?, open(sb)?);
     if x >= ta.camera.width || y >= ta.camera.height {

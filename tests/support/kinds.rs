@@ -1,7 +1,7 @@
 //! The test-only stage kinds (see testkit.rs), shared by the testkit binary
 //! and the benchmarks.
 
-use don::kind::{InputSlot, KindDef, ParamError, Params, Registry, StageCtx};
+use don::kind::{InputSlot, KindDef, Output, ParamError, Params, Registry, StageCtx, SuiteComparison};
 use std::io::Write;
 
 don::params! {
@@ -366,9 +366,9 @@ pub fn registry() -> Registry {
         .with(KindDef::new::<NoParams>("test.peek", 1, "Tries to read ground truth without declaring it.", &TRUTH).with_run(peek))
         .with(KindDef::new::<NoParams>("test.reported", 1, "Copies public data; its report reads ground truth.", &TRUTH).with_run(public_copy).with_report(truth_report))
         .with(KindDef::new::<SneakParams>("test.sneak", 1, "Tries to reach ground truth around the firewall.", &TRUTH).with_run(sneak))
-        .with(KindDef::new::<DescribeParams>("test.describe", 1, "Writes describe's descriptor files from a pattern.", &ANY).with_run(describe))
-        .with(KindDef::new::<CurveParams>("test.curve", 1, "Writes a trainer's step rows, live while it runs.", &[]).with_run(curve))
-        .with(KindDef::new::<EvaluateParams>("test.evaluate", 1, "Writes evaluate's summary.json and cdf.json from made-up rows.", &ANY).with_run(evaluate))
+        .with(KindDef::new::<DescribeParams>("test.describe", 1, "Writes describe's descriptor files from a pattern.", &ANY).with_run(describe).with_outputs(&[Output::Descriptors, Output::Mesh]))
+        .with(KindDef::new::<CurveParams>("test.curve", 1, "Writes a trainer's step rows, live while it runs.", &[]).with_run(curve).with_outputs(&[Output::Steps]))
+        .with(KindDef::new::<EvaluateParams>("test.evaluate", 1, "Writes evaluate's summary.json and cdf.json from made-up rows.", &ANY).with_run(evaluate).with_outputs(&[Output::Summary, Output::Curves]).compared_as(SuiteComparison::Matches))
         .with(KindDef::new::<ThreadsParams>("test.threads", 1, "Holds its declared threads for a while and logs when.", &ANY).with_threads(|p: &ThreadsParams| p.threads).with_run(threads))
         .with(KindDef::new::<NoParams>("test.judge", 1, "Reads ground truth, as declared.", &TRUTH).reading_ground_truth().with_run(peek))
 }

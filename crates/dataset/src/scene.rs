@@ -14,25 +14,34 @@ pub type RgbImage = Image<[u8; 3]>;
 
 /// File names inside a scene folder, relative to it.
 pub mod names {
+    /// The folder of scene folders inside an artifact.
+    pub const SCENES: &str = "scenes";
+    /// A scene's recorded frames: RGB and depth.
+    pub const IMAGES: &str = "images";
+    /// Depth rendered from the reconstruction (fuse), per frame.
+    pub const RENDERED_IMAGES: &str = "rendered_images";
+    /// Object masks from the reconstruction (mask), per frame.
+    pub const IMAGE_MASKS: &str = "image_masks";
+    /// How a mask's file name ends.
+    pub const MASK_SUFFIX: &str = "_mask.png";
     pub fn rgb(frame: usize) -> String {
-        format!("images/{frame:06}_rgb.png")
+        format!("{IMAGES}/{frame:06}_rgb.png")
     }
     pub fn depth(frame: usize) -> String {
-        format!("images/{frame:06}_depth.png")
+        format!("{IMAGES}/{frame:06}_depth.png")
     }
-    /// Depth rendered from the reconstruction (fuse).
     pub fn rendered_depth(frame: usize) -> String {
-        format!("rendered_images/{frame:06}_depth.png")
+        format!("{RENDERED_IMAGES}/{frame:06}_depth.png")
     }
-    /// Object masks from the reconstruction (mask): 0 background, ids from 1.
+    /// 0 background, ids from 1.
     pub fn mask(frame: usize) -> String {
-        format!("image_masks/{frame:06}_mask.png")
+        format!("{IMAGE_MASKS}/{frame:06}{MASK_SUFFIX}")
     }
     /// Frames downsample kept (a JSON array of frame indices).
     pub const KEPT_FRAMES: &str = "kept_frames.json";
     /// The folder of scene `index` inside an artifact.
     pub fn scene_dir(index: u64) -> String {
-        format!("scenes/{index:06}")
+        format!("{SCENES}/{index:06}")
     }
 }
 
