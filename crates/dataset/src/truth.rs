@@ -107,17 +107,17 @@ impl SceneTruth {
     }
 
     /// The pixel of frame `i` that shows the keypoint, with how squarely its surface faces the
-    /// camera (cosine), or None where it faces away, leaves the image or is hidden. The pixel
-    /// is the nearest, within 2 px of the projection, that shows the keypoint's link at its
-    /// depth (±6 mm): a keypoint on a silhouette projects half a pixel off it.
+    /// camera (cosine; below 0 past its normal), or None where it leaves the image or is
+    /// hidden. The pixel is the nearest, within 2 px of the projection, that shows the
+    /// keypoint's link at its depth (±6 mm): a keypoint on a silhouette projects half a pixel
+    /// off it. The depth decides, not the normal: a point on a rounded end (the caterpillar's
+    /// tail, whose normal points along the body) is in view from above where its normal
+    /// faces slightly away, and a point that faces away on a solid part is behind its front.
     pub fn keypoint_pixel(&self, frame: &FrameTruth, i: usize, k: &KeypointInScene) -> Option<(f64, u32, u32)> {
         let pose = self.poses.get(i)?;
         let pc = pose.inverse() * k.point;
         let uv = self.camera.project(&pc)?;
         let facing = k.normal.dot(&(pose.translation.vector - k.point.coords).normalize());
-        if facing <= 0.0 {
-            return None;
-        }
         let (w, h) = (self.camera.width as i64, self.camera.height as i64);
         let mut pick: Option<(f64, u32, u32)> = None;
         for dv in -2i64..=2 {
