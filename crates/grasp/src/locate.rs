@@ -88,39 +88,58 @@ pub fn squared_distance(a: &[f32], b: &[f32]) -> f32 {
 
 /// The pixel of `desc` nearest to `target` in descriptor space (eq. 6) and its distance.
 pub fn best_match(desc: &Descriptors, target: &[f32]) -> (u32, f32) {
-    assert_eq!(desc.dim, target.len(), "target descriptor has {} values, images {}", target.len(), desc.dim);
-    let mut best = (0u32, f32::INFINITY);
-    for (i, d) in desc.data.chunks_exact(desc.dim).enumerate() {
-        let d2 = squared_distance(d, target);
-        if d2 < best.1 {
-            best = (i as u32, d2);
-        }
-    }
-    (best.0, best.1.sqrt())
+    best_match_where(desc, target, |_| true).unwrap_or((0, f32::INFINITY))
 }
 
-/// Each view's best match of `target`, at the view's depth pixel (descriptors may be at
-/// another resolution than the depth: pixels scale, centres at integer coordinates).
-fn best_per_view(views: &[DepthView], descriptors: &[Descriptors], target: &[f32]) -> Vec<ViewMatch> {
+/// [`best_match`] among the pixels `allowed` keeps (None: it keeps none).
+fn best_match_where(desc: &Descriptors, target: &[f32], allowed: impl Fn(u32) -> bool) -> Option<(u32, f32)> {
+    assert_eq!(desc.dim, target.len(), "target descriptor has {} values, images {}", target.len(), desc.dim);
+    let mut best: Option<(u32, f32)> = None;
+    for (i, d) in desc.data.chunks_exact(desc.dim).enumerate() {
+        let d2 = squared_distance(d, target);
+        if best.is_none_or(|b| d2 < b.1) && allowed(i as u32) {
+            best = Some((i as u32, d2));
+        }
+    }
+    best.map(|(p, d2)| (p, d2.sqrt()))
+}
+
+/// Each view's best match of `target` among what the view shows standing on the table (a
+/// depth reading more than [`crate::plan::TABLE_BAND_M`] above the plane `table_z` the robot
+/// knows), at the view's depth pixel (descriptors may be at another resolution than the
+/// depth: pixels scale, centres at integer coordinates). The table is never the target: the
+/// table or a shadow beside an object's end can be described much like the end, and a point
+/// off everything on the table cannot be grasped. A view that shows nothing above the table
+/// reports its best match anywhere.
+fn best_per_view(views: &[DepthView], descriptors: &[Descriptors], target: &[f32], table_z: f64) -> Vec<ViewMatch> {
     assert_eq!(views.len(), descriptors.len(), "one descriptor image per view");
     let mut per_view = Vec::with_capacity(views.len());
     for (i, (view, desc)) in views.iter().zip(descriptors).enumerate() {
-        let (p, distance) = best_match(desc, target);
-        let (du, dv) = (p % desc.width, p / desc.width);
         let sx = view.k.width as f64 / desc.width as f64;
         let sy = view.k.height as f64 / desc.height as f64;
-        let u = (((du as f64 + 0.5) * sx - 0.5).round() as u32).min(view.k.width - 1);
-        let v = (((dv as f64 + 0.5) * sy - 0.5).round() as u32).min(view.k.height - 1);
-        per_view.push(ViewMatch { view: i, pixel: (u, v), distance });
+        let depth_pixel = |p: u32| {
+            let (du, dv) = (p % desc.width, p / desc.width);
+            let u = (((du as f64 + 0.5) * sx - 0.5).round() as u32).min(view.k.width - 1);
+            let v = (((dv as f64 + 0.5) * sy - 0.5).round() as u32).min(view.k.height - 1);
+            (u, v)
+        };
+        let above = |p: u32| {
+            let (u, v) = depth_pixel(p);
+            let z = view.depth_m[(v * view.k.width + u) as usize];
+            z > 0.0 && !crate::plan::on_table(&view.world_point(u as f64, v as f64, z as f64), table_z)
+        };
+        let (p, distance) = best_match_where(desc, target, above).unwrap_or_else(|| best_match(desc, target));
+        per_view.push(ViewMatch { view: i, pixel: depth_pixel(p), distance });
     }
     per_view
 }
 
-/// The target's best match in each view; the best under `threshold` whose `window`-pixel
-/// neighbourhood has a depth reading gives the point, with the minimum depth of that window
-/// (the authors', [`MatchFusion::BestView`]).
-pub fn locate(views: &[DepthView], descriptors: &[Descriptors], target: &[f32], threshold: f32, window: u32) -> Located {
-    let per_view = best_per_view(views, descriptors, target);
+/// The target's best match in each view among what stands on the table (plane `table_z`);
+/// the best under `threshold` whose `window`-pixel neighbourhood has a depth reading gives
+/// the point, with the minimum depth of that window (the authors', [`MatchFusion::BestView`],
+/// but for the table).
+pub fn locate(views: &[DepthView], descriptors: &[Descriptors], target: &[f32], threshold: f32, window: u32, table_z: f64) -> Located {
+    let per_view = best_per_view(views, descriptors, target, table_z);
     let mut order: Vec<&ViewMatch> = per_view.iter().filter(|m| m.distance < threshold).collect();
     order.sort_by(|a, b| a.distance.total_cmp(&b.distance));
     for m in order {
@@ -146,7 +165,7 @@ const SEEN_WITHIN_M: f64 = 0.01;
 /// The table's points (the robot knows its plane, `table_z`: [`crate::plan::on_table`]) are
 /// never the target: the table beside an object's end is described much like the end.
 pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32, table_z: f64) -> Located {
-    let per_view = best_per_view(views, descriptors, target);
+    let per_view = best_per_view(views, descriptors, target, table_z);
     let world_to_camera: Vec<Pose> = views.iter().map(|v| v.camera_to_world.inverse()).collect();
     // (mean distance, views that see it, index), and the best view's match
     let mut best: Option<(f32, usize, usize, ViewMatch)> = None;
@@ -189,7 +208,7 @@ pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], clo
 #[allow(clippy::too_many_arguments)]
 pub fn locate_by(fusion: MatchFusion, views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32, window: u32, table_z: f64) -> Located {
     match fusion {
-        MatchFusion::BestView => locate(views, descriptors, target, threshold, window),
+        MatchFusion::BestView => locate(views, descriptors, target, threshold, window, table_z),
         MatchFusion::ViewsAgree => locate_across_views(views, descriptors, cloud, target, threshold, table_z),
     }
 }
@@ -225,6 +244,42 @@ mod tests {
     const TABLE_Z: f64 = -0.1;
 
     #[test]
+    fn the_best_view_never_picks_the_table() {
+        // A view 0.5 m above an object's top (z = 0); its left quarter sees the table 10 cm
+        // lower, and there the pixels carry the target's descriptor exactly. The true point
+        // on the top is 0.02 from it.
+        let mut view = view_from_above(0.0, 0.5);
+        let (w, h) = (view.k.width, view.k.height);
+        for i in 0..w * h {
+            if i % w < w / 4 {
+                view.depth_m[i as usize] = 0.6;
+            }
+        }
+        let t = (0.03, 0.02);
+        let target = [t.0 as f32, t.1 as f32, 0.0];
+        let mut descriptors = describe(&view, None, target);
+        for i in 0..w * h {
+            if i % w < w / 4 {
+                descriptors.data[(3 * i) as usize..(3 * i + 3) as usize].copy_from_slice(&target);
+            }
+        }
+        let views = [view];
+        let descriptors = [descriptors];
+        match locate(&views, &descriptors, &target, 0.25, 11, TABLE_Z) {
+            Located::Found { point, best, .. } => {
+                assert!((point.x - t.0).hypot(point.y - t.1) < 0.006 && point.z.abs() < 1e-6, "found {point}");
+                assert!((best.distance - 0.02).abs() < 1e-4, "{best:?}");
+            }
+            other => panic!("not found: {other:?}"),
+        }
+        // with the table's plane put below the table, its pixels stand on it: the decoy wins
+        match locate(&views, &descriptors, &target, 0.25, 11, -1.0) {
+            Located::Found { point, best, .. } => assert!(best.distance == 0.0 && (point.z - TABLE_Z).abs() < 1e-6, "{point} {best:?}"),
+            other => panic!("not found: {other:?}"),
+        }
+    }
+
+    #[test]
     fn views_agreeing_find_the_point_one_view_s_decoy_would_hide() {
         let views = [view_from_above(-0.05, 0.5), view_from_above(0.05, 0.5)];
         let (t, q) = ((0.025, 0.035), (-0.08, -0.04)); // the true point (a 1 cm cell's centre); a decoy both views see
@@ -236,7 +291,7 @@ mod tests {
             other => panic!("not found: {other:?}"),
         };
         // the best view's match is the decoy, where view 0 says "exactly the target"
-        let best = point_of(locate(&views, &descriptors, &target, 0.25, 11));
+        let best = point_of(locate(&views, &descriptors, &target, 0.25, 11, TABLE_Z));
         assert!((best.x - q.0).hypot(best.y - q.1) < 0.012, "best view: {best}");
         // where both views see it, the decoy's mean distance is half its 0.11 m to the target
         let agreed = point_of(locate_across_views(&views, &descriptors, &cloud, &target, 0.25, TABLE_Z));

@@ -120,10 +120,10 @@ fn a_target_hidden_in_every_view_is_not_found() {
         .collect();
     let faces = face_centres(&trial);
     let as_desc = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
-    let hidden = locate(&views, &descriptors, &as_desc(&faces[0].0), 0.01, 11);
+    let hidden = locate(&views, &descriptors, &as_desc(&faces[0].0), 0.01, 11, 0.0);
     assert!(matches!(hidden, Located::NotFound { .. }), "{hidden:?}");
     assert!(hidden.best_distance() > 0.01);
-    match locate(&views, &descriptors, &as_desc(&faces[5].0), 0.01, 11) {
+    match locate(&views, &descriptors, &as_desc(&faces[5].0), 0.01, 11, 0.0) {
         Located::Found { point, .. } => assert!((point - faces[5].1).norm() < 0.015, "found {point} for {}", faces[5].1),
         other => panic!("top face centre not found: {other:?}"),
     }
