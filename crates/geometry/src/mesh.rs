@@ -16,7 +16,7 @@ use crate::tsdf::{BLOCK, TsdfVolume};
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use std::collections::HashMap;
-use std::io::{BufRead, Write};
+use std::io::{BufRead, Read, Write};
 use std::path::Path;
 use std::sync::OnceLock;
 
@@ -401,154 +401,51 @@ impl TriangleMesh {
     /// (u)int indices (polygons are fan-triangulated). Other vertex
     /// properties are skipped.
     pub fn read_ply<R: BufRead>(mut r: R) -> Result<TriangleMesh> {
-        let fmt_err = |s: &str| GeometryError::Format(format!("PLY: {s}"));
-        let mut line = String::new();
-        r.read_line(&mut line)?;
-        if line.trim() != "ply" {
-            return Err(fmt_err("missing magic"));
-        }
-        #[derive(Clone, Copy, PartialEq)]
-        enum Ty {
-            I8,
-            U8,
-            I16,
-            U16,
-            I32,
-            U32,
-            F32,
-            F64,
-        }
-        let ty = |s: &str| -> Result<Ty> {
-            Ok(match s {
-                "char" | "int8" => Ty::I8,
-                "uchar" | "uint8" => Ty::U8,
-                "short" | "int16" => Ty::I16,
-                "ushort" | "uint16" => Ty::U16,
-                "int" | "int32" => Ty::I32,
-                "uint" | "uint32" => Ty::U32,
-                "float" | "float32" => Ty::F32,
-                "double" | "float64" => Ty::F64,
-                _ => return Err(GeometryError::Format(format!("PLY: unknown type {s}"))),
-            })
-        };
-        let size = |t: Ty| match t {
-            Ty::I8 | Ty::U8 => 1,
-            Ty::I16 | Ty::U16 => 2,
-            Ty::I32 | Ty::U32 | Ty::F32 => 4,
-            Ty::F64 => 8,
-        };
-        let mut binary = false;
-        let mut n_vert = 0usize;
-        let mut n_face = 0usize;
-        let mut vprops: Vec<(String, Ty)> = Vec::new();
-        let mut face_list: Option<(Ty, Ty)> = None;
-        let mut current = String::new();
-        loop {
-            line.clear();
-            if r.read_line(&mut line)? == 0 {
-                return Err(fmt_err("unexpected end of header"));
-            }
-            let toks: Vec<&str> = line.split_whitespace().collect();
-            match toks.as_slice() {
-                ["format", "ascii", _] => binary = false,
-                ["format", "binary_little_endian", _] => binary = true,
-                ["format", f, _] => return Err(GeometryError::Format(format!("PLY: unsupported format {f}"))),
-                ["element", name, n] => {
-                    current = name.to_string();
-                    let n: usize = n.parse().map_err(|_| fmt_err("bad element count"))?;
-                    match *name {
-                        "vertex" => n_vert = n,
-                        "face" => n_face = n,
-                        _ if n == 0 => {}
-                        _ => return Err(GeometryError::Format(format!("PLY: unsupported element {name}"))),
-                    }
-                }
-                ["property", "list", ct, it, _] if current == "face" => face_list = Some((ty(ct)?, ty(it)?)),
-                ["property", t, name] if current == "vertex" => vprops.push((name.to_string(), ty(t)?)),
-                ["property", ..] => {}
-                ["end_header"] => break,
-                _ => {}
-            }
-        }
-        let pos = |n: &str| vprops.iter().position(|(p, _)| p == n);
-        let (ix, iy, iz) = (pos("x").ok_or_else(|| fmt_err("no x"))?, pos("y").ok_or_else(|| fmt_err("no y"))?, pos("z").ok_or_else(|| fmt_err("no z"))?);
-        let inrm = (pos("nx"), pos("ny"), pos("nz"));
-        let icol = (pos("red"), pos("green"), pos("blue"));
+        let header = PlyHeader::read(&mut r)?;
+        let layout = VertexLayout::of(&header.vertex)?;
         let mut mesh = TriangleMesh::default();
-        let push_vertex = |vals: &[f64], mesh: &mut TriangleMesh| {
-            mesh.vertices.push(Point3::new(vals[ix] as f32, vals[iy] as f32, vals[iz] as f32));
-            if let (Some(a), Some(b), Some(c)) = inrm {
-                mesh.normals.push(Vector3::new(vals[a] as f32, vals[b] as f32, vals[c] as f32));
-            }
-            if let (Some(a), Some(b), Some(c)) = icol {
-                mesh.colors.push([vals[a] as u8, vals[b] as u8, vals[c] as u8]);
-            }
-        };
-        let push_face = |idx: &[i64], mesh: &mut TriangleMesh| -> Result<()> {
-            if idx.len() < 3 || idx.iter().any(|&i| i < 0 || i as usize >= n_vert) {
-                return Err(GeometryError::Format("PLY: bad face".into()));
-            }
-            for k in 1..idx.len() - 1 {
-                mesh.triangles.push([idx[0] as u32, idx[k] as u32, idx[k + 1] as u32]);
-            }
-            Ok(())
-        };
-        if n_face > 0 && face_list.is_none() {
-            return Err(fmt_err("faces without a vertex index list"));
+        if header.n_face > 0 && header.face_list.is_none() {
+            return Err(ply_error("faces without a vertex index list"));
         }
-        if binary {
-            let read_val = |r: &mut R, t: Ty| -> Result<f64> {
-                let mut b = [0u8; 8];
-                r.read_exact(&mut b[..size(t)])?;
-                Ok(match t {
-                    Ty::I8 => b[0] as i8 as f64,
-                    Ty::U8 => b[0] as f64,
-                    Ty::I16 => i16::from_le_bytes([b[0], b[1]]) as f64,
-                    Ty::U16 => u16::from_le_bytes([b[0], b[1]]) as f64,
-                    Ty::I32 => i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
-                    Ty::U32 => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
-                    Ty::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
-                    Ty::F64 => f64::from_le_bytes(b),
-                })
-            };
-            let mut vals = vec![0f64; vprops.len()];
-            for _ in 0..n_vert {
-                for (j, (_, t)) in vprops.iter().enumerate() {
-                    vals[j] = read_val(&mut r, *t)?;
+        if header.binary {
+            let mut vals = vec![0f64; header.vertex.len()];
+            for _ in 0..header.n_vert {
+                for (v, (_, t)) in vals.iter_mut().zip(&header.vertex) {
+                    *v = t.read_le(&mut r)?;
                 }
-                push_vertex(&vals, &mut mesh);
+                layout.push(&vals, &mut mesh);
             }
-            if let Some((ct, it)) = face_list {
+            if let Some((count, index)) = header.face_list {
                 let mut idx = Vec::new();
-                for _ in 0..n_face {
-                    let n = read_val(&mut r, ct)? as usize;
+                for _ in 0..header.n_face {
+                    let n = count.read_le(&mut r)? as usize;
                     idx.clear();
                     for _ in 0..n {
-                        idx.push(read_val(&mut r, it)? as i64);
+                        idx.push(index.read_le(&mut r)? as i64);
                     }
-                    push_face(&idx, &mut mesh)?;
+                    push_face(&idx, header.n_vert, &mut mesh)?;
                 }
             }
         } else {
             let mut rest = String::new();
             r.read_to_string(&mut rest)?;
             let mut lines = rest.lines().filter(|l| !l.trim().is_empty());
-            for _ in 0..n_vert {
-                let l = lines.next().ok_or_else(|| fmt_err("too few vertex lines"))?;
-                let vals: Vec<f64> = l.split_whitespace().map(|x| x.parse::<f64>()).collect::<std::result::Result<_, _>>().map_err(|_| fmt_err("bad number"))?;
-                if vals.len() < vprops.len() {
-                    return Err(fmt_err("short vertex line"));
+            for _ in 0..header.n_vert {
+                let l = lines.next().ok_or_else(|| ply_error("too few vertex lines"))?;
+                let vals: Vec<f64> = l.split_whitespace().map(|x| x.parse::<f64>()).collect::<std::result::Result<_, _>>().map_err(|_| ply_error("bad number"))?;
+                if vals.len() < header.vertex.len() {
+                    return Err(ply_error("short vertex line"));
                 }
-                push_vertex(&vals, &mut mesh);
+                layout.push(&vals, &mut mesh);
             }
-            for _ in 0..n_face {
-                let l = lines.next().ok_or_else(|| fmt_err("too few face lines"))?;
-                let vals: Vec<i64> = l.split_whitespace().map(|x| x.parse::<i64>()).collect::<std::result::Result<_, _>>().map_err(|_| fmt_err("bad index"))?;
-                let n = *vals.first().ok_or_else(|| fmt_err("empty face line"))? as usize;
+            for _ in 0..header.n_face {
+                let l = lines.next().ok_or_else(|| ply_error("too few face lines"))?;
+                let vals: Vec<i64> = l.split_whitespace().map(|x| x.parse::<i64>()).collect::<std::result::Result<_, _>>().map_err(|_| ply_error("bad index"))?;
+                let n = *vals.first().ok_or_else(|| ply_error("empty face line"))? as usize;
                 if vals.len() < n + 1 {
-                    return Err(fmt_err("short face line"));
+                    return Err(ply_error("short face line"));
                 }
-                push_face(&vals[1..=n], &mut mesh)?;
+                push_face(&vals[1..=n], header.n_vert, &mut mesh)?;
             }
         }
         Ok(mesh)
@@ -558,4 +455,151 @@ impl TriangleMesh {
     pub fn load_ply(path: impl AsRef<Path>) -> Result<TriangleMesh> {
         Self::read_ply(std::io::BufReader::new(std::fs::File::open(path.as_ref())?))
     }
+}
+
+fn ply_error(what: &str) -> GeometryError {
+    GeometryError::Format(format!("PLY: {what}"))
+}
+
+/// A PLY property's scalar type.
+#[derive(Clone, Copy, PartialEq)]
+enum PlyType {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
+}
+
+impl PlyType {
+    fn parse(s: &str) -> Result<PlyType> {
+        Ok(match s {
+            "char" | "int8" => PlyType::I8,
+            "uchar" | "uint8" => PlyType::U8,
+            "short" | "int16" => PlyType::I16,
+            "ushort" | "uint16" => PlyType::U16,
+            "int" | "int32" => PlyType::I32,
+            "uint" | "uint32" => PlyType::U32,
+            "float" | "float32" => PlyType::F32,
+            "double" | "float64" => PlyType::F64,
+            _ => return Err(ply_error(&format!("unknown type {s}"))),
+        })
+    }
+
+    /// One little-endian value.
+    fn read_le(self, r: &mut impl Read) -> Result<f64> {
+        let size = match self {
+            PlyType::I8 | PlyType::U8 => 1,
+            PlyType::I16 | PlyType::U16 => 2,
+            PlyType::I32 | PlyType::U32 | PlyType::F32 => 4,
+            PlyType::F64 => 8,
+        };
+        let mut b = [0u8; 8];
+        r.read_exact(&mut b[..size])?;
+        Ok(match self {
+            PlyType::I8 => b[0] as i8 as f64,
+            PlyType::U8 => b[0] as f64,
+            PlyType::I16 => i16::from_le_bytes([b[0], b[1]]) as f64,
+            PlyType::U16 => u16::from_le_bytes([b[0], b[1]]) as f64,
+            PlyType::I32 => i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            PlyType::U32 => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            PlyType::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            PlyType::F64 => f64::from_le_bytes(b),
+        })
+    }
+}
+
+/// What a PLY header declares.
+struct PlyHeader {
+    binary: bool,
+    n_vert: usize,
+    n_face: usize,
+    /// The vertex properties in file order.
+    vertex: Vec<(String, PlyType)>,
+    /// The face list's count and index types.
+    face_list: Option<(PlyType, PlyType)>,
+}
+
+impl PlyHeader {
+    /// Reads up to and including `end_header`.
+    fn read(r: &mut impl BufRead) -> Result<PlyHeader> {
+        let mut line = String::new();
+        r.read_line(&mut line)?;
+        if line.trim() != "ply" {
+            return Err(ply_error("missing magic"));
+        }
+        let mut h = PlyHeader { binary: false, n_vert: 0, n_face: 0, vertex: Vec::new(), face_list: None };
+        let mut current = String::new();
+        loop {
+            line.clear();
+            if r.read_line(&mut line)? == 0 {
+                return Err(ply_error("unexpected end of header"));
+            }
+            let toks: Vec<&str> = line.split_whitespace().collect();
+            match toks.as_slice() {
+                ["format", "ascii", _] => h.binary = false,
+                ["format", "binary_little_endian", _] => h.binary = true,
+                ["format", f, _] => return Err(ply_error(&format!("unsupported format {f}"))),
+                ["element", name, n] => {
+                    current = name.to_string();
+                    let n: usize = n.parse().map_err(|_| ply_error("bad element count"))?;
+                    match *name {
+                        "vertex" => h.n_vert = n,
+                        "face" => h.n_face = n,
+                        _ if n == 0 => {}
+                        _ => return Err(ply_error(&format!("unsupported element {name}"))),
+                    }
+                }
+                ["property", "list", ct, it, _] if current == "face" => h.face_list = Some((PlyType::parse(ct)?, PlyType::parse(it)?)),
+                ["property", t, name] if current == "vertex" => h.vertex.push((name.to_string(), PlyType::parse(t)?)),
+                ["property", ..] => {}
+                ["end_header"] => return Ok(h),
+                _ => {}
+            }
+        }
+    }
+}
+
+/// Where the properties a mesh keeps lie among a vertex's values.
+struct VertexLayout {
+    position: [usize; 3],
+    normal: Option<[usize; 3]>,
+    color: Option<[usize; 3]>,
+}
+
+impl VertexLayout {
+    fn of(props: &[(String, PlyType)]) -> Result<VertexLayout> {
+        let pos = |n: &str| props.iter().position(|(p, _)| p == n);
+        let three = |names: [&str; 3]| -> Option<[usize; 3]> { Some([pos(names[0])?, pos(names[1])?, pos(names[2])?]) };
+        for axis in ["x", "y", "z"] {
+            pos(axis).ok_or_else(|| ply_error(&format!("no {axis}")))?;
+        }
+        Ok(VertexLayout { position: three(["x", "y", "z"]).expect("checked"), normal: three(["nx", "ny", "nz"]), color: three(["red", "green", "blue"]) })
+    }
+
+    fn push(&self, vals: &[f64], mesh: &mut TriangleMesh) {
+        let [x, y, z] = self.position.map(|i| vals[i] as f32);
+        mesh.vertices.push(Point3::new(x, y, z));
+        if let Some(n) = self.normal {
+            let [a, b, c] = n.map(|i| vals[i] as f32);
+            mesh.normals.push(Vector3::new(a, b, c));
+        }
+        if let Some(c) = self.color {
+            mesh.colors.push(c.map(|i| vals[i] as u8));
+        }
+    }
+}
+
+/// A polygon of vertex indices, fan-triangulated.
+fn push_face(idx: &[i64], n_vert: usize, mesh: &mut TriangleMesh) -> Result<()> {
+    if idx.len() < 3 || idx.iter().any(|&i| i < 0 || i as usize >= n_vert) {
+        return Err(ply_error("bad face"));
+    }
+    for k in 1..idx.len() - 1 {
+        mesh.triangles.push([idx[0] as u32, idx[k] as u32, idx[k + 1] as u32]);
+    }
+    Ok(())
 }
