@@ -188,7 +188,7 @@ fn the_chain_runs_and_training_resumes() {
     // about 40 object pixels, however much of frame 0 the mug covers
     let on_object: Vec<u32> = (0..f0.object.data.len() as u32).filter(|&p| f0.object.data[p as usize] > 0).collect();
     for &p in on_object.iter().step_by((on_object.len() / 40).max(1)) {
-        let shown = don::view::true_match(&cache, key, 0, 1, p % 160, p / 160).unwrap();
+        let shown = don::view::true_match(&registry, &cache, key, 0, 1, p % 160, p / 160).unwrap();
         match don_dataset::truth::exact_match(&truth, &f0, p, &truth, &f2, 0.003) {
             Some(q) => {
                 assert_eq!((shown["x"].as_u64(), shown["y"].as_u64()), (Some(q as u64 % 160), Some(q as u64 / 160)));
