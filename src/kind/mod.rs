@@ -257,12 +257,16 @@ impl KindDef {
         self
     }
 
-    /// Canonical params: every field present, defaults filled in, keys sorted.
-    /// `given` has been type-checked field by field.
+    /// Canonical params: every field present, defaults filled in, keys sorted,
+    /// but a field that is not keyed at its default ([`ParamField::keyed_at_default`])
+    /// only when it differs from it. `given` has been type-checked field by field.
     pub fn canonical_params(&self, given: &serde_json::Map<String, serde_json::Value>) -> serde_json::Value {
         let mut out = serde_json::Map::new();
         for f in (self.params)() {
-            out.insert(f.name.to_string(), given.get(f.name).cloned().unwrap_or(f.default.clone()));
+            let value = given.get(f.name).cloned().unwrap_or(f.default.clone());
+            if f.keyed_at_default || value != f.default {
+                out.insert(f.name.to_string(), value);
+            }
         }
         serde_json::Value::Object(out)
     }

@@ -17,6 +17,11 @@ pub struct ParamField {
     pub check: fn(&serde_json::Value) -> Result<(), String>,
     /// The documented range of every number in the value (`#[range(MIN, MAX)]`).
     pub range: Option<ParamRange>,
+    /// Whether its value enters the stage key even at its default. A param
+    /// declared `#[added_in(VERSION)]` after artifacts were keyed does not:
+    /// at its default it is left out of the canonical params, so those
+    /// artifacts keep their keys (set, it enters as any other).
+    pub keyed_at_default: bool,
 }
 
 /// Inclusive bounds on a param's numbers: the param itself, each element
@@ -166,6 +171,7 @@ macro_rules! params {
             $(
                 $(#[doc = $doc:literal])*
                 $(#[range($min:expr, $max:expr)])?
+                $(#[added_in($version:literal)])?
                 pub $field:ident : $ty:ty = $default:expr
             ),* $(,)?
         }
@@ -192,10 +198,24 @@ macro_rules! params {
                         default: serde_json::to_value(&defaults.$field).expect("param default serializes"),
                         check: $crate::kind::check_as::<$ty>,
                         range: $crate::__param_range!($($min, $max)?),
+                        keyed_at_default: $crate::__param_keyed_at_default!($($version)?),
                     }
                 ),*]
             }
         }
+    };
+}
+
+/// `params!`'s `#[added_in(VERSION)]`: the version is the kind's when the
+/// param came; only its presence counts.
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_keyed_at_default {
+    () => {
+        true
+    };
+    ($version:literal) => {
+        false
     };
 }
 
@@ -209,4 +229,33 @@ macro_rules! __param_range {
     ($min:expr, $max:expr) => {
         Some($crate::kind::ParamRange { min: $min as f64, max: $max as f64 })
     };
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    crate::params! {
+        pub struct Grown {
+            /// There from the start.
+            pub first: u64 = 1,
+            /// Came with version 2.
+            #[added_in(2)]
+            pub later: Option<f64> = None,
+        }
+    }
+    impl super::Params for Grown {}
+
+    #[test]
+    fn a_param_added_later_enters_the_key_only_when_it_is_not_its_default() {
+        let def = crate::kind::KindDef::new::<Grown>("test.grown", 2, "", &[]);
+        let mut given = serde_json::Map::new();
+        assert_eq!(def.canonical_params(&given), json!({ "first": 1 }), "the keys of artifacts before it stay");
+        given.insert("later".into(), json!(null));
+        assert_eq!(def.canonical_params(&given), json!({ "first": 1 }), "set to its default, it is as unset");
+        given.insert("later".into(), json!(0.25));
+        assert_eq!(def.canonical_params(&given), json!({ "first": 1, "later": 0.25 }));
+        let typed: Grown = serde_json::from_value(json!({ "first": 1 })).unwrap();
+        assert_eq!(typed.later, None, "the worker reads it back at its default");
+    }
 }

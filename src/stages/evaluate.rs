@@ -57,9 +57,6 @@ impl Params for EvaluateParams {
         if self.modes.is_empty() {
             return Err(ParamError::on("modes", format!("name at least one of {}", <EvalMode as don::vocab::Word>::names())));
         }
-        if self.pairs == 0 || self.matches_per_pair == 0 {
-            return Err(ParamError::on("pairs", "pairs and matches_per_pair must be at least 1"));
-        }
         Ok(())
     }
 }

@@ -14,15 +14,16 @@
 //! so the message points at the depth units, the up axis or the box.
 
 use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
+use don_geometry::tsdf::TsdfParams;
 
 don::params! {
     pub struct FuseParams {
-        /// Voxel edge, metres. 3 mm is about 1.4 px at the scans' 0.6 m and 320×240; on the quickstart's scans 4 mm (about 2 px) with a 2 cm truncation left mask IoU median 0.954 (65% of frames ≥ 0.95), 3 mm with 1.5 cm 0.962 (92%) and the p95 of rendered depth within 2 px of depth edges 8.5 → 5.1 mm.
-        #[range(0.001, 0.05)]
-        pub voxel_size: f64 = 0.003,
-        /// Truncation distance of the signed distance, metres (≥ 2 voxels is sensible). 5 voxels by default: at 3 mm, 2 cm left mask IoU median 0.957 (76% of frames ≥ 0.95), 1.2 cm 0.962 (96%) but an edge-band p95 of 7.1 mm (1.5 cm: 5.0).
-        #[range(0.002, 0.2)]
-        pub truncation: f64 = 0.015,
+        /// Voxel edge, metres (`TsdfParams::voxel_size` says what 3 mm gives beside 4 mm).
+        #[range(TsdfParams::VOXEL_SIZE_RANGE[0], TsdfParams::VOXEL_SIZE_RANGE[1])]
+        pub voxel_size: f64 = TsdfParams::DEFAULT.voxel_size,
+        /// Truncation distance of the signed distance, metres: at least a voxel, 5 voxels by default (`TsdfParams::truncation`).
+        #[range(TsdfParams::TRUNCATION_RANGE[0], TsdfParams::TRUNCATION_RANGE[1])]
+        pub truncation: f64 = TsdfParams::DEFAULT.truncation,
         /// Fused box, world metres: [x, y, z] of its low corner (table top at z = 0).
         /// The default is collect's square kept clear of edge things (±0.36 m around (0.62, 0)), where its objects lie.
         #[range(-2, 2)]
@@ -41,12 +42,7 @@ don::params! {
 
 impl Params for FuseParams {
     fn validate(&self) -> Result<(), ParamError> {
-        if !(self.voxel_size > 0.0005 && self.voxel_size < 0.1) {
-            return Err(ParamError::on("voxel_size", "must be between 0.5 mm and 10 cm"));
-        }
-        if self.truncation < self.voxel_size {
-            return Err(ParamError::on("truncation", "must be at least one voxel"));
-        }
+        tsdf_params(self).check().map_err(|e| ParamError::on("truncation", e))?;
         if (0..3).any(|a| self.workspace_max[a] <= self.workspace_min[a]) {
             return Err(ParamError::on("workspace_max", "must exceed workspace_min on every axis"));
         }
@@ -54,11 +50,13 @@ impl Params for FuseParams {
         if voxels > 4e9 {
             return Err(ParamError::on("voxel_size", format!("the workspace would hold {voxels:.1e} voxels; use larger voxels or a smaller box")));
         }
-        if self.frame_stride == 0 {
-            return Err(ParamError::on("frame_stride", "must be at least 1"));
-        }
         Ok(())
     }
+}
+
+/// The fusion's params: the declared ones, the library's defaults for the rest.
+pub fn tsdf_params(p: &FuseParams) -> TsdfParams {
+    TsdfParams { voxel_size: p.voxel_size, truncation: p.truncation, max_depth: p.max_depth, ..TsdfParams::DEFAULT }
 }
 
 static INPUTS: [InputSlot; 1] = [InputSlot::one("collect", "the scans")];
@@ -109,7 +107,8 @@ pub(crate) mod run {
     use don_geometry::image::write_depth_png;
     use don_geometry::quality::{ObjectDepth, PointIndex, backproject_depth, error_stats, mesh_to_points};
     use don_geometry::raycast::{RaycastParams, render_depth};
-    use don_geometry::tsdf::{Aabb, TsdfParams, TsdfVolume};
+    use super::tsdf_params;
+    use don_geometry::tsdf::{Aabb, TsdfVolume};
     use don::kind::bad_input;
 
     /// Fewer triangles than this is no reconstruction of a tabletop (a single 5 cm face at 3 mm holds ~550).
@@ -124,9 +123,6 @@ pub(crate) mod run {
         Ok(format!("{said}. Check the depth units (a median of metres from a tabletop camera is a finer unit read as millimetres), the world's up axis (z must be the table's normal) and the workspace box (workspace_min, workspace_max: the table top a little inside it, the objects above)"))
     }
 
-    pub fn tsdf_params(p: &FuseParams) -> TsdfParams {
-        TsdfParams { voxel_size: p.voxel_size, truncation: p.truncation, max_depth: p.max_depth, ..TsdfParams::default() }
-    }
 
     pub fn raycast_params(p: &FuseParams) -> RaycastParams {
         RaycastParams { max_depth: p.max_depth + 0.2, ..RaycastParams::default() }

@@ -15,26 +15,26 @@ don::params! {
     pub struct MaskParams {
         /// Reconstruction this far above the table plane starts an object, metres.
         #[range(0, 0.5)]
-        pub min_height: f64 = 0.01,
+        pub min_height: f64 = don_geometry::mask::MaskParams::DEFAULT.min_height,
         /// Reconstruction inside the surface at least this far above the table joins an object it touches, metres (an object's flat parts, lower than min_height; the voxels just above the table are in front of it). ≥ min_height: seeds only.
         #[range(0, 0.5)]
-        pub grow_min_height: f64 = 0.003,
+        pub grow_min_height: f64 = don_geometry::mask::MaskParams::DEFAULT.grow_min_height,
         /// Nothing higher than this above the table counts, metres.
         #[range(0.01, 2)]
-        pub max_height: f64 = 0.5,
+        pub max_height: f64 = don_geometry::mask::MaskParams::DEFAULT.max_height,
         /// Rendered surface lower than this above the plane is table, metres (below 4 mm the reconstruction's skirt at objects' feet is counted as object).
         #[range(0, 0.1)]
-        pub render_min_height: f64 = 0.004,
+        pub render_min_height: f64 = don_geometry::mask::MaskParams::DEFAULT.render_min_height,
         /// Components smaller than this many voxels are dropped (specks).
         #[range(0, 1_000_000)]
-        pub min_component_voxels: u64 = 50,
+        pub min_component_voxels: u64 = don_geometry::mask::MaskParams::DEFAULT.min_component_voxels as u64,
     }
 }
 
 impl Params for MaskParams {
     fn validate(&self) -> Result<(), ParamError> {
-        if !(self.max_height > self.min_height && self.min_height >= 0.0) {
-            return Err(ParamError::on("max_height", "must exceed min_height (≥ 0)"));
+        if !(self.max_height > self.min_height) {
+            return Err(ParamError::on("max_height", "must exceed min_height"));
         }
         Ok(())
     }
@@ -77,7 +77,7 @@ mod run {
             max_height: p.max_height,
             render_min_height: p.render_min_height,
             min_component_voxels: p.min_component_voxels as usize,
-            ..Default::default()
+            ..don_geometry::mask::MaskParams::DEFAULT
         };
         let total: usize = scenes.iter().map(|&s| collect.path(names::scene_dir(s)).and_then(Scene::open).map_or(0, |x| x.frames())).sum();
         let mut done = 0u64;

@@ -51,9 +51,6 @@ impl Params for SampleParams {
         if !self.mixture.values().any(|w| *w > 0.0) {
             return Err(ParamError::on("mixture", "at least one comparison type needs a weight above 0"));
         }
-        if self.pairs_per_type == 0 || self.match_attempts == 0 {
-            return Err(ParamError::on("pairs_per_type", "pairs_per_type and match_attempts must be at least 1"));
-        }
         Ok(())
     }
 }

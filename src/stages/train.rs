@@ -60,9 +60,20 @@ don::params! {
         /// Steps between learning-rate decays (0: a constant rate).
         #[range(0, 10_000_000)]
         pub lr_decay_every: u64 = 250,
-        /// Margin M of non-matches on the object and on the background.
+        /// Margin M of non-matches on the object (M_masked); also the background's and the cross-object loss's where they are unset (the authors: 0.5 each).
         #[range(0, 10)]
         pub margin: f64 = 0.5,
+        /// M_background, the margin of non-matches off the object; unset: margin.
+        #[range(0, 10)]
+        #[added_in(6)]
+        pub margin_background: Option<f64> = None,
+        /// The margin of the cross-object loss (across-scene and different-object pairs); unset: margin_background's (the authors').
+        #[range(0, 10)]
+        #[added_in(6)]
+        pub margin_cross_object: Option<f64> = None,
+        /// Divide the cross-object loss by its hard negatives (eq. 5) instead of all its pixel pairs, whatever hard_negative_scaling says (the paper: on).
+        #[added_in(6)]
+        pub hard_negative_scaling_cross_object: bool = true,
         /// Within a scene, L = match_loss_weight · L_matches + non_match_loss_weight · L_non-matches (the authors' options).
         #[range(0, 100)]
         pub match_loss_weight: f64 = 1.0,
@@ -104,16 +115,12 @@ impl Params for TrainParams {
         if self.output_stride.is_some_and(|s| !self.backbone.output_strides().contains(&s)) {
             return Err(ParamError::on("output_stride", format!("the {} backbone takes output_stride {:?}", self.backbone, self.backbone.output_strides())));
         }
-        if !(self.input_scale > 0.0 && self.input_scale <= 1.0) {
-            return Err(ParamError::on("input_scale", "must be above 0 and at most 1"));
-        }
-        if self.steps == 0 || self.descriptor_dim == 0 {
-            return Err(ParamError::on("steps", "steps and descriptor_dim must be at least 1"));
-        }
         super::check_mixture(&self.mixture)?;
-        let weights = [self.match_loss_weight, self.non_match_loss_weight];
-        if !(self.learning_rate > 0.0 && self.margin > 0.0 && self.pixel_margin > 0.0) || !weights.iter().all(|w| *w >= 0.0 && w.is_finite()) {
-            return Err(ParamError::on("learning_rate", "learning_rate, margin and pixel_margin must be above 0, match_loss_weight and non_match_loss_weight finite and ≥ 0"));
+        // The ranges hold the rest (input_scale, steps, learning_rate, pixel_margin, the loss weights); a margin of 0 is no hinge.
+        for (name, margin) in [("margin", Some(self.margin)), ("margin_background", self.margin_background), ("margin_cross_object", self.margin_cross_object)] {
+            if margin.is_some_and(|m| m <= 0.0) {
+                return Err(ParamError::on(name, "must be above 0"));
+            }
         }
         Ok(())
     }
@@ -155,7 +162,9 @@ pub(crate) mod run {
         let hard_negative_scaling = p.hard_negative_scaling.unwrap_or(preset.hard_negative_scaling);
         let (match_weight, non_match_weight, on) = (p.match_loss_weight, p.non_match_loss_weight, |r| p.l2_pixel_loss_on.contains(&r));
         let pixel_weighting = (!p.l2_pixel_loss_on.is_empty()).then(|| PixelWeighting { masked: on(NonMatchRegion::Masked), background: on(NonMatchRegion::Background), max_distance_px: p.pixel_margin });
-        let loss = LossConfig { margin_masked: p.margin, margin_background: p.margin, margin_cross_object: p.margin, hard_negative_scaling, match_weight, non_match_weight, pixel_weighting, ..LossConfig::default() };
+        let margin_background = p.margin_background.unwrap_or(p.margin);
+        let (margin_cross_object, hard_negative_scaling_cross_object) = (p.margin_cross_object.unwrap_or(margin_background), p.hard_negative_scaling_cross_object);
+        let loss = LossConfig { margin_masked: p.margin, margin_background, margin_cross_object, hard_negative_scaling, hard_negative_scaling_cross_object, match_weight, non_match_weight, pixel_weighting, ..LossConfig::default() };
         let augment = AugmentConfig { domain_randomize: p.domain_randomization.unwrap_or(preset.domain_randomization), rotate_180: p.rotate_180, photometric_jitter_ev: p.photometric_jitter_ev, ..AugmentConfig::default() };
         let optimizer = OptimizerConfig { learning_rate: p.learning_rate, weight_decay: p.weight_decay, lr_decay_every: p.lr_decay_every, lr_decay_gamma: p.lr_decay, ..OptimizerConfig::default() };
         let pretrained = (!p.pretrained.is_empty()).then(|| std::path::PathBuf::from(&p.pretrained));

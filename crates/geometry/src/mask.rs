@@ -29,7 +29,7 @@ use crate::camera::{Intrinsics, Pose};
 use crate::error::{GeometryError, Result};
 use crate::image::{DepthImage, Image, MaskImage};
 use crate::mesh::TriangleMesh;
-use crate::plane::{PlaneFit, RansacParams, fit_plane};
+use crate::plane::{Plane, PlaneFit, RansacParams, fit_plane};
 use crate::raycast::{RaycastParams, render_with};
 use crate::tsdf::{BLOCK, BLOCK_VOXELS, TsdfVolume};
 use nalgebra::Point3;
@@ -63,19 +63,24 @@ pub struct MaskParams {
     pub plane: RansacParams,
 }
 
+impl MaskParams {
+    /// The defaults, which `mask` declares as its own.
+    pub const DEFAULT: MaskParams = MaskParams {
+        min_height: 0.01,
+        grow_min_height: 0.003,
+        max_height: 0.5,
+        render_min_height: 0.004,
+        table_bounds: None,
+        surface_band: 1.0,
+        min_component_voxels: 50,
+        dilation: None,
+        plane: RansacParams::DEFAULT,
+    };
+}
+
 impl Default for MaskParams {
     fn default() -> Self {
-        MaskParams {
-            min_height: 0.01,
-            grow_min_height: 0.003,
-            max_height: 0.5,
-            render_min_height: 0.004,
-            table_bounds: None,
-            surface_band: 1.0,
-            min_component_voxels: 50,
-            dilation: None,
-            plane: RansacParams::default(),
-        }
+        Self::DEFAULT
     }
 }
 
@@ -139,43 +144,60 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
     let pts: Vec<Point3<f64>> = vol.surface_points(3.0 * vs as f32).iter().map(|p| p.map(|x| x as f64)).collect();
     let table = fit_plane(&pts, &params.plane)
         .ok_or_else(|| GeometryError::NoPlane(format!("no plane within {}° of up among {} surface points", params.plane.max_tilt_deg, pts.len())))?;
-    let plane = table.plane;
-    let bounds = match params.table_bounds {
-        Some(b) => b,
-        None => {
-            let thr = params.plane.inlier_threshold;
-            let (mut us, mut vs_): (Vec<f64>, Vec<f64>) =
-                pts.iter().filter(|p| plane.signed_distance(p).abs() < thr).map(|p| plane.plane_coords(p)).map(|[u, v]| (u, v)).unzip();
-            us.sort_by(f64::total_cmp);
-            vs_.sort_by(f64::total_cmp);
-            let q = |s: &[f64], f: f64| s[((s.len() - 1) as f64 * f).round() as usize];
-            [q(&us, 0.005), q(&us, 0.995), q(&vs_, 0.005), q(&vs_, 0.995)]
-        }
-    };
+    let bounds = params.table_bounds.unwrap_or_else(|| inlier_bounds(&pts, &table.plane, params.plane.inlier_threshold));
+    // 2. seeds, 3. connected components, 4. labels grown
+    let seeds = seed_labels(vol, params, &table.plane, bounds);
+    let (mut labels, components) = components(vol, seeds, params.min_component_voxels);
+    let radius = (params.dilation.unwrap_or(params.min_height + 2.0 * vs) / vs).ceil() as u32;
+    grow_labels(vol, &mut labels, radius);
+    Ok(Segmentation { table, table_bounds: bounds, components, params: *params, labels })
+}
+
+/// A seed voxel, not yet in a component.
+const SEED: u32 = u32::MAX;
+/// A voxel that joins a component it touches but starts none.
+const WEAK: u32 = u32::MAX - 1;
+
+/// The table's extent in plane coordinates: the 0.5% and 99.5% quantiles of its inliers.
+fn inlier_bounds(pts: &[Point3<f64>], plane: &Plane, inlier_threshold: f64) -> [f64; 4] {
+    let (mut us, mut vs): (Vec<f64>, Vec<f64>) =
+        pts.iter().filter(|p| plane.signed_distance(p).abs() < inlier_threshold).map(|p| plane.plane_coords(p)).map(|[u, v]| (u, v)).unzip();
+    us.sort_by(f64::total_cmp);
+    vs.sort_by(f64::total_cmp);
+    let q = |s: &[f64], f: f64| s[((s.len() - 1) as f64 * f).round() as usize];
+    [q(&us, 0.005), q(&us, 0.995), q(&vs, 0.005), q(&vs, 0.995)]
+}
+
+/// The voxel coordinates of voxel `i` of brick `slot`.
+fn voxel_of(vol: &TsdfVolume, slot: usize, i: usize) -> [i32; 3] {
+    let bc = vol.block_coords[slot];
+    [(bc[0] as usize * BLOCK + (i & 7)) as i32, (bc[1] as usize * BLOCK + ((i >> 3) & 7)) as i32, (bc[2] as usize * BLOCK + (i >> 6)) as i32]
+}
+
+/// The allocated voxels of the 3×3×3 block about `v` (itself included), as (slot, index).
+fn neighbourhood(vol: &TsdfVolume, v: [i32; 3]) -> impl Iterator<Item = (u32, usize)> + '_ {
+    (-1..=1).flat_map(move |dz| (-1..=1).flat_map(move |dy| (-1..=1).map(move |dx| [v[0] + dx, v[1] + dy, v[2] + dz])))
+        .filter_map(|q| vol.slot_of_voxel(q).map(|qs| (qs, TsdfVolume::local_index(q))))
+}
+
+/// Per voxel [`SEED`], [`WEAK`] or 0: near the surface, above the table's plane
+/// within its bounds and the volume's workspace, and high enough.
+fn seed_labels(vol: &TsdfVolume, params: &MaskParams, plane: &Plane, bounds: [f64; 4]) -> Vec<[u32; BLOCK_VOXELS]> {
     let (bu, bv) = plane.basis();
     let workspace = vol.workspace();
     let in_bounds = |p: &Point3<f64>| {
         let (u, v) = (bu.dot(&p.coords), bv.dot(&p.coords));
         u >= bounds[0] && u <= bounds[1] && v >= bounds[2] && v <= bounds[3] && workspace.contains(p)
     };
-
-    // 2. seeds
-    const SEED: u32 = u32::MAX;
-    const WEAK: u32 = u32::MAX - 1;
-    let nslots = vol.block_coords.len();
-    let band = (params.surface_band * vs) as f32;
-    let mut lab: Vec<[u32; BLOCK_VOXELS]> = vec![[0; BLOCK_VOXELS]; nslots];
-    let voxel_of = |slot: usize, i: usize| -> [i32; 3] {
-        let bc = vol.block_coords[slot];
-        [(bc[0] as usize * BLOCK + (i & 7)) as i32, (bc[1] as usize * BLOCK + ((i >> 3) & 7)) as i32, (bc[2] as usize * BLOCK + (i >> 6)) as i32]
-    };
+    let band = (params.surface_band * vol.voxel_size()) as f32;
+    let mut lab: Vec<[u32; BLOCK_VOXELS]> = vec![[0; BLOCK_VOXELS]; vol.block_coords.len()];
     for (slot, l) in lab.iter_mut().enumerate() {
         for (i, li) in l.iter_mut().enumerate() {
             let Some(t) = vol.tsdf_at(slot, i) else { continue };
             if t > band {
                 continue;
             }
-            let p = vol.voxel_position(voxel_of(slot, i));
+            let p = vol.voxel_position(voxel_of(vol, slot, i));
             let h = plane.signed_distance(&p);
             if h <= params.max_height && in_bounds(&p) {
                 if h >= params.min_height && t >= -band {
@@ -186,8 +208,14 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
             }
         }
     }
+    lab
+}
 
-    // 3. connected components (26-neighbourhood)
+/// The seeds' connected components (26-neighbourhood, weak voxels joining),
+/// those of at least `min_voxels`, largest first: per voxel its component's
+/// id (0: none), and the components.
+fn components(vol: &TsdfVolume, mut lab: Vec<[u32; BLOCK_VOXELS]>, min_voxels: usize) -> (Vec<[u16; BLOCK_VOXELS]>, Vec<Component>) {
+    let nslots = lab.len();
     let mut comps: Vec<(u32, Vec<(u32, u16)>)> = Vec::new(); // (provisional id, members)
     let mut queue = VecDeque::new();
     for slot in 0..nslots {
@@ -201,26 +229,17 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
             queue.push_back((slot as u32, i as u16));
             while let Some((s, li)) = queue.pop_front() {
                 members.push((s, li));
-                let v = voxel_of(s as usize, li as usize);
-                for dz in -1..=1 {
-                    for dy in -1..=1 {
-                        for dx in -1..=1 {
-                            let q = [v[0] + dx, v[1] + dy, v[2] + dz];
-                            if let Some(qs) = vol.slot_of_voxel(q) {
-                                let qi = TsdfVolume::local_index(q);
-                                if lab[qs as usize][qi] >= WEAK {
-                                    lab[qs as usize][qi] = id;
-                                    queue.push_back((qs, qi as u16));
-                                }
-                            }
-                        }
+                for (qs, qi) in neighbourhood(vol, voxel_of(vol, s as usize, li as usize)) {
+                    if lab[qs as usize][qi] >= WEAK {
+                        lab[qs as usize][qi] = id;
+                        queue.push_back((qs, qi as u16));
                     }
                 }
             }
             comps.push((id, members));
         }
     }
-    comps.retain(|(_, m)| m.len() >= params.min_component_voxels);
+    comps.retain(|(_, m)| m.len() >= min_voxels);
     comps.sort_by(|a, b| b.1.len().cmp(&a.1.len()).then(a.0.cmp(&b.0)));
     comps.truncate(u16::MAX as usize - 1);
     let mut labels: Vec<[u16; BLOCK_VOXELS]> = vec![[0; BLOCK_VOXELS]; nslots];
@@ -231,7 +250,7 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
         let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
         for &(s, li) in members {
             labels[s as usize][li as usize] = id;
-            let p = vol.voxel_position(voxel_of(s as usize, li as usize));
+            let p = vol.voxel_position(voxel_of(vol, s as usize, li as usize));
             sum += p.coords;
             for a in 0..3 {
                 lo[a] = lo[a].min(p[a]);
@@ -241,11 +260,12 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
         let c = sum / members.len() as f64;
         components.push(Component { id, voxels: members.len(), centroid: [c.x, c.y, c.z], min: lo, max: hi });
     }
-    drop(lab);
+    (labels, components)
+}
 
-    // 4. grow labels
-    let radius = (params.dilation.unwrap_or(params.min_height + 2.0 * vs) / vs).ceil() as u32;
-    let mut dist: Vec<[u8; BLOCK_VOXELS]> = vec![[u8::MAX; BLOCK_VOXELS]; nslots];
+/// Labels grown breadth first into unlabelled allocated voxels, up to `radius` voxels (254 at most).
+fn grow_labels(vol: &TsdfVolume, labels: &mut [[u16; BLOCK_VOXELS]], radius: u32) {
+    let mut dist: Vec<[u8; BLOCK_VOXELS]> = vec![[u8::MAX; BLOCK_VOXELS]; labels.len()];
     let mut queue = VecDeque::new();
     for (slot, l) in labels.iter().enumerate() {
         for (i, &id) in l.iter().enumerate() {
@@ -261,24 +281,14 @@ pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmenta
             continue;
         }
         let id = labels[s as usize][li as usize];
-        let v = voxel_of(s as usize, li as usize);
-        for dz in -1..=1 {
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    let q = [v[0] + dx, v[1] + dy, v[2] + dz];
-                    if let Some(qs) = vol.slot_of_voxel(q) {
-                        let qi = TsdfVolume::local_index(q);
-                        if dist[qs as usize][qi] == u8::MAX {
-                            dist[qs as usize][qi] = d + 1;
-                            labels[qs as usize][qi] = id;
-                            queue.push_back((qs, qi as u16));
-                        }
-                    }
-                }
+        for (qs, qi) in neighbourhood(vol, voxel_of(vol, s as usize, li as usize)) {
+            if dist[qs as usize][qi] == u8::MAX {
+                dist[qs as usize][qi] = d + 1;
+                labels[qs as usize][qi] = id;
+                queue.push_back((qs, qi as u16));
             }
         }
     }
-    Ok(Segmentation { table, table_bounds: bounds, components, params: *params, labels })
 }
 
 /// Renders the object-id mask of a frame with occlusion (ray casting the

@@ -81,17 +81,21 @@ pub struct RansacParams {
     pub seed: u64,
 }
 
+impl RansacParams {
+    pub const DEFAULT: RansacParams = RansacParams {
+        iterations: 500,
+        inlier_threshold: 0.004,
+        up: [0.0, 0.0, 1.0],
+        max_tilt_deg: 30.0,
+        max_points: 20_000,
+        refine_rounds: 3,
+        seed: 0x5eed,
+    };
+}
+
 impl Default for RansacParams {
     fn default() -> Self {
-        RansacParams {
-            iterations: 500,
-            inlier_threshold: 0.004,
-            up: [0.0, 0.0, 1.0],
-            max_tilt_deg: 30.0,
-            max_points: 20_000,
-            refine_rounds: 3,
-            seed: 0x5eed,
-        }
+        Self::DEFAULT
     }
 }
 

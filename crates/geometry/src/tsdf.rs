@@ -86,9 +86,16 @@ impl Aabb {
 /// Fusion parameters.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TsdfParams {
-    /// Voxel edge (metres). Default 4 mm.
+    /// Voxel edge (metres), within [`TsdfParams::VOXEL_SIZE_RANGE`]. 3 mm is
+    /// about 1.4 px at the scans' 0.6 m and 320×240; on the quickstart's
+    /// scans 4 mm (about 2 px) with a 2 cm truncation left mask IoU median
+    /// 0.954 (65% of frames ≥ 0.95), 3 mm with 1.5 cm 0.962 (92%) and the
+    /// p95 of rendered depth within 2 px of depth edges 8.5 → 5.1 mm.
     pub voxel_size: f64,
-    /// Truncation distance (metres). Default 2 cm. Must be ≥ voxel size.
+    /// Truncation distance (metres), within [`TsdfParams::TRUNCATION_RANGE`]
+    /// and at least a voxel (2 or more is sensible). 5 voxels by default: at
+    /// 3 mm, 2 cm left mask IoU median 0.957 (76% of frames ≥ 0.95), 1.2 cm
+    /// 0.962 (96%) but an edge-band p95 of 7.1 mm (1.5 cm: 5.0).
     pub truncation: f64,
     /// Depth readings outside `[min_depth, max_depth]` are ignored.
     pub min_depth: f64,
@@ -97,7 +104,7 @@ pub struct TsdfParams {
     /// `f32::INFINITY` for a plain mean.
     pub max_weight: f32,
     /// Pixel stride of the brick-allocation pass (1 = every pixel). A brick
-    /// spans ~28 px at 0.6 m with 4 mm voxels, so 2–4 loses nothing visible.
+    /// spans ~21 px at 0.6 m with 3 mm voxels, so 2–4 loses nothing visible.
     pub alloc_stride: u32,
     /// Down-weight samples behind the measured surface (Bylow et al. 2013):
     /// weight 1 down to `behind_full_weight` voxels behind, then falling
@@ -123,20 +130,45 @@ pub struct TsdfParams {
     pub edge_margin_px: u32,
 }
 
+impl TsdfParams {
+    /// The defaults, which `fuse` declares as its own.
+    pub const DEFAULT: TsdfParams = TsdfParams {
+        voxel_size: 0.003,
+        truncation: 0.015,
+        min_depth: 0.1,
+        max_depth: 3.0,
+        max_weight: f32::INFINITY,
+        alloc_stride: 2,
+        behind_falloff: true,
+        behind_full_weight: 1.0,
+        edge_jump: 0.02,
+        edge_margin_px: 2,
+    };
+    /// Voxel edges a declaration may ask for, metres: below 1 mm a tabletop's volume outgrows
+    /// memory, above 5 cm an object is a few voxels.
+    pub const VOXEL_SIZE_RANGE: [f64; 2] = [0.001, 0.05];
+    /// Truncation distances a declaration may ask for, metres.
+    pub const TRUNCATION_RANGE: [f64; 2] = [0.002, 0.2];
+
+    /// What [`TsdfVolume::new`] refuses of these params, in words (the ranges
+    /// above are what a declaration may ask for; a library caller may go past them).
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if !(self.voxel_size > 0.0) {
+            return Err(format!("need voxel_size > 0 (got {})", self.voxel_size));
+        }
+        if !(self.truncation >= self.voxel_size) {
+            return Err(format!("need truncation ≥ voxel_size: at least one voxel (got {}, {})", self.truncation, self.voxel_size));
+        }
+        if self.alloc_stride == 0 || !(self.max_depth > self.min_depth) || !(self.max_weight >= 1.0) {
+            return Err("need alloc_stride ≥ 1, max_depth > min_depth, max_weight ≥ 1".into());
+        }
+        Ok(())
+    }
+}
+
 impl Default for TsdfParams {
     fn default() -> Self {
-        TsdfParams {
-            voxel_size: 0.004,
-            truncation: 0.02,
-            min_depth: 0.1,
-            max_depth: 3.0,
-            max_weight: f32::INFINITY,
-            alloc_stride: 2,
-            behind_falloff: true,
-            behind_full_weight: 1.0,
-            edge_jump: 0.02,
-            edge_margin_px: 2,
-        }
+        Self::DEFAULT
     }
 }
 
@@ -218,16 +250,8 @@ pub struct TsdfVolume {
 impl TsdfVolume {
     /// An empty volume covering `workspace` (rounded up to whole bricks).
     pub fn new(workspace: Aabb, params: TsdfParams) -> Result<Self> {
+        params.check().map_err(GeometryError::InvalidParam)?;
         let vs = params.voxel_size;
-        if !(vs > 0.0) || !(params.truncation >= vs) {
-            return Err(GeometryError::InvalidParam(format!(
-                "need voxel_size > 0 and truncation ≥ voxel_size (got {vs}, {})",
-                params.truncation
-            )));
-        }
-        if params.alloc_stride == 0 || !(params.max_depth > params.min_depth) || !(params.max_weight >= 1.0) {
-            return Err(GeometryError::InvalidParam("alloc_stride ≥ 1, max_depth > min_depth, max_weight ≥ 1".into()));
-        }
         let ext = workspace.extent();
         if ext.iter().any(|e| !(*e > 0.0)) {
             return Err(GeometryError::InvalidParam(format!("empty workspace {workspace:?}")));
