@@ -172,7 +172,34 @@ fn stage_from_table(
     errors: &mut Vec<Diagnostic>,
 ) -> Option<(StageDecl, Vec<(String, Loc)>)> {
     let before = errors.len();
-    let def = match t.get("kind") {
+    let def = stage_kind(sname, t, header, registry, errors);
+    let inputs = stage_inputs(sname, t, stage_names, errors);
+    let def = def?;
+    let (given, value_locs) = stage_params(def, t, errors);
+    if errors.len() > before {
+        return None;
+    }
+    let params = def.canonical_params(&given);
+    if let Err(pe) = (def.validate)(&params) {
+        let loc = pe.field.and_then(|f| value_locs.get(f)).unwrap_or(header);
+        let what = pe.field.map_or(String::new(), |f| format!("param `{f}`: "));
+        errors.push(Diagnostic::at(loc, format!("stage `{sname}` ({}): {what}{}", def.name, pe.message)));
+        return None;
+    }
+    let decl = StageDecl {
+        name: sname.to_string(),
+        kind: def.name,
+        inputs: inputs.iter().map(|(n, _)| n.clone()).collect(),
+        params,
+        seed: derive_seed(pipeline_seed, sname),
+        loc: header.clone(),
+    };
+    Some((decl, inputs))
+}
+
+/// The kind a stage's `kind` names; none (said in `errors`) when it names none.
+fn stage_kind<'r>(sname: &str, t: &Table, header: &Loc, registry: &'r Registry, errors: &mut Vec<Diagnostic>) -> Option<&'r KindDef> {
+    match t.get("kind") {
         None => {
             let kinds: Vec<&str> = registry.names().collect();
             errors.push(Diagnostic::at_with_help(header, format!("stage `{sname}` has no `kind`"), format!("add `kind = \"...\"`; the kinds are: {}", kinds.join(", "))));
@@ -195,8 +222,11 @@ fn stage_from_table(
                 None
             }
         },
-    };
+    }
+}
 
+/// The stages a stage's `inputs` name, with where; a name that is no other stage is in `errors`.
+fn stage_inputs(sname: &str, t: &Table, stage_names: &[&str], errors: &mut Vec<Diagnostic>) -> Vec<(String, Loc)> {
     let mut inputs = Vec::new();
     if let Some(e) = t.get("inputs") {
         match &e.node.value {
@@ -225,8 +255,12 @@ fn stage_from_table(
             v => errors.push(Diagnostic::at(&e.node.loc, format!("`inputs` must be an array of stage names, found {}", v.type_name()))),
         }
     }
+    inputs
+}
 
-    let def = def?;
+/// A stage's params as given, each checked against its field's type and
+/// range (a problem is in `errors`), and where each value stands.
+fn stage_params<'d>(def: &'d KindDef, t: &Table, errors: &mut Vec<Diagnostic>) -> (serde_json::Map<String, serde_json::Value>, BTreeMap<&'d str, Loc>) {
     let fields = (def.params)();
     let field_names: Vec<&str> = fields.iter().map(|f| f.name).collect();
     let mut given = serde_json::Map::new();
@@ -265,25 +299,7 @@ fn stage_from_table(
             )),
         }
     }
-    if errors.len() > before {
-        return None;
-    }
-    let params = def.canonical_params(&given);
-    if let Err(pe) = (def.validate)(&params) {
-        let loc = pe.field.and_then(|f| value_locs.get(f)).unwrap_or(header);
-        let what = pe.field.map_or(String::new(), |f| format!("param `{f}`: "));
-        errors.push(Diagnostic::at(loc, format!("stage `{sname}` ({}): {what}{}", def.name, pe.message)));
-        return None;
-    }
-    let decl = StageDecl {
-        name: sname.to_string(),
-        kind: def.name,
-        inputs: inputs.iter().map(|(n, _)| n.clone()).collect(),
-        params,
-        seed: derive_seed(pipeline_seed, sname),
-        loc: header.clone(),
-    };
-    Some((decl, inputs))
+    (given, value_locs)
 }
 
 fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>, registry: &Registry, unknown_input: bool, errors: &mut Vec<Diagnostic>) {

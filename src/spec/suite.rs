@@ -41,39 +41,7 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
             errors.push(Diagnostic::at_with_help(&e.key_loc, format!("unknown key `{k}` in a suite file"), help));
         }
     }
-    let mut name = None;
-    let mut base = None;
-    let mut compare = None;
-    match table.get("suite").map(|e| (e, &e.node.value)) {
-        Some((e, Value::Table(t))) => {
-            for (k, e) in t.by_position() {
-                match (k.as_str(), &e.node.value) {
-                    ("name", Value::Str(s)) => {
-                        if !super::valid_name(s) {
-                            errors.push(Diagnostic::at_with_help(&e.node.loc, format!("suite name {}", super::NAME_RULE), "the suite writes results/NAME/, so the name cannot be a path"));
-                        }
-                        name = Some(s.clone());
-                    }
-                    ("base", Value::Str(s)) => base = Some((s.clone(), e.node.loc.clone())),
-                    ("compare", Value::Str(s)) => compare = Some((s.clone(), e.node.loc.clone())),
-                    ("description", Value::Str(_)) => {}
-                    ("name" | "base" | "compare" | "description", v) => errors.push(Diagnostic::at(&e.node.loc, format!("`{k}` must be a string, found {}", v.type_name()))),
-                    _ => {
-                        let help = closest(k, SUITE_KEYS.iter().copied()).map_or(format!("[suite] takes: {}", SUITE_KEYS.join(", ")), |c| format!("did you mean `{c}`?"));
-                        errors.push(Diagnostic::at_with_help(&e.key_loc, format!("unknown key `{k}` in [suite]"), help));
-                    }
-                }
-            }
-            if name.is_none() {
-                errors.push(Diagnostic::at_with_help(&e.key_loc, "[suite] has no `name`", "add `name = \"...\"`"));
-            }
-            if base.is_none() {
-                errors.push(Diagnostic::at_with_help(&e.key_loc, "[suite] has no `base`", "add `base = \"../pipelines/some-pipeline.toml\"` (relative to this file)"));
-            }
-        }
-        Some((e, v)) => errors.push(Diagnostic::at(&e.node.loc, format!("[suite] must be a table, found {}", v.type_name()))),
-        None => errors.push(Diagnostic::new("missing [suite] table", Some(&whole), Some("start the file with\n    [suite]\n    name = \"...\"\n    base = \"../pipelines/....toml\"".into()))),
-    }
+    let Header { name, base, compare } = read_header(&table, &whole, &mut errors);
     let variants_table = match table.get("variants").map(|e| &e.node.value) {
         Some(Value::Table(t)) if !t.entries.is_empty() => Some(t.clone()),
         _ => {
@@ -114,31 +82,7 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
             errors.push(Diagnostic::at(&ventry.node.loc, format!("variant `{vname}` must be a table of overrides")));
             continue;
         };
-        let mut merged = base_table.clone();
-        let mut ok = true;
-        for (target, oe) in overrides.by_position() {
-            let Value::Table(_) = &oe.node.value else {
-                errors.push(Diagnostic::at_with_help(&oe.key_loc, format!("override `{target}` in variant `{vname}` must name a stage and a param"), format!("write `{target}.PARAM = VALUE`")));
-                ok = false;
-                continue;
-            };
-            if target == "pipeline" {
-                merge_into(&mut merged, "pipeline", oe);
-            } else if base_stages.iter().any(|s| s == target) {
-                let stages = match merged.entries.get_mut("stages").map(|e| &mut e.node.value) {
-                    Some(Value::Table(t)) => t,
-                    _ => unreachable!("base has stages"),
-                };
-                merge_into(stages, target, oe);
-            } else {
-                let help = closest(target, base_stages.iter().map(String::as_str)).map_or(format!("the base's stages are: {}", base_stages.join(", ")), |c| format!("did you mean `{c}`?"));
-                errors.push(Diagnostic::at_with_help(&oe.key_loc, format!("variant `{vname}` overrides `{target}`, which is not a stage of the base pipeline"), help));
-                ok = false;
-            }
-        }
-        if !ok {
-            continue;
-        }
+        let Some(merged) = merged_variant(vname, overrides, &base_table, &base_stages, &mut errors) else { continue };
         match pipeline_from_table(&merged, &base_whole, Some(format!("{name}/{vname}")), registry) {
             Ok(pipeline) => variants.push(Variant { name: vname.clone(), pipeline }),
             Err(mut d) => {
@@ -160,6 +104,78 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
         return Err(Error::Spec(errors));
     }
     Ok(Suite { name, file: path.to_path_buf(), base: base_path, compare: compare.map(|c| c.0), variants })
+}
+
+/// What `[suite]` says; absent parts are in `errors`.
+struct Header {
+    name: Option<String>,
+    /// The base pipeline's path as written, and where.
+    base: Option<(String, Loc)>,
+    /// The compared stage, and where it is named.
+    compare: Option<(String, Loc)>,
+}
+
+fn read_header(table: &Table, whole: &Loc, errors: &mut Vec<Diagnostic>) -> Header {
+    let (mut name, mut base, mut compare) = (None, None, None);
+    match table.get("suite").map(|e| (e, &e.node.value)) {
+        Some((e, Value::Table(t))) => {
+            for (k, e) in t.by_position() {
+                match (k.as_str(), &e.node.value) {
+                    ("name", Value::Str(s)) => {
+                        if !super::valid_name(s) {
+                            errors.push(Diagnostic::at_with_help(&e.node.loc, format!("suite name {}", super::NAME_RULE), "the suite writes results/NAME/, so the name cannot be a path"));
+                        }
+                        name = Some(s.clone());
+                    }
+                    ("base", Value::Str(s)) => base = Some((s.clone(), e.node.loc.clone())),
+                    ("compare", Value::Str(s)) => compare = Some((s.clone(), e.node.loc.clone())),
+                    ("description", Value::Str(_)) => {}
+                    ("name" | "base" | "compare" | "description", v) => errors.push(Diagnostic::at(&e.node.loc, format!("`{k}` must be a string, found {}", v.type_name()))),
+                    _ => {
+                        let help = closest(k, SUITE_KEYS.iter().copied()).map_or(format!("[suite] takes: {}", SUITE_KEYS.join(", ")), |c| format!("did you mean `{c}`?"));
+                        errors.push(Diagnostic::at_with_help(&e.key_loc, format!("unknown key `{k}` in [suite]"), help));
+                    }
+                }
+            }
+            if name.is_none() {
+                errors.push(Diagnostic::at_with_help(&e.key_loc, "[suite] has no `name`", "add `name = \"...\"`"));
+            }
+            if base.is_none() {
+                errors.push(Diagnostic::at_with_help(&e.key_loc, "[suite] has no `base`", "add `base = \"../pipelines/some-pipeline.toml\"` (relative to this file)"));
+            }
+        }
+        Some((e, v)) => errors.push(Diagnostic::at(&e.node.loc, format!("[suite] must be a table, found {}", v.type_name()))),
+        None => errors.push(Diagnostic::new("missing [suite] table", Some(whole), Some("start the file with\n    [suite]\n    name = \"...\"\n    base = \"../pipelines/....toml\"".into()))),
+    }
+    Header { name, base, compare }
+}
+
+/// Variant `vname`'s overrides merged into the base's table; none when one
+/// of them names no stage of the base (said in `errors`).
+fn merged_variant(vname: &str, overrides: &Table, base_table: &Table, base_stages: &[String], errors: &mut Vec<Diagnostic>) -> Option<Table> {
+    let mut merged = base_table.clone();
+    let mut ok = true;
+    for (target, oe) in overrides.by_position() {
+        let Value::Table(_) = &oe.node.value else {
+            errors.push(Diagnostic::at_with_help(&oe.key_loc, format!("override `{target}` in variant `{vname}` must name a stage and a param"), format!("write `{target}.PARAM = VALUE`")));
+            ok = false;
+            continue;
+        };
+        if target == "pipeline" {
+            merge_into(&mut merged, "pipeline", oe);
+        } else if base_stages.iter().any(|s| s == target) {
+            let stages = match merged.entries.get_mut("stages").map(|e| &mut e.node.value) {
+                Some(Value::Table(t)) => t,
+                _ => unreachable!("base has stages"),
+            };
+            merge_into(stages, target, oe);
+        } else {
+            let help = closest(target, base_stages.iter().map(String::as_str)).map_or(format!("the base's stages are: {}", base_stages.join(", ")), |c| format!("did you mean `{c}`?"));
+            errors.push(Diagnostic::at_with_help(&oe.key_loc, format!("variant `{vname}` overrides `{target}`, which is not a stage of the base pipeline"), help));
+            ok = false;
+        }
+    }
+    ok.then_some(merged)
 }
 
 fn merge_into(table: &mut Table, key: &str, overrides: &Entry) {
