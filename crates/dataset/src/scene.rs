@@ -45,14 +45,12 @@ pub mod names {
     }
 }
 
+/// A scene's `camera.json`: the camera's intrinsics and the depth PNGs' units.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CameraFile {
-    pub width: u32,
-    pub height: u32,
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
+    #[serde(flatten)]
+    pub intrinsics: Intrinsics,
+    /// Metres per unit of the depth PNGs.
     #[serde(default = "default_scale")]
     pub depth_scale: f64,
 }
@@ -113,7 +111,7 @@ impl Scene {
         let cam: CameraFile = read_json(&root.join("camera.json"))?;
         let poses = read_poses(&root.join("poses.json"))?;
         let objects: Vec<ObjectEntry> = read_json(&root.join("objects.json"))?;
-        Ok(Scene { camera: Intrinsics::new(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy), depth_scale: cam.depth_scale, poses, objects, root })
+        Ok(Scene { camera: cam.intrinsics, depth_scale: cam.depth_scale, poses, objects, root })
     }
 
     pub fn frames(&self) -> usize {

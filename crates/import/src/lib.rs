@@ -135,8 +135,7 @@ pub struct SceneSummary {
 pub fn write_scene(log: &Log, out: &Path, objects: &[String]) -> anyhow::Result<SceneSummary> {
     use anyhow::Context;
     std::fs::create_dir_all(out.join("images")).with_context(|| format!("cannot create {}", out.display()))?;
-    let c = log.camera;
-    let cam = CameraFile { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, depth_scale: DEPTH_SCALE };
+    let cam = CameraFile { intrinsics: log.camera, depth_scale: DEPTH_SCALE };
     std::fs::write(out.join("camera.json"), serde_json::to_vec_pretty(&cam)?)?;
     let frames = log.frames.iter().enumerate().map(|(index, f)| PoseEntry { index, camera_to_world: pose_to_rows(&f.pose) }).collect();
     std::fs::write(out.join("poses.json"), serde_json::to_vec_pretty(&PosesFile { frames })?)?;
@@ -155,7 +154,7 @@ pub fn write_scene(log: &Log, out: &Path, objects: &[String]) -> anyhow::Result<
         })
         .collect::<anyhow::Result<_>>()?;
     let copied: usize = copied.iter().sum();
-    Ok(SceneSummary { frames: log.frames.len(), width: c.width, height: c.height, copied, converted: 2 * log.frames.len() - copied })
+    Ok(SceneSummary { frames: log.frames.len(), width: log.camera.width, height: log.camera.height, copied, converted: 2 * log.frames.len() - copied })
 }
 
 /// 8-bit RGB PNGs are copied; others (RGBA, grey, 16-bit) are converted. True when copied.
