@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 /// from the same numbers that shape the mesh), with the outward surface normal there.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Keypoint {
-    /// "tail", "head", "right_ear", "heel", "toe", "handle", "rim", "brim", "crown".
+    /// A `don_vocab::Keypoint`'s name ("tail", "heel", …; the vocabulary says which class has which).
     pub name: String,
     /// Link (rigid body) the point is fixed to, e.g. "seg_8".
     pub link: String,

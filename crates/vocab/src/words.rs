@@ -183,7 +183,7 @@ words! {
         Tum = "tum",
     }
 
-    /// A named point of an object model (`grasp` targets; don_sim::keypoints has them exactly).
+    /// A named point of an object model (`grasp` targets; don_sim::keypoints has them exactly); [`Keypoint::class`] says whose.
     pub enum Keypoint: "keypoint", "keypoints" {
         /// Caterpillar: the back end of the last segment.
         Tail = "tail",
@@ -290,6 +290,25 @@ impl Object {
     }
 }
 
+impl Keypoint {
+    /// The class whose objects have it (every instance of the class has it).
+    pub fn class(self) -> ObjectClass {
+        match self {
+            Keypoint::Tail | Keypoint::Head | Keypoint::RightEar => ObjectClass::Caterpillar,
+            Keypoint::Heel | Keypoint::Toe => ObjectClass::Shoe,
+            Keypoint::Handle | Keypoint::Rim => ObjectClass::Mug,
+            Keypoint::Brim | Keypoint::Crown => ObjectClass::Hat,
+        }
+    }
+}
+
+impl ObjectClass {
+    /// Its objects' named keypoints, in the order the docs list them (none for the box and the block).
+    pub fn keypoints(self) -> Vec<Keypoint> {
+        Keypoint::ALL.iter().copied().filter(|k| k.class() == self).collect()
+    }
+}
+
 impl Backbone {
     /// The output strides it can be built with (the ResNets are dilated to
     /// one of them; the small FCN has stride 8).
@@ -370,6 +389,13 @@ mod tests {
             assert_eq!(names, (0..6).map(|i| format!("{class}_{i}")).collect::<Vec<_>>());
         }
         assert_eq!(Object::PlainBlock.class(), ObjectClass::Lowtex);
+    }
+
+    #[test]
+    fn each_household_class_and_the_caterpillar_name_their_keypoints() {
+        assert_eq!(ObjectClass::Caterpillar.keypoints(), [Keypoint::Tail, Keypoint::Head, Keypoint::RightEar]);
+        assert_eq!(ObjectClass::Mug.keypoints(), [Keypoint::Handle, Keypoint::Rim]);
+        assert!(ObjectClass::Box.keypoints().is_empty() && ObjectClass::Lowtex.keypoints().is_empty());
     }
 
     #[test]
