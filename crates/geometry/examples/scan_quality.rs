@@ -67,6 +67,112 @@ struct Signs {
     far_unobserved: usize,
 }
 
+impl Signs {
+    /// Counts one frame's pixels near true depth edges on the object.
+    fn add_frame(&mut self, vol: &TsdfVolume, k: &Intrinsics, pose: &Pose, (z, obj): &(DepthImage, MaskImage), rendered: &DepthImage) {
+        let band = depth_edge_band(z, EDGE_JUMP_M, EDGE_BAND_PX);
+        for px in 0..z.data.len() {
+            if obj.data[px] > 0 && z.data[px] > 0.0 && band[px] {
+                self.band += 1;
+                let r = rendered.data[px];
+                if r > 0.0 && r - z.data[px] > 0.005 {
+                    self.far += 1;
+                    let (x, y) = ((px % k.width as usize) as f64, (px / k.width as usize) as f64);
+                    let (mut neg, mut seen) = (false, false);
+                    for s in -4..=8 {
+                        let zz = z.data[px] as f64 + 0.001 * s as f64;
+                        if let Some(f) = vol.sample(&(*pose * k.backproject(x, y, zz))) {
+                            seen = true;
+                            neg |= f <= 0.0;
+                        }
+                    }
+                    match (neg, seen) {
+                        (true, _) => self.far_crossing_missed += 1,
+                        (false, true) => self.far_volume_positive += 1,
+                        _ => self.far_unobserved += 1,
+                    }
+                } else if r > 0.0 && z.data[px] - r > 0.005 {
+                    self.near += 1;
+                }
+            }
+        }
+    }
+}
+
+/// Masks as the mask stage makes them, against the truth's: each frame's IoU
+/// (returned), and the wrong pixels by kind and height (printed); the masks
+/// into `dump` when given.
+fn mask_quality(vol: &TsdfVolume, k: &Intrinsics, recorded: &[Pose], truth: &[(DepthImage, MaskImage)], rendered: &[DepthImage], ray: &RaycastParams, dump: Option<String>) -> Vec<f64> {
+    let mp = MaskParams {
+        render_min_height: env_or("DON_RENDER_MIN_HEIGHT", MaskParams::default().render_min_height),
+        dilation: std::env::var("DON_DILATION").ok().map(|x| x.parse().unwrap()),
+        min_height: env_or("DON_MIN_HEIGHT", MaskParams::default().min_height),
+        grow_min_height: env_or("DON_GROW_MIN_HEIGHT", MaskParams::default().grow_min_height),
+        ..MaskParams::default()
+    };
+    let seg = segment_objects(vol, &mp).unwrap();
+    let mut ious = Vec::new();
+    let (mut missed, mut extra, mut wrong_on_rim, mut extra_low) = (0usize, 0usize, 0usize, 0usize);
+    // Wrong pixels by height above the table (mm, 15 = 15 and more): extras at their rendered point, misses at the true one.
+    let (mut extra_h, mut missed_h) = ([0usize; 16], [0usize; 16]);
+    for i in 0..recorded.len() {
+        let m = render_mask(vol, &seg, k, &recorded[i], ray);
+        if let Some(d) = &dump {
+            don_geometry::image::write_mask_png(format!("{d}/{i:06}_mask.png"), &m).unwrap();
+        }
+        let obj = &truth[i].1;
+        ious.extend(mask_iou(&m, obj));
+        let (w, h) = (k.width as usize, k.height as usize);
+        let fg = |x: usize, y: usize| obj.data[y * w + x] > 0;
+        for y in 0..h {
+            for x in 0..w {
+                let (a, b) = (m.data[y * w + x] > 0, fg(x, y));
+                if a == b {
+                    continue;
+                }
+                if a {
+                    extra += 1;
+                    // Height of the rendered hit above the table (z ≈ 0).
+                    let d = rendered[i].data[y * w + x];
+                    if d > 0.0 {
+                        let p = recorded[i] * k.backproject(x as f64, y as f64, d as f64);
+                        extra_low += (p.z < 0.01) as usize;
+                        extra_h[((p.z * 1000.0).max(0.0) as usize).min(15)] += 1;
+                    }
+                } else {
+                    missed += 1;
+                    let z = truth[i].0.data[y * w + x];
+                    if z > 0.0 {
+                        let p = recorded[i] * k.backproject(x as f64, y as f64, z as f64);
+                        missed_h[((p.z * 1000.0).max(0.0) as usize).min(15)] += 1;
+                    }
+                }
+                // On the true silhouette: a 4-neighbour of the other label.
+                let rim = [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)].iter().any(|&(dx, dy)| {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h && fg(nx as usize, ny as usize) != b
+                });
+                wrong_on_rim += rim as usize;
+            }
+        }
+    }
+    let st = error_stats(ious.iter().copied()).unwrap();
+    println!("  {} component(s) above the table: {:?}", seg.components.len(), seg.components.iter().map(|c| (c.voxels, c.min, c.max)).collect::<Vec<_>>());
+    let good = ious.iter().filter(|&&x| x >= 0.95).count() as f64 / ious.len() as f64;
+    let wrong = (missed + extra).max(1) as f64;
+    println!(
+        "  mask IoU median {:.4}, {:.0}% of frames ≥ 0.95; wrong pixels: {:.0}% missed, {:.0}% extra ({:.0}% of extras below 1 cm), {:.0}% on the true silhouette",
+        st.median,
+        100.0 * good,
+        100.0 * missed as f64 / wrong,
+        100.0 * extra as f64 / wrong,
+        100.0 * extra_low as f64 / extra.max(1) as f64,
+        100.0 * wrong_on_rim as f64 / wrong
+    );
+    println!("  extras by rendered height (mm): {extra_h:?}\n  misses by true height (mm):     {missed_h:?}");
+    ious
+}
+
 fn main() {
     let mut args = std::env::args().skip(1);
     let root = PathBuf::from(args.next().expect("usage: scan_quality COLLECT/scenes [SCENE ...]"));
@@ -76,8 +182,8 @@ fn main() {
         scenes.sort();
     }
     let tp = TsdfParams {
-        voxel_size: env_or("DON_VOXEL", 0.003),
-        truncation: env_or("DON_TRUNC", 0.015),
+        voxel_size: env_or("DON_VOXEL", TsdfParams::DEFAULT.voxel_size),
+        truncation: env_or("DON_TRUNC", TsdfParams::DEFAULT.truncation),
         max_depth: 1.4,
         edge_jump: env_or("DON_EDGE_JUMP", TsdfParams::default().edge_jump),
         edge_margin_px: env_or("DON_EDGE_MARGIN", TsdfParams::default().edge_margin_px),
@@ -126,34 +232,8 @@ fn main() {
         let mut q = ObjectDepth::default();
         let mut signs = Signs::default();
         for i in 0..n {
-            let (z, obj) = &truth[i];
-            q.add_frame(z, obj, &rendered[i], &raw[i]);
-            let band = depth_edge_band(z, EDGE_JUMP_M, EDGE_BAND_PX);
-            for px in 0..z.data.len() {
-                if obj.data[px] > 0 && z.data[px] > 0.0 && band[px] {
-                    signs.band += 1;
-                    let r = rendered[i].data[px];
-                    if r > 0.0 && r - z.data[px] > 0.005 {
-                        signs.far += 1;
-                        let (x, y) = ((px % k.width as usize) as f64, (px / k.width as usize) as f64);
-                        let (mut neg, mut seen) = (false, false);
-                        for s in -4..=8 {
-                            let zz = z.data[px] as f64 + 0.001 * s as f64;
-                            if let Some(f) = vol.sample(&(recorded[i] * k.backproject(x, y, zz))) {
-                                seen = true;
-                                neg |= f <= 0.0;
-                            }
-                        }
-                        match (neg, seen) {
-                            (true, _) => signs.far_crossing_missed += 1,
-                            (false, true) => signs.far_volume_positive += 1,
-                            _ => signs.far_unobserved += 1,
-                        }
-                    } else if r > 0.0 && z.data[px] - r > 0.005 {
-                        signs.near += 1;
-                    }
-                }
-            }
+            q.add_frame(&truth[i].0, &truth[i].1, &rendered[i], &raw[i]);
+            signs.add_frame(&vol, &k, &recorded[i], &truth[i], &rendered[i]);
             if let Some(d) = &dump {
                 write_depth_png(format!("{d}/{name}/{i:06}.png"), &rendered[i], 0.0001).unwrap();
             }
@@ -177,75 +257,7 @@ fn main() {
             mm(&s.away_from_depth_edges.raw_m),
         );
         all.extend(&q);
-        // Masks, as the mask stage makes them.
-        let mp = MaskParams {
-            render_min_height: env_or("DON_RENDER_MIN_HEIGHT", MaskParams::default().render_min_height),
-            dilation: std::env::var("DON_DILATION").ok().map(|x| x.parse().unwrap()),
-            min_height: env_or("DON_MIN_HEIGHT", MaskParams::default().min_height),
-            grow_min_height: env_or("DON_GROW_MIN_HEIGHT", MaskParams::default().grow_min_height),
-            ..MaskParams::default()
-        };
-        let seg = segment_objects(&vol, &mp).unwrap();
-        let mut ious = Vec::new();
-        let (mut missed, mut extra, mut wrong_on_rim, mut extra_low) = (0usize, 0usize, 0usize, 0usize);
-        // Wrong pixels by height above the table (mm, 15 = 15 and more): extras at their rendered point, misses at the true one.
-        let (mut extra_h, mut missed_h) = ([0usize; 16], [0usize; 16]);
-        for i in 0..n {
-            let m = render_mask(&vol, &seg, &k, &recorded[i], &ray);
-            if let Some(d) = &dump {
-                don_geometry::image::write_mask_png(format!("{d}/{name}/{i:06}_mask.png"), &m).unwrap();
-            }
-            let obj = &truth[i].1;
-            ious.extend(mask_iou(&m, obj));
-            let (w, h) = (k.width as usize, k.height as usize);
-            let fg = |x: usize, y: usize| obj.data[y * w + x] > 0;
-            for y in 0..h {
-                for x in 0..w {
-                    let (a, b) = (m.data[y * w + x] > 0, fg(x, y));
-                    if a == b {
-                        continue;
-                    }
-                    if a {
-                        extra += 1;
-                        // Height of the rendered hit above the table (z ≈ 0).
-                        let d = rendered[i].data[y * w + x];
-                        if d > 0.0 {
-                            let p = recorded[i] * k.backproject(x as f64, y as f64, d as f64);
-                            extra_low += (p.z < 0.01) as usize;
-                            extra_h[((p.z * 1000.0).max(0.0) as usize).min(15)] += 1;
-                        }
-                    } else {
-                        missed += 1;
-                        let z = truth[i].0.data[y * w + x];
-                        if z > 0.0 {
-                            let p = recorded[i] * k.backproject(x as f64, y as f64, z as f64);
-                            missed_h[((p.z * 1000.0).max(0.0) as usize).min(15)] += 1;
-                        }
-                    }
-                    // On the true silhouette: a 4-neighbour of the other label.
-                    let rim = [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)].iter().any(|&(dx, dy)| {
-                        let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                        nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h && fg(nx as usize, ny as usize) != b
-                    });
-                    wrong_on_rim += rim as usize;
-                }
-            }
-        }
-        let st = error_stats(ious.iter().copied()).unwrap();
-        println!("  {} component(s) above the table: {:?}", seg.components.len(), seg.components.iter().map(|c| (c.voxels, c.min, c.max)).collect::<Vec<_>>());
-        let good = ious.iter().filter(|&&x| x >= 0.95).count() as f64 / ious.len() as f64;
-        let wrong = (missed + extra).max(1) as f64;
-        println!(
-            "  mask IoU median {:.4}, {:.0}% of frames ≥ 0.95; wrong pixels: {:.0}% missed, {:.0}% extra ({:.0}% of extras below 1 cm), {:.0}% on the true silhouette",
-            st.median,
-            100.0 * good,
-            100.0 * missed as f64 / wrong,
-            100.0 * extra as f64 / wrong,
-            100.0 * extra_low as f64 / extra.max(1) as f64,
-            100.0 * wrong_on_rim as f64 / wrong
-        );
-        println!("  extras by rendered height (mm): {extra_h:?}\n  misses by true height (mm):     {missed_h:?}");
-        all_iou.extend(ious);
+        all_iou.extend(mask_quality(&vol, &k, &recorded, &truth, &rendered, &ray, dump.as_deref().map(|d| format!("{d}/{name}"))));
     }
     let s = all.summary();
     let st = error_stats(all_iou.iter().copied()).unwrap();
