@@ -10,8 +10,7 @@
 use super::plan::{Graph, NodeId};
 use super::report::Reporter;
 use crate::cache::{Cache, Index, InputRecord, Provenance};
-use crate::error::short;
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, short};
 use crate::kind::PROGRESS_MARK;
 use crate::worker::{Job, JobInput};
 use std::collections::{BTreeMap, BTreeSet};
@@ -270,6 +269,12 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
     if cancel.load(Ordering::SeqCst) {
         return Err(Error::Interrupted);
     }
+    run_result(graph, cache, summary, &done, recorded)
+}
+
+/// The run's summary, or the error that says why it failed: a damaged input,
+/// one stage's failure with its log, or several stages'.
+fn run_result(graph: &Graph, cache: &Cache, summary: RunSummary, done: &BTreeMap<NodeId, Provenance>, recorded: Result<()>) -> Result<RunSummary> {
     if let Some((_, why)) = summary.damaged.first() {
         return Err(Error::cache(&cache.root, why.clone()));
     }
@@ -283,7 +288,7 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
         }
         [(id, why)] => {
             let node = &graph.nodes[*id];
-            let log = cache.root.join("failed").join(format!("{}.log", graph.key_of(node, &done).unwrap_or_default()));
+            let log = cache.root.join("failed").join(format!("{}.log", graph.key_of(node, done).unwrap_or_default()));
             // An empty log (the disk was full) is not worth pointing at.
             let log = std::fs::metadata(&log).is_ok_and(|m| m.len() > 0).then_some(log);
             Err(Error::StageFailed { stage: node.label(graph), reason: why.clone(), log, bad_input: crate::worker::refused_input(why) })
@@ -362,73 +367,22 @@ fn compute(
     let artifacts: Vec<JobInput> = inputs.iter().map(|(stage, kind, p)| JobInput { stage: stage.clone(), kind: fills(kind), path: cache.artifact_path(&p.key) }).collect();
     // Recorded inputs hold no gt/ for a quality report to compare with.
     let no_truth: Vec<String> = node.inputs.iter().map(|i| &graph.nodes[*i]).filter(|n| n.def.stands_for.is_some()).map(|n| format!("`{}` ({})", n.uses[0].1, n.def.name)).collect();
-    // A kind that may not read ground truth gets views of its inputs
-    // without gt/ (the firewall by construction), and the artifacts' own
-    // paths only in a file its worker reads and deletes before the stage
-    // runs, for a quality report.
     let views = crate::cache::views_dir(&build.path);
-    let given = if node.def.reads_ground_truth {
-        Ok(artifacts.clone())
-    } else {
-        artifacts
-            .iter()
-            .enumerate()
-            .map(|(i, a)| {
-                let path = views.join(format!("{i}-{}", a.stage));
-                crate::cache::make_view(&a.path, &path).map(|()| JobInput { path, ..a.clone() })
-            })
-            .collect()
-    };
-    let given = match given {
-        Ok(g) => g,
+    let written = input_views(node, &artifacts, &views).and_then(|given| Ok(write_job(node, key, given, &artifacts, &no_truth, &build.path, cache, threads)?));
+    let (job_path, log) = match written {
+        Ok(paths) => paths,
         Err(e) => {
             let _ = crate::cache::remove_tree(&views);
             cache.abandon(build);
             return Outcome::Failed(e.to_string());
         }
     };
-    let job = Job {
-        kind: node.def.name.to_string(),
-        version: node.def.version,
-        stage: node.uses[0].1.clone(),
-        params: node.params.clone(),
-        seed: node.seed,
-        pipeline_seed: node.pipeline_seed,
-        threads,
-        inputs: given,
-        out: build.path.clone(),
-        scratch: cache.scratch_path(key),
-        no_report: (!no_truth.is_empty()).then(|| format!("input {} is recorded, without ground truth", no_truth.join(", "))),
-    };
-    let meta = build.path.join(crate::cache::META_DIR);
-    let job_path = meta.join("job.json");
-    let log = meta.join("log.txt");
-    let written = std::fs::write(&job_path, serde_json::to_vec_pretty(&job).expect("json")).and_then(|()| {
-        if node.def.reads_ground_truth { Ok(()) } else { std::fs::write(meta.join(crate::worker::REPORT_INPUTS), serde_json::to_vec(&artifacts).expect("json")) }
-    });
-    if let Err(e) = written {
-        let _ = crate::cache::remove_tree(&views);
-        cache.abandon(build);
-        return Outcome::Failed(e.to_string());
-    }
     let started_unix = unix_now();
     let t0 = Instant::now();
     let result = exec.execute(&job_path, &log, &mut |d, t, m| bar.update(d, t, m), cancel);
     let _ = crate::cache::remove_tree(&views);
-    if let Err(mut why) = result {
-        if crate::cache::space::mentions_no_space(&why) || crate::cache::space::free_bytes(&build.path) == Some(0) {
-            why = format!("{} ({why})", crate::cache::space::no_space_message(&build.path, Some(crate::cache::space::size_of_tree(&build.path))));
-        } else if !cancel.load(Ordering::SeqCst) {
-            // A damaged input makes its consumer fail in its own words
-            // ("brick outside grid"); say which input it was.
-            for (stage, _, p) in &inputs {
-                if let Ok(d) = crate::cache::digest_dir(&cache.artifact_path(&p.key))
-                    && d != p.digest
-                {
-                    why.push_str(&format!("; its input `{stage}` ({}) is damaged: `don cache verify --remove-damaged` removes it, then run again", short(&p.key)));
-                }
-            }
-        }
+    if let Err(why) = result {
+        let why = explain_failure(why, &build.path, &inputs, cache, cancel);
         let kept = cache.abandon(build);
         reporter.failed(bar, &label, &why, kept.as_deref());
         return Outcome::Failed(why);
@@ -473,6 +427,68 @@ fn compute(
             Outcome::Failed(format!("cannot publish {}: {e}", short(key)))
         }
     }
+}
+
+/// What a stage that may not read ground truth is given: views of its inputs
+/// without gt/ (the firewall by construction); a kind that reads it, the artifacts.
+fn input_views(node: &super::plan::Node, artifacts: &[JobInput], views: &Path) -> Result<Vec<JobInput>> {
+    if node.def.reads_ground_truth {
+        return Ok(artifacts.to_vec());
+    }
+    artifacts
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let path = views.join(format!("{i}-{}", a.stage));
+            crate::cache::make_view(&a.path, &path).map(|()| JobInput { path, ..a.clone() })
+        })
+        .collect()
+}
+
+/// Writes the stage's `job.json` into the build's `.don/` and, for a kind
+/// that may not read ground truth, the artifacts' own paths for its quality
+/// report (which its worker reads and deletes before the stage runs);
+/// returns the job file's and the log's paths.
+#[allow(clippy::too_many_arguments)]
+fn write_job(node: &super::plan::Node, key: &str, given: Vec<JobInput>, artifacts: &[JobInput], no_truth: &[String], build: &Path, cache: &Cache, threads: usize) -> std::io::Result<(PathBuf, PathBuf)> {
+    let job = Job {
+        kind: node.def.name.to_string(),
+        version: node.def.version,
+        stage: node.uses[0].1.clone(),
+        params: node.params.clone(),
+        seed: node.seed,
+        pipeline_seed: node.pipeline_seed,
+        threads,
+        inputs: given,
+        out: build.to_path_buf(),
+        scratch: cache.scratch_path(key),
+        no_report: (!no_truth.is_empty()).then(|| format!("input {} is recorded, without ground truth", no_truth.join(", "))),
+    };
+    let meta = build.join(crate::cache::META_DIR);
+    let job_path = meta.join("job.json");
+    std::fs::write(&job_path, serde_json::to_vec_pretty(&job).expect("json"))?;
+    if !node.def.reads_ground_truth {
+        std::fs::write(meta.join(crate::worker::REPORT_INPUTS), serde_json::to_vec(artifacts).expect("json"))?;
+    }
+    Ok((job_path, meta.join("log.txt")))
+}
+
+/// A failed stage's reason, with a full disk named, or which of its inputs is damaged.
+fn explain_failure(mut why: String, build: &Path, inputs: &[(String, String, Provenance)], cache: &Cache, cancel: &AtomicBool) -> String {
+    if crate::cache::space::mentions_no_space(&why) || crate::cache::space::free_bytes(build) == Some(0) {
+        why = format!("{} ({why})", crate::cache::space::no_space_message(build, Some(crate::cache::space::size_of_tree(build))));
+    } else if !cancel.load(Ordering::SeqCst) {
+        // A damaged input makes its consumer fail in its own words
+        // ("brick outside grid"); say which input it was.
+        for (stage, _, p) in inputs {
+            if let Ok(d) = crate::cache::digest_dir(&cache.artifact_path(&p.key))
+                && d != p.digest
+            {
+                why.push_str(&format!("; its input `{stage}` ({}) is damaged: `don cache verify --remove-damaged` removes it, then run again", short(&p.key)));
+            }
+        }
+    }
+    why
 }
 
 fn unix_now() -> f64 {
