@@ -12,7 +12,7 @@
 //!   (noiseless, uint16 0.1 mm), `DIR/gt_object/NNNNNN.png` (ids),
 //!   `DIR/poses.json`, `DIR/camera.json`, `DIR/bench.json`.
 
-use don_geometry::camera::{Intrinsics, pose_to_rows};
+use don_geometry::camera::{Intrinsics, Pose, pose_to_rows};
 use don_geometry::image::{depth_from_u16, depth_to_u16, write_depth_png, write_png_u16, Image};
 use don_geometry::raycast::{render_depth, RaycastParams};
 use don_geometry::synthetic::{orbit_poses, DepthNoise, SyntheticScene};
@@ -52,6 +52,86 @@ fn best_median(v: &mut [f64]) -> (f64, f64) {
     (v[0], v[v.len() / 2])
 }
 
+/// The scene's poses, camera and fusion settings beside the dumped frames, for Open3D.
+fn dump_scene(dir: &str, poses: &[Pose], k: &Intrinsics, voxel: f64, trunc: f64, workspace: &Aabb) {
+    let frames_json: Vec<String> = poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| format!("{{\"index\": {i}, \"camera_to_world\": {:?}}}", pose_to_rows(p)))
+        .collect();
+    std::fs::write(format!("{dir}/poses.json"), format!("{{\"frames\": [{}]}}", frames_json.join(", "))).unwrap();
+    std::fs::write(
+        format!("{dir}/camera.json"),
+        format!(
+            "{{\"width\": {}, \"height\": {}, \"fx\": {}, \"fy\": {}, \"cx\": {}, \"cy\": {}, \"depth_scale\": 0.001}}",
+            k.width, k.height, k.fx, k.fy, k.cx, k.cy
+        ),
+    )
+    .unwrap();
+    std::fs::write(
+        format!("{dir}/bench.json"),
+        format!("{{\"voxel_size\": {voxel}, \"truncation\": {trunc}, \"workspace_min\": {:?}, \"workspace_max\": {:?}, \"max_depth\": 3.0}}", workspace.min, workspace.max),
+    )
+    .unwrap();
+}
+
+/// Renders every pose from the volume `repeat` times and times it; the last
+/// round's object-pixel depth error beside the raw frames'.
+fn raycast(vol: &TsdfVolume, k: &Intrinsics, poses: &[Pose], scene: &SyntheticScene, frames: &[Image<u16>], repeat: usize) {
+    let n = poses.len();
+    let rp = RaycastParams { max_step_voxels: env_or("DON_BENCH_MAX_STEP", RaycastParams::default().max_step_voxels), ..RaycastParams::default() };
+    let mut ray_walls = Vec::new();
+    let (mut t_ray, mut c_ray) = (0.0, 0.0);
+    let mut err_obj = Vec::new();
+    let mut err_noisy = Vec::new();
+    let (mut holes, mut obj_px) = (0usize, 0usize);
+    for rep in 0..repeat {
+        t_ray = 0.0;
+        c_ray = 0.0;
+        for (i, p) in poses.iter().enumerate() {
+            let t = Instant::now();
+            let c = cpu_s();
+            let r = render_depth(vol, k, p, &rp);
+            t_ray += t.elapsed().as_secs_f64();
+            c_ray += cpu_s() - c;
+            if rep + 1 < repeat {
+                continue;
+            }
+            let (gt, ids) = scene.render(k, p);
+            for j in 0..gt.data.len() {
+                if ids.data[j] > 0 && gt.data[j] > 0.0 {
+                    obj_px += 1;
+                    if r.data[j] > 0.0 {
+                        err_obj.push((r.data[j] - gt.data[j]).abs());
+                    } else {
+                        holes += 1;
+                    }
+                    let nz = frames[i].data[j];
+                    if nz > 0 {
+                        err_noisy.push((nz as f32 * 0.001 - gt.data[j]).abs());
+                    }
+                }
+            }
+        }
+        ray_walls.push(t_ray);
+    }
+    if repeat > 1 {
+        let (best, med) = best_median(&mut ray_walls);
+        println!("raycast over {repeat} runs: best {best:.3} s, median {med:.3} s wall");
+    }
+    println!("raycast: {:.3} s wall, {:.2} s CPU for {n} depth images ({:.2} ms/image)", t_ray, c_ray, 1e3 * t_ray / n as f64);
+    let (m, p95) = (pct(&mut err_obj, 0.5), pct(&mut err_obj, 0.95));
+    let (nm, np95) = (pct(&mut err_noisy, 0.5), pct(&mut err_noisy, 0.95));
+    println!(
+        "object-pixel depth error: rendered median {:.3} mm p95 {:.3} mm, holes {:.3}% ; raw noisy median {:.3} mm p95 {:.3} mm",
+        m * 1e3,
+        p95 * 1e3,
+        100.0 * holes as f64 / obj_px.max(1) as f64,
+        nm * 1e3,
+        np95 * 1e3
+    );
+}
+
 fn main() {
     if std::env::args().any(|a| a == "--list") {
         return; // cargo bench probes harness=false benches with --list in some setups
@@ -89,25 +169,7 @@ fn main() {
         .collect();
     println!("generated {n} frames {}x{} in {:.2} s", k.width, k.height, t.elapsed().as_secs_f64());
     if let Some(dir) = &dump {
-        let frames_json: Vec<String> = poses
-            .iter()
-            .enumerate()
-            .map(|(i, p)| format!("{{\"index\": {i}, \"camera_to_world\": {:?}}}", pose_to_rows(p)))
-            .collect();
-        std::fs::write(format!("{dir}/poses.json"), format!("{{\"frames\": [{}]}}", frames_json.join(", "))).unwrap();
-        std::fs::write(
-            format!("{dir}/camera.json"),
-            format!(
-                "{{\"width\": {}, \"height\": {}, \"fx\": {}, \"fy\": {}, \"cx\": {}, \"cy\": {}, \"depth_scale\": 0.001}}",
-                k.width, k.height, k.fx, k.fy, k.cx, k.cy
-            ),
-        )
-        .unwrap();
-        std::fs::write(
-            format!("{dir}/bench.json"),
-            format!("{{\"voxel_size\": {voxel}, \"truncation\": {trunc}, \"workspace_min\": {:?}, \"workspace_max\": {:?}, \"max_depth\": 3.0}}", workspace.min, workspace.max),
-        )
-        .unwrap();
+        dump_scene(dir, &poses, &k, voxel, trunc, &workspace);
     }
     let hwm_frames = vm_hwm_kib().unwrap_or(0);
 
@@ -158,56 +220,6 @@ fn main() {
     if std::env::var("DON_BENCH_NO_RAYCAST").is_ok() {
         return;
     }
-    let rp = RaycastParams { max_step_voxels: env_or("DON_BENCH_MAX_STEP", RaycastParams::default().max_step_voxels), ..RaycastParams::default() };
-    let mut ray_walls = Vec::new();
-    let (mut t_ray, mut c_ray) = (0.0, 0.0);
-    let mut err_obj = Vec::new();
-    let mut err_noisy = Vec::new();
-    let (mut holes, mut obj_px) = (0usize, 0usize);
-    for rep in 0..repeat {
-        t_ray = 0.0;
-        c_ray = 0.0;
-        for (i, p) in poses.iter().enumerate() {
-            let t = Instant::now();
-            let c = cpu_s();
-            let r = render_depth(&vol, &k, p, &rp);
-            t_ray += t.elapsed().as_secs_f64();
-            c_ray += cpu_s() - c;
-            if rep + 1 < repeat {
-                continue;
-            }
-            let (gt, ids) = scene.render(&k, p);
-            for j in 0..gt.data.len() {
-                if ids.data[j] > 0 && gt.data[j] > 0.0 {
-                    obj_px += 1;
-                    if r.data[j] > 0.0 {
-                        err_obj.push((r.data[j] - gt.data[j]).abs());
-                    } else {
-                        holes += 1;
-                    }
-                    let nz = frames[i].data[j];
-                    if nz > 0 {
-                        err_noisy.push((nz as f32 * 0.001 - gt.data[j]).abs());
-                    }
-                }
-            }
-        }
-        ray_walls.push(t_ray);
-    }
-    if repeat > 1 {
-        let (best, med) = best_median(&mut ray_walls);
-        println!("raycast over {repeat} runs: best {best:.3} s, median {med:.3} s wall");
-    }
-    println!("raycast: {:.3} s wall, {:.2} s CPU for {n} depth images ({:.2} ms/image)", t_ray, c_ray, 1e3 * t_ray / n as f64);
-    let (m, p95) = (pct(&mut err_obj, 0.5), pct(&mut err_obj, 0.95));
-    let (nm, np95) = (pct(&mut err_noisy, 0.5), pct(&mut err_noisy, 0.95));
-    println!(
-        "object-pixel depth error: rendered median {:.3} mm p95 {:.3} mm, holes {:.3}% ; raw noisy median {:.3} mm p95 {:.3} mm",
-        m * 1e3,
-        p95 * 1e3,
-        100.0 * holes as f64 / obj_px.max(1) as f64,
-        nm * 1e3,
-        np95 * 1e3
-    );
+    raycast(&vol, &k, &poses, &scene, &frames, repeat);
     println!("VmHWM at end: {:.0} MB", vm_hwm_kib().unwrap_or(0) as f64 / 1024.0);
 }
