@@ -247,7 +247,7 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     assert_eq!(status, 200);
     let model: serde_json::Value = serde_json::from_slice(&body).unwrap();
     let desc = model["pipelines"][0]["stages"].as_array().unwrap().iter().find(|s| s["name"] == "desc").unwrap().clone();
-    assert_eq!((desc["status"].as_str(), desc["descriptors"].as_bool()), (Some("fresh"), Some(true)));
+    assert_eq!((desc["status"].as_str(), desc["descriptors"].as_str()), (Some("fresh"), Some("descriptors/index.json")));
     let key = desc["provenance"]["key"].as_str().unwrap().to_string();
     // Another token: the last digit changed (a fixed "0" was the token itself one time in 16).
     let wrong = format!("{}{}", &token[..31], if token.ends_with('0') { '1' } else { '0' });

@@ -36,7 +36,8 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
                     e["status"] = json!("fresh");
                     e["provenance"] = serde_json::to_value(prov).unwrap_or(Value::Null);
                     let def = &node.def;
-                    let holds = |output: Output| def.writes(output) && dir.join(output.path()).is_file();
+                    // The path of a declared output the artifact holds (the page fetches it), else null.
+                    let holds = |output: Output| (def.writes(output) && dir.join(output.path()).is_file()).then_some(output.path());
                     let (shown, sets) = pictures(&dir, def);
                     e["pictures"] = json!(shown);
                     e["frame_sets"] = json!(sets);
@@ -46,6 +47,7 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
                     e["descriptors"] = json!(holds(Output::Descriptors));
                     e["headline"] = json!(std::fs::read_to_string(dir.join(HEADLINE)).ok());
                     e["steps"] = json!(holds(Output::Steps));
+                    e["summary"] = json!(holds(Output::Summary));
                 }
                 Freshness::Stale(key) => {
                     e["status"] = json!("stale");
