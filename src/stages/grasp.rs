@@ -104,7 +104,7 @@ impl Params for GraspParams {
 static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the reference scene (its gt/ places the keypoint)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<GraspParams>("grasp", 16, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth().with_threads(|p: &GraspParams| p.torch_threads).with_outputs(&[Output::Summary, Output::Sheets]).compared_as(SuiteComparison::Grasps);
+    let def = KindDef::new::<GraspParams>("grasp", 17, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth().with_threads(|p: &GraspParams| p.torch_threads).with_outputs(&[Output::Summary, Output::Sheets]).compared_as(SuiteComparison::Grasps);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

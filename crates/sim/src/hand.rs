@@ -30,7 +30,8 @@ pub const PAD_HALF: [f64; 3] = [0.009, 0.012, 0.03];
 pub const PALM_HALF: [f64; 3] = [0.073, 0.025, 0.036];
 /// Stroke per finger (metres): the pads open to 2 × this (110 mm).
 pub const STROKE: f64 = FINGER_STROKE;
-/// Grip force limit per finger (newtons; the WSG 50 grips with up to 80 N).
+/// Grip force limit per finger (newtons; the WSG 50 grips with up to 80 N); the compliant hand
+/// grips with it at any width ([`GRIP_CMD`]).
 pub const FORCE_LIMIT_N: f64 = 40.0;
 /// MuJoCo's noslip iterations during a grasp's lift and hold. Its soft contacts let a pinched
 /// light link creep out of the pads (on validation scenes the oracle held 6 of 15 planned grasps
@@ -52,6 +53,13 @@ const CLOSE_CMD: f64 = -0.03;
 /// How fast each finger's command closes (m/s; the pads approach each other at twice this): a
 /// WSG 50 grips at up to 0.42 m/s, parts at about a quarter of that.
 pub const CLOSE_SPEED: f64 = 0.1;
+/// The compliant hand's command once its fingers have closed: so far past the pads' meeting
+/// (KP × 0.2 m = 160 N, four times the limit) that the servo pushes with the force limit at any
+/// width, as a WSG 50 grips with its set force once it touches. Held at [`CLOSE_CMD`] (grasp
+/// v15–v16) a finger pushed with KP × (q − CLOSE_CMD), below the limit on any part narrower
+/// than 4 cm (35 N on a 2.8 cm heel, measured), and a limit of 80 N was out of reach within the
+/// stroke (docs/grasping.md, grasp v17).
+pub const GRIP_CMD: f64 = -0.2;
 /// How long the closed grip settles before the lift (seconds).
 const SQUEEZE_S: f64 = 0.2;
 
@@ -221,8 +229,9 @@ pub(crate) fn extra_mjcf(kind: Hand) -> String {
     for side in ["left", "right"] {
         let _ = writeln!(
             s,
-            "<position name=\"hand_{side}\" joint=\"hand_{side}\" kp=\"{KP}\" ctrlrange=\"{CLOSE_CMD} {STROKE}\" \
-             forcerange=\"-{FORCE_LIMIT_N} {FORCE_LIMIT_N}\"/>"
+            "<position name=\"hand_{side}\" joint=\"hand_{side}\" kp=\"{KP}\" ctrlrange=\"{lo} {STROKE}\" \
+             forcerange=\"-{FORCE_LIMIT_N} {FORCE_LIMIT_N}\"/>",
+            lo = if kind == Hand::Compliant { GRIP_CMD } else { CLOSE_CMD }
         );
     }
     s.push_str("</actuator>\n");
@@ -391,6 +400,53 @@ mod tests {
         }
     }
 
+    /// A WSG 50 grips with its set force whatever the part's width: the compliant hand's fingers,
+    /// closed as `close_fingers` closes them on fixed boxes 1.5, 3 and 8 cm wide, each push with
+    /// the force limit (within 2 %). Before grasp v17 the command stopped at CLOSE_CMD and a
+    /// finger pushed with KP × (q − CLOSE_CMD): about 30 and 36 N on the 1.5 and 3 cm boxes (the
+    /// limit only on parts wider than 4 cm).
+    #[test]
+    fn the_compliant_grip_pushes_with_the_force_limit_at_any_width() {
+        use super::*;
+        for width in [0.015f64, 0.03, 0.08] {
+            let p = PARK;
+            let xml = format!(
+                "<mujoco><option timestep=\"0.002\" integrator=\"implicitfast\" cone=\"elliptic\" impratio=\"2\"/>\
+                 <default><geom solref=\"0.004 1\" solimp=\"0.95 0.99 0.001\"/></default><worldbody>{}\
+                 <geom type=\"box\" size=\"{} 0.01 0.01\" pos=\"{} {} {}\" contype=\"1\" conaffinity=\"3\"/>\
+                 </worldbody>{}</mujoco>",
+                body_mjcf(Hand::Compliant), width / 2.0, p[0], p[1], p[2], extra_mjcf(Hand::Compliant)
+            );
+            let model = std::sync::Arc::new(MjModel::from_xml_string(&xml).expect("the grip test's model"));
+            let h = HandIds::find(&model, Hand::Compliant).unwrap();
+            let mut data = MjData::new(model.clone());
+            let open = (width / 2.0 + 0.01).min(STROKE);
+            for k in 0..2 {
+                data.qpos_mut()[h.finger_qpos[k]] = open;
+                data.ctrl_mut()[h.actuators[k]] = open;
+            }
+            // close_fingers' schedule: the command ramps at CLOSE_SPEED to CLOSE_CMD, then grips
+            let dt = model.opt().timestep;
+            let ramp = ((open - CLOSE_CMD) / CLOSE_SPEED / dt).ceil() as usize;
+            for i in 1..=ramp {
+                for k in 0..2 {
+                    data.ctrl_mut()[h.actuators[k]] = open - (open - CLOSE_CMD) * i as f64 / ramp as f64;
+                }
+                data.step();
+            }
+            for k in 0..2 {
+                data.ctrl_mut()[h.actuators[k]] = GRIP_CMD;
+            }
+            for _ in 0..(SQUEEZE_S / dt) as usize {
+                data.step();
+            }
+            for k in 0..2 {
+                let force = data.actuator_force()[h.actuators[k]].abs();
+                assert!((force - FORCE_LIMIT_N).abs() < 0.02 * FORCE_LIMIT_N, "box {:.0} mm wide, finger {k}: pushes {force:.1} N, the limit is {FORCE_LIMIT_N} N", width * 1e3);
+            }
+        }
+    }
+
     #[test]
     fn a_pressed_face_counts_its_middle_and_a_point_contact_its_point() {
         // a pad pressing the face x = 0 with contacts at the corners of a 4 × 6 cm patch
@@ -472,8 +528,9 @@ impl World {
     /// Closes the fingers from `open` (each) where the hand is: the servos' command ramps down
     /// at [`CLOSE_SPEED`], so the pads meet the object at that speed rather than slam into it
     /// (a step command drove them at 3 m/s, which shoved a 350 g shoe 2–20 cm across the table
-    /// before the second pad arrived: docs/grasping.md), then holds [`SQUEEZE_S`] at the
-    /// closing command.
+    /// before the second pad arrived: docs/grasping.md), then grips: the command steps to
+    /// [`GRIP_CMD`], so each finger pushes with the force limit however wide the part (a WSG 50's
+    /// grip at its set force), and settles [`SQUEEZE_S`].
     fn close_fingers(&mut self, open: f64) {
         let dt = self.model().opt().timestep;
         let pose = self.hand_target();
@@ -484,6 +541,7 @@ impl World {
             self.hold_robot();
             self.data.step();
         }
+        self.set_fingers(GRIP_CMD);
         self.move_hand(&pose, &pose, SQUEEZE_S);
     }
 

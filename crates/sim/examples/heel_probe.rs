@@ -1,0 +1,40 @@
+//! One hand-made pinch of an end keypoint (a shoe's heel or toe), no views or planner: what the
+//! hand alone holds there. `cargo run --release -p don-sim --example heel_probe -- OBJECT
+//! FIRST_SCENE N [INSET_M [KEYPOINT]]`: per trial scene (the grasp trials' scenes of
+//! `don-grasp`'s `trials` example), a vertical approach with the closing axis across the end
+//! (perpendicular to the keypoint's outward normal, level), the pads' centre line set back
+//! INSET_M (default 0.012) from the keypoint along that normal, the pads' lower ends 4 mm above
+//! the table or at the keypoint's height; it prints the pinch width, the rise, whether it held
+//! and each pad's distance to the keypoint (docs/grasping.md, grasp v17).
+use don_sim::trial::TrialWorld;
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let object = args.get(1).cloned().unwrap_or_else(|| "shoe_0".into());
+    let first: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5000);
+    let n: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(4);
+    let inset: f64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(0.012);
+    let kp = args.get(5).cloned().unwrap_or_else(|| "heel".into());
+    for i in first..first + n {
+        let spec = don_sim::ScanSpec { objects: vec![object.clone()], width: 320, height: 240, seed: i * 7919, scene_index: i, variation_split: don_sim::Split::of_scene(i), ..Default::default() };
+        let mut trial = TrialWorld::new(&spec)?;
+        let (p, nrm, _) = trial.world.keypoint_in_world(0, &kp).unwrap();
+        let pose = trial.world.link_poses()[0];
+        let up = pose.rotation * Vector3::z();
+        let nh = Vector3::new(nrm.x, nrm.y, 0.0).normalize();
+        let a = -Vector3::z();
+        let x = Vector3::new(-nh.y, nh.x, 0.0);
+        let y = a.cross(&x);
+        let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, a]));
+        let c = p - nh * inset;
+        let z = c.z.max(don_sim::hand::PAD_HALF[2] + 0.004);
+        let tcp = Isometry3::from_parts(Translation3::new(c.x, c.y, z), UnitQuaternion::from_rotation_matrix(&r));
+        let out = trial.world.execute_grasp(&tcp, 0.10, 1);
+        println!(
+            "scene {i}: {kp} at {:.3?} normal {:.2?} up {:.2?}: pinched {} width {:.3} rise {:.3} held {} pads {:.3?} moved close {:.3} lift {:.3}",
+            p.as_slice(), nrm.as_slice(), up.as_slice(), out.pinched, out.closed_width_m, out.rise_m, out.held, out.pad_distance_to(&[p.x, p.y, p.z]), out.close_shift_m, out.lift_slip_m
+        );
+    }
+    Ok(())
+}
