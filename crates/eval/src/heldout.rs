@@ -17,8 +17,10 @@ use crate::figures;
 use crate::metrics::{Descriptors, FrameB, MatchRow, Summary, chance_match, summarize, to_csv};
 use anyhow::{Result, ensure};
 use don_dataset::rng::SplitMix64;
-use don_dataset::scene::{Scene, names};
-use don_dataset::truth::{FrameTruth, SceneTruth, exact_match};
+use don_dataset::scene::names;
+use don_dataset::truth::{FrameTruth, exact_match};
+pub use crate::scenes::HeldOut;
+use crate::scenes::camera_point;
 use don_vocab::EvalMode;
 use don_geometry::camera::translation_distance;
 use serde::{Deserialize, Serialize};
@@ -43,13 +45,6 @@ pub struct EvalConfig {
     pub chance_seed: u64,
     /// The `keypoints` mode's keypoints and trained objects.
     pub keypoints: crate::keypoints::KeypointSources,
-}
-
-/// One held-out scene with its ground truth.
-pub struct HeldOut {
-    pub index: u64,
-    pub scene: Scene,
-    pub truth: SceneTruth,
 }
 
 /// A mode's summary: the model's, and chance's on the same rows.
@@ -184,15 +179,6 @@ pub(crate) fn object_pixels(tb: &FrameTruth) -> (Vec<bool>, Vec<u32>) {
     let mask: Vec<bool> = tb.object.data.iter().map(|&o| o > 0).collect();
     let on_mask = (0..mask.len() as u32).filter(|&p| mask[p as usize]).collect();
     (mask, on_mask)
-}
-
-/// The camera-frame point of pixel `px` at B's true depth (None without depth).
-pub(crate) fn camera_point(tb: &FrameTruth, k: &don_geometry::camera::Intrinsics, px: u32) -> Option<[f64; 3]> {
-    let z = tb.depth.data[px as usize] as f64;
-    (z > 0.0).then(|| {
-        let q = k.backproject((px % k.width) as f64, (px / k.width) as f64, z);
-        [q.x, q.y, q.z]
-    })
 }
 
 /// The fraction of matches under 13% of the diagonal (the paper's headline threshold).

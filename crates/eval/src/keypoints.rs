@@ -22,7 +22,7 @@ use don_geometry::survey::{SurveyParams, Table, above_table, spread, survey};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 
-use crate::heldout::HeldOut;
+use crate::scenes::HeldOut;
 
 /// What the keypoint mode knows besides the scenes.
 #[derive(Debug, Clone, Default)]
@@ -227,7 +227,7 @@ fn lookup(
     // Restricted to the target's own object: B's pixels of that object.
     let mask: Vec<bool> = tb.object.data.iter().map(|&o| o as u32 == b.object_id).collect();
     let on_mask: Vec<u32> = (0..mask.len() as u32).filter(|&p| mask[p as usize]).collect();
-    let points = |px: u32| crate::heldout::camera_point(&tb, &cam, px);
+    let points = |px: u32| crate::scenes::camera_point(&tb, &cam, px);
     let salt = [b.held.index, fb as u64, a.held.index, fa as u64].into_iter().fold(0, don_geometry::rng::mix_seed);
     let fbv = FrameB { descriptors: &db, mask: &mask, points: &points, tie_salt: salt };
     let (pa, pb) = (va * a.held.scene.camera.width + ua, vb * cam.width + ub);

@@ -10,6 +10,8 @@
 //!   area above the 3D-error CDF).
 //! - [`heldout`]: the `evaluate` stage's work on held-out scenes: pairs,
 //!   exact matches, model and chance rows, the files it writes, the headline.
+//! - [`scenes`]: a held-out scene with its ground truth ([`scenes::HeldOut`]), what both
+//!   of the above read.
 //! - [`keypoints`]: the `keypoints` mode: named keypoints looked up across
 //!   scenes and instances of a class, seen and unseen objects apart.
 //! - [`figures`]: Figures 3b, 3c and 4 on `don-chart`, chance dashed in grey.
@@ -26,4 +28,5 @@ pub mod grasp;
 pub mod heldout;
 pub mod keypoints;
 pub mod metrics;
+pub mod scenes;
 pub mod suite;
