@@ -60,13 +60,19 @@ fn main() {
     std::fs::write(p.join("many.toml"), suite(50)).unwrap();
 
     let first = testkit(p, &["run", "--quiet", "ten.toml"]);
-    let runs: Vec<Duration> = (0..30).map(|_| testkit(p, &["run", "--quiet", "ten.toml"])).collect();
+    let runs: Vec<Duration> =
+        (0..30).map(|_| testkit(p, &["run", "--quiet", "ten.toml"])).collect();
     let (min, med, max) = stats(runs);
-    println!("no-op rerun, 10 stages, whole process: min {min:.1} ms, median {med:.1} ms, max {max:.1} ms (first run {:.0} ms; target < 50 ms)", first.as_secs_f64() * 1e3);
+    println!(
+        "no-op rerun, 10 stages, whole process: min {min:.1} ms, median {med:.1} ms, max {max:.1} ms (first run {:.0} ms; target < 50 ms)",
+        first.as_secs_f64() * 1e3
+    );
 
     let statuses: Vec<Duration> = (0..10).map(|_| testkit(p, &["status", "many.toml"])).collect();
     let (min, med, max) = stats(statuses);
-    println!("status of a 50-variant suite (500 declared stages), whole process: min {min:.1} ms, median {med:.1} ms, max {max:.1} ms (target < 200 ms)");
+    println!(
+        "status of a 50-variant suite (500 declared stages), whole process: min {min:.1} ms, median {med:.1} ms, max {max:.1} ms (target < 200 ms)"
+    );
 
     // In process: the planning work alone.
     let registry = kinds::registry();
@@ -76,13 +82,18 @@ fn main() {
     for _ in 0..10 {
         let t = Instant::now();
         let suite = don::spec::load_suite(&p.join("many.toml"), &registry).unwrap();
-        let graph = don::engine::Graph::build(suite.variants.into_iter().map(|v| v.pipeline).collect(), &registry);
+        let graph = don::engine::Graph::build(
+            suite.variants.into_iter().map(|v| v.pipeline).collect(),
+            &registry,
+        );
         let fresh = don::engine::freshness(&graph, &cache);
         times.push(t.elapsed());
         nodes = fresh.len();
     }
     let (min, med, max) = stats(times);
-    println!("plan a 50-variant suite in process ({nodes} distinct nodes): min {min:.1} ms, median {med:.1} ms, max {max:.1} ms (target < 200 ms)");
+    println!(
+        "plan a 50-variant suite in process ({nodes} distinct nodes): min {min:.1} ms, median {med:.1} ms, max {max:.1} ms (target < 200 ms)"
+    );
 }
 
 /// The testkit's kinds (their run functions are not needed to plan).

@@ -48,11 +48,20 @@ fn measure(dir: &Path, executor: &str) -> Vec<(f64, f64)> {
     let clock = std::fs::read_to_string(&clock).unwrap();
     let mut rows = Vec::new();
     for e in std::fs::read_dir(cache.join("artifacts")).unwrap() {
-        let prov: serde_json::Value = serde_json::from_slice(&std::fs::read(e.unwrap().path().join(".don/provenance.json")).unwrap()).unwrap();
+        let prov: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(e.unwrap().path().join(".don/provenance.json")).unwrap(),
+        )
+        .unwrap();
         let text = prov["params"]["text"].as_str().unwrap();
-        let line = clock.lines().find(|l| l.split(' ').next() == Some(text)).expect("the stage's clock line");
+        let line = clock
+            .lines()
+            .find(|l| l.split(' ').next() == Some(text))
+            .expect("the stage's clock line");
         let t: Vec<f64> = line.split(' ').skip(1).map(|x| x.parse().unwrap()).collect();
-        rows.push((t[0] - prov["started_unix"].as_f64().unwrap(), prov["finished_unix"].as_f64().unwrap() - t[1]));
+        rows.push((
+            t[0] - prov["started_unix"].as_f64().unwrap(),
+            prov["finished_unix"].as_f64().unwrap() - t[1],
+        ));
     }
     assert_eq!(rows.len(), STAGES);
     rows

@@ -19,9 +19,15 @@ pub struct Comparison {
 /// The comparison of `suite.compare`; none without one, when its kind is not
 /// compared, or without any variant's result. `provenance(variant, stage)` is
 /// the published artifact of that variant's stage.
-pub fn comparison(suite: &Suite, registry: &Registry, cache: &Cache, provenance: impl Fn(usize, &str) -> Option<Provenance>) -> Option<Comparison> {
+pub fn comparison(
+    suite: &Suite,
+    registry: &Registry,
+    cache: &Cache,
+    provenance: impl Fn(usize, &str) -> Option<Provenance>,
+) -> Option<Comparison> {
     let compare = suite.compare.as_ref()?;
-    let kind = suite.variants.iter().flat_map(|v| &v.pipeline.stages).find(|s| &s.name == compare)?.kind;
+    let kind =
+        suite.variants.iter().flat_map(|v| &v.pipeline.stages).find(|s| &s.name == compare)?.kind;
     let how = registry.get(kind)?.comparison?;
     let results: Vec<_> = suite
         .variants
@@ -29,7 +35,11 @@ pub fn comparison(suite: &Suite, registry: &Registry, cache: &Cache, provenance:
         .enumerate()
         .filter_map(|(pi, v)| provenance(pi, compare).map(|p| (v, p)))
         .filter(|(_, p)| cache.artifact_path(&p.key).join(how.reads().path()).exists())
-        .map(|(v, p)| VariantResult { name: v.name.clone(), dir: cache.artifact_path(&p.key), digest: p.digest.clone() })
+        .map(|(v, p)| VariantResult {
+            name: v.name.clone(),
+            dir: cache.artifact_path(&p.key),
+            digest: p.digest.clone(),
+        })
         .collect();
     (!results.is_empty()).then(|| Comparison { stage: compare.clone(), how, results })
 }

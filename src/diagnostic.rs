@@ -88,17 +88,25 @@ fn render(message: &str, loc: Option<&Loc>, help: Option<&str>) -> String {
         let text = &loc.file.text;
         let line_text = text.lines().nth(line - 1).unwrap_or("");
         let width = line.to_string().len();
-        let span_len = text.get(loc.span.start.min(text.len())..loc.span.end.min(text.len()))
+        let span_len = text
+            .get(loc.span.start.min(text.len())..loc.span.end.min(text.len()))
             .and_then(|t| t.lines().next())
             .map_or(1, |l| l.chars().count().max(1));
         let pad = " ".repeat(width);
         // A long line is shown from a little before the caret.
         let skip = col.saturating_sub(QUOTE_CHARS / 3 + 1);
         let shown: String = line_text.chars().skip(skip).take(QUOTE_CHARS).collect();
-        let (lead, tail) = (if skip > 0 { "…" } else { "" }, if line_text.chars().count() > skip + QUOTE_CHARS { "…" } else { "" });
+        let (lead, tail) = (
+            if skip > 0 { "…" } else { "" },
+            if line_text.chars().count() > skip + QUOTE_CHARS { "…" } else { "" },
+        );
         let caret_len = span_len.min(QUOTE_CHARS - (col - 1 - skip)).max(1);
         s.push_str(&format!("\n{pad}--> {}:{line}:{col}", loc.file.path.display()));
-        s.push_str(&format!("\n{pad} |\n{line} | {lead}{shown}{tail}\n{pad} | {}{}", " ".repeat(col - 1 - skip + lead.chars().count()), "^".repeat(caret_len)));
+        s.push_str(&format!(
+            "\n{pad} |\n{line} | {lead}{shown}{tail}\n{pad} | {}{}",
+            " ".repeat(col - 1 - skip + lead.chars().count()),
+            "^".repeat(caret_len)
+        ));
     }
     if let Some(help) = help {
         s.push_str(&format!("\n  = help: {help}"));

@@ -51,7 +51,10 @@ fn render_diagnostics(d: &[Diagnostic]) -> String {
         s.push_str(&diag.rendered);
     }
     let n = d.len();
-    s.push_str(&format!("\n{n} error{} in the declaration; nothing was run or written", if n == 1 { "" } else { "s" }));
+    s.push_str(&format!(
+        "\n{n} error{} in the declaration; nothing was run or written",
+        if n == 1 { "" } else { "s" }
+    ));
     s
 }
 
@@ -68,8 +71,16 @@ impl Error {
 
     pub fn exit_code(&self) -> i32 {
         match self {
-            Error::Spec(_) | Error::Usage { .. } | Error::Read { .. } | Error::StageFailed { bad_input: true, .. } | Error::StagesFailed(_, true) => 2,
-            Error::StageFailed { .. } | Error::StagesFailed(..) | Error::NotReproducible { .. } | Error::Other(_) | Error::Io(_) => 1,
+            Error::Spec(_)
+            | Error::Usage { .. }
+            | Error::Read { .. }
+            | Error::StageFailed { bad_input: true, .. }
+            | Error::StagesFailed(_, true) => 2,
+            Error::StageFailed { .. }
+            | Error::StagesFailed(..)
+            | Error::NotReproducible { .. }
+            | Error::Other(_)
+            | Error::Io(_) => 1,
             Error::Cache { .. } => 3,
             Error::Interrupted => 130,
         }

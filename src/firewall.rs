@@ -30,13 +30,16 @@ use std::path::{Path, PathBuf};
 /// The Landlock ABI version the kernel offers; none where it offers none.
 pub fn kernel_abi() -> Option<i64> {
     // landlock_create_ruleset(NULL, 0, LANDLOCK_CREATE_RULESET_VERSION)
-    let v = unsafe { libc::syscall(libc::SYS_landlock_create_ruleset, std::ptr::null::<u8>(), 0usize, 1u32) };
+    let v = unsafe {
+        libc::syscall(libc::SYS_landlock_create_ruleset, std::ptr::null::<u8>(), 0usize, 1u32)
+    };
     (v > 0).then_some(v)
 }
 
 /// Folders of the system a worker reads (its libraries, the loader's
 /// configuration, Mesa's EGL vendor files and drivers, /proc, /sys).
-const SYSTEM_READ: [&str; 10] = ["/usr", "/lib", "/lib64", "/lib32", "/bin", "/sbin", "/etc", "/opt", "/proc", "/sys"];
+const SYSTEM_READ: [&str; 10] =
+    ["/usr", "/lib", "/lib64", "/lib32", "/bin", "/sbin", "/etc", "/opt", "/proc", "/sys"];
 /// Written as well: devices (/dev/null, /dev/shm, a GPU's nodes).
 const SYSTEM_WRITE: [&str; 1] = ["/dev"];
 /// More entries than this under a folder a param names are not walked: refused.
@@ -67,17 +70,29 @@ pub struct Allowed {
 
 /// The artifact folder holding `path` (an ancestor with `.don/provenance.json`), if any.
 fn artifact_holding(path: &Path) -> Option<PathBuf> {
-    path.ancestors().find(|a| a.join(crate::cache::META_DIR).join("provenance.json").is_file()).map(Path::to_path_buf)
+    path.ancestors()
+        .find(|a| a.join(crate::cache::META_DIR).join("provenance.json").is_file())
+        .map(Path::to_path_buf)
 }
 
 /// Why `path` (canonical) may not be read by a stage, if it may not.
 fn refusal(path: &Path) -> Option<String> {
     if let Some(a) = artifact_holding(path) {
-        return Some(format!("{} lies inside the artifact {} (it holds .don/provenance.json)", path.display(), a.display()));
+        return Some(format!(
+            "{} lies inside the artifact {} (it holds .don/provenance.json)",
+            path.display(),
+            a.display()
+        ));
     }
     let meta = std::fs::metadata(path).ok()?;
     if meta.is_file() {
-        return (meta.nlink() > 1).then(|| format!("{} has {} names (hard links): one may be a file of an artifact", path.display(), meta.nlink()));
+        return (meta.nlink() > 1).then(|| {
+            format!(
+                "{} has {} names (hard links): one may be a file of an artifact",
+                path.display(),
+                meta.nlink()
+            )
+        });
     }
     // A folder: nothing in it may be an artifact or a second name of a file.
     let mut stack = vec![path.to_path_buf()];
@@ -89,13 +104,21 @@ fn refusal(path: &Path) -> Option<String> {
         for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
             seen += 1;
             if seen > MAX_WALK {
-                return Some(format!("{} holds more than {MAX_WALK} entries, too many to check for artifacts", path.display()));
+                return Some(format!(
+                    "{} holds more than {MAX_WALK} entries, too many to check for artifacts",
+                    path.display()
+                ));
             }
             let Ok(m) = std::fs::symlink_metadata(e.path()) else { continue };
             if m.is_dir() {
                 stack.push(e.path());
             } else if m.is_file() && m.nlink() > 1 {
-                return Some(format!("{} in {} has {} names (hard links): one may be a file of an artifact", e.path().display(), path.display(), m.nlink()));
+                return Some(format!(
+                    "{} in {} has {} names (hard links): one may be a file of an artifact",
+                    e.path().display(),
+                    path.display(),
+                    m.nlink()
+                ));
             }
         }
     }
@@ -105,12 +128,19 @@ fn refusal(path: &Path) -> Option<String> {
 /// The paths a stage's params name (every string naming an existing path,
 /// and the kind's declared sources), resolved now, symlinks followed; `Err`
 /// says which param names what and why it is refused.
-pub fn param_paths(params: &serde_json::Value, sources: Vec<PathBuf>) -> Result<Vec<PathBuf>, String> {
+pub fn param_paths(
+    params: &serde_json::Value,
+    sources: Vec<PathBuf>,
+) -> Result<Vec<PathBuf>, String> {
     fn walk(name: &str, v: &serde_json::Value, out: &mut Vec<(String, PathBuf)>) {
         match v {
-            serde_json::Value::String(s) if !s.is_empty() => out.push((name.to_string(), PathBuf::from(s))),
+            serde_json::Value::String(s) if !s.is_empty() => {
+                out.push((name.to_string(), PathBuf::from(s)))
+            }
             serde_json::Value::Array(items) => items.iter().for_each(|x| walk(name, x, out)),
-            serde_json::Value::Object(map) => map.iter().for_each(|(k, x)| walk(if name.is_empty() { k } else { name }, x, out)),
+            serde_json::Value::Object(map) => {
+                map.iter().for_each(|(k, x)| walk(if name.is_empty() { k } else { name }, x, out))
+            }
             _ => {}
         }
     }
@@ -121,7 +151,10 @@ pub fn param_paths(params: &serde_json::Value, sources: Vec<PathBuf>) -> Result<
     for (param, path) in named {
         let Ok(real) = std::fs::canonicalize(&path) else { continue };
         if let Some(why) = refusal(&real) {
-            return Err(format!("param `{param}` names {}: {why}; a stage reads artifacts only as its declared inputs (copy the file out of the cache if it is yours)", path.display()));
+            return Err(format!(
+                "param `{param}` names {}: {why}; a stage reads artifacts only as its declared inputs (copy the file out of the cache if it is yours)",
+                path.display()
+            ));
         }
         if !out.contains(&real) {
             out.push(real);
@@ -139,11 +172,22 @@ fn mapped_library_dirs() -> Vec<PathBuf> {
     let package = |dir: &Path| -> PathBuf {
         let system = SYSTEM_READ.iter().any(|r| dir.starts_with(r));
         match dir.parent().and_then(Path::parent) {
-            Some(up) if !system && dir.file_name().is_some_and(|n| n == "lib") && up.components().count() > 2 => up.to_path_buf(),
+            Some(up)
+                if !system
+                    && dir.file_name().is_some_and(|n| n == "lib")
+                    && up.components().count() > 2 =>
+            {
+                up.to_path_buf()
+            }
             _ => dir.to_path_buf(),
         }
     };
-    let mut dirs: Vec<PathBuf> = maps.lines().filter_map(|l| l.split_whitespace().nth(5)).filter(|p| p.starts_with('/')).filter_map(|p| Path::new(p).parent().map(package)).collect();
+    let mut dirs: Vec<PathBuf> = maps
+        .lines()
+        .filter_map(|l| l.split_whitespace().nth(5))
+        .filter(|p| p.starts_with('/'))
+        .filter_map(|p| Path::new(p).parent().map(package))
+        .collect();
     dirs.sort();
     dirs.dedup();
     dirs
@@ -152,7 +196,14 @@ fn mapped_library_dirs() -> Vec<PathBuf> {
 impl Allowed {
     /// What a stage of a job may reach: `inputs` and `params` to read,
     /// `out`, `scratch` and `tmp` to write, inside `cache`.
-    pub fn for_job(inputs: &[PathBuf], params: &[PathBuf], out: &Path, scratch: &Path, tmp: &Path, cache: &Path) -> Allowed {
+    pub fn for_job(
+        inputs: &[PathBuf],
+        params: &[PathBuf],
+        out: &Path,
+        scratch: &Path,
+        tmp: &Path,
+        cache: &Path,
+    ) -> Allowed {
         let mut system: Vec<PathBuf> = SYSTEM_READ.iter().map(PathBuf::from).collect();
         system.extend(mapped_library_dirs());
         let mut read: Vec<PathBuf> = inputs.to_vec();
@@ -178,7 +229,10 @@ pub enum Enforced {
 
 /// Restrict the calling thread, and every thread it starts from now on, to `allowed`.
 pub fn enter(allowed: &Allowed) -> anyhow::Result<Enforced> {
-    use landlock::{ABI, Access, AccessFs, PathBeneath, PathFd, Ruleset, RulesetAttr, RulesetCreatedAttr, RulesetStatus};
+    use landlock::{
+        ABI, Access, AccessFs, PathBeneath, PathFd, Ruleset, RulesetAttr, RulesetCreatedAttr,
+        RulesetStatus,
+    };
     let abi = ABI::V5;
     let mut ruleset = Ruleset::default().handle_access(AccessFs::from_all(abi))?.create()?;
     let mut rules: Vec<(PathBuf, landlock::BitFlags<AccessFs>)> = Vec::new();
@@ -232,7 +286,8 @@ mod tests {
         let root = std::fs::canonicalize(d.path()).unwrap();
         let mut out = Vec::new();
         opened_up(&root, 1u8, &[root.join("share/cache")], &mut out);
-        let mut got: Vec<PathBuf> = out.into_iter().map(|(p, _)| p.strip_prefix(&root).unwrap().to_path_buf()).collect();
+        let mut got: Vec<PathBuf> =
+            out.into_iter().map(|(p, _)| p.strip_prefix(&root).unwrap().to_path_buf()).collect();
         got.sort();
         assert_eq!(got, [PathBuf::from("lib"), "share/doc.txt".into(), "share/fonts".into()]);
     }
@@ -251,16 +306,26 @@ mod tests {
         let p = |s: &Path| serde_json::json!({ "pretrained": s.display().to_string() });
         assert_eq!(param_paths(&p(&d.path().join("mine/model.bin")), vec![]).unwrap().len(), 1);
         assert!(param_paths(&p(&d.path().join("missing")), vec![]).unwrap().is_empty());
-        for (path, why) in [(art.join("gt/meta.json"), "lies inside the artifact"), (d.path().join("other-cache"), "holds the artifact"), (d.path().join("linked.json"), "has 2 names")] {
+        for (path, why) in [
+            (art.join("gt/meta.json"), "lies inside the artifact"),
+            (d.path().join("other-cache"), "holds the artifact"),
+            (d.path().join("linked.json"), "has 2 names"),
+        ] {
             let err = param_paths(&p(&path), vec![]).unwrap_err();
             assert!(err.contains("param `pretrained` names") && err.contains(why), "{err}");
         }
         // A symlink in a folder it may read is the kernel's to deny (its target is not allowed).
         std::os::unix::fs::symlink(art.join("gt"), d.path().join("mine/link")).unwrap();
-        assert_eq!(param_paths(&serde_json::json!({}), vec![d.path().join("mine")]).unwrap().len(), 1);
+        assert_eq!(
+            param_paths(&serde_json::json!({}), vec![d.path().join("mine")]).unwrap().len(),
+            1
+        );
         std::fs::hard_link(art.join("gt/meta.json"), d.path().join("mine/depth.png")).unwrap();
         let err = param_paths(&serde_json::json!({}), vec![d.path().join("mine")]).unwrap_err();
-        assert!(err.contains("param `(declared source)`") && err.contains("mine/depth.png in "), "{err}");
+        assert!(
+            err.contains("param `(declared source)`") && err.contains("mine/depth.png in "),
+            "{err}"
+        );
     }
 }
 
@@ -268,12 +333,18 @@ mod tests {
 /// does not read ground truth, on a thread restricted to what [`Allowed::for_job`]
 /// gives (param paths refused as [`param_paths`] says, as a bad input);
 /// else as it is.
-pub fn run_stage(def: &crate::kind::KindDef, job: &crate::worker::Job, stage: impl FnOnce() -> anyhow::Result<()> + Send) -> anyhow::Result<()> {
+pub fn run_stage(
+    def: &crate::kind::KindDef,
+    job: &crate::worker::Job,
+    stage: impl FnOnce() -> anyhow::Result<()> + Send,
+) -> anyhow::Result<()> {
     if def.reads_ground_truth {
         return stage();
     }
     let Some(abi) = kernel_abi() else {
-        eprintln!("don worker: the kernel offers no Landlock: the firewall is the input views and the checks of paths only");
+        eprintln!(
+            "don worker: the kernel offers no Landlock: the firewall is the input views and the checks of paths only"
+        );
         return stage();
     };
     let sources = def.sources.map(|s| s(&job.params)).unwrap_or_default();

@@ -18,6 +18,6 @@ pub mod stages;
 pub mod view;
 pub mod worker;
 
-pub use error::{Error, Result};
 /// The declared vocabulary, for the stage files (which name the library as `don::`).
 pub use don_vocab as vocab;
+pub use error::{Error, Result};

@@ -2,6 +2,7 @@
 //! exit codes. Stages run in `don-worker` processes.
 
 fn main() {
-    let code = don::cli::main(don::stages::registry(), don::cli::WorkerCommand::beside_current_exe());
+    let code =
+        don::cli::main(don::stages::registry(), don::cli::WorkerCommand::beside_current_exe());
     std::process::exit(code);
 }

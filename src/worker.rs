@@ -52,17 +52,32 @@ pub fn run_job_file(registry: &Registry, job_path: &Path) -> i32 {
         Err(e) => {
             eprintln!("error: {e:#}");
             // A refusal of the input anywhere in the chain is the input's fault, not the computation's.
-            if e.chain().any(|c| c.is::<crate::kind::BadInput>()) { crate::kind::BAD_INPUT_EXIT } else { 1 }
+            if e.chain().any(|c| c.is::<crate::kind::BadInput>()) {
+                crate::kind::BAD_INPUT_EXIT
+            } else {
+                1
+            }
         }
     }
 }
 
 fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
-    let bytes = std::fs::read(job_path).map_err(|e| anyhow::anyhow!("cannot read job {}: {e}", job_path.display()))?;
+    let bytes = std::fs::read(job_path)
+        .map_err(|e| anyhow::anyhow!("cannot read job {}: {e}", job_path.display()))?;
     let job: Job = serde_json::from_slice(&bytes)?;
-    let def = registry.get(&job.kind).ok_or_else(|| anyhow::anyhow!("this worker does not know stage kind `{}`", job.kind))?;
-    anyhow::ensure!(def.version == job.version, "worker has kind `{}` version {}, job wants {}", job.kind, def.version, job.version);
-    let run = def.run.clone().ok_or_else(|| anyhow::anyhow!("stage kind `{}` has no run function in this binary", job.kind))?;
+    let def = registry
+        .get(&job.kind)
+        .ok_or_else(|| anyhow::anyhow!("this worker does not know stage kind `{}`", job.kind))?;
+    anyhow::ensure!(
+        def.version == job.version,
+        "worker has kind `{}` version {}, job wants {}",
+        job.kind,
+        def.version,
+        job.version
+    );
+    let run = def.run.clone().ok_or_else(|| {
+        anyhow::anyhow!("stage kind `{}` has no run function in this binary", job.kind)
+    })?;
     // The thread budget, for rayon's global pool, OpenMP and anything else reading the env.
     // SAFETY: no other thread exists yet in the worker.
     unsafe {
@@ -77,17 +92,38 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
         }
         Err(_) => job.inputs.clone(),
     };
-    let open = |inputs: &[JobInput], gt: bool| -> Vec<InputArtifact> { inputs.iter().map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), gt)).collect() };
-    let mut ctx = StageCtx::new(job.stage.clone(), open(&job.inputs, def.reads_ground_truth), job.out.clone(), job.seed, job.pipeline_seed, job.threads).with_scratch(job.scratch.clone());
-    eprintln!("don worker: stage `{}` kind `{}` v{} seed {} threads {}", job.stage, job.kind, job.version, job.seed, job.threads);
+    let open = |inputs: &[JobInput], gt: bool| -> Vec<InputArtifact> {
+        inputs
+            .iter()
+            .map(|i| InputArtifact::new(i.stage.clone(), i.kind.clone(), i.path.clone(), gt))
+            .collect()
+    };
+    let mut ctx = StageCtx::new(
+        job.stage.clone(),
+        open(&job.inputs, def.reads_ground_truth),
+        job.out.clone(),
+        job.seed,
+        job.pipeline_seed,
+        job.threads,
+    )
+    .with_scratch(job.scratch.clone());
+    eprintln!(
+        "don worker: stage `{}` kind `{}` v{} seed {} threads {}",
+        job.stage, job.kind, job.version, job.seed, job.threads
+    );
     // A kind that may not read ground truth runs on a thread the kernel keeps from it (firewall.rs).
     crate::firewall::run_stage(def, &job, || run(&job.params, &mut ctx))?;
     if let (Some(_), Some(why)) = (&def.report, &job.no_report) {
         eprintln!("don worker: no quality report: {why}");
     } else if let Some(report) = &def.report {
         // After the output is complete: the report may read ground truth, the run could not.
-        let rctx = ReportCtx { inputs: open(&artifacts, true), output: job.out.clone(), threads: job.threads };
-        let value = report(&job.params, &rctx).map_err(|e| anyhow::anyhow!("quality report: {e:#}"))?;
+        let rctx = ReportCtx {
+            inputs: open(&artifacts, true),
+            output: job.out.clone(),
+            threads: job.threads,
+        };
+        let value =
+            report(&job.params, &rctx).map_err(|e| anyhow::anyhow!("quality report: {e:#}"))?;
         std::fs::write(job.out.join(crate::kind::REPORT), serde_json::to_vec_pretty(&value)?)?;
         eprintln!("don worker: wrote {}", crate::kind::REPORT);
     }
@@ -99,7 +135,8 @@ fn run_job(registry: &Registry, job_path: &Path) -> anyhow::Result<()> {
 pub fn refused_input(why: &str) -> bool {
     const SAID: &str = "worker exited with status ";
     why.match_indices(SAID).any(|(i, _)| {
-        let code: String = why[i + SAID.len()..].chars().take_while(|c| c.is_ascii_digit()).collect();
+        let code: String =
+            why[i + SAID.len()..].chars().take_while(|c| c.is_ascii_digit()).collect();
         code.parse() == Ok(crate::kind::BAD_INPUT_EXIT)
     })
 }
@@ -110,7 +147,10 @@ pub fn main(registry: &Registry) -> ! {
     let code = match args.get(1).map(String::as_str) {
         Some("run-job") if args.len() == 3 => run_job_file(registry, Path::new(&args[2])),
         _ => {
-            eprintln!("usage: {} run-job JOB.json\n(started by `don` for each stage; see ARCHITECTURE.md)", args.first().map_or("don-worker", |s| s.as_str()));
+            eprintln!(
+                "usage: {} run-job JOB.json\n(started by `don` for each stage; see ARCHITECTURE.md)",
+                args.first().map_or("don-worker", |s| s.as_str())
+            );
             2
         }
     };

@@ -5,7 +5,13 @@ use std::path::Path;
 
 fn toml_files(dir: &str) -> Vec<std::path::PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
-    let mut v: Vec<_> = std::fs::read_dir(dir).map(|d| d.map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect()).unwrap_or_default();
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .map(|d| {
+            d.map(|e| e.unwrap().path())
+                .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+                .collect()
+        })
+        .unwrap_or_default();
     v.sort();
     v
 }
@@ -27,12 +33,28 @@ fn shipped_declarations_validate() {
 fn unknown_objects_are_rejected_with_the_list() {
     let dir = tempfile::tempdir().unwrap();
     let f = dir.path().join("p.toml");
-    std::fs::write(&f, "[pipeline]\nname = \"p\"\n[stages.s]\nkind = \"collect\"\nobjects = [\"mugg_1\"]\n").unwrap();
+    std::fs::write(
+        &f,
+        "[pipeline]\nname = \"p\"\n[stages.s]\nkind = \"collect\"\nobjects = [\"mugg_1\"]\n",
+    )
+    .unwrap();
     let err = don::spec::load_pipeline(&f, &don::stages::registry()).unwrap_err().to_string();
-    assert!(err.contains("unknown object `mugg_1` (did you mean `mug_1`?)") && err.contains("caterpillar") && err.contains("p.toml:5:11"), "{err}");
-    std::fs::write(&f, "[pipeline]\nname = \"p\"\n[stages.s]\nkind = \"collect\"\nframes_per_scene = 0\n").unwrap();
+    assert!(
+        err.contains("unknown object `mugg_1` (did you mean `mug_1`?)")
+            && err.contains("caterpillar")
+            && err.contains("p.toml:5:11"),
+        "{err}"
+    );
+    std::fs::write(
+        &f,
+        "[pipeline]\nname = \"p\"\n[stages.s]\nkind = \"collect\"\nframes_per_scene = 0\n",
+    )
+    .unwrap();
     let err = don::spec::load_pipeline(&f, &don::stages::registry()).unwrap_err().to_string();
-    assert!(err.contains("param `frames_per_scene` of kind `collect` must be within 1..=20000 (got 0)"), "{err}");
+    assert!(
+        err.contains("param `frames_per_scene` of kind `collect` must be within 1..=20000 (got 0)"),
+        "{err}"
+    );
 }
 
 /// Every number a declaration can set has a documented range, and every
@@ -48,12 +70,23 @@ fn every_numeric_param_has_a_range_that_holds_its_default() {
     }
     for def in don::stages::registry().iter() {
         for f in (def.params)() {
-            let is_number = numeric(&f.default) || ["number", "integer"].iter().any(|t| f.ty.starts_with(t)) || f.ty.starts_with("table of number");
+            let is_number = numeric(&f.default)
+                || ["number", "integer"].iter().any(|t| f.ty.starts_with(t))
+                || f.ty.starts_with("table of number");
             if !is_number {
                 continue;
             }
-            let range = f.range.unwrap_or_else(|| panic!("{}.{} ({}) has no range", def.name, f.name, f.ty));
-            assert_eq!(range.violation(&f.default), None, "{}.{}: default {} outside {range}", def.name, f.name, f.default);
+            let range = f
+                .range
+                .unwrap_or_else(|| panic!("{}.{} ({}) has no range", def.name, f.name, f.ty));
+            assert_eq!(
+                range.violation(&f.default),
+                None,
+                "{}.{}: default {} outside {range}",
+                def.name,
+                f.name,
+                f.default
+            );
         }
     }
 }
@@ -82,25 +115,45 @@ fn values_that_reached_the_worker_are_refused_where_they_are_written() {
     ];
     for (kind, line) in cases {
         let inputs = if kind == "collect" { "" } else { "inputs = [\"s\"]\n" };
-        let upstream = if kind == "collect" { String::new() } else { "[stages.s]\nkind = \"collect\"\n".to_string() };
+        let upstream = if kind == "collect" {
+            String::new()
+        } else {
+            "[stages.s]\nkind = \"collect\"\n".to_string()
+        };
         std::fs::write(&f, format!("[pipeline]\nname = \"p\"\n{upstream}[stages.x]\nkind = \"{kind}\"\n{inputs}{line}\n")).unwrap();
         let err = don::spec::load_pipeline(&f, &don::stages::registry()).unwrap_err();
         let at = if kind == "collect" { 5 } else { 8 };
         let key = line.split(' ').next().unwrap();
         let text = err.to_string();
         assert_eq!(err.exit_code(), 2, "{line}: {text}");
-        assert!(text.contains(&format!("param `{key}` of kind `{kind}` must be within")) && text.contains(&format!("p.toml:{at}:")), "{line}: {text}");
+        assert!(
+            text.contains(&format!("param `{key}` of kind `{kind}` must be within"))
+                && text.contains(&format!("p.toml:{at}:")),
+            "{line}: {text}"
+        );
     }
 }
 
 #[test]
 fn figure3_computes_its_data_stages_once() {
     let registry = don::stages::registry();
-    let suite = don::spec::load_suite(&Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/figure3.toml"), &registry).unwrap();
+    let suite = don::spec::load_suite(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/figure3.toml"),
+        &registry,
+    )
+    .unwrap();
     let n = suite.variants.len();
     assert_eq!(n, 4);
-    let graph = don::engine::Graph::build(suite.variants.into_iter().map(|v| v.pipeline).collect(), &registry);
-    let distinct = |stage: &str| (0..n).map(|i| graph.by_stage[&(i, stage.to_string())]).collect::<std::collections::BTreeSet<_>>().len();
+    let graph = don::engine::Graph::build(
+        suite.variants.into_iter().map(|v| v.pipeline).collect(),
+        &registry,
+    );
+    let distinct = |stage: &str| {
+        (0..n)
+            .map(|i| graph.by_stage[&(i, stage.to_string())])
+            .collect::<std::collections::BTreeSet<_>>()
+            .len()
+    };
     for stage in ["scans", "heldout", "fuse", "mask", "frames"] {
         assert_eq!(distinct(stage), 1, "{stage} should be one computation for all variants");
     }
@@ -124,7 +177,9 @@ fn fuse_estimates_its_volume_above_what_real_scans_held() {
     // Eight times finer voxels: about 8² more surface bricks per layer.
     let fine = estimate(serde_json::json!({ "voxel_size": 0.0005 }));
     assert!(fine > 40.0 * default, "{fine}");
-    let huge = estimate(serde_json::json!({ "voxel_size": 0.001, "workspace_min": [-2, -2, -2], "workspace_max": [2, 2, 2] }));
+    let huge = estimate(
+        serde_json::json!({ "voxel_size": 0.001, "workspace_min": [-2, -2, -2], "workspace_max": [2, 2, 2] }),
+    );
     assert!(huge > 5e9, "{huge}");
 }
 
@@ -141,7 +196,11 @@ fn import_stands_for_collect_except_where_ground_truth_is_read() {
     let e = don::spec::load_pipeline(&f, &registry).unwrap_err().to_string();
     assert!(e.contains("stage `evaluate` (evaluate) reads ground truth from its `collect` input, and `logs` (import) has none"), "{e}");
     // The folder layout needs its depth units declared.
-    std::fs::write(&f, base.replace("logs = [\"my-log\"]", "logs = [\"my-log\"]\nlayout = \"folder\"")).unwrap();
+    std::fs::write(
+        &f,
+        base.replace("logs = [\"my-log\"]", "logs = [\"my-log\"]\nlayout = \"folder\""),
+    )
+    .unwrap();
     let e = don::spec::load_pipeline(&f, &registry).unwrap_err().to_string();
     assert!(e.contains("depth_scale") && e.contains("unknown depth units"), "{e}");
 }

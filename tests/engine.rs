@@ -100,7 +100,12 @@ fn a_stage_killed_mid_write_leaves_nothing_valid_and_is_redone() {
         "pipelines/slow.toml",
         "[pipeline]\nname = \"slow\"\n[stages.a]\nkind = \"test.write\"\ntext = \"first\"\n[stages.slow]\nkind = \"test.write\"\ninputs = [\"a\"]\ntext = \"0123456789\"\nsleep_ms = 1500\n",
     );
-    let mut child = p.command(&["run", "pipelines/slow.toml"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = p
+        .command(&["run", "pipelines/slow.toml"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     let pid_file = p.path().join("pids/slow");
     let t0 = Instant::now();
     while !pid_file.exists() {
@@ -130,7 +135,12 @@ fn a_stage_killed_mid_write_leaves_nothing_valid_and_is_redone() {
 fn killing_don_itself_kills_the_worker_and_loses_no_finished_stage() {
     let p = Project::new();
     p.write("pipelines/slow.toml", "[pipeline]\nname = \"slow\"\n[stages.a]\nkind = \"test.write\"\n[stages.slow]\nkind = \"test.write\"\ninputs = [\"a\"]\nsleep_ms = 1000\n");
-    let mut child = p.command(&["run", "pipelines/slow.toml"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = p
+        .command(&["run", "pipelines/slow.toml"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     let pid_file = p.path().join("pids/slow");
     while !pid_file.exists() {
         std::thread::sleep(Duration::from_millis(10));
@@ -151,7 +161,13 @@ fn concurrent_runs_compute_each_key_once() {
         "pipelines/par.toml",
         "[pipeline]\nname = \"par\"\n[stages.a]\nkind = \"test.write\"\ntext = \"a\"\nsleep_ms = 400\n[stages.b]\nkind = \"test.write\"\ntext = \"b\"\nsleep_ms = 400\n[stages.c]\nkind = \"test.write\"\ninputs = [\"a\", \"b\"]\ntext = \"c\"\n",
     );
-    let spawn = || p.command(&["run", "pipelines/par.toml", "--jobs", "2"]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let spawn = || {
+        p.command(&["run", "pipelines/par.toml", "--jobs", "2"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
     let (x, y) = (spawn(), spawn());
     for c in [x, y] {
         let out = c.wait_with_output().unwrap();
@@ -241,9 +257,12 @@ fn quality_reports_see_ground_truth_but_the_stage_does_not() {
     let p = Project::new();
     p.write("pipelines/r.toml", "[pipeline]\nname = \"r\"\n[stages.sim]\nkind = \"test.truth\"\n[stages.copy]\nkind = \"test.reported\"\ninputs = [\"sim\"]\n");
     p.ok(&["run", "pipelines/r.toml"]);
-    let dir = PathBuf::from(p.ok(&["show", "pipelines/r.toml", "copy"]).lines().next().unwrap().to_string());
+    let dir = PathBuf::from(
+        p.ok(&["show", "pipelines/r.toml", "copy"]).lines().next().unwrap().to_string(),
+    );
     assert_eq!(std::fs::read_to_string(dir.join("out.txt")).unwrap(), "what a robot sees");
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("report.json")).unwrap()).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["truth"], "the answer");
     assert_eq!(report["output_matches_truth"], false);
 }
@@ -264,17 +283,65 @@ const HEAD: &str = "[pipeline]\nname = \"bad\"\nseed = 1\n";
 #[test]
 fn validation_errors_name_file_line_col_and_a_fix() {
     let p = Project::new();
-    expect_spec_error(&p, &format!("{HEAD}[stages.t]\nkind = \"test.trian\"\n"), &["unknown stage kind `test.trian`", "bad.toml:5:8", "did you mean `test.train`?"]);
-    expect_spec_error(&p, &format!("{HEAD}[stages.t]\nkind = \"test.train\"\nlearning_rat = 1e-4\n"), &["unknown param `learning_rat`", "bad.toml:6:1", "did you mean `learning_rate`?"]);
-    expect_spec_error(&p, &format!("{HEAD}[stages.t]\nkind = \"test.train\"\nsteps = \"many\"\n"), &["param `steps` of kind `test.train` must be integer ≥ 0", "bad.toml:6:9"]);
-    expect_spec_error(&p, &format!("{HEAD}[stages.t]\nkind = \"test.train\"\nsteps = 2.5\n"), &["must be integer ≥ 0", "bad.toml:6:9"]);
-    expect_spec_error(&p, &format!("{HEAD}[stages.t]\nkind = \"test.train\"\nsteps = 0\n"), &["param `steps`: must be at least 1", "bad.toml:6:9"]);
-    expect_spec_error(&p, &format!("{HEAD}[stages.t]\nkind = \"test.train\"\ninputs = [\"scan\"]\n[stages.scans]\nkind = \"test.write\"\n"), &["input `scan` of stage `t` is not a stage", "bad.toml:6:11", "did you mean `scans`?"]);
-    expect_spec_error(&p, &format!("{HEAD}[stages.x]\nkind = \"test.write\"\ninputs = [\"y\"]\n[stages.y]\nkind = \"test.write\"\ninputs = [\"x\"]\n"), &["cycle: x → y → x", "bad.toml:"]);
-    expect_spec_error(&p, &format!("{HEAD}[stages.x]\nkind = \"test.write\"\n[stages.x]\nkind = \"test.write\"\n"), &["duplicate key", "bad.toml:6:9"]);
-    expect_spec_error(&p, &format!("{HEAD}[stages.p]\nkind = \"test.peek\"\n"), &["needs an input of kind `test.truth`", "bad.toml:4:9"]);
-    expect_spec_error(&p, &format!("{HEAD}sed = 2\n[stages.p]\nkind = \"test.write\"\n"), &["unknown key `sed` in [pipeline]", "bad.toml:4:1", "did you mean `seed`?"]);
-    expect_spec_error(&p, &format!("{HEAD}[stages.t]\nkind = \"test.write\"\ntext = \n"), &["invalid TOML", "bad.toml:6:"]);
+    expect_spec_error(
+        &p,
+        &format!("{HEAD}[stages.t]\nkind = \"test.trian\"\n"),
+        &["unknown stage kind `test.trian`", "bad.toml:5:8", "did you mean `test.train`?"],
+    );
+    expect_spec_error(
+        &p,
+        &format!("{HEAD}[stages.t]\nkind = \"test.train\"\nlearning_rat = 1e-4\n"),
+        &["unknown param `learning_rat`", "bad.toml:6:1", "did you mean `learning_rate`?"],
+    );
+    expect_spec_error(
+        &p,
+        &format!("{HEAD}[stages.t]\nkind = \"test.train\"\nsteps = \"many\"\n"),
+        &["param `steps` of kind `test.train` must be integer ≥ 0", "bad.toml:6:9"],
+    );
+    expect_spec_error(
+        &p,
+        &format!("{HEAD}[stages.t]\nkind = \"test.train\"\nsteps = 2.5\n"),
+        &["must be integer ≥ 0", "bad.toml:6:9"],
+    );
+    expect_spec_error(
+        &p,
+        &format!("{HEAD}[stages.t]\nkind = \"test.train\"\nsteps = 0\n"),
+        &["param `steps`: must be at least 1", "bad.toml:6:9"],
+    );
+    expect_spec_error(
+        &p,
+        &format!(
+            "{HEAD}[stages.t]\nkind = \"test.train\"\ninputs = [\"scan\"]\n[stages.scans]\nkind = \"test.write\"\n"
+        ),
+        &["input `scan` of stage `t` is not a stage", "bad.toml:6:11", "did you mean `scans`?"],
+    );
+    expect_spec_error(
+        &p,
+        &format!(
+            "{HEAD}[stages.x]\nkind = \"test.write\"\ninputs = [\"y\"]\n[stages.y]\nkind = \"test.write\"\ninputs = [\"x\"]\n"
+        ),
+        &["cycle: x → y → x", "bad.toml:"],
+    );
+    expect_spec_error(
+        &p,
+        &format!("{HEAD}[stages.x]\nkind = \"test.write\"\n[stages.x]\nkind = \"test.write\"\n"),
+        &["duplicate key", "bad.toml:6:9"],
+    );
+    expect_spec_error(
+        &p,
+        &format!("{HEAD}[stages.p]\nkind = \"test.peek\"\n"),
+        &["needs an input of kind `test.truth`", "bad.toml:4:9"],
+    );
+    expect_spec_error(
+        &p,
+        &format!("{HEAD}sed = 2\n[stages.p]\nkind = \"test.write\"\n"),
+        &["unknown key `sed` in [pipeline]", "bad.toml:4:1", "did you mean `seed`?"],
+    );
+    expect_spec_error(
+        &p,
+        &format!("{HEAD}[stages.t]\nkind = \"test.write\"\ntext = \n"),
+        &["invalid TOML", "bad.toml:6:"],
+    );
 }
 
 #[test]
@@ -285,7 +352,10 @@ fn suite_override_errors_point_into_the_suite_file() {
     let out = p.don(&["suite", "experiments/s.toml"]);
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("experiments/s.toml:5:3") && err.contains("did you mean `text`?"), "{err}");
+    assert!(
+        err.contains("experiments/s.toml:5:3") && err.contains("did you mean `text`?"),
+        "{err}"
+    );
     assert!(err.contains("experiments/s.toml:7:1") && err.contains("did you mean `c`?"), "{err}");
 }
 
@@ -293,7 +363,12 @@ fn suite_override_errors_point_into_the_suite_file() {
 fn stages_lists_kinds_from_their_definitions() {
     let p = Project::new();
     let out = p.ok(&["stages", "test.train"]);
-    assert!(out.contains("learning_rate") && out.contains("number = 0.0001") && out.contains("Adam's learning rate."), "{out}");
+    assert!(
+        out.contains("learning_rate")
+            && out.contains("number = 0.0001")
+            && out.contains("Adam's learning rate."),
+        "{out}"
+    );
     let out = p.don(&["stages", "test.trian"]);
     assert_eq!(out.status.code(), Some(2));
 }
@@ -302,7 +377,12 @@ fn stages_lists_kinds_from_their_definitions() {
 fn independent_stages_run_in_parallel_with_jobs() {
     let p = Project::new();
     p.write("pipelines/two.toml", "[pipeline]\nname = \"two\"\n[stages.a]\nkind = \"test.write\"\nsleep_ms = 1500\n[stages.b]\nkind = \"test.write\"\nsleep_ms = 1500\n");
-    let child = p.command(&["run", "pipelines/two.toml", "--jobs", "2"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let child = p
+        .command(&["run", "pipelines/two.toml", "--jobs", "2"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     let t0 = Instant::now();
     // Both stages are mid-sleep at once before either is published.
     while !(p.path().join("pids/a").exists() && p.path().join("pids/b").exists()) {
@@ -318,7 +398,12 @@ fn independent_stages_run_in_parallel_with_jobs() {
 fn interrupt_stops_cleanly_and_keeps_finished_stages() {
     let p = Project::new();
     p.write("pipelines/slow.toml", "[pipeline]\nname = \"slow\"\n[stages.a]\nkind = \"test.write\"\n[stages.slow]\nkind = \"test.write\"\ninputs = [\"a\"]\nsleep_ms = 5000\n");
-    let child = p.command(&["run", "pipelines/slow.toml"]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let child = p
+        .command(&["run", "pipelines/slow.toml"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     while !p.path().join("pids/slow").exists() {
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -344,14 +429,23 @@ fn declared_threads_count_against_the_budget() {
     }
     p.write("pipelines/slots.toml", &toml);
     let log = p.path().join("threads.txt");
-    let out = p.command(&["run", "pipelines/slots.toml", "-j", "2", "--threads", "1"]).env("DON_TESTKIT_THREADS", &log).output().unwrap();
+    let out = p
+        .command(&["run", "pipelines/slots.toml", "-j", "2", "--threads", "1"])
+        .env("DON_TESTKIT_THREADS", &log)
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     let rows: Vec<(f64, f64, usize, usize)> = std::fs::read_to_string(&log)
         .unwrap()
         .lines()
         .map(|l| {
             let f: Vec<&str> = l.split_whitespace().collect();
-            (f[0].parse().unwrap(), f[1].parse().unwrap(), f[2].parse().unwrap(), f[3].parse().unwrap())
+            (
+                f[0].parse().unwrap(),
+                f[1].parse().unwrap(),
+                f[2].parse().unwrap(),
+                f[3].parse().unwrap(),
+            )
         })
         .collect();
     assert_eq!(rows.len(), threads.len());
@@ -361,7 +455,8 @@ fn declared_threads_count_against_the_budget() {
     // more than the budget takes the whole budget) fit the budget of 2.
     let mut overlapped_singles = false;
     for &(t, ..) in &rows {
-        let running: Vec<usize> = rows.iter().filter(|r| r.0 <= t && t < r.1).map(|r| r.2.min(2)).collect();
+        let running: Vec<usize> =
+            rows.iter().filter(|r| r.0 <= t && t < r.1).map(|r| r.2.min(2)).collect();
         assert!(running.iter().sum::<usize>() <= 2, "at {t}: {running:?} in {rows:?}");
         overlapped_singles |= running == [1, 1];
     }

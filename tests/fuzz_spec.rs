@@ -10,19 +10,64 @@ use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 
 const FRAGMENTS: &[&str] = &[
-    "[", "]", "[[", "]]", "=", "\"", "'", "'''", "\"\"\"", "{", "}", ",", ".", "\n", "#", "\\", "\\u00e9", "\u{0}", "\u{feff}",
-    "[stages.x]\nkind = \"collect\"\n", "[stages.y]\nkind = \"train\"\ninputs = [\"x\"]\n", "inputs = [\"x\", \"x\"]",
-    "[suite]\nname = \"s\"\nbase = \"p.toml\"\n", "[variants.v]\n", "x.kind = \"fuse\"", "pipeline.seed = -1",
-    "nan", "inf", "-inf", "-0", "1e400", "0x7fffffffffffffff", "18446744073709551616", "-9223372036854775809", "1e-400",
-    "1979-05-27T07:32:00Z", "true", "[1, \"a\"]", "{ a = 1 }", "[[stages.z]]", "kind = 3", "seed = 1.5", "name = \"..\"",
-    "mixture = { single_object_within_scene = -1 }", "objects = []", "depth_range_m = [2, 1]", "scene_objects = [[]]",
+    "[",
+    "]",
+    "[[",
+    "]]",
+    "=",
+    "\"",
+    "'",
+    "'''",
+    "\"\"\"",
+    "{",
+    "}",
+    ",",
+    ".",
+    "\n",
+    "#",
+    "\\",
+    "\\u00e9",
+    "\u{0}",
+    "\u{feff}",
+    "[stages.x]\nkind = \"collect\"\n",
+    "[stages.y]\nkind = \"train\"\ninputs = [\"x\"]\n",
+    "inputs = [\"x\", \"x\"]",
+    "[suite]\nname = \"s\"\nbase = \"p.toml\"\n",
+    "[variants.v]\n",
+    "x.kind = \"fuse\"",
+    "pipeline.seed = -1",
+    "nan",
+    "inf",
+    "-inf",
+    "-0",
+    "1e400",
+    "0x7fffffffffffffff",
+    "18446744073709551616",
+    "-9223372036854775809",
+    "1e-400",
+    "1979-05-27T07:32:00Z",
+    "true",
+    "[1, \"a\"]",
+    "{ a = 1 }",
+    "[[stages.z]]",
+    "kind = 3",
+    "seed = 1.5",
+    "name = \"..\"",
+    "mixture = { single_object_within_scene = -1 }",
+    "objects = []",
+    "depth_range_m = [2, 1]",
+    "scene_objects = [[]]",
 ];
 
 fn seeds() -> Vec<String> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut out = Vec::new();
     for dir in ["pipelines", "experiments"] {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(root.join(dir)).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect();
+        let mut files: Vec<PathBuf> = std::fs::read_dir(root.join(dir))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .collect();
         files.sort();
         out.extend(files.iter().map(|f| std::fs::read_to_string(f).unwrap()));
     }
@@ -78,7 +123,8 @@ fn load(dir: &Path, bytes: &[u8], registry: &don::kind::Registry) {
 
 #[test]
 fn the_parser_never_panics() {
-    let cases: u64 = std::env::var("DON_FUZZ_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(2000);
+    let cases: u64 =
+        std::env::var("DON_FUZZ_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(2000);
     let first: u64 = std::env::var("DON_FUZZ_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
     let registry = don::stages::registry();
     let corpus = seeds();
@@ -95,10 +141,17 @@ fn the_parser_never_panics() {
         } else {
             mutate(&corpus[rng.random_range(0..corpus.len())], &mut rng)
         };
-        if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| load(dir.path(), &bytes, &registry))).is_err() {
+        if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            load(dir.path(), &bytes, &registry)
+        }))
+        .is_err()
+        {
             std::panic::set_hook(hook);
             load(dir.path(), &bytes, &registry); // again, with its message
-            panic!("case {case} panicked (DON_FUZZ_SEED={case} DON_FUZZ_CASES=1): {:?}", String::from_utf8_lossy(&bytes));
+            panic!(
+                "case {case} panicked (DON_FUZZ_SEED={case} DON_FUZZ_CASES=1): {:?}",
+                String::from_utf8_lossy(&bytes)
+            );
         }
     }
     std::panic::set_hook(hook);

@@ -32,7 +32,12 @@ fn run(mut c: Command) -> Output {
 
 fn ok(c: Command) -> String {
     let out = run(c);
-    assert!(out.status.success(), "failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), stderr(&out));
+    assert!(
+        out.status.success(),
+        "failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        stderr(&out)
+    );
     stderr(&out)
 }
 
@@ -42,8 +47,14 @@ fn published(p: &Project, file: &str, stages: &[&str]) -> Vec<(String, String, S
         .iter()
         .map(|s| {
             let dir = p.artifact_dir(file, s);
-            let prov: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join(".don/provenance.json")).unwrap()).unwrap();
-            (s.to_string(), prov["key"].as_str().unwrap().to_string(), prov["digest"].as_str().unwrap().to_string())
+            let prov: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(dir.join(".don/provenance.json")).unwrap())
+                    .unwrap();
+            (
+                s.to_string(),
+                prov["key"].as_str().unwrap().to_string(),
+                prov["digest"].as_str().unwrap().to_string(),
+            )
         })
         .collect()
 }
@@ -52,7 +63,10 @@ fn published(p: &Project, file: &str, stages: &[&str]) -> Vec<(String, String, S
 /// in every project; cache folders are not): (id, state, command).
 fn jobs_of(p: &Project) -> Vec<(String, String, String)> {
     let cache = p.path().join("cache").canonicalize().unwrap();
-    slurm::jobs().into_iter().filter(|(_, _, cmd)| cmd.starts_with(&*cache.to_string_lossy())).collect()
+    slurm::jobs()
+        .into_iter()
+        .filter(|(_, _, cmd)| cmd.starts_with(&*cache.to_string_lossy()))
+        .collect()
 }
 
 /// This project's job in `state`, waiting (20 s at most) for it.
@@ -76,21 +90,30 @@ fn the_pipeline_through_slurm_gives_the_local_digests() {
     cluster.write("pipelines/chain.toml", &chain());
     ok(on_slurm(&cluster, &["run", "pipelines/chain.toml", "-j", "2"]));
     let stages = ["a", "b", "c", "d"];
-    assert_eq!(published(&cluster, "pipelines/chain.toml", &stages), published(&local, "pipelines/chain.toml", &stages));
+    assert_eq!(
+        published(&cluster, "pipelines/chain.toml", &stages),
+        published(&local, "pipelines/chain.toml", &stages)
+    );
     let mut runs = cluster.runs();
     runs.sort();
     assert_eq!(runs, ["a A", "b B", "c C", "d D"]);
     // Each was a Slurm job that completed: its script sat in that key's build folder.
     let jobs = jobs_of(&cluster);
     for (_, key, _) in published(&cluster, "pipelines/chain.toml", &stages) {
-        let mine: Vec<_> = jobs.iter().filter(|(_, _, cmd)| cmd.contains(&format!("/tmp/{key}."))).collect();
+        let mine: Vec<_> =
+            jobs.iter().filter(|(_, _, cmd)| cmd.contains(&format!("/tmp/{key}."))).collect();
         assert!(mine.len() == 1 && mine[0].1 == "COMPLETED", "jobs of {key}: {mine:?}");
     }
     // The log is the worker's, as in a local run, without progress lines.
-    let log = std::fs::read_to_string(cluster.artifact_dir("pipelines/chain.toml", "a").join(".don/log.txt")).unwrap();
+    let log = std::fs::read_to_string(
+        cluster.artifact_dir("pipelines/chain.toml", "a").join(".don/log.txt"),
+    )
+    .unwrap();
     assert!(log.contains("stage `a` kind `test.write`") && log.contains("wrote 1 bytes"), "{log}");
     assert!(!log.contains('\x1e'), "{log:?}");
-    assert!(!cluster.artifact_dir("pipelines/chain.toml", "a").join(".don/slurm-output.txt").exists());
+    assert!(
+        !cluster.artifact_dir("pipelines/chain.toml", "a").join(".don/slurm-output.txt").exists()
+    );
     // A second run is fresh without submitting anything.
     let before = slurm::jobs().len();
     ok(on_slurm(&cluster, &["run", "pipelines/chain.toml"]));
@@ -102,7 +125,11 @@ fn the_pipeline_through_slurm_gives_the_local_digests() {
 fn a_job_killed_by_scancel_leaves_nothing_valid_looking_and_is_redone() {
     let p = Project::new();
     p.write("pipelines/s.toml", "[pipeline]\nname = \"s\"\n[stages.slow]\nkind = \"test.write\"\ntext = \"slow stage output\"\nsleep_ms = 60000\n");
-    let don = on_slurm(&p, &["run", "pipelines/s.toml"]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let don = on_slurm(&p, &["run", "pipelines/s.toml"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     p.wait_for("pids/slow"); // the worker has written half of out.txt
     let id = job_of(&p, "RUNNING");
     slurm::client("scancel", &[&id]);
@@ -112,20 +139,31 @@ fn a_job_killed_by_scancel_leaves_nothing_valid_looking_and_is_redone() {
     assert!(p.artifacts().is_empty(), "a cancelled job published {:?}", p.artifacts());
     let tmp: Vec<_> = std::fs::read_dir(p.path().join("cache/tmp")).unwrap().collect();
     assert!(tmp.is_empty(), "left in tmp/: {tmp:?}");
-    assert!(std::fs::read_dir(p.path().join("cache/locks")).unwrap().next().is_none(), "a lease was left");
+    assert!(
+        std::fs::read_dir(p.path().join("cache/locks")).unwrap().next().is_none(),
+        "a lease was left"
+    );
     // Redone from nothing: the same key, the whole output.
     let mut again = on_slurm(&p, &["run", "pipelines/s.toml"]);
     again.env("DON_TESTKIT_NO_SLEEP", "1");
     ok(again);
     assert_eq!(p.runs(), ["slow slow stage output", "slow slow stage output"]);
-    assert_eq!(std::fs::read_to_string(p.artifact_dir("pipelines/s.toml", "slow").join("out.txt")).unwrap(), "slow stage output");
+    assert_eq!(
+        std::fs::read_to_string(p.artifact_dir("pipelines/s.toml", "slow").join("out.txt"))
+            .unwrap(),
+        "slow stage output"
+    );
 }
 
 #[test]
 fn sigterm_cancels_the_submitted_jobs_and_keeps_finished_stages() {
     let p = Project::new();
     p.write("pipelines/t.toml", "[pipeline]\nname = \"t\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\nsleep_ms = 60000\n");
-    let don = on_slurm(&p, &["run", "pipelines/t.toml"]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let don = on_slurm(&p, &["run", "pipelines/t.toml"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     p.wait_for("pids/b");
     let id = job_of(&p, "RUNNING");
     assert_eq!(unsafe { libc::kill(don.id() as i32, libc::SIGTERM) }, 0);
@@ -144,12 +182,26 @@ fn a_failing_stage_reports_its_log_and_exit_code_from_slurm() {
     let out = run(on_slurm(&p, &["run", "pipelines/f.toml"]));
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(1), "{err}");
-    let id = err.split("Slurm job ").nth(1).and_then(|r| r.split_whitespace().next()).unwrap_or_else(|| panic!("no job id in {err}")).to_string();
-    assert!(err.contains(&format!("stage `bad` failed: Slurm job {id} FAILED, worker exited with status 1")), "{err}");
+    let id = err
+        .split("Slurm job ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no job id in {err}"))
+        .to_string();
+    assert!(
+        err.contains(&format!(
+            "stage `bad` failed: Slurm job {id} FAILED, worker exited with status 1"
+        )),
+        "{err}"
+    );
     // Slurm itself says so.
     assert!(slurm::client("scontrol", &["-o", "show", "job", &id]).contains("ExitCode=1:0"));
     assert!(err.contains("| error: failing as asked"), "the log's tail is shown: {err}");
-    let log = std::fs::read_dir(p.path().join("cache/failed")).unwrap().map(|e| e.unwrap().path()).find(|f| f.extension().is_some_and(|e| e == "log")).expect("failed/KEY.log");
+    let log = std::fs::read_dir(p.path().join("cache/failed"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|f| f.extension().is_some_and(|e| e == "log"))
+        .expect("failed/KEY.log");
     assert!(std::fs::read_to_string(&log).unwrap().contains("wrote 2 bytes"));
     assert!(err.contains(&log.display().to_string()), "{err}");
     assert_eq!(p.artifacts().len(), 1, "a is kept");
@@ -158,7 +210,9 @@ fn a_failing_stage_reports_its_log_and_exit_code_from_slurm() {
 /// A base of two stages and `n` variants of the second.
 fn variants(p: &Project, n: usize, sleep_ms: u64) {
     p.write("pipelines/base.toml", &format!("[pipeline]\nname = \"base\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\nsleep_ms = {sleep_ms}\n[stages.b]\nkind = \"test.write\"\ninputs = [\"a\"]\ntext = \"B\"\n"));
-    let mut s = String::from("[suite]\nname = \"many\"\nbase = \"../pipelines/base.toml\"\ncompare = \"b\"\n");
+    let mut s = String::from(
+        "[suite]\nname = \"many\"\nbase = \"../pipelines/base.toml\"\ncompare = \"b\"\n",
+    );
     for v in 0..n {
         s.push_str(&format!("[variants.v{v}]\nb.text = \"B{v}\"\n"));
     }
@@ -169,7 +223,13 @@ fn variants(p: &Project, n: usize, sleep_ms: u64) {
 fn two_suites_at_once_through_slurm_compute_each_key_once() {
     let p = Project::new();
     variants(&p, 6, 1500);
-    let spawn = || on_slurm(&p, &["suite", "experiments/many.toml"]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let spawn = || {
+        on_slurm(&p, &["suite", "experiments/many.toml"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
     let (one, two) = (spawn(), spawn());
     for c in [one, two] {
         let out = c.wait_with_output().unwrap();
@@ -177,7 +237,8 @@ fn two_suites_at_once_through_slurm_compute_each_key_once() {
     }
     let mut runs = p.runs();
     runs.sort();
-    let mut want: Vec<String> = (0..6).map(|v| format!("b B{v}")).chain(["a A".to_string()]).collect();
+    let mut want: Vec<String> =
+        (0..6).map(|v| format!("b B{v}")).chain(["a A".to_string()]).collect();
     want.sort();
     assert_eq!(runs, want, "each key once");
     assert_eq!(p.artifacts().len(), 7);
@@ -195,18 +256,27 @@ fn a_fifty_variant_suite_through_slurm_computes_every_key_once() {
     assert_eq!((runs.len(), unique.len()), (51, 51), "{runs:?}");
     assert_eq!(p.artifacts().len(), 51);
     let summary = std::fs::read_to_string(p.path().join("results/many/summary.md")).unwrap();
-    assert!(summary.contains("100 declared stages over 50 variants ran as 51 distinct computations"), "{summary}");
+    assert!(
+        summary.contains("100 declared stages over 50 variants ran as 51 distinct computations"),
+        "{summary}"
+    );
 }
 
 #[test]
 fn the_executor_table_of_don_toml_reaches_sbatch() {
     let p = Project::new();
-    p.write("pipelines/one.toml", "[pipeline]\nname = \"one\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n");
+    p.write(
+        "pipelines/one.toml",
+        "[pipeline]\nname = \"one\"\n[stages.a]\nkind = \"test.write\"\ntext = \"A\"\n",
+    );
     p.write("don.toml", "[executor]\ntime = \"7\"\nmemory = \"300M\"\nsbatch_args = [\"--comment=from-don-toml\"]\n[executor.\"test.write\"]\ncpus = 2\n");
     ok(on_slurm(&p, &["run", "pipelines/one.toml"]));
     let dir = p.artifact_dir("pipelines/one.toml", "a");
     let key = dir.file_name().unwrap().to_string_lossy().into_owned();
-    let (id, _, _) = jobs_of(&p).into_iter().find(|(_, _, cmd)| cmd.contains(&format!("/tmp/{key}."))).expect("the job");
+    let (id, _, _) = jobs_of(&p)
+        .into_iter()
+        .find(|(_, _, cmd)| cmd.contains(&format!("/tmp/{key}.")))
+        .expect("the job");
     let job = slurm::client("scontrol", &["-o", "show", "job", &id]);
     for want in ["TimeLimit=00:07:00", "NumCPUs=2", "MinMemoryNode=300M", "Comment=from-don-toml"] {
         assert!(job.contains(want), "{want} not in {job}");
@@ -214,14 +284,25 @@ fn the_executor_table_of_don_toml_reaches_sbatch() {
     // The kind's CPUs are its thread budget.
     assert!(std::fs::read_to_string(dir.join(".don/log.txt")).unwrap().contains("threads 2"));
     // Unless --threads says otherwise.
-    p.write("pipelines/two.toml", "[pipeline]\nname = \"two\"\n[stages.t]\nkind = \"test.write\"\ntext = \"T\"\n");
+    p.write(
+        "pipelines/two.toml",
+        "[pipeline]\nname = \"two\"\n[stages.t]\nkind = \"test.write\"\ntext = \"T\"\n",
+    );
     ok(on_slurm(&p, &["run", "pipelines/two.toml", "--threads", "3"]));
-    assert!(std::fs::read_to_string(p.artifact_dir("pipelines/two.toml", "t").join(".don/log.txt")).unwrap().contains("threads 3"));
+    assert!(
+        std::fs::read_to_string(p.artifact_dir("pipelines/two.toml", "t").join(".don/log.txt"))
+            .unwrap()
+            .contains("threads 3")
+    );
     // A partition the cluster does not have: sbatch's own words.
     p.write("don.toml", "[executor]\npartition = \"nosuch\"\n");
     let out = run(on_slurm(&p, &["run", "pipelines/one.toml", "--force", "a"]));
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
-    assert!(stderr(&out).contains("`sbatch` failed") && stderr(&out).contains("invalid partition"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("`sbatch` failed") && stderr(&out).contains("invalid partition"),
+        "{}",
+        stderr(&out)
+    );
 }
 
 #[test]
@@ -232,14 +313,29 @@ fn a_bad_executor_config_is_refused_with_its_locations_before_anything_runs() {
     let out = p.don(&["run", "--executor", "slurm", "pipelines/chain.toml"]);
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
-    for want in ["don.toml:3:1", "unknown key `cpu` in [executor]", "did you mean `cpus`?", "don.toml:4:10", "`memory` is not a Slurm memory size", "\"16G\"", "don.toml:5:11", "no stage kind `test.wirte`", "did you mean `test.write`?"] {
+    for want in [
+        "don.toml:3:1",
+        "unknown key `cpu` in [executor]",
+        "did you mean `cpus`?",
+        "don.toml:4:10",
+        "`memory` is not a Slurm memory size",
+        "\"16G\"",
+        "don.toml:5:11",
+        "no stage kind `test.wirte`",
+        "did you mean `test.write`?",
+    ] {
         assert!(err.contains(want), "{want:?} not in:\n{err}");
     }
     assert!(!p.path().join("cache").exists() && p.runs().is_empty());
     // Named but missing.
-    let out = p.don(&["run", "--executor", "slurm", "--config", "nowhere.toml", "pipelines/chain.toml"]);
+    let out =
+        p.don(&["run", "--executor", "slurm", "--config", "nowhere.toml", "pipelines/chain.toml"]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(stderr(&out).contains("the config file nowhere.toml does not exist"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("the config file nowhere.toml does not exist"),
+        "{}",
+        stderr(&out)
+    );
     // The local executor does not read it.
     p.ok(&["run", "pipelines/chain.toml"]);
 }

@@ -11,10 +11,10 @@
 #[path = "support/project.rs"]
 mod project;
 
+use project::Project;
 use std::io::{BufRead, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use project::Project;
 
 const PIPELINE: &str = r#"
 [pipeline]
@@ -79,7 +79,18 @@ impl Browser {
     fn open() -> Browser {
         let profile = tempfile::tempdir().unwrap();
         let mut child = Command::new(chromium())
-            .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars", "--enable-unsafe-swiftshader"])
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--hide-scrollbars",
+                "--enable-unsafe-swiftshader",
+            ])
             .arg(format!("--user-data-dir={}", profile.path().display()))
             .args(["--window-size=1400,1100", "--remote-debugging-port=0", "about:blank"])
             .stdin(Stdio::null())
@@ -107,7 +118,8 @@ impl Browser {
         let target: serde_json::Value = serde_json::from_slice(&body).unwrap();
         let ws_url = target["webSocketDebuggerUrl"].as_str().unwrap().to_string();
         let stream = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
-        let (ws, _) = tungstenite::client::client(ws_url.as_str(), stream).expect("DevTools websocket");
+        let (ws, _) =
+            tungstenite::client::client(ws_url.as_str(), stream).expect("DevTools websocket");
         let mut b = Browser { child, ws, next: 0, _profile: profile };
         b.call("Page.enable", serde_json::json!({}));
         b
@@ -116,7 +128,11 @@ impl Browser {
     fn call(&mut self, method: &str, params: serde_json::Value) -> serde_json::Value {
         self.next += 1;
         let id = self.next;
-        self.ws.send(tungstenite::Message::text(serde_json::json!({ "id": id, "method": method, "params": params }).to_string())).unwrap();
+        self.ws
+            .send(tungstenite::Message::text(
+                serde_json::json!({ "id": id, "method": method, "params": params }).to_string(),
+            ))
+            .unwrap();
         loop {
             let msg = self.ws.read().unwrap();
             let Ok(text) = msg.to_text() else { continue };
@@ -129,7 +145,10 @@ impl Browser {
     }
 
     fn eval(&mut self, expr: &str) -> serde_json::Value {
-        let r = self.call("Runtime.evaluate", serde_json::json!({ "expression": expr, "awaitPromise": true, "returnByValue": true }));
+        let r = self.call(
+            "Runtime.evaluate",
+            serde_json::json!({ "expression": expr, "awaitPromise": true, "returnByValue": true }),
+        );
         assert!(r.get("exceptionDetails").is_none(), "{expr}: {r}");
         r["result"]["value"].clone()
     }
@@ -137,7 +156,13 @@ impl Browser {
     /// Poll `expr` until it is true (10 s at most); while the page is still loading it may throw (no body yet).
     fn wait(&mut self, expr: &str) {
         let t0 = std::time::Instant::now();
-        let poll = |b: &mut Browser| b.call("Runtime.evaluate", serde_json::json!({ "expression": expr, "returnByValue": true }))["result"]["value"].clone();
+        let poll = |b: &mut Browser| {
+            b.call(
+                "Runtime.evaluate",
+                serde_json::json!({ "expression": expr, "returnByValue": true }),
+            )["result"]["value"]
+                .clone()
+        };
         while poll(self) != serde_json::json!(true) {
             assert!(t0.elapsed().as_secs() < 10, "waited 10 s for {expr}");
             std::thread::sleep(std::time::Duration::from_millis(20));
@@ -154,7 +179,10 @@ impl Browser {
     /// Click the element `selector` at offset (dx, dy) from its top-left corner (scrolled into view first).
     /// The mouse moved to CSS pixel (x, y) of the viewport (no button).
     fn hover(&mut self, x: f64, y: f64) {
-        self.call("Input.dispatchMouseEvent", serde_json::json!({ "type": "mouseMoved", "x": x, "y": y }));
+        self.call(
+            "Input.dispatchMouseEvent",
+            serde_json::json!({ "type": "mouseMoved", "x": x, "y": y }),
+        );
     }
 
     /// The viewport position of `selector`'s top-left corner, scrolled into view first.
@@ -170,8 +198,15 @@ impl Browser {
 
     fn screenshot(&mut self, path: &Path) {
         use base64::Engine;
-        let r = self.call("Page.captureScreenshot", serde_json::json!({ "format": "png", "captureBeyondViewport": true }));
-        std::fs::write(path, base64::engine::general_purpose::STANDARD.decode(r["data"].as_str().unwrap()).unwrap()).unwrap();
+        let r = self.call(
+            "Page.captureScreenshot",
+            serde_json::json!({ "format": "png", "captureBeyondViewport": true }),
+        );
+        std::fs::write(
+            path,
+            base64::engine::general_purpose::STANDARD.decode(r["data"].as_str().unwrap()).unwrap(),
+        )
+        .unwrap();
     }
 }
 
@@ -191,7 +226,11 @@ fn request(port: u16, method: &str, path: &str) -> (u16, Vec<u8>) {
         buf.extend_from_slice(&chunk[..n]);
     };
     let head = String::from_utf8_lossy(&buf[..head_end]).into_owned();
-    let len = head.lines().find_map(|l| l.to_ascii_lowercase().strip_prefix("content-length:").map(|v| v.trim().parse::<usize>().unwrap()));
+    let len = head.lines().find_map(|l| {
+        l.to_ascii_lowercase()
+            .strip_prefix("content-length:")
+            .map(|v| v.trim().parse::<usize>().unwrap())
+    });
     match len {
         Some(len) => {
             while buf.len() < head_end + 4 + len {
@@ -216,7 +255,12 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 
 /// `don view FILE --port 0` in the project: the server, its URL, port and token.
 fn view(p: &Project, file: &Path) -> (Server, String, u16, String) {
-    let mut child = p.command(&["view", file.to_str().unwrap(), "--port", "0"]).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = p
+        .command(&["view", file.to_str().unwrap(), "--port", "0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     let mut line = String::new();
     std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
     let server = Server(child);
@@ -246,27 +290,57 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     let (status, body) = get(port, &format!("/{token}/api/pipeline"));
     assert_eq!(status, 200);
     let model: serde_json::Value = serde_json::from_slice(&body).unwrap();
-    let desc = model["pipelines"][0]["stages"].as_array().unwrap().iter().find(|s| s["name"] == "desc").unwrap().clone();
-    assert_eq!((desc["status"].as_str(), desc["descriptors"].as_str()), (Some("fresh"), Some("descriptors/index.json")));
+    let desc = model["pipelines"][0]["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "desc")
+        .unwrap()
+        .clone();
+    assert_eq!(
+        (desc["status"].as_str(), desc["descriptors"].as_str()),
+        (Some("fresh"), Some("descriptors/index.json"))
+    );
     let key = desc["provenance"]["key"].as_str().unwrap().to_string();
     // Another token: the last digit changed (a fixed "0" was the token itself one time in 16).
     let wrong = format!("{}{}", &token[..31], if token.ends_with('0') { '1' } else { '0' });
     // Every route the server has (read from its source, so a new one is covered), and
     // paths no route matches: a wrong token or none is refused before anything else.
     let source = include_str!("../src/view/mod.rs");
-    let routes: Vec<&str> = source.split(".route(\"").skip(1).map(|r| r[..r.find('"').unwrap()].strip_prefix("/{token}").unwrap()).collect();
-    assert!(routes.len() >= 7 && routes.contains(&"/api/truth") && routes.contains(&"/"), "{routes:?}");
+    let routes: Vec<&str> = source
+        .split(".route(\"")
+        .skip(1)
+        .map(|r| r[..r.find('"').unwrap()].strip_prefix("/{token}").unwrap())
+        .collect();
+    assert!(
+        routes.len() >= 7 && routes.contains(&"/api/truth") && routes.contains(&"/"),
+        "{routes:?}"
+    );
     for route in routes.iter().copied().chain(["/nonsense", "/file/x/../../etc/passwd"]) {
-        let tail = route.replace("{key}", &key).replace("{*rel}", "descriptors/index.json").replace("{name}", "three.module.min.js").replace("/api/truth", "/api/truth?key=K&a=0&b=1&x=1&y=1");
-        for refused in [format!("/{wrong}{tail}"), format!("/{}{tail}", "f".repeat(32)), tail.clone(), format!("/{}{tail}", &token[..31])] {
+        let tail = route
+            .replace("{key}", &key)
+            .replace("{*rel}", "descriptors/index.json")
+            .replace("{name}", "three.module.min.js")
+            .replace("/api/truth", "/api/truth?key=K&a=0&b=1&x=1&y=1");
+        for refused in [
+            format!("/{wrong}{tail}"),
+            format!("/{}{tail}", "f".repeat(32)),
+            tail.clone(),
+            format!("/{}{tail}", &token[..31]),
+        ] {
             let (status, body) = get(port, &refused);
             assert_eq!(status, 403, "{refused}: {}", String::from_utf8_lossy(&body));
         }
         assert_ne!(get(port, &format!("/{token}{tail}")).0, 403, "{route} with the token");
     }
     assert_eq!(get(port, &format!("/{token}")).0, 403);
-    let index_bytes = std::fs::read(p.path().join("cache/artifacts").join(&key).join("descriptors/index.json")).unwrap();
-    assert_eq!(get(port, &format!("/{token}/file/{key}/descriptors/index.json")), (200, index_bytes.clone()));
+    let index_bytes =
+        std::fs::read(p.path().join("cache/artifacts").join(&key).join("descriptors/index.json"))
+            .unwrap();
+    assert_eq!(
+        get(port, &format!("/{token}/file/{key}/descriptors/index.json")),
+        (200, index_bytes.clone())
+    );
     std::fs::write(p.path().join("secret.txt"), "outside the cache").unwrap();
     for bad in [
         format!("/{token}/file/{key}/../../../secret.txt"),
@@ -309,7 +383,8 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
         }
         b.call("Page.navigate", serde_json::json!({ "url": url }));
         b.wait("document.body.dataset.ready === '1'");
-        loads.push(b.eval("document.body.dataset.loadMs").as_str().unwrap().parse::<f64>().unwrap());
+        loads
+            .push(b.eval("document.body.dataset.loadMs").as_str().unwrap().parse::<f64>().unwrap());
     }
     let load_ms = loads.iter().copied().fold(f64::INFINITY, f64::min);
     println!("page loads (3 stages): {loads:?} ms");
@@ -317,14 +392,27 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     let drawn = b.eval("[...document.querySelectorAll('svg .node')].map(n => n.dataset.stage + ' ' + n.textContent)");
     assert_eq!(get(port, &format!("/{token}/vendor/three.module.min.js")).0, 200);
     assert_eq!(get(port, &format!("/{token}/vendor/../page.html")).0, 404);
-    assert_eq!(drawn, serde_json::json!(["a freshatest.write · fresh", "b freshbtest.write · fresh", "desc freshdesctest.describe · fresh"]));
+    assert_eq!(
+        drawn,
+        serde_json::json!([
+            "a freshatest.write · fresh",
+            "b freshbtest.write · fresh",
+            "desc freshdesctest.describe · fresh"
+        ])
+    );
     // Every edge ends in an arrowhead, and none passes through a box but its own two
     // (desc's input a skips a layer: it runs along the lane between rows, not behind b).
     let edges = b.eval("(() => { const svg = document.querySelector('svg[data-pipeline]'); const boxes = [...svg.querySelectorAll('.node')].map(n => [n.dataset.stage, n.getBoundingClientRect()]); return [...svg.querySelectorAll('path.edge')].map(e => { let inside = 0; const L = e.getTotalLength(), m = e.getScreenCTM(); for (let k = 1; k < 100; k++) { const p = e.getPointAtLength(L * k / 100), x = m.a * p.x + m.e, y = m.d * p.y + m.f; for (const [s, r] of boxes) if (s !== e.dataset.from && s !== e.dataset.to && x > r.left && x < r.right && y > r.top && y < r.bottom) inside++; } return [e.dataset.from + '>' + e.dataset.to, e.getAttribute('marker-end') !== null, inside]; }).sort(); })()");
-    assert_eq!(edges, serde_json::json!([["a>b", true, 0], ["a>desc", true, 0], ["b>desc", true, 0]]));
+    assert_eq!(
+        edges,
+        serde_json::json!([["a>b", true, 0], ["a>desc", true, 0], ["b>desc", true, 0]])
+    );
     b.click_in("svg .node[data-stage=desc] rect", 20.0, 20.0);
     b.wait("document.querySelector('#detail h3')?.textContent === 'desc (test.describe)'");
-    assert_eq!(b.eval("document.querySelector('#detail code').textContent"), serde_json::json!(key));
+    assert_eq!(
+        b.eval("document.querySelector('#detail code').textContent"),
+        serde_json::json!(key)
+    );
     b.screenshot(&out.join("dag.png"));
 
     // The explorer: open it, click pixel (42, 26), then (37, 21), of frame 0 with the mouse.
@@ -334,10 +422,16 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     b.click_in("#open-explorer", 5.0, 5.0);
     b.wait("document.body.dataset.explorer === '1'");
     // Opened, the explorer is scrolled into view: its top within the window.
-    let top = b.eval("document.getElementById('explorer').getBoundingClientRect().top").as_f64().unwrap();
+    let top =
+        b.eval("document.getElementById('explorer').getBoundingClientRect().top").as_f64().unwrap();
     assert!((-2.0..200.0).contains(&top), "the explorer's top is at {top} px of the window");
     // The source is drawn large: CSS pixels per image pixel.
-    let zoom = b.eval("document.getElementById('query').clientWidth / document.getElementById('query').width").as_f64().unwrap();
+    let zoom = b
+        .eval(
+            "document.getElementById('query').clientWidth / document.getElementById('query').width",
+        )
+        .as_f64()
+        .unwrap();
     assert!(zoom >= 2.0, "the source is drawn at {zoom}×");
     let mut slowest = Vec::new();
     let (cx, cy) = (37u32, 21u32);
@@ -349,12 +443,35 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
         println!("explorer, click ({x}, {y}): {}", timing[0].as_str().unwrap());
         slowest.push(timing[1].as_str().unwrap().parse::<f64>().unwrap());
     }
-    assert!(slowest.iter().copied().fold(f64::INFINITY, f64::min) <= 50.0, "the slowest heatmap of each click took {slowest:?} ms");
-    assert_eq!(b.eval("document.getElementById('clicked').textContent"), serde_json::json!(format!("clicked ({cx}, {cy}) in scene 0 frame 0")));
+    assert!(
+        slowest.iter().copied().fold(f64::INFINITY, f64::min) <= 50.0,
+        "the slowest heatmap of each click took {slowest:?} ms"
+    );
+    assert_eq!(
+        b.eval("document.getElementById('clicked').textContent"),
+        serde_json::json!(format!("clicked ({cx}, {cy}) in scene 0 frame 0"))
+    );
     let shown = b.eval("[...document.querySelectorAll('li.match')].map(l => [+l.dataset.frame, +l.dataset.x, +l.dataset.y, +l.dataset.d])");
     let index: serde_json::Value = serde_json::from_slice(&index_bytes).unwrap();
-    let (dim, w, h) = (index["dim"].as_u64().unwrap() as usize, index["width"].as_u64().unwrap() as u32, index["height"].as_u64().unwrap() as u32);
-    let frames: Vec<_> = index["frames"].as_array().unwrap().iter().map(|f| don_eval::descriptor_file::decode_f16_dhw(&std::fs::read(art.join(f["file"].as_str().unwrap())).unwrap(), dim, w, h).unwrap()).collect();
+    let (dim, w, h) = (
+        index["dim"].as_u64().unwrap() as usize,
+        index["width"].as_u64().unwrap() as u32,
+        index["height"].as_u64().unwrap() as u32,
+    );
+    let frames: Vec<_> = index["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            don_eval::descriptor_file::decode_f16_dhw(
+                &std::fs::read(art.join(f["file"].as_str().unwrap())).unwrap(),
+                dim,
+                w,
+                h,
+            )
+            .unwrap()
+        })
+        .collect();
     let shown = shown.as_array().unwrap();
     assert_eq!(shown.len(), frames.len() - 1);
     for (k, m) in shown.iter().enumerate() {
@@ -362,8 +479,17 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
         let frame = n(0) as usize;
         assert_eq!(frame, k + 1);
         let ((x, y), d) = don_eval::descriptor_file::best_match(&frames[0], cx, cy, &frames[frame]);
-        println!("frame {frame}: page ({}, {}) {:.5}, don-eval ({x}, {y}) {d:.5}", n(1), n(2), n(3));
-        assert_eq!((n(1) as u32, n(2) as u32), (x, y), "frame {frame}: the page's best match is not don-eval's");
+        println!(
+            "frame {frame}: page ({}, {}) {:.5}, don-eval ({x}, {y}) {d:.5}",
+            n(1),
+            n(2),
+            n(3)
+        );
+        assert_eq!(
+            (n(1) as u32, n(2) as u32),
+            (x, y),
+            "frame {frame}: the page's best match is not don-eval's"
+        );
         assert!((n(3) - d as f64).abs() < 1e-5);
     }
     b.screenshot(&out.join("explorer.png"));
@@ -375,28 +501,41 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     let mut latencies = Vec::new();
     for k in 0..12u32 {
         let (x, y) = (60 + 17 * k, 40 + 11 * k);
-        let before = b.eval("+(document.getElementById('timing').dataset.hovers || 0)").as_f64().unwrap();
+        let before =
+            b.eval("+(document.getElementById('timing').dataset.hovers || 0)").as_f64().unwrap();
         b.hover(qx + (x as f64 + 0.5) * zoom, qy + (y as f64 + 0.5) * zoom);
         b.wait(&format!("+(document.getElementById('timing').dataset.hovers || 0) > {before}"));
-        latencies.push(b.eval("+document.getElementById('timing').dataset.hoverMs").as_f64().unwrap());
+        latencies
+            .push(b.eval("+document.getElementById('timing').dataset.hoverMs").as_f64().unwrap());
         if k == 11 {
             let m = b.eval("[...document.querySelectorAll('li.match')].map(l => [+l.dataset.frame, +l.dataset.x, +l.dataset.y])");
             for row in m.as_array().unwrap().iter().take(3) {
                 let frame = row[0].as_u64().unwrap() as usize;
-                let ((bx, by), _) = don_eval::descriptor_file::best_match(&frames[0], x, y, &frames[frame]);
-                assert_eq!((row[1].as_u64().unwrap() as u32, row[2].as_u64().unwrap() as u32), (bx, by), "hover ({x}, {y}), frame {frame}");
+                let ((bx, by), _) =
+                    don_eval::descriptor_file::best_match(&frames[0], x, y, &frames[frame]);
+                assert_eq!(
+                    (row[1].as_u64().unwrap() as u32, row[2].as_u64().unwrap() as u32),
+                    (bx, by),
+                    "hover ({x}, {y}), frame {frame}"
+                );
             }
         }
     }
     latencies.sort_by(f64::total_cmp);
     let median = latencies[latencies.len() / 2];
-    println!("hover latencies (ms, mouse event to 19 heatmaps drawn): {latencies:?}; median {median:.1}");
+    println!(
+        "hover latencies (ms, mouse event to 19 heatmaps drawn): {latencies:?}; median {median:.1}"
+    );
     assert!(median <= 50.0, "hover answered in {latencies:?} ms");
 
     // The threshold: a frame whose best match is over it shows no match (its pixel grey, not coloured);
     // one under it keeps its ring. Set between the smallest and the largest best distance.
-    let ds: Vec<f64> = serde_json::from_value(b.eval("[...document.querySelectorAll('li.match')].map(l => +l.dataset.d)")).unwrap();
-    let (lo, hi) = (ds.iter().copied().fold(f64::INFINITY, f64::min), ds.iter().copied().fold(0.0, f64::max));
+    let ds: Vec<f64> = serde_json::from_value(
+        b.eval("[...document.querySelectorAll('li.match')].map(l => +l.dataset.d)"),
+    )
+    .unwrap();
+    let (lo, hi) =
+        (ds.iter().copied().fold(f64::INFINITY, f64::min), ds.iter().copied().fold(0.0, f64::max));
     assert!(hi > lo, "best distances {ds:?}");
     let thr = (lo + hi) / 2.0;
     b.eval(&format!("setThreshold({thr})"));
@@ -408,7 +547,12 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
         let v = |i: usize| r[i].as_f64().unwrap();
         let grey = v(2) == v(3) && v(3) == v(4);
         assert_eq!(v(1) == 1.0, v(0) > thr, "distance {} against threshold {thr}: {r}", v(0));
-        assert_eq!(grey, v(0) > thr, "the best match's pixel at distance {} (threshold {thr}): {r}", v(0));
+        assert_eq!(
+            grey,
+            v(0) > thr,
+            "the best match's pixel at distance {} (threshold {thr}): {r}",
+            v(0)
+        );
         if v(0) > thr { hidden += 1 } else { kept += 1 }
     }
     assert!(hidden > 0 && kept > 0, "{hidden} hidden, {kept} kept");
@@ -428,7 +572,10 @@ fn the_explorer_shows_the_best_match_don_eval_computes() {
     b.wait("document.body.dataset.mesh !== undefined");
     assert_eq!(b.eval("document.body.dataset.mesh"), serde_json::json!("8,12"));
     let colours = b.eval("(() => { const c = document.querySelector('#mesh canvas'), g = document.createElement('canvas'); g.width = c.width; g.height = c.height; const x = g.getContext('2d'); x.drawImage(c, 0, 0); const d = x.getImageData(0, 0, g.width, g.height).data; const s = new Set(); for (let i = 0; i < d.length; i += 4 * 97) s.add(d[i] + ',' + d[i + 1] + ',' + d[i + 2]); return s.size; })()");
-    assert!(colours.as_u64().unwrap() >= 3, "the mesh canvas shows {colours} colours: nothing drawn");
+    assert!(
+        colours.as_u64().unwrap() >= 3,
+        "the mesh canvas shows {colours} colours: nothing drawn"
+    );
     b.click_in("#mesh canvas", 1.0, 1.0);
     b.screenshot(&out.join("mesh.png"));
     println!("screenshots: {}", out.display());
@@ -467,8 +614,14 @@ train.steps = 30
 fn step_rows(csv: &str) -> Vec<(f64, f64)> {
     let mut lines = csv.lines();
     let head: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let (s, l) = (head.iter().position(|h| *h == "step").unwrap(), head.iter().position(|h| *h == "loss").unwrap());
-    lines.map(|r| r.split(',').collect::<Vec<_>>()).map(|c| (c[s].parse().unwrap(), c[l].parse().unwrap())).collect()
+    let (s, l) = (
+        head.iter().position(|h| *h == "step").unwrap(),
+        head.iter().position(|h| *h == "loss").unwrap(),
+    );
+    lines
+        .map(|r| r.split(',').collect::<Vec<_>>())
+        .map(|c| (c[s].parse().unwrap(), c[l].parse().unwrap()))
+        .collect()
 }
 
 #[test]
@@ -480,11 +633,30 @@ fn a_suite_page_shows_don_suites_table_and_every_variants_curve() {
     p.ok(&["suite", file.to_str().unwrap()]);
     // What `don suite` wrote for the same cache: its table's rows, and each variant's artifacts.
     let md = std::fs::read_to_string(p.path().join("results/ablate/summary.md")).unwrap();
-    let md_rows: Vec<Vec<String>> = md.split("## evaluate").nth(1).unwrap().lines().filter(|l| l.starts_with("| ") && !l.starts_with("| variant")).map(|l| l.trim_matches(|c| c == '|' || c == ' ').split(" | ").map(String::from).collect()).collect();
-    let prov: serde_json::Value = serde_json::from_slice(&std::fs::read(p.path().join("results/ablate/provenance.json")).unwrap()).unwrap();
+    let md_rows: Vec<Vec<String>> = md
+        .split("## evaluate")
+        .nth(1)
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| variant"))
+        .map(|l| l.trim_matches(|c| c == '|' || c == ' ').split(" | ").map(String::from).collect())
+        .collect();
+    let prov: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(p.path().join("results/ablate/provenance.json")).unwrap(),
+    )
+    .unwrap();
     let names = ["standard", "fast", "short"];
-    let artifact = |v: &str, stage: &str| PathBuf::from(prov["variants"][v][stage]["artifact"].as_str().unwrap());
-    let results: Vec<_> = names.iter().map(|v| don_eval::suite::VariantResult { name: v.to_string(), dir: artifact(v, "evaluate"), digest: prov["variants"][v]["evaluate"]["digest"].as_str().unwrap().to_string() }).collect();
+    let artifact = |v: &str, stage: &str| {
+        PathBuf::from(prov["variants"][v][stage]["artifact"].as_str().unwrap())
+    };
+    let results: Vec<_> = names
+        .iter()
+        .map(|v| don_eval::suite::VariantResult {
+            name: v.to_string(),
+            dir: artifact(v, "evaluate"),
+            digest: prov["variants"][v]["evaluate"]["digest"].as_str().unwrap().to_string(),
+        })
+        .collect();
     let library = don_eval::suite::table(&results).unwrap();
     assert_eq!(library.rows, md_rows, "don-eval's table is summary.md's");
 
@@ -500,14 +672,26 @@ fn a_suite_page_shows_don_suites_table_and_every_variants_curve() {
     // The table: every variant's row, cell for cell what don suite wrote (chance columns included).
     let shown: Vec<Vec<String>> = serde_json::from_value(b.eval("[...document.querySelectorAll('#suite-table tr')].slice(1).map(tr => [...tr.cells].map(td => td.textContent))")).unwrap();
     assert_eq!(shown, md_rows);
-    assert_eq!(b.eval("[...document.querySelectorAll('#suite-table th')].map(th => th.textContent)"), serde_json::json!(library.header));
+    assert_eq!(
+        b.eval("[...document.querySelectorAll('#suite-table th')].map(th => th.textContent)"),
+        serde_json::json!(library.header)
+    );
     for (row, v) in shown.iter().zip(names) {
-        let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(artifact(v, "evaluate").join("summary.json")).unwrap()).unwrap();
+        let summary: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(artifact(v, "evaluate").join("summary.json")).unwrap(),
+        )
+        .unwrap();
         let s = &summary["across_scene"];
         assert_eq!(row[0], v);
         assert_eq!(row[2], s["matches"].to_string());
         assert_eq!(row[3], format!("{:.1} px", s["median_pixel_match_error_l2"].as_f64().unwrap()));
-        assert_eq!(row[4], format!("{:.1} px", s["chance"]["median_pixel_match_error_l2_masked"].as_f64().unwrap()));
+        assert_eq!(
+            row[4],
+            format!(
+                "{:.1} px",
+                s["chance"]["median_pixel_match_error_l2_masked"].as_f64().unwrap()
+            )
+        );
     }
 
     // The curves: one series per variant, each with its train artifact's rows.
@@ -515,10 +699,15 @@ fn a_suite_page_shows_don_suites_table_and_every_variants_curve() {
     let series = series.as_array().unwrap();
     assert_eq!(series.len(), names.len());
     for (s, v) in series.iter().zip(names) {
-        let rows = step_rows(&std::fs::read_to_string(artifact(v, "train").join("steps.csv")).unwrap());
+        let rows =
+            step_rows(&std::fs::read_to_string(artifact(v, "train").join("steps.csv")).unwrap());
         let last = rows.last().unwrap();
         assert_eq!(s[0], v);
-        assert_eq!((s[1].as_u64().unwrap() as usize, s[2].as_f64().unwrap()), (rows.len(), last.0), "{v}");
+        assert_eq!(
+            (s[1].as_u64().unwrap() as usize, s[2].as_f64().unwrap()),
+            (rows.len(), last.0),
+            "{v}"
+        );
         assert!((s[3].as_f64().unwrap() - last.1).abs() < 1e-12, "{v}: {s}");
         assert_eq!(s[4].as_u64().unwrap() as usize, rows.len(), "{v}: one point per step");
     }
@@ -532,14 +721,25 @@ fn a_suite_page_shows_don_suites_table_and_every_variants_curve() {
     assert_eq!(get(port, href.as_str().unwrap()), (200, summary));
     b.click_in("#suite-variants li[data-variant=fast] a.stage-link", 3.0, 3.0);
     b.wait("document.querySelector('#detail h3')?.textContent === 'train (test.curve)'");
-    assert_eq!(b.eval("document.querySelector('#detail code').textContent"), prov["variants"]["fast"]["train"]["key"]);
+    assert_eq!(
+        b.eval("document.querySelector('#detail code').textContent"),
+        prov["variants"]["fast"]["train"]["key"]
+    );
     b.wait("document.querySelector('#stage-curve path.series')?.dataset.rows === '60'");
     // Every loss column of steps.csv is a curve (the total first); steps.csv is a table.
-    assert_eq!(b.eval("[...document.querySelectorAll('#stage-curve path.series')].map(p => p.dataset.column)"), serde_json::json!(["loss", "match_loss", "non_match_loss"]));
+    assert_eq!(
+        b.eval(
+            "[...document.querySelectorAll('#stage-curve path.series')].map(p => p.dataset.column)"
+        ),
+        serde_json::json!(["loss", "match_loss", "non_match_loss"])
+    );
     b.wait("document.querySelectorAll('#table-steps-csv tr').length === 61");
     b.screenshot(&screenshots().join("suite-train.png"));
     assert_eq!(b.eval("document.querySelector('svg[data-pipeline=\"ablate/fast\"] .node.selected')?.dataset.stage"), serde_json::json!("train"));
-    assert_eq!(b.eval("document.querySelectorAll('svg .node.selected').length"), serde_json::json!(1));
+    assert_eq!(
+        b.eval("document.querySelectorAll('svg .node.selected').length"),
+        serde_json::json!(1)
+    );
 }
 
 #[test]
@@ -550,18 +750,36 @@ fn a_running_trainers_curve_grows_on_the_page() {
     // The test paces the stage: it writes row i once pids/train.rows says more than i.
     let gate = |n: u32| std::fs::write(p.path().join("pids/train.rows"), n.to_string()).unwrap();
     gate(3);
-    let mut run = p.command(&["run", file.to_str().unwrap()]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let mut run = p
+        .command(&["run", file.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     let scratch = p.path().join("cache/scratch");
     let t0 = std::time::Instant::now();
     let live = loop {
-        let found = std::fs::read_dir(&scratch).into_iter().flatten().flatten().map(|e| e.path().join("live/steps.csv")).find(|f| std::fs::read_to_string(f).is_ok_and(|t| t.lines().count() == 4));
+        let found = std::fs::read_dir(&scratch)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.path().join("live/steps.csv"))
+            .find(|f| std::fs::read_to_string(f).is_ok_and(|t| t.lines().count() == 4));
         if let Some(f) = found {
             break f;
         }
         assert!(t0.elapsed().as_secs() < 20, "the stage wrote no 3 live rows");
         std::thread::sleep(std::time::Duration::from_millis(20));
     };
-    let key = live.parent().unwrap().parent().unwrap().file_name().unwrap().to_string_lossy().into_owned();
+    let key = live
+        .parent()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .file_name()
+        .unwrap()
+        .to_string_lossy()
+        .into_owned();
 
     let (_server, url, port, token) = view(&p, &file);
     assert_eq!(get(port, &format!("/{token}/live/{key}")), (200, std::fs::read(&live).unwrap()));
@@ -574,19 +792,30 @@ fn a_running_trainers_curve_grows_on_the_page() {
     let series = "document.querySelector('#stage-curve path.series')";
     b.wait(&format!("{series}?.dataset.rows === '3'"));
     assert_eq!(b.eval(&format!("{series}.dataset.live")), serde_json::json!("1"));
-    assert!(b.eval("document.getElementById('computing').textContent").as_str().unwrap().starts_with("being computed now (pid "));
+    assert!(
+        b.eval("document.getElementById('computing').textContent")
+            .as_str()
+            .unwrap()
+            .starts_with("being computed now (pid ")
+    );
     // Rows written after the page loaded appear on it.
     gate(7);
     let t = std::time::Instant::now();
     b.wait(&format!("{series}?.dataset.rows === '7' && {series}.dataset.live === '1'"));
-    println!("rows 4 to 7 written and on the page {} ms after they were allowed (the page polls every 500 ms)", t.elapsed().as_millis());
+    println!(
+        "rows 4 to 7 written and on the page {} ms after they were allowed (the page polls every 500 ms)",
+        t.elapsed().as_millis()
+    );
     assert_eq!(b.eval(&format!("{series}.dataset.lastStep")), serde_json::json!("6"));
     b.screenshot(&screenshots().join("live.png"));
     // Finished: the page loads the published artifact's curve, the live rows are gone.
     gate(10);
     assert!(run.wait().unwrap().success());
     b.wait(&format!("{series}?.dataset.rows === '10' && {series}.dataset.live === '0'"));
-    assert_eq!(b.eval("document.querySelector('#detail p').textContent"), serde_json::json!("fresh"));
+    assert_eq!(
+        b.eval("document.querySelector('#detail p').textContent"),
+        serde_json::json!("fresh")
+    );
     assert!(!scratch.join(&key).exists());
     assert_eq!(get(port, &format!("/{token}/live/{key}")).0, 404);
     let artifact = p.path().join("cache/artifacts").join(&key);

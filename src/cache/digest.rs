@@ -31,7 +31,10 @@ fn hash_dir(dir: &Path, top: bool) -> io::Result<blake3::Hash> {
         } else if ft.is_file() {
             hash_file(&e.path())?
         } else {
-            return Err(io::Error::other(format!("{} is neither a file nor a folder (links are not allowed in artifacts)", e.path().display())));
+            return Err(io::Error::other(format!(
+                "{} is neither a file nor a folder (links are not allowed in artifacts)",
+                e.path().display()
+            )));
         };
         let name = name.as_encoded_bytes();
         h.update(&(name.len() as u64).to_le_bytes());

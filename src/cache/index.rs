@@ -38,19 +38,25 @@ impl Index {
     /// Open (waiting up to a minute for other processes), rebuilding from the
     /// store when the index folder is missing.
     pub fn open(cache: &Cache) -> Result<Index> {
-        Index::try_open(cache).map_err(|(path, e)| Error::cache(&path, format!("cannot open the index: {}", describe(&e, &path))))?
+        Index::try_open(cache).map_err(|(path, e)| {
+            Error::cache(&path, format!("cannot open the index: {}", describe(&e, &path)))
+        })?
     }
 
     /// The index, or the sled error that kept it closed (the outer result);
     /// the inner one is the rebuild's.
-    fn try_open(cache: &Cache) -> std::result::Result<Result<Index>, (std::path::PathBuf, sled::Error)> {
+    fn try_open(
+        cache: &Cache,
+    ) -> std::result::Result<Result<Index>, (std::path::PathBuf, sled::Error)> {
         let path = cache.index_path();
         let existed = path.exists();
         let start = Instant::now();
         let opened = loop {
             match sled::Config::new().path(&path).mode(sled::Mode::LowSpace).open() {
                 Ok(db) => break (|| Ok((db.open_tree("records")?, db.open_tree("heads")?, db)))(),
-                Err(e) if start.elapsed() < Duration::from_secs(60) && is_lock_error(&e) => std::thread::sleep(Duration::from_millis(5)),
+                Err(e) if start.elapsed() < Duration::from_secs(60) && is_lock_error(&e) => {
+                    std::thread::sleep(Duration::from_millis(5))
+                }
                 Err(e) => break Err(e),
             }
         };
@@ -66,13 +72,23 @@ impl Index {
     /// newest artifact made for each (pipeline, stage).
     pub fn rebuild(&self, cache: &Cache) -> Result<usize> {
         self.records.clear().map_err(|e| self.err(e))?;
-        let mut newest: std::collections::BTreeMap<(String, String), (f64, Head)> = Default::default();
+        let mut newest: std::collections::BTreeMap<(String, String), (f64, Head)> =
+            Default::default();
         let mut n = 0;
         for key in cache.artifact_keys()? {
             let Ok(p) = cache.read_provenance(&key) else { continue };
             self.put_record(&p)?;
-            let head = Head { key: p.key.clone(), kind: p.kind.clone(), version: p.version, params: p.params.clone(), seed: p.seed, inputs: p.inputs.iter().map(|i| (i.stage.clone(), i.digest.clone())).collect() };
-            let slot = newest.entry((p.pipeline.clone(), p.stage.clone())).or_insert((f64::MIN, head.clone()));
+            let head = Head {
+                key: p.key.clone(),
+                kind: p.kind.clone(),
+                version: p.version,
+                params: p.params.clone(),
+                seed: p.seed,
+                inputs: p.inputs.iter().map(|i| (i.stage.clone(), i.digest.clone())).collect(),
+            };
+            let slot = newest
+                .entry((p.pipeline.clone(), p.stage.clone()))
+                .or_insert((f64::MIN, head.clone()));
             if p.finished_unix >= slot.0 {
                 *slot = (p.finished_unix, head);
             }
@@ -102,7 +118,11 @@ impl Index {
     }
 
     pub fn record_keys(&self) -> Result<Vec<String>> {
-        self.records.iter().keys().map(|k| k.map(|k| String::from_utf8_lossy(&k).into_owned()).map_err(|e| self.err(e))).collect()
+        self.records
+            .iter()
+            .keys()
+            .map(|k| k.map(|k| String::from_utf8_lossy(&k).into_owned()).map_err(|e| self.err(e)))
+            .collect()
     }
 
     pub fn head(&self, pipeline: &str, stage: &str) -> Result<Option<Head>> {
@@ -111,7 +131,9 @@ impl Index {
     }
 
     pub fn put_head(&self, pipeline: &str, stage: &str, head: &Head) -> Result<()> {
-        self.heads.insert(head_key(pipeline, stage), serde_json::to_vec(head).expect("json")).map_err(|e| self.err(e))?;
+        self.heads
+            .insert(head_key(pipeline, stage), serde_json::to_vec(head).expect("json"))
+            .map_err(|e| self.err(e))?;
         Ok(())
     }
 
@@ -135,9 +157,16 @@ impl Index {
                 Err(Error::cache(&path, format!("cannot open the index: {}", describe(&e, &path))))
             }
             Err((path, _)) => {
-                let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-                let aside = path.with_file_name(format!("{}.broken-{now}", path.file_name().map_or("index".into(), |n| n.to_string_lossy())));
-                std::fs::rename(&path, &aside).map_err(|e| Error::cache(&path, format!("cannot move the broken index aside: {e}")))?;
+                let now = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_secs());
+                let aside = path.with_file_name(format!(
+                    "{}.broken-{now}",
+                    path.file_name().map_or("index".into(), |n| n.to_string_lossy())
+                ));
+                std::fs::rename(&path, &aside).map_err(|e| {
+                    Error::cache(&path, format!("cannot move the broken index aside: {e}"))
+                })?;
                 Ok((Index::open(cache)?, Some(aside)))
             }
         }
@@ -147,14 +176,18 @@ impl Index {
 /// A sled error in words; a full disk is named as such.
 fn describe(e: &sled::Error, path: &std::path::Path) -> String {
     match e {
-        sled::Error::Io(io) if super::space::is_no_space(io) => super::space::no_space_message(path, None),
+        sled::Error::Io(io) if super::space::is_no_space(io) => {
+            super::space::no_space_message(path, None)
+        }
         other => other.to_string(),
     }
 }
 
 fn is_lock_error(e: &sled::Error) -> bool {
     match e {
-        sled::Error::Io(io) => io.kind() == std::io::ErrorKind::WouldBlock || io.to_string().contains("lock"),
+        sled::Error::Io(io) => {
+            io.kind() == std::io::ErrorKind::WouldBlock || io.to_string().contains("lock")
+        }
         other => other.to_string().contains("lock"),
     }
 }

@@ -52,7 +52,13 @@ fn walk(dir: &Path, rel: &Path, h: &mut blake3::Hasher) -> io::Result<()> {
         let bytes = path.as_os_str().as_encoded_bytes();
         h.update(&(bytes.len() as u64).to_le_bytes());
         h.update(bytes);
-        let kind: u8 = if m.is_dir() { b'd' } else if m.is_file() { b'f' } else { b'o' };
+        let kind: u8 = if m.is_dir() {
+            b'd'
+        } else if m.is_file() {
+            b'f'
+        } else {
+            b'o'
+        };
         h.update(&[kind]);
         if m.is_dir() {
             walk(&e.path(), &path, h)?;
@@ -105,14 +111,25 @@ impl Checked {
 /// the fix, naming the input `stage`.
 pub fn check_input(cache: &Cache, stage: &str, prov: &Provenance) -> Result<Checked, String> {
     let dir = cache.artifact_path(&prov.key);
-    let damaged = |what: String| format!("input `{stage}` (artifact {} of stage `{}`, {}) is damaged: {what}; `don cache verify --remove-damaged` removes it and what was built from it, then `don run` recomputes it", short(&prov.key), prov.stage, dir.display());
+    let damaged = |what: String| {
+        format!(
+            "input `{stage}` (artifact {} of stage `{}`, {}) is damaged: {what}; `don cache verify --remove-damaged` removes it and what was built from it, then `don run` recomputes it",
+            short(&prov.key),
+            prov.stage,
+            dir.display()
+        )
+    };
     let now = fingerprint(&dir).map_err(|e| damaged(format!("cannot list its files: {e}")))?;
     if recorded(&dir).is_some_and(|(f, d)| f == now && d == prov.digest) {
         return Ok(Checked::Fingerprint(now));
     }
     let digest = digest_dir(&dir).map_err(|e| damaged(format!("cannot read its files: {e}")))?;
     if digest != prov.digest {
-        return Err(damaged(format!("its files digest to {}, its provenance says {}", short(&digest), short(&prov.digest))));
+        return Err(damaged(format!(
+            "its files digest to {}, its provenance says {}",
+            short(&digest),
+            short(&prov.digest)
+        )));
     }
     // Hashed intact: the next check is cheap again. (Not recording it only costs a hash next time.)
     let _ = record_fingerprint(&dir, &now, &digest);
@@ -153,7 +170,14 @@ pub fn judge(cache: &Cache, keys: &[String]) -> Verdict {
                 match digest {
                     Ok(d) if d == p.digest => {}
                     Ok(d) => {
-                        v.problems.push(format!("{}: corrupt: digest {} but provenance says {} (stage `{}` of `{}`)", short(key), short(&d), short(&p.digest), p.stage, p.pipeline));
+                        v.problems.push(format!(
+                            "{}: corrupt: digest {} but provenance says {} (stage `{}` of `{}`)",
+                            short(key),
+                            short(&d),
+                            short(&p.digest),
+                            p.stage,
+                            p.pipeline
+                        ));
                         damaged.insert(key);
                     }
                     Err(e) => {
@@ -177,7 +201,9 @@ pub fn judge(cache: &Cache, keys: &[String]) -> Verdict {
             }
             let input_damaged_since = damaged.contains(input.key.as_str())
                 && provs.get(input.key.as_str()).is_some_and(|ip| ip.digest == input.digest)
-                && input.fingerprint.as_deref().is_some_and(|f| fingerprint(&cache.artifact_path(&input.key)).ok().as_deref() != Some(f));
+                && input.fingerprint.as_deref().is_some_and(|f| {
+                    fingerprint(&cache.artifact_path(&input.key)).ok().as_deref() != Some(f)
+                });
             if input_damaged_since {
                 continue;
             }
@@ -196,13 +222,24 @@ pub fn judge(cache: &Cache, keys: &[String]) -> Verdict {
     }
     // And everything built from a wrong artifact, however far down.
     loop {
-        let more: Vec<&str> = provs.iter().filter(|(k, p)| !wrong.contains(**k) && p.inputs.iter().any(|i| wrong.contains(i.key.as_str()))).map(|(k, _)| *k).collect();
+        let more: Vec<&str> = provs
+            .iter()
+            .filter(|(k, p)| {
+                !wrong.contains(**k) && p.inputs.iter().any(|i| wrong.contains(i.key.as_str()))
+            })
+            .map(|(k, _)| *k)
+            .collect();
         if more.is_empty() {
             break;
         }
         for k in more {
             let p = &provs[k];
-            v.problems.push(format!("{}: built from an artifact built from damaged content (stage `{}` of `{}`)", short(k), p.stage, p.pipeline));
+            v.problems.push(format!(
+                "{}: built from an artifact built from damaged content (stage `{}` of `{}`)",
+                short(k),
+                p.stage,
+                p.pipeline
+            ));
             wrong.insert(k);
         }
     }
@@ -212,7 +249,10 @@ pub fn judge(cache: &Cache, keys: &[String]) -> Verdict {
 
 /// Check each input of a stage, `(stage, kind, provenance)` as the scheduler
 /// holds them; the first damaged one's message if any.
-pub fn check_inputs(cache: &Cache, inputs: &[(String, String, Provenance)]) -> Result<Vec<Checked>, String> {
+pub fn check_inputs(
+    cache: &Cache,
+    inputs: &[(String, String, Provenance)],
+) -> Result<Vec<Checked>, String> {
     inputs.iter().map(|(stage, _, p)| check_input(cache, stage, p)).collect()
 }
 
@@ -225,5 +265,9 @@ pub fn unreadable_published(cache: &Cache, key: &str) -> Option<String> {
         return None;
     }
     let e = cache.read_provenance(key).err()?;
-    Some(format!("artifact {} ({}) is published but damaged: {e}; `don cache verify --remove-damaged` removes it and what was built from it, then `don run` recomputes it", short(key), dir.display()))
+    Some(format!(
+        "artifact {} ({}) is published but damaged: {e}; `don cache verify --remove-damaged` removes it and what was built from it, then `don run` recomputes it",
+        short(key),
+        dir.display()
+    ))
 }

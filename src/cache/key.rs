@@ -53,11 +53,13 @@ pub fn canonical_json(v: &serde_json::Value) -> String {
         J::Object(m) => {
             let mut keys: Vec<&String> = m.keys().collect();
             keys.sort();
-            let parts: Vec<String> = keys.iter().map(|k| format!("{}:{}", J::String((*k).clone()), canonical_json(&m[*k]))).collect();
+            let parts: Vec<String> = keys
+                .iter()
+                .map(|k| format!("{}:{}", J::String((*k).clone()), canonical_json(&m[*k])))
+                .collect();
             format!("{{{}}}", parts.join(","))
         }
         J::Array(a) => format!("[{}]", a.iter().map(canonical_json).collect::<Vec<_>>().join(",")),
         other => other.to_string(),
     }
 }
-

@@ -50,7 +50,13 @@ pub struct Holder {
 impl Holder {
     fn me() -> Holder {
         let pid = std::process::id();
-        Holder { host: hostname(), machine: machine(), pid, started: process_start(pid).unwrap_or(0), nonce: rand::random() }
+        Holder {
+            host: hostname(),
+            machine: machine(),
+            pid,
+            started: process_start(pid).unwrap_or(0),
+            nonce: rand::random(),
+        }
     }
 
     /// On this machine, where its pid can be asked about.
@@ -98,7 +104,11 @@ impl Drop for Lease {
 
 /// The stale period: `DON_LEASE_STALE_S` seconds (fractions allowed), default 60.
 pub fn stale_after() -> Duration {
-    std::env::var("DON_LEASE_STALE_S").ok().and_then(|s| s.parse::<f64>().ok()).filter(|s| s.is_finite() && *s > 0.0).map_or(DEFAULT_STALE, Duration::from_secs_f64)
+    std::env::var("DON_LEASE_STALE_S")
+        .ok()
+        .and_then(|s| s.parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .map_or(DEFAULT_STALE, Duration::from_secs_f64)
 }
 
 /// Take the lease at `path`, calling `waiting` once if someone else holds it.
@@ -225,14 +235,20 @@ pub fn hostname() -> String {
     // SAFETY: the buffer is valid for its length; gethostname NUL-terminates within it.
     let ok = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0;
     let end = buf.iter().position(|b| *b == 0).unwrap_or(buf.len());
-    if ok && end > 0 { String::from_utf8_lossy(&buf[..end]).into_owned() } else { "unknown-host".into() }
+    if ok && end > 0 {
+        String::from_utf8_lossy(&buf[..end]).into_owned()
+    } else {
+        "unknown-host".into()
+    }
 }
 
 /// This kernel's boot and this process's pid namespace: what makes a pid
 /// mean one process.
 fn machine() -> String {
     let boot = std::fs::read_to_string("/proc/sys/kernel/random/boot_id").unwrap_or_default();
-    let ns = std::fs::read_link("/proc/self/ns/pid").map(|l| l.to_string_lossy().into_owned()).unwrap_or_default();
+    let ns = std::fs::read_link("/proc/self/ns/pid")
+        .map(|l| l.to_string_lossy().into_owned())
+        .unwrap_or_default();
     format!("{} {ns}", boot.trim())
 }
 
@@ -257,12 +273,21 @@ mod tests {
         // While held, a second taker waits (it is cancelled here to end the test).
         let waited = std::sync::atomic::AtomicBool::new(false);
         let c2 = AtomicBool::new(true);
-        assert!(matches!(acquire(&path, || waited.store(true, Ordering::SeqCst), &c2), Err(Error::Interrupted)));
+        assert!(matches!(
+            acquire(&path, || waited.store(true, Ordering::SeqCst), &c2),
+            Err(Error::Interrupted)
+        ));
         assert!(waited.load(Ordering::SeqCst));
         drop(lease);
         assert!(!path.exists(), "released on drop");
         // A lease of a process of this host that no longer exists.
-        let dead = Holder { host: hostname(), machine: machine(), pid: std::process::id(), started: 1, nonce: 5 };
+        let dead = Holder {
+            host: hostname(),
+            machine: machine(),
+            pid: std::process::id(),
+            started: 1,
+            nonce: 5,
+        };
         std::fs::write(&path, serde_json::to_vec(&dead).unwrap()).unwrap();
         let t0 = Instant::now();
         let lease = acquire(&path, || {}, &cancel).unwrap();
@@ -278,7 +303,10 @@ mod tests {
         let t0 = Instant::now();
         let lease = acquire(&path, || {}, &AtomicBool::new(false)).unwrap();
         let waited = t0.elapsed();
-        assert!(waited >= HOLDERLESS_STALE && waited < HOLDERLESS_STALE + Duration::from_secs(2), "waited {waited:?}");
+        assert!(
+            waited >= HOLDERLESS_STALE && waited < HOLDERLESS_STALE + Duration::from_secs(2),
+            "waited {waited:?}"
+        );
         assert!(lease.still_held());
     }
 }

@@ -125,13 +125,21 @@ impl Cache {
             if let Ok(m) = std::fs::symlink_metadata(&p)
                 && m.file_type().is_symlink()
             {
-                let target = std::fs::read_link(&p).map(|t| t.display().to_string()).unwrap_or_else(|_| "?".into());
-                return Err(Error::cache(&p, format!("`{sub}` is a symlink (to {target}); don works only on a cache whose folders are its own: replace the link by a folder, or point DON_CACHE (--cache) at a whole cache folder elsewhere")));
+                let target = std::fs::read_link(&p)
+                    .map(|t| t.display().to_string())
+                    .unwrap_or_else(|_| "?".into());
+                return Err(Error::cache(
+                    &p,
+                    format!(
+                        "`{sub}` is a symlink (to {target}); don works only on a cache whose folders are its own: replace the link by a folder, or point DON_CACHE (--cache) at a whole cache folder elsewhere"
+                    ),
+                ));
             }
         }
         for sub in ["artifacts", "tmp", "locks", "failed"] {
             let p = root.join(sub);
-            std::fs::create_dir_all(&p).map_err(|e| Error::cache(&p, format!("cannot create: {e}")))?;
+            std::fs::create_dir_all(&p)
+                .map_err(|e| Error::cache(&p, format!("cannot create: {e}")))?;
         }
         let root = std::fs::canonicalize(&root).unwrap_or(root);
         Ok(Cache { root })
@@ -142,7 +150,9 @@ impl Cache {
     /// may not honour across machines, so machines that share a cache each
     /// name a local folder; each is a view rebuilt from the store.
     pub fn index_path(&self) -> PathBuf {
-        std::env::var_os("DON_INDEX").filter(|v| !v.is_empty()).map_or_else(|| self.root.join("index"), PathBuf::from)
+        std::env::var_os("DON_INDEX")
+            .filter(|v| !v.is_empty())
+            .map_or_else(|| self.root.join("index"), PathBuf::from)
     }
 
     pub fn scratch_path(&self, key: &str) -> PathBuf {
@@ -166,7 +176,8 @@ impl Cache {
     pub fn read_provenance(&self, key: &str) -> Result<Provenance> {
         let p = self.artifact_path(key).join(META_DIR).join("provenance.json");
         let bytes = std::fs::read(&p).map_err(|source| Error::Read { path: p.clone(), source })?;
-        serde_json::from_slice(&bytes).map_err(|e| Error::cache(&p, format!("unreadable provenance: {e}")))
+        serde_json::from_slice(&bytes)
+            .map_err(|e| Error::cache(&p, format!("unreadable provenance: {e}")))
     }
 
     /// Keys of every published artifact.
@@ -217,13 +228,26 @@ impl Cache {
     /// artifact of the same key (a forced rerun) the build is dropped when
     /// its digest is the published one, and refused when it differs (the
     /// build is kept under `failed/KEY.rerun/` to compare).
-    pub fn publish(&self, build: BuildDir, lock: &KeyLock, fill: impl FnOnce(String) -> Provenance) -> Result<Provenance> {
+    pub fn publish(
+        &self,
+        build: BuildDir,
+        lock: &KeyLock,
+        fill: impl FnOnce(String) -> Provenance,
+    ) -> Result<Provenance> {
         if !lock.still_held() {
             // Another process took the key over; its build is the one to publish.
             let _ = remove_tree(&build.path);
-            return Err(Error::cache(self.root.join("locks"), format!("the lease on {} was taken over by another process while this one built it (this process stalled longer than DON_LEASE_STALE_S); the build was dropped", short(&build.key))));
+            return Err(Error::cache(
+                self.root.join("locks"),
+                format!(
+                    "the lease on {} was taken over by another process while this one built it (this process stalled longer than DON_LEASE_STALE_S); the build was dropped",
+                    short(&build.key)
+                ),
+            ));
         }
-        let digest = digest_dir(&build.path).map_err(|e| Error::cache(&build.path, format!("cannot digest the built artifact: {e}")))?;
+        let digest = digest_dir(&build.path).map_err(|e| {
+            Error::cache(&build.path, format!("cannot digest the built artifact: {e}"))
+        })?;
         let dest = self.artifact_path(&build.key);
         if dest.exists() {
             return self.publish_onto_existing(build, &digest);
@@ -260,7 +284,12 @@ impl Cache {
                 "the new build was deleted".into()
             }
         };
-        Err(Error::NotReproducible { key: build.key, published: published.digest, rebuilt: digest.to_string(), kept: kept_note })
+        Err(Error::NotReproducible {
+            key: build.key,
+            published: published.digest,
+            rebuilt: digest.to_string(),
+            kept: kept_note,
+        })
     }
 
     /// Drop a build that failed, keeping its log under `failed/`.
@@ -275,7 +304,8 @@ impl Cache {
     /// Delete a published artifact (gc). Its index record is the caller's.
     pub fn remove_artifact(&self, key: &str) -> Result<()> {
         let dest = self.artifact_path(key);
-        let doomed = self.root.join("artifacts").join(format!(".removing.{key}.{}", std::process::id()));
+        let doomed =
+            self.root.join("artifacts").join(format!(".removing.{key}.{}", std::process::id()));
         std::fs::rename(&dest, &doomed)?;
         remove_tree(&doomed)
     }
@@ -329,7 +359,9 @@ pub fn verify(cache: &Cache, index: Option<&Index>) -> Result<integrity::Verdict
     let mut verdict = integrity::judge(cache, &keys);
     for key in index.map(Index::record_keys).transpose()?.unwrap_or_default() {
         if keys.binary_search(&key).is_err() {
-            verdict.problems.push(format!("{}: in the index but missing from the store", short(&key)));
+            verdict
+                .problems
+                .push(format!("{}: in the index but missing from the store", short(&key)));
         }
     }
     Ok(verdict)

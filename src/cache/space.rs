@@ -11,12 +11,14 @@ pub const NO_SPACE: &str = "no space left on ";
 
 /// Whether `e` says the filesystem (or the user's quota) is full.
 pub fn is_no_space(e: &std::io::Error) -> bool {
-    matches!(e.raw_os_error(), Some(libc::ENOSPC) | Some(libc::EDQUOT)) || e.kind() == std::io::ErrorKind::StorageFull
+    matches!(e.raw_os_error(), Some(libc::ENOSPC) | Some(libc::EDQUOT))
+        || e.kind() == std::io::ErrorKind::StorageFull
 }
 
 /// Whether a worker's message (its last lines of output) reports a full disk.
 pub fn mentions_no_space(text: &str) -> bool {
-    text.contains("No space left on device") || text.contains(&format!("(os error {})", libc::ENOSPC))
+    text.contains("No space left on device")
+        || text.contains(&format!("(os error {})", libc::ENOSPC))
 }
 
 /// Bytes an unprivileged process may still write on the filesystem holding `path`.
@@ -25,14 +27,18 @@ pub fn free_bytes(path: &Path) -> Option<u64> {
     let c = std::ffi::CString::new(existing_ancestor(path).as_os_str().as_bytes()).ok()?;
     let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
     // SAFETY: `c` is a valid NUL-terminated path and `st` a writable statvfs.
-    (unsafe { libc::statvfs(c.as_ptr(), &mut st) } == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
+    (unsafe { libc::statvfs(c.as_ptr(), &mut st) } == 0)
+        .then(|| st.f_bavail as u64 * st.f_frsize as u64)
 }
 
 /// The device holding `path` as `mount` names it, with its mount point
 /// ("/dev/sda1 at /work"); the path alone if unknown.
 pub fn device_of(path: &Path) -> String {
-    let path = std::fs::canonicalize(existing_ancestor(path)).unwrap_or_else(|_| path.to_path_buf());
-    let Ok(info) = std::fs::read_to_string("/proc/self/mountinfo") else { return path.display().to_string() };
+    let path =
+        std::fs::canonicalize(existing_ancestor(path)).unwrap_or_else(|_| path.to_path_buf());
+    let Ok(info) = std::fs::read_to_string("/proc/self/mountinfo") else {
+        return path.display().to_string();
+    };
     // Fields: id parent major:minor root MOUNT_POINT options… - fstype SOURCE superoptions
     let best = info
         .lines()
@@ -52,9 +58,15 @@ pub fn device_of(path: &Path) -> String {
 /// "no space left on DEVICE (N MB free, needed more than M MB)". `written`
 /// is what the failed work had written when the disk filled, when known.
 pub fn no_space_message(path: &Path, written: Option<u64>) -> String {
-    let free = free_bytes(path).map_or("free space unknown".into(), |b| format!("{} free", megabytes(b)));
-    let needed = written.map_or(String::new(), |b| format!(", needed more than the {} it had written", megabytes(b)));
-    format!("{NO_SPACE}{} ({free}{needed}); free some space (`don gc` removes unreferenced artifacts) and run again: finished stages are kept", device_of(path))
+    let free =
+        free_bytes(path).map_or("free space unknown".into(), |b| format!("{} free", megabytes(b)));
+    let needed = written.map_or(String::new(), |b| {
+        format!(", needed more than the {} it had written", megabytes(b))
+    });
+    format!(
+        "{NO_SPACE}{} ({free}{needed}); free some space (`don gc` removes unreferenced artifacts) and run again: finished stages are kept",
+        device_of(path)
+    )
 }
 
 /// "0.7 MB", "56 MB": one decimal below 10 MB.
@@ -117,7 +129,10 @@ mod tests {
         // /proc is its own mount: the ancestor that exists is /proc/self.
         assert!(msg.starts_with("no space left on proc at /proc ("), "{msg}");
         assert!(msg.contains("0.0 MB free, needed more than the 120 MB it had written)"), "{msg}");
-        assert_eq!((megabytes(730_000), megabytes(56_400_000_000)), ("0.7 MB".to_string(), "56400 MB".to_string()));
+        assert_eq!(
+            (megabytes(730_000), megabytes(56_400_000_000)),
+            ("0.7 MB".to_string(), "56400 MB".to_string())
+        );
     }
 
     #[test]

@@ -15,12 +15,14 @@ pub const GROUND_TRUTH_DIR: &str = "gt";
 
 /// A view of `artifact` at `view` (which must not exist).
 pub fn make_view(artifact: &Path, view: &Path) -> Result<()> {
-    std::fs::create_dir_all(view).map_err(|e| Error::cache(view, format!("cannot create an input view: {e}")))?;
+    std::fs::create_dir_all(view)
+        .map_err(|e| Error::cache(view, format!("cannot create an input view: {e}")))?;
     mirror(artifact, view, true)
 }
 
 fn mirror(from: &Path, to: &Path, top: bool) -> Result<()> {
-    let err = |p: &Path, e: std::io::Error| Error::cache(p, format!("cannot make the input view: {e}"));
+    let err =
+        |p: &Path, e: std::io::Error| Error::cache(p, format!("cannot make the input view: {e}"));
     for e in std::fs::read_dir(from).map_err(|e| err(from, e))? {
         let e = e.map_err(|e| err(from, e))?;
         let name = e.file_name();
@@ -55,19 +57,32 @@ mod tests {
     fn a_view_has_every_file_but_ground_truth_and_provenance() {
         let d = tempfile::tempdir().unwrap();
         let a = d.path().join("artifact");
-        for (rel, text) in [("scenes/000000/images/0_rgb.png", "rgb"), ("scenes/000000/gt/meta.json", "truth"), ("summary.json", "{}"), (".don/job.json", "paths"), ("gt/x", "truth")] {
+        for (rel, text) in [
+            ("scenes/000000/images/0_rgb.png", "rgb"),
+            ("scenes/000000/gt/meta.json", "truth"),
+            ("summary.json", "{}"),
+            (".don/job.json", "paths"),
+            ("gt/x", "truth"),
+        ] {
             std::fs::create_dir_all(a.join(rel).parent().unwrap()).unwrap();
             std::fs::write(a.join(rel), text).unwrap();
         }
         let v = d.path().join("view");
         make_view(&a, &v).unwrap();
-        assert_eq!(std::fs::read_to_string(v.join("scenes/000000/images/0_rgb.png")).unwrap(), "rgb");
+        assert_eq!(
+            std::fs::read_to_string(v.join("scenes/000000/images/0_rgb.png")).unwrap(),
+            "rgb"
+        );
         assert_eq!(std::fs::read_to_string(v.join("summary.json")).unwrap(), "{}");
         for hidden in ["scenes/000000/gt", "gt", ".don"] {
             assert!(!v.join(hidden).exists(), "{hidden} is in the view");
         }
         use std::os::unix::fs::MetadataExt;
-        assert_eq!(std::fs::metadata(v.join("summary.json")).unwrap().ino(), std::fs::metadata(a.join("summary.json")).unwrap().ino(), "a hard link, not a copy");
+        assert_eq!(
+            std::fs::metadata(v.join("summary.json")).unwrap().ino(),
+            std::fs::metadata(a.join("summary.json")).unwrap().ino(),
+            "a hard link, not a copy"
+        );
         assert_eq!(views_dir(Path::new("/c/tmp/K.12.0")), Path::new("/c/tmp/K.12.0.inputs"));
     }
 }

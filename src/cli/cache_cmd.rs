@@ -11,7 +11,9 @@ pub fn verify(app: &App, remove_damaged: bool) -> Result<()> {
     let index = match Index::open(&cache) {
         Ok(i) => Some(i),
         Err(e) if !remove_damaged => {
-            eprintln!("warning: the index is not checked: {e}\n  (`don cache rebuild-index` makes a new one from the store)");
+            eprintln!(
+                "warning: the index is not checked: {e}\n  (`don cache rebuild-index` makes a new one from the store)"
+            );
             None
         }
         Err(e) => return Err(e),
@@ -42,14 +44,23 @@ pub fn verify(app: &App, remove_damaged: bool) -> Result<()> {
         println!("removed the damaged artifacts; they are recomputed when next needed");
         return Ok(());
     }
-    Err(Error::cache(&cache.root, format!("{} problem(s) in {n} artifacts; `don cache verify --remove-damaged` removes them", problems.len())))
+    Err(Error::cache(
+        &cache.root,
+        format!(
+            "{} problem(s) in {n} artifacts; `don cache verify --remove-damaged` removes them",
+            problems.len()
+        ),
+    ))
 }
 
 pub fn rebuild(app: &App) -> Result<()> {
     let cache = app.cache()?;
     let (index, broken) = Index::open_or_replace(&cache)?;
     if let Some(b) = broken {
-        println!("the index could not be opened; moved it to {} (delete it when you like)", b.display());
+        println!(
+            "the index could not be opened; moved it to {} (delete it when you like)",
+            b.display()
+        );
     }
     let n = index.rebuild(&cache)?;
     println!("index rebuilt from {n} artifacts");

@@ -4,8 +4,8 @@
 
 use super::App;
 use crate::cache::{Index, remove_tree};
-use crate::error::short;
 use crate::engine::{Freshness, Graph, freshness};
+use crate::error::short;
 use crate::error::{Error, Result};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -27,7 +27,10 @@ pub fn gc(app: &App, dirs: &[PathBuf], dry_run: bool) -> Result<()> {
     files.sort();
     if files.is_empty() {
         return Err(Error::usage_with_help(
-            format!("no declarations found in {}; gc would remove everything", dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")),
+            format!(
+                "no declarations found in {}; gc would remove everything",
+                dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+            ),
             "run gc from the project folder, or name the folders holding your pipelines",
         ));
     }
@@ -35,7 +38,15 @@ pub fn gc(app: &App, dirs: &[PathBuf], dry_run: bool) -> Result<()> {
     let mut live: BTreeSet<String> = BTreeSet::new();
     for f in &files {
         // A declaration that does not load could reference anything: refuse.
-        let pipelines = app.load(f).map_err(|e| Error::usage_with_help(format!("{} does not load, so gc cannot tell what it references:\n{e}", f.display()), "fix or move the file, then run gc again"))?;
+        let pipelines = app.load(f).map_err(|e| {
+            Error::usage_with_help(
+                format!(
+                    "{} does not load, so gc cannot tell what it references:\n{e}",
+                    f.display()
+                ),
+                "fix or move the file, then run gc again",
+            )
+        })?;
         let graph = Graph::build(pipelines, &app.registry);
         for fr in freshness(&graph, &cache) {
             match fr {
@@ -60,7 +71,10 @@ pub fn gc(app: &App, dirs: &[PathBuf], dry_run: bool) -> Result<()> {
         let what = match cache.read_provenance(&key) {
             Ok(p) if p.key == key => format!("{} of {}", p.stage, p.pipeline),
             _ => {
-                println!("leaving {} alone: it has no provenance of its own (`don cache verify` lists it)", cache.artifact_path(&key).display());
+                println!(
+                    "leaving {} alone: it has no provenance of its own (`don cache verify` lists it)",
+                    cache.artifact_path(&key).display()
+                );
                 continue;
             }
         };
@@ -79,7 +93,11 @@ pub fn gc(app: &App, dirs: &[PathBuf], dry_run: bool) -> Result<()> {
         for e in entries.flatten() {
             let key = e.file_name().to_string_lossy().into_owned();
             if !keep.contains(&key) && !live.contains(&key) {
-                println!("{} checkpoints of {}", if dry_run { "would remove" } else { "removing" }, short(&key));
+                println!(
+                    "{} checkpoints of {}",
+                    if dry_run { "would remove" } else { "removing" },
+                    short(&key)
+                );
                 if !dry_run {
                     remove_tree(&e.path())?;
                 }
@@ -87,13 +105,22 @@ pub fn gc(app: &App, dirs: &[PathBuf], dry_run: bool) -> Result<()> {
         }
     }
     for tmp in cache.stale_builds()? {
-        println!("{} unfinished build {}", if dry_run { "would remove" } else { "removing" }, file_name(&tmp));
+        println!(
+            "{} unfinished build {}",
+            if dry_run { "would remove" } else { "removing" },
+            file_name(&tmp)
+        );
         if !dry_run {
             remove_tree(&tmp)?;
         }
     }
     index.flush()?;
-    println!("{} {removed} artifact(s), kept {} referenced by {} file(s)", if dry_run { "would remove" } else { "removed" }, keep.len(), files.len());
+    println!(
+        "{} {removed} artifact(s), kept {} referenced by {} file(s)",
+        if dry_run { "would remove" } else { "removed" },
+        keep.len(),
+        files.len()
+    );
     Ok(())
 }
 

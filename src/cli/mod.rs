@@ -172,7 +172,10 @@ impl App {
     }
 
     /// The executor `kind` names, with its `-j` default.
-    pub fn executor(&self, kind: ExecutorKind) -> Result<(Box<dyn crate::engine::Executor>, usize)> {
+    pub fn executor(
+        &self,
+        kind: ExecutorKind,
+    ) -> Result<(Box<dyn crate::engine::Executor>, usize)> {
         if !self.worker.program.exists() {
             return Err(Error::usage_with_help(
                 format!("the worker binary {} does not exist", self.worker.program.display()),
@@ -211,11 +214,20 @@ pub fn main(registry: Registry, worker: WorkerCommand) -> i32 {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let cli = Cli::parse();
-    let app = App { registry, worker, quiet: cli.quiet, cache_dir: cli.cache.clone(), config: cli.config.clone() };
+    let app = App {
+        registry,
+        worker,
+        quiet: cli.quiet,
+        cache_dir: cli.cache.clone(),
+        config: cli.config.clone(),
+    };
     match dispatch(&app, cli.command) {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("{}", if matches!(e, Error::Spec(_)) { e.to_string() } else { format!("error: {e}") });
+            eprintln!(
+                "{}",
+                if matches!(e, Error::Spec(_)) { e.to_string() } else { format!("error: {e}") }
+            );
             if let Some(h) = e.help() {
                 eprintln!("  = help: {h}");
             }
@@ -232,17 +244,21 @@ fn dispatch(app: &App, command: Command) -> Result<()> {
         Command::Suite { file, schedule } => suite::suite(app, &file, &schedule),
         Command::Gc { dry_run, dirs } => gc::gc(app, &dirs, dry_run),
         Command::Stages { kind } => stages::stages(app, kind.as_deref()),
-        Command::Cache(CacheCommand::Verify { remove_damaged }) => cache_cmd::verify(app, remove_damaged),
+        Command::Cache(CacheCommand::Verify { remove_damaged }) => {
+            cache_cmd::verify(app, remove_damaged)
+        }
         Command::Cache(CacheCommand::RebuildIndex) => cache_cmd::rebuild(app),
         Command::View { file, port } => view::view(app, &file, port),
-        Command::Export(ExportCommand::Authors { file, stage, dir }) => export::authors(app, &file, &stage, &dir),
+        Command::Export(ExportCommand::Authors { file, stage, dir }) => {
+            export::authors(app, &file, &stage, &dir)
+        }
     }
 }
 
 /// Interrupts (Ctrl-C, SIGTERM) set this; running workers are then killed.
 pub(crate) fn cancel_flag() -> &'static std::sync::atomic::AtomicBool {
-    use std::sync::atomic::AtomicBool;
     use std::sync::OnceLock;
+    use std::sync::atomic::AtomicBool;
     static FLAG: AtomicBool = AtomicBool::new(false);
     static INSTALLED: OnceLock<()> = OnceLock::new();
     INSTALLED.get_or_init(|| {

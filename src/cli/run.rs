@@ -13,15 +13,30 @@ pub fn run(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<(Graph, Ru
     let opts = options(&graph, schedule, default_jobs)?;
     let cache = app.cache()?;
     let reporter = Reporter::new(app.quiet);
-    let summary = crate::engine::run(&graph, &cache, exec.as_ref(), &opts, &reporter, super::cancel_flag())?;
+    let summary =
+        crate::engine::run(&graph, &cache, exec.as_ref(), &opts, &reporter, super::cancel_flag())?;
     if !app.quiet {
-        eprintln!("{:>12} {} computed, {} fresh", "finished", summary.computed.len(), summary.cached.len());
+        eprintln!(
+            "{:>12} {} computed, {} fresh",
+            "finished",
+            summary.computed.len(),
+            summary.cached.len()
+        );
         // A stage may leave a few lines for people in `headline.txt` (evaluate does).
         for (pi, p) in graph.pipelines.iter().enumerate() {
             for s in &p.stages {
-                let Some(prov) = summary.provenance.get(&graph.by_stage[&(pi, s.name.clone())]) else { continue };
-                if let Ok(text) = std::fs::read_to_string(cache.artifact_path(&prov.key).join(crate::kind::HEADLINE)) {
-                    let name = if graph.pipelines.len() > 1 { format!("{}:{}", p.name, s.name) } else { s.name.clone() };
+                let Some(prov) = summary.provenance.get(&graph.by_stage[&(pi, s.name.clone())])
+                else {
+                    continue;
+                };
+                if let Ok(text) = std::fs::read_to_string(
+                    cache.artifact_path(&prov.key).join(crate::kind::HEADLINE),
+                ) {
+                    let name = if graph.pipelines.len() > 1 {
+                        format!("{}:{}", p.name, s.name)
+                    } else {
+                        s.name.clone()
+                    };
                     for line in text.lines() {
                         println!("{name}: {line}");
                     }
@@ -52,5 +67,12 @@ pub fn options(graph: &Graph, s: &ScheduleArgs, default_jobs: usize) -> Result<R
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = s.jobs.unwrap_or(default_jobs).max(1);
-    Ok(RunOptions { jobs, threads: s.threads.unwrap_or((cores / jobs).max(1)), threads_from_executor: s.threads.is_none(), force, until, memory_limit: None })
+    Ok(RunOptions {
+        jobs,
+        threads: s.threads.unwrap_or((cores / jobs).max(1)),
+        threads_from_executor: s.threads.is_none(),
+        force,
+        until,
+        memory_limit: None,
+    })
 }

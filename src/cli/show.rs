@@ -25,7 +25,10 @@ pub fn show(app: &App, file: &Path, stage: &str) -> Result<()> {
                 let index = Index::open(&cache).ok();
                 let why = explain(&graph, &fresh, &graph.nodes[id], pi, stage, index.as_ref());
                 if graph.pipelines.len() == 1 {
-                    return Err(Error::usage_with_help(format!("stage `{stage}` is stale ({why}): it has no artifact yet"), format!("run it with `don run {} --until {stage}`", file.display())));
+                    return Err(Error::usage_with_help(
+                        format!("stage `{stage}` is stale ({why}): it has no artifact yet"),
+                        format!("run it with `don run {} --until {stage}`", file.display()),
+                    ));
                 }
                 println!("stale: {why}");
             }

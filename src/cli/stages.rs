@@ -8,7 +8,10 @@ pub fn stages(app: &App, only: Option<&str>) -> Result<()> {
     if let Some(k) = only
         && app.registry.get(k).is_none()
     {
-        let help = closest(k, app.registry.names()).map_or_else(|| format!("the kinds are: {}", app.registry.names().collect::<Vec<_>>().join(", ")), |c| format!("did you mean `{c}`?"));
+        let help = closest(k, app.registry.names()).map_or_else(
+            || format!("the kinds are: {}", app.registry.names().collect::<Vec<_>>().join(", ")),
+            |c| format!("did you mean `{c}`?"),
+        );
         return Err(Error::usage_with_help(format!("unknown stage kind `{k}`"), help));
     }
     let mut first = true;
@@ -17,7 +20,12 @@ pub fn stages(app: &App, only: Option<&str>) -> Result<()> {
             println!();
         }
         first = false;
-        println!("{} (v{}){}", def.name, def.version, if def.reads_ground_truth { "  [reads ground truth]" } else { "" });
+        println!(
+            "{} (v{}){}",
+            def.name,
+            def.version,
+            if def.reads_ground_truth { "  [reads ground truth]" } else { "" }
+        );
         println!("    {}", def.doc);
         if !def.inputs.is_empty() {
             println!("  inputs:");
@@ -28,7 +36,11 @@ pub fn stages(app: &App, only: Option<&str>) -> Result<()> {
                     (false, false) => "optional",
                     (false, true) => "any number",
                 };
-                println!("    {:<22} {n}: {}", if s.takes_any_kind() { "any kind" } else { s.kind }, s.doc);
+                println!(
+                    "    {:<22} {n}: {}",
+                    if s.takes_any_kind() { "any kind" } else { s.kind },
+                    s.doc
+                );
             }
         }
         let fields = (def.params)();

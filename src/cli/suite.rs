@@ -3,9 +3,9 @@
 //! stages (provenance.json) and a summary table (summary.md).
 
 use super::{App, ScheduleArgs};
-use crate::error::short;
 use crate::comparison::comparison;
 use crate::error::Result;
+use crate::error::short;
 use crate::spec::load_suite;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -20,7 +20,10 @@ pub fn suite(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<()> {
     std::fs::create_dir_all(&out)?;
     let cache = app.cache()?;
     let mut variants = serde_json::Map::new();
-    let mut md = format!("# {}\n\n| variant | stage | key | digest | shared by |\n|---|---|---|---|---|\n", suite.name);
+    let mut md = format!(
+        "# {}\n\n| variant | stage | key | digest | shared by |\n|---|---|---|---|---|\n",
+        suite.name
+    );
     for (pi, v) in suite.variants.iter().enumerate() {
         let mut stages = serde_json::Map::new();
         for s in &v.pipeline.stages {
@@ -28,21 +31,41 @@ pub fn suite(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<()> {
             if let Some(p) = summary.provenance.get(&id) {
                 stages.insert(s.name.clone(), serde_json::json!({ "kind": s.kind, "key": p.key, "digest": p.digest, "artifact": cache.artifact_path(&p.key) }));
                 if suite.compare.as_deref().is_none_or(|c| c == s.name) {
-                    let _ = writeln!(md, "| {} | {} | {} | {} | {} |", v.name, s.name, short(&p.key), short(&p.digest), graph.nodes[id].uses.len());
+                    let _ = writeln!(
+                        md,
+                        "| {} | {} | {} | {} | {} |",
+                        v.name,
+                        s.name,
+                        short(&p.key),
+                        short(&p.digest),
+                        graph.nodes[id].uses.len()
+                    );
                 }
             }
         }
         variants.insert(v.name.clone(), serde_json::Value::Object(stages));
     }
     // The compared stage's evaluations, side by side (figures and a table).
-    if let Some(c) = comparison(&suite, &app.registry, &cache, |pi, stage| summary.provenance.get(&graph.by_stage[&(pi, stage.to_string())]).cloned()) {
+    if let Some(c) = comparison(&suite, &app.registry, &cache, |pi, stage| {
+        summary.provenance.get(&graph.by_stage[&(pi, stage.to_string())]).cloned()
+    }) {
         let table = c.write(&suite.name, &out)?;
         let _ = writeln!(md, "\n## {}\n\n{table}", c.stage);
     }
     let unique = graph.nodes.len();
     let declared: usize = suite.variants.iter().map(|v| v.pipeline.stages.len()).sum();
-    let _ = writeln!(md, "\n{declared} declared stages over {} variants ran as {unique} distinct computations.", suite.variants.len());
-    std::fs::write(out.join("provenance.json"), serde_json::to_vec_pretty(&serde_json::json!({ "suite": suite.name, "file": file, "variants": variants })).expect("json"))?;
+    let _ = writeln!(
+        md,
+        "\n{declared} declared stages over {} variants ran as {unique} distinct computations.",
+        suite.variants.len()
+    );
+    std::fs::write(
+        out.join("provenance.json"),
+        serde_json::to_vec_pretty(
+            &serde_json::json!({ "suite": suite.name, "file": file, "variants": variants }),
+        )
+        .expect("json"),
+    )?;
     std::fs::write(out.join("summary.md"), &md)?;
     if !app.quiet {
         print!("{md}");
@@ -55,10 +78,19 @@ pub fn suite(app: &App, file: &Path, schedule: &ScheduleArgs) -> Result<()> {
 /// followed: a symlink among them would put the suite's files elsewhere.
 fn refuse_links(out: &Path) -> Result<()> {
     let inside = std::fs::read_dir(out).into_iter().flatten().flatten().map(|e| e.path());
-    for p in [out.parent().unwrap_or(out).to_path_buf(), out.to_path_buf()].into_iter().chain(inside) {
+    for p in
+        [out.parent().unwrap_or(out).to_path_buf(), out.to_path_buf()].into_iter().chain(inside)
+    {
         if std::fs::symlink_metadata(&p).is_ok_and(|m| m.file_type().is_symlink()) {
-            let to = std::fs::read_link(&p).map_or_else(|_| "?".into(), |t| t.display().to_string());
-            return Err(crate::error::Error::usage_with_help(format!("{} is a symlink (to {to}); a suite writes its results only into folders of its own", p.display()), format!("remove the link {}, or move what it points at there", p.display())));
+            let to =
+                std::fs::read_link(&p).map_or_else(|_| "?".into(), |t| t.display().to_string());
+            return Err(crate::error::Error::usage_with_help(
+                format!(
+                    "{} is a symlink (to {to}); a suite writes its results only into folders of its own",
+                    p.display()
+                ),
+                format!("remove the link {}, or move what it points at there", p.display()),
+            ));
         }
     }
     Ok(())

@@ -29,7 +29,13 @@ const KEPT_LINES: usize = 20;
 /// same worker command).
 pub trait Executor: Send + Sync {
     /// `log` receives the worker's output; `progress(done, total, message)`.
-    fn execute(&self, job: &Path, log: &Path, progress: &mut dyn FnMut(u64, u64, &str), cancel: &AtomicBool) -> std::result::Result<(), String>;
+    fn execute(
+        &self,
+        job: &Path,
+        log: &Path,
+        progress: &mut dyn FnMut(u64, u64, &str),
+        cancel: &AtomicBool,
+    ) -> std::result::Result<(), String>;
     /// The thread budget of a stage of `kind` when the executor decides it
     /// (a cluster job's CPUs); None: the run's `--threads`.
     fn threads_for(&self, _kind: &str) -> Option<usize> {
@@ -49,10 +55,25 @@ pub struct LocalProcess {
 }
 
 impl Executor for LocalProcess {
-    fn execute(&self, job: &Path, log: &Path, progress: &mut dyn FnMut(u64, u64, &str), cancel: &AtomicBool) -> std::result::Result<(), String> {
-        let log_out = std::fs::OpenOptions::new().create(true).append(true).open(log).map_err(|e| e.to_string())?;
+    fn execute(
+        &self,
+        job: &Path,
+        log: &Path,
+        progress: &mut dyn FnMut(u64, u64, &str),
+        cancel: &AtomicBool,
+    ) -> std::result::Result<(), String> {
+        let log_out = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(log)
+            .map_err(|e| e.to_string())?;
         let mut cmd = Command::new(&self.program);
-        cmd.args(&self.args).arg("run-job").arg(job).stdin(Stdio::null()).stdout(log_out).stderr(Stdio::piped());
+        cmd.args(&self.args)
+            .arg("run-job")
+            .arg(job)
+            .stdin(Stdio::null())
+            .stdout(log_out)
+            .stderr(Stdio::piped());
         #[cfg(target_os = "linux")]
         {
             use std::os::unix::process::CommandExt;
@@ -65,7 +86,9 @@ impl Executor for LocalProcess {
                 });
             }
         }
-        let mut child = cmd.spawn().map_err(|e| format!("cannot start worker {}: {e}", self.program.display()))?;
+        let mut child = cmd
+            .spawn()
+            .map_err(|e| format!("cannot start worker {}: {e}", self.program.display()))?;
         let stderr = child.stderr.take().expect("piped");
         let (tx, rx) = mpsc::channel::<(u64, u64, String)>();
         let log_path = log.to_path_buf();
@@ -77,7 +100,11 @@ impl Executor for LocalProcess {
             for line in BufReader::new(stderr).lines().map_while(|l| l.ok()) {
                 if let Some(rest) = line.strip_prefix(PROGRESS_MARK) {
                     if let Ok(v) = serde_json::from_str::<serde_json::Value>(rest) {
-                        let _ = tx.send((v["done"].as_u64().unwrap_or(0), v["total"].as_u64().unwrap_or(0), v["message"].as_str().unwrap_or("").to_string()));
+                        let _ = tx.send((
+                            v["done"].as_u64().unwrap_or(0),
+                            v["total"].as_u64().unwrap_or(0),
+                            v["message"].as_str().unwrap_or("").to_string(),
+                        ));
                     }
                     continue;
                 }
@@ -119,7 +146,9 @@ impl Executor for LocalProcess {
         use std::os::unix::process::ExitStatusExt;
         let how = match (status.code(), status.signal()) {
             (Some(c), _) => format!("worker exited with status {c}"),
-            (None, Some(s)) => format!("worker killed by signal {s}{}", if s == 9 { " (SIGKILL)" } else { "" }),
+            (None, Some(s)) => {
+                format!("worker killed by signal {s}{}", if s == 9 { " (SIGKILL)" } else { "" })
+            }
             _ => "worker failed".into(),
         };
         Err(match last_lines.last() {
@@ -158,7 +187,10 @@ pub struct RunSummary {
 }
 
 enum Outcome {
-    Done { prov: Provenance, computed: bool },
+    Done {
+        prov: Provenance,
+        computed: bool,
+    },
     Failed(String),
     /// An input (or the key's own published artifact) is damaged: exit 3, nothing built from it.
     Damaged(String),
@@ -166,9 +198,26 @@ enum Outcome {
 
 /// Run what is stale. Returns an error if any stage failed or on interrupt,
 /// after recording every finished stage.
-pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions, reporter: &Reporter, cancel: &AtomicBool) -> Result<RunSummary> {
-    let selected: Vec<bool> = if opts.until.is_empty() { vec![true; graph.nodes.len()] } else { graph.ancestors_of(&opts.until) };
-    super::preflight::check(graph, cache, &selected, &opts.force, opts.memory_limit.or_else(super::preflight::machine_memory))?;
+pub fn run(
+    graph: &Graph,
+    cache: &Cache,
+    exec: &dyn Executor,
+    opts: &RunOptions,
+    reporter: &Reporter,
+    cancel: &AtomicBool,
+) -> Result<RunSummary> {
+    let selected: Vec<bool> = if opts.until.is_empty() {
+        vec![true; graph.nodes.len()]
+    } else {
+        graph.ancestors_of(&opts.until)
+    };
+    super::preflight::check(
+        graph,
+        cache,
+        &selected,
+        &opts.force,
+        opts.memory_limit.or_else(super::preflight::machine_memory),
+    )?;
     let jobs = opts.jobs.max(1);
     // Threads as slots: `-j 2` on two cores runs one two-thread training or
     // two one-thread stages, never two two-thread ones.
@@ -195,7 +244,16 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
             let mut progressed = true;
             while progressed && !failed_any && !cancel.load(Ordering::SeqCst) {
                 progressed = false;
-                let ready: Vec<NodeId> = graph.nodes.iter().filter(|n| selected[n.id] && !started.contains(&n.id) && n.inputs.iter().all(|i| done.contains_key(i))).map(|n| n.id).collect();
+                let ready: Vec<NodeId> = graph
+                    .nodes
+                    .iter()
+                    .filter(|n| {
+                        selected[n.id]
+                            && !started.contains(&n.id)
+                            && n.inputs.iter().all(|i| done.contains_key(i))
+                    })
+                    .map(|n| n.id)
+                    .collect();
                 for id in ready {
                     let node = &graph.nodes[id];
                     let key = graph.key_of(node, &done).expect("inputs done");
@@ -221,10 +279,17 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
                     running += 1;
                     threads_running += slots;
                     slots_of.insert(id, slots);
-                    let inputs: Vec<(String, String, Provenance)> = graph.input_names(node).into_iter().zip(&node.inputs).map(|(n, i)| (n, graph.nodes[*i].def.name.to_string(), done[i].clone())).collect();
+                    let inputs: Vec<(String, String, Provenance)> = graph
+                        .input_names(node)
+                        .into_iter()
+                        .zip(&node.inputs)
+                        .map(|(n, i)| (n, graph.nodes[*i].def.name.to_string(), done[i].clone()))
+                        .collect();
                     let tx = tx.clone();
                     scope.spawn(move || {
-                        let outcome = compute(graph, id, &key, inputs, forced, cache, exec, reporter, threads, cancel);
+                        let outcome = compute(
+                            graph, id, &key, inputs, forced, cache, exec, reporter, threads, cancel,
+                        );
                         let _ = tx.send((id, outcome));
                     });
                 }
@@ -238,12 +303,21 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
             overall.inc(1);
             match outcome {
                 Outcome::Done { prov, computed } => {
-                    if computed { summary.computed.push(id) } else { summary.cached.push(id) }
+                    if computed {
+                        summary.computed.push(id)
+                    } else {
+                        summary.cached.push(id)
+                    }
                     done.insert(id, prov);
                 }
                 Outcome::Failed(mut why) => {
-                    if crate::cache::space::mentions_no_space(&why) && !why.starts_with(crate::cache::space::NO_SPACE) {
-                        why = format!("{} ({why})", crate::cache::space::no_space_message(&cache.root.join("tmp"), None));
+                    if crate::cache::space::mentions_no_space(&why)
+                        && !why.starts_with(crate::cache::space::NO_SPACE)
+                    {
+                        why = format!(
+                            "{} ({why})",
+                            crate::cache::space::no_space_message(&cache.root.join("tmp"), None)
+                        );
                     }
                     failed_any = true;
                     summary.failed.push((id, why));
@@ -274,7 +348,13 @@ pub fn run(graph: &Graph, cache: &Cache, exec: &dyn Executor, opts: &RunOptions,
 
 /// The run's summary, or the error that says why it failed: a damaged input,
 /// one stage's failure with its log, or several stages'.
-fn run_result(graph: &Graph, cache: &Cache, summary: RunSummary, done: &BTreeMap<NodeId, Provenance>, recorded: Result<()>) -> Result<RunSummary> {
+fn run_result(
+    graph: &Graph,
+    cache: &Cache,
+    summary: RunSummary,
+    done: &BTreeMap<NodeId, Provenance>,
+    recorded: Result<()>,
+) -> Result<RunSummary> {
     if let Some((_, why)) = summary.damaged.first() {
         return Err(Error::cache(&cache.root, why.clone()));
     }
@@ -282,23 +362,43 @@ fn run_result(graph: &Graph, cache: &Cache, summary: RunSummary, done: &BTreeMap
         [] => {
             // Everything is published: the index (a view of the store) can be made again.
             if let Err(e) = recorded {
-                eprintln!("warning: every stage is published, but the index was not updated: {e}\n  (`don status` explains less until `don cache rebuild-index` makes a new one from the store)");
+                eprintln!(
+                    "warning: every stage is published, but the index was not updated: {e}\n  (`don status` explains less until `don cache rebuild-index` makes a new one from the store)"
+                );
             }
             Ok(summary)
         }
         [(id, why)] => {
             let node = &graph.nodes[*id];
-            let log = cache.root.join("failed").join(format!("{}.log", graph.key_of(node, done).unwrap_or_default()));
+            let log = cache
+                .root
+                .join("failed")
+                .join(format!("{}.log", graph.key_of(node, done).unwrap_or_default()));
             // An empty log (the disk was full) is not worth pointing at.
             let log = std::fs::metadata(&log).is_ok_and(|m| m.len() > 0).then_some(log);
-            Err(Error::StageFailed { stage: node.label(graph), reason: why.clone(), log, bad_input: crate::worker::refused_input(why) })
+            Err(Error::StageFailed {
+                stage: node.label(graph),
+                reason: why.clone(),
+                log,
+                bad_input: crate::worker::refused_input(why),
+            })
         }
-        many => Err(Error::StagesFailed(many.iter().map(|(id, why)| format!("{} ({why})", graph.nodes[*id].label(graph))).collect(), many.iter().all(|(_, why)| crate::worker::refused_input(why)))),
+        many => Err(Error::StagesFailed(
+            many.iter()
+                .map(|(id, why)| format!("{} ({why})", graph.nodes[*id].label(graph)))
+                .collect(),
+            many.iter().all(|(_, why)| crate::worker::refused_input(why)),
+        )),
     }
 }
 
 /// Write records of computed artifacts and the heads of every finished stage.
-fn record(graph: &Graph, cache: &Cache, summary: &RunSummary, done: &BTreeMap<NodeId, Provenance>) -> Result<()> {
+fn record(
+    graph: &Graph,
+    cache: &Cache,
+    summary: &RunSummary,
+    done: &BTreeMap<NodeId, Provenance>,
+) -> Result<()> {
     let index = Index::open(cache)?;
     let mut changed = false;
     for id in &summary.computed {
@@ -338,7 +438,11 @@ fn compute(
     let node = &graph.nodes[id];
     let label = node.label(graph);
     let bar = reporter.stage(&label);
-    let lock = match cache.lock(key, || bar.set_message("waiting: another process is computing this"), cancel) {
+    let lock = match cache.lock(
+        key,
+        || bar.set_message("waiting: another process is computing this"),
+        cancel,
+    ) {
         Ok(l) => l,
         Err(e) => return Outcome::Failed(e.to_string()),
     };
@@ -347,7 +451,9 @@ fn compute(
         return Outcome::Done { prov: p, computed: false };
     }
     // Nothing is built from an input whose files are not the ones it published (cache::integrity).
-    if let Err(why) = crate::cache::integrity::unreadable_published(cache, key).map_or_else(|| crate::cache::integrity::check_inputs(cache, &inputs), Err) {
+    if let Err(why) = crate::cache::integrity::unreadable_published(cache, key)
+        .map_or_else(|| crate::cache::integrity::check_inputs(cache, &inputs), Err)
+    {
         reporter.failed(bar, &label, &why, None);
         return Outcome::Damaged(why);
     }
@@ -363,12 +469,34 @@ fn compute(
         Err(e) => return Outcome::Failed(e.to_string()),
     };
     // The worker sees an input by the slot it fills (an import's scenes as `collect`'s).
-    let fills = |kind: &str| graph.nodes[id].inputs.iter().map(|i| &graph.nodes[*i].def).find(|d| d.name == kind).map_or(kind.to_string(), |d| d.fills().to_string());
-    let artifacts: Vec<JobInput> = inputs.iter().map(|(stage, kind, p)| JobInput { stage: stage.clone(), kind: fills(kind), path: cache.artifact_path(&p.key) }).collect();
+    let fills = |kind: &str| {
+        graph.nodes[id]
+            .inputs
+            .iter()
+            .map(|i| &graph.nodes[*i].def)
+            .find(|d| d.name == kind)
+            .map_or(kind.to_string(), |d| d.fills().to_string())
+    };
+    let artifacts: Vec<JobInput> = inputs
+        .iter()
+        .map(|(stage, kind, p)| JobInput {
+            stage: stage.clone(),
+            kind: fills(kind),
+            path: cache.artifact_path(&p.key),
+        })
+        .collect();
     // Recorded inputs hold no gt/ for a quality report to compare with.
-    let no_truth: Vec<String> = node.inputs.iter().map(|i| &graph.nodes[*i]).filter(|n| n.def.stands_for.is_some()).map(|n| format!("`{}` ({})", n.uses[0].1, n.def.name)).collect();
+    let no_truth: Vec<String> = node
+        .inputs
+        .iter()
+        .map(|i| &graph.nodes[*i])
+        .filter(|n| n.def.stands_for.is_some())
+        .map(|n| format!("`{}` ({})", n.uses[0].1, n.def.name))
+        .collect();
     let views = crate::cache::views_dir(&build.path);
-    let written = input_views(node, &artifacts, &views).and_then(|given| Ok(write_job(node, key, given, &artifacts, &no_truth, &build.path, cache, threads)?));
+    let written = input_views(node, &artifacts, &views).and_then(|given| {
+        Ok(write_job(node, key, given, &artifacts, &no_truth, &build.path, cache, threads)?)
+    });
     let (job_path, log) = match written {
         Ok(paths) => paths,
         Err(e) => {
@@ -406,7 +534,17 @@ fn compute(
         version: node.def.version,
         params: node.params.clone(),
         seed: node.seed,
-        inputs: inputs.iter().zip(&checked).map(|((stage, kind, p), c)| InputRecord { stage: stage.clone(), kind: kind.clone(), key: p.key.clone(), digest: p.digest.clone(), fingerprint: Some(c.fingerprint().to_string()) }).collect(),
+        inputs: inputs
+            .iter()
+            .zip(&checked)
+            .map(|((stage, kind, p), c)| InputRecord {
+                stage: stage.clone(),
+                kind: kind.clone(),
+                key: p.key.clone(),
+                digest: p.digest.clone(),
+                fingerprint: Some(c.fingerprint().to_string()),
+            })
+            .collect(),
         pipeline: pipeline.clone(),
         stage: stage.clone(),
         started_unix,
@@ -431,7 +569,11 @@ fn compute(
 
 /// What a stage that may not read ground truth is given: views of its inputs
 /// without gt/ (the firewall by construction); a kind that reads it, the artifacts.
-fn input_views(node: &super::plan::Node, artifacts: &[JobInput], views: &Path) -> Result<Vec<JobInput>> {
+fn input_views(
+    node: &super::plan::Node,
+    artifacts: &[JobInput],
+    views: &Path,
+) -> Result<Vec<JobInput>> {
     if node.def.reads_ground_truth {
         return Ok(artifacts.to_vec());
     }
@@ -450,7 +592,16 @@ fn input_views(node: &super::plan::Node, artifacts: &[JobInput], views: &Path) -
 /// report (which its worker reads and deletes before the stage runs);
 /// returns the job file's and the log's paths.
 #[allow(clippy::too_many_arguments)]
-fn write_job(node: &super::plan::Node, key: &str, given: Vec<JobInput>, artifacts: &[JobInput], no_truth: &[String], build: &Path, cache: &Cache, threads: usize) -> std::io::Result<(PathBuf, PathBuf)> {
+fn write_job(
+    node: &super::plan::Node,
+    key: &str,
+    given: Vec<JobInput>,
+    artifacts: &[JobInput],
+    no_truth: &[String],
+    build: &Path,
+    cache: &Cache,
+    threads: usize,
+) -> std::io::Result<(PathBuf, PathBuf)> {
     let job = Job {
         kind: node.def.name.to_string(),
         version: node.def.version,
@@ -462,21 +613,39 @@ fn write_job(node: &super::plan::Node, key: &str, given: Vec<JobInput>, artifact
         inputs: given,
         out: build.to_path_buf(),
         scratch: cache.scratch_path(key),
-        no_report: (!no_truth.is_empty()).then(|| format!("input {} is recorded, without ground truth", no_truth.join(", "))),
+        no_report: (!no_truth.is_empty())
+            .then(|| format!("input {} is recorded, without ground truth", no_truth.join(", "))),
     };
     let meta = build.join(crate::cache::META_DIR);
     let job_path = meta.join("job.json");
     std::fs::write(&job_path, serde_json::to_vec_pretty(&job).expect("json"))?;
     if !node.def.reads_ground_truth {
-        std::fs::write(meta.join(crate::worker::REPORT_INPUTS), serde_json::to_vec(artifacts).expect("json"))?;
+        std::fs::write(
+            meta.join(crate::worker::REPORT_INPUTS),
+            serde_json::to_vec(artifacts).expect("json"),
+        )?;
     }
     Ok((job_path, meta.join("log.txt")))
 }
 
 /// A failed stage's reason, with a full disk named, or which of its inputs is damaged.
-fn explain_failure(mut why: String, build: &Path, inputs: &[(String, String, Provenance)], cache: &Cache, cancel: &AtomicBool) -> String {
-    if crate::cache::space::mentions_no_space(&why) || crate::cache::space::free_bytes(build) == Some(0) {
-        why = format!("{} ({why})", crate::cache::space::no_space_message(build, Some(crate::cache::space::size_of_tree(build))));
+fn explain_failure(
+    mut why: String,
+    build: &Path,
+    inputs: &[(String, String, Provenance)],
+    cache: &Cache,
+    cancel: &AtomicBool,
+) -> String {
+    if crate::cache::space::mentions_no_space(&why)
+        || crate::cache::space::free_bytes(build) == Some(0)
+    {
+        why = format!(
+            "{} ({why})",
+            crate::cache::space::no_space_message(
+                build,
+                Some(crate::cache::space::size_of_tree(build))
+            )
+        );
     } else if !cancel.load(Ordering::SeqCst) {
         // A damaged input makes its consumer fail in its own words
         // ("brick outside grid"); say which input it was.

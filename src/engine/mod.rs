@@ -3,8 +3,8 @@
 //! an [`Executor`].
 
 mod execute;
-mod preflight;
 mod plan;
+mod preflight;
 mod report;
 mod slurm;
 

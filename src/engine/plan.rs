@@ -61,15 +61,27 @@ impl Graph {
         for (pi, p) in pipelines.iter().enumerate() {
             for s in &p.stages {
                 let def = registry.get(s.kind).expect("validated kind").clone();
-                let inputs: Vec<NodeId> = s.inputs.iter().map(|i| by_stage[&(pi, i.clone())]).collect();
+                let inputs: Vec<NodeId> =
+                    s.inputs.iter().map(|i| by_stage[&(pi, i.clone())]).collect();
                 let sources = def.sources.map(|f| sources_digest(&f(&s.params)));
                 let ident_doc = serde_json::json!({
                     "kind": def.name, "version": def.version, "params": s.params, "seed": s.seed, "pipeline_seed": p.seed,
                     "inputs": inputs.iter().map(|i| nodes[*i].identity.clone()).collect::<Vec<_>>(), "sources": sources,
                 });
-                let identity = blake3::hash(canonical_json(&ident_doc).as_bytes()).to_hex().to_string();
+                let identity =
+                    blake3::hash(canonical_json(&ident_doc).as_bytes()).to_hex().to_string();
                 let id = *by_identity.entry(identity.clone()).or_insert_with(|| {
-                    nodes.push(Node { id: nodes.len(), def, params: s.params.clone(), seed: s.seed, pipeline_seed: p.seed, inputs, uses: Vec::new(), sources, identity });
+                    nodes.push(Node {
+                        id: nodes.len(),
+                        def,
+                        params: s.params.clone(),
+                        seed: s.seed,
+                        pipeline_seed: p.seed,
+                        inputs,
+                        uses: Vec::new(),
+                        sources,
+                        identity,
+                    });
                     nodes.len() - 1
                 });
                 nodes[id].uses.push((pi, s.name.clone()));
@@ -92,7 +104,15 @@ impl Graph {
             let p = done.get(i)?;
             inputs.push((self.nodes[*i].def.name, p.digest.as_str()));
         }
-        Some(stage_key(&KeyInput { kind: node.def.name, version: node.def.version, params: &node.params, seed: node.seed, pipeline_seed: node.pipeline_seed, inputs, sources: node.sources.as_deref() }))
+        Some(stage_key(&KeyInput {
+            kind: node.def.name,
+            version: node.def.version,
+            params: &node.params,
+            seed: node.seed,
+            pipeline_seed: node.pipeline_seed,
+            inputs,
+            sources: node.sources.as_deref(),
+        }))
     }
 
     /// Only `targets` and their ancestors.
@@ -108,14 +128,26 @@ impl Graph {
         keep
     }
 
-    pub fn head_for(&self, node: &Node, key: &str, prov_of_inputs: &BTreeMap<NodeId, Provenance>) -> Head {
+    pub fn head_for(
+        &self,
+        node: &Node,
+        key: &str,
+        prov_of_inputs: &BTreeMap<NodeId, Provenance>,
+    ) -> Head {
         Head {
             key: key.to_string(),
             kind: node.def.name.to_string(),
             version: node.def.version,
             params: node.params.clone(),
             seed: node.seed,
-            inputs: self.input_names(node).into_iter().zip(&node.inputs).map(|(n, i)| (n, prov_of_inputs.get(i).map(|p| p.digest.clone()).unwrap_or_default())).collect(),
+            inputs: self
+                .input_names(node)
+                .into_iter()
+                .zip(&node.inputs)
+                .map(|(n, i)| {
+                    (n, prov_of_inputs.get(i).map(|p| p.digest.clone()).unwrap_or_default())
+                })
+                .collect(),
         }
     }
 }
@@ -125,7 +157,11 @@ impl Graph {
 fn sources_digest(paths: &[std::path::PathBuf]) -> String {
     let mut h = blake3::Hasher::new();
     for p in paths {
-        let d = if p.is_dir() { crate::cache::digest_dir(p).ok() } else { std::fs::read(p).ok().map(|b| blake3::hash(&b).to_hex().to_string()) };
+        let d = if p.is_dir() {
+            crate::cache::digest_dir(p).ok()
+        } else {
+            std::fs::read(p).ok().map(|b| blake3::hash(&b).to_hex().to_string())
+        };
         h.update(p.to_string_lossy().as_bytes());
         h.update(d.as_deref().unwrap_or("unreadable").as_bytes());
     }
@@ -160,16 +196,32 @@ pub fn freshness(graph: &Graph, cache: &Cache) -> Vec<Freshness> {
 }
 
 /// Why a stale stage is stale, relative to what was last run for it.
-pub fn explain(graph: &Graph, fresh: &[Freshness], node: &Node, pipeline: usize, stage: &str, index: Option<&Index>) -> String {
-    let input_names = graph.pipelines[pipeline].stage(stage).map(|s| s.inputs.clone()).unwrap_or_default();
-    let stale_inputs: Vec<&String> = input_names.iter().zip(&node.inputs).filter(|(_, i)| matches!(fresh[**i], Freshness::Stale(_))).map(|(n, _)| n).collect();
+pub fn explain(
+    graph: &Graph,
+    fresh: &[Freshness],
+    node: &Node,
+    pipeline: usize,
+    stage: &str,
+    index: Option<&Index>,
+) -> String {
+    let input_names =
+        graph.pipelines[pipeline].stage(stage).map(|s| s.inputs.clone()).unwrap_or_default();
+    let stale_inputs: Vec<&String> = input_names
+        .iter()
+        .zip(&node.inputs)
+        .filter(|(_, i)| matches!(fresh[**i], Freshness::Stale(_)))
+        .map(|(n, _)| n)
+        .collect();
     let head = index.and_then(|ix| ix.head(&graph.pipelines[pipeline].name, stage).ok().flatten());
     let mut reasons = Vec::new();
     if let Some(h) = &head {
         if h.kind != node.def.name {
             reasons.push(format!("kind {} -> {}", h.kind, node.def.name));
         } else if h.version != node.def.version {
-            reasons.push(format!("kind {} version {} -> {}", node.def.name, h.version, node.def.version));
+            reasons.push(format!(
+                "kind {} version {} -> {}",
+                node.def.name, h.version, node.def.version
+            ));
         }
         reasons.extend(param_changes(&h.params, &node.params));
         if h.seed != node.seed {
@@ -212,7 +264,11 @@ pub fn explain(graph: &Graph, fresh: &[Freshness], node: &Node, pipeline: usize,
         }
     }
     if reasons.is_empty() {
-        reasons.push(if head.is_none() { "never run".to_string() } else { "not in the cache".to_string() });
+        reasons.push(if head.is_none() {
+            "never run".to_string()
+        } else {
+            "not in the cache".to_string()
+        });
     }
     reasons.join(", ")
 }
@@ -240,7 +296,11 @@ fn show(v: &serde_json::Value) -> String {
     match v {
         serde_json::Value::Number(n) if n.is_f64() => {
             let x = n.as_f64().unwrap_or(0.0);
-            if x != 0.0 && (x.abs() < 1e-3 || x.abs() >= 1e6) { format!("{x:e}") } else { format!("{x}") }
+            if x != 0.0 && (x.abs() < 1e-3 || x.abs() >= 1e6) {
+                format!("{x:e}")
+            } else {
+                format!("{x}")
+            }
         }
         other => other.to_string(),
     }

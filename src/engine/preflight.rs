@@ -22,20 +22,36 @@ const GB: f64 = 1e9;
 /// Physical memory of this machine (`MemTotal`), in bytes.
 pub fn machine_memory() -> Option<u64> {
     let info = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let kb: u64 = info.lines().find_map(|l| l.strip_prefix("MemTotal:"))?.trim().trim_end_matches("kB").trim().parse().ok()?;
+    let kb: u64 = info
+        .lines()
+        .find_map(|l| l.strip_prefix("MemTotal:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
     Some(kb * 1024)
 }
 
 /// Every selected stage that will run (stale or forced) must fit in
 /// `limit` bytes (none: not checked) and may not name the cache in a param.
-pub fn check(graph: &Graph, cache: &Cache, selected: &[bool], force: &BTreeSet<NodeId>, limit: Option<u64>) -> Result<()> {
+pub fn check(
+    graph: &Graph,
+    cache: &Cache,
+    selected: &[bool],
+    force: &BTreeSet<NodeId>,
+    limit: Option<u64>,
+) -> Result<()> {
     let fresh = freshness(graph, cache);
     let root = std::fs::canonicalize(&cache.root).unwrap_or_else(|_| cache.root.clone());
     let mut errors = Vec::new();
-    let mut disk: Vec<(String, Option<crate::diagnostic::Loc>, crate::kind::MemoryNeed)> = Vec::new();
+    let mut disk: Vec<(String, Option<crate::diagnostic::Loc>, crate::kind::MemoryNeed)> =
+        Vec::new();
     let mut firewalled = false;
     for node in &graph.nodes {
-        if !(selected[node.id] && (force.contains(&node.id) || matches!(fresh[node.id], Freshness::Stale(_)))) {
+        if !(selected[node.id]
+            && (force.contains(&node.id) || matches!(fresh[node.id], Freshness::Stale(_))))
+        {
             continue;
         }
         firewalled |= !node.def.reads_ground_truth;
@@ -48,11 +64,20 @@ pub fn check(graph: &Graph, cache: &Cache, selected: &[bool], force: &BTreeSet<N
                 Some("a stage reads other artifacts only as declared `inputs`; copy the file out of the cache if it is yours".into()),
             ));
         }
-        let inputs: Vec<(&str, &serde_json::Value)> = node.inputs.iter().map(|i| (graph.nodes[*i].def.name, &graph.nodes[*i].params)).collect();
-        if let Some(need) = node.def.disk.as_ref().and_then(|estimate| estimate(&node.params, &inputs)) {
+        let inputs: Vec<(&str, &serde_json::Value)> = node
+            .inputs
+            .iter()
+            .map(|i| (graph.nodes[*i].def.name, &graph.nodes[*i].params))
+            .collect();
+        if let Some(need) =
+            node.def.disk.as_ref().and_then(|estimate| estimate(&node.params, &inputs))
+        {
             disk.push((format!("stage `{stage}` ({})", node.def.name), loc.clone(), need));
         }
-        let Some(need) = node.def.memory.as_ref().and_then(|estimate| estimate(&node.params)) else { continue };
+        let Some(need) = node.def.memory.as_ref().and_then(|estimate| estimate(&node.params))
+        else {
+            continue;
+        };
         let Some(limit) = limit.filter(|l| need.bytes > *l) else { continue };
         errors.push(Diagnostic::new(
             format!("stage `{stage}` ({}) needs about {:.1} GB of memory ({}), this machine has {:.1} GB", node.def.name, need.bytes as f64 / GB, need.what, limit as f64 / GB),
@@ -61,10 +86,14 @@ pub fn check(graph: &Graph, cache: &Cache, selected: &[bool], force: &BTreeSet<N
         ));
     }
     if firewalled && crate::firewall::kernel_abi().is_none() {
-        eprintln!("note: this kernel offers no Landlock: workers are kept from ground truth by their input views and the checks of named paths only, not by the kernel");
+        eprintln!(
+            "note: this kernel offers no Landlock: workers are kept from ground truth by their input views and the checks of named paths only, not by the kernel"
+        );
     }
     let total: u64 = disk.iter().map(|(_, _, n)| n.bytes).sum();
-    if let Some(free) = crate::cache::space::free_bytes(&cache.root.join("tmp")).filter(|free| total > *free) {
+    if let Some(free) =
+        crate::cache::space::free_bytes(&cache.root.join("tmp")).filter(|free| total > *free)
+    {
         for (what, loc, need) in &disk {
             errors.push(Diagnostic::new(
                 format!("{what} writes about {:.1} GB ({}); the stages to run write about {:.1} GB together, and the cache's file system ({}) has {:.1} GB free", need.bytes as f64 / GB, need.what, total as f64 / GB, cache.root.display(), free as f64 / GB),
@@ -78,8 +107,16 @@ pub fn check(graph: &Graph, cache: &Cache, selected: &[bool], force: &BTreeSet<N
 
 /// (param, resolved path) of every string in `params` naming an existing
 /// path inside `root` (symlinks resolved).
-fn paths_into(params: &serde_json::Value, root: &std::path::Path) -> Vec<(String, std::path::PathBuf)> {
-    fn walk(name: &str, v: &serde_json::Value, root: &std::path::Path, out: &mut Vec<(String, std::path::PathBuf)>) {
+fn paths_into(
+    params: &serde_json::Value,
+    root: &std::path::Path,
+) -> Vec<(String, std::path::PathBuf)> {
+    fn walk(
+        name: &str,
+        v: &serde_json::Value,
+        root: &std::path::Path,
+        out: &mut Vec<(String, std::path::PathBuf)>,
+    ) {
         match v {
             serde_json::Value::String(s) if !s.is_empty() => {
                 if let Ok(p) = std::fs::canonicalize(s)
@@ -89,7 +126,9 @@ fn paths_into(params: &serde_json::Value, root: &std::path::Path) -> Vec<(String
                 }
             }
             serde_json::Value::Array(items) => items.iter().for_each(|x| walk(name, x, root, out)),
-            serde_json::Value::Object(map) => map.iter().for_each(|(k, x)| walk(if name.is_empty() { k } else { name }, x, root, out)),
+            serde_json::Value::Object(map) => map
+                .iter()
+                .for_each(|(k, x)| walk(if name.is_empty() { k } else { name }, x, root, out)),
             _ => {}
         }
     }

@@ -35,13 +35,18 @@ impl StageBar {
 }
 
 fn bar_style() -> ProgressStyle {
-    ProgressStyle::with_template("{prefix:>24.bold} [{bar:30.cyan/blue}] {pos}/{len} {msg} (ETA {eta})").expect("template").progress_chars("=> ")
+    ProgressStyle::with_template(
+        "{prefix:>24.bold} [{bar:30.cyan/blue}] {pos}/{len} {msg} (ETA {eta})",
+    )
+    .expect("template")
+    .progress_chars("=> ")
 }
 
 impl Reporter {
     pub fn new(quiet: bool) -> Reporter {
         let interactive = std::io::stderr().is_terminal() && !quiet;
-        let target = if interactive { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() };
+        let target =
+            if interactive { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() };
         Reporter { multi: MultiProgress::with_draw_target(target), interactive, quiet }
     }
 
@@ -58,14 +63,20 @@ impl Reporter {
 
     pub fn overall(&self, total: u64) -> ProgressBar {
         let bar = self.multi.add(ProgressBar::new(total));
-        bar.set_style(ProgressStyle::with_template("{prefix:>24.bold} {pos}/{len} stages, {elapsed}").expect("template"));
+        bar.set_style(
+            ProgressStyle::with_template("{prefix:>24.bold} {pos}/{len} stages, {elapsed}")
+                .expect("template"),
+        );
         bar.set_prefix("pipeline");
         bar
     }
 
     pub fn stage(&self, label: &str) -> StageBar {
         let bar = self.multi.add(ProgressBar::new_spinner());
-        bar.set_style(ProgressStyle::with_template("{prefix:>24.bold} {spinner} {msg} {elapsed}").expect("template"));
+        bar.set_style(
+            ProgressStyle::with_template("{prefix:>24.bold} {spinner} {msg} {elapsed}")
+                .expect("template"),
+        );
         bar.set_prefix(label.to_string());
         bar.enable_steady_tick(Duration::from_millis(200));
         self.line(format!("{:>12} {label}", "running"));

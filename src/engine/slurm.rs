@@ -74,7 +74,14 @@ pub struct SlurmConfig {
 
 impl Default for SlurmConfig {
     fn default() -> Self {
-        SlurmConfig { partition: None, account: None, resources: Resources::default(), kinds: BTreeMap::new(), max_jobs: 32, sbatch_args: Vec::new() }
+        SlurmConfig {
+            partition: None,
+            account: None,
+            resources: Resources::default(),
+            kinds: BTreeMap::new(),
+            max_jobs: 32,
+            sbatch_args: Vec::new(),
+        }
     }
 }
 
@@ -100,7 +107,11 @@ impl Slurm {
     fn sbatch(&self, job: &Job, meta: &Path, output: &Path) -> Command {
         let r = self.config.resources_for(&job.kind);
         let mut c = Command::new("sbatch");
-        c.arg("--parsable").arg(format!("--job-name=don-{}", job.stage)).arg(format!("--output={}", output.display())).arg("--open-mode=append").arg(format!("--chdir={}", meta.display()));
+        c.arg("--parsable")
+            .arg(format!("--job-name=don-{}", job.stage))
+            .arg(format!("--output={}", output.display()))
+            .arg("--open-mode=append")
+            .arg(format!("--chdir={}", meta.display()));
         if let Some(p) = &self.config.partition {
             c.arg(format!("--partition={p}"));
         }
@@ -131,11 +142,19 @@ fn quote(s: &str) -> String {
 
 fn run_text(cmd: &mut Command) -> Result<String, String> {
     let name = cmd.get_program().to_string_lossy().into_owned();
-    let out = cmd.output().map_err(|e| format!("cannot run `{name}` ({e}); is Slurm's client installed on this machine and on PATH?"))?;
+    let out = cmd.output().map_err(|e| {
+        format!(
+            "cannot run `{name}` ({e}); is Slurm's client installed on this machine and on PATH?"
+        )
+    })?;
     if out.status.success() {
         Ok(String::from_utf8_lossy(&out.stdout).into_owned())
     } else {
-        Err(format!("`{name}` failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).trim()))
+        Err(format!(
+            "`{name}` failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
     }
 }
 
@@ -148,21 +167,38 @@ impl Executor for Slurm {
         false
     }
 
-    fn execute(&self, job_path: &Path, log: &Path, progress: &mut dyn FnMut(u64, u64, &str), cancel: &AtomicBool) -> Result<(), String> {
-        let job: Job = serde_json::from_slice(&std::fs::read(job_path).map_err(|e| format!("cannot read {}: {e}", job_path.display()))?).map_err(|e| e.to_string())?;
+    fn execute(
+        &self,
+        job_path: &Path,
+        log: &Path,
+        progress: &mut dyn FnMut(u64, u64, &str),
+        cancel: &AtomicBool,
+    ) -> Result<(), String> {
+        let job: Job = serde_json::from_slice(
+            &std::fs::read(job_path)
+                .map_err(|e| format!("cannot read {}: {e}", job_path.display()))?,
+        )
+        .map_err(|e| e.to_string())?;
         let meta = job_path.parent().expect("job.json is in .don/");
         let script = meta.join("job.sh");
         let output = meta.join("slurm-output.txt");
-        let mut text = format!("#!/bin/sh\n# don: stage `{}` ({}), submitted by `don --executor slurm`\n", job.stage, job.kind);
+        let mut text = format!(
+            "#!/bin/sh\n# don: stage `{}` ({}), submitted by `don --executor slurm`\n",
+            job.stage, job.kind
+        );
         text.push_str(&quote(&self.program.to_string_lossy()));
-        for a in self.args.iter().map(String::as_str).chain(["run-job", &job_path.to_string_lossy()]) {
+        for a in
+            self.args.iter().map(String::as_str).chain(["run-job", &job_path.to_string_lossy()])
+        {
             text.push(' ');
             text.push_str(&quote(a));
         }
         // The end mark (EXIT_MARK: \036 is \x1e) after the worker, whatever its status.
         text.push_str("\ncode=$?\nprintf '\\036 don-exit %d\\n' \"$code\" >&2\nexit $code\n");
-        std::fs::write(&script, text).map_err(|e| format!("cannot write {}: {e}", script.display()))?;
-        std::fs::File::create(&output).map_err(|e| format!("cannot create {}: {e}", output.display()))?;
+        std::fs::write(&script, text)
+            .map_err(|e| format!("cannot write {}: {e}", script.display()))?;
+        std::fs::File::create(&output)
+            .map_err(|e| format!("cannot create {}: {e}", output.display()))?;
         let submitted = run_text(self.sbatch(&job, meta, &output).arg(&script))?;
         // `--parsable` prints `ID` or `ID;CLUSTER`.
         let id = submitted.trim().split(';').next().unwrap_or("").to_string();
@@ -177,7 +213,14 @@ impl Executor for Slurm {
 }
 
 impl Slurm {
-    fn follow(&self, id: &str, output: &Path, log: &Path, progress: &mut dyn FnMut(u64, u64, &str), cancel: &AtomicBool) -> Result<(), String> {
+    fn follow(
+        &self,
+        id: &str,
+        output: &Path,
+        log: &Path,
+        progress: &mut dyn FnMut(u64, u64, &str),
+        cancel: &AtomicBool,
+    ) -> Result<(), String> {
         let mut tail = Tail::new(output, log);
         let mut shown = String::new();
         let mut asked: Option<Instant> = None;
@@ -189,7 +232,9 @@ impl Slurm {
                 let _ = run_text(Command::new("scancel").arg(id));
                 // Wait (briefly) for its processes to stop writing into the build folder.
                 let t0 = Instant::now();
-                while t0.elapsed() < Duration::from_secs(10) && !self.poller.state(id).is_some_and(|s| s.ended()) {
+                while t0.elapsed() < Duration::from_secs(10)
+                    && !self.poller.state(id).is_some_and(|s| s.ended())
+                {
                     std::thread::sleep(TAIL);
                 }
                 tail.finish(progress);
@@ -199,7 +244,9 @@ impl Slurm {
                 Some(s) if s.ended() => break,
                 Some(s) => {
                     let now = match s.state.as_str() {
-                        "PENDING" if s.reason.is_empty() || s.reason == "None" => format!("pending in Slurm (job {id})"),
+                        "PENDING" if s.reason.is_empty() || s.reason == "None" => {
+                            format!("pending in Slurm (job {id})")
+                        }
                         "PENDING" => format!("pending in Slurm (job {id}: {})", s.reason),
                         "RUNNING" => format!("running in Slurm (job {id} on {})", s.nodes),
                         other => format!("{} in Slurm (job {id})", other.to_lowercase()),
@@ -222,13 +269,23 @@ impl Slurm {
             std::thread::sleep(TAIL);
         }
         tail.finish(progress);
-        let (state, code) = ended_state(id).ok_or_else(|| format!("Slurm job {id} ended but neither scontrol nor sacct knows how"))?;
+        let (state, code) = ended_state(id).ok_or_else(|| {
+            format!("Slurm job {id} ended but neither scontrol nor sacct knows how")
+        })?;
         match (state.as_str(), code) {
             ("COMPLETED", 0) => Ok(()),
-            ("COMPLETED" | "FAILED", c) => Err(format!("Slurm job {id} {state}, worker exited with status {c}")),
-            ("CANCELLED", _) => Err(format!("Slurm job {id} CANCELLED (scancel, or an administrator)")),
-            ("TIMEOUT", _) => Err(format!("Slurm job {id} ran past its time limit (TIMEOUT); raise `time` in don.toml's [executor]")),
-            ("OUT_OF_MEMORY", _) => Err(format!("Slurm job {id} ran out of memory (OUT_OF_MEMORY); raise `memory` in don.toml's [executor]")),
+            ("COMPLETED" | "FAILED", c) => {
+                Err(format!("Slurm job {id} {state}, worker exited with status {c}"))
+            }
+            ("CANCELLED", _) => {
+                Err(format!("Slurm job {id} CANCELLED (scancel, or an administrator)"))
+            }
+            ("TIMEOUT", _) => Err(format!(
+                "Slurm job {id} ran past its time limit (TIMEOUT); raise `time` in don.toml's [executor]"
+            )),
+            ("OUT_OF_MEMORY", _) => Err(format!(
+                "Slurm job {id} ran out of memory (OUT_OF_MEMORY); raise `memory` in don.toml's [executor]"
+            )),
             (s, c) => Err(format!("Slurm job {id} {s}, exit code {c}")),
         }
     }
@@ -244,20 +301,37 @@ struct JobState {
 
 impl JobState {
     fn ended(&self) -> bool {
-        !matches!(self.state.as_str(), "PENDING" | "RUNNING" | "CONFIGURING" | "COMPLETING" | "SUSPENDED" | "REQUEUED" | "RESIZING" | "SIGNALING" | "STAGE_OUT")
+        !matches!(
+            self.state.as_str(),
+            "PENDING"
+                | "RUNNING"
+                | "CONFIGURING"
+                | "COMPLETING"
+                | "SUSPENDED"
+                | "REQUEUED"
+                | "RESIZING"
+                | "SIGNALING"
+                | "STAGE_OUT"
+        )
     }
 }
 
 /// The final state and exit status of an ended job: `scontrol` while the
 /// controller remembers it (MinJobAge), then `sacct` (accounting).
 fn ended_state(id: &str) -> Option<(String, i32)> {
-    let field = |line: &str, name: &str| line.split_whitespace().find_map(|w| w.strip_prefix(name)).map(str::to_string);
+    let field = |line: &str, name: &str| {
+        line.split_whitespace().find_map(|w| w.strip_prefix(name)).map(str::to_string)
+    };
     if let Ok(line) = run_text(Command::new("scontrol").args(["-o", "show", "job", id])) {
         let state = field(&line, "JobState=")?;
         let code = field(&line, "ExitCode=")?.split(':').next()?.parse().ok()?;
-        return JobState { state: state.clone(), reason: String::new(), nodes: String::new() }.ended().then_some((state, code));
+        return JobState { state: state.clone(), reason: String::new(), nodes: String::new() }
+            .ended()
+            .then_some((state, code));
     }
-    let line = run_text(Command::new("sacct").args(["-j", id, "-X", "-n", "-P", "-o", "State,ExitCode"])).ok()?;
+    let line =
+        run_text(Command::new("sacct").args(["-j", id, "-X", "-n", "-P", "-o", "State,ExitCode"]))
+            .ok()?;
     let (state, code) = line.lines().next()?.split_once('|')?;
     // sacct writes `CANCELLED by 0`.
     Some((state.split_whitespace().next()?.to_string(), code.split(':').next()?.parse().ok()?))
@@ -278,7 +352,14 @@ struct PollState {
 
 impl Default for Poller {
     fn default() -> Self {
-        Poller { inner: Mutex::new(PollState { watched: BTreeSet::new(), states: HashMap::new(), last: None, interval: POLL_MIN }) }
+        Poller {
+            inner: Mutex::new(PollState {
+                watched: BTreeSet::new(),
+                states: HashMap::new(),
+                last: None,
+                interval: POLL_MIN,
+            }),
+        }
     }
 }
 
@@ -303,12 +384,25 @@ impl Poller {
         let mut s = self.inner.lock().expect("poller");
         if s.last.is_none_or(|t| t.elapsed() >= s.interval) && !s.watched.is_empty() {
             let ids: Vec<&str> = s.watched.iter().map(String::as_str).collect();
-            let listed = run_text(Command::new("squeue").args(["-h", "-t", "all", "-o", "%i|%T|%r|%N", "-j", &ids.join(",")])).unwrap_or_default();
+            let listed = run_text(Command::new("squeue").args([
+                "-h",
+                "-t",
+                "all",
+                "-o",
+                "%i|%T|%r|%N",
+                "-j",
+                &ids.join(","),
+            ]))
+            .unwrap_or_default();
             let mut changed = false;
             for line in listed.lines() {
                 let f: Vec<&str> = line.trim().splitn(4, '|').collect();
                 if let [jid, state, reason, nodes] = f[..] {
-                    let new = JobState { state: state.into(), reason: reason.into(), nodes: nodes.into() };
+                    let new = JobState {
+                        state: state.into(),
+                        reason: reason.into(),
+                        nodes: nodes.into(),
+                    };
                     if s.states.get(jid) != Some(&new) {
                         changed = true;
                         s.states.insert(jid.to_string(), new);
@@ -334,7 +428,13 @@ struct Tail {
 
 impl Tail {
     fn new(path: &Path, log: &Path) -> Tail {
-        Tail { path: path.to_path_buf(), log: log.to_path_buf(), offset: 0, partial: Vec::new(), lines: Vec::new() }
+        Tail {
+            path: path.to_path_buf(),
+            log: log.to_path_buf(),
+            offset: 0,
+            partial: Vec::new(),
+            lines: Vec::new(),
+        }
     }
 
     /// Reads what is new; true when the job script's end mark was among it.
@@ -352,7 +452,11 @@ impl Tail {
             self.partial.drain(..=i);
             if let Some(rest) = line.strip_prefix(PROGRESS_MARK) {
                 if let Ok(v) = serde_json::from_str::<serde_json::Value>(rest) {
-                    progress(v["done"].as_u64().unwrap_or(0), v["total"].as_u64().unwrap_or(0), v["message"].as_str().unwrap_or(""));
+                    progress(
+                        v["done"].as_u64().unwrap_or(0),
+                        v["total"].as_u64().unwrap_or(0),
+                        v["message"].as_str().unwrap_or(""),
+                    );
                 }
             } else if line.starts_with(EXIT_MARK) {
                 ended = true;
@@ -386,9 +490,28 @@ mod tests {
 
     #[test]
     fn kind_resources_override_the_defaults_field_by_field() {
-        let mut c = SlurmConfig { resources: Resources { time: Some("1:00:00".into()), cpus: Some(2), memory: Some("4G".into()), gpus: None }, ..Default::default() };
-        c.kinds.insert("train".into(), Resources { cpus: Some(8), gpus: Some(1), ..Default::default() });
-        assert_eq!(c.resources_for("train"), Resources { time: Some("1:00:00".into()), cpus: Some(8), memory: Some("4G".into()), gpus: Some(1) });
+        let mut c = SlurmConfig {
+            resources: Resources {
+                time: Some("1:00:00".into()),
+                cpus: Some(2),
+                memory: Some("4G".into()),
+                gpus: None,
+            },
+            ..Default::default()
+        };
+        c.kinds.insert(
+            "train".into(),
+            Resources { cpus: Some(8), gpus: Some(1), ..Default::default() },
+        );
+        assert_eq!(
+            c.resources_for("train"),
+            Resources {
+                time: Some("1:00:00".into()),
+                cpus: Some(8),
+                memory: Some("4G".into()),
+                gpus: Some(1)
+            }
+        );
         assert_eq!(c.resources_for("fuse"), c.resources);
     }
 

@@ -37,13 +37,17 @@ impl InputArtifact {
         let rel = rel.as_ref();
         for c in rel.components() {
             match c {
-                Component::Normal(n) if n == GROUND_TRUTH_DIR && !self.ground_truth_allowed => anyhow::bail!(
-                    "ground truth is off limits to this stage: `{}` is inside a gt/ folder of input `{}`; only kinds that declare they read ground truth (evaluate, grasp) may open it, and grasp not on its descriptor path",
-                    rel.display(),
-                    self.stage
-                ),
+                Component::Normal(n) if n == GROUND_TRUTH_DIR && !self.ground_truth_allowed => {
+                    anyhow::bail!(
+                        "ground truth is off limits to this stage: `{}` is inside a gt/ folder of input `{}`; only kinds that declare they read ground truth (evaluate, grasp) may open it, and grasp not on its descriptor path",
+                        rel.display(),
+                        self.stage
+                    )
+                }
                 Component::Normal(_) | Component::CurDir => {}
-                _ => anyhow::bail!("`{}` is not a path inside input `{}`", rel.display(), self.stage),
+                _ => {
+                    anyhow::bail!("`{}` is not a path inside input `{}`", rel.display(), self.stage)
+                }
             }
         }
         Ok(self.root.join(rel))
@@ -54,7 +58,9 @@ impl InputArtifact {
     pub fn list(&self, rel: impl AsRef<Path>) -> anyhow::Result<Vec<String>> {
         let dir = self.path(rel)?;
         let mut names = Vec::new();
-        for e in std::fs::read_dir(&dir).map_err(|e| anyhow::anyhow!("cannot list {}: {e}", dir.display()))? {
+        for e in std::fs::read_dir(&dir)
+            .map_err(|e| anyhow::anyhow!("cannot list {}: {e}", dir.display()))?
+        {
             let name = e?.file_name().to_string_lossy().into_owned();
             if name == GROUND_TRUTH_DIR && !self.ground_truth_allowed {
                 continue;
@@ -98,8 +104,24 @@ pub struct StageCtx {
 }
 
 impl StageCtx {
-    pub fn new(stage: String, inputs: Vec<InputArtifact>, out: PathBuf, seed: u64, pipeline_seed: u64, threads: usize) -> Self {
-        StageCtx { stage, inputs, out, seed, pipeline_seed, threads: threads.max(1), progress: Progress::default(), scratch: None }
+    pub fn new(
+        stage: String,
+        inputs: Vec<InputArtifact>,
+        out: PathBuf,
+        seed: u64,
+        pipeline_seed: u64,
+        threads: usize,
+    ) -> Self {
+        StageCtx {
+            stage,
+            inputs,
+            out,
+            seed,
+            pipeline_seed,
+            threads: threads.max(1),
+            progress: Progress::default(),
+            scratch: None,
+        }
     }
     pub fn with_scratch(mut self, dir: PathBuf) -> Self {
         self.scratch = Some(dir);
@@ -109,7 +131,10 @@ impl StageCtx {
     /// attempt (for checkpoints, so the next run resumes) and is deleted once
     /// the artifact is published. Nothing in it is part of the artifact.
     pub fn scratch_dir(&self) -> anyhow::Result<&Path> {
-        let dir = self.scratch.as_deref().ok_or_else(|| anyhow::anyhow!("this executor gives the stage no scratch folder"))?;
+        let dir = self
+            .scratch
+            .as_deref()
+            .ok_or_else(|| anyhow::anyhow!("this executor gives the stage no scratch folder"))?;
         std::fs::create_dir_all(dir)?;
         Ok(dir)
     }
@@ -118,7 +143,11 @@ impl StageCtx {
     /// with `header` and the `rows` done so far (a resumed run's), then one
     /// flushed line per [`LiveRows::append`]. Not part of the artifact; it
     /// goes with the scratch folder when the artifact is published.
-    pub fn live_rows(&self, header: &str, rows: impl IntoIterator<Item = String>) -> anyhow::Result<LiveRows> {
+    pub fn live_rows(
+        &self,
+        header: &str,
+        rows: impl IntoIterator<Item = String>,
+    ) -> anyhow::Result<LiveRows> {
         let path = self.scratch_dir()?.join(LIVE_STEPS);
         std::fs::create_dir_all(path.parent().expect("a folder"))?;
         let mut text = format!("{header}\n");
@@ -142,7 +171,10 @@ impl StageCtx {
         match (it.next(), it.next()) {
             (Some(i), None) => Ok(i),
             (None, _) => anyhow::bail!("stage `{}` has no input of kind `{kind}`", self.stage),
-            (Some(_), Some(_)) => anyhow::bail!("stage `{}` has several inputs of kind `{kind}`; use inputs_of", self.stage),
+            (Some(_), Some(_)) => anyhow::bail!(
+                "stage `{}` has several inputs of kind `{kind}`; use inputs_of",
+                self.stage
+            ),
         }
     }
     /// Every input produced by a stage of `kind`, in declaration order.
@@ -233,7 +265,10 @@ mod tests {
         assert!(err.contains("ground truth is off limits"), "{err}");
         assert!(robot.path("scenes/000000/images/000000_rgb.png").is_ok());
         assert_eq!(robot.list("scenes/000000").unwrap(), vec!["images".to_string()]);
-        assert_eq!(input.list("scenes/000000").unwrap(), vec!["gt".to_string(), "images".to_string()]);
+        assert_eq!(
+            input.list("scenes/000000").unwrap(),
+            vec!["gt".to_string(), "images".to_string()]
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -242,13 +277,20 @@ mod tests {
     #[test]
     fn live_rows_restart_from_the_rows_given_and_grow_by_lines() {
         let dir = std::env::temp_dir().join(format!("don-ctx-live-{}", std::process::id()));
-        let ctx = super::StageCtx::new("train".into(), Vec::new(), dir.join("out"), 1, 1, 1).with_scratch(dir.join("scratch"));
+        let ctx = super::StageCtx::new("train".into(), Vec::new(), dir.join("out"), 1, 1, 1)
+            .with_scratch(dir.join("scratch"));
         let file = dir.join("scratch").join(super::LIVE_STEPS);
-        let mut live = ctx.live_rows("step,loss", ["0,1".to_string(), "1,0.5".to_string(), "2,0.4".to_string()]).unwrap();
+        let mut live = ctx
+            .live_rows("step,loss", ["0,1".to_string(), "1,0.5".to_string(), "2,0.4".to_string()])
+            .unwrap();
         live.append("3,0.3");
-        assert_eq!(std::fs::read_to_string(&file).unwrap(), "step,loss\n0,1\n1,0.5\n2,0.4\n3,0.3\n");
+        assert_eq!(
+            std::fs::read_to_string(&file).unwrap(),
+            "step,loss\n0,1\n1,0.5\n2,0.4\n3,0.3\n"
+        );
         // Resumed from a checkpoint at step 2: the rows after it go.
-        let mut live = ctx.live_rows("step,loss", ["0,1".to_string(), "1,0.5".to_string()]).unwrap();
+        let mut live =
+            ctx.live_rows("step,loss", ["0,1".to_string(), "1,0.5".to_string()]).unwrap();
         live.append("2,0.4");
         assert_eq!(std::fs::read_to_string(&file).unwrap(), "step,loss\n0,1\n1,0.5\n2,0.4\n");
         std::fs::remove_dir_all(&dir).unwrap();

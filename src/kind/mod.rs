@@ -11,7 +11,9 @@ mod ctx;
 mod outputs;
 mod params;
 
-pub use ctx::{InputArtifact, LIVE_STEPS, LiveRows, PROGRESS_MARK, Progress, StageCtx, derive_seed};
+pub use ctx::{
+    InputArtifact, LIVE_STEPS, LiveRows, PROGRESS_MARK, Progress, StageCtx, derive_seed,
+};
 pub use outputs::{HEADLINE, Output, REPORT, SuiteComparison};
 pub use params::{ParamError, ParamField, ParamFields, ParamRange, ParamType, Params, check_as};
 
@@ -25,7 +27,8 @@ pub type RunFn = Arc<dyn Fn(&serde_json::Value, &mut StageCtx) -> anyhow::Result
 /// worker after `run` succeeded, with inputs opened *with* ground truth, the
 /// stage's output folder, and the canonical params; its JSON becomes the
 /// artifact's `report.json`. `run` itself never sees ground truth.
-pub type ReportFn = Arc<dyn Fn(&serde_json::Value, &ReportCtx) -> anyhow::Result<serde_json::Value> + Send + Sync>;
+pub type ReportFn =
+    Arc<dyn Fn(&serde_json::Value, &ReportCtx) -> anyhow::Result<serde_json::Value> + Send + Sync>;
 
 /// Peak memory a stage needs, estimated from its canonical params before it
 /// starts, so that what cannot fit is refused instead of aborting a worker.
@@ -40,7 +43,9 @@ pub type ThreadsFn = Arc<dyn Fn(&serde_json::Value) -> Option<usize> + Send + Sy
 /// is its collect's), so a cache's file system that cannot hold them is
 /// refused in a second rather than filled an hour in. The estimate is a
 /// [`MemoryNeed`] of disk bytes.
-pub type DiskFn = Arc<dyn Fn(&serde_json::Value, &[(&str, &serde_json::Value)]) -> Option<MemoryNeed> + Send + Sync>;
+pub type DiskFn = Arc<
+    dyn Fn(&serde_json::Value, &[(&str, &serde_json::Value)]) -> Option<MemoryNeed> + Send + Sync,
+>;
 
 /// A memory (or disk, [`DiskFn`]) estimate and what drives it.
 #[derive(Debug, Clone, PartialEq)]
@@ -84,7 +89,10 @@ pub struct ReportCtx {
 
 impl ReportCtx {
     pub fn input(&self, kind: &str) -> anyhow::Result<&InputArtifact> {
-        self.inputs.iter().find(|i| i.kind == kind).ok_or_else(|| anyhow::anyhow!("no input of kind `{kind}`"))
+        self.inputs
+            .iter()
+            .find(|i| i.kind == kind)
+            .ok_or_else(|| anyhow::anyhow!("no input of kind `{kind}`"))
     }
 }
 
@@ -160,7 +168,12 @@ pub struct KindDef {
 
 impl KindDef {
     /// A definition from a params type; add `run` with [`KindDef::with_run`].
-    pub fn new<P: Params>(name: &'static str, version: u32, doc: &'static str, inputs: &'static [InputSlot]) -> Self {
+    pub fn new<P: Params>(
+        name: &'static str,
+        version: u32,
+        doc: &'static str,
+        inputs: &'static [InputSlot],
+    ) -> Self {
         KindDef {
             name,
             version,
@@ -187,18 +200,26 @@ impl KindDef {
     }
 
     /// Attach the typed run function (worker build only, by convention).
-    pub fn with_run<P: Params + 'static>(mut self, run: fn(P, &mut StageCtx) -> anyhow::Result<()>) -> Self {
+    pub fn with_run<P: Params + 'static>(
+        mut self,
+        run: fn(P, &mut StageCtx) -> anyhow::Result<()>,
+    ) -> Self {
         self.run = Some(Arc::new(move |json, ctx| {
-            let p: P = serde_json::from_value(json.clone()).map_err(|e| anyhow::anyhow!("params do not match kind: {e}"))?;
+            let p: P = serde_json::from_value(json.clone())
+                .map_err(|e| anyhow::anyhow!("params do not match kind: {e}"))?;
             run(p, ctx)
         }));
         self
     }
 
     /// Attach a quality report (see [`ReportFn`]).
-    pub fn with_report<P: Params + 'static>(mut self, report: fn(P, &ReportCtx) -> anyhow::Result<serde_json::Value>) -> Self {
+    pub fn with_report<P: Params + 'static>(
+        mut self,
+        report: fn(P, &ReportCtx) -> anyhow::Result<serde_json::Value>,
+    ) -> Self {
         self.report = Some(Arc::new(move |json, ctx| {
-            let p: P = serde_json::from_value(json.clone()).map_err(|e| anyhow::anyhow!("params do not match kind: {e}"))?;
+            let p: P = serde_json::from_value(json.clone())
+                .map_err(|e| anyhow::anyhow!("params do not match kind: {e}"))?;
             report(p, ctx)
         }));
         self
@@ -224,7 +245,12 @@ impl KindDef {
 
     /// Declare how a suite compares its artifacts; they must hold what it reads.
     pub fn compared_as(mut self, comparison: SuiteComparison) -> Self {
-        assert!(self.writes(comparison.reads()), "kind `{}` is compared by {}, which it does not write", self.name, comparison.reads().path());
+        assert!(
+            self.writes(comparison.reads()),
+            "kind `{}` is compared by {}, which it does not write",
+            self.name,
+            comparison.reads().path()
+        );
         self.comparison = Some(comparison);
         self
     }
@@ -240,27 +266,39 @@ impl KindDef {
     }
 
     /// Attach a disk estimate (see [`DiskFn`]); `don` uses it before anything runs.
-    pub fn with_disk<P: Params + 'static>(mut self, estimate: fn(&P, &[(&str, &serde_json::Value)]) -> Option<MemoryNeed>) -> Self {
-        self.disk = Some(Arc::new(move |json, inputs| serde_json::from_value::<P>(json.clone()).ok().and_then(|p| estimate(&p, inputs))));
+    pub fn with_disk<P: Params + 'static>(
+        mut self,
+        estimate: fn(&P, &[(&str, &serde_json::Value)]) -> Option<MemoryNeed>,
+    ) -> Self {
+        self.disk = Some(Arc::new(move |json, inputs| {
+            serde_json::from_value::<P>(json.clone()).ok().and_then(|p| estimate(&p, inputs))
+        }));
         self
     }
 
     /// Attach a memory estimate (see [`MemoryFn`]); both builds use it.
     pub fn with_memory<P: Params + 'static>(mut self, estimate: fn(&P) -> MemoryNeed) -> Self {
-        self.memory = Some(Arc::new(move |json| serde_json::from_value::<P>(json.clone()).ok().map(|p| estimate(&p))));
+        self.memory = Some(Arc::new(move |json| {
+            serde_json::from_value::<P>(json.clone()).ok().map(|p| estimate(&p))
+        }));
         self
     }
 
     /// Declare the threads a stage of this kind uses (see [`ThreadsFn`]).
     pub fn with_threads<P: Params + 'static>(mut self, threads: fn(&P) -> u64) -> Self {
-        self.threads = Some(Arc::new(move |json| serde_json::from_value::<P>(json.clone()).ok().map(|p| threads(&p).max(1) as usize)));
+        self.threads = Some(Arc::new(move |json| {
+            serde_json::from_value::<P>(json.clone()).ok().map(|p| threads(&p).max(1) as usize)
+        }));
         self
     }
 
     /// Canonical params: every field present, defaults filled in, keys sorted,
     /// but a field that is not keyed at its default ([`ParamField::keyed_at_default`])
     /// only when it differs from it. `given` has been type-checked field by field.
-    pub fn canonical_params(&self, given: &serde_json::Map<String, serde_json::Value>) -> serde_json::Value {
+    pub fn canonical_params(
+        &self,
+        given: &serde_json::Map<String, serde_json::Value>,
+    ) -> serde_json::Value {
         let mut out = serde_json::Map::new();
         for f in (self.params)() {
             let value = given.get(f.name).cloned().unwrap_or(f.default.clone());

@@ -55,7 +55,14 @@ impl Output {
     pub const fn per_scene(self) -> bool {
         match self {
             Output::RenderedDepth | Output::Mesh | Output::Masks => true,
-            Output::Scenes | Output::Steps | Output::Descriptors | Output::DescriptorPictures | Output::Matches | Output::Sheets | Output::Summary | Output::Curves => false,
+            Output::Scenes
+            | Output::Steps
+            | Output::Descriptors
+            | Output::DescriptorPictures
+            | Output::Matches
+            | Output::Sheets
+            | Output::Summary
+            | Output::Curves => false,
         }
     }
 
@@ -66,7 +73,11 @@ impl Output {
         match self {
             Output::Scenes => Some(names::IMAGES),
             Output::Descriptors => Some(Output::DescriptorPictures.path()),
-            Output::RenderedDepth | Output::Masks | Output::DescriptorPictures | Output::Matches | Output::Sheets => Some(self.path()),
+            Output::RenderedDepth
+            | Output::Masks
+            | Output::DescriptorPictures
+            | Output::Matches
+            | Output::Sheets => Some(self.path()),
             Output::Mesh | Output::Steps | Output::Summary | Output::Curves => None,
         }
     }

@@ -81,7 +81,8 @@ pub fn check_as<T: DeserializeOwned>(v: &serde_json::Value) -> Result<(), String
 }
 
 pub(crate) fn validate_as<P: Params>(v: &serde_json::Value) -> Result<(), ParamError> {
-    let p: P = serde_json::from_value(v.clone()).map_err(|e| ParamError { field: None, message: e.to_string() })?;
+    let p: P = serde_json::from_value(v.clone())
+        .map_err(|e| ParamError { field: None, message: e.to_string() })?;
     p.validate()
 }
 
@@ -112,7 +113,24 @@ macro_rules! words {
         }
     )*};
 }
-words!(don_vocab::Comparison, don_vocab::Object, don_vocab::ObjectClass, don_vocab::Backbone, don_vocab::Device, don_vocab::EvalMode, don_vocab::Keypoint, don_vocab::LogLayout, don_vocab::MatchFusion, don_vocab::NonMatchRegion, don_vocab::PoseFormat, don_vocab::Precision, don_vocab::Preset, don_vocab::SecondLook, don_vocab::Variation, don_vocab::VariationSplit);
+words!(
+    don_vocab::Comparison,
+    don_vocab::Object,
+    don_vocab::ObjectClass,
+    don_vocab::Backbone,
+    don_vocab::Device,
+    don_vocab::EvalMode,
+    don_vocab::Keypoint,
+    don_vocab::LogLayout,
+    don_vocab::MatchFusion,
+    don_vocab::NonMatchRegion,
+    don_vocab::PoseFormat,
+    don_vocab::Precision,
+    don_vocab::Preset,
+    don_vocab::SecondLook,
+    don_vocab::Variation,
+    don_vocab::VariationSplit
+);
 
 impl<T: ParamType> ParamType for Vec<T> {
     fn type_name() -> String {
@@ -250,9 +268,17 @@ mod tests {
     fn a_param_added_later_enters_the_key_only_when_it_is_not_its_default() {
         let def = crate::kind::KindDef::new::<Grown>("test.grown", 2, "", &[]);
         let mut given = serde_json::Map::new();
-        assert_eq!(def.canonical_params(&given), json!({ "first": 1 }), "the keys of artifacts before it stay");
+        assert_eq!(
+            def.canonical_params(&given),
+            json!({ "first": 1 }),
+            "the keys of artifacts before it stay"
+        );
         given.insert("later".into(), json!(null));
-        assert_eq!(def.canonical_params(&given), json!({ "first": 1 }), "set to its default, it is as unset");
+        assert_eq!(
+            def.canonical_params(&given),
+            json!({ "first": 1 }),
+            "set to its default, it is as unset"
+        );
         given.insert("later".into(), json!(0.25));
         assert_eq!(def.canonical_params(&given), json!({ "first": 1, "later": 0.25 }));
         let typed: Grown = serde_json::from_value(json!({ "first": 1 })).unwrap();

@@ -6,8 +6,8 @@ mod pipeline;
 mod suite;
 mod value;
 
-pub use pipeline::{Pipeline, StageDecl, load_pipeline, pipeline_from_table};
 pub use crate::diagnostic::{Diagnostic, Loc, SourceFile};
+pub use pipeline::{Pipeline, StageDecl, load_pipeline, pipeline_from_table};
 pub use suite::{Suite, Variant, load_suite};
 pub use value::{Entry, Node, Table, Value, parse_file};
 
@@ -29,7 +29,8 @@ pub(crate) fn valid_name(s: &str) -> bool {
 }
 
 /// The rule of [`valid_name`] in words, after "`NAME` ".
-pub(crate) const NAME_RULE: &str = "must start with a letter or digit and use only letters, digits, `-`, `_` and `.` (at most 64)";
+pub(crate) const NAME_RULE: &str =
+    "must start with a letter or digit and use only letters, digits, `-`, `_` and `.` (at most 64)";
 
 /// A declaration file as loaded: one pipeline, or a suite of variants.
 pub enum Declaration {
@@ -52,7 +53,11 @@ pub fn load(file: &Path, registry: &Registry) -> Result<Declaration> {
     if !file.exists() {
         return Err(Error::usage(format!("{} does not exist", file.display())));
     }
-    if is_suite(&read_declaration(file)?) { Ok(Declaration::Suite(load_suite(file, registry)?)) } else { Ok(Declaration::Pipeline(load_pipeline(file, registry)?)) }
+    if is_suite(&read_declaration(file)?) {
+        Ok(Declaration::Suite(load_suite(file, registry)?))
+    } else {
+        Ok(Declaration::Pipeline(load_pipeline(file, registry)?))
+    }
 }
 
 /// A suite file has a top-level `suite` table (decided by the parsed
@@ -72,11 +77,19 @@ pub fn read_declaration(path: &Path) -> Result<String> {
     let read_err = |source| Error::Read { path: path.to_path_buf(), source };
     let meta = std::fs::metadata(path).map_err(read_err)?;
     if !meta.is_file() {
-        return Err(Error::usage_with_help(format!("{} is not a regular file", path.display()), "a declaration is a TOML text file"));
+        return Err(Error::usage_with_help(
+            format!("{} is not a regular file", path.display()),
+            "a declaration is a TOML text file",
+        ));
     }
     if meta.len() > MAX_DECLARATION_BYTES {
         return Err(Error::usage_with_help(
-            format!("{} is {:.1} MB; a declaration is at most {} MB", path.display(), meta.len() as f64 / 1e6, MAX_DECLARATION_BYTES >> 20),
+            format!(
+                "{} is {:.1} MB; a declaration is at most {} MB",
+                path.display(),
+                meta.len() as f64 / 1e6,
+                MAX_DECLARATION_BYTES >> 20
+            ),
             "declarations are TOML text of a few kB; is this the file you meant?",
         ));
     }
@@ -85,9 +98,14 @@ pub fn read_declaration(path: &Path) -> Result<String> {
         let at = e.utf8_error().valid_up_to();
         let text = String::from_utf8_lossy(e.as_bytes()).into_owned();
         // The lossy text has the same bytes up to `at`, so the span is right.
-        let loc = Loc { file: Arc::new(SourceFile { path: path.to_path_buf(), text }), span: at..at + 1 };
+        let loc =
+            Loc { file: Arc::new(SourceFile { path: path.to_path_buf(), text }), span: at..at + 1 };
         let byte = e.as_bytes()[at];
-        Error::Spec(vec![Diagnostic::at_with_help(&loc, format!("not UTF-8 text: byte {byte:#04x}"), "a declaration is a TOML text file (UTF-8); is this a binary file?")])
+        Error::Spec(vec![Diagnostic::at_with_help(
+            &loc,
+            format!("not UTF-8 text: byte {byte:#04x}"),
+            "a declaration is a TOML text file (UTF-8); is this a binary file?",
+        )])
     })
 }
 

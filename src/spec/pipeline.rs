@@ -1,8 +1,8 @@
 //! `[pipeline]` + `[stages.NAME]` → a validated [`Pipeline`].
 
-use crate::diagnostic::{Diagnostic, Loc};
 use super::value::{Entry, Table, Value};
 use super::{NAME_RULE, valid_name};
+use crate::diagnostic::{Diagnostic, Loc};
 use crate::error::{Error, Result, closest};
 use crate::kind::{InputSlot, KindDef, Registry, derive_seed};
 use std::collections::{BTreeMap, BTreeSet};
@@ -67,11 +67,18 @@ fn unknown_key(entry: &Entry, key: &str, what: &str, known: &[&str]) -> Diagnost
     Diagnostic::at_with_help(&entry.key_loc, format!("unknown key `{key}` in {what}"), help)
 }
 
-fn expect_table<'a>(entry: &'a Entry, what: &str, errors: &mut Vec<Diagnostic>) -> Option<&'a Table> {
+fn expect_table<'a>(
+    entry: &'a Entry,
+    what: &str,
+    errors: &mut Vec<Diagnostic>,
+) -> Option<&'a Table> {
     match &entry.node.value {
         Value::Table(t) => Some(t),
         other => {
-            errors.push(Diagnostic::at(&entry.node.loc, format!("{what} must be a table, found {}", other.type_name())));
+            errors.push(Diagnostic::at(
+                &entry.node.loc,
+                format!("{what} must be a table, found {}", other.type_name()),
+            ));
             None
         }
     }
@@ -79,7 +86,12 @@ fn expect_table<'a>(entry: &'a Entry, what: &str, errors: &mut Vec<Diagnostic>) 
 
 /// Validate a parsed (possibly merged) pipeline table. `name_override` names
 /// suite variants. `whole` locates the file for errors without a better place.
-pub fn pipeline_from_table(table: &Table, whole: &Loc, name_override: Option<String>, registry: &Registry) -> Result<Pipeline, Vec<Diagnostic>> {
+pub fn pipeline_from_table(
+    table: &Table,
+    whole: &Loc,
+    name_override: Option<String>,
+    registry: &Registry,
+) -> Result<Pipeline, Vec<Diagnostic>> {
     let mut errors = Vec::new();
     for (k, e) in table.by_position() {
         if !TOP_KEYS.contains(&k.as_str()) {
@@ -94,23 +106,37 @@ pub fn pipeline_from_table(table: &Table, whole: &Loc, name_override: Option<Str
         None => errors.push(Diagnostic::new(
             "missing [pipeline] table",
             Some(whole),
-            Some("start the file with\n    [pipeline]\n    name = \"my-pipeline\"\n    seed = 7".into()),
+            Some(
+                "start the file with\n    [pipeline]\n    name = \"my-pipeline\"\n    seed = 7"
+                    .into(),
+            ),
         )),
         Some(e) => {
             if let Some(t) = expect_table(e, "[pipeline]", &mut errors) {
                 for (k, e) in t.by_position() {
                     match (k.as_str(), &e.node.value) {
                         ("name", Value::Str(s)) if valid_name(s) => name = Some(s.clone()),
-                        ("name", Value::Str(_)) => errors.push(Diagnostic::at(&e.node.loc, format!("pipeline name {NAME_RULE}"))),
+                        ("name", Value::Str(_)) => errors.push(Diagnostic::at(
+                            &e.node.loc,
+                            format!("pipeline name {NAME_RULE}"),
+                        )),
                         ("seed", Value::Int(i)) if *i >= 0 => seed = *i as u64,
-                        ("seed", _) => errors.push(Diagnostic::at(&e.node.loc, "`seed` must be an integer ≥ 0")),
+                        ("seed", _) => errors
+                            .push(Diagnostic::at(&e.node.loc, "`seed` must be an integer ≥ 0")),
                         ("description", Value::Str(_)) => {}
-                        ("name" | "description", v) => errors.push(Diagnostic::at(&e.node.loc, format!("`{k}` must be a string, found {}", v.type_name()))),
+                        ("name" | "description", v) => errors.push(Diagnostic::at(
+                            &e.node.loc,
+                            format!("`{k}` must be a string, found {}", v.type_name()),
+                        )),
                         _ => errors.push(unknown_key(e, k, "[pipeline]", PIPELINE_KEYS)),
                     }
                 }
                 if name.is_none() && t.get("name").is_none() {
-                    errors.push(Diagnostic::at_with_help(&e.key_loc, "[pipeline] has no `name`", "add `name = \"...\"`"));
+                    errors.push(Diagnostic::at_with_help(
+                        &e.key_loc,
+                        "[pipeline] has no `name`",
+                        "add `name = \"...\"`",
+                    ));
                 }
             }
         }
@@ -121,17 +147,34 @@ pub fn pipeline_from_table(table: &Table, whole: &Loc, name_override: Option<Str
     let mut decls: BTreeMap<String, (StageDecl, Vec<(String, Loc)>)> = BTreeMap::new();
     let stages_table = table.get("stages").and_then(|e| expect_table(e, "`stages`", &mut errors));
     match stages_table {
-        None if table.get("stages").is_none() => errors.push(Diagnostic::new("the pipeline declares no stages", Some(whole), Some("add a stage: [stages.scans] with kind = \"collect\"".into()))),
+        None if table.get("stages").is_none() => errors.push(Diagnostic::new(
+            "the pipeline declares no stages",
+            Some(whole),
+            Some("add a stage: [stages.scans] with kind = \"collect\"".into()),
+        )),
         None => {}
         Some(stages) => {
             let stage_names: Vec<&str> = stages.entries.keys().map(String::as_str).collect();
             for (sname, e) in stages.by_position() {
                 if !valid_name(sname) {
-                    errors.push(Diagnostic::at(&e.key_loc, format!("stage name `{sname}` {NAME_RULE}")));
+                    errors.push(Diagnostic::at(
+                        &e.key_loc,
+                        format!("stage name `{sname}` {NAME_RULE}"),
+                    ));
                     continue;
                 }
-                let Some(t) = expect_table(e, &format!("stage `{sname}`"), &mut errors) else { continue };
-                if let Some(d) = stage_from_table(sname, t, &e.key_loc, seed, &stage_names, registry, &mut errors) {
+                let Some(t) = expect_table(e, &format!("stage `{sname}`"), &mut errors) else {
+                    continue;
+                };
+                if let Some(d) = stage_from_table(
+                    sname,
+                    t,
+                    &e.key_loc,
+                    seed,
+                    &stage_names,
+                    registry,
+                    &mut errors,
+                ) {
                     decls.insert(sname.clone(), d);
                 }
             }
@@ -183,7 +226,10 @@ fn stage_from_table(
     if let Err(pe) = (def.validate)(&params) {
         let loc = pe.field.and_then(|f| value_locs.get(f)).unwrap_or(header);
         let what = pe.field.map_or(String::new(), |f| format!("param `{f}`: "));
-        errors.push(Diagnostic::at(loc, format!("stage `{sname}` ({}): {what}{}", def.name, pe.message)));
+        errors.push(Diagnostic::at(
+            loc,
+            format!("stage `{sname}` ({}): {what}{}", def.name, pe.message),
+        ));
         return None;
     }
     let decl = StageDecl {
@@ -198,11 +244,21 @@ fn stage_from_table(
 }
 
 /// The kind a stage's `kind` names; none (said in `errors`) when it names none.
-fn stage_kind<'r>(sname: &str, t: &Table, header: &Loc, registry: &'r Registry, errors: &mut Vec<Diagnostic>) -> Option<&'r KindDef> {
+fn stage_kind<'r>(
+    sname: &str,
+    t: &Table,
+    header: &Loc,
+    registry: &'r Registry,
+    errors: &mut Vec<Diagnostic>,
+) -> Option<&'r KindDef> {
     match t.get("kind") {
         None => {
             let kinds: Vec<&str> = registry.names().collect();
-            errors.push(Diagnostic::at_with_help(header, format!("stage `{sname}` has no `kind`"), format!("add `kind = \"...\"`; the kinds are: {}", kinds.join(", "))));
+            errors.push(Diagnostic::at_with_help(
+                header,
+                format!("stage `{sname}` has no `kind`"),
+                format!("add `kind = \"...\"`; the kinds are: {}", kinds.join(", ")),
+            ));
             None
         }
         Some(e) => match &e.node.value {
@@ -211,14 +267,24 @@ fn stage_kind<'r>(sname: &str, t: &Table, header: &Loc, registry: &'r Registry, 
                 None => {
                     let help = match closest(k, registry.names()) {
                         Some(c) => format!("did you mean `{c}`?"),
-                        None => format!("the kinds are: {} (`don stages` describes them)", registry.names().collect::<Vec<_>>().join(", ")),
+                        None => format!(
+                            "the kinds are: {} (`don stages` describes them)",
+                            registry.names().collect::<Vec<_>>().join(", ")
+                        ),
                     };
-                    errors.push(Diagnostic::at_with_help(&e.node.loc, format!("unknown stage kind `{k}`"), help));
+                    errors.push(Diagnostic::at_with_help(
+                        &e.node.loc,
+                        format!("unknown stage kind `{k}`"),
+                        help,
+                    ));
                     None
                 }
             },
             v => {
-                errors.push(Diagnostic::at(&e.node.loc, format!("`kind` must be a string, found {}", v.type_name())));
+                errors.push(Diagnostic::at(
+                    &e.node.loc,
+                    format!("`kind` must be a string, found {}", v.type_name()),
+                ));
                 None
             }
         },
@@ -226,17 +292,28 @@ fn stage_kind<'r>(sname: &str, t: &Table, header: &Loc, registry: &'r Registry, 
 }
 
 /// The stages a stage's `inputs` name, with where; a name that is no other stage is in `errors`.
-fn stage_inputs(sname: &str, t: &Table, stage_names: &[&str], errors: &mut Vec<Diagnostic>) -> Vec<(String, Loc)> {
+fn stage_inputs(
+    sname: &str,
+    t: &Table,
+    stage_names: &[&str],
+    errors: &mut Vec<Diagnostic>,
+) -> Vec<(String, Loc)> {
     let mut inputs = Vec::new();
     if let Some(e) = t.get("inputs") {
         match &e.node.value {
             Value::Array(items) => {
                 for item in items {
                     match &item.value {
-                        Value::Str(s) if s == sname => errors.push(Diagnostic::at(&item.loc, format!("stage `{sname}` names itself as an input"))),
+                        Value::Str(s) if s == sname => errors.push(Diagnostic::at(
+                            &item.loc,
+                            format!("stage `{sname}` names itself as an input"),
+                        )),
                         Value::Str(s) if stage_names.contains(&s.as_str()) => {
                             if inputs.iter().any(|(x, _): &(String, Loc)| x == s) {
-                                errors.push(Diagnostic::at(&item.loc, format!("input `{s}` is named twice")));
+                                errors.push(Diagnostic::at(
+                                    &item.loc,
+                                    format!("input `{s}` is named twice"),
+                                ));
                             } else {
                                 inputs.push((s.clone(), item.loc.clone()));
                             }
@@ -246,13 +323,25 @@ fn stage_inputs(sname: &str, t: &Table, stage_names: &[&str], errors: &mut Vec<D
                                 Some(c) => format!("did you mean `{c}`?"),
                                 None => format!("the stages are: {}", stage_names.join(", ")),
                             };
-                            errors.push(Diagnostic::at_with_help(&item.loc, format!("input `{s}` of stage `{sname}` is not a stage of this pipeline"), help));
+                            errors.push(Diagnostic::at_with_help(
+                                &item.loc,
+                                format!(
+                                    "input `{s}` of stage `{sname}` is not a stage of this pipeline"
+                                ),
+                                help,
+                            ));
                         }
-                        v => errors.push(Diagnostic::at(&item.loc, format!("inputs are stage names (strings), found {}", v.type_name()))),
+                        v => errors.push(Diagnostic::at(
+                            &item.loc,
+                            format!("inputs are stage names (strings), found {}", v.type_name()),
+                        )),
                     }
                 }
             }
-            v => errors.push(Diagnostic::at(&e.node.loc, format!("`inputs` must be an array of stage names, found {}", v.type_name()))),
+            v => errors.push(Diagnostic::at(
+                &e.node.loc,
+                format!("`inputs` must be an array of stage names, found {}", v.type_name()),
+            )),
         }
     }
     inputs
@@ -260,7 +349,11 @@ fn stage_inputs(sname: &str, t: &Table, stage_names: &[&str], errors: &mut Vec<D
 
 /// A stage's params as given, each checked against its field's type and
 /// range (a problem is in `errors`), and where each value stands.
-fn stage_params<'d>(def: &'d KindDef, t: &Table, errors: &mut Vec<Diagnostic>) -> (serde_json::Map<String, serde_json::Value>, BTreeMap<&'d str, Loc>) {
+fn stage_params<'d>(
+    def: &'d KindDef,
+    t: &Table,
+    errors: &mut Vec<Diagnostic>,
+) -> (serde_json::Map<String, serde_json::Value>, BTreeMap<&'d str, Loc>) {
     let fields = (def.params)();
     let field_names: Vec<&str> = fields.iter().map(|f| f.name).collect();
     let mut given = serde_json::Map::new();
@@ -275,13 +368,23 @@ fn stage_params<'d>(def: &'d KindDef, t: &Table, errors: &mut Vec<Diagnostic>) -
             let help = match closest(k, known.iter().copied()) {
                 Some(c) => format!("did you mean `{c}`?"),
                 None if field_names.is_empty() => format!("kind `{}` takes no params", def.name),
-                None => format!("kind `{}` takes: {} (`don stages {}` describes them)", def.name, field_names.join(", "), def.name),
+                None => format!(
+                    "kind `{}` takes: {} (`don stages {}` describes them)",
+                    def.name,
+                    field_names.join(", "),
+                    def.name
+                ),
             };
-            errors.push(Diagnostic::at_with_help(&e.key_loc, format!("unknown param `{k}` for stage kind `{}`", def.name), help));
+            errors.push(Diagnostic::at_with_help(
+                &e.key_loc,
+                format!("unknown param `{k}` for stage kind `{}`", def.name),
+                help,
+            ));
             continue;
         };
         let json = e.node.value.to_json();
-        let checked = (field.check)(&json).map(|()| field.range.and_then(|r| r.violation(&json).map(|bad| (r, bad))));
+        let checked = (field.check)(&json)
+            .map(|()| field.range.and_then(|r| r.violation(&json).map(|bad| (r, bad))));
         match checked {
             Ok(Some((range, bad))) => errors.push(Diagnostic::at_with_help(
                 &e.node.loc,
@@ -302,7 +405,15 @@ fn stage_params<'d>(def: &'d KindDef, t: &Table, errors: &mut Vec<Diagnostic>) -
     (given, value_locs)
 }
 
-fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>, registry: &Registry, unknown_input: bool, errors: &mut Vec<Diagnostic>) {
+fn check_slots(
+    decl: &StageDecl,
+    input_locs: &[(String, Loc)],
+    def: &KindDef,
+    decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>,
+    registry: &Registry,
+    unknown_input: bool,
+    errors: &mut Vec<Diagnostic>,
+) {
     let mut filled: BTreeMap<usize, usize> = BTreeMap::new();
     for (iname, loc) in input_locs {
         let Some((idecl, _)) = decls.get(iname) else { continue };
@@ -319,15 +430,26 @@ fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, de
             ));
             continue;
         }
-        let slot = def.inputs.iter().position(|s| s.kind == fills || s.kind == idecl.kind).or_else(|| def.inputs.iter().position(InputSlot::takes_any_kind));
+        let slot = def
+            .inputs
+            .iter()
+            .position(|s| s.kind == fills || s.kind == idecl.kind)
+            .or_else(|| def.inputs.iter().position(InputSlot::takes_any_kind));
         match slot {
             Some(i) => *filled.entry(i).or_default() += 1,
             None => {
                 let wants: Vec<&str> = def.inputs.iter().map(|s| s.kind).collect();
                 errors.push(Diagnostic::at_with_help(
                     loc,
-                    format!("stage `{}` ({}) does not take an input of kind `{}` (`{iname}`)", decl.name, def.name, idecl.kind),
-                    if wants.is_empty() { format!("kind `{}` takes no inputs", def.name) } else { format!("kind `{}` takes inputs of kinds: {}", def.name, wants.join(", ")) },
+                    format!(
+                        "stage `{}` ({}) does not take an input of kind `{}` (`{iname}`)",
+                        decl.name, def.name, idecl.kind
+                    ),
+                    if wants.is_empty() {
+                        format!("kind `{}` takes no inputs", def.name)
+                    } else {
+                        format!("kind `{}` takes inputs of kinds: {}", def.name, wants.join(", "))
+                    },
                 ));
             }
         }
@@ -337,25 +459,38 @@ fn check_slots(decl: &StageDecl, input_locs: &[(String, Loc)], def: &KindDef, de
         if slot.required && n == 0 && !unknown_input {
             errors.push(Diagnostic::at_with_help(
                 &decl.loc,
-                format!("stage `{}` ({}) needs an input of kind `{}` ({})", decl.name, def.name, slot.kind, slot.doc),
+                format!(
+                    "stage `{}` ({}) needs an input of kind `{}` ({})",
+                    decl.name, def.name, slot.kind, slot.doc
+                ),
                 format!("add the name of a `{}` stage to its `inputs`", slot.kind),
             ));
         }
         if !slot.many && n > 1 {
-            errors.push(Diagnostic::at(&decl.loc, format!("stage `{}` ({}) takes one input of kind `{}`, found {n}", decl.name, def.name, slot.kind)));
+            errors.push(Diagnostic::at(
+                &decl.loc,
+                format!(
+                    "stage `{}` ({}) takes one input of kind `{}`, found {n}",
+                    decl.name, def.name, slot.kind
+                ),
+            ));
         }
     }
 }
 
 /// Stages in dependency order (Kahn, ties by name for determinism), or the cycle.
-fn topological(decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>) -> Result<Vec<String>, Diagnostic> {
+fn topological(
+    decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>,
+) -> Result<Vec<String>, Diagnostic> {
     let mut done: BTreeSet<&str> = BTreeSet::new();
     let mut order = Vec::new();
     while order.len() < decls.len() {
         let ready: Vec<&str> = decls
             .iter()
             .filter(|(n, _)| !done.contains(n.as_str()))
-            .filter(|(_, (d, _))| d.inputs.iter().all(|i| done.contains(i.as_str()) || !decls.contains_key(i)))
+            .filter(|(_, (d, _))| {
+                d.inputs.iter().all(|i| done.contains(i.as_str()) || !decls.contains_key(i))
+            })
             .map(|(n, _)| n.as_str())
             .collect();
         if ready.is_empty() {
@@ -365,7 +500,11 @@ fn topological(decls: &BTreeMap<String, (StageDecl, Vec<(String, Loc)>)>) -> Res
             loop {
                 let cur = *path.last().expect("non-empty");
                 let (d, locs) = &decls[cur];
-                let next = d.inputs.iter().find(|i| !done.contains(i.as_str()) && decls.contains_key(*i)).expect("blocked stage has a pending input");
+                let next = d
+                    .inputs
+                    .iter()
+                    .find(|i| !done.contains(i.as_str()) && decls.contains_key(*i))
+                    .expect("blocked stage has a pending input");
                 if let Some(pos) = path.iter().position(|p| p == next) {
                     let mut cycle: Vec<&str> = path[pos..].to_vec();
                     cycle.push(next);

@@ -7,8 +7,8 @@
 //! the suite file, so errors point there.
 
 use super::pipeline::{Pipeline, pipeline_from_table};
-use crate::diagnostic::{Diagnostic, Loc};
 use super::value::{Entry, Table, Value};
+use crate::diagnostic::{Diagnostic, Loc};
 use crate::error::{Error, Result, closest};
 use crate::kind::Registry;
 use std::path::{Path, PathBuf};
@@ -37,8 +37,15 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
     let mut errors = Vec::new();
     for (k, e) in table.by_position() {
         if !["suite", "variants"].contains(&k.as_str()) {
-            let help = closest(k, ["suite", "variants"]).map_or("a suite file has [suite] and [variants.NAME] tables".into(), |c| format!("did you mean `{c}`?"));
-            errors.push(Diagnostic::at_with_help(&e.key_loc, format!("unknown key `{k}` in a suite file"), help));
+            let help = closest(k, ["suite", "variants"])
+                .map_or("a suite file has [suite] and [variants.NAME] tables".into(), |c| {
+                    format!("did you mean `{c}`?")
+                });
+            errors.push(Diagnostic::at_with_help(
+                &e.key_loc,
+                format!("unknown key `{k}` in a suite file"),
+                help,
+            ));
         }
     }
     let Header { name, base, compare } = read_header(&table, &whole, &mut errors);
@@ -57,12 +64,20 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
     let base_path = path.parent().unwrap_or(Path::new("")).join(&base_rel);
     // Only a pipeline file is read (and quoted in errors): not any file a typo names.
     if base_path.extension().is_none_or(|x| x != "toml") {
-        return Err(Error::Spec(vec![Diagnostic::at_with_help(&base_loc, format!("`base` must name a pipeline's .toml file, not {base_rel:?}"), "`base` is relative to the suite file, e.g. \"../pipelines/quickstart.toml\"")]));
+        return Err(Error::Spec(vec![Diagnostic::at_with_help(
+            &base_loc,
+            format!("`base` must name a pipeline's .toml file, not {base_rel:?}"),
+            "`base` is relative to the suite file, e.g. \"../pipelines/quickstart.toml\"",
+        )]));
     }
     let (base_file, base_table) = match super::read_toml(&base_path) {
         Ok(x) => x,
         Err(Error::Read { source, .. }) => {
-            return Err(Error::Spec(vec![Diagnostic::at_with_help(&base_loc, format!("cannot read base pipeline {}: {source}", base_path.display()), "`base` is relative to the suite file")]));
+            return Err(Error::Spec(vec![Diagnostic::at_with_help(
+                &base_loc,
+                format!("cannot read base pipeline {}: {source}", base_path.display()),
+                "`base` is relative to the suite file",
+            )]));
         }
         Err(e) => return Err(e),
     };
@@ -75,19 +90,32 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
     let mut variants = Vec::new();
     for (vname, ventry) in variants_table.expect("checked").by_position() {
         if !super::valid_name(vname) {
-            errors.push(Diagnostic::at(&ventry.key_loc, format!("variant name `{vname}` {}", super::NAME_RULE)));
+            errors.push(Diagnostic::at(
+                &ventry.key_loc,
+                format!("variant name `{vname}` {}", super::NAME_RULE),
+            ));
             continue;
         }
         let Value::Table(overrides) = &ventry.node.value else {
-            errors.push(Diagnostic::at(&ventry.node.loc, format!("variant `{vname}` must be a table of overrides")));
+            errors.push(Diagnostic::at(
+                &ventry.node.loc,
+                format!("variant `{vname}` must be a table of overrides"),
+            ));
             continue;
         };
-        let Some(merged) = merged_variant(vname, overrides, &base_table, &base_stages, &mut errors) else { continue };
+        let Some(merged) = merged_variant(vname, overrides, &base_table, &base_stages, &mut errors)
+        else {
+            continue;
+        };
         match pipeline_from_table(&merged, &base_whole, Some(format!("{name}/{vname}")), registry) {
             Ok(pipeline) => variants.push(Variant { name: vname.clone(), pipeline }),
             Err(mut d) => {
                 for x in &mut d {
-                    *x = Diagnostic::new(format!("in variant `{vname}`: {}", x.message), x.loc.as_ref(), x.help.clone());
+                    *x = Diagnostic::new(
+                        format!("in variant `{vname}`: {}", x.message),
+                        x.loc.as_ref(),
+                        x.help.clone(),
+                    );
                 }
                 errors.extend(d);
             }
@@ -97,13 +125,22 @@ pub fn load_suite(path: &Path, registry: &Registry) -> Result<Suite> {
         if let Some(v) = variants.first()
             && v.pipeline.stage(c).is_none()
         {
-            errors.push(Diagnostic::at(loc, format!("`compare` names `{c}`, which is not a stage of the base pipeline")));
+            errors.push(Diagnostic::at(
+                loc,
+                format!("`compare` names `{c}`, which is not a stage of the base pipeline"),
+            ));
         }
     }
     if !errors.is_empty() {
         return Err(Error::Spec(errors));
     }
-    Ok(Suite { name, file: path.to_path_buf(), base: base_path, compare: compare.map(|c| c.0), variants })
+    Ok(Suite {
+        name,
+        file: path.to_path_buf(),
+        base: base_path,
+        compare: compare.map(|c| c.0),
+        variants,
+    })
 }
 
 /// What `[suite]` says; absent parts are in `errors`.
@@ -152,12 +189,22 @@ fn read_header(table: &Table, whole: &Loc, errors: &mut Vec<Diagnostic>) -> Head
 
 /// Variant `vname`'s overrides merged into the base's table; none when one
 /// of them names no stage of the base (said in `errors`).
-fn merged_variant(vname: &str, overrides: &Table, base_table: &Table, base_stages: &[String], errors: &mut Vec<Diagnostic>) -> Option<Table> {
+fn merged_variant(
+    vname: &str,
+    overrides: &Table,
+    base_table: &Table,
+    base_stages: &[String],
+    errors: &mut Vec<Diagnostic>,
+) -> Option<Table> {
     let mut merged = base_table.clone();
     let mut ok = true;
     for (target, oe) in overrides.by_position() {
         let Value::Table(_) = &oe.node.value else {
-            errors.push(Diagnostic::at_with_help(&oe.key_loc, format!("override `{target}` in variant `{vname}` must name a stage and a param"), format!("write `{target}.PARAM = VALUE`")));
+            errors.push(Diagnostic::at_with_help(
+                &oe.key_loc,
+                format!("override `{target}` in variant `{vname}` must name a stage and a param"),
+                format!("write `{target}.PARAM = VALUE`"),
+            ));
             ok = false;
             continue;
         };
@@ -170,7 +217,10 @@ fn merged_variant(vname: &str, overrides: &Table, base_table: &Table, base_stage
             };
             merge_into(stages, target, oe);
         } else {
-            let help = closest(target, base_stages.iter().map(String::as_str)).map_or(format!("the base's stages are: {}", base_stages.join(", ")), |c| format!("did you mean `{c}`?"));
+            let help = closest(target, base_stages.iter().map(String::as_str))
+                .map_or(format!("the base's stages are: {}", base_stages.join(", ")), |c| {
+                    format!("did you mean `{c}`?")
+                });
             errors.push(Diagnostic::at_with_help(&oe.key_loc, format!("variant `{vname}` overrides `{target}`, which is not a stage of the base pipeline"), help));
             ok = false;
         }
@@ -181,7 +231,9 @@ fn merged_variant(vname: &str, overrides: &Table, base_table: &Table, base_stage
 fn merge_into(table: &mut Table, key: &str, overrides: &Entry) {
     match table.entries.get_mut(key) {
         Some(existing) => {
-            if let (Value::Table(t), Value::Table(o)) = (&mut existing.node.value, &overrides.node.value) {
+            if let (Value::Table(t), Value::Table(o)) =
+                (&mut existing.node.value, &overrides.node.value)
+            {
                 t.merge(o);
             }
         }

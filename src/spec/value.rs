@@ -52,7 +52,9 @@ impl Table {
     pub fn merge(&mut self, other: &Table) {
         for (k, e) in &other.entries {
             match (self.entries.get_mut(k), &e.node.value) {
-                (Some(mine), Value::Table(theirs)) if matches!(mine.node.value, Value::Table(_)) => {
+                (Some(mine), Value::Table(theirs))
+                    if matches!(mine.node.value, Value::Table(_)) =>
+                {
                     if let Value::Table(t) = &mut mine.node.value {
                         t.merge(theirs);
                     }
@@ -84,7 +86,9 @@ impl Value {
             Value::Float(f) => serde_json::Number::from_f64(*f).map_or(J::Null, J::Number),
             Value::Bool(b) => J::Bool(*b),
             Value::Array(a) => J::Array(a.iter().map(|n| n.value.to_json()).collect()),
-            Value::Table(t) => J::Object(t.entries.iter().map(|(k, e)| (k.clone(), e.node.value.to_json())).collect()),
+            Value::Table(t) => J::Object(
+                t.entries.iter().map(|(k, e)| (k.clone(), e.node.value.to_json())).collect(),
+            ),
         }
     }
 }
@@ -103,7 +107,10 @@ pub fn parse_file(path: &Path, text: String) -> Result<(Arc<SourceFile>, Table),
             let span = e.span().unwrap_or(0..0);
             let loc = Loc { file: file.clone(), span };
             let message = e.message().trim().to_string();
-            let help = message.contains("duplicate").then(|| "each stage, table and key may be declared once; rename or merge the second".to_string());
+            let help = message.contains("duplicate").then(|| {
+                "each stage, table and key may be declared once; rename or merge the second"
+                    .to_string()
+            });
             Err(vec![Diagnostic::new(format!("invalid TOML: {message}"), Some(&loc), help)])
         }
     }
@@ -120,7 +127,12 @@ fn convert_table(file: &Arc<SourceFile>, t: &DeTable<'_>, errors: &mut Vec<Diagn
     out
 }
 
-fn convert(file: &Arc<SourceFile>, v: &DeValue<'_>, span: std::ops::Range<usize>, errors: &mut Vec<Diagnostic>) -> Option<Node> {
+fn convert(
+    file: &Arc<SourceFile>,
+    v: &DeValue<'_>,
+    span: std::ops::Range<usize>,
+    errors: &mut Vec<Diagnostic>,
+) -> Option<Node> {
     let loc = Loc { file: file.clone(), span };
     let value = match v {
         DeValue::String(s) => Value::Str(s.to_string()),
@@ -138,16 +150,24 @@ fn convert(file: &Arc<SourceFile>, v: &DeValue<'_>, span: std::ops::Range<usize>
             }
             Ok(x) => Value::Float(x),
             Err(_) => {
-                errors.push(Diagnostic::at(&loc, format!("cannot read `{}` as a number", f.as_str())));
+                errors.push(Diagnostic::at(
+                    &loc,
+                    format!("cannot read `{}` as a number", f.as_str()),
+                ));
                 return None;
             }
         },
         DeValue::Boolean(b) => Value::Bool(*b),
         DeValue::Datetime(_) => {
-            errors.push(Diagnostic::at(&loc, "dates and times are not used by any declaration; write a string or a number"));
+            errors.push(Diagnostic::at(
+                &loc,
+                "dates and times are not used by any declaration; write a string or a number",
+            ));
             return None;
         }
-        DeValue::Array(a) => Value::Array(a.iter().filter_map(|x| convert(file, x.get_ref(), x.span(), errors)).collect()),
+        DeValue::Array(a) => Value::Array(
+            a.iter().filter_map(|x| convert(file, x.get_ref(), x.span(), errors)).collect(),
+        ),
         DeValue::Table(t) => Value::Table(convert_table(file, t, errors)),
     };
     Some(Node { value, loc })

@@ -84,22 +84,43 @@ don::params! {
 impl Params for CollectParams {
     fn validate(&self) -> Result<(), ParamError> {
         let field = if self.scene_objects.is_empty() { "objects" } else { "scene_objects" };
-        let lists: Vec<&Vec<Object>> = if self.scene_objects.is_empty() { vec![&self.objects] } else { self.scene_objects.iter().collect() };
+        let lists: Vec<&Vec<Object>> = if self.scene_objects.is_empty() {
+            vec![&self.objects]
+        } else {
+            self.scene_objects.iter().collect()
+        };
         if lists.iter().any(|l| l.is_empty()) {
             return Err(ParamError::on(field, "a scene needs at least one object"));
         }
-        if let Some((name, _)) = [("scenes", self.scenes), ("frames_per_scene", self.frames_per_scene)].into_iter().find(|(_, n)| *n == 0) {
+        if let Some((name, _)) =
+            [("scenes", self.scenes), ("frames_per_scene", self.frames_per_scene)]
+                .into_iter()
+                .find(|(_, n)| *n == 0)
+        {
             return Err(ParamError::on(name, "must be at least 1"));
         }
-        if let Some((name, _)) = [("width", self.width), ("height", self.height)].into_iter().find(|(_, v)| !(16..=4096).contains(v)) {
+        if let Some((name, _)) = [("width", self.width), ("height", self.height)]
+            .into_iter()
+            .find(|(_, v)| !(16..=4096).contains(v))
+        {
             return Err(ParamError::on(name, "must be within 16..=4096 pixels"));
         }
         if self.rearrange && (!self.scene_objects.is_empty() || self.objects.len() != 1) {
-            return Err(ParamError::on("rearrange", "the robot rearranges one object: declare exactly one in `objects` (and no scene_objects)"));
+            return Err(ParamError::on(
+                "rearrange",
+                "the robot rearranges one object: declare exactly one in `objects` (and no scene_objects)",
+            ));
         }
-        let ranges = [("depth_range_m", self.depth_range_m), ("camera_distance_m", self.camera_distance_m), ("elevation_deg", self.elevation_deg)];
+        let ranges = [
+            ("depth_range_m", self.depth_range_m),
+            ("camera_distance_m", self.camera_distance_m),
+            ("elevation_deg", self.elevation_deg),
+        ];
         if let Some((name, (lo, hi))) = ranges.into_iter().find(|(_, (lo, hi))| !(lo < hi)) {
-            return Err(ParamError::on(name, format!("the first value must be below the second (got [{lo}, {hi}])")));
+            return Err(ParamError::on(
+                name,
+                format!("the first value must be below the second (got [{lo}, {hi}])"),
+            ));
         }
         Ok(())
     }
@@ -110,14 +131,31 @@ static INPUTS: [InputSlot; 0] = [];
 /// Per frame RGB, depth and gt/'s depth, object and link images as PNG: the
 /// quickstart's scans hold 4.2 bytes per pixel (39 MB for 120 frames at
 /// 320×240), taken as 4.5; a scene's contact sheet and JSON as 1 MB.
-pub fn disk(p: &CollectParams, _inputs: &[(&str, &serde_json::Value)]) -> Option<don::kind::MemoryNeed> {
+pub fn disk(
+    p: &CollectParams,
+    _inputs: &[(&str, &serde_json::Value)],
+) -> Option<don::kind::MemoryNeed> {
     let frame = 4.5 * p.width as f64 * p.height as f64;
     let bytes = p.scenes as f64 * (p.frames_per_scene as f64 * frame + 1e6);
-    Some(don::kind::MemoryNeed { bytes: bytes as u64, param: "scenes", what: format!("{} scenes of {} frames at {}×{}", p.scenes, p.frames_per_scene, p.width, p.height) })
+    Some(don::kind::MemoryNeed {
+        bytes: bytes as u64,
+        param: "scenes",
+        what: format!(
+            "{} scenes of {} frames at {}×{}",
+            p.scenes, p.frames_per_scene, p.width, p.height
+        ),
+    })
 }
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<CollectParams>("collect", 4, "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.", &INPUTS).with_disk(disk).with_outputs(&[Output::Scenes, Output::Summary]);
+    let def = KindDef::new::<CollectParams>(
+        "collect",
+        4,
+        "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.",
+        &INPUTS,
+    )
+    .with_disk(disk)
+    .with_outputs(&[Output::Scenes, Output::Summary]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -129,28 +167,43 @@ mod run {
     use don::kind::{StageCtx, derive_seed};
 
     pub fn run(p: CollectParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
-        let specs: Vec<don_sim::ScanSpec> = (p.scene_offset..p.scene_offset + p.scenes).map(|i| spec(&p, ctx.pipeline_seed(), i)).collect();
+        let specs: Vec<don_sim::ScanSpec> = (p.scene_offset..p.scene_offset + p.scenes)
+            .map(|i| spec(&p, ctx.pipeline_seed(), i))
+            .collect();
         for s in &specs {
             don_sim::validate(s).map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         let progress = ctx.progress().clone();
         // each scene's start depends on the one before, so the moves come first, one by one
         let specs = if p.rearrange {
-            let (specs, moves) = don_grasp::rearrange::chain(&specs, &mut |done, total| progress.set(done as u64, total as u64, "rearranging"))?;
-            std::fs::write(ctx.out_dir().join("rearrangement.json"), serde_json::to_vec_pretty(&moves)?)?;
+            let (specs, moves) = don_grasp::rearrange::chain(&specs, &mut |done, total| {
+                progress.set(done as u64, total as u64, "rearranging")
+            })?;
+            std::fs::write(
+                ctx.out_dir().join("rearrangement.json"),
+                serde_json::to_vec_pretty(&moves)?,
+            )?;
             specs
         } else {
             specs
         };
-        let dir = |s: &don_sim::ScanSpec| ctx.out_dir().join(don_dataset::scene::names::scene_dir(s.scene_index));
-        let summaries = don_sim::scan_scenes(&specs, &dir, ctx.threads(), &|done, total| progress.set(done, total, "frames"))?;
+        let dir = |s: &don_sim::ScanSpec| {
+            ctx.out_dir().join(don_dataset::scene::names::scene_dir(s.scene_index))
+        };
+        let summaries = don_sim::scan_scenes(&specs, &dir, ctx.threads(), &|done, total| {
+            progress.set(done, total, "frames")
+        })?;
         std::fs::write(ctx.out_dir().join("summary.json"), serde_json::to_vec_pretty(&summaries)?)?;
         Ok(())
     }
 
     /// The sim's spec of scene `index`: its seed from the pipeline seed and index alone.
     pub fn spec(p: &CollectParams, pipeline_seed: u64, index: u64) -> don_sim::ScanSpec {
-        let objects = if p.scene_objects.is_empty() { &p.objects } else { &p.scene_objects[((index - p.scene_offset) % p.scene_objects.len() as u64) as usize] };
+        let objects = if p.scene_objects.is_empty() {
+            &p.objects
+        } else {
+            &p.scene_objects[((index - p.scene_offset) % p.scene_objects.len() as u64) as usize]
+        };
         don_sim::ScanSpec {
             objects: objects.iter().map(|o| o.name().to_string()).collect(),
             frames: p.frames_per_scene as usize,

@@ -22,10 +22,20 @@ don::params! {
 
 impl Params for DescribeParams {}
 
-static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the scenes whose frames are described")];
+static INPUTS: [InputSlot; 2] = [
+    InputSlot::one("train", "the model"),
+    InputSlot::one("collect", "the scenes whose frames are described"),
+];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<DescribeParams>("describe", 1, "Descriptor images of a few frames per scene (float16), for `don view`'s explorer.", &INPUTS).with_threads(|p: &DescribeParams| p.torch_threads).with_outputs(&[Output::Descriptors]);
+    let def = KindDef::new::<DescribeParams>(
+        "describe",
+        1,
+        "Descriptor images of a few frames per scene (float16), for `don view`'s explorer.",
+        &INPUTS,
+    )
+    .with_threads(|p: &DescribeParams| p.torch_threads)
+    .with_outputs(&[Output::Descriptors]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -56,12 +66,22 @@ mod run {
             let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
             for f in super::chosen_frames(scene.frames(), p.frames_per_scene as usize) {
                 let img = scene.rgb(f)?;
-                let rgb = don_learn::RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())?;
+                let rgb = don_learn::RgbImage::new(
+                    img.width as usize,
+                    img.height as usize,
+                    img.data.into_iter().flatten().collect(),
+                )?;
                 let d = super::super::descriptor_image(&net, &rgb)?;
                 let stem = format!("{index:06}_{f:06}");
-                std::fs::write(out.join(format!("{stem}.f16")), don_eval::descriptor_file::encode_f16_dhw(&d))?;
+                std::fs::write(
+                    out.join(format!("{stem}.f16")),
+                    don_eval::descriptor_file::encode_f16_dhw(&d),
+                )?;
                 std::fs::copy(scene.path(&names::rgb(f)), out.join(format!("{stem}_rgb.png")))?;
-                anyhow::ensure!(shape.is_none_or(|s| s == (d.dim, d.width, d.height)), "scene {index:06}: descriptor images of another size than the first scene's");
+                anyhow::ensure!(
+                    shape.is_none_or(|s| s == (d.dim, d.width, d.height)),
+                    "scene {index:06}: descriptor images of another size than the first scene's"
+                );
                 shape = Some((d.dim, d.width, d.height));
                 frames.push(serde_json::json!({ "scene": index, "frame": f, "file": format!("descriptors/{stem}.f16"), "rgb": format!("descriptors/{stem}_rgb.png") }));
             }

@@ -28,7 +28,13 @@ impl Params for DownsampleParams {
 static INPUTS: [InputSlot; 1] = [InputSlot::one("collect", "the scans (their recorded poses)")];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<DownsampleParams>("downsample", 1, "Keeps the frames whose camera poses differ enough from those kept.", &INPUTS).with_outputs(&[Output::Summary]);
+    let def = KindDef::new::<DownsampleParams>(
+        "downsample",
+        1,
+        "Keeps the frames whose camera poses differ enough from those kept.",
+        &INPUTS,
+    )
+    .with_outputs(&[Output::Summary]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -44,7 +50,10 @@ mod run {
     pub fn run(p: DownsampleParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         let collect = ctx.input("collect")?;
         let mut summary = serde_json::Map::new();
-        let thresholds = don_geometry::downsample::DownsampleParams { min_translation: p.min_translation_m, min_rotation_deg: p.min_rotation_deg };
+        let thresholds = don_geometry::downsample::DownsampleParams {
+            min_translation: p.min_translation_m,
+            min_rotation_deg: p.min_rotation_deg,
+        };
         for index in super::super::scene_indices(collect)? {
             let rel = names::scene_dir(index);
             let poses = read_poses(&collect.path(format!("{rel}/poses.json"))?)?;
@@ -53,7 +62,10 @@ mod run {
             std::fs::create_dir_all(&dir)?;
             std::fs::write(dir.join(names::KEPT_FRAMES), serde_json::to_vec(&kept)?)?;
             println!("scene {index:06}: kept {} of {} frames", kept.len(), poses.len());
-            summary.insert(format!("{index:06}"), serde_json::json!({ "frames": poses.len(), "kept": kept.len() }));
+            summary.insert(
+                format!("{index:06}"),
+                serde_json::json!({ "frames": poses.len(), "kept": kept.len() }),
+            );
         }
         std::fs::write(ctx.out_dir().join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
         Ok(())

@@ -55,16 +55,31 @@ don::params! {
 impl Params for EvaluateParams {
     fn validate(&self) -> Result<(), ParamError> {
         if self.modes.is_empty() {
-            return Err(ParamError::on("modes", format!("name at least one of {}", <EvalMode as don::vocab::Word>::names())));
+            return Err(ParamError::on(
+                "modes",
+                format!("name at least one of {}", <EvalMode as don::vocab::Word>::names()),
+            ));
         }
         Ok(())
     }
 }
 
-static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "held-out scans (their gt/ gives the truth)")];
+static INPUTS: [InputSlot; 2] = [
+    InputSlot::one("train", "the model"),
+    InputSlot::one("collect", "held-out scans (their gt/ gives the truth)"),
+];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<EvaluateParams>("evaluate", 8, "Correspondence accuracy on held-out scenes against the simulator's exact matches.", &INPUTS).reading_ground_truth().with_threads(|p: &EvaluateParams| p.torch_threads).with_outputs(&[Output::Summary, Output::Curves]).compared_as(SuiteComparison::Matches);
+    let def = KindDef::new::<EvaluateParams>(
+        "evaluate",
+        8,
+        "Correspondence accuracy on held-out scenes against the simulator's exact matches.",
+        &INPUTS,
+    )
+    .reading_ground_truth()
+    .with_threads(|p: &EvaluateParams| p.torch_threads)
+    .with_outputs(&[Output::Summary, Output::Curves])
+    .compared_as(SuiteComparison::Matches);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -82,10 +97,14 @@ mod run {
 
     /// The keypoints of the held-out scenes' objects (exact, from the object models) and the
     /// objects the model trained on (older train artifacts do not say: then neither seen nor unseen).
-    fn keypoint_sources(model: &don::kind::InputArtifact, held: &[HeldOut]) -> anyhow::Result<KeypointSources> {
+    fn keypoint_sources(
+        model: &don::kind::InputArtifact,
+        held: &[HeldOut],
+    ) -> anyhow::Result<KeypointSources> {
         let mut keypoints = std::collections::BTreeMap::new();
         // Once per object, not per scene: the keypoints come from building the object's model.
-        let names: std::collections::BTreeSet<&str> = held.iter().flat_map(|h| &h.scene.objects).map(|o| o.name.as_str()).collect();
+        let names: std::collections::BTreeSet<&str> =
+            held.iter().flat_map(|h| &h.scene.objects).map(|o| o.name.as_str()).collect();
         for name in names {
             if let Some(k) = don_sim::keypoints(name).filter(|k| !k.is_empty()) {
                 keypoints.insert(name.to_string(), k);
@@ -106,7 +125,10 @@ mod run {
         for name in collect.list("scenes")? {
             let index: u64 = name.parse()?;
             let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
-            let truth = SceneTruth::open(&collect.path(format!("{}/gt", names::scene_dir(index)))?, scene.camera)?;
+            let truth = SceneTruth::open(
+                &collect.path(format!("{}/gt", names::scene_dir(index)))?,
+                scene.camera,
+            )?;
             held.push(HeldOut { index, scene, truth });
         }
         let eval = EvalConfig {
@@ -119,15 +141,32 @@ mod run {
             scatter_pixels: if cfg.network.descriptor_dim == 2 { p.scatter_pixels } else { 0 },
             seed: ctx.seed(),
             chance_seed: ctx.seed_for("chance", 0),
-            keypoints: if p.modes.contains(&don::vocab::EvalMode::Keypoints) { keypoint_sources(model, &held)? } else { Default::default() },
+            keypoints: if p.modes.contains(&don::vocab::EvalMode::Keypoints) {
+                keypoint_sources(model, &held)?
+            } else {
+                Default::default()
+            },
         };
         let mut describe = |path: &std::path::Path| {
             let img = read_rgb_png(path)?;
-            crate::stages::descriptor_image(&net, &RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())?)
+            crate::stages::descriptor_image(
+                &net,
+                &RgbImage::new(
+                    img.width as usize,
+                    img.height as usize,
+                    img.data.into_iter().flatten().collect(),
+                )?,
+            )
         };
         let progress = ctx.progress();
         let out = ctx.out_dir().to_path_buf();
-        don_eval::heldout::run(&eval, &held, &mut describe, &mut |done, total, mode| progress.set(done, total, mode), &out)?;
+        don_eval::heldout::run(
+            &eval,
+            &held,
+            &mut describe,
+            &mut |done, total, mode| progress.set(done, total, mode),
+            &out,
+        )?;
         Ok(())
     }
 }

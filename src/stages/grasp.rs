@@ -85,23 +85,45 @@ impl GraspParams {
 impl Params for GraspParams {
     fn validate(&self) -> Result<(), ParamError> {
         if self.view_azimuths_deg.is_empty() {
-            return Err(ParamError::on("view_azimuths_deg", "needs at least one view, e.g. [-50, -17, 17, 50]"));
+            return Err(ParamError::on(
+                "view_azimuths_deg",
+                "needs at least one view, e.g. [-50, -17, 17, 50]",
+            ));
         }
         let (target, objects) = (self.trial_target(), self.trial_objects());
         if !objects.contains(&target) {
-            return Err(ParamError::on("trial_target", format!("{target} is not among the trial objects {objects:?}: add it to trial_objects")));
+            return Err(ParamError::on(
+                "trial_target",
+                format!(
+                    "{target} is not among the trial objects {objects:?}: add it to trial_objects"
+                ),
+            ));
         }
         if objects.iter().filter(|o| **o == target).count() > 1 {
-            return Err(ParamError::on("trial_objects", format!("{target} appears twice, so the target is ambiguous")));
+            return Err(ParamError::on(
+                "trial_objects",
+                format!("{target} appears twice, so the target is ambiguous"),
+            ));
         }
         if target.class() != self.object.class() {
-            return Err(ParamError::on("trial_target", format!("{target} is a {}, the clicked {} a {}: a keypoint carries over within a class only", target.class(), self.object, self.object.class())));
+            return Err(ParamError::on(
+                "trial_target",
+                format!(
+                    "{target} is a {}, the clicked {} a {}: a keypoint carries over within a class only",
+                    target.class(),
+                    self.object,
+                    self.object.class()
+                ),
+            ));
         }
         Ok(())
     }
 }
 
-static INPUTS: [InputSlot; 2] = [InputSlot::one("train", "the model"), InputSlot::one("collect", "the reference scene (its gt/ places the keypoint)")];
+static INPUTS: [InputSlot; 2] = [
+    InputSlot::one("train", "the model"),
+    InputSlot::one("collect", "the reference scene (its gt/ places the keypoint)"),
+];
 
 pub fn kind() -> KindDef {
     let def = KindDef::new::<GraspParams>("grasp", 17, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth().with_threads(|p: &GraspParams| p.torch_threads).with_outputs(&[Output::Summary, Output::Sheets]).compared_as(SuiteComparison::Grasps);
@@ -113,10 +135,10 @@ pub fn kind() -> KindDef {
 #[cfg(don_worker)]
 mod run {
     use super::GraspParams;
+    use crate::stages::descriptor_image;
     use don::kind::{StageCtx, derive_seed};
     use don_dataset::scene::{Scene, names};
     use don_dataset::truth::SceneTruth;
-    use crate::stages::descriptor_image;
     use don_grasp::trials::{TrialSetup, reference_pixel, run_trials, write_outputs};
     use don_learn::RgbImage;
 
@@ -124,25 +146,49 @@ mod run {
         let (net, _) = crate::stages::open_model(ctx.input("train")?, p.torch_threads)?;
         let collect = ctx.input("collect")?;
         let indices = crate::stages::scene_indices(collect)?;
-        let index = *indices.get(p.reference_scene as usize).ok_or_else(|| anyhow::anyhow!("the collect input has {} scenes; reference_scene {} is not one", indices.len(), p.reference_scene))?;
+        let index = *indices.get(p.reference_scene as usize).ok_or_else(|| {
+            anyhow::anyhow!(
+                "the collect input has {} scenes; reference_scene {} is not one",
+                indices.len(),
+                p.reference_scene
+            )
+        })?;
         let object = p.object.name();
         let keypoint = don_sim::keypoints(object)
             .and_then(|k| k.into_iter().find(|k| k.name == p.keypoint.name()))
             .ok_or_else(|| anyhow::anyhow!("{object} has no keypoint `{}`", p.keypoint.name()))?;
         // the click: from the truth of the reference scene (the user sees where the tail is)
         let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
-        let truth = SceneTruth::open(&collect.path(format!("{}/gt", names::scene_dir(index)))?, scene.camera)?;
-        let (frame, u, v) = reference_pixel(&truth, object, &keypoint)?.ok_or_else(|| anyhow::anyhow!("no frame of scene {index} sees {object}/{}", keypoint.name))?;
+        let truth = SceneTruth::open(
+            &collect.path(format!("{}/gt", names::scene_dir(index)))?,
+            scene.camera,
+        )?;
+        let (frame, u, v) = reference_pixel(&truth, object, &keypoint)?.ok_or_else(|| {
+            anyhow::anyhow!("no frame of scene {index} sees {object}/{}", keypoint.name)
+        })?;
         // the descriptor path: the reference image through a view of the input without gt/
         let robot = collect.without_ground_truth();
-        let img = don_dataset::scene::read_rgb_png(&robot.path(format!("{}/{}", names::scene_dir(index), names::rgb(frame)))?)?;
+        let img = don_dataset::scene::read_rgb_png(&robot.path(format!(
+            "{}/{}",
+            names::scene_dir(index),
+            names::rgb(frame)
+        ))?)?;
         let rgb = |w: usize, h: usize, data: Vec<u8>| RgbImage::new(w, h, data);
         let ref_bytes: Vec<u8> = img.data.into_iter().flatten().collect();
-        let ref_desc = descriptor_image(&net, &rgb(img.width as usize, img.height as usize, ref_bytes.clone())?)?;
-        let (sx, sy) = (ref_desc.width as f64 / scene.camera.width as f64, ref_desc.height as f64 / scene.camera.height as f64);
-        let pixel = ((v as f64 + 0.5) * sy - 0.5).round() as u32 * ref_desc.width + ((u as f64 + 0.5) * sx - 0.5).round() as u32;
+        let ref_desc = descriptor_image(
+            &net,
+            &rgb(img.width as usize, img.height as usize, ref_bytes.clone())?,
+        )?;
+        let (sx, sy) = (
+            ref_desc.width as f64 / scene.camera.width as f64,
+            ref_desc.height as f64 / scene.camera.height as f64,
+        );
+        let pixel = ((v as f64 + 0.5) * sy - 0.5).round() as u32 * ref_desc.width
+            + ((u as f64 + 0.5) * sx - 0.5).round() as u32;
         let reference = ref_desc.at(pixel).to_vec();
-        eprintln!("reference: scene {index} frame {frame} pixel ({u}, {v}), descriptor {reference:?}");
+        eprintln!(
+            "reference: scene {index} frame {frame} pixel ({u}, {v}), descriptor {reference:?}"
+        );
         let objects: Vec<String> = p.trial_objects().iter().map(|o| o.name().to_string()).collect();
         let target = p.trial_target();
         let specs: Vec<don_sim::ScanSpec> = (p.first_scene..p.first_scene + p.trials)
@@ -157,30 +203,62 @@ mod run {
                 ..don_sim::ScanSpec::default()
             })
             .collect();
-        let mut click = don_grasp::sheet::Canvas { width: img.width, height: img.height, rgb: ref_bytes };
+        let mut click =
+            don_grasp::sheet::Canvas { width: img.width, height: img.height, rgb: ref_bytes };
         click.cross((u as f64, v as f64), 7, don_grasp::sheet::MATCH);
-        let reference_tile = don_chart::Tile { caption: format!("reference: scene {index}, frame {frame}, {} clicked at ({u}, {v})", keypoint.name), width: click.width, height: click.height, rgb: click.rgb };
+        let reference_tile = don_chart::Tile {
+            caption: format!(
+                "reference: scene {index}, frame {frame}, {} clicked at ({u}, {v})",
+                keypoint.name
+            ),
+            width: click.width,
+            height: click.height,
+            rgb: click.rgb,
+        };
         let sheets = ctx.out_dir().join("sheets");
         std::fs::create_dir_all(&sheets)?;
         let setup = TrialSetup {
-            object_index: objects.iter().position(|o| o == target.name()).expect("validate: the target is a trial object"),
+            object_index: objects
+                .iter()
+                .position(|o| o == target.name())
+                .expect("validate: the target is a trial object"),
             keypoint: keypoint.name.as_str(),
             reference: &reference,
             threshold: p.threshold as f32,
             fusion: p.match_fusion,
-            views: don_sim::trial::ViewPreset { azimuths_deg: p.view_azimuths_deg.clone(), elevation_deg: p.view_elevation_deg },
+            views: don_sim::trial::ViewPreset {
+                azimuths_deg: p.view_azimuths_deg.clone(),
+                elevation_deg: p.view_elevation_deg,
+            },
             second_look: p.second_look,
-            plan: don_grasp::PlanParams { samples: p.grasp_samples as usize, opening_margin_m: p.opening_margin_m, opening_weight: p.opening_weight, ..Default::default() },
+            plan: don_grasp::PlanParams {
+                samples: p.grasp_samples as usize,
+                opening_margin_m: p.opening_margin_m,
+                opening_weight: p.opening_weight,
+                ..Default::default()
+            },
             gripper: don_grasp::trials::simulated_gripper(),
             on_target_m: p.on_target_m,
             seed: ctx.seed(),
             sheets: Some((sheets, reference_tile)),
         };
-        let mut describe = |data: &[u8], w: u32, h: u32| descriptor_image(&net, &rgb(w as usize, h as usize, data.to_vec())?);
+        let mut describe = |data: &[u8], w: u32, h: u32| {
+            descriptor_image(&net, &rgb(w as usize, h as usize, data.to_vec())?)
+        };
         let progress = ctx.progress().clone();
-        let rows = run_trials(&specs, &setup, &mut describe, &mut |done, total| progress.set(done, total, "trials"))?;
-        let title = if target == p.object { format!("{object} {}", keypoint.name) } else { format!("{} {} (clicked on {object})", target.name(), keypoint.name) };
-        let title = if objects.len() > 1 { format!("{title} among {} objects", objects.len()) } else { title };
+        let rows = run_trials(&specs, &setup, &mut describe, &mut |done, total| {
+            progress.set(done, total, "trials")
+        })?;
+        let title = if target == p.object {
+            format!("{object} {}", keypoint.name)
+        } else {
+            format!("{} {} (clicked on {object})", target.name(), keypoint.name)
+        };
+        let title = if objects.len() > 1 {
+            format!("{title} among {} objects", objects.len())
+        } else {
+            title
+        };
         write_outputs(&rows, ctx.out_dir(), &title)
     }
 }

@@ -59,7 +59,10 @@ impl Params for ImportParams {
             return Err(ParamError::on("logs", "name at least one log folder (and no empty name)"));
         }
         if self.layout == LogLayout::Folder && self.depth_scale <= 0.0 {
-            return Err(ParamError::on("depth_scale", "unknown depth units: the folder layout needs depth_scale, metres per depth unit (0.001 for millimetres)"));
+            return Err(ParamError::on(
+                "depth_scale",
+                "unknown depth units: the folder layout needs depth_scale, metres per depth unit (0.001 for millimetres)",
+            ));
         }
         if self.camera_height_m[0] >= self.camera_height_m[1] {
             return Err(ParamError::on("camera_height_m", "[low, high] with low below high"));
@@ -74,7 +77,10 @@ impl Params for ImportParams {
 static INPUTS: [InputSlot; 0] = [];
 
 fn sources(params: &serde_json::Value) -> Vec<std::path::PathBuf> {
-    params["logs"].as_array().map(|l| l.iter().filter_map(|s| s.as_str()).map(std::path::PathBuf::from).collect()).unwrap_or_default()
+    params["logs"]
+        .as_array()
+        .map(|l| l.iter().filter_map(|s| s.as_str()).map(std::path::PathBuf::from).collect())
+        .unwrap_or_default()
 }
 
 pub fn kind() -> KindDef {
@@ -103,26 +109,65 @@ mod run {
             intrinsics: PathBuf::from(&p.intrinsics),
             depth_scale: p.depth_scale,
         };
-        let expect = don_import::Expect { camera_height_m: p.camera_height_m, max_tilt_deg: p.max_up_tilt_deg };
+        let expect = don_import::Expect {
+            camera_height_m: p.camera_height_m,
+            max_tilt_deg: p.max_up_tilt_deg,
+        };
         let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.threads()).build()?;
         let mut summary = serde_json::Map::new();
         for (i, log) in p.logs.iter().enumerate() {
             let index = p.scene_offset + i as u64;
             // Every refusal here is the log's or the declaration's: exit 2.
             let refused = |e: don_import::ImportError| bad_input(e.to_string());
-            let read = pool.install(|| don_import::read_log(Path::new(log), p.layout, &folder)).map_err(refused)?;
-            let scale_from = if p.layout == LogLayout::Authors && p.depth_scale == 0.0 { "the authors' millimetres" } else { "declared" };
+            let read = pool
+                .install(|| don_import::read_log(Path::new(log), p.layout, &folder))
+                .map_err(refused)?;
+            let scale_from = if p.layout == LogLayout::Authors && p.depth_scale == 0.0 {
+                "the authors' millimetres"
+            } else {
+                "declared"
+            };
             let survey = pool.install(|| don_import::survey_log(&read)).map_err(refused)?;
             don_import::check_depth_units(&read, &survey, scale_from).map_err(refused)?;
             if p.check_table {
                 don_import::check_table(&read, &survey, scale_from, &expect).map_err(refused)?;
             }
-            let s = pool.install(|| don_import::write_scene(&read, &ctx.out_dir().join(names::scene_dir(index)), &p.objects))?;
+            let s = pool.install(|| {
+                don_import::write_scene(
+                    &read,
+                    &ctx.out_dir().join(names::scene_dir(index)),
+                    &p.objects,
+                )
+            })?;
             std::fs::create_dir_all(ctx.out_dir().join("sheets"))?;
-            don_import::sheet::survey_sheet(&read, &survey, &format!("scene {index:06} from {log}"))?.save(&ctx.out_dir().join(format!("sheets/{index:06}.png")))?;
-            let blank: Vec<&str> = survey.frames.iter().filter(|f| f.readings == 0).map(|f| read.frames[f.frame].id.as_str()).collect();
-            let table = survey.table.as_ref().map_or("no table plane".into(), |t| format!("table plane at z = {:.3} m, {:.1}° from level, cameras {:.3} m above it", t.z_m, t.tilt_deg, t.camera_height_m));
-            println!("scene {index:06}: {} frames of {}×{} from {log} ({} images copied, {} converted); {table}; {} of {} surveyed frames blank", s.frames, s.width, s.height, s.copied, s.converted, blank.len(), survey.frames.len());
+            don_import::sheet::survey_sheet(
+                &read,
+                &survey,
+                &format!("scene {index:06} from {log}"),
+            )?
+            .save(&ctx.out_dir().join(format!("sheets/{index:06}.png")))?;
+            let blank: Vec<&str> = survey
+                .frames
+                .iter()
+                .filter(|f| f.readings == 0)
+                .map(|f| read.frames[f.frame].id.as_str())
+                .collect();
+            let table = survey.table.as_ref().map_or("no table plane".into(), |t| {
+                format!(
+                    "table plane at z = {:.3} m, {:.1}° from level, cameras {:.3} m above it",
+                    t.z_m, t.tilt_deg, t.camera_height_m
+                )
+            });
+            println!(
+                "scene {index:06}: {} frames of {}×{} from {log} ({} images copied, {} converted); {table}; {} of {} surveyed frames blank",
+                s.frames,
+                s.width,
+                s.height,
+                s.copied,
+                s.converted,
+                blank.len(),
+                survey.frames.len()
+            );
             summary.insert(format!("{index:06}"), serde_json::json!({ "log": log, "summary": s, "survey": survey, "blank_frames": blank }));
             ctx.progress().set(i as u64 + 1, p.logs.len() as u64, "logs");
         }

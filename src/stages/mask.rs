@@ -40,7 +40,10 @@ impl Params for MaskParams {
     }
 }
 
-static INPUTS: [InputSlot; 2] = [InputSlot::one("collect", "the scans (intrinsics, poses)"), InputSlot::one("fuse", "the reconstructions")];
+static INPUTS: [InputSlot; 2] = [
+    InputSlot::one("collect", "the scans (intrinsics, poses)"),
+    InputSlot::one("fuse", "the reconstructions"),
+];
 
 pub fn kind() -> KindDef {
     let def = KindDef::new::<MaskParams>("mask", 5, "Object masks from the reconstruction: above the table plane, split into objects, rendered into every frame.", &INPUTS).with_outputs(&[Output::Masks]);
@@ -51,18 +54,18 @@ pub fn kind() -> KindDef {
 
 #[cfg(don_worker)]
 mod run {
+    use super::super::fuse::run::depth_says;
     use super::MaskParams;
+    use don::kind::bad_input;
     use don::kind::{ReportCtx, StageCtx};
     use don_dataset::scene::{Scene, names, read_mask};
     use don_dataset::truth::SceneTruth;
+    use don_geometry::GeometryError;
     use don_geometry::image::write_mask_png;
     use don_geometry::mask::{render_mask, segment_objects};
     use don_geometry::quality::{error_stats, mask_iou};
     use don_geometry::raycast::RaycastParams;
     use don_geometry::tsdf::TsdfVolume;
-    use don_geometry::GeometryError;
-    use don::kind::bad_input;
-    use super::super::fuse::run::depth_says;
 
     /// Masks covering less than this share of all pixels are refused (0.1%: a 320×240 frame's 77 pixels).
     const MIN_MASK_SHARE: f64 = 0.001;
@@ -79,7 +82,12 @@ mod run {
             min_component_voxels: p.min_component_voxels as usize,
             ..don_geometry::mask::MaskParams::DEFAULT
         };
-        let total: usize = scenes.iter().map(|&s| collect.path(names::scene_dir(s)).and_then(Scene::open).map_or(0, |x| x.frames())).sum();
+        let total: usize = scenes
+            .iter()
+            .map(|&s| {
+                collect.path(names::scene_dir(s)).and_then(Scene::open).map_or(0, |x| x.frames())
+            })
+            .sum();
         let mut done = 0u64;
         for &index in &scenes {
             let rel = names::scene_dir(index);
@@ -88,15 +96,23 @@ mod run {
             let out = ctx.out_dir().join(&rel);
             std::fs::create_dir_all(out.join("image_masks"))?;
             let box_ = vol.workspace();
-            let says = || depth_says(&scene, box_.min, box_.max, RaycastParams::default().max_depth);
+            let says =
+                || depth_says(&scene, box_.min, box_.max, RaycastParams::default().max_depth);
             let seg = match pool.install(|| segment_objects(&vol, &params)) {
                 Ok(s) => s,
-                Err(e @ GeometryError::NoPlane(_)) => return Err(bad_input(format!("scene {index:06}: {e}: {}", says()?))),
+                Err(e @ GeometryError::NoPlane(_)) => {
+                    return Err(bad_input(format!("scene {index:06}: {e}: {}", says()?)));
+                }
                 Err(e) => return Err(e.into()),
             };
             if seg.components.is_empty() {
                 let t = &seg.table;
-                let what = format!("scene {index:06}: nothing stands {} m above the table plane (fit to {} points, {:.0}° from level) inside the box", p.min_height, t.inliers, t.plane.normal.z.clamp(-1.0, 1.0).acos().to_degrees());
+                let what = format!(
+                    "scene {index:06}: nothing stands {} m above the table plane (fit to {} points, {:.0}° from level) inside the box",
+                    p.min_height,
+                    t.inliers,
+                    t.plane.normal.z.clamp(-1.0, 1.0).acos().to_degrees()
+                );
                 return Err(bad_input(format!("{what}: {}; or lower min_height", says()?)));
             }
             let ray = RaycastParams::default();
@@ -112,9 +128,15 @@ mod run {
                 Ok(n)
             })?;
             // An object a tabletop camera is aimed at covers percents of its frames; a speck is a wrong world.
-            let share = object_px as f64 / (scene.frames().max(1) * scene.camera.pixel_count()) as f64;
+            let share =
+                object_px as f64 / (scene.frames().max(1) * scene.camera.pixel_count()) as f64;
             if share < MIN_MASK_SHARE {
-                let what = format!("scene {index:06}: the masks of {} object(s) cover {:.3}% of the pixels of {} frames", seg.components.len(), 100.0 * share, scene.frames());
+                let what = format!(
+                    "scene {index:06}: the masks of {} object(s) cover {:.3}% of the pixels of {} frames",
+                    seg.components.len(),
+                    100.0 * share,
+                    scene.frames()
+                );
                 return Err(bad_input(format!("{what}: {}", says()?)));
             }
             let info = serde_json::json!({ "table": { "inliers": seg.table.inliers, "rms_m": seg.table.rms }, "table_bounds": seg.table_bounds, "components": seg.components });

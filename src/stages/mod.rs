@@ -30,10 +30,19 @@ pub mod train;
 /// A mixture's weights are finite and ≥ 0 (its keys, typed, are checked as
 /// they parse), and a declared one gives some type a weight above 0 (all 0
 /// would leave nothing to draw; an empty one means the kind's default).
-pub fn check_mixture(mixture: &std::collections::BTreeMap<don::vocab::Comparison, f64>) -> Result<(), don::kind::ParamError> {
+pub fn check_mixture(
+    mixture: &std::collections::BTreeMap<don::vocab::Comparison, f64>,
+) -> Result<(), don::kind::ParamError> {
     match mixture.iter().find(|(_, w)| !(**w >= 0.0 && w.is_finite())) {
-        Some((k, _)) => Err(don::kind::ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0"))),
-        None if !mixture.is_empty() && !mixture.values().any(|w| *w > 0.0) => Err(don::kind::ParamError::on("mixture", "every weight is 0: at least one comparison type needs a weight above 0 (or leave `mixture` out for the default)")),
+        Some((k, _)) => {
+            Err(don::kind::ParamError::on("mixture", format!("weight of `{k}` must be ≥ 0")))
+        }
+        None if !mixture.is_empty() && !mixture.values().any(|w| *w > 0.0) => {
+            Err(don::kind::ParamError::on(
+                "mixture",
+                "every weight is 0: at least one comparison type needs a weight above 0 (or leave `mixture` out for the default)",
+            ))
+        }
         None => Ok(()),
     }
 }
@@ -42,24 +51,36 @@ pub fn check_mixture(mixture: &std::collections::BTreeMap<don::vocab::Comparison
 /// one's folder is `don_dataset::scene::names::scene_dir(index)`.
 #[cfg(don_worker)]
 pub fn scene_indices(input: &don::kind::InputArtifact) -> anyhow::Result<Vec<u64>> {
-    let parse = |n: &String| n.parse().map_err(|_| anyhow::anyhow!("unexpected scene folder `{n}` in input `{}`", input.stage));
+    let parse = |n: &String| {
+        n.parse().map_err(|_| {
+            anyhow::anyhow!("unexpected scene folder `{n}` in input `{}`", input.stage)
+        })
+    };
     input.list("scenes")?.iter().map(parse).collect()
 }
 
 /// A train artifact's network and its config, loaded on the device its config names, with libtorch's thread
 /// count set (evaluate, grasp).
 #[cfg(don_worker)]
-pub fn open_model(input: &don::kind::InputArtifact, torch_threads: u64) -> anyhow::Result<(don_learn::DenseObjectNet, don_learn::TrainConfig)> {
+pub fn open_model(
+    input: &don::kind::InputArtifact,
+    torch_threads: u64,
+) -> anyhow::Result<(don_learn::DenseObjectNet, don_learn::TrainConfig)> {
     tch::set_num_threads(torch_threads.max(1) as i32);
-    let cfg: don_learn::TrainConfig = serde_json::from_slice(&std::fs::read(input.path("config.json")?)?)?;
-    let mut net = don_learn::DenseObjectNet::new(&cfg.network, don_learn::resolve_device(cfg.device)?)?;
+    let cfg: don_learn::TrainConfig =
+        serde_json::from_slice(&std::fs::read(input.path("config.json")?)?)?;
+    let mut net =
+        don_learn::DenseObjectNet::new(&cfg.network, don_learn::resolve_device(cfg.device)?)?;
     net.load(&input.path("model.safetensors")?)?;
     Ok((net, cfg))
 }
 
 /// The network's descriptor image of an RGB image, pixel-major on the CPU.
 #[cfg(don_worker)]
-pub fn descriptor_image(net: &don_learn::DenseObjectNet, rgb: &don_learn::RgbImage) -> anyhow::Result<don_eval::metrics::Descriptors> {
+pub fn descriptor_image(
+    net: &don_learn::DenseObjectNet,
+    rgb: &don_learn::RgbImage,
+) -> anyhow::Result<don_eval::metrics::Descriptors> {
     let d = don_learn::train::descriptors(net, rgb); // [D, H, W]
     let (dim, h, w) = (d.size()[0] as usize, d.size()[1] as u32, d.size()[2] as u32);
     let hwd = d.permute([1, 2, 0]).contiguous().to_device(tch::Device::Cpu);

@@ -49,7 +49,10 @@ impl Params for SampleParams {
     fn validate(&self) -> Result<(), ParamError> {
         super::check_mixture(&self.mixture)?;
         if !self.mixture.values().any(|w| *w > 0.0) {
-            return Err(ParamError::on("mixture", "at least one comparison type needs a weight above 0"));
+            return Err(ParamError::on(
+                "mixture",
+                "at least one comparison type needs a weight above 0",
+            ));
         }
         Ok(())
     }
@@ -63,7 +66,13 @@ static INPUTS: [InputSlot; 4] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<SampleParams>("sample", 5, "Image pairs per comparison type with pixel matches through the reconstruction.", &INPUTS).with_outputs(&[Output::Matches]);
+    let def = KindDef::new::<SampleParams>(
+        "sample",
+        5,
+        "Image pairs per comparison type with pixel matches through the reconstruction.",
+        &INPUTS,
+    )
+    .with_outputs(&[Output::Matches]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run).with_report(run::report);
     def
@@ -84,9 +93,17 @@ mod run {
     use std::sync::atomic::{AtomicU64, Ordering};
 
     fn scenes(ctx: &StageCtx) -> anyhow::Result<Vec<SceneData>> {
-        let (collect, fuse, mask, down) = (ctx.input("collect")?, ctx.input("fuse")?, ctx.input("mask")?, ctx.input("downsample")?);
+        let (collect, fuse, mask, down) = (
+            ctx.input("collect")?,
+            ctx.input("fuse")?,
+            ctx.input("mask")?,
+            ctx.input("downsample")?,
+        );
         let roots = [collect.path(".")?, fuse.path(".")?, mask.path(".")?, down.path(".")?];
-        let out = super::super::scene_indices(collect)?.into_iter().map(|i| SceneData::open(i, &roots[0], &roots[1], &roots[2], &roots[3])).collect::<anyhow::Result<Vec<_>>>()?;
+        let out = super::super::scene_indices(collect)?
+            .into_iter()
+            .map(|i| SceneData::open(i, &roots[0], &roots[1], &roots[2], &roots[3]))
+            .collect::<anyhow::Result<Vec<_>>>()?;
         anyhow::ensure!(!out.is_empty(), "the collect input has no scenes");
         Ok(out)
     }
@@ -95,9 +112,18 @@ mod run {
         let data = scenes(ctx)?;
         let by_index: BTreeMap<u64, &SceneData> = data.iter().map(|s| (s.index, s)).collect();
         let cam = data[0].scene.camera;
-        let thresholds = PairParams { min_translation_m: p.min_translation_m, min_rotation_deg: p.min_rotation_deg };
-        let params = MatchParams { attempts: p.match_attempts as usize, depth_tolerance_m: p.depth_tolerance_m as f32, edge_margin_px: p.edge_margin_px as u32, ..MatchParams::default() };
-        let kinds: Vec<Comparison> = p.mixture.iter().filter(|(_, w)| **w > 0.0).map(|(k, _)| *k).collect();
+        let thresholds = PairParams {
+            min_translation_m: p.min_translation_m,
+            min_rotation_deg: p.min_rotation_deg,
+        };
+        let params = MatchParams {
+            attempts: p.match_attempts as usize,
+            depth_tolerance_m: p.depth_tolerance_m as f32,
+            edge_margin_px: p.edge_margin_px as u32,
+            ..MatchParams::default()
+        };
+        let kinds: Vec<Comparison> =
+            p.mixture.iter().filter(|(_, w)| **w > 0.0).map(|(k, _)| *k).collect();
         let total = kinds.len() as u64 * p.pairs_per_type;
         let done = AtomicU64::new(0);
         let progress = ctx.progress().clone();
@@ -125,12 +151,18 @@ mod run {
                     .collect::<anyhow::Result<Vec<_>>>()
             })?;
             let with = pairs.iter().filter(|x| x.matches > 0).count();
-            let mean = pairs.iter().map(|x| x.matches).sum::<usize>() as f64 / pairs.len().max(1) as f64;
-            println!("{kind}: {} pairs, {with} with matches, {mean:.0} matches per pair", pairs.len());
+            let mean =
+                pairs.iter().map(|x| x.matches).sum::<usize>() as f64 / pairs.len().max(1) as f64;
+            println!(
+                "{kind}: {} pairs, {with} with matches, {mean:.0} matches per pair",
+                pairs.len()
+            );
             if kind.has_matches() && with == 0 {
                 return Err(bad_input(format!(
                     "{kind}: none of {} pairs has a match (pixels of A's object mask that reproject onto B's rendered depth within depth_tolerance_m {} m, {} px from depth edges): check mask's masks (its log says how much of the frames they cover), the depth units and the poses (fuse's rendered depth against the raw), or loosen depth_tolerance_m and edge_margin_px",
-                    pairs.len(), p.depth_tolerance_m, p.edge_margin_px
+                    pairs.len(),
+                    p.depth_tolerance_m,
+                    p.edge_margin_px
                 )));
             }
             if kind.has_matches() && with * 2 < pairs.len() {
@@ -138,7 +170,14 @@ mod run {
             }
             pools.insert(kind, pairs);
         }
-        let out = Pools { format: 1, width: cam.width, height: cam.height, mask_matches: p.mask_matches, mixture: p.mixture.clone(), pools };
+        let out = Pools {
+            format: 1,
+            width: cam.width,
+            height: cam.height,
+            mask_matches: p.mask_matches,
+            mixture: p.mixture.clone(),
+            pools,
+        };
         std::fs::write(ctx.out_dir().join("pools.json"), serde_json::to_vec_pretty(&out)?)?;
         Ok(())
     }
@@ -157,7 +196,8 @@ mod run {
                 "fraction_hidden_or_off_surface_in_truth": t.share(t.hidden),
             });
             if pairs.iter().any(|p| p.overlay.is_some()) {
-                entry["fraction_under_overlay_in_truth"] = serde_json::json!(t.share(t.under_overlay));
+                entry["fraction_under_overlay_in_truth"] =
+                    serde_json::json!(t.share(t.under_overlay));
             }
             out.insert(kind.name().to_string(), entry);
         }

@@ -113,11 +113,22 @@ don::params! {
 impl Params for TrainParams {
     fn validate(&self) -> Result<(), ParamError> {
         if self.output_stride.is_some_and(|s| !self.backbone.output_strides().contains(&s)) {
-            return Err(ParamError::on("output_stride", format!("the {} backbone takes output_stride {:?}", self.backbone, self.backbone.output_strides())));
+            return Err(ParamError::on(
+                "output_stride",
+                format!(
+                    "the {} backbone takes output_stride {:?}",
+                    self.backbone,
+                    self.backbone.output_strides()
+                ),
+            ));
         }
         super::check_mixture(&self.mixture)?;
         // The ranges hold the rest (input_scale, steps, learning_rate, pixel_margin, the loss weights); a margin of 0 is no hinge.
-        for (name, margin) in [("margin", Some(self.margin)), ("margin_background", self.margin_background), ("margin_cross_object", self.margin_cross_object)] {
+        for (name, margin) in [
+            ("margin", Some(self.margin)),
+            ("margin_background", self.margin_background),
+            ("margin_cross_object", self.margin_cross_object),
+        ] {
             if margin.is_some_and(|m| m <= 0.0) {
                 return Err(ParamError::on(name, "must be above 0"));
             }
@@ -126,10 +137,21 @@ impl Params for TrainParams {
     }
 }
 
-static INPUTS: [InputSlot; 3] = [InputSlot::one("sample", "the pools of pairs and matches"), InputSlot::one("collect", "the scans the pools were drawn from (images)"), InputSlot::one("mask", "object masks (non-matches, domain randomisation)")];
+static INPUTS: [InputSlot; 3] = [
+    InputSlot::one("sample", "the pools of pairs and matches"),
+    InputSlot::one("collect", "the scans the pools were drawn from (images)"),
+    InputSlot::one("mask", "object masks (non-matches, domain randomisation)"),
+];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<TrainParams>("train", 6, "Trains the dense descriptor network with the pixelwise contrastive loss.", &INPUTS).with_threads(|p: &TrainParams| p.torch_threads).with_outputs(&[Output::Steps, Output::DescriptorPictures]);
+    let def = KindDef::new::<TrainParams>(
+        "train",
+        6,
+        "Trains the dense descriptor network with the pixelwise contrastive loss.",
+        &INPUTS,
+    )
+    .with_threads(|p: &TrainParams| p.torch_threads)
+    .with_outputs(&[Output::Steps, Output::DescriptorPictures]);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -141,44 +163,125 @@ pub(crate) mod run {
     use don::kind::StageCtx;
     use don::vocab::NonMatchRegion;
     use don_dataset::pools::Pools;
-    use don_learn::{LossConfig, NetworkConfig, PoolSampler, PoolSamplerConfig, StepRecord, TrainConfig, Trainer, augment::AugmentConfig, loss::PixelWeighting, outputs, train::{MixtureEntry, OptimizerConfig}};
+    use don_learn::{
+        LossConfig, NetworkConfig, PoolSampler, PoolSamplerConfig, StepRecord, TrainConfig,
+        Trainer,
+        augment::AugmentConfig,
+        loss::PixelWeighting,
+        outputs,
+        train::{MixtureEntry, OptimizerConfig},
+    };
 
     pub fn network_config(p: &TrainParams) -> NetworkConfig {
         // validate keeps output_stride to what the backbone can be built with.
-        let (backbone, output_stride) = (don_learn::Backbone::declared(p.backbone, p.small_width as i64), p.output_stride.unwrap_or(p.backbone.output_strides()[0]) as i64);
-        NetworkConfig { backbone, output_stride, input_scale: p.input_scale, ..NetworkConfig::paper(p.descriptor_dim as i64) }
+        let (backbone, output_stride) = (
+            don_learn::Backbone::declared(p.backbone, p.small_width as i64),
+            p.output_stride.unwrap_or(p.backbone.output_strides()[0]) as i64,
+        );
+        NetworkConfig {
+            backbone,
+            output_stride,
+            input_scale: p.input_scale,
+            ..NetworkConfig::paper(p.descriptor_dim as i64)
+        }
     }
 
     pub fn train_config(p: &TrainParams, pools: &Pools, seed: u64) -> anyhow::Result<TrainConfig> {
         let preset = p.preset.settings();
         if preset.needs_unmasked_matches && pools.mask_matches {
-            anyhow::bail!("preset `{}` trains on matches drawn over the whole image, but the sample stage drew them on the mask: set `mask_matches = false` on it", p.preset);
+            anyhow::bail!(
+                "preset `{}` trains on matches drawn over the whole image, but the sample stage drew them on the mask: set `mask_matches = false` on it",
+                p.preset
+            );
         }
-        let weights = if !p.mixture.is_empty() { p.mixture.clone() } else { preset.mixture.unwrap_or_else(|| pools.mixture.clone()) };
-        let mixture: Vec<MixtureEntry> = weights.into_iter().filter(|(_, w)| *w > 0.0).map(|(comparison, weight)| MixtureEntry { comparison, weight }).collect();
+        let weights = if !p.mixture.is_empty() {
+            p.mixture.clone()
+        } else {
+            preset.mixture.unwrap_or_else(|| pools.mixture.clone())
+        };
+        let mixture: Vec<MixtureEntry> = weights
+            .into_iter()
+            .filter(|(_, w)| *w > 0.0)
+            .map(|(comparison, weight)| MixtureEntry { comparison, weight })
+            .collect();
         if let Some(m) = mixture.iter().find(|m| !pools.pools.contains_key(&m.comparison)) {
-            anyhow::bail!("the mixture asks for {}, but the sample stage built no pool of it (add it to the sample stage's mixture)", m.comparison);
+            anyhow::bail!(
+                "the mixture asks for {}, but the sample stage built no pool of it (add it to the sample stage's mixture)",
+                m.comparison
+            );
         }
         let hard_negative_scaling = p.hard_negative_scaling.unwrap_or(preset.hard_negative_scaling);
-        let (match_weight, non_match_weight, on) = (p.match_loss_weight, p.non_match_loss_weight, |r| p.l2_pixel_loss_on.contains(&r));
-        let pixel_weighting = (!p.l2_pixel_loss_on.is_empty()).then(|| PixelWeighting { masked: on(NonMatchRegion::Masked), background: on(NonMatchRegion::Background), max_distance_px: p.pixel_margin });
+        let (match_weight, non_match_weight, on) =
+            (p.match_loss_weight, p.non_match_loss_weight, |r| p.l2_pixel_loss_on.contains(&r));
+        let pixel_weighting = (!p.l2_pixel_loss_on.is_empty()).then(|| PixelWeighting {
+            masked: on(NonMatchRegion::Masked),
+            background: on(NonMatchRegion::Background),
+            max_distance_px: p.pixel_margin,
+        });
         let margin_background = p.margin_background.unwrap_or(p.margin);
-        let (margin_cross_object, hard_negative_scaling_cross_object) = (p.margin_cross_object.unwrap_or(margin_background), p.hard_negative_scaling_cross_object);
-        let loss = LossConfig { margin_masked: p.margin, margin_background, margin_cross_object, hard_negative_scaling, hard_negative_scaling_cross_object, match_weight, non_match_weight, pixel_weighting, ..LossConfig::default() };
-        let augment = AugmentConfig { domain_randomize: p.domain_randomization.unwrap_or(preset.domain_randomization), rotate_180: p.rotate_180, photometric_jitter_ev: p.photometric_jitter_ev, ..AugmentConfig::default() };
-        let optimizer = OptimizerConfig { learning_rate: p.learning_rate, weight_decay: p.weight_decay, lr_decay_every: p.lr_decay_every, lr_decay_gamma: p.lr_decay, ..OptimizerConfig::default() };
-        let pretrained = (!p.pretrained.is_empty()).then(|| std::path::PathBuf::from(&p.pretrained));
+        let (margin_cross_object, hard_negative_scaling_cross_object) = (
+            p.margin_cross_object.unwrap_or(margin_background),
+            p.hard_negative_scaling_cross_object,
+        );
+        let loss = LossConfig {
+            margin_masked: p.margin,
+            margin_background,
+            margin_cross_object,
+            hard_negative_scaling,
+            hard_negative_scaling_cross_object,
+            match_weight,
+            non_match_weight,
+            pixel_weighting,
+            ..LossConfig::default()
+        };
+        let augment = AugmentConfig {
+            domain_randomize: p.domain_randomization.unwrap_or(preset.domain_randomization),
+            rotate_180: p.rotate_180,
+            photometric_jitter_ev: p.photometric_jitter_ev,
+            ..AugmentConfig::default()
+        };
+        let optimizer = OptimizerConfig {
+            learning_rate: p.learning_rate,
+            weight_decay: p.weight_decay,
+            lr_decay_every: p.lr_decay_every,
+            lr_decay_gamma: p.lr_decay,
+            ..OptimizerConfig::default()
+        };
+        let pretrained =
+            (!p.pretrained.is_empty()).then(|| std::path::PathBuf::from(&p.pretrained));
         let (steps, device, checkpoint_every) = (p.steps, p.device, p.checkpoint_every);
-        let (pairs_per_step, precision, channels_last, fused_loss) = (p.pairs_per_step, p.precision, p.channels_last, p.fused_loss);
-        Ok(TrainConfig { loss, augment, mixture, optimizer, steps, seed, device, checkpoint_every, pretrained, pairs_per_step, precision, channels_last, fused_loss, ..TrainConfig::paper(network_config(p)) })
+        let (pairs_per_step, precision, channels_last, fused_loss) =
+            (p.pairs_per_step, p.precision, p.channels_last, p.fused_loss);
+        Ok(TrainConfig {
+            loss,
+            augment,
+            mixture,
+            optimizer,
+            steps,
+            seed,
+            device,
+            checkpoint_every,
+            pretrained,
+            pairs_per_step,
+            precision,
+            channels_last,
+            fused_loss,
+            ..TrainConfig::paper(network_config(p))
+        })
     }
 
     /// The objects of the scenes the pools draw from (evaluate's keypoint mode tells seen objects from unseen by them).
-    fn trained_objects(pools: &Pools, collect: &don::kind::InputArtifact) -> anyhow::Result<std::collections::BTreeSet<String>> {
-        let scenes: std::collections::BTreeSet<u64> = pools.pools.values().flatten().flat_map(|p| [p.scene_a, p.scene_b]).collect();
+    fn trained_objects(
+        pools: &Pools,
+        collect: &don::kind::InputArtifact,
+    ) -> anyhow::Result<std::collections::BTreeSet<String>> {
+        let scenes: std::collections::BTreeSet<u64> =
+            pools.pools.values().flatten().flat_map(|p| [p.scene_a, p.scene_b]).collect();
         let mut objects = std::collections::BTreeSet::new();
         for s in scenes {
-            let scene = don_dataset::scene::Scene::open(collect.path(don_dataset::scene::names::scene_dir(s))?)?;
+            let scene = don_dataset::scene::Scene::open(
+                collect.path(don_dataset::scene::names::scene_dir(s))?,
+            )?;
             objects.extend(scene.objects.into_iter().map(|o| o.name));
         }
         Ok(objects)
@@ -186,28 +289,50 @@ pub(crate) mod run {
 
     pub fn run(p: TrainParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         tch::set_num_threads(p.torch_threads.max(1) as i32);
-        let counts = PoolSamplerConfig { max_matches: p.max_matches as usize, non_matches_per_match: p.non_matches_per_match as usize, blind_non_matches: p.blind_non_matches as usize };
-        let mut sampler = PoolSampler::new(ctx.input("sample")?.path(".")?, ctx.input("collect")?.path(".")?, ctx.input("mask")?.path(".")?, counts)?;
+        let counts = PoolSamplerConfig {
+            max_matches: p.max_matches as usize,
+            non_matches_per_match: p.non_matches_per_match as usize,
+            blind_non_matches: p.blind_non_matches as usize,
+        };
+        let mut sampler = PoolSampler::new(
+            ctx.input("sample")?.path(".")?,
+            ctx.input("collect")?.path(".")?,
+            ctx.input("mask")?.path(".")?,
+            counts,
+        )?;
         let cfg = train_config(&p, sampler.pools(), ctx.seed())?;
         // A pool without a match gives a loss with nothing to learn from (libtorch would fail on its gradient).
         for m in cfg.mixture.iter().filter(|m| m.comparison.has_matches()) {
             if sampler.pools().pools[&m.comparison].iter().all(|pair| pair.matches == 0) {
-                return Err(don::kind::bad_input(format!("the sample stage's {} pool has no match in any pair: nothing to learn from; check its log and mask's (the depth units, the up axis, the workspace box)", m.comparison)));
+                return Err(don::kind::bad_input(format!(
+                    "the sample stage's {} pool has no match in any pair: nothing to learn from; check its log and mask's (the depth units, the up axis, the workspace box)",
+                    m.comparison
+                )));
             }
         }
         std::fs::write(ctx.out_dir().join("config.json"), serde_json::to_vec_pretty(&cfg)?)?;
-        std::fs::write(ctx.out_dir().join(outputs::TRAINED_OBJECTS), serde_json::to_vec_pretty(&trained_objects(sampler.pools(), ctx.input("collect")?)?)?)?;
+        std::fs::write(
+            ctx.out_dir().join(outputs::TRAINED_OBJECTS),
+            serde_json::to_vec_pretty(&trained_objects(sampler.pools(), ctx.input("collect")?)?)?,
+        )?;
         let mut trainer = Trainer::new(cfg.clone(), Some(&ctx.scratch_dir()?.join("checkpoints")))?;
         println!("{}", outputs::start_message(&trainer));
         // steps.csv's rows as they come, for `don view` (a resumed run's start with the checkpoint's).
-        let mut live = ctx.live_rows(StepRecord::CSV_HEADER, trainer.records().iter().map(StepRecord::csv_row))?;
+        let mut live = ctx
+            .live_rows(StepRecord::CSV_HEADER, trainer.records().iter().map(StepRecord::csv_row))?;
         trainer.run(&mut sampler, &mut |r| {
             live.append(&r.csv_row());
             ctx.progress().set(r.step + 1, p.steps, &format!("loss {:.4}", r.loss));
             std::ops::ControlFlow::Continue(())
         })?;
         outputs::write_run(ctx.out_dir(), &trainer)?;
-        outputs::write_previews(&ctx.out_dir().join("descriptors"), &sampler, &trainer, &super::super::scene_indices(ctx.input("collect")?)?, p.preview_frames as usize)?;
+        outputs::write_previews(
+            &ctx.out_dir().join("descriptors"),
+            &sampler,
+            &trainer,
+            &super::super::scene_indices(ctx.input("collect")?)?,
+            p.preview_frames as usize,
+        )?;
         println!("{}", outputs::end_message(&trainer));
         Ok(())
     }

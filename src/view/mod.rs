@@ -61,7 +61,12 @@ pub fn new_token() -> String {
 pub fn serve(viewer: Viewer, port: u16, ready: impl FnOnce(&str)) -> Result<()> {
     let rt = tokio::runtime::Builder::new_current_thread().enable_io().build()?;
     rt.block_on(async move {
-        let listener = tokio::net::TcpListener::bind(("127.0.0.1", port)).await.map_err(|e| Error::usage_with_help(format!("cannot listen on 127.0.0.1:{port}: {e}"), "pick another --port, or 0 for any free one"))?;
+        let listener = tokio::net::TcpListener::bind(("127.0.0.1", port)).await.map_err(|e| {
+            Error::usage_with_help(
+                format!("cannot listen on 127.0.0.1:{port}: {e}"),
+                "pick another --port, or 0 for any free one",
+            )
+        })?;
         let addr = listener.local_addr()?;
         let url = format!("http://{addr}/{}/", viewer.token);
         ready(&url);
@@ -95,23 +100,36 @@ fn same_token(s: &Viewer, token: &str) -> bool {
 }
 
 /// A request whose path does not start with `/TOKEN/` is refused (403) before its handler.
-async fn guard(State(s): State<Shared>, req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+async fn guard(
+    State(s): State<Shared>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
     let path = req.uri().path();
     let token = path.strip_prefix('/').and_then(|p| p.split_once('/')).map_or("", |(t, _)| t);
     if !same_token(&s, token) {
-        return (StatusCode::FORBIDDEN, "refused: this URL needs the token `don view` printed\n").into_response();
+        return (StatusCode::FORBIDDEN, "refused: this URL needs the token `don view` printed\n")
+            .into_response();
     }
     next.run(req).await
 }
 
 async fn page() -> Response {
-    ([(header::CONTENT_TYPE, "text/html; charset=utf-8"), (header::CACHE_CONTROL, "no-store")], PAGE).into_response()
+    (
+        [(header::CONTENT_TYPE, "text/html; charset=utf-8"), (header::CACHE_CONTROL, "no-store")],
+        PAGE,
+    )
+        .into_response()
 }
 
 async fn pipeline(State(s): State<Shared>) -> Response {
     let s2 = s.clone();
     match tokio::task::spawn_blocking(move || model::pipeline_json(&s2)).await {
-        Ok(Ok(v)) => ([(header::CONTENT_TYPE, "application/json"), (header::CACHE_CONTROL, "no-store")], v.to_string()).into_response(),
+        Ok(Ok(v)) => (
+            [(header::CONTENT_TYPE, "application/json"), (header::CACHE_CONTROL, "no-store")],
+            v.to_string(),
+        )
+            .into_response(),
         Ok(Err(e)) => (StatusCode::UNPROCESSABLE_ENTITY, format!("{e}\n")).into_response(),
         Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, format!("{e}\n")).into_response(),
     }
@@ -128,7 +146,8 @@ pub fn live_file(cache: &Cache, key: &str) -> Option<PathBuf> {
 }
 
 fn plain_key(key: &str) -> Option<&str> {
-    (key.len() == 64 && key.bytes().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase())).then_some(key)
+    (key.len() == 64 && key.bytes().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()))
+        .then_some(key)
 }
 
 /// `root/rel` if `rel` is plain (no `..`, not absolute) and, symlinks resolved, a file inside `root`.
@@ -144,7 +163,14 @@ fn file_under(root: &Path, rel: &str) -> Option<PathBuf> {
 
 async fn vendor(UrlPath((_token, name)): UrlPath<(String, String)>) -> Response {
     match VENDOR.iter().find(|(n, _)| *n == name) {
-        Some((_, js)) => ([(header::CONTENT_TYPE, "text/javascript; charset=utf-8"), (header::CACHE_CONTROL, "private, max-age=86400")], *js).into_response(),
+        Some((_, js)) => (
+            [
+                (header::CONTENT_TYPE, "text/javascript; charset=utf-8"),
+                (header::CACHE_CONTROL, "private, max-age=86400"),
+            ],
+            *js,
+        )
+            .into_response(),
         None => not_found(),
     }
 }
@@ -158,32 +184,62 @@ fn content_type(p: &Path) -> &'static str {
     }
 }
 
-async fn file(State(s): State<Shared>, UrlPath((_token, key, rel)): UrlPath<(String, String, String)>) -> Response {
+async fn file(
+    State(s): State<Shared>,
+    UrlPath((_token, key, rel)): UrlPath<(String, String, String)>,
+) -> Response {
     let Some(path) = artifact_file(&s.cache, &key, &rel) else { return not_found() };
     match tokio::fs::read(&path).await {
         // Published artifacts never change under a key: the browser may keep them.
-        Ok(bytes) => ([(header::CONTENT_TYPE, content_type(&path)), (header::CACHE_CONTROL, "private, max-age=86400, immutable")], bytes).into_response(),
+        Ok(bytes) => (
+            [
+                (header::CONTENT_TYPE, content_type(&path)),
+                (header::CACHE_CONTROL, "private, max-age=86400, immutable"),
+            ],
+            bytes,
+        )
+            .into_response(),
         Err(_) => not_found(),
     }
 }
 
 /// The step rows of a stage being computed, as far as they are written (never cached:
 /// it grows, and is gone once the artifact is published).
-async fn live(State(s): State<Shared>, UrlPath((_token, key)): UrlPath<(String, String)>) -> Response {
+async fn live(
+    State(s): State<Shared>,
+    UrlPath((_token, key)): UrlPath<(String, String)>,
+) -> Response {
     let Some(path) = live_file(&s.cache, &key) else { return not_found() };
     match tokio::fs::read(&path).await {
-        Ok(bytes) => ([(header::CONTENT_TYPE, "text/plain; charset=utf-8"), (header::CACHE_CONTROL, "no-store")], bytes).into_response(),
+        Ok(bytes) => (
+            [
+                (header::CONTENT_TYPE, "text/plain; charset=utf-8"),
+                (header::CACHE_CONTROL, "no-store"),
+            ],
+            bytes,
+        )
+            .into_response(),
         Err(_) => not_found(),
     }
 }
 
 /// A 16-bit PNG (depth, masks) made visible: 8-bit grey, stretched from its
 /// smallest to its largest non-zero value (0, "nothing", stays black).
-async fn png8(State(s): State<Shared>, UrlPath((_token, key, rel)): UrlPath<(String, String, String)>) -> Response {
+async fn png8(
+    State(s): State<Shared>,
+    UrlPath((_token, key, rel)): UrlPath<(String, String, String)>,
+) -> Response {
     let Some(path) = artifact_file(&s.cache, &key, &rel) else { return not_found() };
     let made = tokio::task::spawn_blocking(move || model::visible_png(&path)).await;
     match made {
-        Ok(Ok(bytes)) => ([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "private, max-age=86400, immutable")], bytes).into_response(),
+        Ok(Ok(bytes)) => (
+            [
+                (header::CONTENT_TYPE, "image/png"),
+                (header::CACHE_CONTROL, "private, max-age=86400, immutable"),
+            ],
+            bytes,
+        )
+            .into_response(),
         _ => not_found(),
     }
 }
@@ -200,8 +256,14 @@ struct TruthQuery {
 
 async fn truth(State(s): State<Shared>, Query(q): Query<TruthQuery>) -> Response {
     let s2 = s.clone();
-    match tokio::task::spawn_blocking(move || model::true_match(&s2.registry, &s2.cache, &q.key, q.a, q.b, q.x, q.y)).await {
-        Ok(Some(v)) => ([(header::CONTENT_TYPE, "application/json")], v.to_string()).into_response(),
+    match tokio::task::spawn_blocking(move || {
+        model::true_match(&s2.registry, &s2.cache, &q.key, q.a, q.b, q.x, q.y)
+    })
+    .await
+    {
+        Ok(Some(v)) => {
+            ([(header::CONTENT_TYPE, "application/json")], v.to_string()).into_response()
+        }
         _ => not_found(),
     }
 }

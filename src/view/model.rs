@@ -17,7 +17,9 @@ const SHOWN: usize = 80;
 
 pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
     let (pipelines, suite) = match crate::spec::load(&v.file, &v.registry)? {
-        Declaration::Suite(s) => (s.variants.iter().map(|variant| variant.pipeline.clone()).collect(), Some(s)),
+        Declaration::Suite(s) => {
+            (s.variants.iter().map(|variant| variant.pipeline.clone()).collect(), Some(s))
+        }
         Declaration::Pipeline(p) => (vec![p], None),
     };
     let graph = Graph::build(pipelines, &v.registry);
@@ -37,13 +39,17 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
                     e["provenance"] = serde_json::to_value(prov).unwrap_or(Value::Null);
                     let def = &node.def;
                     // The path of a declared output the artifact holds (the page fetches it), else null.
-                    let holds = |output: Output| (def.writes(output) && dir.join(output.path()).is_file()).then_some(output.path());
+                    let holds = |output: Output| {
+                        (def.writes(output) && dir.join(output.path()).is_file())
+                            .then_some(output.path())
+                    };
                     let (shown, sets) = pictures(&dir, def);
                     e["pictures"] = json!(shown);
                     e["frame_sets"] = json!(sets);
                     e["tables"] = json!(tables(&dir, def));
                     e["frame_ids"] = frame_ids(&v.registry, &v.cache, prov);
-                    e["meshes"] = json!(if def.writes(Output::Mesh) { meshes(&dir) } else { Vec::new() });
+                    e["meshes"] =
+                        json!(if def.writes(Output::Mesh) { meshes(&dir) } else { Vec::new() });
                     e["descriptors"] = json!(holds(Output::Descriptors));
                     e["headline"] = json!(std::fs::read_to_string(dir.join(HEADLINE)).ok());
                     e["steps"] = json!(holds(Output::Steps));
@@ -55,8 +61,12 @@ pub fn pipeline_json(v: &Viewer) -> crate::error::Result<Value> {
                     // Its key once its inputs are published: someone may be computing it, its rows coming in.
                     if !key.is_empty() {
                         e["key"] = json!(key);
-                        e["computing"] = json!(v.cache.computing(key).map(|h| format!("pid {} on {}", h.pid, h.host)));
-                        e["live"] = json!(v.cache.scratch_path(key).join(crate::kind::LIVE_STEPS).is_file());
+                        e["computing"] = json!(
+                            v.cache.computing(key).map(|h| format!("pid {} on {}", h.pid, h.host))
+                        );
+                        e["live"] = json!(
+                            v.cache.scratch_path(key).join(crate::kind::LIVE_STEPS).is_file()
+                        );
                     }
                 }
             }
@@ -93,13 +103,24 @@ fn frame_kind(name: &str) -> String {
 /// PNGs and those past the shown ones, so each is one link away. `grey16`
 /// ones are served through `png8` (masks in colours).
 fn pictures(dir: &Path, def: &KindDef) -> (Vec<Value>, Vec<Value>) {
-    fn walk(dir: &Path, rel: &str, frame_folders: &[&str], out: &mut Vec<Value>, sets: &mut Vec<Value>, more: &mut Vec<String>) {
+    fn walk(
+        dir: &Path,
+        rel: &str,
+        frame_folders: &[&str],
+        out: &mut Vec<Value>,
+        sets: &mut Vec<Value>,
+        more: &mut Vec<String>,
+    ) {
         let Ok(rd) = std::fs::read_dir(dir) else { return };
-        let mut entries: Vec<_> = rd.filter_map(|e| e.ok()).map(|e| (e.file_name().to_string_lossy().into_owned(), e.path())).collect();
+        let mut entries: Vec<_> = rd
+            .filter_map(|e| e.ok())
+            .map(|e| (e.file_name().to_string_lossy().into_owned(), e.path()))
+            .collect();
         entries.sort_by(|a, b| a.0.cmp(&b.0));
         let per_frame = frame_folders.iter().any(|f| rel == *f || rel.ends_with(&format!("/{f}")));
         if per_frame {
-            let pngs: Vec<&(String, std::path::PathBuf)> = entries.iter().filter(|(n, p)| n.ends_with(".png") && p.is_file()).collect();
+            let pngs: Vec<&(String, std::path::PathBuf)> =
+                entries.iter().filter(|(n, p)| n.ends_with(".png") && p.is_file()).collect();
             let mut kinds: Vec<String> = pngs.iter().map(|(n, _)| frame_kind(n)).collect();
             kinds.sort_by_key(|k| (!k.contains("rgb"), k.clone()));
             kinds.dedup();
@@ -144,7 +165,11 @@ fn tables(dir: &Path, def: &KindDef) -> Vec<String> {
     let Ok(rd) = std::fs::read_dir(dir) else { return Vec::new() };
     let summary = def.writes(Output::Summary).then_some(Output::Summary.path());
     let is_table = |n: &str| n.ends_with(".csv") || Some(n) == summary || n == REPORT;
-    let mut out: Vec<String> = rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| is_table(n)).collect();
+    let mut out: Vec<String> = rd
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| is_table(n))
+        .collect();
     out.sort();
     out
 }
@@ -153,12 +178,23 @@ fn tables(dir: &Path, def: &KindDef) -> Vec<String> {
 /// of an import among its inputs, or it itself): `{scene: [id of frame 0, …]}`.
 fn frame_ids(registry: &Registry, cache: &Cache, prov: &crate::cache::Provenance) -> Value {
     let mut out = serde_json::Map::new();
-    let scenes = std::iter::once((prov.kind.as_str(), &prov.key)).chain(prov.inputs.iter().map(|i| (i.kind.as_str(), &i.key))).filter(|(kind, _)| writes_scenes(registry, kind));
+    let scenes = std::iter::once((prov.kind.as_str(), &prov.key))
+        .chain(prov.inputs.iter().map(|i| (i.kind.as_str(), &i.key)))
+        .filter(|(kind, _)| writes_scenes(registry, kind));
     for (_, key) in scenes {
-        let Ok(rd) = std::fs::read_dir(cache.artifact_path(key).join(Output::Scenes.path())) else { continue };
+        let Ok(rd) = std::fs::read_dir(cache.artifact_path(key).join(Output::Scenes.path())) else {
+            continue;
+        };
         for e in rd.filter_map(|e| e.ok()) {
-            let Ok(bytes) = std::fs::read(e.path().join(don_import::SOURCE_FRAMES)) else { continue };
-            let (Ok(v), Ok(scene)) = (serde_json::from_slice::<Value>(&bytes), e.file_name().to_string_lossy().parse::<u64>()) else { continue };
+            let Ok(bytes) = std::fs::read(e.path().join(don_import::SOURCE_FRAMES)) else {
+                continue;
+            };
+            let (Ok(v), Ok(scene)) = (
+                serde_json::from_slice::<Value>(&bytes),
+                e.file_name().to_string_lossy().parse::<u64>(),
+            ) else {
+                continue;
+            };
             out.insert(scene.to_string(), v["ids"].clone());
         }
     }
@@ -174,31 +210,73 @@ fn writes_scenes(registry: &Registry, kind: &str) -> bool {
 fn meshes(dir: &Path) -> Vec<String> {
     let (scenes, mesh) = (Output::Scenes.path(), Output::Mesh.path());
     let Ok(rd) = std::fs::read_dir(dir.join(scenes)) else { return Vec::new() };
-    let mut names: Vec<String> = rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let mut names: Vec<String> =
+        rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
     names.sort();
-    names.into_iter().map(|n| format!("{scenes}/{n}/{mesh}")).filter(|r| dir.join(r).is_file()).take(16).collect()
+    names
+        .into_iter()
+        .map(|n| format!("{scenes}/{n}/{mesh}"))
+        .filter(|r| dir.join(r).is_file())
+        .take(16)
+        .collect()
 }
 
 fn is_grey16(p: &Path) -> bool {
     let Ok(f) = std::fs::File::open(p) else { return false };
-    png::Decoder::new(std::io::BufReader::new(f)).read_info().is_ok_and(|r| r.info().color_type == png::ColorType::Grayscale && r.info().bit_depth == png::BitDepth::Sixteen)
+    png::Decoder::new(std::io::BufReader::new(f)).read_info().is_ok_and(|r| {
+        r.info().color_type == png::ColorType::Grayscale
+            && r.info().bit_depth == png::BitDepth::Sixteen
+    })
 }
 
 /// Object ids of masks: bright, apart from each other and from black (0, background).
-const MASK_COLOURS: [[u8; 3]; 8] = [[255, 221, 0], [0, 200, 255], [255, 64, 160], [64, 255, 96], [255, 128, 0], [160, 96, 255], [255, 255, 255], [0, 255, 200]];
+const MASK_COLOURS: [[u8; 3]; 8] = [
+    [255, 221, 0],
+    [0, 200, 255],
+    [255, 64, 160],
+    [64, 255, 96],
+    [255, 128, 0],
+    [160, 96, 255],
+    [255, 255, 255],
+    [0, 255, 200],
+];
 
 /// An 8-bit PNG of a 16-bit one: a mask (`*_mask.png`) with each object id
 /// in its own colour on black; anything else grey, stretched over its
 /// non-zero range (0, "nothing", black).
 pub fn visible_png(path: &Path) -> anyhow::Result<Vec<u8>> {
     let img = don_geometry::image::read_png_u16(path)?;
-    let mask = path.file_name().is_some_and(|n| n.to_string_lossy().ends_with(don_dataset::scene::names::MASK_SUFFIX));
+    let mask = path
+        .file_name()
+        .is_some_and(|n| n.to_string_lossy().ends_with(don_dataset::scene::names::MASK_SUFFIX));
     let (color, bytes): (png::ColorType, Vec<u8>) = if mask {
-        (png::ColorType::Rgb, img.data.iter().flat_map(|&v| if v == 0 { [0, 0, 0] } else { MASK_COLOURS[(v as usize - 1) % MASK_COLOURS.len()] }).collect())
+        (
+            png::ColorType::Rgb,
+            img.data
+                .iter()
+                .flat_map(|&v| {
+                    if v == 0 {
+                        [0, 0, 0]
+                    } else {
+                        MASK_COLOURS[(v as usize - 1) % MASK_COLOURS.len()]
+                    }
+                })
+                .collect(),
+        )
     } else {
-        let (lo, hi) = img.data.iter().filter(|&&v| v > 0).fold((u16::MAX, 0u16), |(l, h), &v| (l.min(v), h.max(v)));
+        let (lo, hi) = img
+            .data
+            .iter()
+            .filter(|&&v| v > 0)
+            .fold((u16::MAX, 0u16), |(l, h), &v| (l.min(v), h.max(v)));
         let span = (hi.saturating_sub(lo)).max(1) as f32;
-        (png::ColorType::Grayscale, img.data.iter().map(|&v| if v == 0 { 0 } else { (40.0 + 215.0 * (v - lo) as f32 / span) as u8 }).collect())
+        (
+            png::ColorType::Grayscale,
+            img.data
+                .iter()
+                .map(|&v| if v == 0 { 0 } else { (40.0 + 215.0 * (v - lo) as f32 / span) as u8 })
+                .collect(),
+        )
     };
     let mut out = Vec::new();
     {
@@ -213,11 +291,20 @@ pub fn visible_png(path: &Path) -> anyhow::Result<Vec<u8>> {
 /// Where pixel (x, y) of described frame `a` truly is in described frame `b`
 /// (`don_dataset::truth::exact_match`, evaluate's 3 mm), from the gt/ of the
 /// collect artifact the describe stage read; none without gt/ (imported scenes).
-pub fn true_match(registry: &Registry, cache: &Cache, key: &str, a: usize, b: usize, x: u32, y: u32) -> Option<Value> {
+pub fn true_match(
+    registry: &Registry,
+    cache: &Cache,
+    key: &str,
+    a: usize,
+    b: usize,
+    x: u32,
+    y: u32,
+) -> Option<Value> {
     let index_file = super::artifact_file(cache, key, Output::Descriptors.path())?;
     let index: Value = serde_json::from_slice(&std::fs::read(index_file).ok()?).ok()?;
     let prov = cache.read_provenance(key).ok()?;
-    let scenes = cache.artifact_path(&prov.inputs.iter().find(|i| writes_scenes(registry, &i.kind))?.key);
+    let scenes =
+        cache.artifact_path(&prov.inputs.iter().find(|i| writes_scenes(registry, &i.kind))?.key);
     let frame = |i: usize| -> Option<(u64, usize)> {
         let f = index["frames"].get(i)?;
         Some((f["scene"].as_u64()?, f["frame"].as_u64()? as usize))
@@ -232,7 +319,14 @@ pub fn true_match(registry: &Registry, cache: &Cache, key: &str, a: usize, b: us
     if x >= ta.camera.width || y >= ta.camera.height {
         return None;
     }
-    let m = don_dataset::truth::exact_match(&ta, &ta.frame(fa).ok()?, y * ta.camera.width + x, &tb, &tb.frame(fb).ok()?, 0.003);
+    let m = don_dataset::truth::exact_match(
+        &ta,
+        &ta.frame(fa).ok()?,
+        y * ta.camera.width + x,
+        &tb,
+        &tb.frame(fb).ok()?,
+        0.003,
+    );
     Some(match m {
         Some(p) => json!({ "x": p % tb.camera.width, "y": p / tb.camera.width }),
         None => json!({ "x": null, "y": null, "why": "not visible in that frame" }),

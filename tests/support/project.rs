@@ -67,16 +67,31 @@ impl Project {
     }
     pub fn ok(&self, args: &[&str]) -> String {
         let out = self.don(args);
-        assert!(out.status.success(), "don {args:?} failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "don {args:?} failed:\n{}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
         String::from_utf8_lossy(&out.stdout).into_owned()
     }
     /// Computations so far, as "stage text" lines.
     pub fn runs(&self) -> Vec<String> {
-        std::fs::read_to_string(self.path().join("runs.txt")).unwrap_or_default().lines().map(String::from).collect()
+        std::fs::read_to_string(self.path().join("runs.txt"))
+            .unwrap_or_default()
+            .lines()
+            .map(String::from)
+            .collect()
     }
     pub fn artifacts(&self) -> Vec<String> {
         let dir = self.path().join("cache/artifacts");
-        let mut v: Vec<String> = std::fs::read_dir(dir).map(|d| d.map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).filter(|n| !n.starts_with('.')).collect()).unwrap_or_default();
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .map(|d| {
+                d.map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                    .filter(|n| !n.starts_with('.'))
+                    .collect()
+            })
+            .unwrap_or_default();
         v.sort();
         v
     }

@@ -14,9 +14,17 @@ pub fn conf() -> PathBuf {
     static CONF: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     CONF.get_or_init(|| {
         let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/slurm-test-env");
-        let out = Command::new(script).arg("start").output().map_err(|e| format!("cannot run {script}: {e}"))?;
+        let out = Command::new(script)
+            .arg("start")
+            .output()
+            .map_err(|e| format!("cannot run {script}: {e}"))?;
         if !out.status.success() {
-            return Err(format!("{script} start failed ({}):\n{}{}", out.status, String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)));
+            return Err(format!(
+                "{script} start failed ({}):\n{}{}",
+                out.status,
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            ));
         }
         Ok(PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()))
     })
@@ -26,7 +34,11 @@ pub fn conf() -> PathBuf {
 
 /// A Slurm client command (squeue, scontrol, scancel) against the test cluster.
 pub fn client(program: &str, args: &[&str]) -> String {
-    let out = Command::new(program).args(args).env("SLURM_CONF", conf()).output().unwrap_or_else(|e| panic!("{program}: {e}"));
+    let out = Command::new(program)
+        .args(args)
+        .env("SLURM_CONF", conf())
+        .output()
+        .unwrap_or_else(|e| panic!("{program}: {e}"));
     assert!(out.status.success(), "{program} {args:?}: {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8_lossy(&out.stdout).into_owned()
 }

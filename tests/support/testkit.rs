@@ -24,7 +24,9 @@ fn main() {
     if std::env::args().nth(1).as_deref() == Some("run-job") {
         // The kinds' records of what ran are written outside the cache; the firewall lets them.
         let mut records = Vec::new();
-        for var in ["DON_TESTKIT_RUNS", "DON_TESTKIT_CLOCK", "DON_TESTKIT_THREADS", "DON_TESTKIT_PIDS"] {
+        for var in
+            ["DON_TESTKIT_RUNS", "DON_TESTKIT_CLOCK", "DON_TESTKIT_THREADS", "DON_TESTKIT_PIDS"]
+        {
             let Some(p) = std::env::var_os(var).map(std::path::PathBuf::from) else { continue };
             if var != "DON_TESTKIT_PIDS" {
                 let _ = std::fs::OpenOptions::new().create(true).append(true).open(&p);
@@ -35,5 +37,8 @@ fn main() {
         don::worker::main(&registry);
     }
     let exe = std::env::current_exe().expect("current exe");
-    std::process::exit(don::cli::main(registry, don::cli::WorkerCommand { program: exe, args: Vec::new() }));
+    std::process::exit(don::cli::main(
+        registry,
+        don::cli::WorkerCommand { program: exe, args: Vec::new() },
+    ));
 }

@@ -22,7 +22,15 @@ use std::sync::Once;
 pub type Rgb = [u8; 3];
 
 /// Distinct colours for series (colour-blind-safe Okabe–Ito order).
-pub const PALETTE: &[Rgb] = &[[0, 114, 178], [213, 94, 0], [0, 158, 115], [204, 121, 167], [230, 159, 0], [86, 180, 233], [0, 0, 0]];
+pub const PALETTE: &[Rgb] = &[
+    [0, 114, 178],
+    [213, 94, 0],
+    [0, 158, 115],
+    [204, 121, 167],
+    [230, 159, 0],
+    [86, 180, 233],
+    [0, 0, 0],
+];
 
 /// The colour of every chance baseline (drawn dashed).
 pub const CHANCE_GREY: Rgb = [128, 128, 128];
@@ -86,7 +94,12 @@ impl Axis {
     }
     /// Categories at 0..n (the range is set to [-0.5, n - 0.5]).
     pub fn categories(title: &str, names: Vec<String>) -> Axis {
-        Axis { title: title.into(), range: (-0.5, names.len() as f64 - 0.5), scale: Scale::Linear, categories: Some(names) }
+        Axis {
+            title: title.into(),
+            range: (-0.5, names.len() as f64 - 0.5),
+            scale: Scale::Linear,
+            categories: Some(names),
+        }
     }
 }
 
@@ -181,7 +194,8 @@ impl Image {
 
 /// Writes 8-bit RGB bytes as a PNG.
 pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
-    let f = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let f =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(f), width, height);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
@@ -195,7 +209,9 @@ fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // The embedded font is valid TrueType; failing here is a build defect.
-        plotters::style::register_font(FAMILY, FontStyle::Normal, dejavu::sans::regular()).map_err(|_| ()).expect("the embedded DejaVu Sans loads");
+        plotters::style::register_font(FAMILY, FontStyle::Normal, dejavu::sans::regular())
+            .map_err(|_| ())
+            .expect("the embedded DejaVu Sans loads");
     });
 }
 
@@ -248,8 +264,16 @@ impl Figure {
             if x.scale == Scale::Log {
                 bail!("panel `{}`: a log-scaled x axis is not supported", p.title);
             }
-            if !(x.range.1 > x.range.0) || !(y.range.1 > y.range.0) || (y.scale == Scale::Log && y.range.0 <= 0.0) {
-                bail!("panel `{}`: empty or invalid axis range x {:?}, y {:?}", p.title, x.range, y.range);
+            if !(x.range.1 > x.range.0)
+                || !(y.range.1 > y.range.0)
+                || (y.scale == Scale::Log && y.range.0 <= 0.0)
+            {
+                bail!(
+                    "panel `{}`: empty or invalid axis range x {:?}, y {:?}",
+                    p.title,
+                    x.range,
+                    y.range
+                );
             }
         }
         let (w, h) = (self.width, self.height);
@@ -258,7 +282,12 @@ impl Figure {
         {
             let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
             root.fill(&WHITE).map_err(plot_err)?;
-            let body = if self.title.is_empty() { root.clone() } else { root.titled(&self.title, (FAMILY, 24).into_font().color(&BLACK)).map_err(plot_err)? };
+            let body = if self.title.is_empty() {
+                root.clone()
+            } else {
+                root.titled(&self.title, (FAMILY, 24).into_font().color(&BLACK))
+                    .map_err(plot_err)?
+            };
             let areas = body.split_evenly((self.panels.len(), 1));
             for (p, area) in self.panels.iter().zip(&areas) {
                 let (lo, hi) = p.y.range;
@@ -300,7 +329,11 @@ where
     let x_fmt = move |v: &f64| match &cats {
         Some(names) => {
             let i = v.round();
-            if (v - i).abs() < 1e-6 && i >= 0.0 { names.get(i as usize).cloned().unwrap_or_default() } else { String::new() }
+            if (v - i).abs() < 1e-6 && i >= 0.0 {
+                names.get(i as usize).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
         }
         None => tick_label_in(*v, (p.x.range.1 - p.x.range.0).abs()),
     };
@@ -330,8 +363,13 @@ where
         let c = color(s.color);
         let style = ShapeStyle { color: c.to_rgba(), filled: true, stroke_width: 2 };
         let pieces: Vec<Vec<(f64, f64)>> = match s.mark {
-            Mark::Dots(_) => vec![s.points.iter().copied().filter(|&q| inside(to_plot(q), bounds)).collect()],
-            _ => clip_polyline(&s.points.iter().map(|&q| to_plot(q)).collect::<Vec<_>>(), bounds).into_iter().map(|v| v.into_iter().map(from_plot).collect()).collect(),
+            Mark::Dots(_) => {
+                vec![s.points.iter().copied().filter(|&q| inside(to_plot(q), bounds)).collect()]
+            }
+            _ => clip_polyline(&s.points.iter().map(|&q| to_plot(q)).collect::<Vec<_>>(), bounds)
+                .into_iter()
+                .map(|v| v.into_iter().map(from_plot).collect())
+                .collect(),
         };
         let named = !s.name.is_empty();
         // A series wholly outside the box still gets its legend entry.
@@ -339,8 +377,12 @@ where
         for (i, piece) in pieces.into_iter().enumerate() {
             let a = match s.mark {
                 Mark::Line => chart.draw_series(LineSeries::new(piece, style)).map_err(plot_err)?,
-                Mark::Dashed => chart.draw_series(DashedLineSeries::new(piece, 8, 5, style)).map_err(plot_err)?,
-                Mark::Dots(r) => chart.draw_series(piece.into_iter().map(|q| Circle::new(q, r, c.filled()))).map_err(plot_err)?,
+                Mark::Dashed => chart
+                    .draw_series(DashedLineSeries::new(piece, 8, 5, style))
+                    .map_err(plot_err)?,
+                Mark::Dots(r) => chart
+                    .draw_series(piece.into_iter().map(|q| Circle::new(q, r, c.filled())))
+                    .map_err(plot_err)?,
             };
             if i > 0 || !named {
                 continue;
@@ -348,8 +390,14 @@ where
             let thick = style.stroke_width(3);
             let a = a.label(&s.name);
             match s.mark {
-                Mark::Line => a.legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], thick)),
-                Mark::Dashed => a.legend(move |(x, y)| EmptyElement::at((x, y)) + PathElement::new(vec![(0, 0), (9, 0)], thick) + PathElement::new(vec![(15, 0), (24, 0)], thick)),
+                Mark::Line => {
+                    a.legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], thick))
+                }
+                Mark::Dashed => a.legend(move |(x, y)| {
+                    EmptyElement::at((x, y))
+                        + PathElement::new(vec![(0, 0), (9, 0)], thick)
+                        + PathElement::new(vec![(15, 0), (24, 0)], thick)
+                }),
                 Mark::Dots(_) => a.legend(move |(x, y)| Circle::new((x + 12, y), 5, c.filled())),
             };
         }
@@ -373,7 +421,13 @@ where
             .map_err(plot_err)?;
     }
     let (xr, yr) = chart.plotting_area().get_pixel_range();
-    Ok(PlotBox { x_px: (xr.start, xr.end - 1), y_px: (yr.start, yr.end - 1), x_range: p.x.range, y_range: p.y.range, y_scale: p.y.scale })
+    Ok(PlotBox {
+        x_px: (xr.start, xr.end - 1),
+        y_px: (yr.start, yr.end - 1),
+        x_range: p.x.range,
+        y_range: p.y.range,
+        y_scale: p.y.scale,
+    })
 }
 
 fn inside((x, y): (f64, f64), ((x0, y0), (x1, y1)): ((f64, f64), (f64, f64))) -> bool {
@@ -382,7 +436,10 @@ fn inside((x, y): (f64, f64), ((x0, y0), (x1, y1)): ((f64, f64), (f64, f64))) ->
 
 /// The parts of a polyline inside the box (Liang–Barsky per segment);
 /// non-finite points break the line.
-pub fn clip_polyline(points: &[(f64, f64)], ((x0, y0), (x1, y1)): ((f64, f64), (f64, f64))) -> Vec<Vec<(f64, f64)>> {
+pub fn clip_polyline(
+    points: &[(f64, f64)],
+    ((x0, y0), (x1, y1)): ((f64, f64), (f64, f64)),
+) -> Vec<Vec<(f64, f64)>> {
     let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
     let mut open = false;
     let finite = |q: &(f64, f64)| q.0.is_finite() && q.1.is_finite();
@@ -430,7 +487,10 @@ pub fn clip_polyline(points: &[(f64, f64)], ((x0, y0), (x1, y1)): ((f64, f64), (
 
 /// A range covering the finite `values` with `pad` (a fraction of the span) on each side.
 pub fn padded_range(values: impl IntoIterator<Item = f64>, pad: f64) -> (f64, f64) {
-    let (lo, hi) = values.into_iter().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = values
+        .into_iter()
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -440,7 +500,10 @@ pub fn padded_range(values: impl IntoIterator<Item = f64>, pad: f64) -> (f64, f6
 
 /// A log-axis range covering the positive finite `values`, out to whole powers of ten.
 pub fn log_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = values.into_iter().filter(|v| v.is_finite() && *v > 0.0).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = values
+        .into_iter()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
     if !lo.is_finite() {
         return (0.1, 1.0);
     }
@@ -464,25 +527,37 @@ pub fn sheet(title: &str, tiles: &[Tile], columns: usize, legend: &[(Rgb, &str)]
     if tiles.is_empty() || columns == 0 {
         bail!("sheet `{title}` has no tiles");
     }
-    let (cell_w, cell_h) = (tiles.iter().map(|t| t.width).max().unwrap_or(0) + 12, tiles.iter().map(|t| t.height).max().unwrap_or(0) + 28);
+    let (cell_w, cell_h) = (
+        tiles.iter().map(|t| t.width).max().unwrap_or(0) + 12,
+        tiles.iter().map(|t| t.height).max().unwrap_or(0) + 28,
+    );
     let rows = tiles.len().div_ceil(columns) as u32;
     let (top, legend_h) = (40u32, 26 * legend.len().div_ceil(3).max(1) as u32 + 10);
     let (w, h) = (cell_w * columns.min(tiles.len()) as u32 + 12, top + rows * cell_h + legend_h);
     let mut rgb = vec![255u8; (w * h * 3) as usize];
-    let origin = |i: usize| (12 + (i % columns) as u32 * cell_w, top + (i / columns) as u32 * cell_h + 22);
+    let origin =
+        |i: usize| (12 + (i % columns) as u32 * cell_w, top + (i / columns) as u32 * cell_h + 22);
     for (i, t) in tiles.iter().enumerate() {
         if t.rgb.len() != (t.width * t.height * 3) as usize {
-            bail!("sheet `{title}`: tile `{}` has {} bytes for {}×{} RGB", t.caption, t.rgb.len(), t.width, t.height);
+            bail!(
+                "sheet `{title}`: tile `{}` has {} bytes for {}×{} RGB",
+                t.caption,
+                t.rgb.len(),
+                t.width,
+                t.height
+            );
         }
         let (x0, y0) = origin(i);
         for y in 0..t.height {
             let (src, dst) = ((y * t.width * 3) as usize, (((y0 + y) * w + x0) * 3) as usize);
-            rgb[dst..dst + (t.width * 3) as usize].copy_from_slice(&t.rgb[src..src + (t.width * 3) as usize]);
+            rgb[dst..dst + (t.width * 3) as usize]
+                .copy_from_slice(&t.rgb[src..src + (t.width * 3) as usize]);
         }
     }
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        root.draw_text(title, &(FAMILY, 22).into_font().color(&BLACK), (12, 10)).map_err(plot_err)?;
+        root.draw_text(title, &(FAMILY, 22).into_font().color(&BLACK), (12, 10))
+            .map_err(plot_err)?;
         let caption = (FAMILY, 14).into_font().color(&BLACK);
         for (i, t) in tiles.iter().enumerate() {
             let (x0, y0) = origin(i);
@@ -492,9 +567,12 @@ pub fn sheet(title: &str, tiles: &[Tile], columns: usize, legend: &[(Rgb, &str)]
         let key_w = (w as i32 - 24) / 3;
         for (i, (c, text)) in legend.iter().enumerate() {
             let (x, y) = (12 + (i % 3) as i32 * key_w, y_legend + (i / 3) as i32 * 26);
-            root.draw(&Rectangle::new([(x, y + 3), (x + 14, y + 17)], color(*c).filled())).map_err(plot_err)?;
-            root.draw(&Rectangle::new([(x, y + 3), (x + 14, y + 17)], BLACK.stroke_width(1))).map_err(plot_err)?;
-            root.draw_text(text, &(FAMILY, 14).into_font().color(&BLACK), (x + 20, y + 3)).map_err(plot_err)?;
+            root.draw(&Rectangle::new([(x, y + 3), (x + 14, y + 17)], color(*c).filled()))
+                .map_err(plot_err)?;
+            root.draw(&Rectangle::new([(x, y + 3), (x + 14, y + 17)], BLACK.stroke_width(1)))
+                .map_err(plot_err)?;
+            root.draw_text(text, &(FAMILY, 14).into_font().color(&BLACK), (x + 20, y + 3))
+                .map_err(plot_err)?;
         }
         root.present().map_err(plot_err)?;
     }

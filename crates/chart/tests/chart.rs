@@ -1,4 +1,6 @@
-use don_chart::{Axis, Figure, PALETTE, Panel, Series, clip_polyline, log_range, tick_label, tick_label_in};
+use don_chart::{
+    Axis, Figure, PALETTE, Panel, Series, clip_polyline, log_range, tick_label, tick_label_in,
+};
 
 fn count(img: &don_chart::Image, c: [u8; 3], keep: impl Fn(i32, i32) -> bool) -> usize {
     let mut n = 0;
@@ -18,32 +20,59 @@ fn a_line_is_cut_where_it_leaves_the_box_not_pinned_to_the_border() {
     let pieces = clip_polyline(&[(0.0, 0.0), (2.0, 1.0), (3.0, 1.0)], ((0.0, 0.0), (1.0, 1.0)));
     assert_eq!(pieces, vec![vec![(0.0, 0.0), (1.0, 0.5)]]);
     // Out and back in: two pieces; a NaN breaks the line.
-    let pieces = clip_polyline(&[(0.5, 0.5), (0.5, 2.0), (0.0, 0.0), (f64::NAN, 0.0), (0.0, 0.0), (0.1, 0.1)], ((0.0, 0.0), (1.0, 1.0)));
-    assert_eq!(pieces, vec![vec![(0.5, 0.5), (0.5, 1.0)], vec![(0.25, 1.0), (0.0, 0.0)], vec![(0.0, 0.0), (0.1, 0.1)]]);
+    let pieces = clip_polyline(
+        &[(0.5, 0.5), (0.5, 2.0), (0.0, 0.0), (f64::NAN, 0.0), (0.0, 0.0), (0.1, 0.1)],
+        ((0.0, 0.0), (1.0, 1.0)),
+    );
+    assert_eq!(
+        pieces,
+        vec![
+            vec![(0.5, 0.5), (0.5, 1.0)],
+            vec![(0.25, 1.0), (0.0, 0.0)],
+            vec![(0.0, 0.0), (0.1, 0.1)]
+        ]
+    );
 }
 
 #[test]
 fn a_chart_draws_its_series_where_the_data_says_and_nothing_outside_the_box() {
     // The diagonal, running on to x = 3 past the right edge at x = 1.
-    let p = Panel::new("CDF", Axis::linear("error (px)", (0.0, 1.0)), Axis::linear("fraction", (0.0, 1.0))).with(Series::line("", PALETTE[0], vec![(0.0, 0.0), (1.0, 1.0), (3.0, 1.0)]));
+    let p = Panel::new(
+        "CDF",
+        Axis::linear("error (px)", (0.0, 1.0)),
+        Axis::linear("fraction", (0.0, 1.0)),
+    )
+    .with(Series::line("", PALETTE[0], vec![(0.0, 0.0), (1.0, 1.0), (3.0, 1.0)]));
     let img = Figure::single(p, 400, 300).render().unwrap();
     let b = &img.boxes[0];
-    let near = |(px, py): (i32, i32)| (-2..=2).any(|d: i32| (-2..=2).any(|e: i32| img.pixel(px + d, py + e) == PALETTE[0]));
+    let near = |(px, py): (i32, i32)| {
+        (-2..=2).any(|d: i32| (-2..=2).any(|e: i32| img.pixel(px + d, py + e) == PALETTE[0]))
+    };
     assert!(near(b.to_pixel(0.5, 0.5)), "the diagonal passes through (0.5, 0.5)");
     assert!(!near(b.to_pixel(0.5, 0.9)), "and not through (0.5, 0.9)");
-    assert_eq!(count(&img, PALETTE[0], |x, y| !b.contains((x, y)) && x > b.x_px.1 + 2), 0, "nothing right of the box");
+    assert_eq!(
+        count(&img, PALETTE[0], |x, y| !b.contains((x, y)) && x > b.x_px.1 + 2),
+        0,
+        "nothing right of the box"
+    );
 }
 
 #[test]
 fn a_chance_series_is_grey_and_dashed() {
-    let p = Panel::new("CDF", Axis::linear("x (px)", (0.0, 1.0)), Axis::linear("y", (0.0, 1.0))).with(Series::chance("", vec![(0.0, 0.5), (1.0, 0.5)]));
+    let p = Panel::new("CDF", Axis::linear("x (px)", (0.0, 1.0)), Axis::linear("y", (0.0, 1.0)))
+        .with(Series::chance("", vec![(0.0, 0.5), (1.0, 0.5)]));
     let img = Figure::single(p, 400, 300).render().unwrap();
     let b = &img.boxes[0];
     let (_, y) = b.to_pixel(0.0, 0.5);
     // Along the line, grey and gaps alternate.
-    let on: Vec<bool> = (b.x_px.0 + 2..b.x_px.1 - 2).map(|x| (-1..=1).any(|e| img.pixel(x, y + e) == don_chart::CHANCE_GREY)).collect();
+    let on: Vec<bool> = (b.x_px.0 + 2..b.x_px.1 - 2)
+        .map(|x| (-1..=1).any(|e| img.pixel(x, y + e) == don_chart::CHANCE_GREY))
+        .collect();
     let switches = on.windows(2).filter(|w| w[0] != w[1]).count();
-    assert!(on.iter().filter(|v| **v).count() > on.len() / 3 && switches > 10, "dashed: {switches} switches");
+    assert!(
+        on.iter().filter(|v| **v).count() > on.len() / 3 && switches > 10,
+        "dashed: {switches} switches"
+    );
 }
 
 #[test]
@@ -63,5 +92,11 @@ fn ticks_read_as_short_numbers_and_log_ranges_cover_whole_decades() {
 #[test]
 fn a_figure_refuses_an_empty_range() {
     let p = Panel::new("t", Axis::linear("x", (1.0, 1.0)), Axis::linear("y", (0.0, 1.0)));
-    assert!(Figure::single(p, 300, 200).render().unwrap_err().to_string().contains("invalid axis range"));
+    assert!(
+        Figure::single(p, 300, 200)
+            .render()
+            .unwrap_err()
+            .to_string()
+            .contains("invalid axis range")
+    );
 }

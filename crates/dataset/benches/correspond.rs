@@ -11,7 +11,9 @@
 //! The authors' CPU implementation measured 2.3 ms (search) and 40 ms
 //! (non-matches) per pair on this kind of machine (issue 5).
 
-use don_dataset::correspond::{Match, MatchParams, NonMatchParams, PixelSet, Regions, View, find_matches, sample_non_matches};
+use don_dataset::correspond::{
+    Match, MatchParams, NonMatchParams, PixelSet, Regions, View, find_matches, sample_non_matches,
+};
 use don_dataset::rng::SplitMix64;
 use don_geometry::camera::{Intrinsics, Pose, look_at};
 use don_geometry::image::DepthImage;
@@ -20,7 +22,13 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use std::time::Instant;
 
-fn visible_truth(scene: &SyntheticScene, k: &Intrinsics, a: &Pose, b: &Pose, idx: u32) -> Option<(f64, f64)> {
+fn visible_truth(
+    scene: &SyntheticScene,
+    k: &Intrinsics,
+    a: &Pose,
+    b: &Pose,
+    idx: u32,
+) -> Option<(f64, f64)> {
     let o = Point3::from(a.translation.vector);
     let d = a.rotation * k.ray((idx % k.width) as f64, (idx / k.width) as f64);
     let (t, _) = scene.intersect(&o, &d)?;
@@ -32,7 +40,13 @@ fn visible_truth(scene: &SyntheticScene, k: &Intrinsics, a: &Pose, b: &Pose, idx
 }
 
 /// The authors' rule, for comparison only.
-fn authors_rule(a: View, b: View, from: &PixelSet, attempts: usize, rng: &mut SplitMix64) -> Vec<Match> {
+fn authors_rule(
+    a: View,
+    b: View,
+    from: &PixelSet,
+    attempts: usize,
+    rng: &mut SplitMix64,
+) -> Vec<Match> {
     let a_to_b = b.camera_to_world.inverse() * a.camera_to_world;
     let mut out = Vec::new();
     for _ in 0..attempts {
@@ -59,7 +73,14 @@ fn authors_rule(a: View, b: View, from: &PixelSet, attempts: usize, rng: &mut Sp
 }
 
 fn precision(scene: &SyntheticScene, k: &Intrinsics, a: &Pose, b: &Pose, m: &[Match]) -> f64 {
-    let ok = m.iter().filter(|m| visible_truth(scene, k, a, b, m.a).is_some_and(|t| ((m.b % k.width) as f64 - t.0).hypot((m.b / k.width) as f64 - t.1) <= 2.0)).count();
+    let ok = m
+        .iter()
+        .filter(|m| {
+            visible_truth(scene, k, a, b, m.a).is_some_and(|t| {
+                ((m.b % k.width) as f64 - t.0).hypot((m.b / k.width) as f64 - t.1) <= 2.0
+            })
+        })
+        .count();
     ok as f64 / m.len().max(1) as f64
 }
 
@@ -86,7 +107,12 @@ struct Input<'a> {
 /// each timed: called from this (non-pool) thread, or from inside the pool
 /// as the sample stage calls it. The non-matches between searches also push
 /// the search's images out of cache, as other work does in a real run.
-fn time_one_pair(pool: &rayon::ThreadPool, inside: bool, input: Input, reps: u64) -> (Vec<f64>, Vec<f64>, usize) {
+fn time_one_pair(
+    pool: &rayon::ThreadPool,
+    inside: bool,
+    input: Input,
+    reps: u64,
+) -> (Vec<f64>, Vec<f64>, usize) {
     let Input { a, b, from, params, regions } = input;
     let mut search = Vec::new();
     let mut non = Vec::new();
@@ -94,10 +120,16 @@ fn time_one_pair(pool: &rayon::ThreadPool, inside: bool, input: Input, reps: u64
     let mut one = |rep: u64, search: &mut Vec<f64>| {
         let mut rng = SplitMix64::new(rep);
         let t = Instant::now();
-        let matches = if inside { find_matches(a, b, from, params, &mut rng) } else { pool.install(|| find_matches(a, b, from, params, &mut rng)) };
+        let matches = if inside {
+            find_matches(a, b, from, params, &mut rng)
+        } else {
+            pool.install(|| find_matches(a, b, from, params, &mut rng))
+        };
         search.push(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
-        let nm = pool.install(|| sample_non_matches(&matches, regions, &NonMatchParams::default(), &mut rng));
+        let nm = pool.install(|| {
+            sample_non_matches(&matches, regions, &NonMatchParams::default(), &mut rng)
+        });
         non.push(t.elapsed().as_secs_f64() * 1e3);
         nm_count = nm.len();
     };
@@ -124,26 +156,61 @@ fn main() {
     let ring: Vec<(Pose, DepthImage, _)> = (0..8)
         .map(|i| {
             let phi = i as f64 * std::f64::consts::TAU / 8.0;
-            let pose = look_at(&Point3::new(0.45 * phi.cos(), 0.45 * phi.sin(), 0.3 + 0.05 * (i % 2) as f64), &target, &Vector3::z()).unwrap();
+            let pose = look_at(
+                &Point3::new(0.45 * phi.cos(), 0.45 * phi.sin(), 0.3 + 0.05 * (i % 2) as f64),
+                &target,
+                &Vector3::z(),
+            )
+            .unwrap();
             let (d, m) = scene.render(&k, &pose);
             (pose, d, m)
         })
         .collect();
-    let ring_pairs: Vec<(usize, usize)> = (0..8).flat_map(|i| [(i, (i + 1) % 8), (i, (i + 2) % 8), (i, (i + 3) % 8)]).collect();
-    let pools: Vec<(usize, rayon::ThreadPool)> = [rayon::current_num_threads(), 1].into_iter().map(|n| (n, rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap())).collect();
+    let ring_pairs: Vec<(usize, usize)> =
+        (0..8).flat_map(|i| [(i, (i + 1) % 8), (i, (i + 2) % 8), (i, (i + 3) % 8)]).collect();
+    let pools: Vec<(usize, rayon::ThreadPool)> = [rayon::current_num_threads(), 1]
+        .into_iter()
+        .map(|n| (n, rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap()))
+        .collect();
     // The sample stage's default edge margin is 2 (`sample.edge_margin_px`); 1 is MatchParams' default.
     let configs = [("on mask A", true, 2), ("on mask A", true, 1), ("whole image", false, 2)];
     for (label, on_mask, margin) in configs {
-        let from = if on_mask { PixelSet::from_mask(&ma, |m| m > 0) } else { PixelSet::whole(k.width, k.height) };
+        let from = if on_mask {
+            PixelSet::from_mask(&ma, |m| m > 0)
+        } else {
+            PixelSet::whole(k.width, k.height)
+        };
         let params = MatchParams { edge_margin_px: margin, ..MatchParams::default() };
         let regions = Regions::from_mask(&mb);
         let matches = find_matches(va, vb, &from, &params, &mut SplitMix64::new(0));
-        println!("{label}, edge margin {margin} px: 10000 attempts -> {} matches, precision {:.4} (within 2 px of ray-cast truth)", matches.len(), precision(&scene, &k, &pa, &pb, &matches));
-        let froms: Vec<PixelSet> = ring.iter().map(|(_, _, m)| if on_mask { PixelSet::from_mask(m, |v| v > 0) } else { PixelSet::whole(k.width, k.height) }).collect();
+        println!(
+            "{label}, edge margin {margin} px: 10000 attempts -> {} matches, precision {:.4} (within 2 px of ray-cast truth)",
+            matches.len(),
+            precision(&scene, &k, &pa, &pb, &matches)
+        );
+        let froms: Vec<PixelSet> = ring
+            .iter()
+            .map(|(_, _, m)| {
+                if on_mask {
+                    PixelSet::from_mask(m, |v| v > 0)
+                } else {
+                    PixelSet::whole(k.width, k.height)
+                }
+            })
+            .collect();
         for (threads, pool) in &pools {
             for inside in [false, true] {
-                let (search, non, nm_count) = time_one_pair(pool, inside, Input { a: va, b: vb, from: &from, params: &params, regions: &regions }, 1000);
-                let caller = if inside { "from a pool worker, as `sample` calls it" } else { "from outside the pool" };
+                let (search, non, nm_count) = time_one_pair(
+                    pool,
+                    inside,
+                    Input { a: va, b: vb, from: &from, params: &params, regions: &regions },
+                    1000,
+                );
+                let caller = if inside {
+                    "from a pool worker, as `sample` calls it"
+                } else {
+                    "from outside the pool"
+                };
                 println!(
                     "  {threads} thread(s), one pair at a time, {caller}: search median {:.3} ms (min {:.3}); non-matches ({nm_count}, 150/match) median {:.3} ms (min {:.3})",
                     median_ms(search.clone()),
@@ -161,21 +228,39 @@ fn main() {
                         .into_par_iter()
                         .map(|i| {
                             let (ia, ib) = ring_pairs[i % ring_pairs.len()];
-                            let a = View { k: &k, camera_to_world: &ring[ia].0, depth: &ring[ia].1 };
-                            let b = View { k: &k, camera_to_world: &ring[ib].0, depth: &ring[ib].1 };
-                            find_matches(a, b, &froms[ia], &params, &mut SplitMix64::new(round * 1000 + i as u64)).len()
+                            let a =
+                                View { k: &k, camera_to_world: &ring[ia].0, depth: &ring[ia].1 };
+                            let b =
+                                View { k: &k, camera_to_world: &ring[ib].0, depth: &ring[ib].1 };
+                            find_matches(
+                                a,
+                                b,
+                                &froms[ia],
+                                &params,
+                                &mut SplitMix64::new(round * 1000 + i as u64),
+                            )
+                            .len()
                         })
                         .sum()
                 });
                 per_pair.push(t.elapsed().as_secs_f64() * 1e3 / (ring_pairs.len() * 8) as f64);
                 std::hint::black_box(n);
             }
-            println!("  {threads} thread(s), {} pairs of 8 views in parallel, as `sample` runs them: search {:.3} ms per pair (median of 5 rounds; min {:.3})", ring_pairs.len() * 8, median_ms(per_pair.clone()), min_ms(&per_pair));
+            println!(
+                "  {threads} thread(s), {} pairs of 8 views in parallel, as `sample` runs them: search {:.3} ms per pair (median of 5 rounds; min {:.3})",
+                ring_pairs.len() * 8,
+                median_ms(per_pair.clone()),
+                min_ms(&per_pair)
+            );
         }
         let mut rng = SplitMix64::new(0);
         let t = Instant::now();
         let theirs = authors_rule(va, vb, &from, 10_000, &mut rng);
         let t_theirs = t.elapsed().as_secs_f64() * 1e3;
-        println!("  the authors' rule on the same input: {} matches, precision {:.4} ({t_theirs:.3} ms in Rust)", theirs.len(), precision(&scene, &k, &pa, &pb, &theirs));
+        println!(
+            "  the authors' rule on the same input: {} matches, precision {:.4} ({t_theirs:.3} ms in Rust)",
+            theirs.len(),
+            precision(&scene, &k, &pa, &pb, &theirs)
+        );
     }
 }

@@ -46,7 +46,12 @@ pub struct MatchParams {
 
 impl Default for MatchParams {
     fn default() -> Self {
-        MatchParams { attempts: 10_000, depth_tolerance_m: 0.003, occluder_margin_m: 0.01, edge_margin_px: 1 }
+        MatchParams {
+            attempts: 10_000,
+            depth_tolerance_m: 0.003,
+            occluder_margin_m: 0.01,
+            edge_margin_px: 1,
+        }
     }
 }
 
@@ -79,7 +84,13 @@ impl PixelSet {
     /// Pixels where `keep(mask value)` holds.
     pub fn from_mask(mask: &MaskImage, keep: impl Fn(u16) -> bool) -> PixelSet {
         let w = mask.width as usize;
-        let pixels = mask.data.iter().enumerate().filter(|(_, m)| keep(**m)).map(|(i, _)| Px { index: i as u32, x: (i % w) as u16, y: (i / w) as u16 }).collect();
+        let pixels = mask
+            .data
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| keep(**m))
+            .map(|(i, _)| Px { index: i as u32, x: (i % w) as u16, y: (i / w) as u16 })
+            .collect();
         PixelSet { pixels, whole: None }
     }
     /// Every pixel of a width × height image.
@@ -129,7 +140,8 @@ impl Regions {
             object_bits[p.index as usize / 64] |= 1 << (p.index % 64);
         }
         let background_len = mask.data.len() - object.len();
-        let background_list = (background_len * 4 < mask.data.len()).then(|| PixelSet::from_mask(mask, |m| m == 0));
+        let background_list =
+            (background_len * 4 < mask.data.len()).then(|| PixelSet::from_mask(mask, |m| m == 0));
         Regions { width: mask.width, height: mask.height, object, object_bits, background_list }
     }
     fn is_object(&self, index: u32) -> bool {
@@ -162,14 +174,22 @@ const ATTEMPTS_PER_CHUNK: usize = 512;
 
 /// The generator of chunk `i` of a call whose base draw was `base`.
 fn chunk_rng(base: u64, i: usize) -> SplitMix64 {
-    SplitMix64::new(SplitMix64::new(base ^ (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64())
+    SplitMix64::new(
+        SplitMix64::new(base ^ (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64(),
+    )
 }
 
 /// Draw `params.attempts` pixels of A from `from` (with replacement) and keep
 /// those that have a match in B. Chunks of attempts run in parallel (claimed
 /// by the caller and pool threads); the result is the chunks' matches in
 /// chunk order.
-pub fn find_matches(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchParams, rng: &mut SplitMix64) -> Vec<Match> {
+pub fn find_matches(
+    a: View<'_>,
+    b: View<'_>,
+    from: &PixelSet,
+    params: &MatchParams,
+    rng: &mut SplitMix64,
+) -> Vec<Match> {
     let base = rng.next_u64();
     if from.is_empty() {
         return Vec::new();
@@ -213,12 +233,20 @@ fn claim_in_parallel<T: Send + Sync>(n: usize, f: impl Fn(usize) -> T + Sync) ->
 /// The search waits on memory more than on arithmetic, so it is laid out for
 /// the caches: reads walk the images nearly in order and are prefetched a
 /// few elements ahead.
-fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchParams, attempts: usize, rng: &mut SplitMix64) -> Vec<Match> {
+fn find_matches_chunk(
+    a: View<'_>,
+    b: View<'_>,
+    from: &PixelSet,
+    params: &MatchParams,
+    attempts: usize,
+    rng: &mut SplitMix64,
+) -> Vec<Match> {
     let a_to_b = b.camera_to_world.inverse() * a.camera_to_world;
     let r = a_to_b.rotation.to_rotation_matrix().into_inner().cast::<f32>();
     let t = a_to_b.translation.vector.cast::<f32>();
     let (ka, kb) = (a.k, b.k);
-    let (ifx, ify, acx, acy) = ((1.0 / ka.fx) as f32, (1.0 / ka.fy) as f32, ka.cx as f32, ka.cy as f32);
+    let (ifx, ify, acx, acy) =
+        ((1.0 / ka.fx) as f32, (1.0 / ka.fy) as f32, ka.cx as f32, ka.cy as f32);
     let (bfx, bfy, bcx, bcy) = (kb.fx as f32, kb.fy as f32, kb.cx as f32, kb.cy as f32);
     let (bw, bh) = (b.depth.width as usize, b.depth.height as usize);
     let (ulim, vlim) = ((bw - 1) as f32, (bh - 1) as f32);
@@ -234,7 +262,15 @@ fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchP
     // Branch-free (every slot written, the count advanced past kept ones):
     // over the whole image, whether a pixel lands in B is a coin flip to the
     // branch predictor.
-    let placeholder = Candidate { px: Px { index: 0, x: 0, y: 0 }, z: 0.0, fu: 0.0, fv: 0.0, zb: 0.0, u0: 0, v0: 0 };
+    let placeholder = Candidate {
+        px: Px { index: 0, x: 0, y: 0 },
+        z: 0.0,
+        fu: 0.0,
+        fv: 0.0,
+        zb: 0.0,
+        u0: 0,
+        v0: 0,
+    };
     let mut candidates = vec![placeholder; draws.len()];
     let mut kept = 0;
     for (i, &j) in draws.iter().enumerate() {
@@ -279,10 +315,16 @@ fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchP
         // which may be an occluder: near a silhouette the nearest pixel can
         // show the background at the right depth while the point itself is
         // hidden by a hair.
-        let d = [b.depth.data[i00], b.depth.data[i00 + 1], b.depth.data[i00 + bw], b.depth.data[i00 + bw + 1]];
+        let d = [
+            b.depth.data[i00],
+            b.depth.data[i00 + 1],
+            b.depth.data[i00 + bw],
+            b.depth.data[i00 + bw + 1],
+        ];
         let nearest = d[0].min(d[1]).min(d[2].min(d[3]));
         let (du, dv) = (fu - c.u0 as f32, fv - c.v0 as f32);
-        let seen = (d[0] * (1.0 - du) + d[1] * du) * (1.0 - dv) + (d[2] * (1.0 - du) + d[3] * du) * dv;
+        let seen =
+            (d[0] * (1.0 - du) + d[1] * du) * (1.0 - dv) + (d[2] * (1.0 - du) + d[3] * du) * dv;
         let agrees = (nearest > 0.0) & (nearest >= zb - occluder) & ((seen - zb).abs() <= tol);
         // Compacted in place (kept ≤ i, and the prefetch reads ahead of i).
         candidates[kept] = c;
@@ -294,11 +336,31 @@ fn find_matches_chunk(a: View<'_>, b: View<'_>, from: &PixelSet, params: &MatchP
     let mut out = Vec::with_capacity(candidates.len());
     for c in &candidates {
         let (u0, v0) = (c.u0 as i64, c.v0 as i64);
-        if margin > 1 && near_edge(b.depth, u0 - margin + 1, v0 - margin + 1, u0 + margin, v0 + margin, c.zb, occluder) {
+        if margin > 1
+            && near_edge(
+                b.depth,
+                u0 - margin + 1,
+                v0 - margin + 1,
+                u0 + margin,
+                v0 + margin,
+                c.zb,
+                occluder,
+            )
+        {
             continue;
         }
         let px = c.px;
-        if margin > 0 && near_edge(a.depth, px.x as i64 - margin, px.y as i64 - margin, px.x as i64 + margin, px.y as i64 + margin, c.z, occluder) {
+        if margin > 0
+            && near_edge(
+                a.depth,
+                px.x as i64 - margin,
+                px.y as i64 - margin,
+                px.x as i64 + margin,
+                px.y as i64 + margin,
+                c.z,
+                occluder,
+            )
+        {
             continue;
         }
         let (ub, vb) = ((c.fu + 0.5) as usize, (c.fv + 0.5) as usize);
@@ -331,7 +393,12 @@ fn prefetch<T>(data: &[T], i: usize) {
     #[cfg(target_arch = "x86_64")]
     if i < data.len() {
         // SAFETY: a prefetch is a hint that never faults; the pointer is in bounds anyway.
-        unsafe { std::arch::x86_64::_mm_prefetch(data.as_ptr().add(i) as *const i8, std::arch::x86_64::_MM_HINT_T0) }
+        unsafe {
+            std::arch::x86_64::_mm_prefetch(
+                data.as_ptr().add(i) as *const i8,
+                std::arch::x86_64::_MM_HINT_T0,
+            )
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = (data, i);
@@ -348,13 +415,23 @@ fn near_edge(depth: &DepthImage, x0: i64, y0: i64, x1: i64, y1: i64, z: f32, jum
     if xa > xb || ya > yb {
         return false;
     }
-    let (lo, hi) = window_min_max(&depth.data, w as usize, xa as usize..=xb as usize, ya as usize..=yb as usize);
+    let (lo, hi) = window_min_max(
+        &depth.data,
+        w as usize,
+        xa as usize..=xb as usize,
+        ya as usize..=yb as usize,
+    );
     lo <= 0.0 || hi - z > jump || z - lo > jump
 }
 
 /// Least and greatest value in `rows` × `cols` of a row-major image `w` wide.
 #[inline]
-fn window_min_max(data: &[f32], w: usize, cols: std::ops::RangeInclusive<usize>, rows: std::ops::RangeInclusive<usize>) -> (f32, f32) {
+fn window_min_max(
+    data: &[f32],
+    w: usize,
+    cols: std::ops::RangeInclusive<usize>,
+    rows: std::ops::RangeInclusive<usize>,
+) -> (f32, f32) {
     let width = cols.end() + 1 - cols.start();
     #[cfg(target_arch = "x86_64")]
     {
@@ -398,7 +475,11 @@ mod sse {
     /// `ROWS` rows of `width` (3 to 8) values from `p`, rows `w` apart.
     /// Safety: every row's `max(width, 4)` values must be readable.
     #[inline(always)]
-    pub unsafe fn min_max_rows<const ROWS: usize>(p: *const f32, w: usize, width: usize) -> (f32, f32) {
+    pub unsafe fn min_max_rows<const ROWS: usize>(
+        p: *const f32,
+        w: usize,
+        width: usize,
+    ) -> (f32, f32) {
         unsafe { min_max_rows_n(p, w, width, ROWS) }
     }
 
@@ -424,8 +505,12 @@ mod sse {
                 hi1 = _mm_max_ps(hi1, y);
             }
             let (lo, hi) = (_mm_min_ps(lo0, lo1), _mm_max_ps(hi0, hi1));
-            let (lo, hi) = (_mm_min_ps(lo, _mm_movehl_ps(lo, lo)), _mm_max_ps(hi, _mm_movehl_ps(hi, hi)));
-            let (lo, hi) = (_mm_min_ss(lo, _mm_shuffle_ps(lo, lo, 1)), _mm_max_ss(hi, _mm_shuffle_ps(hi, hi, 1)));
+            let (lo, hi) =
+                (_mm_min_ps(lo, _mm_movehl_ps(lo, lo)), _mm_max_ps(hi, _mm_movehl_ps(hi, hi)));
+            let (lo, hi) = (
+                _mm_min_ss(lo, _mm_shuffle_ps(lo, lo, 1)),
+                _mm_max_ss(hi, _mm_shuffle_ps(hi, hi, 1)),
+            );
             (_mm_cvtss_f32(lo), _mm_cvtss_f32(hi))
         }
     }
@@ -529,7 +614,12 @@ const MATCHES_PER_CHUNK: usize = 256;
 /// falls back to the other), at least `min_distance_px` from the true match
 /// (redrawn otherwise). Chunks of matches run in parallel (rayon), each
 /// writing its own stretch of the output.
-pub fn sample_non_matches(matches: &[Match], regions: &Regions, params: &NonMatchParams, rng: &mut SplitMix64) -> NonMatches {
+pub fn sample_non_matches(
+    matches: &[Match],
+    regions: &Regions,
+    params: &NonMatchParams,
+    rng: &mut SplitMix64,
+) -> NonMatches {
     let base = rng.next_u64();
     let n_obj = ((params.per_match as f64) * params.on_object).round() as usize;
     let n_bg = params.per_match - n_obj;
@@ -539,7 +629,13 @@ pub fn sample_non_matches(matches: &[Match], regions: &Regions, params: &NonMatc
     }
     let d2 = params.min_distance_px * params.min_distance_px;
     let w = regions.width;
-    let draw = |on_object: bool, rng: &mut SplitMix64| -> Px { if (on_object && !no_object) || no_background { regions.object.get(rng.below(regions.object.len())) } else { regions.draw_background(rng) } };
+    let draw = |on_object: bool, rng: &mut SplitMix64| -> Px {
+        if (on_object && !no_object) || no_background {
+            regions.object.get(rng.below(regions.object.len()))
+        } else {
+            regions.draw_background(rng)
+        }
+    };
     // Every match gets a slot of `count` pixels per region; a slot's unused
     // tail (a region entirely near the match, after a few redraws) holds
     // NONE and is squeezed out below.
@@ -584,7 +680,15 @@ mod tests {
     use super::*;
 
     /// The edge test by its definition, pixel by pixel.
-    fn near_edge_by_pixel(depth: &DepthImage, x0: i64, y0: i64, x1: i64, y1: i64, z: f32, jump: f32) -> bool {
+    fn near_edge_by_pixel(
+        depth: &DepthImage,
+        x0: i64,
+        y0: i64,
+        x1: i64,
+        y1: i64,
+        z: f32,
+        jump: f32,
+    ) -> bool {
         (y0..=y1).any(|y| {
             (x0..=x1).any(|x| {
                 let inside = x >= 0 && y >= 0 && x < depth.width as i64 && y < depth.height as i64;
@@ -620,7 +724,11 @@ mod tests {
                         let (x1, y1) = (x0 + side_x - 1, y0 + side_y - 1);
                         let z = 1.0 + 0.001 * ((x0 + y0) % 5) as f32;
                         let want = near_edge_by_pixel(&depth, x0, y0, x1, y1, z, 0.01);
-                        assert_eq!(near_edge(&depth, x0, y0, x1, y1, z, 0.01), want, "window ({x0}, {y0})–({x1}, {y1})");
+                        assert_eq!(
+                            near_edge(&depth, x0, y0, x1, y1, z, 0.01),
+                            want,
+                            "window ({x0}, {y0})–({x1}, {y1})"
+                        );
                         checked[want as usize] += 1;
                     }
                 }

@@ -19,17 +19,34 @@ fn covered(mask: &MaskImage, index: u32) -> bool {
 /// overlay (neither end under its mask in that image), then the overlay
 /// matches with both ends on the overlay. Returns them and how many came
 /// from the base.
-pub fn layer_matches(base: &[Match], overlay: &[Match], overlay_mask_a: &MaskImage, overlay_mask_b: &MaskImage) -> (Vec<Match>, usize) {
-    let mut out: Vec<Match> = base.iter().copied().filter(|m| !covered(overlay_mask_a, m.a) && !covered(overlay_mask_b, m.b)).collect();
+pub fn layer_matches(
+    base: &[Match],
+    overlay: &[Match],
+    overlay_mask_a: &MaskImage,
+    overlay_mask_b: &MaskImage,
+) -> (Vec<Match>, usize) {
+    let mut out: Vec<Match> = base
+        .iter()
+        .copied()
+        .filter(|m| !covered(overlay_mask_a, m.a) && !covered(overlay_mask_b, m.b))
+        .collect();
     let from_base = out.len();
-    out.extend(overlay.iter().copied().filter(|m| covered(overlay_mask_a, m.a) && covered(overlay_mask_b, m.b)));
+    out.extend(
+        overlay
+            .iter()
+            .copied()
+            .filter(|m| covered(overlay_mask_a, m.a) && covered(overlay_mask_b, m.b)),
+    );
     (out, from_base)
 }
 
 /// Pastes `overlay`'s pixels where `overlay_mask` is set over `base` (any
 /// per-pixel value: RGB triples, depth, ids).
 pub fn paste<T: Copy>(base: &mut [T], overlay: &[T], overlay_mask: &MaskImage) {
-    assert!(base.len() == overlay.len() && base.len() == overlay_mask.data.len(), "layered images differ in size");
+    assert!(
+        base.len() == overlay.len() && base.len() == overlay_mask.data.len(),
+        "layered images differ in size"
+    );
     for ((b, o), m) in base.iter_mut().zip(overlay).zip(&overlay_mask.data) {
         if *m > 0 {
             *b = *o;
@@ -70,10 +87,10 @@ mod tests {
         // Overlay covers pixels 1, 2 in A and 5, 6 in B.
         let (ma, mb) = (mask(&[1, 2]), mask(&[5, 6]));
         let base = [
-            Match { a: 0, b: 4 },  // visible in both: kept
-            Match { a: 1, b: 7 },  // covered in A: dropped
-            Match { a: 3, b: 6 },  // covered in B: dropped
-            Match { a: 2, b: 5 },  // covered in both: dropped
+            Match { a: 0, b: 4 },   // visible in both: kept
+            Match { a: 1, b: 7 },   // covered in A: dropped
+            Match { a: 3, b: 6 },   // covered in B: dropped
+            Match { a: 2, b: 5 },   // covered in both: dropped
             Match { a: 11, b: 10 }, // kept
         ];
         let overlay = [

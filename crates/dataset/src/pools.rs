@@ -10,8 +10,8 @@
 
 use crate::correspond::Match;
 use anyhow::{Context, Result};
-use serde::{Deserialize, Serialize};
 use don_vocab::Comparison;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -69,7 +69,13 @@ pub fn write_matches(path: &Path, matches: &[Match]) -> Result<()> {
 pub fn read_matches(path: &Path) -> Result<Vec<Match>> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     anyhow::ensure!(bytes.len() % 8 == 0, "{}: truncated match file", path.display());
-    Ok(bytes.chunks_exact(8).map(|c| Match { a: u32::from_le_bytes(c[..4].try_into().expect("4")), b: u32::from_le_bytes(c[4..].try_into().expect("4")) }).collect())
+    Ok(bytes
+        .chunks_exact(8)
+        .map(|c| Match {
+            a: u32::from_le_bytes(c[..4].try_into().expect("4")),
+            b: u32::from_le_bytes(c[4..].try_into().expect("4")),
+        })
+        .collect())
 }
 
 pub fn read_pools(dir: &Path) -> Result<Pools> {

@@ -91,7 +91,8 @@ pub struct Scene {
 
 pub fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_slice(&bytes).with_context(|| format!("{} is not as docs/scene-format.md says", path.display()))
+    serde_json::from_slice(&bytes)
+        .with_context(|| format!("{} is not as docs/scene-format.md says", path.display()))
 }
 
 /// Poses of a poses.json, in frame order (indices must be 0..n).
@@ -99,8 +100,17 @@ pub fn read_poses(path: &Path) -> Result<Vec<Pose>> {
     let file: PosesFile = read_json(path)?;
     let mut poses = Vec::with_capacity(file.frames.len());
     for (i, f) in file.frames.iter().enumerate() {
-        anyhow::ensure!(f.index == i, "{}: frame {} is listed as index {}", path.display(), i, f.index);
-        poses.push(pose_from_rows(&f.camera_to_world).map_err(|e| anyhow::anyhow!("{}: frame {i}: {e}", path.display()))?);
+        anyhow::ensure!(
+            f.index == i,
+            "{}: frame {} is listed as index {}",
+            path.display(),
+            i,
+            f.index
+        );
+        poses.push(
+            pose_from_rows(&f.camera_to_world)
+                .map_err(|e| anyhow::anyhow!("{}: frame {i}: {e}", path.display()))?,
+        );
     }
     Ok(poses)
 }
@@ -147,10 +157,12 @@ pub fn read_mask(scene_dir: &Path, frame: usize) -> Result<MaskImage> {
 
 /// An 8-bit RGB (or RGBA, alpha dropped) PNG.
 pub fn read_rgb_png(path: &Path) -> Result<RgbImage> {
-    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let file =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
     decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
-    let mut reader = decoder.read_info().with_context(|| format!("{} is not a PNG", path.display()))?;
+    let mut reader =
+        decoder.read_info().with_context(|| format!("{} is not a PNG", path.display()))?;
     let mut buf = vec![0; reader.output_buffer_size().context("PNG too large")?];
     let info = reader.next_frame(&mut buf)?;
     let (w, h) = (info.width, info.height);
@@ -170,7 +182,8 @@ pub fn read_rgb_png(path: &Path) -> Result<RgbImage> {
 
 /// Write an 8-bit RGB PNG.
 pub fn write_rgb_png(path: &Path, img: &RgbImage) -> Result<()> {
-    let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), img.width, img.height);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);

@@ -7,12 +7,12 @@
 
 use crate::correspond::Match;
 use crate::pools::{Pair, match_file, read_matches};
-use don_vocab::Comparison;
 use crate::scene::read_json;
 use anyhow::Result;
 use don_geometry::Keypoint;
 use don_geometry::camera::{Intrinsics, Pose, pose_from_rows};
 use don_geometry::image::{DepthImage, MaskImage, read_depth_png, read_mask_png};
+use don_vocab::Comparison;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -61,23 +61,31 @@ impl SceneTruth {
         let entries: Vec<LinkEntry> = read_json(&gt_dir.join("links.json"))?;
         let mut links = BTreeMap::new();
         for e in entries {
-            let pose = pose_from_rows(&e.world_from_link).map_err(|x| anyhow::anyhow!("links.json: link {}: {x}", e.link))?;
+            let pose = pose_from_rows(&e.world_from_link)
+                .map_err(|x| anyhow::anyhow!("links.json: link {}: {x}", e.link))?;
             links.insert(e.link, Link { object: e.object, name: e.name, world_from_link: pose });
         }
-        let meta: serde_json::Value = read_json(&gt_dir.join("meta.json")).unwrap_or(serde_json::Value::Null);
-        let depth_scale = meta.get("depth_scale").and_then(|v| v.as_f64()).unwrap_or(GT_DEPTH_SCALE);
+        let meta: serde_json::Value =
+            read_json(&gt_dir.join("meta.json")).unwrap_or(serde_json::Value::Null);
+        let depth_scale =
+            meta.get("depth_scale").and_then(|v| v.as_f64()).unwrap_or(GT_DEPTH_SCALE);
         let poses = crate::scene::read_poses(&gt_dir.join("poses.json"))?;
         Ok(SceneTruth { dir: gt_dir.to_path_buf(), camera, poses, links, depth_scale })
     }
 
     pub fn frame(&self, i: usize) -> Result<FrameTruth> {
         let p = |name: &str| self.dir.join(format!("{i:06}_{name}.png"));
-        let e = |path: PathBuf| move |x: don_geometry::GeometryError| anyhow::anyhow!("{}: {x}", path.display());
+        let e = |path: PathBuf| {
+            move |x: don_geometry::GeometryError| anyhow::anyhow!("{}: {x}", path.display())
+        };
         Ok(FrameTruth {
             depth: read_depth_png(p("depth"), self.depth_scale).map_err(e(p("depth")))?,
             object: read_mask_png(p("object")).map_err(e(p("object")))?,
             link: read_mask_png(p("link")).map_err(e(p("link")))?,
-            camera_to_world: *self.poses.get(i).ok_or_else(|| anyhow::anyhow!("gt/poses.json has no frame {i}"))?,
+            camera_to_world: *self
+                .poses
+                .get(i)
+                .ok_or_else(|| anyhow::anyhow!("gt/poses.json has no frame {i}"))?,
         })
     }
 
@@ -113,7 +121,12 @@ impl SceneTruth {
     /// off it. The depth decides, not the normal: a point on a rounded end (the caterpillar's
     /// tail, whose normal points along the body) is in view from above where its normal
     /// faces slightly away, and a point that faces away on a solid part is behind its front.
-    pub fn keypoint_pixel(&self, frame: &FrameTruth, i: usize, k: &KeypointInScene) -> Option<(f64, u32, u32)> {
+    pub fn keypoint_pixel(
+        &self,
+        frame: &FrameTruth,
+        i: usize,
+        k: &KeypointInScene,
+    ) -> Option<(f64, u32, u32)> {
         let pose = self.poses.get(i)?;
         let pc = pose.inverse() * k.point;
         let uv = self.camera.project(&pc)?;
@@ -127,7 +140,8 @@ impl SceneTruth {
                     continue;
                 }
                 let (u, v) = (u as u32, v as u32);
-                let on = frame.link.get(u, v) == k.link_id && (frame.depth.get(u, v) as f64 - pc.z).abs() < 0.006;
+                let on = frame.link.get(u, v) == k.link_id
+                    && (frame.depth.get(u, v) as f64 - pc.z).abs() < 0.006;
                 let d = (u as f64 - uv.x).powi(2) + (v as f64 - uv.y).powi(2);
                 if on && pick.is_none_or(|q| d < q.0) {
                     pick = Some((d, u, v));
@@ -166,7 +180,14 @@ impl SceneTruth {
 /// not matter: the point moved with its own link, and where B sees a
 /// neighbouring link at the point's depth (the links of a jointed object
 /// meet), the point is on the visible surface.
-pub fn exact_match(sa: &SceneTruth, fa: &FrameTruth, a: u32, sb: &SceneTruth, fb: &FrameTruth, tolerance_m: f64) -> Option<u32> {
+pub fn exact_match(
+    sa: &SceneTruth,
+    fa: &FrameTruth,
+    a: u32,
+    sb: &SceneTruth,
+    fb: &FrameTruth,
+    tolerance_m: f64,
+) -> Option<u32> {
     let w = sa.camera.width;
     let z = fa.depth.data[a as usize] as f64;
     if z <= 0.0 {
@@ -219,24 +240,39 @@ pub struct MatchTruth {
 impl MatchTruth {
     /// Adds pair `pair` with its `matches`; each layer (the base, then any
     /// overlay) is checked against its own scene's truth, `truth(scene)`.
-    pub fn add_pair(&mut self, pair: &Pair, matches: &[Match], truth: &mut impl FnMut(u64) -> Result<SceneTruth>) -> Result<()> {
+    pub fn add_pair(
+        &mut self,
+        pair: &Pair,
+        matches: &[Match],
+        truth: &mut impl FnMut(u64) -> Result<SceneTruth>,
+    ) -> Result<()> {
         // (scene, frame A, frame B, matches) per layer: the base, then any overlay.
         let mut layers = vec![(pair.scene_a, pair.frame_a, pair.frame_b, matches)];
         if let Some(o) = &pair.overlay {
-            layers = vec![(pair.scene_a, pair.frame_a, pair.frame_b, &matches[..o.base_matches]), (o.scene, o.frame_a, o.frame_b, &matches[o.base_matches..])];
+            layers = vec![
+                (pair.scene_a, pair.frame_a, pair.frame_b, &matches[..o.base_matches]),
+                (o.scene, o.frame_a, o.frame_b, &matches[o.base_matches..]),
+            ];
         }
         for (layer, (scene, frame_a, frame_b, ms)) in layers.iter().copied().enumerate() {
             let truth = truth(scene)?;
             let (fa, fb) = (truth.frame(frame_a)?, truth.frame(frame_b)?);
             if layer == 1 {
-                self.under_overlay += layers[0].3.iter().filter(|m| fa.object.data[m.a as usize] > 0 || fb.object.data[m.b as usize] > 0).count();
+                self.under_overlay += layers[0]
+                    .3
+                    .iter()
+                    .filter(|m| {
+                        fa.object.data[m.a as usize] > 0 || fb.object.data[m.b as usize] > 0
+                    })
+                    .count();
             }
             let w = truth.camera.width;
             for m in ms {
                 self.checked += 1;
                 match exact_match(&truth, &fa, m.a, &truth, &fb, MATCH_TRUTH_TOLERANCE_M) {
                     Some(t) => {
-                        let d = ((t % w) as f64 - (m.b % w) as f64).hypot((t / w) as f64 - (m.b / w) as f64);
+                        let d = ((t % w) as f64 - (m.b % w) as f64)
+                            .hypot((t / w) as f64 - (m.b / w) as f64);
                         self.within_2px += usize::from(d <= 2.0);
                     }
                     None => self.hidden += 1,
@@ -249,14 +285,21 @@ impl MatchTruth {
     /// The first `max_pairs` pairs of `comparison`'s pool (the `sample`
     /// artifact at `pools`), each layer against the truth of its scene in
     /// the scans at `scans` (their `scenes/NNNNNN/gt/`).
-    pub fn of_pool(scans: &Path, pools: &Path, comparison: Comparison, pairs: &[Pair], max_pairs: usize) -> Result<MatchTruth> {
+    pub fn of_pool(
+        scans: &Path,
+        pools: &Path,
+        comparison: Comparison,
+        pairs: &[Pair],
+        max_pairs: usize,
+    ) -> Result<MatchTruth> {
         let mut truths: BTreeMap<u64, SceneTruth> = BTreeMap::new();
         let mut open = |scene: u64| -> Result<SceneTruth> {
             if let Some(t) = truths.get(&scene) {
                 return Ok(t.clone());
             }
             let dir = scans.join(crate::scene::names::scene_dir(scene));
-            let t = SceneTruth::open(&dir.join("gt"), crate::scene::Scene::open(dir.clone())?.camera)?;
+            let t =
+                SceneTruth::open(&dir.join("gt"), crate::scene::Scene::open(dir.clone())?.camera)?;
             truths.insert(scene, t.clone());
             Ok(t)
         };

@@ -2,7 +2,9 @@
 //! (don_geometry::synthetic) whose depth is exact; the truth of a match is
 //! found by ray casting the primitives, not by reading depth images.
 
-use don_dataset::correspond::{Match, MatchParams, NonMatchParams, PixelSet, Regions, View, find_matches, sample_non_matches};
+use don_dataset::correspond::{
+    Match, MatchParams, NonMatchParams, PixelSet, Regions, View, find_matches, sample_non_matches,
+};
 use don_dataset::pairs::{PairParams, differ_enough, pick_pair};
 use don_dataset::rng::SplitMix64;
 use don_geometry::camera::{Intrinsics, Pose, look_at};
@@ -15,7 +17,13 @@ fn k() -> Intrinsics {
 
 /// Where the surface point seen at pixel idx of A appears in B, by ray casting:
 /// Some(pixel) when visible from B, None when hidden or outside.
-fn truth(scene: &SyntheticScene, k: &Intrinsics, a: &Pose, b: &Pose, idx: u32) -> Option<(f64, f64)> {
+fn truth(
+    scene: &SyntheticScene,
+    k: &Intrinsics,
+    a: &Pose,
+    b: &Pose,
+    idx: u32,
+) -> Option<(f64, f64)> {
     let (u, v) = ((idx % k.width) as f64, (idx / k.width) as f64);
     let o = Point3::from(a.translation.vector);
     let d = a.rotation * k.ray(u, v);
@@ -35,8 +43,10 @@ fn truth(scene: &SyntheticScene, k: &Intrinsics, a: &Pose, b: &Pose, idx: u32) -
 
 fn two_views() -> (SyntheticScene, Pose, Pose) {
     let scene = SyntheticScene::tabletop();
-    let a = look_at(&Point3::new(0.45, 0.1, 0.35), &Point3::new(0.0, 0.0, 0.04), &Vector3::z()).unwrap();
-    let b = look_at(&Point3::new(-0.2, 0.45, 0.3), &Point3::new(0.0, 0.0, 0.04), &Vector3::z()).unwrap();
+    let a = look_at(&Point3::new(0.45, 0.1, 0.35), &Point3::new(0.0, 0.0, 0.04), &Vector3::z())
+        .unwrap();
+    let b = look_at(&Point3::new(-0.2, 0.45, 0.3), &Point3::new(0.0, 0.0, 0.04), &Vector3::z())
+        .unwrap();
     (scene, a, b)
 }
 
@@ -48,12 +58,19 @@ fn matches_land_on_the_true_correspondence() {
     let (db, _) = scene.render(&k, &pb);
     let on_objects = PixelSet::from_mask(&ma, |m| m > 0);
     let mut rng = SplitMix64::new(1);
-    let matches = find_matches(View { k: &k, camera_to_world: &pa, depth: &da }, View { k: &k, camera_to_world: &pb, depth: &db }, &on_objects, &MatchParams::default(), &mut rng);
+    let matches = find_matches(
+        View { k: &k, camera_to_world: &pa, depth: &da },
+        View { k: &k, camera_to_world: &pb, depth: &db },
+        &on_objects,
+        &MatchParams::default(),
+        &mut rng,
+    );
     assert!(matches.len() > 2000, "only {} matches of 10000 attempts", matches.len());
     let mut within_2px = 0;
     for m in &matches {
         assert!(ma.data[m.a as usize] > 0, "match drawn off the mask");
-        let t = truth(&scene, &k, &pa, &pb, m.a).expect("a match whose point is hidden or outside B");
+        let t =
+            truth(&scene, &k, &pa, &pb, m.a).expect("a match whose point is hidden or outside B");
         let (ub, vb) = ((m.b % k.width) as f64, (m.b / k.width) as f64);
         if (ub - t.0).hypot(vb - t.1) <= 2.0 {
             within_2px += 1;
@@ -83,7 +100,13 @@ fn no_match_survives_occlusion() {
     assert!(hidden.len() > 200, "only {} hidden pixels", hidden.len());
     let mut rng = SplitMix64::new(2);
     let params = MatchParams { attempts: 40_000, ..MatchParams::default() };
-    let matches = find_matches(View { k: &k, camera_to_world: &pa, depth: &da }, View { k: &k, camera_to_world: &pb, depth: &db }, &whole, &params, &mut rng);
+    let matches = find_matches(
+        View { k: &k, camera_to_world: &pa, depth: &da },
+        View { k: &k, camera_to_world: &pb, depth: &db },
+        &whole,
+        &params,
+        &mut rng,
+    );
     let hidden: std::collections::BTreeSet<u32> = hidden.into_iter().collect();
     let bad = matches.iter().filter(|m| hidden.contains(&m.a)).count();
     assert_eq!(bad, 0, "{bad} of {} matches are of points hidden in B", matches.len());
@@ -96,22 +119,41 @@ fn non_matches_keep_their_distance_and_regions() {
     let (da, ma) = scene.render(&k, &pa);
     let (db, mb) = scene.render(&k, &pb);
     let mut rng = SplitMix64::new(3);
-    let matches = find_matches(View { k: &k, camera_to_world: &pa, depth: &da }, View { k: &k, camera_to_world: &pb, depth: &db }, &PixelSet::from_mask(&ma, |m| m > 0), &MatchParams { attempts: 500, ..MatchParams::default() }, &mut rng);
+    let matches = find_matches(
+        View { k: &k, camera_to_world: &pa, depth: &da },
+        View { k: &k, camera_to_world: &pb, depth: &db },
+        &PixelSet::from_mask(&ma, |m| m > 0),
+        &MatchParams { attempts: 500, ..MatchParams::default() },
+        &mut rng,
+    );
     let regions = Regions::from_mask(&mb);
     let p = NonMatchParams { per_match: 20, on_object: 0.5, min_distance_px: 4.0 };
     let nm = sample_non_matches(&matches, &regions, &p, &mut rng);
     assert_eq!(nm.object.len(), matches.len() * 10);
     assert_eq!(nm.background.len(), matches.len() * 10);
-    assert_eq!((nm.object.a.as_ref(), nm.background.a.as_ref()), (None, None), "every match got all its non-matches: A is implied");
+    assert_eq!(
+        (nm.object.a.as_ref(), nm.background.a.as_ref()),
+        (None, None),
+        "every match got all its non-matches: A is implied"
+    );
     let (object_a, background_a) = (nm.object.a_pixels(&matches), nm.background.a_pixels(&matches));
-    let true_b: std::collections::BTreeMap<u32, Vec<u32>> = matches.iter().fold(Default::default(), |mut m, x| {
-        m.entry(x.a).or_insert_with(Vec::new).push(x.b);
-        m
-    });
-    for (a, b, on) in object_a.iter().zip(&nm.object.b).map(|(a, b)| (a, b, true)).chain(background_a.iter().zip(&nm.background.b).map(|(a, b)| (a, b, false))) {
+    let true_b: std::collections::BTreeMap<u32, Vec<u32>> =
+        matches.iter().fold(Default::default(), |mut m, x| {
+            m.entry(x.a).or_insert_with(Vec::new).push(x.b);
+            m
+        });
+    for (a, b, on) in object_a
+        .iter()
+        .zip(&nm.object.b)
+        .map(|(a, b)| (a, b, true))
+        .chain(background_a.iter().zip(&nm.background.b).map(|(a, b)| (a, b, false)))
+    {
         assert_eq!(mb.data[*b as usize] > 0, on, "non-match drawn from the wrong region");
         for tb in &true_b[a] {
-            let (dx, dy) = ((b % k.width) as f64 - (tb % k.width) as f64, (b / k.width) as f64 - (tb / k.width) as f64);
+            let (dx, dy) = (
+                (b % k.width) as f64 - (tb % k.width) as f64,
+                (b / k.width) as f64 - (tb / k.width) as f64,
+            );
             assert!(dx.hypot(dy) >= 4.0, "non-match {b} within 4 px of its match {tb}");
         }
     }
@@ -152,6 +194,9 @@ fn a_match_whose_region_lies_all_near_it_gets_fewer_non_matches_and_names_its_a_
     assert_eq!(nm.object.a.as_deref(), Some(&[7, 7, 7, 7][..]));
     assert!(nm.object.b.iter().all(|&b| mask.data[b as usize] > 0));
     // Background: four each, A implied.
-    assert_eq!((nm.background.a.as_ref(), nm.background.len(), nm.background.per_match), (None, 8, 4));
+    assert_eq!(
+        (nm.background.a.as_ref(), nm.background.len(), nm.background.per_match),
+        (None, 8, 4)
+    );
     assert_eq!(nm.background.a_pixels(&matches), vec![5, 5, 5, 5, 7, 7, 7, 7]);
 }

@@ -17,9 +17,18 @@ pub fn encode_f16_dhw(d: &Descriptors) -> Vec<u8> {
 }
 
 /// The inverse of [`encode_f16_dhw`].
-pub fn decode_f16_dhw(bytes: &[u8], dim: usize, width: u32, height: u32) -> anyhow::Result<Descriptors> {
+pub fn decode_f16_dhw(
+    bytes: &[u8],
+    dim: usize,
+    width: u32,
+    height: u32,
+) -> anyhow::Result<Descriptors> {
     let n = width as usize * height as usize;
-    anyhow::ensure!(bytes.len() == n * dim * 2, "{} bytes for {dim}×{height}×{width} float16", bytes.len());
+    anyhow::ensure!(
+        bytes.len() == n * dim * 2,
+        "{} bytes for {dim}×{height}×{width} float16",
+        bytes.len()
+    );
     let mut data = vec![0f32; n * dim];
     for (i, b) in bytes.chunks_exact(2).enumerate() {
         let (c, p) = (i / n, i % n);
@@ -49,8 +58,18 @@ mod tests {
     #[test]
     fn round_trip_and_best_match() {
         // 3×2 image, D = 2; pixel (2, 1) of b equals pixel (0, 0) of a.
-        let a = Descriptors::new(3, 2, 2, vec![0.5, -1.0, 0.0, 0.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0, 4.0, 4.0]);
-        let b = Descriptors::new(3, 2, 2, vec![9.0, 9.0, 8.0, 8.0, 7.0, 7.0, 6.0, 6.0, 1.0, 1.0, 0.5, -1.0]);
+        let a = Descriptors::new(
+            3,
+            2,
+            2,
+            vec![0.5, -1.0, 0.0, 0.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0, 4.0, 4.0],
+        );
+        let b = Descriptors::new(
+            3,
+            2,
+            2,
+            vec![9.0, 9.0, 8.0, 8.0, 7.0, 7.0, 6.0, 6.0, 1.0, 1.0, 0.5, -1.0],
+        );
         let bytes = encode_f16_dhw(&a);
         assert_eq!(bytes.len(), 3 * 2 * 2 * 2);
         // Channel-major: the first plane holds channel 0 of every pixel.

@@ -61,7 +61,9 @@ pub fn summarize(methods: &[&str], trials: &[TrialScore<'_>]) -> Vec<MethodSumma
         .map(|&m| {
             let r: Vec<&TrialScore<'_>> = trials.iter().filter(|t| t.method == m).collect();
             let n = r.len().max(1) as f64;
-            let rate = |f: &dyn Fn(&TrialScore<'_>) -> bool| r.iter().map(|x| f(x) as u8 as f64).sum::<f64>() / n;
+            let rate = |f: &dyn Fn(&TrialScore<'_>) -> bool| {
+                r.iter().map(|x| f(x) as u8 as f64).sum::<f64>() / n
+            };
             MethodSummary {
                 method: m.to_string(),
                 trials: r.len(),
@@ -70,7 +72,9 @@ pub fn summarize(methods: &[&str], trials: &[TrialScore<'_>]) -> Vec<MethodSumma
                 planned_rate: rate(&|x| x.planned),
                 held_rate: rate(&|x| x.held),
                 on_target_rate: rate(&|x| x.on_target),
-                median_error_m: crate::metrics::median(r.iter().map(|x| x.error_m).filter(|e| e.is_finite())),
+                median_error_m: crate::metrics::median(
+                    r.iter().map(|x| x.error_m).filter(|e| e.is_finite()),
+                ),
             }
         })
         .collect()
@@ -89,11 +93,22 @@ pub fn wilson(p: f64, n: f64) -> (f64, f64) {
 /// group (a grasp artifact, or a suite's variant).
 pub fn success_chart(groups: &[(String, Vec<MethodSummary>)], title: &str) -> Result<Figure> {
     let names: Vec<String> = groups.iter().map(|(g, _)| g.clone()).collect();
-    let methods: Vec<String> = groups.first().map(|(_, s)| s.iter().map(|m| m.method.clone()).collect()).unwrap_or_default();
+    let methods: Vec<String> = groups
+        .first()
+        .map(|(_, s)| s.iter().map(|m| m.method.clone()).collect())
+        .unwrap_or_default();
     let n = groups.iter().flat_map(|(_, s)| s.iter().map(|m| m.trials)).max().unwrap_or(0);
-    let x_title = if groups.len() == 1 { "the methods, left to right: ".to_string() + &methods.join(", ") } else { "variant (methods side by side: ".to_string() + &methods.join(", ") + ")" };
-    let mut panel = Panel::new(&format!("{title} (up to {n} trials per method; bars: 95% interval)"), Axis::categories(&x_title, names), Axis::linear("success rate (held and on target)", (0.0, 1.0)))
-        .legend(Legend::UpperRight);
+    let x_title = if groups.len() == 1 {
+        "the methods, left to right: ".to_string() + &methods.join(", ")
+    } else {
+        "variant (methods side by side: ".to_string() + &methods.join(", ") + ")"
+    };
+    let mut panel = Panel::new(
+        &format!("{title} (up to {n} trials per method; bars: 95% interval)"),
+        Axis::categories(&x_title, names),
+        Axis::linear("success rate (held and on target)", (0.0, 1.0)),
+    )
+    .legend(Legend::UpperRight);
     let width = 0.6 / methods.len().max(1) as f64;
     for (k, method) in methods.iter().enumerate() {
         let color = PALETTE[k % PALETTE.len()];
@@ -112,7 +127,11 @@ pub fn success_chart(groups: &[(String, Vec<MethodSummary>)], title: &str) -> Re
 }
 
 /// A suite's grasp variants: `success.png` over the variants and the markdown table.
-pub fn compare(variants: &[crate::suite::VariantResult], title: &str, out: &Path) -> Result<String> {
+pub fn compare(
+    variants: &[crate::suite::VariantResult],
+    title: &str,
+    out: &Path,
+) -> Result<String> {
     let groups = read_groups(variants)?;
     success_chart(&groups, &format!("{title}: grasp success"))?.save(&out.join("success.png"))?;
     Ok(groups_table(variants, &groups).markdown())
@@ -123,20 +142,38 @@ pub fn table(variants: &[crate::suite::VariantResult]) -> Result<crate::suite::T
     Ok(groups_table(variants, &read_groups(variants)?))
 }
 
-fn read_groups(variants: &[crate::suite::VariantResult]) -> Result<Vec<(String, Vec<MethodSummary>)>> {
+fn read_groups(
+    variants: &[crate::suite::VariantResult],
+) -> Result<Vec<(String, Vec<MethodSummary>)>> {
     variants
         .iter()
         .map(|v| {
             let path = v.dir.join("summary.json");
-            let s: Vec<MethodSummary> = serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?)
-                .with_context(|| format!("{} is not a grasp output", path.display()))?;
+            let s: Vec<MethodSummary> = serde_json::from_slice(
+                &std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?,
+            )
+            .with_context(|| format!("{} is not a grasp output", path.display()))?;
             Ok((v.name.clone(), s))
         })
         .collect()
 }
 
-fn groups_table(variants: &[crate::suite::VariantResult], groups: &[(String, Vec<MethodSummary>)]) -> crate::suite::Table {
-    let mut t = crate::suite::Table::new(&["variant", "method", "trials", "success (95% interval)", "found", "planned", "held", "on target", "median 3D error of the point", "grasp digest"]);
+fn groups_table(
+    variants: &[crate::suite::VariantResult],
+    groups: &[(String, Vec<MethodSummary>)],
+) -> crate::suite::Table {
+    let mut t = crate::suite::Table::new(&[
+        "variant",
+        "method",
+        "trials",
+        "success (95% interval)",
+        "found",
+        "planned",
+        "held",
+        "on target",
+        "median 3D error of the point",
+        "grasp digest",
+    ]);
     let pct = |x: f64| format!("{:.0}%", 100.0 * x);
     for (v, (_, s)) in variants.iter().zip(groups) {
         for m in s {
@@ -176,12 +213,30 @@ mod tests {
     fn the_suite_table_is_the_one_compare_writes() {
         let dir = std::env::temp_dir().join(format!("don-grasp-table-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let m = MethodSummary { method: "descriptor".into(), trials: 10, success_rate: 0.5, found_rate: 0.9, planned_rate: 0.8, held_rate: 0.7, on_target_rate: 0.6, median_error_m: 0.0123 };
+        let m = MethodSummary {
+            method: "descriptor".into(),
+            trials: 10,
+            success_rate: 0.5,
+            found_rate: 0.9,
+            planned_rate: 0.8,
+            held_rate: 0.7,
+            on_target_rate: 0.6,
+            median_error_m: 0.0123,
+        };
         std::fs::write(dir.join("summary.json"), serde_json::to_vec(&[m]).unwrap()).unwrap();
-        let v = [crate::suite::VariantResult { name: "v".into(), dir: dir.clone(), digest: "0123456789abcdef".into() }];
+        let v = [crate::suite::VariantResult {
+            name: "v".into(),
+            dir: dir.clone(),
+            digest: "0123456789abcdef".into(),
+        }];
         let md = compare(&v, "t", &dir).unwrap();
         assert_eq!(table(&v).unwrap().markdown(), md);
-        assert_eq!(md.lines().nth(2), Some("| v | descriptor | 10 | 50% (24%–76%) | 90% | 80% | 70% | 60% | 1.2 cm | 0123456789ab |"));
+        assert_eq!(
+            md.lines().nth(2),
+            Some(
+                "| v | descriptor | 10 | 50% (24%–76%) | 90% | 80% | 70% | 60% | 1.2 cm | 0123456789ab |"
+            )
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -15,14 +15,14 @@
 
 use crate::figures;
 use crate::metrics::{Descriptors, FrameB, MatchRow, Summary, chance_match, summarize, to_csv};
+pub use crate::scenes::HeldOut;
+use crate::scenes::camera_point;
 use anyhow::{Result, ensure};
 use don_dataset::rng::SplitMix64;
 use don_dataset::scene::names;
 use don_dataset::truth::{FrameTruth, exact_match};
-pub use crate::scenes::HeldOut;
-use crate::scenes::camera_point;
-use don_vocab::EvalMode;
 use don_geometry::camera::translation_distance;
+use don_vocab::EvalMode;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -59,7 +59,13 @@ pub struct ModeSummary {
 pub type Describe<'a> = dyn FnMut(&Path) -> Result<Descriptors> + 'a;
 
 /// Runs the evaluation and writes its files into `out`; returns the headline lines.
-pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, progress: &mut dyn FnMut(u64, u64, &str), out: &Path) -> Result<Vec<String>> {
+pub fn run(
+    cfg: &EvalConfig,
+    held: &[HeldOut],
+    describe: &mut Describe<'_>,
+    progress: &mut dyn FnMut(u64, u64, &str),
+    out: &Path,
+) -> Result<Vec<String>> {
     ensure!(!held.is_empty(), "the held-out collect has no scenes");
     let cam = held[0].scene.camera;
     let mut rng = SplitMix64::new(cfg.seed);
@@ -68,12 +74,23 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
     let mut curves = serde_json::Map::new();
     let mut csv_rows: Vec<(Vec<String>, MatchRow)> = Vec::new();
     let mut headlines = Vec::new();
-    let keypoint_count = cfg.keypoints.keypoints.values().flatten().map(|k| &k.name).collect::<std::collections::BTreeSet<_>>().len() as u64;
+    let keypoint_count = cfg
+        .keypoints
+        .keypoints
+        .values()
+        .flatten()
+        .map(|k| &k.name)
+        .collect::<std::collections::BTreeSet<_>>()
+        .len() as u64;
     let lookups = cfg.lookups_per_keypoint * keypoint_count;
-    let total = cfg.modes.iter().map(|m| match m {
-        EvalMode::Keypoints => lookups,
-        EvalMode::WithinScene | EvalMode::AcrossScene => cfg.pairs,
-    }).sum();
+    let total = cfg
+        .modes
+        .iter()
+        .map(|m| match m {
+            EvalMode::Keypoints => lookups,
+            EvalMode::WithinScene | EvalMode::AcrossScene => cfg.pairs,
+        })
+        .sum();
     let mut done = 0;
     let mut per_keypoint = BTreeMap::new();
     for &mode in &cfg.modes {
@@ -81,17 +98,37 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
             EvalMode::WithinScene => true,
             EvalMode::AcrossScene => false,
             EvalMode::Keypoints => {
-                let mut describe_frame = |h: &HeldOut, f: usize| describe(&h.scene.path(&names::rgb(f)));
+                let mut describe_frame =
+                    |h: &HeldOut, f: usize| describe(&h.scene.path(&names::rgb(f)));
                 let base = done;
-                let rows = crate::keypoints::lookups(cfg.lookups_per_keypoint, held, &cfg.keypoints, &mut describe_frame, &mut rng, &mut chance_rng, &mut |n| progress(base + n, total, mode.name()))?;
+                let rows = crate::keypoints::lookups(
+                    cfg.lookups_per_keypoint,
+                    held,
+                    &cfg.keypoints,
+                    &mut describe_frame,
+                    &mut rng,
+                    &mut chance_rng,
+                    &mut |n| progress(base + n, total, mode.name()),
+                )?;
                 done = base + lookups;
                 if rows.is_empty() {
-                    println!("keypoints: skipped, no two held-out scenes show a keypoint of objects of one class");
+                    println!(
+                        "keypoints: skipped, no two held-out scenes show a keypoint of objects of one class"
+                    );
                     continue;
                 }
                 for (group, g) in crate::keypoints::groups(&rows) {
-                    let (model, chance): (Vec<MatchRow>, Vec<MatchRow>) = g.iter().map(|r| (r.model.clone(), r.chance.clone())).unzip();
-                    let s = summarize_mode(group, &model, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
+                    let (model, chance): (Vec<MatchRow>, Vec<MatchRow>) =
+                        g.iter().map(|r| (r.model.clone(), r.chance.clone())).unzip();
+                    let s = summarize_mode(
+                        group,
+                        &model,
+                        &chance,
+                        cam,
+                        cfg.area_limit_m,
+                        out,
+                        &mut curves,
+                    )?;
                     let line = crate::keypoints::headline(group, &g, &s.model);
                     let keypoints = crate::keypoints::summarize(&g);
                     let table = crate::keypoints::table(group, &keypoints);
@@ -102,11 +139,18 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
                     per_keypoint.insert(group.to_string(), keypoints);
                 }
                 std::fs::write(out.join("keypoints.csv"), crate::keypoints::to_csv(&rows))?;
-                std::fs::write(out.join("keypoints_summary.json"), serde_json::to_vec_pretty(&per_keypoint)?)?;
+                std::fs::write(
+                    out.join("keypoints_summary.json"),
+                    serde_json::to_vec_pretty(&per_keypoint)?,
+                )?;
                 continue;
             }
         };
-        if !within && !held.iter().any(|a| held.iter().any(|b| a.index != b.index && a.scene.objects == b.scene.objects)) {
+        if !within
+            && !held.iter().any(|a| {
+                held.iter().any(|b| a.index != b.index && a.scene.objects == b.scene.objects)
+            })
+        {
             println!("across_scene: skipped, no two held-out scenes hold the same objects");
             continue;
         }
@@ -114,7 +158,10 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
         let (mut tries, mut pairs_done) = (0, 0);
         while pairs_done < cfg.pairs && tries < cfg.pairs * 20 {
             tries += 1;
-            let Some((sa, fa, sb, fb)) = draw_pair(held, within, cfg.min_translation_m, &mut rng) else { continue };
+            let Some((sa, fa, sb, fb)) = draw_pair(held, within, cfg.min_translation_m, &mut rng)
+            else {
+                continue;
+            };
             let (ta, tb) = (sa.truth.frame(fa)?, sb.truth.frame(fb)?);
             let truth = truth_matches(sa, &ta, sb, &tb, cfg.matches_per_pair as usize, &mut rng);
             if truth.is_empty() {
@@ -125,28 +172,49 @@ pub fn run(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, prog
             let (mask, on_mask) = object_pixels(&tb);
             let k = sb.scene.camera;
             let points = |px: u32| camera_point(&tb, &k, px);
-            let salt = [sb.index, fb as u64, sa.index, fa as u64].into_iter().fold(0, don_geometry::rng::mix_seed);
+            let salt = [sb.index, fb as u64, sa.index, fa as u64]
+                .into_iter()
+                .fold(0, don_geometry::rng::mix_seed);
             let fbv = FrameB { descriptors: &db, mask: &mask, points: &points, tie_salt: salt };
             let pair_rows = crate::metrics::evaluate_pair(&da, &fbv, &truth);
             for ((a, b), r) in truth.iter().zip(&pair_rows) {
-                let ex = [mode.to_string(), pairs_done.to_string(), sa.index.to_string(), fa.to_string(), sb.index.to_string(), fb.to_string()];
-                let px = [a % cam.width, a / cam.width, b % cam.width, b / cam.width].map(|v| v.to_string());
+                let ex = [
+                    mode.to_string(),
+                    pairs_done.to_string(),
+                    sa.index.to_string(),
+                    fa.to_string(),
+                    sb.index.to_string(),
+                    fb.to_string(),
+                ];
+                let px = [a % cam.width, a / cam.width, b % cam.width, b / cam.width]
+                    .map(|v| v.to_string());
                 csv_rows.push((ex.into_iter().chain(px).collect(), r.clone()));
-                chance.push(chance_match(&da, *a, &fbv, *b, &on_mask, &mut |n| chance_rng.below(n)));
+                chance
+                    .push(chance_match(&da, *a, &fbv, *b, &on_mask, &mut |n| chance_rng.below(n)));
             }
             rows.extend(pair_rows);
             pairs_done += 1;
             done += 1;
             progress(done, total, mode.name());
         }
-        let s = summarize_mode(mode.name(), &rows, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
+        let s =
+            summarize_mode(mode.name(), &rows, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
         let line = headline(mode.name(), pairs_done, &s);
         println!("{line}");
         headlines.push(line);
         summaries.insert(mode.to_string(), s);
     }
     ensure!(!summaries.is_empty(), "no mode could be evaluated");
-    std::fs::write(out.join("matches.csv"), to_csv(&csv_rows, &["mode", "pair", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b", "v_b"]))?;
+    std::fs::write(
+        out.join("matches.csv"),
+        to_csv(
+            &csv_rows,
+            &[
+                "mode", "pair", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b",
+                "v_b",
+            ],
+        ),
+    )?;
     std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&summaries)?)?;
     std::fs::write(out.join("cdf.json"), serde_json::to_vec(&curves)?)?;
     std::fs::write(out.join("headline.txt"), headlines.join("\n") + "\n")?;
@@ -166,10 +234,20 @@ fn summarize_mode(
     out: &Path,
     curves: &mut serde_json::Map<String, serde_json::Value>,
 ) -> Result<ModeSummary> {
-    let s = ModeSummary { model: summarize(rows, cam.width, cam.height, area_limit_m), chance: summarize(chance, cam.width, cam.height, area_limit_m) };
+    let s = ModeSummary {
+        model: summarize(rows, cam.width, cam.height, area_limit_m),
+        chance: summarize(chance, cam.width, cam.height, area_limit_m),
+    };
     let c = figures::ModeCurves::of(rows, chance, s.model.image_diagonal_px);
-    figures::figure3b(&format!("Figure 3b, {name}"), &[("model", &c)], &c, s.model.image_diagonal_px).save(&out.join(format!("figure3b_{name}.png")))?;
-    figures::figure3c(&format!("Figure 3c, {name}"), &[("model", &c)], &c).save(&out.join(format!("figure3c_{name}.png")))?;
+    figures::figure3b(
+        &format!("Figure 3b, {name}"),
+        &[("model", &c)],
+        &c,
+        s.model.image_diagonal_px,
+    )
+    .save(&out.join(format!("figure3b_{name}.png")))?;
+    figures::figure3c(&format!("Figure 3c, {name}"), &[("model", &c)], &c)
+        .save(&out.join(format!("figure3c_{name}.png")))?;
     curves.insert(name.to_string(), serde_json::to_value(&c)?);
     Ok(s)
 }
@@ -183,7 +261,11 @@ pub(crate) fn object_pixels(tb: &FrameTruth) -> (Vec<bool>, Vec<u32>) {
 
 /// The fraction of matches under 13% of the diagonal (the paper's headline threshold).
 pub fn under_13(s: &Summary, masked: bool) -> f64 {
-    let v = if masked { &s.fraction_below_normalised_error_masked } else { &s.fraction_below_normalised_error };
+    let v = if masked {
+        &s.fraction_below_normalised_error_masked
+    } else {
+        &s.fraction_below_normalised_error
+    };
     v.iter().find(|(t, _)| *t == 0.13).map_or(f64::NAN, |x| x.1)
 }
 
@@ -208,28 +290,47 @@ pub fn headline(mode: &str, pairs: u64, s: &ModeSummary) -> String {
 
 /// A pair of frames for `within` (same scene, the camera moved at least
 /// `min_translation_m`) or across scenes (another scene of the same objects).
-fn draw_pair<'h>(held: &'h [HeldOut], within: bool, min_translation_m: f64, rng: &mut SplitMix64) -> Option<(&'h HeldOut, usize, &'h HeldOut, usize)> {
+fn draw_pair<'h>(
+    held: &'h [HeldOut],
+    within: bool,
+    min_translation_m: f64,
+    rng: &mut SplitMix64,
+) -> Option<(&'h HeldOut, usize, &'h HeldOut, usize)> {
     let sa = &held[rng.below(held.len())];
     let sb = if within {
         sa
     } else {
-        let same = |h: &HeldOut| h.scene.objects.iter().map(|o| &o.name).eq(sa.scene.objects.iter().map(|o| &o.name));
-        let others: Vec<&HeldOut> = held.iter().filter(|h| h.index != sa.index && same(h)).collect();
+        let same = |h: &HeldOut| {
+            h.scene.objects.iter().map(|o| &o.name).eq(sa.scene.objects.iter().map(|o| &o.name))
+        };
+        let others: Vec<&HeldOut> =
+            held.iter().filter(|h| h.index != sa.index && same(h)).collect();
         if others.is_empty() {
             return None;
         }
         others[rng.below(others.len())]
     };
     let (fa, fb) = (rng.below(sa.scene.frames()), rng.below(sb.scene.frames()));
-    if within && (fa == fb || translation_distance(&sa.truth.poses[fa], &sa.truth.poses[fb]) < min_translation_m) {
+    if within
+        && (fa == fb
+            || translation_distance(&sa.truth.poses[fa], &sa.truth.poses[fb]) < min_translation_m)
+    {
         return None;
     }
     Some((sa, fa, sb, fb))
 }
 
 /// Up to `n` pixels on the object in A with their exact match in B.
-fn truth_matches(sa: &HeldOut, ta: &FrameTruth, sb: &HeldOut, tb: &FrameTruth, n: usize, rng: &mut SplitMix64) -> Vec<(u32, u32)> {
-    let on: Vec<u32> = (0..ta.link.data.len() as u32).filter(|&i| ta.link.data[i as usize] > 0).collect();
+fn truth_matches(
+    sa: &HeldOut,
+    ta: &FrameTruth,
+    sb: &HeldOut,
+    tb: &FrameTruth,
+    n: usize,
+    rng: &mut SplitMix64,
+) -> Vec<(u32, u32)> {
+    let on: Vec<u32> =
+        (0..ta.link.data.len() as u32).filter(|&i| ta.link.data[i as usize] > 0).collect();
     let mut out = Vec::new();
     if on.is_empty() {
         return out;
@@ -247,7 +348,12 @@ fn truth_matches(sa: &HeldOut, ta: &FrameTruth, sb: &HeldOut, tb: &FrameTruth, n
 }
 
 /// Figure 4a/b: D = 2 descriptors of random object pixels, coloured by object.
-fn scatter(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, out: &Path) -> Result<()> {
+fn scatter(
+    cfg: &EvalConfig,
+    held: &[HeldOut],
+    describe: &mut Describe<'_>,
+    out: &Path,
+) -> Result<()> {
     let mut rng = SplitMix64::new(cfg.seed ^ 0x5ca7);
     let mut by_object: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
     for h in held {
@@ -256,7 +362,9 @@ fn scatter(cfg: &EvalConfig, held: &[HeldOut], describe: &mut Describe<'_>, out:
             let d = describe(&h.scene.path(&names::rgb(f)))?;
             ensure!(d.dim == 2, "the descriptor scatter needs D = 2, the model has D = {}", d.dim);
             for o in &h.scene.objects {
-                let px: Vec<u32> = (0..t.object.data.len() as u32).filter(|&i| t.object.data[i as usize] as u32 == o.id).collect();
+                let px: Vec<u32> = (0..t.object.data.len() as u32)
+                    .filter(|&i| t.object.data[i as usize] as u32 == o.id)
+                    .collect();
                 if px.is_empty() {
                     continue;
                 }

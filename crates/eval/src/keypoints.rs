@@ -14,7 +14,9 @@
 //! 2 cm, swapped and off the object, over the whole image, above the table and on the object,
 //! the model's beside chance's and the oracle's; [`table`] prints them.
 
-use crate::metrics::{Descriptors, FrameB, MatchRow, best_among, chance_match_at, evaluate_match_at, median};
+use crate::metrics::{
+    Descriptors, FrameB, MatchRow, best_among, chance_match_at, evaluate_match_at, median,
+};
 use anyhow::Result;
 use don_dataset::rng::SplitMix64;
 use don_geometry::Keypoint;
@@ -46,9 +48,17 @@ pub struct Landing {
 
 /// Where B's pixel with camera-frame point `point` (None: no true depth) lands, for a target
 /// keypoint at `target` and the object's other named keypoints at `others` (camera frame too).
-pub fn landing(on_object: bool, point: Option<[f64; 3]>, target: [f64; 3], others: &[[f64; 3]]) -> Landing {
-    let d = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-    let swapped = on_object && point.is_some_and(|x| others.iter().any(|&o| d(x, o) < d(x, target)));
+pub fn landing(
+    on_object: bool,
+    point: Option<[f64; 3]>,
+    target: [f64; 3],
+    others: &[[f64; 3]],
+) -> Landing {
+    let d = |a: [f64; 3], b: [f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let swapped =
+        on_object && point.is_some_and(|x| others.iter().any(|&o| d(x, o) < d(x, target)));
     Landing { on_object, swapped }
 }
 
@@ -105,7 +115,10 @@ pub const ABOVE_TABLE_M: f64 = 0.01;
 
 /// The table of a scan, surveyed from 8 of its frames' sensor depth and recorded poses.
 fn table_of(h: &HeldOut) -> Result<Option<Table>> {
-    let frames = spread(h.scene.frames(), 8).into_iter().map(|f| Ok((f, h.scene.depth(f)?, h.scene.poses[f]))).collect::<Result<Vec<_>>>()?;
+    let frames = spread(h.scene.frames(), 8)
+        .into_iter()
+        .map(|f| Ok((f, h.scene.depth(f)?, h.scene.poses[f])))
+        .collect::<Result<Vec<_>>>()?;
     Ok(survey(&frames, &h.scene.camera, &SurveyParams::default()).table)
 }
 
@@ -139,28 +152,50 @@ pub fn lookups(
     for h in held {
         for o in &h.scene.objects {
             for k in sources.keypoints.get(&o.name).into_iter().flatten() {
-                holders.push(Holder { held: h, object: &o.name, object_id: o.id, class: &o.class, keypoint: k });
+                holders.push(Holder {
+                    held: h,
+                    object: &o.name,
+                    object_id: o.id,
+                    class: &o.class,
+                    keypoint: k,
+                });
             }
         }
     }
-    let keys: BTreeSet<(&str, &str)> = holders.iter().map(|h| (h.class, h.keypoint.name.as_str())).collect();
+    let keys: BTreeSet<(&str, &str)> =
+        holders.iter().map(|h| (h.class, h.keypoint.name.as_str())).collect();
     let mut rows = Vec::new();
     let mut tables = Tables::default();
     for (class, name) in keys {
         // A's click and its descriptors are the same for every lookup from that scene: kept
         // for this keypoint's lookups (a frame per scene), not read and described again.
         let mut clicks = Clicks::default();
-        let these: Vec<&Holder<'_>> = holders.iter().filter(|h| h.class == class && h.keypoint.name == name).collect();
+        let these: Vec<&Holder<'_>> =
+            holders.iter().filter(|h| h.class == class && h.keypoint.name == name).collect();
         let (mut got, mut tries) = (0, 0);
         while got < per_keypoint && tries < per_keypoint * 20 {
             tries += 1;
             let a = these[rng.below(these.len())];
-            let partners: Vec<&Holder<'_>> = these.iter().copied().filter(|b| b.held.index != a.held.index).collect();
+            let partners: Vec<&Holder<'_>> =
+                these.iter().copied().filter(|b| b.held.index != a.held.index).collect();
             if partners.is_empty() {
                 break;
             }
             let b = partners[rng.below(partners.len())];
-            let Some(row) = lookup(a, b, held_keypoints(sources, b), sources, &mut clicks, &mut tables, describe, rng, chance_rng)? else { continue };
+            let Some(row) = lookup(
+                a,
+                b,
+                held_keypoints(sources, b),
+                sources,
+                &mut clicks,
+                &mut tables,
+                describe,
+                rng,
+                chance_rng,
+            )?
+            else {
+                continue;
+            };
             rows.push(row);
             got += 1;
             progress(rows.len() as u64);
@@ -171,7 +206,13 @@ pub fn lookups(
 
 /// The other named keypoints of B's object (what a match may be swapped with).
 fn held_keypoints<'s>(sources: &'s KeypointSources, b: &Holder<'_>) -> Vec<&'s Keypoint> {
-    sources.keypoints.get(b.object).into_iter().flatten().filter(|k| k.name != b.keypoint.name).collect()
+    sources
+        .keypoints
+        .get(b.object)
+        .into_iter()
+        .flatten()
+        .filter(|k| k.name != b.keypoint.name)
+        .collect()
 }
 
 /// Per (scene, object) of one keypoint: the click (frame and pixel; None: no frame shows it)
@@ -196,7 +237,11 @@ fn lookup(
     rng: &mut SplitMix64,
     chance_rng: &mut SplitMix64,
 ) -> Result<Option<KeypointRow>> {
-    let (Some(ka), Some(kb)) = (a.held.truth.keypoint(a.object, a.keypoint), b.held.truth.keypoint(b.object, b.keypoint)) else { return Ok(None) };
+    let (Some(ka), Some(kb)) =
+        (a.held.truth.keypoint(a.object, a.keypoint), b.held.truth.keypoint(b.object, b.keypoint))
+    else {
+        return Ok(None);
+    };
     let click = match clicks.0.entry((a.held.index, a.object.to_string())) {
         std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
         std::collections::btree_map::Entry::Vacant(e) => {
@@ -228,14 +273,19 @@ fn lookup(
     let mask: Vec<bool> = tb.object.data.iter().map(|&o| o as u32 == b.object_id).collect();
     let on_mask: Vec<u32> = (0..mask.len() as u32).filter(|&p| mask[p as usize]).collect();
     let points = |px: u32| crate::scenes::camera_point(&tb, &cam, px);
-    let salt = [b.held.index, fb as u64, a.held.index, fa as u64].into_iter().fold(0, don_geometry::rng::mix_seed);
+    let salt = [b.held.index, fb as u64, a.held.index, fa as u64]
+        .into_iter()
+        .fold(0, don_geometry::rng::mix_seed);
     let fbv = FrameB { descriptors: &db, mask: &mask, points: &points, tie_salt: salt };
     let (pa, pb) = (va * a.held.scene.camera.width + ua, vb * cam.width + ub);
     let (model, model_at) = evaluate_match_at(da, pa, &fbv, pb);
-    let (chance, chance_at) = chance_match_at(da, pa, &fbv, pb, &on_mask, &mut |n| chance_rng.below(n));
+    let (chance, chance_at) =
+        chance_match_at(da, pa, &fbv, pb, &on_mask, &mut |n| chance_rng.below(n));
     // The keypoints' true points in B's camera frame.
     let to_camera = tb.camera_to_world.inverse();
-    let in_b = |k: &Keypoint| b.held.truth.keypoint(b.object, k).map(|x| to_camera * x.point).map(|p| [p.x, p.y, p.z]);
+    let in_b = |k: &Keypoint| {
+        b.held.truth.keypoint(b.object, k).map(|x| to_camera * x.point).map(|p| [p.x, p.y, p.z])
+    };
     let target = in_b(b.keypoint).expect("B holds the keypoint's link");
     let others: Vec<[f64; 3]> = others.into_iter().filter_map(in_b).collect();
     let land = |p: Option<u32>| match p {
@@ -256,7 +306,9 @@ fn lookup(
     let model_above = best_among(da.at(pa), &db, &above_px, salt, pa);
     let chance_above = (!above_px.is_empty()).then(|| above_px[chance_rng.below(above_px.len())]);
     let error = |p: Option<u32>| match (p.and_then(points), points(pb)) {
-        (Some(x), Some(y)) => ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt(),
+        (Some(x), Some(y)) => {
+            ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt()
+        }
         _ => f64::NAN,
     };
     let above_table = AboveTable {
@@ -307,8 +359,26 @@ pub fn groups(rows: &[KeypointRow]) -> Vec<(&'static str, Vec<&KeypointRow>)> {
 /// restricted to the object). Chance's rows are not written: they are drawn, not measured.
 pub fn to_csv(rows: &[KeypointRow]) -> String {
     let extra = [
-        "class", "keypoint", "object_a", "object_b", "seen", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b", "v_b", "on_object", "swapped", "swapped_masked",
-        "norm_diff_pred_3d_above_table", "on_object_above_table", "swapped_above_table", "truth_above_table",
+        "class",
+        "keypoint",
+        "object_a",
+        "object_b",
+        "seen",
+        "scene_a",
+        "frame_a",
+        "scene_b",
+        "frame_b",
+        "u_a",
+        "v_a",
+        "u_b",
+        "v_b",
+        "on_object",
+        "swapped",
+        "swapped_masked",
+        "norm_diff_pred_3d_above_table",
+        "on_object_above_table",
+        "swapped_above_table",
+        "truth_above_table",
     ];
     let mut csv_rows = Vec::new();
     for r in rows {
@@ -330,10 +400,15 @@ pub fn to_csv(rows: &[KeypointRow]) -> String {
         ];
         let px = [r.pixel_a.0, r.pixel_a.1, r.pixel_b.0, r.pixel_b.1].map(|v| v.to_string());
         let [image, object] = r.model_landing;
-        let landed = [image.on_object, image.swapped, object.swapped].map(|b| (b as u8).to_string());
+        let landed =
+            [image.on_object, image.swapped, object.swapped].map(|b| (b as u8).to_string());
         let t = &r.above_table;
-        let above = [format!("{}", t.model_error_m)].into_iter().chain([t.model_landing.on_object, t.model_landing.swapped, t.truth_above].map(|b| (b as u8).to_string()));
-        csv_rows.push((ex.into_iter().chain(px).chain(landed).chain(above).collect(), r.model.clone()));
+        let above = [format!("{}", t.model_error_m)].into_iter().chain(
+            [t.model_landing.on_object, t.model_landing.swapped, t.truth_above]
+                .map(|b| (b as u8).to_string()),
+        );
+        csv_rows
+            .push((ex.into_iter().chain(px).chain(landed).chain(above).collect(), r.model.clone()));
     }
     crate::metrics::to_csv(&csv_rows, &extra)
 }
@@ -385,28 +460,58 @@ fn scores(errors: &[f64], landings: &[Landing]) -> Scores {
 
 /// Per keypoint (class and name, in that order), its summary over `rows`.
 pub fn summarize(rows: &[&KeypointRow]) -> Vec<KeypointSummary> {
-    let keys: BTreeSet<(&str, &str)> = rows.iter().map(|r| (r.class.as_str(), r.keypoint.as_str())).collect();
+    let keys: BTreeSet<(&str, &str)> =
+        rows.iter().map(|r| (r.class.as_str(), r.keypoint.as_str())).collect();
     keys.into_iter()
         .map(|(class, keypoint)| {
-            let g: Vec<&KeypointRow> = rows.iter().copied().filter(|r| r.class == class && r.keypoint == keypoint).collect();
-            let col = |f: &dyn Fn(&KeypointRow) -> f64| g.iter().map(|r| f(r)).collect::<Vec<f64>>();
-            let land = |f: &dyn Fn(&KeypointRow) -> Landing| g.iter().map(|r| f(r)).collect::<Vec<Landing>>();
+            let g: Vec<&KeypointRow> = rows
+                .iter()
+                .copied()
+                .filter(|r| r.class == class && r.keypoint == keypoint)
+                .collect();
+            let col =
+                |f: &dyn Fn(&KeypointRow) -> f64| g.iter().map(|r| f(r)).collect::<Vec<f64>>();
+            let land = |f: &dyn Fn(&KeypointRow) -> Landing| {
+                g.iter().map(|r| f(r)).collect::<Vec<Landing>>()
+            };
             let oracle = scores(&col(&|r| r.oracle_error_m), &land(&|r| r.oracle_landing));
             KeypointSummary {
                 class: class.to_string(),
                 keypoint: keypoint.to_string(),
                 lookups: g.len(),
                 model: Picks {
-                    image: scores(&col(&|r| r.model.norm_diff_pred_3d), &land(&|r| r.model_landing[0])),
-                    above_table: scores(&col(&|r| r.above_table.model_error_m), &land(&|r| r.above_table.model_landing)),
-                    object: scores(&col(&|r| r.model.norm_diff_pred_3d_masked), &land(&|r| r.model_landing[1])),
+                    image: scores(
+                        &col(&|r| r.model.norm_diff_pred_3d),
+                        &land(&|r| r.model_landing[0]),
+                    ),
+                    above_table: scores(
+                        &col(&|r| r.above_table.model_error_m),
+                        &land(&|r| r.above_table.model_landing),
+                    ),
+                    object: scores(
+                        &col(&|r| r.model.norm_diff_pred_3d_masked),
+                        &land(&|r| r.model_landing[1]),
+                    ),
                 },
                 chance: Picks {
-                    image: scores(&col(&|r| r.chance.norm_diff_pred_3d), &land(&|r| r.chance_landing[0])),
-                    above_table: scores(&col(&|r| r.above_table.chance_error_m), &land(&|r| r.above_table.chance_landing)),
-                    object: scores(&col(&|r| r.chance.norm_diff_pred_3d_masked), &land(&|r| r.chance_landing[1])),
+                    image: scores(
+                        &col(&|r| r.chance.norm_diff_pred_3d),
+                        &land(&|r| r.chance_landing[0]),
+                    ),
+                    above_table: scores(
+                        &col(&|r| r.above_table.chance_error_m),
+                        &land(&|r| r.above_table.chance_landing),
+                    ),
+                    object: scores(
+                        &col(&|r| r.chance.norm_diff_pred_3d_masked),
+                        &land(&|r| r.chance_landing[1]),
+                    ),
                 },
-                oracle: Picks { image: oracle.clone(), above_table: oracle.clone(), object: oracle },
+                oracle: Picks {
+                    image: oracle.clone(),
+                    above_table: oracle.clone(),
+                    object: oracle,
+                },
             }
         })
         .collect()
@@ -415,8 +520,22 @@ pub fn summarize(rows: &[&KeypointRow]) -> Vec<KeypointSummary> {
 /// A group's per-keypoint table for the headline: each cell the model's number, then chance's
 /// and the oracle's on the same lookups.
 pub fn table(group: &str, summaries: &[KeypointSummary]) -> String {
-    let mut t = crate::suite::Table::new(&["keypoint", "lookups", "best match over", "median 3D error", "within 2 cm", "swapped", "off the object"]);
-    let cm = |s: &Scores| if s.median_error_3d_m.is_finite() { format!("{:.1}", 100.0 * s.median_error_3d_m) } else { "–".to_string() };
+    let mut t = crate::suite::Table::new(&[
+        "keypoint",
+        "lookups",
+        "best match over",
+        "median 3D error",
+        "within 2 cm",
+        "swapped",
+        "off the object",
+    ]);
+    let cm = |s: &Scores| {
+        if s.median_error_3d_m.is_finite() {
+            format!("{:.1}", 100.0 * s.median_error_3d_m)
+        } else {
+            "–".to_string()
+        }
+    };
     let pct = |x: f64| format!("{:.0}%", 100.0 * x);
     for k in summaries {
         let over = [
@@ -436,15 +555,21 @@ pub fn table(group: &str, summaries: &[KeypointSummary]) -> String {
             ]);
         }
     }
-    format!("{group} per keypoint: model (chance: a random pixel of the image, above the table or of the object, on the same lookups; oracle: the true pixel)\n{}", t.markdown().trim_end())
+    format!(
+        "{group} per keypoint: model (chance: a random pixel of the image, above the table or of the object, on the same lookups; oracle: the true pixel)\n{}",
+        t.markdown().trim_end()
+    )
 }
 
 /// One group's headline: the model's median pixel and 3D error and fraction closer, each with
 /// chance's on the same rows (a random pixel on B's object) and the truth's.
 pub fn headline(group: &str, rows: &[&KeypointRow], model: &crate::metrics::Summary) -> String {
-    let chance_px = crate::metrics::median(rows.iter().map(|r| r.chance.pixel_match_error_l2_masked));
+    let chance_px =
+        crate::metrics::median(rows.iter().map(|r| r.chance.pixel_match_error_l2_masked));
     let chance_3d = crate::metrics::median(rows.iter().map(|r| r.chance.norm_diff_pred_3d_masked));
-    let chance_closer = crate::metrics::median(rows.iter().map(|r| r.chance.fraction_pixels_closer_than_ground_truth_masked));
+    let chance_closer = crate::metrics::median(
+        rows.iter().map(|r| r.chance.fraction_pixels_closer_than_ground_truth_masked),
+    );
     let names: BTreeSet<&str> = rows.iter().map(|r| r.keypoint.as_str()).collect();
     format!(
         "{group}: {} lookups of {}; median pixel error {:.1} px (chance: random pixel on the object {:.1} px; truth 0 px); \

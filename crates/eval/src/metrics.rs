@@ -99,14 +99,17 @@ impl MatchRow {
 
 /// (l2, l1) pixel distance between pixels `p` and `b` of an image `width` wide.
 fn offset(width: u32, p: u32, b: u32) -> (f64, f64) {
-    let (dx, dy) = ((p % width) as f64 - (b % width) as f64, (p / width) as f64 - (b / width) as f64);
+    let (dx, dy) =
+        ((p % width) as f64 - (b % width) as f64, (p / width) as f64 - (b / width) as f64);
     (dx.hypot(dy), dx.abs() + dy.abs())
 }
 
 /// Metres between the 3D points of pixels `p` and `b` of B (NaN where either has no depth).
 fn distance_3d(fb: &FrameB<'_>, p: u32, b: u32) -> f64 {
     match ((fb.points)(p), (fb.points)(b)) {
-        (Some(x), Some(y)) => ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt(),
+        (Some(x), Some(y)) => {
+            ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt()
+        }
         _ => f64::NAN,
     }
 }
@@ -124,7 +127,12 @@ pub fn evaluate_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> Matc
 }
 
 /// [`evaluate_match`] and the pixels it picked.
-pub fn evaluate_match_at(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> (MatchRow, BestMatch) {
+pub fn evaluate_match_at(
+    da: &Descriptors,
+    a: u32,
+    fb: &FrameB<'_>,
+    b: u32,
+) -> (MatchRow, BestMatch) {
     let d = fb.descriptors;
     let query = da.at(a);
     let truth = dist2(query, d.at(b));
@@ -141,7 +149,13 @@ pub fn evaluate_match_at(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> (
         if x < best_d || (x == best_d && t < best_t) {
             (best_d, best, best_t) = (x, p, if x < best_d { tie(p) } else { t });
         }
-        let half = if x < truth { 2 } else if x == truth && p != b { 1 } else { 0 };
+        let half = if x < truth {
+            2
+        } else if x == truth && p != b {
+            1
+        } else {
+            0
+        };
         closer += half;
         if fb.mask[p as usize] {
             on_mask += 1;
@@ -166,17 +180,32 @@ pub fn evaluate_match_at(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32) -> (
         pixel_match_error_l1_masked: if has_mask { l1(best_m) } else { f64::NAN },
         norm_diff_descriptor_masked: if has_mask { (best_md as f64).sqrt() } else { f64::NAN },
         norm_diff_pred_3d_masked: if has_mask { d3(best_m) } else { f64::NAN },
-        fraction_pixels_closer_than_ground_truth_masked: if on_mask > 0 { closer_m as f64 / (2 * on_mask) as f64 } else { f64::NAN },
+        fraction_pixels_closer_than_ground_truth_masked: if on_mask > 0 {
+            closer_m as f64 / (2 * on_mask) as f64
+        } else {
+            f64::NAN
+        },
     };
     (row, BestMatch { image: best, object: has_mask.then_some(best_m) })
 }
 
 /// The best match of `query` among `candidates` (pixels of B), ties broken as in
 /// [`evaluate_match`] by the hash of (`salt`, `a`, pixel); None when there are no candidates.
-pub fn best_among(query: &[f32], d: &Descriptors, candidates: &[u32], salt: u64, a: u32) -> Option<u32> {
+pub fn best_among(
+    query: &[f32],
+    d: &Descriptors,
+    candidates: &[u32],
+    salt: u64,
+    a: u32,
+) -> Option<u32> {
     let salt = don_geometry::rng::mix_seed(salt, a as u64);
     let key = |p: u32| (dist2(query, d.at(p)), don_geometry::rng::mix_seed(salt, p as u64));
-    candidates.iter().copied().map(|p| (key(p), p)).min_by(|(x, _), (y, _)| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1))).map(|(_, p)| p)
+    candidates
+        .iter()
+        .copied()
+        .map(|p| (key(p), p))
+        .min_by(|(x, _), (y, _)| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)))
+        .map(|(_, p)| p)
 }
 
 /// What chance scores on the true match (pixel `a` of A, pixel `b` of B):
@@ -190,12 +219,26 @@ pub fn best_among(query: &[f32], d: &Descriptors, candidates: &[u32], salt: u64,
 /// truth's rank among the n candidate pixels is uniform, so the fraction is
 /// k / n with k drawn uniformly from 0..n (n = this row's image or mask
 /// size), uniform on [0, 1) up to 1/n. `below(n)` draws uniformly from 0..n.
-pub fn chance_match(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32, on_mask: &[u32], below: &mut dyn FnMut(usize) -> usize) -> MatchRow {
+pub fn chance_match(
+    da: &Descriptors,
+    a: u32,
+    fb: &FrameB<'_>,
+    b: u32,
+    on_mask: &[u32],
+    below: &mut dyn FnMut(usize) -> usize,
+) -> MatchRow {
     chance_match_at(da, a, fb, b, on_mask, below).0
 }
 
 /// [`chance_match`] and the pixels it picked.
-pub fn chance_match_at(da: &Descriptors, a: u32, fb: &FrameB<'_>, b: u32, on_mask: &[u32], below: &mut dyn FnMut(usize) -> usize) -> (MatchRow, BestMatch) {
+pub fn chance_match_at(
+    da: &Descriptors,
+    a: u32,
+    fb: &FrameB<'_>,
+    b: u32,
+    on_mask: &[u32],
+    below: &mut dyn FnMut(usize) -> usize,
+) -> (MatchRow, BestMatch) {
     let d = fb.descriptors;
     let n = (d.width * d.height) as usize;
     let query = da.at(a);
@@ -240,7 +283,9 @@ pub fn to_csv(rows: &[(Vec<String>, MatchRow)], extra: &[&str]) -> String {
     s.push('\n');
     for (ex, r) in rows {
         let mut cells: Vec<String> = ex.clone();
-        cells.extend(r.values().iter().map(|v| if v.is_nan() { String::new() } else { format!("{v}") }));
+        cells.extend(
+            r.values().iter().map(|v| if v.is_nan() { String::new() } else { format!("{v}") }),
+        );
         s.push_str(&cells.join(","));
         s.push('\n');
     }
@@ -295,14 +340,16 @@ pub fn area_above_cdf(values: &[f64], limit: f64) -> f64 {
     if values.is_empty() {
         return f64::NAN;
     }
-    values.iter().map(|e| if e.is_finite() { e.min(limit) / limit } else { 1.0 }).sum::<f64>() / values.len() as f64
+    values.iter().map(|e| if e.is_finite() { e.min(limit) / limit } else { 1.0 }).sum::<f64>()
+        / values.len() as f64
 }
 
 pub fn summarize(rows: &[MatchRow], width: u32, height: u32, area_limit_m: f64) -> Summary {
     let diag = (width as f64).hypot(height as f64);
     let col = |f: fn(&MatchRow) -> f64| rows.iter().map(f).collect::<Vec<f64>>();
     let norm: Vec<f64> = col(|r| r.pixel_match_error_l2).iter().map(|e| e / diag).collect();
-    let norm_m: Vec<f64> = col(|r| r.pixel_match_error_l2_masked).iter().map(|e| e / diag).collect();
+    let norm_m: Vec<f64> =
+        col(|r| r.pixel_match_error_l2_masked).iter().map(|e| e / diag).collect();
     Summary {
         matches: rows.len(),
         image_diagonal_px: diag,
@@ -310,12 +357,25 @@ pub fn summarize(rows: &[MatchRow], width: u32, height: u32, area_limit_m: f64) 
         median_pixel_match_error_l2_masked: median(col(|r| r.pixel_match_error_l2_masked)),
         median_norm_diff_pred_3d: median(col(|r| r.norm_diff_pred_3d)),
         median_norm_diff_descriptor: median(col(|r| r.norm_diff_descriptor)),
-        median_fraction_pixels_closer_than_ground_truth: median(col(|r| r.fraction_pixels_closer_than_ground_truth)),
-        median_fraction_pixels_closer_than_ground_truth_masked: median(col(|r| r.fraction_pixels_closer_than_ground_truth_masked)),
-        fraction_below_normalised_error: THRESHOLDS.iter().map(|&t| (t, fraction_below(&norm, t))).collect(),
-        fraction_below_normalised_error_masked: THRESHOLDS.iter().map(|&t| (t, fraction_below(&norm_m, t))).collect(),
+        median_fraction_pixels_closer_than_ground_truth: median(col(|r| {
+            r.fraction_pixels_closer_than_ground_truth
+        })),
+        median_fraction_pixels_closer_than_ground_truth_masked: median(col(|r| {
+            r.fraction_pixels_closer_than_ground_truth_masked
+        })),
+        fraction_below_normalised_error: THRESHOLDS
+            .iter()
+            .map(|&t| (t, fraction_below(&norm, t)))
+            .collect(),
+        fraction_below_normalised_error_masked: THRESHOLDS
+            .iter()
+            .map(|&t| (t, fraction_below(&norm_m, t)))
+            .collect(),
         area_above_3d_error_cdf: area_above_cdf(&col(|r| r.norm_diff_pred_3d), area_limit_m),
-        area_above_3d_error_cdf_masked: area_above_cdf(&col(|r| r.norm_diff_pred_3d_masked), area_limit_m),
+        area_above_3d_error_cdf_masked: area_above_cdf(
+            &col(|r| r.norm_diff_pred_3d_masked),
+            area_limit_m,
+        ),
         area_limit_m,
     }
 }

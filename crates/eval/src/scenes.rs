@@ -12,11 +12,14 @@ pub struct HeldOut {
 }
 
 /// The camera-frame point of pixel `px` at B's true depth (None without depth).
-pub(crate) fn camera_point(tb: &FrameTruth, k: &don_geometry::camera::Intrinsics, px: u32) -> Option<[f64; 3]> {
+pub(crate) fn camera_point(
+    tb: &FrameTruth,
+    k: &don_geometry::camera::Intrinsics,
+    px: u32,
+) -> Option<[f64; 3]> {
     let z = tb.depth.data[px as usize] as f64;
     (z > 0.0).then(|| {
         let q = k.backproject((px % k.width) as f64, (px / k.width) as f64, z);
         [q.x, q.y, q.z]
     })
 }
-

@@ -41,7 +41,10 @@ impl Table {
 }
 
 fn read<T: for<'de> serde::Deserialize<'de>>(p: &Path) -> Result<T> {
-    serde_json::from_slice(&std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?).with_context(|| format!("{} is not an evaluate output", p.display()))
+    serde_json::from_slice(
+        &std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?,
+    )
+    .with_context(|| format!("{} is not an evaluate output", p.display()))
 }
 
 /// Write `figure3b_<mode>.png`, `figure3c_<mode>.png`, `headline.png`,
@@ -53,22 +56,50 @@ pub fn compare(variants: &[VariantResult], title: &str, out: &Path) -> Result<St
         curves.push((v.name.clone(), read(&v.dir.join("cdf.json"))?));
     }
     let summaries = read_summaries(variants)?;
-    let modes: std::collections::BTreeSet<String> = curves.iter().flat_map(|(_, c)| c.keys().cloned()).collect();
+    let modes: std::collections::BTreeSet<String> =
+        curves.iter().flat_map(|(_, c)| c.keys().cloned()).collect();
     for mode in &modes {
-        let models: Vec<(&str, &ModeCurves)> = curves.iter().filter_map(|(name, cv)| cv.get(mode).map(|c| (name.as_str(), c))).collect();
+        let models: Vec<(&str, &ModeCurves)> = curves
+            .iter()
+            .filter_map(|(name, cv)| cv.get(mode).map(|c| (name.as_str(), c)))
+            .collect();
         // Chance is drawn on each variant's own rows; the first variant's stands for all.
         let chance = models[0].1;
-        let diag = summaries.iter().find_map(|(_, s, _)| s.get(mode)).map_or(f64::NAN, |s| s.model.image_diagonal_px);
-        figure3b(&format!("{title}, {mode}"), &models, chance, diag).save(&out.join(format!("figure3b_{mode}.png")))?;
-        figure3c(&format!("{title}, {mode}"), &models, chance).save(&out.join(format!("figure3c_{mode}.png")))?;
+        let diag = summaries
+            .iter()
+            .find_map(|(_, s, _)| s.get(mode))
+            .map_or(f64::NAN, |s| s.model.image_diagonal_px);
+        figure3b(&format!("{title}, {mode}"), &models, chance, diag)
+            .save(&out.join(format!("figure3b_{mode}.png")))?;
+        figure3c(&format!("{title}, {mode}"), &models, chance)
+            .save(&out.join(format!("figure3c_{mode}.png")))?;
     }
     // The headline per variant: fraction of matches under 13% of the diagonal, chance dashed.
     let names: Vec<String> = variants.iter().map(|v| v.name.clone()).collect();
-    let mut h = Panel::new(&format!("{title}: matches under 13% of the image diagonal"), Axis::categories("variant (in suite order)", names), Axis::linear("fraction of matches", (0.0, 1.0))).legend(Legend::LowerRight);
+    let mut h = Panel::new(
+        &format!("{title}: matches under 13% of the image diagonal"),
+        Axis::categories("variant (in suite order)", names),
+        Axis::linear("fraction of matches", (0.0, 1.0)),
+    )
+    .legend(Legend::LowerRight);
     for (k, mode) in modes.iter().enumerate() {
-        let at = |f: &dyn Fn(&ModeSummary) -> f64| summaries.iter().enumerate().filter_map(|(i, (_, s, _))| s.get(mode).map(|x| (i as f64, f(x)))).collect::<Vec<_>>();
-        h = h.with(Series::dots(mode, PALETTE[k % PALETTE.len()], 6, at(&|x| under_13(&x.model, false))));
-        h = h.with(Series::chance(&format!("chance, {mode}: random pixel on the object"), at(&|x| under_13(&x.chance, true))));
+        let at = |f: &dyn Fn(&ModeSummary) -> f64| {
+            summaries
+                .iter()
+                .enumerate()
+                .filter_map(|(i, (_, s, _))| s.get(mode).map(|x| (i as f64, f(x))))
+                .collect::<Vec<_>>()
+        };
+        h = h.with(Series::dots(
+            mode,
+            PALETTE[k % PALETTE.len()],
+            6,
+            at(&|x| under_13(&x.model, false)),
+        ));
+        h = h.with(Series::chance(
+            &format!("chance, {mode}: random pixel on the object"),
+            at(&|x| under_13(&x.chance, true)),
+        ));
     }
     Figure::single(h, 900, 580).save(&out.join("headline.png"))?;
     // Per-variant figures of the compared stage (the D = 2 descriptor
@@ -78,7 +109,9 @@ pub fn compare(variants: &[VariantResult], title: &str, out: &Path) -> Result<St
         if scatter.exists() {
             let to = out.join(format!("{}_figure4_scatter.png", v.name));
             let _ = std::fs::remove_file(&to);
-            std::fs::copy(&scatter, &to).with_context(|| format!("cannot copy {} to {}", scatter.display(), to.display()))?;
+            std::fs::copy(&scatter, &to).with_context(|| {
+                format!("cannot copy {} to {}", scatter.display(), to.display())
+            })?;
         }
     }
 
@@ -88,7 +121,10 @@ pub fn compare(variants: &[VariantResult], title: &str, out: &Path) -> Result<St
 type Summaries = Vec<(String, BTreeMap<String, ModeSummary>, String)>;
 
 fn read_summaries(variants: &[VariantResult]) -> Result<Summaries> {
-    variants.iter().map(|v| Ok((v.name.clone(), read(&v.dir.join("summary.json"))?, v.digest.clone()))).collect()
+    variants
+        .iter()
+        .map(|v| Ok((v.name.clone(), read(&v.dir.join("summary.json"))?, v.digest.clone())))
+        .collect()
 }
 
 /// The comparison table of the variants' evaluations, one row per variant

@@ -1,9 +1,12 @@
 //! Metrics on synthetic descriptor fields whose best match is known by
 //! construction, and summaries checked against hand-computed values.
 
-use don_eval::metrics::{CSV_COLUMNS, Descriptors, FrameB, MatchRow, area_above_cdf, chance_match, evaluate_match, fraction_below, median, summarize, to_csv};
 use don_eval::figures::ModeCurves;
 use don_eval::heldout::ModeSummary;
+use don_eval::metrics::{
+    CSV_COLUMNS, Descriptors, FrameB, MatchRow, area_above_cdf, chance_match, evaluate_match,
+    fraction_below, median, summarize, to_csv,
+};
 use don_geometry::rng::SplitMix64;
 
 const W: u32 = 40;
@@ -61,7 +64,11 @@ fn a_shifted_field_errs_by_the_shift() {
     // 12 lattice points ((±5, 0), (0, ±5), (±3, ±4), (±4, ±3)), the truth among them:
     // the other 11 tie with it and count half (the truth's mid-rank).
     let n = (W * H) as f64;
-    assert!((r.fraction_pixels_closer_than_ground_truth - 74.5 / n).abs() < 1e-12, "{}", r.fraction_pixels_closer_than_ground_truth * n);
+    assert!(
+        (r.fraction_pixels_closer_than_ground_truth - 74.5 / n).abs() < 1e-12,
+        "{}",
+        r.fraction_pixels_closer_than_ground_truth * n
+    );
     // Restricted to a mask that excludes the true best match, the masked best is elsewhere.
     let mut mask = vec![false; (W * H) as usize];
     mask[p as usize] = true;
@@ -86,7 +93,10 @@ fn summaries_match_hand_computation() {
     let b = field((3, 4));
     let mask = vec![true; (W * H) as usize];
     let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points, tie_salt: 0 };
-    let rows: Vec<_> = [5 * W + 5, 10 * W + 10, 20 * W + 20].iter().map(|&p| evaluate_match(&a, p, &fb, p)).collect();
+    let rows: Vec<_> = [5 * W + 5, 10 * W + 10, 20 * W + 20]
+        .iter()
+        .map(|&p| evaluate_match(&a, p, &fb, p))
+        .collect();
     let s = summarize(&rows, W, H, 0.01);
     assert_eq!(s.image_diagonal_px, 50.0);
     assert_eq!(s.median_pixel_match_error_l2, 5.0);
@@ -103,7 +113,8 @@ fn csv_has_the_authors_columns_in_every_row() {
     let b = field((1, 0));
     let mask = vec![true; (W * H) as usize];
     let fb = FrameB { descriptors: &b, mask: &mask, points: &plane_points, tie_salt: 0 };
-    let rows: Vec<_> = (0..5).map(|i| (vec![format!("{i}")], evaluate_match(&a, 100 + i, &fb, 100 + i))).collect();
+    let rows: Vec<_> =
+        (0..5).map(|i| (vec![format!("{i}")], evaluate_match(&a, 100 + i, &fb, 100 + i))).collect();
     let csv = to_csv(&rows, &["pair"]);
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines.len(), 6);
@@ -135,7 +146,8 @@ fn chance_on_a_hand_made_case_has_the_hand_computed_expectations() {
     let points = |p: u32| Some([p as f64 * 0.001, 0.0, 1.0]);
     let fb = FrameB { descriptors: &b, mask: &mask, points: &points, tie_salt: 0 };
     let mut rng = SplitMix64::new(7);
-    let rows: Vec<MatchRow> = (0..40_000).map(|_| chance_match(&a, 0, &fb, 1, &on_mask, &mut |n| rng.below(n))).collect();
+    let rows: Vec<MatchRow> =
+        (0..40_000).map(|_| chance_match(&a, 0, &fb, 1, &on_mask, &mut |n| rng.below(n))).collect();
     let mean = |f: fn(&MatchRow) -> f64| rows.iter().map(f).sum::<f64>() / rows.len() as f64;
     let near = |got: f64, want: f64| assert!((got - want).abs() < 0.02, "{got} vs {want}");
     near(mean(|r| r.pixel_match_error_l2_masked), 1.0);
@@ -144,20 +156,31 @@ fn chance_on_a_hand_made_case_has_the_hand_computed_expectations() {
     near(mean(|r| r.fraction_pixels_closer_than_ground_truth), 0.4);
     near(1000.0 * mean(|r| r.norm_diff_pred_3d_masked), 1.0);
     for r in &rows {
-        assert!([0.0, 1.0, 2.0].contains(&r.pixel_match_error_l2_masked), "a masked pick lies on the mask");
+        assert!(
+            [0.0, 1.0, 2.0].contains(&r.pixel_match_error_l2_masked),
+            "a masked pick lies on the mask"
+        );
         assert_eq!(r.norm_diff_descriptor_masked, r.pixel_match_error_l2_masked);
         assert_eq!(r.norm_diff_descriptor_ground_truth, 0.0);
-        assert!([0.0, 1.0 / 3.0, 2.0 / 3.0].contains(&r.fraction_pixels_closer_than_ground_truth_masked));
+        assert!(
+            [0.0, 1.0 / 3.0, 2.0 / 3.0]
+                .contains(&r.fraction_pixels_closer_than_ground_truth_masked)
+        );
     }
     // Each value is drawn about equally often: the pick is uniform.
     for e in [0.0, 1.0, 2.0] {
-        let share = rows.iter().filter(|r| r.pixel_match_error_l2_masked == e).count() as f64 / rows.len() as f64;
+        let share = rows.iter().filter(|r| r.pixel_match_error_l2_masked == e).count() as f64
+            / rows.len() as f64;
         near(share, 1.0 / 3.0);
     }
     // The same seed draws the same rows; no mask leaves the masked columns empty.
     let mut again = SplitMix64::new(7);
     assert_eq!(chance_match(&a, 0, &fb, 1, &on_mask, &mut |n| again.below(n)), rows[0]);
-    assert!(chance_match(&a, 0, &fb, 1, &[], &mut |n| again.below(n)).pixel_match_error_l2_masked.is_nan());
+    assert!(
+        chance_match(&a, 0, &fb, 1, &[], &mut |n| again.below(n))
+            .pixel_match_error_l2_masked
+            .is_nan()
+    );
 }
 
 #[test]
@@ -168,17 +191,54 @@ fn a_suite_comparison_draws_every_variant_and_tabulates_it() {
         let d = dir.path().join(name);
         std::fs::create_dir_all(&d).unwrap();
         let errors: Vec<f64> = (0..50).map(|k| k as f64 * 0.004 * (i + 1) as f64).collect();
-        let rows: Vec<_> = errors.iter().map(|_| don_eval::metrics::MatchRow {
-            pixel_match_error_l2: 0.0, pixel_match_error_l1: 0.0, norm_diff_descriptor: 0.0, norm_diff_descriptor_ground_truth: 0.0,
-            norm_diff_pred_3d: 0.0, fraction_pixels_closer_than_ground_truth: 0.0, pixel_match_error_l2_masked: 0.0, pixel_match_error_l1_masked: 0.0,
-            norm_diff_descriptor_masked: 0.0, norm_diff_pred_3d_masked: 0.0, fraction_pixels_closer_than_ground_truth_masked: 0.0,
-        }).collect();
+        let rows: Vec<_> = errors
+            .iter()
+            .map(|_| don_eval::metrics::MatchRow {
+                pixel_match_error_l2: 0.0,
+                pixel_match_error_l1: 0.0,
+                norm_diff_descriptor: 0.0,
+                norm_diff_descriptor_ground_truth: 0.0,
+                norm_diff_pred_3d: 0.0,
+                fraction_pixels_closer_than_ground_truth: 0.0,
+                pixel_match_error_l2_masked: 0.0,
+                pixel_match_error_l1_masked: 0.0,
+                norm_diff_descriptor_masked: 0.0,
+                norm_diff_pred_3d_masked: 0.0,
+                fraction_pixels_closer_than_ground_truth_masked: 0.0,
+            })
+            .collect();
         // Chance errs by 20 px, half the 40 × 30 image's 50 px diagonal, on every row.
-        let chance: Vec<_> = rows.iter().map(|r| MatchRow { pixel_match_error_l2: 20.0, pixel_match_error_l2_masked: 20.0, fraction_pixels_closer_than_ground_truth_masked: 0.5, ..r.clone() }).collect();
-        let summary = ModeSummary { model: summarize(&rows, 40, 30, 0.1), chance: summarize(&chance, 40, 30, 0.1) };
-        std::fs::write(d.join("summary.json"), serde_json::to_vec(&serde_json::json!({ "across_scene": summary })).unwrap()).unwrap();
-        std::fs::write(d.join("cdf.json"), serde_json::to_vec(&serde_json::json!({ "across_scene": ModeCurves::of(&rows, &chance, 50.0) })).unwrap()).unwrap();
-        variants.push(don_eval::suite::VariantResult { name: name.to_string(), dir: d, digest: format!("{i:064}") });
+        let chance: Vec<_> = rows
+            .iter()
+            .map(|r| MatchRow {
+                pixel_match_error_l2: 20.0,
+                pixel_match_error_l2_masked: 20.0,
+                fraction_pixels_closer_than_ground_truth_masked: 0.5,
+                ..r.clone()
+            })
+            .collect();
+        let summary = ModeSummary {
+            model: summarize(&rows, 40, 30, 0.1),
+            chance: summarize(&chance, 40, 30, 0.1),
+        };
+        std::fs::write(
+            d.join("summary.json"),
+            serde_json::to_vec(&serde_json::json!({ "across_scene": summary })).unwrap(),
+        )
+        .unwrap();
+        std::fs::write(
+            d.join("cdf.json"),
+            serde_json::to_vec(
+                &serde_json::json!({ "across_scene": ModeCurves::of(&rows, &chance, 50.0) }),
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        variants.push(don_eval::suite::VariantResult {
+            name: name.to_string(),
+            dir: d,
+            digest: format!("{i:064}"),
+        });
     }
     let out = dir.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
@@ -186,27 +246,48 @@ fn a_suite_comparison_draws_every_variant_and_tabulates_it() {
     for f in ["figure3b_across_scene.png", "figure3c_across_scene.png", "headline.png"] {
         assert!(out.join(f).exists(), "{f}");
     }
-    assert_eq!(table.lines().filter(|l| l.starts_with("| standard-SO") || l.starts_with("| Schmidt")).count(), 2, "{table}");
+    assert_eq!(
+        table
+            .lines()
+            .filter(|l| l.starts_with("| standard-SO") || l.starts_with("| Schmidt"))
+            .count(),
+        2,
+        "{table}"
+    );
     assert!(table.contains("100.0%"), "all-zero errors are all under 13%: {table}");
     assert!(table.contains("| 20.0 px | 100.0% | 0.0% |"), "chance beside the model: {table}");
     // `table` (what `don view` shows) is the same table, cell by cell.
     let cells = don_eval::suite::table(&variants).unwrap();
     assert_eq!(cells.markdown(), table);
     assert_eq!(cells.rows.len(), 2);
-    assert_eq!((cells.rows[0][0].as_str(), cells.rows[0][2].as_str(), cells.header.len()), ("standard-SO", "50", 12));
+    assert_eq!(
+        (cells.rows[0][0].as_str(), cells.rows[0][2].as_str(), cells.header.len()),
+        ("standard-SO", "50", 12)
+    );
 }
 
 #[test]
 fn the_headline_puts_chance_and_the_truth_beside_each_number() {
     let row = |l2: f64, l2_masked: f64, closer: f64| MatchRow {
-        pixel_match_error_l2: l2, pixel_match_error_l1: l2, norm_diff_descriptor: 0.0, norm_diff_descriptor_ground_truth: 0.0,
-        norm_diff_pred_3d: 0.0, fraction_pixels_closer_than_ground_truth: closer, pixel_match_error_l2_masked: l2_masked, pixel_match_error_l1_masked: l2_masked,
-        norm_diff_descriptor_masked: 0.0, norm_diff_pred_3d_masked: 0.0, fraction_pixels_closer_than_ground_truth_masked: closer,
+        pixel_match_error_l2: l2,
+        pixel_match_error_l1: l2,
+        norm_diff_descriptor: 0.0,
+        norm_diff_descriptor_ground_truth: 0.0,
+        norm_diff_pred_3d: 0.0,
+        fraction_pixels_closer_than_ground_truth: closer,
+        pixel_match_error_l2_masked: l2_masked,
+        pixel_match_error_l1_masked: l2_masked,
+        norm_diff_descriptor_masked: 0.0,
+        norm_diff_pred_3d_masked: 0.0,
+        fraction_pixels_closer_than_ground_truth_masked: closer,
     };
     // 40 × 30 image, 50 px diagonal: 5 px is 10% (under 13%), 20 px is 40%.
     let model = [row(5.0, 5.0, 0.01), row(5.0, 5.0, 0.02), row(30.0, 30.0, 0.03)];
     let chance = [row(40.0, 20.0, 0.5), row(40.0, 20.0, 0.4), row(40.0, 5.0, 0.6)];
-    let s = ModeSummary { model: summarize(&model, 40, 30, 0.1), chance: summarize(&chance, 40, 30, 0.1) };
+    let s = ModeSummary {
+        model: summarize(&model, 40, 30, 0.1),
+        chance: summarize(&chance, 40, 30, 0.1),
+    };
     let h = don_eval::heldout::headline("across_scene", 1, &s);
     for part in [
         "median pixel error 5.0 px (chance: random pixel on the object 20.0 px, in the image 40.0 px; truth 0 px)",

@@ -13,9 +13,9 @@
 //!   `DIR/poses.json`, `DIR/camera.json`, `DIR/bench.json`.
 
 use don_geometry::camera::{Intrinsics, Pose, pose_to_rows};
-use don_geometry::image::{depth_from_u16, depth_to_u16, write_depth_png, write_png_u16, Image};
-use don_geometry::raycast::{render_depth, RaycastParams};
-use don_geometry::synthetic::{orbit_poses, DepthNoise, SyntheticScene};
+use don_geometry::image::{Image, depth_from_u16, depth_to_u16, write_depth_png, write_png_u16};
+use don_geometry::raycast::{RaycastParams, render_depth};
+use don_geometry::synthetic::{DepthNoise, SyntheticScene, orbit_poses};
 use don_geometry::tsdf::{Aabb, TsdfParams, TsdfVolume};
 use nalgebra::Point3;
 use rayon::prelude::*;
@@ -32,7 +32,8 @@ fn cpu_s() -> f64 {
     let after = s.rsplit_once(')').map(|x| x.1).unwrap_or("");
     let f: Vec<&str> = after.split_whitespace().collect();
     // fields 14 and 15 of stat(5) are at 11 and 12 after the command name
-    let ticks: f64 = f.get(11).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0) + f.get(12).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    let ticks: f64 = f.get(11).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0)
+        + f.get(12).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
     ticks / 100.0
 }
 
@@ -42,7 +43,9 @@ fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
 
 fn pct(v: &mut [f32], q: f64) -> f64 {
     v.sort_unstable_by(|a, b| a.total_cmp(b));
-    if v.is_empty() { return f64::NAN; }
+    if v.is_empty() {
+        return f64::NAN;
+    }
     v[((v.len() - 1) as f64 * q).round() as usize] as f64
 }
 
@@ -59,7 +62,11 @@ fn dump_scene(dir: &str, poses: &[Pose], k: &Intrinsics, voxel: f64, trunc: f64,
         .enumerate()
         .map(|(i, p)| format!("{{\"index\": {i}, \"camera_to_world\": {:?}}}", pose_to_rows(p)))
         .collect();
-    std::fs::write(format!("{dir}/poses.json"), format!("{{\"frames\": [{}]}}", frames_json.join(", "))).unwrap();
+    std::fs::write(
+        format!("{dir}/poses.json"),
+        format!("{{\"frames\": [{}]}}", frames_json.join(", ")),
+    )
+    .unwrap();
     std::fs::write(
         format!("{dir}/camera.json"),
         format!(
@@ -77,9 +84,19 @@ fn dump_scene(dir: &str, poses: &[Pose], k: &Intrinsics, voxel: f64, trunc: f64,
 
 /// Renders every pose from the volume `repeat` times and times it; the last
 /// round's object-pixel depth error beside the raw frames'.
-fn raycast(vol: &TsdfVolume, k: &Intrinsics, poses: &[Pose], scene: &SyntheticScene, frames: &[Image<u16>], repeat: usize) {
+fn raycast(
+    vol: &TsdfVolume,
+    k: &Intrinsics,
+    poses: &[Pose],
+    scene: &SyntheticScene,
+    frames: &[Image<u16>],
+    repeat: usize,
+) {
     let n = poses.len();
-    let rp = RaycastParams { max_step_voxels: env_or("DON_BENCH_MAX_STEP", RaycastParams::default().max_step_voxels), ..RaycastParams::default() };
+    let rp = RaycastParams {
+        max_step_voxels: env_or("DON_BENCH_MAX_STEP", RaycastParams::default().max_step_voxels),
+        ..RaycastParams::default()
+    };
     let mut ray_walls = Vec::new();
     let (mut t_ray, mut c_ray) = (0.0, 0.0);
     let mut err_obj = Vec::new();
@@ -119,7 +136,12 @@ fn raycast(vol: &TsdfVolume, k: &Intrinsics, poses: &[Pose], scene: &SyntheticSc
         let (best, med) = best_median(&mut ray_walls);
         println!("raycast over {repeat} runs: best {best:.3} s, median {med:.3} s wall");
     }
-    println!("raycast: {:.3} s wall, {:.2} s CPU for {n} depth images ({:.2} ms/image)", t_ray, c_ray, 1e3 * t_ray / n as f64);
+    println!(
+        "raycast: {:.3} s wall, {:.2} s CPU for {n} depth images ({:.2} ms/image)",
+        t_ray,
+        c_ray,
+        1e3 * t_ray / n as f64
+    );
     let (m, p95) = (pct(&mut err_obj, 0.5), pct(&mut err_obj, 0.95));
     let (nm, np95) = (pct(&mut err_noisy, 0.5), pct(&mut err_noisy, 0.95));
     println!(
@@ -181,7 +203,8 @@ fn main() {
     };
     let repeat: usize = env_or("DON_BENCH_REPEAT", 1usize).max(1);
     let mut int_walls = Vec::new();
-    let (mut vol, mut t_int, mut c_int, mut updates) = (TsdfVolume::new(workspace, params).unwrap(), 0.0, 0.0, 0u64);
+    let (mut vol, mut t_int, mut c_int, mut updates) =
+        (TsdfVolume::new(workspace, params).unwrap(), 0.0, 0.0, 0u64);
     for _ in 0..repeat {
         vol = TsdfVolume::new(workspace, params).unwrap();
         let t = Instant::now();
@@ -198,7 +221,10 @@ fn main() {
     let hwm_int = vm_hwm_kib().unwrap_or(0);
     if repeat > 1 {
         let (best, med) = best_median(&mut int_walls);
-        println!("integrate over {repeat} runs: best {best:.3} s, median {med:.3} s wall ({:.0} M updates/s at best)", updates as f64 / best / 1e6);
+        println!(
+            "integrate over {repeat} runs: best {best:.3} s, median {med:.3} s wall ({:.0} M updates/s at best)",
+            updates as f64 / best / 1e6
+        );
     }
     println!(
         "integrate: {:.3} s wall, {:.2} s CPU for {n} frames ({:.2} ms/frame), {:.1} M voxel updates, {:.0} M updates/s",

@@ -16,7 +16,9 @@
 use don_geometry::camera::{Intrinsics, Pose, pose_from_rows};
 use don_geometry::image::{DepthImage, MaskImage, read_depth_png, read_mask_png, write_depth_png};
 use don_geometry::mask::{MaskParams, render_mask, segment_objects};
-use don_geometry::quality::{EDGE_BAND_PX, EDGE_JUMP_M, ErrorStats, ObjectDepth, depth_edge_band, error_stats, mask_iou};
+use don_geometry::quality::{
+    EDGE_BAND_PX, EDGE_JUMP_M, ErrorStats, ObjectDepth, depth_edge_band, error_stats, mask_iou,
+};
 use don_geometry::raycast::{RaycastParams, render_depth};
 use don_geometry::tsdf::{Aabb, TsdfParams, TsdfVolume};
 use rayon::prelude::*;
@@ -28,7 +30,8 @@ fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
 }
 
 fn camera(dir: &Path) -> Intrinsics {
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("camera.json")).unwrap()).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("camera.json")).unwrap()).unwrap();
     let f = |k: &str| v[k].as_f64().unwrap();
     Intrinsics::new(f("width") as u32, f("height") as u32, f("fx"), f("fy"), f("cx"), f("cy"))
 }
@@ -69,7 +72,14 @@ struct Signs {
 
 impl Signs {
     /// Counts one frame's pixels near true depth edges on the object.
-    fn add_frame(&mut self, vol: &TsdfVolume, k: &Intrinsics, pose: &Pose, (z, obj): &(DepthImage, MaskImage), rendered: &DepthImage) {
+    fn add_frame(
+        &mut self,
+        vol: &TsdfVolume,
+        k: &Intrinsics,
+        pose: &Pose,
+        (z, obj): &(DepthImage, MaskImage),
+        rendered: &DepthImage,
+    ) {
         let band = depth_edge_band(z, EDGE_JUMP_M, EDGE_BAND_PX);
         for px in 0..z.data.len() {
             if obj.data[px] > 0 && z.data[px] > 0.0 && band[px] {
@@ -102,7 +112,15 @@ impl Signs {
 /// Masks as the mask stage makes them, against the truth's: each frame's IoU
 /// (returned), and the wrong pixels by kind and height (printed); the masks
 /// into `dump` when given.
-fn mask_quality(vol: &TsdfVolume, k: &Intrinsics, recorded: &[Pose], truth: &[(DepthImage, MaskImage)], rendered: &[DepthImage], ray: &RaycastParams, dump: Option<String>) -> Vec<f64> {
+fn mask_quality(
+    vol: &TsdfVolume,
+    k: &Intrinsics,
+    recorded: &[Pose],
+    truth: &[(DepthImage, MaskImage)],
+    rendered: &[DepthImage],
+    ray: &RaycastParams,
+    dump: Option<String>,
+) -> Vec<f64> {
     let mp = MaskParams {
         render_min_height: env_or("DON_RENDER_MIN_HEIGHT", MaskParams::default().render_min_height),
         dilation: std::env::var("DON_DILATION").ok().map(|x| x.parse().unwrap()),
@@ -150,14 +168,22 @@ fn mask_quality(vol: &TsdfVolume, k: &Intrinsics, recorded: &[Pose], truth: &[(D
                 // On the true silhouette: a 4-neighbour of the other label.
                 let rim = [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)].iter().any(|&(dx, dy)| {
                     let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                    nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h && fg(nx as usize, ny as usize) != b
+                    nx >= 0
+                        && ny >= 0
+                        && (nx as usize) < w
+                        && (ny as usize) < h
+                        && fg(nx as usize, ny as usize) != b
                 });
                 wrong_on_rim += rim as usize;
             }
         }
     }
     let st = error_stats(ious.iter().copied()).unwrap();
-    println!("  {} component(s) above the table: {:?}", seg.components.len(), seg.components.iter().map(|c| (c.voxels, c.min, c.max)).collect::<Vec<_>>());
+    println!(
+        "  {} component(s) above the table: {:?}",
+        seg.components.len(),
+        seg.components.iter().map(|c| (c.voxels, c.min, c.max)).collect::<Vec<_>>()
+    );
     let good = ious.iter().filter(|&&x| x >= 0.95).count() as f64 / ious.len() as f64;
     let wrong = (missed + extra).max(1) as f64;
     println!(
@@ -169,7 +195,9 @@ fn mask_quality(vol: &TsdfVolume, k: &Intrinsics, recorded: &[Pose], truth: &[(D
         100.0 * extra_low as f64 / extra.max(1) as f64,
         100.0 * wrong_on_rim as f64 / wrong
     );
-    println!("  extras by rendered height (mm): {extra_h:?}\n  misses by true height (mm):     {missed_h:?}");
+    println!(
+        "  extras by rendered height (mm): {extra_h:?}\n  misses by true height (mm):     {missed_h:?}"
+    );
     ious
 }
 
@@ -178,7 +206,10 @@ fn main() {
     let root = PathBuf::from(args.next().expect("usage: scan_quality COLLECT/scenes [SCENE ...]"));
     let mut scenes: Vec<String> = args.collect();
     if scenes.is_empty() {
-        scenes = std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+        scenes = std::fs::read_dir(&root)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
         scenes.sort();
     }
     let tp = TsdfParams {
@@ -193,10 +224,18 @@ fn main() {
     };
     let stride: usize = env_or("DON_STRIDE", 1);
     // The fuse stage's default box; DON_BOX=x0,y0,z0,x1,y1,z1 for another.
-    let b: Vec<f64> = std::env::var("DON_BOX").unwrap_or("0.26,-0.36,-0.04,0.98,0.36,0.40".into()).split(',').map(|x| x.parse().unwrap()).collect();
+    let b: Vec<f64> = std::env::var("DON_BOX")
+        .unwrap_or("0.26,-0.36,-0.04,0.98,0.36,0.40".into())
+        .split(',')
+        .map(|x| x.parse().unwrap())
+        .collect();
     let workspace = Aabb::new([b[0], b[1], b[2]], [b[3], b[4], b[5]]);
     let dump = std::env::var("DON_DUMP").ok();
-    let ray = RaycastParams { max_depth: 1.6, max_step_voxels: env_or("DON_MAX_STEP", RaycastParams::default().max_step_voxels), ..RaycastParams::default() };
+    let ray = RaycastParams {
+        max_depth: 1.6,
+        max_step_voxels: env_or("DON_MAX_STEP", RaycastParams::default().max_step_voxels),
+        ..RaycastParams::default()
+    };
     println!("{tp:?}");
     let (mut all, mut all_iou) = (ObjectDepth::default(), Vec::new());
     let (mut t_int, mut t_ray) = (0.0, 0.0);
@@ -210,21 +249,31 @@ fn main() {
         }
         let recorded = poses(&dir.join("poses.json"));
         let n = recorded.len();
-        let raw: Vec<DepthImage> = (0..n).into_par_iter().map(|i| read_depth_png(dir.join(format!("images/{i:06}_depth.png")), 0.001).unwrap()).collect();
+        let raw: Vec<DepthImage> = (0..n)
+            .into_par_iter()
+            .map(|i| read_depth_png(dir.join(format!("images/{i:06}_depth.png")), 0.001).unwrap())
+            .collect();
         let truth: Vec<(DepthImage, MaskImage)> = (0..n)
             .into_par_iter()
-            .map(|i| (read_depth_png(dir.join(format!("gt/{i:06}_depth.png")), 0.0001).unwrap(), read_mask_png(dir.join(format!("gt/{i:06}_object.png"))).unwrap()))
+            .map(|i| {
+                (
+                    read_depth_png(dir.join(format!("gt/{i:06}_depth.png")), 0.0001).unwrap(),
+                    read_mask_png(dir.join(format!("gt/{i:06}_object.png"))).unwrap(),
+                )
+            })
             .collect();
         let mut vol = TsdfVolume::new(workspace, tp).unwrap();
         let t = Instant::now();
         // Experiment: DON_FUSE_TRUTH=1 fuses the noiseless depth (what the representation and the ray caster lose without the sensor's errors).
         let fuse_truth = env_or::<u8>("DON_FUSE_TRUTH", 0) == 1;
         for i in (0..n).step_by(stride) {
-            vol.integrate(if fuse_truth { &truth[i].0 } else { &raw[i] }, &k, &recorded[i]).unwrap();
+            vol.integrate(if fuse_truth { &truth[i].0 } else { &raw[i] }, &k, &recorded[i])
+                .unwrap();
         }
         t_int += t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let rendered: Vec<DepthImage> = recorded.iter().map(|p| render_depth(&vol, &k, p, &ray)).collect();
+        let rendered: Vec<DepthImage> =
+            recorded.iter().map(|p| render_depth(&vol, &k, p, &ray)).collect();
         t_ray += t.elapsed().as_secs_f64();
         if let Some(d) = &dump {
             std::fs::create_dir_all(format!("{d}/{name}")).unwrap();
@@ -244,7 +293,8 @@ fn main() {
             mm(&s.rendered_depth_error_on_object_m),
             mm(&s.raw_depth_error_on_object_m),
             100.0 * s.hole_fraction_on_visible_object,
-            100.0 * s.near_depth_edges.pixels as f64 / (s.near_depth_edges.pixels + s.away_from_depth_edges.pixels) as f64,
+            100.0 * s.near_depth_edges.pixels as f64
+                / (s.near_depth_edges.pixels + s.away_from_depth_edges.pixels) as f64,
             mm(&s.near_depth_edges.rendered_m),
             mm(&s.near_depth_edges.raw_m),
             100.0 * s.near_depth_edges.hole_fraction,
@@ -257,7 +307,15 @@ fn main() {
             mm(&s.away_from_depth_edges.raw_m),
         );
         all.extend(&q);
-        all_iou.extend(mask_quality(&vol, &k, &recorded, &truth, &rendered, &ray, dump.as_deref().map(|d| format!("{d}/{name}"))));
+        all_iou.extend(mask_quality(
+            &vol,
+            &k,
+            &recorded,
+            &truth,
+            &rendered,
+            &ray,
+            dump.as_deref().map(|d| format!("{d}/{name}")),
+        ));
     }
     let s = all.summary();
     let st = error_stats(all_iou.iter().copied()).unwrap();

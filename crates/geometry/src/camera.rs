@@ -7,7 +7,9 @@
 //! * a [`Pose`] is `camera_to_world`: it maps camera-frame points to world points.
 
 use crate::error::{GeometryError, Result};
-use nalgebra::{Isometry3, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 use serde::{Deserialize, Serialize};
 
 /// A rigid transform. Used as `camera_to_world` throughout the crate.
@@ -112,13 +114,23 @@ pub fn pose_from_rows(m: &[[f64; 4]; 4]) -> Result<Pose> {
         return Err(GeometryError::InvalidPose("non-finite entry".into()));
     }
     let last = m[3];
-    if last[0].abs() > 1e-6 || last[1].abs() > 1e-6 || last[2].abs() > 1e-6 || (last[3] - 1.0).abs() > 1e-6 {
-        return Err(GeometryError::InvalidPose(format!("last row is {last:?}, expected [0,0,0,1]")));
+    if last[0].abs() > 1e-6
+        || last[1].abs() > 1e-6
+        || last[2].abs() > 1e-6
+        || (last[3] - 1.0).abs() > 1e-6
+    {
+        return Err(GeometryError::InvalidPose(format!(
+            "last row is {last:?}, expected [0,0,0,1]"
+        )));
     }
-    let r = Matrix3::new(m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2]);
+    let r = Matrix3::new(
+        m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2],
+    );
     let ortho_err = (r.transpose() * r - Matrix3::identity()).abs().max();
     if ortho_err > 1e-4 {
-        return Err(GeometryError::InvalidPose(format!("rotation block not orthonormal (error {ortho_err:.2e})")));
+        return Err(GeometryError::InvalidPose(format!(
+            "rotation block not orthonormal (error {ortho_err:.2e})"
+        )));
     }
     if r.determinant() < 0.0 {
         return Err(GeometryError::InvalidPose("rotation block is a reflection (det < 0)".into()));
@@ -161,5 +173,8 @@ pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>, up: &Vector3<f64>) -> Op
     let y = z.cross(&x);
     let r = Matrix3::from_columns(&[x, y, z]);
     let rot = Rotation3::from_matrix_unchecked(r);
-    Some(Isometry3::from_parts(Translation3::from(eye.coords), UnitQuaternion::from_rotation_matrix(&rot)))
+    Some(Isometry3::from_parts(
+        Translation3::from(eye.coords),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    ))
 }

@@ -67,7 +67,11 @@ impl<T: Copy> Image<T> {
 
     /// Applies `f` to every pixel.
     pub fn map<U: Copy>(&self, f: impl Fn(T) -> U) -> Image<U> {
-        Image { width: self.width, height: self.height, data: self.data.iter().map(|&v| f(v)).collect() }
+        Image {
+            width: self.width,
+            height: self.height,
+            data: self.data.iter().map(|&v| f(v)).collect(),
+        }
     }
 }
 
@@ -134,7 +138,10 @@ fn read_png_u16_from<R: std::io::BufRead + std::io::Seek>(r: R) -> Result<Image<
     let mut buf = vec![0u8; size];
     let info = reader.next_frame(&mut buf).map_err(|e| GeometryError::PngDecode(e.to_string()))?;
     if info.color_type != png::ColorType::Grayscale {
-        return Err(GeometryError::PngDecode(format!("expected grey PNG, got {:?}", info.color_type)));
+        return Err(GeometryError::PngDecode(format!(
+            "expected grey PNG, got {:?}",
+            info.color_type
+        )));
     }
     let (w, h) = (info.width, info.height);
     let n = w as usize * h as usize;
@@ -146,7 +153,9 @@ fn read_png_u16_from<R: std::io::BufRead + std::io::Seek>(r: R) -> Result<Image<
             })
             .collect(),
         png::BitDepth::Eight => (0..h as usize)
-            .flat_map(|y| buf[y * info.line_size..y * info.line_size + w as usize].iter().map(|&b| b as u16))
+            .flat_map(|y| {
+                buf[y * info.line_size..y * info.line_size + w as usize].iter().map(|&b| b as u16)
+            })
             .collect(),
         d => return Err(GeometryError::PngDecode(format!("unsupported bit depth {d:?}"))),
     };

@@ -115,17 +115,28 @@ impl Segmentation {
             return 0;
         }
         let g = (p - vol.origin()) / vol.voxel_size();
-        let v = [(g.x + 0.5).floor() as i32, (g.y + 0.5).floor() as i32, (g.z + 0.5).floor() as i32];
+        let v =
+            [(g.x + 0.5).floor() as i32, (g.y + 0.5).floor() as i32, (g.z + 0.5).floor() as i32];
         match vol.slot_of_voxel(v) {
-            Some(s) if (s as usize) < self.labels.len() => self.labels[s as usize][TsdfVolume::local_index(v)],
+            Some(s) if (s as usize) < self.labels.len() => {
+                self.labels[s as usize][TsdfVolume::local_index(v)]
+            }
             _ => 0,
         }
     }
 
     /// Colours mesh vertices by object (table and background grey).
     pub fn colorize(&self, vol: &TsdfVolume, mesh: &mut TriangleMesh) {
-        const PALETTE: [[u8; 3]; 8] =
-            [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240], [240, 50, 230]];
+        const PALETTE: [[u8; 3]; 8] = [
+            [230, 25, 75],
+            [60, 180, 75],
+            [255, 225, 25],
+            [0, 130, 200],
+            [245, 130, 48],
+            [145, 30, 180],
+            [70, 240, 240],
+            [240, 50, 230],
+        ];
         mesh.colors = mesh
             .vertices
             .iter()
@@ -141,10 +152,18 @@ impl Segmentation {
 pub fn segment_objects(vol: &TsdfVolume, params: &MaskParams) -> Result<Segmentation> {
     let vs = vol.voxel_size();
     // 1. table plane
-    let pts: Vec<Point3<f64>> = vol.surface_points(3.0 * vs as f32).iter().map(|p| p.map(|x| x as f64)).collect();
-    let table = fit_plane(&pts, &params.plane)
-        .ok_or_else(|| GeometryError::NoPlane(format!("no plane within {}° of up among {} surface points", params.plane.max_tilt_deg, pts.len())))?;
-    let bounds = params.table_bounds.unwrap_or_else(|| inlier_bounds(&pts, &table.plane, params.plane.inlier_threshold));
+    let pts: Vec<Point3<f64>> =
+        vol.surface_points(3.0 * vs as f32).iter().map(|p| p.map(|x| x as f64)).collect();
+    let table = fit_plane(&pts, &params.plane).ok_or_else(|| {
+        GeometryError::NoPlane(format!(
+            "no plane within {}° of up among {} surface points",
+            params.plane.max_tilt_deg,
+            pts.len()
+        ))
+    })?;
+    let bounds = params
+        .table_bounds
+        .unwrap_or_else(|| inlier_bounds(&pts, &table.plane, params.plane.inlier_threshold));
     // 2. seeds, 3. connected components, 4. labels grown
     let seeds = seed_labels(vol, params, &table.plane, bounds);
     let (mut labels, components) = components(vol, seeds, params.min_component_voxels);
@@ -160,8 +179,12 @@ const WEAK: u32 = u32::MAX - 1;
 
 /// The table's extent in plane coordinates: the 0.5% and 99.5% quantiles of its inliers.
 fn inlier_bounds(pts: &[Point3<f64>], plane: &Plane, inlier_threshold: f64) -> [f64; 4] {
-    let (mut us, mut vs): (Vec<f64>, Vec<f64>) =
-        pts.iter().filter(|p| plane.signed_distance(p).abs() < inlier_threshold).map(|p| plane.plane_coords(p)).map(|[u, v]| (u, v)).unzip();
+    let (mut us, mut vs): (Vec<f64>, Vec<f64>) = pts
+        .iter()
+        .filter(|p| plane.signed_distance(p).abs() < inlier_threshold)
+        .map(|p| plane.plane_coords(p))
+        .map(|[u, v]| (u, v))
+        .unzip();
     us.sort_by(f64::total_cmp);
     vs.sort_by(f64::total_cmp);
     let q = |s: &[f64], f: f64| s[((s.len() - 1) as f64 * f).round() as usize];
@@ -171,23 +194,39 @@ fn inlier_bounds(pts: &[Point3<f64>], plane: &Plane, inlier_threshold: f64) -> [
 /// The voxel coordinates of voxel `i` of brick `slot`.
 fn voxel_of(vol: &TsdfVolume, slot: usize, i: usize) -> [i32; 3] {
     let bc = vol.block_coords[slot];
-    [(bc[0] as usize * BLOCK + (i & 7)) as i32, (bc[1] as usize * BLOCK + ((i >> 3) & 7)) as i32, (bc[2] as usize * BLOCK + (i >> 6)) as i32]
+    [
+        (bc[0] as usize * BLOCK + (i & 7)) as i32,
+        (bc[1] as usize * BLOCK + ((i >> 3) & 7)) as i32,
+        (bc[2] as usize * BLOCK + (i >> 6)) as i32,
+    ]
 }
 
 /// The allocated voxels of the 3×3×3 block about `v` (itself included), as (slot, index).
 fn neighbourhood(vol: &TsdfVolume, v: [i32; 3]) -> impl Iterator<Item = (u32, usize)> + '_ {
-    (-1..=1).flat_map(move |dz| (-1..=1).flat_map(move |dy| (-1..=1).map(move |dx| [v[0] + dx, v[1] + dy, v[2] + dz])))
+    (-1..=1)
+        .flat_map(move |dz| {
+            (-1..=1).flat_map(move |dy| (-1..=1).map(move |dx| [v[0] + dx, v[1] + dy, v[2] + dz]))
+        })
         .filter_map(|q| vol.slot_of_voxel(q).map(|qs| (qs, TsdfVolume::local_index(q))))
 }
 
 /// Per voxel [`SEED`], [`WEAK`] or 0: near the surface, above the table's plane
 /// within its bounds and the volume's workspace, and high enough.
-fn seed_labels(vol: &TsdfVolume, params: &MaskParams, plane: &Plane, bounds: [f64; 4]) -> Vec<[u32; BLOCK_VOXELS]> {
+fn seed_labels(
+    vol: &TsdfVolume,
+    params: &MaskParams,
+    plane: &Plane,
+    bounds: [f64; 4],
+) -> Vec<[u32; BLOCK_VOXELS]> {
     let (bu, bv) = plane.basis();
     let workspace = vol.workspace();
     let in_bounds = |p: &Point3<f64>| {
         let (u, v) = (bu.dot(&p.coords), bv.dot(&p.coords));
-        u >= bounds[0] && u <= bounds[1] && v >= bounds[2] && v <= bounds[3] && workspace.contains(p)
+        u >= bounds[0]
+            && u <= bounds[1]
+            && v >= bounds[2]
+            && v <= bounds[3]
+            && workspace.contains(p)
     };
     let band = (params.surface_band * vol.voxel_size()) as f32;
     let mut lab: Vec<[u32; BLOCK_VOXELS]> = vec![[0; BLOCK_VOXELS]; vol.block_coords.len()];
@@ -214,7 +253,11 @@ fn seed_labels(vol: &TsdfVolume, params: &MaskParams, plane: &Plane, bounds: [f6
 /// The seeds' connected components (26-neighbourhood, weak voxels joining),
 /// those of at least `min_voxels`, largest first: per voxel its component's
 /// id (0: none), and the components.
-fn components(vol: &TsdfVolume, mut lab: Vec<[u32; BLOCK_VOXELS]>, min_voxels: usize) -> (Vec<[u16; BLOCK_VOXELS]>, Vec<Component>) {
+fn components(
+    vol: &TsdfVolume,
+    mut lab: Vec<[u32; BLOCK_VOXELS]>,
+    min_voxels: usize,
+) -> (Vec<[u16; BLOCK_VOXELS]>, Vec<Component>) {
     let nslots = lab.len();
     let mut comps: Vec<(u32, Vec<(u32, u16)>)> = Vec::new(); // (provisional id, members)
     let mut queue = VecDeque::new();
@@ -258,7 +301,13 @@ fn components(vol: &TsdfVolume, mut lab: Vec<[u32; BLOCK_VOXELS]>, min_voxels: u
             }
         }
         let c = sum / members.len() as f64;
-        components.push(Component { id, voxels: members.len(), centroid: [c.x, c.y, c.z], min: lo, max: hi });
+        components.push(Component {
+            id,
+            voxels: members.len(),
+            centroid: [c.x, c.y, c.z],
+            min: lo,
+            max: hi,
+        });
     }
     (labels, components)
 }
@@ -293,8 +342,16 @@ fn grow_labels(vol: &TsdfVolume, labels: &mut [[u16; BLOCK_VOXELS]], radius: u32
 
 /// Renders the object-id mask of a frame with occlusion (ray casting the
 /// whole reconstruction). `seg` must come from the same `vol`.
-pub fn render_mask(vol: &TsdfVolume, seg: &Segmentation, k: &Intrinsics, camera_to_world: &Pose, params: &RaycastParams) -> MaskImage {
-    render_with(vol, k, camera_to_world, params, 0u16, |h| seg.label_at(vol, &h.point.map(|x| x as f64)))
+pub fn render_mask(
+    vol: &TsdfVolume,
+    seg: &Segmentation,
+    k: &Intrinsics,
+    camera_to_world: &Pose,
+    params: &RaycastParams,
+) -> MaskImage {
+    render_with(vol, k, camera_to_world, params, 0u16, |h| {
+        seg.label_at(vol, &h.point.map(|x| x as f64))
+    })
 }
 
 /// Depth and mask in one pass.
@@ -306,6 +363,8 @@ pub fn render_depth_and_mask(
     params: &RaycastParams,
 ) -> (DepthImage, MaskImage) {
     let both: Image<(f32, u16)> =
-        render_with(vol, k, camera_to_world, params, (0.0f32, 0u16), |h| (h.depth, seg.label_at(vol, &h.point.map(|x| x as f64))));
+        render_with(vol, k, camera_to_world, params, (0.0f32, 0u16), |h| {
+            (h.depth, seg.label_at(vol, &h.point.map(|x| x as f64)))
+        });
     (both.map(|x| x.0), both.map(|x| x.1))
 }

@@ -39,9 +39,18 @@ const fn corner(c: usize) -> [i32; 3] {
 
 /// The 12 edges as (lower corner, axis); the other end is the corner + unit(axis).
 const EDGES: [(usize, usize); 12] = [
-    (0, 0), (2, 0), (4, 0), (6, 0), // x edges
-    (0, 1), (1, 1), (4, 1), (5, 1), // y edges
-    (0, 2), (1, 2), (2, 2), (3, 2), // z edges
+    (0, 0),
+    (2, 0),
+    (4, 0),
+    (6, 0), // x edges
+    (0, 1),
+    (1, 1),
+    (4, 1),
+    (5, 1), // y edges
+    (0, 2),
+    (1, 2),
+    (2, 2),
+    (3, 2), // z edges
 ];
 
 fn edge_between(a: usize, b: usize) -> usize {
@@ -59,11 +68,13 @@ fn tri_table() -> &'static Vec<Vec<[u8; 3]>> {
 fn triangulate_case(case: usize) -> Vec<[u8; 3]> {
     let inside = |c: usize| case >> c & 1 == 1;
     // Faces as cycles of corners (consecutive corners share an edge).
-    const FACES: [[usize; 4]; 6] = [[0, 2, 6, 4], [1, 3, 7, 5], [0, 1, 5, 4], [2, 3, 7, 6], [0, 1, 3, 2], [4, 5, 7, 6]];
+    const FACES: [[usize; 4]; 6] =
+        [[0, 2, 6, 4], [1, 3, 7, 5], [0, 1, 5, 4], [2, 3, 7, 6], [0, 1, 3, 2], [4, 5, 7, 6]];
     let mut nbr: [Vec<usize>; 12] = Default::default();
     for f in FACES {
         let e = |k: usize| edge_between(f[k], f[(k + 1) % 4]);
-        let crossed: Vec<usize> = (0..4).filter(|&k| inside(f[k]) != inside(f[(k + 1) % 4])).collect();
+        let crossed: Vec<usize> =
+            (0..4).filter(|&k| inside(f[k]) != inside(f[(k + 1) % 4])).collect();
         let mut link = |a: usize, b: usize| {
             nbr[a].push(b);
             nbr[b].push(a);
@@ -121,7 +132,11 @@ fn triangulate_case(case: usize) -> Vec<[u8; 3]> {
             c2[ax] += 1;
             let c2i = (c2[0] + 2 * c2[1] + 4 * c2[2]) as usize;
             let (pa, pb) = (corner(c), c2);
-            let d = Vector3::new((pb[0] - pa[0]) as f64, (pb[1] - pa[1]) as f64, (pb[2] - pa[2]) as f64);
+            let d = Vector3::new(
+                (pb[0] - pa[0]) as f64,
+                (pb[1] - pa[1]) as f64,
+                (pb[2] - pa[2]) as f64,
+            );
             // d points from corner c to c2; outside minus inside:
             grad += if inside(c) && !inside(c2i) { d } else { -d };
         }
@@ -140,7 +155,13 @@ fn triangulate_case(case: usize) -> Vec<[u8; 3]> {
 /// cells touching an undefined voxel are skipped). `to_world` maps
 /// continuous voxel coordinates to positions. Crossings whose two values
 /// differ by more than `max_jump` are not surfaces (cell skipped).
-pub fn marching_cubes<V, P>(lo: [i32; 3], hi: [i32; 3], value: V, to_world: P, max_jump: f32) -> TriangleMesh
+pub fn marching_cubes<V, P>(
+    lo: [i32; 3],
+    hi: [i32; 3],
+    value: V,
+    to_world: P,
+    max_jump: f32,
+) -> TriangleMesh
 where
     V: Fn([i32; 3]) -> Option<f32> + Sync,
     P: Fn([f32; 3]) -> Point3<f32> + Sync,
@@ -176,7 +197,13 @@ fn edge_key(v: [i32; 3], axis: usize, base: [i32; 3]) -> u64 {
 }
 
 #[inline]
-fn polygonise<V: Fn([i32; 3]) -> Option<f32>>(c: [i32; 3], key_base: [i32; 3], value: &V, max_jump: f32, out: &mut CellOutput) {
+fn polygonise<V: Fn([i32; 3]) -> Option<f32>>(
+    c: [i32; 3],
+    key_base: [i32; 3],
+    value: &V,
+    max_jump: f32,
+    out: &mut CellOutput,
+) {
     let mut vals = [0f32; 8];
     let mut case = 0usize;
     for (i, v) in vals.iter_mut().enumerate() {
@@ -265,7 +292,13 @@ impl TsdfVolume {
                 for z in 0..BLOCK as i32 {
                     for y in 0..BLOCK as i32 {
                         for x in 0..BLOCK as i32 {
-                            polygonise([base[0] + x, base[1] + y, base[2] + z], [0; 3], &value, max_jump, &mut out);
+                            polygonise(
+                                [base[0] + x, base[1] + y, base[2] + z],
+                                [0; 3],
+                                &value,
+                                max_jump,
+                                &mut out,
+                            );
                         }
                     }
                 }
@@ -329,20 +362,28 @@ impl TriangleMesh {
     pub fn write_ply<W: Write>(&self, mut w: W, binary: bool) -> Result<()> {
         let has_n = !self.normals.is_empty();
         let has_c = !self.colors.is_empty();
-        if (has_n && self.normals.len() != self.vertices.len()) || (has_c && self.colors.len() != self.vertices.len()) {
+        if (has_n && self.normals.len() != self.vertices.len())
+            || (has_c && self.colors.len() != self.vertices.len())
+        {
             return Err(GeometryError::SizeMismatch("normals/colours must match vertices".into()));
         }
         let mut h = String::from("ply\n");
         h += if binary { "format binary_little_endian 1.0\n" } else { "format ascii 1.0\n" };
         h += "comment written by don-geometry\n";
-        h += &format!("element vertex {}\nproperty float x\nproperty float y\nproperty float z\n", self.vertices.len());
+        h += &format!(
+            "element vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
+            self.vertices.len()
+        );
         if has_n {
             h += "property float nx\nproperty float ny\nproperty float nz\n";
         }
         if has_c {
             h += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
         }
-        h += &format!("element face {}\nproperty list uchar int vertex_indices\nend_header\n", self.triangles.len());
+        h += &format!(
+            "element face {}\nproperty list uchar int vertex_indices\nend_header\n",
+            self.triangles.len()
+        );
         w.write_all(h.as_bytes())?;
         if binary {
             let mut buf = Vec::with_capacity(self.vertices.len() * 27 + self.triangles.len() * 13);
@@ -432,7 +473,11 @@ impl TriangleMesh {
             let mut lines = rest.lines().filter(|l| !l.trim().is_empty());
             for _ in 0..header.n_vert {
                 let l = lines.next().ok_or_else(|| ply_error("too few vertex lines"))?;
-                let vals: Vec<f64> = l.split_whitespace().map(|x| x.parse::<f64>()).collect::<std::result::Result<_, _>>().map_err(|_| ply_error("bad number"))?;
+                let vals: Vec<f64> = l
+                    .split_whitespace()
+                    .map(|x| x.parse::<f64>())
+                    .collect::<std::result::Result<_, _>>()
+                    .map_err(|_| ply_error("bad number"))?;
                 if vals.len() < header.vertex.len() {
                     return Err(ply_error("short vertex line"));
                 }
@@ -440,7 +485,11 @@ impl TriangleMesh {
             }
             for _ in 0..header.n_face {
                 let l = lines.next().ok_or_else(|| ply_error("too few face lines"))?;
-                let vals: Vec<i64> = l.split_whitespace().map(|x| x.parse::<i64>()).collect::<std::result::Result<_, _>>().map_err(|_| ply_error("bad index"))?;
+                let vals: Vec<i64> = l
+                    .split_whitespace()
+                    .map(|x| x.parse::<i64>())
+                    .collect::<std::result::Result<_, _>>()
+                    .map_err(|_| ply_error("bad index"))?;
                 let n = *vals.first().ok_or_else(|| ply_error("empty face line"))? as usize;
                 if vals.len() < n + 1 {
                     return Err(ply_error("short face line"));
@@ -531,7 +580,8 @@ impl PlyHeader {
         if line.trim() != "ply" {
             return Err(ply_error("missing magic"));
         }
-        let mut h = PlyHeader { binary: false, n_vert: 0, n_face: 0, vertex: Vec::new(), face_list: None };
+        let mut h =
+            PlyHeader { binary: false, n_vert: 0, n_face: 0, vertex: Vec::new(), face_list: None };
         let mut current = String::new();
         loop {
             line.clear();
@@ -553,8 +603,12 @@ impl PlyHeader {
                         _ => return Err(ply_error(&format!("unsupported element {name}"))),
                     }
                 }
-                ["property", "list", ct, it, _] if current == "face" => h.face_list = Some((PlyType::parse(ct)?, PlyType::parse(it)?)),
-                ["property", t, name] if current == "vertex" => h.vertex.push((name.to_string(), PlyType::parse(t)?)),
+                ["property", "list", ct, it, _] if current == "face" => {
+                    h.face_list = Some((PlyType::parse(ct)?, PlyType::parse(it)?))
+                }
+                ["property", t, name] if current == "vertex" => {
+                    h.vertex.push((name.to_string(), PlyType::parse(t)?))
+                }
                 ["property", ..] => {}
                 ["end_header"] => return Ok(h),
                 _ => {}
@@ -573,11 +627,17 @@ struct VertexLayout {
 impl VertexLayout {
     fn of(props: &[(String, PlyType)]) -> Result<VertexLayout> {
         let pos = |n: &str| props.iter().position(|(p, _)| p == n);
-        let three = |names: [&str; 3]| -> Option<[usize; 3]> { Some([pos(names[0])?, pos(names[1])?, pos(names[2])?]) };
+        let three = |names: [&str; 3]| -> Option<[usize; 3]> {
+            Some([pos(names[0])?, pos(names[1])?, pos(names[2])?])
+        };
         for axis in ["x", "y", "z"] {
             pos(axis).ok_or_else(|| ply_error(&format!("no {axis}")))?;
         }
-        Ok(VertexLayout { position: three(["x", "y", "z"]).expect("checked"), normal: three(["nx", "ny", "nz"]), color: three(["red", "green", "blue"]) })
+        Ok(VertexLayout {
+            position: three(["x", "y", "z"]).expect("checked"),
+            normal: three(["nx", "ny", "nz"]),
+            color: three(["red", "green", "blue"]),
+        })
     }
 
     fn push(&self, vals: &[f64], mesh: &mut TriangleMesh) {

@@ -44,7 +44,11 @@ impl Plane {
 
     /// The same plane with the normal flipped if needed so that `normal · up ≥ 0`.
     pub fn oriented(self, up: &Vector3<f64>) -> Plane {
-        if self.normal.dot(up) < 0.0 { Plane { normal: -self.normal, offset: -self.offset } } else { self }
+        if self.normal.dot(up) < 0.0 {
+            Plane { normal: -self.normal, offset: -self.offset }
+        } else {
+            self
+        }
     }
 
     /// An orthonormal in-plane basis (u, v) with u the projection of world x
@@ -147,7 +151,13 @@ pub fn fit_plane(points: &[Point3<f64>], params: &RansacParams) -> Option<PlaneF
         }
     }
     let plane = plane.oriented(&up);
-    let d: Vec<f64> = points.iter().map(|p| plane.signed_distance(p)).filter(|d| d.abs() < thr).collect();
+    let d: Vec<f64> =
+        points.iter().map(|p| plane.signed_distance(p)).filter(|d| d.abs() < thr).collect();
     let rms = (d.iter().map(|x| x * x).sum::<f64>() / d.len().max(1) as f64).sqrt();
-    Some(PlaneFit { plane, inliers: d.len(), inlier_fraction: d.len() as f64 / points.len() as f64, rms })
+    Some(PlaneFit {
+        plane,
+        inliers: d.len(),
+        inlier_fraction: d.len() as f64 / points.len() as f64,
+        rms,
+    })
 }

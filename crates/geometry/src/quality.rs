@@ -75,7 +75,12 @@ pub fn depth_report(pred: &DepthImage, truth: &DepthImage, select: Option<&[bool
             holes += 1;
         }
     }
-    DepthReport { pixels, holes, hole_fraction: holes as f64 / pixels.max(1) as f64, error: error_stats(errs) }
+    DepthReport {
+        pixels,
+        holes,
+        hole_fraction: holes as f64 / pixels.max(1) as f64,
+        error: error_stats(errs),
+    }
 }
 
 /// Pixels within `radius` pixels (chessboard) of a depth edge of `truth`:
@@ -192,7 +197,13 @@ pub struct ObjectDepth {
 impl ObjectDepth {
     /// One frame: `truth` and `object` (id > 0 on an object) are the
     /// simulator's, `rendered` and `raw` the depth to judge.
-    pub fn add_frame(&mut self, truth: &DepthImage, object: &MaskImage, rendered: &DepthImage, raw: &DepthImage) {
+    pub fn add_frame(
+        &mut self,
+        truth: &DepthImage,
+        object: &MaskImage,
+        rendered: &DepthImage,
+        raw: &DepthImage,
+    ) {
         let band = depth_edge_band(truth, EDGE_JUMP_M, EDGE_BAND_PX);
         for px in 0..truth.data.len() {
             let z = truth.data[px];
@@ -293,7 +304,12 @@ pub fn match_labels(pred: &MaskImage, truth: &MaskImage) -> Vec<LabelMatch> {
                 .filter(|((_, b), _)| *b == t)
                 .map(|(&(a, _), &i)| (a, i as f64 / (np[&a] + tn - i) as f64))
                 .max_by(|x, y| x.1.total_cmp(&y.1).then(y.0.cmp(&x.0)));
-            LabelMatch { truth_id: t, pred_id: best.map(|b| b.0), iou: best.map_or(0.0, |b| b.1), truth_pixels: tn }
+            LabelMatch {
+                truth_id: t,
+                pred_id: best.map(|b| b.0),
+                iou: best.map_or(0.0, |b| b.1),
+                truth_pixels: tn,
+            }
         })
         .collect();
     out.sort_by_key(|m| m.truth_id);
@@ -301,7 +317,12 @@ pub fn match_labels(pred: &MaskImage, truth: &MaskImage) -> Vec<LabelMatch> {
 }
 
 /// World points of a depth image (every `stride`-th pixel in both directions).
-pub fn backproject_depth(depth: &DepthImage, k: &Intrinsics, camera_to_world: &Pose, stride: u32) -> Vec<Point3<f64>> {
+pub fn backproject_depth(
+    depth: &DepthImage,
+    k: &Intrinsics,
+    camera_to_world: &Pose,
+    stride: u32,
+) -> Vec<Point3<f64>> {
     let s = stride.max(1) as usize;
     let mut out = Vec::new();
     for v in (0..depth.height as usize).step_by(s) {
@@ -368,7 +389,10 @@ impl PointIndex {
 
 /// Distances from each vertex of `mesh` to a reference surface given as a
 /// distance function (e.g. analytic truth).
-pub fn mesh_to_surface<F: Fn(&Point3<f64>) -> f64 + Sync>(mesh: &TriangleMesh, distance: F) -> Vec<f64> {
+pub fn mesh_to_surface<F: Fn(&Point3<f64>) -> f64 + Sync>(
+    mesh: &TriangleMesh,
+    distance: F,
+) -> Vec<f64> {
     mesh.vertices.par_iter().map(|p| distance(&p.map(|x| x as f64))).collect()
 }
 
@@ -393,7 +417,12 @@ mod tests {
         let truth = img(vec![1.0, 1.0, 2.0, 0.0]);
         let object = MaskImage { width: 2, height: 2, data: vec![1, 1, 0, 1] };
         let mut q = ObjectDepth::default();
-        q.add_frame(&truth, &object, &img(vec![1.002, 0.0, 9.0, 1.0]), &img(vec![0.0, 0.99, 9.0, 1.0]));
+        q.add_frame(
+            &truth,
+            &object,
+            &img(vec![1.002, 0.0, 9.0, 1.0]),
+            &img(vec![0.0, 0.99, 9.0, 1.0]),
+        );
         // Pixel 2 is background, pixel 3 has no true depth: two visible, one of them a hole.
         let all = q.all();
         assert_eq!((all.visible, all.holes), (2, 1));
@@ -423,7 +452,8 @@ mod tests {
             d[u] = 1.0 + 0.0045 * (u - 7) as f32; // top row: a gentle ramp, < 2 cm from the row below
         }
         d[5 * w + 10] = 0.0;
-        let band = depth_edge_band(&DepthImage { width: w as u32, height: h as u32, data: d }, 0.02, 1);
+        let band =
+            depth_edge_band(&DepthImage { width: w as u32, height: h as u32, data: d }, 0.02, 1);
         // Edge pixels: the box's rim and its 4-neighbours outside (the box
         // grown by one without its corners and centre), the hole and its 4-neighbours;
         // the band grows that by one pixel.
@@ -439,7 +469,8 @@ mod tests {
         }
         for v in 0..h {
             for u in 0..w {
-                let want = (v.saturating_sub(1)..(v + 2).min(h)).any(|y| (u.saturating_sub(1)..(u + 2).min(w)).any(|x| edge[y * w + x]));
+                let want = (v.saturating_sub(1)..(v + 2).min(h))
+                    .any(|y| (u.saturating_sub(1)..(u + 2).min(w)).any(|x| edge[y * w + x]));
                 assert_eq!(band[v * w + u], want, "at {u},{v}");
             }
         }

@@ -74,7 +74,6 @@ pub struct Hit {
     pub v: u32,
 }
 
-
 /// Min and max base voxel (inclusive) of a set of cells: the box from voxel
 /// position `lo` to `hi + 1`.
 pub(crate) type CellBox = ([i32; 3], [i32; 3]);
@@ -108,17 +107,30 @@ impl TsdfVolume {
                     for i in 0..BLOCK_VOXELS {
                         let l = [i & 7, (i >> 3) & 7, i >> 6];
                         let q: [i16; 8] = if l[0] < 7 && l[1] < 7 && l[2] < 7 {
-                            [t[i], t[i + 1], t[i + 8], t[i + 9], t[i + 64], t[i + 65], t[i + 72], t[i + 73]]
+                            [
+                                t[i],
+                                t[i + 1],
+                                t[i + 8],
+                                t[i + 9],
+                                t[i + 64],
+                                t[i + 65],
+                                t[i + 72],
+                                t[i + 73],
+                            ]
                         } else {
                             std::array::from_fn(|n| {
-                                let w = [0, 1, 2].map(|a| base[a] + l[a] as i32 + ((n >> a) & 1) as i32);
-                                self.slot_of_voxel(w).map_or(UNOBSERVED, |s| self.tsdf[s as usize][Self::local_index(w)])
+                                let w = [0, 1, 2]
+                                    .map(|a| base[a] + l[a] as i32 + ((n >> a) & 1) as i32);
+                                self.slot_of_voxel(w).map_or(UNOBSERVED, |s| {
+                                    self.tsdf[s as usize][Self::local_index(w)]
+                                })
                             })
                         };
                         let inside = q.iter().any(|&c| c <= 0 && c != UNOBSERVED);
                         let outside = q.iter().any(|&c| c > 0 || c == UNOBSERVED);
                         if inside && outside {
-                            let b = &mut boxes[l[0] / SUB + PER * (l[1] / SUB + PER * (l[2] / SUB))];
+                            let b =
+                                &mut boxes[l[0] / SUB + PER * (l[1] / SUB + PER * (l[2] / SUB))];
                             for a in 0..3 {
                                 let v = base[a] + l[a] as i32;
                                 b.0[a] = b.0[a].min(v);
@@ -137,7 +149,8 @@ impl TsdfVolume {
     pub(crate) fn skip_field(&self) -> &[u8] {
         self.skip.get_or_init(|| {
             let [nx, ny, nz] = self.dims_blocks.map(|d| d as i64);
-            let mut d: Vec<u8> = self.block_index.iter().map(|&s| if s == EMPTY { 255 } else { 0 }).collect();
+            let mut d: Vec<u8> =
+                self.block_index.iter().map(|&s| if s == EMPTY { 255 } else { 0 }).collect();
             let idx = |x: i64, y: i64, z: i64| (x + nx * (y + ny * z)) as usize;
             // Two raster passes (forward, then backward) over the neighbours
             // already visited in that pass: exact for the chessboard metric.
@@ -290,7 +303,11 @@ impl TsdfVolume {
             let dist = skip[cell] as i64;
             let mut te = f32::INFINITY;
             for a in 0..3 {
-                let edge = if r.d[a] > 0.0 { ((b[a] as i64 + dist) * 8) as f32 } else { ((b[a] as i64 - dist + 1) * 8) as f32 };
+                let edge = if r.d[a] > 0.0 {
+                    ((b[a] as i64 + dist) * 8) as f32
+                } else {
+                    ((b[a] as i64 - dist + 1) * 8) as f32
+                };
                 let ta = (edge - r.o[a]) * m.inv_d[a];
                 if ta.is_finite() {
                     te = te.min(ta);
@@ -303,7 +320,11 @@ impl TsdfVolume {
         }
         // Trilinear where all 8 neighbours are observed; otherwise the base
         // voxel's value, good enough to step by and flagged `approx`.
-        let (f, approx) = match self.sample_in(slot, [ix, iy, iz], [g[0] - ix as f32, g[1] - iy as f32, g[2] - iz as f32]) {
+        let (f, approx) = match self.sample_in(
+            slot,
+            [ix, iy, iz],
+            [g[0] - ix as f32, g[1] - iy as f32, g[2] - iz as f32],
+        ) {
             Some(f) => (f, false),
             None => {
                 let Some(f) = self.tsdf_at(slot as usize, Self::local_index([ix, iy, iz])) else {
@@ -336,13 +357,25 @@ impl TsdfVolume {
         m.prev_t = t;
         m.prev_f = f;
         m.prev_approx = approx;
-        m.t += if f > 0.0 && !m.fine { (STEP * f * r.m_to_t).min(r.max_step_t).max(r.vox_t) } else { r.vox_t };
+        m.t += if f > 0.0 && !m.fine {
+            (STEP * f * r.m_to_t).min(r.max_step_t).max(r.vox_t)
+        } else {
+            r.vox_t
+        };
         Step::Continue
     }
 
     /// Regula falsi on the trilinear field inside a bracket (fa > 0 ≥ fb).
     #[inline(always)]
-    fn refine(&self, r: &GridRay, mut ta: f32, mut fa: f32, mut tb: f32, mut fb: f32, iterations: usize) -> f32 {
+    fn refine(
+        &self,
+        r: &GridRay,
+        mut ta: f32,
+        mut fa: f32,
+        mut tb: f32,
+        mut fb: f32,
+        iterations: usize,
+    ) -> f32 {
         let mut tc = ta + (tb - ta) * fa / (fa - fb);
         for _ in 0..iterations {
             let g = [r.o[0] + r.d[0] * tc, r.o[1] + r.d[1] * tc, r.o[2] + r.d[2] * tc];
@@ -377,7 +410,14 @@ struct DepthBounds {
 
 impl DepthBounds {
     /// Bounds from `boxes` (voxel-grid cell boxes) grown by `grow` voxels.
-    fn new(vol: &TsdfVolume, boxes: &[CellBox], grow: f64, k: &Intrinsics, camera_to_world: &Pose, min_depth: f64) -> Self {
+    fn new(
+        vol: &TsdfVolume,
+        boxes: &[CellBox],
+        grow: f64,
+        k: &Intrinsics,
+        camera_to_world: &Pose,
+        min_depth: f64,
+    ) -> Self {
         let (w, h) = (k.width as usize, k.height as usize);
         let world_to_cam = camera_to_world.inverse();
         let vs = vol.voxel_size();
@@ -391,7 +431,8 @@ impl DepthBounds {
                 let hi = [0, 1, 2].map(|a| o[a] + (ch[a] as f64 + 1.0 + grow) * vs);
                 let (lo32, hi32) = (lo.map(|x| x as f32), hi.map(|x| x as f32));
                 let mut zmax = f64::NEG_INFINITY;
-                let (mut umin, mut umax, mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+                let (mut umin, mut umax, mut vmin, mut vmax) =
+                    (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
                 let mut behind = false;
                 for c in 0..8 {
                     let p = Point3::new(
@@ -435,16 +476,19 @@ impl DepthBounds {
         const BAND: usize = 16;
         let band_ctx = BandCtx { rects: &rects, w, h, rf, c: [c.x, c.y, c.z], k: [fx, fy, cx, cy] };
         #[cfg(target_arch = "x86_64")]
-        let fast = std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
-        near.par_chunks_mut(w * BAND).zip(far.par_chunks_mut(w * BAND)).enumerate().for_each(|(bi, (nb, fb))| {
-            #[cfg(target_arch = "x86_64")]
-            if fast {
-                // SAFETY: the CPU supports AVX2 and FMA (checked above).
-                unsafe { bounds_band_avx2(&band_ctx, bi * BAND, nb, fb) };
-                return;
-            }
-            bounds_band(&band_ctx, bi * BAND, nb, fb);
-        });
+        let fast = std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma");
+        near.par_chunks_mut(w * BAND).zip(far.par_chunks_mut(w * BAND)).enumerate().for_each(
+            |(bi, (nb, fb))| {
+                #[cfg(target_arch = "x86_64")]
+                if fast {
+                    // SAFETY: the CPU supports AVX2 and FMA (checked above).
+                    unsafe { bounds_band_avx2(&band_ctx, bi * BAND, nb, fb) };
+                    return;
+                }
+                bounds_band(&band_ctx, bi * BAND, nb, fb);
+            },
+        );
         DepthBounds { width: w, near, far }
     }
 
@@ -458,14 +502,29 @@ impl DepthBounds {
 /// Renders an image by casting every pixel's ray into `vol`; `shade` maps a
 /// hit to the pixel value, `miss` is the value of pixels whose ray finds no
 /// surface.
-pub fn render_with<T, F>(vol: &TsdfVolume, k: &Intrinsics, camera_to_world: &Pose, params: &RaycastParams, miss: T, shade: F) -> Image<T>
+pub fn render_with<T, F>(
+    vol: &TsdfVolume,
+    k: &Intrinsics,
+    camera_to_world: &Pose,
+    params: &RaycastParams,
+    miss: T,
+    shade: F,
+) -> Image<T>
 where
     T: Copy + Send + Sync,
     F: Fn(&Hit) -> T + Sync,
 {
     // Grown by a hair so that a ray's first sample, just before the boxes,
     // lies outside every surface cell.
-    render_impl(vol, k, camera_to_world, params, miss, shade, Some((vol.surface_cell_boxes(), GROW)))
+    render_impl(
+        vol,
+        k,
+        camera_to_world,
+        params,
+        miss,
+        shade,
+        Some((vol.surface_cell_boxes(), GROW)),
+    )
 }
 
 /// [`render_with`] with depth bounds from the given cell boxes and growth
@@ -494,7 +553,9 @@ where
     let og = ((c - vol.origin().coords) / vs).map(|x| x as f32);
     let ctx = RowCtx {
         vol,
-        bounds: bounds.map(|(boxes, grow)| DepthBounds::new(vol, boxes, grow, k, camera_to_world, params.min_depth)),
+        bounds: bounds.map(|(boxes, grow)| {
+            DepthBounds::new(vol, boxes, grow, k, camera_to_world, params.min_depth)
+        }),
         margin: (vol.truncation() + vs) as f32,
         skip: vol.skip_field(),
         rf: r.matrix().map(|x| x as f32),
@@ -508,7 +569,8 @@ where
         k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
     };
     #[cfg(target_arch = "x86_64")]
-    let fast = std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+    let fast =
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
     out.data.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
         #[cfg(target_arch = "x86_64")]
         if fast {
@@ -582,7 +644,13 @@ fn render_row<T: Copy, F: Fn(&Hit) -> T>(ctx: &RowCtx, v: usize, row: &mut [T], 
             rf[(1, 0)] * rx + rf[(1, 1)] * ry + rf[(1, 2)],
             rf[(2, 0)] * rx + rf[(2, 1)] * ry + rf[(2, 2)],
         ];
-        let gr = GridRay { o: ctx.og, d: dw.map(|x| x * ctx.inv_vs), vox_t: ctx.vs / len, m_to_t: 1.0 / len, max_step_t: ctx.max_step * ctx.vs / len };
+        let gr = GridRay {
+            o: ctx.og,
+            d: dw.map(|x| x * ctx.inv_vs),
+            vox_t: ctx.vs / len,
+            m_to_t: 1.0 / len,
+            max_step_t: ctx.max_step * ctx.vs / len,
+        };
         vol.start(gr, t_start, t_end).map(|m| (dw, m))
     };
     // LANES rays in flight; a lane that finishes takes the next pixel.
@@ -630,7 +698,12 @@ fn render_row<T: Copy, F: Fn(&Hit) -> T>(ctx: &RowCtx, v: usize, row: &mut [T], 
 }
 
 /// Renders depth (metres along the optical axis, 0 where nothing is hit).
-pub fn render_depth(vol: &TsdfVolume, k: &Intrinsics, camera_to_world: &Pose, params: &RaycastParams) -> DepthImage {
+pub fn render_depth(
+    vol: &TsdfVolume,
+    k: &Intrinsics,
+    camera_to_world: &Pose,
+    params: &RaycastParams,
+) -> DepthImage {
     render_with(vol, k, camera_to_world, params, 0.0f32, |h| h.depth)
 }
 
@@ -692,7 +765,11 @@ fn bounds_band(ctx: &BandCtx, r0: usize, nb: &mut [f32], fb: &mut [f32]) {
         let dh = [hi[0] - c.x, hi[1] - c.y, hi[2] - c.z];
         for v in a..b {
             let row = (v - r0) * w;
-            let (ix, iy, iz) = (&inv[0][row + u0..=row + u1], &inv[1][row + u0..=row + u1], &inv[2][row + u0..=row + u1]);
+            let (ix, iy, iz) = (
+                &inv[0][row + u0..=row + u1],
+                &inv[1][row + u0..=row + u1],
+                &inv[2][row + u0..=row + u1],
+            );
             let nr = &mut nb[row + u0..=row + u1];
             let fr = &mut fb[row + u0..=row + u1];
             for j in 0..nr.len() {
@@ -761,10 +838,17 @@ mod tests {
         let scene = SyntheticScene::tabletop();
         let k = Intrinsics::carmine_640x480().scaled(320, 240);
         let poses = orbit_poses(24, Point3::new(0.0, 0.0, 0.05), (0.4, 0.8), (20.0, 80.0), 11);
-        let mut vol = TsdfVolume::new(Aabb::new([-0.45, -0.35, -0.05], [0.45, 0.35, 0.3]), TsdfParams::default()).unwrap();
+        let mut vol = TsdfVolume::new(
+            Aabb::new([-0.45, -0.35, -0.05], [0.45, 0.35, 0.3]),
+            TsdfParams::default(),
+        )
+        .unwrap();
         for (i, p) in poses.iter().enumerate().step_by(2) {
             let (gt, _) = scene.render(&k, p);
-            let noisy = depth_from_u16(&depth_to_u16(&DepthNoise::default().apply(&gt, i as u64), 0.001), 0.001);
+            let noisy = depth_from_u16(
+                &depth_to_u16(&DepthNoise::default().apply(&gt, i as u64), 0.001),
+                0.001,
+            );
             vol.integrate(&noisy, &k, p).unwrap();
         }
         let bricks: Vec<CellBox> = vol
@@ -786,10 +870,15 @@ mod tests {
             compare(&cells, &brick, &truth, &mut vs_bricks);
             compare(&cells, &full, &truth, &mut vs_full);
         }
-        eprintln!("surface cells vs bricks: {vs_bricks:?}\nsurface cells vs full march: {vs_full:?}");
+        eprintln!(
+            "surface cells vs bricks: {vs_bricks:?}\nsurface cells vs full march: {vs_full:?}"
+        );
         for d in [&vs_bricks, &vs_full] {
             assert!(d.hits > 24 * 320 * 240 / 2, "{d:?}");
-            assert!(d.only_b * 250 < d.hits && d.only_a * 250 < d.hits, "hit/miss disagreements {d:?}");
+            assert!(
+                d.only_b * 250 < d.hits && d.only_a * 250 < d.hits,
+                "hit/miss disagreements {d:?}"
+            );
             assert!(d.over_1mm * 100 < d.hits, "depth disagreements {d:?}");
             assert!(d.a_nearer_truth * 3 > d.b_nearer_truth * 2, "worse on disagreements {d:?}");
         }

@@ -41,7 +41,8 @@ pub fn spread(n: usize, k: usize) -> Vec<usize> {
     if n <= k {
         return (0..n).collect();
     }
-    let mut v: Vec<usize> = (0..k).map(|i| ((i as f64 + 0.5) * n as f64 / k as f64) as usize).collect();
+    let mut v: Vec<usize> =
+        (0..k).map(|i| ((i as f64 + 0.5) * n as f64 / k as f64) as usize).collect();
     v.dedup();
     v
 }
@@ -99,7 +100,8 @@ impl Survey {
 
     /// Share of the surveyed points inside the box `[lo, hi]`.
     pub fn share_inside(&self, lo: [f64; 3], hi: [f64; 3]) -> f64 {
-        let inside = self.points.iter().filter(|p| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a])).count();
+        let inside =
+            self.points.iter().filter(|p| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a])).count();
         inside as f64 / self.points.len().max(1) as f64
     }
 
@@ -107,7 +109,10 @@ impl Survey {
     /// their median beside `max_depth`, and the dominant plane's tilt, height and the cameras' height above it.
     pub fn beside_box(&self, lo: [f64; 3], hi: [f64; 3], max_depth: f64) -> String {
         let Some(median) = self.median_m else {
-            return format!("none of {} frames spread over the scan has a depth reading: check that the depth images are the sensor's depth", self.frames.len());
+            return format!(
+                "none of {} frames spread over the scan has a depth reading: check that the depth images are the sensor's depth",
+                self.frames.len()
+            );
         };
         let r = |v: [f64; 3]| format!("({:.2}, {:.2}, {:.2})", v[0], v[1], v[2]);
         let mut said = format!(
@@ -120,7 +125,10 @@ impl Survey {
             r(self.high)
         );
         if let Some(t) = &self.table {
-            said += &format!("; their largest plane lies {:.0}° from level at z = {:.3} m, the cameras {:.3} m above it", t.tilt_deg, t.z_m, t.camera_height_m);
+            said += &format!(
+                "; their largest plane lies {:.0}° from level at z = {:.3} m, the cameras {:.3} m above it",
+                t.tilt_deg, t.z_m, t.camera_height_m
+            );
         }
         said
     }
@@ -143,7 +151,11 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 }
 
 /// Surveys the given frames: `(frame index, depth in metres, camera_to_world)`.
-pub fn survey(frames: &[(usize, DepthImage, Pose)], camera: &Intrinsics, p: &SurveyParams) -> Survey {
+pub fn survey(
+    frames: &[(usize, DepthImage, Pose)],
+    camera: &Intrinsics,
+    p: &SurveyParams,
+) -> Survey {
     let stride = p.stride_px.max(1);
     let mut per_frame: Vec<Vec<Point3<f64>>> = Vec::new();
     let mut out = Vec::new();
@@ -159,18 +171,33 @@ pub fn survey(frames: &[(usize, DepthImage, Pose)], camera: &Intrinsics, p: &Sur
                 }
             }
         }
-        out.push(FrameDepth { frame: *i, readings: d.len(), median_m: median(&mut d), camera_height_m: None, on_plane: 0.0 });
+        out.push(FrameDepth {
+            frame: *i,
+            readings: d.len(),
+            median_m: median(&mut d),
+            camera_height_m: None,
+            on_plane: 0.0,
+        });
         per_frame.push(pts);
     }
     let points: Vec<Point3<f64>> = per_frame.iter().flatten().copied().collect();
     let mut medians: Vec<f64> = out.iter().filter_map(|f| f.median_m).collect();
     let median_m = median(&mut medians);
     let axis = |a: usize, q: f64| quantile(&mut points.iter().map(|x| x[a]).collect::<Vec<_>>(), q);
-    let (low, high) = ([axis(0, 0.05), axis(1, 0.05), axis(2, 0.05)], [axis(0, 0.95), axis(1, 0.95), axis(2, 0.95)]);
+    let (low, high) = (
+        [axis(0, 0.05), axis(1, 0.05), axis(2, 0.05)],
+        [axis(0, 0.95), axis(1, 0.95), axis(2, 0.95)],
+    );
     // Any orientation: the up axis is what is being checked.
-    let ransac = RansacParams { inlier_threshold: p.inlier_m, max_tilt_deg: 90.0, iterations: 400, ..RansacParams::default() };
+    let ransac = RansacParams {
+        inlier_threshold: p.inlier_m,
+        max_tilt_deg: 90.0,
+        iterations: 400,
+        ..RansacParams::default()
+    };
     let table = fit_plane(&points, &ransac).map(|fit| {
-        let centres: Vec<Vector3<f64>> = frames.iter().map(|(_, _, pose)| pose.translation.vector).collect();
+        let centres: Vec<Vector3<f64>> =
+            frames.iter().map(|(_, _, pose)| pose.translation.vector).collect();
         let mut plane = fit.plane;
         let side: f64 = centres.iter().map(|c| plane.normal.dot(c) + plane.offset).sum();
         if side < 0.0 {
@@ -186,12 +213,18 @@ pub fn survey(frames: &[(usize, DepthImage, Pose)], camera: &Intrinsics, p: &Sur
             let h = plane.normal.dot(c) + plane.offset;
             f.camera_height_m = Some(h);
             heights.push(h);
-            f.on_plane = pts.iter().filter(|q| plane.signed_distance(q).abs() < p.inlier_m).count() as f64 / pts.len() as f64;
+            f.on_plane = pts.iter().filter(|q| plane.signed_distance(q).abs() < p.inlier_m).count()
+                as f64
+                / pts.len() as f64;
             if f.on_plane >= p.frame_share {
                 seeing += 1;
             }
         }
-        let mut zs: Vec<f64> = points.iter().filter(|q| plane.signed_distance(q).abs() < p.inlier_m).map(|q| q.z).collect();
+        let mut zs: Vec<f64> = points
+            .iter()
+            .filter(|q| plane.signed_distance(q).abs() < p.inlier_m)
+            .map(|q| q.z)
+            .collect();
         Table {
             normal: [plane.normal.x, plane.normal.y, plane.normal.z],
             offset: plane.offset,
@@ -215,7 +248,13 @@ impl Table {
 /// The pixels of one frame whose depth reading stands more than `min_height_m` above `table`:
 /// what the robot's own view shows on the table (the object, others beside it), from its
 /// sensor and recorded pose alone. A pixel without a reading is not above it.
-pub fn above_table(depth: &DepthImage, camera_to_world: &Pose, camera: &Intrinsics, table: &Table, min_height_m: f64) -> Vec<bool> {
+pub fn above_table(
+    depth: &DepthImage,
+    camera_to_world: &Pose,
+    camera: &Intrinsics,
+    table: &Table,
+    min_height_m: f64,
+) -> Vec<bool> {
     let mut out = vec![false; (depth.width * depth.height) as usize];
     for v in 0..depth.height {
         for u in 0..depth.width {
@@ -234,11 +273,15 @@ mod tests {
     use super::*;
     use crate::synthetic::{SyntheticScene, orbit_poses};
 
-    fn scan(n: usize, elevation: (f64, f64)) -> (Intrinsics, Vec<(usize, DepthImage, Pose)>, Vec<Pose>) {
+    fn scan(
+        n: usize,
+        elevation: (f64, f64),
+    ) -> (Intrinsics, Vec<(usize, DepthImage, Pose)>, Vec<Pose>) {
         let k = Intrinsics::new(160, 120, 140.0, 140.0, 79.5, 59.5);
         let scene = SyntheticScene::tabletop();
         let poses = orbit_poses(n, Point3::new(0.0, 0.0, 0.05), (0.55, 0.7), elevation, 7);
-        let frames = poses.iter().enumerate().map(|(i, p)| (i, scene.render(&k, p).0, *p)).collect();
+        let frames =
+            poses.iter().enumerate().map(|(i, p)| (i, scene.render(&k, p).0, *p)).collect();
         (k, frames, poses)
     }
 
@@ -280,7 +323,12 @@ mod tests {
         assert!(t.z_m.abs() < 0.005, "the synthetic table top is z = 0: {t:?}");
         for (f, p) in s.frames.iter().zip(&poses) {
             let h = f.camera_height_m.unwrap();
-            assert!((h - p.translation.vector.z).abs() < 0.005, "frame {}: {h} vs {}", f.frame, p.translation.vector.z);
+            assert!(
+                (h - p.translation.vector.z).abs() < 0.005,
+                "frame {}: {h} vs {}",
+                f.frame,
+                p.translation.vector.z
+            );
         }
         assert_eq!(t.frames_seeing, 6);
     }
@@ -288,11 +336,13 @@ mod tests {
     #[test]
     fn depth_at_a_tenth_of_its_scale_shrinks_each_frames_table_toward_its_camera() {
         let (k, frames, poses) = scan(6, (35.0, 60.0));
-        let shrunk: Vec<_> = frames.into_iter().map(|(i, d, p)| (i, d.map(|z| z * 0.1), p)).collect();
+        let shrunk: Vec<_> =
+            frames.into_iter().map(|(i, d, p)| (i, d.map(|z| z * 0.1), p)).collect();
         let s = survey(&shrunk, &k, &SurveyParams::default());
         // Cameras at different heights: no one plane under most frames, or cameras a tenth as high above it.
         let t = s.table.expect("some plane");
-        let true_height: f64 = poses.iter().map(|p| p.translation.vector.z).sum::<f64>() / poses.len() as f64;
+        let true_height: f64 =
+            poses.iter().map(|p| p.translation.vector.z).sum::<f64>() / poses.len() as f64;
         assert!(t.frames_seeing <= 2 || t.camera_height_m < 0.2 * true_height, "{t:?}");
         assert!(s.median_m.unwrap() < 0.1);
     }
@@ -305,7 +355,10 @@ mod tests {
         let rel: Vec<_> = frames.into_iter().map(|(i, d, p)| (i, d, first * p)).collect();
         let t = survey(&rel, &k, &SurveyParams::default()).table.unwrap();
         assert!(t.tilt_deg > 60.0, "{t:?}");
-        assert!(t.camera_height_m > 0.3, "heights above the table do not change with the frame: {t:?}");
+        assert!(
+            t.camera_height_m > 0.3,
+            "heights above the table do not change with the frame: {t:?}"
+        );
     }
 
     #[test]

@@ -16,12 +16,26 @@ use rayon::prelude::*;
 #[derive(Clone, Debug, PartialEq)]
 pub enum Shape {
     /// The rectangle z = 0, |x − cx| ≤ hx, |y − cy| ≤ hy (a table top).
-    TableTop { center: [f64; 2], half: [f64; 2] },
-    Sphere { center: Point3<f64>, radius: f64 },
+    TableTop {
+        center: [f64; 2],
+        half: [f64; 2],
+    },
+    Sphere {
+        center: Point3<f64>,
+        radius: f64,
+    },
     /// A box turned by `yaw` (radians) about the world z axis.
-    Cuboid { center: Point3<f64>, half: Vector3<f64>, yaw: f64 },
+    Cuboid {
+        center: Point3<f64>,
+        half: Vector3<f64>,
+        yaw: f64,
+    },
     /// A capped cylinder with a vertical axis.
-    Cylinder { center: Point3<f64>, radius: f64, half_height: f64 },
+    Cylinder {
+        center: Point3<f64>,
+        radius: f64,
+        half_height: f64,
+    },
 }
 
 const EPS: f64 = 1e-9;
@@ -41,7 +55,10 @@ impl Shape {
                 }
                 let t = -o.z / d.z;
                 let p = o + d * t;
-                (t > EPS && (p.x - center[0]).abs() <= half[0] && (p.y - center[1]).abs() <= half[1]).then_some(t)
+                (t > EPS
+                    && (p.x - center[0]).abs() <= half[0]
+                    && (p.y - center[1]).abs() <= half[1])
+                    .then_some(t)
             }
             Shape::Sphere { center, radius } => {
                 let oc = o - center;
@@ -55,7 +72,13 @@ impl Shape {
                 let sq = disc.sqrt();
                 let t0 = (-b - sq) / a;
                 let t1 = (-b + sq) / a;
-                if t0 > EPS { Some(t0) } else if t1 > EPS { Some(t1) } else { None }
+                if t0 > EPS {
+                    Some(t0)
+                } else if t1 > EPS {
+                    Some(t1)
+                } else {
+                    None
+                }
             }
             Shape::Cuboid { center, half, yaw } => {
                 let ol = yaw_to_local(&(o - center), *yaw);
@@ -79,7 +102,13 @@ impl Shape {
                 if tn > tf {
                     return None;
                 }
-                if tn > EPS { Some(tn) } else if tf > EPS { Some(tf) } else { None }
+                if tn > EPS {
+                    Some(tn)
+                } else if tf > EPS {
+                    Some(tf)
+                } else {
+                    None
+                }
             }
             Shape::Cylinder { center, radius, half_height } => {
                 let ol = o - center;
@@ -157,15 +186,29 @@ impl SyntheticScene {
     pub fn tabletop() -> Self {
         SyntheticScene {
             objects: vec![
-                SceneObject { id: 0, shape: Shape::TableTop { center: [0.0, 0.0], half: [0.4, 0.3] } },
-                SceneObject { id: 1, shape: Shape::Sphere { center: Point3::new(0.08, 0.07, 0.06), radius: 0.06 } },
+                SceneObject {
+                    id: 0,
+                    shape: Shape::TableTop { center: [0.0, 0.0], half: [0.4, 0.3] },
+                },
+                SceneObject {
+                    id: 1,
+                    shape: Shape::Sphere { center: Point3::new(0.08, 0.07, 0.06), radius: 0.06 },
+                },
                 SceneObject {
                     id: 2,
-                    shape: Shape::Cuboid { center: Point3::new(-0.09, -0.04, 0.045), half: Vector3::new(0.05, 0.035, 0.045), yaw: 0.5 },
+                    shape: Shape::Cuboid {
+                        center: Point3::new(-0.09, -0.04, 0.045),
+                        half: Vector3::new(0.05, 0.035, 0.045),
+                        yaw: 0.5,
+                    },
                 },
                 SceneObject {
                     id: 3,
-                    shape: Shape::Cylinder { center: Point3::new(0.07, -0.11, 0.05), radius: 0.035, half_height: 0.05 },
+                    shape: Shape::Cylinder {
+                        center: Point3::new(0.07, -0.11, 0.05),
+                        radius: 0.035,
+                        half_height: 0.05,
+                    },
                 },
             ],
         }
@@ -192,15 +235,17 @@ impl SyntheticScene {
         let mut ids = MaskImage::new(k.width, k.height);
         let o = Point3::from(camera_to_world.translation.vector);
         let r = camera_to_world.rotation;
-        depth.data.par_chunks_mut(w).zip(ids.data.par_chunks_mut(w)).enumerate().for_each(|(v, (drow, irow))| {
-            for u in 0..w {
-                let d = r * k.ray(u as f64, v as f64);
-                if let Some((t, id)) = self.intersect(&o, &d) {
-                    drow[u] = t as f32; // d has unit z in the camera frame, so t is depth
-                    irow[u] = id;
+        depth.data.par_chunks_mut(w).zip(ids.data.par_chunks_mut(w)).enumerate().for_each(
+            |(v, (drow, irow))| {
+                for u in 0..w {
+                    let d = r * k.ray(u as f64, v as f64);
+                    if let Some((t, id)) = self.intersect(&o, &d) {
+                        drow[u] = t as f32; // d has unit z in the camera frame, so t is depth
+                        irow[u] = id;
+                    }
                 }
-            }
-        });
+            },
+        );
         debug_assert_eq!(depth.data.len(), w * h);
         (depth, ids)
     }
@@ -210,7 +255,13 @@ impl SyntheticScene {
 /// once around, elevation going up and down three times between the bounds
 /// (degrees above the horizon), distance uniform in `radius`, the look-at
 /// point jittered by ±2 cm and the camera rolled by ±15°. Deterministic in `seed`.
-pub fn orbit_poses(n: usize, target: Point3<f64>, radius: (f64, f64), elevation_deg: (f64, f64), seed: u64) -> Vec<Pose> {
+pub fn orbit_poses(
+    n: usize,
+    target: Point3<f64>,
+    radius: (f64, f64),
+    elevation_deg: (f64, f64),
+    seed: u64,
+) -> Vec<Pose> {
     let mut rng = SplitMix64::new(seed);
     (0..n)
         .map(|i| {
@@ -219,9 +270,12 @@ pub fn orbit_poses(n: usize, target: Point3<f64>, radius: (f64, f64), elevation_
             let tri = 1.0 - ((3.0 * s).fract() * 2.0 - 1.0).abs(); // 0→1→0, three times
             let el = (elevation_deg.0 + (elevation_deg.1 - elevation_deg.0) * tri).to_radians();
             let rad = radius.0 + (radius.1 - radius.0) * rng.uniform();
-            let eye = target + Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * rad;
-            let jitter = Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, rng.uniform() - 0.5) * 0.04;
-            let pose = look_at(&eye, &(target + jitter), &Vector3::z()).expect("camera not looking straight down");
+            let eye =
+                target + Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * rad;
+            let jitter =
+                Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, rng.uniform() - 0.5) * 0.04;
+            let pose = look_at(&eye, &(target + jitter), &Vector3::z())
+                .expect("camera not looking straight down");
             let roll = (rng.uniform() - 0.5) * 30f64.to_radians();
             pose * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll)
         })
@@ -248,14 +302,30 @@ pub struct DepthNoise {
 
 impl Default for DepthNoise {
     fn default() -> Self {
-        DepthNoise { sigma_base: 0.0012, sigma_quad: 0.0019, z_ref: 0.4, dropout: 0.01, edge_dropout: 0.5, edge_jump: 0.02, quantum: 0.001 }
+        DepthNoise {
+            sigma_base: 0.0012,
+            sigma_quad: 0.0019,
+            z_ref: 0.4,
+            dropout: 0.01,
+            edge_dropout: 0.5,
+            edge_jump: 0.02,
+            quantum: 0.001,
+        }
     }
 }
 
 impl DepthNoise {
     /// No noise, no holes, no quantisation.
     pub fn none() -> Self {
-        DepthNoise { sigma_base: 0.0, sigma_quad: 0.0, z_ref: 0.0, dropout: 0.0, edge_dropout: 0.0, edge_jump: f64::INFINITY, quantum: 0.0 }
+        DepthNoise {
+            sigma_base: 0.0,
+            sigma_quad: 0.0,
+            z_ref: 0.0,
+            dropout: 0.0,
+            edge_dropout: 0.0,
+            edge_jump: f64::INFINITY,
+            quantum: 0.0,
+        }
     }
 
     /// A noisy copy of `depth`; deterministic in `seed` (independent per row,

@@ -157,9 +157,13 @@ impl TsdfParams {
             return Err(format!("need voxel_size > 0 (got {})", self.voxel_size));
         }
         if !(self.truncation >= self.voxel_size) {
-            return Err(format!("need truncation ≥ voxel_size: at least one voxel (got {}, {})", self.truncation, self.voxel_size));
+            return Err(format!(
+                "need truncation ≥ voxel_size: at least one voxel (got {}, {})",
+                self.truncation, self.voxel_size
+            ));
         }
-        if self.alloc_stride == 0 || !(self.max_depth > self.min_depth) || !(self.max_weight >= 1.0) {
+        if self.alloc_stride == 0 || !(self.max_depth > self.min_depth) || !(self.max_weight >= 1.0)
+        {
             return Err("need alloc_stride ≥ 1, max_depth > min_depth, max_weight ≥ 1".into());
         }
         Ok(())
@@ -260,7 +264,9 @@ impl TsdfVolume {
         let dims = [0, 1, 2].map(|a| ((ext[a] / vs + 1.0) / BLOCK as f64).ceil().max(1.0) as u32);
         let total = dims.iter().map(|&d| d as u64).product::<u64>();
         if total > 1 << 28 || dims.iter().any(|&d| d as u64 * BLOCK as u64 >= 1 << 20) {
-            return Err(GeometryError::InvalidParam(format!("workspace of {dims:?} bricks of {bs} m is too large")));
+            return Err(GeometryError::InvalidParam(format!(
+                "workspace of {dims:?} bricks of {bs} m is too large"
+            )));
         }
         Ok(Self::with_grid(workspace, dims, params))
     }
@@ -338,7 +344,8 @@ impl TsdfVolume {
 
     /// Bytes held by bricks, their coordinates and the brick index.
     pub fn memory_bytes(&self) -> usize {
-        self.tsdf.len() * (std::mem::size_of::<BrickF32>() + std::mem::size_of::<BrickI16>() + 12 + 8)
+        self.tsdf.len()
+            * (std::mem::size_of::<BrickF32>() + std::mem::size_of::<BrickI16>() + 12 + 8)
             + self.block_index.len() * (4 + 4)
     }
 
@@ -366,7 +373,9 @@ impl TsdfVolume {
 
     #[inline]
     pub(crate) fn block_cell(&self, b: [u32; 3]) -> usize {
-        b[0] as usize + self.dims_blocks[0] as usize * (b[1] as usize + self.dims_blocks[1] as usize * b[2] as usize)
+        b[0] as usize
+            + self.dims_blocks[0] as usize
+                * (b[1] as usize + self.dims_blocks[1] as usize * b[2] as usize)
     }
 
     /// Slot of the brick holding voxel `v`, if allocated.
@@ -376,7 +385,8 @@ impl TsdfVolume {
             return None;
         }
         let b = [(v[0] >> 3) as u32, (v[1] >> 3) as u32, (v[2] >> 3) as u32];
-        if b[0] >= self.dims_blocks[0] || b[1] >= self.dims_blocks[1] || b[2] >= self.dims_blocks[2] {
+        if b[0] >= self.dims_blocks[0] || b[1] >= self.dims_blocks[1] || b[2] >= self.dims_blocks[2]
+        {
             return None;
         }
         let s = self.block_index[self.block_cell(b)];
@@ -504,19 +514,37 @@ impl TsdfVolume {
     }
 
     /// Fuses one depth image taken from `camera_to_world` with intrinsics `k`.
-    pub fn integrate(&mut self, depth: &DepthImage, k: &Intrinsics, camera_to_world: &Pose) -> Result<IntegrateStats> {
+    pub fn integrate(
+        &mut self,
+        depth: &DepthImage,
+        k: &Intrinsics,
+        camera_to_world: &Pose,
+    ) -> Result<IntegrateStats> {
         self.integrate_impl(depth, k, camera_to_world, true)
     }
 
     /// [`Self::integrate`]; `simd: false` forces the scalar voxel update
     /// (tests check that both give the same bits). Three steps: filter the
     /// depth, allocate the bricks the truncation band touches, update them.
-    fn integrate_impl(&mut self, depth: &DepthImage, k: &Intrinsics, camera_to_world: &Pose, simd: bool) -> Result<IntegrateStats> {
+    fn integrate_impl(
+        &mut self,
+        depth: &DepthImage,
+        k: &Intrinsics,
+        camera_to_world: &Pose,
+        simd: bool,
+    ) -> Result<IntegrateStats> {
         k.check_size(depth.width, depth.height)?;
         let p = self.params;
         // Depth range and occluding-edge filter, into a buffer kept between frames.
         let mut filtered = std::mem::take(&mut self.filtered_depth);
-        filter_depth(depth, p.min_depth as f32, p.max_depth as f32, p.edge_jump as f32, p.edge_margin_px, &mut filtered);
+        filter_depth(
+            depth,
+            p.min_depth as f32,
+            p.max_depth as f32,
+            p.edge_jump as f32,
+            p.edge_margin_px,
+            &mut filtered,
+        );
         let size = [depth.width as usize, depth.height as usize];
         let (touched_slots, newly) = self.allocate(&filtered, size, k, camera_to_world);
         let updated = self.update(&filtered, size, k, camera_to_world, &touched_slots, simd);
@@ -526,13 +554,23 @@ impl TsdfVolume {
             self.skip = OnceLock::new();
         }
         self.surface = OnceLock::new();
-        Ok(IntegrateStats { blocks_touched: touched_slots.len(), blocks_allocated: newly, voxels_updated: updated })
+        Ok(IntegrateStats {
+            blocks_touched: touched_slots.len(),
+            blocks_allocated: newly,
+            voxels_updated: updated,
+        })
     }
 
     /// Allocates every brick that a pixel's truncation band (`d ± trunc`
     /// along its ray) passes through; returns the slots of all bricks it
     /// touches, in brick-grid order, and how many were new.
-    fn allocate(&mut self, depth: &[f32], [w, h]: [usize; 2], k: &Intrinsics, camera_to_world: &Pose) -> (Vec<u32>, usize) {
+    fn allocate(
+        &mut self,
+        depth: &[f32],
+        [w, h]: [usize; 2],
+        k: &Intrinsics,
+        camera_to_world: &Pose,
+    ) -> (Vec<u32>, usize) {
         let p = self.params;
         self.stamp = self.stamp.wrapping_add(1);
         if self.stamp == 0 {
@@ -573,7 +611,8 @@ impl TsdfVolume {
                     // Along the pixel's ray from d − trunc to d + trunc, in
                     // brick-grid units: g(z) = g0 + rg·z.
                     let xn = (u as f32 - kcx) / kfx;
-                    let rg = [0, 1, 2].map(|a| (rm[a][0] * xn + rm[a][1] * yn + rm[a][2]) * inv_bs_f);
+                    let rg =
+                        [0, 1, 2].map(|a| (rm[a][0] * xn + rm[a][1] * yn + rm[a][2]) * inv_bs_f);
                     let len = 2.0 * trunc_f32 * (xn * xn + yn * yn + 1.0).sqrt();
                     let n = (len * 2.0 * inv_bs_f).ceil() as usize + 1;
                     let z0 = d - trunc_f32;
@@ -583,7 +622,8 @@ impl TsdfVolume {
                         if z <= 0.0 {
                             continue;
                         }
-                        let (gx, gy, gz) = (g0[0] + rg[0] * z, g0[1] + rg[1] * z, g0[2] + rg[2] * z);
+                        let (gx, gy, gz) =
+                            (g0[0] + rg[0] * z, g0[1] + rg[1] * z, g0[2] + rg[2] * z);
                         if gx < 0.0 || gy < 0.0 || gz < 0.0 {
                             continue;
                         }
@@ -591,13 +631,16 @@ impl TsdfVolume {
                         if b[0] >= dims[0] || b[1] >= dims[1] || b[2] >= dims[2] {
                             continue;
                         }
-                        let cell = b[0] as usize + dims[0] as usize * (b[1] as usize + dims[1] as usize * b[2] as usize);
+                        let cell = b[0] as usize
+                            + dims[0] as usize * (b[1] as usize + dims[1] as usize * b[2] as usize);
                         if cell == last {
                             continue;
                         }
                         last = cell;
                         let st = &stamps[cell];
-                        if st.load(Ordering::Relaxed) != stamp && st.swap(stamp, Ordering::Relaxed) != stamp {
+                        if st.load(Ordering::Relaxed) != stamp
+                            && st.swap(stamp, Ordering::Relaxed) != stamp
+                        {
                             out.push(cell as u32);
                         }
                     }
@@ -621,7 +664,11 @@ impl TsdfVolume {
                 self.weight.push([0.0; BLOCK_VOXELS]);
                 let nx = dims[0] as usize;
                 let ny = dims[1] as usize;
-                self.block_coords.push([(cell % nx) as u32, ((cell / nx) % ny) as u32, (cell / (nx * ny)) as u32]);
+                self.block_coords.push([
+                    (cell % nx) as u32,
+                    ((cell / nx) % ny) as u32,
+                    (cell / (nx * ny)) as u32,
+                ]);
                 self.block_index[cell] = s;
                 newly += 1;
             }
@@ -632,9 +679,18 @@ impl TsdfVolume {
 
     /// Updates the voxels of the bricks in `touched_slots` with the frame
     /// (the projective distance, weighted); returns the voxels updated.
-    fn update(&mut self, depth: &[f32], [w, h]: [usize; 2], k: &Intrinsics, camera_to_world: &Pose, touched_slots: &[u32], simd: bool) -> u64 {
+    fn update(
+        &mut self,
+        depth: &[f32],
+        [w, h]: [usize; 2],
+        k: &Intrinsics,
+        camera_to_world: &Pose,
+        touched_slots: &[u32],
+        simd: bool,
+    ) -> u64 {
         let p = self.params;
-        let (minz, vs, trunc, origin) = (p.min_depth as f32, p.voxel_size, p.truncation, self.origin);
+        let (minz, vs, trunc, origin) =
+            (p.min_depth as f32, p.voxel_size, p.truncation, self.origin);
         let r = camera_to_world.rotation.to_rotation_matrix().into_inner();
         let t = camera_to_world.translation.vector;
         // Camera-from-world in f32: c = Rᵀ(x − t).
@@ -685,7 +741,9 @@ impl TsdfVolume {
             depth: ddata,
         };
         #[cfg(target_arch = "x86_64")]
-        let fast = simd && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+        let fast = simd
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma");
         #[cfg(not(target_arch = "x86_64"))]
         let _ = simd;
         work.into_par_iter()
@@ -734,7 +792,11 @@ impl TsdfVolume {
                             let f = a / (a - b);
                             let mut pos = [v[0] as f32, v[1] as f32, v[2] as f32];
                             pos[axis] += f;
-                            out.push(Point3::new(o.x + pos[0] * vs, o.y + pos[1] * vs, o.z + pos[2] * vs));
+                            out.push(Point3::new(
+                                o.x + pos[0] * vs,
+                                o.y + pos[1] * vs,
+                                o.z + pos[2] * vs,
+                            ));
                         }
                     }
                 }
@@ -813,7 +875,10 @@ impl TsdfVolume {
         }
         let ver = u32::from_le_bytes(take(&mut r)?);
         if ver != Self::VERSION && ver != 1 {
-            return Err(GeometryError::Format(format!("TSDF format version {ver}, expected {}", Self::VERSION)));
+            return Err(GeometryError::Format(format!(
+                "TSDF format version {ver}, expected {}",
+                Self::VERSION
+            )));
         }
         let f64s = |r: &mut R| -> Result<f64> { Ok(f64::from_le_bytes(take(r)?)) };
         let voxel_size = f64s(&mut r)?;
@@ -827,31 +892,49 @@ impl TsdfVolume {
         let edge_jump = f64s(&mut r)?;
         let edge_margin_px = if ver >= 2 { u32::from_le_bytes(take(&mut r)?) } else { 1 };
         let origin = [f64s(&mut r)?, f64s(&mut r)?, f64s(&mut r)?];
-        let high = if ver >= 2 { Some([f64s(&mut r)?, f64s(&mut r)?, f64s(&mut r)?]) } else { None };
+        let high =
+            if ver >= 2 { Some([f64s(&mut r)?, f64s(&mut r)?, f64s(&mut r)?]) } else { None };
         let mut dims = [0u32; 3];
         for d in &mut dims {
             *d = u32::from_le_bytes(take(&mut r)?);
         }
         let frames = u64::from_le_bytes(take(&mut r)?);
         let nblocks = u64::from_le_bytes(take(&mut r)?) as usize;
-        let params = TsdfParams { voxel_size, truncation, min_depth, max_depth, max_weight, alloc_stride, behind_falloff, behind_full_weight, edge_jump, edge_margin_px };
+        let params = TsdfParams {
+            voxel_size,
+            truncation,
+            min_depth,
+            max_depth,
+            max_weight,
+            alloc_stride,
+            behind_falloff,
+            behind_full_weight,
+            edge_jump,
+            edge_margin_px,
+        };
         if dims.iter().any(|&d| d == 0 || d as u64 * BLOCK as u64 >= 1 << 20)
             || dims.iter().map(|&d| d as u64).product::<u64>() > 1 << 28
             || !(voxel_size > 0.0)
         {
-            return Err(GeometryError::Format(format!("bad brick grid {dims:?} / voxel size {voxel_size}")));
+            return Err(GeometryError::Format(format!(
+                "bad brick grid {dims:?} / voxel size {voxel_size}"
+            )));
         }
-        let grid_high = [0, 1, 2].map(|a| origin[a] + (dims[a] as usize * BLOCK - 1) as f64 * voxel_size);
+        let grid_high =
+            [0, 1, 2].map(|a| origin[a] + (dims[a] as usize * BLOCK - 1) as f64 * voxel_size);
         let high = high.unwrap_or(grid_high);
         if (0..3).any(|a| !(high[a] > origin[a] && high[a] <= grid_high[a] + 1e-9)) {
-            return Err(GeometryError::Format(format!("workspace high corner {high:?} outside the grid from {origin:?}")));
+            return Err(GeometryError::Format(format!(
+                "workspace high corner {high:?} outside the grid from {origin:?}"
+            )));
         }
         let mut vol = TsdfVolume::with_grid(Aabb::new(origin, high), dims, params);
         vol.frames_integrated = frames;
         let mut buf = vec![0u8; 12 + 8 * BLOCK_VOXELS];
         for _ in 0..nblocks {
             r.read_exact(&mut buf)?;
-            let c = [0, 1, 2].map(|i| u32::from_le_bytes(buf[4 * i..4 * i + 4].try_into().unwrap()));
+            let c =
+                [0, 1, 2].map(|i| u32::from_le_bytes(buf[4 * i..4 * i + 4].try_into().unwrap()));
             if (0..3).any(|a| c[a] >= dims[a]) {
                 return Err(GeometryError::Format(format!("brick {c:?} outside grid {dims:?}")));
             }
@@ -866,8 +949,13 @@ impl TsdfVolume {
                 let t = f32::from_le_bytes(buf[o..o + 4].try_into().unwrap());
                 let o = 12 + 4 * (BLOCK_VOXELS + i);
                 bw[i] = f32::from_le_bytes(buf[o..o + 4].try_into().unwrap());
-                if (bw[i] > 0.0) == t.is_nan() || !(bw[i] >= 0.0) || t.abs() > truncation as f32 * 1.0001 {
-                    return Err(GeometryError::Format(format!("brick {c:?}: weight/distance invariant broken")));
+                if (bw[i] > 0.0) == t.is_nan()
+                    || !(bw[i] >= 0.0)
+                    || t.abs() > truncation as f32 * 1.0001
+                {
+                    return Err(GeometryError::Format(format!(
+                        "brick {c:?}: weight/distance invariant broken"
+                    )));
                 }
                 if !t.is_nan() {
                     bt[i] = (t / vol.q_scale).round().clamp(-32767.0, 32767.0) as i16;
@@ -925,16 +1013,25 @@ fn update_brick_avx2(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: 
     let [w, h] = ctx.size;
     let [q_scale, q_inv] = ctx.q;
     let (ex, ey, ez) = (ctx.ex, ctx.ey, ctx.ez);
-    let base = ctx.origin + Vector3::new(bc[0] as f64, bc[1] as f64, bc[2] as f64) * (ctx.vs * BLOCK as f64);
+    let base = ctx.origin
+        + Vector3::new(bc[0] as f64, bc[1] as f64, bc[2] as f64) * (ctx.vs * BLOCK as f64);
     let c0 = (ctx.rt64 * (base - ctx.t)).map(|x| x as f32);
     let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-    let (ex_x, ex_y, ex_z) = (_mm256_mul_ps(_mm256_set1_ps(ex.x), lane), _mm256_mul_ps(_mm256_set1_ps(ex.y), lane), _mm256_mul_ps(_mm256_set1_ps(ex.z), lane));
-    let (vfx, vfy, vcx, vcy) = (_mm256_set1_ps(fx), _mm256_set1_ps(fy), _mm256_set1_ps(cx), _mm256_set1_ps(cy));
-    let (vw, vh, vwi) = (_mm256_set1_ps(w as f32), _mm256_set1_ps(h as f32), _mm256_set1_epi32(w as i32));
+    let (ex_x, ex_y, ex_z) = (
+        _mm256_mul_ps(_mm256_set1_ps(ex.x), lane),
+        _mm256_mul_ps(_mm256_set1_ps(ex.y), lane),
+        _mm256_mul_ps(_mm256_set1_ps(ex.z), lane),
+    );
+    let (vfx, vfy, vcx, vcy) =
+        (_mm256_set1_ps(fx), _mm256_set1_ps(fy), _mm256_set1_ps(cx), _mm256_set1_ps(cy));
+    let (vw, vh, vwi) =
+        (_mm256_set1_ps(w as f32), _mm256_set1_ps(h as f32), _mm256_set1_epi32(w as i32));
     let (vminz, zero, one) = (_mm256_set1_ps(ctx.minz), _mm256_setzero_ps(), _mm256_set1_ps(1.0));
-    let (vtrunc, vntrunc, vneps) = (_mm256_set1_ps(ctx.trunc), _mm256_set1_ps(-ctx.trunc), _mm256_set1_ps(-ctx.eps));
+    let (vtrunc, vntrunc, vneps) =
+        (_mm256_set1_ps(ctx.trunc), _mm256_set1_ps(-ctx.trunc), _mm256_set1_ps(-ctx.eps));
     let (vfall, vmaxw) = (_mm256_set1_ps(ctx.inv_fall), _mm256_set1_ps(ctx.max_w));
-    let (vqs, vqi, half, sign) = (_mm256_set1_ps(q_scale), _mm256_set1_ps(q_inv), _mm256_set1_ps(0.5), _mm256_set1_ps(-0.0));
+    let (vqs, vqi, half, sign) =
+        (_mm256_set1_ps(q_scale), _mm256_set1_ps(q_inv), _mm256_set1_ps(0.5), _mm256_set1_ps(-0.0));
     let (qmax, qmin) = (_mm256_set1_epi32(32767), _mm256_set1_epi32(-32767));
     let depth = ctx.depth.as_ptr();
     let mut count = 0u64;
@@ -957,31 +1054,53 @@ fn update_brick_avx2(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: 
                 let uf = _mm256_add_ps(_mm256_mul_ps(_mm256_mul_ps(vfx, px), inv), vcx);
                 let vf = _mm256_add_ps(_mm256_mul_ps(_mm256_mul_ps(vfy, py), inv), vcy);
                 let inside = _mm256_and_ps(
-                    _mm256_and_ps(_mm256_cmp_ps(uf, zero, _CMP_GE_OQ), _mm256_cmp_ps(vf, zero, _CMP_GE_OQ)),
-                    _mm256_and_ps(_mm256_cmp_ps(uf, vw, _CMP_LT_OQ), _mm256_cmp_ps(vf, vh, _CMP_LT_OQ)),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps(uf, zero, _CMP_GE_OQ),
+                        _mm256_cmp_ps(vf, zero, _CMP_GE_OQ),
+                    ),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps(uf, vw, _CMP_LT_OQ),
+                        _mm256_cmp_ps(vf, vh, _CMP_LT_OQ),
+                    ),
                 );
                 let m = _mm256_and_ps(in_front, inside);
                 if _mm256_movemask_ps(m) == 0 {
                     continue;
                 }
                 let mi = _mm256_castps_si256(m);
-                let idx = _mm256_and_si256(_mm256_add_epi32(_mm256_mullo_epi32(_mm256_cvttps_epi32(vf), vwi), _mm256_cvttps_epi32(uf)), mi);
+                let idx = _mm256_and_si256(
+                    _mm256_add_epi32(
+                        _mm256_mullo_epi32(_mm256_cvttps_epi32(vf), vwi),
+                        _mm256_cvttps_epi32(uf),
+                    ),
+                    mi,
+                );
                 let d = _mm256_mask_i32gather_ps::<4>(zero, depth, idx, m);
                 let sdf = _mm256_sub_ps(d, pz);
-                let m = _mm256_and_ps(_mm256_and_ps(m, _mm256_cmp_ps(d, zero, _CMP_GT_OQ)), _mm256_cmp_ps(sdf, vntrunc, _CMP_GT_OQ));
+                let m = _mm256_and_ps(
+                    _mm256_and_ps(m, _mm256_cmp_ps(d, zero, _CMP_GT_OQ)),
+                    _mm256_cmp_ps(sdf, vntrunc, _CMP_GT_OQ),
+                );
                 let bits = _mm256_movemask_ps(m);
                 if bits == 0 {
                     continue;
                 }
                 let val = _mm256_min_ps(sdf, vtrunc);
-                let ow = _mm256_blendv_ps(_mm256_mul_ps(_mm256_add_ps(sdf, vtrunc), vfall), one, _mm256_cmp_ps(sdf, vneps, _CMP_GE_OQ));
+                let ow = _mm256_blendv_ps(
+                    _mm256_mul_ps(_mm256_add_ps(sdf, vtrunc), vfall),
+                    one,
+                    _mm256_cmp_ps(sdf, vneps, _CMP_GE_OQ),
+                );
                 let wp = bw.as_mut_ptr().add(row);
                 let tp = bt.as_mut_ptr().add(row) as *mut __m128i;
                 let wt = _mm256_loadu_ps(wp);
                 let old_q = _mm_loadu_si128(tp);
                 let old = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm256_cvtepi16_epi32(old_q)), vqs);
                 let nw_sum = _mm256_add_ps(wt, ow);
-                let blended = _mm256_add_ps(old, _mm256_mul_ps(_mm256_sub_ps(val, old), _mm256_div_ps(ow, nw_sum)));
+                let blended = _mm256_add_ps(
+                    old,
+                    _mm256_mul_ps(_mm256_sub_ps(val, old), _mm256_div_ps(ow, nw_sum)),
+                );
                 let first = _mm256_cmp_ps(wt, zero, _CMP_EQ_OQ);
                 let new = _mm256_blendv_ps(blended, val, first);
                 let nw = _mm256_blendv_ps(nw_sum, ow, first);
@@ -989,8 +1108,12 @@ fn update_brick_avx2(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: 
                 let q = _mm256_mul_ps(new, vqi);
                 let qr = _mm256_add_ps(q, _mm256_or_ps(half, _mm256_and_ps(q, sign)));
                 let qi = _mm256_max_epi32(_mm256_min_epi32(_mm256_cvttps_epi32(qr), qmax), qmin);
-                let packed = _mm_packs_epi32(_mm256_castsi256_si128(qi), _mm256_extracti128_si256::<1>(qi));
-                let m16 = _mm_packs_epi32(_mm256_castsi256_si128(_mm256_castps_si256(m)), _mm256_extracti128_si256::<1>(_mm256_castps_si256(m)));
+                let packed =
+                    _mm_packs_epi32(_mm256_castsi256_si128(qi), _mm256_extracti128_si256::<1>(qi));
+                let m16 = _mm_packs_epi32(
+                    _mm256_castsi256_si128(_mm256_castps_si256(m)),
+                    _mm256_extracti128_si256::<1>(_mm256_castps_si256(m)),
+                );
                 _mm_storeu_si128(tp, _mm_blendv_epi8(old_q, packed, m16));
                 _mm256_storeu_ps(wp, _mm256_blendv_ps(wt, _mm256_min_ps(nw, vmaxw), m));
                 count += bits.count_ones() as u64;
@@ -1007,11 +1130,13 @@ fn update_brick(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32;
     let [fx, fy, cx, cy] = ctx.k;
     let [w, h] = ctx.size;
     let (wf, hf) = (w as f32, h as f32);
-    let (minz, trunc_f, eps_f, inv_fall, max_w) = (ctx.minz, ctx.trunc, ctx.eps, ctx.inv_fall, ctx.max_w);
+    let (minz, trunc_f, eps_f, inv_fall, max_w) =
+        (ctx.minz, ctx.trunc, ctx.eps, ctx.inv_fall, ctx.max_w);
     let [q_scale, q_inv] = ctx.q;
     let (ex, ey, ez) = (ctx.ex, ctx.ey, ctx.ez);
     let ddata = ctx.depth;
-    let base = ctx.origin + Vector3::new(bc[0] as f64, bc[1] as f64, bc[2] as f64) * (ctx.vs * BLOCK as f64);
+    let base = ctx.origin
+        + Vector3::new(bc[0] as f64, bc[1] as f64, bc[2] as f64) * (ctx.vs * BLOCK as f64);
     let c0 = (ctx.rt64 * (base - ctx.t)).map(|x| x as f32);
     let mut count = 0u64;
     for z in 0..BLOCK {
@@ -1035,7 +1160,8 @@ fn update_brick(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32;
                                 let val = sdf.min(trunc_f);
                                 // Observation weight: 1 in front of and at the
                                 // surface, falling linearly to 0 at −trunc behind.
-                                let ow = if sdf >= -eps_f { 1.0 } else { (sdf + trunc_f) * inv_fall };
+                                let ow =
+                                    if sdf >= -eps_f { 1.0 } else { (sdf + trunc_f) * inv_fall };
                                 let i = row + x;
                                 let wt = bw[i];
                                 let old = bt[i] as f32 * q_scale;
@@ -1047,7 +1173,8 @@ fn update_brick(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32;
                                 };
                                 // Round half away from zero without a libm call.
                                 let q = new * q_inv;
-                                bt[i] = ((q + 0.5f32.copysign(q)) as i32).clamp(-32767, 32767) as i16;
+                                bt[i] =
+                                    ((q + 0.5f32.copysign(q)) as i32).clamp(-32767, 32767) as i16;
                                 bw[i] = nw.min(max_w);
                                 count += 1;
                             }
@@ -1064,7 +1191,14 @@ fn update_brick(ctx: &UpdateCtx, bt: &mut BrickI16, bw: &mut BrickF32, bc: [u32;
 /// occluding edges (a 4-neighbour nearer by more than `jump`) set to 0,
 /// written into `out` (reused across frames: a fresh 1 MB buffer per frame
 /// costs page faults).
-fn filter_depth(depth: &DepthImage, minz: f32, maxz: f32, jump: f32, margin: u32, out: &mut Vec<f32>) {
+fn filter_depth(
+    depth: &DepthImage,
+    minz: f32,
+    maxz: f32,
+    jump: f32,
+    margin: u32,
+    out: &mut Vec<f32>,
+) {
     let (w, h) = (depth.width as usize, depth.height as usize);
     out.resize(w * h, 0.0);
     let src = &depth.data;
@@ -1080,7 +1214,8 @@ fn filter_depth(depth: &DepthImage, minz: f32, maxz: f32, jump: f32, margin: u32
         let nan_row = vec![f32::NAN; if v == 0 || v + 1 == h { w } else { 0 }];
         let up = if v > 0 { &src[(v - 1) * w..v * w] } else { &nan_row[..] };
         let down = if v + 1 < h { &src[(v + 1) * w..(v + 2) * w] } else { &nan_row[..] };
-        let rows = FilterRows { cur: &src[v * w..(v + 1) * w], up, down, none: &none, minz, maxz, jump };
+        let rows =
+            FilterRows { cur: &src[v * w..(v + 1) * w], up, down, none: &none, minz, maxz, jump };
         #[cfg(target_arch = "x86_64")]
         if fast {
             // SAFETY: the CPU supports AVX2 (checked above).
@@ -1096,7 +1231,14 @@ fn filter_depth(depth: &DepthImage, minz: f32, maxz: f32, jump: f32, margin: u32
 /// `d − n > jump` for the *nearest* valid `n` of its cross (rounding is
 /// monotone, so this is exactly the per-neighbour test); each output row
 /// first holds that minimum, in loops that vectorise.
-fn filter_depth_wide(depth: &DepthImage, minz: f32, maxz: f32, jump: f32, margin: usize, out: &mut [f32]) {
+fn filter_depth_wide(
+    depth: &DepthImage,
+    minz: f32,
+    maxz: f32,
+    jump: f32,
+    margin: usize,
+    out: &mut [f32],
+) {
     let w = depth.width as usize;
     #[cfg(target_arch = "x86_64")]
     let fast = std::arch::is_x86_feature_detected!("avx2");
@@ -1192,7 +1334,13 @@ fn filter_row(r: &FilterRows, out: &mut [f32]) {
     }
     out[0] = keep(c[0], r.none[0], c[1], r.up[0], r.down[0]);
     out[w - 1] = keep(c[w - 1], c[w - 2], r.none[0], r.up[w - 1], r.down[w - 1]);
-    let inner = out[1..w - 1].iter_mut().zip(&c[1..w - 1]).zip(&c[..w - 2]).zip(&c[2..]).zip(&r.up[1..w - 1]).zip(&r.down[1..w - 1]);
+    let inner = out[1..w - 1]
+        .iter_mut()
+        .zip(&c[1..w - 1])
+        .zip(&c[..w - 2])
+        .zip(&c[2..])
+        .zip(&r.up[1..w - 1])
+        .zip(&r.down[1..w - 1]);
     for (((((o, &d), &l), &rt), &u), &dn) in inner {
         *o = keep(d, l, rt, u, dn);
     }
@@ -1207,14 +1355,21 @@ mod tests {
         let scene = SyntheticScene::tabletop();
         let k = Intrinsics::carmine_640x480().scaled(320, 240);
         let poses = orbit_poses(n, Point3::new(0.0, 0.0, 0.05), (0.4, 0.8), (20.0, 80.0), 5);
-        let f = poses.iter().enumerate().map(|(i, p)| (DepthNoise::default().apply(&scene.render(&k, p).0, i as u64), *p)).collect();
+        let f = poses
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (DepthNoise::default().apply(&scene.render(&k, p).0, i as u64), *p))
+            .collect();
         (k, f)
     }
 
     fn same_bits(a: &TsdfVolume, b: &TsdfVolume) -> bool {
         a.block_coords == b.block_coords
             && a.tsdf == b.tsdf
-            && a.weight.iter().zip(&b.weight).all(|(x, y)| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits()))
+            && a.weight
+                .iter()
+                .zip(&b.weight)
+                .all(|(x, y)| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits()))
     }
 
     #[test]
@@ -1234,7 +1389,13 @@ mod tests {
         }
         let (minz, maxz, jump) = (0.1, 3.0, 0.02);
         let ok = |d: f32| d >= minz && d <= maxz;
-        let at = |u: i64, v: i64| if u < 0 || v < 0 || u >= w as i64 || v >= h as i64 { f32::NAN } else { depth.data[v as usize * w + u as usize] };
+        let at = |u: i64, v: i64| {
+            if u < 0 || v < 0 || u >= w as i64 || v >= h as i64 {
+                f32::NAN
+            } else {
+                depth.data[v as usize * w + u as usize]
+            }
+        };
         for margin in [1, 2, 3] {
             let mut out = Vec::new();
             filter_depth(&depth, minz, maxz, jump, margin, &mut out);
@@ -1245,7 +1406,11 @@ mod tests {
                         .flat_map(|k| [(-k, 0), (k, 0), (0, -k), (0, k)])
                         .any(|(du, dv)| ok(at(u + du, v + dv)) && d - at(u + du, v + dv) > jump);
                     let want = if ok(d) && !far_side { d } else { 0.0 };
-                    assert_eq!(out[v as usize * w + u as usize].to_bits(), want.to_bits(), "margin {margin} at {u},{v}");
+                    assert_eq!(
+                        out[v as usize * w + u as usize].to_bits(),
+                        want.to_bits(),
+                        "margin {margin} at {u},{v}"
+                    );
                 }
             }
         }
@@ -1278,7 +1443,11 @@ mod tests {
                     v.integrate(d, &k, p).unwrap();
                 }
                 let rp = crate::raycast::RaycastParams::default();
-                let depth: Vec<u32> = frames.iter().flat_map(|(_, p)| crate::raycast::render_depth(&v, &k, p, &rp).data).map(f32::to_bits).collect();
+                let depth: Vec<u32> = frames
+                    .iter()
+                    .flat_map(|(_, p)| crate::raycast::render_depth(&v, &k, p, &rp).data)
+                    .map(f32::to_bits)
+                    .collect();
                 (v, depth)
             })
         };
@@ -1312,7 +1481,12 @@ mod tests {
                 for x in 0..dims[0] {
                     let want = alloc
                         .iter()
-                        .map(|c| (c[0] as i64 - x as i64).abs().max((c[1] as i64 - y as i64).abs()).max((c[2] as i64 - z as i64).abs()))
+                        .map(|c| {
+                            (c[0] as i64 - x as i64)
+                                .abs()
+                                .max((c[1] as i64 - y as i64).abs())
+                                .max((c[2] as i64 - z as i64).abs())
+                        })
                         .min()
                         .unwrap()
                         .min(255);

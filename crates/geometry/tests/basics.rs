@@ -1,7 +1,9 @@
 //! Unit-level checks of the camera model, image I/O, plane fitting,
 //! downsampling, marching cubes and PLY, against hand-made truth.
 
-use don_geometry::camera::{Intrinsics, look_at, pose_from_rows, pose_to_rows, rotation_angle, translation_distance};
+use don_geometry::camera::{
+    Intrinsics, look_at, pose_from_rows, pose_to_rows, rotation_angle, translation_distance,
+};
 use don_geometry::downsample::{DownsampleParams, downsample_poses};
 use don_geometry::image::{Image, decode_png_u16, depth_from_u16, depth_to_u16, encode_png_u16};
 use don_geometry::mesh::{TriangleMesh, marching_cubes};
@@ -29,7 +31,10 @@ fn projection_round_trips_and_scaling_keeps_the_field_of_view() {
 
 #[test]
 fn poses_round_trip_through_rows_and_bad_matrices_are_refused() {
-    let pose = Isometry3::from_parts(Translation3::new(0.3, -0.2, 0.9), UnitQuaternion::from_euler_angles(0.3, -1.1, 2.0));
+    let pose = Isometry3::from_parts(
+        Translation3::new(0.3, -0.2, 0.9),
+        UnitQuaternion::from_euler_angles(0.3, -1.1, 2.0),
+    );
     let rows = pose_to_rows(&pose);
     let back = pose_from_rows(&rows).unwrap();
     assert!(translation_distance(&pose, &back) < 1e-12 && rotation_angle(&pose, &back) < 1e-9);
@@ -103,28 +108,45 @@ fn plane_fit_recovers_a_tilted_plane_among_outliers() {
     assert!(fit.plane.normal.z > 0.0, "oriented along up");
     assert!(fit.inliers >= 6000 && fit.inliers < 6300, "inliers {}", fit.inliers);
     // Nothing admissible when the only plane is vertical.
-    let wall: Vec<Point3<f64>> = (0..500).map(|i| Point3::new(0.0, (i % 25) as f64 * 0.01, (i / 25) as f64 * 0.01)).collect();
+    let wall: Vec<Point3<f64>> = (0..500)
+        .map(|i| Point3::new(0.0, (i % 25) as f64 * 0.01, (i / 25) as f64 * 0.01))
+        .collect();
     assert!(fit_plane(&wall, &RansacParams::default()).is_none());
 }
 
 #[test]
 fn downsampling_keeps_frames_that_differ_in_translation_or_rotation() {
-    let at = |x: f64, yaw_deg: f64| Isometry3::from_parts(Translation3::new(x, 0.0, 0.0), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()));
+    let at = |x: f64, yaw_deg: f64| {
+        Isometry3::from_parts(
+            Translation3::new(x, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
+        )
+    };
     let poses = vec![
-        at(0.00, 0.0),  // 0 kept (first)
-        at(0.02, 2.0),  // 1 close to 0 in both → dropped
-        at(0.06, 0.0),  // 2 ≥ 5 cm from 0 → kept
-        at(0.04, 0.0),  // 3 < 5 cm from 0 and 2, same rotation → dropped
-        at(0.00, 12.0), // 4 same place as 0 but rotated 12° → kept
-        at(0.03, 6.0),  // 5 < 5 cm and < 10° from 0, 2 and 4 → dropped
-        at(0.11, 0.0),  // 6 5 cm from 2 → kept
+        at(0.00, 0.0),   // 0 kept (first)
+        at(0.02, 2.0),   // 1 close to 0 in both → dropped
+        at(0.06, 0.0),   // 2 ≥ 5 cm from 0 → kept
+        at(0.04, 0.0),   // 3 < 5 cm from 0 and 2, same rotation → dropped
+        at(0.00, 12.0),  // 4 same place as 0 but rotated 12° → kept
+        at(0.03, 6.0),   // 5 < 5 cm and < 10° from 0, 2 and 4 → dropped
+        at(0.11, 0.0),   // 6 5 cm from 2 → kept
         at(0.105, 25.0), // 7 near 6 but 25° → kept
     ];
     let kept = downsample_poses(&poses, &DownsampleParams::default());
     assert_eq!(kept, vec![0, 2, 4, 6, 7]);
     // Loose thresholds keep everything, strict ones only the first.
-    assert_eq!(downsample_poses(&poses, &DownsampleParams { min_translation: 0.0, min_rotation_deg: 0.0 }).len(), 8);
-    assert_eq!(downsample_poses(&poses, &DownsampleParams { min_translation: 1.0, min_rotation_deg: 90.0 }), vec![0]);
+    assert_eq!(
+        downsample_poses(&poses, &DownsampleParams { min_translation: 0.0, min_rotation_deg: 0.0 })
+            .len(),
+        8
+    );
+    assert_eq!(
+        downsample_poses(
+            &poses,
+            &DownsampleParams { min_translation: 1.0, min_rotation_deg: 90.0 }
+        ),
+        vec![0]
+    );
     assert!(downsample_poses(&[], &DownsampleParams::default()).is_empty());
 }
 
@@ -135,7 +157,13 @@ fn sphere_mesh() -> (TriangleMesh, f64) {
         let p = [v[0] as f64 * h - c[0], v[1] as f64 * h - c[1], v[2] as f64 * h - c[2]];
         Some(((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - r) as f32)
     };
-    let mesh = marching_cubes([-9, -9, -9], [9, 9, 9], sdf, |p| Point3::new(p[0] * h as f32, p[1] * h as f32, p[2] * h as f32), f32::INFINITY);
+    let mesh = marching_cubes(
+        [-9, -9, -9],
+        [9, 9, 9],
+        sdf,
+        |p| Point3::new(p[0] * h as f32, p[1] * h as f32, p[2] * h as f32),
+        f32::INFINITY,
+    );
     (mesh, h)
 }
 
@@ -163,7 +191,9 @@ fn marching_cubes_of_a_sphere_is_closed_accurate_and_outward() {
     let euler = mesh.vertices.len() as i64 - count.len() as i64 + mesh.triangles.len() as i64;
     assert_eq!(euler, 2);
     // Vertices within a fraction of the spacing of the sphere; normals point out.
-    let err = error_stats(mesh.vertices.iter().map(|p| (((p.coords - c).norm() - 0.3) as f64).abs())).unwrap();
+    let err =
+        error_stats(mesh.vertices.iter().map(|p| (((p.coords - c).norm() - 0.3) as f64).abs()))
+            .unwrap();
     assert!(err.max < 0.1 * h, "{err:?}");
     for t in &mesh.triangles {
         let [a, b, cc] = t.map(|i| mesh.vertices[i as usize]);
@@ -183,7 +213,8 @@ fn marching_cubes_handles_every_sign_pattern_of_a_cube_watertightly() {
     let mut vals = vec![0f32; 7 * 7 * 7];
     for v in vals.iter_mut() {
         s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        *v = if (s >> 33) & 1 == 0 { -1.0 } else { 1.0 } * (0.2 + ((s >> 40) & 0xff) as f32 / 255.0);
+        *v =
+            if (s >> 33) & 1 == 0 { -1.0 } else { 1.0 } * (0.2 + ((s >> 40) & 0xff) as f32 / 255.0);
     }
     let value = |v: [i32; 3]| {
         if v.iter().any(|&x| !(0..7).contains(&x)) {
@@ -195,7 +226,8 @@ fn marching_cubes_handles_every_sign_pattern_of_a_cube_watertightly() {
         }
         Some(vals[(v[0] + 7 * (v[1] + 7 * v[2])) as usize])
     };
-    let mesh = marching_cubes([0; 3], [6; 3], value, |p| Point3::new(p[0], p[1], p[2]), f32::INFINITY);
+    let mesh =
+        marching_cubes([0; 3], [6; 3], value, |p| Point3::new(p[0], p[1], p[2]), f32::INFINITY);
     let mut count: HashMap<(u32, u32), usize> = HashMap::new();
     for t in &mesh.triangles {
         for k in 0..3 {
@@ -204,7 +236,11 @@ fn marching_cubes_handles_every_sign_pattern_of_a_cube_watertightly() {
         }
     }
     assert!(mesh.triangles.len() > 100);
-    assert!(count.values().all(|&n| n == 2), "{} edges not shared by exactly two triangles", count.values().filter(|&&n| n != 2).count());
+    assert!(
+        count.values().all(|&n| n == 2),
+        "{} edges not shared by exactly two triangles",
+        count.values().filter(|&&n| n != 2).count()
+    );
 }
 
 #[test]
@@ -232,7 +268,12 @@ fn ply_round_trips_in_binary_and_ascii() {
             }
         }
     }
-    assert!(TriangleMesh::read_ply(std::io::Cursor::new(b"ply\nformat binary_big_endian 1.0\nend_header\n")).is_err());
+    assert!(
+        TriangleMesh::read_ply(std::io::Cursor::new(
+            b"ply\nformat binary_big_endian 1.0\nend_header\n"
+        ))
+        .is_err()
+    );
 }
 
 #[test]
@@ -247,6 +288,11 @@ fn quality_metrics_on_hand_made_inputs() {
     assert_eq!((m[0].truth_id, m[0].pred_id, m[0].iou), (5, Some(1), 0.5));
     assert_eq!((m[1].truth_id, m[1].pred_id, m[1].iou), (7, Some(2), 1.0));
     let idx = PointIndex::new(vec![Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0)], 0.1);
-    assert!((idx.nearest_within_cell(&Point3::new(0.95, 0.03, 0.0)).unwrap() - (0.05f64 * 0.05 + 0.03 * 0.03).sqrt()).abs() < 1e-12);
+    assert!(
+        (idx.nearest_within_cell(&Point3::new(0.95, 0.03, 0.0)).unwrap()
+            - (0.05f64 * 0.05 + 0.03 * 0.03).sqrt())
+        .abs()
+            < 1e-12
+    );
     assert!(idx.nearest_within_cell(&Point3::new(0.5, 0.0, 0.0)).is_none());
 }

@@ -38,16 +38,18 @@ fn fixture() -> &'static Fixture {
         let scene = SyntheticScene::tabletop();
         let k = Intrinsics::carmine_640x480().scaled(320, 240);
         let noise = DepthNoise::default();
-        let frames: Vec<Frame> = orbit_poses(30, Point3::new(0.0, 0.0, 0.05), (0.45, 0.7), (30.0, 70.0), 7)
-            .into_iter()
-            .enumerate()
-            .map(|(i, pose)| {
-                let (truth, ids) = scene.render(&k, &pose);
-                // Through uint16 millimetres, as the sensor files are.
-                let noisy = depth_from_u16(&depth_to_u16(&noise.apply(&truth, i as u64), 0.001), 0.001);
-                Frame { pose, truth, ids, noisy }
-            })
-            .collect();
+        let frames: Vec<Frame> =
+            orbit_poses(30, Point3::new(0.0, 0.0, 0.05), (0.45, 0.7), (30.0, 70.0), 7)
+                .into_iter()
+                .enumerate()
+                .map(|(i, pose)| {
+                    let (truth, ids) = scene.render(&k, &pose);
+                    // Through uint16 millimetres, as the sensor files are.
+                    let noisy =
+                        depth_from_u16(&depth_to_u16(&noise.apply(&truth, i as u64), 0.001), 0.001);
+                    Frame { pose, truth, ids, noisy }
+                })
+                .collect();
         let ws = Aabb::new([-0.45, -0.35, -0.05], [0.45, 0.35, 0.3]);
         let mut vol = TsdfVolume::new(ws, TsdfParams::default()).unwrap();
         for f in &frames {
@@ -55,7 +57,8 @@ fn fixture() -> &'static Fixture {
         }
         let seg = segment_objects(&vol, &MaskParams::default()).unwrap();
         let rp = RaycastParams::default();
-        let rendered = frames.iter().map(|f| render_depth_and_mask(&vol, &seg, &k, &f.pose, &rp)).collect();
+        let rendered =
+            frames.iter().map(|f| render_depth_and_mask(&vol, &seg, &k, &f.pose, &rp)).collect();
         Fixture { scene, k, frames, vol, seg, rendered }
     })
 }
@@ -97,7 +100,6 @@ fn rendered_depth_matches_truth_on_objects_and_beats_raw_depth() {
     // meets the table centimetres behind; the sensor has holes there instead.)
     assert!(fused.median < 0.5 * raw.median, "median {} vs raw {}", fused.median, raw.median);
     assert!(fused.p95 < raw.p95, "p95 {} vs raw {}", fused.p95, raw.p95);
-
 }
 
 #[test]
@@ -113,7 +115,12 @@ fn rendered_depth_of_the_table_is_complete() {
         for v in 2..h - 2 {
             for u in 2..w - 2 {
                 let i = (v * w + u) as usize;
-                let near_edge = (-2..=2).any(|dv| (-2..=2).any(|du| f.ids.data[((v + dv) * w + u + du) as usize] != 0 || f.truth.data[((v + dv) * w + u + du) as usize] == 0.0));
+                let near_edge = (-2..=2).any(|dv| {
+                    (-2..=2).any(|du| {
+                        f.ids.data[((v + dv) * w + u + du) as usize] != 0
+                            || f.truth.data[((v + dv) * w + u + du) as usize] == 0.0
+                    })
+                });
                 if near_edge {
                     continue;
                 }
@@ -135,7 +142,8 @@ fn rendered_depth_of_the_table_is_complete() {
 #[test]
 fn masks_from_the_reconstruction_match_truth() {
     let fx = fixture();
-    let mut ious: Vec<f64> = fx.frames.iter().zip(&fx.rendered).filter_map(|(f, (_, m))| mask_iou(m, &f.ids)).collect();
+    let mut ious: Vec<f64> =
+        fx.frames.iter().zip(&fx.rendered).filter_map(|(f, (_, m))| mask_iou(m, &f.ids)).collect();
     ious.sort_by(f64::total_cmp);
     let median = ious[ious.len() / 2];
     println!("mask IoU: min {:.3} median {median:.3} max {:.3}", ious[0], ious[ious.len() - 1]);
@@ -185,11 +193,21 @@ fn mesh_vertices_lie_on_the_true_surface() {
     let d = mesh_to_surface(&mesh, |p| fx.scene.distance(p));
     let within = d.iter().filter(|&&x| x <= vs).count() as f64 / d.len() as f64;
     let e = error_stats(d).unwrap();
-    println!("mesh: {} vertices, {} triangles, {e:?}, within 1 voxel {within:.4}", mesh.vertices.len(), mesh.triangles.len());
+    println!(
+        "mesh: {} vertices, {} triangles, {e:?}, within 1 voxel {within:.4}",
+        mesh.vertices.len(),
+        mesh.triangles.len()
+    );
     assert!(e.median < 0.25 * vs, "{e:?}");
     assert!(within > 0.98, "within one voxel: {within}");
     // Normals point out of objects / up from the table: towards +z on the table top.
-    let up = mesh.vertices.iter().zip(&mesh.normals).filter(|(p, _)| p.z.abs() < 0.002 && p.x.abs() < 0.3 && (p.x - 0.0).abs() > 0.2).filter(|(_, n)| n.z > 0.9).count();
+    let up = mesh
+        .vertices
+        .iter()
+        .zip(&mesh.normals)
+        .filter(|(p, _)| p.z.abs() < 0.002 && p.x.abs() < 0.3 && (p.x - 0.0).abs() > 0.2)
+        .filter(|(_, n)| n.z > 0.9)
+        .count();
     assert!(up > 100);
 }
 
@@ -204,7 +222,10 @@ fn volume_and_mesh_round_trip_through_files() {
     assert_eq!(back.meta(), fx.vol.meta());
     let rp = RaycastParams::default();
     let f = &fx.frames[3];
-    assert_eq!(render_depth(&back, &fx.k, &f.pose, &rp), render_depth(&fx.vol, &fx.k, &f.pose, &rp));
+    assert_eq!(
+        render_depth(&back, &fx.k, &f.pose, &rp),
+        render_depth(&fx.vol, &fx.k, &f.pose, &rp)
+    );
 
     let mut mesh = fx.vol.extract_mesh(0.012);
     fx.seg.colorize(&fx.vol, &mut mesh);
@@ -228,14 +249,31 @@ fn volume_and_mesh_round_trip_through_files() {
 fn a_flat_part_below_min_height_keeps_its_objects_label() {
     use don_geometry::synthetic::{SceneObject, Shape};
     use nalgebra::Vector3;
-    let table = SceneObject { id: 0, shape: Shape::TableTop { center: [0.0, 0.0], half: [0.4, 0.3] } };
-    let body = SceneObject { id: 1, shape: Shape::Cuboid { center: Point3::new(-0.03, 0.0, 0.03), half: Vector3::new(0.04, 0.04, 0.03), yaw: 0.0 } };
+    let table =
+        SceneObject { id: 0, shape: Shape::TableTop { center: [0.0, 0.0], half: [0.4, 0.3] } };
+    let body = SceneObject {
+        id: 1,
+        shape: Shape::Cuboid {
+            center: Point3::new(-0.03, 0.0, 0.03),
+            half: Vector3::new(0.04, 0.04, 0.03),
+            yaw: 0.0,
+        },
+    };
     // 6 mm tall (under min_height: no seeds), 9 cm long: the growth reaches 2 cm of it.
-    let flat = SceneObject { id: 2, shape: Shape::Cuboid { center: Point3::new(0.055, 0.0, 0.003), half: Vector3::new(0.045, 0.02, 0.003), yaw: 0.0 } };
+    let flat = SceneObject {
+        id: 2,
+        shape: Shape::Cuboid {
+            center: Point3::new(0.055, 0.0, 0.003),
+            half: Vector3::new(0.045, 0.02, 0.003),
+            yaw: 0.0,
+        },
+    };
     let scene = SyntheticScene { objects: vec![table, body, flat] };
     let k = Intrinsics::carmine_640x480().scaled(320, 240);
     let poses = orbit_poses(16, Point3::new(0.0, 0.0, 0.02), (0.45, 0.6), (35.0, 70.0), 3);
-    let mut vol = TsdfVolume::new(Aabb::new([-0.3, -0.25, -0.04], [0.3, 0.25, 0.2]), TsdfParams::default()).unwrap();
+    let mut vol =
+        TsdfVolume::new(Aabb::new([-0.3, -0.25, -0.04], [0.3, 0.25, 0.2]), TsdfParams::default())
+            .unwrap();
     let frames: Vec<(Pose, MaskImage)> = poses
         .iter()
         .enumerate()
@@ -251,7 +289,8 @@ fn a_flat_part_below_min_height_keeps_its_objects_label() {
         let (mut same, mut all) = (0usize, 0usize);
         for (p, ids) in &frames {
             let (_, m) = render_depth_and_mask(&vol, &seg, &k, p, &RaycastParams::default());
-            let body_label = match_labels(&m, ids).into_iter().find(|l| l.truth_id == 1).and_then(|l| l.pred_id);
+            let body_label =
+                match_labels(&m, ids).into_iter().find(|l| l.truth_id == 1).and_then(|l| l.pred_id);
             for (&t, &l) in ids.data.iter().zip(&m.data) {
                 if t == 2 {
                     all += 1;
@@ -262,7 +301,10 @@ fn a_flat_part_below_min_height_keeps_its_objects_label() {
         same as f64 / all as f64
     };
     let grown = share(&MaskParams::default());
-    let seeds_only = share(&MaskParams { grow_min_height: MaskParams::default().min_height, ..MaskParams::default() });
+    let seeds_only = share(&MaskParams {
+        grow_min_height: MaskParams::default().min_height,
+        ..MaskParams::default()
+    });
     println!("flat part labelled as its body: {grown:.3} (seeds and growth only: {seeds_only:.3})");
     assert!(grown > 0.8, "{grown}");
     assert!(seeds_only < 0.5, "{seeds_only}");

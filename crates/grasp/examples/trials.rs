@@ -14,8 +14,15 @@ fn main() -> anyhow::Result<()> {
     let n: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3);
     let first: u64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(3000);
     let d = don_sim::trial::ViewPreset::default();
-    let azimuths_deg = args.get(5).map(|s| s.split(',').map(|a| a.parse()).collect::<Result<Vec<f64>, _>>()).transpose()?.unwrap_or(d.azimuths_deg);
-    let views = don_sim::trial::ViewPreset { azimuths_deg, elevation_deg: args.get(6).and_then(|s| s.parse().ok()).unwrap_or(d.elevation_deg) };
+    let azimuths_deg = args
+        .get(5)
+        .map(|s| s.split(',').map(|a| a.parse()).collect::<Result<Vec<f64>, _>>())
+        .transpose()?
+        .unwrap_or(d.azimuths_deg);
+    let views = don_sim::trial::ViewPreset {
+        azimuths_deg,
+        elevation_deg: args.get(6).and_then(|s| s.parse().ok()).unwrap_or(d.elevation_deg),
+    };
     let specs: Vec<don_sim::ScanSpec> = (first..first + n)
         .map(|i| don_sim::ScanSpec {
             objects: object.split(',').map(str::to_string).collect(),
@@ -35,14 +42,24 @@ fn main() -> anyhow::Result<()> {
         reference: &reference,
         threshold: 0.05,
         // DON_FUSION=views_agree: the views' agreement instead of the best view's match
-        fusion: std::env::var("DON_FUSION").ok().map(|s| s.parse()).transpose()?.unwrap_or(don_vocab::MatchFusion::BestView),
+        fusion: std::env::var("DON_FUSION")
+            .ok()
+            .map(|s| s.parse())
+            .transpose()?
+            .unwrap_or(don_vocab::MatchFusion::BestView),
         views,
         // DON_SECOND_LOOK=cloud (or rematch): the views again, aimed at each method's point
-        second_look: std::env::var("DON_SECOND_LOOK").ok().map(|s| s.parse()).transpose()?.unwrap_or(don_vocab::SecondLook::None),
+        second_look: std::env::var("DON_SECOND_LOOK")
+            .ok()
+            .map(|s| s.parse())
+            .transpose()?
+            .unwrap_or(don_vocab::SecondLook::None),
         // DON_TARGET_WEIGHT, DON_CONE_DEG: the planner's target_weight and cone_deg, to compare
         plan: {
             let d = don_grasp::PlanParams::default();
-            let env = |name: &str, default: f64| std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default);
+            let env = |name: &str, default: f64| {
+                std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
+            };
             don_grasp::PlanParams {
                 target_weight: env("DON_TARGET_WEIGHT", d.target_weight),
                 opening_weight: env("DON_OPENING_WEIGHT", d.opening_weight),
@@ -62,17 +79,52 @@ fn main() -> anyhow::Result<()> {
         // DON_SHEETS=DIR: each trial's contact sheet there, headed by a blank tile
         sheets: std::env::var_os("DON_SHEETS").map(|d| {
             std::fs::create_dir_all(&d).ok();
-            (std::path::PathBuf::from(d), don_chart::Tile { caption: "no reference (colour matching)".into(), width: 160, height: 120, rgb: vec![255; 160 * 120 * 3] })
+            (
+                std::path::PathBuf::from(d),
+                don_chart::Tile {
+                    caption: "no reference (colour matching)".into(),
+                    width: 160,
+                    height: 120,
+                    rgb: vec![255; 160 * 120 * 3],
+                },
+            )
         }),
     };
-    let mut describe = |rgb: &[u8], w: u32, h: u32| Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()));
+    let mut describe = |rgb: &[u8], w: u32, h: u32| {
+        Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()))
+    };
     let t0 = std::time::Instant::now();
-    let rows = run_trials(&specs, &setup, &mut describe, &mut |d, t| eprintln!("trial {d}/{t}: {:.1} s", t0.elapsed().as_secs_f64()))?;
+    let rows = run_trials(&specs, &setup, &mut describe, &mut |d, t| {
+        eprintln!("trial {d}/{t}: {:.1} s", t0.elapsed().as_secs_f64())
+    })?;
     for r in &rows {
         println!(
             "{} {} reachable {} success {} found {} planned {} pinched {} opening {:.3} width {:.3} rise {:.3} held {} on_target {} error {:.3} contact {:.3} pads {:.3},{:.3} moved approach {:.3} close {:.3} lift {:.3} tilt {:.0} antipodal {:.2} views {} truth {:.3},{:.3},{:.3}",
-            r.trial, r.method, r.reachable, r.success, r.match_found, r.planned, r.pinched, r.opening_m, r.closed_width_m, r.rise_m, r.held, r.on_target, r.error_m, r.contact_distance_m,
-            r.pad_distance_m[0], r.pad_distance_m[1], r.approach_shift_m, r.close_shift_m, r.lift_slip_m, r.tilt_deg, r.antipodal, r.views, r.truth[0], r.truth[1], r.truth[2]
+            r.trial,
+            r.method,
+            r.reachable,
+            r.success,
+            r.match_found,
+            r.planned,
+            r.pinched,
+            r.opening_m,
+            r.closed_width_m,
+            r.rise_m,
+            r.held,
+            r.on_target,
+            r.error_m,
+            r.contact_distance_m,
+            r.pad_distance_m[0],
+            r.pad_distance_m[1],
+            r.approach_shift_m,
+            r.close_shift_m,
+            r.lift_slip_m,
+            r.tilt_deg,
+            r.antipodal,
+            r.views,
+            r.truth[0],
+            r.truth[1],
+            r.truth[2]
         );
     }
     println!("{}", serde_json::to_string_pretty(&don_grasp::trials::summarize_reach(&rows))?);

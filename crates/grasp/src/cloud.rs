@@ -22,7 +22,13 @@ fn cell(p: &Point3<f64>, voxel: f64) -> Cell {
 /// dropped), and estimates each point's
 /// normal from the centroids of its 3×3×3 neighbouring cells (the smallest principal axis),
 /// turned toward the mean viewing direction of the cell's pixels.
-pub fn fuse(views: &[DepthView], center: &Point3<f64>, radius: f64, height: f64, voxel: f64) -> PointCloud {
+pub fn fuse(
+    views: &[DepthView],
+    center: &Point3<f64>,
+    radius: f64,
+    height: f64,
+    voxel: f64,
+) -> PointCloud {
     // per cell: sum of points, count, sum of unit directions toward the cameras
     let mut cells: HashMap<Cell, (Vector3<f64>, usize, Vector3<f64>)> = HashMap::new();
     for view in views {
@@ -39,7 +45,8 @@ pub fn fuse(views: &[DepthView], center: &Point3<f64>, radius: f64, height: f64,
                 if d.x * d.x + d.y * d.y > radius * radius || d.z > height {
                     continue;
                 }
-                let e = cells.entry(cell(&p, voxel)).or_insert((Vector3::zeros(), 0, Vector3::zeros()));
+                let e =
+                    cells.entry(cell(&p, voxel)).or_insert((Vector3::zeros(), 0, Vector3::zeros()));
                 e.0 += p.coords;
                 e.1 += 1;
                 e.2 += (eye - p.coords).normalize();

@@ -34,5 +34,7 @@ pub mod sheet;
 pub mod trials;
 
 pub use cloud::{PointCloud, fuse};
-pub use locate::{DepthView, Located, ViewMatch, best_match, locate, locate_across_views, locate_by};
-pub use plan::{Gripper, Grasp, PlanParams, plan_grasp};
+pub use locate::{
+    DepthView, Located, ViewMatch, best_match, locate, locate_across_views, locate_by,
+};
+pub use plan::{Grasp, Gripper, PlanParams, plan_grasp};

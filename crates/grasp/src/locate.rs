@@ -1,7 +1,7 @@
 //! Finding the target in new views: best descriptor match per view, back-projection.
 
-use don_eval::metrics::Descriptors;
 use crate::cloud::PointCloud;
+use don_eval::metrics::Descriptors;
 use don_geometry::camera::{Intrinsics, Pose};
 use don_vocab::MatchFusion;
 use nalgebra::Point3;
@@ -76,7 +76,9 @@ impl Located {
     pub fn best_distance(&self) -> f32 {
         match self {
             Located::Found { best, .. } => best.distance,
-            Located::NotFound { per_view } => per_view.iter().map(|m| m.distance).fold(f32::NAN, f32::min),
+            Located::NotFound { per_view } => {
+                per_view.iter().map(|m| m.distance).fold(f32::NAN, f32::min)
+            }
         }
     }
 }
@@ -92,8 +94,18 @@ pub fn best_match(desc: &Descriptors, target: &[f32]) -> (u32, f32) {
 }
 
 /// [`best_match`] among the pixels `allowed` keeps (None: it keeps none).
-fn best_match_where(desc: &Descriptors, target: &[f32], allowed: impl Fn(u32) -> bool) -> Option<(u32, f32)> {
-    assert_eq!(desc.dim, target.len(), "target descriptor has {} values, images {}", target.len(), desc.dim);
+fn best_match_where(
+    desc: &Descriptors,
+    target: &[f32],
+    allowed: impl Fn(u32) -> bool,
+) -> Option<(u32, f32)> {
+    assert_eq!(
+        desc.dim,
+        target.len(),
+        "target descriptor has {} values, images {}",
+        target.len(),
+        desc.dim
+    );
     let mut best: Option<(u32, f32)> = None;
     for (i, d) in desc.data.chunks_exact(desc.dim).enumerate() {
         let d2 = squared_distance(d, target);
@@ -111,7 +123,12 @@ fn best_match_where(desc: &Descriptors, target: &[f32], allowed: impl Fn(u32) ->
 /// table or a shadow beside an object's end can be described much like the end, and a point
 /// off everything on the table cannot be grasped. A view that shows nothing above the table
 /// reports its best match anywhere.
-fn best_per_view(views: &[DepthView], descriptors: &[Descriptors], target: &[f32], table_z: f64) -> Vec<ViewMatch> {
+fn best_per_view(
+    views: &[DepthView],
+    descriptors: &[Descriptors],
+    target: &[f32],
+    table_z: f64,
+) -> Vec<ViewMatch> {
     assert_eq!(views.len(), descriptors.len(), "one descriptor image per view");
     let mut per_view = Vec::with_capacity(views.len());
     for (i, (view, desc)) in views.iter().zip(descriptors).enumerate() {
@@ -126,9 +143,11 @@ fn best_per_view(views: &[DepthView], descriptors: &[Descriptors], target: &[f32
         let above = |p: u32| {
             let (u, v) = depth_pixel(p);
             let z = view.depth_m[(v * view.k.width + u) as usize];
-            z > 0.0 && !crate::plan::on_table(&view.world_point(u as f64, v as f64, z as f64), table_z)
+            z > 0.0
+                && !crate::plan::on_table(&view.world_point(u as f64, v as f64, z as f64), table_z)
         };
-        let (p, distance) = best_match_where(desc, target, above).unwrap_or_else(|| best_match(desc, target));
+        let (p, distance) =
+            best_match_where(desc, target, above).unwrap_or_else(|| best_match(desc, target));
         per_view.push(ViewMatch { view: i, pixel: depth_pixel(p), distance });
     }
     per_view
@@ -138,7 +157,14 @@ fn best_per_view(views: &[DepthView], descriptors: &[Descriptors], target: &[f32
 /// the best under `threshold` whose `window`-pixel neighbourhood has a depth reading gives
 /// the point, with the minimum depth of that window (the authors', [`MatchFusion::BestView`],
 /// but for the table).
-pub fn locate(views: &[DepthView], descriptors: &[Descriptors], target: &[f32], threshold: f32, window: u32, table_z: f64) -> Located {
+pub fn locate(
+    views: &[DepthView],
+    descriptors: &[Descriptors],
+    target: &[f32],
+    threshold: f32,
+    window: u32,
+    table_z: f64,
+) -> Located {
     let per_view = best_per_view(views, descriptors, target, table_z);
     let mut order: Vec<&ViewMatch> = per_view.iter().filter(|m| m.distance < threshold).collect();
     order.sort_by(|a, b| a.distance.total_cmp(&b.distance));
@@ -164,7 +190,14 @@ const SEEN_WITHIN_M: f64 = 0.01;
 /// distance is under `threshold`; `best` is then the view that describes the point best.
 /// The table's points (the robot knows its plane, `table_z`: [`crate::plan::on_table`]) are
 /// never the target: the table beside an object's end is described much like the end.
-pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32, table_z: f64) -> Located {
+pub fn locate_across_views(
+    views: &[DepthView],
+    descriptors: &[Descriptors],
+    cloud: &PointCloud,
+    target: &[f32],
+    threshold: f32,
+    table_z: f64,
+) -> Located {
     let per_view = best_per_view(views, descriptors, target, table_z);
     let world_to_camera: Vec<Pose> = views.iter().map(|v| v.camera_to_world.inverse()).collect();
     // (mean distance, views that see it, index), and the best view's match
@@ -183,7 +216,11 @@ pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], clo
             }
             let du = ((u as f64 + 0.5) * desc.width as f64 / view.k.width as f64) as u32;
             let dv = ((v as f64 + 0.5) * desc.height as f64 / view.k.height as f64) as u32;
-            let d = squared_distance(desc.at(dv.min(desc.height - 1) * desc.width + du.min(desc.width - 1)), target).sqrt();
+            let d = squared_distance(
+                desc.at(dv.min(desc.height - 1) * desc.width + du.min(desc.width - 1)),
+                target,
+            )
+            .sqrt();
             sum += d;
             n += 1;
             if nearest.is_none_or(|m| d < m.distance) {
@@ -198,7 +235,11 @@ pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], clo
         }
     }
     match best {
-        Some((mean, _, j, nearest)) if mean < threshold => Located::Found { best: ViewMatch { distance: mean, ..nearest }, point: cloud.points[j], per_view },
+        Some((mean, _, j, nearest)) if mean < threshold => Located::Found {
+            best: ViewMatch { distance: mean, ..nearest },
+            point: cloud.points[j],
+            per_view,
+        },
         _ => Located::NotFound { per_view },
     }
 }
@@ -206,10 +247,21 @@ pub fn locate_across_views(views: &[DepthView], descriptors: &[Descriptors], clo
 /// The target point by `fusion`; `window` is [`locate`]'s depth window, `table_z`
 /// [`locate_across_views`]' table.
 #[allow(clippy::too_many_arguments)]
-pub fn locate_by(fusion: MatchFusion, views: &[DepthView], descriptors: &[Descriptors], cloud: &PointCloud, target: &[f32], threshold: f32, window: u32, table_z: f64) -> Located {
+pub fn locate_by(
+    fusion: MatchFusion,
+    views: &[DepthView],
+    descriptors: &[Descriptors],
+    cloud: &PointCloud,
+    target: &[f32],
+    threshold: f32,
+    window: u32,
+    table_z: f64,
+) -> Located {
     match fusion {
         MatchFusion::BestView => locate(views, descriptors, target, threshold, window, table_z),
-        MatchFusion::ViewsAgree => locate_across_views(views, descriptors, cloud, target, threshold, table_z),
+        MatchFusion::ViewsAgree => {
+            locate_across_views(views, descriptors, cloud, target, threshold, table_z)
+        }
     }
 }
 
@@ -222,7 +274,10 @@ mod tests {
     fn view_from_above(x: f64, h: f64) -> DepthView {
         let k = Intrinsics::new(160, 120, 160.0, 160.0, 79.5, 59.5);
         // OpenCV axes: camera z (forward) is world −z, camera y (down the image) world −y
-        let camera_to_world = Isometry3::from_parts(Translation3::new(x, 0.0, h), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+        let camera_to_world = Isometry3::from_parts(
+            Translation3::new(x, 0.0, h),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        );
         DepthView { k, camera_to_world, depth_m: vec![h as f32; 160 * 120] }
     }
 
@@ -233,7 +288,8 @@ mod tests {
         let (w, h) = (view.k.width, view.k.height);
         let mut data = Vec::new();
         for i in 0..w * h {
-            let p = view.world_point((i % w) as f64, (i / w) as f64, view.depth_m[i as usize] as f64);
+            let p =
+                view.world_point((i % w) as f64, (i / w) as f64, view.depth_m[i as usize] as f64);
             let near_decoy = decoy.is_some_and(|(x, y)| (p.x - x).hypot(p.y - y) < 0.01);
             data.extend(if near_decoy { target } else { [p.x as f32, p.y as f32, 0.02] });
         }
@@ -267,14 +323,20 @@ mod tests {
         let descriptors = [descriptors];
         match locate(&views, &descriptors, &target, 0.25, 11, TABLE_Z) {
             Located::Found { point, best, .. } => {
-                assert!((point.x - t.0).hypot(point.y - t.1) < 0.006 && point.z.abs() < 1e-6, "found {point}");
+                assert!(
+                    (point.x - t.0).hypot(point.y - t.1) < 0.006 && point.z.abs() < 1e-6,
+                    "found {point}"
+                );
                 assert!((best.distance - 0.02).abs() < 1e-4, "{best:?}");
             }
             other => panic!("not found: {other:?}"),
         }
         // with the table's plane put below the table, its pixels stand on it: the decoy wins
         match locate(&views, &descriptors, &target, 0.25, 11, -1.0) {
-            Located::Found { point, best, .. } => assert!(best.distance == 0.0 && (point.z - TABLE_Z).abs() < 1e-6, "{point} {best:?}"),
+            Located::Found { point, best, .. } => assert!(
+                best.distance == 0.0 && (point.z - TABLE_Z).abs() < 1e-6,
+                "{point} {best:?}"
+            ),
             other => panic!("not found: {other:?}"),
         }
     }
@@ -294,9 +356,16 @@ mod tests {
         let best = point_of(locate(&views, &descriptors, &target, 0.25, 11, TABLE_Z));
         assert!((best.x - q.0).hypot(best.y - q.1) < 0.012, "best view: {best}");
         // where both views see it, the decoy's mean distance is half its 0.11 m to the target
-        let agreed = point_of(locate_across_views(&views, &descriptors, &cloud, &target, 0.25, TABLE_Z));
-        assert!((agreed.x - t.0).hypot(agreed.y - t.1) < 0.003 && agreed.z.abs() < 1e-6, "views agree: {agreed}");
+        let agreed =
+            point_of(locate_across_views(&views, &descriptors, &cloud, &target, 0.25, TABLE_Z));
+        assert!(
+            (agreed.x - t.0).hypot(agreed.y - t.1) < 0.003 && agreed.z.abs() < 1e-6,
+            "views agree: {agreed}"
+        );
         // a threshold under the true point's 0.02: nowhere do the views agree closely enough
-        assert!(matches!(locate_across_views(&views, &descriptors, &cloud, &target, 0.015, TABLE_Z), Located::NotFound { .. }));
+        assert!(matches!(
+            locate_across_views(&views, &descriptors, &cloud, &target, 0.015, TABLE_Z),
+            Located::NotFound { .. }
+        ));
     }
 }

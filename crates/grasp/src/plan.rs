@@ -67,7 +67,21 @@ pub struct PlanParams {
 
 impl Default for PlanParams {
     fn default() -> Self {
-        PlanParams { samples: 2000, cone_deg: 60.0, table_z: 0.0, clearance_m: 0.002, opening_margin_m: 0.0, target_weight: 0.25, opening_weight: 0.2, min_points: 6, min_antipodal: 0.5, contact_band_m: 0.005, min_side_alignment: 0.0, width_offset: 0.0, tilt_weight: 0.0 }
+        PlanParams {
+            samples: 2000,
+            cone_deg: 60.0,
+            table_z: 0.0,
+            clearance_m: 0.002,
+            opening_margin_m: 0.0,
+            target_weight: 0.25,
+            opening_weight: 0.2,
+            min_points: 6,
+            min_antipodal: 0.5,
+            contact_band_m: 0.005,
+            min_side_alignment: 0.0,
+            width_offset: 0.0,
+            tilt_weight: 0.0,
+        }
     }
 }
 
@@ -102,14 +116,18 @@ pub struct Grasp {
 
 /// The corners of both pads at `open` and of the palm, in the hand frame.
 fn box_corners(pad: [f64; 3], open: f64, palm: [f64; 3]) -> impl Iterator<Item = Point3<f64>> {
-    [(pad, open + pad[0], 0.0), (palm, 0.0, -pad[2] - palm[2])].into_iter().flat_map(move |(half, cx, cz)| {
-        (0..8).flat_map(move |c| {
-            let sx = if c & 1 == 0 { -1.0 } else { 1.0 };
-            let sy = if c & 2 == 0 { -1.0 } else { 1.0 };
-            let sz = if c & 4 == 0 { -1.0 } else { 1.0 };
-            [-1.0, 1.0].map(|side| Point3::new(side * cx + sx * half[0], sy * half[1], cz + sz * half[2]))
-        })
-    })
+    [(pad, open + pad[0], 0.0), (palm, 0.0, -pad[2] - palm[2])].into_iter().flat_map(
+        move |(half, cx, cz)| {
+            (0..8).flat_map(move |c| {
+                let sx = if c & 1 == 0 { -1.0 } else { 1.0 };
+                let sy = if c & 2 == 0 { -1.0 } else { 1.0 };
+                let sz = if c & 4 == 0 { -1.0 } else { 1.0 };
+                [-1.0, 1.0].map(|side| {
+                    Point3::new(side * cx + sx * half[0], sy * half[1], cz + sz * half[2])
+                })
+            })
+        },
+    )
 }
 
 /// The hand frame with approach `a` and closing axis `x` (both unit, orthogonal) at `p`.
@@ -122,11 +140,23 @@ fn hand_frame(p: &Point3<f64>, a: &Vector3<f64>, x: &Vector3<f64>) -> Isometry3<
 /// The best collision-free grasp of `cloud` centred on `target`, or None when every sampled
 /// candidate collides, is too wide for the stroke, holds too few points or is not antipodal
 /// enough.
-pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, params: &PlanParams, rng: &mut impl Rng) -> Option<Grasp> {
-    let reach = gripper.approach_m + 2.0 * gripper.palm_half[2] + 2.0 * gripper.pad_half[2] + gripper.palm_half[0] + 0.02;
+pub fn plan_grasp(
+    cloud: &PointCloud,
+    target: &Point3<f64>,
+    gripper: &Gripper,
+    params: &PlanParams,
+    rng: &mut impl Rng,
+) -> Option<Grasp> {
+    let reach = gripper.approach_m
+        + 2.0 * gripper.palm_half[2]
+        + 2.0 * gripper.pad_half[2]
+        + gripper.palm_half[0]
+        + 0.02;
     // the table is a known plane, checked exactly below; its points are left out
     let near: Vec<usize> = (0..cloud.points.len())
-        .filter(|&i| !on_table(&cloud.points[i], params.table_z) && (cloud.points[i] - target).norm() < reach)
+        .filter(|&i| {
+            !on_table(&cloud.points[i], params.table_z) && (cloud.points[i] - target).norm() < reach
+        })
         .collect();
     let (pad, palm, m) = (gripper.pad_half, gripper.palm_half, params.clearance_m);
     let cone = params.cone_deg.to_radians();
@@ -149,14 +179,25 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
         // pads re-centred (twice) on what lies between them along the closing axis, so a
         // target on an edge is pinched with the part it belongs to
         let depth = rng.random_range(-0.5..0.5) * pad[2];
-        let across = if params.width_offset > 0.0 { rng.random_range(-params.width_offset..params.width_offset) * pad[1] } else { 0.0 };
+        let across = if params.width_offset > 0.0 {
+            rng.random_range(-params.width_offset..params.width_offset) * pad[1]
+        } else {
+            0.0
+        };
         let mut tcp = hand_frame(&(target + a * depth + a.cross(&x) * across), &a, &x);
         // between the pads at the grasp; the column they sweep through on the approach, whose
         // widest point decides the opening (the cloud is a surface seen from one side: a face's
         // sliver between the pads says nothing of the object behind it, the column does)
-        let between = |q: &Point3<f64>| q.y.abs() <= pad[1] && q.z.abs() <= pad[2] && q.x.abs() <= gripper.stroke;
+        let between = |q: &Point3<f64>| {
+            q.y.abs() <= pad[1] && q.z.abs() <= pad[2] && q.x.abs() <= gripper.stroke
+        };
         let z_back = -pad[2] - gripper.approach_m;
-        let column = |q: &Point3<f64>| q.y.abs() <= pad[1] + m && q.z <= pad[2] + m && q.z >= z_back - m && q.x.abs() <= gripper.stroke;
+        let column = |q: &Point3<f64>| {
+            q.y.abs() <= pad[1] + m
+                && q.z <= pad[2] + m
+                && q.z >= z_back - m
+                && q.x.abs() <= gripper.stroke
+        };
         let (mut lo, mut hi, mut count, mut open) = (f64::INFINITY, f64::NEG_INFINITY, 0, 0.0);
         let mut ok = false;
         for _round in 0..2 {
@@ -179,19 +220,24 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
                 tcp = hand_frame(&(tcp * Point3::new(shift, 0.0, 0.0)), &a, &x);
             }
             open = (-lo).max(hi) + m;
-            if count < params.min_points || open > gripper.stroke || (tcp.inverse() * target).z.abs() > 0.8 * pad[2] {
+            if count < params.min_points
+                || open > gripper.stroke
+                || (tcp.inverse() * target).z.abs() > 0.8 * pad[2]
+            {
                 break;
             }
             // the margin as far as the stroke allows: a part that barely fits is still pinched
             open = (open + params.opening_margin_m).min(gripper.stroke);
             // the table: pads and palm at the grasp (the approach's lowest pose) keep clear of
             // it; fingertips that would reach below it are held back along the approach once
-            let low = box_corners(pad, open, palm).map(|c| (tcp * c).z).fold(f64::INFINITY, f64::min);
+            let low =
+                box_corners(pad, open, palm).map(|c| (tcp * c).z).fold(f64::INFINITY, f64::min);
             if low >= params.table_z + m {
                 ok = true;
                 break;
             }
-            tcp = tcp * Translation3::new(0.0, 0.0, -(params.table_z + m - low) / cz.max(0.1) - 0.001);
+            tcp = tcp
+                * Translation3::new(0.0, 0.0, -(params.table_z + m - low) / cz.max(0.1) - 0.001);
         }
         if !ok {
             continue;
@@ -209,7 +255,7 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
                 && q.y.abs() <= palm[1] + m
                 && q.z >= z_back - 2.0 * palm[2] - m
                 && q.z <= -pad[2] + m;
-                    in_pads || in_palm
+            in_pads || in_palm
         });
         if hits {
             continue;
@@ -217,7 +263,10 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
         feasible += 1;
         // contact patches: the points each pad meets first at the grasp, and how squarely they
         // face it
-        let (lo, hi) = local.iter().filter(|q| between(q)).fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), q| (l.min(q.x), h.max(q.x)));
+        let (lo, hi) = local
+            .iter()
+            .filter(|q| between(q))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), q| (l.min(q.x), h.max(q.x)));
         let band = params.contact_band_m;
         let (mut ql, mut nl, mut cl) = (0.0, 0usize, Vector3::zeros());
         let (mut qr, mut nr, mut cr) = (0.0, 0usize, Vector3::zeros());
@@ -243,14 +292,26 @@ pub fn plan_grasp(cloud: &PointCloud, target: &Point3<f64>, gripper: &Gripper, p
         // the mean of both sides: the far side is often seen at a graze or not at all, so its
         // normals are the noisier
         let antipodal = (ql / nl as f64 + qr / nr as f64) / 2.0;
-        if antipodal < params.min_antipodal || (ql / nl as f64).min(qr / nr as f64) < params.min_side_alignment {
+        if antipodal < params.min_antipodal
+            || (ql / nl as f64).min(qr / nr as f64) < params.min_side_alignment
+        {
             continue;
         }
         let (cl, cr) = (Point3::from(cl / nl as f64), Point3::from(cr / nr as f64));
         let contact_distance_m = (cl - target).norm().min((cr - target).norm());
-        let score = antipodal - params.target_weight * contact_distance_m / 0.02 - params.opening_weight * open / gripper.stroke - params.tilt_weight * tilt;
+        let score = antipodal
+            - params.target_weight * contact_distance_m / 0.02
+            - params.opening_weight * open / gripper.stroke
+            - params.tilt_weight * tilt;
         if best.as_ref().is_none_or(|b| score > b.score) {
-            best = Some(Grasp { tcp, opening_m: 2.0 * open, score, antipodal, contact_distance_m, feasible: 0 });
+            best = Some(Grasp {
+                tcp,
+                opening_m: 2.0 * open,
+                score,
+                antipodal,
+                contact_distance_m,
+                feasible: 0,
+            });
         }
     }
     best.map(|g| Grasp { feasible, ..g })
@@ -266,13 +327,16 @@ mod tests {
     /// sampled every 5°, with outward normals.
     fn chain_of_balls() -> (PointCloud, f64) {
         let r = 0.018;
-        let centres: Vec<Point3<f64>> = (0..3).map(|k| Point3::new(0.03 * k as f64, 0.0, r)).collect();
+        let centres: Vec<Point3<f64>> =
+            (0..3).map(|k| Point3::new(0.03 * k as f64, 0.0, r)).collect();
         let mut cloud = PointCloud::default();
         for c in &centres {
             for i in 0..36 {
                 for j in 0..72 {
-                    let (theta, phi) = ((i as f64 + 0.5) * 5f64.to_radians(), j as f64 * 5f64.to_radians());
-                    let n = Vector3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+                    let (theta, phi) =
+                        ((i as f64 + 0.5) * 5f64.to_radians(), j as f64 * 5f64.to_radians());
+                    let n =
+                        Vector3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
                     let p = c + n * r;
                     if p.z < 0.2 * r || centres.iter().any(|o| o != c && (p - o).norm() < r) {
                         continue;
@@ -297,12 +361,27 @@ mod tests {
         let gripper = crate::trials::simulated_gripper();
         let plan = |opening_weight: f64| {
             let params = PlanParams { opening_weight, ..Default::default() };
-            plan_grasp(&cloud, &target, &gripper, &params, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7)).expect("a grasp of the first ball")
+            plan_grasp(
+                &cloud,
+                &target,
+                &gripper,
+                &params,
+                &mut rand_chacha::ChaCha8Rng::seed_from_u64(7),
+            )
+            .expect("a grasp of the first ball")
         };
         let one_ball = 2.0 * r + 0.01;
         let g = plan(PlanParams::default().opening_weight);
-        assert!(g.opening_m < one_ball, "default weight: opening {:.3} m, wider than one ball ({one_ball:.3} m): {g:?}", g.opening_m);
+        assert!(
+            g.opening_m < one_ball,
+            "default weight: opening {:.3} m, wider than one ball ({one_ball:.3} m): {g:?}",
+            g.opening_m
+        );
         let g = plan(0.0);
-        assert!(g.opening_m > one_ball, "no weight: opening {:.3} m: the chain's pinch should have won here, or this test shows nothing: {g:?}", g.opening_m);
+        assert!(
+            g.opening_m > one_ball,
+            "no weight: opening {:.3} m: the chain's pinch should have won here, or this test shows nothing: {g:?}",
+            g.opening_m
+        );
     }
 }

@@ -36,8 +36,12 @@ pub struct Rearranged {
 /// rearranged them from `from`
 /// ([`don_sim::world::World::object_configuration`]); randomness from `spec.seed`.
 pub fn rearrange(spec: &ScanSpec, from: &[f64]) -> anyhow::Result<Rearranged> {
-    let mut rng = ChaCha8Rng::seed_from_u64(don_sim::world::World::seed_mix(spec.seed, "rearrange"));
-    let mut trial = TrialWorld { world: don_sim::world::World::with_objects_and_hand(spec)?, spec: spec.clone() };
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(don_sim::world::World::seed_mix(spec.seed, "rearrange"));
+    let mut trial = TrialWorld {
+        world: don_sim::world::World::with_objects_and_hand(spec)?,
+        spec: spec.clone(),
+    };
     trial.world.set_object_configuration(from)?;
     trial.world.park_hand();
     let start = trial.world.state();
@@ -48,9 +52,21 @@ pub fn rearrange(spec: &ScanSpec, from: &[f64]) -> anyhow::Result<Rearranged> {
     // what the robot knows: the table plane (points a centimetre above it are things on it)
     // and where it put things (the placement disc, not the table's edges)
     let reach = spec.placement_radius_m + 0.1;
-    let above: Vec<Point3<f64>> = cloud.points.iter().filter(|p| p.z > 0.01 && (p.x - center.x).hypot(p.y - center.y) <= reach).copied().collect();
+    let above: Vec<Point3<f64>> = cloud
+        .points
+        .iter()
+        .filter(|p| p.z > 0.01 && (p.x - center.x).hypot(p.y - center.y) <= reach)
+        .copied()
+        .collect();
     let (gripper, params) = (crate::trials::simulated_gripper(), PlanParams::default());
-    let mut out = Rearranged { scene: spec.scene_index, attempts: 0, moved: false, moved_m: 0.0, dropped_instead: false, configuration: Vec::new() };
+    let mut out = Rearranged {
+        scene: spec.scene_index,
+        attempts: 0,
+        moved: false,
+        moved_m: 0.0,
+        dropped_instead: false,
+        configuration: Vec::new(),
+    };
     for _ in 0..20 {
         if above.is_empty() || out.attempts == ATTEMPTS {
             break;
@@ -66,17 +82,31 @@ pub fn rearrange(spec: &ScanSpec, from: &[f64]) -> anyhow::Result<Rearranged> {
         }
         // carry: to a random spot of the placement disc, turned about the vertical
         let held = trial.world.hand_target();
-        let (a, r) = (rng.random_range(0.0..std::f64::consts::TAU), spec.placement_radius_m * rng.random::<f64>().sqrt());
-        let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
-        let shift = Vector3::new(center.x + r * a.cos() - point.x, center.y + r * a.sin() - point.y, 0.0);
-        let to = Isometry3::from_parts(Translation3::from(held.translation.vector + shift), yaw * held.rotation);
+        let (a, r) = (
+            rng.random_range(0.0..std::f64::consts::TAU),
+            spec.placement_radius_m * rng.random::<f64>().sqrt(),
+        );
+        let yaw = UnitQuaternion::from_axis_angle(
+            &Vector3::z_axis(),
+            rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+        );
+        let shift =
+            Vector3::new(center.x + r * a.cos() - point.x, center.y + r * a.sin() - point.y, 0.0);
+        let to = Isometry3::from_parts(
+            Translation3::from(held.translation.vector + shift),
+            yaw * held.rotation,
+        );
         trial.world.carry_hand(&to, 1.5);
         trial.world.release_hand(0.5);
         trial.world.park_hand();
         trial.world.settle(spec.settle_seconds);
         if trial.world.objects_on_table(spec) {
             let after = trial.world.link_poses();
-            out.moved_m = before.iter().zip(&after).map(|(b, a)| (a.translation.vector - b.translation.vector).norm()).fold(0.0, f64::max);
+            out.moved_m = before
+                .iter()
+                .zip(&after)
+                .map(|(b, a)| (a.translation.vector - b.translation.vector).norm())
+                .fold(0.0, f64::max);
             out.moved = true;
             out.configuration = trial.world.object_configuration();
             return Ok(out);
@@ -90,7 +120,10 @@ pub fn rearrange(spec: &ScanSpec, from: &[f64]) -> anyhow::Result<Rearranged> {
 
 /// The specs of consecutive scenes, each after the first starting where the robot left the
 /// objects of the one before; the reports, one per rearranged scene.
-pub fn chain(specs: &[ScanSpec], progress: &mut dyn FnMut(usize, usize)) -> anyhow::Result<(Vec<ScanSpec>, Vec<Rearranged>)> {
+pub fn chain(
+    specs: &[ScanSpec],
+    progress: &mut dyn FnMut(usize, usize),
+) -> anyhow::Result<(Vec<ScanSpec>, Vec<Rearranged>)> {
     let mut out: Vec<ScanSpec> = Vec::with_capacity(specs.len());
     let mut reports = Vec::new();
     for (i, spec) in specs.iter().enumerate() {

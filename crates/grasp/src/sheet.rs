@@ -48,7 +48,11 @@ impl Canvas {
         for k in 0..n {
             let a = k as f64 / n as f64 * std::f64::consts::TAU;
             for (dr, col) in [(-1.0, [0, 0, 0]), (0.0, c)] {
-                self.put((u + (r + dr) * a.cos()).round() as i64, (v + (r + dr) * a.sin()).round() as i64, col);
+                self.put(
+                    (u + (r + dr) * a.cos()).round() as i64,
+                    (v + (r + dr) * a.sin()).round() as i64,
+                    col,
+                );
             }
         }
     }
@@ -71,19 +75,27 @@ impl Canvas {
     /// descriptor spreads differ between models). Descriptors may be smaller than the image:
     /// pixels scale.
     pub fn heat(&mut self, desc: &Descriptors, target: &[f32]) {
-        let dist: Vec<f32> = desc.data.chunks_exact(desc.dim).map(|d| crate::locate::squared_distance(d, target).sqrt()).collect();
+        let dist: Vec<f32> = desc
+            .data
+            .chunks_exact(desc.dim)
+            .map(|d| crate::locate::squared_distance(d, target).sqrt())
+            .collect();
         let mut sorted = dist.clone();
         sorted.sort_by(f32::total_cmp);
         let (near, tenth) = (sorted[0], sorted[sorted.len() / 10]);
         let span = (tenth - near).max(f32::EPSILON);
         for y in 0..self.height {
             for x in 0..self.width {
-                let (dx, dy) = ((x * desc.width / self.width).min(desc.width - 1), (y * desc.height / self.height).min(desc.height - 1));
+                let (dx, dy) = (
+                    (x * desc.width / self.width).min(desc.width - 1),
+                    (y * desc.height / self.height).min(desc.height - 1),
+                );
                 let d = dist[(dy * desc.width + dx) as usize];
                 let s = (1.0 - (d - near) / span).clamp(0.0, 1.0) as f64 * 0.7;
                 let i = 3 * (y * self.width + x) as usize;
                 for c in 0..3 {
-                    self.rgb[i + c] = (self.rgb[i + c] as f64 * (1.0 - s) + HEAT[c] as f64 * s).round() as u8;
+                    self.rgb[i + c] =
+                        (self.rgb[i + c] as f64 * (1.0 - s) + HEAT[c] as f64 * s).round() as u8;
                 }
             }
         }
@@ -117,7 +129,9 @@ pub fn view_tile(
         let Some(g) = g else { continue };
         let half = g.tcp.rotation * Vector3::x() * (g.opening_m / 2.0);
         let centre = Point3::from(g.tcp.translation.vector);
-        if let (Some(a), Some(b)) = (project(view, &(centre - half)), project(view, &(centre + half))) {
+        if let (Some(a), Some(b)) =
+            (project(view, &(centre - half)), project(view, &(centre + half)))
+        {
             c.segment(a, b, colour);
         }
     }
@@ -126,7 +140,11 @@ pub fn view_tile(
     }
     let caption = match best {
         Some(m) => {
-            c.cross((m.pixel.0 as f64, m.pixel.1 as f64), 5, if m.distance < threshold { MATCH } else { MATCH_OVER });
+            c.cross(
+                (m.pixel.0 as f64, m.pixel.1 as f64),
+                5,
+                if m.distance < threshold { MATCH } else { MATCH_OVER },
+            );
             format!("{label}: best match at descriptor distance {:.3}", m.distance)
         }
         None => label.to_string(),

@@ -5,13 +5,13 @@
 //! true point, the object's pixels for the random baseline, the outcome) stays here.
 
 use crate::{DepthView, Gripper, Located, PlanParams, fuse, locate_by, plan_grasp};
-use don_vocab::{MatchFusion, SecondLook};
 use don_chart::Tile;
-use don_eval::grasp::{MethodSummary, TrialScore, success_chart};
 use don_dataset::truth::SceneTruth;
+use don_eval::grasp::{MethodSummary, TrialScore, success_chart};
 use don_eval::metrics::Descriptors;
 use don_sim::ScanSpec;
 use don_sim::trial::{TrialWorld, ViewPreset};
+use don_vocab::{MatchFusion, SecondLook};
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -105,13 +105,23 @@ pub struct TrialSetup<'a> {
 }
 
 pub(crate) fn depth_view(o: &don_sim::trial::Observation) -> DepthView {
-    DepthView { k: o.k, camera_to_world: o.camera_to_world, depth_m: o.depth_mm.iter().map(|&d| d as f32 * 1e-3).collect() }
+    DepthView {
+        k: o.k,
+        camera_to_world: o.camera_to_world,
+        depth_m: o.depth_mm.iter().map(|&d| d as f32 * 1e-3).collect(),
+    }
 }
 
 /// The frame of a scene that sees `keypoint` of the object best and the pixel there: the
 /// user's click ([`SceneTruth::best_keypoint_view`]).
-pub fn reference_pixel(truth: &SceneTruth, object: &str, keypoint: &don_sim::Keypoint) -> anyhow::Result<Option<(usize, u32, u32)>> {
-    let Some(k) = truth.keypoint(object, keypoint) else { anyhow::bail!("the reference scene has no link {object}/{}", keypoint.link) };
+pub fn reference_pixel(
+    truth: &SceneTruth,
+    object: &str,
+    keypoint: &don_sim::Keypoint,
+) -> anyhow::Result<Option<(usize, u32, u32)>> {
+    let Some(k) = truth.keypoint(object, keypoint) else {
+        anyhow::bail!("the reference scene has no link {object}/{}", keypoint.link)
+    };
     truth.best_keypoint_view(&k)
 }
 
@@ -132,7 +142,10 @@ pub fn run_trials(
         let (seen, truth) = trial.observe(&setup.views.viewpoints(spec.workspace_center))?;
         let views: Vec<DepthView> = seen.iter().map(depth_view).collect();
         let views_s = clock.elapsed().as_secs_f64() - world_s;
-        let descriptors = seen.iter().map(|o| describe(&o.rgb, o.k.width, o.k.height)).collect::<anyhow::Result<Vec<_>>>()?;
+        let descriptors = seen
+            .iter()
+            .map(|o| describe(&o.rgb, o.k.width, o.k.height))
+            .collect::<anyhow::Result<Vec<_>>>()?;
         let describe_s = clock.elapsed().as_secs_f64() - world_s - views_s;
         let (mut plan_s, mut execute_s, mut look_s) = (0.0, 0.0, 0.0);
         let (true_point, _, _) = trial
@@ -145,14 +158,25 @@ pub fn run_trials(
         let fuse_views = |v: &[DepthView]| fuse(v, &workspace, 0.5, 0.4, 0.004);
         let cloud = fuse_views(&views);
         let object_id = (setup.object_index + 1) as u16;
-        let located = locate_by(setup.fusion, &views, &descriptors, &cloud, setup.reference, setup.threshold, 11, setup.plan.table_z);
+        let located = locate_by(
+            setup.fusion,
+            &views,
+            &descriptors,
+            &cloud,
+            setup.reference,
+            setup.threshold,
+            11,
+            setup.plan.table_z,
+        );
         let mut grasps = Vec::new();
         // each method's second look, for the sheet
         let mut second_looks = Vec::new();
         for (m, method) in METHODS.into_iter().enumerate() {
             // each method its own stream: the oracle's and random's grasps do not depend on
             // where the descriptor's led, so variants that change only the descriptor share them
-            let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
             rng.set_stream(m as u64);
             let (mut point, mut found, mut distance) = match method {
                 "descriptor" => descriptor_point(&located),
@@ -161,14 +185,24 @@ pub fn run_trials(
                     // a uniformly random object pixel with a depth reading, in a random view
                     let on: Vec<(usize, usize)> = (0..views.len())
                         .flat_map(|v| (0..truth[v].object.len()).map(move |i| (v, i)))
-                        .filter(|&(v, i)| truth[v].object[i] == object_id && views[v].depth_m[i] > 0.0)
+                        .filter(|&(v, i)| {
+                            truth[v].object[i] == object_id && views[v].depth_m[i] > 0.0
+                        })
                         .collect();
                     if on.is_empty() {
                         (None, false, f32::NAN)
                     } else {
                         let (v, i) = on[rng.random_range(0..on.len())];
                         let w = views[v].k.width as usize;
-                        (Some(views[v].world_point((i % w) as f64, (i / w) as f64, views[v].depth_m[i] as f64)), true, f32::NAN)
+                        (
+                            Some(views[v].world_point(
+                                (i % w) as f64,
+                                (i / w) as f64,
+                                views[v].depth_m[i] as f64,
+                            )),
+                            true,
+                            f32::NAN,
+                        )
                     }
                 }
             };
@@ -180,8 +214,10 @@ pub fn run_trials(
                     let t_look = std::time::Instant::now();
                     trial.world.restore(&settled);
                     let (again, _) = trial.observe(&setup.views.viewpoints_at(&p.coords))?;
-                    let rematch = method == "descriptor" && setup.second_look == SecondLook::Rematch;
-                    let mut all_descriptors = if rematch { descriptors.clone() } else { Vec::new() };
+                    let rematch =
+                        method == "descriptor" && setup.second_look == SecondLook::Rematch;
+                    let mut all_descriptors =
+                        if rematch { descriptors.clone() } else { Vec::new() };
                     for o in again {
                         if rematch {
                             all_descriptors.push(describe(&o.rgb, o.k.width, o.k.height)?);
@@ -189,10 +225,20 @@ pub fn run_trials(
                         look_views.push(depth_view(&o));
                         look_rgb.push(o.rgb);
                     }
-                    let all_views: Vec<DepthView> = views.iter().chain(&look_views).cloned().collect();
+                    let all_views: Vec<DepthView> =
+                        views.iter().chain(&look_views).cloned().collect();
                     let cloud = fuse_views(&all_views);
                     if rematch {
-                        (point, found, distance) = descriptor_point(&locate_by(setup.fusion, &all_views, &all_descriptors, &cloud, setup.reference, setup.threshold, 11, setup.plan.table_z));
+                        (point, found, distance) = descriptor_point(&locate_by(
+                            setup.fusion,
+                            &all_views,
+                            &all_descriptors,
+                            &cloud,
+                            setup.reference,
+                            setup.threshold,
+                            11,
+                            setup.plan.table_z,
+                        ));
                     }
                     look_s += t_look.elapsed().as_secs_f64();
                     Some(cloud)
@@ -228,7 +274,8 @@ pub fn run_trials(
                 views: views.len() + look_views.len(),
             };
             let t_plan = std::time::Instant::now();
-            let grasp = point.and_then(|p| plan_grasp(method_cloud, &p, &setup.gripper, &setup.plan, &mut rng));
+            let grasp = point
+                .and_then(|p| plan_grasp(method_cloud, &p, &setup.gripper, &setup.plan, &mut rng));
             plan_s += t_plan.elapsed().as_secs_f64();
             grasps.push(grasp.clone());
             if let Some(g) = grasp {
@@ -240,14 +287,20 @@ pub fn run_trials(
                 let near = out.distance_to_patch(&[true_point.x, true_point.y, true_point.z]);
                 row.planned = 1;
                 row.antipodal = g.antipodal;
-                row.tilt_deg = (g.tcp.rotation * nalgebra::Vector3::z()).dot(&-nalgebra::Vector3::z()).clamp(-1.0, 1.0).acos().to_degrees();
+                row.tilt_deg = (g.tcp.rotation * nalgebra::Vector3::z())
+                    .dot(&-nalgebra::Vector3::z())
+                    .clamp(-1.0, 1.0)
+                    .acos()
+                    .to_degrees();
                 row.pinched = out.pinched as u8;
                 row.closed_width_m = out.closed_width_m;
                 row.rise_m = out.rise_m;
                 row.held = out.held as u8;
                 row.contact_distance_m = if near.is_finite() { near } else { f64::NAN };
                 row.opening_m = g.opening_m;
-                row.pad_distance_m = out.pad_distance_to(&[true_point.x, true_point.y, true_point.z]).map(|d| if d.is_finite() { d } else { f64::NAN });
+                row.pad_distance_m = out
+                    .pad_distance_to(&[true_point.x, true_point.y, true_point.z])
+                    .map(|d| if d.is_finite() { d } else { f64::NAN });
                 row.approach_shift_m = out.approach_shift_m;
                 row.close_shift_m = out.close_shift_m;
                 row.lift_slip_m = out.lift_slip_m;
@@ -261,20 +314,64 @@ pub fn run_trials(
         if let Some((dir, reference)) = &setup.sheets {
             let outcome: Vec<String> = rows[rows.len() - METHODS.len()..]
                 .iter()
-                .map(|r| format!("{} {}", r.method, if r.success == 1 { "success" } else if r.held == 1 { "held off target" } else if r.pinched == 1 { "dropped" } else if r.planned == 1 { "closed on nothing" } else if r.match_found == 1 { "no grasp" } else { "not found" }))
+                .map(|r| {
+                    format!(
+                        "{} {}",
+                        r.method,
+                        if r.success == 1 {
+                            "success"
+                        } else if r.held == 1 {
+                            "held off target"
+                        } else if r.pinched == 1 {
+                            "dropped"
+                        } else if r.planned == 1 {
+                            "closed on nothing"
+                        } else if r.match_found == 1 {
+                            "no grasp"
+                        } else {
+                            "not found"
+                        }
+                    )
+                })
                 .collect();
-            let mut tiles = vec![Tile { caption: reference.caption.clone(), width: reference.width, height: reference.height, rgb: reference.rgb.clone() }];
+            let mut tiles = vec![Tile {
+                caption: reference.caption.clone(),
+                width: reference.width,
+                height: reference.height,
+                rgb: reference.rgb.clone(),
+            }];
             for (i, (o, view)) in seen.iter().zip(&views).enumerate() {
                 let best = located.per_view().iter().find(|m| m.view == i);
-                tiles.push(crate::sheet::view_tile(&format!("view {i}"), &o.rgb, view, Some(&descriptors[i]), setup.reference, setup.threshold, best, &true_point, &grasps));
+                tiles.push(crate::sheet::view_tile(
+                    &format!("view {i}"),
+                    &o.rgb,
+                    view,
+                    Some(&descriptors[i]),
+                    setup.reference,
+                    setup.threshold,
+                    best,
+                    &true_point,
+                    &grasps,
+                ));
             }
             for (method, rgb, look) in &second_looks {
                 for (j, (rgb, view)) in rgb.iter().zip(look).enumerate() {
-                    tiles.push(crate::sheet::view_tile(&format!("{method}'s second look {j}"), rgb, view, None, setup.reference, setup.threshold, None, &true_point, &grasps));
+                    tiles.push(crate::sheet::view_tile(
+                        &format!("{method}'s second look {j}"),
+                        rgb,
+                        view,
+                        None,
+                        setup.reference,
+                        setup.threshold,
+                        None,
+                        &true_point,
+                        &grasps,
+                    ));
                 }
             }
             let title = format!("trial {t} (scene {}): {}", spec.scene_index, outcome.join(", "));
-            don_chart::sheet(&title, &tiles, 3, &sheet_legend())?.save(&dir.join(format!("trial_{t:04}.png")))?;
+            don_chart::sheet(&title, &tiles, 3, &sheet_legend())?
+                .save(&dir.join(format!("trial_{t:04}.png")))?;
         }
         eprintln!(
             "trial {t} (scene {}): world and settling {world_s:.2} s, {} views {views_s:.2} s, descriptors {describe_s:.2} s, second looks {look_s:.2} s, \
@@ -325,7 +422,8 @@ pub fn summarize_reach(rows: &[TrialRow]) -> Vec<ReachSummary> {
     summarize(rows)
         .into_iter()
         .map(|summary| {
-            let r: Vec<&TrialRow> = rows.iter().filter(|r| r.method == summary.method && r.reachable == 1).collect();
+            let r: Vec<&TrialRow> =
+                rows.iter().filter(|r| r.method == summary.method && r.reachable == 1).collect();
             let success = r.iter().map(|x| x.success as f64).sum::<f64>() / r.len().max(1) as f64;
             ReachSummary { reachable_trials: r.len(), success_rate_reachable: success, summary }
         })
@@ -337,7 +435,15 @@ pub fn summarize_reach(rows: &[TrialRow]) -> Vec<ReachSummary> {
 pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
     let scores: Vec<TrialScore<'_>> = rows
         .iter()
-        .map(|r| TrialScore { method: r.method, found: r.match_found == 1, planned: r.planned == 1, held: r.held == 1, on_target: r.on_target == 1, success: r.success == 1, error_m: r.error_m })
+        .map(|r| TrialScore {
+            method: r.method,
+            found: r.match_found == 1,
+            planned: r.planned == 1,
+            held: r.held == 1,
+            on_target: r.on_target == 1,
+            success: r.success == 1,
+            error_m: r.error_m,
+        })
         .collect();
     don_eval::grasp::summarize(&METHODS, &scores)
 }
@@ -351,9 +457,36 @@ pub fn write_outputs(rows: &[TrialRow], out: &std::path::Path, title: &str) -> a
     for r in rows {
         csv += &format!(
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            r.trial, r.scene, r.method, r.reachable, r.success, r.match_found, r.descriptor_distance, r.predicted[0], r.predicted[1], r.predicted[2],
-            r.truth[0], r.truth[1], r.truth[2], r.error_m, r.planned, r.antipodal, r.tilt_deg, r.pinched, r.closed_width_m, r.rise_m, r.held, r.on_target, r.contact_distance_m,
-            r.opening_m, r.pad_distance_m[0], r.pad_distance_m[1], r.approach_shift_m, r.close_shift_m, r.lift_slip_m, r.views
+            r.trial,
+            r.scene,
+            r.method,
+            r.reachable,
+            r.success,
+            r.match_found,
+            r.descriptor_distance,
+            r.predicted[0],
+            r.predicted[1],
+            r.predicted[2],
+            r.truth[0],
+            r.truth[1],
+            r.truth[2],
+            r.error_m,
+            r.planned,
+            r.antipodal,
+            r.tilt_deg,
+            r.pinched,
+            r.closed_width_m,
+            r.rise_m,
+            r.held,
+            r.on_target,
+            r.contact_distance_m,
+            r.opening_m,
+            r.pad_distance_m[0],
+            r.pad_distance_m[1],
+            r.approach_shift_m,
+            r.close_shift_m,
+            r.lift_slip_m,
+            r.views
         );
     }
     std::fs::write(out.join("trials.csv"), csv)?;
@@ -361,9 +494,20 @@ pub fn write_outputs(rows: &[TrialRow], out: &std::path::Path, title: &str) -> a
     std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&reach)?)?;
     let summary = summarize(rows);
     let line = |s: &ReachSummary| {
-        format!("{} {:.0}% ({} trials; {:.0}% of the {} reachable)", s.summary.method, 100.0 * s.summary.success_rate, s.summary.trials, 100.0 * s.success_rate_reachable, s.reachable_trials)
+        format!(
+            "{} {:.0}% ({} trials; {:.0}% of the {} reachable)",
+            s.summary.method,
+            100.0 * s.summary.success_rate,
+            s.summary.trials,
+            100.0 * s.success_rate_reachable,
+            s.reachable_trials
+        )
     };
-    let headline = format!("grasp {title}: success {}\n", reach.iter().map(line).collect::<Vec<_>>().join(", "));
+    let headline = format!(
+        "grasp {title}: success {}\n",
+        reach.iter().map(line).collect::<Vec<_>>().join(", ")
+    );
     std::fs::write(out.join("headline.txt"), &headline)?;
-    success_chart(&[(title.to_string(), summary)], &format!("grasp success, {title}"))?.save(&out.join("success.png"))
+    success_chart(&[(title.to_string(), summary)], &format!("grasp success, {title}"))?
+        .save(&out.join("success.png"))
 }

@@ -2,7 +2,9 @@
 //! truth picks targets and scores; the planner only gets the robot's views.
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials};
-use don_grasp::{DepthView, Gripper, Located, PlanParams, fuse, locate, locate_across_views, plan_grasp};
+use don_grasp::{
+    DepthView, Gripper, Located, PlanParams, fuse, locate, locate_across_views, plan_grasp,
+};
 use don_sim::ScanSpec;
 use don_sim::trial::{Observation, TrialWorld, ViewPreset, ViewTruth};
 use nalgebra::{Point3, Vector3};
@@ -13,13 +15,24 @@ fn gripper() -> Gripper {
 }
 
 fn depth_view(o: &Observation) -> DepthView {
-    DepthView { k: o.k, camera_to_world: o.camera_to_world, depth_m: o.depth_mm.iter().map(|&d| d as f32 * 1e-3).collect() }
+    DepthView {
+        k: o.k,
+        camera_to_world: o.camera_to_world,
+        depth_m: o.depth_mm.iter().map(|&d| d as f32 * 1e-3).collect(),
+    }
 }
 
 fn block_trial(seed: u64) -> (TrialWorld, Vec<Observation>, Vec<ViewTruth>) {
-    let spec = ScanSpec { objects: vec!["plain_block".into()], width: 320, height: 240, seed, ..Default::default() };
+    let spec = ScanSpec {
+        objects: vec!["plain_block".into()],
+        width: 320,
+        height: 240,
+        seed,
+        ..Default::default()
+    };
     let mut trial = TrialWorld::new(&spec).unwrap();
-    let (seen, truth) = trial.observe(&ViewPreset::default().viewpoints(spec.workspace_center)).unwrap();
+    let (seen, truth) =
+        trial.observe(&ViewPreset::default().viewpoints(spec.workspace_center)).unwrap();
     assert!(seen.len() >= 3, "only {} preset views reachable", seen.len());
     (trial, seen, truth)
 }
@@ -44,7 +57,10 @@ fn face_centres(trial: &TrialWorld) -> Vec<(Vector3<f64>, Point3<f64>)> {
 fn side_face_target(trial: &TrialWorld) -> Point3<f64> {
     let h = don_sim::object_info("plain_block").unwrap().half_extents;
     let pose = trial.world.link_poses()[0];
-    let axis = (0..3).filter(|&i| (pose.rotation * Vector3::ith(i, 1.0)).z.abs() < 0.3).min_by(|&a, &b| h[a].total_cmp(&h[b])).unwrap();
+    let axis = (0..3)
+        .filter(|&i| (pose.rotation * Vector3::ith(i, 1.0)).z.abs() < 0.3)
+        .min_by(|&a, &b| h[a].total_cmp(&h[b]))
+        .unwrap();
     let out = pose.rotation * Vector3::ith(axis, 1.0);
     let toward_robot = -pose.translation.vector.xy();
     let sign = if out.xy().dot(&toward_robot) > 0.0 { 1.0 } else { -1.0 };
@@ -74,17 +90,31 @@ fn oracle_grasps_of_the_block(params: &PlanParams) {
         let Some(g) = plan_grasp(&cloud, &target, &gripper(), params, &mut rng) else {
             let h = don_sim::object_info("plain_block").unwrap().half_extents;
             let pose = trial.world.link_poses()[0];
-            let pinch = (0..3).filter(|&i| (pose.rotation * Vector3::ith(i, 1.0)).z.abs() < 0.3).map(|i| 2.0 * h[i]).fold(f64::INFINITY, f64::min);
-            assert!(pinch > 0.085, "seed {seed}: no grasp of a block {pinch:.3} m across ({params:?})");
+            let pinch = (0..3)
+                .filter(|&i| (pose.rotation * Vector3::ith(i, 1.0)).z.abs() < 0.3)
+                .map(|i| 2.0 * h[i])
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                pinch > 0.085,
+                "seed {seed}: no grasp of a block {pinch:.3} m across ({params:?})"
+            );
             continue;
         };
         planned += 1;
         assert!(g.antipodal > 0.5, "seed {seed}: {g:?}");
-        assert!(g.opening_m <= 2.0 * gripper().stroke, "seed {seed}: opening {:.3} m beyond the stroke", g.opening_m);
+        assert!(
+            g.opening_m <= 2.0 * gripper().stroke,
+            "seed {seed}: opening {:.3} m beyond the stroke",
+            g.opening_m
+        );
         let out = trial.world.execute_grasp(&g.tcp, g.opening_m, 1);
         let near = out.distance_to_patch(&[target.x, target.y, target.z]);
         assert!(out.held, "seed {seed}, margin {}: {out:?} for {g:?}", params.opening_margin_m);
-        assert!(near < 0.02, "seed {seed}, margin {}: nearest contact {near:.3} m from the target", params.opening_margin_m);
+        assert!(
+            near < 0.02,
+            "seed {seed}, margin {}: nearest contact {near:.3} m from the target",
+            params.opening_margin_m
+        );
     }
     assert!(planned >= 2, "only {planned} of 3 drops got a grasp ({params:?})");
 }
@@ -108,7 +138,9 @@ fn a_target_hidden_in_every_view_is_not_found() {
             for i in 0..(w * h) {
                 let z = v.depth_m[i as usize];
                 let d = if t.object[i as usize] == 1 && z > 0.0 {
-                    let p = world_from_block.inverse() * t.camera_to_world * v.k.backproject((i % w) as f64, (i / w) as f64, z as f64);
+                    let p = world_from_block.inverse()
+                        * t.camera_to_world
+                        * v.k.backproject((i % w) as f64, (i / w) as f64, z as f64);
                     [p.x as f32, p.y as f32, p.z as f32]
                 } else {
                     [1.0; 3]
@@ -124,15 +156,24 @@ fn a_target_hidden_in_every_view_is_not_found() {
     assert!(matches!(hidden, Located::NotFound { .. }), "{hidden:?}");
     assert!(hidden.best_distance() > 0.01);
     match locate(&views, &descriptors, &as_desc(&faces[5].0), 0.01, 11, 0.0) {
-        Located::Found { point, .. } => assert!((point - faces[5].1).norm() < 0.015, "found {point} for {}", faces[5].1),
+        Located::Found { point, .. } => {
+            assert!((point - faces[5].1).norm() < 0.015, "found {point} for {}", faces[5].1)
+        }
         other => panic!("top face centre not found: {other:?}"),
     }
     // the views' agreement on the fused cloud: the same answers, the top face's centre within
     // one 4 mm voxel
     let cloud = fuse(&views, &Point3::new(0.62, 0.0, 0.0), 0.3, 0.4, 0.004);
-    assert!(matches!(locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[0].0), 0.01, 0.0), Located::NotFound { .. }));
+    assert!(matches!(
+        locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[0].0), 0.01, 0.0),
+        Located::NotFound { .. }
+    ));
     match locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[5].0), 0.01, 0.0) {
-        Located::Found { point, .. } => assert!((point - faces[5].1).norm() < 0.006, "views agree on {point} for {}", faces[5].1),
+        Located::Found { point, .. } => assert!(
+            (point - faces[5].1).norm() < 0.006,
+            "views agree on {point} for {}",
+            faces[5].1
+        ),
         other => panic!("top face centre not found by the views' agreement: {other:?}"),
     }
 }
@@ -166,19 +207,39 @@ fn colour_descriptors(rgb: &[u8], w: u32, h: u32) -> anyhow::Result<Descriptors>
 /// point lies on the target object, and the trial's contact sheet is written.
 #[test]
 fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
-    let spec = ScanSpec { objects: vec!["mug_1".into(), "shoe_0".into()], width: 320, height: 240, seed: 11, scene_index: 3001, ..Default::default() };
+    let spec = ScanSpec {
+        objects: vec!["mug_1".into(), "shoe_0".into()],
+        width: 320,
+        height: 240,
+        seed: 11,
+        scene_index: 3001,
+        ..Default::default()
+    };
     let expected = {
         let t = TrialWorld::new(&spec).unwrap();
         let (p, _, _) = t.world.keypoint_in_world(1, "heel").unwrap();
         (Point3::from(p), t.world.link_poses())
     };
     let dir = tempfile::tempdir().unwrap();
-    let reference_tile = don_chart::Tile { caption: "reference".into(), width: 4, height: 3, rgb: vec![200; 36] };
-    let setup = TrialSetup { seed: 3, sheets: Some((dir.path().to_path_buf(), reference_tile)), ..colour_trials(1, "heel") };
-    let rows = run_trials(std::slice::from_ref(&spec), &setup, &mut colour_descriptors, &mut |_, _| {}).unwrap();
+    let reference_tile =
+        don_chart::Tile { caption: "reference".into(), width: 4, height: 3, rgb: vec![200; 36] };
+    let setup = TrialSetup {
+        seed: 3,
+        sheets: Some((dir.path().to_path_buf(), reference_tile)),
+        ..colour_trials(1, "heel")
+    };
+    let rows =
+        run_trials(std::slice::from_ref(&spec), &setup, &mut colour_descriptors, &mut |_, _| {})
+            .unwrap();
     assert_eq!(rows.len(), 3);
     for r in &rows {
-        assert!((Point3::from(r.truth) - expected.0).norm() < 1e-9, "{}: truth {:?}, the shoe's heel is at {}", r.method, r.truth, expected.0);
+        assert!(
+            (Point3::from(r.truth) - expected.0).norm() < 1e-9,
+            "{}: truth {:?}, the shoe's heel is at {}",
+            r.method,
+            r.truth,
+            expected.0
+        );
     }
     let oracle = rows.iter().find(|r| r.method == "oracle").unwrap();
     assert_eq!(oracle.error_m, 0.0);
@@ -188,11 +249,20 @@ fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
     assert_eq!(info.links.len(), 1);
     let shoe = expected.1[link_index(&spec, "shoe_0")];
     let q = shoe.inverse() * Point3::from(random.predicted) - Vector3::from(info.center);
-    assert!((0..3).all(|i| q[i].abs() <= info.half_extents[i] + 0.005), "the random point is {q} from the shoe's box centre, half extents {:?}", info.half_extents);
+    assert!(
+        (0..3).all(|i| q[i].abs() <= info.half_extents[i] + 0.005),
+        "the random point is {q} from the shoe's box centre, half extents {:?}",
+        info.half_extents
+    );
     let sheet = dir.path().join("trial_0000.png");
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&sheet).unwrap()));
     let info = decoder.read_info().unwrap().info().clone();
-    assert!(info.width >= 3 * 320 && info.height >= 2 * 240, "sheet {}×{}: the reference and the views in rows of three", info.width, info.height);
+    assert!(
+        info.width >= 3 * 320 && info.height >= 2 * 240,
+        "sheet {}×{}: the reference and the views in rows of three",
+        info.width,
+        info.height
+    );
 }
 
 /// Index into `link_poses()` of the root link of `object` in the spec's world.
@@ -207,7 +277,16 @@ fn link_index(spec: &ScanSpec, object: &str) -> usize {
 /// inside the disc (its centre within the disc's radius plus the block's half diagonal).
 #[test]
 fn the_robot_moves_the_block_between_scenes() {
-    let specs: Vec<ScanSpec> = (0..3).map(|i| ScanSpec { objects: vec!["plain_block".into()], width: 320, height: 240, seed: 11 + i, scene_index: i, ..Default::default() }).collect();
+    let specs: Vec<ScanSpec> = (0..3)
+        .map(|i| ScanSpec {
+            objects: vec!["plain_block".into()],
+            width: 320,
+            height: 240,
+            seed: 11 + i,
+            scene_index: i,
+            ..Default::default()
+        })
+        .collect();
     let (chained, moves) = don_grasp::rearrange::chain(&specs, &mut |_, _| {}).unwrap();
     assert_eq!(moves.len(), 2);
     assert!(chained[0].start_configuration.is_none(), "the first scene is a drop");
@@ -222,7 +301,11 @@ fn the_robot_moves_the_block_between_scenes() {
         let moved = (at - Vector3::new(before[0], before[1], before[2])).norm();
         assert!(moved > 0.03, "scene {}: the block moved only {moved:.3} m", spec.scene_index);
         let off_centre = (at.x - spec.workspace_center[0]).hypot(at.y - spec.workspace_center[1]);
-        assert!(off_centre <= spec.placement_radius_m + h[0].hypot(h[1]), "scene {}: put down {off_centre:.3} m from the centre", spec.scene_index);
+        assert!(
+            off_centre <= spec.placement_radius_m + h[0].hypot(h[1]),
+            "scene {}: put down {off_centre:.3} m from the centre",
+            spec.scene_index
+        );
         before = spec.start_configuration.clone().unwrap();
     }
 }
@@ -257,14 +340,22 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
         standing && out.dot(&-pose.translation.vector.xy().normalize()) > 0.3
     };
     let specs: Vec<ScanSpec> = (5000..).map(spec).filter(facing).take(12).collect();
-    let rows = run_trials(&specs, &colour_trials(0, "handle"), &mut colour_descriptors, &mut |_, _| {}).unwrap();
+    let rows =
+        run_trials(&specs, &colour_trials(0, "handle"), &mut colour_descriptors, &mut |_, _| {})
+            .unwrap();
     let oracle: Vec<_> = rows.iter().filter(|r| r.method == "oracle").collect();
     let by_handle = oracle.iter().filter(|r| r.held == 1 && r.contact_distance_m < 0.04).count();
     let succeeded = oracle.iter().filter(|r| r.success == 1).count();
     let scenes: Vec<u64> = specs.iter().map(|s| s.scene_index).collect();
     let outcomes: Vec<_> = oracle.iter().map(|r| (r.held, r.contact_distance_m)).collect();
-    assert!(by_handle >= 9, "lifted by the handle in {by_handle} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
-    assert!(succeeded >= 6, "a pad within 2 cm of the handle point in {succeeded} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}");
+    assert!(
+        by_handle >= 9,
+        "lifted by the handle in {by_handle} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}"
+    );
+    assert!(
+        succeeded >= 6,
+        "a pad within 2 cm of the handle point in {succeeded} of 12 scenes {scenes:?}: (held, contact m) {outcomes:?}"
+    );
 }
 
 /// The second look: in scene 5014 the caterpillar's tail lies beyond every pre-set view (aimed
@@ -274,7 +365,15 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
 #[test]
 fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
     let i = 5014;
-    let spec = ScanSpec { objects: vec!["caterpillar".into()], width: 320, height: 240, seed: i * 7919, scene_index: i, variation_split: don_sim::Split::of_scene(i), ..Default::default() };
+    let spec = ScanSpec {
+        objects: vec!["caterpillar".into()],
+        width: 320,
+        height: 240,
+        seed: i * 7919,
+        scene_index: i,
+        variation_split: don_sim::Split::of_scene(i),
+        ..Default::default()
+    };
     let mut trial = TrialWorld::new(&spec).unwrap();
     let tail = Point3::from(trial.world.keypoint_in_world(0, "tail").unwrap().0);
     // the tail's pixel where a reading within 1 cm of its depth lies within 2 px of it
@@ -283,23 +382,35 @@ fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
         let q = o.k.project(&c)?;
         let (u, v) = (q.x.round() as i64, q.y.round() as i64);
         let (w, h) = (o.k.width as i64, o.k.height as i64);
-        let mut near = (-2..=2).flat_map(|dv| (-2..=2).map(move |du| (u + du, v + dv))).filter(|&(x, y)| x >= 0 && y >= 0 && x < w && y < h);
+        let mut near = (-2..=2)
+            .flat_map(|dv| (-2..=2).map(move |du| (u + du, v + dv)))
+            .filter(|&(x, y)| x >= 0 && y >= 0 && x < w && y < h);
         let visible = near.any(|(x, y)| {
             let d = o.depth_mm[(y * w + x) as usize];
             d > 0 && (d as f64 * 1e-3 - c.z).abs() < 0.01
         });
         visible.then_some((q.x, q.y))
     };
-    let (first, first_truth) = trial.observe(&ViewPreset::default().viewpoints(spec.workspace_center)).unwrap();
+    let (first, first_truth) =
+        trial.observe(&ViewPreset::default().viewpoints(spec.workspace_center)).unwrap();
     assert!(!first.is_empty());
     for (v, (o, t)) in first.iter().zip(&first_truth).enumerate() {
-        assert!(sees(o, t).is_none(), "pre-set view {v} sees the tail at {:?}: pick a scene where none does", sees(o, t));
+        assert!(
+            sees(o, t).is_none(),
+            "pre-set view {v} sees the tail at {:?}: pick a scene where none does",
+            sees(o, t)
+        );
     }
-    let (again, again_truth) = trial.observe(&ViewPreset::default().viewpoints_at(&tail.coords)).unwrap();
+    let (again, again_truth) =
+        trial.observe(&ViewPreset::default().viewpoints_at(&tail.coords)).unwrap();
     assert!(!again.is_empty(), "the arm reaches no view aimed at the tail");
     for (v, (o, t)) in again.iter().zip(&again_truth).enumerate() {
-        let (u, y) = sees(o, t).unwrap_or_else(|| panic!("view {v} aimed at the tail does not see it"));
-        assert!((u - 160.0).abs() < 30.0 && (y - 120.0).abs() < 30.0, "view {v} sees the tail at ({u:.0}, {y:.0}), not near its centre");
+        let (u, y) =
+            sees(o, t).unwrap_or_else(|| panic!("view {v} aimed at the tail does not see it"));
+        assert!(
+            (u - 160.0).abs() < 30.0 && (y - 120.0).abs() < 30.0,
+            "view {v} sees the tail at ({u:.0}, {y:.0}), not near its centre"
+        );
     }
 }
 
@@ -325,13 +436,21 @@ fn scene(object: &str, i: u64) -> ScanSpec {
 #[test]
 fn oracle_grasps_of_the_caterpillar_s_right_ear_hold_it_on_target() {
     let specs: Vec<ScanSpec> = (5000..5006).map(|i| scene("caterpillar", i)).collect();
-    let setup = TrialSetup { second_look: don_vocab::SecondLook::Cloud, ..colour_trials(0, "right_ear") };
+    let setup =
+        TrialSetup { second_look: don_vocab::SecondLook::Cloud, ..colour_trials(0, "right_ear") };
     let rows = run_trials(&specs, &setup, &mut colour_descriptors, &mut |_, _| {}).unwrap();
     let oracle: Vec<_> = rows.iter().filter(|r| r.method == "oracle").collect();
     let held = oracle.iter().filter(|r| r.success == 1).count();
-    let outcomes: Vec<_> = oracle.iter().map(|r| (r.scene, r.planned, r.held, r.contact_distance_m)).collect();
-    assert!(oracle.iter().all(|r| r.reachable == 1), "a fixed scene's ear is marked unreachable: {outcomes:?}");
-    assert!(held >= 4, "the ear held on target in {held} of 6: (scene, planned, held, contact m) {outcomes:?}");
+    let outcomes: Vec<_> =
+        oracle.iter().map(|r| (r.scene, r.planned, r.held, r.contact_distance_m)).collect();
+    assert!(
+        oracle.iter().all(|r| r.reachable == 1),
+        "a fixed scene's ear is marked unreachable: {outcomes:?}"
+    );
+    assert!(
+        held >= 4,
+        "the ear held on target in {held} of 6: (scene, planned, held, contact m) {outcomes:?}"
+    );
 }
 
 /// Scene 5002 drops mug_0 on its side onto its handle (the simulator's pose: the mug's axis
@@ -343,7 +462,10 @@ fn a_handle_under_a_lying_mug_is_unreachable_before_any_grasp() {
     let mut lying = TrialWorld::new(&scene("mug_0", 5002)).unwrap();
     let axis = lying.world.link_poses()[0].rotation * Vector3::z();
     let (handle, _, _) = lying.world.keypoint_in_world(0, "handle").unwrap();
-    assert!(axis.z.abs() < 0.5 && handle.z < 0.01, "scene 5002's mug: axis {axis:?}, handle at {handle:?}: pick a scene with the handle under a lying mug");
+    assert!(
+        axis.z.abs() < 0.5 && handle.z < 0.01,
+        "scene 5002's mug: axis {axis:?}, handle at {handle:?}: pick a scene with the handle under a lying mug"
+    );
     assert_eq!(lying.target_reachable(0, "handle"), Some(false));
     let mut standing = (5000..)
         .map(|i| TrialWorld::new(&scene("mug_0", i)).unwrap())

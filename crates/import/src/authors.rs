@@ -33,12 +33,18 @@ pub fn read(root: &Path) -> Result<Log> {
     let mut entries: Vec<(u64, &Marked, &Marked)> = Vec::new();
     for (k, v) in doc.entries(&pose_file)? {
         let key = k.str(&pose_file)?;
-        let n = key.trim().parse::<u64>().map_err(|_| ImportError::at(&pose_file, k.line, format!("frame key `{key}` is not a frame number")))?;
+        let n = key.trim().parse::<u64>().map_err(|_| {
+            ImportError::at(&pose_file, k.line, format!("frame key `{key}` is not a frame number"))
+        })?;
         entries.push((n, k, v));
     }
     entries.sort_by_key(|e| e.0);
     if let Some(w) = entries.windows(2).find(|w| w[0].0 == w[1].0) {
-        return Err(ImportError::at(&pose_file, w[1].1.line, format!("frame {} is listed twice (also line {})", w[1].0, w[0].1.line)));
+        return Err(ImportError::at(
+            &pose_file,
+            w[1].1.line,
+            format!("frame {} is listed twice (also line {})", w[1].0, w[0].1.line),
+        ));
     }
     let mut frames = Vec::with_capacity(entries.len());
     for (n, k, v) in entries {
@@ -59,14 +65,26 @@ pub fn read(root: &Path) -> Result<Log> {
         let pose = read_pose(v.need("camera_to_world", &pose_file)?, &pose_file, n)?;
         frames.push(Frame { id: n.to_string(), rgb, depth, pose });
     }
-    Ok(Log { root: root.to_path_buf(), camera, camera_file, depth_scale: don_dataset::scene::DEPTH_SCALE, frames })
+    Ok(Log {
+        root: root.to_path_buf(),
+        camera,
+        camera_file,
+        depth_scale: don_dataset::scene::DEPTH_SCALE,
+        frames,
+    })
 }
 
 fn read_pose(m: &Marked, file: &Path, n: u64) -> Result<Pose> {
     let q = m.need("quaternion", file)?;
     let t = m.need("translation", file)?;
     let c = |node: &Marked, k: &str| node.need(k, file)?.f64(file);
-    let rot = crate::rotation(c(q, "w")?, c(q, "x")?, c(q, "y")?, c(q, "z")?).map_err(|e| ImportError::at(file, q.need("w", file).map_or(q.line, |w| w.line), format!("frame {n}: {e}")).fix("camera_to_world must be a rigid motion: a unit quaternion {w, x, y, z}"))?;
+    let rot = crate::rotation(c(q, "w")?, c(q, "x")?, c(q, "y")?, c(q, "z")?).map_err(|e| {
+        ImportError::at(
+            file,
+            q.need("w", file).map_or(q.line, |w| w.line),
+            format!("frame {n}: {e}"),
+        )
+        .fix("camera_to_world must be a rigid motion: a unit quaternion {w, x, y, z}")
+    })?;
     Ok(Pose::from_parts(nalgebra::Translation3::new(c(t, "x")?, c(t, "y")?, c(t, "z")?), rot))
 }
-

@@ -22,7 +22,11 @@ pub(crate) fn camera_from_yaml(doc: &Marked, path: &Path) -> Result<Intrinsics> 
     let data = k.need("data", path)?;
     let v: Vec<f64> = data.seq(path)?.iter().map(|x| x.f64(path)).collect::<Result<_>>()?;
     if v.len() != 9 {
-        return Err(ImportError::at(path, data.line, format!("camera_matrix.data has {} numbers, a 3×3 matrix has 9", v.len())));
+        return Err(ImportError::at(
+            path,
+            data.line,
+            format!("camera_matrix.data has {} numbers, a 3×3 matrix has 9", v.len()),
+        ));
     }
     intrinsics(w, h, [v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]], path, data.line)
 }
@@ -34,23 +38,42 @@ pub fn read_intrinsics(path: &Path) -> Result<Intrinsics> {
     let text = crate::read_text(path)?;
     match ext.as_str() {
         "json" => {
-            let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| ImportError::at(path, e.line(), format!("not JSON: {e}")))?;
-            let line_of = |key: &str| text.lines().position(|l| l.contains(&format!("\"{key}\""))).map_or(1, |i| i + 1);
+            let v: serde_json::Value = serde_json::from_str(&text)
+                .map_err(|e| ImportError::at(path, e.line(), format!("not JSON: {e}")))?;
+            let line_of = |key: &str| {
+                text.lines().position(|l| l.contains(&format!("\"{key}\""))).map_or(1, |i| i + 1)
+            };
             let num = |key: &str| -> Result<f64> {
-                v.get(key).and_then(|x| x.as_f64()).ok_or_else(|| ImportError::at(path, line_of(key), format!("`{key}` must be a number")))
+                v.get(key).and_then(|x| x.as_f64()).ok_or_else(|| {
+                    ImportError::at(path, line_of(key), format!("`{key}` must be a number"))
+                })
             };
             let size = |key: &str| -> Result<u32> {
                 let x = v.get(key).or_else(|| v.get(format!("image_{key}").as_str()));
-                x.and_then(|x| x.as_u64()).and_then(|x| u32::try_from(x).ok()).ok_or_else(|| ImportError::at(path, line_of(key), format!("`{key}` must be a whole number of pixels")))
+                x.and_then(|x| x.as_u64()).and_then(|x| u32::try_from(x).ok()).ok_or_else(|| {
+                    ImportError::at(
+                        path,
+                        line_of(key),
+                        format!("`{key}` must be a whole number of pixels"),
+                    )
+                })
             };
             let (w, h) = (size("width")?, size("height")?);
             let k = if let Some(k) = v.get("K") {
                 let flat: Vec<f64> = match k.as_array() {
-                    Some(rows) => rows.iter().flat_map(|r| r.as_array().cloned().unwrap_or_else(|| vec![r.clone()])).filter_map(|x| x.as_f64()).collect(),
+                    Some(rows) => rows
+                        .iter()
+                        .flat_map(|r| r.as_array().cloned().unwrap_or_else(|| vec![r.clone()]))
+                        .filter_map(|x| x.as_f64())
+                        .collect(),
                     None => Vec::new(),
                 };
                 if flat.len() != 9 {
-                    return Err(ImportError::at(path, line_of("K"), "`K` must be a 3×3 matrix of numbers"));
+                    return Err(ImportError::at(
+                        path,
+                        line_of("K"),
+                        "`K` must be a 3×3 matrix of numbers",
+                    ));
                 }
                 std::array::from_fn(|i| flat[i])
             } else {
@@ -65,7 +88,13 @@ pub fn read_intrinsics(path: &Path) -> Result<Intrinsics> {
             }
             let c = |k: &str| doc.need(k, path)?.f64(path);
             let k = [c("fx")?, 0.0, c("cx")?, 0.0, c("fy")?, c("cy")?, 0.0, 0.0, 1.0];
-            intrinsics(doc.need("width", path)?.u32(path)?, doc.need("height", path)?.u32(path)?, k, path, doc.need("fx", path)?.line)
+            intrinsics(
+                doc.need("width", path)?.u32(path)?,
+                doc.need("height", path)?.u32(path)?,
+                k,
+                path,
+                doc.need("fx", path)?.line,
+            )
         }
         _ => Err(ImportError::file(path, "intrinsics must be a .json or .yaml file")),
     }
@@ -79,7 +108,9 @@ pub fn intrinsics(w: u32, h: u32, k: [f64; 9], path: &Path, line: usize) -> Resu
         return bad(format!("image size {w}×{h}"));
     }
     if k[1] != 0.0 || k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
-        return bad(format!("K = {k:?} is not [fx 0 cx; 0 fy cy; 0 0 1] (skew and projective terms are not modelled)"));
+        return bad(format!(
+            "K = {k:?} is not [fx 0 cx; 0 fy cy; 0 0 1] (skew and projective terms are not modelled)"
+        ));
     }
     if !(k[0] > 0.0 && k[4] > 0.0) {
         return bad(format!("focal lengths fx {} and fy {} must be > 0 pixels", k[0], k[4]));

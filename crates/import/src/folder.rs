@@ -23,7 +23,11 @@ pub fn read(root: &Path, layout: &FolderLayout) -> Result<Log> {
     let depth = pngs(&depth_dir)?;
     let unmatched = |a: &[String], a_dir: &Path, b: &[String], b_dir: &Path| -> Result<()> {
         match a.iter().find(|n| b.binary_search(n).is_err()) {
-            Some(name) => Err(ImportError::file(&a_dir.join(name), format!("missing frame: {} has no {name}", b_dir.display())).fix("every frame needs an RGB and a depth image with the same file name")),
+            Some(name) => Err(ImportError::file(
+                &a_dir.join(name),
+                format!("missing frame: {} has no {name}", b_dir.display()),
+            )
+            .fix("every frame needs an RGB and a depth image with the same file name")),
             None => Ok(()),
         }
     };
@@ -33,17 +37,48 @@ pub fn read(root: &Path, layout: &FolderLayout) -> Result<Log> {
     let poses = read_poses(&poses_file, layout.pose_format)?;
     if poses.len() != rgb.len() {
         let last = poses.last().map_or(0, |p| p.0);
-        return Err(ImportError::at(&poses_file, last.max(1), format!("missing frames: {} poses, {} has {} frames", poses.len(), rgb_dir.display(), rgb.len()))
-            .fix("one pose per frame, in the images' file-name order"));
+        return Err(ImportError::at(
+            &poses_file,
+            last.max(1),
+            format!(
+                "missing frames: {} poses, {} has {} frames",
+                poses.len(),
+                rgb_dir.display(),
+                rgb.len()
+            ),
+        )
+        .fix("one pose per frame, in the images' file-name order"));
     }
-    let frames = rgb.iter().zip(poses).map(|(n, (_, pose))| Frame { id: n.strip_suffix(".png").or_else(|| n.strip_suffix(".PNG")).unwrap_or(n).to_string(), rgb: rgb_dir.join(n), depth: depth_dir.join(n), pose }).collect();
-    Ok(Log { root: root.to_path_buf(), camera, camera_file, depth_scale: layout.depth_scale, frames })
+    let frames = rgb
+        .iter()
+        .zip(poses)
+        .map(|(n, (_, pose))| Frame {
+            id: n.strip_suffix(".png").or_else(|| n.strip_suffix(".PNG")).unwrap_or(n).to_string(),
+            rgb: rgb_dir.join(n),
+            depth: depth_dir.join(n),
+            pose,
+        })
+        .collect();
+    Ok(Log {
+        root: root.to_path_buf(),
+        camera,
+        camera_file,
+        depth_scale: layout.depth_scale,
+        frames,
+    })
 }
 
 /// The PNG file names of a folder, sorted.
 fn pngs(dir: &Path) -> Result<Vec<String>> {
-    let rd = std::fs::read_dir(dir).map_err(|e| ImportError::file(dir, format!("cannot list: {e}")).fix("name the image folders with rgb_dir and depth_dir, relative to the log"))?;
-    let mut names: Vec<String> = rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.to_ascii_lowercase().ends_with(".png")).collect();
+    let rd = std::fs::read_dir(dir).map_err(|e| {
+        ImportError::file(dir, format!("cannot list: {e}"))
+            .fix("name the image folders with rgb_dir and depth_dir, relative to the log")
+    })?;
+    let mut names: Vec<String> = rd
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.to_ascii_lowercase().ends_with(".png"))
+        .collect();
     names.sort();
     if names.is_empty() {
         return Err(ImportError::file(dir, "holds no .png image"));
@@ -64,7 +99,11 @@ pub fn read_poses(path: &Path, format: PoseFormat) -> Result<Vec<(usize, Pose)>>
         let v: Vec<f64> = line
             .split(|c: char| c.is_whitespace() || c == ',')
             .filter(|s| !s.is_empty())
-            .map(|s| s.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| ImportError::at(path, n, format!("`{s}` is not a finite number"))))
+            .map(|s| {
+                s.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| {
+                    ImportError::at(path, n, format!("`{s}` is not a finite number"))
+                })
+            })
             .collect::<Result<_>>()?;
         let pose = match format {
             PoseFormat::Matrix => {
@@ -77,9 +116,19 @@ pub fn read_poses(path: &Path, format: PoseFormat) -> Result<Vec<(usize, Pose)>>
             }
             PoseFormat::Tum => {
                 if v.len() != 8 {
-                    return Err(ImportError::at(path, n, format!("{} numbers; a TUM line has 8: timestamp tx ty tz qx qy qz qw", v.len())).fix("for matrix lines declare pose_format = \"matrix\""));
+                    return Err(ImportError::at(
+                        path,
+                        n,
+                        format!(
+                            "{} numbers; a TUM line has 8: timestamp tx ty tz qx qy qz qw",
+                            v.len()
+                        ),
+                    )
+                    .fix("for matrix lines declare pose_format = \"matrix\""));
                 }
-                let rot = crate::rotation(v[7], v[4], v[5], v[6]).map_err(|e| ImportError::at(path, n, e).fix("TUM's quaternion is qx qy qz qw, unit length"))?;
+                let rot = crate::rotation(v[7], v[4], v[5], v[6]).map_err(|e| {
+                    ImportError::at(path, n, e).fix("TUM's quaternion is qx qy qz qw, unit length")
+                })?;
                 Pose::from_parts(nalgebra::Translation3::new(v[1], v[2], v[3]), rot)
             }
         };
@@ -94,6 +143,13 @@ pub fn read_poses(path: &Path, format: PoseFormat) -> Result<Vec<(usize, Pose)>>
 /// The default places of a folder log's parts.
 impl Default for FolderLayout {
     fn default() -> Self {
-        FolderLayout { rgb_dir: PathBuf::from("rgb"), depth_dir: PathBuf::from("depth"), poses: PathBuf::from("poses.txt"), pose_format: PoseFormat::Matrix, intrinsics: PathBuf::from("intrinsics.json"), depth_scale: 0.0 }
+        FolderLayout {
+            rgb_dir: PathBuf::from("rgb"),
+            depth_dir: PathBuf::from("depth"),
+            poses: PathBuf::from("poses.txt"),
+            pose_format: PoseFormat::Matrix,
+            intrinsics: PathBuf::from("intrinsics.json"),
+            depth_scale: 0.0,
+        }
     }
 }

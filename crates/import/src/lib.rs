@@ -93,22 +93,43 @@ struct Header {
 }
 
 fn header(path: &Path) -> Result<Header> {
-    let file = std::fs::File::open(path).map_err(|e| ImportError::file(path, format!("cannot open: {e}")))?;
-    let reader = png::Decoder::new(std::io::BufReader::new(file)).read_info().map_err(|e| ImportError::file(path, format!("not a PNG: {e}")))?;
+    let file = std::fs::File::open(path)
+        .map_err(|e| ImportError::file(path, format!("cannot open: {e}")))?;
+    let reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .map_err(|e| ImportError::file(path, format!("not a PNG: {e}")))?;
     let info = reader.info();
-    Ok(Header { width: info.width, height: info.height, color: info.color_type, depth: info.bit_depth })
+    Ok(Header {
+        width: info.width,
+        height: info.height,
+        color: info.color_type,
+        depth: info.bit_depth,
+    })
 }
 
 fn check_headers(log: &Log, f: &Frame) -> Result<()> {
     let (w, h) = (log.camera.width, log.camera.height);
-    let size_fix = || format!("{} says {w}×{h}; images and intrinsics must agree (resize the images, or give the intrinsics of the images as recorded)", log.camera_file.display());
+    let size_fix = || {
+        format!(
+            "{} says {w}×{h}; images and intrinsics must agree (resize the images, or give the intrinsics of the images as recorded)",
+            log.camera_file.display()
+        )
+    };
     let rgb = header(&f.rgb)?;
     if (rgb.width, rgb.height) != (w, h) {
-        return Err(ImportError::file(&f.rgb, format!("is {}×{}, the intrinsics are for {w}×{h}", rgb.width, rgb.height)).fix(size_fix()));
+        return Err(ImportError::file(
+            &f.rgb,
+            format!("is {}×{}, the intrinsics are for {w}×{h}", rgb.width, rgb.height),
+        )
+        .fix(size_fix()));
     }
     let d = header(&f.depth)?;
     if (d.width, d.height) != (w, h) {
-        return Err(ImportError::file(&f.depth, format!("is {}×{}, the intrinsics are for {w}×{h}", d.width, d.height)).fix(size_fix()));
+        return Err(ImportError::file(
+            &f.depth,
+            format!("is {}×{}, the intrinsics are for {w}×{h}", d.width, d.height),
+        )
+        .fix(size_fix()));
     }
     if !(d.color == png::ColorType::Grayscale && d.depth == png::BitDepth::Sixteen) {
         return Err(ImportError::file(&f.depth, format!("is {:?} {:?}-bit; depth must be 16-bit grey PNG in units of depth_scale", d.color, d.depth as u8))
@@ -134,14 +155,27 @@ pub struct SceneSummary {
 /// Write `log` as a scene folder in `out` (created): images, camera.json, poses.json, objects.json.
 pub fn write_scene(log: &Log, out: &Path, objects: &[String]) -> anyhow::Result<SceneSummary> {
     use anyhow::Context;
-    std::fs::create_dir_all(out.join("images")).with_context(|| format!("cannot create {}", out.display()))?;
+    std::fs::create_dir_all(out.join("images"))
+        .with_context(|| format!("cannot create {}", out.display()))?;
     let cam = CameraFile { intrinsics: log.camera, depth_scale: DEPTH_SCALE };
     std::fs::write(out.join("camera.json"), serde_json::to_vec_pretty(&cam)?)?;
-    let frames = log.frames.iter().enumerate().map(|(index, f)| PoseEntry { index, camera_to_world: pose_to_rows(&f.pose) }).collect();
+    let frames = log
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(index, f)| PoseEntry { index, camera_to_world: pose_to_rows(&f.pose) })
+        .collect();
     std::fs::write(out.join("poses.json"), serde_json::to_vec_pretty(&PosesFile { frames })?)?;
     let ids: Vec<&str> = log.frames.iter().map(|f| f.id.as_str()).collect();
-    std::fs::write(out.join(SOURCE_FRAMES), serde_json::to_vec_pretty(&serde_json::json!({ "log": log.root, "ids": ids }))?)?;
-    let objs: Vec<ObjectEntry> = objects.iter().enumerate().map(|(i, n)| ObjectEntry { id: i as u32 + 1, name: n.clone(), class: String::new() }).collect();
+    std::fs::write(
+        out.join(SOURCE_FRAMES),
+        serde_json::to_vec_pretty(&serde_json::json!({ "log": log.root, "ids": ids }))?,
+    )?;
+    let objs: Vec<ObjectEntry> = objects
+        .iter()
+        .enumerate()
+        .map(|(i, n)| ObjectEntry { id: i as u32 + 1, name: n.clone(), class: String::new() })
+        .collect();
     std::fs::write(out.join("objects.json"), serde_json::to_vec_pretty(&objs)?)?;
     let copied: Vec<usize> = log
         .frames
@@ -154,14 +188,22 @@ pub fn write_scene(log: &Log, out: &Path, objects: &[String]) -> anyhow::Result<
         })
         .collect::<anyhow::Result<_>>()?;
     let copied: usize = copied.iter().sum();
-    Ok(SceneSummary { frames: log.frames.len(), width: log.camera.width, height: log.camera.height, copied, converted: 2 * log.frames.len() - copied })
+    Ok(SceneSummary {
+        frames: log.frames.len(),
+        width: log.camera.width,
+        height: log.camera.height,
+        copied,
+        converted: 2 * log.frames.len() - copied,
+    })
 }
 
 /// 8-bit RGB PNGs are copied; others (RGBA, grey, 16-bit) are converted. True when copied.
 fn write_rgb(src: &Path, dst: &Path) -> anyhow::Result<bool> {
     let h = header(src)?;
     if h.color == png::ColorType::Rgb && h.depth == png::BitDepth::Eight {
-        std::fs::copy(src, dst).map_err(|e| anyhow::anyhow!("cannot copy {} to {}: {e}", src.display(), dst.display()))?;
+        std::fs::copy(src, dst).map_err(|e| {
+            anyhow::anyhow!("cannot copy {} to {}: {e}", src.display(), dst.display())
+        })?;
         return Ok(true);
     }
     don_dataset::scene::write_rgb_png(dst, &don_dataset::scene::read_rgb_png(src)?)?;
@@ -172,10 +214,13 @@ fn write_rgb(src: &Path, dst: &Path) -> anyhow::Result<bool> {
 /// (rounded; beyond 65.535 m reads 0, as out of range). True when copied.
 fn write_depth(src: &Path, dst: &Path, scale: f64) -> anyhow::Result<bool> {
     if scale == DEPTH_SCALE {
-        std::fs::copy(src, dst).map_err(|e| anyhow::anyhow!("cannot copy {} to {}: {e}", src.display(), dst.display()))?;
+        std::fs::copy(src, dst).map_err(|e| {
+            anyhow::anyhow!("cannot copy {} to {}: {e}", src.display(), dst.display())
+        })?;
         return Ok(true);
     }
-    let raw = don_geometry::image::read_png_u16(src).map_err(|e| anyhow::anyhow!("{}: {e}", src.display()))?;
+    let raw = don_geometry::image::read_png_u16(src)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", src.display()))?;
     let mm = raw.map(|v| {
         let x = (v as f64 * scale / DEPTH_SCALE).round();
         if x <= u16::MAX as f64 { x as u16 } else { 0 }
@@ -191,10 +236,17 @@ pub(crate) fn read_text(path: &Path) -> Result<String> {
 
 /// A rotation from a quaternion that must be unit to 1e-3 (then normalised):
 /// anything further is not a rigid pose.
-pub fn rotation(w: f64, x: f64, y: f64, z: f64) -> std::result::Result<nalgebra::UnitQuaternion<f64>, String> {
+pub fn rotation(
+    w: f64,
+    x: f64,
+    y: f64,
+    z: f64,
+) -> std::result::Result<nalgebra::UnitQuaternion<f64>, String> {
     let n = (w * w + x * x + y * y + z * z).sqrt();
     if !n.is_finite() || (n - 1.0).abs() > 1e-3 {
-        return Err(format!("quaternion (w {w}, x {x}, y {y}, z {z}) has norm {n:.4}, not 1: not a rotation"));
+        return Err(format!(
+            "quaternion (w {w}, x {x}, y {y}, z {z}) has norm {n:.4}, not 1: not a rotation"
+        ));
     }
     Ok(nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(w, x, y, z)))
 }
@@ -225,12 +277,17 @@ pub fn survey_log(log: &Log) -> Result<don_geometry::survey::Survey> {
         .par_iter()
         .map(|&i| {
             let f = &log.frames[i];
-            let raw = don_geometry::image::read_png_u16(&f.depth).map_err(|e| ImportError::file(&f.depth, e.to_string()))?;
+            let raw = don_geometry::image::read_png_u16(&f.depth)
+                .map_err(|e| ImportError::file(&f.depth, e.to_string()))?;
             Ok((i, raw.map(|v| (v as f64 * log.depth_scale) as f32), f.pose))
         })
         .collect::<Result<Vec<_>>>()?;
     let stride = (log.camera.width as usize / 80).max(1);
-    Ok(don_geometry::survey::survey(&frames, &log.camera, &don_geometry::survey::SurveyParams { stride_px: stride, ..Default::default() }))
+    Ok(don_geometry::survey::survey(
+        &frames,
+        &log.camera,
+        &don_geometry::survey::SurveyParams { stride_px: stride, ..Default::default() },
+    ))
 }
 
 fn depth_dir(log: &Log) -> PathBuf {
@@ -242,11 +299,22 @@ const UNITS_FIX: &str = "declare depth_scale as metres per depth unit: 0.001 for
 /// The median depth of the surveyed frames with readings (blank frames are
 /// skipped: a sensor's first frame is often empty), metres at the declared
 /// scale, must be what a tabletop RGBD sensor sees (5 cm – 20 m).
-pub fn check_depth_units(log: &Log, survey: &don_geometry::survey::Survey, scale_source: &str) -> Result<()> {
+pub fn check_depth_units(
+    log: &Log,
+    survey: &don_geometry::survey::Survey,
+    scale_source: &str,
+) -> Result<()> {
     let Some(median) = survey.median_m else {
         let f = &log.frames[survey.frames.first().map_or(0, |f| f.frame)];
-        return Err(ImportError::file(&f.depth, format!("none of the {} frames surveyed (spread over the log's {}) has a depth reading", survey.frames.len(), log.frames.len()))
-            .fix("check that the depth images are the sensor's depth, not a mask or a blank export"));
+        return Err(ImportError::file(
+            &f.depth,
+            format!(
+                "none of the {} frames surveyed (spread over the log's {}) has a depth reading",
+                survey.frames.len(),
+                log.frames.len()
+            ),
+        )
+        .fix("check that the depth images are the sensor's depth, not a mask or a blank export"));
     };
     if !(0.05..=20.0).contains(&median) {
         let mm = median / log.depth_scale * 0.001;
@@ -262,12 +330,21 @@ pub fn check_depth_units(log: &Log, survey: &don_geometry::survey::Survey, scale
 /// scale moves each frame's table toward or away from its camera, see
 /// `don_geometry::survey`), and its normal along world +z (else the
 /// world's up axis is not z, as in poses relative to a first camera).
-pub fn check_table(log: &Log, survey: &don_geometry::survey::Survey, scale_source: &str, expect: &Expect) -> Result<()> {
+pub fn check_table(
+    log: &Log,
+    survey: &don_geometry::survey::Survey,
+    scale_source: &str,
+    expect: &Expect,
+) -> Result<()> {
     let dir = depth_dir(log);
     let seen = survey.with_readings();
     let units = format!("depth_scale {} ({scale_source})", log.depth_scale);
     let Some(t) = &survey.table else {
-        return Err(ImportError::file(&dir, format!("the depth of {seen} frames holds no plane (no table) at {units}")).fix(UNITS_FIX));
+        return Err(ImportError::file(
+            &dir,
+            format!("the depth of {seen} frames holds no plane (no table) at {units}"),
+        )
+        .fix(UNITS_FIX));
     };
     if seen >= 2 && t.frames_seeing * 2 < seen {
         return Err(ImportError::file(&dir, format!("the depth of {seen} frames spread over the log meets in no common table: the largest plane is under {} of them, at {units}", t.frames_seeing))
@@ -275,7 +352,11 @@ pub fn check_table(log: &Log, survey: &don_geometry::survey::Survey, scale_sourc
     }
     let [lo, hi] = expect.camera_height_m;
     if !(lo..=hi).contains(&t.camera_height_m) {
-        let heights: Vec<String> = survey.frames.iter().filter_map(|f| f.camera_height_m.map(|h| format!("{h:.3}"))).collect();
+        let heights: Vec<String> = survey
+            .frames
+            .iter()
+            .filter_map(|f| f.camera_height_m.map(|h| format!("{h:.3}")))
+            .collect();
         return Err(ImportError::file(&dir, format!("the cameras stand {:.3} m above the table plane their depth shows (median of {} frames: {} m) at {units}; a tabletop scan's stand {lo}–{hi} m above it: the depth units are wrong", t.camera_height_m, heights.len(), heights.join(", ")))
             .fix(format!("{UNITS_FIX}; if the camera really stands there, set camera_height_m")));
     }

@@ -51,8 +51,12 @@ pub fn parse(text: &str, file: &Path) -> Result<Marked> {
             let line = mark.line();
             match ev {
                 Event::Scalar(s, ..) => self.push_value(Marked { node: Node::Scalar(s), line }),
-                Event::SequenceStart(..) => self.stack.push((Marked { node: Node::Seq(Vec::new()), line }, None)),
-                Event::MappingStart(..) => self.stack.push((Marked { node: Node::Map(Vec::new()), line }, None)),
+                Event::SequenceStart(..) => {
+                    self.stack.push((Marked { node: Node::Seq(Vec::new()), line }, None))
+                }
+                Event::MappingStart(..) => {
+                    self.stack.push((Marked { node: Node::Map(Vec::new()), line }, None))
+                }
                 Event::SequenceEnd | Event::MappingEnd => {
                     let (m, _) = self.stack.pop().expect("balanced events");
                     self.push_value(m);
@@ -66,9 +70,12 @@ pub fn parse(text: &str, file: &Path) -> Result<Marked> {
         }
     }
     let mut b = Builder { stack: Vec::new(), done: None, alias_line: None };
-    Parser::new_from_str(text).load(&mut b, false).map_err(|e| ImportError::at(file, e.marker().line(), format!("not YAML: {}", e.info())))?;
+    Parser::new_from_str(text)
+        .load(&mut b, false)
+        .map_err(|e| ImportError::at(file, e.marker().line(), format!("not YAML: {}", e.info())))?;
     if let Some(l) = b.alias_line {
-        return Err(ImportError::at(file, l, "YAML aliases are not read here").fix("write the values out in full"));
+        return Err(ImportError::at(file, l, "YAML aliases are not read here")
+            .fix("write the values out in full"));
     }
     b.done.ok_or_else(|| ImportError::file(file, "empty YAML file"))
 }
@@ -77,7 +84,10 @@ impl Marked {
     /// The value under `key` of a mapping.
     pub fn get(&self, key: &str) -> Option<&Marked> {
         match &self.node {
-            Node::Map(entries) => entries.iter().find(|(k, _)| matches!(&k.node, Node::Scalar(s) if s == key)).map(|(_, v)| v),
+            Node::Map(entries) => entries
+                .iter()
+                .find(|(k, _)| matches!(&k.node, Node::Scalar(s) if s == key))
+                .map(|(_, v)| v),
             _ => None,
         }
     }
@@ -90,18 +100,26 @@ impl Marked {
     pub fn str(&self, file: &Path) -> Result<&str> {
         match &self.node {
             Node::Scalar(s) => Ok(s),
-            _ => Err(ImportError::at(file, self.line, "expected a single value, found a list or mapping")),
+            _ => Err(ImportError::at(
+                file,
+                self.line,
+                "expected a single value, found a list or mapping",
+            )),
         }
     }
 
     pub fn f64(&self, file: &Path) -> Result<f64> {
         let s = self.str(file)?;
-        s.trim().parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| ImportError::at(file, self.line, format!("`{s}` is not a finite number")))
+        s.trim().parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| {
+            ImportError::at(file, self.line, format!("`{s}` is not a finite number"))
+        })
     }
 
     pub fn u32(&self, file: &Path) -> Result<u32> {
         let s = self.str(file)?;
-        s.trim().parse::<u32>().map_err(|_| ImportError::at(file, self.line, format!("`{s}` is not a whole number ≥ 0")))
+        s.trim().parse::<u32>().map_err(|_| {
+            ImportError::at(file, self.line, format!("`{s}` is not a whole number ≥ 0"))
+        })
     }
 
     pub fn seq(&self, file: &Path) -> Result<&[Marked]> {

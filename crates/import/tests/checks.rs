@@ -13,7 +13,8 @@ use nalgebra::Point3;
 use std::fmt::Write as _;
 use std::path::Path;
 
-const K: Intrinsics = Intrinsics { width: 160, height: 120, fx: 140.0, fy: 140.0, cx: 79.5, cy: 59.5 };
+const K: Intrinsics =
+    Intrinsics { width: 160, height: 120, fx: 140.0, fy: 140.0, cx: 79.5, cy: 59.5 };
 
 /// A plain folder log of the scan: matrix poses through `pose`, depth in `unit` metres per count.
 fn write_log(root: &Path, unit: f64, pose: impl Fn(&Pose) -> Pose, blank: usize) {
@@ -21,23 +22,47 @@ fn write_log(root: &Path, unit: f64, pose: impl Fn(&Pose) -> Pose, blank: usize)
     std::fs::create_dir_all(root.join("rgb")).unwrap();
     std::fs::create_dir_all(root.join("depth")).unwrap();
     let mut lines = String::new();
-    for (i, p) in orbit_poses(16, Point3::new(0.0, 0.0, 0.05), (0.55, 0.7), (35.0, 60.0), 3).iter().enumerate() {
+    for (i, p) in orbit_poses(16, Point3::new(0.0, 0.0, 0.05), (0.55, 0.7), (35.0, 60.0), 3)
+        .iter()
+        .enumerate()
+    {
         let (depth, _) = scene.render(&K, p);
-        let counts = depth.map(|z| if i < blank { 0 } else { (z as f64 / unit).round().min(65535.0) as u16 });
+        let counts = depth
+            .map(|z| if i < blank { 0 } else { (z as f64 / unit).round().min(65535.0) as u16 });
         let name = format!("{:04}.png", 100 + i);
         write_png_u16(root.join("depth").join(&name), &counts).unwrap();
-        let rgb = don_geometry::image::Image { width: K.width, height: K.height, data: vec![[90u8, 90, 90]; K.pixel_count()] };
+        let rgb = don_geometry::image::Image {
+            width: K.width,
+            height: K.height,
+            data: vec![[90u8, 90, 90]; K.pixel_count()],
+        };
         don_dataset::scene::write_rgb_png(&root.join("rgb").join(&name), &rgb).unwrap();
         let m = pose(p).to_homogeneous();
         let row: Vec<String> = (0..16).map(|k| format!("{:?}", m[(k / 4, k % 4)])).collect();
         writeln!(lines, "{}", row.join(" ")).unwrap();
     }
     std::fs::write(root.join("poses.txt"), lines).unwrap();
-    std::fs::write(root.join("intrinsics.json"), format!(r#"{{"width": {}, "height": {}, "fx": {}, "fy": {}, "cx": {}, "cy": {}}}"#, K.width, K.height, K.fx, K.fy, K.cx, K.cy)).unwrap();
+    std::fs::write(
+        root.join("intrinsics.json"),
+        format!(
+            r#"{{"width": {}, "height": {}, "fx": {}, "fy": {}, "cx": {}, "cy": {}}}"#,
+            K.width, K.height, K.fx, K.fy, K.cx, K.cy
+        ),
+    )
+    .unwrap();
 }
 
 fn read(root: &Path, scale: f64) -> Log {
-    read_log(root, LogLayout::Folder, &FolderLayout { pose_format: PoseFormat::Matrix, depth_scale: scale, ..FolderLayout::default() }).unwrap()
+    read_log(
+        root,
+        LogLayout::Folder,
+        &FolderLayout {
+            pose_format: PoseFormat::Matrix,
+            depth_scale: scale,
+            ..FolderLayout::default()
+        },
+    )
+    .unwrap()
 }
 
 /// The units and table checks, as the import stage runs them; the error's text.
@@ -59,7 +84,10 @@ fn millimetres_pass_and_the_table_is_the_scenes() {
     assert!(table.z_m.abs() < 0.003 && table.tilt_deg < 1.0, "{table:?}");
     assert!((0.3..0.7).contains(&table.camera_height_m), "{table:?}");
     // The log's own frame ids (file stems), in order.
-    assert_eq!(log.frames.iter().map(|f| f.id.as_str()).take(2).collect::<Vec<_>>(), ["0100", "0101"]);
+    assert_eq!(
+        log.frames.iter().map(|f| f.id.as_str()).take(2).collect::<Vec<_>>(),
+        ["0100", "0101"]
+    );
 }
 
 #[test]
@@ -85,10 +113,14 @@ fn a_tenth_of_a_millimetre_read_as_millimetres_is_refused() {
 #[test]
 fn poses_relative_to_the_first_camera_are_refused_by_the_up_axis() {
     let t = tempfile::tempdir().unwrap();
-    let first = orbit_poses(16, Point3::new(0.0, 0.0, 0.05), (0.55, 0.7), (35.0, 60.0), 3)[0].inverse();
+    let first =
+        orbit_poses(16, Point3::new(0.0, 0.0, 0.05), (0.55, 0.7), (35.0, 60.0), 3)[0].inverse();
     write_log(t.path(), 0.001, |p| first * p, 0);
     let e = check(&read(t.path(), 0.001)).unwrap_err();
-    assert!(e.contains("the world's up axis is not z") && e.contains("relative to the first camera"), "{e}");
+    assert!(
+        e.contains("the world's up axis is not z") && e.contains("relative to the first camera"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -99,5 +131,8 @@ fn blank_first_frames_do_not_refuse_a_log() {
     let log = read(t.path(), 0.001);
     check(&log).unwrap();
     let s = survey_log(&log).unwrap();
-    assert_eq!(s.frames.iter().filter(|f| f.readings == 0).map(|f| f.frame).collect::<Vec<_>>(), [1, 3]);
+    assert_eq!(
+        s.frames.iter().filter(|f| f.readings == 0).map(|f| f.frame).collect::<Vec<_>>(),
+        [1, 3]
+    );
 }

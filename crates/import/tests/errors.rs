@@ -28,7 +28,9 @@ fn authors_log(root: &Path, n: usize) -> std::path::PathBuf {
     for i in 0..n {
         rgb(&dir.join(format!("{i:06}_rgb.png")), W, H);
         depth(&dir.join(format!("{i:06}_depth.png")), W, H, 600);
-        poses += &format!("{i}:\n  camera_to_world:\n    quaternion:\n      w: 1.0\n      x: 0.0\n      y: 0.0\n      z: 0.0\n    translation:\n      x: 0.{i}\n      y: 0.0\n      z: 0.5\n  depth_image_filename: {i:06}_depth.png\n  rgb_image_filename: {i:06}_rgb.png\n");
+        poses += &format!(
+            "{i}:\n  camera_to_world:\n    quaternion:\n      w: 1.0\n      x: 0.0\n      y: 0.0\n      z: 0.0\n    translation:\n      x: 0.{i}\n      y: 0.0\n      z: 0.5\n  depth_image_filename: {i:06}_depth.png\n  rgb_image_filename: {i:06}_rgb.png\n"
+        );
     }
     std::fs::write(dir.join("pose_data.yaml"), poses).unwrap();
     std::fs::write(dir.join("camera_info.yaml"), format!("camera_matrix:\n  cols: 3\n  data: [10.0, 0.0, 4.0, 0.0, 10.0, 3.0, 0.0, 0.0, 1.0]\n  rows: 3\nimage_height: {H}\nimage_width: {W}\n")).unwrap();
@@ -74,7 +76,11 @@ fn a_non_rigid_rotation_names_its_line() {
     let p = dir.join("pose_data.yaml");
     let s = std::fs::read_to_string(&p).unwrap();
     // Frame 2's key is line 27, its quaternion's w line 30: 1.0 → 2.0 (norm 2: a scaling, not a rotation).
-    let lines: Vec<String> = s.lines().enumerate().map(|(i, l)| if i + 1 == 30 { l.replace("1.0", "2.0") } else { l.to_string() }).collect();
+    let lines: Vec<String> = s
+        .lines()
+        .enumerate()
+        .map(|(i, l)| if i + 1 == 30 { l.replace("1.0", "2.0") } else { l.to_string() })
+        .collect();
     std::fs::write(&p, lines.join("\n")).unwrap();
     let e = read_authors(t.path()).unwrap_err();
     assert_eq!((e.file.clone(), e.line), (p, Some(30)), "{e}");
@@ -111,12 +117,20 @@ fn bad_yaml_and_bad_numbers_name_their_lines() {
     let e = read_authors(t.path()).unwrap_err();
     assert_eq!((e.file.clone(), e.line), (cam.clone(), Some(5)), "{e}");
     edit(&cam, "image_height: six", "image_height: 6");
-    edit(&cam, "data: [10.0, 0.0, 4.0, 0.0, 10.0, 3.0, 0.0, 0.0, 1.0]", "data: [10.0, 0.0, 4.0, 0.0, 10.0, 3.0]");
+    edit(
+        &cam,
+        "data: [10.0, 0.0, 4.0, 0.0, 10.0, 3.0, 0.0, 0.0, 1.0]",
+        "data: [10.0, 0.0, 4.0, 0.0, 10.0, 3.0]",
+    );
     let e = read_authors(t.path()).unwrap_err();
     assert_eq!((e.line, e.what.contains("has 6 numbers")), (Some(3), true), "{e}");
     edit(&cam, "3.0]", "3.0, 0.0, 0.0, 1.0]");
     let poses = dir.join("pose_data.yaml");
-    edit(&poses, "      z: 0.5\n  depth_image_filename: 000001", "      z: [0.5\n  depth_image_filename: 000001");
+    edit(
+        &poses,
+        "      z: 0.5\n  depth_image_filename: 000001",
+        "      z: [0.5\n  depth_image_filename: 000001",
+    );
     let e = read_authors(t.path()).unwrap_err();
     assert_eq!(e.file, poses);
     assert!(e.line.is_some_and(|l| l >= 22) && e.what.starts_with("not YAML"), "{e}");
@@ -144,7 +158,8 @@ fn a_good_folder_log_reads() {
     let log = read_log(t.path(), LogLayout::Folder, &layout).unwrap();
     assert_eq!(log.frames.len(), 4);
     assert!((log.frames[3].pose.translation.vector.x - 0.3).abs() < 1e-12);
-    don_import::check_depth_units(&log, &don_import::survey_log(&log).unwrap(), "declared").unwrap();
+    don_import::check_depth_units(&log, &don_import::survey_log(&log).unwrap(), "declared")
+        .unwrap();
     // 6000 × 0.1 mm = 0.6 m: written as 600 mm.
     let out = t.path().join("scene");
     let s = don_import::write_scene(&log, &out, &["thing".into()]).unwrap();
@@ -165,9 +180,15 @@ fn folder_errors_name_file_and_line() {
     // Unknown depth units: not declared, or declared wrong (metres per unit of 1: 6 km).
     let e = read(&FolderLayout { depth_scale: 0.0, ..layout.clone() });
     assert!(e.what.contains("unknown depth units"), "{e}");
-    let log = read_log(root, LogLayout::Folder, &FolderLayout { depth_scale: 1.0, ..layout.clone() }).unwrap();
-    let e = don_import::check_depth_units(&log, &don_import::survey_log(&log).unwrap(), "declared").unwrap_err();
-    assert!(e.what.contains("unknown depth units") && e.fix.as_deref().unwrap().contains("0.001"), "{e}");
+    let log =
+        read_log(root, LogLayout::Folder, &FolderLayout { depth_scale: 1.0, ..layout.clone() })
+            .unwrap();
+    let e = don_import::check_depth_units(&log, &don_import::survey_log(&log).unwrap(), "declared")
+        .unwrap_err();
+    assert!(
+        e.what.contains("unknown depth units") && e.fix.as_deref().unwrap().contains("0.001"),
+        "{e}"
+    );
 
     // A depth image without its RGB twin.
     depth(&root.join("depth/0009.png"), W, H, 6000);
@@ -192,7 +213,10 @@ fn folder_errors_name_file_and_line() {
     std::fs::write(&p, lines).unwrap();
     let e = read(&FolderLayout { pose_format: PoseFormat::Matrix, ..layout.clone() });
     assert_eq!(e.line, Some(3), "{e}");
-    assert!(e.what.contains("not a rigid camera-to-world pose") && e.what.contains("orthonormal"), "{e}");
+    assert!(
+        e.what.contains("not a rigid camera-to-world pose") && e.what.contains("orthonormal"),
+        "{e}"
+    );
 
     // Intrinsics: a principal point outside the image; a missing key.
     std::fs::write(&p, m.repeat(5)).unwrap();

@@ -44,11 +44,11 @@ use don_learn::augment::{AugmentConfig, augment_pair};
 use don_learn::fused_loss::contrastive_loss_fused;
 use don_learn::loss::contrastive_loss;
 use don_learn::synthetic::ShiftedTextureSampler;
+use don_learn::train::{TrainConfig, Trainer};
+use don_learn::{Backbone, DenseObjectNet, NetworkConfig, Precision, count_flops};
 use don_learn::{Comparison, PairSampler};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use don_learn::train::{TrainConfig, Trainer};
-use don_learn::{Backbone, DenseObjectNet, NetworkConfig, Precision, count_flops};
 use tch::{Device, Kind, Tensor};
 
 fn env<T: std::str::FromStr>(name: &str, default: T) -> T {
@@ -71,7 +71,9 @@ struct Setting {
 impl Setting {
     fn parse(s: &str) -> anyhow::Result<Setting> {
         let parts: Vec<&str> = s.trim().split('-').collect();
-        let [t, p, d, rest @ ..] = parts.as_slice() else { anyhow::bail!("setting `{s}`: expected tT-pP-f32|bf16[-cl][-fused]") };
+        let [t, p, d, rest @ ..] = parts.as_slice() else {
+            anyhow::bail!("setting `{s}`: expected tT-pP-f32|bf16[-cl][-fused]")
+        };
         let (channels_last, fused_loss) = (rest.contains(&"cl"), rest.contains(&"fused"));
         if let Some(x) = rest.iter().find(|x| !["cl", "fused"].contains(x)) {
             anyhow::bail!("setting `{s}`: `{x}` is neither cl nor fused");
@@ -81,11 +83,23 @@ impl Setting {
             "bf16" => Precision::Bf16,
             other => anyhow::bail!("setting `{s}`: precision `{other}` is not f32 or bf16"),
         };
-        Ok(Setting { threads: t.trim_start_matches('t').parse()?, pairs: p.trim_start_matches('p').parse()?, precision, channels_last, fused_loss })
+        Ok(Setting {
+            threads: t.trim_start_matches('t').parse()?,
+            pairs: p.trim_start_matches('p').parse()?,
+            precision,
+            channels_last,
+            fused_loss,
+        })
     }
     fn label(&self) -> String {
         let dtype = if self.precision == Precision::Bf16 { "bf16" } else { "f32" };
-        format!("{} thread(s), {} pair(s)/step, {dtype}{}{}", self.threads, self.pairs, if self.channels_last { ", NHWC" } else { "" }, if self.fused_loss { ", fused loss" } else { "" })
+        format!(
+            "{} thread(s), {} pair(s)/step, {dtype}{}{}",
+            self.threads,
+            self.pairs,
+            if self.channels_last { ", NHWC" } else { "" },
+            if self.fused_loss { ", fused loss" } else { "" }
+        )
     }
 }
 
@@ -131,7 +145,8 @@ fn time_parts(w: usize, h: usize, attempts: usize, settings: &[Setting]) -> anyh
         tch::set_num_threads(t);
         let mut sampler = ShiftedTextureSampler::new(w, h, 4, 1).with_counts(attempts, 150);
         let mut rng = ChaCha8Rng::seed_from_u64(2);
-        let (mut draw, mut aug, mut fwd, mut bwd, mut fused_s) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut draw, mut aug, mut fwd, mut bwd, mut fused_s) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut counts = (0, 0);
         for _ in 0..5 {
             let t0 = Instant::now();
@@ -139,15 +154,29 @@ fn time_parts(w: usize, h: usize, attempts: usize, settings: &[Setting]) -> anyh
             let t1 = Instant::now();
             augment_pair(&mut pair, &AugmentConfig::default(), &mut rng);
             let t2 = Instant::now();
-            let da = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu)).set_requires_grad(true);
-            let db = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+            let da = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu))
+                .set_requires_grad(true);
+            let db = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu))
+                .set_requires_grad(true);
             let t3 = Instant::now();
-            let parts = contrastive_loss(&da, &db, &pair.correspondences, Comparison::SingleObjectWithinScene, &Default::default())?;
+            let parts = contrastive_loss(
+                &da,
+                &db,
+                &pair.correspondences,
+                Comparison::SingleObjectWithinScene,
+                &Default::default(),
+            )?;
             let _ = parts.total.double_value(&[]);
             let t4 = Instant::now();
             parts.total.backward();
             let t5 = Instant::now();
-            let fused = contrastive_loss_fused(&da, &db, &pair.correspondences, Comparison::SingleObjectWithinScene, &Default::default())?;
+            let fused = contrastive_loss_fused(
+                &da,
+                &db,
+                &pair.correspondences,
+                Comparison::SingleObjectWithinScene,
+                &Default::default(),
+            )?;
             fused.total.backward();
             fused_s.push(t5.elapsed().as_secs_f64());
             draw.push((t1 - t0).as_secs_f64());
@@ -187,7 +216,9 @@ fn main() -> anyhow::Result<()> {
     time_parts(w, h, attempts, &settings)?;
 
     let which = std::env::var("DON_BENCH_NETWORKS").unwrap_or_else(|_| "unet32-context".into());
-    println!("step roofline: {w}x{h} images (the network sees them at {input_scale}), CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up");
+    println!(
+        "step roofline: {w}x{h} images (the network sees them at {input_scale}), CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up"
+    );
     let all: [(&str, Backbone, i64); 7] = [
         ("light", Backbone::Resnet18, 8),
         ("paper", Backbone::Resnet34, 8),
@@ -205,7 +236,16 @@ fn main() -> anyhow::Result<()> {
         println!("\n{name}:");
         println!(
             "{:<38} {:>9} {:>9} {:>9} {:>7} {:>10} {:>9} {:>7} {:>8} {:>6}",
-            "setting", "GFLOP/st", "s/step", "net s", "other%", "GFLOP/s", "peak", "of peak", "pairs/s", "×ref"
+            "setting",
+            "GFLOP/st",
+            "s/step",
+            "net s",
+            "other%",
+            "GFLOP/s",
+            "peak",
+            "of peak",
+            "pairs/s",
+            "×ref"
         );
         let mut reference = None;
         for s in &settings {
@@ -222,7 +262,10 @@ fn main() -> anyhow::Result<()> {
                 let mut net = DenseObjectNet::new(&network, Device::Cpu)?;
                 net.set_precision(s.precision);
                 net.set_channels_last(s.channels_last);
-                let batch = Tensor::rand([2 * s.pairs as i64, 3, h as i64, w as i64], (Kind::Float, Device::Cpu));
+                let batch = Tensor::rand(
+                    [2 * s.pairs as i64, 3, h as i64, w as i64],
+                    (Kind::Float, Device::Cpu),
+                );
                 let (_, f) = count_flops(|| net.forward_t(&batch, true));
                 f.forward + f.backward
             };

@@ -46,7 +46,13 @@ pub struct AugmentConfig {
 
 impl Default for AugmentConfig {
     fn default() -> Self {
-        AugmentConfig { domain_randomize: true, domain_randomize_probability: 0.5, rotate_180: true, rotate_probability: 0.5, photometric_jitter_ev: 0.0 }
+        AugmentConfig {
+            domain_randomize: true,
+            domain_randomize_probability: 0.5,
+            rotate_180: true,
+            rotate_probability: 0.5,
+            photometric_jitter_ev: 0.0,
+        }
     }
 }
 
@@ -68,7 +74,11 @@ fn random_rgb<R: Rng>(rng: &mut R) -> [f64; 3] {
 
 /// Replaces the pixels where `mask` is false by a random background.
 pub fn domain_randomize_background<R: Rng>(image: &mut RgbImage, mask: &Mask, rng: &mut R) {
-    assert_eq!((image.width, image.height), (mask.width, mask.height), "image and mask sizes differ");
+    assert_eq!(
+        (image.width, image.height),
+        (mask.width, mask.height),
+        "image and mask sizes differ"
+    );
     let (w, h) = (image.width, image.height);
     let c1 = random_rgb(rng);
     let gradient = if rng.random::<f64>() < 0.5 {
@@ -97,7 +107,8 @@ pub fn domain_randomize_background<R: Rng>(image: &mut RgbImage, mask: &Mask, rn
             for (c, &b) in base.iter().enumerate() {
                 let mut x = b;
                 if noise {
-                    x += (rng.random::<f64>() * 50.0).floor() - (rng.random::<f64>() * 50.0).floor();
+                    x +=
+                        (rng.random::<f64>() * 50.0).floor() - (rng.random::<f64>() * 50.0).floor();
                 }
                 image.data[i + c] = x.clamp(0.0, 255.0) as u8;
             }
@@ -151,15 +162,23 @@ fn rotate_side(pairs: &mut PixelPairs, side_a: bool, n: i64) {
 
 /// Rotates image A (`side_a`) or B of a pair with its mask and indices.
 pub fn rotate_pair_side_180(sample: &mut PairSample, side_a: bool) {
-    let (image, mask) =
-        if side_a { (&mut sample.image_a, &mut sample.mask_a) } else { (&mut sample.image_b, &mut sample.mask_b) };
+    let (image, mask) = if side_a {
+        (&mut sample.image_a, &mut sample.mask_a)
+    } else {
+        (&mut sample.image_b, &mut sample.mask_b)
+    };
     let n = (image.width * image.height) as i64;
     rotate_image_180(image);
     if let Some(m) = mask {
         rotate_mask_180(m);
     }
     let c = &mut sample.correspondences;
-    for pairs in [&mut c.matches, &mut c.masked_non_matches, &mut c.background_non_matches, &mut c.blind_non_matches] {
+    for pairs in [
+        &mut c.matches,
+        &mut c.masked_non_matches,
+        &mut c.background_non_matches,
+        &mut c.blind_non_matches,
+    ] {
         rotate_side(pairs, side_a, n);
     }
 }
@@ -278,7 +297,12 @@ mod tests {
     /// An image whose pixel i holds i in its 24 bits: the pixel's identity
     /// (which surface point it shows) can be read back after any warp.
     fn identity_image(w: usize, h: usize, offset: u32) -> RgbImage {
-        RgbImage::new(w, h, (0..(w * h) as u32).flat_map(|i| (i + offset).to_le_bytes()[..3].to_vec()).collect()).unwrap()
+        RgbImage::new(
+            w,
+            h,
+            (0..(w * h) as u32).flat_map(|i| (i + offset).to_le_bytes()[..3].to_vec()).collect(),
+        )
+        .unwrap()
     }
 
     fn identity_at(im: &RgbImage, i: i64) -> u32 {
@@ -314,26 +338,55 @@ mod tests {
                 blind_non_matches: PixelPairs::default(),
             },
         };
-        let cfg = AugmentConfig { domain_randomize_probability: 0.5, rotate_probability: 0.5, ..AugmentConfig::default() };
+        let cfg = AugmentConfig {
+            domain_randomize_probability: 0.5,
+            rotate_probability: 0.5,
+            ..AugmentConfig::default()
+        };
         let mut seen = std::collections::BTreeSet::new();
         for seed in 0..64 {
             let mut s = base.clone();
             let applied = augment_pair(&mut s, &cfg, &mut ChaCha8Rng::seed_from_u64(seed));
-            seen.insert((applied.rotated_a, applied.rotated_b, applied.domain_randomized_a, applied.domain_randomized_b));
+            seen.insert((
+                applied.rotated_a,
+                applied.rotated_b,
+                applied.domain_randomized_a,
+                applied.domain_randomized_b,
+            ));
             let c = &s.correspondences;
             for j in 0..a.len() {
-                assert_eq!(identity_at(&s.image_a, c.matches.a[j]), a[j] as u32, "seed {seed}: match {j} moved in A");
-                assert_eq!(identity_at(&s.image_b, c.matches.b[j]), (b[j] as u32) + (1 << 20), "seed {seed}: match {j} moved in B");
+                assert_eq!(
+                    identity_at(&s.image_a, c.matches.a[j]),
+                    a[j] as u32,
+                    "seed {seed}: match {j} moved in A"
+                );
+                assert_eq!(
+                    identity_at(&s.image_b, c.matches.b[j]),
+                    (b[j] as u32) + (1 << 20),
+                    "seed {seed}: match {j} moved in B"
+                );
             }
             let (ma, mb) = (s.mask_a.as_ref().unwrap(), s.mask_b.as_ref().unwrap());
-            for (set, on_object) in [(&c.masked_non_matches, true), (&c.background_non_matches, false)] {
+            for (set, on_object) in
+                [(&c.masked_non_matches, true), (&c.background_non_matches, false)]
+            {
                 for (&ia, &ib) in set.a_per_pair().iter().zip(&set.b) {
-                    assert!(ma.data[ia as usize], "seed {seed}: a non-match's A pixel left the object");
-                    assert_eq!(mb.data[ib as usize], on_object, "seed {seed}: a non-match's B pixel changed side");
+                    assert!(
+                        ma.data[ia as usize],
+                        "seed {seed}: a non-match's A pixel left the object"
+                    );
+                    assert_eq!(
+                        mb.data[ib as usize], on_object,
+                        "seed {seed}: a non-match's B pixel changed side"
+                    );
                 }
             }
             for (j, &ib) in c.masked_non_matches.b.iter().enumerate() {
-                assert_eq!(identity_at(&s.image_b, ib), masked_b[j] as u32 + (1 << 20), "on-object pixels survive randomisation");
+                assert_eq!(
+                    identity_at(&s.image_b, ib),
+                    masked_b[j] as u32 + (1 << 20),
+                    "on-object pixels survive randomisation"
+                );
             }
         }
         assert_eq!(seen.len(), 16, "every combination of rotations and randomisations was tried");
@@ -410,7 +463,11 @@ mod tests {
             let g = photometric_gains(j, &mut rng);
             for c in 0..3 {
                 let ev = g[c].log2();
-                assert!(ev.abs() <= j * 4.0 / 3.0 + 1e-12, "{ev} EV is beyond ±{} EV", j * 4.0 / 3.0);
+                assert!(
+                    ev.abs() <= j * 4.0 / 3.0 + 1e-12,
+                    "{ev} EV is beyond ±{} EV",
+                    j * 4.0 / 3.0
+                );
                 lo = lo.min(ev);
                 hi = hi.max(ev);
             }
@@ -429,7 +486,11 @@ mod tests {
             correspondences: Correspondences::default(),
         };
         let before = sample.image_a.clone();
-        let cfg = AugmentConfig { domain_randomize: false, rotate_180: false, ..AugmentConfig::default() };
+        let cfg = AugmentConfig {
+            domain_randomize: false,
+            rotate_180: false,
+            ..AugmentConfig::default()
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let applied = augment_pair(&mut sample, &cfg, &mut rng);
         assert_eq!(sample.image_a.data, before.data);

@@ -25,7 +25,8 @@ pub fn descriptor_rgb(desc: &Tensor, mask: Option<&Mask>) -> Result<RgbImage> {
     {
         bail!("mask is {}×{}, descriptors {w}×{h}", m.width, m.height);
     }
-    let flat = desc.detach().to_device(tch::Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]);
+    let flat =
+        desc.detach().to_device(tch::Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]);
     let values: Vec<f32> = Vec::<f32>::try_from(&flat).context("copying descriptors")?;
     let n = w * h;
     let use_px = |i: usize| mask.is_none_or(|m| m.data[i]);
@@ -88,8 +89,20 @@ pub fn training_curves(records: &[crate::train::StepRecord], window: usize) -> F
                 .with(Series::line("non-match loss", PALETTE[1], nm))
                 .legend(Legend::UpperRight),
         )
-        .panel(Panel::new("hard negatives", step(), Axis::linear("rate (fraction of non-matches)", (0.0, 1.0))).with(Series::line("hard-negative rate", PALETTE[2], col(|r| r.hard_negative_rate))).legend(Legend::UpperRight))
-        .panel(Panel::new("learning rate", step(), Axis::linear("learning rate (per step)", lr_range)).with(Series::line("learning rate", PALETTE[3], lr)).legend(Legend::UpperRight))
+        .panel(
+            Panel::new(
+                "hard negatives",
+                step(),
+                Axis::linear("rate (fraction of non-matches)", (0.0, 1.0)),
+            )
+            .with(Series::line("hard-negative rate", PALETTE[2], col(|r| r.hard_negative_rate)))
+            .legend(Legend::UpperRight),
+        )
+        .panel(
+            Panel::new("learning rate", step(), Axis::linear("learning rate (per step)", lr_range))
+                .with(Series::line("learning rate", PALETTE[3], lr))
+                .legend(Legend::UpperRight),
+        )
 }
 
 #[cfg(test)]
@@ -100,14 +113,17 @@ mod tests {
     #[test]
     fn descriptor_rgb_stretches_each_channel_and_masks() {
         // 1×3 image; channel 0 = [0, 1, 2], channel 1 = [5, 5, 5], channel 2 = [-1, 0, 3]
-        let d = Tensor::from_slice(&[0f32, 1.0, 2.0, 5.0, 5.0, 5.0, -1.0, 0.0, 3.0]).view([3, 1, 3]);
+        let d =
+            Tensor::from_slice(&[0f32, 1.0, 2.0, 5.0, 5.0, 5.0, -1.0, 0.0, 3.0]).view([3, 1, 3]);
         let im = descriptor_rgb(&d, None).unwrap();
         assert_eq!(im.data, vec![0, 0, 0, 128, 0, 64, 255, 0, 255]);
         let mask = Mask::new(3, 1, vec![false, true, true]).unwrap();
         let im = descriptor_rgb(&d, Some(&mask)).unwrap();
         // Over pixels 1, 2 only: ch0 [1, 2] → 0, 255; ch2 [0, 3] → 0, 255.
         assert_eq!(im.data, vec![0, 0, 0, 0, 0, 0, 255, 0, 255]);
-        assert!(descriptor_rgb(&Tensor::zeros([2, 1, 3], (Kind::Float, Device::Cpu)), None).is_err());
+        assert!(
+            descriptor_rgb(&Tensor::zeros([2, 1, 3], (Kind::Float, Device::Cpu)), None).is_err()
+        );
     }
 
     #[test]

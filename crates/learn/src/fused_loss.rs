@@ -17,7 +17,9 @@
 use anyhow::{Result, bail};
 use tch::{Kind, Tensor};
 
-use crate::loss::{Comparison, Correspondences, LossConfig, LossParts, NonMatchCombine, PixelPairs};
+use crate::loss::{
+    Comparison, Correspondences, LossConfig, LossParts, NonMatchCombine, PixelPairs,
+};
 
 /// A descriptor image's values, pixel-major (`[H, W, D]`: a pixel's D
 /// values side by side, one cache line for the paper's D = 3), and its
@@ -30,9 +32,20 @@ pub struct DescriptorValues {
 impl DescriptorValues {
     pub fn of(desc: &Tensor) -> Result<DescriptorValues> {
         let s = desc.size();
-        let [d, h, w] = s.as_slice() else { bail!("descriptor image must be [D, H, W], got {s:?}") };
-        let flat = desc.detach().to_kind(Kind::Float).to_device(tch::Device::Cpu).permute([1, 2, 0]).contiguous().view([-1]);
-        Ok(DescriptorValues { values: Vec::<f32>::try_from(&flat)?, size: [*d as usize, *h as usize, *w as usize] })
+        let [d, h, w] = s.as_slice() else {
+            bail!("descriptor image must be [D, H, W], got {s:?}")
+        };
+        let flat = desc
+            .detach()
+            .to_kind(Kind::Float)
+            .to_device(tch::Device::Cpu)
+            .permute([1, 2, 0])
+            .contiguous()
+            .view([-1]);
+        Ok(DescriptorValues {
+            values: Vec::<f32>::try_from(&flat)?,
+            size: [*d as usize, *h as usize, *w as usize],
+        })
     }
 }
 
@@ -88,7 +101,15 @@ impl Grads {
 
 /// Visits every pair of `pairs`: its term (times `weight`), and, when
 /// `grads` are given, adds `scale` × the term's gradient to them.
-fn visit(a: &[f32], b: &[f32], d: usize, pairs: &PixelPairs, term: Term, weights: Option<&[f64]>, grads: Option<(&mut Grads, f64)>) -> SetSum {
+fn visit(
+    a: &[f32],
+    b: &[f32],
+    d: usize,
+    pairs: &PixelPairs,
+    term: Term,
+    weights: Option<&[f64]>,
+    grads: Option<(&mut Grads, f64)>,
+) -> SetSum {
     // The descriptor dimension as a constant where it is a common one: the
     // inner loops unroll (D = 3 is the paper's).
     match d {
@@ -100,12 +121,28 @@ fn visit(a: &[f32], b: &[f32], d: usize, pairs: &PixelPairs, term: Term, weights
 }
 
 /// Visits one set and adds its gradient at scale 1 into `grads`.
-fn visit_into(a: &[f32], b: &[f32], d: usize, pairs: &PixelPairs, term: Term, weights: Option<&[f64]>, grads: &mut Grads) -> SetSum {
+fn visit_into(
+    a: &[f32],
+    b: &[f32],
+    d: usize,
+    pairs: &PixelPairs,
+    term: Term,
+    weights: Option<&[f64]>,
+    grads: &mut Grads,
+) -> SetSum {
     visit(a, b, d, pairs, term, weights, Some((grads, 1.0)))
 }
 
 #[inline(always)]
-fn visit_with(a: &[f32], b: &[f32], diff: &mut [f64], pairs: &PixelPairs, term: Term, weights: Option<&[f64]>, mut grads: Option<(&mut Grads, f64)>) -> SetSum {
+fn visit_with(
+    a: &[f32],
+    b: &[f32],
+    diff: &mut [f64],
+    pairs: &PixelPairs,
+    term: Term,
+    weights: Option<&[f64]>,
+    mut grads: Option<(&mut Grads, f64)>,
+) -> SetSum {
     let mut out = SetSum { n: pairs.len(), ..SetSum::default() };
     let d = diff.len();
     for (i, &pb) in pairs.b.iter().enumerate() {
@@ -139,7 +176,9 @@ fn visit_with(a: &[f32], b: &[f32], diff: &mut [f64], pairs: &PixelPairs, term: 
         };
         if let Some((grads, s)) = grads.as_mut() {
             let g = *s * factor;
-            for ((ga, gb), x) in grads.a[pa..pa + d].iter_mut().zip(&mut grads.b[pb..pb + d]).zip(diff.iter()) {
+            for ((ga, gb), x) in
+                grads.a[pa..pa + d].iter_mut().zip(&mut grads.b[pb..pb + d]).zip(diff.iter())
+            {
                 *ga += (g * x) as f32;
                 *gb -= (g * x) as f32;
             }
@@ -166,9 +205,13 @@ impl FusedLoss {
         // The buffers are pixel-major, [H, W, D]: seen as [D, H, W].
         let grad = |g: &[f32], like: &Tensor| {
             let s = like.size();
-            Tensor::from_slice(g).view([s[1], s[2], s[0]]).permute([2, 0, 1]).to_device(like.device())
+            Tensor::from_slice(g)
+                .view([s[1], s[2], s[0]])
+                .permute([2, 0, 1])
+                .to_device(like.device())
         };
-        let s = (desc_a * grad(&self.grad_a, desc_a)).sum(Kind::Float) + (desc_b * grad(&self.grad_b, desc_b)).sum(Kind::Float);
+        let s = (desc_a * grad(&self.grad_a, desc_a)).sum(Kind::Float)
+            + (desc_b * grad(&self.grad_b, desc_b)).sum(Kind::Float);
         let mut parts = self.parts;
         parts.total = &s - s.detach() + self.value;
         parts
@@ -176,28 +219,57 @@ impl FusedLoss {
 }
 
 /// [`crate::loss::contrastive_loss`], computed in one pass per set of pairs.
-pub fn contrastive_loss_fused(desc_a: &Tensor, desc_b: &Tensor, corr: &Correspondences, comparison: Comparison, cfg: &LossConfig) -> Result<LossParts> {
-    let loss = fused_loss(&DescriptorValues::of(desc_a)?, &DescriptorValues::of(desc_b)?, corr, comparison, cfg)?;
+pub fn contrastive_loss_fused(
+    desc_a: &Tensor,
+    desc_b: &Tensor,
+    corr: &Correspondences,
+    comparison: Comparison,
+    cfg: &LossConfig,
+) -> Result<LossParts> {
+    let loss = fused_loss(
+        &DescriptorValues::of(desc_a)?,
+        &DescriptorValues::of(desc_b)?,
+        corr,
+        comparison,
+        cfg,
+    )?;
     Ok(loss.into_parts(desc_a, desc_b))
 }
 
 /// The losses of several pairs at once, one per rayon thread: `(d_a, d_b, correspondences)` each.
-pub fn contrastive_losses_fused(pairs: &[(&Tensor, &Tensor, &Correspondences)], comparison: Comparison, cfg: &LossConfig) -> Result<Vec<LossParts>> {
+pub fn contrastive_losses_fused(
+    pairs: &[(&Tensor, &Tensor, &Correspondences)],
+    comparison: Comparison,
+    cfg: &LossConfig,
+) -> Result<Vec<LossParts>> {
     use rayon::prelude::*;
-    let values = pairs.iter().map(|(a, b, corr)| Ok((DescriptorValues::of(a)?, DescriptorValues::of(b)?, *corr))).collect::<Result<Vec<_>>>()?;
-    let losses = values.par_iter().map(|(a, b, corr)| fused_loss(a, b, corr, comparison, cfg)).collect::<Result<Vec<_>>>()?;
+    let values = pairs
+        .iter()
+        .map(|(a, b, corr)| Ok((DescriptorValues::of(a)?, DescriptorValues::of(b)?, *corr)))
+        .collect::<Result<Vec<_>>>()?;
+    let losses = values
+        .par_iter()
+        .map(|(a, b, corr)| fused_loss(a, b, corr, comparison, cfg))
+        .collect::<Result<Vec<_>>>()?;
     Ok(losses.into_iter().zip(pairs).map(|(l, (a, b, _))| l.into_parts(a, b)).collect())
 }
 
 /// The loss of one pair from its descriptor images' values.
-pub fn fused_loss(desc_a: &DescriptorValues, desc_b: &DescriptorValues, corr: &Correspondences, comparison: Comparison, cfg: &LossConfig) -> Result<FusedLoss> {
+pub fn fused_loss(
+    desc_a: &DescriptorValues,
+    desc_b: &DescriptorValues,
+    corr: &Correspondences,
+    comparison: Comparison,
+    cfg: &LossConfig,
+) -> Result<FusedLoss> {
     let (a, b) = (desc_a.values.as_slice(), desc_b.values.as_slice());
     let mut grads = Grads::zeros(a, b);
     let d = desc_a.size[0];
     if desc_b.size[0] != d {
         bail!("descriptor dimensions differ: {:?} vs {:?}", desc_a.size, desc_b.size);
     }
-    let (hw_a, hw_b) = ((desc_a.size[1] * desc_a.size[2]) as i64, (desc_b.size[1] * desc_b.size[2]) as i64);
+    let (hw_a, hw_b) =
+        ((desc_a.size[1] * desc_a.size[2]) as i64, (desc_b.size[1] * desc_b.size[2]) as i64);
     corr.matches.check("matches", hw_a, hw_b)?;
     corr.masked_non_matches.check("masked non-matches", hw_a, hw_b)?;
     corr.background_non_matches.check("background non-matches", hw_a, hw_b)?;
@@ -209,19 +281,44 @@ pub fn fused_loss(desc_a: &DescriptorValues, desc_b: &DescriptorValues, corr: &C
     // Divisors depend on the hard-negative counts: a set's gradient is
     // gathered at scale 1 and scaled once they are known.
     let (parts, value) = if comparison.has_matches() {
-        let weights = |pairs, on| crate::loss::pixel_weights_if(cfg, pairs, &corr.matches, width_b, on);
+        let weights =
+            |pairs, on| crate::loss::pixel_weights_if(cfg, pairs, &corr.matches, width_b, on);
         let w_masked = weights(&corr.masked_non_matches, |w| w.masked)?;
         let w_bg = weights(&corr.background_non_matches, |w| w.background)?;
         let n_m = corr.matches.len();
         let masked_term = Term::Hinge { margin: cfg.margin_masked, inverted: false };
         let bg_term = Term::Hinge { margin: cfg.margin_background, inverted: false };
-        let m = visit(a, b, d, &corr.matches, Term::Match, None, (n_m > 0).then(|| (&mut grads, cfg.match_weight / n_m as f64)));
+        let m = visit(
+            a,
+            b,
+            d,
+            &corr.matches,
+            Term::Match,
+            None,
+            (n_m > 0).then(|| (&mut grads, cfg.match_weight / n_m as f64)),
+        );
         let mut g_non = Grads::zeros(a, b);
-        let masked = visit_into(a, b, d, &corr.masked_non_matches, masked_term, w_masked.as_deref(), &mut g_non);
+        let masked = visit_into(
+            a,
+            b,
+            d,
+            &corr.masked_non_matches,
+            masked_term,
+            w_masked.as_deref(),
+            &mut g_non,
+        );
         let (bg, l_non) = match cfg.non_match_combine {
             // One divisor for both sets: one buffer.
             NonMatchCombine::Pooled => {
-                let bg = visit_into(a, b, d, &corr.background_non_matches, bg_term, w_bg.as_deref(), &mut g_non);
+                let bg = visit_into(
+                    a,
+                    b,
+                    d,
+                    &corr.background_non_matches,
+                    bg_term,
+                    w_bg.as_deref(),
+                    &mut g_non,
+                );
                 let div = if hn { masked.hard + bg.hard } else { masked.n + bg.n }.max(1) as f64;
                 grads.add_scaled(&g_non, cfg.non_match_weight / div);
                 (bg, (masked.sum + bg.sum) / div)
@@ -230,7 +327,15 @@ pub fn fused_loss(desc_a: &DescriptorValues, desc_b: &DescriptorValues, corr: &C
                 let dm = divisor(&masked, hn);
                 grads.add_scaled(&g_non, cfg.non_match_weight / dm);
                 g_non.clear();
-                let bg = visit_into(a, b, d, &corr.background_non_matches, bg_term, w_bg.as_deref(), &mut g_non);
+                let bg = visit_into(
+                    a,
+                    b,
+                    d,
+                    &corr.background_non_matches,
+                    bg_term,
+                    w_bg.as_deref(),
+                    &mut g_non,
+                );
                 let db = divisor(&bg, hn);
                 grads.add_scaled(&g_non, cfg.non_match_weight / db);
                 (bg, masked.sum / dm + bg.sum / db)
@@ -253,7 +358,15 @@ pub fn fused_loss(desc_a: &DescriptorValues, desc_b: &DescriptorValues, corr: &C
         (parts, cfg.match_weight * l_match + cfg.non_match_weight * l_non)
     } else {
         let (margin, inverted, scaled) = crate::loss::blind_hinge(comparison, cfg);
-        let blind = visit_into(a, b, d, &corr.blind_non_matches, Term::Hinge { margin, inverted }, None, &mut grads);
+        let blind = visit_into(
+            a,
+            b,
+            d,
+            &corr.blind_non_matches,
+            Term::Hinge { margin, inverted },
+            None,
+            &mut grads,
+        );
         let div = divisor(&blind, scaled);
         grads.scale(1.0 / div);
         let v = blind.sum / div;
@@ -277,8 +390,14 @@ mod tests {
         let matches = PixelPairs::new(a.clone(), (0..20).map(|_| px(rng)).collect());
         let masked = PixelPairs::shared(a.clone(), (0..120).map(|_| px(rng)).collect(), 6);
         let background = PixelPairs::shared(a, (0..120).map(|_| px(rng)).collect(), 6);
-        let blind = PixelPairs::new((0..50).map(|_| px(rng)).collect(), (0..50).map(|_| px(rng)).collect());
-        Correspondences { matches, masked_non_matches: masked, background_non_matches: background, blind_non_matches: blind }
+        let blind =
+            PixelPairs::new((0..50).map(|_| px(rng)).collect(), (0..50).map(|_| px(rng)).collect());
+        Correspondences {
+            matches,
+            masked_non_matches: masked,
+            background_non_matches: background,
+            blind_non_matches: blind,
+        }
     }
 
     fn grads(desc_a: &Tensor, desc_b: &Tensor, total: &Tensor) -> (Tensor, Tensor) {
@@ -301,32 +420,60 @@ mod tests {
             let mut weighted = base.clone();
             weighted.match_weight = 0.7;
             weighted.non_match_weight = 1.9;
-            weighted.pixel_weighting = Some(PixelWeighting { masked: true, background: false, max_distance_px: 5.0 });
+            weighted.pixel_weighting =
+                Some(PixelWeighting { masked: true, background: false, max_distance_px: 5.0 });
             [base, no_hn, separate, weighted]
         };
-        let comparisons = [Comparison::SingleObjectWithinScene, Comparison::DifferentObject, Comparison::SingleObjectAcrossScene];
+        let comparisons = [
+            Comparison::SingleObjectWithinScene,
+            Comparison::DifferentObject,
+            Comparison::SingleObjectAcrossScene,
+        ];
         let mut checked = 0;
         for cfg in &configs {
             for &comparison in &comparisons {
                 // Descriptors spread about the margin, so some non-matches are hard and some not.
-                let da = (Tensor::randn([3, 12, 16], (Kind::Float, tch::Device::Cpu)) * 0.3).set_requires_grad(true);
-                let db = (Tensor::randn([3, 12, 16], (Kind::Float, tch::Device::Cpu)) * 0.3).set_requires_grad(true);
+                let da = (Tensor::randn([3, 12, 16], (Kind::Float, tch::Device::Cpu)) * 0.3)
+                    .set_requires_grad(true);
+                let db = (Tensor::randn([3, 12, 16], (Kind::Float, tch::Device::Cpu)) * 0.3)
+                    .set_requires_grad(true);
                 let corr = correspondences(&mut rng);
                 let want = contrastive_loss(&da, &db, &corr, comparison, cfg).unwrap();
                 let got = contrastive_loss_fused(&da, &db, &corr, comparison, cfg).unwrap();
                 let (v_want, v_got) = (want.total.double_value(&[]), got.total.double_value(&[]));
-                assert!((v_want - v_got).abs() <= 1e-5 * v_want.abs().max(1e-3), "{comparison:?} {cfg:?}: {v_want} against {v_got}");
+                assert!(
+                    (v_want - v_got).abs() <= 1e-5 * v_want.abs().max(1e-3),
+                    "{comparison:?} {cfg:?}: {v_want} against {v_got}"
+                );
                 assert_eq!(want.num_hard_negatives, got.num_hard_negatives);
-                assert!(want.num_hard_negatives > 0 && want.num_hard_negatives < want.num_non_matches, "the case tests both sides of the hinge");
-                for (x, y) in [(want.match_loss, got.match_loss), (want.masked_non_match_loss, got.masked_non_match_loss), (want.background_non_match_loss, got.background_non_match_loss), (want.blind_non_match_loss, got.blind_non_match_loss)] {
-                    assert!((x - y).abs() <= 1e-5 * x.abs().max(1e-3), "{comparison:?}: part {x} against {y}");
+                assert!(
+                    want.num_hard_negatives > 0 && want.num_hard_negatives < want.num_non_matches,
+                    "the case tests both sides of the hinge"
+                );
+                for (x, y) in [
+                    (want.match_loss, got.match_loss),
+                    (want.masked_non_match_loss, got.masked_non_match_loss),
+                    (want.background_non_match_loss, got.background_non_match_loss),
+                    (want.blind_non_match_loss, got.blind_non_match_loss),
+                ] {
+                    assert!(
+                        (x - y).abs() <= 1e-5 * x.abs().max(1e-3),
+                        "{comparison:?}: part {x} against {y}"
+                    );
                 }
                 let (wa, wb) = grads(&da, &db, &want.total);
                 let (ga, gb) = grads(&da, &db, &got.total);
                 let scale = wa.abs().max().double_value(&[]).max(wb.abs().max().double_value(&[]));
                 assert!(scale > 0.0);
-                let err = (&wa - &ga).abs().max().double_value(&[]).max((&wb - &gb).abs().max().double_value(&[]));
-                assert!(err <= 1e-5 * scale, "{comparison:?} {cfg:?}: gradients differ by {err} (largest {scale})");
+                let err = (&wa - &ga)
+                    .abs()
+                    .max()
+                    .double_value(&[])
+                    .max((&wb - &gb).abs().max().double_value(&[]));
+                assert!(
+                    err <= 1e-5 * scale,
+                    "{comparison:?} {cfg:?}: gradients differ by {err} (largest {scale})"
+                );
                 checked += 1;
             }
         }

@@ -15,13 +15,21 @@ pub struct RgbImage {
 impl RgbImage {
     pub fn new(width: usize, height: usize, data: Vec<u8>) -> Result<Self> {
         if data.len() != width * height * 3 {
-            bail!("RGB image {width}×{height} needs {} bytes, got {}", width * height * 3, data.len());
+            bail!(
+                "RGB image {width}×{height} needs {} bytes, got {}",
+                width * height * 3,
+                data.len()
+            );
         }
         Ok(RgbImage { width, height, data })
     }
 
     pub fn filled(width: usize, height: usize, rgb: [u8; 3]) -> Self {
-        RgbImage { width, height, data: rgb.iter().copied().cycle().take(width * height * 3).collect() }
+        RgbImage {
+            width,
+            height,
+            data: rgb.iter().copied().cycle().take(width * height * 3).collect(),
+        }
     }
 
     pub fn pixel(&self, u: usize, v: usize) -> [u8; 3] {

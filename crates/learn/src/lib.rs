@@ -76,7 +76,9 @@ pub mod train;
 
 pub use image::{Mask, RgbImage};
 pub use loss::{Comparison, Correspondences, LossConfig, LossParts, PixelPairs, contrastive_loss};
-pub use network::{Backbone, DenseObjectNet, Flops, NetworkConfig, Precision, PretrainedReport, count_flops};
+pub use network::{
+    Backbone, DenseObjectNet, Flops, NetworkConfig, Precision, PretrainedReport, count_flops,
+};
 pub use pairs::{PairSample, PairSampler};
 pub use pool_sampler::{PoolSampler, PoolSamplerConfig};
 pub use train::{StepRecord, TrainConfig, Trainer, resolve_device};

@@ -77,13 +77,21 @@ impl PixelPairs {
         if self.shared_a == 0 {
             std::borrow::Cow::Borrowed(&self.a)
         } else {
-            std::borrow::Cow::Owned(self.a.iter().flat_map(|&x| std::iter::repeat_n(x, self.shared_a)).collect())
+            std::borrow::Cow::Owned(
+                self.a.iter().flat_map(|&x| std::iter::repeat_n(x, self.shared_a)).collect(),
+            )
         }
     }
     pub(crate) fn check(&self, what: &str, hw_a: i64, hw_b: i64) -> Result<()> {
-        let expected_a = if self.shared_a == 0 { self.b.len() } else { self.b.len() / self.shared_a };
+        let expected_a =
+            if self.shared_a == 0 { self.b.len() } else { self.b.len() / self.shared_a };
         if self.a.len() != expected_a || (self.shared_a > 0 && self.b.len() % self.shared_a != 0) {
-            bail!("{what}: {} pixels in A for {} in B ({} B pixels per A pixel)", self.a.len(), self.b.len(), self.shared_a.max(1));
+            bail!(
+                "{what}: {} pixels in A for {} in B ({} B pixels per A pixel)",
+                self.a.len(),
+                self.b.len(),
+                self.shared_a.max(1)
+            );
         }
         if let Some(i) = self.a.iter().find(|&&i| i < 0 || i >= hw_a) {
             bail!("{what}: pixel index {i} outside image A ({hw_a} pixels)");
@@ -241,13 +249,21 @@ fn match_sum(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs) -> Tensor {
 /// Per non-match of `pairs` (in B order), `min(‖u − u_b‖₂, max_px) / max_px`
 /// where `u` is its B pixel and `u_b` the B pixel of the match its A pixel
 /// belongs to ([`PixelWeighting`]); images of width `width_b`.
-fn pixel_weights(pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, max_px: f64) -> Result<Vec<f64>> {
-    let match_b: std::collections::HashMap<i64, i64> = matches.a_per_pair().iter().copied().zip(matches.b.iter().copied()).collect();
+fn pixel_weights(
+    pairs: &PixelPairs,
+    matches: &PixelPairs,
+    width_b: i64,
+    max_px: f64,
+) -> Result<Vec<f64>> {
+    let match_b: std::collections::HashMap<i64, i64> =
+        matches.a_per_pair().iter().copied().zip(matches.b.iter().copied()).collect();
     let uv = |i: i64| ((i % width_b) as f64, (i / width_b) as f64);
     let a = pairs.a_per_pair();
     let mut w = Vec::with_capacity(pairs.len());
     for (ia, &ib) in a.iter().zip(&pairs.b) {
-        let Some(&truth) = match_b.get(ia) else { bail!("pixel weighting: non-match from A pixel {ia}, which no match starts from") };
+        let Some(&truth) = match_b.get(ia) else {
+            bail!("pixel weighting: non-match from A pixel {ia}, which no match starts from")
+        };
         let ((u, v), (ut, vt)) = (uv(ib), uv(truth));
         w.push((u - ut).hypot(v - vt).min(max_px) / max_px);
     }
@@ -256,7 +272,13 @@ fn pixel_weights(pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, max_px:
 
 /// The l2-pixel weights of `pairs` where the config weights the region
 /// `on` picks ([`PixelWeighting`]); none otherwise.
-pub(crate) fn pixel_weights_if(cfg: &LossConfig, pairs: &PixelPairs, matches: &PixelPairs, width_b: i64, on: fn(&PixelWeighting) -> bool) -> Result<Option<Vec<f64>>> {
+pub(crate) fn pixel_weights_if(
+    cfg: &LossConfig,
+    pairs: &PixelPairs,
+    matches: &PixelPairs,
+    width_b: i64,
+    on: fn(&PixelWeighting) -> bool,
+) -> Result<Option<Vec<f64>>> {
     match &cfg.pixel_weighting {
         Some(pw) if on(pw) => Ok(Some(pixel_weights(pairs, matches, width_b, pw.max_distance_px)?)),
         _ => Ok(None),
@@ -272,7 +294,14 @@ struct Hinge {
 
 impl Hinge {
     /// `weights`: one factor per pair (in B order) on its squared hinge.
-    fn compute(fa: &Tensor, fb: &Tensor, pairs: &PixelPairs, margin: f64, invert: bool, weights: Option<Vec<f64>>) -> Hinge {
+    fn compute(
+        fa: &Tensor,
+        fb: &Tensor,
+        pairs: &PixelPairs,
+        margin: f64,
+        invert: bool,
+        weights: Option<Vec<f64>>,
+    ) -> Hinge {
         if pairs.is_empty() {
             return Hinge { sum: Tensor::zeros([], (fa.kind(), fa.device())), hard: 0, n: 0 };
         }
@@ -288,7 +317,12 @@ impl Hinge {
         let hard = h.gt(0.0).sum(Kind::Int64).int64_value(&[]) as usize;
         let sq = h.square();
         let sq = match weights {
-            Some(w) => sq * Tensor::from_slice(&w).to_kind(fa.kind()).to_device(fa.device()).view(h.size().as_slice()),
+            Some(w) => {
+                sq * Tensor::from_slice(&w)
+                    .to_kind(fa.kind())
+                    .to_device(fa.device())
+                    .view(h.size().as_slice())
+            }
             None => sq,
         };
         Hinge { sum: sq.sum(fa.kind()), hard, n: pairs.len() }
@@ -327,17 +361,34 @@ pub fn contrastive_loss(
 
     if comparison.has_matches() {
         let n_m = corr.matches.len();
-        let l_match = if n_m == 0 { zero() } else { match_sum(&fa, &fb, &corr.matches) / n_m as f64 };
+        let l_match =
+            if n_m == 0 { zero() } else { match_sum(&fa, &fb, &corr.matches) / n_m as f64 };
         let weights = |pairs, on| pixel_weights_if(cfg, pairs, &corr.matches, width_b, on);
-        let masked = Hinge::compute(&fa, &fb, &corr.masked_non_matches, cfg.margin_masked, false, weights(&corr.masked_non_matches, |w| w.masked)?);
-        let bg = Hinge::compute(&fa, &fb, &corr.background_non_matches, cfg.margin_background, false, weights(&corr.background_non_matches, |w| w.background)?);
+        let masked = Hinge::compute(
+            &fa,
+            &fb,
+            &corr.masked_non_matches,
+            cfg.margin_masked,
+            false,
+            weights(&corr.masked_non_matches, |w| w.masked)?,
+        );
+        let bg = Hinge::compute(
+            &fa,
+            &fb,
+            &corr.background_non_matches,
+            cfg.margin_background,
+            false,
+            weights(&corr.background_non_matches, |w| w.background)?,
+        );
         let hn = cfg.hard_negative_scaling;
         let l_non = match cfg.non_match_combine {
             NonMatchCombine::Pooled => {
                 let div = if hn { masked.hard + bg.hard } else { masked.n + bg.n }.max(1) as f64;
                 (&masked.sum + &bg.sum) / div
             }
-            NonMatchCombine::Separate => &masked.sum / masked.divisor(hn) + &bg.sum / bg.divisor(hn),
+            NonMatchCombine::Separate => {
+                &masked.sum / masked.divisor(hn) + &bg.sum / bg.divisor(hn)
+            }
         };
         let total = &l_match * cfg.match_weight + &l_non * cfg.non_match_weight;
         let (n, hard) = (masked.n + bg.n, masked.hard + bg.hard);
@@ -367,9 +418,13 @@ pub fn contrastive_loss(
 /// hard-negative scaled.
 pub(crate) fn blind_hinge(comparison: Comparison, cfg: &LossConfig) -> (f64, bool, bool) {
     match comparison {
-        Comparison::DifferentObject => (cfg.margin_cross_object, false, cfg.hard_negative_scaling_cross_object),
+        Comparison::DifferentObject => {
+            (cfg.margin_cross_object, false, cfg.hard_negative_scaling_cross_object)
+        }
         Comparison::SingleObjectAcrossScene => (cfg.margin_masked, true, cfg.hard_negative_scaling),
-        Comparison::SingleObjectWithinScene | Comparison::MultiObjectWithinScene | Comparison::SyntheticMultiObject => unreachable!("types with matches have matches"),
+        Comparison::SingleObjectWithinScene
+        | Comparison::MultiObjectWithinScene
+        | Comparison::SyntheticMultiObject => unreachable!("types with matches have matches"),
     }
 }
 
@@ -447,7 +502,9 @@ mod tests {
 
     fn by_hand() -> Hand {
         let l_match = (dist(A[0], B[0]).powi(2) + dist(A[1], B[1]).powi(2)) / 2.0;
-        let s_masked = hinge(0.5, dist(A[0], B[2])) + hinge(0.5, dist(A[3], B[0])) + hinge(0.5, dist(A[1], B[3]));
+        let s_masked = hinge(0.5, dist(A[0], B[2]))
+            + hinge(0.5, dist(A[3], B[0]))
+            + hinge(0.5, dist(A[1], B[3]));
         let s_bg = hinge(0.8, dist(A[2], B[1])) + hinge(0.8, dist(A[3], B[2]));
         Hand { l_match, s_masked, s_bg }
     }
@@ -462,7 +519,14 @@ mod tests {
         let h = by_hand();
         // match: (0.01 + 0.04) / 2 = 0.025
         close(h.l_match, 0.025);
-        let p = contrastive_loss(&a, &b, &corr(), Comparison::SingleObjectWithinScene, &cfg(true, NonMatchCombine::Pooled)).unwrap();
+        let p = contrastive_loss(
+            &a,
+            &b,
+            &corr(),
+            Comparison::SingleObjectWithinScene,
+            &cfg(true, NonMatchCombine::Pooled),
+        )
+        .unwrap();
         close(p.match_loss, h.l_match);
         // 3 hard negatives of 5 non-matches.
         assert_eq!((p.num_non_matches, p.num_hard_negatives), (5, 3));
@@ -485,8 +549,15 @@ mod tests {
             background_non_matches: PixelPairs::new(vec![3], vec![2]),
             blind_non_matches: PixelPairs::default(),
         };
-        let mut cfg = LossConfig { margin_masked: 1.0, margin_background: 0.8, match_weight: 2.0, non_match_weight: 0.5, ..LossConfig::default() };
-        cfg.pixel_weighting = Some(PixelWeighting { masked: true, background: false, max_distance_px: 1.2 });
+        let mut cfg = LossConfig {
+            margin_masked: 1.0,
+            margin_background: 0.8,
+            match_weight: 2.0,
+            non_match_weight: 0.5,
+            ..LossConfig::default()
+        };
+        cfg.pixel_weighting =
+            Some(PixelWeighting { masked: true, background: false, max_distance_px: 1.2 });
         let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &cfg).unwrap();
         let s_masked = hinge(1.0, dist(A[0], B[2])) / 1.2 + hinge(1.0, dist(A[1], B[2]));
         let s_bg = hinge(0.8, dist(A[3], B[2]));
@@ -497,8 +568,10 @@ mod tests {
         close(p.masked_non_match_loss, s_masked / 2.0);
         close(p.total.double_value(&[]), 2.0 * 0.025 + 0.5 * (s_masked + s_bg) / 3.0);
         // Weighting a set whose non-matches start at no match is an error, not a guess.
-        cfg.pixel_weighting = Some(PixelWeighting { masked: true, background: true, max_distance_px: 50.0 });
-        let e = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &cfg).unwrap_err();
+        cfg.pixel_weighting =
+            Some(PixelWeighting { masked: true, background: true, max_distance_px: 50.0 });
+        let e =
+            contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &cfg).unwrap_err();
         assert!(e.to_string().contains("A pixel 3"), "{e}");
     }
 
@@ -514,19 +587,40 @@ mod tests {
 
     #[test]
     fn double_descriptors_are_summed_in_double() {
-        let to_f64 = |px: &[[f64; 2]]| Tensor::from_slice(&(0..2).flat_map(|c| px.iter().map(move |p| p[c])).collect::<Vec<f64>>()).view([2, 2, 2]);
-        let p = contrastive_loss(&to_f64(&A), &to_f64(&B), &corr(), Comparison::SingleObjectWithinScene, &cfg(true, NonMatchCombine::Pooled)).unwrap();
+        let to_f64 = |px: &[[f64; 2]]| {
+            Tensor::from_slice(
+                &(0..2).flat_map(|c| px.iter().map(move |p| p[c])).collect::<Vec<f64>>(),
+            )
+            .view([2, 2, 2])
+        };
+        let p = contrastive_loss(
+            &to_f64(&A),
+            &to_f64(&B),
+            &corr(),
+            Comparison::SingleObjectWithinScene,
+            &cfg(true, NonMatchCombine::Pooled),
+        )
+        .unwrap();
         assert_eq!(p.total.kind(), Kind::Double);
         let h = by_hand();
         // In double the sum is exact to double round-off, far below f32's 1e-7.
-        assert!((p.total.double_value(&[]) - (h.l_match + (h.s_masked + h.s_bg) / 3.0)).abs() < 1e-12);
+        assert!(
+            (p.total.double_value(&[]) - (h.l_match + (h.s_masked + h.s_bg) / 3.0)).abs() < 1e-12
+        );
     }
 
     #[test]
     fn within_scene_without_hard_negative_scaling() {
         let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
         let h = by_hand();
-        let p = contrastive_loss(&a, &b, &corr(), Comparison::SingleObjectWithinScene, &cfg(false, NonMatchCombine::Pooled)).unwrap();
+        let p = contrastive_loss(
+            &a,
+            &b,
+            &corr(),
+            Comparison::SingleObjectWithinScene,
+            &cfg(false, NonMatchCombine::Pooled),
+        )
+        .unwrap();
         close(p.non_match_loss, (h.s_masked + h.s_bg) / 5.0);
         close(p.masked_non_match_loss, h.s_masked / 3.0);
         close(p.background_non_match_loss, h.s_bg / 2.0);
@@ -538,12 +632,26 @@ mod tests {
     fn shared_a_side_gives_the_same_loss_and_gradient_as_repeating_it() {
         // Two matches' A pixels 0 and 3, each with the B pixels 2, 1 and 3, 0:
         // hand-computed hinge terms (margin 0.5) of the four pairs.
-        let expected = hinge(0.5, dist(A[0], B[2])) + hinge(0.5, dist(A[0], B[1])) + hinge(0.5, dist(A[3], B[3])) + hinge(0.5, dist(A[3], B[0]));
+        let expected = hinge(0.5, dist(A[0], B[2]))
+            + hinge(0.5, dist(A[0], B[1]))
+            + hinge(0.5, dist(A[3], B[3]))
+            + hinge(0.5, dist(A[3], B[0]));
         let run = |masked: PixelPairs| {
             let a = image(&A, 2, 2).set_requires_grad(true);
             let b = image(&B, 2, 2).set_requires_grad(true);
-            let c = Correspondences { matches: PixelPairs::new(vec![0, 3], vec![0, 2]), masked_non_matches: masked, ..Default::default() };
-            let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &cfg(false, NonMatchCombine::Separate)).unwrap();
+            let c = Correspondences {
+                matches: PixelPairs::new(vec![0, 3], vec![0, 2]),
+                masked_non_matches: masked,
+                ..Default::default()
+            };
+            let p = contrastive_loss(
+                &a,
+                &b,
+                &c,
+                Comparison::SingleObjectWithinScene,
+                &cfg(false, NonMatchCombine::Separate),
+            )
+            .unwrap();
             p.total.backward();
             (p, a.grad(), b.grad())
         };
@@ -551,21 +659,54 @@ mod tests {
         let (repeated, ha, hb) = run(PixelPairs::new(vec![0, 0, 3, 3], vec![2, 1, 3, 0]));
         close(shared.masked_non_match_loss, expected / 4.0);
         close(repeated.masked_non_match_loss, expected / 4.0);
-        assert_eq!((shared.num_non_matches, shared.num_hard_negatives), (repeated.num_non_matches, repeated.num_hard_negatives));
-        assert!((ga - ha).abs().max().double_value(&[]) < 1e-6 && (gb - hb).abs().max().double_value(&[]) < 1e-6, "gradients differ");
+        assert_eq!(
+            (shared.num_non_matches, shared.num_hard_negatives),
+            (repeated.num_non_matches, repeated.num_hard_negatives)
+        );
+        assert!(
+            (ga - ha).abs().max().double_value(&[]) < 1e-6
+                && (gb - hb).abs().max().double_value(&[]) < 1e-6,
+            "gradients differ"
+        );
         // A shared side that does not divide B is refused.
         let a = image(&A, 2, 2);
-        let c = Correspondences { masked_non_matches: PixelPairs::shared(vec![0, 3], vec![2, 1, 3], 2), ..Default::default() };
-        assert!(contrastive_loss(&a, &a, &c, Comparison::SingleObjectWithinScene, &cfg(false, NonMatchCombine::Separate)).is_err());
+        let c = Correspondences {
+            masked_non_matches: PixelPairs::shared(vec![0, 3], vec![2, 1, 3], 2),
+            ..Default::default()
+        };
+        assert!(
+            contrastive_loss(
+                &a,
+                &a,
+                &c,
+                Comparison::SingleObjectWithinScene,
+                &cfg(false, NonMatchCombine::Separate)
+            )
+            .is_err()
+        );
     }
 
     #[test]
     fn separate_combination_normalises_each_set() {
         let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
         let h = by_hand();
-        let p = contrastive_loss(&a, &b, &corr(), Comparison::MultiObjectWithinScene, &cfg(true, NonMatchCombine::Separate)).unwrap();
+        let p = contrastive_loss(
+            &a,
+            &b,
+            &corr(),
+            Comparison::MultiObjectWithinScene,
+            &cfg(true, NonMatchCombine::Separate),
+        )
+        .unwrap();
         close(p.non_match_loss, h.s_masked / 2.0 + h.s_bg / 1.0);
-        let p = contrastive_loss(&a, &b, &corr(), Comparison::SyntheticMultiObject, &cfg(false, NonMatchCombine::Separate)).unwrap();
+        let p = contrastive_loss(
+            &a,
+            &b,
+            &corr(),
+            Comparison::SyntheticMultiObject,
+            &cfg(false, NonMatchCombine::Separate),
+        )
+        .unwrap();
         close(p.non_match_loss, h.s_masked / 3.0 + h.s_bg / 2.0);
     }
 
@@ -580,7 +721,14 @@ mod tests {
             blind_non_matches: PixelPairs::default(),
         };
         for combine in [NonMatchCombine::Pooled, NonMatchCombine::Separate] {
-            let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &cfg(true, combine)).unwrap();
+            let p = contrastive_loss(
+                &a,
+                &b,
+                &c,
+                Comparison::SingleObjectWithinScene,
+                &cfg(true, combine),
+            )
+            .unwrap();
             assert_eq!(p.num_hard_negatives, 0);
             assert_eq!(p.non_match_loss, 0.0);
             close(p.hard_negative_rate, 0.0);
@@ -596,8 +744,14 @@ mod tests {
             close(g.abs().sum(Kind::Double).double_value(&[]), 2.0 * (0.2 + 0.9));
         }
         // No matches and no non-matches at all: zero, not NaN.
-        let p = contrastive_loss(&a, &b, &Correspondences::default(), Comparison::SingleObjectWithinScene, &cfg(true, NonMatchCombine::Pooled))
-            .unwrap();
+        let p = contrastive_loss(
+            &a,
+            &b,
+            &Correspondences::default(),
+            Comparison::SingleObjectWithinScene,
+            &cfg(true, NonMatchCombine::Pooled),
+        )
+        .unwrap();
         assert_eq!(p.total.double_value(&[]), 0.0);
     }
 
@@ -605,8 +759,17 @@ mod tests {
     fn cross_object_every_pair_is_a_hard_negative_scaled_non_match() {
         let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
         let blind = PixelPairs::new(vec![0, 0, 3, 2, 1], vec![0, 2, 0, 1, 3]);
-        let c = Correspondences { blind_non_matches: blind.clone(), matches: PixelPairs::new(vec![3], vec![3]), ..Default::default() };
-        let ds: Vec<f64> = blind.a.iter().zip(&blind.b).map(|(&i, &j)| dist(A[i as usize], B[j as usize])).collect();
+        let c = Correspondences {
+            blind_non_matches: blind.clone(),
+            matches: PixelPairs::new(vec![3], vec![3]),
+            ..Default::default()
+        };
+        let ds: Vec<f64> = blind
+            .a
+            .iter()
+            .zip(&blind.b)
+            .map(|(&i, &j)| dist(A[i as usize], B[j as usize]))
+            .collect();
         let s: f64 = ds.iter().map(|&d| hinge(0.6, d)).sum();
         let hard = ds.iter().filter(|&&d| 0.6 - d > 0.0).count();
         assert_eq!(hard, 3); // 0.1, 0.224, 0.447 inside 0.6; 1.28, 4.47 outside
@@ -626,9 +789,21 @@ mod tests {
         let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
         let blind = PixelPairs::new(vec![0, 1, 2], vec![0, 3, 1]);
         let c = Correspondences { blind_non_matches: blind.clone(), ..Default::default() };
-        let ds: Vec<f64> = blind.a.iter().zip(&blind.b).map(|(&i, &j)| dist(A[i as usize], B[j as usize])).collect();
+        let ds: Vec<f64> = blind
+            .a
+            .iter()
+            .zip(&blind.b)
+            .map(|(&i, &j)| dist(A[i as usize], B[j as usize]))
+            .collect();
         let s: f64 = ds.iter().map(|&d| (d - 0.5).max(0.0).powi(2)).sum();
-        let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectAcrossScene, &cfg(true, NonMatchCombine::Pooled)).unwrap();
+        let p = contrastive_loss(
+            &a,
+            &b,
+            &c,
+            Comparison::SingleObjectAcrossScene,
+            &cfg(true, NonMatchCombine::Pooled),
+        )
+        .unwrap();
         assert_eq!(p.num_hard_negatives, 2);
         close(p.total.double_value(&[]), s / 2.0);
     }
@@ -638,8 +813,18 @@ mod tests {
         // d/dA0 of (1/N)·|A0 − B0|² with N = 2 is (A0 − B0).
         let a = image(&A, 2, 2).set_requires_grad(true);
         let b = image(&B, 2, 2);
-        let c = Correspondences { matches: PixelPairs::new(vec![0, 1], vec![0, 1]), ..Default::default() };
-        let p = contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &LossConfig::default()).unwrap();
+        let c = Correspondences {
+            matches: PixelPairs::new(vec![0, 1], vec![0, 1]),
+            ..Default::default()
+        };
+        let p = contrastive_loss(
+            &a,
+            &b,
+            &c,
+            Comparison::SingleObjectWithinScene,
+            &LossConfig::default(),
+        )
+        .unwrap();
         p.total.backward();
         let g = a.grad();
         close(g.double_value(&[0, 0, 0]), A[0][0] - B[0][0]);
@@ -652,8 +837,18 @@ mod tests {
         // A non-match pair with D = 0 (same pixel of the same image): hinge
         // M², gradient of D undefined at 0 and taken as 0 (as torch's norm).
         let mut a = image(&A, 2, 2).set_requires_grad(true);
-        let c = Correspondences { masked_non_matches: PixelPairs::new(vec![1, 2], vec![1, 3]), ..Default::default() };
-        let p = contrastive_loss(&a, &a, &c, Comparison::SingleObjectWithinScene, &cfg(true, NonMatchCombine::Pooled)).unwrap();
+        let c = Correspondences {
+            masked_non_matches: PixelPairs::new(vec![1, 2], vec![1, 3]),
+            ..Default::default()
+        };
+        let p = contrastive_loss(
+            &a,
+            &a,
+            &c,
+            Comparison::SingleObjectWithinScene,
+            &cfg(true, NonMatchCombine::Pooled),
+        )
+        .unwrap();
         // D(A1, A1) = 0 → 0.25; D(A2, A3) = sqrt(.09 + .36) ≈ .671 → 0; one hard negative.
         close(p.total.double_value(&[]), 0.25);
         a.zero_grad();
@@ -666,9 +861,29 @@ mod tests {
     #[test]
     fn bad_indices_are_errors() {
         let (a, b) = (image(&A, 2, 2), image(&B, 2, 2));
-        let c = Correspondences { matches: PixelPairs::new(vec![4], vec![0]), ..Default::default() };
-        assert!(contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &LossConfig::default()).is_err());
-        let c = Correspondences { matches: PixelPairs::new(vec![1, 2], vec![0]), ..Default::default() };
-        assert!(contrastive_loss(&a, &b, &c, Comparison::SingleObjectWithinScene, &LossConfig::default()).is_err());
+        let c =
+            Correspondences { matches: PixelPairs::new(vec![4], vec![0]), ..Default::default() };
+        assert!(
+            contrastive_loss(
+                &a,
+                &b,
+                &c,
+                Comparison::SingleObjectWithinScene,
+                &LossConfig::default()
+            )
+            .is_err()
+        );
+        let c =
+            Correspondences { matches: PixelPairs::new(vec![1, 2], vec![0]), ..Default::default() };
+        assert!(
+            contrastive_loss(
+                &a,
+                &b,
+                &c,
+                Comparison::SingleObjectWithinScene,
+                &LossConfig::default()
+            )
+            .is_err()
+        );
     }
 }

@@ -166,7 +166,20 @@ const CONV_INIT: nn::Init = nn::Init::Kaiming {
 
 fn conv(p: nn::Path, i: i64, o: i64, k: i64, stride: i64, dilation: i64, bias: bool) -> Conv {
     let padding = dilation * (k - 1) / 2;
-    let layer = nn::conv2d(p, i, o, k, nn::ConvConfig { stride, padding, dilation, bias, ws_init: CONV_INIT, ..Default::default() });
+    let layer = nn::conv2d(
+        p,
+        i,
+        o,
+        k,
+        nn::ConvConfig {
+            stride,
+            padding,
+            dilation,
+            bias,
+            ws_init: CONV_INIT,
+            ..Default::default()
+        },
+    );
     Conv { layer, stride, padding, dilation }
 }
 
@@ -188,12 +201,14 @@ impl Conv {
         let cast = |t: &Tensor| if t.kind() == kind { t.shallow_clone() } else { t.to_kind(kind) };
         let ws = cast(&self.layer.ws);
         let bs = self.layer.bs.as_ref().map(cast);
-        let ys = xs.conv2d(&ws, bs.as_ref(), [self.stride; 2], [self.padding; 2], [self.dilation; 2], 1);
+        let ys =
+            xs.conv2d(&ws, bs.as_ref(), [self.stride; 2], [self.padding; 2], [self.dilation; 2], 1);
         FLOPS.with(|f| {
             if let Some(mut c) = f.get() {
                 // 2 FLOPs per multiply-add: N·C_out·H_out·W_out outputs, each C_in·k·k of them.
                 let (w, y) = (self.layer.ws.size(), ys.size());
-                let forward = 2.0 * (y[0] * y[1] * y[2] * y[3]) as f64 * (w[1] * w[2] * w[3]) as f64;
+                let forward =
+                    2.0 * (y[0] * y[1] * y[2] * y[3]) as f64 * (w[1] * w[2] * w[3]) as f64;
                 c.forward += forward;
                 // Backward: the weight's gradient costs what the forward did, and
                 // the input's gradient as much again, unless nothing upstream
@@ -306,14 +321,19 @@ impl ResNet {
                 dilation *= stride;
                 stride = 1;
             }
-            let mut layer = vec![BasicBlock::new(lp.sub("0"), inplanes, planes, stride, previous_dilation)];
+            let mut layer =
+                vec![BasicBlock::new(lp.sub("0"), inplanes, planes, stride, previous_dilation)];
             inplanes = planes;
             for bi in 1..n {
                 layer.push(BasicBlock::new(lp.sub(bi), inplanes, planes, 1, dilation));
             }
             layers.push(layer);
         }
-        ResNet { conv1: conv(p.sub("conv1"), 3, 64, 7, 2, 1, false), bn1: bn(p.sub("bn1"), 64), layers }
+        ResNet {
+            conv1: conv(p.sub("conv1"), 3, 64, 7, 2, 1, false),
+            bn1: bn(p.sub("bn1"), 64),
+            layers,
+        }
     }
 }
 
@@ -382,13 +402,22 @@ struct UNet {
 impl UNet {
     fn new(p: &nn::Path, width: i64, context: bool) -> Self {
         let channels = [width, 2 * width, 4 * width, 8 * width];
-        let stem = (conv(p.sub("stem").sub("conv"), 3, width, 3, 2, 1, false), bn(p.sub("stem").sub("bn"), width));
+        let stem = (
+            conv(p.sub("stem").sub("conv"), 3, width, 3, 2, 1, false),
+            bn(p.sub("stem").sub("bn"), width),
+        );
         let mut inplanes = width;
         let encoder = channels
             .iter()
             .enumerate()
             .map(|(i, &c)| {
-                let block = BasicBlock::new(p.sub("encoder").sub(i), inplanes, c, if i == 0 { 1 } else { 2 }, 1);
+                let block = BasicBlock::new(
+                    p.sub("encoder").sub(i),
+                    inplanes,
+                    c,
+                    if i == 0 { 1 } else { 2 },
+                    1,
+                );
                 inplanes = c;
                 block
             })
@@ -404,7 +433,8 @@ impl UNet {
                 )
             })
             .collect();
-        let context = context.then(|| ContextModule::new(&p.sub("context"), channels[3], 2 * width));
+        let context =
+            context.then(|| ContextModule::new(&p.sub("context"), channels[3], 2 * width));
         UNet { stem, encoder, context, decoder }
     }
 }
@@ -424,7 +454,8 @@ impl ModuleT for UNet {
         for (project, refine, norm) in &self.decoder {
             let skip = skips.pop().expect("one skip per decoder level");
             let size = skip.size();
-            let up = project.forward(&ys).upsample_bilinear2d([size[2], size[3]], false, None, None);
+            let up =
+                project.forward(&ys).upsample_bilinear2d([size[2], size[3]], false, None, None);
             ys = refine.forward(&(up + skip)).apply_t(norm, train).relu();
         }
         ys
@@ -450,8 +481,22 @@ impl ContextModule {
     const DILATIONS: [i64; 3] = [1, 2, 4];
 
     fn new(p: &nn::Path, channels: i64, inner: i64) -> Self {
-        let layers = Self::DILATIONS.iter().enumerate().map(|(i, &d)| (conv(p.sub("layers").sub(i).sub("conv"), inner, inner, 3, 1, d, false), bn(p.sub("layers").sub(i).sub("bn"), inner))).collect();
-        ContextModule { reduce: conv(p.sub("reduce"), channels, inner, 1, 1, 1, false), layers, expand: conv(p.sub("expand"), inner, channels, 1, 1, 1, false), expand_bn: bn(p.sub("expand_bn"), channels) }
+        let layers = Self::DILATIONS
+            .iter()
+            .enumerate()
+            .map(|(i, &d)| {
+                (
+                    conv(p.sub("layers").sub(i).sub("conv"), inner, inner, 3, 1, d, false),
+                    bn(p.sub("layers").sub(i).sub("bn"), inner),
+                )
+            })
+            .collect();
+        ContextModule {
+            reduce: conv(p.sub("reduce"), channels, inner, 1, 1, 1, false),
+            layers,
+            expand: conv(p.sub("expand"), inner, channels, 1, 1, 1, false),
+            expand_bn: bn(p.sub("expand_bn"), channels),
+        }
     }
 }
 
@@ -513,15 +558,51 @@ impl DenseObjectNet {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
         let (features, channels) = match config.backbone {
-            Backbone::Resnet34 => (Features::ResNet(Box::new(ResNet::new(&root, [3, 4, 6, 3], config.output_stride))), 512),
-            Backbone::Resnet18 => (Features::ResNet(Box::new(ResNet::new(&root, [2, 2, 2, 2], config.output_stride))), 512),
-            Backbone::SmallFcn { width } => (Features::Small(SmallFcn::new(&root, width)), 4 * width),
-            Backbone::UNet { width, context } => (Features::UNet(Box::new(UNet::new(&root, width, context))), width),
+            Backbone::Resnet34 => (
+                Features::ResNet(Box::new(ResNet::new(&root, [3, 4, 6, 3], config.output_stride))),
+                512,
+            ),
+            Backbone::Resnet18 => (
+                Features::ResNet(Box::new(ResNet::new(&root, [2, 2, 2, 2], config.output_stride))),
+                512,
+            ),
+            Backbone::SmallFcn { width } => {
+                (Features::Small(SmallFcn::new(&root, width)), 4 * width)
+            }
+            Backbone::UNet { width, context } => {
+                (Features::UNet(Box::new(UNet::new(&root, width, context))), width)
+            }
         };
-        let head = Conv { layer: nn::conv2d(root.sub("head"), channels, config.descriptor_dim, 1, Default::default()), stride: 1, padding: 0, dilation: 1 };
-        let mean = Tensor::from_slice(&config.mean).to_kind(Kind::Float).view([1, 3, 1, 1]).to_device(device);
-        let std = Tensor::from_slice(&config.std).to_kind(Kind::Float).view([1, 3, 1, 1]).to_device(device);
-        Ok(DenseObjectNet { vs, config: config.clone(), features, head, precision: Precision::Float32, channels_last: false, mean, std })
+        let head = Conv {
+            layer: nn::conv2d(
+                root.sub("head"),
+                channels,
+                config.descriptor_dim,
+                1,
+                Default::default(),
+            ),
+            stride: 1,
+            padding: 0,
+            dilation: 1,
+        };
+        let mean = Tensor::from_slice(&config.mean)
+            .to_kind(Kind::Float)
+            .view([1, 3, 1, 1])
+            .to_device(device);
+        let std = Tensor::from_slice(&config.std)
+            .to_kind(Kind::Float)
+            .view([1, 3, 1, 1])
+            .to_device(device);
+        Ok(DenseObjectNet {
+            vs,
+            config: config.clone(),
+            features,
+            head,
+            precision: Precision::Float32,
+            channels_last: false,
+            mean,
+            std,
+        })
     }
 
     pub fn config(&self) -> &NetworkConfig {
@@ -695,7 +776,10 @@ mod tests {
         for (name, t) in net.var_store().variables() {
             if t.requires_grad() {
                 assert_eq!(t.kind(), Kind::Float, "{name}");
-                assert!(t.grad().defined() && t.grad().kind() == Kind::Float, "{name}: no float32 gradient");
+                assert!(
+                    t.grad().defined() && t.grad().kind() == Kind::Float,
+                    "{name}: no float32 gradient"
+                );
             }
         }
     }
@@ -724,13 +808,24 @@ mod tests {
         let _torch = crate::test_threads();
         for (context, reaches) in [(false, false), (true, true)] {
             tch::manual_seed(0);
-            let net = DenseObjectNet::new(&NetworkConfig { output_stride: 2, ..NetworkConfig::paper(3).with_backbone(Backbone::UNet { width: 4, context }) }, Device::Cpu).unwrap();
+            let net = DenseObjectNet::new(
+                &NetworkConfig {
+                    output_stride: 2,
+                    ..NetworkConfig::paper(3).with_backbone(Backbone::UNet { width: 4, context })
+                },
+                Device::Cpu,
+            )
+            .unwrap();
             let x = Tensor::rand([1, 3, 128, 128], (Kind::Float, Device::Cpu));
             let poked = x.copy();
             let _ = poked.narrow(2, 0, 2).narrow(3, 0, 2).fill_(5.0);
             let far = |t: &Tensor| net.forward_t(t, false).narrow(2, 120, 8).narrow(3, 120, 8);
             let change = (far(&x) - far(&poked)).abs().max().double_value(&[]);
-            assert_eq!(change > 1e-6, reaches, "context {context}: the far corner changed by {change}");
+            assert_eq!(
+                change > 1e-6,
+                reaches,
+                "context {context}: the far corner changed by {change}"
+            );
         }
     }
 
@@ -745,7 +840,11 @@ mod tests {
     fn resnet_names_follow_torchvision_and_stride_is_8() {
         let _torch = crate::test_threads();
         tch::manual_seed(0);
-        let net = DenseObjectNet::new(&NetworkConfig::paper(3).with_backbone(Backbone::Resnet18), Device::Cpu).unwrap();
+        let net = DenseObjectNet::new(
+            &NetworkConfig::paper(3).with_backbone(Backbone::Resnet18),
+            Device::Cpu,
+        )
+        .unwrap();
         let vars = net.var_store().variables();
         for name in [
             "conv1.weight",
@@ -768,7 +867,9 @@ mod tests {
         assert_eq!(net.num_parameters(), 11_176_512 + 512 * 3 + 3);
         // Stride-8 feature map: 64×48 input gives 8×6 features.
         let feats = match &net.features {
-            Features::ResNet(r) => r.forward_t(&Tensor::zeros([1, 3, 48, 64], (Kind::Float, Device::Cpu)), false),
+            Features::ResNet(r) => {
+                r.forward_t(&Tensor::zeros([1, 3, 48, 64], (Kind::Float, Device::Cpu)), false)
+            }
             _ => unreachable!(),
         };
         assert_eq!(feats.size(), vec![1, 512, 6, 8]);
@@ -799,7 +900,11 @@ mod tests {
         // The same file read as "pretrained" loads every tensor.
         let mut c = DenseObjectNet::new(&small(3), Device::Cpu).unwrap();
         let report = c.load_pretrained(&path).unwrap();
-        assert!(report.missing.is_empty() && report.unused.is_empty() && report.shape_mismatch.is_empty());
+        assert!(
+            report.missing.is_empty()
+                && report.unused.is_empty()
+                && report.shape_mismatch.is_empty()
+        );
         assert_eq!(report.loaded.len(), c.var_store().variables().len());
         assert!(ya.equal(&c.forward_t(&x, false)));
         std::fs::remove_dir_all(&dir).ok();
@@ -812,23 +917,40 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("imagenet.safetensors");
         tch::manual_seed(3);
-        let src = DenseObjectNet::new(&NetworkConfig::paper(3).with_backbone(Backbone::Resnet18), Device::Cpu).unwrap();
+        let src = DenseObjectNet::new(
+            &NetworkConfig::paper(3).with_backbone(Backbone::Resnet18),
+            Device::Cpu,
+        )
+        .unwrap();
         // A torchvision-like file: backbone tensors, fc classifier, a counter,
         // no head.
-        let mut named: Vec<(String, Tensor)> =
-            src.var_store().variables().into_iter().filter(|(n, _)| !n.starts_with("head.")).collect();
+        let mut named: Vec<(String, Tensor)> = src
+            .var_store()
+            .variables()
+            .into_iter()
+            .filter(|(n, _)| !n.starts_with("head."))
+            .collect();
         named.push(("fc.weight".into(), Tensor::zeros([1000, 512], (Kind::Float, Device::Cpu))));
         named.push(("fc.bias".into(), Tensor::zeros([1000], (Kind::Float, Device::Cpu))));
         named.push(("bn1.num_batches_tracked".into(), Tensor::from(0i64)));
         Tensor::write_safetensors(&named, &path).unwrap();
-        let mut dst = DenseObjectNet::new(&NetworkConfig::paper(3).with_backbone(Backbone::Resnet18), Device::Cpu).unwrap();
+        let mut dst = DenseObjectNet::new(
+            &NetworkConfig::paper(3).with_backbone(Backbone::Resnet18),
+            Device::Cpu,
+        )
+        .unwrap();
         let report = dst.load_pretrained(&path).unwrap();
         assert_eq!(report.missing, vec!["head.bias".to_string(), "head.weight".to_string()]);
-        assert_eq!(report.unused, vec!["bn1.num_batches_tracked".to_string(), "fc.bias".into(), "fc.weight".into()]);
+        assert_eq!(
+            report.unused,
+            vec!["bn1.num_batches_tracked".to_string(), "fc.bias".into(), "fc.weight".into()]
+        );
         assert!(report.shape_mismatch.is_empty());
         assert_eq!(report.loaded.len(), named.len() - 3);
         let v = dst.var_store().variables();
-        assert!(v["layer3.1.conv2.weight"].equal(&src.var_store().variables()["layer3.1.conv2.weight"]));
+        assert!(
+            v["layer3.1.conv2.weight"].equal(&src.var_store().variables()["layer3.1.conv2.weight"])
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }

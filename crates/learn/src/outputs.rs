@@ -19,15 +19,32 @@ pub const TRAINED_OBJECTS: &str = "trained_objects.json";
 
 /// How the run starts, and on what, in words (for the log).
 pub fn start_message(trainer: &Trainer) -> String {
-    let mixture: Vec<(&str, f64)> = trainer.config().mixture.iter().map(|m| (m.comparison.name(), m.weight)).collect();
-    let on = format!("device: {:?}, libtorch threads: {}, mixture: {mixture:?}", trainer.device(), tch::get_num_threads());
+    let mixture: Vec<(&str, f64)> =
+        trainer.config().mixture.iter().map(|m| (m.comparison.name(), m.weight)).collect();
+    let on = format!(
+        "device: {:?}, libtorch threads: {}, mixture: {mixture:?}",
+        trainer.device(),
+        tch::get_num_threads()
+    );
     let start: String = match trainer.start() {
-        Start::Random => "training starts from random initialisation (no pretrained file named)".into(),
-        Start::Pretrained(r) => {
-            let file = trainer.config().pretrained.as_deref().map_or(String::new(), |p| p.display().to_string());
-            format!("training starts from {file}: {} tensors loaded, {} missing", r.loaded.len(), r.missing.len())
+        Start::Random => {
+            "training starts from random initialisation (no pretrained file named)".into()
         }
-        Start::Resumed { step, checkpoint } => format!("resuming from the checkpoint at step {step} ({})", checkpoint.display()),
+        Start::Pretrained(r) => {
+            let file = trainer
+                .config()
+                .pretrained
+                .as_deref()
+                .map_or(String::new(), |p| p.display().to_string());
+            format!(
+                "training starts from {file}: {} tensors loaded, {} missing",
+                r.loaded.len(),
+                r.missing.len()
+            )
+        }
+        Start::Resumed { step, checkpoint } => {
+            format!("resuming from the checkpoint at step {step} ({})", checkpoint.display())
+        }
     };
     format!("{start}\n{on}")
 }
@@ -36,13 +53,18 @@ pub fn start_message(trainer: &Trainer) -> String {
 pub fn end_message(trainer: &Trainer) -> String {
     let (net, other, share) = StepRecord::timing_summary(trainer.records());
     let last = trainer.records().last().map_or(f64::NAN, |r| r.loss);
-    format!("seconds per step: network {net:.3}, everything else {other:.3} ({:.1}% of the step)\ntrained {} steps, final loss {last:.4}", 100.0 * share, trainer.records().len())
+    format!(
+        "seconds per step: network {net:.3}, everything else {other:.3} ({:.1}% of the step)\ntrained {} steps, final loss {last:.4}",
+        100.0 * share,
+        trainer.records().len()
+    )
 }
 
 /// `steps.csv`, `curves.png` and `model.safetensors` of a finished run into `out`.
 pub fn write_run(out: &Path, trainer: &Trainer) -> Result<()> {
     let path = out.join("steps.csv");
-    let mut csv = std::fs::File::create(&path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut csv =
+        std::fs::File::create(&path).with_context(|| format!("cannot write {}", path.display()))?;
     writeln!(csv, "{}", StepRecord::CSV_HEADER)?;
     for r in trainer.records() {
         writeln!(csv, "{}", r.csv_row())?;
@@ -55,14 +77,27 @@ pub fn write_run(out: &Path, trainer: &Trainer) -> Result<()> {
 /// evenly spaced over the frames of `scenes` that no pair of the pools
 /// uses, into `dir` as `SSSSSS_FFFFFF_{rgb,descriptors,descriptors_masked}.png`;
 /// nothing (not even `dir`) when `n` is 0 or D is not 3.
-pub fn write_previews(dir: &Path, sampler: &PoolSampler, trainer: &Trainer, scenes: &[u64], n: usize) -> Result<()> {
+pub fn write_previews(
+    dir: &Path,
+    sampler: &PoolSampler,
+    trainer: &Trainer,
+    scenes: &[u64],
+    n: usize,
+) -> Result<()> {
     if n == 0 || trainer.config().network.descriptor_dim != 3 {
         return Ok(());
     }
-    let used: BTreeSet<(u64, usize)> = sampler.pools().pools.values().flatten().flat_map(|x| [(x.scene_a, x.frame_a), (x.scene_b, x.frame_b)]).collect();
+    let used: BTreeSet<(u64, usize)> = sampler
+        .pools()
+        .pools
+        .values()
+        .flatten()
+        .flat_map(|x| [(x.scene_a, x.frame_a), (x.scene_b, x.frame_b)])
+        .collect();
     let mut candidates = Vec::new();
     for &scene in scenes {
-        candidates.extend((0..sampler.frames(scene)?).map(|f| (scene, f)).filter(|x| !used.contains(x)));
+        candidates
+            .extend((0..sampler.frames(scene)?).map(|f| (scene, f)).filter(|x| !used.contains(x)));
     }
     std::fs::create_dir_all(dir)?;
     for k in 0..n.min(candidates.len()) {
@@ -72,7 +107,10 @@ pub fn write_previews(dir: &Path, sampler: &PoolSampler, trainer: &Trainer, scen
         let stem = format!("{scene:06}_{frame:06}");
         write_png(&dir.join(format!("{stem}_rgb.png")), &rgb)?;
         write_png(&dir.join(format!("{stem}_descriptors.png")), &descriptor_rgb(&d, None)?)?;
-        write_png(&dir.join(format!("{stem}_descriptors_masked.png")), &descriptor_rgb(&d, Some(&mask))?)?;
+        write_png(
+            &dir.join(format!("{stem}_descriptors_masked.png")),
+            &descriptor_rgb(&d, Some(&mask))?,
+        )?;
     }
     Ok(())
 }

@@ -8,7 +8,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use don_dataset::correspond::{Match, NonMatchParams, NonMatchSet, PixelSet, Regions, sample_non_matches};
+use don_dataset::correspond::{
+    Match, NonMatchParams, NonMatchSet, PixelSet, Regions, sample_non_matches,
+};
 use don_dataset::layering::{layer_masks, paste};
 use don_dataset::pools::{Pools, match_file, read_matches, read_pools};
 use don_dataset::rng::SplitMix64;
@@ -45,7 +47,12 @@ pub struct PoolSampler {
 }
 
 impl PoolSampler {
-    pub fn new(pool_dir: PathBuf, scans: PathBuf, masks: PathBuf, cfg: PoolSamplerConfig) -> Result<PoolSampler> {
+    pub fn new(
+        pool_dir: PathBuf,
+        scans: PathBuf,
+        masks: PathBuf,
+        cfg: PoolSamplerConfig,
+    ) -> Result<PoolSampler> {
         Ok(PoolSampler { pools: read_pools(&pool_dir)?, pool_dir, scans, masks, cfg })
     }
     pub fn pools(&self) -> &Pools {
@@ -85,12 +92,21 @@ fn pixel_pairs(a: Vec<u32>, b: Vec<u32>) -> PixelPairs {
 
 impl PairSampler for PoolSampler {
     fn sample(&mut self, comparison: Comparison, rng: &mut ChaCha8Rng) -> Result<PairSample> {
-        let pool = self.pools.pools.get(&comparison).ok_or_else(|| anyhow::anyhow!("the sample stage built no pool of {comparison}"))?;
+        let pool = self
+            .pools
+            .pools
+            .get(&comparison)
+            .ok_or_else(|| anyhow::anyhow!("the sample stage built no pool of {comparison}"))?;
         anyhow::ensure!(!pool.is_empty(), "the pool of {comparison} is empty");
         let mut r = SplitMix64::new(rng.next_u64());
         // Pairs without matches are skipped for types with matches (a few tries).
         let mut idx = r.below(pool.len());
-        let masks = |i: usize| -> Result<_> { Ok((self.scan_mask(pool[i].scene_a, pool[i].frame_a)?, self.scan_mask(pool[i].scene_b, pool[i].frame_b)?)) };
+        let masks = |i: usize| -> Result<_> {
+            Ok((
+                self.scan_mask(pool[i].scene_a, pool[i].frame_a)?,
+                self.scan_mask(pool[i].scene_b, pool[i].frame_b)?,
+            ))
+        };
         let (mut ma, mut mb) = if comparison.has_matches() {
             for _ in 0..32 {
                 if pool[idx].matches > 0 {
@@ -105,7 +121,8 @@ impl PairSampler for PoolSampler {
             let mut tries = 0;
             loop {
                 let (ma, mb) = masks(idx)?;
-                if tries == 32 || (ma.data.iter().any(|&m| m > 0) && mb.data.iter().any(|&m| m > 0)) {
+                if tries == 32 || (ma.data.iter().any(|&m| m > 0) && mb.data.iter().any(|&m| m > 0))
+                {
                     break (ma, mb);
                 }
                 tries += 1;
@@ -113,17 +130,22 @@ impl PairSampler for PoolSampler {
             }
         };
         let pair = &pool[idx];
-        let (mut ia, mut ib) = (self.scan_rgb(pair.scene_a, pair.frame_a)?, self.scan_rgb(pair.scene_b, pair.frame_b)?);
+        let (mut ia, mut ib) = (
+            self.scan_rgb(pair.scene_a, pair.frame_a)?,
+            self.scan_rgb(pair.scene_b, pair.frame_b)?,
+        );
         if let Some(o) = &pair.overlay {
             // Synthetic multi-object: the overlay's object pasted on top; the match file is of the layered images.
-            let (oa, ob) = (self.scan_mask(o.scene, o.frame_a)?, self.scan_mask(o.scene, o.frame_b)?);
+            let (oa, ob) =
+                (self.scan_mask(o.scene, o.frame_a)?, self.scan_mask(o.scene, o.frame_b)?);
             paste(&mut ia.data, &self.scan_rgb(o.scene, o.frame_a)?.data, &oa);
             paste(&mut ib.data, &self.scan_rgb(o.scene, o.frame_b)?.data, &ob);
             (ma, mb) = (layer_masks(&ma, &oa), layer_masks(&mb, &ob));
         }
         let mut corr = Correspondences::default();
         if comparison.has_matches() {
-            let mut matches: Vec<Match> = read_matches(&self.pool_dir.join(match_file(comparison, idx)))?;
+            let mut matches: Vec<Match> =
+                read_matches(&self.pool_dir.join(match_file(comparison, idx)))?;
             // A seeded partial shuffle keeps at most max_matches.
             let keep = self.cfg.max_matches.min(matches.len());
             for i in 0..keep {
@@ -132,27 +154,52 @@ impl PairSampler for PoolSampler {
             }
             matches.truncate(keep);
             let regions = Regions::from_mask(&mb);
-            let nm = sample_non_matches(&matches, &regions, &NonMatchParams { per_match: self.cfg.non_matches_per_match, ..NonMatchParams::default() }, &mut r);
+            let nm = sample_non_matches(
+                &matches,
+                &regions,
+                &NonMatchParams {
+                    per_match: self.cfg.non_matches_per_match,
+                    ..NonMatchParams::default()
+                },
+                &mut r,
+            );
             // Non-matches drawn per match keep A implied (the loss broadcasts it).
             let non_matches = |set: NonMatchSet| -> PixelPairs {
                 let b: Vec<i64> = set.b.iter().map(|&x| i64::from(x)).collect();
                 match set.a {
-                    None => PixelPairs::shared(matches.iter().map(|m| i64::from(m.a)).collect(), b, set.per_match),
+                    None => PixelPairs::shared(
+                        matches.iter().map(|m| i64::from(m.a)).collect(),
+                        b,
+                        set.per_match,
+                    ),
                     Some(a) => PixelPairs::new(a.into_iter().map(i64::from).collect(), b),
                 }
             };
             corr.masked_non_matches = non_matches(nm.object);
             corr.background_non_matches = non_matches(nm.background);
-            corr.matches = pixel_pairs(matches.iter().map(|m| m.a).collect(), matches.iter().map(|m| m.b).collect());
+            corr.matches = pixel_pairs(
+                matches.iter().map(|m| m.a).collect(),
+                matches.iter().map(|m| m.b).collect(),
+            );
         } else {
             // Across scenes or objects: pixel pairs between the two masks, every one a non-match.
-            let (sa, sb) = (PixelSet::from_mask(&ma, |m| m > 0), PixelSet::from_mask(&mb, |m| m > 0));
-            anyhow::ensure!(!sa.is_empty() && !sb.is_empty(), "32 draws of {comparison} pairs all had a frame with an empty mask (no object in view)");
+            let (sa, sb) =
+                (PixelSet::from_mask(&ma, |m| m > 0), PixelSet::from_mask(&mb, |m| m > 0));
+            anyhow::ensure!(
+                !sa.is_empty() && !sb.is_empty(),
+                "32 draws of {comparison} pairs all had a frame with an empty mask (no object in view)"
+            );
             let n = self.cfg.blind_non_matches;
             let a = (0..n).map(|_| sa.get(r.below(sa.len())).index).collect();
             let b = (0..n).map(|_| sb.get(r.below(sb.len())).index).collect();
             corr.blind_non_matches = pixel_pairs(a, b);
         }
-        Ok(PairSample { image_a: learn_rgb(ia)?, image_b: learn_rgb(ib)?, mask_a: Some(learn_mask(&ma)?), mask_b: Some(learn_mask(&mb)?), correspondences: corr })
+        Ok(PairSample {
+            image_a: learn_rgb(ia)?,
+            image_b: learn_rgb(ib)?,
+            mask_a: Some(learn_mask(&ma)?),
+            mask_b: Some(learn_mask(&mb)?),
+            correspondences: corr,
+        })
     }
 }

@@ -24,7 +24,8 @@ impl Texture {
     /// `cell` pixels), mask an ellipse around the centre.
     fn random(w: usize, h: usize, cell: usize, rng: &mut ChaCha8Rng) -> Texture {
         let (gw, gh) = (w / cell + 2, h / cell + 2);
-        let grid: Vec<[f64; 3]> = (0..gw * gh).map(|_| [0; 3].map(|_| rng.random::<f64>() * 255.0)).collect();
+        let grid: Vec<[f64; 3]> =
+            (0..gw * gh).map(|_| [0; 3].map(|_| rng.random::<f64>() * 255.0)).collect();
         let mut rgb = Vec::with_capacity(w * h * 3);
         let mut mask = Vec::with_capacity(w * h);
         for y in 0..h {
@@ -38,7 +39,10 @@ impl Texture {
                     let bot = g(ix, iy + 1)[c] * (1.0 - tx) + g(ix + 1, iy + 1)[c] * tx;
                     rgb.push((top * (1.0 - ty) + bot * ty).round() as u8);
                 }
-                let (ex, ey) = ((x as f64 - w as f64 / 2.0) / (w as f64 / 3.0), (y as f64 - h as f64 / 2.0) / (h as f64 / 3.0));
+                let (ex, ey) = (
+                    (x as f64 - w as f64 / 2.0) / (w as f64 / 3.0),
+                    (y as f64 - h as f64 / 2.0) / (h as f64 / 3.0),
+                );
                 mask.push(ex * ex + ey * ey < 1.0);
             }
         }
@@ -179,7 +183,13 @@ impl PairSampler for ShiftedTextureSampler {
                 (0..n).map(|_| Self::pick(&on_b, rng)).collect(),
             );
         }
-        Ok(PairSample { image_a, image_b, mask_a: Some(mask_a), mask_b: Some(mask_b), correspondences: c })
+        Ok(PairSample {
+            image_a,
+            image_b,
+            mask_a: Some(mask_a),
+            mask_b: Some(mask_b),
+            correspondences: c,
+        })
     }
 }
 
@@ -199,12 +209,17 @@ mod tests {
         let px = |im: &RgbImage, i: i64| im.pixel(i as usize % 40, i as usize / 40);
         for (&a, &b) in c.matches.a.iter().zip(&c.matches.b) {
             assert_eq!(px(&p.image_a, a), px(&p.image_b, b));
-            assert!(p.mask_a.as_ref().unwrap().data[a as usize] && p.mask_b.as_ref().unwrap().data[b as usize]);
+            assert!(
+                p.mask_a.as_ref().unwrap().data[a as usize]
+                    && p.mask_b.as_ref().unwrap().data[b as usize]
+            );
         }
         for &b in &c.background_non_matches.b {
             assert!(!p.mask_b.as_ref().unwrap().data[b as usize]);
         }
         let d = s.sample(Comparison::DifferentObject, &mut rng).unwrap();
-        assert!(d.correspondences.matches.is_empty() && !d.correspondences.blind_non_matches.is_empty());
+        assert!(
+            d.correspondences.matches.is_empty() && !d.correspondences.blind_non_matches.is_empty()
+        );
     }
 }

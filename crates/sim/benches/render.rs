@@ -38,7 +38,14 @@ fn main() -> anyhow::Result<()> {
             ren.render(&mut world.data, &p, &k, seg, &mut frame)?;
         }
         let dt = t.elapsed().as_secs_f64();
-        println!("{label} at {}x{}: {:.1} frames/s ({} frames, {:.2} s)", spec.width, spec.height, traj.frames.len() as f64 / dt, traj.frames.len(), dt);
+        println!(
+            "{label} at {}x{}: {:.1} frames/s ({} frames, {:.2} s)",
+            spec.width,
+            spec.height,
+            traj.frames.len() as f64 / dt,
+            traj.frames.len(),
+            dt
+        );
     }
     // sensor model and PNG encoding of one frame, alone
     let sensor = don_sim::sensor::SensorModel::carmine(0.35, 1.4, true);
@@ -47,7 +54,12 @@ fn main() -> anyhow::Result<()> {
     for i in 0..20 {
         sensor.apply(&frame.depth, &frame.rgb, &k, i, &mut mm);
     }
-    println!("sensor model at {}x{}: {:.1} ms/frame", spec.width, spec.height, t.elapsed().as_secs_f64() * 1e3 / 20.0);
+    println!(
+        "sensor model at {}x{}: {:.1} ms/frame",
+        spec.width,
+        spec.height,
+        t.elapsed().as_secs_f64() * 1e3 / 20.0
+    );
     let dir = std::env::temp_dir().join(format!("don-sim-bench-png-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let t = Instant::now();
@@ -55,7 +67,10 @@ fn main() -> anyhow::Result<()> {
         don_sim::output::write_rgb8(&dir.join("a.png"), spec.width, spec.height, &frame.rgb)?;
         don_sim::output::write_gray16(&dir.join("b.png"), spec.width, spec.height, &mm)?;
     }
-    println!("PNG encode+write RGB8 + gray16: {:.1} ms per pair", t.elapsed().as_secs_f64() * 1e3 / 10.0);
+    println!(
+        "PNG encode+write RGB8 + gray16: {:.1} ms per pair",
+        t.elapsed().as_secs_f64() * 1e3 / 10.0
+    );
     let _ = std::fs::remove_dir_all(&dir);
     drop(ren);
 
@@ -68,15 +83,29 @@ fn main() -> anyhow::Result<()> {
     let bytes: u64 = walk(&dir);
     println!(
         "full scene ({} frames at {}x{}, {} objects, noise on): {:.2} s wall = {:.1} frames/s; {:.0} MB written; waypoints {}/{} reached",
-        s.frames, full.width, full.height, s.objects.len(), dt, s.frames as f64 / dt, bytes as f64 / 1e6, s.waypoints_reached, s.waypoints_planned
+        s.frames,
+        full.width,
+        full.height,
+        s.objects.len(),
+        dt,
+        s.frames as f64 / dt,
+        bytes as f64 / 1e6,
+        s.waypoints_reached,
+        s.waypoints_planned
     );
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
 }
 
 fn walk(d: &std::path::Path) -> u64 {
-    std::fs::read_dir(d).map(|it| it.flatten().map(|e| {
-        let p = e.path();
-        if p.is_dir() { walk(&p) } else { e.metadata().map(|m| m.len()).unwrap_or(0) }
-    }).sum()).unwrap_or(0)
+    std::fs::read_dir(d)
+        .map(|it| {
+            it.flatten()
+                .map(|e| {
+                    let p = e.path();
+                    if p.is_dir() { walk(&p) } else { e.metadata().map(|m| m.len()).unwrap_or(0) }
+                })
+                .sum()
+        })
+        .unwrap_or(0)
 }

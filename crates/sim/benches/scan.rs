@@ -16,7 +16,11 @@ use std::time::Instant;
 /// The scene `collect` declares by default (its params, not the sim's defaults); `v1`: as
 /// collect v1 declared it.
 fn collect_default(objects: &[&str], seed: u64, v1: bool) -> ScanSpec {
-    let v1 = if v1 { ScanSpec { variation: Variation::None, keep_in_view: false, ..Default::default() } } else { ScanSpec::default() };
+    let v1 = if v1 {
+        ScanSpec { variation: Variation::None, keep_in_view: false, ..Default::default() }
+    } else {
+        ScanSpec::default()
+    };
     ScanSpec {
         objects: objects.iter().map(|s| s.to_string()).collect(),
         frames: 120,
@@ -74,10 +78,18 @@ fn main() -> anyhow::Result<()> {
     match what {
         "coverage" => {
             let n = n.unwrap_or(20);
-            println!("view coverage{}: frames with object pixels / 120, {n} scenes per class, 320x240, collect's default ranges", if v1 { " of v1 scenes" } else { "" });
-            println!("{:<12} {:>6} {:>6} {:>6} {:>6} {:>6} {:>9} {:>10}", "class", "min", "p10", "median", "mean", "max", "≥95 %", "waypoints");
+            println!(
+                "view coverage{}: frames with object pixels / 120, {n} scenes per class, 320x240, collect's default ranges",
+                if v1 { " of v1 scenes" } else { "" }
+            );
+            println!(
+                "{:<12} {:>6} {:>6} {:>6} {:>6} {:>6} {:>9} {:>10}",
+                "class", "min", "p10", "median", "mean", "max", "≥95 %", "waypoints"
+            );
             let mut all = Vec::new();
-            for (class, names) in CLASSES.into_iter().filter(|(c, _)| only.as_deref().is_none_or(|o| o == *c)) {
+            for (class, names) in
+                CLASSES.into_iter().filter(|(c, _)| only.as_deref().is_none_or(|o| o == *c))
+            {
                 let mut cov = Vec::new();
                 let mut wp = 0;
                 for i in 0..n {
@@ -101,11 +113,19 @@ fn main() -> anyhow::Result<()> {
                 );
             }
             all.sort_by(f64::total_cmp);
-            println!("all: min {:.3}, p10 {:.3}, median {:.3}, {} of {} scenes ≥ 0.95", all[0], quantile(&all, 0.1), quantile(&all, 0.5), all.iter().filter(|&&c| c >= 0.95).count(), all.len());
+            println!(
+                "all: min {:.3}, p10 {:.3}, median {:.3}, {} of {} scenes ≥ 0.95",
+                all[0],
+                quantile(&all, 0.1),
+                quantile(&all, 0.5),
+                all.iter().filter(|&&c| c >= 0.95).count(),
+                all.len()
+            );
         }
         "time" => {
             let n = n.unwrap_or(4);
-            let dir = std::env::temp_dir().join(format!("don-sim-bench-scan-{}", std::process::id()));
+            let dir =
+                std::env::temp_dir().join(format!("don-sim-bench-scan-{}", std::process::id()));
             let mut times = [Vec::new(), Vec::new()];
             for i in 0..n {
                 // alternate which goes first, so a drifting load hits both alike
@@ -115,14 +135,25 @@ fn main() -> anyhow::Result<()> {
                     let t = Instant::now();
                     let s = scan_scene(&spec, &dir, &mut |_, _| {})?;
                     let dt = t.elapsed().as_secs_f64();
-                    println!("scene {i} {}: {dt:.2} s ({} frames, {}/{} waypoints)", ["v1 ", "now"][k], s.frames, s.waypoints_reached, s.waypoints_planned);
+                    println!(
+                        "scene {i} {}: {dt:.2} s ({} frames, {}/{} waypoints)",
+                        ["v1 ", "now"][k],
+                        s.frames,
+                        s.waypoints_reached,
+                        s.waypoints_planned
+                    );
                     times[k].push(dt);
                 }
             }
             let _ = std::fs::remove_dir_all(&dir);
             for (k, t) in times.iter_mut().enumerate() {
                 t.sort_by(f64::total_cmp);
-                println!("120-frame 320x240 caterpillar scan, {}: median {:.2} s, min {:.2} s over {n} scenes", ["v1 ", "now"][k], quantile(t, 0.5), t[0]);
+                println!(
+                    "120-frame 320x240 caterpillar scan, {}: median {:.2} s, min {:.2} s over {n} scenes",
+                    ["v1 ", "now"][k],
+                    quantile(t, 0.5),
+                    t[0]
+                );
             }
         }
         other => anyhow::bail!("unknown mode {other:?}: coverage or time"),

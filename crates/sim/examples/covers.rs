@@ -12,7 +12,8 @@ fn main() -> anyhow::Result<()> {
     for k in 0..COVERS {
         let tex = Cover::catalogue(k).image();
         let (ox, oy) = (pad + (k % cols) * (tile + pad), pad + (k / cols) * (tile + pad));
-        let frame: [u8; 3] = if Split::of_entry(k) == Split::Heldout { [220, 40, 40] } else { [40, 200, 60] };
+        let frame: [u8; 3] =
+            if Split::of_entry(k) == Split::Heldout { [220, 40, 40] } else { [40, 200, 60] };
         for y in 0..tile {
             for x in 0..tile {
                 let edge = x < 3 || y < 3 || x >= tile - 3 || y >= tile - 3;

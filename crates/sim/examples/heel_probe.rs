@@ -17,7 +17,15 @@ fn main() -> anyhow::Result<()> {
     let inset: f64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(0.012);
     let kp = args.get(5).cloned().unwrap_or_else(|| "heel".into());
     for i in first..first + n {
-        let spec = don_sim::ScanSpec { objects: vec![object.clone()], width: 320, height: 240, seed: i * 7919, scene_index: i, variation_split: don_sim::Split::of_scene(i), ..Default::default() };
+        let spec = don_sim::ScanSpec {
+            objects: vec![object.clone()],
+            width: 320,
+            height: 240,
+            seed: i * 7919,
+            scene_index: i,
+            variation_split: don_sim::Split::of_scene(i),
+            ..Default::default()
+        };
         let mut trial = TrialWorld::new(&spec)?;
         let (p, nrm, _) = trial.world.keypoint_in_world(0, &kp).unwrap();
         let pose = trial.world.link_poses()[0];
@@ -29,11 +37,23 @@ fn main() -> anyhow::Result<()> {
         let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, a]));
         let c = p - nh * inset;
         let z = c.z.max(don_sim::hand::PAD_HALF[2] + 0.004);
-        let tcp = Isometry3::from_parts(Translation3::new(c.x, c.y, z), UnitQuaternion::from_rotation_matrix(&r));
+        let tcp = Isometry3::from_parts(
+            Translation3::new(c.x, c.y, z),
+            UnitQuaternion::from_rotation_matrix(&r),
+        );
         let out = trial.world.execute_grasp(&tcp, 0.10, 1);
         println!(
             "scene {i}: {kp} at {:.3?} normal {:.2?} up {:.2?}: pinched {} width {:.3} rise {:.3} held {} pads {:.3?} moved close {:.3} lift {:.3}",
-            p.as_slice(), nrm.as_slice(), up.as_slice(), out.pinched, out.closed_width_m, out.rise_m, out.held, out.pad_distance_to(&[p.x, p.y, p.z]), out.close_shift_m, out.lift_slip_m
+            p.as_slice(),
+            nrm.as_slice(),
+            up.as_slice(),
+            out.pinched,
+            out.closed_width_m,
+            out.rise_m,
+            out.held,
+            out.pad_distance_to(&[p.x, p.y, p.z]),
+            out.close_shift_m,
+            out.lift_slip_m
         );
     }
     Ok(())

@@ -87,7 +87,10 @@ const CELL_ARMATURE: f64 = 0.02;
 pub fn pad_cell() -> ([f64; 3], f64) {
     let w = 2.0 * PAD_HALF[1] / PAD_CELLS[0] as f64;
     let l = 2.0 * PAD_HALF[2] / PAD_CELLS[1] as f64;
-    ([PAD_RUBBER_M / 2.0, (w - CELL_GAP_M) / 2.0, (l - CELL_GAP_M) / 2.0], PAD_MODULUS_PA * w * l / PAD_RUBBER_M)
+    (
+        [PAD_RUBBER_M / 2.0, (w - CELL_GAP_M) / 2.0, (l - CELL_GAP_M) / 2.0],
+        PAD_MODULUS_PA * w * l / PAD_RUBBER_M,
+    )
 }
 
 /// The centres (y, z) of a pad's cells in its finger's frame, row by row along the length.
@@ -95,7 +98,11 @@ pub fn pad_cell_centres() -> Vec<[f64; 2]> {
     let w = 2.0 * PAD_HALF[1] / PAD_CELLS[0] as f64;
     let l = 2.0 * PAD_HALF[2] / PAD_CELLS[1] as f64;
     (0..PAD_CELLS[1])
-        .flat_map(|j| (0..PAD_CELLS[0]).map(move |i| [-PAD_HALF[1] + (i as f64 + 0.5) * w, -PAD_HALF[2] + (j as f64 + 0.5) * l]))
+        .flat_map(|j| {
+            (0..PAD_CELLS[0]).map(move |i| {
+                [-PAD_HALF[1] + (i as f64 + 0.5) * w, -PAD_HALF[2] + (j as f64 + 0.5) * l]
+            })
+        })
         .collect()
 }
 
@@ -130,7 +137,9 @@ pub struct HandIds {
 
 impl HandIds {
     pub(crate) fn find(model: &MjModel, kind: Hand) -> anyhow::Result<HandIds> {
-        let id = |t: MjtObjBase, n: &str| model.name_to_id(t, n).ok_or_else(|| anyhow::anyhow!("model has no {n}"));
+        let id = |t: MjtObjBase, n: &str| {
+            model.name_to_id(t, n).ok_or_else(|| anyhow::anyhow!("model has no {n}"))
+        };
         let target = id(MjtObjBase::mjOBJ_BODY, "hand_target")?;
         let mocap = model.body_mocapid()[target];
         anyhow::ensure!(mocap >= 0, "the hand's target is not a mocap body");
@@ -154,7 +163,11 @@ impl HandIds {
             ids.pads[k].push(id(MjtObjBase::mjOBJ_GEOM, &format!("hand_pad_{side}"))?);
             for c in 0..if kind == Hand::Compliant { pad_cell_centres().len() } else { 0 } {
                 ids.pads[k].push(id(MjtObjBase::mjOBJ_GEOM, &format!("hand_cell_{side}_{c}"))?);
-                ids.cell_qpos[k].push(model.jnt_qposadr()[id(MjtObjBase::mjOBJ_JOINT, &format!("hand_cell_{side}_{c}"))?] as usize);
+                ids.cell_qpos[k].push(
+                    model.jnt_qposadr()
+                        [id(MjtObjBase::mjOBJ_JOINT, &format!("hand_cell_{side}_{c}"))?]
+                        as usize,
+                );
             }
         }
         Ok(ids)
@@ -180,7 +193,12 @@ pub(crate) fn body_mjcf(kind: Hand) -> String {
          <inertial pos=\"0 0 {:.4}\" mass=\"1.0\" diaginertia=\"0.002 0.002 0.002\"/>",
         -PAD_HALF[2] - PALM_HALF[2]
     );
-    s.push_str(&hand_geom("hand_palm", PALM_HALF, [0.0, 0.0, -PAD_HALF[2] - PALM_HALF[2]], "0.3 0.3 0.32 1"));
+    s.push_str(&hand_geom(
+        "hand_palm",
+        PALM_HALF,
+        [0.0, 0.0, -PAD_HALF[2] - PALM_HALF[2]],
+        "0.3 0.3 0.32 1",
+    ));
     s.push('\n');
     let (cell, stiffness) = pad_cell();
     let rubber = if kind == Hand::Compliant { PAD_RUBBER_M } else { 0.0 };
@@ -191,13 +209,20 @@ pub(crate) fn body_mjcf(kind: Hand) -> String {
             "<body name=\"hand_finger_{side}\" gravcomp=\"1\">\n\
              <joint name=\"hand_{side}\" type=\"slide\" axis=\"{sign} 0 0\" range=\"0 {STROKE}\" damping=\"12\" armature=\"0.001\"/>\n\
              <inertial pos=\"{x:.4} 0 0\" mass=\"0.05\" diaginertia=\"1e-5 1e-5 1e-5\"/>\n{}",
-            hand_geom(&format!("hand_pad_{side}"), backing, [sign * (rubber + backing[0]), 0.0, 0.0], "0.2 0.2 0.22 1"),
+            hand_geom(
+                &format!("hand_pad_{side}"),
+                backing,
+                [sign * (rubber + backing[0]), 0.0, 0.0],
+                "0.2 0.2 0.22 1"
+            ),
             x = sign * PAD_HALF[0],
         );
         // the rubber: cells whose inner faces rest at x = 0 (the pad's face), each pressed back
         // along the closing axis against its spring; contype 2 with conaffinity 0 touches
         // objects and the table (conaffinity 3), never another cell, the fingers or the arm
-        for (c, [y, z]) in pad_cell_centres().into_iter().enumerate().filter(|_| kind == Hand::Compliant) {
+        for (c, [y, z]) in
+            pad_cell_centres().into_iter().enumerate().filter(|_| kind == Hand::Compliant)
+        {
             let _ = writeln!(
                 s,
                 "<body name=\"hand_cell_{side}_{c}\" pos=\"{:.5} {y:.5} {z:.5}\" gravcomp=\"1\">\n\
@@ -278,7 +303,10 @@ impl GraspOutcome {
     pub fn pad_distance_to(&self, target: &[f64; 3]) -> [f64; 2] {
         let n = Vector3::from(self.closing_axis).normalize();
         let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-        let (e1, e2) = { let a = n.cross(&helper).normalize(); (a, n.cross(&a)) };
+        let (e1, e2) = {
+            let a = n.cross(&helper).normalize();
+            (a, n.cross(&a))
+        };
         let t = Vector3::from(*target);
         let mut best = [f64::INFINITY; 2];
         for (k, pad) in self.pad_contacts.iter().enumerate() {
@@ -287,7 +315,8 @@ impl GraspOutcome {
             }
             let pts: Vec<Vector3<f64>> = pad.iter().map(|p| Vector3::from(*p)).collect();
             let mean = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
-            let flat: Vec<[f64; 2]> = pts.iter().map(|p| [(p - mean).dot(&e1), (p - mean).dot(&e2)]).collect();
+            let flat: Vec<[f64; 2]> =
+                pts.iter().map(|p| [(p - mean).dot(&e1), (p - mean).dot(&e2)]).collect();
             let q = [(t - mean).dot(&e1), (t - mean).dot(&e2)];
             let along = (t - mean).dot(&n);
             best[k] = polygon_distance(&convex_hull(flat), q).hypot(along);
@@ -303,13 +332,18 @@ fn convex_hull(mut p: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
     if p.len() < 3 {
         return p;
     }
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
     let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
     for pass in 0..2 {
         let start = hull.len();
-        let points: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 { Box::new(p.iter()) } else { Box::new(p.iter().rev()) };
+        let points: Box<dyn Iterator<Item = &[f64; 2]>> =
+            if pass == 0 { Box::new(p.iter()) } else { Box::new(p.iter().rev()) };
         for &x in points {
-            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], x) <= 0.0 {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], x) <= 0.0
+            {
                 hull.pop();
             }
             hull.push(x);
@@ -324,18 +358,27 @@ fn polygon_distance(poly: &[[f64; 2]], q: [f64; 2]) -> f64 {
     let seg = |a: [f64; 2], b: [f64; 2]| {
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let len2 = dx * dx + dy * dy;
-        let s = if len2 > 0.0 { (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        let s = if len2 > 0.0 {
+            (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         (q[0] - a[0] - s * dx).hypot(q[1] - a[1] - s * dy)
     };
     let n = poly.len();
     if n == 1 {
         return seg(poly[0], poly[0]);
     }
-    let inside = n >= 3 && (0..n).all(|i| {
-        let (a, b) = (poly[i], poly[(i + 1) % n]);
-        (b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0]) >= 0.0
-    });
-    if inside { 0.0 } else { (0..n).map(|i| seg(poly[i], poly[(i + 1) % n])).fold(f64::INFINITY, f64::min) }
+    let inside = n >= 3
+        && (0..n).all(|i| {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            (b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0]) >= 0.0
+        });
+    if inside {
+        0.0
+    } else {
+        (0..n).map(|i| seg(poly[i], poly[(i + 1) % n])).fold(f64::INFINITY, f64::min)
+    }
 }
 
 #[cfg(test)]
@@ -357,9 +400,14 @@ mod tests {
              <default><geom solref=\"0.004 1\" solimp=\"0.95 0.99 0.001\"/></default><worldbody>{}\
              <geom type=\"cylinder\" size=\"{r} 0.02\" pos=\"{} {} {}\" zaxis=\"0 1 0\" contype=\"1\" conaffinity=\"3\"/>\
              </worldbody>{}</mujoco>",
-            body_mjcf(Hand::Compliant), p[0], p[1], p[2], extra_mjcf(Hand::Compliant)
+            body_mjcf(Hand::Compliant),
+            p[0],
+            p[1],
+            p[2],
+            extra_mjcf(Hand::Compliant)
         );
-        let model = std::sync::Arc::new(MjModel::from_xml_string(&xml).expect("the pad test's model"));
+        let model =
+            std::sync::Arc::new(MjModel::from_xml_string(&xml).expect("the pad test's model"));
         let h = HandIds::find(&model, Hand::Compliant).unwrap();
         let mut data = MjData::new(model.clone());
         for k in 0..2 {
@@ -377,7 +425,8 @@ mod tests {
         };
         for pad in 0..2 {
             let force = data.actuator_force()[h.actuators[pad]].abs();
-            let carried = |d0: f64| centres.iter().map(|c| k * (d0 - sag(c[1])).max(0.0)).sum::<f64>();
+            let carried =
+                |d0: f64| centres.iter().map(|c| k * (d0 - sag(c[1])).max(0.0)).sum::<f64>();
             let (mut lo, mut hi) = (0.0, CELL_TRAVEL_M);
             for _ in 0..60 {
                 let mid = (lo + hi) / 2.0;
@@ -390,13 +439,19 @@ mod tests {
                 assert!(
                     (measured - expected).abs() < 0.15 * d0,
                     "pad {pad} cell {c} (z {:.1} mm): sank {:.3} mm, its stiffness predicts {:.3} mm (force {force:.1} N, d0 {:.3} mm)",
-                    z * 1e3, measured * 1e3, expected * 1e3, d0 * 1e3
+                    z * 1e3,
+                    measured * 1e3,
+                    expected * 1e3,
+                    d0 * 1e3
                 );
             }
             // the curvature must show: some cells pressed less than d0, some not at all
             let partly = centres.iter().filter(|c| sag(c[1]) > 0.0 && sag(c[1]) < d0).count();
             let untouched = centres.iter().filter(|c| sag(c[1]) >= d0).count();
-            assert!(d0 > 0.0005 && partly > 0 && untouched > 0, "d0 {d0:.4} m, {partly} cells partly pressed, {untouched} untouched: the test shows no conforming");
+            assert!(
+                d0 > 0.0005 && partly > 0 && untouched > 0,
+                "d0 {d0:.4} m, {partly} cells partly pressed, {untouched} untouched: the test shows no conforming"
+            );
         }
     }
 
@@ -415,9 +470,15 @@ mod tests {
                  <default><geom solref=\"0.004 1\" solimp=\"0.95 0.99 0.001\"/></default><worldbody>{}\
                  <geom type=\"box\" size=\"{} 0.01 0.01\" pos=\"{} {} {}\" contype=\"1\" conaffinity=\"3\"/>\
                  </worldbody>{}</mujoco>",
-                body_mjcf(Hand::Compliant), width / 2.0, p[0], p[1], p[2], extra_mjcf(Hand::Compliant)
+                body_mjcf(Hand::Compliant),
+                width / 2.0,
+                p[0],
+                p[1],
+                p[2],
+                extra_mjcf(Hand::Compliant)
             );
-            let model = std::sync::Arc::new(MjModel::from_xml_string(&xml).expect("the grip test's model"));
+            let model =
+                std::sync::Arc::new(MjModel::from_xml_string(&xml).expect("the grip test's model"));
             let h = HandIds::find(&model, Hand::Compliant).unwrap();
             let mut data = MjData::new(model.clone());
             let open = (width / 2.0 + 0.01).min(STROKE);
@@ -430,7 +491,8 @@ mod tests {
             let ramp = ((open - CLOSE_CMD) / CLOSE_SPEED / dt).ceil() as usize;
             for i in 1..=ramp {
                 for k in 0..2 {
-                    data.ctrl_mut()[h.actuators[k]] = open - (open - CLOSE_CMD) * i as f64 / ramp as f64;
+                    data.ctrl_mut()[h.actuators[k]] =
+                        open - (open - CLOSE_CMD) * i as f64 / ramp as f64;
                 }
                 data.step();
             }
@@ -442,7 +504,11 @@ mod tests {
             }
             for k in 0..2 {
                 let force = data.actuator_force()[h.actuators[k]].abs();
-                assert!((force - FORCE_LIMIT_N).abs() < 0.02 * FORCE_LIMIT_N, "box {:.0} mm wide, finger {k}: pushes {force:.1} N, the limit is {FORCE_LIMIT_N} N", width * 1e3);
+                assert!(
+                    (force - FORCE_LIMIT_N).abs() < 0.02 * FORCE_LIMIT_N,
+                    "box {:.0} mm wide, finger {k}: pushes {force:.1} N, the limit is {FORCE_LIMIT_N} N",
+                    width * 1e3
+                );
             }
         }
     }
@@ -451,15 +517,37 @@ mod tests {
     fn a_pressed_face_counts_its_middle_and_a_point_contact_its_point() {
         // a pad pressing the face x = 0 with contacts at the corners of a 4 × 6 cm patch
         let face = GraspOutcome {
-            pad_contacts: [vec![[0.0, -0.02, -0.03], [0.0, 0.02, -0.03], [0.0, 0.02, 0.03], [0.0, -0.02, 0.03]], vec![]],
+            pad_contacts: [
+                vec![
+                    [0.0, -0.02, -0.03],
+                    [0.0, 0.02, -0.03],
+                    [0.0, 0.02, 0.03],
+                    [0.0, -0.02, 0.03],
+                ],
+                vec![],
+            ],
             closing_axis: [1.0, 0.0, 0.0],
             ..Default::default()
         };
-        assert_eq!(face.distance_to_patch(&[0.0, 0.0, 0.0]), 0.0, "the face's centre is under the pad");
-        assert!((face.distance_to_patch(&[0.0, 0.05, 0.0]) - 0.03).abs() < 1e-12, "3 cm beyond the patch's edge");
-        assert!((face.distance_to_patch(&[0.01, 0.0, 0.0]) - 0.01).abs() < 1e-12, "1 cm in front of the face");
+        assert_eq!(
+            face.distance_to_patch(&[0.0, 0.0, 0.0]),
+            0.0,
+            "the face's centre is under the pad"
+        );
+        assert!(
+            (face.distance_to_patch(&[0.0, 0.05, 0.0]) - 0.03).abs() < 1e-12,
+            "3 cm beyond the patch's edge"
+        );
+        assert!(
+            (face.distance_to_patch(&[0.01, 0.0, 0.0]) - 0.01).abs() < 1e-12,
+            "1 cm in front of the face"
+        );
         // one contact point: the plain distance (3-4-5)
-        let point = GraspOutcome { pad_contacts: [vec![], vec![[0.0, 0.0, 0.0]]], closing_axis: [0.0, 0.0, 1.0], ..Default::default() };
+        let point = GraspOutcome {
+            pad_contacts: [vec![], vec![[0.0, 0.0, 0.0]]],
+            closing_axis: [0.0, 0.0, 1.0],
+            ..Default::default()
+        };
         assert!((point.distance_to_patch(&[0.03, 0.04, 0.0]) - 0.05).abs() < 1e-12);
         assert_eq!(GraspOutcome::default().distance_to_patch(&[0.0; 3]), f64::INFINITY);
     }
@@ -514,7 +602,8 @@ impl World {
         let h = self.hand().clone();
         self.set_hand_pose(tcp);
         let (t, r) = (tcp.translation.vector, tcp.rotation);
-        self.data.qpos_mut()[h.free_qpos..h.free_qpos + 7].copy_from_slice(&[t.x, t.y, t.z, r.w, r.i, r.j, r.k]);
+        self.data.qpos_mut()[h.free_qpos..h.free_qpos + 7]
+            .copy_from_slice(&[t.x, t.y, t.z, r.w, r.i, r.j, r.k]);
         self.data.qvel_mut()[h.free_dof..h.free_dof + 6].fill(0.0);
     }
 
@@ -592,7 +681,14 @@ impl World {
 
     /// The origins of object `object`'s links, in link order.
     fn object_link_positions(&self, object: u16) -> Vec<Vector3<f64>> {
-        self.links.iter().filter(|l| l.object == object).map(|l| l.link).collect::<Vec<_>>().into_iter().map(|k| self.link_position(k)).collect()
+        self.links
+            .iter()
+            .filter(|l| l.object == object)
+            .map(|l| l.link)
+            .collect::<Vec<_>>()
+            .into_iter()
+            .map(|k| self.link_position(k))
+            .collect()
     }
 
     /// The hand's pose now (its free body, which follows the target).
@@ -600,14 +696,21 @@ impl World {
         let q = &self.data.qpos()[self.hand().free_qpos..self.hand().free_qpos + 7];
         Isometry3::from_parts(
             Translation3::new(q[0], q[1], q[2]),
-            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[4], q[5], q[6])),
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                q[3], q[4], q[5], q[6],
+            )),
         )
     }
 
     /// Executes a grasp on object `object` (id from 1): the TCP starts [`APPROACH_M`] back
     /// along its approach axis with the pads `opening_m` apart, moves in to `tcp`, closes with
     /// the force limit, lifts [`LIFT_M`] straight up and holds [`HOLD_S`].
-    pub fn execute_grasp(&mut self, tcp: &Isometry3<f64>, opening_m: f64, object: u16) -> GraspOutcome {
+    pub fn execute_grasp(
+        &mut self,
+        tcp: &Isometry3<f64>,
+        opening_m: f64,
+        object: u16,
+    ) -> GraspOutcome {
         let h = self.hand().clone();
         let open = (opening_m / 2.0).clamp(0.0, STROKE);
         let pre = tcp * Translation3::new(0.0, 0.0, -APPROACH_M);
@@ -618,7 +721,9 @@ impl World {
         }
         self.set_fingers(open);
         self.data.forward();
-        let shift = |a: &[Vector3<f64>], b: &[Vector3<f64>]| a.iter().zip(b).map(|(p, q)| (p - q).norm()).fold(0.0, f64::max);
+        let shift = |a: &[Vector3<f64>], b: &[Vector3<f64>]| {
+            a.iter().zip(b).map(|(p, q)| (p - q).norm()).fold(0.0, f64::max)
+        };
         let start = self.object_link_positions(object);
         self.move_hand(&pre, &pre, 0.05);
         self.move_hand(&pre, tcp, 0.4);
@@ -652,7 +757,10 @@ impl World {
         self.move_hand(&up, &up, HOLD_S);
         self.data.swap_model(plain);
         out.rise_m = self.link_height(link) - z0;
-        out.lift_slip_m = (self.hand_pose().inverse() * nalgebra::Point3::from(self.link_position(link)) - in_hand).norm();
+        out.lift_slip_m = (self.hand_pose().inverse()
+            * nalgebra::Point3::from(self.link_position(link))
+            - in_hand)
+            .norm();
         let after = self.pad_contacts(object);
         out.held = out.pinched && after.iter().all(|c| !c.is_empty()) && out.rise_m >= 0.8 * LIFT_M;
         out
@@ -673,7 +781,12 @@ impl World {
     pub fn hand_target(&self) -> Isometry3<f64> {
         let m = self.hand().mocap;
         let (p, q) = (self.data.mocap_pos()[m], self.data.mocap_quat()[m]);
-        Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])))
+        Isometry3::from_parts(
+            Translation3::new(p[0], p[1], p[2]),
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                q[0], q[1], q[2], q[3],
+            )),
+        )
     }
 
     /// Opens the fingers where the hand is and simulates `seconds` (the object falls free).
@@ -685,7 +798,10 @@ impl World {
 
     /// Sends the hand back to [`PARK`] with open fingers, objects at rest where they are.
     pub fn park_hand(&mut self) {
-        let park = Isometry3::from_parts(Translation3::from(Vector3::from(PARK)), nalgebra::UnitQuaternion::identity());
+        let park = Isometry3::from_parts(
+            Translation3::from(Vector3::from(PARK)),
+            nalgebra::UnitQuaternion::identity(),
+        );
         self.teleport_hand(&park);
         self.set_fingers(STROKE);
         self.data.forward();

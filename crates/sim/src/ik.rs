@@ -24,7 +24,10 @@ pub struct IkSolution {
 }
 
 /// Position and rotation error between the camera pose and `target`.
-pub fn pose_error(pose: &Isometry3<f64>, target: &Isometry3<f64>) -> (SVector<f64, 3>, SVector<f64, 3>) {
+pub fn pose_error(
+    pose: &Isometry3<f64>,
+    target: &Isometry3<f64>,
+) -> (SVector<f64, 3>, SVector<f64, 3>) {
     let ep = target.translation.vector - pose.translation.vector;
     let er: UnitQuaternion<f64> = target.rotation * pose.rotation.inverse();
     (ep, er.scaled_axis())
@@ -38,7 +41,12 @@ fn clamp_limits(q: &mut [f64; 7]) {
 }
 
 /// One DLS descent from `q0`. Leaves the world at the final configuration.
-pub fn descend(world: &mut World, target: &Isometry3<f64>, q0: [f64; 7], max_iter: usize) -> IkSolution {
+pub fn descend(
+    world: &mut World,
+    target: &Isometry3<f64>,
+    q0: [f64; 7],
+    max_iter: usize,
+) -> IkSolution {
     const W_ROT: f64 = 0.3;
     let mut q = q0;
     clamp_limits(&mut q);
@@ -82,7 +90,13 @@ pub fn descend(world: &mut World, target: &Isometry3<f64>, q0: [f64; 7], max_ite
 
 /// Solves for the camera pose `target`, trying `start`, the rest posture and `restarts` random
 /// postures (seeded by `seed`). None when no attempt converges within tolerance.
-pub fn solve(world: &mut World, target: &Isometry3<f64>, start: [f64; 7], restarts: usize, seed: u64) -> Option<IkSolution> {
+pub fn solve(
+    world: &mut World,
+    target: &Isometry3<f64>,
+    start: [f64; 7],
+    restarts: usize,
+    seed: u64,
+) -> Option<IkSolution> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let lim = joint_limits();
     let mut starts = vec![start, Q_REST];
@@ -90,7 +104,11 @@ pub fn solve(world: &mut World, target: &Isometry3<f64>, start: [f64; 7], restar
         // alternate: near the rest posture, anywhere within the limits
         starts.push(std::array::from_fn(|k| {
             let (lo, hi) = lim[k];
-            if r % 2 == 0 { (Q_REST[k] + rng.random_range(-1.2..1.2)).clamp(lo, hi) } else { rng.random_range(lo..hi) }
+            if r % 2 == 0 {
+                (Q_REST[k] + rng.random_range(-1.2..1.2)).clamp(lo, hi)
+            } else {
+                rng.random_range(lo..hi)
+            }
         }));
     }
     for s in starts {

@@ -126,22 +126,38 @@ pub fn validate(spec: &ScanSpec) -> Result<(), SimError> {
         return bad("extrinsic_error", "calibration error magnitudes must be ≥ 0".into());
     }
     if !(spec.depth_min_m > 0.0 && spec.depth_min_m < spec.depth_max_m) {
-        return bad("depth_min_m/depth_max_m", format!("need 0 < min < max, got {} and {}", spec.depth_min_m, spec.depth_max_m));
+        return bad(
+            "depth_min_m/depth_max_m",
+            format!("need 0 < min < max, got {} and {}", spec.depth_min_m, spec.depth_max_m),
+        );
     }
     if spec.depth_max_m > 6.5 {
         return bad("depth_max_m", "at most 6.5 m (uint16 millimetres)".into());
     }
-    if !(spec.camera_distance_min_m > 0.1 && spec.camera_distance_min_m <= spec.camera_distance_max_m) {
+    if !(spec.camera_distance_min_m > 0.1
+        && spec.camera_distance_min_m <= spec.camera_distance_max_m)
+    {
         return bad(
             "camera_distance_min_m/max_m",
-            format!("need 0.1 < min ≤ max, got {} and {}", spec.camera_distance_min_m, spec.camera_distance_max_m),
+            format!(
+                "need 0.1 < min ≤ max, got {} and {}",
+                spec.camera_distance_min_m, spec.camera_distance_max_m
+            ),
         );
     }
-    if !(0.0 <= spec.elevation_min_deg && spec.elevation_min_deg <= spec.elevation_max_deg && spec.elevation_max_deg <= 89.0) {
+    if !(0.0 <= spec.elevation_min_deg
+        && spec.elevation_min_deg <= spec.elevation_max_deg
+        && spec.elevation_max_deg <= 89.0)
+    {
         return bad("elevation_min_deg/max_deg", "need 0 ≤ min ≤ max ≤ 89".into());
     }
-    if !(0.0..=360.0).contains(&spec.azimuth_span_deg) || !(0.0..=180.0).contains(&spec.roll_max_deg) {
-        return bad("azimuth_span_deg/roll_max_deg", "need span in 0..=360 and roll in 0..=180".into());
+    if !(0.0..=360.0).contains(&spec.azimuth_span_deg)
+        || !(0.0..=180.0).contains(&spec.roll_max_deg)
+    {
+        return bad(
+            "azimuth_span_deg/roll_max_deg",
+            "need span in 0..=360 and roll in 0..=180".into(),
+        );
     }
     if !(0.0..=0.3).contains(&spec.placement_radius_m) {
         return bad("placement_radius_m", "need 0..=0.3 m".into());
@@ -165,17 +181,24 @@ pub fn validate(spec: &ScanSpec) -> Result<(), SimError> {
             "workspace_center ({cx:.2}, {cy:.2}) is {horiz:.2} m from the robot base; objects must be ≥ 0.3 m away"
         )));
     }
-    let shoulder = nalgebra::Vector3::new(0.0, 0.0, world::LINK_OFFSETS[0] + world::LINK_OFFSETS[1]);
+    let shoulder =
+        nalgebra::Vector3::new(0.0, 0.0, world::LINK_OFFSETS[0] + world::LINK_OFFSETS[1]);
     let reach: f64 = world::LINK_OFFSETS[2..].iter().sum::<f64>() + 0.1;
     let d = spec.camera_distance_min_m;
     let mut best = f64::INFINITY;
     for ei in 0..=8 {
-        let el = (spec.elevation_min_deg + (spec.elevation_max_deg - spec.elevation_min_deg) * ei as f64 / 8.0).to_radians();
+        let el = (spec.elevation_min_deg
+            + (spec.elevation_max_deg - spec.elevation_min_deg) * ei as f64 / 8.0)
+            .to_radians();
         for ai in 0..=16 {
             let az0 = (-cy).atan2(-cx);
             let span = spec.azimuth_span_deg.to_radians();
             let az = az0 - span / 2.0 + span * ai as f64 / 16.0;
-            let eye = nalgebra::Vector3::new(cx + d * el.cos() * az.cos(), cy + d * el.cos() * az.sin(), 0.05 + d * el.sin());
+            let eye = nalgebra::Vector3::new(
+                cx + d * el.cos() * az.cos(),
+                cy + d * el.cos() * az.sin(),
+                0.05 + d * el.sin(),
+            );
             best = best.min((eye - shoulder).norm());
         }
     }
@@ -224,11 +247,18 @@ pub fn scan_scenes(
                 std::fs::create_dir_all(&d)?;
                 let mut last = 0usize;
                 let summary = scan_scene(s, &d, &mut |n, _| {
-                    let all = done.fetch_add((n - last) as u64, Ordering::Relaxed) + (n - last) as u64;
+                    let all =
+                        done.fetch_add((n - last) as u64, Ordering::Relaxed) + (n - last) as u64;
                     last = n;
                     progress(all, total);
                 })?;
-                println!("scene {:06}: {} frames, {} of {} waypoints reached", s.scene_index, summary.frames, summary.waypoints_reached, summary.waypoints_planned);
+                println!(
+                    "scene {:06}: {} frames, {} of {} waypoints reached",
+                    s.scene_index,
+                    summary.frames,
+                    summary.waypoints_reached,
+                    summary.waypoints_planned
+                );
                 Ok(summary)
             })
             .collect()

@@ -75,7 +75,8 @@ impl Mesh {
         self.faces
             .iter()
             .map(|f| {
-                let (a, b, c) = (self.pos[f[0] as usize], self.pos[f[1] as usize], self.pos[f[2] as usize]);
+                let (a, b, c) =
+                    (self.pos[f[0] as usize], self.pos[f[1] as usize], self.pos[f[2] as usize]);
                 dot(a, cross(b, c)) / 6.0
             })
             .sum()
@@ -115,7 +116,8 @@ impl Mesh {
         };
         let mut acc: HashMap<[i64; 3], [f64; 3]> = HashMap::new();
         for f in &self.faces {
-            let (a, b, c) = (self.pos[f[0] as usize], self.pos[f[1] as usize], self.pos[f[2] as usize]);
+            let (a, b, c) =
+                (self.pos[f[0] as usize], self.pos[f[1] as usize], self.pos[f[2] as usize]);
             let n = cross(sub(b, a), sub(c, a));
             for &k in f {
                 let e = acc.entry(key(self.pos[k as usize])).or_insert([0.0; 3]);

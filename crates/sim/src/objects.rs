@@ -11,7 +11,7 @@
 //! plus a few primitive spheres/capsules (eyes, feet, antennae).
 
 use crate::mesh::{Mesh, box_mesh, ellipsoid, tube};
-use crate::texture::{Image, Noise, Rgb, glyph, hash01, hash_str, hsv, mix, scale, text_line};
+use crate::texture::{Image, Noise, Rgb, glyph, hash_str, hash01, hsv, mix, scale, text_line};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -49,7 +49,8 @@ pub fn library_names() -> Vec<String> {
 
 /// Class of a library name (None when unknown).
 pub fn class_of(name: &str) -> Option<&'static str> {
-    let inst = |p: &str| name.strip_prefix(p).and_then(|n| n.parse::<u32>().ok()).filter(|&i| i < 6);
+    let inst =
+        |p: &str| name.strip_prefix(p).and_then(|n| n.parse::<u32>().ok()).filter(|&i| i < 6);
     if inst("mug_").is_some() {
         Some("mug")
     } else if inst("shoe_").is_some() {
@@ -126,7 +127,13 @@ struct Builder {
 
 impl Builder {
     fn new(key: &str) -> Self {
-        Builder { key: key.to_string(), assets: String::new(), files: Vec::new(), nmesh: 0, nmat: 0 }
+        Builder {
+            key: key.to_string(),
+            assets: String::new(),
+            files: Vec::new(),
+            nmesh: 0,
+            nmat: 0,
+        }
     }
 
     fn mesh(&mut self, m: &Mesh) -> String {
@@ -137,13 +144,20 @@ impl Builder {
     }
 
     /// A textured material; `rgba` multiplies the texture.
-    fn material(&mut self, img: Option<&Image>, rgba: [f64; 4], specular: f64, shininess: f64) -> String {
+    fn material(
+        &mut self,
+        img: Option<&Image>,
+        rgba: [f64; 4],
+        specular: f64,
+        shininess: f64,
+    ) -> String {
         let name = format!("{}_mat{}", self.key, self.nmat);
         self.nmat += 1;
         let tex = if let Some(img) = img {
             let tname = format!("{name}_tex");
             let file = format!("{tname}.png");
-            let _ = writeln!(self.assets, "<texture name=\"{tname}\" type=\"2d\" file=\"{file}\"/>");
+            let _ =
+                writeln!(self.assets, "<texture name=\"{tname}\" type=\"2d\" file=\"{file}\"/>");
             self.files.push((file, img.to_png()));
             format!(" texture=\"{tname}\"")
         } else {
@@ -185,7 +199,8 @@ fn shell_centroid(m: &Mesh) -> [f64; 3] {
     let (mut c, mut total) = ([0.0; 3], 0.0);
     for f in &m.faces {
         let [a, b, d] = f.map(|i| m.pos[i as usize]);
-        let (u, v) = ([b[0] - a[0], b[1] - a[1], b[2] - a[2]], [d[0] - a[0], d[1] - a[1], d[2] - a[2]]);
+        let (u, v) =
+            ([b[0] - a[0], b[1] - a[1], b[2] - a[2]], [d[0] - a[0], d[1] - a[1], d[2] - a[2]]);
         let n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
         let area = 0.5 * (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
         for k in 0..3 {
@@ -198,8 +213,21 @@ fn shell_centroid(m: &Mesh) -> [f64; 3] {
 
 /// A mug's collision pieces (MJCF geoms of class `obj_collision`): the floor, the tapered wall
 /// as 24 staves, the handle as capsules along its centreline.
-fn mug_collision(rb: f64, rt: f64, h: f64, t: f64, tb: f64, tr: f64, centreline: impl Fn(f64) -> [f64; 3]) -> Vec<String> {
-    let mut out = vec![format!("<geom class=\"obj_collision\" type=\"cylinder\" size=\"{:.4} {:.4}\" pos=\"0 0 {:.4}\"/>", rb - 0.001, tb / 2.0, tb / 2.0)];
+fn mug_collision(
+    rb: f64,
+    rt: f64,
+    h: f64,
+    t: f64,
+    tb: f64,
+    tr: f64,
+    centreline: impl Fn(f64) -> [f64; 3],
+) -> Vec<String> {
+    let mut out = vec![format!(
+        "<geom class=\"obj_collision\" type=\"cylinder\" size=\"{:.4} {:.4}\" pos=\"0 0 {:.4}\"/>",
+        rb - 0.001,
+        tb / 2.0,
+        tb / 2.0
+    )];
     let staves = 24;
     let lean = ((rt - rb) / h).atan();
     let (sl, cl) = lean.sin_cos();
@@ -337,7 +365,8 @@ fn mug(i: u32) -> ObjectModel {
     let rt = rb * rng.random_range(0.95..1.15);
     let (t, tb) = (0.0045, 0.008);
     // closed profile: bottom centre → foot → outer wall → rounded rim → inner wall → inner floor
-    let mut pts = vec![(0.0, 0.0), (rb * 0.5, 0.0), (rb - 0.004, 0.0), (rb - 0.001, 0.0012), (rb, 0.004)];
+    let mut pts =
+        vec![(0.0, 0.0), (rb * 0.5, 0.0), (rb - 0.004, 0.0), (rb - 0.001, 0.0012), (rb, 0.004)];
     let nw = 10;
     for k in 1..nw {
         let z = 0.004 + (h - 0.006 - 0.004) * k as f64 / nw as f64;
@@ -374,7 +403,8 @@ fn mug(i: u32) -> ObjectModel {
         let r_wall = rb + (rt - rb) * z / h;
         [r_wall - 0.003 + p * (PI * s).sin().powf(squash), 0.0, z]
     };
-    let handle = tube(16, 32, [0.0, 1.0, 0.0], centreline, |s| tr * (s.min(1.0 - s) / 0.06).min(1.0).sqrt());
+    let handle =
+        tube(16, 32, [0.0, 1.0, 0.0], centreline, |s| tr * (s.min(1.0 - s) / 0.06).min(1.0).sqrt());
 
     let style = i % 6;
     let base = rand_color(&mut rng, (0.35, 0.9), (0.45, 0.95));
@@ -392,7 +422,11 @@ fn mug(i: u32) -> ObjectModel {
         let grain = 0.93 + 0.07 * noise.fbm(u, v, 32, 3);
         let c = match style {
             0 => {
-                if ((w * nstripes).fract() < 0.45) ^ (w > 0.8) { accent } else { base }
+                if ((w * nstripes).fract() < 0.45) ^ (w > 0.8) {
+                    accent
+                } else {
+                    base
+                }
             }
             1 => {
                 let (x, y) = ((u * dots * 3.0).fract() - 0.5, (w * dots).fract() - 0.5);
@@ -433,7 +467,8 @@ fn mug(i: u32) -> ObjectModel {
     let mut b = Builder::new(&name);
     let mat = b.material(Some(&img), [1.0, 1.0, 1.0, 1.0], 0.5, 0.6);
     let hmat = b.material(None, [base[0], base[1], base[2], 1.0], 0.5, 0.6);
-    let style_name = ["striped", "dotted", "printed", "marbled", "checkered", "diamond"][style as usize];
+    let style_name =
+        ["striped", "dotted", "printed", "marbled", "checkered", "diamond"][style as usize];
     // handle: the outermost point of the tube's middle (s = ½: centre r_wall − 3 mm + p, radius
     // tr, cross-section in the xy plane there); rim: the top of the rim opposite the handle
     let handle_x = rb + (rt - rb) * zc / h - 0.003 + p + tr;
@@ -481,7 +516,9 @@ fn hat(i: u32) -> ObjectModel {
     let brim_r = move |th: f64| {
         if cap { rc + 0.002 + brim * th.cos().max(0.0).powf(1.3) } else { rc + brim }
     };
-    let dome = move |r: f64, rmax: f64, hh: f64| hh * (1.0 - (r / rmax).clamp(0.0, 1.0).powf(k)).max(0.0).powf(1.0 / k);
+    let dome = move |r: f64, rmax: f64, hh: f64| {
+        hh * (1.0 - (r / rmax).clamp(0.0, 1.0).powf(k)).max(0.0).powf(1.0 / k)
+    };
     // point layout: inner crown (n1), underside (n2), edge (2), top (n2), outer crown (n1)
     let (n1, n2) = (14usize, 8usize);
     let total = 2 * n1 + 2 * n2 + 2;
@@ -526,14 +563,19 @@ fn hat(i: u32) -> ObjectModel {
             return mix(lining, scale(lining, 0.8), noise.fbm(u, v, 32, 3));
         }
         let crown = v >= v_crown;
-        let w = if crown { (v - v_crown) / (1.0 - v_crown) } else { (v - v_top) / (v_crown - v_top) };
+        let w =
+            if crown { (v - v_crown) / (1.0 - v_crown) } else { (v - v_top) / (v_crown - v_top) };
         let fabric = 0.9 + 0.1 * noise.fbm(u * 1.0, v, 64, 2);
         let c = match style {
             0 | 1 => {
                 // six panels with seams, a front logo, a top button
                 let seam = ((u * 6.0 + 0.5).fract() - 0.5).abs() < 0.012 && crown;
                 let front = !(0.12..=0.88).contains(&u);
-                let mut c = if style == 1 && crown && !(1.0 / 6.0..=5.0 / 6.0).contains(&u) { accent } else { base };
+                let mut c = if style == 1 && crown && !(1.0 / 6.0..=5.0 / 6.0).contains(&u) {
+                    accent
+                } else {
+                    base
+                };
                 if crown && front && (0.15..0.55).contains(&w) {
                     let x = ((u + 0.5).fract() - 0.5) / 0.24 + 0.5;
                     let ink = text_line(tseed, x, (w - 0.15) / 0.4, 4);
@@ -547,7 +589,13 @@ fn hat(i: u32) -> ObjectModel {
             2 => {
                 let m = noise.fbm(u, v, 5, 3);
                 let m2 = Noise { seed: noise.seed ^ 5 }.fbm(u, v, 7, 3);
-                if m > 0.55 { scale(base, 0.5) } else if m2 > 0.55 { accent } else { base }
+                if m > 0.55 {
+                    scale(base, 0.5)
+                } else if m2 > 0.55 {
+                    accent
+                } else {
+                    base
+                }
             }
             3 => {
                 if crown && (0.05..0.22).contains(&w) {
@@ -572,8 +620,19 @@ fn hat(i: u32) -> ObjectModel {
     });
     let mut b = Builder::new(&name);
     let mat = b.material(Some(&img), [1.0; 4], 0.1, 0.2);
-    let kind = if cap { "baseball cap" } else { ["fedora", "bucket hat", "beanie-brim hat"][(i - 3) as usize] };
-    let mut model = rigid(b, &name, "hat", format!("{kind}, brim {:.0} mm", brim * 1000.0), vec![(mesh, mat)], 0.12);
+    let kind = if cap {
+        "baseball cap"
+    } else {
+        ["fedora", "bucket hat", "beanie-brim hat"][(i - 3) as usize]
+    };
+    let mut model = rigid(
+        b,
+        &name,
+        "hat",
+        format!("{kind}, brim {:.0} mm", brim * 1000.0),
+        vec![(mesh, mat)],
+        0.12,
+    );
     // brim: the middle of the brim's outer edge at θ = 0 (a cap's peak); crown: the apex
     let rb = brim_r(0.0);
     model.keypoints = vec![
@@ -608,7 +667,8 @@ fn shoe(i: u32) -> ObjectModel {
         let top = toe_h + (heel_h - toe_h) * (1.0 - smoothstep(0.22, 0.62, t));
         let (c, s) = (phi.cos(), phi.sin());
         let y = w * c.signum() * c.abs().powf(0.7);
-        let zr = if s >= 0.0 { hs + (top - hs) * s.powf(0.7) } else { hs * (1.0 - s.abs().powf(0.3)) };
+        let zr =
+            if s >= 0.0 { hs + (top - hs) * s.powf(0.7) } else { hs * (1.0 - s.abs().powf(0.3)) };
         let zc = top * 0.45;
         let ez = (PI * t).sin().max(0.0).powf(0.18);
         let z = zc + (zr - zc) * ez + 0.012 * smoothstep(0.82, 1.0, t);
@@ -656,7 +716,11 @@ fn shoe(i: u32) -> ObjectModel {
             c = match style {
                 0 => mix(c, accent, deco),
                 1 => {
-                    if ((t * 30.0).fract() < 0.5) && deco > 0.0 { accent } else { c }
+                    if ((t * 30.0).fract() < 0.5) && deco > 0.0 {
+                        accent
+                    } else {
+                        c
+                    }
                 }
                 _ => mix(c, [0.95, 0.95, 0.95], deco),
             };
@@ -673,11 +737,25 @@ fn shoe(i: u32) -> ObjectModel {
     });
     let mut b = Builder::new(&name);
     let mat = b.material(Some(&img), [1.0; 4], 0.15, 0.3);
-    let kind = if boot { "boot" } else { ["running shoe", "striped sneaker", "canvas sneaker"][style as usize] };
-    let mut model = rigid(b, &name, "shoe", format!("{kind}, {:.0} mm long", len * 1000.0), vec![(mesh, mat)], 0.35);
+    let kind = if boot {
+        "boot"
+    } else {
+        ["running shoe", "striped sneaker", "canvas sneaker"][style as usize]
+    };
+    let mut model = rigid(
+        b,
+        &name,
+        "shoe",
+        format!("{kind}, {:.0} mm long", len * 1000.0),
+        vec![(mesh, mat)],
+        0.35,
+    );
     // the surface's poles: t = 0 (heel, at 45 % of the heel height) and t = 1 (toe)
     let (heel, toe) = (surface(0.0, 0.0), surface(1.0, 0.0));
-    model.keypoints = vec![keypoint("heel", "body", heel, [-1.0, 0.0, 0.0]), keypoint("toe", "body", toe, [1.0, 0.0, 0.0])];
+    model.keypoints = vec![
+        keypoint("heel", "body", heel, [-1.0, 0.0, 0.0]),
+        keypoint("toe", "body", toe, [1.0, 0.0, 0.0]),
+    ];
     model
 }
 
@@ -697,10 +775,17 @@ fn caterpillar() -> ObjectModel {
         let s = 0.78 + 0.22 * f - if spots > 0.72 { 0.25 } else { 0.0 };
         [s, s, s]
     });
-    let palette: [Rgb; 5] =
-        [[0.35, 0.75, 0.25], [0.95, 0.75, 0.15], [0.9, 0.35, 0.3], [0.3, 0.55, 0.9], [0.7, 0.4, 0.85]];
+    let palette: [Rgb; 5] = [
+        [0.35, 0.75, 0.25],
+        [0.95, 0.75, 0.15],
+        [0.9, 0.35, 0.3],
+        [0.3, 0.55, 0.9],
+        [0.7, 0.4, 0.85],
+    ];
     let n = CATERPILLAR_SEGMENTS;
-    let radii: Vec<f64> = (0..n).map(|k| if k == 0 { 0.031 } else { 0.026 - 0.008 * (k - 1) as f64 / (n - 2) as f64 }).collect();
+    let radii: Vec<f64> = (0..n)
+        .map(|k| if k == 0 { 0.031 } else { 0.026 - 0.008 * (k - 1) as f64 / (n - 2) as f64 })
+        .collect();
     let mut nodes: Vec<BodyNode> = Vec::new();
     let mut total_len = 0.0;
     for k in 0..n {
@@ -790,7 +875,10 @@ fn caterpillar() -> ObjectModel {
             links: (0..n).map(|k| format!("seg_{k}")).collect(),
             half_extents: [r0 * 0.95, r0, r0 * 0.92],
             center: [0.0; 3],
-            description: format!("plush caterpillar, {n} links on ball joints, {:.0} mm long", (total_len + 0.06) * 1000.0),
+            description: format!(
+                "plush caterpillar, {n} links on ball joints, {:.0} mm long",
+                (total_len + 0.06) * 1000.0
+            ),
         },
         assets: b.assets,
         files: b.files,
@@ -803,8 +891,18 @@ fn caterpillar() -> ObjectModel {
         // caterpillar faces +x) antenna's ball (6 mm at (0.6 r, −0.9 r, 1.7 r))
         keypoints: vec![
             keypoint("head", "seg_0", [r0 * 0.97 + 0.007, 0.0, -r0 * 0.05], [1.0, 0.0, 0.0]),
-            keypoint("tail", &format!("seg_{}", n - 1), [-radii[n - 1] * 0.95, 0.0, 0.0], [-1.0, 0.0, 0.0]),
-            keypoint("right_ear", "seg_0", [r0 * 0.6, -r0 * 0.9, r0 * 1.7 + 0.006], [0.0, 0.0, 1.0]),
+            keypoint(
+                "tail",
+                &format!("seg_{}", n - 1),
+                [-radii[n - 1] * 0.95, 0.0, 0.0],
+                [-1.0, 0.0, 0.0],
+            ),
+            keypoint(
+                "right_ear",
+                "seg_0",
+                [r0 * 0.6, -r0 * 0.9, r0 * 1.7 + 0.006],
+                [0.0, 0.0, 1.0],
+            ),
         ],
     }
 }
@@ -819,12 +917,23 @@ fn plain_block() -> ObjectModel {
     let sq = |c: f64, p: f64| c.signum() * c.abs().powf(p);
     let mesh = Mesh::grid(48, 24, |u, v| {
         let (th, ph) = (u * TAU, v * PI - PI / 2.0);
-        [h[0] * sq(ph.cos(), e) * sq(th.cos(), e), h[1] * sq(ph.cos(), e) * sq(th.sin(), e), h[2] * sq(ph.sin(), e)]
+        [
+            h[0] * sq(ph.cos(), e) * sq(th.cos(), e),
+            h[1] * sq(ph.cos(), e) * sq(th.sin(), e),
+            h[2] * sq(ph.sin(), e),
+        ]
     })
     .orient_outward();
     let mut b = Builder::new(name);
     let mat = b.material(None, [0.2, 0.55, 0.6, 1.0], 0.3, 0.4);
-    rigid(b, name, "lowtex", "single-colour rounded block, no texture".into(), vec![(mesh, mat)], 0.2)
+    rigid(
+        b,
+        name,
+        "lowtex",
+        "single-colour rounded block, no texture".into(),
+        vec![(mesh, mat)],
+        0.2,
+    )
 }
 
 fn cereal_box() -> ObjectModel {
@@ -843,7 +952,11 @@ fn cereal_box() -> ObjectModel {
         let (dx, dy) = (x - 0.5 - 0.15 * hash01(seed) + 0.07, y - 0.62);
         let d = (dx * dx + dy * dy).sqrt();
         if d < 0.28 {
-            c = if ((d * 60.0) as i64) % 3 == 0 { [0.98, 0.98, 0.95] } else { mix([0.6, 0.35, 0.1], [0.9, 0.6, 0.2], noise.value(u, v, 128)) };
+            c = if ((d * 60.0) as i64) % 3 == 0 {
+                [0.98, 0.98, 0.95]
+            } else {
+                mix([0.6, 0.35, 0.1], [0.9, 0.6, 0.2], noise.value(u, v, 128))
+            };
         }
         // title block
         if (0.06..0.26).contains(&y) && (0.08..0.92).contains(&x) {
@@ -867,7 +980,12 @@ fn cereal_box() -> ObjectModel {
         }
         // barcode on the bottom face (cell 5 = -z)
         if cell == 5 && (0.6..0.9).contains(&y) && (0.2..0.8).contains(&x) {
-            c = if glyph(((x * 60.0) as u64) * 7, 0.5, 0.5) > 0.0 || hash01((x * 90.0) as u64) < 0.5 { [0.0; 3] } else { [1.0; 3] };
+            c = if glyph(((x * 60.0) as u64) * 7, 0.5, 0.5) > 0.0 || hash01((x * 90.0) as u64) < 0.5
+            {
+                [0.0; 3]
+            } else {
+                [1.0; 3]
+            };
         }
         c
     });
@@ -905,7 +1023,11 @@ pub(crate) fn clutter(seed: u64, k: usize) -> ObjectModel {
     let noise = Noise { seed: rng.random() };
     let img = Image::from_fn(128, 128, |u, v| match pattern {
         0 => {
-            if (((u * cells).floor() + (v * cells).floor()) as i64) % 2 == 0 { c1 } else { c2 }
+            if (((u * cells).floor() + (v * cells).floor()) as i64) % 2 == 0 {
+                c1
+            } else {
+                c2
+            }
         }
         1 => mix(c1, c2, ((u * cells * 2.0 * PI).sin() * 0.5 + 0.5).round()),
         _ => mix(c1, c2, noise.fbm(u, v, 4, 4)),

@@ -57,8 +57,14 @@ pub fn depth_color(z: f64, lo: f64, hi: f64) -> [u8; 3] {
     }
     let t = ((z - lo) / (hi - lo)).clamp(0.0, 1.0);
     // piecewise-linear approximation of "turbo"
-    let stops: [[f64; 3]; 6] =
-        [[0.19, 0.07, 0.23], [0.16, 0.47, 0.93], [0.11, 0.85, 0.7], [0.64, 0.99, 0.24], [0.98, 0.63, 0.16], [0.6, 0.06, 0.02]];
+    let stops: [[f64; 3]; 6] = [
+        [0.19, 0.07, 0.23],
+        [0.16, 0.47, 0.93],
+        [0.11, 0.85, 0.7],
+        [0.64, 0.99, 0.24],
+        [0.98, 0.63, 0.16],
+        [0.6, 0.06, 0.02],
+    ];
     let x = t * (stops.len() - 1) as f64;
     let i = (x.floor() as usize).min(stops.len() - 2);
     let f = x - i as f64;
@@ -102,7 +108,8 @@ impl ContactSheet {
                     trgb[(ty * tw + tx) * 3 + c] = (acc[c] / n) as u8;
                 }
                 let z = depth_mm[((y0 + y1) / 2) * w + (x0 + x1) / 2] as f64 / 1000.0;
-                tdep[(ty * tw + tx) * 3..(ty * tw + tx) * 3 + 3].copy_from_slice(&depth_color(z, range.0, range.1));
+                tdep[(ty * tw + tx) * 3..(ty * tw + tx) * 3 + 3]
+                    .copy_from_slice(&depth_color(z, range.0, range.1));
             }
         }
         self.cells.push((trgb, tdep));

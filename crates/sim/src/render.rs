@@ -173,7 +173,8 @@ impl Renderer {
             out.rgb[dst * 3..(dst + w) * 3].copy_from_slice(&self.raw_rgb[src * 3..(src + w) * 3]);
             for x in 0..w {
                 let z = self.raw_depth[src + x];
-                out.depth[dst + x] = if z >= 1.0 - 1e-7 { 0.0 } else { n / (1.0 - z * (1.0 - n / f)) };
+                out.depth[dst + x] =
+                    if z >= 1.0 - 1e-7 { 0.0 } else { n / (1.0 - z * (1.0 - n / f)) };
             }
         }
         if segment {

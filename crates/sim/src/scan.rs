@@ -73,7 +73,8 @@ fn joint_dist(a: &[f64; 7], b: &[f64; 7]) -> f64 {
 }
 
 fn segment_clear(world: &mut World, a: &[f64; 7], b: &[f64; 7]) -> bool {
-    let steps = ((0..7).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max) / 0.04).ceil().max(1.0) as usize;
+    let steps =
+        ((0..7).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max) / 0.04).ceil().max(1.0) as usize;
     for s in 1..=steps {
         world.set_arm(&lerp7(a, b, s as f64 / steps as f64));
         if !world.arm_clear() {
@@ -97,7 +98,13 @@ pub struct Viewpoint {
 
 impl Viewpoint {
     pub fn eye(&self) -> Vector3<f64> {
-        self.look + self.dist * Vector3::new(self.el.cos() * self.az.cos(), self.el.cos() * self.az.sin(), self.el.sin())
+        self.look
+            + self.dist
+                * Vector3::new(
+                    self.el.cos() * self.az.cos(),
+                    self.el.cos() * self.az.sin(),
+                    self.el.sin(),
+                )
     }
 
     /// Camera-to-world pose (OpenCV axes).
@@ -127,7 +134,11 @@ pub fn viewpoints(world: &World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Vec<V
         let el = (emin + (emax - emin) * wave + rng.random_range(-0.08..0.08)).clamp(emin, emax);
         let dist = rng.random_range(spec.camera_distance_min_m..=spec.camera_distance_max_m);
         let look = gaze
-            + Vector3::new(rng.random_range(-0.03..0.03), rng.random_range(-0.03..0.03), rng.random_range(-0.015..0.015));
+            + Vector3::new(
+                rng.random_range(-0.03..0.03),
+                rng.random_range(-0.03..0.03),
+                rng.random_range(-0.015..0.015),
+            );
         roll = (roll + rng.random_range(-0.6..0.6)).clamp(-roll_max, roll_max);
         out.push(Viewpoint { look, az, el, dist, roll });
     }
@@ -136,14 +147,26 @@ pub fn viewpoints(world: &World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Vec<V
 
 /// The point the scan looks at: the objects' centre, its height kept within 2–15 cm.
 fn gaze_point(world: &World, spec: &ScanSpec) -> Vector3<f64> {
-    let c = world.objects_center().unwrap_or([spec.workspace_center[0], spec.workspace_center[1], 0.05]);
+    let c = world.objects_center().unwrap_or([
+        spec.workspace_center[0],
+        spec.workspace_center[1],
+        0.05,
+    ]);
     Vector3::new(c[0], c[1], c[2].clamp(0.02, 0.15))
 }
 
 /// Plans the scan: [`plan_in_view`] when `spec.keep_in_view`, else [`plan_joint_spline`].
-pub fn plan(world: &mut World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Result<Trajectory, SimError> {
+pub fn plan(
+    world: &mut World,
+    spec: &ScanSpec,
+    rng: &mut ChaCha8Rng,
+) -> Result<Trajectory, SimError> {
     let vps = viewpoints(world, spec, rng);
-    if spec.keep_in_view { plan_in_view(world, spec, &vps) } else { plan_joint_spline(world, spec, &vps) }
+    if spec.keep_in_view {
+        plan_in_view(world, spec, &vps)
+    } else {
+        plan_joint_spline(world, spec, &vps)
+    }
 }
 
 /// IK for each viewpoint (skipping unreachable or colliding ones, and those whose straight
@@ -151,12 +174,18 @@ pub fn plan(world: &mut World, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Result<
 /// trajectory through the reached waypoints with `spec.frames` samples spaced evenly in
 /// joint-space arc length. Collect v1's planner: between waypoints far apart in joint space the
 /// spline may turn the camera away from the objects.
-pub fn plan_joint_spline(world: &mut World, spec: &ScanSpec, vps: &[Viewpoint]) -> Result<Trajectory, SimError> {
+pub fn plan_joint_spline(
+    world: &mut World,
+    spec: &ScanSpec,
+    vps: &[Viewpoint],
+) -> Result<Trajectory, SimError> {
     let n = vps.len();
     let mut waypoints: Vec<[f64; 7]> = Vec::new();
     let mut prev = Q_REST;
     for (k, vp) in vps.iter().enumerate() {
-        let Some(sol) = ik::solve(world, &vp.pose(), prev, 3, World::seed_mix(spec.seed, "ik") ^ k as u64) else {
+        let Some(sol) =
+            ik::solve(world, &vp.pose(), prev, 3, World::seed_mix(spec.seed, "ik") ^ k as u64)
+        else {
             continue;
         };
         world.set_arm(&sol.q);
@@ -230,7 +259,11 @@ pub fn in_view(pose: &Isometry3<f64>, k: &crate::spec::Intrinsics, p: &Vector3<f
     match k.project(&c) {
         Some(q) => {
             let (u, v) = (q.x, q.y);
-            c.z > 0.05 && u >= VIEW_MARGIN * w && u <= (1.0 - VIEW_MARGIN) * w && v >= VIEW_MARGIN * h && v <= (1.0 - VIEW_MARGIN) * h
+            c.z > 0.05
+                && u >= VIEW_MARGIN * w
+                && u <= (1.0 - VIEW_MARGIN) * w
+                && v >= VIEW_MARGIN * h
+                && v <= (1.0 - VIEW_MARGIN) * h
         }
         None => false,
     }
@@ -238,7 +271,10 @@ pub fn in_view(pose: &Isometry3<f64>, k: &crate::spec::Intrinsics, p: &Vector3<f
 
 fn catmull1(p0: f64, p1: f64, p2: f64, p3: f64, t: f64) -> f64 {
     let (t2, t3) = (t * t, t * t * t);
-    0.5 * (2.0 * p1 + (-p0 + p2) * t + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * t2 + (-p0 + 3.0 * p1 - 3.0 * p2 + p3) * t3)
+    0.5 * (2.0 * p1
+        + (-p0 + p2) * t
+        + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * t2
+        + (-p0 + 3.0 * p1 - 3.0 * p2 + p3) * t3)
 }
 
 /// The viewpoint at `t` ∈ [0, 1] between `v[1]` and `v[2]` (Catmull–Rom with neighbours `v[0]`,
@@ -249,7 +285,8 @@ fn between(v: [&Viewpoint; 4], t: f64, spec: &ScanSpec) -> Viewpoint {
     Viewpoint {
         look: Vector3::new(f(|p| p.look.x), f(|p| p.look.y), f(|p| p.look.z)),
         az: f(|p| p.az),
-        el: f(|p| p.el).clamp(spec.elevation_min_deg.to_radians(), spec.elevation_max_deg.to_radians()),
+        el: f(|p| p.el)
+            .clamp(spec.elevation_min_deg.to_radians(), spec.elevation_max_deg.to_radians()),
         dist: f(|p| p.dist).clamp(spec.camera_distance_min_m, spec.camera_distance_max_m),
         roll: f(|p| p.roll).clamp(-roll_max, roll_max),
     }
@@ -272,7 +309,13 @@ fn view_ok(world: &mut World, k: &crate::spec::Intrinsics, centre: &Vector3<f64>
 /// [`STEP_M`]/[`STEP_RAD`] of camera motion. None as soon as a step fails: IK does not
 /// converge, a joint jumps, the arm comes near the table or an object, or the objects' centre
 /// leaves the view.
-fn track(world: &mut World, spec: &ScanSpec, v: [&Viewpoint; 4], q0: [f64; 7], centre: &Vector3<f64>) -> Option<Vec<Sample>> {
+fn track(
+    world: &mut World,
+    spec: &ScanSpec,
+    v: [&Viewpoint; 4],
+    q0: [f64; 7],
+    centre: &Vector3<f64>,
+) -> Option<Vec<Sample>> {
     let k = spec.intrinsics();
     let (mut len, mut rot) = (0.0, 0.0);
     let mut last = v[1].pose();
@@ -307,10 +350,18 @@ fn track(world: &mut World, spec: &ScanSpec, v: [&Viewpoint; 4], q0: [f64; 7], c
 /// when unreachable. Frames are spread evenly along the recorded paths in camera motion
 /// (metres + 0.3 m/rad), each interpolated between two neighbouring checked configurations and
 /// checked again (else the nearer one is used), so no frame looks away or collides.
-pub fn plan_in_view(world: &mut World, spec: &ScanSpec, vps: &[Viewpoint]) -> Result<Trajectory, SimError> {
+pub fn plan_in_view(
+    world: &mut World,
+    spec: &ScanSpec,
+    vps: &[Viewpoint],
+) -> Result<Trajectory, SimError> {
     let n = vps.len();
     let k = spec.intrinsics();
-    let c = world.objects_center().unwrap_or([spec.workspace_center[0], spec.workspace_center[1], 0.05]);
+    let c = world.objects_center().unwrap_or([
+        spec.workspace_center[0],
+        spec.workspace_center[1],
+        0.05,
+    ]);
     let centre = Vector3::new(c[0], c[1], c[2]);
     // samples of the recorded paths; `starts[i]`: sample i begins a path (reached by a jump)
     let mut samples: Vec<Sample> = Vec::new();
@@ -322,7 +373,9 @@ pub fn plan_in_view(world: &mut World, spec: &ScanSpec, vps: &[Viewpoint]) -> Re
         if let Some((a, before)) = at {
             let next = &vps[(b + 1).min(n - 1)];
             let q0 = samples.last().map(|s| s.q).unwrap_or(Q_REST);
-            if let Some(path) = track(world, spec, [&vps[before], &vps[a], &vps[b], next], q0, &centre) {
+            if let Some(path) =
+                track(world, spec, [&vps[before], &vps[a], &vps[b], next], q0, &centre)
+            {
                 starts.extend(std::iter::repeat_n(false, path.len()));
                 samples.extend(path);
                 waypoints.push(samples.last().unwrap().q);
@@ -333,7 +386,9 @@ pub fn plan_in_view(world: &mut World, spec: &ScanSpec, vps: &[Viewpoint]) -> Re
         // start a new path at b when IK reaches it (from the last configuration, as a real arm
         // would move there between recordings)
         let prev = samples.last().map(|s| s.q).unwrap_or(Q_REST);
-        let Some(sol) = ik::solve(world, &vps[b].pose(), prev, 3, World::seed_mix(spec.seed, "ik") ^ b as u64) else {
+        let Some(sol) =
+            ik::solve(world, &vps[b].pose(), prev, 3, World::seed_mix(spec.seed, "ik") ^ b as u64)
+        else {
             continue;
         };
         world.set_arm(&sol.q);
@@ -353,7 +408,12 @@ pub fn plan_in_view(world: &mut World, spec: &ScanSpec, vps: &[Viewpoint]) -> Re
     let mut cum = vec![0.0];
     for i in 1..samples.len() {
         let (a, b) = (&samples[i - 1].pose, &samples[i].pose);
-        let d = if starts[i] { 0.0 } else { (b.translation.vector - a.translation.vector).norm() + 0.3 * (a.rotation.inverse() * b.rotation).angle() };
+        let d = if starts[i] {
+            0.0
+        } else {
+            (b.translation.vector - a.translation.vector).norm()
+                + 0.3 * (a.rotation.inverse() * b.rotation).angle()
+        };
         cum.push(cum[i - 1] + d);
     }
     let total = *cum.last().unwrap();
@@ -370,7 +430,11 @@ pub fn plan_in_view(world: &mut World, spec: &ScanSpec, vps: &[Viewpoint]) -> Re
         }
         let s = total * x;
         let i = cum.windows(2).position(|w| s <= w[1]).unwrap_or(m - 2);
-        let t = if cum[i + 1] > cum[i] { ((s - cum[i]) / (cum[i + 1] - cum[i])).clamp(0.0, 1.0) } else { 1.0 };
+        let t = if cum[i + 1] > cum[i] {
+            ((s - cum[i]) / (cum[i + 1] - cum[i])).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
         let mut q = lerp7(&samples[i].q, &samples[i + 1].q, t);
         world.set_arm(&q);
         if !view_ok(world, &k, &centre) {
@@ -410,12 +474,22 @@ struct FrameCtx<'a> {
 }
 
 /// Sensor model, ground-truth images and PNG files of one frame (runs on a worker thread).
-fn process_frame(c: &FrameCtx, index: usize, mut frame: RenderedFrame) -> anyhow::Result<FrameStats> {
+fn process_frame(
+    c: &FrameCtx,
+    index: usize,
+    mut frame: RenderedFrame,
+) -> anyhow::Result<FrameStats> {
     let (w, h) = (c.k.width, c.k.height);
     let npx = (w * h) as usize;
     let mut depth_mm = Vec::new();
     // the depth sensor sees the scene, not the colour camera's exposure
-    c.sensor.apply(&frame.depth, &frame.rgb, &c.k, c.sensor_seed ^ (index as u64) << 20, &mut depth_mm);
+    c.sensor.apply(
+        &frame.depth,
+        &frame.rgb,
+        &c.k,
+        c.sensor_seed ^ (index as u64) << 20,
+        &mut depth_mm,
+    );
     if let Some(t) = &c.response {
         crate::variation::apply_tables(t, &mut frame.rgb);
     }
@@ -473,7 +547,11 @@ pub fn settled_configuration(spec: &ScanSpec) -> anyhow::Result<Vec<f64>> {
 }
 
 /// Runs a whole scan into `dir` (see the crate docs for the layout).
-pub fn scan(spec: &ScanSpec, dir: &Path, progress: &mut dyn FnMut(usize, usize)) -> anyhow::Result<SceneSummary> {
+pub fn scan(
+    spec: &ScanSpec,
+    dir: &Path,
+    progress: &mut dyn FnMut(usize, usize),
+) -> anyhow::Result<SceneSummary> {
     crate::validate(spec)?;
     let t0 = std::time::Instant::now();
     let mut world = World::with_objects(spec)?;
@@ -488,12 +566,22 @@ pub fn scan(spec: &ScanSpec, dir: &Path, progress: &mut dyn FnMut(usize, usize))
     let t_settle = t0.elapsed();
     let traj = plan(&mut world, spec, &mut rng)?;
     // Phase times go to the stage log (stderr), never into the files.
-    eprintln!("scene {}: world and settling {:.2} s, trajectory planning {:.2} s", spec.scene_index, t_settle.as_secs_f64(), (t0.elapsed() - t_settle).as_secs_f64());
+    eprintln!(
+        "scene {}: world and settling {:.2} s, trajectory planning {:.2} s",
+        spec.scene_index,
+        t_settle.as_secs_f64(),
+        (t0.elapsed() - t_settle).as_secs_f64()
+    );
     let k = spec.intrinsics();
     let (w, h) = (spec.width, spec.height);
     let sensor = SensorModel::carmine(spec.depth_min_m, spec.depth_max_m, spec.depth_noise);
-    let recorded_ext = recorded_flange_from_camera(spec.extrinsic_error_m, spec.extrinsic_error_deg, spec.calibration_seed);
-    std::fs::create_dir_all(dir.join("images")).with_context(|| format!("create {}", dir.display()))?;
+    let recorded_ext = recorded_flange_from_camera(
+        spec.extrinsic_error_m,
+        spec.extrinsic_error_deg,
+        spec.calibration_seed,
+    );
+    std::fs::create_dir_all(dir.join("images"))
+        .with_context(|| format!("create {}", dir.display()))?;
     std::fs::create_dir_all(dir.join("gt"))?;
 
     let model = world.data.model().clone();
@@ -594,9 +682,7 @@ pub fn scan(spec: &ScanSpec, dir: &Path, progress: &mut dyn FnMut(usize, usize))
         }
     }
 
-    let poses_json = |poses: &[Isometry3<f64>]| {
-        json!({ "frames": poses.iter().enumerate().map(|(i, p)| json!({"index": i, "camera_to_world": mat4(p)})).collect::<Vec<_>>() })
-    };
+    let poses_json = |poses: &[Isometry3<f64>]| json!({ "frames": poses.iter().enumerate().map(|(i, p)| json!({"index": i, "camera_to_world": mat4(p)})).collect::<Vec<_>>() });
     output::write_json(
         &dir.join("camera.json"),
         &json!({"width": w, "height": h, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "depth_scale": 0.001}),

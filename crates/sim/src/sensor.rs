@@ -44,7 +44,8 @@ impl SensorModel {
     /// Axial σ (metres) at depth z and incidence angle θ (radians).
     pub fn sigma(z: f64, theta: f64) -> f64 {
         let th = theta.min(80f64.to_radians());
-        0.0012 + 0.0019 * (z - 0.4).powi(2)
+        0.0012
+            + 0.0019 * (z - 0.4).powi(2)
             + 0.0001 / z.sqrt() * th * th / (std::f64::consts::FRAC_PI_2 - th).powi(2)
     }
 
@@ -65,7 +66,9 @@ impl SensorModel {
         let px_scale = k.width as f64 / 640.0;
         // per-(tag, index) random bits: splitmix64 of a counter
         let bits = |tag: u64, i: usize| -> u64 {
-            let mut x = seed ^ tag.wrapping_mul(0x9E3779B97F4A7C15) ^ (i as u64).wrapping_mul(0xD1B54A32D192ED03);
+            let mut x = seed
+                ^ tag.wrapping_mul(0x9E3779B97F4A7C15)
+                ^ (i as u64).wrapping_mul(0xD1B54A32D192ED03);
             x = (x ^ (x >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
             x = (x ^ (x >> 27)).wrapping_mul(0x94d049bb133111eb);
             x ^ (x >> 31)
@@ -86,7 +89,8 @@ impl SensorModel {
             let inv = 1.0 / cell as f32;
             for y in 0..h {
                 let (gy, fy) = (y / cell, (y % cell) as f32 * inv);
-                let (r0, r1) = (&nodes[gy * gw..(gy + 1) * gw], &nodes[(gy + 1) * gw..(gy + 2) * gw]);
+                let (r0, r1) =
+                    (&nodes[gy * gw..(gy + 1) * gw], &nodes[(gy + 1) * gw..(gy + 2) * gw]);
                 let row = &mut f[y * w..(y + 1) * w];
                 for (x, out) in row.iter_mut().enumerate() {
                     let (gx, fx) = (x / cell, (x % cell) as f32 * inv);
@@ -160,12 +164,18 @@ impl SensorModel {
                 let py = |yy: usize, zz: f64| (yy as f64 - k.cy) * ify * zz;
                 let du = [px(x + 1, r) - px(x - 1, l), py(y, r) - py(y, l), r - l];
                 let dv = [px(x, dn) - px(x, u), py(y + 1, dn) - py(y - 1, u), dn - u];
-                let n = [du[1] * dv[2] - du[2] * dv[1], du[2] * dv[0] - du[0] * dv[2], du[0] * dv[1] - du[1] * dv[0]];
+                let n = [
+                    du[1] * dv[2] - du[2] * dv[1],
+                    du[2] * dv[0] - du[0] * dv[2],
+                    du[0] * dv[1] - du[1] * dv[0],
+                ];
                 let p = [px(x, d), py(y, d), d];
                 let nn = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
                 let pn = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
                 if nn > 0.0 {
-                    let c = ((n[0] * p[0] + n[1] * p[1] + n[2] * p[2]) / (nn * pn).sqrt()).abs().min(1.0);
+                    let c = ((n[0] * p[0] + n[1] * p[1] + n[2] * p[2]) / (nn * pn).sqrt())
+                        .abs()
+                        .min(1.0);
                     cos_t[i] = c;
                     if c < cos70 {
                         let deg = c.acos().to_degrees();
@@ -185,7 +195,10 @@ impl SensorModel {
             if !valid[i] {
                 continue;
             }
-            let lum = (0.299 * rgb[i * 3] as f64 + 0.587 * rgb[i * 3 + 1] as f64 + 0.114 * rgb[i * 3 + 2] as f64) / 255.0;
+            let lum = (0.299 * rgb[i * 3] as f64
+                + 0.587 * rgb[i * 3 + 1] as f64
+                + 0.114 * rgb[i * 3 + 2] as f64)
+                / 255.0;
             let u = unif(6, i);
             if (lum < 0.08 && u < 0.7) || u > 0.998 {
                 continue;

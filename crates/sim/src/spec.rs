@@ -124,7 +124,10 @@ impl Default for ScanSpec {
 impl ScanSpec {
     /// A default spec for these objects.
     pub fn new<S: AsRef<str>>(objects: &[S]) -> Self {
-        ScanSpec { objects: objects.iter().map(|s| s.as_ref().to_string()).collect(), ..Default::default() }
+        ScanSpec {
+            objects: objects.iter().map(|s| s.as_ref().to_string()).collect(),
+            ..Default::default()
+        }
     }
 
     /// Waypoint count the planner will try.
@@ -202,7 +205,9 @@ impl std::fmt::Display for SimError {
             SimError::UnknownObject { name, known } => {
                 write!(f, "unknown object {name:?}; known objects: {}", known.join(", "))
             }
-            SimError::NoObjects => write!(f, "a scene needs at least one object (see the object list)"),
+            SimError::NoObjects => {
+                write!(f, "a scene needs at least one object (see the object list)")
+            }
             SimError::ZeroFrames => write!(f, "frames must be at least 1 (got 0)"),
             SimError::BadResolution { width, height } => write!(
                 f,

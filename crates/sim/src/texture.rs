@@ -41,7 +41,9 @@ pub struct Noise {
 impl Noise {
     fn lattice(&self, ix: i64, iy: i64, px: i64, py: i64) -> f64 {
         let (x, y) = (ix.rem_euclid(px) as u64, iy.rem_euclid(py) as u64);
-        hash01(self.seed ^ (x.wrapping_mul(0x9E3779B97F4A7C15)) ^ (y.wrapping_mul(0xC2B2AE3D27D4EB4F)))
+        hash01(
+            self.seed ^ (x.wrapping_mul(0x9E3779B97F4A7C15)) ^ (y.wrapping_mul(0xC2B2AE3D27D4EB4F)),
+        )
     }
 
     /// Value noise at (u, v) ∈ [0,1)², period 1 in both directions, `cells` lattice cells.

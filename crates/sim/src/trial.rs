@@ -64,7 +64,16 @@ impl ViewPreset {
     pub fn viewpoints_at(&self, look: &Vector3<f64>) -> Vec<Viewpoint> {
         let look = *look;
         let az0 = (-look.y).atan2(-look.x);
-        self.azimuths_deg.iter().map(|d| Viewpoint { look, az: az0 + d.to_radians(), el: self.elevation_deg.to_radians(), dist: 0.55, roll: 0.0 }).collect()
+        self.azimuths_deg
+            .iter()
+            .map(|d| Viewpoint {
+                look,
+                az: az0 + d.to_radians(),
+                el: self.elevation_deg.to_radians(),
+                dist: 0.55,
+                roll: 0.0,
+            })
+            .collect()
     }
 }
 
@@ -86,11 +95,18 @@ impl TrialWorld {
 
     /// Moves the arm to each viewpoint it can reach without touching anything (IK) and records
     /// a view; viewpoints it cannot reach are left out.
-    pub fn observe(&mut self, viewpoints: &[Viewpoint]) -> anyhow::Result<(Vec<Observation>, Vec<ViewTruth>)> {
+    pub fn observe(
+        &mut self,
+        viewpoints: &[Viewpoint],
+    ) -> anyhow::Result<(Vec<Observation>, Vec<ViewTruth>)> {
         let spec = &self.spec;
         let k = spec.intrinsics();
         let sensor = SensorModel::carmine(spec.depth_min_m, spec.depth_max_m, spec.depth_noise);
-        let recorded = recorded_flange_from_camera(spec.extrinsic_error_m, spec.extrinsic_error_deg, spec.calibration_seed);
+        let recorded = recorded_flange_from_camera(
+            spec.extrinsic_error_m,
+            spec.extrinsic_error_deg,
+            spec.calibration_seed,
+        );
         let response = self.world.day.as_ref().map(|d| d.camera.tables());
         let model = self.world.data.model().clone();
         let geom_body: Vec<usize> = model.geom_bodyid().iter().map(|&b| b as usize).collect();
@@ -99,7 +115,15 @@ impl TrialWorld {
         let (mut seen, mut truth) = (Vec::new(), Vec::new());
         let rest = self.world.arm();
         for (i, vp) in viewpoints.iter().enumerate() {
-            let Some(sol) = ik::solve(&mut self.world, &vp.pose(), Q_REST, 4, World::seed_mix(spec.seed, &format!("view-ik/{i}"))) else { continue };
+            let Some(sol) = ik::solve(
+                &mut self.world,
+                &vp.pose(),
+                Q_REST,
+                4,
+                World::seed_mix(spec.seed, &format!("view-ik/{i}")),
+            ) else {
+                continue;
+            };
             self.world.set_arm(&sol.q);
             if !self.world.arm_clear() {
                 continue;
@@ -107,13 +131,28 @@ impl TrialWorld {
             let pose = self.world.camera_pose();
             renderer.render(&mut self.world.data, &pose, &k, true, &mut frame)?;
             let mut depth_mm = Vec::new();
-            sensor.apply(&frame.depth, &frame.rgb, &k, World::seed_mix(spec.seed, "sensor") ^ (i as u64) << 20, &mut depth_mm);
+            sensor.apply(
+                &frame.depth,
+                &frame.rgb,
+                &k,
+                World::seed_mix(spec.seed, "sensor") ^ (i as u64) << 20,
+                &mut depth_mm,
+            );
             let mut rgb = frame.rgb.clone();
             if let Some(t) = &response {
                 crate::variation::apply_tables(t, &mut rgb);
             }
-            let object = frame.geom.iter().map(|&g| if g >= 0 { self.world.body_object[geom_body[g as usize]] } else { 0 }).collect();
-            seen.push(Observation { k, camera_to_world: self.world.flange_pose() * recorded, rgb, depth_mm });
+            let object = frame
+                .geom
+                .iter()
+                .map(|&g| if g >= 0 { self.world.body_object[geom_body[g as usize]] } else { 0 })
+                .collect();
+            seen.push(Observation {
+                k,
+                camera_to_world: self.world.flange_pose() * recorded,
+                rgb,
+                depth_mm,
+            });
             truth.push(ViewTruth { camera_to_world: pose, object });
         }
         self.world.set_arm(&rest);

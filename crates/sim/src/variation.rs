@@ -142,14 +142,29 @@ pub struct Cover {
     pub shininess: f64,
 }
 
-const STAINS: [Rgb; 6] = [[0.62, 0.45, 0.28], [0.42, 0.27, 0.16], [0.72, 0.58, 0.40], [0.56, 0.31, 0.20], [0.60, 0.58, 0.53], [0.30, 0.21, 0.15]];
+const STAINS: [Rgb; 6] = [
+    [0.62, 0.45, 0.28],
+    [0.42, 0.27, 0.16],
+    [0.72, 0.58, 0.40],
+    [0.56, 0.31, 0.20],
+    [0.60, 0.58, 0.53],
+    [0.30, 0.21, 0.15],
+];
 
 impl Cover {
     /// Catalogue entry `number` (< [`COVERS`]).
     pub fn catalogue(number: usize) -> Cover {
         let mut r = entry_rng("cover", number);
-        let family = [CoverFamily::Wood, CoverFamily::Laminate, CoverFamily::Cloth, CoverFamily::Paper, CoverFamily::Plain][(number / 4) % 5];
-        let jitter = |r: &mut ChaCha8Rng, c: Rgb| c.map(|x| (x * r.random_range(0.92..1.08)).clamp(0.0, 1.0));
+        let family = [
+            CoverFamily::Wood,
+            CoverFamily::Laminate,
+            CoverFamily::Cloth,
+            CoverFamily::Paper,
+            CoverFamily::Plain,
+        ][(number / 4) % 5];
+        let jitter = |r: &mut ChaCha8Rng, c: Rgb| {
+            c.map(|x| (x * r.random_range(0.92..1.08)).clamp(0.0, 1.0))
+        };
         let texture_seed = r.random::<u64>();
         let pattern = r.random_range(0..4u32);
         let (colour, accent, repeat, specular, shininess) = match family {
@@ -168,7 +183,11 @@ impl Cover {
             }
             CoverFamily::Cloth => {
                 let c = hsv(r.random(), r.random_range(0.3..0.85), r.random_range(0.3..0.85));
-                let a = if r.random::<f64>() < 0.5 { [0.93, 0.92, 0.88] } else { hsv(r.random(), r.random_range(0.2..0.8), r.random_range(0.2..0.9)) };
+                let a = if r.random::<f64>() < 0.5 {
+                    [0.93, 0.92, 0.88]
+                } else {
+                    hsv(r.random(), r.random_range(0.2..0.8), r.random_range(0.2..0.9))
+                };
                 (c, a, 6.0, 0.02, 0.05)
             }
             CoverFamily::Paper => {
@@ -177,13 +196,34 @@ impl Cover {
                     2 => jitter(&mut r, [0.86, 0.85, 0.81]),
                     _ => jitter(&mut r, [0.93, 0.93, 0.91]),
                 };
-                let a = if pattern == 3 { hsv(r.random_range(0.3..0.65), 0.5, 0.7) } else { [0.15, 0.15, 0.17] };
+                let a = if pattern == 3 {
+                    hsv(r.random_range(0.3..0.65), 0.5, 0.7)
+                } else {
+                    [0.15, 0.15, 0.17]
+                };
                 (c, a, 3.0, 0.05, 0.1)
             }
-            CoverFamily::Plain => (hsv(r.random(), r.random_range(0.0..0.6), r.random_range(0.15..0.9)), [0.0; 3], 2.0, r.random_range(0.05..0.35), 0.3),
+            CoverFamily::Plain => (
+                hsv(r.random(), r.random_range(0.0..0.6), r.random_range(0.15..0.9)),
+                [0.0; 3],
+                2.0,
+                r.random_range(0.05..0.35),
+                0.3,
+            ),
         };
         let rings = r.random_range(10.0..30.0);
-        Cover { number, family, pattern, colour, accent, rings, texture_seed, repeat, specular, shininess }
+        Cover {
+            number,
+            family,
+            pattern,
+            colour,
+            accent,
+            rings,
+            texture_seed,
+            repeat,
+            specular,
+            shininess,
+        }
     }
 
     /// The cover's texture (one tile).
@@ -202,7 +242,8 @@ impl Cover {
                     let (tu, tv) = (u * threads, v * threads);
                     // over/under of warp and weft: the thread on top is lit, the one below shaded
                     let over = ((tu.floor() + tv.floor()) as i64).rem_euclid(2) == 0;
-                    let across = if over { (tv.fract() - 0.5).abs() } else { (tu.fract() - 0.5).abs() };
+                    let across =
+                        if over { (tv.fract() - 0.5).abs() } else { (tu.fract() - 0.5).abs() };
                     let shade = 1.0 - 0.35 * across * across - 0.06 * n.value(u, v, 64);
                     let base = match self.pattern {
                         0 => c,
@@ -217,9 +258,20 @@ impl Cover {
                         2 => {
                             let band = |x: f64| -> f64 {
                                 let f = (x * 4.0).fract();
-                                if f < 0.12 { 1.0 } else if (0.45..0.52).contains(&f) { 0.6 } else { 0.0 }
+                                if f < 0.12 {
+                                    1.0
+                                } else if (0.45..0.52).contains(&f) {
+                                    0.6
+                                } else {
+                                    0.0
+                                }
                             };
-                            mix(c, a, band(if over { u } else { v }).max(0.5 * band(if over { v } else { u })))
+                            mix(
+                                c,
+                                a,
+                                band(if over { u } else { v })
+                                    .max(0.5 * band(if over { v } else { u })),
+                            )
                         }
                         _ => mix(c, scale(c, 0.75), n.fbm(u, v, 16, 4)),
                     };
@@ -227,26 +279,49 @@ impl Cover {
                 })
             }
             CoverFamily::Paper => Image::from_fn(256, 256, |u, v| {
-                let fibre = 1.0 + 0.06 * (n.fbm(u * 0.5, v, 32, 3) - 0.5) + 0.03 * (n.value(u, v, 128) - 0.5);
+                let fibre = 1.0
+                    + 0.06 * (n.fbm(u * 0.5, v, 32, 3) - 0.5)
+                    + 0.03 * (n.value(u, v, 128) - 0.5);
                 let p = scale(c, fibre);
                 match self.pattern {
                     2 => {
                         // newsprint: twelve lines of text in two columns
                         let (col, x) = if u < 0.5 { (0u64, u * 2.0) } else { (1, u * 2.0 - 1.0) };
                         let line = (v * 12.0).floor();
-                        let ink = if (0.06..0.94).contains(&x) { text_line(self.texture_seed ^ col << 8 ^ line as u64, (x - 0.06) / 0.88, (v * 12.0).fract(), 30) } else { 0.0 };
+                        let ink = if (0.06..0.94).contains(&x) {
+                            text_line(
+                                self.texture_seed ^ col << 8 ^ line as u64,
+                                (x - 0.06) / 0.88,
+                                (v * 12.0).fract(),
+                                30,
+                            )
+                        } else {
+                            0.0
+                        };
                         mix(p, a, 0.85 * ink)
                     }
                     3 => {
                         let grid = |x: f64, k: f64| (x * k).fract() < 0.06;
                         let heavy = grid(u, 4.0) || grid(v, 4.0);
                         let fine = grid(u, 20.0) || grid(v, 20.0);
-                        mix(p, a, if heavy { 0.6 } else if fine { 0.3 } else { 0.0 })
+                        mix(
+                            p,
+                            a,
+                            if heavy {
+                                0.6
+                            } else if fine {
+                                0.3
+                            } else {
+                                0.0
+                            },
+                        )
                     }
                     _ => p,
                 }
             }),
-            CoverFamily::Plain => Image::from_fn(64, 64, |u, v| scale(c, 1.0 + 0.03 * (n.fbm(u, v, 8, 2) - 0.5))),
+            CoverFamily::Plain => {
+                Image::from_fn(64, 64, |u, v| scale(c, 1.0 + 0.03 * (n.fbm(u, v, 8, 2) - 0.5)))
+            }
         }
     }
 }
@@ -280,25 +355,60 @@ impl Distractor {
     /// Catalogue entry `number` (< [`DISTRACTORS`]).
     pub fn catalogue(number: usize) -> Distractor {
         let mut r = entry_rng("distractor", number);
-        let kind = [DistractorKind::Box, DistractorKind::Cable, DistractorKind::Books, DistractorKind::MonitorStand, DistractorKind::Bottle][(number / 4) % 5];
+        let kind = [
+            DistractorKind::Box,
+            DistractorKind::Cable,
+            DistractorKind::Books,
+            DistractorKind::MonitorStand,
+            DistractorKind::Bottle,
+        ][(number / 4) % 5];
         let seed = r.random::<u64>();
         let (size, colour, accent) = match kind {
             DistractorKind::Box => {
-                let size = [r.random_range(0.04..0.1), r.random_range(0.04..0.1), r.random_range(0.015..0.1)];
-                let colour = if r.random::<f64>() < 0.5 { scale([0.62, 0.47, 0.3], r.random_range(0.85..1.1)) } else { hsv(r.random(), r.random_range(0.0..0.8), r.random_range(0.3..0.95)) };
+                let size = [
+                    r.random_range(0.04..0.1),
+                    r.random_range(0.04..0.1),
+                    r.random_range(0.015..0.1),
+                ];
+                let colour = if r.random::<f64>() < 0.5 {
+                    scale([0.62, 0.47, 0.3], r.random_range(0.85..1.1))
+                } else {
+                    hsv(r.random(), r.random_range(0.0..0.8), r.random_range(0.3..0.95))
+                };
                 (size, colour, [0.8, 0.75, 0.6])
             }
-            DistractorKind::Books => ([r.random_range(0.07..0.12), r.random_range(0.05..0.09), 0.0], hsv(r.random(), 0.6, 0.5), [0.92, 0.9, 0.84]),
+            DistractorKind::Books => (
+                [r.random_range(0.07..0.12), r.random_range(0.05..0.09), 0.0],
+                hsv(r.random(), 0.6, 0.5),
+                [0.92, 0.9, 0.84],
+            ),
             DistractorKind::Cable => {
-                let colour = [[0.05, 0.05, 0.05], [0.9, 0.9, 0.88], [0.5, 0.5, 0.52], hsv(r.random(), 0.7, 0.6)][r.random_range(0..4)];
-                ([r.random_range(0.003..0.005), r.random_range(0.25..0.6), r.random_range(0.2..0.7)], colour, colour)
+                let colour = [
+                    [0.05, 0.05, 0.05],
+                    [0.9, 0.9, 0.88],
+                    [0.5, 0.5, 0.52],
+                    hsv(r.random(), 0.7, 0.6),
+                ][r.random_range(0..4)];
+                (
+                    [
+                        r.random_range(0.003..0.005),
+                        r.random_range(0.25..0.6),
+                        r.random_range(0.2..0.7),
+                    ],
+                    colour,
+                    colour,
+                )
             }
             DistractorKind::MonitorStand => (
                 [r.random_range(0.2..0.28), r.random_range(0.13..0.18), r.random_range(0.3..0.38)],
                 scale([0.12, 0.12, 0.13], r.random_range(0.7..2.5)),
                 [0.02, 0.02, 0.03],
             ),
-            DistractorKind::Bottle => ([r.random_range(0.025..0.045), r.random_range(0.06..0.12), 0.0], hsv(r.random(), r.random_range(0.2..0.9), r.random_range(0.3..0.9)), hsv(r.random(), 0.5, 0.8)),
+            DistractorKind::Bottle => (
+                [r.random_range(0.025..0.045), r.random_range(0.06..0.12), 0.0],
+                hsv(r.random(), r.random_range(0.2..0.9), r.random_range(0.3..0.9)),
+                hsv(r.random(), 0.5, 0.8),
+            ),
         };
         Distractor { number, kind, size, colour, accent, seed }
     }
@@ -310,11 +420,19 @@ impl Distractor {
         match self.kind {
             DistractorKind::Box => rect(self.size[0], self.size[1]),
             // the stack's books are shifted by up to 1 cm and turned by up to 0.15 rad
-            DistractorKind::Books => rect(self.size[0] + 0.02 + 0.15 * self.size[1], self.size[1] + 0.02 + 0.15 * self.size[0]),
+            DistractorKind::Books => rect(
+                self.size[0] + 0.02 + 0.15 * self.size[1],
+                self.size[1] + 0.02 + 0.15 * self.size[0],
+            ),
             DistractorKind::Cable => self.cable_points(),
             DistractorKind::MonitorStand => {
                 let mut v = rect(0.1, 0.12);
-                v.extend([[-0.052, -self.size[0]], [-0.028, -self.size[0]], [-0.028, self.size[0]], [-0.052, self.size[0]]]);
+                v.extend([
+                    [-0.052, -self.size[0]],
+                    [-0.028, -self.size[0]],
+                    [-0.028, self.size[0]],
+                    [-0.052, self.size[0]],
+                ]);
                 v
             }
             DistractorKind::Bottle => rect(self.size[0], self.size[0]),
@@ -419,13 +537,19 @@ impl Day {
         };
         let cover = Cover::catalogue(pick(&mut r, COVERS));
         let light_rig = pick(&mut r, LIGHT_RIGS);
-        let camera = CameraResponse { exposure_ev: r.random_range(-0.5..0.4), warmth_ev: r.random_range(-0.15..0.15), tint_ev: r.random_range(-0.05..0.05) };
+        let camera = CameraResponse {
+            exposure_ev: r.random_range(-0.5..0.4),
+            warmth_ev: r.random_range(-0.15..0.15),
+            tint_ev: r.random_range(-0.05..0.05),
+        };
         let count = r.random_range(2..=6);
         let mut pool = split.entries(DISTRACTORS);
         let mut things: Vec<Placed> = Vec::new();
         while things.len() < count && !pool.is_empty() {
             let thing = Distractor::catalogue(pool.swap_remove(r.random_range(0..pool.len())));
-            if thing.kind == DistractorKind::MonitorStand && things.iter().any(|p| p.thing.kind == DistractorKind::MonitorStand) {
+            if thing.kind == DistractorKind::MonitorStand
+                && things.iter().any(|p| p.thing.kind == DistractorKind::MonitorStand)
+            {
                 continue;
             }
             if let Some(p) = place(&mut r, thing, centre, &things) {
@@ -453,21 +577,30 @@ impl Day {
 /// World points (x, y) of a placed thing's outline.
 fn outline_at(thing: &Distractor, xy: [f64; 2], yaw: f64) -> Vec<[f64; 2]> {
     let (c, s) = (yaw.cos(), yaw.sin());
-    thing.outline().iter().map(|p| [xy[0] + c * p[0] - s * p[1], xy[1] + s * p[0] + c * p[1]]).collect()
+    thing
+        .outline()
+        .iter()
+        .map(|p| [xy[0] + c * p[0] - s * p[1], xy[1] + s * p[0] + c * p[1]])
+        .collect()
 }
 
 /// True when the hull of `points` grown by `grow` lies outside the square of ±[`CLEAR_HALF_M`]
 /// about `centre`: beyond it, or (`tall` false) beside it; each a half plane, so checking the
 /// points suffices.
 fn outside_square(points: &[[f64; 2]], grow: f64, centre: [f64; 2], tall: bool) -> bool {
-    let all = |f: &dyn Fn(f64, f64) -> f64| points.iter().all(|p| f(p[0] - centre[0], p[1] - centre[1]) - grow >= CLEAR_HALF_M);
+    let all = |f: &dyn Fn(f64, f64) -> f64| {
+        points.iter().all(|p| f(p[0] - centre[0], p[1] - centre[1]) - grow >= CLEAR_HALF_M)
+    };
     all(&|dx, _| dx) || (!tall && (all(&|_, dy| dy) || all(&|_, dy| -dy)))
 }
 
 /// A disc (centre, radius) that holds a placed thing, for keeping things apart.
 fn disc(points: &[[f64; 2]], grow: f64) -> ([f64; 2], f64) {
     let n = points.len() as f64;
-    let c = [points.iter().map(|p| p[0]).sum::<f64>() / n, points.iter().map(|p| p[1]).sum::<f64>() / n];
+    let c = [
+        points.iter().map(|p| p[0]).sum::<f64>() / n,
+        points.iter().map(|p| p[1]).sum::<f64>() / n,
+    ];
     let r = points.iter().map(|p| (p[0] - c[0]).hypot(p[1] - c[1])).fold(0.0, f64::max);
     (c, r + grow)
 }
@@ -475,7 +608,12 @@ fn disc(points: &[[f64; 2]], grow: f64) -> ([f64; 2], f64) {
 /// A spot for `thing` at the table's edge (module docs), on the table, not within 25 cm of the
 /// workspace centre toward the robot, and 2 cm from the things already placed; None after 60
 /// tries.
-fn place(r: &mut ChaCha8Rng, thing: Distractor, centre: [f64; 2], placed: &[Placed]) -> Option<Placed> {
+fn place(
+    r: &mut ChaCha8Rng,
+    thing: Distractor,
+    centre: [f64; 2],
+    placed: &[Placed],
+) -> Option<Placed> {
     let grow = thing.thickness();
     let tall = thing.height() > TALL_M;
     let margin = 0.02;
@@ -485,11 +623,20 @@ fn place(r: &mut ChaCha8Rng, thing: Distractor, centre: [f64; 2], placed: &[Plac
             let x = TABLE_X.1 - 0.13 - r.random_range(0.0..0.08);
             ([x, centre[1] + r.random_range(-0.25..0.25)], PI + r.random_range(-0.3..0.3))
         } else {
-            ([r.random_range(centre[0] - 0.25..TABLE_X.1), r.random_range(-TABLE_HALF_Y..TABLE_HALF_Y)], r.random_range(-PI..PI))
+            (
+                [
+                    r.random_range(centre[0] - 0.25..TABLE_X.1),
+                    r.random_range(-TABLE_HALF_Y..TABLE_HALF_Y),
+                ],
+                r.random_range(-PI..PI),
+            )
         };
         let points = outline_at(&thing, xy, yaw);
         let on_table = points.iter().all(|p| {
-            p[0] - grow >= TABLE_X.0 + margin && p[0] + grow <= TABLE_X.1 - margin && p[1].abs() + grow <= TABLE_HALF_Y - margin && p[0] - centre[0] >= -0.25
+            p[0] - grow >= TABLE_X.0 + margin
+                && p[0] + grow <= TABLE_X.1 - margin
+                && p[1].abs() + grow <= TABLE_HALF_Y - margin
+                && p[0] - centre[0] >= -0.25
         });
         if !on_table || !outside_square(&points, grow, centre, tall) {
             continue;
@@ -517,7 +664,11 @@ fn thing_mjcf(i: usize, p: &Placed, assets: &mut String, geoms: &mut String) {
     let mut mat = |assets: &mut String, c: Rgb, specular: f64| {
         let name = format!("thing{i}_mat{nmat}");
         nmat += 1;
-        let _ = writeln!(assets, "<material name=\"{name}\" rgba=\"{:.3} {:.3} {:.3} 1\" specular=\"{specular:.2}\" shininess=\"0.3\"/>", c[0], c[1], c[2]);
+        let _ = writeln!(
+            assets,
+            "<material name=\"{name}\" rgba=\"{:.3} {:.3} {:.3} 1\" specular=\"{specular:.2}\" shininess=\"0.3\"/>",
+            c[0], c[1], c[2]
+        );
         name
     };
     let (c, s) = (p.yaw.cos(), p.yaw.sin());
@@ -525,7 +676,12 @@ fn thing_mjcf(i: usize, p: &Placed, assets: &mut String, geoms: &mut String) {
     let at = |x: f64, y: f64, z: f64| [p.xy[0] + c * x - s * y, p.xy[1] + s * x + c * y, z];
     let quat = format!("{:.6} 0 0 {:.6}", (p.yaw / 2.0).cos(), (p.yaw / 2.0).sin());
     let bx = |geoms: &mut String, m: &str, centre: [f64; 3], half: [f64; 3]| {
-        let _ = writeln!(geoms, "<geom class=\"static\" type=\"box\" pos=\"{}\" quat=\"{quat}\" size=\"{}\" material=\"{m}\"/>", v3(centre), v3(half));
+        let _ = writeln!(
+            geoms,
+            "<geom class=\"static\" type=\"box\" pos=\"{}\" quat=\"{quat}\" size=\"{}\" material=\"{m}\"/>",
+            v3(centre),
+            v3(half)
+        );
     };
     let mut r = ChaCha8Rng::seed_from_u64(t.seed);
     match t.kind {
@@ -534,16 +690,38 @@ fn thing_mjcf(i: usize, p: &Placed, assets: &mut String, geoms: &mut String) {
             bx(geoms, &m, at(0.0, 0.0, t.size[2]), t.size);
             // a strip of tape along the top
             let tape = mat(assets, t.accent, 0.4);
-            bx(geoms, &tape, at(0.0, 0.0, 2.0 * t.size[2] + 0.0005), [t.size[0] + 0.0005, 0.022f64.min(t.size[1] * 0.5), 0.001]);
+            bx(
+                geoms,
+                &tape,
+                at(0.0, 0.0, 2.0 * t.size[2] + 0.0005),
+                [t.size[0] + 0.0005, 0.022f64.min(t.size[1] * 0.5), 0.001],
+            );
         }
         DistractorKind::Books => {
             let mut z = 0.0;
             for _ in 0..r.random_range(2..=4) {
                 let h = r.random_range(0.008..0.025);
-                let cover = mat(assets, hsv(r.random(), r.random_range(0.3..0.9), r.random_range(0.2..0.8)), 0.15);
-                let (ox, oy, rot) = (r.random_range(-0.01..0.01), r.random_range(-0.01..0.01), r.random_range(-0.15..0.15f64));
-                let q = format!("{:.6} 0 0 {:.6}", ((p.yaw + rot) / 2.0).cos(), ((p.yaw + rot) / 2.0).sin());
-                let _ = writeln!(geoms, "<geom class=\"static\" type=\"box\" pos=\"{}\" quat=\"{q}\" size=\"{}\" material=\"{cover}\"/>", v3(at(ox, oy, z + h / 2.0)), v3([t.size[0], t.size[1], h / 2.0]));
+                let cover = mat(
+                    assets,
+                    hsv(r.random(), r.random_range(0.3..0.9), r.random_range(0.2..0.8)),
+                    0.15,
+                );
+                let (ox, oy, rot) = (
+                    r.random_range(-0.01..0.01),
+                    r.random_range(-0.01..0.01),
+                    r.random_range(-0.15..0.15f64),
+                );
+                let q = format!(
+                    "{:.6} 0 0 {:.6}",
+                    ((p.yaw + rot) / 2.0).cos(),
+                    ((p.yaw + rot) / 2.0).sin()
+                );
+                let _ = writeln!(
+                    geoms,
+                    "<geom class=\"static\" type=\"box\" pos=\"{}\" quat=\"{q}\" size=\"{}\" material=\"{cover}\"/>",
+                    v3(at(ox, oy, z + h / 2.0)),
+                    v3([t.size[0], t.size[1], h / 2.0])
+                );
                 z += h;
             }
         }
@@ -561,10 +739,15 @@ fn thing_mjcf(i: usize, p: &Placed, assets: &mut String, geoms: &mut String) {
             };
             // closed ends: the radius falls to 0 over the last 4 mm
             let ends = 0.004 / t.size[1];
-            let tube = crate::mesh::tube(8, 12 * pts.len(), [0.0, 0.0, 1.0], path, |u| rad * (u.min(1.0 - u) / ends).min(1.0).sqrt());
+            let tube = crate::mesh::tube(8, 12 * pts.len(), [0.0, 0.0, 1.0], path, |u| {
+                rad * (u.min(1.0 - u) / ends).min(1.0).sqrt()
+            });
             let name = format!("thing{i}_cable");
             assets.push_str(&tube.to_mjcf(&name));
-            let _ = writeln!(geoms, "<geom class=\"scenery\" type=\"mesh\" mesh=\"{name}\" material=\"{m}\"/>");
+            let _ = writeln!(
+                geoms,
+                "<geom class=\"scenery\" type=\"mesh\" mesh=\"{name}\" material=\"{m}\"/>"
+            );
         }
         DistractorKind::MonitorStand => {
             let (hw, hh, zc) = (t.size[0], t.size[1], t.size[2]);
@@ -582,14 +765,35 @@ fn thing_mjcf(i: usize, p: &Placed, assets: &mut String, geoms: &mut String) {
             let cap_mat = mat(assets, t.accent, 0.2);
             // lathed meshes, not cylinders (see the cable): body, shoulder and neck; the cap
             let (neck, top) = (2.3 * hh, 2.6 * hh);
-            let body = [(0.0, 0.0), (rad, 0.0), (rad, 2.0 * hh), (0.45 * rad, neck), (0.45 * rad, top), (0.0, top)];
-            let cap = [(0.0, top - 0.002), (0.5 * rad, top - 0.002), (0.5 * rad, top + 0.016), (0.0, top + 0.016)];
-            for (k, (profile, material)) in [(&body[..], &m), (&cap[..], &cap_mat)].into_iter().enumerate() {
+            let body = [
+                (0.0, 0.0),
+                (rad, 0.0),
+                (rad, 2.0 * hh),
+                (0.45 * rad, neck),
+                (0.45 * rad, top),
+                (0.0, top),
+            ];
+            let cap = [
+                (0.0, top - 0.002),
+                (0.5 * rad, top - 0.002),
+                (0.5 * rad, top + 0.016),
+                (0.0, top + 0.016),
+            ];
+            for (k, (profile, material)) in
+                [(&body[..], &m), (&cap[..], &cap_mat)].into_iter().enumerate()
+            {
                 let n = profile.len() - 1;
-                let lathe = crate::mesh::Mesh::revolve(24, n, |_, v| profile[(v * n as f64).round() as usize]).orient_outward().map(|q| at(q[0], q[1], q[2]));
+                let lathe = crate::mesh::Mesh::revolve(24, n, |_, v| {
+                    profile[(v * n as f64).round() as usize]
+                })
+                .orient_outward()
+                .map(|q| at(q[0], q[1], q[2]));
                 let name = format!("thing{i}_bottle{k}");
                 assets.push_str(&lathe.to_mjcf(&name));
-                let _ = writeln!(geoms, "<geom class=\"static\" type=\"mesh\" mesh=\"{name}\" material=\"{material}\"/>");
+                let _ = writeln!(
+                    geoms,
+                    "<geom class=\"static\" type=\"mesh\" mesh=\"{name}\" material=\"{material}\"/>"
+                );
             }
         }
     }
@@ -602,9 +806,14 @@ mod tests {
     #[test]
     fn every_family_and_kind_is_in_both_splits() {
         for split in [Split::Train, Split::Heldout] {
-            let fams: std::collections::HashSet<_> = split.entries(COVERS).into_iter().map(|k| Cover::catalogue(k).family).collect();
+            let fams: std::collections::HashSet<_> =
+                split.entries(COVERS).into_iter().map(|k| Cover::catalogue(k).family).collect();
             assert_eq!(fams.len(), 5, "{split:?}");
-            let kinds: std::collections::HashSet<_> = split.entries(DISTRACTORS).into_iter().map(|k| Distractor::catalogue(k).kind).collect();
+            let kinds: std::collections::HashSet<_> = split
+                .entries(DISTRACTORS)
+                .into_iter()
+                .map(|k| Distractor::catalogue(k).kind)
+                .collect();
             assert_eq!(kinds.len(), 5, "{split:?}");
         }
     }
@@ -621,10 +830,15 @@ mod tests {
                 let pts = outline_at(&p.thing, p.xy, p.yaw);
                 // every outline point beyond one side of the square (a half plane)
                 let sides = [(1.0, 0.0), (0.0, 1.0), (0.0, -1.0)];
-                let beyond = sides.iter().any(|(ax, ay)| pts.iter().all(|q| ax * (q[0] - 0.62) + ay * q[1] - grow >= CLEAR_HALF_M - 1e-9));
+                let beyond = sides.iter().any(|(ax, ay)| {
+                    pts.iter().all(|q| ax * (q[0] - 0.62) + ay * q[1] - grow >= CLEAR_HALF_M - 1e-9)
+                });
                 assert!(beyond, "seed {seed}: {:?} reaches into the square", p.thing.kind);
                 for q in pts {
-                    assert!(q[0] + grow <= TABLE_X.1 && q[1].abs() + grow <= TABLE_HALF_Y, "seed {seed}: off the table");
+                    assert!(
+                        q[0] + grow <= TABLE_X.1 && q[1].abs() + grow <= TABLE_HALF_Y,
+                        "seed {seed}: off the table"
+                    );
                 }
             }
         }

@@ -29,8 +29,15 @@ pub const LINK_OFFSETS: [f64; 8] = [0.1575, 0.2025, 0.2045, 0.2155, 0.1845, 0.21
 /// Joint limits (degrees, symmetric): ±170, ±120, ±170, ±120, ±170, ±120, ±175.
 pub const JOINT_LIMITS_DEG: [f64; 7] = [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0];
 /// Joint axes in their link frames (J4 turns about −y as on the iiwa).
-const JOINT_AXES: [[f64; 3]; 7] =
-    [[0., 0., 1.], [0., 1., 0.], [0., 0., 1.], [0., -1., 0.], [0., 0., 1.], [0., 1., 0.], [0., 0., 1.]];
+const JOINT_AXES: [[f64; 3]; 7] = [
+    [0., 0., 1.],
+    [0., 1., 0.],
+    [0., 0., 1.],
+    [0., -1., 0.],
+    [0., 0., 1.],
+    [0., 1., 0.],
+    [0., 0., 1.],
+];
 const LINK_RADII: [f64; 7] = [0.07, 0.07, 0.065, 0.065, 0.06, 0.06, 0.045];
 const LINK_MASS: [f64; 7] = [4.0, 4.0, 3.0, 2.7, 1.7, 1.8, 0.3];
 /// Comfortable posture (radians) that IK's null space leans toward: elbow up, tool down.
@@ -53,17 +60,29 @@ pub fn joint_limits() -> [(f64, f64); 7] {
 /// (the WSG base body, at the iiwa flange). The Carmine sits on the +y side of the gripper,
 /// looking along the tool axis, tilted 3° away from the fingers.
 pub fn flange_from_camera() -> Isometry3<f64> {
-    let rot = UnitQuaternion::from_euler_angles((-3.0f64).to_radians(), 0.8f64.to_radians(), 0.4f64.to_radians());
+    let rot = UnitQuaternion::from_euler_angles(
+        (-3.0f64).to_radians(),
+        0.8f64.to_radians(),
+        0.4f64.to_radians(),
+    );
     Isometry3::from_parts(Translation3::new(0.02, 0.055, 0.054), rot)
 }
 
 /// The extrinsic the robot *believes* (true extrinsic perturbed by a calibration error of the
 /// given magnitudes, in a direction drawn from `calibration_seed`).
-pub fn recorded_flange_from_camera(error_m: f64, error_deg: f64, calibration_seed: u64) -> Isometry3<f64> {
+pub fn recorded_flange_from_camera(
+    error_m: f64,
+    error_deg: f64,
+    calibration_seed: u64,
+) -> Isometry3<f64> {
     let mut rng = ChaCha8Rng::seed_from_u64(calibration_seed ^ 0xCA11_B4A7_E000_0000);
     let mut unit = || -> Vector3<f64> {
         loop {
-            let v = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let v = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
             let n = v.norm();
             if n > 0.1 && n <= 1.0 {
                 return v / n;
@@ -105,7 +124,8 @@ impl Lighting {
             let dist = 1.2 + var * rng.random_range(-0.4..0.6);
             let height = 1.6 + var * rng.random_range(-0.4..0.8);
             let pos = [target[0] + dist * az.cos(), target[1] + dist * az.sin(), height];
-            let d = Vector3::new(target[0] - pos[0], target[1] - pos[1], target[2] - pos[2]).normalize();
+            let d = Vector3::new(target[0] - pos[0], target[1] - pos[1], target[2] - pos[2])
+                .normalize();
             let intensity = 0.45 + var * rng.random_range(-0.2..0.25);
             // colour temperature: warm ↔ cool tint
             let warm = var * rng.random_range(-1.0..1.0);
@@ -269,11 +289,22 @@ fn arm_xml() -> String {
     s
 }
 
-fn body_xml(out: &mut String, node: &BodyNode, prefix: &str, root_pose: Option<(&[f64; 3], &UnitQuaternion<f64>)>, hand: bool) {
+fn body_xml(
+    out: &mut String,
+    node: &BodyNode,
+    prefix: &str,
+    root_pose: Option<(&[f64; 3], &UnitQuaternion<f64>)>,
+    hand: bool,
+) {
     let name = format!("{prefix}{}", node.link);
     match root_pose {
         Some((p, q)) => {
-            let _ = writeln!(out, "<body name=\"{name}\" pos=\"{}\" quat=\"{}\">", fmt3(*p), quat_str(q));
+            let _ = writeln!(
+                out,
+                "<body name=\"{name}\" pos=\"{}\" quat=\"{}\">",
+                fmt3(*p),
+                quat_str(q)
+            );
             let _ = writeln!(out, "<freejoint name=\"{name}_free\"/>");
         }
         None => {
@@ -317,7 +348,13 @@ fn collect_links(node: &BodyNode, out: &mut Vec<String>) {
 }
 
 /// The complete MJCF text and its VFS files.
-fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day: Option<&Day>, hand: Option<crate::hand::Hand>) -> (String, Vec<(String, Vec<u8>)>) {
+fn world_mjcf(
+    spec: &ScanSpec,
+    models: &[ObjectModel],
+    lighting: &Lighting,
+    day: Option<&Day>,
+    hand: Option<crate::hand::Hand>,
+) -> (String, Vec<(String, Vec<u8>)>) {
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let mut assets = String::new();
     let (cover_name, cover, cover_mat) = match day {
@@ -392,10 +429,19 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day:
     // objects start parked in a row far away; `place_objects` puts them on the table via qpos
     for (k, m) in models.iter().enumerate() {
         let park = [10.0 + k as f64, 10.0, 1.0];
-        body_xml(&mut world, &m.root, &format!("o{}_", k + 1), Some((&park, &UnitQuaternion::identity())), hand == Some(crate::hand::Hand::Compliant));
+        body_xml(
+            &mut world,
+            &m.root,
+            &format!("o{}_", k + 1),
+            Some((&park, &UnitQuaternion::identity())),
+            hand == Some(crate::hand::Hand::Compliant),
+        );
     }
     // the grasping hand only in grasp worlds, so scan worlds keep their bytes
-    let (hand_body, hand_extra) = match hand { Some(h) => (crate::hand::body_mjcf(h), crate::hand::extra_mjcf(h)), None => (String::new(), String::new()) };
+    let (hand_body, hand_extra) = match hand {
+        Some(h) => (crate::hand::body_mjcf(h), crate::hand::extra_mjcf(h)),
+        None => (String::new(), String::new()),
+    };
     world.push_str(&hand_body);
     let xml = format!(
         "<mujoco model=\"don_rig\">\n\
@@ -426,7 +472,10 @@ fn world_mjcf(spec: &ScanSpec, models: &[ObjectModel], lighting: &Lighting, day:
 pub(crate) fn object_models(spec: &ScanSpec) -> Result<Vec<ObjectModel>, SimError> {
     let mut out = Vec::new();
     for name in &spec.objects {
-        let mut m = objects::build(name).ok_or_else(|| SimError::UnknownObject { name: name.clone(), known: objects::library_names() })?;
+        let mut m = objects::build(name).ok_or_else(|| SimError::UnknownObject {
+            name: name.clone(),
+            known: objects::library_names(),
+        })?;
         if spec.variation == Variation::None {
             objects::v1_physics(&mut m);
         }
@@ -463,7 +512,10 @@ impl World {
     }
 
     /// As [`World::with_objects`], plus the free-floating grasping hand of that kind ([`crate::hand`]).
-    pub fn with_objects_and_hand_of(spec: &ScanSpec, hand: crate::hand::Hand) -> anyhow::Result<World> {
+    pub fn with_objects_and_hand_of(
+        spec: &ScanSpec,
+        hand: crate::hand::Hand,
+    ) -> anyhow::Result<World> {
         World::build(spec, Some(hand))
     }
 
@@ -472,7 +524,9 @@ impl World {
         let target = [spec.workspace_center[0], spec.workspace_center[1], 0.05];
         let day = match spec.variation {
             Variation::None => None,
-            Variation::Lab => Some(Day::draw(spec.seed, spec.variation_split, spec.workspace_center)),
+            Variation::Lab => {
+                Some(Day::draw(spec.seed, spec.variation_split, spec.workspace_center))
+            }
         };
         let lighting = match &day {
             Some(d) => d.lighting(spec.lighting_variation, target),
@@ -481,16 +535,24 @@ impl World {
         World::compile(spec, &models, lighting, day, hand)
     }
 
-    fn compile(spec: &ScanSpec, models: &[ObjectModel], lighting: Lighting, day: Option<Day>, hand: Option<crate::hand::Hand>) -> anyhow::Result<World> {
+    fn compile(
+        spec: &ScanSpec,
+        models: &[ObjectModel],
+        lighting: Lighting,
+        day: Option<Day>,
+        hand: Option<crate::hand::Hand>,
+    ) -> anyhow::Result<World> {
         let (xml, files) = world_mjcf(spec, models, &lighting, day.as_ref(), hand);
         let mut vfs = MjVfs::new();
         for (name, bytes) in &files {
             vfs.add_from_buffer(name, bytes).map_err(|e| anyhow::anyhow!("vfs {name}: {e:?}"))?;
         }
-        vfs.add_from_buffer("rig.xml", xml.as_bytes()).map_err(|e| anyhow::anyhow!("vfs: {e:?}"))?;
+        vfs.add_from_buffer("rig.xml", xml.as_bytes())
+            .map_err(|e| anyhow::anyhow!("vfs: {e:?}"))?;
         let model = {
             let _lock = COMPILE.lock().unwrap_or_else(|e| e.into_inner());
-            MjModel::from_xml_vfs("rig.xml", &vfs).map_err(|e| anyhow::anyhow!("MJCF compile failed: {e:?}"))?
+            MjModel::from_xml_vfs("rig.xml", &vfs)
+                .map_err(|e| anyhow::anyhow!("MJCF compile failed: {e:?}"))?
         };
         let model = Arc::new(model);
         let id = |t: MjtObjBase, n: &str| {
@@ -524,7 +586,11 @@ impl World {
         let mut ball_qpos = Vec::new();
         for (k, m) in models.iter().enumerate() {
             let oid = (k + 1) as u16;
-            objects_out.push(ObjectEntry { id: oid as u32, name: m.info.name.clone(), class: m.info.class.clone() });
+            objects_out.push(ObjectEntry {
+                id: oid as u32,
+                name: m.info.name.clone(),
+                class: m.info.class.clone(),
+            });
             let mut names = Vec::new();
             collect_links(&m.root, &mut names);
             for (li, ln) in names.iter().enumerate() {
@@ -532,19 +598,32 @@ impl World {
                 let lid = (links.len() + 1) as u16;
                 body_object[b] = oid;
                 body_link[b] = lid;
-                links.push(LinkRef { link: lid, object: oid, name: format!("{}/{ln}", m.info.name), body: b });
+                links.push(LinkRef {
+                    link: lid,
+                    object: oid,
+                    name: format!("{}/{ln}", m.info.name),
+                    body: b,
+                });
                 let jadr = model.body_jntadr()[b];
                 if jadr >= 0 {
                     let q = model.jnt_qposadr()[jadr as usize] as usize;
                     if li == 0 {
-                        object_roots.push(Root { qpos: q, radius: m.radius, drop_radius: m.drop_radius, vertices: m.vertices.clone() });
+                        object_roots.push(Root {
+                            qpos: q,
+                            radius: m.radius,
+                            drop_radius: m.drop_radius,
+                            vertices: m.vertices.clone(),
+                        });
                     } else {
                         ball_qpos.push(q);
                     }
                 }
             }
         }
-        let hand = match hand { Some(h) => Some(crate::hand::HandIds::find(&model, h)?), None => None };
+        let hand = match hand {
+            Some(h) => Some(crate::hand::HandIds::find(&model, h)?),
+            None => None,
+        };
         let keypoints = models.iter().map(|m| m.keypoints.clone()).collect();
         let mut data = MjData::new(model.clone());
         for k in 0..7 {
@@ -631,7 +710,9 @@ impl World {
     /// The bodies in contact with the robot at its present posture, by name (robot body first).
     pub fn arm_contacts(&mut self) -> Vec<(String, String)> {
         self.data.fwd_position();
-        let name = |b: usize| self.data.model().id_to_name(MjtObjBase::mjOBJ_BODY, b).unwrap_or("world").to_string();
+        let name = |b: usize| {
+            self.data.model().id_to_name(MjtObjBase::mjOBJ_BODY, b).unwrap_or("world").to_string()
+        };
         self.robot_contact_bodies().map(|(r, o)| (name(r), name(o))).collect()
     }
 
@@ -662,9 +743,20 @@ impl World {
     pub fn set_object_configuration(&mut self, configuration: &[f64]) -> Result<(), SimError> {
         let n = 7 * self.object_roots.len() + 4 * self.ball_qpos.len();
         if configuration.len() != n {
-            return Err(SimError::InvalidParam { name: "start_configuration", message: format!("a configuration of these objects has {n} numbers, got {}", configuration.len()) });
+            return Err(SimError::InvalidParam {
+                name: "start_configuration",
+                message: format!(
+                    "a configuration of these objects has {n} numbers, got {}",
+                    configuration.len()
+                ),
+            });
         }
-        let addresses: Vec<(usize, usize)> = self.object_roots.iter().map(|r| (r.qpos, 7)).chain(self.ball_qpos.iter().map(|&a| (a, 4))).collect();
+        let addresses: Vec<(usize, usize)> = self
+            .object_roots
+            .iter()
+            .map(|r| (r.qpos, 7))
+            .chain(self.ball_qpos.iter().map(|&a| (a, 4)))
+            .collect();
         let mut at = 0;
         for (a, len) in addresses {
             self.data.qpos_mut()[a..a + len].copy_from_slice(&configuration[at..at + len]);
@@ -678,7 +770,11 @@ impl World {
 
     /// Drops the objects at random poses in the placement disc and simulates until they rest.
     /// Returns the number of repeated drops (an object that leaves the table forces a redo).
-    pub fn drop_and_settle(&mut self, spec: &ScanSpec, rng: &mut ChaCha8Rng) -> Result<usize, SimError> {
+    pub fn drop_and_settle(
+        &mut self,
+        spec: &ScanSpec,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<usize, SimError> {
         const TRIES: usize = 6;
         for attempt in 0..TRIES {
             self.place_objects(spec, rng);
@@ -724,16 +820,26 @@ impl World {
                     let xy = [c[0] + r * a.cos(), c[1] + r * a.sin()];
                     let top = placed
                         .iter()
-                        .filter(|(p, pr, _)| ((p[0] - xy[0]).powi(2) + (p[1] - xy[1]).powi(2)).sqrt() < pr + foot)
+                        .filter(|(p, pr, _)| {
+                            ((p[0] - xy[0]).powi(2) + (p[1] - xy[1]).powi(2)).sqrt() < pr + foot
+                        })
                         .map(|(p, _, above)| p[2] + above)
                         .fold(0.0, f64::max);
                     (xy, top)
                 }
             };
             let upright = self.objects[k].class != "clutter" && rng.random::<f64>() < 0.75;
-            let yaw = UnitQuaternion::from_euler_angles(0.0, 0.0, rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
+            let yaw = UnitQuaternion::from_euler_angles(
+                0.0,
+                0.0,
+                rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+            );
             let rot = if upright {
-                let tilt = UnitQuaternion::from_euler_angles(rng.random_range(-0.25..0.25), rng.random_range(-0.25..0.25), 0.0);
+                let tilt = UnitQuaternion::from_euler_angles(
+                    rng.random_range(-0.25..0.25),
+                    rng.random_range(-0.25..0.25),
+                    0.0,
+                );
                 yaw * tilt
             } else {
                 let qv = Quaternion::new(
@@ -742,7 +848,11 @@ impl World {
                     rng.random_range(-1.0..1.0),
                     rng.random_range(-1.0..1.0),
                 );
-                UnitQuaternion::from_quaternion(if qv.norm() < 1e-3 { Quaternion::identity() } else { qv })
+                UnitQuaternion::from_quaternion(if qv.norm() < 1e-3 {
+                    Quaternion::identity()
+                } else {
+                    qv
+                })
             };
             let (below, above) = root.reach(&rot, exact);
             let z = floor + below + 0.005;
@@ -753,9 +863,17 @@ impl World {
         }
         for &q in &self.ball_qpos.clone() {
             // mostly lateral bends (about the link's z), some lift and twist
-            let axis = Vector3::new(rng.random_range(-0.3..0.3), rng.random_range(-0.4..0.4), rng.random_range(-1.0..1.0));
+            let axis = Vector3::new(
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.4..0.4),
+                rng.random_range(-1.0..1.0),
+            );
             let ang = rng.random_range(0.1..0.55);
-            let r = if axis.norm() > 1e-3 { UnitQuaternion::from_scaled_axis(axis.normalize() * ang) } else { UnitQuaternion::identity() };
+            let r = if axis.norm() > 1e-3 {
+                UnitQuaternion::from_scaled_axis(axis.normalize() * ang)
+            } else {
+                UnitQuaternion::identity()
+            };
             self.data.qpos_mut()[q..q + 4].copy_from_slice(&[r.w, r.i, r.j, r.k]);
         }
         self.data.forward();
@@ -813,8 +931,13 @@ impl World {
         let lim = (spec.placement_radius_m + 0.35).max(0.45);
         self.object_roots.iter().all(|r| {
             let p = &self.data.qpos()[r.qpos..r.qpos + 3];
-            let on_table = p[0] > TABLE_X.0 + 0.05 && p[0] < TABLE_X.1 - 0.05 && p[1].abs() < TABLE_HALF_Y - 0.05;
-            on_table && p[2] > -0.02 && p[2] < 0.6 && ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt() < lim
+            let on_table = p[0] > TABLE_X.0 + 0.05
+                && p[0] < TABLE_X.1 - 0.05
+                && p[1].abs() < TABLE_HALF_Y - 0.05;
+            on_table
+                && p[2] > -0.02
+                && p[2] < 0.6
+                && ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt() < lim
         })
     }
 
@@ -833,7 +956,11 @@ impl World {
 
     /// The named keypoint of object `k` (0-based) in the world now, with its outward normal
     /// and link id; None when the object has no keypoint of that name.
-    pub fn keypoint_in_world(&self, k: usize, name: &str) -> Option<(Vector3<f64>, Vector3<f64>, u16)> {
+    pub fn keypoint_in_world(
+        &self,
+        k: usize,
+        name: &str,
+    ) -> Option<(Vector3<f64>, Vector3<f64>, u16)> {
         let kp = self.keypoints.get(k)?.iter().find(|p| p.name == name)?;
         let oid = (k + 1) as u16;
         let full = format!("{}/{}", self.objects[k].name, kp.link);
@@ -845,7 +972,10 @@ impl World {
 
     /// World pose of every object link.
     pub fn link_poses(&self) -> Vec<Isometry3<f64>> {
-        self.links.iter().map(|l| iso_from(&self.data.xpos()[l.body], &self.data.xmat()[l.body])).collect()
+        self.links
+            .iter()
+            .map(|l| iso_from(&self.data.xpos()[l.body], &self.data.xmat()[l.body]))
+            .collect()
     }
 
     /// Centre of the objects (mean of link positions) — the default gaze point.
@@ -866,7 +996,13 @@ impl World {
     /// Ray cast against the rendered geometry (groups 0–2) from the camera at `pose` through
     /// pixel (u, v): depth along the optical axis, None when nothing is hit. Robot geoms are
     /// part of the scene; the gripper body that holds the camera is excluded.
-    pub fn ray_depth(&mut self, pose: &Isometry3<f64>, k: &crate::spec::Intrinsics, u: f64, v: f64) -> Option<f64> {
+    pub fn ray_depth(
+        &mut self,
+        pose: &Isometry3<f64>,
+        k: &crate::spec::Intrinsics,
+        u: f64,
+        v: f64,
+    ) -> Option<f64> {
         let dc = Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
         let dw = pose.rotation * dc;
         let p = pose.translation.vector;

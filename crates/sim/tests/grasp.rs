@@ -20,12 +20,17 @@ fn keypoints_project_onto_their_surface_in_ground_truth() {
         ("hat_4", vec!["brim", "crown"]),
     ];
     for (name, kps) in expect {
-        let names: Vec<String> = don_sim::keypoints(name).unwrap().into_iter().map(|k| k.name).collect();
+        let names: Vec<String> =
+            don_sim::keypoints(name).unwrap().into_iter().map(|k| k.name).collect();
         assert_eq!(names, kps, "{name}");
-        let spec = ScanSpec { objects: vec![name.into()], width: 320, height: 240, ..Default::default() };
+        let spec =
+            ScanSpec { objects: vec![name.into()], width: 320, height: 240, ..Default::default() };
         let mut world = World::with_objects(&spec).unwrap();
         // floating, turned, the arm swung away so nothing but the object is near the rays
-        let pose = Isometry3::from_parts(Translation3::new(0.7, 0.1, 0.2), UnitQuaternion::from_euler_angles(0.2, -0.15, 0.7));
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.7, 0.1, 0.2),
+            UnitQuaternion::from_euler_angles(0.2, -0.15, 0.7),
+        );
         world.set_object_pose(0, &pose);
         let mut q = Q_REST;
         q[0] = -2.8;
@@ -44,9 +49,17 @@ fn keypoints_project_onto_their_surface_in_ground_truth() {
             let i = (v * spec.width + u) as usize;
             let g = frame.geom[i];
             assert!(g >= 0, "{name}/{kp}: nothing rendered at its pixel");
-            assert_eq!(world.body_link[geom_body[g as usize]], link, "{name}/{kp}: another link at its pixel");
+            assert_eq!(
+                world.body_link[geom_body[g as usize]], link,
+                "{name}/{kp}: another link at its pixel"
+            );
             let dz = frame.depth[i] as f64 - pc.z;
-            assert!(dz.abs() < 0.002, "{name}/{kp}: true depth {:.4} m, keypoint at {:.4} m", frame.depth[i], pc.z);
+            assert!(
+                dz.abs() < 0.002,
+                "{name}/{kp}: true depth {:.4} m, keypoint at {:.4} m",
+                frame.depth[i],
+                pc.z
+            );
         }
     }
 }
@@ -58,7 +71,12 @@ fn keypoints_project_onto_their_surface_in_ground_truth() {
 fn hand_holds_a_200_g_block_through_the_lift_and_releases_it() {
     let info = don_sim::object_info("plain_block").unwrap();
     assert_eq!(info.half_extents.map(|h| (h * 1000.0).round()), [70.0, 45.0, 34.0]);
-    let spec = ScanSpec { objects: vec!["plain_block".into()], width: 64, height: 48, ..Default::default() };
+    let spec = ScanSpec {
+        objects: vec!["plain_block".into()],
+        width: 64,
+        height: 48,
+        ..Default::default()
+    };
     let mut world = World::with_objects_and_hand(&spec).unwrap();
     assert_eq!(world.model().body_mass()[world.links[0].body], 0.2);
     world.set_object_pose(0, &Isometry3::translation(0.62, 0.0, 0.036));
@@ -66,11 +84,22 @@ fn hand_holds_a_200_g_block_through_the_lift_and_releases_it() {
     let z_rest = world.link_poses()[0].translation.z;
     assert!((z_rest - 0.034).abs() < 0.003, "block rests at z = {z_rest}");
     // hand frame: z (approach) down, x (closing) along world y
-    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[Vector3::y(), Vector3::x(), -Vector3::z()]));
-    let tcp = Isometry3::from_parts(Translation3::new(0.62, 0.0, z_rest), UnitQuaternion::from_rotation_matrix(&rot));
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+        Vector3::y(),
+        Vector3::x(),
+        -Vector3::z(),
+    ]));
+    let tcp = Isometry3::from_parts(
+        Translation3::new(0.62, 0.0, z_rest),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    );
     let out = world.execute_grasp(&tcp, 0.105, 1);
     assert!(out.pinched, "{out:?}");
-    assert!((out.closed_width_m - 0.09).abs() < 0.004, "pads closed to {:.4} m on a 90 mm block", out.closed_width_m);
+    assert!(
+        (out.closed_width_m - 0.09).abs() < 0.004,
+        "pads closed to {:.4} m on a 90 mm block",
+        out.closed_width_m
+    );
     assert!(out.held && (out.rise_m - 0.10).abs() < 0.01, "{out:?}");
     let z_lifted = world.link_poses()[0].translation.z;
     assert!(z_lifted > z_rest + 0.09, "block at {z_lifted} after the lift");
@@ -86,7 +115,8 @@ fn hand_holds_a_200_g_block_through_the_lift_and_releases_it() {
 #[test]
 fn pads_in_a_mug_s_opening_touch_nothing() {
     let info = don_sim::object_info("mug_0").unwrap();
-    let spec = ScanSpec { objects: vec!["mug_0".into()], width: 64, height: 48, ..Default::default() };
+    let spec =
+        ScanSpec { objects: vec!["mug_0".into()], width: 64, height: 48, ..Default::default() };
     let mut world = World::with_objects_and_hand(&spec).unwrap();
     world.set_object_pose(0, &Isometry3::translation(0.62, 0.0, 0.001));
     world.settle(1.0);
@@ -96,8 +126,15 @@ fn pads_in_a_mug_s_opening_touch_nothing() {
     // hand frame: approach straight down, closing along world y; pads nearly closed span
     // ±20 mm by ±12 mm, inside the opening of a mug at least 60 mm across
     assert!(info.half_extents[1] > 0.03, "mug_0 is {:.3} m across", 2.0 * info.half_extents[1]);
-    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[Vector3::y(), Vector3::x(), -Vector3::z()]));
-    let tcp = Isometry3::from_parts(Translation3::new(before.translation.x, before.translation.y, top - 0.02), UnitQuaternion::from_rotation_matrix(&rot));
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+        Vector3::y(),
+        Vector3::x(),
+        -Vector3::z(),
+    ]));
+    let tcp = Isometry3::from_parts(
+        Translation3::new(before.translation.x, before.translation.y, top - 0.02),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    );
     let out = world.execute_grasp(&tcp, 0.004, 1);
     assert!(out.pad_contacts.iter().all(|c| c.is_empty()), "the pads touched the mug: {out:?}");
     let after = world.link_poses()[0];

@@ -16,11 +16,14 @@ fn ik_reaches_sampled_targets_within_1mm_and_half_degree() {
         // a reachable target: forward kinematics of a random posture near the scanning postures
         // (within the limits less 2°: the solver keeps a 0.5° safety margin)
         let m = 2f64.to_radians();
-        let q_true: [f64; 7] = std::array::from_fn(|k| (Q_REST[k] + rng.random_range(-0.7..0.7)).clamp(lim[k].0 + m, lim[k].1 - m));
+        let q_true: [f64; 7] = std::array::from_fn(|k| {
+            (Q_REST[k] + rng.random_range(-0.7..0.7)).clamp(lim[k].0 + m, lim[k].1 - m)
+        });
         world.set_arm(&q_true);
         let target = world.camera_pose();
         let start = Q_REST;
-        let sol = ik::solve(&mut world, &target, start, 4, trial).expect("IK failed on a reachable target");
+        let sol = ik::solve(&mut world, &target, start, 4, trial)
+            .expect("IK failed on a reachable target");
         // independent check: FK at the returned joints
         world.set_arm(&sol.q);
         let reached = world.camera_pose();
@@ -88,7 +91,13 @@ fn bad_specs_give_clear_errors() {
     let e = validate(&bad).unwrap_err();
     assert!(matches!(e, SimError::UnknownObject { .. }));
     let msg = e.to_string();
-    assert!(msg.contains("mug_9") && msg.contains("mug_0") && msg.contains("caterpillar") && msg.contains("cereal_box"), "{msg}");
+    assert!(
+        msg.contains("mug_9")
+            && msg.contains("mug_0")
+            && msg.contains("caterpillar")
+            && msg.contains("cereal_box"),
+        "{msg}"
+    );
     // scan_scene refuses it too, before touching the folder
     let dir = common::tmp_dir("bad");
     let err = scan_scene(&bad, &dir.join("scene"), &mut |_, _| {}).unwrap_err();
@@ -107,12 +116,19 @@ fn bad_specs_give_clear_errors() {
     let under_base = ScanSpec { workspace_center: [0.1, 0.0], ..Default::default() };
     assert!(matches!(validate(&under_base).unwrap_err(), SimError::UnreachableWorkspace(_)));
 
-    let ranges = ScanSpec { camera_distance_min_m: 0.8, camera_distance_max_m: 0.5, ..Default::default() };
+    let ranges =
+        ScanSpec { camera_distance_min_m: 0.8, camera_distance_max_m: 0.5, ..Default::default() };
     assert!(matches!(validate(&ranges).unwrap_err(), SimError::InvalidParam { .. }));
     let depth = ScanSpec { depth_min_m: 1.5, depth_max_m: 1.4, ..Default::default() };
     assert!(validate(&depth).unwrap_err().to_string().contains("depth_min_m"));
-    assert!(matches!(validate(&ScanSpec { objects: vec![], ..Default::default() }).unwrap_err(), SimError::NoObjects));
-    assert!(matches!(validate(&ScanSpec { width: 0, ..Default::default() }).unwrap_err(), SimError::BadResolution { .. }));
+    assert!(matches!(
+        validate(&ScanSpec { objects: vec![], ..Default::default() }).unwrap_err(),
+        SimError::NoObjects
+    ));
+    assert!(matches!(
+        validate(&ScanSpec { width: 0, ..Default::default() }).unwrap_err(),
+        SimError::BadResolution { .. }
+    ));
     assert!(validate(&ScanSpec::default()).is_ok());
     for name in don_sim::object_names() {
         assert!(validate(&ScanSpec::new(&[name.as_str()])).is_ok(), "{name}");

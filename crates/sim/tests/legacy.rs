@@ -13,7 +13,16 @@ fn v1_specs() -> Vec<(&'static str, ScanSpec)> {
     vec![
         (
             "a",
-            ScanSpec { objects: vec!["caterpillar".into()], frames: 6, width: 96, height: 72, seed: 5, scene_index: 5, azimuth_span_deg: 240.0, ..v1.clone() },
+            ScanSpec {
+                objects: vec!["caterpillar".into()],
+                frames: 6,
+                width: 96,
+                height: 72,
+                seed: 5,
+                scene_index: 5,
+                azimuth_span_deg: 240.0,
+                ..v1.clone()
+            },
         ),
         (
             "b",

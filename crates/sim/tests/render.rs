@@ -40,7 +40,10 @@ fn rendered_depth_agrees_with_ray_casting() {
                 let ray = world.ray_depth(&pose, &k, u as f64, v as f64);
                 match ray {
                     Some(z) if z < don_sim::render::ZFAR => {
-                        assert!(rendered > 0.0, "ray hit at {z} m, render saw nothing at ({u},{v})");
+                        assert!(
+                            rendered > 0.0,
+                            "ray hit at {z} m, render saw nothing at ({u},{v})"
+                        );
                         // skip pixels at depth discontinuities (a neighbour differs by > 1 cm)
                         let nb = [i - 1, i + 1, i - spec.width as usize, i + spec.width as usize];
                         if nb.iter().any(|&j| (frame.depth[j] as f64 - rendered).abs() > 0.01) {
@@ -48,8 +51,14 @@ fn rendered_depth_agrees_with_ray_casting() {
                         }
                         // on a steep surface (a standing mug's wall seen edge-on) a few
                         // hundredths of a pixel between raster and ray sampling show as depth
-                        let slope = nb.iter().map(|&j| (frame.depth[j] as f64 - rendered).abs()).fold(0.0, f64::max);
-                        assert!((rendered - z).abs() < 2e-4 + 0.05 * slope, "pixel ({u},{v}): render {rendered} vs ray {z}, {slope} m to a neighbour");
+                        let slope = nb
+                            .iter()
+                            .map(|&j| (frame.depth[j] as f64 - rendered).abs())
+                            .fold(0.0, f64::max);
+                        assert!(
+                            (rendered - z).abs() < 2e-4 + 0.05 * slope,
+                            "pixel ({u},{v}): render {rendered} vs ray {z}, {slope} m to a neighbour"
+                        );
                         compared += 1;
                         let g = frame.geom[i];
                         assert!(g >= 0, "a hit pixel must have a geom id");
@@ -58,7 +67,10 @@ fn rendered_depth_agrees_with_ray_casting() {
                             object_hits += 1;
                         }
                     }
-                    _ => assert!(rendered == 0.0 || rendered as f64 > 3.0, "render {rendered} where the ray saw nothing"),
+                    _ => assert!(
+                        rendered == 0.0 || rendered as f64 > 3.0,
+                        "render {rendered} where the ray saw nothing"
+                    ),
                 }
             }
         }
@@ -81,7 +93,12 @@ fn world_points_project_where_they_are_rendered() {
     };
     scan_scene(&spec, &dir, &mut |_, _| {}).unwrap();
     let cam = read_json(&dir.join("camera.json"));
-    let (fx, fy, cx, cy) = (cam["fx"].as_f64().unwrap(), cam["fy"].as_f64().unwrap(), cam["cx"].as_f64().unwrap(), cam["cy"].as_f64().unwrap());
+    let (fx, fy, cx, cy) = (
+        cam["fx"].as_f64().unwrap(),
+        cam["fy"].as_f64().unwrap(),
+        cam["cx"].as_f64().unwrap(),
+        cam["cy"].as_f64().unwrap(),
+    );
     let k = spec.intrinsics();
     assert_eq!((fx, fy, cx, cy), (k.fx, k.fy, k.cx, k.cy));
     assert!((fx - 533.64 / 4.0).abs() < 1e-9 && (cx - ((319.41 + 0.5) / 4.0 - 0.5)).abs() < 1e-9);
@@ -130,7 +147,12 @@ fn world_points_project_where_they_are_rendered() {
                         p[axis] = sign * h[axis];
                         p[(axis + 1) % 3] = h[(axis + 1) % 3] * (a as f64 / 3.0 - 1.0);
                         p[(axis + 2) % 3] = h[(axis + 2) % 3] * (b as f64 / 3.0 - 1.0);
-                        let pw = world_from_box * Point3::new(p[0] + info.center[0], p[1] + info.center[1], p[2] + info.center[2]);
+                        let pw = world_from_box
+                            * Point3::new(
+                                p[0] + info.center[0],
+                                p[1] + info.center[1],
+                                p[2] + info.center[2],
+                            );
                         let pc = rec.inverse() * pw;
                         if pc.z <= 0.0 {
                             continue;
@@ -147,7 +169,11 @@ fn world_points_project_where_they_are_rendered() {
                         if (z - pc.z).abs() > 0.004 {
                             continue;
                         }
-                        assert_eq!(obj[i], 1, "frame {f}: box point projects to ({u:.2},{v:.2}) which shows object {}", obj[i]);
+                        assert_eq!(
+                            obj[i], 1,
+                            "frame {f}: box point projects to ({u:.2},{v:.2}) which shows object {}",
+                            obj[i]
+                        );
                         projected += 1;
                     }
                 }

@@ -38,12 +38,20 @@ fn same_spec_gives_byte_identical_files_even_in_parallel() {
     assert_eq!(fa, fb);
     assert_eq!(fa.len(), 2 * 4 + 3 * 4 + 4 + 3, "{fa:?}"); // images, gt images, 4 top-level, 3 gt json
     for f in &fa {
-        assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{} differs", f.display());
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{} differs",
+            f.display()
+        );
     }
     // a different seed gives a different scene
     let c = tmp_dir("det_c");
     scan_scene(&ScanSpec { seed: 22, ..spec.clone() }, &c, &mut |_, _| {}).unwrap();
-    assert_ne!(std::fs::read(a.join("gt/links.json")).unwrap(), std::fs::read(c.join("gt/links.json")).unwrap());
+    assert_ne!(
+        std::fs::read(a.join("gt/links.json")).unwrap(),
+        std::fs::read(c.join("gt/links.json")).unwrap()
+    );
     // the calibration error shows up in poses.json only
     let rec = iso_from_json(&read_json(&a.join("poses.json"))["frames"][0]["camera_to_world"]);
     let tru = iso_from_json(&read_json(&a.join("gt/poses.json"))["frames"][0]["camera_to_world"]);
@@ -78,7 +86,10 @@ fn check_layout(dir: &Path, spec: &ScanSpec) {
             assert_eq!(o[p] == 0, l[p] == 0);
         }
         assert!(valid > d.len() / 3, "frame {i}: only {valid} valid depth pixels");
-        assert!(close as f64 > 0.9 * valid as f64, "frame {i}: {close} of {valid} readings within 15 mm of the truth");
+        assert!(
+            close as f64 > 0.9 * valid as f64,
+            "frame {i}: {close} of {valid} readings within 15 mm of the truth"
+        );
         assert!(d.iter().any(|&v| v == 0), "a sensor has holes");
         assert!(o.iter().any(|&v| v > 0), "frame {i} sees no object");
     }

@@ -15,7 +15,11 @@
 
 mod words;
 
-pub use words::{Backbone, Comparison, Device, EvalMode, Keypoint, LogLayout, MatchFusion, NonMatchRegion, PoseFormat, Object, ObjectClass, Precision, Preset, PresetSettings, SecondLook, Variation, VariationSplit};
+pub use words::{
+    Backbone, Comparison, Device, EvalMode, Keypoint, LogLayout, MatchFusion, NonMatchRegion,
+    Object, ObjectClass, PoseFormat, Precision, Preset, PresetSettings, SecondLook, Variation,
+    VariationSplit,
+};
 
 use std::fmt;
 
@@ -31,7 +35,9 @@ pub trait Word: Copy + Eq + 'static {
     fn name(self) -> &'static str;
     /// The value named `name`; the error says what the names are.
     fn parse(name: &str) -> Result<Self, UnknownWord> {
-        Self::ALL.iter().copied().find(|w| w.name() == name).ok_or_else(|| UnknownWord::new(Self::WHAT, Self::PLURAL, name, Self::ALL.iter().map(|w| w.name())))
+        Self::ALL.iter().copied().find(|w| w.name() == name).ok_or_else(|| {
+            UnknownWord::new(Self::WHAT, Self::PLURAL, name, Self::ALL.iter().map(|w| w.name()))
+        })
     }
     /// All names, comma-separated (for docs and messages).
     fn names() -> String {
@@ -50,8 +56,19 @@ pub struct UnknownWord {
 }
 
 impl UnknownWord {
-    fn new(what: &'static str, plural: &'static str, given: &str, names: impl Iterator<Item = &'static str> + Clone) -> Self {
-        UnknownWord { what, plural, given: given.to_string(), closest: closest(given, names.clone()), names: names.collect() }
+    fn new(
+        what: &'static str,
+        plural: &'static str,
+        given: &str,
+        names: impl Iterator<Item = &'static str> + Clone,
+    ) -> Self {
+        UnknownWord {
+            what,
+            plural,
+            given: given.to_string(),
+            closest: closest(given, names.clone()),
+            names: names.collect(),
+        }
     }
 }
 

@@ -259,7 +259,9 @@ impl Comparison {
     /// the others carry only non-matches between the two masks.
     pub fn has_matches(self) -> bool {
         match self {
-            Comparison::SingleObjectWithinScene | Comparison::MultiObjectWithinScene | Comparison::SyntheticMultiObject => true,
+            Comparison::SingleObjectWithinScene
+            | Comparison::MultiObjectWithinScene
+            | Comparison::SyntheticMultiObject => true,
             Comparison::SingleObjectAcrossScene | Comparison::DifferentObject => false,
         }
     }
@@ -267,11 +269,15 @@ impl Comparison {
     /// What a dataset needs for the type to have pairs (for errors).
     pub fn needs(self) -> &'static str {
         match self {
-            Comparison::SingleObjectWithinScene => "a single-object scene with frames whose poses differ enough",
+            Comparison::SingleObjectWithinScene => {
+                "a single-object scene with frames whose poses differ enough"
+            }
             Comparison::MultiObjectWithinScene => "a scene with several objects",
             Comparison::SingleObjectAcrossScene => "two single-object scenes of the same object",
             Comparison::DifferentObject => "single-object scenes of different objects",
-            Comparison::SyntheticMultiObject => "two single-object scenes with frames whose poses differ enough",
+            Comparison::SyntheticMultiObject => {
+                "two single-object scenes with frames whose poses differ enough"
+            }
         }
     }
 }
@@ -336,7 +342,13 @@ pub struct PresetSettings {
 
 impl Preset {
     pub fn settings(self) -> PresetSettings {
-        let set = |hard_negative_scaling, domain_randomization, needs_unmasked_matches| PresetSettings { hard_negative_scaling, domain_randomization, needs_unmasked_matches, mixture: None };
+        let set =
+            |hard_negative_scaling, domain_randomization, needs_unmasked_matches| PresetSettings {
+                hard_negative_scaling,
+                domain_randomization,
+                needs_unmasked_matches,
+                mixture: None,
+            };
         match self {
             Preset::StandardSo => set(true, true, false),
             Preset::NoHardNeg => set(false, true, false),
@@ -345,10 +357,16 @@ impl Preset {
             Preset::WithoutDr => set(true, false, false),
             // The authors' code: 0.25 different-object, 0.75 within-scene.
             Preset::Specific => PresetSettings {
-                mixture: Some(BTreeMap::from([(Comparison::SingleObjectWithinScene, 0.75), (Comparison::DifferentObject, 0.25)])),
+                mixture: Some(BTreeMap::from([
+                    (Comparison::SingleObjectWithinScene, 0.75),
+                    (Comparison::DifferentObject, 0.25),
+                ])),
                 ..set(true, true, false)
             },
-            Preset::Consistent => PresetSettings { mixture: Some(BTreeMap::from([(Comparison::SingleObjectWithinScene, 1.0)])), ..set(true, true, false) },
+            Preset::Consistent => PresetSettings {
+                mixture: Some(BTreeMap::from([(Comparison::SingleObjectWithinScene, 1.0)])),
+                ..set(true, true, false)
+            },
         }
     }
 }
@@ -359,7 +377,10 @@ mod tests {
 
     #[test]
     fn a_word_reads_and_writes_as_its_name() {
-        assert_eq!(serde_json::to_string(&Comparison::DifferentObject).unwrap(), "\"different_object\"");
+        assert_eq!(
+            serde_json::to_string(&Comparison::DifferentObject).unwrap(),
+            "\"different_object\""
+        );
         assert_eq!(serde_json::from_str::<Preset>("\"standard-SO\"").unwrap(), Preset::StandardSo);
         assert_eq!("mug_3".parse::<Object>().unwrap(), Object::Mug3);
     }
@@ -375,17 +396,27 @@ mod tests {
     #[test]
     fn a_map_keyed_by_words_serialises_as_one_keyed_by_their_names() {
         // BTreeMap<String, _> sorts by name; words must sort the same way.
-        let words: BTreeMap<Comparison, u32> = Comparison::ALL.iter().enumerate().map(|(i, &c)| (c, i as u32)).collect();
-        let strings: BTreeMap<String, u32> = Comparison::ALL.iter().enumerate().map(|(i, c)| (c.name().to_string(), i as u32)).collect();
-        assert_eq!(serde_json::to_string(&words).unwrap(), serde_json::to_string(&strings).unwrap());
-        let back: BTreeMap<Comparison, u32> = serde_json::from_str(&serde_json::to_string(&strings).unwrap()).unwrap();
+        let words: BTreeMap<Comparison, u32> =
+            Comparison::ALL.iter().enumerate().map(|(i, &c)| (c, i as u32)).collect();
+        let strings: BTreeMap<String, u32> = Comparison::ALL
+            .iter()
+            .enumerate()
+            .map(|(i, c)| (c.name().to_string(), i as u32))
+            .collect();
+        assert_eq!(
+            serde_json::to_string(&words).unwrap(),
+            serde_json::to_string(&strings).unwrap()
+        );
+        let back: BTreeMap<Comparison, u32> =
+            serde_json::from_str(&serde_json::to_string(&strings).unwrap()).unwrap();
         assert_eq!(back, words);
     }
 
     #[test]
     fn the_library_has_six_instances_of_each_household_class() {
         for class in [ObjectClass::Mug, ObjectClass::Shoe, ObjectClass::Hat] {
-            let names: Vec<&str> = Object::ALL.iter().filter(|o| o.class() == class).map(|o| o.name()).collect();
+            let names: Vec<&str> =
+                Object::ALL.iter().filter(|o| o.class() == class).map(|o| o.name()).collect();
             assert_eq!(names, (0..6).map(|i| format!("{class}_{i}")).collect::<Vec<_>>());
         }
         assert_eq!(Object::PlainBlock.class(), ObjectClass::Lowtex);
@@ -393,22 +424,34 @@ mod tests {
 
     #[test]
     fn each_household_class_and_the_caterpillar_name_their_keypoints() {
-        assert_eq!(ObjectClass::Caterpillar.keypoints(), [Keypoint::Tail, Keypoint::Head, Keypoint::RightEar]);
+        assert_eq!(
+            ObjectClass::Caterpillar.keypoints(),
+            [Keypoint::Tail, Keypoint::Head, Keypoint::RightEar]
+        );
         assert_eq!(ObjectClass::Mug.keypoints(), [Keypoint::Handle, Keypoint::Rim]);
-        assert!(ObjectClass::Box.keypoints().is_empty() && ObjectClass::Lowtex.keypoints().is_empty());
+        assert!(
+            ObjectClass::Box.keypoints().is_empty() && ObjectClass::Lowtex.keypoints().is_empty()
+        );
     }
 
     #[test]
     fn within_scene_types_have_matches_and_the_others_do_not() {
-        let with: Vec<&str> = Comparison::ALL.iter().filter(|c| c.has_matches()).map(|c| c.name()).collect();
-        assert_eq!(with, ["single_object_within_scene", "multi_object_within_scene", "synthetic_multi_object"]);
+        let with: Vec<&str> =
+            Comparison::ALL.iter().filter(|c| c.has_matches()).map(|c| c.name()).collect();
+        assert_eq!(
+            with,
+            ["single_object_within_scene", "multi_object_within_scene", "synthetic_multi_object"]
+        );
     }
 
     #[test]
     fn presets_set_what_reference_md_says() {
         let s = Preset::Schmidt.settings();
         assert!(!s.hard_negative_scaling && !s.domain_randomization && s.needs_unmasked_matches);
-        assert_eq!(Preset::Specific.settings().mixture.unwrap()[&Comparison::DifferentObject], 0.25);
+        assert_eq!(
+            Preset::Specific.settings().mixture.unwrap()[&Comparison::DifferentObject],
+            0.25
+        );
         assert!(Preset::StandardSo.settings().mixture.is_none());
     }
 }

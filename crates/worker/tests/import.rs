@@ -91,7 +91,10 @@ fn write_authors_log(scene: &Scene, root: &Path) {
     }
     std::fs::write(dir.join("pose_data.yaml"), yaml).unwrap();
     let c = scene.camera;
-    let info = format!("camera_matrix:\n  cols: 3\n  data: [{:?}, 0, {:?}, 0, {:?}, {:?}, 0, 0, 1]\n  rows: 3\nimage_height: {}\nimage_width: {}\n", c.fx, c.cx, c.fy, c.cy, c.height, c.width);
+    let info = format!(
+        "camera_matrix:\n  cols: 3\n  data: [{:?}, 0, {:?}, 0, {:?}, {:?}, 0, 0, 1]\n  rows: 3\nimage_height: {}\nimage_width: {}\n",
+        c.fx, c.cx, c.fy, c.cy, c.height, c.width
+    );
     std::fs::write(dir.join("camera_info.yaml"), info).unwrap();
 }
 
@@ -106,11 +109,31 @@ fn write_folder_log(scene: &Scene, root: &Path) {
         let mm = read_png_u16(scene.path(&names::depth(i))).unwrap();
         write_png_u16(root.join("depth").join(&name), &mm.map(|v| v * 10)).unwrap();
         let (q, t) = (p.rotation.quaternion(), p.translation.vector);
-        writeln!(tum, "{}.{:06} {:?} {:?} {:?} {:?} {:?} {:?} {:?}", 1_700_000_000 + i, i * 33_000, t.x, t.y, t.z, q.i, q.j, q.k, q.w).unwrap();
+        writeln!(
+            tum,
+            "{}.{:06} {:?} {:?} {:?} {:?} {:?} {:?} {:?}",
+            1_700_000_000 + i,
+            i * 33_000,
+            t.x,
+            t.y,
+            t.z,
+            q.i,
+            q.j,
+            q.k,
+            q.w
+        )
+        .unwrap();
     }
     std::fs::write(root.join("poses.txt"), tum).unwrap();
     let c = scene.camera;
-    std::fs::write(root.join("camera.yaml"), format!("width: {}\nheight: {}\nfx: {:?}\nfy: {:?}\ncx: {:?}\ncy: {:?}\n", c.width, c.height, c.fx, c.fy, c.cx, c.cy)).unwrap();
+    std::fs::write(
+        root.join("camera.yaml"),
+        format!(
+            "width: {}\nheight: {}\nfx: {:?}\nfy: {:?}\ncx: {:?}\ncy: {:?}\n",
+            c.width, c.height, c.fx, c.fy, c.cx, c.cy
+        ),
+    )
+    .unwrap();
 }
 
 struct Project {
@@ -128,14 +151,30 @@ impl Project {
     /// Run everything; the artifact folder of each stage by name.
     fn run(&self, graph: &Graph) -> std::collections::BTreeMap<String, PathBuf> {
         let exec = LocalProcess { program: env!("CARGO_BIN_EXE_don-worker").into(), args: vec![] };
-        let s = don::engine::run(graph, &self.cache, &exec, &RunOptions { jobs: 2, threads: 1, ..Default::default() }, &Reporter::new(true), &AtomicBool::new(false)).unwrap();
-        graph.by_stage.iter().map(|((_, name), id)| (name.clone(), self.cache.artifact_path(&s.provenance[id].key))).collect()
+        let s = don::engine::run(
+            graph,
+            &self.cache,
+            &exec,
+            &RunOptions { jobs: 2, threads: 1, ..Default::default() },
+            &Reporter::new(true),
+            &AtomicBool::new(false),
+        )
+        .unwrap();
+        graph
+            .by_stage
+            .iter()
+            .map(|((_, name), id)| (name.clone(), self.cache.artifact_path(&s.provenance[id].key)))
+            .collect()
     }
 }
 
 #[test]
 fn imported_logs_give_the_direct_paths_masks() {
-    let p = Project { dir: tempfile::tempdir().unwrap(), cache: don::cache::Cache::open(tempfile::tempdir().unwrap().keep()).unwrap(), registry: stages::registry() };
+    let p = Project {
+        dir: tempfile::tempdir().unwrap(),
+        cache: don::cache::Cache::open(tempfile::tempdir().unwrap().keep()).unwrap(),
+        registry: stages::registry(),
+    };
     let sim = p.run(&p.graph("sim.toml", SIM));
     let scene = Scene::open(sim["scans"].join(names::scene_dir(0))).unwrap();
     let (authors, folder) = (p.dir.path().join("log-authors"), p.dir.path().join("log-folder"));
@@ -155,18 +194,29 @@ fn imported_logs_give_the_direct_paths_masks() {
         assert!(!own[imp].join(names::scene_dir(0)).join("gt").exists());
         let (mut same, mut total, mut object) = (0usize, 0usize, 0usize);
         for i in 0..scene.frames() {
-            let (m, d) = (don_dataset::scene::read_mask(&own[mask].join(names::scene_dir(0)), i).unwrap(), don_dataset::scene::read_mask(&sim_masks, i).unwrap());
+            let (m, d) = (
+                don_dataset::scene::read_mask(&own[mask].join(names::scene_dir(0)), i).unwrap(),
+                don_dataset::scene::read_mask(&sim_masks, i).unwrap(),
+            );
             same += m.data.iter().zip(&d.data).filter(|(a, b)| a == b).count();
             object += d.data.iter().filter(|&&v| v > 0).count();
             total += m.data.len();
         }
-        println!("{imp}: {same} of {total} mask pixels as the direct path's ({object} object pixels there)");
+        println!(
+            "{imp}: {same} of {total} mask pixels as the direct path's ({object} object pixels there)"
+        );
         assert!(object > total / 50, "the direct path's masks should show the mug");
         assert_eq!(same, total, "{mask}: masks differ from the direct path's");
         for stage in [fuse, mask] {
-            assert!(!own[stage].join("report.json").exists(), "{stage} wrote a quality report without gt/");
+            assert!(
+                !own[stage].join("report.json").exists(),
+                "{stage} wrote a quality report without gt/"
+            );
             let log = std::fs::read_to_string(own[stage].join(".don/log.txt")).unwrap();
-            assert!(log.contains("no quality report: input `") && log.contains("(import) is recorded"), "{stage}: {log}");
+            assert!(
+                log.contains("no quality report: input `") && log.contains("(import) is recorded"),
+                "{stage}: {log}"
+            );
         }
     }
     assert!(sim["fuse"].join("report.json").exists(), "the direct path keeps its report");
@@ -181,22 +231,49 @@ fn imported_logs_give_the_direct_paths_masks() {
     assert!(matches!(fresh[node("logs_a")], don::engine::Freshness::Fresh(_)));
     assert!(matches!(fresh[node("logs_b")], don::engine::Freshness::Stale(_)));
     let index = don::cache::Index::open(&p.cache).ok();
-    let why = don::engine::explain(&graph, &fresh, &graph.nodes[node("logs_b")], 0, "logs_b", index.as_ref());
+    let why = don::engine::explain(
+        &graph,
+        &fresh,
+        &graph.nodes[node("logs_b")],
+        0,
+        "logs_b",
+        index.as_ref(),
+    );
     assert_eq!(why, "its recorded files changed");
 
     // Export to the authors' layout reads back through import as the same scene, masks and rendered depth beside.
     let out = p.dir.path().join("exported");
-    let done = don_import::export::export_scene(&scene.root, Some(&sim["fuse"].join(names::scene_dir(0))), Some(&sim_masks), &out).unwrap();
+    let done = don_import::export::export_scene(
+        &scene.root,
+        Some(&sim["fuse"].join(names::scene_dir(0))),
+        Some(&sim_masks),
+        &out,
+    )
+    .unwrap();
     assert_eq!((done.frames, done.rendered, done.masks), (scene.frames(), true, true));
-    let back = don_import::read_log(&out, don::vocab::LogLayout::Authors, &don_import::FolderLayout::default()).unwrap();
+    let back = don_import::read_log(
+        &out,
+        don::vocab::LogLayout::Authors,
+        &don_import::FolderLayout::default(),
+    )
+    .unwrap();
     assert_eq!(back.camera, scene.camera);
     for (i, f) in back.frames.iter().enumerate() {
         let d = (f.pose.to_homogeneous() - scene.poses[i].to_homogeneous()).abs().max();
         assert!(d < 1e-9, "frame {i}: the pose comes back {d:e} off");
-        assert_eq!(std::fs::read(&f.depth).unwrap(), std::fs::read(scene.path(&names::depth(i))).unwrap());
-        assert_eq!(std::fs::read(&f.rgb).unwrap(), std::fs::read(scene.path(&names::rgb(i))).unwrap());
+        assert_eq!(
+            std::fs::read(&f.depth).unwrap(),
+            std::fs::read(scene.path(&names::depth(i))).unwrap()
+        );
+        assert_eq!(
+            std::fs::read(&f.rgb).unwrap(),
+            std::fs::read(scene.path(&names::rgb(i))).unwrap()
+        );
         let m = out.join(format!("processed/image_masks/{i:06}_mask.png"));
-        assert_eq!(std::fs::read(m).unwrap(), std::fs::read(sim_masks.join(names::mask(i))).unwrap());
+        assert_eq!(
+            std::fs::read(m).unwrap(),
+            std::fs::read(sim_masks.join(names::mask(i))).unwrap()
+        );
     }
 }
 

@@ -11,7 +11,8 @@ fn the_vocabulary_names_exactly_the_simulated_objects_and_their_classes() {
     // vocabulary must name every object it builds, and no other.
     let mut sim: Vec<String> = don_sim::object_names();
     sim.sort();
-    let mut declared: Vec<String> = don::vocab::Object::ALL.iter().map(|o| o.name().to_string()).collect();
+    let mut declared: Vec<String> =
+        don::vocab::Object::ALL.iter().map(|o| o.name().to_string()).collect();
     declared.sort();
     assert_eq!(declared, sim);
     for o in don::vocab::Object::ALL {

@@ -67,12 +67,18 @@ preview_frames = 0
 
 fn rgb(scene: &Scene, frame: usize) -> RgbImage {
     let img = read_rgb_png(&scene.path(&names::rgb(frame))).unwrap();
-    RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect()).unwrap()
+    RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())
+        .unwrap()
 }
 
 /// Median over true matches (a, b) of the fraction of B's object pixels
 /// whose descriptor is closer to A's than B's true match is.
-fn median_fraction_closer(da: &Tensor, db: &Tensor, mask_b: &[bool], matches: &[(u32, u32)]) -> f64 {
+fn median_fraction_closer(
+    da: &Tensor,
+    db: &Tensor,
+    mask_b: &[bool],
+    matches: &[(u32, u32)],
+) -> f64 {
     let dim = da.size()[0];
     let (fa, fb) = (da.reshape([dim, -1]), db.reshape([dim, -1]));
     let on: Vec<i64> = (0..mask_b.len() as i64).filter(|&i| mask_b[i as usize]).collect();
@@ -81,9 +87,15 @@ fn median_fraction_closer(da: &Tensor, db: &Tensor, mask_b: &[bool], matches: &[
         .iter()
         .map(|&(a, b)| {
             let query = fa.select(1, a as i64).unsqueeze(1);
-            let to_all = (&object_b - &query).square().sum_dim_intlist([0i64].as_slice(), false, tch::Kind::Float);
-            let to_truth = (fb.select(1, b as i64).unsqueeze(1) - &query).square().sum(tch::Kind::Float);
-            to_all.lt_tensor(&to_truth).sum(tch::Kind::Int64).int64_value(&[]) as f64 / on.len() as f64
+            let to_all = (&object_b - &query).square().sum_dim_intlist(
+                [0i64].as_slice(),
+                false,
+                tch::Kind::Float,
+            );
+            let to_truth =
+                (fb.select(1, b as i64).unsqueeze(1) - &query).square().sum(tch::Kind::Float);
+            to_all.lt_tensor(&to_truth).sum(tch::Kind::Int64).int64_value(&[]) as f64
+                / on.len() as f64
         })
         .collect();
     fractions.sort_by(f64::total_cmp);
@@ -100,8 +112,18 @@ fn one_pair_of_one_object_is_fitted() {
     let graph = Graph::build(vec![pipeline], &registry);
     let cache = don::cache::Cache::open(dir.path().join("cache")).unwrap();
     let exec = LocalProcess { program: env!("CARGO_BIN_EXE_don-worker").into(), args: vec![] };
-    let summary = don::engine::run(&graph, &cache, &exec, &RunOptions { jobs: 1, threads: 2, ..Default::default() }, &Reporter::new(true), &AtomicBool::new(false)).unwrap();
-    let at = |s: &str| cache.artifact_path(&summary.provenance[&graph.by_stage[&(0, s.to_string())]].key);
+    let summary = don::engine::run(
+        &graph,
+        &cache,
+        &exec,
+        &RunOptions { jobs: 1, threads: 2, ..Default::default() },
+        &Reporter::new(true),
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    let at = |s: &str| {
+        cache.artifact_path(&summary.provenance[&graph.by_stage[&(0, s.to_string())]].key)
+    };
 
     let pools = don_dataset::pools::read_pools(&at("pairs")).unwrap();
     let pool = &pools.pools[&don::vocab::Comparison::SingleObjectWithinScene];
@@ -111,7 +133,9 @@ fn one_pair_of_one_object_is_fitted() {
 
     let scans = at("scans");
     let scene = Scene::open(scans.join(names::scene_dir(pair.scene_a))).unwrap();
-    let truth = SceneTruth::open(&scans.join(names::scene_dir(pair.scene_a)).join("gt"), scene.camera).unwrap();
+    let truth =
+        SceneTruth::open(&scans.join(names::scene_dir(pair.scene_a)).join("gt"), scene.camera)
+            .unwrap();
     let (ta, tb) = (truth.frame(pair.frame_a).unwrap(), truth.frame(pair.frame_b).unwrap());
     // Exact correspondences of every 7th object pixel of A that B sees.
     let matches: Vec<(u32, u32)> = (0..ta.object.data.len() as u32)
@@ -123,7 +147,8 @@ fn one_pair_of_one_object_is_fitted() {
     let mask_b: Vec<bool> = tb.object.data.iter().map(|&o| o > 0).collect();
 
     let model = at("train");
-    let cfg: TrainConfig = serde_json::from_slice(&std::fs::read(model.join("config.json")).unwrap()).unwrap();
+    let cfg: TrainConfig =
+        serde_json::from_slice(&std::fs::read(model.join("config.json")).unwrap()).unwrap();
     tch::manual_seed(0);
     let mut net = DenseObjectNet::new(&cfg.network, tch::Device::Cpu).unwrap();
     let untrained = median_fraction_closer(
@@ -140,8 +165,14 @@ fn one_pair_of_one_object_is_fitted() {
         &matches,
     );
     println!("B's object: {} pixels", mask_b.iter().filter(|&&m| m).count());
-    println!("one pair, {} exact matches: median fraction of object pixels closer than the truth {trained:.4} trained, {untrained:.4} untrained", matches.len());
-    assert!(trained < 0.01, "the network did not fit its one training pair: median fraction closer {trained:.4} (untrained {untrained:.4})");
+    println!(
+        "one pair, {} exact matches: median fraction of object pixels closer than the truth {trained:.4} trained, {untrained:.4} untrained",
+        matches.len()
+    );
+    assert!(
+        trained < 0.01,
+        "the network did not fit its one training pair: median fraction closer {trained:.4} (untrained {untrained:.4})"
+    );
     assert!(untrained > 0.05, "an untrained network should not already match: {untrained:.4}");
 }
 

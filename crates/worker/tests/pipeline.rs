@@ -74,7 +74,8 @@ frames_per_scene = 3
 "#;
 
 fn json(p: &Path) -> serde_json::Value {
-    serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+    serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+        .unwrap()
 }
 
 #[test]
@@ -89,7 +90,12 @@ fn the_chain_runs_and_training_resumes() {
     let exec = LocalProcess { program: env!("CARGO_BIN_EXE_don-worker").into(), args: vec![] };
     let reporter = Reporter::new(true);
     let node = |s: &str| graph.by_stage[&(0, s.to_string())];
-    let opts = |until: &str| RunOptions { jobs: 2, threads: 1, until: vec![node(until)], ..Default::default() };
+    let opts = |until: &str| RunOptions {
+        jobs: 2,
+        threads: 1,
+        until: vec![node(until)],
+        ..Default::default()
+    };
     let cancel = AtomicBool::new(false);
 
     // Everything up to the training data.
@@ -105,7 +111,8 @@ fn the_chain_runs_and_training_resumes() {
     };
     let scratch = cache.scratch_path(&train_key);
     std::thread::scope(|s| {
-        let runner = s.spawn(|| don::engine::run(&graph, &cache, &exec, &opts("train"), &reporter, &cancel));
+        let runner =
+            s.spawn(|| don::engine::run(&graph, &cache, &exec, &opts("train"), &reporter, &cancel));
         let t0 = std::time::Instant::now();
         loop {
             let steps = checkpoint_step(&scratch);
@@ -122,7 +129,15 @@ fn the_chain_runs_and_training_resumes() {
     assert!(cache.lookup(&train_key).is_none(), "an interrupted training published an artifact");
     cancel.store(false, std::sync::atomic::Ordering::SeqCst);
 
-    let summary = don::engine::run(&graph, &cache, &exec, &RunOptions { jobs: 2, threads: 1, ..Default::default() }, &reporter, &cancel).unwrap();
+    let summary = don::engine::run(
+        &graph,
+        &cache,
+        &exec,
+        &RunOptions { jobs: 2, threads: 1, ..Default::default() },
+        &reporter,
+        &cancel,
+    )
+    .unwrap();
     let train = cache.artifact_path(&summary.provenance[&node("train")].key);
     let log = std::fs::read_to_string(train.join(".don/log.txt")).unwrap();
     assert!(log.contains("resuming from the checkpoint at step"), "{log}");
@@ -139,15 +154,23 @@ fn the_chain_runs_and_training_resumes() {
     // and don-dataset; here, with few views, the tails are looser.
     let at = |s: &str| cache.artifact_path(&summary.provenance[&node(s)].key);
     let fuse = json(&at("fuse").join("report.json"));
-    let (rendered, raw) = (&fuse["rendered_depth_error_on_object_m"], &fuse["raw_depth_error_on_object_m"]);
+    let (rendered, raw) =
+        (&fuse["rendered_depth_error_on_object_m"], &fuse["raw_depth_error_on_object_m"]);
     assert!(rendered["median"].as_f64().unwrap() < 0.002, "{fuse}");
     assert!(rendered["p95"].as_f64().unwrap() < 0.015, "{fuse}");
     assert!(fuse["hole_fraction_on_visible_object"].as_f64().unwrap() < 0.005, "{fuse}");
-    assert!(rendered["median"].as_f64().unwrap() < raw["median"].as_f64().unwrap(), "fused depth is not better than raw: {fuse}");
+    assert!(
+        rendered["median"].as_f64().unwrap() < raw["median"].as_f64().unwrap(),
+        "fused depth is not better than raw: {fuse}"
+    );
     let mask = json(&at("mask").join("report.json"));
     assert!(mask["mask_iou"]["median"].as_f64().unwrap() >= 0.9, "{mask}");
     let pairs = json(&at("pairs").join("report.json"));
-    assert!(pairs["single_object_within_scene"]["fraction_within_2px_of_truth"].as_f64().unwrap() >= 0.97, "{pairs}");
+    assert!(
+        pairs["single_object_within_scene"]["fraction_within_2px_of_truth"].as_f64().unwrap()
+            >= 0.97,
+        "{pairs}"
+    );
     // Synthetic multi-object pairs: both layers' matches hold against their
     // own scene's truth, and (almost) no base match survives under the
     // overlay's true silhouette (the masks come from the reconstruction, so
@@ -165,33 +188,58 @@ fn the_chain_runs_and_training_resumes() {
     let described = at("describe");
     let index = json(&described.join("descriptors/index.json"));
     let dim = json(&train.join("config.json"))["network"]["descriptor_dim"].as_u64().unwrap();
-    assert_eq!((index["dim"].as_u64(), index["width"].as_u64(), index["height"].as_u64()), (Some(dim), Some(160), Some(120)), "{index}");
+    assert_eq!(
+        (index["dim"].as_u64(), index["width"].as_u64(), index["height"].as_u64()),
+        (Some(dim), Some(160), Some(120)),
+        "{index}"
+    );
     let frames = index["frames"].as_array().unwrap();
-    let which: Vec<(u64, u64)> = frames.iter().map(|f| (f["scene"].as_u64().unwrap(), f["frame"].as_u64().unwrap())).collect();
+    let which: Vec<(u64, u64)> = frames
+        .iter()
+        .map(|f| (f["scene"].as_u64().unwrap(), f["frame"].as_u64().unwrap()))
+        .collect();
     assert_eq!(which, [(1000, 0), (1000, 2), (1000, 5), (1001, 0), (1001, 2), (1001, 5)]);
     let heldout = at("heldout");
     for f in frames {
         let bytes = std::fs::read(described.join(f["file"].as_str().unwrap())).unwrap();
         let d = don_eval::descriptor_file::decode_f16_dhw(&bytes, dim as usize, 160, 120).unwrap();
-        assert!(d.data.iter().all(|x| x.is_finite()) && d.data.iter().any(|x| *x != d.data[0]), "descriptors are constant or not finite");
-        let rgb = heldout.join(format!("scenes/{:06}/images/{:06}_rgb.png", f["scene"].as_u64().unwrap(), f["frame"].as_u64().unwrap()));
-        assert_eq!(std::fs::read(described.join(f["rgb"].as_str().unwrap())).unwrap(), std::fs::read(rgb).unwrap());
+        assert!(
+            d.data.iter().all(|x| x.is_finite()) && d.data.iter().any(|x| *x != d.data[0]),
+            "descriptors are constant or not finite"
+        );
+        let rgb = heldout.join(format!(
+            "scenes/{:06}/images/{:06}_rgb.png",
+            f["scene"].as_u64().unwrap(),
+            f["frame"].as_u64().unwrap()
+        ));
+        assert_eq!(
+            std::fs::read(described.join(f["rgb"].as_str().unwrap())).unwrap(),
+            std::fs::read(rgb).unwrap()
+        );
     }
     assert!(!described.join("gt").exists());
     // `don view`'s true match of a click (described frame 0 → 1: scene 1000's frames 0 and 2) is the
     // exact correspondence of the held-out scene's gt/.
     let root = heldout.join("scenes/001000");
-    let truth = don_dataset::truth::SceneTruth::open(&root.join("gt"), don_dataset::scene::Scene::open(&root).unwrap().camera).unwrap();
+    let truth = don_dataset::truth::SceneTruth::open(
+        &root.join("gt"),
+        don_dataset::scene::Scene::open(&root).unwrap().camera,
+    )
+    .unwrap();
     let (f0, f2) = (truth.frame(0).unwrap(), truth.frame(2).unwrap());
     let key = &summary.provenance[&node("describe")].key;
     let mut seen = 0;
     // about 40 object pixels, however much of frame 0 the mug covers
-    let on_object: Vec<u32> = (0..f0.object.data.len() as u32).filter(|&p| f0.object.data[p as usize] > 0).collect();
+    let on_object: Vec<u32> =
+        (0..f0.object.data.len() as u32).filter(|&p| f0.object.data[p as usize] > 0).collect();
     for &p in on_object.iter().step_by((on_object.len() / 40).max(1)) {
         let shown = don::view::true_match(&registry, &cache, key, 0, 1, p % 160, p / 160).unwrap();
         match don_dataset::truth::exact_match(&truth, &f0, p, &truth, &f2, 0.003) {
             Some(q) => {
-                assert_eq!((shown["x"].as_u64(), shown["y"].as_u64()), (Some(q as u64 % 160), Some(q as u64 / 160)));
+                assert_eq!(
+                    (shown["x"].as_u64(), shown["y"].as_u64()),
+                    (Some(q as u64 % 160), Some(q as u64 / 160))
+                );
                 seen += 1;
             }
             None => assert!(shown["x"].is_null()),
@@ -204,25 +252,46 @@ fn the_chain_runs_and_training_resumes() {
     // resumed training among them (checkpoints keep floats as bits).
     let run_in = |name: &str, jobs: usize, threads: usize| {
         let c = don::cache::Cache::open(dir.path().join(name)).unwrap();
-        don::engine::run(&graph, &c, &exec, &RunOptions { jobs, threads, ..Default::default() }, &reporter, &cancel).unwrap()
+        don::engine::run(
+            &graph,
+            &c,
+            &exec,
+            &RunOptions { jobs, threads, ..Default::default() },
+            &reporter,
+            &cancel,
+        )
+        .unwrap()
     };
     let (second, third) = (run_in("cache2", 1, 1), run_in("cache3", 2, 2));
     for (id, p) in &summary.provenance {
         let label = graph.nodes[*id].label(&graph);
-        assert_eq!(second.provenance[id].digest, third.provenance[id].digest, "stage {label} differs between two runs");
-        assert_eq!(second.provenance[id].digest, p.digest, "stage {label} differs between a resumed and an uninterrupted run");
+        assert_eq!(
+            second.provenance[id].digest, third.provenance[id].digest,
+            "stage {label} differs between two runs"
+        );
+        assert_eq!(
+            second.provenance[id].digest, p.digest,
+            "stage {label} differs between a resumed and an uninterrupted run"
+        );
     }
 }
 
 /// Every keypoint lookup's pixels are the projection of the object model's keypoint through
 /// the link's pose in that scene and the frame's camera pose (within 2 px, the search radius,
 /// and half a pixel of rounding); B's object, trained on, is seen.
-fn keypoint_rows_are_where_the_object_model_puts_them(evaluate: &Path, heldout: &Path, summary: &serde_json::Value) {
+fn keypoint_rows_are_where_the_object_model_puts_them(
+    evaluate: &Path,
+    heldout: &Path,
+    summary: &serde_json::Value,
+) {
     use don_dataset::scene::{Scene, names};
     let text = std::fs::read_to_string(evaluate.join("keypoints.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |row: &[&str], name: &str| row[header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"))].to_string();
+    let col = |row: &[&str], name: &str| {
+        row[header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"))]
+            .to_string()
+    };
     let models = don_sim::keypoints("mug_1").unwrap();
     let mut n = 0;
     for line in lines {
@@ -232,13 +301,25 @@ fn keypoint_rows_are_where_the_object_model_puts_them(evaluate: &Path, heldout: 
         for side in ["a", "b"] {
             let scene: u64 = col(&row, &format!("scene_{side}")).parse().unwrap();
             let frame: usize = col(&row, &format!("frame_{side}")).parse().unwrap();
-            let (u, v): (f64, f64) = (col(&row, &format!("u_{side}")).parse().unwrap(), col(&row, &format!("v_{side}")).parse().unwrap());
+            let (u, v): (f64, f64) = (
+                col(&row, &format!("u_{side}")).parse().unwrap(),
+                col(&row, &format!("v_{side}")).parse().unwrap(),
+            );
             let s = Scene::open(heldout.join(names::scene_dir(scene))).unwrap();
-            let truth = don_dataset::truth::SceneTruth::open(&heldout.join(names::scene_dir(scene)).join("gt"), s.camera).unwrap();
+            let truth = don_dataset::truth::SceneTruth::open(
+                &heldout.join(names::scene_dir(scene)).join("gt"),
+                s.camera,
+            )
+            .unwrap();
             let (_, link) = truth.link_named(&format!("mug_1/{}", k.link)).unwrap();
-            let p = truth.poses[frame].inverse() * (link.world_from_link * nalgebra::Point3::from(k.position));
+            let p = truth.poses[frame].inverse()
+                * (link.world_from_link * nalgebra::Point3::from(k.position));
             let uv = s.camera.project(&p).unwrap();
-            assert!((uv.x - u).hypot(uv.y - v) <= 2.0 * 2f64.sqrt() + 0.5, "{} of side {side} at ({u}, {v}), projects to {uv}: {line}", k.name);
+            assert!(
+                (uv.x - u).hypot(uv.y - v) <= 2.0 * 2f64.sqrt() + 0.5,
+                "{} of side {side} at ({u}, {v}), projects to {uv}: {line}",
+                k.name
+            );
             if side == "a" {
                 // the click: of the frames that see the keypoint, the one showing its surface
                 // largest (cosine toward the camera over squared distance)
@@ -249,7 +330,11 @@ fn keypoint_rows_are_where_the_object_model_puts_them(evaluate: &Path, heldout: 
                 };
                 for i in 0..truth.poses.len() {
                     if truth.keypoint_pixel(&truth.frame(i).unwrap(), i, &kp).is_some() {
-                        assert!(size(i) <= size(frame) + 1e-12, "frame {i} shows {} larger than the clicked frame {frame}: {line}", k.name);
+                        assert!(
+                            size(i) <= size(frame) + 1e-12,
+                            "frame {i} shows {} larger than the clicked frame {frame}: {line}",
+                            k.name
+                        );
                     }
                 }
             }
@@ -263,14 +348,22 @@ fn keypoint_rows_are_where_the_object_model_puts_them(evaluate: &Path, heldout: 
     // it), tabulated per keypoint beside chance and the oracle.
     let per = json(&evaluate.join("keypoints_summary.json"));
     let per = per["keypoints"].as_array().unwrap();
-    let csv_count = |name: &str| text.lines().skip(1).filter(|l| col(&l.split(',').collect::<Vec<_>>(), "keypoint") == name).count() as u64;
+    let csv_count = |name: &str| {
+        text.lines()
+            .skip(1)
+            .filter(|l| col(&l.split(',').collect::<Vec<_>>(), "keypoint") == name)
+            .count() as u64
+    };
     for k in per {
         let name = k["keypoint"].as_str().unwrap();
         assert_eq!(k["lookups"].as_u64(), Some(csv_count(name)), "{k}");
         assert!(k["lookups"].as_u64().unwrap() <= 3, "{k}");
         assert_eq!(k["oracle"]["object"]["within_2cm"], 1.0, "{k}");
     }
-    assert!(per.iter().any(|k| k["lookups"] == 3), "no keypoint got the declared 3 lookups: {per:?}");
+    assert!(
+        per.iter().any(|k| k["lookups"] == 3),
+        "no keypoint got the declared 3 lookups: {per:?}"
+    );
 }
 
 /// The step of the checkpoint in `scratch`, 0 if none yet.
@@ -278,7 +371,9 @@ fn checkpoint_step(scratch: &Path) -> u64 {
     let Ok(entries) = std::fs::read_dir(scratch.join("checkpoints")) else { return 0 };
     entries
         .flatten()
-        .filter_map(|e| e.file_name().to_string_lossy().strip_prefix("step-").and_then(|d| d.parse().ok()))
+        .filter_map(|e| {
+            e.file_name().to_string_lossy().strip_prefix("step-").and_then(|d| d.parse().ok())
+        })
         .max()
         .unwrap_or(0)
 }

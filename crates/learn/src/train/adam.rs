@@ -5,7 +5,6 @@ use tch::Tensor;
 
 use super::Trainer;
 
-
 /// Adam's state for one variable.
 pub(super) struct Moments {
     pub(super) m: Tensor,
@@ -13,7 +12,6 @@ pub(super) struct Moments {
 }
 
 impl Trainer {
-
     /// PyTorch's Adam: g ← ∇ + λθ; m ← β₁m + (1−β₁)g; v ← β₂v + (1−β₂)g²;
     /// θ ← θ − lr/(1−β₁ᵗ) · m / (√v/√(1−β₂ᵗ) + ε). Variables without a
     /// gradient are left alone.
@@ -38,5 +36,4 @@ impl Trainer {
             }
         });
     }
-
 }

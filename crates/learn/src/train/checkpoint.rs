@@ -40,10 +40,15 @@ struct RngState {
 
 impl RngState {
     fn of(rng: &ChaCha8Rng) -> Self {
-        RngState { seed: rng.get_seed().to_vec(), stream: rng.get_stream(), word_pos: rng.get_word_pos().to_string() }
+        RngState {
+            seed: rng.get_seed().to_vec(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos().to_string(),
+        }
     }
     fn restore(&self) -> Result<ChaCha8Rng> {
-        let seed: [u8; 32] = self.seed.as_slice().try_into().context("rng seed must be 32 bytes")?;
+        let seed: [u8; 32] =
+            self.seed.as_slice().try_into().context("rng seed must be 32 bytes")?;
         let mut rng = ChaCha8Rng::from_seed(seed);
         rng.set_stream(self.stream);
         rng.set_word_pos(self.word_pos.parse().context("rng word_pos")?);
@@ -75,7 +80,9 @@ pub fn latest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
     for e in std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))? {
         let e = e?;
         let name = e.file_name().to_string_lossy().into_owned();
-        let Some(n) = name.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok()) else { continue };
+        let Some(n) = name.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok()) else {
+            continue;
+        };
         if e.path().join(STATE_FILE).is_file() {
             found.push((n, e.path()));
         }
@@ -86,7 +93,9 @@ pub fn latest_checkpoint(dir: &Path) -> Result<Option<(u64, PathBuf)>> {
             None => return Ok(Some((n, path))),
             Some(why) => {
                 eprintln!("checkpoint {} is damaged ({why}); discarding it", path.display());
-                std::fs::remove_dir_all(&path).with_context(|| format!("removing the damaged checkpoint {}", path.display()))?;
+                std::fs::remove_dir_all(&path).with_context(|| {
+                    format!("removing the damaged checkpoint {}", path.display())
+                })?;
             }
         }
     }
@@ -100,17 +109,28 @@ fn file_digest(path: &Path) -> std::io::Result<String> {
 }
 
 fn checksums(dir: &Path) -> Result<BTreeMap<String, String>> {
-    [STATE_FILE, WEIGHTS_FILE, ADAM_FILE].iter().map(|f| Ok((f.to_string(), file_digest(&dir.join(f)).with_context(|| format!("reading {f}"))?))).collect()
+    [STATE_FILE, WEIGHTS_FILE, ADAM_FILE]
+        .iter()
+        .map(|f| {
+            Ok((f.to_string(), file_digest(&dir.join(f)).with_context(|| format!("reading {f}"))?))
+        })
+        .collect()
 }
 
 /// Why the checkpoint at `path` is not to be trusted, if it is not.
 fn damage(path: &Path) -> Option<String> {
-    let Ok(text) = std::fs::read(path.join(CHECKSUMS_FILE)) else { return Some(format!("no {CHECKSUMS_FILE}")) };
-    let Ok(recorded) = serde_json::from_slice::<BTreeMap<String, String>>(&text) else { return Some(format!("{CHECKSUMS_FILE} unreadable")) };
+    let Ok(text) = std::fs::read(path.join(CHECKSUMS_FILE)) else {
+        return Some(format!("no {CHECKSUMS_FILE}"));
+    };
+    let Ok(recorded) = serde_json::from_slice::<BTreeMap<String, String>>(&text) else {
+        return Some(format!("{CHECKSUMS_FILE} unreadable"));
+    };
     for f in [STATE_FILE, WEIGHTS_FILE, ADAM_FILE] {
         match file_digest(&path.join(f)) {
             Err(e) => return Some(format!("{f}: {e}")),
-            Ok(d) if recorded.get(f) != Some(&d) => return Some(format!("{f} is not the file its checksum names")),
+            Ok(d) if recorded.get(f) != Some(&d) => {
+                return Some(format!("{f} is not the file its checksum names"));
+            }
             Ok(_) => {}
         }
     }
@@ -126,7 +146,9 @@ fn floats_to_bits(value: serde_json::Value) -> serde_json::Value {
             serde_json::json!({ BITS_KEY: format!("{bits:#018x}") })
         }
         Value::Array(items) => Value::Array(items.into_iter().map(floats_to_bits).collect()),
-        Value::Object(map) => Value::Object(map.into_iter().map(|(k, v)| (k, floats_to_bits(v))).collect()),
+        Value::Object(map) => {
+            Value::Object(map.into_iter().map(|(k, v)| (k, floats_to_bits(v))).collect())
+        }
         other => other,
     }
 }
@@ -137,12 +159,20 @@ fn floats_from_bits(value: serde_json::Value) -> Result<serde_json::Value> {
     Ok(match value {
         Value::Object(map) if map.len() == 1 && map.contains_key(BITS_KEY) => {
             let text = map[BITS_KEY].as_str().context("f64_bits must be a string")?;
-            let bits = u64::from_str_radix(text.trim_start_matches("0x"), 16).with_context(|| format!("f64_bits {text:?}"))?;
+            let bits = u64::from_str_radix(text.trim_start_matches("0x"), 16)
+                .with_context(|| format!("f64_bits {text:?}"))?;
             let x = f64::from_bits(bits);
-            Value::Number(serde_json::Number::from_f64(x).with_context(|| format!("non-finite float {x} in a checkpoint"))?)
+            Value::Number(
+                serde_json::Number::from_f64(x)
+                    .with_context(|| format!("non-finite float {x} in a checkpoint"))?,
+            )
         }
-        Value::Array(items) => Value::Array(items.into_iter().map(floats_from_bits).collect::<Result<_>>()?),
-        Value::Object(map) => Value::Object(map.into_iter().map(|(k, v)| Ok((k, floats_from_bits(v)?))).collect::<Result<_>>()?),
+        Value::Array(items) => {
+            Value::Array(items.into_iter().map(floats_from_bits).collect::<Result<_>>()?)
+        }
+        Value::Object(map) => Value::Object(
+            map.into_iter().map(|(k, v)| Ok((k, floats_from_bits(v)?))).collect::<Result<_>>()?,
+        ),
         other => other,
     })
 }
@@ -165,8 +195,11 @@ impl Trainer {
     /// was written in an older format.
     pub(super) fn restore(&mut self, path: &Path) -> Result<bool> {
         let state_path = path.join(STATE_FILE);
-        let bytes = std::fs::read(&state_path).with_context(|| format!("reading {}", state_path.display()))?;
-        let Some(state) = decode_state(&bytes).with_context(|| format!("parsing {}", state_path.display()))? else {
+        let bytes = std::fs::read(&state_path)
+            .with_context(|| format!("reading {}", state_path.display()))?;
+        let Some(state) =
+            decode_state(&bytes).with_context(|| format!("parsing {}", state_path.display()))?
+        else {
             eprintln!("checkpoint {} is of an older format; starting afresh", path.display());
             return Ok(false);
         };
@@ -183,8 +216,11 @@ impl Trainer {
             .collect();
         tch::no_grad(|| -> Result<()> {
             for (name, (_, mo)) in self.params.iter_mut() {
-                for (key, dst) in [(format!("m.{name}"), &mut mo.m), (format!("v.{name}"), &mut mo.v)] {
-                    let src = moments.get(&key).with_context(|| format!("checkpoint lacks {key}"))?;
+                for (key, dst) in
+                    [(format!("m.{name}"), &mut mo.m), (format!("v.{name}"), &mut mo.v)]
+                {
+                    let src =
+                        moments.get(&key).with_context(|| format!("checkpoint lacks {key}"))?;
                     dst.f_copy_(&src.to_device(self.device))?;
                 }
             }
@@ -272,7 +308,16 @@ mod tests {
     #[test]
     fn state_round_trips_every_float_exactly() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut floats = vec![0.0, -0.0, 1e-4, 0.1 + 0.2, f64::MIN_POSITIVE, f64::MAX, 5e-324, 0.3010299956639812];
+        let mut floats = vec![
+            0.0,
+            -0.0,
+            1e-4,
+            0.1 + 0.2,
+            f64::MIN_POSITIVE,
+            f64::MAX,
+            5e-324,
+            0.3010299956639812,
+        ];
         while floats.len() < 4000 {
             let x = f64::from_bits(rng.next_u64());
             if x.is_finite() {
@@ -280,8 +325,11 @@ mod tests {
             }
             floats.push(rng.next_u64() as f64 / u64::MAX as f64 * 3.0);
         }
-        let records: Vec<StepRecord> =
-            floats.chunks_exact(9).enumerate().map(|(i, c)| record(i as u64, c.try_into().unwrap())).collect();
+        let records: Vec<StepRecord> = floats
+            .chunks_exact(9)
+            .enumerate()
+            .map(|(i, c)| record(i as u64, c.try_into().unwrap()))
+            .collect();
         let config = serde_json::json!({ "learning_rate": floats[3], "nested": [{ "margin": floats[9] }], "name": "f64_bits" });
         let state = CheckpointState {
             format: STATE_FORMAT,
@@ -295,9 +343,18 @@ mod tests {
         assert_eq!(back.records.len(), records.len());
         for (a, b) in records.iter().zip(&back.records) {
             let bits = |r: &StepRecord| {
-                [r.learning_rate, r.loss, r.match_loss, r.non_match_loss, r.masked_non_match_loss,
-                 r.background_non_match_loss, r.blind_non_match_loss, r.hard_negative_rate, r.seconds_network]
-                    .map(f64::to_bits)
+                [
+                    r.learning_rate,
+                    r.loss,
+                    r.match_loss,
+                    r.non_match_loss,
+                    r.masked_non_match_loss,
+                    r.background_non_match_loss,
+                    r.blind_non_match_loss,
+                    r.hard_negative_rate,
+                    r.seconds_network,
+                ]
+                .map(f64::to_bits)
             };
             assert_eq!(bits(a), bits(b), "step {}", a.step);
             assert_eq!(a.csv_row(), b.csv_row());
@@ -318,7 +375,11 @@ mod tests {
             for (i, f) in [STATE_FILE, WEIGHTS_FILE, ADAM_FILE].iter().enumerate() {
                 std::fs::write(p.join(f), vec![i as u8 + 1; 4096]).unwrap();
             }
-            std::fs::write(p.join(CHECKSUMS_FILE), serde_json::to_vec(&checksums(&p).unwrap()).unwrap()).unwrap();
+            std::fs::write(
+                p.join(CHECKSUMS_FILE),
+                serde_json::to_vec(&checksums(&p).unwrap()).unwrap(),
+            )
+            .unwrap();
             p
         };
         make(4);
@@ -334,7 +395,11 @@ mod tests {
                 1 => std::fs::write(p.join(ADAM_FILE), vec![3u8; 100]).unwrap(),
                 _ => std::fs::remove_file(p.join(CHECKSUMS_FILE)).unwrap(),
             }
-            assert_eq!(latest_checkpoint(&dir).unwrap().unwrap().0, 4, "damage {spoil} went unseen");
+            assert_eq!(
+                latest_checkpoint(&dir).unwrap().unwrap().0,
+                4,
+                "damage {spoil} went unseen"
+            );
             assert!(!p.exists(), "the damaged checkpoint is deleted");
         }
         std::fs::remove_dir_all(&dir).ok();
@@ -342,7 +407,8 @@ mod tests {
 
     #[test]
     fn a_state_of_the_old_format_is_not_resumed() {
-        let old = br#"{"step":4,"config":{},"rng":{"seed":[],"stream":0,"word_pos":"0"},"records":[]}"#;
+        let old =
+            br#"{"step":4,"config":{},"rng":{"seed":[],"stream":0,"word_pos":"0"},"records":[]}"#;
         assert!(decode_state(old).unwrap().is_none());
     }
 }

@@ -12,7 +12,6 @@ use crate::augment::AugmentConfig;
 use crate::loss::{Comparison, LossConfig};
 use crate::network::{NetworkConfig, Precision};
 
-
 /// The libtorch device a declared [`Device`](don_vocab::Device) names:
 /// `auto` is CUDA device 0 when `tch::Cuda::is_available()`, else the CPU;
 /// `cuda` without a CUDA device is an error.
@@ -128,7 +127,10 @@ impl TrainConfig {
             network,
             loss: LossConfig::default(),
             augment: AugmentConfig::default(),
-            mixture: vec![MixtureEntry { comparison: Comparison::SingleObjectWithinScene, weight: 1.0 }],
+            mixture: vec![MixtureEntry {
+                comparison: Comparison::SingleObjectWithinScene,
+                weight: 1.0,
+            }],
             optimizer: OptimizerConfig::default(),
             steps: 3500,
             seed: 0,

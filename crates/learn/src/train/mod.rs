@@ -25,9 +25,9 @@ mod adam;
 mod checkpoint;
 mod config;
 
+use adam::Moments;
 pub use checkpoint::latest_checkpoint;
 pub use config::{MixtureEntry, OptimizerConfig, TrainConfig, draw_comparison, resolve_device};
-use adam::Moments;
 
 use std::collections::BTreeMap;
 use std::ops::ControlFlow;
@@ -42,10 +42,9 @@ use tch::{Device, Kind, Tensor};
 
 use crate::augment::augment_pair;
 use crate::image::RgbImage;
-use crate::pairs::{PairSample, PairSampler};
 use crate::loss::{Comparison, contrastive_loss};
 use crate::network::{DenseObjectNet, PretrainedReport};
-
+use crate::pairs::{PairSample, PairSampler};
 
 /// What happened in one step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -238,27 +237,49 @@ impl Trainer {
 
     /// One optimizer step on pairs already drawn (`t0`: when the step
     /// began waiting for them).
-    fn step_on(&mut self, comparison: Comparison, samples: Vec<PairSample>, t0: Instant) -> Result<StepRecord> {
+    fn step_on(
+        &mut self,
+        comparison: Comparison,
+        samples: Vec<PairSample>,
+        t0: Instant,
+    ) -> Result<StepRecord> {
         let step = self.step;
         let lr = self.cfg.optimizer.learning_rate_at(step);
-        let images: Vec<Tensor> = samples.iter().flat_map(|s| [s.image_a.to_tensor(self.device), s.image_b.to_tensor(self.device)]).collect();
+        let images: Vec<Tensor> = samples
+            .iter()
+            .flat_map(|s| [s.image_a.to_tensor(self.device), s.image_b.to_tensor(self.device)])
+            .collect();
         self.sync();
         let t1 = Instant::now();
         let descriptors = self.forward_pairs(&images);
         self.sync();
         let t2 = Instant::now();
         let parts = if self.cfg.fused_loss {
-            let pairs: Vec<_> = descriptors.iter().zip(&samples).map(|((da, db), s)| (da, db, &s.correspondences)).collect();
+            let pairs: Vec<_> = descriptors
+                .iter()
+                .zip(&samples)
+                .map(|((da, db), s)| (da, db, &s.correspondences))
+                .collect();
             crate::fused_loss::contrastive_losses_fused(&pairs, comparison, &self.cfg.loss)?
         } else {
-            descriptors.iter().zip(&samples).map(|((da, db), s)| contrastive_loss(da, db, &s.correspondences, comparison, &self.cfg.loss)).collect::<Result<Vec<_>>>()?
+            descriptors
+                .iter()
+                .zip(&samples)
+                .map(|((da, db), s)| {
+                    contrastive_loss(da, db, &s.correspondences, comparison, &self.cfg.loss)
+                })
+                .collect::<Result<Vec<_>>>()?
         };
         // The mean of the pairs' losses; one pair's is used as it is, so a
         // step of one pair computes exactly what it did before batches.
         let n = parts.len() as f64;
         let total = match parts.as_slice() {
             [one] => one.total.shallow_clone(),
-            many => Tensor::stack(&many.iter().map(|p| p.total.shallow_clone()).collect::<Vec<_>>(), 0).sum(Kind::Float) / n,
+            many => {
+                Tensor::stack(&many.iter().map(|p| p.total.shallow_clone()).collect::<Vec<_>>(), 0)
+                    .sum(Kind::Float)
+                    / n
+            }
         };
         let loss = total.double_value(&[]);
         if !loss.is_finite() {
@@ -295,7 +316,6 @@ impl Trainer {
         Ok(record)
     }
 
-
     /// Trains until `steps` steps are done or `on_step` breaks. Checkpoints
     /// after every `checkpoint_every` steps and after the last one.
     ///
@@ -317,7 +337,9 @@ impl Trainer {
         std::thread::scope(|scope| {
             // Rendezvous: the loader hands over a pair when the network asks,
             // then draws the next one while the network works.
-            let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(Comparison, Vec<PairSample>, ChaCha8Rng)>>(0);
+            let (tx, rx) = std::sync::mpsc::sync_channel::<
+                Result<(Comparison, Vec<PairSample>, ChaCha8Rng)>,
+            >(0);
             scope.spawn(move || {
                 for _ in 0..remaining {
                     let drawn = prepare(&cfg, sampler, &mut rng).map(|(c, s)| (c, s, rng.clone()));
@@ -330,11 +352,13 @@ impl Trainer {
             let end = (|| {
                 while self.step < self.cfg.steps {
                     let t0 = Instant::now();
-                    let (comparison, samples, rng) = rx.recv().context("the pair loader stopped")??;
+                    let (comparison, samples, rng) =
+                        rx.recv().context("the pair loader stopped")??;
                     self.rng = rng;
                     let record = self.step_on(comparison, samples, t0)?;
                     let every = self.cfg.checkpoint_every;
-                    if self.step == self.cfg.steps || (every > 0 && self.step.is_multiple_of(every)) {
+                    if self.step == self.cfg.steps || (every > 0 && self.step.is_multiple_of(every))
+                    {
                         self.checkpoint()?;
                     }
                     if on_step(&record).is_break() {
@@ -352,7 +376,11 @@ impl Trainer {
 
 /// Draws a step's comparison type, then each of its pairs and their
 /// augmentation in turn, all from `rng`.
-fn prepare(cfg: &TrainConfig, sampler: &mut dyn PairSampler, rng: &mut ChaCha8Rng) -> Result<(Comparison, Vec<PairSample>)> {
+fn prepare(
+    cfg: &TrainConfig,
+    sampler: &mut dyn PairSampler,
+    rng: &mut ChaCha8Rng,
+) -> Result<(Comparison, Vec<PairSample>)> {
     let comparison = draw_comparison(&cfg.mixture, rng);
     let mut samples = Vec::with_capacity(cfg.pairs_per_step as usize);
     for _ in 0..cfg.pairs_per_step {
@@ -378,7 +406,10 @@ fn mean_distance(fa: &Tensor, fb: &Tensor, a: &[i64], b: &[i64]) -> (f64, usize)
     }
     let ia = Tensor::from_slice(a).to_device(fa.device());
     let ib = Tensor::from_slice(b).to_device(fb.device());
-    let d = (fa.index_select(1, &ia) - fb.index_select(1, &ib)).square().sum_dim_intlist([0i64].as_slice(), false, Kind::Float).sqrt();
+    let d = (fa.index_select(1, &ia) - fb.index_select(1, &ib))
+        .square()
+        .sum_dim_intlist([0i64].as_slice(), false, Kind::Float)
+        .sqrt();
     (d.sum(Kind::Double).double_value(&[]), a.len())
 }
 
@@ -449,12 +480,16 @@ mod tests {
         cfg.augment.rotate_180 = false;
         let mut s = sampler();
         let mut hold_rng = ChaCha8Rng::seed_from_u64(999);
-        let held_out: Vec<PairSample> =
-            (0..6).map(|_| s.sample(Comparison::SingleObjectWithinScene, &mut hold_rng).unwrap()).collect();
+        let held_out: Vec<PairSample> = (0..6)
+            .map(|_| s.sample(Comparison::SingleObjectWithinScene, &mut hold_rng).unwrap())
+            .collect();
         let mut trainer = Trainer::new(cfg, None).unwrap();
         assert_eq!(trainer.start(), &Start::Random);
         let before = ratio(trainer.net(), &held_out);
-        assert_eq!(trainer.run(&mut s, &mut |_| ControlFlow::Continue(())).unwrap(), RunEnd::Finished);
+        assert_eq!(
+            trainer.run(&mut s, &mut |_| ControlFlow::Continue(())).unwrap(),
+            RunEnd::Finished
+        );
         let after = ratio(trainer.net(), &held_out);
         let r = trainer.records();
         assert_eq!(r.len(), STEPS as usize);
@@ -489,7 +524,9 @@ mod tests {
 
         // Run "killed" after 7 steps: last checkpoint is at step 4.
         let mut first = Trainer::new(cfg.clone(), Some(&dir)).unwrap();
-        let end = first.run(&mut sampler(), &mut |r| if r.step == 6 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) });
+        let end = first.run(&mut sampler(), &mut |r| {
+            if r.step == 6 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+        });
         assert_eq!(end.unwrap(), RunEnd::Stopped);
         assert_eq!(first.step(), 7);
         drop(first);
@@ -522,7 +559,10 @@ mod tests {
         }
         // A run finished long ago resumes to "finished" without training.
         let mut third = Trainer::new(cfg.clone(), Some(&dir)).unwrap();
-        assert_eq!(third.run(&mut sampler(), &mut |_| panic!("no step expected")).unwrap(), RunEnd::Finished);
+        assert_eq!(
+            third.run(&mut sampler(), &mut |_| panic!("no step expected")).unwrap(),
+            RunEnd::Finished
+        );
         // Another configuration refuses to resume.
         let mut other = cfg.clone();
         other.loss.hard_negative_scaling = false;
@@ -550,7 +590,12 @@ mod tests {
     }
 
     fn gradients(net: &DenseObjectNet) -> BTreeMap<String, Tensor> {
-        net.var_store().variables().into_iter().filter(|(_, t)| t.requires_grad()).map(|(n, t)| (n, t.grad())).collect()
+        net.var_store()
+            .variables()
+            .into_iter()
+            .filter(|(_, t)| t.requires_grad())
+            .map(|(n, t)| (n, t.grad()))
+            .collect()
     }
 
     #[test]
@@ -562,9 +607,19 @@ mod tests {
         // the network at once, its loss, its gradients.
         tch::manual_seed(cfg.seed as i64);
         let reference = DenseObjectNet::new(&cfg.network, Device::Cpu).unwrap();
-        let images = Tensor::stack(&[pair.image_a.to_tensor(Device::Cpu), pair.image_b.to_tensor(Device::Cpu)], 0);
+        let images = Tensor::stack(
+            &[pair.image_a.to_tensor(Device::Cpu), pair.image_b.to_tensor(Device::Cpu)],
+            0,
+        );
         let out = reference.forward_t(&images, true);
-        let parts = contrastive_loss(&out.get(0), &out.get(1), &pair.correspondences, Comparison::SingleObjectWithinScene, &cfg.loss).unwrap();
+        let parts = contrastive_loss(
+            &out.get(0),
+            &out.get(1),
+            &pair.correspondences,
+            Comparison::SingleObjectWithinScene,
+            &cfg.loss,
+        )
+        .unwrap();
         parts.total.backward();
         let loss = parts.total.double_value(&[]);
 
@@ -575,7 +630,10 @@ mod tests {
         let (want, got) = (gradients(&reference), gradients(trainer.net()));
         assert_eq!(want.len(), got.len());
         for (name, g) in &want {
-            assert!(g.defined() && g.abs().sum(Kind::Double).double_value(&[]) > 0.0, "{name}: no gradient");
+            assert!(
+                g.defined() && g.abs().sum(Kind::Double).double_value(&[]) > 0.0,
+                "{name}: no gradient"
+            );
             assert!(g.equal(&got[name]), "{name}: gradient differs");
         }
     }
@@ -589,8 +647,16 @@ mod tests {
         let double = Trainer::new(two_cfg, None).unwrap().train_step(&mut two).unwrap();
         // The same numbers, summed over a batch of four images instead of
         // two (batch norm's statistics too): equal up to float32 rounding.
-        assert!((single.loss - double.loss).abs() <= 1e-5 * single.loss.abs(), "{} against {}", single.loss, double.loss);
-        assert!((single.match_loss - double.match_loss).abs() <= 1e-5 * single.match_loss.abs().max(1e-9));
+        assert!(
+            (single.loss - double.loss).abs() <= 1e-5 * single.loss.abs(),
+            "{} against {}",
+            single.loss,
+            double.loss
+        );
+        assert!(
+            (single.match_loss - double.match_loss).abs()
+                <= 1e-5 * single.match_loss.abs().max(1e-9)
+        );
         assert_eq!(double.num_matches, 2 * single.num_matches);
         assert_eq!(double.num_non_matches, 2 * single.num_non_matches);
     }

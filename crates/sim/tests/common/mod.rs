@@ -51,7 +51,11 @@ pub fn files(dir: &Path) -> Vec<PathBuf> {
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).unwrap() {
             let p = e.unwrap().path();
-            if p.is_dir() { stack.push(p) } else { out.push(p.strip_prefix(dir).unwrap().to_path_buf()) }
+            if p.is_dir() {
+                stack.push(p)
+            } else {
+                out.push(p.strip_prefix(dir).unwrap().to_path_buf())
+            }
         }
     }
     out.sort();
