@@ -15,7 +15,8 @@
 //! the model's beside chance's and the oracle's; [`table`] prints them.
 
 use crate::metrics::{
-    Descriptors, FrameB, MatchRow, best_among, chance_match_at, evaluate_match_at, median,
+    Descriptors, FrameB, MatchRow, best_among, chance_match_at, distance_3d, distance_m,
+    evaluate_match_at, median,
 };
 use anyhow::Result;
 use don_dataset::rng::SplitMix64;
@@ -54,9 +55,7 @@ pub fn landing(
     target: [f64; 3],
     others: &[[f64; 3]],
 ) -> Landing {
-    let d = |a: [f64; 3], b: [f64; 3]| {
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
+    let d = distance_m;
     let swapped =
         on_object && point.is_some_and(|x| others.iter().any(|&o| d(x, o) < d(x, target)));
     Landing { on_object, swapped }
@@ -305,12 +304,7 @@ fn lookup(
     let above_px: Vec<u32> = (0..above.len() as u32).filter(|&p| above[p as usize]).collect();
     let model_above = best_among(da.at(pa), &db, &above_px, salt, pa);
     let chance_above = (!above_px.is_empty()).then(|| above_px[chance_rng.below(above_px.len())]);
-    let error = |p: Option<u32>| match (p.and_then(points), points(pb)) {
-        (Some(x), Some(y)) => {
-            ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt()
-        }
-        _ => f64::NAN,
-    };
+    let error = |p: Option<u32>| p.map_or(f64::NAN, |p| distance_3d(&fbv, p, pb));
     let above_table = AboveTable {
         model: model_above,
         chance: chance_above,

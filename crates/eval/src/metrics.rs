@@ -105,13 +105,16 @@ fn offset(width: u32, p: u32, b: u32) -> (f64, f64) {
 }
 
 /// Metres between the 3D points of pixels `p` and `b` of B (NaN where either has no depth).
-fn distance_3d(fb: &FrameB<'_>, p: u32, b: u32) -> f64 {
+pub fn distance_3d(fb: &FrameB<'_>, p: u32, b: u32) -> f64 {
     match ((fb.points)(p), (fb.points)(b)) {
-        (Some(x), Some(y)) => {
-            ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt()
-        }
+        (Some(x), Some(y)) => distance_m(x, y),
         _ => f64::NAN,
     }
+}
+
+/// Metres between two points.
+pub fn distance_m(x: [f64; 3], y: [f64; 3]) -> f64 {
+    ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt()
 }
 
 /// Evaluate the true match (pixel `a` of A, pixel `b` of B).
