@@ -16,6 +16,10 @@ don::params! {
         pub domain_randomization: Option<bool> = None,
         /// Random 180° rotation of images (and their pixels).
         pub rotate_180: bool = true,
+        /// In-plane rotation (not in the paper) of each image by an angle uniform within ±this many degrees about its centre, after the 180° flip; a pair whose pixel is turned out of the image is dropped. Which part is which must then come from how it looks, not where it lies in the image. 0: off.
+        #[range(0, 180)]
+        #[added_in(6)]
+        pub rotation_max_deg: f64 = 0.0,
         /// Photometric jitter (not in the paper), each image independently: exposure uniform within ±this many EV, white balance per channel within a third of it; 0: off. The simulated days differ in exposure and white balance, which a within-scene pair never shows.
         #[range(0, 3)]
         pub photometric_jitter_ev: f64 = 0.0,
@@ -237,6 +241,7 @@ pub(crate) mod run {
         let augment = AugmentConfig {
             domain_randomize: p.domain_randomization.unwrap_or(preset.domain_randomization),
             rotate_180: p.rotate_180,
+            rotation_max_deg: p.rotation_max_deg,
             photometric_jitter_ev: p.photometric_jitter_ev,
             ..AugmentConfig::default()
         };

@@ -14,6 +14,17 @@
 //! masks and every pixel index of that image rotate together, so
 //! correspondences stay valid. A and B are decided independently.
 //!
+//! An in-plane rotation by any angle (not in the paper; `rotation_max_deg`)
+//! turns an image by `θ ~ U(−max, max)` about its centre, after the 180°
+//! flip: each pixel of the result shows the nearest source pixel of the
+//! inverse rotation, or nothing (black, off the mask) where that falls
+//! outside the image. A source pixel keeps its correspondences at the first
+//! result pixel (in raster order) that shows it; a pair whose pixel no
+//! result pixel shows (rotated out, or skipped by the nearest-pixel
+//! resampling) is dropped, so every kept match still shows its surface
+//! point. The parts the camera cannot tell apart by their place in the
+//! image must then be told apart by what they look like.
+//!
 //! Photometric jitter changes a whole image as another day's camera would:
 //! exposure `e ~ U(−j, j)` EV and white balance `w_c ~ U(−j/3, j/3)` EV per
 //! channel, i.e. every value times `2^(e + w_c)`, rounded and clamped. The
@@ -42,6 +53,15 @@ pub struct AugmentConfig {
     /// independently (0: off, nothing drawn).
     #[serde(default)]
     pub photometric_jitter_ev: f64,
+    /// The largest in-plane rotation, degrees, each image independently
+    /// (0: off, nothing drawn; left out of `config.json` at 0 so that
+    /// models trained without it keep their bytes).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub rotation_max_deg: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for AugmentConfig {
@@ -52,6 +72,7 @@ impl Default for AugmentConfig {
             rotate_180: true,
             rotate_probability: 0.5,
             photometric_jitter_ev: 0.0,
+            rotation_max_deg: 0.0,
         }
     }
 }
@@ -66,6 +87,9 @@ pub struct Applied {
     /// The gains `2^(e + w_c)` of A's and B's photometric jitter (1 when off).
     pub gains_a: [f64; 3],
     pub gains_b: [f64; 3],
+    /// A's and B's in-plane rotations, degrees (0 when off).
+    pub rotation_deg_a: f64,
+    pub rotation_deg_b: f64,
 }
 
 fn random_rgb<R: Rng>(rng: &mut R) -> [f64; 3] {
@@ -172,14 +196,84 @@ pub fn rotate_pair_side_180(sample: &mut PairSample, side_a: bool) {
     if let Some(m) = mask {
         rotate_mask_180(m);
     }
-    let c = &mut sample.correspondences;
-    for pairs in [
-        &mut c.matches,
-        &mut c.masked_non_matches,
-        &mut c.background_non_matches,
-        &mut c.blind_non_matches,
-    ] {
+    for pairs in sample.correspondences.sets_mut() {
         rotate_side(pairs, side_a, n);
+    }
+}
+
+/// For each pixel of a `width`×`height` image turned by `angle` radians
+/// about its centre, the source pixel it shows (nearest to the inverse
+/// rotation), if inside the image.
+pub fn rotation_sources(width: usize, height: usize, angle: f64) -> Vec<Option<usize>> {
+    let (cu, cv) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
+    let (sin, cos) = angle.sin_cos();
+    (0..width * height)
+        .map(|d| {
+            let (du, dv) = ((d % width) as f64 - cu, (d / width) as f64 - cv);
+            // The inverse rotation: by −angle.
+            let su = (cos * du + sin * dv + cu).round();
+            let sv = (-sin * du + cos * dv + cv).round();
+            let inside = (0.0..width as f64).contains(&su) && (0.0..height as f64).contains(&sv);
+            inside.then(|| sv as usize * width + su as usize)
+        })
+        .collect()
+}
+
+/// Moves one side's pixel indices of `pairs` to where `moved_to` says,
+/// dropping the pairs whose pixel went nowhere. Shared-A sets stay shared
+/// when nothing is dropped, else become one A pixel a pair.
+fn move_side(pairs: &mut PixelPairs, side_a: bool, moved_to: &[Option<usize>]) {
+    let to = |i: i64| moved_to[i as usize].map(|d| d as i64);
+    let side = if side_a { &pairs.a } else { &pairs.b };
+    let moved: Vec<Option<i64>> = side.iter().map(|&i| to(i)).collect();
+    if moved.iter().all(Option::is_some) {
+        let moved = moved.into_iter().flatten().collect();
+        *(if side_a { &mut pairs.a } else { &mut pairs.b }) = moved;
+        return;
+    }
+    let k = pairs.shared_a.max(1);
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for (j, &ib) in pairs.b.iter().enumerate() {
+        let ia = pairs.a[j / k];
+        let (ia, ib) = if side_a { (moved[j / k], Some(ib)) } else { (Some(ia), moved[j]) };
+        if let (Some(ia), Some(ib)) = (ia, ib) {
+            a.push(ia);
+            b.push(ib);
+        }
+    }
+    *pairs = PixelPairs::new(a, b);
+}
+
+/// Turns image A (`side_a`) or B of a pair by `angle` radians about its
+/// centre, with its mask and correspondences (module docs).
+pub fn rotate_pair_side(sample: &mut PairSample, side_a: bool, angle: f64) {
+    let (image, mask) = if side_a {
+        (&mut sample.image_a, &mut sample.mask_a)
+    } else {
+        (&mut sample.image_b, &mut sample.mask_b)
+    };
+    let (w, h) = (image.width, image.height);
+    let sources = rotation_sources(w, h, angle);
+    let mut moved_to = vec![None; w * h];
+    for (d, s) in sources.iter().enumerate() {
+        if let Some(s) = *s
+            && moved_to[s].is_none()
+        {
+            moved_to[s] = Some(d);
+        }
+    }
+    let mut data = vec![0u8; 3 * w * h];
+    for (d, s) in sources.iter().enumerate() {
+        if let Some(s) = *s {
+            data[3 * d..3 * d + 3].copy_from_slice(&image.data[3 * s..3 * s + 3]);
+        }
+    }
+    image.data = data;
+    if let Some(m) = mask {
+        m.data = sources.iter().map(|s| s.is_some_and(|s| m.data[s])).collect();
+    }
+    for pairs in sample.correspondences.sets_mut() {
+        move_side(pairs, side_a, &moved_to);
     }
 }
 
@@ -218,6 +312,13 @@ pub fn augment_pair<R: Rng>(sample: &mut PairSample, cfg: &AugmentConfig, rng: &
             rotate_pair_side_180(sample, false);
             applied.rotated_b = true;
         }
+    }
+    if cfg.rotation_max_deg > 0.0 {
+        let max = cfg.rotation_max_deg;
+        applied.rotation_deg_a = (rng.random::<f64>() * 2.0 - 1.0) * max;
+        applied.rotation_deg_b = (rng.random::<f64>() * 2.0 - 1.0) * max;
+        rotate_pair_side(sample, true, applied.rotation_deg_a.to_radians());
+        rotate_pair_side(sample, false, applied.rotation_deg_b.to_radians());
     }
     applied
 }
@@ -310,6 +411,38 @@ mod tests {
         u32::from_le_bytes([p[0], p[1], p[2], 0])
     }
 
+    /// Identity images over a disc mask: matches from every `step`-th disc
+    /// pixel of A, `k` masked and `k` background non-matches each (shared A
+    /// pixels, as the sampler builds them). Returns the pair, the matches' A
+    /// and B pixels and the masked non-matches' B pixels.
+    fn disc_pair(
+        w: usize,
+        h: usize,
+        step: usize,
+        k: usize,
+    ) -> (PairSample, Vec<i64>, Vec<i64>, Vec<i64>) {
+        let mask = disc_mask(w, h);
+        let on: Vec<i64> = (0..(w * h) as i64).filter(|&i| mask.data[i as usize]).collect();
+        let off: Vec<i64> = (0..(w * h) as i64).filter(|&i| !mask.data[i as usize]).collect();
+        let a: Vec<i64> = on.iter().step_by(step).copied().collect();
+        let b: Vec<i64> = a.iter().map(|&x| on[(x as usize * 7) % on.len()]).collect();
+        let masked_b: Vec<i64> = (0..a.len() * k).map(|j| on[(j * 5 + 1) % on.len()]).collect();
+        let background_b: Vec<i64> = (0..a.len() * k).map(|j| off[(j * 11) % off.len()]).collect();
+        let pair = PairSample {
+            image_a: identity_image(w, h, 0),
+            image_b: identity_image(w, h, 1 << 20),
+            mask_a: Some(mask.clone()),
+            mask_b: Some(mask),
+            correspondences: Correspondences {
+                matches: PixelPairs::new(a.clone(), b.clone()),
+                masked_non_matches: PixelPairs::shared(a.clone(), masked_b.clone(), k),
+                background_non_matches: PixelPairs::shared(a.clone(), background_b, k),
+                blind_non_matches: PixelPairs::default(),
+            },
+        };
+        (pair, a, b, masked_b)
+    }
+
     #[test]
     fn augmentation_keeps_every_match_on_its_surface_point_and_every_non_match_on_its_side() {
         // Matches and masked non-matches on the disc, background non-matches
@@ -318,26 +451,7 @@ mod tests {
         // will read must still show the same points (matches), and the masks
         // must still say on/off the object where the draws said so.
         let (w, h) = (20, 14);
-        let mask = disc_mask(w, h);
-        let on: Vec<i64> = (0..(w * h) as i64).filter(|&i| mask.data[i as usize]).collect();
-        let off: Vec<i64> = (0..(w * h) as i64).filter(|&i| !mask.data[i as usize]).collect();
-        let a: Vec<i64> = on.iter().step_by(3).copied().collect();
-        let b: Vec<i64> = a.iter().map(|&x| on[(x as usize * 7) % on.len()]).collect();
-        let k = 2;
-        let masked_b: Vec<i64> = (0..a.len() * k).map(|j| on[(j * 5 + 1) % on.len()]).collect();
-        let background_b: Vec<i64> = (0..a.len() * k).map(|j| off[(j * 11) % off.len()]).collect();
-        let base = PairSample {
-            image_a: identity_image(w, h, 0),
-            image_b: identity_image(w, h, 1 << 20),
-            mask_a: Some(mask.clone()),
-            mask_b: Some(mask.clone()),
-            correspondences: Correspondences {
-                matches: PixelPairs::new(a.clone(), b.clone()),
-                masked_non_matches: PixelPairs::shared(a.clone(), masked_b.clone(), k),
-                background_non_matches: PixelPairs::shared(a.clone(), background_b.clone(), k),
-                blind_non_matches: PixelPairs::default(),
-            },
-        };
+        let (base, a, b, masked_b) = disc_pair(w, h, 3, 2);
         let cfg = AugmentConfig {
             domain_randomize_probability: 0.5,
             rotate_probability: 0.5,
@@ -496,5 +610,80 @@ mod tests {
         assert_eq!(sample.image_a.data, before.data);
         assert_eq!(applied.gains_a, [1.0; 3]);
         assert_eq!(rng.random::<u64>(), ChaCha8Rng::seed_from_u64(9).random::<u64>());
+    }
+
+    #[test]
+    fn a_quarter_turn_moves_each_pixel_where_the_hand_computation_says() {
+        // 5×5 about (2, 2): the forward turn by +90° sends (u, v) to (4 − v, u).
+        let (w, h) = (5, 5);
+        let sources = rotation_sources(w, h, std::f64::consts::FRAC_PI_2);
+        for (d, s) in sources.iter().enumerate() {
+            let (x, y) = (d % w, d / w);
+            assert_eq!(*s, Some((4 - x) * w + y), "pixel ({x}, {y}) shows ({y}, {})", 4 - x);
+        }
+        // No turn: every pixel shows itself.
+        let still = rotation_sources(7, 4, 0.0);
+        assert!(still.iter().enumerate().all(|(d, s)| *s == Some(d)));
+    }
+
+    #[test]
+    fn any_rotation_keeps_every_kept_match_on_its_point_and_drops_only_what_left() {
+        let (w, h) = (40, 30);
+        let (base, a, b, _) = disc_pair(w, h, 1, 3);
+        let cfg = AugmentConfig {
+            domain_randomize: false,
+            rotate_180: false,
+            rotation_max_deg: 180.0,
+            ..AugmentConfig::default()
+        };
+        for seed in 0..16 {
+            let mut s = base.clone();
+            let applied = augment_pair(&mut s, &cfg, &mut ChaCha8Rng::seed_from_u64(seed));
+            assert!(applied.rotation_deg_a.abs() <= 180.0 && applied.rotation_deg_a != 0.0);
+            let c = &s.correspondences;
+            // The disc (radius h/4 about the centre) never leaves the image,
+            // so only the nearest-pixel resampling's skipped pixels drop.
+            assert!(
+                c.matches.len() as f64 > 0.5 * a.len() as f64,
+                "seed {seed}: {} of {} matches kept",
+                c.matches.len(),
+                a.len()
+            );
+            for (&ia, &ib) in c.matches.a_per_pair().iter().zip(&c.matches.b) {
+                let (pa, pb) = (identity_at(&s.image_a, ia) as i64, identity_at(&s.image_b, ib));
+                let j = a.iter().position(|&x| x == pa).expect("A shows a matched point");
+                assert_eq!(pb, b[j] as u32 + (1 << 20), "seed {seed}: a match's B moved off");
+            }
+            let (ma, mb) = (s.mask_a.as_ref().unwrap(), s.mask_b.as_ref().unwrap());
+            for (set, on_object) in
+                [(&c.masked_non_matches, true), (&c.background_non_matches, false)]
+            {
+                assert!(!set.is_empty());
+                for (&ia, &ib) in set.a_per_pair().iter().zip(&set.b) {
+                    assert!(ma.data[ia as usize], "seed {seed}: A left the object");
+                    assert_eq!(mb.data[ib as usize], on_object, "seed {seed}: B changed side");
+                }
+            }
+            // Pixels from outside the image are off the mask and black.
+            let outside = rotation_sources(w, h, applied.rotation_deg_b.to_radians());
+            for (d, src) in outside.iter().enumerate() {
+                if src.is_none() {
+                    assert!(!mb.data[d]);
+                    assert_eq!(s.image_b.data[3 * d..3 * d + 3], [0, 0, 0]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rotation_off_leaves_the_config_as_models_before_it_stored_it() {
+        let json = serde_json::to_string(&AugmentConfig::default()).unwrap();
+        assert!(!json.contains("rotation_max_deg"), "{json}");
+        let on = AugmentConfig { rotation_max_deg: 30.0, ..AugmentConfig::default() };
+        let back: AugmentConfig =
+            serde_json::from_str(&serde_json::to_string(&on).unwrap()).unwrap();
+        assert_eq!(back, on);
+        let old: AugmentConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(old.rotation_max_deg, 0.0);
     }
 }

@@ -117,6 +117,18 @@ pub struct Correspondences {
     pub blind_non_matches: PixelPairs,
 }
 
+impl Correspondences {
+    /// Every set, for what moves a pair's pixels (augmentation).
+    pub fn sets_mut(&mut self) -> [&mut PixelPairs; 4] {
+        [
+            &mut self.matches,
+            &mut self.masked_non_matches,
+            &mut self.background_non_matches,
+            &mut self.blind_non_matches,
+        ]
+    }
+}
+
 /// How the masked and background non-match terms form `L_non-matches`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
