@@ -31,9 +31,9 @@ don::params! {
         /// Fused box: [x, y, z] of its high corner.
         #[range(-2, 2)]
         pub workspace_max: [f64; 3] = [0.98, 0.36, 0.40],
-        /// Depth readings beyond this are ignored, metres.
+        /// Depth readings beyond this are ignored, metres (the rig's sensor range: `TsdfParams::max_depth`).
         #[range(0.1, 6.5)]
-        pub max_depth: f64 = 1.4,
+        pub max_depth: f64 = TsdfParams::DEFAULT.max_depth,
         /// Frames integrated: every n-th (1 = all).
         #[range(1, 1000)]
         pub frame_stride: u64 = 1,

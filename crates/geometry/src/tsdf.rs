@@ -97,7 +97,9 @@ pub struct TsdfParams {
     /// 3 mm, 2 cm left mask IoU median 0.957 (76% of frames ≥ 0.95), 1.2 cm
     /// 0.962 (96%) but an edge-band p95 of 7.1 mm (1.5 cm: 5.0).
     pub truncation: f64,
-    /// Depth readings outside `[min_depth, max_depth]` are ignored.
+    /// Depth readings outside `[min_depth, max_depth]` are ignored. 1.4 m by
+    /// default: the rig's sensor range (a Carmine 1.09 reads 0.35–1.4 m, as
+    /// the simulator's sensor does), which `fuse` declares.
     pub min_depth: f64,
     pub max_depth: f64,
     /// Weights saturate here (a running average that can follow slow change);
@@ -136,7 +138,7 @@ impl TsdfParams {
         voxel_size: 0.003,
         truncation: 0.015,
         min_depth: 0.1,
-        max_depth: 3.0,
+        max_depth: 1.4,
         max_weight: f32::INFINITY,
         alloc_stride: 2,
         behind_falloff: true,
