@@ -123,6 +123,7 @@ words!(
     don_vocab::Keypoint,
     don_vocab::LogLayout,
     don_vocab::MatchFusion,
+    don_vocab::NonMatchCombine,
     don_vocab::NonMatchRegion,
     don_vocab::PoseFormat,
     don_vocab::Precision,

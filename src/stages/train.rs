@@ -4,7 +4,9 @@
 //! round-off); the artifact: `model.safetensors`, `config.json`, `trained_objects.json`, `steps.csv`, `curves.png`, `descriptors/`.
 
 use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
-use don::vocab::{Backbone, Comparison, Device, NonMatchRegion, Precision, Preset};
+use don::vocab::{
+    Backbone, Comparison, Device, NonMatchCombine, NonMatchRegion, Precision, Preset,
+};
 
 don::params! {
     pub struct TrainParams {
@@ -78,6 +80,9 @@ don::params! {
         /// Divide the cross-object loss by its hard negatives (eq. 5) instead of all its pixel pairs, whatever hard_negative_scaling says (the paper: on).
         #[added_in(6)]
         pub hard_negative_scaling_cross_object: bool = true,
+        /// How the masked and background non-matches form L_non-matches: pooled (one eq. 2/5 over their union, the authors') or separate (each normalised by its own count, the two terms added).
+        #[added_in(6)]
+        pub non_match_combine: NonMatchCombine = NonMatchCombine::Pooled,
         /// Within a scene, L = match_loss_weight · L_matches + non_match_loss_weight · L_non-matches (the authors' options).
         #[range(0, 100)]
         pub match_loss_weight: f64 = 1.0,
@@ -236,7 +241,7 @@ pub(crate) mod run {
             match_weight,
             non_match_weight,
             pixel_weighting,
-            ..LossConfig::default()
+            non_match_combine: p.non_match_combine,
         };
         let augment = AugmentConfig {
             domain_randomize: p.domain_randomization.unwrap_or(preset.domain_randomization),

@@ -23,6 +23,22 @@ pub struct Image<T> {
 pub type DepthImage = Image<f32>;
 /// Per-pixel object / component id; 0 = none.
 pub type MaskImage = Image<u16>;
+/// 8-bit colour: a scene's images, the sheets' tiles.
+pub type RgbImage = Image<[u8; 3]>;
+
+impl RgbImage {
+    /// From interleaved `[r, g, b]` bytes (a renderer's, a chart's); their length must be
+    /// `3·width·height`.
+    pub fn from_rgb_bytes(width: u32, height: u32, rgb: &[u8]) -> Result<Self> {
+        let data = rgb.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        Image::from_vec(width, height, data)
+    }
+
+    /// The interleaved bytes.
+    pub fn rgb_bytes(&self) -> &[u8] {
+        self.data.as_flattened()
+    }
+}
 
 impl<T: Copy> Image<T> {
     /// An image filled with `value`.

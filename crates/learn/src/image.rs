@@ -24,6 +24,12 @@ impl RgbImage {
         Ok(RgbImage { width, height, data })
     }
 
+    /// A scene's colour image as `don_dataset` reads it (a PNG's pixels), flattened: the one
+    /// conversion from geometry's image type into the network's.
+    pub fn from_pixels(img: don_geometry::image::RgbImage) -> Result<Self> {
+        RgbImage::new(img.width as usize, img.height as usize, img.data.into_flattened())
+    }
+
     pub fn filled(width: usize, height: usize, rgb: [u8; 3]) -> Self {
         RgbImage {
             width,

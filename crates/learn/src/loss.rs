@@ -129,15 +129,9 @@ impl Correspondences {
     }
 }
 
-/// How the masked and background non-match terms form `L_non-matches`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum NonMatchCombine {
-    /// One eq. 2/5 over the union (the authors' `get_within_scene_loss`).
-    Pooled,
-    /// Each set normalised by its own count, the two terms added.
-    Separate,
-}
+/// How the masked and background non-match terms form `L_non-matches`
+/// (a declared word: train's `non_match_combine`).
+pub use don_vocab::NonMatchCombine;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LossConfig {

@@ -64,7 +64,7 @@ impl PoolSampler {
     }
     /// Frame `frame` of scene `scene` of the scans.
     pub fn rgb(&self, scene: u64, frame: usize) -> Result<RgbImage> {
-        learn_rgb(self.scan_rgb(scene, frame)?)
+        RgbImage::from_pixels(self.scan_rgb(scene, frame)?)
     }
     /// The object mask of frame `frame` of scene `scene` (any object id).
     pub fn mask(&self, scene: u64, frame: usize) -> Result<Mask> {
@@ -76,10 +76,6 @@ impl PoolSampler {
     fn scan_mask(&self, scene: u64, frame: usize) -> Result<MaskImage> {
         read_mask(&self.masks.join(names::scene_dir(scene)), frame)
     }
-}
-
-fn learn_rgb(img: Image<[u8; 3]>) -> Result<RgbImage> {
-    RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())
 }
 
 fn learn_mask(m: &MaskImage) -> Result<Mask> {
@@ -195,8 +191,8 @@ impl PairSampler for PoolSampler {
             corr.blind_non_matches = pixel_pairs(a, b);
         }
         Ok(PairSample {
-            image_a: learn_rgb(ia)?,
-            image_b: learn_rgb(ib)?,
+            image_a: RgbImage::from_pixels(ia)?,
+            image_b: RgbImage::from_pixels(ib)?,
             mask_a: Some(learn_mask(&ma)?),
             mask_b: Some(learn_mask(&mb)?),
             correspondences: corr,

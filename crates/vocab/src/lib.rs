@@ -16,9 +16,9 @@
 mod words;
 
 pub use words::{
-    Backbone, Comparison, Device, EvalMode, Keypoint, LogLayout, MatchFusion, NonMatchRegion,
-    Object, ObjectClass, PoseFormat, Precision, Preset, PresetSettings, SecondLook, Variation,
-    VariationSplit,
+    Backbone, Comparison, Device, EvalMode, GraspMethod, Keypoint, LogLayout, MatchFusion,
+    NonMatchCombine, NonMatchRegion, Object, ObjectClass, PoseFormat, Precision, Preset,
+    PresetSettings, SecondLook, Variation, VariationSplit,
 };
 
 use std::fmt;

@@ -233,6 +233,24 @@ words! {
         Rematch = "rematch",
     }
 
+    /// The ways `grasp` picks the point each trial grasps, in the rows' order.
+    pub enum GraspMethod: "grasp method", "grasp methods" {
+        /// The best descriptor match of the clicked keypoint (not found when no view has one under the threshold).
+        Descriptor = "descriptor",
+        /// The true point: what the grasping machinery alone achieves.
+        Oracle = "oracle",
+        /// A random point on the object: what descriptors must beat.
+        Random = "random",
+    }
+
+    /// How the loss forms L_non-matches of the masked and background non-matches.
+    pub enum NonMatchCombine: "non-match combination", "non-match combinations" {
+        /// One eq. 2/5 over their union (the authors' `get_within_scene_loss`).
+        Pooled = "pooled",
+        /// Each set normalised by its own count, the two terms added.
+        Separate = "separate",
+    }
+
     /// The two sets of within-scene non-matches (pixel B on the object, or off it).
     pub enum NonMatchRegion: "non-match region", "non-match regions" {
         /// On the object in B (margin `M_masked`).

@@ -66,9 +66,7 @@ preview_frames = 0
 "#;
 
 fn rgb(scene: &Scene, frame: usize) -> RgbImage {
-    let img = read_rgb_png(&scene.path(&names::rgb(frame))).unwrap();
-    RgbImage::new(img.width as usize, img.height as usize, img.data.into_iter().flatten().collect())
-        .unwrap()
+    RgbImage::from_pixels(read_rgb_png(&scene.path(&names::rgb(frame))).unwrap()).unwrap()
 }
 
 /// Median over true matches (a, b) of the fraction of B's object pixels
