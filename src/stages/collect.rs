@@ -205,7 +205,7 @@ mod run {
             &p.scene_objects[((index - p.scene_offset) % p.scene_objects.len() as u64) as usize]
         };
         don_sim::ScanSpec {
-            objects: objects.iter().map(|o| o.name().to_string()).collect(),
+            objects: objects.clone(),
             frames: p.frames_per_scene as usize,
             width: p.width,
             height: p.height,

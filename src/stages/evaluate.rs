@@ -105,8 +105,10 @@ mod run {
         // Once per object, not per scene: the keypoints come from building the object's model.
         let names: std::collections::BTreeSet<&str> =
             held.iter().flat_map(|h| &h.scene.objects).map(|o| o.name.as_str()).collect();
-        for name in names {
-            if let Some(k) = don_sim::keypoints(name).filter(|k| !k.is_empty()) {
+        // a scene's objects.json may name what is no library object (clutter, an imported log's)
+        for (name, object) in names.into_iter().filter_map(|n| Some((n, n.parse().ok()?))) {
+            let k = don_sim::keypoints(object);
+            if !k.is_empty() {
                 keypoints.insert(name.to_string(), k);
             }
         }
@@ -148,15 +150,7 @@ mod run {
             },
         };
         let mut describe = |path: &std::path::Path| {
-            let img = read_rgb_png(path)?;
-            crate::stages::descriptor_image(
-                &net,
-                &RgbImage::new(
-                    img.width as usize,
-                    img.height as usize,
-                    img.data.into_iter().flatten().collect(),
-                )?,
-            )
+            crate::stages::descriptor_image(&net, &RgbImage::from_pixels(read_rgb_png(path)?)?)
         };
         let progress = ctx.progress();
         let out = ctx.out_dir().to_path_buf();

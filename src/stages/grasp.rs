@@ -29,7 +29,7 @@ don::params! {
         pub trial_objects: Vec<Object> = Vec::new(),
         /// The object of the trial scenes whose keypoint is the target: another instance of object's class for class trials; unset: object.
         pub trial_target: Option<Object> = None,
-        /// The target: a named keypoint of the object (caterpillar: tail, head, right_ear; shoe: heel, toe; mug: handle, rim; hat: brim, crown).
+        /// The target: a named keypoint of the object's class (don_vocab's Keypoint::class says whose; a keypoint of another class is refused, naming the class's).
         pub keypoint: Keypoint = Keypoint::Tail,
         /// Which scene of the collect input is the reference (0: its first).
         #[range(0, 100000)]
@@ -105,6 +105,20 @@ impl Params for GraspParams {
                 format!("{target} appears twice, so the target is ambiguous"),
             ));
         }
+        let class = self.object.class();
+        if self.keypoint.class() != class {
+            let names: Vec<&str> = class.keypoints().iter().map(|k| k.name()).collect();
+            return Err(ParamError::on(
+                "keypoint",
+                format!(
+                    "{} is a {}'s keypoint; {} ({class}) has {}",
+                    self.keypoint,
+                    self.keypoint.class(),
+                    self.object,
+                    if names.is_empty() { "none".to_string() } else { names.join(", ") }
+                ),
+            ));
+        }
         if target.class() != self.object.class() {
             return Err(ParamError::on(
                 "trial_target",
@@ -133,12 +147,13 @@ pub fn kind() -> KindDef {
 }
 
 #[cfg(don_worker)]
-mod run {
+pub mod run {
     use super::GraspParams;
     use crate::stages::descriptor_image;
     use don::kind::{StageCtx, derive_seed};
-    use don_dataset::scene::{Scene, names};
+    use don_dataset::scene::{Scene, names, read_rgb_png};
     use don_dataset::truth::SceneTruth;
+    use don_grasp::sheet::Marks;
     use don_grasp::trials::{TrialSetup, reference_pixel, run_trials, write_outputs};
     use don_learn::RgbImage;
 
@@ -153,32 +168,27 @@ mod run {
                 p.reference_scene
             )
         })?;
-        let object = p.object.name();
+        let (object, kp) = (p.object, p.keypoint);
         let keypoint = don_sim::keypoints(object)
-            .and_then(|k| k.into_iter().find(|k| k.name == p.keypoint.name()))
-            .ok_or_else(|| anyhow::anyhow!("{object} has no keypoint `{}`", p.keypoint.name()))?;
+            .into_iter()
+            .find(|k| k.name == kp.name())
+            .ok_or_else(|| anyhow::anyhow!("the {object} model has no keypoint {kp}"))?;
         // the click: from the truth of the reference scene (the user sees where the tail is)
         let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
         let truth = SceneTruth::open(
             &collect.path(format!("{}/gt", names::scene_dir(index)))?,
             scene.camera,
         )?;
-        let (frame, u, v) = reference_pixel(&truth, object, &keypoint)?.ok_or_else(|| {
-            anyhow::anyhow!("no frame of scene {index} sees {object}/{}", keypoint.name)
-        })?;
+        let (frame, u, v) = reference_pixel(&truth, object.name(), &keypoint)?
+            .ok_or_else(|| anyhow::anyhow!("no frame of scene {index} sees {object}/{kp}"))?;
         // the descriptor path: the reference image through a view of the input without gt/
         let robot = collect.without_ground_truth();
-        let img = don_dataset::scene::read_rgb_png(&robot.path(format!(
+        let png = read_rgb_png(&robot.path(format!(
             "{}/{}",
             names::scene_dir(index),
             names::rgb(frame)
         ))?)?;
-        let rgb = |w: usize, h: usize, data: Vec<u8>| RgbImage::new(w, h, data);
-        let ref_bytes: Vec<u8> = img.data.into_iter().flatten().collect();
-        let ref_desc = descriptor_image(
-            &net,
-            &rgb(img.width as usize, img.height as usize, ref_bytes.clone())?,
-        )?;
+        let ref_desc = descriptor_image(&net, &RgbImage::from_pixels(png.clone())?)?;
         let (sx, sy) = (
             ref_desc.width as f64 / scene.camera.width as f64,
             ref_desc.height as f64 / scene.camera.height as f64,
@@ -189,41 +199,66 @@ mod run {
         eprintln!(
             "reference: scene {index} frame {frame} pixel ({u}, {v}), descriptor {reference:?}"
         );
-        let objects: Vec<String> = p.trial_objects().iter().map(|o| o.name().to_string()).collect();
-        let target = p.trial_target();
-        let specs: Vec<don_sim::ScanSpec> = (p.first_scene..p.first_scene + p.trials)
+        let mut click = png;
+        click.cross((u as f64, v as f64), 7, don_grasp::sheet::MATCH);
+        let reference_tile = don_chart::Tile {
+            caption: format!("reference: scene {index}, frame {frame}, {kp} clicked at ({u}, {v})"),
+            image: click,
+        };
+        let sheets = ctx.out_dir().join("sheets");
+        std::fs::create_dir_all(&sheets)?;
+        let specs = trial_specs(&p, scene.camera.width, scene.camera.height, ctx.pipeline_seed());
+        let setup = trial_setup(&p, &reference, ctx.seed(), Some((sheets, reference_tile)));
+        let mut describe = |data: &[u8], w: u32, h: u32| {
+            descriptor_image(&net, &RgbImage::new(w as usize, h as usize, data.to_vec())?)
+        };
+        let progress = ctx.progress().clone();
+        let rows = run_trials(&specs, &setup, &mut describe, &mut |done, total| {
+            progress.set(done, total, "trials")
+        })?;
+        write_outputs(&rows, ctx.out_dir(), &title(&p))
+    }
+
+    /// The trial scenes: new scenes from first_scene (held-out days) of the trial objects at
+    /// `width`×`height`, each seeded by the pipeline's seed and its index.
+    pub fn trial_specs(
+        p: &GraspParams,
+        width: u32,
+        height: u32,
+        pipeline_seed: u64,
+    ) -> Vec<don_sim::ScanSpec> {
+        let objects = p.trial_objects();
+        (p.first_scene..p.first_scene + p.trials)
             .map(|i| don_sim::ScanSpec {
                 objects: objects.clone(),
-                width: scene.camera.width,
-                height: scene.camera.height,
-                seed: derive_seed(ctx.pipeline_seed(), &format!("scene/{i}")),
+                width,
+                height,
+                seed: derive_seed(pipeline_seed, &format!("scene/{i}")),
                 scene_index: i,
                 variation_split: don_sim::Split::of_scene(i),
                 placement_radius_m: don_grasp::trials::pile_radius_m(objects.len()),
                 ..don_sim::ScanSpec::default()
             })
-            .collect();
-        let mut click =
-            don_grasp::sheet::Canvas { width: img.width, height: img.height, rgb: ref_bytes };
-        click.cross((u as f64, v as f64), 7, don_grasp::sheet::MATCH);
-        let reference_tile = don_chart::Tile {
-            caption: format!(
-                "reference: scene {index}, frame {frame}, {} clicked at ({u}, {v})",
-                keypoint.name
-            ),
-            width: click.width,
-            height: click.height,
-            rgb: click.rgb,
-        };
-        let sheets = ctx.out_dir().join("sheets");
-        std::fs::create_dir_all(&sheets)?;
-        let setup = TrialSetup {
-            object_index: objects
+            .collect()
+    }
+
+    /// What the trials take of the params, with the clicked descriptor, the stage's seed and
+    /// where the sheets go.
+    pub fn trial_setup<'a>(
+        p: &GraspParams,
+        reference: &'a [f32],
+        seed: u64,
+        sheets: Option<(std::path::PathBuf, don_chart::Tile)>,
+    ) -> TrialSetup<'a> {
+        let target = p.trial_target();
+        TrialSetup {
+            object_index: p
+                .trial_objects()
                 .iter()
-                .position(|o| o == target.name())
+                .position(|&o| o == target)
                 .expect("validate: the target is a trial object"),
-            keypoint: keypoint.name.as_str(),
-            reference: &reference,
+            keypoint: p.keypoint,
+            reference,
             threshold: p.threshold as f32,
             fusion: p.match_fusion,
             views: don_sim::trial::ViewPreset {
@@ -239,26 +274,22 @@ mod run {
             },
             gripper: don_grasp::trials::simulated_gripper(),
             on_target_m: p.on_target_m,
-            seed: ctx.seed(),
-            sheets: Some((sheets, reference_tile)),
-        };
-        let mut describe = |data: &[u8], w: u32, h: u32| {
-            descriptor_image(&net, &rgb(w as usize, h as usize, data.to_vec())?)
-        };
-        let progress = ctx.progress().clone();
-        let rows = run_trials(&specs, &setup, &mut describe, &mut |done, total| {
-            progress.set(done, total, "trials")
-        })?;
-        let title = if target == p.object {
-            format!("{object} {}", keypoint.name)
+            seed,
+            sheets,
+        }
+    }
+
+    /// The headline's and chart's name of the trials.
+    fn title(p: &GraspParams) -> String {
+        let (object, target, kp) = (p.object, p.trial_target(), p.keypoint);
+        let title = if target == object {
+            format!("{object} {kp}")
         } else {
-            format!("{} {} (clicked on {object})", target.name(), keypoint.name)
+            format!("{target} {kp} (clicked on {object})")
         };
-        let title = if objects.len() > 1 {
-            format!("{title} among {} objects", objects.len())
-        } else {
-            title
-        };
-        write_outputs(&rows, ctx.out_dir(), &title)
+        match p.trial_objects().len() {
+            1 => title,
+            n => format!("{title} among {n} objects"),
+        }
     }
 }

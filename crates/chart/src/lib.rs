@@ -13,6 +13,7 @@
 //! Pure Rust: `don` (suite figures), `don-eval` and `don-learn` all link it.
 
 use anyhow::{Context, Result, bail};
+pub use don_geometry::image::RgbImage;
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::prelude::*;
@@ -512,12 +513,10 @@ pub fn log_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
 }
 
 /// One picture of a [`sheet`] with its caption.
+#[derive(Clone, Debug)]
 pub struct Tile {
     pub caption: String,
-    pub width: u32,
-    pub height: u32,
-    /// 8-bit RGB, rows top first.
-    pub rgb: Vec<u8>,
+    pub image: RgbImage,
 }
 
 /// A contact sheet: a title, tiles in rows of `columns` each under its caption, and a legend
@@ -528,8 +527,8 @@ pub fn sheet(title: &str, tiles: &[Tile], columns: usize, legend: &[(Rgb, &str)]
         bail!("sheet `{title}` has no tiles");
     }
     let (cell_w, cell_h) = (
-        tiles.iter().map(|t| t.width).max().unwrap_or(0) + 12,
-        tiles.iter().map(|t| t.height).max().unwrap_or(0) + 28,
+        tiles.iter().map(|t| t.image.width).max().unwrap_or(0) + 12,
+        tiles.iter().map(|t| t.image.height).max().unwrap_or(0) + 28,
     );
     let rows = tiles.len().div_ceil(columns) as u32;
     let (top, legend_h) = (40u32, 26 * legend.len().div_ceil(3).max(1) as u32 + 10);
@@ -538,20 +537,21 @@ pub fn sheet(title: &str, tiles: &[Tile], columns: usize, legend: &[(Rgb, &str)]
     let origin =
         |i: usize| (12 + (i % columns) as u32 * cell_w, top + (i / columns) as u32 * cell_h + 22);
     for (i, t) in tiles.iter().enumerate() {
-        if t.rgb.len() != (t.width * t.height * 3) as usize {
+        let img = &t.image;
+        if img.data.len() != (img.width * img.height) as usize {
             bail!(
-                "sheet `{title}`: tile `{}` has {} bytes for {}×{} RGB",
+                "sheet `{title}`: tile `{}` has {} pixels for {}×{}",
                 t.caption,
-                t.rgb.len(),
-                t.width,
-                t.height
+                img.data.len(),
+                img.width,
+                img.height
             );
         }
         let (x0, y0) = origin(i);
-        for y in 0..t.height {
-            let (src, dst) = ((y * t.width * 3) as usize, (((y0 + y) * w + x0) * 3) as usize);
-            rgb[dst..dst + (t.width * 3) as usize]
-                .copy_from_slice(&t.rgb[src..src + (t.width * 3) as usize]);
+        let (tw, src) = ((img.width * 3) as usize, img.rgb_bytes());
+        for y in 0..img.height {
+            let (from, dst) = (y as usize * tw, (((y0 + y) * w + x0) * 3) as usize);
+            rgb[dst..dst + tw].copy_from_slice(&src[from..from + tw]);
         }
     }
     {

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 /// Sensor depth PNGs are millimetres.
 pub const DEPTH_SCALE: f64 = 0.001;
 
-pub type RgbImage = Image<[u8; 3]>;
+pub use don_geometry::image::RgbImage;
 
 /// File names inside a scene folder, relative to it.
 pub mod names {

@@ -158,151 +158,28 @@ pub fn plan_grasp(
             !on_table(&cloud.points[i], params.table_z) && (cloud.points[i] - target).norm() < reach
         })
         .collect();
-    let (pad, palm, m) = (gripper.pad_half, gripper.palm_half, params.clearance_m);
-    let cone = params.cone_deg.to_radians();
+    let hand = Hand { gripper, params };
     let mut best: Option<Grasp> = None;
     let mut feasible = 0;
     let mut local = Vec::with_capacity(near.len());
     for _ in 0..params.samples {
-        // approach: tilt from straight down uniform in angle (denser near vertical than area-
-        // uniform: steep approaches clear the palm most often), azimuth and closing axis uniform
-        let tilt = rng.random_range(0.0..=cone);
-        let (sz, cz) = tilt.sin_cos();
-        let phi = rng.random_range(0.0..std::f64::consts::TAU);
-        let a = Vector3::new(sz * phi.cos(), sz * phi.sin(), -cz);
-        let helper = if a.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-        let e1 = a.cross(&helper).normalize();
-        let e2 = a.cross(&e1);
-        let psi = rng.random_range(0.0..std::f64::consts::PI);
-        let x = e1 * psi.cos() + e2 * psi.sin();
-        // the target between the pads, within their middle half along the approach; then the
-        // pads re-centred (twice) on what lies between them along the closing axis, so a
-        // target on an edge is pinched with the part it belongs to
-        let depth = rng.random_range(-0.5..0.5) * pad[2];
-        let across = if params.width_offset > 0.0 {
-            rng.random_range(-params.width_offset..params.width_offset) * pad[1]
-        } else {
-            0.0
-        };
-        let mut tcp = hand_frame(&(target + a * depth + a.cross(&x) * across), &a, &x);
-        // between the pads at the grasp; the column they sweep through on the approach, whose
-        // widest point decides the opening (the cloud is a surface seen from one side: a face's
-        // sliver between the pads says nothing of the object behind it, the column does)
-        let between = |q: &Point3<f64>| {
-            q.y.abs() <= pad[1] && q.z.abs() <= pad[2] && q.x.abs() <= gripper.stroke
-        };
-        let z_back = -pad[2] - gripper.approach_m;
-        let column = |q: &Point3<f64>| {
-            q.y.abs() <= pad[1] + m
-                && q.z <= pad[2] + m
-                && q.z >= z_back - m
-                && q.x.abs() <= gripper.stroke
-        };
-        let (mut lo, mut hi, mut count, mut open) = (f64::INFINITY, f64::NEG_INFINITY, 0, 0.0);
-        let mut ok = false;
-        for _round in 0..2 {
-            for pass in 0..3 {
-                let inv = tcp.inverse();
-                local.clear();
-                local.extend(near.iter().map(|&i| inv * cloud.points[i]));
-                (lo, hi, count) = (f64::INFINITY, f64::NEG_INFINITY, 0);
-                for q in &local {
-                    if column(q) {
-                        lo = lo.min(q.x);
-                        hi = hi.max(q.x);
-                    }
-                    count += between(q) as usize;
-                }
-                let shift = (lo + hi) / 2.0;
-                if count == 0 || pass == 2 || shift.abs() < 0.001 {
-                    break;
-                }
-                tcp = hand_frame(&(tcp * Point3::new(shift, 0.0, 0.0)), &a, &x);
-            }
-            open = (-lo).max(hi) + m;
-            if count < params.min_points
-                || open > gripper.stroke
-                || (tcp.inverse() * target).z.abs() > 0.8 * pad[2]
-            {
-                break;
-            }
-            // the margin as far as the stroke allows: a part that barely fits is still pinched
-            open = (open + params.opening_margin_m).min(gripper.stroke);
-            // the table: pads and palm at the grasp (the approach's lowest pose) keep clear of
-            // it; fingertips that would reach below it are held back along the approach once
-            let low =
-                box_corners(pad, open, palm).map(|c| (tcp * c).z).fold(f64::INFINITY, f64::min);
-            if low >= params.table_z + m {
-                ok = true;
-                break;
-            }
-            tcp = tcp
-                * Translation3::new(0.0, 0.0, -(params.table_z + m - low) / cz.max(0.1) - 0.001);
-        }
-        if !ok {
+        let candidate = Candidate::sample(target, gripper, params, rng);
+        let Some((tcp, open)) = hand.fit(cloud, &near, target, &candidate, &mut local) else {
             continue;
-        }
-        let inv = tcp.inverse();
-        // swept volumes of the approach: pads and palm from approach_m back to the grasp; the
-        // column's extreme points sit m inside the pads' faces
-        let hits = local.iter().any(|q| {
-            let in_pads = q.x.abs() > open - m / 2.0
-                && q.x.abs() <= open + 2.0 * pad[0] + m
-                && q.y.abs() <= pad[1] + m
-                && q.z >= z_back - m
-                && q.z <= pad[2] + m;
-            let in_palm = q.x.abs() <= palm[0] + m
-                && q.y.abs() <= palm[1] + m
-                && q.z >= z_back - 2.0 * palm[2] - m
-                && q.z <= -pad[2] + m;
-            in_pads || in_palm
-        });
-        if hits {
+        };
+        if hand.approach_hits(&local, open) {
             continue;
         }
         feasible += 1;
-        // contact patches: the points each pad meets first at the grasp, and how squarely they
-        // face it
-        let (lo, hi) = local
-            .iter()
-            .filter(|q| between(q))
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), q| (l.min(q.x), h.max(q.x)));
-        let band = params.contact_band_m;
-        let (mut ql, mut nl, mut cl) = (0.0, 0usize, Vector3::zeros());
-        let (mut qr, mut nr, mut cr) = (0.0, 0usize, Vector3::zeros());
-        let (mut dl, mut dr) = (f64::INFINITY, f64::INFINITY);
-        for (q, &i) in local.iter().zip(&near) {
-            if !between(q) {
-                continue;
-            }
-            let n = inv.rotation * cloud.normals[i];
-            if q.x <= lo + band {
-                ql += (-n.x).max(0.0);
-                nl += 1;
-                cl += cloud.points[i].coords;
-                dl = dl.min((cloud.points[i] - target).norm());
-            }
-            if q.x >= hi - band {
-                qr += n.x.max(0.0);
-                nr += 1;
-                cr += cloud.points[i].coords;
-                dr = dr.min((cloud.points[i] - target).norm());
-            }
-        }
-        // the mean of both sides: the far side is often seen at a graze or not at all, so its
-        // normals are the noisier
-        let antipodal = (ql / nl as f64 + qr / nr as f64) / 2.0;
-        if antipodal < params.min_antipodal
-            || (ql / nl as f64).min(qr / nr as f64) < params.min_side_alignment
-        {
+        let Some((antipodal, contact_distance_m)) =
+            hand.contacts(cloud, &near, &local, &tcp, target)
+        else {
             continue;
-        }
-        let (cl, cr) = (Point3::from(cl / nl as f64), Point3::from(cr / nr as f64));
-        let contact_distance_m = (cl - target).norm().min((cr - target).norm());
+        };
         let score = antipodal
             - params.target_weight * contact_distance_m / 0.02
             - params.opening_weight * open / gripper.stroke
-            - params.tilt_weight * tilt;
+            - params.tilt_weight * candidate.tilt;
         if best.as_ref().is_none_or(|b| score > b.score) {
             best = Some(Grasp {
                 tcp,
@@ -315,6 +192,211 @@ pub fn plan_grasp(
         }
     }
     best.map(|g| Grasp { feasible, ..g })
+}
+
+/// A sampled candidate: the approach `a`, the closing axis `x`, the approach's tilt from
+/// straight down (and its cosine), and the hand frame's first placement about the target.
+struct Candidate {
+    a: Vector3<f64>,
+    x: Vector3<f64>,
+    tilt: f64,
+    cos_tilt: f64,
+    tcp: Isometry3<f64>,
+}
+
+impl Candidate {
+    /// Draws, in this order, the tilt, the azimuth, the closing axis, the depth along the pads
+    /// and the offset across their width.
+    fn sample(
+        target: &Point3<f64>,
+        gripper: &Gripper,
+        params: &PlanParams,
+        rng: &mut impl Rng,
+    ) -> Candidate {
+        let pad = gripper.pad_half;
+        // approach: tilt from straight down uniform in angle (denser near vertical than area-
+        // uniform: steep approaches clear the palm most often), azimuth and closing axis uniform
+        let tilt = rng.random_range(0.0..=params.cone_deg.to_radians());
+        let (sz, cz) = tilt.sin_cos();
+        let phi = rng.random_range(0.0..std::f64::consts::TAU);
+        let a = Vector3::new(sz * phi.cos(), sz * phi.sin(), -cz);
+        let helper = if a.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let e1 = a.cross(&helper).normalize();
+        let e2 = a.cross(&e1);
+        let psi = rng.random_range(0.0..std::f64::consts::PI);
+        let x = e1 * psi.cos() + e2 * psi.sin();
+        // the target between the pads, within their middle half along the approach
+        let depth = rng.random_range(-0.5..0.5) * pad[2];
+        let across = if params.width_offset > 0.0 {
+            rng.random_range(-params.width_offset..params.width_offset) * pad[1]
+        } else {
+            0.0
+        };
+        let tcp = hand_frame(&(target + a * depth + a.cross(&x) * across), &a, &x);
+        Candidate { a, x, tilt, cos_tilt: cz, tcp }
+    }
+}
+
+/// The gripper with the planner's margins: what lies between its pads, what it sweeps.
+struct Hand<'a> {
+    gripper: &'a Gripper,
+    params: &'a PlanParams,
+}
+
+impl Hand<'_> {
+    /// Between the pads at the grasp (hand frame).
+    fn between(&self, q: &Point3<f64>) -> bool {
+        let pad = self.gripper.pad_half;
+        q.y.abs() <= pad[1] && q.z.abs() <= pad[2] && q.x.abs() <= self.gripper.stroke
+    }
+
+    /// The approach's far end along z (hand frame): where the pads' tips start.
+    fn z_back(&self) -> f64 {
+        -self.gripper.pad_half[2] - self.gripper.approach_m
+    }
+
+    /// In the column the pads sweep through on the approach, whose widest point decides the
+    /// opening (the cloud is a surface seen from one side: a face's sliver between the pads
+    /// says nothing of the object behind it, the column does).
+    fn in_column(&self, q: &Point3<f64>) -> bool {
+        let (pad, m) = (self.gripper.pad_half, self.params.clearance_m);
+        q.y.abs() <= pad[1] + m
+            && q.z <= pad[2] + m
+            && q.z >= self.z_back() - m
+            && q.x.abs() <= self.gripper.stroke
+    }
+
+    /// The candidate's pads re-centred (twice) on what lies between them along the closing
+    /// axis, so a target on an edge is pinched with the part it belongs to, opened to what the
+    /// column needs plus the margin, and held back along the approach once where the
+    /// fingertips would reach below the table: the hand frame and half the opening, or None
+    /// when too few points lie between the pads, the stroke is too short or the target leaves
+    /// the pads' length. `local` is left holding the near points in the returned frame.
+    fn fit(
+        &self,
+        cloud: &PointCloud,
+        near: &[usize],
+        target: &Point3<f64>,
+        c: &Candidate,
+        local: &mut Vec<Point3<f64>>,
+    ) -> Option<(Isometry3<f64>, f64)> {
+        let (g, params) = (self.gripper, self.params);
+        let (pad, palm, m) = (g.pad_half, g.palm_half, params.clearance_m);
+        let mut tcp = c.tcp;
+        for _round in 0..2 {
+            let (mut lo, mut hi, mut count) = (f64::INFINITY, f64::NEG_INFINITY, 0);
+            for pass in 0..3 {
+                let inv = tcp.inverse();
+                local.clear();
+                local.extend(near.iter().map(|&i| inv * cloud.points[i]));
+                (lo, hi, count) = (f64::INFINITY, f64::NEG_INFINITY, 0);
+                for q in local.iter() {
+                    if self.in_column(q) {
+                        lo = lo.min(q.x);
+                        hi = hi.max(q.x);
+                    }
+                    count += self.between(q) as usize;
+                }
+                let shift = (lo + hi) / 2.0;
+                if count == 0 || pass == 2 || shift.abs() < 0.001 {
+                    break;
+                }
+                tcp = hand_frame(&(tcp * Point3::new(shift, 0.0, 0.0)), &c.a, &c.x);
+            }
+            let open = (-lo).max(hi) + m;
+            if count < params.min_points
+                || open > g.stroke
+                || (tcp.inverse() * target).z.abs() > 0.8 * pad[2]
+            {
+                return None;
+            }
+            // the margin as far as the stroke allows: a part that barely fits is still pinched
+            let open = (open + params.opening_margin_m).min(g.stroke);
+            // the table: pads and palm at the grasp (the approach's lowest pose) keep clear of
+            // it; fingertips that would reach below it are held back along the approach once
+            let low =
+                box_corners(pad, open, palm).map(|c| (tcp * c).z).fold(f64::INFINITY, f64::min);
+            if low >= params.table_z + m {
+                return Some((tcp, open));
+            }
+            tcp = tcp
+                * Translation3::new(
+                    0.0,
+                    0.0,
+                    -(params.table_z + m - low) / c.cos_tilt.max(0.1) - 0.001,
+                );
+        }
+        None
+    }
+
+    /// Whether the swept volumes of the approach, pads and palm from approach_m back to the
+    /// grasp at half-opening `open`, hold any near point (`local`, hand frame); the column's
+    /// extreme points sit m inside the pads' faces.
+    fn approach_hits(&self, local: &[Point3<f64>], open: f64) -> bool {
+        let (pad, palm, m) =
+            (self.gripper.pad_half, self.gripper.palm_half, self.params.clearance_m);
+        let z_back = self.z_back();
+        local.iter().any(|q| {
+            let in_pads = q.x.abs() > open - m / 2.0
+                && q.x.abs() <= open + 2.0 * pad[0] + m
+                && q.y.abs() <= pad[1] + m
+                && q.z >= z_back - m
+                && q.z <= pad[2] + m;
+            let in_palm = q.x.abs() <= palm[0] + m
+                && q.y.abs() <= palm[1] + m
+                && q.z >= z_back - 2.0 * palm[2] - m
+                && q.z <= -pad[2] + m;
+            in_pads || in_palm
+        })
+    }
+
+    /// The contact patches, the points each pad meets first at the grasp, and how squarely
+    /// they face it: the antipodality and the predicted contact's distance to the target, or
+    /// None when not antipodal enough (in the mean or on either side).
+    fn contacts(
+        &self,
+        cloud: &PointCloud,
+        near: &[usize],
+        local: &[Point3<f64>],
+        tcp: &Isometry3<f64>,
+        target: &Point3<f64>,
+    ) -> Option<(f64, f64)> {
+        let params = self.params;
+        let inv = tcp.inverse();
+        let (lo, hi) = local
+            .iter()
+            .filter(|q| self.between(q))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), q| (l.min(q.x), h.max(q.x)));
+        let band = params.contact_band_m;
+        let (mut ql, mut nl, mut cl) = (0.0, 0usize, Vector3::zeros());
+        let (mut qr, mut nr, mut cr) = (0.0, 0usize, Vector3::zeros());
+        for (q, &i) in local.iter().zip(near) {
+            if !self.between(q) {
+                continue;
+            }
+            let n = inv.rotation * cloud.normals[i];
+            if q.x <= lo + band {
+                ql += (-n.x).max(0.0);
+                nl += 1;
+                cl += cloud.points[i].coords;
+            }
+            if q.x >= hi - band {
+                qr += n.x.max(0.0);
+                nr += 1;
+                cr += cloud.points[i].coords;
+            }
+        }
+        // the mean of both sides: the far side is often seen at a graze or not at all, so its
+        // normals are the noisier
+        let antipodal = (ql / nl as f64 + qr / nr as f64) / 2.0;
+        if antipodal < params.min_antipodal
+            || (ql / nl as f64).min(qr / nr as f64) < params.min_side_alignment
+        {
+            return None;
+        }
+        let (cl, cr) = (Point3::from(cl / nl as f64), Point3::from(cr / nr as f64));
+        Some((antipodal, (cl - target).norm().min((cr - target).norm())))
+    }
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@
 //! (the pads' closing segment at the planned opening) drawn in.
 
 use crate::{DepthView, Grasp, ViewMatch};
-use don_chart::{Rgb, Tile};
+use don_chart::{Rgb, RgbImage, Tile};
 use don_eval::metrics::Descriptors;
 use nalgebra::{Point3, Vector3};
 
@@ -13,42 +13,50 @@ pub const HEAT: Rgb = [230, 30, 30];
 pub const MATCH: Rgb = [0, 200, 60];
 pub const MATCH_OVER: Rgb = [255, 165, 0];
 pub const TRUTH: Rgb = [255, 255, 255];
-/// Per method, in [`crate::trials::METHODS`] order.
+/// Per method, in `GraspMethod::ALL`'s order.
 pub const METHOD_COLOURS: [Rgb; 3] = [[0, 114, 178], [0, 220, 220], [204, 121, 167]];
 
-/// An RGB image to draw marks into.
-pub struct Canvas {
-    pub width: u32,
-    pub height: u32,
-    pub rgb: Vec<u8>,
+/// Marks drawn into an RGB image (geometry's, which a sheet's tiles hold).
+pub trait Marks {
+    /// A cross of half-size `r` with a dark outline, readable on any background.
+    fn cross(&mut self, at: (f64, f64), r: i64, c: Rgb);
+    /// A ring of radius `r`.
+    fn ring(&mut self, at: (f64, f64), r: f64, c: Rgb);
+    /// A segment two pixels wide.
+    fn segment(&mut self, a: (f64, f64), b: (f64, f64), c: Rgb);
+    /// Tints each pixel toward [`HEAT`] by how near its descriptor is to `target`, relative to
+    /// this view: fully at the view's nearest distance, fading to nothing at the distance of
+    /// its nearest tenth of pixels (an absolute scale would tint everything or nothing, as
+    /// descriptor spreads differ between models). Descriptors may be smaller than the image:
+    /// pixels scale.
+    fn heat(&mut self, desc: &Descriptors, target: &[f32]);
 }
 
-impl Canvas {
-    fn put(&mut self, x: i64, y: i64, c: Rgb) {
-        if x >= 0 && y >= 0 && x < self.width as i64 && y < self.height as i64 {
-            let i = 3 * (y as usize * self.width as usize + x as usize);
-            self.rgb[i..i + 3].copy_from_slice(&c);
-        }
+/// A pixel set where it lies inside the image.
+fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb) {
+    if x >= 0 && y >= 0 && x < img.width as i64 && y < img.height as i64 {
+        img.set(x as u32, y as u32, c);
     }
+}
 
-    /// A cross of half-size `r` with a dark outline, readable on any background.
-    pub fn cross(&mut self, (u, v): (f64, f64), r: i64, c: Rgb) {
+impl Marks for RgbImage {
+    fn cross(&mut self, (u, v): (f64, f64), r: i64, c: Rgb) {
         let (u, v) = (u.round() as i64, v.round() as i64);
         for d in -r..=r {
             for (dx, dy, col) in [(0, -1, [0, 0, 0]), (0, 1, [0, 0, 0]), (0, 0, c)] {
-                self.put(u + d, v + dy + dx, col);
-                self.put(u + dy + dx, v + d, col);
+                put(self, u + d, v + dy + dx, col);
+                put(self, u + dy + dx, v + d, col);
             }
         }
     }
 
-    /// A ring of radius `r`.
-    pub fn ring(&mut self, (u, v): (f64, f64), r: f64, c: Rgb) {
+    fn ring(&mut self, (u, v): (f64, f64), r: f64, c: Rgb) {
         let n = (r * 8.0).ceil() as usize;
         for k in 0..n {
             let a = k as f64 / n as f64 * std::f64::consts::TAU;
             for (dr, col) in [(-1.0, [0, 0, 0]), (0.0, c)] {
-                self.put(
+                put(
+                    self,
                     (u + (r + dr) * a.cos()).round() as i64,
                     (v + (r + dr) * a.sin()).round() as i64,
                     col,
@@ -57,24 +65,18 @@ impl Canvas {
         }
     }
 
-    /// A segment two pixels wide.
-    pub fn segment(&mut self, a: (f64, f64), b: (f64, f64), c: Rgb) {
+    fn segment(&mut self, a: (f64, f64), b: (f64, f64), c: Rgb) {
         let n = ((b.0 - a.0).hypot(b.1 - a.1).ceil() as usize).max(1);
         for k in 0..=n {
             let t = k as f64 / n as f64;
             let (x, y) = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
             for (dx, dy) in [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)] {
-                self.put((x + dx).round() as i64, (y + dy).round() as i64, c);
+                put(self, (x + dx).round() as i64, (y + dy).round() as i64, c);
             }
         }
     }
 
-    /// Tints each pixel toward [`HEAT`] by how near its descriptor is to `target`, relative to
-    /// this view: fully at the view's nearest distance, fading to nothing at the distance of
-    /// its nearest tenth of pixels (an absolute scale would tint everything or nothing, as
-    /// descriptor spreads differ between models). Descriptors may be smaller than the image:
-    /// pixels scale.
-    pub fn heat(&mut self, desc: &Descriptors, target: &[f32]) {
+    fn heat(&mut self, desc: &Descriptors, target: &[f32]) {
         let dist: Vec<f32> = desc
             .data
             .chunks_exact(desc.dim)
@@ -92,10 +94,9 @@ impl Canvas {
                 );
                 let d = dist[(dy * desc.width + dx) as usize];
                 let s = (1.0 - (d - near) / span).clamp(0.0, 1.0) as f64 * 0.7;
-                let i = 3 * (y * self.width + x) as usize;
+                let px = &mut self.data[(y * self.width + x) as usize];
                 for c in 0..3 {
-                    self.rgb[i + c] =
-                        (self.rgb[i + c] as f64 * (1.0 - s) + HEAT[c] as f64 * s).round() as u8;
+                    px[c] = (px[c] as f64 * (1.0 - s) + HEAT[c] as f64 * s).round() as u8;
                 }
             }
         }
@@ -121,7 +122,8 @@ pub fn view_tile(
     truth: &Point3<f64>,
     grasps: &[Option<Grasp>],
 ) -> Tile {
-    let mut c = Canvas { width: view.k.width, height: view.k.height, rgb: rgb.to_vec() };
+    let mut c = RgbImage::from_rgb_bytes(view.k.width, view.k.height, rgb)
+        .expect("a view's RGB is its intrinsics' size");
     if let Some(desc) = desc {
         c.heat(desc, target);
     }
@@ -149,5 +151,5 @@ pub fn view_tile(
         }
         None => label.to_string(),
     };
-    Tile { caption, width: c.width, height: c.height, rgb: c.rgb }
+    Tile { caption, image: c }
 }

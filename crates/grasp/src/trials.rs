@@ -4,28 +4,28 @@
 //! The planner gets [`crate::DepthView`]s and descriptor images only; the truth (the target's
 //! true point, the object's pixels for the random baseline, the outcome) stays here.
 
-use crate::{DepthView, Gripper, Located, PlanParams, fuse, locate_by, plan_grasp};
+use crate::{
+    DepthView, Grasp, Gripper, Located, PlanParams, PointCloud, fuse, locate_by, plan_grasp,
+};
 use don_chart::Tile;
 use don_dataset::truth::SceneTruth;
 use don_eval::grasp::{MethodSummary, TrialScore, success_chart};
 use don_eval::metrics::Descriptors;
 use don_sim::ScanSpec;
-use don_sim::trial::{TrialWorld, ViewPreset};
-use don_vocab::{MatchFusion, SecondLook};
+use don_sim::hand::{GraspOutcome, WorldState};
+use don_sim::trial::{Observation, TrialWorld, ViewPreset, ViewTruth};
+use don_vocab::{GraspMethod, Keypoint, MatchFusion, SecondLook};
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-
-/// The methods compared in one run, in row order.
-pub const METHODS: [&str; 3] = ["descriptor", "oracle", "random"];
 
 /// One trial of one method.
 #[derive(Clone, Debug, Serialize)]
 pub struct TrialRow {
     pub trial: u64,
     pub scene: u64,
-    pub method: &'static str,
+    pub method: GraspMethod,
     /// Whether any pinch can reach the target, from the scene's geometry at the trial's start
     /// (`TrialWorld::target_reachable`: not under its own object at the table), never from
     /// the outcome.
@@ -82,7 +82,7 @@ pub fn pile_radius_m(objects: usize) -> f64 {
 /// What the trials need besides the scenes.
 pub struct TrialSetup<'a> {
     pub object_index: usize,
-    pub keypoint: &'a str,
+    pub keypoint: Keypoint,
     pub reference: &'a [f32],
     pub threshold: f32,
     /// How the views' matches make the descriptor method's point.
@@ -125,29 +125,152 @@ pub fn reference_pixel(
     truth.best_keypoint_view(&k)
 }
 
+/// A view's descriptors from its RGB, width and height (the model; a test's stand-in).
+pub type Describe<'a> = dyn FnMut(&[u8], u32, u32) -> anyhow::Result<Descriptors> + 'a;
+
 /// Runs every scene's trials; `describe(rgb, width, height)` gives a view's descriptors.
 pub fn run_trials(
     specs: &[ScanSpec],
     setup: &TrialSetup,
-    describe: &mut dyn FnMut(&[u8], u32, u32) -> anyhow::Result<Descriptors>,
+    describe: &mut Describe,
     progress: &mut dyn FnMut(u64, u64),
 ) -> anyhow::Result<Vec<TrialRow>> {
     let mut rows = Vec::new();
     for (t, spec) in specs.iter().enumerate() {
         // phase times go to the stage log (stderr), never into the files
         let clock = std::time::Instant::now();
+        let mut times = PhaseTimes::default();
+        let mut scene = TrialScene::new(spec, setup, describe, &clock, &mut times)?;
+        let mut grasps = Vec::new();
+        // each method's second look, for the sheet
+        let mut second_looks = Vec::new();
+        for (m, &method) in GraspMethod::ALL.iter().enumerate() {
+            // each method its own stream: the oracle's and random's grasps do not depend on
+            // where the descriptor's led, so variants that change only the descriptor share them
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
+            rng.set_stream(m as u64);
+            let mut aim = scene.first_point(method, &mut rng);
+            let t_look = std::time::Instant::now();
+            let look = scene.second_look(setup, method, &mut aim, describe)?;
+            if look.cloud.is_some() {
+                times.look_s += t_look.elapsed().as_secs_f64();
+            }
+            let mut row = TrialRow::before_grasp(t, spec, method, &scene, &aim, look.views.len());
+            let t_plan = std::time::Instant::now();
+            let cloud = look.cloud.as_ref().unwrap_or(&scene.cloud);
+            let grasp = aim
+                .point
+                .and_then(|p| plan_grasp(cloud, &p, &setup.gripper, &setup.plan, &mut rng));
+            times.plan_s += t_plan.elapsed().as_secs_f64();
+            grasps.push(grasp.clone());
+            if let Some(g) = grasp {
+                // each method grasps the scene as it settled
+                let t_exec = std::time::Instant::now();
+                scene.trial.world.restore(&scene.settled);
+                let out = scene.trial.world.execute_grasp(&g.tcp, g.opening_m, scene.object_id);
+                times.execute_s += t_exec.elapsed().as_secs_f64();
+                row.record(&g, &out, &scene.true_point, setup.on_target_m);
+            }
+            rows.push(row);
+            second_looks.push((method, look));
+        }
+        if let Some((dir, reference)) = &setup.sheets {
+            let path = dir.join(format!("trial_{t:04}.png"));
+            let title = format!(
+                "trial {t} (scene {}): {}",
+                spec.scene_index,
+                rows[rows.len() - GraspMethod::ALL.len()..]
+                    .iter()
+                    .map(|r| format!("{} {}", r.method, r.outcome()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            write_sheet(&path, &title, reference, setup, &scene, &grasps, &second_looks)?;
+        }
+        eprintln!(
+            "trial {t} (scene {}): world and settling {:.2} s, {} views {:.2} s, descriptors {:.2} s, second looks {:.2} s, \
+             planning {:.2} s, execution {:.2} s, total {:.2} s",
+            spec.scene_index,
+            times.world_s,
+            scene.views.len(),
+            times.views_s,
+            times.describe_s,
+            times.look_s,
+            times.plan_s,
+            times.execute_s,
+            clock.elapsed().as_secs_f64()
+        );
+        progress(t as u64 + 1, specs.len() as u64);
+    }
+    Ok(rows)
+}
+
+/// Seconds of a trial's phases (for the log).
+#[derive(Default)]
+struct PhaseTimes {
+    world_s: f64,
+    views_s: f64,
+    describe_s: f64,
+    look_s: f64,
+    plan_s: f64,
+    execute_s: f64,
+}
+
+/// One trial scene as every method meets it: the world as it settled, the pre-set views (the
+/// robot's, their descriptors and the truth's), the target's true point and the descriptor's
+/// match in those views.
+struct TrialScene {
+    trial: TrialWorld,
+    settled: WorldState,
+    seen: Vec<Observation>,
+    truth: Vec<ViewTruth>,
+    views: Vec<DepthView>,
+    descriptors: Vec<Descriptors>,
+    true_point: Point3<f64>,
+    reachable: bool,
+    workspace: Point3<f64>,
+    cloud: PointCloud,
+    located: Located,
+    object_id: u16,
+}
+
+/// Where a method aims: its point (None: not found), whether it was found, and the best
+/// descriptor distance (descriptor method; NaN otherwise).
+struct Aim {
+    point: Option<Point3<f64>>,
+    found: bool,
+    distance: f32,
+}
+
+/// A method's second look: the views aimed at its point, their RGB (for the sheet) and the
+/// cloud of all views (None: no second look).
+struct SecondLookViews {
+    views: Vec<DepthView>,
+    rgb: Vec<Vec<u8>>,
+    cloud: Option<PointCloud>,
+}
+
+impl TrialScene {
+    fn new(
+        spec: &ScanSpec,
+        setup: &TrialSetup,
+        describe: &mut Describe,
+        clock: &std::time::Instant,
+        times: &mut PhaseTimes,
+    ) -> anyhow::Result<TrialScene> {
         let mut trial = TrialWorld::new(spec)?;
         let settled = trial.world.state();
-        let world_s = clock.elapsed().as_secs_f64();
+        times.world_s = clock.elapsed().as_secs_f64();
         let (seen, truth) = trial.observe(&setup.views.viewpoints(spec.workspace_center))?;
         let views: Vec<DepthView> = seen.iter().map(depth_view).collect();
-        let views_s = clock.elapsed().as_secs_f64() - world_s;
+        times.views_s = clock.elapsed().as_secs_f64() - times.world_s;
         let descriptors = seen
             .iter()
             .map(|o| describe(&o.rgb, o.k.width, o.k.height))
             .collect::<anyhow::Result<Vec<_>>>()?;
-        let describe_s = clock.elapsed().as_secs_f64() - world_s - views_s;
-        let (mut plan_s, mut execute_s, mut look_s) = (0.0, 0.0, 0.0);
+        times.describe_s = clock.elapsed().as_secs_f64() - times.world_s - times.views_s;
         let (true_point, _, _) = trial
             .world
             .keypoint_in_world(setup.object_index, setup.keypoint)
@@ -155,234 +278,231 @@ pub fn run_trials(
         let true_point = Point3::from(true_point);
         let reachable = trial.target_reachable(setup.object_index, setup.keypoint).unwrap_or(true);
         let workspace = Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0);
-        let fuse_views = |v: &[DepthView]| fuse(v, &workspace, 0.5, 0.4, 0.004);
-        let cloud = fuse_views(&views);
-        let object_id = (setup.object_index + 1) as u16;
-        let located = locate_by(
-            setup.fusion,
-            &views,
-            &descriptors,
-            &cloud,
+        let cloud = fuse_views(&views, &workspace);
+        let located = locate_in(setup, &views, &descriptors, &cloud);
+        Ok(TrialScene {
+            trial,
+            settled,
+            seen,
+            truth,
+            views,
+            descriptors,
+            true_point,
+            reachable,
+            workspace,
+            cloud,
+            located,
+            object_id: (setup.object_index + 1) as u16,
+        })
+    }
+
+    /// The method's point in the pre-set views.
+    fn first_point(&self, method: GraspMethod, rng: &mut ChaCha8Rng) -> Aim {
+        let (point, found, distance) = match method {
+            GraspMethod::Descriptor => descriptor_point(&self.located),
+            GraspMethod::Oracle => (Some(self.true_point), true, f32::NAN),
+            GraspMethod::Random => {
+                let point = self.random_point(rng);
+                (point, point.is_some(), f32::NAN)
+            }
+        };
+        Aim { point, found, distance }
+    }
+
+    /// A uniformly random object pixel with a depth reading, in a random view.
+    fn random_point(&self, rng: &mut ChaCha8Rng) -> Option<Point3<f64>> {
+        let (views, truth) = (&self.views, &self.truth);
+        let on: Vec<(usize, usize)> = (0..views.len())
+            .flat_map(|v| (0..truth[v].object.len()).map(move |i| (v, i)))
+            .filter(|&(v, i)| truth[v].object[i] == self.object_id && views[v].depth_m[i] > 0.0)
+            .collect();
+        if on.is_empty() {
+            return None;
+        }
+        let (v, i) = on[rng.random_range(0..on.len())];
+        let w = views[v].k.width as usize;
+        Some(views[v].world_point((i % w) as f64, (i / w) as f64, views[v].depth_m[i] as f64))
+    }
+
+    /// The second look: the views again, aimed at this method's point, for the planner's cloud
+    /// (and, to rematch, the descriptor's match again over all views, which moves `aim`).
+    fn second_look(
+        &mut self,
+        setup: &TrialSetup,
+        method: GraspMethod,
+        aim: &mut Aim,
+        describe: &mut Describe,
+    ) -> anyhow::Result<SecondLookViews> {
+        let mut look = SecondLookViews { views: Vec::new(), rgb: Vec::new(), cloud: None };
+        let Some(p) = aim.point.filter(|_| setup.second_look != SecondLook::None) else {
+            return Ok(look);
+        };
+        self.trial.world.restore(&self.settled);
+        let (again, _) = self.trial.observe(&setup.views.viewpoints_at(&p.coords))?;
+        let rematch = method == GraspMethod::Descriptor && setup.second_look == SecondLook::Rematch;
+        let mut all_descriptors = if rematch { self.descriptors.clone() } else { Vec::new() };
+        for o in again {
+            if rematch {
+                all_descriptors.push(describe(&o.rgb, o.k.width, o.k.height)?);
+            }
+            look.views.push(depth_view(&o));
+            look.rgb.push(o.rgb);
+        }
+        let all_views: Vec<DepthView> = self.views.iter().chain(&look.views).cloned().collect();
+        let cloud = fuse_views(&all_views, &self.workspace);
+        if rematch {
+            let (point, found, distance) =
+                descriptor_point(&locate_in(setup, &all_views, &all_descriptors, &cloud));
+            *aim = Aim { point, found, distance };
+        }
+        look.cloud = Some(cloud);
+        Ok(look)
+    }
+}
+
+/// The views fused into the planner's cloud about the workspace.
+fn fuse_views(views: &[DepthView], workspace: &Point3<f64>) -> PointCloud {
+    fuse(views, workspace, 0.5, 0.4, 0.004)
+}
+
+/// The descriptor's point in these views, as the setup's fusion makes it.
+fn locate_in(
+    setup: &TrialSetup,
+    views: &[DepthView],
+    descriptors: &[Descriptors],
+    cloud: &PointCloud,
+) -> Located {
+    let (reference, threshold, table_z) = (setup.reference, setup.threshold, setup.plan.table_z);
+    locate_by(setup.fusion, views, descriptors, cloud, reference, threshold, 11, table_z)
+}
+
+impl TrialRow {
+    /// The row of a method's aim, before any grasp: nothing planned, held or measured yet.
+    fn before_grasp(
+        t: usize,
+        spec: &ScanSpec,
+        method: GraspMethod,
+        scene: &TrialScene,
+        aim: &Aim,
+        look_views: usize,
+    ) -> TrialRow {
+        let truth = scene.true_point;
+        TrialRow {
+            trial: t as u64,
+            scene: spec.scene_index,
+            method,
+            reachable: scene.reachable as u8,
+            success: 0,
+            match_found: aim.found as u8,
+            descriptor_distance: aim.distance,
+            predicted: aim.point.map(|p| [p.x, p.y, p.z]).unwrap_or([f64::NAN; 3]),
+            truth: [truth.x, truth.y, truth.z],
+            error_m: aim.point.map(|p| (p - truth).norm()).unwrap_or(f64::NAN),
+            planned: 0,
+            antipodal: f64::NAN,
+            tilt_deg: f64::NAN,
+            pinched: 0,
+            closed_width_m: f64::NAN,
+            rise_m: f64::NAN,
+            held: 0,
+            on_target: 0,
+            contact_distance_m: f64::NAN,
+            opening_m: f64::NAN,
+            pad_distance_m: [f64::NAN; 2],
+            approach_shift_m: f64::NAN,
+            close_shift_m: f64::NAN,
+            lift_slip_m: f64::NAN,
+            views: scene.views.len() + look_views,
+        }
+    }
+
+    /// The planned grasp and what the hand did with it, scored by the truth.
+    fn record(&mut self, g: &Grasp, out: &GraspOutcome, truth: &Point3<f64>, on_target_m: f64) {
+        let truth = [truth.x, truth.y, truth.z];
+        let near = out.distance_to_patch(&truth);
+        self.planned = 1;
+        self.antipodal = g.antipodal;
+        self.tilt_deg = (g.tcp.rotation * nalgebra::Vector3::z())
+            .dot(&-nalgebra::Vector3::z())
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
+        self.pinched = out.pinched as u8;
+        self.closed_width_m = out.closed_width_m;
+        self.rise_m = out.rise_m;
+        self.held = out.held as u8;
+        self.contact_distance_m = if near.is_finite() { near } else { f64::NAN };
+        self.opening_m = g.opening_m;
+        self.pad_distance_m =
+            out.pad_distance_to(&truth).map(|d| if d.is_finite() { d } else { f64::NAN });
+        self.approach_shift_m = out.approach_shift_m;
+        self.close_shift_m = out.close_shift_m;
+        self.lift_slip_m = out.lift_slip_m;
+        let verdict = don_eval::grasp::verdict(out.held, near, on_target_m);
+        self.on_target = verdict.on_target as u8;
+        self.success = verdict.success as u8;
+    }
+
+    /// What became of it, in the sheet's words.
+    fn outcome(&self) -> &'static str {
+        if self.success == 1 {
+            "success"
+        } else if self.held == 1 {
+            "held off target"
+        } else if self.pinched == 1 {
+            "dropped"
+        } else if self.planned == 1 {
+            "closed on nothing"
+        } else if self.match_found == 1 {
+            "no grasp"
+        } else {
+            "not found"
+        }
+    }
+}
+
+/// A trial's contact sheet: the reference tile, each pre-set view with its heatmap and best
+/// match, then each method's second look, all with the true point and every method's grasp.
+fn write_sheet(
+    path: &std::path::Path,
+    title: &str,
+    reference: &Tile,
+    setup: &TrialSetup,
+    scene: &TrialScene,
+    grasps: &[Option<Grasp>],
+    second_looks: &[(GraspMethod, SecondLookViews)],
+) -> anyhow::Result<()> {
+    let mut tiles = vec![reference.clone()];
+    for (i, (o, view)) in scene.seen.iter().zip(&scene.views).enumerate() {
+        let best = scene.located.per_view().iter().find(|m| m.view == i);
+        tiles.push(crate::sheet::view_tile(
+            &format!("view {i}"),
+            &o.rgb,
+            view,
+            Some(&scene.descriptors[i]),
             setup.reference,
             setup.threshold,
-            11,
-            setup.plan.table_z,
-        );
-        let mut grasps = Vec::new();
-        // each method's second look, for the sheet
-        let mut second_looks = Vec::new();
-        for (m, method) in METHODS.into_iter().enumerate() {
-            // each method its own stream: the oracle's and random's grasps do not depend on
-            // where the descriptor's led, so variants that change only the descriptor share them
-            let mut rng = ChaCha8Rng::seed_from_u64(
-                setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            );
-            rng.set_stream(m as u64);
-            let (mut point, mut found, mut distance) = match method {
-                "descriptor" => descriptor_point(&located),
-                "oracle" => (Some(true_point), true, f32::NAN),
-                _ => {
-                    // a uniformly random object pixel with a depth reading, in a random view
-                    let on: Vec<(usize, usize)> = (0..views.len())
-                        .flat_map(|v| (0..truth[v].object.len()).map(move |i| (v, i)))
-                        .filter(|&(v, i)| {
-                            truth[v].object[i] == object_id && views[v].depth_m[i] > 0.0
-                        })
-                        .collect();
-                    if on.is_empty() {
-                        (None, false, f32::NAN)
-                    } else {
-                        let (v, i) = on[rng.random_range(0..on.len())];
-                        let w = views[v].k.width as usize;
-                        (
-                            Some(views[v].world_point(
-                                (i % w) as f64,
-                                (i / w) as f64,
-                                views[v].depth_m[i] as f64,
-                            )),
-                            true,
-                            f32::NAN,
-                        )
-                    }
-                }
-            };
-            // the second look: the views again, aimed at this method's point, for the planner's
-            // cloud (and, to rematch, the descriptor's match again over all views)
-            let (mut look_views, mut look_rgb) = (Vec::new(), Vec::new());
-            let method_cloud = match point {
-                Some(p) if setup.second_look != SecondLook::None => {
-                    let t_look = std::time::Instant::now();
-                    trial.world.restore(&settled);
-                    let (again, _) = trial.observe(&setup.views.viewpoints_at(&p.coords))?;
-                    let rematch =
-                        method == "descriptor" && setup.second_look == SecondLook::Rematch;
-                    let mut all_descriptors =
-                        if rematch { descriptors.clone() } else { Vec::new() };
-                    for o in again {
-                        if rematch {
-                            all_descriptors.push(describe(&o.rgb, o.k.width, o.k.height)?);
-                        }
-                        look_views.push(depth_view(&o));
-                        look_rgb.push(o.rgb);
-                    }
-                    let all_views: Vec<DepthView> =
-                        views.iter().chain(&look_views).cloned().collect();
-                    let cloud = fuse_views(&all_views);
-                    if rematch {
-                        (point, found, distance) = descriptor_point(&locate_by(
-                            setup.fusion,
-                            &all_views,
-                            &all_descriptors,
-                            &cloud,
-                            setup.reference,
-                            setup.threshold,
-                            11,
-                            setup.plan.table_z,
-                        ));
-                    }
-                    look_s += t_look.elapsed().as_secs_f64();
-                    Some(cloud)
-                }
-                _ => None,
-            };
-            let method_cloud = method_cloud.as_ref().unwrap_or(&cloud);
-            let mut row = TrialRow {
-                trial: t as u64,
-                scene: spec.scene_index,
-                method,
-                reachable: reachable as u8,
-                success: 0,
-                match_found: found as u8,
-                descriptor_distance: distance,
-                predicted: point.map(|p| [p.x, p.y, p.z]).unwrap_or([f64::NAN; 3]),
-                truth: [true_point.x, true_point.y, true_point.z],
-                error_m: point.map(|p| (p - true_point).norm()).unwrap_or(f64::NAN),
-                planned: 0,
-                antipodal: f64::NAN,
-                tilt_deg: f64::NAN,
-                pinched: 0,
-                closed_width_m: f64::NAN,
-                rise_m: f64::NAN,
-                held: 0,
-                on_target: 0,
-                contact_distance_m: f64::NAN,
-                opening_m: f64::NAN,
-                pad_distance_m: [f64::NAN; 2],
-                approach_shift_m: f64::NAN,
-                close_shift_m: f64::NAN,
-                lift_slip_m: f64::NAN,
-                views: views.len() + look_views.len(),
-            };
-            let t_plan = std::time::Instant::now();
-            let grasp = point
-                .and_then(|p| plan_grasp(method_cloud, &p, &setup.gripper, &setup.plan, &mut rng));
-            plan_s += t_plan.elapsed().as_secs_f64();
-            grasps.push(grasp.clone());
-            if let Some(g) = grasp {
-                // each method grasps the scene as it settled
-                let t_exec = std::time::Instant::now();
-                trial.world.restore(&settled);
-                let out = trial.world.execute_grasp(&g.tcp, g.opening_m, object_id);
-                execute_s += t_exec.elapsed().as_secs_f64();
-                let near = out.distance_to_patch(&[true_point.x, true_point.y, true_point.z]);
-                row.planned = 1;
-                row.antipodal = g.antipodal;
-                row.tilt_deg = (g.tcp.rotation * nalgebra::Vector3::z())
-                    .dot(&-nalgebra::Vector3::z())
-                    .clamp(-1.0, 1.0)
-                    .acos()
-                    .to_degrees();
-                row.pinched = out.pinched as u8;
-                row.closed_width_m = out.closed_width_m;
-                row.rise_m = out.rise_m;
-                row.held = out.held as u8;
-                row.contact_distance_m = if near.is_finite() { near } else { f64::NAN };
-                row.opening_m = g.opening_m;
-                row.pad_distance_m = out
-                    .pad_distance_to(&[true_point.x, true_point.y, true_point.z])
-                    .map(|d| if d.is_finite() { d } else { f64::NAN });
-                row.approach_shift_m = out.approach_shift_m;
-                row.close_shift_m = out.close_shift_m;
-                row.lift_slip_m = out.lift_slip_m;
-                let verdict = don_eval::grasp::verdict(out.held, near, setup.on_target_m);
-                row.on_target = verdict.on_target as u8;
-                row.success = verdict.success as u8;
-            }
-            rows.push(row);
-            second_looks.push((method, look_rgb, look_views));
-        }
-        if let Some((dir, reference)) = &setup.sheets {
-            let outcome: Vec<String> = rows[rows.len() - METHODS.len()..]
-                .iter()
-                .map(|r| {
-                    format!(
-                        "{} {}",
-                        r.method,
-                        if r.success == 1 {
-                            "success"
-                        } else if r.held == 1 {
-                            "held off target"
-                        } else if r.pinched == 1 {
-                            "dropped"
-                        } else if r.planned == 1 {
-                            "closed on nothing"
-                        } else if r.match_found == 1 {
-                            "no grasp"
-                        } else {
-                            "not found"
-                        }
-                    )
-                })
-                .collect();
-            let mut tiles = vec![Tile {
-                caption: reference.caption.clone(),
-                width: reference.width,
-                height: reference.height,
-                rgb: reference.rgb.clone(),
-            }];
-            for (i, (o, view)) in seen.iter().zip(&views).enumerate() {
-                let best = located.per_view().iter().find(|m| m.view == i);
-                tiles.push(crate::sheet::view_tile(
-                    &format!("view {i}"),
-                    &o.rgb,
-                    view,
-                    Some(&descriptors[i]),
-                    setup.reference,
-                    setup.threshold,
-                    best,
-                    &true_point,
-                    &grasps,
-                ));
-            }
-            for (method, rgb, look) in &second_looks {
-                for (j, (rgb, view)) in rgb.iter().zip(look).enumerate() {
-                    tiles.push(crate::sheet::view_tile(
-                        &format!("{method}'s second look {j}"),
-                        rgb,
-                        view,
-                        None,
-                        setup.reference,
-                        setup.threshold,
-                        None,
-                        &true_point,
-                        &grasps,
-                    ));
-                }
-            }
-            let title = format!("trial {t} (scene {}): {}", spec.scene_index, outcome.join(", "));
-            don_chart::sheet(&title, &tiles, 3, &sheet_legend())?
-                .save(&dir.join(format!("trial_{t:04}.png")))?;
-        }
-        eprintln!(
-            "trial {t} (scene {}): world and settling {world_s:.2} s, {} views {views_s:.2} s, descriptors {describe_s:.2} s, second looks {look_s:.2} s, \
-             planning {plan_s:.2} s, execution {execute_s:.2} s, total {:.2} s",
-            spec.scene_index,
-            views.len(),
-            clock.elapsed().as_secs_f64()
-        );
-        progress(t as u64 + 1, specs.len() as u64);
+            best,
+            &scene.true_point,
+            grasps,
+        ));
     }
-    Ok(rows)
+    for (method, look) in second_looks {
+        for (j, (rgb, view)) in look.rgb.iter().zip(&look.views).enumerate() {
+            tiles.push(crate::sheet::view_tile(
+                &format!("{method}'s second look {j}"),
+                rgb,
+                view,
+                None,
+                setup.reference,
+                setup.threshold,
+                None,
+                &scene.true_point,
+                grasps,
+            ));
+        }
+    }
+    don_chart::sheet(title, &tiles, 3, &sheet_legend())?.save(path)
 }
 
 /// The descriptor method's point, whether it was found, and its best descriptor distance.
@@ -422,8 +542,10 @@ pub fn summarize_reach(rows: &[TrialRow]) -> Vec<ReachSummary> {
     summarize(rows)
         .into_iter()
         .map(|summary| {
-            let r: Vec<&TrialRow> =
-                rows.iter().filter(|r| r.method == summary.method && r.reachable == 1).collect();
+            let r: Vec<&TrialRow> = rows
+                .iter()
+                .filter(|r| r.method.name() == summary.method && r.reachable == 1)
+                .collect();
             let success = r.iter().map(|x| x.success as f64).sum::<f64>() / r.len().max(1) as f64;
             ReachSummary { reachable_trials: r.len(), success_rate_reachable: success, summary }
         })
@@ -436,7 +558,7 @@ pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
     let scores: Vec<TrialScore<'_>> = rows
         .iter()
         .map(|r| TrialScore {
-            method: r.method,
+            method: r.method.name(),
             found: r.match_found == 1,
             planned: r.planned == 1,
             held: r.held == 1,
@@ -445,7 +567,8 @@ pub fn summarize(rows: &[TrialRow]) -> Vec<MethodSummary> {
             error_m: r.error_m,
         })
         .collect();
-    don_eval::grasp::summarize(&METHODS, &scores)
+    let methods: Vec<&str> = GraspMethod::ALL.iter().map(|m| m.name()).collect();
+    don_eval::grasp::summarize(&methods, &scores)
 }
 
 /// `trials.csv`, `summary.json`, `headline.txt` and `success.png` (success rate per method,

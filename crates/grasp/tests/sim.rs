@@ -1,5 +1,6 @@
 //! The planner on simulated views of the 200 g block (don-sim), judged by the simulator: the
 //! truth picks targets and scores; the planner only gets the robot's views.
+use don_chart::RgbImage;
 use don_eval::metrics::Descriptors;
 use don_grasp::trials::{TrialSetup, run_trials};
 use don_grasp::{
@@ -7,6 +8,7 @@ use don_grasp::{
 };
 use don_sim::ScanSpec;
 use don_sim::trial::{Observation, TrialWorld, ViewPreset, ViewTruth};
+use don_vocab::{GraspMethod, Keypoint, Object};
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 
@@ -24,7 +26,7 @@ fn depth_view(o: &Observation) -> DepthView {
 
 fn block_trial(seed: u64) -> (TrialWorld, Vec<Observation>, Vec<ViewTruth>) {
     let spec = ScanSpec {
-        objects: vec!["plain_block".into()],
+        objects: vec![Object::PlainBlock],
         width: 320,
         height: 240,
         seed,
@@ -39,7 +41,7 @@ fn block_trial(seed: u64) -> (TrialWorld, Vec<Observation>, Vec<ViewTruth>) {
 
 /// The block's face centres (block frame) and their world points, lowest first.
 fn face_centres(trial: &TrialWorld) -> Vec<(Vector3<f64>, Point3<f64>)> {
-    let h = don_sim::object_info("plain_block").unwrap().half_extents;
+    let h = don_sim::object_info(Object::PlainBlock).half_extents;
     let pose = trial.world.link_poses()[0];
     let mut faces: Vec<(Vector3<f64>, Point3<f64>)> = (0..6)
         .map(|i| {
@@ -55,7 +57,7 @@ fn face_centres(trial: &TrialWorld) -> Vec<(Vector3<f64>, Point3<f64>)> {
 /// The centre of a side face of the block across its narrowest horizontal extent (a point a
 /// pinch can touch), the one facing the robot (where the views come from), in the world.
 fn side_face_target(trial: &TrialWorld) -> Point3<f64> {
-    let h = don_sim::object_info("plain_block").unwrap().half_extents;
+    let h = don_sim::object_info(Object::PlainBlock).half_extents;
     let pose = trial.world.link_poses()[0];
     let axis = (0..3)
         .filter(|&i| (pose.rotation * Vector3::ith(i, 1.0)).z.abs() < 0.3)
@@ -88,7 +90,7 @@ fn oracle_grasps_of_the_block(params: &PlanParams) {
         let cloud = fuse(&views, &Point3::new(0.62, 0.0, 0.0), 0.3, 0.4, 0.004);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let Some(g) = plan_grasp(&cloud, &target, &gripper(), params, &mut rng) else {
-            let h = don_sim::object_info("plain_block").unwrap().half_extents;
+            let h = don_sim::object_info(Object::PlainBlock).half_extents;
             let pose = trial.world.link_poses()[0];
             let pinch = (0..3)
                 .filter(|&i| (pose.rotation * Vector3::ith(i, 1.0)).z.abs() < 0.3)
@@ -181,7 +183,7 @@ fn a_target_hidden_in_every_view_is_not_found() {
 /// Trials of `keypoint` on object `object_index` in which the "descriptor" is the views' own
 /// colour (its method matches a colour; the oracle and random points are what these tests
 /// judge), with the stage's defaults otherwise and no sheets.
-fn colour_trials(object_index: usize, keypoint: &str) -> TrialSetup<'_> {
+fn colour_trials(object_index: usize, keypoint: Keypoint) -> TrialSetup<'static> {
     TrialSetup {
         object_index,
         keypoint,
@@ -208,7 +210,7 @@ fn colour_descriptors(rgb: &[u8], w: u32, h: u32) -> anyhow::Result<Descriptors>
 #[test]
 fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
     let spec = ScanSpec {
-        objects: vec!["mug_1".into(), "shoe_0".into()],
+        objects: vec![Object::Mug1, Object::Shoe0],
         width: 320,
         height: 240,
         seed: 11,
@@ -217,16 +219,16 @@ fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
     };
     let expected = {
         let t = TrialWorld::new(&spec).unwrap();
-        let (p, _, _) = t.world.keypoint_in_world(1, "heel").unwrap();
+        let (p, _, _) = t.world.keypoint_in_world(1, Keypoint::Heel).unwrap();
         (Point3::from(p), t.world.link_poses())
     };
     let dir = tempfile::tempdir().unwrap();
     let reference_tile =
-        don_chart::Tile { caption: "reference".into(), width: 4, height: 3, rgb: vec![200; 36] };
+        don_chart::Tile { caption: "reference".into(), image: RgbImage::filled(4, 3, [200; 3]) };
     let setup = TrialSetup {
         seed: 3,
         sheets: Some((dir.path().to_path_buf(), reference_tile)),
-        ..colour_trials(1, "heel")
+        ..colour_trials(1, Keypoint::Heel)
     };
     let rows =
         run_trials(std::slice::from_ref(&spec), &setup, &mut colour_descriptors, &mut |_, _| {})
@@ -241,13 +243,13 @@ fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
             expected.0
         );
     }
-    let oracle = rows.iter().find(|r| r.method == "oracle").unwrap();
+    let oracle = rows.iter().find(|r| r.method == GraspMethod::Oracle).unwrap();
     assert_eq!(oracle.error_m, 0.0);
     // The random point is on the shoe: inside its bounding box (shoe_0 is one link), 5 mm slack.
-    let random = rows.iter().find(|r| r.method == "random").unwrap();
-    let info = don_sim::object_info("shoe_0").unwrap();
+    let random = rows.iter().find(|r| r.method == GraspMethod::Random).unwrap();
+    let info = don_sim::object_info(Object::Shoe0);
     assert_eq!(info.links.len(), 1);
-    let shoe = expected.1[link_index(&spec, "shoe_0")];
+    let shoe = expected.1[link_index(&spec, Object::Shoe0)];
     let q = shoe.inverse() * Point3::from(random.predicted) - Vector3::from(info.center);
     assert!(
         (0..3).all(|i| q[i].abs() <= info.half_extents[i] + 0.005),
@@ -266,7 +268,7 @@ fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
 }
 
 /// Index into `link_poses()` of the root link of `object` in the spec's world.
-fn link_index(spec: &ScanSpec, object: &str) -> usize {
+fn link_index(spec: &ScanSpec, object: Object) -> usize {
     let t = TrialWorld::new(spec).unwrap();
     t.world.links.iter().position(|l| l.name.starts_with(&format!("{object}/"))).unwrap()
 }
@@ -279,7 +281,7 @@ fn link_index(spec: &ScanSpec, object: &str) -> usize {
 fn the_robot_moves_the_block_between_scenes() {
     let specs: Vec<ScanSpec> = (0..3)
         .map(|i| ScanSpec {
-            objects: vec!["plain_block".into()],
+            objects: vec![Object::PlainBlock],
             width: 320,
             height: 240,
             seed: 11 + i,
@@ -290,7 +292,7 @@ fn the_robot_moves_the_block_between_scenes() {
     let (chained, moves) = don_grasp::rearrange::chain(&specs, &mut |_, _| {}).unwrap();
     assert_eq!(moves.len(), 2);
     assert!(chained[0].start_configuration.is_none(), "the first scene is a drop");
-    let h = don_sim::object_info("plain_block").unwrap().half_extents;
+    let h = don_sim::object_info(Object::PlainBlock).half_extents;
     let mut before = don_sim::scan::settled_configuration(&chained[0]).unwrap();
     for (spec, m) in chained[1..].iter().zip(&moves) {
         assert!(m.moved && !m.dropped_instead, "scene {}: {m:?}", spec.scene_index);
@@ -323,7 +325,7 @@ fn the_robot_moves_the_block_between_scenes() {
 #[test]
 fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
     let spec = |i: u64| ScanSpec {
-        objects: vec!["mug_0".into()],
+        objects: vec![Object::Mug0],
         width: 320,
         height: 240,
         seed: i * 7919,
@@ -334,16 +336,20 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
     let facing = |s: &ScanSpec| {
         let t = TrialWorld::new(s).unwrap();
         let pose = t.world.link_poses()[0];
-        let (handle, _, _) = t.world.keypoint_in_world(0, "handle").unwrap();
+        let (handle, _, _) = t.world.keypoint_in_world(0, Keypoint::Handle).unwrap();
         let out = (handle - pose.translation.vector).xy().normalize();
         let standing = (pose.rotation * Vector3::z()).z > 0.95;
         standing && out.dot(&-pose.translation.vector.xy().normalize()) > 0.3
     };
     let specs: Vec<ScanSpec> = (5000..).map(spec).filter(facing).take(12).collect();
-    let rows =
-        run_trials(&specs, &colour_trials(0, "handle"), &mut colour_descriptors, &mut |_, _| {})
-            .unwrap();
-    let oracle: Vec<_> = rows.iter().filter(|r| r.method == "oracle").collect();
+    let rows = run_trials(
+        &specs,
+        &colour_trials(0, Keypoint::Handle),
+        &mut colour_descriptors,
+        &mut |_, _| {},
+    )
+    .unwrap();
+    let oracle: Vec<_> = rows.iter().filter(|r| r.method == GraspMethod::Oracle).collect();
     let by_handle = oracle.iter().filter(|r| r.held == 1 && r.contact_distance_m < 0.04).count();
     let succeeded = oracle.iter().filter(|r| r.success == 1).count();
     let scenes: Vec<u64> = specs.iter().map(|s| s.scene_index).collect();
@@ -366,7 +372,7 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
 fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
     let i = 5014;
     let spec = ScanSpec {
-        objects: vec!["caterpillar".into()],
+        objects: vec![Object::Caterpillar],
         width: 320,
         height: 240,
         seed: i * 7919,
@@ -375,7 +381,7 @@ fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
         ..Default::default()
     };
     let mut trial = TrialWorld::new(&spec).unwrap();
-    let tail = Point3::from(trial.world.keypoint_in_world(0, "tail").unwrap().0);
+    let tail = Point3::from(trial.world.keypoint_in_world(0, Keypoint::Tail).unwrap().0);
     // the tail's pixel where a reading within 1 cm of its depth lies within 2 px of it
     let sees = |o: &Observation, t: &ViewTruth| {
         let c = t.camera_to_world.inverse() * tail;
@@ -414,9 +420,9 @@ fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
     }
 }
 
-fn scene(object: &str, i: u64) -> ScanSpec {
+fn scene(object: Object, i: u64) -> ScanSpec {
     ScanSpec {
-        objects: vec![object.into()],
+        objects: vec![object],
         width: 320,
         height: 240,
         seed: i * 7919,
@@ -435,11 +441,13 @@ fn scene(object: &str, i: u64) -> ScanSpec {
 /// collided in grasp worlds the pads closed through them: 0 of 16.
 #[test]
 fn oracle_grasps_of_the_caterpillar_s_right_ear_hold_it_on_target() {
-    let specs: Vec<ScanSpec> = (5000..5006).map(|i| scene("caterpillar", i)).collect();
-    let setup =
-        TrialSetup { second_look: don_vocab::SecondLook::Cloud, ..colour_trials(0, "right_ear") };
+    let specs: Vec<ScanSpec> = (5000..5006).map(|i| scene(Object::Caterpillar, i)).collect();
+    let setup = TrialSetup {
+        second_look: don_vocab::SecondLook::Cloud,
+        ..colour_trials(0, Keypoint::RightEar)
+    };
     let rows = run_trials(&specs, &setup, &mut colour_descriptors, &mut |_, _| {}).unwrap();
-    let oracle: Vec<_> = rows.iter().filter(|r| r.method == "oracle").collect();
+    let oracle: Vec<_> = rows.iter().filter(|r| r.method == GraspMethod::Oracle).collect();
     let held = oracle.iter().filter(|r| r.success == 1).count();
     let outcomes: Vec<_> =
         oracle.iter().map(|r| (r.scene, r.planned, r.held, r.contact_distance_m)).collect();
@@ -459,17 +467,17 @@ fn oracle_grasps_of_the_caterpillar_s_right_ear_hold_it_on_target() {
 /// mug's handle (the first such scene from 5000) is reachable.
 #[test]
 fn a_handle_under_a_lying_mug_is_unreachable_before_any_grasp() {
-    let mut lying = TrialWorld::new(&scene("mug_0", 5002)).unwrap();
+    let mut lying = TrialWorld::new(&scene(Object::Mug0, 5002)).unwrap();
     let axis = lying.world.link_poses()[0].rotation * Vector3::z();
-    let (handle, _, _) = lying.world.keypoint_in_world(0, "handle").unwrap();
+    let (handle, _, _) = lying.world.keypoint_in_world(0, Keypoint::Handle).unwrap();
     assert!(
         axis.z.abs() < 0.5 && handle.z < 0.01,
         "scene 5002's mug: axis {axis:?}, handle at {handle:?}: pick a scene with the handle under a lying mug"
     );
-    assert_eq!(lying.target_reachable(0, "handle"), Some(false));
+    assert_eq!(lying.target_reachable(0, Keypoint::Handle), Some(false));
     let mut standing = (5000..)
-        .map(|i| TrialWorld::new(&scene("mug_0", i)).unwrap())
+        .map(|i| TrialWorld::new(&scene(Object::Mug0, i)).unwrap())
         .find(|t| (t.world.link_poses()[0].rotation * Vector3::z()).z > 0.95)
         .unwrap();
-    assert_eq!(standing.target_reachable(0, "handle"), Some(true));
+    assert_eq!(standing.target_reachable(0, Keypoint::Handle), Some(true));
 }

@@ -37,18 +37,8 @@ pub fn survey_sheet(log: &Log, survey: &Survey, title: &str) -> anyhow::Result<d
             (Some(m), None) => format!("depth {m:.2} m"),
             _ => "no depth reading".to_string(),
         };
-        tiles.push(don_chart::Tile {
-            caption: format!("log frame {}", frame.id),
-            width: rgb.width,
-            height: rgb.height,
-            rgb: rgb.data.iter().flatten().copied().collect(),
-        });
-        tiles.push(don_chart::Tile {
-            caption,
-            width: raw.width,
-            height: raw.height,
-            rgb: raw.data.iter().flat_map(|&v| grey(v)).collect(),
-        });
+        tiles.push(don_chart::Tile { caption: format!("log frame {}", frame.id), image: rgb });
+        tiles.push(don_chart::Tile { caption, image: raw.map(grey) });
     }
     let scale = format!("depth grey {lo:.2} m (light) to {hi:.2} m (dark), black: no reading");
     don_chart::sheet(title, &tiles, 4, &[([0, 0, 0], scale.as_str())])

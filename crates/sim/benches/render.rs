@@ -5,13 +5,14 @@
 use don_sim::render::{RenderedFrame, Renderer};
 use don_sim::world::World;
 use don_sim::{ScanSpec, scan, scan_scene};
+use don_vocab::Object;
 use rand::SeedableRng;
 use std::time::Instant;
 
 fn main() -> anyhow::Result<()> {
     let frames: usize = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(300);
     let spec = ScanSpec {
-        objects: vec!["mug_2".into(), "shoe_0".into(), "caterpillar".into()],
+        objects: vec![Object::Mug2, Object::Shoe0, Object::Caterpillar],
         frames: 120,
         seed: 1,
         ..Default::default()

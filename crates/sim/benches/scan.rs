@@ -10,19 +10,20 @@
 use don_sim::render::{RenderedFrame, Renderer};
 use don_sim::world::World;
 use don_sim::{ScanSpec, Variation, scan, scan_scene};
+use don_vocab::{Object, ObjectClass};
 use rand::SeedableRng;
 use std::time::Instant;
 
 /// The scene `collect` declares by default (its params, not the sim's defaults); `v1`: as
 /// collect v1 declared it.
-fn collect_default(objects: &[&str], seed: u64, v1: bool) -> ScanSpec {
+fn collect_default(objects: &[Object], seed: u64, v1: bool) -> ScanSpec {
     let v1 = if v1 {
         ScanSpec { variation: Variation::None, keep_in_view: false, ..Default::default() }
     } else {
         ScanSpec::default()
     };
     ScanSpec {
-        objects: objects.iter().map(|s| s.to_string()).collect(),
+        objects: objects.to_vec(),
         frames: 120,
         width: 320,
         height: 240,
@@ -32,15 +33,6 @@ fn collect_default(objects: &[&str], seed: u64, v1: bool) -> ScanSpec {
         ..v1
     }
 }
-
-const CLASSES: [(&str, &[&str]); 6] = [
-    ("mug", &["mug_0", "mug_1", "mug_2", "mug_3", "mug_4", "mug_5"]),
-    ("shoe", &["shoe_0", "shoe_1", "shoe_2", "shoe_3", "shoe_4", "shoe_5"]),
-    ("hat", &["hat_0", "hat_1", "hat_2", "hat_3", "hat_4", "hat_5"]),
-    ("caterpillar", &["caterpillar"]),
-    ("lowtex", &["plain_block"]),
-    ("box", &["cereal_box"]),
-];
 
 /// Fraction of the planned frames whose segmentation shows an object, and waypoints reached.
 fn coverage(spec: &ScanSpec) -> anyhow::Result<(f64, usize)> {
@@ -87,9 +79,11 @@ fn main() -> anyhow::Result<()> {
                 "class", "min", "p10", "median", "mean", "max", "≥95 %", "waypoints"
             );
             let mut all = Vec::new();
-            for (class, names) in
-                CLASSES.into_iter().filter(|(c, _)| only.as_deref().is_none_or(|o| o == *c))
+            for class in
+                ObjectClass::ALL.iter().filter(|c| only.as_deref().is_none_or(|o| o == c.name()))
             {
+                let names: Vec<Object> =
+                    Object::ALL.iter().copied().filter(|o| o.class() == *class).collect();
                 let mut cov = Vec::new();
                 let mut wp = 0;
                 for i in 0..n {
@@ -131,7 +125,7 @@ fn main() -> anyhow::Result<()> {
                 // alternate which goes first, so a drifting load hits both alike
                 for k in [i % 2, 1 - i % 2] {
                     let _ = std::fs::remove_dir_all(&dir);
-                    let spec = collect_default(&["caterpillar"], 7 + i as u64, k == 0);
+                    let spec = collect_default(&[Object::Caterpillar], 7 + i as u64, k == 0);
                     let t = Instant::now();
                     let s = scan_scene(&spec, &dir, &mut |_, _| {})?;
                     let dt = t.elapsed().as_secs_f64();

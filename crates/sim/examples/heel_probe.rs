@@ -1,7 +1,7 @@
 //! One hand-made pinch of an end keypoint (a shoe's heel or toe), no views or planner: what the
 //! hand alone holds there. `cargo run --release -p don-sim --example heel_probe -- OBJECT
-//! FIRST_SCENE N [INSET_M [KEYPOINT]]`: per trial scene (the grasp trials' scenes of
-//! `don-grasp`'s `trials` example), a vertical approach with the closing axis across the end
+//! FIRST_SCENE N [INSET_M [KEYPOINT]]`: per trial scene (seeded as the grasp trials example's
+//! were before it took the stage's scenes, issue 34), a vertical approach with the closing axis across the end
 //! (perpendicular to the keypoint's outward normal, level), the pads' centre line set back
 //! INSET_M (default 0.012) from the keypoint along that normal, the pads' lower ends 4 mm above
 //! the table or at the keypoint's height; it prints the pinch width, the rise, whether it held
@@ -11,14 +11,16 @@ use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vect
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let object = args.get(1).cloned().unwrap_or_else(|| "shoe_0".into());
+    let object: don_vocab::Object =
+        args.get(1).map_or(Ok(don_vocab::Object::Shoe0), |s| s.parse())?;
     let first: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5000);
     let n: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(4);
     let inset: f64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(0.012);
-    let kp = args.get(5).cloned().unwrap_or_else(|| "heel".into());
+    let kp: don_vocab::Keypoint =
+        args.get(5).map_or(Ok(don_vocab::Keypoint::Heel), |s| s.parse())?;
     for i in first..first + n {
         let spec = don_sim::ScanSpec {
-            objects: vec![object.clone()],
+            objects: vec![object],
             width: 320,
             height: 240,
             seed: i * 7919,
@@ -27,7 +29,7 @@ fn main() -> anyhow::Result<()> {
             ..Default::default()
         };
         let mut trial = TrialWorld::new(&spec)?;
-        let (p, nrm, _) = trial.world.keypoint_in_world(0, &kp).unwrap();
+        let (p, nrm, _) = trial.world.keypoint_in_world(0, kp).unwrap();
         let pose = trial.world.link_poses()[0];
         let up = pose.rotation * Vector3::z();
         let nh = Vector3::new(nrm.x, nrm.y, 0.0).normalize();

@@ -2,7 +2,10 @@
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();
     let out = a.get(1).map(String::as_str).unwrap_or("/tmp/don-scene");
-    let objs: Vec<&str> = a.get(2).map(|s| s.split(',').collect()).unwrap_or(vec!["caterpillar"]);
+    let objs: Vec<don_vocab::Object> = match a.get(2) {
+        Some(s) => s.split(',').map(str::parse).collect::<Result<_, _>>()?,
+        None => vec![don_vocab::Object::Caterpillar],
+    };
     let mut spec = don_sim::ScanSpec::new(&objs);
     spec.frames = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(60);
     spec.seed = a.get(4).and_then(|s| s.parse().ok()).unwrap_or(0);

@@ -6,7 +6,8 @@ use don_sim::trial::{TrialWorld, ViewPreset};
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let arg = |i: usize, d: f64| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(d);
-    let object = args.get(1).cloned().unwrap_or_else(|| "caterpillar".into());
+    let object: don_vocab::Object =
+        args.get(1).map_or(Ok(don_vocab::Object::Caterpillar), |s| s.parse())?;
     let (first, n) = (arg(2, 5000.0) as u64, arg(3, 4.0) as u64);
     let d = ViewPreset::default();
     let azimuths_deg = args
@@ -17,7 +18,7 @@ fn main() -> anyhow::Result<()> {
     let preset = ViewPreset { azimuths_deg, elevation_deg: arg(5, d.elevation_deg) };
     for i in first..first + n {
         let spec = don_sim::ScanSpec {
-            objects: vec![object.clone()],
+            objects: vec![object],
             width: 320,
             height: 240,
             seed: i * 7919,

@@ -73,28 +73,12 @@ pub use variation::{Split, Variation};
 
 use std::path::Path;
 
-/// Every known object name (library order): mug_0..5, shoe_0..5, hat_0..5, caterpillar,
-/// plain_block (low texture, class "lowtex"), cereal_box (class "box").
-pub fn object_names() -> Vec<String> {
-    objects::library_names()
-}
-
-/// Class of a known object name ("mug", "shoe", "hat", "caterpillar", "lowtex", "box").
-pub fn object_class(name: &str) -> Option<&'static str> {
-    objects::class_of(name)
-}
-
 /// Checks a spec without building anything: known objects, frames ≥ 1, a usable resolution,
 /// consistent ranges, and a workspace within the arm's reach.
 pub fn validate(spec: &ScanSpec) -> Result<(), SimError> {
     let bad = |name: &'static str, message: String| Err(SimError::InvalidParam { name, message });
     if spec.objects.is_empty() && spec.clutter == 0 {
         return Err(SimError::NoObjects);
-    }
-    for o in &spec.objects {
-        if objects::class_of(o).is_none() {
-            return Err(SimError::UnknownObject { name: o.clone(), known: object_names() });
-        }
     }
     if spec.frames == 0 {
         return Err(SimError::ZeroFrames);

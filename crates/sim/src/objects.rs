@@ -12,6 +12,7 @@
 
 use crate::mesh::{Mesh, box_mesh, ellipsoid, tube};
 use crate::texture::{Image, Noise, Rgb, glyph, hash_str, hash01, hsv, mix, scale, text_line};
+use don_vocab::Object;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -31,40 +32,6 @@ pub struct ObjectInfo {
     /// Centre of that bounding box in the root link frame.
     pub center: [f64; 3],
     pub description: String,
-}
-
-/// Every named object of the library, in listing order.
-pub fn library_names() -> Vec<String> {
-    let mut v = Vec::new();
-    for class in ["mug", "shoe", "hat"] {
-        for i in 0..6 {
-            v.push(format!("{class}_{i}"));
-        }
-    }
-    v.push("caterpillar".into());
-    v.push("plain_block".into());
-    v.push("cereal_box".into());
-    v
-}
-
-/// Class of a library name (None when unknown).
-pub fn class_of(name: &str) -> Option<&'static str> {
-    let inst =
-        |p: &str| name.strip_prefix(p).and_then(|n| n.parse::<u32>().ok()).filter(|&i| i < 6);
-    if inst("mug_").is_some() {
-        Some("mug")
-    } else if inst("shoe_").is_some() {
-        Some("shoe")
-    } else if inst("hat_").is_some() {
-        Some("hat")
-    } else {
-        match name {
-            "caterpillar" => Some("caterpillar"),
-            "plain_block" => Some("lowtex"),
-            "cereal_box" => Some("box"),
-            _ => None,
-        }
-    }
 }
 
 /// A body of an object model.
@@ -111,10 +78,10 @@ fn keypoint(name: &str, link: &str, position: [f64; 3], normal: [f64; 3]) -> Key
     Keypoint { name: name.into(), link: link.into(), position, normal }
 }
 
-/// The named keypoints of a library object (None for unknown names; empty for objects without
-/// any: the block, the box, clutter).
-pub fn keypoints(name: &str) -> Option<Vec<Keypoint>> {
-    build(name).map(|m| m.keypoints)
+/// The named keypoints of a library object (empty for objects without any: the block, the
+/// box).
+pub fn keypoints(object: Object) -> Vec<Keypoint> {
+    build(object).keypoints
 }
 
 struct Builder {
@@ -1038,22 +1005,42 @@ pub(crate) fn clutter(seed: u64, k: usize) -> ObjectModel {
     rigid(bld, &name, "clutter", format!("random {}", kinds[kind]), vec![(mesh, mat)], 0.1)
 }
 
-/// Builds a library object by name.
-pub(crate) fn build(name: &str) -> Option<ObjectModel> {
-    let class = class_of(name)?;
-    let idx = || name.rsplit('_').next().and_then(|s| s.parse::<u32>().ok()).unwrap_or(0);
-    Some(match class {
-        "mug" => mug(idx()),
-        "shoe" => shoe(idx()),
-        "hat" => hat(idx()),
-        "caterpillar" => caterpillar(),
-        "lowtex" => plain_block(),
-        "box" => cereal_box(),
-        _ => return None,
-    })
+/// Builds a library object: the vocabulary's objects, each by its procedure (an exhaustive
+/// match, so a new word is built or the crate does not compile).
+pub(crate) fn build(object: Object) -> ObjectModel {
+    use Object::*;
+    let model = match object {
+        Caterpillar => caterpillar(),
+        CerealBox => cereal_box(),
+        PlainBlock => plain_block(),
+        Hat0 => hat(0),
+        Hat1 => hat(1),
+        Hat2 => hat(2),
+        Hat3 => hat(3),
+        Hat4 => hat(4),
+        Hat5 => hat(5),
+        Mug0 => mug(0),
+        Mug1 => mug(1),
+        Mug2 => mug(2),
+        Mug3 => mug(3),
+        Mug4 => mug(4),
+        Mug5 => mug(5),
+        Shoe0 => shoe(0),
+        Shoe1 => shoe(1),
+        Shoe2 => shoe(2),
+        Shoe3 => shoe(3),
+        Shoe4 => shoe(4),
+        Shoe5 => shoe(5),
+    };
+    // a procedure seeds its shapes and colours with its own name: it must be the word's
+    debug_assert_eq!(
+        (model.info.name.as_str(), model.info.class.as_str()),
+        (object.name(), object.class().name())
+    );
+    model
 }
 
-/// Public description of a library object (None for unknown names).
-pub fn object_info(name: &str) -> Option<ObjectInfo> {
-    build(name).map(|m| m.info)
+/// Public description of a library object.
+pub fn object_info(object: Object) -> ObjectInfo {
+    build(object).info
 }

@@ -8,6 +8,7 @@ use crate::sensor::SensorModel;
 use crate::spec::{ScanSpec, SceneSummary, SimError};
 use crate::world::{Q_REST, World, joint_limits, recorded_flange_from_camera};
 use anyhow::Context;
+use don_dataset::scene::{CameraFile, DEPTH_SCALE};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -572,18 +573,50 @@ pub fn scan(
         t_settle.as_secs_f64(),
         (t0.elapsed() - t_settle).as_secs_f64()
     );
-    let k = spec.intrinsics();
-    let (w, h) = (spec.width, spec.height);
-    let sensor = SensorModel::carmine(spec.depth_min_m, spec.depth_max_m, spec.depth_noise);
-    let recorded_ext = recorded_flange_from_camera(
-        spec.extrinsic_error_m,
-        spec.extrinsic_error_deg,
-        spec.calibration_seed,
-    );
+    let rig = Rig {
+        sensor: SensorModel::carmine(spec.depth_min_m, spec.depth_max_m, spec.depth_noise),
+        recorded_ext: recorded_flange_from_camera(
+            spec.extrinsic_error_m,
+            spec.extrinsic_error_deg,
+            spec.calibration_seed,
+        ),
+    };
     std::fs::create_dir_all(dir.join("images"))
         .with_context(|| format!("create {}", dir.display()))?;
     std::fs::create_dir_all(dir.join("gt"))?;
+    let recording = record(&mut world, spec, dir, &traj, &rig, progress)?;
+    write_scene(dir, spec, &world, &traj, &rig, recording, drop_retries)
+}
 
+/// The scan's sensor and the flange-to-camera extrinsic its poses are recorded with (the
+/// declared calibration error in it).
+struct Rig {
+    sensor: SensorModel,
+    recorded_ext: Isometry3<f64>,
+}
+
+/// What the frame loop recorded: per-frame results in frame order, the true and recorded
+/// camera poses, and the camera's path length (metres).
+struct Recording {
+    stats: Vec<FrameStats>,
+    true_poses: Vec<Isometry3<f64>>,
+    recorded_poses: Vec<Isometry3<f64>>,
+    path: f64,
+}
+
+/// The frame loop: renders every frame of `traj` on this thread and hands it to the workers,
+/// which write its files.
+fn record(
+    world: &mut World,
+    spec: &ScanSpec,
+    dir: &Path,
+    traj: &Trajectory,
+    rig: &Rig,
+    progress: &mut dyn FnMut(usize, usize),
+) -> anyhow::Result<Recording> {
+    let k = spec.intrinsics();
+    let (w, h) = (spec.width, spec.height);
+    let recorded_ext = rig.recorded_ext;
     let model = world.data.model().clone();
     let mut renderer = Renderer::new(&model, w, h)?;
     let f = traj.frames.len();
@@ -594,7 +627,7 @@ pub fn scan(
     let ctx = FrameCtx {
         dir,
         k,
-        sensor: sensor.clone(),
+        sensor: rig.sensor.clone(),
         sensor_seed: World::seed_mix(spec.seed, "sensor"),
         geom_body: model.geom_bodyid().iter().map(|&b| b as usize).collect(),
         body_object: world.body_object.clone(),
@@ -672,9 +705,25 @@ pub fn scan(
     result?;
     drop(renderer);
     stats.sort_by_key(|s| s.index);
+    Ok(Recording { stats, true_poses, recorded_poses, path })
+}
+
+/// The scene's files beside the frames (camera, poses, objects, links, gt/meta.json, the
+/// contact sheet), and its summary.
+fn write_scene(
+    dir: &Path,
+    spec: &ScanSpec,
+    world: &World,
+    traj: &Trajectory,
+    rig: &Rig,
+    mut recording: Recording,
+    drop_retries: usize,
+) -> anyhow::Result<SceneSummary> {
+    let (w, h) = (spec.width, spec.height);
+    let f = traj.frames.len();
     let mut sheet = ContactSheet::new(w, h);
     let (mut valid_sum, mut obj_sum) = (0.0, 0.0);
-    for st in &mut stats {
+    for st in &mut recording.stats {
         valid_sum += st.valid;
         obj_sum += st.objects;
         if let Some(t) = st.thumbs.take() {
@@ -683,13 +732,12 @@ pub fn scan(
     }
 
     let poses_json = |poses: &[Isometry3<f64>]| json!({ "frames": poses.iter().enumerate().map(|(i, p)| json!({"index": i, "camera_to_world": mat4(p)})).collect::<Vec<_>>() });
-    output::write_json(
-        &dir.join("camera.json"),
-        &json!({"width": w, "height": h, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "depth_scale": 0.001}),
-    )?;
-    output::write_json(&dir.join("poses.json"), &poses_json(&recorded_poses))?;
+    // as a JSON value, whose keys sort: collect v1's camera.json byte for byte
+    let camera = CameraFile { intrinsics: spec.intrinsics(), depth_scale: DEPTH_SCALE };
+    output::write_json(&dir.join("camera.json"), &serde_json::to_value(camera)?)?;
+    output::write_json(&dir.join("poses.json"), &poses_json(&recording.recorded_poses))?;
     output::write_json(&dir.join("objects.json"), &world.objects)?;
-    output::write_json(&dir.join("gt/poses.json"), &poses_json(&true_poses))?;
+    output::write_json(&dir.join("gt/poses.json"), &poses_json(&recording.true_poses))?;
     let link_poses = world.link_poses();
     let links: Vec<_> = world
         .links
@@ -709,11 +757,26 @@ pub fn scan(
         waypoints_reached: traj.waypoints.len(),
         waypoints_skipped: traj.skipped,
         drop_retries,
-        camera_path_m: path,
+        camera_path_m: recording.path,
         frames_near_contact: traj.frames_near_contact,
         valid_depth_fraction: valid_sum / f.max(1) as f64,
         object_pixel_fraction: obj_sum / f.max(1) as f64,
     };
+    let meta = meta_json(spec, world, traj, rig, &summary)?;
+    output::write_json(&dir.join("gt/meta.json"), &meta)?;
+    sheet.write(&dir.join("contact_sheet.png"))?;
+    Ok(summary)
+}
+
+/// `gt/meta.json`: the scene's spec, summary, lighting, extrinsics, joint path, sensor and day.
+fn meta_json(
+    spec: &ScanSpec,
+    world: &World,
+    traj: &Trajectory,
+    rig: &Rig,
+    summary: &SceneSummary,
+) -> anyhow::Result<serde_json::Value> {
+    let (sensor, recorded_ext) = (&rig.sensor, rig.recorded_ext);
     let mut meta = json!({
             "depth_scale": 0.0001,
             "depth_note": "noiseless depth along the optical axis from the renderer (no sensor range limits); 0 = nothing hit or beyond 6.5535 m",
@@ -721,7 +784,7 @@ pub fn scan(
             "scene_index": spec.scene_index,
             "seed": spec.seed,
             "spec": spec_json(spec),
-            "summary": &summary,
+            "summary": summary,
             "lighting": &world.lighting,
             "flange_from_camera_true": mat4(&crate::world::flange_from_camera()),
             "flange_from_camera_recorded": mat4(&recorded_ext),
@@ -739,9 +802,7 @@ pub fn scan(
     if let Some(day) = &world.day {
         meta["variation"] = serde_json::to_value(day)?;
     }
-    output::write_json(&dir.join("gt/meta.json"), &meta)?;
-    sheet.write(&dir.join("contact_sheet.png"))?;
-    Ok(summary)
+    Ok(meta)
 }
 
 /// The spec as `gt/meta.json` records it; a v1 scene's without the fields v1 did not have, so

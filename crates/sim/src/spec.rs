@@ -2,6 +2,7 @@
 //! [`Intrinsics`].
 
 use crate::variation::{Split, Variation};
+use don_vocab::Object;
 use serde::{Deserialize, Serialize};
 
 /// Everything that defines one scanned scene. The same spec gives byte-identical files.
@@ -11,9 +12,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScanSpec {
-    /// Object names from the library ([`crate::object_names`]), e.g. `["mug_2", "shoe_0"]`.
-    /// A name may repeat (two copies of one object).
-    pub objects: Vec<String>,
+    /// Objects of the library (the vocabulary's, serialised by name: `["mug_2", "shoe_0"]`).
+    /// One may repeat (two copies of one object).
+    pub objects: Vec<Object>,
     /// Frames in the scan (the paper records ~2100 at 30 Hz; a downsample stage thins them).
     pub frames: usize,
     /// Image width in pixels; intrinsics scale from the 640×480 Carmine calibration.
@@ -89,7 +90,7 @@ pub struct ScanSpec {
 impl Default for ScanSpec {
     fn default() -> Self {
         ScanSpec {
-            objects: vec!["caterpillar".into()],
+            objects: vec![Object::Caterpillar],
             frames: 300,
             width: 640,
             height: 480,
@@ -123,11 +124,8 @@ impl Default for ScanSpec {
 
 impl ScanSpec {
     /// A default spec for these objects.
-    pub fn new<S: AsRef<str>>(objects: &[S]) -> Self {
-        ScanSpec {
-            objects: objects.iter().map(|s| s.as_ref().to_string()).collect(),
-            ..Default::default()
-        }
+    pub fn new(objects: &[Object]) -> Self {
+        ScanSpec { objects: objects.to_vec(), ..Default::default() }
     }
 
     /// Waypoint count the planner will try.
@@ -189,7 +187,6 @@ pub struct SceneSummary {
 /// A spec that cannot be scanned, with a message a user can act on.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SimError {
-    UnknownObject { name: String, known: Vec<String> },
     NoObjects,
     ZeroFrames,
     BadResolution { width: u32, height: u32 },
@@ -202,9 +199,6 @@ pub enum SimError {
 impl std::fmt::Display for SimError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            SimError::UnknownObject { name, known } => {
-                write!(f, "unknown object {name:?}; known objects: {}", known.join(", "))
-            }
             SimError::NoObjects => {
                 write!(f, "a scene needs at least one object (see the object list)")
             }

@@ -159,14 +159,14 @@ impl TrialWorld {
         Ok((seen, truth))
     }
 
-    /// Whether a pinch can reach object `k`'s keypoint `name` at all, decided from the scene's
+    /// Whether a pinch can reach object `k`'s `keypoint` at all, decided from the scene's
     /// geometry as it settled, before any grasp (None: no such keypoint). Unreachable: the
     /// point's surface faces the table so closely that no pad fits against it: along its
     /// outward normal the table lies nearer than a pad is thick ([`PAD_THICKNESS_M`]; a mug
     /// lying on its side on its handle puts the handle's outermost point 4–6 mm above the table,
     /// facing 30° down). The views, the planner and the outcome play no part.
-    pub fn target_reachable(&mut self, k: usize, name: &str) -> Option<bool> {
-        let (p, n, _) = self.world.keypoint_in_world(k, name)?;
+    pub fn target_reachable(&mut self, k: usize, keypoint: don_vocab::Keypoint) -> Option<bool> {
+        let (p, n, _) = self.world.keypoint_in_world(k, keypoint)?;
         let to_table = if n.z < -1e-6 { (p.z - TABLE_Z) / -n.z } else { f64::INFINITY };
         Some(to_table >= PAD_THICKNESS_M)
     }

@@ -469,13 +469,10 @@ fn world_mjcf(
 }
 
 /// Builds the object models of a spec (declared objects, then clutter).
-pub(crate) fn object_models(spec: &ScanSpec) -> Result<Vec<ObjectModel>, SimError> {
+pub(crate) fn object_models(spec: &ScanSpec) -> Vec<ObjectModel> {
     let mut out = Vec::new();
-    for name in &spec.objects {
-        let mut m = objects::build(name).ok_or_else(|| SimError::UnknownObject {
-            name: name.clone(),
-            known: objects::library_names(),
-        })?;
+    for &object in &spec.objects {
+        let mut m = objects::build(object);
         if spec.variation == Variation::None {
             objects::v1_physics(&mut m);
         }
@@ -484,7 +481,7 @@ pub(crate) fn object_models(spec: &ScanSpec) -> Result<Vec<ObjectModel>, SimErro
     for k in 0..spec.clutter {
         out.push(objects::clutter(spec.seed, k));
     }
-    Ok(out)
+    out
 }
 
 /// World-frame pose from MuJoCo position and row-major rotation matrix.
@@ -520,7 +517,7 @@ impl World {
     }
 
     fn build(spec: &ScanSpec, hand: Option<crate::hand::Hand>) -> anyhow::Result<World> {
-        let models = object_models(spec)?;
+        let models = object_models(spec);
         let target = [spec.workspace_center[0], spec.workspace_center[1], 0.05];
         let day = match spec.variation {
             Variation::None => None,
@@ -954,14 +951,14 @@ impl World {
         self.data.forward();
     }
 
-    /// The named keypoint of object `k` (0-based) in the world now, with its outward normal
-    /// and link id; None when the object has no keypoint of that name.
+    /// The keypoint of object `k` (0-based) in the world now, with its outward normal and link
+    /// id; None when the object has no such keypoint (another class's).
     pub fn keypoint_in_world(
         &self,
         k: usize,
-        name: &str,
+        keypoint: don_vocab::Keypoint,
     ) -> Option<(Vector3<f64>, Vector3<f64>, u16)> {
-        let kp = self.keypoints.get(k)?.iter().find(|p| p.name == name)?;
+        let kp = self.keypoints.get(k)?.iter().find(|p| p.name == keypoint.name())?;
         let oid = (k + 1) as u16;
         let full = format!("{}/{}", self.objects[k].name, kp.link);
         let l = self.links.iter().find(|l| l.object == oid && l.name == full)?;

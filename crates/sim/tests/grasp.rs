@@ -3,6 +3,7 @@ use don_sim::ScanSpec;
 use don_sim::render::{RenderedFrame, Renderer};
 use don_sim::scan::look_at;
 use don_sim::world::{Q_REST, World};
+use don_vocab::Object;
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// Each named keypoint, seen by a camera 0.4 m out along its normal, projects onto a pixel
@@ -10,21 +11,18 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaterni
 /// point lies on the visible surface of the right part, not inside it or on another link).
 #[test]
 fn keypoints_project_onto_their_surface_in_ground_truth() {
-    let expect = [
-        ("caterpillar", vec!["head", "tail", "right_ear"]),
-        ("shoe_0", vec!["heel", "toe"]),
-        ("shoe_5", vec!["heel", "toe"]),
-        ("mug_0", vec!["handle", "rim"]),
-        ("mug_3", vec!["handle", "rim"]),
-        ("hat_0", vec!["brim", "crown"]),
-        ("hat_4", vec!["brim", "crown"]),
-    ];
-    for (name, kps) in expect {
-        let names: Vec<String> =
-            don_sim::keypoints(name).unwrap().into_iter().map(|k| k.name).collect();
-        assert_eq!(names, kps, "{name}");
+    use Object::*;
+    for object in [Caterpillar, Shoe0, Shoe5, Mug0, Mug3, Hat0, Hat4] {
+        // the model has exactly the keypoints the vocabulary gives its class
+        let kps = object.class().keypoints();
+        let mut names: Vec<String> =
+            don_sim::keypoints(object).into_iter().map(|k| k.name).collect();
+        names.sort();
+        let mut want: Vec<&str> = kps.iter().map(|k| k.name()).collect();
+        want.sort();
+        assert_eq!(names, want, "{object}");
         let spec =
-            ScanSpec { objects: vec![name.into()], width: 320, height: 240, ..Default::default() };
+            ScanSpec { objects: vec![object], width: 320, height: 240, ..Default::default() };
         let mut world = World::with_objects(&spec).unwrap();
         // floating, turned, the arm swung away so nothing but the object is near the rays
         let pose = Isometry3::from_parts(
@@ -48,15 +46,15 @@ fn keypoints_project_onto_their_surface_in_ground_truth() {
             let (u, v) = k.pixel_of(&pc).unwrap();
             let i = (v * spec.width + u) as usize;
             let g = frame.geom[i];
-            assert!(g >= 0, "{name}/{kp}: nothing rendered at its pixel");
+            assert!(g >= 0, "{object}/{kp}: nothing rendered at its pixel");
             assert_eq!(
                 world.body_link[geom_body[g as usize]], link,
-                "{name}/{kp}: another link at its pixel"
+                "{object}/{kp}: another link at its pixel"
             );
             let dz = frame.depth[i] as f64 - pc.z;
             assert!(
                 dz.abs() < 0.002,
-                "{name}/{kp}: true depth {:.4} m, keypoint at {:.4} m",
+                "{object}/{kp}: true depth {:.4} m, keypoint at {:.4} m",
                 frame.depth[i],
                 pc.z
             );
@@ -69,14 +67,10 @@ fn keypoints_project_onto_their_surface_in_ground_truth() {
 /// table once the fingers open.
 #[test]
 fn hand_holds_a_200_g_block_through_the_lift_and_releases_it() {
-    let info = don_sim::object_info("plain_block").unwrap();
+    let info = don_sim::object_info(Object::PlainBlock);
     assert_eq!(info.half_extents.map(|h| (h * 1000.0).round()), [70.0, 45.0, 34.0]);
-    let spec = ScanSpec {
-        objects: vec!["plain_block".into()],
-        width: 64,
-        height: 48,
-        ..Default::default()
-    };
+    let spec =
+        ScanSpec { objects: vec![Object::PlainBlock], width: 64, height: 48, ..Default::default() };
     let mut world = World::with_objects_and_hand(&spec).unwrap();
     assert_eq!(world.model().body_mass()[world.links[0].body], 0.2);
     world.set_object_pose(0, &Isometry3::translation(0.62, 0.0, 0.036));
@@ -114,9 +108,9 @@ fn hand_holds_a_200_g_block_through_the_lift_and_releases_it() {
 /// the opening and tip the mug.)
 #[test]
 fn pads_in_a_mug_s_opening_touch_nothing() {
-    let info = don_sim::object_info("mug_0").unwrap();
+    let info = don_sim::object_info(Object::Mug0);
     let spec =
-        ScanSpec { objects: vec!["mug_0".into()], width: 64, height: 48, ..Default::default() };
+        ScanSpec { objects: vec![Object::Mug0], width: 64, height: 48, ..Default::default() };
     let mut world = World::with_objects_and_hand(&spec).unwrap();
     world.set_object_pose(0, &Isometry3::translation(0.62, 0.0, 0.001));
     world.settle(1.0);

@@ -1,6 +1,7 @@
 //! IK accuracy, FK × extrinsic consistency, and spec validation errors (no rendering).
 use don_sim::world::{Q_REST, World, flange_from_camera, joint_limits};
 use don_sim::{ScanSpec, SimError, ik, scan_scene, validate};
+use don_vocab::Object;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 
@@ -87,26 +88,18 @@ fn recorded_pose_is_forward_kinematics_times_extrinsic() {
 
 #[test]
 fn bad_specs_give_clear_errors() {
-    let bad = ScanSpec { objects: vec!["mug_9".into()], ..Default::default() };
-    let e = validate(&bad).unwrap_err();
-    assert!(matches!(e, SimError::UnknownObject { .. }));
+    // an unknown object cannot be declared: a spec's objects are the vocabulary's words
+    let e = serde_json::from_str::<ScanSpec>(r#"{"objects": ["mug_9"]}"#).unwrap_err();
     let msg = e.to_string();
-    assert!(
-        msg.contains("mug_9")
-            && msg.contains("mug_0")
-            && msg.contains("caterpillar")
-            && msg.contains("cereal_box"),
-        "{msg}"
-    );
-    // scan_scene refuses it too, before touching the folder
-    let dir = common::tmp_dir("bad");
-    let err = scan_scene(&bad, &dir.join("scene"), &mut |_, _| {}).unwrap_err();
-    assert!(err.to_string().contains("unknown object \"mug_9\""), "{err}");
-    assert!(!dir.join("scene").exists());
-
+    assert!(msg.contains("mug_9") && msg.contains("mug_0") && msg.contains("cereal_box"), "{msg}");
     let zero = ScanSpec { frames: 0, ..Default::default() };
     assert_eq!(validate(&zero).unwrap_err(), SimError::ZeroFrames);
     assert!(validate(&zero).unwrap_err().to_string().contains("frames"));
+    // scan_scene refuses a bad spec before touching the folder
+    let dir = common::tmp_dir("bad");
+    let err = scan_scene(&zero, &dir.join("scene"), &mut |_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("frames"), "{err}");
+    assert!(!dir.join("scene").exists());
 
     let far = ScanSpec { workspace_center: [2.0, 0.0], ..Default::default() };
     let e = validate(&far).unwrap_err();
@@ -130,8 +123,8 @@ fn bad_specs_give_clear_errors() {
         SimError::BadResolution { .. }
     ));
     assert!(validate(&ScanSpec::default()).is_ok());
-    for name in don_sim::object_names() {
-        assert!(validate(&ScanSpec::new(&[name.as_str()])).is_ok(), "{name}");
+    for &object in don_vocab::Object::ALL {
+        assert!(validate(&ScanSpec::new(&[object])).is_ok(), "{object}");
     }
 }
 
@@ -140,7 +133,7 @@ fn workspace_that_passes_the_reach_bound_but_has_no_ik_solution_errors() {
     // at the edge of reach and seen only from far away: validate's geometric bound passes,
     // but no viewpoint is reachable without collision → a clear error, no scene written
     let spec = ScanSpec {
-        objects: vec!["plain_block".into()],
+        objects: vec![Object::PlainBlock],
         frames: 4,
         width: 64,
         height: 48,

@@ -3,6 +3,7 @@
 //! `tests/data/v1_scenes.blake3` were recorded by that code (commit 6b06ade) on x86_64 with
 //! Mesa llvmpipe; a renderer or MuJoCo of another build may differ in the last bits of RGB.
 use don_sim::{ScanSpec, Variation, scan_scene};
+use don_vocab::Object;
 
 mod common;
 use common::*;
@@ -14,7 +15,7 @@ fn v1_specs() -> Vec<(&'static str, ScanSpec)> {
         (
             "a",
             ScanSpec {
-                objects: vec!["caterpillar".into()],
+                objects: vec![Object::Caterpillar],
                 frames: 6,
                 width: 96,
                 height: 72,
@@ -27,7 +28,7 @@ fn v1_specs() -> Vec<(&'static str, ScanSpec)> {
         (
             "b",
             ScanSpec {
-                objects: vec!["mug_1".into(), "shoe_3".into()],
+                objects: vec![Object::Mug1, Object::Shoe3],
                 clutter: 1,
                 frames: 4,
                 width: 80,

@@ -3,6 +3,7 @@
 use don_sim::render::{RenderedFrame, Renderer};
 use don_sim::world::World;
 use don_sim::{ScanSpec, object_info, scan, scan_scene};
+use don_vocab::Object;
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 
@@ -12,7 +13,7 @@ use common::*;
 #[test]
 fn rendered_depth_agrees_with_ray_casting() {
     let spec = ScanSpec {
-        objects: vec!["mug_1".into(), "caterpillar".into(), "cereal_box".into()],
+        objects: vec![Object::Mug1, Object::Caterpillar, Object::CerealBox],
         frames: 6,
         width: 160,
         height: 120,
@@ -83,7 +84,7 @@ fn rendered_depth_agrees_with_ray_casting() {
 fn world_points_project_where_they_are_rendered() {
     let dir = tmp_dir("proj");
     let spec = ScanSpec {
-        objects: vec!["cereal_box".into()],
+        objects: vec![Object::CerealBox],
         frames: 5,
         width: 160,
         height: 120,
@@ -108,7 +109,7 @@ fn world_points_project_where_they_are_rendered() {
     assert_eq!(links.as_array().unwrap().len(), 1);
     assert_eq!(links[0]["name"], "cereal_box/body");
     let world_from_box = iso_from_json(&links[0]["world_from_link"]);
-    let info = object_info("cereal_box").unwrap();
+    let info = object_info(Object::CerealBox);
     let h = info.half_extents;
     let (w, hh) = (spec.width as usize, spec.height as usize);
     let (mut on_surface, mut projected) = (0, 0);

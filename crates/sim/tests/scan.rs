@@ -1,13 +1,14 @@
 //! Whole scans: the folder layout, determinism across threads, scene-to-scene variation.
 use don_sim::{ScanSpec, scan_scene};
+use don_vocab::Object;
 use std::path::Path;
 
 mod common;
 use common::*;
 
-fn small(objects: &[&str], seed: u64) -> ScanSpec {
+fn small(objects: &[Object], seed: u64) -> ScanSpec {
     ScanSpec {
-        objects: objects.iter().map(|s| s.to_string()).collect(),
+        objects: objects.to_vec(),
         frames: 4,
         width: 96,
         height: 72,
@@ -24,7 +25,7 @@ fn same_spec_gives_byte_identical_files_even_in_parallel() {
         extrinsic_error_m: 0.003,
         extrinsic_error_deg: 0.5,
         calibration_seed: 77,
-        ..small(&["hat_2", "shoe_1"], 21)
+        ..small(&[Object::Hat2, Object::Shoe1], 21)
     };
     let (a, b) = (tmp_dir("det_a"), tmp_dir("det_b"));
     // two scans of the same spec at once on two threads (each with its own GL context)
@@ -102,7 +103,7 @@ fn check_layout(dir: &Path, spec: &ScanSpec) {
     assert_eq!(poses["frames"][0]["camera_to_world"][3], serde_json::json!([0.0, 0.0, 0.0, 1.0]));
     let objs = read_json(&dir.join("objects.json"));
     assert_eq!(objs[0]["id"], 1);
-    assert_eq!(objs[0]["name"], spec.objects[0].as_str());
+    assert_eq!(objs[0]["name"], spec.objects[0].name());
     assert_eq!(read_json(&dir.join("gt/meta.json"))["depth_scale"], 0.0001);
     let (sw, sh, _) = read_png8(&dir.join("contact_sheet.png"));
     assert!(sw > w && sh > 0);
@@ -111,7 +112,7 @@ fn check_layout(dir: &Path, spec: &ScanSpec) {
 #[test]
 fn caterpillar_settles_differently_in_two_scenes() {
     let (a, b) = (tmp_dir("cat_a"), tmp_dir("cat_b"));
-    let (sa, sb) = (small(&["caterpillar"], 1), small(&["caterpillar"], 2));
+    let (sa, sb) = (small(&[Object::Caterpillar], 1), small(&[Object::Caterpillar], 2));
     let mut calls = 0;
     let summary = scan_scene(&sa, &a, &mut |done, total| {
         calls += 1;
@@ -155,7 +156,7 @@ fn caterpillar_settles_differently_in_two_scenes() {
 #[test]
 fn mugs_dropped_upright_stand() {
     use rand::SeedableRng;
-    for mug in ["mug_0", "mug_3"] {
+    for mug in [Object::Mug0, Object::Mug3] {
         let standing = (0..24u64)
             .filter(|&i| {
                 let spec = small(&[mug], 300 + i);

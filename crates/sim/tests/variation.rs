@@ -5,6 +5,7 @@ use don_sim::scan::look_at;
 use don_sim::variation::{CLEAR_HALF_M, Day, DistractorKind, Split};
 use don_sim::world::World;
 use don_sim::{ScanSpec, Variation, scan_scene};
+use don_vocab::Object;
 use nalgebra::{Point3, Vector3};
 use std::collections::HashSet;
 
@@ -137,7 +138,7 @@ fn tables_of_two_days_differ_more_than_lighting_makes_one_table_differ() {
         height: 120,
         seed,
         variation,
-        ..ScanSpec::new(&["mug_0"])
+        ..ScanSpec::new(&[Object::Mug0])
     };
     // control: collect v1's wood in two scenes, lit differently
     let (v1a, v1b) = (table_view(&spec(1, Variation::None)), table_view(&spec(2, Variation::None)));
@@ -188,7 +189,7 @@ fn tables_of_two_days_differ_more_than_lighting_makes_one_table_differ() {
 }
 
 /// Scans of collect's default ranges at a small size: (frames, frames with object pixels).
-fn coverage(objects: &[&str], seed: u64, frames: usize) -> (usize, usize, std::path::PathBuf) {
+fn coverage(objects: &[Object], seed: u64, frames: usize) -> (usize, usize, std::path::PathBuf) {
     let spec = ScanSpec {
         frames,
         width: 96,
@@ -198,7 +199,8 @@ fn coverage(objects: &[&str], seed: u64, frames: usize) -> (usize, usize, std::p
         azimuth_span_deg: 240.0,
         ..ScanSpec::new(objects)
     };
-    let dir = tmp_dir(&format!("cov_{}_{seed}", objects.join("_")));
+    let names: Vec<&str> = objects.iter().map(|o| o.name()).collect();
+    let dir = tmp_dir(&format!("cov_{}_{seed}", names.join("_")));
     scan_scene(&spec, &dir, &mut |_, _| {}).unwrap();
     let seen = (0..frames)
         .filter(|i| read_png16(&dir.join(format!("gt/{i:06}_object.png"))).2.iter().any(|&v| v > 0))
@@ -208,8 +210,8 @@ fn coverage(objects: &[&str], seed: u64, frames: usize) -> (usize, usize, std::p
 
 #[test]
 fn every_class_stays_in_view() {
-    for (k, obj) in
-        ["mug_3", "shoe_1", "hat_4", "caterpillar", "plain_block", "cereal_box"].iter().enumerate()
+    use Object::*;
+    for (k, obj) in [Mug3, Shoe1, Hat4, Caterpillar, PlainBlock, CerealBox].into_iter().enumerate()
     {
         let (frames, seen, dir) = coverage(&[obj], 40 + k as u64, 30);
         assert!(seen as f64 >= 0.95 * frames as f64, "{obj}: {seen} of {frames} frames see it");
@@ -228,7 +230,7 @@ fn edge_things_are_seen_but_never_labelled_objects() {
         elevation_min_deg: 25.0,
         elevation_max_deg: 40.0,
         azimuth_span_deg: 120.0,
-        ..ScanSpec::new(&["shoe_2"])
+        ..ScanSpec::new(&[Object::Shoe2])
     };
     let monitor = |s: &ScanSpec| {
         Day::draw(s.seed, s.variation_split, s.workspace_center)

@@ -1,24 +1,10 @@
 //! The kind definitions `don` validates with agree with the libraries the
-//! worker runs.
+//! worker runs. (Which objects the simulator builds needs no test here:
+//! don-sim builds the vocabulary's `Object`s by an exhaustive match.)
 
 #[path = "../../../src/stages/mod.rs"]
 #[allow(dead_code)]
 mod stages;
-
-#[test]
-fn the_vocabulary_names_exactly_the_simulated_objects_and_their_classes() {
-    // The simulator builds its library from its own procedures; the declared
-    // vocabulary must name every object it builds, and no other.
-    let mut sim: Vec<String> = don_sim::object_names();
-    sim.sort();
-    let mut declared: Vec<String> =
-        don::vocab::Object::ALL.iter().map(|o| o.name().to_string()).collect();
-    declared.sort();
-    assert_eq!(declared, sim);
-    for o in don::vocab::Object::ALL {
-        assert_eq!(don_sim::objects::class_of(o.name()), Some(o.class().name()), "{o}");
-    }
-}
 
 #[test]
 fn every_kind_has_a_run_in_the_worker() {

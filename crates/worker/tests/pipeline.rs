@@ -292,7 +292,7 @@ fn keypoint_rows_are_where_the_object_model_puts_them(
         row[header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"))]
             .to_string()
     };
-    let models = don_sim::keypoints("mug_1").unwrap();
+    let models = don_sim::keypoints(don::vocab::Object::Mug1);
     let mut n = 0;
     for line in lines {
         let row: Vec<&str> = line.split(',').collect();
