@@ -1,16 +1,13 @@
 //! TSDF benchmark: integration and ray casting of synthetic 640×480 frames.
 //!
-//! `cargo bench -p don-geometry --bench tsdf` (release). Environment:
-//! * `DON_BENCH_FRAMES` (default 300), `DON_BENCH_VOXEL` (0.004), `DON_BENCH_TRUNC` (0.02);
-//! * `DON_BENCH_EDGE_MARGIN` (px, `TsdfParams::edge_margin_px`) and
-//!   `DON_BENCH_MAX_STEP` (voxels, `RaycastParams::max_step_voxels`; `inf`
-//!   for unbounded steps) to time earlier settings;
-//! * `DON_BENCH_REPEAT` (1): integrate and ray cast all frames that many
-//!   times (a fresh volume each time) and report the best and median wall time;
-//! * `DON_BENCH_DUMP=DIR` also writes the frames for `open3d_reference.py`:
-//!   `DIR/depth/NNNNNN.png` (noisy, uint16 mm), `DIR/gt_depth/NNNNNN.png`
-//!   (noiseless, uint16 0.1 mm), `DIR/gt_object/NNNNNN.png` (ids),
-//!   `DIR/poses.json`, `DIR/camera.json`, `DIR/bench.json`.
+//! `cargo bench -p don-geometry --bench tsdf [-- FLAGS]` (release; `-- --help` lists them).
+//! Every parameter is the fuse stage's default (`TsdfParams::DEFAULT`, `RaycastParams`) unless
+//! a flag sets it (timings before issue 34 were taken at `--voxel 0.004 --trunc 0.02` and a
+//! 3 m max depth); `--repeat N` integrates and ray casts all frames N times (a fresh volume
+//! each time) and reports the best and median wall time; `--dump DIR` also writes the frames
+//! for `open3d_reference.py`: `DIR/depth/NNNNNN.png` (noisy, uint16 mm),
+//! `DIR/gt_depth/NNNNNN.png` (noiseless, uint16 0.1 mm), `DIR/gt_object/NNNNNN.png` (ids),
+//! `DIR/poses.json`, `DIR/camera.json`, `DIR/bench.json`.
 
 use don_geometry::camera::{Intrinsics, Pose, pose_to_rows};
 use don_geometry::image::{Image, depth_from_u16, depth_to_u16, write_depth_png, write_png_u16};
@@ -20,6 +17,38 @@ use don_geometry::tsdf::{Aabb, TsdfParams, TsdfVolume};
 use nalgebra::Point3;
 use rayon::prelude::*;
 use std::time::Instant;
+
+/// The bench's flags; each unset one is the fuse stage's default.
+#[derive(clap::Parser)]
+struct Args {
+    /// Frames to generate, integrate and ray cast.
+    #[arg(long, default_value_t = 300)]
+    frames: usize,
+    /// Voxel edge, metres (`TsdfParams::voxel_size`).
+    #[arg(long)]
+    voxel: Option<f64>,
+    /// Truncation, metres (`TsdfParams::truncation`).
+    #[arg(long)]
+    trunc: Option<f64>,
+    /// `TsdfParams::edge_margin_px`, to time earlier settings.
+    #[arg(long)]
+    edge_margin: Option<u32>,
+    /// `RaycastParams::max_step_voxels` (inf: unbounded steps), to time earlier settings.
+    #[arg(long)]
+    max_step: Option<f32>,
+    /// Integrate and ray cast all frames this many times.
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
+    /// Writes the frames for `open3d_reference.py` here.
+    #[arg(long)]
+    dump: Option<String>,
+    /// Integration only.
+    #[arg(long)]
+    no_raycast: bool,
+    /// What `cargo bench` passes a harness-less bench.
+    #[arg(long, hide = true)]
+    bench: bool,
+}
 
 fn vm_hwm_kib() -> Option<u64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
@@ -35,10 +64,6 @@ fn cpu_s() -> f64 {
     let ticks: f64 = f.get(11).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0)
         + f.get(12).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
     ticks / 100.0
-}
-
-fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
-    std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
 }
 
 fn pct(v: &mut [f32], q: f64) -> f64 {
@@ -91,12 +116,11 @@ fn raycast(
     scene: &SyntheticScene,
     frames: &[Image<u16>],
     repeat: usize,
+    max_step: Option<f32>,
 ) {
     let n = poses.len();
-    let rp = RaycastParams {
-        max_step_voxels: env_or("DON_BENCH_MAX_STEP", RaycastParams::default().max_step_voxels),
-        ..RaycastParams::default()
-    };
+    let d = RaycastParams::default();
+    let rp = RaycastParams { max_step_voxels: max_step.unwrap_or(d.max_step_voxels), ..d };
     let mut ray_walls = Vec::new();
     let (mut t_ray, mut c_ray) = (0.0, 0.0);
     let mut err_obj = Vec::new();
@@ -158,10 +182,12 @@ fn main() {
     if std::env::args().any(|a| a == "--list") {
         return; // cargo bench probes harness=false benches with --list in some setups
     }
-    let n: usize = env_or("DON_BENCH_FRAMES", 300);
-    let voxel: f64 = env_or("DON_BENCH_VOXEL", 0.004);
-    let trunc: f64 = env_or("DON_BENCH_TRUNC", 0.02);
-    let dump = std::env::var("DON_BENCH_DUMP").ok();
+    let args = <Args as clap::Parser>::parse();
+    let d = TsdfParams::DEFAULT;
+    let n = args.frames;
+    let voxel = args.voxel.unwrap_or(d.voxel_size);
+    let trunc = args.trunc.unwrap_or(d.truncation);
+    let dump = args.dump.clone();
     let k = Intrinsics::carmine_640x480();
     let scene = SyntheticScene::tabletop();
     let poses = orbit_poses(n, Point3::new(0.0, 0.0, 0.05), (0.45, 0.8), (25.0, 75.0), 2024);
@@ -198,10 +224,10 @@ fn main() {
     let params = TsdfParams {
         voxel_size: voxel,
         truncation: trunc,
-        edge_margin_px: env_or("DON_BENCH_EDGE_MARGIN", TsdfParams::default().edge_margin_px),
-        ..TsdfParams::default()
+        edge_margin_px: args.edge_margin.unwrap_or(d.edge_margin_px),
+        ..d
     };
-    let repeat: usize = env_or("DON_BENCH_REPEAT", 1usize).max(1);
+    let repeat = args.repeat.max(1);
     let mut int_walls = Vec::new();
     let (mut vol, mut t_int, mut c_int, mut updates) =
         (TsdfVolume::new(workspace, params).unwrap(), 0.0, 0.0, 0u64);
@@ -243,9 +269,9 @@ fn main() {
         hwm_int as f64 / 1024.0
     );
 
-    if std::env::var("DON_BENCH_NO_RAYCAST").is_ok() {
+    if args.no_raycast {
         return;
     }
-    raycast(&vol, &k, &poses, &scene, &frames, repeat);
+    raycast(&vol, &k, &poses, &scene, &frames, repeat, args.max_step);
     println!("VmHWM at end: {:.0} MB", vm_hwm_kib().unwrap_or(0) as f64 / 1024.0);
 }

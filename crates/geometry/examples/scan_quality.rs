@@ -3,15 +3,15 @@
 //! breakdown of the errors at silhouettes (where they come from).
 //!
 //! ```text
-//! cargo run --release -p don-geometry --example scan_quality -- COLLECT_ARTIFACT/scenes [SCENE ...]
+//! cargo run --release -p don-geometry --example scan_quality -- COLLECT_ARTIFACT/scenes [SCENE ...] [--voxel M] …
 //! ```
 //! Reads `docs/scene-format.md` folders, ground truth (gt/) included: this
-//! is a measurement, never part of a pipeline. Parameters of the fuse
-//! stage's defaults (3 mm, 1.5 cm, its workspace box); environment overrides
-//! for experiments: `DON_EDGE_JUMP` (m, `inf` disables the depth filter), `DON_EDGE_MARGIN` (px),
-//! `DON_FALLOFF` (0/1), `DON_BOX`, `DON_RENDER_MIN_HEIGHT` (m), `DON_MIN_HEIGHT`, `DON_GROW_MIN_HEIGHT` (m), `DON_DILATION` (m), `DON_SHIFT=dx,dy` (px, added to the principal point), `DON_FULL_WEIGHT` (voxels), `DON_STRIDE` (frames), `DON_MAX_STEP` (voxels, the ray caster's longest step),
-//! `DON_DUMP=DIR` writes each frame's rendered depth (`DIR/SCENE/NNNNNN.png`,
-//! 0.1 mm) and mask (`NNNNNN_mask.png`) for `open3d_scans.py`.
+//! is a measurement, never part of a pipeline. Every parameter is fuse's
+//! and mask's default unless a flag sets it: the libraries' own
+//! (`TsdfParams::DEFAULT`, `MaskParams::DEFAULT`, `RaycastParams`), which
+//! the stages declare, and the fuse stage's box; `--help` lists the flags
+//! (`--dump DIR` writes each frame's rendered depth, `DIR/SCENE/NNNNNN.png`
+//! at 0.1 mm, and mask, `NNNNNN_mask.png`, for `open3d_scans.py`).
 
 use don_geometry::camera::{Intrinsics, Pose, pose_from_rows};
 use don_geometry::image::{DepthImage, MaskImage, read_depth_png, read_mask_png, write_depth_png};
@@ -25,9 +25,67 @@ use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
-    std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
+/// Flags for experiments; each unset one is the stages' default.
+#[derive(clap::Parser)]
+struct Args {
+    /// A collect artifact's `scenes/` folder.
+    root: PathBuf,
+    /// The scenes to measure (folder names); none: all.
+    scenes: Vec<String>,
+    /// Voxel edge, metres (`TsdfParams::voxel_size`).
+    #[arg(long)]
+    voxel: Option<f64>,
+    /// Truncation, metres (`TsdfParams::truncation`).
+    #[arg(long)]
+    trunc: Option<f64>,
+    /// Depth jump of an occluding edge, metres (`TsdfParams::edge_jump`; inf: no filter).
+    #[arg(long)]
+    edge_jump: Option<f64>,
+    /// Pixels beside such an edge also left out (`TsdfParams::edge_margin_px`).
+    #[arg(long)]
+    edge_margin: Option<u32>,
+    /// Weight 1 behind the surface too (plain Curless & Levoy; `TsdfParams::behind_falloff`).
+    #[arg(long)]
+    no_falloff: bool,
+    /// Voxels behind the surface at full weight (`TsdfParams::behind_full_weight`).
+    #[arg(long)]
+    full_weight: Option<f64>,
+    /// The ray caster's longest step, voxels (`RaycastParams::max_step_voxels`).
+    #[arg(long)]
+    max_step: Option<f32>,
+    /// `MaskParams::render_min_height`, metres.
+    #[arg(long)]
+    render_min_height: Option<f64>,
+    /// `MaskParams::min_height`, metres.
+    #[arg(long)]
+    min_height: Option<f64>,
+    /// `MaskParams::grow_min_height`, metres.
+    #[arg(long)]
+    grow_min_height: Option<f64>,
+    /// `MaskParams::dilation`, metres.
+    #[arg(long)]
+    dilation: Option<f64>,
+    /// The fused box, x0,y0,z0,x1,y1,z1 metres (default: the fuse stage's).
+    #[arg(long = "box", value_delimiter = ',', num_args = 6)]
+    workspace: Option<Vec<f64>>,
+    /// Integrate every n-th frame (the fuse stage's `frame_stride`).
+    #[arg(long, default_value_t = 1)]
+    stride: usize,
+    /// Experiment: the principal point moved by dx,dy pixels (a pixel-centre convention check).
+    #[arg(long, value_delimiter = ',', num_args = 2, allow_negative_numbers = true)]
+    shift: Option<Vec<f64>>,
+    /// Experiment: fuse the noiseless depth (what the representation and the ray caster lose
+    /// without the sensor's errors).
+    #[arg(long)]
+    fuse_truth: bool,
+    /// Writes each frame's rendered depth and mask here.
+    #[arg(long)]
+    dump: Option<String>,
 }
+
+/// The fuse stage's default box (`src/stages/fuse.rs`, which this crate cannot read): collect's
+/// clear square.
+const FUSE_BOX: [f64; 6] = [0.26, -0.36, -0.04, 0.98, 0.36, 0.40];
 
 fn camera(dir: &Path) -> Intrinsics {
     let v: serde_json::Value =
@@ -119,14 +177,16 @@ fn mask_quality(
     truth: &[(DepthImage, MaskImage)],
     rendered: &[DepthImage],
     ray: &RaycastParams,
+    args: &Args,
     dump: Option<String>,
 ) -> Vec<f64> {
+    let d = MaskParams::DEFAULT;
     let mp = MaskParams {
-        render_min_height: env_or("DON_RENDER_MIN_HEIGHT", MaskParams::default().render_min_height),
-        dilation: std::env::var("DON_DILATION").ok().map(|x| x.parse().unwrap()),
-        min_height: env_or("DON_MIN_HEIGHT", MaskParams::default().min_height),
-        grow_min_height: env_or("DON_GROW_MIN_HEIGHT", MaskParams::default().grow_min_height),
-        ..MaskParams::default()
+        render_min_height: args.render_min_height.unwrap_or(d.render_min_height),
+        dilation: args.dilation.or(d.dilation),
+        min_height: args.min_height.unwrap_or(d.min_height),
+        grow_min_height: args.grow_min_height.unwrap_or(d.grow_min_height),
+        ..d
     };
     let seg = segment_objects(vol, &mp).unwrap();
     let mut ious = Vec::new();
@@ -202,9 +262,9 @@ fn mask_quality(
 }
 
 fn main() {
-    let mut args = std::env::args().skip(1);
-    let root = PathBuf::from(args.next().expect("usage: scan_quality COLLECT/scenes [SCENE ...]"));
-    let mut scenes: Vec<String> = args.collect();
+    let args = <Args as clap::Parser>::parse();
+    let root = args.root.clone();
+    let mut scenes = args.scenes.clone();
     if scenes.is_empty() {
         scenes = std::fs::read_dir(&root)
             .unwrap()
@@ -212,28 +272,24 @@ fn main() {
             .collect();
         scenes.sort();
     }
+    let d = TsdfParams::DEFAULT;
     let tp = TsdfParams {
-        voxel_size: env_or("DON_VOXEL", TsdfParams::DEFAULT.voxel_size),
-        truncation: env_or("DON_TRUNC", TsdfParams::DEFAULT.truncation),
-        max_depth: 1.4,
-        edge_jump: env_or("DON_EDGE_JUMP", TsdfParams::default().edge_jump),
-        edge_margin_px: env_or("DON_EDGE_MARGIN", TsdfParams::default().edge_margin_px),
-        behind_falloff: env_or::<u8>("DON_FALLOFF", 1) == 1,
-        behind_full_weight: env_or("DON_FULL_WEIGHT", TsdfParams::default().behind_full_weight),
-        ..TsdfParams::default()
+        voxel_size: args.voxel.unwrap_or(d.voxel_size),
+        truncation: args.trunc.unwrap_or(d.truncation),
+        edge_jump: args.edge_jump.unwrap_or(d.edge_jump),
+        edge_margin_px: args.edge_margin.unwrap_or(d.edge_margin_px),
+        behind_falloff: !args.no_falloff,
+        behind_full_weight: args.full_weight.unwrap_or(d.behind_full_weight),
+        ..d
     };
-    let stride: usize = env_or("DON_STRIDE", 1);
-    // The fuse stage's default box; DON_BOX=x0,y0,z0,x1,y1,z1 for another.
-    let b: Vec<f64> = std::env::var("DON_BOX")
-        .unwrap_or("0.26,-0.36,-0.04,0.98,0.36,0.40".into())
-        .split(',')
-        .map(|x| x.parse().unwrap())
-        .collect();
+    let stride = args.stride;
+    let b = args.workspace.clone().unwrap_or(FUSE_BOX.to_vec());
     let workspace = Aabb::new([b[0], b[1], b[2]], [b[3], b[4], b[5]]);
-    let dump = std::env::var("DON_DUMP").ok();
+    let dump = args.dump.clone();
+    // as the fuse stage renders: 0.2 m beyond its max_depth
     let ray = RaycastParams {
-        max_depth: 1.6,
-        max_step_voxels: env_or("DON_MAX_STEP", RaycastParams::default().max_step_voxels),
+        max_depth: tp.max_depth + 0.2,
+        max_step_voxels: args.max_step.unwrap_or(RaycastParams::default().max_step_voxels),
         ..RaycastParams::default()
     };
     println!("{tp:?}");
@@ -242,9 +298,7 @@ fn main() {
     for name in &scenes {
         let dir = root.join(name);
         let mut k = camera(&dir);
-        // Experiment: a principal point moved by DON_SHIFT=dx,dy pixels (a pixel-centre convention check).
-        if let Ok(sh) = std::env::var("DON_SHIFT") {
-            let d: Vec<f64> = sh.split(',').map(|x| x.parse().unwrap()).collect();
+        if let Some(d) = &args.shift {
             k = Intrinsics::new(k.width, k.height, k.fx, k.fy, k.cx + d[0], k.cy + d[1]);
         }
         let recorded = poses(&dir.join("poses.json"));
@@ -264,8 +318,7 @@ fn main() {
             .collect();
         let mut vol = TsdfVolume::new(workspace, tp).unwrap();
         let t = Instant::now();
-        // Experiment: DON_FUSE_TRUTH=1 fuses the noiseless depth (what the representation and the ray caster lose without the sensor's errors).
-        let fuse_truth = env_or::<u8>("DON_FUSE_TRUTH", 0) == 1;
+        let fuse_truth = args.fuse_truth;
         for i in (0..n).step_by(stride) {
             vol.integrate(if fuse_truth { &truth[i].0 } else { &raw[i] }, &k, &recorded[i])
                 .unwrap();
@@ -314,6 +367,7 @@ fn main() {
             &truth,
             &rendered,
             &ray,
+            &args,
             dump.as_deref().map(|d| format!("{d}/{name}")),
         ));
     }

@@ -26,16 +26,15 @@
 //! - **pairs per second** of the whole step, and its ratio to the first
 //!   setting's (the reference: one pair, one thread, float32).
 //!
-//! Environment: `DON_BENCH_SIZE=HxW` (default 240x320, the quickstart's
-//! images), `DON_BENCH_INPUT_SCALE` (the network's `input_scale`, default
-//! 0.5, the quickstart's: it sees 160×120), `DON_BENCH_STEPS` (measured steps per
-//! setting, default 10, after 3 warm-up steps), `DON_BENCH_NETWORKS`
-//! (comma list: light (ResNet-18 s8), paper (ResNet-34 s8), small,
-//! unet16, unet24, unet32, unet32-context; default unet32-context),
-//! `DON_BENCH_SETTINGS` (comma list of `tT-pP-f32|bf16`, `-cl` appended
-//! for channels-last activations, `-fused` for the fused loss; default
-//! `t1-p1-f32,t2-p1-f32,t2-p4-f32-cl,t2-p8-bf16-cl`), `DON_BENCH_ATTEMPTS`
-//! (match attempts per pair, default 5000; 150 non-matches per match).
+//! `cargo bench -p don-learn --bench step [-- FLAGS]`; `-- --help` lists the flags: the
+//! image size (`--size HxW`, default 240x320, the quickstart's images), the network's
+//! `--input-scale` (default 0.5, the quickstart's: it sees 160×120), `--steps` (measured steps
+//! per setting, default 10, after 3 warm-up steps), `--networks` (comma list: light (ResNet-18
+//! s8), paper (ResNet-34 s8), small, unet16, unet24, unet32, unet32-context; default
+//! unet32-context), `--settings` (comma list of `tT-pP-f32|bf16`, `-cl` appended for
+//! channels-last activations, `-fused` for the fused loss; default
+//! `t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16`), `--attempts` (match attempts per pair,
+//! default 5000; 150 non-matches per match).
 
 use std::ops::ControlFlow;
 use std::time::Instant;
@@ -51,8 +50,30 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
-fn env<T: std::str::FromStr>(name: &str, default: T) -> T {
-    std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
+/// The bench's flags.
+#[derive(clap::Parser)]
+struct Args {
+    /// Image size, HxW.
+    #[arg(long, default_value = "240x320")]
+    size: String,
+    /// The network's input_scale.
+    #[arg(long, default_value_t = 0.5)]
+    input_scale: f64,
+    /// Measured steps per setting (after 3 warm-up steps).
+    #[arg(long, default_value_t = 10)]
+    steps: u64,
+    /// Match attempts per pair.
+    #[arg(long, default_value_t = 5000)]
+    attempts: usize,
+    /// Settings, tT-pP-f32|bf16[-cl][-fused].
+    #[arg(long, value_delimiter = ',', default_value = "t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16")]
+    settings: Vec<String>,
+    /// Networks (light, paper, small, unet16, unet24, unet32, unet32-context).
+    #[arg(long, value_delimiter = ',', default_value = "unet32-context")]
+    networks: Vec<String>,
+    /// What `cargo bench` passes a harness-less bench.
+    #[arg(long, hide = true)]
+    bench: bool,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -201,21 +222,17 @@ fn time_parts(w: usize, h: usize, attempts: usize, settings: &[Setting]) -> anyh
 }
 
 fn main() -> anyhow::Result<()> {
-    let (h, w) = std::env::var("DON_BENCH_SIZE")
-        .ok()
-        .and_then(|s| s.split_once('x').map(|(a, b)| (a.parse().unwrap(), b.parse().unwrap())))
-        .unwrap_or((240usize, 320usize));
-    let input_scale: f64 = env("DON_BENCH_INPUT_SCALE", 0.5);
-    let steps: u64 = env("DON_BENCH_STEPS", 10);
-    let attempts: usize = env("DON_BENCH_ATTEMPTS", 5000);
-    let settings: Vec<Setting> = std::env::var("DON_BENCH_SETTINGS")
-        .unwrap_or_else(|_| "t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16".into())
-        .split(',')
-        .map(Setting::parse)
-        .collect::<anyhow::Result<_>>()?;
+    let args = <Args as clap::Parser>::parse();
+    let (h, w): (usize, usize) = args
+        .size
+        .split_once('x')
+        .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)))
+        .ok_or_else(|| anyhow::anyhow!("--size {}: HxW", args.size))?;
+    let (input_scale, steps, attempts) = (args.input_scale, args.steps, args.attempts);
+    let settings: Vec<Setting> =
+        args.settings.iter().map(|s| Setting::parse(s)).collect::<anyhow::Result<_>>()?;
     time_parts(w, h, attempts, &settings)?;
 
-    let which = std::env::var("DON_BENCH_NETWORKS").unwrap_or_else(|_| "unet32-context".into());
     println!(
         "step roofline: {w}x{h} images (the network sees them at {input_scale}), CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up"
     );
@@ -228,7 +245,7 @@ fn main() -> anyhow::Result<()> {
         ("unet32", Backbone::UNet { width: 32, context: false }, 2),
         ("unet32-context", Backbone::UNet { width: 32, context: true }, 2),
     ];
-    let wanted: Vec<&str> = which.split(',').map(str::trim).collect();
+    let wanted: Vec<&str> = args.networks.iter().map(|s| s.trim()).collect();
     for (name, backbone, stride) in all.into_iter().filter(|(k, ..)| wanted.contains(k)) {
         let mut network = NetworkConfig::paper(3).with_backbone(backbone);
         network.output_stride = stride;
