@@ -2,7 +2,7 @@
 """Open3D reference for benches/tsdf.rs: the same frames through Open3D.
 
 Usage:
-    DON_BENCH_DUMP=/tmp/don-bench cargo bench -p don-geometry --bench tsdf   # writes the frames
+    cargo bench -p don-geometry --bench tsdf -- --dump /tmp/don-bench   # writes the frames
     python3 crates/geometry/benches/open3d_reference.py /tmp/don-bench
 
 Needs `pip install open3d-cpu==0.19.0 numpy` (0.19 has a working legacy

@@ -2,13 +2,13 @@
 """Open3D on a collect artifact's scans, beside don's rendering of the same frames.
 
 Usage:
-    DON_DUMP=/tmp/don-render cargo run --release -p don-geometry --example scan_quality -- COLLECT/scenes
-    python3 crates/geometry/benches/open3d_scans.py COLLECT/scenes /tmp/don-render [SCENE ...]
+    cargo run --release -p don-geometry --example scan_quality -- COLLECT/scenes --dump /tmp/don-render
+    python3 crates/geometry/benches/open3d_scans.py COLLECT/scenes /tmp/don-render [SCENE ...] [--voxel M] [--trunc M]
 
 Needs `pip install open3d-cpu==0.19.0 numpy` (see open3d_reference.py).
 Per scene: Open3D's tensor VoxelBlockGrid (the fuse stage's 3 mm voxels,
-1.5 cm truncation, 1.4 m range; DON_VOXEL and DON_TRUNC, metres, as for
-scan_quality) integrates every frame of sensor depth with
+1.5 cm truncation, 1.4 m range; --voxel and --trunc, metres, as
+scan_quality's) integrates every frame of sensor depth with
 its recorded pose (timed); its marching-cubes mesh is rendered into every
 frame by ray casting (RaycastingScene), and so is its volume (VoxelBlockGrid
 ray_cast). Errors against the noiseless truth on the object's pixels, all
@@ -25,7 +25,17 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-VOXEL, TRUNC, DMAX = float(os.environ.get("DON_VOXEL", 0.003)), float(os.environ.get("DON_TRUNC", 0.015)), 1.4
+def flag(name, default):
+    """`--name VALUE` in the arguments (removed from them), else the default."""
+    if name in sys.argv:
+        i = sys.argv.index(name)
+        value = float(sys.argv[i + 1])
+        del sys.argv[i:i + 2]
+        return value
+    return default
+
+
+VOXEL, TRUNC, DMAX = flag("--voxel", 0.003), flag("--trunc", 0.015), 1.4
 
 
 def edge_band(z, jump=0.02, radius=2):

@@ -102,7 +102,7 @@ fn dump_scene(dir: &str, poses: &[Pose], k: &Intrinsics, voxel: f64, trunc: f64,
     .unwrap();
     std::fs::write(
         format!("{dir}/bench.json"),
-        format!("{{\"voxel_size\": {voxel}, \"truncation\": {trunc}, \"workspace_min\": {:?}, \"workspace_max\": {:?}, \"max_depth\": 3.0}}", workspace.min, workspace.max),
+        format!("{{\"voxel_size\": {voxel}, \"truncation\": {trunc}, \"workspace_min\": {:?}, \"workspace_max\": {:?}, \"max_depth\": {}}}", workspace.min, workspace.max, TsdfParams::DEFAULT.max_depth),
     )
     .unwrap();
 }
