@@ -28,7 +28,8 @@
 //!
 //! `cargo bench -p don-learn --bench step [-- FLAGS]`; `-- --help` lists the flags: the
 //! image size (`--size HxW`, default 240x320, the quickstart's images), the network's
-//! `--input-scale` (default 0.5, the quickstart's: it sees 160×120), `--steps` (measured steps
+//! `--input-scale` (default 0.5: 160×120, round 10's; the quickstart now sees the full image,
+//! `--input-scale 1`), `--steps` (measured steps
 //! per setting, default 10, after 3 warm-up steps), `--networks` (comma list: light (ResNet-18
 //! s8), paper (ResNet-34 s8), small, unet16, unet24, unet32, unet32-context; default
 //! unet32-context), `--settings` (comma list of `tT-pP-f32|bf16`, `-cl` appended for
