@@ -40,13 +40,13 @@
 use std::ops::ControlFlow;
 use std::time::Instant;
 
-use don_learn::augment::{AugmentConfig, augment_pair};
+use don_learn::augment::augment_pair;
 use don_learn::fused_loss::contrastive_loss_fused;
 use don_learn::loss::contrastive_loss;
 use don_learn::synthetic::ShiftedTextureSampler;
 use don_learn::train::{TrainConfig, Trainer};
 use don_learn::{Backbone, DenseObjectNet, NetworkConfig, Precision, count_flops};
-use don_learn::{Comparison, PairSampler};
+use don_learn::{PairSampler, PoolSampler, PoolSamplerConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
@@ -72,9 +72,32 @@ struct Args {
     /// Networks (light, paper, small, unet16, unet24, unet32, unet32-context).
     #[arg(long, value_delimiter = ',', default_value = "unet32-context")]
     networks: Vec<String>,
+    /// A train artifact's config.json: train with its network, loss, augmentation and mixture.
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
+    /// SAMPLE,COLLECT,MASK artifact folders: draw the pairs as the train stage does.
+    #[arg(long, value_delimiter = ',')]
+    pool: Vec<std::path::PathBuf>,
     /// What `cargo bench` passes a harness-less bench.
     #[arg(long, hide = true)]
     bench: bool,
+}
+
+/// The pairs the steps train on: the named pool's (as the train stage draws them, with the
+/// stage's default counts and `attempts` matches at most), or a synthetic texture's.
+fn sampler(args: &Args, w: usize, h: usize) -> anyhow::Result<Box<dyn PairSampler + Send>> {
+    Ok(match args.pool.as_slice() {
+        [sample, collect, mask] => {
+            let counts = PoolSamplerConfig {
+                max_matches: args.attempts,
+                non_matches_per_match: 150,
+                blind_non_matches: 5000,
+            };
+            Box::new(PoolSampler::new(sample.clone(), collect.clone(), mask.clone(), counts)?)
+        }
+        [] => Box::new(ShiftedTextureSampler::new(w, h, 4, 1).with_counts(args.attempts, 150)),
+        other => anyhow::bail!("--pool: three folders (SAMPLE,COLLECT,MASK), not {}", other.len()),
+    })
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -156,49 +179,43 @@ fn peak_gflops(kind: Kind) -> f64 {
 }
 
 /// The parts of "other", one pair at a time: drawing (the loader's work,
-/// on its own thread), augmenting (the authors' defaults) and the loss,
+/// on its own thread), augmenting (the training's augmentation) and the loss,
 /// forward and backward, libtorch's and the fused one, at each thread
 /// count the settings use.
-fn time_parts(w: usize, h: usize, attempts: usize, settings: &[Setting]) -> anyhow::Result<()> {
+fn time_parts(
+    args: &Args,
+    (w, h): (usize, usize),
+    base: &TrainConfig,
+    settings: &[Setting],
+) -> anyhow::Result<()> {
+    let (augment, loss, comparison) = (&base.augment, &base.loss, base.mixture[0].comparison);
     let mut thread_counts: Vec<i32> = settings.iter().map(|s| s.threads).collect();
     thread_counts.sort();
     thread_counts.dedup();
     for &t in &thread_counts {
         tch::set_num_threads(t);
-        let mut sampler = ShiftedTextureSampler::new(w, h, 4, 1).with_counts(attempts, 150);
+        let mut sampler = sampler(args, w, h)?;
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let (mut draw, mut aug, mut fwd, mut bwd, mut fused_s) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut counts = (0, 0);
         for _ in 0..5 {
             let t0 = Instant::now();
-            let mut pair = sampler.sample(Comparison::SingleObjectWithinScene, &mut rng)?;
+            let mut pair = sampler.sample(comparison, &mut rng)?;
             let t1 = Instant::now();
-            augment_pair(&mut pair, &AugmentConfig::default(), &mut rng);
+            augment_pair(&mut pair, augment, &mut rng);
             let t2 = Instant::now();
             let da = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu))
                 .set_requires_grad(true);
             let db = Tensor::randn([3, h as i64, w as i64], (Kind::Float, Device::Cpu))
                 .set_requires_grad(true);
             let t3 = Instant::now();
-            let parts = contrastive_loss(
-                &da,
-                &db,
-                &pair.correspondences,
-                Comparison::SingleObjectWithinScene,
-                &Default::default(),
-            )?;
+            let parts = contrastive_loss(&da, &db, &pair.correspondences, comparison, loss)?;
             let _ = parts.total.double_value(&[]);
             let t4 = Instant::now();
             parts.total.backward();
             let t5 = Instant::now();
-            let fused = contrastive_loss_fused(
-                &da,
-                &db,
-                &pair.correspondences,
-                Comparison::SingleObjectWithinScene,
-                &Default::default(),
-            )?;
+            let fused = contrastive_loss_fused(&da, &db, &pair.correspondences, comparison, loss)?;
             fused.total.backward();
             fused_s.push(t5.elapsed().as_secs_f64());
             draw.push((t1 - t0).as_secs_f64());
@@ -232,10 +249,28 @@ fn main() -> anyhow::Result<()> {
     let (input_scale, steps, attempts) = (args.input_scale, args.steps, args.attempts);
     let settings: Vec<Setting> =
         args.settings.iter().map(|s| Setting::parse(s)).collect::<anyhow::Result<_>>()?;
-    time_parts(w, h, attempts, &settings)?;
+    // The declared training, if named: its network replaces the named networks.
+    let declared: Option<TrainConfig> = match &args.config {
+        Some(path) => Some(
+            serde_json::from_slice(&std::fs::read(path)?)
+                .map_err(|e| anyhow::anyhow!("{}: not a train config.json: {e}", path.display()))?,
+        ),
+        None => None,
+    };
+    let parts_base =
+        declared.clone().unwrap_or_else(|| TrainConfig::paper(NetworkConfig::paper(3)));
+    time_parts(&args, (w, h), &parts_base, &settings)?;
 
+    let pairs = match (&args.pool, &args.config) {
+        (p, _) if !p.is_empty() => format!("the pairs of {}", p[0].display()),
+        _ => "synthetic pairs".to_string(),
+    };
+    let training = match &args.config {
+        Some(c) => format!("the training of {}", c.display()),
+        None => "the paper's training".to_string(),
+    };
     println!(
-        "step roofline: {w}x{h} images (the network sees them at {input_scale}), CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up"
+        "step roofline: {w}x{h} images, {pairs}, {training}, CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up"
     );
     let all: [(&str, Backbone, i64); 7] = [
         ("light", Backbone::Resnet18, 8),
@@ -247,11 +282,21 @@ fn main() -> anyhow::Result<()> {
         ("unet32-context", Backbone::UNet { width: 32, context: true }, 2),
     ];
     let wanted: Vec<&str> = args.networks.iter().map(|s| s.trim()).collect();
-    for (name, backbone, stride) in all.into_iter().filter(|(k, ..)| wanted.contains(k)) {
-        let mut network = NetworkConfig::paper(3).with_backbone(backbone);
-        network.output_stride = stride;
-        network.input_scale = input_scale;
-        println!("\n{name}:");
+    let networks: Vec<(String, NetworkConfig)> = match &declared {
+        Some(cfg) => vec![("the declared network".to_string(), cfg.network.clone())],
+        None => all
+            .into_iter()
+            .filter(|(k, ..)| wanted.contains(k))
+            .map(|(name, backbone, stride)| {
+                let mut network = NetworkConfig::paper(3).with_backbone(backbone);
+                network.output_stride = stride;
+                network.input_scale = input_scale;
+                (name.to_string(), network)
+            })
+            .collect(),
+    };
+    for (name, network) in networks {
+        println!("\n{name} (input scale {}):", network.input_scale);
         println!(
             "{:<38} {:>9} {:>9} {:>9} {:>7} {:>10} {:>9} {:>7} {:>8} {:>6}",
             "setting",
@@ -268,7 +313,10 @@ fn main() -> anyhow::Result<()> {
         let mut reference = None;
         for s in &settings {
             tch::set_num_threads(s.threads);
-            let mut cfg = TrainConfig::paper(network.clone());
+            let mut cfg = match &declared {
+                Some(c) => TrainConfig { checkpoint_every: 0, ..c.clone() },
+                None => TrainConfig::paper(network.clone()),
+            };
             cfg.device = don_vocab::Device::Cpu;
             cfg.steps = 3 + steps;
             cfg.pairs_per_step = s.pairs;
@@ -289,10 +337,10 @@ fn main() -> anyhow::Result<()> {
             };
             let peak = peak_gflops(don_learn::network::compute_kind(s.precision));
             let mut trainer = Trainer::new(cfg, None)?;
-            let mut sampler = ShiftedTextureSampler::new(w, h, 4, 1).with_counts(attempts, 150);
+            let mut sampler = sampler(&args, w, h)?;
             let (mut net, mut other, mut whole) = (Vec::new(), Vec::new(), Vec::new());
             let mut last = Instant::now();
-            trainer.run(&mut sampler, &mut |r| {
+            trainer.run(sampler.as_mut(), &mut |r| {
                 if r.step >= 3 {
                     net.push(r.seconds_network);
                     other.push(r.seconds_other);
