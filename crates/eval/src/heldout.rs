@@ -67,22 +67,16 @@ pub fn run(
     out: &Path,
 ) -> Result<Vec<String>> {
     ensure!(!held.is_empty(), "the held-out collect has no scenes");
-    let cam = held[0].scene.camera;
-    let mut rng = SplitMix64::new(cfg.seed);
-    let mut chance_rng = SplitMix64::new(cfg.chance_seed);
-    let mut summaries = BTreeMap::new();
-    let mut curves = serde_json::Map::new();
-    let mut csv_rows: Vec<(Vec<String>, MatchRow)> = Vec::new();
-    let mut headlines = Vec::new();
-    let keypoint_count = cfg
-        .keypoints
-        .keypoints
-        .values()
-        .flatten()
-        .map(|k| &k.name)
-        .collect::<std::collections::BTreeSet<_>>()
-        .len() as u64;
-    let lookups = cfg.lookups_per_keypoint * keypoint_count;
+    let mut run = Run {
+        cfg,
+        held,
+        out,
+        cam: held[0].scene.camera,
+        rng: SplitMix64::new(cfg.seed),
+        chance_rng: SplitMix64::new(cfg.chance_seed),
+        tally: Tally::default(),
+    };
+    let lookups = cfg.lookups_per_keypoint * keypoint_count(&cfg.keypoints);
     let total = cfg
         .modes
         .iter()
@@ -92,78 +86,147 @@ pub fn run(
         })
         .sum();
     let mut done = 0;
-    let mut per_keypoint = BTreeMap::new();
     for &mode in &cfg.modes {
+        let base = done;
+        let mut report = |n: u64| progress(base + n, total, mode.name());
         let within = match mode {
             EvalMode::WithinScene => true,
             EvalMode::AcrossScene => false,
             EvalMode::Keypoints => {
-                let mut describe_frame =
-                    |h: &HeldOut, f: usize| describe(&h.scene.path(&names::rgb(f)));
-                let base = done;
-                let rows = crate::keypoints::lookups(
-                    cfg.lookups_per_keypoint,
-                    held,
-                    &cfg.keypoints,
-                    &mut describe_frame,
-                    &mut rng,
-                    &mut chance_rng,
-                    &mut |n| progress(base + n, total, mode.name()),
-                )?;
+                run.keypoints_mode(describe, &mut report)?;
                 done = base + lookups;
-                if rows.is_empty() {
-                    println!(
-                        "keypoints: skipped, no two held-out scenes show a keypoint of objects of one class"
-                    );
-                    continue;
-                }
-                for (group, g) in crate::keypoints::groups(&rows) {
-                    let (model, chance): (Vec<MatchRow>, Vec<MatchRow>) =
-                        g.iter().map(|r| (r.model.clone(), r.chance.clone())).unzip();
-                    let s = summarize_mode(
-                        group,
-                        &model,
-                        &chance,
-                        cam,
-                        cfg.area_limit_m,
-                        out,
-                        &mut curves,
-                    )?;
-                    let line = crate::keypoints::headline(group, &g, &s.model);
-                    let keypoints = crate::keypoints::summarize(&g);
-                    let table = crate::keypoints::table(group, &keypoints);
-                    println!("{line}\n{table}");
-                    headlines.push(line);
-                    headlines.push(table);
-                    summaries.insert(group.to_string(), s);
-                    per_keypoint.insert(group.to_string(), keypoints);
-                }
-                std::fs::write(out.join("keypoints.csv"), crate::keypoints::to_csv(&rows))?;
-                std::fs::write(
-                    out.join("keypoints_summary.json"),
-                    serde_json::to_vec_pretty(&per_keypoint)?,
-                )?;
                 continue;
             }
         };
+        done = base + run.pair_mode(mode, within, describe, &mut report)?;
+    }
+    ensure!(!run.tally.summaries.is_empty(), "no mode could be evaluated");
+    run.write_files()?;
+    if cfg.scatter_pixels > 0 {
+        scatter(cfg, held, describe, out)?;
+    }
+    Ok(run.tally.headlines)
+}
+
+/// The number of distinct keypoint names among the objects'.
+fn keypoint_count(sources: &crate::keypoints::KeypointSources) -> u64 {
+    sources
+        .keypoints
+        .values()
+        .flatten()
+        .map(|k| &k.name)
+        .collect::<std::collections::BTreeSet<_>>()
+        .len() as u64
+}
+
+/// One evaluation under way: its inputs, its two random streams (the pairs' and matches', and
+/// chance's own) and what the modes have added up so far.
+struct Run<'a> {
+    cfg: &'a EvalConfig,
+    held: &'a [HeldOut],
+    out: &'a Path,
+    cam: don_geometry::camera::Intrinsics,
+    rng: SplitMix64,
+    chance_rng: SplitMix64,
+    tally: Tally,
+}
+
+/// What the modes add up to: the summaries, curves and headline lines, `matches.csv`'s rows
+/// and the `keypoints` mode's per-keypoint summaries.
+#[derive(Default)]
+struct Tally {
+    summaries: BTreeMap<String, ModeSummary>,
+    curves: serde_json::Map<String, serde_json::Value>,
+    csv_rows: Vec<(Vec<String>, MatchRow)>,
+    headlines: Vec<String>,
+    per_keypoint: BTreeMap<String, Vec<crate::keypoints::KeypointSummary>>,
+}
+
+impl Run<'_> {
+    /// The `keypoints` mode: every keypoint looked up, each group (all, seen, unseen) summarized
+    /// with its headline and table; writes `keypoints.csv` and `keypoints_summary.json`.
+    fn keypoints_mode(
+        &mut self,
+        describe: &mut Describe<'_>,
+        report: &mut dyn FnMut(u64),
+    ) -> Result<()> {
+        let mut describe_frame = |h: &HeldOut, f: usize| describe(&h.scene.path(&names::rgb(f)));
+        let rows = crate::keypoints::lookups(
+            self.cfg.lookups_per_keypoint,
+            self.held,
+            &self.cfg.keypoints,
+            &mut describe_frame,
+            &mut self.rng,
+            &mut self.chance_rng,
+            report,
+        )?;
+        if rows.is_empty() {
+            println!(
+                "keypoints: skipped, no two held-out scenes show a keypoint of objects of one class"
+            );
+            return Ok(());
+        }
+        let tally = &mut self.tally;
+        for (group, g) in crate::keypoints::groups(&rows) {
+            let (model, chance): (Vec<MatchRow>, Vec<MatchRow>) =
+                g.iter().map(|r| (r.model.clone(), r.chance.clone())).unzip();
+            let s = summarize_mode(
+                group,
+                &model,
+                &chance,
+                self.cam,
+                self.cfg.area_limit_m,
+                self.out,
+                &mut tally.curves,
+            )?;
+            let line = crate::keypoints::headline(group, &g, &s.model);
+            let keypoints = crate::keypoints::summarize(&g);
+            let table = crate::keypoints::table(group, &keypoints);
+            println!("{line}\n{table}");
+            tally.headlines.push(line);
+            tally.headlines.push(table);
+            tally.summaries.insert(group.to_string(), s);
+            tally.per_keypoint.insert(group.to_string(), keypoints);
+        }
+        std::fs::write(self.out.join("keypoints.csv"), crate::keypoints::to_csv(&rows))?;
+        std::fs::write(
+            self.out.join("keypoints_summary.json"),
+            serde_json::to_vec_pretty(&tally.per_keypoint)?,
+        )?;
+        Ok(())
+    }
+
+    /// A mode of frame pairs (`within` one scene, or across scenes of the same objects): pairs
+    /// drawn until `pairs` have true matches, each match scored for the model and for chance;
+    /// returns the pairs done (none when no two scenes hold the same objects across scenes).
+    fn pair_mode(
+        &mut self,
+        mode: EvalMode,
+        within: bool,
+        describe: &mut Describe<'_>,
+        report: &mut dyn FnMut(u64),
+    ) -> Result<u64> {
+        let (cfg, held, cam) = (self.cfg, self.held, self.cam);
         if !within
             && !held.iter().any(|a| {
                 held.iter().any(|b| a.index != b.index && a.scene.objects == b.scene.objects)
             })
         {
             println!("across_scene: skipped, no two held-out scenes hold the same objects");
-            continue;
+            return Ok(0);
         }
         let (mut rows, mut chance) = (Vec::new(), Vec::new());
         let (mut tries, mut pairs_done) = (0, 0);
         while pairs_done < cfg.pairs && tries < cfg.pairs * 20 {
             tries += 1;
-            let Some((sa, fa, sb, fb)) = draw_pair(held, within, cfg.min_translation_m, &mut rng)
+            let Some((sa, fa, sb, fb)) =
+                draw_pair(held, within, cfg.min_translation_m, &mut self.rng)
             else {
                 continue;
             };
             let (ta, tb) = (sa.truth.frame(fa)?, sb.truth.frame(fb)?);
-            let truth = truth_matches(sa, &ta, sb, &tb, cfg.matches_per_pair as usize, &mut rng);
+            let truth =
+                truth_matches(sa, &ta, sb, &tb, cfg.matches_per_pair as usize, &mut self.rng);
             if truth.is_empty() {
                 continue;
             }
@@ -188,40 +251,50 @@ pub fn run(
                 ];
                 let px = [a % cam.width, a / cam.width, b % cam.width, b / cam.width]
                     .map(|v| v.to_string());
-                csv_rows.push((ex.into_iter().chain(px).collect(), r.clone()));
+                self.tally.csv_rows.push((ex.into_iter().chain(px).collect(), r.clone()));
+                let chance_rng = &mut self.chance_rng;
                 chance
                     .push(chance_match(&da, *a, &fbv, *b, &on_mask, &mut |n| chance_rng.below(n)));
             }
             rows.extend(pair_rows);
             pairs_done += 1;
-            done += 1;
-            progress(done, total, mode.name());
+            report(pairs_done);
         }
-        let s =
-            summarize_mode(mode.name(), &rows, &chance, cam, cfg.area_limit_m, out, &mut curves)?;
+        let tally = &mut self.tally;
+        let s = summarize_mode(
+            mode.name(),
+            &rows,
+            &chance,
+            cam,
+            cfg.area_limit_m,
+            self.out,
+            &mut tally.curves,
+        )?;
         let line = headline(mode.name(), pairs_done, &s);
         println!("{line}");
-        headlines.push(line);
-        summaries.insert(mode.to_string(), s);
+        tally.headlines.push(line);
+        tally.summaries.insert(mode.to_string(), s);
+        Ok(pairs_done)
     }
-    ensure!(!summaries.is_empty(), "no mode could be evaluated");
-    std::fs::write(
-        out.join("matches.csv"),
-        to_csv(
-            &csv_rows,
-            &[
-                "mode", "pair", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a", "u_b",
-                "v_b",
-            ],
-        ),
-    )?;
-    std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&summaries)?)?;
-    std::fs::write(out.join("cdf.json"), serde_json::to_vec(&curves)?)?;
-    std::fs::write(out.join("headline.txt"), headlines.join("\n") + "\n")?;
-    if cfg.scatter_pixels > 0 {
-        scatter(cfg, held, describe, out)?;
+
+    /// `matches.csv`, `summary.json`, `cdf.json` and `headline.txt`.
+    fn write_files(&self) -> Result<()> {
+        let (out, tally) = (self.out, &self.tally);
+        std::fs::write(
+            out.join("matches.csv"),
+            to_csv(
+                &tally.csv_rows,
+                &[
+                    "mode", "pair", "scene_a", "frame_a", "scene_b", "frame_b", "u_a", "v_a",
+                    "u_b", "v_b",
+                ],
+            ),
+        )?;
+        std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&tally.summaries)?)?;
+        std::fs::write(out.join("cdf.json"), serde_json::to_vec(&tally.curves)?)?;
+        std::fs::write(out.join("headline.txt"), tally.headlines.join("\n") + "\n")?;
+        Ok(())
     }
-    Ok(headlines)
 }
 
 /// A mode's (or keypoint group's) summary beside chance's, its Figure 3b and 3c, and its curves.
