@@ -244,17 +244,7 @@ pub fn run(
             let mut progressed = true;
             while progressed && !failed_any && !cancel.load(Ordering::SeqCst) {
                 progressed = false;
-                let ready: Vec<NodeId> = graph
-                    .nodes
-                    .iter()
-                    .filter(|n| {
-                        selected[n.id]
-                            && !started.contains(&n.id)
-                            && n.inputs.iter().all(|i| done.contains_key(i))
-                    })
-                    .map(|n| n.id)
-                    .collect();
-                for id in ready {
+                for id in ready(graph, &selected, &started, &done) {
                     let node = &graph.nodes[id];
                     let key = graph.key_of(node, &done).expect("inputs done");
                     let forced = opts.force.contains(&id);
@@ -279,12 +269,7 @@ pub fn run(
                     running += 1;
                     threads_running += slots;
                     slots_of.insert(id, slots);
-                    let inputs: Vec<(String, String, Provenance)> = graph
-                        .input_names(node)
-                        .into_iter()
-                        .zip(&node.inputs)
-                        .map(|(n, i)| (n, graph.nodes[*i].def.name.to_string(), done[i].clone()))
-                        .collect();
+                    let inputs = inputs_of(graph, node, &done);
                     let tx = tx.clone();
                     scope.spawn(move || {
                         let outcome = compute(
@@ -301,35 +286,94 @@ pub fn run(
             running -= 1;
             threads_running -= slots_of.remove(&id).unwrap_or(0);
             overall.inc(1);
-            match outcome {
-                Outcome::Done { prov, computed } => {
-                    if computed {
-                        summary.computed.push(id)
-                    } else {
-                        summary.cached.push(id)
-                    }
-                    done.insert(id, prov);
-                }
-                Outcome::Failed(mut why) => {
-                    if crate::cache::space::mentions_no_space(&why)
-                        && !why.starts_with(crate::cache::space::NO_SPACE)
-                    {
-                        why = format!(
-                            "{} ({why})",
-                            crate::cache::space::no_space_message(&cache.root.join("tmp"), None)
-                        );
-                    }
-                    failed_any = true;
-                    summary.failed.push((id, why));
-                }
-                Outcome::Damaged(why) => {
-                    failed_any = true;
-                    summary.damaged.push((id, why));
-                }
-            }
+            failed_any |= !settle(id, outcome, cache, &mut summary, &mut done);
         }
     });
     overall.finish_and_clear();
+    conclude(graph, cache, summary, done, cancel)
+}
+
+/// The selected nodes not started yet whose inputs are all done.
+fn ready(
+    graph: &Graph,
+    selected: &[bool],
+    started: &BTreeSet<NodeId>,
+    done: &BTreeMap<NodeId, Provenance>,
+) -> Vec<NodeId> {
+    graph
+        .nodes
+        .iter()
+        .filter(|n| {
+            selected[n.id]
+                && !started.contains(&n.id)
+                && n.inputs.iter().all(|i| done.contains_key(i))
+        })
+        .map(|n| n.id)
+        .collect()
+}
+
+/// A node's inputs as its job lists them: the name it gives each, the input's kind and its
+/// provenance.
+fn inputs_of(
+    graph: &Graph,
+    node: &super::plan::Node,
+    done: &BTreeMap<NodeId, Provenance>,
+) -> Vec<(String, String, Provenance)> {
+    graph
+        .input_names(node)
+        .into_iter()
+        .zip(&node.inputs)
+        .map(|(n, i)| (n, graph.nodes[*i].def.name.to_string(), done[i].clone()))
+        .collect()
+}
+
+/// Files a finished stage's outcome in the summary (a done stage's provenance in `done`,
+/// where its dependents look for it); false if it failed or found an input damaged.
+fn settle(
+    id: NodeId,
+    outcome: Outcome,
+    cache: &Cache,
+    summary: &mut RunSummary,
+    done: &mut BTreeMap<NodeId, Provenance>,
+) -> bool {
+    match outcome {
+        Outcome::Done { prov, computed } => {
+            if computed {
+                summary.computed.push(id)
+            } else {
+                summary.cached.push(id)
+            }
+            done.insert(id, prov);
+            true
+        }
+        Outcome::Failed(mut why) => {
+            if crate::cache::space::mentions_no_space(&why)
+                && !why.starts_with(crate::cache::space::NO_SPACE)
+            {
+                why = format!(
+                    "{} ({why})",
+                    crate::cache::space::no_space_message(&cache.root.join("tmp"), None)
+                );
+            }
+            summary.failed.push((id, why));
+            false
+        }
+        Outcome::Damaged(why) => {
+            summary.damaged.push((id, why));
+            false
+        }
+    }
+}
+
+/// After the last stage: the index updated with every finished stage, then the run's
+/// summary or why it failed.
+fn conclude(
+    graph: &Graph,
+    cache: &Cache,
+    mut summary: RunSummary,
+    done: BTreeMap<NodeId, Provenance>,
+    cancel: &AtomicBool,
+) -> Result<RunSummary> {
     summary.provenance = done.clone();
     // The index is a view of the store: failing to update it (a full disk)
     // must not hide why the run failed, and every finished stage is
@@ -468,31 +512,8 @@ fn compute(
         Ok(b) => b,
         Err(e) => return Outcome::Failed(e.to_string()),
     };
-    // The worker sees an input by the slot it fills (an import's scenes as `collect`'s).
-    let fills = |kind: &str| {
-        graph.nodes[id]
-            .inputs
-            .iter()
-            .map(|i| &graph.nodes[*i].def)
-            .find(|d| d.name == kind)
-            .map_or(kind.to_string(), |d| d.fills().to_string())
-    };
-    let artifacts: Vec<JobInput> = inputs
-        .iter()
-        .map(|(stage, kind, p)| JobInput {
-            stage: stage.clone(),
-            kind: fills(kind),
-            path: cache.artifact_path(&p.key),
-        })
-        .collect();
-    // Recorded inputs hold no gt/ for a quality report to compare with.
-    let no_truth: Vec<String> = node
-        .inputs
-        .iter()
-        .map(|i| &graph.nodes[*i])
-        .filter(|n| n.def.stands_for.is_some())
-        .map(|n| format!("`{}` ({})", n.uses[0].1, n.def.name))
-        .collect();
+    let artifacts = job_inputs(graph, node, &inputs, cache);
+    let no_truth = recorded_inputs(graph, node);
     let views = crate::cache::views_dir(&build.path);
     let written = input_views(node, &artifacts, &views).and_then(|given| {
         Ok(write_job(node, key, given, &artifacts, &no_truth, &build.path, cache, threads)?)
@@ -526,34 +547,8 @@ fn compute(
             return Outcome::Damaged(why);
         }
     };
-    let (pipeline, stage) = (&graph.pipelines[node.uses[0].0].name, &node.uses[0].1);
-    let published = cache.publish(build, &lock, |digest| Provenance {
-        key: key.to_string(),
-        digest,
-        kind: node.def.name.to_string(),
-        version: node.def.version,
-        params: node.params.clone(),
-        seed: node.seed,
-        inputs: inputs
-            .iter()
-            .zip(&checked)
-            .map(|((stage, kind, p), c)| InputRecord {
-                stage: stage.clone(),
-                kind: kind.clone(),
-                key: p.key.clone(),
-                digest: p.digest.clone(),
-                fingerprint: Some(c.fingerprint().to_string()),
-            })
-            .collect(),
-        pipeline: pipeline.clone(),
-        stage: stage.clone(),
-        started_unix,
-        finished_unix: unix_now(),
-        duration_s: duration,
-        threads,
-        don_version: env!("CARGO_PKG_VERSION").to_string(),
-        log: format!("{}/log.txt", crate::cache::META_DIR),
-    });
+    let ran = Ran { inputs: &inputs, checked: &checked, started_unix, duration, threads };
+    let published = cache.publish(build, &lock, |digest| provenance(graph, node, key, digest, ran));
     match published {
         Ok(p) => {
             let _ = crate::cache::remove_tree(&cache.scratch_path(key));
@@ -564,6 +559,92 @@ fn compute(
             reporter.failed(bar, &label, &e.to_string(), None);
             Outcome::Failed(format!("cannot publish {}: {e}", short(key)))
         }
+    }
+}
+
+/// The artifacts a node's job reads, each named by the slot it fills: the worker sees an
+/// input by that slot (an import's scenes as `collect`'s).
+fn job_inputs(
+    graph: &Graph,
+    node: &super::plan::Node,
+    inputs: &[(String, String, Provenance)],
+    cache: &Cache,
+) -> Vec<JobInput> {
+    let fills = |kind: &str| {
+        node.inputs
+            .iter()
+            .map(|i| &graph.nodes[*i].def)
+            .find(|d| d.name == kind)
+            .map_or(kind.to_string(), |d| d.fills().to_string())
+    };
+    inputs
+        .iter()
+        .map(|(stage, kind, p)| JobInput {
+            stage: stage.clone(),
+            kind: fills(kind),
+            path: cache.artifact_path(&p.key),
+        })
+        .collect()
+}
+
+/// A node's recorded inputs (imports), named for the job's `no_report`: they hold no gt/ for
+/// a quality report to compare with.
+fn recorded_inputs(graph: &Graph, node: &super::plan::Node) -> Vec<String> {
+    node.inputs
+        .iter()
+        .map(|i| &graph.nodes[*i])
+        .filter(|n| n.def.stands_for.is_some())
+        .map(|n| format!("`{}` ({})", n.uses[0].1, n.def.name))
+        .collect()
+}
+
+/// How a stage ran, for its provenance: its inputs as given and as checked after it ran,
+/// when it started, how long it took and on how many threads.
+#[derive(Clone, Copy)]
+struct Ran<'a> {
+    inputs: &'a [(String, String, Provenance)],
+    checked: &'a [crate::cache::integrity::Checked],
+    started_unix: f64,
+    duration: f64,
+    threads: usize,
+}
+
+/// The provenance a computed artifact is published with (`digest`: its files').
+fn provenance(
+    graph: &Graph,
+    node: &super::plan::Node,
+    key: &str,
+    digest: String,
+    ran: Ran<'_>,
+) -> Provenance {
+    let (pipeline, stage) = (&graph.pipelines[node.uses[0].0].name, &node.uses[0].1);
+    Provenance {
+        key: key.to_string(),
+        digest,
+        kind: node.def.name.to_string(),
+        version: node.def.version,
+        params: node.params.clone(),
+        seed: node.seed,
+        inputs: ran
+            .inputs
+            .iter()
+            .zip(ran.checked)
+            .map(|((stage, kind, p), c)| InputRecord {
+                stage: stage.clone(),
+                kind: kind.clone(),
+                key: p.key.clone(),
+                digest: p.digest.clone(),
+                fingerprint: Some(c.fingerprint().to_string()),
+            })
+            .collect(),
+        pipeline: pipeline.clone(),
+        stage: stage.clone(),
+        started_unix: ran.started_unix,
+        finished_unix: unix_now(),
+        duration_s: ran.duration,
+        threads: ran.threads,
+        don_version: env!("CARGO_PKG_VERSION").to_string(),
+        log: format!("{}/log.txt", crate::cache::META_DIR),
     }
 }
 
