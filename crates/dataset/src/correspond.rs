@@ -241,27 +241,65 @@ fn find_matches_chunk(
     attempts: usize,
     rng: &mut SplitMix64,
 ) -> Vec<Match> {
-    let a_to_b = b.camera_to_world.inverse() * a.camera_to_world;
-    let r = a_to_b.rotation.to_rotation_matrix().into_inner().cast::<f32>();
-    let t = a_to_b.translation.vector.cast::<f32>();
-    let (ka, kb) = (a.k, b.k);
-    let (ifx, ify, acx, acy) =
-        ((1.0 / ka.fx) as f32, (1.0 / ka.fy) as f32, ka.cx as f32, ka.cy as f32);
-    let (bfx, bfy, bcx, bcy) = (kb.fx as f32, kb.fy as f32, kb.cx as f32, kb.cy as f32);
-    let (bw, bh) = (b.depth.width as usize, b.depth.height as usize);
-    let (ulim, vlim) = ((bw - 1) as f32, (bh - 1) as f32);
-    let tol = params.depth_tolerance_m;
-    let occluder = params.occluder_margin_m;
-    let margin = params.edge_margin_px as i64;
     // Draw all attempts first and visit them in pixel order: reads of both
     // depth images then walk memory nearly in order instead of jumping
     // across megabytes.
     let draws = bucketed_draws(from.len(), attempts, rng);
-    // Pass 1: lift each drawn pixel and project it into B; keep those landing
-    // inside B with a pixel to the right and below (the four pass 2 reads).
-    // Branch-free (every slot written, the count advanced past kept ones):
-    // over the whole image, whether a pixel lands in B is a coin flip to the
-    // branch predictor.
+    let mut candidates = project_draws(&Projection::new(a, b), a, from, &draws);
+    keep_agreeing(&mut candidates, b, params);
+    clear_of_edges(&candidates, a, b, params)
+}
+
+/// A's pixels lifted, moved into B's camera frame and projected into B, in f32.
+struct Projection {
+    /// A's camera frame to B's.
+    r: nalgebra::Matrix3<f32>,
+    t: nalgebra::Vector3<f32>,
+    /// A's inverse focal lengths and principal point.
+    ifx: f32,
+    ify: f32,
+    acx: f32,
+    acy: f32,
+    /// B's focal lengths and principal point.
+    bfx: f32,
+    bfy: f32,
+    bcx: f32,
+    bcy: f32,
+    /// B's last column and row: a projection below them has a pixel to its right and below.
+    ulim: f32,
+    vlim: f32,
+}
+
+impl Projection {
+    fn new(a: View<'_>, b: View<'_>) -> Projection {
+        let a_to_b = b.camera_to_world.inverse() * a.camera_to_world;
+        let (ka, kb) = (a.k, b.k);
+        let (bw, bh) = (b.depth.width as usize, b.depth.height as usize);
+        Projection {
+            r: a_to_b.rotation.to_rotation_matrix().into_inner().cast::<f32>(),
+            t: a_to_b.translation.vector.cast::<f32>(),
+            ifx: (1.0 / ka.fx) as f32,
+            ify: (1.0 / ka.fy) as f32,
+            acx: ka.cx as f32,
+            acy: ka.cy as f32,
+            bfx: kb.fx as f32,
+            bfy: kb.fy as f32,
+            bcx: kb.cx as f32,
+            bcy: kb.cy as f32,
+            ulim: (bw - 1) as f32,
+            vlim: (bh - 1) as f32,
+        }
+    }
+}
+
+/// Pass 1: lift each drawn pixel and project it into B; keep those landing
+/// inside B with a pixel to the right and below (the four pass 2 reads).
+/// Branch-free (every slot written, the count advanced past kept ones):
+/// over the whole image, whether a pixel lands in B is a coin flip to the
+/// branch predictor.
+#[inline]
+fn project_draws(p: &Projection, a: View<'_>, from: &PixelSet, draws: &[u32]) -> Vec<Candidate> {
+    let r = &p.r;
     let placeholder = Candidate {
         px: Px { index: 0, x: 0, y: 0 },
         z: 0.0,
@@ -283,23 +321,31 @@ fn find_matches_chunk(
         let px = from.get(j as usize);
         let z = a.depth.data[px.index as usize];
         let (u, v) = (px.x as f32, px.y as f32);
-        let (x, y) = ((u - acx) * ifx * z, (v - acy) * ify * z);
-        let xb = r[(0, 0)] * x + r[(0, 1)] * y + r[(0, 2)] * z + t.x;
-        let yb = r[(1, 0)] * x + r[(1, 1)] * y + r[(1, 2)] * z + t.y;
-        let zb = r[(2, 0)] * x + r[(2, 1)] * y + r[(2, 2)] * z + t.z;
+        let (x, y) = ((u - p.acx) * p.ifx * z, (v - p.acy) * p.ify * z);
+        let xb = r[(0, 0)] * x + r[(0, 1)] * y + r[(0, 2)] * z + p.t.x;
+        let yb = r[(1, 0)] * x + r[(1, 1)] * y + r[(1, 2)] * z + p.t.y;
+        let zb = r[(2, 0)] * x + r[(2, 1)] * y + r[(2, 2)] * z + p.t.z;
         let iz = 1.0 / zb;
-        let (fu, fv) = (bfx * xb * iz + bcx, bfy * yb * iz + bcy);
+        let (fu, fv) = (p.bfx * xb * iz + p.bcx, p.bfy * yb * iz + p.bcy);
         // 0 ≤ fu < width − 1 and 0 ≤ fv < height − 1 (NaN fails), so the
         // truncations below are floors and in range.
-        let inside = (z > 0.0) & (zb > 0.0) & (fu >= 0.0) & (fv >= 0.0) & (fu < ulim) & (fv < vlim);
+        let inside =
+            (z > 0.0) & (zb > 0.0) & (fu >= 0.0) & (fv >= 0.0) & (fu < p.ulim) & (fv < p.vlim);
         let (u0, v0) = if inside { (fu as u16, fv as u16) } else { (0, 0) };
         candidates[kept] = Candidate { px, z, fu, fv, zb, u0, v0 };
         kept += inside as usize;
     }
     candidates.truncate(kept);
-    // Pass 2: test each candidate against the four pixels of B around its
-    // projection (prefetched a few candidates ahead), branch-free as pass 1:
-    // half fail, at random.
+    candidates
+}
+
+/// Pass 2: test each candidate against the four pixels of B around its
+/// projection (prefetched a few candidates ahead), branch-free as pass 1:
+/// half fail, at random. Keeps those B agrees with, in place.
+#[inline]
+fn keep_agreeing(candidates: &mut Vec<Candidate>, b: View<'_>, params: &MatchParams) {
+    let bw = b.depth.width as usize;
+    let (tol, occluder) = (params.depth_tolerance_m, params.occluder_margin_m);
     let mut kept = 0;
     for i in 0..candidates.len() {
         let c = candidates[i];
@@ -331,10 +377,22 @@ fn find_matches_chunk(
         kept += agrees as usize;
     }
     candidates.truncate(kept);
-    // Pass 3: stay away from depth edges in B and in A (one to five rows of
-    // each image), for the candidates B agrees with.
+}
+
+/// Pass 3: stay away from depth edges in B and in A (one to five rows of
+/// each image), for the candidates B agrees with; the matches, at B's nearest pixel.
+#[inline]
+fn clear_of_edges(
+    candidates: &[Candidate],
+    a: View<'_>,
+    b: View<'_>,
+    params: &MatchParams,
+) -> Vec<Match> {
+    let bw = b.depth.width as usize;
+    let occluder = params.occluder_margin_m;
+    let margin = params.edge_margin_px as i64;
     let mut out = Vec::with_capacity(candidates.len());
-    for c in &candidates {
+    for c in candidates {
         let (u0, v0) = (c.u0 as i64, c.v0 as i64);
         if margin > 1
             && near_edge(
