@@ -16,7 +16,7 @@ use don_dataset::correspond::{
 };
 use don_dataset::rng::SplitMix64;
 use don_geometry::camera::{Intrinsics, Pose, look_at};
-use don_geometry::image::DepthImage;
+use don_geometry::image::{DepthImage, MaskImage};
 use don_geometry::synthetic::SyntheticScene;
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
@@ -141,6 +141,67 @@ fn time_one_pair(
     (search, non, nm_count)
 }
 
+/// Eight views around the object, for the many-pairs run: 8 × 1.2 MB of
+/// depth does not stay in cache, as a scene's frames do not in the stage.
+fn ring_of_views(
+    scene: &SyntheticScene,
+    k: &Intrinsics,
+    target: &Point3<f64>,
+) -> Vec<(Pose, DepthImage, MaskImage)> {
+    (0..8)
+        .map(|i| {
+            let phi = i as f64 * std::f64::consts::TAU / 8.0;
+            let pose = look_at(
+                &Point3::new(0.45 * phi.cos(), 0.45 * phi.sin(), 0.3 + 0.05 * (i % 2) as f64),
+                target,
+                &Vector3::z(),
+            )
+            .unwrap();
+            let (d, m) = scene.render(k, &pose);
+            (pose, d, m)
+        })
+        .collect()
+}
+
+/// Many pairs of the ring's views in parallel on `pool`, as the sample stage runs them
+/// (each view with its next three), five rounds: how many pairs a round searches, and each
+/// round's time per pair.
+fn time_many_pairs(
+    pool: &rayon::ThreadPool,
+    k: &Intrinsics,
+    ring: &[(Pose, DepthImage, MaskImage)],
+    froms: &[PixelSet],
+    params: &MatchParams,
+) -> (usize, Vec<f64>) {
+    let ring_pairs: Vec<(usize, usize)> =
+        (0..8).flat_map(|i| [(i, (i + 1) % 8), (i, (i + 2) % 8), (i, (i + 3) % 8)]).collect();
+    let mut per_pair = Vec::new();
+    for round in 0..5u64 {
+        let t = Instant::now();
+        let n: usize = pool.install(|| {
+            (0..ring_pairs.len() * 8)
+                .into_par_iter()
+                .map(|i| {
+                    let (ia, ib) = ring_pairs[i % ring_pairs.len()];
+                    let a = View { k, camera_to_world: &ring[ia].0, depth: &ring[ia].1 };
+                    let b = View { k, camera_to_world: &ring[ib].0, depth: &ring[ib].1 };
+                    find_matches(
+                        a,
+                        b,
+                        &froms[ia],
+                        params,
+                        &mut SplitMix64::new(round * 1000 + i as u64),
+                    )
+                    .len()
+                })
+                .sum()
+        });
+        per_pair.push(t.elapsed().as_secs_f64() * 1e3 / (ring_pairs.len() * 8) as f64);
+        std::hint::black_box(n);
+    }
+    (ring_pairs.len() * 8, per_pair)
+}
+
 fn main() {
     let scene = SyntheticScene::tabletop();
     let k = Intrinsics::carmine_640x480();
@@ -151,23 +212,7 @@ fn main() {
     let (db, mb) = scene.render(&k, &pb);
     let va = View { k: &k, camera_to_world: &pa, depth: &da };
     let vb = View { k: &k, camera_to_world: &pb, depth: &db };
-    // Eight views around the object, for the many-pairs run: 8 × 1.2 MB of
-    // depth does not stay in cache, as a scene's frames do not in the stage.
-    let ring: Vec<(Pose, DepthImage, _)> = (0..8)
-        .map(|i| {
-            let phi = i as f64 * std::f64::consts::TAU / 8.0;
-            let pose = look_at(
-                &Point3::new(0.45 * phi.cos(), 0.45 * phi.sin(), 0.3 + 0.05 * (i % 2) as f64),
-                &target,
-                &Vector3::z(),
-            )
-            .unwrap();
-            let (d, m) = scene.render(&k, &pose);
-            (pose, d, m)
-        })
-        .collect();
-    let ring_pairs: Vec<(usize, usize)> =
-        (0..8).flat_map(|i| [(i, (i + 1) % 8), (i, (i + 2) % 8), (i, (i + 3) % 8)]).collect();
+    let ring = ring_of_views(&scene, &k, &target);
     let pools: Vec<(usize, rayon::ThreadPool)> = [rayon::current_num_threads(), 1]
         .into_iter()
         .map(|n| (n, rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap()))
@@ -219,36 +264,9 @@ fn main() {
                     min_ms(&non)
                 );
             }
-            // Many pairs in parallel, as the sample stage runs them.
-            let mut per_pair = Vec::new();
-            for round in 0..5u64 {
-                let t = Instant::now();
-                let n: usize = pool.install(|| {
-                    (0..ring_pairs.len() * 8)
-                        .into_par_iter()
-                        .map(|i| {
-                            let (ia, ib) = ring_pairs[i % ring_pairs.len()];
-                            let a =
-                                View { k: &k, camera_to_world: &ring[ia].0, depth: &ring[ia].1 };
-                            let b =
-                                View { k: &k, camera_to_world: &ring[ib].0, depth: &ring[ib].1 };
-                            find_matches(
-                                a,
-                                b,
-                                &froms[ia],
-                                &params,
-                                &mut SplitMix64::new(round * 1000 + i as u64),
-                            )
-                            .len()
-                        })
-                        .sum()
-                });
-                per_pair.push(t.elapsed().as_secs_f64() * 1e3 / (ring_pairs.len() * 8) as f64);
-                std::hint::black_box(n);
-            }
+            let (pairs, per_pair) = time_many_pairs(pool, &k, &ring, &froms, &params);
             println!(
-                "  {threads} thread(s), {} pairs of 8 views in parallel, as `sample` runs them: search {:.3} ms per pair (median of 5 rounds; min {:.3})",
-                ring_pairs.len() * 8,
+                "  {threads} thread(s), {pairs} pairs of 8 views in parallel, as `sample` runs them: search {:.3} ms per pair (median of 5 rounds; min {:.3})",
                 median_ms(per_pair.clone()),
                 min_ms(&per_pair)
             );
