@@ -272,16 +272,7 @@ fn main() {
             .collect();
         scenes.sort();
     }
-    let d = TsdfParams::DEFAULT;
-    let tp = TsdfParams {
-        voxel_size: args.voxel.unwrap_or(d.voxel_size),
-        truncation: args.trunc.unwrap_or(d.truncation),
-        edge_jump: args.edge_jump.unwrap_or(d.edge_jump),
-        edge_margin_px: args.edge_margin.unwrap_or(d.edge_margin_px),
-        behind_falloff: !args.no_falloff,
-        behind_full_weight: args.full_weight.unwrap_or(d.behind_full_weight),
-        ..d
-    };
+    let tp = tsdf_params(&args);
     let stride = args.stride;
     let b = args.workspace.clone().unwrap_or(FUSE_BOX.to_vec());
     let workspace = Aabb::new([b[0], b[1], b[2]], [b[3], b[4], b[5]]);
@@ -296,26 +287,8 @@ fn main() {
     let (mut all, mut all_iou) = (ObjectDepth::default(), Vec::new());
     let (mut t_int, mut t_ray) = (0.0, 0.0);
     for name in &scenes {
-        let dir = root.join(name);
-        let mut k = camera(&dir);
-        if let Some(d) = &args.shift {
-            k = Intrinsics::new(k.width, k.height, k.fx, k.fy, k.cx + d[0], k.cy + d[1]);
-        }
-        let recorded = poses(&dir.join("poses.json"));
+        let Scan { k, recorded, raw, truth } = read_scan(&root.join(name), &args);
         let n = recorded.len();
-        let raw: Vec<DepthImage> = (0..n)
-            .into_par_iter()
-            .map(|i| read_depth_png(dir.join(format!("images/{i:06}_depth.png")), 0.001).unwrap())
-            .collect();
-        let truth: Vec<(DepthImage, MaskImage)> = (0..n)
-            .into_par_iter()
-            .map(|i| {
-                (
-                    read_depth_png(dir.join(format!("gt/{i:06}_depth.png")), 0.0001).unwrap(),
-                    read_mask_png(dir.join(format!("gt/{i:06}_object.png"))).unwrap(),
-                )
-            })
-            .collect();
         let mut vol = TsdfVolume::new(workspace, tp).unwrap();
         let t = Instant::now();
         let fuse_truth = args.fuse_truth;
@@ -340,25 +313,7 @@ fn main() {
                 write_depth_png(format!("{d}/{name}/{i:06}.png"), &rendered[i], 0.0001).unwrap();
             }
         }
-        let s = q.summary();
-        println!(
-            "scene {name}: object {} (raw {}), holes {:.3}%\n  near edges ({:.0}% of pixels): {} (raw {}), holes {:.3}%; >5 mm too far {:.1}% (volume: crossing passed {:.0}%, positive {:.0}%, unobserved {:.0}%), too near {:.1}%\n  away: {} (raw {})",
-            mm(&s.rendered_depth_error_on_object_m),
-            mm(&s.raw_depth_error_on_object_m),
-            100.0 * s.hole_fraction_on_visible_object,
-            100.0 * s.near_depth_edges.pixels as f64
-                / (s.near_depth_edges.pixels + s.away_from_depth_edges.pixels) as f64,
-            mm(&s.near_depth_edges.rendered_m),
-            mm(&s.near_depth_edges.raw_m),
-            100.0 * s.near_depth_edges.hole_fraction,
-            100.0 * signs.far as f64 / signs.band as f64,
-            100.0 * signs.far_crossing_missed as f64 / signs.far.max(1) as f64,
-            100.0 * signs.far_volume_positive as f64 / signs.far.max(1) as f64,
-            100.0 * signs.far_unobserved as f64 / signs.far.max(1) as f64,
-            100.0 * signs.near as f64 / signs.band as f64,
-            mm(&s.away_from_depth_edges.rendered_m),
-            mm(&s.away_from_depth_edges.raw_m),
-        );
+        print_scene(name, &q, &signs);
         all.extend(&q);
         all_iou.extend(mask_quality(
             &vol,
@@ -385,5 +340,75 @@ fn main() {
         100.0 * all_iou.iter().filter(|&&x| x >= 0.95).count() as f64 / all_iou.len() as f64,
         t_int,
         t_ray
+    );
+}
+
+/// The fusion's params: each unset flag the library's default.
+fn tsdf_params(args: &Args) -> TsdfParams {
+    let d = TsdfParams::DEFAULT;
+    TsdfParams {
+        voxel_size: args.voxel.unwrap_or(d.voxel_size),
+        truncation: args.trunc.unwrap_or(d.truncation),
+        edge_jump: args.edge_jump.unwrap_or(d.edge_jump),
+        edge_margin_px: args.edge_margin.unwrap_or(d.edge_margin_px),
+        behind_falloff: !args.no_falloff,
+        behind_full_weight: args.full_weight.unwrap_or(d.behind_full_weight),
+        ..d
+    }
+}
+
+/// One scene's scan: the camera (its principal point moved by `--shift`), the recorded poses,
+/// the sensor's depth and the truth's depth and object mask per frame.
+struct Scan {
+    k: Intrinsics,
+    recorded: Vec<Pose>,
+    raw: Vec<DepthImage>,
+    truth: Vec<(DepthImage, MaskImage)>,
+}
+
+fn read_scan(dir: &Path, args: &Args) -> Scan {
+    let mut k = camera(dir);
+    if let Some(d) = &args.shift {
+        k = Intrinsics::new(k.width, k.height, k.fx, k.fy, k.cx + d[0], k.cy + d[1]);
+    }
+    let recorded = poses(&dir.join("poses.json"));
+    let n = recorded.len();
+    let raw: Vec<DepthImage> = (0..n)
+        .into_par_iter()
+        .map(|i| read_depth_png(dir.join(format!("images/{i:06}_depth.png")), 0.001).unwrap())
+        .collect();
+    let truth: Vec<(DepthImage, MaskImage)> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            (
+                read_depth_png(dir.join(format!("gt/{i:06}_depth.png")), 0.0001).unwrap(),
+                read_mask_png(dir.join(format!("gt/{i:06}_object.png"))).unwrap(),
+            )
+        })
+        .collect();
+    Scan { k, recorded, raw, truth }
+}
+
+/// One scene's depth errors (on the object, near edges and away) and where the errors at
+/// silhouettes come from.
+fn print_scene(name: &str, q: &ObjectDepth, signs: &Signs) {
+    let s = q.summary();
+    println!(
+        "scene {name}: object {} (raw {}), holes {:.3}%\n  near edges ({:.0}% of pixels): {} (raw {}), holes {:.3}%; >5 mm too far {:.1}% (volume: crossing passed {:.0}%, positive {:.0}%, unobserved {:.0}%), too near {:.1}%\n  away: {} (raw {})",
+        mm(&s.rendered_depth_error_on_object_m),
+        mm(&s.raw_depth_error_on_object_m),
+        100.0 * s.hole_fraction_on_visible_object,
+        100.0 * s.near_depth_edges.pixels as f64
+            / (s.near_depth_edges.pixels + s.away_from_depth_edges.pixels) as f64,
+        mm(&s.near_depth_edges.rendered_m),
+        mm(&s.near_depth_edges.raw_m),
+        100.0 * s.near_depth_edges.hole_fraction,
+        100.0 * signs.far as f64 / signs.band as f64,
+        100.0 * signs.far_crossing_missed as f64 / signs.far.max(1) as f64,
+        100.0 * signs.far_volume_positive as f64 / signs.far.max(1) as f64,
+        100.0 * signs.far_unobserved as f64 / signs.far.max(1) as f64,
+        100.0 * signs.near as f64 / signs.band as f64,
+        mm(&s.away_from_depth_edges.rendered_m),
+        mm(&s.away_from_depth_edges.raw_m),
     );
 }
