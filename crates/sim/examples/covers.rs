@@ -17,10 +17,10 @@ fn main() -> anyhow::Result<()> {
         for y in 0..tile {
             for x in 0..tile {
                 let edge = x < 3 || y < 3 || x >= tile - 3 || y >= tile - 3;
-                let (sx, sy) = (x * tex.w as usize / tile, y * tex.h as usize / tile);
-                let src = &tex.data[(sy * tex.w as usize + sx) * 3..][..3];
+                let (sx, sy) = (x * tex.width as usize / tile, y * tex.height as usize / tile);
+                let src = tex.get(sx as u32, sy as u32);
                 let d = ((oy + y) * w + ox + x) * 3;
-                img[d..d + 3].copy_from_slice(if edge { &frame } else { src });
+                img[d..d + 3].copy_from_slice(if edge { &frame } else { &src });
             }
         }
     }

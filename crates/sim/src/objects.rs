@@ -11,7 +11,8 @@
 //! plus a few primitive spheres/capsules (eyes, feet, antennae).
 
 use crate::mesh::{Mesh, box_mesh, ellipsoid, tube};
-use crate::texture::{Image, Noise, Rgb, glyph, hash_str, hash01, hsv, mix, scale, text_line};
+use crate::texture::{Noise, Rgb, draw, glyph, hash_str, hash01, hsv, mix, png, scale, text_line};
+use don_geometry::image::RgbImage;
 use don_vocab::Object;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -113,7 +114,7 @@ impl Builder {
     /// A textured material; `rgba` multiplies the texture.
     fn material(
         &mut self,
-        img: Option<&Image>,
+        img: Option<&RgbImage>,
         rgba: [f64; 4],
         specular: f64,
         shininess: f64,
@@ -125,7 +126,7 @@ impl Builder {
             let file = format!("{tname}.png");
             let _ =
                 writeln!(self.assets, "<texture name=\"{tname}\" type=\"2d\" file=\"{file}\"/>");
-            self.files.push((file, img.to_png()));
+            self.files.push((file, png(img)));
             format!(" texture=\"{tname}\"")
         } else {
             String::new()
@@ -381,7 +382,7 @@ fn mug(i: u32) -> ObjectModel {
     let nstripes = rng.random_range(3..9) as f64;
     let dots = rng.random_range(5..10) as f64;
     let tseed = hash_str(&name) ^ 77;
-    let img = Image::from_fn(512, 512, |u, v| {
+    let img = draw(512, 512, |u, v| {
         if v < v_wall0 || v > v_wall1 {
             return mix(inner, scale(inner, 0.92), noise.value(u, v, 64));
         }
@@ -525,7 +526,7 @@ fn hat(i: u32) -> ObjectModel {
     let lining = scale(base, 0.55);
     let noise = Noise { seed: hash_str(&name) };
     let tseed = hash_str(&name) ^ 99;
-    let img = Image::from_fn(512, 512, |u, v| {
+    let img = draw(512, 512, |u, v| {
         if v < v_top {
             return mix(lining, scale(lining, 0.8), noise.fbm(u, v, 32, 3));
         }
@@ -648,7 +649,7 @@ fn shoe(i: u32) -> ObjectModel {
     let sole = if rng.random::<f64>() < 0.6 { [0.93, 0.92, 0.9] } else { [0.25, 0.22, 0.2] };
     let noise = Noise { seed: hash_str(&name) };
     let style = i % 3;
-    let img = Image::from_fn(512, 512, |t, v| {
+    let img = draw(512, 512, |t, v| {
         // v: 0.25 top (laces), 0.75 bottom (sole), 0/0.5 sides
         let dv_bottom = (v - 0.75).abs();
         if dv_bottom < 0.10 {
@@ -736,7 +737,7 @@ fn caterpillar() -> ObjectModel {
     let name = "caterpillar";
     let mut b = Builder::new(name);
     let noise = Noise { seed: 4242 };
-    let fur = Image::from_fn(256, 256, |u, v| {
+    let fur = draw(256, 256, |u, v| {
         let f = noise.fbm(u, v, 32, 3);
         let spots = Noise { seed: 17 }.value(u, v, 6);
         let s = 0.78 + 0.22 * f - if spots > 0.72 { 0.25 } else { 0.0 };
@@ -910,7 +911,7 @@ fn cereal_box() -> ObjectModel {
     let noise = Noise { seed: 777 };
     let bg1 = [0.95, 0.75, 0.1];
     let bg2 = [0.85, 0.15, 0.15];
-    let img = Image::from_fn(768, 512, |u, v| {
+    let img = draw(768, 512, |u, v| {
         let cell = (u * 3.0).floor() as u64 + 3 * (v * 2.0).floor() as u64;
         let (x, y) = ((u * 3.0).fract(), (v * 2.0).fract());
         let seed = 1000 + cell;
@@ -988,7 +989,7 @@ pub(crate) fn clutter(seed: u64, k: usize) -> ObjectModel {
     let pattern = rng.random_range(0..3);
     let cells = rng.random_range(3..9) as f64;
     let noise = Noise { seed: rng.random() };
-    let img = Image::from_fn(128, 128, |u, v| match pattern {
+    let img = draw(128, 128, |u, v| match pattern {
         0 => {
             if (((u * cells).floor() + (v * cells).floor()) as i64) % 2 == 0 {
                 c1

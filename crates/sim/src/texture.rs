@@ -2,13 +2,7 @@
 //! encoded as PNG for MuJoCo's virtual file system. Deterministic: a texture is a pure function
 //! of its parameters and seed.
 
-/// An 8-bit RGB image, rows top first.
-#[derive(Clone, Debug)]
-pub struct Image {
-    pub w: u32,
-    pub h: u32,
-    pub data: Vec<u8>,
-}
+use don_geometry::image::RgbImage;
 
 pub type Rgb = [f64; 3];
 
@@ -101,34 +95,31 @@ pub fn hsv(h: f64, s: f64, v: f64) -> Rgb {
     }
 }
 
-impl Image {
-    /// Evaluates `f(u, v)` at every pixel centre (u right, v down, both in [0, 1)).
-    pub fn from_fn(w: u32, h: u32, f: impl Fn(f64, f64) -> Rgb) -> Image {
-        let mut data = Vec::with_capacity((w * h * 3) as usize);
-        for y in 0..h {
-            for x in 0..w {
-                let c = f((x as f64 + 0.5) / w as f64, (y as f64 + 0.5) / h as f64);
-                for k in c {
-                    data.push((k.clamp(0.0, 1.0) * 255.0).round() as u8);
-                }
-            }
+/// A texture: `f(u, v)` evaluated at every pixel centre (u right, v down, both in [0, 1)),
+/// as geometry's `RgbImage` (rows top first).
+pub fn draw(w: u32, h: u32, f: impl Fn(f64, f64) -> Rgb) -> RgbImage {
+    let mut data = Vec::with_capacity((w * h) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let c = f((x as f64 + 0.5) / w as f64, (y as f64 + 0.5) / h as f64);
+            data.push(c.map(|k| (k.clamp(0.0, 1.0) * 255.0).round() as u8));
         }
-        Image { w, h, data }
     }
+    RgbImage { width: w, height: h, data }
+}
 
-    /// PNG bytes (fast compression; deterministic).
-    pub fn to_png(&self) -> Vec<u8> {
-        let mut out = Vec::new();
-        {
-            let mut enc = png::Encoder::new(&mut out, self.w, self.h);
-            enc.set_color(png::ColorType::Rgb);
-            enc.set_depth(png::BitDepth::Eight);
-            enc.set_compression(png::Compression::Fast);
-            let mut wr = enc.write_header().expect("png header");
-            wr.write_image_data(&self.data).expect("png data");
-        }
-        out
+/// A texture's PNG bytes for MuJoCo's virtual file system (fast compression; deterministic).
+pub fn png(img: &RgbImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, img.width, img.height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_compression(png::Compression::Fast);
+        let mut wr = enc.write_header().expect("png header");
+        wr.write_image_data(img.rgb_bytes()).expect("png data");
     }
+    out
 }
 
 /// Signed distance-ish glyph field: a row of pseudo-letters made of strokes in a cell, for
@@ -159,14 +150,14 @@ pub fn text_line(seed: u64, u: f64, v: f64, n: u32) -> f64 {
 }
 
 /// Wood-grain table top (collect v1's: 18 rings on 512×512).
-pub fn wood(seed: u64, base: Rgb) -> Image {
+pub fn wood(seed: u64, base: Rgb) -> RgbImage {
     wood_grain(seed, base, 18.0, 512)
 }
 
 /// Wood grain of `rings` rings across a `size`×`size` tile.
-pub fn wood_grain(seed: u64, base: Rgb, rings: f64, size: u32) -> Image {
+pub fn wood_grain(seed: u64, base: Rgb, rings: f64, size: u32) -> RgbImage {
     let n = Noise { seed };
-    Image::from_fn(size, size, |u, v| {
+    draw(size, size, |u, v| {
         let warp = n.fbm(u, v, 4, 3) * 6.0;
         let rings = ((v * rings + warp).sin() * 0.5 + 0.5).powf(3.0);
         let fine = n.fbm(u, v * 0.25, 64, 2);
@@ -176,9 +167,9 @@ pub fn wood_grain(seed: u64, base: Rgb, rings: f64, size: u32) -> Image {
 }
 
 /// Floor tiles.
-pub fn tiles(seed: u64) -> Image {
+pub fn tiles(seed: u64) -> RgbImage {
     let n = Noise { seed };
-    Image::from_fn(256, 256, |u, v| {
+    draw(256, 256, |u, v| {
         let (tu, tv) = ((u * 4.0).fract(), (v * 4.0).fract());
         let grout = tu < 0.03 || tv < 0.03;
         let cell = ((u * 4.0).floor() + 4.0 * (v * 4.0).floor()) as u64;

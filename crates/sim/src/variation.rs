@@ -31,8 +31,9 @@
 //! With `variation = "none"` nothing here is drawn: the world is collect v1's (the same wood,
 //! no edge things, [`crate::world::Lighting::sample`] from the scene seed, no camera gains).
 
-use crate::texture::{Image, Noise, Rgb, hash_str, hsv, mix, scale, text_line};
+use crate::texture::{Noise, Rgb, draw, hash_str, hsv, mix, scale, text_line};
 use crate::world::{Lighting, TABLE_HALF_Y, TABLE_X};
+use don_geometry::image::RgbImage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -227,18 +228,18 @@ impl Cover {
     }
 
     /// The cover's texture (one tile).
-    pub fn image(&self) -> Image {
+    pub fn image(&self) -> RgbImage {
         let n = Noise { seed: self.texture_seed };
         let (c, a) = (self.colour, self.accent);
         match self.family {
             CoverFamily::Wood => crate::texture::wood_grain(self.texture_seed, c, self.rings, 256),
-            CoverFamily::Laminate => Image::from_fn(256, 256, |u, v| {
+            CoverFamily::Laminate => draw(256, 256, |u, v| {
                 let s = 1.0 + 0.08 * (n.value(u, v, 128) - 0.5) + 0.06 * (n.fbm(u, v, 4, 3) - 0.5);
                 scale(c, s)
             }),
             CoverFamily::Cloth => {
                 let threads = 48.0;
-                Image::from_fn(256, 256, |u, v| {
+                draw(256, 256, |u, v| {
                     let (tu, tv) = (u * threads, v * threads);
                     // over/under of warp and weft: the thread on top is lit, the one below shaded
                     let over = ((tu.floor() + tv.floor()) as i64).rem_euclid(2) == 0;
@@ -278,7 +279,7 @@ impl Cover {
                     scale(base, shade)
                 })
             }
-            CoverFamily::Paper => Image::from_fn(256, 256, |u, v| {
+            CoverFamily::Paper => draw(256, 256, |u, v| {
                 let fibre = 1.0
                     + 0.06 * (n.fbm(u * 0.5, v, 32, 3) - 0.5)
                     + 0.03 * (n.value(u, v, 128) - 0.5);
@@ -320,7 +321,7 @@ impl Cover {
                 }
             }),
             CoverFamily::Plain => {
-                Image::from_fn(64, 64, |u, v| scale(c, 1.0 + 0.03 * (n.fbm(u, v, 8, 2) - 0.5)))
+                draw(64, 64, |u, v| scale(c, 1.0 + 0.03 * (n.fbm(u, v, 8, 2) - 0.5)))
             }
         }
     }

@@ -12,7 +12,7 @@
 
 use crate::objects::{self, BodyNode, ObjectModel};
 use crate::spec::{ObjectEntry, ScanSpec, SimError};
-use crate::texture::{self, Image, hash_str};
+use crate::texture::{self, hash_str};
 use crate::variation::{Day, Variation};
 use mujoco_rs::mujoco_c::mjtNum;
 use mujoco_rs::prelude::*;
@@ -375,13 +375,13 @@ fn world_mjcf(
         ),
     };
     let tiles = texture::tiles(12);
-    let wall = Image::from_fn(64, 64, |u, v| {
+    let wall = texture::draw(64, 64, |u, v| {
         let n = texture::Noise { seed: 13 }.fbm(u, v, 8, 3);
         [0.75 + 0.1 * n, 0.74 + 0.1 * n, 0.7 + 0.1 * n]
     });
     for (name, img) in [(cover_name, &cover), ("tiles", &tiles), ("wall", &wall)] {
         let _ = writeln!(assets, "<texture name=\"{name}\" type=\"2d\" file=\"{name}.png\"/>");
-        files.push((format!("{name}.png"), img.to_png()));
+        files.push((format!("{name}.png"), texture::png(img)));
     }
     assets.push_str(&cover_mat);
     assets.push_str(

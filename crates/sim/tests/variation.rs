@@ -19,8 +19,9 @@ fn shown(
     day: &Day,
     textures: &mut std::collections::HashMap<usize, blake3::Hash>,
 ) -> (blake3::Hash, Vec<String>, String) {
-    let cover =
-        *textures.entry(day.cover.number).or_insert_with(|| blake3::hash(&day.cover.image().data));
+    let cover = *textures
+        .entry(day.cover.number)
+        .or_insert_with(|| blake3::hash(day.cover.image().rgb_bytes()));
     let things = day
         .things
         .iter()
