@@ -174,22 +174,20 @@ impl PlotBox {
     }
 }
 
-/// A rendered figure: RGB bytes, row-major, and each panel's plot box.
+/// A rendered figure or sheet: its picture (geometry's `RgbImage`, whose interleaved bytes
+/// plotters' bitmap backend draws into) and each panel's plot box (a sheet has none).
 #[derive(Debug)]
-pub struct Image {
-    pub width: u32,
-    pub height: u32,
-    pub rgb: Vec<u8>,
+pub struct Rendered {
+    pub image: RgbImage,
     pub boxes: Vec<PlotBox>,
 }
 
-impl Image {
+impl Rendered {
     pub fn pixel(&self, x: i32, y: i32) -> Rgb {
-        let i = 3 * (y as usize * self.width as usize + x as usize);
-        [self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]]
+        self.image.get(x as u32, y as u32)
     }
     pub fn save(&self, path: &Path) -> Result<()> {
-        write_png(path, self.width, self.height, &self.rgb)
+        write_png(path, self.image.width, self.image.height, self.image.rgb_bytes())
     }
 }
 
@@ -255,7 +253,7 @@ impl Figure {
         Figure { title: String::new(), width, height, panels: vec![p] }
     }
 
-    pub fn render(&self) -> Result<Image> {
+    pub fn render(&self) -> Result<Rendered> {
         register_font();
         if self.panels.is_empty() {
             bail!("figure `{}` has no panel", self.title);
@@ -278,10 +276,11 @@ impl Figure {
             }
         }
         let (w, h) = (self.width, self.height);
-        let mut rgb = vec![255u8; (w * h * 3) as usize];
+        let mut image = RgbImage::filled(w, h, [255; 3]);
         let mut boxes = Vec::new();
         {
-            let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+            let root = BitMapBackend::with_buffer(image.data.as_flattened_mut(), (w, h))
+                .into_drawing_area();
             root.fill(&WHITE).map_err(plot_err)?;
             let body = if self.title.is_empty() {
                 root.clone()
@@ -300,7 +299,7 @@ impl Figure {
             }
             root.present().map_err(plot_err)?;
         }
-        Ok(Image { width: w, height: h, rgb, boxes })
+        Ok(Rendered { image, boxes })
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
@@ -521,7 +520,12 @@ pub struct Tile {
 
 /// A contact sheet: a title, tiles in rows of `columns` each under its caption, and a legend
 /// of coloured keys under them (what the marks drawn into the tiles mean).
-pub fn sheet(title: &str, tiles: &[Tile], columns: usize, legend: &[(Rgb, &str)]) -> Result<Image> {
+pub fn sheet(
+    title: &str,
+    tiles: &[Tile],
+    columns: usize,
+    legend: &[(Rgb, &str)],
+) -> Result<Rendered> {
     register_font();
     if tiles.is_empty() || columns == 0 {
         bail!("sheet `{title}` has no tiles");
@@ -533,7 +537,8 @@ pub fn sheet(title: &str, tiles: &[Tile], columns: usize, legend: &[(Rgb, &str)]
     let rows = tiles.len().div_ceil(columns) as u32;
     let (top, legend_h) = (40u32, 26 * legend.len().div_ceil(3).max(1) as u32 + 10);
     let (w, h) = (cell_w * columns.min(tiles.len()) as u32 + 12, top + rows * cell_h + legend_h);
-    let mut rgb = vec![255u8; (w * h * 3) as usize];
+    let mut image = RgbImage::filled(w, h, [255; 3]);
+    let rgb = image.data.as_flattened_mut();
     let origin =
         |i: usize| (12 + (i % columns) as u32 * cell_w, top + (i / columns) as u32 * cell_h + 22);
     for (i, t) in tiles.iter().enumerate() {
@@ -555,7 +560,7 @@ pub fn sheet(title: &str, tiles: &[Tile], columns: usize, legend: &[(Rgb, &str)]
         }
     }
     {
-        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        let root = BitMapBackend::with_buffer(rgb, (w, h)).into_drawing_area();
         root.draw_text(title, &(FAMILY, 22).into_font().color(&BLACK), (12, 10))
             .map_err(plot_err)?;
         let caption = (FAMILY, 14).into_font().color(&BLACK);
@@ -576,5 +581,5 @@ pub fn sheet(title: &str, tiles: &[Tile], columns: usize, legend: &[(Rgb, &str)]
         }
         root.present().map_err(plot_err)?;
     }
-    Ok(Image { width: w, height: h, rgb, boxes: Vec::new() })
+    Ok(Rendered { image, boxes: Vec::new() })
 }

@@ -2,10 +2,10 @@ use don_chart::{
     Axis, Figure, PALETTE, Panel, Series, clip_polyline, log_range, tick_label, tick_label_in,
 };
 
-fn count(img: &don_chart::Image, c: [u8; 3], keep: impl Fn(i32, i32) -> bool) -> usize {
+fn count(img: &don_chart::Rendered, c: [u8; 3], keep: impl Fn(i32, i32) -> bool) -> usize {
     let mut n = 0;
-    for y in 0..img.height as i32 {
-        for x in 0..img.width as i32 {
+    for y in 0..img.image.height as i32 {
+        for x in 0..img.image.width as i32 {
             if img.pixel(x, y) == c && keep(x, y) {
                 n += 1;
             }

@@ -8,7 +8,11 @@ use crate::Log;
 use don_geometry::survey::Survey;
 
 /// The sheet (tiles in rows of two frames: RGB, depth).
-pub fn survey_sheet(log: &Log, survey: &Survey, title: &str) -> anyhow::Result<don_chart::Image> {
+pub fn survey_sheet(
+    log: &Log,
+    survey: &Survey,
+    title: &str,
+) -> anyhow::Result<don_chart::Rendered> {
     let (lo, hi) = {
         let mut m: Vec<f64> = survey.frames.iter().filter_map(|f| f.median_m).collect();
         m.sort_by(f64::total_cmp);
