@@ -65,7 +65,7 @@ mod run {
         for (k, &index) in scenes.iter().enumerate() {
             let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
             for f in super::chosen_frames(scene.frames(), p.frames_per_scene as usize) {
-                let rgb = don_learn::RgbImage::from_pixels(scene.rgb(f)?)?;
+                let rgb = scene.rgb(f)?;
                 let d = super::super::descriptor_image(&net, &rgb)?;
                 let stem = format!("{index:06}_{f:06}");
                 std::fs::write(

@@ -93,7 +93,6 @@ mod run {
     use don_dataset::truth::SceneTruth;
     use don_eval::heldout::{EvalConfig, HeldOut};
     use don_eval::keypoints::KeypointSources;
-    use don_learn::RgbImage;
 
     /// The keypoints of the held-out scenes' objects (exact, from the object models) and the
     /// objects the model trained on (older train artifacts do not say: then neither seen nor unseen).
@@ -149,9 +148,8 @@ mod run {
                 Default::default()
             },
         };
-        let mut describe = |path: &std::path::Path| {
-            crate::stages::descriptor_image(&net, &RgbImage::from_pixels(read_rgb_png(path)?)?)
-        };
+        let mut describe =
+            |path: &std::path::Path| crate::stages::descriptor_image(&net, &read_rgb_png(path)?);
         let progress = ctx.progress();
         let out = ctx.out_dir().to_path_buf();
         don_eval::heldout::run(

@@ -153,9 +153,9 @@ pub mod run {
     use don::kind::{StageCtx, derive_seed};
     use don_dataset::scene::{Scene, names, read_rgb_png};
     use don_dataset::truth::SceneTruth;
+    use don_geometry::image::RgbImage;
     use don_grasp::sheet::Marks;
     use don_grasp::trials::{TrialSetup, reference_pixel, run_trials, write_outputs};
-    use don_learn::RgbImage;
 
     pub fn run(p: GraspParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         let (net, _) = crate::stages::open_model(ctx.input("train")?, p.torch_threads)?;
@@ -188,7 +188,7 @@ pub mod run {
             names::scene_dir(index),
             names::rgb(frame)
         ))?)?;
-        let ref_desc = descriptor_image(&net, &RgbImage::from_pixels(png.clone())?)?;
+        let ref_desc = descriptor_image(&net, &png)?;
         let (sx, sy) = (
             ref_desc.width as f64 / scene.camera.width as f64,
             ref_desc.height as f64 / scene.camera.height as f64,
@@ -210,7 +210,7 @@ pub mod run {
         let specs = trial_specs(&p, scene.camera.width, scene.camera.height, ctx.pipeline_seed());
         let setup = trial_setup(&p, &reference, ctx.seed(), Some((sheets, reference_tile)));
         let mut describe = |data: &[u8], w: u32, h: u32| {
-            descriptor_image(&net, &RgbImage::new(w as usize, h as usize, data.to_vec())?)
+            descriptor_image(&net, &RgbImage::from_rgb_bytes(w, h, data)?)
         };
         let progress = ctx.progress().clone();
         let rows = run_trials(&specs, &setup, &mut describe, &mut |done, total| {

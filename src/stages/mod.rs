@@ -79,7 +79,7 @@ pub fn open_model(
 #[cfg(don_worker)]
 pub fn descriptor_image(
     net: &don_learn::DenseObjectNet,
-    rgb: &don_learn::RgbImage,
+    rgb: &don_geometry::image::RgbImage,
 ) -> anyhow::Result<don_eval::metrics::Descriptors> {
     let d = don_learn::train::descriptors(net, rgb); // [D, H, W]
     let (dim, h, w) = (d.size()[0] as usize, d.size()[1] as u32, d.size()[2] as u32);

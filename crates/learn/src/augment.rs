@@ -32,10 +32,10 @@
 //! `variation`), while a within-scene pair shares both, so without it
 //! nothing in the loss asks a descriptor to ignore them.
 
+use don_geometry::image::{Image, RgbImage};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::image::{Mask, RgbImage};
 use crate::loss::PixelPairs;
 use crate::pairs::PairSample;
 
@@ -97,13 +97,13 @@ fn random_rgb<R: Rng>(rng: &mut R) -> [f64; 3] {
 }
 
 /// Replaces the pixels where `mask` is false by a random background.
-pub fn domain_randomize_background<R: Rng>(image: &mut RgbImage, mask: &Mask, rng: &mut R) {
+pub fn domain_randomize_background<R: Rng>(image: &mut RgbImage, mask: &Image<bool>, rng: &mut R) {
     assert_eq!(
         (image.width, image.height),
         (mask.width, mask.height),
         "image and mask sizes differ"
     );
-    let (w, h) = (image.width, image.height);
+    let (w, h) = (image.width as usize, image.height as usize);
     let c1 = random_rgb(rng);
     let gradient = if rng.random::<f64>() < 0.5 {
         None
@@ -127,14 +127,14 @@ pub fn domain_randomize_background<R: Rng>(image: &mut RgbImage, mask: &Mask, rn
                     [0, 1, 2].map(|c| (c2[c] * p + c1[c] * (1.0 - p)).floor())
                 }
             };
-            let i = 3 * (v * w + u);
+            let pixel = &mut image.data[v * w + u];
             for (c, &b) in base.iter().enumerate() {
                 let mut x = b;
                 if noise {
                     x +=
                         (rng.random::<f64>() * 50.0).floor() - (rng.random::<f64>() * 50.0).floor();
                 }
-                image.data[i + c] = x.clamp(0.0, 255.0) as u8;
+                pixel[c] = x.clamp(0.0, 255.0) as u8;
             }
         }
     }
@@ -148,22 +148,16 @@ pub fn photometric_gains<R: Rng>(max_ev: f64, rng: &mut R) -> [f64; 3] {
 
 /// Multiplies every value of channel `c` by `gains[c]`, rounded and clamped to `[0, 255]`.
 pub fn apply_gains(image: &mut RgbImage, gains: [f64; 3]) {
-    for (i, x) in image.data.iter_mut().enumerate() {
+    for (i, x) in image.data.as_flattened_mut().iter_mut().enumerate() {
         *x = (*x as f64 * gains[i % 3]).round().clamp(0.0, 255.0) as u8;
     }
 }
 
 pub fn rotate_image_180(image: &mut RgbImage) {
-    let n = image.width * image.height;
-    for i in 0..n / 2 {
-        let j = n - 1 - i;
-        for c in 0..3 {
-            image.data.swap(3 * i + c, 3 * j + c);
-        }
-    }
+    image.data.reverse();
 }
 
-pub fn rotate_mask_180(mask: &mut Mask) {
+pub fn rotate_mask_180(mask: &mut Image<bool>) {
     mask.data.reverse();
 }
 
@@ -191,7 +185,7 @@ pub fn rotate_pair_side_180(sample: &mut PairSample, side_a: bool) {
     } else {
         (&mut sample.image_b, &mut sample.mask_b)
     };
-    let n = (image.width * image.height) as i64;
+    let n = image.len() as i64;
     rotate_image_180(image);
     if let Some(m) = mask {
         rotate_mask_180(m);
@@ -252,7 +246,7 @@ pub fn rotate_pair_side(sample: &mut PairSample, side_a: bool, angle: f64) {
     } else {
         (&mut sample.image_b, &mut sample.mask_b)
     };
-    let (w, h) = (image.width, image.height);
+    let (w, h) = (image.width as usize, image.height as usize);
     let sources = rotation_sources(w, h, angle);
     let mut moved_to = vec![None; w * h];
     for (d, s) in sources.iter().enumerate() {
@@ -262,10 +256,10 @@ pub fn rotate_pair_side(sample: &mut PairSample, side_a: bool, angle: f64) {
             moved_to[s] = Some(d);
         }
     }
-    let mut data = vec![0u8; 3 * w * h];
+    let mut data = vec![[0u8; 3]; w * h];
     for (d, s) in sources.iter().enumerate() {
         if let Some(s) = *s {
-            data[3 * d..3 * d + 3].copy_from_slice(&image.data[3 * s..3 * s + 3]);
+            data[d] = image.data[s];
         }
     }
     image.data = data;
@@ -332,14 +326,20 @@ mod tests {
 
     fn test_image(w: usize, h: usize, seed: u64) -> RgbImage {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        RgbImage::new(w, h, (0..w * h * 3).map(|_| rng.random::<u8>()).collect()).unwrap()
+        let bytes: Vec<u8> = (0..w * h * 3).map(|_| rng.random::<u8>()).collect();
+        RgbImage::from_rgb_bytes(w as u32, h as u32, &bytes).unwrap()
     }
 
-    fn disc_mask(w: usize, h: usize) -> Mask {
+    /// Pixel `(u, v)` of `im`.
+    fn px_at(im: &RgbImage, u: usize, v: usize) -> [u8; 3] {
+        im.get(u as u32, v as u32)
+    }
+
+    fn disc_mask(w: usize, h: usize) -> Image<bool> {
         let (cx, cy, r) = (w as f64 / 2.0, h as f64 / 2.0, h as f64 / 4.0);
-        Mask::new(
-            w,
-            h,
+        Image::from_vec(
+            w as u32,
+            h as u32,
             (0..w * h).map(|i| ((i % w) as f64 - cx).hypot((i / w) as f64 - cy) < r).collect(),
         )
         .unwrap()
@@ -354,7 +354,7 @@ mod tests {
         for v in 0..h {
             for u in 0..w {
                 let (ru, rv) = rotate_uv_180(u, v, w, h);
-                assert_eq!(orig.pixel(u, v), rot.pixel(ru, rv));
+                assert_eq!(px_at(&orig, u, v), px_at(&rot, ru, rv));
                 let i = (v * w + u) as i64;
                 assert_eq!(rotate_index_180(i, (w * h) as i64), (rv * w + ru) as i64);
             }
@@ -384,7 +384,7 @@ mod tests {
         };
         rotate_pair_side_180(&mut s, false);
         assert_eq!(s.image_a, ia);
-        let px = |im: &RgbImage, i: i64| im.pixel(i as usize % w, i as usize / w);
+        let px = |im: &RgbImage, i: i64| px_at(im, i as usize % w, i as usize / w);
         for set in [&s.correspondences.matches, &s.correspondences.blind_non_matches] {
             for k in 0..pairs.len() {
                 assert_eq!(set.a[k], pairs.a[k]);
@@ -398,17 +398,16 @@ mod tests {
     /// An image whose pixel i holds i in its 24 bits: the pixel's identity
     /// (which surface point it shows) can be read back after any warp.
     fn identity_image(w: usize, h: usize, offset: u32) -> RgbImage {
-        RgbImage::new(
-            w,
-            h,
-            (0..(w * h) as u32).flat_map(|i| (i + offset).to_le_bytes()[..3].to_vec()).collect(),
-        )
-        .unwrap()
+        let pixels = (0..(w * h) as u32).map(|i| {
+            let [r, g, b, _] = (i + offset).to_le_bytes();
+            [r, g, b]
+        });
+        Image::from_vec(w as u32, h as u32, pixels.collect()).unwrap()
     }
 
     fn identity_at(im: &RgbImage, i: i64) -> u32 {
-        let p = im.pixel(i as usize % im.width, i as usize / im.width);
-        u32::from_le_bytes([p[0], p[1], p[2], 0])
+        let [r, g, b] = im.data[i as usize];
+        u32::from_le_bytes([r, g, b, 0])
     }
 
     /// Identity images over a disc mask: matches from every `step`-th disc
@@ -520,13 +519,13 @@ mod tests {
             assert_eq!(a, b, "same seed, same result");
             for i in 0..w * h {
                 if mask.data[i] {
-                    assert_eq!(a.data[3 * i..3 * i + 3], orig.data[3 * i..3 * i + 3]);
-                } else if a.data[3 * i..3 * i + 3] != orig.data[3 * i..3 * i + 3] {
+                    assert_eq!(a.data[i], orig.data[i]);
+                } else if a.data[i] != orig.data[i] {
                     changed += 1;
                 }
             }
         }
-        let off = (w * h - mask.count()) * 20;
+        let off = mask.data.iter().filter(|&&m| !m).count() * 20;
         assert!(changed as f64 > 0.95 * off as f64, "{changed} of {off} background pixels changed");
     }
 
@@ -536,17 +535,16 @@ mod tests {
         // gradient (neighbours differ by little), and noise (neighbours of a
         // solid colour differing by up to ±49 per channel).
         let (w, h) = (16, 16);
-        let mask = Mask::new(w, h, vec![false; w * h]).unwrap();
+        let mask = Image::filled(w as u32, h as u32, false);
         let (mut solid, mut gradient, mut noisy) = (0, 0, 0);
         for seed in 0..64 {
-            let mut im = RgbImage::filled(w, h, [0, 0, 0]);
+            let mut im = RgbImage::filled(w as u32, h as u32, [0, 0, 0]);
             domain_randomize_background(&mut im, &mask, &mut ChaCha8Rng::seed_from_u64(seed));
-            let distinct: std::collections::BTreeSet<[u8; 3]> =
-                (0..w * h).map(|i| im.pixel(i % w, i / w)).collect();
+            let distinct: std::collections::BTreeSet<[u8; 3]> = im.data.iter().copied().collect();
             let max_step = (0..h)
                 .flat_map(|v| (1..w).map(move |u| (u, v)))
                 .map(|(u, v)| {
-                    let (p, q) = (im.pixel(u, v), im.pixel(u - 1, v));
+                    let (p, q) = (px_at(&im, u, v), px_at(&im, u - 1, v));
                     (0..3).map(|c| (p[c] as i32 - q[c] as i32).abs()).max().unwrap()
                 })
                 .max()
@@ -566,9 +564,9 @@ mod tests {
     #[test]
     fn photometric_jitter_scales_each_channel_within_its_bounds_and_off_draws_nothing() {
         // Hand-computed: 100 · 2^1 = 200, 100 · 2^−1 = 50, 200 · 2 clamps to 255.
-        let mut im = RgbImage::new(2, 1, vec![100, 100, 200, 100, 100, 100]).unwrap();
+        let mut im = RgbImage::from_vec(2, 1, vec![[100, 100, 200], [100, 100, 100]]).unwrap();
         apply_gains(&mut im, [2.0, 0.5, 2.0]);
-        assert_eq!(im.data, vec![200, 50, 255, 200, 50, 200]);
+        assert_eq!(im.data, vec![[200, 50, 255], [200, 50, 200]]);
 
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let j = 0.6;
@@ -669,7 +667,7 @@ mod tests {
             for (d, src) in outside.iter().enumerate() {
                 if src.is_none() {
                     assert!(!mb.data[d]);
-                    assert_eq!(s.image_b.data[3 * d..3 * d + 3], [0, 0, 0]);
+                    assert_eq!(s.image_b.data[d], [0, 0, 0]);
                 }
             }
         }

@@ -10,16 +10,16 @@ use anyhow::{Context, Result, bail};
 use don_chart::{Axis, Figure, Legend, PALETTE, Panel, Series};
 use tch::{Kind, Tensor};
 
-use crate::image::{Mask, RgbImage};
+use don_geometry::image::{Image, RgbImage};
 
 /// `desc`: `[3, H, W]`. Per-channel min–max normalisation over the image, or
 /// over the pixels of `mask` when one is given (then off-mask pixels are 0).
-pub fn descriptor_rgb(desc: &Tensor, mask: Option<&Mask>) -> Result<RgbImage> {
+pub fn descriptor_rgb(desc: &Tensor, mask: Option<&Image<bool>>) -> Result<RgbImage> {
     let s = desc.size();
     if s.len() != 3 || s[0] != 3 {
         bail!("descriptor_rgb needs a [3, H, W] descriptor image, got {s:?}");
     }
-    let (h, w) = (s[1] as usize, s[2] as usize);
+    let (h, w) = (s[1] as u32, s[2] as u32);
     if let Some(m) = mask
         && (m.width, m.height) != (w, h)
     {
@@ -28,9 +28,9 @@ pub fn descriptor_rgb(desc: &Tensor, mask: Option<&Mask>) -> Result<RgbImage> {
     let flat =
         desc.detach().to_device(tch::Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]);
     let values: Vec<f32> = Vec::<f32>::try_from(&flat).context("copying descriptors")?;
-    let n = w * h;
+    let n = w as usize * h as usize;
     let use_px = |i: usize| mask.is_none_or(|m| m.data[i]);
-    let mut out = vec![0u8; n * 3];
+    let mut out = vec![[0u8; 3]; n];
     for c in 0..3 {
         let ch = &values[c * n..(c + 1) * n];
         let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
@@ -43,16 +43,16 @@ pub fn descriptor_rgb(desc: &Tensor, mask: Option<&Mask>) -> Result<RgbImage> {
         let span = if hi > lo { hi - lo } else { 1.0 };
         for (i, &x) in ch.iter().enumerate() {
             if use_px(i) {
-                out[3 * i + c] = (((x - lo) / span) * 255.0).round().clamp(0.0, 255.0) as u8;
+                out[i][c] = (((x - lo) / span) * 255.0).round().clamp(0.0, 255.0) as u8;
             }
         }
     }
-    RgbImage::new(w, h, out)
+    Ok(Image::from_vec(w, h, out)?)
 }
 
 /// Writes an 8-bit RGB PNG.
 pub fn write_png(path: &Path, image: &RgbImage) -> Result<()> {
-    don_chart::write_png(path, image.width as u32, image.height as u32, &image.data)
+    don_chart::write_png(path, image.width, image.height, image.data.as_flattened())
 }
 
 /// Centered moving average over `window` values (non-finite values skipped).
@@ -116,11 +116,11 @@ mod tests {
         let d =
             Tensor::from_slice(&[0f32, 1.0, 2.0, 5.0, 5.0, 5.0, -1.0, 0.0, 3.0]).view([3, 1, 3]);
         let im = descriptor_rgb(&d, None).unwrap();
-        assert_eq!(im.data, vec![0, 0, 0, 128, 0, 64, 255, 0, 255]);
-        let mask = Mask::new(3, 1, vec![false, true, true]).unwrap();
+        assert_eq!(im.data, vec![[0, 0, 0], [128, 0, 64], [255, 0, 255]]);
+        let mask = Image::from_vec(3, 1, vec![false, true, true]).unwrap();
         let im = descriptor_rgb(&d, Some(&mask)).unwrap();
         // Over pixels 1, 2 only: ch0 [1, 2] → 0, 255; ch2 [0, 3] → 0, 255.
-        assert_eq!(im.data, vec![0, 0, 0, 0, 0, 0, 255, 0, 255]);
+        assert_eq!(im.data, vec![[0, 0, 0], [0, 0, 0], [255, 0, 255]]);
         assert!(
             descriptor_rgb(&Tensor::zeros([2, 1, 3], (Kind::Float, Device::Cpu)), None).is_err()
         );

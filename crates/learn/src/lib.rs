@@ -27,6 +27,8 @@
 //!   checkpointed), step decay, checkpoints and exact resume.
 //! * [`outputs`]: what the train stage writes of a finished run.
 //! * [`descriptor_image`]: descriptor images and loss curves as PNG.
+//! * [`image`]: geometry's RGB image (`don_geometry::image::RgbImage`, the one image type;
+//!   masks are its `Image<bool>`) as the network's input tensor.
 //! * [`synthetic`]: shifted-texture pairs with known matches (tests, bench).
 //!
 //! # Invariants
@@ -74,7 +76,6 @@ pub mod pool_sampler;
 pub mod synthetic;
 pub mod train;
 
-pub use image::{Mask, RgbImage};
 pub use loss::{Comparison, Correspondences, LossConfig, LossParts, PixelPairs, contrastive_loss};
 pub use network::{
     Backbone, DenseObjectNet, Flops, NetworkConfig, Precision, PretrainedReport, count_flops,

@@ -4,9 +4,9 @@
 //! [`crate::synthetic::ShiftedTextureSampler`]).
 
 use anyhow::Result;
+use don_geometry::image::{Image, RgbImage};
 use rand_chacha::ChaCha8Rng;
 
-use crate::image::{Mask, RgbImage};
 use crate::loss::{Comparison, Correspondences};
 
 /// One training pair as a sampler hands it over.
@@ -16,8 +16,8 @@ pub struct PairSample {
     pub image_b: RgbImage,
     /// Object masks, needed for background domain randomisation; `None`
     /// leaves that image's background as it is.
-    pub mask_a: Option<Mask>,
-    pub mask_b: Option<Mask>,
+    pub mask_a: Option<Image<bool>>,
+    pub mask_b: Option<Image<bool>>,
     /// Flat pixel indices into `image_a` / `image_b`.
     pub correspondences: Correspondences,
 }

@@ -15,11 +15,10 @@ use don_dataset::layering::{layer_masks, paste};
 use don_dataset::pools::{Pools, match_file, read_matches, read_pools};
 use don_dataset::rng::SplitMix64;
 use don_dataset::scene::{Scene, names, read_mask, read_rgb_png};
-use don_geometry::image::{Image, MaskImage};
+use don_geometry::image::{Image, MaskImage, RgbImage};
 use rand::RngCore;
 use rand_chacha::ChaCha8Rng;
 
-use crate::image::{Mask, RgbImage};
 use crate::loss::{Comparison, Correspondences, PixelPairs};
 use crate::pairs::{PairSample, PairSampler};
 
@@ -64,13 +63,13 @@ impl PoolSampler {
     }
     /// Frame `frame` of scene `scene` of the scans.
     pub fn rgb(&self, scene: u64, frame: usize) -> Result<RgbImage> {
-        RgbImage::from_pixels(self.scan_rgb(scene, frame)?)
+        self.scan_rgb(scene, frame)
     }
     /// The object mask of frame `frame` of scene `scene` (any object id).
-    pub fn mask(&self, scene: u64, frame: usize) -> Result<Mask> {
-        learn_mask(&self.scan_mask(scene, frame)?)
+    pub fn mask(&self, scene: u64, frame: usize) -> Result<Image<bool>> {
+        Ok(object_mask(&self.scan_mask(scene, frame)?))
     }
-    fn scan_rgb(&self, scene: u64, frame: usize) -> Result<Image<[u8; 3]>> {
+    fn scan_rgb(&self, scene: u64, frame: usize) -> Result<RgbImage> {
         read_rgb_png(&self.scans.join(names::scene_dir(scene)).join(names::rgb(frame)))
     }
     fn scan_mask(&self, scene: u64, frame: usize) -> Result<MaskImage> {
@@ -78,8 +77,9 @@ impl PoolSampler {
     }
 }
 
-fn learn_mask(m: &MaskImage) -> Result<Mask> {
-    Mask::new(m.width as usize, m.height as usize, m.data.iter().map(|&x| x > 0).collect())
+/// Where any object is.
+fn object_mask(m: &MaskImage) -> Image<bool> {
+    m.map(|x| x > 0)
 }
 
 fn pixel_pairs(a: Vec<u32>, b: Vec<u32>) -> PixelPairs {
@@ -191,10 +191,10 @@ impl PairSampler for PoolSampler {
             corr.blind_non_matches = pixel_pairs(a, b);
         }
         Ok(PairSample {
-            image_a: RgbImage::from_pixels(ia)?,
-            image_b: RgbImage::from_pixels(ib)?,
-            mask_a: Some(learn_mask(&ma)?),
-            mask_b: Some(learn_mask(&mb)?),
+            image_a: ia,
+            image_b: ib,
+            mask_a: Some(object_mask(&ma)),
+            mask_b: Some(object_mask(&mb)),
             correspondences: corr,
         })
     }

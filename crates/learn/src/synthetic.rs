@@ -6,16 +6,16 @@
 //! pipeline's `sample` stage.
 
 use anyhow::{Result, bail};
+use don_geometry::image::{Image, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::image::{Mask, RgbImage};
 use crate::loss::{Comparison, Correspondences, PixelPairs};
 use crate::pairs::{PairSample, PairSampler};
 
 struct Texture {
     w: usize,
-    rgb: Vec<u8>,
+    rgb: Vec<[u8; 3]>,
     mask: Vec<bool>,
 }
 
@@ -26,7 +26,7 @@ impl Texture {
         let (gw, gh) = (w / cell + 2, h / cell + 2);
         let grid: Vec<[f64; 3]> =
             (0..gw * gh).map(|_| [0; 3].map(|_| rng.random::<f64>() * 255.0)).collect();
-        let mut rgb = Vec::with_capacity(w * h * 3);
+        let mut rgb = Vec::with_capacity(w * h);
         let mut mask = Vec::with_capacity(w * h);
         for y in 0..h {
             for x in 0..w {
@@ -34,11 +34,11 @@ impl Texture {
                 let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
                 let (tx, ty) = (fx - ix as f64, fy - iy as f64);
                 let g = |i: usize, j: usize| grid[j * gw + i];
-                for c in 0..3 {
+                rgb.push([0, 1, 2].map(|c| {
                     let top = g(ix, iy)[c] * (1.0 - tx) + g(ix + 1, iy)[c] * tx;
                     let bot = g(ix, iy + 1)[c] * (1.0 - tx) + g(ix + 1, iy + 1)[c] * tx;
-                    rgb.push((top * (1.0 - ty) + bot * ty).round() as u8);
-                }
+                    (top * (1.0 - ty) + bot * ty).round() as u8
+                }));
                 let (ex, ey) = (
                     (x as f64 - w as f64 / 2.0) / (w as f64 / 3.0),
                     (y as f64 - h as f64 / 2.0) / (h as f64 / 3.0),
@@ -49,15 +49,16 @@ impl Texture {
         Texture { w, rgb, mask }
     }
 
-    fn crop(&self, ox: usize, oy: usize, w: usize, h: usize) -> (RgbImage, Mask) {
-        let mut rgb = Vec::with_capacity(w * h * 3);
+    fn crop(&self, ox: usize, oy: usize, w: usize, h: usize) -> (RgbImage, Image<bool>) {
+        let mut rgb = Vec::with_capacity(w * h);
         let mut mask = Vec::with_capacity(w * h);
         for y in 0..h {
             let row = (oy + y) * self.w + ox;
-            rgb.extend_from_slice(&self.rgb[3 * row..3 * (row + w)]);
+            rgb.extend_from_slice(&self.rgb[row..row + w]);
             mask.extend_from_slice(&self.mask[row..row + w]);
         }
-        (RgbImage { width: w, height: h, data: rgb }, Mask { width: w, height: h, data: mask })
+        let (w, h) = (w as u32, h as u32);
+        (Image { width: w, height: h, data: rgb }, Image { width: w, height: h, data: mask })
     }
 }
 
@@ -73,7 +74,7 @@ pub struct ShiftedTextureSampler {
     exclusion_radius: f64,
 }
 
-fn on_off(mask: &Mask) -> (Vec<i64>, Vec<i64>) {
+fn on_off(mask: &Image<bool>) -> (Vec<i64>, Vec<i64>) {
     let (mut on, mut off) = (Vec::new(), Vec::new());
     for (i, &m) in mask.data.iter().enumerate() {
         if m { on.push(i as i64) } else { off.push(i as i64) }
@@ -206,7 +207,7 @@ mod tests {
         assert!(c.matches.len() > 50);
         assert_eq!(c.masked_non_matches.len(), 2 * c.matches.len());
         assert_eq!(c.background_non_matches.len(), 2 * c.matches.len());
-        let px = |im: &RgbImage, i: i64| im.pixel(i as usize % 40, i as usize / 40);
+        let px = |im: &RgbImage, i: i64| im.data[i as usize];
         for (&a, &b) in c.matches.a.iter().zip(&c.matches.b) {
             assert_eq!(px(&p.image_a, a), px(&p.image_b, b));
             assert!(

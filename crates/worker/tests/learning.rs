@@ -12,7 +12,8 @@
 use don::engine::{Graph, LocalProcess, Reporter, RunOptions};
 use don_dataset::scene::{Scene, names, read_rgb_png};
 use don_dataset::truth::{SceneTruth, exact_match};
-use don_learn::{DenseObjectNet, RgbImage, TrainConfig};
+use don_geometry::image::RgbImage;
+use don_learn::{DenseObjectNet, TrainConfig};
 use std::sync::atomic::AtomicBool;
 use tch::Tensor;
 
@@ -66,7 +67,7 @@ preview_frames = 0
 "#;
 
 fn rgb(scene: &Scene, frame: usize) -> RgbImage {
-    RgbImage::from_pixels(read_rgb_png(&scene.path(&names::rgb(frame))).unwrap()).unwrap()
+    read_rgb_png(&scene.path(&names::rgb(frame))).unwrap()
 }
 
 /// Median over true matches (a, b) of the fraction of B's object pixels

@@ -35,13 +35,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use don_geometry::image::RgbImage;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::augment::augment_pair;
-use crate::image::RgbImage;
+use crate::image::to_tensor;
 use crate::loss::{Comparison, contrastive_loss};
 use crate::network::{DenseObjectNet, PretrainedReport};
 use crate::pairs::{PairSample, PairSampler};
@@ -247,7 +248,7 @@ impl Trainer {
         let lr = self.cfg.optimizer.learning_rate_at(step);
         let images: Vec<Tensor> = samples
             .iter()
-            .flat_map(|s| [s.image_a.to_tensor(self.device), s.image_b.to_tensor(self.device)])
+            .flat_map(|s| [to_tensor(&s.image_a, self.device), to_tensor(&s.image_b, self.device)])
             .collect();
         self.sync();
         let t1 = Instant::now();
@@ -415,7 +416,7 @@ fn mean_distance(fa: &Tensor, fb: &Tensor, a: &[i64], b: &[i64]) -> (f64, usize)
 
 /// Descriptor images `[D, H, W]` of one image, evaluation mode, no graph.
 pub fn descriptors(net: &DenseObjectNet, image: &RgbImage) -> Tensor {
-    tch::no_grad(|| net.forward_t(&image.to_tensor(net.device()).unsqueeze(0), false).get(0))
+    tch::no_grad(|| net.forward_t(&to_tensor(image, net.device()).unsqueeze(0), false).get(0))
 }
 
 pub fn pair_distances(net: &DenseObjectNet, sample: &PairSample) -> PairDistances {
@@ -608,7 +609,7 @@ mod tests {
         tch::manual_seed(cfg.seed as i64);
         let reference = DenseObjectNet::new(&cfg.network, Device::Cpu).unwrap();
         let images = Tensor::stack(
-            &[pair.image_a.to_tensor(Device::Cpu), pair.image_b.to_tensor(Device::Cpu)],
+            &[to_tensor(&pair.image_a, Device::Cpu), to_tensor(&pair.image_b, Device::Cpu)],
             0,
         );
         let out = reference.forward_t(&images, true);
