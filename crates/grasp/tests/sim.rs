@@ -324,15 +324,7 @@ fn the_robot_moves_the_block_between_scenes() {
 /// views.
 #[test]
 fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
-    let spec = |i: u64| ScanSpec {
-        objects: vec![Object::Mug0],
-        width: 320,
-        height: 240,
-        seed: i * 7919,
-        scene_index: i,
-        variation_split: don_sim::Split::of_scene(i),
-        ..Default::default()
-    };
+    let spec = |i: u64| ScanSpec::probe(&[Object::Mug0], i);
     let facing = |s: &ScanSpec| {
         let t = TrialWorld::new(s).unwrap();
         let pose = t.world.link_poses()[0];
@@ -371,15 +363,7 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
 #[test]
 fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
     let i = 5014;
-    let spec = ScanSpec {
-        objects: vec![Object::Caterpillar],
-        width: 320,
-        height: 240,
-        seed: i * 7919,
-        scene_index: i,
-        variation_split: don_sim::Split::of_scene(i),
-        ..Default::default()
-    };
+    let spec = ScanSpec::probe(&[Object::Caterpillar], i);
     let mut trial = TrialWorld::new(&spec).unwrap();
     let tail = Point3::from(trial.world.keypoint_in_world(0, Keypoint::Tail).unwrap().0);
     // the tail's pixel where a reading within 1 cm of its depth lies within 2 px of it
@@ -421,15 +405,7 @@ fn views_aimed_at_a_point_beyond_the_preset_views_see_it() {
 }
 
 fn scene(object: Object, i: u64) -> ScanSpec {
-    ScanSpec {
-        objects: vec![object],
-        width: 320,
-        height: 240,
-        seed: i * 7919,
-        scene_index: i,
-        variation_split: don_sim::Split::of_scene(i),
-        ..Default::default()
-    }
+    ScanSpec::probe(&[object], i)
 }
 
 /// The caterpillar's right ear (its antenna's ball), handed to the planner as the oracle's

@@ -19,15 +19,7 @@ fn main() -> anyhow::Result<()> {
     let kp: don_vocab::Keypoint =
         args.get(5).map_or(Ok(don_vocab::Keypoint::Heel), |s| s.parse())?;
     for i in first..first + n {
-        let spec = don_sim::ScanSpec {
-            objects: vec![object],
-            width: 320,
-            height: 240,
-            seed: i * 7919,
-            scene_index: i,
-            variation_split: don_sim::Split::of_scene(i),
-            ..Default::default()
-        };
+        let spec = don_sim::ScanSpec::probe(&[object], i);
         let mut trial = TrialWorld::new(&spec)?;
         let (p, nrm, _) = trial.world.keypoint_in_world(0, kp).unwrap();
         let pose = trial.world.link_poses()[0];

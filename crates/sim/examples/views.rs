@@ -17,15 +17,7 @@ fn main() -> anyhow::Result<()> {
         .unwrap_or(d.azimuths_deg);
     let preset = ViewPreset { azimuths_deg, elevation_deg: arg(5, d.elevation_deg) };
     for i in first..first + n {
-        let spec = don_sim::ScanSpec {
-            objects: vec![object],
-            width: 320,
-            height: 240,
-            seed: i * 7919,
-            scene_index: i,
-            variation_split: don_sim::Split::of_scene(i),
-            ..Default::default()
-        };
+        let spec = don_sim::ScanSpec::probe(&[object], i);
         let mut trial = TrialWorld::new(&spec)?;
         let pose = trial.world.link_poses()[0];
         println!(

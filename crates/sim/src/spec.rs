@@ -128,6 +128,21 @@ impl ScanSpec {
         ScanSpec { objects: objects.to_vec(), ..Default::default() }
     }
 
+    /// Scene `scene_index` of `objects` at 320×240, seeded by its index alone (the day of
+    /// its split): the scenes the hand and the views are probed in outside a pipeline (the
+    /// examples, the grasp tests), which a grasp stage's scenes (seeded from the pipeline)
+    /// are not.
+    pub fn probe(objects: &[Object], scene_index: u64) -> Self {
+        ScanSpec {
+            width: 320,
+            height: 240,
+            seed: scene_index * 7919,
+            scene_index,
+            variation_split: Split::of_scene(scene_index),
+            ..ScanSpec::new(objects)
+        }
+    }
+
     /// Waypoint count the planner will try.
     pub fn waypoint_count(&self) -> usize {
         if self.waypoints > 0 { self.waypoints } else { (self.frames / 10).clamp(12, 40) }
