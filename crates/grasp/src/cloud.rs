@@ -1,8 +1,40 @@
 //! The views' depth fused into a point cloud with normals.
 
-use crate::locate::DepthView;
+use don_geometry::camera::{Intrinsics, Pose};
 use nalgebra::{Matrix3, Point3, Vector3};
 use std::collections::HashMap;
+
+/// One depth view as the robot recorded it.
+#[derive(Clone, Debug)]
+pub struct DepthView {
+    pub k: Intrinsics,
+    /// Camera-to-world (OpenCV axes), from forward kinematics and the calibrated extrinsic.
+    pub camera_to_world: Pose,
+    /// Depth in metres, rows top first; 0 = no reading.
+    pub depth_m: Vec<f32>,
+}
+
+impl DepthView {
+    /// The smallest valid depth in the (2r+1)² window about (u, v), None when all are missing.
+    pub fn min_depth_near(&self, u: u32, v: u32, r: u32) -> Option<f32> {
+        let (w, h) = (self.k.width, self.k.height);
+        let mut best: Option<f32> = None;
+        for y in v.saturating_sub(r)..=(v + r).min(h - 1) {
+            for x in u.saturating_sub(r)..=(u + r).min(w - 1) {
+                let d = self.depth_m[(y * w + x) as usize];
+                if d > 0.0 && best.is_none_or(|b| d < b) {
+                    best = Some(d);
+                }
+            }
+        }
+        best
+    }
+
+    /// The world point seen at pixel (u, v) at depth `z`.
+    pub fn world_point(&self, u: f64, v: f64, z: f64) -> Point3<f64> {
+        self.camera_to_world * self.k.backproject(u, v, z)
+    }
+}
 
 /// Points (voxel centroids) with unit normals facing the cameras that saw them.
 #[derive(Clone, Debug, Default)]

@@ -33,8 +33,6 @@ pub mod rearrange;
 pub mod sheet;
 pub mod trials;
 
-pub use cloud::{PointCloud, fuse};
-pub use locate::{
-    DepthView, Located, ViewMatch, best_match, locate, locate_across_views, locate_by,
-};
+pub use cloud::{DepthView, PointCloud, fuse};
+pub use locate::{Located, ViewMatch, best_match, locate, locate_across_views, locate_by};
 pub use plan::{Grasp, Gripper, PlanParams, plan_grasp};

@@ -1,43 +1,11 @@
 //! Finding the target in new views: best descriptor match per view, back-projection.
 
-use crate::cloud::PointCloud;
+use crate::cloud::{DepthView, PointCloud};
 use don_eval::metrics::Descriptors;
-use don_geometry::camera::{Intrinsics, Pose};
+use don_geometry::camera::Pose;
 use don_vocab::MatchFusion;
 use nalgebra::Point3;
 use serde::Serialize;
-
-/// One depth view as the robot recorded it.
-#[derive(Clone, Debug)]
-pub struct DepthView {
-    pub k: Intrinsics,
-    /// Camera-to-world (OpenCV axes), from forward kinematics and the calibrated extrinsic.
-    pub camera_to_world: Pose,
-    /// Depth in metres, rows top first; 0 = no reading.
-    pub depth_m: Vec<f32>,
-}
-
-impl DepthView {
-    /// The smallest valid depth in the (2r+1)² window about (u, v), None when all are missing.
-    pub fn min_depth_near(&self, u: u32, v: u32, r: u32) -> Option<f32> {
-        let (w, h) = (self.k.width, self.k.height);
-        let mut best: Option<f32> = None;
-        for y in v.saturating_sub(r)..=(v + r).min(h - 1) {
-            for x in u.saturating_sub(r)..=(u + r).min(w - 1) {
-                let d = self.depth_m[(y * w + x) as usize];
-                if d > 0.0 && best.is_none_or(|b| d < b) {
-                    best = Some(d);
-                }
-            }
-        }
-        best
-    }
-
-    /// The world point seen at pixel (u, v) at depth `z`.
-    pub fn world_point(&self, u: f64, v: f64, z: f64) -> Point3<f64> {
-        self.camera_to_world * self.k.backproject(u, v, z)
-    }
-}
 
 /// A view's best match.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -268,6 +236,7 @@ pub fn locate_by(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use don_geometry::camera::Intrinsics;
     use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
     /// A camera `h` metres above the point (x, 0, 0) of the plane z = 0, looking straight down.
