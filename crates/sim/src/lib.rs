@@ -25,9 +25,10 @@
 //!   segmentation pass per frame. No anti-aliasing and no shadows (the speed choice, see that
 //!   module).
 //! * [`hand`]: the grasping hand of grasp worlds, a WSG 50–like parallel gripper on a
-//!   free-floating wrist; [`trial`]: a grasp trial's world and its views, the robot's
-//!   ([`trial::Observation`]) apart from the truth's. Objects carry exact named keypoints
-//!   ([`keypoints`]).
+//!   free-floating wrist (its model, the MJCF the world is built with, in [`gripper`]; the
+//!   measures the world, the variation and the hand share in [`rig`]); [`trial`]: a grasp
+//!   trial's world and its views, the robot's ([`trial::Observation`]) apart from the truth's.
+//!   Objects carry exact named keypoints ([`keypoints`]).
 //! * [`sensor`]: structured-light noise, holes, quantization and range limits.
 //! * [`scan::scan`] (= [`scan_scene`]): the frame loop. The calling thread renders (it owns the
 //!   GL context); two worker threads apply the sensor model, build the ground-truth images and
@@ -52,12 +53,14 @@
 //!   `gt/links.json` per scene holds for all frames. Edge things are scenery: id 0, never an
 //!   object.
 
+pub mod gripper;
 pub mod hand;
 pub mod ik;
 pub mod mesh;
 pub mod objects;
 pub mod output;
 pub mod render;
+pub mod rig;
 pub mod scan;
 pub mod sensor;
 pub mod spec;

@@ -19,7 +19,7 @@
 //!   square of ±[`CLEAR_HALF_M`] around the workspace centre (beyond `fuse`'s default box), on
 //!   the table and away from the robot; those over 12 cm high only on the far side, so they
 //!   neither block the arm's views of the objects nor enter the reconstruction;
-//! * lights: a rig of [`crate::world::Lighting::sample`] (2–3 lights, position, warm–cool tint,
+//! * lights: a rig of [`crate::rig::Lighting::sample`] (2–3 lights, position, warm–cool tint,
 //!   intensity and ambient scaled by `lighting_variation`);
 //! * camera: exposure −0.5…+0.4 EV, white balance ±0.15 EV red against blue, ±0.05 EV green,
 //!   drawn per scene (auto exposure differs between scans), applied to the RGB images as gains.
@@ -29,10 +29,10 @@
 //! as it sees the table. The arm keeps its 2 cm clearance from them.
 //!
 //! With `variation = "none"` nothing here is drawn: the world is collect v1's (the same wood,
-//! no edge things, [`crate::world::Lighting::sample`] from the scene seed, no camera gains).
+//! no edge things, [`crate::rig::Lighting::sample`] from the scene seed, no camera gains).
 
+use crate::rig::{Lighting, TABLE_HALF_Y, TABLE_X};
 use crate::texture::{Noise, Rgb, draw, hash_str, hsv, mix, scale, text_line};
-use crate::world::{Lighting, TABLE_HALF_Y, TABLE_X};
 use don_geometry::image::RgbImage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

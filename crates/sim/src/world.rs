@@ -11,6 +11,7 @@
 //! settle undisturbed) and a clearance check for the planner.
 
 use crate::objects::{self, BodyNode, ObjectModel};
+pub use crate::rig::{FINGER_STROKE, Light, Lighting, TABLE_HALF_Y, TABLE_X};
 use crate::spec::{ObjectEntry, ScanSpec, SimError};
 use crate::texture::{self, hash_str};
 use crate::variation::{Day, Variation};
@@ -20,7 +21,6 @@ use mujoco_rs::wrappers::mj_auxiliary::MjVfs;
 use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use std::fmt::Write;
 use std::sync::{Arc, Mutex};
 
@@ -42,14 +42,8 @@ const LINK_RADII: [f64; 7] = [0.07, 0.07, 0.065, 0.065, 0.06, 0.06, 0.045];
 const LINK_MASS: [f64; 7] = [4.0, 4.0, 3.0, 2.7, 1.7, 1.8, 0.3];
 /// Comfortable posture (radians) that IK's null space leans toward: elbow up, tool down.
 pub const Q_REST: [f64; 7] = [0.0, 0.35, 0.0, -1.45, 0.0, 1.0, 0.0];
-/// WSG 50 finger stroke per finger (metres; 110 mm in total).
-pub const FINGER_STROKE: f64 = 0.055;
 /// Finger opening held during scans (per finger, metres).
 pub const FINGER_SCAN_OPENING: f64 = 0.03;
-
-/// Table top extent in x (metres) and half extent in y; the top is the plane z = 0.
-pub const TABLE_X: (f64, f64) = (-0.15, 1.25);
-pub const TABLE_HALF_Y: f64 = 0.9;
 
 /// Joint limits in radians (lower, upper).
 pub fn joint_limits() -> [(f64, f64); 7] {
@@ -93,56 +87,6 @@ pub fn recorded_flange_from_camera(
     let dr = UnitQuaternion::from_scaled_axis(unit() * error_deg.to_radians());
     let err = Isometry3::from_parts(Translation3::from(dt), dr);
     flange_from_camera() * err
-}
-
-/// Lights of one scene.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Light {
-    pub pos: [f64; 3],
-    pub dir: [f64; 3],
-    pub diffuse: [f64; 3],
-    pub specular: [f64; 3],
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Lighting {
-    pub lights: Vec<Light>,
-    pub headlight_ambient: f64,
-    pub headlight_diffuse: f64,
-}
-
-impl Lighting {
-    /// Lights drawn from the scene seed; `variation` 0 gives the fixed default rig lighting.
-    pub fn sample(seed: u64, variation: f64, target: [f64; 3]) -> Lighting {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x11_6477);
-        let var = variation.clamp(0.0, 2.0);
-        let n = if var > 0.0 { rng.random_range(2..4) } else { 2 };
-        let mut lights = Vec::new();
-        for k in 0..n {
-            let base_az = k as f64 * std::f64::consts::TAU / n as f64 + 0.6;
-            let az = base_az + var * rng.random_range(-0.8..0.8);
-            let dist = 1.2 + var * rng.random_range(-0.4..0.6);
-            let height = 1.6 + var * rng.random_range(-0.4..0.8);
-            let pos = [target[0] + dist * az.cos(), target[1] + dist * az.sin(), height];
-            let d = Vector3::new(target[0] - pos[0], target[1] - pos[1], target[2] - pos[2])
-                .normalize();
-            let intensity = 0.45 + var * rng.random_range(-0.2..0.25);
-            // colour temperature: warm ↔ cool tint
-            let warm = var * rng.random_range(-1.0..1.0);
-            let tint = [1.0 + 0.12 * warm, 1.0 + 0.02 * warm.abs(), 1.0 - 0.15 * warm];
-            lights.push(Light {
-                pos,
-                dir: [d.x, d.y, d.z],
-                diffuse: tint.map(|t| (t * intensity).clamp(0.0, 1.0)),
-                specular: [0.25 * intensity; 3],
-            });
-        }
-        Lighting {
-            lights,
-            headlight_ambient: 0.25 + var * rng.random_range(-0.1..0.1),
-            headlight_diffuse: 0.15 + var * rng.random_range(-0.08..0.1),
-        }
-    }
 }
 
 /// One rigid link of an object in the built world.
@@ -214,7 +158,7 @@ pub struct World {
     pub width: u32,
     pub height: u32,
     /// The grasping hand's ids (grasp worlds only).
-    pub hand: Option<crate::hand::HandIds>,
+    pub hand: Option<crate::gripper::HandIds>,
     /// Keypoints per object (object order).
     pub(crate) keypoints: Vec<Vec<objects::Keypoint>>,
 }
@@ -353,7 +297,7 @@ fn world_mjcf(
     models: &[ObjectModel],
     lighting: &Lighting,
     day: Option<&Day>,
-    hand: Option<crate::hand::Hand>,
+    hand: Option<crate::gripper::Hand>,
 ) -> (String, Vec<(String, Vec<u8>)>) {
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let mut assets = String::new();
@@ -434,12 +378,12 @@ fn world_mjcf(
             &m.root,
             &format!("o{}_", k + 1),
             Some((&park, &UnitQuaternion::identity())),
-            hand == Some(crate::hand::Hand::Compliant),
+            hand == Some(crate::gripper::Hand::Compliant),
         );
     }
     // the grasping hand only in grasp worlds, so scan worlds keep their bytes
     let (hand_body, hand_extra) = match hand {
-        Some(h) => (crate::hand::body_mjcf(h), crate::hand::extra_mjcf(h)),
+        Some(h) => (crate::gripper::body_mjcf(h), crate::gripper::extra_mjcf(h)),
         None => (String::new(), String::new()),
     };
     world.push_str(&hand_body);
@@ -505,18 +449,18 @@ impl World {
 
     /// As [`World::with_objects`], plus collect's rearranging hand ([`crate::hand::Hand::Rigid`]).
     pub fn with_objects_and_hand(spec: &ScanSpec) -> anyhow::Result<World> {
-        World::build(spec, Some(crate::hand::Hand::Rigid))
+        World::build(spec, Some(crate::gripper::Hand::Rigid))
     }
 
     /// As [`World::with_objects`], plus the free-floating grasping hand of that kind ([`crate::hand`]).
     pub fn with_objects_and_hand_of(
         spec: &ScanSpec,
-        hand: crate::hand::Hand,
+        hand: crate::gripper::Hand,
     ) -> anyhow::Result<World> {
         World::build(spec, Some(hand))
     }
 
-    fn build(spec: &ScanSpec, hand: Option<crate::hand::Hand>) -> anyhow::Result<World> {
+    fn build(spec: &ScanSpec, hand: Option<crate::gripper::Hand>) -> anyhow::Result<World> {
         let models = object_models(spec);
         let target = [spec.workspace_center[0], spec.workspace_center[1], 0.05];
         let day = match spec.variation {
@@ -537,7 +481,7 @@ impl World {
         models: &[ObjectModel],
         lighting: Lighting,
         day: Option<Day>,
-        hand: Option<crate::hand::Hand>,
+        hand: Option<crate::gripper::Hand>,
     ) -> anyhow::Result<World> {
         let (xml, files) = world_mjcf(spec, models, &lighting, day.as_ref(), hand);
         let mut vfs = MjVfs::new();
@@ -618,7 +562,7 @@ impl World {
             }
         }
         let hand = match hand {
-            Some(h) => Some(crate::hand::HandIds::find(&model, h)?),
+            Some(h) => Some(crate::gripper::HandIds::find(&model, h)?),
             None => None,
         };
         let keypoints = models.iter().map(|m| m.keypoints.clone()).collect();
