@@ -7,6 +7,11 @@ use don::kind::{InputSlot, KindDef, Output, ParamError, Params};
 use don::vocab::{
     Backbone, Comparison, Device, NonMatchCombine, NonMatchRegion, Precision, Preset,
 };
+// The defaults the library's config types state, read from them: one value each.
+use don_learn_config::{
+    AugmentConfig, LossConfig, NetworkConfig, OptimizerConfig, PixelWeighting, PoolSamplerConfig,
+    TrainConfig,
+};
 
 don::params! {
     pub struct TrainParams {
@@ -17,14 +22,14 @@ don::params! {
         /// Background domain randomisation. Unset: from the preset.
         pub domain_randomization: Option<bool> = None,
         /// Random 180° rotation of images (and their pixels).
-        pub rotate_180: bool = true,
+        pub rotate_180: bool = AugmentConfig::DEFAULT.rotate_180,
         /// In-plane rotation (not in the paper) of each image by an angle uniform within ±this many degrees about its centre, after the 180° flip; a pair whose pixel is turned out of the image is dropped. Which part is which must then come from how it looks, not where it lies in the image. 0: off.
         #[range(0, 180)]
         #[added_in(6)]
-        pub rotation_max_deg: f64 = 0.0,
+        pub rotation_max_deg: f64 = AugmentConfig::DEFAULT.rotation_max_deg,
         /// Photometric jitter (not in the paper), each image independently: exposure uniform within ±this many EV, white balance per channel within a third of it; 0: off. The simulated days differ in exposure and white balance, which a within-scene pair never shows.
         #[range(0, 3)]
-        pub photometric_jitter_ev: f64 = 0.0,
+        pub photometric_jitter_ev: f64 = AugmentConfig::DEFAULT.photometric_jitter_ev,
         /// Comparison-type weights; empty: the preset's, else the sample stage's.
         #[range(0, 1000)]
         pub mixture: std::collections::BTreeMap<Comparison, f64> = Default::default(),
@@ -38,37 +43,37 @@ don::params! {
         pub output_stride: Option<u64> = None,
         /// The network sees images resized by this factor (0.5: a quarter of the pixels, about 4x faster); descriptors are upsampled back to full size.
         #[range(0.05, 1)]
-        pub input_scale: f64 = 1.0,
+        pub input_scale: f64 = NetworkConfig::PAPER.input_scale,
         /// Descriptor dimension D.
         #[range(1, 64)]
-        pub descriptor_dim: u64 = 3,
+        pub descriptor_dim: u64 = NetworkConfig::PAPER.descriptor_dim as u64,
         /// Optimizer steps, pairs_per_step image pairs each (the paper: 3500 of one pair).
         #[range(1, 1_000_000)]
-        pub steps: u64 = 3500,
+        pub steps: u64 = TrainConfig::PAPER_STEPS,
         /// Image pairs per step, all of the step's comparison type, each drawn and augmented on its own; the loss is their mean (1: the paper's).
         #[range(1, 64)]
-        pub pairs_per_step: u64 = 1,
+        pub pairs_per_step: u64 = TrainConfig::PAIRS_PER_STEP,
         /// What the network computes in: float32, or bf16 (activations and convolutions in bfloat16, float32 master weights and loss) where the CPU has bf16 units.
-        pub precision: Precision = Precision::Float32,
+        pub precision: Precision = TrainConfig::PRECISION,
         /// Activations laid out channels-last (NHWC), which oneDNN's CPU convolutions run faster; the same numbers up to rounding.
-        pub channels_last: bool = false,
+        pub channels_last: bool = TrainConfig::CHANNELS_LAST,
         /// The loss in one pass in Rust over the pixel pairs, pairs of a step in parallel, its gradient handed to libtorch (`don_learn::fused_loss`): the same loss up to rounding, several times faster on a CPU.
-        pub fused_loss: bool = false,
+        pub fused_loss: bool = TrainConfig::FUSED_LOSS,
         /// Adam's learning rate.
         #[range(1e-08, 1)]
-        pub learning_rate: f64 = 1e-4,
+        pub learning_rate: f64 = OptimizerConfig::DEFAULT.learning_rate,
         /// L2 weight decay.
         #[range(0, 1)]
-        pub weight_decay: f64 = 1e-4,
+        pub weight_decay: f64 = OptimizerConfig::DEFAULT.weight_decay,
         /// Learning-rate factor applied every lr_decay_every steps.
         #[range(0.01, 1)]
-        pub lr_decay: f64 = 0.9,
+        pub lr_decay: f64 = OptimizerConfig::DEFAULT.lr_decay_gamma,
         /// Steps between learning-rate decays (0: a constant rate).
         #[range(0, 10_000_000)]
-        pub lr_decay_every: u64 = 250,
+        pub lr_decay_every: u64 = OptimizerConfig::DEFAULT.lr_decay_every,
         /// Margin M of non-matches on the object (M_masked); also the background's and the cross-object loss's where they are unset (the authors: 0.5 each).
         #[range(0, 10)]
-        pub margin: f64 = 0.5,
+        pub margin: f64 = LossConfig::DEFAULT.margin_masked,
         /// M_background, the margin of non-matches off the object; unset: margin.
         #[range(0, 10)]
         #[added_in(6)]
@@ -79,37 +84,38 @@ don::params! {
         pub margin_cross_object: Option<f64> = None,
         /// Divide the cross-object loss by its hard negatives (eq. 5) instead of all its pixel pairs, whatever hard_negative_scaling says (the paper: on).
         #[added_in(6)]
-        pub hard_negative_scaling_cross_object: bool = true,
+        pub hard_negative_scaling_cross_object: bool =
+            LossConfig::DEFAULT.hard_negative_scaling_cross_object,
         /// How the masked and background non-matches form L_non-matches: pooled (one eq. 2/5 over their union, the authors') or separate (each normalised by its own count, the two terms added).
         #[added_in(6)]
-        pub non_match_combine: NonMatchCombine = NonMatchCombine::Pooled,
+        pub non_match_combine: NonMatchCombine = LossConfig::DEFAULT.non_match_combine,
         /// Within a scene, L = match_loss_weight · L_matches + non_match_loss_weight · L_non-matches (the authors' options).
         #[range(0, 100)]
-        pub match_loss_weight: f64 = 1.0,
+        pub match_loss_weight: f64 = LossConfig::DEFAULT.match_weight,
         /// See match_loss_weight.
         #[range(0, 100)]
-        pub non_match_loss_weight: f64 = 1.0,
+        pub non_match_loss_weight: f64 = LossConfig::DEFAULT.non_match_weight,
         /// Non-match regions whose hinge terms are weighted by min(‖u − u_match‖, pixel_margin) / pixel_margin in B (the authors' use_l2_pixel_loss_on_*; their star_bot config: masked).
         pub l2_pixel_loss_on: Vec<NonMatchRegion> = Vec::new(),
         /// M_pixel of that weighting, pixels (the authors: 50).
         #[range(1, 1000)]
-        pub pixel_margin: f64 = 50.0,
+        pub pixel_margin: f64 = PixelWeighting::AUTHORS_MAX_DISTANCE_PX,
         /// Non-matches per match (half on the object, half on the background).
         #[range(0, 10_000)]
-        pub non_matches_per_match: u64 = 150,
+        pub non_matches_per_match: u64 = PoolSamplerConfig::DEFAULT.non_matches_per_match as u64,
         /// Matches used per step at most (drawn from the pair's pool).
         #[range(1, 100_000)]
-        pub max_matches: u64 = 5000,
+        pub max_matches: u64 = PoolSamplerConfig::DEFAULT.max_matches as u64,
         /// Pixel pairs of an across-scene or different-object comparison.
         #[range(0, 1_000_000)]
-        pub blind_non_matches: u64 = 5000,
+        pub blind_non_matches: u64 = PoolSamplerConfig::DEFAULT.blind_non_matches as u64,
         /// A local safetensors file of ImageNet weights with torchvision names; empty: random initialisation. Nothing is downloaded.
         pub pretrained: String = String::new(),
         /// Where libtorch runs: auto (CUDA when available), cpu or cuda.
         pub device: Device = Device::Auto,
         /// Steps between checkpoints (in the stage's scratch folder).
         #[range(0, 10_000_000)]
-        pub checkpoint_every: u64 = 250,
+        pub checkpoint_every: u64 = TrainConfig::CHECKPOINT_EVERY,
         /// libtorch threads. Its results differ in the last bits with the thread count, so it is declared here (not taken from --threads) to keep the artifact byte-identical on every run.
         #[range(1, 256)]
         pub torch_threads: u64 = 2,
@@ -248,14 +254,14 @@ pub(crate) mod run {
             rotate_180: p.rotate_180,
             rotation_max_deg: p.rotation_max_deg,
             photometric_jitter_ev: p.photometric_jitter_ev,
-            ..AugmentConfig::default()
+            ..AugmentConfig::DEFAULT
         };
         let optimizer = OptimizerConfig {
             learning_rate: p.learning_rate,
             weight_decay: p.weight_decay,
             lr_decay_every: p.lr_decay_every,
             lr_decay_gamma: p.lr_decay,
-            ..OptimizerConfig::default()
+            ..OptimizerConfig::DEFAULT
         };
         let pretrained =
             (!p.pretrained.is_empty()).then(|| std::path::PathBuf::from(&p.pretrained));

@@ -88,14 +88,14 @@ struct Args {
 fn sampler(args: &Args, w: usize, h: usize) -> anyhow::Result<Box<dyn PairSampler + Send>> {
     Ok(match args.pool.as_slice() {
         [sample, collect, mask] => {
-            let counts = PoolSamplerConfig {
-                max_matches: args.attempts,
-                non_matches_per_match: 150,
-                blind_non_matches: 5000,
-            };
+            let counts =
+                PoolSamplerConfig { max_matches: args.attempts, ..PoolSamplerConfig::DEFAULT };
             Box::new(PoolSampler::new(sample.clone(), collect.clone(), mask.clone(), counts)?)
         }
-        [] => Box::new(ShiftedTextureSampler::new(w, h, 4, 1).with_counts(args.attempts, 150)),
+        [] => Box::new(
+            ShiftedTextureSampler::new(w, h, 4, 1)
+                .with_counts(args.attempts, PoolSamplerConfig::DEFAULT.non_matches_per_match),
+        ),
         other => anyhow::bail!("--pool: three folders (SAMPLE,COLLECT,MASK), not {}", other.len()),
     })
 }

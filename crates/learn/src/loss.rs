@@ -129,75 +129,11 @@ impl Correspondences {
     }
 }
 
+pub use don_learn_config::{LossConfig, PixelWeighting};
 /// How the masked and background non-match terms form `L_non-matches`
-/// (a declared word: train's `non_match_combine`).
+/// (a declared word: train's `non_match_combine`), and the loss's options
+/// (plain data in `don-learn-config`, which the `train` stage declares from).
 pub use don_vocab::NonMatchCombine;
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LossConfig {
-    /// `M_masked` (authors: 0.5).
-    pub margin_masked: f64,
-    /// `M_background` (authors: 0.5).
-    pub margin_background: f64,
-    /// Margin of the cross-object loss (authors: `M_background`, 0.5).
-    pub margin_cross_object: f64,
-    /// Eq. 5 instead of eq. 2 for within-scene and across-scene pairs.
-    pub hard_negative_scaling: bool,
-    /// Eq. 5 for the cross-object loss (the paper: on).
-    pub hard_negative_scaling_cross_object: bool,
-    pub non_match_combine: NonMatchCombine,
-    /// Within a scene, `L = w_m · L_matches + w_n · L_non-matches`: `w_m`
-    /// (authors' `match_loss_weight`, 1). Left out of a saved config at 1,
-    /// so configs of runs that never set it read as before.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
-    pub match_weight: f64,
-    /// `w_n` (authors' `non_match_loss_weight`, 1).
-    #[serde(default = "one", skip_serializing_if = "is_one")]
-    pub non_match_weight: f64,
-    /// Non-match hinge terms weighted by their pixel distance from the true
-    /// match in B (authors' `use_l2_pixel_loss_on_*_non_matches`); `None`: off.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub pixel_weighting: Option<PixelWeighting>,
-}
-
-/// The authors' l2-pixel weighting of non-matches: the hinge term of a
-/// non-match at B pixel `u` drawn for the match `(u_a, u_b)` is multiplied
-/// by `min(‖u − u_b‖₂, M_pixel) / M_pixel` (pixels), so non-matches near
-/// the true match push less. Hard negatives are counted before weighting.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct PixelWeighting {
-    /// Weight the masked (on-object) non-matches (their star_bot config: on).
-    pub masked: bool,
-    /// Weight the background non-matches.
-    pub background: bool,
-    /// `M_pixel`, pixels (authors: 50).
-    pub max_distance_px: f64,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-fn is_one(x: &f64) -> bool {
-    *x == 1.0
-}
-
-impl Default for LossConfig {
-    /// The authors' defaults (standard-SO).
-    fn default() -> Self {
-        LossConfig {
-            margin_masked: 0.5,
-            margin_background: 0.5,
-            margin_cross_object: 0.5,
-            hard_negative_scaling: true,
-            hard_negative_scaling_cross_object: true,
-            non_match_combine: NonMatchCombine::Pooled,
-            match_weight: 1.0,
-            non_match_weight: 1.0,
-            pixel_weighting: None,
-        }
-    }
-}
 
 /// The loss of one pair: `total` carries the graph, the rest are values.
 #[derive(Debug)]

@@ -22,16 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::loss::{Comparison, Correspondences, PixelPairs};
 use crate::pairs::{PairSample, PairSampler};
 
-/// How many pixel pairs a drawn pair carries.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PoolSamplerConfig {
-    /// Matches kept per pair at most (a seeded partial shuffle of its match file).
-    pub max_matches: usize,
-    /// Non-matches drawn per match (half on the object, half on the background).
-    pub non_matches_per_match: usize,
-    /// Pixel pairs of a comparison without matches (across scenes or objects).
-    pub blind_non_matches: usize,
-}
+pub use don_learn_config::PoolSamplerConfig;
 
 /// Draws training pairs from the pools.
 pub struct PoolSampler {
