@@ -304,6 +304,7 @@ pub(crate) mod run {
     }
 
     pub fn run(p: TrainParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
+        don_learn::heap::keep_freed_memory();
         tch::set_num_threads(p.torch_threads.max(1) as i32);
         let counts = PoolSamplerConfig {
             max_matches: p.max_matches as usize,

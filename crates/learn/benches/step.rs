@@ -35,7 +35,8 @@
 //! unet32-context), `--settings` (comma list of `tT-pP-f32|bf16`, `-cl` appended for
 //! channels-last activations, `-fused` for the fused loss; default
 //! `t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16`), `--attempts` (match attempts per pair,
-//! default 5000; 150 non-matches per match).
+//! default 5000; 150 non-matches per match), `--glibc-heap-defaults` (freed memory back to the
+//! kernel, as before the train stage kept it: `don_learn::heap`).
 
 use std::ops::ControlFlow;
 use std::time::Instant;
@@ -78,6 +79,10 @@ struct Args {
     /// SAMPLE,COLLECT,MASK artifact folders: draw the pairs as the train stage does.
     #[arg(long, value_delimiter = ',')]
     pool: Vec<std::path::PathBuf>,
+    /// Leave glibc's heap at its defaults (freed blocks of 128 KiB or more go back to the
+    /// kernel), not as the train stage runs (`don_learn::heap::keep_freed_memory`).
+    #[arg(long)]
+    glibc_heap_defaults: bool,
     /// What `cargo bench` passes a harness-less bench.
     #[arg(long, hide = true)]
     bench: bool,
@@ -241,6 +246,9 @@ fn time_parts(
 
 fn main() -> anyhow::Result<()> {
     let args = <Args as clap::Parser>::parse();
+    if !args.glibc_heap_defaults {
+        don_learn::heap::keep_freed_memory();
+    }
     let (h, w): (usize, usize) = args
         .size
         .split_once('x')

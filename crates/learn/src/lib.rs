@@ -27,6 +27,8 @@
 //!   checkpointed), step decay, checkpoints and exact resume.
 //! * [`outputs`]: what the train stage writes of a finished run.
 //! * [`descriptor_image`]: descriptor images and loss curves as PNG.
+//! * [`heap`]: freed memory kept in the process (a training step's working
+//!   set is not faulted in again every step).
 //! * [`image`]: geometry's RGB image (`don_geometry::image::RgbImage`, the one image type;
 //!   masks are its `Image<bool>`) as the network's input tensor.
 //! * [`synthetic`]: shifted-texture pairs with known matches (tests, bench).
@@ -67,6 +69,7 @@
 pub mod augment;
 pub mod descriptor_image;
 pub mod fused_loss;
+pub mod heap;
 pub mod image;
 pub mod loss;
 pub mod network;

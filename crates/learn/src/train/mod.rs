@@ -685,6 +685,25 @@ mod tests {
         assert_ne!(s[1].correspondences, s[2].correspondences);
     }
 
+    /// What is freed is reused without being zeroed once the process keeps it
+    /// (fresh pages from the kernel are zero): a run must not read what it
+    /// did not write. Buffers of 1.2 MB, well above glibc's default 128 KiB.
+    #[test]
+    fn freed_memory_kept_in_the_process_changes_no_number() {
+        let _torch = crate::test_threads();
+        let network = NetworkConfig::paper(3).with_backbone(Backbone::SmallFcn { width: 16 });
+        let cfg = TrainConfig { network, pairs_per_step: 2, ..tiny_config(6) };
+        let losses = || {
+            let mut trainer = Trainer::new(cfg.clone(), None).unwrap();
+            let mut s = ShiftedTextureSampler::new(160, 120, 4, 11).with_counts(300, 20);
+            trainer.run(&mut s, &mut |_| ControlFlow::Continue(())).unwrap();
+            trainer.records().iter().map(|r| r.loss.to_bits()).collect::<Vec<_>>()
+        };
+        let returned_to_the_kernel = losses();
+        assert!(crate::heap::keep_freed_memory());
+        assert_eq!(losses(), returned_to_the_kernel);
+    }
+
     #[test]
     fn mixture_draw_follows_weights_and_seed() {
         let mix = [
