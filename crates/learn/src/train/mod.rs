@@ -444,7 +444,7 @@ pub fn pair_distances(net: &DenseObjectNet, sample: &PairSample) -> PairDistance
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::network::{Backbone, NetworkConfig};
+    use crate::network::{Backbone, NetworkConfig, Precision};
     use crate::synthetic::ShiftedTextureSampler;
 
     fn tiny_config(steps: u64) -> TrainConfig {
@@ -692,16 +692,23 @@ mod tests {
     fn freed_memory_kept_in_the_process_changes_no_number() {
         let _torch = crate::test_threads();
         let network = NetworkConfig::paper(3).with_backbone(Backbone::SmallFcn { width: 16 });
-        let cfg = TrainConfig { network, pairs_per_step: 2, ..tiny_config(6) };
-        let losses = || {
+        let float32 = TrainConfig { network, pairs_per_step: 2, ..tiny_config(6) };
+        // And as the quickstart trains: bf16, channels-last, the fused loss.
+        let bf16 = TrainConfig {
+            precision: Precision::Bf16,
+            channels_last: true,
+            fused_loss: true,
+            ..float32.clone()
+        };
+        let losses = |cfg: &TrainConfig| {
             let mut trainer = Trainer::new(cfg.clone(), None).unwrap();
             let mut s = ShiftedTextureSampler::new(160, 120, 4, 11).with_counts(300, 20);
             trainer.run(&mut s, &mut |_| ControlFlow::Continue(())).unwrap();
             trainer.records().iter().map(|r| r.loss.to_bits()).collect::<Vec<_>>()
         };
-        let returned_to_the_kernel = losses();
+        let returned_to_the_kernel = [losses(&float32), losses(&bf16)];
         assert!(crate::heap::keep_freed_memory());
-        assert_eq!(losses(), returned_to_the_kernel);
+        assert_eq!([losses(&float32), losses(&bf16)], returned_to_the_kernel);
     }
 
     #[test]
