@@ -733,6 +733,26 @@ fn shoe(i: u32) -> ObjectModel {
 /// Segments of the caterpillar, head first.
 pub const CATERPILLAR_SEGMENTS: usize = 9;
 
+/// The caterpillar's antenna on side `s` (±1 in y) of a head of radius `r`: its stalk (a
+/// capsule) and the ball at its tip, as geoms of `class` with the further attributes `attrs`
+/// (stalk, ball). The shown antenna and the colliding one are the same shapes.
+fn antenna(class: &str, r: f64, s: f64, attrs: [&str; 2]) -> [String; 2] {
+    let [stalk, ball] = attrs;
+    let (root, tip) = ([r * 0.3, s * r * 0.4, r * 0.8], [r * 0.6, s * r * 0.9, r * 1.7]);
+    [
+        format!(
+            "<geom class=\"{class}\" type=\"capsule\" size=\"0.0025\" \
+             fromto=\"{:.4} {:.4} {:.4} {:.4} {:.4} {:.4}\" {stalk}/>",
+            root[0], root[1], root[2], tip[0], tip[1], tip[2]
+        ),
+        format!(
+            "<geom class=\"{class}\" type=\"sphere\" size=\"0.006\" \
+             pos=\"{:.4} {:.4} {:.4}\" {ball}/>",
+            tip[0], tip[1], tip[2]
+        ),
+    ]
+}
+
 fn caterpillar() -> ObjectModel {
     let name = "caterpillar";
     let mut b = Builder::new(name);
@@ -769,25 +789,17 @@ fn caterpillar() -> ObjectModel {
                 // the antennae and their balls (the ears) are what a hand pinches there: in
                 // grasp worlds they collide, as soft as the plush (a contact 3 mm wide), in
                 // group 3 beside the shown ones
-                grasp_geoms.push(format!(
-                    "<geom class=\"obj_collision\" type=\"capsule\" size=\"0.0025\" fromto=\"{:.4} {:.4} {:.4} {:.4} {:.4} {:.4}\" solref=\"0.01 1\" solimp=\"0.9 0.95 0.003\"/>",
-                    r * 0.3, s * r * 0.4, r * 0.8, r * 0.6, s * r * 0.9, r * 1.7
-                ));
-                grasp_geoms.push(format!(
-                    "<geom class=\"obj_collision\" type=\"sphere\" size=\"0.006\" pos=\"{:.4} {:.4} {:.4}\" solref=\"0.01 1\" solimp=\"0.9 0.95 0.003\"/>",
-                    r * 0.6, s * r * 0.9, r * 1.7
-                ));
+                let soft = "solref=\"0.01 1\" solimp=\"0.9 0.95 0.003\"";
+                grasp_geoms.extend(antenna("obj_collision", r, s, [soft, soft]));
                 geoms.push(format!(
                     "<geom class=\"obj_deco\" type=\"sphere\" size=\"0.0065\" pos=\"{:.4} {:.4} {:.4}\" rgba=\"0.05 0.05 0.05 1\"/>",
                     r * 0.72, s * r * 0.45, r * 0.35
                 ));
-                geoms.push(format!(
-                    "<geom class=\"obj_deco\" type=\"capsule\" size=\"0.0025\" fromto=\"{:.4} {:.4} {:.4} {:.4} {:.4} {:.4}\" rgba=\"0.2 0.2 0.2 1\"/>",
-                    r * 0.3, s * r * 0.4, r * 0.8, r * 0.6, s * r * 0.9, r * 1.7
-                ));
-                geoms.push(format!(
-                    "<geom class=\"obj_deco\" type=\"sphere\" size=\"0.006\" pos=\"{:.4} {:.4} {:.4}\" rgba=\"0.95 0.3 0.5 1\"/>",
-                    r * 0.6, s * r * 0.9, r * 1.7
+                geoms.extend(antenna(
+                    "obj_deco",
+                    r,
+                    s,
+                    ["rgba=\"0.2 0.2 0.2 1\"", "rgba=\"0.95 0.3 0.5 1\""],
                 ));
             }
             geoms.push(format!(
