@@ -57,18 +57,10 @@ fn write_scenes(root: &Path) -> Vec<HeldOut> {
         let center = Point3::new(x, y, HALF[2]);
         let world_from_link: Pose = Translation3::new(x, y, HALF[2])
             * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
-        let scene = SyntheticScene {
-            objects: vec![
-                SceneObject {
-                    id: 0,
-                    shape: Shape::TableTop { center: [0.0, 0.0], half: [0.4, 0.3] },
-                },
-                SceneObject {
-                    id: 1,
-                    shape: Shape::Cuboid { center, half: Vector3::from(HALF), yaw },
-                },
-            ],
-        };
+        let scene = SyntheticScene::on_table([SceneObject {
+            id: 1,
+            shape: Shape::Cuboid { center, half: Vector3::from(HALF), yaw },
+        }]);
         let poses = orbit_poses(6, Point3::new(x, y, 0.01), (0.3, 0.36), (55.0, 75.0), 11 + index);
         let poses_json = json!({ "frames": poses.iter().enumerate().map(|(i, p)| json!({ "index": i, "camera_to_world": pose_to_rows(p) })).collect::<Vec<_>>() });
         let write =

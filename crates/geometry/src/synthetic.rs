@@ -184,34 +184,35 @@ impl SyntheticScene {
     /// A 0.8 × 0.6 m table top at z = 0 holding a sphere (id 1), a turned box
     /// (id 2) and a cylinder (id 3), well apart.
     pub fn tabletop() -> Self {
-        SyntheticScene {
-            objects: vec![
-                SceneObject {
-                    id: 0,
-                    shape: Shape::TableTop { center: [0.0, 0.0], half: [0.4, 0.3] },
+        SyntheticScene::on_table([
+            SceneObject {
+                id: 1,
+                shape: Shape::Sphere { center: Point3::new(0.08, 0.07, 0.06), radius: 0.06 },
+            },
+            SceneObject {
+                id: 2,
+                shape: Shape::Cuboid {
+                    center: Point3::new(-0.09, -0.04, 0.045),
+                    half: Vector3::new(0.05, 0.035, 0.045),
+                    yaw: 0.5,
                 },
-                SceneObject {
-                    id: 1,
-                    shape: Shape::Sphere { center: Point3::new(0.08, 0.07, 0.06), radius: 0.06 },
+            },
+            SceneObject {
+                id: 3,
+                shape: Shape::Cylinder {
+                    center: Point3::new(0.07, -0.11, 0.05),
+                    radius: 0.035,
+                    half_height: 0.05,
                 },
-                SceneObject {
-                    id: 2,
-                    shape: Shape::Cuboid {
-                        center: Point3::new(-0.09, -0.04, 0.045),
-                        half: Vector3::new(0.05, 0.035, 0.045),
-                        yaw: 0.5,
-                    },
-                },
-                SceneObject {
-                    id: 3,
-                    shape: Shape::Cylinder {
-                        center: Point3::new(0.07, -0.11, 0.05),
-                        radius: 0.035,
-                        half_height: 0.05,
-                    },
-                },
-            ],
-        }
+            },
+        ])
+    }
+
+    /// The 0.8 × 0.6 m table top at z = 0 (id 0, the first object) with `objects` on it.
+    pub fn on_table(objects: impl IntoIterator<Item = SceneObject>) -> Self {
+        let table =
+            SceneObject { id: 0, shape: Shape::TableTop { center: [0.0, 0.0], half: [0.4, 0.3] } };
+        SyntheticScene { objects: std::iter::once(table).chain(objects).collect() }
     }
 
     /// Nearest hit `(t, id)` along `o + t·d`.

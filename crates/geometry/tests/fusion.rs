@@ -249,8 +249,6 @@ fn volume_and_mesh_round_trip_through_files() {
 fn a_flat_part_below_min_height_keeps_its_objects_label() {
     use don_geometry::synthetic::{SceneObject, Shape};
     use nalgebra::Vector3;
-    let table =
-        SceneObject { id: 0, shape: Shape::TableTop { center: [0.0, 0.0], half: [0.4, 0.3] } };
     let body = SceneObject {
         id: 1,
         shape: Shape::Cuboid {
@@ -268,7 +266,7 @@ fn a_flat_part_below_min_height_keeps_its_objects_label() {
             yaw: 0.0,
         },
     };
-    let scene = SyntheticScene { objects: vec![table, body, flat] };
+    let scene = SyntheticScene::on_table([body, flat]);
     let k = Intrinsics::carmine_640x480().scaled(320, 240);
     let poses = orbit_poses(16, Point3::new(0.0, 0.0, 0.02), (0.45, 0.6), (35.0, 70.0), 3);
     let mut vol =
