@@ -22,23 +22,6 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use std::time::Instant;
 
-fn visible_truth(
-    scene: &SyntheticScene,
-    k: &Intrinsics,
-    a: &Pose,
-    b: &Pose,
-    idx: u32,
-) -> Option<(f64, f64)> {
-    let o = Point3::from(a.translation.vector);
-    let d = a.rotation * k.ray((idx % k.width) as f64, (idx / k.width) as f64);
-    let (t, _) = scene.intersect(&o, &d)?;
-    let x = o + d * t;
-    let q = k.project(&(b.inverse() * x))?;
-    let ob = Point3::from(b.translation.vector);
-    let (tb, _) = scene.intersect(&ob, &(x - ob))?;
-    ((1.0 - tb) * (x - ob).norm() < 1e-3).then_some((q.x, q.y))
-}
-
 /// The authors' rule, for comparison only.
 fn authors_rule(
     a: View,
@@ -76,7 +59,7 @@ fn precision(scene: &SyntheticScene, k: &Intrinsics, a: &Pose, b: &Pose, m: &[Ma
     let ok = m
         .iter()
         .filter(|m| {
-            visible_truth(scene, k, a, b, m.a).is_some_and(|t| {
+            scene.true_match(k, a, b, m.a).is_some_and(|t| {
                 ((m.b % k.width) as f64 - t.0).hypot((m.b / k.width) as f64 - t.1) <= 2.0
             })
         })

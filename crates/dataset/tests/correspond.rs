@@ -16,7 +16,7 @@ fn k() -> Intrinsics {
 }
 
 /// Where the surface point seen at pixel idx of A appears in B, by ray casting:
-/// Some(pixel) when visible from B, None when hidden or outside.
+/// Some(pixel) when visible from B and inside its image, None when hidden or outside.
 fn truth(
     scene: &SyntheticScene,
     k: &Intrinsics,
@@ -24,21 +24,10 @@ fn truth(
     b: &Pose,
     idx: u32,
 ) -> Option<(f64, f64)> {
-    let (u, v) = ((idx % k.width) as f64, (idx / k.width) as f64);
-    let o = Point3::from(a.translation.vector);
-    let d = a.rotation * k.ray(u, v);
-    let (t, _) = scene.intersect(&o, &d)?;
-    let x = o + d * t;
-    let in_b = b.inverse() * x;
-    let q = k.project(&in_b)?;
-    if q.x < -0.5 || q.y < -0.5 || q.x >= k.width as f64 - 0.5 || q.y >= k.height as f64 - 0.5 {
-        return None;
-    }
-    let ob = Point3::from(b.translation.vector);
-    let to = x - ob;
-    let (tb, _) = scene.intersect(&ob, &to)?;
-    // Visible when the first hit from B along the ray to x is x itself (1 mm).
-    ((1.0 - tb) * to.norm() < 1e-3).then_some((q.x, q.y))
+    let inside = |&(x, y): &(f64, f64)| {
+        !(x < -0.5 || y < -0.5 || x >= k.width as f64 - 0.5 || y >= k.height as f64 - 0.5)
+    };
+    scene.true_match(k, a, b, idx).filter(inside)
 }
 
 fn two_views() -> (SyntheticScene, Pose, Pose) {

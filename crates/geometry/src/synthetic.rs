@@ -223,6 +223,22 @@ impl SyntheticScene {
             .min_by(|a, b| a.0.total_cmp(&b.0))
     }
 
+    /// Where the surface point seen through pixel `idx` of camera A (pose `a`) appears in
+    /// camera B (pose `b`), both with intrinsics `k`, by ray casting: the truth of a
+    /// correspondence. None when A sees nothing there or B does not see the point (the first
+    /// hit from B toward it is not within 1 mm of it); the point may fall outside B's image.
+    pub fn true_match(&self, k: &Intrinsics, a: &Pose, b: &Pose, idx: u32) -> Option<(f64, f64)> {
+        let o = Point3::from(a.translation.vector);
+        let d = a.rotation * k.ray((idx % k.width) as f64, (idx / k.width) as f64);
+        let (t, _) = self.intersect(&o, &d)?;
+        let x = o + d * t;
+        let q = k.project(&(b.inverse() * x))?;
+        let ob = Point3::from(b.translation.vector);
+        let to = x - ob;
+        let (tb, _) = self.intersect(&ob, &to)?;
+        ((1.0 - tb) * to.norm() < 1e-3).then_some((q.x, q.y))
+    }
+
     /// Distance from `p` to the nearest surface of any object (table included).
     pub fn distance(&self, p: &Point3<f64>) -> f64 {
         self.objects.iter().map(|o| o.shape.distance(p)).fold(f64::INFINITY, f64::min)
