@@ -8,13 +8,13 @@
 //! Chance is a "best match" drawn uniformly at random: on B's object mask
 //! for the masked metrics, over the whole image for the others; for the
 //! fraction of pixels closer than the truth, uninformative descriptors (a
-//! uniform rank; see [`crate::metrics::chance_match`]). Its draws come from
+//! uniform rank; see [`crate::metrics::chance_match_at`]). Its draws come from
 //! their own seeded stream, so the model's pairs and rows do not depend on it.
 //! The truth itself (the oracle) scores 0 px, 100% under every threshold and
 //! a fraction closer of 0, which the headline states beside them.
 
 use crate::figures;
-use crate::metrics::{Descriptors, FrameB, MatchRow, Summary, chance_match, summarize, to_csv};
+use crate::metrics::{Descriptors, FrameB, MatchRow, Summary, chance_match_at, summarize, to_csv};
 pub use crate::scenes::HeldOut;
 use crate::scenes::camera_point;
 use anyhow::{Result, ensure};
@@ -253,8 +253,8 @@ impl Run<'_> {
                     .map(|v| v.to_string());
                 self.tally.csv_rows.push((ex.into_iter().chain(px).collect(), r.clone()));
                 let chance_rng = &mut self.chance_rng;
-                chance
-                    .push(chance_match(&da, *a, &fbv, *b, &on_mask, &mut |n| chance_rng.below(n)));
+                let below = &mut |n| chance_rng.below(n);
+                chance.push(chance_match_at(&da, *a, &fbv, *b, &on_mask, below).0);
             }
             rows.extend(pair_rows);
             pairs_done += 1;

@@ -222,18 +222,8 @@ pub fn best_among(
 /// truth's rank among the n candidate pixels is uniform, so the fraction is
 /// k / n with k drawn uniformly from 0..n (n = this row's image or mask
 /// size), uniform on [0, 1) up to 1/n. `below(n)` draws uniformly from 0..n.
-pub fn chance_match(
-    da: &Descriptors,
-    a: u32,
-    fb: &FrameB<'_>,
-    b: u32,
-    on_mask: &[u32],
-    below: &mut dyn FnMut(usize) -> usize,
-) -> MatchRow {
-    chance_match_at(da, a, fb, b, on_mask, below).0
-}
-
-/// [`chance_match`] and the pixels it picked.
+///
+/// Returns the row and the pixels it picked.
 pub fn chance_match_at(
     da: &Descriptors,
     a: u32,

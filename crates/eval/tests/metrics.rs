@@ -4,7 +4,7 @@
 use don_eval::figures::ModeCurves;
 use don_eval::heldout::ModeSummary;
 use don_eval::metrics::{
-    CSV_COLUMNS, Descriptors, FrameB, MatchRow, area_above_cdf, chance_match, evaluate_match,
+    CSV_COLUMNS, Descriptors, FrameB, MatchRow, area_above_cdf, chance_match_at, evaluate_match,
     fraction_below, median, summarize, to_csv,
 };
 use don_geometry::rng::SplitMix64;
@@ -146,8 +146,9 @@ fn chance_on_a_hand_made_case_has_the_hand_computed_expectations() {
     let points = |p: u32| Some([p as f64 * 0.001, 0.0, 1.0]);
     let fb = FrameB { descriptors: &b, mask: &mask, points: &points, tie_salt: 0 };
     let mut rng = SplitMix64::new(7);
-    let rows: Vec<MatchRow> =
-        (0..40_000).map(|_| chance_match(&a, 0, &fb, 1, &on_mask, &mut |n| rng.below(n))).collect();
+    let rows: Vec<MatchRow> = (0..40_000)
+        .map(|_| chance_match_at(&a, 0, &fb, 1, &on_mask, &mut |n| rng.below(n)).0)
+        .collect();
     let mean = |f: fn(&MatchRow) -> f64| rows.iter().map(f).sum::<f64>() / rows.len() as f64;
     let near = |got: f64, want: f64| assert!((got - want).abs() < 0.02, "{got} vs {want}");
     near(mean(|r| r.pixel_match_error_l2_masked), 1.0);
@@ -175,9 +176,10 @@ fn chance_on_a_hand_made_case_has_the_hand_computed_expectations() {
     }
     // The same seed draws the same rows; no mask leaves the masked columns empty.
     let mut again = SplitMix64::new(7);
-    assert_eq!(chance_match(&a, 0, &fb, 1, &on_mask, &mut |n| again.below(n)), rows[0]);
+    assert_eq!(chance_match_at(&a, 0, &fb, 1, &on_mask, &mut |n| again.below(n)).0, rows[0]);
     assert!(
-        chance_match(&a, 0, &fb, 1, &[], &mut |n| again.below(n))
+        chance_match_at(&a, 0, &fb, 1, &[], &mut |n| again.below(n))
+            .0
             .pixel_match_error_l2_masked
             .is_nan()
     );
