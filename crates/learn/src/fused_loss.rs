@@ -99,38 +99,46 @@ impl Grads {
     }
 }
 
-/// Visits every pair of `pairs`: its term (times `weight`), and, when
-/// `grads` are given, adds `scale` × the term's gradient to them.
-fn visit(
-    a: &[f32],
-    b: &[f32],
+/// Both descriptor images' values (pixel-major, as [`DescriptorValues`]) and their dimension:
+/// what every set of pairs is read from.
+#[derive(Clone, Copy)]
+struct Images<'a> {
+    a: &'a [f32],
+    b: &'a [f32],
     d: usize,
-    pairs: &PixelPairs,
-    term: Term,
-    weights: Option<&[f64]>,
-    grads: Option<(&mut Grads, f64)>,
-) -> SetSum {
-    // The descriptor dimension as a constant where it is a common one: the
-    // inner loops unroll (D = 3 is the paper's).
-    match d {
-        3 => visit_with(a, b, &mut [0f64; 3], pairs, term, weights, grads),
-        8 => visit_with(a, b, &mut [0f64; 8], pairs, term, weights, grads),
-        16 => visit_with(a, b, &mut [0f64; 16], pairs, term, weights, grads),
-        _ => visit_with(a, b, &mut vec![0f64; d], pairs, term, weights, grads),
-    }
 }
 
-/// Visits one set and adds its gradient at scale 1 into `grads`.
-fn visit_into(
-    a: &[f32],
-    b: &[f32],
-    d: usize,
-    pairs: &PixelPairs,
-    term: Term,
-    weights: Option<&[f64]>,
-    grads: &mut Grads,
-) -> SetSum {
-    visit(a, b, d, pairs, term, weights, Some((grads, 1.0)))
+impl Images<'_> {
+    /// Visits every pair of `pairs`: its term (times `weight`), and, when
+    /// `grads` are given, adds `scale` × the term's gradient to them.
+    fn visit(
+        self,
+        pairs: &PixelPairs,
+        term: Term,
+        weights: Option<&[f64]>,
+        grads: Option<(&mut Grads, f64)>,
+    ) -> SetSum {
+        let (a, b) = (self.a, self.b);
+        // The descriptor dimension as a constant where it is a common one: the
+        // inner loops unroll (D = 3 is the paper's).
+        match self.d {
+            3 => visit_with(a, b, &mut [0f64; 3], pairs, term, weights, grads),
+            8 => visit_with(a, b, &mut [0f64; 8], pairs, term, weights, grads),
+            16 => visit_with(a, b, &mut [0f64; 16], pairs, term, weights, grads),
+            d => visit_with(a, b, &mut vec![0f64; d], pairs, term, weights, grads),
+        }
+    }
+
+    /// Visits one set and adds its gradient at scale 1 into `grads`.
+    fn visit_into(
+        self,
+        pairs: &PixelPairs,
+        term: Term,
+        weights: Option<&[f64]>,
+        grads: &mut Grads,
+    ) -> SetSum {
+        self.visit(pairs, term, weights, Some((grads, 1.0)))
+    }
 }
 
 #[inline(always)]
@@ -268,6 +276,7 @@ pub fn fused_loss(
     if desc_b.size[0] != d {
         bail!("descriptor dimensions differ: {:?} vs {:?}", desc_a.size, desc_b.size);
     }
+    let images = Images { a, b, d };
     let (hw_a, hw_b) =
         ((desc_a.size[1] * desc_a.size[2]) as i64, (desc_b.size[1] * desc_b.size[2]) as i64);
     corr.matches.check("matches", hw_a, hw_b)?;
@@ -288,20 +297,13 @@ pub fn fused_loss(
         let n_m = corr.matches.len();
         let masked_term = Term::Hinge { margin: cfg.margin_masked, inverted: false };
         let bg_term = Term::Hinge { margin: cfg.margin_background, inverted: false };
-        let m = visit(
-            a,
-            b,
-            d,
-            &corr.matches,
-            Term::Match,
-            None,
-            (n_m > 0).then(|| (&mut grads, cfg.match_weight / n_m as f64)),
-        );
+        let visit_bg = |g: &mut Grads| {
+            images.visit_into(&corr.background_non_matches, bg_term, w_bg.as_deref(), g)
+        };
+        let match_scale = (n_m > 0).then(|| (&mut grads, cfg.match_weight / n_m as f64));
+        let m = images.visit(&corr.matches, Term::Match, None, match_scale);
         let mut g_non = Grads::zeros(a, b);
-        let masked = visit_into(
-            a,
-            b,
-            d,
+        let masked = images.visit_into(
             &corr.masked_non_matches,
             masked_term,
             w_masked.as_deref(),
@@ -310,15 +312,7 @@ pub fn fused_loss(
         let (bg, l_non) = match cfg.non_match_combine {
             // One divisor for both sets: one buffer.
             NonMatchCombine::Pooled => {
-                let bg = visit_into(
-                    a,
-                    b,
-                    d,
-                    &corr.background_non_matches,
-                    bg_term,
-                    w_bg.as_deref(),
-                    &mut g_non,
-                );
+                let bg = visit_bg(&mut g_non);
                 let div = if hn { masked.hard + bg.hard } else { masked.n + bg.n }.max(1) as f64;
                 grads.add_scaled(&g_non, cfg.non_match_weight / div);
                 (bg, (masked.sum + bg.sum) / div)
@@ -327,15 +321,7 @@ pub fn fused_loss(
                 let dm = divisor(&masked, hn);
                 grads.add_scaled(&g_non, cfg.non_match_weight / dm);
                 g_non.clear();
-                let bg = visit_into(
-                    a,
-                    b,
-                    d,
-                    &corr.background_non_matches,
-                    bg_term,
-                    w_bg.as_deref(),
-                    &mut g_non,
-                );
+                let bg = visit_bg(&mut g_non);
                 let db = divisor(&bg, hn);
                 grads.add_scaled(&g_non, cfg.non_match_weight / db);
                 (bg, masked.sum / dm + bg.sum / db)
@@ -358,15 +344,8 @@ pub fn fused_loss(
         (parts, cfg.match_weight * l_match + cfg.non_match_weight * l_non)
     } else {
         let (margin, inverted, scaled) = crate::loss::blind_hinge(comparison, cfg);
-        let blind = visit_into(
-            a,
-            b,
-            d,
-            &corr.blind_non_matches,
-            Term::Hinge { margin, inverted },
-            None,
-            &mut grads,
-        );
+        let blind_term = Term::Hinge { margin, inverted };
+        let blind = images.visit_into(&corr.blind_non_matches, blind_term, None, &mut grads);
         let div = divisor(&blind, scaled);
         grads.scale(1.0 / div);
         let v = blind.sum / div;
