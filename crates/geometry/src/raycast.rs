@@ -516,24 +516,23 @@ where
 {
     // Grown by a hair so that a ray's first sample, just before the boxes,
     // lies outside every surface cell.
-    render_impl(
-        vol,
-        k,
-        camera_to_world,
-        params,
-        miss,
-        shade,
-        Some((vol.surface_cell_boxes(), GROW)),
-    )
+    let bounds = Some((vol.surface_cell_boxes(), GROW));
+    render_impl(Rendering { vol, k, camera_to_world, params }, miss, shade, bounds)
+}
+
+/// What one rendering casts its rays into, from where, and how.
+#[derive(Clone, Copy)]
+struct Rendering<'a> {
+    vol: &'a TsdfVolume,
+    k: &'a Intrinsics,
+    camera_to_world: &'a Pose,
+    params: &'a RaycastParams,
 }
 
 /// [`render_with`] with depth bounds from the given cell boxes and growth
 /// (voxels); `None` marches every ray over all of `[min_depth, max_depth]`.
 fn render_impl<T, F>(
-    vol: &TsdfVolume,
-    k: &Intrinsics,
-    camera_to_world: &Pose,
-    params: &RaycastParams,
+    rendering: Rendering<'_>,
     miss: T,
     shade: F,
     bounds: Option<(&[CellBox], f64)>,
@@ -542,6 +541,7 @@ where
     T: Copy + Send + Sync,
     F: Fn(&Hit) -> T + Sync,
 {
+    let Rendering { vol, k, camera_to_world, params } = rendering;
     let (w, h) = (k.width as usize, k.height as usize);
     let mut out = Image::filled(k.width, k.height, miss);
     if w == 0 || h == 0 {
@@ -865,8 +865,9 @@ mod tests {
         for p in &poses {
             let (truth, _) = scene.render(&k, p);
             let cells = render_depth(&vol, &k, p, &rp);
-            let brick = render_impl(&vol, &k, p, &rp, 0.0f32, |h| h.depth, Some((&bricks, 1.0)));
-            let full = render_impl(&vol, &k, p, &rp, 0.0f32, |h| h.depth, None);
+            let rendering = Rendering { vol: &vol, k: &k, camera_to_world: p, params: &rp };
+            let brick = render_impl(rendering, 0.0f32, |h| h.depth, Some((&bricks, 1.0)));
+            let full = render_impl(rendering, 0.0f32, |h| h.depth, None);
             compare(&cells, &brick, &truth, &mut vs_bricks);
             compare(&cells, &full, &truth, &mut vs_full);
         }
