@@ -244,6 +244,93 @@ fn time_parts(
     Ok(())
 }
 
+/// The networks to time: the declared training's, or the named ones at `--input-scale`.
+fn networks(args: &Args, declared: Option<&TrainConfig>) -> Vec<(String, NetworkConfig)> {
+    let all: [(&str, Backbone, i64); 7] = [
+        ("light", Backbone::Resnet18, 8),
+        ("paper", Backbone::Resnet34, 8),
+        ("small", Backbone::SmallFcn { width: 32 }, 8),
+        ("unet16", Backbone::UNet { width: 16, context: false }, 2),
+        ("unet24", Backbone::UNet { width: 24, context: false }, 2),
+        ("unet32", Backbone::UNet { width: 32, context: false }, 2),
+        ("unet32-context", Backbone::UNet { width: 32, context: true }, 2),
+    ];
+    let wanted: Vec<&str> = args.networks.iter().map(|s| s.trim()).collect();
+    match declared {
+        Some(cfg) => vec![("the declared network".to_string(), cfg.network.clone())],
+        None => all
+            .into_iter()
+            .filter(|(k, ..)| wanted.contains(k))
+            .map(|(name, backbone, stride)| {
+                let mut network = NetworkConfig::paper(3).with_backbone(backbone);
+                network.output_stride = stride;
+                network.input_scale = args.input_scale;
+                (name.to_string(), network)
+            })
+            .collect(),
+    }
+}
+
+/// One setting's row: FLOPs of a step, the machine's peak, and the medians of the steps.
+struct Measured {
+    flops: f64,
+    peak: f64,
+    wall_s: f64,
+    network_s: f64,
+    other_s: f64,
+}
+
+fn measure(
+    args: &Args,
+    declared: Option<&TrainConfig>,
+    network: &NetworkConfig,
+    s: &Setting,
+    (w, h): (usize, usize),
+) -> anyhow::Result<Measured> {
+    tch::set_num_threads(s.threads);
+    let mut cfg = match declared {
+        Some(c) => TrainConfig { checkpoint_every: 0, ..c.clone() },
+        None => TrainConfig::paper(network.clone()),
+    };
+    cfg.device = don_vocab::Device::Cpu;
+    cfg.steps = 3 + args.steps;
+    cfg.pairs_per_step = s.pairs;
+    cfg.precision = s.precision;
+    cfg.channels_last = s.channels_last;
+    cfg.fused_loss = s.fused_loss;
+    // FLOPs of one step's forward and backward, counted as they run.
+    let flops = {
+        let mut net = DenseObjectNet::new(network, Device::Cpu)?;
+        net.set_precision(s.precision);
+        net.set_channels_last(s.channels_last);
+        let batch =
+            Tensor::rand([2 * s.pairs as i64, 3, h as i64, w as i64], (Kind::Float, Device::Cpu));
+        let (_, f) = count_flops(|| net.forward_t(&batch, true));
+        f.forward + f.backward
+    };
+    let peak = peak_gflops(don_learn::network::compute_kind(s.precision));
+    let mut trainer = Trainer::new(cfg, None)?;
+    let mut sampler = sampler(args, w, h)?;
+    let (mut net, mut other, mut whole) = (Vec::new(), Vec::new(), Vec::new());
+    let mut last = Instant::now();
+    trainer.run(sampler.as_mut(), &mut |r| {
+        if r.step >= 3 {
+            net.push(r.seconds_network);
+            other.push(r.seconds_other);
+            whole.push(last.elapsed().as_secs_f64());
+        }
+        last = Instant::now();
+        ControlFlow::Continue(())
+    })?;
+    Ok(Measured {
+        flops,
+        peak,
+        wall_s: median(whole),
+        network_s: median(net),
+        other_s: median(other),
+    })
+}
+
 fn main() -> anyhow::Result<()> {
     let args = <Args as clap::Parser>::parse();
     if !args.glibc_heap_defaults {
@@ -254,7 +341,7 @@ fn main() -> anyhow::Result<()> {
         .split_once('x')
         .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)))
         .ok_or_else(|| anyhow::anyhow!("--size {}: HxW", args.size))?;
-    let (input_scale, steps, attempts) = (args.input_scale, args.steps, args.attempts);
+    let (steps, attempts) = (args.steps, args.attempts);
     let settings: Vec<Setting> =
         args.settings.iter().map(|s| Setting::parse(s)).collect::<anyhow::Result<_>>()?;
     // The declared training, if named: its network replaces the named networks.
@@ -278,31 +365,10 @@ fn main() -> anyhow::Result<()> {
         None => "the paper's training".to_string(),
     };
     println!(
-        "step roofline: {w}x{h} images, {pairs}, {training}, CPU, {attempts} match attempts and 150 non-matches per match, {steps} measured steps after 3 warm-up"
+        "step roofline: {w}x{h} images, {pairs}, {training}, CPU, {attempts} match attempts and {} non-matches per match, {steps} measured steps after 3 warm-up",
+        PoolSamplerConfig::DEFAULT.non_matches_per_match
     );
-    let all: [(&str, Backbone, i64); 7] = [
-        ("light", Backbone::Resnet18, 8),
-        ("paper", Backbone::Resnet34, 8),
-        ("small", Backbone::SmallFcn { width: 32 }, 8),
-        ("unet16", Backbone::UNet { width: 16, context: false }, 2),
-        ("unet24", Backbone::UNet { width: 24, context: false }, 2),
-        ("unet32", Backbone::UNet { width: 32, context: false }, 2),
-        ("unet32-context", Backbone::UNet { width: 32, context: true }, 2),
-    ];
-    let wanted: Vec<&str> = args.networks.iter().map(|s| s.trim()).collect();
-    let networks: Vec<(String, NetworkConfig)> = match &declared {
-        Some(cfg) => vec![("the declared network".to_string(), cfg.network.clone())],
-        None => all
-            .into_iter()
-            .filter(|(k, ..)| wanted.contains(k))
-            .map(|(name, backbone, stride)| {
-                let mut network = NetworkConfig::paper(3).with_backbone(backbone);
-                network.output_stride = stride;
-                network.input_scale = input_scale;
-                (name.to_string(), network)
-            })
-            .collect(),
-    };
+    let networks = networks(&args, declared.as_ref());
     for (name, network) in networks {
         println!("\n{name} (input scale {}):", network.input_scale);
         println!(
@@ -320,57 +386,20 @@ fn main() -> anyhow::Result<()> {
         );
         let mut reference = None;
         for s in &settings {
-            tch::set_num_threads(s.threads);
-            let mut cfg = match &declared {
-                Some(c) => TrainConfig { checkpoint_every: 0, ..c.clone() },
-                None => TrainConfig::paper(network.clone()),
-            };
-            cfg.device = don_vocab::Device::Cpu;
-            cfg.steps = 3 + steps;
-            cfg.pairs_per_step = s.pairs;
-            cfg.precision = s.precision;
-            cfg.channels_last = s.channels_last;
-            cfg.fused_loss = s.fused_loss;
-            // FLOPs of one step's forward and backward, counted as they run.
-            let flops = {
-                let mut net = DenseObjectNet::new(&network, Device::Cpu)?;
-                net.set_precision(s.precision);
-                net.set_channels_last(s.channels_last);
-                let batch = Tensor::rand(
-                    [2 * s.pairs as i64, 3, h as i64, w as i64],
-                    (Kind::Float, Device::Cpu),
-                );
-                let (_, f) = count_flops(|| net.forward_t(&batch, true));
-                f.forward + f.backward
-            };
-            let peak = peak_gflops(don_learn::network::compute_kind(s.precision));
-            let mut trainer = Trainer::new(cfg, None)?;
-            let mut sampler = sampler(&args, w, h)?;
-            let (mut net, mut other, mut whole) = (Vec::new(), Vec::new(), Vec::new());
-            let mut last = Instant::now();
-            trainer.run(sampler.as_mut(), &mut |r| {
-                if r.step >= 3 {
-                    net.push(r.seconds_network);
-                    other.push(r.seconds_other);
-                    whole.push(last.elapsed().as_secs_f64());
-                }
-                last = Instant::now();
-                ControlFlow::Continue(())
-            })?;
-            let (n, o, wall) = (median(net), median(other), median(whole));
-            let achieved = flops / n / 1e9;
-            let pairs_per_s = s.pairs as f64 / wall;
+            let m = measure(&args, declared.as_ref(), &network, s, (w, h))?;
+            let achieved = m.flops / m.network_s / 1e9;
+            let pairs_per_s = s.pairs as f64 / m.wall_s;
             let reference = *reference.get_or_insert(pairs_per_s);
             println!(
                 "{:<38} {:>9.2} {:>9.4} {:>9.4} {:>6.1}% {:>10.1} {:>9.1} {:>6.1}% {:>8.2} {:>6.2}",
                 s.label(),
-                flops / 1e9,
-                wall,
-                n,
-                100.0 * o / (n + o),
+                m.flops / 1e9,
+                m.wall_s,
+                m.network_s,
+                100.0 * m.other_s / (m.network_s + m.other_s),
                 achieved,
-                peak,
-                100.0 * achieved / peak,
+                m.peak,
+                100.0 * achieved / m.peak,
                 pairs_per_s,
                 pairs_per_s / reference
             );
