@@ -53,6 +53,10 @@ don::params! {
         /// Image pairs per step, all of the step's comparison type, each drawn and augmented on its own; the loss is their mean (1: the paper's).
         #[range(1, 64)]
         pub pairs_per_step: u64 = TrainConfig::PAIRS_PER_STEP,
+        /// Copies of the network (not in the paper) that train a step's pairs apart and at once, pairs_per_step / replicas each, on torch_threads / replicas of libtorch's threads each; their gradients are summed into the one Adam step. Batch norm's statistics are then each copy's own pairs' (the running ones their mean), so the numbers are not those of one network. Must divide pairs_per_step.
+        #[range(1, 64)]
+        #[added_in(6)]
+        pub replicas: u64 = TrainConfig::REPLICAS,
         /// What the network computes in: float32, or bf16 (activations and convolutions in bfloat16, float32 master weights and loss) where the CPU has bf16 units.
         pub precision: Precision = TrainConfig::PRECISION,
         /// Activations laid out channels-last (NHWC), which oneDNN's CPU convolutions run faster; the same numbers up to rounding.
@@ -135,6 +139,12 @@ impl Params for TrainParams {
                     self.backbone,
                     self.backbone.output_strides()
                 ),
+            ));
+        }
+        if !self.pairs_per_step.is_multiple_of(self.replicas) {
+            return Err(ParamError::on(
+                "replicas",
+                format!("must divide pairs_per_step ({})", self.pairs_per_step),
             ));
         }
         super::check_mixture(&self.mixture)?;
@@ -266,8 +276,8 @@ pub(crate) mod run {
         let pretrained =
             (!p.pretrained.is_empty()).then(|| std::path::PathBuf::from(&p.pretrained));
         let (steps, device, checkpoint_every) = (p.steps, p.device, p.checkpoint_every);
-        let (pairs_per_step, precision, channels_last, fused_loss) =
-            (p.pairs_per_step, p.precision, p.channels_last, p.fused_loss);
+        let (pairs_per_step, replicas, precision, channels_last, fused_loss) =
+            (p.pairs_per_step, p.replicas, p.precision, p.channels_last, p.fused_loss);
         Ok(TrainConfig {
             loss,
             augment,
@@ -279,6 +289,7 @@ pub(crate) mod run {
             checkpoint_every,
             pretrained,
             pairs_per_step,
+            replicas,
             precision,
             channels_last,
             fused_loss,

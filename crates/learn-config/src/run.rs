@@ -40,6 +40,13 @@ pub struct TrainConfig {
     /// from before them read and write the same.)
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub pairs_per_step: u64,
+    /// Copies of the network that train a step's pairs apart and at once,
+    /// `pairs_per_step / replicas` pairs each on its own thread, their
+    /// gradients summed before the one Adam step; batch-norm statistics are
+    /// then each copy's own pairs', and the running ones their mean. 1: one
+    /// network (left out of config.json at 1).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub replicas: u64,
     #[serde(default = "float32", skip_serializing_if = "is_float32")]
     pub precision: Precision,
     /// Activations laid out channels-last (NHWC) in the network.
@@ -74,6 +81,8 @@ impl TrainConfig {
     pub const CHECKPOINT_EVERY: u64 = 250;
     /// The paper's one image pair a step.
     pub const PAIRS_PER_STEP: u64 = 1;
+    /// One network.
+    pub const REPLICAS: u64 = 1;
     /// float32, activations NCHW, libtorch's own loss: how every model before
     /// the CPU's bf16 units were used was trained.
     pub const PRECISION: Precision = Precision::Float32;
@@ -97,6 +106,7 @@ impl TrainConfig {
             checkpoint_every: Self::CHECKPOINT_EVERY,
             pretrained: None,
             pairs_per_step: Self::PAIRS_PER_STEP,
+            replicas: Self::REPLICAS,
             precision: Self::PRECISION,
             channels_last: Self::CHANNELS_LAST,
             fused_loss: Self::FUSED_LOSS,
@@ -107,6 +117,13 @@ impl TrainConfig {
         self.network.validate()?;
         if self.pairs_per_step == 0 {
             bail!("pairs_per_step must be at least 1");
+        }
+        if self.replicas == 0 || !self.pairs_per_step.is_multiple_of(self.replicas) {
+            bail!(
+                "replicas ({}) must divide pairs_per_step ({}): each copy trains as many pairs",
+                self.replicas,
+                self.pairs_per_step
+            );
         }
         if self.mixture.is_empty() {
             bail!("the comparison mixture is empty");

@@ -34,7 +34,8 @@
 //! s8), paper (ResNet-34 s8), small, unet16, unet24, unet32, unet32-context; default
 //! unet32-context), `--settings` (comma list of `tT-pP-f32|bf16`, `-cl` appended for
 //! channels-last activations, `-fused` for the fused loss; default
-//! `t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16`), `--attempts` (match attempts per pair,
+//! `t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16`; `-rN` for N copies of the network, each on
+//! its share of the threads and of the pairs: train's `replicas`), `--attempts` (match attempts per pair,
 //! default 5000; 150 non-matches per match), `--glibc-heap-defaults` (freed memory back to the
 //! kernel, as before the train stage kept it: `don_learn::heap`).
 
@@ -67,7 +68,7 @@ struct Args {
     /// Match attempts per pair.
     #[arg(long, default_value_t = 5000)]
     attempts: usize,
-    /// Settings, tT-pP-f32|bf16[-cl][-fused].
+    /// Settings, tT-pP-f32|bf16[-cl][-fused][-rN].
     #[arg(long, value_delimiter = ',', default_value = "t1-p1-f32,t2-p1-f32,t2-p4-f32,t2-p4-bf16")]
     settings: Vec<String>,
     /// Networks (light, paper, small, unet16, unet24, unet32, unet32-context).
@@ -116,17 +117,23 @@ struct Setting {
     precision: Precision,
     channels_last: bool,
     fused_loss: bool,
+    /// Copies of the network, each on threads / replicas of libtorch's threads.
+    replicas: u64,
 }
 
 impl Setting {
     fn parse(s: &str) -> anyhow::Result<Setting> {
         let parts: Vec<&str> = s.trim().split('-').collect();
         let [t, p, d, rest @ ..] = parts.as_slice() else {
-            anyhow::bail!("setting `{s}`: expected tT-pP-f32|bf16[-cl][-fused]")
+            anyhow::bail!("setting `{s}`: expected tT-pP-f32|bf16[-cl][-fused][-rN]")
         };
         let (channels_last, fused_loss) = (rest.contains(&"cl"), rest.contains(&"fused"));
-        if let Some(x) = rest.iter().find(|x| !["cl", "fused"].contains(x)) {
-            anyhow::bail!("setting `{s}`: `{x}` is neither cl nor fused");
+        let mut replicas = 1;
+        for x in rest.iter().filter(|x| !["cl", "fused"].contains(x)) {
+            match x.strip_prefix('r').map(str::parse) {
+                Some(Ok(n)) => replicas = n,
+                _ => anyhow::bail!("setting `{s}`: `{x}` is none of cl, fused, rN"),
+            }
         }
         let precision = match *d {
             "f32" => Precision::Float32,
@@ -139,16 +146,18 @@ impl Setting {
             precision,
             channels_last,
             fused_loss,
+            replicas,
         })
     }
     fn label(&self) -> String {
         let dtype = if self.precision == Precision::Bf16 { "bf16" } else { "f32" };
         format!(
-            "{} thread(s), {} pair(s)/step, {dtype}{}{}",
+            "{} thread(s), {} pair(s)/step, {dtype}{}{}{}",
             self.threads,
             self.pairs,
             if self.channels_last { ", NHWC" } else { "" },
-            if self.fused_loss { ", fused loss" } else { "" }
+            if self.fused_loss { ", fused loss" } else { "" },
+            if self.replicas > 1 { format!(", {} copies", self.replicas) } else { String::new() }
         )
     }
 }
@@ -298,6 +307,7 @@ fn measure(
     cfg.precision = s.precision;
     cfg.channels_last = s.channels_last;
     cfg.fused_loss = s.fused_loss;
+    cfg.replicas = s.replicas;
     // FLOPs of one step's forward and backward, counted as they run.
     let flops = {
         let mut net = DenseObjectNet::new(network, Device::Cpu)?;

@@ -43,7 +43,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::augment::augment_pair;
 use crate::image::to_tensor;
-use crate::loss::{Comparison, contrastive_loss};
+use crate::loss::{Comparison, LossParts, contrastive_loss};
 use crate::network::{DenseObjectNet, PretrainedReport};
 use crate::pairs::{PairSample, PairSampler};
 
@@ -137,6 +137,24 @@ pub struct Trainer {
     records: Vec<StepRecord>,
     checkpoint_dir: Option<PathBuf>,
     start: Start,
+    /// The other copies of the network when `replicas` > 1 (`self.net` is the first).
+    replicas: Vec<Replica>,
+}
+
+/// A copy of the network that trains its share of a step's pairs on its own
+/// thread; the first copy's weights and running statistics are its at every
+/// step's end.
+struct Replica {
+    net: DenseObjectNet,
+    /// Its trainable variables by name, whose gradients the first copy's sum.
+    params: BTreeMap<String, Tensor>,
+}
+
+/// A network's batch-norm running statistics (its floating-point variables
+/// without a gradient), by name.
+fn running_statistics(net: &DenseObjectNet) -> BTreeMap<String, Tensor> {
+    let vars = net.var_store().variables();
+    vars.into_iter().filter(|(_, t)| !t.requires_grad() && t.is_floating_point()).collect()
 }
 
 impl Trainer {
@@ -169,6 +187,7 @@ impl Trainer {
             records: Vec::new(),
             checkpoint_dir: checkpoint_dir.map(Path::to_path_buf),
             start: Start::Random,
+            replicas: Vec::new(),
         };
         let latest = match checkpoint_dir {
             Some(d) => latest_checkpoint(d)?,
@@ -180,6 +199,15 @@ impl Trainer {
         };
         if !resumed && let Some(p) = &trainer.cfg.pretrained {
             trainer.start = Start::Pretrained(trainer.net.load_pretrained(p)?);
+        }
+        for _ in 1..trainer.cfg.replicas {
+            let mut net = DenseObjectNet::new(&trainer.cfg.network, device)?;
+            net.set_precision(trainer.cfg.precision);
+            net.set_channels_last(trainer.cfg.channels_last);
+            net.var_store_mut().copy(trainer.net.var_store())?;
+            let vars = net.var_store().variables();
+            let params = vars.into_iter().filter(|(_, t)| t.requires_grad()).collect();
+            trainer.replicas.push(Replica { net, params });
         }
         Ok(trainer)
     }
@@ -222,20 +250,6 @@ impl Trainer {
         self.step_on(comparison, samples, t0)
     }
 
-    /// Descriptors of `images` (A and B of each pair, in turn), `(d_a, d_b)`
-    /// per pair: one forward pass when the images share a size, else one per image.
-    fn forward_pairs(&self, images: &[Tensor]) -> Vec<(Tensor, Tensor)> {
-        let size = images[0].size();
-        let out: Vec<Tensor> = if images.iter().all(|t| t.size() == size) {
-            let out = self.net.forward_t(&Tensor::stack(images, 0), true);
-            (0..images.len() as i64).map(|i| out.get(i)).collect()
-        } else {
-            images.iter().map(|t| self.net.forward_t(&t.unsqueeze(0), true).get(0)).collect()
-        };
-        let mut out = out.into_iter();
-        std::iter::from_fn(|| Some((out.next()?, out.next()?))).collect()
-    }
-
     /// One optimizer step on pairs already drawn (`t0`: when the step
     /// began waiting for them).
     fn step_on(
@@ -246,55 +260,19 @@ impl Trainer {
     ) -> Result<StepRecord> {
         let step = self.step;
         let lr = self.cfg.optimizer.learning_rate_at(step);
-        let images: Vec<Tensor> = samples
-            .iter()
-            .flat_map(|s| [to_tensor(&s.image_a, self.device), to_tensor(&s.image_b, self.device)])
-            .collect();
-        self.sync();
-        let t1 = Instant::now();
-        let descriptors = self.forward_pairs(&images);
-        self.sync();
-        let t2 = Instant::now();
-        let parts = if self.cfg.fused_loss {
-            let pairs: Vec<_> = descriptors
-                .iter()
-                .zip(&samples)
-                .map(|((da, db), s)| (da, db, &s.correspondences))
-                .collect();
-            crate::fused_loss::contrastive_losses_fused(&pairs, comparison, &self.cfg.loss)?
+        let (parts, loss, seconds_network, seconds_other) = if self.replicas.is_empty() {
+            self.one_network(comparison, &samples, t0)?
         } else {
-            descriptors
-                .iter()
-                .zip(&samples)
-                .map(|((da, db), s)| {
-                    contrastive_loss(da, db, &s.correspondences, comparison, &self.cfg.loss)
-                })
-                .collect::<Result<Vec<_>>>()?
+            self.replicated(comparison, &samples, t0)?
         };
-        // The mean of the pairs' losses; one pair's is used as it is, so a
-        // step of one pair computes exactly what it did before batches.
-        let n = parts.len() as f64;
-        let total = match parts.as_slice() {
-            [one] => one.total.shallow_clone(),
-            many => {
-                Tensor::stack(&many.iter().map(|p| p.total.shallow_clone()).collect::<Vec<_>>(), 0)
-                    .sum(Kind::Float)
-                    / n
-            }
-        };
-        let loss = total.double_value(&[]);
-        if !loss.is_finite() {
-            bail!("step {step}: loss is {loss}");
-        }
         let t3 = Instant::now();
-        for (p, _) in self.params.values_mut() {
-            p.zero_grad();
-        }
-        total.backward();
         self.adam_update(lr);
+        if !self.replicas.is_empty() {
+            self.share_weights()?;
+        }
         self.sync();
-        let t4 = Instant::now();
-        let secs = |x: Instant, y: Instant| (y - x).as_secs_f64();
+        let seconds_network = seconds_network + t3.elapsed().as_secs_f64();
+        let n = parts.len() as f64;
         let mean = |f: fn(&crate::loss::LossParts) -> f64| parts.iter().map(f).sum::<f64>() / n;
         let record = StepRecord {
             step,
@@ -309,12 +287,147 @@ impl Trainer {
             hard_negative_rate: mean(|p| p.hard_negative_rate),
             num_matches: parts.iter().map(|p| p.num_matches).sum(),
             num_non_matches: parts.iter().map(|p| p.num_non_matches).sum(),
-            seconds_network: secs(t1, t2) + secs(t3, t4),
-            seconds_other: secs(t0, t1) + secs(t2, t3),
+            seconds_network,
+            seconds_other,
         };
         self.step += 1;
         self.records.push(record.clone());
         Ok(record)
+    }
+
+    /// The step's loss and gradients through the one network: its parts, the
+    /// loss's value, and the seconds of network and of the rest so far.
+    fn one_network(
+        &mut self,
+        comparison: Comparison,
+        samples: &[PairSample],
+        t0: Instant,
+    ) -> Result<(Vec<LossParts>, f64, f64, f64)> {
+        let images: Vec<Tensor> = samples
+            .iter()
+            .flat_map(|s| [to_tensor(&s.image_a, self.device), to_tensor(&s.image_b, self.device)])
+            .collect();
+        self.sync();
+        let t1 = Instant::now();
+        let descriptors = forward_pairs(&self.net, &images);
+        self.sync();
+        let t2 = Instant::now();
+        let parts = pair_losses(&descriptors, samples, comparison, &self.cfg)?;
+        // The mean of the pairs' losses; one pair's is used as it is, so a
+        // step of one pair computes exactly what it did before batches.
+        let n = parts.len() as f64;
+        let total = match parts.as_slice() {
+            [one] => one.total.shallow_clone(),
+            many => {
+                Tensor::stack(&many.iter().map(|p| p.total.shallow_clone()).collect::<Vec<_>>(), 0)
+                    .sum(Kind::Float)
+                    / n
+            }
+        };
+        let loss = total.double_value(&[]);
+        if !loss.is_finite() {
+            bail!("step {}: loss is {loss}", self.step);
+        }
+        let t3 = Instant::now();
+        for (p, _) in self.params.values_mut() {
+            p.zero_grad();
+        }
+        total.backward();
+        let secs = |x: Instant, y: Instant| (y - x).as_secs_f64();
+        Ok((parts, loss, secs(t1, t2) + t3.elapsed().as_secs_f64(), secs(t0, t1) + secs(t2, t3)))
+    }
+
+    /// The step's loss and gradients through every copy at once, each on its
+    /// own thread with its share of libtorch's threads and its share of the
+    /// pairs (in order), its loss the sum of its pairs' over all the step's
+    /// pairs; the first copy's gradients are then the sum of all copies'
+    /// (added in copy order), the gradient of the mean. Upload and loss are
+    /// inside the threads, so counted as network.
+    fn replicated(
+        &mut self,
+        comparison: Comparison,
+        samples: &[PairSample],
+        t0: Instant,
+    ) -> Result<(Vec<LossParts>, f64, f64, f64)> {
+        let t1 = Instant::now();
+        let copies = 1 + self.replicas.len();
+        let threads = (tch::get_num_threads() / copies as i32).max(1);
+        let (cfg, device, n) = (&self.cfg, self.device, samples.len() as f64);
+        for (p, _) in self.params.values_mut() {
+            p.zero_grad();
+        }
+        for p in self.replicas.iter_mut().flat_map(|r| r.params.values_mut()) {
+            p.zero_grad();
+        }
+        // Each copy is one thread's alone (`&mut`: a tensor is not to be shared).
+        let nets =
+            std::iter::once(&mut self.net).chain(self.replicas.iter_mut().map(|r| &mut r.net));
+        let shares = samples.chunks(samples.len() / copies);
+        let results: Vec<Result<(Vec<LossParts>, f64)>> = std::thread::scope(|scope| {
+            let running: Vec<_> = nets
+                .zip(shares)
+                .map(|(net, share)| {
+                    scope.spawn(move || {
+                        // OpenMP's thread count is the calling thread's own.
+                        tch::set_num_threads(threads);
+                        let images: Vec<Tensor> = share
+                            .iter()
+                            .flat_map(|s| {
+                                [to_tensor(&s.image_a, device), to_tensor(&s.image_b, device)]
+                            })
+                            .collect();
+                        let descriptors = forward_pairs(net, &images);
+                        let parts = pair_losses(&descriptors, share, comparison, cfg)?;
+                        let totals: Vec<Tensor> =
+                            parts.iter().map(|p| p.total.shallow_clone()).collect();
+                        let total = Tensor::stack(&totals, 0).sum(Kind::Float) / n;
+                        let value = total.double_value(&[]);
+                        total.backward();
+                        Ok((parts, value))
+                    })
+                })
+                .collect();
+            running.into_iter().map(|h| h.join().expect("a copy's thread panicked")).collect()
+        });
+        let (mut parts, mut loss) = (Vec::new(), 0.0);
+        for r in results {
+            let (p, value) = r?;
+            parts.extend(p);
+            loss += value;
+        }
+        if !loss.is_finite() {
+            bail!("step {}: loss is {loss}", self.step);
+        }
+        tch::no_grad(|| {
+            for (name, (p, _)) in &self.params {
+                let mut g = p.grad();
+                for other in self.replicas.iter().map(|r| r.params[name].grad()) {
+                    if g.defined() && other.defined() {
+                        g += other;
+                    }
+                }
+            }
+        });
+        Ok((parts, loss, t1.elapsed().as_secs_f64(), (t1 - t0).as_secs_f64()))
+    }
+
+    /// After the Adam step: the running statistics become the copies' mean
+    /// (summed in copy order), and every copy takes the first's variables.
+    fn share_weights(&mut self) -> Result<()> {
+        let copies = (1 + self.replicas.len()) as f64;
+        let others: Vec<_> = self.replicas.iter().map(|r| running_statistics(&r.net)).collect();
+        tch::no_grad(|| {
+            for (name, mut mine) in running_statistics(&self.net) {
+                for other in &others {
+                    mine += &other[&name];
+                }
+                mine /= copies;
+            }
+        });
+        for r in &mut self.replicas {
+            r.net.var_store_mut().copy(self.net.var_store())?;
+        }
+        Ok(())
     }
 
     /// Trains until `steps` steps are done or `on_step` breaks. Checkpoints
@@ -372,6 +485,45 @@ impl Trainer {
             drop(rx);
             end
         })
+    }
+}
+
+/// Descriptors of `images` (A and B of each pair, in turn), `(d_a, d_b)`
+/// per pair: one forward pass when the images share a size, else one per image.
+fn forward_pairs(net: &DenseObjectNet, images: &[Tensor]) -> Vec<(Tensor, Tensor)> {
+    let size = images[0].size();
+    let out: Vec<Tensor> = if images.iter().all(|t| t.size() == size) {
+        let out = net.forward_t(&Tensor::stack(images, 0), true);
+        (0..images.len() as i64).map(|i| out.get(i)).collect()
+    } else {
+        images.iter().map(|t| net.forward_t(&t.unsqueeze(0), true).get(0)).collect()
+    };
+    let mut out = out.into_iter();
+    std::iter::from_fn(|| Some((out.next()?, out.next()?))).collect()
+}
+
+/// Each pair's loss, through the fused loss or libtorch's ops.
+fn pair_losses(
+    descriptors: &[(Tensor, Tensor)],
+    samples: &[PairSample],
+    comparison: Comparison,
+    cfg: &TrainConfig,
+) -> Result<Vec<LossParts>> {
+    if cfg.fused_loss {
+        let pairs: Vec<_> = descriptors
+            .iter()
+            .zip(samples)
+            .map(|((da, db), s)| (da, db, &s.correspondences))
+            .collect();
+        crate::fused_loss::contrastive_losses_fused(&pairs, comparison, &cfg.loss)
+    } else {
+        descriptors
+            .iter()
+            .zip(samples)
+            .map(|((da, db), s)| {
+                contrastive_loss(da, db, &s.correspondences, comparison, &cfg.loss)
+            })
+            .collect()
     }
 }
 
@@ -660,6 +812,60 @@ mod tests {
         );
         assert_eq!(double.num_matches, 2 * single.num_matches);
         assert_eq!(double.num_non_matches, 2 * single.num_non_matches);
+    }
+
+    /// Two copies, each given the same one pair, compute each half the one
+    /// pair's loss from the same batch: their sum is the one-pair step to the
+    /// last bit (halving is exact in binary floating point), its gradients,
+    /// the weights Adam makes of them and the running statistics too.
+    #[test]
+    fn two_copies_of_one_pair_are_the_one_pair_step_to_the_last_bit() {
+        let _torch = crate::test_threads();
+        let (one_cfg, mut one) = fixed_pair_config(1);
+        let (mut two_cfg, mut two) = fixed_pair_config(2);
+        two_cfg.replicas = 2;
+        let mut single = Trainer::new(one_cfg, None).unwrap();
+        let mut copies = Trainer::new(two_cfg, None).unwrap();
+        let (a, b) = (single.train_step(&mut one).unwrap(), copies.train_step(&mut two).unwrap());
+        assert_eq!(a.loss.to_bits(), b.loss.to_bits(), "{} against {}", a.loss, b.loss);
+        assert_eq!(b.num_matches, 2 * a.num_matches);
+        let (want, got) = (gradients(single.net()), gradients(copies.net()));
+        for (name, g) in &want {
+            assert!(g.defined() && g.abs().sum(Kind::Double).double_value(&[]) > 0.0, "{name}");
+            assert!(g.equal(&got[name]), "{name}: gradient differs");
+        }
+        let (want, got) =
+            (single.net().var_store().variables(), copies.net().var_store().variables());
+        let second = copies.replicas[0].net.var_store().variables();
+        assert_eq!(want.len(), got.len());
+        for (name, w) in &want {
+            assert!(w.equal(&got[name]), "{name}: weight or statistic differs");
+            assert!(got[name].equal(&second[name]), "{name}: the second copy differs");
+        }
+    }
+
+    /// Different pairs on the copies: the same declaration trains the same
+    /// numbers, and the copies hold the same variables after every step.
+    #[test]
+    fn copies_train_reproducibly_and_stay_the_same() {
+        let _torch = crate::test_threads();
+        let mut cfg = tiny_config(3);
+        (cfg.pairs_per_step, cfg.replicas) = (4, 2);
+        let run = || {
+            let mut trainer = Trainer::new(cfg.clone(), None).unwrap();
+            trainer.run(&mut sampler(), &mut |_| ControlFlow::Continue(())).unwrap();
+            let (first, second) = (
+                trainer.net().var_store().variables(),
+                trainer.replicas[0].net.var_store().variables(),
+            );
+            for (name, t) in &first {
+                assert!(t.equal(&second[name]), "{name}: the copies differ");
+            }
+            trainer.records().iter().map(|r| r.loss.to_bits()).collect::<Vec<_>>()
+        };
+        assert_eq!(run(), run());
+        cfg.replicas = 3;
+        assert!(Trainer::new(cfg, None).is_err(), "3 copies cannot share 4 pairs evenly");
     }
 
     #[test]
