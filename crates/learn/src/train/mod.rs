@@ -150,6 +150,19 @@ struct Replica {
     params: BTreeMap<String, Tensor>,
 }
 
+/// The run's network as configured: shape, precision, memory format.
+fn network(cfg: &TrainConfig, device: Device) -> Result<DenseObjectNet> {
+    let mut net = DenseObjectNet::new(&cfg.network, device)?;
+    net.set_precision(cfg.precision);
+    net.set_channels_last(cfg.channels_last);
+    Ok(net)
+}
+
+/// A network's trainable variables, by name.
+fn trainable(net: &DenseObjectNet) -> BTreeMap<String, Tensor> {
+    net.var_store().variables().into_iter().filter(|(_, t)| t.requires_grad()).collect()
+}
+
 /// A network's batch-norm running statistics (its floating-point variables
 /// without a gradient), by name.
 fn running_statistics(net: &DenseObjectNet) -> BTreeMap<String, Tensor> {
@@ -167,16 +180,14 @@ impl Trainer {
         cfg.validate()?;
         let device = resolve_device(cfg.device)?;
         tch::manual_seed(cfg.seed as i64);
-        let mut net = DenseObjectNet::new(&cfg.network, device)?;
-        net.set_precision(cfg.precision);
-        net.set_channels_last(cfg.channels_last);
-        let mut params = BTreeMap::new();
-        for (name, t) in net.var_store().variables() {
-            if t.requires_grad() {
+        let net = network(&cfg, device)?;
+        let params = trainable(&net)
+            .into_iter()
+            .map(|(name, t)| {
                 let moments = Moments { m: t.zeros_like(), v: t.zeros_like() };
-                params.insert(name, (t, moments));
-            }
-        }
+                (name, (t, moments))
+            })
+            .collect();
         let mut trainer = Trainer {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             net,
@@ -201,12 +212,9 @@ impl Trainer {
             trainer.start = Start::Pretrained(trainer.net.load_pretrained(p)?);
         }
         for _ in 1..trainer.cfg.replicas {
-            let mut net = DenseObjectNet::new(&trainer.cfg.network, device)?;
-            net.set_precision(trainer.cfg.precision);
-            net.set_channels_last(trainer.cfg.channels_last);
+            let mut net = network(&trainer.cfg, device)?;
             net.var_store_mut().copy(trainer.net.var_store())?;
-            let vars = net.var_store().variables();
-            let params = vars.into_iter().filter(|(_, t)| t.requires_grad()).collect();
+            let params = trainable(&net);
             trainer.replicas.push(Replica { net, params });
         }
         Ok(trainer)
