@@ -27,6 +27,10 @@ don::params! {
         #[range(0, 180)]
         #[added_in(6)]
         pub rotation_max_deg: f64 = AugmentConfig::DEFAULT.rotation_max_deg,
+        /// Zoom (not in the paper) of each image about its centre by a factor `zoom_max^u`, `u` uniform in [−1, 1] (as far in as out), in the same resampling as the in-plane rotation; a pair whose pixel leaves the image or is skipped is dropped. Views from nearer and further then show a part at sizes the scans did not. 1: off.
+        #[range(1, 4)]
+        #[added_in(6)]
+        pub zoom_max: f64 = AugmentConfig::DEFAULT.zoom_max,
         /// Photometric jitter (not in the paper), each image independently: exposure uniform within ±this many EV, white balance per channel within a third of it; 0: off. The simulated days differ in exposure and white balance, which a within-scene pair never shows.
         #[range(0, 3)]
         pub photometric_jitter_ev: f64 = AugmentConfig::DEFAULT.photometric_jitter_ev,
@@ -263,6 +267,7 @@ pub(crate) mod run {
             domain_randomize: p.domain_randomization.unwrap_or(preset.domain_randomization),
             rotate_180: p.rotate_180,
             rotation_max_deg: p.rotation_max_deg,
+            zoom_max: p.zoom_max,
             photometric_jitter_ev: p.photometric_jitter_ev,
             ..AugmentConfig::DEFAULT
         };

@@ -21,10 +21,16 @@ pub struct AugmentConfig {
     /// models trained without it keep their bytes).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub rotation_max_deg: f64,
+    /// The largest zoom about the image's centre, each image independently
+    /// (a factor `zoom_max^u`, `u ~ U(−1, 1)`: as far in as out; 1: off,
+    /// nothing drawn; left out of `config.json` at 1 so that models trained
+    /// without it keep their bytes).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub zoom_max: f64,
 }
 
 impl AugmentConfig {
-    /// The authors' (standard-SO); the two additions off.
+    /// The authors' (standard-SO); the three additions off.
     pub const DEFAULT: AugmentConfig = AugmentConfig {
         domain_randomize: true,
         domain_randomize_probability: 0.5,
@@ -32,6 +38,7 @@ impl AugmentConfig {
         rotate_probability: 0.5,
         photometric_jitter_ev: 0.0,
         rotation_max_deg: 0.0,
+        zoom_max: 1.0,
     };
 }
 
@@ -43,4 +50,12 @@ impl Default for AugmentConfig {
 
 fn is_zero(x: &f64) -> bool {
     *x == 0.0
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }

@@ -16,14 +16,17 @@
 //!
 //! An in-plane rotation by any angle (not in the paper; `rotation_max_deg`)
 //! turns an image by `θ ~ U(−max, max)` about its centre, after the 180°
-//! flip: each pixel of the result shows the nearest source pixel of the
-//! inverse rotation, or nothing (black, off the mask) where that falls
+//! flip, and a zoom (not in the paper; `zoom_max`) scales it about its
+//! centre by `s = zoom_max^u`, `u ~ U(−1, 1)`, in the same resampling: each
+//! pixel `d` of the result shows the nearest source pixel to
+//! `c + R(−θ)(d − c)/s`, or nothing (black, off the mask) where that falls
 //! outside the image. A source pixel keeps its correspondences at the first
 //! result pixel (in raster order) that shows it; a pair whose pixel no
 //! result pixel shows (rotated out, or skipped by the nearest-pixel
 //! resampling) is dropped, so every kept match still shows its surface
 //! point. The parts the camera cannot tell apart by their place in the
-//! image must then be told apart by what they look like.
+//! image must then be told apart by what they look like, and at whatever
+//! size a view shows them.
 //!
 //! Photometric jitter changes a whole image as another day's camera would:
 //! exposure `e ~ U(−j, j)` EV and white balance `w_c ~ U(−j/3, j/3)` EV per
@@ -54,6 +57,9 @@ pub struct Applied {
     /// A's and B's in-plane rotations, degrees (0 when off).
     pub rotation_deg_a: f64,
     pub rotation_deg_b: f64,
+    /// A's and B's zoom factors (1 when off).
+    pub zoom_a: f64,
+    pub zoom_b: f64,
 }
 
 fn random_rgb<R: Rng>(rng: &mut R) -> [f64; 3] {
@@ -160,17 +166,18 @@ pub fn rotate_pair_side_180(sample: &mut PairSample, side_a: bool) {
 }
 
 /// For each pixel of a `width`×`height` image turned by `angle` radians
-/// about its centre, the source pixel it shows (nearest to the inverse
-/// rotation), if inside the image.
-pub fn rotation_sources(width: usize, height: usize, angle: f64) -> Vec<Option<usize>> {
+/// and scaled by `zoom` about its centre, the source pixel it shows
+/// (nearest to the inverse warp), if inside the image.
+pub fn warp_sources(width: usize, height: usize, angle: f64, zoom: f64) -> Vec<Option<usize>> {
     let (cu, cv) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
     let (sin, cos) = angle.sin_cos();
     (0..width * height)
         .map(|d| {
             let (du, dv) = ((d % width) as f64 - cu, (d / width) as f64 - cv);
-            // The inverse rotation: by −angle.
-            let su = (cos * du + sin * dv + cu).round();
-            let sv = (-sin * du + cos * dv + cv).round();
+            // The inverse warp: a rotation by −angle, then 1/zoom (exact at 1,
+            // so a rotation alone resamples as it did before zoom existed).
+            let su = ((cos * du + sin * dv) / zoom + cu).round();
+            let sv = ((-sin * du + cos * dv) / zoom + cv).round();
             let inside = (0.0..width as f64).contains(&su) && (0.0..height as f64).contains(&sv);
             inside.then(|| sv as usize * width + su as usize)
         })
@@ -202,16 +209,17 @@ fn move_side(pairs: &mut PixelPairs, side_a: bool, moved_to: &[Option<usize>]) {
     *pairs = PixelPairs::new(a, b);
 }
 
-/// Turns image A (`side_a`) or B of a pair by `angle` radians about its
-/// centre, with its mask and correspondences (module docs).
-pub fn rotate_pair_side(sample: &mut PairSample, side_a: bool, angle: f64) {
+/// Turns image A (`side_a`) or B of a pair by `angle` radians and scales it
+/// by `zoom` about its centre, with its mask and correspondences (module
+/// docs).
+pub fn warp_pair_side(sample: &mut PairSample, side_a: bool, angle: f64, zoom: f64) {
     let (image, mask) = if side_a {
         (&mut sample.image_a, &mut sample.mask_a)
     } else {
         (&mut sample.image_b, &mut sample.mask_b)
     };
     let (w, h) = (image.width as usize, image.height as usize);
-    let sources = rotation_sources(w, h, angle);
+    let sources = warp_sources(w, h, angle, zoom);
     let mut moved_to = vec![None; w * h];
     for (d, s) in sources.iter().enumerate() {
         if let Some(s) = *s
@@ -271,12 +279,22 @@ pub fn augment_pair<R: Rng>(sample: &mut PairSample, cfg: &AugmentConfig, rng: &
             applied.rotated_b = true;
         }
     }
+    applied.zoom_a = 1.0;
+    applied.zoom_b = 1.0;
+    // Rotation's draws first, zoom's after: with zoom off, a rotated pair is
+    // drawn and resampled exactly as before zoom existed.
     if cfg.rotation_max_deg > 0.0 {
         let max = cfg.rotation_max_deg;
         applied.rotation_deg_a = (rng.random::<f64>() * 2.0 - 1.0) * max;
         applied.rotation_deg_b = (rng.random::<f64>() * 2.0 - 1.0) * max;
-        rotate_pair_side(sample, true, applied.rotation_deg_a.to_radians());
-        rotate_pair_side(sample, false, applied.rotation_deg_b.to_radians());
+    }
+    if cfg.zoom_max > 1.0 {
+        applied.zoom_a = cfg.zoom_max.powf(rng.random::<f64>() * 2.0 - 1.0);
+        applied.zoom_b = cfg.zoom_max.powf(rng.random::<f64>() * 2.0 - 1.0);
+    }
+    if cfg.rotation_max_deg > 0.0 || cfg.zoom_max > 1.0 {
+        warp_pair_side(sample, true, applied.rotation_deg_a.to_radians(), applied.zoom_a);
+        warp_pair_side(sample, false, applied.rotation_deg_b.to_radians(), applied.zoom_b);
     }
     applied
 }
@@ -578,36 +596,75 @@ mod tests {
     fn a_quarter_turn_moves_each_pixel_where_the_hand_computation_says() {
         // 5×5 about (2, 2): the forward turn by +90° sends (u, v) to (4 − v, u).
         let (w, h) = (5, 5);
-        let sources = rotation_sources(w, h, std::f64::consts::FRAC_PI_2);
+        let sources = warp_sources(w, h, std::f64::consts::FRAC_PI_2, 1.0);
         for (d, s) in sources.iter().enumerate() {
             let (x, y) = (d % w, d / w);
             assert_eq!(*s, Some((4 - x) * w + y), "pixel ({x}, {y}) shows ({y}, {})", 4 - x);
         }
         // No turn: every pixel shows itself.
-        let still = rotation_sources(7, 4, 0.0);
+        let still = warp_sources(7, 4, 0.0, 1.0);
         assert!(still.iter().enumerate().all(|(d, s)| *s == Some(d)));
     }
 
     #[test]
-    fn any_rotation_keeps_every_kept_match_on_its_point_and_drops_only_what_left() {
+    fn a_zoom_moves_each_pixel_where_the_hand_computation_says() {
+        // 9×9 about (4, 4). Zoom 2: result (u, v) shows source (4 + (u − 4)/2, 4 + (v − 4)/2),
+        // rounded half away from zero: (0, 0) shows (2, 2), (6, 4) shows (5, 4), (5, 4) shows
+        // (4.5 → 5, 4), (3, 4) shows (3.5 → 4, 4).
+        let (w, h) = (9, 9);
+        let at = |s: &[Option<usize>], u: usize, v: usize| s[v * w + u].map(|i| (i % w, i / w));
+        let zoom_in = warp_sources(w, h, 0.0, 2.0);
+        assert_eq!(at(&zoom_in, 0, 0), Some((2, 2)));
+        assert_eq!(at(&zoom_in, 6, 4), Some((5, 4)));
+        assert_eq!(at(&zoom_in, 5, 4), Some((5, 4)));
+        assert_eq!(at(&zoom_in, 3, 4), Some((4, 4)));
+        assert_eq!(at(&zoom_in, 8, 8), Some((6, 6)));
+        // Zoom ½: (5, 4) shows (6, 4); (6, 4) shows (8, 4); (7, 4) would show (10, 4): outside.
+        let zoom_out = warp_sources(w, h, 0.0, 0.5);
+        assert_eq!(at(&zoom_out, 5, 4), Some((6, 4)));
+        assert_eq!(at(&zoom_out, 6, 4), Some((8, 4)));
+        assert_eq!(at(&zoom_out, 7, 4), None);
+        assert_eq!(at(&zoom_out, 1, 1), None);
+        // A quarter turn and zoom 2 together: result (4, 6) is 2 below the centre, which the
+        // inverse turn (by −90°) sends 2 to the right, halved: source (5, 4).
+        let both = warp_sources(w, h, std::f64::consts::FRAC_PI_2, 2.0);
+        assert_eq!(at(&both, 4, 6), Some((5, 4)));
+    }
+
+    #[test]
+    fn any_rotation_and_zoom_keep_every_kept_match_on_its_point_and_drop_only_what_left() {
         let (w, h) = (40, 30);
         let (base, a, b, _) = disc_pair(w, h, 1, 3);
-        let cfg = AugmentConfig {
+        let rotation = AugmentConfig {
             domain_randomize: false,
             rotate_180: false,
             rotation_max_deg: 180.0,
             ..AugmentConfig::default()
         };
-        for seed in 0..16 {
+        let with_zoom = AugmentConfig { zoom_max: 1.5, ..rotation.clone() };
+        for (cfg, seed) in
+            [&rotation, &with_zoom].into_iter().flat_map(|c| (0..16).map(move |s| (c, s)))
+        {
             let mut s = base.clone();
-            let applied = augment_pair(&mut s, &cfg, &mut ChaCha8Rng::seed_from_u64(seed));
+            let applied = augment_pair(&mut s, cfg, &mut ChaCha8Rng::seed_from_u64(seed));
             assert!(applied.rotation_deg_a.abs() <= 180.0 && applied.rotation_deg_a != 0.0);
+            for z in [applied.zoom_a, applied.zoom_b] {
+                assert!((1.0 / cfg.zoom_max..=cfg.zoom_max).contains(&z), "zoom {z}");
+                assert_eq!(z == 1.0, cfg.zoom_max == 1.0, "zoom {z} drawn only when on");
+            }
             let c = &s.correspondences;
-            // The disc (radius h/4 about the centre) never leaves the image,
-            // so only the nearest-pixel resampling's skipped pixels drop.
+            // The disc (radius h/4 about the centre, 1.5 times that zoomed in) never leaves
+            // the image, so only the nearest-pixel resampling's skipped pixels drop: at zoom
+            // s < 1 a side keeps about s² of its pixels.
+            let kept = [applied.zoom_a, applied.zoom_b]
+                .iter()
+                .map(|z| z.min(1.0).powi(2))
+                .product::<f64>();
             assert!(
-                c.matches.len() as f64 > 0.5 * a.len() as f64,
-                "seed {seed}: {} of {} matches kept",
+                c.matches.len() as f64 > 0.5 * kept * a.len() as f64,
+                "seed {seed}, zoom {:.2}/{:.2}: {} of {} matches kept",
+                applied.zoom_a,
+                applied.zoom_b,
                 c.matches.len(),
                 a.len()
             );
@@ -627,7 +684,7 @@ mod tests {
                 }
             }
             // Pixels from outside the image are off the mask and black.
-            let outside = rotation_sources(w, h, applied.rotation_deg_b.to_radians());
+            let outside = warp_sources(w, h, applied.rotation_deg_b.to_radians(), applied.zoom_b);
             for (d, src) in outside.iter().enumerate() {
                 if src.is_none() {
                     assert!(!mb.data[d]);
@@ -638,14 +695,17 @@ mod tests {
     }
 
     #[test]
-    fn rotation_off_leaves_the_config_as_models_before_it_stored_it() {
+    fn rotation_and_zoom_off_leave_the_config_as_models_before_them_stored_it() {
         let json = serde_json::to_string(&AugmentConfig::default()).unwrap();
-        assert!(!json.contains("rotation_max_deg"), "{json}");
-        let on = AugmentConfig { rotation_max_deg: 30.0, ..AugmentConfig::default() };
-        let back: AugmentConfig =
-            serde_json::from_str(&serde_json::to_string(&on).unwrap()).unwrap();
-        assert_eq!(back, on);
+        assert!(!json.contains("rotation_max_deg") && !json.contains("zoom_max"), "{json}");
+        let rotated = AugmentConfig { rotation_max_deg: 30.0, ..AugmentConfig::default() };
+        assert!(!serde_json::to_string(&rotated).unwrap().contains("zoom_max"));
+        for on in [rotated.clone(), AugmentConfig { zoom_max: 1.5, ..rotated }] {
+            let back: AugmentConfig =
+                serde_json::from_str(&serde_json::to_string(&on).unwrap()).unwrap();
+            assert_eq!(back, on);
+        }
         let old: AugmentConfig = serde_json::from_str(&json).unwrap();
-        assert_eq!(old.rotation_max_deg, 0.0);
+        assert_eq!((old.rotation_max_deg, old.zoom_max), (0.0, 1.0));
     }
 }
