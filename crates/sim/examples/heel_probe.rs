@@ -5,7 +5,11 @@
 //! (perpendicular to the keypoint's outward normal, level), the pads' centre line set back
 //! INSET_M (default 0.012) from the keypoint along that normal, the pads' lower ends 4 mm above
 //! the table or at the keypoint's height; it prints the pinch width, the rise, whether it held
-//! and each pad's distance to the keypoint (docs/grasping.md, grasp v17).
+//! and each pad's distance to the keypoint (docs/grasping.md, grasp v17). With a sixth argument
+//! `straddle DZ_M OPENING_M` the pinch straddles the open shoe's heel counter instead (grasp
+//! v18): the closing axis along the keypoint's normal, the pads' centre line INSET_M behind it
+//! (the wall's middle: half of `don_sim::objects::SHOE_WALL_M`), the TCP DZ_M above the keypoint, the
+//! pads OPENING_M apart.
 use don_sim::trial::TrialWorld;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
@@ -18,6 +22,9 @@ fn main() -> anyhow::Result<()> {
     let inset: f64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(0.012);
     let kp: don_vocab::Keypoint =
         args.get(5).map_or(Ok(don_vocab::Keypoint::Heel), |s| s.parse())?;
+    let straddle = args.get(6).is_some_and(|s| s == "straddle");
+    let dz: f64 = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(0.02);
+    let opening: f64 = args.get(8).and_then(|s| s.parse().ok()).unwrap_or(0.04);
     for i in first..first + n {
         let spec = don_sim::ScanSpec::probe(&[object], i);
         let mut trial = TrialWorld::new(&spec)?;
@@ -26,16 +33,16 @@ fn main() -> anyhow::Result<()> {
         let up = pose.rotation * Vector3::z();
         let nh = Vector3::new(nrm.x, nrm.y, 0.0).normalize();
         let a = -Vector3::z();
-        let x = Vector3::new(-nh.y, nh.x, 0.0);
+        let x = if straddle { nh } else { Vector3::new(-nh.y, nh.x, 0.0) };
         let y = a.cross(&x);
         let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, a]));
         let c = p - nh * inset;
-        let z = c.z.max(don_sim::hand::PAD_HALF[2] + 0.004);
+        let z = if straddle { c.z + dz } else { c.z.max(don_sim::hand::PAD_HALF[2] + 0.004) };
         let tcp = Isometry3::from_parts(
             Translation3::new(c.x, c.y, z),
             UnitQuaternion::from_rotation_matrix(&r),
         );
-        let out = trial.world.execute_grasp(&tcp, 0.10, 1);
+        let out = trial.world.execute_grasp(&tcp, if straddle { opening } else { 0.10 }, 1);
         println!(
             "scene {i}: {kp} at {:.3?} normal {:.2?} up {:.2?}: pinched {} width {:.3} rise {:.3} held {} pads {:.3?} moved close {:.3} lift {:.3}",
             p.as_slice(),

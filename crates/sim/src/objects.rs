@@ -618,7 +618,20 @@ fn smoothstep(a: f64, b: f64, x: f64) -> f64 {
     t * t * (3.0 - 2.0 * t)
 }
 
+/// A shoe as it is built where a hand takes it (grasp v18): a closed toe box and vamp, and
+/// behind the tongue the foot's opening, walled by the heel counter and the quarters, 5 mm
+/// thick, over the insole ([`shoe_parts`]).
 fn shoe(i: u32) -> ObjectModel {
+    shoe_model(i, true)
+}
+
+/// Collect v1's shoe: one closed, rounded surface, no opening (`variation = "none"` keeps its
+/// scenes' bytes with it).
+pub(crate) fn shoe_closed(i: u32) -> ObjectModel {
+    shoe_model(i, false)
+}
+
+fn shoe_model(i: u32, opening: bool) -> ObjectModel {
     let name = format!("shoe_{i}");
     let mut rng = rng_for(&name);
     let boot = i == 5;
@@ -649,7 +662,13 @@ fn shoe(i: u32) -> ObjectModel {
     let sole = if rng.random::<f64>() < 0.6 { [0.93, 0.92, 0.9] } else { [0.25, 0.22, 0.2] };
     let noise = Noise { seed: hash_str(&name) };
     let style = i % 3;
+    let lining = scale(upper, 0.45);
     let img = draw(512, 512, |t, v| {
+        // the opening's lining and insole: a band of the texture the closed shoe shows and the
+        // open one's front body (t from SHOE_TONGUE_T) does not
+        if opening && (0.215..0.305).contains(&t) {
+            return scale(lining, 0.9 + 0.1 * noise.fbm(t, v, 64, 2));
+        }
         // v: 0.25 top (laces), 0.75 bottom (sole), 0/0.5 sides
         let dv_bottom = (v - 0.75).abs();
         if dv_bottom < 0.10 {
@@ -710,21 +729,262 @@ fn shoe(i: u32) -> ObjectModel {
     } else {
         ["running shoe", "striped sneaker", "canvas sneaker"][style as usize]
     };
-    let mut model = rigid(
-        b,
-        &name,
-        "shoe",
-        format!("{kind}, {:.0} mm long", len * 1000.0),
-        vec![(mesh, mat)],
-        0.35,
-    );
-    // the surface's poles: t = 0 (heel, at 45 % of the heel height) and t = 1 (toe)
+    let description = format!("{kind}, {:.0} mm long", len * 1000.0);
+    let mut model = if opening {
+        let shape = ShoeShape { len, wid, toe_h, heel_h, hs };
+        let (front, cup) = shoe_parts(&shape, &surface);
+        let mut model = rigid(
+            b,
+            &name,
+            "shoe",
+            description,
+            vec![(front.clone(), mat.clone()), (cup.clone(), mat)],
+            0.35,
+        );
+        // a shell's mass: the upper and the sole, not the centre of the bounds
+        let mut shell = front;
+        shell.append(&cup);
+        model.root.com = shell_centroid(&shell);
+        // the meshes show; convex pieces collide (a mesh collides as its convex hull, which
+        // would fill the opening the hand reaches into)
+        for g in &mut model.root.geoms {
+            *g = g.replacen("class=\"obj\"", "class=\"obj_visual\"", 1);
+        }
+        let (assets, geoms) = shoe_collision(&shape, &name, &format!("{name}_mesh0"));
+        model.assets.push_str(&assets);
+        model.root.geoms.extend(geoms);
+        model
+    } else {
+        rigid(b, &name, "shoe", description, vec![(mesh, mat)], 0.35)
+    };
+    // the surface's poles: t = 0 (heel, at 45 % of the heel height) and t = 1 (toe); the open
+    // shoe's heel counter has its back there (`shoe_parts`) and its front body the toe
     let (heel, toe) = (surface(0.0, 0.0), surface(1.0, 0.0));
     model.keypoints = vec![
         keypoint("heel", "body", heel, [-1.0, 0.0, 0.0]),
         keypoint("toe", "body", toe, [1.0, 0.0, 0.0]),
     ];
     model
+}
+
+/// Where the open shoe's front body ends, as a fraction of the length from the heel: the
+/// tongue, the front of the foot's opening (the laces begin here).
+const SHOE_TONGUE_T: f64 = 0.32;
+/// The heel counter's and the quarters' thickness (metres): leather, stiffener and lining.
+pub const SHOE_WALL_M: f64 = 0.005;
+
+/// A shoe's dimensions (metres): length, width, the toe's and the heel's height, the sole
+/// line's height.
+struct ShoeShape {
+    len: f64,
+    wid: f64,
+    toe_h: f64,
+    heel_h: f64,
+    hs: f64,
+}
+
+impl ShoeShape {
+    /// The upper's height along the length (t from the heel).
+    fn top(&self, t: f64) -> f64 {
+        self.toe_h + (self.heel_h - self.toe_h) * (1.0 - smoothstep(0.22, 0.62, t))
+    }
+
+    /// The back of the heel (x; the shoe's frame has its origin 45 % of the length from it).
+    fn x_back(&self) -> f64 {
+        -0.45 * self.len
+    }
+
+    /// The heel cup's radius in plan: a real heel is narrower than the ball.
+    fn heel_radius(&self) -> f64 {
+        0.7 * self.wid / 2.0
+    }
+
+    /// From the back of the heel to the tongue (metres).
+    fn opening_len(&self) -> f64 {
+        SHOE_TONGUE_T * self.len
+    }
+
+    /// The collar's height at `xr` from the back of the heel: the heel counter's top at the
+    /// heel's height, the quarters' dropping to half the tongue's height above the sole line
+    /// where they meet it.
+    fn collar(&self, xr: f64) -> f64 {
+        let z_tongue = self.hs + 0.5 * (self.top(SHOE_TONGUE_T) - self.hs);
+        let r = self.heel_radius();
+        self.heel_h - (self.heel_h - z_tongue) * smoothstep(0.5 * r, self.opening_len(), xr)
+    }
+
+    /// The cup's outer half-width at `xr` behind the semicircle: the heel's radius, narrowing
+    /// by a tenth over the last 2 cm to tuck under the front body's sides.
+    fn cup_half_width(&self, xr: f64) -> f64 {
+        let l = self.opening_len();
+        self.heel_radius() * (1.0 - 0.1 * smoothstep(l - 0.02, l, xr))
+    }
+
+    /// The insole's height (the top of the sole inside the heel).
+    fn insole(&self) -> f64 {
+        self.hs
+    }
+
+    /// A point of the heel cup's U in plan (x, y), outer wall (`inner` false) or inner, at
+    /// `p` ∈ [0, 1] along it: the left quarter from 2 cm inside the front body back to the
+    /// heel, the semicircle round the heel, the right quarter forward again.
+    fn cup_outline(&self, p: f64, inner: bool) -> [f64; 2] {
+        let (r, w) = (self.heel_radius(), SHOE_WALL_M);
+        let xb = self.x_back();
+        let x_end = xb + self.opening_len() + 0.02;
+        let side = x_end - (xb + r);
+        let arc = std::f64::consts::PI * r;
+        let s = p.clamp(0.0, 1.0) * (2.0 * side + arc);
+        let inset = if inner { w } else { 0.0 };
+        if s < side {
+            let x = x_end - s;
+            [x, self.cup_half_width(x - xb) - inset]
+        } else if s < side + arc {
+            let a = std::f64::consts::FRAC_PI_2 - (s - side) / r;
+            [xb + r - (r - inset) * a.cos(), (r - inset) * a.sin()]
+        } else {
+            let x = xb + r + (s - side - arc);
+            [x, -(self.cup_half_width(x - xb) - inset)]
+        }
+    }
+}
+
+/// The open shoe's two visual meshes: the front body (the rounded shoe's surface from the
+/// tongue to the toe, capped at the tongue) and the heel cup, a closed solid whose outline is
+/// the U of [`ShoeShape::cup_outline`] closed by a segment inside the front body: its bottom,
+/// its outer wall up to the collar, the collar's top, the inner wall (the counter's and
+/// quarters' lining) and the insole. Texture coordinates: the front body's are the closed
+/// shoe's; the cup's outer wall takes the texture's heel end (t up to 0.2, the sole's band at
+/// its foot, the counter's colour above 40 % of the heel's height), its lining the band only
+/// it uses.
+fn shoe_parts(s: &ShoeShape, surface: &impl Fn(f64, f64) -> [f64; 3]) -> (Mesh, Mesh) {
+    // front body
+    let (nt, nv) = (40usize, 40usize);
+    let ts: Vec<f64> =
+        (0..=nt).map(|i| SHOE_TONGUE_T + (1.0 - SHOE_TONGUE_T) * i as f64 / nt as f64).collect();
+    let vs: Vec<f64> = (0..=nv).map(|j| j as f64 / nv as f64).collect();
+    let mut front = Mesh::grid_at(&ts, &vs, surface);
+    let ring: Vec<u32> = (0..=nv).map(|j| (j * (nt + 1)) as u32).collect();
+    let mut centre = [0.0; 3];
+    for &k in &ring[..nv] {
+        for d in 0..3 {
+            centre[d] += front.pos[k as usize][d] / nv as f64;
+        }
+    }
+    let c = front.pos.len() as u32;
+    front.pos.push(centre);
+    front.uv.push([0.26, 0.5]);
+    // the cap's faces run each ring edge opposite to the grid's face beside it
+    for w in ring.windows(2) {
+        front.faces.push([w[0], w[1], c]);
+    }
+    let front = front.orient_outward();
+
+    // heel cup: around the loop (the U, then the closing segment at its open end), across a
+    // profile from the bottom's centre out, up, over the collar, down the lining, to the
+    // insole's centre
+    let (n_u, n_front) = (48usize, 4usize);
+    let n = n_u + n_front;
+    let xb = s.x_back();
+    let x_end = xb + s.opening_len() + 0.02;
+    let outline = |k: usize, inner: bool| -> [f64; 2] {
+        if k <= n_u {
+            s.cup_outline(k as f64 / n_u as f64, inner)
+        } else {
+            // the closing segment, right end to left, inside the front body
+            let f = (k - n_u) as f64 / n_front as f64;
+            let (a, b) = (s.cup_outline(1.0, inner), s.cup_outline(0.0, inner));
+            [x_end, a[1] + (b[1] - a[1]) * f]
+        }
+    };
+    let chamfer = 0.003;
+    let (xc, zin) = ((xb + x_end) / 2.0, s.insole());
+    let profile = 7usize;
+    let us: Vec<f64> = (0..=n).map(|k| k as f64 / n as f64).collect();
+    let pv: Vec<f64> = (0..profile).map(|j| j as f64 / (profile - 1) as f64).collect();
+    let mut cup = Mesh::grid_at(&us, &pv, |u, v| {
+        let k = ((u * n as f64).round() as usize) % n;
+        let j = (v * (profile - 1) as f64).round() as usize;
+        let (o, i) = (outline(k, false), outline(k, true));
+        let top = s.collar(o[0] - xb);
+        match j {
+            0 => [xc, 0.0, 0.0],
+            1 => {
+                let f = chamfer / SHOE_WALL_M;
+                [o[0] + (i[0] - o[0]) * f, o[1] + (i[1] - o[1]) * f, 0.0]
+            }
+            2 => [o[0], o[1], chamfer],
+            3 => [o[0], o[1], top],
+            4 => [i[0], i[1], top],
+            5 => [i[0], i[1], zin],
+            _ => [xc, 0.0, zin],
+        }
+    });
+    for (idx, uv) in cup.uv.iter_mut().enumerate() {
+        let j = idx / (n + 1);
+        let p = cup.pos[idx];
+        *uv = if j <= 3 {
+            let t = 0.2 * ((p[0] - xb) / s.opening_len()).clamp(0.0, 1.0);
+            [t, 0.75 - 0.5 * p[2] / s.heel_h]
+        } else {
+            [0.26, 0.5]
+        };
+    }
+    (front, cup.orient_outward())
+}
+
+/// The open shoe's collision pieces (class `obj_collision`) and the assets they need: the
+/// front body's mesh (`front_mesh`, its hull), the sole under the heel cup (the hull of the
+/// U's outline from the table to the insole) and the counter's and quarters' wall as boxes,
+/// one per stretch of the U, from the insole to the collar.
+fn shoe_collision(s: &ShoeShape, key: &str, front_mesh: &str) -> (String, Vec<String>) {
+    let mut geoms =
+        vec![format!("<geom class=\"obj_collision\" type=\"mesh\" mesh=\"{front_mesh}\"/>")];
+    let xb = s.x_back();
+    let n_sole = 24;
+    let mut vertex = String::new();
+    for k in 0..=n_sole {
+        let o = s.cup_outline(k as f64 / n_sole as f64, false);
+        for z in [0.0, s.insole()] {
+            let _ = write!(vertex, "{:.5} {:.5} {z:.5} ", o[0], o[1]);
+        }
+    }
+    let sole = format!("{key}_sole");
+    let assets = format!("<mesh name=\"{sole}\" vertex=\"{}\"/>\n", vertex.trim_end());
+    geoms.push(format!("<geom class=\"obj_collision\" type=\"mesh\" mesh=\"{sole}\"/>"));
+    // stretches: 3 along each quarter up to the tongue, 12 round the heel
+    let (r, w) = (s.heel_radius(), SHOE_WALL_M);
+    let x_end = xb + s.opening_len() + 0.02;
+    let (side, arc) = (x_end - (xb + r), std::f64::consts::PI * r);
+    let total = 2.0 * side + arc;
+    let visible = side - 0.02; // the quarter up to the tongue; the front body holds the rest
+    let mut stops: Vec<f64> = (0..=3).map(|k| 0.02 + visible * k as f64 / 3.0).collect();
+    stops.extend((1..=12).map(|k| side + arc * k as f64 / 12.0));
+    stops.extend((1..=3).map(|k| side + arc + visible * k as f64 / 3.0));
+    for win in stops.windows(2) {
+        let (a, b) = (win[0] / total, win[1] / total);
+        let (oa, ob) = (s.cup_outline(a, false), s.cup_outline(b, false));
+        let (ia, ib) = (s.cup_outline(a, true), s.cup_outline(b, true));
+        let mid = [(oa[0] + ob[0] + ia[0] + ib[0]) / 4.0, (oa[1] + ob[1] + ia[1] + ib[1]) / 4.0];
+        let (tx, ty) = (ob[0] - oa[0], ob[1] - oa[1]);
+        let chord = tx.hypot(ty);
+        let (tx, ty) = (tx / chord, ty / chord);
+        // x across the wall, y along it, z up (x × y = z)
+        let (nx, ny) = (ty, -tx);
+        let top = s.collar((oa[0] + ob[0]) / 2.0 - xb);
+        let bottom = s.insole() - 0.002;
+        geoms.push(format!(
+            "<geom class=\"obj_collision\" type=\"box\" size=\"{:.5} {:.5} {:.5}\" pos=\"{:.5} {:.5} {:.5}\" \
+             xyaxes=\"{nx:.5} {ny:.5} 0 {tx:.5} {ty:.5} 0\"/>",
+            w / 2.0,
+            chord / 2.0 * 1.08,
+            (top - bottom) / 2.0,
+            mid[0],
+            mid[1],
+            (top + bottom) / 2.0
+        ));
+    }
+    (assets, geoms)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1051,6 +1311,21 @@ pub(crate) fn build(object: Object) -> ObjectModel {
         (object.name(), object.class().name())
     );
     model
+}
+
+/// A library object as collect v1's world has it: the closed shoes (grasp v18 opened them),
+/// every other object as [`build`] makes it.
+pub(crate) fn build_v1(object: Object) -> ObjectModel {
+    use Object::*;
+    match object {
+        Shoe0 => shoe_closed(0),
+        Shoe1 => shoe_closed(1),
+        Shoe2 => shoe_closed(2),
+        Shoe3 => shoe_closed(3),
+        Shoe4 => shoe_closed(4),
+        Shoe5 => shoe_closed(5),
+        _ => build(object),
+    }
 }
 
 /// Public description of a library object.

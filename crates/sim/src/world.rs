@@ -416,10 +416,13 @@ fn world_mjcf(
 pub(crate) fn object_models(spec: &ScanSpec) -> Vec<ObjectModel> {
     let mut out = Vec::new();
     for &object in &spec.objects {
-        let mut m = objects::build(object);
-        if spec.variation == Variation::None {
+        let m = if spec.variation == Variation::None {
+            let mut m = objects::build_v1(object);
             objects::v1_physics(&mut m);
-        }
+            m
+        } else {
+            objects::build(object)
+        };
         out.push(m);
     }
     for k in 0..spec.clutter {

@@ -136,3 +136,47 @@ fn pads_in_a_mug_s_opening_touch_nothing() {
     let turned = after.rotation.angle_to(&before.rotation).to_degrees();
     assert!(moved < 0.002 && turned < 1.0, "the mug moved {moved:.4} m and turned {turned:.2}°");
 }
+
+/// An open shoe's heel counter is a wall the hand can straddle (grasp v18): shoe_0 standing,
+/// the pads lowered from above 4 cm apart astride the counter's back (the closing axis along
+/// the heel's normal, the pads' centre line in the 5 mm wall's middle, the TCP 2 cm above the
+/// heel point, so the inner pad goes down into the foot's opening and the palm clears the
+/// collar), close on the wall to its thickness and what the rubber gives, and lift the shoe
+/// by it through the hold, both pads within 2 cm of the heel point. With the closed shoe's
+/// hull the inner pad came down on the heel's top.
+#[test]
+fn a_pinch_straddling_an_open_shoe_s_heel_counter_lifts_it() {
+    use don_sim::hand::Hand;
+    use don_vocab::Keypoint;
+    let spec =
+        ScanSpec { objects: vec![Object::Shoe0], width: 64, height: 48, ..Default::default() };
+    for yaw in [0.4f64, 2.5] {
+        let mut world = World::with_objects_and_hand_of(&spec, Hand::Compliant).unwrap();
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.62, 0.0, 0.002),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        );
+        world.set_object_pose(0, &pose);
+        world.settle(1.0);
+        assert!((world.link_poses()[0].rotation * Vector3::z()).z > 0.99, "the shoe stands");
+        let (p, n, _) = world.keypoint_in_world(0, Keypoint::Heel).unwrap();
+        let x = Vector3::new(n.x, n.y, 0.0).normalize();
+        let a = -Vector3::z();
+        let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, a.cross(&x), a]));
+        let c = p - x * don_sim::objects::SHOE_WALL_M / 2.0;
+        let tcp = Isometry3::from_parts(
+            Translation3::new(c.x, c.y, p.z + 0.02),
+            UnitQuaternion::from_rotation_matrix(&rot),
+        );
+        let out = world.execute_grasp(&tcp, 0.04, 1);
+        let wall = don_sim::objects::SHOE_WALL_M;
+        assert!(
+            out.pinched && out.closed_width_m > wall && out.closed_width_m < wall + 0.004,
+            "yaw {yaw}: closed to {:.4} m on a {wall} m wall: {out:?}",
+            out.closed_width_m
+        );
+        assert!(out.held, "yaw {yaw}: {out:?}");
+        let d = out.pad_distance_to(&[p.x, p.y, p.z]);
+        assert!(d.iter().all(|d| *d < 0.02), "yaw {yaw}: pads {d:?} m from the heel point");
+    }
+}
