@@ -62,6 +62,8 @@ don::params! {
         /// The planner's score lost at the widest opening, in proportion below it: of the pinches that reach the target it prefers the narrower, which holds one part (a pinch along the caterpillar's chain buckles: docs/grasping.md); 0 scores antipodality and the distance to the target only.
         #[range(0, 5)]
         pub opening_weight: f64 = 0.2,
+        /// Whether the planner reaches over rims (grasp v18): a palm that would strike what the pads reach over holds the hand back along the approach, and a wall under 1 cm thick seen from one side and over its top counts its unseen face as the seen one's other side, so the pads straddle an open shoe's heel counter from above (oracle 12 of 16 validation heels against 5 of 16; on the caterpillar's tail the hold-back lets the pads pinch a segment's top, 10 of 16 against 13: docs/grasping.md).
+        pub reach_over_rims: bool = false,
         /// Grasp candidates sampled per target.
         #[range(1, 1000000)]
         pub grasp_samples: u64 = 2000,
@@ -140,7 +142,7 @@ static INPUTS: [InputSlot; 2] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<GraspParams>("grasp", 17, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth().with_threads(|p: &GraspParams| p.torch_threads).with_outputs(&[Output::Summary, Output::Sheets]).compared_as(SuiteComparison::Grasps);
+    let def = KindDef::new::<GraspParams>("grasp", 18, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth().with_threads(|p: &GraspParams| p.torch_threads).with_outputs(&[Output::Summary, Output::Sheets]).compared_as(SuiteComparison::Grasps);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def
@@ -270,6 +272,8 @@ pub mod run {
                 samples: p.grasp_samples as usize,
                 opening_margin_m: p.opening_margin_m,
                 opening_weight: p.opening_weight,
+                palm_hold_back: p.reach_over_rims,
+                thin_wall_m: if p.reach_over_rims { 0.01 } else { 0.0 },
                 ..Default::default()
             },
             gripper: don_grasp::trials::simulated_gripper(),

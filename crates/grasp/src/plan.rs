@@ -63,6 +63,17 @@ pub struct PlanParams {
     /// lays the pads' length along a part's height, so the contact is tall and holds the
     /// torque of what hangs from it.
     pub tilt_weight: f64,
+    /// Where a point lies in the palm's way at the grasp (a rim the pads reach down over, into
+    /// an opening or behind a wall), hold the hand back along the approach, once, till the palm
+    /// clears it, as long as the target stays between the pads. Off by default: on the
+    /// caterpillar it lets the pads pinch a segment's top, which squeezes out (docs/grasping.md,
+    /// grasp v18).
+    pub palm_hold_back: bool,
+    /// What lies between the pads no thicker than this (metres) is a wall: where one pad
+    /// meets only its top, the face it will press is the seen face's other side (a shoe's
+    /// heel counter seen from behind; the robot's views are all on one side). 0 (the default):
+    /// never.
+    pub thin_wall_m: f64,
 }
 
 impl Default for PlanParams {
@@ -81,9 +92,15 @@ impl Default for PlanParams {
             min_side_alignment: 0.0,
             width_offset: 0.0,
             tilt_weight: 0.0,
+            palm_hold_back: false,
+            thin_wall_m: 0.0,
         }
     }
 }
+
+/// A side whose touched points face its pad less than this on average (the mean cosine) sees
+/// none of the face it will press: what it meets faces up or away ([`PlanParams::thin_wall_m`]).
+const UNSEEN_FACE_ALIGNMENT: f64 = 0.25;
 
 /// Cloud points this close above the table plane are the table's (metres): a voxel and the
 /// sensor's noise.
@@ -283,7 +300,18 @@ impl Hand<'_> {
         let (g, params) = (self.gripper, self.params);
         let (pad, palm, m) = (g.pad_half, g.palm_half, params.clearance_m);
         let mut tcp = c.tcp;
-        for _round in 0..2 {
+        // a palm that would strike what the pads reach over (a rim) holds the hand back first,
+        // so the pads are fitted to what lies between them at the depth they can reach
+        if params.palm_hold_back {
+            let inv = tcp.inverse();
+            local.clear();
+            local.extend(near.iter().map(|&i| inv * cloud.points[i]));
+            let back = self.palm_depth(local);
+            if back > 0.0 {
+                tcp = tcp * Translation3::new(0.0, 0.0, -back - 0.001);
+            }
+        }
+        for round in 0..2 {
             let (mut lo, mut hi, mut count) = (f64::INFINITY, f64::NEG_INFINITY, 0);
             for pass in 0..3 {
                 let inv = tcp.inverse();
@@ -316,17 +344,38 @@ impl Hand<'_> {
             // it; fingertips that would reach below it are held back along the approach once
             let low =
                 box_corners(pad, open, palm).map(|c| (tcp * c).z).fold(f64::INFINITY, f64::min);
-            if low >= params.table_z + m {
+            let table_back = if low >= params.table_z + m {
+                0.0
+            } else {
+                (params.table_z + m - low) / c.cos_tilt.max(0.1) + 0.001
+            };
+            if table_back == 0.0 {
                 return Some((tcp, open));
             }
-            tcp = tcp
-                * Translation3::new(
-                    0.0,
-                    0.0,
-                    -(params.table_z + m - low) / c.cos_tilt.max(0.1) - 0.001,
-                );
+            if round == 1 {
+                break;
+            }
+            tcp = tcp * Translation3::new(0.0, 0.0, -table_back);
         }
         None
+    }
+
+    /// How far the palm at the grasp reaches into what lies in its box (`local`, hand frame):
+    /// 0 when clear, else how far back along the approach it must be held to clear it.
+    fn palm_depth(&self, local: &[Point3<f64>]) -> f64 {
+        let (pad, palm, m) =
+            (self.gripper.pad_half, self.gripper.palm_half, self.params.clearance_m);
+        let bottom = -pad[2] + m;
+        local
+            .iter()
+            .filter(|q| {
+                q.x.abs() <= palm[0] + m
+                    && q.y.abs() <= palm[1] + m
+                    && q.z <= bottom
+                    && q.z >= bottom - 2.0 * palm[2] - 2.0 * m
+            })
+            .map(|q| bottom - q.z)
+            .fold(0.0, f64::max)
     }
 
     /// Whether the swept volumes of the approach, pads and palm from approach_m back to the
@@ -388,10 +437,19 @@ impl Hand<'_> {
         }
         // the mean of both sides: the far side is often seen at a graze or not at all, so its
         // normals are the noisier
-        let antipodal = (ql / nl as f64 + qr / nr as f64) / 2.0;
-        if antipodal < params.min_antipodal
-            || (ql / nl as f64).min(qr / nr as f64) < params.min_side_alignment
-        {
+        let (mut al, mut ar) = (ql / nl as f64, qr / nr as f64);
+        // a wall thinner than `thin_wall_m` seen from one side and over its top: where one
+        // pad meets only the top (nothing faces it) its face lies below the top, unseen, and
+        // is the seen face's other side
+        if params.thin_wall_m > 0.0 && hi - lo <= params.thin_wall_m {
+            if al < UNSEEN_FACE_ALIGNMENT {
+                al = ar;
+            } else if ar < UNSEEN_FACE_ALIGNMENT {
+                ar = al;
+            }
+        }
+        let antipodal = (al + ar) / 2.0;
+        if antipodal < params.min_antipodal || al.min(ar) < params.min_side_alignment {
             return None;
         }
         let (cl, cr) = (Point3::from(cl / nl as f64), Point3::from(cr / nr as f64));

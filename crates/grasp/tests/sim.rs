@@ -437,6 +437,41 @@ fn oracle_grasps_of_the_caterpillar_s_right_ear_hold_it_on_target() {
     );
 }
 
+/// Oracle grasps of an open shoe's heel (grasp v18: a 5 mm heel counter with the foot's
+/// opening behind it): in the first six scenes from 5000 where shoe_0 stands (the truth picks
+/// them; the planner only sees the views, with the stage's second look), the true heel point
+/// handed to the planner is held within 2 cm in at least four, with the planner reaching over
+/// rims (`palm_hold_back`, `thin_wall_m`: the stage's `reach_over_rims`). The oracle held the
+/// standing shoes' heels in 12 of 12 validation scenes (5000–5015) and 38 of 41 test scenes
+/// (3000–3049): at 38 of 41 a hand as good fails this bound (3 or fewer of 6) with probability
+/// about 0.7 % when a change reshuffles which candidates win (10 % at 0.8). Lying shoes (a
+/// quarter of the drops) are left out: the oracle held 1 of their 13 (docs/grasping.md).
+#[test]
+fn oracle_grasps_of_a_standing_shoe_s_heel_hold_it_on_target() {
+    let standing = |s: &ScanSpec| {
+        let t = TrialWorld::new(s).unwrap();
+        (t.world.link_poses()[0].rotation * Vector3::z()).z > 0.95
+    };
+    let specs: Vec<ScanSpec> =
+        (5000..).map(|i| scene(Object::Shoe0, i)).filter(standing).take(6).collect();
+    let setup = TrialSetup {
+        second_look: don_vocab::SecondLook::Cloud,
+        plan: PlanParams { palm_hold_back: true, thin_wall_m: 0.01, ..Default::default() },
+        ..colour_trials(0, Keypoint::Heel)
+    };
+    let rows = run_trials(&specs, &setup, &mut colour_descriptors, &mut |_, _| {}).unwrap();
+    let oracle: Vec<_> = rows.iter().filter(|r| r.method == GraspMethod::Oracle).collect();
+    let held = oracle.iter().filter(|r| r.success == 1).count();
+    let outcomes: Vec<_> = oracle
+        .iter()
+        .map(|r| (r.scene, r.planned, r.held, r.opening_m, r.contact_distance_m))
+        .collect();
+    assert!(
+        held >= 4,
+        "the heel held on target in {held} of 6: (scene, planned, held, opening m, contact m) {outcomes:?}"
+    );
+}
+
 /// Scene 5002 drops mug_0 on its side onto its handle (the simulator's pose: the mug's axis
 /// within 60° of horizontal, the handle's outermost point under 1 cm above the table): its
 /// target is marked unreachable from the settled scene, before any view or grasp; a standing
