@@ -150,7 +150,7 @@ pub fn disk(
 pub fn kind() -> KindDef {
     let def = KindDef::new::<CollectParams>(
         "collect",
-        4,
+        5,
         "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.",
         &INPUTS,
     )
