@@ -62,7 +62,7 @@ don::params! {
         /// The planner's score lost at the widest opening, in proportion below it: of the pinches that reach the target it prefers the narrower, which holds one part (a pinch along the caterpillar's chain buckles: docs/grasping.md); 0 scores antipodality and the distance to the target only.
         #[range(0, 5)]
         pub opening_weight: f64 = 0.2,
-        /// Whether the planner reaches over rims (grasp v18): a palm that would strike what the pads reach over holds the hand back along the approach, and a wall under 1 cm thick seen from one side and over its top counts its unseen face as the seen one's other side, so the pads straddle an open shoe's heel counter from above (oracle 12 of 16 validation heels against 5 of 16; on the caterpillar's tail the hold-back lets the pads pinch a segment's top, 10 of 16 against 13: docs/grasping.md).
+        /// Whether the planner reaches over rims (grasp v18): a palm that would strike what the pads reach over holds the hand back along the approach, and a wall under 1 cm thick seen from one side and over its top counts its unseen face as the seen one's other side, so the pads straddle an open shoe's heel counter from above (oracle 12 of 16 validation heels, every standing one, against 5 of 16 before; on the caterpillar the hold-back lets the pads pinch a segment's top: tail 10 and right ear 7 of 16 against 14 and 10 with it off, on the same scenes: docs/grasping.md).
         pub reach_over_rims: bool = false,
         /// Grasp candidates sampled per target.
         #[range(1, 1000000)]

@@ -442,10 +442,11 @@ fn oracle_grasps_of_the_caterpillar_s_right_ear_hold_it_on_target() {
 /// them; the planner only sees the views, with the stage's second look), the true heel point
 /// handed to the planner is held within 2 cm in at least four, with the planner reaching over
 /// rims (`palm_hold_back`, `thin_wall_m`: the stage's `reach_over_rims`). The oracle held the
-/// standing shoes' heels in 12 of 12 validation scenes (5000–5015) and 38 of 41 test scenes
-/// (3000–3049): at 38 of 41 a hand as good fails this bound (3 or fewer of 6) with probability
-/// about 0.7 % when a change reshuffles which candidates win (10 % at 0.8). Lying shoes (a
-/// quarter of the drops) are left out: the oracle held 1 of their 13 (docs/grasping.md).
+/// standing shoes' heels in 12 of 12 validation scenes (5000–5015) and 38 of 39 test scenes
+/// (3000–3049), 50 of 51 (95 % Wilson interval 0.90–1.00): a hand as good fails this bound (3
+/// or fewer of 6) with probability 0.03 % at 0.98 and 1.6 % at 0.90, when a change reshuffles
+/// which candidates win (10 % at 0.8). Shoes not standing (a quarter of the drops) are left out: the
+/// oracle held 1 of their 15 (docs/grasping.md).
 #[test]
 fn oracle_grasps_of_a_standing_shoe_s_heel_hold_it_on_target() {
     let standing = |s: &ScanSpec| {
