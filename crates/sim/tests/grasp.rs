@@ -142,8 +142,8 @@ fn pads_in_a_mug_s_opening_touch_nothing() {
 /// the heel's normal, the pads' centre line in the 5 mm wall's middle, the TCP 2 cm above the
 /// heel point, so the inner pad goes down into the foot's opening and the palm clears the
 /// collar), close on the wall to its thickness and what the rubber gives, and lift the shoe
-/// by it through the hold, both pads within 2 cm of the heel point. With the closed shoe's
-/// hull the inner pad came down on the heel's top.
+/// by it through the hold, both pads within 2 cm of the heel point. On the closed shoe (collect
+/// v1's) the inner pad's place is inside the solid heel.
 #[test]
 fn a_pinch_straddling_an_open_shoe_s_heel_counter_lifts_it() {
     use don_sim::hand::Hand;
