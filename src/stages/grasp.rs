@@ -273,7 +273,7 @@ pub mod run {
                 opening_margin_m: p.opening_margin_m,
                 opening_weight: p.opening_weight,
                 palm_hold_back: p.reach_over_rims,
-                thin_wall_m: if p.reach_over_rims { 0.01 } else { 0.0 },
+                thin_wall_m: if p.reach_over_rims { don_grasp::plan::RIM_WALL_M } else { 0.0 },
                 ..Default::default()
             },
             gripper: don_grasp::trials::simulated_gripper(),

@@ -98,6 +98,11 @@ impl Default for PlanParams {
     }
 }
 
+/// The thickest wall [`PlanParams::thin_wall_m`] is set to where the planner reaches over rims
+/// (the grasp stage's `reach_over_rims`): a shoe's counter is 5 mm, its quarters with the lining
+/// under 1 cm.
+pub const RIM_WALL_M: f64 = 0.01;
+
 /// A side whose touched points face its pad less than this on average (the mean cosine) sees
 /// none of the face it will press: what it meets faces up or away ([`PlanParams::thin_wall_m`]).
 const UNSEEN_FACE_ALIGNMENT: f64 = 0.25;

@@ -2,6 +2,7 @@
 //! truth picks targets and scores; the planner only gets the robot's views.
 use don_chart::RgbImage;
 use don_eval::metrics::Descriptors;
+use don_grasp::plan::RIM_WALL_M;
 use don_grasp::trials::{TrialSetup, run_trials};
 use don_grasp::{
     DepthView, Gripper, Located, PlanParams, fuse, locate, locate_across_views, plan_grasp,
@@ -457,7 +458,7 @@ fn oracle_grasps_of_a_standing_shoe_s_heel_hold_it_on_target() {
         (5000..).map(|i| scene(Object::Shoe0, i)).filter(standing).take(6).collect();
     let setup = TrialSetup {
         second_look: don_vocab::SecondLook::Cloud,
-        plan: PlanParams { palm_hold_back: true, thin_wall_m: 0.01, ..Default::default() },
+        plan: PlanParams { palm_hold_back: true, thin_wall_m: RIM_WALL_M, ..Default::default() },
         ..colour_trials(0, Keypoint::Heel)
     };
     let rows = run_trials(&specs, &setup, &mut colour_descriptors, &mut |_, _| {}).unwrap();

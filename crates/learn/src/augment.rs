@@ -247,7 +247,13 @@ pub fn warp_pair_side(sample: &mut PairSample, side_a: bool, angle: f64, zoom: f
 /// Domain randomisation needs the image's mask; an image without one keeps
 /// its background (reported in [`Applied`]).
 pub fn augment_pair<R: Rng>(sample: &mut PairSample, cfg: &AugmentConfig, rng: &mut R) -> Applied {
-    let mut applied = Applied { gains_a: [1.0; 3], gains_b: [1.0; 3], ..Applied::default() };
+    let mut applied = Applied {
+        gains_a: [1.0; 3],
+        gains_b: [1.0; 3],
+        zoom_a: 1.0,
+        zoom_b: 1.0,
+        ..Applied::default()
+    };
     // The camera first, then the background pasted behind the object.
     if cfg.photometric_jitter_ev > 0.0 {
         applied.gains_a = photometric_gains(cfg.photometric_jitter_ev, rng);
@@ -279,8 +285,6 @@ pub fn augment_pair<R: Rng>(sample: &mut PairSample, cfg: &AugmentConfig, rng: &
             applied.rotated_b = true;
         }
     }
-    applied.zoom_a = 1.0;
-    applied.zoom_b = 1.0;
     // Rotation's draws first, zoom's after: with zoom off, a rotated pair is
     // drawn and resampled exactly as before zoom existed.
     if cfg.rotation_max_deg > 0.0 {

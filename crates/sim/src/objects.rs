@@ -641,11 +641,12 @@ fn shoe_model(i: u32, opening: bool) -> ObjectModel {
     let heel_h = if boot { rng.random_range(0.15..0.17) } else { rng.random_range(0.07..0.095) };
     let hs = rng.random_range(0.016..0.026);
     let ball = rng.random_range(0.62..0.74);
+    let shape = ShoeShape { len, wid, toe_h, heel_h, hs };
     let surface = move |t: f64, v: f64| -> [f64; 3] {
         let phi = v * TAU;
         let e = (PI * t).sin().max(0.0).powf(0.35);
         let w = wid / 2.0 * (0.78 + 0.22 * (-((t - ball) / 0.18).powi(2)).exp()) * e;
-        let top = toe_h + (heel_h - toe_h) * (1.0 - smoothstep(0.22, 0.62, t));
+        let top = shape.top(t);
         let (c, s) = (phi.cos(), phi.sin());
         let y = w * c.signum() * c.abs().powf(0.7);
         let zr =
@@ -731,7 +732,6 @@ fn shoe_model(i: u32, opening: bool) -> ObjectModel {
     };
     let description = format!("{kind}, {:.0} mm long", len * 1000.0);
     let mut model = if opening {
-        let shape = ShoeShape { len, wid, toe_h, heel_h, hs };
         let (front, cup) = shoe_parts(&shape, &surface);
         let mut model = rigid(
             b,
@@ -775,6 +775,7 @@ pub const SHOE_WALL_M: f64 = 0.005;
 
 /// A shoe's dimensions (metres): length, width, the toe's and the heel's height, the sole
 /// line's height.
+#[derive(Clone, Copy)]
 struct ShoeShape {
     len: f64,
     wid: f64,
