@@ -656,7 +656,6 @@ fn shoe_model(i: u32, opening: bool) -> ObjectModel {
         let z = zc + (zr - zc) * ez + 0.012 * smoothstep(0.82, 1.0, t);
         [(t - 0.45) * len, y, z]
     };
-    let mesh = Mesh::grid(56, 40, surface).orient_outward();
 
     let upper = rand_color(&mut rng, (0.2, 0.9), (0.25, 0.9));
     let accent = rand_color(&mut rng, (0.5, 1.0), (0.6, 1.0));
@@ -755,6 +754,7 @@ fn shoe_model(i: u32, opening: bool) -> ObjectModel {
         model.root.geoms.extend(geoms);
         model
     } else {
+        let mesh = Mesh::grid(56, 40, surface).orient_outward();
         rigid(b, &name, "shoe", description, vec![(mesh, mat)], 0.35)
     };
     // the surface's poles: t = 0 (heel, at 45 % of the heel height) and t = 1 (toe); the open
