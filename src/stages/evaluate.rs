@@ -72,7 +72,7 @@ static INPUTS: [InputSlot; 2] = [
 pub fn kind() -> KindDef {
     let def = KindDef::new::<EvaluateParams>(
         "evaluate",
-        8,
+        9,
         "Correspondence accuracy on held-out scenes against the simulator's exact matches.",
         &INPUTS,
     )

@@ -77,6 +77,10 @@ pub struct KeypointRow {
     pub frame_b: usize,
     pub pixel_a: (u32, u32),
     pub pixel_b: (u32, u32),
+    /// How squarely the keypoint's surface faces B's camera (cosine between its normal and the
+    /// direction to the camera; below 0 past the silhouette, where the visible surface at its
+    /// pixel lies in front of it by up to the tolerance of [`don_dataset::truth::SceneTruth::keypoint_pixel`]).
+    pub facing_b: f64,
     pub model: MatchRow,
     pub chance: MatchRow,
     /// Where the model's best match landed: over the whole image, restricted to the object.
@@ -260,12 +264,12 @@ fn lookup(
     for step in 0..n {
         let f = (start + step) % n;
         let t = b.held.truth.frame(f)?;
-        if let Some((_, u, v)) = b.held.truth.keypoint_pixel(&t, f, &kb) {
-            found = Some((f, u, v, t));
+        if let Some((facing, u, v)) = b.held.truth.keypoint_pixel(&t, f, &kb) {
+            found = Some((f, u, v, facing, t));
             break;
         }
     }
-    let Some((fb, ub, vb, tb)) = found else { return Ok(None) };
+    let Some((fb, ub, vb, facing_b, tb)) = found else { return Ok(None) };
     let db = describe(b.held, fb)?;
     let cam = b.held.scene.camera;
     // Restricted to the target's own object: B's pixels of that object.
@@ -326,6 +330,7 @@ fn lookup(
         frame_b: fb,
         pixel_a: (ua, va),
         pixel_b: (ub, vb),
+        facing_b,
         model,
         chance,
         model_landing: [land(Some(model_at.image)), land(model_at.object)],
@@ -373,6 +378,7 @@ pub fn to_csv(rows: &[KeypointRow]) -> String {
         "on_object_above_table",
         "swapped_above_table",
         "truth_above_table",
+        "facing_b",
     ];
     let mut csv_rows = Vec::new();
     for r in rows {
@@ -401,8 +407,11 @@ pub fn to_csv(rows: &[KeypointRow]) -> String {
             [t.model_landing.on_object, t.model_landing.swapped, t.truth_above]
                 .map(|b| (b as u8).to_string()),
         );
-        csv_rows
-            .push((ex.into_iter().chain(px).chain(landed).chain(above).collect(), r.model.clone()));
+        let facing = [format!("{:.3}", r.facing_b)];
+        csv_rows.push((
+            ex.into_iter().chain(px).chain(landed).chain(above).chain(facing).collect(),
+            r.model.clone(),
+        ));
     }
     crate::metrics::to_csv(&csv_rows, &extra)
 }
