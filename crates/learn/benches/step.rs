@@ -22,7 +22,9 @@
 //! - **peak GFLOP/s**: the best of several n×n by n×n matrix multiplies
 //!   through libtorch (`Tensor::matmul`, n = 2048) at the same thread count
 //!   and dtype (float32, or bfloat16 for bf16 settings), measured just
-//!   before the setting's steps; and achieved / peak.
+//!   before the setting's steps and again just after, the better of the
+//!   two (a slow moment of a shared machine during one of them would put
+//!   the step above its peak); and achieved / peak.
 //! - **pairs per second** of the whole step, and its ratio to the first
 //!   setting's (the reference: one pair, one thread, float32).
 //!
@@ -318,7 +320,7 @@ fn measure(
         let (_, f) = count_flops(|| net.forward_t(&batch, true));
         f.forward + f.backward
     };
-    let peak = peak_gflops(don_learn::network::compute_kind(s.precision));
+    let peak_before = peak_gflops(don_learn::network::compute_kind(s.precision));
     let mut trainer = Trainer::new(cfg, None)?;
     let mut sampler = sampler(args, w, h)?;
     let (mut net, mut other, mut whole) = (Vec::new(), Vec::new(), Vec::new());
@@ -332,6 +334,9 @@ fn measure(
         last = Instant::now();
         ControlFlow::Continue(())
     })?;
+    // Measured again after the steps, the better of the two kept: on a shared machine a slow
+    // moment during one measurement would otherwise put the step above its "peak".
+    let peak = peak_before.max(peak_gflops(don_learn::network::compute_kind(s.precision)));
     Ok(Measured {
         flops,
         peak,
