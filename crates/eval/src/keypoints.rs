@@ -79,7 +79,8 @@ pub struct KeypointRow {
     pub pixel_b: (u32, u32),
     /// How squarely the keypoint's surface faces B's camera (cosine between its normal and the
     /// direction to the camera; below 0 past the silhouette, where the visible surface at its
-    /// pixel lies in front of it by up to the tolerance of [`don_dataset::truth::SceneTruth::keypoint_pixel`]).
+    /// pixel lies in front of it by up to the tolerance of
+    /// [`don_dataset::truth::SceneTruth::keypoint_pixel`]).
     pub facing_b: f64,
     pub model: MatchRow,
     pub chance: MatchRow,
