@@ -5,7 +5,8 @@
 //! (perpendicular to the keypoint's outward normal, level), the pads' centre line set back
 //! INSET_M (default 0.012) from the keypoint along that normal, the pads' lower ends 4 mm above
 //! the table or at the keypoint's height; it prints the pinch width, the rise, whether it held
-//! and each pad's distance to the keypoint (docs/grasping.md, grasp v17). With a sixth argument
+//! and each pad's distance to the keypoint (docs/grasping.md, grasp v17), then where each pad
+//! touched (how far behind the keypoint, how high). With a sixth argument
 //! `straddle DZ_M OPENING_M` the pinch straddles the open shoe's heel counter instead (grasp
 //! v18): the closing axis along the keypoint's normal, the pads' centre line INSET_M behind it
 //! (the wall's middle: half of `don_sim::objects::SHOE_WALL_M`), the TCP DZ_M above the keypoint, the
@@ -56,6 +57,21 @@ fn main() -> anyhow::Result<()> {
             out.close_shift_m,
             out.lift_slip_m
         );
+        // where each pad touched once closed: how far behind the keypoint along its level
+        // normal, and how high
+        let span = |v: Vec<f64>| {
+            v.into_iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)))
+        };
+        for (k, pad) in out.pad_contacts.iter().enumerate() {
+            let behind = span(pad.iter().map(|q| (p - Vector3::from(*q)).dot(&nh)).collect());
+            let height = span(pad.iter().map(|q| q[2]).collect());
+            println!(
+                "  pad {k}: {} contacts, {:.3?} m behind the keypoint, {:.3?} m high",
+                pad.len(),
+                behind,
+                height
+            );
+        }
     }
     Ok(())
 }
