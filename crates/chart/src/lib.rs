@@ -349,8 +349,9 @@ where
         .light_line_style(RGBColor(240, 240, 240))
         .bold_line_style(RGBColor(215, 215, 215));
     match &p.x.categories {
-        // One tick per category (and none between).
-        Some(names) => mesh.x_labels(2 * names.len() + 1),
+        // One tick per category (and none between), over the axis's whole range (which may
+        // hold empty columns beyond the names)
+        Some(_) => mesh.x_labels(2 * (p.x.range.1 - p.x.range.0).round() as usize + 1),
         None => mesh.x_labels(8),
     };
     mesh.y_labels(7).draw().map_err(plot_err)?;

@@ -5,7 +5,7 @@
 use crate::figures::{ModeCurves, figure3b, figure3c};
 use crate::heldout::{ModeSummary, under_13};
 use anyhow::{Context, Result};
-use don_chart::{Axis, Figure, Legend, PALETTE, Panel, Series};
+use don_chart::{Axis, Figure, Legend, Mark, PALETTE, Panel, Series};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -47,6 +47,12 @@ fn read<T: for<'de> serde::Deserialize<'de>>(p: &Path) -> Result<T> {
     .with_context(|| format!("{} is not an evaluate output", p.display()))
 }
 
+/// Empty category columns right of the headline's variants, where its legend goes (about 500
+/// px: its longest entry is about 360).
+const HEADLINE_LEGEND_COLUMNS: u32 = 3;
+/// The headline's width beside its columns of 170 px: the y axis's labels and the margins.
+const HEADLINE_MARGINS_PX: u32 = 110;
+
 /// Write `figure3b_<mode>.png`, `figure3c_<mode>.png`, `headline.png`,
 /// `<variant>_figure4_scatter.png` (where the variant has one) and return
 /// the markdown table. Modes present in any variant are plotted.
@@ -74,34 +80,7 @@ pub fn compare(variants: &[VariantResult], title: &str, out: &Path) -> Result<St
         figure3c(&format!("{title}, {mode}"), &models, chance)
             .save(&out.join(format!("figure3c_{mode}.png")))?;
     }
-    // The headline per variant: fraction of matches under 13% of the diagonal, chance dashed.
-    let names: Vec<String> = variants.iter().map(|v| v.name.clone()).collect();
-    let mut h = Panel::new(
-        &format!("{title}: matches under 13% of the image diagonal"),
-        Axis::categories("variant (in suite order)", names),
-        Axis::linear("fraction of matches", (0.0, 1.0)),
-    )
-    .legend(Legend::LowerRight);
-    for (k, mode) in modes.iter().enumerate() {
-        let at = |f: &dyn Fn(&ModeSummary) -> f64| {
-            summaries
-                .iter()
-                .enumerate()
-                .filter_map(|(i, (_, s, _))| s.get(mode).map(|x| (i as f64, f(x))))
-                .collect::<Vec<_>>()
-        };
-        h = h.with(Series::dots(
-            mode,
-            PALETTE[k % PALETTE.len()],
-            6,
-            at(&|x| under_13(&x.model, false)),
-        ));
-        h = h.with(Series::chance(
-            &format!("chance, {mode}: random pixel on the object"),
-            at(&|x| under_13(&x.chance, true)),
-        ));
-    }
-    Figure::single(h, 900, 580).save(&out.join("headline.png"))?;
+    headline_figure(&summaries, &modes, title).save(&out.join("headline.png"))?;
     // Per-variant figures of the compared stage (the D = 2 descriptor
     // scatter of Figure 4a/b) are copied beside the comparison.
     for v in variants {
@@ -119,6 +98,57 @@ pub fn compare(variants: &[VariantResult], title: &str, out: &Path) -> Result<St
 }
 
 type Summaries = Vec<(String, BTreeMap<String, ModeSummary>, String)>;
+
+/// The suite's headline (`headline.png`) from the variants' `summary.json`: per variant and mode
+/// the fraction of matches under 13% of the image diagonal, chance beside each.
+pub fn headline(variants: &[VariantResult], title: &str) -> Result<Figure> {
+    let summaries = read_summaries(variants)?;
+    let modes = summaries.iter().flat_map(|(_, s, _)| s.keys().cloned()).collect();
+    Ok(headline_figure(&summaries, &modes, title))
+}
+
+fn headline_figure(
+    summaries: &Summaries,
+    modes: &std::collections::BTreeSet<String>,
+    title: &str,
+) -> Figure {
+    // The headline per variant: fraction of matches under 13% of the diagonal, each mode's dot
+    // beside the others' (equal values would hide one another) with its chance, on the
+    // variant's own rows, a dashed bar in the mode's colour under it; the legend in empty
+    // columns on the right.
+    let names: Vec<String> = summaries.iter().map(|(name, _, _)| name.clone()).collect();
+    let n = names.len();
+    let mut x = Axis::categories("variant (in suite order)", names);
+    x.range.1 += HEADLINE_LEGEND_COLUMNS as f64;
+    let mut h = Panel::new(
+        &format!("{title}: matches under 13% of the image diagonal"),
+        x,
+        Axis::linear("fraction of matches", (0.0, 1.0)),
+    )
+    .legend(Legend::UpperRight);
+    let spread = 0.8 / modes.len().max(1) as f64;
+    for (k, mode) in modes.iter().enumerate() {
+        let color = PALETTE[k % PALETTE.len()];
+        let dx = (k as f64 - (modes.len() as f64 - 1.0) / 2.0) * spread;
+        let at = |f: &dyn Fn(&ModeSummary) -> f64| {
+            summaries
+                .iter()
+                .enumerate()
+                .filter_map(|(i, (_, s, _))| s.get(mode).map(|x| (i as f64, f(x))))
+                .collect::<Vec<_>>()
+        };
+        let dots = at(&|x| under_13(&x.model, false)).into_iter().map(|(i, y)| (i + dx, y));
+        h = h.with(Series::dots(mode, color, 6, dots.collect()));
+        for (i, y) in at(&|x| under_13(&x.chance, true)) {
+            let bar = vec![(i + dx - 0.45 * spread, y), (i + dx + 0.45 * spread, y)];
+            h = h.with(Series { name: String::new(), color, mark: Mark::Dashed, points: bar });
+        }
+    }
+    // the chance bars' one legend entry (a series with no points draws only that)
+    h = h.with(Series::chance("dashed: chance, a random pixel on the object", Vec::new()));
+    let width = (HEADLINE_MARGINS_PX + 170 * (n as u32 + HEADLINE_LEGEND_COLUMNS)).max(900);
+    Figure::single(h, width, 580)
+}
 
 fn read_summaries(variants: &[VariantResult]) -> Result<Summaries> {
     variants

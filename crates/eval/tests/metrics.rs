@@ -299,3 +299,56 @@ fn the_headline_puts_chance_and_the_truth_beside_each_number() {
         assert!(h.contains(part), "{part}\nnot in\n{h}");
     }
 }
+
+/// Two modes whose fractions are equal both show on the suite's headline (one dot drawn over
+/// the other hid the keypoints' behind the seen keypoints'), each beside its chance: in the
+/// band of rows at the fraction 1.0 over the variant's column, both modes' colours are drawn.
+#[test]
+fn the_headline_shows_two_modes_with_equal_fractions_apart() {
+    let row = MatchRow {
+        pixel_match_error_l2: 0.0,
+        pixel_match_error_l1: 0.0,
+        norm_diff_descriptor: 0.0,
+        norm_diff_descriptor_ground_truth: 0.0,
+        norm_diff_pred_3d: 0.0,
+        fraction_pixels_closer_than_ground_truth: 0.0,
+        pixel_match_error_l2_masked: 0.0,
+        pixel_match_error_l1_masked: 0.0,
+        norm_diff_descriptor_masked: 0.0,
+        norm_diff_pred_3d_masked: 0.0,
+        fraction_pixels_closer_than_ground_truth_masked: 0.0,
+    };
+    // every match exact (all under 13%), chance 20 px off on a 50 px diagonal (none under it)
+    let model = vec![row.clone(); 10];
+    let chance: Vec<MatchRow> = model
+        .iter()
+        .map(|r| MatchRow {
+            pixel_match_error_l2: 20.0,
+            pixel_match_error_l2_masked: 20.0,
+            ..r.clone()
+        })
+        .collect();
+    let s = ModeSummary {
+        model: summarize(&model, 40, 30, 0.1),
+        chance: summarize(&chance, 40, 30, 0.1),
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let summary = serde_json::json!({ "keypoints": s, "keypoints_seen": s });
+    std::fs::write(dir.path().join("summary.json"), serde_json::to_vec(&summary).unwrap()).unwrap();
+    let v = don_eval::suite::VariantResult {
+        name: "one".into(),
+        dir: dir.path().to_path_buf(),
+        digest: "0".repeat(64),
+    };
+    let figure = don_eval::suite::headline(&[v], "test").unwrap().render().unwrap();
+    let plot = &figure.boxes[0];
+    let (x0, y) = plot.to_pixel(-0.5, 1.0);
+    let (x1, _) = plot.to_pixel(0.5, 1.0);
+    let drawn = |c: [u8; 3]| {
+        (x0..x1)
+            .any(|x| (y - 8..=y + 8).any(|yy| plot.contains((x, yy)) && figure.pixel(x, yy) == c))
+    };
+    for (k, mode) in ["keypoints", "keypoints_seen"].iter().enumerate() {
+        assert!(drawn(don_chart::PALETTE[k]), "{mode}'s dot is not drawn at 1.0");
+    }
+}
