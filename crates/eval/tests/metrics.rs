@@ -193,22 +193,7 @@ fn a_suite_comparison_draws_every_variant_and_tabulates_it() {
         let d = dir.path().join(name);
         std::fs::create_dir_all(&d).unwrap();
         let errors: Vec<f64> = (0..50).map(|k| k as f64 * 0.004 * (i + 1) as f64).collect();
-        let rows: Vec<_> = errors
-            .iter()
-            .map(|_| don_eval::metrics::MatchRow {
-                pixel_match_error_l2: 0.0,
-                pixel_match_error_l1: 0.0,
-                norm_diff_descriptor: 0.0,
-                norm_diff_descriptor_ground_truth: 0.0,
-                norm_diff_pred_3d: 0.0,
-                fraction_pixels_closer_than_ground_truth: 0.0,
-                pixel_match_error_l2_masked: 0.0,
-                pixel_match_error_l1_masked: 0.0,
-                norm_diff_descriptor_masked: 0.0,
-                norm_diff_pred_3d_masked: 0.0,
-                fraction_pixels_closer_than_ground_truth_masked: 0.0,
-            })
-            .collect();
+        let rows: Vec<_> = errors.iter().map(|_| exact_row()).collect();
         // Chance errs by 20 px, half the 40 × 30 image's 50 px diagonal, on every row.
         let chance: Vec<_> = rows
             .iter()
@@ -300,12 +285,9 @@ fn the_headline_puts_chance_and_the_truth_beside_each_number() {
     }
 }
 
-/// Two modes whose fractions are equal both show on the suite's headline (one dot drawn over
-/// the other hid the keypoints' behind the seen keypoints'), each beside its chance: in the
-/// band of rows at the fraction 1.0 over the variant's column, both modes' colours are drawn.
-#[test]
-fn the_headline_shows_two_modes_with_equal_fractions_apart() {
-    let row = MatchRow {
+/// A match found exactly: every error and distance 0.
+fn exact_row() -> MatchRow {
+    MatchRow {
         pixel_match_error_l2: 0.0,
         pixel_match_error_l1: 0.0,
         norm_diff_descriptor: 0.0,
@@ -317,7 +299,15 @@ fn the_headline_shows_two_modes_with_equal_fractions_apart() {
         norm_diff_descriptor_masked: 0.0,
         norm_diff_pred_3d_masked: 0.0,
         fraction_pixels_closer_than_ground_truth_masked: 0.0,
-    };
+    }
+}
+
+/// Two modes whose fractions are equal both show on the suite's headline (one dot drawn over
+/// the other hid the keypoints' behind the seen keypoints'), each beside its chance: in the
+/// band of rows at the fraction 1.0 over the variant's column, both modes' colours are drawn.
+#[test]
+fn the_headline_shows_two_modes_with_equal_fractions_apart() {
+    let row = exact_row();
     // every match exact (all under 13%), chance 20 px off on a 50 px diagonal (none under it)
     let model = vec![row.clone(); 10];
     let chance: Vec<MatchRow> = model
