@@ -307,9 +307,8 @@ fn exact_row() -> MatchRow {
 /// band of rows at the fraction 1.0 over the variant's column, both modes' colours are drawn.
 #[test]
 fn the_headline_shows_two_modes_with_equal_fractions_apart() {
-    let row = exact_row();
     // every match exact (all under 13%), chance 20 px off on a 50 px diagonal (none under it)
-    let model = vec![row.clone(); 10];
+    let model = vec![exact_row(); 10];
     let chance: Vec<MatchRow> = model
         .iter()
         .map(|r| MatchRow {
