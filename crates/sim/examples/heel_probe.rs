@@ -10,7 +10,10 @@
 //! `straddle DZ_M OPENING_M` the pinch straddles the open shoe's heel counter instead (grasp
 //! v18): the closing axis along the keypoint's normal, the pads' centre line INSET_M behind it
 //! (the wall's middle: half of `don_sim::objects::SHOE_WALL_M`), the TCP DZ_M above the keypoint, the
-//! pads OPENING_M apart.
+//! pads OPENING_M apart. `side DZ_M OPENING_M [TILT_DEG]` straddles it on a shoe lying on its
+//! side (grasp v18, session 23): the approach tilted TILT_DEG (default 90) from straight down
+//! toward the opening, which faces sideways, the TCP DZ_M back along it; scenes where the
+//! opening does not face sideways are skipped.
 use don_sim::trial::TrialWorld;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
@@ -23,22 +26,41 @@ fn main() -> anyhow::Result<()> {
     let inset: f64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(0.012);
     let kp: don_vocab::Keypoint =
         args.get(5).map_or(Ok(don_vocab::Keypoint::Heel), |s| s.parse())?;
-    let straddle = args.get(6).is_some_and(|s| s == "straddle");
+    let side = args.get(6).is_some_and(|s| s == "side");
+    let straddle = side || args.get(6).is_some_and(|s| s == "straddle");
     let dz: f64 = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(0.02);
     let opening: f64 = args.get(8).and_then(|s| s.parse().ok()).unwrap_or(0.04);
+    let tilt_deg: f64 = args.get(9).and_then(|s| s.parse().ok()).unwrap_or(90.0);
     for i in first..first + n {
         let spec = don_sim::ScanSpec::probe(&[object], i);
         let mut trial = TrialWorld::new(&spec)?;
         let (p, nrm, _) = trial.world.keypoint_in_world(0, kp).unwrap();
         let pose = trial.world.link_poses()[0];
         let up = pose.rotation * Vector3::z();
-        let nh = Vector3::new(nrm.x, nrm.y, 0.0).normalize();
-        let a = -Vector3::z();
+        // side: the approach tilted TILT_DEG from straight down toward the opening's level
+        // facing (a shoe on its side), the closing axis along the keypoint's normal made square
+        // to it
+        let a = if side {
+            let h = Vector3::new(up.x, up.y, 0.0);
+            if h.norm() < 0.5 {
+                println!(
+                    "scene {i}: the opening faces {:.2?}, not sideways: skipped",
+                    up.as_slice()
+                );
+                continue;
+            }
+            let t = tilt_deg.to_radians();
+            -(h.normalize() * t.sin() + Vector3::z() * t.cos())
+        } else {
+            -Vector3::z()
+        };
+        let nh = (nrm - a * a.dot(&nrm)).normalize();
         let x = if straddle { nh } else { Vector3::new(-nh.y, nh.x, 0.0) };
         let y = a.cross(&x);
         let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, a]));
         let c = p - nh * inset;
-        let z = if straddle { c.z + dz } else { c.z.max(don_sim::hand::PAD_HALF[2] + 0.004) };
+        let c = if straddle { c - a * dz } else { c };
+        let z = if straddle { c.z } else { c.z.max(don_sim::hand::PAD_HALF[2] + 0.004) };
         let tcp = Isometry3::from_parts(
             Translation3::new(c.x, c.y, z),
             UnitQuaternion::from_rotation_matrix(&r),
