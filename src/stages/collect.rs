@@ -148,9 +148,11 @@ pub fn disk(
 }
 
 pub fn kind() -> KindDef {
+    // v6: `rearrange` plans its grasps with grasp v19's planner (the pads' 3 mm contact band);
+    // scenes without it keep their bytes, so what was trained on them stays fresh by digest
     let def = KindDef::new::<CollectParams>(
         "collect",
-        5,
+        6,
         "Simulated robot scans: RGB, noisy depth, forward-kinematics camera poses; gt/ beside.",
         &INPUTS,
     )

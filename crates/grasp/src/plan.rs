@@ -49,7 +49,12 @@ pub struct PlanParams {
     pub min_antipodal: f64,
     /// How deep the pads' first contact reaches into what lies between them (metres): the
     /// points within this of each side's extreme are what a pad touches, whose normals make the
-    /// antipodality and whose nearest point the predicted contact.
+    /// antipodality and whose nearest point the predicted contact. 3 mm (grasp v19; 5 mm
+    /// before): the rubber gives about 1 mm a side at the grip's force, the cloud's cells are
+    /// 4 mm, and a deeper band reads a small round part's flanks as what the pad presses (a
+    /// perfect pinch of a ball of radius r scores 1 − band / 2r: the caterpillar's 6 mm ear
+    /// ball 0.58 at 5 mm, so near the least antipodality that the cloud's noise fails most
+    /// pinches of it, 0.75 at 3 mm; docs/grasping.md).
     pub contact_band_m: f64,
     /// Least alignment, on each side apart, of the touched points' normals with the closing
     /// axis (the cosine of the angle between them): a pad that meets a rounded end with its edge
@@ -88,7 +93,7 @@ impl Default for PlanParams {
             opening_weight: 0.2,
             min_points: 6,
             min_antipodal: 0.5,
-            contact_band_m: 0.005,
+            contact_band_m: 0.003,
             min_side_alignment: 0.0,
             width_offset: 0.0,
             tilt_weight: 0.0,
