@@ -11,7 +11,7 @@
 //! v18): the closing axis along the keypoint's normal, the pads' centre line INSET_M behind it
 //! (the wall's middle: half of `don_sim::objects::SHOE_WALL_M`), the TCP DZ_M above the keypoint, the
 //! pads OPENING_M apart. `side DZ_M OPENING_M [TILT_DEG]` straddles it on a shoe lying on its
-//! side (grasp v18, session 23): the approach tilted TILT_DEG (default 90) from straight down
+//! side (session 23, docs/grasping.md): the approach tilted TILT_DEG (default 90) from straight down
 //! toward the opening, which faces sideways, the TCP DZ_M back along it; scenes where the
 //! opening does not face sideways are skipped.
 use don_sim::trial::TrialWorld;
