@@ -67,7 +67,7 @@ don::params! {
         /// Grasp candidates sampled per target.
         #[range(1, 1000000)]
         pub grasp_samples: u64 = 2000,
-        /// libtorch threads (declared, as in train, so results are byte-identical).
+        /// libtorch threads (declared, as in train, so results are byte-identical); the stage holds this many, and runs as many trial scenes at once (the rows do not depend on it).
         #[range(1, 256)]
         pub torch_threads: u64 = 2,
     }
@@ -215,7 +215,7 @@ pub mod run {
             descriptor_image(&net, &RgbImage::from_rgb_bytes(w, h, data)?)
         };
         let progress = ctx.progress().clone();
-        let rows = run_trials(&specs, &setup, &mut describe, &mut |done, total| {
+        let rows = run_trials(&specs, &setup, ctx.threads(), &mut describe, &mut |done, total| {
             progress.set(done, total, "trials")
         })?;
         write_outputs(&rows, ctx.out_dir(), &title(&p))

@@ -128,83 +128,154 @@ pub fn reference_pixel(
 /// A view's descriptors from its RGB, width and height (the model; a test's stand-in).
 pub type Describe<'a> = dyn FnMut(&[u8], u32, u32) -> anyhow::Result<Descriptors> + 'a;
 
-/// Runs every scene's trials; `describe(rgb, width, height)` gives a view's descriptors.
+/// Runs every scene's trials, `threads` scenes at a time; `describe(rgb, width, height)` gives
+/// a view's descriptors and is only ever called on the calling thread (the model stays there;
+/// the other threads send it their views). Each trial has its own world, renderer and random
+/// streams and the rows come back in trial order, so they do not depend on `threads`.
 pub fn run_trials(
     specs: &[ScanSpec],
     setup: &TrialSetup,
+    threads: usize,
     describe: &mut Describe,
     progress: &mut dyn FnMut(u64, u64),
 ) -> anyhow::Result<Vec<TrialRow>> {
-    let mut rows = Vec::new();
-    for (t, spec) in specs.iter().enumerate() {
-        // phase times go to the stage log (stderr), never into the files
-        let clock = std::time::Instant::now();
-        let mut times = PhaseTimes::default();
-        let mut scene = TrialScene::new(spec, setup, describe, &clock, &mut times)?;
-        let mut grasps = Vec::new();
-        // each method's second look, for the sheet
-        let mut second_looks = Vec::new();
-        for (m, &method) in GraspMethod::ALL.iter().enumerate() {
-            // each method its own stream: the oracle's and random's grasps do not depend on
-            // where the descriptor's led, so variants that change only the descriptor share them
-            let mut rng = ChaCha8Rng::seed_from_u64(
-                setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            );
-            rng.set_stream(m as u64);
-            let mut aim = scene.first_point(method, &mut rng);
-            let t_look = std::time::Instant::now();
-            let look = scene.second_look(setup, method, &mut aim, describe)?;
-            if look.cloud.is_some() {
-                times.look_s += t_look.elapsed().as_secs_f64();
-            }
-            let mut row = TrialRow::before_grasp(t, spec, method, &scene, &aim, look.views.len());
-            let t_plan = std::time::Instant::now();
-            let cloud = look.cloud.as_ref().unwrap_or(&scene.cloud);
-            let grasp = aim
-                .point
-                .and_then(|p| plan_grasp(cloud, &p, &setup.gripper, &setup.plan, &mut rng));
-            times.plan_s += t_plan.elapsed().as_secs_f64();
-            grasps.push(grasp.clone());
-            if let Some(g) = grasp {
-                // each method grasps the scene as it settled
-                let t_exec = std::time::Instant::now();
-                scene.trial.world.restore(&scene.settled);
-                let out = scene.trial.world.execute_grasp(&g.tcp, g.opening_m, scene.object_id);
-                times.execute_s += t_exec.elapsed().as_secs_f64();
-                row.record(&g, &out, &scene.true_point, setup.on_target_m);
-            }
-            rows.push(row);
-            second_looks.push((method, look));
+    let total = specs.len() as u64;
+    if threads.min(specs.len()) <= 1 {
+        let mut rows = Vec::new();
+        for (t, spec) in specs.iter().enumerate() {
+            let (trial_rows, log) = run_trial(t, spec, setup, describe)?;
+            eprintln!("{log}");
+            rows.extend(trial_rows);
+            progress(t as u64 + 1, total);
         }
-        if let Some((dir, reference)) = &setup.sheets {
-            let path = dir.join(format!("trial_{t:04}.png"));
-            let title = format!(
-                "trial {t} (scene {}): {}",
-                spec.scene_index,
-                rows[rows.len() - GraspMethod::ALL.len()..]
-                    .iter()
-                    .map(|r| format!("{} {}", r.method, r.outcome()))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-            write_sheet(&path, &title, reference, setup, &scene, &grasps, &second_looks)?;
-        }
-        eprintln!(
-            "trial {t} (scene {}): world and settling {:.2} s, {} views {:.2} s, descriptors {:.2} s, second looks {:.2} s, \
-             planning {:.2} s, execution {:.2} s, total {:.2} s",
-            spec.scene_index,
-            times.world_s,
-            scene.views.len(),
-            times.views_s,
-            times.describe_s,
-            times.look_s,
-            times.plan_s,
-            times.execute_s,
-            clock.elapsed().as_secs_f64()
-        );
-        progress(t as u64 + 1, specs.len() as u64);
+        return Ok(rows);
     }
-    Ok(rows)
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::mpsc;
+    enum Message {
+        Describe(Vec<u8>, u32, u32, mpsc::Sender<anyhow::Result<Descriptors>>),
+        Done(usize, anyhow::Result<(Vec<TrialRow>, String)>),
+    }
+    let (next, failed) = (AtomicUsize::new(0), AtomicBool::new(false));
+    let (sender, inbox) = mpsc::channel::<Message>();
+    let mut by_trial: Vec<Option<Vec<TrialRow>>> = vec![None; specs.len()];
+    let mut first_error = None;
+    std::thread::scope(|scope| {
+        for _ in 0..threads.min(specs.len()) {
+            let (sender, next, failed) = (sender.clone(), &next, &failed);
+            scope.spawn(move || {
+                let mut remote = |rgb: &[u8], w: u32, h: u32| {
+                    let (reply, answer) = mpsc::channel();
+                    sender
+                        .send(Message::Describe(rgb.to_vec(), w, h, reply))
+                        .map_err(|_| anyhow::anyhow!("the describing thread stopped"))?;
+                    answer.recv().map_err(|_| anyhow::anyhow!("the describing thread stopped"))?
+                };
+                while !failed.load(Ordering::Relaxed) {
+                    let t = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(spec) = specs.get(t) else { break };
+                    let result = run_trial(t, spec, setup, &mut remote);
+                    failed.fetch_or(result.is_err(), Ordering::Relaxed);
+                    if sender.send(Message::Done(t, result)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        // the inbox closes once every worker has dropped its sender
+        drop(sender);
+        let mut finished = 0;
+        for message in inbox {
+            match message {
+                Message::Describe(rgb, w, h, reply) => {
+                    let _ = reply.send(describe(&rgb, w, h));
+                }
+                Message::Done(t, Ok((rows, log))) => {
+                    eprintln!("{log}");
+                    by_trial[t] = Some(rows);
+                    finished += 1;
+                    progress(finished, total);
+                }
+                Message::Done(t, Err(e)) => {
+                    first_error.get_or_insert(
+                        e.context(format!("trial {t} (scene {})", specs[t].scene_index)),
+                    );
+                }
+            }
+        }
+    });
+    if let Some(e) = first_error {
+        return Err(e);
+    }
+    Ok(by_trial.into_iter().flatten().flatten().collect())
+}
+
+/// One scene's trials, every method's, and the log line of its phase times.
+fn run_trial(
+    t: usize,
+    spec: &ScanSpec,
+    setup: &TrialSetup,
+    describe: &mut Describe,
+) -> anyhow::Result<(Vec<TrialRow>, String)> {
+    // phase times go to the stage log (stderr), never into the files
+    let clock = std::time::Instant::now();
+    let mut times = PhaseTimes::default();
+    let mut scene = TrialScene::new(spec, setup, describe, &clock, &mut times)?;
+    let mut rows = Vec::new();
+    let mut grasps = Vec::new();
+    // each method's second look, for the sheet
+    let mut second_looks = Vec::new();
+    for (m, &method) in GraspMethod::ALL.iter().enumerate() {
+        // each method its own stream: the oracle's and random's grasps do not depend on
+        // where the descriptor's led, so variants that change only the descriptor share them
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(setup.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        rng.set_stream(m as u64);
+        let mut aim = scene.first_point(method, &mut rng);
+        let t_look = std::time::Instant::now();
+        let look = scene.second_look(setup, method, &mut aim, describe)?;
+        if look.cloud.is_some() {
+            times.look_s += t_look.elapsed().as_secs_f64();
+        }
+        let mut row = TrialRow::before_grasp(t, spec, method, &scene, &aim, look.views.len());
+        let t_plan = std::time::Instant::now();
+        let cloud = look.cloud.as_ref().unwrap_or(&scene.cloud);
+        let grasp =
+            aim.point.and_then(|p| plan_grasp(cloud, &p, &setup.gripper, &setup.plan, &mut rng));
+        times.plan_s += t_plan.elapsed().as_secs_f64();
+        grasps.push(grasp.clone());
+        if let Some(g) = grasp {
+            // each method grasps the scene as it settled
+            let t_exec = std::time::Instant::now();
+            scene.trial.world.restore(&scene.settled);
+            let out = scene.trial.world.execute_grasp(&g.tcp, g.opening_m, scene.object_id);
+            times.execute_s += t_exec.elapsed().as_secs_f64();
+            row.record(&g, &out, &scene.true_point, setup.on_target_m);
+        }
+        rows.push(row);
+        second_looks.push((method, look));
+    }
+    if let Some((dir, reference)) = &setup.sheets {
+        let path = dir.join(format!("trial_{t:04}.png"));
+        let outcomes: Vec<String> =
+            rows.iter().map(|r| format!("{} {}", r.method, r.outcome())).collect();
+        let title = format!("trial {t} (scene {}): {}", spec.scene_index, outcomes.join(", "));
+        write_sheet(&path, &title, reference, setup, &scene, &grasps, &second_looks)?;
+    }
+    let log = format!(
+        "trial {t} (scene {}): world and settling {:.2} s, {} views {:.2} s, descriptors {:.2} s, second looks {:.2} s, \
+         planning {:.2} s, execution {:.2} s, total {:.2} s",
+        spec.scene_index,
+        times.world_s,
+        scene.views.len(),
+        times.views_s,
+        times.describe_s,
+        times.look_s,
+        times.plan_s,
+        times.execute_s,
+        clock.elapsed().as_secs_f64()
+    );
+    Ok((rows, log))
 }
 
 /// Seconds of a trial's phases (for the log).

@@ -232,7 +232,7 @@ fn a_pile_trial_scores_the_target_object_s_keypoint_and_draws_its_sheet() {
         ..colour_trials(1, Keypoint::Heel)
     };
     let rows =
-        run_trials(std::slice::from_ref(&spec), &setup, &mut colour_descriptors, &mut |_, _| {})
+        run_trials(std::slice::from_ref(&spec), &setup, 1, &mut colour_descriptors, &mut |_, _| {})
             .unwrap();
     assert_eq!(rows.len(), 3);
     for r in &rows {
@@ -338,6 +338,7 @@ fn oracle_grasps_of_a_mug_handle_lift_it_by_the_handle() {
     let rows = run_trials(
         &specs,
         &colour_trials(0, Keypoint::Handle),
+        2,
         &mut colour_descriptors,
         &mut |_, _| {},
     )
@@ -423,7 +424,7 @@ fn oracle_grasps_of_the_caterpillar_s_right_ear_hold_it_on_target() {
         second_look: don_vocab::SecondLook::Cloud,
         ..colour_trials(0, Keypoint::RightEar)
     };
-    let rows = run_trials(&specs, &setup, &mut colour_descriptors, &mut |_, _| {}).unwrap();
+    let rows = run_trials(&specs, &setup, 2, &mut colour_descriptors, &mut |_, _| {}).unwrap();
     let oracle: Vec<_> = rows.iter().filter(|r| r.method == GraspMethod::Oracle).collect();
     let held = oracle.iter().filter(|r| r.success == 1).count();
     let outcomes: Vec<_> =
@@ -461,7 +462,7 @@ fn oracle_grasps_of_a_standing_shoe_s_heel_hold_it_on_target() {
         plan: PlanParams { palm_hold_back: true, thin_wall_m: RIM_WALL_M, ..Default::default() },
         ..colour_trials(0, Keypoint::Heel)
     };
-    let rows = run_trials(&specs, &setup, &mut colour_descriptors, &mut |_, _| {}).unwrap();
+    let rows = run_trials(&specs, &setup, 2, &mut colour_descriptors, &mut |_, _| {}).unwrap();
     let oracle: Vec<_> = rows.iter().filter(|r| r.method == GraspMethod::Oracle).collect();
     let held = oracle.iter().filter(|r| r.success == 1).count();
     let outcomes: Vec<_> = oracle
@@ -493,4 +494,30 @@ fn a_handle_under_a_lying_mug_is_unreachable_before_any_grasp() {
         .find(|t| (t.world.link_poses()[0].rotation * Vector3::z()).z > 0.95)
         .unwrap();
     assert_eq!(standing.target_reachable(0, Keypoint::Handle), Some(true));
+}
+
+/// Trials on two threads give the rows one thread gives, in trial order: each trial has its own
+/// world and random streams, and the descriptors (here the views' colour, matched again after
+/// the second look) are computed on the calling thread for both.
+#[test]
+fn trials_on_two_threads_give_one_thread_s_rows() {
+    let specs: Vec<ScanSpec> = (5000..5003).map(|i| scene(Object::Caterpillar, i)).collect();
+    let setup = TrialSetup {
+        second_look: don_vocab::SecondLook::Rematch,
+        ..colour_trials(0, Keypoint::Tail)
+    };
+    let on = |threads| {
+        let mut describe_calls = 0;
+        let mut describe = |rgb: &[u8], w: u32, h: u32| {
+            describe_calls += 1;
+            colour_descriptors(rgb, w, h)
+        };
+        let rows = run_trials(&specs, &setup, threads, &mut describe, &mut |_, _| {}).unwrap();
+        (format!("{rows:?}"), describe_calls)
+    };
+    let (one, one_calls) = on(1);
+    let (two, two_calls) = on(2);
+    assert!(one_calls > specs.len(), "the second look matched nothing again: {one_calls} calls");
+    assert_eq!(one_calls, two_calls);
+    assert_eq!(one, two, "two threads changed the rows");
 }

@@ -38,6 +38,9 @@ struct Args {
     /// The pipeline seed the trial scenes derive from, and the trials' own seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Scenes run at once (the stage runs as many as it holds threads).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
     /// Writes each trial's contact sheet here, headed by a blank tile.
     #[arg(long)]
     sheets: Option<std::path::PathBuf>,
@@ -84,7 +87,7 @@ fn main() -> anyhow::Result<()> {
         Ok(Descriptors::new(w, h, 3, rgb.iter().map(|&c| c as f32 / 255.0).collect()))
     };
     let t0 = std::time::Instant::now();
-    let rows = run_trials(&specs, &setup, &mut describe, &mut |d, t| {
+    let rows = run_trials(&specs, &setup, args.threads, &mut describe, &mut |d, t| {
         eprintln!("trial {d}/{t}: {:.1} s", t0.elapsed().as_secs_f64())
     })?;
     for r in &rows {
