@@ -134,32 +134,50 @@ fn values_that_reached_the_worker_are_refused_where_they_are_written() {
     }
 }
 
-#[test]
-fn figure3_computes_its_data_stages_once() {
+/// A shipped suite's variants, and per stage name how many distinct computations its variants'
+/// stages are in the suite's plan.
+fn suite_plan(file: &str) -> (usize, impl Fn(&str) -> usize) {
     let registry = don::stages::registry();
-    let suite = don::spec::load_suite(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/figure3.toml"),
-        &registry,
-    )
-    .unwrap();
+    let suite = don::spec::load_suite(&Path::new(env!("CARGO_MANIFEST_DIR")).join(file), &registry)
+        .unwrap();
     let n = suite.variants.len();
-    assert_eq!(n, 4);
     let graph = don::engine::Graph::build(
         suite.variants.into_iter().map(|v| v.pipeline).collect(),
         &registry,
     );
-    let distinct = |stage: &str| {
+    let distinct = move |stage: &str| {
         (0..n)
             .map(|i| graph.by_stage[&(i, stage.to_string())])
             .collect::<std::collections::BTreeSet<_>>()
             .len()
     };
+    (n, distinct)
+}
+
+#[test]
+fn figure3_computes_its_data_stages_once() {
+    let (n, distinct) = suite_plan("experiments/figure3.toml");
+    assert_eq!(n, 4);
     for stage in ["scans", "heldout", "fuse", "mask", "frames"] {
         assert_eq!(distinct(stage), 1, "{stage} should be one computation for all variants");
     }
     assert_eq!(distinct("pairs"), 2, "pairs: masked and unmasked");
     assert_eq!(distinct("train"), 4);
     assert_eq!(distinct("evaluate"), 4);
+}
+
+/// Round 19's pretraining is one computation however many trainings start from it: the
+/// baseline's trainings and the pretrained variant's differ, the pretraining and its data do not.
+#[test]
+fn a_pretraining_is_computed_once_for_every_variant() {
+    let (n, distinct) = suite_plan("experiments/learner-study-19.toml");
+    assert_eq!(n, 2);
+    for stage in ["pretrain_scans", "pretrain_pairs", "pretrain", "scans", "pairs"] {
+        assert_eq!(distinct(stage), 1, "{stage} should be one computation for both variants");
+    }
+    for stage in ["train", "train_seed2", "train_seed3"] {
+        assert_eq!(distinct(stage), 2, "{stage}: from scratch and from the pretraining");
+    }
 }
 
 /// fuse's memory estimate against what its volumes really held: quickstart

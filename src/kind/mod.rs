@@ -120,6 +120,10 @@ impl InputSlot {
     pub const fn one(kind: &'static str, doc: &'static str) -> Self {
         InputSlot { kind, required: true, many: false, doc }
     }
+    /// One input of `kind` that a pipeline may leave out.
+    pub const fn optional(kind: &'static str, doc: &'static str) -> Self {
+        InputSlot { kind, required: false, many: false, doc }
+    }
     pub const fn any(doc: &'static str) -> Self {
         InputSlot { kind: ANY_KIND, required: false, many: true, doc }
     }

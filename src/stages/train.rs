@@ -166,10 +166,14 @@ impl Params for TrainParams {
     }
 }
 
-static INPUTS: [InputSlot; 3] = [
+static INPUTS: [InputSlot; 4] = [
     InputSlot::one("sample", "the pools of pairs and matches"),
     InputSlot::one("collect", "the scans the pools were drawn from (images)"),
     InputSlot::one("mask", "object masks (non-matches, domain randomisation)"),
+    InputSlot::optional(
+        "train",
+        "a pretraining: a model of the same network whose weights start this one (other objects, other scenes; shared through the cache by every training that names it)",
+    ),
 ];
 
 pub fn kind() -> KindDef {
@@ -333,7 +337,24 @@ pub(crate) mod run {
             ctx.input("mask")?.path(".")?,
             counts,
         )?;
-        let cfg = train_config(&p, sampler.pools(), ctx.seed())?;
+        let mut cfg = train_config(&p, sampler.pools(), ctx.seed())?;
+        if let Some(init) = ctx.inputs_of("train").first() {
+            if !p.pretrained.is_empty() {
+                return Err(don::kind::bad_input(format!(
+                    "both a pretrained file ({}) and a pretraining input (`{}`) start this training: name one",
+                    p.pretrained, init.stage
+                )));
+            }
+            let theirs: TrainConfig =
+                serde_json::from_slice(&std::fs::read(init.path("config.json")?)?)?;
+            if theirs.network != cfg.network {
+                return Err(don::kind::bad_input(format!(
+                    "the pretraining `{}` trained another network ({:?}) than this one ({:?}): declare the same backbone, small_width, descriptor_dim and input_scale in both",
+                    init.stage, theirs.network, cfg.network
+                )));
+            }
+            cfg.init_weights = Some(init.path("model.safetensors")?);
+        }
         // A pool without a match gives a loss with nothing to learn from (libtorch would fail on its gradient).
         for m in cfg.mixture.iter().filter(|m| m.comparison.has_matches()) {
             if sampler.pools().pools[&m.comparison].iter().all(|pair| pair.matches == 0) {

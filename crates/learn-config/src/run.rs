@@ -34,6 +34,11 @@ pub struct TrainConfig {
     /// Local safetensors file with torchvision names; `None`: random
     /// initialisation.
     pub pretrained: Option<PathBuf>,
+    /// A model of the same network written by a training (`model.safetensors`) whose weights
+    /// start this run (a pretraining); every tensor must load. Left out of config.json: what it
+    /// was is the stage's input, keyed by its digest, and its path is the cache's.
+    #[serde(skip)]
+    pub init_weights: Option<PathBuf>,
     /// Image pairs per optimizer step, all of the step's comparison type,
     /// each drawn and augmented in turn; the loss is their mean. (Left out
     /// of config.json at 1, and `precision` at float32, so configurations
@@ -105,6 +110,7 @@ impl TrainConfig {
             device: don_vocab::Device::Auto,
             checkpoint_every: Self::CHECKPOINT_EVERY,
             pretrained: None,
+            init_weights: None,
             pairs_per_step: Self::PAIRS_PER_STEP,
             replicas: Self::REPLICAS,
             precision: Self::PRECISION,

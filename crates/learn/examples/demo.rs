@@ -43,6 +43,7 @@ fn main() -> anyhow::Result<()> {
         Start::Pretrained(r) => {
             println!("pretrained: {} tensors loaded, {} missing", r.loaded.len(), r.missing.len())
         }
+        Start::Initialised(model) => println!("training starts from {}", model.display()),
         Start::Resumed { step, checkpoint } => {
             println!("resuming after step {step} from {}", checkpoint.display())
         }

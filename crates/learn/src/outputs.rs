@@ -42,6 +42,9 @@ pub fn start_message(trainer: &Trainer) -> String {
                 r.missing.len()
             )
         }
+        Start::Initialised(model) => {
+            format!("training starts from the weights of {} (every tensor)", model.display())
+        }
         Start::Resumed { step, checkpoint } => {
             format!("resuming from the checkpoint at step {step} ({})", checkpoint.display())
         }

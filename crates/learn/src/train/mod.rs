@@ -112,6 +112,8 @@ pub enum Start {
     Random,
     /// Fresh start from a pretrained file.
     Pretrained(PretrainedReport),
+    /// Fresh start from another training's model of the same network (every tensor).
+    Initialised(PathBuf),
     /// Continued from a checkpoint after this many completed steps.
     Resumed { step: u64, checkpoint: PathBuf },
 }
@@ -208,7 +210,10 @@ impl Trainer {
             Some((_, path)) => trainer.restore(&path)?,
             None => false,
         };
-        if !resumed && let Some(p) = &trainer.cfg.pretrained {
+        if !resumed && let Some(p) = &trainer.cfg.init_weights {
+            trainer.net.load(p)?;
+            trainer.start = Start::Initialised(p.clone());
+        } else if !resumed && let Some(p) = &trainer.cfg.pretrained {
             trainer.start = Start::Pretrained(trainer.net.load_pretrained(p)?);
         }
         for _ in 1..trainer.cfg.replicas {
@@ -667,6 +672,40 @@ mod tests {
         assert!(r.iter().all(|x| x.hard_negative_rate >= 0.0 && x.hard_negative_rate <= 1.0));
         let last_lr = 1e-3 * 0.9f64.powi(((STEPS - 1) / 50) as i32);
         assert!((r[r.len() - 1].learning_rate - last_lr).abs() < 1e-12);
+    }
+
+    /// A training started from another's saved model (a pretraining) begins with exactly its
+    /// weights, whatever its own seed would have drawn; a model of another network is refused.
+    #[test]
+    fn a_run_started_from_a_saved_model_begins_with_its_weights() {
+        let _torch = crate::test_threads();
+        let dir = std::env::temp_dir().join(format!("don-learn-init-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let model = dir.join("model.safetensors");
+        let mut pretraining = Trainer::new(tiny_config(20), None).unwrap();
+        pretraining.run(&mut sampler(), &mut |_| ControlFlow::Continue(())).unwrap();
+        pretraining.net().save(&model).unwrap();
+        let mut cfg = tiny_config(5);
+        cfg.seed = 8;
+        let fresh = Trainer::new(cfg.clone(), None).unwrap();
+        cfg.init_weights = Some(model.clone());
+        let started = Trainer::new(cfg.clone(), None).unwrap();
+        assert_eq!(started.start(), &Start::Initialised(model.clone()));
+        let (saved, ours, theirs) = (
+            pretraining.net().var_store().variables(),
+            started.net().var_store().variables(),
+            fresh.net().var_store().variables(),
+        );
+        assert_eq!(saved.len(), ours.len());
+        let mut differs_from_fresh = false;
+        for (name, t) in &saved {
+            assert!(t.equal(&ours[name]), "{name} was not loaded");
+            differs_from_fresh |= !t.equal(&theirs[name]);
+        }
+        assert!(differs_from_fresh, "the pretraining left every weight where a fresh seed puts it");
+        cfg.network = cfg.network.with_backbone(Backbone::SmallFcn { width: 4 });
+        assert!(Trainer::new(cfg, None).is_err(), "a model of another network was loaded");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
