@@ -323,9 +323,33 @@ pub(crate) mod run {
         Ok(objects)
     }
 
+    /// The pretraining's model that starts this run, if an input names one: checked before
+    /// anything loads to declare the same network and not to compete with a pretrained file.
+    fn pretraining(p: &TrainParams, ctx: &StageCtx) -> anyhow::Result<Option<std::path::PathBuf>> {
+        let inputs = ctx.inputs_of("train");
+        let Some(init) = inputs.first() else { return Ok(None) };
+        if !p.pretrained.is_empty() {
+            return Err(don::kind::bad_input(format!(
+                "both a pretrained file ({}) and a pretraining input (`{}`) start this training: name one",
+                p.pretrained, init.stage
+            )));
+        }
+        let theirs: TrainConfig =
+            serde_json::from_slice(&std::fs::read(init.path("config.json")?)?)?;
+        let ours = network_config(p);
+        if theirs.network != ours {
+            return Err(don::kind::bad_input(format!(
+                "the pretraining `{}` trained another network ({:?}) than this one ({:?}): declare the same backbone, small_width, descriptor_dim and input_scale in both",
+                init.stage, theirs.network, ours
+            )));
+        }
+        Ok(Some(init.path("model.safetensors")?))
+    }
+
     pub fn run(p: TrainParams, ctx: &mut StageCtx) -> anyhow::Result<()> {
         don_learn::heap::keep_freed_memory();
         tch::set_num_threads(p.torch_threads.max(1) as i32);
+        let init_weights = pretraining(&p, ctx)?;
         let counts = PoolSamplerConfig {
             max_matches: p.max_matches as usize,
             non_matches_per_match: p.non_matches_per_match as usize,
@@ -338,23 +362,7 @@ pub(crate) mod run {
             counts,
         )?;
         let mut cfg = train_config(&p, sampler.pools(), ctx.seed())?;
-        if let Some(init) = ctx.inputs_of("train").first() {
-            if !p.pretrained.is_empty() {
-                return Err(don::kind::bad_input(format!(
-                    "both a pretrained file ({}) and a pretraining input (`{}`) start this training: name one",
-                    p.pretrained, init.stage
-                )));
-            }
-            let theirs: TrainConfig =
-                serde_json::from_slice(&std::fs::read(init.path("config.json")?)?)?;
-            if theirs.network != cfg.network {
-                return Err(don::kind::bad_input(format!(
-                    "the pretraining `{}` trained another network ({:?}) than this one ({:?}): declare the same backbone, small_width, descriptor_dim and input_scale in both",
-                    init.stage, theirs.network, cfg.network
-                )));
-            }
-            cfg.init_weights = Some(init.path("model.safetensors")?);
-        }
+        cfg.init_weights = init_weights;
         // A pool without a match gives a loss with nothing to learn from (libtorch would fail on its gradient).
         for m in cfg.mixture.iter().filter(|m| m.comparison.has_matches()) {
             if sampler.pools().pools[&m.comparison].iter().all(|pair| pair.matches == 0) {
