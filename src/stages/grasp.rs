@@ -2,7 +2,8 @@
 //! simulation, measured.
 //!
 //! The target is a named keypoint of an object model, clicked (projected) in the frame of a
-//! reference scene of the `collect` input that sees it best; in the trial scenes it is the
+//! reference scene of the `collect` input that sees it best (or in several scenes,
+//! `reference_clicks`, whose descriptors' mean is the target); in the trial scenes it is the
 //! keypoint of that name on `trial_target` (the same object in a new configuration, another
 //! instance of its class, or one object of a pile of `trial_objects`); the stored target is the model's
 //! descriptor there plus a match threshold, as the authors' robot code keeps it. Each trial is
@@ -31,9 +32,13 @@ don::params! {
         pub trial_target: Option<Object> = None,
         /// The target: a named keypoint of the object's class (don_vocab's Keypoint::class says whose; a keypoint of another class is refused, naming the class's).
         pub keypoint: Keypoint = Keypoint::Tail,
-        /// Which scene of the collect input is the reference (0: its first).
+        /// Which scene of the collect input is clicked first (0: its first); a scene with no frame that sees the keypoint is passed over.
         #[range(0, 100000)]
         pub reference_scene: u64 = 0,
+        /// How many scenes of the collect input are clicked, from reference_scene on, each in the frame that sees the keypoint best: the target descriptor is their clicks' mean, so no one configuration's view of the part decides it (the tail clicked in one scan or another found it in 0 to 7 of 16 validation trials: docs/grasping.md).
+        #[range(1, 1000)]
+        #[added_in(19)]
+        pub reference_clicks: u64 = 1,
         /// Trials (new scenes), each grasped by every method.
         #[range(1, 10000)]
         pub trials: u64 = 10,
@@ -163,53 +168,92 @@ pub mod run {
         let (net, _) = crate::stages::open_model(ctx.input("train")?, p.torch_threads)?;
         let collect = ctx.input("collect")?;
         let indices = crate::stages::scene_indices(collect)?;
-        let index = *indices.get(p.reference_scene as usize).ok_or_else(|| {
-            anyhow::anyhow!(
+        if p.reference_scene as usize >= indices.len() {
+            anyhow::bail!(
                 "the collect input has {} scenes; reference_scene {} is not one",
                 indices.len(),
                 p.reference_scene
-            )
-        })?;
+            );
+        }
         let (object, kp) = (p.object, p.keypoint);
         let keypoint = don_sim::keypoints(object)
             .into_iter()
             .find(|k| k.name == kp.name())
             .ok_or_else(|| anyhow::anyhow!("the {object} model has no keypoint {kp}"))?;
-        // the click: from the truth of the reference scene (the user sees where the tail is)
-        let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
-        let truth = SceneTruth::open(
-            &collect.path(format!("{}/gt", names::scene_dir(index)))?,
-            scene.camera,
-        )?;
-        let (frame, u, v) = reference_pixel(&truth, object.name(), &keypoint)?
-            .ok_or_else(|| anyhow::anyhow!("no frame of scene {index} sees {object}/{kp}"))?;
-        // the descriptor path: the reference image through a view of the input without gt/
         let robot = collect.without_ground_truth();
-        let png = read_rgb_png(&robot.path(format!(
-            "{}/{}",
-            names::scene_dir(index),
-            names::rgb(frame)
-        ))?)?;
-        let ref_desc = descriptor_image(&net, &png)?;
-        let (sx, sy) = (
-            ref_desc.width as f64 / scene.camera.width as f64,
-            ref_desc.height as f64 / scene.camera.height as f64,
-        );
-        let pixel = ((v as f64 + 0.5) * sy - 0.5).round() as u32 * ref_desc.width
-            + ((u as f64 + 0.5) * sx - 0.5).round() as u32;
-        let reference = ref_desc.at(pixel).to_vec();
-        eprintln!(
-            "reference: scene {index} frame {frame} pixel ({u}, {v}), descriptor {reference:?}"
-        );
-        let mut click = png;
-        click.cross((u as f64, v as f64), 7, don_grasp::sheet::MATCH);
-        let reference_tile = don_chart::Tile {
-            caption: format!("reference: scene {index}, frame {frame}, {kp} clicked at ({u}, {v})"),
-            image: click,
+        let mut clicks: Vec<Vec<f32>> = Vec::new();
+        let mut first_click: Option<(RgbImage, String)> = None;
+        let mut width = 0;
+        let mut height = 0;
+        for &index in &indices[p.reference_scene as usize..] {
+            if clicks.len() as u64 == p.reference_clicks {
+                break;
+            }
+            // the click: from the truth of the reference scene (the user sees where the tail is)
+            let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
+            let truth = SceneTruth::open(
+                &collect.path(format!("{}/gt", names::scene_dir(index)))?,
+                scene.camera,
+            )?;
+            (width, height) = (scene.camera.width, scene.camera.height);
+            let Some((frame, u, v)) = reference_pixel(&truth, object.name(), &keypoint)? else {
+                eprintln!("reference: no frame of scene {index} sees {object}/{kp}; passed over");
+                continue;
+            };
+            // the descriptor path: the reference image through a view of the input without gt/
+            let png = read_rgb_png(&robot.path(format!(
+                "{}/{}",
+                names::scene_dir(index),
+                names::rgb(frame)
+            ))?)?;
+            let desc = descriptor_image(&net, &png)?;
+            let (sx, sy) = (desc.width as f64 / width as f64, desc.height as f64 / height as f64);
+            let pixel = ((v as f64 + 0.5) * sy - 0.5).round() as u32 * desc.width
+                + ((u as f64 + 0.5) * sx - 0.5).round() as u32;
+            let descriptor = desc.at(pixel).to_vec();
+            eprintln!(
+                "reference: scene {index} frame {frame} pixel ({u}, {v}), descriptor {descriptor:?}"
+            );
+            if first_click.is_none() {
+                let mut click = png;
+                click.cross((u as f64, v as f64), 7, don_grasp::sheet::MATCH);
+                first_click = Some((
+                    click,
+                    format!("scene {index}, frame {frame}, {kp} clicked at ({u}, {v})"),
+                ));
+            }
+            clicks.push(descriptor);
+        }
+        if (clicks.len() as u64) < p.reference_clicks {
+            anyhow::bail!(
+                "{} of the collect input's scenes from reference_scene {} on see {object}/{kp}; reference_clicks = {} asks for more: lower it or collect more scenes",
+                clicks.len(),
+                p.reference_scene,
+                p.reference_clicks
+            );
+        }
+        let reference = don_grasp::trials::mean_descriptor(clicks.iter().map(Vec::as_slice));
+        let farthest = clicks
+            .iter()
+            .map(|c| c.iter().zip(&reference).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt())
+            .fold(0f32, f32::max);
+        let (image, click) = first_click.expect("at least one click");
+        let caption = if clicks.len() == 1 {
+            format!("reference: {click}")
+        } else {
+            eprintln!(
+                "reference: the mean of {} clicks, descriptor {reference:?}; the farthest click {farthest:.3} from it",
+                clicks.len()
+            );
+            format!(
+                "reference: the mean of {} clicks' descriptors; the first, {click}",
+                clicks.len()
+            )
         };
+        let reference_tile = don_chart::Tile { caption, image };
         let sheets = ctx.out_dir().join("sheets");
         std::fs::create_dir_all(&sheets)?;
-        let specs = trial_specs(&p, scene.camera.width, scene.camera.height, ctx.pipeline_seed());
+        let specs = trial_specs(&p, width, height, ctx.pipeline_seed());
         let setup = trial_setup(&p, &reference, ctx.seed(), Some((sheets, reference_tile)));
         let mut describe = |data: &[u8], w: u32, h: u32| {
             descriptor_image(&net, &RgbImage::from_rgb_bytes(w, h, data)?)

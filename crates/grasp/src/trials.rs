@@ -125,6 +125,20 @@ pub fn reference_pixel(
     truth.best_keypoint_view(&k)
 }
 
+/// The target descriptor of several clicks (the same keypoint clicked in several reference
+/// scenes): their mean, so no one configuration's view of the part decides it; one click's own
+/// descriptor to the bit.
+pub fn mean_descriptor<'a>(clicks: impl Iterator<Item = &'a [f32]>) -> Vec<f32> {
+    let mut sum: Vec<f32> = Vec::new();
+    let mut n = 0;
+    for c in clicks {
+        sum.resize(c.len(), 0.0);
+        sum.iter_mut().zip(c).for_each(|(s, x)| *s += x);
+        n += 1;
+    }
+    sum.iter().map(|s| s / n as f32).collect()
+}
+
 /// A view's descriptors from its RGB, width and height (the model; a test's stand-in).
 pub type Describe<'a> = dyn FnMut(&[u8], u32, u32) -> anyhow::Result<Descriptors> + 'a;
 
@@ -704,4 +718,20 @@ pub fn write_outputs(rows: &[TrialRow], out: &std::path::Path, title: &str) -> a
     std::fs::write(out.join("headline.txt"), &headline)?;
     success_chart(&[(title.to_string(), summary)], &format!("grasp success, {title}"))?
         .save(&out.join("success.png"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mean_descriptor;
+
+    #[test]
+    fn several_clicks_make_their_mean_and_one_click_is_its_own() {
+        let clicks: [&[f32]; 3] = [&[0.1, -0.5, 2.0], &[0.3, 0.5, 1.0], &[0.2, 0.0, 0.0]];
+        let mean = mean_descriptor(clicks.into_iter());
+        for (m, want) in mean.iter().zip([0.2f32, 0.0, 1.0]) {
+            assert!((m - want).abs() < 1e-6, "{mean:?}");
+        }
+        let one: &[f32] = &[0.123_456_7, -3.3, 1e-7];
+        assert_eq!(mean_descriptor([one].into_iter()), one.to_vec());
+    }
 }
