@@ -34,5 +34,7 @@ pub mod sheet;
 pub mod trials;
 
 pub use cloud::{DepthView, PointCloud, fuse};
-pub use locate::{Located, ViewMatch, best_match, locate, locate_across_views, locate_by};
+pub use locate::{
+    Located, SearchRegion, ViewMatch, best_match, locate, locate_across_views, locate_by,
+};
 pub use plan::{Grasp, Gripper, PlanParams, plan_grasp};

@@ -51,6 +51,33 @@ impl Located {
     }
 }
 
+/// Where the robot looks for the target: what stands on the table (a depth reading more than
+/// [`crate::plan::TABLE_BAND_M`] above the plane `table_z` the robot knows) inside the square
+/// of the table it places objects on (`centre` ± `half_width_m` in x and y; the scenes keep
+/// the things at the table's edge beyond it: `don_sim::variation::CLEAR_HALF_M`, which is
+/// `fuse`'s default box too). The table is never the target, nor a lamp's foot or a box at the
+/// table's edge: the table or a shadow beside an object's end, or a dark foot in the corner of
+/// a view, can be described much like the end, and cannot be the object.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SearchRegion {
+    pub table_z: f64,
+    pub centre: [f64; 2],
+    pub half_width_m: f64,
+}
+
+impl SearchRegion {
+    /// The trial's workspace square about `centre` on a table at `table_z`.
+    pub fn workspace(centre: [f64; 2], table_z: f64) -> Self {
+        SearchRegion { table_z, centre, half_width_m: don_sim::variation::CLEAR_HALF_M }
+    }
+
+    pub fn contains(&self, p: &Point3<f64>) -> bool {
+        !crate::plan::on_table(p, self.table_z)
+            && (p.x - self.centre[0]).abs() <= self.half_width_m
+            && (p.y - self.centre[1]).abs() <= self.half_width_m
+    }
+}
+
 /// The squared L2 distance between two descriptors.
 pub fn squared_distance(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
@@ -84,18 +111,15 @@ fn best_match_where(
     best.map(|(p, d2)| (p, d2.sqrt()))
 }
 
-/// Each view's best match of `target` among what the view shows standing on the table (a
-/// depth reading more than [`crate::plan::TABLE_BAND_M`] above the plane `table_z` the robot
-/// knows), at the view's depth pixel (descriptors may be at another resolution than the
-/// depth: pixels scale, centres at integer coordinates). The table is never the target: the
-/// table or a shadow beside an object's end can be described much like the end, and a point
-/// off everything on the table cannot be grasped. A view that shows nothing above the table
-/// reports its best match anywhere.
+/// Each view's best match of `target` among what the view shows in the search `region`, at
+/// the view's depth pixel (descriptors may be at another resolution than the depth: pixels
+/// scale, centres at integer coordinates). A view that shows nothing of the region reports
+/// its best match anywhere.
 fn best_per_view(
     views: &[DepthView],
     descriptors: &[Descriptors],
     target: &[f32],
-    table_z: f64,
+    region: &SearchRegion,
 ) -> Vec<ViewMatch> {
     assert_eq!(views.len(), descriptors.len(), "one descriptor image per view");
     let mut per_view = Vec::with_capacity(views.len());
@@ -108,32 +132,30 @@ fn best_per_view(
             let v = (((dv as f64 + 0.5) * sy - 0.5).round() as u32).min(view.k.height - 1);
             (u, v)
         };
-        let above = |p: u32| {
+        let inside = |p: u32| {
             let (u, v) = depth_pixel(p);
             let z = view.depth_m[(v * view.k.width + u) as usize];
-            z > 0.0
-                && !crate::plan::on_table(&view.world_point(u as f64, v as f64, z as f64), table_z)
+            z > 0.0 && region.contains(&view.world_point(u as f64, v as f64, z as f64))
         };
         let (p, distance) =
-            best_match_where(desc, target, above).unwrap_or_else(|| best_match(desc, target));
+            best_match_where(desc, target, inside).unwrap_or_else(|| best_match(desc, target));
         per_view.push(ViewMatch { view: i, pixel: depth_pixel(p), distance });
     }
     per_view
 }
 
-/// The target's best match in each view among what stands on the table (plane `table_z`);
-/// the best under `threshold` whose `window`-pixel neighbourhood has a depth reading gives
-/// the point, with the minimum depth of that window (the authors', [`MatchFusion::BestView`],
-/// but for the table).
+/// The target's best match in each view in the search `region`; the best under `threshold`
+/// whose `window`-pixel neighbourhood has a depth reading gives the point, with the minimum
+/// depth of that window (the authors', [`MatchFusion::BestView`], but for the region).
 pub fn locate(
     views: &[DepthView],
     descriptors: &[Descriptors],
     target: &[f32],
     threshold: f32,
     window: u32,
-    table_z: f64,
+    region: &SearchRegion,
 ) -> Located {
-    let per_view = best_per_view(views, descriptors, target, table_z);
+    let per_view = best_per_view(views, descriptors, target, region);
     let mut order: Vec<&ViewMatch> = per_view.iter().filter(|m| m.distance < threshold).collect();
     order.sort_by(|a, b| a.distance.total_cmp(&b.distance));
     for m in order {
@@ -156,22 +178,21 @@ const SEEN_WITHIN_M: f64 = 0.01;
 /// seen by a view when it projects into the image with a depth reading within
 /// [`SEEN_WITHIN_M`] of its own depth; points no view sees are skipped. Found when that mean
 /// distance is under `threshold`; `best` is then the view that describes the point best.
-/// The table's points (the robot knows its plane, `table_z`: [`crate::plan::on_table`]) are
-/// never the target: the table beside an object's end is described much like the end.
+/// Points outside the search `region` are never the target.
 pub fn locate_across_views(
     views: &[DepthView],
     descriptors: &[Descriptors],
     cloud: &PointCloud,
     target: &[f32],
     threshold: f32,
-    table_z: f64,
+    region: &SearchRegion,
 ) -> Located {
-    let per_view = best_per_view(views, descriptors, target, table_z);
+    let per_view = best_per_view(views, descriptors, target, region);
     let world_to_camera: Vec<Pose> = views.iter().map(|v| v.camera_to_world.inverse()).collect();
     // (mean distance, views that see it, index), and the best view's match
     let mut best: Option<(f32, usize, usize, ViewMatch)> = None;
     for (j, p) in cloud.points.iter().enumerate() {
-        if crate::plan::on_table(p, table_z) {
+        if !region.contains(p) {
             continue;
         }
         let (mut sum, mut n, mut nearest) = (0.0f32, 0usize, None::<ViewMatch>);
@@ -212,8 +233,7 @@ pub fn locate_across_views(
     }
 }
 
-/// The target point by `fusion`; `window` is [`locate`]'s depth window, `table_z`
-/// [`locate_across_views`]' table.
+/// The target point by `fusion` in the search `region`; `window` is [`locate`]'s depth window.
 #[allow(clippy::too_many_arguments)]
 pub fn locate_by(
     fusion: MatchFusion,
@@ -223,12 +243,12 @@ pub fn locate_by(
     target: &[f32],
     threshold: f32,
     window: u32,
-    table_z: f64,
+    region: &SearchRegion,
 ) -> Located {
     match fusion {
-        MatchFusion::BestView => locate(views, descriptors, target, threshold, window, table_z),
+        MatchFusion::BestView => locate(views, descriptors, target, threshold, window, region),
         MatchFusion::ViewsAgree => {
-            locate_across_views(views, descriptors, cloud, target, threshold, table_z)
+            locate_across_views(views, descriptors, cloud, target, threshold, region)
         }
     }
 }
@@ -265,8 +285,11 @@ mod tests {
         Descriptors::new(w, h, 3, data)
     }
 
-    /// The plane the views see is an object's top, the table 10 cm below it.
+    /// The plane the views see is an object's top, the table 10 cm below it; no edge of the
+    /// workspace in sight.
     const TABLE_Z: f64 = -0.1;
+    const REGION: SearchRegion =
+        SearchRegion { table_z: TABLE_Z, centre: [0.0, 0.0], half_width_m: f64::INFINITY };
 
     #[test]
     fn the_best_view_never_picks_the_table() {
@@ -290,7 +313,7 @@ mod tests {
         }
         let views = [view];
         let descriptors = [descriptors];
-        match locate(&views, &descriptors, &target, 0.25, 11, TABLE_Z) {
+        match locate(&views, &descriptors, &target, 0.25, 11, &REGION) {
             Located::Found { point, best, .. } => {
                 assert!(
                     (point.x - t.0).hypot(point.y - t.1) < 0.006 && point.z.abs() < 1e-6,
@@ -301,7 +324,8 @@ mod tests {
             other => panic!("not found: {other:?}"),
         }
         // with the table's plane put below the table, its pixels stand on it: the decoy wins
-        match locate(&views, &descriptors, &target, 0.25, 11, -1.0) {
+        let below = SearchRegion { table_z: -1.0, ..REGION };
+        match locate(&views, &descriptors, &target, 0.25, 11, &below) {
             Located::Found { point, best, .. } => assert!(
                 best.distance == 0.0 && (point.z - TABLE_Z).abs() < 1e-6,
                 "{point} {best:?}"
@@ -322,19 +346,54 @@ mod tests {
             other => panic!("not found: {other:?}"),
         };
         // the best view's match is the decoy, where view 0 says "exactly the target"
-        let best = point_of(locate(&views, &descriptors, &target, 0.25, 11, TABLE_Z));
+        let best = point_of(locate(&views, &descriptors, &target, 0.25, 11, &REGION));
         assert!((best.x - q.0).hypot(best.y - q.1) < 0.012, "best view: {best}");
         // where both views see it, the decoy's mean distance is half its 0.11 m to the target
         let agreed =
-            point_of(locate_across_views(&views, &descriptors, &cloud, &target, 0.25, TABLE_Z));
+            point_of(locate_across_views(&views, &descriptors, &cloud, &target, 0.25, &REGION));
         assert!(
             (agreed.x - t.0).hypot(agreed.y - t.1) < 0.003 && agreed.z.abs() < 1e-6,
             "views agree: {agreed}"
         );
         // a threshold under the true point's 0.02: nowhere do the views agree closely enough
         assert!(matches!(
-            locate_across_views(&views, &descriptors, &cloud, &target, 0.015, TABLE_Z),
+            locate_across_views(&views, &descriptors, &cloud, &target, 0.015, &REGION),
             Located::NotFound { .. }
         ));
+    }
+
+    #[test]
+    fn a_decoy_beyond_the_workspace_s_edge_is_passed_over() {
+        // The view 0.5 m above (0, 0) sees the plane from x = -0.25 to 0.25 m; where x > 0.15
+        // (beyond a workspace square of half width 0.15 about the origin: a lamp's foot at the
+        // table's edge) the pixels carry the target's descriptor exactly; the true point, 0.02
+        // from it, lies inside.
+        let view = view_from_above(0.0, 0.5);
+        let t = (0.03, 0.02);
+        let target = [t.0 as f32, t.1 as f32, 0.0];
+        let mut descriptors = describe(&view, None, target);
+        let w = view.k.width;
+        for i in 0..w * view.k.height {
+            let p = view.world_point((i % w) as f64, (i / w) as f64, 0.5);
+            if p.x > 0.15 {
+                descriptors.data[(3 * i) as usize..(3 * i + 3) as usize].copy_from_slice(&target);
+            }
+        }
+        let (views, descriptors) = ([view], [descriptors]);
+        let square = SearchRegion { half_width_m: 0.15, ..REGION };
+        match locate(&views, &descriptors, &target, 0.25, 11, &square) {
+            Located::Found { point, best, .. } => assert!(
+                (point.x - t.0).hypot(point.y - t.1) < 0.006 && (best.distance - 0.02).abs() < 1e-4,
+                "found {point} {best:?}"
+            ),
+            other => panic!("not found: {other:?}"),
+        }
+        // without the square the decoy wins
+        match locate(&views, &descriptors, &target, 0.25, 11, &REGION) {
+            Located::Found { point, best, .. } => {
+                assert!(best.distance == 0.0 && point.x > 0.15, "{point} {best:?}")
+            }
+            other => panic!("not found: {other:?}"),
+        }
     }
 }

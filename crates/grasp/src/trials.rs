@@ -5,7 +5,8 @@
 //! true point, the object's pixels for the random baseline, the outcome) stays here.
 
 use crate::{
-    DepthView, Grasp, Gripper, Located, PlanParams, PointCloud, fuse, locate_by, plan_grasp,
+    DepthView, Grasp, Gripper, Located, PlanParams, PointCloud, SearchRegion, fuse, locate_by,
+    plan_grasp,
 };
 use don_chart::Tile;
 use don_dataset::truth::SceneTruth;
@@ -364,7 +365,7 @@ impl TrialScene {
         let reachable = trial.target_reachable(setup.object_index, setup.keypoint).unwrap_or(true);
         let workspace = Point3::new(spec.workspace_center[0], spec.workspace_center[1], 0.0);
         let cloud = fuse_views(&views, &workspace);
-        let located = locate_in(setup, &views, &descriptors, &cloud);
+        let located = locate_in(setup, &workspace, &views, &descriptors, &cloud);
         Ok(TrialScene {
             trial,
             settled,
@@ -436,8 +437,13 @@ impl TrialScene {
         let all_views: Vec<DepthView> = self.views.iter().chain(&look.views).cloned().collect();
         let cloud = fuse_views(&all_views, &self.workspace);
         if rematch {
-            let (point, found, distance) =
-                descriptor_point(&locate_in(setup, &all_views, &all_descriptors, &cloud));
+            let (point, found, distance) = descriptor_point(&locate_in(
+                setup,
+                &self.workspace,
+                &all_views,
+                &all_descriptors,
+                &cloud,
+            ));
             *aim = Aim { point, found, distance };
         }
         look.cloud = Some(cloud);
@@ -450,15 +456,18 @@ fn fuse_views(views: &[DepthView], workspace: &Point3<f64>) -> PointCloud {
     fuse(views, workspace, 0.5, 0.4, 0.004)
 }
 
-/// The descriptor's point in these views, as the setup's fusion makes it.
+/// The descriptor's point in these views, as the setup's fusion makes it, in the workspace
+/// square about `workspace` on the setup's table.
 fn locate_in(
     setup: &TrialSetup,
+    workspace: &Point3<f64>,
     views: &[DepthView],
     descriptors: &[Descriptors],
     cloud: &PointCloud,
 ) -> Located {
-    let (reference, threshold, table_z) = (setup.reference, setup.threshold, setup.plan.table_z);
-    locate_by(setup.fusion, views, descriptors, cloud, reference, threshold, 11, table_z)
+    let region = SearchRegion::workspace([workspace.x, workspace.y], setup.plan.table_z);
+    let (reference, threshold) = (setup.reference, setup.threshold);
+    locate_by(setup.fusion, views, descriptors, cloud, reference, threshold, 11, &region)
 }
 
 impl TrialRow {

@@ -5,7 +5,8 @@ use don_eval::metrics::Descriptors;
 use don_grasp::plan::RIM_WALL_M;
 use don_grasp::trials::{TrialSetup, run_trials};
 use don_grasp::{
-    DepthView, Gripper, Located, PlanParams, fuse, locate, locate_across_views, plan_grasp,
+    DepthView, Gripper, Located, PlanParams, SearchRegion, fuse, locate, locate_across_views,
+    plan_grasp,
 };
 use don_sim::ScanSpec;
 use don_sim::trial::{Observation, TrialWorld, ViewPreset, ViewTruth};
@@ -155,10 +156,11 @@ fn a_target_hidden_in_every_view_is_not_found() {
         .collect();
     let faces = face_centres(&trial);
     let as_desc = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
-    let hidden = locate(&views, &descriptors, &as_desc(&faces[0].0), 0.01, 11, 0.0);
+    let region = SearchRegion::workspace(ScanSpec::default().workspace_center, 0.0);
+    let hidden = locate(&views, &descriptors, &as_desc(&faces[0].0), 0.01, 11, &region);
     assert!(matches!(hidden, Located::NotFound { .. }), "{hidden:?}");
     assert!(hidden.best_distance() > 0.01);
-    match locate(&views, &descriptors, &as_desc(&faces[5].0), 0.01, 11, 0.0) {
+    match locate(&views, &descriptors, &as_desc(&faces[5].0), 0.01, 11, &region) {
         Located::Found { point, .. } => {
             assert!((point - faces[5].1).norm() < 0.015, "found {point} for {}", faces[5].1)
         }
@@ -168,10 +170,10 @@ fn a_target_hidden_in_every_view_is_not_found() {
     // one 4 mm voxel
     let cloud = fuse(&views, &Point3::new(0.62, 0.0, 0.0), 0.3, 0.4, 0.004);
     assert!(matches!(
-        locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[0].0), 0.01, 0.0),
+        locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[0].0), 0.01, &region),
         Located::NotFound { .. }
     ));
-    match locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[5].0), 0.01, 0.0) {
+    match locate_across_views(&views, &descriptors, &cloud, &as_desc(&faces[5].0), 0.01, &region) {
         Located::Found { point, .. } => assert!(
             (point - faces[5].1).norm() < 0.006,
             "views agree on {point} for {}",
