@@ -2,8 +2,9 @@
 //! the robot does it: from a few RGBD views with their forward-kinematics poses, never from the
 //! simulator's truth.
 //!
-//! * [`locate`]: the target descriptor's best match in each view (eq. 6, L2), kept under a
-//!   threshold (the authors' `threshold_norm_diff`); the best kept match, back-projected with
+//! * [`locate`]: the target descriptor's best match in each view (eq. 6, L2) among what the
+//!   view shows of the [`SearchRegion`] (above the table, inside the workspace square), kept
+//!   under a threshold (the authors' `threshold_norm_diff`); the best kept match, back-projected with
 //!   the minimum valid depth in an 11×11 window around it and its view's pose, is the point to
 //!   grasp. No match under the threshold in any view: not found. Or, declared
 //!   (`MatchFusion::ViewsAgree`), the point of the fused cloud whose descriptors in the views
