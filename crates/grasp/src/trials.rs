@@ -262,7 +262,7 @@ fn run_trial(
         if let Some(g) = grasp {
             // each method grasps the scene as it settled
             let t_exec = std::time::Instant::now();
-            scene.trial.world.restore(&scene.settled);
+            scene.trial.world.restore_exactly(&scene.settled);
             let out = scene.trial.world.execute_grasp(&g.tcp, g.opening_m, scene.object_id);
             times.execute_s += t_exec.elapsed().as_secs_f64();
             row.record(&g, &out, &scene.true_point, setup.on_target_m);
@@ -423,7 +423,7 @@ impl TrialScene {
         let Some(p) = aim.point.filter(|_| setup.second_look != SecondLook::None) else {
             return Ok(look);
         };
-        self.trial.world.restore(&self.settled);
+        self.trial.world.restore_exactly(&self.settled);
         let (again, _) = self.trial.observe(&setup.views.viewpoints_at(&p.coords))?;
         let rematch = method == GraspMethod::Descriptor && setup.second_look == SecondLook::Rematch;
         let mut all_descriptors = if rematch { self.descriptors.clone() } else { Vec::new() };

@@ -523,3 +523,33 @@ fn trials_on_two_threads_give_one_thread_s_rows() {
     assert_eq!(one_calls, two_calls);
     assert_eq!(one, two, "two threads changed the rows");
 }
+
+/// The baselines do not move with the descriptor's point: the oracle's and random's rows are
+/// the same to the bit whatever the descriptor matched (the methods grasp in turn in one
+/// world, restored exactly between them). Before grasp v21 the restore left out the solver's
+/// warm start, and this test failed on these scenes (the baselines' floats differed); in the
+/// grasp stage's scenes 5000–5007 (`examples/grasp_trials`, the same two colours) a random
+/// grasp's lift slip moved by 2 cm with the reference.
+#[test]
+fn the_baselines_rows_do_not_depend_on_the_descriptor_s_point() {
+    let specs: Vec<ScanSpec> = (5000..5005).map(|i| scene(Object::Caterpillar, i)).collect();
+    let baselines = |reference: &[f32]| {
+        let setup = TrialSetup { reference, threshold: 0.25, ..colour_trials(0, Keypoint::Tail) };
+        let rows = run_trials(&specs, &setup, 2, &mut colour_descriptors, &mut |_, _| {}).unwrap();
+        let descriptor: Vec<String> = rows
+            .iter()
+            .filter(|r| r.method == GraspMethod::Descriptor)
+            .map(|r| format!("{r:?}"))
+            .collect();
+        let rest: Vec<String> = rows
+            .iter()
+            .filter(|r| r.method != GraspMethod::Descriptor)
+            .map(|r| format!("{r:?}"))
+            .collect();
+        (descriptor, rest)
+    };
+    let (orange, orange_baselines) = baselines(&[0.5, 0.2, 0.1]);
+    let (blue, blue_baselines) = baselines(&[0.1, 0.3, 0.8]);
+    assert_ne!(orange, blue, "the two references matched the same points: nothing is tested");
+    assert_eq!(orange_baselines, blue_baselines, "the descriptor's grasp moved the baselines");
+}

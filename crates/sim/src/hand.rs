@@ -322,13 +322,17 @@ mod tests {
 }
 
 /// Positions, velocities, controls and mocap poses: enough to put a world back as it was
-/// (e.g. the settled scene before each method's grasp).
+/// (e.g. the settled scene before each method's grasp); with the solver's warm start,
+/// activations and time, to put it back exactly ([`World::restore_exactly`]).
 #[derive(Clone, Debug)]
 pub struct WorldState {
     qpos: Vec<f64>,
     qvel: Vec<f64>,
     ctrl: Vec<f64>,
     mocap: Vec<([f64; 3], [f64; 4])>,
+    warmstart: Vec<f64>,
+    act: Vec<f64>,
+    time: f64,
 }
 
 impl World {
@@ -339,6 +343,9 @@ impl World {
             qvel: d.qvel().to_vec(),
             ctrl: d.ctrl().to_vec(),
             mocap: d.mocap_pos().iter().zip(d.mocap_quat()).map(|(p, q)| (*p, *q)).collect(),
+            warmstart: d.qacc_warmstart().to_vec(),
+            act: d.act().to_vec(),
+            time: d.time(),
         }
     }
 
@@ -351,6 +358,17 @@ impl World {
             self.data.mocap_quat_mut()[k] = *q;
         }
         self.data.forward();
+    }
+
+    /// [`World::restore`], and the solver's warm start, the activations and the time: what
+    /// follows is what followed the saved state, to the bit, whatever ran in between (the
+    /// grasp trials, so one method's grasp leaves no trace in the next's physics; `rearrange`
+    /// keeps [`World::restore`], whose scenes collect pins).
+    pub fn restore_exactly(&mut self, s: &WorldState) {
+        self.data.act_mut().copy_from_slice(&s.act);
+        self.data.set_time(s.time);
+        self.restore(s);
+        self.data.qacc_warmstart_mut().copy_from_slice(&s.warmstart);
     }
 
     fn hand(&self) -> &HandIds {
