@@ -360,10 +360,11 @@ impl World {
         self.data.forward();
     }
 
-    /// [`World::restore`], and the solver's warm start, the activations and the time: what
-    /// follows is what followed the saved state, to the bit, whatever ran in between (the
-    /// grasp trials, so one method's grasp leaves no trace in the next's physics; `rearrange`
-    /// keeps [`World::restore`], whose scenes collect pins).
+    /// [`World::restore`], and the solver's warm start, the activations and the time, which a
+    /// grasp changes and `restore` leaves as they are (applied forces and plugin state, which
+    /// no grasp here sets, are not saved): the grasp trials use it so one method's grasp leaves
+    /// no trace in the next's physics (their test asks the baselines' rows to the bit);
+    /// `rearrange` keeps [`World::restore`], whose scenes collect pins.
     pub fn restore_exactly(&mut self, s: &WorldState) {
         self.data.act_mut().copy_from_slice(&s.act);
         self.data.set_time(s.time);
