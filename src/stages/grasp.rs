@@ -180,48 +180,19 @@ pub mod run {
             .into_iter()
             .find(|k| k.name == kp.name())
             .ok_or_else(|| anyhow::anyhow!("the {object} model has no keypoint {kp}"))?;
-        let robot = collect.without_ground_truth();
-        let mut clicks: Vec<Vec<f32>> = Vec::new();
-        let mut first_click: Option<(RgbImage, String)> = None;
-        let mut width = 0;
-        let mut height = 0;
+        let (mut clicks, mut first_click, mut camera) = (Vec::new(), None, None);
         for &index in &indices[p.reference_scene as usize..] {
             if clicks.len() as u64 == p.reference_clicks {
                 break;
             }
-            // the click: from the truth of the reference scene (the user sees where the tail is)
             let scene = Scene::open(collect.path(names::scene_dir(index))?)?;
-            let truth = SceneTruth::open(
-                &collect.path(format!("{}/gt", names::scene_dir(index)))?,
-                scene.camera,
-            )?;
-            (width, height) = (scene.camera.width, scene.camera.height);
-            let Some((frame, u, v)) = reference_pixel(&truth, object.name(), &keypoint)? else {
+            camera = Some(scene.camera);
+            let Some((descriptor, tile)) = click(&net, collect, &scene, index, object, &keypoint)?
+            else {
                 eprintln!("reference: no frame of scene {index} sees {object}/{kp}; passed over");
                 continue;
             };
-            // the descriptor path: the reference image through a view of the input without gt/
-            let png = read_rgb_png(&robot.path(format!(
-                "{}/{}",
-                names::scene_dir(index),
-                names::rgb(frame)
-            ))?)?;
-            let desc = descriptor_image(&net, &png)?;
-            let (sx, sy) = (desc.width as f64 / width as f64, desc.height as f64 / height as f64);
-            let pixel = ((v as f64 + 0.5) * sy - 0.5).round() as u32 * desc.width
-                + ((u as f64 + 0.5) * sx - 0.5).round() as u32;
-            let descriptor = desc.at(pixel).to_vec();
-            eprintln!(
-                "reference: scene {index} frame {frame} pixel ({u}, {v}), descriptor {descriptor:?}"
-            );
-            if first_click.is_none() {
-                let mut click = png;
-                click.cross((u as f64, v as f64), 7, don_grasp::sheet::MATCH);
-                first_click = Some((
-                    click,
-                    format!("scene {index}, frame {frame}, {kp} clicked at ({u}, {v})"),
-                ));
-            }
+            first_click.get_or_insert(tile);
             clicks.push(descriptor);
         }
         if (clicks.len() as u64) < p.reference_clicks {
@@ -238,6 +209,7 @@ pub mod run {
             .map(|c| c.iter().zip(&reference).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt())
             .fold(0f32, f32::max);
         let (image, click) = first_click.expect("at least one click");
+        let camera = camera.expect("at least one scene");
         let caption = if clicks.len() == 1 {
             format!("reference: {click}")
         } else {
@@ -253,7 +225,7 @@ pub mod run {
         let reference_tile = don_chart::Tile { caption, image };
         let sheets = ctx.out_dir().join("sheets");
         std::fs::create_dir_all(&sheets)?;
-        let specs = trial_specs(&p, width, height, ctx.pipeline_seed());
+        let specs = trial_specs(&p, camera.width, camera.height, ctx.pipeline_seed());
         let setup = trial_setup(&p, &reference, ctx.seed(), Some((sheets, reference_tile)));
         let mut describe = |data: &[u8], w: u32, h: u32| {
             descriptor_image(&net, &RgbImage::from_rgb_bytes(w, h, data)?)
@@ -263,6 +235,45 @@ pub mod run {
             progress.set(done, total, "trials")
         })?;
         write_outputs(&rows, ctx.out_dir(), &title(&p))
+    }
+
+    /// The keypoint clicked in scene `index` of the collect input, in the frame that sees it best
+    /// (from the scene's truth: the user sees where the tail is), and the model's descriptor
+    /// there (the image read through the view without gt/); with the clicked image and its
+    /// caption. None: no frame sees it.
+    fn click(
+        net: &don_learn::DenseObjectNet,
+        collect: &don::kind::InputArtifact,
+        scene: &Scene,
+        index: u64,
+        object: don::vocab::Object,
+        keypoint: &don_sim::Keypoint,
+    ) -> anyhow::Result<Option<(Vec<f32>, (RgbImage, String))>> {
+        let dir = names::scene_dir(index);
+        let truth = SceneTruth::open(&collect.path(format!("{dir}/gt"))?, scene.camera)?;
+        let Some((frame, u, v)) = reference_pixel(&truth, object.name(), keypoint)? else {
+            return Ok(None);
+        };
+        let robot = collect.without_ground_truth();
+        let png = read_rgb_png(&robot.path(format!("{dir}/{}", names::rgb(frame)))?)?;
+        let desc = descriptor_image(net, &png)?;
+        let (sx, sy) = (
+            desc.width as f64 / scene.camera.width as f64,
+            desc.height as f64 / scene.camera.height as f64,
+        );
+        let pixel = ((v as f64 + 0.5) * sy - 0.5).round() as u32 * desc.width
+            + ((u as f64 + 0.5) * sx - 0.5).round() as u32;
+        let descriptor = desc.at(pixel).to_vec();
+        eprintln!(
+            "reference: scene {index} frame {frame} pixel ({u}, {v}), descriptor {descriptor:?}"
+        );
+        let mut image = png;
+        image.cross((u as f64, v as f64), 7, don_grasp::sheet::MATCH);
+        let kp = &keypoint.name;
+        Ok(Some((
+            descriptor,
+            (image, format!("scene {index}, frame {frame}, {kp} clicked at ({u}, {v})")),
+        )))
     }
 
     /// The trial scenes: new scenes from first_scene (held-out days) of the trial objects at
