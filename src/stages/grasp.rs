@@ -147,7 +147,7 @@ static INPUTS: [InputSlot; 2] = [
 ];
 
 pub fn kind() -> KindDef {
-    let def = KindDef::new::<GraspParams>("grasp", 21, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth().with_threads(|p: &GraspParams| p.torch_threads).with_outputs(&[Output::Summary, Output::Sheets]).compared_as(SuiteComparison::Grasps);
+    let def = KindDef::new::<GraspParams>("grasp", 22, "Grasp a named keypoint in new scenes (deformed, another instance of the class, or a pile): descriptor match, oracle and random points, one planner and hand.", &INPUTS).reading_ground_truth().with_threads(|p: &GraspParams| p.torch_threads).with_outputs(&[Output::Summary, Output::Sheets]).compared_as(SuiteComparison::Grasps);
     #[cfg(don_worker)]
     let def = def.with_run(run::run);
     def

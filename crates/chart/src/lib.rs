@@ -512,6 +512,26 @@ pub fn log_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
     (10f64.powf(a), 10f64.powf(if b > a { b } else { a + 1.0 }))
 }
 
+/// The height of one line of a [`sheet`]'s captions, px.
+const CAPTION_LINE: u32 = 18;
+
+/// `text` in lines of at most `width` px in `font`, broken between words (a word wider than
+/// the width keeps a line of its own).
+fn wrap(text: &str, width: u32, font: &TextStyle) -> Vec<String> {
+    let fits = |s: &str| font.font.box_size(s).map(|(w, _)| w <= width).unwrap_or(true);
+    let mut lines: Vec<String> = Vec::new();
+    for word in text.split_whitespace() {
+        match lines.last_mut() {
+            Some(line) if fits(&format!("{line} {word}")) => {
+                line.push(' ');
+                line.push_str(word);
+            }
+            _ => lines.push(word.to_string()),
+        }
+    }
+    lines
+}
+
 /// One picture of a [`sheet`] with its caption.
 #[derive(Clone, Debug)]
 pub struct Tile {
@@ -531,17 +551,22 @@ pub fn sheet(
     if tiles.is_empty() || columns == 0 {
         bail!("sheet `{title}` has no tiles");
     }
-    let (cell_w, cell_h) = (
-        tiles.iter().map(|t| t.image.width).max().unwrap_or(0) + 12,
-        tiles.iter().map(|t| t.image.height).max().unwrap_or(0) + 28,
-    );
+    let cell_w = tiles.iter().map(|t| t.image.width).max().unwrap_or(0) + 12;
+    // A caption wider than its tile wraps onto more lines (it would run into the next tile's),
+    // and every row's caption band is as tall as the longest caption's.
+    let caption = (FAMILY, 14).into_font().color(&BLACK);
+    let captions: Vec<Vec<String>> =
+        tiles.iter().map(|t| wrap(&t.caption, cell_w - 6, &caption)).collect();
+    let lines = captions.iter().map(Vec::len).max().unwrap_or(1).max(1) as u32;
+    let band = 4 + CAPTION_LINE * lines;
+    let cell_h = tiles.iter().map(|t| t.image.height).max().unwrap_or(0) + 6 + band;
     let rows = tiles.len().div_ceil(columns) as u32;
     let (top, legend_h) = (40u32, 26 * legend.len().div_ceil(3).max(1) as u32 + 10);
     let (w, h) = (cell_w * columns.min(tiles.len()) as u32 + 12, top + rows * cell_h + legend_h);
     let mut image = RgbImage::filled(w, h, [255; 3]);
     let rgb = image.data.as_flattened_mut();
     let origin =
-        |i: usize| (12 + (i % columns) as u32 * cell_w, top + (i / columns) as u32 * cell_h + 22);
+        |i: usize| (12 + (i % columns) as u32 * cell_w, top + (i / columns) as u32 * cell_h + band);
     for (i, t) in tiles.iter().enumerate() {
         let img = &t.image;
         if img.data.len() != (img.width * img.height) as usize {
@@ -564,10 +589,12 @@ pub fn sheet(
         let root = BitMapBackend::with_buffer(rgb, (w, h)).into_drawing_area();
         root.draw_text(title, &(FAMILY, 22).into_font().color(&BLACK), (12, 10))
             .map_err(plot_err)?;
-        let caption = (FAMILY, 14).into_font().color(&BLACK);
-        for (i, t) in tiles.iter().enumerate() {
+        for (i, text) in captions.iter().enumerate() {
             let (x0, y0) = origin(i);
-            root.draw_text(&t.caption, &caption, (x0 as i32, y0 as i32 - 18)).map_err(plot_err)?;
+            for (k, line) in text.iter().enumerate() {
+                let y = y0 - band + 4 + CAPTION_LINE * k as u32;
+                root.draw_text(line, &caption, (x0 as i32, y as i32)).map_err(plot_err)?;
+            }
         }
         let y_legend = (top + rows * cell_h + 4) as i32;
         let key_w = (w as i32 - 24) / 3;

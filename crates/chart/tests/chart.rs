@@ -100,3 +100,31 @@ fn a_figure_refuses_an_empty_range() {
             .contains("invalid axis range")
     );
 }
+
+#[test]
+fn a_caption_wider_than_its_tile_wraps_instead_of_running_into_the_next() {
+    let grey = [0u8, 128, 255]; // no caption's ink has this colour
+    let tile = |caption: &str| don_chart::Tile {
+        caption: caption.into(),
+        image: don_chart::RgbImage::filled(100, 40, grey),
+    };
+    let long = "reference: the mean of 10 clicks' descriptors; the first, scene 0, frame 36";
+    let sheet = don_chart::sheet("t", &[tile(long), tile("")], 2, &[]).unwrap();
+    let short = don_chart::sheet("t", &[tile("view 0"), tile("")], 2, &[]).unwrap();
+    // Where each tile's image lies: its grey pixels' columns and first row.
+    let (w, h) = (sheet.image.width as i32, sheet.image.height as i32);
+    let grey_at = |x: i32, y: i32| sheet.pixel(x, y) == grey;
+    let top = (0..h).find(|&y| (0..w).any(|x| grey_at(x, y))).unwrap();
+    let first_right = (0..w).find(|&x| grey_at(x, top) && !grey_at(x + 1, top)).unwrap();
+    let second_left = (first_right + 1..w).find(|&x| grey_at(x, top)).unwrap();
+    // Nothing is drawn over the second tile's caption band (its own caption is empty)...
+    let inked = |x0: i32, x1: i32| {
+        (40..top).filter(|&y| (x0..x1).any(|x| sheet.pixel(x, y) != [255; 3])).collect::<Vec<_>>()
+    };
+    assert!(inked(first_right + 7, w).is_empty(), "the caption ran past its tile");
+    // ...the first caption's ink spans more than one 18 px line, and the sheet grew to hold it.
+    let rows = inked(0, first_right + 1);
+    assert!(rows.last().unwrap() - rows.first().unwrap() > 18, "ink on rows {rows:?}");
+    assert!(sheet.image.height > short.image.height);
+    assert_eq!(second_left - first_right, 13, "the tiles' columns are where they were");
+}
