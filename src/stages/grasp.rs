@@ -35,7 +35,7 @@ don::params! {
         /// Which scene of the collect input is clicked first (0: its first); a scene with no frame that sees the keypoint is passed over.
         #[range(0, 100000)]
         pub reference_scene: u64 = 0,
-        /// How many scenes of the collect input are clicked, from reference_scene on, each in the frame that sees the keypoint best: the target descriptor is their clicks' mean, so no one configuration's view of the part decides it (on 32 validation trials ten clicks of the tail lifted the pretrained models of learner study round 19 from 4.7 to 11.7 successes, and not the quickstart's: docs/grasping.md).
+        /// How many scenes of the collect input are clicked, from reference_scene on, each in the frame that sees the keypoint best: the target descriptor is their clicks' mean, so no one configuration's view of the part decides it (learner study round 20: the pretrained learner with ten clicks of the tail held it in 15.0 of 50 validation trials, round 12's with one click in 7.3; the quickstart clicks ten: docs/learner-study.md).
         #[range(1, 1000)]
         #[added_in(19)]
         pub reference_clicks: u64 = 1,
